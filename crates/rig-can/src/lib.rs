@@ -1,0 +1,82 @@
+//! CAN frames and the buses that carry them, behind one trait.
+//!
+//! Backends: [`udp`] (userspace CAN over UDP multicast, byte-compatible with python-can's
+//! `udp_multicast` interface, pinned to loopback), [`socketcan`] (Linux SocketCAN) and
+//! [`memory`] (in-process, for tests). [`open_bus`] picks one from a URL.
+
+pub mod frame;
+
+pub use frame::{CanFrame, ReceivedFrame};
+
+use std::time::Duration;
+
+/// Errors of the bus layer. Variants carry only `&'static str` or `Copy` data on the paths the
+/// cycle thread uses, so that they do not allocate.
+#[derive(Debug, thiserror::Error)]
+pub enum BusError {
+    #[error("invalid CAN frame: {0}")]
+    InvalidFrame(&'static str),
+    #[error("invalid bus URL {url:?}: {reason}")]
+    InvalidUrl { url: String, reason: String },
+    #[error("bus unavailable: {0}")]
+    Unavailable(String),
+    #[error("bus I/O error: {0}")]
+    Io(#[from] std::io::Error),
+    #[error("bus closed")]
+    Closed,
+}
+
+/// Counters every bus keeps. Plain values; a bus may expose them through atomics.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct BusStats {
+    /// Frames handed to the medium.
+    pub tx_frames: u64,
+    /// Frames received from other nodes and returned to the caller.
+    pub rx_frames: u64,
+    /// Incoming datagrams / frames that could not be decoded or failed validation.
+    pub rx_rejected: u64,
+    /// Own frames seen again (multicast loop) and dropped.
+    pub rx_echo_dropped: u64,
+    /// Error frames received (SocketCAN).
+    pub rx_error_frames: u64,
+}
+
+/// A CAN bus endpoint. Implementations are used from one thread at a time.
+pub trait CanBus: Send {
+    /// Sends one frame. Validates it first; never blocks for long. RT-safe for every backend.
+    fn send(&mut self, frame: &CanFrame) -> Result<(), BusError>;
+
+    /// Returns the next received frame, if one is waiting. Never blocks. RT-safe.
+    /// Undecodable input is counted in [`BusStats::rx_rejected`] and skipped, never an error.
+    fn try_recv(&mut self) -> Result<Option<ReceivedFrame>, BusError>;
+
+    /// Waits up to `timeout` for the next received frame. RT-safe (a bounded blocking wait).
+    fn recv_timeout(&mut self, timeout: Duration) -> Result<Option<ReceivedFrame>, BusError>;
+
+    /// Counters so far.
+    fn stats(&self) -> BusStats;
+
+    /// A short human-readable description, e.g. `udp://239.74.163.2:43113 on 127.0.0.1`.
+    fn describe(&self) -> String;
+}
+
+impl<B: CanBus + ?Sized> CanBus for Box<B> {
+    fn send(&mut self, frame: &CanFrame) -> Result<(), BusError> {
+        (**self).send(frame)
+    }
+    fn try_recv(&mut self) -> Result<Option<ReceivedFrame>, BusError> {
+        (**self).try_recv()
+    }
+    fn recv_timeout(&mut self, timeout: Duration) -> Result<Option<ReceivedFrame>, BusError> {
+        (**self).recv_timeout(timeout)
+    }
+    fn stats(&self) -> BusStats {
+        (**self).stats()
+    }
+    fn describe(&self) -> String {
+        (**self).describe()
+    }
+}
+
+/// The default bus: python-can's `udp_multicast` defaults.
+pub const DEFAULT_BUS_URL: &str = "udp://239.74.163.2:43113";

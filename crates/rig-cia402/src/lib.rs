@@ -1,0 +1,1 @@
+//! rig-cia402 (being written).

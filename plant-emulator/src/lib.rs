@@ -1,0 +1,1 @@
+//! plant-emulator (being written).

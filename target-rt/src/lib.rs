@@ -1,0 +1,1 @@
+//! target-rt (being written).

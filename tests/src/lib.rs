@@ -1,0 +1,1 @@
+//! Helpers for the two-process integration tests.
