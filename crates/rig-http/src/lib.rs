@@ -1,0 +1,1 @@
+//! rig-http (being written).

@@ -1,0 +1,1 @@
+//! rig-params (being written).
