@@ -1,0 +1,285 @@
+//! The master side: which controlword to send next.
+
+use crate::controlword::Controlword;
+use crate::statusword::PowerState;
+
+/// What the master wants the drive to do.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
+pub enum SequencerGoal {
+    /// Reach and hold Operation Enabled, resetting faults on the way.
+    Enable,
+    /// Disable voltage: go to Switch On Disabled (transitions 7, 9, 10, 12). Faults are
+    /// not reset.
+    #[default]
+    Disable,
+    /// Quick stop: from Operation Enabled to Quick Stop Active (11); from Ready to Switch
+    /// On / Switched On to Switch On Disabled (7, 10). Faults are not reset.
+    QuickStop,
+}
+
+/// Picks the next controlword from the latest statusword.
+///
+/// Call [`Self::next`] once per cycle with the statusword received in that cycle and send
+/// the result. With [`SequencerGoal::Enable`] the drive reaches Operation Enabled from any
+/// state: Fault by a fault reset edge (0x0000, then 0x0080), Switch On Disabled by 0x0006,
+/// Ready to Switch On by 0x0007, Switched On and Operation Enabled by 0x000F. While a drive
+/// initialises or reacts to a fault the sequencer sends 0x0000 and waits. In Quick Stop
+/// Active it sends 0x000F, which re-enables a drive with option codes 5-8 (transition 16)
+/// and is ignored by one with codes 1-4 until its ramp ends (it then continues from Switch
+/// On Disabled): the ramp is never cut short. An undecodable statusword gets 0x0000.
+///
+/// All methods are RT-safe.
+#[derive(Debug, Clone, Default)]
+pub struct EnableSequencer {
+    goal: SequencerGoal,
+    /// True when the last controlword sent in Fault was 0x0000, so 0x0080 now is an edge.
+    reset_armed: bool,
+}
+
+impl EnableSequencer {
+    /// A sequencer with goal [`SequencerGoal::Disable`].
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Sets the goal. RT-safe.
+    pub fn set_goal(&mut self, goal: SequencerGoal) {
+        self.goal = goal;
+    }
+
+    /// Shorthand for `set_goal(SequencerGoal::Enable)`.
+    pub fn request_enable(&mut self) {
+        self.set_goal(SequencerGoal::Enable);
+    }
+
+    /// Shorthand for `set_goal(SequencerGoal::Disable)`.
+    pub fn request_disable(&mut self) {
+        self.set_goal(SequencerGoal::Disable);
+    }
+
+    /// Shorthand for `set_goal(SequencerGoal::QuickStop)`.
+    pub fn request_quick_stop(&mut self) {
+        self.set_goal(SequencerGoal::QuickStop);
+    }
+
+    /// The current goal.
+    pub fn goal(&self) -> SequencerGoal {
+        self.goal
+    }
+
+    /// True if the drive whose statusword is `sw` is where the goal wants it (Operation
+    /// Enabled; Switch On Disabled; Quick Stop Active or Switch On Disabled). RT-safe.
+    pub fn reached(&self, sw: u16) -> bool {
+        let state = PowerState::from_statusword(sw);
+        match self.goal {
+            SequencerGoal::Enable => state == Some(PowerState::OperationEnabled),
+            SequencerGoal::Disable => state == Some(PowerState::SwitchOnDisabled),
+            SequencerGoal::QuickStop => matches!(
+                state,
+                Some(PowerState::QuickStopActive | PowerState::SwitchOnDisabled)
+            ),
+        }
+    }
+
+    /// The controlword to send next, given the latest statusword. RT-safe.
+    pub fn next(&mut self, statusword: u16) -> u16 {
+        let state = PowerState::from_statusword(statusword);
+        if state != Some(PowerState::Fault) {
+            self.reset_armed = false;
+        }
+        let cw = match self.goal {
+            SequencerGoal::Disable => Controlword::DISABLE_VOLTAGE,
+            SequencerGoal::QuickStop => Controlword::QUICK_STOP,
+            SequencerGoal::Enable => match state {
+                Some(PowerState::Fault) => {
+                    // Alternate 0x0000 / 0x0080 so every second word is a fresh edge, also
+                    // when a reset was not accepted (e.g. the fault is still present).
+                    let cw = if self.reset_armed {
+                        Controlword::FAULT_RESET
+                    } else {
+                        Controlword::DISABLE_VOLTAGE
+                    };
+                    self.reset_armed = !self.reset_armed;
+                    cw
+                }
+                Some(PowerState::SwitchOnDisabled) => Controlword::SHUTDOWN,
+                Some(PowerState::ReadyToSwitchOn) => Controlword::SWITCH_ON,
+                Some(
+                    PowerState::SwitchedOn
+                    | PowerState::OperationEnabled
+                    | PowerState::QuickStopActive,
+                ) => Controlword::ENABLE_OPERATION,
+                Some(PowerState::NotReadyToSwitchOn | PowerState::FaultReactionActive) | None => {
+                    Controlword::DISABLE_VOLTAGE
+                }
+            },
+        };
+        cw.bits()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::drive::tests::drive_in;
+    use crate::drive::{Drive402, DriveConfig, QuickStopOption};
+    use PowerState as S;
+
+    /// One cycle of a plant that finishes init after 3 cycles, a fault reaction after 5 ms
+    /// and a quick stop ramp after 10 cycles.
+    struct Plant {
+        drive: Drive402,
+        cycles: u32,
+        qs_cycles: u32,
+    }
+
+    impl Plant {
+        fn cycle(&mut self, seq: &mut EnableSequencer) -> u16 {
+            let sw = self.drive.statusword(0);
+            let cw = seq.next(sw);
+            self.drive.on_controlword(cw);
+            self.drive.step(0.001);
+            self.cycles += 1;
+            if self.cycles == 3 {
+                self.drive.init_done();
+            }
+            if self.drive.quick_stop_ramp_active() {
+                self.qs_cycles += 1;
+                if self.qs_cycles >= 10 {
+                    self.drive.quick_stop_done();
+                }
+            }
+            cw
+        }
+    }
+
+    fn run_to_goal(start: PowerState, option: QuickStopOption, goal: SequencerGoal) -> u32 {
+        let config = DriveConfig {
+            quick_stop_option: option,
+            fault_reaction_time_s: Some(0.005),
+            ..DriveConfig::default()
+        };
+        let mut plant = Plant {
+            drive: drive_in(start, config),
+            cycles: 0,
+            qs_cycles: 0,
+        };
+        let mut seq = EnableSequencer::new();
+        seq.set_goal(goal);
+        for n in 0..40 {
+            if seq.reached(plant.drive.statusword(0)) {
+                return n;
+            }
+            plant.cycle(&mut seq);
+        }
+        panic!("{start:?} with {option:?} did not reach {goal:?}");
+    }
+
+    #[test]
+    fn enable_reaches_operation_enabled_from_every_state() {
+        for start in PowerState::ALL {
+            for option in [
+                QuickStopOption::QuickStopRamp,
+                QuickStopOption::QuickStopRampStay,
+            ] {
+                let n = run_to_goal(start, option, SequencerGoal::Enable);
+                // Worst case: the QSA ramp (10) then SOD -> RTSO -> SO -> OE (3).
+                assert!(n <= 14, "{start:?}/{option:?} took {n} cycles");
+            }
+        }
+    }
+
+    #[test]
+    fn enable_from_switch_on_disabled_uses_the_standard_sequence() {
+        let mut d = drive_in(S::SwitchOnDisabled, DriveConfig::default());
+        let mut seq = EnableSequencer::new();
+        seq.request_enable();
+        let mut sent = Vec::new();
+        while d.state() != S::OperationEnabled {
+            let cw = seq.next(d.statusword(0));
+            sent.push(cw);
+            d.on_controlword(cw);
+        }
+        assert_eq!(sent, [0x0006, 0x0007, 0x000F]);
+        // Holding.
+        assert_eq!(seq.next(d.statusword(0)), 0x000F);
+        assert_eq!(
+            d.on_controlword(0x000F),
+            crate::Transition::Held(S::OperationEnabled)
+        );
+    }
+
+    #[test]
+    fn fault_reset_is_an_edge_and_retried() {
+        let mut seq = EnableSequencer::new();
+        seq.request_enable();
+        let fault = S::Fault.statusword_bits();
+        // A fault that does not clear: the words alternate, giving repeated edges.
+        let words: Vec<u16> = (0..6).map(|_| seq.next(fault)).collect();
+        assert_eq!(words, [0x0000, 0x0080, 0x0000, 0x0080, 0x0000, 0x0080]);
+        // Leaving Fault disarms: the next fault starts with 0x0000 again.
+        seq.next(S::SwitchOnDisabled.statusword_bits());
+        assert_eq!(seq.next(fault), 0x0000);
+    }
+
+    #[test]
+    fn enable_sequence_from_fault_against_drive() {
+        let mut d = drive_in(S::Fault, DriveConfig::default());
+        let mut seq = EnableSequencer::new();
+        seq.request_enable();
+        let mut sent = Vec::new();
+        for _ in 0..10 {
+            if d.state() == S::OperationEnabled {
+                break;
+            }
+            let cw = seq.next(d.statusword(0));
+            sent.push(cw);
+            d.on_controlword(cw);
+        }
+        assert_eq!(sent, [0x0000, 0x0080, 0x0006, 0x0007, 0x000F]);
+    }
+
+    #[test]
+    fn disable_and_quick_stop_goals() {
+        for start in PowerState::ALL {
+            if matches!(
+                start,
+                S::FaultReactionActive | S::Fault | S::NotReadyToSwitchOn
+            ) {
+                continue;
+            }
+            let n = run_to_goal(
+                start,
+                QuickStopOption::QuickStopRamp,
+                SequencerGoal::Disable,
+            );
+            assert!(n <= 1, "{start:?} took {n}");
+        }
+        // Quick stop from Operation Enabled goes to QSA, not straight to SOD.
+        let mut d = drive_in(S::OperationEnabled, DriveConfig::default());
+        let mut seq = EnableSequencer::new();
+        seq.request_quick_stop();
+        let cw = seq.next(d.statusword(0));
+        assert_eq!(cw, 0x0002);
+        d.on_controlword(cw);
+        assert_eq!(d.state(), S::QuickStopActive);
+        assert!(seq.reached(d.statusword(0)));
+        // The sequencer keeps 0x0002 so the ramp is not cut.
+        assert_eq!(seq.next(d.statusword(0)), 0x0002);
+        assert_eq!(
+            d.on_controlword(0x0002),
+            crate::Transition::Held(S::QuickStopActive)
+        );
+        seq.request_disable();
+        assert_eq!(seq.goal(), SequencerGoal::Disable);
+        assert!(!seq.reached(d.statusword(0)));
+    }
+
+    #[test]
+    fn unknown_statusword_gets_disable_voltage() {
+        let mut seq = EnableSequencer::new();
+        seq.request_enable();
+        assert_eq!(seq.next(0x0001), 0x0000);
+        assert!(!seq.reached(0x0001));
+    }
+}
