@@ -1,0 +1,37 @@
+//! The contract between target-rt and plant-emulator: which nodes exist, what their PDOs carry
+//! and in which units. The emulated drives build their object dictionary and default PDO
+//! mappings from these constants; target-rt decodes with the same layouts.
+
+pub mod pdo;
+
+pub use pdo::{DriveRpdo1, DriveTpdo1, SensorTpdo1};
+
+/// Node id of the X-axis drive.
+pub const NODE_DRIVE_X: u8 = 1;
+/// Node id of the Y-axis drive.
+pub const NODE_DRIVE_Y: u8 = 2;
+/// Node id of the optional Z-axis drive.
+pub const NODE_DRIVE_Z: u8 = 3;
+/// Node id of the force/torque sensor.
+pub const NODE_FORCE_SENSOR: u8 = 0x10;
+
+/// Drive node ids by axis index (X, Y, Z).
+pub const DRIVE_NODES: [u8; 3] = [NODE_DRIVE_X, NODE_DRIVE_Y, NODE_DRIVE_Z];
+
+/// Default heartbeat producer time of every node (ms).
+pub const HEARTBEAT_MS: u16 = 100;
+
+/// CiA 402 device type (0x1000) of a servo drive: profile 402, "servo drive" type bits.
+pub const DEVICE_TYPE_SERVO_DRIVE: u32 = 0x0002_0192;
+/// Device type (0x1000) of the force sensor (generic I/O profile 404 measuring device).
+pub const DEVICE_TYPE_FORCE_SENSOR: u32 = 0x0000_0194;
+
+/// Rated current 0x6075 in mA: 0x6078 (per mille of it) is then in mA.
+pub const RATED_CURRENT_MA: u32 = 1000;
+/// Rated torque 0x6076 in mN·m: 0x6071 / 0x6077 (per mille of it) are then in 0.1 mN·m.
+pub const RATED_TORQUE_MNM: u32 = 100;
+/// Object of the sensor's force values (sub 1 = Fx, 2 = Fy, 3 = Fz; i32 mN).
+pub const OBJ_FORCE: u16 = 0x2100;
+
+/// Joint-side SYNC counter overflow used by target-rt (CiA 301 0x1019).
+pub const SYNC_COUNTER_OVERFLOW: u8 = 240;
