@@ -1,1 +1,32 @@
-//! rig-physics (being written).
+//! Pure, deterministic physics and instruments of the EULRR rocker rig.
+//!
+//! Plain data in, plain data out: no I/O, no globals, no threads, so the same code runs in the
+//! plant emulator and in an FMI 3.0 FMU. All state is `Clone` (snapshots). Measurement noise
+//! comes from `ChaCha8Rng` streams seeded by the caller, so a seed fixes a run bit for bit.
+//!
+//! Modules, bottom up: [`friction`] (LuGre / static), [`axis`] (one rocker axis),
+//! [`current_loop`] (drive current loop), [`load`] (rope weights, applied forces, schedules),
+//! [`instruments`] (encoder, current, force sensor) and [`rig`] (all of it, advanced at a fixed
+//! substep). Equations and default values follow the project's estimator brief (sections 1, 3–6);
+//! where this crate departs from it, the item's docs say so.
+//!
+//! Conventions: angles in rad, SI units, f64. Friction, gravity and interaction torques are
+//! *load* torques (they oppose positive motor torque): `J θ̈ = N Kt I − τf − τg − τint`.
+
+pub mod axis;
+pub mod current_loop;
+pub mod error;
+pub mod friction;
+pub mod instruments;
+pub mod load;
+pub mod rig;
+
+pub use axis::{Axis, AxisParams, AxisState, AxisStepTruth, GravityConvention, STANDARD_GRAVITY};
+pub use current_loop::{CurrentLoop, CurrentLoopParams};
+pub use error::PhysicsError;
+pub use friction::{Friction, FrictionModelKind, FrictionParams};
+pub use instruments::{
+    CurrentSensorParams, Encoder, EncoderParams, ForceSensor, ForceSensorParams,
+};
+pub use load::{ForceProfile, LoadConfig, LoadCoupling, RopeLoad, Schedule, ScheduleStep};
+pub use rig::{AxisConfig, AxisTruth, Measurements, Rig, RigParams};
