@@ -181,6 +181,11 @@ impl Friction {
         Ok(())
     }
 
+    /// See [`FrictionParams::steady_state_friction`]. RT-safe.
+    pub fn steady_state_friction(&self, v: f64) -> f64 {
+        self.params.steady_state_friction(v)
+    }
+
     /// Relaxes the bristles (z = 0). RT-safe.
     pub fn reset(&mut self) {
         self.z = 0.0;

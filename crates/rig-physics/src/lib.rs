@@ -10,6 +10,14 @@
 //! substep). Equations and default values follow the project's estimator brief (sections 1, 3–6);
 //! where this crate departs from it, the item's docs say so.
 //!
+//! Departures from the brief, on purpose:
+//! - Rope tension is `T = m_w (g + a_tip)` with `a_tip = L(θ̈ cos θ − θ̇² sin θ)` (the brief's
+//!   `m_w (g − a_w)` with `a_w` read as the weight's downward acceleration): the rope mass then
+//!   adds inertia, as it must. See [`load::RopeLoad`].
+//! - The force sensor sees `F_t + τg1/L + J1 θ̈/L = F_t − m_e g sin θ + m_e L θ̈` (upright), the
+//!   brief's section-1 relation `τs = τint + τg1 + J1 θ̈` that the estimators invert; the
+//!   section-6 text has both tray terms with the opposite sign.
+//!
 //! Conventions: angles in rad, SI units, f64. Friction, gravity and interaction torques are
 //! *load* torques (they oppose positive motor torque): `J θ̈ = N Kt I − τf − τg − τint`.
 

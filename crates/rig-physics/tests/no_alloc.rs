@@ -1,0 +1,59 @@
+//! `Rig::advance`, `Rig::sample` and `Rig::truth` must not allocate (they run on the 1 kHz
+//! cycle thread). A counting allocator checks it on this test's thread.
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+
+use rig_physics::{ForceProfile, LoadConfig, Rig, RigParams, RopeLoad};
+
+struct Counting;
+
+thread_local! {
+    static ARMED: Cell<bool> = const { Cell::new(false) };
+    static COUNT: Cell<usize> = const { Cell::new(0) };
+}
+
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        if ARMED.with(Cell::get) {
+            COUNT.with(|c| c.set(c.get() + 1));
+        }
+        // SAFETY: forwarded unchanged to the system allocator.
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        // SAFETY: forwarded unchanged to the system allocator.
+        unsafe { System.dealloc(ptr, layout) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+#[test]
+fn advance_and_sample_do_not_allocate() {
+    let mut params = RigParams::with_z();
+    params.axes[0].load = LoadConfig::Rope(RopeLoad {
+        pulley_loss: 0.02,
+        ..RopeLoad::default()
+    });
+    params.axes[0].axis.ripple_amplitude_nm = 0.15;
+    params.axes[1].load = LoadConfig::Force(ForceProfile::sine_sweep_30n());
+    let mut rig = Rig::new(params).unwrap();
+    let cmds = [0.4, -0.3, 0.1];
+    ARMED.with(|a| a.set(true));
+    let mut acc = 0.0;
+    for _ in 0..2000 {
+        rig.advance(1e-3, &cmds).unwrap();
+        for a in 0..3 {
+            let m = rig.sample(a).unwrap();
+            acc += m.force_sensor_n + rig.truth(a).unwrap().theta;
+        }
+        // Error paths must not allocate either.
+        assert!(rig.sample(9).is_err());
+        assert!(rig.advance(1e-3, &cmds[..1]).is_err());
+    }
+    ARMED.with(|a| a.set(false));
+    assert!(acc.is_finite());
+    assert_eq!(COUNT.with(Cell::get), 0, "allocations on the hot path");
+}
