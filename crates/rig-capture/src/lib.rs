@@ -1,0 +1,182 @@
+//! Per-cycle capture to CSV for both processes. The cycle pushes fixed-size records into an
+//! SPSC ring (`rtrb`); a writer thread drains it into a buffered file. A full ring drops the
+//! record and counts it.
+
+use std::fs::File;
+use std::io::{BufWriter, Write};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::Arc;
+use std::thread::JoinHandle;
+use std::time::Duration;
+
+/// Most values one record can hold.
+pub const MAX_SIGNALS: usize = 48;
+
+/// One row: `len` values, the first being the cycle index.
+#[derive(Clone, Copy)]
+pub struct Record {
+    len: u8,
+    values: [f64; MAX_SIGNALS],
+}
+
+impl Record {
+    /// A record from a slice (values past [`MAX_SIGNALS`] are dropped). RT-safe.
+    pub fn from_slice(values: &[f64]) -> Self {
+        let n = values.len().min(MAX_SIGNALS);
+        let mut v = [0.0; MAX_SIGNALS];
+        v[..n].copy_from_slice(&values[..n]);
+        Self {
+            len: n as u8,
+            values: v,
+        }
+    }
+    /// The values.
+    pub fn values(&self) -> &[f64] {
+        &self.values[..usize::from(self.len)]
+    }
+}
+
+/// The cycle's end of a capture.
+pub struct CaptureSink {
+    producer: rtrb::Producer<Record>,
+    dropped: Arc<AtomicU64>,
+}
+
+impl CaptureSink {
+    /// Queues one row. RT-safe: never blocks or allocates; a full ring counts a drop.
+    pub fn push(&mut self, values: &[f64]) {
+        if self.producer.push(Record::from_slice(values)).is_err() {
+            self.dropped.fetch_add(1, Ordering::Relaxed);
+        }
+    }
+}
+
+/// The writer thread and its result.
+pub struct CaptureWriter {
+    handle: Option<JoinHandle<std::io::Result<u64>>>,
+    stop: Arc<AtomicBool>,
+    dropped: Arc<AtomicU64>,
+    path: PathBuf,
+}
+
+/// What a finished capture wrote.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct CaptureSummary {
+    pub path: PathBuf,
+    pub rows: u64,
+    pub dropped: u64,
+}
+
+/// Opens `path`, writes the header and starts the writer thread. `capacity` rows of slack.
+pub fn start(
+    path: &Path,
+    header: &[String],
+    capacity: usize,
+) -> std::io::Result<(CaptureSink, CaptureWriter)> {
+    let file = File::create(path)?;
+    let mut out = BufWriter::with_capacity(1 << 16, file);
+    writeln!(out, "{}", header.join(","))?;
+    let (producer, mut consumer) = rtrb::RingBuffer::<Record>::new(capacity.max(16));
+    let stop = Arc::new(AtomicBool::new(false));
+    let dropped = Arc::new(AtomicU64::new(0));
+    let stop_w = stop.clone();
+    let handle = std::thread::Builder::new()
+        .name("capture-writer".into())
+        .spawn(move || -> std::io::Result<u64> {
+            let mut rows = 0u64;
+            let mut line = String::with_capacity(1024);
+            loop {
+                let stopping = stop_w.load(Ordering::Acquire);
+                let mut any = false;
+                while let Ok(rec) = consumer.pop() {
+                    any = true;
+                    line.clear();
+                    for (i, v) in rec.values().iter().enumerate() {
+                        if i > 0 {
+                            line.push(',');
+                        }
+                        format_value(&mut line, *v);
+                    }
+                    line.push('\n');
+                    out.write_all(line.as_bytes())?;
+                    rows += 1;
+                }
+                if stopping && !any {
+                    break;
+                }
+                if !any {
+                    std::thread::sleep(Duration::from_millis(2));
+                }
+            }
+            out.flush()?;
+            Ok(rows)
+        })?;
+    Ok((
+        CaptureSink {
+            producer,
+            dropped: dropped.clone(),
+        },
+        CaptureWriter {
+            handle: Some(handle),
+            stop,
+            dropped,
+            path: path.to_path_buf(),
+        },
+    ))
+}
+
+/// Integers print without a fraction; others with enough digits to round-trip.
+fn format_value(line: &mut String, v: f64) {
+    use std::fmt::Write as _;
+    if v.fract() == 0.0 && v.abs() < 1e15 {
+        let _ = write!(line, "{}", v as i64);
+    } else {
+        let _ = write!(line, "{v}");
+    }
+}
+
+impl CaptureWriter {
+    /// Drains what is left, closes the file and reports.
+    pub fn finish(mut self) -> std::io::Result<CaptureSummary> {
+        self.stop.store(true, Ordering::Release);
+        let rows = match self.handle.take() {
+            Some(h) => h
+                .join()
+                .map_err(|_| std::io::Error::other("capture writer panicked"))??,
+            None => 0,
+        };
+        Ok(CaptureSummary {
+            path: self.path.clone(),
+            rows,
+            dropped: self.dropped.load(Ordering::Relaxed),
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rows_reach_the_file_in_order() {
+        let dir = std::env::temp_dir().join(format!("capture-test-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("c.csv");
+        let (mut sink, writer) = start(&path, &["cycle".into(), "x".into()], 64).unwrap();
+        for k in 0..1000 {
+            sink.push(&[k as f64, k as f64 * 0.5]);
+            if k % 50 == 0 {
+                std::thread::sleep(Duration::from_millis(3));
+            }
+        }
+        let s = writer.finish().unwrap();
+        let text = std::fs::read_to_string(&path).unwrap();
+        let lines: Vec<&str> = text.lines().collect();
+        assert_eq!(lines[0], "cycle,x");
+        assert_eq!(s.rows + s.dropped, 1000);
+        assert_eq!(lines.len() as u64, s.rows + 1);
+        assert_eq!(lines[1], "0,0");
+        assert_eq!(lines[2], "1,0.5");
+    }
+}
