@@ -50,6 +50,17 @@ impl CanFrame {
         Ok(f)
     }
 
+    /// A remote (RTR) frame with an 11-bit (`extended == false`) or 29-bit id asking for `dlc`
+    /// bytes. RT-safe.
+    pub fn new_remote_with(id: u32, extended: bool, dlc: u8) -> Result<Self, BusError> {
+        if usize::from(dlc) > CLASSIC_MAX_LEN {
+            return Err(BusError::InvalidFrame("remote frame dlc above 8"));
+        }
+        let mut f = Self::build(id, extended, true, false, &[])?;
+        f.len = dlc;
+        Ok(f)
+    }
+
     /// An error frame as SocketCAN reports it (`id` holds the CAN_ERR_* class bits, `data` the
     /// details). RT-safe.
     pub fn new_error(class: u32, data: &[u8]) -> Result<Self, BusError> {
@@ -67,7 +78,11 @@ impl CanFrame {
         fd: bool,
         data: &[u8],
     ) -> Result<Self, BusError> {
-        let max_id = if extended { EXTENDED_ID_MAX } else { STANDARD_ID_MAX };
+        let max_id = if extended {
+            EXTENDED_ID_MAX
+        } else {
+            STANDARD_ID_MAX
+        };
         if id > max_id {
             return Err(BusError::InvalidFrame(if extended {
                 "extended id above 0x1FFFFFFF"
@@ -84,7 +99,9 @@ impl CanFrame {
             }));
         }
         if fd && !is_valid_fd_len(data.len()) {
-            return Err(BusError::InvalidFrame("CAN FD payload length is not a valid DLC length"));
+            return Err(BusError::InvalidFrame(
+                "CAN FD payload length is not a valid DLC length",
+            ));
         }
         if fd && remote {
             return Err(BusError::InvalidFrame("CAN FD has no remote frames"));

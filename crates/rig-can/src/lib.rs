@@ -4,9 +4,20 @@
 //! `udp_multicast` interface, pinned to loopback), [`socketcan`] (Linux SocketCAN) and
 //! [`memory`] (in-process, for tests). [`open_bus`] picks one from a URL.
 
+pub mod busload;
 pub mod frame;
+pub mod memory;
+#[cfg(target_os = "linux")]
+pub mod socketcan;
+pub mod text;
+pub mod udp;
+pub mod url;
 
+pub use busload::{frame_bits_worst_case, frame_time_ns, BusLoadMeter};
 pub use frame::{CanFrame, ReceivedFrame};
+pub use memory::{MemoryHub, MemoryPort};
+pub use udp::{UdpConfig, UdpMulticastBus};
+pub use url::{open_bus, BusUrl};
 
 use std::time::Duration;
 
@@ -80,3 +91,31 @@ impl<B: CanBus + ?Sized> CanBus for Box<B> {
 
 /// The default bus: python-can's `udp_multicast` defaults.
 pub const DEFAULT_BUS_URL: &str = "udp://239.74.163.2:43113";
+
+/// `CLOCK_MONOTONIC` in nanoseconds: the clock every bus here stamps received frames with.
+/// RT-safe (one vDSO call, no allocation).
+pub fn monotonic_ns() -> u64 {
+    clock_ns(libc::CLOCK_MONOTONIC)
+}
+
+/// `CLOCK_REALTIME` in nanoseconds since the Unix epoch (for the wall-clock `timestamp` field
+/// that python-can peers expect). RT-safe.
+pub fn realtime_ns() -> u64 {
+    clock_ns(libc::CLOCK_REALTIME)
+}
+
+fn clock_ns(clock: libc::clockid_t) -> u64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: `ts` is a valid, writable timespec; clock_gettime only writes into it.
+    let rc = unsafe { libc::clock_gettime(clock, &mut ts) };
+    if rc != 0 {
+        // Cannot happen for these two clocks on Linux; a zero is safer than a panic.
+        return 0;
+    }
+    let secs = u64::try_from(ts.tv_sec).unwrap_or(0);
+    let nanos = u64::try_from(ts.tv_nsec).unwrap_or(0);
+    secs.saturating_mul(1_000_000_000).saturating_add(nanos)
+}
