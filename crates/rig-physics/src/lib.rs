@@ -27,6 +27,7 @@ pub mod error;
 pub mod friction;
 pub mod instruments;
 pub mod load;
+pub mod plant;
 pub mod rig;
 
 pub use axis::{Axis, AxisParams, AxisState, AxisStepTruth, GravityConvention, STANDARD_GRAVITY};
@@ -37,4 +38,5 @@ pub use instruments::{
     CurrentSensorParams, Encoder, EncoderParams, ForceSensor, ForceSensorParams,
 };
 pub use load::{ForceProfile, LoadConfig, LoadCoupling, RopeLoad, Schedule, ScheduleStep};
+pub use plant::Plant;
 pub use rig::{AxisConfig, AxisTruth, Measurements, Rig, RigParams};
