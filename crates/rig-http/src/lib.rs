@@ -1,1 +1,40 @@
-//! rig-http (being written).
+//! The rig's HTTP control plane, generic over the process.
+//!
+//! A process implements [`ControlPlane`] (status, metrics, signal list), builds its
+//! [`rig_params::ParamChannel`] and a [`CaptureHub`] (whose [`SampleSink`] goes to the cycle
+//! thread), wraps them in an [`AppState`] and serves [`router`] with `axum::serve`:
+//!
+//! ```no_run
+//! # use std::sync::Arc;
+//! # async fn demo<C: rig_http::ControlPlane, P: rig_params::ParamSet>(control: C, params: P,
+//! #     signals: Vec<rig_http::SignalInfo>) -> std::io::Result<()> {
+//! let addr: std::net::SocketAddr = "127.0.0.1:8080".parse().unwrap();
+//! let access = rig_http::AccessPolicy::for_bind(addr, std::env::var("RIG_TOKEN").ok())
+//!     .map_err(std::io::Error::other)?;
+//! let ch = rig_params::ParamChannel::new(params);
+//! let (hub, _sink) = rig_http::CaptureHub::new(signals, 4096); // _sink: to the cycle thread
+//! hub.spawn_drain(std::time::Duration::from_millis(10));
+//! let state = Arc::new(rig_http::AppState::new(control, ch.handle, hub, access, "target-rt"));
+//! let listener = tokio::net::TcpListener::bind(addr).await?;
+//! axum::serve(listener, rig_http::router(state)).await
+//! # }
+//! ```
+//!
+//! See `docs/http-api.md` for the endpoints and status codes.
+
+mod access;
+mod api;
+mod capture;
+mod openapi;
+mod page;
+
+pub use access::{AccessError, AccessPolicy, AuthError};
+pub use api::{router, ApiError, AppState, ControlPlane, MAX_BODY_BYTES, MAX_STREAM_DECIMATION};
+pub use capture::{
+    CaptureError, CaptureHub, CaptureLimits, CaptureRequest, CaptureState, CaptureStatus, Edge,
+    RecordingStatus, SampleBlock, SampleSink, SignalInfo, SinkError, TriggerSpec,
+};
+pub use openapi::{openapi_document, ROUTES};
+
+#[cfg(test)]
+mod tests;

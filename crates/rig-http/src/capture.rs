@@ -1,0 +1,866 @@
+//! The capture engine: a cycle-side [`SampleSink`] feeding an async-side [`CaptureHub`].
+//!
+//! The cycle pushes one fixed-size record per cycle (`cycle`, `time_s`, one value per signal)
+//! into an SPSC ring. A tokio task ([`CaptureHub::spawn_drain`]) drains it and feeds the active
+//! captures (decimation, trigger with pre-trigger history, length), the live SSE subscribers
+//! (a tokio broadcast of [`SampleBlock`]s) and an optional continuous CSV recording.
+
+use serde::{Deserialize, Serialize};
+use std::collections::{BTreeMap, VecDeque};
+use std::fmt::Write as _;
+use std::io::Write as _;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex, MutexGuard};
+use std::time::Duration;
+use tokio::sync::broadcast;
+
+/// One signal a process publishes for capture and streaming.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SignalInfo {
+    /// Unique name (used in requests and CSV headers).
+    pub name: String,
+    /// Physical unit.
+    pub unit: String,
+    /// One-line description.
+    pub description: String,
+}
+
+impl SignalInfo {
+    /// Convenience constructor.
+    pub fn new(name: &str, unit: &str, description: &str) -> Self {
+        Self {
+            name: name.to_owned(),
+            unit: unit.to_owned(),
+            description: description.to_owned(),
+        }
+    }
+}
+
+/// Why [`SampleSink::push`] dropped a record.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+pub enum SinkError {
+    /// The ring was full; the record was dropped and counted as an overflow.
+    #[error("capture ring full; sample dropped")]
+    Full,
+    /// `values` did not have one entry per signal; the record was dropped.
+    #[error("expected {expected} values, got {got}")]
+    WrongLength {
+        /// Signals fixed at construction.
+        expected: usize,
+        /// Values given.
+        got: usize,
+    },
+}
+
+/// The cycle-side producer of samples. Move it to the cycle thread.
+pub struct SampleSink {
+    tx: rtrb::Producer<u64>,
+    n: usize,
+    overflow: Arc<AtomicU64>,
+    rejected: Arc<AtomicU64>,
+}
+
+impl SampleSink {
+    /// Pushes one record. RT-safe: no lock, no allocation, never blocks. On a full ring the
+    /// record is dropped and the overflow counter incremented.
+    pub fn push(&mut self, cycle: u64, time_s: f64, values: &[f64]) -> Result<(), SinkError> {
+        if values.len() != self.n {
+            self.rejected.fetch_add(1, Ordering::Relaxed);
+            return Err(SinkError::WrongLength {
+                expected: self.n,
+                got: values.len(),
+            });
+        }
+        // Bits, not floats, travel through the ring so the cycle number survives exactly.
+        match self.tx.write_chunk_uninit(self.n + 2) {
+            Ok(chunk) => {
+                let it = [cycle, time_s.to_bits()]
+                    .into_iter()
+                    .chain(values.iter().map(|v| v.to_bits()));
+                chunk.fill_from_iter(it);
+                Ok(())
+            }
+            Err(_) => {
+                self.overflow.fetch_add(1, Ordering::Relaxed);
+                Err(SinkError::Full)
+            }
+        }
+    }
+
+    /// The number of values each record carries.
+    pub fn signal_count(&self) -> usize {
+        self.n
+    }
+
+    /// Records dropped so far because the ring was full. RT-safe.
+    pub fn overflow_count(&self) -> u64 {
+        self.overflow.load(Ordering::Relaxed)
+    }
+}
+
+/// A batch of drained records, shared with SSE subscribers.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SampleBlock {
+    /// Values per record.
+    pub signal_count: usize,
+    /// Cycle number of each record.
+    pub cycles: Vec<u64>,
+    /// Cycle time (s) of each record.
+    pub times: Vec<f64>,
+    /// Row-major values, `signal_count` per record.
+    pub values: Vec<f64>,
+    /// Ring overflow total when the block was drained.
+    pub overflow_total: u64,
+}
+
+impl SampleBlock {
+    /// Number of records.
+    pub fn len(&self) -> usize {
+        self.cycles.len()
+    }
+    /// True if there are no records.
+    pub fn is_empty(&self) -> bool {
+        self.cycles.is_empty()
+    }
+    /// The values of record `i` (empty if out of range).
+    pub fn row(&self, i: usize) -> &[f64] {
+        self.values
+            .get(i * self.signal_count..(i + 1) * self.signal_count)
+            .unwrap_or(&[])
+    }
+}
+
+/// Trigger edge.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Edge {
+    /// Previous value below the level, current at or above it.
+    #[default]
+    Rising,
+    /// Previous value above the level, current at or below it.
+    Falling,
+    /// Either of the two.
+    Either,
+}
+
+/// A capture trigger.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TriggerSpec {
+    /// The signal to watch (need not be among the captured ones).
+    pub signal: String,
+    /// The level to cross.
+    pub level: f64,
+    /// Which crossing fires (default `rising`).
+    #[serde(default)]
+    pub edge: Edge,
+}
+
+fn one() -> u32 {
+    1
+}
+
+/// A `POST /captures` request.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CaptureRequest {
+    /// Signals to record, in column order.
+    pub signals: Vec<String>,
+    /// Keep every N-th cycle (default 1).
+    #[serde(default = "one")]
+    pub decimation: u32,
+    /// Total samples to keep (pre-trigger ones included).
+    pub length: usize,
+    /// Optional trigger; without one the capture starts at once.
+    #[serde(default)]
+    pub trigger: Option<TriggerSpec>,
+    /// Samples to keep from before the trigger (needs a trigger; less than `length`).
+    #[serde(default)]
+    pub pre_trigger: usize,
+}
+
+/// Where a capture is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum CaptureState {
+    /// Waiting for the trigger (keeping pre-trigger history).
+    Armed,
+    /// Collecting samples.
+    Triggered,
+    /// `length` samples collected.
+    Done,
+}
+
+impl CaptureState {
+    fn as_str(self) -> &'static str {
+        match self {
+            CaptureState::Armed => "armed",
+            CaptureState::Triggered => "triggered",
+            CaptureState::Done => "done",
+        }
+    }
+}
+
+/// A capture's status, as served by `GET /captures/{id}`.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct CaptureStatus {
+    /// Capture id.
+    pub id: u64,
+    /// State.
+    pub state: CaptureState,
+    /// Captured signals.
+    pub signals: Vec<String>,
+    /// Decimation.
+    pub decimation: u32,
+    /// Requested length.
+    pub length: usize,
+    /// Requested pre-trigger samples.
+    pub pre_trigger: usize,
+    /// The trigger, if any.
+    pub trigger: Option<TriggerSpec>,
+    /// Samples collected so far.
+    pub samples: usize,
+    /// Ring overflows (dropped cycles) since the capture was created (until done).
+    pub overflow: u64,
+    /// Cycle of the trigger sample (or of the first sample without a trigger).
+    pub trigger_cycle: Option<u64>,
+    /// Time (s) of that sample.
+    pub trigger_time_s: Option<f64>,
+}
+
+/// Capture and recording errors.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum CaptureError {
+    /// The name is not among the process's signals.
+    #[error("unknown signal `{0}`")]
+    UnknownSignal(String),
+    /// The request is well-formed but not acceptable.
+    #[error("invalid capture request: {0}")]
+    Invalid(String),
+    /// Too many captures are in progress.
+    #[error("too many captures in progress (at most {0}); delete one first")]
+    TooMany(usize),
+    /// No capture with this id.
+    #[error("no capture with id {0}")]
+    NotFound(u64),
+    /// The capture is not done yet.
+    #[error("capture {id} is {state}, not done yet")]
+    NotDone {
+        /// Capture id.
+        id: u64,
+        /// Its state.
+        state: &'static str,
+    },
+    /// A recording file could not be written.
+    #[error("recording: {0}")]
+    Io(String),
+}
+
+/// Limits that bound the hub's memory.
+#[derive(Debug, Clone, Copy)]
+pub struct CaptureLimits {
+    /// Captures kept at once (done ones are evicted oldest first to make room).
+    pub max_captures: usize,
+    /// Maximum `length` of one capture.
+    pub max_length: usize,
+    /// Maximum `length × signals` of one capture.
+    pub max_values: usize,
+    /// Maximum decimation.
+    pub max_decimation: u32,
+}
+
+impl Default for CaptureLimits {
+    fn default() -> Self {
+        Self {
+            max_captures: 16,
+            max_length: 1_000_000,
+            max_values: 8_000_000,
+            max_decimation: 1_000_000,
+        }
+    }
+}
+
+// Columns are validated at creation; a missing one reads as NaN rather than panicking.
+fn at(row: &[f64], c: usize) -> f64 {
+    row.get(c).copied().unwrap_or(f64::NAN)
+}
+
+struct Capture {
+    id: u64,
+    req: CaptureRequest,
+    cols: Vec<usize>,
+    trig: Option<(usize, f64, Edge)>,
+    state: CaptureState,
+    phase: u64,
+    prev_trig: Option<f64>,
+    history: VecDeque<(u64, f64, Vec<f64>)>,
+    cycles: Vec<u64>,
+    times: Vec<f64>,
+    values: Vec<f64>,
+    overflow_start: u64,
+    overflow_end: Option<u64>,
+    first: Option<(u64, f64)>,
+}
+
+impl Capture {
+    fn store(&mut self, cycle: u64, t: f64, row: &[f64], overflow: u64) {
+        self.first.get_or_insert((cycle, t));
+        self.cycles.push(cycle);
+        self.times.push(t);
+        self.values.extend(self.cols.iter().map(|&c| at(row, c)));
+        if self.cycles.len() >= self.req.length {
+            self.state = CaptureState::Done;
+            self.overflow_end = Some(overflow);
+        }
+    }
+
+    fn feed(&mut self, cycle: u64, t: f64, row: &[f64], overflow: u64) {
+        let dec = u64::from(self.req.decimation.max(1));
+        match self.state {
+            CaptureState::Done => {}
+            CaptureState::Triggered => {
+                if self.phase == 0 {
+                    self.store(cycle, t, row, overflow);
+                }
+                self.phase = (self.phase + 1) % dec;
+            }
+            CaptureState::Armed => {
+                let Some((col, level, edge)) = self.trig else {
+                    return;
+                };
+                let cur = at(row, col);
+                let fired = self.prev_trig.is_some_and(|prev| {
+                    let up = prev < level && cur >= level;
+                    let down = prev > level && cur <= level;
+                    match edge {
+                        Edge::Rising => up,
+                        Edge::Falling => down,
+                        Edge::Either => up || down,
+                    }
+                });
+                self.prev_trig = (!cur.is_nan()).then_some(cur);
+                if fired {
+                    self.state = CaptureState::Triggered;
+                    self.first = Some((cycle, t));
+                    for (c, ht, vals) in std::mem::take(&mut self.history) {
+                        self.cycles.push(c);
+                        self.times.push(ht);
+                        self.values.extend(vals);
+                    }
+                    self.store(cycle, t, row, overflow);
+                    self.phase = 1 % dec;
+                } else if self.req.pre_trigger > 0 {
+                    if self.phase == 0 {
+                        if self.history.len() == self.req.pre_trigger {
+                            self.history.pop_front();
+                        }
+                        let vals = self.cols.iter().map(|&c| at(row, c)).collect();
+                        self.history.push_back((cycle, t, vals));
+                    }
+                    self.phase = (self.phase + 1) % dec;
+                }
+            }
+        }
+    }
+
+    fn status(&self, overflow_now: u64) -> CaptureStatus {
+        CaptureStatus {
+            id: self.id,
+            state: self.state,
+            signals: self.req.signals.clone(),
+            decimation: self.req.decimation,
+            length: self.req.length,
+            pre_trigger: self.req.pre_trigger,
+            trigger: self.req.trigger.clone(),
+            samples: self.cycles.len(),
+            overflow: self.overflow_end.unwrap_or(overflow_now) - self.overflow_start,
+            trigger_cycle: self.first.map(|f| f.0),
+            trigger_time_s: self.first.map(|f| f.1),
+        }
+    }
+}
+
+/// A continuous recording's status.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct RecordingStatus {
+    /// The file.
+    pub path: PathBuf,
+    /// Records written.
+    pub rows: u64,
+    /// The first write error, after which writing stopped.
+    pub error: Option<String>,
+}
+
+struct Recording {
+    path: PathBuf,
+    out: std::io::BufWriter<std::fs::File>,
+    rows: u64,
+    last_overflow: u64,
+    error: Option<String>,
+}
+
+impl Recording {
+    fn write_block(&mut self, b: &SampleBlock) {
+        if self.error.is_some() {
+            return;
+        }
+        let mut line = String::new();
+        if b.overflow_total != self.last_overflow {
+            // Comment lines mark where records were dropped; `#` is skipped by most CSV readers.
+            let _ = writeln!(line, "# overflow_total={}", b.overflow_total);
+            self.last_overflow = b.overflow_total;
+        }
+        for i in 0..b.len() {
+            push_csv_row(&mut line, b.cycles[i], b.times[i], b.row(i));
+        }
+        match self.out.write_all(line.as_bytes()) {
+            Ok(()) => self.rows += b.len() as u64,
+            Err(e) => self.error = Some(e.to_string()),
+        }
+    }
+
+    fn status(&self) -> RecordingStatus {
+        RecordingStatus {
+            path: self.path.clone(),
+            rows: self.rows,
+            error: self.error.clone(),
+        }
+    }
+}
+
+fn push_csv_row(out: &mut String, cycle: u64, t: f64, vals: &[f64]) {
+    let _ = write!(out, "{cycle},{t}");
+    for v in vals {
+        let _ = write!(out, ",{v}");
+    }
+    out.push('\n');
+}
+
+#[derive(Default)]
+struct Engine {
+    captures: BTreeMap<u64, Capture>,
+    next_id: u64,
+    recording: Option<Recording>,
+}
+
+struct HubInner {
+    signals: Vec<SignalInfo>,
+    rx: Mutex<rtrb::Consumer<u64>>,
+    overflow: Arc<AtomicU64>,
+    rejected: Arc<AtomicU64>,
+    engine: Mutex<Engine>,
+    live: broadcast::Sender<Arc<SampleBlock>>,
+    limits: CaptureLimits,
+}
+
+/// The async side of the capture engine. Cheap to clone.
+#[derive(Clone)]
+pub struct CaptureHub {
+    inner: Arc<HubInner>,
+}
+
+fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
+    // The guarded data stays consistent across a panic in another holder: keep serving.
+    m.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+/// Most records handled per drain call, so one call stays short.
+const MAX_DRAIN_RECORDS: usize = 65_536;
+
+impl CaptureHub {
+    /// A hub for `signals` (the record layout, in order) with a ring of `ring_records` records,
+    /// and the sink the cycle pushes into.
+    pub fn new(signals: Vec<SignalInfo>, ring_records: usize) -> (CaptureHub, SampleSink) {
+        Self::with_limits(signals, ring_records, CaptureLimits::default())
+    }
+
+    /// As [`CaptureHub::new`] with explicit limits.
+    pub fn with_limits(
+        signals: Vec<SignalInfo>,
+        ring_records: usize,
+        limits: CaptureLimits,
+    ) -> (CaptureHub, SampleSink) {
+        let n = signals.len();
+        let (tx, rx) = rtrb::RingBuffer::new(ring_records.max(1) * (n + 2));
+        let overflow = Arc::new(AtomicU64::new(0));
+        let rejected = Arc::new(AtomicU64::new(0));
+        let (live, _) = broadcast::channel(64);
+        let hub = CaptureHub {
+            inner: Arc::new(HubInner {
+                signals,
+                rx: Mutex::new(rx),
+                overflow: overflow.clone(),
+                rejected: rejected.clone(),
+                engine: Mutex::new(Engine {
+                    next_id: 1,
+                    ..Engine::default()
+                }),
+                live,
+                limits,
+            }),
+        };
+        let sink = SampleSink {
+            tx,
+            n,
+            overflow,
+            rejected,
+        };
+        (hub, sink)
+    }
+
+    /// The record layout the hub was built with.
+    pub fn signals(&self) -> &[SignalInfo] {
+        &self.inner.signals
+    }
+
+    /// Records dropped because the ring was full.
+    pub fn overflow_count(&self) -> u64 {
+        self.inner.overflow.load(Ordering::Relaxed)
+    }
+
+    /// Records dropped because they had the wrong number of values.
+    pub fn rejected_count(&self) -> u64 {
+        self.inner.rejected.load(Ordering::Relaxed)
+    }
+
+    /// The column of signal `name` in the record layout.
+    pub fn column(&self, name: &str) -> Option<usize> {
+        self.inner.signals.iter().position(|s| s.name == name)
+    }
+
+    /// Drains the ring once: feeds captures, the recording and live subscribers. Returns the
+    /// number of records handled. Not RT-safe (allocates, locks, may write a file); called by
+    /// the drain task, or directly by tests for determinism.
+    pub fn drain_now(&self) -> usize {
+        let inner = &*self.inner;
+        let n = inner.signals.len();
+        let stride = n + 2;
+        let mut block = {
+            let mut rx = lock(&inner.rx);
+            let records = (rx.slots() / stride).min(MAX_DRAIN_RECORDS);
+            if records == 0 {
+                return 0;
+            }
+            let Ok(chunk) = rx.read_chunk(records * stride) else {
+                return 0;
+            };
+            let mut block = SampleBlock {
+                signal_count: n,
+                cycles: Vec::with_capacity(records),
+                times: Vec::with_capacity(records),
+                values: Vec::with_capacity(records * n),
+                overflow_total: 0,
+            };
+            let (a, b) = chunk.as_slices();
+            let mut it = a.iter().chain(b.iter()).copied();
+            for _ in 0..records {
+                block.cycles.push(it.next().unwrap_or(0));
+                block.times.push(f64::from_bits(it.next().unwrap_or(0)));
+                block.values.extend(it.by_ref().take(n).map(f64::from_bits));
+            }
+            chunk.commit_all();
+            block
+        };
+        block.overflow_total = self.overflow_count();
+        {
+            let mut eng = lock(&inner.engine);
+            for cap in eng.captures.values_mut() {
+                for i in 0..block.len() {
+                    cap.feed(
+                        block.cycles[i],
+                        block.times[i],
+                        block.row(i),
+                        block.overflow_total,
+                    );
+                }
+            }
+            if let Some(rec) = eng.recording.as_mut() {
+                rec.write_block(&block);
+            }
+        }
+        let count = block.len();
+        if inner.live.receiver_count() > 0 {
+            let _ = inner.live.send(Arc::new(block));
+        }
+        count
+    }
+
+    /// Spawns a tokio task that calls [`CaptureHub::drain_now`] every `period` until the runtime
+    /// shuts down (or the handle is aborted).
+    pub fn spawn_drain(&self, period: Duration) -> tokio::task::JoinHandle<()> {
+        let hub = self.clone();
+        tokio::spawn(async move {
+            let mut tick = tokio::time::interval(period);
+            tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+            loop {
+                tick.tick().await;
+                hub.drain_now();
+            }
+        })
+    }
+
+    /// Subscribes to every drained block (for live streaming). A slow subscriber lags and is
+    /// told how many blocks it missed.
+    pub fn subscribe(&self) -> broadcast::Receiver<Arc<SampleBlock>> {
+        self.inner.live.subscribe()
+    }
+
+    /// Validates and arms a capture; returns its id. `known` is the process's published signal
+    /// list (each name must be in it and in the hub's record layout).
+    pub fn create(&self, req: CaptureRequest, known: &[SignalInfo]) -> Result<u64, CaptureError> {
+        let lim = &self.inner.limits;
+        let col = |name: &str| -> Result<usize, CaptureError> {
+            if !known.iter().any(|s| s.name == name) {
+                return Err(CaptureError::UnknownSignal(name.to_owned()));
+            }
+            self.column(name).ok_or_else(|| {
+                CaptureError::Invalid(format!("signal `{name}` is not fed to the capture engine"))
+            })
+        };
+        if req.signals.is_empty() {
+            return Err(CaptureError::Invalid("`signals` is empty".into()));
+        }
+        let mut cols = Vec::with_capacity(req.signals.len());
+        for (i, s) in req.signals.iter().enumerate() {
+            if req.signals[..i].contains(s) {
+                return Err(CaptureError::Invalid(format!("signal `{s}` listed twice")));
+            }
+            cols.push(col(s)?);
+        }
+        if req.decimation == 0 || req.decimation > lim.max_decimation {
+            return Err(CaptureError::Invalid(format!(
+                "`decimation` must be in 1..={}, got {}",
+                lim.max_decimation, req.decimation
+            )));
+        }
+        if req.length == 0 || req.length > lim.max_length {
+            return Err(CaptureError::Invalid(format!(
+                "`length` must be in 1..={}, got {}",
+                lim.max_length, req.length
+            )));
+        }
+        if req.length.saturating_mul(cols.len()) > lim.max_values {
+            return Err(CaptureError::Invalid(format!(
+                "`length` × signals = {} exceeds {}",
+                req.length.saturating_mul(cols.len()),
+                lim.max_values
+            )));
+        }
+        if req.pre_trigger >= req.length {
+            return Err(CaptureError::Invalid(format!(
+                "`pre_trigger` ({}) must be less than `length` ({})",
+                req.pre_trigger, req.length
+            )));
+        }
+        let trig = match &req.trigger {
+            None if req.pre_trigger > 0 => {
+                return Err(CaptureError::Invalid(
+                    "`pre_trigger` needs a `trigger`".into(),
+                ))
+            }
+            None => None,
+            Some(t) => {
+                if !t.level.is_finite() {
+                    return Err(CaptureError::Invalid(
+                        "trigger `level` must be finite".into(),
+                    ));
+                }
+                Some((col(&t.signal)?, t.level, t.edge))
+            }
+        };
+        let overflow_start = self.overflow_count();
+        let mut eng = lock(&self.inner.engine);
+        if eng.captures.len() >= lim.max_captures {
+            let oldest_done = eng
+                .captures
+                .values()
+                .find(|c| c.state == CaptureState::Done)
+                .map(|c| c.id);
+            match oldest_done {
+                Some(id) => {
+                    eng.captures.remove(&id);
+                }
+                None => return Err(CaptureError::TooMany(lim.max_captures)),
+            }
+        }
+        let id = eng.next_id;
+        eng.next_id += 1;
+        let state = if trig.is_some() {
+            CaptureState::Armed
+        } else {
+            CaptureState::Triggered
+        };
+        let cap = Capture {
+            id,
+            cols,
+            trig,
+            state,
+            phase: 0,
+            prev_trig: None,
+            history: VecDeque::with_capacity(req.pre_trigger),
+            cycles: Vec::with_capacity(req.length),
+            times: Vec::with_capacity(req.length),
+            values: Vec::with_capacity(req.length * req.signals.len()),
+            overflow_start,
+            overflow_end: None,
+            first: None,
+            req,
+        };
+        eng.captures.insert(id, cap);
+        Ok(id)
+    }
+
+    /// The status of capture `id`.
+    pub fn status(&self, id: u64) -> Result<CaptureStatus, CaptureError> {
+        let now = self.overflow_count();
+        let eng = lock(&self.inner.engine);
+        let c = eng.captures.get(&id).ok_or(CaptureError::NotFound(id))?;
+        Ok(c.status(now))
+    }
+
+    /// Statuses of all kept captures, by id.
+    pub fn list(&self) -> Vec<CaptureStatus> {
+        let now = self.overflow_count();
+        let eng = lock(&self.inner.engine);
+        eng.captures.values().map(|c| c.status(now)).collect()
+    }
+
+    /// Deletes capture `id`.
+    pub fn delete(&self, id: u64) -> Result<(), CaptureError> {
+        let mut eng = lock(&self.inner.engine);
+        eng.captures
+            .remove(&id)
+            .map(|_| ())
+            .ok_or(CaptureError::NotFound(id))
+    }
+
+    fn done<R>(
+        &self,
+        id: u64,
+        f: impl FnOnce(&Capture, CaptureStatus) -> R,
+    ) -> Result<R, CaptureError> {
+        let now = self.overflow_count();
+        let eng = lock(&self.inner.engine);
+        let c = eng.captures.get(&id).ok_or(CaptureError::NotFound(id))?;
+        if c.state != CaptureState::Done {
+            return Err(CaptureError::NotDone {
+                id,
+                state: c.state.as_str(),
+            });
+        }
+        Ok(f(c, c.status(now)))
+    }
+
+    /// A done capture as CSV: `#` comment lines with the metadata (including `overflow=`), a
+    /// header `cycle,time_s,<signals>`, then one row per sample.
+    pub fn csv(&self, id: u64) -> Result<String, CaptureError> {
+        self.done(id, |c, st| {
+            let mut out = String::new();
+            let _ = writeln!(
+                out,
+                "# capture id={} decimation={} length={} pre_trigger={} overflow={}",
+                st.id, st.decimation, st.length, st.pre_trigger, st.overflow
+            );
+            if let Some(t) = &st.trigger {
+                let _ = writeln!(
+                    out,
+                    "# trigger signal={} level={} edge={:?} cycle={}",
+                    t.signal,
+                    t.level,
+                    t.edge,
+                    st.trigger_cycle.unwrap_or(0)
+                );
+            }
+            out.push_str("cycle,time_s");
+            for s in &st.signals {
+                out.push(',');
+                out.push_str(s);
+            }
+            out.push('\n');
+            let n = c.cols.len();
+            for i in 0..c.cycles.len() {
+                push_csv_row(
+                    &mut out,
+                    c.cycles[i],
+                    c.times[i],
+                    &c.values[i * n..(i + 1) * n],
+                );
+            }
+            out
+        })
+    }
+
+    /// A done capture as JSON: `{"status": {...}, "cycle": [..], "time_s": [..],
+    /// "data": {"<signal>": [..], ...}}` (non-finite values become `null`).
+    pub fn json(&self, id: u64) -> Result<serde_json::Value, CaptureError> {
+        self.done(id, |c, st| {
+            let n = c.cols.len();
+            let data: serde_json::Map<String, serde_json::Value> = st
+                .signals
+                .iter()
+                .enumerate()
+                .map(|(j, name)| {
+                    let col: Vec<serde_json::Value> = (0..c.cycles.len())
+                        .map(|i| serde_json::json!(c.values[i * n + j]))
+                        .collect();
+                    (name.clone(), serde_json::Value::Array(col))
+                })
+                .collect();
+            serde_json::json!({
+                "status": st,
+                "cycle": c.cycles,
+                "time_s": c.times,
+                "data": data,
+            })
+        })
+    }
+
+    /// Starts a continuous CSV recording of every record (all signals) to `path`, replacing any
+    /// running one. Dropped records are marked with `# overflow_total=N` lines.
+    pub fn start_recording(&self, path: impl AsRef<Path>) -> Result<(), CaptureError> {
+        let path = path.as_ref().to_path_buf();
+        let file = std::fs::File::create(&path)
+            .map_err(|e| CaptureError::Io(format!("{}: {e}", path.display())))?;
+        let mut out = std::io::BufWriter::new(file);
+        let mut header = String::from("cycle,time_s");
+        for s in &self.inner.signals {
+            header.push(',');
+            header.push_str(&s.name);
+        }
+        header.push('\n');
+        out.write_all(header.as_bytes())
+            .map_err(|e| CaptureError::Io(format!("{}: {e}", path.display())))?;
+        let rec = Recording {
+            path,
+            out,
+            rows: 0,
+            last_overflow: self.overflow_count(),
+            error: None,
+        };
+        let old = lock(&self.inner.engine).recording.replace(rec);
+        if let Some(mut old) = old {
+            let _ = old.out.flush();
+        }
+        Ok(())
+    }
+
+    /// Stops the recording (flushing it) and returns its final status, if one was running.
+    pub fn stop_recording(&self) -> Option<RecordingStatus> {
+        let rec = lock(&self.inner.engine).recording.take();
+        rec.map(|mut r| {
+            if let Err(e) = r.out.flush() {
+                r.error.get_or_insert(e.to_string());
+            }
+            r.status()
+        })
+    }
+
+    /// The running recording's status.
+    pub fn recording_status(&self) -> Option<RecordingStatus> {
+        lock(&self.inner.engine)
+            .recording
+            .as_ref()
+            .map(Recording::status)
+    }
+}

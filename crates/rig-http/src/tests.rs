@@ -1,0 +1,889 @@
+use super::*;
+use axum::body::{Body, Bytes};
+use axum::http::{HeaderMap, Request, StatusCode};
+use axum::Router;
+use http_body_util::BodyExt;
+use rig_params::{
+    ParamChannel, ParamError, ParamSet, ParamSpec, ParamType, ParamValue, ParamsCycleEnd,
+};
+use serde_json::{json, Value};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::Duration;
+use tower::ServiceExt;
+
+const MODES: &[&str] = &["position", "velocity"];
+
+static SCHEMA: &[ParamSpec] = &[
+    ParamSpec {
+        name: "kp",
+        ty: ParamType::F64,
+        unit: "A/rad",
+        min: Some(0.0),
+        max: Some(100.0),
+        default: ParamValue::F64(2.5),
+        description: "Position gain",
+        writable_while_running: true,
+    },
+    ParamSpec {
+        name: "lost_cycles_limit",
+        ty: ParamType::I64,
+        unit: "cycles",
+        min: Some(1.0),
+        max: Some(50.0),
+        default: ParamValue::I64(3),
+        description: "Lost cycles before the drives are disabled",
+        writable_while_running: false,
+    },
+    ParamSpec {
+        name: "mode",
+        ty: ParamType::Enum(MODES),
+        unit: "",
+        min: None,
+        max: None,
+        default: ParamValue::Enum(std::borrow::Cow::Borrowed("position")),
+        description: "Control mode",
+        writable_while_running: true,
+    },
+];
+
+#[derive(Debug, Clone, PartialEq)]
+struct Demo {
+    kp: f64,
+    lost_cycles_limit: i64,
+    mode: &'static str,
+}
+
+impl Default for Demo {
+    fn default() -> Self {
+        Demo {
+            kp: 2.5,
+            lost_cycles_limit: 3,
+            mode: "position",
+        }
+    }
+}
+
+impl ParamSet for Demo {
+    fn schema() -> &'static [ParamSpec] {
+        SCHEMA
+    }
+    fn get(&self, name: &str) -> Option<ParamValue> {
+        Some(match name {
+            "kp" => ParamValue::F64(self.kp),
+            "lost_cycles_limit" => ParamValue::I64(self.lost_cycles_limit),
+            "mode" => ParamValue::Enum(self.mode.into()),
+            _ => return None,
+        })
+    }
+    fn set(&mut self, name: &str, v: &ParamValue) -> Result<(), ParamError> {
+        let bad = || ParamError::Rejected {
+            name: name.to_owned(),
+            reason: "wrong variant".into(),
+        };
+        match name {
+            "kp" => self.kp = v.as_f64().ok_or_else(bad)?,
+            "lost_cycles_limit" => self.lost_cycles_limit = v.as_i64().ok_or_else(bad)?,
+            "mode" => {
+                let s = v.as_enum().ok_or_else(bad)?;
+                self.mode = MODES.iter().find(|m| **m == s).copied().ok_or_else(bad)?;
+            }
+            _ => {
+                return Err(ParamError::UnknownName {
+                    name: name.to_owned(),
+                })
+            }
+        }
+        Ok(())
+    }
+}
+
+struct Control;
+
+fn sigs() -> Vec<SignalInfo> {
+    vec![
+        SignalInfo::new("ramp", "1", "cycle number as a float"),
+        SignalInfo::new("sine", "rad", "sin(cycle / 10)"),
+        SignalInfo::new("hidden", "", "published, but the hub is not fed it"),
+    ]
+}
+
+impl ControlPlane for Control {
+    fn status(&self) -> Value {
+        json!({"state": "idle", "cycles": 0})
+    }
+    fn metrics_text(&self) -> String {
+        "# TYPE demo_cycles_total counter\ndemo_cycles_total 7".into()
+    }
+    fn signals(&self) -> Vec<SignalInfo> {
+        sigs()
+    }
+}
+
+struct Rig {
+    app: Router,
+    cycle_end: ParamsCycleEnd<Demo>,
+    current: Box<Demo>,
+    sink: SampleSink,
+    hub: CaptureHub,
+    params: rig_params::ParamsHandle<Demo>,
+}
+
+fn rig_with(access: AccessPolicy, ring_records: usize) -> Rig {
+    let ch = ParamChannel::new(Demo::default());
+    let hub_sigs = sigs().into_iter().take(2).collect();
+    let (hub, sink) = CaptureHub::new(hub_sigs, ring_records);
+    let state = Arc::new(AppState::new(
+        Control,
+        ch.handle.clone(),
+        hub.clone(),
+        access,
+        "test-rig",
+    ));
+    Rig {
+        app: router(state),
+        cycle_end: ch.cycle_end,
+        current: ch.initial,
+        sink,
+        hub,
+        params: ch.handle,
+    }
+}
+
+fn rig() -> Rig {
+    rig_with(AccessPolicy::Open, 1024)
+}
+
+async fn call(app: &Router, req: Request<Body>) -> (StatusCode, HeaderMap, Bytes) {
+    let resp = app.clone().oneshot(req).await.unwrap();
+    let status = resp.status();
+    let headers = resp.headers().clone();
+    let body = resp.into_body().collect().await.unwrap().to_bytes();
+    (status, headers, body)
+}
+
+async fn get_json(app: &Router, uri: &str) -> (StatusCode, Value) {
+    let (s, _, b) = call(app, Request::get(uri).body(Body::empty()).unwrap()).await;
+    (s, serde_json::from_slice(&b).unwrap_or(Value::Null))
+}
+
+fn patch_req() -> axum::http::request::Builder {
+    Request::patch("/params").header("content-type", "application/json")
+}
+
+async fn patch(app: &Router, body: &str) -> (StatusCode, Value) {
+    let (s, _, b) = call(app, patch_req().body(Body::from(body.to_owned())).unwrap()).await;
+    (s, serde_json::from_slice(&b).unwrap())
+}
+
+async fn post_json(app: &Router, uri: &str, body: Value) -> (StatusCode, Value) {
+    let req = Request::post(uri)
+        .header("content-type", "application/json")
+        .body(Body::from(body.to_string()))
+        .unwrap();
+    let (s, _, b) = call(app, req).await;
+    (s, serde_json::from_slice(&b).unwrap_or(Value::Null))
+}
+
+fn push_cycles(sink: &mut SampleSink, range: std::ops::Range<u64>) {
+    for c in range {
+        let t = c as f64 * 1e-3;
+        sink.push(c, t, &[c as f64, (c as f64 / 10.0).sin()])
+            .unwrap();
+    }
+}
+
+#[tokio::test]
+async fn get_params_lists_values_specs_and_version() {
+    let r = rig();
+    let (s, h, b) = call(&r.app, Request::get("/params").body(Body::empty()).unwrap()).await;
+    assert_eq!(s, StatusCode::OK);
+    assert_eq!(h["etag"], "\"0\"");
+    let v: Value = serde_json::from_slice(&b).unwrap();
+    assert_eq!(v["version"], 0);
+    assert_eq!(v["running"], false);
+    assert_eq!(
+        v["values"],
+        json!({"kp": 2.5, "lost_cycles_limit": 3, "mode": "position"})
+    );
+    assert_eq!(v["params"][0]["name"], "kp");
+    assert_eq!(v["params"][0]["max"], 100.0);
+    assert_eq!(v["params"][2]["enum"], json!(MODES));
+
+    let (s, v) = get_json(&r.app, "/params/lost_cycles_limit").await;
+    assert_eq!(s, StatusCode::OK);
+    assert_eq!(v["value"], 3);
+    assert_eq!(v["spec"]["writable_while_running"], false);
+    assert_eq!(v["spec"]["unit"], "cycles");
+
+    let (s, v) = get_json(&r.app, "/params/nope").await;
+    assert_eq!(s, StatusCode::NOT_FOUND);
+    assert_eq!(v["message"], "unknown parameter `nope`");
+}
+
+#[tokio::test]
+async fn patch_applies_when_stopped_and_reports_changes() {
+    let r = rig();
+    let (s, v) = patch(&r.app, r#"{"kp": 4, "mode": "velocity"}"#).await;
+    assert_eq!(s, StatusCode::OK, "{v}");
+    assert_eq!(v["version"], 1);
+    assert_eq!(v["applied"], "not_running");
+    assert_eq!(v["applied_cycle"], Value::Null);
+    assert_eq!(v["changed"], json!(["kp", "mode"]));
+    assert_eq!(r.params.get().0.kp, 4.0);
+    // Read-only params may change while stopped.
+    let (s, _) = patch(&r.app, r#"{"lost_cycles_limit": 9}"#).await;
+    assert_eq!(s, StatusCode::OK);
+    assert_eq!(r.params.get().0.lost_cycles_limit, 9);
+}
+
+#[tokio::test]
+async fn patch_validation_errors_say_what_is_wrong_and_change_nothing() {
+    let r = rig();
+    let cases = [
+        (r#"{"nope": 1}"#, "unknown_name", "unknown parameter `nope`"),
+        (
+            r#"{"kp": "fast"}"#,
+            "wrong_type",
+            "parameter `kp` expects a number (f64), got string \"fast\"",
+        ),
+        (
+            r#"{"kp": 101}"#,
+            "out_of_range",
+            "parameter `kp` = 101 is out of range [0, 100]",
+        ),
+        (
+            r#"{"lost_cycles_limit": 2.5}"#,
+            "wrong_type",
+            "parameter `lost_cycles_limit` expects an integer (i64), got number 2.5",
+        ),
+        (
+            r#"{"mode": "torque"}"#,
+            "not_in_enum",
+            "parameter `mode` = \"torque\" is not one of [\"position\", \"velocity\"]",
+        ),
+    ];
+    for (body, kind, msg) in cases {
+        let (s, v) = patch(&r.app, body).await;
+        assert_eq!(s, StatusCode::UNPROCESSABLE_ENTITY, "{body}: {v}");
+        assert_eq!(v["error"], "invalid_params");
+        assert_eq!(v["details"][0]["error"], kind, "{body}");
+        assert_eq!(v["details"][0]["message"], msg, "{body}");
+    }
+    // Atomic: one good entry and two bad ones -> nothing changed, both bad ones reported.
+    let (s, v) = patch(&r.app, r#"{"kp": 7, "nope": 1, "lost_cycles_limit": 0}"#).await;
+    assert_eq!(s, StatusCode::UNPROCESSABLE_ENTITY);
+    let names: Vec<_> = v["details"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|d| d["name"].clone())
+        .collect();
+    assert_eq!(names.len(), 2);
+    assert!(names.contains(&json!("nope")) && names.contains(&json!("lost_cycles_limit")));
+    assert!(v["message"]
+        .as_str()
+        .unwrap()
+        .starts_with("2 invalid parameter(s)"));
+    assert_eq!(r.params.get(), (Demo::default(), 0));
+}
+
+#[tokio::test]
+async fn patch_rejects_bad_requests_with_the_right_status() {
+    let r = rig();
+    // Malformed JSON.
+    let (s, v) = patch(&r.app, r#"{"kp": 4"#).await;
+    assert_eq!(s, StatusCode::BAD_REQUEST);
+    assert!(
+        v["message"].as_str().unwrap().starts_with("malformed JSON"),
+        "{v}"
+    );
+    // Not an object.
+    let (s, v) = patch(&r.app, "[1, 2]").await;
+    assert_eq!(s, StatusCode::BAD_REQUEST);
+    assert_eq!(v["error"], "not_an_object");
+    // Wrong content type.
+    let req = Request::patch("/params")
+        .header("content-type", "text/plain")
+        .body(Body::from(r#"{"kp": 4}"#))
+        .unwrap();
+    let (s, _, b) = call(&r.app, req).await;
+    assert_eq!(s, StatusCode::UNSUPPORTED_MEDIA_TYPE);
+    assert!(String::from_utf8_lossy(&b).contains("text/plain"));
+    // No content type at all.
+    let req = Request::patch("/params")
+        .body(Body::from(r#"{"kp": 4}"#))
+        .unwrap();
+    assert_eq!(
+        call(&r.app, req).await.0,
+        StatusCode::UNSUPPORTED_MEDIA_TYPE
+    );
+    // Oversized body.
+    let big = format!(r#"{{"kp": 4, "pad": "{}"}}"#, "x".repeat(MAX_BODY_BYTES));
+    let (s, _, b) = call(&r.app, patch_req().body(Body::from(big.clone())).unwrap()).await;
+    assert_eq!(s, StatusCode::PAYLOAD_TOO_LARGE);
+    assert!(String::from_utf8_lossy(&b).contains("65536"));
+    // Stale If-Match.
+    let req = patch_req()
+        .header("if-match", "\"5\"")
+        .body(Body::from(r#"{"kp": 4}"#))
+        .unwrap();
+    let (s, _, b) = call(&r.app, req).await;
+    assert_eq!(s, StatusCode::PRECONDITION_FAILED);
+    let v: Value = serde_json::from_slice(&b).unwrap();
+    assert_eq!(
+        v["message"],
+        "If-Match version 5 is stale: the current version is 0"
+    );
+    // Malformed If-Match.
+    let req = patch_req()
+        .header("if-match", "abc")
+        .body(Body::from(r#"{"kp": 4}"#))
+        .unwrap();
+    assert_eq!(call(&r.app, req).await.0, StatusCode::BAD_REQUEST);
+    assert_eq!(r.params.get(), (Demo::default(), 0));
+    // Matching If-Match, bare or quoted.
+    let req = patch_req()
+        .header("if-match", "0")
+        .body(Body::from(r#"{"kp": 4}"#))
+        .unwrap();
+    let (s, h, _) = call(&r.app, req).await;
+    assert_eq!(s, StatusCode::OK);
+    assert_eq!(h["etag"], "\"1\"");
+    let req = patch_req()
+        .header("if-match", "\"1\"")
+        .body(Body::from(r#"{"kp": 5}"#))
+        .unwrap();
+    assert_eq!(call(&r.app, req).await.0, StatusCode::OK);
+    assert_eq!(r.params.get().0.kp, 5.0);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn running_cycle_applies_patch_at_a_named_cycle() {
+    let Rig {
+        app,
+        mut cycle_end,
+        current,
+        ..
+    } = rig();
+    let stop = Arc::new(AtomicBool::new(false));
+    let stop2 = stop.clone();
+    let (started_tx, started_rx) = std::sync::mpsc::channel();
+    let cycle = std::thread::spawn(move || {
+        let mut current = current;
+        cycle_end.start(&mut current);
+        started_tx.send(()).unwrap();
+        let mut seen = Vec::new();
+        let mut n = 0u64;
+        while !stop2.load(Ordering::Relaxed) {
+            cycle_end.apply_pending(&mut current, n, n as f64 * 1e-3);
+            seen.push((n, current.kp));
+            n += 1;
+            std::thread::sleep(Duration::from_micros(300));
+        }
+        cycle_end.stop();
+        seen
+    });
+    started_rx.recv().unwrap();
+    let (s, v) = get_json(&app, "/params").await;
+    assert_eq!((s, v["running"].clone()), (StatusCode::OK, json!(true)));
+
+    let (s, v) = patch(&app, r#"{"kp": 8.5}"#).await;
+    assert_eq!(s, StatusCode::OK, "{v}");
+    assert_eq!(v["applied"], "cycle");
+    let at = v["applied_cycle"].as_u64().unwrap();
+    assert_eq!(v["applied_time_s"].as_f64().unwrap(), at as f64 * 1e-3);
+
+    // A read-only parameter is refused with 409 while running; nothing changes.
+    let (s, v) = patch(&app, r#"{"lost_cycles_limit": 10}"#).await;
+    assert_eq!(s, StatusCode::CONFLICT, "{v}");
+    assert_eq!(v["error"], "read_only_while_running");
+    assert_eq!(
+        v["details"][0]["message"],
+        "parameter `lost_cycles_limit` is read-only while the cycle is running"
+    );
+    stop.store(true, Ordering::Relaxed);
+    let seen = cycle.join().unwrap();
+    for (n, kp) in seen {
+        assert_eq!(kp, if n < at { 2.5 } else { 8.5 }, "cycle {n}");
+    }
+}
+
+#[tokio::test]
+async fn writes_need_a_token_on_a_non_loopback_policy() {
+    let addr: std::net::SocketAddr = "0.0.0.0:8080".parse().unwrap();
+    let policy = AccessPolicy::for_bind(addr, Some("s3cret-token".into())).unwrap();
+    let r = rig_with(policy, 64);
+    let body = r#"{"kp": 4}"#;
+    // Missing token.
+    let (s, h, b) = call(&r.app, patch_req().body(Body::from(body)).unwrap()).await;
+    assert_eq!(s, StatusCode::UNAUTHORIZED);
+    assert_eq!(h["www-authenticate"], "Bearer");
+    assert!(String::from_utf8_lossy(&b).contains("Authorization: Bearer"));
+    // Wrong token.
+    let req = patch_req()
+        .header("authorization", "Bearer s3cret-tokeN")
+        .body(Body::from(body))
+        .unwrap();
+    let (s, _, b) = call(&r.app, req).await;
+    assert_eq!(s, StatusCode::UNAUTHORIZED);
+    assert!(
+        !String::from_utf8_lossy(&b).contains("s3cret"),
+        "token never echoed"
+    );
+    // POST /captures and DELETE are writes too.
+    let (s, _) = post_json(
+        &r.app,
+        "/captures",
+        json!({"signals": ["ramp"], "length": 2}),
+    )
+    .await;
+    assert_eq!(s, StatusCode::UNAUTHORIZED);
+    let req = Request::delete("/captures/1").body(Body::empty()).unwrap();
+    assert_eq!(call(&r.app, req).await.0, StatusCode::UNAUTHORIZED);
+    assert_eq!(r.params.version(), 0);
+    // Reads stay open.
+    assert_eq!(get_json(&r.app, "/params").await.0, StatusCode::OK);
+    // Right token.
+    let req = patch_req()
+        .header("authorization", "Bearer s3cret-token")
+        .body(Body::from(body))
+        .unwrap();
+    assert_eq!(call(&r.app, req).await.0, StatusCode::OK);
+    assert_eq!(r.params.get().0.kp, 4.0);
+}
+
+#[tokio::test]
+async fn status_metrics_signals_openapi_and_page() {
+    let r = rig();
+    let (s, v) = get_json(&r.app, "/status").await;
+    assert_eq!(
+        (s, v),
+        (StatusCode::OK, json!({"state": "idle", "cycles": 0}))
+    );
+
+    let (s, h, b) = call(
+        &r.app,
+        Request::get("/metrics").body(Body::empty()).unwrap(),
+    )
+    .await;
+    assert_eq!(s, StatusCode::OK);
+    assert!(h["content-type"]
+        .to_str()
+        .unwrap()
+        .starts_with("text/plain; version=0.0.4"));
+    let text = String::from_utf8(b.to_vec()).unwrap();
+    assert!(text.contains("demo_cycles_total 7\n"));
+    assert!(text.contains("rig_capture_ring_overflow_total 0\n"));
+    assert!(text.contains("rig_params_version 0\n"));
+
+    let (s, v) = get_json(&r.app, "/signals").await;
+    assert_eq!(s, StatusCode::OK);
+    assert_eq!(v.as_array().unwrap().len(), 3);
+    assert_eq!(
+        v[1],
+        json!({"name": "sine", "unit": "rad", "description": "sin(cycle / 10)"})
+    );
+
+    let (s, v) = get_json(&r.app, "/openapi.json").await;
+    assert_eq!(s, StatusCode::OK);
+    assert!(v["openapi"].as_str().unwrap().starts_with("3.1"));
+    for (method, path) in ROUTES {
+        assert!(
+            v["paths"][path][method].is_object(),
+            "{method} {path} missing"
+        );
+    }
+    assert_eq!(
+        v["components"]["schemas"]["Params"],
+        rig_params::openapi_schema::<Demo>()
+    );
+
+    let (s, h, b) = call(&r.app, Request::get("/").body(Body::empty()).unwrap()).await;
+    assert_eq!(s, StatusCode::OK);
+    assert!(h["content-type"].to_str().unwrap().starts_with("text/html"));
+    let html = String::from_utf8(b.to_vec()).unwrap();
+    assert!(html.contains("<title>test-rig</title>"));
+    assert!(html.contains("<canvas") && html.contains("EventSource") && html.contains("PATCH"));
+    assert!(
+        !html.contains("src=\"http") && !html.contains("href=\"http"),
+        "no external assets"
+    );
+}
+
+#[tokio::test]
+async fn every_listed_route_is_served() {
+    let r = rig();
+    for (method, path) in ROUTES {
+        let uri = path.replace("{name}", "kp").replace("{id}", "999");
+        let req = Request::builder()
+            .method(method.to_uppercase().as_str())
+            .uri(&uri)
+            .header("content-type", "application/json")
+            .body(Body::from("{}"))
+            .unwrap();
+        let resp = r.app.clone().oneshot(req).await.unwrap();
+        let s = resp.status();
+        assert_ne!(s, StatusCode::METHOD_NOT_ALLOWED, "{method} {uri}");
+        if s == StatusCode::NOT_FOUND {
+            // Only the unknown capture id may 404, and then with our JSON error.
+            assert!(uri.contains("999"), "{method} {uri}");
+        }
+    }
+}
+
+#[tokio::test]
+async fn capture_with_trigger_and_pre_trigger_on_a_synthetic_signal() {
+    let mut r = rig();
+    let req = json!({
+        "signals": ["ramp", "sine"],
+        "decimation": 2,
+        "length": 8,
+        "pre_trigger": 3,
+        "trigger": {"signal": "ramp", "level": 50.5, "edge": "rising"}
+    });
+    let (s, h, b) = call(
+        &r.app,
+        Request::post("/captures")
+            .header("content-type", "application/json")
+            .body(Body::from(req.to_string()))
+            .unwrap(),
+    )
+    .await;
+    assert_eq!(s, StatusCode::CREATED);
+    let id = serde_json::from_slice::<Value>(&b).unwrap()["id"]
+        .as_u64()
+        .unwrap();
+    assert_eq!(h["location"], format!("/captures/{id}"));
+
+    push_cycles(&mut r.sink, 0..40);
+    r.hub.drain_now();
+    let (_, v) = get_json(&r.app, &format!("/captures/{id}")).await;
+    assert_eq!(v["state"], "armed");
+    assert_eq!(v["samples"], 0);
+    // Not done: downloads refused.
+    let (s, v) = get_json(&r.app, &format!("/captures/{id}.csv")).await;
+    assert_eq!(s, StatusCode::CONFLICT);
+    assert_eq!(v["message"], format!("capture {id} is armed, not done yet"));
+
+    push_cycles(&mut r.sink, 40..54);
+    r.hub.drain_now();
+    let (_, v) = get_json(&r.app, &format!("/captures/{id}")).await;
+    assert_eq!(v["state"], "triggered");
+    assert_eq!(v["trigger_cycle"], 51);
+    assert_eq!(v["samples"], 5); // 46, 48, 50 | 51, 53
+
+    push_cycles(&mut r.sink, 54..100);
+    r.hub.drain_now();
+    let (_, v) = get_json(&r.app, &format!("/captures/{id}")).await;
+    assert_eq!(v["state"], "done");
+    assert_eq!(v["samples"], 8);
+    assert_eq!(v["overflow"], 0);
+
+    let (s, v) = get_json(&r.app, &format!("/captures/{id}.json")).await;
+    assert_eq!(s, StatusCode::OK);
+    assert_eq!(v["cycle"], json!([46, 48, 50, 51, 53, 55, 57, 59]));
+    assert_eq!(
+        v["data"]["ramp"],
+        json!([46.0, 48.0, 50.0, 51.0, 53.0, 55.0, 57.0, 59.0])
+    );
+    assert_eq!(v["data"]["sine"][3], json!((51.0f64 / 10.0).sin()));
+    assert_eq!(v["status"]["overflow"], 0);
+
+    let (s, h, b) = call(
+        &r.app,
+        Request::get(format!("/captures/{id}.csv"))
+            .body(Body::empty())
+            .unwrap(),
+    )
+    .await;
+    assert_eq!(s, StatusCode::OK);
+    assert!(h["content-type"].to_str().unwrap().starts_with("text/csv"));
+    let csv = String::from_utf8(b.to_vec()).unwrap();
+    let lines: Vec<_> = csv.lines().collect();
+    assert!(lines[0].contains("overflow=0"));
+    assert!(lines[1].starts_with("# trigger signal=ramp level=50.5"));
+    assert_eq!(lines[2], "cycle,time_s,ramp,sine");
+    assert_eq!(lines.len(), 3 + 8);
+    assert_eq!(
+        lines[3 + 3],
+        format!("51,{},51,{}", 51.0 * 1e-3, (51.0f64 / 10.0).sin())
+    );
+
+    // Delete; then it is gone.
+    let req = Request::delete(format!("/captures/{id}"))
+        .body(Body::empty())
+        .unwrap();
+    assert_eq!(call(&r.app, req).await.0, StatusCode::NO_CONTENT);
+    assert_eq!(
+        get_json(&r.app, &format!("/captures/{id}")).await.0,
+        StatusCode::NOT_FOUND
+    );
+}
+
+#[tokio::test]
+async fn capture_without_trigger_and_listing() {
+    let mut r = rig();
+    let (s, v) = post_json(
+        &r.app,
+        "/captures",
+        json!({"signals": ["sine"], "length": 3}),
+    )
+    .await;
+    assert_eq!(s, StatusCode::CREATED);
+    let id = v["id"].as_u64().unwrap();
+    push_cycles(&mut r.sink, 10..20);
+    r.hub.drain_now();
+    let (_, v) = get_json(&r.app, &format!("/captures/{id}.json")).await;
+    assert_eq!(v["cycle"], json!([10, 11, 12]));
+    assert_eq!(v["status"]["trigger_cycle"], 10);
+    let (_, v) = get_json(&r.app, "/captures").await;
+    assert_eq!(v["captures"][0]["id"], id);
+}
+
+#[tokio::test]
+async fn capture_requests_are_validated() {
+    let r = rig();
+    let cases = [
+        (
+            json!({"signals": ["nope"], "length": 5}),
+            "unknown signal `nope`",
+        ),
+        (
+            json!({"signals": ["hidden"], "length": 5}),
+            "signal `hidden` is not fed to the capture engine",
+        ),
+        (json!({"signals": [], "length": 5}), "`signals` is empty"),
+        (
+            json!({"signals": ["ramp"], "length": 0}),
+            "`length` must be in",
+        ),
+        (
+            json!({"signals": ["ramp"], "length": 5, "decimation": 0}),
+            "`decimation` must be in",
+        ),
+        (
+            json!({"signals": ["ramp"], "length": 5, "pre_trigger": 2}),
+            "`pre_trigger` needs a `trigger`",
+        ),
+        (
+            json!({"signals": ["ramp"], "length": 5, "pre_trigger": 5,
+                   "trigger": {"signal": "ramp", "level": 1}}),
+            "must be less than `length`",
+        ),
+        (
+            json!({"signals": ["ramp"], "length": 5, "trigger": {"signal": "x", "level": 1}}),
+            "unknown signal `x`",
+        ),
+        (
+            json!({"signals": ["ramp"], "length": 5, "trigger": {"signal": "ramp", "level": 1, "edge": "up"}}),
+            "unknown variant `up`",
+        ),
+        (json!({"signals": ["ramp"]}), "missing field `length`"),
+        (
+            json!({"signals": ["ramp"], "length": 5, "colour": 1}),
+            "unknown field `colour`",
+        ),
+        (
+            json!({"signals": ["ramp", "ramp"], "length": 5}),
+            "listed twice",
+        ),
+    ];
+    for (body, msg) in cases {
+        let (s, v) = post_json(&r.app, "/captures", body.clone()).await;
+        assert_eq!(s, StatusCode::UNPROCESSABLE_ENTITY, "{body}: {v}");
+        assert!(v["message"].as_str().unwrap().contains(msg), "{body}: {v}");
+    }
+    let req = Request::post("/captures")
+        .header("content-type", "application/json")
+        .body(Body::from("{oops"))
+        .unwrap();
+    assert_eq!(call(&r.app, req).await.0, StatusCode::BAD_REQUEST);
+    let req = Request::post("/captures").body(Body::from("{}")).unwrap();
+    assert_eq!(
+        call(&r.app, req).await.0,
+        StatusCode::UNSUPPORTED_MEDIA_TYPE
+    );
+    assert_eq!(
+        get_json(&r.app, "/captures/abc").await.0,
+        StatusCode::NOT_FOUND
+    );
+    assert_eq!(
+        get_json(&r.app, "/captures/77.json").await.0,
+        StatusCode::NOT_FOUND
+    );
+}
+
+#[tokio::test]
+async fn ring_overflow_is_counted_and_reported() {
+    let mut r = rig_with(AccessPolicy::Open, 4);
+    let (_, v) = post_json(
+        &r.app,
+        "/captures",
+        json!({"signals": ["ramp"], "length": 6}),
+    )
+    .await;
+    let id = v["id"].as_u64().unwrap();
+    let mut full = 0;
+    for c in 0..10u64 {
+        match r.sink.push(c, 0.0, &[c as f64, 0.0]) {
+            Ok(()) => {}
+            Err(SinkError::Full) => full += 1,
+            Err(e) => panic!("{e}"),
+        }
+    }
+    assert_eq!(full, 6);
+    assert_eq!(r.sink.overflow_count(), 6);
+    assert_eq!(r.hub.drain_now(), 4);
+    push_cycles(&mut r.sink, 10..12);
+    r.hub.drain_now();
+    let (_, v) = get_json(&r.app, &format!("/captures/{id}")).await;
+    assert_eq!(v["state"], "done");
+    assert_eq!(v["overflow"], 6);
+    let (_, v) = get_json(&r.app, &format!("/captures/{id}.json")).await;
+    assert_eq!(v["cycle"], json!([0, 1, 2, 3, 10, 11]));
+    assert_eq!(v["status"]["overflow"], 6);
+    let (_, _, b) = call(
+        &r.app,
+        Request::get(format!("/captures/{id}.csv"))
+            .body(Body::empty())
+            .unwrap(),
+    )
+    .await;
+    assert!(String::from_utf8_lossy(&b)
+        .lines()
+        .next()
+        .unwrap()
+        .contains("overflow=6"));
+    let (_, _, b) = call(
+        &r.app,
+        Request::get("/metrics").body(Body::empty()).unwrap(),
+    )
+    .await;
+    assert!(String::from_utf8_lossy(&b).contains("rig_capture_ring_overflow_total 6\n"));
+    // A record of the wrong width is rejected, not pushed.
+    assert_eq!(
+        r.sink.push(99, 0.0, &[1.0]),
+        Err(SinkError::WrongLength {
+            expected: 2,
+            got: 1
+        })
+    );
+    assert_eq!(r.hub.rejected_count(), 1);
+    assert_eq!(r.hub.drain_now(), 0);
+}
+
+async fn next_event(body: &mut Body) -> String {
+    let mut buf = String::new();
+    while !buf.contains("\n\n") {
+        let frame = tokio::time::timeout(Duration::from_secs(2), body.frame())
+            .await
+            .expect("SSE event in time")
+            .unwrap()
+            .unwrap();
+        if let Ok(data) = frame.into_data() {
+            buf.push_str(&String::from_utf8_lossy(&data));
+        }
+    }
+    buf
+}
+
+#[tokio::test]
+async fn stream_sends_decimated_samples_as_sse() {
+    let mut r = rig();
+    let resp = r
+        .app
+        .clone()
+        .oneshot(
+            Request::get("/stream?signals=sine,ramp&decimation=3")
+                .body(Body::empty())
+                .unwrap(),
+        )
+        .await
+        .unwrap();
+    assert_eq!(resp.status(), StatusCode::OK);
+    assert_eq!(resp.headers()["content-type"], "text/event-stream");
+    let mut body = resp.into_body();
+    let meta = next_event(&mut body).await;
+    assert!(meta.starts_with("event: meta\n"), "{meta}");
+    assert!(
+        meta.contains(r#"{"decimation":3,"signals":["sine","ramp"]}"#),
+        "{meta}"
+    );
+    push_cycles(&mut r.sink, 0..7);
+    r.hub.drain_now();
+    let mut cycles = Vec::new();
+    for _ in 0..3 {
+        let ev = next_event(&mut body).await;
+        assert!(ev.starts_with("event: sample\n"), "{ev}");
+        let data = ev.lines().find_map(|l| l.strip_prefix("data: ")).unwrap();
+        let v: Value = serde_json::from_str(data).unwrap();
+        let c = v["cycle"].as_u64().unwrap();
+        assert_eq!(v["values"], json!([(c as f64 / 10.0).sin(), c as f64]));
+        cycles.push(c);
+    }
+    assert_eq!(cycles, vec![0, 3, 6]);
+
+    assert_eq!(
+        get_json(&r.app, "/stream?signals=nope").await.0,
+        StatusCode::UNPROCESSABLE_ENTITY
+    );
+    assert_eq!(
+        get_json(&r.app, "/stream?decimation=0").await.0,
+        StatusCode::BAD_REQUEST
+    );
+    assert_eq!(
+        get_json(&r.app, "/stream?decimation=x").await.0,
+        StatusCode::BAD_REQUEST
+    );
+}
+
+#[tokio::test]
+async fn continuous_recording_writes_every_record() {
+    let mut r = rig_with(AccessPolicy::Open, 4);
+    let path = std::env::temp_dir().join(format!("rig-http-rec-{}.csv", std::process::id()));
+    r.hub.start_recording(&path).unwrap();
+    push_cycles(&mut r.sink, 0..3);
+    r.hub.drain_now();
+    for c in 3..10 {
+        let _ = r.sink.push(c, 0.0, &[c as f64, 0.0]);
+    }
+    r.hub.drain_now();
+    let st = r.hub.stop_recording().unwrap();
+    assert_eq!(st.rows, 7);
+    assert_eq!(st.error, None);
+    let text = std::fs::read_to_string(&path).unwrap();
+    let _ = std::fs::remove_file(&path);
+    let lines: Vec<_> = text.lines().collect();
+    assert_eq!(lines[0], "cycle,time_s,ramp,sine");
+    assert_eq!(lines[1], "0,0,0,0");
+    assert_eq!(lines[4], "# overflow_total=3");
+    assert_eq!(lines[5], "3,0,3,0");
+    assert_eq!(lines.len(), 1 + 7 + 1);
+    assert!(r.hub.recording_status().is_none());
+    assert!(r.hub.start_recording("/nonexistent-dir/x.csv").is_err());
+}
+
+#[tokio::test]
+async fn spawned_drain_feeds_captures() {
+    let mut r = rig();
+    let task = r.hub.spawn_drain(Duration::from_millis(2));
+    let (_, v) = post_json(
+        &r.app,
+        "/captures",
+        json!({"signals": ["ramp"], "length": 5}),
+    )
+    .await;
+    let id = v["id"].as_u64().unwrap();
+    push_cycles(&mut r.sink, 0..5);
+    let mut state = Value::Null;
+    for _ in 0..500 {
+        tokio::time::sleep(Duration::from_millis(2)).await;
+        state = get_json(&r.app, &format!("/captures/{id}")).await.1["state"].clone();
+        if state == "done" {
+            break;
+        }
+    }
+    task.abort();
+    assert_eq!(state, "done");
+}
