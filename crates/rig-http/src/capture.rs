@@ -144,6 +144,17 @@ pub enum Edge {
     Either,
 }
 
+impl Edge {
+    /// The JSON name (`rising`, `falling`, `either`).
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Edge::Rising => "rising",
+            Edge::Falling => "falling",
+            Edge::Either => "either",
+        }
+    }
+}
+
 /// A capture trigger.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -765,10 +776,10 @@ impl CaptureHub {
             if let Some(t) = &st.trigger {
                 let _ = writeln!(
                     out,
-                    "# trigger signal={} level={} edge={:?} cycle={}",
+                    "# trigger signal={} level={} edge={} cycle={}",
                     t.signal,
                     t.level,
-                    t.edge,
+                    t.edge.as_str(),
                     st.trigger_cycle.unwrap_or(0)
                 );
             }

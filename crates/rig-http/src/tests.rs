@@ -602,7 +602,10 @@ async fn capture_with_trigger_and_pre_trigger_on_a_synthetic_signal() {
     let csv = String::from_utf8(b.to_vec()).unwrap();
     let lines: Vec<_> = csv.lines().collect();
     assert!(lines[0].contains("overflow=0"));
-    assert!(lines[1].starts_with("# trigger signal=ramp level=50.5"));
+    assert_eq!(
+        lines[1],
+        "# trigger signal=ramp level=50.5 edge=rising cycle=51"
+    );
     assert_eq!(lines[2], "cycle,time_s,ramp,sine");
     assert_eq!(lines.len(), 3 + 8);
     assert_eq!(
