@@ -1,1 +1,129 @@
-//! target-rt (being written).
+//! target-rt: the hard-timed controller of the rig.
+//!
+//! Sans-I/O pieces ([`master`], [`control`], [`reference`], [`app`]) are plain deterministic
+//! code; [`runner`] is the one place where they meet a bus ([`rig_can::CanBus`]) and a clock
+//! ([`clock::Clock`]).
+
+pub mod app;
+pub mod clock;
+pub mod control;
+pub mod master;
+pub mod outbox;
+pub mod reference;
+pub mod report;
+pub mod rt;
+pub mod runner;
+pub mod stats;
+
+use std::path::PathBuf;
+use std::sync::atomic::AtomicBool;
+use std::sync::Arc;
+
+use anyhow::Context;
+use rig_can::url::BusUrl;
+
+use crate::app::{capture_header, AppParams, RigApp};
+use crate::clock::MonotonicClock;
+use crate::master::{Master, MasterConfig};
+use crate::report::{AxisTracking, BusReport, RunReport};
+use crate::runner::{run_loop, LoopConfig, Mode};
+
+/// Everything one run needs.
+#[derive(Debug, Clone)]
+pub struct RunOptions {
+    pub url: BusUrl,
+    pub mode: Mode,
+    pub period_us: u64,
+    pub max_cycles: Option<u64>,
+    pub axes: usize,
+    pub rt_priority: Option<i32>,
+    pub capture: Option<PathBuf>,
+    pub params: AppParams,
+}
+
+/// Opens the bus, runs the cycle on a dedicated thread and returns the report.
+pub fn run(opts: RunOptions, stop: Arc<AtomicBool>) -> anyhow::Result<RunReport> {
+    let mut bus = rig_can::url::open_bus(&opts.url).with_context(|| format!("opening bus {}", opts.url))?;
+    let axis_names = ["x", "y", "z"];
+    let names = &axis_names[..opts.axes.min(3)];
+    let (sink, writer) = match &opts.capture {
+        Some(path) => {
+            let (s, w) = rig_capture::start(path, &capture_header(names), 1 << 16)
+                .with_context(|| format!("creating capture {}", path.display()))?;
+            (Some(s), Some(w))
+        }
+        None => (None, None),
+    };
+    let master_cfg = MasterConfig {
+        drives: rig_profile::DRIVE_NODES[..opts.axes.min(3)].to_vec(),
+        ..MasterConfig::default()
+    };
+    let drives = master_cfg.drives.clone();
+    let mut master = Master::new(master_cfg).context("configuring the CANopen master")?;
+    let mut app = RigApp::new(opts.params.clone(), opts.axes, sink).context("building the estimators")?;
+    let loop_cfg = LoopConfig {
+        mode: opts.mode,
+        period_us: opts.period_us,
+        max_cycles: opts.max_cycles,
+        ..LoopConfig::default()
+    };
+    let prio = opts.rt_priority;
+    let handle = std::thread::Builder::new()
+        .name("cycle".into())
+        .spawn(move || {
+            let rt = rt::setup_current_thread(prio, prio.is_some(), None);
+            let stats = run_loop(&mut bus, &MonotonicClock, &mut master, &mut app, &loop_cfg, &*stop);
+            (stats, master, app, bus.describe(), rt)
+        })
+        .context("starting the cycle thread")?;
+    let (stats, master, mut app, bus_desc, rt) = handle
+        .join()
+        .map_err(|_| anyhow::anyhow!("the cycle thread panicked"))?;
+    drop(app.take_capture());
+    let capture = match writer {
+        Some(w) => Some(w.finish().context("finishing the capture")?),
+        None => None,
+    };
+    let tracking: Vec<AxisTracking> = app
+        .tracking()
+        .into_iter()
+        .zip(drives.iter())
+        .map(|((rms, max, n), &node)| AxisTracking {
+            node,
+            rms_rad: rms,
+            max_abs_rad: max,
+            samples: n,
+        })
+        .collect();
+    let total: f64 = tracking.iter().map(|t| t.rms_rad * t.rms_rad * t.samples as f64).sum();
+    let count: u64 = tracking.iter().map(|t| t.samples).sum();
+    Ok(RunReport {
+        mode: opts.mode,
+        period_us: opts.period_us,
+        cycles: stats.cycles,
+        run_cycles: stats.run_cycles,
+        overruns: stats.overruns,
+        missed_feedback: master.missed_feedback(),
+        exec_us: stats.exec.percentiles(),
+        wake_latency_us: stats.wake_latency.percentiles(),
+        drives: master.drive_status(),
+        tracking_error_rms: if count > 0 { (total / count as f64).sqrt() } else { 0.0 },
+        tracking,
+        final_phase: master.phase(),
+        stop_reason: master.stop_reason(),
+        bus: BusReport {
+            url: bus_desc,
+            tx_frames: stats.bus.tx_frames,
+            rx_frames: stats.bus.rx_frames,
+            rx_rejected: stats.bus.rx_rejected,
+            rx_echo_dropped: stats.bus.rx_echo_dropped,
+            rx_error_frames: stats.bus.rx_error_frames,
+            send_errors: stats.send_errors,
+            unexpected_frames: master.unexpected_frames(),
+            malformed_frames: master.malformed_frames(),
+        },
+        rt,
+        wall_time_s: stats.wall_time_s,
+        capture,
+    })
+}

@@ -1,1 +1,126 @@
-fn main() {}
+//! `target-rt`: runs the controller against the rig on a CAN bus.
+
+use std::path::PathBuf;
+use std::sync::atomic::AtomicBool;
+use std::sync::Arc;
+
+use anyhow::{bail, Context, Result};
+use clap::Parser;
+use rig_can::url::BusUrl;
+use target_rt::app::AppParams;
+use target_rt::report::RunReport;
+use target_rt::runner::Mode;
+
+/// The rig controller: a fixed-period cycle, a CANopen master for CiA 402 drives, force observers.
+#[derive(Parser, Debug)]
+#[command(version, about)]
+struct Cli {
+    /// CAN bus: udp://GROUP:PORT (userspace, python-can compatible) or socketcan:IFNAME.
+    #[arg(long, default_value = rig_can::DEFAULT_BUS_URL)]
+    bus: String,
+    /// realtime: paced by absolute deadlines; lockstep: unpaced, one plant period per SYNC.
+    #[arg(long, value_enum, default_value_t = Mode::Realtime)]
+    mode: Mode,
+    /// Cycle period in microseconds.
+    #[arg(long, default_value_t = 1000, value_parser = clap::value_parser!(u64).range(100..=100_000))]
+    period_us: u64,
+    /// Stop after N cycles.
+    #[arg(long, conflicts_with = "duration")]
+    cycles: Option<u64>,
+    /// Stop after S seconds of cycle time.
+    #[arg(long)]
+    duration: Option<f64>,
+    /// Write the JSON run report here.
+    #[arg(long)]
+    report: Option<PathBuf>,
+    /// Write the per-cycle capture (CSV) here.
+    #[arg(long)]
+    capture: Option<PathBuf>,
+    /// Number of drive axes (X, Y, Z).
+    #[arg(long, default_value_t = 2, value_parser = clap::value_parser!(u8).range(1..=3))]
+    axes: u8,
+    /// SCHED_FIFO priority of the cycle thread (needs root or CAP_SYS_NICE); 0 = none.
+    #[arg(long, default_value_t = 80)]
+    rt_priority: i32,
+    /// Friction + gravity model (JSON) for the reaction torque observer.
+    #[arg(long)]
+    friction_model: Option<PathBuf>,
+}
+
+fn main() {
+    if let Err(e) = real_main() {
+        eprintln!("target-rt: error: {e:#}");
+        std::process::exit(1);
+    }
+}
+
+fn real_main() -> Result<()> {
+    let cli = Cli::parse();
+    let url: BusUrl = cli.bus.parse().with_context(|| format!("--bus {}", cli.bus))?;
+    let max_cycles = match (cli.cycles, cli.duration) {
+        (Some(c), _) => Some(c),
+        (None, Some(d)) => {
+            if !(d.is_finite() && d > 0.0) {
+                bail!("--duration must be a positive number of seconds, got {d}");
+            }
+            Some((d * 1e6 / cli.period_us as f64).round() as u64)
+        }
+        (None, None) => None,
+    };
+    let mut params = AppParams {
+        period_s: cli.period_us as f64 * 1e-6,
+        ..AppParams::default()
+    };
+    if let Some(path) = &cli.friction_model {
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("reading friction model {}", path.display()))?;
+        params.friction = rig_estimation::FrictionModel::from_json_str(&text)
+            .with_context(|| format!("parsing friction model {}", path.display()))?;
+    }
+    let opts = target_rt::RunOptions {
+        url,
+        mode: cli.mode,
+        period_us: cli.period_us,
+        max_cycles,
+        axes: usize::from(cli.axes),
+        rt_priority: (cli.rt_priority > 0).then_some(cli.rt_priority),
+        capture: cli.capture.clone(),
+        params,
+    };
+    let report = target_rt::run(opts, Arc::new(AtomicBool::new(false)))?;
+    let json = serde_json::to_string_pretty(&report)?;
+    if let Some(path) = &cli.report {
+        std::fs::write(path, &json).with_context(|| format!("writing report {}", path.display()))?;
+    }
+    print_summary(&report, cli.report.as_deref());
+    if report.final_phase != target_rt::master::Phase::Stopped
+        || !matches!(report.stop_reason, Some(target_rt::master::StopReason::Requested))
+    {
+        bail!(
+            "run ended abnormally: phase {:?}, reason {:?}",
+            report.final_phase,
+            report.stop_reason
+        );
+    }
+    Ok(())
+}
+
+fn print_summary(r: &RunReport, report_path: Option<&std::path::Path>) {
+    println!("target-rt: {} cycles ({} running) at {} us, mode {:?}, {:.2} s wall", r.cycles, r.run_cycles, r.period_us, r.mode, r.wall_time_s);
+    println!("  overruns {}  missed feedback {}  stop: {:?}", r.overruns, r.missed_feedback, r.stop_reason);
+    println!("  exec us p50 {:.1} p99 {:.1} max {:.1} | wake latency us p50 {:.1} p99 {:.1} max {:.1}", r.exec_us.p50, r.exec_us.p99, r.exec_us.max, r.wake_latency_us.p50, r.wake_latency_us.p99, r.wake_latency_us.max);
+    for d in &r.drives {
+        println!("  drive {}: NMT {} / {}", d.node, d.nmt_state, d.power_state);
+    }
+    for t in &r.tracking {
+        println!("  tracking node {}: rms {:.2e} rad, max {:.2e} rad", t.node, t.rms_rad, t.max_abs_rad);
+    }
+    println!("  bus {}: tx {} rx {} rejected {}", r.bus.url, r.bus.tx_frames, r.bus.rx_frames, r.bus.rx_rejected);
+    if let Some(c) = &r.capture {
+        println!("  capture: {} ({} rows, {} dropped)", c.path.display(), c.rows, c.dropped);
+    }
+    if let Some(p) = report_path {
+        println!("  report: {}", p.display());
+    }
+}
+

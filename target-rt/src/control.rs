@@ -1,0 +1,146 @@
+//! The joint control law: position P cascaded with velocity PI, gravity feedforward, torque
+//! limit with anti-windup. Sans-I/O and allocation-free.
+
+use serde::{Deserialize, Serialize};
+
+/// Gains and limits of one joint's loop (joint side units).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ControlGains {
+    /// Position gain (1/s): velocity command per rad of position error.
+    pub kp_pos: f64,
+    /// Velocity proportional gain (N·m·s/rad).
+    pub kv: f64,
+    /// Velocity integral gain (N·m/rad).
+    pub ki: f64,
+    /// Joint torque limit (N·m).
+    pub torque_limit: f64,
+    /// Cut-off of the velocity estimate's low-pass (Hz).
+    pub velocity_filter_hz: f64,
+    /// Gravity feedforward amplitude (N·m): adds `G sin(theta)` to cancel `tau_g = -G sin(theta)`.
+    pub gravity_ff: f64,
+}
+
+impl Default for ControlGains {
+    fn default() -> Self {
+        // Joint inertia is about 1 kg·m²: kv = 40 gives a velocity loop near 40 rad/s.
+        Self {
+            kp_pos: 12.0,
+            kv: 40.0,
+            ki: 300.0,
+            torque_limit: 100.0,
+            velocity_filter_hz: 60.0,
+            gravity_ff: 0.0,
+        }
+    }
+}
+
+/// State of one joint's loop.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct JointController {
+    integral: f64,
+    velocity: f64,
+    last_theta: Option<f64>,
+}
+
+/// What the controller computed this cycle.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct ControlOutput {
+    /// Joint torque command (N·m), after the limit.
+    pub torque: f64,
+    /// Filtered velocity estimate (rad/s).
+    pub velocity: f64,
+    /// True when the torque limit clipped the command.
+    pub saturated: bool,
+}
+
+impl JointController {
+    /// Clears the integrator and the velocity filter (on enable). RT-safe.
+    pub fn reset(&mut self) {
+        *self = Self::default();
+    }
+
+    /// One control step. `theta` is the measured joint angle, `(theta_ref, omega_ref)` the
+    /// reference, `dt` the period. RT-safe.
+    pub fn step(
+        &mut self,
+        gains: &ControlGains,
+        theta: f64,
+        theta_ref: f64,
+        omega_ref: f64,
+        dt: f64,
+    ) -> ControlOutput {
+        let raw_velocity = match self.last_theta {
+            Some(prev) if dt > 0.0 => (theta - prev) / dt,
+            _ => 0.0,
+        };
+        self.last_theta = Some(theta);
+        let alpha = if gains.velocity_filter_hz > 0.0 && dt > 0.0 {
+            let wc = 2.0 * std::f64::consts::PI * gains.velocity_filter_hz * dt;
+            wc / (1.0 + wc)
+        } else {
+            1.0
+        };
+        self.velocity += alpha * (raw_velocity - self.velocity);
+
+        let omega_cmd = omega_ref + gains.kp_pos * (theta_ref - theta);
+        let e = omega_cmd - self.velocity;
+        let ff = gains.gravity_ff * theta.sin();
+        let unclipped = gains.kv * e + self.integral + ff;
+        let limit = gains.torque_limit.abs();
+        let torque = unclipped.clamp(-limit, limit);
+        let saturated = torque != unclipped;
+        // Conditional integration: stop integrating into the limit.
+        if !saturated || (unclipped > limit) != (e > 0.0) {
+            self.integral += gains.ki * e * dt;
+        }
+        ControlOutput {
+            torque,
+            velocity: self.velocity,
+            saturated,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A unit-inertia joint with viscous friction and a constant load torque.
+    fn simulate(gains: &ControlGains, load: f64, steps: usize) -> (f64, f64) {
+        let (j, b, dt) = (1.0, 3.0, 1e-3);
+        let (mut theta, mut omega) = (0.0, 0.0);
+        let mut c = JointController::default();
+        let target = 0.2;
+        for _ in 0..steps {
+            let u = c.step(gains, theta, target, 0.0, dt).torque;
+            for _ in 0..10 {
+                let acc = (u - b * omega - load) / j;
+                omega += acc * dt / 10.0;
+                theta += omega * dt / 10.0;
+            }
+        }
+        (theta, target)
+    }
+
+    #[test]
+    fn integral_action_removes_a_constant_load_error() {
+        let (theta, target) = simulate(&ControlGains::default(), 15.0, 5_000);
+        assert!((theta - target).abs() < 1e-4, "theta = {theta}");
+    }
+
+    #[test]
+    fn limit_clips_and_does_not_wind_up() {
+        let gains = ControlGains {
+            torque_limit: 1.0,
+            ..ControlGains::default()
+        };
+        let mut c = JointController::default();
+        for _ in 0..1000 {
+            let out = c.step(&gains, 0.0, 1.0, 0.0, 1e-3);
+            assert!(out.torque.abs() <= 1.0 + 1e-12);
+            assert!(out.saturated);
+        }
+        // Without conditional integration the integral would be about 300 N·m by now.
+        assert!(c.integral.abs() < 2.0, "integral {}", c.integral);
+    }
+}

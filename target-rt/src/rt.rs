@@ -1,0 +1,63 @@
+//! Best-effort real-time setup of the cycle thread (SCHED_FIFO, mlockall, CPU affinity).
+
+/// What real-time setup achieved; reported, never fatal (an unprivileged user still gets a run).
+#[derive(Debug, Clone, Default, serde::Serialize)]
+pub struct RtSetup {
+    pub sched_fifo_priority: Option<i32>,
+    pub memory_locked: bool,
+    pub cpu: Option<usize>,
+    pub notes: Vec<String>,
+}
+
+/// Tries SCHED_FIFO at `priority` for the calling thread, `mlockall`, and pinning to `cpu`.
+/// Call once from the cycle thread before its loop (it allocates its notes).
+pub fn setup_current_thread(priority: Option<i32>, lock_memory: bool, cpu: Option<usize>) -> RtSetup {
+    let mut out = RtSetup::default();
+    if let Some(prio) = priority {
+        let param = libc::sched_param {
+            sched_priority: prio,
+        };
+        // SAFETY: plain syscall on the calling thread with a valid parameter struct.
+        let rc = unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) };
+        if rc == 0 {
+            out.sched_fifo_priority = Some(prio);
+        } else {
+            out.notes.push(format!(
+                "SCHED_FIFO {prio} refused ({}); running SCHED_OTHER",
+                std::io::Error::last_os_error()
+            ));
+        }
+    }
+    if lock_memory {
+        // SAFETY: mlockall has no memory-safety preconditions.
+        let rc = unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) };
+        if rc == 0 {
+            out.memory_locked = true;
+        } else {
+            out.notes.push(format!(
+                "mlockall refused ({})",
+                std::io::Error::last_os_error()
+            ));
+        }
+    }
+    if let Some(cpu) = cpu {
+        // SAFETY: cpu_set_t is plain data; CPU_SET stays in bounds for cpu < CPU_SETSIZE.
+        unsafe {
+            let mut set: libc::cpu_set_t = std::mem::zeroed();
+            if cpu < libc::CPU_SETSIZE as usize {
+                libc::CPU_SET(cpu, &mut set);
+                if libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) == 0 {
+                    out.cpu = Some(cpu);
+                } else {
+                    out.notes.push(format!(
+                        "pinning to CPU {cpu} refused ({})",
+                        std::io::Error::last_os_error()
+                    ));
+                }
+            } else {
+                out.notes.push(format!("CPU {cpu} out of range"));
+            }
+        }
+    }
+    out
+}
