@@ -1,1 +1,11 @@
-//! plant-emulator (being written).
+//! plant-emulator: the rig as CANopen nodes on a CAN bus.
+//!
+//! Sans-I/O pieces: [`node`] (CiA 301 core), [`drive`] (CiA 402 drive), [`sensor`] (force
+//! sensor node), [`emulator`] (physics + nodes, SYNC semantics). [`runner`] puts them on a bus.
+
+pub mod drive;
+pub mod emulator;
+pub mod load_spec;
+pub mod node;
+pub mod runner;
+pub mod sensor;

@@ -1,1 +1,179 @@
-fn main() {}
+//! `plant-emulator`: the emulated rig on a CAN bus.
+
+use std::path::PathBuf;
+use std::sync::atomic::AtomicBool;
+use std::sync::Arc;
+use std::time::Duration;
+
+use anyhow::{bail, Context, Result};
+use clap::Parser;
+use plant_emulator::drive::{drive_od, DriveParams};
+use plant_emulator::emulator::Emulator;
+use plant_emulator::load_spec::{parse_load, LOAD_SPEC_FORMS};
+use plant_emulator::runner::{run_loop, truth_header, LoopConfig, Mode};
+use rig_can::url::BusUrl;
+use rig_physics::{Rig, RigParams};
+
+/// The emulated EULRR rig: CiA 402 drives and a force sensor on a CAN bus, with ground truth.
+#[derive(Parser, Debug)]
+#[command(version, about)]
+struct Cli {
+    /// CAN bus: udp://GROUP:PORT (userspace, python-can compatible) or socketcan:IFNAME.
+    #[arg(long, default_value = rig_can::DEFAULT_BUS_URL)]
+    bus: String,
+    /// realtime: physics against the wall clock; lockstep: one period per SYNC.
+    #[arg(long, value_enum, default_value_t = Mode::Realtime)]
+    mode: Mode,
+    /// Lockstep period in microseconds (must match target-rt's --period-us).
+    #[arg(long, default_value_t = 1000, value_parser = clap::value_parser!(u64).range(100..=100_000))]
+    period_us: u64,
+    /// Seed of all measurement noise.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Number of axes (X, Y, Z).
+    #[arg(long, default_value_t = 2, value_parser = clap::value_parser!(u8).range(1..=3))]
+    axes: u8,
+    /// Rig parameters as JSON (a RigParams document); --axes and --seed override it.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Load on the X axis.
+    #[arg(long, default_value = "none", help = format!("Load on the X axis: {LOAD_SPEC_FORMS}"))]
+    load_x: String,
+    /// Load on the Y axis.
+    #[arg(long, default_value = "none", help = format!("Load on the Y axis: {LOAD_SPEC_FORMS}"))]
+    load_y: String,
+    /// Write the ground truth of every SYNC (CSV) here.
+    #[arg(long)]
+    truth: Option<PathBuf>,
+    /// Exit after this many seconds without a frame.
+    #[arg(long)]
+    idle_exit_s: Option<f64>,
+    /// Run without the force sensor node.
+    #[arg(long)]
+    no_sensor: bool,
+    /// Write the drive's and the sensor's EDS files into this folder and exit.
+    #[arg(long)]
+    write_eds: Option<PathBuf>,
+}
+
+fn main() {
+    if let Err(e) = real_main() {
+        eprintln!("plant-emulator: error: {e:#}");
+        std::process::exit(1);
+    }
+}
+
+fn real_main() -> Result<()> {
+    let cli = Cli::parse();
+    if let Some(dir) = &cli.write_eds {
+        return write_eds(dir);
+    }
+    let url: BusUrl = cli.bus.parse().with_context(|| format!("--bus {}", cli.bus))?;
+    let mut params = match &cli.config {
+        Some(path) => {
+            let text = std::fs::read_to_string(path)
+                .with_context(|| format!("reading {}", path.display()))?;
+            serde_json::from_str::<RigParams>(&text)
+                .with_context(|| format!("parsing rig parameters {}", path.display()))?
+        }
+        None => RigParams::default(),
+    };
+    params.seed = cli.seed;
+    let axes = usize::from(cli.axes);
+    if params.axes.len() < axes {
+        let names = ["X", "Y", "Z"];
+        while params.axes.len() < axes {
+            params.axes.push(rig_physics::AxisConfig::named(names[params.axes.len()]));
+        }
+    }
+    params.axes.truncate(axes);
+    for (i, spec) in [&cli.load_x, &cli.load_y].iter().enumerate() {
+        if i < params.axes.len() && spec.as_str() != "none" {
+            params.axes[i].load = parse_load(spec).map_err(anyhow::Error::msg)?;
+        }
+    }
+    let drive_params: Vec<DriveParams> = params
+        .axes
+        .iter()
+        .map(|a| DriveParams {
+            kt_nm_per_a: a.axis.kt_nm_per_a,
+            encoder_counts_per_rev: a.encoder.counts_per_rev,
+            gear_ratio: a.axis.belt_ratio * a.axis.reducer_ratio,
+            ..DriveParams::default()
+        })
+        .collect();
+    let rig = Rig::new(params.clone()).context("invalid rig parameters")?;
+    let mut emu = Emulator::new(Box::new(rig), &drive_params, !cli.no_sensor)
+        .context("building the CANopen nodes")?;
+    let mut bus = rig_can::url::open_bus(&url).with_context(|| format!("opening bus {url}"))?;
+
+    let axis_names = ["x", "y", "z"];
+    let (mut sink, writer) = match &cli.truth {
+        Some(path) => {
+            let (s, w) = rig_capture::start(path, &truth_header(&axis_names[..axes]), 1 << 16)
+                .with_context(|| format!("creating {}", path.display()))?;
+            (Some(s), Some(w))
+        }
+        None => (None, None),
+    };
+    let stop = Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(sig, stop.clone()).context("installing signal handlers")?;
+    }
+    let idle_exit = match cli.idle_exit_s {
+        Some(s) if !(s.is_finite() && s > 0.0) => bail!("--idle-exit-s must be positive"),
+        Some(s) => Some(Duration::from_secs_f64(s)),
+        None => None,
+    };
+    let cfg = LoopConfig {
+        mode: cli.mode,
+        period_s: cli.period_us as f64 * 1e-6,
+        idle_exit,
+    };
+    eprintln!(
+        "plant-emulator: {} axes on {} ({:?}), nodes {:?}{}",
+        axes,
+        bus.describe(),
+        cli.mode,
+        &rig_profile::DRIVE_NODES[..axes],
+        if cli.no_sensor { "" } else { " + force sensor 0x10" }
+    );
+    let stats = run_loop(&mut bus, &mut emu, &cfg, &stop, sink.as_mut());
+    drop(sink);
+    if let Some(w) = writer {
+        let s = w.finish().context("finishing the truth capture")?;
+        eprintln!("plant-emulator: truth {} ({} rows, {} dropped)", s.path.display(), s.rows, s.dropped);
+    }
+    let es = emu.stats();
+    eprintln!(
+        "plant-emulator: {} SYNCs, {} frames in, {} malformed, bus tx {} rx {} rejected {}, {:.2} s",
+        es.syncs, es.frames_in, es.malformed_frames, stats.bus.tx_frames, stats.bus.rx_frames, stats.bus.rx_rejected, stats.wall_time_s
+    );
+    Ok(())
+}
+
+fn write_eds(dir: &std::path::Path) -> Result<()> {
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    let node = rig_canopen::NodeId::new(rig_profile::NODE_DRIVE_X)?;
+    let od = drive_od(node, &DriveParams::default())?;
+    let info = rig_canopen::eds::EdsInfo {
+        file_name: "eulrr-drive.eds".into(),
+        description: "EULRR emulated CiA 402 servo drive".into(),
+        product_name: "EULRR emulated servo drive".into(),
+        ..Default::default()
+    };
+    let path = dir.join("eulrr-drive.eds");
+    std::fs::write(&path, rig_canopen::eds::write_eds(&od, &info))?;
+    println!("{}", path.display());
+    let sensor = plant_emulator::sensor::sensor_od(rig_canopen::NodeId::new(rig_profile::NODE_FORCE_SENSOR)?)?;
+    let info = rig_canopen::eds::EdsInfo {
+        file_name: "eulrr-force-sensor.eds".into(),
+        description: "EULRR emulated force sensor".into(),
+        product_name: "EULRR emulated force sensor".into(),
+        ..Default::default()
+    };
+    let path = dir.join("eulrr-force-sensor.eds");
+    std::fs::write(&path, rig_canopen::eds::write_eds(&sensor, &info))?;
+    println!("{}", path.display());
+    Ok(())
+}

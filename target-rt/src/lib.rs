@@ -8,7 +8,7 @@ pub mod app;
 pub mod clock;
 pub mod control;
 pub mod master;
-pub mod outbox;
+
 pub mod reference;
 pub mod report;
 pub mod rt;

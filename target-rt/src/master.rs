@@ -14,7 +14,7 @@ use rig_canopen::{classify, CobFunction, NodeId};
 use rig_cia402::{EnableSequencer, ModeOfOperation, PowerState};
 use rig_profile::{DriveRpdo1, DriveTpdo1, SensorTpdo1};
 
-use crate::outbox::Outbox;
+use rig_can::Outbox;
 
 /// Most drives the master handles.
 pub const MAX_DRIVES: usize = 3;

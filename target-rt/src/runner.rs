@@ -12,7 +12,7 @@ use rig_can::{BusStats, CanBus};
 
 use crate::clock::Clock;
 use crate::master::{Master, Phase};
-use crate::outbox::Outbox;
+use rig_can::Outbox;
 use crate::stats::LatencyHistogram;
 
 /// Timing mode of the loop.

@@ -7,6 +7,7 @@
 pub mod busload;
 pub mod frame;
 pub mod memory;
+pub mod outbox;
 #[cfg(target_os = "linux")]
 pub mod socketcan;
 pub mod text;
@@ -16,6 +17,7 @@ pub mod url;
 pub use busload::{frame_bits_worst_case, frame_time_ns, BusLoadMeter};
 pub use frame::{CanFrame, ReceivedFrame};
 pub use memory::{MemoryHub, MemoryPort};
+pub use outbox::Outbox;
 pub use udp::{UdpConfig, UdpMulticastBus};
 pub use url::{open_bus, BusUrl};
 

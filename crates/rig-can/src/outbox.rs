@@ -1,6 +1,6 @@
 //! A fixed-capacity list of frames to send, so that the cycle never allocates.
 
-use rig_can::CanFrame;
+use crate::CanFrame;
 
 /// Most frames one cycle queues.
 pub const OUTBOX_CAPACITY: usize = 64;

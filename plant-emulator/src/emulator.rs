@@ -1,0 +1,217 @@
+//! The emulated rig as one sans-I/O state machine: the physics plant, one CiA 402 drive per
+//! axis and the force sensor node. Frames and time go in; frames and ground truth come out.
+//!
+//! At SYNC k (both timing modes): advance the physics from the last SYNC to now with the
+//! currents in force, sample every instrument, send the TPDOs, then apply the RPDOs latched
+//! before this SYNC, which set the currents for the next period (CiA 301 synchronous PDOs).
+
+use rig_can::{CanFrame, Outbox};
+use rig_canopen::sync::decode_sync;
+use rig_canopen::{CanOpenError, NodeId};
+use rig_physics::{AxisTruth, Measurements, Plant};
+
+use crate::drive::{DriveNode, DriveParams};
+use crate::sensor::SensorNode;
+
+/// Most axes.
+pub const MAX_AXES: usize = 3;
+
+/// Counters of the emulator.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
+pub struct EmulatorStats {
+    pub frames_in: u64,
+    pub syncs: u64,
+    pub malformed_frames: u64,
+    pub ignored_frames: u64,
+    pub physics_errors: u64,
+}
+
+/// Ground truth and measurements of one SYNC, for capture (never sent on the bus).
+#[derive(Debug, Clone, Copy, Default)]
+pub struct SyncTruth {
+    pub sync_index: u64,
+    pub sync_counter: u8,
+    pub t_s: f64,
+    pub axes: [AxisTruth; MAX_AXES],
+    pub meas: [Measurements; MAX_AXES],
+    pub target_current_a: [f64; MAX_AXES],
+    pub axis_count: usize,
+}
+
+/// The emulator.
+pub struct Emulator {
+    plant: Box<dyn Plant>,
+    drives: Vec<DriveNode>,
+    sensor: Option<SensorNode>,
+    stats: EmulatorStats,
+    last_sync_s: Option<f64>,
+    commands: [f64; MAX_AXES],
+    last: SyncTruth,
+}
+
+impl Emulator {
+    /// Builds drives for every plant axis (node ids from `rig_profile::DRIVE_NODES`) and the
+    /// force sensor if `with_sensor`.
+    pub fn new(
+        plant: Box<dyn Plant>,
+        drive_params: &[DriveParams],
+        with_sensor: bool,
+    ) -> Result<Self, CanOpenError> {
+        let axes = plant.axis_count().min(MAX_AXES);
+        let mut drives = Vec::with_capacity(axes);
+        for axis in 0..axes {
+            let p = drive_params.get(axis).copied().unwrap_or_default();
+            drives.push(DriveNode::new(
+                NodeId::new(rig_profile::DRIVE_NODES[axis])?,
+                axis,
+                p,
+            )?);
+        }
+        let sensor = if with_sensor {
+            Some(SensorNode::new(NodeId::new(rig_profile::NODE_FORCE_SENSOR)?)?)
+        } else {
+            None
+        };
+        Ok(Self {
+            plant,
+            drives,
+            sensor,
+            stats: EmulatorStats::default(),
+            last_sync_s: None,
+            commands: [0.0; MAX_AXES],
+            last: SyncTruth {
+                axis_count: axes,
+                ..SyncTruth::default()
+            },
+        })
+    }
+
+    /// Power-on: every node sends its boot-up. RT-safe.
+    pub fn boot(&mut self, now_us: u64, out: &mut Outbox) {
+        for d in self.drives.iter_mut() {
+            d.core.boot(now_us, out);
+        }
+        if let Some(s) = self.sensor.as_mut() {
+            s.core.boot(now_us, out);
+        }
+    }
+
+    /// Counters so far.
+    pub fn stats(&self) -> EmulatorStats {
+        self.stats
+    }
+    /// The drives.
+    pub fn drives(&self) -> &[DriveNode] {
+        &self.drives
+    }
+    /// The sensor node.
+    pub fn sensor(&self) -> Option<&SensorNode> {
+        self.sensor.as_ref()
+    }
+    /// Truth of the last SYNC.
+    pub fn last_truth(&self) -> &SyncTruth {
+        &self.last
+    }
+    /// Mutable access to the plant (parameter edits between SYNCs).
+    pub fn plant_mut(&mut self) -> &mut dyn Plant {
+        self.plant.as_mut()
+    }
+    /// Simulated time of the plant (s).
+    pub fn time_s(&self) -> f64 {
+        self.plant.time()
+    }
+
+    /// Handles one received frame. `now_s` is the emulator's time of arrival: in lockstep the
+    /// time of the last SYNC, in realtime the wall clock since start. Returns the truth of the
+    /// SYNC when the frame was one. RT-safe.
+    pub fn on_frame(
+        &mut self,
+        f: &CanFrame,
+        now_s: f64,
+        lockstep_period_s: Option<f64>,
+        out: &mut Outbox,
+    ) -> Option<&SyncTruth> {
+        self.stats.frames_in += 1;
+        if f.is_error() || f.is_extended() || f.is_remote() || f.is_fd() {
+            self.stats.ignored_frames += 1;
+            return None;
+        }
+        let now_us = (now_s.max(0.0) * 1e6) as u64;
+        if f.id() == 0x080 {
+            return match decode_sync(f) {
+                Ok(counter) => {
+                    let dt = match lockstep_period_s {
+                        Some(p) => p,
+                        None => (now_s - self.last_sync_s.unwrap_or(now_s)).clamp(0.0, 0.1),
+                    };
+                    self.on_sync(counter.unwrap_or(0), dt, out);
+                    Some(&self.last)
+                }
+                Err(_) => {
+                    self.stats.malformed_frames += 1;
+                    None
+                }
+            };
+        }
+        for d in self.drives.iter_mut() {
+            d.on_frame(f, now_us, out);
+        }
+        if let Some(s) = self.sensor.as_mut() {
+            s.on_frame(f, now_us, out);
+        }
+        None
+    }
+
+    /// Time-driven services (heartbeats, SDO timeouts) at `now_s`. RT-safe.
+    pub fn poll(&mut self, now_s: f64, out: &mut Outbox) {
+        let now_us = (now_s.max(0.0) * 1e6) as u64;
+        for d in self.drives.iter_mut() {
+            d.core.poll(now_us, out);
+        }
+        if let Some(s) = self.sensor.as_mut() {
+            s.core.poll(now_us, out);
+        }
+    }
+
+    fn on_sync(&mut self, counter: u8, dt: f64, out: &mut Outbox) {
+        self.stats.syncs += 1;
+        let axes = self.drives.len();
+        if dt > 0.0 && self.plant.advance(dt, &self.commands[..axes]).is_err() {
+            self.stats.physics_errors += 1;
+        }
+        self.last_sync_s = Some(self.last_sync_s.unwrap_or(0.0) + dt);
+        let mut forces = [0.0; MAX_AXES];
+        for axis in 0..axes {
+            let m = match self.plant.sample(axis) {
+                Ok(m) => m,
+                Err(_) => {
+                    self.stats.physics_errors += 1;
+                    Measurements::default()
+                }
+            };
+            if let Ok(t) = self.plant.truth(axis) {
+                self.last.axes[axis] = t;
+            }
+            self.last.meas[axis] = m;
+            forces[axis] = m.force_sensor_n;
+            self.drives[axis].on_sync_sample(&m, dt, out);
+        }
+        if let Some(s) = self.sensor.as_mut() {
+            s.on_sync(&forces[..axes], out);
+        }
+        for axis in 0..axes {
+            let d = &mut self.drives[axis];
+            let cpr = f64::from(d.params().encoder_counts_per_rev.max(1));
+            let joint =
+                f64::from(self.last.meas[axis].encoder_counts) * 2.0 * std::f64::consts::PI
+                    / cpr
+                    / d.params().gear_ratio;
+            d.on_sync_command(joint, dt, out);
+            self.commands[axis] = d.target_current_a();
+            self.last.target_current_a[axis] = self.commands[axis];
+        }
+        self.last.sync_index = self.stats.syncs;
+        self.last.sync_counter = counter;
+        self.last.t_s = self.plant.time();
+    }
+}
