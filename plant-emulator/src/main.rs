@@ -51,6 +51,9 @@ struct Cli {
     /// Run without the force sensor node.
     #[arg(long)]
     no_sensor: bool,
+    /// SCHED_FIFO priority of the bus loop in realtime mode (needs root or CAP_SYS_NICE); 0 = none.
+    #[arg(long, default_value_t = 70)]
+    rt_priority: i32,
     /// Write the drive's and the sensor's EDS files into this folder and exit.
     #[arg(long)]
     write_eds: Option<PathBuf>,
@@ -138,6 +141,12 @@ fn real_main() -> Result<()> {
         &rig_profile::DRIVE_NODES[..axes],
         if cli.no_sensor { "" } else { " + force sensor 0x10" }
     );
+    if cli.mode == Mode::Realtime && cli.rt_priority > 0 {
+        let rt = rig_rt::setup_current_thread(Some(cli.rt_priority), true, None);
+        for note in &rt.notes {
+            eprintln!("plant-emulator: {note}");
+        }
+    }
     let stats = run_loop(&mut bus, &mut emu, &cfg, &stop, sink.as_mut());
     drop(sink);
     if let Some(w) = writer {

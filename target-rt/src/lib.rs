@@ -5,15 +5,15 @@
 //! ([`clock::Clock`]).
 
 pub mod app;
-pub mod clock;
+
 pub mod control;
 pub mod master;
 
 pub mod reference;
 pub mod report;
-pub mod rt;
+
 pub mod runner;
-pub mod stats;
+
 
 use std::path::PathBuf;
 use std::sync::atomic::AtomicBool;
@@ -23,7 +23,7 @@ use anyhow::Context;
 use rig_can::url::BusUrl;
 
 use crate::app::{capture_header, AppParams, RigApp};
-use crate::clock::MonotonicClock;
+use rig_rt::clock::MonotonicClock;
 use crate::master::{Master, MasterConfig};
 use crate::report::{AxisTracking, BusReport, RunReport};
 use crate::runner::{run_loop, LoopConfig, Mode};
@@ -71,7 +71,7 @@ pub fn run(opts: RunOptions, stop: Arc<AtomicBool>) -> anyhow::Result<RunReport>
     let handle = std::thread::Builder::new()
         .name("cycle".into())
         .spawn(move || {
-            let rt = rt::setup_current_thread(prio, prio.is_some(), None);
+            let rt = rig_rt::setup_current_thread(prio, prio.is_some(), None);
             let stats = run_loop(&mut bus, &MonotonicClock, &mut master, &mut app, &loop_cfg, &*stop);
             (stats, master, app, bus.describe(), rt)
         })

@@ -47,7 +47,7 @@ impl Default for MasterConfig {
             sensor: Some(rig_profile::NODE_FORCE_SENSOR),
             heartbeat_ms: rig_profile::HEARTBEAT_MS,
             heartbeat_timeout_ms: 3 * rig_profile::HEARTBEAT_MS,
-            feedback_loss_cycles: 3,
+            feedback_loss_cycles: 10,
             boot_timeout_us: 3_000_000,
             enable_timeout_us: 2_000_000,
             mode: ModeOfOperation::CyclicSyncTorque,

@@ -3,9 +3,9 @@
 use serde::Serialize;
 
 use crate::master::{DriveStatus, Phase, StopReason};
-use crate::rt::RtSetup;
+use rig_rt::RtSetup;
 use crate::runner::Mode;
-use crate::stats::Percentiles;
+use rig_rt::stats::Percentiles;
 
 /// Bus counters in the report.
 #[derive(Debug, Clone, Serialize)]

@@ -10,10 +10,10 @@ use std::time::Duration;
 
 use rig_can::{BusStats, CanBus};
 
-use crate::clock::Clock;
+use rig_rt::clock::Clock;
 use crate::master::{Master, Phase};
 use rig_can::Outbox;
-use crate::stats::LatencyHistogram;
+use rig_rt::stats::LatencyHistogram;
 
 /// Timing mode of the loop.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]

@@ -1,0 +1,11 @@
+//! Real-time plumbing shared by both processes' cycle threads: an injected [`clock::Clock`]
+//! (monotonic with absolute sleeps, or a mock), best-effort [`thread`] setup (SCHED_FIFO,
+//! mlockall, affinity) and allocation-free latency [`stats`].
+
+pub mod clock;
+pub mod stats;
+pub mod thread;
+
+pub use clock::{monotonic_now_ns, Clock, MockClock, MonotonicClock};
+pub use stats::{LatencyHistogram, Percentiles};
+pub use thread::{setup_current_thread, RtSetup};
