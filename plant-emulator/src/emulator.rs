@@ -215,3 +215,125 @@ impl Emulator {
         self.last.t_s = self.plant.time();
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rig_physics::{Rig, RigParams};
+
+    fn emulator() -> Emulator {
+        let rig = Rig::new(RigParams::default()).unwrap();
+        Emulator::new(Box::new(rig), &[DriveParams::default(); 2], true).unwrap()
+    }
+
+    fn frame(id: u16, data: &[u8]) -> CanFrame {
+        CanFrame::new(id, data).unwrap()
+    }
+
+    #[test]
+    fn boots_answers_sdo_and_runs_sync_in_lockstep() {
+        let mut e = emulator();
+        let mut out = Outbox::default();
+        e.boot(0, &mut out);
+        let ids: Vec<u32> = out.iter().map(|f| f.id()).collect();
+        assert_eq!(ids, vec![0x701, 0x702, 0x710]);
+        // SDO upload of 0x1000 from drive 1.
+        out.clear();
+        e.on_frame(&frame(0x601, &[0x40, 0x00, 0x10, 0, 0, 0, 0, 0]), 0.0, Some(1e-3), &mut out);
+        let reply = out.iter().next().copied().unwrap();
+        assert_eq!(reply.id(), 0x581);
+        assert_eq!(&reply.data()[4..8], &rig_profile::DEVICE_TYPE_SERVO_DRIVE.to_le_bytes());
+        // Pre-operational: SYNC advances physics but sends no PDO.
+        out.clear();
+        e.on_frame(&frame(0x080, &[1]), 0.0, Some(1e-3), &mut out);
+        assert!(out.is_empty());
+        assert!((e.time_s() - 1e-3).abs() < 1e-12);
+        // NMT start, then SYNC: TPDO1 of both drives and the sensor.
+        out.clear();
+        e.on_frame(&frame(0x000, &[0x01, 0]), 0.001, Some(1e-3), &mut out);
+        e.on_frame(&frame(0x080, &[2]), 0.001, Some(1e-3), &mut out);
+        let ids: Vec<u32> = out.iter().map(|f| f.id()).collect();
+        assert_eq!(ids, vec![0x181, 0x182, 0x190]);
+        let tpdo = rig_profile::DriveTpdo1::decode(out.iter().next().unwrap().data()).unwrap();
+        assert_eq!(tpdo.statusword & 0x6F, 0x40, "switch on disabled");
+    }
+
+    #[test]
+    fn synchronous_rpdo_takes_effect_at_the_next_sync() {
+        let mut e = emulator();
+        let mut out = Outbox::default();
+        e.boot(0, &mut out);
+        e.on_frame(&frame(0x000, &[0x01, 0]), 0.0, Some(1e-3), &mut out);
+        // Enable sequence 6, 7, F, each latched and applied at the following SYNC.
+        for (k, cw) in [0x06u16, 0x07, 0x0F].iter().enumerate() {
+            let rpdo = rig_profile::DriveRpdo1 { controlword: *cw, target_torque: 0, mode: 10 };
+            e.on_frame(&frame(0x201, &rpdo.encode()), 0.0, Some(1e-3), &mut out);
+            // Not applied before SYNC.
+            if k == 0 {
+                assert_eq!(e.drives()[0].power_state(), rig_cia402::PowerState::SwitchOnDisabled);
+            }
+            e.on_frame(&frame(0x080, &[k as u8 + 1]), 0.0, Some(1e-3), &mut out);
+        }
+        assert_eq!(e.drives()[0].power_state(), rig_cia402::PowerState::OperationEnabled);
+        assert_eq!(e.drives()[1].power_state(), rig_cia402::PowerState::SwitchOnDisabled);
+        // Torque command: 1000 units = 0.1 N·m -> 0.3125 A at Kt 0.32, applied from the next SYNC.
+        let rpdo = rig_profile::DriveRpdo1 { controlword: 0x0F, target_torque: 1000, mode: 10 };
+        e.on_frame(&frame(0x201, &rpdo.encode()), 0.0, Some(1e-3), &mut out);
+        assert_eq!(e.drives()[0].target_current_a(), 0.0);
+        e.on_frame(&frame(0x080, &[4]), 0.0, Some(1e-3), &mut out);
+        assert!((e.drives()[0].target_current_a() - 0.1 / 0.32).abs() < 1e-9);
+    }
+
+    #[test]
+    fn wrong_length_rpdo_gives_emcy_and_is_ignored() {
+        let mut e = emulator();
+        let mut out = Outbox::default();
+        e.boot(0, &mut out);
+        e.on_frame(&frame(0x000, &[0x01, 0]), 0.0, Some(1e-3), &mut out);
+        out.clear();
+        e.on_frame(&frame(0x201, &[0x0F, 0, 0]), 0.0, Some(1e-3), &mut out);
+        let emcy = out.iter().next().copied().unwrap();
+        assert_eq!(emcy.id(), 0x081);
+        assert_eq!(&emcy.data()[0..2], &0x8210u16.to_le_bytes());
+    }
+
+    /// Random frames of every shape: counted or ignored, never a panic, and the nodes still work.
+    #[test]
+    fn random_frames_never_panic() {
+        let mut e = emulator();
+        let mut out = Outbox::default();
+        e.boot(0, &mut out);
+        let mut x: u64 = 0x9E37_79B9_7F4A_7C15;
+        let mut next = || {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            x
+        };
+        for i in 0..200_000u64 {
+            let r = next();
+            let len = (r % 9) as usize;
+            let mut data = [0u8; 8];
+            for (j, b) in data.iter_mut().enumerate() {
+                *b = (r >> (8 * j)) as u8;
+            }
+            // Bias towards ids our nodes listen to.
+            let id = match r % 4 {
+                0 => (r >> 16) as u16 & 0x7FF,
+                1 => [0x000, 0x080, 0x201, 0x202, 0x301, 0x601, 0x602, 0x610][(r >> 20) as usize % 8],
+                _ => 0x600 + ((r >> 24) as u16 % 0x20),
+            };
+            out.clear();
+            let f = CanFrame::new(id, &data[..len]).unwrap();
+            e.on_frame(&f, i as f64 * 1e-3, Some(1e-3), &mut out);
+            e.poll(i as f64 * 1e-3, &mut out);
+        }
+        // Still answers an SDO read of 0x1000 afterwards (after an NMT reset to be sure of state).
+        out.clear();
+        e.on_frame(&frame(0x000, &[0x81, 0]), 0.0, Some(1e-3), &mut out);
+        out.clear();
+        e.on_frame(&frame(0x601, &[0x40, 0x00, 0x10, 0, 0, 0, 0, 0]), 0.0, Some(1e-3), &mut out);
+        let reply = out.iter().find(|f| f.id() == 0x581).copied().expect("SDO reply");
+        assert_eq!(&reply.data()[4..8], &rig_profile::DEVICE_TYPE_SERVO_DRIVE.to_le_bytes());
+    }
+}

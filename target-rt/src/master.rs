@@ -269,6 +269,7 @@ pub struct Master {
     sync_counter: u8,
     reset_sent: bool,
     sync_enabled: bool,
+    pdos_started: bool,
 }
 
 impl Master {
@@ -302,6 +303,7 @@ impl Master {
             sync_counter: 0,
             reset_sent: false,
             sync_enabled: true,
+            pdos_started: false,
             cfg,
         })
     }
@@ -466,6 +468,7 @@ impl Master {
         }
         if self.nodes.iter().all(|n| n.configured) {
             out.push(encode_nmt(NmtCommand::Start, 0));
+            self.pdos_started = true;
             for n in self.nodes.iter_mut() {
                 n.sequencer.request_enable();
                 n.command.controlword = 0;
@@ -655,6 +658,8 @@ impl Master {
     pub fn feedback_complete(&self) -> bool {
         match self.phase {
             Phase::Enable | Phase::Run => self.nodes.iter().all(|n| n.fresh),
+            // Winding down after NMT start: the drives still answer every SYNC.
+            Phase::Stopped if self.pdos_started => self.nodes.iter().all(|n| n.fresh),
             // Nothing cyclic is expected before NMT start.
             _ => true,
         }
@@ -795,5 +800,64 @@ impl Master {
                 units: n.units,
             })
             .collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn random_frames_are_counted_never_panic() {
+        let mut m = Master::new(MasterConfig::default()).unwrap();
+        let mut out = Outbox::default();
+        m.begin_cycle(0, &mut out);
+        let mut x: u64 = 0xDEAD_BEEF_1234_5678;
+        for i in 0..100_000u64 {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            let len = (x % 9) as usize;
+            let data = x.to_le_bytes();
+            let id = match x % 3 {
+                0 => (x >> 16) as u16 & 0x7FF,
+                1 => [0x181, 0x182, 0x190, 0x581, 0x582, 0x701, 0x081][(x >> 20) as usize % 7],
+                _ => 0x700 + ((x >> 24) as u16 % 0x80),
+            };
+            out.clear();
+            m.on_frame(&CanFrame::new(id, &data[..len]).unwrap(), i, &mut out);
+            if i % 1000 == 0 {
+                m.end_cycle(i);
+                out.clear();
+                m.begin_cycle(i, &mut out);
+            }
+        }
+        assert!(m.malformed_frames() + m.unexpected_frames() > 0);
+    }
+
+    #[test]
+    fn boot_timeout_names_the_missing_node() {
+        let mut m = Master::new(MasterConfig::default()).unwrap();
+        let mut out = Outbox::default();
+        m.begin_cycle(0, &mut out);
+        // Boot-ups of drive 1 and the sensor, not of drive 2.
+        for id in [0x701u16, 0x710] {
+            m.on_frame(&CanFrame::new(id, &[0]).unwrap(), 10, &mut out);
+        }
+        m.end_cycle(10);
+        out.clear();
+        m.begin_cycle(4_000_000, &mut out);
+        assert_eq!(m.phase(), Phase::Stopped);
+        assert_eq!(m.stop_reason(), Some(StopReason::BootTimeout { missing_node: 2 }));
+    }
+
+    #[test]
+    fn units_convert_both_ways() {
+        let u = DriveUnits::default();
+        assert!((u.counts_to_motor_rad(10_000) - 2.0 * std::f64::consts::PI).abs() < 1e-12);
+        assert!((u.current_a(1500) - 1.5).abs() < 1e-12);
+        assert_eq!(u.torque_raw(0.1), 1000);
+        assert_eq!(u.torque_raw(100.0), i16::MAX);
+        assert!((u.torque_nm(1000) - 0.1).abs() < 1e-12);
     }
 }

@@ -1,1 +1,140 @@
-//! Helpers for the two-process integration tests.
+//! Helpers for the two-process integration tests: find the built binaries, pick a private UDP
+//! port per test, start the plant and the target, and read their CSV output.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::atomic::{AtomicU16, Ordering};
+
+/// Path of a workspace binary: `$<NAME>_BIN` if set, else next to the test executable's
+/// target directory (`target/<profile>/<name>`). Build the binaries first
+/// (`cargo build -p plant-emulator -p target-rt`).
+pub fn bin(name: &str) -> PathBuf {
+    let var = format!(
+        "{}_BIN",
+        match name {
+            "plant-emulator" => "PLANT",
+            "target-rt" => "TARGET",
+            other => other,
+        }
+    );
+    if let Ok(p) = std::env::var(&var) {
+        return PathBuf::from(p);
+    }
+    let exe = std::env::current_exe().expect("test executable path");
+    // target/<profile>/deps/<test> -> target/<profile>/<name>
+    let dir = exe
+        .parent()
+        .and_then(Path::parent)
+        .expect("target directory");
+    let p = dir.join(name);
+    assert!(
+        p.exists(),
+        "{} not found: build it first with `cargo build -p plant-emulator -p target-rt` (or set {var})",
+        p.display()
+    );
+    p
+}
+
+static NEXT_PORT: AtomicU16 = AtomicU16::new(0);
+
+/// A UDP bus URL on a port private to this test (loopback multicast; ports are separated per
+/// test process by pid so parallel test binaries do not share a bus).
+pub fn private_bus() -> String {
+    let base = 44_000 + (std::process::id() % 500) as u16 * 20;
+    let n = NEXT_PORT.fetch_add(1, Ordering::SeqCst);
+    format!("udp://239.74.163.2:{}", base + n)
+}
+
+/// A fresh scratch directory under the system temp dir.
+pub fn scratch(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("rig-tests-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).expect("scratch dir");
+    d
+}
+
+/// A child process killed on drop.
+pub struct Proc(pub Child);
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+/// Starts plant-emulator with `args` (plus `--bus`), stderr inherited.
+pub fn start_plant(bus: &str, args: &[&str]) -> Proc {
+    let child = Command::new(bin("plant-emulator"))
+        .arg("--bus")
+        .arg(bus)
+        .args(args)
+        .stdout(Stdio::null())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .expect("starting plant-emulator");
+    Proc(child)
+}
+
+/// Runs target-rt to completion with `args` (plus `--bus`); returns (success, stdout, stderr).
+pub fn run_target(bus: &str, args: &[&str]) -> (bool, String, String) {
+    let out = Command::new(bin("target-rt"))
+        .arg("--bus")
+        .arg(bus)
+        .args(args)
+        .output()
+        .expect("running target-rt");
+    (
+        out.status.success(),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+/// Waits for a child to exit by itself (up to `secs`), returning whether it exited 0.
+pub fn wait_exit(p: &mut Proc, secs: u64) -> bool {
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(secs);
+    loop {
+        if let Ok(Some(status)) = p.0.try_wait() {
+            return status.success();
+        }
+        if std::time::Instant::now() > deadline {
+            return false;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+}
+
+/// A CSV file as a header and rows of numbers.
+pub struct Csv {
+    pub header: Vec<String>,
+    pub rows: Vec<Vec<f64>>,
+}
+
+impl Csv {
+    /// Reads a numeric CSV file.
+    pub fn read(path: &Path) -> Csv {
+        let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+        let mut lines = text.lines();
+        let header = lines
+            .next()
+            .unwrap_or_default()
+            .split(',')
+            .map(str::to_string)
+            .collect();
+        let rows = lines
+            .map(|l| l.split(',').map(|v| v.parse::<f64>().unwrap_or(f64::NAN)).collect())
+            .collect();
+        Csv { header, rows }
+    }
+
+    /// The column named `name`.
+    pub fn col(&self, name: &str) -> Vec<f64> {
+        let i = self
+            .header
+            .iter()
+            .position(|h| h == name)
+            .unwrap_or_else(|| panic!("no column {name} in {:?}", self.header));
+        self.rows.iter().map(|r| r[i]).collect()
+    }
+}
