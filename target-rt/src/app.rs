@@ -11,7 +11,32 @@ use serde::{Deserialize, Serialize};
 
 use crate::control::{ControlGains, JointController};
 use crate::master::{Master, Phase};
+use crate::params::TargetParams;
 use crate::reference::Reference;
+use crate::runner::CycleTelemetry;
+use rig_params::ParamsCycleEnd;
+use std::sync::Arc;
+
+/// Which force estimate the `<axis>.f_est` signal shows.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum EstimatorChoice {
+    /// The RTOB with the compensations selected by `compensate_friction`/`compensate_gravity`.
+    #[default]
+    Rtob,
+    /// The bare DOB with gravity compensation.
+    Dob,
+    /// The generalized-momentum observer.
+    Momentum,
+}
+
+fn default_true() -> bool {
+    true
+}
+
+fn default_feedback_loss_cycles() -> u32 {
+    10
+}
 
 /// Nominal (datasheet) model of one axis as target-rt believes it; deliberately not the
 /// plant's truth: Kt +3 %, inertia -5 %, gravity +2 % (estimator brief, section 5).
@@ -56,6 +81,19 @@ pub struct AppParams {
     pub references: Vec<Reference>,
     /// Period (s).
     pub period_s: f64,
+    /// Which estimate `f_est` shows.
+    #[serde(default)]
+    pub estimator: EstimatorChoice,
+    /// The RTOB's `f_est` subtracts the friction model.
+    #[serde(default = "default_true")]
+    pub compensate_friction: bool,
+    /// The RTOB's `f_est` subtracts the gravity model.
+    #[serde(default = "default_true")]
+    pub compensate_gravity: bool,
+    /// Consecutive cycles without a drive's TPDO that count as lost feedback (the master's
+    /// `feedback_loss_cycles`).
+    #[serde(default = "default_feedback_loss_cycles")]
+    pub feedback_loss_cycles: u32,
 }
 
 impl Default for AppParams {
@@ -81,6 +119,10 @@ impl Default for AppParams {
                 2
             ],
             period_s: 1e-3,
+            estimator: EstimatorChoice::Rtob,
+            compensate_friction: true,
+            compensate_gravity: true,
+            feedback_loss_cycles: default_feedback_loss_cycles(),
         }
     }
 }
@@ -103,10 +145,15 @@ pub struct AxisSignals {
     pub f_sensor: f64,
     pub statusword: f64,
     pub fresh: f64,
+    /// The estimate selected by `AppParams::estimator` (N); HTTP only, not in the CSV capture.
+    pub f_est: f64,
+    /// Raw DOB output on the joint side, `N * tau_dis_hat` (N·m): friction identification
+    /// regresses on it.
+    pub tau_dis: f64,
 }
 
 /// Signal names per axis, in capture order.
-pub const AXIS_SIGNALS: [&str; 11] = [
+pub const AXIS_SIGNALS: [&str; 12] = [
     "theta_ref",
     "theta",
     "omega",
@@ -118,10 +165,11 @@ pub const AXIS_SIGNALS: [&str; 11] = [
     "f_sensor",
     "statusword",
     "fresh",
+    "tau_dis",
 ];
 
 impl AxisSignals {
-    fn values(&self) -> [f64; 11] {
+    fn values(&self) -> [f64; 12] {
         [
             self.theta_ref,
             self.theta,
@@ -134,11 +182,13 @@ impl AxisSignals {
             self.f_sensor,
             self.statusword,
             self.fresh,
+            self.tau_dis,
         ]
     }
 }
 
-/// Capture header for `axes` axes: `cycle,t_s,sync,phase,x.theta_ref,...`.
+/// Capture header for `axes` axes: `cycle,t_s,sync,running,x.theta_ref,...,params_version`.
+/// The last column is the parameter version in force in that cycle.
 pub fn capture_header(axis_names: &[&str]) -> Vec<String> {
     let mut h = vec![
         "cycle".to_string(),
@@ -151,7 +201,64 @@ pub fn capture_header(axis_names: &[&str]) -> Vec<String> {
             h.push(format!("{a}.{s}"));
         }
     }
+    h.push("params_version".to_string());
     h
+}
+
+/// Per-axis signals published over HTTP (`/signals`, `/stream`, captures), with units.
+pub const HTTP_AXIS_SIGNALS: [(&str, &str, &str); 10] = [
+    ("theta_ref", "rad", "joint reference angle"),
+    ("theta", "rad", "joint angle from the encoder"),
+    ("omega", "rad/s", "filtered joint velocity of the controller"),
+    ("current_a", "A", "motor current reported by the drive"),
+    ("torque_cmd", "N·m", "joint torque commanded (after quantisation)"),
+    ("f_dob", "N", "DOB force with gravity compensation, no friction compensation"),
+    ("f_dob_friction", "N", "RTOB force: DOB with friction and gravity compensation"),
+    ("f_momentum", "N", "generalized-momentum observer force"),
+    ("f_est", "N", "the estimate selected by the `estimator` parameter"),
+    ("f_sensor", "N", "force sensor reading"),
+];
+
+/// Most values one HTTP sample holds: `running`, `params_version`, then 3 axes.
+pub const MAX_HTTP_VALUES: usize = 2 + 3 * HTTP_AXIS_SIGNALS.len();
+
+/// The HTTP signal list for these axes: `running`, `params_version`, then `<axis>.<signal>`.
+pub fn http_signals(axis_names: &[&str]) -> Vec<rig_http::SignalInfo> {
+    let mut v = vec![
+        rig_http::SignalInfo::new("running", "1", "1 while the master is in the run phase"),
+        rig_http::SignalInfo::new("params_version", "1", "parameter version in force"),
+    ];
+    for a in axis_names.iter().take(3) {
+        for (s, unit, desc) in HTTP_AXIS_SIGNALS {
+            v.push(rig_http::SignalInfo::new(&format!("{a}.{s}"), unit, desc));
+        }
+    }
+    v
+}
+
+impl AxisSignals {
+    fn http_values(&self) -> [f64; 10] {
+        [
+            self.theta_ref,
+            self.theta,
+            self.omega,
+            self.current_a,
+            self.torque_cmd,
+            self.f_dob,
+            self.f_dob_friction,
+            self.f_momentum,
+            self.f_est,
+            self.f_sensor,
+        ]
+    }
+}
+
+/// The cycle side of the online parameters: the snapshot channel end and the snapshot in force.
+pub struct ParamsLink {
+    /// Cycle end of the channel.
+    pub cycle_end: ParamsCycleEnd<TargetParams>,
+    /// The snapshot in force.
+    pub current: Box<TargetParams>,
 }
 
 struct AxisApp {
@@ -173,6 +280,10 @@ pub struct RigApp {
     capture: Option<CaptureSink>,
     row: Vec<f64>,
     run_start: Option<u64>,
+    link: Option<ParamsLink>,
+    http: Option<rig_http::SampleSink>,
+    telemetry: Option<Arc<CycleTelemetry>>,
+    params_version: u64,
 }
 
 /// Builds the estimator of one axis.
@@ -188,11 +299,16 @@ fn make_estimator(p: &AppParams) -> Result<ForceEstimator, rig_estimation::Estim
             },
             gear_ratio: p.nominal.gear_ratio,
             lever_m: p.nominal.lever_m,
-            compensate_friction: true,
-            compensate_gravity: true,
+            compensate_friction: p.compensate_friction,
+            compensate_gravity: p.compensate_gravity,
         },
         p.friction,
     )
+}
+
+fn make_momentum(p: &AppParams) -> Result<MomentumObserver, rig_estimation::EstimationError> {
+    let j = p.nominal.jn * p.nominal.gear_ratio.powi(2);
+    MomentumObserver::new(j, p.observer_g, p.period_s)
 }
 
 impl RigApp {
@@ -204,11 +320,10 @@ impl RigApp {
     ) -> Result<Self, rig_estimation::EstimationError> {
         let mut list = Vec::with_capacity(axes);
         for _ in 0..axes {
-            let j = params.nominal.jn * params.nominal.gear_ratio.powi(2);
             list.push(AxisApp {
                 controller: JointController::default(),
                 estimator: make_estimator(&params)?,
-                momentum: MomentumObserver::new(j, params.observer_g, params.period_s)?,
+                momentum: make_momentum(&params)?,
                 last_motor_torque: 0.0,
                 last_theta: None,
                 signals: AxisSignals::default(),
@@ -218,12 +333,103 @@ impl RigApp {
             });
         }
         Ok(Self {
-            row: Vec::with_capacity(4 + axes * AXIS_SIGNALS.len()),
+            row: Vec::with_capacity(5 + axes * AXIS_SIGNALS.len()),
             params,
             axes: list,
             capture,
             run_start: None,
+            link: None,
+            http: None,
+            telemetry: None,
+            params_version: 0,
         })
+    }
+
+    /// Connects the online parameters: from now on [`crate::runner::CycleApp::step`] swaps in
+    /// pending snapshots at the start of each cycle. Calls [`ParamsCycleEnd::start`] (not
+    /// RT-safe; call before the loop) and applies the snapshot in force.
+    pub fn attach_params(
+        &mut self,
+        mut link: ParamsLink,
+    ) -> Result<(), rig_estimation::EstimationError> {
+        link.cycle_end.start(&mut link.current);
+        self.params_version = link.cycle_end.applied_version();
+        let r = self.apply_params(&link.current);
+        self.link = Some(link);
+        r
+    }
+
+    /// Marks the parameter channel stopped (later patches apply at once). RT-safe.
+    pub fn detach_params(&mut self) {
+        if let Some(l) = self.link.as_mut() {
+            l.cycle_end.stop();
+        }
+    }
+
+    /// Connects the HTTP sample sink: each cycle pushes the [`http_signals`] values.
+    pub fn attach_http(&mut self, sink: rig_http::SampleSink) {
+        self.http = Some(sink);
+    }
+
+    /// Connects the published counters (applied parameter version and cycle).
+    pub fn attach_telemetry(&mut self, t: Arc<CycleTelemetry>) {
+        self.telemetry = Some(t);
+    }
+
+    /// The parameter version in force.
+    pub fn params_version(&self) -> u64 {
+        self.params_version
+    }
+
+    /// Applies a parameter snapshot: gains, reference, friction model and compensation flags in
+    /// place; a change of `observer_g`, `discretization`, `ktn` or `jn` rebuilds the observers
+    /// (their state restarts as at the first sample). The period is not changed. If the new
+    /// observers cannot be built (the schema's ranges rule that out) they keep their old
+    /// configuration and the error is returned. RT-safe: no allocation (the reference list
+    /// keeps its length; observers are plain values built on the stack).
+    pub fn apply_params(
+        &mut self,
+        p: &TargetParams,
+    ) -> Result<(), rig_estimation::EstimationError> {
+        let old = &self.params;
+        let rebuild = p.observer_g != old.observer_g
+            || p.discretization != old.discretization
+            || p.ktn != old.nominal.ktn
+            || p.jn != old.nominal.jn;
+        p.write_into(&mut self.params);
+        let rebuilt = if rebuild {
+            Some((make_estimator(&self.params)?, make_momentum(&self.params)?))
+        } else {
+            None
+        };
+        for a in self.axes.iter_mut() {
+            if let Some((est, mom)) = rebuilt.as_ref() {
+                a.estimator = est.clone();
+                a.momentum = mom.clone();
+            } else {
+                a.estimator.set_model(self.params.friction);
+                a.estimator.set_compensation(
+                    self.params.compensate_friction,
+                    self.params.compensate_gravity,
+                );
+            }
+        }
+        Ok(())
+    }
+
+    // At the cycle boundary: swap in a pending snapshot and apply it. RT-safe.
+    fn apply_pending(&mut self, cycle: u64, t_s: f64) {
+        let Some(mut link) = self.link.take() else {
+            return;
+        };
+        if let Some(applied) = link.cycle_end.apply_pending(&mut link.current, cycle, t_s) {
+            let ok = self.apply_params(&link.current).is_ok();
+            self.params_version = applied.version;
+            if let Some(t) = self.telemetry.as_ref() {
+                t.note_params_applied(applied.version, cycle, ok);
+            }
+        }
+        self.link = Some(link);
     }
 
     /// The parameters in force.
@@ -264,6 +470,9 @@ impl RigApp {
 
 impl crate::runner::CycleApp for RigApp {
     fn step(&mut self, cycle: u64, t_s: f64, master: &mut Master) {
+        // The cycle boundary: a new snapshot is in force from this cycle's computation on,
+        // so this cycle's capture row already shows it.
+        self.apply_pending(cycle, t_s);
         let running = master.phase() == Phase::Run;
         if running && self.run_start.is_none() {
             self.run_start = Some(cycle);
@@ -313,18 +522,27 @@ impl crate::runner::CycleApp for RigApp {
                 a.err_max = a.err_max.max(e.abs());
                 a.samples += 1;
             }
+            let f_dob = (est.tau_dis_joint - est.tau_gravity) / lever;
+            let f_momentum = r / lever;
+            let f_est = match p.estimator {
+                EstimatorChoice::Rtob => est.force,
+                EstimatorChoice::Dob => f_dob,
+                EstimatorChoice::Momentum => f_momentum,
+            };
             a.signals = AxisSignals {
                 theta_ref,
                 theta,
                 omega: out.velocity,
                 current_a: fb.current_a,
                 torque_cmd: commanded,
-                f_dob: (est.tau_dis_joint - est.tau_gravity) / lever,
+                f_dob,
                 f_dob_friction: est.rtob_force,
-                f_momentum: r / lever,
+                f_momentum,
                 f_sensor: sensor.get(i).copied().unwrap_or(0.0),
                 statusword: f64::from(fb.statusword),
                 fresh: if fb.fresh { 1.0 } else { 0.0 },
+                f_est,
+                tau_dis: est.tau_dis_joint,
             };
         }
         if let Some(sink) = self.capture.as_mut() {
@@ -336,7 +554,23 @@ impl crate::runner::CycleApp for RigApp {
             for a in &self.axes {
                 self.row.extend_from_slice(&a.signals.values());
             }
+            self.row.push(self.params_version as f64);
             sink.push(&self.row);
+        }
+        if let Some(sink) = self.http.as_mut() {
+            // A fixed array: no allocation on the cycle.
+            let mut vals = [0.0f64; MAX_HTTP_VALUES];
+            vals[0] = if running { 1.0 } else { 0.0 };
+            vals[1] = self.params_version as f64;
+            let mut n = 2;
+            for a in self.axes.iter().take(3) {
+                for v in a.signals.http_values() {
+                    vals[n] = v;
+                    n += 1;
+                }
+            }
+            // A full ring drops the sample and counts it; the cycle never waits.
+            let _ = sink.push(cycle, t_s, &vals[..n]);
         }
     }
 }
