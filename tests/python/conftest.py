@@ -10,6 +10,8 @@ import itertools
 import os
 import pathlib
 import socket
+import subprocess
+import time
 
 import pytest
 
@@ -55,3 +57,92 @@ def _binary(env_var, name):
 def rigcan_bin():
     """Path of the `rigcan` CLI (env RIGCAN_BIN, default target/debug/rigcan)."""
     return _binary("RIGCAN_BIN", "rigcan")
+
+
+@pytest.fixture(scope="session")
+def plant_bin():
+    """Path of `plant-emulator` (env PLANT_BIN, default target/debug/plant-emulator)."""
+    return _binary("PLANT_BIN", "plant-emulator")
+
+
+@pytest.fixture(scope="session")
+def target_bin():
+    """Path of `target-rt` (env TARGET_BIN, default target/debug/target-rt)."""
+    return _binary("TARGET_BIN", "target-rt")
+
+
+class Child:
+    """A child process whose stdout and stderr go to files (no pipe to fill up and block it)."""
+
+    def __init__(self, argv, workdir, name):
+        self.name = name
+        self.argv = [str(a) for a in argv]
+        self.stdout_path = workdir / f"{name}.stdout"
+        self.stderr_path = workdir / f"{name}.stderr"
+        with open(self.stdout_path, "wb") as out, open(self.stderr_path, "wb") as err:
+            self.proc = subprocess.Popen(self.argv, stdin=subprocess.DEVNULL, stdout=out, stderr=err)
+
+    @property
+    def pid(self):
+        return self.proc.pid
+
+    def stdout(self):
+        return self.stdout_path.read_text(errors="replace")
+
+    def stderr(self):
+        return self.stderr_path.read_text(errors="replace")
+
+    def alive(self):
+        return self.proc.poll() is None
+
+    def wait_output(self, needle, timeout=10.0, stream="stderr"):
+        """Waits until `needle` shows up in the child's stdout or stderr; fails on exit or timeout."""
+        read = self.stderr if stream == "stderr" else self.stdout
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if needle in read():
+                return
+            if not self.alive():
+                break
+            time.sleep(0.01)
+        pytest.fail(
+            f"{self.name}: {needle!r} not seen on {stream} (exit {self.proc.poll()}); "
+            f"stdout: {self.stdout()!r} stderr: {self.stderr()!r}"
+        )
+
+    def wait(self, timeout):
+        try:
+            return self.proc.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            pytest.fail(f"{self.name} did not exit within {timeout} s; stderr: {self.stderr()!r}")
+
+    def signal(self, sig, timeout=10.0):
+        """Sends `sig` and waits for the exit code."""
+        if self.alive():
+            self.proc.send_signal(sig)
+        return self.wait(timeout)
+
+    def kill(self):
+        if self.alive():
+            self.proc.terminate()
+            try:
+                self.proc.wait(timeout=3)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(timeout=3)
+
+
+@pytest.fixture
+def spawn(tmp_path):
+    """Starts child processes (`spawn(argv, name)` -> Child) and ends every one still running at
+    teardown, so that a failing test leaves nothing behind on the bus."""
+    children = []
+
+    def start(argv, name):
+        child = Child(argv, tmp_path, name)
+        children.append(child)
+        return child
+
+    yield start
+    for child in reversed(children):
+        child.kill()
