@@ -1,0 +1,181 @@
+//! FMI 2.0 / 3.0 co-simulation instances behind one small interface.
+
+use std::path::Path;
+
+use fmi::fmi2::import::Fmi2Import;
+use fmi::fmi2::instance::{CoSimulation as _, Common as _, InstanceCS as Fmi2Instance};
+use fmi::fmi3::import::Fmi3Import;
+use fmi::fmi3::instance::InstanceCS as Fmi3Instance;
+use fmi::fmi3::{CoSimulation as _, Common as _, Fmi3Model as _, GetSet as _};
+use fmi::schema::traits::FmiModelDescription as _;
+use fmi::schema::MajorVersion;
+use fmi::traits::FmiImport as _;
+
+use crate::FmuHostError;
+
+fn fmi_err(call: &'static str, status: impl std::fmt::Debug) -> FmuHostError {
+    FmuHostError::Fmi {
+        call,
+        status: format!("{status:?}"),
+    }
+}
+
+fn import_err(e: impl std::fmt::Display) -> FmuHostError {
+    FmuHostError::Import(e.to_string())
+}
+
+/// One instantiated FMU. The import (unpacked archive) is kept alive with the instance.
+pub(crate) enum Backend {
+    V2 {
+        // Field order: the instance is dropped (fmi2FreeInstance) before its import.
+        inst: Fmi2Instance,
+        import: Fmi2Import,
+    },
+    V3 {
+        inst: Fmi3Instance,
+        import: Fmi3Import,
+    },
+}
+
+impl Backend {
+    /// Imports and instantiates the FMU for co-simulation. Not RT-safe.
+    pub(crate) fn load(path: &Path) -> Result<Self, FmuHostError> {
+        if !path.is_file() {
+            return Err(FmuHostError::Io {
+                path: path.display().to_string(),
+                source: std::io::Error::from(std::io::ErrorKind::NotFound),
+            });
+        }
+        let peek = fmi::import::peek_descr_path(path).map_err(import_err)?;
+        match peek.major_version().map_err(import_err)? {
+            MajorVersion::FMI2 => {
+                let import: Fmi2Import = fmi::import::from_path(path).map_err(import_err)?;
+                let inst = import
+                    .instantiate_cs("rig-fmu-host", false, false)
+                    .map_err(import_err)?;
+                Ok(Backend::V2 { inst, import })
+            }
+            MajorVersion::FMI3 => {
+                let import: Fmi3Import = fmi::import::from_path(path).map_err(import_err)?;
+                let inst = import
+                    .instantiate_cs("rig-fmu-host", false, false, false, false, &[])
+                    .map_err(import_err)?;
+                Ok(Backend::V3 { inst, import })
+            }
+            v => Err(FmuHostError::Import(format!("unsupported FMI version {v}"))),
+        }
+    }
+
+    pub(crate) fn version(&self) -> &'static str {
+        match self {
+            Backend::V2 { .. } => "2.0",
+            Backend::V3 { .. } => "3.0",
+        }
+    }
+
+    /// Value reference of the Real (2.0) / Float64 (3.0) variable `name`.
+    pub(crate) fn float_vr(&self, name: &str) -> Result<u32, FmuHostError> {
+        let found = match self {
+            Backend::V2 { import, .. } => import
+                .model_description()
+                .model_variables
+                .variables
+                .iter()
+                .find(|v| {
+                    v.name == name
+                        && matches!(v.elem, fmi::fmi2::schema::ScalarVariableElement::Real(_))
+                })
+                .map(|v| v.value_reference),
+            Backend::V3 { import, .. } => import
+                .model_description()
+                .model_variables
+                .float64()
+                .into_iter()
+                .find(|v| v.name == name)
+                .map(|v| v.value_reference),
+        };
+        found.ok_or_else(|| FmuHostError::UnknownVariable(name.to_owned()))
+    }
+
+    /// Sets `params`, then initializes at `start_time` and (3.0) enters Step Mode.
+    pub(crate) fn initialize(
+        &mut self,
+        params: &[(u32, f64)],
+        start_time: f64,
+    ) -> Result<(), FmuHostError> {
+        let vrs: Vec<u32> = params.iter().map(|p| p.0).collect();
+        let vals: Vec<f64> = params.iter().map(|p| p.1).collect();
+        match self {
+            Backend::V2 { inst, .. } => {
+                inst.setup_experiment(None, start_time, None)
+                    .map_err(|e| fmi_err("fmi2SetupExperiment", e))?;
+                if !vrs.is_empty() {
+                    inst.set_real(&vrs, &vals)
+                        .map_err(|e| fmi_err("fmi2SetReal (parameters)", e))?;
+                }
+                inst.enter_initialization_mode()
+                    .map_err(|e| fmi_err("fmi2EnterInitializationMode", e))?;
+                inst.exit_initialization_mode()
+                    .map_err(|e| fmi_err("fmi2ExitInitializationMode", e))?;
+            }
+            Backend::V3 { inst, .. } => {
+                if !vrs.is_empty() {
+                    inst.set_float64(&vrs, &vals)
+                        .map_err(|e| fmi_err("fmi3SetFloat64 (parameters)", e))?;
+                }
+                inst.enter_initialization_mode(None, start_time, None)
+                    .map_err(|e| fmi_err("fmi3EnterInitializationMode", e))?;
+                inst.exit_initialization_mode()
+                    .map_err(|e| fmi_err("fmi3ExitInitializationMode", e))?;
+            }
+        }
+        Ok(())
+    }
+
+    /// RT-safe (FMU permitting).
+    pub(crate) fn set(&mut self, vrs: &[u32], vals: &[f64]) -> Result<(), FmuHostError> {
+        match self {
+            Backend::V2 { inst, .. } => inst
+                .set_real(vrs, vals)
+                .map(|_| ())
+                .map_err(|e| fmi_err("fmi2SetReal", e)),
+            Backend::V3 { inst, .. } => inst
+                .set_float64(vrs, vals)
+                .map(|_| ())
+                .map_err(|e| fmi_err("fmi3SetFloat64", e)),
+        }
+    }
+
+    /// RT-safe (FMU permitting).
+    pub(crate) fn get(&mut self, vrs: &[u32], vals: &mut [f64]) -> Result<(), FmuHostError> {
+        match self {
+            Backend::V2 { inst, .. } => inst
+                .get_real(vrs, vals)
+                .map(|_| ())
+                .map_err(|e| fmi_err("fmi2GetReal", e)),
+            Backend::V3 { inst, .. } => inst
+                .get_float64(vrs, vals)
+                .map(|_| ())
+                .map_err(|e| fmi_err("fmi3GetFloat64", e)),
+        }
+    }
+
+    /// One communication step from `t` by `h`. RT-safe (FMU permitting).
+    pub(crate) fn do_step(&mut self, t: f64, h: f64) -> Result<(), FmuHostError> {
+        match self {
+            Backend::V2 { inst, .. } => inst
+                .do_step(t, h, true)
+                .map(|_| ())
+                .map_err(|e| fmi_err("fmi2DoStep", e)),
+            Backend::V3 { inst, .. } => {
+                let (mut event, mut terminate, mut early, mut last) = (false, false, false, t);
+                inst.do_step(t, h, true, &mut event, &mut terminate, &mut early, &mut last)
+                    .map_err(|e| fmi_err("fmi3DoStep", e))?;
+                if terminate {
+                    return Err(fmi_err("fmi3DoStep", "FMU asked to terminate"));
+                }
+                Ok(())
+            }
+        }
+    }
+}

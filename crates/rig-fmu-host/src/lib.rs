@@ -1,0 +1,352 @@
+//! Hosts an external FMI 3.0 or 2.0 co-simulation FMU as the rig's mechanics.
+//!
+//! [`FmuPlant`] implements [`rig_physics::Plant`]: each axis command goes to an FMU input, the
+//! FMU supplies the mechanics (θ, and optionally ω, α, current, forces) per axis, and the
+//! emulator's own instruments (rig-physics encoder, current sensor and force sensor models,
+//! seeded like `Rig`) turn that into [`Measurements`]. Which variables play which part, their
+//! unit scales and the parameters to set at start come from an [`FmuMapping`] (JSON).
+//!
+//! Importing uses the `fmi` crate (0.8). Run the tests that need built FMUs with
+//! `scripts/fmu/test.sh` (see `docs/fmu.md`).
+
+mod backend;
+pub mod mapping;
+
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rig_physics::{
+    AxisTruth, CurrentSensorParams, Encoder, ForceSensor, Measurements, PhysicsError, Plant,
+};
+
+pub use mapping::{AxisMap, FmuMapping, VarMap};
+
+use backend::Backend;
+
+/// Errors of loading, mapping and stepping an FMU.
+#[derive(Debug, thiserror::Error)]
+pub enum FmuHostError {
+    /// A file could not be read.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: String,
+        /// The I/O error.
+        source: std::io::Error,
+    },
+    /// The mapping file is malformed or inconsistent.
+    #[error("mapping: {0}")]
+    Mapping(String),
+    /// The FMU could not be imported or instantiated.
+    #[error("FMU import: {0}")]
+    Import(String),
+    /// A mapped or parameter variable is not a Real/Float64 variable of the FMU.
+    #[error("FMU has no Real/Float64 variable {0:?}")]
+    UnknownVariable(String),
+    /// An FMI call returned an error status.
+    #[error("FMI call {call} failed: {status}")]
+    Fmi {
+        /// Which call.
+        call: &'static str,
+        /// The status it returned.
+        status: String,
+    },
+    /// The FMU returned a non-finite value.
+    #[error("FMU output {0:?} is not finite")]
+    NonFinite(String),
+    /// An instrument model rejected its parameters.
+    #[error("instrument: {0}")]
+    Physics(#[from] PhysicsError),
+}
+
+/// Resolved value references of one axis.
+#[derive(Debug, Clone)]
+struct AxisRefs {
+    command: (u32, f64),
+    theta: (u32, f64),
+    omega: Option<(u32, f64)>,
+    alpha: Option<(u32, f64)>,
+    current: Option<(u32, f64)>,
+    force: Option<(u32, f64)>,
+    force_sensor: Option<(u32, f64)>,
+    motor_ratio: f64,
+}
+
+#[derive(Debug, Clone)]
+struct Instruments {
+    encoder: Encoder,
+    current_sensor: CurrentSensorParams,
+    force_sensor: ForceSensor,
+    rng_current: ChaCha8Rng,
+    rng_force: ChaCha8Rng,
+}
+
+/// An FMU as the plant. See the crate docs.
+pub struct FmuPlant {
+    backend: Backend,
+    refs: Vec<AxisRefs>,
+    instruments: Vec<Instruments>,
+    truth: Vec<AxisTruth>,
+    /// Output value references, in the order read each step.
+    out_vrs: Vec<u32>,
+    out_vals: Vec<f64>,
+    in_vrs: Vec<u32>,
+    in_vals: Vec<f64>,
+    step_s: f64,
+    start_time: f64,
+    steps: u64,
+    last_error: Option<FmuHostError>,
+}
+
+// SAFETY: the FMU instance and its loaded library are owned by this value and only touched
+// through `&mut self`/`&self` methods, so never from two threads at once; FMI allows an
+// instance to be used from another thread as long as calls are not concurrent. The raw
+// pointers inside (`fmi3Instance`, library handles) are what makes `fmi`'s types `!Send`.
+unsafe impl Send for FmuPlant {}
+
+impl std::fmt::Debug for FmuPlant {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("FmuPlant")
+            .field("fmi_version", &self.backend.version())
+            .field("axes", &self.refs.len())
+            .field("time", &self.time())
+            .finish()
+    }
+}
+
+impl FmuPlant {
+    /// Imports the FMU at `fmu_path` (FMI 3.0 or 2.0, co-simulation), resolves the mapping's
+    /// variables, instantiates it, sets the mapping's parameters and initializes it at
+    /// `mapping.start_time`. Not RT-safe.
+    pub fn load(
+        fmu_path: impl AsRef<std::path::Path>,
+        mapping: &FmuMapping,
+    ) -> Result<FmuPlant, FmuHostError> {
+        mapping.validate()?;
+        let mut backend = Backend::load(fmu_path.as_ref())?;
+        let resolve = |backend: &Backend, v: &VarMap| -> Result<(u32, f64), FmuHostError> {
+            Ok((backend.float_vr(&v.name)?, v.scale))
+        };
+        let mut refs = Vec::with_capacity(mapping.axes.len());
+        let mut instruments = Vec::with_capacity(mapping.axes.len());
+        for (i, a) in mapping.axes.iter().enumerate() {
+            let opt = |v: &Option<VarMap>| v.as_ref().map(|v| resolve(&backend, v)).transpose();
+            refs.push(AxisRefs {
+                command: resolve(&backend, &a.command)?,
+                theta: resolve(&backend, &a.theta)?,
+                omega: opt(&a.omega)?,
+                alpha: opt(&a.alpha)?,
+                current: opt(&a.current)?,
+                force: opt(&a.force)?,
+                force_sensor: opt(&a.force_sensor)?,
+                motor_ratio: a.motor_ratio,
+            });
+            a.current_sensor.validate()?;
+            let mut rng_current = ChaCha8Rng::seed_from_u64(mapping.seed);
+            rng_current.set_stream(2 * i as u64);
+            let mut rng_force = ChaCha8Rng::seed_from_u64(mapping.seed);
+            rng_force.set_stream(2 * i as u64 + 1);
+            instruments.push(Instruments {
+                encoder: Encoder::new(a.encoder)?,
+                current_sensor: a.current_sensor,
+                force_sensor: ForceSensor::new(a.force_sensor_model, mapping.step_s)?,
+                rng_current,
+                rng_force,
+            });
+        }
+        let mut params = Vec::with_capacity(mapping.parameters.len());
+        for (name, &value) in &mapping.parameters {
+            params.push((backend.float_vr(name)?, value));
+        }
+        backend.initialize(&params, mapping.start_time)?;
+
+        let mut out_vrs = Vec::new();
+        for r in &refs {
+            out_vrs.push(r.theta.0);
+            for o in [r.omega, r.alpha, r.current, r.force, r.force_sensor]
+                .into_iter()
+                .flatten()
+            {
+                out_vrs.push(o.0);
+            }
+        }
+        let n_axes = refs.len();
+        let mut plant = FmuPlant {
+            backend,
+            in_vrs: refs.iter().map(|r| r.command.0).collect(),
+            in_vals: vec![0.0; n_axes],
+            out_vals: vec![0.0; out_vrs.len()],
+            out_vrs,
+            refs,
+            instruments,
+            truth: vec![AxisTruth::default(); n_axes],
+            step_s: mapping.step_s,
+            start_time: mapping.start_time,
+            steps: 0,
+            last_error: None,
+        };
+        // Initial outputs; no history yet for finite differences.
+        plant.read_outputs(0.0, &[])?;
+        Ok(plant)
+    }
+
+    /// FMI version of the hosted FMU ("2.0" or "3.0").
+    pub fn fmi_version(&self) -> &'static str {
+        self.backend.version()
+    }
+
+    /// The communication step \[s\].
+    pub fn step_s(&self) -> f64 {
+        self.step_s
+    }
+
+    /// Details of the last failed `advance` (the [`Plant`] interface can only return a
+    /// [`PhysicsError`]).
+    pub fn last_error(&self) -> Option<&FmuHostError> {
+        self.last_error.as_ref()
+    }
+
+    /// Reads all mapped outputs into `truth`. `dt` > 0 enables the finite differences for
+    /// unmapped ω / α. RT-safe (the buffers are preallocated).
+    fn read_outputs(&mut self, dt: f64, commands: &[f64]) -> Result<(), FmuHostError> {
+        self.backend.get(&self.out_vrs, &mut self.out_vals)?;
+        let t = self.time();
+        let mut k = 0;
+        let mut next = |scale: f64| {
+            let v = self.out_vals.get(k).copied().unwrap_or(f64::NAN) * scale;
+            k += 1;
+            v
+        };
+        for (i, r) in self.refs.iter().enumerate() {
+            let prev = self.truth[i];
+            let theta = next(r.theta.1);
+            let omega = match r.omega {
+                Some((_, s)) => next(s),
+                None if dt > 0.0 => (theta - prev.theta) / dt,
+                None => 0.0,
+            };
+            let alpha = match r.alpha {
+                Some((_, s)) => next(s),
+                None if dt > 0.0 => (omega - prev.omega) / dt,
+                None => 0.0,
+            };
+            let current = match r.current {
+                Some((_, s)) => next(s),
+                None => commands.get(i).copied().unwrap_or(0.0),
+            };
+            let force = r.force.map_or(0.0, |(_, s)| next(s));
+            let force_sensor = r.force_sensor.map_or(force, |(_, s)| next(s));
+            for v in [theta, omega, alpha, current, force, force_sensor] {
+                if !v.is_finite() {
+                    return Err(FmuHostError::NonFinite(format!("axis {i}")));
+                }
+            }
+            self.truth[i] = AxisTruth {
+                t,
+                theta,
+                omega,
+                alpha,
+                current_a: current,
+                force_true_n: force,
+                force_sensor_true_n: force_sensor,
+                ..AxisTruth::default()
+            };
+        }
+        Ok(())
+    }
+
+    /// One communication step with `commands` held. RT-safe (no allocation on the success
+    /// path here; what the FMU does inside is the FMU's business).
+    fn step_once(&mut self, commands: &[f64]) -> Result<(), FmuHostError> {
+        for ((v, c), r) in self.in_vals.iter_mut().zip(commands).zip(&self.refs) {
+            *v = c * r.command.1;
+        }
+        self.backend.set(&self.in_vrs, &self.in_vals)?;
+        let t = self.time();
+        self.backend.do_step(t, self.step_s)?;
+        self.steps += 1;
+        self.read_outputs(self.step_s, commands)?;
+        for (ins, tr) in self.instruments.iter_mut().zip(&self.truth) {
+            ins.force_sensor.update(tr.force_sensor_true_n);
+        }
+        Ok(())
+    }
+}
+
+impl Plant for FmuPlant {
+    /// RT-safe.
+    fn axis_count(&self) -> usize {
+        self.refs.len()
+    }
+
+    /// Start time + steps × step (no accumulated rounding). RT-safe.
+    fn time(&self) -> f64 {
+        self.start_time + self.steps as f64 * self.step_s
+    }
+
+    /// Runs `round(dt_total / step_s)` FMU steps with the commands held and returns how many
+    /// ran. An FMU failure is reported as `PhysicsError::InvalidParameter { name: "fmu", .. }`
+    /// with the details in [`FmuPlant::last_error`]. RT-safe on the success path (FMU
+    /// permitting); the error path allocates.
+    fn advance(&mut self, dt_total: f64, commands: &[f64]) -> Result<u64, PhysicsError> {
+        if commands.len() != self.refs.len() {
+            return Err(PhysicsError::CommandCount {
+                expected: self.refs.len(),
+                got: commands.len(),
+            });
+        }
+        if !dt_total.is_finite() || commands.iter().any(|c| !c.is_finite()) {
+            return Err(PhysicsError::NonFinite("advance input"));
+        }
+        if dt_total < 0.0 {
+            return Err(PhysicsError::InvalidParameter {
+                name: "dt_total",
+                reason: "must be >= 0",
+            });
+        }
+        let n_f = (dt_total / self.step_s).round();
+        if n_f > rig_physics::rig::MAX_SUBSTEPS_PER_ADVANCE as f64 {
+            return Err(PhysicsError::InvalidParameter {
+                name: "dt_total",
+                reason: "too many steps for one advance",
+            });
+        }
+        let n = n_f as u64;
+        for _ in 0..n {
+            if let Err(e) = self.step_once(commands) {
+                self.last_error = Some(e);
+                return Err(PhysicsError::InvalidParameter {
+                    name: "fmu",
+                    reason: "FMU step failed (see FmuPlant::last_error)",
+                });
+            }
+        }
+        Ok(n)
+    }
+
+    /// RT-safe.
+    fn truth(&self, axis: usize) -> Result<AxisTruth, PhysicsError> {
+        self.truth.get(axis).copied().ok_or(PhysicsError::NoSuchAxis {
+            index: axis,
+            count: self.truth.len(),
+        })
+    }
+
+    /// Encoder counts of `motor_ratio × θ`, measured current, force-sensor reading. RT-safe.
+    fn sample(&mut self, axis: usize) -> Result<Measurements, PhysicsError> {
+        let count = self.truth.len();
+        let (Some(tr), Some(ins), Some(r)) = (
+            self.truth.get(axis),
+            self.instruments.get_mut(axis),
+            self.refs.get(axis),
+        ) else {
+            return Err(PhysicsError::NoSuchAxis { index: axis, count });
+        };
+        Ok(Measurements {
+            encoder_counts: ins.encoder.counts(r.motor_ratio * tr.theta),
+            current_measured_a: ins
+                .current_sensor
+                .measure(&mut ins.rng_current, tr.current_a),
+            force_sensor_n: ins.force_sensor.measure(&mut ins.rng_force),
+        })
+    }
+}

@@ -1,0 +1,14 @@
+#!/usr/bin/env bash
+# One command for all FMU checks: builds the FMUs, runs rig-fmu-host's tests (including the
+# ones marked #[ignore] because they need the built FMUs), then the FMPy checks.
+#
+#   scripts/fmu/test.sh
+set -euo pipefail
+ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)"
+cd "$ROOT"
+"$ROOT/scripts/fmu/build_test_fmus.sh" >/dev/null
+export RIG_PLANT_FMU="$ROOT/target/fmu/rig_plant.fmu"
+export INERTIA_FMU="$ROOT/target/fmu/Inertia.fmu"
+cargo test -p rig-plant-fmu
+cargo test -p rig-fmu-host -- --include-ignored
+"$ROOT/.venv/bin/python" -m pytest -q "$ROOT/tests/python/test_fmu.py"
