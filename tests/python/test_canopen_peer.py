@@ -154,6 +154,7 @@ def test_sdo_write_mode_range_and_access_aborts(rig):
 
 @pytest.mark.xfail(
     strict=True,
+    raises=AssertionError,
     reason="plant bug: 0x6060 outside 8..10 is refused with 0x06090032 (below 8) / 0x06090031 "
     "(above 10) from the OD range check, not the 0x06090030 the rig's contract specifies",
 )
@@ -240,6 +241,7 @@ def test_nmt_reset_sends_bootup_and_returns_to_preoperational(rig, command):
 
 @pytest.mark.xfail(
     strict=True,
+    raises=AssertionError,
     reason="plant bug: NMT reset communication keeps SDO-written communication objects "
     "(0x1017 stays 250) instead of restoring their power-on values",
 )
@@ -319,6 +321,19 @@ def test_heartbeat_period_follows_0x1017(rig):
     time.sleep(0.35)
     assert [t for t, _ in rig.seen(0x701) if t >= t0] == [], "heartbeat 0 must stop the producer"
     assert [t for t, _ in rig.seen(0x702) if t >= t0], "node 2 keeps its heartbeat"
+
+
+@pytest.mark.xfail(
+    strict=True,
+    raises=pytest.fail.Exception,  # pytest.raises: "DID NOT RAISE"
+    reason="plant bug: a new CAN-ID written to 0x1800:1 while TPDO1 is valid (bit 31 clear) is "
+    "accepted (581 60 00 18 01 ...) instead of refused with 0x06090030 (CiA 301 7.5.2.35)",
+)
+def test_pdo_cob_id_change_while_valid_is_refused(rig):
+    node = rig.node
+    assert node.sdo[0x1800][1].raw == 0x4000_0181
+    assert abort_code(lambda: setattr(node.sdo[0x1800][1], "raw", 0x4000_0185)) == 0x06090030
+    assert node.sdo[0x1800][1].raw == 0x4000_0181
 
 
 def test_cia402_enable_through_canopen_pdos(rig):
