@@ -5,6 +5,7 @@
 //! ([`clock::Clock`]).
 
 pub mod app;
+pub mod busplan;
 
 pub mod control;
 pub mod master;

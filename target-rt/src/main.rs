@@ -45,6 +45,9 @@ struct Cli {
     /// Friction + gravity model (JSON) for the reaction torque observer.
     #[arg(long)]
     friction_model: Option<PathBuf>,
+    /// CAN bitrate (bit/s) for the start-up bus budget check; the interface itself is set up outside.
+    #[arg(long, default_value_t = target_rt::busplan::DEFAULT_BITRATE, value_parser = clap::value_parser!(u32).range(10_000..=1_000_000))]
+    bitrate: u32,
 }
 
 fn main() {
@@ -87,12 +90,28 @@ fn real_main() -> Result<()> {
         capture: cli.capture.clone(),
         params,
     };
+    // Checked before the run: a cycle whose frames do not fit the period cannot keep it.
+    let drives = &rig_profile::DRIVE_NODES[..usize::from(cli.axes)];
+    let sensor = target_rt::master::MasterConfig::default().sensor;
+    let plan = target_rt::busplan::BusPlan::for_cycle(drives, sensor, cli.bitrate, cli.period_us)?;
+    if let Some(w) = plan.warning() {
+        eprintln!("target-rt: warning: {w}");
+    }
     let report = target_rt::run(opts, Arc::new(AtomicBool::new(false)))?;
-    let json = serde_json::to_string_pretty(&report)?;
+    let mut value = serde_json::to_value(&report)?;
+    if let Some(obj) = value.as_object_mut() {
+        obj.insert("bus_load".into(), plan.load().into());
+    }
+    let json = serde_json::to_string_pretty(&value)?;
     if let Some(path) = &cli.report {
         std::fs::write(path, &json).with_context(|| format!("writing report {}", path.display()))?;
     }
     print_summary(&report, cli.report.as_deref());
+    println!(
+        "  bus load (planned) {:.1} % of the period at {} bit/s",
+        plan.load() * 100.0,
+        plan.bitrate
+    );
     if report.final_phase != target_rt::master::Phase::Stopped
         || !matches!(report.stop_reason, Some(target_rt::master::StopReason::Requested))
     {
