@@ -428,6 +428,14 @@ pub fn in_range(index: usize, value: f64) -> bool {
     }
 }
 
+fn push_type(types: &mut String, q: Quantity) {
+    types.push_str(&format!(
+        "<Float64Type name=\"{}\" unit=\"{}\"/>",
+        q.type_name(),
+        q.unit()
+    ));
+}
+
 /// `<UnitDefinitions>` and `<TypeDefinitions>` for the quantities above. cargo-fmi 0.3 writes
 /// neither, so `scripts/fmu/build.sh` inserts this into the bundled modelDescription.xml.
 pub fn type_definitions_xml() -> String {
@@ -435,18 +443,23 @@ pub fn type_definitions_xml() -> String {
     let mut units = String::from("<UnitDefinitions>");
     let mut types = String::from("<TypeDefinitions>");
     for q in QUANTITIES {
+        let exps = q.base_exponents();
+        // fmi-schema 0.8 (the `fmi` importer) spells the ampere attribute `a`, not the
+        // standard's `A`, and rejects `A`: leave BaseUnit out for units with an ampere part
+        // (it is optional) so that both FMPy and rig-fmu-host read the description.
+        if exps[3] != 0 {
+            units.push_str(&format!("<Unit name=\"{}\"/>", q.unit()));
+            push_type(&mut types, q);
+            continue;
+        }
         units.push_str(&format!("<Unit name=\"{}\"><BaseUnit", q.unit()));
-        for (b, e) in BASE.iter().zip(q.base_exponents()) {
+        for (b, e) in BASE.iter().zip(exps) {
             if e != 0 {
                 units.push_str(&format!(" {b}=\"{e}\""));
             }
         }
         units.push_str("/></Unit>");
-        types.push_str(&format!(
-            "<Float64Type name=\"{}\" unit=\"{}\"/>",
-            q.type_name(),
-            q.unit()
-        ));
+        push_type(&mut types, q);
     }
     units.push_str("</UnitDefinitions>");
     types.push_str("</TypeDefinitions>");
@@ -502,5 +515,7 @@ mod tests {
             assert!(xml.contains(&format!("name=\"{}\"", q.type_name())));
         }
         assert!(xml.contains("<Unit name=\"N\"><BaseUnit kg=\"1\" m=\"1\" s=\"-2\"/></Unit>"));
+        assert!(xml.contains("<Unit name=\"A\"/>"));
+        assert!(!xml.contains(" A=\""));
     }
 }

@@ -26,14 +26,15 @@ fn import_err(e: impl std::fmt::Display) -> FmuHostError {
 
 /// One instantiated FMU. The import (unpacked archive) is kept alive with the instance.
 pub(crate) enum Backend {
+    // Field order: the instance is dropped (fmiFreeInstance) before its import. Boxed: the
+    // instances hold large binding tables, of different sizes.
     V2 {
-        // Field order: the instance is dropped (fmi2FreeInstance) before its import.
-        inst: Fmi2Instance,
-        import: Fmi2Import,
+        inst: Box<Fmi2Instance>,
+        import: Box<Fmi2Import>,
     },
     V3 {
-        inst: Fmi3Instance,
-        import: Fmi3Import,
+        inst: Box<Fmi3Instance>,
+        import: Box<Fmi3Import>,
     },
 }
 
@@ -53,14 +54,20 @@ impl Backend {
                 let inst = import
                     .instantiate_cs("rig-fmu-host", false, false)
                     .map_err(import_err)?;
-                Ok(Backend::V2 { inst, import })
+                Ok(Backend::V2 {
+                    inst: Box::new(inst),
+                    import: Box::new(import),
+                })
             }
             MajorVersion::FMI3 => {
                 let import: Fmi3Import = fmi::import::from_path(path).map_err(import_err)?;
                 let inst = import
                     .instantiate_cs("rig-fmu-host", false, false, false, false, &[])
                     .map_err(import_err)?;
-                Ok(Backend::V3 { inst, import })
+                Ok(Backend::V3 {
+                    inst: Box::new(inst),
+                    import: Box::new(import),
+                })
             }
             v => Err(FmuHostError::Import(format!("unsupported FMI version {v}"))),
         }
@@ -169,8 +176,16 @@ impl Backend {
                 .map_err(|e| fmi_err("fmi2DoStep", e)),
             Backend::V3 { inst, .. } => {
                 let (mut event, mut terminate, mut early, mut last) = (false, false, false, t);
-                inst.do_step(t, h, true, &mut event, &mut terminate, &mut early, &mut last)
-                    .map_err(|e| fmi_err("fmi3DoStep", e))?;
+                inst.do_step(
+                    t,
+                    h,
+                    true,
+                    &mut event,
+                    &mut terminate,
+                    &mut early,
+                    &mut last,
+                )
+                .map_err(|e| fmi_err("fmi3DoStep", e))?;
                 if terminate {
                     return Err(fmi_err("fmi3DoStep", "FMU asked to terminate"));
                 }

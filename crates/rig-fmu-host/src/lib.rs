@@ -325,10 +325,13 @@ impl Plant for FmuPlant {
 
     /// RT-safe.
     fn truth(&self, axis: usize) -> Result<AxisTruth, PhysicsError> {
-        self.truth.get(axis).copied().ok_or(PhysicsError::NoSuchAxis {
-            index: axis,
-            count: self.truth.len(),
-        })
+        self.truth
+            .get(axis)
+            .copied()
+            .ok_or(PhysicsError::NoSuchAxis {
+                index: axis,
+                count: self.truth.len(),
+            })
     }
 
     /// Encoder counts of `motor_ratio × θ`, measured current, force-sensor reading. RT-safe.

@@ -96,7 +96,8 @@ pub struct FmuMapping {
 impl FmuMapping {
     /// Parses a JSON mapping.
     pub fn from_json(text: &str) -> Result<Self, FmuHostError> {
-        let m: Self = serde_json::from_str(text).map_err(|e| FmuHostError::Mapping(e.to_string()))?;
+        let m: Self =
+            serde_json::from_str(text).map_err(|e| FmuHostError::Mapping(e.to_string()))?;
         m.validate()?;
         Ok(m)
     }
@@ -131,15 +132,23 @@ impl FmuMapping {
         for a in &self.axes {
             let vars = [Some(&a.command), Some(&a.theta)]
                 .into_iter()
-                .chain([&a.omega, &a.alpha, &a.current, &a.force, &a.force_sensor].map(Option::as_ref))
+                .chain(
+                    [&a.omega, &a.alpha, &a.current, &a.force, &a.force_sensor].map(Option::as_ref),
+                )
                 .flatten();
             for v in vars {
                 if !(v.scale.is_finite() && v.scale != 0.0) {
-                    return bad(format!("axis {}: scale of {} must be finite and non-zero", a.name, v.name));
+                    return bad(format!(
+                        "axis {}: scale of {} must be finite and non-zero",
+                        a.name, v.name
+                    ));
                 }
             }
             if !(a.motor_ratio.is_finite() && a.motor_ratio != 0.0) {
-                return bad(format!("axis {}: motor_ratio must be finite and non-zero", a.name));
+                return bad(format!(
+                    "axis {}: motor_ratio must be finite and non-zero",
+                    a.name
+                ));
             }
         }
         Ok(())

@@ -1,0 +1,214 @@
+//! FmuPlant against reference results. The tests marked `#[ignore]` need built FMUs: run them
+//! with `scripts/fmu/test.sh`, which builds `target/fmu/rig_plant.fmu` (ours, FMI 3.0) and
+//! `target/fmu/Inertia.fmu` (pythonfmu, FMI 2.0) and passes `--include-ignored`.
+//! `RIG_PLANT_FMU` / `INERTIA_FMU` override the paths.
+
+use std::path::PathBuf;
+
+use rig_fmu_host::{FmuHostError, FmuMapping, FmuPlant};
+use rig_physics::{LoadConfig, Plant, Rig, RigParams, RopeLoad, Schedule};
+
+fn fmu_path(var: &str, file: &str) -> PathBuf {
+    std::env::var_os(var).map(PathBuf::from).unwrap_or_else(|| {
+        PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+            .join("../../target/fmu")
+            .join(file)
+    })
+}
+
+fn rig_plant_fmu() -> PathBuf {
+    let p = fmu_path("RIG_PLANT_FMU", "rig_plant.fmu");
+    assert!(
+        p.is_file(),
+        "{} missing: run scripts/fmu/build.sh",
+        p.display()
+    );
+    p
+}
+
+fn inertia_fmu() -> PathBuf {
+    let p = fmu_path("INERTIA_FMU", "Inertia.fmu");
+    assert!(
+        p.is_file(),
+        "{} missing: run scripts/fmu/build_test_fmus.sh",
+        p.display()
+    );
+    load_libpython();
+    p
+}
+
+/// pythonfmu's binary expects libpython's symbols in the process (as in a Python host):
+/// load it globally first. The library comes from the venv's interpreter (`RIG_PYTHON`,
+/// default `.venv/bin/python`).
+fn load_libpython() {
+    let python = std::env::var_os("RIG_PYTHON")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| {
+            PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../.venv/bin/python")
+        });
+    let out = std::process::Command::new(&python)
+        .args([
+            "-c",
+            "import sysconfig, os; print(os.path.join(sysconfig.get_config_var('LIBDIR'), \
+             sysconfig.get_config_var('LDLIBRARY')))",
+        ])
+        .output()
+        .unwrap();
+    let lib = String::from_utf8(out.stdout).unwrap();
+    let c = std::ffi::CString::new(lib.trim()).unwrap();
+    // SAFETY: dlopen with a valid C string; the handle is kept for the process' lifetime.
+    let h = unsafe { libc::dlopen(c.as_ptr(), libc::RTLD_NOW | libc::RTLD_GLOBAL) };
+    assert!(!h.is_null(), "could not load {}", lib.trim());
+}
+
+fn close(a: f64, b: f64, tol: f64) -> bool {
+    (a - b).abs() <= tol * (1.0 + b.abs())
+}
+
+#[test]
+#[ignore = "needs target/fmu/rig_plant.fmu (scripts/fmu/test.sh)"]
+fn own_fmu_matches_native_rig() {
+    let mut mapping = FmuMapping::rig_plant();
+    mapping.parameters.insert("Y.load_mass".into(), 1.5);
+    let mut fmu = FmuPlant::load(rig_plant_fmu(), &mapping).unwrap();
+    assert_eq!(fmu.fmi_version(), "3.0");
+    let mut native = Rig::new(RigParams::default()).unwrap();
+    native
+        .set_load(
+            1,
+            LoadConfig::Rope(RopeLoad {
+                mass_kg: Schedule::constant(1.5),
+                pulley_loss: 0.0,
+                pulley_eps_mps: 1e-3,
+            }),
+        )
+        .unwrap();
+    assert_eq!(fmu.axis_count(), 2);
+    let mut force_err_max: f64 = 0.0;
+    for k in 0..600 {
+        // A current step half-way, so that the comparison sees transients.
+        let cmd = if k < 300 { [0.4, 0.1] } else { [-0.2, 0.3] };
+        assert_eq!(fmu.advance(1e-3, &cmd).unwrap(), 1);
+        assert_eq!(native.advance(1e-3, &cmd).unwrap(), 10);
+        assert!(close(fmu.time(), native.time(), 1e-12));
+        for a in 0..2 {
+            let (f, n) = (fmu.truth(a).unwrap(), native.truth(a).unwrap());
+            for (x, y, what) in [
+                (f.theta, n.theta, "theta"),
+                (f.omega, n.omega, "omega"),
+                (f.alpha, n.alpha, "alpha"),
+                (f.current_a, n.current_a, "current"),
+                (f.force_true_n, n.force_true_n, "force"),
+                (f.force_sensor_true_n, n.force_sensor_true_n, "force_sensor"),
+            ] {
+                assert!(
+                    close(x, y, 1e-9),
+                    "step {k} axis {a} {what}: fmu {x} native {y}"
+                );
+            }
+            let (mf, mn) = (fmu.sample(a).unwrap(), native.sample(a).unwrap());
+            assert_eq!(mf.encoder_counts, mn.encoder_counts, "step {k} axis {a}");
+            // Same seed, same noise streams, same current: the same reading.
+            assert_eq!(
+                mf.current_measured_a, mn.current_measured_a,
+                "step {k} axis {a}"
+            );
+            // The host's force sensor runs at 1 ms, the native one at the 100 µs substep.
+            if k > 50 {
+                force_err_max = force_err_max.max((mf.force_sensor_n - mn.force_sensor_n).abs());
+            }
+        }
+    }
+    assert!(
+        force_err_max < 1.5,
+        "force readings differ by {force_err_max} N"
+    );
+    // The run moved, and the rope pulled.
+    assert!(fmu.truth(0).unwrap().theta.abs() > 1e-3);
+    assert!(fmu.truth(1).unwrap().force_true_n.abs() > 5.0);
+}
+
+#[test]
+#[ignore = "needs target/fmu/rig_plant.fmu (scripts/fmu/test.sh)"]
+fn unknown_variable_and_bad_parameter_are_load_errors() {
+    let mut m = FmuMapping::rig_plant();
+    m.axes[0].theta.name = "X.nope".into();
+    assert!(matches!(
+        FmuPlant::load(rig_plant_fmu(), &m),
+        Err(FmuHostError::UnknownVariable(n)) if n == "X.nope"
+    ));
+    let mut m = FmuMapping::rig_plant();
+    m.parameters.insert("X.kt".into(), -1.0); // below the FMU's min: refused by fmi3SetFloat64
+    assert!(matches!(
+        FmuPlant::load(rig_plant_fmu(), &m),
+        Err(FmuHostError::Fmi { .. })
+    ));
+}
+
+#[test]
+#[ignore = "needs target/fmu/Inertia.fmu (scripts/fmu/test.sh)"]
+fn pythonfmu_inertia_matches_analytic_solution() {
+    let (j, b, torque_per_amp, i_cmd) = (0.5, 2.0, 2.0, 1.5);
+    let mapping = FmuMapping::from_json(&format!(
+        r#"{{
+            "axes": [{{
+                "name": "J",
+                "command": {{"name": "tau", "scale": {torque_per_amp}}},
+                "theta": {{"name": "phi_deg", "scale": {deg}}},
+                "omega": {{"name": "omega"}}
+            }}],
+            "parameters": {{"J": {j}, "b": {b}}},
+            "step_s": 0.001,
+            "seed": 7
+        }}"#,
+        deg = std::f64::consts::PI / 180.0
+    ))
+    .unwrap();
+    let mut p = FmuPlant::load(inertia_fmu(), &mapping).unwrap();
+    assert_eq!(p.fmi_version(), "2.0");
+    let tau = torque_per_amp * i_cmd;
+    let mut max_err: f64 = 0.0;
+    for _ in 0..10 {
+        assert_eq!(p.advance(0.1, &[i_cmd]).unwrap(), 100);
+        let t = p.time();
+        let e = (-b * t / j).exp();
+        let omega = tau / b * (1.0 - e);
+        let phi = tau / b * (t - j / b * (1.0 - e));
+        let tr = p.truth(0).unwrap();
+        max_err = max_err
+            .max((tr.theta - phi).abs())
+            .max((tr.omega - omega).abs());
+        // α is not mapped: finite difference of ω over one step ≈ dω/dt.
+        let alpha = tau / j * e;
+        assert!(
+            (tr.alpha - alpha).abs() < 1e-2 * (1.0 + alpha.abs()),
+            "alpha {} vs {alpha}",
+            tr.alpha
+        );
+        // No current output mapped: the command is the current (ideal current loop).
+        assert_eq!(tr.current_a, i_cmd);
+        let m = p.sample(0).unwrap();
+        let expect = (60.0 * phi / std::f64::consts::TAU * 10_000.0).floor();
+        assert!((f64::from(m.encoder_counts) - expect).abs() <= 1.0);
+    }
+    assert!(max_err < 1e-9, "max error {max_err}");
+    assert!((p.time() - 1.0).abs() < 1e-12);
+}
+
+#[test]
+fn missing_and_malformed_files_are_errors() {
+    let m = FmuMapping::rig_plant();
+    assert!(matches!(
+        FmuPlant::load("/nonexistent/x.fmu", &m),
+        Err(FmuHostError::Io { .. })
+    ));
+    let dir = std::env::temp_dir().join(format!("rig-fmu-host-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let bad = dir.join("bad.fmu");
+    std::fs::write(&bad, b"not a zip").unwrap();
+    assert!(matches!(
+        FmuPlant::load(&bad, &m),
+        Err(FmuHostError::Import(_))
+    ));
+    std::fs::remove_dir_all(&dir).unwrap();
+}
