@@ -85,22 +85,90 @@ pub fn drive_od(node: NodeId, p: &DriveParams) -> Result<ObjectDictionary, CanOp
     )?;
     let map = |e: Entry| e.pdo_mappable(true);
     od.insert(entry(0x603F, 0, T::U16, Ro, Value::U16(0), "Error code"))?;
-    od.insert(map(entry(0x6040, 0, T::U16, Rw, Value::U16(0), "Controlword")))?;
-    od.insert(map(entry(0x6041, 0, T::U16, Ro, Value::U16(0), "Statusword")))?;
+    od.insert(map(entry(
+        0x6040,
+        0,
+        T::U16,
+        Rw,
+        Value::U16(0),
+        "Controlword",
+    )))?;
+    od.insert(map(entry(
+        0x6041,
+        0,
+        T::U16,
+        Ro,
+        Value::U16(0),
+        "Statusword",
+    )))?;
     od.insert(
-        entry(0x605A, 0, T::I16, Rw, Value::I16(2), "Quick stop option code")
-            .range(Value::I16(0), Value::I16(8)),
+        entry(
+            0x605A,
+            0,
+            T::I16,
+            Rw,
+            Value::I16(2),
+            "Quick stop option code",
+        )
+        .range(Value::I16(0), Value::I16(8)),
     )?;
-    od.insert(map(
-        entry(0x6060, 0, T::I8, Rw, Value::I8(10), "Modes of operation")
-            .range(Value::I8(8), Value::I8(10)),
+    od.insert(map(entry(
+        0x6060,
+        0,
+        T::I8,
+        Rw,
+        Value::I8(10),
+        "Modes of operation",
+    )
+    .range(Value::I8(8), Value::I8(10))))?;
+    od.insert(map(entry(
+        0x6061,
+        0,
+        T::I8,
+        Ro,
+        Value::I8(10),
+        "Modes of operation display",
+    )))?;
+    od.insert(map(entry(
+        0x6064,
+        0,
+        T::I32,
+        Ro,
+        Value::I32(0),
+        "Position actual value",
+    )))?;
+    od.insert(map(entry(
+        0x606C,
+        0,
+        T::I32,
+        Ro,
+        Value::I32(0),
+        "Velocity actual value",
+    )))?;
+    od.insert(map(entry(
+        0x6071,
+        0,
+        T::I16,
+        Rw,
+        Value::I16(0),
+        "Target torque",
+    )))?;
+    od.insert(entry(
+        0x6072,
+        0,
+        T::U16,
+        Rw,
+        Value::U16(19_200),
+        "Max torque",
     ))?;
-    od.insert(map(entry(0x6061, 0, T::I8, Ro, Value::I8(10), "Modes of operation display")))?;
-    od.insert(map(entry(0x6064, 0, T::I32, Ro, Value::I32(0), "Position actual value")))?;
-    od.insert(map(entry(0x606C, 0, T::I32, Ro, Value::I32(0), "Velocity actual value")))?;
-    od.insert(map(entry(0x6071, 0, T::I16, Rw, Value::I16(0), "Target torque")))?;
-    od.insert(entry(0x6072, 0, T::U16, Rw, Value::U16(19_200), "Max torque"))?;
-    od.insert(entry(0x6073, 0, T::U16, Rw, Value::U16(6_000), "Max current"))?;
+    od.insert(entry(
+        0x6073,
+        0,
+        T::U16,
+        Rw,
+        Value::U16(6_000),
+        "Max current",
+    ))?;
     od.insert(entry(
         0x6075,
         0,
@@ -117,28 +185,94 @@ pub fn drive_od(node: NodeId, p: &DriveParams) -> Result<ObjectDictionary, CanOp
         Value::U32(rig_profile::RATED_TORQUE_MNM),
         "Motor rated torque",
     ))?;
-    od.insert(map(entry(0x6077, 0, T::I16, Ro, Value::I16(0), "Torque actual value")))?;
-    od.insert(map(entry(0x6078, 0, T::I16, Ro, Value::I16(0), "Current actual value")))?;
-    od.insert(map(entry(0x607A, 0, T::I32, Rw, Value::I32(0), "Target position")))?;
+    od.insert(map(entry(
+        0x6077,
+        0,
+        T::I16,
+        Ro,
+        Value::I16(0),
+        "Torque actual value",
+    )))?;
+    od.insert(map(entry(
+        0x6078,
+        0,
+        T::I16,
+        Ro,
+        Value::I16(0),
+        "Current actual value",
+    )))?;
+    od.insert(map(entry(
+        0x607A,
+        0,
+        T::I32,
+        Rw,
+        Value::I32(0),
+        "Target position",
+    )))?;
     od.insert_record(
         0x608F,
         ObjectKind::Record,
         "Position encoder resolution",
         [
-            entry(0x608F, 1, T::U32, Ro, Value::U32(p.encoder_counts_per_rev), "Encoder increments"),
+            entry(
+                0x608F,
+                1,
+                T::U32,
+                Ro,
+                Value::U32(p.encoder_counts_per_rev),
+                "Encoder increments",
+            ),
             entry(0x608F, 2, T::U32, Ro, Value::U32(1), "Motor revolutions"),
         ],
     )?;
-    od.insert(map(entry(0x60FF, 0, T::I32, Rw, Value::I32(0), "Target velocity")))?;
-    od.insert(entry(0x6502, 0, T::U32, Ro, Value::U32(SUPPORTED_MODES), "Supported drive modes"))?;
+    od.insert(map(entry(
+        0x60FF,
+        0,
+        T::I32,
+        Rw,
+        Value::I32(0),
+        "Target velocity",
+    )))?;
+    od.insert(entry(
+        0x6502,
+        0,
+        T::U32,
+        Ro,
+        Value::U32(SUPPORTED_MODES),
+        "Supported drive modes",
+    ))?;
 
     let rpdos = [
-        PdoDefault::standard(PdoKind::Rpdo, 1, node, 1, &[(0x6040, 0, 16), (0x6071, 0, 16), (0x6060, 0, 8)])?,
-        PdoDefault::standard(PdoKind::Rpdo, 2, node, 1, &[(0x607A, 0, 32), (0x60FF, 0, 32)])?,
+        PdoDefault::standard(
+            PdoKind::Rpdo,
+            1,
+            node,
+            1,
+            &[(0x6040, 0, 16), (0x6071, 0, 16), (0x6060, 0, 8)],
+        )?,
+        PdoDefault::standard(
+            PdoKind::Rpdo,
+            2,
+            node,
+            1,
+            &[(0x607A, 0, 32), (0x60FF, 0, 32)],
+        )?,
     ];
     let tpdos = [
-        PdoDefault::standard(PdoKind::Tpdo, 1, node, 1, &[(0x6041, 0, 16), (0x6064, 0, 32), (0x6078, 0, 16)])?,
-        PdoDefault::standard(PdoKind::Tpdo, 2, node, 1, &[(0x606C, 0, 32), (0x6077, 0, 16), (0x6061, 0, 8)])?,
+        PdoDefault::standard(
+            PdoKind::Tpdo,
+            1,
+            node,
+            1,
+            &[(0x6041, 0, 16), (0x6064, 0, 32), (0x6078, 0, 16)],
+        )?,
+        PdoDefault::standard(
+            PdoKind::Tpdo,
+            2,
+            node,
+            1,
+            &[(0x606C, 0, 32), (0x6077, 0, 16), (0x6061, 0, 8)],
+        )?,
     ];
     insert_pdo_objects(&mut od, node, &rpdos, &tpdos)?;
     // TPDO2 is mapped but off by default: with it the 1 ms cycle would not fit 1 Mbit/s.
@@ -236,12 +370,13 @@ impl DriveNode {
             NodeEvent::ResetApplication => {
                 self.reset_application(now_us, out);
             }
-            NodeEvent::NmtChanged(s) if s != NmtState::Operational => {
-                // Leaving operational: no more cyclic commands; a real drive would quick-stop.
-                if self.drive.power_enabled() {
-                    self.drive.on_controlword(rig_cia402::Controlword::DISABLE_VOLTAGE.0);
-                    self.target_current_a = 0.0;
-                }
+            // Leaving operational: no more cyclic commands; a real drive would quick-stop.
+            NodeEvent::NmtChanged(s)
+                if s != NmtState::Operational && self.drive.power_enabled() =>
+            {
+                self.drive
+                    .on_controlword(rig_cia402::Controlword::DISABLE_VOLTAGE.0);
+                self.target_current_a = 0.0;
             }
             NodeEvent::RpdoApplied(_) => self.apply_commands(),
             _ => {}
@@ -338,8 +473,8 @@ impl DriveNode {
     fn mode_current(&mut self, dt_s: f64) -> f64 {
         let kt = self.params.kt_nm_per_a.max(1e-9);
         let rated_torque = f64::from(rig_profile::RATED_TORQUE_MNM) / 1000.0;
-        let max_torque = f64::from(self.core.od.get_u16(0x6072, 0).unwrap_or(19_200)) / 1000.0
-            * rated_torque;
+        let max_torque =
+            f64::from(self.core.od.get_u16(0x6072, 0).unwrap_or(19_200)) / 1000.0 * rated_torque;
         let mode = self.core.od.get_i8(0x6061, 0).unwrap_or(10);
         let cpr = f64::from(self.params.encoder_counts_per_rev.max(1));
         let counts_to_rad = 2.0 * std::f64::consts::PI / cpr;

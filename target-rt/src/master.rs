@@ -75,21 +75,48 @@ pub enum Phase {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
 #[serde(rename_all = "snake_case", tag = "kind")]
 pub enum StopReason {
-    BootTimeout { missing_node: u8 },
-    SdoFailed { node: u8, index: u16, sub: u8, abort_code: u32 },
-    WrongDeviceType { node: u8, device_type: u32 },
-    EnableTimeout { node: u8 },
-    FeedbackLost { node: u8 },
-    HeartbeatLost { node: u8 },
-    DriveFault { node: u8, emcy_code: u16 },
+    BootTimeout {
+        missing_node: u8,
+    },
+    SdoFailed {
+        node: u8,
+        index: u16,
+        sub: u8,
+        abort_code: u32,
+    },
+    WrongDeviceType {
+        node: u8,
+        device_type: u32,
+    },
+    EnableTimeout {
+        node: u8,
+    },
+    FeedbackLost {
+        node: u8,
+    },
+    HeartbeatLost {
+        node: u8,
+    },
+    DriveFault {
+        node: u8,
+        emcy_code: u16,
+    },
     Requested,
 }
 
 /// One SDO step of the configuration.
 #[derive(Debug, Clone, Copy)]
 enum SdoStep {
-    Read { index: u16, sub: u8 },
-    Write { index: u16, sub: u8, value: [u8; 4], len: u8 },
+    Read {
+        index: u16,
+        sub: u8,
+    },
+    Write {
+        index: u16,
+        sub: u8,
+        value: [u8; 4],
+        len: u8,
+    },
 }
 
 /// Units a drive reported during configuration.
@@ -391,7 +418,12 @@ impl Master {
                     self.set_phase(Phase::Configure, now_us);
                 } else if now_us.saturating_sub(self.phase_since_us) > self.cfg.boot_timeout_us {
                     let missing = self.nodes.iter().find(|n| !n.booted).map_or(0, |n| n.node);
-                    self.stop(StopReason::BootTimeout { missing_node: missing }, now_us);
+                    self.stop(
+                        StopReason::BootTimeout {
+                            missing_node: missing,
+                        },
+                        now_us,
+                    );
                 }
             }
             Phase::Configure => self.configure(now_us, out),
@@ -402,7 +434,7 @@ impl Master {
                         .iter()
                         .find(|n| {
                             n.is_drive
-                                && n.feedback.map_or(true, |f| {
+                                && n.feedback.is_none_or(|f| {
                                     PowerState::from_statusword(f.statusword)
                                         != Some(PowerState::OperationEnabled)
                                 })
@@ -432,7 +464,8 @@ impl Master {
                 n.sdo_busy = false;
             }
         }
-        if matches!(self.stop_reason, Some(StopReason::SdoFailed { .. })) && self.phase != Phase::Stopped
+        if matches!(self.stop_reason, Some(StopReason::SdoFailed { .. }))
+            && self.phase != Phase::Stopped
         {
             self.phase = Phase::Stopped;
         }
@@ -630,9 +663,8 @@ impl Master {
                     out.push(send);
                 }
                 let (index, sub) = match n.steps.get(n.step).copied().flatten() {
-                    Some(SdoStep::Read { index, sub }) | Some(SdoStep::Write { index, sub, .. }) => {
-                        (index, sub)
-                    }
+                    Some(SdoStep::Read { index, sub })
+                    | Some(SdoStep::Write { index, sub, .. }) => (index, sub),
                     None => (0, 0),
                 };
                 let node = n.node;
@@ -717,12 +749,17 @@ impl Master {
                 .iter()
                 .filter(|n| n.is_drive)
                 .find(|n| {
-                    n.feedback.map(|f| PowerState::from_statusword(f.statusword))
+                    n.feedback
+                        .map(|f| PowerState::from_statusword(f.statusword))
                         != Some(Some(PowerState::OperationEnabled))
                 })
                 .map(|n| n.node)
             {
-                let code = self.nodes.iter().find(|n| n.node == node).and_then(|n| n.last_emcy);
+                let code = self
+                    .nodes
+                    .iter()
+                    .find(|n| n.node == node)
+                    .and_then(|n| n.last_emcy);
                 self.stop(
                     StopReason::DriveFault {
                         node,
@@ -790,7 +827,9 @@ impl Master {
             .filter(|n| n.is_drive)
             .map(|n| DriveStatus {
                 node: n.node,
-                nmt_state: n.nmt.map_or_else(|| "unknown".to_string(), |s| format!("{s:?}")),
+                nmt_state: n
+                    .nmt
+                    .map_or_else(|| "unknown".to_string(), |s| format!("{s:?}")),
                 power_state: n
                     .feedback
                     .and_then(|f| PowerState::from_statusword(f.statusword))
@@ -848,7 +887,10 @@ mod tests {
         out.clear();
         m.begin_cycle(4_000_000, &mut out);
         assert_eq!(m.phase(), Phase::Stopped);
-        assert_eq!(m.stop_reason(), Some(StopReason::BootTimeout { missing_node: 2 }));
+        assert_eq!(
+            m.stop_reason(),
+            Some(StopReason::BootTimeout { missing_node: 2 })
+        );
     }
 
     #[test]

@@ -3,6 +3,8 @@
 use serde::{Deserialize, Serialize};
 
 /// A joint reference: position (rad), velocity (rad/s) at time t.
+// Copy on purpose: the cycle reads references without allocating, so no Box for the sweep.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "snake_case")]
 pub enum Reference {
@@ -18,17 +20,19 @@ pub enum Reference {
     Sweep(SweepPlan),
 }
 
-/// One constant-velocity pass: accelerate, cruise at `velocity` for `cruise_s`, decelerate.
+/// Constant-velocity passes: each accelerates, cruises at its velocity, decelerates, pauses.
+/// A pass cruises for `cruise_s` or until it has travelled `max_travel_rad`, whichever is
+/// shorter, so fast passes stay inside the joint range.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct SweepPlan {
-    /// Joint velocities (rad/s) of the passes, in order; a zero ends the list.
+    /// Joint velocities (rad/s) of the passes, in order.
     pub velocities: [f64; 16],
+    /// Cruise time of each pass (s).
+    pub cruise: [f64; 16],
     pub count: usize,
     /// Ramp time to reach each velocity (s).
     pub ramp_s: f64,
-    /// Constant-velocity time of each pass (s).
-    pub cruise_s: f64,
-    /// Pause at standstill between passes (s).
+    /// Pause at standstill after each pass (s).
     pub pause_s: f64,
 }
 
@@ -38,85 +42,112 @@ pub struct SweepPhase {
     pub pass: usize,
     /// True while cruising at constant velocity (the samples friction identification uses).
     pub cruising: bool,
+    /// Time since the cruise of this pass began (s); negative before it.
+    pub since_cruise_start: f64,
     pub velocity: f64,
 }
 
 impl SweepPlan {
     /// A plan from a list of velocities (at most 16 are used).
-    pub fn new(velocities: &[f64], ramp_s: f64, cruise_s: f64, pause_s: f64) -> Self {
+    pub fn new(
+        velocities: &[f64],
+        ramp_s: f64,
+        cruise_s: f64,
+        pause_s: f64,
+        max_travel_rad: f64,
+    ) -> Self {
         let mut v = [0.0; 16];
+        let mut c = [0.0; 16];
         let count = velocities.len().min(16);
-        v[..count].copy_from_slice(&velocities[..count]);
+        for i in 0..count {
+            v[i] = velocities[i];
+            let speed = velocities[i].abs();
+            c[i] = if speed > 0.0 && max_travel_rad > 0.0 {
+                cruise_s.min((max_travel_rad / speed - ramp_s).max(0.0))
+            } else {
+                cruise_s
+            };
+        }
         Self {
             velocities: v,
+            cruise: c,
             count,
             ramp_s,
-            cruise_s,
             pause_s,
         }
     }
 
-    fn pass_len(&self) -> f64 {
-        2.0 * self.ramp_s + self.cruise_s + self.pause_s
+    fn pass_len(&self, i: usize) -> f64 {
+        2.0 * self.ramp_s + self.cruise[i] + self.pause_s
     }
 
     /// Total duration of all passes (s).
     pub fn duration_s(&self) -> f64 {
-        self.count as f64 * self.pass_len()
+        (0..self.count).map(|i| self.pass_len(i)).sum()
     }
 
-    /// Velocity profile and phase at time t. Each pass starts where the previous one ended.
-    pub fn phase(&self, t: f64) -> SweepPhase {
-        let len = self.pass_len();
-        if self.count == 0 || len <= 0.0 || t < 0.0 {
-            return SweepPhase {
-                pass: 0,
-                cruising: false,
-                velocity: 0.0,
-            };
+    /// The pass at time t and the time into it; `None` after the last pass.
+    fn locate(&self, t: f64) -> Option<(usize, f64)> {
+        if t < 0.0 {
+            return None;
         }
-        let pass = ((t / len) as usize).min(self.count);
-        if pass >= self.count {
+        let mut t0 = 0.0;
+        for i in 0..self.count {
+            let len = self.pass_len(i);
+            if t < t0 + len {
+                return Some((i, t - t0));
+            }
+            t0 += len;
+        }
+        None
+    }
+
+    /// Velocity profile and phase at time t. RT-safe.
+    pub fn phase(&self, t: f64) -> SweepPhase {
+        let Some((pass, tau)) = self.locate(t) else {
             return SweepPhase {
                 pass: self.count,
                 cruising: false,
+                since_cruise_start: -1.0,
                 velocity: 0.0,
             };
-        }
+        };
         let v = self.velocities[pass];
-        let tau = t - pass as f64 * len;
-        let (velocity, cruising) = if tau < self.ramp_s {
-            (v * tau / self.ramp_s, false)
-        } else if tau < self.ramp_s + self.cruise_s {
-            (v, true)
-        } else if tau < 2.0 * self.ramp_s + self.cruise_s {
-            (v * (1.0 - (tau - self.ramp_s - self.cruise_s) / self.ramp_s), false)
+        let (r, c) = (self.ramp_s, self.cruise[pass]);
+        let velocity = if tau < r {
+            v * tau / r
+        } else if tau < r + c {
+            v
+        } else if tau < 2.0 * r + c {
+            v * (1.0 - (tau - r - c) / r)
         } else {
-            (0.0, false)
+            0.0
         };
         SweepPhase {
             pass,
-            cruising,
+            cruising: tau >= r && tau < r + c,
+            since_cruise_start: tau - r,
             velocity,
         }
     }
 
-    /// Position reached at time t, integrating the velocity profile exactly (trapezoids).
+    /// Position reached at time t, integrating the velocity profile exactly. RT-safe.
     pub fn position(&self, t: f64) -> f64 {
-        let len = self.pass_len();
-        if self.count == 0 || len <= 0.0 || t <= 0.0 {
+        if t <= 0.0 {
             return 0.0;
         }
-        let full = ((t / len) as usize).min(self.count);
         let mut x = 0.0;
-        for p in 0..full {
-            x += self.velocities[p] * (self.ramp_s + self.cruise_s);
-        }
-        if full < self.count {
-            let v = self.velocities[full];
-            let tau = t - full as f64 * len;
-            let r = self.ramp_s;
-            let c = self.cruise_s;
+        let mut t0 = 0.0;
+        for i in 0..self.count {
+            let v = self.velocities[i];
+            let (r, c) = (self.ramp_s, self.cruise[i]);
+            let len = self.pass_len(i);
+            if t >= t0 + len {
+                x += v * (r + c);
+                t0 += len;
+                continue;
+            }
+            let tau = t - t0;
             x += if tau < r {
                 0.5 * v * tau * tau / r
             } else if tau < r + c {
@@ -127,6 +158,7 @@ impl SweepPlan {
             } else {
                 v * (r + c)
             };
+            return x;
         }
         x
     }
@@ -152,7 +184,7 @@ impl Reference {
                     (amplitude * (w * t).sin(), amplitude * w * (w * t).cos())
                 }
             }
-            Reference::Sweep(plan) => (plan.position(t), plan.phase(t).velocity),
+            Reference::Sweep(ref plan) => (plan.position(t), plan.phase(t).velocity),
         }
     }
 }
@@ -163,7 +195,7 @@ mod tests {
 
     #[test]
     fn sweep_position_is_the_integral_of_its_velocity() {
-        let plan = SweepPlan::new(&[0.1, -0.2, 0.05], 0.5, 2.0, 0.3);
+        let plan = SweepPlan::new(&[0.1, -0.2, 0.05], 0.5, 2.0, 0.3, 10.0);
         let dt = 1e-4;
         let mut x = 0.0;
         let mut t = 0.0;
@@ -180,12 +212,23 @@ mod tests {
 
     #[test]
     fn sweep_reports_cruise_phases() {
-        let plan = SweepPlan::new(&[0.1], 0.5, 2.0, 0.3);
+        let plan = SweepPlan::new(&[0.1], 0.5, 2.0, 0.3, 10.0);
         assert!(!plan.phase(0.2).cruising);
         let p = plan.phase(1.0);
         assert!(p.cruising && (p.velocity - 0.1).abs() < 1e-12);
         assert!(!plan.phase(2.8).cruising);
         assert_eq!(plan.phase(10.0).pass, 1);
+    }
+
+    #[test]
+    fn fast_passes_are_travel_limited() {
+        let plan = SweepPlan::new(&[0.8, -0.8], 0.2, 5.0, 0.1, 0.4);
+        // 0.4 rad at 0.8 rad/s: 0.5 s minus the ramp's share.
+        assert!((plan.cruise[0] - 0.3).abs() < 1e-12);
+        let end = plan.duration_s();
+        assert!(plan.position(end).abs() < 1e-12, "passes cancel out");
+        let peak = plan.position(plan.pass_len(0));
+        assert!((peak - 0.8 * 0.5).abs() < 1e-12);
     }
 
     #[test]
