@@ -108,34 +108,42 @@ class Sequence:
     order_violations: int = 0  # lockstep: an RPDO before all of the window's TPDOs
     examples: list = field(default_factory=list)
     outside_violations: int = 0  # windows before/after the steady phase that break the pattern
+    reordered: int = 0  # log lines whose stamp is earlier than the line before (see below)
 
 
 def analyse_sequence(frames, strict_order):
     """Per cycle: SYNC k, then each TPDO/sensor frame once (answers to k), each RPDO once (for
-    k+1), then SYNC k+1. The steady phase runs from the first SYNC at which every drive's latest
-    TPDO statusword reads operation enabled to the last SYNC before one stops reading so."""
+    k+1), then SYNC k+1. A SYNC is "steady" when every drive's latest TPDO statusword reads
+    operation enabled and every latest RPDO1 controlword commands enable operation; the steady
+    phase runs from the first steady SYNC to the last one before a SYNC that is not (bring-up
+    and wind-down stay outside). Window k counts when SYNC k and SYNC k+1 are steady."""
     s = Sequence()
     # Order by the kernel's receive stamp, not by line: with two guest CPUs, vcan hands frames
     # sent from different CPUs to candump's socket out of order (seen: a 0x190 logged after
     # the next SYNC although stamped before the RPDO1s that target-rt sent only once it had
     # that 0x190). The stamp is taken when the frame enters the receive path, before any
     # reader sees it, so it keeps cause before effect. sorted() is stable for equal stamps.
+    s.reordered = sum(1 for x, y in zip(frames, frames[1:]) if y.t < x.t)
     frames = sorted(frames, key=lambda f: f.t)
     sync_idx = [i for i, f in enumerate(frames) if not f.error and not f.extended and f.can_id == SYNC]
     s.syncs = len(sync_idx)
     if len(sync_idx) < 2:
         return s
-    # The drives' statusword as last seen before each SYNC.
+    # The drives' statusword and the master's controlword as last seen before each SYNC.
     latest = {}
     enabled_at_sync = []
     j = 0
     for si in sync_idx:
         while j < si:
             f = frames[j]
-            if f.can_id in TPDO and len(f.data) >= 2 and not f.error:
+            if f.can_id in TPDO + RPDO and len(f.data) >= 2 and not f.error and not f.extended:
                 latest[f.can_id] = int.from_bytes(f.data[0:2], "little")
             j += 1
-        enabled_at_sync.append(all(c in latest and op_enabled(latest[c]) for c in TPDO))
+        enabled_at_sync.append(
+            all(c in latest and op_enabled(latest[c]) for c in TPDO)
+            # Controlword "enable operation": xxxx xxxx 0xxx 1111.
+            and all(c in latest and latest[c] & 0x8F == 0x0F for c in RPDO)
+        )
     # Steady: from the first enabled SYNC; it ends at the SYNC before the first one that is no
     # longer enabled (the window must also be complete, so never the last SYNC).
     try:
@@ -296,6 +304,14 @@ def check_sdo(out, steps):
     check("sdo: SDO requests and responses on vcan0", len(req) >= 3 and len(resp) >= 3, f"{len(req)} requests {0x600 + node:#05x}, {len(resp)} responses {0x580 + node:#05x}")
 
 
+def check_rigcan_tests(out, steps):
+    text = read_text(os.path.join(out, "rigcan.tests.out"))
+    check("rig-can socketcan unit tests pass on vcan0", steps.get("rigcan.tests") == 0, f"exit {steps.get('rigcan.tests')}")
+    for t in ("vcan_roundtrip_is_nonblocking_with_kernel_stamps", "vcan_error_frames_are_returned_and_counted"):
+        # "... ok" and no "skipped" note: the test really reached the interface.
+        check(f"rig-can {t} ran on vcan0", f"{t} ... ok" in text and "skipped: RIG_CAN_TEST_IFACE" not in text)
+
+
 def check_errors(out, steps):
     cases = [
         ("missing.target", 'no CAN interface "vcan9"'),
@@ -330,6 +346,7 @@ def main():
     ls = check_run(out, "lockstep", steps, lockstep=True)
     rt = check_run(out, "realtime", steps, lockstep=False)
     check_sdo(out, steps)
+    check_rigcan_tests(out, steps)
     check_errors(out, steps)
 
     print("--- summary")
@@ -344,7 +361,8 @@ def main():
             f"tracking_error_rms {rep.get('tracking_error_rms')}, bus_load {rep.get('bus_load')}, "
             f"wall {rep.get('wall_time_s')} s; log {r['frames']} frames, {seq.syncs} SYNCs, "
             f"{seq.windows} steady cycles, {seq.violations} violations "
-            f"(+{seq.outside_violations} outside the steady phase)"
+            f"(+{seq.outside_violations} outside the steady phase), "
+            f"{seq.reordered} log lines out of stamp order"
         )
     times = read_text(os.path.join(out, "times.tsv")).split()
     if times:

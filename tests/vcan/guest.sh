@@ -7,7 +7,8 @@
 # leaves its exit code in $OUT/steps.tsv and its files in $OUT; tests/vcan/check.py decides.
 #
 # Environment (set by run.sh): BIN (folder with the binaries), PY (python with python-can and
-# canopen), OUT (writable folder), VCAN_LOCKSTEP_CYCLES, VCAN_REALTIME_S, VCAN_REALTIME_PERIOD_US.
+# canopen), OUT (writable folder), RIGCAN_TESTS (rig-can's unit test binary, optional),
+# VCAN_LOCKSTEP_CYCLES, VCAN_REALTIME_S, VCAN_REALTIME_PERIOD_US.
 set -uo pipefail
 
 : "${BIN:?}" "${PY:?}" "${OUT:?}"
@@ -106,6 +107,13 @@ wait "$plant_pid"
 step sdo.plant $?
 dump_stop
 mark sdo
+
+# ---- rig-can's SocketCAN tests on a real stack (non-blocking reads, kernel stamps, error frames)
+if [[ -n ${RIGCAN_TESTS:-} ]]; then
+    say "rig-can: unit tests with RIG_CAN_TEST_IFACE=$IF"
+    RIG_CAN_TEST_IFACE=$IF "$RIGCAN_TESTS" socketcan:: --test-threads=1 >"$OUT/rigcan.tests.out" 2>&1
+    step rigcan.tests $?
+fi
 
 # ---- errors a real CAN stack gives -------------------------------------------------------
 # expect_fail NAME CMD...: the command must fail; its exit code and stderr are kept.

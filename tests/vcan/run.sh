@@ -59,6 +59,18 @@ BIN=$TARGET_DIR/debug
     log "ERROR: no binaries in $BIN"
     exit 2
 }
+# rig-can's unit tests, run again in the guest where they reach a real CAN stack.
+RIGCAN_TESTS=$(CARGO_TARGET_DIR=$TARGET_DIR cargo test -p rig-can --lib --no-run --message-format=json |
+    /usr/bin/python3 -c '
+import json, sys
+for line in sys.stdin:
+    m = json.loads(line)
+    if m.get("reason") == "compiler-artifact" and m.get("executable") and m["target"]["name"] == "rig_can":
+        print(m["executable"])')
+[[ -x $RIGCAN_TESTS ]] || {
+    log "ERROR: no rig-can test binary"
+    exit 2
+}
 step_done build
 
 # ---- 3. python with python-can and canopen ------------------------------------------------------
@@ -95,7 +107,7 @@ rm -rf "$OUT"
 mkdir -p "$OUT"
 set +e
 bash "$ROOT/scripts/vcan/run-in-guest.sh" --timeout "${VCAN_TIMEOUT:-600}" --rwdir "$OUT" \
-    --env BIN="$BIN" --env PY="$PY" --env OUT="$OUT" \
+    --env BIN="$BIN" --env PY="$PY" --env OUT="$OUT" --env RIGCAN_TESTS="$RIGCAN_TESTS" \
     --env VCAN_LOCKSTEP_CYCLES="${VCAN_LOCKSTEP_CYCLES:-2000}" \
     --env VCAN_REALTIME_S="${VCAN_REALTIME_S:-2}" \
     --env VCAN_REALTIME_PERIOD_US="${VCAN_REALTIME_PERIOD_US:-10000}" \

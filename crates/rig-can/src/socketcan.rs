@@ -448,6 +448,110 @@ mod tests {
         assert_eq!(frame_from_raw(0x10, 15, &data).unwrap().len(), 8);
     }
 
+    /// The interface for the tests that need a real CAN stack (`RIG_CAN_TEST_IFACE=vcan0`, set
+    /// by tests/vcan/guest.sh inside the vcan guest); `None` skips them on kernels without CAN.
+    fn test_iface() -> Option<String> {
+        std::env::var("RIG_CAN_TEST_IFACE")
+            .ok()
+            .filter(|s| !s.is_empty())
+    }
+
+    #[test]
+    fn vcan_roundtrip_is_nonblocking_with_kernel_stamps() {
+        let Some(ifname) = test_iface() else {
+            eprintln!("skipped: RIG_CAN_TEST_IFACE not set");
+            return;
+        };
+        let mut a = SocketCanBus::open(&ifname).unwrap();
+        let mut b = SocketCanBus::open(&ifname).unwrap();
+        // Empty queue: try_recv answers at once.
+        let t = Instant::now();
+        assert!(b.try_recv().unwrap().is_none());
+        assert!(t.elapsed() < Duration::from_millis(50), "{:?}", t.elapsed());
+        // recv_timeout waits about as long as asked, no less.
+        let t = Instant::now();
+        assert!(b
+            .recv_timeout(Duration::from_millis(100))
+            .unwrap()
+            .is_none());
+        assert!(
+            t.elapsed() >= Duration::from_millis(100),
+            "{:?}",
+            t.elapsed()
+        );
+
+        let sent = [
+            CanFrame::new(0x123, &[1, 2, 3]).unwrap(),
+            CanFrame::new_extended(0x1ABC_DEF0, &[9; 8]).unwrap(),
+            CanFrame::new_remote(0x701, 1).unwrap(),
+            CanFrame::new(0x80, &[]).unwrap(),
+        ];
+        let before = crate::monotonic_ns();
+        for f in &sent {
+            a.send(f).unwrap();
+        }
+        let mut got = Vec::new();
+        while got.len() < sent.len() {
+            match b.recv_timeout(Duration::from_secs(5)).unwrap() {
+                Some(rx) => got.push(rx),
+                None => panic!("only {} of {} frames arrived", got.len(), sent.len()),
+            }
+        }
+        let after = crate::monotonic_ns();
+        for (rx, f) in got.iter().zip(&sent) {
+            assert_eq!(&rx.frame, f);
+            // Kernel stamps moved onto the monotonic clock fall inside the send/receive span
+            // (1 ms of slack for the two clock reads behind the conversion).
+            assert!(
+                rx.timestamp_ns + 1_000_000 >= before && rx.timestamp_ns <= after + 1_000_000,
+                "stamp {} outside {before}..{after}",
+                rx.timestamp_ns
+            );
+        }
+        assert!(got
+            .windows(2)
+            .all(|w| w[0].timestamp_ns <= w[1].timestamp_ns));
+        // A socket does not see its own frames.
+        assert!(a.try_recv().unwrap().is_none());
+        assert_eq!(a.stats().tx_frames, 4);
+        assert_eq!(b.stats().rx_frames, 4);
+        assert_eq!(b.stats().rx_error_frames, 0);
+    }
+
+    #[test]
+    fn vcan_error_frames_are_returned_and_counted() {
+        let Some(ifname) = test_iface() else {
+            eprintln!("skipped: RIG_CAN_TEST_IFACE not set");
+            return;
+        };
+        let mut rx = SocketCanBus::open(&ifname).unwrap();
+        // vcan never raises errors itself: inject a bus-off + controller error frame through a
+        // raw socket, as a controller driver would report it.
+        let raw = CanSocket::open(&ifname).unwrap();
+        let mut cf: libc::can_frame = unsafe { std::mem::zeroed() };
+        cf.can_id = CAN_ERR_FLAG | class::BUSOFF | class::CRTL;
+        cf.can_dlc = 8;
+        cf.data = [0, ctrl::TX_PASSIVE, 0, 0, 0, 0, 0, 0];
+        let size = std::mem::size_of::<libc::can_frame>();
+        // SAFETY: cf is a valid, initialised can_frame of `size` bytes.
+        let n = unsafe {
+            libc::write(
+                raw.as_raw_fd(),
+                (&cf as *const libc::can_frame).cast(),
+                size,
+            )
+        };
+        assert_eq!(n, size as isize, "{}", std::io::Error::last_os_error());
+        let got = rx
+            .recv_timeout(Duration::from_secs(5))
+            .unwrap()
+            .expect("error frame");
+        let info = ErrorFrameInfo::from_frame(&got.frame).expect("an error frame");
+        assert!(info.bus_off && info.error_passive, "{info:?}");
+        assert_eq!(rx.stats().rx_error_frames, 1);
+        assert_eq!(rx.stats().rx_frames, 0);
+    }
+
     #[test]
     fn kernel_stamp_moves_onto_the_monotonic_clock() {
         let now = SystemTime::now();
