@@ -8,9 +8,11 @@
 use rig_can::{CanFrame, Outbox};
 use rig_canopen::sync::decode_sync;
 use rig_canopen::{CanOpenError, NodeId};
-use rig_physics::{AxisTruth, Measurements, Plant};
+use rig_physics::{AxisParams, AxisTruth, LoadConfig, Measurements, PhysicsError, Plant, Rig};
+use rig_physics::{RopeLoad, Schedule};
 
 use crate::drive::{DriveNode, DriveParams};
+use crate::params::{LoadMode, PlantParams, LOAD_AXES};
 use crate::sensor::SensorNode;
 
 /// Most axes.
@@ -24,6 +26,8 @@ pub struct EmulatorStats {
     pub malformed_frames: u64,
     pub ignored_frames: u64,
     pub physics_errors: u64,
+    /// TPDOs not sent because of the `tpdo_drop_probability` impairment.
+    pub tpdo_dropped: u64,
 }
 
 /// Ground truth and measurements of one SYNC, for capture (never sent on the bus).
@@ -38,15 +42,68 @@ pub struct SyncTruth {
     pub axis_count: usize,
 }
 
+/// The plant behind the emulator: the native rig (whose parameters can be edited online) or
+/// any other [`Plant`] (e.g. an FMU).
+enum PlantSlot {
+    Native(Box<Rig>),
+    Hosted(Box<dyn Plant>),
+}
+
+impl PlantSlot {
+    fn get(&self) -> &dyn Plant {
+        match self {
+            PlantSlot::Native(r) => r.as_ref(),
+            PlantSlot::Hosted(p) => p.as_ref(),
+        }
+    }
+    fn get_mut(&mut self) -> &mut dyn Plant {
+        match self {
+            PlantSlot::Native(r) => r.as_mut(),
+            PlantSlot::Hosted(p) => p.as_mut(),
+        }
+    }
+}
+
+/// Why a parameter snapshot could not be applied (in full) to the plant.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ApplyError {
+    /// The plant is not the native rig; only the bus impairment was applied.
+    #[error("the plant is not the native rig: physics parameters cannot be edited")]
+    NotNative,
+    /// The physics refused a value (e.g. an unstable friction/inertia combination).
+    #[error("physics refused the parameters: {0}")]
+    Physics(#[from] PhysicsError),
+}
+
+/// SplitMix64: a tiny seeded generator for the bus impairment (deterministic per seed).
+#[derive(Debug, Clone, Copy)]
+struct SplitMix64(u64);
+
+impl SplitMix64 {
+    // A uniform draw in [0, 1). RT-safe.
+    fn next_f64(&mut self) -> f64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^= z >> 31;
+        (z >> 11) as f64 / (1u64 << 53) as f64
+    }
+}
+
 /// The emulator.
 pub struct Emulator {
-    plant: Box<dyn Plant>,
+    plant: PlantSlot,
     drives: Vec<DriveNode>,
     sensor: Option<SensorNode>,
     stats: EmulatorStats,
     last_sync_s: Option<f64>,
     commands: [f64; MAX_AXES],
     last: SyncTruth,
+    tpdo_drop_probability: f64,
+    rng: SplitMix64,
+    scratch: Outbox,
+    load_in_force: [(LoadMode, f64); LOAD_AXES],
 }
 
 impl Emulator {
@@ -57,7 +114,25 @@ impl Emulator {
         drive_params: &[DriveParams],
         with_sensor: bool,
     ) -> Result<Self, CanOpenError> {
-        let axes = plant.axis_count().min(MAX_AXES);
+        Self::build(PlantSlot::Hosted(plant), drive_params, with_sensor)
+    }
+
+    /// As [`Emulator::new`] for the native rig, whose parameters [`Emulator::apply_params`]
+    /// can then change online.
+    pub fn with_rig(
+        rig: Rig,
+        drive_params: &[DriveParams],
+        with_sensor: bool,
+    ) -> Result<Self, CanOpenError> {
+        Self::build(PlantSlot::Native(Box::new(rig)), drive_params, with_sensor)
+    }
+
+    fn build(
+        plant: PlantSlot,
+        drive_params: &[DriveParams],
+        with_sensor: bool,
+    ) -> Result<Self, CanOpenError> {
+        let axes = plant.get().axis_count().min(MAX_AXES);
         let mut drives = Vec::with_capacity(axes);
         for axis in 0..axes {
             let p = drive_params.get(axis).copied().unwrap_or_default();
@@ -68,7 +143,9 @@ impl Emulator {
             )?);
         }
         let sensor = if with_sensor {
-            Some(SensorNode::new(NodeId::new(rig_profile::NODE_FORCE_SENSOR)?)?)
+            Some(SensorNode::new(NodeId::new(
+                rig_profile::NODE_FORCE_SENSOR,
+            )?)?)
         } else {
             None
         };
@@ -83,7 +160,80 @@ impl Emulator {
                 axis_count: axes,
                 ..SyncTruth::default()
             },
+            tpdo_drop_probability: 0.0,
+            rng: SplitMix64(0x0005_EED0_FB05),
+            scratch: Outbox::default(),
+            load_in_force: [(LoadMode::Cli, 0.0); LOAD_AXES],
         })
+    }
+
+    /// Seeds the bus-impairment generator (use the run's `--seed` for reproducible drops).
+    pub fn seed_impairments(&mut self, seed: u64) {
+        self.rng = SplitMix64(seed ^ 0x0005_EED0_FB05);
+    }
+
+    /// The native rig, if the plant is one.
+    pub fn rig_mut(&mut self) -> Option<&mut Rig> {
+        match &mut self.plant {
+            PlantSlot::Native(r) => Some(r.as_mut()),
+            PlantSlot::Hosted(_) => None,
+        }
+    }
+
+    /// Applies a parameter snapshot to every axis of the native rig (friction, inertia, noise,
+    /// sensor bias, loads) and the TPDO drop probability. Call it between SYNCs; it takes
+    /// effect for the physics interval that ends at the next SYNC. `p` is `&mut` because a
+    /// switch back to `cli` moves the start-up load out of it (no clone on the cycle).
+    ///
+    /// RT-safe (the rig setters used are RT-safe) except at a load-mode change: leaving a
+    /// scheduled load frees its schedule on this thread (one deallocation, no allocation).
+    /// Read-only-while-running entries (encoder resolution, sensor cut-off) are not applied.
+    /// Stops at the first value the physics refuses (e.g. an unstable sigma0/inertia pair) and
+    /// returns it; entries of earlier axes stay applied.
+    pub fn apply_params(&mut self, p: &mut PlantParams) -> Result<(), ApplyError> {
+        self.tpdo_drop_probability = p.tpdo_drop_probability.clamp(0.0, 1.0);
+        let axes = self.drives.len();
+        let mut load_in_force = self.load_in_force;
+        let PlantSlot::Native(rig) = &mut self.plant else {
+            return Err(ApplyError::NotNative);
+        };
+        for axis in 0..axes {
+            let cur: AxisParams = *rig.axis(axis)?.params();
+            let want = AxisParams {
+                rotor_inertia_kgm2: p.rotor_inertia_kgm2,
+                extra_inertia_kgm2: p.extra_inertia_kgm2,
+                friction: p.friction(cur.friction),
+                ..cur
+            };
+            if want != cur {
+                rig.set_axis_params(axis, want)?;
+            }
+            rig.set_current_noise_std(axis, p.current_noise_std_a)?;
+            rig.set_force_noise_std(axis, p.force_noise_std_n)?;
+            rig.set_force_bias(axis, p.force_bias_n)?;
+            if axis < LOAD_AXES {
+                let want = (p.load_mode[axis], p.load_mass_kg[axis]);
+                let changed = match want.0 {
+                    LoadMode::Cli => load_in_force[axis].0 != LoadMode::Cli,
+                    LoadMode::Mass => load_in_force[axis] != want,
+                };
+                if changed {
+                    let load = match want.0 {
+                        LoadMode::Cli => std::mem::take(&mut p.cli_loads[axis]),
+                        // A constant schedule has no steps: no allocation.
+                        LoadMode::Mass => LoadConfig::Rope(RopeLoad {
+                            mass_kg: Schedule::constant(want.1),
+                            pulley_loss: 0.0,
+                            pulley_eps_mps: 1e-3,
+                        }),
+                    };
+                    rig.set_load(axis, load)?;
+                    load_in_force[axis] = want;
+                    self.load_in_force = load_in_force;
+                }
+            }
+        }
+        Ok(())
     }
 
     /// Power-on: every node sends its boot-up. RT-safe.
@@ -114,11 +264,11 @@ impl Emulator {
     }
     /// Mutable access to the plant (parameter edits between SYNCs).
     pub fn plant_mut(&mut self) -> &mut dyn Plant {
-        self.plant.as_mut()
+        self.plant.get_mut()
     }
     /// Simulated time of the plant (s).
     pub fn time_s(&self) -> f64 {
-        self.plant.time()
+        self.plant.get().time()
     }
 
     /// Handles one received frame. `now_s` is the emulator's time of arrival: in lockstep the
@@ -176,43 +326,92 @@ impl Emulator {
     fn on_sync(&mut self, counter: u8, dt: f64, out: &mut Outbox) {
         self.stats.syncs += 1;
         let axes = self.drives.len();
-        if dt > 0.0 && self.plant.advance(dt, &self.commands[..axes]).is_err() {
+        if dt > 0.0
+            && self
+                .plant
+                .get_mut()
+                .advance(dt, &self.commands[..axes])
+                .is_err()
+        {
             self.stats.physics_errors += 1;
         }
         self.last_sync_s = Some(self.last_sync_s.unwrap_or(0.0) + dt);
         let mut forces = [0.0; MAX_AXES];
+        // `axis` indexes the plant, the drives and the truth arrays alike.
+        #[allow(clippy::needless_range_loop)]
         for axis in 0..axes {
-            let m = match self.plant.sample(axis) {
+            let m = match self.plant.get_mut().sample(axis) {
                 Ok(m) => m,
                 Err(_) => {
                     self.stats.physics_errors += 1;
                     Measurements::default()
                 }
             };
-            if let Ok(t) = self.plant.truth(axis) {
+            if let Ok(t) = self.plant.get().truth(axis) {
                 self.last.axes[axis] = t;
             }
             self.last.meas[axis] = m;
             forces[axis] = m.force_sensor_n;
-            self.drives[axis].on_sync_sample(&m, dt, out);
+            if self.tpdo_drop_probability > 0.0 {
+                self.scratch.clear();
+                self.drives[axis].on_sync_sample(&m, dt, &mut self.scratch);
+                Self::forward_or_drop(
+                    &self.scratch,
+                    out,
+                    self.tpdo_drop_probability,
+                    &mut self.rng,
+                    &mut self.stats.tpdo_dropped,
+                );
+            } else {
+                self.drives[axis].on_sync_sample(&m, dt, out);
+            }
         }
         if let Some(s) = self.sensor.as_mut() {
-            s.on_sync(&forces[..axes], out);
+            if self.tpdo_drop_probability > 0.0 {
+                self.scratch.clear();
+                s.on_sync(&forces[..axes], &mut self.scratch);
+                Self::forward_or_drop(
+                    &self.scratch,
+                    out,
+                    self.tpdo_drop_probability,
+                    &mut self.rng,
+                    &mut self.stats.tpdo_dropped,
+                );
+            } else {
+                s.on_sync(&forces[..axes], out);
+            }
         }
         for axis in 0..axes {
             let d = &mut self.drives[axis];
             let cpr = f64::from(d.params().encoder_counts_per_rev.max(1));
-            let joint =
-                f64::from(self.last.meas[axis].encoder_counts) * 2.0 * std::f64::consts::PI
-                    / cpr
-                    / d.params().gear_ratio;
+            let joint = f64::from(self.last.meas[axis].encoder_counts) * 2.0 * std::f64::consts::PI
+                / cpr
+                / d.params().gear_ratio;
             d.on_sync_command(joint, dt, out);
             self.commands[axis] = d.target_current_a();
             self.last.target_current_a[axis] = self.commands[axis];
         }
         self.last.sync_index = self.stats.syncs;
         self.last.sync_counter = counter;
-        self.last.t_s = self.plant.time();
+        self.last.t_s = self.plant.get().time();
+    }
+
+    // Copies the SYNC answers in `from` to `out`, skipping each TPDO with probability `p`
+    // (one draw per frame). RT-safe.
+    fn forward_or_drop(
+        from: &Outbox,
+        out: &mut Outbox,
+        p: f64,
+        rng: &mut SplitMix64,
+        dropped: &mut u64,
+    ) {
+        for f in from.iter() {
+            if rng.next_f64() < p {
+                *dropped += 1;
+            } else {
+                out.push(*f);
+            }
+        }
     }
 }
 
@@ -239,10 +438,18 @@ mod tests {
         assert_eq!(ids, vec![0x701, 0x702, 0x710]);
         // SDO upload of 0x1000 from drive 1.
         out.clear();
-        e.on_frame(&frame(0x601, &[0x40, 0x00, 0x10, 0, 0, 0, 0, 0]), 0.0, Some(1e-3), &mut out);
+        e.on_frame(
+            &frame(0x601, &[0x40, 0x00, 0x10, 0, 0, 0, 0, 0]),
+            0.0,
+            Some(1e-3),
+            &mut out,
+        );
         let reply = out.iter().next().copied().unwrap();
         assert_eq!(reply.id(), 0x581);
-        assert_eq!(&reply.data()[4..8], &rig_profile::DEVICE_TYPE_SERVO_DRIVE.to_le_bytes());
+        assert_eq!(
+            &reply.data()[4..8],
+            &rig_profile::DEVICE_TYPE_SERVO_DRIVE.to_le_bytes()
+        );
         // Pre-operational: SYNC advances physics but sends no PDO.
         out.clear();
         e.on_frame(&frame(0x080, &[1]), 0.0, Some(1e-3), &mut out);
@@ -266,18 +473,35 @@ mod tests {
         e.on_frame(&frame(0x000, &[0x01, 0]), 0.0, Some(1e-3), &mut out);
         // Enable sequence 6, 7, F, each latched and applied at the following SYNC.
         for (k, cw) in [0x06u16, 0x07, 0x0F].iter().enumerate() {
-            let rpdo = rig_profile::DriveRpdo1 { controlword: *cw, target_torque: 0, mode: 10 };
+            let rpdo = rig_profile::DriveRpdo1 {
+                controlword: *cw,
+                target_torque: 0,
+                mode: 10,
+            };
             e.on_frame(&frame(0x201, &rpdo.encode()), 0.0, Some(1e-3), &mut out);
             // Not applied before SYNC.
             if k == 0 {
-                assert_eq!(e.drives()[0].power_state(), rig_cia402::PowerState::SwitchOnDisabled);
+                assert_eq!(
+                    e.drives()[0].power_state(),
+                    rig_cia402::PowerState::SwitchOnDisabled
+                );
             }
             e.on_frame(&frame(0x080, &[k as u8 + 1]), 0.0, Some(1e-3), &mut out);
         }
-        assert_eq!(e.drives()[0].power_state(), rig_cia402::PowerState::OperationEnabled);
-        assert_eq!(e.drives()[1].power_state(), rig_cia402::PowerState::SwitchOnDisabled);
+        assert_eq!(
+            e.drives()[0].power_state(),
+            rig_cia402::PowerState::OperationEnabled
+        );
+        assert_eq!(
+            e.drives()[1].power_state(),
+            rig_cia402::PowerState::SwitchOnDisabled
+        );
         // Torque command: 1000 units = 0.1 N·m -> 0.3125 A at Kt 0.32, applied from the next SYNC.
-        let rpdo = rig_profile::DriveRpdo1 { controlword: 0x0F, target_torque: 1000, mode: 10 };
+        let rpdo = rig_profile::DriveRpdo1 {
+            controlword: 0x0F,
+            target_torque: 1000,
+            mode: 10,
+        };
         e.on_frame(&frame(0x201, &rpdo.encode()), 0.0, Some(1e-3), &mut out);
         assert_eq!(e.drives()[0].target_current_a(), 0.0);
         e.on_frame(&frame(0x080, &[4]), 0.0, Some(1e-3), &mut out);
@@ -320,7 +544,9 @@ mod tests {
             // Bias towards ids our nodes listen to.
             let id = match r % 4 {
                 0 => (r >> 16) as u16 & 0x7FF,
-                1 => [0x000, 0x080, 0x201, 0x202, 0x301, 0x601, 0x602, 0x610][(r >> 20) as usize % 8],
+                1 => {
+                    [0x000, 0x080, 0x201, 0x202, 0x301, 0x601, 0x602, 0x610][(r >> 20) as usize % 8]
+                }
                 _ => 0x600 + ((r >> 24) as u16 % 0x20),
             };
             out.clear();
@@ -332,8 +558,105 @@ mod tests {
         out.clear();
         e.on_frame(&frame(0x000, &[0x81, 0]), 0.0, Some(1e-3), &mut out);
         out.clear();
-        e.on_frame(&frame(0x601, &[0x40, 0x00, 0x10, 0, 0, 0, 0, 0]), 0.0, Some(1e-3), &mut out);
-        let reply = out.iter().find(|f| f.id() == 0x581).copied().expect("SDO reply");
-        assert_eq!(&reply.data()[4..8], &rig_profile::DEVICE_TYPE_SERVO_DRIVE.to_le_bytes());
+        e.on_frame(
+            &frame(0x601, &[0x40, 0x00, 0x10, 0, 0, 0, 0, 0]),
+            0.0,
+            Some(1e-3),
+            &mut out,
+        );
+        let reply = out
+            .iter()
+            .find(|f| f.id() == 0x581)
+            .copied()
+            .expect("SDO reply");
+        assert_eq!(
+            &reply.data()[4..8],
+            &rig_profile::DEVICE_TYPE_SERVO_DRIVE.to_le_bytes()
+        );
+    }
+}
+
+#[cfg(test)]
+mod params_tests {
+    use super::*;
+    use rig_canopen::nmt::{encode_nmt, NmtCommand};
+    use rig_canopen::sync::encode_sync;
+    use rig_physics::RigParams;
+
+    fn operational() -> Emulator {
+        let rig = Rig::new(RigParams::default()).unwrap();
+        let mut emu = Emulator::with_rig(rig, &[], true).unwrap();
+        let mut out = Outbox::default();
+        emu.boot(0, &mut out);
+        out.clear();
+        emu.on_frame(&encode_nmt(NmtCommand::Start, 0), 0.0, Some(1e-3), &mut out);
+        emu
+    }
+
+    fn sync(emu: &mut Emulator, k: u8) -> (usize, SyncTruth) {
+        let mut out = Outbox::default();
+        let t = emu.time_s();
+        let tr = *emu
+            .on_frame(&encode_sync(Some(k)), t, Some(1e-3), &mut out)
+            .unwrap();
+        (out.len(), tr)
+    }
+
+    #[test]
+    fn tpdo_drop_probability_skips_tpdos_reproducibly() {
+        let mut emu = operational();
+        let (sent, _) = sync(&mut emu, 1);
+        // Two drives and the force sensor answer every SYNC.
+        assert_eq!(sent, 3);
+        let mut p = PlantParams {
+            tpdo_drop_probability: 1.0,
+            ..PlantParams::default()
+        };
+        emu.apply_params(&mut p).unwrap();
+        assert_eq!(sync(&mut emu, 2).0, 0);
+        assert_eq!(emu.stats().tpdo_dropped, 3);
+        p.tpdo_drop_probability = 0.5;
+        emu.apply_params(&mut p).unwrap();
+        let run = |seed: u64| {
+            let mut e = operational();
+            e.seed_impairments(seed);
+            e.apply_params(&mut p.clone()).unwrap();
+            (1..=200u8).map(|k| sync(&mut e, k).0).collect::<Vec<_>>()
+        };
+        let a = run(7);
+        assert_eq!(a, run(7), "same seed, same drops");
+        assert_ne!(a, run(8));
+        let sent: usize = a.iter().sum();
+        assert!((200..400).contains(&sent), "{sent} of 600 sent at p = 0.5");
+    }
+
+    #[test]
+    fn load_and_physics_parameters_reach_the_rig() {
+        let mut emu = operational();
+        let (_, tr) = sync(&mut emu, 1);
+        assert_eq!(tr.axes[0].weight_n, 0.0);
+        let mut p = PlantParams::default();
+        p.load_mode[0] = LoadMode::Mass;
+        p.load_mass_kg[0] = 2.0;
+        p.b_nm_s_per_rad = 5.0;
+        p.extra_inertia_kgm2 = 0.5;
+        emu.apply_params(&mut p).unwrap();
+        let (_, tr) = sync(&mut emu, 2);
+        assert!((tr.axes[0].weight_n - 2.0 * 9.80665).abs() < 1e-9);
+        assert_eq!(tr.axes[1].weight_n, 0.0);
+        let rig = emu.rig_mut().unwrap();
+        let a = *rig.axis(1).unwrap().params();
+        assert_eq!(a.friction.b_nm_s_per_rad, 5.0);
+        assert_eq!(a.extra_inertia_kgm2, 0.5);
+        // Back to the start-up load (none here).
+        p.load_mode[0] = LoadMode::Cli;
+        emu.apply_params(&mut p).unwrap();
+        assert_eq!(sync(&mut emu, 3).1.axes[0].weight_n, 0.0);
+        // An unstable combination is refused by the physics.
+        p.sigma1_nm_s_per_rad = 1e5;
+        assert!(matches!(
+            emu.apply_params(&mut p),
+            Err(ApplyError::Physics(_))
+        ));
     }
 }

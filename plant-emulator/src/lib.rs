@@ -5,7 +5,9 @@
 
 pub mod drive;
 pub mod emulator;
+pub mod http;
 pub mod load_spec;
 pub mod node;
+pub mod params;
 pub mod runner;
 pub mod sensor;

@@ -10,7 +10,7 @@ use clap::Parser;
 use plant_emulator::drive::{drive_od, DriveParams};
 use plant_emulator::emulator::Emulator;
 use plant_emulator::load_spec::{parse_load, LOAD_SPEC_FORMS};
-use plant_emulator::runner::{run_loop, truth_header, LoopConfig, Mode};
+use plant_emulator::runner::{run_loop_with, truth_header, LoopConfig, Mode};
 use rig_can::url::BusUrl;
 use rig_physics::{Rig, RigParams};
 
@@ -57,6 +57,16 @@ struct Cli {
     /// Write the drive's and the sensor's EDS files into this folder and exit.
     #[arg(long)]
     write_eds: Option<PathBuf>,
+    /// HTTP control plane address IP:PORT, or `off` [default: 127.0.0.1:8702; if that is taken,
+    /// the plant runs without HTTP].
+    #[arg(long, value_name = "ADDR|off")]
+    http: Option<String>,
+    /// Bearer token for HTTP writes (else $RIG_HTTP_TOKEN); required for a non-loopback --http.
+    #[arg(long)]
+    http_token: Option<String>,
+    /// Print the online parameters as a markdown table and exit.
+    #[arg(long)]
+    print_params_md: bool,
 }
 
 fn main() {
@@ -71,7 +81,15 @@ fn real_main() -> Result<()> {
     if let Some(dir) = &cli.write_eds {
         return write_eds(dir);
     }
-    let url: BusUrl = cli.bus.parse().with_context(|| format!("--bus {}", cli.bus))?;
+    if cli.print_params_md {
+        print!("{}", plant_emulator::params::markdown());
+        return Ok(());
+    }
+    let http = plant_emulator::http::options_from_cli(cli.http.as_deref(), cli.http_token.clone())?;
+    let url: BusUrl = cli
+        .bus
+        .parse()
+        .with_context(|| format!("--bus {}", cli.bus))?;
     let mut params = match &cli.config {
         Some(path) => {
             let text = std::fs::read_to_string(path)
@@ -86,7 +104,9 @@ fn real_main() -> Result<()> {
     if params.axes.len() < axes {
         let names = ["X", "Y", "Z"];
         while params.axes.len() < axes {
-            params.axes.push(rig_physics::AxisConfig::named(names[params.axes.len()]));
+            params
+                .axes
+                .push(rig_physics::AxisConfig::named(names[params.axes.len()]));
         }
     }
     params.axes.truncate(axes);
@@ -106,8 +126,9 @@ fn real_main() -> Result<()> {
         })
         .collect();
     let rig = Rig::new(params.clone()).context("invalid rig parameters")?;
-    let mut emu = Emulator::new(Box::new(rig), &drive_params, !cli.no_sensor)
+    let mut emu = Emulator::with_rig(rig, &drive_params, !cli.no_sensor)
         .context("building the CANopen nodes")?;
+    emu.seed_impairments(cli.seed);
     let mut bus = rig_can::url::open_bus(&url).with_context(|| format!("opening bus {url}"))?;
 
     let axis_names = ["x", "y", "z"];
@@ -139,19 +160,48 @@ fn real_main() -> Result<()> {
         bus.describe(),
         cli.mode,
         &rig_profile::DRIVE_NODES[..axes],
-        if cli.no_sensor { "" } else { " + force sensor 0x10" }
+        if cli.no_sensor {
+            ""
+        } else {
+            " + force sensor 0x10"
+        }
     );
+    // Before the RT setup below: threads inherit the creating thread's scheduling policy.
+    let (server, mut link) = match &http {
+        Some(h) => {
+            let initial = plant_emulator::params::PlantParams::from_rig_params(&params);
+            let (server, link) =
+                plant_emulator::http::start(h, initial, &axis_names[..axes], cli.mode)?;
+            (server, Some(link))
+        }
+        None => (None, None),
+    };
     if cli.mode == Mode::Realtime && cli.rt_priority > 0 {
         let rt = rig_rt::setup_current_thread(Some(cli.rt_priority), true, None);
         for note in &rt.notes {
             eprintln!("plant-emulator: {note}");
         }
     }
-    let stats = run_loop(&mut bus, &mut emu, &cfg, &stop, sink.as_mut());
+    let stats = run_loop_with(
+        &mut bus,
+        &mut emu,
+        &cfg,
+        &stop,
+        sink.as_mut(),
+        link.as_mut(),
+    );
+    if let Some(s) = server {
+        s.shutdown();
+    }
     drop(sink);
     if let Some(w) = writer {
         let s = w.finish().context("finishing the truth capture")?;
-        eprintln!("plant-emulator: truth {} ({} rows, {} dropped)", s.path.display(), s.rows, s.dropped);
+        eprintln!(
+            "plant-emulator: truth {} ({} rows, {} dropped)",
+            s.path.display(),
+            s.rows,
+            s.dropped
+        );
     }
     let es = emu.stats();
     eprintln!(
@@ -174,7 +224,9 @@ fn write_eds(dir: &std::path::Path) -> Result<()> {
     let path = dir.join("eulrr-drive.eds");
     std::fs::write(&path, rig_canopen::eds::write_eds(&od, &info))?;
     println!("{}", path.display());
-    let sensor = plant_emulator::sensor::sensor_od(rig_canopen::NodeId::new(rig_profile::NODE_FORCE_SENSOR)?)?;
+    let sensor = plant_emulator::sensor::sensor_od(rig_canopen::NodeId::new(
+        rig_profile::NODE_FORCE_SENSOR,
+    )?)?;
     let info = rig_canopen::eds::EdsInfo {
         file_name: "eulrr-force-sensor.eds".into(),
         description: "EULRR emulated force sensor".into(),

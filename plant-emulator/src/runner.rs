@@ -9,6 +9,7 @@ use rig_can::{BusStats, CanBus, Outbox};
 use rig_capture::CaptureSink;
 
 use crate::emulator::{Emulator, SyncTruth};
+use crate::http::PlantLink;
 
 /// Timing mode of the plant.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
@@ -50,7 +51,11 @@ pub const TRUTH_AXIS_SIGNALS: [&str; 15] = [
 
 /// Header of the truth capture.
 pub fn truth_header(axis_names: &[&str]) -> Vec<String> {
-    let mut h = vec!["sync".to_string(), "sync_counter".to_string(), "t_s".to_string()];
+    let mut h = vec![
+        "sync".to_string(),
+        "sync_counter".to_string(),
+        "t_s".to_string(),
+    ];
     for a in axis_names {
         for s in TRUTH_AXIS_SIGNALS {
             h.push(format!("{a}.{s}"));
@@ -116,8 +121,46 @@ pub fn run_loop<B: CanBus + ?Sized>(
     emu: &mut Emulator,
     cfg: &LoopConfig,
     stop: &AtomicBool,
-    mut truth: Option<&mut CaptureSink>,
+    truth: Option<&mut CaptureSink>,
 ) -> LoopStats {
+    run_loop_with(bus, emu, cfg, stop, truth, None)
+}
+
+// At a SYNC boundary, before the SYNC is handled: swap in a pending parameter snapshot. It is
+// in force for the physics interval that ends at this SYNC, i.e. from truth row `sync` =
+// (SYNCs so far + 1) on. RT-safe (see `Emulator::apply_params` for the one exception).
+fn apply_pending(link: &mut PlantLink, emu: &mut Emulator) {
+    let sync = emu.stats().syncs + 1;
+    if let Some(a) = link
+        .cycle_end
+        .apply_pending(&mut link.current, sync, emu.time_s())
+    {
+        let ok = emu.apply_params(&mut link.current).is_ok();
+        link.telemetry.note_params_applied(a.version, sync, ok);
+    }
+}
+
+/// [`run_loop`] with the HTTP side: online parameters swapped in at SYNC boundaries, every
+/// SYNC's truth pushed to the sample sink, counters published to the telemetry atomics. The
+/// loop stays RT-safe: lock-free rings and relaxed atomic stores only. Calls
+/// [`rig_params::ParamsCycleEnd::start`] (not RT-safe) once before the loop.
+pub fn run_loop_with<B: CanBus + ?Sized>(
+    bus: &mut B,
+    emu: &mut Emulator,
+    cfg: &LoopConfig,
+    stop: &AtomicBool,
+    mut truth: Option<&mut CaptureSink>,
+    mut link: Option<&mut PlantLink>,
+) -> LoopStats {
+    if let Some(l) = link.as_deref_mut() {
+        l.cycle_end.start(&mut l.current);
+        let ok = emu.apply_params(&mut l.current).is_ok();
+        let v = l.cycle_end.applied_version();
+        l.telemetry
+            .note_params_applied(v, emu.stats().syncs + 1, ok);
+        l.telemetry.state.store(1, Ordering::Relaxed);
+    }
+    let mut http_row = [0.0f64; crate::http::MAX_HTTP_VALUES];
     let start = std::time::Instant::now();
     let mut out = Outbox::default();
     let mut send_errors = 0;
@@ -137,14 +180,33 @@ pub fn run_loop<B: CanBus + ?Sized>(
             Ok(Some(rx)) => {
                 last_rx = std::time::Instant::now();
                 out.clear();
+                let is_sync = rx.frame.id() == 0x080;
+                if is_sync {
+                    if let Some(l) = link.as_deref_mut() {
+                        apply_pending(l, emu);
+                    }
+                }
                 let t = now_s(emu);
                 if let Some(tr) = emu.on_frame(&rx.frame, t, lockstep_period, &mut out) {
                     if let Some(sink) = truth.as_deref_mut() {
                         let n = truth_row(tr, &mut row);
                         sink.push(&row[..n]);
                     }
+                    if let Some(sink) = link.as_deref_mut().and_then(|l| l.sink.as_mut()) {
+                        let n = crate::http::http_values(tr, &mut http_row);
+                        // A full ring drops the sample and counts it; the loop never waits.
+                        let _ = sink.push(tr.sync_index, tr.t_s, &http_row[..n]);
+                    }
                 }
                 send_all(bus, &out, &mut send_errors);
+                if let Some(l) = link.as_deref() {
+                    if is_sync {
+                        l.telemetry
+                            .sync_exec
+                            .record(last_rx.elapsed().as_nanos() as u64);
+                    }
+                    l.telemetry.publish(&emu.stats(), &bus.stats(), send_errors);
+                }
             }
             Ok(None) => {}
             Err(_) => std::thread::sleep(Duration::from_millis(1)),
@@ -157,6 +219,11 @@ pub fn run_loop<B: CanBus + ?Sized>(
                 break;
             }
         }
+    }
+    if let Some(l) = link {
+        l.cycle_end.stop();
+        l.telemetry.publish(&emu.stats(), &bus.stats(), send_errors);
+        l.telemetry.state.store(2, Ordering::Relaxed);
     }
     LoopStats {
         bus: bus.stats(),

@@ -8,7 +8,9 @@ pub mod app;
 pub mod busplan;
 
 pub mod control;
+pub mod http;
 pub mod master;
+pub mod params;
 
 pub mod reference;
 pub mod report;
@@ -27,7 +29,7 @@ use crate::app::{capture_header, AppParams, RigApp};
 use rig_rt::clock::MonotonicClock;
 use crate::master::{Master, MasterConfig};
 use crate::report::{AxisTracking, BusReport, RunReport};
-use crate::runner::{run_loop, LoopConfig, Mode};
+use crate::runner::{run_loop_with, CycleTelemetry, LoopConfig, Mode};
 
 /// Everything one run needs.
 #[derive(Debug, Clone)]
@@ -44,6 +46,17 @@ pub struct RunOptions {
 
 /// Opens the bus, runs the cycle on a dedicated thread and returns the report.
 pub fn run(opts: RunOptions, stop: Arc<AtomicBool>) -> anyhow::Result<RunReport> {
+    run_with_http(opts, None, stop)
+}
+
+/// [`run`] with the HTTP control plane (`None`: without): parameters are edited online and
+/// swapped in at a cycle boundary, signals stream out, `/status` reads the cycle's counters.
+/// The server runs on its own threads and stops when the run ends.
+pub fn run_with_http(
+    opts: RunOptions,
+    http: Option<http::HttpOptions>,
+    stop: Arc<AtomicBool>,
+) -> anyhow::Result<RunReport> {
     let mut bus = rig_can::url::open_bus(&opts.url).with_context(|| format!("opening bus {}", opts.url))?;
     let axis_names = ["x", "y", "z"];
     let names = &axis_names[..opts.axes.min(3)];
@@ -55,13 +68,45 @@ pub fn run(opts: RunOptions, stop: Arc<AtomicBool>) -> anyhow::Result<RunReport>
         }
         None => (None, None),
     };
+    let telemetry = Arc::new(CycleTelemetry::new());
+    let mut app = RigApp::new(opts.params.clone(), opts.axes, sink).context("building the estimators")?;
+    app.attach_telemetry(telemetry.clone());
+    let served = match &http {
+        Some(h) => Some(http::start(
+            h,
+            params::TargetParams::from_app(&opts.params),
+            telemetry.clone(),
+            names,
+            opts.mode,
+            opts.period_us,
+        )?),
+        None => None,
+    };
+    let (server, link) = match served {
+        Some(s) => {
+            if let Some(sink) = s.sink {
+                app.attach_http(sink);
+            }
+            (s.server, Some(s.link))
+        }
+        None => (None, None),
+    };
+    // Parameters edited before the cycle starts (stopped-only ones included) are in force
+    // from the start: the master is configured from them.
+    let feedback_loss_cycles = match link {
+        Some(l) => {
+            app.attach_params(l).context("applying the initial parameters")?;
+            app.params().feedback_loss_cycles
+        }
+        None => opts.params.feedback_loss_cycles,
+    };
     let master_cfg = MasterConfig {
         drives: rig_profile::DRIVE_NODES[..opts.axes.min(3)].to_vec(),
+        feedback_loss_cycles,
         ..MasterConfig::default()
     };
     let drives = master_cfg.drives.clone();
     let mut master = Master::new(master_cfg).context("configuring the CANopen master")?;
-    let mut app = RigApp::new(opts.params.clone(), opts.axes, sink).context("building the estimators")?;
     let loop_cfg = LoopConfig {
         mode: opts.mode,
         period_us: opts.period_us,
@@ -73,13 +118,25 @@ pub fn run(opts: RunOptions, stop: Arc<AtomicBool>) -> anyhow::Result<RunReport>
         .name("cycle".into())
         .spawn(move || {
             let rt = rig_rt::setup_current_thread(prio, prio.is_some(), None);
-            let stats = run_loop(&mut bus, &MonotonicClock, &mut master, &mut app, &loop_cfg, &*stop);
+            let stats = run_loop_with(
+                &mut bus,
+                &MonotonicClock,
+                &mut master,
+                &mut app,
+                &loop_cfg,
+                &*stop,
+                Some(&*telemetry),
+            );
+            app.detach_params();
             (stats, master, app, bus.describe(), rt)
         })
         .context("starting the cycle thread")?;
     let (stats, master, mut app, bus_desc, rt) = handle
         .join()
         .map_err(|_| anyhow::anyhow!("the cycle thread panicked"))?;
+    if let Some(s) = server {
+        s.shutdown();
+    }
     drop(app.take_capture());
     let capture = match writer {
         Some(w) => Some(w.finish().context("finishing the capture")?),

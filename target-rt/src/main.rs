@@ -45,6 +45,16 @@ struct Cli {
     /// Friction + gravity model (JSON) for the reaction torque observer.
     #[arg(long)]
     friction_model: Option<PathBuf>,
+    /// HTTP control plane address IP:PORT, or `off` [default: 127.0.0.1:8701; if that is taken,
+    /// the run goes on without HTTP].
+    #[arg(long, value_name = "ADDR|off")]
+    http: Option<String>,
+    /// Bearer token for HTTP writes (else $RIG_HTTP_TOKEN); required for a non-loopback --http.
+    #[arg(long)]
+    http_token: Option<String>,
+    /// Print the online parameters as a markdown table and exit.
+    #[arg(long)]
+    print_params_md: bool,
     /// CAN bitrate (bit/s) for the start-up bus budget check; the interface itself is set up outside.
     #[arg(long, default_value_t = target_rt::busplan::DEFAULT_BITRATE, value_parser = clap::value_parser!(u32).range(10_000..=1_000_000))]
     bitrate: u32,
@@ -59,6 +69,11 @@ fn main() {
 
 fn real_main() -> Result<()> {
     let cli = Cli::parse();
+    if cli.print_params_md {
+        print!("{}", target_rt::params::markdown());
+        return Ok(());
+    }
+    let http = target_rt::http::options_from_cli(cli.http.as_deref(), cli.http_token.clone())?;
     let url: BusUrl = cli.bus.parse().with_context(|| format!("--bus {}", cli.bus))?;
     let max_cycles = match (cli.cycles, cli.duration) {
         (Some(c), _) => Some(c),
@@ -97,7 +112,7 @@ fn real_main() -> Result<()> {
     if let Some(w) = plan.warning() {
         eprintln!("target-rt: warning: {w}");
     }
-    let report = target_rt::run(opts, Arc::new(AtomicBool::new(false)))?;
+    let report = target_rt::run_with_http(opts, http, Arc::new(AtomicBool::new(false)))?;
     let mut value = serde_json::to_value(&report)?;
     if let Some(obj) = value.as_object_mut() {
         obj.insert("bus_load".into(), plan.load().into());

@@ -6,13 +6,14 @@
 //! cycle sends SYNC and waits for the complete feedback, however long it takes, so the plant
 //! advances exactly one period per SYNC and the run is deterministic and unpaced.
 
+use std::sync::atomic::{AtomicU64, AtomicU8, Ordering};
 use std::time::Duration;
 
 use rig_can::{BusStats, CanBus};
 
-use rig_rt::clock::Clock;
 use crate::master::{Master, Phase};
 use rig_can::Outbox;
+use rig_rt::clock::Clock;
 use rig_rt::stats::LatencyHistogram;
 
 /// Timing mode of the loop.
@@ -92,6 +93,186 @@ fn send_all<B: CanBus>(bus: &mut B, out: &Outbox, errors: &mut u64) {
     }
 }
 
+/// Buckets of an [`AtomicHistogram`] (1 us each); longer values land in the last one.
+pub const ATOMIC_HISTOGRAM_BUCKETS: usize = 2_000;
+
+/// A latency histogram the cycle thread records into and other threads read, lock-free:
+/// 1 us buckets up to 2 ms (later values in the last bucket), exact max and mean.
+pub struct AtomicHistogram {
+    buckets: Box<[AtomicU64]>,
+    count: AtomicU64,
+    sum_ns: AtomicU64,
+    max_ns: AtomicU64,
+}
+
+impl Default for AtomicHistogram {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl AtomicHistogram {
+    /// Allocates the buckets (not RT-safe; call before the cycle starts).
+    pub fn new() -> Self {
+        Self {
+            buckets: (0..ATOMIC_HISTOGRAM_BUCKETS)
+                .map(|_| AtomicU64::new(0))
+                .collect(),
+            count: AtomicU64::new(0),
+            sum_ns: AtomicU64::new(0),
+            max_ns: AtomicU64::new(0),
+        }
+    }
+
+    /// Records one value. RT-safe: a few relaxed atomic adds, no lock, no allocation.
+    pub fn record(&self, value_ns: u64) {
+        let idx = ((value_ns / 1_000) as usize).min(ATOMIC_HISTOGRAM_BUCKETS - 1);
+        if let Some(b) = self.buckets.get(idx) {
+            b.fetch_add(1, Ordering::Relaxed);
+        }
+        self.sum_ns.fetch_add(value_ns, Ordering::Relaxed);
+        self.max_ns.fetch_max(value_ns, Ordering::Relaxed);
+        self.count.fetch_add(1, Ordering::Relaxed);
+    }
+
+    /// p50, p99, max and mean (us) of what was recorded so far. A quantile is the upper edge of
+    /// its bucket, capped by the exact max. O(buckets): call it off the cycle.
+    pub fn percentiles(&self) -> rig_rt::stats::Percentiles {
+        let count: u64 = self.buckets.iter().map(|b| b.load(Ordering::Relaxed)).sum();
+        let max_ns = self.max_ns.load(Ordering::Relaxed);
+        let q = |q: f64| -> f64 {
+            if count == 0 {
+                return 0.0;
+            }
+            let rank = ((q * count as f64).ceil() as u64).max(1);
+            let mut seen = 0u64;
+            for (i, b) in self.buckets.iter().enumerate() {
+                seen += b.load(Ordering::Relaxed);
+                if seen >= rank {
+                    return ((i as u64 + 1) * 1_000).min(max_ns) as f64 / 1_000.0;
+                }
+            }
+            max_ns as f64 / 1_000.0
+        };
+        let n = self.count.load(Ordering::Relaxed);
+        rig_rt::stats::Percentiles {
+            p50: q(0.5),
+            p99: q(0.99),
+            max: max_ns as f64 / 1_000.0,
+            mean: if n == 0 {
+                0.0
+            } else {
+                self.sum_ns.load(Ordering::Relaxed) as f64 / n as f64 / 1_000.0
+            },
+            count: n,
+        }
+    }
+}
+
+/// Where the cycle thread is, as published in [`CycleTelemetry::state`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum CycleState {
+    /// Not started yet.
+    Starting = 0,
+    /// In the loop.
+    Running = 1,
+    /// The loop ended.
+    Finished = 2,
+}
+
+/// Counters the cycle publishes for `/status` and `/metrics`: atomics written by the cycle
+/// (relaxed stores, RT-safe), read by the HTTP side.
+#[derive(Default)]
+pub struct CycleTelemetry {
+    /// [`CycleState`] as u8.
+    pub state: AtomicU8,
+    /// Master [`Phase`] as u8 (0 wait_boot, 1 configure, 2 enable, 3 run, 4 stopped).
+    pub phase: AtomicU8,
+    /// Cycles counted (as in the capture's `cycle` column + 1).
+    pub cycles: AtomicU64,
+    /// Cycles in the run phase.
+    pub run_cycles: AtomicU64,
+    /// Realtime deadline overruns.
+    pub overruns: AtomicU64,
+    /// Feedback TPDOs missed in the run phase.
+    pub missed_feedback: AtomicU64,
+    /// Frames that could not be sent.
+    pub send_errors: AtomicU64,
+    /// Bus frames sent.
+    pub tx_frames: AtomicU64,
+    /// Bus frames received.
+    pub rx_frames: AtomicU64,
+    /// Bus frames rejected (undecodable or invalid).
+    pub rx_rejected: AtomicU64,
+    /// Parameter version in force.
+    pub params_version: AtomicU64,
+    /// Cycle at which that version took effect.
+    pub params_cycle: AtomicU64,
+    /// Snapshots the application could not apply.
+    pub params_apply_errors: AtomicU64,
+    /// Wake-up latency (realtime): actual wake minus deadline.
+    pub wake_latency: AtomicHistogram,
+    /// Execution time of one cycle (wake to done).
+    pub exec: AtomicHistogram,
+}
+
+impl CycleTelemetry {
+    /// Zeroed counters (allocates the histograms).
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Records that parameter `version` took effect at `cycle`. RT-safe.
+    pub fn note_params_applied(&self, version: u64, cycle: u64, ok: bool) {
+        self.params_version.store(version, Ordering::Relaxed);
+        self.params_cycle.store(cycle, Ordering::Relaxed);
+        if !ok {
+            self.params_apply_errors.fetch_add(1, Ordering::Relaxed);
+        }
+    }
+
+    /// The published cycle state.
+    pub fn cycle_state(&self) -> CycleState {
+        match self.state.load(Ordering::Relaxed) {
+            1 => CycleState::Running,
+            2 => CycleState::Finished,
+            _ => CycleState::Starting,
+        }
+    }
+
+    /// The published master phase name (`wait_boot`, ..., `stopped`).
+    pub fn phase_name(&self) -> &'static str {
+        match self.phase.load(Ordering::Relaxed) {
+            0 => "wait_boot",
+            1 => "configure",
+            2 => "enable",
+            3 => "run",
+            _ => "stopped",
+        }
+    }
+
+    // Once per cycle. RT-safe: relaxed stores only.
+    fn publish(&self, stats: &LoopStats, master: &Master, bus: BusStats) {
+        let phase = match master.phase() {
+            Phase::WaitBoot => 0,
+            Phase::Configure => 1,
+            Phase::Enable => 2,
+            Phase::Run => 3,
+            Phase::Stopped => 4,
+        };
+        self.phase.store(phase, Ordering::Relaxed);
+        self.cycles.store(stats.cycles, Ordering::Relaxed);
+        self.run_cycles.store(stats.run_cycles, Ordering::Relaxed);
+        self.overruns.store(stats.overruns, Ordering::Relaxed);
+        self.send_errors.store(stats.send_errors, Ordering::Relaxed);
+        self.missed_feedback
+            .store(master.missed_feedback(), Ordering::Relaxed);
+        self.tx_frames.store(bus.tx_frames, Ordering::Relaxed);
+        self.rx_frames.store(bus.rx_frames, Ordering::Relaxed);
+        self.rx_rejected.store(bus.rx_rejected, Ordering::Relaxed);
+    }
+}
+
 /// Runs the cycle loop until the cycle bound, a stop request, or the master stopping.
 /// Allocates only before the loop starts; the loop itself is RT-safe.
 pub fn run_loop<B: CanBus, C: Clock, A: CycleApp, S: StopFlag + ?Sized>(
@@ -102,6 +283,23 @@ pub fn run_loop<B: CanBus, C: Clock, A: CycleApp, S: StopFlag + ?Sized>(
     cfg: &LoopConfig,
     stop: &S,
 ) -> LoopStats {
+    run_loop_with(bus, clock, master, app, cfg, stop, None)
+}
+
+/// [`run_loop`] that also publishes its counters and latencies to `telemetry` every cycle
+/// (relaxed atomic stores: still RT-safe).
+pub fn run_loop_with<B: CanBus, C: Clock, A: CycleApp, S: StopFlag + ?Sized>(
+    bus: &mut B,
+    clock: &C,
+    master: &mut Master,
+    app: &mut A,
+    cfg: &LoopConfig,
+    stop: &S,
+    telemetry: Option<&CycleTelemetry>,
+) -> LoopStats {
+    if let Some(t) = telemetry {
+        t.state.store(CycleState::Running as u8, Ordering::Relaxed);
+    }
     let mut stats = LoopStats {
         cycles: 0,
         run_cycles: 0,
@@ -132,7 +330,11 @@ pub fn run_loop<B: CanBus, C: Clock, A: CycleApp, S: StopFlag + ?Sized>(
             Mode::Realtime => {
                 clock.sleep_until(deadline_ns);
                 wake_ns = clock.now_ns();
-                stats.wake_latency.record(wake_ns.saturating_sub(deadline_ns));
+                let late = wake_ns.saturating_sub(deadline_ns);
+                stats.wake_latency.record(late);
+                if let Some(t) = telemetry {
+                    t.wake_latency.record(late);
+                }
                 now_us = k * cfg.period_us;
             }
             Mode::Lockstep => {
@@ -201,6 +403,10 @@ pub fn run_loop<B: CanBus, C: Clock, A: CycleApp, S: StopFlag + ?Sized>(
         }
         let done_ns = clock.now_ns();
         stats.exec.record(done_ns.saturating_sub(wake_ns));
+        if let Some(t) = telemetry {
+            t.exec.record(done_ns.saturating_sub(wake_ns));
+            t.publish(&stats, master, bus.stats());
+        }
 
         if cfg.mode == Mode::Realtime {
             deadline_ns += period_ns;
@@ -238,5 +444,32 @@ pub fn run_loop<B: CanBus, C: Clock, A: CycleApp, S: StopFlag + ?Sized>(
     }
     stats.bus = bus.stats();
     stats.wall_time_s = (clock.now_ns() - start_ns) as f64 * 1e-9;
+    if let Some(t) = telemetry {
+        t.publish(&stats, master, stats.bus);
+        t.state.store(CycleState::Finished as u8, Ordering::Relaxed);
+    }
     stats
+}
+
+#[cfg(test)]
+mod telemetry_tests {
+    use super::*;
+
+    #[test]
+    fn atomic_histogram_percentiles() {
+        let h = AtomicHistogram::new();
+        assert_eq!(h.percentiles().count, 0);
+        for us in 1..=100u64 {
+            h.record(us * 1_000 - 500);
+        }
+        let p = h.percentiles();
+        assert_eq!(p.count, 100);
+        assert_eq!(p.p50, 50.0);
+        assert_eq!(p.p99, 99.0);
+        assert_eq!(p.max, 99.5);
+        assert!((p.mean - 50.0).abs() < 1e-9, "{}", p.mean);
+        // Beyond the last bucket: the max stays exact.
+        h.record(5_000_000);
+        assert_eq!(h.percentiles().max, 5_000.0);
+    }
 }

@@ -1,0 +1,487 @@
+//! The plant's HTTP control plane: `rig_http`'s router over [`PlantParams`], the bus loop's
+//! published [`PlantTelemetry`] and the ground-truth signals, served by axum on a small tokio
+//! runtime whose threads are apart from the bus loop. The loop never waits on anything here.
+
+use std::net::SocketAddr;
+use std::sync::atomic::{AtomicU64, AtomicU8, Ordering};
+use std::sync::Arc;
+use std::time::Duration;
+
+use anyhow::Context;
+use rig_http::{AccessPolicy, AppState, CaptureHub, ControlPlane, SignalInfo};
+use rig_params::ParamsHandle;
+use serde_json::json;
+
+use crate::params::PlantParams;
+use crate::runner::Mode;
+
+/// Default address of the plant's HTTP server.
+pub const DEFAULT_HTTP_ADDR: &str = "127.0.0.1:8702";
+
+/// Environment variable read for the bearer token when `--http-token` is not given.
+pub const TOKEN_ENV: &str = "RIG_HTTP_TOKEN";
+
+/// Records the sample ring holds (about 4 s at 1 kHz).
+pub const SAMPLE_RING_RECORDS: usize = 4096;
+
+/// Per-axis truth signals published over HTTP, with units.
+pub const HTTP_AXIS_SIGNALS: [(&str, &str, &str); 9] = [
+    ("theta", "rad", "true joint angle"),
+    ("omega", "rad/s", "true joint velocity"),
+    ("current_a", "A", "true motor current"),
+    (
+        "tau_friction",
+        "N·m",
+        "true friction torque (load convention)",
+    ),
+    ("tau_int", "N·m", "true interaction torque"),
+    (
+        "force_true_n",
+        "N",
+        "true interaction force at the lever end",
+    ),
+    (
+        "force_sensor_n",
+        "N",
+        "force sensor reading (noise, bias, filter, delay)",
+    ),
+    ("weight_n", "N", "weight on the rope"),
+    ("encoder_counts", "counts", "encoder reading"),
+];
+
+/// Most values one sample holds (3 axes).
+pub const MAX_HTTP_VALUES: usize = 3 * HTTP_AXIS_SIGNALS.len();
+
+/// The HTTP signal list for these axes: `<axis>.<signal>`.
+pub fn http_signals(axis_names: &[&str]) -> Vec<SignalInfo> {
+    let mut v = Vec::new();
+    for a in axis_names.iter().take(3) {
+        for (s, unit, desc) in HTTP_AXIS_SIGNALS {
+            v.push(SignalInfo::new(&format!("{a}.{s}"), unit, desc));
+        }
+    }
+    v
+}
+
+/// Fills `out` with the [`http_signals`] values of one SYNC; returns how many. RT-safe.
+pub fn http_values(t: &crate::emulator::SyncTruth, out: &mut [f64; MAX_HTTP_VALUES]) -> usize {
+    let mut n = 0;
+    for axis in 0..t.axis_count.min(3) {
+        let a = &t.axes[axis];
+        let m = &t.meas[axis];
+        for v in [
+            a.theta,
+            a.omega,
+            a.current_a,
+            a.tau_friction,
+            a.tau_int,
+            a.force_true_n,
+            m.force_sensor_n,
+            a.weight_n,
+            f64::from(m.encoder_counts),
+        ] {
+            if let Some(slot) = out.get_mut(n) {
+                *slot = v;
+                n += 1;
+            }
+        }
+    }
+    n
+}
+
+/// A latency histogram the loop records into and other threads read, lock-free: 1 us buckets
+/// up to 2 ms (later values in the last bucket), exact max and mean.
+pub struct AtomicHistogram {
+    buckets: Box<[AtomicU64]>,
+    count: AtomicU64,
+    sum_ns: AtomicU64,
+    max_ns: AtomicU64,
+}
+
+const BUCKETS: usize = 2_000;
+
+impl Default for AtomicHistogram {
+    fn default() -> Self {
+        Self {
+            buckets: (0..BUCKETS).map(|_| AtomicU64::new(0)).collect(),
+            count: AtomicU64::new(0),
+            sum_ns: AtomicU64::new(0),
+            max_ns: AtomicU64::new(0),
+        }
+    }
+}
+
+impl AtomicHistogram {
+    /// Records one value. RT-safe: relaxed atomic adds only.
+    pub fn record(&self, value_ns: u64) {
+        let idx = ((value_ns / 1_000) as usize).min(BUCKETS - 1);
+        if let Some(b) = self.buckets.get(idx) {
+            b.fetch_add(1, Ordering::Relaxed);
+        }
+        self.sum_ns.fetch_add(value_ns, Ordering::Relaxed);
+        self.max_ns.fetch_max(value_ns, Ordering::Relaxed);
+        self.count.fetch_add(1, Ordering::Relaxed);
+    }
+
+    /// `{p50, p99, max, mean, count}` in microseconds (bucket upper edges capped by the max).
+    /// O(buckets): call it off the loop.
+    pub fn summary(&self) -> serde_json::Value {
+        let count: u64 = self.buckets.iter().map(|b| b.load(Ordering::Relaxed)).sum();
+        let max_ns = self.max_ns.load(Ordering::Relaxed);
+        let q = |q: f64| -> f64 {
+            if count == 0 {
+                return 0.0;
+            }
+            let rank = ((q * count as f64).ceil() as u64).max(1);
+            let mut seen = 0;
+            for (i, b) in self.buckets.iter().enumerate() {
+                seen += b.load(Ordering::Relaxed);
+                if seen >= rank {
+                    return ((i as u64 + 1) * 1_000).min(max_ns) as f64 / 1_000.0;
+                }
+            }
+            max_ns as f64 / 1_000.0
+        };
+        let n = self.count.load(Ordering::Relaxed);
+        let mean = if n == 0 {
+            0.0
+        } else {
+            self.sum_ns.load(Ordering::Relaxed) as f64 / n as f64 / 1_000.0
+        };
+        json!({"p50": q(0.5), "p99": q(0.99), "max": max_ns as f64 / 1_000.0, "mean": mean, "count": n})
+    }
+}
+
+/// Counters the bus loop publishes (relaxed atomic stores, RT-safe); read by the HTTP side.
+#[derive(Default)]
+pub struct PlantTelemetry {
+    /// 0 starting, 1 running, 2 finished.
+    pub state: AtomicU8,
+    /// SYNCs handled (the truth capture's `sync` of the last one).
+    pub syncs: AtomicU64,
+    /// Frames received.
+    pub frames_in: AtomicU64,
+    /// Malformed frames.
+    pub malformed_frames: AtomicU64,
+    /// Physics errors.
+    pub physics_errors: AtomicU64,
+    /// TPDOs dropped by the impairment.
+    pub tpdo_dropped: AtomicU64,
+    /// Bus frames sent.
+    pub tx_frames: AtomicU64,
+    /// Bus frames received.
+    pub rx_frames: AtomicU64,
+    /// Bus frames rejected.
+    pub rx_rejected: AtomicU64,
+    /// Frames that could not be sent.
+    pub send_errors: AtomicU64,
+    /// Parameter version in force.
+    pub params_version: AtomicU64,
+    /// SYNC index from which it is in force.
+    pub params_sync: AtomicU64,
+    /// Snapshots the physics refused (in part).
+    pub params_apply_errors: AtomicU64,
+    /// Time from receiving a SYNC to having sent its answers.
+    pub sync_exec: AtomicHistogram,
+}
+
+impl PlantTelemetry {
+    /// Records that parameter `version` is in force from SYNC `sync`. RT-safe.
+    pub fn note_params_applied(&self, version: u64, sync: u64, ok: bool) {
+        self.params_version.store(version, Ordering::Relaxed);
+        self.params_sync.store(sync, Ordering::Relaxed);
+        if !ok {
+            self.params_apply_errors.fetch_add(1, Ordering::Relaxed);
+        }
+    }
+
+    /// Publishes the emulator's and the bus's counters. RT-safe.
+    pub fn publish(
+        &self,
+        es: &crate::emulator::EmulatorStats,
+        bus: &rig_can::BusStats,
+        send_errors: u64,
+    ) {
+        self.syncs.store(es.syncs, Ordering::Relaxed);
+        self.frames_in.store(es.frames_in, Ordering::Relaxed);
+        self.malformed_frames
+            .store(es.malformed_frames, Ordering::Relaxed);
+        self.physics_errors
+            .store(es.physics_errors, Ordering::Relaxed);
+        self.tpdo_dropped.store(es.tpdo_dropped, Ordering::Relaxed);
+        self.tx_frames.store(bus.tx_frames, Ordering::Relaxed);
+        self.rx_frames.store(bus.rx_frames, Ordering::Relaxed);
+        self.rx_rejected.store(bus.rx_rejected, Ordering::Relaxed);
+        self.send_errors.store(send_errors, Ordering::Relaxed);
+    }
+}
+
+/// What `/status` and `/metrics` report.
+pub struct PlantControl {
+    telemetry: Arc<PlantTelemetry>,
+    signals: Vec<SignalInfo>,
+    mode: Mode,
+    axes: usize,
+    hub: CaptureHub,
+}
+
+impl ControlPlane for PlantControl {
+    fn status(&self) -> serde_json::Value {
+        use std::sync::atomic::Ordering::Relaxed;
+        let t = &self.telemetry;
+        let state = match t.state.load(Relaxed) {
+            1 => "running",
+            2 => "finished",
+            _ => "starting",
+        };
+        json!({
+            "process": "plant-emulator",
+            "state": state,
+            "mode": self.mode,
+            "axes": self.axes,
+            "syncs": t.syncs.load(Relaxed),
+            "frames_in": t.frames_in.load(Relaxed),
+            "malformed_frames": t.malformed_frames.load(Relaxed),
+            "physics_errors": t.physics_errors.load(Relaxed),
+            "tpdo_dropped": t.tpdo_dropped.load(Relaxed),
+            "send_errors": t.send_errors.load(Relaxed),
+            "params_version": t.params_version.load(Relaxed),
+            "params_applied_sync": t.params_sync.load(Relaxed),
+            "params_apply_errors": t.params_apply_errors.load(Relaxed),
+            "sync_exec_us": t.sync_exec.summary(),
+            "bus": {
+                "tx_frames": t.tx_frames.load(Relaxed),
+                "rx_frames": t.rx_frames.load(Relaxed),
+                "rx_rejected": t.rx_rejected.load(Relaxed),
+            },
+            "samples_dropped": self.hub.overflow_count(),
+        })
+    }
+
+    fn metrics_text(&self) -> String {
+        use std::fmt::Write as _;
+        use std::sync::atomic::Ordering::Relaxed;
+        let t = &self.telemetry;
+        let mut s = String::new();
+        for (name, help, v) in [
+            ("syncs_total", "SYNCs handled.", &t.syncs),
+            (
+                "frames_in_total",
+                "Frames received by the nodes.",
+                &t.frames_in,
+            ),
+            (
+                "malformed_frames_total",
+                "Malformed frames.",
+                &t.malformed_frames,
+            ),
+            ("physics_errors_total", "Physics errors.", &t.physics_errors),
+            (
+                "tpdo_dropped_total",
+                "TPDOs dropped by the impairment.",
+                &t.tpdo_dropped,
+            ),
+            (
+                "send_errors_total",
+                "Frames that could not be sent.",
+                &t.send_errors,
+            ),
+            ("bus_tx_frames_total", "CAN frames sent.", &t.tx_frames),
+            ("bus_rx_frames_total", "CAN frames received.", &t.rx_frames),
+            (
+                "bus_rx_rejected_total",
+                "CAN frames rejected.",
+                &t.rx_rejected,
+            ),
+        ] {
+            let _ = write!(
+                s,
+                "# HELP plant_{name} {help}\n# TYPE plant_{name} counter\nplant_{name} {}\n",
+                v.load(Relaxed)
+            );
+        }
+        let e = t.sync_exec.summary();
+        let _ = write!(
+            s,
+            "# HELP plant_sync_exec_us SYNC handling time (microseconds).\n# TYPE plant_sync_exec_us summary\n\
+             plant_sync_exec_us{{quantile=\"0.5\"}} {}\nplant_sync_exec_us{{quantile=\"0.99\"}} {}\n\
+             plant_sync_exec_us{{quantile=\"1\"}} {}\nplant_sync_exec_us_count {}\n",
+            e["p50"], e["p99"], e["max"], e["count"]
+        );
+        s
+    }
+
+    fn signals(&self) -> Vec<SignalInfo> {
+        self.signals.clone()
+    }
+}
+
+/// A running HTTP server and its runtime.
+pub struct HttpServer {
+    runtime: tokio::runtime::Runtime,
+    addr: SocketAddr,
+}
+
+impl HttpServer {
+    /// The address actually bound.
+    pub fn local_addr(&self) -> SocketAddr {
+        self.addr
+    }
+
+    /// Stops serving; open streams are dropped after at most a second.
+    pub fn shutdown(self) {
+        self.runtime.shutdown_timeout(Duration::from_secs(1));
+    }
+}
+
+/// Where and how to serve.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct HttpOptions {
+    /// Where to listen.
+    pub addr: SocketAddr,
+    /// Bearer token for writes (required for a non-loopback address).
+    pub token: Option<String>,
+    /// Warn and go on without HTTP if binding fails (the default address).
+    pub optional: bool,
+}
+
+/// Builds [`HttpOptions`] from `--http` (`off`, `IP:PORT`, or the default) and `--http-token`
+/// (else [`TOKEN_ENV`]). `None` when disabled.
+pub fn options_from_cli(
+    http: Option<&str>,
+    token: Option<String>,
+) -> anyhow::Result<Option<HttpOptions>> {
+    let optional = http.is_none();
+    let raw = http.unwrap_or(DEFAULT_HTTP_ADDR).trim();
+    if raw.eq_ignore_ascii_case("off") {
+        return Ok(None);
+    }
+    let addr: SocketAddr = raw.parse().map_err(|_| {
+        anyhow::anyhow!("--http {raw:?}: expected IP:PORT (e.g. {DEFAULT_HTTP_ADDR}) or `off`")
+    })?;
+    let token = token.or_else(|| std::env::var(TOKEN_ENV).ok().filter(|t| !t.is_empty()));
+    AccessPolicy::for_bind(addr, token.clone()).context("--http-token")?;
+    Ok(Some(HttpOptions {
+        addr,
+        token,
+        optional,
+    }))
+}
+
+/// What the bus loop needs from the HTTP side.
+pub struct PlantLink {
+    /// Cycle end of the parameter channel.
+    pub cycle_end: rig_params::ParamsCycleEnd<PlantParams>,
+    /// The snapshot in force.
+    pub current: Box<PlantParams>,
+    /// Sample sink (`None` without a server: nobody would drain it).
+    pub sink: Option<rig_http::SampleSink>,
+    /// Published counters.
+    pub telemetry: Arc<PlantTelemetry>,
+}
+
+/// Builds the parameter channel and capture hub and starts serving (unless binding the default
+/// address failed). Returns the server and the loop's side.
+pub fn start(
+    opts: &HttpOptions,
+    initial: PlantParams,
+    axis_names: &[&str],
+    mode: Mode,
+) -> anyhow::Result<(Option<HttpServer>, PlantLink)> {
+    let ch = rig_params::ParamChannel::new(initial);
+    let telemetry = Arc::new(PlantTelemetry::default());
+    let signals = http_signals(axis_names);
+    let (hub, sink) = CaptureHub::new(signals.clone(), SAMPLE_RING_RECORDS);
+    let control = PlantControl {
+        telemetry: telemetry.clone(),
+        signals,
+        mode,
+        axes: axis_names.len(),
+        hub: hub.clone(),
+    };
+    let server = serve(opts, control, ch.handle, hub)?;
+    let link = PlantLink {
+        cycle_end: ch.cycle_end,
+        current: ch.initial,
+        sink: server.is_some().then_some(sink),
+        telemetry,
+    };
+    Ok((server, link))
+}
+
+fn serve<C: ControlPlane>(
+    opts: &HttpOptions,
+    control: C,
+    params: ParamsHandle<PlantParams>,
+    hub: CaptureHub,
+) -> anyhow::Result<Option<HttpServer>> {
+    let access = AccessPolicy::for_bind(opts.addr, opts.token.clone())?;
+    let listener = match std::net::TcpListener::bind(opts.addr) {
+        Ok(l) => l,
+        Err(e) if opts.optional => {
+            eprintln!(
+                "plant-emulator: warning: HTTP disabled: cannot bind {} ({e}); pass --http ADDR or --http off",
+                opts.addr
+            );
+            return Ok(None);
+        }
+        Err(e) => return Err(e).with_context(|| format!("binding HTTP to {}", opts.addr)),
+    };
+    listener.set_nonblocking(true)?;
+    let addr = listener.local_addr()?;
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(1)
+        .max_blocking_threads(2)
+        .thread_name("http")
+        .enable_all()
+        .build()
+        .context("starting the HTTP runtime")?;
+    let state = Arc::new(AppState::new(
+        control,
+        params,
+        hub.clone(),
+        access,
+        "plant-emulator",
+    ));
+    runtime.block_on(async {
+        hub.spawn_drain(Duration::from_millis(10));
+        let listener = tokio::net::TcpListener::from_std(listener)?;
+        tokio::spawn(async move {
+            if let Err(e) = axum::serve(listener, rig_http::router(state)).await {
+                eprintln!("plant-emulator: HTTP server stopped: {e}");
+            }
+        });
+        Ok::<(), std::io::Error>(())
+    })?;
+    eprintln!("plant-emulator: HTTP on http://{addr}/");
+    Ok(Some(HttpServer { runtime, addr }))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn options_and_signals() {
+        std::env::remove_var(TOKEN_ENV);
+        assert!(options_from_cli(Some("0.0.0.0:1"), None).is_err());
+        assert!(options_from_cli(Some("nonsense"), None).is_err());
+        assert_eq!(options_from_cli(Some("off"), None).unwrap(), None);
+        assert!(options_from_cli(None, None).unwrap().unwrap().optional);
+        let s = http_signals(&["x", "y"]);
+        assert_eq!(s.len(), 18);
+        assert_eq!(s[9].name, "y.theta");
+    }
+
+    #[test]
+    fn histogram_summary() {
+        let h = AtomicHistogram::default();
+        for us in 1..=100u64 {
+            h.record(us * 1_000 - 500);
+        }
+        let s = h.summary();
+        assert_eq!(s["p50"], 50.0);
+        assert_eq!(s["p99"], 99.0);
+        assert_eq!(s["count"], 100);
+    }
+}

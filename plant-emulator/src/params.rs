@@ -1,0 +1,396 @@
+//! The online-editable parameters of the plant: one typed schema ([`PlantParams`]) that drives
+//! validation, `GET/PATCH /params`, `/openapi.json` and `--print-params-md`.
+//!
+//! Physics parameters apply to every axis alike. A validated snapshot is swapped in at a SYNC
+//! boundary (before the physics advance of that SYNC) and applied by
+//! [`crate::emulator::Emulator::apply_params`].
+
+use std::borrow::Cow;
+
+use rig_params::{ParamError, ParamSet, ParamSpec, ParamType, ParamValue};
+use rig_physics::{FrictionModelKind, LoadConfig, RigParams};
+
+/// Most axes whose load the parameters hold.
+pub const LOAD_AXES: usize = 3;
+
+/// Names of [`FrictionModelKind`] in the schema.
+pub const FRICTION_KINDS: &[&str] = &["lugre", "static", "none"];
+/// Names of [`LoadMode`] in the schema.
+pub const LOAD_MODES: &[&str] = &["cli", "mass"];
+
+/// What acts on one axis' lever.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LoadMode {
+    /// The load given at start (`--load-x`/`--load-y` or `--config`), schedule included.
+    Cli,
+    /// A constant weight of `load_<axis>_mass_kg` on the rope (negative: the other rope).
+    Mass,
+}
+
+impl LoadMode {
+    fn name(self) -> &'static str {
+        match self {
+            LoadMode::Cli => "cli",
+            LoadMode::Mass => "mass",
+        }
+    }
+    fn from_name(s: &str) -> Option<Self> {
+        match s {
+            "cli" => Some(LoadMode::Cli),
+            "mass" => Some(LoadMode::Mass),
+            _ => None,
+        }
+    }
+}
+
+fn kind_name(k: FrictionModelKind) -> &'static str {
+    match k {
+        FrictionModelKind::LuGre => "lugre",
+        FrictionModelKind::Static => "static",
+        FrictionModelKind::None => "none",
+    }
+}
+
+fn kind_from(s: &str) -> Option<FrictionModelKind> {
+    match s {
+        "lugre" => Some(FrictionModelKind::LuGre),
+        "static" => Some(FrictionModelKind::Static),
+        "none" => Some(FrictionModelKind::None),
+        _ => None,
+    }
+}
+
+/// Every parameter the plant exposes, in schema order. Applied to every axis.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PlantParams {
+    /// Friction model kind.
+    pub friction_kind: FrictionModelKind,
+    /// Coulomb level for v > 0 (N·m).
+    pub fc_pos_nm: f64,
+    /// Coulomb magnitude for v < 0 (N·m).
+    pub fc_neg_nm: f64,
+    /// Static (breakaway) level for v > 0 (N·m).
+    pub fs_pos_nm: f64,
+    /// Static (breakaway) magnitude for v < 0 (N·m).
+    pub fs_neg_nm: f64,
+    /// Stribeck velocity (rad/s).
+    pub vs_rad_s: f64,
+    /// Viscous coefficient B (N·m·s/rad).
+    pub b_nm_s_per_rad: f64,
+    /// LuGre bristle stiffness σ0 (N·m/rad).
+    pub sigma0_nm_per_rad: f64,
+    /// LuGre bristle damping σ1 (N·m·s/rad).
+    pub sigma1_nm_s_per_rad: f64,
+    /// Motor rotor inertia Jm (kg·m²).
+    pub rotor_inertia_kgm2: f64,
+    /// Extra joint-side inertia (kg·m²).
+    pub extra_inertia_kgm2: f64,
+    /// Current measurement noise (A rms).
+    pub current_noise_std_a: f64,
+    /// Force sensor noise (N rms).
+    pub force_noise_std_n: f64,
+    /// Force sensor tare bias (N).
+    pub force_bias_n: f64,
+    /// Force sensor low-pass cut-off (Hz); read-only while running (it reallocates the
+    /// sensor's delay line).
+    pub force_cutoff_hz: f64,
+    /// Encoder counts per motor revolution; read-only while running.
+    pub encoder_counts_per_rev: i64,
+    /// Load mode per axis (x, y, z).
+    pub load_mode: [LoadMode; LOAD_AXES],
+    /// Constant weight per axis for [`LoadMode::Mass`] (kg).
+    pub load_mass_kg: [f64; LOAD_AXES],
+    /// Probability that a TPDO is not sent (bus impairment), from the seeded RNG.
+    pub tpdo_drop_probability: f64,
+    /// The start-up loads, kept so that switching back to `cli` moves one in without
+    /// allocating on the cycle. Not a schema entry.
+    pub cli_loads: [LoadConfig; LOAD_AXES],
+}
+
+const fn f(
+    name: &'static str,
+    unit: &'static str,
+    min: f64,
+    max: f64,
+    default: f64,
+    description: &'static str,
+) -> ParamSpec {
+    ParamSpec {
+        name,
+        ty: ParamType::F64,
+        unit,
+        min: Some(min),
+        max: Some(max),
+        default: ParamValue::F64(default),
+        description,
+        writable_while_running: true,
+    }
+}
+
+const fn load_mode(name: &'static str, description: &'static str) -> ParamSpec {
+    ParamSpec {
+        name,
+        ty: ParamType::Enum(LOAD_MODES),
+        unit: "",
+        min: None,
+        max: None,
+        default: ParamValue::Enum(Cow::Borrowed("cli")),
+        description,
+        writable_while_running: true,
+    }
+}
+
+// Defaults are rig_physics' nominal values (a test checks them against `RigParams::default()`).
+static SCHEMA: &[ParamSpec] = &[
+    ParamSpec {
+        name: "friction_kind",
+        ty: ParamType::Enum(FRICTION_KINDS),
+        unit: "",
+        min: None,
+        max: None,
+        default: ParamValue::Enum(Cow::Borrowed("lugre")),
+        description: "Joint friction model of every axis: lugre (stiction, presliding, Stribeck), static curve, or none",
+        writable_while_running: true,
+    },
+    f("fc_pos_nm", "N·m", 0.0, 50.0, 2.0, "Coulomb friction for positive velocity (Fc+)"),
+    f("fc_neg_nm", "N·m", 0.0, 50.0, 1.8, "Coulomb friction magnitude for negative velocity (Fc-)"),
+    f("fs_pos_nm", "N·m", 0.0, 50.0, 2.6, "Static (breakaway) friction for positive velocity (Fs+)"),
+    f("fs_neg_nm", "N·m", 0.0, 50.0, 2.6, "Static (breakaway) friction magnitude for negative velocity (Fs-)"),
+    f("vs_rad_s", "rad/s", 1e-4, 10.0, 0.05, "Stribeck velocity vs"),
+    f("b_nm_s_per_rad", "N·m·s/rad", 0.0, 100.0, 3.0, "Viscous friction B"),
+    f("sigma0_nm_per_rad", "N·m/rad", 1.0, 1e7, 1e5, "LuGre bristle stiffness sigma0 (integrator stability is checked)"),
+    f("sigma1_nm_s_per_rad", "N·m·s/rad", 0.0, 1e5, 300.0, "LuGre bristle damping sigma1 (integrator stability is checked)"),
+    f("rotor_inertia_kgm2", "kg·m²", 1e-6, 1e-2, 1.8e-4, "Motor rotor inertia Jm (joint inertia J = N² Jm + rocker + tray + extra)"),
+    f("extra_inertia_kgm2", "kg·m²", 0.0, 100.0, 0.0, "Extra joint-side inertia"),
+    f("current_noise_std_a", "A", 0.0, 1.0, 0.005, "Current measurement noise (rms)"),
+    f("force_noise_std_n", "N", 0.0, 50.0, 0.15, "Force sensor noise (rms)"),
+    f("force_bias_n", "N", -100.0, 100.0, 0.3, "Force sensor tare bias"),
+    ParamSpec {
+        name: "force_cutoff_hz",
+        ty: ParamType::F64,
+        unit: "Hz",
+        min: Some(0.0),
+        max: Some(5000.0),
+        default: ParamValue::F64(200.0),
+        description: "Force sensor bandwidth (first-order low-pass; 0 = none); set with --config",
+        writable_while_running: false,
+    },
+    ParamSpec {
+        name: "encoder_counts_per_rev",
+        ty: ParamType::I64,
+        unit: "counts/rev",
+        min: Some(4.0),
+        max: Some(16_777_216.0),
+        default: ParamValue::I64(10_000),
+        description: "Encoder resolution (motor side); set with --config",
+        writable_while_running: false,
+    },
+    load_mode("load_x_mode", "Load of the X axis: cli (the --load-x load, schedule included) or mass (constant weight load_x_mass_kg)"),
+    f("load_x_mass_kg", "kg", -20.0, 20.0, 0.0, "Constant weight on the X rope in mass mode (negative: the other rope)"),
+    load_mode("load_y_mode", "Load of the Y axis: cli (the --load-y load) or mass (constant weight load_y_mass_kg)"),
+    f("load_y_mass_kg", "kg", -20.0, 20.0, 0.0, "Constant weight on the Y rope in mass mode"),
+    load_mode("load_z_mode", "Load of the Z axis (if present): cli or mass"),
+    f("load_z_mass_kg", "kg", -20.0, 20.0, 0.0, "Constant weight on the Z rope in mass mode"),
+    f("tpdo_drop_probability", "1", 0.0, 1.0, 0.0, "Bus impairment: probability that the plant does not send a TPDO (seeded RNG)"),
+];
+
+const LOAD_NAMES: [(&str, &str); LOAD_AXES] = [
+    ("load_x_mode", "load_x_mass_kg"),
+    ("load_y_mode", "load_y_mass_kg"),
+    ("load_z_mode", "load_z_mass_kg"),
+];
+
+impl Default for PlantParams {
+    fn default() -> Self {
+        Self::from_rig_params(&RigParams::default())
+    }
+}
+
+impl PlantParams {
+    /// The parameters in force for a rig built from `rig` (the first axis' values; the loads of
+    /// every axis are kept as the `cli` loads). Not RT-safe (clones the loads).
+    pub fn from_rig_params(rig: &RigParams) -> Self {
+        let a = rig.axes.first().cloned().unwrap_or_default();
+        let fr = a.axis.friction;
+        let mut cli_loads: [LoadConfig; LOAD_AXES] = Default::default();
+        for (slot, cfg) in cli_loads.iter_mut().zip(&rig.axes) {
+            *slot = cfg.load.clone();
+        }
+        Self {
+            friction_kind: fr.kind,
+            fc_pos_nm: fr.fc_pos_nm,
+            fc_neg_nm: fr.fc_neg_nm,
+            fs_pos_nm: fr.fs_pos_nm,
+            fs_neg_nm: fr.fs_neg_nm,
+            vs_rad_s: fr.vs_rad_s,
+            b_nm_s_per_rad: fr.b_nm_s_per_rad,
+            sigma0_nm_per_rad: fr.sigma0_nm_per_rad,
+            sigma1_nm_s_per_rad: fr.sigma1_nm_s_per_rad,
+            rotor_inertia_kgm2: a.axis.rotor_inertia_kgm2,
+            extra_inertia_kgm2: a.axis.extra_inertia_kgm2,
+            current_noise_std_a: a.current_sensor.noise_std_a,
+            force_noise_std_n: a.force_sensor.noise_std_n,
+            force_bias_n: a.force_sensor.bias_n,
+            force_cutoff_hz: a.force_sensor.cutoff_hz,
+            encoder_counts_per_rev: i64::from(a.encoder.counts_per_rev),
+            load_mode: [LoadMode::Cli; LOAD_AXES],
+            load_mass_kg: [0.0; LOAD_AXES],
+            tpdo_drop_probability: 0.0,
+            cli_loads,
+        }
+    }
+
+    /// The friction these parameters select, keeping `base`'s other fields. RT-safe.
+    pub fn friction(&self, base: rig_physics::FrictionParams) -> rig_physics::FrictionParams {
+        rig_physics::FrictionParams {
+            kind: self.friction_kind,
+            fc_pos_nm: self.fc_pos_nm,
+            fc_neg_nm: self.fc_neg_nm,
+            fs_pos_nm: self.fs_pos_nm,
+            fs_neg_nm: self.fs_neg_nm,
+            vs_rad_s: self.vs_rad_s,
+            b_nm_s_per_rad: self.b_nm_s_per_rad,
+            sigma0_nm_per_rad: self.sigma0_nm_per_rad,
+            sigma1_nm_s_per_rad: self.sigma1_nm_s_per_rad,
+            ..base
+        }
+    }
+}
+
+fn wrong(name: &str) -> ParamError {
+    ParamError::Rejected {
+        name: name.to_owned(),
+        reason: "wrong value variant".into(),
+    }
+}
+
+impl ParamSet for PlantParams {
+    fn schema() -> &'static [ParamSpec] {
+        SCHEMA
+    }
+
+    fn get(&self, name: &str) -> Option<ParamValue> {
+        use ParamValue::{Enum, F64, I64};
+        if let Some(i) = LOAD_NAMES.iter().position(|(m, _)| *m == name) {
+            return Some(Enum(Cow::Borrowed(self.load_mode[i].name())));
+        }
+        if let Some(i) = LOAD_NAMES.iter().position(|(_, k)| *k == name) {
+            return Some(F64(self.load_mass_kg[i]));
+        }
+        Some(match name {
+            "friction_kind" => Enum(Cow::Borrowed(kind_name(self.friction_kind))),
+            "fc_pos_nm" => F64(self.fc_pos_nm),
+            "fc_neg_nm" => F64(self.fc_neg_nm),
+            "fs_pos_nm" => F64(self.fs_pos_nm),
+            "fs_neg_nm" => F64(self.fs_neg_nm),
+            "vs_rad_s" => F64(self.vs_rad_s),
+            "b_nm_s_per_rad" => F64(self.b_nm_s_per_rad),
+            "sigma0_nm_per_rad" => F64(self.sigma0_nm_per_rad),
+            "sigma1_nm_s_per_rad" => F64(self.sigma1_nm_s_per_rad),
+            "rotor_inertia_kgm2" => F64(self.rotor_inertia_kgm2),
+            "extra_inertia_kgm2" => F64(self.extra_inertia_kgm2),
+            "current_noise_std_a" => F64(self.current_noise_std_a),
+            "force_noise_std_n" => F64(self.force_noise_std_n),
+            "force_bias_n" => F64(self.force_bias_n),
+            "force_cutoff_hz" => F64(self.force_cutoff_hz),
+            "encoder_counts_per_rev" => I64(self.encoder_counts_per_rev),
+            "tpdo_drop_probability" => F64(self.tpdo_drop_probability),
+            _ => return None,
+        })
+    }
+
+    fn set(&mut self, name: &str, v: &ParamValue) -> Result<(), ParamError> {
+        let x = || v.as_f64().ok_or_else(|| wrong(name));
+        if let Some(i) = LOAD_NAMES.iter().position(|(m, _)| *m == name) {
+            let s = v.as_enum().ok_or_else(|| wrong(name))?;
+            self.load_mode[i] = LoadMode::from_name(s).ok_or_else(|| wrong(name))?;
+            return Ok(());
+        }
+        if let Some(i) = LOAD_NAMES.iter().position(|(_, k)| *k == name) {
+            self.load_mass_kg[i] = x()?;
+            return Ok(());
+        }
+        match name {
+            "friction_kind" => {
+                let s = v.as_enum().ok_or_else(|| wrong(name))?;
+                self.friction_kind = kind_from(s).ok_or_else(|| wrong(name))?;
+            }
+            "fc_pos_nm" => self.fc_pos_nm = x()?,
+            "fc_neg_nm" => self.fc_neg_nm = x()?,
+            "fs_pos_nm" => self.fs_pos_nm = x()?,
+            "fs_neg_nm" => self.fs_neg_nm = x()?,
+            "vs_rad_s" => self.vs_rad_s = x()?,
+            "b_nm_s_per_rad" => self.b_nm_s_per_rad = x()?,
+            "sigma0_nm_per_rad" => self.sigma0_nm_per_rad = x()?,
+            "sigma1_nm_s_per_rad" => self.sigma1_nm_s_per_rad = x()?,
+            "rotor_inertia_kgm2" => self.rotor_inertia_kgm2 = x()?,
+            "extra_inertia_kgm2" => self.extra_inertia_kgm2 = x()?,
+            "current_noise_std_a" => self.current_noise_std_a = x()?,
+            "force_noise_std_n" => self.force_noise_std_n = x()?,
+            "force_bias_n" => self.force_bias_n = x()?,
+            "force_cutoff_hz" => self.force_cutoff_hz = x()?,
+            "encoder_counts_per_rev" => {
+                self.encoder_counts_per_rev = v.as_i64().ok_or_else(|| wrong(name))?
+            }
+            "tpdo_drop_probability" => self.tpdo_drop_probability = x()?,
+            _ => {
+                return Err(ParamError::UnknownName {
+                    name: name.to_owned(),
+                })
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The markdown parameter table (`--print-params-md`).
+pub fn markdown() -> String {
+    rig_params::markdown_table::<PlantParams>()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use serde_json::json;
+
+    #[test]
+    fn schema_defaults_equal_the_physics_defaults() {
+        let p = PlantParams::default();
+        let from_schema = rig_params::with_defaults(p.clone()).unwrap();
+        assert_eq!(p, from_schema);
+    }
+
+    #[test]
+    fn every_schema_entry_round_trips() {
+        let mut p = PlantParams::default();
+        for s in PlantParams::schema() {
+            let v = p
+                .get(s.name)
+                .unwrap_or_else(|| panic!("no getter for {}", s.name));
+            p.set(s.name, &v).unwrap();
+            assert_eq!(p.get(s.name), Some(v));
+        }
+        assert!(p.get("cli_loads").is_none());
+        assert!(p.set("fc_pos_nm", &ParamValue::Bool(false)).is_err());
+    }
+
+    #[test]
+    fn batches_validate_and_keep_the_cli_loads() {
+        let mut rig = RigParams::default();
+        rig.axes[0].load = crate::load_spec::parse_load("paper").unwrap();
+        let p = PlantParams::from_rig_params(&rig);
+        let b = json!({"load_x_mode": "mass", "load_x_mass_kg": 1.5, "tpdo_drop_probability": 0.1});
+        let n = rig_params::apply_batch(&p, b.as_object().unwrap(), true).unwrap();
+        assert_eq!(n.load_mode[0], LoadMode::Mass);
+        assert_eq!(n.load_mass_kg[0], 1.5);
+        assert_eq!(n.cli_loads[0], rig.axes[0].load);
+        let bad = json!({"encoder_counts_per_rev": 4096, "tpdo_drop_probability": 2, "load_y_mode": "rope"});
+        let e = rig_params::apply_batch(&p, bad.as_object().unwrap(), true).unwrap_err();
+        let mut kinds: Vec<_> = e.errors.iter().map(|e| e.kind()).collect();
+        kinds.sort_unstable();
+        assert_eq!(
+            kinds,
+            ["not_in_enum", "out_of_range", "read_only_while_running"]
+        );
+    }
+}

@@ -1,0 +1,387 @@
+//! target-rt's HTTP control plane: `rig_http`'s router over [`TargetParams`], the cycle's
+//! published [`CycleTelemetry`] and its signals, served by axum on a small tokio runtime whose
+//! threads are apart from the cycle thread. The cycle never waits on anything here: it swaps in
+//! parameter snapshots, pushes samples into a lock-free ring and stores atomics.
+
+use std::net::SocketAddr;
+use std::sync::Arc;
+use std::time::Duration;
+
+use anyhow::Context;
+use rig_http::{AccessPolicy, AppState, CaptureHub, ControlPlane, SignalInfo};
+use rig_params::ParamsHandle;
+use serde_json::json;
+
+use crate::params::TargetParams;
+use crate::runner::{CycleTelemetry, Mode};
+
+/// Default address of target-rt's HTTP server.
+pub const DEFAULT_HTTP_ADDR: &str = "127.0.0.1:8701";
+
+/// Environment variable read for the bearer token when `--http-token` is not given.
+pub const TOKEN_ENV: &str = "RIG_HTTP_TOKEN";
+
+/// Records the capture ring holds (about 4 s at 1 kHz).
+pub const SAMPLE_RING_RECORDS: usize = 4096;
+
+/// How the HTTP server is configured.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct HttpOptions {
+    /// Where to listen.
+    pub addr: SocketAddr,
+    /// Bearer token for writes (required for a non-loopback address).
+    pub token: Option<String>,
+    /// If binding fails, warn and run without HTTP instead of failing (used for the default
+    /// address, so that several processes on one machine still run).
+    pub optional: bool,
+}
+
+/// Why an `--http` value was refused.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum HttpAddrError {
+    /// Not `off` and not an `IP:PORT`.
+    #[error("--http {0:?}: expected IP:PORT (e.g. 127.0.0.1:8701) or `off`")]
+    Invalid(String),
+}
+
+/// Parses `--http`: `off` disables the server (`None`), otherwise an `IP:PORT`.
+pub fn parse_http_addr(s: &str) -> Result<Option<SocketAddr>, HttpAddrError> {
+    let t = s.trim();
+    if t.eq_ignore_ascii_case("off") {
+        return Ok(None);
+    }
+    t.parse::<SocketAddr>()
+        .map(Some)
+        .map_err(|_| HttpAddrError::Invalid(s.to_owned()))
+}
+
+/// Builds [`HttpOptions`] from the command line: `--http` (or the default), `--http-token` or
+/// [`TOKEN_ENV`]. `None` when disabled. Fails on a bad address, or on a non-loopback address
+/// without a token.
+pub fn options_from_cli(
+    http: Option<&str>,
+    token: Option<String>,
+) -> anyhow::Result<Option<HttpOptions>> {
+    let optional = http.is_none();
+    let Some(addr) = parse_http_addr(http.unwrap_or(DEFAULT_HTTP_ADDR))? else {
+        return Ok(None);
+    };
+    let token = token.or_else(|| std::env::var(TOKEN_ENV).ok().filter(|t| !t.is_empty()));
+    // Checked now so that a bad combination fails before anything starts.
+    AccessPolicy::for_bind(addr, token.clone()).context("--http-token")?;
+    Ok(Some(HttpOptions {
+        addr,
+        token,
+        optional,
+    }))
+}
+
+/// What `/status` and `/metrics` report, read from the cycle's atomics.
+pub struct TargetControl {
+    telemetry: Arc<CycleTelemetry>,
+    signals: Vec<SignalInfo>,
+    mode: Mode,
+    period_us: u64,
+    axes: usize,
+    hub: CaptureHub,
+}
+
+impl TargetControl {
+    /// A control plane over `telemetry` publishing `signals` (the hub's layout).
+    pub fn new(
+        telemetry: Arc<CycleTelemetry>,
+        signals: Vec<SignalInfo>,
+        mode: Mode,
+        period_us: u64,
+        axes: usize,
+        hub: CaptureHub,
+    ) -> Self {
+        Self {
+            telemetry,
+            signals,
+            mode,
+            period_us,
+            axes,
+            hub,
+        }
+    }
+}
+
+fn percentiles_json(p: &rig_rt::stats::Percentiles) -> serde_json::Value {
+    json!({"p50": p.p50, "p99": p.p99, "max": p.max, "mean": p.mean, "count": p.count})
+}
+
+impl ControlPlane for TargetControl {
+    fn status(&self) -> serde_json::Value {
+        use std::sync::atomic::Ordering::Relaxed;
+        let t = &self.telemetry;
+        let state = match t.cycle_state() {
+            crate::runner::CycleState::Starting => "starting",
+            crate::runner::CycleState::Running => "running",
+            crate::runner::CycleState::Finished => "finished",
+        };
+        json!({
+            "process": "target-rt",
+            "state": state,
+            "phase": t.phase_name(),
+            "mode": self.mode,
+            "period_us": self.period_us,
+            "axes": self.axes,
+            "cycles": t.cycles.load(Relaxed),
+            "run_cycles": t.run_cycles.load(Relaxed),
+            "overruns": t.overruns.load(Relaxed),
+            "missed_feedback": t.missed_feedback.load(Relaxed),
+            "send_errors": t.send_errors.load(Relaxed),
+            "params_version": t.params_version.load(Relaxed),
+            "params_applied_cycle": t.params_cycle.load(Relaxed),
+            "params_apply_errors": t.params_apply_errors.load(Relaxed),
+            "exec_us": percentiles_json(&t.exec.percentiles()),
+            "wake_latency_us": percentiles_json(&t.wake_latency.percentiles()),
+            "bus": {
+                "tx_frames": t.tx_frames.load(Relaxed),
+                "rx_frames": t.rx_frames.load(Relaxed),
+                "rx_rejected": t.rx_rejected.load(Relaxed),
+            },
+            "samples_dropped": self.hub.overflow_count(),
+        })
+    }
+
+    fn metrics_text(&self) -> String {
+        use std::fmt::Write as _;
+        use std::sync::atomic::Ordering::Relaxed;
+        let t = &self.telemetry;
+        let mut s = String::new();
+        let mut counter = |name: &str, help: &str, v: u64| {
+            let _ = write!(
+                s,
+                "# HELP target_rt_{name} {help}\n# TYPE target_rt_{name} counter\ntarget_rt_{name} {v}\n"
+            );
+        };
+        counter("cycles_total", "Cycles run.", t.cycles.load(Relaxed));
+        counter(
+            "run_cycles_total",
+            "Cycles in the run phase.",
+            t.run_cycles.load(Relaxed),
+        );
+        counter(
+            "overruns_total",
+            "Realtime deadline overruns.",
+            t.overruns.load(Relaxed),
+        );
+        counter(
+            "missed_feedback_total",
+            "Feedback TPDOs missed in the run phase.",
+            t.missed_feedback.load(Relaxed),
+        );
+        counter(
+            "send_errors_total",
+            "Frames that could not be sent.",
+            t.send_errors.load(Relaxed),
+        );
+        counter(
+            "bus_tx_frames_total",
+            "CAN frames sent.",
+            t.tx_frames.load(Relaxed),
+        );
+        counter(
+            "bus_rx_frames_total",
+            "CAN frames received.",
+            t.rx_frames.load(Relaxed),
+        );
+        counter(
+            "bus_rx_rejected_total",
+            "CAN frames rejected as undecodable or invalid.",
+            t.rx_rejected.load(Relaxed),
+        );
+        let _ = write!(
+            s,
+            "# HELP target_rt_phase Master phase (0 wait_boot, 1 configure, 2 enable, 3 run, 4 stopped).\n\
+             # TYPE target_rt_phase gauge\ntarget_rt_phase {}\n",
+            t.phase.load(Relaxed)
+        );
+        for (name, h) in [("wake_latency_us", &t.wake_latency), ("exec_us", &t.exec)] {
+            let p = h.percentiles();
+            let _ = write!(
+                s,
+                "# HELP target_rt_{name} Cycle {name} (microseconds).\n# TYPE target_rt_{name} summary\n\
+                 target_rt_{name}{{quantile=\"0.5\"}} {}\ntarget_rt_{name}{{quantile=\"0.99\"}} {}\n\
+                 target_rt_{name}{{quantile=\"1\"}} {}\ntarget_rt_{name}_sum {}\ntarget_rt_{name}_count {}\n",
+                p.p50,
+                p.p99,
+                p.max,
+                p.mean * p.count as f64,
+                p.count
+            );
+        }
+        s
+    }
+
+    fn signals(&self) -> Vec<SignalInfo> {
+        self.signals.clone()
+    }
+}
+
+/// A running HTTP server and its runtime; dropping it (or [`HttpServer::shutdown`]) stops it.
+pub struct HttpServer {
+    runtime: tokio::runtime::Runtime,
+    addr: SocketAddr,
+}
+
+impl HttpServer {
+    /// The address actually bound (useful with port 0).
+    pub fn local_addr(&self) -> SocketAddr {
+        self.addr
+    }
+
+    /// Stops serving; open streams are dropped after at most a second.
+    pub fn shutdown(self) {
+        self.runtime.shutdown_timeout(Duration::from_secs(1));
+    }
+}
+
+/// Binds `opts.addr` and serves the router on a one-worker tokio runtime (threads named
+/// `http`, normal priority). The drain task moves samples from the cycle's ring every 10 ms.
+/// Returns `Ok(None)` if binding failed and `opts.optional` is set (a warning is printed).
+pub fn serve<C: ControlPlane, P: rig_params::ParamSet>(
+    opts: &HttpOptions,
+    control: C,
+    params: ParamsHandle<P>,
+    hub: CaptureHub,
+    title: &str,
+) -> anyhow::Result<Option<HttpServer>> {
+    let access = AccessPolicy::for_bind(opts.addr, opts.token.clone())?;
+    let listener = match std::net::TcpListener::bind(opts.addr) {
+        Ok(l) => l,
+        Err(e) if opts.optional => {
+            eprintln!(
+                "{title}: warning: HTTP disabled: cannot bind {} ({e}); pass --http ADDR or --http off",
+                opts.addr
+            );
+            return Ok(None);
+        }
+        Err(e) => return Err(e).with_context(|| format!("binding HTTP to {}", opts.addr)),
+    };
+    listener.set_nonblocking(true)?;
+    let addr = listener.local_addr()?;
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(1)
+        .max_blocking_threads(2)
+        .thread_name("http")
+        .enable_all()
+        .build()
+        .context("starting the HTTP runtime")?;
+    let state = Arc::new(AppState::new(control, params, hub.clone(), access, title));
+    let title_owned = title.to_owned();
+    runtime.block_on(async {
+        hub.spawn_drain(Duration::from_millis(10));
+        let listener = tokio::net::TcpListener::from_std(listener)?;
+        tokio::spawn(async move {
+            if let Err(e) = axum::serve(listener, rig_http::router(state)).await {
+                eprintln!("{title_owned}: HTTP server stopped: {e}");
+            }
+        });
+        Ok::<(), std::io::Error>(())
+    })?;
+    eprintln!("{title}: HTTP on http://{addr}/");
+    Ok(Some(HttpServer { runtime, addr }))
+}
+
+/// Builds the parameter channel, capture hub and control plane for a run and starts serving.
+/// Returns the server (if any), the parameter channel's cycle side and the sample sink.
+pub struct TargetHttp {
+    /// The server, if it is running.
+    pub server: Option<HttpServer>,
+    /// Cycle side of the parameter channel and its first snapshot.
+    pub link: crate::app::ParamsLink,
+    /// Sample sink for the cycle.
+    pub sink: Option<rig_http::SampleSink>,
+}
+
+/// Starts target-rt's HTTP side for `initial` parameters: everything [`TargetHttp`] holds.
+pub fn start(
+    opts: &HttpOptions,
+    initial: TargetParams,
+    telemetry: Arc<CycleTelemetry>,
+    axis_names: &[&str],
+    mode: Mode,
+    period_us: u64,
+) -> anyhow::Result<TargetHttp> {
+    let ch = rig_params::ParamChannel::new(initial);
+    let signals = crate::app::http_signals(axis_names);
+    let (hub, sink) = CaptureHub::new(signals.clone(), SAMPLE_RING_RECORDS);
+    let control = TargetControl::new(
+        telemetry,
+        signals,
+        mode,
+        period_us,
+        axis_names.len(),
+        hub.clone(),
+    );
+    let server = serve(opts, control, ch.handle, hub, "target-rt")?;
+    let link = crate::app::ParamsLink {
+        cycle_end: ch.cycle_end,
+        current: ch.initial,
+    };
+    Ok(TargetHttp {
+        // Without a server nobody drains the ring: do not push into it.
+        sink: server.is_some().then_some(sink),
+        server,
+        link,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn http_flag_parses_off_and_addresses() {
+        assert_eq!(parse_http_addr("off"), Ok(None));
+        assert_eq!(parse_http_addr("OFF"), Ok(None));
+        assert_eq!(
+            parse_http_addr("127.0.0.1:8701"),
+            Ok(Some("127.0.0.1:8701".parse().unwrap()))
+        );
+        assert!(parse_http_addr("localhost").is_err());
+        assert!(parse_http_addr("127.0.0.1").is_err());
+    }
+
+    #[test]
+    fn non_loopback_needs_a_token() {
+        std::env::remove_var(TOKEN_ENV);
+        assert!(options_from_cli(Some("0.0.0.0:8701"), None).is_err());
+        let o = options_from_cli(Some("0.0.0.0:8701"), Some("s3cret".into()))
+            .unwrap()
+            .unwrap();
+        assert_eq!(o.token.as_deref(), Some("s3cret"));
+        assert!(!o.optional);
+        let d = options_from_cli(None, None).unwrap().unwrap();
+        assert!(d.optional);
+        assert_eq!(d.addr, DEFAULT_HTTP_ADDR.parse().unwrap());
+        assert_eq!(options_from_cli(Some("off"), None).unwrap(), None);
+    }
+
+    #[test]
+    fn status_and_metrics_read_the_published_counters() {
+        use std::sync::atomic::Ordering::Relaxed;
+        let t = Arc::new(CycleTelemetry::new());
+        t.cycles.store(1234, Relaxed);
+        t.phase.store(3, Relaxed);
+        t.wake_latency.record(20_000);
+        let sigs = crate::app::http_signals(&["x"]);
+        let (hub, _sink) = CaptureHub::new(sigs.clone(), 16);
+        let c = TargetControl::new(t, sigs, Mode::Realtime, 1000, 1, hub);
+        let s = c.status();
+        assert_eq!(s["cycles"], 1234);
+        assert_eq!(s["phase"], "run");
+        assert_eq!(s["state"], "starting");
+        assert_eq!(s["wake_latency_us"]["max"], 20.0);
+        let m = c.metrics_text();
+        assert!(m.contains("target_rt_cycles_total 1234\n"), "{m}");
+        assert!(
+            m.contains("target_rt_wake_latency_us{quantile=\"1\"} 20\n"),
+            "{m}"
+        );
+        assert_eq!(c.signals().len(), 12);
+    }
+}

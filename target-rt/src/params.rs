@@ -1,0 +1,512 @@
+//! The online-editable parameters of target-rt: one typed schema ([`TargetParams`]) that
+//! drives validation, `GET/PATCH /params`, `/openapi.json` and `--print-params-md`.
+//!
+//! The cycle reads the plain struct; the HTTP side edits it through [`rig_params::ParamSet`].
+//! A validated snapshot is swapped in at a cycle boundary and applied by
+//! [`crate::app::RigApp::apply_params`] (RT-safe).
+
+use std::borrow::Cow;
+
+use rig_estimation::Discretization;
+use rig_params::{ParamError, ParamSet, ParamSpec, ParamType, ParamValue};
+
+use crate::app::{AppParams, EstimatorChoice, NominalAxis};
+use crate::control::ControlGains;
+use crate::reference::Reference;
+
+/// Kind of the joint reference that the parameters can select.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RefKind {
+    /// `ref_amplitude * sin(2 pi t / ref_period_s)`.
+    Sine,
+    /// A constant angle `ref_amplitude`.
+    Hold,
+}
+
+/// Names of [`RefKind`] in the schema.
+pub const REF_KINDS: &[&str] = &["sine", "hold"];
+/// Names of [`EstimatorChoice`] in the schema.
+pub const ESTIMATORS: &[&str] = &["rtob", "dob", "momentum"];
+/// Names of [`Discretization`] in the schema.
+pub const DISCRETIZATIONS: &[&str] = &["tustin", "zoh", "backward_euler"];
+
+impl RefKind {
+    fn name(self) -> &'static str {
+        match self {
+            RefKind::Sine => "sine",
+            RefKind::Hold => "hold",
+        }
+    }
+    fn from_name(s: &str) -> Option<Self> {
+        match s {
+            "sine" => Some(RefKind::Sine),
+            "hold" => Some(RefKind::Hold),
+            _ => None,
+        }
+    }
+}
+
+fn estimator_name(e: EstimatorChoice) -> &'static str {
+    match e {
+        EstimatorChoice::Rtob => "rtob",
+        EstimatorChoice::Dob => "dob",
+        EstimatorChoice::Momentum => "momentum",
+    }
+}
+
+fn estimator_from(s: &str) -> Option<EstimatorChoice> {
+    match s {
+        "rtob" => Some(EstimatorChoice::Rtob),
+        "dob" => Some(EstimatorChoice::Dob),
+        "momentum" => Some(EstimatorChoice::Momentum),
+        _ => None,
+    }
+}
+
+fn disc_name(d: Discretization) -> &'static str {
+    match d {
+        Discretization::Tustin => "tustin",
+        Discretization::Zoh => "zoh",
+        Discretization::BackwardEuler => "backward_euler",
+    }
+}
+
+fn disc_from(s: &str) -> Option<Discretization> {
+    match s {
+        "tustin" => Some(Discretization::Tustin),
+        "zoh" => Some(Discretization::Zoh),
+        "backward_euler" => Some(Discretization::BackwardEuler),
+        _ => None,
+    }
+}
+
+/// Every parameter target-rt exposes, flat, in schema order. Read by the cycle thread; edited
+/// (as a whole new snapshot) by the HTTP side.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TargetParams {
+    /// Cycle period (us). Read-only while running (set with `--period-us`).
+    pub period_us: i64,
+    /// Consecutive cycles without a drive's TPDO that count as lost feedback. Read-only while
+    /// running: the master takes it at start.
+    pub feedback_loss_cycles: i64,
+    /// Position gain (1/s).
+    pub kp_pos: f64,
+    /// Velocity proportional gain (N·m·s/rad).
+    pub kv: f64,
+    /// Velocity integral gain (N·m/rad).
+    pub ki: f64,
+    /// Joint torque limit (N·m).
+    pub torque_limit: f64,
+    /// Velocity low-pass cut-off (Hz).
+    pub velocity_filter_hz: f64,
+    /// Gravity feedforward amplitude (N·m).
+    pub gravity_ff: f64,
+    /// Reference kind.
+    pub ref_kind: RefKind,
+    /// Reference amplitude (sine) or angle (hold), rad.
+    pub ref_amplitude: f64,
+    /// Reference period (s).
+    pub ref_period_s: f64,
+    /// Observer cut-off g (rad/s).
+    pub observer_g: f64,
+    /// Discretization of the observers' low-pass.
+    pub discretization: Discretization,
+    /// Nominal torque constant Ktn (N·m/A).
+    pub ktn: f64,
+    /// Nominal motor-side inertia Jn (kg·m²).
+    pub jn: f64,
+    /// Friction model: Coulomb level for v > 0 (N·m).
+    pub fc_pos: f64,
+    /// Friction model: viscous coefficient for v > 0 (N·m·s/rad).
+    pub b_pos: f64,
+    /// Friction model: Coulomb magnitude for v < 0 (N·m).
+    pub fc_neg: f64,
+    /// Friction model: viscous coefficient for v < 0 (N·m·s/rad).
+    pub b_neg: f64,
+    /// Friction model: sigmoid slope k (s/rad).
+    pub k: f64,
+    /// Gravity model amplitude G (N·m).
+    pub gravity_amplitude: f64,
+    /// Which estimate the `f_est` signal shows.
+    pub estimator: EstimatorChoice,
+    /// The RTOB's `f_est` subtracts the friction model.
+    pub compensate_friction: bool,
+    /// The RTOB's `f_est` subtracts the gravity model.
+    pub compensate_gravity: bool,
+}
+
+const fn f(
+    name: &'static str,
+    unit: &'static str,
+    min: f64,
+    max: f64,
+    default: f64,
+    description: &'static str,
+) -> ParamSpec {
+    ParamSpec {
+        name,
+        ty: ParamType::F64,
+        unit,
+        min: Some(min),
+        max: Some(max),
+        default: ParamValue::F64(default),
+        description,
+        writable_while_running: true,
+    }
+}
+
+const fn e(
+    name: &'static str,
+    members: &'static [&'static str],
+    default: &'static str,
+    description: &'static str,
+) -> ParamSpec {
+    ParamSpec {
+        name,
+        ty: ParamType::Enum(members),
+        unit: "",
+        min: None,
+        max: None,
+        default: ParamValue::Enum(Cow::Borrowed(default)),
+        description,
+        writable_while_running: true,
+    }
+}
+
+const fn b(name: &'static str, default: bool, description: &'static str) -> ParamSpec {
+    ParamSpec {
+        name,
+        ty: ParamType::Bool,
+        unit: "",
+        min: None,
+        max: None,
+        default: ParamValue::Bool(default),
+        description,
+        writable_while_running: true,
+    }
+}
+
+// Defaults mirror `AppParams::default()` (a test checks it).
+const NOMINAL_N: f64 = 60.0;
+const DEFAULT_KTN: f64 = 0.32 * 1.03;
+const DEFAULT_JN: f64 = 1.017 / (NOMINAL_N * NOMINAL_N) * 0.95;
+const DEFAULT_G: f64 = 10.59 * 1.02;
+
+static SCHEMA: &[ParamSpec] = &[
+    ParamSpec {
+        name: "period_us",
+        ty: ParamType::I64,
+        unit: "us",
+        min: Some(100.0),
+        max: Some(100_000.0),
+        default: ParamValue::I64(1000),
+        description: "Cycle period (set with --period-us)",
+        writable_while_running: false,
+    },
+    ParamSpec {
+        name: "feedback_loss_cycles",
+        ty: ParamType::I64,
+        unit: "cycles",
+        min: Some(1.0),
+        max: Some(1000.0),
+        default: ParamValue::I64(10),
+        description: "Consecutive cycles without a drive's TPDO after which feedback counts as lost and the drives are disabled",
+        writable_while_running: false,
+    },
+    f("kp_pos", "1/s", 0.0, 200.0, 12.0, "Position gain: velocity command per rad of position error"),
+    f("kv", "N·m·s/rad", 0.0, 500.0, 40.0, "Velocity loop proportional gain (joint side)"),
+    f("ki", "N·m/rad", 0.0, 5000.0, 300.0, "Velocity loop integral gain (joint side)"),
+    f("torque_limit", "N·m", 0.0, 200.0, 100.0, "Joint torque limit (with anti-windup)"),
+    f("velocity_filter_hz", "Hz", 0.0, 500.0, 60.0, "Cut-off of the velocity estimate's low-pass (0 = unfiltered)"),
+    f("gravity_ff", "N·m", 0.0, 100.0, DEFAULT_G, "Gravity feedforward amplitude: adds G sin(theta)"),
+    e("ref_kind", REF_KINDS, "sine", "Joint reference of every axis: sine (ref_amplitude sin(2 pi t / ref_period_s)) or hold (constant ref_amplitude)"),
+    f("ref_amplitude", "rad", -1.0, 1.0, 0.25, "Reference amplitude (sine) or angle (hold)"),
+    f("ref_period_s", "s", 0.05, 1000.0, 20.0, "Reference period (sine)"),
+    f("observer_g", "rad/s", 1.0, 3000.0, 100.0, "Observer cut-off g (DOB/RTOB), also the momentum observer gain K_O; a change restarts the observers"),
+    e("discretization", DISCRETIZATIONS, "tustin", "Discretization of the observers' low-pass Q; a change restarts the observers"),
+    f("ktn", "N·m/A", 0.01, 10.0, DEFAULT_KTN, "Nominal torque constant Ktn of the observers; a change restarts the observers"),
+    f("jn", "kg·m²", 1e-6, 1.0, DEFAULT_JN, "Nominal motor-side inertia Jn of the observers; a change restarts the observers"),
+    f("fc_pos", "N·m", 0.0, 100.0, 0.0, "RTOB friction model: Coulomb level for v > 0 (joint side)"),
+    f("b_pos", "N·m·s/rad", -10.0, 100.0, 0.0, "RTOB friction model: viscous coefficient for v > 0"),
+    f("fc_neg", "N·m", 0.0, 100.0, 0.0, "RTOB friction model: Coulomb magnitude for v < 0"),
+    f("b_neg", "N·m·s/rad", -10.0, 100.0, 0.0, "RTOB friction model: viscous coefficient for v < 0"),
+    f("k", "s/rad", 0.0, 10_000.0, 0.0, "RTOB friction model: sigmoid slope k (capped by the model's k_cap)"),
+    f("gravity_amplitude", "N·m", 0.0, 100.0, DEFAULT_G, "RTOB gravity model amplitude G (tau_g = -G sin(theta))"),
+    e("estimator", ESTIMATORS, "rtob", "Which estimate the <axis>.f_est signal shows: rtob (with the compensations below), dob, momentum"),
+    b("compensate_friction", true, "f_est (rtob) subtracts the friction model"),
+    b("compensate_gravity", true, "f_est (rtob) subtracts the gravity model"),
+];
+
+impl Default for TargetParams {
+    fn default() -> Self {
+        Self::from_app(&AppParams::default())
+    }
+}
+
+impl TargetParams {
+    /// The parameters in force for `app` (e.g. built from the command line). Not RT-safe
+    /// (only reads, but call it off the cycle).
+    pub fn from_app(app: &AppParams) -> Self {
+        let (ref_kind, ref_amplitude, ref_period_s) = match app.references.first() {
+            Some(Reference::Hold { theta }) => (RefKind::Hold, *theta, 20.0),
+            Some(Reference::Sine {
+                amplitude,
+                period_s,
+                ..
+            }) => (RefKind::Sine, *amplitude, *period_s),
+            // A sweep is not editable online; show the sine defaults.
+            Some(Reference::Sweep(_)) | None => (RefKind::Sine, 0.25, 20.0),
+        };
+        let g = &app.gains;
+        let m = &app.friction;
+        Self {
+            period_us: (app.period_s * 1e6).round() as i64,
+            feedback_loss_cycles: i64::from(app.feedback_loss_cycles),
+            kp_pos: g.kp_pos,
+            kv: g.kv,
+            ki: g.ki,
+            torque_limit: g.torque_limit,
+            velocity_filter_hz: g.velocity_filter_hz,
+            gravity_ff: g.gravity_ff,
+            ref_kind,
+            ref_amplitude,
+            ref_period_s,
+            observer_g: app.observer_g,
+            discretization: app.discretization,
+            ktn: app.nominal.ktn,
+            jn: app.nominal.jn,
+            fc_pos: m.fc_pos,
+            b_pos: m.b_pos,
+            fc_neg: m.fc_neg,
+            b_neg: m.b_neg,
+            k: m.k,
+            gravity_amplitude: m.gravity_amplitude,
+            estimator: app.estimator,
+            compensate_friction: app.compensate_friction,
+            compensate_gravity: app.compensate_gravity,
+        }
+    }
+
+    /// The reference these parameters select, keeping `hold_after_s` of `previous` for a sine.
+    /// RT-safe.
+    pub fn reference(&self, previous: Option<&Reference>) -> Reference {
+        match self.ref_kind {
+            RefKind::Hold => Reference::Hold {
+                theta: self.ref_amplitude,
+            },
+            RefKind::Sine => Reference::Sine {
+                amplitude: self.ref_amplitude,
+                period_s: self.ref_period_s,
+                hold_after_s: match previous {
+                    Some(Reference::Sine { hold_after_s, .. }) => *hold_after_s,
+                    _ => f64::INFINITY,
+                },
+            },
+        }
+    }
+
+    /// Writes these values into `app` in place (no allocation: the reference list keeps its
+    /// length). The period is not touched (read-only while running). RT-safe.
+    pub fn write_into(&self, app: &mut AppParams) {
+        app.gains = ControlGains {
+            kp_pos: self.kp_pos,
+            kv: self.kv,
+            ki: self.ki,
+            torque_limit: self.torque_limit,
+            velocity_filter_hz: self.velocity_filter_hz,
+            gravity_ff: self.gravity_ff,
+        };
+        for r in app.references.iter_mut() {
+            *r = self.reference(Some(r));
+        }
+        app.observer_g = self.observer_g;
+        app.discretization = self.discretization;
+        app.nominal = NominalAxis {
+            ktn: self.ktn,
+            jn: self.jn,
+            ..app.nominal
+        };
+        app.friction.fc_pos = self.fc_pos;
+        app.friction.b_pos = self.b_pos;
+        app.friction.fc_neg = self.fc_neg;
+        app.friction.b_neg = self.b_neg;
+        app.friction.k = self.k;
+        app.friction.gravity_amplitude = self.gravity_amplitude;
+        app.estimator = self.estimator;
+        app.compensate_friction = self.compensate_friction;
+        app.compensate_gravity = self.compensate_gravity;
+        app.feedback_loss_cycles = u32::try_from(self.feedback_loss_cycles).unwrap_or(u32::MAX);
+    }
+}
+
+fn wrong(name: &str) -> ParamError {
+    ParamError::Rejected {
+        name: name.to_owned(),
+        reason: "wrong value variant".into(),
+    }
+}
+
+impl ParamSet for TargetParams {
+    fn schema() -> &'static [ParamSpec] {
+        SCHEMA
+    }
+
+    fn get(&self, name: &str) -> Option<ParamValue> {
+        use ParamValue::{Bool, Enum, F64, I64};
+        Some(match name {
+            "period_us" => I64(self.period_us),
+            "feedback_loss_cycles" => I64(self.feedback_loss_cycles),
+            "kp_pos" => F64(self.kp_pos),
+            "kv" => F64(self.kv),
+            "ki" => F64(self.ki),
+            "torque_limit" => F64(self.torque_limit),
+            "velocity_filter_hz" => F64(self.velocity_filter_hz),
+            "gravity_ff" => F64(self.gravity_ff),
+            "ref_kind" => Enum(Cow::Borrowed(self.ref_kind.name())),
+            "ref_amplitude" => F64(self.ref_amplitude),
+            "ref_period_s" => F64(self.ref_period_s),
+            "observer_g" => F64(self.observer_g),
+            "discretization" => Enum(Cow::Borrowed(disc_name(self.discretization))),
+            "ktn" => F64(self.ktn),
+            "jn" => F64(self.jn),
+            "fc_pos" => F64(self.fc_pos),
+            "b_pos" => F64(self.b_pos),
+            "fc_neg" => F64(self.fc_neg),
+            "b_neg" => F64(self.b_neg),
+            "k" => F64(self.k),
+            "gravity_amplitude" => F64(self.gravity_amplitude),
+            "estimator" => Enum(Cow::Borrowed(estimator_name(self.estimator))),
+            "compensate_friction" => Bool(self.compensate_friction),
+            "compensate_gravity" => Bool(self.compensate_gravity),
+            _ => return None,
+        })
+    }
+
+    fn set(&mut self, name: &str, v: &ParamValue) -> Result<(), ParamError> {
+        let x = || v.as_f64().ok_or_else(|| wrong(name));
+        let i = || v.as_i64().ok_or_else(|| wrong(name));
+        let s = || v.as_enum().ok_or_else(|| wrong(name));
+        match name {
+            "period_us" => self.period_us = i()?,
+            "feedback_loss_cycles" => self.feedback_loss_cycles = i()?,
+            "kp_pos" => self.kp_pos = x()?,
+            "kv" => self.kv = x()?,
+            "ki" => self.ki = x()?,
+            "torque_limit" => self.torque_limit = x()?,
+            "velocity_filter_hz" => self.velocity_filter_hz = x()?,
+            "gravity_ff" => self.gravity_ff = x()?,
+            "ref_kind" => self.ref_kind = RefKind::from_name(s()?).ok_or_else(|| wrong(name))?,
+            "ref_amplitude" => self.ref_amplitude = x()?,
+            "ref_period_s" => self.ref_period_s = x()?,
+            "observer_g" => self.observer_g = x()?,
+            "discretization" => self.discretization = disc_from(s()?).ok_or_else(|| wrong(name))?,
+            "ktn" => self.ktn = x()?,
+            "jn" => self.jn = x()?,
+            "fc_pos" => self.fc_pos = x()?,
+            "b_pos" => self.b_pos = x()?,
+            "fc_neg" => self.fc_neg = x()?,
+            "b_neg" => self.b_neg = x()?,
+            "k" => self.k = x()?,
+            "gravity_amplitude" => self.gravity_amplitude = x()?,
+            "estimator" => self.estimator = estimator_from(s()?).ok_or_else(|| wrong(name))?,
+            "compensate_friction" => {
+                self.compensate_friction = v.as_bool().ok_or_else(|| wrong(name))?
+            }
+            "compensate_gravity" => {
+                self.compensate_gravity = v.as_bool().ok_or_else(|| wrong(name))?
+            }
+            _ => {
+                return Err(ParamError::UnknownName {
+                    name: name.to_owned(),
+                })
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The markdown parameter table (`--print-params-md`).
+pub fn markdown() -> String {
+    rig_params::markdown_table::<TargetParams>()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use serde_json::json;
+
+    #[test]
+    fn schema_defaults_equal_the_app_defaults() {
+        let from_app = TargetParams::default();
+        let from_schema = rig_params::with_defaults(from_app.clone()).unwrap();
+        assert_eq!(from_app, from_schema);
+    }
+
+    #[test]
+    fn every_schema_entry_round_trips_through_get_and_set() {
+        let mut p = TargetParams::default();
+        for s in TargetParams::schema() {
+            let v = p
+                .get(s.name)
+                .unwrap_or_else(|| panic!("no getter for {}", s.name));
+            p.set(s.name, &v).unwrap();
+            assert_eq!(p.get(s.name), Some(v), "{}", s.name);
+        }
+        assert_eq!(p.get("nope"), None);
+        assert!(p.set("nope", &ParamValue::F64(1.0)).is_err());
+        assert!(p.set("kv", &ParamValue::Bool(true)).is_err());
+    }
+
+    #[test]
+    fn batch_is_validated_and_read_only_entries_refused_while_running() {
+        let p = TargetParams::default();
+        let batch = json!({"kv": 50, "ref_amplitude": 0.1, "estimator": "momentum"});
+        let next = rig_params::apply_batch(&p, batch.as_object().unwrap(), true).unwrap();
+        assert_eq!(next.kv, 50.0);
+        assert_eq!(next.ref_amplitude, 0.1);
+        assert_eq!(next.estimator, EstimatorChoice::Momentum);
+        let bad = json!({"kv": -1, "period_us": 2000, "ref_kind": "square"});
+        let err = rig_params::apply_batch(&p, bad.as_object().unwrap(), true).unwrap_err();
+        let mut kinds: Vec<_> = err.errors.iter().map(|e| e.kind()).collect();
+        kinds.sort_unstable();
+        assert_eq!(
+            kinds,
+            ["not_in_enum", "out_of_range", "read_only_while_running"]
+        );
+    }
+
+    #[test]
+    fn write_into_changes_the_app_in_place() {
+        let mut app = AppParams::default();
+        let mut p = TargetParams::from_app(&app);
+        p.ref_amplitude = 0.1;
+        p.kv = 33.0;
+        p.fc_pos = 2.0;
+        p.compensate_gravity = false;
+        let cap = app.references.capacity();
+        p.write_into(&mut app);
+        assert_eq!(app.gains.kv, 33.0);
+        assert_eq!(app.friction.fc_pos, 2.0);
+        assert!(!app.compensate_gravity);
+        assert_eq!(app.references.capacity(), cap);
+        for r in &app.references {
+            assert!(
+                matches!(r, Reference::Sine { amplitude, period_s, hold_after_s }
+                if *amplitude == 0.1 && *period_s == 20.0 && hold_after_s.is_infinite())
+            );
+        }
+        p.ref_kind = RefKind::Hold;
+        p.write_into(&mut app);
+        assert_eq!(app.references[0], Reference::Hold { theta: 0.1 });
+        assert_eq!(TargetParams::from_app(&app), p);
+    }
+
+    #[test]
+    fn markdown_lists_every_parameter() {
+        let md = markdown();
+        for s in TargetParams::schema() {
+            assert!(md.contains(&format!("`{}`", s.name)), "{}", s.name);
+        }
+        assert!(md.contains("| `period_us` | i64 | us | [100, 100000] | 1000 | stopped only |"));
+    }
+}
