@@ -119,8 +119,7 @@ pub fn drive_od(node: NodeId, p: &DriveParams) -> Result<ObjectDictionary, CanOp
         Rw,
         Value::I8(10),
         "Modes of operation",
-    )
-    .range(Value::I8(8), Value::I8(10))))?;
+    )))?; // No OD range: the SDO hook refuses unsupported modes with 0x06090030.
     od.insert(map(entry(
         0x6061,
         0,

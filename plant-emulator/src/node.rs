@@ -181,7 +181,10 @@ impl NodeCore {
                         }
                         NmtAction::ResetApplication => NodeEvent::ResetApplication,
                         NmtAction::ResetCommunication => {
+                            self.restore_communication_defaults();
                             let _ = self.reload_pdos();
+                            let hb = self.od.get_u16(0x1017, 0).unwrap_or(0);
+                            self.heartbeat.set_period_ms(hb);
                             self.boot(now_us, out);
                             NodeEvent::NmtChanged(NmtState::PreOperational)
                         }
@@ -194,6 +197,11 @@ impl NodeCore {
                     return NodeEvent::None;
                 }
                 self.stats.sdo_requests += 1;
+                if let Some(abort) = self.refuse_valid_pdo_cob_change(f) {
+                    out.push(abort);
+                    self.stats.sdo_aborts_sent += 1;
+                    return NodeEvent::None;
+                }
                 let had_changes = self.od.has_changes();
                 if let Some(reply) = self.sdo.handle(&mut self.od, f, now_us, hook) {
                     if reply.data().first().is_some_and(|b| b >> 5 == 4) {
@@ -213,6 +221,49 @@ impl NodeCore {
             }
             _ => NodeEvent::None,
         }
+    }
+
+    /// CiA 301: the COB-ID of a PDO may only change while the PDO is invalid (bit 31 set);
+    /// an expedited download that changes the CAN id of a valid PDO gets abort 0x06090030.
+    fn refuse_valid_pdo_cob_change(&self, f: &CanFrame) -> Option<CanFrame> {
+        let d = f.data();
+        if d.len() != 8 || d[0] >> 5 != 1 || d[0] & 0x02 == 0 {
+            return None;
+        }
+        let index = u16::from_le_bytes([d[1], d[2]]);
+        let sub = d[3];
+        let is_comm = (0x1400..=0x15FF).contains(&index) || (0x1800..=0x19FF).contains(&index);
+        if !is_comm || sub != 1 {
+            return None;
+        }
+        let current = self.od.get_u32(index, 1).ok()?;
+        let new = u32::from_le_bytes([d[4], d[5], d[6], d[7]]);
+        let both_valid = current & 0x8000_0000 == 0 && new & 0x8000_0000 == 0;
+        if both_valid && (current & 0x7FF) != (new & 0x7FF) {
+            let mut reply = [0x80, d[1], d[2], d[3], 0, 0, 0, 0];
+            reply[4..8].copy_from_slice(&SdoAbort::VALUE_RANGE.code().to_le_bytes());
+            return CanFrame::new(0x580 + u16::from(self.id.get()), &reply).ok();
+        }
+        None
+    }
+
+    /// NMT reset communication: the communication area (0x1000..0x1FFF) returns to its
+    /// power-on values. Allocates a small list (rare, off the hot path).
+    fn restore_communication_defaults(&mut self) {
+        let defaults: Vec<(u16, u8, [u8; 8], usize)> = self
+            .od
+            .entries()
+            .filter(|e| (0x1000..=0x1FFF).contains(&e.index) && e.default.len() <= 8)
+            .map(|e| {
+                let mut b = [0u8; 8];
+                b[..e.default.len()].copy_from_slice(e.default);
+                (e.index, e.sub, b, e.default.len())
+            })
+            .collect();
+        for (index, sub, bytes, len) in defaults {
+            let _ = self.od.set_bytes(index, sub, &bytes[..len]);
+        }
+        while self.od.take_next_changed().is_some() {}
     }
 
     fn after_sdo_write(&mut self) {

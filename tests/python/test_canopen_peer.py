@@ -134,7 +134,7 @@ def test_sdo_write_mode_range_and_access_aborts(rig):
         assert node.sdo[0x6060].raw == mode
     for bad in (7, 11, 0, -1, 127):
         # CiA 301 value-range family: 0x06090030 (exceeded), 0x06090031 (too high), 0x06090032
-        # (too low). The brief asks for exactly 0x06090030: see the xfail test below.
+        # (too low). The drive answers exactly 0x06090030 (see the test below).
         assert abort_code(lambda: setattr(node.sdo[0x6060], "raw", bad)) in VALUE_RANGE_ABORTS, bad
     assert node.sdo[0x6060].raw == 10, "a refused write must leave the value alone"
 
@@ -152,12 +152,6 @@ def test_sdo_write_mode_range_and_access_aborts(rig):
     assert node.sdo[0x1000].raw == DEVICE_TYPE_SERVO_DRIVE
 
 
-@pytest.mark.xfail(
-    strict=True,
-    raises=AssertionError,
-    reason="plant bug: 0x6060 outside 8..10 is refused with 0x06090032 (below 8) / 0x06090031 "
-    "(above 10) from the OD range check, not the 0x06090030 the rig's contract specifies",
-)
 @pytest.mark.parametrize("bad", [7, 11])
 def test_mode_out_of_range_abort_code_is_value_range_exceeded(rig, bad):
     assert abort_code(lambda: setattr(rig.node.sdo[0x6060], "raw", bad)) == 0x06090030
@@ -239,12 +233,6 @@ def test_nmt_reset_sends_bootup_and_returns_to_preoperational(rig, command):
     assert [d for t, d in rig.seen(0x702) if t >= t0 and d == b"\x00"] == []
 
 
-@pytest.mark.xfail(
-    strict=True,
-    raises=AssertionError,
-    reason="plant bug: NMT reset communication keeps SDO-written communication objects "
-    "(0x1017 stays 250) instead of restoring their power-on values",
-)
 def test_nmt_reset_communication_restores_communication_objects(rig):
     """CiA 301: reset communication sets the communication area (0x1000-0x1FFF) to its power-on
     values."""
@@ -323,12 +311,6 @@ def test_heartbeat_period_follows_0x1017(rig):
     assert [t for t, _ in rig.seen(0x702) if t >= t0], "node 2 keeps its heartbeat"
 
 
-@pytest.mark.xfail(
-    strict=True,
-    raises=pytest.fail.Exception,  # pytest.raises: "DID NOT RAISE"
-    reason="plant bug: a new CAN-ID written to 0x1800:1 while TPDO1 is valid (bit 31 clear) is "
-    "accepted (581 60 00 18 01 ...) instead of refused with 0x06090030 (CiA 301 7.5.2.35)",
-)
 def test_pdo_cob_id_change_while_valid_is_refused(rig):
     node = rig.node
     assert node.sdo[0x1800][1].raw == 0x4000_0181
