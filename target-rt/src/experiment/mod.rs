@@ -719,7 +719,12 @@ fn force_sweep(opts: &ExperimentOptions) -> Result<Outcome> {
     let est_sensor: Vec<f64> = (0..est.len())
         .map(|k| est[k] - TRAY_MASS_KG * GRAVITY * theta[k].sin() + TRAY_MASS_KG * lever * alpha[k])
         .collect();
-    let table = metrics_for(&j, "x", &[])?;
+    let mut table = metrics_for(&j, "x", &[])?;
+    // A cross-correlation lag of a slow ramp is ill-conditioned (the error correlates with
+    // the motion, not the delay): reported for the step experiments only.
+    for m in [&mut table.dob, &mut table.dob_friction, &mut table.momentum, &mut table.sensor] {
+        m.lag_ms = None;
+    }
     let mut files = vec![write_metrics(&dir, &table)?];
     let sweep_mask: Vec<bool> = t.iter().map(|&x| (2.5..=21.5).contains(&x)).collect();
     let rmse_est_sensor =
