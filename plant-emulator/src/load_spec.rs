@@ -55,7 +55,8 @@ pub fn parse_load(spec: &str) -> Result<LoadConfig, String> {
             _ => return Err(bad("unknown force profile")),
         }
     } else if let Some(path) = spec.strip_prefix('@') {
-        let text = std::fs::read_to_string(path).map_err(|e| bad(&format!("reading {path}: {e}")))?;
+        let text =
+            std::fs::read_to_string(path).map_err(|e| bad(&format!("reading {path}: {e}")))?;
         serde_json::from_str(&text).map_err(|e| bad(&format!("parsing {path}: {e}")))?
     } else {
         return Err(bad("unknown form"));
@@ -88,7 +89,15 @@ mod tests {
 
     #[test]
     fn rejects_bad_specs_with_the_accepted_forms() {
-        for bad in ["", "rope:x=1", "rope:1", "force:sine:1", "force:const:nan", "weights", "rope:2=1,1=2"] {
+        for bad in [
+            "",
+            "rope:x=1",
+            "rope:1",
+            "force:sine:1",
+            "force:const:nan",
+            "weights",
+            "rope:2=1,1=2",
+        ] {
             let e = parse_load(bad).unwrap_err();
             assert!(e.contains("accepted"), "{bad}: {e}");
         }

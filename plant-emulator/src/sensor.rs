@@ -22,9 +22,15 @@ pub fn sensor_od(node: NodeId) -> Result<ObjectDictionary, CanOpenError> {
         rig_profile::HEARTBEAT_MS,
     )?;
     let f = |sub: u8, name: &str| {
-        Entry::new(rig_profile::OBJ_FORCE, sub, DataType::I32, Access::Ro, Value::I32(0))
-            .name(name)
-            .pdo_mappable(true)
+        Entry::new(
+            rig_profile::OBJ_FORCE,
+            sub,
+            DataType::I32,
+            Access::Ro,
+            Value::I32(0),
+        )
+        .name(name)
+        .pdo_mappable(true)
     };
     od.insert_record(
         rig_profile::OBJ_FORCE,
@@ -37,7 +43,10 @@ pub fn sensor_od(node: NodeId) -> Result<ObjectDictionary, CanOpenError> {
         1,
         node,
         1,
-        &[(rig_profile::OBJ_FORCE, 1, 32), (rig_profile::OBJ_FORCE, 2, 32)],
+        &[
+            (rig_profile::OBJ_FORCE, 1, 32),
+            (rig_profile::OBJ_FORCE, 2, 32),
+        ],
     )?];
     insert_pdo_objects(&mut od, node, &[], &tpdos)?;
     Ok(od)
@@ -74,8 +83,13 @@ impl SensorNode {
     /// At SYNC: publishes forces (N, per axis) and sends the TPDO. RT-safe.
     pub fn on_sync(&mut self, forces_n: &[f64], out: &mut Outbox) {
         for (i, f) in forces_n.iter().take(3).enumerate() {
-            let mn = (f * 1000.0).round().clamp(f64::from(i32::MIN), f64::from(i32::MAX)) as i32;
-            let _ = self.core.od.set_i32(rig_profile::OBJ_FORCE, i as u8 + 1, mn);
+            let mn = (f * 1000.0)
+                .round()
+                .clamp(f64::from(i32::MIN), f64::from(i32::MAX)) as i32;
+            let _ = self
+                .core
+                .od
+                .set_i32(rig_profile::OBJ_FORCE, i as u8 + 1, mn);
         }
         self.core.send_sync_tpdos(out);
     }

@@ -114,7 +114,8 @@ pub struct Csv {
 impl Csv {
     /// Reads a numeric CSV file.
     pub fn read(path: &Path) -> Csv {
-        let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+        let text =
+            std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
         let mut lines = text.lines();
         let header = lines
             .next()
@@ -123,7 +124,11 @@ impl Csv {
             .map(str::to_string)
             .collect();
         let rows = lines
-            .map(|l| l.split(',').map(|v| v.parse::<f64>().unwrap_or(f64::NAN)).collect())
+            .map(|l| {
+                l.split(',')
+                    .map(|v| v.parse::<f64>().unwrap_or(f64::NAN))
+                    .collect()
+            })
             .collect();
         Csv { header, rows }
     }

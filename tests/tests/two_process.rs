@@ -14,7 +14,14 @@ fn lockstep_run_enables_drives_and_tracks() {
     let truth = dir.join("truth.csv");
     let mut plant = start_plant(
         &bus,
-        &["--mode", "lockstep", "--idle-exit-s", "2", "--truth", truth.to_str().unwrap()],
+        &[
+            "--mode",
+            "lockstep",
+            "--idle-exit-s",
+            "2",
+            "--truth",
+            truth.to_str().unwrap(),
+        ],
     );
     let rep = dir.join("report.json");
     let cap = dir.join("capture.csv");
@@ -105,7 +112,16 @@ fn lockstep_runs_are_deterministic() {
         let cap = dir.join("capture.csv");
         let (ok, stdout, stderr) = run_target(
             &bus,
-            &["--mode", "lockstep", "--cycles", "1500", "--rt-priority", "0", "--capture", cap.to_str().unwrap()],
+            &[
+                "--mode",
+                "lockstep",
+                "--cycles",
+                "1500",
+                "--rt-priority",
+                "0",
+                "--capture",
+                cap.to_str().unwrap(),
+            ],
         );
         assert!(ok, "{stdout}\n{stderr}");
         assert!(wait_exit(&mut plant, 10));
@@ -125,7 +141,17 @@ fn lockstep_runs_are_deterministic() {
 #[test]
 fn no_plant_means_boot_timeout() {
     let bus = private_bus();
-    let (ok, stdout, stderr) = run_target(&bus, &["--mode", "realtime", "--cycles", "5000", "--rt-priority", "0"]);
+    let (ok, stdout, stderr) = run_target(
+        &bus,
+        &[
+            "--mode",
+            "realtime",
+            "--cycles",
+            "5000",
+            "--rt-priority",
+            "0",
+        ],
+    );
     assert!(!ok);
     assert!(stderr.contains("BootTimeout"), "{stdout}\n{stderr}");
 }
@@ -137,7 +163,17 @@ fn lost_feedback_is_detected() {
     let mut plant = start_plant(&bus, &["--mode", "realtime", "--rt-priority", "0"]);
     let bus2 = bus.clone();
     let t = std::thread::spawn(move || {
-        run_target(&bus2, &["--mode", "realtime", "--cycles", "20000", "--rt-priority", "0"])
+        run_target(
+            &bus2,
+            &[
+                "--mode",
+                "realtime",
+                "--cycles",
+                "20000",
+                "--rt-priority",
+                "0",
+            ],
+        )
     });
     std::thread::sleep(std::time::Duration::from_millis(3000));
     let _ = plant.0.kill();

@@ -11,7 +11,11 @@ pub struct RtSetup {
 
 /// Tries SCHED_FIFO at `priority` for the calling thread, `mlockall`, and pinning to `cpu`.
 /// Call once from the cycle thread before its loop (it allocates its notes).
-pub fn setup_current_thread(priority: Option<i32>, lock_memory: bool, cpu: Option<usize>) -> RtSetup {
+pub fn setup_current_thread(
+    priority: Option<i32>,
+    lock_memory: bool,
+    cpu: Option<usize>,
+) -> RtSetup {
     let mut out = RtSetup::default();
     if let Some(prio) = priority {
         let param = libc::sched_param {
