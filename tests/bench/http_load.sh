@@ -1,0 +1,99 @@
+#!/usr/bin/env bash
+# Benchmark (not a timed test): does HTTP load disturb the cycle? Runs target-rt in realtime
+# against a realtime plant-emulator twice, for DURATION seconds each, with its HTTP server on
+# loopback both times: once idle, once under a bounded load (GET /status at RATE req/s on one
+# keep-alive connection plus one SSE stream of every signal at full rate). Prints the cycle's
+# wake-up latency p99 and max (from the run reports) side by side and their ratios.
+#
+#   tests/bench/http_load.sh [DURATION_S=5] [RATE=200]
+# Env: PLANT_BIN/TARGET_BIN (else the debug build is built), RT_PRIORITY (target-rt's
+# SCHED_FIFO priority, default 80; the plant uses RT_PRIORITY-10; 0 = none).
+# The machines are shared and noisy: compare the two columns of one run, not absolute times.
+set -euo pipefail
+here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
+root="$(cd "$here/../.." && pwd)"
+duration=${1:-5}
+rate=${2:-200}
+prio=${RT_PRIORITY:-80}
+plant_prio=$(( prio > 10 ? prio - 10 : 0 ))
+
+if [ -z "${PLANT_BIN:-}" ] || [ -z "${TARGET_BIN:-}" ]; then
+    (cd "$root" && cargo build -q -p plant-emulator -p target-rt)
+    dir="${CARGO_TARGET_DIR:-$root/target}/debug"
+    PLANT_BIN="$dir/plant-emulator"
+    TARGET_BIN="$dir/target-rt"
+fi
+work=$(mktemp -d)
+pids=()
+cleanup() {
+    for p in "${pids[@]}"; do kill "$p" 2>/dev/null || true; done
+    wait 2>/dev/null || true
+    rm -rf "$work"
+}
+trap cleanup EXIT
+
+free_port() { python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1",0)); print(s.getsockname()[1])'; }
+
+# run NAME LOAD(0|1): one realtime run; leaves $work/NAME.json (report) and NAME.load.json.
+run() {
+    local name=$1 load=$2
+    local bus="udp://239.74.163.2:$((46000 + RANDOM % 400))"
+    local port
+    port=$(free_port)
+    "$PLANT_BIN" --bus "$bus" --mode realtime --rt-priority "$plant_prio" --http off \
+        --idle-exit-s 2 >"$work/$name.plant.log" 2>&1 &
+    local plant=$!
+    pids+=($plant)
+    "$TARGET_BIN" --bus "$bus" --mode realtime --rt-priority "$prio" --duration "$duration" \
+        --http "127.0.0.1:$port" --report "$work/$name.json" >"$work/$name.target.log" 2>&1 &
+    local target=$!
+    pids+=($target)
+    if [ "$load" = 1 ]; then
+        for _ in $(seq 1 50); do
+            curl -fsS "http://127.0.0.1:$port/status" >/dev/null 2>&1 && break
+            sleep 0.05
+        done
+        # Stops a little before the run ends (target-rt serves only while it runs).
+        local load_s
+        load_s=$(python3 -c "print(max(0.5, $duration - 0.7))")
+        python3 "$here/load.py" "http://127.0.0.1:$port" "$rate" "$load_s" >"$work/$name.load.json" &
+        pids+=($!)
+    fi
+    if ! wait "$target"; then
+        echo "target-rt failed in run $name:" >&2
+        cat "$work/$name.target.log" "$work/$name.plant.log" >&2
+        exit 1
+    fi
+    wait "$plant" || true
+    [ "$load" = 1 ] && wait
+    return 0
+}
+
+run idle 0
+run loaded 1
+
+python3 - "$work" "$rate" "$duration" <<'PY'
+import json, sys
+work, rate, duration = sys.argv[1], sys.argv[2], sys.argv[3]
+a = json.load(open(f"{work}/idle.json"))
+b = json.load(open(f"{work}/loaded.json"))
+load = json.load(open(f"{work}/loaded.load.json"))
+wa, wb = a["wake_latency_us"], b["wake_latency_us"]
+ea, eb = a["exec_us"], b["exec_us"]
+def ratio(x, y):
+    return f"{y / x:.2f}" if x > 0 else "n/a"
+print(f"target-rt realtime, {a['period_us']} us period, {duration} s per run; "
+      f"load: GET /status at {rate}/s + 1 SSE stream (all signals, every cycle)")
+print(f"load done: {load}")
+print(f"{'':22}{'idle':>10}{'loaded':>10}{'ratio':>8}")
+for label, x, y in [
+    ("wake latency p99 us", wa["p99"], wb["p99"]),
+    ("wake latency max us", wa["max"], wb["max"]),
+    ("exec p99 us", ea["p99"], eb["p99"]),
+    ("exec max us", ea["max"], eb["max"]),
+]:
+    print(f"{label:22}{x:10.1f}{y:10.1f}{ratio(x, y):>8}")
+print(f"{'overruns':22}{a['overruns']:10d}{b['overruns']:10d}")
+print(f"{'missed feedback':22}{a['missed_feedback']:10d}{b['missed_feedback']:10d}")
+print(f"{'cycles':22}{a['cycles']:10d}{b['cycles']:10d}")
+PY
