@@ -1,8 +1,8 @@
 //! target-rt: the hard-timed controller of the rig.
 //!
-//! Sans-I/O pieces ([`master`], [`control`], [`reference`], [`app`]) are plain deterministic
+//! Sans-I/O pieces ([`master`], [`control`], [`reference`](mod@reference), [`app`]) are plain deterministic
 //! code; [`runner`] is the one place where they meet a bus ([`rig_can::CanBus`]) and a clock
-//! ([`clock::Clock`]).
+//! ([`rig_rt::clock::Clock`]).
 
 pub mod app;
 pub mod busplan;
