@@ -31,7 +31,7 @@ stage() { # name, command...
 }
 
 need_apt=()
-command -v clang >/dev/null 2>&1 || dpkg -s libclang-dev >/dev/null 2>&1 || need_apt+=(libclang-dev)
+dpkg -s libclang-dev >/dev/null 2>&1 || need_apt+=(libclang-dev)
 command -v ip >/dev/null 2>&1 || need_apt+=(iproute2)
 command -v unshare >/dev/null 2>&1 || need_apt+=(util-linux)
 if [ ${#need_apt[@]} -gt 0 ]; then
@@ -64,7 +64,7 @@ python_env() {
 
 python_tests() {
     # python-can does not pin multicast to loopback: run the peers in a private namespace.
-    unshare -rn sh -c 'ip link set lo up && ip route add 239.0.0.0/8 dev lo && exec .venv/bin/python -m pytest -q -p no:cacheprovider tests/python'
+    unshare -rn sh -c 'ip link set lo up && ip route add 239.0.0.0/8 dev lo && exec .venv/bin/python -m pytest -q -p no:cacheprovider --ignore=tests/python/test_fmu.py tests/python'
 }
 
 stage "cargo fmt --check" cargo fmt --all -- --check
@@ -73,7 +73,8 @@ stage "cargo build (binaries)" cargo build --workspace --bins -q
 stage "cargo test" cargo test --workspace -q
 stage "cargo doc" env RUSTDOCFLAGS="-D warnings" cargo doc --workspace --no-deps -q
 stage "python venv" python_env
-stage "python peer tests (python-can, canopen, cantools, FMPy)" python_tests
+stage "python peer tests (python-can, canopen, cantools)" python_tests
+stage "FMU: export, FMPy validate/simulate, hosting (scripts/fmu/test.sh)" bash scripts/fmu/test.sh
 for extra in tests/vcan/run.sh tests/browser/run.sh; do
     if [ -x "$extra" ] || [ -f "$extra" ]; then
         stage "$extra" bash "$extra"
