@@ -6,8 +6,10 @@ use std::process::Command;
 use rig_tests::{bin, scratch};
 
 fn json(path: &std::path::Path) -> serde_json::Value {
-    serde_json::from_str(&std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display())))
-        .unwrap()
+    serde_json::from_str(
+        &std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display())),
+    )
+    .unwrap()
 }
 
 fn num(v: &serde_json::Value, src: &str, key: &str) -> f64 {
@@ -32,7 +34,14 @@ fn x_weights_friction_compensation_tracks_the_true_force() {
         "{stdout}\n{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    for f in ["metrics.json", "metrics-moving.json", "x-weights.csv", "x-weights.svg", "friction-id/friction-model.json", "friction-id/friction-x.svg"] {
+    for f in [
+        "metrics.json",
+        "metrics-moving.json",
+        "x-weights.csv",
+        "x-weights.svg",
+        "friction-id/friction-model.json",
+        "friction-id/friction-x.svg",
+    ] {
         assert!(dir.join(f).exists(), "{f} missing");
     }
     // The identified model is physically sensible (plant: Fc 2.0/1.8, Fs 2.6, B 3.0, G 10.59;
@@ -51,7 +60,15 @@ fn x_weights_friction_compensation_tracks_the_true_force() {
 
     let all = json(&dir.join("metrics.json"));
     for src in ["dob", "dob_friction", "momentum", "sensor"] {
-        for key in ["rmse_n", "rmse_plateau_n", "max_plateau_error_n", "lag_ms", "noise_std_n", "plateau_rel_error_true", "plateau_rel_error_weight"] {
+        for key in [
+            "rmse_n",
+            "rmse_plateau_n",
+            "max_plateau_error_n",
+            "lag_ms",
+            "noise_std_n",
+            "plateau_rel_error_true",
+            "plateau_rel_error_weight",
+        ] {
             assert!(all[src][key].is_number(), "{src}.{key} in {all}");
         }
     }
@@ -63,8 +80,14 @@ fn x_weights_friction_compensation_tracks_the_true_force() {
     // linear-plus-sigmoid model's miss in the Stribeck region (about 0.5 N): about 1 N
     // root-sum-square. 1.5 N leaves margin for seeds and load, and fails if friction
     // compensation or the gravity term is broken (raw DOB: about 4.5 N).
-    assert!(est < 1.5, "friction-compensated plateau RMSE {est} N\n{stdout}");
-    assert!(est < 0.5 * raw, "compensation must beat the raw DOB clearly: {est} vs {raw}\n{stdout}");
+    assert!(
+        est < 1.5,
+        "friction-compensated plateau RMSE {est} N\n{stdout}"
+    );
+    assert!(
+        est < 0.5 * raw,
+        "compensation must beat the raw DOB clearly: {est} vs {raw}\n{stdout}"
+    );
     // First-order lag 1/g = 10 ms at g = 100 rad/s.
     let lag = num(&moving, "dob_friction", "lag_ms");
     assert!((5.0..=15.0).contains(&lag), "lag {lag} ms");
