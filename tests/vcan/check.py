@@ -289,7 +289,8 @@ def hexes(ids):
 def check_sdo(out, steps):
     check("sdo: plant-emulator wrote its EDS", steps.get("sdo.eds") == 0, f"exit {steps.get('sdo.eds')}")
     res, err = load_json(os.path.join(out, "sdo.json"))
-    if not check("sdo: python canopen over socketcan read both objects", res is not None and steps.get("sdo.python") == 0 and "error" not in res, err or json.dumps(res)):
+    py_err = read_text(os.path.join(out, "sdo.py.err")).strip()[-300:]
+    if not check("sdo: python canopen over socketcan read both objects", res is not None and steps.get("sdo.python") == 0 and "error" not in res, (err or json.dumps(res)) + (f"; stderr: {py_err}" if py_err else "")):
         return
     dt = res.get("device_type")
     check(f"sdo: 0x1000 device type == {DEVICE_TYPE:#010x}", dt == DEVICE_TYPE, f"{dt:#010x}" if isinstance(dt, int) else str(dt))

@@ -5,8 +5,9 @@
 #
 # 1. scripts/vcan/setup.sh (idempotent; caches under ${HIL_CACHE:-/var/cache/hil-rig}),
 # 2. builds plant-emulator and target-rt on the host (debug; honours CARGO_TARGET_DIR),
-# 3. finds or creates a python with python-can 4.6.1 + canopen 2.4.1 (the guest sees host files
-#    read-only, so it must exist before the boot),
+# 3. finds or creates a python with python-can 4.6.1 + canopen 2.4.1 ($VCAN_PYTHON, .venv, or
+#    a venv it makes in $CARGO_TARGET_DIR/vcan-test-venv; the guest sees host files read-only,
+#    so it must exist before the boot),
 # 4. boots ONE guest that runs tests/vcan/guest.sh (lockstep run, realtime run, SDO reads,
 #    missing/down interface errors), everything recorded under $OUT,
 # 5. checks the reports and the candump logs on the host (tests/vcan/check.py), which prints
@@ -24,7 +25,6 @@ ROOT=$(cd "$HERE/../.." && pwd)
 TARGET_DIR=${CARGO_TARGET_DIR:-$ROOT/target}
 case $TARGET_DIR in /*) ;; *) TARGET_DIR=$ROOT/$TARGET_DIR ;; esac
 OUT=${VCAN_OUT:-$TARGET_DIR/vcan-test}
-CACHE=${HIL_CACHE:-/var/cache/hil-rig}
 PY_CAN=4.6.1
 PY_CANOPEN=2.4.1
 
@@ -80,17 +80,20 @@ import sys, can, canopen
 sys.exit(0 if (can.__version__, canopen.__version__) == ('$PY_CAN', '$PY_CANOPEN') else 1)" 2>/dev/null
 }
 PY=""
-for cand in "${VCAN_PYTHON:-}" "$ROOT/.venv/bin/python" "$CACHE/vcan-test-venv/bin/python"; do
+# Not under $HIL_CACHE (/var/cache): the guest did not see a venv there (a host venv under
+# /tmp or the work tree works).
+VENV=$TARGET_DIR/vcan-test-venv
+for cand in "${VCAN_PYTHON:-}" "$ROOT/.venv/bin/python" "$VENV/bin/python"; do
     if [[ -n $cand ]] && py_ok "$cand"; then
         PY=$cand
         break
     fi
 done
 if [[ -z $PY ]]; then
-    venv=$CACHE/vcan-test-venv
+    venv=$VENV
     log "creating $venv with python-can==$PY_CAN canopen==$PY_CANOPEN"
     rm -rf "$venv"
-    mkdir -p "$CACHE"
+    mkdir -p "$TARGET_DIR"
     /usr/bin/python3 -m venv "$venv"
     "$venv/bin/pip" install -q --disable-pip-version-check "python-can==$PY_CAN" "canopen==$PY_CANOPEN"
     PY=$venv/bin/python
