@@ -209,13 +209,33 @@ pub fn capture_header(axis_names: &[&str]) -> Vec<String> {
 pub const HTTP_AXIS_SIGNALS: [(&str, &str, &str); 10] = [
     ("theta_ref", "rad", "joint reference angle"),
     ("theta", "rad", "joint angle from the encoder"),
-    ("omega", "rad/s", "filtered joint velocity of the controller"),
+    (
+        "omega",
+        "rad/s",
+        "filtered joint velocity of the controller",
+    ),
     ("current_a", "A", "motor current reported by the drive"),
-    ("torque_cmd", "N·m", "joint torque commanded (after quantisation)"),
-    ("f_dob", "N", "DOB force with gravity compensation, no friction compensation"),
-    ("f_dob_friction", "N", "RTOB force: DOB with friction and gravity compensation"),
+    (
+        "torque_cmd",
+        "N·m",
+        "joint torque commanded (after quantisation)",
+    ),
+    (
+        "f_dob",
+        "N",
+        "DOB force with gravity compensation, no friction compensation",
+    ),
+    (
+        "f_dob_friction",
+        "N",
+        "RTOB force: DOB with friction and gravity compensation",
+    ),
     ("f_momentum", "N", "generalized-momentum observer force"),
-    ("f_est", "N", "the estimate selected by the `estimator` parameter"),
+    (
+        "f_est",
+        "N",
+        "the estimate selected by the `estimator` parameter",
+    ),
     ("f_sensor", "N", "force sensor reading"),
 ];
 
@@ -482,9 +502,9 @@ impl crate::runner::CycleApp for RigApp {
                 a.momentum.reset();
             }
         }
-        let t_run = self
-            .run_start
-            .map_or(0.0, |k0| (cycle.saturating_sub(k0)) as f64 * self.params.period_s);
+        let t_run = self.run_start.map_or(0.0, |k0| {
+            (cycle.saturating_sub(k0)) as f64 * self.params.period_s
+        });
         let (sensor, _) = master.sensor_force();
         let p = &self.params;
         let n = p.nominal.gear_ratio;
@@ -502,14 +522,19 @@ impl crate::runner::CycleApp for RigApp {
             let r = a
                 .momentum
                 .step(tau_motor_joint, theta_d, est.tau_friction, est.tau_gravity);
-            let reference = p.references.get(i).copied().unwrap_or(Reference::Hold { theta: 0.0 });
+            let reference = p
+                .references
+                .get(i)
+                .copied()
+                .unwrap_or(Reference::Hold { theta: 0.0 });
             let (theta_ref, omega_ref) = if running {
                 reference.at(t_run)
             } else {
                 (theta, 0.0)
             };
             let out = if running {
-                a.controller.step(&p.gains, theta, theta_ref, omega_ref, p.period_s)
+                a.controller
+                    .step(&p.gains, theta, theta_ref, omega_ref, p.period_s)
             } else {
                 a.controller.reset();
                 Default::default()

@@ -8,6 +8,7 @@ pub mod app;
 pub mod busplan;
 
 pub mod control;
+pub mod experiment;
 pub mod http;
 pub mod master;
 pub mod params;
@@ -17,7 +18,6 @@ pub mod report;
 
 pub mod runner;
 
-
 use std::path::PathBuf;
 use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
@@ -26,10 +26,10 @@ use anyhow::Context;
 use rig_can::url::BusUrl;
 
 use crate::app::{capture_header, AppParams, RigApp};
-use rig_rt::clock::MonotonicClock;
 use crate::master::{Master, MasterConfig};
 use crate::report::{AxisTracking, BusReport, RunReport};
 use crate::runner::{run_loop_with, CycleTelemetry, LoopConfig, Mode};
+use rig_rt::clock::MonotonicClock;
 
 /// Everything one run needs.
 #[derive(Debug, Clone)]
@@ -42,6 +42,23 @@ pub struct RunOptions {
     pub rt_priority: Option<i32>,
     pub capture: Option<PathBuf>,
     pub params: AppParams,
+}
+
+impl RunOptions {
+    /// Defaults for `url`: realtime, 1 ms, unbounded, two axes, no RT priority, no capture.
+    /// Code that builds options should start from here so that new fields get defaults.
+    pub fn new(url: BusUrl) -> Self {
+        Self {
+            url,
+            mode: Mode::Realtime,
+            period_us: 1000,
+            max_cycles: None,
+            axes: 2,
+            rt_priority: None,
+            capture: None,
+            params: AppParams::default(),
+        }
+    }
 }
 
 /// Opens the bus, runs the cycle on a dedicated thread and returns the report.
@@ -57,7 +74,8 @@ pub fn run_with_http(
     http: Option<http::HttpOptions>,
     stop: Arc<AtomicBool>,
 ) -> anyhow::Result<RunReport> {
-    let mut bus = rig_can::url::open_bus(&opts.url).with_context(|| format!("opening bus {}", opts.url))?;
+    let mut bus =
+        rig_can::url::open_bus(&opts.url).with_context(|| format!("opening bus {}", opts.url))?;
     let axis_names = ["x", "y", "z"];
     let names = &axis_names[..opts.axes.min(3)];
     let (sink, writer) = match &opts.capture {
@@ -69,7 +87,8 @@ pub fn run_with_http(
         None => (None, None),
     };
     let telemetry = Arc::new(CycleTelemetry::new());
-    let mut app = RigApp::new(opts.params.clone(), opts.axes, sink).context("building the estimators")?;
+    let mut app =
+        RigApp::new(opts.params.clone(), opts.axes, sink).context("building the estimators")?;
     app.attach_telemetry(telemetry.clone());
     let served = match &http {
         Some(h) => Some(http::start(
@@ -95,7 +114,8 @@ pub fn run_with_http(
     // from the start: the master is configured from them.
     let feedback_loss_cycles = match link {
         Some(l) => {
-            app.attach_params(l).context("applying the initial parameters")?;
+            app.attach_params(l)
+                .context("applying the initial parameters")?;
             app.params().feedback_loss_cycles
         }
         None => opts.params.feedback_loss_cycles,
@@ -153,7 +173,10 @@ pub fn run_with_http(
             samples: n,
         })
         .collect();
-    let total: f64 = tracking.iter().map(|t| t.rms_rad * t.rms_rad * t.samples as f64).sum();
+    let total: f64 = tracking
+        .iter()
+        .map(|t| t.rms_rad * t.rms_rad * t.samples as f64)
+        .sum();
     let count: u64 = tracking.iter().map(|t| t.samples).sum();
     Ok(RunReport {
         mode: opts.mode,
@@ -165,7 +188,11 @@ pub fn run_with_http(
         exec_us: stats.exec.percentiles(),
         wake_latency_us: stats.wake_latency.percentiles(),
         drives: master.drive_status(),
-        tracking_error_rms: if count > 0 { (total / count as f64).sqrt() } else { 0.0 },
+        tracking_error_rms: if count > 0 {
+            (total / count as f64).sqrt()
+        } else {
+            0.0
+        },
         tracking,
         final_phase: master.phase(),
         stop_reason: master.stop_reason(),

@@ -13,8 +13,10 @@ use target_rt::runner::Mode;
 
 /// The rig controller: a fixed-period cycle, a CANopen master for CiA 402 drives, force observers.
 #[derive(Parser, Debug)]
-#[command(version, about)]
+#[command(version, about, args_conflicts_with_subcommands = true)]
 struct Cli {
+    #[command(subcommand)]
+    command: Option<Command>,
     /// CAN bus: udp://GROUP:PORT (userspace, python-can compatible) or socketcan:IFNAME.
     #[arg(long, default_value = rig_can::DEFAULT_BUS_URL)]
     bus: String,
@@ -60,6 +62,81 @@ struct Cli {
     bitrate: u32,
 }
 
+#[derive(clap::Subcommand, Debug)]
+enum Command {
+    /// Run one of the paper's experiments against a lockstep plant and write CSV, plots and
+    /// metrics.json into --out.
+    Experiment(ExperimentArgs),
+}
+
+#[derive(clap::Args, Debug)]
+struct ExperimentArgs {
+    /// Which experiment.
+    #[arg(value_enum)]
+    name: target_rt::experiment::Experiment,
+    /// Output folder.
+    #[arg(long)]
+    out: PathBuf,
+    /// plant-emulator binary [default: next to target-rt].
+    #[arg(long)]
+    plant_bin: Option<PathBuf>,
+    /// Bus [default: a private UDP multicast port on loopback].
+    #[arg(long)]
+    bus: Option<String>,
+    /// Use an already running plant-emulator (started with --mode lockstep and the
+    /// experiment's loads) instead of starting one; give its --truth file with --truth.
+    #[arg(long, requires = "truth")]
+    use_running_plant: bool,
+    /// The running plant's ground-truth CSV (with --use-running-plant).
+    #[arg(long)]
+    truth: Option<PathBuf>,
+    /// Noise seed of the plant.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Observer cut-off g (rad/s).
+    #[arg(long, default_value_t = 100.0)]
+    observer_g: f64,
+    /// Friction model to use instead of identifying one first.
+    #[arg(long)]
+    friction_model: Option<PathBuf>,
+    /// Cycle period (us).
+    #[arg(long, default_value_t = 1000, value_parser = clap::value_parser!(u64).range(100..=100_000))]
+    period_us: u64,
+}
+
+fn experiment(a: ExperimentArgs) -> Result<()> {
+    if !(a.observer_g.is_finite() && a.observer_g > 0.0) {
+        bail!(
+            "--observer-g must be a positive number, got {}",
+            a.observer_g
+        );
+    }
+    let bus = match &a.bus {
+        Some(b) => Some(b.parse::<BusUrl>().with_context(|| format!("--bus {b}"))?),
+        None => None,
+    };
+    let opts = target_rt::experiment::ExperimentOptions {
+        experiment: a.name,
+        out: a.out,
+        plant_bin: a.plant_bin,
+        bus,
+        use_running_plant: a.use_running_plant,
+        truth: a.truth,
+        seed: a.seed,
+        observer_g: a.observer_g,
+        friction_model: a.friction_model,
+        period_us: a.period_us,
+    };
+    let started = std::time::Instant::now();
+    let outcome = target_rt::experiment::run_experiment(&opts)?;
+    print!("{}", outcome.summary);
+    println!("wrote ({:.1} s):", started.elapsed().as_secs_f64());
+    for f in &outcome.files {
+        println!("  {}", f.display());
+    }
+    Ok(())
+}
+
 fn main() {
     if let Err(e) = real_main() {
         eprintln!("target-rt: error: {e:#}");
@@ -69,12 +146,18 @@ fn main() {
 
 fn real_main() -> Result<()> {
     let cli = Cli::parse();
+    if let Some(Command::Experiment(a)) = cli.command {
+        return experiment(a);
+    }
     if cli.print_params_md {
         print!("{}", target_rt::params::markdown());
         return Ok(());
     }
     let http = target_rt::http::options_from_cli(cli.http.as_deref(), cli.http_token.clone())?;
-    let url: BusUrl = cli.bus.parse().with_context(|| format!("--bus {}", cli.bus))?;
+    let url: BusUrl = cli
+        .bus
+        .parse()
+        .with_context(|| format!("--bus {}", cli.bus))?;
     let max_cycles = match (cli.cycles, cli.duration) {
         (Some(c), _) => Some(c),
         (None, Some(d)) => {
@@ -119,7 +202,8 @@ fn real_main() -> Result<()> {
     }
     let json = serde_json::to_string_pretty(&value)?;
     if let Some(path) = &cli.report {
-        std::fs::write(path, &json).with_context(|| format!("writing report {}", path.display()))?;
+        std::fs::write(path, &json)
+            .with_context(|| format!("writing report {}", path.display()))?;
     }
     print_summary(&report, cli.report.as_deref());
     println!(
@@ -128,7 +212,10 @@ fn real_main() -> Result<()> {
         plan.bitrate
     );
     if report.final_phase != target_rt::master::Phase::Stopped
-        || !matches!(report.stop_reason, Some(target_rt::master::StopReason::Requested))
+        || !matches!(
+            report.stop_reason,
+            Some(target_rt::master::StopReason::Requested)
+        )
     {
         bail!(
             "run ended abnormally: phase {:?}, reason {:?}",
@@ -140,21 +227,48 @@ fn real_main() -> Result<()> {
 }
 
 fn print_summary(r: &RunReport, report_path: Option<&std::path::Path>) {
-    println!("target-rt: {} cycles ({} running) at {} us, mode {:?}, {:.2} s wall", r.cycles, r.run_cycles, r.period_us, r.mode, r.wall_time_s);
-    println!("  overruns {}  missed feedback {}  stop: {:?}", r.overruns, r.missed_feedback, r.stop_reason);
-    println!("  exec us p50 {:.1} p99 {:.1} max {:.1} | wake latency us p50 {:.1} p99 {:.1} max {:.1}", r.exec_us.p50, r.exec_us.p99, r.exec_us.max, r.wake_latency_us.p50, r.wake_latency_us.p99, r.wake_latency_us.max);
+    println!(
+        "target-rt: {} cycles ({} running) at {} us, mode {:?}, {:.2} s wall",
+        r.cycles, r.run_cycles, r.period_us, r.mode, r.wall_time_s
+    );
+    println!(
+        "  overruns {}  missed feedback {}  stop: {:?}",
+        r.overruns, r.missed_feedback, r.stop_reason
+    );
+    println!(
+        "  exec us p50 {:.1} p99 {:.1} max {:.1} | wake latency us p50 {:.1} p99 {:.1} max {:.1}",
+        r.exec_us.p50,
+        r.exec_us.p99,
+        r.exec_us.max,
+        r.wake_latency_us.p50,
+        r.wake_latency_us.p99,
+        r.wake_latency_us.max
+    );
     for d in &r.drives {
-        println!("  drive {}: NMT {} / {}", d.node, d.nmt_state, d.power_state);
+        println!(
+            "  drive {}: NMT {} / {}",
+            d.node, d.nmt_state, d.power_state
+        );
     }
     for t in &r.tracking {
-        println!("  tracking node {}: rms {:.2e} rad, max {:.2e} rad", t.node, t.rms_rad, t.max_abs_rad);
+        println!(
+            "  tracking node {}: rms {:.2e} rad, max {:.2e} rad",
+            t.node, t.rms_rad, t.max_abs_rad
+        );
     }
-    println!("  bus {}: tx {} rx {} rejected {}", r.bus.url, r.bus.tx_frames, r.bus.rx_frames, r.bus.rx_rejected);
+    println!(
+        "  bus {}: tx {} rx {} rejected {}",
+        r.bus.url, r.bus.tx_frames, r.bus.rx_frames, r.bus.rx_rejected
+    );
     if let Some(c) = &r.capture {
-        println!("  capture: {} ({} rows, {} dropped)", c.path.display(), c.rows, c.dropped);
+        println!(
+            "  capture: {} ({} rows, {} dropped)",
+            c.path.display(),
+            c.rows,
+            c.dropped
+        );
     }
     if let Some(p) = report_path {
         println!("  report: {}", p.display());
     }
 }
-

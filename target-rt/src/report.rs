@@ -3,9 +3,9 @@
 use serde::Serialize;
 
 use crate::master::{DriveStatus, Phase, StopReason};
-use rig_rt::RtSetup;
 use crate::runner::Mode;
 use rig_rt::stats::Percentiles;
+use rig_rt::RtSetup;
 
 /// Bus counters in the report.
 #[derive(Debug, Clone, Serialize)]

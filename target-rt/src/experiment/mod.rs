@@ -722,7 +722,12 @@ fn force_sweep(opts: &ExperimentOptions) -> Result<Outcome> {
     let mut table = metrics_for(&j, "x", &[])?;
     // A cross-correlation lag of a slow ramp is ill-conditioned (the error correlates with
     // the motion, not the delay): reported for the step experiments only.
-    for m in [&mut table.dob, &mut table.dob_friction, &mut table.momentum, &mut table.sensor] {
+    for m in [
+        &mut table.dob,
+        &mut table.dob_friction,
+        &mut table.momentum,
+        &mut table.sensor,
+    ] {
         m.lag_ms = None;
     }
     let mut files = vec![write_metrics(&dir, &table)?];
