@@ -67,6 +67,14 @@ struct Cli {
     /// Print the online parameters as a markdown table and exit.
     #[arg(long)]
     print_params_md: bool,
+    /// Run an FMI 3.0 or 2.0 co-simulation FMU as the mechanics instead of the native rig;
+    /// the drives, encoders, sensor models and the CAN side stay the emulator's.
+    #[arg(long, value_name = "FILE.fmu")]
+    plant_fmu: Option<PathBuf>,
+    /// Mapping of the FMU's variables to the axes (JSON, see docs/fmu.md) [default: the mapping
+    /// of our own rig_plant.fmu].
+    #[arg(long, value_name = "FILE.json", requires = "plant_fmu")]
+    fmu_mapping: Option<PathBuf>,
 }
 
 fn main() {
@@ -125,9 +133,30 @@ fn real_main() -> Result<()> {
             ..DriveParams::default()
         })
         .collect();
-    let rig = Rig::new(params.clone()).context("invalid rig parameters")?;
-    let mut emu = Emulator::with_rig(rig, &drive_params, !cli.no_sensor)
-        .context("building the CANopen nodes")?;
+    let mut emu = match &cli.plant_fmu {
+        Some(fmu) => {
+            let mut mapping = match &cli.fmu_mapping {
+                Some(m) => rig_fmu_host::FmuMapping::from_file(m)
+                    .with_context(|| format!("reading the FMU mapping {}", m.display()))?,
+                None => rig_fmu_host::FmuMapping::rig_plant(),
+            };
+            mapping.seed = cli.seed;
+            let plant = rig_fmu_host::FmuPlant::load(fmu, &mapping)
+                .with_context(|| format!("loading the plant FMU {}", fmu.display()))?;
+            eprintln!(
+                "plant-emulator: mechanics from {} (FMI {})",
+                fmu.display(),
+                plant.fmi_version()
+            );
+            Emulator::new(Box::new(plant), &drive_params, !cli.no_sensor)
+                .context("building the CANopen nodes")?
+        }
+        None => {
+            let rig = Rig::new(params.clone()).context("invalid rig parameters")?;
+            Emulator::with_rig(rig, &drive_params, !cli.no_sensor)
+                .context("building the CANopen nodes")?
+        }
+    };
     emu.seed_impairments(cli.seed);
     let mut bus = rig_can::url::open_bus(&url).with_context(|| format!("opening bus {url}"))?;
 
