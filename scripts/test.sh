@@ -68,10 +68,13 @@ python_tests() {
 }
 
 stage "cargo fmt --check" cargo fmt --all -- --check
-stage "cargo clippy -D warnings" cargo clippy --workspace --all-targets -q -- -D warnings
-stage "cargo build (binaries)" cargo build --workspace --bins -q
-stage "cargo test" cargo test --workspace -q
-stage "cargo doc" env RUSTDOCFLAGS="-D warnings" cargo doc --workspace --no-deps -q
+# plant-emulator's optional FMU hosting (libclang at build time) is part of what CI checks.
+FEATURES=(--features plant-emulator/fmu)
+stage "cargo clippy -D warnings" cargo clippy --workspace --all-targets "${FEATURES[@]}" -q -- -D warnings
+stage "cargo clippy -D warnings (default features)" cargo clippy -p plant-emulator --all-targets -q -- -D warnings
+stage "cargo build (binaries)" cargo build --workspace --bins "${FEATURES[@]}" -q
+stage "cargo test" cargo test --workspace "${FEATURES[@]}" -q
+stage "cargo doc" env RUSTDOCFLAGS="-D warnings" cargo doc --workspace --no-deps "${FEATURES[@]}" -q
 stage "python venv" python_env
 stage "python peer tests (python-can, canopen, cantools)" python_tests
 stage "FMU: export, FMPy validate/simulate, hosting (scripts/fmu/test.sh)" bash scripts/fmu/test.sh

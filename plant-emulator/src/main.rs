@@ -77,6 +77,47 @@ struct Cli {
     fmu_mapping: Option<PathBuf>,
 }
 
+/// An emulator whose mechanics come from an FMU.
+#[cfg(feature = "fmu")]
+fn fmu_emulator(
+    fmu: &std::path::Path,
+    mapping: Option<&std::path::Path>,
+    seed: u64,
+    drive_params: &[DriveParams],
+    with_sensor: bool,
+) -> Result<Emulator> {
+    let mut mapping = match mapping {
+        Some(m) => rig_fmu_host::FmuMapping::from_file(m)
+            .with_context(|| format!("reading the FMU mapping {}", m.display()))?,
+        None => rig_fmu_host::FmuMapping::rig_plant(),
+    };
+    mapping.seed = seed;
+    let plant = rig_fmu_host::FmuPlant::load(fmu, &mapping)
+        .with_context(|| format!("loading the plant FMU {}", fmu.display()))?;
+    eprintln!(
+        "plant-emulator: mechanics from {} (FMI {})",
+        fmu.display(),
+        plant.fmi_version()
+    );
+    Emulator::new(Box::new(plant), drive_params, with_sensor).context("building the CANopen nodes")
+}
+
+/// Without the `fmu` feature: a clear error instead of a silent native plant.
+#[cfg(not(feature = "fmu"))]
+fn fmu_emulator(
+    fmu: &std::path::Path,
+    _mapping: Option<&std::path::Path>,
+    _seed: u64,
+    _drive_params: &[DriveParams],
+    _with_sensor: bool,
+) -> Result<Emulator> {
+    bail!(
+        "--plant-fmu {}: this plant-emulator was built without FMU support; rebuild with \
+         `cargo build -p plant-emulator --features fmu` (needs libclang-dev)",
+        fmu.display()
+    )
+}
+
 fn main() {
     if let Err(e) = real_main() {
         eprintln!("plant-emulator: error: {e:#}");
@@ -134,23 +175,13 @@ fn real_main() -> Result<()> {
         })
         .collect();
     let mut emu = match &cli.plant_fmu {
-        Some(fmu) => {
-            let mut mapping = match &cli.fmu_mapping {
-                Some(m) => rig_fmu_host::FmuMapping::from_file(m)
-                    .with_context(|| format!("reading the FMU mapping {}", m.display()))?,
-                None => rig_fmu_host::FmuMapping::rig_plant(),
-            };
-            mapping.seed = cli.seed;
-            let plant = rig_fmu_host::FmuPlant::load(fmu, &mapping)
-                .with_context(|| format!("loading the plant FMU {}", fmu.display()))?;
-            eprintln!(
-                "plant-emulator: mechanics from {} (FMI {})",
-                fmu.display(),
-                plant.fmi_version()
-            );
-            Emulator::new(Box::new(plant), &drive_params, !cli.no_sensor)
-                .context("building the CANopen nodes")?
-        }
+        Some(fmu) => fmu_emulator(
+            fmu,
+            cli.fmu_mapping.as_deref(),
+            cli.seed,
+            &drive_params,
+            !cli.no_sensor,
+        )?,
         None => {
             let rig = Rig::new(params.clone()).context("invalid rig parameters")?;
             Emulator::with_rig(rig, &drive_params, !cli.no_sensor)

@@ -13,5 +13,5 @@ cargo test -p rig-plant-fmu
 cargo test -p rig-fmu-host -- --include-ignored
 "$ROOT/.venv/bin/python" -m pytest -q "$ROOT/tests/python/test_fmu.py"
 # plant-emulator --plant-fmu against the native rig, both processes in lockstep.
-cargo build -q -p plant-emulator -p target-rt
+cargo build -q -p plant-emulator -p target-rt --features plant-emulator/fmu
 cargo test -q -p rig-tests --test fmu_plant -- --include-ignored
