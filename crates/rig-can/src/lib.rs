@@ -8,6 +8,7 @@ pub mod busload;
 pub mod frame;
 pub mod memory;
 pub mod outbox;
+mod poll;
 #[cfg(target_os = "linux")]
 pub mod socketcan;
 pub mod text;

@@ -5,7 +5,7 @@
 //! buses' timestamps (see [`SocketCanBus`]).
 
 use std::os::fd::AsRawFd;
-use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
 use ::socketcan::{CanSocket, EmbeddedFrame, ExtendedId, Socket, SocketOptions, StandardId};
 
@@ -319,30 +319,8 @@ impl CanBus for SocketCanBus {
 
     /// Polls the socket until a frame arrives or `timeout` passes. RT-safe.
     fn recv_timeout(&mut self, timeout: Duration) -> Result<Option<ReceivedFrame>, BusError> {
-        let start = Instant::now();
-        loop {
-            if let Some(f) = self.try_recv()? {
-                return Ok(Some(f));
-            }
-            let left = timeout.saturating_sub(start.elapsed());
-            if left.is_zero() {
-                return Ok(None);
-            }
-            let ms = left.as_micros().div_ceil(1000).min(i32::MAX as u128) as libc::c_int;
-            let mut pfd = libc::pollfd {
-                fd: self.sock.as_raw_fd(),
-                events: libc::POLLIN,
-                revents: 0,
-            };
-            // SAFETY: one valid pollfd for the duration of the call.
-            let rc = unsafe { libc::poll(&mut pfd, 1, ms) };
-            if rc < 0 {
-                let e = std::io::Error::last_os_error();
-                if e.kind() != std::io::ErrorKind::Interrupted {
-                    return Err(BusError::Io(e));
-                }
-            }
-        }
+        let fd = self.sock.as_raw_fd();
+        crate::poll::recv_until(fd, timeout, || self.try_recv())
     }
 
     fn stats(&self) -> BusStats {
@@ -465,11 +443,11 @@ mod tests {
         let mut a = SocketCanBus::open(&ifname).unwrap();
         let mut b = SocketCanBus::open(&ifname).unwrap();
         // Empty queue: try_recv answers at once.
-        let t = Instant::now();
+        let t = std::time::Instant::now();
         assert!(b.try_recv().unwrap().is_none());
         assert!(t.elapsed() < Duration::from_millis(50), "{:?}", t.elapsed());
         // recv_timeout waits about as long as asked, no less.
-        let t = Instant::now();
+        let t = std::time::Instant::now();
         assert!(b
             .recv_timeout(Duration::from_millis(100))
             .unwrap()

@@ -15,7 +15,7 @@ pub mod codec;
 
 use std::net::{IpAddr, Ipv4Addr, Ipv6Addr, SocketAddr, UdpSocket};
 use std::os::fd::AsRawFd;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use socket2::{Domain, Protocol, SockAddr, Socket, Type};
 
@@ -302,31 +302,8 @@ impl CanBus for UdpMulticastBus {
 
     /// Polls the receive socket until a frame arrives or `timeout` passes. RT-safe.
     fn recv_timeout(&mut self, timeout: Duration) -> Result<Option<ReceivedFrame>, BusError> {
-        let start = Instant::now();
-        loop {
-            if let Some(f) = self.try_recv()? {
-                return Ok(Some(f));
-            }
-            let left = timeout.saturating_sub(start.elapsed());
-            if left.is_zero() {
-                return Ok(None);
-            }
-            // Round up so that a sub-millisecond wait does not spin.
-            let ms = left.as_micros().div_ceil(1000).min(i32::MAX as u128) as libc::c_int;
-            let mut pfd = libc::pollfd {
-                fd: self.rx.as_raw_fd(),
-                events: libc::POLLIN,
-                revents: 0,
-            };
-            // SAFETY: one valid pollfd for the duration of the call.
-            let rc = unsafe { libc::poll(&mut pfd, 1, ms) };
-            if rc < 0 {
-                let e = std::io::Error::last_os_error();
-                if e.kind() != std::io::ErrorKind::Interrupted {
-                    return Err(BusError::Io(e));
-                }
-            }
-        }
+        let fd = self.rx.as_raw_fd();
+        crate::poll::recv_until(fd, timeout, || self.try_recv())
     }
 
     fn stats(&self) -> BusStats {
