@@ -1,7 +1,7 @@
 //! target-rt: the hard-timed controller of the rig.
 //!
-//! Sans-I/O pieces ([`master`], [`control`], [`reference`](mod@reference), [`app`]) are plain deterministic
-//! code; [`runner`] is the one place where they meet a bus ([`rig_can::CanBus`]) and a clock
+//! Sans-I/O pieces ([`master`], [`control`], [`reference`](mod@reference), [`app`]) are plain
+//! deterministic code; [`runner`] is the one place where they meet a bus ([`rig_can::CanBus`]) and a clock
 //! ([`rig_rt::clock::Clock`]).
 
 pub mod app;

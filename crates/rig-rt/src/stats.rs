@@ -76,6 +76,10 @@ impl LatencyHistogram {
         for (i, &n) in self.buckets.iter().enumerate() {
             seen += u64::from(n);
             if seen >= rank {
+                if i == BUCKETS - 1 {
+                    // The overflow bucket has no upper edge: the exact max bounds it.
+                    return self.max_ns as f64 / 1_000.0;
+                }
                 let upper_ns = (i as u64 + 1) * BUCKET_NS;
                 return upper_ns.min(self.max_ns) as f64 / 1_000.0;
             }
