@@ -6,7 +6,9 @@ cd "$(dirname "$0")/.."
 ROOT=$PWD
 export HIL_CACHE=${HIL_CACHE:-/var/cache/hil-rig}
 mkdir -p "$HIL_CACHE"
-export CARGO_TARGET_DIR=${CARGO_TARGET_DIR:-$HIL_CACHE/target}
+# The build cache lives under /var/lib: the vcan guest mounts a tmpfs over /var/cache and must
+# see the binaries.
+export CARGO_TARGET_DIR=${CARGO_TARGET_DIR:-/var/lib/hil-rig/target}
 export CARGO_TERM_COLOR=never
 export PIP_CACHE_DIR=$HIL_CACHE/pip
 BIN=$CARGO_TARGET_DIR/debug
