@@ -47,7 +47,8 @@ if [ ${#need_apt[@]} -gt 0 ]; then
 fi
 
 python_env() {
-    local venv=$HIL_CACHE/venv
+    # Under /var/lib, not /var/cache: the vcan guest must see it (tmpfs over /var/cache).
+    local venv=/var/lib/hil-rig/venv
     if [ ! -x "$venv/bin/python" ]; then
         python3 -m venv "$venv" || return 1
     fi

@@ -4,7 +4,7 @@
 use rig_can::Outbox;
 use rig_canopen::nmt::NmtState;
 use rig_canopen::od::{Access, DataType, Entry, ObjectDictionary, ObjectKind, Value};
-use rig_canopen::pdo::{insert_pdo_objects, PdoComm, PdoDefault, PdoKind};
+use rig_canopen::pdo::{insert_pdo_objects, PdoDefault, PdoKind};
 use rig_canopen::{CanOpenError, NodeId, SdoAbort};
 use rig_cia402::{Drive402, ModeOfOperation, PowerState};
 use rig_physics::Measurements;
@@ -257,7 +257,7 @@ pub fn drive_od(node: NodeId, p: &DriveParams) -> Result<ObjectDictionary, CanOp
             &[(0x607A, 0, 32), (0x60FF, 0, 32)],
         )?,
     ];
-    let tpdos = [
+    let mut tpdos = [
         PdoDefault::standard(
             PdoKind::Tpdo,
             1,
@@ -273,12 +273,10 @@ pub fn drive_od(node: NodeId, p: &DriveParams) -> Result<ObjectDictionary, CanOp
             &[(0x606C, 0, 32), (0x6077, 0, 16), (0x6061, 0, 8)],
         )?,
     ];
+    // TPDO2 is mapped but off by default (its power-on value, so that NMT reset communication
+    // keeps it off): with it the 1 ms cycle would not fit 1 Mbit/s.
+    tpdos[1].comm.cob_id |= 0x8000_0000;
     insert_pdo_objects(&mut od, node, &rpdos, &tpdos)?;
-    // TPDO2 is mapped but off by default: with it the 1 ms cycle would not fit 1 Mbit/s.
-    let comm_index = PdoKind::Tpdo.comm_index(2)?;
-    let mut comm = PdoComm::from_od(&od, comm_index)?;
-    comm.cob_id |= 0x8000_0000;
-    comm.to_od(&mut od, comm_index)?;
     Ok(od)
 }
 

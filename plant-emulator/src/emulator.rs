@@ -660,3 +660,36 @@ mod params_tests {
         ));
     }
 }
+
+#[cfg(test)]
+mod reset_tests {
+    use super::*;
+    use rig_physics::{Rig, RigParams};
+
+    /// TPDO2 is off at power-on and stays off after NMT reset communication (the master sends
+    /// one at every start), so each SYNC carries exactly TPDO1 of each drive and the sensor's.
+    #[test]
+    fn tpdo2_stays_disabled_across_reset_communication() {
+        let rig = Rig::new(RigParams::default()).unwrap();
+        let mut e = Emulator::new(Box::new(rig), &[DriveParams::default(); 2], true).unwrap();
+        let mut out = Outbox::default();
+        e.boot(0, &mut out);
+        for cmd in [0x82u8, 0x01] {
+            e.on_frame(
+                &CanFrame::new(0x000, &[cmd, 0]).unwrap(),
+                0.0,
+                Some(1e-3),
+                &mut out,
+            );
+        }
+        out.clear();
+        e.on_frame(
+            &CanFrame::new(0x080, &[1]).unwrap(),
+            0.0,
+            Some(1e-3),
+            &mut out,
+        );
+        let ids: Vec<u32> = out.iter().map(|f| f.id()).collect();
+        assert_eq!(ids, vec![0x181, 0x182, 0x190]);
+    }
+}

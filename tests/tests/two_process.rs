@@ -47,6 +47,9 @@ fn lockstep_run_enables_drives_and_tracks() {
     let cycles = r["cycles"].as_u64().unwrap();
     assert!((4000..=4020).contains(&cycles), "{r}");
     assert_eq!(r["missed_feedback"], 0, "{r}");
+    // Only the specified frames: no TPDO2 (disabled by default) or other strays.
+    assert_eq!(r["bus"]["unexpected_frames"], 0, "{r}");
+    assert_eq!(r["bus"]["malformed_frames"], 0, "{r}");
     assert_eq!(r["stop_reason"]["kind"], "requested");
     for d in r["drives"].as_array().unwrap() {
         assert_eq!(d["nmt_state"], "Operational", "{d}");
