@@ -25,12 +25,36 @@ if [ -z "${PLANT_BIN:-}" ] || [ -z "${TARGET_BIN:-}" ]; then
 fi
 work=$(mktemp -d)
 pids=()
+# SOFTIRQ_PRIO=N (root): run the kernel's softirq threads (ksoftirqd) at SCHED_FIFO N for the
+# benchmark and restore them afterwards. On a stock kernel the UDP bus's packets are delivered in
+# softirq context; under load that work moves to ksoftirqd, a SCHED_OTHER thread that the HTTP
+# server and the load generator then delay. A PREEMPT_RT setup prioritizes these threads.
+softirq_saved=()
+restore_softirq() {
+    local entry
+    for entry in "${softirq_saved[@]}"; do
+        # pid:policy-flag:priority
+        IFS=: read -r pid flag prio <<<"$entry"
+        chrt "$flag" -p "$prio" "$pid" 2>/dev/null || true
+    done
+}
 cleanup() {
     for p in "${pids[@]}"; do kill "$p" 2>/dev/null || true; done
     wait 2>/dev/null || true
+    restore_softirq
     rm -rf "$work"
 }
 trap cleanup EXIT
+if [ -n "${SOFTIRQ_PRIO:-}" ]; then
+    for pid in $(pgrep -x 'ksoftirqd/[0-9]+' || true); do
+        policy=$(chrt -p "$pid" | sed -n 's/.*policy: SCHED_\([A-Z]*\).*/\1/p')
+        prio_now=$(chrt -p "$pid" | sed -n 's/.*priority: \([0-9]*\).*/\1/p')
+        case $policy in FIFO) flag=-f ;; RR) flag=-r ;; BATCH) flag=-b ;; IDLE) flag=-i ;; *) flag=-o ;; esac
+        softirq_saved+=("$pid:$flag:${prio_now:-0}")
+        chrt -f -p "$SOFTIRQ_PRIO" "$pid"
+    done
+    echo "ksoftirqd threads at SCHED_FIFO $SOFTIRQ_PRIO for this benchmark (${#softirq_saved[@]} threads)"
+fi
 
 free_port() { python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1",0)); print(s.getsockname()[1])'; }
 
