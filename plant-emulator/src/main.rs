@@ -54,6 +54,10 @@ struct Cli {
     /// SCHED_FIFO priority of the bus loop in realtime mode (needs root or CAP_SYS_NICE); 0 = none.
     #[arg(long, default_value_t = 70)]
     rt_priority: i32,
+    /// Pin the bus loop to this CPU (realtime) and keep the rest of the process (HTTP, truth
+    /// writer) off it.
+    #[arg(long)]
+    cpu: Option<usize>,
     /// Write the drive's and the sensor's EDS files into this folder and exit.
     #[arg(long)]
     write_eds: Option<PathBuf>,
@@ -129,6 +133,13 @@ fn real_main() -> Result<()> {
     let cli = Cli::parse();
     if let Some(dir) = &cli.write_eds {
         return write_eds(dir);
+    }
+    if let Some(cpu) = cli.cpu {
+        // Before any other thread starts, so that they inherit the mask; the bus loop (this
+        // thread) pins itself to `cpu` later.
+        if let Err(e) = rig_rt::keep_off_cpu(cpu) {
+            eprintln!("plant-emulator: warning: {e}");
+        }
     }
     if cli.print_params_md {
         print!("{}", plant_emulator::params::markdown());
@@ -237,7 +248,7 @@ fn real_main() -> Result<()> {
         None => (None, None),
     };
     if cli.mode == Mode::Realtime && cli.rt_priority > 0 {
-        let rt = rig_rt::setup_current_thread(Some(cli.rt_priority), true, None);
+        let rt = rig_rt::setup_current_thread(Some(cli.rt_priority), true, cli.cpu);
         for note in &rt.notes {
             eprintln!("plant-emulator: {note}");
         }

@@ -40,6 +40,8 @@ pub struct RunOptions {
     pub max_cycles: Option<u64>,
     pub axes: usize,
     pub rt_priority: Option<i32>,
+    /// CPU the cycle thread is pinned to (the rest of the process keeps off it, see main).
+    pub cpu: Option<usize>,
     pub capture: Option<PathBuf>,
     pub params: AppParams,
 }
@@ -55,6 +57,7 @@ impl RunOptions {
             max_cycles: None,
             axes: 2,
             rt_priority: None,
+            cpu: None,
             capture: None,
             params: AppParams::default(),
         }
@@ -134,10 +137,11 @@ pub fn run_with_http(
         ..LoopConfig::default()
     };
     let prio = opts.rt_priority;
+    let cpu = opts.cpu;
     let handle = std::thread::Builder::new()
         .name("cycle".into())
         .spawn(move || {
-            let rt = rig_rt::setup_current_thread(prio, prio.is_some(), None);
+            let rt = rig_rt::setup_current_thread(prio, prio.is_some(), cpu);
             let stats = run_loop_with(
                 &mut bus,
                 &MonotonicClock,

@@ -44,6 +44,10 @@ struct Cli {
     /// SCHED_FIFO priority of the cycle thread (needs root or CAP_SYS_NICE); 0 = none.
     #[arg(long, default_value_t = 80)]
     rt_priority: i32,
+    /// Pin the cycle thread to this CPU and keep the rest of the process (HTTP, capture writer)
+    /// off it.
+    #[arg(long)]
+    cpu: Option<usize>,
     /// Friction + gravity model (JSON) for the reaction torque observer.
     #[arg(long)]
     friction_model: Option<PathBuf>,
@@ -149,6 +153,12 @@ fn real_main() -> Result<()> {
     if let Some(Command::Experiment(a)) = cli.command {
         return experiment(a);
     }
+    if let Some(cpu) = cli.cpu {
+        // Before any other thread starts, so that they inherit the mask.
+        if let Err(e) = rig_rt::keep_off_cpu(cpu) {
+            eprintln!("target-rt: warning: {e}");
+        }
+    }
     if cli.print_params_md {
         print!("{}", target_rt::params::markdown());
         return Ok(());
@@ -185,6 +195,7 @@ fn real_main() -> Result<()> {
         max_cycles,
         axes: usize::from(cli.axes),
         rt_priority: (cli.rt_priority > 0).then_some(cli.rt_priority),
+        cpu: cli.cpu,
         capture: cli.capture.clone(),
         params,
     };

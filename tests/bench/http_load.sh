@@ -25,6 +25,7 @@ if [ -z "${PLANT_BIN:-}" ] || [ -z "${TARGET_BIN:-}" ]; then
 fi
 work=$(mktemp -d)
 pids=()
+# CPU=N: pin both cycles to CPU N and keep their HTTP runtimes, writers and the load off it.
 # SOFTIRQ_PRIO=N (root): run the kernel's softirq threads (ksoftirqd) at SCHED_FIFO N for the
 # benchmark and restore them afterwards. On a stock kernel the UDP bus's packets are delivered in
 # softirq context; under load that work moves to ksoftirqd, a SCHED_OTHER thread that the HTTP
@@ -64,11 +65,11 @@ run() {
     local bus="udp://239.74.163.2:$((46000 + RANDOM % 400))"
     local port
     port=$(free_port)
-    "$PLANT_BIN" --bus "$bus" --mode realtime --rt-priority "$plant_prio" --http off \
+    "$PLANT_BIN" --bus "$bus" --mode realtime --rt-priority "$plant_prio" --http off ${CPU:+--cpu "$CPU"} \
         --idle-exit-s 2 >"$work/$name.plant.log" 2>&1 &
     local plant=$!
     pids+=($plant)
-    "$TARGET_BIN" --bus "$bus" --mode realtime --rt-priority "$prio" --duration "$duration" \
+    "$TARGET_BIN" --bus "$bus" --mode realtime --rt-priority "$prio" --duration "$duration" ${CPU:+--cpu "$CPU"} \
         --http "127.0.0.1:$port" --report "$work/$name.json" >"$work/$name.target.log" 2>&1 &
     local target=$!
     pids+=($target)

@@ -65,3 +65,32 @@ pub fn setup_current_thread(
     }
     out
 }
+
+/// Keeps the calling thread (and every thread it creates from now on, e.g. an HTTP runtime)
+/// off `cpu`, so that the cycle thread pinned there shares it with nothing else of this
+/// process. Call early in `main`, before starting other threads. Not RT-safe (startup only).
+pub fn keep_off_cpu(cpu: usize) -> Result<(), String> {
+    let online = std::thread::available_parallelism().map_or(1, |n| n.get());
+    if online < 2 {
+        return Err(format!("only {online} CPU: cannot keep CPU {cpu} free"));
+    }
+    // SAFETY: cpu_set_t is plain data; CPU_SET stays in bounds below CPU_SETSIZE.
+    unsafe {
+        let mut set: libc::cpu_set_t = std::mem::zeroed();
+        let mut any = false;
+        for c in (0..online).filter(|&c| c != cpu && c < libc::CPU_SETSIZE as usize) {
+            libc::CPU_SET(c, &mut set);
+            any = true;
+        }
+        if !any {
+            return Err(format!("no CPU left besides {cpu}"));
+        }
+        if libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) != 0 {
+            return Err(format!(
+                "keeping threads off CPU {cpu} refused ({})",
+                std::io::Error::last_os_error()
+            ));
+        }
+    }
+    Ok(())
+}

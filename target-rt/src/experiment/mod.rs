@@ -147,6 +147,7 @@ fn two_process_run(
             max_cycles: Some(cycles),
             axes: 2,
             rt_priority: None,
+            cpu: None,
             capture: Some(capture_path.clone()),
             params,
         },
