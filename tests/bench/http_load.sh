@@ -94,31 +94,40 @@ run() {
     return 0
 }
 
-run idle 0
-run loaded 1
+# REPEAT=N alternates N idle/loaded pairs and compares medians: on a shared machine a
+# neighbour's burst then hits one pair, not the verdict.
+repeat=${REPEAT:-1}
+for i in $(seq 1 "$repeat"); do
+    run "idle$i" 0
+    run "loaded$i" 1
+done
 
-python3 - "$work" "$rate" "$duration" <<'PY'
-import json, sys
-work, rate, duration = sys.argv[1], sys.argv[2], sys.argv[3]
-a = json.load(open(f"{work}/idle.json"))
-b = json.load(open(f"{work}/loaded.json"))
-load = json.load(open(f"{work}/loaded.load.json"))
-wa, wb = a["wake_latency_us"], b["wake_latency_us"]
-ea, eb = a["exec_us"], b["exec_us"]
+python3 - "$work" "$rate" "$duration" "$repeat" <<'PY'
+import json, statistics, sys
+work, rate, duration, repeat = sys.argv[1], sys.argv[2], sys.argv[3], int(sys.argv[4])
+idle = [json.load(open(f"{work}/idle{i}.json")) for i in range(1, repeat + 1)]
+loaded = [json.load(open(f"{work}/loaded{i}.json")) for i in range(1, repeat + 1)]
+loads = [json.load(open(f"{work}/loaded{i}.load.json")) for i in range(1, repeat + 1)]
+def med(runs, key, field):
+    return statistics.median(r[key][field] for r in runs)
 def ratio(x, y):
     return f"{y / x:.2f}" if x > 0 else "n/a"
-print(f"target-rt realtime, {a['period_us']} us period, {duration} s per run; "
+print(f"target-rt realtime, {idle[0]['period_us']} us period, {duration} s per run, {repeat} idle/loaded pair(s); "
       f"load: GET /status at {rate}/s + 1 SSE stream (all signals, every cycle)")
-print(f"load done: {load}")
-print(f"{'':22}{'idle':>10}{'loaded':>10}{'ratio':>8}")
-for label, x, y in [
-    ("wake latency p99 us", wa["p99"], wb["p99"]),
-    ("wake latency max us", wa["max"], wb["max"]),
-    ("exec p99 us", ea["p99"], eb["p99"]),
-    ("exec max us", ea["max"], eb["max"]),
+print(f"load done (last pair): {loads[-1]}")
+if repeat > 1:
+    print("per pair, wake latency p99 us idle -> loaded:",
+          ", ".join(f"{a['wake_latency_us']['p99']:.0f}->{b['wake_latency_us']['p99']:.0f}" for a, b in zip(idle, loaded)))
+label = "median " if repeat > 1 else ""
+print(f"{'':26}{'idle':>10}{'loaded':>10}{'ratio':>8}")
+for name, key, field in [
+    ("wake latency p99 us", "wake_latency_us", "p99"),
+    ("wake latency max us", "wake_latency_us", "max"),
+    ("exec p99 us", "exec_us", "p99"),
+    ("exec max us", "exec_us", "max"),
 ]:
-    print(f"{label:22}{x:10.1f}{y:10.1f}{ratio(x, y):>8}")
-print(f"{'overruns':22}{a['overruns']:10d}{b['overruns']:10d}")
-print(f"{'missed feedback':22}{a['missed_feedback']:10d}{b['missed_feedback']:10d}")
-print(f"{'cycles':22}{a['cycles']:10d}{b['cycles']:10d}")
+    x, y = med(idle, key, field), med(loaded, key, field)
+    print(f"{label + name:26}{x:10.1f}{y:10.1f}{ratio(x, y):>8}")
+for name in ["overruns", "missed_feedback"]:
+    print(f"{'total ' + name:26}{sum(r[name] for r in idle):10d}{sum(r[name] for r in loaded):10d}")
 PY

@@ -7,7 +7,7 @@
 set -euo pipefail
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
 echo "=== stock kernel scheduling (ksoftirqd SCHED_OTHER)"
-bash "$here/http_load.sh" "${1:-10}" "${2:-200}" | tail -9
+bash "$here/http_load.sh" "${1:-10}" "${2:-200}" | tail -12
 echo
 echo "=== ksoftirqd at SCHED_FIFO 60"
-SOFTIRQ_PRIO=60 bash "$here/http_load.sh" "${1:-10}" "${2:-200}" | tail -10
+SOFTIRQ_PRIO=60 bash "$here/http_load.sh" "${1:-10}" "${2:-200}" | tail -13
