@@ -354,22 +354,13 @@ mod tests {
     use serde_json::json;
 
     #[test]
-    fn schema_defaults_equal_the_physics_defaults() {
-        let p = PlantParams::default();
-        let from_schema = rig_params::with_defaults(p.clone()).unwrap();
-        assert_eq!(p, from_schema);
+    fn schema_is_consistent_with_the_physics_defaults() {
+        rig_params::check_schema_consistency(PlantParams::default()).unwrap();
     }
 
     #[test]
-    fn every_schema_entry_round_trips() {
+    fn internal_fields_and_wrong_types_are_refused() {
         let mut p = PlantParams::default();
-        for s in PlantParams::schema() {
-            let v = p
-                .get(s.name)
-                .unwrap_or_else(|| panic!("no getter for {}", s.name));
-            p.set(s.name, &v).unwrap();
-            assert_eq!(p.get(s.name), Some(v));
-        }
         assert!(p.get("cli_loads").is_none());
         assert!(p.set("fc_pos_nm", &ParamValue::Bool(false)).is_err());
     }

@@ -436,22 +436,13 @@ mod tests {
     use serde_json::json;
 
     #[test]
-    fn schema_defaults_equal_the_app_defaults() {
-        let from_app = TargetParams::default();
-        let from_schema = rig_params::with_defaults(from_app.clone()).unwrap();
-        assert_eq!(from_app, from_schema);
+    fn schema_is_consistent_with_the_app_defaults() {
+        rig_params::check_schema_consistency(TargetParams::default()).unwrap();
     }
 
     #[test]
-    fn every_schema_entry_round_trips_through_get_and_set() {
+    fn wrong_types_are_refused() {
         let mut p = TargetParams::default();
-        for s in TargetParams::schema() {
-            let v = p
-                .get(s.name)
-                .unwrap_or_else(|| panic!("no getter for {}", s.name));
-            p.set(s.name, &v).unwrap();
-            assert_eq!(p.get(s.name), Some(v), "{}", s.name);
-        }
         assert_eq!(p.get("nope"), None);
         assert!(p.set("nope", &ParamValue::F64(1.0)).is_err());
         assert!(p.set("kv", &ParamValue::Bool(true)).is_err());

@@ -8,6 +8,7 @@
 
 mod batch;
 mod channel;
+mod check;
 mod docs;
 mod spec;
 
@@ -16,6 +17,7 @@ pub use channel::{
     Applied, AppliedAt, ChannelConfig, ParamChannel, ParamsCycleEnd, ParamsHandle, PatchError,
     PatchOutcome,
 };
+pub use check::check_schema_consistency;
 pub use docs::{markdown_table, openapi_schema, param_value_schema};
 pub use spec::{
     spec_of, validate, with_defaults, ParamError, ParamSet, ParamSpec, ParamType, ParamValue,
