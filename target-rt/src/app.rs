@@ -202,6 +202,10 @@ pub fn capture_header(axis_names: &[&str]) -> Vec<String> {
         }
     }
     h.push("params_version".to_string());
+    // Realtime only (0 in lockstep): the cycle's deadline on CLOCK_MONOTONIC and its wake-up
+    // latency, so that benchmarks can attribute every cycle to what ran beside it.
+    h.push("deadline_mono_s".to_string());
+    h.push("wake_latency_us".to_string());
     h
 }
 
@@ -304,6 +308,8 @@ pub struct RigApp {
     http: Option<rig_http::SampleSink>,
     telemetry: Option<Arc<CycleTelemetry>>,
     params_version: u64,
+    deadline_mono_s: f64,
+    wake_latency_us: f64,
 }
 
 /// Builds the estimator of one axis.
@@ -362,6 +368,8 @@ impl RigApp {
             http: None,
             telemetry: None,
             params_version: 0,
+            deadline_mono_s: 0.0,
+            wake_latency_us: 0.0,
         })
     }
 
@@ -489,6 +497,11 @@ impl RigApp {
 }
 
 impl crate::runner::CycleApp for RigApp {
+    fn cycle_timing(&mut self, deadline_ns: u64, wake_latency_ns: u64) {
+        self.deadline_mono_s = deadline_ns as f64 * 1e-9;
+        self.wake_latency_us = wake_latency_ns as f64 * 1e-3;
+    }
+
     fn step(&mut self, cycle: u64, t_s: f64, master: &mut Master) {
         // The cycle boundary: a new snapshot is in force from this cycle's computation on,
         // so this cycle's capture row already shows it.
@@ -580,6 +593,8 @@ impl crate::runner::CycleApp for RigApp {
                 self.row.extend_from_slice(&a.signals.values());
             }
             self.row.push(self.params_version as f64);
+            self.row.push(self.deadline_mono_s);
+            self.row.push(self.wake_latency_us);
             sink.push(&self.row);
         }
         if let Some(sink) = self.http.as_mut() {

@@ -58,6 +58,11 @@ impl Default for LoopConfig {
 pub trait CycleApp {
     /// One control step at cycle `cycle` (time `t_s = cycle * period`). Must be RT-safe.
     fn step(&mut self, cycle: u64, t_s: f64, master: &mut Master);
+
+    /// This cycle's timing, just before [`CycleApp::step`]: the deadline on the monotonic
+    /// clock and how late the thread woke (both 0 in lockstep, which has no deadlines, so that
+    /// lockstep captures stay deterministic). RT-safe.
+    fn cycle_timing(&mut self, _deadline_ns: u64, _wake_latency_ns: u64) {}
 }
 
 /// Statistics of a finished loop.
@@ -394,6 +399,12 @@ pub fn run_loop_with<B: CanBus, C: Clock, A: CycleApp, S: StopFlag + ?Sized>(
 
         if !lockstep_bringup {
             let t_s = k as f64 * cfg.period_us as f64 * 1e-6;
+            match cfg.mode {
+                Mode::Realtime => {
+                    app.cycle_timing(deadline_ns, wake_ns.saturating_sub(deadline_ns))
+                }
+                Mode::Lockstep => app.cycle_timing(0, 0),
+            }
             app.step(k, t_s, master);
             if master.phase() == Phase::Run {
                 stats.run_cycles += 1;
