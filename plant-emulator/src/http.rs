@@ -89,67 +89,11 @@ pub fn http_values(t: &crate::emulator::SyncTruth, out: &mut [f64; MAX_HTTP_VALU
     n
 }
 
-/// A latency histogram the loop records into and other threads read, lock-free: 1 us buckets
-/// up to 2 ms (later values in the last bucket), exact max and mean.
-pub struct AtomicHistogram {
-    buckets: Box<[AtomicU64]>,
-    count: AtomicU64,
-    sum_ns: AtomicU64,
-    max_ns: AtomicU64,
-}
+pub use rig_rt::stats::AtomicHistogram;
 
-const BUCKETS: usize = 2_000;
-
-impl Default for AtomicHistogram {
-    fn default() -> Self {
-        Self {
-            buckets: (0..BUCKETS).map(|_| AtomicU64::new(0)).collect(),
-            count: AtomicU64::new(0),
-            sum_ns: AtomicU64::new(0),
-            max_ns: AtomicU64::new(0),
-        }
-    }
-}
-
-impl AtomicHistogram {
-    /// Records one value. RT-safe: relaxed atomic adds only.
-    pub fn record(&self, value_ns: u64) {
-        let idx = ((value_ns / 1_000) as usize).min(BUCKETS - 1);
-        if let Some(b) = self.buckets.get(idx) {
-            b.fetch_add(1, Ordering::Relaxed);
-        }
-        self.sum_ns.fetch_add(value_ns, Ordering::Relaxed);
-        self.max_ns.fetch_max(value_ns, Ordering::Relaxed);
-        self.count.fetch_add(1, Ordering::Relaxed);
-    }
-
-    /// `{p50, p99, max, mean, count}` in microseconds (bucket upper edges capped by the max).
-    /// O(buckets): call it off the loop.
-    pub fn summary(&self) -> serde_json::Value {
-        let count: u64 = self.buckets.iter().map(|b| b.load(Ordering::Relaxed)).sum();
-        let max_ns = self.max_ns.load(Ordering::Relaxed);
-        let q = |q: f64| -> f64 {
-            if count == 0 {
-                return 0.0;
-            }
-            let rank = ((q * count as f64).ceil() as u64).max(1);
-            let mut seen = 0;
-            for (i, b) in self.buckets.iter().enumerate() {
-                seen += b.load(Ordering::Relaxed);
-                if seen >= rank {
-                    return ((i as u64 + 1) * 1_000).min(max_ns) as f64 / 1_000.0;
-                }
-            }
-            max_ns as f64 / 1_000.0
-        };
-        let n = self.count.load(Ordering::Relaxed);
-        let mean = if n == 0 {
-            0.0
-        } else {
-            self.sum_ns.load(Ordering::Relaxed) as f64 / n as f64 / 1_000.0
-        };
-        json!({"p50": q(0.5), "p99": q(0.99), "max": max_ns as f64 / 1_000.0, "mean": mean, "count": n})
-    }
+/// `{p50, p99, max, mean, count}` (us) of a histogram, as /status shows it. Off the loop.
+pub fn summary(h: &AtomicHistogram) -> serde_json::Value {
+    serde_json::to_value(h.percentiles()).unwrap_or(serde_json::Value::Null)
 }
 
 /// Counters the bus loop publishes (relaxed atomic stores, RT-safe); read by the HTTP side.
@@ -248,7 +192,7 @@ impl ControlPlane for PlantControl {
             "params_version": t.params_version.load(Relaxed),
             "params_applied_sync": t.params_sync.load(Relaxed),
             "params_apply_errors": t.params_apply_errors.load(Relaxed),
-            "sync_exec_us": t.sync_exec.summary(),
+            "sync_exec_us": summary(&t.sync_exec),
             "bus": {
                 "tx_frames": t.tx_frames.load(Relaxed),
                 "rx_frames": t.rx_frames.load(Relaxed),
@@ -300,7 +244,7 @@ impl ControlPlane for PlantControl {
                 v.load(Relaxed)
             );
         }
-        let e = t.sync_exec.summary();
+        let e = summary(&t.sync_exec);
         let _ = write!(
             s,
             "# HELP plant_sync_exec_us SYNC handling time (microseconds).\n# TYPE plant_sync_exec_us summary\n\
@@ -479,7 +423,7 @@ mod tests {
         for us in 1..=100u64 {
             h.record(us * 1_000 - 500);
         }
-        let s = h.summary();
+        let s = summary(&h);
         assert_eq!(s["p50"], 50.0);
         assert_eq!(s["p99"], 99.0);
         assert_eq!(s["count"], 100);

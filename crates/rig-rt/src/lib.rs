@@ -7,5 +7,5 @@ pub mod stats;
 pub mod thread;
 
 pub use clock::{monotonic_now_ns, Clock, MockClock, MonotonicClock};
-pub use stats::{LatencyHistogram, Percentiles};
+pub use stats::{AtomicHistogram, LatencyHistogram, Percentiles};
 pub use thread::{keep_off_cpu, setup_current_thread, RtSetup};

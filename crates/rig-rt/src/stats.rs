@@ -1,5 +1,7 @@
 //! Allocation-free latency statistics for the cycle thread.
 
+use std::sync::atomic::{AtomicU64, Ordering};
+
 use serde::Serialize;
 
 /// Histogram bucket width in nanoseconds: 1 us resolution.
@@ -103,6 +105,87 @@ impl LatencyHistogram {
     }
 }
 
+/// Buckets of an [`AtomicHistogram`] (1 us each); longer values land in the last one.
+pub const ATOMIC_HISTOGRAM_BUCKETS: usize = 2_000;
+
+/// A latency histogram a cycle thread records into and other threads (HTTP status, metrics)
+/// read, lock-free:
+/// 1 us buckets up to 2 ms (later values in the last bucket), exact max and mean.
+pub struct AtomicHistogram {
+    buckets: Box<[AtomicU64]>,
+    count: AtomicU64,
+    sum_ns: AtomicU64,
+    max_ns: AtomicU64,
+}
+
+impl Default for AtomicHistogram {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl AtomicHistogram {
+    /// Allocates the buckets (not RT-safe; call before the cycle starts).
+    pub fn new() -> Self {
+        Self {
+            buckets: (0..ATOMIC_HISTOGRAM_BUCKETS)
+                .map(|_| AtomicU64::new(0))
+                .collect(),
+            count: AtomicU64::new(0),
+            sum_ns: AtomicU64::new(0),
+            max_ns: AtomicU64::new(0),
+        }
+    }
+
+    /// Records one value. RT-safe: a few relaxed atomic adds, no lock, no allocation.
+    pub fn record(&self, value_ns: u64) {
+        let idx = ((value_ns / 1_000) as usize).min(ATOMIC_HISTOGRAM_BUCKETS - 1);
+        if let Some(b) = self.buckets.get(idx) {
+            b.fetch_add(1, Ordering::Relaxed);
+        }
+        self.sum_ns.fetch_add(value_ns, Ordering::Relaxed);
+        self.max_ns.fetch_max(value_ns, Ordering::Relaxed);
+        self.count.fetch_add(1, Ordering::Relaxed);
+    }
+
+    /// p50, p99, max and mean (us) of what was recorded so far. A quantile is the upper edge of
+    /// its bucket, capped by the exact max. O(buckets): call it off the cycle.
+    pub fn percentiles(&self) -> Percentiles {
+        let count: u64 = self.buckets.iter().map(|b| b.load(Ordering::Relaxed)).sum();
+        let max_ns = self.max_ns.load(Ordering::Relaxed);
+        let q = |q: f64| -> f64 {
+            if count == 0 {
+                return 0.0;
+            }
+            let rank = ((q * count as f64).ceil() as u64).max(1);
+            let mut seen = 0u64;
+            for (i, b) in self.buckets.iter().enumerate() {
+                seen += b.load(Ordering::Relaxed);
+                if seen >= rank {
+                    if i == ATOMIC_HISTOGRAM_BUCKETS - 1 {
+                        // The overflow bucket has no upper edge: the exact max bounds it.
+                        return max_ns as f64 / 1_000.0;
+                    }
+                    return ((i as u64 + 1) * 1_000).min(max_ns) as f64 / 1_000.0;
+                }
+            }
+            max_ns as f64 / 1_000.0
+        };
+        let n = self.count.load(Ordering::Relaxed);
+        Percentiles {
+            p50: q(0.5),
+            p99: q(0.99),
+            max: max_ns as f64 / 1_000.0,
+            mean: if n == 0 {
+                0.0
+            } else {
+                self.sum_ns.load(Ordering::Relaxed) as f64 / n as f64 / 1_000.0
+            },
+            count: n,
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -129,5 +212,23 @@ mod tests {
         assert_eq!(h.quantile_us(0.5), 5_000_000.0);
         h.clear();
         assert_eq!(h.percentiles(), Percentiles::default());
+    }
+
+    #[test]
+    fn atomic_histogram_percentiles() {
+        let h = AtomicHistogram::new();
+        assert_eq!(h.percentiles().count, 0);
+        for us in 1..=100u64 {
+            h.record(us * 1_000 - 500);
+        }
+        let p = h.percentiles();
+        assert_eq!(p.count, 100);
+        assert_eq!(p.p50, 50.0);
+        assert_eq!(p.p99, 99.0);
+        assert_eq!(p.max, 99.5);
+        assert!((p.mean - 50.0).abs() < 1e-9, "{}", p.mean);
+        // Beyond the last bucket: the max stays exact.
+        h.record(5_000_000);
+        assert_eq!(h.percentiles().max, 5_000.0);
     }
 }
