@@ -2,14 +2,10 @@
 //! published [`PlantTelemetry`] and the ground-truth signals, served by axum on a small tokio
 //! runtime whose threads are apart from the bus loop. The loop never waits on anything here.
 
-use std::net::SocketAddr;
 use std::sync::atomic::{AtomicU64, AtomicU8, Ordering};
 use std::sync::Arc;
-use std::time::Duration;
 
-use anyhow::Context;
-use rig_http::{AccessPolicy, AppState, CaptureHub, ControlPlane, SignalInfo};
-use rig_params::ParamsHandle;
+use rig_http::{CaptureHub, ControlPlane, SignalInfo};
 use serde_json::json;
 
 use crate::params::PlantParams;
@@ -17,9 +13,6 @@ use crate::runner::Mode;
 
 /// Default address of the plant's HTTP server.
 pub const DEFAULT_HTTP_ADDR: &str = "127.0.0.1:8702";
-
-/// Environment variable read for the bearer token when `--http-token` is not given.
-pub const TOKEN_ENV: &str = "RIG_HTTP_TOKEN";
 
 /// Records the sample ring holds (about 4 s at 1 kHz).
 pub const SAMPLE_RING_RECORDS: usize = 4096;
@@ -260,56 +253,15 @@ impl ControlPlane for PlantControl {
     }
 }
 
-/// A running HTTP server and its runtime.
-pub struct HttpServer {
-    runtime: tokio::runtime::Runtime,
-    addr: SocketAddr,
-}
+pub use rig_http::{HttpOptions, HttpServer, TOKEN_ENV};
 
-impl HttpServer {
-    /// The address actually bound.
-    pub fn local_addr(&self) -> SocketAddr {
-        self.addr
-    }
-
-    /// Stops serving; open streams are dropped after at most a second.
-    pub fn shutdown(self) {
-        self.runtime.shutdown_timeout(Duration::from_secs(1));
-    }
-}
-
-/// Where and how to serve.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct HttpOptions {
-    /// Where to listen.
-    pub addr: SocketAddr,
-    /// Bearer token for writes (required for a non-loopback address).
-    pub token: Option<String>,
-    /// Warn and go on without HTTP if binding fails (the default address).
-    pub optional: bool,
-}
-
-/// Builds [`HttpOptions`] from `--http` (`off`, `IP:PORT`, or the default) and `--http-token`
-/// (else [`TOKEN_ENV`]). `None` when disabled.
+/// Builds [`HttpOptions`] from `--http` (`off`, `IP:PORT`, or [`DEFAULT_HTTP_ADDR`]) and
+/// `--http-token` (else [`TOKEN_ENV`]). `None` when disabled.
 pub fn options_from_cli(
     http: Option<&str>,
     token: Option<String>,
 ) -> anyhow::Result<Option<HttpOptions>> {
-    let optional = http.is_none();
-    let raw = http.unwrap_or(DEFAULT_HTTP_ADDR).trim();
-    if raw.eq_ignore_ascii_case("off") {
-        return Ok(None);
-    }
-    let addr: SocketAddr = raw.parse().map_err(|_| {
-        anyhow::anyhow!("--http {raw:?}: expected IP:PORT (e.g. {DEFAULT_HTTP_ADDR}) or `off`")
-    })?;
-    let token = token.or_else(|| std::env::var(TOKEN_ENV).ok().filter(|t| !t.is_empty()));
-    AccessPolicy::for_bind(addr, token.clone()).context("--http-token")?;
-    Ok(Some(HttpOptions {
-        addr,
-        token,
-        optional,
-    }))
+    Ok(HttpOptions::from_cli(http, token, DEFAULT_HTTP_ADDR)?)
 }
 
 /// What the bus loop needs from the HTTP side.
@@ -343,7 +295,7 @@ pub fn start(
         axes: axis_names.len(),
         hub: hub.clone(),
     };
-    let server = serve(opts, control, ch.handle, hub)?;
+    let server = rig_http::serve(opts, control, ch.handle, hub, "plant-emulator")?;
     let link = PlantLink {
         cycle_end: ch.cycle_end,
         current: ch.initial,
@@ -351,54 +303,6 @@ pub fn start(
         telemetry,
     };
     Ok((server, link))
-}
-
-fn serve<C: ControlPlane>(
-    opts: &HttpOptions,
-    control: C,
-    params: ParamsHandle<PlantParams>,
-    hub: CaptureHub,
-) -> anyhow::Result<Option<HttpServer>> {
-    let access = AccessPolicy::for_bind(opts.addr, opts.token.clone())?;
-    let listener = match std::net::TcpListener::bind(opts.addr) {
-        Ok(l) => l,
-        Err(e) if opts.optional => {
-            eprintln!(
-                "plant-emulator: warning: HTTP disabled: cannot bind {} ({e}); pass --http ADDR or --http off",
-                opts.addr
-            );
-            return Ok(None);
-        }
-        Err(e) => return Err(e).with_context(|| format!("binding HTTP to {}", opts.addr)),
-    };
-    listener.set_nonblocking(true)?;
-    let addr = listener.local_addr()?;
-    let runtime = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(1)
-        .max_blocking_threads(2)
-        .thread_name("http")
-        .enable_all()
-        .build()
-        .context("starting the HTTP runtime")?;
-    let state = Arc::new(AppState::new(
-        control,
-        params,
-        hub.clone(),
-        access,
-        "plant-emulator",
-    ));
-    runtime.block_on(async {
-        hub.spawn_drain(Duration::from_millis(10));
-        let listener = tokio::net::TcpListener::from_std(listener)?;
-        tokio::spawn(async move {
-            if let Err(e) = axum::serve(listener, rig_http::router(state)).await {
-                eprintln!("plant-emulator: HTTP server stopped: {e}");
-            }
-        });
-        Ok::<(), std::io::Error>(())
-    })?;
-    eprintln!("plant-emulator: HTTP on http://{addr}/");
-    Ok(Some(HttpServer { runtime, addr }))
 }
 
 #[cfg(test)]

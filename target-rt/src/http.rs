@@ -3,13 +3,9 @@
 //! threads are apart from the cycle thread. The cycle never waits on anything here: it swaps in
 //! parameter snapshots, pushes samples into a lock-free ring and stores atomics.
 
-use std::net::SocketAddr;
 use std::sync::Arc;
-use std::time::Duration;
 
-use anyhow::Context;
-use rig_http::{AccessPolicy, AppState, CaptureHub, ControlPlane, SignalInfo};
-use rig_params::ParamsHandle;
+use rig_http::{CaptureHub, ControlPlane, SignalInfo};
 use serde_json::json;
 
 use crate::params::TargetParams;
@@ -18,62 +14,19 @@ use crate::runner::{CycleTelemetry, Mode};
 /// Default address of target-rt's HTTP server.
 pub const DEFAULT_HTTP_ADDR: &str = "127.0.0.1:8701";
 
-/// Environment variable read for the bearer token when `--http-token` is not given.
-pub const TOKEN_ENV: &str = "RIG_HTTP_TOKEN";
-
 /// Records the capture ring holds (about 4 s at 1 kHz).
 pub const SAMPLE_RING_RECORDS: usize = 4096;
 
-/// How the HTTP server is configured.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct HttpOptions {
-    /// Where to listen.
-    pub addr: SocketAddr,
-    /// Bearer token for writes (required for a non-loopback address).
-    pub token: Option<String>,
-    /// If binding fails, warn and run without HTTP instead of failing (used for the default
-    /// address, so that several processes on one machine still run).
-    pub optional: bool,
-}
+pub use rig_http::{HttpOptions, HttpServer, TOKEN_ENV};
 
-/// Why an `--http` value was refused.
-#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-pub enum HttpAddrError {
-    /// Not `off` and not an `IP:PORT`.
-    #[error("--http {0:?}: expected IP:PORT (e.g. 127.0.0.1:8701) or `off`")]
-    Invalid(String),
-}
-
-/// Parses `--http`: `off` disables the server (`None`), otherwise an `IP:PORT`.
-pub fn parse_http_addr(s: &str) -> Result<Option<SocketAddr>, HttpAddrError> {
-    let t = s.trim();
-    if t.eq_ignore_ascii_case("off") {
-        return Ok(None);
-    }
-    t.parse::<SocketAddr>()
-        .map(Some)
-        .map_err(|_| HttpAddrError::Invalid(s.to_owned()))
-}
-
-/// Builds [`HttpOptions`] from the command line: `--http` (or the default), `--http-token` or
-/// [`TOKEN_ENV`]. `None` when disabled. Fails on a bad address, or on a non-loopback address
-/// without a token.
+/// Builds [`HttpOptions`] from the command line: `--http` (or [`DEFAULT_HTTP_ADDR`]),
+/// `--http-token` or [`TOKEN_ENV`]. `None` when disabled. Fails on a bad address, or on a
+/// non-loopback address without a token.
 pub fn options_from_cli(
     http: Option<&str>,
     token: Option<String>,
 ) -> anyhow::Result<Option<HttpOptions>> {
-    let optional = http.is_none();
-    let Some(addr) = parse_http_addr(http.unwrap_or(DEFAULT_HTTP_ADDR))? else {
-        return Ok(None);
-    };
-    let token = token.or_else(|| std::env::var(TOKEN_ENV).ok().filter(|t| !t.is_empty()));
-    // Checked now so that a bad combination fails before anything starts.
-    AccessPolicy::for_bind(addr, token.clone()).context("--http-token")?;
-    Ok(Some(HttpOptions {
-        addr,
-        token,
-        optional,
-    }))
+    Ok(HttpOptions::from_cli(http, token, DEFAULT_HTTP_ADDR)?)
 }
 
 /// What `/status` and `/metrics` report, read from the cycle's atomics.
@@ -221,71 +174,6 @@ impl ControlPlane for TargetControl {
     }
 }
 
-/// A running HTTP server and its runtime; dropping it (or [`HttpServer::shutdown`]) stops it.
-pub struct HttpServer {
-    runtime: tokio::runtime::Runtime,
-    addr: SocketAddr,
-}
-
-impl HttpServer {
-    /// The address actually bound (useful with port 0).
-    pub fn local_addr(&self) -> SocketAddr {
-        self.addr
-    }
-
-    /// Stops serving; open streams are dropped after at most a second.
-    pub fn shutdown(self) {
-        self.runtime.shutdown_timeout(Duration::from_secs(1));
-    }
-}
-
-/// Binds `opts.addr` and serves the router on a one-worker tokio runtime (threads named
-/// `http`, normal priority). The drain task moves samples from the cycle's ring every 10 ms.
-/// Returns `Ok(None)` if binding failed and `opts.optional` is set (a warning is printed).
-pub fn serve<C: ControlPlane, P: rig_params::ParamSet>(
-    opts: &HttpOptions,
-    control: C,
-    params: ParamsHandle<P>,
-    hub: CaptureHub,
-    title: &str,
-) -> anyhow::Result<Option<HttpServer>> {
-    let access = AccessPolicy::for_bind(opts.addr, opts.token.clone())?;
-    let listener = match std::net::TcpListener::bind(opts.addr) {
-        Ok(l) => l,
-        Err(e) if opts.optional => {
-            eprintln!(
-                "{title}: warning: HTTP disabled: cannot bind {} ({e}); pass --http ADDR or --http off",
-                opts.addr
-            );
-            return Ok(None);
-        }
-        Err(e) => return Err(e).with_context(|| format!("binding HTTP to {}", opts.addr)),
-    };
-    listener.set_nonblocking(true)?;
-    let addr = listener.local_addr()?;
-    let runtime = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(1)
-        .max_blocking_threads(2)
-        .thread_name("http")
-        .enable_all()
-        .build()
-        .context("starting the HTTP runtime")?;
-    let state = Arc::new(AppState::new(control, params, hub.clone(), access, title));
-    let title_owned = title.to_owned();
-    runtime.block_on(async {
-        hub.spawn_drain(Duration::from_millis(10));
-        let listener = tokio::net::TcpListener::from_std(listener)?;
-        tokio::spawn(async move {
-            if let Err(e) = axum::serve(listener, rig_http::router(state)).await {
-                eprintln!("{title_owned}: HTTP server stopped: {e}");
-            }
-        });
-        Ok::<(), std::io::Error>(())
-    })?;
-    eprintln!("{title}: HTTP on http://{addr}/");
-    Ok(Some(HttpServer { runtime, addr }))
-}
-
 /// Builds the parameter channel, capture hub and control plane for a run and starts serving.
 /// Returns the server (if any), the parameter channel's cycle side and the sample sink.
 pub struct TargetHttp {
@@ -317,7 +205,7 @@ pub fn start(
         axis_names.len(),
         hub.clone(),
     );
-    let server = serve(opts, control, ch.handle, hub, "target-rt")?;
+    let server = rig_http::serve(opts, control, ch.handle, hub, "target-rt")?;
     let link = crate::app::ParamsLink {
         cycle_end: ch.cycle_end,
         current: ch.initial,
@@ -333,18 +221,6 @@ pub fn start(
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn http_flag_parses_off_and_addresses() {
-        assert_eq!(parse_http_addr("off"), Ok(None));
-        assert_eq!(parse_http_addr("OFF"), Ok(None));
-        assert_eq!(
-            parse_http_addr("127.0.0.1:8701"),
-            Ok(Some("127.0.0.1:8701".parse().unwrap()))
-        );
-        assert!(parse_http_addr("localhost").is_err());
-        assert!(parse_http_addr("127.0.0.1").is_err());
-    }
 
     #[test]
     fn non_loopback_needs_a_token() {

@@ -27,6 +27,7 @@ mod api;
 mod capture;
 mod openapi;
 mod page;
+pub mod server;
 
 pub use access::{AccessError, AccessPolicy, AuthError};
 pub use api::{router, ApiError, AppState, ControlPlane, MAX_BODY_BYTES, MAX_STREAM_DECIMATION};
@@ -35,6 +36,7 @@ pub use capture::{
     RecordingStatus, SampleBlock, SampleSink, SignalInfo, SinkError, TriggerSpec,
 };
 pub use openapi::{openapi_document, ROUTES};
+pub use server::{serve, HttpOptions, HttpOptionsError, HttpServer, ServeError, TOKEN_ENV};
 
 #[cfg(test)]
 mod tests;
