@@ -35,3 +35,12 @@ pub const OBJ_FORCE: u16 = 0x2100;
 
 /// Joint-side SYNC counter overflow used by target-rt (CiA 301 0x1019).
 pub const SYNC_COUNTER_OVERFLOW: u8 = 240;
+
+/// Node id under which target-rt produces its heartbeat (the drives' 0x1016 consumer entry
+/// names it). 0x7F is the highest CANopen node id and unused by the rig's devices.
+pub const NODE_MASTER: u8 = 0x7F;
+/// Heartbeat producer time of target-rt (ms).
+pub const MASTER_HEARTBEAT_MS: u16 = 20;
+/// Default heartbeat consumer time the drives get for the master (ms): three master
+/// heartbeats.
+pub const MASTER_CONSUMER_TIME_MS: u16 = 60;
