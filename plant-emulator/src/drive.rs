@@ -224,6 +224,7 @@ pub fn drive_od(node: NodeId, p: &DriveParams) -> Result<ObjectDictionary, CanOp
             entry(0x608F, 2, T::U32, Ro, Value::U32(1), "Motor revolutions"),
         ],
     )?;
+    insert_drive_application_objects(&mut od, p)?;
     od.insert(map(entry(
         0x60FF,
         0,
@@ -278,6 +279,163 @@ pub fn drive_od(node: NodeId, p: &DriveParams) -> Result<ObjectDictionary, CanOp
     tpdos[1].comm.cob_id |= 0x8000_0000;
     insert_pdo_objects(&mut od, node, &rpdos, &tpdos)?;
     Ok(od)
+}
+
+/// Default quick stop deceleration 0x6085 (encoder counts/s² at the motor): 1e6 counts/s² is
+/// 628 rad/s² at the motor, 10.5 rad/s² at the joint (gear 60): 1 rad/s at the joint stops in
+/// about 0.1 s, well inside what 0x6072 (1.92 N·m) can do against the rig's inertia.
+pub const DEFAULT_QUICK_STOP_DECEL: u32 = 1_000_000;
+/// Default profile deceleration 0x6084 (the slow down ramp), counts/s²: half the quick stop.
+pub const DEFAULT_PROFILE_DECEL: u32 = 500_000;
+/// Default following error window 0x6065 (counts): one motor revolution (6° at the joint).
+pub const DEFAULT_FOLLOWING_ERROR_WINDOW: u32 = 10_000;
+/// Manufacturer object: holding brake engage delay (UNSIGNED16, ms). On a disable the drive
+/// commands the brake and keeps holding torque this long before it removes torque.
+pub const OBJ_BRAKE_ENGAGE_DELAY: u16 = 0x2110;
+/// Manufacturer object: holding brake release delay (UNSIGNED16, ms). On an enable the drive
+/// releases the brake, holds the axis, and follows the command value only after this long.
+pub const OBJ_BRAKE_RELEASE_DELAY: u16 = 0x2111;
+/// Default brake engage delay (ms).
+pub const DEFAULT_BRAKE_ENGAGE_MS: u16 = 20;
+/// Default brake release delay (ms).
+pub const DEFAULT_BRAKE_RELEASE_MS: u16 = 20;
+/// Fraction of the fault limit `position_limit_rad` at which the software position limits
+/// 0x607D sit by default.
+pub const SOFTWARE_LIMIT_FRACTION: f64 = 0.95;
+
+/// Joint angle (rad) -> motor encoder counts, saturating. RT-safe.
+pub fn joint_rad_to_counts(p: &DriveParams, rad: f64) -> i32 {
+    let c = rad * p.gear_ratio * f64::from(p.encoder_counts_per_rev) / (2.0 * std::f64::consts::PI);
+    if c.is_finite() {
+        c.round().clamp(f64::from(i32::MIN), f64::from(i32::MAX)) as i32
+    } else {
+        0
+    }
+}
+
+/// The CiA 402 application objects beyond the basic set: option codes, ramps, limits,
+/// following error, digital outputs (brake) and the brake delays. Not RT-safe (builds the OD).
+///
+/// | object | type | access | range | default |
+/// |---|---|---|---|---|
+/// | 0x6007 abort connection option code | I16 | rw | 0..3 | 1 (fault) |
+/// | 0x605B shutdown option code | I16 | rw | 0..1 | 0 (disable at once) |
+/// | 0x605C disable operation option code | I16 | rw | 0..1 | 1 (slow down ramp) |
+/// | 0x605E fault reaction option code | I16 | rw | 0..4 | 2 (quick stop ramp) |
+/// | 0x6084 profile deceleration | U32 counts/s² | rw | 1.. | [`DEFAULT_PROFILE_DECEL`] |
+/// | 0x6085 quick stop deceleration | U32 counts/s² | rw | 1.. | [`DEFAULT_QUICK_STOP_DECEL`] |
+/// | 0x6087 torque slope | U32 ‰ rated torque/s | rw | any | 0 (= no limit) |
+/// | 0x607D:1/2 software position limit | I32 counts | rw | any | ±0.95 × fault limit |
+/// | 0x6065 following error window | U32 counts | rw | any | [`DEFAULT_FOLLOWING_ERROR_WINDOW`] (0xFFFFFFFF = off) |
+/// | 0x60F4 following error actual value | I32 counts | ro, mappable | | 0 |
+/// | 0x60FE:1 digital outputs, physical | U32 | ro, mappable | | bit 0 = set brake |
+/// | 0x60FE:2 digital outputs, bit mask | U32 | ro | | 1 (bit 0 is driven) |
+/// | 0x2110 brake engage delay | U16 ms | rw | 0..10000 | [`DEFAULT_BRAKE_ENGAGE_MS`] |
+/// | 0x2111 brake release delay | U16 ms | rw | 0..10000 | [`DEFAULT_BRAKE_RELEASE_MS`] |
+fn insert_drive_application_objects(
+    od: &mut ObjectDictionary,
+    p: &DriveParams,
+) -> Result<(), CanOpenError> {
+    use Access::{Ro, Rw};
+    use DataType as T;
+    let opt = |index: u16, default: i16, max: i16, name: &str| {
+        entry(index, 0, T::I16, Rw, Value::I16(default), name).range(Value::I16(0), Value::I16(max))
+    };
+    od.insert(opt(0x6007, 1, 3, "Abort connection option code"))?;
+    od.insert(opt(0x605B, 0, 1, "Shutdown option code"))?;
+    od.insert(opt(0x605C, 1, 1, "Disable operation option code"))?;
+    od.insert(opt(0x605E, 2, 4, "Fault reaction option code"))?;
+    od.insert(
+        entry(
+            0x6084,
+            0,
+            T::U32,
+            Rw,
+            Value::U32(DEFAULT_PROFILE_DECEL),
+            "Profile deceleration",
+        )
+        .range(Value::U32(1), Value::U32(u32::MAX)),
+    )?;
+    od.insert(
+        entry(
+            0x6085,
+            0,
+            T::U32,
+            Rw,
+            Value::U32(DEFAULT_QUICK_STOP_DECEL),
+            "Quick stop deceleration",
+        )
+        .range(Value::U32(1), Value::U32(u32::MAX)),
+    )?;
+    od.insert(entry(0x6087, 0, T::U32, Rw, Value::U32(0), "Torque slope"))?;
+    let lim = joint_rad_to_counts(p, p.position_limit_rad.abs() * SOFTWARE_LIMIT_FRACTION);
+    od.insert_record(
+        0x607D,
+        ObjectKind::Array,
+        "Software position limit",
+        [
+            entry(
+                0x607D,
+                1,
+                T::I32,
+                Rw,
+                Value::I32(-lim),
+                "Min position limit",
+            ),
+            entry(0x607D, 2, T::I32, Rw, Value::I32(lim), "Max position limit"),
+        ],
+    )?;
+    od.insert(entry(
+        0x6065,
+        0,
+        T::U32,
+        Rw,
+        Value::U32(DEFAULT_FOLLOWING_ERROR_WINDOW),
+        "Following error window",
+    ))?;
+    od.insert(
+        entry(
+            0x60F4,
+            0,
+            T::I32,
+            Ro,
+            Value::I32(0),
+            "Following error actual value",
+        )
+        .pdo_mappable(true),
+    )?;
+    od.insert_record(
+        0x60FE,
+        ObjectKind::Array,
+        "Digital outputs",
+        [
+            entry(0x60FE, 1, T::U32, Ro, Value::U32(1), "Physical outputs").pdo_mappable(true),
+            entry(0x60FE, 2, T::U32, Ro, Value::U32(1), "Bit mask"),
+        ],
+    )?;
+    od.insert(
+        entry(
+            OBJ_BRAKE_ENGAGE_DELAY,
+            0,
+            T::U16,
+            Rw,
+            Value::U16(DEFAULT_BRAKE_ENGAGE_MS),
+            "Brake engage delay ms",
+        )
+        .range(Value::U16(0), Value::U16(10_000)),
+    )?;
+    od.insert(
+        entry(
+            OBJ_BRAKE_RELEASE_DELAY,
+            0,
+            T::U16,
+            Rw,
+            Value::U16(DEFAULT_BRAKE_RELEASE_MS),
+            "Brake release delay ms",
+        )
+        .range(Value::U16(0), Value::U16(10_000)),
+    )?;
+    Ok(())
 }
 
 impl DriveNode {
