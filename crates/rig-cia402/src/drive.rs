@@ -66,6 +66,166 @@ impl TryFrom<i16> for QuickStopOption {
     }
 }
 
+impl QuickStopOption {
+    /// The deceleration of the stop, `None` for code 0 (disable at once). Voltage limit
+    /// (4, 8) is treated as current limit (the emulated power stage has no DC-link model).
+    pub const fn ramp(self) -> Option<StopRamp> {
+        match self {
+            Self::DisableDrive => None,
+            Self::SlowDownRamp | Self::SlowDownRampStay => Some(StopRamp::SlowDown),
+            Self::QuickStopRamp | Self::QuickStopRampStay => Some(StopRamp::QuickStop),
+            Self::CurrentLimit
+            | Self::CurrentLimitStay
+            | Self::VoltageLimit
+            | Self::VoltageLimitStay => Some(StopRamp::CurrentLimit),
+        }
+    }
+}
+
+/// How a stop decelerates the motor.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum StopRamp {
+    /// The slow down ramp: profile deceleration 0x6084.
+    SlowDown,
+    /// The quick stop ramp: quick stop deceleration 0x6085.
+    QuickStop,
+    /// As fast as the current (torque) limit allows (also used for "voltage limit").
+    CurrentLimit,
+}
+
+/// Fault reaction option code (object 0x605E), values 0..=4 of CiA 402.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
+#[repr(i16)]
+pub enum FaultReactionOption {
+    /// 0: disable the drive function, the motor is free to rotate (coast).
+    Coast = 0,
+    /// 1: slow down on the slow down ramp.
+    SlowDownRamp = 1,
+    /// 2: slow down on the quick stop ramp (CiA 402 default).
+    #[default]
+    QuickStopRamp = 2,
+    /// 3: slow down on the current limit.
+    CurrentLimit = 3,
+    /// 4: slow down on the voltage limit (treated as current limit).
+    VoltageLimit = 4,
+}
+
+impl FaultReactionOption {
+    /// The deceleration of the reaction, `None` for coast.
+    pub const fn ramp(self) -> Option<StopRamp> {
+        match self {
+            Self::Coast => None,
+            Self::SlowDownRamp => Some(StopRamp::SlowDown),
+            Self::QuickStopRamp => Some(StopRamp::QuickStop),
+            Self::CurrentLimit | Self::VoltageLimit => Some(StopRamp::CurrentLimit),
+        }
+    }
+    /// The object value.
+    pub const fn as_i16(self) -> i16 {
+        self as i16
+    }
+}
+
+impl TryFrom<i16> for FaultReactionOption {
+    type Error = Cia402Error;
+
+    /// RT-safe.
+    fn try_from(v: i16) -> Result<Self, Self::Error> {
+        Ok(match v {
+            0 => Self::Coast,
+            1 => Self::SlowDownRamp,
+            2 => Self::QuickStopRamp,
+            3 => Self::CurrentLimit,
+            4 => Self::VoltageLimit,
+            other => return Err(Cia402Error::UnsupportedOptionCode(other)),
+        })
+    }
+}
+
+/// Shutdown option code (0x605B) and disable operation option code (0x605C), values 0..=1.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
+#[repr(i16)]
+pub enum DisableOption {
+    /// 0: disable the drive function at once.
+    #[default]
+    DisableDrive = 0,
+    /// 1: slow down with the slow down ramp (0x6084), then disable the drive function.
+    SlowDownRamp = 1,
+}
+
+impl DisableOption {
+    /// The object value.
+    pub const fn as_i16(self) -> i16 {
+        self as i16
+    }
+}
+
+impl TryFrom<i16> for DisableOption {
+    type Error = Cia402Error;
+
+    /// RT-safe.
+    fn try_from(v: i16) -> Result<Self, Self::Error> {
+        match v {
+            0 => Ok(Self::DisableDrive),
+            1 => Ok(Self::SlowDownRamp),
+            other => Err(Cia402Error::UnsupportedOptionCode(other)),
+        }
+    }
+}
+
+/// Abort connection option code (object 0x6007): the reaction to a loss of the
+/// communication with the master (heartbeat, SYNC, RPDO deadline).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
+#[repr(i16)]
+pub enum AbortConnectionOption {
+    /// 0: no action.
+    NoAction = 0,
+    /// 1: fault signal (Fault Reaction Active with the 0x605E reaction, then Fault).
+    #[default]
+    Fault = 1,
+    /// 2: disable voltage command (transitions 7/9/10/12).
+    DisableVoltage = 2,
+    /// 3: quick stop command (transition 11 from Operation Enabled, with the 0x605A stop).
+    QuickStop = 3,
+}
+
+impl AbortConnectionOption {
+    /// The object value.
+    pub const fn as_i16(self) -> i16 {
+        self as i16
+    }
+}
+
+impl TryFrom<i16> for AbortConnectionOption {
+    type Error = Cia402Error;
+
+    /// RT-safe.
+    fn try_from(v: i16) -> Result<Self, Self::Error> {
+        Ok(match v {
+            0 => Self::NoAction,
+            1 => Self::Fault,
+            2 => Self::DisableVoltage,
+            3 => Self::QuickStop,
+            other => return Err(Cia402Error::UnsupportedOptionCode(other)),
+        })
+    }
+}
+
+/// What the power stage must do now, by state and option codes ([`Drive402::motion`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Motion {
+    /// No torque (the drive function is disabled).
+    Off,
+    /// Follow the command value of the mode of operation (Operation Enabled).
+    Follow,
+    /// Decelerate to rest on the ramp, then call [`Drive402::stop_done`]: quick stop
+    /// (Quick Stop Active), fault reaction (Fault Reaction Active), or a shutdown / disable
+    /// operation with option code 1 (still Operation Enabled until the stop is done).
+    Stop(StopRamp),
+    /// Hold at rest with torque (Quick Stop Active after the stop, codes 5-8).
+    Hold,
+}
+
 /// Configuration of one [`Drive402`].
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct DriveConfig {
@@ -79,6 +239,15 @@ pub struct DriveConfig {
     pub combined_switch_on_enable: bool,
     /// Value of statusword bit 9 (remote).
     pub remote: bool,
+    /// Object 0x605E: how Fault Reaction Active stops the motor ([`Drive402::motion`]).
+    pub fault_reaction_option: FaultReactionOption,
+    /// Object 0x605B: shutdown (transition 8) at once or after the slow down ramp.
+    /// The default here is 0 (at once, CiA 402's default).
+    pub shutdown_option: DisableOption,
+    /// Object 0x605C: disable operation (transition 5) at once or after the slow down
+    /// ramp. The default here is 0 (at once) so that the bare state machine keeps the
+    /// transition table; CiA 402's default (1) is what the emulated drive's OD holds.
+    pub disable_operation_option: DisableOption,
 }
 
 impl Default for DriveConfig {
@@ -88,6 +257,9 @@ impl Default for DriveConfig {
             fault_reaction_time_s: None,
             combined_switch_on_enable: true,
             remote: true,
+            fault_reaction_option: FaultReactionOption::QuickStopRamp,
+            shutdown_option: DisableOption::DisableDrive,
+            disable_operation_option: DisableOption::DisableDrive,
         }
     }
 }
@@ -151,6 +323,8 @@ pub struct Drive402 {
     reaction_elapsed_s: f64,
     /// True while a quick stop ramp runs (Quick Stop Active, motion not yet stopped).
     quick_stop_ramping: bool,
+    /// A shutdown (8) or disable operation (5) waiting for the slow down ramp (option 1).
+    pending_disable: Option<(u8, PowerState)>,
 }
 
 impl Default for Drive402 {
@@ -169,6 +343,7 @@ impl Drive402 {
             fault_code: 0,
             reaction_elapsed_s: 0.0,
             quick_stop_ramping: false,
+            pending_disable: None,
         }
     }
 
@@ -190,6 +365,22 @@ impl Drive402 {
     /// next quick stop. RT-safe.
     pub fn set_quick_stop_option(&mut self, option: QuickStopOption) {
         self.config.quick_stop_option = option;
+    }
+
+    /// Changes the fault reaction option code (0x605E). Takes effect at the next fault.
+    /// RT-safe.
+    pub fn set_fault_reaction_option(&mut self, option: FaultReactionOption) {
+        self.config.fault_reaction_option = option;
+    }
+
+    /// Changes the shutdown option code (0x605B). RT-safe.
+    pub fn set_shutdown_option(&mut self, option: DisableOption) {
+        self.config.shutdown_option = option;
+    }
+
+    /// Changes the disable operation option code (0x605C). RT-safe.
+    pub fn set_disable_operation_option(&mut self, option: DisableOption) {
+        self.config.disable_operation_option = option;
     }
 
     /// The current state.
@@ -215,11 +406,22 @@ impl Drive402 {
     /// only on a rising edge of bit 7 while in Fault; the edge is tracked across every
     /// controlword received, in any state. RT-safe.
     pub fn on_controlword(&mut self, cw: u16) -> Transition {
-        use PowerState as S;
         let cw = Controlword(cw);
         let rising = cw.fault_reset() && !self.prev_fault_reset;
         self.prev_fault_reset = cw.fault_reset();
-        let cmd = cw.command();
+        self.apply(cw.command(), rising)
+    }
+
+    /// Applies a device control command raised inside the drive (not a received
+    /// controlword), e.g. the disable voltage or quick stop of the abort connection option
+    /// code 0x6007. It does not touch the fault reset edge tracking; a
+    /// [`Command::FaultReset`] given here counts as an edge. RT-safe.
+    pub fn command(&mut self, cmd: Command) -> Transition {
+        self.apply(cmd, true)
+    }
+
+    fn apply(&mut self, cmd: Command, rising: bool) -> Transition {
+        use PowerState as S;
         let state = self.state;
         match (state, cmd) {
             (S::Fault, Command::FaultReset) if rising => {
@@ -261,8 +463,12 @@ impl Drive402 {
             }
             (S::SwitchedOn, Command::SwitchOn) => Transition::Held(state),
 
-            (S::OperationEnabled, Command::SwitchOn) => self.go(5, S::SwitchedOn),
-            (S::OperationEnabled, Command::Shutdown) => self.go(8, S::ReadyToSwitchOn),
+            (S::OperationEnabled, Command::SwitchOn) => {
+                self.disable_with(self.config.disable_operation_option, 5, S::SwitchedOn)
+            }
+            (S::OperationEnabled, Command::Shutdown) => {
+                self.disable_with(self.config.shutdown_option, 8, S::ReadyToSwitchOn)
+            }
             (S::OperationEnabled, Command::DisableVoltage) => self.go(9, S::SwitchOnDisabled),
             (S::OperationEnabled, Command::QuickStop) => {
                 if self.config.quick_stop_option == QuickStopOption::DisableDrive {
@@ -273,7 +479,11 @@ impl Drive402 {
                     self.go(11, S::QuickStopActive)
                 }
             }
-            (S::OperationEnabled, Command::EnableOperation) => Transition::Held(state),
+            (S::OperationEnabled, Command::EnableOperation) => {
+                // Cancels a shutdown / disable operation still on its slow down ramp.
+                self.pending_disable = None;
+                Transition::Held(state)
+            }
 
             (S::QuickStopActive, Command::DisableVoltage) => self.go(12, S::SwitchOnDisabled),
             (S::QuickStopActive, Command::EnableOperation)
@@ -298,6 +508,63 @@ impl Drive402 {
             Transition::Held(self.state)
         } else {
             self.go(12, PowerState::SwitchOnDisabled)
+        }
+    }
+
+    /// What the power stage must do now (see [`Motion`]). RT-safe.
+    pub fn motion(&self) -> Motion {
+        match self.state {
+            PowerState::OperationEnabled => match self.pending_disable {
+                Some(_) => Motion::Stop(StopRamp::SlowDown),
+                None => Motion::Follow,
+            },
+            PowerState::QuickStopActive => {
+                if self.quick_stop_ramping {
+                    match self.config.quick_stop_option.ramp() {
+                        Some(r) => Motion::Stop(r),
+                        None => Motion::Off,
+                    }
+                } else {
+                    Motion::Hold
+                }
+            }
+            PowerState::FaultReactionActive => match self.config.fault_reaction_option.ramp() {
+                Some(r) => Motion::Stop(r),
+                None => Motion::Off,
+            },
+            _ => Motion::Off,
+        }
+    }
+
+    /// True while a shutdown or disable operation waits for the slow down ramp
+    /// (0x605B / 0x605C = 1); the state is still Operation Enabled. RT-safe.
+    pub fn disable_pending(&self) -> bool {
+        self.state == PowerState::OperationEnabled && self.pending_disable.is_some()
+    }
+
+    /// The stop that [`Self::motion`] asked for ([`Motion::Stop`], or [`Motion::Off`] in
+    /// Fault Reaction Active for coast) is complete: quick stop done (12, or held for
+    /// 5-8), fault reaction done (14), or the pending shutdown (8) / disable operation (5).
+    /// Ignored otherwise. RT-safe.
+    pub fn stop_done(&mut self) -> Transition {
+        match self.state {
+            PowerState::QuickStopActive if self.quick_stop_ramping => self.quick_stop_done(),
+            PowerState::FaultReactionActive => self.fault_reaction_done(),
+            PowerState::OperationEnabled => match self.pending_disable.take() {
+                Some((number, to)) => self.go(number, to),
+                None => Transition::Ignored(self.state),
+            },
+            s => Transition::Ignored(s),
+        }
+    }
+
+    fn disable_with(&mut self, option: DisableOption, number: u8, to: PowerState) -> Transition {
+        match option {
+            DisableOption::DisableDrive => self.go(number, to),
+            DisableOption::SlowDownRamp => {
+                self.pending_disable = Some((number, to));
+                Transition::Held(self.state)
+            }
         }
     }
 
@@ -390,6 +657,7 @@ impl Drive402 {
         if to != PowerState::QuickStopActive {
             self.quick_stop_ramping = false;
         }
+        self.pending_disable = None;
         self.state = to;
         Transition::Taken { number, from, to }
     }
@@ -791,5 +1059,160 @@ pub(crate) mod tests {
         })
         .unwrap();
         assert_eq!(d.statusword(0xFFFF), !0x027F);
+    }
+
+    #[test]
+    fn motion_per_state_and_option() {
+        assert_eq!(
+            drive_in(S::OperationEnabled, cfg()).motion(),
+            Motion::Follow
+        );
+        for s in [
+            S::SwitchOnDisabled,
+            S::ReadyToSwitchOn,
+            S::SwitchedOn,
+            S::Fault,
+        ] {
+            assert_eq!(drive_in(s, cfg()).motion(), Motion::Off, "{s:?}");
+        }
+        let expect = [
+            (1, StopRamp::SlowDown),
+            (2, StopRamp::QuickStop),
+            (3, StopRamp::CurrentLimit),
+            (4, StopRamp::CurrentLimit),
+            (5, StopRamp::SlowDown),
+            (6, StopRamp::QuickStop),
+            (7, StopRamp::CurrentLimit),
+            (8, StopRamp::CurrentLimit),
+        ];
+        for (code, ramp) in expect {
+            let mut d = drive_in(
+                S::QuickStopActive,
+                DriveConfig {
+                    quick_stop_option: QuickStopOption::try_from(code).unwrap(),
+                    ..cfg()
+                },
+            );
+            assert_eq!(d.motion(), Motion::Stop(ramp), "code {code}");
+            d.stop_done();
+            let after = if code >= 5 { Motion::Hold } else { Motion::Off };
+            assert_eq!(d.motion(), after, "code {code}");
+        }
+        let fr = [
+            (0, None),
+            (1, Some(StopRamp::SlowDown)),
+            (2, Some(StopRamp::QuickStop)),
+            (3, Some(StopRamp::CurrentLimit)),
+            (4, Some(StopRamp::CurrentLimit)),
+        ];
+        for (code, ramp) in fr {
+            let d = drive_in(
+                S::FaultReactionActive,
+                DriveConfig {
+                    fault_reaction_option: FaultReactionOption::try_from(code).unwrap(),
+                    ..cfg()
+                },
+            );
+            assert_eq!(d.motion(), ramp.map_or(Motion::Off, Motion::Stop));
+        }
+    }
+
+    #[test]
+    fn stop_done_completes_fault_reaction() {
+        let mut d = drive_in(S::FaultReactionActive, cfg());
+        assert_eq!(d.stop_done(), taken(14, S::FaultReactionActive, S::Fault));
+        assert_eq!(d.stop_done(), Transition::Ignored(S::Fault));
+    }
+
+    #[test]
+    fn shutdown_and_disable_operation_with_slow_down_wait_for_the_stop() {
+        let c = DriveConfig {
+            shutdown_option: DisableOption::SlowDownRamp,
+            disable_operation_option: DisableOption::SlowDownRamp,
+            ..cfg()
+        };
+        for (cw, n, to) in [(0x0006, 8, S::ReadyToSwitchOn), (0x0007, 5, S::SwitchedOn)] {
+            let mut d = drive_in(S::OperationEnabled, c);
+            assert_eq!(d.on_controlword(cw), Transition::Held(S::OperationEnabled));
+            assert!(d.disable_pending());
+            assert_eq!(d.motion(), Motion::Stop(StopRamp::SlowDown));
+            assert_eq!(d.stop_done(), taken(n, S::OperationEnabled, to));
+            assert!(!d.disable_pending());
+            assert_eq!(d.motion(), Motion::Off);
+        }
+        // Enable operation during the ramp cancels it.
+        let mut d = drive_in(S::OperationEnabled, c);
+        d.on_controlword(0x0007);
+        d.on_controlword(0x000F);
+        assert!(!d.disable_pending());
+        assert_eq!(d.motion(), Motion::Follow);
+        assert_eq!(d.stop_done(), Transition::Ignored(S::OperationEnabled));
+        // Disable voltage during the ramp acts at once.
+        let mut d = drive_in(S::OperationEnabled, c);
+        d.on_controlword(0x0006);
+        assert_eq!(
+            d.on_controlword(0x0000),
+            taken(9, S::OperationEnabled, S::SwitchOnDisabled)
+        );
+        assert!(!d.disable_pending());
+        // A fault during the ramp drops it.
+        let mut d = drive_in(S::OperationEnabled, c);
+        d.on_controlword(0x0006);
+        d.on_fault(0x1000);
+        d.fault_reaction_done();
+        assert_eq!(d.state(), S::Fault);
+        assert!(!d.disable_pending());
+    }
+
+    #[test]
+    fn internal_commands_leave_the_fault_reset_edge_alone() {
+        let mut d = drive_in(S::OperationEnabled, cfg());
+        assert_eq!(
+            d.command(Command::QuickStop),
+            taken(11, S::OperationEnabled, S::QuickStopActive)
+        );
+        assert_eq!(
+            d.command(Command::DisableVoltage),
+            taken(12, S::QuickStopActive, S::SwitchOnDisabled)
+        );
+        // Bit 7 held high by the master through a fault: an internal command in between
+        // does not make a new edge.
+        let mut d = drive_in(S::Fault, cfg());
+        d.on_controlword(0x0080);
+        assert_eq!(d.state(), S::SwitchOnDisabled);
+        d.on_fault(1);
+        d.fault_reaction_done();
+        d.command(Command::DisableVoltage);
+        assert_eq!(d.on_controlword(0x0080), Transition::Ignored(S::Fault));
+    }
+
+    #[test]
+    fn option_codes_convert() {
+        for v in 0..=4 {
+            assert_eq!(FaultReactionOption::try_from(v).unwrap().as_i16(), v);
+        }
+        for v in 0..=3 {
+            assert_eq!(AbortConnectionOption::try_from(v).unwrap().as_i16(), v);
+        }
+        for v in 0..=1 {
+            assert_eq!(DisableOption::try_from(v).unwrap().as_i16(), v);
+        }
+        for v in [-1, 5, 100] {
+            assert!(FaultReactionOption::try_from(v).is_err());
+        }
+        for v in [-1, 4] {
+            assert!(AbortConnectionOption::try_from(v).is_err());
+        }
+        for v in [-1, 2] {
+            assert!(DisableOption::try_from(v).is_err());
+        }
+        assert_eq!(
+            AbortConnectionOption::default(),
+            AbortConnectionOption::Fault
+        );
+        assert_eq!(
+            FaultReactionOption::default(),
+            FaultReactionOption::QuickStopRamp
+        );
     }
 }

@@ -17,7 +17,10 @@ mod sequencer;
 mod statusword;
 
 pub use controlword::{Command, Controlword};
-pub use drive::{Drive402, DriveConfig, QuickStopOption, Transition};
+pub use drive::{
+    AbortConnectionOption, DisableOption, Drive402, DriveConfig, FaultReactionOption, Motion,
+    QuickStopOption, StopRamp, Transition,
+};
 pub use mode::ModeOfOperation;
 pub use sequencer::{EnableSequencer, SequencerGoal};
 pub use statusword::{PowerState, Statusword};
@@ -31,6 +34,9 @@ pub enum Cia402Error {
     /// A value of 0x605A outside 0..=8 (negative and larger codes are manufacturer-specific).
     #[error("unsupported quick stop option code {0}")]
     UnsupportedQuickStopOption(i16),
+    /// A value of 0x6007, 0x605B, 0x605C or 0x605E outside its supported range.
+    #[error("unsupported option code {0}")]
+    UnsupportedOptionCode(i16),
     /// A configuration value that is not finite or is negative.
     #[error("invalid configuration: {0}")]
     InvalidConfig(&'static str),
