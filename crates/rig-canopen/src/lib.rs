@@ -11,7 +11,9 @@
 //! - [`od`]: the [`od::ObjectDictionary`] (built once, then read and written without allocation).
 //! - [`sdo`]: SDO server (drive side) and client (master side), expedited and segmented.
 //! - [`pdo`]: PDO mapping, packing, transmission-type semantics, RPDO latch.
-//! - [`objects`]: the standard communication objects (0x1000..0x1018).
+//! - [`objects`]: the standard communication objects (0x1000..0x1029).
+//! - [`rules`]: the CiA 301 write rules of the communication area (PDO configuration, 0x1003,
+//!   0x1005, 0x1016, 0x1029), enforced on every SDO download.
 //! - [`eds`]: a CiA 306 EDS writer.
 //!
 //! Functions that the 1 kHz cycle thread may call say "RT-safe" in their docs: they neither
@@ -26,6 +28,7 @@ pub mod nmt;
 pub mod objects;
 pub mod od;
 pub mod pdo;
+pub mod rules;
 pub mod sdo;
 pub mod sync;
 

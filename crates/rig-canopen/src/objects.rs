@@ -1,4 +1,4 @@
-//! The standard communication objects every node has (CiA 301 0x1000..0x1018).
+//! The standard communication objects every node has (CiA 301 0x1000..0x1029).
 
 use crate::od::{Access, DataType, Entry, ObjectDictionary, ObjectKind, Value};
 use crate::CanOpenError;
@@ -7,8 +7,20 @@ use crate::CanOpenError;
 pub const DEVICE_TYPE: u16 = 0x1000;
 /// Error register.
 pub const ERROR_REGISTER: u16 = 0x1001;
+/// Pre-defined error field (EMCY history, newest at sub 1).
+pub const ERROR_FIELD: u16 = 0x1003;
+/// Depth of the pre-defined error field 0x1003.
+pub const ERROR_FIELD_DEPTH: u8 = 8;
 /// COB-ID SYNC.
 pub const COB_ID_SYNC: u16 = 0x1005;
+/// Communication cycle period (us; SYNC supervision, 0 = off).
+pub const COMMUNICATION_CYCLE_PERIOD: u16 = 0x1006;
+/// Consumer heartbeat time (ARRAY of UNSIGNED32: bits 16..23 node id, 0..15 time in ms).
+pub const CONSUMER_HEARTBEAT: u16 = 0x1016;
+/// Number of consumer heartbeat entries in 0x1016.
+pub const CONSUMER_HEARTBEAT_ENTRIES: u8 = 4;
+/// Error behaviour (ARRAY of UNSIGNED8; sub 1 = communication error reaction).
+pub const ERROR_BEHAVIOUR: u16 = 0x1029;
 /// Manufacturer device name.
 pub const DEVICE_NAME: u16 = 0x1008;
 /// Manufacturer hardware version.
@@ -22,8 +34,9 @@ pub const IDENTITY: u16 = 0x1018;
 
 /// Inserts 0x1000 (device type), 0x1001 (error register, PDO-mappable), 0x1005 (COB-ID
 /// SYNC, 0x80), 0x1008 (device name), 0x1009 / 0x100A (hardware / software version, empty
-/// strings of capacity 32 for the application to set), 0x1017 (producer heartbeat time, rw)
-/// and 0x1018 (identity: vendor id, product code, revision, serial). Not RT-safe.
+/// strings of capacity 32 for the application to set), 0x1017 (producer heartbeat time, rw),
+/// 0x1018 (identity: vendor id, product code, revision, serial) and the supervision objects
+/// of [`insert_supervision_objects`] (0x1003, 0x1006, 0x1016, 0x1029). Not RT-safe.
 #[allow(clippy::too_many_arguments)]
 pub fn insert_communication_objects(
     od: &mut ObjectDictionary,
@@ -72,6 +85,7 @@ pub fn insert_communication_objects(
         )
         .name("Producer heartbeat time"),
     )?;
+    insert_supervision_objects(od)?;
     let id = |sub, name: &str, v| {
         Entry::new(IDENTITY, sub, DataType::U32, Access::Ro, Value::U32(v)).name(name)
     };
@@ -86,6 +100,83 @@ pub fn insert_communication_objects(
             id(2, "Product code", product_code),
             id(3, "Revision number", revision),
             id(4, "Serial number", serial),
+        ],
+    )
+}
+
+/// Inserts the error history and supervision objects (not RT-safe):
+///
+/// - 0x1003 pre-defined error field: ARRAY, sub 0 = number of errors (rw: only 0 may be
+///   written, which clears the field; anything else aborts 0x06090030), subs 1..=8 UNSIGNED32
+///   ro, newest at sub 1;
+/// - 0x1006 communication cycle period: UNSIGNED32 us, rw, default 0 (SYNC supervision off);
+/// - 0x1016 consumer heartbeat time: ARRAY, sub 0 = 4, subs 1..=4 UNSIGNED32 rw, default 0
+///   (bits 16..23 producer node id, bits 0..15 time in ms);
+/// - 0x1029 error behaviour: ARRAY, sub 0 = 1, sub 1 UNSIGNED8 rw communication error
+///   reaction, default 0 (0 = pre-operational if operational, 1 = no change, 2 = stopped).
+///
+/// The write rules are enforced on SDO downloads by [`crate::rules::check_sdo_write`].
+pub fn insert_supervision_objects(od: &mut ObjectDictionary) -> Result<(), CanOpenError> {
+    let mut history = vec![
+        Entry::new(ERROR_FIELD, 0, DataType::U8, Access::Rw, Value::U8(0)).name("Number of errors"),
+    ];
+    for sub in 1..=ERROR_FIELD_DEPTH {
+        history.push(
+            Entry::new(ERROR_FIELD, sub, DataType::U32, Access::Ro, Value::U32(0))
+                .name(format!("Standard error field {sub}")),
+        );
+    }
+    od.insert_record(
+        ERROR_FIELD,
+        ObjectKind::Array,
+        "Pre-defined error field",
+        history,
+    )?;
+    od.insert(
+        Entry::new(
+            COMMUNICATION_CYCLE_PERIOD,
+            0,
+            DataType::U32,
+            Access::Rw,
+            Value::U32(0),
+        )
+        .name("Communication cycle period"),
+    )?;
+    let mut consumers = vec![Entry::new(
+        CONSUMER_HEARTBEAT,
+        0,
+        DataType::U8,
+        Access::Ro,
+        Value::U8(CONSUMER_HEARTBEAT_ENTRIES),
+    )
+    .name("Highest sub-index supported")];
+    for sub in 1..=CONSUMER_HEARTBEAT_ENTRIES {
+        consumers.push(
+            Entry::new(
+                CONSUMER_HEARTBEAT,
+                sub,
+                DataType::U32,
+                Access::Rw,
+                Value::U32(0),
+            )
+            .name(format!("Consumer heartbeat time {sub}")),
+        );
+    }
+    od.insert_record(
+        CONSUMER_HEARTBEAT,
+        ObjectKind::Array,
+        "Consumer heartbeat time",
+        consumers,
+    )?;
+    od.insert_record(
+        ERROR_BEHAVIOUR,
+        ObjectKind::Array,
+        "Error behaviour",
+        [
+            Entry::new(ERROR_BEHAVIOUR, 0, DataType::U8, Access::Ro, Value::U8(1))
+                .name("Highest sub-index supported"),
+            Entry::new(ERROR_BEHAVIOUR, 1, DataType::U8, Access::Rw, Value::U8(0))
+                .name("Communication error"),
         ],
     )
 }
@@ -131,7 +222,114 @@ mod tests {
         );
         od.set_str(0x100A, 0, "0.1.0").unwrap();
         assert_eq!(od.get_str(0x100A, 0).unwrap(), "0.1.0");
+        // Supervision objects and their defaults.
+        assert_eq!(od.get_u8(0x1003, 0).unwrap(), 0);
+        assert!((1..=8).all(|s| od.get_u32(0x1003, s).unwrap() == 0));
+        assert_eq!(od.get_u32(0x1006, 0).unwrap(), 0);
+        assert_eq!(od.get_u8(0x1016, 0).unwrap(), 4);
+        assert!((1..=4).all(|s| od.get_u32(0x1016, s).unwrap() == 0));
+        assert_eq!(od.get_u8(0x1029, 0).unwrap(), 1);
+        assert_eq!(od.get_u8(0x1029, 1).unwrap(), 0);
+        assert_eq!(
+            od.objects().find(|o| o.index == 0x1003).unwrap().kind,
+            ObjectKind::Array
+        );
+        assert_eq!(
+            od.objects().find(|o| o.index == 0x1016).unwrap().kind,
+            ObjectKind::Array
+        );
+        assert_eq!(
+            od.objects().find(|o| o.index == 0x1029).unwrap().kind,
+            ObjectKind::Array
+        );
         // Twice is a duplicate.
         assert!(insert_communication_objects(&mut od, 0, 0, 0, 0, 0, "", 0).is_err());
+    }
+
+    fn comm_od() -> ObjectDictionary {
+        let mut od = ObjectDictionary::new();
+        insert_communication_objects(&mut od, 0x192, 1, 2, 3, 4, "n", 100).unwrap();
+        od
+    }
+
+    #[test]
+    fn error_field_accepts_only_zero() {
+        let mut od = comm_od();
+        od.write_bytes_from_sdo(0x1003, 0, &[0]).unwrap();
+        assert_eq!(
+            od.write_bytes_from_sdo(0x1003, 0, &[1]),
+            Err(SdoAbort::VALUE_RANGE)
+        );
+        assert_eq!(
+            od.write_bytes_from_sdo(0x1003, 1, &[0; 4]),
+            Err(SdoAbort::READ_ONLY)
+        );
+    }
+
+    #[test]
+    fn consumer_heartbeat_rules() {
+        let mut od = comm_od();
+        let entry = |node: u32, ms: u32| ((node << 16) | ms).to_le_bytes();
+        od.write_bytes_from_sdo(0x1016, 1, &entry(0x7F, 300))
+            .unwrap();
+        // The same producer in another entry: 0x06040043, unless one of the times is 0.
+        assert_eq!(
+            od.write_bytes_from_sdo(0x1016, 2, &entry(0x7F, 200)),
+            Err(SdoAbort::PARAMETER_INCOMPATIBLE)
+        );
+        od.write_bytes_from_sdo(0x1016, 2, &entry(0x7F, 0)).unwrap();
+        // Rewriting the same entry is fine.
+        od.write_bytes_from_sdo(0x1016, 1, &entry(0x7F, 500))
+            .unwrap();
+        od.write_bytes_from_sdo(0x1016, 3, &entry(0x05, 50))
+            .unwrap();
+        assert_eq!(
+            od.write_bytes_from_sdo(0x1016, 4, &entry(0x80, 50)),
+            Err(SdoAbort::VALUE_RANGE)
+        );
+        assert_eq!(
+            od.write_bytes_from_sdo(0x1016, 4, &(0x0105_0032u32).to_le_bytes()),
+            Err(SdoAbort::VALUE_RANGE)
+        );
+        assert_eq!(
+            od.write_bytes_from_sdo(0x1016, 5, &entry(1, 1)),
+            Err(SdoAbort::NO_SUBINDEX)
+        );
+        assert_eq!(
+            od.write_bytes_from_sdo(0x1016, 0, &[2]),
+            Err(SdoAbort::READ_ONLY)
+        );
+        assert_eq!(od.get_u32(0x1016, 1).unwrap(), 0x007F_01F4);
+    }
+
+    #[test]
+    fn sync_cob_and_error_behaviour_rules() {
+        let mut od = comm_od();
+        od.write_bytes_from_sdo(0x1005, 0, &0x0000_0090u32.to_le_bytes())
+            .unwrap();
+        for bad in [
+            0x4000_0080u32,
+            0x2000_0080,
+            0x0000_0701,
+            0x0000_0005,
+            0x0000_0581,
+        ] {
+            assert_eq!(
+                od.write_bytes_from_sdo(0x1005, 0, &bad.to_le_bytes()),
+                Err(SdoAbort::VALUE_RANGE),
+                "{bad:#x}"
+            );
+        }
+        assert_eq!(od.get_u32(0x1005, 0).unwrap(), 0x90);
+        od.write_bytes_from_sdo(0x1006, 0, &1000u32.to_le_bytes())
+            .unwrap();
+        for v in 0..=2 {
+            od.write_bytes_from_sdo(0x1029, 1, &[v]).unwrap();
+        }
+        assert_eq!(
+            od.write_bytes_from_sdo(0x1029, 1, &[3]),
+            Err(SdoAbort::VALUE_RANGE)
+        );
+        assert_eq!(od.get_u8(0x1029, 1).unwrap(), 2);
     }
 }

@@ -822,9 +822,10 @@ impl ObjectDictionary {
     /// SDO download: validates `data` for (index, sub), lets `hook` veto it, stores it and
     /// marks the entry changed. In order: 0x06020000 no object, 0x06090011 no subindex,
     /// 0x06010002 read-only/const, 0x06070012/0x06070013 too long/short, 0x06090030 invalid
-    /// boolean, 0x06090031/0x06090032 above/below the limits, 0x06040041/0x06040042 for PDO
-    /// mappings (object not mappable / more than 64 bits), then whatever `hook` returns
-    /// (e.g. 0x06090030 or 0x08000022). RT-safe if `hook` is.
+    /// boolean, 0x06090031/0x06090032 above/below the limits, then the CiA 301 rules of the
+    /// communication area ([`crate::rules::check_sdo_write`]: PDO configuration, 0x1003,
+    /// 0x1005, 0x1016, 0x1029), then whatever `hook` returns (e.g. 0x06090030 or
+    /// 0x08000022). RT-safe if `hook` is.
     pub fn write_bytes_from_sdo_checked<H>(
         &mut self,
         index: u16,
@@ -856,69 +857,14 @@ impl ObjectDictionary {
                     return Err(SdoAbort::VALUE_TOO_LOW);
                 }
             }
-            if is_pdo_mapping_index(index) {
-                if let Value::U32(m) = v {
-                    self.check_mapping_write(index, sub, m)?;
-                } else if let Value::U8(n) = v {
-                    self.check_mapping_count(index, n)?;
-                }
-            }
         }
+        crate::rules::check_sdo_write(self, index, sub, data)?;
         hook(index, sub, data)?;
         let s = self.slot_mut(index, sub)?;
         store(s, data)?;
         if !s.changed {
             s.changed = true;
             self.changed += 1;
-        }
-        Ok(())
-    }
-
-    /// A mapping entry (sub >= 1) may only name an existing, mappable, byte-aligned object
-    /// that the PDO direction can access; dummy entries (index 1..=7) only in RPDOs.
-    fn check_mapping_write(&self, map_index: u16, sub: u8, m: u32) -> Result<(), SdoAbort> {
-        if sub == 0 || m == 0 {
-            return Ok(());
-        }
-        let (idx, s, bits) = ((m >> 16) as u16, (m >> 8) as u8, m as u8);
-        if bits == 0 || bits & 7 != 0 {
-            return Err(SdoAbort::NOT_MAPPABLE);
-        }
-        let rpdo = map_index < 0x1A00;
-        if (1..=7).contains(&idx) {
-            let size = DataType::from_code(idx).and_then(DataType::size);
-            return match size {
-                Some(n) if rpdo && n * 8 == usize::from(bits) => Ok(()),
-                _ => Err(SdoAbort::NOT_MAPPABLE),
-            };
-        }
-        let t = self.slot(idx, s).map_err(|_| SdoAbort::NOT_MAPPABLE)?;
-        let size_bits = t.data_type.size().map_or(0, |n| n * 8);
-        let direction_ok = if rpdo {
-            t.access.writable()
-        } else {
-            t.access.readable()
-        };
-        if !t.pdo_mappable || !direction_ok || usize::from(bits) > size_bits {
-            return Err(SdoAbort::NOT_MAPPABLE);
-        }
-        Ok(())
-    }
-
-    /// Activating `n` mapping entries: each must exist and the sum must fit 64 bits.
-    fn check_mapping_count(&self, map_index: u16, n: u8) -> Result<(), SdoAbort> {
-        if usize::from(n) > crate::pdo::MAX_MAPPED {
-            return Err(SdoAbort::VALUE_TOO_HIGH);
-        }
-        let mut bits = 0u32;
-        for sub in 1..=n {
-            let m = self
-                .get_u32(map_index, sub)
-                .map_err(|_| SdoAbort::VALUE_TOO_HIGH)?;
-            bits += m & 0xFF;
-        }
-        if bits > 64 {
-            return Err(SdoAbort::PDO_LENGTH_EXCEEDED);
         }
         Ok(())
     }
@@ -1249,7 +1195,7 @@ mod tests {
         );
         assert_eq!(
             od.write_bytes_from_sdo(0x1A00, 2, &0x6FFF_0010u32.to_le_bytes()),
-            Err(SdoAbort::NOT_MAPPABLE)
+            Err(SdoAbort::NO_OBJECT)
         );
         assert_eq!(
             od.write_bytes_from_sdo(0x1A00, 2, &0x6041_0020u32.to_le_bytes()),
