@@ -283,29 +283,74 @@ fn real_main() -> Result<()> {
 }
 
 fn write_eds(dir: &std::path::Path) -> Result<()> {
+    use rig_canopen::eds::{write_eds, write_eds_node_relative, Commissioning, EdsInfo};
+    use rig_canopen::od::ObjectDictionary;
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-    let node = rig_canopen::NodeId::new(rig_profile::NODE_DRIVE_X)?;
-    let od = drive_od(node, &DriveParams::default())?;
-    let info = rig_canopen::eds::EdsInfo {
-        file_name: "eulrr-drive.eds".into(),
+    let write = |name: &str, text: String| -> Result<()> {
+        let path = dir.join(name);
+        std::fs::write(&path, text).with_context(|| format!("writing {}", path.display()))?;
+        println!("{}", path.display());
+        Ok(())
+    };
+    let commissioning = |node: u8, name: &str| Commissioning {
+        node_id: node,
+        node_name: name.into(),
+        baudrate_kbit: 1000,
+        net_number: 0,
+        network_name: "EULRR rig".into(),
+    };
+    // The drive: one EDS for every drive node, its node-relative defaults (PDO and EMCY COB-IDs,
+    // ...) as $NODEID+x, found by comparing the dictionaries built for nodes 1..3; then one
+    // concrete file per node, with [DeviceComissioning] naming it.
+    let drives: Vec<(u8, ObjectDictionary)> = rig_profile::DRIVE_NODES
+        .iter()
+        .map(|&n| {
+            Ok((
+                n,
+                drive_od(rig_canopen::NodeId::new(n)?, &DriveParams::default())?,
+            ))
+        })
+        .collect::<Result<_>>()?;
+    let refs: Vec<(u8, &ObjectDictionary)> = drives.iter().map(|(n, od)| (*n, od)).collect();
+    let drive_info = |file_name: String, commissioning: Option<Commissioning>| EdsInfo {
+        file_name,
         description: "EULRR emulated CiA 402 servo drive".into(),
         product_name: "EULRR emulated servo drive".into(),
+        commissioning,
         ..Default::default()
     };
-    let path = dir.join("eulrr-drive.eds");
-    std::fs::write(&path, rig_canopen::eds::write_eds(&od, &info))?;
-    println!("{}", path.display());
-    let sensor = plant_emulator::sensor::sensor_od(rig_canopen::NodeId::new(
-        rig_profile::NODE_FORCE_SENSOR,
-    )?)?;
-    let info = rig_canopen::eds::EdsInfo {
-        file_name: "eulrr-force-sensor.eds".into(),
+    let text = write_eds_node_relative(&refs, &drive_info("eulrr-drive.eds".into(), None))?;
+    write("eulrr-drive.eds", text)?;
+    for (axis, (n, od)) in ["X", "Y", "Z"].iter().zip(&drives) {
+        let name = format!("eulrr-drive-node{n}.eds");
+        let c = commissioning(*n, &format!("{axis}-axis drive"));
+        write(&name, write_eds(od, &drive_info(name.clone(), Some(c))))?;
+    }
+    // The sensor: the same, from its own id and a second one (only to tell which defaults are
+    // node-relative).
+    let sensor_node = rig_profile::NODE_FORCE_SENSOR;
+    let sensors: Vec<(u8, ObjectDictionary)> = [sensor_node, sensor_node + 1]
+        .iter()
+        .map(|&n| {
+            let od = plant_emulator::sensor::sensor_od(rig_canopen::NodeId::new(n)?)?;
+            Ok((n, od))
+        })
+        .collect::<Result<_>>()?;
+    let refs: Vec<(u8, &ObjectDictionary)> = sensors.iter().map(|(n, od)| (*n, od)).collect();
+    let sensor_info = |file_name: String, commissioning: Option<Commissioning>| EdsInfo {
+        file_name,
         description: "EULRR emulated force sensor".into(),
         product_name: "EULRR emulated force sensor".into(),
+        commissioning,
         ..Default::default()
     };
-    let path = dir.join("eulrr-force-sensor.eds");
-    std::fs::write(&path, rig_canopen::eds::write_eds(&sensor, &info))?;
-    println!("{}", path.display());
+    let text = write_eds_node_relative(&refs, &sensor_info("eulrr-force-sensor.eds".into(), None))?;
+    write("eulrr-force-sensor.eds", text)?;
+    let name = format!("eulrr-force-sensor-node{sensor_node}.eds");
+    let c = commissioning(sensor_node, "force sensor");
+    write(
+        &name,
+        write_eds(&sensors[0].1, &sensor_info(name.clone(), Some(c))),
+    )?;
     Ok(())
 }
