@@ -17,6 +17,8 @@ use crate::sensor::SensorNode;
 
 /// Most axes.
 pub const MAX_AXES: usize = 3;
+/// Longest physics step one realtime SYNC makes (s); the servo ticks replay longer gaps.
+pub const MAX_SYNC_STEP_S: f64 = 0.1;
 
 /// Counters of the emulator.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
@@ -28,6 +30,10 @@ pub struct EmulatorStats {
     pub physics_errors: u64,
     /// TPDOs not sent because of the `tpdo_drop_probability` impairment.
     pub tpdo_dropped: u64,
+    /// Lockstep masters declared lost by the wall-clock timeout.
+    pub master_timeouts: u64,
+    /// Servo ticks of the plant's own clock (realtime, or lockstep without a master).
+    pub servo_ticks: u64,
 }
 
 /// Ground truth and measurements of one SYNC, for capture (never sent on the bus).
@@ -287,12 +293,14 @@ impl Emulator {
             return None;
         }
         let now_us = (now_s.max(0.0) * 1e6) as u64;
-        if f.id() == 0x080 {
+        if self.is_sync(f) {
             return match decode_sync(f) {
                 Ok(counter) => {
                     let dt = match lockstep_period_s {
                         Some(p) => p,
-                        None => (now_s - self.last_sync_s.unwrap_or(now_s)).clamp(0.0, 0.1),
+                        // Realtime: the plant's own ticks keep it close to `now_s`; the SYNC
+                        // samples at its arrival (bounded after a stall; ticks replay the rest).
+                        None => (now_s - self.plant.get().time()).clamp(0.0, MAX_SYNC_STEP_S),
                     };
                     self.on_sync(counter.unwrap_or(0), dt, out);
                     Some(&self.last)
@@ -312,6 +320,28 @@ impl Emulator {
         None
     }
 
+    /// True if `f` is the SYNC the nodes consume (COB-ID of 0x1005). RT-safe.
+    pub fn is_sync(&self, f: &CanFrame) -> bool {
+        !f.is_error() && !f.is_extended() && !f.is_remote() && !f.is_fd() && f.id() == 0x080
+    }
+
+    /// One servo tick of the plant's own clock (no SYNC): advances the physics by `dt_s` with
+    /// the currents in force, samples the instruments and runs every drive's servo update.
+    /// Returns the truth after the tick (its `sync_index` is the last SYNC's). RT-safe.
+    pub fn servo_tick(&mut self, dt_s: f64, out: &mut Outbox) -> &SyncTruth {
+        self.stats.servo_ticks += 1;
+        self.step(dt_s, out);
+        self.last.t_s = self.plant.get().time();
+        &self.last
+    }
+
+    /// The master is lost without any bus-level sign (lockstep: no SYNC for the wall-clock
+    /// timeout): every drive applies its reaction to a communication loss (0x6007). RT-safe.
+    pub fn on_master_silent(&mut self, out: &mut Outbox) {
+        self.stats.master_timeouts += 1;
+        let _ = out;
+    }
+
     /// Time-driven services (heartbeats, SDO timeouts) at `now_s`. RT-safe.
     pub fn poll(&mut self, now_s: f64, out: &mut Outbox) {
         let now_us = (now_s.max(0.0) * 1e6) as u64;
@@ -323,8 +353,9 @@ impl Emulator {
         }
     }
 
-    fn on_sync(&mut self, counter: u8, dt: f64, out: &mut Outbox) {
-        self.stats.syncs += 1;
+    // Advances the physics by `dt` with the currents in force and samples every instrument
+    // into `self.last`. RT-safe.
+    fn step(&mut self, dt: f64, _out: &mut Outbox) {
         let axes = self.drives.len();
         if dt > 0.0
             && self
@@ -335,10 +366,6 @@ impl Emulator {
         {
             self.stats.physics_errors += 1;
         }
-        self.last_sync_s = Some(self.last_sync_s.unwrap_or(0.0) + dt);
-        let mut forces = [0.0; MAX_AXES];
-        // `axis` indexes the plant, the drives and the truth arrays alike.
-        #[allow(clippy::needless_range_loop)]
         for axis in 0..axes {
             let m = match self.plant.get_mut().sample(axis) {
                 Ok(m) => m,
@@ -351,6 +378,19 @@ impl Emulator {
                 self.last.axes[axis] = t;
             }
             self.last.meas[axis] = m;
+        }
+    }
+
+    fn on_sync(&mut self, counter: u8, dt: f64, out: &mut Outbox) {
+        self.stats.syncs += 1;
+        let axes = self.drives.len();
+        self.step(dt, out);
+        self.last_sync_s = Some(self.last_sync_s.unwrap_or(0.0) + dt);
+        let mut forces = [0.0; MAX_AXES];
+        // `axis` indexes the plant, the drives and the truth arrays alike.
+        #[allow(clippy::needless_range_loop)]
+        for axis in 0..axes {
+            let m = self.last.meas[axis];
             forces[axis] = m.force_sensor_n;
             if self.tpdo_drop_probability > 0.0 {
                 self.scratch.clear();

@@ -133,12 +133,8 @@ impl PlantTelemetry {
     }
 
     /// Publishes the emulator's and the bus's counters. RT-safe.
-    pub fn publish(
-        &self,
-        es: &crate::emulator::EmulatorStats,
-        bus: &rig_can::BusStats,
-        send_errors: u64,
-    ) {
+    pub fn publish(&self, emu: &crate::emulator::Emulator, bus: &rig_can::BusStats, send_errors: u64) {
+        let es = emu.stats();
         self.syncs.store(es.syncs, Ordering::Relaxed);
         self.frames_in.store(es.frames_in, Ordering::Relaxed);
         self.malformed_frames

@@ -48,6 +48,11 @@ struct Cli {
     /// Exit after this many seconds without a frame.
     #[arg(long)]
     idle_exit_s: Option<f64>,
+    /// Lockstep: a master silent this long (wall time, ms) after its first SYNC is lost; the
+    /// drives apply their 0x6007 reaction and the plant free-runs on the wall clock until
+    /// SYNCs return. 0 disables it.
+    #[arg(long, default_value_t = 1000)]
+    master_timeout_ms: u64,
     /// Run without the force sensor node.
     #[arg(long)]
     no_sensor: bool,
@@ -224,6 +229,8 @@ fn real_main() -> Result<()> {
         mode: cli.mode,
         period_s: cli.period_us as f64 * 1e-6,
         idle_exit,
+        master_timeout: (cli.master_timeout_ms > 0)
+            .then(|| Duration::from_millis(cli.master_timeout_ms)),
     };
     eprintln!(
         "plant-emulator: {} axes on {} ({:?}), nodes {:?}{}",

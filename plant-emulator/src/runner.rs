@@ -1,9 +1,18 @@
 //! The emulator's bus loop: the only place where the sans-I/O [`Emulator`] meets a bus and a
-//! clock. Lockstep: time is the plant's own (one period per SYNC). Realtime: time is the
-//! monotonic clock since start.
+//! clock.
+//!
+//! Realtime: the plant runs on its own clock (the monotonic clock since start). The physics and
+//! the drives' servo advance in ticks of one period whether or not SYNCs arrive; a SYNC samples
+//! and latches, it does not drive time. While the master is silent, a truth row is still
+//! written every tick (`sync_event` = 0), so a dead master's consequences are recorded.
+//!
+//! Lockstep: each SYNC advances the plant by exactly one period (deterministic). A master
+//! silent for longer than [`LoopConfig::master_timeout`] of wall time (after its first SYNC)
+//! counts as lost: the drives get the loss (their 0x6007 reaction) and the plant free-runs on
+//! the wall clock until SYNCs return, recording truth as in realtime.
 
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use rig_can::{BusStats, CanBus, Outbox};
 use rig_capture::CaptureSink;
@@ -28,6 +37,14 @@ pub struct LoopConfig {
     pub period_s: f64,
     /// Exit after this long without any frame (wall time); `None` runs until stopped.
     pub idle_exit: Option<Duration>,
+    /// Lockstep only: a master that sent a SYNC once and then none for this long (wall time)
+    /// is lost. `None` disables the check.
+    pub master_timeout: Option<Duration>,
+}
+
+impl LoopConfig {
+    /// Default lockstep master timeout (wall time).
+    pub const DEFAULT_MASTER_TIMEOUT: Duration = Duration::from_millis(1000);
 }
 
 /// Truth capture columns per axis.
@@ -50,11 +67,16 @@ pub const TRUTH_AXIS_SIGNALS: [&str; 15] = [
 ];
 
 /// Header of the truth capture.
+///
+/// `sync_event` is 1 for a row written at a SYNC and 0 for a row written by the plant's own
+/// clock while the master was silent (realtime, or lockstep after a master timeout); such a
+/// row repeats the last SYNC's `sync` and `sync_counter`.
 pub fn truth_header(axis_names: &[&str]) -> Vec<String> {
     let mut h = vec![
         "sync".to_string(),
         "sync_counter".to_string(),
         "t_s".to_string(),
+        "sync_event".to_string(),
     ];
     for a in axis_names {
         for s in TRUTH_AXIS_SIGNALS {
@@ -64,11 +86,15 @@ pub fn truth_header(axis_names: &[&str]) -> Vec<String> {
     h
 }
 
-fn truth_row(t: &SyncTruth, row: &mut [f64; 48]) -> usize {
+/// Values per truth row at most (4 leading columns, 3 axes).
+pub const TRUTH_ROW_MAX: usize = 4 + 3 * TRUTH_AXIS_SIGNALS.len();
+
+fn truth_row(t: &SyncTruth, sync_event: bool, row: &mut [f64; TRUTH_ROW_MAX]) -> usize {
     row[0] = t.sync_index as f64;
     row[1] = f64::from(t.sync_counter);
     row[2] = t.t_s;
-    let mut k = 3;
+    row[3] = if sync_event { 1.0 } else { 0.0 };
+    let mut k = 4;
     for axis in 0..t.axis_count {
         let a = &t.axes[axis];
         let m = &t.meas[axis];
@@ -141,7 +167,7 @@ fn apply_pending(link: &mut PlantLink, emu: &mut Emulator) {
 }
 
 /// [`run_loop`] with the HTTP side: online parameters swapped in at SYNC boundaries, every
-/// SYNC's truth pushed to the sample sink, counters published to the telemetry atomics. The
+/// truth row pushed to the sample sink, counters published to the telemetry atomics. The
 /// loop stays RT-safe: lock-free rings and relaxed atomic stores only. Calls
 /// [`rig_params::ParamsCycleEnd::start`] (not RT-safe) once before the loop.
 pub fn run_loop_with<B: CanBus + ?Sized>(
@@ -161,42 +187,68 @@ pub fn run_loop_with<B: CanBus + ?Sized>(
         l.telemetry.state.store(1, Ordering::Relaxed);
     }
     let mut http_row = [0.0f64; crate::http::MAX_HTTP_VALUES];
-    let start = std::time::Instant::now();
+    let start = Instant::now();
     let mut out = Outbox::default();
     let mut send_errors = 0;
-    let mut row = [0.0f64; 48];
-    let mut last_rx = std::time::Instant::now();
-    let now_s = |emu: &Emulator| match cfg.mode {
-        Mode::Lockstep => emu.time_s(),
-        Mode::Realtime => start.elapsed().as_secs_f64(),
+    let mut row = [0.0f64; TRUTH_ROW_MAX];
+    let mut last_rx = Instant::now();
+    let period = cfg.period_s.max(1e-5);
+    // Wall time of the last SYNC (lockstep master supervision).
+    let mut last_sync_wall: Option<Instant> = None;
+    // Lockstep after a master timeout: the plant free-runs on the wall clock from this plant
+    // time / wall instant until a SYNC arrives.
+    let mut free_run: Option<(f64, Instant)> = None;
+    let wall_s = |start: &Instant| start.elapsed().as_secs_f64();
+    // The emulator's clock: lockstep the plant's time, realtime the wall clock since start.
+    let now_s = |emu: &Emulator, free_run: &Option<(f64, Instant)>| match (cfg.mode, free_run) {
+        (Mode::Lockstep, None) => emu.time_s(),
+        (Mode::Lockstep, Some((t0, w0))) => t0 + w0.elapsed().as_secs_f64(),
+        (Mode::Realtime, _) => wall_s(&start),
     };
     out.clear();
-    emu.boot((now_s(emu) * 1e6) as u64, &mut out);
+    emu.boot((now_s(emu, &free_run) * 1e6) as u64, &mut out);
     send_all(bus, &out, &mut send_errors);
     let lockstep_period = (cfg.mode == Mode::Lockstep).then_some(cfg.period_s);
 
+    let mut push_truth = |tr: &SyncTruth,
+                          sync_event: bool,
+                          truth: &mut Option<&mut CaptureSink>,
+                          link: &mut Option<&mut PlantLink>| {
+        if let Some(sink) = truth.as_deref_mut() {
+            let n = truth_row(tr, sync_event, &mut row);
+            sink.push(&row[..n]);
+        }
+        if let Some(sink) = link.as_deref_mut().and_then(|l| l.sink.as_mut()) {
+            let n = crate::http::http_values(tr, &mut http_row);
+            // A full ring drops the sample and counts it; the loop never waits.
+            let _ = sink.push(tr.sync_index, tr.t_s, &http_row[..n]);
+        }
+    };
+
     while !stop.load(Ordering::Relaxed) {
-        match bus.recv_timeout(Duration::from_millis(5)) {
+        // Wake for the next frame or the plant's next servo tick, whichever comes first.
+        let wait = if cfg.mode == Mode::Realtime || free_run.is_some() {
+            let ahead = emu.time_s() + period - now_s(emu, &free_run);
+            Duration::from_secs_f64(ahead.clamp(0.0, 0.005))
+        } else {
+            Duration::from_millis(5)
+        };
+        match bus.recv_timeout(wait) {
             Ok(Some(rx)) => {
-                last_rx = std::time::Instant::now();
+                last_rx = Instant::now();
                 out.clear();
-                let is_sync = rx.frame.id() == 0x080;
+                let is_sync = emu.is_sync(&rx.frame);
                 if is_sync {
+                    last_sync_wall = Some(last_rx);
+                    // A master that comes back makes lockstep SYNC-driven again.
+                    free_run = None;
                     if let Some(l) = link.as_deref_mut() {
                         apply_pending(l, emu);
                     }
                 }
-                let t = now_s(emu);
+                let t = now_s(emu, &free_run);
                 if let Some(tr) = emu.on_frame(&rx.frame, t, lockstep_period, &mut out) {
-                    if let Some(sink) = truth.as_deref_mut() {
-                        let n = truth_row(tr, &mut row);
-                        sink.push(&row[..n]);
-                    }
-                    if let Some(sink) = link.as_deref_mut().and_then(|l| l.sink.as_mut()) {
-                        let n = crate::http::http_values(tr, &mut http_row);
-                        // A full ring drops the sample and counts it; the loop never waits.
-                        let _ = sink.push(tr.sync_index, tr.t_s, &http_row[..n]);
-                    }
+                    push_truth(tr, true, &mut truth, &mut link);
                 }
                 send_all(bus, &out, &mut send_errors);
                 if let Some(l) = link.as_deref() {
@@ -205,15 +257,44 @@ pub fn run_loop_with<B: CanBus + ?Sized>(
                             .sync_exec
                             .record(last_rx.elapsed().as_nanos() as u64);
                     }
-                    l.telemetry.publish(&emu.stats(), &bus.stats(), send_errors);
                 }
             }
             Ok(None) => {}
             Err(_) => std::thread::sleep(Duration::from_millis(1)),
         }
+        if cfg.mode == Mode::Lockstep && free_run.is_none() {
+            if let (Some(limit), Some(at)) = (cfg.master_timeout, last_sync_wall) {
+                if at.elapsed() > limit {
+                    out.clear();
+                    emu.on_master_silent(&mut out);
+                    send_all(bus, &out, &mut send_errors);
+                    free_run = Some((emu.time_s(), Instant::now()));
+                    last_sync_wall = None;
+                }
+            }
+        }
+        if cfg.mode == Mode::Realtime || free_run.is_some() {
+            // The plant's own clock: whole servo ticks up to now. After a long stall of this
+            // process the missed time is replayed (bounded) so the truth stays continuous.
+            let now = now_s(emu, &free_run);
+            let silent = last_sync_wall.is_none_or(|w| w.elapsed().as_secs_f64() > 2.0 * period);
+            let mut ticks = 0u32;
+            while emu.time_s() + period <= now && ticks < MAX_CATCH_UP_TICKS {
+                out.clear();
+                let tr = emu.servo_tick(period, &mut out);
+                if silent {
+                    push_truth(tr, false, &mut truth, &mut link);
+                }
+                send_all(bus, &out, &mut send_errors);
+                ticks += 1;
+            }
+        }
         out.clear();
-        emu.poll(now_s(emu), &mut out);
+        emu.poll(now_s(emu, &free_run), &mut out);
         send_all(bus, &out, &mut send_errors);
+        if let Some(l) = link.as_deref() {
+            l.telemetry.publish(emu, &bus.stats(), send_errors);
+        }
         if let Some(idle) = cfg.idle_exit {
             if last_rx.elapsed() > idle {
                 break;
@@ -222,7 +303,7 @@ pub fn run_loop_with<B: CanBus + ?Sized>(
     }
     if let Some(l) = link {
         l.cycle_end.stop();
-        l.telemetry.publish(&emu.stats(), &bus.stats(), send_errors);
+        l.telemetry.publish(emu, &bus.stats(), send_errors);
         l.telemetry.state.store(2, Ordering::Relaxed);
     }
     LoopStats {
@@ -231,3 +312,7 @@ pub fn run_loop_with<B: CanBus + ?Sized>(
         wall_time_s: start.elapsed().as_secs_f64(),
     }
 }
+
+/// Most servo ticks one loop pass replays after the process fell behind (the rest follows in
+/// the next passes, so frames keep being served while the plant catches up).
+pub const MAX_CATCH_UP_TICKS: u32 = 1_000;

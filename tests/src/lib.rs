@@ -133,6 +133,15 @@ impl Csv {
         Csv { header, rows }
     }
 
+    /// The plant truth's rows written at a SYNC (`sync_event` = 1), without the rows the
+    /// plant wrote on its own clock while the master was silent.
+    pub fn sync_rows(mut self) -> Csv {
+        if let Some(i) = self.header.iter().position(|h| h == "sync_event") {
+            self.rows.retain(|r| r.get(i) == Some(&1.0));
+        }
+        self
+    }
+
     /// The column named `name`.
     pub fn col(&self, name: &str) -> Vec<f64> {
         let i = self

@@ -40,7 +40,7 @@ fn closed_loop_truth(extra: &[&str], tag: &str) -> Csv {
     );
     assert!(ok, "{tag}: {stdout}\n{stderr}");
     assert!(wait_exit(&mut plant, 10), "{tag}: plant did not exit");
-    Csv::read(&truth)
+    Csv::read(&truth).sync_rows()
 }
 
 #[test]

@@ -198,7 +198,7 @@ fn patch_mid_run_takes_effect_at_the_named_cycle() {
     );
 
     // The plant's truth: the weight appears exactly at the named SYNC.
-    let tr = Csv::read(&truth);
+    let tr = Csv::read(&truth).sync_rows();
     let sync = tr.col("sync");
     let weight = tr.col("x.weight_n");
     for (s, wgt) in sync.iter().zip(&weight) {

@@ -72,7 +72,7 @@ fn lockstep_run_enables_drives_and_tracks() {
         .count();
     assert!(enabled_running > 3900, "{enabled_running}");
     // The plant's truth has one row per SYNC and the same count.
-    let t = Csv::read(&truth);
+    let t = Csv::read(&truth).sync_rows();
     assert_eq!(t.rows.len(), c.rows.len());
     // SYNC counters agree cycle by cycle (target's sent counter vs plant's received one).
     let sent = c.col("sync");
@@ -128,10 +128,16 @@ fn lockstep_runs_are_deterministic() {
         );
         assert!(ok, "{stdout}\n{stderr}");
         assert!(wait_exit(&mut plant, 10));
-        outputs.push((
-            std::fs::read_to_string(&cap).unwrap(),
-            std::fs::read_to_string(&truth).unwrap(),
-        ));
+        // The SYNC-driven rows (after the run the plant free-runs on the wall clock once the
+        // master timeout passes: those rows are not part of the lockstep run).
+        let sync_rows: String = std::fs::read_to_string(&truth)
+            .unwrap()
+            .lines()
+            .enumerate()
+            .filter(|(i, l)| *i == 0 || l.split(',').nth(3) == Some("1"))
+            .map(|(_, l)| format!("{l}\n"))
+            .collect();
+        outputs.push((std::fs::read_to_string(&cap).unwrap(), sync_rows));
     }
     assert!(outputs[0].0.lines().count() > 1500);
     assert_eq!(outputs[0].0, outputs[1].0, "target captures differ");

@@ -58,6 +58,25 @@ impl Table {
         })
     }
 
+    /// The rows the plant wrote at a SYNC (`sync_event` = 1); rows it wrote on its own clock
+    /// while the master was silent are dropped. A table without that column is returned whole.
+    pub fn sync_rows(self) -> Table {
+        let Some(ev) = self.data.get("sync_event") else {
+            return self;
+        };
+        let keep: Vec<usize> = (0..self.rows).filter(|&i| ev[i] == 1.0).collect();
+        let data = self
+            .data
+            .iter()
+            .map(|(k, v)| (k.clone(), keep.iter().map(|&i| v[i]).collect()))
+            .collect();
+        Table {
+            columns: self.columns,
+            data,
+            rows: keep.len(),
+        }
+    }
+
     /// A column, or an error naming what is there.
     pub fn col(&self, name: &str) -> Result<&[f64]> {
         self.data
@@ -81,6 +100,7 @@ pub struct Joined {
 impl Joined {
     /// Joins on row order and checks the SYNC counters agree row by row.
     pub fn new(capture: Table, truth: Table, dt: f64) -> Result<Joined> {
+        let truth = truth.sync_rows();
         let n = capture.rows.min(truth.rows);
         if n == 0 {
             bail!(
