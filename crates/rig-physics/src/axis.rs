@@ -1,9 +1,13 @@
 //! One rocker axis: motor → belt → reducer → rocker (+ tray), with friction, gravity,
 //! optional torque ripple and hard joint limits.
 //!
-//! `J θ̈ = η·N·Kt·I + τ_ripple + τ_limit − τf − τg − τint`, `J = N²·Jm + J_L`
-//! (brief section 1; all torques joint side, τf, τg and τint in load convention).
+//! `J θ̈ = η·N·Kt·I + τ_ripple + τ_limit − τf − τg − τint − τb`, `J = N²·Jm + J_L`
+//! (brief section 1; all torques joint side, τf, τg, τint and the brake τb in load convention).
 //! Integration: semi-implicit (symplectic) Euler, ω first, then θ with the new ω.
+//!
+//! The holding brake sits on the motor shaft and is a dry-friction element (static capacity
+//! `η·N·T_hold` at the joint, kinetic `kinetic_fraction` of it). It is solved as a constraint
+//! in the velocity update (no stiff spring): see [`Axis::step_coupled`].
 
 use serde::{Deserialize, Serialize};
 
@@ -71,6 +75,16 @@ pub struct AxisParams {
     pub limit_damping_nm_s_per_rad: f64,
     /// Joint friction.
     pub friction: FrictionParams,
+    /// Holding torque of the motor brake, motor side \[N·m\] (reaches the joint as
+    /// `η·N·T_hold`). Default 1.3 N·m (a typical holding brake of a 400 W servo motor):
+    /// 78 N·m at the joint, 4.0 times the worst-case static load of this rig, which is
+    /// `√(G² + (m_w·g·L)²) = √(10.59² + 16.18²) = 19.34 N·m` at θ = atan(G / m_w g L) = 0.58 rad
+    /// (rocker + tray gravity G plus the heaviest rope weight m_w = 3 kg of the paper schedule),
+    /// i.e. 0.32 N·m on the motor shaft. 0 makes the brake do nothing.
+    pub brake_holding_torque_nm: f64,
+    /// Kinetic (slipping) brake torque as a fraction of the holding torque, in (0, 1].
+    /// Default 0.8.
+    pub brake_kinetic_fraction: f64,
 }
 
 impl Default for AxisParams {
@@ -96,6 +110,8 @@ impl Default for AxisParams {
             limit_stiffness_nm_per_rad: 2e4,
             limit_damping_nm_s_per_rad: 200.0,
             friction: FrictionParams::default(),
+            brake_holding_torque_nm: 1.3,
+            brake_kinetic_fraction: 0.8,
         }
     }
 }
@@ -136,6 +152,16 @@ impl AxisParams {
     pub fn gravity_coefficient(&self) -> f64 {
         self.gravity_mps2
             * (self.rocker_mass_kg * self.rocker_com_m + self.tray_mass_kg * self.lever_m())
+    }
+
+    /// Static (holding) capacity of the brake at the joint `η·N·T_hold` \[N·m\].
+    pub fn brake_holding_torque_joint(&self) -> f64 {
+        self.efficiency * self.ratio() * self.brake_holding_torque_nm
+    }
+
+    /// Kinetic (slipping) brake torque at the joint \[N·m\].
+    pub fn brake_kinetic_torque_joint(&self) -> f64 {
+        self.brake_kinetic_fraction * self.brake_holding_torque_joint()
     }
 
     /// Sign s of gravity: `τg = −s·G·sin θ` (s = 1 upright, −1 hanging).
@@ -196,6 +222,14 @@ impl AxisParams {
             "axis.limit_damping_nm_s_per_rad",
             self.limit_damping_nm_s_per_rad,
         )?;
+        non_negative("axis.brake_holding_torque_nm", self.brake_holding_torque_nm)?;
+        positive("axis.brake_kinetic_fraction", self.brake_kinetic_fraction)?;
+        if self.brake_kinetic_fraction > 1.0 {
+            return Err(PhysicsError::InvalidParameter {
+                name: "axis.brake_kinetic_fraction",
+                reason: "must be <= 1",
+            });
+        }
         self.friction.validate()
     }
 
@@ -273,6 +307,11 @@ pub struct AxisStepTruth {
     pub tau_gravity: f64,
     /// Interaction torque τint actually applied, including its inertial part \[N·m\].
     pub tau_int: f64,
+    /// Brake torque τb at the joint (load convention, mean over the step) \[N·m\]; 0 while
+    /// the brake is released.
+    pub tau_brake: f64,
+    /// Whether the brake was engaged during the step.
+    pub brake_engaged: bool,
     /// sin θ at the start of the step (reused by loads and sensors).
     pub sin_theta: f64,
     /// cos θ at the start of the step.
@@ -286,11 +325,18 @@ pub struct Axis {
     state: AxisState,
     friction: Friction,
     truth: AxisStepTruth,
+    /// Brake command (released at construction).
+    #[serde(default)]
+    brake_engaged: bool,
     // Cached from params so that step does not recompute them.
     inertia: f64,
     gravity_coeff: f64,
     drive_gain: f64,
     ratio: f64,
+    #[serde(default)]
+    brake_static_nm: f64,
+    #[serde(default)]
+    brake_kinetic_nm: f64,
 }
 
 impl Axis {
@@ -311,10 +357,13 @@ impl Axis {
                 cos_theta: initial.theta.cos(),
                 ..AxisStepTruth::default()
             },
+            brake_engaged: false,
             inertia: 0.0,
             gravity_coeff: 0.0,
             drive_gain: 0.0,
             ratio: 0.0,
+            brake_static_nm: 0.0,
+            brake_kinetic_nm: 0.0,
         };
         axis.recache();
         Ok(axis)
@@ -326,6 +375,8 @@ impl Axis {
         self.gravity_coeff = p.gravity_sign() * p.gravity_coefficient();
         self.ratio = p.ratio();
         self.drive_gain = p.efficiency * self.ratio * p.kt_nm_per_a;
+        self.brake_static_nm = p.brake_holding_torque_joint();
+        self.brake_kinetic_nm = p.brake_kinetic_torque_joint();
     }
 
     /// Parameters in use.
@@ -347,6 +398,24 @@ impl Axis {
         self.friction.set_params(friction)?;
         self.params.friction = friction;
         Ok(())
+    }
+
+    /// Sets the brake's holding torque (motor side, finite and >= 0) \[N·m\]. RT-safe.
+    pub fn set_brake_holding_torque(&mut self, holding_nm: f64) -> Result<(), PhysicsError> {
+        non_negative("axis.brake_holding_torque_nm", holding_nm)?;
+        self.params.brake_holding_torque_nm = holding_nm;
+        self.recache();
+        Ok(())
+    }
+
+    /// Engages (`true`) or releases the holding brake from the next step on. RT-safe.
+    pub fn set_brake(&mut self, engaged: bool) {
+        self.brake_engaged = engaged;
+    }
+
+    /// Whether the brake is commanded engaged.
+    pub fn brake_engaged(&self) -> bool {
+        self.brake_engaged
     }
 
     /// Current state.
@@ -389,6 +458,17 @@ impl Axis {
     /// Like [`Axis::step`], for a load whose torque is affine in the acceleration:
     /// `τint = tau_int0 + load_inertia·θ̈` (e.g. a rope with a hanging mass). The algebraic
     /// loop is solved exactly by adding `load_inertia` to J for this step. RT-safe.
+    ///
+    /// With the brake engaged, the brake torque is chosen inside the velocity update as a
+    /// constraint (Moreau-style time stepping of dry friction), so it neither chatters nor
+    /// creeps and never does positive work. With τnet the sum of all other torques (drive
+    /// convention) and `C_s`, `C_k` the static and kinetic capacities at the joint:
+    /// - moving (ω ≠ 0) and still moving the same way after a step with the kinetic torque
+    ///   `−sign(ω)·C_k`: it slips with that torque;
+    /// - otherwise the velocity reaches zero within the step (or is zero): the torque that stops
+    ///   it in this step, `τreq = −(J ω / dt + τnet)`, is applied if `|τreq| ≤ C_s` and the
+    ///   axis is locked (ω = 0 exactly, θ unchanged); if not, it breaks away in the direction
+    ///   of τnet against `sign(τreq)·C_k`.
     pub fn step_coupled(
         &mut self,
         dt: f64,
@@ -412,9 +492,22 @@ impl Axis {
         let tau_f = self.friction.step(dt, omega);
 
         let j_eff = self.inertia + load_inertia;
-        let alpha = (tau_m + tau_r + tau_lim - tau_f - tau_g - tau_int0) / j_eff;
-        let omega1 = omega + alpha * dt;
-        let theta1 = theta + omega1 * dt;
+        let (alpha, omega1, theta1, tau_b) = if self.brake_engaged {
+            let tau_net = tau_m + tau_r + tau_lim - tau_f - tau_g - tau_int0;
+            brake_step(
+                dt,
+                theta,
+                omega,
+                tau_net,
+                j_eff,
+                self.brake_static_nm,
+                self.brake_kinetic_nm,
+            )
+        } else {
+            let alpha = (tau_m + tau_r + tau_lim - tau_f - tau_g - tau_int0) / j_eff;
+            let omega1 = omega + alpha * dt;
+            (alpha, omega1, theta + omega1 * dt, 0.0)
+        };
         self.state = AxisState {
             theta: theta1,
             omega: omega1,
@@ -430,10 +523,50 @@ impl Axis {
             tau_friction: tau_f,
             tau_gravity: tau_g,
             tau_int: tau_int0 + load_inertia * alpha,
+            tau_brake: tau_b,
+            brake_engaged: self.brake_engaged,
             sin_theta: sin_t,
             cos_theta: cos_t,
         };
         &self.truth
+    }
+}
+
+/// One velocity/position update with the brake engaged: returns `(α, ω₁, θ₁, τb)` with τb
+/// in load convention (`J α = τnet − τb`). `c_static` ≥ `c_kinetic` ≥ 0 are the capacities at
+/// the joint. See [`Axis::step_coupled`]. RT-safe.
+#[inline]
+fn brake_step(
+    dt: f64,
+    theta: f64,
+    omega: f64,
+    tau_net: f64,
+    j: f64,
+    c_static: f64,
+    c_kinetic: f64,
+) -> (f64, f64, f64, f64) {
+    if omega != 0.0 {
+        // Slipping: the kinetic torque opposes the motion.
+        let tau_b = omega.signum() * c_kinetic;
+        let alpha = (tau_net - tau_b) / j;
+        let omega1 = omega + alpha * dt;
+        if omega1 * omega > 0.0 {
+            return (alpha, omega1, theta + omega1 * dt, tau_b);
+        }
+    }
+    // The velocity is zero or reaches zero within this step. Drive-convention torque that the
+    // brake must supply to end the step at rest:
+    let tau_req = -(j * omega / dt + tau_net);
+    if tau_req.abs() <= c_static {
+        // Locked: ω exactly 0, θ unchanged (no creep).
+        (-omega / dt, 0.0, theta, -tau_req)
+    } else {
+        // Breaks away (or passes through zero) towards τnet, against the kinetic torque. ω₁
+        // has the sign of −τreq, so τb opposes the motion over the step.
+        let tau_b = -tau_req.signum() * c_kinetic;
+        let alpha = (tau_net - tau_b) / j;
+        let omega1 = omega + alpha * dt;
+        (alpha, omega1, theta + omega1 * dt, tau_b)
     }
 }
 
@@ -623,6 +756,36 @@ mod tests {
         )
         .unwrap();
         assert!((ax.step(1e-4, 0.0, 0.0).ripple_torque_nm - 0.15).abs() < 1e-9);
+    }
+
+    #[test]
+    fn brake_step_cases() {
+        let (dt, j, cs, ck) = (1e-4, 1.0, 10.0, 8.0);
+        // At rest, within the holding torque: locked exactly, brake carries τnet.
+        assert_eq!(
+            brake_step(dt, 0.3, 0.0, 9.0, j, cs, ck),
+            (0.0, 0.0, 0.3, 9.0)
+        );
+        // At rest, beyond it: breaks away towards τnet against the kinetic torque.
+        let (a, w, th, tb) = brake_step(dt, 0.3, 0.0, -12.0, j, cs, ck);
+        assert_eq!((a, tb), (-4.0, -8.0));
+        assert!(w < 0.0 && th < 0.3 && tb * w > 0.0);
+        // Slipping on: kinetic torque opposes ω.
+        let (a, w, _, tb) = brake_step(dt, 0.0, 1.0, 0.0, j, cs, ck);
+        assert_eq!((a, tb), (-8.0, 8.0));
+        assert!(w > 0.0 && w < 1.0);
+        // Reaching zero within the step, τnet within holding: locked, with a stopping torque
+        // no larger than the kinetic one.
+        let w0 = 5e-4;
+        let (a, w, th, tb) = brake_step(dt, 0.0, w0, 0.0, j, cs, ck);
+        assert_eq!((w, th), (0.0, 0.0));
+        assert!((a + w0 / dt).abs() < 1e-12 && tb > 0.0 && tb <= ck);
+        // Reaching zero with τnet beyond holding the other way: passes through zero and slips
+        // back, the brake opposing the new motion (no positive work).
+        let (_, w, th, tb) = brake_step(dt, 0.0, w0, -20.0, j, cs, ck);
+        assert!(w < 0.0 && th < 0.0);
+        assert_eq!(tb, -ck);
+        assert!(tb * (th - 0.0) >= 0.0);
     }
 
     #[test]

@@ -43,6 +43,9 @@ pub enum PhysicsError {
     /// A run-time input was NaN or infinite.
     #[error("non-finite input: {0}")]
     NonFinite(&'static str),
+    /// The plant does not support this operation (e.g. `"brake"` on a plant without brakes).
+    #[error("not supported by this plant: {0}")]
+    Unsupported(&'static str),
 }
 
 /// Returns `Ok(())` if `v` is finite, else an [`PhysicsError::InvalidParameter`].

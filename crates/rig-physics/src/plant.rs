@@ -26,6 +26,13 @@ pub trait Plant: Send {
 
     /// Samples the instruments of `axis` now (draws measurement noise, hence `&mut`).
     fn sample(&mut self, axis: usize) -> Result<Measurements, PhysicsError>;
+
+    /// Engages (`true`) or releases the holding brake of `axis`. Should be RT-safe. The
+    /// default, for plants without brakes, returns [`PhysicsError::Unsupported`]`("brake")`.
+    fn set_brake(&mut self, axis: usize, engaged: bool) -> Result<(), PhysicsError> {
+        let _ = (axis, engaged);
+        Err(PhysicsError::Unsupported("brake"))
+    }
 }
 
 impl Plant for Rig {
@@ -52,6 +59,11 @@ impl Plant for Rig {
     /// RT-safe.
     fn sample(&mut self, axis: usize) -> Result<Measurements, PhysicsError> {
         Rig::sample(self, axis)
+    }
+
+    /// RT-safe: see [`Rig::set_brake`].
+    fn set_brake(&mut self, axis: usize, engaged: bool) -> Result<(), PhysicsError> {
+        Rig::set_brake(self, axis, engaged)
     }
 }
 

@@ -158,6 +158,13 @@ pub struct AxisTruth {
     pub rope_tension_n: f64,
     /// Weight `m_w g` on the rope (signed) \[N\].
     pub weight_n: f64,
+    /// Whether the holding brake was engaged over the last substep.
+    #[serde(default)]
+    pub brake_engaged: bool,
+    /// Brake torque reflected to the joint τb (load convention, like τf: positive opposes
+    /// positive motion; mean over the last substep) \[N·m\]. 0 while released.
+    #[serde(default)]
+    pub tau_brake: f64,
 }
 
 /// Measured values of one axis, as the drive and the sensor node report them.
@@ -263,6 +270,8 @@ impl Channel {
             force_sensor_true_n: f_sensor,
             rope_tension_n: tension,
             weight_n: c.weight_n,
+            brake_engaged: tr.brake_engaged,
+            tau_brake: tr.tau_brake,
         };
     }
 }
@@ -375,6 +384,30 @@ impl Rig {
         self.channels
             .get_mut(axis)
             .ok_or(PhysicsError::NoSuchAxis { index: axis, count })
+    }
+
+    /// Engages (`true`) or releases the holding brake of `axis` from the next substep on.
+    /// Brakes are released at construction. RT-safe.
+    pub fn set_brake(&mut self, axis: usize, engaged: bool) -> Result<(), PhysicsError> {
+        self.channel_mut(axis)?.axis.set_brake(engaged);
+        Ok(())
+    }
+
+    /// Whether the brake of `axis` is commanded engaged. RT-safe.
+    pub fn brake_engaged(&self, axis: usize) -> Result<bool, PhysicsError> {
+        Ok(self.channel(axis)?.axis.brake_engaged())
+    }
+
+    /// Sets the brake holding torque of `axis` (motor side, finite and >= 0) \[N·m\]; the
+    /// kinetic torque follows as `brake_kinetic_fraction` of it. RT-safe.
+    pub fn set_brake_holding_torque(
+        &mut self,
+        axis: usize,
+        holding_nm: f64,
+    ) -> Result<(), PhysicsError> {
+        self.channel_mut(axis)?
+            .axis
+            .set_brake_holding_torque(holding_nm)
     }
 
     /// Ground truth of `axis` after the last substep. RT-safe.

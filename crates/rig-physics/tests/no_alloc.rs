@@ -57,3 +57,24 @@ fn advance_and_sample_do_not_allocate() {
     assert!(acc.is_finite());
     assert_eq!(COUNT.with(Cell::get), 0, "allocations on the hot path");
 }
+
+#[test]
+fn brake_calls_and_braked_steps_do_not_allocate() {
+    let mut rig = Rig::new(RigParams::with_z()).unwrap();
+    let cmds = [0.4, -0.3, 0.1];
+    ARMED.with(|a| a.set(true));
+    let mut acc = 0.0;
+    for k in 0..2000 {
+        for a in 0..3 {
+            rig.set_brake(a, (k / 100 + a) % 2 == 0).unwrap();
+            acc += f64::from(u8::from(rig.brake_engaged(a).unwrap()));
+        }
+        rig.advance(1e-3, &cmds).unwrap();
+        acc += rig.truth(0).unwrap().tau_brake;
+        assert!(rig.set_brake(9, true).is_err());
+        rig.set_brake_holding_torque(1, 1.3).unwrap();
+    }
+    ARMED.with(|a| a.set(false));
+    assert!(acc.is_finite());
+    assert_eq!(COUNT.with(Cell::get), 0, "allocations on the brake path");
+}
