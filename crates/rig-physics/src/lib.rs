@@ -20,6 +20,8 @@
 //!
 //! Conventions: angles in rad, SI units, f64. Friction, gravity and interaction torques are
 //! *load* torques (they oppose positive motor torque): `J θ̈ = N Kt I − τf − τg − τint`.
+//! The motor holding brake τb (released at construction, [`Rig::set_brake`]) is a load torque
+//! too; see [`axis::Axis::step_coupled`].
 
 pub mod axis;
 pub mod current_loop;

@@ -92,4 +92,36 @@ mod tests {
         assert!(boxed.truth(2).is_err());
         assert!(boxed.advance(1e-3, &[1.0]).is_err());
     }
+
+    /// A plant without brakes gets the default `set_brake`.
+    struct NoBrakes;
+
+    impl Plant for NoBrakes {
+        fn axis_count(&self) -> usize {
+            1
+        }
+        fn time(&self) -> f64 {
+            0.0
+        }
+        fn advance(&mut self, _: f64, _: &[f64]) -> Result<u64, PhysicsError> {
+            Ok(0)
+        }
+        fn truth(&self, _: usize) -> Result<AxisTruth, PhysicsError> {
+            Ok(AxisTruth::default())
+        }
+        fn sample(&mut self, _: usize) -> Result<Measurements, PhysicsError> {
+            Ok(Measurements::default())
+        }
+    }
+
+    #[test]
+    fn set_brake_defaults_to_unsupported() {
+        let mut p: Box<dyn Plant> = Box::new(NoBrakes);
+        assert_eq!(
+            p.set_brake(0, true),
+            Err(PhysicsError::Unsupported("brake"))
+        );
+        let mut rig: Box<dyn Plant> = Box::new(Rig::new(RigParams::default()).unwrap());
+        rig.set_brake(0, true).unwrap();
+    }
 }
