@@ -94,6 +94,50 @@ pub struct AppParams {
     /// `feedback_loss_cycles`).
     #[serde(default = "default_feedback_loss_cycles")]
     pub feedback_loss_cycles: u32,
+    /// Supervision and limits the master writes to every drive during bring-up.
+    #[serde(default)]
+    pub safety: SafetyParams,
+}
+
+/// Fail-safe settings: what bring-up writes to the drives (and verifies), the cycle-stall
+/// policy, the torque rate limit and the report's feedback-loss threshold.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct SafetyParams {
+    /// 0x6072 max torque, per mille of rated torque.
+    pub max_torque_permille: u16,
+    /// 0x6073 max current, per mille of rated current.
+    pub max_current_permille: u16,
+    /// 0x6007 abort connection option code (0 none, 1 fault, 2 disable voltage, 3 quick stop).
+    pub abort_connection_option: i16,
+    /// 0x1016 sub1 consumer time of the master's heartbeat (ms).
+    pub consumer_time_ms: u16,
+    /// RPDO1 deadline 0x1400 sub5, in periods (rounded up to ms, at least 1 ms).
+    pub rpdo_deadline_periods: u32,
+    /// Realtime: a wake more than this many periods late stops the run; 0 = off.
+    pub stall_budget_periods: u32,
+    /// Realtime: this many consecutive overruns stop the run; 0 = off.
+    pub max_consecutive_overruns: u32,
+    /// Motor torque rate limit (N·m per ms at the motor).
+    pub torque_rate_limit: f64,
+    /// Missed feedback above this fraction of the expected TPDOs fails the run.
+    pub max_feedback_loss_rate: f64,
+}
+
+impl Default for SafetyParams {
+    fn default() -> Self {
+        Self {
+            max_torque_permille: 19_200,
+            max_current_permille: 6_000,
+            abort_connection_option: 3,
+            consumer_time_ms: rig_profile::MASTER_CONSUMER_TIME_MS,
+            rpdo_deadline_periods: 10,
+            stall_budget_periods: 3,
+            max_consecutive_overruns: 5,
+            torque_rate_limit: 0.5,
+            max_feedback_loss_rate: 0.01,
+        }
+    }
 }
 
 impl Default for AppParams {
@@ -123,6 +167,7 @@ impl Default for AppParams {
             compensate_friction: true,
             compensate_gravity: true,
             feedback_loss_cycles: default_feedback_loss_cycles(),
+            safety: SafetyParams::default(),
         }
     }
 }
@@ -145,6 +190,8 @@ pub struct AxisSignals {
     pub f_sensor: f64,
     pub statusword: f64,
     pub fresh: f64,
+    /// Cycles since this axis's last fresh feedback (0 = fresh).
+    pub feedback_age: f64,
     /// The estimate selected by `AppParams::estimator` (N); HTTP only, not in the CSV capture.
     pub f_est: f64,
     /// Raw DOB output on the joint side, `N * tau_dis_hat` (N·m): friction identification
@@ -153,7 +200,7 @@ pub struct AxisSignals {
 }
 
 /// Signal names per axis, in capture order.
-pub const AXIS_SIGNALS: [&str; 12] = [
+pub const AXIS_SIGNALS: [&str; 13] = [
     "theta_ref",
     "theta",
     "omega",
@@ -166,10 +213,11 @@ pub const AXIS_SIGNALS: [&str; 12] = [
     "statusword",
     "fresh",
     "tau_dis",
+    "feedback_age",
 ];
 
 impl AxisSignals {
-    fn values(&self) -> [f64; 12] {
+    fn values(&self) -> [f64; 13] {
         [
             self.theta_ref,
             self.theta,
@@ -183,6 +231,7 @@ impl AxisSignals {
             self.statusword,
             self.fresh,
             self.tau_dis,
+            self.feedback_age,
         ]
     }
 }
@@ -290,7 +339,12 @@ struct AxisApp {
     estimator: ForceEstimator,
     momentum: MomentumObserver,
     last_motor_torque: f64,
+    /// Motor torque commanded last cycle (N·m, motor side): the rate limit's reference.
+    last_motor_cmd: f64,
     last_theta: Option<f64>,
+    /// A gap (missed feedback or late wake) since the last fresh step: observers and the
+    /// velocity estimate restart at the next fresh sample.
+    gap: bool,
     signals: AxisSignals,
     err_sq: f64,
     err_max: f64,
@@ -310,6 +364,12 @@ pub struct RigApp {
     params_version: u64,
     deadline_mono_s: f64,
     wake_latency_us: f64,
+    /// Wake latency of the previous cycle (ns) and whether this cycle's sample interval
+    /// differs from the period by more than half a period (realtime late wake).
+    prev_wake_latency_ns: u64,
+    late_wake: bool,
+    /// Late-wake gaps seen.
+    timing_gaps: u64,
 }
 
 /// Builds the estimator of one axis.
@@ -351,7 +411,9 @@ impl RigApp {
                 estimator: make_estimator(&params)?,
                 momentum: make_momentum(&params)?,
                 last_motor_torque: 0.0,
+                last_motor_cmd: 0.0,
                 last_theta: None,
+                gap: false,
                 signals: AxisSignals::default(),
                 err_sq: 0.0,
                 err_max: 0.0,
@@ -370,6 +432,9 @@ impl RigApp {
             params_version: 0,
             deadline_mono_s: 0.0,
             wake_latency_us: 0.0,
+            prev_wake_latency_ns: 0,
+            late_wake: false,
+            timing_gaps: 0,
         })
     }
 
@@ -500,6 +565,14 @@ impl crate::runner::CycleApp for RigApp {
     fn cycle_timing(&mut self, deadline_ns: u64, wake_latency_ns: u64) {
         self.deadline_mono_s = deadline_ns as f64 * 1e-9;
         self.wake_latency_us = wake_latency_ns as f64 * 1e-3;
+        // The plant samples at our SYNC: the interval since the last sample is the period
+        // plus the change in wake latency. More than half a period off is a gap.
+        let half_period_ns = (self.params.period_s * 0.5e9) as u64;
+        self.late_wake = wake_latency_ns.abs_diff(self.prev_wake_latency_ns) > half_period_ns;
+        if self.late_wake {
+            self.timing_gaps += 1;
+        }
+        self.prev_wake_latency_ns = wake_latency_ns;
     }
 
     fn step(&mut self, cycle: u64, t_s: f64, master: &mut Master) {
@@ -527,6 +600,29 @@ impl crate::runner::CycleApp for RigApp {
                 continue;
             };
             let theta = fb.motor_angle_rad / n;
+            // Never resume from stale state: without this cycle's feedback hold the last
+            // command (rate-limited) and step nothing; after a gap, restart the observers and
+            // the velocity estimates so a position jump never reads as a velocity.
+            if !fb.fresh || self.late_wake {
+                a.gap = true;
+            }
+            if !fb.fresh {
+                let hold = if running { a.last_motor_cmd } else { 0.0 };
+                let commanded = master.set_motor_torque(i, hold) * n;
+                a.last_motor_cmd = commanded / n;
+                a.signals.torque_cmd = commanded;
+                a.signals.fresh = 0.0;
+                a.signals.feedback_age = f64::from(fb.age_cycles);
+                a.signals.statusword = f64::from(fb.statusword);
+                continue;
+            }
+            if a.gap {
+                a.gap = false;
+                a.estimator.reset();
+                a.momentum.reset();
+                a.last_theta = None;
+                a.controller.restart_velocity();
+            }
             let est = a.estimator.step(fb.current_a, fb.motor_angle_rad);
             // Momentum observer: torque applied over the last period, backward-difference velocity.
             let theta_d = a.last_theta.map_or(0.0, |prev| (theta - prev) / p.period_s);
@@ -552,7 +648,16 @@ impl crate::runner::CycleApp for RigApp {
                 a.controller.reset();
                 Default::default()
             };
-            let commanded = master.set_motor_torque(i, out.torque / n) * n;
+            // Torque rate limit at the motor (N·m per ms).
+            let max_step = p.safety.torque_rate_limit * p.period_s * 1e3;
+            let wanted = out.torque / n;
+            let limited = if running {
+                wanted.clamp(a.last_motor_cmd - max_step, a.last_motor_cmd + max_step)
+            } else {
+                wanted
+            };
+            let commanded = master.set_motor_torque(i, limited) * n;
+            a.last_motor_cmd = commanded / n;
             a.last_motor_torque = commanded;
             if running {
                 let e = theta_ref - theta;
@@ -579,6 +684,7 @@ impl crate::runner::CycleApp for RigApp {
                 f_sensor: sensor.get(i).copied().unwrap_or(0.0),
                 statusword: f64::from(fb.statusword),
                 fresh: if fb.fresh { 1.0 } else { 0.0 },
+                feedback_age: f64::from(fb.age_cycles),
                 f_est,
                 tau_dis: est.tau_dis_joint,
             };

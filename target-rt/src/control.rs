@@ -40,6 +40,8 @@ pub struct JointController {
     integral: f64,
     velocity: f64,
     last_theta: Option<f64>,
+    /// After a gap: the first step keeps the filtered velocity instead of differentiating.
+    hold_velocity: bool,
 }
 
 /// What the controller computed this cycle.
@@ -59,6 +61,13 @@ impl JointController {
         *self = Self::default();
     }
 
+    /// Forgets the last position so the next step does not differentiate across a gap; the
+    /// filtered velocity and the integrator are kept. RT-safe.
+    pub fn restart_velocity(&mut self) {
+        self.last_theta = None;
+        self.hold_velocity = true;
+    }
+
     /// One control step. `theta` is the measured joint angle, `(theta_ref, omega_ref)` the
     /// reference, `dt` the period. RT-safe.
     pub fn step(
@@ -71,8 +80,10 @@ impl JointController {
     ) -> ControlOutput {
         let raw_velocity = match self.last_theta {
             Some(prev) if dt > 0.0 => (theta - prev) / dt,
+            _ if self.hold_velocity => self.velocity,
             _ => 0.0,
         };
+        self.hold_velocity = false;
         self.last_theta = Some(theta);
         let alpha = if gains.velocity_filter_hz > 0.0 && dt > 0.0 {
             let wc = 2.0 * std::f64::consts::PI * gains.velocity_filter_hz * dt;

@@ -84,6 +84,7 @@ impl ControlPlane for TargetControl {
             "run_cycles": t.run_cycles.load(Relaxed),
             "overruns": t.overruns.load(Relaxed),
             "missed_feedback": t.missed_feedback.load(Relaxed),
+            "late_feedback": t.late_feedback.load(Relaxed),
             "send_errors": t.send_errors.load(Relaxed),
             "params_version": t.params_version.load(Relaxed),
             "params_applied_cycle": t.params_cycle.load(Relaxed),
@@ -125,6 +126,11 @@ impl ControlPlane for TargetControl {
             "missed_feedback_total",
             "Feedback TPDOs missed in the run phase.",
             t.missed_feedback.load(Relaxed),
+        );
+        counter(
+            "late_feedback_total",
+            "Feedback TPDOs that arrived after their cycle (before the next SYNC).",
+            t.late_feedback.load(Relaxed),
         );
         counter(
             "send_errors_total",

@@ -17,6 +17,7 @@ pub mod reference;
 pub mod report;
 
 pub mod runner;
+pub mod signals;
 
 use std::path::PathBuf;
 use std::sync::atomic::AtomicBool;
@@ -69,13 +70,22 @@ pub fn run(opts: RunOptions, stop: Arc<AtomicBool>) -> anyhow::Result<RunReport>
     run_with_http(opts, None, stop)
 }
 
+/// [`run_with_http`] with any stop flag (e.g. [`signals::SignalStop`]).
+pub fn run_with_http<S: runner::StopFlag + Send + Sync + 'static>(
+    opts: RunOptions,
+    http: Option<http::HttpOptions>,
+    stop: Arc<S>,
+) -> anyhow::Result<RunReport> {
+    run_with_stop(opts, http, stop)
+}
+
 /// [`run`] with the HTTP control plane (`None`: without): parameters are edited online and
 /// swapped in at a cycle boundary, signals stream out, `/status` reads the cycle's counters.
 /// The server runs on its own threads and stops when the run ends.
-pub fn run_with_http(
+fn run_with_stop<S: runner::StopFlag + Send + Sync + 'static>(
     opts: RunOptions,
     http: Option<http::HttpOptions>,
-    stop: Arc<AtomicBool>,
+    stop: Arc<S>,
 ) -> anyhow::Result<RunReport> {
     let mut bus =
         rig_can::url::open_bus(&opts.url).with_context(|| format!("opening bus {}", opts.url))?;
@@ -115,17 +125,27 @@ pub fn run_with_http(
     };
     // Parameters edited before the cycle starts (stopped-only ones included) are in force
     // from the start: the master is configured from them.
-    let feedback_loss_cycles = match link {
+    let (feedback_loss_cycles, safety) = match link {
         Some(l) => {
             app.attach_params(l)
                 .context("applying the initial parameters")?;
-            app.params().feedback_loss_cycles
+            (app.params().feedback_loss_cycles, app.params().safety)
         }
-        None => opts.params.feedback_loss_cycles,
+        None => (opts.params.feedback_loss_cycles, opts.params.safety),
     };
     let master_cfg = MasterConfig {
         drives: rig_profile::DRIVE_NODES[..opts.axes.min(3)].to_vec(),
         feedback_loss_cycles,
+        consumer_time_ms: safety.consumer_time_ms,
+        abort_connection_option: safety.abort_connection_option,
+        period_us: u32::try_from(opts.period_us).unwrap_or(u32::MAX),
+        rpdo_deadline_ms: if safety.rpdo_deadline_periods == 0 {
+            0
+        } else {
+            master::rpdo_deadline_ms(opts.period_us, safety.rpdo_deadline_periods)
+        },
+        max_torque_permille: safety.max_torque_permille,
+        max_current_permille: safety.max_current_permille,
         ..MasterConfig::default()
     };
     let drives = master_cfg.drives.clone();
@@ -134,8 +154,11 @@ pub fn run_with_http(
         mode: opts.mode,
         period_us: opts.period_us,
         max_cycles: opts.max_cycles,
+        stall_budget_periods: safety.stall_budget_periods,
+        max_consecutive_overruns: safety.max_consecutive_overruns,
         ..LoopConfig::default()
     };
+    let feedback_window = loop_cfg.feedback_window;
     let prio = opts.rt_priority;
     let cpu = opts.cpu;
     let handle = std::thread::Builder::new()
@@ -182,7 +205,47 @@ pub fn run_with_http(
         .map(|t| t.rms_rad * t.rms_rad * t.samples as f64)
         .sum();
     let count: u64 = tracking.iter().map(|t| t.samples).sum();
-    Ok(RunReport {
+    let expected_feedback = stats.run_cycles * (drives.len() as u64 + 1);
+    let feedback_loss_rate = if expected_feedback > 0 {
+        master.missed_feedback() as f64 / expected_feedback as f64
+    } else {
+        0.0
+    };
+    let stop_reason = master.stop_reason();
+    let (quick_stop_cycles, quick_stop_timed_out) = master.quick_stop_outcome();
+    // Realtime, an abnormal end: did the host stall (a wake later than the feedback window
+    // before the stop) or did the plant go silent?
+    let abnormal_cause = match stop_reason {
+        Some(
+            master::StopReason::FeedbackLost { .. }
+            | master::StopReason::HeartbeatLost { .. }
+            | master::StopReason::CycleStall { .. }
+            | master::StopReason::Overruns { .. },
+        ) if opts.mode == Mode::Realtime => {
+            let window_ns = (opts.period_us as f64 * 1e3 * feedback_window) as u64;
+            Some(if stats.wake_latency_before_stop_ns > window_ns {
+                report::AbnormalCause::HostStalled
+            } else {
+                report::AbnormalCause::PlantSilent
+            })
+        }
+        _ => None,
+    };
+    let mut rep = RunReport {
+        exit_code: 0,
+        outcome: String::new(),
+        stop_message: stop_reason.map(|r| r.to_string()),
+        reached_run: master.reached_run(),
+        late_feedback: master.late_feedback(),
+        feedback_loss_rate,
+        max_feedback_loss_rate: safety.max_feedback_loss_rate,
+        lost_nodes: master.lost_nodes(),
+        abnormal_cause,
+        wake_latency_before_stop_us: stats.wake_latency_before_stop_ns as f64 * 1e-3,
+        quick_stop_cycles,
+        quick_stop_timed_out,
+        cycles_after_stop: stats.cycles_after_stop,
+        limit_checks: master.limit_checks(),
         mode: opts.mode,
         period_us: opts.period_us,
         cycles: stats.cycles,
@@ -199,7 +262,7 @@ pub fn run_with_http(
         },
         tracking,
         final_phase: master.phase(),
-        stop_reason: master.stop_reason(),
+        stop_reason,
         bus: BusReport {
             url: bus_desc,
             tx_frames: stats.bus.tx_frames,
@@ -214,5 +277,7 @@ pub fn run_with_http(
         rt,
         wall_time_s: stats.wall_time_s,
         capture,
-    })
+    };
+    rep.judge();
+    Ok(rep)
 }

@@ -142,16 +142,20 @@ fn experiment(a: ExperimentArgs) -> Result<()> {
 }
 
 fn main() {
-    if let Err(e) = real_main() {
-        eprintln!("target-rt: error: {e:#}");
-        std::process::exit(1);
+    match real_main() {
+        Ok(code) => std::process::exit(code),
+        Err(e) => {
+            eprintln!("target-rt: error: {e:#}");
+            std::process::exit(target_rt::report::exit::ABNORMAL);
+        }
     }
 }
 
-fn real_main() -> Result<()> {
+/// Runs and returns the exit code (documented in `target_rt::report::exit` and the README).
+fn real_main() -> Result<i32> {
     let cli = Cli::parse();
     if let Some(Command::Experiment(a)) = cli.command {
-        return experiment(a);
+        return experiment(a).map(|()| 0);
     }
     if let Some(cpu) = cli.cpu {
         // Before any other thread starts, so that they inherit the mask.
@@ -161,7 +165,7 @@ fn real_main() -> Result<()> {
     }
     if cli.print_params_md {
         print!("{}", target_rt::params::markdown());
-        return Ok(());
+        return Ok(0);
     }
     let http = target_rt::http::options_from_cli(cli.http.as_deref(), cli.http_token.clone())?;
     let url: BusUrl = cli
@@ -206,7 +210,13 @@ fn real_main() -> Result<()> {
     if let Some(w) = plan.warning() {
         eprintln!("target-rt: warning: {w}");
     }
-    let report = target_rt::run_with_http(opts, http, Arc::new(AtomicBool::new(false)))?;
+    // SIGINT / SIGTERM: a controlled stop (quick stop, disable, wind-down, report); a second
+    // signal disables at once. Installed before the cycle and HTTP threads start.
+    target_rt::signals::install().context("installing the SIGINT/SIGTERM handler")?;
+    let stop = Arc::new(target_rt::signals::SignalStop::new(Arc::new(
+        AtomicBool::new(false),
+    )));
+    let report = target_rt::run_with_http(opts, http, stop)?;
     let mut value = serde_json::to_value(&report)?;
     if let Some(obj) = value.as_object_mut() {
         obj.insert("bus_load".into(), plan.load().into());
@@ -222,19 +232,14 @@ fn real_main() -> Result<()> {
         plan.load() * 100.0,
         plan.bitrate
     );
-    if report.final_phase != target_rt::master::Phase::Stopped
-        || !matches!(
-            report.stop_reason,
-            Some(target_rt::master::StopReason::Requested)
-        )
-    {
-        bail!(
-            "run ended abnormally: phase {:?}, reason {:?}",
-            report.final_phase,
-            report.stop_reason
+    if report.exit_code != 0 {
+        // The Debug name too: scripts and tests grep for it.
+        eprintln!(
+            "target-rt: run ended abnormally (exit {}): phase {:?}, reason {:?}: {}",
+            report.exit_code, report.final_phase, report.stop_reason, report.outcome
         );
     }
-    Ok(())
+    Ok(report.exit_code)
 }
 
 fn print_summary(r: &RunReport, report_path: Option<&std::path::Path>) {
@@ -243,9 +248,28 @@ fn print_summary(r: &RunReport, report_path: Option<&std::path::Path>) {
         r.cycles, r.run_cycles, r.period_us, r.mode, r.wall_time_s
     );
     println!(
-        "  overruns {}  missed feedback {}  stop: {:?}",
-        r.overruns, r.missed_feedback, r.stop_reason
+        "  overruns {}  missed feedback {}  late feedback {}  stop: {}",
+        r.overruns,
+        r.missed_feedback,
+        r.late_feedback,
+        r.stop_message.as_deref().unwrap_or("none")
     );
+    if let (Some(c), timed_out) = (r.quick_stop_cycles, r.quick_stop_timed_out) {
+        println!(
+            "  quick stop: disable voltage after {c} cycles{}",
+            if timed_out { " (timed out)" } else { "" }
+        );
+    }
+    for l in &r.lost_nodes {
+        println!("  lost node {} ({:?}) at cycle {}", l.node, l.kind, l.cycle);
+    }
+    if let Some(c) = r.abnormal_cause {
+        println!(
+            "  abnormal end: {c:?} (max wake latency before the stop {:.0} us)",
+            r.wake_latency_before_stop_us
+        );
+    }
+    println!("  outcome: {} (exit {})", r.outcome, r.exit_code);
     println!(
         "  exec us p50 {:.1} p99 {:.1} max {:.1} | wake latency us p50 {:.1} p99 {:.1} max {:.1}",
         r.exec_us.p50,
@@ -257,8 +281,16 @@ fn print_summary(r: &RunReport, report_path: Option<&std::path::Path>) {
     );
     for d in &r.drives {
         println!(
-            "  drive {}: NMT {} / {}",
-            d.node, d.nmt_state, d.power_state
+            "  drive {}: NMT {} / {} (heard {} cycles ago){}",
+            d.node,
+            d.nmt_state,
+            d.power_state,
+            d.age_cycles
+                .map_or_else(|| "never".into(), |a| a.to_string()),
+            d.last_emcy.map_or_else(String::new, |c| format!(
+                ", last EMCY 0x{c:04X} {}",
+                target_rt::master::emcy_text(c)
+            ))
         );
     }
     for t in &r.tracking {

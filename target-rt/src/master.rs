@@ -6,7 +6,7 @@
 //! construction, so every cycle method is RT-safe.
 
 use rig_can::CanFrame;
-use rig_canopen::heartbeat::HeartbeatConsumer;
+use rig_canopen::heartbeat::{HeartbeatConsumer, HeartbeatProducer};
 use rig_canopen::nmt::{encode_nmt, NmtCommand, NmtState};
 use rig_canopen::sdo::{SdoClient, SdoClientEvent};
 use rig_canopen::sync::SyncProducer;
@@ -38,7 +38,43 @@ pub struct MasterConfig {
     pub enable_timeout_us: u64,
     /// Mode written to 0x6060.
     pub mode: ModeOfOperation,
+    /// Node id of the master's own heartbeat (0x700 + id), produced from the first cycle on.
+    pub master_node: u8,
+    /// Period of the master's heartbeat (ms), on the cycle's time base; 0 = none.
+    pub master_heartbeat_ms: u16,
+    /// Consumer time (ms) written to each drive's 0x1016 sub1 for the master's heartbeat.
+    pub consumer_time_ms: u16,
+    /// 0x6007 abort connection option code written to each drive (0 none, 1 fault,
+    /// 2 disable voltage, 3 quick stop).
+    pub abort_connection_option: i16,
+    /// Cycle period (us), written to each drive's 0x1006 (SYNC supervision).
+    pub period_us: u32,
+    /// RPDO1 deadline (0x1400 sub5 event timer, ms) written to each drive; 0 = not written.
+    pub rpdo_deadline_ms: u16,
+    /// 0x6072 max torque (per mille of rated torque) written, verified, and re-read while running.
+    pub max_torque_permille: u16,
+    /// 0x6073 max current (per mille of rated current) written, verified, and re-read.
+    pub max_current_permille: u16,
+    /// Longest wait for the drives to reach a safe state after a quick stop (us) before
+    /// disable voltage is commanded anyway.
+    pub quick_stop_timeout_us: u64,
+    /// Interval (us) between two SDO re-reads of the limits 0x6072 / 0x6073 while running
+    /// (round-robin over drives and objects); 0 = off.
+    pub limit_check_interval_us: u64,
 }
+
+/// 0x1400 sub5 deadline (ms) for `periods` cycles of `period_us`, rounded up, at least 1 ms.
+pub fn rpdo_deadline_ms(period_us: u64, periods: u32) -> u16 {
+    let us = period_us.saturating_mul(u64::from(periods));
+    u16::try_from(us.div_ceil(1000).max(1)).unwrap_or(u16::MAX)
+}
+
+/// Position change (counts per cycle) below which a drive counts as at rest.
+const REST_COUNTS: i32 = 2;
+/// Consecutive cycles at rest that end the wait for a quick-stopped drive.
+const REST_CYCLES: u32 = 5;
+/// EMCY codes kept per node for the report.
+const EMCY_HISTORY: usize = 8;
 
 impl Default for MasterConfig {
     fn default() -> Self {
@@ -51,6 +87,16 @@ impl Default for MasterConfig {
             boot_timeout_us: 3_000_000,
             enable_timeout_us: 2_000_000,
             mode: ModeOfOperation::CyclicSyncTorque,
+            master_node: rig_profile::NODE_MASTER,
+            master_heartbeat_ms: rig_profile::MASTER_HEARTBEAT_MS,
+            consumer_time_ms: rig_profile::MASTER_CONSUMER_TIME_MS,
+            abort_connection_option: 3,
+            period_us: 1000,
+            rpdo_deadline_ms: rpdo_deadline_ms(1000, 10),
+            max_torque_permille: 19_200,
+            max_current_permille: 6_000,
+            quick_stop_timeout_us: 500_000,
+            limit_check_interval_us: 100_000,
         }
     }
 }
@@ -101,7 +147,172 @@ pub enum StopReason {
         node: u8,
         emcy_code: u16,
     },
+    /// The run's bound (cycles / duration) or a stop request (HTTP, library caller).
     Requested,
+    /// SIGINT / SIGTERM (the signal number).
+    Signal {
+        signal: i32,
+    },
+    /// A value written during bring-up read back differently.
+    VerifyMismatch {
+        node: u8,
+        index: u16,
+        sub: u8,
+        written: u32,
+        read: u32,
+    },
+    /// A limit (0x6072 / 0x6073) re-read while running no longer has the value written.
+    LimitChanged {
+        node: u8,
+        index: u16,
+        expected: u32,
+        read: u32,
+    },
+    /// The cycle thread woke `late_us` after its deadline, beyond the budget.
+    CycleStall {
+        late_us: u64,
+        budget_us: u64,
+    },
+    /// `count` consecutive cycles overran their deadline.
+    Overruns {
+        count: u32,
+    },
+}
+
+/// Name of a signal number (for messages).
+pub fn signal_name(signal: i32) -> &'static str {
+    match signal {
+        1 => "SIGHUP",
+        2 => "SIGINT",
+        3 => "SIGQUIT",
+        15 => "SIGTERM",
+        _ => "signal",
+    }
+}
+
+/// Standard text of an EMCY error code (CiA 301 table 21, CiA 402 additions); the class for
+/// codes without an entry of their own. RT-safe (static strings).
+pub fn emcy_text(code: u16) -> &'static str {
+    match code {
+        0x0000 => "error reset or no error",
+        0x1000 => "generic error",
+        0x2310 => "continuous over-current (device output side)",
+        0x3210 => "DC link over-voltage",
+        0x3220 => "DC link under-voltage",
+        0x4210 => "excess temperature device",
+        0x5000 => "device hardware",
+        0x6000 => "device software",
+        0x7305 => "incremental sensor 1 fault",
+        0x8100 => "communication (generic)",
+        0x8110 => "CAN overrun (objects lost)",
+        0x8120 => "CAN in error passive mode",
+        0x8130 => "life guard error or heartbeat error",
+        0x8140 => "recovered from bus off",
+        0x8150 => "CAN-ID collision",
+        0x8210 => "PDO not processed due to length error",
+        0x8220 => "PDO length exceeded",
+        0x8230 => "DAM MPDO not processed, destination object not available",
+        0x8240 => "unexpected SYNC data length",
+        0x8250 => "RPDO timeout",
+        0x8611 => "following error",
+        0x8612 => "reference limit",
+        0x9000 => "external error",
+        0xF000 => "additional functions",
+        0xFF00..=0xFFFF => "device specific",
+        c => match c >> 12 {
+            0x1 => "generic error",
+            0x2 => "current",
+            0x3 => "voltage",
+            0x4 => "temperature",
+            0x5 => "device hardware",
+            0x6 => "device software",
+            0x7 => "additional modules",
+            0x8 => "monitoring / communication",
+            0x9 => "external error",
+            _ => "unknown error code",
+        },
+    }
+}
+
+fn sdo_text(code: u32) -> &'static str {
+    rig_canopen::SdoAbort(code).text()
+}
+
+impl std::fmt::Display for StopReason {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match *self {
+            StopReason::BootTimeout { missing_node } => write!(
+                f,
+                "node {missing_node}: no boot-up (heartbeat 0x{:03X}) after the NMT reset",
+                0x700 + u16::from(missing_node)
+            ),
+            StopReason::SdoFailed {
+                node,
+                index,
+                sub,
+                abort_code,
+            } => write!(
+                f,
+                "node {node}: SDO transfer of object 0x{index:04X}:{sub:02X} failed with abort 0x{abort_code:08X} ({})",
+                sdo_text(abort_code)
+            ),
+            StopReason::WrongDeviceType { node, device_type } => write!(
+                f,
+                "node {node}: device type 0x1000:00 is 0x{device_type:08X}, not the profile's"
+            ),
+            StopReason::EnableTimeout { node } => write!(
+                f,
+                "node {node}: did not reach OPERATION ENABLED (statusword 0x6041) in time"
+            ),
+            StopReason::FeedbackLost { node } => write!(
+                f,
+                "node {node}: feedback TPDO1 (0x{:03X}, statusword 0x6041) lost",
+                0x180 + u16::from(node)
+            ),
+            StopReason::HeartbeatLost { node } => write!(
+                f,
+                "node {node}: heartbeat (0x{:03X}, 0x1017) timed out",
+                0x700 + u16::from(node)
+            ),
+            StopReason::DriveFault { node, emcy_code } => write!(
+                f,
+                "node {node}: drive left OPERATION ENABLED (statusword 0x6041), EMCY 0x{emcy_code:04X} ({})",
+                emcy_text(emcy_code)
+            ),
+            StopReason::Requested => write!(f, "stop requested (run bound reached or stop command)"),
+            StopReason::Signal { signal } => write!(
+                f,
+                "stop requested by {} (signal {signal})",
+                signal_name(signal)
+            ),
+            StopReason::VerifyMismatch {
+                node,
+                index,
+                sub,
+                written,
+                read,
+            } => write!(
+                f,
+                "node {node}: object 0x{index:04X}:{sub:02X} read back 0x{read:X} ({read}) after writing 0x{written:X} ({written})"
+            ),
+            StopReason::LimitChanged {
+                node,
+                index,
+                expected,
+                read,
+            } => write!(
+                f,
+                "node {node}: limit 0x{index:04X}:00 changed while running: {read}, configured {expected}"
+            ),
+            StopReason::CycleStall { late_us, budget_us } => write!(
+                f,
+                "cycle stalled: woke {late_us} us after its deadline (budget {budget_us} us)"
+            ),
+            StopReason::Overruns { count } => {
+                write!(f, "{count} consecutive cycles overran their deadline")
+            }
+        }
+    }
 }
 
 /// One SDO step of the configuration.
@@ -117,6 +328,55 @@ enum SdoStep {
         value: [u8; 4],
         len: u8,
     },
+    /// Read back a value written earlier; a difference refuses the enable.
+    Verify {
+        index: u16,
+        sub: u8,
+        expected: u32,
+        len: u8,
+    },
+}
+
+impl SdoStep {
+    fn object(self) -> (u16, u8) {
+        match self {
+            SdoStep::Read { index, sub }
+            | SdoStep::Write { index, sub, .. }
+            | SdoStep::Verify { index, sub, .. } => (index, sub),
+        }
+    }
+}
+
+/// Most SDO steps of one node's configuration.
+const MAX_STEPS: usize = 24;
+
+/// How a node was lost.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LossKind {
+    /// Its feedback TPDO stopped (for `feedback_loss_cycles`).
+    Feedback,
+    /// Its heartbeat timed out.
+    Heartbeat,
+}
+
+/// A node found lost, and when (master cycle count).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+pub struct LostNode {
+    pub node: u8,
+    pub kind: LossKind,
+    pub cycle: u64,
+}
+
+/// Where a stop is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum StopStage {
+    /// Not stopped.
+    None,
+    /// Quick stop commanded at `since_us`; waiting for the drives to be safe.
+    QuickStop { since_us: u64 },
+    /// Disable voltage commanded.
+    Disable,
 }
 
 /// Units a drive reported during configuration.
@@ -173,7 +433,7 @@ struct NodeLink {
     booted: bool,
     nmt: Option<NmtState>,
     sdo: SdoClient,
-    steps: [Option<SdoStep>; 8],
+    steps: [Option<SdoStep>; MAX_STEPS],
     step: usize,
     sdo_busy: bool,
     configured: bool,
@@ -182,20 +442,34 @@ struct NodeLink {
     feedback: Option<DriveTpdo1>,
     fresh: bool,
     missing_streak: u32,
+    /// Cycles since the last fresh TPDO (saturating).
+    feedback_age: u32,
+    /// Master cycle at which any frame of this node was last received.
+    last_heard: Option<u64>,
     units: DriveUnits,
     command: DriveRpdo1,
     last_emcy: Option<u16>,
+    emcy_history: [u16; EMCY_HISTORY],
+    emcy_count: usize,
+    lost: Option<(LossKind, u64)>,
+    /// Position of the previous fresh TPDO and how many cycles it has not moved.
+    rest_prev: Option<i32>,
+    rest_cycles: u32,
+    /// A run-phase re-read of a limit in flight: (index, expected).
+    monitor: Option<(u16, u32)>,
 }
 
 impl NodeLink {
     fn new(node_id: NodeId, is_drive: bool, cfg: &MasterConfig) -> Self {
         let node = node_id.get();
         let hb = cfg.heartbeat_ms.to_le_bytes();
-        let mut steps: [Option<SdoStep>; 8] = [None; 8];
+        let mut steps: [Option<SdoStep>; MAX_STEPS] = [None; MAX_STEPS];
         let mut n = 0;
         let mut add = |s: SdoStep| {
-            steps[n] = Some(s);
-            n += 1;
+            if n < MAX_STEPS {
+                steps[n] = Some(s);
+                n += 1;
+            }
         };
         add(SdoStep::Read {
             index: 0x1000,
@@ -214,22 +488,43 @@ impl NodeLink {
                 value: [i8::from(cfg.mode) as u8, 0, 0, 0],
                 len: 1,
             });
-            add(SdoStep::Read {
-                index: 0x6075,
-                sub: 0,
-            });
-            add(SdoStep::Read {
-                index: 0x6076,
-                sub: 0,
-            });
-            add(SdoStep::Read {
-                index: 0x608F,
-                sub: 1,
-            });
-            add(SdoStep::Read {
-                index: 0x608F,
-                sub: 2,
-            });
+            for (index, sub) in [(0x6075, 0), (0x6076, 0), (0x608F, 1), (0x608F, 2)] {
+                add(SdoStep::Read { index, sub });
+            }
+            // Supervision of the master and the limits: written, then read back.
+            let mut supervision: [(u16, u8, u32, u8); 6] = [
+                (
+                    0x1016,
+                    1,
+                    (u32::from(cfg.master_node) << 16) | u32::from(cfg.consumer_time_ms),
+                    4,
+                ),
+                (0x6007, 0, u32::from(cfg.abort_connection_option as u16), 2),
+                (0x1006, 0, cfg.period_us, 4),
+                (0x1400, 5, u32::from(cfg.rpdo_deadline_ms), 2),
+                (0x6072, 0, u32::from(cfg.max_torque_permille), 2),
+                (0x6073, 0, u32::from(cfg.max_current_permille), 2),
+            ];
+            if cfg.rpdo_deadline_ms == 0 {
+                // Not configured: leave the drive's own value.
+                supervision[3].3 = 0;
+            }
+            for &(index, sub, v, len) in supervision.iter().filter(|e| e.3 > 0) {
+                add(SdoStep::Write {
+                    index,
+                    sub,
+                    value: v.to_le_bytes(),
+                    len,
+                });
+            }
+            for &(index, sub, expected, len) in supervision.iter().filter(|e| e.3 > 0) {
+                add(SdoStep::Verify {
+                    index,
+                    sub,
+                    expected,
+                    len,
+                });
+            }
         }
         Self {
             node,
@@ -246,6 +541,8 @@ impl NodeLink {
             feedback: None,
             fresh: false,
             missing_streak: 0,
+            feedback_age: 0,
+            last_heard: None,
             units: DriveUnits::default(),
             command: DriveRpdo1 {
                 controlword: 0,
@@ -253,8 +550,37 @@ impl NodeLink {
                 mode: i8::from(cfg.mode),
             },
             last_emcy: None,
+            emcy_history: [0; EMCY_HISTORY],
+            emcy_count: 0,
+            lost: None,
+            rest_prev: None,
+            rest_cycles: 0,
+            monitor: None,
         }
     }
+
+    fn current_object(&self) -> (u16, u8) {
+        if let Some((index, _)) = self.monitor {
+            return (index, 0);
+        }
+        self.steps
+            .get(self.step)
+            .copied()
+            .flatten()
+            .map_or((0, 0), SdoStep::object)
+    }
+
+    fn power_state(&self) -> Option<PowerState> {
+        self.feedback
+            .and_then(|f| PowerState::from_statusword(f.statusword))
+    }
+}
+
+/// One EMCY code as the report shows it.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct EmcyEntry {
+    pub code: u16,
+    pub name: &'static str,
 }
 
 /// A drive's state as the report shows it.
@@ -264,7 +590,17 @@ pub struct DriveStatus {
     pub nmt_state: String,
     pub power_state: String,
     pub statusword: Option<u16>,
+    /// Cycles since any frame of this node was last received (None: never heard).
+    pub age_cycles: Option<u64>,
+    /// Cycles since its last fresh feedback TPDO.
+    pub feedback_age_cycles: u32,
     pub last_emcy: Option<u16>,
+    /// Standard text of `last_emcy`.
+    pub last_emcy_name: Option<&'static str>,
+    /// The last EMCY codes received from this node (oldest first, at most 8).
+    pub emcy: Vec<EmcyEntry>,
+    /// How and when (cycle) the node was lost, if it was.
+    pub lost: Option<LostNode>,
     pub units: DriveUnits,
 }
 
@@ -277,6 +613,8 @@ pub struct AxisFeedback {
     pub motor_angle_rad: f64,
     pub current_a: f64,
     pub position_counts: i32,
+    /// Cycles since the last fresh TPDO (0 when fresh).
+    pub age_cycles: u32,
 }
 
 /// The CANopen master.
@@ -297,6 +635,19 @@ pub struct Master {
     reset_sent: bool,
     sync_enabled: bool,
     pdos_started: bool,
+    master_heartbeat: Option<HeartbeatProducer>,
+    stage: StopStage,
+    /// Cycles from the stop to disable voltage being commanded (the quick stop's wait).
+    quick_stop_cycles: Option<u64>,
+    quick_stop_timed_out: bool,
+    stop_cycle: Option<u64>,
+    reached_run: bool,
+    late_feedback: u64,
+    rx_late: bool,
+    cycle: u64,
+    monitor_next_us: u64,
+    monitor_cursor: usize,
+    limit_checks: u64,
 }
 
 impl Master {
@@ -331,8 +682,92 @@ impl Master {
             reset_sent: false,
             sync_enabled: true,
             pdos_started: false,
+            master_heartbeat: if cfg.master_heartbeat_ms > 0 {
+                Some(HeartbeatProducer::new(
+                    NodeId::new(cfg.master_node)?,
+                    cfg.master_heartbeat_ms,
+                ))
+            } else {
+                None
+            },
+            stage: StopStage::None,
+            quick_stop_cycles: None,
+            quick_stop_timed_out: false,
+            stop_cycle: None,
+            reached_run: false,
+            late_feedback: 0,
+            rx_late: false,
+            cycle: 0,
+            monitor_next_us: 0,
+            monitor_cursor: 0,
+            limit_checks: 0,
             cfg,
         })
+    }
+
+    /// Feedback TPDOs received after the next SYNC was due (before this cycle's SYNC was sent,
+    /// so they answer an earlier one), in the run phase.
+    pub fn late_feedback(&self) -> u64 {
+        self.late_feedback
+    }
+    /// Frames handed to [`Master::on_frame`] while this is set arrived before this cycle's
+    /// SYNC: TPDOs among them are late (counted, not used as feedback). The runner sets it
+    /// while draining the socket right before sending SYNC. RT-safe.
+    pub fn set_rx_late(&mut self, late: bool) {
+        self.rx_late = late;
+    }
+    /// True once the run phase was reached (every drive in OPERATION ENABLED).
+    pub fn reached_run(&self) -> bool {
+        self.reached_run
+    }
+    /// Cycles from the stop until disable voltage was commanded (the quick stop's wait), and
+    /// whether the wait ended by its timeout rather than every drive being safe.
+    pub fn quick_stop_outcome(&self) -> (Option<u64>, bool) {
+        (self.quick_stop_cycles, self.quick_stop_timed_out)
+    }
+    /// Master cycle count at the stop.
+    pub fn stop_cycle(&self) -> Option<u64> {
+        self.stop_cycle
+    }
+    /// Completed run-phase re-reads of 0x6072 / 0x6073.
+    pub fn limit_checks(&self) -> u64 {
+        self.limit_checks
+    }
+    /// Cycles closed so far ([`Master::end_cycle`] calls).
+    pub fn cycle(&self) -> u64 {
+        self.cycle
+    }
+    /// Every node found lost (feedback or heartbeat), in node order. Allocates: off the cycle.
+    pub fn lost_nodes(&self) -> Vec<LostNode> {
+        self.nodes
+            .iter()
+            .filter_map(|n| {
+                n.lost.map(|(kind, cycle)| LostNode {
+                    node: n.node,
+                    kind,
+                    cycle,
+                })
+            })
+            .collect()
+    }
+    /// True when no drive can still be moving under power: the stop has reached disable
+    /// voltage and every drive that is still heard reports a state without torque (or PDOs
+    /// never started). RT-safe.
+    pub fn stop_settled(&self) -> bool {
+        if self.phase != Phase::Stopped {
+            return false;
+        }
+        if !self.pdos_started {
+            return true;
+        }
+        self.stage == StopStage::Disable
+            && self.nodes.iter().filter(|n| n.is_drive).all(|n| {
+                n.lost.is_some()
+                    || !matches!(
+                        n.power_state(),
+                        Some(PowerState::OperationEnabled | PowerState::QuickStopActive)
+                    )
+            })
     }
 
     /// The current phase.
@@ -373,16 +808,50 @@ impl Master {
         self.phase_since_us = now_us;
     }
 
-    /// Stops the run: disables every drive from the next RPDO on. RT-safe.
+    /// Stops the run, controlled: every drive that is enabled gets quick stop (controlword
+    /// 0x0002: it ramps per its 0x605A), the others disable voltage, torque commands go to
+    /// zero; once every drive is safe (SWITCH ON DISABLED, or QUICK STOP ACTIVE at rest, or not
+    /// enabled) or after `quick_stop_timeout_us`, every drive gets disable voltage. Only the
+    /// first reason is kept. RT-safe.
     pub fn stop(&mut self, reason: StopReason, now_us: u64) {
         if self.phase != Phase::Stopped {
             self.stop_reason = Some(reason);
+            self.stop_cycle = Some(self.cycle);
             for n in self.nodes.iter_mut().filter(|n| n.is_drive) {
-                n.sequencer.request_disable();
+                if matches!(
+                    n.power_state(),
+                    Some(PowerState::OperationEnabled | PowerState::QuickStopActive)
+                ) {
+                    n.sequencer.request_quick_stop();
+                } else {
+                    n.sequencer.request_disable();
+                }
                 n.command.target_torque = 0;
+                n.rest_cycles = 0;
             }
+            self.stage = StopStage::QuickStop { since_us: now_us };
             self.set_phase(Phase::Stopped, now_us);
         }
+    }
+
+    /// Disables every drive at once (disable voltage from the next RPDO on), skipping or
+    /// cutting short the quick stop: the second stop signal. Stops with `reason` if not
+    /// stopped yet. RT-safe.
+    pub fn disable_now(&mut self, reason: StopReason, now_us: u64) {
+        self.stop(reason, now_us);
+        if self.stage != StopStage::Disable {
+            self.begin_disable(true);
+        }
+    }
+
+    fn begin_disable(&mut self, timed_out: bool) {
+        for n in self.nodes.iter_mut().filter(|n| n.is_drive) {
+            n.sequencer.request_disable();
+            n.command.target_torque = 0;
+        }
+        self.quick_stop_cycles = Some(self.cycle - self.stop_cycle.unwrap_or(self.cycle));
+        self.quick_stop_timed_out = timed_out;
+        self.stage = StopStage::Disable;
     }
 
     /// Starts a cycle: queues the RPDOs computed last cycle, then SYNC, then any NMT / SDO
@@ -410,6 +879,12 @@ impl Master {
             let sync = self.sync.next_frame();
             self.sync_counter = sync.data().first().copied().unwrap_or(0);
             out.push(sync);
+        }
+        // The master's own heartbeat, on the cycle's time base (lockstep: the plant's clock).
+        if let Some(hb) = self.master_heartbeat.as_mut() {
+            if let Some(f) = hb.poll(now_us, NmtState::Operational) {
+                out.push(f);
+            }
         }
 
         match self.phase {
@@ -443,32 +918,61 @@ impl Master {
                     self.stop(StopReason::EnableTimeout { node }, now_us);
                 }
             }
-            Phase::Run | Phase::Stopped => {}
+            Phase::Run => self.monitor_limits(now_us, out),
+            Phase::Stopped => {}
         }
+        let mut failed = None;
         for n in self.nodes.iter_mut() {
             let polled = n.sdo.poll(now_us);
             if let SdoClientEvent::Aborted(abort) | SdoClientEvent::Failed { abort, .. } = polled {
                 if let SdoClientEvent::Failed { send, .. } = polled {
                     out.push(send);
                 }
-                if let Some(SdoStep::Read { index, sub } | SdoStep::Write { index, sub, .. }) =
-                    n.steps.get(n.step).copied().flatten()
-                {
-                    self.stop_reason = Some(StopReason::SdoFailed {
+                let (index, sub) = n.current_object();
+                n.monitor = None;
+                n.sdo_busy = false;
+                if failed.is_none() {
+                    failed = Some(StopReason::SdoFailed {
                         node: n.node,
                         index,
                         sub,
                         abort_code: abort.code(),
                     });
                 }
-                n.sdo_busy = false;
             }
         }
-        if matches!(self.stop_reason, Some(StopReason::SdoFailed { .. }))
-            && self.phase != Phase::Stopped
-        {
-            self.phase = Phase::Stopped;
+        if let Some(reason) = failed {
+            self.stop(reason, now_us);
         }
+    }
+
+    // Run phase: one SDO re-read of 0x6072 / 0x6073 every `limit_check_interval_us`,
+    // round-robin over drives and the two objects. RT-safe.
+    fn monitor_limits(&mut self, now_us: u64, out: &mut Outbox) {
+        if self.cfg.limit_check_interval_us == 0 || now_us < self.monitor_next_us {
+            return;
+        }
+        let drives = self.nodes.iter().filter(|n| n.is_drive).count();
+        if drives == 0 {
+            return;
+        }
+        let k = self.monitor_cursor % (2 * drives);
+        let (index, expected) = if k % 2 == 0 {
+            (0x6072, u32::from(self.cfg.max_torque_permille))
+        } else {
+            (0x6073, u32::from(self.cfg.max_current_permille))
+        };
+        let Some(n) = self.nodes.iter_mut().filter(|n| n.is_drive).nth(k / 2) else {
+            return;
+        };
+        if n.sdo_busy {
+            return;
+        }
+        out.push(n.sdo.upload(n.node_id, index, 0, now_us));
+        n.sdo_busy = true;
+        n.monitor = Some((index, expected));
+        self.monitor_cursor = self.monitor_cursor.wrapping_add(1);
+        self.monitor_next_us = now_us + self.cfg.limit_check_interval_us;
     }
 
     fn configure(&mut self, now_us: u64, out: &mut Outbox) {
@@ -478,7 +982,7 @@ impl Master {
             }
             match n.steps.get(n.step).copied().flatten() {
                 None => n.configured = true,
-                Some(SdoStep::Read { index, sub }) => {
+                Some(SdoStep::Read { index, sub } | SdoStep::Verify { index, sub, .. }) => {
                     out.push(n.sdo.upload(n.node_id, index, sub, now_us));
                     n.sdo_busy = true;
                 }
@@ -507,6 +1011,7 @@ impl Master {
                 n.command.controlword = 0;
             }
             self.heartbeat.arm(now_us);
+            self.monitor_next_us = now_us + self.cfg.limit_check_interval_us;
             self.set_phase(Phase::Enable, now_us);
         }
     }
@@ -522,6 +1027,27 @@ impl Master {
             self.unexpected_frames += 1;
             return;
         };
+        if let CobFunction::Heartbeat(node)
+        | CobFunction::Tpdo(_, node)
+        | CobFunction::SdoTx(node)
+        | CobFunction::Emcy(node) = func
+        {
+            let cycle = self.cycle;
+            if let Some(n) = self.nodes.iter_mut().find(|n| n.node == node) {
+                n.last_heard = Some(cycle);
+            }
+        }
+        if self.rx_late {
+            if let CobFunction::Tpdo(1, node) = func {
+                if self.index_of(node).is_some() {
+                    // Answers an earlier SYNC: not this cycle's feedback.
+                    if self.phase == Phase::Run {
+                        self.late_feedback += 1;
+                    }
+                    return;
+                }
+            }
+        }
         match func {
             CobFunction::Heartbeat(node) => {
                 let Some(idx) = self.index_of(node) else {
@@ -593,7 +1119,10 @@ impl Master {
                 };
                 match rig_canopen::emcy::Emcy::decode(f) {
                     Ok((_, e)) => {
-                        self.nodes[idx].last_emcy = Some(e.code);
+                        let n = &mut self.nodes[idx];
+                        n.last_emcy = Some(e.code);
+                        n.emcy_history[n.emcy_count % EMCY_HISTORY] = e.code;
+                        n.emcy_count += 1;
                         if e.code != 0 && self.nodes[idx].is_drive && self.phase == Phase::Run {
                             self.stop(
                                 StopReason::DriveFault {
@@ -624,8 +1153,25 @@ impl Master {
                 let k = bytes.len().min(4);
                 v[..k].copy_from_slice(&bytes[..k]);
                 let value = u32::from_le_bytes(v);
-                if let Some(SdoStep::Read { index, sub }) = n.steps.get(n.step).copied().flatten() {
-                    match (index, sub) {
+                n.sdo_busy = false;
+                if let Some((index, expected)) = n.monitor.take() {
+                    let node = n.node;
+                    self.limit_checks += 1;
+                    if value & 0xFFFF != expected & 0xFFFF {
+                        self.stop(
+                            StopReason::LimitChanged {
+                                node,
+                                index,
+                                expected,
+                                read: value,
+                            },
+                            now_us,
+                        );
+                    }
+                    return;
+                }
+                match n.steps.get(n.step).copied().flatten() {
+                    Some(SdoStep::Read { index, sub }) => match (index, sub) {
                         (0x1000, 0) => {
                             let expected = if n.is_drive {
                                 rig_profile::DEVICE_TYPE_SERVO_DRIVE
@@ -649,10 +1195,36 @@ impl Master {
                         (0x608F, 1) => n.units.encoder_increments = value,
                         (0x608F, 2) => n.units.motor_revolutions = value,
                         _ => {}
+                    },
+                    Some(SdoStep::Verify {
+                        index,
+                        sub,
+                        expected,
+                        len,
+                    }) => {
+                        let mask = if len >= 4 {
+                            u32::MAX
+                        } else {
+                            (1u32 << (8 * u32::from(len))) - 1
+                        };
+                        if value & mask != expected & mask {
+                            let node = n.node;
+                            self.stop(
+                                StopReason::VerifyMismatch {
+                                    node,
+                                    index,
+                                    sub,
+                                    written: expected,
+                                    read: value,
+                                },
+                                now_us,
+                            );
+                            return;
+                        }
                     }
+                    _ => {}
                 }
                 n.step += 1;
-                n.sdo_busy = false;
             }
             SdoClientEvent::DownloadDone => {
                 n.step += 1;
@@ -662,11 +1234,8 @@ impl Master {
                 if let SdoClientEvent::Failed { send, .. } = event {
                     out.push(send);
                 }
-                let (index, sub) = match n.steps.get(n.step).copied().flatten() {
-                    Some(SdoStep::Read { index, sub })
-                    | Some(SdoStep::Write { index, sub, .. }) => (index, sub),
-                    None => (0, 0),
-                };
+                let (index, sub) = n.current_object();
+                n.monitor = None;
                 let node = n.node;
                 n.sdo_busy = false;
                 self.stop(
@@ -698,37 +1267,87 @@ impl Master {
     }
 
     /// Closes the cycle: counts missing feedback, supervises heartbeats, advances the enable
-    /// sequence. RT-safe.
+    /// sequence and the stop sequence. RT-safe.
     pub fn end_cycle(&mut self, now_us: u64) {
-        if matches!(self.phase, Phase::Enable | Phase::Run) {
+        let phase = self.phase;
+        let cyclic = matches!(phase, Phase::Enable | Phase::Run)
+            || (phase == Phase::Stopped && self.pdos_started);
+        if cyclic {
             let mut lost = None;
             let mut missed = 0;
+            let cycle = self.cycle;
+            let loss_cycles = self.cfg.feedback_loss_cycles;
             for n in self.nodes.iter_mut() {
                 if n.fresh {
                     n.missing_streak = 0;
+                    n.feedback_age = 0;
+                    if let Some(fb) = n.feedback {
+                        if n.rest_prev
+                            .is_some_and(|p| (fb.position - p).abs() <= REST_COUNTS)
+                        {
+                            n.rest_cycles = n.rest_cycles.saturating_add(1);
+                        } else {
+                            n.rest_cycles = 0;
+                        }
+                        n.rest_prev = Some(fb.position);
+                    }
                 } else {
                     missed += 1;
-                    n.missing_streak += 1;
-                    if n.is_drive && n.missing_streak >= self.cfg.feedback_loss_cycles {
-                        lost = Some(n.node);
+                    n.missing_streak = n.missing_streak.saturating_add(1);
+                    n.feedback_age = n.feedback_age.saturating_add(1);
+                    n.rest_prev = None;
+                    n.rest_cycles = 0;
+                    if n.missing_streak >= loss_cycles && phase != Phase::Enable {
+                        if n.lost.is_none() {
+                            n.lost = Some((LossKind::Feedback, cycle));
+                        }
+                        if n.is_drive && lost.is_none() {
+                            lost = Some(n.node);
+                        }
                     }
                 }
             }
             // The first cycle after NMT start may legitimately see no PDO yet.
-            if self.phase == Phase::Run {
+            if phase == Phase::Run {
                 self.missed_feedback += missed;
             }
             if let Some(node) = lost {
-                if self.phase == Phase::Run {
+                if phase == Phase::Run {
                     self.stop(StopReason::FeedbackLost { node }, now_us);
                 }
             }
             let timed_out = self.heartbeat.check(now_us);
-            let first_lost = timed_out.iter().next();
+            for node in timed_out.iter() {
+                if let Some(n) = self.nodes.iter_mut().find(|n| n.node == node) {
+                    if n.lost.is_none() {
+                        n.lost = Some((LossKind::Heartbeat, cycle));
+                    }
+                }
+            }
+            let first_lost = timed_out.as_slice().first().copied();
             if let Some(node) = first_lost {
-                if self.phase == Phase::Run {
+                if phase == Phase::Run {
                     self.stop(StopReason::HeartbeatLost { node }, now_us);
                 }
+            }
+        }
+        // The stop sequence: quick stop until every drive is safe (or the timeout), then
+        // disable voltage.
+        if let StopStage::QuickStop { since_us } = self.stage {
+            let timed_out = now_us.saturating_sub(since_us) >= self.cfg.quick_stop_timeout_us;
+            let all_safe = !self.pdos_started
+                || self.nodes.iter().filter(|n| n.is_drive).all(|n| {
+                    n.lost.is_some()
+                        || match n.power_state() {
+                            Some(PowerState::QuickStopActive) => n.rest_cycles >= REST_CYCLES,
+                            Some(
+                                PowerState::OperationEnabled | PowerState::FaultReactionActive,
+                            ) => false,
+                            _ => true,
+                        }
+                });
+            if all_safe || timed_out {
+                self.begin_disable(!all_safe);
             }
         }
         // Next controlwords.
@@ -741,6 +1360,7 @@ impl Master {
             }
         }
         if self.phase == Phase::Enable && all_enabled {
+            self.reached_run = true;
             self.set_phase(Phase::Run, now_us);
         }
         if self.phase == Phase::Run {
@@ -748,11 +1368,7 @@ impl Master {
                 .nodes
                 .iter()
                 .filter(|n| n.is_drive)
-                .find(|n| {
-                    n.feedback
-                        .map(|f| PowerState::from_statusword(f.statusword))
-                        != Some(Some(PowerState::OperationEnabled))
-                })
+                .find(|n| n.power_state() != Some(PowerState::OperationEnabled))
                 .map(|n| n.node)
             {
                 let code = self
@@ -769,6 +1385,7 @@ impl Master {
                 );
             }
         }
+        self.cycle += 1;
     }
 
     /// Feedback of drive `axis` this cycle. RT-safe.
@@ -781,6 +1398,7 @@ impl Master {
             motor_angle_rad: n.units.counts_to_motor_rad(fb.position),
             current_a: n.units.current_a(fb.current),
             position_counts: fb.position,
+            age_cycles: n.feedback_age,
         })
     }
 
@@ -835,7 +1453,27 @@ impl Master {
                     .and_then(|f| PowerState::from_statusword(f.statusword))
                     .map_or_else(|| "unknown".to_string(), |s| format!("{s:?}")),
                 statusword: n.feedback.map(|f| f.statusword),
+                age_cycles: n.last_heard.map(|c| self.cycle.saturating_sub(c)),
+                feedback_age_cycles: n.feedback_age,
                 last_emcy: n.last_emcy,
+                last_emcy_name: n.last_emcy.map(emcy_text),
+                emcy: {
+                    let count = n.emcy_count.min(EMCY_HISTORY);
+                    (n.emcy_count - count..n.emcy_count)
+                        .map(|i| {
+                            let code = n.emcy_history[i % EMCY_HISTORY];
+                            EmcyEntry {
+                                code,
+                                name: emcy_text(code),
+                            }
+                        })
+                        .collect()
+                },
+                lost: n.lost.map(|(kind, cycle)| LostNode {
+                    node: n.node,
+                    kind,
+                    cycle,
+                }),
                 units: n.units,
             })
             .collect()

@@ -133,6 +133,24 @@ pub struct TargetParams {
     pub compensate_friction: bool,
     /// The RTOB's `f_est` subtracts the gravity model.
     pub compensate_gravity: bool,
+    /// 0x6072 max torque written to the drives (per mille). Stopped only.
+    pub max_torque_permille: i64,
+    /// 0x6073 max current written to the drives (per mille). Stopped only.
+    pub max_current_permille: i64,
+    /// 0x6007 abort connection option code written to the drives. Stopped only.
+    pub abort_connection_option: i64,
+    /// 0x1016 consumer time of the master heartbeat (ms). Stopped only.
+    pub consumer_time_ms: i64,
+    /// RPDO1 deadline (periods). Stopped only.
+    pub rpdo_deadline_periods: i64,
+    /// Late-wake budget (periods). Stopped only.
+    pub stall_budget_periods: i64,
+    /// Consecutive overruns that stop the run. Stopped only.
+    pub max_consecutive_overruns: i64,
+    /// Motor torque rate limit (N·m/ms).
+    pub torque_rate_limit: f64,
+    /// Feedback-loss fraction that fails the run.
+    pub max_feedback_loss_rate: f64,
 }
 
 const fn f(
@@ -170,6 +188,27 @@ const fn e(
         default: ParamValue::Enum(Cow::Borrowed(default)),
         description,
         writable_while_running: true,
+    }
+}
+
+/// An integer parameter that is read-only while running (taken at start).
+const fn i(
+    name: &'static str,
+    unit: &'static str,
+    min: f64,
+    max: f64,
+    default: i64,
+    description: &'static str,
+) -> ParamSpec {
+    ParamSpec {
+        name,
+        ty: ParamType::I64,
+        unit,
+        min: Some(min),
+        max: Some(max),
+        default: ParamValue::I64(default),
+        description,
+        writable_while_running: false,
     }
 }
 
@@ -235,6 +274,15 @@ static SCHEMA: &[ParamSpec] = &[
     e("estimator", ESTIMATORS, "rtob", "Which estimate the <axis>.f_est signal shows: rtob (with the compensations below), dob, momentum"),
     b("compensate_friction", true, "f_est (rtob) subtracts the friction model"),
     b("compensate_gravity", true, "f_est (rtob) subtracts the gravity model"),
+    i("max_torque_permille", "‰", 0.0, 65_535.0, 19_200, "0x6072 max torque written to every drive at bring-up (per mille of rated torque), read back, and re-read while running"),
+    i("max_current_permille", "‰", 0.0, 65_535.0, 6_000, "0x6073 max current written to every drive at bring-up (per mille of rated current), read back, and re-read while running"),
+    i("abort_connection_option", "", 0.0, 3.0, 3, "0x6007 abort connection option code written to every drive: 0 none, 1 fault, 2 disable voltage, 3 quick stop"),
+    i("consumer_time_ms", "ms", 1.0, 65_535.0, 60, "0x1016 sub1 consumer time of the master's heartbeat (node 0x7F, produced every 20 ms) written to every drive"),
+    i("rpdo_deadline_periods", "periods", 0.0, 1000.0, 10, "RPDO1 deadline 0x1400 sub5 written to every drive, in periods (rounded up to ms, at least 1 ms); 0 = not written"),
+    i("stall_budget_periods", "periods", 0.0, 1000.0, 3, "Realtime: a cycle waking more than this many periods late ends the run with a controlled stop; 0 = off"),
+    i("max_consecutive_overruns", "cycles", 0.0, 100_000.0, 5, "Realtime: this many consecutive overruns end the run with a controlled stop; 0 = off"),
+    f("torque_rate_limit", "N·m/ms", 0.001, 100.0, 0.5, "Rate limit of the motor torque command (N·m per ms at the motor)"),
+    f("max_feedback_loss_rate", "1", 0.0, 1.0, 0.01, "Missed feedback TPDOs above this fraction of those expected in the run phase fail the run (non-zero exit)"),
 ];
 
 impl Default for TargetParams {
@@ -284,6 +332,15 @@ impl TargetParams {
             estimator: app.estimator,
             compensate_friction: app.compensate_friction,
             compensate_gravity: app.compensate_gravity,
+            max_torque_permille: i64::from(app.safety.max_torque_permille),
+            max_current_permille: i64::from(app.safety.max_current_permille),
+            abort_connection_option: i64::from(app.safety.abort_connection_option),
+            consumer_time_ms: i64::from(app.safety.consumer_time_ms),
+            rpdo_deadline_periods: i64::from(app.safety.rpdo_deadline_periods),
+            stall_budget_periods: i64::from(app.safety.stall_budget_periods),
+            max_consecutive_overruns: i64::from(app.safety.max_consecutive_overruns),
+            torque_rate_limit: app.safety.torque_rate_limit,
+            max_feedback_loss_rate: app.safety.max_feedback_loss_rate,
         }
     }
 
@@ -336,6 +393,16 @@ impl TargetParams {
         app.compensate_friction = self.compensate_friction;
         app.compensate_gravity = self.compensate_gravity;
         app.feedback_loss_cycles = u32::try_from(self.feedback_loss_cycles).unwrap_or(u32::MAX);
+        let s = &mut app.safety;
+        s.max_torque_permille = u16::try_from(self.max_torque_permille).unwrap_or(u16::MAX);
+        s.max_current_permille = u16::try_from(self.max_current_permille).unwrap_or(u16::MAX);
+        s.abort_connection_option = i16::try_from(self.abort_connection_option).unwrap_or(3);
+        s.consumer_time_ms = u16::try_from(self.consumer_time_ms).unwrap_or(u16::MAX);
+        s.rpdo_deadline_periods = u32::try_from(self.rpdo_deadline_periods).unwrap_or(10);
+        s.stall_budget_periods = u32::try_from(self.stall_budget_periods).unwrap_or(3);
+        s.max_consecutive_overruns = u32::try_from(self.max_consecutive_overruns).unwrap_or(5);
+        s.torque_rate_limit = self.torque_rate_limit;
+        s.max_feedback_loss_rate = self.max_feedback_loss_rate;
     }
 }
 
@@ -378,6 +445,15 @@ impl ParamSet for TargetParams {
             "estimator" => Enum(Cow::Borrowed(estimator_name(self.estimator))),
             "compensate_friction" => Bool(self.compensate_friction),
             "compensate_gravity" => Bool(self.compensate_gravity),
+            "max_torque_permille" => I64(self.max_torque_permille),
+            "max_current_permille" => I64(self.max_current_permille),
+            "abort_connection_option" => I64(self.abort_connection_option),
+            "consumer_time_ms" => I64(self.consumer_time_ms),
+            "rpdo_deadline_periods" => I64(self.rpdo_deadline_periods),
+            "stall_budget_periods" => I64(self.stall_budget_periods),
+            "max_consecutive_overruns" => I64(self.max_consecutive_overruns),
+            "torque_rate_limit" => F64(self.torque_rate_limit),
+            "max_feedback_loss_rate" => F64(self.max_feedback_loss_rate),
             _ => return None,
         })
     }
@@ -415,6 +491,15 @@ impl ParamSet for TargetParams {
             "compensate_gravity" => {
                 self.compensate_gravity = v.as_bool().ok_or_else(|| wrong(name))?
             }
+            "max_torque_permille" => self.max_torque_permille = i()?,
+            "max_current_permille" => self.max_current_permille = i()?,
+            "abort_connection_option" => self.abort_connection_option = i()?,
+            "consumer_time_ms" => self.consumer_time_ms = i()?,
+            "rpdo_deadline_periods" => self.rpdo_deadline_periods = i()?,
+            "stall_budget_periods" => self.stall_budget_periods = i()?,
+            "max_consecutive_overruns" => self.max_consecutive_overruns = i()?,
+            "torque_rate_limit" => self.torque_rate_limit = x()?,
+            "max_feedback_loss_rate" => self.max_feedback_loss_rate = x()?,
             _ => {
                 return Err(ParamError::UnknownName {
                     name: name.to_owned(),

@@ -2,7 +2,7 @@
 
 use serde::Serialize;
 
-use crate::master::{DriveStatus, Phase, StopReason};
+use crate::master::{DriveStatus, LostNode, Phase, StopReason};
 use crate::runner::Mode;
 use rig_rt::stats::Percentiles;
 use rig_rt::RtSetup;
@@ -30,9 +30,62 @@ pub struct AxisTracking {
     pub samples: u64,
 }
 
+/// Why a realtime run ended abnormally.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum AbnormalCause {
+    /// The cycle thread woke later than the feedback window before the stop: the host stalled.
+    HostStalled,
+    /// The cycle kept its timing but the feedback stopped: the plant (or the bus) went silent.
+    PlantSilent,
+}
+
+/// Exit codes of `target-rt` (also in the report's `exit_code`).
+pub mod exit {
+    /// The run reached its bound (or a stop command) and stopped cleanly.
+    pub const OK: i32 = 0;
+    /// Abnormal end: fault, lost node, bring-up failure, never reached the run phase, feedback
+    /// loss rate above the threshold, or an error before the run.
+    pub const ABNORMAL: i32 = 1;
+    /// Stopped by a signal but the controlled stop was cut short (a second signal) or the
+    /// drives did not reach a safe state within the quick stop bound.
+    pub const SIGNAL_UNCLEAN: i32 = 3;
+    /// Stopped by a signal, controlled stop completed: 128 + the signal (130 SIGINT, 143
+    /// SIGTERM), the shell convention.
+    pub const fn signal(signal: i32) -> i32 {
+        128 + signal
+    }
+}
+
 /// Everything a run reports.
 #[derive(Debug, Clone, Serialize)]
 pub struct RunReport {
+    /// The process exit code for this outcome (see [`exit`]).
+    pub exit_code: i32,
+    /// `ok`, or what made the run fail, in words.
+    pub outcome: String,
+    /// The stop reason as a sentence naming node, object and code.
+    pub stop_message: Option<String>,
+    /// Whether every drive reached OPERATION ENABLED.
+    pub reached_run: bool,
+    /// Feedback TPDOs that arrived after their cycle (before the next SYNC went out).
+    pub late_feedback: u64,
+    /// Missed feedback over the TPDOs expected in the run phase.
+    pub feedback_loss_rate: f64,
+    pub max_feedback_loss_rate: f64,
+    /// Every node found lost, not only the first.
+    pub lost_nodes: Vec<LostNode>,
+    /// Realtime abnormal ends: host stall or silent plant.
+    pub abnormal_cause: Option<AbnormalCause>,
+    /// Largest wake latency over the 32 cycles before the stop (us).
+    pub wake_latency_before_stop_us: f64,
+    /// Cycles from the stop until disable voltage was commanded.
+    pub quick_stop_cycles: Option<u64>,
+    /// The quick stop wait ended by its timeout (or a second signal), not by safe drives.
+    pub quick_stop_timed_out: bool,
+    pub cycles_after_stop: u64,
+    /// Run-phase re-reads of 0x6072 / 0x6073 completed.
+    pub limit_checks: u64,
     pub mode: Mode,
     pub period_us: u64,
     pub cycles: u64,
@@ -51,4 +104,56 @@ pub struct RunReport {
     pub rt: RtSetup,
     pub wall_time_s: f64,
     pub capture: Option<rig_capture::CaptureSummary>,
+}
+
+impl RunReport {
+    /// Sets `exit_code` and `outcome` from the rest of the report.
+    pub fn judge(&mut self) {
+        let (code, outcome) = self.verdict();
+        self.exit_code = code;
+        self.outcome = outcome;
+    }
+
+    fn verdict(&self) -> (i32, String) {
+        let reason = match self.stop_reason {
+            Some(r) => r,
+            None => return (exit::ABNORMAL, "the run ended without a stop reason".into()),
+        };
+        if self.final_phase != Phase::Stopped {
+            return (
+                exit::ABNORMAL,
+                format!("ended in phase {:?}", self.final_phase),
+            );
+        }
+        match reason {
+            StopReason::Requested | StopReason::Signal { .. } => {}
+            other => return (exit::ABNORMAL, format!("stopped: {other}")),
+        }
+        if self.feedback_loss_rate > self.max_feedback_loss_rate {
+            return (
+                exit::ABNORMAL,
+                format!(
+                    "feedback loss {:.3} % above the limit {:.3} %",
+                    self.feedback_loss_rate * 100.0,
+                    self.max_feedback_loss_rate * 100.0
+                ),
+            );
+        }
+        if let StopReason::Signal { signal } = reason {
+            if self.quick_stop_timed_out {
+                return (
+                    exit::SIGNAL_UNCLEAN,
+                    format!("{reason}; the controlled stop was cut short"),
+                );
+            }
+            return (
+                exit::signal(signal),
+                format!("{reason}; controlled stop completed"),
+            );
+        }
+        if !self.reached_run {
+            return (exit::ABNORMAL, "the run phase was never reached".into());
+        }
+        (exit::OK, "ok".into())
+    }
 }

@@ -11,7 +11,7 @@ use std::time::Duration;
 
 use rig_can::{BusStats, CanBus};
 
-use crate::master::{Master, Phase};
+use crate::master::{Master, Phase, StopReason};
 use rig_can::Outbox;
 use rig_rt::clock::Clock;
 use rig_rt::stats::LatencyHistogram;
@@ -37,8 +37,22 @@ pub struct LoopConfig {
     pub feedback_window: f64,
     /// Lockstep: how long to wait for a cycle's feedback before counting it missing.
     pub lockstep_feedback_timeout: Duration,
-    /// Cycles to keep sending (disable commands) after the end, so drives switch off cleanly.
+    /// Cycles to keep sending (disable commands) after the stop settled, so drives switch off
+    /// cleanly.
     pub wind_down_cycles: u32,
+    /// Realtime: a wake later than this many periods after its deadline stops the run
+    /// (controlled); 0 = off.
+    pub stall_budget_periods: u32,
+    /// Realtime: this many consecutive overruns stop the run (controlled); 0 = off.
+    pub max_consecutive_overruns: u32,
+}
+
+impl LoopConfig {
+    /// Most cycles the loop runs after a stop: the master's quick stop bound (0.5 s) plus
+    /// twice the wind-down, at least 100.
+    pub fn quick_stop_cycles_cap(&self) -> u64 {
+        500_000 / self.period_us.max(1) + 2 * u64::from(self.wind_down_cycles) + 100
+    }
 }
 
 impl Default for LoopConfig {
@@ -50,6 +64,8 @@ impl Default for LoopConfig {
             feedback_window: 0.8,
             lockstep_feedback_timeout: Duration::from_millis(500),
             wind_down_cycles: 10,
+            stall_budget_periods: 3,
+            max_consecutive_overruns: 5,
         }
     }
 }
@@ -76,12 +92,28 @@ pub struct LoopStats {
     pub bus: BusStats,
     pub wall_time_s: f64,
     pub outbox_overflow: u64,
+    /// Largest wake latency (ns) over the last [`RECENT_WAKES`] cycles before the master
+    /// stopped (realtime; 0 in lockstep): tells a host stall from a silent plant.
+    pub wake_latency_before_stop_ns: u64,
+    /// Cycles from the stop to the end of the loop.
+    pub cycles_after_stop: u64,
 }
+
+/// Cycles of wake latency kept to judge an abnormal end.
+pub const RECENT_WAKES: usize = 32;
 
 /// A stop request the loop polls once per cycle (for signals or an HTTP command).
 pub trait StopFlag {
-    /// True when the run should end.
+    /// True when the run should end (controlled: quick stop, then disable).
     fn stop_requested(&self) -> bool;
+    /// True when the drives must be disabled at once (a second signal). RT-safe.
+    fn immediate(&self) -> bool {
+        false
+    }
+    /// The reason to record for the stop. RT-safe.
+    fn reason(&self) -> StopReason {
+        StopReason::Requested
+    }
 }
 
 impl StopFlag for std::sync::atomic::AtomicBool {
@@ -127,6 +159,8 @@ pub struct CycleTelemetry {
     pub overruns: AtomicU64,
     /// Feedback TPDOs missed in the run phase.
     pub missed_feedback: AtomicU64,
+    /// Feedback TPDOs that arrived before the next SYNC was sent, answering an earlier one.
+    pub late_feedback: AtomicU64,
     /// Frames that could not be sent.
     pub send_errors: AtomicU64,
     /// Bus frames sent.
@@ -198,6 +232,8 @@ impl CycleTelemetry {
         self.send_errors.store(stats.send_errors, Ordering::Relaxed);
         self.missed_feedback
             .store(master.missed_feedback(), Ordering::Relaxed);
+        self.late_feedback
+            .store(master.late_feedback(), Ordering::Relaxed);
         self.tx_frames.store(bus.tx_frames, Ordering::Relaxed);
         self.rx_frames.store(bus.rx_frames, Ordering::Relaxed);
         self.rx_rejected.store(bus.rx_rejected, Ordering::Relaxed);
@@ -241,7 +277,15 @@ pub fn run_loop_with<B: CanBus, C: Clock, A: CycleApp, S: StopFlag + ?Sized>(
         bus: BusStats::default(),
         wall_time_s: 0.0,
         outbox_overflow: 0,
+        wake_latency_before_stop_ns: 0,
+        cycles_after_stop: 0,
     };
+    let mut recent_wakes = [0u64; RECENT_WAKES];
+    let mut consecutive_overruns = 0u32;
+    let mut was_stopped = false;
+    let mut settled_cycles = 0u32;
+    // Hard bound on the stop sequence (the master bounds its quick stop wait itself).
+    let stop_cycle_cap = cfg.quick_stop_cycles_cap();
     let period_ns = cfg.period_us.max(1) * 1_000;
     let mut out = Outbox::default();
     let start_ns = clock.now_ns();
@@ -249,8 +293,6 @@ pub fn run_loop_with<B: CanBus, C: Clock, A: CycleApp, S: StopFlag + ?Sized>(
     let mut lockstep_base_us = 0u64;
     let mut deadline_ns = start_ns;
     let mut k: u64 = 0;
-    let mut wind_down_left: Option<u32> = None;
-    let mut cycles_after_stop = 0u32;
 
     loop {
         let bringup = matches!(master.phase(), Phase::WaitBoot | Phase::Configure);
@@ -266,7 +308,21 @@ pub fn run_loop_with<B: CanBus, C: Clock, A: CycleApp, S: StopFlag + ?Sized>(
                 if let Some(t) = telemetry {
                     t.wake_latency.record(late);
                 }
+                recent_wakes[(k as usize) % RECENT_WAKES] = late;
                 now_us = k * cfg.period_us;
+                let budget_ns = u64::from(cfg.stall_budget_periods) * period_ns;
+                if cfg.stall_budget_periods > 0
+                    && late > budget_ns
+                    && matches!(master.phase(), Phase::Enable | Phase::Run)
+                {
+                    master.stop(
+                        StopReason::CycleStall {
+                            late_us: late / 1_000,
+                            budget_us: budget_ns / 1_000,
+                        },
+                        now_us,
+                    );
+                }
             }
             Mode::Lockstep => {
                 wake_ns = clock.now_ns();
@@ -279,6 +335,16 @@ pub fn run_loop_with<B: CanBus, C: Clock, A: CycleApp, S: StopFlag + ?Sized>(
             }
         }
 
+        // Fresh feedback only: whatever is waiting now arrived before this cycle's SYNC, so a
+        // TPDO among it answers an earlier SYNC and counts as late (SDO answers, heartbeats
+        // and EMCY are handled as usual).
+        master.set_rx_late(true);
+        while let Ok(Some(rx)) = bus.try_recv() {
+            out.clear();
+            master.on_frame(&rx.frame, now_us, &mut out);
+            send_all(bus, &out, &mut stats.send_errors);
+        }
+        master.set_rx_late(false);
         out.clear();
         master.set_sync_enabled(!lockstep_bringup);
         master.begin_cycle(now_us, &mut out);
@@ -349,32 +415,50 @@ pub fn run_loop_with<B: CanBus, C: Clock, A: CycleApp, S: StopFlag + ?Sized>(
             deadline_ns += period_ns;
             if done_ns > deadline_ns {
                 stats.overruns += 1;
+                consecutive_overruns += 1;
+                if cfg.max_consecutive_overruns > 0
+                    && consecutive_overruns >= cfg.max_consecutive_overruns
+                    && matches!(master.phase(), Phase::Enable | Phase::Run)
+                {
+                    master.stop(
+                        StopReason::Overruns {
+                            count: consecutive_overruns,
+                        },
+                        now_us,
+                    );
+                }
                 // Far behind: resynchronise instead of bursting to catch up.
                 if done_ns > deadline_ns + 10 * period_ns {
                     let behind = (done_ns - deadline_ns) / period_ns;
                     deadline_ns += behind * period_ns;
                 }
+            } else {
+                consecutive_overruns = 0;
             }
         }
 
-        // End conditions.
-        if let Some(left) = wind_down_left.as_mut() {
-            if *left == 0 {
-                break;
-            }
-            *left -= 1;
-            continue;
+        // End conditions: a stop request or the bound starts the controlled stop; the loop
+        // goes on until the master's stop settled (quick stop done, disable voltage reached),
+        // then `wind_down_cycles` more, bounded by `stop_cycle_cap`.
+        if stop.stop_requested() {
+            master.stop(stop.reason(), now_us);
         }
-        let bound_hit = cfg.max_cycles.is_some_and(|m| k >= m);
-        if bound_hit || stop.stop_requested() {
-            master.stop(crate::master::StopReason::Requested, now_us);
-            wind_down_left = Some(cfg.wind_down_cycles);
-            continue;
+        if stop.immediate() {
+            master.disable_now(stop.reason(), now_us);
+        }
+        if cfg.max_cycles.is_some_and(|m| k >= m) {
+            master.stop(StopReason::Requested, now_us);
         }
         if master.phase() == Phase::Stopped {
-            // A fault or a lost node: keep commanding "disabled" briefly, then end.
-            cycles_after_stop += 1;
-            if cycles_after_stop > cfg.wind_down_cycles {
+            if !was_stopped {
+                was_stopped = true;
+                stats.wake_latency_before_stop_ns = recent_wakes.iter().copied().max().unwrap_or(0);
+            }
+            stats.cycles_after_stop += 1;
+            if master.stop_settled() {
+                settled_cycles += 1;
+            }
+            if settled_cycles > cfg.wind_down_cycles || stats.cycles_after_stop > stop_cycle_cap {
                 break;
             }
         }
