@@ -66,6 +66,10 @@ struct Cli {
     /// Write the drive's and the sensor's EDS files into this folder and exit.
     #[arg(long)]
     write_eds: Option<PathBuf>,
+    /// Write a DBC of the rig's CAN traffic (PDOs of every node, SYNC, EMCY, heartbeats, NMT;
+    /// generated from rig-profile's layouts) to this file and exit.
+    #[arg(long, value_name = "FILE")]
+    write_dbc: Option<PathBuf>,
     /// HTTP control plane address IP:PORT, or `off` [default: 127.0.0.1:8702; if that is taken,
     /// the plant runs without HTTP].
     #[arg(long, value_name = "ADDR|off")]
@@ -138,6 +142,9 @@ fn real_main() -> Result<()> {
     let cli = Cli::parse();
     if let Some(dir) = &cli.write_eds {
         return write_eds(dir);
+    }
+    if let Some(path) = &cli.write_dbc {
+        return write_dbc(path);
     }
     if let Some(cpu) = cli.cpu {
         // Before any other thread starts, so that they inherit the mask; the bus loop (this
@@ -359,5 +366,12 @@ fn write_eds(dir: &std::path::Path) -> Result<()> {
         &name,
         write_eds(&sensors[0].1, &sensor_info(name.clone(), Some(c))),
     )?;
+    Ok(())
+}
+
+fn write_dbc(path: &std::path::Path) -> Result<()> {
+    let text = rig_profile::dbc::write_dbc(&rig_profile::dbc::DbcOptions::default());
+    std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))?;
+    println!("{}", path.display());
     Ok(())
 }

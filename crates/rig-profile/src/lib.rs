@@ -2,6 +2,7 @@
 //! and in which units. The emulated drives build their object dictionary and default PDO
 //! mappings from these constants; target-rt decodes with the same layouts.
 
+pub mod dbc;
 pub mod pdo;
 
 pub use pdo::{DriveRpdo1, DriveTpdo1, SensorTpdo1};
