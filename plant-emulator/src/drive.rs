@@ -1,15 +1,20 @@
 //! An emulated CiA 402 servo drive: object dictionary, power state machine, operating modes
 //! (CST, CSV, CSP) and its current command to the physics. Sans-I/O.
 
-use rig_can::Outbox;
+use rig_can::{CanFrame, Outbox};
 use rig_canopen::nmt::NmtState;
 use rig_canopen::od::{Access, DataType, Entry, ObjectDictionary, ObjectKind, Value};
 use rig_canopen::pdo::{insert_pdo_objects, PdoDefault, PdoKind};
 use rig_canopen::{CanOpenError, NodeId, SdoAbort};
-use rig_cia402::{Drive402, ModeOfOperation, PowerState};
+use rig_cia402::{
+    AbortConnectionOption, Command, DisableOption, Drive402, DriveConfig, FaultReactionOption,
+    ModeOfOperation, Motion, PowerState, QuickStopOption, Statusword, StopRamp,
+};
 use rig_physics::Measurements;
 
+pub use crate::node::CommLoss;
 use crate::node::{NodeCore, NodeEvent};
+use rig_canopen::emcy;
 
 /// Supported drive modes bit field (0x6502): CSP (bit 7), CSV (bit 8), CST (bit 9).
 pub const SUPPORTED_MODES: u32 = (1 << 7) | (1 << 8) | (1 << 9);
@@ -17,6 +22,31 @@ pub const SUPPORTED_MODES: u32 = (1 << 7) | (1 << 8) | (1 << 9);
 pub const EMCY_POSITION_LIMIT: u16 = 0x8612;
 /// EMCY code when SYNC stops arriving while enabled (realtime only).
 pub const EMCY_SYNC_LOST: u16 = 0x8130;
+/// Error code (0x603F) when NMT leaves Operational while enabled and 0x6007 = 1 (fault):
+/// CiA 301 generic "communication" error.
+pub const EMCY_NMT_LEFT_OPERATIONAL: u16 = 0x8100;
+
+/// |velocity| below which the motor counts as at rest (encoder counts/s at the motor; 0.094
+/// rad/s). With the velocity estimated over at least [`VELOCITY_WINDOW_S`], one count of
+/// jitter is 1000 counts/s.
+pub const REST_VELOCITY_COUNTS_S: f64 = 1500.0;
+/// How long the motor must stay at rest before a stop counts as done (s).
+pub const REST_TIME_S: f64 = 0.005;
+/// Shortest time the velocity estimate differentiates the encoder over (s).
+pub const VELOCITY_WINDOW_S: f64 = 0.001;
+/// After a position-limit fault and its reset, an axis re-enabled outside
+/// `position_limit_rad` may move this much further out before it faults again (rad).
+pub const POSITION_LIMIT_MARGIN_RAD: f64 = 0.02;
+
+/// The CiA 301 error code of a communication loss (what NodeCore sends as EMCY and what
+/// 0x603F holds when 0x6007 = 1 faults the drive). RT-safe.
+pub const fn comm_loss_code(loss: CommLoss) -> u16 {
+    match loss {
+        CommLoss::Heartbeat { .. } => emcy::HEARTBEAT_ERROR,
+        CommLoss::Sync => emcy::COMMUNICATION,
+        CommLoss::RpdoTimeout { .. } => emcy::RPDO_TIMEOUT,
+    }
+}
 
 /// What the drive knows of its motor (the drive's own parameters; for an emulated drive they
 /// equal the plant's, as a commissioned drive's would).
@@ -35,6 +65,10 @@ pub struct DriveParams {
     pub csv_ki: f64,
     /// CSP position gain (1/s).
     pub csp_kp: f64,
+    /// Motor-side inertia the drive's stop ramps feed forward (kg·m²): rotor plus the
+    /// reflected load, 1.8e-4 + 0.369 / 60² ≈ 2.8e-4 for this rig. Also sets how fast the
+    /// "current limit" stop decelerates (max torque / inertia).
+    pub inertia_kgm2: f64,
 }
 
 impl Default for DriveParams {
@@ -47,21 +81,170 @@ impl Default for DriveParams {
             csv_kp: 0.01,
             csv_ki: 0.1,
             csp_kp: 20.0,
+            inertia_kgm2: 2.8e-4,
         }
     }
 }
 
-/// An emulated drive node.
+/// What the power stage and the holding brake do (the drive's side of the brake sequence).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum BrakeStage {
+    /// Brake engaged, no torque.
+    Engaged,
+    /// Brake released, the drive holds the axis until the release delay (0x2111) passed;
+    /// it does not follow the command value yet.
+    Releasing,
+    /// Brake released, the drive applies torque as its state asks.
+    Released,
+    /// Brake commanded, the drive keeps holding torque until the engage delay (0x2110)
+    /// passed, then removes torque.
+    Engaging,
+}
+
+/// A snapshot of one drive for the HTTP API and the run report (no allocation).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct DriveStatus {
+    /// Node id.
+    pub node: u8,
+    /// NMT state: "initialising", "pre_operational", "operational", "stopped".
+    pub nmt: &'static str,
+    /// CiA 402 state, e.g. "operation_enabled".
+    pub cia402: &'static str,
+    /// 0x6041.
+    pub statusword: u16,
+    /// 0x1001.
+    pub error_register: u8,
+    /// 0x603F.
+    pub error_code: u16,
+    /// Code of the last EMCY sent (0 if none).
+    pub last_emcy: u16,
+    /// The command to the physics brake.
+    pub brake_engaged: bool,
+    /// 0x6061.
+    pub mode: i8,
+}
+
+/// The name of an NMT state as [`DriveStatus`] reports it. RT-safe.
+pub const fn nmt_name(s: NmtState) -> &'static str {
+    match s {
+        NmtState::Initialising => "initialising",
+        NmtState::PreOperational => "pre_operational",
+        NmtState::Operational => "operational",
+        NmtState::Stopped => "stopped",
+    }
+}
+
+/// The name of a CiA 402 state as [`DriveStatus`] reports it. RT-safe.
+pub const fn power_state_name(s: PowerState) -> &'static str {
+    match s {
+        PowerState::NotReadyToSwitchOn => "not_ready_to_switch_on",
+        PowerState::SwitchOnDisabled => "switch_on_disabled",
+        PowerState::ReadyToSwitchOn => "ready_to_switch_on",
+        PowerState::SwitchedOn => "switched_on",
+        PowerState::OperationEnabled => "operation_enabled",
+        PowerState::QuickStopActive => "quick_stop_active",
+        PowerState::FaultReactionActive => "fault_reaction_active",
+        PowerState::Fault => "fault",
+    }
+}
+
+/// The time argument of [`DriveNode::on_sync_sample`]: `u64` is the new protocol (`now_us`,
+/// the time of the SYNC in µs); `f64` is the old one (`dt_s`, kept until emulator.rs calls
+/// the new protocol; then this trait goes and the argument is a plain `now_us: u64`).
+pub trait SyncSampleTime: Copy {
+    /// `Ok(now_us)` or `Err(dt_s)` for the old protocol.
+    fn sync_time(self) -> Result<u64, f64>;
+}
+impl SyncSampleTime for u64 {
+    fn sync_time(self) -> Result<u64, f64> {
+        Ok(self)
+    }
+}
+impl SyncSampleTime for f64 {
+    fn sync_time(self) -> Result<u64, f64> {
+        Err(self)
+    }
+}
+
+/// An emulated CiA 402 servo drive node: CiA 301 core, power state machine, CSP/CSV/CST,
+/// quick stop / fault reaction / disable ramps, holding brake, position limits and the
+/// reaction to a lost master (0x6007).
+///
+/// # Calling protocol
+///
+/// Everything here is sans-I/O and RT-safe (no allocation, no panics on bus or SDO input).
+///
+/// - [`Self::on_frame`] for every received frame that is not SYNC.
+/// - [`Self::poll`] often (every servo tick or every receive wake-up): heartbeat, SDO
+///   timeout and NodeCore's supervision; a communication loss it reports is applied by
+///   0x6007 ([`Self::on_communication_lost`]).
+/// - At each SYNC, in this order: [`Self::on_sync_sample`] (actual values of the sample
+///   taken at the SYNC into the OD, synchronous TPDOs), then [`Self::on_sync_latch`] (the
+///   RPDOs received before this SYNC become the commands).
+/// - [`Self::tick`] at every plant step, with the measurements after the step and the time
+///   since the previous tick (0 is allowed: it recomputes the current with new commands).
+///   This is the servo: it runs on the plant's clock whether or not SYNC arrives.
+/// - Read [`Self::target_current_a`] and [`Self::brake_engaged`] after each tick and hand
+///   them to the physics.
+///
+/// Lockstep, per SYNC: `plant.advance(T)`, `m = sample`, `on_sync_sample(&m, now_us)`,
+/// `on_sync_latch()`, `tick(&m, T)`. Realtime: `tick` at the servo rate, the two SYNC
+/// steps when a SYNC arrives (then a `tick(&m, 0.0)` to apply the new commands at once).
+///
+/// Brake and power stage: the brake is engaged whenever the power stage may not hold the
+/// axis. Disabling by any path (state change, or a stop that ends disabled) first commands
+/// the brake and keeps holding torque for the engage delay 0x2110, then removes torque; a
+/// stop that ends in Switch On Disabled / Fault / Switched On / Ready to Switch On reports
+/// the new state only after that delay. Only a fault reaction with 0x605E = 0 (coast)
+/// removes torque at once. Enabling releases the brake and holds the axis for the release
+/// delay 0x2111 before following the command value (statusword bit 12 = 0 until then).
+///
+/// Position limits: the hard limit `params.position_limit_rad` faults with EMCY 0x8612
+/// while torque is applied. After the fault reset the axis may be re-enabled outside the
+/// limit; it faults again only if it moves more than [`POSITION_LIMIT_MARGIN_RAD`] further
+/// out than where it was enabled; once back inside, the normal limit applies again. The
+/// software limits 0x607D (min < max; min >= max switches them off) clamp the CSP target
+/// and zero a CSV/CST demand that pushes further beyond them (statusword bit 11).
 pub struct DriveNode {
     pub core: NodeCore,
     axis: usize,
     params: DriveParams,
     drive: Drive402,
     target_current_a: f64,
+    /// Latest measurements handed to [`Self::on_sync_sample`] or [`Self::tick`].
+    last_meas: Measurements,
     last_counts: Option<i32>,
     velocity_counts_s: f64,
-    csv_integral: f64,
+    /// Counts and time accumulated for the velocity window.
+    vel_window_counts: i32,
+    vel_window_s: f64,
+    /// Integral of the velocity controller (N·m), shared by CSV/CSP and the internal
+    /// stop/hold control so that switching between them is bumpless.
+    vel_integral_nm: f64,
+    /// Velocity reference of the running stop ramp (counts/s), `None` when no stop runs.
+    ramp_ref: Option<f64>,
+    /// Position the drive holds in Releasing/Engaging/Hold (counts).
+    hold_counts: i32,
+    /// Time at rest during a stop (s).
+    rest_s: f64,
+    at_rest: bool,
+    brake: BrakeStage,
+    brake_timer_s: f64,
+    /// Engaging because a stop reached rest: call `stop_done` when the brake is engaged.
+    engage_then_stop_done: bool,
+    /// Torque demand after the torque slope (N·m), for 0x6087 in CST.
+    torque_demand_nm: f64,
+    /// Position-limit allowance after a re-enable outside the limit (rad).
+    limit_allowance_rad: Option<f64>,
+    internal_limit: bool,
+    following_error: bool,
+    /// 0x6007 = 0 swallowed a communication loss: statusword warning until re-enabled.
+    comm_warning: bool,
     last_fault_code: u16,
+    last_now_us: u64,
+    /// A fault reset latched at SYNC: send the error-reset EMCY at the next tick.
+    pending_error_reset: bool,
 }
 
 fn entry(index: u16, sub: u8, dt: DataType, access: Access, v: Value, name: &str) -> Entry {
@@ -438,55 +621,246 @@ fn insert_drive_application_objects(
     Ok(())
 }
 
+fn ms_to_s(ms: u16) -> f64 {
+    f64::from(ms) / 1000.0
+}
+
 impl DriveNode {
-    /// A drive for `axis` (index into the plant's axes).
+    /// A drive for `axis` (index into the plant's axes). Not RT-safe (builds the OD).
     pub fn new(node: NodeId, axis: usize, params: DriveParams) -> Result<Self, CanOpenError> {
         let od = drive_od(node, &params)?;
-        let mut drive = Drive402::new();
-        drive.init_done();
-        Ok(Self {
+        let mut n = Self {
             core: NodeCore::new(node, od)?,
             axis,
             params,
-            drive,
+            drive: Drive402::new(),
             target_current_a: 0.0,
+            last_meas: Measurements::default(),
             last_counts: None,
             velocity_counts_s: 0.0,
-            csv_integral: 0.0,
+            vel_window_counts: 0,
+            vel_window_s: 0.0,
+            vel_integral_nm: 0.0,
+            ramp_ref: None,
+            hold_counts: 0,
+            rest_s: 0.0,
+            at_rest: false,
+            brake: BrakeStage::Engaged,
+            brake_timer_s: 0.0,
+            engage_then_stop_done: false,
+            torque_demand_nm: 0.0,
+            limit_allowance_rad: None,
+            internal_limit: false,
+            following_error: false,
+            comm_warning: false,
             last_fault_code: 0,
-        })
+            last_now_us: 0,
+            pending_error_reset: false,
+        };
+        n.reset_drive();
+        n.refresh_status();
+        Ok(n)
     }
 
     /// Index of the plant axis this drive moves.
     pub fn axis(&self) -> usize {
         self.axis
     }
-    /// CiA 402 power state.
+    /// CiA 402 power state. RT-safe.
     pub fn power_state(&self) -> PowerState {
         self.drive.state()
     }
-    /// The current the drive asks its current loop for (A).
+    /// The current the drive asks its current loop for (A). RT-safe.
     pub fn target_current_a(&self) -> f64 {
         self.target_current_a
+    }
+    /// The command to the holding brake (true = engaged). RT-safe.
+    pub fn brake_engaged(&self) -> bool {
+        matches!(self.brake, BrakeStage::Engaged | BrakeStage::Engaging)
+    }
+    /// Where the brake sequence is. RT-safe.
+    pub fn brake_stage(&self) -> BrakeStage {
+        self.brake
+    }
+    /// The drive's velocity estimate (encoder counts/s at the motor). RT-safe.
+    pub fn velocity_counts_s(&self) -> f64 {
+        self.velocity_counts_s
     }
     /// The drive's parameters.
     pub fn params(&self) -> &DriveParams {
         &self.params
     }
+    /// The power state machine (read only).
+    pub fn cia402(&self) -> &Drive402 {
+        &self.drive
+    }
+
+    /// A snapshot for the HTTP API / report. RT-safe (no allocation).
+    pub fn status(&self) -> DriveStatus {
+        DriveStatus {
+            node: self.core.id().get(),
+            nmt: nmt_name(self.core.nmt_state()),
+            cia402: power_state_name(self.drive.state()),
+            statusword: self.statusword(),
+            error_register: self.core.error_register(),
+            error_code: self.drive.fault_code(),
+            last_emcy: self.core.last_emcy(),
+            brake_engaged: self.brake_engaged(),
+            mode: self.core.od.get_i8(0x6061, 0).unwrap_or(0),
+        }
+    }
+
+    // ---- configuration from the OD ----
+
+    fn od_i16(&self, index: u16, default: i16) -> i16 {
+        self.core.od.get_i16(index, 0).unwrap_or(default)
+    }
+
+    /// Re-reads the option codes into the state machine. RT-safe.
+    fn load_options(&mut self) {
+        if let Ok(o) = QuickStopOption::try_from(self.od_i16(0x605A, 2)) {
+            self.drive.set_quick_stop_option(o);
+        }
+        if let Ok(o) = DisableOption::try_from(self.od_i16(0x605B, 0)) {
+            self.drive.set_shutdown_option(o);
+        }
+        if let Ok(o) = DisableOption::try_from(self.od_i16(0x605C, 1)) {
+            self.drive.set_disable_operation_option(o);
+        }
+        if let Ok(o) = FaultReactionOption::try_from(self.od_i16(0x605E, 2)) {
+            self.drive.set_fault_reaction_option(o);
+        }
+    }
+
+    /// The 0x6007 reaction in force. RT-safe.
+    pub fn abort_connection_option(&self) -> AbortConnectionOption {
+        AbortConnectionOption::try_from(self.od_i16(0x6007, 1)).unwrap_or_default()
+    }
+
+    fn reset_drive(&mut self) {
+        let config = DriveConfig {
+            combined_switch_on_enable: true,
+            remote: true,
+            ..DriveConfig::default()
+        };
+        self.drive = Drive402::with_config(config).unwrap_or_default();
+        self.drive.init_done();
+        self.load_options();
+        self.target_current_a = 0.0;
+        self.vel_integral_nm = 0.0;
+        self.ramp_ref = None;
+        self.brake = BrakeStage::Engaged;
+        self.brake_timer_s = 0.0;
+        self.engage_then_stop_done = false;
+        self.torque_demand_nm = 0.0;
+        self.comm_warning = false;
+    }
+
+    // ---- unit conversions (rig_profile: 0x6075 = 1000 mA, 0x6076 = 100 mN·m) ----
+
+    fn rated_torque_nm() -> f64 {
+        f64::from(rig_profile::RATED_TORQUE_MNM) / 1000.0
+    }
+    fn counts_per_rad(&self) -> f64 {
+        f64::from(self.params.encoder_counts_per_rev.max(1)) / (2.0 * std::f64::consts::PI)
+    }
+    /// 0x6072 (per mille of rated torque) in N·m at the motor.
+    fn max_torque_nm(&self) -> f64 {
+        f64::from(self.core.od.get_u16(0x6072, 0).unwrap_or(19_200)) / 1000.0
+            * Self::rated_torque_nm()
+    }
+    /// 0x6073 (per mille of rated current) in A.
+    fn max_current_a(&self) -> f64 {
+        let per_mille = f64::from(self.core.od.get_u16(0x6073, 0).unwrap_or(6000));
+        per_mille * f64::from(rig_profile::RATED_CURRENT_MA) / 1000.0 / 1000.0
+    }
+    fn joint_angle_rad(&self, counts: i32) -> f64 {
+        f64::from(counts) / self.counts_per_rad() / self.params.gear_ratio.max(1e-9)
+    }
+    /// Deceleration of a stop ramp in counts/s².
+    fn ramp_decel(&self, r: StopRamp) -> f64 {
+        match r {
+            StopRamp::SlowDown => f64::from(
+                self.core
+                    .od
+                    .get_u32(0x6084, 0)
+                    .unwrap_or(DEFAULT_PROFILE_DECEL)
+                    .max(1),
+            ),
+            StopRamp::QuickStop => f64::from(
+                self.core
+                    .od
+                    .get_u32(0x6085, 0)
+                    .unwrap_or(DEFAULT_QUICK_STOP_DECEL)
+                    .max(1),
+            ),
+            StopRamp::CurrentLimit => {
+                self.max_torque_nm() / self.params.inertia_kgm2.max(1e-9) * self.counts_per_rad()
+            }
+        }
+    }
+    /// Software position limits 0x607D, `None` when switched off (min >= max).
+    fn software_limits(&self) -> Option<(i32, i32)> {
+        let min = self.core.od.get_i32(0x607D, 1).ok()?;
+        let max = self.core.od.get_i32(0x607D, 2).ok()?;
+        (min < max).then_some((min, max))
+    }
+
+    // ---- status ----
 
     fn statusword(&self) -> u16 {
-        // Bit 9 remote: controlled over the bus.
-        self.drive.statusword(1 << 9)
+        let state = self.drive.state();
+        let mut extra = 0u16;
+        let faulted = matches!(state, PowerState::Fault | PowerState::FaultReactionActive);
+        let error_register = self.core.error_register();
+        if !faulted && (error_register != 0 || self.comm_warning) {
+            extra |= Statusword::WARNING;
+        }
+        if state == PowerState::QuickStopActive && self.at_rest {
+            extra |= Statusword::TARGET_REACHED;
+        }
+        if self.internal_limit {
+            extra |= Statusword::INTERNAL_LIMIT_ACTIVE;
+        }
+        if self.follows_command() {
+            extra |= 1 << 12;
+        }
+        if self.following_error && self.mode() == Some(ModeOfOperation::CyclicSyncPosition) {
+            extra |= 1 << 13;
+        }
+        self.drive.statusword(extra)
+    }
+
+    /// True when the drive follows the command value (statusword bit 12 in CSP/CSV/CST).
+    fn follows_command(&self) -> bool {
+        self.drive.motion() == Motion::Follow && self.brake == BrakeStage::Released
+    }
+
+    fn mode(&self) -> Option<ModeOfOperation> {
+        ModeOfOperation::try_from(self.core.od.get_i8(0x6061, 0).unwrap_or(10)).ok()
     }
 
     fn refresh_status(&mut self) {
         let sw = self.statusword();
         let _ = self.core.od.set_u16(0x6041, 0, sw);
         let _ = self.core.od.set_u16(0x603F, 0, self.drive.fault_code());
+        let _ = self
+            .core
+            .od
+            .set_u32(0x60FE, 1, u32::from(self.brake_engaged()));
     }
 
-    /// Raises a drive fault with an EMCY. RT-safe.
+    fn send_emcy(&mut self, code: u16, register: u8, out: &mut Outbox) {
+        self.core.emcy(code, register, out);
+    }
+
+    /// Raises a drive fault with its EMCY (error register bit 0, generic): Fault Reaction
+    /// Active with the 0x605E reaction, then Fault. Ignored while already faulted. RT-safe.
     pub fn fault(&mut self, code: u16, out: &mut Outbox) {
+        self.raise_fault(code, 0, true, out);
+    }
+
+    fn raise_fault(&mut self, code: u16, register: u8, emcy: bool, out: &mut Outbox) {
         if matches!(
             self.drive.state(),
             PowerState::Fault | PowerState::FaultReactionActive
@@ -494,50 +868,121 @@ impl DriveNode {
             return;
         }
         self.drive.on_fault(code);
-        self.drive.fault_reaction_done();
         self.last_fault_code = code;
-        self.target_current_a = 0.0;
-        self.core.emcy(code, 0x01, out);
+        if emcy {
+            self.send_emcy(code, register, out);
+        }
         self.refresh_status();
     }
 
-    /// SDO write veto: only supported modes may be selected.
+    // ---- SDO ----
+
+    /// SDO write veto: only supported modes may be selected (0x06090030); the option codes,
+    /// ramps and brake delays have OD ranges (0x06090031 / 0x06090032). RT-safe.
     fn sdo_hook(index: u16, sub: u8, data: &[u8]) -> Result<(), SdoAbort> {
-        if index == 0x6060 && sub == 0 {
-            let mode = data.first().copied().map(|b| b as i8);
-            match mode.map(ModeOfOperation::try_from) {
-                Some(Ok(
-                    ModeOfOperation::CyclicSyncTorque
-                    | ModeOfOperation::CyclicSyncVelocity
-                    | ModeOfOperation::CyclicSyncPosition,
-                )) => Ok(()),
-                _ => Err(SdoAbort::VALUE_RANGE),
+        match (index, sub) {
+            (0x6060, 0) => {
+                let mode = data.first().copied().map(|b| b as i8);
+                match mode.map(ModeOfOperation::try_from) {
+                    Some(Ok(
+                        ModeOfOperation::CyclicSyncTorque
+                        | ModeOfOperation::CyclicSyncVelocity
+                        | ModeOfOperation::CyclicSyncPosition,
+                    )) => Ok(()),
+                    _ => Err(SdoAbort::VALUE_RANGE),
+                }
             }
-        } else {
-            Ok(())
+            _ => Ok(()),
         }
     }
 
-    /// Handles a non-SYNC frame. RT-safe.
-    pub fn on_frame(&mut self, f: &rig_can::CanFrame, now_us: u64, out: &mut Outbox) -> NodeEvent {
+    // ---- frames and time ----
+
+    /// Handles a non-SYNC frame: NMT, SDO (a write to 0x6040 / 0x6060 acts as an RPDO
+    /// does; option codes take effect at once), RPDOs. RT-safe.
+    pub fn on_frame(&mut self, f: &CanFrame, now_us: u64, out: &mut Outbox) -> NodeEvent {
+        self.last_now_us = now_us;
         let ev = self.core.on_frame(f, now_us, out, &mut Self::sdo_hook);
-        match ev {
-            NodeEvent::ResetApplication => {
-                self.reset_application(now_us, out);
-            }
-            // Leaving operational: no more cyclic commands; a real drive would quick-stop.
-            NodeEvent::NmtChanged(s)
-                if s != NmtState::Operational && self.drive.power_enabled() =>
-            {
-                self.drive
-                    .on_controlword(rig_cia402::Controlword::DISABLE_VOLTAGE.0);
-                self.target_current_a = 0.0;
-            }
-            NodeEvent::RpdoApplied(_) => self.apply_commands(),
-            _ => {}
-        }
+        self.on_event(ev, out);
         self.refresh_status();
         ev
+    }
+
+    fn on_event(&mut self, ev: NodeEvent, out: &mut Outbox) {
+        match ev {
+            NodeEvent::ResetApplication => self.reset_application(self.last_now_us, out),
+            NodeEvent::NmtChanged(s) if s != NmtState::Operational => {
+                self.on_nmt_left_operational(out)
+            }
+            NodeEvent::RpdoApplied(_) => self.apply_commands(),
+            NodeEvent::SdoWrite { index, sub } => {
+                // Application objects keep their changed flag for us: consume it.
+                self.core.od.take_changed(index, sub);
+                match index {
+                    0x6040 | 0x6060 => self.apply_commands(),
+                    0x605A..=0x605E => self.load_options(),
+                    _ => {}
+                }
+            }
+            NodeEvent::CommunicationLost { loss, .. } => {
+                // NodeCore sent the EMCY (and applied 0x1029); the drive applies 0x6007.
+                // A 0x1029 NMT change is part of the same loss: no second reaction.
+                self.abort_connection(comm_loss_code(loss), out);
+            }
+            _ => {}
+        }
+        self.flush_error_reset(out);
+    }
+
+    /// NMT left Operational: no more cyclic commands. A drive that may hold torque reacts
+    /// as 0x6007 says (0: keeps its state). RT-safe.
+    fn on_nmt_left_operational(&mut self, out: &mut Outbox) {
+        if self.drive.motion() != Motion::Off {
+            self.abort_connection(EMCY_NMT_LEFT_OPERATIONAL, out);
+        }
+    }
+
+    /// Time-driven services (heartbeat, SDO timeout, NodeCore's supervision). RT-safe.
+    pub fn poll(&mut self, now_us: u64, out: &mut Outbox) {
+        self.last_now_us = now_us;
+        // Bounded: NodeCore's event queue is finite; 16 is more than it holds.
+        for _ in 0..16 {
+            let ev = self.core.poll(now_us, out);
+            if ev == NodeEvent::None {
+                break;
+            }
+            self.on_event(ev, out);
+        }
+        self.refresh_status();
+    }
+
+    /// The master is lost (a heartbeat, SYNC or RPDO deadline missed, or the emulator's
+    /// wall-clock timeout in lockstep): sends the EMCY of the loss (error register bit 4,
+    /// communication) and applies 0x6007: 0 nothing (statusword warning), 1 fault (Fault
+    /// Reaction Active with 0x605E, error code = the loss's), 2 disable voltage (brake, then
+    /// torque off), 3 quick stop (0x605A). Losses that NodeCore detects itself are applied
+    /// from [`Self::poll`] without a second EMCY. RT-safe.
+    pub fn on_communication_lost(&mut self, loss: CommLoss, out: &mut Outbox) {
+        self.send_emcy(comm_loss_code(loss), emcy::register::COMMUNICATION, out);
+        self.abort_connection(comm_loss_code(loss), out);
+    }
+
+    fn abort_connection(&mut self, code: u16, out: &mut Outbox) {
+        match self.abort_connection_option() {
+            AbortConnectionOption::NoAction => self.comm_warning = true,
+            AbortConnectionOption::Fault => self.raise_fault(code, 0, false, out),
+            AbortConnectionOption::DisableVoltage => {
+                self.drive.command(Command::DisableVoltage);
+            }
+            AbortConnectionOption::QuickStop => {
+                if self.drive.state() == PowerState::OperationEnabled {
+                    self.drive.command(Command::QuickStop);
+                } else if self.drive.state() != PowerState::QuickStopActive {
+                    self.drive.command(Command::DisableVoltage);
+                }
+            }
+        }
+        self.refresh_status();
     }
 
     fn reset_application(&mut self, now_us: u64, out: &mut Outbox) {
@@ -545,37 +990,58 @@ impl DriveNode {
             self.core.od = od;
         }
         let _ = self.core.reload_pdos();
-        self.drive = Drive402::new();
-        self.drive.init_done();
-        self.target_current_a = 0.0;
-        self.csv_integral = 0.0;
+        self.reset_drive();
         self.core.boot(now_us, out);
     }
 
-    /// Reads the command objects and steps the state machine. RT-safe.
+    /// Reads the command objects (0x6040, 0x6060) and steps the state machine. RT-safe.
     fn apply_commands(&mut self) {
         let cw = self.core.od.get_u16(0x6040, 0).unwrap_or(0);
+        let before = self.drive.state();
         self.drive.on_controlword(cw);
         if let Ok(mode) = self.core.od.get_i8(0x6060, 0) {
             if Self::sdo_hook(0x6060, 0, &[mode as u8]).is_ok() {
                 let _ = self.core.od.set_i8(0x6061, 0, mode);
             }
         }
-        if self.drive.state() == PowerState::QuickStopActive {
-            // The emulated drive stops at once (no ramp): quick stop is done.
-            self.drive.quick_stop_done();
+        if self.drive.state() == PowerState::OperationEnabled && before != self.drive.state() {
+            self.comm_warning = false;
+        }
+        self.after_state_change(before);
+        self.refresh_status();
+    }
+
+    /// Left Fault by a fault reset: the "error reset" EMCY is due.
+    fn after_state_change(&mut self, before: PowerState) {
+        if before == PowerState::Fault
+            && self.drive.state() != PowerState::Fault
+            && self.last_fault_code != 0
+        {
+            self.last_fault_code = 0;
+            self.pending_error_reset = true;
         }
     }
 
-    /// At SYNC, step 1: publish the measurements sampled at this SYNC and send TPDOs. RT-safe.
-    pub fn on_sync_sample(&mut self, m: &Measurements, dt_s: f64, out: &mut Outbox) {
-        let counts = m.encoder_counts;
-        if let Some(prev) = self.last_counts {
-            if dt_s > 0.0 {
-                self.velocity_counts_s = f64::from(counts.wrapping_sub(prev)) / dt_s;
-            }
+    fn flush_error_reset(&mut self, out: &mut Outbox) {
+        if self.pending_error_reset {
+            self.pending_error_reset = false;
+            self.send_emcy(0x0000, 0x00, out);
         }
-        self.last_counts = Some(counts);
+    }
+
+    /// SYNC step 1: the actual values of the sample `m` taken at this SYNC go into the OD
+    /// (0x6064 position, 0x606C velocity from the servo's estimate, 0x6078 current, 0x6077
+    /// torque) and the synchronous TPDOs are sent. `t` is the SYNC time `now_us: u64`; the
+    /// old protocol's `dt_s: f64` is still accepted (it also estimates the velocity, as
+    /// before, and [`Self::on_sync_command`] then runs the servo). RT-safe.
+    pub fn on_sync_sample<T: SyncSampleTime>(&mut self, m: &Measurements, t: T, out: &mut Outbox) {
+        if let Err(dt_s) = t.sync_time() {
+            self.estimate_velocity(m.encoder_counts, dt_s);
+        } else if let Ok(now_us) = t.sync_time() {
+            self.last_now_us = now_us;
+        }
+        self.last_meas = *m;
+        let counts = m.encoder_counts;
         let ma = (m.current_measured_a * 1000.0 / f64::from(rig_profile::RATED_CURRENT_MA) * 1000.0)
             .round()
             .clamp(f64::from(i16::MIN), f64::from(i16::MAX)) as i16;
@@ -591,70 +1057,331 @@ impl DriveNode {
         let _ = self.core.od.set_i16(0x6078, 0, ma);
         let _ = self.core.od.set_i16(0x6077, 0, torque_units);
         self.refresh_status();
-        self.core.send_sync_tpdos(out);
+        self.core.on_sync(self.last_now_us, out);
     }
 
-    /// At SYNC, step 2: apply the latched RPDOs and compute the current for the next period.
-    /// `joint_angle_rad` is the drive's own view (from its encoder). RT-safe.
-    pub fn on_sync_command(&mut self, joint_angle_rad: f64, dt_s: f64, out: &mut Outbox) {
+    /// SYNC step 2: the RPDOs latched before this SYNC become the commands. RT-safe.
+    /// (Without an `Outbox`: the error-reset EMCY of a fault reset latched here goes out
+    /// at the next [`Self::tick`].)
+    pub fn on_sync_latch(&mut self) {
         if self.core.apply_latched_rpdos() {
             self.apply_commands();
         }
-        if self.drive.power_enabled() && joint_angle_rad.abs() > self.params.position_limit_rad {
-            self.fault(EMCY_POSITION_LIMIT, out);
-        }
-        if self.drive.state() == PowerState::Fault && self.last_fault_code != 0 {
-            // Fault reset clears the EMCY condition once the drive left Fault.
-        }
-        self.target_current_a = if self.drive.power_enabled() {
-            self.mode_current(dt_s)
+    }
+
+    /// Old SYNC step 2 (kept until emulator.rs calls [`Self::on_sync_latch`] and
+    /// [`Self::tick`]): latch, then one servo tick of `dt_s` on the measurements given to
+    /// [`Self::on_sync_sample`]. `joint_angle_rad` is ignored (the drive uses its encoder).
+    /// RT-safe.
+    pub fn on_sync_command(&mut self, _joint_angle_rad: f64, dt_s: f64, out: &mut Outbox) {
+        self.on_sync_latch();
+        let m = self.last_meas;
+        self.servo(&m, dt_s, false, out);
+    }
+
+    fn estimate_velocity(&mut self, counts: i32, dt_s: f64) {
+        let dt = if dt_s.is_finite() && dt_s > 0.0 {
+            dt_s
         } else {
-            self.csv_integral = 0.0;
             0.0
         };
-        if self.last_fault_code != 0 && self.drive.state() == PowerState::SwitchOnDisabled {
-            // Left Fault by a fault reset: send the "error reset" EMCY.
-            self.last_fault_code = 0;
-            self.core.emcy(0x0000, 0x00, out);
+        match self.last_counts {
+            None => {
+                self.vel_window_counts = counts;
+                self.vel_window_s = 0.0;
+            }
+            Some(_) => {
+                self.vel_window_s += dt;
+                if self.vel_window_s >= VELOCITY_WINDOW_S * 0.999 {
+                    self.velocity_counts_s =
+                        f64::from(counts.wrapping_sub(self.vel_window_counts)) / self.vel_window_s;
+                    self.vel_window_counts = counts;
+                    self.vel_window_s = 0.0;
+                }
+            }
         }
+        self.last_counts = Some(counts);
+    }
+
+    /// The servo update, at every plant step: velocity estimate from the encoder, state
+    /// machine timers (stop ramps, brake delays, fault reaction), position limits, and the
+    /// resulting [`Self::target_current_a`] and [`Self::brake_engaged`]. `dt_s` is the time
+    /// since the previous tick; 0 (or a bad value) advances no timer and only recomputes
+    /// the current. RT-safe.
+    pub fn tick(&mut self, m: &Measurements, dt_s: f64, out: &mut Outbox) {
+        self.servo(m, dt_s, true, out);
+    }
+
+    fn servo(&mut self, m: &Measurements, dt_s: f64, estimate: bool, out: &mut Outbox) {
+        let dt = if dt_s.is_finite() && dt_s > 0.0 {
+            dt_s
+        } else {
+            0.0
+        };
+        if estimate {
+            self.estimate_velocity(m.encoder_counts, dt);
+        } else if self.last_counts.is_none() {
+            self.last_counts = Some(m.encoder_counts);
+        }
+        self.last_meas = *m;
+        self.flush_error_reset(out);
+        let counts = m.encoder_counts;
+        self.check_position_limit(counts, out);
+
+        let before = self.drive.state();
+        let torque = self.power_stage(counts, dt);
+        self.after_state_change(before);
+        self.flush_error_reset(out);
+        let kt = self.params.kt_nm_per_a.max(1e-9);
+        let limit = self.max_current_a();
+        self.target_current_a = if torque.is_finite() {
+            (torque / kt).clamp(-limit, limit)
+        } else {
+            0.0
+        };
         self.refresh_status();
     }
 
-    fn max_current_a(&self) -> f64 {
-        let per_mille = f64::from(self.core.od.get_u16(0x6073, 0).unwrap_or(6000));
-        per_mille * f64::from(rig_profile::RATED_CURRENT_MA) / 1000.0 / 1000.0
+    fn check_position_limit(&mut self, counts: i32, out: &mut Outbox) {
+        let theta = self.joint_angle_rad(counts).abs();
+        let limit = self.params.position_limit_rad.abs();
+        if theta <= limit {
+            self.limit_allowance_rad = None;
+        }
+        if !self.drive.power_enabled() {
+            return;
+        }
+        let allowed = self.limit_allowance_rad.unwrap_or(limit).max(limit);
+        if theta > allowed {
+            self.fault(EMCY_POSITION_LIMIT, out);
+        }
     }
 
-    fn mode_current(&mut self, dt_s: f64) -> f64 {
-        let kt = self.params.kt_nm_per_a.max(1e-9);
-        let rated_torque = f64::from(rig_profile::RATED_TORQUE_MNM) / 1000.0;
-        let max_torque =
-            f64::from(self.core.od.get_u16(0x6072, 0).unwrap_or(19_200)) / 1000.0 * rated_torque;
-        let mode = self.core.od.get_i8(0x6061, 0).unwrap_or(10);
-        let cpr = f64::from(self.params.encoder_counts_per_rev.max(1));
-        let counts_to_rad = 2.0 * std::f64::consts::PI / cpr;
-        let torque = match ModeOfOperation::try_from(mode) {
-            Ok(ModeOfOperation::CyclicSyncTorque) => {
-                let raw = f64::from(self.core.od.get_i16(0x6071, 0).unwrap_or(0));
-                raw / 1000.0 * rated_torque
+    /// The brake sequence and the torque (N·m, motor side) of this tick.
+    fn power_stage(&mut self, counts: i32, dt: f64) -> f64 {
+        let motion = self.drive.motion();
+        let coast = motion == Motion::Off && self.drive.state() == PowerState::FaultReactionActive;
+        if coast {
+            // 0x605E = 0: torque off and brake at once, then the reaction is done.
+            self.brake = BrakeStage::Engaged;
+            self.drive.stop_done();
+        }
+        if !matches!(motion, Motion::Stop(_)) {
+            self.ramp_ref = None;
+            if motion != Motion::Hold {
+                self.at_rest = false;
+                self.rest_s = 0.0;
             }
-            Ok(ModeOfOperation::CyclicSyncVelocity) | Ok(ModeOfOperation::CyclicSyncPosition) => {
-                let v_target = if mode == 8 {
-                    let target = f64::from(self.core.od.get_i32(0x607A, 0).unwrap_or(0));
-                    let actual = f64::from(self.last_counts.unwrap_or(0));
-                    self.params.csp_kp * (target - actual)
+        }
+        // Stage transitions.
+        match (self.brake, motion) {
+            (BrakeStage::Engaged, Motion::Off) => {}
+            (BrakeStage::Engaged, _) => {
+                self.start_release(counts);
+            }
+            (BrakeStage::Releasing | BrakeStage::Released, Motion::Off) => {
+                self.start_engage(counts, false)
+            }
+            (BrakeStage::Engaging, Motion::Follow | Motion::Hold) => {
+                self.engage_then_stop_done = false;
+                self.brake = BrakeStage::Releasing;
+                self.brake_timer_s = 0.0;
+            }
+            (BrakeStage::Engaging, Motion::Off) => self.engage_then_stop_done = false,
+            _ => {}
+        }
+        match self.brake {
+            BrakeStage::Engaged => {
+                self.vel_integral_nm = 0.0;
+                self.torque_demand_nm = 0.0;
+                self.internal_limit = false;
+                self.following_error = false;
+                0.0
+            }
+            BrakeStage::Releasing => {
+                self.brake_timer_s += dt;
+                let delay = ms_to_s(
+                    self.core
+                        .od
+                        .get_u16(OBJ_BRAKE_RELEASE_DELAY, 0)
+                        .unwrap_or(DEFAULT_BRAKE_RELEASE_MS),
+                );
+                if self.brake_timer_s >= delay {
+                    self.brake = BrakeStage::Released;
+                    // Follow from this tick on.
+                    return self.released_torque(motion, counts, dt);
+                }
+                self.hold_torque(counts, dt)
+            }
+            BrakeStage::Engaging => {
+                self.brake_timer_s += dt;
+                let delay = ms_to_s(
+                    self.core
+                        .od
+                        .get_u16(OBJ_BRAKE_ENGAGE_DELAY, 0)
+                        .unwrap_or(DEFAULT_BRAKE_ENGAGE_MS),
+                );
+                if self.brake_timer_s >= delay {
+                    if self.engage_then_stop_done {
+                        self.engage_then_stop_done = false;
+                        self.drive.stop_done();
+                    }
+                    self.brake = BrakeStage::Engaged;
+                    self.vel_integral_nm = 0.0;
+                    self.torque_demand_nm = 0.0;
+                    return 0.0;
+                }
+                self.hold_torque(counts, dt)
+            }
+            BrakeStage::Released => self.released_torque(motion, counts, dt),
+        }
+    }
+
+    fn start_release(&mut self, counts: i32) {
+        self.hold_counts = counts;
+        self.brake = BrakeStage::Releasing;
+        self.brake_timer_s = 0.0;
+        self.engage_then_stop_done = false;
+        let theta = self.joint_angle_rad(counts).abs();
+        self.limit_allowance_rad = (theta > self.params.position_limit_rad.abs())
+            .then_some(theta + POSITION_LIMIT_MARGIN_RAD);
+    }
+
+    fn start_engage(&mut self, counts: i32, then_stop_done: bool) {
+        if self.brake != BrakeStage::Engaging {
+            self.hold_counts = counts;
+            self.brake_timer_s = 0.0;
+        }
+        self.brake = BrakeStage::Engaging;
+        self.engage_then_stop_done = then_stop_done;
+    }
+
+    /// Torque with the brake released, by motion.
+    fn released_torque(&mut self, motion: Motion, counts: i32, dt: f64) -> f64 {
+        match motion {
+            Motion::Follow => self.mode_torque(counts, dt),
+            Motion::Stop(r) => self.stop_torque(r, counts, dt),
+            Motion::Hold => self.hold_torque(counts, dt),
+            Motion::Off => 0.0,
+        }
+    }
+
+    /// The velocity controller (the CSV loop, also used internally): torque for a velocity
+    /// reference and an acceleration feed-forward (counts/s, counts/s²), bounded by 0x6072.
+    fn velocity_control(&mut self, v_ref: f64, a_ref: f64, dt: f64) -> f64 {
+        let max_torque = self.max_torque_nm();
+        let c = self.counts_per_rad();
+        let e = (v_ref - self.velocity_counts_s) / c;
+        self.vel_integral_nm =
+            (self.vel_integral_nm + self.params.csv_ki * e * dt).clamp(-max_torque, max_torque);
+        let ff = self.params.inertia_kgm2 * a_ref / c;
+        (self.params.csv_kp * e + self.vel_integral_nm + ff).clamp(-max_torque, max_torque)
+    }
+
+    /// Holds `hold_counts` (position loop over the velocity loop).
+    fn hold_torque(&mut self, counts: i32, dt: f64) -> f64 {
+        let v_ref = self.params.csp_kp * f64::from(self.hold_counts.wrapping_sub(counts));
+        let t = self.velocity_control(v_ref, 0.0, dt);
+        self.torque_demand_nm = t;
+        t
+    }
+
+    /// Decelerates on ramp `r`; at rest, either holds (quick stop 5-8: `stop_done` at once)
+    /// or starts the brake sequence that ends the stop.
+    fn stop_torque(&mut self, r: StopRamp, counts: i32, dt: f64) -> f64 {
+        let decel = self.ramp_decel(r);
+        let v0 = *self.ramp_ref.get_or_insert(self.velocity_counts_s);
+        let step = decel * dt;
+        let (v_ref, a_ref) = if v0.abs() <= step {
+            (0.0, if dt > 0.0 { -v0 / dt } else { 0.0 })
+        } else {
+            (v0 - step * v0.signum(), -decel * v0.signum())
+        };
+        self.ramp_ref = Some(v_ref);
+        if v_ref == 0.0 && self.velocity_counts_s.abs() < REST_VELOCITY_COUNTS_S {
+            self.rest_s += dt;
+        } else {
+            self.rest_s = 0.0;
+        }
+        let torque = self.velocity_control(v_ref, a_ref, dt);
+        self.torque_demand_nm = torque;
+        if self.rest_s >= REST_TIME_S {
+            self.at_rest = true;
+            self.hold_counts = counts;
+            if self.drive.state() == PowerState::QuickStopActive
+                && self.drive.config().quick_stop_option.stays_in_quick_stop()
+            {
+                self.drive.stop_done();
+                self.ramp_ref = None;
+            } else {
+                self.start_engage(counts, true);
+            }
+        }
+        torque
+    }
+
+    /// The torque the mode of operation asks for (Operation Enabled, brake released).
+    fn mode_torque(&mut self, counts: i32, dt: f64) -> f64 {
+        let max_torque = self.max_torque_nm();
+        let limits = self.software_limits();
+        let beyond_max = limits.is_some_and(|(_, max)| counts >= max);
+        let beyond_min = limits.is_some_and(|(min, _)| counts <= min);
+        // Zero a demand that pushes further out beyond a software limit.
+        let pushes_out = |x: f64| (beyond_max && x > 0.0) || (beyond_min && x < 0.0);
+        self.internal_limit = false;
+        self.following_error = false;
+        let _ = self.core.od.set_i32(0x60F4, 0, 0);
+        match self.mode() {
+            Some(ModeOfOperation::CyclicSyncTorque) => {
+                let raw = f64::from(self.core.od.get_i16(0x6071, 0).unwrap_or(0));
+                let mut target =
+                    (raw / 1000.0 * Self::rated_torque_nm()).clamp(-max_torque, max_torque);
+                if pushes_out(target) {
+                    target = 0.0;
+                    self.internal_limit = true;
+                }
+                // 0x6087 torque slope, per mille of rated torque per second; 0 = no limit.
+                let slope = f64::from(self.core.od.get_u32(0x6087, 0).unwrap_or(0));
+                self.torque_demand_nm = if slope > 0.0 {
+                    let max_step = slope / 1000.0 * Self::rated_torque_nm() * dt;
+                    self.torque_demand_nm
+                        + (target - self.torque_demand_nm).clamp(-max_step, max_step)
                 } else {
-                    f64::from(self.core.od.get_i32(0x60FF, 0).unwrap_or(0))
+                    target
                 };
-                let e = (v_target - self.velocity_counts_s) * counts_to_rad;
-                self.csv_integral += self.params.csv_ki * e * dt_s;
-                self.csv_integral = self.csv_integral.clamp(-max_torque, max_torque);
-                self.params.csv_kp * e + self.csv_integral
+                // Keep the velocity integral aligned for a bumpless switch to a stop.
+                self.vel_integral_nm = self.torque_demand_nm;
+                self.torque_demand_nm
+            }
+            Some(ModeOfOperation::CyclicSyncVelocity) => {
+                let mut v = f64::from(self.core.od.get_i32(0x60FF, 0).unwrap_or(0));
+                if pushes_out(v) {
+                    v = 0.0;
+                    self.internal_limit = true;
+                }
+                let t = self.velocity_control(v, 0.0, dt);
+                self.torque_demand_nm = t;
+                t
+            }
+            Some(ModeOfOperation::CyclicSyncPosition) => {
+                let raw = self.core.od.get_i32(0x607A, 0).unwrap_or(0);
+                let target = match limits {
+                    Some((min, max)) if raw > max || raw < min => {
+                        self.internal_limit = true;
+                        raw.clamp(min, max)
+                    }
+                    _ => raw,
+                };
+                let err = target.wrapping_sub(counts);
+                let _ = self.core.od.set_i32(0x60F4, 0, err);
+                let window = self.core.od.get_u32(0x6065, 0).unwrap_or(u32::MAX);
+                self.following_error = window != u32::MAX && err.unsigned_abs() > window;
+                let v = self.params.csp_kp * f64::from(err);
+                let t = self.velocity_control(v, 0.0, dt);
+                self.torque_demand_nm = t;
+                t
             }
             _ => 0.0,
-        };
-        let torque = torque.clamp(-max_torque, max_torque);
-        let limit = self.max_current_a();
-        (torque / kt).clamp(-limit, limit)
+        }
     }
 }
