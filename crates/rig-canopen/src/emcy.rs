@@ -19,6 +19,8 @@ pub const OVER_TEMPERATURE: u16 = 0x4210;
 pub const DEVICE_HARDWARE: u16 = 0x5000;
 /// Incremental sensor 1 fault (CiA 402).
 pub const INCREMENTAL_SENSOR_FAULT: u16 = 0x7305;
+/// Communication, generic (used for the SYNC timeout, as CANopenNode does).
+pub const COMMUNICATION: u16 = 0x8100;
 /// CAN overrun (objects lost).
 pub const CAN_OVERRUN: u16 = 0x8110;
 /// Life guard error or heartbeat error.
@@ -29,8 +31,21 @@ pub const BUS_OFF_RECOVERED: u16 = 0x8140;
 pub const PDO_LENGTH_ERROR: u16 = 0x8210;
 /// PDO length exceeded.
 pub const PDO_LENGTH_EXCEEDED: u16 = 0x8220;
+/// RPDO timeout (deadline of the RPDO event timer missed).
+pub const RPDO_TIMEOUT: u16 = 0x8250;
 /// Following error (CiA 402).
 pub const FOLLOWING_ERROR: u16 = 0x8611;
+
+/// First manufacturer-specific byte (EMCY byte 3) of the communication errors, as
+/// CANopenNode's error status bits; bytes 4..7 carry a little-endian info word.
+pub mod manufacturer {
+    /// RPDO timeout (info: RPDO number 1..=4).
+    pub const RPDO_TIMEOUT: u8 = 0x17;
+    /// SYNC timeout (info: us since the last SYNC).
+    pub const SYNC_TIMEOUT: u8 = 0x18;
+    /// Heartbeat consumer timeout (info: producer node id).
+    pub const HEARTBEAT_CONSUMER: u8 = 0x1B;
+}
 
 /// Error register (0x1001) bits.
 pub mod register {

@@ -888,6 +888,31 @@ impl ObjectDictionary {
         }
     }
 
+    /// Restores every fixed-size entry with an index in `indices` to its value at insert time
+    /// (the EDS default) and clears the changed flags of all entries in the range, in place
+    /// (NMT reset communication for 0x1000..=0x1FFF). Strings and domains keep their value
+    /// (identity texts the application set). RT-safe: no allocation, a binary search and one
+    /// pass over the range.
+    pub fn restore_defaults(&mut self, indices: core::ops::RangeInclusive<u16>) {
+        let start = self.slots.partition_point(|s| s.index < *indices.start());
+        let end = self.slots.partition_point(|s| s.index <= *indices.end());
+        let mut cleared = 0usize;
+        for s in self.slots.get_mut(start..end).unwrap_or(&mut []) {
+            let n = s.default.len().min(s.buf.len());
+            if s.data_type.size().is_none() {
+                // Strings and domains keep their value.
+            } else if let (Some(dst), Some(src)) = (s.buf.get_mut(..n), s.default.get(..n)) {
+                dst.copy_from_slice(src);
+                s.len = n;
+            }
+            if s.changed {
+                s.changed = false;
+                cleared += 1;
+            }
+        }
+        self.changed = self.changed.saturating_sub(cleared);
+    }
+
     /// True when any entry is marked changed (O(1)). RT-safe.
     pub fn has_changes(&self) -> bool {
         self.changed > 0

@@ -36,6 +36,8 @@ pub struct SdoServer {
     state: State,
     buf: Vec<u8>,
     timeout_us: u64,
+    /// The object of the last download that completed (stored in the OD), not yet taken.
+    completed: Option<(u16, u8)>,
 }
 
 impl SdoServer {
@@ -52,6 +54,7 @@ impl SdoServer {
             state: State::Idle,
             buf: vec![0; capacity],
             timeout_us,
+            completed: None,
         }
     }
 
@@ -63,6 +66,14 @@ impl SdoServer {
     /// Ends any transfer without sending anything (e.g. on NMT reset). RT-safe.
     pub fn reset(&mut self) {
         self.state = State::Idle;
+        self.completed = None;
+    }
+
+    /// Returns and clears the (index, sub) of the last download that completed, i.e. whose
+    /// data was validated and stored in the dictionary (expedited or the last segment).
+    /// RT-safe.
+    pub fn take_completed_download(&mut self) -> Option<(u16, u8)> {
+        self.completed.take()
     }
 
     fn tx(&self) -> u16 {
@@ -149,13 +160,16 @@ impl SdoServer {
                 od.fixed_size(index, sub).filter(|&s| s <= 4).unwrap_or(4)
             };
             return match od.write_bytes_from_sdo_checked(index, sub, &d[4..4 + n], hook) {
-                Ok(()) => Some(sdo_frame(
-                    self.tx(),
-                    scs::INITIATE_DOWNLOAD << 5,
-                    index,
-                    sub,
-                    [0; 4],
-                )),
+                Ok(()) => {
+                    self.completed = Some((index, sub));
+                    Some(sdo_frame(
+                        self.tx(),
+                        scs::INITIATE_DOWNLOAD << 5,
+                        index,
+                        sub,
+                        [0; 4],
+                    ))
+                }
                 Err(a) => self.abort(index, sub, a),
             };
         }
@@ -243,6 +257,7 @@ impl SdoServer {
             if let Err(a) = od.write_bytes_from_sdo_checked(index, sub, data, hook) {
                 return self.abort(index, sub, a);
             }
+            self.completed = Some((index, sub));
         } else {
             self.state = State::Download {
                 index,
