@@ -1540,4 +1540,476 @@ mod tests {
         assert_eq!(u.torque_raw(100.0), i16::MAX);
         assert!((u.torque_nm(1000) - 0.1).abs() < 1e-12);
     }
+
+    /// A hand-driven rig: answers SDO from an object table, NMT, SYNC (TPDOs with a CiA 402
+    /// state per drive) and RPDOs (controlwords), one cycle per call, 1 ms apart.
+    struct Bench {
+        m: Master,
+        out: Outbox,
+        now_us: u64,
+        od: std::collections::HashMap<(u8, u16, u8), u32>,
+        /// Objects whose download is refused with this abort code (0x06020000 as the drives
+        /// did before they had the supervision objects).
+        refuse: Option<(u16, u8, u32)>,
+        /// A write of this object stores something else (a drive that clamps).
+        clamp: Option<(u16, u8, u32)>,
+        sw: [u16; 2],
+        pos: [i32; 2],
+        velocity: [i32; 2],
+        silent: bool,
+        tpdo_late: bool,
+        pending: Vec<CanFrame>,
+        sent: Vec<CanFrame>,
+    }
+
+    impl Bench {
+        fn new(cfg: MasterConfig) -> Self {
+            let mut od = std::collections::HashMap::new();
+            for node in [1u8, 2, 0x10] {
+                let dt = if node == 0x10 {
+                    rig_profile::DEVICE_TYPE_FORCE_SENSOR
+                } else {
+                    rig_profile::DEVICE_TYPE_SERVO_DRIVE
+                };
+                od.insert((node, 0x1000, 0), dt);
+                od.insert((node, 0x6075, 0), rig_profile::RATED_CURRENT_MA);
+                od.insert((node, 0x6076, 0), rig_profile::RATED_TORQUE_MNM);
+                od.insert((node, 0x608F, 1), 10_000);
+                od.insert((node, 0x608F, 2), 1);
+            }
+            Self {
+                m: Master::new(cfg).unwrap(),
+                out: Outbox::default(),
+                now_us: 0,
+                od,
+                refuse: None,
+                clamp: None,
+                sw: [0x40; 2],
+                pos: [0; 2],
+                velocity: [0; 2],
+                silent: false,
+                tpdo_late: false,
+                pending: Vec::new(),
+                sent: Vec::new(),
+            }
+        }
+
+        fn answer(&mut self, f: &CanFrame) {
+            let id = f.id() as u16;
+            let d = f.data();
+            if id == 0x000 && d.first() == Some(&0x82) {
+                for node in [1u16, 2, 0x10] {
+                    self.pending
+                        .push(CanFrame::new(0x700 + node, &[0]).unwrap());
+                }
+            } else if id == 0x080 {
+                if self.silent {
+                    return;
+                }
+                for i in 0..2 {
+                    self.pos[i] += self.velocity[i];
+                    let tp = DriveTpdo1 {
+                        statusword: self.sw[i],
+                        position: self.pos[i],
+                        current: 0,
+                    };
+                    self.pending
+                        .push(CanFrame::new(0x181 + i as u16, &tp.encode()).unwrap());
+                }
+                let s = SensorTpdo1 { force_mn: [0, 0] };
+                self.pending
+                    .push(CanFrame::new(0x190, &s.encode()).unwrap());
+            } else if (0x201..=0x202).contains(&id) {
+                let i = usize::from(id - 0x201);
+                let cw = DriveRpdo1::decode(d).unwrap().controlword;
+                let enabled = self.sw[i] & 0x6F == 0x27;
+                self.sw[i] = match cw & 0x8F {
+                    0x06 => 0x21,
+                    0x07 => 0x23,
+                    0x0F => 0x27,
+                    0x02 | 0x82 if enabled || self.sw[i] & 0x6F == 0x07 => 0x07,
+                    _ => 0x40,
+                };
+                if self.sw[i] != 0x27 && self.sw[i] != 0x07 {
+                    self.velocity[i] = 0;
+                }
+            } else if (0x601..=0x67F).contains(&id) {
+                let node = (id - 0x600) as u8;
+                let index = u16::from_le_bytes([d[1], d[2]]);
+                let sub = d[3];
+                let mut r = [0u8; 8];
+                r[1..4].copy_from_slice(&d[1..4]);
+                if d[0] == 0x40 {
+                    match self.od.get(&(node, index, sub)) {
+                        Some(v) => {
+                            r[0] = 0x43;
+                            r[4..8].copy_from_slice(&v.to_le_bytes());
+                        }
+                        None => {
+                            r[0] = 0x80;
+                            r[4..8].copy_from_slice(&0x0602_0000u32.to_le_bytes());
+                        }
+                    }
+                } else if d[0] & 0xE0 == 0x20 {
+                    let n = 4 - usize::from((d[0] >> 2) & 3);
+                    let mut v = [0u8; 4];
+                    v[..n].copy_from_slice(&d[4..4 + n]);
+                    match self.refuse {
+                        Some((i, s, code)) if i == index && s == sub => {
+                            r[0] = 0x80;
+                            r[4..8].copy_from_slice(&code.to_le_bytes());
+                        }
+                        _ => {
+                            let mut value = u32::from_le_bytes(v);
+                            if let Some((i, s, c)) = self.clamp {
+                                if i == index && s == sub {
+                                    value = value.min(c);
+                                }
+                            }
+                            self.od.insert((node, index, sub), value);
+                            r[0] = 0x60;
+                        }
+                    }
+                }
+                self.pending
+                    .push(CanFrame::new(0x580 + u16::from(node), &r).unwrap());
+            }
+        }
+
+        fn cycle(&mut self) {
+            self.now_us += 1000;
+            let now = self.now_us;
+            if !self.silent && now % 100_000 == 0 {
+                for node in [1u16, 2, 0x10] {
+                    self.pending
+                        .push(CanFrame::new(0x700 + node, &[0x05]).unwrap());
+                }
+            }
+            if self.tpdo_late {
+                // Last cycle's answers arrive only now, before this cycle's SYNC.
+                self.m.set_rx_late(true);
+                let late: Vec<CanFrame> = std::mem::take(&mut self.pending);
+                for f in &late {
+                    self.out.clear();
+                    self.m.on_frame(f, now, &mut self.out);
+                }
+                self.m.set_rx_late(false);
+            }
+            self.out.clear();
+            self.m.begin_cycle(now, &mut self.out);
+            let mut frames: Vec<CanFrame> = self.out.iter().copied().collect();
+            loop {
+                for f in &frames {
+                    self.sent.push(*f);
+                    self.answer(f);
+                }
+                if self.tpdo_late {
+                    break;
+                }
+                let rx: Vec<CanFrame> = std::mem::take(&mut self.pending);
+                if rx.is_empty() {
+                    break;
+                }
+                frames.clear();
+                for f in &rx {
+                    self.out.clear();
+                    self.m.on_frame(f, now, &mut self.out);
+                    frames.extend(self.out.iter().copied());
+                }
+            }
+            self.m.end_cycle(now);
+        }
+
+        fn run_until(&mut self, phase: Phase, max: usize) {
+            for _ in 0..max {
+                if self.m.phase() == phase {
+                    return;
+                }
+                self.cycle();
+            }
+            panic!(
+                "phase {:?} not reached: {:?} / {:?}",
+                phase,
+                self.m.phase(),
+                self.m.stop_reason()
+            );
+        }
+    }
+
+    #[test]
+    fn bring_up_writes_and_verifies_supervision_and_limits() {
+        let mut b = Bench::new(MasterConfig::default());
+        b.run_until(Phase::Run, 200);
+        let master = u32::from(rig_profile::NODE_MASTER);
+        for node in [1u8, 2] {
+            assert_eq!(b.od[&(node, 0x1016, 1)], (master << 16) | 60);
+            assert_eq!(b.od[&(node, 0x6007, 0)], 3);
+            assert_eq!(b.od[&(node, 0x1006, 0)], 1000);
+            assert_eq!(b.od[&(node, 0x1400, 5)], 10);
+            assert_eq!(b.od[&(node, 0x6072, 0)], 19_200);
+            assert_eq!(b.od[&(node, 0x6073, 0)], 6_000);
+        }
+        // The sensor gets no drive objects.
+        assert!(!b.od.contains_key(&(0x10, 0x1016, 1)));
+        assert!(b.m.reached_run());
+        assert_eq!(rpdo_deadline_ms(250, 2), 1);
+        assert_eq!(rpdo_deadline_ms(1500, 10), 15);
+    }
+
+    #[test]
+    fn master_heartbeat_goes_out_every_20_ms_from_the_first_cycle() {
+        let mut b = Bench::new(MasterConfig::default());
+        for _ in 0..100 {
+            b.cycle();
+        }
+        let hb: Vec<_> = b
+            .sent
+            .iter()
+            .filter(|f| f.id() == 0x700 + u32::from(rig_profile::NODE_MASTER))
+            .collect();
+        // Cycles 1..100 ms: due at 21, 41, 61, 81 ms (the first poll schedules).
+        assert_eq!(hb.len(), 4, "{hb:?}");
+        assert_eq!(hb[0].data(), &[0x05]);
+    }
+
+    #[test]
+    fn a_missing_supervision_object_refuses_the_enable_with_a_clear_message() {
+        let mut b = Bench::new(MasterConfig::default());
+        b.refuse = Some((0x1016, 1, 0x0602_0000));
+        b.run_until(Phase::Stopped, 200);
+        let r = b.m.stop_reason().unwrap();
+        assert_eq!(
+            r,
+            StopReason::SdoFailed {
+                node: 1,
+                index: 0x1016,
+                sub: 1,
+                abort_code: 0x0602_0000
+            }
+        );
+        let msg = r.to_string();
+        assert!(msg.contains("node 1"), "{msg}");
+        assert!(msg.contains("0x1016:01"), "{msg}");
+        assert!(msg.contains("0x06020000"), "{msg}");
+        assert!(msg.contains("object does not exist"), "{msg}");
+        assert!(!b.m.reached_run());
+        // Never enabled: no RPDO ever asked for operation.
+        assert!(!b.sent.iter().any(|f| (0x201..=0x202).contains(&f.id())));
+    }
+
+    #[test]
+    fn a_read_back_mismatch_refuses_the_enable() {
+        let mut b = Bench::new(MasterConfig::default());
+        b.clamp = Some((0x6072, 0, 10_000));
+        b.run_until(Phase::Stopped, 200);
+        let r = b.m.stop_reason().unwrap();
+        assert_eq!(
+            r,
+            StopReason::VerifyMismatch {
+                node: 1,
+                index: 0x6072,
+                sub: 0,
+                written: 19_200,
+                read: 10_000
+            }
+        );
+        assert!(r.to_string().contains("0x6072:00"), "{r}");
+        assert!(!b.m.reached_run());
+    }
+
+    #[test]
+    fn limits_are_re_read_while_running_and_a_change_stops() {
+        let mut b = Bench::new(MasterConfig::default());
+        b.run_until(Phase::Run, 200);
+        for _ in 0..450 {
+            b.cycle();
+        }
+        assert_eq!(b.m.phase(), Phase::Run, "{:?}", b.m.stop_reason());
+        // One SDO per 100 ms.
+        assert!(
+            (4..=5).contains(&b.m.limit_checks()),
+            "{}",
+            b.m.limit_checks()
+        );
+        b.od.insert((2, 0x6073, 0), 1_000);
+        b.run_until(Phase::Stopped, 500);
+        assert_eq!(
+            b.m.stop_reason(),
+            Some(StopReason::LimitChanged {
+                node: 2,
+                index: 0x6073,
+                expected: 6_000,
+                read: 1_000
+            })
+        );
+    }
+
+    #[test]
+    fn stop_quick_stops_waits_for_rest_then_disables() {
+        let mut b = Bench::new(MasterConfig::default());
+        b.run_until(Phase::Run, 200);
+        b.velocity = [5, -5];
+        for _ in 0..10 {
+            b.cycle();
+        }
+        b.m.stop(StopReason::Signal { signal: 15 }, b.now_us);
+        b.cycle();
+        // The next RPDO carries quick stop and zero torque.
+        b.sent.clear();
+        b.cycle();
+        let rpdo = b.sent.iter().find(|f| f.id() == 0x201).unwrap();
+        let cmd = DriveRpdo1::decode(rpdo.data()).unwrap();
+        assert_eq!(cmd.controlword, 0x0002);
+        assert_eq!(cmd.target_torque, 0);
+        assert_eq!(b.sw[0] & 0x6F, 0x07, "quick stop active");
+        assert!(!b.m.stop_settled());
+        // The drive keeps moving for a while: no disable yet.
+        for _ in 0..20 {
+            b.cycle();
+        }
+        assert_eq!(b.sw[0] & 0x6F, 0x07);
+        assert!(!b.m.stop_settled());
+        // At rest: after REST_CYCLES still cycles the master disables voltage.
+        b.velocity = [0, 0];
+        let mut n = 0;
+        while !b.m.stop_settled() {
+            b.cycle();
+            n += 1;
+            assert!(n < 20);
+        }
+        assert_eq!(b.sw, [0x40, 0x40]);
+        let (cycles, timed_out) = b.m.quick_stop_outcome();
+        assert!(!timed_out);
+        assert!(cycles.unwrap() > 20, "{cycles:?}");
+        assert_eq!(b.m.stop_reason(), Some(StopReason::Signal { signal: 15 }));
+    }
+
+    #[test]
+    fn quick_stop_wait_is_bounded_and_disable_now_skips_it() {
+        let mut b = Bench::new(MasterConfig::default());
+        b.run_until(Phase::Run, 200);
+        b.velocity = [5, 5];
+        b.m.stop(StopReason::Requested, b.now_us);
+        let mut n = 0;
+        while !b.m.stop_settled() {
+            b.cycle();
+            n += 1;
+            assert!(n < 600);
+        }
+        let (cycles, timed_out) = b.m.quick_stop_outcome();
+        assert!(timed_out);
+        assert!((499..=502).contains(&cycles.unwrap()), "{cycles:?}");
+
+        let mut b = Bench::new(MasterConfig::default());
+        b.run_until(Phase::Run, 200);
+        b.velocity = [5, 5];
+        b.m.stop(StopReason::Signal { signal: 2 }, b.now_us);
+        b.cycle();
+        b.m.disable_now(StopReason::Signal { signal: 2 }, b.now_us);
+        b.cycle();
+        b.cycle();
+        assert_eq!(b.sw, [0x40, 0x40]);
+        assert!(b.m.stop_settled());
+        assert!(b.m.quick_stop_outcome().1);
+    }
+
+    #[test]
+    fn feedback_before_sync_is_late_not_fresh() {
+        let mut b = Bench::new(MasterConfig::default());
+        b.run_until(Phase::Run, 200);
+        b.tpdo_late = true;
+        for _ in 0..3 {
+            b.cycle();
+        }
+        assert!(b.m.late_feedback() >= 4, "{}", b.m.late_feedback());
+        assert!(b.m.missed_feedback() >= 6);
+        let fb = b.m.axis_feedback(0).unwrap();
+        assert!(!fb.fresh);
+        assert_eq!(fb.age_cycles, 3);
+    }
+
+    #[test]
+    fn every_lost_node_is_reported() {
+        let mut b = Bench::new(MasterConfig::default());
+        b.run_until(Phase::Run, 200);
+        for _ in 0..5 {
+            b.cycle();
+        }
+        b.silent = true;
+        b.run_until(Phase::Stopped, 50);
+        assert_eq!(
+            b.m.stop_reason(),
+            Some(StopReason::FeedbackLost { node: 1 })
+        );
+        b.cycle();
+        let lost: Vec<u8> = b.m.lost_nodes().iter().map(|l| l.node).collect();
+        assert_eq!(lost, [1, 2, 0x10]);
+        // Lost drives do not hold up the stop.
+        assert!(b.m.stop_settled());
+        let st = b.m.drive_status();
+        assert!(st[0].age_cycles.unwrap() >= 10, "{:?}", st[0]);
+    }
+
+    #[test]
+    fn emcy_codes_have_names_and_every_reason_a_message() {
+        assert_eq!(emcy_text(0x8130), "life guard error or heartbeat error");
+        assert_eq!(emcy_text(0x8250), "RPDO timeout");
+        assert_eq!(emcy_text(0x8612), "reference limit");
+        assert_eq!(emcy_text(0x2399), "current");
+        let m = StopReason::DriveFault {
+            node: 2,
+            emcy_code: 0x8130,
+        }
+        .to_string();
+        assert!(
+            m.contains("node 2") && m.contains("0x8130") && m.contains("heartbeat"),
+            "{m}"
+        );
+        for r in [
+            StopReason::BootTimeout { missing_node: 1 },
+            StopReason::EnableTimeout { node: 1 },
+            StopReason::FeedbackLost { node: 1 },
+            StopReason::HeartbeatLost { node: 1 },
+            StopReason::WrongDeviceType {
+                node: 1,
+                device_type: 5,
+            },
+            StopReason::LimitChanged {
+                node: 1,
+                index: 0x6072,
+                expected: 1,
+                read: 2,
+            },
+        ] {
+            assert!(r.to_string().contains("node 1"), "{r}");
+        }
+        assert!(StopReason::CycleStall {
+            late_us: 4200,
+            budget_us: 3000
+        }
+        .to_string()
+        .contains("4200 us"));
+        assert!(StopReason::Signal { signal: 15 }
+            .to_string()
+            .contains("SIGTERM"));
+    }
+
+    #[test]
+    fn emcy_history_is_reported_by_name() {
+        let mut b = Bench::new(MasterConfig::default());
+        b.run_until(Phase::Run, 200);
+        let emcy = CanFrame::new(0x081, &[0x50, 0x82, 0x10, 0, 0, 0, 0, 0]).unwrap();
+        b.out.clear();
+        b.m.on_frame(&emcy, b.now_us, &mut b.out);
+        assert_eq!(
+            b.m.stop_reason(),
+            Some(StopReason::DriveFault {
+                node: 1,
+                emcy_code: 0x8250
+            })
+        );
+        let st = b.m.drive_status();
+        assert_eq!(st[0].last_emcy_name, Some("RPDO timeout"));
+        assert_eq!(st[0].emcy.len(), 1);
+    }
 }
