@@ -12,6 +12,7 @@ use rig_physics::{AxisParams, AxisTruth, LoadConfig, Measurements, PhysicsError,
 use rig_physics::{RopeLoad, Schedule};
 
 use crate::drive::{DriveNode, DriveParams};
+use crate::node::CommLoss;
 use crate::params::{LoadMode, PlantParams, LOAD_AXES};
 use crate::sensor::SensorNode;
 
@@ -30,6 +31,8 @@ pub struct EmulatorStats {
     pub physics_errors: u64,
     /// TPDOs not sent because of the `tpdo_drop_probability` impairment.
     pub tpdo_dropped: u64,
+    /// Brake commands the plant could not take (it has no brake, e.g. a user's FMU).
+    pub brake_unsupported: u64,
     /// Lockstep masters declared lost by the wall-clock timeout.
     pub master_timeouts: u64,
     /// Servo ticks of the plant's own clock (realtime, or lockstep without a master).
@@ -45,6 +48,8 @@ pub struct SyncTruth {
     pub axes: [AxisTruth; MAX_AXES],
     pub meas: [Measurements; MAX_AXES],
     pub target_current_a: [f64; MAX_AXES],
+    /// Each drive's statusword (0x6041) after the step.
+    pub statusword: [u16; MAX_AXES],
     pub axis_count: usize,
 }
 
@@ -103,13 +108,14 @@ pub struct Emulator {
     drives: Vec<DriveNode>,
     sensor: Option<SensorNode>,
     stats: EmulatorStats,
-    last_sync_s: Option<f64>,
     commands: [f64; MAX_AXES],
     last: SyncTruth,
     tpdo_drop_probability: f64,
     rng: SplitMix64,
     scratch: Outbox,
     load_in_force: [(LoadMode, f64); LOAD_AXES],
+    /// Brake command in force in the plant per axis (`None` before the first).
+    brakes: [Option<bool>; MAX_AXES],
 }
 
 impl Emulator {
@@ -155,12 +161,11 @@ impl Emulator {
         } else {
             None
         };
-        Ok(Self {
+        let mut emu = Self {
             plant,
             drives,
             sensor,
             stats: EmulatorStats::default(),
-            last_sync_s: None,
             commands: [0.0; MAX_AXES],
             last: SyncTruth {
                 axis_count: axes,
@@ -170,7 +175,13 @@ impl Emulator {
             rng: SplitMix64(0x0005_EED0_FB05),
             scratch: Outbox::default(),
             load_in_force: [(LoadMode::Cli, 0.0); LOAD_AXES],
-        })
+            brakes: [None; MAX_AXES],
+        };
+        // Power-on: every drive starts disabled, its brake engaged before the first step.
+        for axis in 0..emu.drives.len() {
+            emu.take_commands(axis);
+        }
+        Ok(emu)
     }
 
     /// Seeds the bus-impairment generator (use the run's `--seed` for reproducible drops).
@@ -297,12 +308,14 @@ impl Emulator {
             return match decode_sync(f) {
                 Ok(counter) => {
                     let dt = match lockstep_period_s {
-                        Some(p) => p,
+                        // Lockstep: only the bus SYNC (the first drive's COB-ID) moves time.
+                        Some(p) if self.is_time_sync(f) => p,
+                        Some(_) => 0.0,
                         // Realtime: the plant's own ticks keep it close to `now_s`; the SYNC
                         // samples at its arrival (bounded after a stall; ticks replay the rest).
                         None => (now_s - self.plant.get().time()).clamp(0.0, MAX_SYNC_STEP_S),
                     };
-                    self.on_sync(counter.unwrap_or(0), dt, out);
+                    self.on_sync(f, counter.unwrap_or(0), dt, now_us, out);
                     Some(&self.last)
                 }
                 Err(_) => {
@@ -320,9 +333,18 @@ impl Emulator {
         None
     }
 
-    /// True if `f` is the SYNC the nodes consume (COB-ID of 0x1005). RT-safe.
+    /// True if `f` is a SYNC for any node (each node's 0x1005). RT-safe.
     pub fn is_sync(&self, f: &CanFrame) -> bool {
-        !f.is_error() && !f.is_extended() && !f.is_remote() && !f.is_fd() && f.id() == 0x080
+        self.drives.iter().any(|d| d.core.is_sync(f))
+            || self.sensor.as_ref().is_some_and(|s| s.core.is_sync(f))
+    }
+
+    // The SYNC that drives lockstep time: the first drive's (or the sensor's without drives).
+    fn is_time_sync(&self, f: &CanFrame) -> bool {
+        match self.drives.first() {
+            Some(d) => d.core.is_sync(f),
+            None => self.sensor.as_ref().is_some_and(|s| s.core.is_sync(f)),
+        }
     }
 
     /// One servo tick of the plant's own clock (no SYNC): advances the physics by `dt_s` with
@@ -339,23 +361,25 @@ impl Emulator {
     /// timeout): every drive applies its reaction to a communication loss (0x6007). RT-safe.
     pub fn on_master_silent(&mut self, out: &mut Outbox) {
         self.stats.master_timeouts += 1;
-        let _ = out;
+        for d in self.drives.iter_mut() {
+            d.on_communication_lost(CommLoss::Sync, out);
+        }
     }
 
     /// Time-driven services (heartbeats, SDO timeouts) at `now_s`. RT-safe.
     pub fn poll(&mut self, now_s: f64, out: &mut Outbox) {
         let now_us = (now_s.max(0.0) * 1e6) as u64;
         for d in self.drives.iter_mut() {
-            d.core.poll(now_us, out);
+            d.poll(now_us, out);
         }
         if let Some(s) = self.sensor.as_mut() {
             s.core.poll(now_us, out);
         }
     }
 
-    // Advances the physics by `dt` with the currents in force and samples every instrument
-    // into `self.last`. RT-safe.
-    fn step(&mut self, dt: f64, _out: &mut Outbox) {
+    // Advances the physics by `dt` with the currents and brakes in force, samples every
+    // instrument into `self.last` and runs each drive's servo tick on the new sample. RT-safe.
+    fn step(&mut self, dt: f64, out: &mut Outbox) {
         let axes = self.drives.len();
         if dt > 0.0
             && self
@@ -378,23 +402,46 @@ impl Emulator {
                 self.last.axes[axis] = t;
             }
             self.last.meas[axis] = m;
+            self.drives[axis].tick(&m, dt, out);
+            self.take_commands(axis);
         }
     }
 
-    fn on_sync(&mut self, counter: u8, dt: f64, out: &mut Outbox) {
+    // The drive's current and brake command for the next interval. RT-safe.
+    fn take_commands(&mut self, axis: usize) {
+        let d = &self.drives[axis];
+        self.commands[axis] = d.target_current_a();
+        self.last.target_current_a[axis] = self.commands[axis];
+        self.last.statusword[axis] = d.status().statusword;
+        let brake = d.brake_engaged();
+        if self.brakes[axis] != Some(brake) {
+            match self.plant.get_mut().set_brake(axis, brake) {
+                Ok(()) => self.brakes[axis] = Some(brake),
+                Err(_) => {
+                    // A plant without a brake (a user's FMU): counted once per change.
+                    self.stats.brake_unsupported += 1;
+                    self.brakes[axis] = Some(brake);
+                }
+            }
+        }
+    }
+
+    fn on_sync(&mut self, f: &CanFrame, counter: u8, dt: f64, now_us: u64, out: &mut Outbox) {
         self.stats.syncs += 1;
         let axes = self.drives.len();
         self.step(dt, out);
-        self.last_sync_s = Some(self.last_sync_s.unwrap_or(0.0) + dt);
         let mut forces = [0.0; MAX_AXES];
         // `axis` indexes the plant, the drives and the truth arrays alike.
         #[allow(clippy::needless_range_loop)]
         for axis in 0..axes {
             let m = self.last.meas[axis];
             forces[axis] = m.force_sensor_n;
+            if !self.drives[axis].core.is_sync(f) {
+                continue;
+            }
             if self.tpdo_drop_probability > 0.0 {
                 self.scratch.clear();
-                self.drives[axis].on_sync_sample(&m, dt, &mut self.scratch);
+                self.drives[axis].on_sync_sample(&m, now_us, &mut self.scratch);
                 Self::forward_or_drop(
                     &self.scratch,
                     out,
@@ -403,10 +450,10 @@ impl Emulator {
                     &mut self.stats.tpdo_dropped,
                 );
             } else {
-                self.drives[axis].on_sync_sample(&m, dt, out);
+                self.drives[axis].on_sync_sample(&m, now_us, out);
             }
         }
-        if let Some(s) = self.sensor.as_mut() {
+        if let Some(s) = self.sensor.as_mut().filter(|s| s.core.is_sync(f)) {
             if self.tpdo_drop_probability > 0.0 {
                 self.scratch.clear();
                 s.on_sync(&forces[..axes], &mut self.scratch);
@@ -421,15 +468,15 @@ impl Emulator {
                 s.on_sync(&forces[..axes], out);
             }
         }
+        // The RPDOs latched before this SYNC set the commands for the next period.
         for axis in 0..axes {
-            let d = &mut self.drives[axis];
-            let cpr = f64::from(d.params().encoder_counts_per_rev.max(1));
-            let joint = f64::from(self.last.meas[axis].encoder_counts) * 2.0 * std::f64::consts::PI
-                / cpr
-                / d.params().gear_ratio;
-            d.on_sync_command(joint, dt, out);
-            self.commands[axis] = d.target_current_a();
-            self.last.target_current_a[axis] = self.commands[axis];
+            if !self.drives[axis].core.is_sync(f) {
+                continue;
+            }
+            let m = self.last.meas[axis];
+            self.drives[axis].on_sync_latch();
+            self.drives[axis].tick(&m, 0.0, out);
+            self.take_commands(axis);
         }
         self.last.sync_index = self.stats.syncs;
         self.last.sync_counter = counter;
@@ -536,6 +583,12 @@ mod tests {
             e.drives()[1].power_state(),
             rig_cia402::PowerState::SwitchOnDisabled
         );
+        // The brake releases first: no torque follows the command until its release delay.
+        let hold = crate::drive::DEFAULT_BRAKE_RELEASE_MS as u8 + 2;
+        for k in 0..hold {
+            e.on_frame(&frame(0x080, &[k + 4]), 0.0, Some(1e-3), &mut out);
+        }
+        assert!(!e.drives()[0].brake_engaged());
         // Torque command: 1000 units = 0.1 N·m -> 0.3125 A at Kt 0.32, applied from the next SYNC.
         let rpdo = rig_profile::DriveRpdo1 {
             controlword: 0x0F,
@@ -544,7 +597,7 @@ mod tests {
         };
         e.on_frame(&frame(0x201, &rpdo.encode()), 0.0, Some(1e-3), &mut out);
         assert_eq!(e.drives()[0].target_current_a(), 0.0);
-        e.on_frame(&frame(0x080, &[4]), 0.0, Some(1e-3), &mut out);
+        e.on_frame(&frame(0x080, &[hold + 4]), 0.0, Some(1e-3), &mut out);
         assert!((e.drives()[0].target_current_a() - 0.1 / 0.32).abs() < 1e-9);
     }
 

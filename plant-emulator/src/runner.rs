@@ -48,7 +48,7 @@ impl LoopConfig {
 }
 
 /// Truth capture columns per axis.
-pub const TRUTH_AXIS_SIGNALS: [&str; 15] = [
+pub const TRUTH_AXIS_SIGNALS: [&str; 18] = [
     "theta",
     "omega",
     "alpha",
@@ -64,6 +64,9 @@ pub const TRUTH_AXIS_SIGNALS: [&str; 15] = [
     "rope_tension_n",
     "weight_n",
     "encoder_counts",
+    "brake_engaged",
+    "tau_brake",
+    "statusword",
 ];
 
 /// Header of the truth capture.
@@ -114,6 +117,9 @@ fn truth_row(t: &SyncTruth, sync_event: bool, row: &mut [f64; TRUTH_ROW_MAX]) ->
             a.rope_tension_n,
             a.weight_n,
             f64::from(m.encoder_counts),
+            if a.brake_engaged { 1.0 } else { 0.0 },
+            a.tau_brake,
+            f64::from(t.statusword[axis]),
         ];
         for v in vals {
             if k < row.len() {
