@@ -898,3 +898,663 @@ impl NodeCore {
         self.events.pop().unwrap_or(NodeEvent::None)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rig_canopen::od::{Access, DataType, Entry, Value};
+    use rig_canopen::pdo::{insert_pdo_objects, PdoDefault};
+
+    const ID: u8 = 5;
+    const MS: u64 = 1000;
+
+    fn test_od() -> ObjectDictionary {
+        let node = NodeId::new(ID).unwrap();
+        let mut od = ObjectDictionary::new();
+        rig_canopen::objects::insert_communication_objects(&mut od, 0x192, 1, 2, 3, 4, "test", 100)
+            .unwrap();
+        let var = |i, dt, acc, v| Entry::new(i, 0, dt, acc, v).pdo_mappable(true);
+        od.insert(var(0x6040, DataType::U16, Access::Rw, Value::U16(0)))
+            .unwrap();
+        od.insert(var(0x6041, DataType::U16, Access::Ro, Value::U16(0x40)))
+            .unwrap();
+        od.insert(var(0x6064, DataType::I32, Access::Ro, Value::I32(7)))
+            .unwrap();
+        od.insert(var(0x6060, DataType::I8, Access::Rw, Value::I8(10)))
+            .unwrap();
+        od.insert(Entry::new(
+            0x2000,
+            0,
+            DataType::U32,
+            Access::Rw,
+            Value::U32(0),
+        ))
+        .unwrap();
+        let r1 = PdoDefault::standard(PdoKind::Rpdo, 1, node, 1, &[(0x6040, 0, 16)]).unwrap();
+        let t1 = PdoDefault::standard(
+            PdoKind::Tpdo,
+            1,
+            node,
+            1,
+            &[(0x6041, 0, 16), (0x6064, 0, 32)],
+        )
+        .unwrap();
+        insert_pdo_objects(&mut od, node, &[r1], &[t1]).unwrap();
+        od
+    }
+
+    fn node() -> (NodeCore, Outbox) {
+        let mut n = NodeCore::new(NodeId::new(ID).unwrap(), test_od()).unwrap();
+        let mut out = Outbox::default();
+        n.boot(0, &mut out);
+        out.clear();
+        (n, out)
+    }
+
+    fn frame(id: u16, data: &[u8]) -> CanFrame {
+        CanFrame::new(id, data).unwrap()
+    }
+
+    fn accept(_: u16, _: u8, _: &[u8]) -> Result<(), SdoAbort> {
+        Ok(())
+    }
+
+    fn nmt(n: &mut NodeCore, cmd: u8, now: u64, out: &mut Outbox) -> NodeEvent {
+        n.on_frame(&frame(0x000, &[cmd, 0]), now, out, &mut accept)
+    }
+
+    /// Expedited download of `len` bytes of `v`; the abort code on refusal.
+    fn write(n: &mut NodeCore, index: u16, sub: u8, v: u32, len: usize) -> Result<(), u32> {
+        let mut out = Outbox::default();
+        let cmd = 0x23 | (((4 - len) as u8) << 2);
+        let i = index.to_le_bytes();
+        let b = v.to_le_bytes();
+        let req = [cmd, i[0], i[1], sub, b[0], b[1], b[2], b[3]];
+        n.on_frame(
+            &frame(0x600 + u16::from(ID), &req),
+            0,
+            &mut out,
+            &mut accept,
+        );
+        let reply = out
+            .iter()
+            .find(|f| f.id() == 0x580 + u32::from(ID))
+            .expect("SDO reply")
+            .data()
+            .to_vec();
+        match reply[0] {
+            0x60 => Ok(()),
+            0x80 => Err(u32::from_le_bytes(reply[4..8].try_into().unwrap())),
+            c => panic!("unexpected SDO reply {c:#x}"),
+        }
+    }
+    fn w32(n: &mut NodeCore, index: u16, sub: u8, v: u32) -> Result<(), u32> {
+        write(n, index, sub, v, 4)
+    }
+
+    /// EMCYs in `out`: (code, register, manufacturer bytes).
+    fn emcys(out: &Outbox) -> Vec<(u16, u8, [u8; 5])> {
+        out.iter()
+            .filter(|f| f.id() == 0x80 + u32::from(ID))
+            .map(|f| {
+                let d = f.data();
+                (
+                    u16::from_le_bytes([d[0], d[1]]),
+                    d[2],
+                    d[3..8].try_into().unwrap(),
+                )
+            })
+            .collect()
+    }
+
+    fn start(n: &mut NodeCore, out: &mut Outbox) {
+        assert_eq!(
+            nmt(n, 0x01, 0, out),
+            NodeEvent::NmtChanged(NmtState::Operational)
+        );
+    }
+
+    /// Polls every ms from `from` to `to` (inclusive); the first non-None event and its time.
+    fn poll_until(
+        n: &mut NodeCore,
+        from: u64,
+        to: u64,
+        out: &mut Outbox,
+    ) -> Option<(u64, NodeEvent)> {
+        let mut t = from;
+        while t <= to {
+            let ev = n.poll(t, out);
+            if ev != NodeEvent::None {
+                return Some((t, ev));
+            }
+            t += MS;
+        }
+        None
+    }
+
+    fn heartbeat(n: &mut NodeCore, producer: u8, now: u64, out: &mut Outbox) {
+        let ev = n.on_frame(
+            &frame(0x700 + u16::from(producer), &[0x05]),
+            now,
+            out,
+            &mut accept,
+        );
+        assert_eq!(ev, NodeEvent::None);
+    }
+
+    #[test]
+    fn heartbeat_consumer_timeout_and_0x1029_reactions() {
+        for (behaviour, expect) in [
+            (0u8, Some(NmtState::PreOperational)),
+            (1, None),
+            (2, Some(NmtState::Stopped)),
+        ] {
+            let (mut n, mut out) = node();
+            w32(&mut n, 0x1016, 1, 0x007F_0064).unwrap(); // node 0x7F, 100 ms
+            write(&mut n, 0x1029, 1, u32::from(behaviour), 1).unwrap();
+            start(&mut n, &mut out);
+            // Not supervised before the first heartbeat.
+            assert_eq!(poll_until(&mut n, 0, 1000 * MS, &mut out), None);
+            assert!(emcys(&out).is_empty());
+            heartbeat(&mut n, 0x7F, 1000 * MS, &mut out);
+            out.clear();
+            let (t, ev) = poll_until(&mut n, 1000 * MS, 1200 * MS, &mut out).expect("loss");
+            assert!(t > 1100 * MS - MS && t <= 1100 * MS + MS, "{t}");
+            assert_eq!(
+                ev,
+                NodeEvent::CommunicationLost {
+                    loss: CommLoss::Heartbeat { producer: 0x7F },
+                    nmt: expect
+                }
+            );
+            assert_eq!(emcys(&out), vec![(0x8130, 0x11, [0x1B, 0x7F, 0, 0, 0])]);
+            assert_eq!(n.error_register(), 0x11);
+            assert_eq!(n.last_emcy(), 0x8130);
+            assert_eq!(n.od.get_u8(0x1003, 0).unwrap(), 1);
+            assert_eq!(n.od.get_u32(0x1003, 1).unwrap() & 0xFFFF, 0x8130);
+            let state = expect.unwrap_or(NmtState::Operational);
+            assert_eq!(n.nmt_state(), state);
+            // Reported once.
+            assert_eq!(poll_until(&mut n, 1200 * MS, 1500 * MS, &mut out), None);
+            if state != NmtState::Stopped {
+                // Heard again: error reset.
+                out.clear();
+                heartbeat(&mut n, 0x7F, 1500 * MS, &mut out);
+                assert_eq!(emcys(&out), vec![(0x0000, 0x00, [0; 5])]);
+                assert_eq!(n.error_register(), 0);
+                assert_eq!(n.last_emcy(), 0);
+                assert!(!n.has_communication_error());
+            }
+        }
+    }
+
+    #[test]
+    fn boot_up_of_producer_restarts_supervision() {
+        let (mut n, mut out) = node();
+        w32(&mut n, 0x1016, 2, 0x0003_0032).unwrap(); // node 3, 50 ms
+        heartbeat(&mut n, 3, 0, &mut out);
+        n.on_frame(&frame(0x703, &[0x00]), 10 * MS, &mut out, &mut accept);
+        assert_eq!(poll_until(&mut n, 10 * MS, 500 * MS, &mut out), None);
+    }
+
+    #[test]
+    fn duplicate_consumer_entry_is_refused() {
+        let (mut n, _) = node();
+        w32(&mut n, 0x1016, 1, 0x0001_0064).unwrap();
+        assert_eq!(w32(&mut n, 0x1016, 2, 0x0001_00C8), Err(0x0604_0043));
+        w32(&mut n, 0x1016, 2, 0x0002_00C8).unwrap();
+        assert_eq!(w32(&mut n, 0x1016, 3, 0x0100_0001), Err(0x0609_0030));
+    }
+
+    #[test]
+    fn sync_timeout_after_first_sync() {
+        let (mut n, mut out) = node();
+        w32(&mut n, 0x1006, 0, 1000).unwrap();
+        // No SYNC ever: not supervised.
+        assert_eq!(poll_until(&mut n, 0, 100 * MS, &mut out), None);
+        for k in 0..10 {
+            n.on_sync(100 * MS + k * MS, &mut out);
+            assert_eq!(n.poll(100 * MS + k * MS, &mut out), NodeEvent::None);
+        }
+        // Last SYNC at 109 ms: 1.5 ms later is still fine, 1.5 ms + 1 us is not.
+        assert_eq!(n.poll(109 * MS + 1500, &mut out), NodeEvent::None);
+        out.clear();
+        assert_eq!(
+            n.poll(109 * MS + 1501, &mut out),
+            NodeEvent::CommunicationLost {
+                loss: CommLoss::Sync,
+                nmt: None // pre-operational: 0x1029 = 0 changes nothing
+            }
+        );
+        let e = emcys(&out);
+        assert_eq!(e.len(), 1);
+        assert_eq!((e[0].0, e[0].1, e[0].2[0]), (0x8100, 0x11, 0x18));
+        assert_eq!(u32::from_le_bytes(e[0].2[1..5].try_into().unwrap()), 1501);
+        assert_eq!(n.od.get_u32(0x1003, 1).unwrap() & 0xFFFF, 0x8100);
+        // The next SYNC clears it.
+        out.clear();
+        n.on_sync(120 * MS, &mut out);
+        assert_eq!(emcys(&out), vec![(0, 0, [0; 5])]);
+        assert_eq!(n.error_register(), 0);
+    }
+
+    #[test]
+    fn sync_not_supervised_when_stopped() {
+        let (mut n, mut out) = node();
+        w32(&mut n, 0x1006, 0, 1000).unwrap();
+        n.on_sync(0, &mut out);
+        nmt(&mut n, 0x02, 0, &mut out);
+        assert_eq!(poll_until(&mut n, 0, 50 * MS, &mut out), None);
+    }
+
+    #[test]
+    fn rpdo_deadline() {
+        let (mut n, mut out) = node();
+        write(&mut n, 0x1400, 5, 10, 2).unwrap(); // 10 ms
+        let rpdo = frame(0x200 + u16::from(ID), &[0x0F, 0x00]);
+        // Pre-operational: an RPDO is not even received.
+        n.on_frame(&rpdo, 0, &mut out, &mut accept);
+        assert_eq!(poll_until(&mut n, 0, 50 * MS, &mut out), None);
+        start(&mut n, &mut out);
+        // Operational, none received yet: not supervised.
+        assert_eq!(poll_until(&mut n, 50 * MS, 100 * MS, &mut out), None);
+        n.on_frame(&rpdo, 100 * MS, &mut out, &mut accept);
+        assert_eq!(n.poll(110 * MS, &mut out), NodeEvent::None);
+        out.clear();
+        assert_eq!(
+            n.poll(110 * MS + 1, &mut out),
+            NodeEvent::CommunicationLost {
+                loss: CommLoss::RpdoTimeout { rpdo: 1 },
+                nmt: Some(NmtState::PreOperational)
+            }
+        );
+        assert_eq!(emcys(&out), vec![(0x8250, 0x11, [0x17, 1, 0, 0, 0])]);
+        assert_eq!(n.od.get_u32(0x1003, 1).unwrap() & 0xFFFF, 0x8250);
+        assert_eq!(n.nmt_state(), NmtState::PreOperational);
+        // Back in operational, the next RPDO clears the error.
+        start(&mut n, &mut out);
+        out.clear();
+        n.on_frame(&rpdo, 200 * MS, &mut out, &mut accept);
+        assert_eq!(emcys(&out), vec![(0, 0, [0; 5])]);
+    }
+
+    #[test]
+    fn events_are_latched_one_per_poll() {
+        let (mut n, mut out) = node();
+        write(&mut n, 0x1029, 1, 1, 1).unwrap();
+        w32(&mut n, 0x1006, 0, 1000).unwrap();
+        w32(&mut n, 0x1016, 1, 0x0001_000A).unwrap();
+        w32(&mut n, 0x1016, 2, 0x0002_000A).unwrap();
+        heartbeat(&mut n, 1, 0, &mut out);
+        heartbeat(&mut n, 2, 0, &mut out);
+        n.on_sync(0, &mut out);
+        let mut got = vec![];
+        loop {
+            let ev = n.poll(100 * MS, &mut out);
+            if ev == NodeEvent::None {
+                break;
+            }
+            got.push(ev);
+        }
+        let losses: Vec<_> = got
+            .iter()
+            .map(|e| match e {
+                NodeEvent::CommunicationLost { loss, nmt: None } => *loss,
+                e => panic!("{e:?}"),
+            })
+            .collect();
+        assert_eq!(
+            losses,
+            vec![
+                CommLoss::Heartbeat { producer: 1 },
+                CommLoss::Heartbeat { producer: 2 },
+                CommLoss::Sync
+            ]
+        );
+        assert_eq!(n.od.get_u8(0x1003, 0).unwrap(), 3);
+        // Only when both producers are heard again is the heartbeat error reset.
+        out.clear();
+        heartbeat(&mut n, 1, 101 * MS, &mut out);
+        assert!(emcys(&out).is_empty());
+        n.on_sync(101 * MS, &mut out);
+        heartbeat(&mut n, 2, 101 * MS, &mut out);
+        assert_eq!(emcys(&out), vec![(0, 0, [0; 5])]);
+    }
+
+    #[test]
+    fn sync_cob_id_from_0x1005() {
+        let (mut n, mut out) = node();
+        assert!(n.is_sync(&frame(0x080, &[])));
+        w32(&mut n, 0x1005, 0, 0x0000_0090).unwrap();
+        assert!(n.is_sync(&frame(0x090, &[1])));
+        assert!(!n.is_sync(&frame(0x080, &[])));
+        assert_eq!(n.sync_cob_id(), 0x90);
+        assert_eq!(w32(&mut n, 0x1005, 0, 0x4000_0090), Err(0x0609_0030));
+        nmt(&mut n, 0x82, 0, &mut out);
+        assert!(n.is_sync(&frame(0x080, &[])));
+    }
+
+    fn tpdos(out: &Outbox, id: u32) -> Vec<Vec<u8>> {
+        out.iter()
+            .filter(|f| f.id() == id)
+            .map(|f| f.data().to_vec())
+            .collect()
+    }
+
+    /// Maps TPDO3 (0x385) to the statusword with `ttype`, inhibit (100 us) and event timer
+    /// (ms), by the CiA 301 sequence.
+    fn map_tpdo3(n: &mut NodeCore, ttype: u8, inhibit: u16, timer: u16) {
+        let cob = 0x380 + u32::from(ID);
+        w32(n, 0x1802, 1, 0x8000_0000 | cob).unwrap();
+        write(n, 0x1802, 2, u32::from(ttype), 1).unwrap();
+        write(n, 0x1802, 3, u32::from(inhibit), 2).unwrap();
+        write(n, 0x1802, 5, u32::from(timer), 2).unwrap();
+        write(n, 0x1A02, 0, 0, 1).unwrap();
+        w32(n, 0x1A02, 1, 0x6041_0010).unwrap();
+        write(n, 0x1A02, 0, 1, 1).unwrap();
+        w32(n, 0x1802, 1, cob).unwrap();
+    }
+
+    #[test]
+    fn event_driven_tpdo_change_inhibit_and_event_timer() {
+        let (mut n, mut out) = node();
+        map_tpdo3(&mut n, 255, 50, 20); // 5 ms inhibit, 20 ms event timer
+        let id = 0x380 + u32::from(ID);
+        // Pre-operational: nothing.
+        n.poll(0, &mut out);
+        assert!(tpdos(&out, id).is_empty());
+        start(&mut n, &mut out);
+        n.poll(0, &mut out);
+        assert_eq!(tpdos(&out, id), vec![vec![0x40, 0x00]]);
+        out.clear();
+        // Unchanged: nothing. Changed at 1 ms: held back until 5 ms (inhibit).
+        n.poll(MS, &mut out);
+        n.od.set_u16(0x6041, 0, 0x0237).unwrap();
+        for t in 1..5 {
+            n.poll(t * MS, &mut out);
+        }
+        assert!(tpdos(&out, id).is_empty());
+        n.poll(5 * MS, &mut out);
+        assert_eq!(tpdos(&out, id), vec![vec![0x37, 0x02]]);
+        out.clear();
+        // Unchanged: the event timer sends it again 20 ms after the last one.
+        for t in 6..25 {
+            n.poll(t * MS, &mut out);
+        }
+        assert!(tpdos(&out, id).is_empty());
+        n.poll(25 * MS, &mut out);
+        assert_eq!(tpdos(&out, id), vec![vec![0x37, 0x02]]);
+        // Synchronous TPDO1 is not sent from poll, nor TPDO3 at SYNC.
+        assert!(tpdos(&out, 0x180 + u32::from(ID)).is_empty());
+        out.clear();
+        n.on_sync(26 * MS, &mut out);
+        assert!(tpdos(&out, id).is_empty());
+        assert_eq!(tpdos(&out, 0x180 + u32::from(ID)).len(), 1);
+    }
+
+    #[test]
+    fn type_0_tpdo_only_on_change() {
+        let (mut n, mut out) = node();
+        map_tpdo3(&mut n, 0, 0, 0);
+        let id = 0x380 + u32::from(ID);
+        start(&mut n, &mut out);
+        n.on_sync(0, &mut out);
+        assert_eq!(tpdos(&out, id).len(), 1, "first SYNC in operational");
+        out.clear();
+        n.on_sync(MS, &mut out);
+        n.on_sync(2 * MS, &mut out);
+        n.poll(2 * MS, &mut out);
+        assert!(tpdos(&out, id).is_empty());
+        n.od.set_u16(0x6041, 0, 0x0027).unwrap();
+        n.poll(3 * MS, &mut out);
+        assert!(tpdos(&out, id).is_empty(), "type 0 waits for the SYNC");
+        n.on_sync(4 * MS, &mut out);
+        n.on_sync(5 * MS, &mut out);
+        assert_eq!(tpdos(&out, id), vec![vec![0x27, 0x00]]);
+    }
+
+    #[test]
+    fn every_nth_sync_tpdo_and_old_wrapper() {
+        let (mut n, mut out) = node();
+        write(&mut n, 0x1800, 2, 2, 1).unwrap();
+        start(&mut n, &mut out);
+        for k in 0..4 {
+            n.on_sync(k * MS, &mut out);
+        }
+        n.send_sync_tpdos(&mut out);
+        n.send_sync_tpdos(&mut out);
+        assert_eq!(tpdos(&out, 0x180 + u32::from(ID)).len(), 3);
+    }
+
+    #[test]
+    fn pdo_configuration_refusals() {
+        let (mut n, mut out) = node();
+        let t1 = 0x4000_0180 | u32::from(ID);
+        // COB-ID of a valid PDO: only bit 31 may change.
+        assert_eq!(w32(&mut n, 0x1800, 1, t1 + 1), Err(0x0609_0030));
+        assert_eq!(w32(&mut n, 0x1800, 1, t1 | 0x2000_0000), Err(0x0609_0030));
+        // Transmission types.
+        assert_eq!(write(&mut n, 0x1800, 2, 245, 1), Err(0x0609_0030));
+        assert_eq!(write(&mut n, 0x1400, 2, 252, 1), Err(0x0609_0030));
+        assert_eq!(write(&mut n, 0x1400, 2, 253, 1), Err(0x0609_0030));
+        write(&mut n, 0x1400, 2, 254, 1).unwrap();
+        // Inhibit time and mapping of a valid TPDO.
+        assert_eq!(write(&mut n, 0x1800, 3, 10, 2), Err(0x0609_0030));
+        assert_eq!(w32(&mut n, 0x1A00, 1, 0x6041_0010), Err(0x0601_0000));
+        assert_eq!(write(&mut n, 0x1A00, 0, 0, 1), Err(0x0601_0000));
+        // Invalid now, but sub 0 is still 2: entries locked.
+        w32(&mut n, 0x1800, 1, t1 | 0x8000_0000).unwrap();
+        assert_eq!(w32(&mut n, 0x1A00, 1, 0x6041_0010), Err(0x0601_0000));
+        write(&mut n, 0x1A00, 0, 0, 1).unwrap();
+        // Entry checks.
+        assert_eq!(w32(&mut n, 0x1A00, 1, 0x6FFF_0010), Err(0x0602_0000));
+        assert_eq!(w32(&mut n, 0x1A00, 1, 0x6041_0110), Err(0x0609_0011));
+        assert_eq!(w32(&mut n, 0x1A00, 1, 0x2000_0020), Err(0x0604_0041));
+        assert_eq!(w32(&mut n, 0x1A00, 1, 0x6041_0020), Err(0x0604_0041));
+        assert_eq!(w32(&mut n, 0x1A00, 1, 0x6064_0010), Err(0x0604_0043));
+        assert_eq!(w32(&mut n, 0x1A00, 1, 0x0006_0010), Err(0x0604_0041)); // dummy in TPDO
+        w32(&mut n, 0x1800, 1, t1 & !0x4000_0000 | 0x8000_0000).unwrap();
+        // RPDO direction: a read-only object cannot be received.
+        w32(&mut n, 0x1400, 1, 0x8000_0200 | u32::from(ID)).unwrap();
+        write(&mut n, 0x1600, 0, 0, 1).unwrap();
+        assert_eq!(w32(&mut n, 0x1600, 1, 0x6041_0010), Err(0x0604_0041));
+        // Too long in total.
+        for sub in 1..=3 {
+            w32(&mut n, 0x1A00, sub, 0x6064_0020).unwrap();
+        }
+        assert_eq!(write(&mut n, 0x1A00, 0, 3, 1), Err(0x0604_0042));
+        assert_eq!(write(&mut n, 0x1A00, 0, 9, 1), Err(0x0609_0031));
+        // Enabling with an empty mapping.
+        assert_eq!(w32(&mut n, 0x1800, 1, t1), Err(0x0609_0030));
+        // Nothing of that reached the PDO: it is invalid and silent, not half-applied.
+        start(&mut n, &mut out);
+        n.on_sync(0, &mut out);
+        assert!(tpdos(&out, 0x180 + u32::from(ID)).is_empty());
+        assert_eq!(n.od.get_u8(0x1A00, 0).unwrap(), 0);
+        assert!(out.iter().all(|f| f.id() != 0x80 + u32::from(ID)));
+    }
+
+    #[test]
+    fn full_remap_sequence_works() {
+        let (mut n, mut out) = node();
+        let cob = 0x180 + u32::from(ID);
+        w32(&mut n, 0x1800, 1, 0x8000_0000 | cob).unwrap();
+        write(&mut n, 0x1800, 2, 1, 1).unwrap();
+        write(&mut n, 0x1A00, 0, 0, 1).unwrap();
+        w32(&mut n, 0x1A00, 1, 0x6064_0020).unwrap();
+        w32(&mut n, 0x1A00, 2, 0x6060_0008).unwrap();
+        w32(&mut n, 0x1A00, 3, 0x6041_0010).unwrap();
+        write(&mut n, 0x1A00, 0, 3, 1).unwrap();
+        // A new CAN id is fine while invalid, enabled in the same write.
+        w32(&mut n, 0x1800, 1, 0x1A0 + u32::from(ID)).unwrap();
+        start(&mut n, &mut out);
+        n.on_sync(0, &mut out);
+        assert_eq!(
+            tpdos(&out, 0x1A0 + u32::from(ID)),
+            vec![vec![7, 0, 0, 0, 10, 0x40, 0x00]]
+        );
+        // RPDO remap: the new layout is received at its new COB-ID.
+        nmt(&mut n, 0x80, 0, &mut out);
+        let r = 0x200 + u32::from(ID);
+        w32(&mut n, 0x1400, 1, 0x8000_0000 | r).unwrap();
+        write(&mut n, 0x1400, 2, 255, 1).unwrap();
+        write(&mut n, 0x1600, 0, 0, 1).unwrap();
+        w32(&mut n, 0x1600, 1, 0x6060_0008).unwrap();
+        w32(&mut n, 0x1600, 2, 0x0005_0008).unwrap(); // dummy byte
+        w32(&mut n, 0x1600, 3, 0x6040_0010).unwrap();
+        write(&mut n, 0x1600, 0, 3, 1).unwrap();
+        w32(&mut n, 0x1400, 1, 0x220 + u32::from(ID)).unwrap();
+        start(&mut n, &mut out);
+        let ev = n.on_frame(
+            &frame(0x220 + u16::from(ID), &[9, 0xEE, 0x06, 0x00]),
+            0,
+            &mut out,
+            &mut accept,
+        );
+        assert_eq!(ev, NodeEvent::RpdoApplied(0));
+        assert_eq!(n.od.get_i8(0x6060, 0).unwrap(), 9);
+        assert_eq!(n.od.get_u16(0x6040, 0).unwrap(), 6);
+    }
+
+    #[test]
+    fn sdo_write_event_and_change_flags() {
+        let (mut n, mut out) = node();
+        let i = 0x6040u16.to_le_bytes();
+        let ev = n.on_frame(
+            &frame(0x600 + u16::from(ID), &[0x2B, i[0], i[1], 0, 6, 0, 0, 0]),
+            0,
+            &mut out,
+            &mut accept,
+        );
+        assert_eq!(
+            ev,
+            NodeEvent::SdoWrite {
+                index: 0x6040,
+                sub: 0
+            }
+        );
+        // The application object's change flag stays for the application.
+        assert!(n.od.take_changed(0x6040, 0));
+        w32(&mut n, 0x1006, 0, 500).unwrap();
+        assert!(!n.od.is_changed(0x1006, 0));
+        // A refused write is no event.
+        let ev = n.on_frame(
+            &frame(0x600 + u16::from(ID), &[0x2F, 0x03, 0x10, 0, 1, 0, 0, 0]),
+            0,
+            &mut out,
+            &mut accept,
+        );
+        assert_eq!(ev, NodeEvent::None);
+    }
+
+    #[test]
+    fn error_field_history_and_clear() {
+        let (mut n, mut out) = node();
+        for k in 0..10u16 {
+            n.emcy(0x1000 + k, 0, &mut out);
+        }
+        assert_eq!(n.od.get_u8(0x1003, 0).unwrap(), 8);
+        assert_eq!(n.od.get_u32(0x1003, 1).unwrap(), 0x1009);
+        assert_eq!(n.od.get_u32(0x1003, 8).unwrap(), 0x1002);
+        assert_eq!(write(&mut n, 0x1003, 0, 1, 1), Err(0x0609_0030));
+        write(&mut n, 0x1003, 0, 0, 1).unwrap();
+        assert_eq!(n.od.get_u8(0x1003, 0).unwrap(), 0);
+        assert!((1..=8).all(|s| n.od.get_u32(0x1003, s).unwrap() == 0));
+        n.emcy(0x2310, 0x02, &mut out);
+        assert_eq!(n.od.get_u8(0x1003, 0).unwrap(), 1);
+        assert_eq!(n.od.get_u32(0x1003, 1).unwrap(), 0x2310);
+    }
+
+    #[test]
+    fn emcy_register_bookkeeping() {
+        let (mut n, mut out) = node();
+        n.emcy(0x8612, 0x20, &mut out);
+        assert_eq!((n.error_register(), n.last_emcy()), (0x21, 0x8612));
+        n.emcy(0x2310, 0x02, &mut out);
+        assert_eq!((n.error_register(), n.last_emcy()), (0x23, 0x2310));
+        n.emcy(0x0000, 0x00, &mut out);
+        assert_eq!((n.error_register(), n.last_emcy()), (0, 0));
+        assert_eq!(
+            emcys(&out),
+            vec![
+                (0x8612, 0x21, [0; 5]),
+                (0x2310, 0x23, [0; 5]),
+                (0x0000, 0x00, [0; 5])
+            ]
+        );
+        // Stopped: bookkeeping, no frame.
+        out.clear();
+        nmt(&mut n, 0x02, 0, &mut out);
+        n.emcy(0x5000, 0, &mut out);
+        assert!(emcys(&out).is_empty());
+        assert_eq!(n.error_register(), 0x01);
+    }
+
+    #[test]
+    fn error_reset_keeps_active_communication_error() {
+        let (mut n, mut out) = node();
+        w32(&mut n, 0x1006, 0, 1000).unwrap();
+        n.on_sync(0, &mut out);
+        n.emcy(0x8612, 0x20, &mut out);
+        assert!(matches!(
+            n.poll(10 * MS, &mut out),
+            NodeEvent::CommunicationLost { .. }
+        ));
+        assert_eq!(n.error_register(), 0x31);
+        n.emcy(0, 0, &mut out);
+        assert_eq!(n.error_register(), 0x11);
+        n.clear_communication_error(&mut out);
+        assert_eq!((n.error_register(), n.last_emcy()), (0, 0));
+    }
+
+    #[test]
+    fn reset_communication_restores_supervision_objects() {
+        let (mut n, mut out) = node();
+        w32(&mut n, 0x1016, 1, 0x0001_000A).unwrap();
+        w32(&mut n, 0x1006, 0, 1000).unwrap();
+        write(&mut n, 0x1029, 1, 2, 1).unwrap();
+        write(&mut n, 0x1017, 0, 0, 2).unwrap();
+        heartbeat(&mut n, 1, 0, &mut out);
+        n.on_sync(0, &mut out);
+        n.emcy(0x5000, 0, &mut out);
+        assert_eq!(
+            nmt(&mut n, 0x82, MS, &mut out),
+            NodeEvent::NmtChanged(NmtState::PreOperational)
+        );
+        assert_eq!(n.od.get_u32(0x1016, 1).unwrap(), 0);
+        assert_eq!(n.od.get_u32(0x1006, 0).unwrap(), 0);
+        assert_eq!(n.od.get_u8(0x1029, 1).unwrap(), 0);
+        assert_eq!(n.od.get_u16(0x1017, 0).unwrap(), 100);
+        assert_eq!(
+            (n.error_register(), n.od.get_u8(0x1003, 0).unwrap()),
+            (0, 0)
+        );
+        assert_eq!(n.od.get_str(0x1008, 0).unwrap(), "test");
+        assert_eq!(poll_until(&mut n, MS, 200 * MS, &mut out), None);
+    }
+
+    #[test]
+    fn garbage_frames_never_panic() {
+        let (mut n, mut out) = node();
+        start(&mut n, &mut out);
+        let mut x = 0x1234_5678_9ABC_DEF0u64;
+        for k in 0..20_000u64 {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            let id = (x % 0x800) as u16;
+            let id = if k % 3 == 0 {
+                0x600 + u16::from(ID)
+            } else {
+                id
+            };
+            let len = (x >> 16) as usize % 9;
+            let data = (x >> 8).to_le_bytes();
+            if let Ok(f) = CanFrame::new(id, &data[..len]) {
+                n.on_frame(&f, k * 100, &mut out, &mut accept);
+            }
+            n.poll(k * 100, &mut out);
+            out.clear();
+        }
+    }
+}
