@@ -434,16 +434,17 @@ def test_bad_input_is_answered_or_ignored_and_never_crashes(plant_bin, udp_port,
         # RPDO1 of the wrong length: ignored in pre-operational (PDOs are off there) ...
         bus.send(std(0x201, [0x06, 0x00, 0x00]))
         assert recv_matching(bus, 0x081, timeout=0.3) is None
-        # ... EMCY 0x8210 (too short) / 0x8220 (too long), error register 0x10, in operational.
+        # ... EMCY 0x8210 (too short) / 0x8220 (too long), error register 0x11 (communication,
+        # and bit 0 "generic", which CiA 301 sets whenever any error is set), in operational.
         bus.send(std(0x000, [0x01, 0x01]))
         time.sleep(0.05)
         bus.send(std(0x201, [0x06, 0x00, 0x00]))
         emcy = recv_matching(bus, 0x081)
-        assert emcy is not None and bytes(emcy.data) == bytes([0x10, 0x82, 0x10, 0, 0, 0, 0, 0])
+        assert emcy is not None and bytes(emcy.data) == bytes([0x10, 0x82, 0x11, 0, 0, 0, 0, 0])
         bus.send(std(0x201, [0x06, 0x00, 0x00, 0x00, 0x0A, 0x00, 0x00, 0x00]))
         emcy = recv_matching(bus, 0x081)
-        assert emcy is not None and bytes(emcy.data) == bytes([0x20, 0x82, 0x10, 0, 0, 0, 0, 0])
-        assert sdo_read(bus, 1, 0x1001) == bytes([0x4F, 0x01, 0x10, 0x00, 0x10, 0x00, 0x00, 0x00])
+        assert emcy is not None and bytes(emcy.data) == bytes([0x20, 0x82, 0x11, 0, 0, 0, 0, 0])
+        assert sdo_read(bus, 1, 0x1001) == bytes([0x4F, 0x01, 0x10, 0x00, 0x11, 0x00, 0x00, 0x00])
         # Node 2 was not addressed.
         assert recv_matching(bus, 0x082, timeout=0.1) is None
 
