@@ -1,10 +1,11 @@
 //! The rig physics of `rig-physics` exported as an FMI 3.0 co-simulation FMU.
 //!
-//! Two axes, `X` and `Y` (the default rig). Per axis: inputs `i_cmd` \[A\] and `f_ext` \[N\];
-//! outputs `theta`, `omega`, `alpha`, `current`, `f_true`, `f_sensor`; parameters `kt`,
+//! Two axes, `X` and `Y` (the default rig). Per axis: inputs `i_cmd` \[A\], `f_ext` \[N\] and
+//! the Boolean `brake` (the holding brake); outputs `theta`, `omega`, `alpha`, `current`,
+//! `f_true`, `f_sensor`, `tau_brake` and the Boolean `brake_engaged`; parameters `kt`,
 //! `rotor_inertia`, `extra_inertia`, `tray_mass`, `fc_pos`, `fc_neg`, `fs_pos`, `fs_neg`, `b`,
-//! `theta0` (fixed) and `load_mass` (tunable); plus the global fixed `substep` \[s\]. See
-//! [`vars::AXIS_VARS`] and `docs/fmu.md`.
+//! `theta0`, `brake_holding_torque`, `brake_kinetic_fraction` (fixed) and `load_mass`
+//! (tunable); plus the global fixed `substep` \[s\]. See [`vars::AXIS_VARS`] and `docs/fmu.md`.
 //!
 //! `fmi3DoStep` advances the same [`rig_physics::Rig`] the emulator runs, with its own fixed
 //! substep. The FMI C functions come from fmi-export's `export_fmu!` macro, copied into

@@ -4,8 +4,8 @@
 
 use fmi::fmi3::{binding, Fmi3Error, Fmi3Res, Fmi3Status};
 use fmi::schema::fmi3::{
-    AppendToModelVariables, Causality, Fmi3Unknown, FmiFloat64, Initial, ModelStructure,
-    ModelVariables, Variability, VariableDependency,
+    AppendToModelVariables, Causality, Fmi3Unknown, FmiBoolean, FmiFloat64, Initial,
+    ModelStructure, ModelVariables, Variability, VariableDependency,
 };
 use fmi_export::fmi3::{
     CSDoStepResult, Context, DefaultLoggingCategory, Model, ModelGetSet, ModelGetSetStates,
@@ -13,7 +13,7 @@ use fmi_export::fmi3::{
 };
 use rig_physics::{AxisConfig, ForceProfile, LoadConfig, Rig, RigParams, RopeLoad, Schedule};
 
-use crate::vars::{self, ax, Kind, Var, AXES, AXIS_NAMES, AXIS_VARS, N_VARS, SUBSTEP};
+use crate::vars::{self, ax, DataType, Kind, Var, AXES, AXIS_NAMES, AXIS_VARS, N_VARS, SUBSTEP};
 
 /// What the axis' load is now, to call `Rig::set_load` only on a change.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -141,6 +141,18 @@ impl RigFmu {
         Ok(())
     }
 
+    /// Hands the `brake` inputs to the rig (they act from its next substep on). RT-safe.
+    fn apply_brakes(&mut self) {
+        let Some(rig) = self.rig.as_mut() else {
+            return;
+        };
+        for a in 0..AXES {
+            let engaged = self.values[vars::index(a, ax::BRAKE)] != 0.0;
+            // Cannot fail: a < AXES, the rig's axis count.
+            let _ = rig.set_brake(a, engaged);
+        }
+    }
+
     /// Copies the rig's truth into the output variables. RT-safe.
     fn update_outputs(&mut self) {
         let Some(rig) = self.rig.as_ref() else {
@@ -160,7 +172,7 @@ impl RigFmu {
 impl Model for RigFmu {
     const MODEL_NAME: &'static str = "rig_plant";
     // Bump the version part whenever the variable table changes.
-    const INSTANTIATION_TOKEN: &'static str = "{6c1f3a52-rig-plant-fmu-v1-2ax-19vars}";
+    const INSTANTIATION_TOKEN: &'static str = "{6c1f3a52-rig-plant-fmu-v2-2ax-24vars}";
     const MAX_EVENT_INDICATORS: usize = 0;
     const SUPPORTS_MODEL_EXCHANGE: bool = false;
     const SUPPORTS_CO_SIMULATION: bool = true;
@@ -196,6 +208,42 @@ impl Model for RigFmu {
                         v.min = Some(vars::SUBSTEP_RANGE.0);
                         v.max = Some(vars::SUBSTEP_RANGE.1);
                         v
+                    }
+                    Some(Var::Axis { axis, var }) if var.ty == DataType::Boolean => {
+                        let name = format!("{pre}{}.{}", AXIS_NAMES[axis], var.name);
+                        let desc = Some(var.description.to_string());
+                        let v = match var.kind {
+                            Kind::Input => FmiBoolean::new(
+                                name,
+                                vr,
+                                desc,
+                                Causality::Input,
+                                Variability::Discrete,
+                                Some(vec![start != 0.0]),
+                                None,
+                            ),
+                            Kind::Output(_) => FmiBoolean::new(
+                                name,
+                                vr,
+                                desc,
+                                Causality::Output,
+                                Variability::Discrete,
+                                None,
+                                None,
+                            ),
+                            // No Boolean parameters in the table.
+                            Kind::Fixed { .. } | Kind::Tunable => continue,
+                        };
+                        if matches!(var.kind, Kind::Output(_)) {
+                            model_structure.unknowns.push(VariableDependency::Output(
+                                Fmi3Unknown {
+                                    value_reference: vr,
+                                    ..Default::default()
+                                },
+                            ));
+                        }
+                        AppendToModelVariables::append_to_variables(v, variables);
+                        continue;
                     }
                     Some(Var::Axis { axis, var }) => {
                         let name = format!("{pre}{}.{}", AXIS_NAMES[axis], var.name);
@@ -322,9 +370,44 @@ impl ModelGetSet<RigFmu> for RigFmu {
         values: &mut [f64],
         _context: &dyn Context<RigFmu>,
     ) -> Result<usize, Fmi3Error> {
+        if vars::data_type(vr as usize) != Some(DataType::Float64) {
+            return Err(Fmi3Error::Error);
+        }
         let v = self.values.get(vr as usize).ok_or(Fmi3Error::Error)?;
         let out = values.first_mut().ok_or(Fmi3Error::Error)?;
         *out = *v;
+        Ok(1)
+    }
+
+    /// RT-safe.
+    fn get_boolean(
+        &self,
+        vr: binding::fmi3ValueReference,
+        values: &mut [bool],
+        _context: &dyn Context<RigFmu>,
+    ) -> Result<usize, Fmi3Error> {
+        if vars::data_type(vr as usize) != Some(DataType::Boolean) {
+            return Err(Fmi3Error::Error);
+        }
+        let v = self.values.get(vr as usize).ok_or(Fmi3Error::Error)?;
+        let out = values.first_mut().ok_or(Fmi3Error::Error)?;
+        *out = *v != 0.0;
+        Ok(1)
+    }
+
+    /// The state rules are checked before by `validate_variable_setting`. RT-safe.
+    fn set_boolean(
+        &mut self,
+        vr: binding::fmi3ValueReference,
+        values: &[bool],
+        _context: &dyn Context<RigFmu>,
+    ) -> Result<usize, Fmi3Error> {
+        let index = vr as usize;
+        let value = *values.first().ok_or(Fmi3Error::Error)?;
+        if vars::data_type(index) != Some(DataType::Boolean) {
+            return Err(Fmi3Error::Error);
+        }
+        self.values[index] = if value { 1.0 } else { 0.0 };
         Ok(1)
     }
 
@@ -338,7 +421,7 @@ impl ModelGetSet<RigFmu> for RigFmu {
     ) -> Result<usize, Fmi3Error> {
         let index = vr as usize;
         let value = *values.first().ok_or(Fmi3Error::Error)?;
-        if index >= N_VARS {
+        if vars::data_type(index) != Some(DataType::Float64) {
             return Err(Fmi3Error::Error);
         }
         if !vars::in_range(index, value) {
@@ -384,6 +467,7 @@ impl UserModel for RigFmu {
         self.applied = [AppliedLoad::None; AXES];
         self.start_time = context.time();
         self.apply_loads(context)?;
+        self.apply_brakes();
         self.update_outputs();
         Ok(())
     }
@@ -412,6 +496,7 @@ impl UserModel for RigFmu {
             ));
         }
         self.apply_loads(context)?;
+        self.apply_brakes();
         let mut commands = [0.0; AXES];
         for (a, c) in commands.iter_mut().enumerate() {
             *c = self.values[vars::index(a, ax::I_CMD)];
@@ -482,6 +567,36 @@ mod tests {
             .iter()
             .filter(|u| matches!(u, VariableDependency::Output(_)))
             .count();
-        assert_eq!(outputs, AXES * 6);
+        assert_eq!(outputs, AXES * 8);
+        assert!(xml.contains("<Boolean name=\"X.brake\""));
+        assert!(xml.contains("name=\"Y.brake_engaged\""));
+        assert!(xml.contains("name=\"X.brake_holding_torque\""));
+    }
+
+    #[test]
+    fn brake_input_reaches_the_rig_and_types_are_checked() {
+        let mut m = RigFmu::default();
+        m.rig = Some(Rig::new(m.rig_params()).unwrap());
+        let brake = vars::index(1, ax::BRAKE);
+        m.values[brake] = 1.0;
+        m.apply_brakes();
+        let rig = m.rig.as_ref().unwrap();
+        assert!(!rig.brake_engaged(0).unwrap());
+        assert!(rig.brake_engaged(1).unwrap());
+        assert_eq!(vars::data_type(brake), Some(DataType::Boolean));
+        assert_eq!(
+            vars::data_type(vars::index(0, ax::TAU_BRAKE)),
+            Some(DataType::Float64)
+        );
+    }
+
+    #[test]
+    fn brake_parameters_start_at_the_rig_physics_defaults() {
+        let m = RigFmu::default();
+        let d = rig_physics::AxisParams::default();
+        let k = vars::index(1, ax::BRAKE_HOLDING_TORQUE);
+        assert_eq!(m.values[k], d.brake_holding_torque_nm);
+        assert_eq!(m.values[k + 1], d.brake_kinetic_fraction);
+        assert_eq!(m.values[vars::index(0, ax::BRAKE)], 0.0);
     }
 }

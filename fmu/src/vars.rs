@@ -2,8 +2,10 @@
 //! range checks and the rule of when a variable may be set.
 //!
 //! Layout of the value array (value reference = index + 1; VR 0 is `time`):
-//! index 0 is the global `substep`, then [`PER_AXIS`] entries per axis in [`AXIS_VARS`]
-//! order, axis [`AXIS_NAMES`]\[0\] first.
+//! index 0 is the global `substep`, then the first [`PER_AXIS_V1`] entries of [`AXIS_VARS`]
+//! per axis (axis [`AXIS_NAMES`]\[0\] first: the layout of version 1 of the FMU, so those
+//! value references did not move), then the remaining entries (the brake, added in version
+//! 2) per axis. See [`index`]. Boolean variables are stored as 0.0 / 1.0.
 
 use rig_physics::{AxisConfig, AxisTruth};
 
@@ -18,6 +20,12 @@ pub const GLOBALS: usize = 1;
 
 /// Number of variables per axis.
 pub const PER_AXIS: usize = AXIS_VARS.len();
+
+/// Variables per axis of version 1 (before the brake): the first block of the layout.
+pub const PER_AXIS_V1: usize = 19;
+
+/// Variables per axis added in version 2 (the brake): the second block of the layout.
+pub const PER_AXIS_V2: usize = PER_AXIS - PER_AXIS_V1;
 
 /// Total number of variables (without `time`).
 pub const N_VARS: usize = GLOBALS + AXES * PER_AXIS;
@@ -50,10 +58,12 @@ pub enum Quantity {
     RotationalDamping,
     /// Time \[s\].
     Time,
+    /// Dimensionless ratio \[1\].
+    Fraction,
 }
 
 /// Every quantity, in the order of the type definitions.
-pub const QUANTITIES: [Quantity; 11] = [
+pub const QUANTITIES: [Quantity; 12] = [
     Quantity::Current,
     Quantity::Force,
     Quantity::Torque,
@@ -65,6 +75,7 @@ pub const QUANTITIES: [Quantity; 11] = [
     Quantity::TorqueConstant,
     Quantity::RotationalDamping,
     Quantity::Time,
+    Quantity::Fraction,
 ];
 
 impl Quantity {
@@ -82,6 +93,7 @@ impl Quantity {
             Quantity::TorqueConstant => "TorqueConstant",
             Quantity::RotationalDamping => "RotationalDamping",
             Quantity::Time => "Time",
+            Quantity::Fraction => "Fraction",
         }
     }
 
@@ -99,6 +111,7 @@ impl Quantity {
             Quantity::TorqueConstant => "N.m/A",
             Quantity::RotationalDamping => "N.m.s/rad",
             Quantity::Time => "s",
+            Quantity::Fraction => "1",
         }
     }
 
@@ -116,6 +129,7 @@ impl Quantity {
             Quantity::TorqueConstant => [1, 2, -2, -1, 0],
             Quantity::RotationalDamping => [1, 2, -1, 0, -1],
             Quantity::Time => [0, 0, 1, 0, 0],
+            Quantity::Fraction => [0, 0, 0, 0, 0],
         }
     }
 }
@@ -138,6 +152,15 @@ pub enum Kind {
     Tunable,
 }
 
+/// FMI data type of a variable.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum DataType {
+    /// `Float64`, continuous (inputs, outputs) or fixed / tunable (parameters).
+    Float64,
+    /// `Boolean`, discrete; stored as 0.0 / 1.0 in the value array.
+    Boolean,
+}
+
 /// One per-axis variable.
 #[derive(Clone, Copy)]
 pub struct AxisVar {
@@ -145,7 +168,9 @@ pub struct AxisVar {
     pub name: &'static str,
     /// Description for the model description.
     pub description: &'static str,
-    /// Quantity (type and unit).
+    /// FMI data type.
+    pub ty: DataType,
+    /// Quantity (type and unit; ignored for Boolean variables).
     pub quantity: Quantity,
     /// Kind.
     pub kind: Kind,
@@ -165,13 +190,22 @@ pub mod ax {
     pub const F_EXT: usize = 1;
     /// Rope weight mass.
     pub const LOAD_MASS: usize = 2;
+    /// Holding brake command (Boolean input).
+    pub const BRAKE: usize = 19;
+    /// Brake holding torque (fixed parameter).
+    pub const BRAKE_HOLDING_TORQUE: usize = 20;
+    /// Brake state over the last substep (Boolean output).
+    pub const BRAKE_ENGAGED: usize = 22;
+    /// Brake torque at the joint (output).
+    pub const TAU_BRAKE: usize = 23;
 }
 
 /// The per-axis variables, in value-reference order.
-pub const AXIS_VARS: [AxisVar; 19] = [
+pub const AXIS_VARS: [AxisVar; 24] = [
     AxisVar {
         name: "i_cmd",
         description: "Target motor current of the drive's current loop (held over the step)",
+        ty: DataType::Float64,
         quantity: Quantity::Current,
         kind: Kind::Input,
         start: 0.0,
@@ -183,6 +217,7 @@ pub const AXIS_VARS: [AxisVar; 19] = [
         description: "External tangential force at the lever end, load convention (opposes \
                       positive motor torque). Only with load_mass = 0: rig-physics takes one \
                       load per axis",
+        ty: DataType::Float64,
         quantity: Quantity::Force,
         kind: Kind::Input,
         start: 0.0,
@@ -193,6 +228,7 @@ pub const AXIS_VARS: [AxisVar; 19] = [
         name: "load_mass",
         description: "Weight on the rope at the lever end; 0 = no rope, negative = the second \
                       rope pulling the other way",
+        ty: DataType::Float64,
         quantity: Quantity::Mass,
         kind: Kind::Tunable,
         start: 0.0,
@@ -202,6 +238,7 @@ pub const AXIS_VARS: [AxisVar; 19] = [
     AxisVar {
         name: "kt",
         description: "Motor torque constant Kt",
+        ty: DataType::Float64,
         quantity: Quantity::TorqueConstant,
         kind: Kind::Fixed {
             get: |c| c.axis.kt_nm_per_a,
@@ -214,6 +251,7 @@ pub const AXIS_VARS: [AxisVar; 19] = [
     AxisVar {
         name: "rotor_inertia",
         description: "Motor rotor inertia Jm (motor side)",
+        ty: DataType::Float64,
         quantity: Quantity::Inertia,
         kind: Kind::Fixed {
             get: |c| c.axis.rotor_inertia_kgm2,
@@ -226,6 +264,7 @@ pub const AXIS_VARS: [AxisVar; 19] = [
     AxisVar {
         name: "extra_inertia",
         description: "Extra joint-side inertia on top of the rocker and tray point masses",
+        ty: DataType::Float64,
         quantity: Quantity::Inertia,
         kind: Kind::Fixed {
             get: |c| c.axis.extra_inertia_kgm2,
@@ -238,6 +277,7 @@ pub const AXIS_VARS: [AxisVar; 19] = [
     AxisVar {
         name: "tray_mass",
         description: "Tray + grip + sensor mass beyond the force sensor, at the lever end",
+        ty: DataType::Float64,
         quantity: Quantity::Mass,
         kind: Kind::Fixed {
             get: |c| c.axis.tray_mass_kg,
@@ -250,6 +290,7 @@ pub const AXIS_VARS: [AxisVar; 19] = [
     AxisVar {
         name: "fc_pos",
         description: "Coulomb friction level for positive velocity",
+        ty: DataType::Float64,
         quantity: Quantity::Torque,
         kind: Kind::Fixed {
             get: |c| c.axis.friction.fc_pos_nm,
@@ -262,6 +303,7 @@ pub const AXIS_VARS: [AxisVar; 19] = [
     AxisVar {
         name: "fc_neg",
         description: "Coulomb friction level (magnitude) for negative velocity",
+        ty: DataType::Float64,
         quantity: Quantity::Torque,
         kind: Kind::Fixed {
             get: |c| c.axis.friction.fc_neg_nm,
@@ -274,6 +316,7 @@ pub const AXIS_VARS: [AxisVar; 19] = [
     AxisVar {
         name: "fs_pos",
         description: "Static (breakaway) friction level for positive velocity",
+        ty: DataType::Float64,
         quantity: Quantity::Torque,
         kind: Kind::Fixed {
             get: |c| c.axis.friction.fs_pos_nm,
@@ -286,6 +329,7 @@ pub const AXIS_VARS: [AxisVar; 19] = [
     AxisVar {
         name: "fs_neg",
         description: "Static (breakaway) friction level (magnitude) for negative velocity",
+        ty: DataType::Float64,
         quantity: Quantity::Torque,
         kind: Kind::Fixed {
             get: |c| c.axis.friction.fs_neg_nm,
@@ -298,6 +342,7 @@ pub const AXIS_VARS: [AxisVar; 19] = [
     AxisVar {
         name: "b",
         description: "Viscous friction coefficient B",
+        ty: DataType::Float64,
         quantity: Quantity::RotationalDamping,
         kind: Kind::Fixed {
             get: |c| c.axis.friction.b_nm_s_per_rad,
@@ -310,6 +355,7 @@ pub const AXIS_VARS: [AxisVar; 19] = [
     AxisVar {
         name: "theta0",
         description: "Joint angle at the start time",
+        ty: DataType::Float64,
         quantity: Quantity::Angle,
         kind: Kind::Fixed {
             get: |c| c.initial.theta,
@@ -322,6 +368,7 @@ pub const AXIS_VARS: [AxisVar; 19] = [
     AxisVar {
         name: "theta",
         description: "Joint angle",
+        ty: DataType::Float64,
         quantity: Quantity::Angle,
         kind: Kind::Output(|t| t.theta),
         start: 0.0,
@@ -331,6 +378,7 @@ pub const AXIS_VARS: [AxisVar; 19] = [
     AxisVar {
         name: "omega",
         description: "Joint velocity",
+        ty: DataType::Float64,
         quantity: Quantity::AngularVelocity,
         kind: Kind::Output(|t| t.omega),
         start: 0.0,
@@ -340,6 +388,7 @@ pub const AXIS_VARS: [AxisVar; 19] = [
     AxisVar {
         name: "alpha",
         description: "Joint acceleration over the last substep",
+        ty: DataType::Float64,
         quantity: Quantity::AngularAcceleration,
         kind: Kind::Output(|t| t.alpha),
         start: 0.0,
@@ -349,6 +398,7 @@ pub const AXIS_VARS: [AxisVar; 19] = [
     AxisVar {
         name: "current",
         description: "Actual motor current (output of the drive's current loop)",
+        ty: DataType::Float64,
         quantity: Quantity::Current,
         kind: Kind::Output(|t| t.current_a),
         start: 0.0,
@@ -358,6 +408,7 @@ pub const AXIS_VARS: [AxisVar; 19] = [
     AxisVar {
         name: "f_true",
         description: "True tangential interaction force at the lever end",
+        ty: DataType::Float64,
         quantity: Quantity::Force,
         kind: Kind::Output(|t| t.force_true_n),
         start: 0.0,
@@ -368,8 +419,68 @@ pub const AXIS_VARS: [AxisVar; 19] = [
         name: "f_sensor",
         description: "Force the sensor between rocker and tray sees, before its dynamics and \
                       noise: F_t + tray gravity and inertia terms",
+        ty: DataType::Float64,
         quantity: Quantity::Force,
         kind: Kind::Output(|t| t.force_sensor_true_n),
+        start: 0.0,
+        min: None,
+        max: None,
+    },
+    AxisVar {
+        name: "brake",
+        description: "Holding brake command: true engages the motor brake from the next substep \
+                      on (the drives engage it whenever they are not enabled), false releases it",
+        ty: DataType::Boolean,
+        quantity: Quantity::Fraction,
+        kind: Kind::Input,
+        start: 0.0,
+        min: None,
+        max: None,
+    },
+    AxisVar {
+        name: "brake_holding_torque",
+        description: "Holding (static) torque of the motor brake, motor side; reaches the joint \
+                      as efficiency x ratio x this. 0 = the brake does nothing",
+        ty: DataType::Float64,
+        quantity: Quantity::Torque,
+        kind: Kind::Fixed {
+            get: |c| c.axis.brake_holding_torque_nm,
+            set: |c, v| c.axis.brake_holding_torque_nm = v,
+        },
+        start: 0.0,
+        min: Some(0.0),
+        max: Some(100.0),
+    },
+    AxisVar {
+        name: "brake_kinetic_fraction",
+        description: "Kinetic (slipping) brake torque as a fraction of the holding torque",
+        ty: DataType::Float64,
+        quantity: Quantity::Fraction,
+        kind: Kind::Fixed {
+            get: |c| c.axis.brake_kinetic_fraction,
+            set: |c, v| c.axis.brake_kinetic_fraction = v,
+        },
+        start: 0.0,
+        min: Some(1e-6),
+        max: Some(1.0),
+    },
+    AxisVar {
+        name: "brake_engaged",
+        description: "Whether the holding brake was engaged over the last substep",
+        ty: DataType::Boolean,
+        quantity: Quantity::Fraction,
+        kind: Kind::Output(|t| if t.brake_engaged { 1.0 } else { 0.0 }),
+        start: 0.0,
+        min: None,
+        max: None,
+    },
+    AxisVar {
+        name: "tau_brake",
+        description: "Brake torque at the joint, load convention (positive opposes positive \
+                      motion; mean over the last substep); 0 while released",
+        ty: DataType::Float64,
+        quantity: Quantity::Torque,
+        kind: Kind::Output(|t| t.tau_brake),
         start: 0.0,
         min: None,
         max: None,
@@ -396,19 +507,36 @@ pub fn var(index: usize) -> Option<Var> {
         return Some(Var::Substep);
     }
     let i = index.checked_sub(GLOBALS)?;
-    let axis = i / PER_AXIS;
+    let (axis, k) = if i < AXES * PER_AXIS_V1 {
+        (i / PER_AXIS_V1, i % PER_AXIS_V1)
+    } else {
+        let j = i - AXES * PER_AXIS_V1;
+        (j / PER_AXIS_V2, PER_AXIS_V1 + j % PER_AXIS_V2)
+    };
     if axis >= AXES {
         return None;
     }
     Some(Var::Axis {
         axis,
-        var: &AXIS_VARS[i % PER_AXIS],
+        var: &AXIS_VARS[k],
     })
 }
 
-/// Index of per-axis variable `k` of `axis`.
+/// Index of per-axis variable `k` of `axis` (see the layout in the module docs).
 pub const fn index(axis: usize, k: usize) -> usize {
-    GLOBALS + axis * PER_AXIS + k
+    if k < PER_AXIS_V1 {
+        GLOBALS + axis * PER_AXIS_V1 + k
+    } else {
+        GLOBALS + AXES * PER_AXIS_V1 + axis * PER_AXIS_V2 + (k - PER_AXIS_V1)
+    }
+}
+
+/// FMI data type of the variable at `index` (`None` if there is none).
+pub fn data_type(index: usize) -> Option<DataType> {
+    match var(index)? {
+        Var::Substep => Some(DataType::Float64),
+        Var::Axis { var, .. } => Some(var.ty),
+    }
 }
 
 /// Range of the substep \[s\] (rig-physics accepts at most 10 ms).
@@ -489,6 +617,34 @@ mod tests {
     }
 
     #[test]
+    fn version_1_value_references_did_not_move() {
+        // VR = index + 1. Version 1: substep VR 1, X.i_cmd VR 2 .. X.f_sensor VR 20,
+        // Y.i_cmd VR 21 .. Y.f_sensor VR 39; the brake block follows.
+        assert_eq!(index(0, ax::I_CMD), 1);
+        assert_eq!(index(0, PER_AXIS_V1 - 1), 19);
+        assert_eq!(index(1, ax::I_CMD), 20);
+        assert_eq!(index(1, PER_AXIS_V1 - 1), 38);
+        assert_eq!(index(0, ax::BRAKE), 39);
+        assert_eq!(index(1, ax::BRAKE), 39 + PER_AXIS_V2);
+        assert_eq!(index(1, PER_AXIS - 1), N_VARS - 1);
+        let mut seen = vec![false; N_VARS];
+        for a in 0..AXES {
+            for k in 0..PER_AXIS {
+                assert!(!std::mem::replace(&mut seen[index(a, k)], true));
+            }
+        }
+        assert!(seen[1..].iter().all(|s| *s));
+        assert_eq!(AXIS_VARS[ax::BRAKE].name, "brake");
+        assert_eq!(
+            AXIS_VARS[ax::BRAKE_HOLDING_TORQUE].name,
+            "brake_holding_torque"
+        );
+        assert_eq!(AXIS_VARS[ax::BRAKE_ENGAGED].name, "brake_engaged");
+        assert_eq!(AXIS_VARS[ax::TAU_BRAKE].name, "tau_brake");
+        assert_eq!(AXIS_VARS[PER_AXIS_V1 - 1].name, "f_sensor");
+    }
+
+    #[test]
     fn names_are_unique() {
         let mut names: Vec<&str> = AXIS_VARS.iter().map(|v| v.name).collect();
         names.sort();
@@ -516,6 +672,7 @@ mod tests {
         }
         assert!(xml.contains("<Unit name=\"N\"><BaseUnit kg=\"1\" m=\"1\" s=\"-2\"/></Unit>"));
         assert!(xml.contains("<Unit name=\"A\"/>"));
+        assert!(xml.contains("<Unit name=\"1\"><BaseUnit/></Unit>"));
         assert!(!xml.contains(" A=\""));
     }
 }

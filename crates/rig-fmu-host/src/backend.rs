@@ -24,6 +24,15 @@ fn import_err(e: impl std::fmt::Display) -> FmuHostError {
     FmuHostError::Import(e.to_string())
 }
 
+/// Type of a mapped variable.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum VarType {
+    /// Real (2.0) / Float64 (3.0).
+    Float,
+    /// Boolean.
+    Boolean,
+}
+
 /// One instantiated FMU. The import (unpacked archive) is kept alive with the instance.
 pub(crate) enum Backend {
     // Field order: the instance is dropped (fmiFreeInstance) before its import. Boxed: the
@@ -78,6 +87,39 @@ impl Backend {
             Backend::V2 { .. } => "2.0",
             Backend::V3 { .. } => "3.0",
         }
+    }
+
+    /// Value reference and type of the Boolean or Real (2.0) / Float64 (3.0) variable `name`.
+    pub(crate) fn bool_or_float_vr(&self, name: &str) -> Result<(u32, VarType), FmuHostError> {
+        if let Ok(vr) = self.float_vr(name) {
+            return Ok((vr, VarType::Float));
+        }
+        let found = match self {
+            Backend::V2 { import, .. } => import
+                .model_description()
+                .model_variables
+                .variables
+                .iter()
+                .find(|v| {
+                    v.name == name
+                        && matches!(v.elem, fmi::fmi2::schema::ScalarVariableElement::Boolean(_))
+                })
+                .map(|v| v.value_reference),
+            Backend::V3 { import, .. } => import
+                .model_description()
+                .model_variables
+                .variables
+                .iter()
+                .find_map(|v| match v {
+                    fmi::schema::fmi3::Variable::Boolean(b) if b.name == name => {
+                        Some(b.value_reference)
+                    }
+                    _ => None,
+                }),
+        };
+        found
+            .map(|vr| (vr, VarType::Boolean))
+            .ok_or_else(|| FmuHostError::UnknownVariable(name.to_owned()))
     }
 
     /// Value reference of the Real (2.0) / Float64 (3.0) variable `name`.
@@ -164,6 +206,43 @@ impl Backend {
                 .get_float64(vrs, vals)
                 .map(|_| ())
                 .map_err(|e| fmi_err("fmi3GetFloat64", e)),
+        }
+    }
+
+    /// Sets Boolean variables. RT-safe (FMU permitting; FMI 2.0 one value at a time, to
+    /// convert to `fmi2Boolean` without a buffer).
+    pub(crate) fn set_bool(&mut self, vrs: &[u32], vals: &[bool]) -> Result<(), FmuHostError> {
+        match self {
+            Backend::V2 { inst, .. } => {
+                for (vr, v) in vrs.iter().zip(vals) {
+                    inst.set_boolean(&[*vr], &[i32::from(*v)])
+                        .map_err(|e| fmi_err("fmi2SetBoolean", e))?;
+                }
+                Ok(())
+            }
+            Backend::V3 { inst, .. } => inst
+                .set_boolean(vrs, vals)
+                .map(|_| ())
+                .map_err(|e| fmi_err("fmi3SetBoolean", e)),
+        }
+    }
+
+    /// Reads Boolean variables. RT-safe (FMU permitting).
+    pub(crate) fn get_bool(&mut self, vrs: &[u32], vals: &mut [bool]) -> Result<(), FmuHostError> {
+        match self {
+            Backend::V2 { inst, .. } => {
+                for (vr, v) in vrs.iter().zip(vals.iter_mut()) {
+                    let mut b = [0i32];
+                    inst.get_boolean(&[*vr], &mut b)
+                        .map_err(|e| fmi_err("fmi2GetBoolean", e))?;
+                    *v = b[0] != 0;
+                }
+                Ok(())
+            }
+            Backend::V3 { inst, .. } => inst
+                .get_boolean(vrs, vals)
+                .map(|_| ())
+                .map_err(|e| fmi_err("fmi3GetBoolean", e)),
         }
     }
 

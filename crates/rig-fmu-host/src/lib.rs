@@ -1,7 +1,9 @@
 //! Hosts an external FMI 3.0 or 2.0 co-simulation FMU as the rig's mechanics.
 //!
 //! [`FmuPlant`] implements [`rig_physics::Plant`]: each axis command goes to an FMU input, the
-//! FMU supplies the mechanics (θ, and optionally ω, α, current, forces) per axis, and the
+//! FMU supplies the mechanics (θ, and optionally ω, α, current, forces, the brake torque) per
+//! axis, an optional Boolean or Real input per axis takes the holding brake
+//! ([`Plant::set_brake`]; without it the plant reports `Unsupported("brake")`), and the
 //! emulator's own instruments (rig-physics encoder, current sensor and force sensor models,
 //! seeded like `Rig`) turn that into [`Measurements`]. Which variables play which part, their
 //! unit scales and the parameters to set at start come from an [`FmuMapping`] (JSON).
@@ -20,7 +22,7 @@ use rig_physics::{
 
 pub use mapping::{AxisMap, FmuMapping, VarMap};
 
-use backend::Backend;
+use backend::{Backend, VarType};
 
 /// Errors of loading, mapping and stepping an FMU.
 #[derive(Debug, thiserror::Error)]
@@ -58,9 +60,17 @@ pub enum FmuHostError {
     Physics(#[from] PhysicsError),
 }
 
+/// A Boolean variable, or a Real / Float64 one standing for it (value = scale when true).
+#[derive(Debug, Clone, Copy)]
+enum BoolRef {
+    Boolean(u32),
+    Real(u32, f64),
+}
+
 /// Resolved value references of one axis.
 #[derive(Debug, Clone)]
 struct AxisRefs {
+    name: String,
     command: (u32, f64),
     theta: (u32, f64),
     omega: Option<(u32, f64)>,
@@ -68,6 +78,9 @@ struct AxisRefs {
     current: Option<(u32, f64)>,
     force: Option<(u32, f64)>,
     force_sensor: Option<(u32, f64)>,
+    tau_brake: Option<(u32, f64)>,
+    brake: Option<BoolRef>,
+    brake_engaged: Option<BoolRef>,
     motor_ratio: f64,
 }
 
@@ -89,8 +102,18 @@ pub struct FmuPlant {
     /// Output value references, in the order read each step.
     out_vrs: Vec<u32>,
     out_vals: Vec<f64>,
+    /// Real inputs set each step: the commands, then the Real brake inputs.
     in_vrs: Vec<u32>,
     in_vals: Vec<f64>,
+    /// Boolean brake inputs (set each step) and Boolean brake outputs.
+    bool_in_vrs: Vec<u32>,
+    bool_in_vals: Vec<bool>,
+    bool_out_vrs: Vec<u32>,
+    bool_out_vals: Vec<bool>,
+    /// Brake command per axis (`set_brake`), handed to the FMU before the next step.
+    brake_cmd: Vec<bool>,
+    /// Brake command of the last step (the truth when no brake output is mapped).
+    brake_applied: Vec<bool>,
     step_s: f64,
     start_time: f64,
     steps: u64,
@@ -126,11 +149,19 @@ impl FmuPlant {
         let resolve = |backend: &Backend, v: &VarMap| -> Result<(u32, f64), FmuHostError> {
             Ok((backend.float_vr(&v.name)?, v.scale))
         };
+        let resolve_bool = |backend: &Backend, v: &Option<VarMap>| match v {
+            None => Ok(None),
+            Some(v) => Ok::<_, FmuHostError>(Some(match backend.bool_or_float_vr(&v.name)? {
+                (vr, VarType::Boolean) => BoolRef::Boolean(vr),
+                (vr, VarType::Float) => BoolRef::Real(vr, v.scale),
+            })),
+        };
         let mut refs = Vec::with_capacity(mapping.axes.len());
         let mut instruments = Vec::with_capacity(mapping.axes.len());
         for (i, a) in mapping.axes.iter().enumerate() {
             let opt = |v: &Option<VarMap>| v.as_ref().map(|v| resolve(&backend, v)).transpose();
             refs.push(AxisRefs {
+                name: a.name.clone(),
                 command: resolve(&backend, &a.command)?,
                 theta: resolve(&backend, &a.theta)?,
                 omega: opt(&a.omega)?,
@@ -138,6 +169,9 @@ impl FmuPlant {
                 current: opt(&a.current)?,
                 force: opt(&a.force)?,
                 force_sensor: opt(&a.force_sensor)?,
+                tau_brake: opt(&a.tau_brake)?,
+                brake: resolve_bool(&backend, &a.brake)?,
+                brake_engaged: resolve_bool(&backend, &a.brake_engaged)?,
                 motor_ratio: a.motor_ratio,
             });
             a.current_sensor.validate()?;
@@ -159,21 +193,51 @@ impl FmuPlant {
         }
         backend.initialize(&params, mapping.start_time)?;
 
+        // Read order per axis (see `read_outputs`): θ, ω, α, current, force, force_sensor,
+        // tau_brake, a Real brake_engaged; Boolean brake_engaged separately.
         let mut out_vrs = Vec::new();
+        let mut bool_out_vrs = Vec::new();
         for r in &refs {
             out_vrs.push(r.theta.0);
-            for o in [r.omega, r.alpha, r.current, r.force, r.force_sensor]
-                .into_iter()
-                .flatten()
+            for o in [
+                r.omega,
+                r.alpha,
+                r.current,
+                r.force,
+                r.force_sensor,
+                r.tau_brake,
+            ]
+            .into_iter()
+            .flatten()
             {
                 out_vrs.push(o.0);
+            }
+            match r.brake_engaged {
+                Some(BoolRef::Real(vr, _)) => out_vrs.push(vr),
+                Some(BoolRef::Boolean(vr)) => bool_out_vrs.push(vr),
+                None => {}
+            }
+        }
+        let mut in_vrs: Vec<u32> = refs.iter().map(|r| r.command.0).collect();
+        let mut bool_in_vrs = Vec::new();
+        for r in &refs {
+            match r.brake {
+                Some(BoolRef::Real(vr, _)) => in_vrs.push(vr),
+                Some(BoolRef::Boolean(vr)) => bool_in_vrs.push(vr),
+                None => {}
             }
         }
         let n_axes = refs.len();
         let mut plant = FmuPlant {
             backend,
-            in_vrs: refs.iter().map(|r| r.command.0).collect(),
-            in_vals: vec![0.0; n_axes],
+            in_vals: vec![0.0; in_vrs.len()],
+            in_vrs,
+            bool_in_vals: vec![false; bool_in_vrs.len()],
+            bool_in_vrs,
+            bool_out_vals: vec![false; bool_out_vrs.len()],
+            bool_out_vrs,
+            brake_cmd: vec![false; n_axes],
+            brake_applied: vec![false; n_axes],
             out_vals: vec![0.0; out_vrs.len()],
             out_vrs,
             refs,
@@ -199,6 +263,22 @@ impl FmuPlant {
         self.step_s
     }
 
+    /// Whether `axis` has a brake input in the mapping (else [`Plant::set_brake`] returns
+    /// `PhysicsError::Unsupported("brake")` for it). RT-safe.
+    pub fn has_brake(&self, axis: usize) -> bool {
+        self.refs.get(axis).is_some_and(|r| r.brake.is_some())
+    }
+
+    /// Names of the axes without a brake input in the mapping (for a message at start: with
+    /// such a plant a disabled axis is not held). Not RT-safe.
+    pub fn axes_without_brake(&self) -> Vec<&str> {
+        self.refs
+            .iter()
+            .filter(|r| r.brake.is_none())
+            .map(|r| r.name.as_str())
+            .collect()
+    }
+
     /// Details of the last failed `advance` (the [`Plant`] interface can only return a
     /// [`PhysicsError`]).
     pub fn last_error(&self) -> Option<&FmuHostError> {
@@ -209,7 +289,12 @@ impl FmuPlant {
     /// unmapped ω / α. RT-safe (the buffers are preallocated).
     fn read_outputs(&mut self, dt: f64, commands: &[f64]) -> Result<(), FmuHostError> {
         self.backend.get(&self.out_vrs, &mut self.out_vals)?;
+        if !self.bool_out_vrs.is_empty() {
+            self.backend
+                .get_bool(&self.bool_out_vrs, &mut self.bool_out_vals)?;
+        }
         let t = self.time();
+        let mut kb = 0;
         let mut k = 0;
         let mut next = |scale: f64| {
             let v = self.out_vals.get(k).copied().unwrap_or(f64::NAN) * scale;
@@ -235,7 +320,17 @@ impl FmuPlant {
             };
             let force = r.force.map_or(0.0, |(_, s)| next(s));
             let force_sensor = r.force_sensor.map_or(force, |(_, s)| next(s));
-            for v in [theta, omega, alpha, current, force, force_sensor] {
+            let tau_brake = r.tau_brake.map_or(0.0, |(_, s)| next(s));
+            let brake_engaged = match r.brake_engaged {
+                Some(BoolRef::Real(_, s)) => next(s) > 0.5,
+                Some(BoolRef::Boolean(_)) => {
+                    let b = self.bool_out_vals.get(kb).copied().unwrap_or(false);
+                    kb += 1;
+                    b
+                }
+                None => self.brake_applied[i],
+            };
+            for v in [theta, omega, alpha, current, force, force_sensor, tau_brake] {
                 if !v.is_finite() {
                     return Err(FmuHostError::NonFinite(format!("axis {i}")));
                 }
@@ -248,6 +343,8 @@ impl FmuPlant {
                 current_a: current,
                 force_true_n: force,
                 force_sensor_true_n: force_sensor,
+                brake_engaged,
+                tau_brake,
                 ..AxisTruth::default()
             };
         }
@@ -260,7 +357,27 @@ impl FmuPlant {
         for ((v, c), r) in self.in_vals.iter_mut().zip(commands).zip(&self.refs) {
             *v = c * r.command.1;
         }
+        // The brake inputs, in the order of `load`: Real ones after the commands.
+        let (mut kr, mut kb) = (self.refs.len(), 0);
+        for (r, &engaged) in self.refs.iter().zip(&self.brake_cmd) {
+            match r.brake {
+                Some(BoolRef::Real(_, s)) => {
+                    self.in_vals[kr] = if engaged { s } else { 0.0 };
+                    kr += 1;
+                }
+                Some(BoolRef::Boolean(_)) => {
+                    self.bool_in_vals[kb] = engaged;
+                    kb += 1;
+                }
+                None => {}
+            }
+        }
         self.backend.set(&self.in_vrs, &self.in_vals)?;
+        if !self.bool_in_vrs.is_empty() {
+            self.backend
+                .set_bool(&self.bool_in_vrs, &self.bool_in_vals)?;
+        }
+        self.brake_applied.copy_from_slice(&self.brake_cmd);
         let t = self.time();
         self.backend.do_step(t, self.step_s)?;
         self.steps += 1;
@@ -332,6 +449,22 @@ impl Plant for FmuPlant {
                 index: axis,
                 count: self.truth.len(),
             })
+    }
+
+    /// Engages or releases the brake of `axis` through its mapped brake input, set before the
+    /// next FMU step. `PhysicsError::Unsupported("brake")` when the mapping has no brake input
+    /// for the axis (a user's FMU without a brake). RT-safe.
+    fn set_brake(&mut self, axis: usize, engaged: bool) -> Result<(), PhysicsError> {
+        let count = self.refs.len();
+        let r = self
+            .refs
+            .get(axis)
+            .ok_or(PhysicsError::NoSuchAxis { index: axis, count })?;
+        if r.brake.is_none() {
+            return Err(PhysicsError::Unsupported("brake"));
+        }
+        self.brake_cmd[axis] = engaged;
+        Ok(())
     }
 
     /// Encoder counts of `motor_ratio × θ`, measured current, force-sensor reading. RT-safe.

@@ -59,6 +59,20 @@ pub struct AxisMap {
     /// Force the sensor sees (→ N). Default: `force`.
     #[serde(default)]
     pub force_sensor: Option<VarMap>,
+    /// Input engaging the holding brake (`Plant::set_brake`), set before every step: a
+    /// Boolean (true = engaged), or a Real / Float64 that gets `scale` when engaged and 0 when
+    /// released (default scale 1: 1.0 / 0.0). Without it the plant has no brake:
+    /// `set_brake` returns `PhysicsError::Unsupported("brake")`.
+    #[serde(default)]
+    pub brake: Option<VarMap>,
+    /// Output telling whether the brake is engaged: a Boolean, or a Real / Float64 read as
+    /// engaged when `value × scale > 0.5`. Default: the brake command of the last step.
+    #[serde(default)]
+    pub brake_engaged: Option<VarMap>,
+    /// Brake torque at the joint, load convention (→ N·m; positive opposes positive motion).
+    /// Default 0.
+    #[serde(default)]
+    pub tau_brake: Option<VarMap>,
     /// Motor angle / joint angle, for the encoder. Default: the rig's belt × reducer (60).
     #[serde(default = "default_ratio")]
     pub motor_ratio: f64,
@@ -133,7 +147,17 @@ impl FmuMapping {
             let vars = [Some(&a.command), Some(&a.theta)]
                 .into_iter()
                 .chain(
-                    [&a.omega, &a.alpha, &a.current, &a.force, &a.force_sensor].map(Option::as_ref),
+                    [
+                        &a.omega,
+                        &a.alpha,
+                        &a.current,
+                        &a.force,
+                        &a.force_sensor,
+                        &a.brake,
+                        &a.brake_engaged,
+                        &a.tau_brake,
+                    ]
+                    .map(Option::as_ref),
                 )
                 .flatten();
             for v in vars {
@@ -154,8 +178,8 @@ impl FmuMapping {
         Ok(())
     }
 
-    /// The mapping for `rig-plant-fmu` (our own FMU, axes X and Y): current commands, all
-    /// outputs, unit scales 1.
+    /// The mapping for `rig-plant-fmu` (our own FMU, axes X and Y): current commands, the
+    /// brake inputs, all outputs, unit scales 1.
     pub fn rig_plant() -> Self {
         let v = |n: &str| VarMap {
             name: n.to_owned(),
@@ -170,6 +194,9 @@ impl FmuMapping {
             current: Some(v(&format!("{ax}.current"))),
             force: Some(v(&format!("{ax}.f_true"))),
             force_sensor: Some(v(&format!("{ax}.f_sensor"))),
+            brake: Some(v(&format!("{ax}.brake"))),
+            brake_engaged: Some(v(&format!("{ax}.brake_engaged"))),
+            tau_brake: Some(v(&format!("{ax}.tau_brake"))),
             motor_ratio: default_ratio(),
             encoder: EncoderParams::default(),
             current_sensor: CurrentSensorParams::default(),
@@ -202,6 +229,7 @@ mod tests {
         assert_eq!(m.axes[0].command.scale, 19.2);
         assert_eq!(m.axes[0].motor_ratio, 60.0);
         assert!(m.axes[0].omega.is_none());
+        assert!(m.axes[0].brake.is_none() && m.axes[0].tau_brake.is_none());
         assert_eq!(m.parameters["J"], 0.5);
     }
 
@@ -218,6 +246,29 @@ mod tests {
         let step = r#"{"step_s": -1, "axes": [{"name": "J", "command": {"name": "tau"},
                                                "theta": {"name": "phi"}}]}"#;
         assert!(FmuMapping::from_json(step).is_err());
+        let brake_scale = r#"{"axes": [{"name": "J", "command": {"name": "tau"},
+                                        "theta": {"name": "phi"},
+                                        "brake": {"name": "b", "scale": 0}}]}"#;
+        assert!(FmuMapping::from_json(brake_scale).is_err());
+    }
+
+    #[test]
+    fn brake_keys_parse() {
+        let m = FmuMapping::from_json(
+            r#"{"axes": [{"name": "J", "command": {"name": "tau"}, "theta": {"name": "phi"},
+                          "brake": {"name": "brake_on"},
+                          "brake_engaged": {"name": "locked"},
+                          "tau_brake": {"name": "tb", "scale": 60.0}}]}"#,
+        )
+        .unwrap();
+        let a = &m.axes[0];
+        assert_eq!(a.brake.as_ref().unwrap().name, "brake_on");
+        assert_eq!(a.brake.as_ref().unwrap().scale, 1.0);
+        assert_eq!(a.brake_engaged.as_ref().unwrap().name, "locked");
+        assert_eq!(a.tau_brake.as_ref().unwrap().scale, 60.0);
+        let ours = FmuMapping::rig_plant();
+        assert_eq!(ours.axes[1].brake.as_ref().unwrap().name, "Y.brake");
+        assert_eq!(ours.axes[0].tau_brake.as_ref().unwrap().name, "X.tau_brake");
     }
 
     #[test]

@@ -6,7 +6,7 @@
 use std::path::PathBuf;
 
 use rig_fmu_host::{FmuHostError, FmuMapping, FmuPlant};
-use rig_physics::{LoadConfig, Plant, Rig, RigParams, RopeLoad, Schedule};
+use rig_physics::{AxisTruth, LoadConfig, PhysicsError, Plant, Rig, RigParams, RopeLoad, Schedule};
 
 fn fmu_path(var: &str, file: &str) -> PathBuf {
     std::env::var_os(var).map(PathBuf::from).unwrap_or_else(|| {
@@ -128,6 +128,153 @@ fn own_fmu_matches_native_rig() {
     assert!(fmu.truth(1).unwrap().force_true_n.abs() > 5.0);
 }
 
+fn assert_same_truth(k: usize, a: usize, f: &AxisTruth, n: &AxisTruth) {
+    for (x, y, what) in [
+        (f.theta, n.theta, "theta"),
+        (f.omega, n.omega, "omega"),
+        (f.alpha, n.alpha, "alpha"),
+        (f.current_a, n.current_a, "current"),
+        (f.force_true_n, n.force_true_n, "force"),
+        (f.force_sensor_true_n, n.force_sensor_true_n, "force_sensor"),
+        (f.tau_brake, n.tau_brake, "tau_brake"),
+    ] {
+        assert!(
+            close(x, y, 1e-9),
+            "step {k} axis {a} {what}: fmu {x} native {y}"
+        );
+    }
+    assert_eq!(f.brake_engaged, n.brake_engaged, "step {k} axis {a}");
+}
+
+#[test]
+#[ignore = "needs target/fmu/rig_plant.fmu (scripts/fmu/test.sh)"]
+fn own_fmu_brake_matches_native_rig() {
+    // X: a rope weight and a small current, braked 150..400 ms (while moving: slips or stops,
+    // then holds). Y: a current, braked 100..250 ms and again from 450 ms, as a drive that is
+    // disabled, enabled and disabled again.
+    let mut mapping = FmuMapping::rig_plant();
+    mapping.parameters.insert("X.load_mass".into(), 2.0);
+    let mut fmu = FmuPlant::load(rig_plant_fmu(), &mapping).unwrap();
+    assert!(fmu.has_brake(0) && fmu.has_brake(1));
+    assert!(fmu.axes_without_brake().is_empty());
+    let mut native = Rig::new(RigParams::default()).unwrap();
+    native
+        .set_load(
+            0,
+            LoadConfig::Rope(RopeLoad {
+                mass_kg: Schedule::constant(2.0),
+                pulley_loss: 0.0,
+                pulley_eps_mps: 1e-3,
+            }),
+        )
+        .unwrap();
+    let braked = |a: usize, k: usize| match a {
+        0 => (150..400).contains(&k),
+        _ => (100..250).contains(&k) || k >= 450,
+    };
+    let (mut locked_steps, mut slipping_steps) = (0, 0);
+    for k in 0..600 {
+        for a in 0..2 {
+            fmu.set_brake(a, braked(a, k)).unwrap();
+            native.set_brake(a, braked(a, k)).unwrap();
+        }
+        let cmd = if k < 300 { [0.2, -0.3] } else { [0.25, 0.35] };
+        assert_eq!(fmu.advance(1e-3, &cmd).unwrap(), 1);
+        assert_eq!(native.advance(1e-3, &cmd).unwrap(), 10);
+        for a in 0..2 {
+            let (f, n) = (fmu.truth(a).unwrap(), native.truth(a).unwrap());
+            assert_same_truth(k, a, &f, &n);
+            assert_eq!(f.brake_engaged, braked(a, k), "step {k} axis {a}");
+            if f.brake_engaged && f.omega == 0.0 {
+                locked_steps += 1;
+            } else if f.brake_engaged {
+                slipping_steps += 1;
+            } else {
+                assert_eq!(f.tau_brake, 0.0);
+            }
+            let (mf, mn) = (fmu.sample(a).unwrap(), native.sample(a).unwrap());
+            assert_eq!(mf.encoder_counts, mn.encoder_counts, "step {k} axis {a}");
+        }
+    }
+    // The brakes held (and the comparison saw them doing it), and the axes moved when free.
+    assert!(
+        locked_steps > 300,
+        "locked {locked_steps} slipping {slipping_steps}"
+    );
+    assert!(fmu.truth(1).unwrap().tau_brake.abs() > 1.0);
+}
+
+#[test]
+#[ignore = "needs target/fmu/rig_plant.fmu (scripts/fmu/test.sh)"]
+fn without_a_brake_input_set_brake_is_unsupported() {
+    // Our FMU with the brake left out of the mapping, as a user's FMU without one.
+    let mut m = FmuMapping::rig_plant();
+    m.axes[1].brake = None;
+    m.axes[1].brake_engaged = None;
+    let mut p = FmuPlant::load(rig_plant_fmu(), &m).unwrap();
+    assert!(p.has_brake(0) && !p.has_brake(1));
+    assert_eq!(p.axes_without_brake(), ["Y"]);
+    assert!(p.set_brake(0, true).is_ok());
+    assert!(matches!(
+        p.set_brake(1, true),
+        Err(PhysicsError::Unsupported("brake"))
+    ));
+    assert!(matches!(
+        p.set_brake(2, true),
+        Err(PhysicsError::NoSuchAxis { index: 2, count: 2 })
+    ));
+    // Unmapped brake_engaged: the command of the last step.
+    assert!(!p.truth(0).unwrap().brake_engaged);
+    p.advance(1e-3, &[0.0, 0.0]).unwrap();
+    assert!(p.truth(0).unwrap().brake_engaged);
+    assert!(!p.truth(1).unwrap().brake_engaged);
+    // A mapped brake variable the FMU does not have is a load error.
+    let mut m = FmuMapping::rig_plant();
+    m.axes[0].brake.as_mut().unwrap().name = "X.handbrake".into();
+    assert!(matches!(
+        FmuPlant::load(rig_plant_fmu(), &m),
+        Err(FmuHostError::UnknownVariable(n)) if n == "X.handbrake"
+    ));
+}
+
+#[test]
+#[ignore = "needs target/fmu/rig_plant.fmu (scripts/fmu/test.sh)"]
+fn real_brake_engaged_output_is_thresholded() {
+    // A Real output as brake_engaged (our tau_brake, through a scale): engaged iff
+    // value × scale > 0.5. (The Real brake input: `fmi2_boolean_and_real_brake_inputs`.)
+    let mut m = FmuMapping::rig_plant();
+    m.axes[0].brake_engaged = Some(rig_fmu_host::VarMap {
+        name: "X.tau_brake".into(),
+        scale: 1e6,
+    });
+    let mut p = FmuPlant::load(rig_plant_fmu(), &m).unwrap();
+    p.set_brake(0, true).unwrap();
+    for _ in 0..50 {
+        p.advance(1e-3, &[0.3, 0.0]).unwrap();
+    }
+    let t = p.truth(0).unwrap();
+    assert!(t.tau_brake > 0.0);
+    assert!(t.brake_engaged);
+}
+
+#[test]
+#[ignore = "needs target/fmu/Inertia.fmu (scripts/fmu/test.sh)"]
+fn fmu_without_brake_reports_unsupported() {
+    let mapping = FmuMapping::from_json(
+        r#"{"axes": [{"name": "J", "command": {"name": "tau"}, "theta": {"name": "phi_deg"}}]}"#,
+    )
+    .unwrap();
+    let mut p = FmuPlant::load(inertia_fmu(), &mapping).unwrap();
+    assert!(!p.has_brake(0));
+    assert!(matches!(
+        p.set_brake(0, true),
+        Err(PhysicsError::Unsupported("brake"))
+    ));
+    p.advance(1e-2, &[1.0]).unwrap();
+    let t = p.truth(0).unwrap();
+    assert!(!t.brake_engaged && t.tau_brake == 0.0);
+}
+
 #[test]
 #[ignore = "needs target/fmu/rig_plant.fmu (scripts/fmu/test.sh)"]
 fn unknown_variable_and_bad_parameter_are_load_errors() {
@@ -211,4 +358,47 @@ fn missing_and_malformed_files_are_errors() {
         Err(FmuHostError::Import(_))
     ));
     std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// The clamp of the FMI 2.0 inertia as the brake: Boolean input and output (`clamp`,
+/// `clamped`), or the Real input `clamp_cmd` (1.0 / 0.0, threshold 0.5) with the command as
+/// the reported state.
+#[test]
+#[ignore = "needs target/fmu/Inertia.fmu (scripts/fmu/test.sh)"]
+fn fmi2_boolean_and_real_brake_inputs() {
+    for (brake, engaged) in [("clamp", Some("clamped")), ("clamp_cmd", None)] {
+        let engaged_json = engaged
+            .map(|e| format!(r#", "brake_engaged": {{"name": "{e}"}}"#))
+            .unwrap_or_default();
+        let mapping = FmuMapping::from_json(&format!(
+            r#"{{"axes": [{{"name": "J", "command": {{"name": "tau"}},
+                           "theta": {{"name": "phi_deg", "scale": {deg}}},
+                           "omega": {{"name": "omega"}},
+                           "brake": {{"name": "{brake}"}},
+                           "tau_brake": {{"name": "clamp_torque"}}{engaged_json}}}]}}"#,
+            deg = std::f64::consts::PI / 180.0
+        ))
+        .unwrap();
+        let mut p = FmuPlant::load(inertia_fmu(), &mapping).unwrap();
+        assert!(p.has_brake(0), "{brake}");
+        p.advance(0.2, &[1.0]).unwrap();
+        let moving = p.truth(0).unwrap();
+        assert!(moving.omega > 0.1 && !moving.brake_engaged && moving.tau_brake == 0.0);
+        p.set_brake(0, true).unwrap();
+        p.advance(0.2, &[1.0]).unwrap();
+        let held = p.truth(0).unwrap();
+        assert!(held.brake_engaged, "{brake}");
+        assert_eq!(held.omega, 0.0);
+        assert_eq!(held.tau_brake, 1.0);
+        assert!(
+            (held.theta - moving.theta).abs() < 1e-6 * (1.0 + moving.theta.abs()),
+            "{brake}: clamped axis moved from {} to {}",
+            moving.theta,
+            held.theta
+        );
+        p.set_brake(0, false).unwrap();
+        p.advance(0.1, &[1.0]).unwrap();
+        let free = p.truth(0).unwrap();
+        assert!(!free.brake_engaged && free.omega > 0.05 && free.theta > held.theta);
+    }
 }
