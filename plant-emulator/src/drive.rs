@@ -149,24 +149,6 @@ pub const fn power_state_name(s: PowerState) -> &'static str {
     }
 }
 
-/// The time argument of [`DriveNode::on_sync_sample`]: `u64` is the new protocol (`now_us`,
-/// the time of the SYNC in µs); `f64` is the old one (`dt_s`, kept until emulator.rs calls
-/// the new protocol; then this trait goes and the argument is a plain `now_us: u64`).
-pub trait SyncSampleTime: Copy {
-    /// `Ok(now_us)` or `Err(dt_s)` for the old protocol.
-    fn sync_time(self) -> Result<u64, f64>;
-}
-impl SyncSampleTime for u64 {
-    fn sync_time(self) -> Result<u64, f64> {
-        Ok(self)
-    }
-}
-impl SyncSampleTime for f64 {
-    fn sync_time(self) -> Result<u64, f64> {
-        Err(self)
-    }
-}
-
 /// An emulated CiA 402 servo drive node: CiA 301 core, power state machine, CSP/CSV/CST,
 /// quick stop / fault reaction / disable ramps, holding brake, position limits and the
 /// reaction to a lost master (0x6007).
@@ -1029,17 +1011,12 @@ impl DriveNode {
         }
     }
 
-    /// SYNC step 1: the actual values of the sample `m` taken at this SYNC go into the OD
-    /// (0x6064 position, 0x606C velocity from the servo's estimate, 0x6078 current, 0x6077
-    /// torque) and the synchronous TPDOs are sent. `t` is the SYNC time `now_us: u64`; the
-    /// old protocol's `dt_s: f64` is still accepted (it also estimates the velocity, as
-    /// before, and [`Self::on_sync_command`] then runs the servo). RT-safe.
-    pub fn on_sync_sample<T: SyncSampleTime>(&mut self, m: &Measurements, t: T, out: &mut Outbox) {
-        if let Err(dt_s) = t.sync_time() {
-            self.estimate_velocity(m.encoder_counts, dt_s);
-        } else if let Ok(now_us) = t.sync_time() {
-            self.last_now_us = now_us;
-        }
+    /// SYNC step 1: the actual values of the sample `m` taken at this SYNC (time `now_us`)
+    /// go into the OD (0x6064 position, 0x606C velocity as the servo last estimated it,
+    /// 0x6078 current, 0x6077 torque); then NodeCore's SYNC handling (supervision,
+    /// synchronous TPDOs). RT-safe.
+    pub fn on_sync_sample(&mut self, m: &Measurements, now_us: u64, out: &mut Outbox) {
+        self.last_now_us = now_us;
         self.last_meas = *m;
         let counts = m.encoder_counts;
         let ma = (m.current_measured_a * 1000.0 / f64::from(rig_profile::RATED_CURRENT_MA) * 1000.0)
@@ -1067,16 +1044,6 @@ impl DriveNode {
         if self.core.apply_latched_rpdos() {
             self.apply_commands();
         }
-    }
-
-    /// Old SYNC step 2 (kept until emulator.rs calls [`Self::on_sync_latch`] and
-    /// [`Self::tick`]): latch, then one servo tick of `dt_s` on the measurements given to
-    /// [`Self::on_sync_sample`]. `joint_angle_rad` is ignored (the drive uses its encoder).
-    /// RT-safe.
-    pub fn on_sync_command(&mut self, _joint_angle_rad: f64, dt_s: f64, out: &mut Outbox) {
-        self.on_sync_latch();
-        let m = self.last_meas;
-        self.servo(&m, dt_s, false, out);
     }
 
     fn estimate_velocity(&mut self, counts: i32, dt_s: f64) {
@@ -1109,20 +1076,16 @@ impl DriveNode {
     /// since the previous tick; 0 (or a bad value) advances no timer and only recomputes
     /// the current. RT-safe.
     pub fn tick(&mut self, m: &Measurements, dt_s: f64, out: &mut Outbox) {
-        self.servo(m, dt_s, true, out);
+        self.servo(m, dt_s, out);
     }
 
-    fn servo(&mut self, m: &Measurements, dt_s: f64, estimate: bool, out: &mut Outbox) {
+    fn servo(&mut self, m: &Measurements, dt_s: f64, out: &mut Outbox) {
         let dt = if dt_s.is_finite() && dt_s > 0.0 {
             dt_s
         } else {
             0.0
         };
-        if estimate {
-            self.estimate_velocity(m.encoder_counts, dt);
-        } else if self.last_counts.is_none() {
-            self.last_counts = Some(m.encoder_counts);
-        }
+        self.estimate_velocity(m.encoder_counts, dt);
         self.last_meas = *m;
         self.flush_error_reset(out);
         let counts = m.encoder_counts;
@@ -1147,6 +1110,9 @@ impl DriveNode {
         let limit = self.params.position_limit_rad.abs();
         if theta <= limit {
             self.limit_allowance_rad = None;
+        } else if self.brake == BrakeStage::Engaged {
+            // Not holding yet (being enabled now): where it is becomes the allowance.
+            self.limit_allowance_rad = Some(theta + POSITION_LIMIT_MARGIN_RAD);
         }
         if !self.drive.power_enabled() {
             return;
@@ -1242,9 +1208,6 @@ impl DriveNode {
         self.brake = BrakeStage::Releasing;
         self.brake_timer_s = 0.0;
         self.engage_then_stop_done = false;
-        let theta = self.joint_angle_rad(counts).abs();
-        self.limit_allowance_rad = (theta > self.params.position_limit_rad.abs())
-            .then_some(theta + POSITION_LIMIT_MARGIN_RAD);
     }
 
     fn start_engage(&mut self, counts: i32, then_stop_done: bool) {
@@ -1383,5 +1346,537 @@ impl DriveNode {
             }
             _ => 0.0,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const NODE: u8 = 1;
+
+    fn node() -> DriveNode {
+        let mut d = DriveNode::new(NodeId::new(NODE).unwrap(), 0, DriveParams::default()).unwrap();
+        d.core.boot(0, &mut Outbox::default());
+        d
+    }
+
+    fn frame(id: u16, data: &[u8]) -> CanFrame {
+        CanFrame::new(id, data).unwrap()
+    }
+
+    /// Expedited SDO download; returns the abort code (0 = accepted).
+    fn sdo_write(d: &mut DriveNode, index: u16, sub: u8, value: &[u8]) -> u32 {
+        let cmd = match value.len() {
+            1 => 0x2F,
+            2 => 0x2B,
+            3 => 0x27,
+            _ => 0x23,
+        };
+        let mut b = [0u8; 8];
+        b[0] = cmd;
+        b[1..3].copy_from_slice(&index.to_le_bytes());
+        b[3] = sub;
+        b[4..4 + value.len()].copy_from_slice(value);
+        let mut out = Outbox::default();
+        d.on_frame(&frame(0x600 + u16::from(NODE), &b), 0, &mut out);
+        let reply = out
+            .iter()
+            .find(|f| f.id() == 0x580 + u32::from(NODE))
+            .copied()
+            .expect("SDO reply");
+        let r = reply.data();
+        if r[0] == 0x80 {
+            u32::from_le_bytes([r[4], r[5], r[6], r[7]])
+        } else {
+            assert_eq!(r[0], 0x60);
+            0
+        }
+    }
+
+    fn cw(d: &mut DriveNode, v: u16) {
+        assert_eq!(sdo_write(d, 0x6040, 0, &v.to_le_bytes()), 0);
+    }
+
+    fn sw(d: &DriveNode) -> u16 {
+        d.core.od.get_u16(0x6041, 0).unwrap()
+    }
+
+    fn meas(counts: i32) -> Measurements {
+        Measurements {
+            encoder_counts: counts,
+            ..Measurements::default()
+        }
+    }
+
+    /// A frictionless motor with the drive's own inertia, driven by the drive's current.
+    struct Motor {
+        pos_counts: f64,
+        vel_counts_s: f64,
+    }
+
+    impl Motor {
+        fn step(&mut self, d: &mut DriveNode, dt: f64, out: &mut Outbox) {
+            let p = *d.params();
+            let c = f64::from(p.encoder_counts_per_rev) / (2.0 * std::f64::consts::PI);
+            let torque = d.target_current_a() * p.kt_nm_per_a;
+            self.vel_counts_s += torque / p.inertia_kgm2 * c * dt;
+            self.pos_counts += self.vel_counts_s * dt;
+            d.tick(&meas(self.pos_counts.round() as i32), dt, out);
+        }
+    }
+
+    /// Enables by SDO (6, 7, F) in `mode` and ticks through the brake release delay with
+    /// the motor at `v0`.
+    fn enabled(mode: i8, v0: f64) -> (DriveNode, Motor, Outbox) {
+        let mut d = node();
+        let mut out = Outbox::default();
+        assert_eq!(sdo_write(&mut d, 0x6060, 0, &[mode as u8]), 0);
+        for c in [0x06, 0x07, 0x0F] {
+            cw(&mut d, c);
+        }
+        assert_eq!(d.power_state(), PowerState::OperationEnabled);
+        let mut m = Motor {
+            pos_counts: 0.0,
+            vel_counts_s: v0,
+        };
+        d.tick(&meas(0), 0.0, &mut out);
+        for _ in 0..(DEFAULT_BRAKE_RELEASE_MS + 1) {
+            // Keep the speed while the brake releases (as if the master held it).
+            m.vel_counts_s = v0;
+            m.step(&mut d, 1e-3, &mut out);
+        }
+        assert_eq!(d.brake_stage(), BrakeStage::Released);
+        (d, m, out)
+    }
+
+    #[test]
+    fn new_objects_have_their_defaults() {
+        let d = node();
+        let od = &d.core.od;
+        assert_eq!(od.get_i16(0x6007, 0), Ok(1));
+        assert_eq!(od.get_i16(0x605B, 0), Ok(0));
+        assert_eq!(od.get_i16(0x605C, 0), Ok(1));
+        assert_eq!(od.get_i16(0x605E, 0), Ok(2));
+        assert_eq!(od.get_u32(0x6084, 0), Ok(DEFAULT_PROFILE_DECEL));
+        assert_eq!(od.get_u32(0x6085, 0), Ok(DEFAULT_QUICK_STOP_DECEL));
+        assert_eq!(od.get_u32(0x6087, 0), Ok(0));
+        let max = od.get_i32(0x607D, 2).unwrap();
+        assert_eq!(od.get_i32(0x607D, 1), Ok(-max));
+        // Inside the fault limit of 1.1 rad (105 042 counts at gear 60).
+        assert!(max > 90_000 && max < joint_rad_to_counts(d.params(), 1.1));
+        assert_eq!(od.get_u32(0x60FE, 1), Ok(1), "brake engaged at power-on");
+        assert!(d.brake_engaged());
+        assert_eq!(
+            od.get_u16(OBJ_BRAKE_ENGAGE_DELAY, 0),
+            Ok(DEFAULT_BRAKE_ENGAGE_MS)
+        );
+        assert_eq!(
+            od.get_u16(OBJ_BRAKE_RELEASE_DELAY, 0),
+            Ok(DEFAULT_BRAKE_RELEASE_MS)
+        );
+    }
+
+    #[test]
+    fn option_code_writes_out_of_range_are_aborted() {
+        let mut d = node();
+        let too_high = SdoAbort::VALUE_TOO_HIGH.code();
+        let too_low = SdoAbort::VALUE_TOO_LOW.code();
+        for (index, bad_high, bad_low) in [
+            (0x6007u16, 4i16, -1i16),
+            (0x605A, 9, -1),
+            (0x605B, 2, -1),
+            (0x605C, 2, -1),
+            (0x605E, 5, -1),
+        ] {
+            assert_eq!(
+                sdo_write(&mut d, index, 0, &bad_high.to_le_bytes()),
+                too_high
+            );
+            assert_eq!(sdo_write(&mut d, index, 0, &bad_low.to_le_bytes()), too_low);
+        }
+        assert_eq!(sdo_write(&mut d, 0x6085, 0, &0u32.to_le_bytes()), too_low);
+        assert_eq!(
+            sdo_write(&mut d, OBJ_BRAKE_ENGAGE_DELAY, 0, &10_001u16.to_le_bytes()),
+            too_high
+        );
+        assert_eq!(
+            sdo_write(&mut d, 0x60FE, 1, &0u32.to_le_bytes()),
+            SdoAbort::READ_ONLY.code()
+        );
+        // Valid values are taken.
+        assert_eq!(sdo_write(&mut d, 0x605E, 0, &0i16.to_le_bytes()), 0);
+        assert_eq!(
+            d.cia402().config().fault_reaction_option,
+            FaultReactionOption::Coast
+        );
+    }
+
+    #[test]
+    fn sdo_only_enable_walk_and_mode() {
+        let mut d = node();
+        assert_eq!(sw(&d) & 0x4F, 0x40);
+        cw(&mut d, 0x06);
+        assert_eq!(sw(&d) & 0x6F, 0x21);
+        cw(&mut d, 0x07);
+        assert_eq!(sw(&d) & 0x6F, 0x23);
+        cw(&mut d, 0x0F);
+        assert_eq!(sw(&d) & 0x6F, 0x27);
+        assert_eq!(d.power_state(), PowerState::OperationEnabled);
+        assert_eq!(sdo_write(&mut d, 0x6060, 0, &[9]), 0);
+        assert_eq!(d.core.od.get_i8(0x6061, 0), Ok(9));
+        assert_eq!(
+            sdo_write(&mut d, 0x6060, 0, &[1]),
+            SdoAbort::VALUE_RANGE.code()
+        );
+        assert_eq!(d.core.od.get_i8(0x6061, 0), Ok(9));
+        assert_eq!(d.status().mode, 9);
+        assert_eq!(d.status().cia402, "operation_enabled");
+    }
+
+    /// Quick stop from `v0` with option `code`: the velocity decays at `decel` (checked over
+    /// the first 20 ms), QSA is seen, then SOD (1-4) or held in QSA at rest (5-8).
+    fn quick_stop_case(code: i16, decel: f64) {
+        let v0 = 80_000.0;
+        let (mut d, mut m, mut out) = enabled(10, v0);
+        assert_eq!(sdo_write(&mut d, 0x605A, 0, &code.to_le_bytes()), 0);
+        cw(&mut d, 0x02);
+        assert_eq!(d.power_state(), PowerState::QuickStopActive, "code {code}");
+        // As after a latch: recompute the current with the new command at once.
+        d.tick(&meas(m.pos_counts.round() as i32), 0.0, &mut out);
+        assert_eq!(sw(&d) & 0x6F, 0x07);
+        let t = (0.02f64).min(0.8 * v0 / decel);
+        let n = (t / 1e-3).round() as usize;
+        for _ in 0..n {
+            m.step(&mut d, 1e-3, &mut out);
+        }
+        let expect = v0 - decel * n as f64 * 1e-3;
+        assert!(
+            (m.vel_counts_s - expect).abs() < 0.05 * v0,
+            "code {code}: v {} expected {expect}",
+            m.vel_counts_s
+        );
+        assert_eq!(sw(&d) & (1 << 12), 0, "no longer follows the command");
+        for _ in 0..1000 {
+            m.step(&mut d, 1e-3, &mut out);
+        }
+        assert!(m.vel_counts_s.abs() < REST_VELOCITY_COUNTS_S, "code {code}");
+        if code >= 5 {
+            assert_eq!(d.power_state(), PowerState::QuickStopActive, "code {code}");
+            assert!(!d.brake_engaged(), "holds with torque");
+            assert_ne!(
+                sw(&d) & Statusword::TARGET_REACHED,
+                0,
+                "target reached at rest"
+            );
+            // Transition 16 back to Operation Enabled.
+            cw(&mut d, 0x0F);
+            assert_eq!(d.power_state(), PowerState::OperationEnabled);
+        } else {
+            assert_eq!(d.power_state(), PowerState::SwitchOnDisabled, "code {code}");
+            assert!(d.brake_engaged());
+            assert_eq!(d.target_current_a(), 0.0);
+        }
+    }
+
+    #[test]
+    fn quick_stop_ramps_for_each_option_family() {
+        let p = DriveParams::default();
+        let cl = 1.92 / p.inertia_kgm2 * 10_000.0 / (2.0 * std::f64::consts::PI);
+        for (code, decel) in [
+            (1, f64::from(DEFAULT_PROFILE_DECEL)),
+            (2, f64::from(DEFAULT_QUICK_STOP_DECEL)),
+            (3, cl),
+            (4, cl),
+            (5, f64::from(DEFAULT_PROFILE_DECEL)),
+            (6, f64::from(DEFAULT_QUICK_STOP_DECEL)),
+            (7, cl),
+            (8, cl),
+        ] {
+            quick_stop_case(code, decel);
+        }
+    }
+
+    #[test]
+    fn quick_stop_option_0_disables_at_once() {
+        let (mut d, mut m, mut out) = enabled(10, 0.0);
+        assert_eq!(sdo_write(&mut d, 0x605A, 0, &0i16.to_le_bytes()), 0);
+        cw(&mut d, 0x02);
+        assert_eq!(d.power_state(), PowerState::SwitchOnDisabled);
+        m.step(&mut d, 1e-3, &mut out);
+        assert!(d.brake_engaged());
+    }
+
+    #[test]
+    fn fault_reaction_ramps_then_fault() {
+        let v0 = 60_000.0;
+        let (mut d, mut m, mut out) = enabled(10, v0);
+        assert_eq!(sdo_write(&mut d, 0x605E, 0, &1i16.to_le_bytes()), 0);
+        out.clear();
+        d.fault(0x2310, &mut out);
+        assert!(out.iter().any(|f| f.id() == 0x081), "EMCY");
+        assert_eq!(d.power_state(), PowerState::FaultReactionActive);
+        assert_eq!(sw(&d) & 0x4F, 0x0F);
+        for _ in 0..20 {
+            m.step(&mut d, 1e-3, &mut out);
+        }
+        let expect = v0 - f64::from(DEFAULT_PROFILE_DECEL) * 0.02;
+        assert!(
+            (m.vel_counts_s - expect).abs() < 0.05 * v0,
+            "{}",
+            m.vel_counts_s
+        );
+        assert!(!d.brake_engaged(), "the ramp holds the axis");
+        for _ in 0..500 {
+            m.step(&mut d, 1e-3, &mut out);
+        }
+        assert_eq!(d.power_state(), PowerState::Fault);
+        assert!(d.brake_engaged());
+        assert_eq!(d.target_current_a(), 0.0);
+        assert_eq!(d.status().error_code, 0x2310);
+        assert_eq!(d.core.od.get_u16(0x603F, 0), Ok(0x2310));
+
+        // Coast: torque off and brake at the next tick.
+        let (mut d, mut m, mut out) = enabled(10, v0);
+        assert_eq!(sdo_write(&mut d, 0x605E, 0, &0i16.to_le_bytes()), 0);
+        d.fault(0x2310, &mut out);
+        m.step(&mut d, 1e-3, &mut out);
+        assert_eq!(d.power_state(), PowerState::Fault);
+        assert!(d.brake_engaged());
+        assert_eq!(d.target_current_a(), 0.0);
+    }
+
+    #[test]
+    fn brake_release_and_engage_delays_and_bit_12() {
+        let mut d = node();
+        let mut out = Outbox::default();
+        assert_eq!(sdo_write(&mut d, 0x6071, 0, &1000i16.to_le_bytes()), 0);
+        for c in [0x06, 0x07, 0x0F] {
+            cw(&mut d, c);
+        }
+        d.tick(&meas(0), 0.0, &mut out);
+        assert!(!d.brake_engaged(), "released at enable");
+        assert_eq!(d.brake_stage(), BrakeStage::Releasing);
+        for _ in 0..(DEFAULT_BRAKE_RELEASE_MS - 1) {
+            d.tick(&meas(0), 1e-3, &mut out);
+            assert_eq!(sw(&d) & (1 << 12), 0, "does not follow yet");
+            assert!(d.target_current_a().abs() < 1e-6, "holds, no CST command");
+        }
+        d.tick(&meas(0), 1e-3, &mut out);
+        d.tick(&meas(0), 1e-3, &mut out);
+        assert_eq!(d.brake_stage(), BrakeStage::Released);
+        assert_ne!(sw(&d) & (1 << 12), 0, "follows");
+        assert!((d.target_current_a() - 0.1 / 0.32).abs() < 1e-9);
+        assert_eq!(d.core.od.get_u32(0x60FE, 1), Ok(0));
+        // Disable voltage: brake at once, holding torque for the engage delay, then off.
+        cw(&mut d, 0x00);
+        assert_eq!(d.power_state(), PowerState::SwitchOnDisabled);
+        d.tick(&meas(0), 1e-3, &mut out);
+        assert!(d.brake_engaged());
+        assert_eq!(d.core.od.get_u32(0x60FE, 1), Ok(1));
+        assert_eq!(d.brake_stage(), BrakeStage::Engaging);
+        for _ in 0..DEFAULT_BRAKE_ENGAGE_MS {
+            d.tick(&meas(-50), 1e-3, &mut out);
+        }
+        assert_eq!(d.brake_stage(), BrakeStage::Engaged);
+        assert_eq!(d.target_current_a(), 0.0);
+        assert_eq!(sw(&d) & (1 << 12), 0);
+    }
+
+    #[test]
+    fn engaging_holds_against_a_disturbance() {
+        let mut d = node();
+        let mut out = Outbox::default();
+        for c in [0x06, 0x07, 0x0F] {
+            cw(&mut d, c);
+        }
+        for _ in 0..30 {
+            d.tick(&meas(0), 1e-3, &mut out);
+        }
+        cw(&mut d, 0x06);
+        d.tick(&meas(0), 1e-3, &mut out);
+        // The axis sags: the drive pushes back while the brake engages.
+        d.tick(&meas(-200), 1e-3, &mut out);
+        assert_eq!(d.brake_stage(), BrakeStage::Engaging);
+        assert!(d.target_current_a() > 0.0);
+    }
+
+    #[test]
+    fn disable_operation_with_slow_down_ramp() {
+        let v0 = 50_000.0;
+        let (mut d, mut m, mut out) = enabled(10, v0);
+        cw(&mut d, 0x07); // 0x605C = 1 by default
+        assert_eq!(d.power_state(), PowerState::OperationEnabled);
+        for _ in 0..10 {
+            m.step(&mut d, 1e-3, &mut out);
+        }
+        assert!(m.vel_counts_s < v0 - 0.8 * f64::from(DEFAULT_PROFILE_DECEL) * 0.01);
+        for _ in 0..500 {
+            m.step(&mut d, 1e-3, &mut out);
+        }
+        assert_eq!(d.power_state(), PowerState::SwitchedOn);
+        assert!(d.brake_engaged());
+    }
+
+    #[test]
+    fn position_limit_fault_is_recoverable() {
+        let mut d = node();
+        let mut out = Outbox::default();
+        let p = *d.params();
+        for c in [0x06, 0x07, 0x0F] {
+            cw(&mut d, c);
+        }
+        let outside = joint_rad_to_counts(&p, 1.12);
+        d.tick(&meas(0), 1e-3, &mut out);
+        out.clear();
+        d.tick(&meas(outside), 1e-3, &mut out);
+        assert_eq!(d.power_state(), PowerState::FaultReactionActive);
+        assert!(out
+            .iter()
+            .any(|f| f.id() == 0x081 && f.data()[0..2] == EMCY_POSITION_LIMIT.to_le_bytes()));
+        for _ in 0..200 {
+            d.tick(&meas(outside), 1e-3, &mut out);
+        }
+        assert_eq!(d.power_state(), PowerState::Fault);
+        // Fault reset, re-enable outside the limit: no new fault.
+        assert_ne!(d.core.error_register(), 0);
+        cw(&mut d, 0x00);
+        cw(&mut d, 0x80);
+        assert_eq!(d.core.error_register(), 0, "error reset EMCY sent");
+        assert_eq!(d.status().error_code, 0);
+        assert_eq!(d.power_state(), PowerState::SwitchOnDisabled);
+        for c in [0x06, 0x07, 0x0F] {
+            cw(&mut d, c);
+        }
+        for _ in 0..50 {
+            d.tick(&meas(outside), 1e-3, &mut out);
+        }
+        assert_eq!(d.power_state(), PowerState::OperationEnabled);
+        // CST torque outward is zeroed (beyond the software limit too), inward passes.
+        assert_eq!(sdo_write(&mut d, 0x6071, 0, &1000i16.to_le_bytes()), 0);
+        d.tick(&meas(outside), 1e-3, &mut out);
+        assert_eq!(d.target_current_a(), 0.0);
+        assert_ne!(sw(&d) & Statusword::INTERNAL_LIMIT_ACTIVE, 0);
+        assert_eq!(sdo_write(&mut d, 0x6071, 0, &(-1000i16).to_le_bytes()), 0);
+        d.tick(&meas(outside), 1e-3, &mut out);
+        assert!(d.target_current_a() < 0.0);
+        // Driven back inside: re-armed, faults again beyond the limit.
+        d.tick(&meas(0), 1e-3, &mut out);
+        assert_eq!(d.power_state(), PowerState::OperationEnabled);
+        d.tick(&meas(outside), 1e-3, &mut out);
+        assert_eq!(d.power_state(), PowerState::FaultReactionActive);
+    }
+
+    #[test]
+    fn position_limit_faults_when_moving_further_out_after_reenable() {
+        let mut d = node();
+        let mut out = Outbox::default();
+        let p = *d.params();
+        let outside = joint_rad_to_counts(&p, 1.12);
+        // Enabled while outside (e.g. after a reset): allowed up to 1.12 + margin.
+        for c in [0x06, 0x07, 0x0F] {
+            cw(&mut d, c);
+        }
+        d.tick(&meas(outside), 1e-3, &mut out);
+        d.tick(&meas(joint_rad_to_counts(&p, 1.13)), 1e-3, &mut out);
+        assert_eq!(d.power_state(), PowerState::OperationEnabled);
+        d.tick(&meas(joint_rad_to_counts(&p, 1.15)), 1e-3, &mut out);
+        assert_eq!(d.power_state(), PowerState::FaultReactionActive);
+    }
+
+    #[test]
+    fn software_limit_clamps_csp_and_sets_bit_11() {
+        let (mut d, _m, mut out) = enabled(8, 0.0);
+        let max = d.core.od.get_i32(0x607D, 2).unwrap();
+        assert_eq!(sdo_write(&mut d, 0x607A, 0, &(max + 5000).to_le_bytes()), 0);
+        d.tick(&meas(0), 1e-3, &mut out);
+        assert_eq!(d.core.od.get_i32(0x60F4, 0), Ok(max));
+        assert_ne!(sw(&d) & Statusword::INTERNAL_LIMIT_ACTIVE, 0);
+        assert_ne!(sw(&d) & (1 << 13), 0, "following error beyond 0x6065");
+        assert_eq!(sdo_write(&mut d, 0x607A, 0, &100i32.to_le_bytes()), 0);
+        d.tick(&meas(0), 1e-3, &mut out);
+        assert_eq!(sw(&d) & Statusword::INTERNAL_LIMIT_ACTIVE, 0);
+        assert_eq!(sw(&d) & (1 << 13), 0);
+        assert_eq!(d.core.od.get_i32(0x60F4, 0), Ok(100));
+        // CSV: a velocity outward at the limit is zeroed.
+        assert_eq!(sdo_write(&mut d, 0x6060, 0, &[9]), 0);
+        assert_eq!(sdo_write(&mut d, 0x60FF, 0, &50_000i32.to_le_bytes()), 0);
+        d.tick(&meas(max + 10), 1e-3, &mut out);
+        assert_ne!(sw(&d) & Statusword::INTERNAL_LIMIT_ACTIVE, 0);
+    }
+
+    #[test]
+    fn torque_slope_limits_cst() {
+        let (mut d, mut m, mut out) = enabled(10, 0.0);
+        // 1000 per mille of rated torque per second = 0.1 N·m/s.
+        assert_eq!(sdo_write(&mut d, 0x6087, 0, &1000u32.to_le_bytes()), 0);
+        assert_eq!(sdo_write(&mut d, 0x6071, 0, &1000i16.to_le_bytes()), 0);
+        for _ in 0..100 {
+            m.step(&mut d, 1e-3, &mut out);
+        }
+        let torque = d.target_current_a() * 0.32;
+        assert!((torque - 0.01).abs() < 1e-6, "{torque}");
+        d.tick(&meas(m.pos_counts as i32), 0.0, &mut out);
+        assert!(d.target_current_a().is_finite());
+    }
+
+    fn abort_case(option: i16) -> (DriveNode, Outbox) {
+        let (mut d, _m, mut out) = enabled(10, 0.0);
+        assert_eq!(sdo_write(&mut d, 0x6007, 0, &option.to_le_bytes()), 0);
+        out.clear();
+        d.on_communication_lost(CommLoss::Heartbeat { producer: 0x7F }, &mut out);
+        for _ in 0..300 {
+            d.tick(&meas(0), 1e-3, &mut out);
+        }
+        (d, out)
+    }
+
+    #[test]
+    fn abort_connection_reactions() {
+        let (d, out) = abort_case(0);
+        assert_eq!(d.power_state(), PowerState::OperationEnabled);
+        assert_ne!(sw(&d) & Statusword::WARNING, 0);
+        assert!(out.iter().any(|f| f.id() == 0x081), "EMCY of the loss");
+
+        let (d, _) = abort_case(1);
+        assert_eq!(d.power_state(), PowerState::Fault);
+        assert_eq!(d.status().error_code, emcy::HEARTBEAT_ERROR);
+        assert!(d.brake_engaged());
+
+        let (mut d, mut out) = abort_case(2);
+        assert_eq!(d.power_state(), PowerState::SwitchOnDisabled);
+        assert!(d.brake_engaged());
+        assert_eq!(d.target_current_a(), 0.0);
+        d.tick(&meas(0), 1e-3, &mut out);
+
+        let (mut d, _m, mut out) = enabled(10, 0.0);
+        assert_eq!(sdo_write(&mut d, 0x6007, 0, &3i16.to_le_bytes()), 0);
+        d.on_communication_lost(CommLoss::Sync, &mut out);
+        assert_eq!(d.power_state(), PowerState::QuickStopActive);
+        for _ in 0..300 {
+            d.tick(&meas(0), 1e-3, &mut out);
+        }
+        assert_eq!(d.power_state(), PowerState::SwitchOnDisabled);
+    }
+
+    #[test]
+    fn nmt_leaving_operational_applies_0x6007() {
+        let (mut d, _m, mut out) = enabled(10, 0.0);
+        d.on_frame(&frame(0x000, &[0x01, 0]), 0, &mut out);
+        assert_eq!(sdo_write(&mut d, 0x6007, 0, &3i16.to_le_bytes()), 0);
+        d.on_frame(&frame(0x000, &[0x80, 0]), 0, &mut out);
+        assert_eq!(d.power_state(), PowerState::QuickStopActive);
+    }
+
+    #[test]
+    fn status_serializes_without_allocation_types() {
+        let d = node();
+        let s = d.status();
+        assert_eq!(s.node, NODE);
+        assert_eq!(s.cia402, "switch_on_disabled");
+        assert!(s.brake_engaged);
+        let j = serde_json::to_value(s).unwrap();
+        assert_eq!(j["nmt"], "pre_operational");
+        assert_eq!(j["mode"], 10);
     }
 }
