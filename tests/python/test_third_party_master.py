@@ -166,6 +166,7 @@ def test_basenode402_quick_stop_ramps(bench, eds_path):
     node.sdo[0x605A].raw = 6  # quick stop ramp, stay in QUICK STOP ACTIVE
     node.sdo[0x6085].raw = int(decel_joint * COUNTS_PER_JOINT_RAD)
     node.sdo[0x6060].raw = 9
+    node.nmt.state = "PRE-OPERATIONAL"
     node.setup_402_state_machine()
     node.rpdo[1]["Controlword"].raw = 0x00
     node.rpdo[1]["Target torque"].raw = 0
@@ -227,6 +228,7 @@ def test_event_driven_tpdo_with_inhibit_time(bench, eds_path):
     t0 = time.monotonic()
     for k in range(20):
         node.sdo[0x6040].raw = 0x06 if k % 2 == 0 else 0x00
+        time.sleep(0.003)  # about 80 ms of changes, faster than the inhibit time allows
     final = node.sdo[0x6041].raw
     time.sleep(0.1)
     frames = [(t, d) for t, d in bench.seen(0x281) if t >= t0]
