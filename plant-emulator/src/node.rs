@@ -672,12 +672,10 @@ impl NodeCore {
                     let _ = self.consumer.add(node, ms);
                 }
             }
-            Some(_) => {
-                if self.comm_errors & COND_HEARTBEAT != 0 && self.all_producers_alive() {
-                    self.clear_conditions(COND_HEARTBEAT, out);
-                }
+            Some(_) if self.comm_errors & COND_HEARTBEAT != 0 && self.all_producers_alive() => {
+                self.clear_conditions(COND_HEARTBEAT, out);
             }
-            None => {}
+            Some(_) | None => {}
         }
     }
 

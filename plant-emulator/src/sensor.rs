@@ -80,8 +80,22 @@ impl SensorNode {
         ev
     }
 
-    /// At SYNC: publishes forces (N, per axis) and sends the TPDO. RT-safe.
+    /// At SYNC: publishes forces (N, per axis) and sends the TPDO. Without the SYNC's time
+    /// this does no SYNC supervision: prefer [`SensorNode::on_sync_at`]. RT-safe.
     pub fn on_sync(&mut self, forces_n: &[f64], out: &mut Outbox) {
+        self.publish(forces_n);
+        self.core.send_sync_tpdos(out);
+    }
+
+    /// At a SYNC received at `now_us`: publishes forces (N, per axis), notes the SYNC for
+    /// supervision (0x1006) and sends the synchronous TPDOs due ([`NodeCore::on_sync`]).
+    /// RT-safe.
+    pub fn on_sync_at(&mut self, now_us: u64, forces_n: &[f64], out: &mut Outbox) {
+        self.publish(forces_n);
+        self.core.on_sync(now_us, out);
+    }
+
+    fn publish(&mut self, forces_n: &[f64]) {
         for (i, f) in forces_n.iter().take(3).enumerate() {
             let mn = (f * 1000.0)
                 .round()
@@ -91,6 +105,5 @@ impl SensorNode {
                 .od
                 .set_i32(rig_profile::OBJ_FORCE, i as u8 + 1, mn);
         }
-        self.core.send_sync_tpdos(out);
     }
 }
