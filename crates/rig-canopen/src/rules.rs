@@ -245,3 +245,97 @@ pub fn check_mapping_count(od: &ObjectDictionary, map_index: u16, n: u8) -> Resu
     }
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::od::{Access, Entry, Value};
+    use crate::pdo::{insert_pdo_objects, PdoDefault, PdoKind};
+    use crate::NodeId;
+
+    fn od() -> ObjectDictionary {
+        let node = NodeId::new(1).unwrap();
+        let mut od = ObjectDictionary::new();
+        crate::objects::insert_communication_objects(&mut od, 0, 0, 0, 0, 0, "", 0).unwrap();
+        od.insert(
+            Entry::new(0x6041, 0, DataType::U16, Access::Ro, Value::U16(0)).pdo_mappable(true),
+        )
+        .unwrap();
+        od.insert(
+            Entry::new(0x6040, 0, DataType::U16, Access::Rw, Value::U16(0)).pdo_mappable(true),
+        )
+        .unwrap();
+        let t1 = PdoDefault::standard(PdoKind::Tpdo, 1, node, 1, &[(0x6041, 0, 16)]).unwrap();
+        insert_pdo_objects(&mut od, node, &[], &[t1]).unwrap();
+        od
+    }
+
+    #[test]
+    fn restricted_ids() {
+        for id in [
+            0x000, 0x07F, 0x101, 0x180, 0x581, 0x5FF, 0x601, 0x67F, 0x6E0, 0x701, 0x7FF,
+        ] {
+            assert!(is_restricted_can_id(id), "{id:#x}");
+        }
+        for id in [
+            0x080, 0x0FF, 0x100, 0x181, 0x200, 0x580, 0x600, 0x680, 0x6DF, 0x700,
+        ] {
+            assert!(!is_restricted_can_id(id), "{id:#x}");
+        }
+    }
+
+    #[test]
+    fn pdo_rules_through_the_dictionary() {
+        let mut od = od();
+        let w32 = |od: &mut ObjectDictionary, i, s, v: u32| {
+            od.write_bytes_from_sdo(i, s, &v.to_le_bytes())
+        };
+        // Valid TPDO1: CAN id locked, mapping locked; bit 31 toggles.
+        assert_eq!(
+            w32(&mut od, 0x1800, 1, 0x4000_0185),
+            Err(SdoAbort::VALUE_RANGE)
+        );
+        assert_eq!(
+            w32(&mut od, 0x1A00, 1, 0),
+            Err(SdoAbort::UNSUPPORTED_ACCESS)
+        );
+        w32(&mut od, 0x1800, 1, 0xC000_0181).unwrap();
+        assert!(!pdo_is_valid(&od, 0x1800));
+        assert_eq!(
+            w32(&mut od, 0x1A00, 1, 0),
+            Err(SdoAbort::UNSUPPORTED_ACCESS)
+        );
+        od.write_bytes_from_sdo(0x1A00, 0, &[0]).unwrap();
+        assert_eq!(
+            w32(&mut od, 0x1800, 1, 0x4000_0181),
+            Err(SdoAbort::VALUE_RANGE)
+        );
+        w32(&mut od, 0x1A00, 1, 0x6040_0010).unwrap();
+        od.write_bytes_from_sdo(0x1A00, 0, &[1]).unwrap();
+        // Restricted id refused when enabling, a free one accepted.
+        assert_eq!(
+            w32(&mut od, 0x1800, 1, 0x4000_0701),
+            Err(SdoAbort::VALUE_RANGE)
+        );
+        w32(&mut od, 0x1800, 1, 0x4000_0191).unwrap();
+        assert!(pdo_is_valid(&od, 0x1800));
+        // RPDO2 (invalid, empty): a read-only object is refused, a dummy accepted.
+        assert_eq!(
+            w32(&mut od, 0x1601, 1, 0x6041_0010),
+            Err(SdoAbort::NOT_MAPPABLE)
+        );
+        w32(&mut od, 0x1601, 1, 0x0006_0010).unwrap();
+        assert_eq!(
+            w32(&mut od, 0x1601, 2, 0x0006_0008),
+            Err(SdoAbort::NOT_MAPPABLE)
+        );
+        // An empty entry inside the count.
+        assert_eq!(
+            od.write_bytes_from_sdo(0x1601, 0, &[2]),
+            Err(SdoAbort::NOT_MAPPABLE)
+        );
+        od.write_bytes_from_sdo(0x1601, 0, &[1]).unwrap();
+        // Application writes bypass the rules.
+        od.set_u32(0x1800, 1, 0x4000_0185).unwrap();
+    }
+}
