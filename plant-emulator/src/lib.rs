@@ -8,6 +8,7 @@ pub mod emulator;
 pub mod http;
 pub mod load_spec;
 pub mod node;
+pub mod od_doc;
 pub mod params;
 pub mod runner;
 pub mod sensor;

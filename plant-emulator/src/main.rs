@@ -80,6 +80,9 @@ struct Cli {
     /// Print the online parameters as a markdown table and exit.
     #[arg(long)]
     print_params_md: bool,
+    /// Print the drive's and the sensor's object dictionaries as markdown tables and exit.
+    #[arg(long)]
+    print_od_md: bool,
     /// Run an FMI 3.0 or 2.0 co-simulation FMU as the mechanics instead of the native rig;
     /// the drives, encoders, sensor models and the CAN side stay the emulator's.
     #[arg(long, value_name = "FILE.fmu")]
@@ -140,6 +143,10 @@ fn main() {
 
 fn real_main() -> Result<()> {
     let cli = Cli::parse();
+    if cli.print_od_md {
+        print!("{}", plant_emulator::od_doc::od_tables_markdown()?);
+        return Ok(());
+    }
     if let Some(dir) = &cli.write_eds {
         return write_eds(dir);
     }

@@ -80,8 +80,9 @@ class CliRecorder:
 
     def stop(self):
         wait_quiet(lambda: self.log_path.stat().st_size if self.log_path.exists() else 0)
-        # The logger flushes and closes the file on Ctrl-C.
-        assert self.proc.signal(signal.SIGINT, timeout=10) == 0, self.proc.stderr()
+        # The logger flushes and closes the file on Ctrl-C (slow to exit on a loaded machine: a
+        # CI run once needed more than 10 s).
+        assert self.proc.signal(signal.SIGINT, timeout=45) == 0, self.proc.stderr()
 
 
 @pytest.fixture
