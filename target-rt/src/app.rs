@@ -114,6 +114,9 @@ pub struct SafetyParams {
     pub consumer_time_ms: u16,
     /// RPDO1 deadline 0x1400 sub5, in periods (rounded up to ms, at least 1 ms).
     pub rpdo_deadline_periods: u32,
+    /// Value written to 0x1006 (us); 0 = the cycle period (CiA 301). The drives time out
+    /// SYNC after 1.5 x 0x1006: a host whose wake latency exceeds half a period trips them.
+    pub comm_cycle_period_us: u32,
     /// Realtime: a wake more than this many periods late stops the run; 0 = off.
     pub stall_budget_periods: u32,
     /// Realtime: this many consecutive overruns stop the run; 0 = off.
@@ -132,6 +135,7 @@ impl Default for SafetyParams {
             abort_connection_option: 3,
             consumer_time_ms: rig_profile::MASTER_CONSUMER_TIME_MS,
             rpdo_deadline_periods: 10,
+            comm_cycle_period_us: 0,
             stall_budget_periods: 3,
             max_consecutive_overruns: 5,
             torque_rate_limit: 0.5,

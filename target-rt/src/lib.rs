@@ -138,7 +138,11 @@ fn run_with_stop<S: runner::StopFlag + Send + Sync + 'static>(
         feedback_loss_cycles,
         consumer_time_ms: safety.consumer_time_ms,
         abort_connection_option: safety.abort_connection_option,
-        period_us: u32::try_from(opts.period_us).unwrap_or(u32::MAX),
+        period_us: if safety.comm_cycle_period_us > 0 {
+            safety.comm_cycle_period_us
+        } else {
+            u32::try_from(opts.period_us).unwrap_or(u32::MAX)
+        },
         rpdo_deadline_ms: if safety.rpdo_deadline_periods == 0 {
             0
         } else {
@@ -221,16 +225,23 @@ fn run_with_stop<S: runner::StopFlag + Send + Sync + 'static>(
             | master::StopReason::HeartbeatLost { .. }
             | master::StopReason::CycleStall { .. }
             | master::StopReason::Overruns { .. },
-        ) if opts.mode == Mode::Realtime => {
-            let window_ns = (opts.period_us as f64 * 1e3 * feedback_window) as u64;
-            Some(if stats.wake_latency_before_stop_ns > window_ns {
-                report::AbnormalCause::HostStalled
-            } else {
-                report::AbnormalCause::PlantSilent
-            })
+        ) if opts.mode == Mode::Realtime => Some(()),
+        // The drive's own supervision (SYNC, RPDO deadline, heartbeat: EMCY 0x81xx / 0x82xx).
+        Some(master::StopReason::DriveFault { emcy_code, .. })
+            if opts.mode == Mode::Realtime && matches!(emcy_code >> 8, 0x81 | 0x82) =>
+        {
+            Some(())
         }
         _ => None,
-    };
+    }
+    .map(|()| {
+        let window_ns = (opts.period_us as f64 * 1e3 * feedback_window) as u64;
+        if stats.wake_latency_before_stop_ns > window_ns {
+            report::AbnormalCause::HostStalled
+        } else {
+            report::AbnormalCause::PlantSilent
+        }
+    });
     let mut rep = RunReport {
         exit_code: 0,
         outcome: String::new(),

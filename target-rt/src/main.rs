@@ -61,6 +61,11 @@ struct Cli {
     /// Print the online parameters as a markdown table and exit.
     #[arg(long)]
     print_params_md: bool,
+    /// Value written to every drive's 0x1006 communication cycle period (us) [default: the
+    /// period]. The drives time out SYNC after 1.5 x this; on a host whose wake latency exceeds
+    /// half a period give e.g. 2 periods.
+    #[arg(long)]
+    comm_cycle_period_us: Option<u32>,
     /// CAN bitrate (bit/s) for the start-up bus budget check; the interface itself is set up outside.
     #[arg(long, default_value_t = target_rt::busplan::DEFAULT_BITRATE, value_parser = clap::value_parser!(u32).range(10_000..=1_000_000))]
     bitrate: u32,
@@ -186,6 +191,9 @@ fn real_main() -> Result<i32> {
         period_s: cli.period_us as f64 * 1e-6,
         ..AppParams::default()
     };
+    if let Some(v) = cli.comm_cycle_period_us {
+        params.safety.comm_cycle_period_us = v;
+    }
     if let Some(path) = &cli.friction_model {
         let text = std::fs::read_to_string(path)
             .with_context(|| format!("reading friction model {}", path.display()))?;

@@ -143,6 +143,8 @@ pub struct TargetParams {
     pub consumer_time_ms: i64,
     /// RPDO1 deadline (periods). Stopped only.
     pub rpdo_deadline_periods: i64,
+    /// 0x1006 value (us), 0 = the period. Stopped only.
+    pub comm_cycle_period_us: i64,
     /// Late-wake budget (periods). Stopped only.
     pub stall_budget_periods: i64,
     /// Consecutive overruns that stop the run. Stopped only.
@@ -279,6 +281,7 @@ static SCHEMA: &[ParamSpec] = &[
     i("abort_connection_option", "", 0.0, 3.0, 3, "0x6007 abort connection option code written to every drive: 0 none, 1 fault, 2 disable voltage, 3 quick stop"),
     i("consumer_time_ms", "ms", 1.0, 65_535.0, 60, "0x1016 sub1 consumer time of the master's heartbeat (node 0x7F, produced every 20 ms) written to every drive"),
     i("rpdo_deadline_periods", "periods", 0.0, 1000.0, 10, "RPDO1 deadline 0x1400 sub5 written to every drive, in periods (rounded up to ms, at least 1 ms); 0 = not written"),
+    i("comm_cycle_period_us", "us", 0.0, 4_000_000_000.0, 0, "Value written to every drive's 0x1006 communication cycle period; 0 = the cycle period. The drives time out SYNC after 1.5 x 0x1006, so a host with wake latencies above half a period needs a larger value (e.g. 2 periods: the drive's SYNC timeout then equals the default stall budget); --comm-cycle-period-us"),
     i("stall_budget_periods", "periods", 0.0, 1000.0, 3, "Realtime: a cycle waking more than this many periods late ends the run with a controlled stop; 0 = off"),
     i("max_consecutive_overruns", "cycles", 0.0, 100_000.0, 5, "Realtime: this many consecutive overruns end the run with a controlled stop; 0 = off"),
     f("torque_rate_limit", "N·m/ms", 0.001, 100.0, 0.5, "Rate limit of the motor torque command (N·m per ms at the motor)"),
@@ -337,6 +340,7 @@ impl TargetParams {
             abort_connection_option: i64::from(app.safety.abort_connection_option),
             consumer_time_ms: i64::from(app.safety.consumer_time_ms),
             rpdo_deadline_periods: i64::from(app.safety.rpdo_deadline_periods),
+            comm_cycle_period_us: i64::from(app.safety.comm_cycle_period_us),
             stall_budget_periods: i64::from(app.safety.stall_budget_periods),
             max_consecutive_overruns: i64::from(app.safety.max_consecutive_overruns),
             torque_rate_limit: app.safety.torque_rate_limit,
@@ -399,6 +403,7 @@ impl TargetParams {
         s.abort_connection_option = i16::try_from(self.abort_connection_option).unwrap_or(3);
         s.consumer_time_ms = u16::try_from(self.consumer_time_ms).unwrap_or(u16::MAX);
         s.rpdo_deadline_periods = u32::try_from(self.rpdo_deadline_periods).unwrap_or(10);
+        s.comm_cycle_period_us = u32::try_from(self.comm_cycle_period_us).unwrap_or(0);
         s.stall_budget_periods = u32::try_from(self.stall_budget_periods).unwrap_or(3);
         s.max_consecutive_overruns = u32::try_from(self.max_consecutive_overruns).unwrap_or(5);
         s.torque_rate_limit = self.torque_rate_limit;
@@ -450,6 +455,7 @@ impl ParamSet for TargetParams {
             "abort_connection_option" => I64(self.abort_connection_option),
             "consumer_time_ms" => I64(self.consumer_time_ms),
             "rpdo_deadline_periods" => I64(self.rpdo_deadline_periods),
+            "comm_cycle_period_us" => I64(self.comm_cycle_period_us),
             "stall_budget_periods" => I64(self.stall_budget_periods),
             "max_consecutive_overruns" => I64(self.max_consecutive_overruns),
             "torque_rate_limit" => F64(self.torque_rate_limit),
@@ -496,6 +502,7 @@ impl ParamSet for TargetParams {
             "abort_connection_option" => self.abort_connection_option = i()?,
             "consumer_time_ms" => self.consumer_time_ms = i()?,
             "rpdo_deadline_periods" => self.rpdo_deadline_periods = i()?,
+            "comm_cycle_period_us" => self.comm_cycle_period_us = i()?,
             "stall_budget_periods" => self.stall_budget_periods = i()?,
             "max_consecutive_overruns" => self.max_consecutive_overruns = i()?,
             "torque_rate_limit" => self.torque_rate_limit = x()?,

@@ -1,0 +1,277 @@
+//! target-rt fails safe: SIGTERM mid-run starts a controlled stop (quick stop, then disable
+//! voltage) that the plant's truth shows; a killed plant is reported with every lost node; a
+//! run that never enables exits non-zero.
+//!
+//! Exit codes (target-rt `report::exit`): 0 bound reached cleanly, 1 abnormal, 3 signal with
+//! the controlled stop cut short, 128 + signal (143 SIGTERM) signal with a completed stop.
+
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use rig_tests::{bin, private_bus, scratch, start_plant, Csv, Proc};
+
+/// Cycles from the plant's drive leaving OPERATION ENABLED to zero target current for good.
+const MAX_CYCLES_TO_ZERO_TORQUE: usize = 600;
+/// Joint excursion after the stop (rad).
+const MAX_EXCURSION_RAD: f64 = 0.05;
+
+fn report(path: &std::path::Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(path).expect("report")).expect("report JSON")
+}
+
+fn spawn_target(bus: &str, args: &[&str]) -> Proc {
+    let child = Command::new(bin("target-rt"))
+        .arg("--bus")
+        .arg(bus)
+        .args(args)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("starting target-rt");
+    Proc(child)
+}
+
+/// Waits until the capture has `rows` rows with `running` = 1 (or panics after `secs`).
+fn wait_running(capture: &std::path::Path, rows: usize, secs: u64) {
+    let deadline = Instant::now() + Duration::from_secs(secs);
+    loop {
+        if let Ok(text) = std::fs::read_to_string(capture) {
+            let running = text
+                .lines()
+                .skip(1)
+                .filter(|l| l.split(',').nth(3) == Some("1"))
+                .count();
+            if running >= rows {
+                return;
+            }
+        }
+        assert!(
+            Instant::now() < deadline,
+            "target-rt never ran {rows} cycles"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+fn signal(p: &Proc, sig: &str) {
+    let ok = Command::new("kill")
+        .arg(format!("-{sig}"))
+        .arg(p.0.id().to_string())
+        .status()
+        .expect("kill")
+        .success();
+    assert!(ok, "kill -{sig} failed");
+}
+
+fn finish(mut p: Proc, secs: u64) -> (i32, String, String) {
+    let deadline = Instant::now() + Duration::from_secs(secs);
+    loop {
+        if let Ok(Some(_)) = p.0.try_wait() {
+            break;
+        }
+        assert!(Instant::now() < deadline, "target-rt did not exit");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let child = std::mem::replace(
+        &mut p.0,
+        Command::new("true").spawn().expect("placeholder process"),
+    );
+    let out = child.wait_with_output().expect("target-rt output");
+    (
+        out.status.code().unwrap_or(-1),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+/// From the truth: (cycles from the drive leaving OPERATION ENABLED to zero target current
+/// for the rest of the file, max |theta - theta at the stop|) for axis `a`.
+fn stop_in_truth(truth: &Csv, a: &str) -> (usize, f64) {
+    let sw = truth.col(&format!("{a}.statusword"));
+    let cur = truth.col(&format!("{a}.target_current_a"));
+    let theta = truth.col(&format!("{a}.theta"));
+    let event = truth.col("sync_event");
+    let enabled = |s: f64| (s as u32) & 0x6F == 0x27;
+    let first_enabled = sw.iter().position(|&s| enabled(s)).expect("never enabled");
+    let stop = first_enabled
+        + sw[first_enabled..]
+            .iter()
+            .position(|&s| !enabled(s))
+            .expect("never left operation enabled");
+    let last_nonzero = cur
+        .iter()
+        .rposition(|c| c.abs() > 1e-9)
+        .unwrap_or(stop)
+        .max(stop);
+    // Count SYNC rows (cycles) between the stop and the last non-zero current.
+    let cycles = event[stop..=last_nonzero]
+        .iter()
+        .filter(|&&e| e > 0.5)
+        .count();
+    let excursion = theta[stop..]
+        .iter()
+        .map(|t| (t - theta[stop]).abs())
+        .fold(0.0, f64::max);
+    (cycles, excursion)
+}
+
+fn sigterm_mid_run(mode: &str) {
+    let dir = scratch(&format!("sigterm-{mode}"));
+    let bus = private_bus();
+    let truth = dir.join("truth.csv");
+    let mut plant_args = vec![
+        "--mode",
+        mode,
+        "--rt-priority",
+        "0",
+        "--truth",
+        truth.to_str().unwrap(),
+    ];
+    if mode == "lockstep" {
+        plant_args.extend(["--idle-exit-s", "3"]);
+    }
+    let plant = start_plant(&bus, &plant_args);
+    let rep = dir.join("report.json");
+    let cap = dir.join("capture.csv");
+    let mut args = vec![
+        "--mode",
+        mode,
+        "--cycles",
+        "200000",
+        "--rt-priority",
+        "0",
+        "--http",
+        "off",
+        "--report",
+        rep.to_str().unwrap(),
+        "--capture",
+        cap.to_str().unwrap(),
+    ];
+    if mode == "realtime" {
+        // The drives time out SYNC after 1.5 x 0x1006: this shared host's wake latency
+        // reaches a few ms, so give them the master's own stall budget.
+        args.extend(["--comm-cycle-period-us", "3000"]);
+    }
+    let target = spawn_target(&bus, &args);
+    wait_running(&cap, 1500, 30);
+    signal(&target, "TERM");
+    let (code, stdout, stderr) = finish(target, 20);
+    drop(plant);
+    assert_eq!(code, 143, "exit code\n{stdout}\n{stderr}");
+    let r = report(&rep);
+    assert_eq!(r["stop_reason"]["kind"], "signal", "{r}");
+    assert_eq!(r["stop_reason"]["signal"], 15, "{r}");
+    assert_eq!(r["exit_code"], 143, "{r}");
+    assert_eq!(r["quick_stop_timed_out"], false, "{r}");
+    for d in r["drives"].as_array().unwrap() {
+        assert_eq!(d["power_state"], "SwitchOnDisabled", "{d}");
+    }
+    let t = Csv::read(&truth);
+    for a in ["x", "y"] {
+        let (cycles, excursion) = stop_in_truth(&t, a);
+        println!(
+            "{mode} {a}: zero torque {cycles} cycles after the stop, excursion {excursion:.4} rad, quick stop {} cycles",
+            r["quick_stop_cycles"]
+        );
+        assert!(
+            cycles <= MAX_CYCLES_TO_ZERO_TORQUE,
+            "{a}: {cycles} cycles to zero torque"
+        );
+        assert!(
+            excursion < MAX_EXCURSION_RAD,
+            "{a}: excursion {excursion} rad"
+        );
+    }
+}
+
+/// SIGTERM in lockstep: exit 143, reason "signal", the plant's drive torque is zero within
+/// `MAX_CYCLES_TO_ZERO_TORQUE` cycles and the arm moves less than `MAX_EXCURSION_RAD`.
+#[test]
+fn sigterm_in_lockstep_stops_under_control() {
+    sigterm_mid_run("lockstep");
+}
+
+/// The same in realtime.
+#[test]
+fn sigterm_in_realtime_stops_under_control() {
+    sigterm_mid_run("realtime");
+}
+
+/// A plant killed mid-run: the report names every lost node (both drives and the sensor).
+#[test]
+fn killed_plant_report_names_every_lost_node() {
+    let dir = scratch("killed-plant");
+    let bus = private_bus();
+    let mut plant = start_plant(&bus, &["--mode", "realtime", "--rt-priority", "0"]);
+    let rep = dir.join("report.json");
+    let cap = dir.join("capture.csv");
+    let target = spawn_target(
+        &bus,
+        &[
+            "--mode",
+            "realtime",
+            "--cycles",
+            "60000",
+            "--rt-priority",
+            "0",
+            "--http",
+            "off",
+            "--comm-cycle-period-us",
+            "3000",
+            "--report",
+            rep.to_str().unwrap(),
+            "--capture",
+            cap.to_str().unwrap(),
+        ],
+    );
+    wait_running(&cap, 1000, 30);
+    let _ = plant.0.kill();
+    let (code, stdout, stderr) = finish(target, 20);
+    assert_eq!(code, 1, "{stdout}\n{stderr}");
+    let r = report(&rep);
+    let mut lost: Vec<u64> = r["lost_nodes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|l| l["node"].as_u64().unwrap())
+        .collect();
+    lost.sort_unstable();
+    assert_eq!(lost, [1, 2, 0x10], "{r}");
+    assert!(
+        stderr.contains("FeedbackLost") || stderr.contains("HeartbeatLost"),
+        "{stderr}"
+    );
+    assert!(!r["abnormal_cause"].is_null(), "{r}");
+}
+
+/// A run that ends before the drives are enabled exits non-zero and says so.
+#[test]
+fn a_run_that_never_enables_exits_non_zero() {
+    let dir = scratch("never-enables");
+    let bus = private_bus();
+    let _plant = start_plant(&bus, &["--mode", "lockstep", "--idle-exit-s", "3"]);
+    let rep = dir.join("report.json");
+    let target = spawn_target(
+        &bus,
+        &[
+            "--mode",
+            "lockstep",
+            "--cycles",
+            "1",
+            "--rt-priority",
+            "0",
+            "--http",
+            "off",
+            "--report",
+            rep.to_str().unwrap(),
+        ],
+    );
+    let (code, stdout, stderr) = finish(target, 30);
+    assert_eq!(code, 1, "{stdout}\n{stderr}");
+    let r = report(&rep);
+    assert_eq!(r["reached_run"], false, "{r}");
+    assert!(
+        r["outcome"].as_str().unwrap().contains("never reached"),
+        "{r}"
+    );
+}
