@@ -627,7 +627,7 @@ mod tests {
         assert_eq!(index(0, ax::BRAKE), 39);
         assert_eq!(index(1, ax::BRAKE), 39 + PER_AXIS_V2);
         assert_eq!(index(1, PER_AXIS - 1), N_VARS - 1);
-        let mut seen = vec![false; N_VARS];
+        let mut seen = [false; N_VARS];
         for a in 0..AXES {
             for k in 0..PER_AXIS {
                 assert!(!std::mem::replace(&mut seen[index(a, k)], true));

@@ -26,6 +26,14 @@ fn rig_plant_fmu() -> PathBuf {
     p
 }
 
+/// pythonfmu runs the model in the embedded interpreter, which is not made for instances on
+/// several threads at once (the test harness' threads crash it): every test that uses the
+/// inertia FMU holds this lock for its whole run (take it first, so it is released last).
+fn python_lock() -> std::sync::MutexGuard<'static, ()> {
+    static LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    LOCK.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 fn inertia_fmu() -> PathBuf {
     let p = fmu_path("INERTIA_FMU", "Inertia.fmu");
     assert!(
@@ -260,6 +268,7 @@ fn real_brake_engaged_output_is_thresholded() {
 #[test]
 #[ignore = "needs target/fmu/Inertia.fmu (scripts/fmu/test.sh)"]
 fn fmu_without_brake_reports_unsupported() {
+    let _python = python_lock();
     let mapping = FmuMapping::from_json(
         r#"{"axes": [{"name": "J", "command": {"name": "tau"}, "theta": {"name": "phi_deg"}}]}"#,
     )
@@ -295,6 +304,7 @@ fn unknown_variable_and_bad_parameter_are_load_errors() {
 #[test]
 #[ignore = "needs target/fmu/Inertia.fmu (scripts/fmu/test.sh)"]
 fn pythonfmu_inertia_matches_analytic_solution() {
+    let _python = python_lock();
     let (j, b, torque_per_amp, i_cmd) = (0.5, 2.0, 2.0, 1.5);
     let mapping = FmuMapping::from_json(&format!(
         r#"{{
@@ -366,6 +376,7 @@ fn missing_and_malformed_files_are_errors() {
 #[test]
 #[ignore = "needs target/fmu/Inertia.fmu (scripts/fmu/test.sh)"]
 fn fmi2_boolean_and_real_brake_inputs() {
+    let _python = python_lock();
     for (brake, engaged) in [("clamp", Some("clamped")), ("clamp_cmd", None)] {
         let engaged_json = engaged
             .map(|e| format!(r#", "brake_engaged": {{"name": "{e}"}}"#))
