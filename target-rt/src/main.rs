@@ -66,6 +66,10 @@ struct Cli {
     /// half a period give e.g. 2 periods.
     #[arg(long)]
     comm_cycle_period_us: Option<u32>,
+    /// Set an online parameter before the run, NAME=VALUE (repeatable; names and ranges as
+    /// --print-params-md lists them, e.g. --set stall_budget_periods=10).
+    #[arg(long = "set", value_name = "NAME=VALUE")]
+    set: Vec<String>,
     /// CAN bitrate (bit/s) for the start-up bus budget check; the interface itself is set up outside.
     #[arg(long, default_value_t = target_rt::busplan::DEFAULT_BITRATE, value_parser = clap::value_parser!(u32).range(10_000..=1_000_000))]
     bitrate: u32,
@@ -191,6 +195,29 @@ fn real_main() -> Result<i32> {
         period_s: cli.period_us as f64 * 1e-6,
         ..AppParams::default()
     };
+    if !cli.set.is_empty() {
+        let mut batch = serde_json::Map::new();
+        for kv in &cli.set {
+            let Some((name, value)) = kv.split_once('=') else {
+                bail!("--set {kv}: expected NAME=VALUE");
+            };
+            let v = serde_json::from_str(value)
+                .unwrap_or_else(|_| serde_json::Value::String(value.to_string()));
+            batch.insert(name.trim().to_string(), v);
+        }
+        let current = target_rt::params::TargetParams::from_app(&params);
+        let next = rig_params::apply_batch(&current, &batch, false).map_err(|e| {
+            anyhow::anyhow!(
+                "--set: {}",
+                e.errors
+                    .iter()
+                    .map(|x| x.to_string())
+                    .collect::<Vec<_>>()
+                    .join("; ")
+            )
+        })?;
+        next.write_into(&mut params);
+    }
     if let Some(v) = cli.comm_cycle_period_us {
         params.safety.comm_cycle_period_us = v;
     }

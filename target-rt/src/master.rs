@@ -957,7 +957,7 @@ impl Master {
             return;
         }
         let k = self.monitor_cursor % (2 * drives);
-        let (index, expected) = if k % 2 == 0 {
+        let (index, expected) = if k.is_multiple_of(2) {
             (0x6072, u32::from(self.cfg.max_torque_permille))
         } else {
             (0x6073, u32::from(self.cfg.max_current_permille))
@@ -1679,7 +1679,7 @@ mod tests {
         fn cycle(&mut self) {
             self.now_us += 1000;
             let now = self.now_us;
-            if !self.silent && now % 100_000 == 0 {
+            if !self.silent && now.is_multiple_of(100_000) {
                 for node in [1u16, 2, 0x10] {
                     self.pending
                         .push(CanFrame::new(0x700 + node, &[0x05]).unwrap());

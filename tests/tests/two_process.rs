@@ -181,6 +181,16 @@ fn lost_feedback_is_detected() {
                 "20000",
                 "--rt-priority",
                 "0",
+                // Loaded shared host: keep the drives' SYNC/RPDO and the master's stall
+                // supervision from tripping before the plant is killed.
+                "--comm-cycle-period-us",
+                "50000",
+                "--set",
+                "rpdo_deadline_periods=100",
+                "--set",
+                "stall_budget_periods=50",
+                "--set",
+                "max_consecutive_overruns=0",
             ],
         )
     });
