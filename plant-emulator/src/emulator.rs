@@ -6,7 +6,7 @@
 //! before this SYNC, which set the currents for the next period (CiA 301 synchronous PDOs).
 
 use rig_can::{CanFrame, Outbox};
-use rig_canopen::sync::decode_sync;
+use rig_canopen::sync::decode_sync_with_cob;
 use rig_canopen::{CanOpenError, NodeId};
 use rig_physics::{AxisParams, AxisTruth, LoadConfig, Measurements, PhysicsError, Plant, Rig};
 use rig_physics::{RopeLoad, Schedule};
@@ -305,7 +305,7 @@ impl Emulator {
         }
         let now_us = (now_s.max(0.0) * 1e6) as u64;
         if self.is_sync(f) {
-            return match decode_sync(f) {
+            return match decode_sync_with_cob(f, u32::from(f.id())) {
                 Ok(counter) => {
                     let dt = match lockstep_period_s {
                         // Lockstep: only the bus SYNC (the first drive's COB-ID) moves time.
@@ -456,7 +456,7 @@ impl Emulator {
         if let Some(s) = self.sensor.as_mut().filter(|s| s.core.is_sync(f)) {
             if self.tpdo_drop_probability > 0.0 {
                 self.scratch.clear();
-                s.on_sync(&forces[..axes], &mut self.scratch);
+                s.on_sync_at(now_us, &forces[..axes], &mut self.scratch);
                 Self::forward_or_drop(
                     &self.scratch,
                     out,
@@ -465,7 +465,7 @@ impl Emulator {
                     &mut self.stats.tpdo_dropped,
                 );
             } else {
-                s.on_sync(&forces[..axes], out);
+                s.on_sync_at(now_us, &forces[..axes], out);
             }
         }
         // The RPDOs latched before this SYNC set the commands for the next period.

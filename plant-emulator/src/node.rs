@@ -13,7 +13,7 @@ use rig_canopen::heartbeat::{HeartbeatConsumer, HeartbeatProducer, CONSUMER_CAPA
 use rig_canopen::nmt::{NmtAction, NmtCommand, NmtSlave, NmtState};
 use rig_canopen::objects::{
     COB_ID_SYNC, COMMUNICATION_CYCLE_PERIOD, CONSUMER_HEARTBEAT, ERROR_BEHAVIOUR, ERROR_FIELD,
-    ERROR_FIELD_DEPTH, ERROR_REGISTER, PRODUCER_HEARTBEAT,
+    ERROR_FIELD_DEPTH, ERROR_REGISTER, PRODUCER_HEARTBEAT, SYNC_TIMEOUT,
 };
 use rig_canopen::od::ObjectDictionary;
 use rig_canopen::pdo::{PdoComm, PdoKind, PdoMapping, RpdoLatch, RpdoPayload, TpdoTrigger};
@@ -42,7 +42,8 @@ pub struct NodeStats {
 pub enum CommLoss {
     /// No heartbeat from `producer` within its 0x1016 consumer time (EMCY 0x8130).
     Heartbeat { producer: u8 },
-    /// No SYNC for more than 1.5 x 0x1006 (EMCY 0x8100, manufacturer byte 0x18).
+    /// No SYNC for longer than 0x2120 (default 1.5 x 0x1006) (EMCY 0x8100, manufacturer byte
+    /// 0x18).
     Sync,
     /// RPDO number `rpdo` (1..=4, object 0x1400 + rpdo - 1) missed its event-timer deadline
     /// (EMCY 0x8250).
@@ -846,9 +847,13 @@ impl NodeCore {
             );
         }
         let period = u64::from(self.od.get_u32(COMMUNICATION_CYCLE_PERIOD, 0).unwrap_or(0));
-        if let (Some(last), false, true) = (self.last_sync_us, self.sync_timed_out, period > 0) {
+        let timeout = match u64::from(self.od.get_u32(SYNC_TIMEOUT, 0).unwrap_or(0)) {
+            0 => period + period / 2,
+            t => t,
+        };
+        if let (Some(last), false, true) = (self.last_sync_us, self.sync_timed_out, timeout > 0) {
             let since = now_us.saturating_sub(last);
-            if since > period + period / 2 {
+            if since > timeout {
                 self.sync_timed_out = true;
                 let info = u32::try_from(since).unwrap_or(u32::MAX);
                 self.raise_loss(CommLoss::Sync, COND_SYNC, out, info);
@@ -1102,6 +1107,25 @@ mod tests {
         assert_eq!(w32(&mut n, 0x1016, 2, 0x0001_00C8), Err(0x0604_0043));
         w32(&mut n, 0x1016, 2, 0x0002_00C8).unwrap();
         assert_eq!(w32(&mut n, 0x1016, 3, 0x0100_0001), Err(0x0609_0030));
+    }
+
+    /// 0x2120 replaces the 1.5 x 0x1006 default, so a master on a jittery host can ask for
+    /// more tolerance without misstating its period.
+    #[test]
+    fn sync_timeout_from_0x2120() {
+        let (mut n, mut out) = node();
+        w32(&mut n, 0x1006, 0, 1000).unwrap();
+        w32(&mut n, 0x2120, 0, 10_000).unwrap();
+        n.on_sync(100 * MS, &mut out);
+        assert_eq!(n.poll(100 * MS + 1501, &mut out), NodeEvent::None);
+        assert_eq!(n.poll(110 * MS, &mut out), NodeEvent::None);
+        assert_eq!(
+            n.poll(110 * MS + 1, &mut out),
+            NodeEvent::CommunicationLost {
+                loss: CommLoss::Sync,
+                nmt: None
+            }
+        );
     }
 
     #[test]

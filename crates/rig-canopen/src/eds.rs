@@ -528,7 +528,8 @@ mod tests {
         assert_eq!(ini["DeviceInfo"]["BaudRate_10"], "0");
         assert_eq!(ini["MandatoryObjects"]["SupportedObjects"], "3");
         assert_eq!(ini["MandatoryObjects"]["3"], "0x1018");
-        assert_eq!(ini["ManufacturerObjects"]["SupportedObjects"], "3");
+        // The sample's three plus 0x2120 (SYNC timeout) of insert_communication_objects.
+        assert_eq!(ini["ManufacturerObjects"]["SupportedObjects"], "4");
         let optional: usize = ini["OptionalObjects"]["SupportedObjects"].parse().unwrap();
         // 0x1005, 0x1008, 0x1009, 0x100A, 0x1014, 0x1017, 16 PDO objects, 0x6040, 0x6064 and
         // whatever else insert_communication_objects adds: every object outside the other two.

@@ -17,6 +17,10 @@ pub const COB_ID_SYNC: u16 = 0x1005;
 pub const COMMUNICATION_CYCLE_PERIOD: u16 = 0x1006;
 /// Consumer heartbeat time (ARRAY of UNSIGNED32: bits 16..23 node id, 0..15 time in ms).
 pub const CONSUMER_HEARTBEAT: u16 = 0x1016;
+/// Manufacturer object: SYNC timeout, UNSIGNED32 us; 0 = 1.5 x 0x1006 (as CANopenNode). A
+/// master on a host with wake latencies above half a period sets a longer one here instead of
+/// misstating its period in 0x1006.
+pub const SYNC_TIMEOUT: u16 = 0x2120;
 /// Number of consumer heartbeat entries in 0x1016.
 pub const CONSUMER_HEARTBEAT_ENTRIES: u8 = 4;
 /// Error behaviour (ARRAY of UNSIGNED8; sub 1 = communication error reaction).
@@ -110,6 +114,7 @@ pub fn insert_communication_objects(
 ///   written, which clears the field; anything else aborts 0x06090030), subs 1..=8 UNSIGNED32
 ///   ro, newest at sub 1;
 /// - 0x1006 communication cycle period: UNSIGNED32 us, rw, default 0 (SYNC supervision off);
+/// - 0x2120 SYNC timeout (manufacturer): UNSIGNED32 us, rw, default 0 = 1.5 x 0x1006;
 /// - 0x1016 consumer heartbeat time: ARRAY, sub 0 = 4, subs 1..=4 UNSIGNED32 rw, default 0
 ///   (bits 16..23 producer node id, bits 0..15 time in ms);
 /// - 0x1029 error behaviour: ARRAY, sub 0 = 1, sub 1 UNSIGNED8 rw communication error
@@ -141,6 +146,10 @@ pub fn insert_supervision_objects(od: &mut ObjectDictionary) -> Result<(), CanOp
             Value::U32(0),
         )
         .name("Communication cycle period"),
+    )?;
+    od.insert(
+        Entry::new(SYNC_TIMEOUT, 0, DataType::U32, Access::Rw, Value::U32(0))
+            .name("SYNC timeout us (0 = 1.5 x 0x1006)"),
     )?;
     let mut consumers = vec![Entry::new(
         CONSUMER_HEARTBEAT,
