@@ -3,6 +3,39 @@
 //! Sans-I/O pieces ([`master`], [`control`], [`reference`](mod@reference), [`app`]) are plain
 //! deterministic code; [`runner`] is the one place where they meet a bus ([`rig_can::CanBus`]) and a clock
 //! ([`rig_rt::clock::Clock`]).
+//!
+//! # Failing safe
+//!
+//! - **Stops.** Every stop ([`master::Master::stop`]: the run bound, SIGINT/SIGTERM, a fault, a
+//!   lost node, a stall) is controlled: drives in OPERATION ENABLED get quick stop (controlword
+//!   0x0002, torque 0; the drive ramps per its 0x605A) until each is SWITCH ON DISABLED, or
+//!   QUICK STOP ACTIVE at rest (position within 2 counts for 5 cycles), or lost, bounded by
+//!   0.5 s; then disable voltage, then 10 wind-down cycles. A second signal disables at once.
+//!   The signal handler ([`signals`]) only counts in atomics.
+//! - **Exit codes** ([`report::exit`]): 0 bound reached, stopped cleanly; 1 abnormal (fault,
+//!   lost node, bring-up failure, run phase never reached, feedback loss above
+//!   `max_feedback_loss_rate`, error); 3 signal but the quick stop was cut short or timed out;
+//!   128 + signal (130 SIGINT, 143 SIGTERM) signal with a completed controlled stop.
+//! - **Bring-up** writes to every drive and reads back (a mismatch refuses the enable):
+//!   0x1016:1 = (0x7F << 16) | `consumer_time_ms` (60), 0x6007 = `abort_connection_option` (3),
+//!   0x1006 = the period in us (or `comm_cycle_period_us`), 0x1400:5 = `rpdo_deadline_periods`
+//!   (10) periods in ms (at least 1), 0x6072 / 0x6073 = `max_torque_permille` (19200) /
+//!   `max_current_permille` (6000). While running one SDO every 100 ms re-reads 0x6072/0x6073
+//!   round-robin. The master produces its heartbeat (node 0x7F, 20 ms) from the first cycle,
+//!   on the cycle's time base. In lockstep that time base is `k * T` after bring-up, the
+//!   plant's simulated clock advances by T per SYNC, so consumer time, SYNC timeout and RPDO
+//!   deadline are all counted in simulated time on both sides (during lockstep bring-up there
+//!   is no SYNC and the plant's clock stands still, so nothing can time out).
+//! - **Cycle stalls** (realtime): a wake more than `stall_budget_periods` (3) late or
+//!   `max_consecutive_overruns` (5) overruns in a row stop the run. Note the drives' own SYNC
+//!   timeout is 1.5 x 0x1006: on a host with wake latencies above T/2 they trip first (EMCY
+//!   0x8100); the report's `abnormal_cause` then says `host_stalled` or `plant_silent`.
+//! - **Fresh feedback only**: the socket is drained right before SYNC is sent; TPDOs read then
+//!   answer an earlier SYNC and count as `late_feedback`. Without this cycle's feedback the
+//!   application holds its last torque and steps nothing; after any gap (missing feedback, a
+//!   wake-latency change above T/2) observers restart and the velocity is not differentiated
+//!   across the gap. Torque commands are rate limited (`torque_rate_limit`, 0.5 N·m/ms at the
+//!   motor).
 
 pub mod app;
 pub mod busplan;
