@@ -120,6 +120,85 @@ pub struct PlantTelemetry {
     pub params_apply_errors: AtomicU64,
     /// Time from receiving a SYNC to having sent its answers.
     pub sync_exec: AtomicHistogram,
+    /// Per drive: NMT, CiA 402 state, error register, last EMCY, brake (packed words).
+    pub drives: [DriveTelemetry; crate::emulator::MAX_AXES],
+    /// Drives published.
+    pub drive_count: AtomicU8,
+    /// Lockstep masters declared lost by the wall-clock timeout.
+    pub master_timeouts: AtomicU64,
+    /// Servo ticks of the plant's own clock.
+    pub servo_ticks: AtomicU64,
+}
+
+const POWER_STATES: [rig_cia402::PowerState; 8] = {
+    use rig_cia402::PowerState as S;
+    [
+        S::NotReadyToSwitchOn,
+        S::SwitchOnDisabled,
+        S::ReadyToSwitchOn,
+        S::SwitchedOn,
+        S::OperationEnabled,
+        S::QuickStopActive,
+        S::FaultReactionActive,
+        S::Fault,
+    ]
+};
+
+/// One drive's status as two relaxed atomic words (the loop stores, HTTP loads; a reader may
+/// see the two words of different ticks, which /status tolerates).
+#[derive(Default)]
+pub struct DriveTelemetry {
+    // statusword 0..16, last EMCY 16..32, error register 32..40, NMT heartbeat byte 40..48,
+    // power state index 48..52, brake 52, mode 53..61, valid 63.
+    word: AtomicU64,
+    // node id 0..8, error code 0x603F 8..24.
+    ids: AtomicU64,
+}
+
+impl DriveTelemetry {
+    /// Stores `s`. RT-safe.
+    pub fn store(&self, s: &crate::drive::DriveStatus, state: rig_cia402::PowerState, nmt: u8) {
+        let ps = POWER_STATES.iter().position(|p| *p == state).unwrap_or(0) as u64;
+        let w = u64::from(s.statusword)
+            | u64::from(s.last_emcy) << 16
+            | u64::from(s.error_register) << 32
+            | u64::from(nmt) << 40
+            | ps << 48
+            | u64::from(s.brake_engaged) << 52
+            | u64::from(s.mode as u8) << 53
+            | 1 << 63;
+        self.word.store(w, Ordering::Relaxed);
+        self.ids.store(
+            u64::from(s.node) | u64::from(s.error_code) << 8,
+            Ordering::Relaxed,
+        );
+    }
+
+    /// The status as JSON, `None` before the first store. Off the loop.
+    pub fn to_json(&self) -> Option<serde_json::Value> {
+        let w = self.word.load(Ordering::Relaxed);
+        if w >> 63 == 0 {
+            return None;
+        }
+        let ids = self.ids.load(Ordering::Relaxed);
+        let state = POWER_STATES[((w >> 48) & 0x7) as usize];
+        let nmt = rig_canopen::nmt::NmtState::from_heartbeat_byte((w >> 40) as u8)
+            .map(crate::drive::nmt_name)
+            .unwrap_or("unknown");
+        let emcy = (w >> 16) as u16;
+        Some(json!({
+            "node": ids as u8,
+            "nmt": nmt,
+            "cia402": crate::drive::power_state_name(state),
+            "statusword": format!("0x{:04X}", w as u16),
+            "error_register": format!("0x{:02X}", (w >> 32) as u8),
+            "error_code": format!("0x{:04X}", (ids >> 8) as u16),
+            "last_emcy": format!("0x{emcy:04X}"),
+            "last_emcy_text": rig_canopen::emcy::code_text(emcy),
+            "brake": if (w >> 52) & 1 == 1 { "engaged" } else { "released" },
+            "mode": ((w >> 53) as u8) as i8,
+        }))
+    }
 }
 
 impl PlantTelemetry {
@@ -133,8 +212,21 @@ impl PlantTelemetry {
     }
 
     /// Publishes the emulator's and the bus's counters. RT-safe.
-    pub fn publish(&self, emu: &crate::emulator::Emulator, bus: &rig_can::BusStats, send_errors: u64) {
+    pub fn publish(
+        &self,
+        emu: &crate::emulator::Emulator,
+        bus: &rig_can::BusStats,
+        send_errors: u64,
+    ) {
         let es = emu.stats();
+        for (slot, d) in self.drives.iter().zip(emu.drives()) {
+            slot.store(&d.status(), d.power_state(), d.core.nmt_state().heartbeat_byte());
+        }
+        self.drive_count
+            .store(emu.drives().len() as u8, Ordering::Relaxed);
+        self.master_timeouts
+            .store(es.master_timeouts, Ordering::Relaxed);
+        self.servo_ticks.store(es.servo_ticks, Ordering::Relaxed);
         self.syncs.store(es.syncs, Ordering::Relaxed);
         self.frames_in.store(es.frames_in, Ordering::Relaxed);
         self.malformed_frames
@@ -188,6 +280,12 @@ impl ControlPlane for PlantControl {
                 "rx_rejected": t.rx_rejected.load(Relaxed),
             },
             "samples_dropped": self.hub.overflow_count(),
+            "master_timeouts": t.master_timeouts.load(Relaxed),
+            "servo_ticks": t.servo_ticks.load(Relaxed),
+            "drives": t.drives[..usize::from(t.drive_count.load(Relaxed)).min(t.drives.len())]
+                .iter()
+                .filter_map(DriveTelemetry::to_json)
+                .collect::<Vec<_>>(),
         })
     }
 
@@ -315,6 +413,27 @@ mod tests {
         let s = http_signals(&["x", "y"]);
         assert_eq!(s.len(), 18);
         assert_eq!(s[9].name, "y.theta");
+    }
+
+    /// /status's drive badges come from the emulator's drives through the packed atomics.
+    #[test]
+    fn drive_status_round_trips_through_the_telemetry() {
+        use rig_physics::{Rig, RigParams};
+        let rig = Rig::new(RigParams::default()).unwrap();
+        let mut emu = crate::emulator::Emulator::with_rig(rig, &[], true).unwrap();
+        let mut out = rig_can::Outbox::default();
+        emu.boot(0, &mut out);
+        let t = PlantTelemetry::default();
+        t.publish(&emu, &rig_can::BusStats::default(), 0);
+        let d = t.drives[1].to_json().unwrap();
+        assert_eq!(d["node"], 2);
+        assert_eq!(d["nmt"], "pre_operational");
+        assert_eq!(d["cia402"], "switch_on_disabled");
+        assert_eq!(d["brake"], "engaged");
+        assert_eq!(d["last_emcy"], "0x0000");
+        assert_eq!(d["mode"], 10);
+        assert!(t.drives[2].to_json().is_none(), "no third drive");
+        assert_eq!(t.drive_count.load(Ordering::Relaxed), 2);
     }
 
     #[test]

@@ -100,9 +100,8 @@ pub fn od_tables_markdown() -> Result<String, rig_canopen::CanOpenError> {
         rig_canopen::NodeId::new(rig_profile::NODE_DRIVE_X)?,
         &crate::drive::DriveParams::default(),
     )?;
-    let sensor = crate::sensor::sensor_od(rig_canopen::NodeId::new(
-        rig_profile::NODE_FORCE_SENSOR,
-    )?)?;
+    let sensor =
+        crate::sensor::sensor_od(rig_canopen::NodeId::new(rig_profile::NODE_FORCE_SENSOR)?)?;
     Ok(format!(
         "### Drive (node 1; node-relative COB-IDs follow the node id)\n\n{}\n### Force sensor (node 0x10)\n\n{}",
         od_markdown(&drive),
@@ -140,7 +139,10 @@ mod tests {
         .unwrap();
         let md = od_markdown(&od);
         assert_eq!(md.lines().count(), 2 + od.entries().count());
-        assert!(md.contains("| 0x6041:0 | Statusword | U16 | ro | yes | 0 |"), "{md}");
+        assert!(
+            md.contains("| 0x6041:0 | Statusword | U16 | ro | yes | 0 |"),
+            "{md}"
+        );
         assert!(md.contains("| 0x1016:1 |"));
         assert!(md.contains("| 0x6007:0 |"));
     }

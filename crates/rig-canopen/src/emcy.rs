@@ -65,6 +65,50 @@ pub mod register {
     pub const MANUFACTURER: u8 = 0x80;
 }
 
+/// Standard text of an EMCY error code (CiA 301 table 21, CiA 402 additions); the class for
+/// codes without an entry of their own. RT-safe (static strings).
+pub fn code_text(code: u16) -> &'static str {
+    match code {
+        0x0000 => "error reset or no error",
+        0x1000 => "generic error",
+        0x2310 => "continuous over-current (device output side)",
+        0x3210 => "DC link over-voltage",
+        0x3220 => "DC link under-voltage",
+        0x4210 => "excess temperature device",
+        0x5000 => "device hardware",
+        0x6000 => "device software",
+        0x7305 => "incremental sensor 1 fault",
+        0x8100 => "communication (generic)",
+        0x8110 => "CAN overrun (objects lost)",
+        0x8120 => "CAN in error passive mode",
+        0x8130 => "life guard error or heartbeat error",
+        0x8140 => "recovered from bus off",
+        0x8150 => "CAN-ID collision",
+        0x8210 => "PDO not processed due to length error",
+        0x8220 => "PDO length exceeded",
+        0x8230 => "DAM MPDO not processed, destination object not available",
+        0x8240 => "unexpected SYNC data length",
+        0x8250 => "RPDO timeout",
+        0x8611 => "following error",
+        0x8612 => "reference limit",
+        0x9000 => "external error",
+        0xF000 => "additional functions",
+        0xFF00..=0xFFFF => "device specific",
+        c => match c >> 12 {
+            0x1 => "generic error",
+            0x2 => "current",
+            0x3 => "voltage",
+            0x4 => "temperature",
+            0x5 => "device hardware",
+            0x6 => "device software",
+            0x7 => "additional modules",
+            0x8 => "monitoring / communication",
+            0x9 => "external error",
+            _ => "unknown error code",
+        },
+    }
+}
+
 /// One emergency message.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Emcy {
@@ -162,5 +206,21 @@ mod tests {
             [PDO_LENGTH_ERROR, INCREMENTAL_SENSOR_FAULT, DEVICE_HARDWARE],
             [0x8210, 0x7305, 0x5000]
         );
+    }
+}
+
+#[cfg(test)]
+mod text_tests {
+    use super::*;
+
+    #[test]
+    fn standard_texts_and_classes() {
+        assert_eq!(
+            code_text(HEARTBEAT_ERROR),
+            "life guard error or heartbeat error"
+        );
+        assert_eq!(code_text(0x8250), "RPDO timeout");
+        assert_eq!(code_text(0x3221), "voltage");
+        assert_eq!(code_text(0xFF01), "device specific");
     }
 }
