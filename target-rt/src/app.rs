@@ -117,6 +117,9 @@ pub struct SafetyParams {
     /// Value written to 0x1006 (us); 0 = the cycle period (CiA 301). The drives time out
     /// SYNC after 1.5 x 0x1006: a host whose wake latency exceeds half a period trips them.
     pub comm_cycle_period_us: u32,
+    /// SYNC timeout written to 0x2120 (plant-emulator's manufacturer object), in periods;
+    /// 0 = not written (the drive's default 1.5 x 0x1006).
+    pub sync_timeout_periods: u32,
     /// Realtime: a wake more than this many periods late stops the run; 0 = off.
     pub stall_budget_periods: u32,
     /// Realtime: this many consecutive overruns stop the run; 0 = off.
@@ -134,9 +137,10 @@ impl Default for SafetyParams {
             max_current_permille: 6_000,
             abort_connection_option: 3,
             consumer_time_ms: rig_profile::MASTER_CONSUMER_TIME_MS,
-            rpdo_deadline_periods: 10,
+            rpdo_deadline_periods: 12,
             comm_cycle_period_us: 0,
-            stall_budget_periods: 3,
+            sync_timeout_periods: 12,
+            stall_budget_periods: 10,
             max_consecutive_overruns: 5,
             torque_rate_limit: 0.5,
             max_feedback_loss_rate: 0.01,

@@ -18,18 +18,22 @@
 //!   128 + signal (130 SIGINT, 143 SIGTERM) signal with a completed controlled stop.
 //! - **Bring-up** writes to every drive and reads back (a mismatch refuses the enable):
 //!   0x1016:1 = (0x7F << 16) | `consumer_time_ms` (60), 0x6007 = `abort_connection_option` (3),
-//!   0x1006 = the period in us (or `comm_cycle_period_us`), 0x1400:5 = `rpdo_deadline_periods`
-//!   (10) periods in ms (at least 1), 0x6072 / 0x6073 = `max_torque_permille` (19200) /
+//!   0x1006 = the period in us (or `comm_cycle_period_us`), 0x2120 (SYNC timeout, the plant's
+//!   manufacturer object) = `sync_timeout_periods` (12) periods in us, 0x1400:5 =
+//!   `rpdo_deadline_periods` (12) periods in ms (at least 1), 0x6072 / 0x6073 =
+//!   `max_torque_permille` (19200) /
 //!   `max_current_permille` (6000). While running one SDO every 100 ms re-reads 0x6072/0x6073
 //!   round-robin. The master produces its heartbeat (node 0x7F, 20 ms) from the first cycle,
 //!   on the cycle's time base. In lockstep that time base is `k * T` after bring-up, the
 //!   plant's simulated clock advances by T per SYNC, so consumer time, SYNC timeout and RPDO
 //!   deadline are all counted in simulated time on both sides (during lockstep bring-up there
 //!   is no SYNC and the plant's clock stands still, so nothing can time out).
-//! - **Cycle stalls** (realtime): a wake more than `stall_budget_periods` (3) late or
-//!   `max_consecutive_overruns` (5) overruns in a row stop the run. Note the drives' own SYNC
-//!   timeout is 1.5 x 0x1006: on a host with wake latencies above T/2 they trip first (EMCY
-//!   0x8100); the report's `abnormal_cause` then says `host_stalled` or `plant_silent`.
+//! - **Cycle stalls** (realtime): a wake more than `stall_budget_periods` (10) late or
+//!   `max_consecutive_overruns` (5) overruns in a row stop the run. The drives' SYNC timeout
+//!   and RPDO deadline (12 periods) are longer, so a stall of this host is stopped by target-rt
+//!   itself first and the drives' supervision is the backup for a dead or stopped target-rt;
+//!   the report's `abnormal_cause` says `host_stalled` or `plant_silent`. (This 2-core VM
+//!   shows wake latencies up to ~4 ms idle and ~12 ms under load: see docs/safety.md.)
 //! - **Fresh feedback only**: the socket is drained right before SYNC is sent; TPDOs read then
 //!   answer an earlier SYNC and count as `late_feedback`. Without this cycle's feedback the
 //!   application holds its last torque and steps nothing; after any gap (missing feedback, a
@@ -183,6 +187,11 @@ fn run_with_stop<S: runner::StopFlag + Send + Sync + 'static>(
         },
         max_torque_permille: safety.max_torque_permille,
         max_current_permille: safety.max_current_permille,
+        sync_timeout_us: u32::try_from(
+            opts.period_us
+                .saturating_mul(u64::from(safety.sync_timeout_periods)),
+        )
+        .unwrap_or(u32::MAX),
         ..MasterConfig::default()
     };
     let drives = master_cfg.drives.clone();

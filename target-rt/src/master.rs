@@ -51,6 +51,9 @@ pub struct MasterConfig {
     pub period_us: u32,
     /// RPDO1 deadline (0x1400 sub5 event timer, ms) written to each drive; 0 = not written.
     pub rpdo_deadline_ms: u16,
+    /// SYNC timeout (us) written to each drive's 0x2120 (plant-emulator's manufacturer
+    /// object); 0 = not written.
+    pub sync_timeout_us: u32,
     /// 0x6072 max torque (per mille of rated torque) written, verified, and re-read while running.
     pub max_torque_permille: u16,
     /// 0x6073 max current (per mille of rated current) written, verified, and re-read.
@@ -92,7 +95,8 @@ impl Default for MasterConfig {
             consumer_time_ms: rig_profile::MASTER_CONSUMER_TIME_MS,
             abort_connection_option: 3,
             period_us: 1000,
-            rpdo_deadline_ms: rpdo_deadline_ms(1000, 10),
+            rpdo_deadline_ms: rpdo_deadline_ms(1000, 12),
+            sync_timeout_us: 12_000,
             max_torque_permille: 19_200,
             max_current_permille: 6_000,
             quick_stop_timeout_us: 500_000,
@@ -190,48 +194,9 @@ pub fn signal_name(signal: i32) -> &'static str {
     }
 }
 
-/// Standard text of an EMCY error code (CiA 301 table 21, CiA 402 additions); the class for
-/// codes without an entry of their own. RT-safe (static strings).
+/// Standard text of an EMCY error code (see [`rig_canopen::emcy::code_text`]). RT-safe.
 pub fn emcy_text(code: u16) -> &'static str {
-    match code {
-        0x0000 => "error reset or no error",
-        0x1000 => "generic error",
-        0x2310 => "continuous over-current (device output side)",
-        0x3210 => "DC link over-voltage",
-        0x3220 => "DC link under-voltage",
-        0x4210 => "excess temperature device",
-        0x5000 => "device hardware",
-        0x6000 => "device software",
-        0x7305 => "incremental sensor 1 fault",
-        0x8100 => "communication (generic)",
-        0x8110 => "CAN overrun (objects lost)",
-        0x8120 => "CAN in error passive mode",
-        0x8130 => "life guard error or heartbeat error",
-        0x8140 => "recovered from bus off",
-        0x8150 => "CAN-ID collision",
-        0x8210 => "PDO not processed due to length error",
-        0x8220 => "PDO length exceeded",
-        0x8230 => "DAM MPDO not processed, destination object not available",
-        0x8240 => "unexpected SYNC data length",
-        0x8250 => "RPDO timeout",
-        0x8611 => "following error",
-        0x8612 => "reference limit",
-        0x9000 => "external error",
-        0xF000 => "additional functions",
-        0xFF00..=0xFFFF => "device specific",
-        c => match c >> 12 {
-            0x1 => "generic error",
-            0x2 => "current",
-            0x3 => "voltage",
-            0x4 => "temperature",
-            0x5 => "device hardware",
-            0x6 => "device software",
-            0x7 => "additional modules",
-            0x8 => "monitoring / communication",
-            0x9 => "external error",
-            _ => "unknown error code",
-        },
-    }
+    rig_canopen::emcy::code_text(code)
 }
 
 fn sdo_text(code: u32) -> &'static str {
@@ -492,7 +457,7 @@ impl NodeLink {
                 add(SdoStep::Read { index, sub });
             }
             // Supervision of the master and the limits: written, then read back.
-            let mut supervision: [(u16, u8, u32, u8); 6] = [
+            let mut supervision: [(u16, u8, u32, u8); 7] = [
                 (
                     0x1016,
                     1,
@@ -504,10 +469,19 @@ impl NodeLink {
                 (0x1400, 5, u32::from(cfg.rpdo_deadline_ms), 2),
                 (0x6072, 0, u32::from(cfg.max_torque_permille), 2),
                 (0x6073, 0, u32::from(cfg.max_current_permille), 2),
+                (
+                    rig_canopen::objects::SYNC_TIMEOUT,
+                    0,
+                    cfg.sync_timeout_us,
+                    4,
+                ),
             ];
+            // Not configured: leave the drive's own value.
             if cfg.rpdo_deadline_ms == 0 {
-                // Not configured: leave the drive's own value.
                 supervision[3].3 = 0;
+            }
+            if cfg.sync_timeout_us == 0 {
+                supervision[6].3 = 0;
             }
             for &(index, sub, v, len) in supervision.iter().filter(|e| e.3 > 0) {
                 add(SdoStep::Write {
@@ -1745,7 +1719,8 @@ mod tests {
             assert_eq!(b.od[&(node, 0x1016, 1)], (master << 16) | 60);
             assert_eq!(b.od[&(node, 0x6007, 0)], 3);
             assert_eq!(b.od[&(node, 0x1006, 0)], 1000);
-            assert_eq!(b.od[&(node, 0x1400, 5)], 10);
+            assert_eq!(b.od[&(node, 0x1400, 5)], 12);
+            assert_eq!(b.od[&(node, 0x2120, 0)], 12_000);
             assert_eq!(b.od[&(node, 0x6072, 0)], 19_200);
             assert_eq!(b.od[&(node, 0x6073, 0)], 6_000);
         }

@@ -145,6 +145,8 @@ pub struct TargetParams {
     pub rpdo_deadline_periods: i64,
     /// 0x1006 value (us), 0 = the period. Stopped only.
     pub comm_cycle_period_us: i64,
+    /// 0x2120 SYNC timeout in periods, 0 = not written. Stopped only.
+    pub sync_timeout_periods: i64,
     /// Late-wake budget (periods). Stopped only.
     pub stall_budget_periods: i64,
     /// Consecutive overruns that stop the run. Stopped only.
@@ -280,9 +282,10 @@ static SCHEMA: &[ParamSpec] = &[
     i("max_current_permille", "‰", 0.0, 65_535.0, 6_000, "0x6073 max current written to every drive at bring-up (per mille of rated current), read back, and re-read while running"),
     i("abort_connection_option", "", 0.0, 3.0, 3, "0x6007 abort connection option code written to every drive: 0 none, 1 fault, 2 disable voltage, 3 quick stop"),
     i("consumer_time_ms", "ms", 1.0, 65_535.0, 60, "0x1016 sub1 consumer time of the master's heartbeat (node 0x7F, produced every 20 ms) written to every drive"),
-    i("rpdo_deadline_periods", "periods", 0.0, 1000.0, 10, "RPDO1 deadline 0x1400 sub5 written to every drive, in periods (rounded up to ms, at least 1 ms); 0 = not written"),
+    i("rpdo_deadline_periods", "periods", 0.0, 1000.0, 12, "RPDO1 deadline 0x1400 sub5 written to every drive, in periods (rounded up to ms, at least 1 ms); 0 = not written"),
     i("comm_cycle_period_us", "us", 0.0, 4_000_000_000.0, 0, "Value written to every drive's 0x1006 communication cycle period; 0 = the cycle period. The drives time out SYNC after 1.5 x 0x1006, so a host with wake latencies above half a period needs a larger value (e.g. 2 periods: the drive's SYNC timeout then equals the default stall budget); --comm-cycle-period-us"),
-    i("stall_budget_periods", "periods", 0.0, 1000.0, 3, "Realtime: a cycle waking more than this many periods late ends the run with a controlled stop; 0 = off"),
+    i("sync_timeout_periods", "periods", 0.0, 1000.0, 12, "SYNC timeout written to every drive's 0x2120 (plant-emulator's manufacturer object; set 0 for drives without it), in periods: longer than stall_budget_periods, so that a stall of this host is stopped by target-rt first and the drives' SYNC supervision is the backup; 0 = not written (the drive's default, 1.5 x 0x1006)"),
+    i("stall_budget_periods", "periods", 0.0, 1000.0, 10, "Realtime: a cycle waking more than this many periods late ends the run with a controlled stop; 0 = off"),
     i("max_consecutive_overruns", "cycles", 0.0, 100_000.0, 5, "Realtime: this many consecutive overruns end the run with a controlled stop; 0 = off"),
     f("torque_rate_limit", "N·m/ms", 0.001, 100.0, 0.5, "Rate limit of the motor torque command (N·m per ms at the motor)"),
     f("max_feedback_loss_rate", "1", 0.0, 1.0, 0.01, "Missed feedback TPDOs above this fraction of those expected in the run phase fail the run (non-zero exit)"),
@@ -341,6 +344,7 @@ impl TargetParams {
             consumer_time_ms: i64::from(app.safety.consumer_time_ms),
             rpdo_deadline_periods: i64::from(app.safety.rpdo_deadline_periods),
             comm_cycle_period_us: i64::from(app.safety.comm_cycle_period_us),
+            sync_timeout_periods: i64::from(app.safety.sync_timeout_periods),
             stall_budget_periods: i64::from(app.safety.stall_budget_periods),
             max_consecutive_overruns: i64::from(app.safety.max_consecutive_overruns),
             torque_rate_limit: app.safety.torque_rate_limit,
@@ -402,9 +406,10 @@ impl TargetParams {
         s.max_current_permille = u16::try_from(self.max_current_permille).unwrap_or(u16::MAX);
         s.abort_connection_option = i16::try_from(self.abort_connection_option).unwrap_or(3);
         s.consumer_time_ms = u16::try_from(self.consumer_time_ms).unwrap_or(u16::MAX);
-        s.rpdo_deadline_periods = u32::try_from(self.rpdo_deadline_periods).unwrap_or(10);
+        s.rpdo_deadline_periods = u32::try_from(self.rpdo_deadline_periods).unwrap_or(12);
         s.comm_cycle_period_us = u32::try_from(self.comm_cycle_period_us).unwrap_or(0);
-        s.stall_budget_periods = u32::try_from(self.stall_budget_periods).unwrap_or(3);
+        s.sync_timeout_periods = u32::try_from(self.sync_timeout_periods).unwrap_or(12);
+        s.stall_budget_periods = u32::try_from(self.stall_budget_periods).unwrap_or(10);
         s.max_consecutive_overruns = u32::try_from(self.max_consecutive_overruns).unwrap_or(5);
         s.torque_rate_limit = self.torque_rate_limit;
         s.max_feedback_loss_rate = self.max_feedback_loss_rate;
@@ -456,6 +461,7 @@ impl ParamSet for TargetParams {
             "consumer_time_ms" => I64(self.consumer_time_ms),
             "rpdo_deadline_periods" => I64(self.rpdo_deadline_periods),
             "comm_cycle_period_us" => I64(self.comm_cycle_period_us),
+            "sync_timeout_periods" => I64(self.sync_timeout_periods),
             "stall_budget_periods" => I64(self.stall_budget_periods),
             "max_consecutive_overruns" => I64(self.max_consecutive_overruns),
             "torque_rate_limit" => F64(self.torque_rate_limit),
@@ -503,6 +509,7 @@ impl ParamSet for TargetParams {
             "consumer_time_ms" => self.consumer_time_ms = i()?,
             "rpdo_deadline_periods" => self.rpdo_deadline_periods = i()?,
             "comm_cycle_period_us" => self.comm_cycle_period_us = i()?,
+            "sync_timeout_periods" => self.sync_timeout_periods = i()?,
             "stall_budget_periods" => self.stall_budget_periods = i()?,
             "max_consecutive_overruns" => self.max_consecutive_overruns = i()?,
             "torque_rate_limit" => self.torque_rate_limit = x()?,
