@@ -1,0 +1,204 @@
+//! The emulator's cycle path allocates nothing after construction: a whole run through the
+//! sans-I/O `Emulator` -- boot, NMT reset communication, SDO configuration (segmented upload,
+//! supervision objects), the master's heartbeat, the CiA 402 enable by RPDO, lockstep SYNCs
+//! with physics, servo ticks on the plant's own clock, a quick stop, a lost master and its
+//! 0x6007 reaction, fault reset -- counted by a global allocator while armed.
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+
+use plant_emulator::drive::DriveParams;
+use plant_emulator::emulator::Emulator;
+use rig_can::{CanFrame, Outbox};
+use rig_physics::{Rig, RigParams};
+
+struct Counting;
+
+thread_local! {
+    static ARMED: Cell<bool> = const { Cell::new(false) };
+    static COUNT: Cell<u64> = const { Cell::new(0) };
+}
+
+fn note() {
+    if ARMED.try_with(Cell::get).unwrap_or(false) {
+        let _ = COUNT.try_with(|c| c.set(c.get() + 1));
+    }
+}
+
+// SAFETY: forwards to the system allocator unchanged; only counts.
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        note();
+        // SAFETY: same contract as the caller's.
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
+        note();
+        // SAFETY: same contract as the caller's.
+        unsafe { System.alloc_zeroed(layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        note();
+        // SAFETY: same contract as the caller's.
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        // SAFETY: same contract as the caller's.
+        unsafe { System.dealloc(ptr, layout) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+fn f(id: u16, d: &[u8]) -> CanFrame {
+    CanFrame::new(id, d).unwrap()
+}
+
+fn sdo_w(node: u8, index: u16, sub: u8, v: u32, len: u8) -> CanFrame {
+    let ccs = 0x23 | ((4 - len) << 2);
+    let i = index.to_le_bytes();
+    let b = v.to_le_bytes();
+    f(
+        0x600 + u16::from(node),
+        &[ccs, i[0], i[1], sub, b[0], b[1], b[2], b[3]],
+    )
+}
+
+fn rpdo1(node: u8, cw: u16, torque: i16) -> CanFrame {
+    let c = cw.to_le_bytes();
+    let t = torque.to_le_bytes();
+    f(0x200 + u16::from(node), &[c[0], c[1], t[0], t[1], 10])
+}
+
+struct Run {
+    emu: Emulator,
+    out: Outbox,
+    t: f64,
+    k: u8,
+    sent: usize,
+}
+
+impl Run {
+    fn frame(&mut self, fr: &CanFrame) {
+        self.out.clear();
+        self.emu.on_frame(fr, self.t, Some(1e-3), &mut self.out);
+        self.sent += self.out.len();
+    }
+    fn sync(&mut self) {
+        self.k = self.k % 240 + 1;
+        self.out.clear();
+        let t = self.emu.time_s();
+        self.emu
+            .on_frame(&f(0x080, &[self.k]), t, Some(1e-3), &mut self.out);
+        self.t = self.emu.time_s();
+        self.emu.poll(self.t, &mut self.out);
+        self.sent += self.out.len();
+    }
+    fn cycle(&mut self, cw: u16, torque: i16) {
+        for node in [1, 2] {
+            self.frame(&rpdo1(node, cw, torque));
+        }
+        self.frame(&f(0x77F, &[0x05]));
+        self.sync();
+    }
+}
+
+fn scenario(run: &mut Run) {
+    run.out.clear();
+    run.emu.boot(0, &mut run.out);
+    // NMT reset communication, then configuration by SDO.
+    run.frame(&f(0x000, &[0x82, 0]));
+    for node in [1u8, 2] {
+        run.frame(&sdo_w(node, 0x1016, 1, (0x7F << 16) | 60, 4));
+        run.frame(&sdo_w(node, 0x1006, 0, 1000, 4));
+        run.frame(&sdo_w(node, 0x1400, 5, 10, 2));
+        run.frame(&sdo_w(node, 0x6007, 0, 3, 2));
+        // Segmented upload of the device name (0x1008): initiate + segments.
+        run.frame(&f(0x600 + u16::from(node), &[0x40, 0x08, 0x10, 0, 0, 0, 0, 0]));
+        let mut toggle = 0u8;
+        for _ in 0..6 {
+            run.frame(&f(0x600 + u16::from(node), &[0x60 | toggle, 0, 0, 0, 0, 0, 0, 0]));
+            toggle ^= 0x10;
+        }
+        // A refused write (remapping a valid PDO) and a bad length.
+        run.frame(&sdo_w(node, 0x1A00, 1, 0x6064_0020, 4));
+        run.frame(&sdo_w(node, 0x6060, 0, 9, 2));
+    }
+    run.frame(&f(0x000, &[0x01, 0]));
+    // Enable 6, 7, F, then run with torque, release the brake, move.
+    for cw in [0x06, 0x07, 0x0F] {
+        run.cycle(cw, 0);
+    }
+    for i in 0..400 {
+        run.cycle(0x0F, if i < 200 { 2000 } else { -2000 });
+    }
+    // A wrong-length RPDO (EMCY), SDO controlword, quick stop by RPDO, re-enable.
+    run.frame(&f(0x201, &[0x0F, 0, 0]));
+    for _ in 0..100 {
+        run.cycle(0x02, 0);
+    }
+    for cw in [0x06, 0x07, 0x0F] {
+        run.cycle(cw, 0);
+    }
+    // The master goes silent: servo ticks on the plant's own clock, its heartbeat and SYNC
+    // time out, and the lockstep timeout reaction on top.
+    for _ in 0..200 {
+        run.out.clear();
+        run.emu.servo_tick(1e-3, &mut run.out);
+        let t = run.emu.time_s();
+        run.emu.poll(t, &mut run.out);
+        run.sent += run.out.len();
+    }
+    run.out.clear();
+    run.emu.on_master_silent(&mut run.out);
+    // Back: fault reset, NMT reset communication again, SYNCs.
+    for _ in 0..5 {
+        run.cycle(0x80, 0);
+    }
+    run.frame(&f(0x000, &[0x82, 0]));
+    run.frame(&f(0x000, &[0x01, 0]));
+    for _ in 0..50 {
+        run.cycle(0x00, 0);
+    }
+}
+
+#[test]
+fn the_emulator_cycle_path_does_not_allocate() {
+    let rig = Rig::new(RigParams::default()).unwrap();
+    let emu = Emulator::with_rig(rig, &[DriveParams::default(); 2], true).unwrap();
+    let mut run = Run {
+        emu,
+        out: Outbox::default(),
+        t: 0.0,
+        k: 0,
+        sent: 0,
+    };
+    // Warm-up pass: anything lazily sized on first use is sized now.
+    scenario(&mut run);
+    let warm_sent = run.sent;
+    assert!(warm_sent > 1000, "the scenario produced {warm_sent} frames");
+    run.sent = 0;
+    COUNT.with(|c| c.set(0));
+    ARMED.with(|a| a.set(true));
+    scenario(&mut run);
+    ARMED.with(|a| a.set(false));
+    let n = COUNT.with(Cell::get);
+    assert_eq!(n, 0, "{n} allocations on the emulator's cycle path");
+    assert!(run.sent > 1000);
+    // The scenario did what it says: the drives ran, stopped, and the master loss was seen.
+    assert!(run.emu.stats().syncs > 1000);
+    assert_eq!(run.emu.stats().master_timeouts, 2);
+    assert!(run.emu.stats().servo_ticks >= 400);
+}
+
+/// The counter itself works (a test that cannot fail proves nothing).
+#[test]
+fn the_counter_sees_allocations() {
+    COUNT.with(|c| c.set(0));
+    ARMED.with(|a| a.set(true));
+    let v: Vec<u8> = Vec::with_capacity(64);
+    ARMED.with(|a| a.set(false));
+    drop(v);
+    assert!(COUNT.with(Cell::get) >= 1);
+}

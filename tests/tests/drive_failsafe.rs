@@ -1,0 +1,180 @@
+//! The emulated drives fail safe when their master dies: target-rt is SIGKILLed mid-run (no
+//! controlled stop, no last frame) and the plant's ground truth shows every axis reaching the
+//! safe state -- torque zero, holding brake engaged, drive out of OPERATION ENABLED -- within the
+//! supervision target-rt configured at bring-up, and the arm held afterwards.
+
+use std::process::{Command, Stdio};
+use std::time::Duration;
+
+use rig_tests::{bin, private_bus, scratch, start_plant, Csv};
+
+/// What target-rt writes at bring-up by default (target-rt's `sync_timeout_periods`,
+/// `rpdo_deadline_periods`, `consumer_time_ms` at a 1 ms period): the first of them to expire
+/// detects the loss.
+const DETECTION_BUDGET_S: f64 = 0.012 + 0.001;
+/// Detection, then the quick stop ramp (0x6085: at the reference's speed well under 10 ms),
+/// rest detection (5 ms) and the brake engage delay (0x2110, 20 ms), with margin.
+const SAFE_BUDGET_S: f64 = DETECTION_BUDGET_S + 0.060;
+/// Joint excursion allowed after the kill (rad).
+const EXCURSION_BOUND_RAD: f64 = 0.005;
+
+const OPERATION_ENABLED: (u16, u16) = (0x6F, 0x27);
+
+fn enabled(sw: f64) -> bool {
+    (sw as u16) & OPERATION_ENABLED.0 == OPERATION_ENABLED.1
+}
+
+struct Outcome {
+    /// Plant time of the last SYNC row.
+    t_last_sync: f64,
+    /// Per axis: (plant time the drive left OPERATION ENABLED, time from which torque is zero
+    /// and the brake engaged for good, largest joint excursion after the last SYNC).
+    axes: Vec<(f64, f64, f64)>,
+}
+
+fn analyse(truth: &Csv, axes: &[&str]) -> Outcome {
+    let t = truth.col("t_s");
+    let ev = truth.col("sync_event");
+    let last = ev
+        .iter()
+        .rposition(|e| *e == 1.0)
+        .expect("the truth has SYNC rows");
+    assert!(last + 50 < t.len(), "the truth stops at the kill");
+    let t_last_sync = t[last];
+    let mut out = Vec::new();
+    for a in axes {
+        let sw = truth.col(&format!("{a}.statusword"));
+        let cur = truth.col(&format!("{a}.target_current_a"));
+        let brake = truth.col(&format!("{a}.brake_engaged"));
+        let theta = truth.col(&format!("{a}.theta"));
+        assert!(enabled(sw[last]), "{a}: not enabled at the kill");
+        let left = (last..t.len())
+            .find(|&i| !enabled(sw[i]))
+            .unwrap_or_else(|| panic!("{a}: still operation enabled at the end"));
+        // The first row from which every later row is safe.
+        let safe_from = (last..t.len())
+            .rev()
+            .take_while(|&i| cur[i] == 0.0 && brake[i] == 1.0 && !enabled(sw[i]))
+            .last()
+            .unwrap_or_else(|| panic!("{a}: not in the safe state at the end"));
+        let excursion = theta[last..]
+            .iter()
+            .map(|x| (x - theta[last]).abs())
+            .fold(0.0, f64::max);
+        out.push((t[left], t[safe_from], excursion));
+    }
+    Outcome {
+        t_last_sync,
+        axes: out,
+    }
+}
+
+fn kill_target_mid_run(mode: &str, run_args: &[&str], run_for: Duration, after: Duration) -> Csv {
+    let dir = scratch(&format!("kill-{mode}"));
+    let bus = private_bus();
+    let truth = dir.join("truth.csv");
+    let mut plant = start_plant(
+        &bus,
+        &[
+            "--mode",
+            mode,
+            "--rt-priority",
+            "0",
+            "--http",
+            "off",
+            "--idle-exit-s",
+            "30",
+            "--truth",
+            truth.to_str().unwrap(),
+        ],
+    );
+    std::thread::sleep(Duration::from_millis(300));
+    let mut target = Command::new(bin("target-rt"))
+        .args(["--bus", &bus, "--mode", mode, "--rt-priority", "0"])
+        .args(["--http", "off"])
+        .args(run_args)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("starting target-rt");
+    std::thread::sleep(run_for);
+    assert!(
+        target.try_wait().unwrap().is_none(),
+        "target-rt ended before the kill"
+    );
+    target.kill().expect("SIGKILL target-rt");
+    let _ = target.wait();
+    std::thread::sleep(after);
+    // SIGTERM: the plant flushes its truth and exits 0.
+    let pid = plant.0.id().to_string();
+    let _ = Command::new("kill").args(["-TERM", &pid]).status();
+    let status = plant.0.wait().expect("plant exit");
+    assert!(status.success(), "plant exit {status:?}");
+    Csv::read(&truth)
+}
+
+/// Realtime: the plant's own clock keeps running after the kill; the drives' SYNC timeout /
+/// RPDO deadline / heartbeat consumer (whichever expires first) trigger 0x6007 = quick stop.
+#[test]
+fn sigkill_of_target_rt_in_realtime_leaves_every_axis_safe() {
+    let truth = kill_target_mid_run(
+        "realtime",
+        // Wide stall budgets: this test is about the drives, not target-rt's own stall stop on
+        // a loaded CI machine.
+        &[
+            "--duration",
+            "60",
+            "--set",
+            "stall_budget_periods=500",
+            "--set",
+            "max_consecutive_overruns=100000",
+        ],
+        Duration::from_millis(2500),
+        Duration::from_millis(700),
+    );
+    let o = analyse(&truth, &["x", "y"]);
+    for (a, (left, safe, exc)) in ["x", "y"].iter().zip(&o.axes) {
+        let detect = left - o.t_last_sync;
+        let safe_after = safe - o.t_last_sync;
+        eprintln!(
+            "{a}: left operation enabled {:.1} ms after the last SYNC, safe after {:.1} ms, excursion {:.2} mrad",
+            detect * 1e3,
+            safe_after * 1e3,
+            exc * 1e3
+        );
+        // The drives' SYNC timeout is 12 ms, but a late SYNC from a loaded host can push the
+        // last one a little earlier than the kill: the budget counts from the last SYNC seen.
+        assert!(detect <= DETECTION_BUDGET_S + 0.002, "{a}: detection {detect} s");
+        assert!(safe_after <= SAFE_BUDGET_S, "{a}: safe after {safe_after} s");
+        assert!(*exc <= EXCURSION_BOUND_RAD, "{a}: excursion {exc} rad");
+    }
+}
+
+/// Lockstep: the plant's time stands still while nobody sends SYNC, so the wall-clock master
+/// timeout (1 s) declares the master lost; then the drives react at once and the plant
+/// free-runs on the wall clock, recording the brake holding the arm.
+#[test]
+fn sigkill_of_target_rt_in_lockstep_leaves_every_axis_safe() {
+    let truth = kill_target_mid_run(
+        "lockstep",
+        &["--cycles", "100000000"],
+        Duration::from_millis(2000),
+        Duration::from_millis(2000),
+    );
+    let o = analyse(&truth, &["x", "y"]);
+    for (a, (left, safe, exc)) in ["x", "y"].iter().zip(&o.axes) {
+        let detect = left - o.t_last_sync;
+        let safe_after = safe - o.t_last_sync;
+        eprintln!(
+            "{a}: left operation enabled {:.1} ms (plant time) after the last SYNC, safe after {:.1} ms, excursion {:.2} mrad",
+            detect * 1e3,
+            safe_after * 1e3,
+            exc * 1e3
+        );
+        // In plant time the reaction follows the last SYNC at once (the wall-clock timeout
+        // passes while the plant's clock stands still).
+        assert!(detect <= 0.002, "{a}: detection {detect} s of plant time");
+        assert!(safe_after <= SAFE_BUDGET_S, "{a}: safe after {safe_after} s");
+        assert!(*exc <= EXCURSION_BOUND_RAD, "{a}: excursion {exc} rad");
+    }
+}
