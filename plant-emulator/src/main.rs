@@ -115,6 +115,12 @@ fn fmu_emulator(
         fmu.display(),
         plant.fmi_version()
     );
+    for axis in plant.axes_without_brake() {
+        eprintln!(
+            "plant-emulator: warning: axis {axis} has no brake input in the FMU mapping: a \
+             disabled axis is not held"
+        );
+    }
     Emulator::new(Box::new(plant), drive_params, with_sensor).context("building the CANopen nodes")
 }
 
