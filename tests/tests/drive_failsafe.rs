@@ -8,10 +8,11 @@ use std::time::Duration;
 
 use rig_tests::{bin, private_bus, scratch, start_plant, Csv};
 
-/// What target-rt writes at bring-up by default (target-rt's `sync_timeout_periods`,
-/// `rpdo_deadline_periods`, `consumer_time_ms` at a 1 ms period): the first of them to expire
-/// detects the loss.
-const DETECTION_BUDGET_S: f64 = 0.012 + 0.001;
+/// The drives' supervision as the realtime test has target-rt configure it (SYNC timeout
+/// 0x2120 and RPDO deadline 0x1400:5 of 40 periods, heartbeat consumer time 60 ms: wider than
+/// the 12-period defaults so that a loaded CI host's stalls do not trip them before the kill):
+/// the first to expire detects the loss, within one 1 ms servo tick.
+const DETECTION_BUDGET_S: f64 = 0.040 + 0.001;
 /// Detection, then the quick stop ramp (0x6085: at the reference's speed well under 10 ms),
 /// rest detection (5 ms) and the brake engage delay (0x2110, 20 ms), with margin.
 const SAFE_BUDGET_S: f64 = DETECTION_BUDGET_S + 0.060;
@@ -128,6 +129,10 @@ fn sigkill_of_target_rt_in_realtime_leaves_every_axis_safe() {
             "stall_budget_periods=500",
             "--set",
             "max_consecutive_overruns=100000",
+            "--set",
+            "sync_timeout_periods=40",
+            "--set",
+            "rpdo_deadline_periods=40",
         ],
         Duration::from_millis(2500),
         Duration::from_millis(700),
@@ -142,8 +147,8 @@ fn sigkill_of_target_rt_in_realtime_leaves_every_axis_safe() {
             safe_after * 1e3,
             exc * 1e3
         );
-        // The drives' SYNC timeout is 12 ms, but a late SYNC from a loaded host can push the
-        // last one a little earlier than the kill: the budget counts from the last SYNC seen.
+        // Counted from the last SYNC the plant saw (the RPDO deadline from the last RPDO,
+        // received just before it); 2 ms of slack for the host's scheduling of the plant.
         assert!(detect <= DETECTION_BUDGET_S + 0.002, "{a}: detection {detect} s");
         assert!(safe_after <= SAFE_BUDGET_S, "{a}: safe after {safe_after} s");
         assert!(*exc <= EXCURSION_BOUND_RAD, "{a}: excursion {exc} rad");

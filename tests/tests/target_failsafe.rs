@@ -18,11 +18,11 @@ const MAX_EXCURSION_RAD: f64 = 0.05;
 /// Realtime on a shared, loaded test host: wake latencies of several ms happen (other builds
 /// run beside the tests), which the default supervision rightly treats as a stall. These tests
 /// are about the stop and the loss reports, so they widen the timing supervision: drive SYNC
-/// timeout 75 ms, RPDO deadline 100 ms, stall budget 50 periods, no overrun limit, feedback
-/// loss up to 50 %.
+/// timeout 75 ms (0x2120), RPDO deadline 100 ms, stall budget 50 periods, no overrun limit,
+/// feedback loss up to 50 %.
 const HOST_TOLERANT: [&str; 10] = [
-    "--comm-cycle-period-us",
-    "50000",
+    "--set",
+    "sync_timeout_periods=75",
     "--set",
     "stall_budget_periods=50",
     "--set",
@@ -240,8 +240,8 @@ fn killed_plant_report_names_every_lost_node() {
             "max_consecutive_overruns=0",
             "--set",
             "rpdo_deadline_periods=100",
-            "--comm-cycle-period-us",
-            "50000",
+            "--set",
+            "sync_timeout_periods=75",
             "--report",
             rep.to_str().unwrap(),
             "--capture",

@@ -183,8 +183,8 @@ fn lost_feedback_is_detected() {
                 "0",
                 // Loaded shared host: keep the drives' SYNC/RPDO and the master's stall
                 // supervision from tripping before the plant is killed.
-                "--comm-cycle-period-us",
-                "50000",
+                "--set",
+                "sync_timeout_periods=75",
                 "--set",
                 "rpdo_deadline_periods=100",
                 "--set",
