@@ -173,7 +173,9 @@ def analyse_sequence(frames, strict_order):
                 seen[f.can_id] = seen.get(f.can_id, 0) + 1
                 (rpdo_pos if f.can_id in RPDO else tpdo_pos).append(pos)
             elif 0x700 < f.can_id <= 0x77F and not f.extended:
-                pass  # heartbeats come when they come
+                pass  # heartbeats come when they come (the drives' and target-rt's own, 0x77F)
+            elif (0x580 < f.can_id <= 0x5FF or 0x600 < f.can_id <= 0x67F) and not f.extended:
+                pass  # target-rt re-reads the drives' limits 0x6072 / 0x6073 by SDO while running
             else:
                 problems.append(f"unexpected {f.can_id:#05x}")
         for c in sorted(expected_once):
