@@ -1,0 +1,915 @@
+//! A deterministic in-process harness: target-rt's [`Master`] and its application
+//! ([`RigApp`]) against plant-emulator's [`Emulator`], wired through their outboxes, with a
+//! hand-driven clock (after quinn-proto's `tests/util.rs` `Pair`). No sockets, no threads, no
+//! wall clock: the same inputs give the same frames, the same truth and the same stop cycle.
+//!
+//! # What one [`Pair::step`] is
+//!
+//! One cycle of target-rt's `runner::run_loop` in lockstep mode, in the same order:
+//!
+//! 1. time: bring-up (`WaitBoot`, `Configure`) runs on a bring-up clock advancing
+//!    [`BRINGUP_STEP_US`] per step (the runner's 1 ms bring-up window) with SYNC off, so the
+//!    plant's clock stands still; from NMT start on `now_us = base + k * T`;
+//! 2. the drain before SYNC: frames already waiting for the master go in with
+//!    `set_rx_late(true)`;
+//! 3. `begin_cycle` (RPDOs, SYNC, heartbeat, SDO / NMT requests) -> every frame to the
+//!    emulator in order (`on_frame(f, emu.time_s(), Some(T))`, a SYNC advances the plant by
+//!    exactly T), then `emu.poll(emu.time_s())`, then the emulator's frames back to the master,
+//!    the master's answers to the emulator, ... until the bus is quiet (a fast plant inside the
+//!    feedback window);
+//! 4. `end_cycle`, then (outside bring-up) `app.cycle_timing(0, 0)` and `app.step(k, t, ..)`
+//!    (the runner calls the app after `end_cycle`);
+//! 5. the runner's end conditions: a pending stop request (`StopFlag`), an immediate disable,
+//!    the cycle bound, then the wind-down after the stop settled (`wind_down_cycles`, bounded
+//!    by `quick_stop_cycles_cap`); when the runner would leave its loop, [`Pair::finished`] is
+//!    set and later steps only tick the plant on its own clock (target-rt has exited).
+//!
+//! Frames are filtered where they enter the bus ([`Pair::filter_to_plant`],
+//! [`Pair::filter_to_master`]: pass, drop, duplicate, replace (corrupt) or hold to the next
+//! cycle); [`Pair::inject_to_plant`] / [`Pair::inject_to_master`] put a foreign frame on the
+//! bus. [`Pair::stall_master`] lets the plant run N periods on its own clock
+//! (`servo_tick` + `poll`, as a realtime plant does) while the master sleeps; with
+//! [`Pair::realtime_stall_budget`] set the harness applies the runner's realtime stall check
+//! at the wake (`CycleStall`). [`Pair::step_without_sync`] runs a master cycle with SYNC off
+//! while the plant ticks on its own clock. [`Pair::kill_master`] stops calling the master;
+//! every later step is a plant tick.
+//!
+//! A [`Snapshot`] per step (master phase, stop reason, feedback; the plant's truth) goes into
+//! a trace allocated up front, so the run phase can be checked with the counting allocator
+//! ([`alloc`]) armed: it counts allocations per thread and per side (harness, target, plant).
+//!
+//! # Adding a case
+//!
+//! Build a [`Pair::new`], install filters or schedule requests, [`Pair::run_until`] a
+//! condition (or step by hand), then assert on [`Master::stop_reason`],
+//! [`Master::stop_cycle`] (exact: the harness is deterministic), [`Pair::trace`] and
+//! [`Pair::settle_plant`] / [`axis_safe`] for the plant's truth.
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::collections::VecDeque;
+
+use plant_emulator::drive::DriveParams;
+use plant_emulator::emulator::{Emulator, SyncTruth};
+use rig_can::{CanFrame, Outbox};
+use rig_physics::{Rig, RigParams};
+use target_rt::app::RigApp;
+use target_rt::master::{AxisFeedback, Master, MasterConfig, Phase, StopReason};
+use target_rt::runner::{CycleApp, LoopConfig};
+use target_rt::RunOptions;
+
+// ---------------------------------------------------------------------------------------------
+// Counting allocator
+// ---------------------------------------------------------------------------------------------
+
+/// Allocation counting per thread, per side, while armed.
+pub mod alloc {
+    use std::cell::Cell;
+
+    /// Who is running when an allocation happens.
+    #[derive(Debug, Clone, Copy, PartialEq, Eq)]
+    pub enum Side {
+        Harness = 0,
+        Target = 1,
+        Plant = 2,
+    }
+
+    thread_local! {
+        static ARMED: Cell<bool> = const { Cell::new(false) };
+        static SIDE: Cell<usize> = const { Cell::new(0) };
+        static ALLOCS: [Cell<u64>; 3] = const { [Cell::new(0), Cell::new(0), Cell::new(0)] };
+        static FREES: [Cell<u64>; 3] = const { [Cell::new(0), Cell::new(0), Cell::new(0)] };
+    }
+
+    /// Counts of one armed interval: allocations (alloc, alloc_zeroed, realloc) and
+    /// deallocations, per [`Side`].
+    #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+    pub struct Counts {
+        pub allocs: [u64; 3],
+        pub frees: [u64; 3],
+    }
+
+    impl Counts {
+        /// Allocations plus deallocations of `side`.
+        pub fn of(&self, side: Side) -> u64 {
+            self.allocs[side as usize] + self.frees[side as usize]
+        }
+    }
+
+    pub(crate) fn note(free: bool) {
+        // `try_with`: never panic in the allocator (thread teardown).
+        let _ = ARMED.try_with(|a| {
+            if a.get() {
+                let s = SIDE.with(Cell::get);
+                let table = if free { &FREES } else { &ALLOCS };
+                table.with(|c| c[s].set(c[s].get() + 1));
+            }
+        });
+    }
+
+    /// Zeroes this thread's counters and starts counting.
+    pub fn arm() {
+        for t in [&ALLOCS, &FREES] {
+            t.with(|c| c.iter().for_each(|x| x.set(0)));
+        }
+        ARMED.with(|a| a.set(true));
+    }
+
+    /// Stops counting and returns this thread's counts since [`arm`].
+    pub fn disarm() -> Counts {
+        ARMED.with(|a| a.set(false));
+        let mut c = Counts::default();
+        ALLOCS.with(|a| (0..3).for_each(|i| c.allocs[i] = a[i].get()));
+        FREES.with(|a| (0..3).for_each(|i| c.frees[i] = a[i].get()));
+        c
+    }
+
+    /// Attributes what follows on this thread to `side`; returns the previous side.
+    pub fn set_side(side: Side) -> Side {
+        let prev = SIDE.with(|s| s.replace(side as usize));
+        match prev {
+            1 => Side::Target,
+            2 => Side::Plant,
+            _ => Side::Harness,
+        }
+    }
+}
+
+struct Counting;
+
+// SAFETY: forwards to the system allocator; the bookkeeping touches only const-initialised
+// thread-locals without destructors (no allocation, no re-entrancy).
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        alloc::note(false);
+        System.alloc(layout)
+    }
+    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
+        alloc::note(false);
+        System.alloc_zeroed(layout)
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        alloc::note(false);
+        System.realloc(ptr, layout, new_size)
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        alloc::note(true);
+        System.dealloc(ptr, layout)
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+// ---------------------------------------------------------------------------------------------
+// The harness
+// ---------------------------------------------------------------------------------------------
+
+/// Bring-up step of the hand-driven clock (us): the runner's lockstep bring-up window (1 ms).
+pub const BRINGUP_STEP_US: u64 = 1_000;
+/// Frames the bus holds per direction (a full queue drops and counts, never grows).
+pub const BUS_CAPACITY: usize = 512;
+/// Rounds of plant <-> master exchange per cycle before the bus counts as stuck.
+pub const MAX_ROUNDS: usize = 16;
+/// OPERATION ENABLED in the statusword: `sw & 0x6F == 0x27`.
+pub const OE_MASK: (u16, u16) = (0x6F, 0x27);
+
+/// Direction of a frame on the bus.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Dir {
+    ToPlant,
+    ToMaster,
+}
+
+/// What a filter does with a frame in flight.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Fate {
+    Pass,
+    Drop,
+    Duplicate,
+    /// Delivered instead of the original (a corrupted frame).
+    Replace(CanFrame),
+    /// Held back and delivered at the start of the next cycle (before its SYNC: late).
+    Hold,
+}
+
+/// Where a frame is met by a filter.
+#[derive(Debug, Clone, Copy)]
+pub struct FrameCtx {
+    /// Harness step (1-based, the step in progress).
+    pub step: u64,
+    /// Master cycles closed so far (`Master::cycle`).
+    pub master_cycle: u64,
+    pub phase: Phase,
+    pub dir: Dir,
+}
+
+/// A frame filter: must not allocate (it runs with the allocator armed).
+pub type Filter = Box<dyn FnMut(&FrameCtx, &CanFrame) -> Fate>;
+
+/// One step's state on both sides.
+#[derive(Debug, Clone, Copy)]
+pub struct Snapshot {
+    pub step: u64,
+    pub master_alive: bool,
+    pub phase: Phase,
+    pub master_cycle: u64,
+    pub stop_reason: Option<StopReason>,
+    pub sync_counter: u8,
+    pub missed_feedback: u64,
+    pub late_feedback: u64,
+    pub feedback: [Option<AxisFeedback>; 2],
+    /// The plant's truth after the step (last SYNC or own-clock tick).
+    pub truth: SyncTruth,
+    pub plant_time_s: f64,
+}
+
+/// Counters of the harness bus.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct BusCounters {
+    pub to_plant: u64,
+    pub to_master: u64,
+    pub dropped: u64,
+    pub duplicated: u64,
+    pub replaced: u64,
+    pub held: u64,
+    pub overflow: u64,
+    /// Plant frames sent while the master was dead (nobody listens).
+    pub unheard: u64,
+    /// Cycles whose exchange did not go quiet within [`MAX_ROUNDS`].
+    pub stuck: u64,
+}
+
+/// target-rt's master and application against plant-emulator's emulator.
+pub struct Pair {
+    pub master: Master,
+    pub app: RigApp,
+    pub emu: Emulator,
+    pub loop_cfg: LoopConfig,
+    pub opts: RunOptions,
+    /// Steps taken (every call of [`Pair::step`] and every stalled plant tick).
+    pub steps: u64,
+    /// The runner's `k`: application cycles since bring-up.
+    pub k: u64,
+    /// Time of the last master cycle (us, the master's time base).
+    pub now_us: u64,
+    bringup_us: u64,
+    base_us: u64,
+    pub period_us: u64,
+    q_plant: VecDeque<CanFrame>,
+    q_master: VecDeque<CanFrame>,
+    held_plant: VecDeque<CanFrame>,
+    held_master: VecDeque<CanFrame>,
+    pub filter_to_plant: Option<Filter>,
+    pub filter_to_master: Option<Filter>,
+    pub bus: BusCounters,
+    /// A stop request polled at the end of each cycle (the runner's `StopFlag`).
+    pub stop_request: Option<StopReason>,
+    /// The runner's immediate disable (a second signal).
+    pub immediate: bool,
+    /// Realtime mirror: a wake later than this many periods stops with `CycleStall` (the
+    /// runner's `stall_budget_periods`; `None`: lockstep, no check).
+    pub realtime_stall_budget: Option<u32>,
+    /// Realtime mirror: consecutive overruns that stop the run (`max_consecutive_overruns`).
+    pub realtime_max_overruns: Option<u32>,
+    pending_late_us: Option<u64>,
+    overrun_next: u32,
+    consecutive_overruns: u32,
+    master_alive: bool,
+    /// Set when the runner would have left its loop (stop settled + wind-down).
+    pub finished: bool,
+    /// Step at which the master was first seen stopped.
+    pub stopped_at_step: Option<u64>,
+    cycles_after_stop: u64,
+    settled_cycles: u32,
+    trace: Vec<Snapshot>,
+}
+
+/// The emulator as plant-emulator's `main` builds it: the native rig with its drive
+/// parameters taken from the rig's axes, the force sensor.
+pub fn build_emulator(params: &RigParams) -> Emulator {
+    let drive_params: Vec<DriveParams> = params
+        .axes
+        .iter()
+        .map(|a| DriveParams {
+            kt_nm_per_a: a.axis.kt_nm_per_a,
+            encoder_counts_per_rev: a.encoder.counts_per_rev,
+            gear_ratio: a.axis.belt_ratio * a.axis.reducer_ratio,
+            ..DriveParams::default()
+        })
+        .collect();
+    let rig = Rig::new(params.clone()).expect("rig parameters");
+    Emulator::with_rig(rig, &drive_params, true).expect("emulator")
+}
+
+/// The master configuration as `target_rt::run` builds it from `opts` (copied from
+/// `run_with_stop`, which does not expose it).
+pub fn master_config(opts: &RunOptions) -> MasterConfig {
+    let safety = opts.params.safety;
+    MasterConfig {
+        drives: rig_profile::DRIVE_NODES[..opts.axes.min(3)].to_vec(),
+        feedback_loss_cycles: opts.params.feedback_loss_cycles,
+        consumer_time_ms: safety.consumer_time_ms,
+        abort_connection_option: safety.abort_connection_option,
+        period_us: if safety.comm_cycle_period_us > 0 {
+            safety.comm_cycle_period_us
+        } else {
+            u32::try_from(opts.period_us).unwrap_or(u32::MAX)
+        },
+        rpdo_deadline_ms: if safety.rpdo_deadline_periods == 0 {
+            0
+        } else {
+            target_rt::master::rpdo_deadline_ms(opts.period_us, safety.rpdo_deadline_periods)
+        },
+        max_torque_permille: safety.max_torque_permille,
+        max_current_permille: safety.max_current_permille,
+        sync_timeout_us: u32::try_from(
+            opts.period_us
+                .saturating_mul(u64::from(safety.sync_timeout_periods)),
+        )
+        .unwrap_or(u32::MAX),
+        ..MasterConfig::default()
+    }
+}
+
+/// Whether axis `i` is safe in the plant's truth: holding brake engaged (physics), target
+/// current 0, drive not in OPERATION ENABLED.
+pub fn axis_safe(t: &SyncTruth, i: usize) -> bool {
+    t.axes[i].brake_engaged
+        && t.target_current_a[i] == 0.0
+        && t.statusword[i] & OE_MASK.0 != OE_MASK.1
+}
+
+/// Every axis safe in `t`.
+pub fn all_safe(t: &SyncTruth) -> bool {
+    (0..t.axis_count).all(|i| axis_safe(t, i))
+}
+
+impl Pair {
+    /// Two drives, the sensor, `RigParams::default()`, target-rt's default options in
+    /// lockstep at 1 ms; a trace of `trace_capacity` snapshots allocated up front.
+    pub fn new(trace_capacity: usize) -> Self {
+        let url = "udp://239.74.163.2:43113".parse().expect("url");
+        let mut opts = RunOptions::new(url);
+        opts.mode = target_rt::runner::Mode::Lockstep;
+        Self::with_options(opts, &RigParams::default(), trace_capacity)
+    }
+
+    /// A pair from target-rt's options and the plant's rig parameters.
+    pub fn with_options(opts: RunOptions, rig: &RigParams, trace_capacity: usize) -> Self {
+        let master = Master::new(master_config(&opts)).expect("master");
+        let app = RigApp::new(opts.params.clone(), opts.axes, None).expect("app");
+        let safety = opts.params.safety;
+        let loop_cfg = LoopConfig {
+            mode: opts.mode,
+            period_us: opts.period_us,
+            max_cycles: opts.max_cycles,
+            stall_budget_periods: safety.stall_budget_periods,
+            max_consecutive_overruns: safety.max_consecutive_overruns,
+            ..LoopConfig::default()
+        };
+        let mut emu = build_emulator(rig);
+        let mut out = Outbox::default();
+        // Power-on: the plant's boot-ups wait on the bus for the master's first drain.
+        emu.boot(0, &mut out);
+        let mut q_master = VecDeque::with_capacity(BUS_CAPACITY);
+        q_master.extend(out.iter().copied());
+        let period_us = opts.period_us;
+        Self {
+            master,
+            app,
+            emu,
+            loop_cfg,
+            opts,
+            steps: 0,
+            k: 0,
+            now_us: 0,
+            bringup_us: 0,
+            base_us: 0,
+            period_us,
+            q_plant: VecDeque::with_capacity(BUS_CAPACITY),
+            q_master,
+            held_plant: VecDeque::with_capacity(BUS_CAPACITY),
+            held_master: VecDeque::with_capacity(BUS_CAPACITY),
+            filter_to_plant: None,
+            filter_to_master: None,
+            bus: BusCounters::default(),
+            stop_request: None,
+            immediate: false,
+            realtime_stall_budget: None,
+            realtime_max_overruns: None,
+            pending_late_us: None,
+            overrun_next: 0,
+            consecutive_overruns: 0,
+            master_alive: true,
+            finished: false,
+            stopped_at_step: None,
+            cycles_after_stop: 0,
+            settled_cycles: 0,
+            trace: Vec::with_capacity(trace_capacity),
+        }
+    }
+
+    fn period_s(&self) -> f64 {
+        self.period_us as f64 * 1e-6
+    }
+
+    /// The snapshots so far (one per step, up to the capacity given at construction).
+    pub fn trace(&self) -> &[Snapshot] {
+        &self.trace
+    }
+
+    /// Whether the master is still being called.
+    pub fn master_alive(&self) -> bool {
+        self.master_alive && !self.finished
+    }
+
+    /// Puts a foreign frame on the bus towards the plant (no filter), delivered in the next
+    /// cycle before the master's frames.
+    pub fn inject_to_plant(&mut self, f: CanFrame) {
+        push_bounded(&mut self.q_plant, f, &mut self.bus.overflow);
+    }
+
+    /// Puts a foreign frame on the bus towards the master (no filter), delivered in the next
+    /// cycle's drain before SYNC.
+    pub fn inject_to_master(&mut self, f: CanFrame) {
+        push_bounded(&mut self.q_master, f, &mut self.bus.overflow);
+    }
+
+    /// Sets the filter of the frames the master sends.
+    pub fn on_to_plant(&mut self, f: impl FnMut(&FrameCtx, &CanFrame) -> Fate + 'static) {
+        self.filter_to_plant = Some(Box::new(f));
+    }
+
+    /// Sets the filter of the frames the plant sends.
+    pub fn on_to_master(&mut self, f: impl FnMut(&FrameCtx, &CanFrame) -> Fate + 'static) {
+        self.filter_to_master = Some(Box::new(f));
+    }
+
+    /// Stops calling the master (SIGKILL): no last frame; every later step ticks the plant on
+    /// its own clock.
+    pub fn kill_master(&mut self) {
+        self.master_alive = false;
+    }
+
+    /// Realtime mirror: the next `n` cycles each count as an overrun.
+    pub fn overrun_next(&mut self, n: u32) {
+        self.overrun_next = n;
+    }
+
+    // A frame enters the bus in `dir`: the filter decides its fate.
+    fn send(&mut self, dir: Dir, f: CanFrame) {
+        let ctx = FrameCtx {
+            step: self.steps,
+            master_cycle: self.master.cycle(),
+            phase: self.master.phase(),
+            dir,
+        };
+        let prev = alloc::set_side(alloc::Side::Harness);
+        let filter = match dir {
+            Dir::ToPlant => self.filter_to_plant.as_mut(),
+            Dir::ToMaster => self.filter_to_master.as_mut(),
+        };
+        let fate = filter.map_or(Fate::Pass, |g| g(&ctx, &f));
+        alloc::set_side(prev);
+        let (q, held) = match dir {
+            Dir::ToPlant => (&mut self.q_plant, &mut self.held_plant),
+            Dir::ToMaster => (&mut self.q_master, &mut self.held_master),
+        };
+        let c = &mut self.bus;
+        match fate {
+            Fate::Pass => push_bounded(q, f, &mut c.overflow),
+            Fate::Drop => c.dropped += 1,
+            Fate::Duplicate => {
+                c.duplicated += 1;
+                push_bounded(q, f, &mut c.overflow);
+                push_bounded(q, f, &mut c.overflow);
+            }
+            Fate::Replace(g) => {
+                c.replaced += 1;
+                push_bounded(q, g, &mut c.overflow);
+            }
+            Fate::Hold => {
+                c.held += 1;
+                push_bounded(held, f, &mut c.overflow);
+            }
+        }
+    }
+
+    fn send_out(&mut self, dir: Dir, out: &Outbox) {
+        for f in out.iter() {
+            self.send(dir, *f);
+        }
+    }
+
+    // Everything waiting for the plant goes in, in order; its answers go on the bus.
+    fn pump_plant(&mut self) {
+        let mut out = Outbox::default();
+        let period_s = self.period_s();
+        while let Some(f) = self.q_plant.pop_front() {
+            self.bus.to_plant += 1;
+            out.clear();
+            let prev = alloc::set_side(alloc::Side::Plant);
+            let t = self.emu.time_s();
+            self.emu.on_frame(&f, t, Some(period_s), &mut out);
+            alloc::set_side(prev);
+            self.send_out(Dir::ToMaster, &out);
+        }
+    }
+
+    fn poll_plant(&mut self) {
+        let mut out = Outbox::default();
+        let prev = alloc::set_side(alloc::Side::Plant);
+        let t = self.emu.time_s();
+        self.emu.poll(t, &mut out);
+        alloc::set_side(prev);
+        self.send_out(Dir::ToMaster, &out);
+    }
+
+    // Everything waiting for the master goes in, in order; its answers go on the bus.
+    fn pump_master(&mut self, now_us: u64) {
+        let mut out = Outbox::default();
+        while let Some(f) = self.q_master.pop_front() {
+            self.bus.to_master += 1;
+            out.clear();
+            let prev = alloc::set_side(alloc::Side::Target);
+            self.master.on_frame(&f, now_us, &mut out);
+            alloc::set_side(prev);
+            self.send_out(Dir::ToPlant, &out);
+        }
+    }
+
+    /// One tick of the plant's own clock (`servo_tick(T)` then `poll`), as a realtime plant
+    /// (or a lockstep plant after its master timeout) runs without SYNC. Its frames go to the
+    /// master's queue while the master lives, into the void otherwise.
+    pub fn plant_tick(&mut self) {
+        let mut out = Outbox::default();
+        let period_s = self.period_s();
+        let prev = alloc::set_side(alloc::Side::Plant);
+        self.emu.servo_tick(period_s, &mut out);
+        let t = self.emu.time_s();
+        self.emu.poll(t, &mut out);
+        alloc::set_side(prev);
+        if self.master_alive() {
+            self.send_out(Dir::ToMaster, &out);
+        } else {
+            self.bus.unheard += out.len() as u64;
+        }
+    }
+
+    /// The master sleeps for `n` periods while the plant runs on its own clock (one tick per
+    /// period); frames the plant sends meanwhile wait for the master's next drain. With
+    /// [`Pair::realtime_stall_budget`] set, the next cycle applies the runner's realtime
+    /// stall check (`late = n * T`).
+    pub fn stall_master(&mut self, n: u32) {
+        for _ in 0..n {
+            self.steps += 1;
+            self.plant_tick();
+            self.record();
+        }
+        self.pending_late_us = Some(u64::from(n) * self.period_us);
+    }
+
+    /// One master cycle with SYNC off while the plant ticks on its own clock.
+    pub fn step_without_sync(&mut self) {
+        self.cycle(false);
+    }
+
+    /// One lockstep cycle (see the module doc); a plant tick once the master is dead or the
+    /// runner would have exited.
+    pub fn step(&mut self) {
+        self.cycle(true);
+    }
+
+    fn cycle(&mut self, sync: bool) {
+        self.steps += 1;
+        if !self.master_alive() {
+            self.plant_tick();
+            self.record();
+            return;
+        }
+        let bringup = matches!(self.master.phase(), Phase::WaitBoot | Phase::Configure);
+        let now_us = if bringup {
+            let t = self.bringup_us;
+            self.base_us = t;
+            self.bringup_us += BRINGUP_STEP_US;
+            t
+        } else {
+            self.base_us + self.k * self.period_us
+        };
+        self.now_us = now_us;
+        let period_ns = self.period_us * 1_000;
+        let prev = alloc::set_side(alloc::Side::Target);
+        // Realtime mirror of the runner's wake check.
+        if let (Some(late_us), Some(budget)) =
+            (self.pending_late_us.take(), self.realtime_stall_budget)
+        {
+            let budget_us = u64::from(budget) * period_ns / 1_000;
+            if budget > 0
+                && late_us > budget_us
+                && matches!(self.master.phase(), Phase::Enable | Phase::Run)
+            {
+                self.master
+                    .stop(StopReason::CycleStall { late_us, budget_us }, now_us);
+            }
+        }
+        alloc::set_side(prev);
+        // Frames held back last cycle arrive now, before this cycle's SYNC.
+        while let Some(f) = self.held_master.pop_front() {
+            push_bounded(&mut self.q_master, f, &mut self.bus.overflow);
+        }
+        while let Some(f) = self.held_plant.pop_front() {
+            push_bounded(&mut self.q_plant, f, &mut self.bus.overflow);
+        }
+        // The drain before SYNC.
+        self.master.set_rx_late(true);
+        self.pump_master(now_us);
+        self.master.set_rx_late(false);
+        let mut out = Outbox::default();
+        let prev = alloc::set_side(alloc::Side::Target);
+        self.master.set_sync_enabled(sync && !bringup);
+        self.master.begin_cycle(now_us, &mut out);
+        alloc::set_side(prev);
+        self.send_out(Dir::ToPlant, &out);
+        // The exchange until the bus is quiet.
+        let mut quiet = false;
+        for round in 0..MAX_ROUNDS {
+            self.pump_plant();
+            if round == 0 {
+                if !sync && !bringup {
+                    // No SYNC: the plant's own clock moves it.
+                    let mut o = Outbox::default();
+                    let p = alloc::set_side(alloc::Side::Plant);
+                    self.emu.servo_tick(self.period_s(), &mut o);
+                    alloc::set_side(p);
+                    self.send_out(Dir::ToMaster, &o);
+                }
+                self.poll_plant();
+            }
+            if self.q_master.is_empty() {
+                quiet = true;
+                break;
+            }
+            self.pump_master(now_us);
+            if self.q_plant.is_empty() {
+                quiet = true;
+                break;
+            }
+        }
+        if !quiet {
+            self.bus.stuck += 1;
+        }
+        let prev = alloc::set_side(alloc::Side::Target);
+        self.master.end_cycle(now_us);
+        if !bringup {
+            let t_s = self.k as f64 * self.period_us as f64 * 1e-6;
+            self.app.cycle_timing(0, 0);
+            self.app.step(self.k, t_s, &mut self.master);
+            self.k += 1;
+        }
+        // Realtime mirror of the runner's overrun count.
+        if self.overrun_next > 0 {
+            self.overrun_next -= 1;
+            self.consecutive_overruns += 1;
+            if let Some(max) = self.realtime_max_overruns {
+                if max > 0
+                    && self.consecutive_overruns >= max
+                    && matches!(self.master.phase(), Phase::Enable | Phase::Run)
+                {
+                    self.master.stop(
+                        StopReason::Overruns {
+                            count: self.consecutive_overruns,
+                        },
+                        now_us,
+                    );
+                }
+            }
+        } else {
+            self.consecutive_overruns = 0;
+        }
+        // The runner's end conditions.
+        if let Some(r) = self.stop_request {
+            self.master.stop(r, now_us);
+            if self.immediate {
+                self.master.disable_now(r, now_us);
+            }
+        }
+        if self.loop_cfg.max_cycles.is_some_and(|m| self.k >= m) {
+            self.master.stop(StopReason::Requested, now_us);
+        }
+        if self.master.phase() == Phase::Stopped {
+            if self.stopped_at_step.is_none() {
+                self.stopped_at_step = Some(self.steps);
+            }
+            self.cycles_after_stop += 1;
+            if self.master.stop_settled() {
+                self.settled_cycles += 1;
+            }
+            if self.settled_cycles > self.loop_cfg.wind_down_cycles
+                || self.cycles_after_stop > self.loop_cfg.quick_stop_cycles_cap()
+            {
+                self.finished = true;
+            }
+        }
+        alloc::set_side(prev);
+        self.record();
+    }
+
+    fn record(&mut self) {
+        if self.trace.len() < self.trace.capacity() {
+            let s = self.snapshot();
+            self.trace.push(s);
+        }
+    }
+
+    /// The state of both sides now.
+    pub fn snapshot(&self) -> Snapshot {
+        Snapshot {
+            step: self.steps,
+            master_alive: self.master_alive(),
+            phase: self.master.phase(),
+            master_cycle: self.master.cycle(),
+            stop_reason: self.master.stop_reason(),
+            sync_counter: self.master.sync_counter(),
+            missed_feedback: self.master.missed_feedback(),
+            late_feedback: self.master.late_feedback(),
+            feedback: [self.master.axis_feedback(0), self.master.axis_feedback(1)],
+            truth: *self.emu.last_truth(),
+            plant_time_s: self.emu.time_s(),
+        }
+    }
+
+    /// Steps until `done` holds (checked after each step) or `max` steps; returns the steps
+    /// taken, `None` if `done` never held.
+    pub fn run_until(&mut self, max: u64, mut done: impl FnMut(&Pair) -> bool) -> Option<u64> {
+        for i in 1..=max {
+            self.step();
+            if done(self) {
+                return Some(i);
+            }
+        }
+        None
+    }
+
+    /// Steps until the run phase (panics after `max`).
+    pub fn run_to_run_phase(&mut self, max: u64) -> u64 {
+        self.run_until(max, |p| p.master.phase() == Phase::Run)
+            .expect("run phase not reached")
+    }
+
+    /// Steps until the runner would have left its loop (panics after `max`).
+    pub fn run_to_finish(&mut self, max: u64) -> u64 {
+        self.run_until(max, |p| p.finished)
+            .expect("the runner's loop did not end")
+    }
+
+    /// After the master is gone: plant ticks on its own clock until every axis is safe in the
+    /// truth; returns the ticks taken (0: safe already), `None` after `max`.
+    pub fn settle_plant(&mut self, max: u64) -> Option<u64> {
+        assert!(!self.master_alive(), "the master still runs");
+        if all_safe(self.emu.last_truth()) {
+            return Some(0);
+        }
+        for i in 1..=max {
+            self.step();
+            if all_safe(self.emu.last_truth()) {
+                return Some(i);
+            }
+        }
+        None
+    }
+}
+
+fn push_bounded(q: &mut VecDeque<CanFrame>, f: CanFrame, overflow: &mut u64) {
+    if q.len() < q.capacity() {
+        q.push_back(f);
+    } else {
+        *overflow += 1;
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Frame helpers
+// ---------------------------------------------------------------------------------------------
+
+/// Node of a COB-ID in a function range `base..base + 0x80`.
+fn node_of(f: &CanFrame, base: u32) -> Option<u8> {
+    let id = f.id();
+    (id > base && id < base + 0x80).then(|| (id - base) as u8)
+}
+
+/// An SDO server response (0x580 + node) for `index:sub`.
+fn is_sdo_reply(f: &CanFrame, node: u8, index: u16) -> bool {
+    f.id() == 0x580 + u32::from(node)
+        && f.len() == 8
+        && u16::from_le_bytes([f.data()[1], f.data()[2]]) == index
+}
+
+/// An expedited upload response is `f` (0x4n command specifier).
+fn is_upload_reply(f: &CanFrame) -> bool {
+    f.len() == 8 && f.data()[0] & 0xE0 == 0x40
+}
+
+/// `f` with its expedited value replaced by `value`.
+fn with_value(f: &CanFrame, value: u32) -> CanFrame {
+    let mut d = [0u8; 8];
+    d.copy_from_slice(f.data());
+    d[4..8].copy_from_slice(&value.to_le_bytes());
+    CanFrame::new(f.id() as u16, &d).expect("frame")
+}
+
+/// An SDO abort from the server of `f` for its index and sub.
+fn abort_of(f: &CanFrame, code: u32) -> CanFrame {
+    let mut d = [0u8; 8];
+    d[0] = 0x80;
+    d[1..4].copy_from_slice(&f.data()[1..4]);
+    d[4..8].copy_from_slice(&code.to_le_bytes());
+    CanFrame::new(f.id() as u16, &d).expect("frame")
+}
+
+fn is_heartbeat(f: &CanFrame, node: u8) -> bool {
+    f.id() == 0x700 + u32::from(node)
+}
+
+// ---------------------------------------------------------------------------------------------
+// Tests
+// ---------------------------------------------------------------------------------------------
+
+/// How a stop case ended.
+#[derive(Debug)]
+struct StopOutcome {
+    reason: StopReason,
+    stop_cycle: u64,
+    stopped_at_step: u64,
+    finished_at_step: u64,
+    /// Plant ticks after target-rt exited until every axis was safe (0: safe at exit).
+    settle_ticks: u64,
+    reached_run: bool,
+}
+
+/// Runs `pair` until the runner's loop ends, then the plant alone until every axis is safe;
+/// asserts the stop reason and that every axis is safe in the end.
+fn finish_and_settle(mut pair: Pair, max_steps: u64) -> (StopOutcome, Pair) {
+    let finished_after = pair.run_to_finish(max_steps);
+    let finished_at_step = pair.steps;
+    let _ = finished_after;
+    let settle_ticks = pair
+        .settle_plant(200)
+        .expect("every axis safe within 200 ticks");
+    let t = pair.emu.last_truth();
+    for i in 0..t.axis_count {
+        assert!(axis_safe(t, i), "axis {i} not safe: {t:?}");
+    }
+    let o = StopOutcome {
+        reason: pair.master.stop_reason().expect("a stop reason"),
+        stop_cycle: pair.master.stop_cycle().expect("a stop cycle"),
+        stopped_at_step: pair.stopped_at_step.expect("stopped"),
+        finished_at_step,
+        settle_ticks,
+        reached_run: pair.master.reached_run(),
+    };
+    eprintln!("{o:?}");
+    (o, pair)
+}
+
+/// Cycles bring-up takes in the harness (asserted by the first test).
+fn run_phase_pair() -> (Pair, u64) {
+    let mut p = Pair::new(16_384);
+    let n = p.run_to_run_phase(10_000);
+    (p, n)
+}
+
+#[test]
+fn bring_up_then_2000_run_cycles_allocate_nothing() {
+    let (mut p, bringup) = run_phase_pair();
+    eprintln!(
+        "run phase after {bringup} steps (master cycle {}, k {})",
+        p.master.cycle(),
+        p.k
+    );
+    assert_eq!(p.master.phase(), Phase::Run);
+    // Let the brakes release and the controller settle in before counting.
+    for _ in 0..100 {
+        p.step();
+    }
+    alloc::arm();
+    for _ in 0..2000 {
+        p.step();
+    }
+    let counts = alloc::disarm();
+    eprintln!("allocations over 2000 run cycles: {counts:?}");
+    assert_eq!(p.master.phase(), Phase::Run, "{:?}", p.master.stop_reason());
+    assert_eq!(counts.of(alloc::Side::Target), 0, "target side: {counts:?}");
+    assert_eq!(counts.of(alloc::Side::Plant), 0, "plant side: {counts:?}");
+    assert_eq!(counts.of(alloc::Side::Harness), 0, "harness: {counts:?}");
+    assert_eq!(p.master.missed_feedback(), 0);
+    assert_eq!(p.master.late_feedback(), 0);
+    assert_eq!(p.bus.stuck, 0);
+    assert_eq!(p.bus.overflow, 0);
+    assert!(p.master.limit_checks() >= 20, "{}", p.master.limit_checks());
+    // Every axis enabled and powered at the end (the run is real).
+    let t = p.emu.last_truth();
+    for i in 0..2 {
+        assert_eq!(t.statusword[i] & OE_MASK.0, OE_MASK.1);
+        assert!(!t.axes[i].brake_engaged);
+    }
+}
