@@ -12,6 +12,7 @@ use rig_physics::{AxisParams, AxisTruth, LoadConfig, Measurements, PhysicsError,
 use rig_physics::{RopeLoad, Schedule};
 
 use crate::drive::{DriveNode, DriveParams};
+use crate::faults::{FaultEngine, FaultScenario};
 use crate::node::CommLoss;
 use crate::params::{LoadMode, PlantParams, LOAD_AXES};
 use crate::sensor::SensorNode;
@@ -31,6 +32,16 @@ pub struct EmulatorStats {
     pub physics_errors: u64,
     /// TPDOs not sent because of the `tpdo_drop_probability` impairment.
     pub tpdo_dropped: u64,
+    /// Frames not sent because of a drop fault (scenario or `fault_drop_cob_id`).
+    pub fault_dropped: u64,
+    /// Frames held by a delay fault.
+    pub fault_delayed: u64,
+    /// Extra copies sent by a duplicate fault.
+    pub fault_duplicated: u64,
+    /// Frames not sent or not read because the plant was stalled.
+    pub fault_swallowed: u64,
+    /// Scenario entries started.
+    pub faults_activated: u64,
     /// Brake commands the plant could not take (it has no brake, e.g. a user's FMU).
     pub brake_unsupported: u64,
     /// Lockstep masters declared lost by the wall-clock timeout.
@@ -51,6 +62,8 @@ pub struct SyncTruth {
     /// Each drive's statusword (0x6041) after the step.
     pub statusword: [u16; MAX_AXES],
     pub axis_count: usize,
+    /// Active faults at this row ([`crate::faults::bits`]); the truth's `faults` column.
+    pub faults: u32,
 }
 
 /// The plant behind the emulator: the native rig (whose parameters can be edited online) or
@@ -86,22 +99,6 @@ pub enum ApplyError {
     Physics(#[from] PhysicsError),
 }
 
-/// SplitMix64: a tiny seeded generator for the bus impairment (deterministic per seed).
-#[derive(Debug, Clone, Copy)]
-struct SplitMix64(u64);
-
-impl SplitMix64 {
-    // A uniform draw in [0, 1). RT-safe.
-    fn next_f64(&mut self) -> f64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^= z >> 31;
-        (z >> 11) as f64 / (1u64 << 53) as f64
-    }
-}
-
 /// The emulator.
 pub struct Emulator {
     plant: PlantSlot,
@@ -110,8 +107,8 @@ pub struct Emulator {
     stats: EmulatorStats,
     commands: [f64; MAX_AXES],
     last: SyncTruth,
-    tpdo_drop_probability: f64,
-    rng: SplitMix64,
+    /// Every impairment: frame faults, stall, sensor and encoder faults, drive faults.
+    faults: FaultEngine,
     scratch: Outbox,
     load_in_force: [(LoadMode, f64); LOAD_AXES],
     /// Brake command in force in the plant per axis (`None` before the first).
@@ -171,8 +168,7 @@ impl Emulator {
                 axis_count: axes,
                 ..SyncTruth::default()
             },
-            tpdo_drop_probability: 0.0,
-            rng: SplitMix64(0x0005_EED0_FB05),
+            faults: FaultEngine::default(),
             scratch: Outbox::default(),
             load_in_force: [(LoadMode::Cli, 0.0); LOAD_AXES],
             brakes: [None; MAX_AXES],
@@ -184,9 +180,34 @@ impl Emulator {
         Ok(emu)
     }
 
-    /// Seeds the bus-impairment generator (use the run's `--seed` for reproducible drops).
+    /// Seeds the bus-impairment generators (use the run's `--seed` for reproducible drops
+    /// and noise bursts).
     pub fn seed_impairments(&mut self, seed: u64) {
-        self.rng = SplitMix64(seed ^ 0x0005_EED0_FB05);
+        self.faults.seed(seed);
+    }
+
+    /// Checks a fault scenario against this rig and installs it; `lockstep_period_s` is the
+    /// lockstep period (times become SYNC indices) or `None` in realtime. Not RT-safe.
+    pub fn set_fault_scenario(
+        &mut self,
+        scenario: FaultScenario,
+        lockstep_period_s: Option<f64>,
+    ) -> Result<(), String> {
+        let drives: Vec<u8> = self.drives.iter().map(|d| d.core.id().get()).collect();
+        let bound = scenario.bind(&drives, self.sensor.is_some(), lockstep_period_s)?;
+        self.faults.configure(bound, lockstep_period_s);
+        Ok(())
+    }
+
+    /// The fault engine (state and counters).
+    pub fn faults(&self) -> &FaultEngine {
+        &self.faults
+    }
+
+    /// True while a stall fault is in force: the plant answers nothing. The realtime bus loop
+    /// then stops reading the bus too. RT-safe.
+    pub fn stalled(&self) -> bool {
+        self.faults.stalled()
     }
 
     /// The native rig, if the plant is one.
@@ -208,7 +229,7 @@ impl Emulator {
     /// Stops at the first value the physics refuses (e.g. an unstable sigma0/inertia pair) and
     /// returns it; entries of earlier axes stay applied.
     pub fn apply_params(&mut self, p: &mut PlantParams) -> Result<(), ApplyError> {
-        self.tpdo_drop_probability = p.tpdo_drop_probability.clamp(0.0, 1.0);
+        self.faults.set_online(p.online_faults());
         let axes = self.drives.len();
         let mut load_in_force = self.load_in_force;
         let PlantSlot::Native(rig) = &mut self.plant else {
@@ -255,17 +276,35 @@ impl Emulator {
 
     /// Power-on: every node sends its boot-up. RT-safe.
     pub fn boot(&mut self, now_us: u64, out: &mut Outbox) {
+        self.scratch.clear();
         for d in self.drives.iter_mut() {
-            d.core.boot(now_us, out);
+            d.core.boot(now_us, &mut self.scratch);
         }
         if let Some(s) = self.sensor.as_mut() {
-            s.core.boot(now_us, out);
+            s.core.boot(now_us, &mut self.scratch);
         }
+        self.emit(out);
+    }
+
+    // Sends `self.scratch` through the fault engine into `out`. RT-safe.
+    fn emit(&mut self, out: &mut Outbox) {
+        let t = self.plant.get().time();
+        self.faults.emit(&self.scratch, out, self.stats.syncs, t);
+        self.scratch.clear();
     }
 
     /// Counters so far.
     pub fn stats(&self) -> EmulatorStats {
-        self.stats
+        let f = self.faults.stats();
+        EmulatorStats {
+            tpdo_dropped: f.tpdo_dropped,
+            fault_dropped: f.dropped,
+            fault_delayed: f.delayed,
+            fault_duplicated: f.duplicated,
+            fault_swallowed: f.swallowed,
+            faults_activated: f.activated,
+            ..self.stats
+        }
     }
     /// The drives.
     pub fn drives(&self) -> &[DriveNode] {
@@ -304,6 +343,7 @@ impl Emulator {
             return None;
         }
         let now_us = (now_s.max(0.0) * 1e6) as u64;
+        self.faults.note_period(lockstep_period_s);
         if self.is_sync(f) {
             return match decode_sync_with_cob(f, u32::from(f.id())) {
                 Ok(counter) => {
@@ -324,12 +364,19 @@ impl Emulator {
                 }
             };
         }
+        if self.faults.stalled() {
+            // A stalled plant does not read the bus.
+            self.faults.note_swallowed();
+            return None;
+        }
+        self.scratch.clear();
         for d in self.drives.iter_mut() {
-            d.on_frame(f, now_us, out);
+            d.on_frame(f, now_us, &mut self.scratch);
         }
         if let Some(s) = self.sensor.as_mut() {
-            s.on_frame(f, now_us, out);
+            s.on_frame(f, now_us, &mut self.scratch);
         }
+        self.emit(out);
         None
     }
 
@@ -352,34 +399,62 @@ impl Emulator {
     /// Returns the truth after the tick (its `sync_index` is the last SYNC's). RT-safe.
     pub fn servo_tick(&mut self, dt_s: f64, out: &mut Outbox) -> &SyncTruth {
         self.stats.servo_ticks += 1;
-        self.step(dt_s, out);
+        let t = self.plant.get().time();
+        self.faults.advance(self.stats.syncs, false, t);
+        self.scratch.clear();
+        self.inject_drive_faults();
+        self.step(dt_s, false);
+        self.emit(out);
         self.last.t_s = self.plant.get().time();
+        self.last.faults = self.faults.mask();
         &self.last
+    }
+
+    // Raises the drive faults due (into `self.scratch`). RT-safe.
+    fn inject_drive_faults(&mut self) {
+        while let Some((node, code)) = self.faults.take_drive_fault() {
+            if let Some(d) = self.drives.iter_mut().find(|d| d.core.id().get() == node) {
+                d.fault(code, &mut self.scratch);
+            }
+        }
     }
 
     /// The master is lost without any bus-level sign (lockstep: no SYNC for the wall-clock
     /// timeout): every drive applies its reaction to a communication loss (0x6007). RT-safe.
     pub fn on_master_silent(&mut self, out: &mut Outbox) {
         self.stats.master_timeouts += 1;
+        self.scratch.clear();
         for d in self.drives.iter_mut() {
-            d.on_communication_lost(CommLoss::Sync, out);
+            d.on_communication_lost(CommLoss::Sync, &mut self.scratch);
         }
+        self.emit(out);
     }
 
     /// Time-driven services (heartbeats, SDO timeouts) at `now_s`. RT-safe.
+    ///
+    /// A stalled plant runs no service (its nodes are silent). Delayed frames now due go out.
     pub fn poll(&mut self, now_s: f64, out: &mut Outbox) {
-        let now_us = (now_s.max(0.0) * 1e6) as u64;
-        for d in self.drives.iter_mut() {
-            d.poll(now_us, out);
+        let t = self.plant.get().time();
+        self.faults.advance(self.stats.syncs, false, t);
+        self.scratch.clear();
+        self.inject_drive_faults();
+        if !self.faults.stalled() {
+            let now_us = (now_s.max(0.0) * 1e6) as u64;
+            for d in self.drives.iter_mut() {
+                d.poll(now_us, &mut self.scratch);
+            }
+            if let Some(s) = self.sensor.as_mut() {
+                s.core.poll(now_us, &mut self.scratch);
+            }
         }
-        if let Some(s) = self.sensor.as_mut() {
-            s.core.poll(now_us, out);
-        }
+        self.emit(out);
     }
 
     // Advances the physics by `dt` with the currents and brakes in force, samples every
-    // instrument into `self.last` and runs each drive's servo tick on the new sample. RT-safe.
-    fn step(&mut self, dt: f64, out: &mut Outbox) {
+    // instrument into `self.last` (through the sensor and encoder faults; `at_sync`: the
+    // sample a SYNC sends) and runs each drive's servo tick on the new sample; the drives'
+    // frames go to `self.scratch`. RT-safe.
+    fn step(&mut self, dt: f64, at_sync: bool) {
         let axes = self.drives.len();
         if dt > 0.0
             && self
@@ -391,7 +466,7 @@ impl Emulator {
             self.stats.physics_errors += 1;
         }
         for axis in 0..axes {
-            let m = match self.plant.get_mut().sample(axis) {
+            let mut m = match self.plant.get_mut().sample(axis) {
                 Ok(m) => m,
                 Err(_) => {
                     self.stats.physics_errors += 1;
@@ -401,8 +476,12 @@ impl Emulator {
             if let Ok(t) = self.plant.get().truth(axis) {
                 self.last.axes[axis] = t;
             }
+            m.force_sensor_n = self.faults.sensor(axis, m.force_sensor_n, at_sync);
+            m.encoder_counts = m
+                .encoder_counts
+                .wrapping_add(self.faults.encoder_offset(axis));
             self.last.meas[axis] = m;
-            self.drives[axis].tick(&m, dt, out);
+            self.drives[axis].tick(&m, dt, &mut self.scratch);
             self.take_commands(axis);
         }
     }
@@ -428,8 +507,19 @@ impl Emulator {
 
     fn on_sync(&mut self, f: &CanFrame, counter: u8, dt: f64, now_us: u64, out: &mut Outbox) {
         self.stats.syncs += 1;
+        let k = self.stats.syncs;
         let axes = self.drives.len();
-        self.step(dt, out);
+        let t0 = self.plant.get().time();
+        self.faults.advance(k, true, t0);
+        self.scratch.clear();
+        self.inject_drive_faults();
+        self.step(dt, true);
+        if self.faults.stalled() {
+            // The plant's clock runs on; its nodes neither answer nor latch.
+            self.emit(out);
+            self.finish_sync(counter);
+            return;
+        }
         let mut forces = [0.0; MAX_AXES];
         // `axis` indexes the plant, the drives and the truth arrays alike.
         #[allow(clippy::needless_range_loop)]
@@ -439,34 +529,10 @@ impl Emulator {
             if !self.drives[axis].core.is_sync(f) {
                 continue;
             }
-            if self.tpdo_drop_probability > 0.0 {
-                self.scratch.clear();
-                self.drives[axis].on_sync_sample(&m, now_us, &mut self.scratch);
-                Self::forward_or_drop(
-                    &self.scratch,
-                    out,
-                    self.tpdo_drop_probability,
-                    &mut self.rng,
-                    &mut self.stats.tpdo_dropped,
-                );
-            } else {
-                self.drives[axis].on_sync_sample(&m, now_us, out);
-            }
+            self.drives[axis].on_sync_sample(&m, now_us, &mut self.scratch);
         }
         if let Some(s) = self.sensor.as_mut().filter(|s| s.core.is_sync(f)) {
-            if self.tpdo_drop_probability > 0.0 {
-                self.scratch.clear();
-                s.on_sync_at(now_us, &forces[..axes], &mut self.scratch);
-                Self::forward_or_drop(
-                    &self.scratch,
-                    out,
-                    self.tpdo_drop_probability,
-                    &mut self.rng,
-                    &mut self.stats.tpdo_dropped,
-                );
-            } else {
-                s.on_sync_at(now_us, &forces[..axes], out);
-            }
+            s.on_sync_at(now_us, &forces[..axes], &mut self.scratch);
         }
         // The RPDOs latched before this SYNC set the commands for the next period.
         for axis in 0..axes {
@@ -475,30 +541,18 @@ impl Emulator {
             }
             let m = self.last.meas[axis];
             self.drives[axis].on_sync_latch();
-            self.drives[axis].tick(&m, 0.0, out);
+            self.drives[axis].tick(&m, 0.0, &mut self.scratch);
             self.take_commands(axis);
         }
+        self.emit(out);
+        self.finish_sync(counter);
+    }
+
+    fn finish_sync(&mut self, counter: u8) {
         self.last.sync_index = self.stats.syncs;
         self.last.sync_counter = counter;
         self.last.t_s = self.plant.get().time();
-    }
-
-    // Copies the SYNC answers in `from` to `out`, skipping each TPDO with probability `p`
-    // (one draw per frame). RT-safe.
-    fn forward_or_drop(
-        from: &Outbox,
-        out: &mut Outbox,
-        p: f64,
-        rng: &mut SplitMix64,
-        dropped: &mut u64,
-    ) {
-        for f in from.iter() {
-            if rng.next_f64() < p {
-                *dropped += 1;
-            } else {
-                out.push(*f);
-            }
-        }
+        self.last.faults = self.faults.mask();
     }
 }
 

@@ -1,10 +1,11 @@
 //! plant-emulator: the rig as CANopen nodes on a CAN bus.
 //!
 //! Sans-I/O pieces: [`node`] (CiA 301 core), [`drive`] (CiA 402 drive), [`sensor`] (force
-//! sensor node), [`emulator`] (physics + nodes, SYNC semantics). [`runner`] puts them on a bus.
+//! sensor node), [`emulator`] (physics + nodes, SYNC semantics), [`faults`] (fault injection). [`runner`] puts them on a bus.
 
 pub mod drive;
 pub mod emulator;
+pub mod faults;
 pub mod http;
 pub mod load_spec;
 pub mod node;

@@ -53,6 +53,11 @@ struct Cli {
     /// SYNCs return. 0 disables it.
     #[arg(long, default_value_t = 1000)]
     master_timeout_ms: u64,
+    /// Fault scenario (JSON, see docs/safety.md "Fault injection"): time-stamped drops,
+    /// delays, duplicates, stalls, sensor, encoder and drive faults; applied at exact SYNC
+    /// indices in lockstep, at plant time in realtime. A bad file is refused at start.
+    #[arg(long, value_name = "FILE.json")]
+    faults: Option<PathBuf>,
     /// Run without the force sensor node.
     #[arg(long)]
     no_sensor: bool,
@@ -225,6 +230,18 @@ fn real_main() -> Result<()> {
         }
     };
     emu.seed_impairments(cli.seed);
+    if let Some(path) = &cli.faults {
+        let lockstep_period = (cli.mode == Mode::Lockstep).then_some(cli.period_us as f64 * 1e-6);
+        let scenario = plant_emulator::faults::FaultScenario::from_file(path)
+            .map_err(|e| anyhow::anyhow!("--faults {e}"))?;
+        let n = scenario.entries.len();
+        emu.set_fault_scenario(scenario, lockstep_period)
+            .map_err(|e| anyhow::anyhow!("--faults {}: {e}", path.display()))?;
+        eprintln!(
+            "plant-emulator: fault scenario {} ({n} entries)",
+            path.display()
+        );
+    }
     let mut bus = rig_can::url::open_bus(&url).with_context(|| format!("opening bus {url}"))?;
 
     let axis_names = ["x", "y", "z"];

@@ -102,6 +102,32 @@ pub struct PlantParams {
     pub load_mass_kg: [f64; LOAD_AXES],
     /// Probability that a TPDO is not sent (bus impairment), from the seeded RNG.
     pub tpdo_drop_probability: f64,
+    /// Fault injection (see [`crate::faults`]): COB-ID whose frames are dropped (0 = none).
+    pub fault_drop_cob_id: i64,
+    /// Probability of each drop of `fault_drop_cob_id`.
+    pub fault_drop_probability: f64,
+    /// COB-ID whose frames are delayed (0 = none).
+    pub fault_delay_cob_id: i64,
+    /// Delay of `fault_delay_cob_id` in SYNCs.
+    pub fault_delay_syncs: i64,
+    /// COB-ID whose frames are sent twice (0 = none).
+    pub fault_duplicate_cob_id: i64,
+    /// One-shot: a change to a non-zero value stalls the plant this long (ms).
+    pub fault_stall_ms: f64,
+    /// The force sensor holds its last value.
+    pub fault_sensor_stuck: bool,
+    /// Bias step on the force reading (N).
+    pub fault_sensor_bias_n: f64,
+    /// Extra force noise (N rms).
+    pub fault_sensor_noise_std_n: f64,
+    /// One-shot: a change to a non-zero value adds one spike of this size (N).
+    pub fault_sensor_spike_n: f64,
+    /// Encoder reading offset per axis (counts; a change is a jump by the difference).
+    pub fault_encoder_offset_counts: [i64; LOAD_AXES],
+    /// One-shot drive fault: node (0 = none) ...
+    pub fault_drive_node: i64,
+    /// ... and its EMCY code; fires when the pair changes to non-zero values.
+    pub fault_drive_emcy_code: i64,
     /// The start-up loads, kept so that switching back to `cli` moves one in without
     /// allocating on the cycle. Not a schema entry.
     pub cli_loads: [LoadConfig; LOAD_AXES],
@@ -122,6 +148,25 @@ const fn f(
         min: Some(min),
         max: Some(max),
         default: ParamValue::F64(default),
+        description,
+        writable_while_running: true,
+    }
+}
+
+const fn i(
+    name: &'static str,
+    unit: &'static str,
+    min: f64,
+    max: f64,
+    description: &'static str,
+) -> ParamSpec {
+    ParamSpec {
+        name,
+        ty: ParamType::I64,
+        unit,
+        min: Some(min),
+        max: Some(max),
+        default: ParamValue::I64(0),
         description,
         writable_while_running: true,
     }
@@ -192,6 +237,36 @@ static SCHEMA: &[ParamSpec] = &[
     load_mode("load_z_mode", "Load of the Z axis (if present): cli or mass"),
     f("load_z_mass_kg", "kg", -20.0, 20.0, 0.0, "Constant weight on the Z rope in mass mode"),
     f("tpdo_drop_probability", "1", 0.0, 1.0, 0.0, "Bus impairment: probability that the plant does not send a TPDO (seeded RNG)"),
+    i("fault_drop_cob_id", "", 0.0, 2047.0, "Fault: COB-ID whose frames the plant does not send (0 = none)"),
+    f("fault_drop_probability", "1", 0.0, 1.0, 1.0, "Fault: probability of each drop of fault_drop_cob_id (1 = every frame; seeded RNG)"),
+    i("fault_delay_cob_id", "", 0.0, 2047.0, "Fault: COB-ID whose frames are held and sent later, in order (0 = none)"),
+    i("fault_delay_syncs", "SYNCs", 0.0, 10_000.0, "Fault: delay of fault_delay_cob_id (sent with the answers of the N-th SYNC after)"),
+    i("fault_duplicate_cob_id", "", 0.0, 2047.0, "Fault: COB-ID whose frames are sent twice (0 = none)"),
+    f("fault_stall_ms", "ms", 0.0, 600_000.0, 0.0, "Fault, one-shot: a change to a non-zero value stalls the plant (answers nothing) this long from the SYNC it is applied at (lockstep: round(ms / period) SYNCs)"),
+    ParamSpec {
+        name: "fault_sensor_stuck",
+        ty: ParamType::Bool,
+        unit: "",
+        min: None,
+        max: None,
+        default: ParamValue::Bool(false),
+        description: "Fault: the force sensor holds its last value",
+        writable_while_running: true,
+    },
+    f("fault_sensor_bias_n", "N", -1e4, 1e4, 0.0, "Fault: bias step on every force channel"),
+    f("fault_sensor_noise_std_n", "N", 0.0, 1e4, 0.0, "Fault: extra force noise (rms; seeded RNG)"),
+    f("fault_sensor_spike_n", "N", -1e5, 1e5, 0.0, "Fault, one-shot: a change to a non-zero value adds it to the next SYNC's force sample"),
+    i("fault_encoder_x_offset_counts", "counts", -1e9, 1e9, "Fault: offset of the X encoder reading (a change jumps it; the physics keeps its true angle)"),
+    i("fault_encoder_y_offset_counts", "counts", -1e9, 1e9, "Fault: offset of the Y encoder reading"),
+    i("fault_encoder_z_offset_counts", "counts", -1e9, 1e9, "Fault: offset of the Z encoder reading"),
+    i("fault_drive_node", "", 0.0, 127.0, "Fault, one-shot with fault_drive_emcy_code: the drive node to fault (0 = none)"),
+    i("fault_drive_emcy_code", "", 0.0, 65535.0, "Fault, one-shot: EMCY code of the drive fault; a change of the (node, code) pair to non-zero values faults the drive at the next SYNC"),
+];
+
+const ENCODER_NAMES: [&str; LOAD_AXES] = [
+    "fault_encoder_x_offset_counts",
+    "fault_encoder_y_offset_counts",
+    "fault_encoder_z_offset_counts",
 ];
 
 const LOAD_NAMES: [(&str, &str); LOAD_AXES] = [
@@ -236,7 +311,46 @@ impl PlantParams {
             load_mode: [LoadMode::Cli; LOAD_AXES],
             load_mass_kg: [0.0; LOAD_AXES],
             tpdo_drop_probability: 0.0,
+            fault_drop_cob_id: 0,
+            fault_drop_probability: 1.0,
+            fault_delay_cob_id: 0,
+            fault_delay_syncs: 0,
+            fault_duplicate_cob_id: 0,
+            fault_stall_ms: 0.0,
+            fault_sensor_stuck: false,
+            fault_sensor_bias_n: 0.0,
+            fault_sensor_noise_std_n: 0.0,
+            fault_sensor_spike_n: 0.0,
+            fault_encoder_offset_counts: [0; LOAD_AXES],
+            fault_drive_node: 0,
+            fault_drive_emcy_code: 0,
             cli_loads,
+        }
+    }
+
+    /// The fault-injection entries as the fault engine takes them (values clamped to their
+    /// schema ranges). RT-safe.
+    pub fn online_faults(&self) -> crate::faults::OnlineFaults {
+        let cob = |v: i64| v.clamp(0, 0x7FF) as u16;
+        let mut enc = [0i32; crate::faults::AXES];
+        for (e, v) in enc.iter_mut().zip(self.fault_encoder_offset_counts) {
+            *e = v.clamp(i64::from(i32::MIN), i64::from(i32::MAX)) as i32;
+        }
+        crate::faults::OnlineFaults {
+            tpdo_drop_probability: self.tpdo_drop_probability.clamp(0.0, 1.0),
+            drop_cob_id: cob(self.fault_drop_cob_id),
+            drop_probability: self.fault_drop_probability.clamp(0.0, 1.0),
+            delay_cob_id: cob(self.fault_delay_cob_id),
+            delay_syncs: self.fault_delay_syncs.clamp(0, 10_000) as u32,
+            duplicate_cob_id: cob(self.fault_duplicate_cob_id),
+            sensor_stuck: self.fault_sensor_stuck,
+            sensor_bias_n: self.fault_sensor_bias_n,
+            sensor_noise_std_n: self.fault_sensor_noise_std_n.max(0.0),
+            encoder_offset_counts: enc,
+            stall_ms: self.fault_stall_ms.max(0.0),
+            sensor_spike_n: self.fault_sensor_spike_n,
+            drive_fault_node: self.fault_drive_node.clamp(0, 127) as u8,
+            drive_fault_emcy: self.fault_drive_emcy_code.clamp(0, 0xFFFF) as u16,
         }
     }
 
@@ -277,6 +391,9 @@ impl ParamSet for PlantParams {
         if let Some(i) = LOAD_NAMES.iter().position(|(_, k)| *k == name) {
             return Some(F64(self.load_mass_kg[i]));
         }
+        if let Some(i) = ENCODER_NAMES.iter().position(|k| *k == name) {
+            return Some(I64(self.fault_encoder_offset_counts[i]));
+        }
         Some(match name {
             "friction_kind" => Enum(Cow::Borrowed(kind_name(self.friction_kind))),
             "fc_pos_nm" => F64(self.fc_pos_nm),
@@ -295,6 +412,18 @@ impl ParamSet for PlantParams {
             "force_cutoff_hz" => F64(self.force_cutoff_hz),
             "encoder_counts_per_rev" => I64(self.encoder_counts_per_rev),
             "tpdo_drop_probability" => F64(self.tpdo_drop_probability),
+            "fault_drop_cob_id" => I64(self.fault_drop_cob_id),
+            "fault_drop_probability" => F64(self.fault_drop_probability),
+            "fault_delay_cob_id" => I64(self.fault_delay_cob_id),
+            "fault_delay_syncs" => I64(self.fault_delay_syncs),
+            "fault_duplicate_cob_id" => I64(self.fault_duplicate_cob_id),
+            "fault_stall_ms" => F64(self.fault_stall_ms),
+            "fault_sensor_stuck" => ParamValue::Bool(self.fault_sensor_stuck),
+            "fault_sensor_bias_n" => F64(self.fault_sensor_bias_n),
+            "fault_sensor_noise_std_n" => F64(self.fault_sensor_noise_std_n),
+            "fault_sensor_spike_n" => F64(self.fault_sensor_spike_n),
+            "fault_drive_node" => I64(self.fault_drive_node),
+            "fault_drive_emcy_code" => I64(self.fault_drive_emcy_code),
             _ => return None,
         })
     }
@@ -308,6 +437,11 @@ impl ParamSet for PlantParams {
         }
         if let Some(i) = LOAD_NAMES.iter().position(|(_, k)| *k == name) {
             self.load_mass_kg[i] = x()?;
+            return Ok(());
+        }
+        let n = || v.as_i64().ok_or_else(|| wrong(name));
+        if let Some(i) = ENCODER_NAMES.iter().position(|k| *k == name) {
+            self.fault_encoder_offset_counts[i] = n()?;
             return Ok(());
         }
         match name {
@@ -333,6 +467,20 @@ impl ParamSet for PlantParams {
                 self.encoder_counts_per_rev = v.as_i64().ok_or_else(|| wrong(name))?
             }
             "tpdo_drop_probability" => self.tpdo_drop_probability = x()?,
+            "fault_drop_cob_id" => self.fault_drop_cob_id = n()?,
+            "fault_drop_probability" => self.fault_drop_probability = x()?,
+            "fault_delay_cob_id" => self.fault_delay_cob_id = n()?,
+            "fault_delay_syncs" => self.fault_delay_syncs = n()?,
+            "fault_duplicate_cob_id" => self.fault_duplicate_cob_id = n()?,
+            "fault_stall_ms" => self.fault_stall_ms = x()?,
+            "fault_sensor_stuck" => {
+                self.fault_sensor_stuck = v.as_bool().ok_or_else(|| wrong(name))?
+            }
+            "fault_sensor_bias_n" => self.fault_sensor_bias_n = x()?,
+            "fault_sensor_noise_std_n" => self.fault_sensor_noise_std_n = x()?,
+            "fault_sensor_spike_n" => self.fault_sensor_spike_n = x()?,
+            "fault_drive_node" => self.fault_drive_node = n()?,
+            "fault_drive_emcy_code" => self.fault_drive_emcy_code = n()?,
             _ => {
                 return Err(ParamError::UnknownName {
                     name: name.to_owned(),

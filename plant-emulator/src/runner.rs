@@ -74,6 +74,11 @@ pub const TRUTH_AXIS_SIGNALS: [&str; 18] = [
 /// `sync_event` is 1 for a row written at a SYNC and 0 for a row written by the plant's own
 /// clock while the master was silent (realtime, or lockstep after a master timeout); such a
 /// row repeats the last SYNC's `sync` and `sync_counter`.
+///
+/// The last column, `faults`, holds the bits of the faults in force at that row
+/// ([`crate::faults::bits`]: 1 drop, 2 delay, 4 duplicate, 8 stall, 16 sensor stuck, 32 sensor
+/// bias, 64 sensor noise, 128 sensor spike, 256 encoder jump, 512 drive fault, 1024
+/// `tpdo_drop_probability`).
 pub fn truth_header(axis_names: &[&str]) -> Vec<String> {
     let mut h = vec![
         "sync".to_string(),
@@ -86,11 +91,12 @@ pub fn truth_header(axis_names: &[&str]) -> Vec<String> {
             h.push(format!("{a}.{s}"));
         }
     }
+    h.push("faults".to_string());
     h
 }
 
-/// Values per truth row at most (4 leading columns, 3 axes).
-pub const TRUTH_ROW_MAX: usize = 4 + 3 * TRUTH_AXIS_SIGNALS.len();
+/// Values per truth row at most (4 leading columns, 3 axes, `faults`).
+pub const TRUTH_ROW_MAX: usize = 4 + 3 * TRUTH_AXIS_SIGNALS.len() + 1;
 
 fn truth_row(t: &SyncTruth, sync_event: bool, row: &mut [f64; TRUTH_ROW_MAX]) -> usize {
     row[0] = t.sync_index as f64;
@@ -127,6 +133,10 @@ fn truth_row(t: &SyncTruth, sync_event: bool, row: &mut [f64; TRUTH_ROW_MAX]) ->
                 k += 1;
             }
         }
+    }
+    if k < row.len() {
+        row[k] = f64::from(t.faults);
+        k += 1;
     }
     k
 }
@@ -239,7 +249,19 @@ pub fn run_loop_with<B: CanBus + ?Sized>(
         } else {
             Duration::from_millis(5)
         };
-        match bus.recv_timeout(wait) {
+        // Realtime stall fault: the plant does not read the bus (frames queue in the
+        // socket); its physics runs on by the servo ticks below. In lockstep the emulator
+        // itself swallows the stall's SYNCs (deterministic).
+        let stalled_rt = cfg.mode == Mode::Realtime && emu.stalled();
+        let rx = if stalled_rt {
+            std::thread::sleep(wait);
+            // The master is not seen while stalled: rows below are the plant's own.
+            last_sync_wall = None;
+            Ok(None)
+        } else {
+            bus.recv_timeout(wait)
+        };
+        match rx {
             Ok(Some(rx)) => {
                 last_rx = Instant::now();
                 out.clear();
