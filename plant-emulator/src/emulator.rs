@@ -345,7 +345,7 @@ impl Emulator {
         let now_us = (now_s.max(0.0) * 1e6) as u64;
         self.faults.note_period(lockstep_period_s);
         if self.is_sync(f) {
-            return match decode_sync_with_cob(f, u32::from(f.id())) {
+            return match decode_sync_with_cob(f, f.id()) {
                 Ok(counter) => {
                     let dt = match lockstep_period_s {
                         // Lockstep: only the bus SYNC (the first drive's COB-ID) moves time.
@@ -838,5 +838,303 @@ mod reset_tests {
         );
         let ids: Vec<u32> = out.iter().map(|f| f.id()).collect();
         assert_eq!(ids, vec![0x181, 0x182, 0x190]);
+    }
+}
+
+#[cfg(test)]
+mod fault_tests {
+    use super::*;
+    use crate::faults::{bits, FaultScenario};
+    use rig_canopen::nmt::{encode_nmt, NmtCommand};
+    use rig_canopen::sync::encode_sync;
+    use rig_physics::RigParams;
+
+    /// Two drives and the sensor, operational, with `scenario` bound for lockstep at 1 ms.
+    fn emu(scenario: &str) -> Emulator {
+        let rig = Rig::new(RigParams::default()).unwrap();
+        let mut e = Emulator::with_rig(rig, &[], true).unwrap();
+        let s = FaultScenario::parse(scenario).unwrap();
+        e.set_fault_scenario(s, Some(1e-3)).unwrap();
+        let mut out = Outbox::default();
+        e.boot(0, &mut out);
+        e.on_frame(&encode_nmt(NmtCommand::Start, 0), 0.0, Some(1e-3), &mut out);
+        e
+    }
+
+    /// One SYNC: the frames sent and the truth.
+    fn sync(e: &mut Emulator) -> (Vec<CanFrame>, SyncTruth) {
+        let mut out = Outbox::default();
+        let k = (e.stats().syncs % 240) as u8 + 1;
+        let t = e.time_s();
+        let tr = *e
+            .on_frame(&encode_sync(Some(k)), t, Some(1e-3), &mut out)
+            .unwrap();
+        (out.iter().copied().collect(), tr)
+    }
+
+    fn ids(f: &[CanFrame]) -> Vec<u32> {
+        f.iter().map(|f| f.id()).collect()
+    }
+
+    #[test]
+    fn drop_of_a_nodes_tpdos_for_n_syncs_at_an_exact_sync() {
+        let mut e = emu(
+            r#"{"faults": [{"sync": 3, "fault": {"kind": "drop", "frames": "tpdos:1"}, "duration_syncs": 4}]}"#,
+        );
+        let mut seen = Vec::new();
+        for _ in 0..8 {
+            let (f, tr) = sync(&mut e);
+            seen.push((tr.sync_index, ids(&f), tr.faults));
+        }
+        for (k, ids, mask) in seen {
+            if (3..=6).contains(&k) {
+                assert_eq!(ids, vec![0x182, 0x190], "sync {k}");
+                assert_eq!(mask, bits::DROP);
+            } else {
+                assert_eq!(ids, vec![0x181, 0x182, 0x190], "sync {k}");
+                assert_eq!(mask, 0);
+            }
+        }
+        assert_eq!(e.stats().fault_dropped, 4);
+        assert_eq!(e.stats().faults_activated, 1);
+    }
+
+    #[test]
+    fn drop_with_a_probability_is_seeded() {
+        let run = |seed| {
+            let mut e = emu(
+                r#"{"faults": [{"at": 0, "fault": {"kind": "drop", "frames": "0x190", "probability": 0.5}}]}"#,
+            );
+            e.seed_impairments(seed);
+            (0..200).map(|_| sync(&mut e).0.len()).collect::<Vec<_>>()
+        };
+        let a = run(3);
+        assert_eq!(a, run(3));
+        assert_ne!(a, run(4));
+        let dropped = a.iter().filter(|&&n| n == 2).count();
+        assert!((60..140).contains(&dropped), "{dropped} of 200");
+    }
+
+    #[test]
+    fn delay_holds_frames_n_syncs_and_keeps_their_order() {
+        let mut e = emu(
+            r#"{"faults": [{"sync": 2, "fault": {"kind": "delay", "frames": "0x181", "syncs": 2}, "duration_syncs": 2}]}"#,
+        );
+        let mut rows = Vec::new();
+        for _ in 0..6 {
+            let (f, tr) = sync(&mut e);
+            let positions: Vec<(u32, u16)> = f
+                .iter()
+                .filter(|f| f.id() == 0x181)
+                .map(|f| {
+                    (
+                        f.id(),
+                        rig_profile::DriveTpdo1::decode(f.data())
+                            .unwrap()
+                            .statusword,
+                    )
+                })
+                .collect();
+            rows.push((tr.sync_index, ids(&f), positions.len()));
+        }
+        // SYNC 2 and 3: node 1's TPDO held (due at 4 and 5). SYNC 4: the one of 2 goes out
+        // first; the rule has ended, but the one of 4 queues behind the one of 3 (order kept);
+        // SYNC 5: those two, then the one of 5 straight through.
+        assert_eq!(rows[0].1, vec![0x181, 0x182, 0x190]);
+        assert_eq!(rows[1].1, vec![0x182, 0x190]);
+        assert_eq!(rows[2].1, vec![0x182, 0x190]);
+        assert_eq!(rows[3].1, vec![0x181, 0x182, 0x190]);
+        assert_eq!(rows[4].1, vec![0x181, 0x181, 0x181, 0x182, 0x190]);
+        assert_eq!(rows[5].1, vec![0x181, 0x182, 0x190]);
+        assert_eq!(rows.iter().map(|r| r.2).sum::<usize>(), 6, "none lost");
+        assert_eq!(e.stats().fault_delayed, 3);
+    }
+
+    #[test]
+    fn duplicate_sends_twice() {
+        let mut e = emu(
+            r#"{"faults": [{"sync": 1, "fault": {"kind": "duplicate", "frames": "sensor_tpdo"}, "duration_syncs": 1}]}"#,
+        );
+        assert_eq!(ids(&sync(&mut e).0), vec![0x181, 0x182, 0x190, 0x190]);
+        assert_eq!(ids(&sync(&mut e).0), vec![0x181, 0x182, 0x190]);
+        assert_eq!(e.stats().fault_duplicated, 1);
+    }
+
+    #[test]
+    fn stall_swallows_syncs_while_the_physics_runs_on() {
+        let mut e = emu(r#"{"faults": [{"sync": 3, "fault": {"kind": "stall", "ms": 5}}]}"#);
+        let mut out = Outbox::default();
+        for k in 1..=10u64 {
+            let (f, tr) = sync(&mut e);
+            assert_eq!(tr.sync_index, k);
+            assert!(
+                (tr.t_s - k as f64 * 1e-3).abs() < 1e-9,
+                "plant time runs on"
+            );
+            if (3..8).contains(&k) {
+                assert!(f.is_empty(), "sync {k}: {:?}", ids(&f));
+                assert_eq!(tr.faults, bits::STALL);
+                // Nothing is read either: an SDO request gets no answer.
+                out.clear();
+                e.on_frame(
+                    &CanFrame::new(0x601, &[0x40, 0x00, 0x10, 0, 0, 0, 0, 0]).unwrap(),
+                    e.time_s(),
+                    Some(1e-3),
+                    &mut out,
+                );
+                e.poll(e.time_s(), &mut out);
+                assert!(out.is_empty());
+            } else {
+                assert_eq!(ids(&f), vec![0x181, 0x182, 0x190], "sync {k}");
+            }
+        }
+        assert_eq!(e.stats().fault_swallowed, 5, "the five SDO requests");
+    }
+
+    #[test]
+    fn sensor_faults_stuck_bias_noise_spike() {
+        let sensor_n = |f: &[CanFrame]| {
+            let s = f.iter().find(|f| f.id() == 0x190).unwrap();
+            rig_profile::SensorTpdo1::decode(s.data()).unwrap().force_mn[0] as f64 * 1e-3
+        };
+        // Bias: +5 N on x from SYNC 2 to 3; spike 100 N at SYNC 5; noise 3 N rms 10..210;
+        // stuck from 300.
+        let mut e = emu(r#"{"faults": [
+                {"sync": 2, "fault": {"kind": "sensor_bias", "axis": "x", "n": 5}, "duration_syncs": 2},
+                {"sync": 5, "fault": {"kind": "sensor_spike", "n": 100}},
+                {"sync": 10, "fault": {"kind": "sensor_noise", "std_n": 3}, "duration_syncs": 200},
+                {"sync": 300, "fault": {"kind": "sensor_stuck"}}
+            ]}"#);
+        let mut rows = Vec::new();
+        for _ in 0..400 {
+            let (f, tr) = sync(&mut e);
+            rows.push((sensor_n(&f), tr));
+        }
+        let raw = |i: usize| rows[i].1.axes[0].force_sensor_true_n;
+        // Measured minus true: the instrument's noise is 0.15 N rms at most a few sigma.
+        let err = |i: usize| rows[i].0 - raw(i);
+        assert!(err(0).abs() < 1.5);
+        assert!((err(1) - 5.0).abs() < 1.5 && (err(2) - 5.0).abs() < 1.5);
+        assert_eq!(rows[1].1.faults, bits::SENSOR_BIAS);
+        assert!(err(3).abs() < 1.5);
+        assert!((err(4) - 100.0).abs() < 1.5, "spike {}", err(4));
+        assert_eq!(rows[4].1.faults, bits::SENSOR_SPIKE);
+        assert!(err(5).abs() < 1.5);
+        let var: f64 = (9..209).map(|i| err(i) * err(i)).sum::<f64>() / 200.0;
+        assert!((4.0..16.0).contains(&var), "noise variance {var}");
+        assert_eq!(rows[9].1.faults, bits::SENSOR_NOISE);
+        assert_eq!(rows[250].1.faults, 0);
+        // Stuck: the value of the moment it stuck, while the truth moves (the 0.15 N noise).
+        let held = rows[299].0;
+        assert!(rows[299..].iter().all(|r| r.0 == held));
+        assert!(rows[299..]
+            .iter()
+            .all(|r| r.1.meas[0].force_sensor_n == rows[298].1.meas[0].force_sensor_n));
+        assert!(rows[299..].iter().any(|r| r.1.faults == bits::SENSOR_STUCK));
+    }
+
+    #[test]
+    fn encoder_jump_offsets_the_reading_not_the_physics() {
+        let mut e = emu(
+            r#"{"faults": [{"sync": 4, "fault": {"kind": "encoder_jump", "axis": "y", "counts": 1234}}]}"#,
+        );
+        let mut rows = Vec::new();
+        for _ in 0..6 {
+            let (f, tr) = sync(&mut e);
+            let pos = |id| {
+                rig_profile::DriveTpdo1::decode(f.iter().find(|f| f.id() == id).unwrap().data())
+                    .unwrap()
+                    .position
+            };
+            rows.push((pos(0x181), pos(0x182), tr));
+        }
+        assert_eq!(rows[2].1, rows[0].1);
+        assert_eq!(
+            rows[3].1 - rows[2].1,
+            1234,
+            "{} -> {}",
+            rows[2].1,
+            rows[3].1
+        );
+        assert_eq!(rows[5].1 - rows[2].1, 1234);
+        assert_eq!(rows[5].0, rows[0].0, "x untouched");
+        assert_eq!(rows[5].2.meas[1].encoder_counts, rows[5].1);
+        assert!(rows[5].2.axes[1].theta.abs() < 1e-6, "the true angle stays");
+        assert_eq!(rows[5].2.faults, bits::ENCODER_JUMP);
+    }
+
+    #[test]
+    fn drive_fault_sends_its_emcy_and_faults_the_drive() {
+        let mut e = emu(
+            r#"{"faults": [{"sync": 3, "fault": {"kind": "drive_fault", "node": 1, "emcy": "0x2310"}}]}"#,
+        );
+        sync(&mut e);
+        sync(&mut e);
+        let (f, tr) = sync(&mut e);
+        let emcy = f.iter().find(|f| f.id() == 0x081).expect("EMCY of node 1");
+        assert_eq!(&emcy.data()[0..2], &0x2310u16.to_le_bytes());
+        assert_eq!(tr.faults, bits::DRIVE_FAULT);
+        assert!(matches!(
+            e.drives()[0].power_state(),
+            rig_cia402::PowerState::Fault | rig_cia402::PowerState::FaultReactionActive
+        ));
+        assert_eq!(
+            e.drives()[1].power_state(),
+            rig_cia402::PowerState::SwitchOnDisabled
+        );
+        assert_eq!(sync(&mut e).1.faults, 0);
+    }
+
+    #[test]
+    fn online_fault_parameters_drop_stall_and_fault() {
+        let mut e = emu(r#"{"faults": []}"#);
+        let mut p = PlantParams {
+            fault_drop_cob_id: 0x182,
+            ..PlantParams::default()
+        };
+        e.apply_params(&mut p).unwrap();
+        assert_eq!(ids(&sync(&mut e).0), vec![0x181, 0x190]);
+        p.fault_drop_cob_id = 0;
+        p.fault_stall_ms = 2.0;
+        e.apply_params(&mut p).unwrap();
+        assert!(sync(&mut e).0.is_empty());
+        assert!(sync(&mut e).0.is_empty());
+        assert_eq!(sync(&mut e).0.len(), 3);
+        // The same value again does not re-trigger.
+        e.apply_params(&mut p).unwrap();
+        assert_eq!(sync(&mut e).0.len(), 3);
+        p.fault_drive_node = 2;
+        p.fault_drive_emcy_code = 0x5530;
+        e.apply_params(&mut p).unwrap();
+        let (f, tr) = sync(&mut e);
+        assert!(f
+            .iter()
+            .any(|f| f.id() == 0x082 && f.data()[0..2] == 0x5530u16.to_le_bytes()));
+        assert_eq!(tr.faults, bits::DRIVE_FAULT);
+        p.fault_encoder_offset_counts[0] = -50;
+        e.apply_params(&mut p).unwrap();
+        assert_eq!(sync(&mut e).1.faults, bits::ENCODER_JUMP);
+    }
+
+    #[test]
+    fn same_scenario_same_seed_same_truth() {
+        let scenario = r#"{"faults": [
+            {"sync": 5, "fault": {"kind": "sensor_noise", "std_n": 2}, "duration_syncs": 50},
+            {"sync": 20, "fault": {"kind": "drop", "frames": "tpdos", "probability": 0.3}, "duration_syncs": 30},
+            {"at": 0.06, "fault": {"kind": "stall", "ms": 3}}
+        ]}"#;
+        let run = || {
+            let mut e = emu(scenario);
+            e.seed_impairments(9);
+            (0..100)
+                .map(|_| {
+                    let (f, tr) = sync(&mut e);
+                    (ids(&f), tr.meas[0].force_sensor_n.to_bits(), tr.faults)
+                })
+                .collect::<Vec<_>>()
+        };
+        let a = run();
+        assert_eq!(a, run());
+        assert_eq!(a[59].2, bits::STALL, "at 0.06 s = SYNC 60 in lockstep");
     }
 }

@@ -1100,11 +1100,9 @@ impl FaultEngine {
                 Fault::Drop {
                     frames,
                     probability,
-                } if frames.matches(id) => {
-                    if self.draw(probability) {
-                        self.stats.dropped += 1;
-                        return;
-                    }
+                } if frames.matches(id) && self.draw(probability) => {
+                    self.stats.dropped += 1;
+                    return;
                 }
                 Fault::Delay { frames, delay: d } if frames.matches(id) => {
                     delay = delay.or(Some(d));
@@ -1162,5 +1160,137 @@ impl FaultEngine {
 
     fn draw(&mut self, p: f64) -> bool {
         p >= 1.0 || (p > 0.0 && self.drop_rng.next_f64() < p)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn err(text: &str) -> String {
+        FaultScenario::parse(text).unwrap_err()
+    }
+
+    #[test]
+    fn the_example_file_parses_and_binds_to_sync_indices() {
+        let text = include_str!("../../tests/data/faults/example.json");
+        let s = FaultScenario::parse(text).unwrap();
+        assert_eq!(s.entries.len(), 10);
+        assert_eq!(
+            s.entries[9].fault,
+            Fault::DriveFault {
+                node: 1,
+                code: 0x2310
+            }
+        );
+        let b = s.bind(&[1, 2], true, Some(1e-3)).unwrap();
+        assert_eq!(b.entries[0].start, Start::Sync(1000));
+        assert_eq!(b.entries[0].duration, Some(Span::Syncs(500)));
+        assert!(b.entries.iter().all(
+            |e| matches!(e.start, Start::Sync(_)) && !matches!(e.duration, Some(Span::Time(_)))
+        ));
+        // Realtime keeps plant times.
+        let r = FaultScenario::parse(text)
+            .unwrap()
+            .bind(&[1, 2], true, None)
+            .unwrap();
+        assert_eq!(r.entries[0].start, Start::Time(1.0));
+    }
+
+    #[test]
+    fn bad_files_are_refused_naming_line_and_field() {
+        let e = err("{\"faults\": [\n {\"at\": 1, \"fault\": {\"kind\": \"drp\"}}\n]}");
+        assert!(e.contains("drp") && e.contains("line 2"), "{e}");
+        let e = err("{\"faults\": [\n\n {\"at\": 1, \"fault\": {\"kind\": \"drop\", \"frames\": \"tpdo:1\"}}]}");
+        assert!(
+            e.contains("frames \"tpdo:1\"") && e.contains("line 3"),
+            "{e}"
+        );
+        let e = err(
+            r#"{"faults": [{"at": 1, "fault": {"kind": "drop", "frames": 385, "probability": 2}}]}"#,
+        );
+        assert!(e.contains("probability 2"), "{e}");
+        let e = err(r#"{"faults": [{"fault": {"kind": "stall", "ms": 5}}]}"#);
+        assert!(e.contains("missing `at`"), "{e}");
+        let e =
+            err(r#"{"faults": [{"sync": 3, "fault": {"kind": "stall", "ms": 5}, "duration": 1}]}"#);
+        assert!(e.contains("no duration"), "{e}");
+        let e = err(
+            r#"{"faults": [{"sync": 3, "fault": {"kind": "sensor_bias", "n": 1, "gain": 2}}]}"#,
+        );
+        assert!(e.contains("gain"), "{e}");
+        let e = err(
+            r#"{"faults": [{"sync": 3, "fault": {"kind": "drive_fault", "node": 1, "emcy": "0xZZ"}}]}"#,
+        );
+        assert!(e.contains("0xZZ"), "{e}");
+        let e = err(
+            r#"{"faults": [{"sync": 1, "fault": {"kind": "delay", "frames": "emcy", "syncs": 1, "ms": 2}}]}"#,
+        );
+        assert!(e.contains("exactly one"), "{e}");
+        assert!(err("{\"faults\": [").contains("EOF"));
+        assert!(err("[]").contains("expected"));
+        // Against the rig.
+        let s = FaultScenario::parse(
+            r#"{"faults": [{"sync": 1, "fault": {"kind": "encoder_jump", "axis": "z", "counts": 1}}]}"#,
+        )
+        .unwrap();
+        assert!(s.bind(&[1, 2], true, None).unwrap_err().contains("axis 2"));
+        let s = FaultScenario::parse(
+            r#"{"faults": [{"sync": 1, "fault": {"kind": "drive_fault", "node": 3, "emcy": 8976}}]}"#,
+        )
+        .unwrap();
+        assert!(s.bind(&[1, 2], true, None).unwrap_err().contains("node 3"));
+        let s =
+            FaultScenario::parse(r#"{"faults": [{"sync": 1, "fault": {"kind": "sensor_stuck"}}]}"#)
+                .unwrap();
+        assert!(s.bind(&[1, 2], false, None).is_err());
+    }
+
+    #[test]
+    fn frame_classes_select_the_right_cob_ids() {
+        assert!(Frames::NodeTpdos(1).matches(0x181) && Frames::NodeTpdos(1).matches(0x281));
+        assert!(!Frames::NodeTpdos(1).matches(0x182) && !Frames::NodeTpdos(1).matches(0x081));
+        assert!(Frames::SensorTpdo.matches(0x190) && !Frames::SensorTpdo.matches(0x181));
+        assert!(Frames::AllTpdos.matches(0x482) && !Frames::AllTpdos.matches(0x582));
+        assert!(Frames::Emcy(None).matches(0x081) && !Frames::Emcy(None).matches(0x080));
+        assert!(Frames::Emcy(Some(2)).matches(0x082) && !Frames::Emcy(Some(2)).matches(0x081));
+        assert!(Frames::Heartbeat(None).matches(0x710));
+        assert_eq!(Frames::parse("0x181"), Ok(Frames::CobId(0x181)));
+        assert_eq!(
+            Frames::parse("heartbeat:16"),
+            Ok(Frames::Heartbeat(Some(16)))
+        );
+        assert!(Frames::parse("0x800").is_err() && Frames::parse("emcy:0").is_err());
+    }
+
+    #[test]
+    fn a_full_delay_queue_sends_at_once_and_an_ended_stall_resumes() {
+        let mut e = FaultEngine::default();
+        e.configure(
+            FaultScenario {
+                entries: vec![Entry {
+                    start: Start::Sync(1),
+                    fault: Fault::Delay {
+                        frames: Frames::AllTpdos,
+                        delay: Delay::Syncs(1000),
+                    },
+                    duration: None,
+                }],
+            },
+            Some(1e-3),
+        );
+        e.advance(1, true, 0.0);
+        let mut from = Outbox::default();
+        for _ in 0..OUTBOX_CAPACITY {
+            from.push(CanFrame::new(0x181, &[0; 8]).unwrap());
+        }
+        let mut out = Outbox::default();
+        for _ in 0..(DELAY_QUEUE / OUTBOX_CAPACITY + 1) {
+            out.clear();
+            e.emit(&from, &mut out, 1, 0.0);
+        }
+        assert_eq!(e.stats().delay_overflow, OUTBOX_CAPACITY as u64);
+        assert_eq!(out.len(), OUTBOX_CAPACITY);
+        assert_eq!(e.mask(), bits::DELAY);
     }
 }

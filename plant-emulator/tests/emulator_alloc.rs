@@ -2,7 +2,9 @@
 //! sans-I/O `Emulator` -- boot, NMT reset communication, SDO configuration (segmented upload,
 //! supervision objects), the master's heartbeat, the CiA 402 enable by RPDO, lockstep SYNCs
 //! with physics, servo ticks on the plant's own clock, a quick stop, a lost master and its
-//! 0x6007 reaction, fault reset -- counted by a global allocator while armed.
+//! 0x6007 reaction, fault reset -- counted by a global allocator while armed. A second run
+//! does the same with a fault scenario in force (every kind: drops, delays, duplicates, a
+//! stall, sensor, encoder and drive faults) and the online fault parameters.
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
@@ -104,6 +106,25 @@ impl Run {
     }
 }
 
+/// A fault scenario over both passes of `scenario` (each is ~560 SYNCs): the one-shot kinds
+/// once in each pass.
+const FAULTS: &str = r#"{"faults": [
+    {"sync": 10, "fault": {"kind": "drop", "frames": "tpdos:1", "probability": 0.5}, "duration_syncs": 3000},
+    {"sync": 20, "fault": {"kind": "delay", "frames": "0x190", "syncs": 3}, "duration_syncs": 3000},
+    {"sync": 30, "fault": {"kind": "duplicate", "frames": "heartbeat"}, "duration_syncs": 3000},
+    {"sync": 40, "fault": {"kind": "sensor_noise", "std_n": 2}, "duration_syncs": 3000},
+    {"sync": 50, "fault": {"kind": "sensor_bias", "axis": "x", "n": 3}, "duration_syncs": 3000},
+    {"sync": 60, "fault": {"kind": "encoder_jump", "axis": "y", "counts": 100}, "duration_syncs": 3000},
+    {"sync": 300, "fault": {"kind": "sensor_spike", "n": 30}},
+    {"sync": 350, "fault": {"kind": "stall", "ms": 5}},
+    {"sync": 400, "fault": {"kind": "sensor_stuck"}, "duration_syncs": 20},
+    {"sync": 450, "fault": {"kind": "drive_fault", "node": 2, "emcy": "0x2310"}},
+    {"sync": 700, "fault": {"kind": "sensor_spike", "n": 30}},
+    {"sync": 800, "fault": {"kind": "stall", "ms": 5}},
+    {"sync": 850, "fault": {"kind": "sensor_stuck"}, "duration_syncs": 20},
+    {"sync": 900, "fault": {"kind": "drive_fault", "node": 2, "emcy": "0x2310"}}
+]}"#;
+
 fn scenario(run: &mut Run) {
     run.out.clear();
     run.emu.boot(0, &mut run.out);
@@ -115,10 +136,16 @@ fn scenario(run: &mut Run) {
         run.frame(&sdo_w(node, 0x1400, 5, 10, 2));
         run.frame(&sdo_w(node, 0x6007, 0, 3, 2));
         // Segmented upload of the device name (0x1008): initiate + segments.
-        run.frame(&f(0x600 + u16::from(node), &[0x40, 0x08, 0x10, 0, 0, 0, 0, 0]));
+        run.frame(&f(
+            0x600 + u16::from(node),
+            &[0x40, 0x08, 0x10, 0, 0, 0, 0, 0],
+        ));
         let mut toggle = 0u8;
         for _ in 0..6 {
-            run.frame(&f(0x600 + u16::from(node), &[0x60 | toggle, 0, 0, 0, 0, 0, 0, 0]));
+            run.frame(&f(
+                0x600 + u16::from(node),
+                &[0x60 | toggle, 0, 0, 0, 0, 0, 0, 0],
+            ));
             toggle ^= 0x10;
         }
         // A refused write (remapping a valid PDO) and a bad length.
@@ -190,6 +217,56 @@ fn the_emulator_cycle_path_does_not_allocate() {
     assert!(run.emu.stats().syncs > 1000);
     assert_eq!(run.emu.stats().master_timeouts, 2);
     assert!(run.emu.stats().servo_ticks >= 400);
+}
+
+#[test]
+fn the_cycle_path_with_faults_in_force_does_not_allocate() {
+    let rig = Rig::new(RigParams::default()).unwrap();
+    let mut emu = Emulator::with_rig(rig, &[DriveParams::default(); 2], true).unwrap();
+    let s = plant_emulator::faults::FaultScenario::parse(FAULTS).unwrap();
+    emu.set_fault_scenario(s, Some(1e-3)).unwrap();
+    // Online faults too (applied between SYNCs, as the bus loop does).
+    let mut p = plant_emulator::params::PlantParams {
+        tpdo_drop_probability: 0.05,
+        fault_delay_cob_id: 0x182,
+        fault_delay_syncs: 2,
+        fault_duplicate_cob_id: 0x181,
+        fault_sensor_noise_std_n: 1.0,
+        ..Default::default()
+    };
+    emu.apply_params(&mut p).unwrap();
+    let mut run = Run {
+        emu,
+        out: Outbox::default(),
+        t: 0.0,
+        k: 0,
+        sent: 0,
+    };
+    scenario(&mut run);
+    let warm = run.emu.stats();
+    assert!(warm.fault_dropped > 0 && warm.fault_delayed > 0 && warm.fault_duplicated > 0);
+    COUNT.with(|c| c.set(0));
+    ARMED.with(|a| a.set(true));
+    // One-shot online faults mid-run (PlantParams is edited in place: no allocation).
+    p.fault_stall_ms = 3.0;
+    p.fault_drive_node = 1;
+    p.fault_drive_emcy_code = 0x5530;
+    p.fault_encoder_offset_counts[0] = 77;
+    run.emu.apply_params(&mut p).unwrap();
+    scenario(&mut run);
+    ARMED.with(|a| a.set(false));
+    let n = COUNT.with(Cell::get);
+    assert_eq!(
+        n, 0,
+        "{n} allocations on the cycle path with faults in force"
+    );
+    let s = run.emu.stats();
+    assert!(s.faults_activated >= 14, "{s:?}");
+    assert!(
+        s.fault_swallowed > warm.fault_swallowed,
+        "the second pass' stall"
+    );
+    assert!(s.fault_dropped > warm.fault_dropped && s.tpdo_dropped > warm.tpdo_dropped);
 }
 
 /// The counter itself works (a test that cannot fail proves nothing).
