@@ -128,6 +128,8 @@ pub struct SafetyParams {
     pub torque_rate_limit: f64,
     /// Missed feedback above this fraction of the expected TPDOs fails the run.
     pub max_feedback_loss_rate: f64,
+    /// Per class of foreign traffic on the bus: stop (default) or warn.
+    pub intruder_policy: crate::master::IntruderPolicy,
 }
 
 impl Default for SafetyParams {
@@ -144,6 +146,7 @@ impl Default for SafetyParams {
             max_consecutive_overruns: 5,
             torque_rate_limit: 0.5,
             max_feedback_loss_rate: 0.01,
+            intruder_policy: crate::master::IntruderPolicy::default(),
         }
     }
 }

@@ -192,6 +192,11 @@ fn run_with_stop<S: runner::StopFlag + Send + Sync + 'static>(
                 .saturating_mul(u64::from(safety.sync_timeout_periods)),
         )
         .unwrap_or(u32::MAX),
+        intruder_policy: safety.intruder_policy,
+        timing: Some(master::TimingConfig {
+            lockstep: opts.mode == Mode::Lockstep,
+            period_us: u32::try_from(opts.period_us).unwrap_or(u32::MAX),
+        }),
         ..MasterConfig::default()
     };
     let drives = master_cfg.drives.clone();
@@ -327,6 +332,9 @@ fn run_with_stop<S: runner::StopFlag + Send + Sync + 'static>(
             unexpected_frames: master.unexpected_frames(),
             malformed_frames: master.malformed_frames(),
         },
+        intruders: *master.intruders(),
+        intruder_policy: safety.intruder_policy,
+        warnings: master.warnings(),
         rt,
         wall_time_s: stats.wall_time_s,
         capture,

@@ -304,6 +304,9 @@ fn print_summary(r: &RunReport, report_path: Option<&std::path::Path>) {
             r.wake_latency_before_stop_us
         );
     }
+    for w in &r.warnings {
+        println!("  warning: {w}");
+    }
     println!("  outcome: {} (exit {})", r.outcome, r.exit_code);
     println!(
         "  exec us p50 {:.1} p99 {:.1} max {:.1} | wake latency us p50 {:.1} p99 {:.1} max {:.1}",

@@ -64,6 +64,167 @@ pub struct MasterConfig {
     /// Interval (us) between two SDO re-reads of the limits 0x6072 / 0x6073 while running
     /// (round-robin over drives and objects); 0 = off.
     pub limit_check_interval_us: u64,
+    /// What each class of foreign traffic does (stop or warn).
+    pub intruder_policy: IntruderPolicy,
+    /// This process's timing, checked against the plant's 0x2130 at bring-up and, in
+    /// lockstep, against the plant's heartbeat rate while running; `None` = not checked.
+    pub timing: Option<TimingConfig>,
+}
+
+/// The timing target-rt runs with, for the configuration check.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct TimingConfig {
+    /// Lockstep (one plant period per SYNC) rather than realtime.
+    pub lockstep: bool,
+    /// The cycle period (us): in lockstep the plant's period must be the same.
+    pub period_us: u32,
+}
+
+/// plant-emulator's manufacturer object with its timing (read-only): sub1 mode (0 realtime,
+/// 1 lockstep, [`TIMING_MODE_UNKNOWN`] not filled in), sub2 lockstep period in us (0 unknown).
+pub const OBJ_PLANT_TIMING: u16 = 0x2130;
+/// 0x2130:1 before the plant filled it in: the check is skipped with a warning.
+pub const TIMING_MODE_UNKNOWN: u8 = 0xFF;
+
+/// What the master does on one class of foreign traffic.
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize,
+)]
+#[serde(rename_all = "snake_case")]
+pub enum IntruderAction {
+    /// Controlled stop naming the COB-ID (the default: the bus is the master's alone).
+    #[default]
+    Stop,
+    /// Count it, report it (the run report's `intruders` and `warnings`), keep running.
+    Warn,
+}
+
+impl IntruderAction {
+    /// `stop` / `warn`.
+    pub fn name(self) -> &'static str {
+        match self {
+            IntruderAction::Stop => "stop",
+            IntruderAction::Warn => "warn",
+        }
+    }
+    /// From `stop` / `warn`.
+    pub fn from_name(s: &str) -> Option<Self> {
+        match s {
+            "stop" => Some(IntruderAction::Stop),
+            "warn" => Some(IntruderAction::Warn),
+            _ => None,
+        }
+    }
+}
+
+/// Per class of foreign traffic, stop or warn (parameters `intruder_rpdo`, `intruder_sync`,
+/// `intruder_nmt`, `intruder_sdo`, `intruder_duplicate`). A drive that resets or leaves
+/// OPERATIONAL under the master always stops: it has lost its configuration.
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize,
+)]
+#[serde(default)]
+pub struct IntruderPolicy {
+    /// RPDOs (0x200/0x300/0x400/0x500 + n) to one of the master's nodes: another master.
+    pub rpdo: IntruderAction,
+    /// SYNC (0x080) from someone else: a second SYNC producer.
+    pub sync: IntruderAction,
+    /// NMT commands (0x000) from someone else.
+    pub nmt: IntruderAction,
+    /// SDO requests (0x600 + n) to the master's nodes from another SDO client.
+    pub sdo: IntruderAction,
+    /// Two devices answering for one node id (two TPDO1 for one SYNC, two SDO responses to
+    /// one request), or the master's own heartbeat id (0x77F) from someone else.
+    pub duplicate: IntruderAction,
+}
+
+/// How often one kind of foreign frame was seen, and the first one.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
+pub struct IntruderCount {
+    pub count: u64,
+    pub first_cob_id: Option<u16>,
+    /// Master cycle of the first one.
+    pub first_cycle: Option<u64>,
+}
+
+impl IntruderCount {
+    fn note(&mut self, cob_id: u16, cycle: u64) {
+        self.count += 1;
+        if self.first_cob_id.is_none() {
+            self.first_cob_id = Some(cob_id);
+            self.first_cycle = Some(cycle);
+        }
+    }
+}
+
+/// Foreign and duplicate traffic seen on the bus (the report's `intruders`).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
+pub struct IntruderCounts {
+    pub foreign_rpdo: IntruderCount,
+    pub foreign_sync: IntruderCount,
+    pub foreign_nmt: IntruderCount,
+    pub foreign_sdo: IntruderCount,
+    pub duplicate_tpdo: IntruderCount,
+    pub duplicate_sdo_response: IntruderCount,
+    pub foreign_master_heartbeat: IntruderCount,
+    /// Boot-ups while waiting for boot-up beyond one per node (after the NMT reset).
+    pub duplicate_bootups: u64,
+}
+
+/// What the bring-up configuration check compares.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ConfigItem {
+    /// 0x2130:1, 0 realtime / 1 lockstep.
+    TimingMode,
+    /// 0x2130:2, the plant's lockstep period (us) against target-rt's period.
+    LockstepPeriod,
+    /// Lockstep: the plant's heartbeat interval measured on target-rt's time base (us; 0 =
+    /// none within the consumer timeout) against the 0x1017 written (us).
+    HeartbeatTimeBase,
+}
+
+/// Outcome of a drive's 0x2130 timing check.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TimingCheck {
+    /// Not (yet) read, or no check configured.
+    NotChecked,
+    /// Mode (and in lockstep the period) agree.
+    Ok,
+    /// 0x2130 holds "unknown": the plant did not fill it in; not checked (a warning).
+    Unknown,
+    /// The drive has no 0x2130 (a third-party drive); not checked (a warning).
+    Absent,
+}
+
+fn mode_name(lockstep: u32) -> &'static str {
+    match lockstep {
+        0 => "realtime",
+        1 => "lockstep",
+        _ => "unknown",
+    }
+}
+
+fn nmt_command_name(cs: u8) -> &'static str {
+    match cs {
+        0x01 => "start",
+        0x02 => "stop",
+        0x80 => "enter pre-operational",
+        0x81 => "reset node",
+        0x82 => "reset communication",
+        _ => "unknown command",
+    }
+}
+
+fn nmt_state_name(state: u8) -> &'static str {
+    match state {
+        0x00 => "BOOT-UP",
+        0x04 => "STOPPED",
+        0x05 => "OPERATIONAL",
+        0x7F => "PRE-OPERATIONAL",
+        _ => "an unknown state",
+    }
 }
 
 /// 0x1400 sub5 deadline (ms) for `periods` cycles of `period_us`, rounded up, at least 1 ms.
@@ -101,6 +262,11 @@ impl Default for MasterConfig {
             max_current_permille: 6_000,
             quick_stop_timeout_us: 500_000,
             limit_check_interval_us: 100_000,
+            intruder_policy: IntruderPolicy::default(),
+            timing: Some(TimingConfig {
+                lockstep: false,
+                period_us: 1000,
+            }),
         }
     }
 }
@@ -180,6 +346,57 @@ pub enum StopReason {
     /// `count` consecutive cycles overran their deadline.
     Overruns {
         count: u32,
+    },
+    /// An RPDO to one of the master's nodes that it did not send (its own are not echoed).
+    ForeignRpdo {
+        node: u8,
+        cob_id: u16,
+    },
+    /// A SYNC (0x080) received: a second SYNC producer.
+    ForeignSync {
+        cob_id: u16,
+    },
+    /// An NMT command (0x000) received: another NMT master.
+    ForeignNmt {
+        command: u8,
+        node: u8,
+    },
+    /// An SDO request (0x600 + n) to one of the master's nodes from another client.
+    ForeignSdo {
+        node: u8,
+        cob_id: u16,
+    },
+    /// A second TPDO for one SYNC from one node: two devices answer for that node id.
+    DuplicateTpdo {
+        node: u8,
+        cob_id: u16,
+    },
+    /// An SDO response while no request of the master was open: a second device answers.
+    DuplicateSdoResponse {
+        node: u8,
+        cob_id: u16,
+    },
+    /// The master's own heartbeat id (0x700 + 0x7F) from someone else: a second master.
+    ForeignMasterHeartbeat {
+        cob_id: u16,
+    },
+    /// A boot-up of a node after it was booted and configuration had begun: it reset under
+    /// the master and lost its configuration (or a second node with its id booted).
+    NodeReset {
+        node: u8,
+        phase: Phase,
+    },
+    /// A node's heartbeat left OPERATIONAL after it had reported OPERATIONAL.
+    NodeStateChanged {
+        node: u8,
+        state: u8,
+    },
+    /// The plant and target-rt disagree on their timing (mode, lockstep period, time base).
+    ConfigMismatch {
+        node: u8,
+        what: ConfigItem,
+        plant: u32,
+        target: u32,
     },
 }
 
@@ -276,6 +493,78 @@ impl std::fmt::Display for StopReason {
             StopReason::Overruns { count } => {
                 write!(f, "{count} consecutive cycles overran their deadline")
             }
+            StopReason::ForeignRpdo { node, cob_id } => write!(
+                f,
+                "foreign RPDO 0x{cob_id:03X} on the bus: another master is commanding node {node}"
+            ),
+            StopReason::ForeignSync { cob_id } => write!(
+                f,
+                "foreign SYNC 0x{cob_id:03X} on the bus: a second SYNC producer (another master?)"
+            ),
+            StopReason::ForeignNmt { command, node } => write!(
+                f,
+                "foreign NMT command 0x{command:02X} ({}) for node {node}{} on COB-ID 0x000: another NMT master is on the bus",
+                nmt_command_name(command),
+                if node == 0 { " (all nodes)" } else { "" }
+            ),
+            StopReason::ForeignSdo { node, cob_id } => write!(
+                f,
+                "foreign SDO request 0x{cob_id:03X} on the bus: another SDO client is accessing node {node}"
+            ),
+            StopReason::DuplicateTpdo { node, cob_id } => write!(
+                f,
+                "two TPDOs 0x{cob_id:03X} for one SYNC: a second device answers for node {node} (two plants on one bus?)"
+            ),
+            StopReason::DuplicateSdoResponse { node, cob_id } => write!(
+                f,
+                "SDO response 0x{cob_id:03X} without an open request: a second device answers for node {node} (two plants on one bus?)"
+            ),
+            StopReason::ForeignMasterHeartbeat { cob_id } => write!(
+                f,
+                "heartbeat 0x{cob_id:03X} of the master's own node id on the bus: a second master (another target-rt?)"
+            ),
+            StopReason::NodeReset { node, phase } => write!(
+                f,
+                "node {node}: boot-up (0x{:03X}) in phase {phase:?}: the node reset under the master and lost its configuration, or a second node answers for id {node}",
+                0x700 + u16::from(node)
+            ),
+            StopReason::NodeStateChanged { node, state } => write!(
+                f,
+                "node {node}: heartbeat 0x{:03X} reports {} (0x{state:02X}) after OPERATIONAL: the node left OPERATIONAL under the master, or a second node answers for id {node}",
+                0x700 + u16::from(node),
+                nmt_state_name(state)
+            ),
+            StopReason::ConfigMismatch {
+                node,
+                what,
+                plant,
+                target,
+            } => match what {
+                ConfigItem::TimingMode => write!(
+                    f,
+                    "node {node}: timing mode differs: plant-emulator runs {}, target-rt {} (0x{OBJ_PLANT_TIMING:04X}:01): start both with the same --mode",
+                    mode_name(plant),
+                    mode_name(target)
+                ),
+                ConfigItem::LockstepPeriod => write!(
+                    f,
+                    "node {node}: lockstep period differs: plant-emulator {plant} us, target-rt {target} us (0x{OBJ_PLANT_TIMING:04X}:02): give both the same --period-us"
+                ),
+                ConfigItem::HeartbeatTimeBase if plant == 0 => write!(
+                    f,
+                    "node {node}: time base differs: no heartbeat 0x{:03X} within the consumer timeout of target-rt's lockstep time while its TPDOs arrive every cycle (0x1017 = {} ms): the plant's clock runs slower than target-rt's (plant in realtime, or a longer lockstep period?); check --mode and --period-us of both",
+                    0x700 + u16::from(node),
+                    target / 1000
+                ),
+                ConfigItem::HeartbeatTimeBase => write!(
+                    f,
+                    "node {node}: time base differs: heartbeat 0x{:03X} every {} us of target-rt's lockstep time, 0x1017 = {} us (the plant's clock runs {:.2}x target-rt's): check --mode and --period-us of both",
+                    0x700 + u16::from(node),
+                    plant,
+                    target,
+                    f64::from(target) / f64::from(plant.max(1))
+                ),
+            },
         }
     }
 }
@@ -300,6 +589,11 @@ enum SdoStep {
         expected: u32,
         len: u8,
     },
+    /// Read an object that may not exist (an abort skips it: a third-party drive).
+    Probe {
+        index: u16,
+        sub: u8,
+    },
 }
 
 impl SdoStep {
@@ -307,13 +601,18 @@ impl SdoStep {
         match self {
             SdoStep::Read { index, sub }
             | SdoStep::Write { index, sub, .. }
-            | SdoStep::Verify { index, sub, .. } => (index, sub),
+            | SdoStep::Verify { index, sub, .. }
+            | SdoStep::Probe { index, sub } => (index, sub),
         }
     }
 }
 
 /// Most SDO steps of one node's configuration.
-const MAX_STEPS: usize = 24;
+const MAX_STEPS: usize = 28;
+/// SYNCs a node may be behind with its TPDO1, beyond `feedback_loss_cycles`, before a
+/// further TPDO counts as a duplicate: a plant that stalls answers the SYNCs it missed in a
+/// burst, and one that stalls longer is lost anyway.
+const TPDO_CREDIT_SLACK: u32 = 2;
 
 /// How a node was lost.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
@@ -422,6 +721,18 @@ struct NodeLink {
     rest_cycles: u32,
     /// A run-phase re-read of a limit in flight: (index, expected).
     monitor: Option<(u16, u32)>,
+    /// SYNCs sent since NMT start not yet answered by a TPDO1 (capped): a TPDO1 without
+    /// credit is a second answer to one SYNC.
+    tpdo_credit: u32,
+    /// A foreign SDO request to this node is open (policy warn): its response is not ours.
+    foreign_sdo_open: bool,
+    /// 0x2130:1 / :2 as read.
+    plant_mode: Option<u8>,
+    plant_period_us: Option<u32>,
+    timing_check: TimingCheck,
+    /// Time of the last heartbeat since NMT start, and consecutive intervals off 0x1017.
+    last_hb_us: Option<u64>,
+    hb_off: u8,
 }
 
 impl NodeLink {
@@ -440,6 +751,15 @@ impl NodeLink {
             index: 0x1000,
             sub: 0,
         });
+        if is_drive && cfg.timing.is_some() {
+            // Timing of the plant first: a mismatch refuses before anything is written.
+            for sub in [1, 2] {
+                add(SdoStep::Probe {
+                    index: OBJ_PLANT_TIMING,
+                    sub,
+                });
+            }
+        }
         add(SdoStep::Write {
             index: 0x1017,
             sub: 0,
@@ -530,6 +850,13 @@ impl NodeLink {
             rest_prev: None,
             rest_cycles: 0,
             monitor: None,
+            tpdo_credit: 0,
+            foreign_sdo_open: false,
+            plant_mode: None,
+            plant_period_us: None,
+            timing_check: TimingCheck::NotChecked,
+            last_hb_us: None,
+            hb_off: 0,
         }
     }
 
@@ -576,6 +903,12 @@ pub struct DriveStatus {
     /// How and when (cycle) the node was lost, if it was.
     pub lost: Option<LostNode>,
     pub units: DriveUnits,
+    /// The bring-up check of the plant's timing (0x2130).
+    pub timing_check: TimingCheck,
+    /// 0x2130:1 as read (0 realtime, 1 lockstep, 0xFF unknown).
+    pub plant_timing_mode: Option<u8>,
+    /// 0x2130:2 as read (lockstep period, us; 0 unknown).
+    pub plant_lockstep_period_us: Option<u32>,
 }
 
 /// Feedback of one cycle, per axis, in SI units (motor side).
@@ -622,6 +955,7 @@ pub struct Master {
     monitor_next_us: u64,
     monitor_cursor: usize,
     limit_checks: u64,
+    intruders: IntruderCounts,
 }
 
 impl Master {
@@ -675,6 +1009,7 @@ impl Master {
             monitor_next_us: 0,
             monitor_cursor: 0,
             limit_checks: 0,
+            intruders: IntruderCounts::default(),
             cfg,
         })
     }
@@ -853,6 +1188,15 @@ impl Master {
             let sync = self.sync.next_frame();
             self.sync_counter = sync.data().first().copied().unwrap_or(0);
             out.push(sync);
+            if self.pdos_started {
+                let cap = self
+                    .cfg
+                    .feedback_loss_cycles
+                    .saturating_add(TPDO_CREDIT_SLACK);
+                for n in self.nodes.iter_mut() {
+                    n.tpdo_credit = n.tpdo_credit.saturating_add(1).min(cap);
+                }
+            }
         }
         // The master's own heartbeat, on the cycle's time base (lockstep: the plant's clock).
         if let Some(hb) = self.master_heartbeat.as_mut() {
@@ -956,7 +1300,11 @@ impl Master {
             }
             match n.steps.get(n.step).copied().flatten() {
                 None => n.configured = true,
-                Some(SdoStep::Read { index, sub } | SdoStep::Verify { index, sub, .. }) => {
+                Some(
+                    SdoStep::Read { index, sub }
+                    | SdoStep::Verify { index, sub, .. }
+                    | SdoStep::Probe { index, sub },
+                ) => {
                     out.push(n.sdo.upload(n.node_id, index, sub, now_us));
                     n.sdo_busy = true;
                 }
@@ -983,6 +1331,10 @@ impl Master {
             for n in self.nodes.iter_mut() {
                 n.sequencer.request_enable();
                 n.command.controlword = 0;
+                // This cycle's SYNC went out just before the start: a plant that answers
+                // SYNCs on its own tick may answer it already operational.
+                n.tpdo_credit = 1;
+                n.last_hb_us = None;
             }
             self.heartbeat.arm(now_us);
             self.monitor_next_us = now_us + self.cfg.limit_check_interval_us;
@@ -1011,6 +1363,26 @@ impl Master {
                 n.last_heard = Some(cycle);
             }
         }
+        if self.intruder(func, f, now_us) {
+            return;
+        }
+        if let CobFunction::Tpdo(1, node) = func {
+            if let Some(idx) = self.index_of(node) {
+                if self.pdos_started {
+                    let n = &mut self.nodes[idx];
+                    if n.tpdo_credit == 0 {
+                        // More answers than SYNCs: a second device with this node id.
+                        let cycle = self.cycle;
+                        self.intruders.duplicate_tpdo.note(id, cycle);
+                        if self.cfg.intruder_policy.duplicate == IntruderAction::Stop {
+                            self.stop(StopReason::DuplicateTpdo { node, cob_id: id }, now_us);
+                        }
+                        return;
+                    }
+                    n.tpdo_credit -= 1;
+                }
+            }
+        }
         if self.rx_late {
             if let CobFunction::Tpdo(1, node) = func {
                 if self.index_of(node).is_some() {
@@ -1028,31 +1400,18 @@ impl Master {
                     self.unexpected_frames += 1;
                     return;
                 };
-                match self.heartbeat.on_frame(f, now_us) {
-                    Some((_, state)) => {
-                        let n = &mut self.nodes[idx];
-                        n.nmt = Some(state);
-                        if state == NmtState::Initialising {
-                            n.booted = true;
-                            n.nmt = Some(NmtState::PreOperational);
+                let state = match self.heartbeat.on_frame(f, now_us) {
+                    Some((_, state)) => state,
+                    // Not supervised (timeout 0): decode ourselves.
+                    None => match rig_canopen::heartbeat::decode_heartbeat(f) {
+                        Ok((_, state)) => state,
+                        Err(_) => {
+                            self.malformed_frames += 1;
+                            return;
                         }
-                    }
-                    None => {
-                        // Not supervised (timeout 0): decode ourselves.
-                        match rig_canopen::heartbeat::decode_heartbeat(f) {
-                            Ok((_, state)) => {
-                                let n = &mut self.nodes[idx];
-                                if state == NmtState::Initialising {
-                                    n.booted = true;
-                                    n.nmt = Some(NmtState::PreOperational);
-                                } else {
-                                    n.nmt = Some(state);
-                                }
-                            }
-                            Err(_) => self.malformed_frames += 1,
-                        }
-                    }
-                }
+                    },
+                };
+                self.on_heartbeat(idx, state, now_us);
             }
             CobFunction::Tpdo(1, node) => {
                 let Some(idx) = self.index_of(node) else {
@@ -1084,6 +1443,23 @@ impl Master {
                     self.unexpected_frames += 1;
                     return;
                 };
+                if !self.nodes[idx].sdo_busy {
+                    if self.nodes[idx].foreign_sdo_open {
+                        // The answer to another client's request (policy warn).
+                        self.nodes[idx].foreign_sdo_open = false;
+                        self.unexpected_frames += 1;
+                        return;
+                    }
+                    let cycle = self.cycle;
+                    self.intruders.duplicate_sdo_response.note(id, cycle);
+                    if self.cfg.intruder_policy.duplicate == IntruderAction::Stop {
+                        self.stop(
+                            StopReason::DuplicateSdoResponse { node, cob_id: id },
+                            now_us,
+                        );
+                    }
+                    return;
+                }
                 self.on_sdo(idx, f, now_us, out);
             }
             CobFunction::Emcy(node) => {
@@ -1115,7 +1491,119 @@ impl Master {
         }
     }
 
+    /// Frames nobody but the master may send, or that name the master's own node id: counted,
+    /// and a stop unless the class's policy is `warn`. True when the frame was one. RT-safe.
+    fn intruder(&mut self, func: CobFunction, f: &CanFrame, now_us: u64) -> bool {
+        let id = f.id() as u16;
+        let cycle = self.cycle;
+        let p = self.cfg.intruder_policy;
+        let (action, reason) = match func {
+            CobFunction::Sync => {
+                self.intruders.foreign_sync.note(id, cycle);
+                (p.sync, StopReason::ForeignSync { cob_id: id })
+            }
+            CobFunction::Nmt => {
+                self.intruders.foreign_nmt.note(id, cycle);
+                let d = f.data();
+                let command = d.first().copied().unwrap_or(0);
+                let node = d.get(1).copied().unwrap_or(0);
+                (p.nmt, StopReason::ForeignNmt { command, node })
+            }
+            CobFunction::Rpdo(_, node) if self.index_of(node).is_some() => {
+                self.intruders.foreign_rpdo.note(id, cycle);
+                (p.rpdo, StopReason::ForeignRpdo { node, cob_id: id })
+            }
+            CobFunction::SdoRx(node) => {
+                let Some(idx) = self.index_of(node) else {
+                    return false;
+                };
+                self.intruders.foreign_sdo.note(id, cycle);
+                self.nodes[idx].foreign_sdo_open = true;
+                (p.sdo, StopReason::ForeignSdo { node, cob_id: id })
+            }
+            CobFunction::Heartbeat(node) if node == self.cfg.master_node => {
+                self.intruders.foreign_master_heartbeat.note(id, cycle);
+                (p.duplicate, StopReason::ForeignMasterHeartbeat { cob_id: id })
+            }
+            _ => return false,
+        };
+        if action == IntruderAction::Stop {
+            self.stop(reason, now_us);
+        }
+        true
+    }
+
+    /// A heartbeat (or boot-up) of node `idx`: boot-up bookkeeping, the NMT state sequence
+    /// and, in lockstep, the plant's time base. RT-safe.
+    fn on_heartbeat(&mut self, idx: usize, state: NmtState, now_us: u64) {
+        let phase = self.phase;
+        let n = &mut self.nodes[idx];
+        let node = n.node;
+        if state == NmtState::Initialising {
+            // Before the master's NMT reset a boot-up says nothing about this run.
+            if !self.reset_sent {
+                return;
+            }
+            match phase {
+                Phase::WaitBoot => {
+                    if n.booted {
+                        self.intruders.duplicate_bootups += 1;
+                    }
+                    n.booted = true;
+                    n.nmt = Some(NmtState::PreOperational);
+                }
+                Phase::Configure | Phase::Enable | Phase::Run => {
+                    n.nmt = Some(NmtState::PreOperational);
+                    self.stop(StopReason::NodeReset { node, phase }, now_us);
+                }
+                Phase::Stopped => n.nmt = Some(NmtState::PreOperational),
+            }
+            return;
+        }
+        let was_operational = n.nmt == Some(NmtState::Operational);
+        n.nmt = Some(state);
+        if !self.pdos_started || !matches!(phase, Phase::Enable | Phase::Run) {
+            return;
+        }
+        if was_operational && state != NmtState::Operational {
+            self.stop(
+                StopReason::NodeStateChanged {
+                    node,
+                    state: state.heartbeat_byte(),
+                },
+                now_us,
+            );
+            return;
+        }
+        // Lockstep: both clocks advance one period per SYNC, so the plant's heartbeat comes
+        // every 0x1017 of this master's time; another rate means another time base.
+        let lockstep = self.cfg.timing.is_some_and(|t| t.lockstep);
+        let expected = u64::from(self.cfg.heartbeat_ms) * 1000;
+        if lockstep && expected > 0 {
+            if let Some(t0) = n.last_hb_us {
+                let interval = now_us.saturating_sub(t0);
+                let slack = 2 * u64::from(self.cfg.timing.map_or(0, |t| t.period_us));
+                let ok = interval + slack >= expected * 3 / 4 && interval <= expected * 4 / 3 + slack;
+                n.hb_off = if ok { 0 } else { n.hb_off.saturating_add(1) };
+                if n.hb_off >= 2 {
+                    self.stop(
+                        StopReason::ConfigMismatch {
+                            node,
+                            what: ConfigItem::HeartbeatTimeBase,
+                            plant: u32::try_from(interval).unwrap_or(u32::MAX).max(1),
+                            target: u32::try_from(expected).unwrap_or(u32::MAX),
+                        },
+                        now_us,
+                    );
+                    return;
+                }
+            }
+            n.last_hb_us = Some(now_us);
+        }
+    }
+
     fn on_sdo(&mut self, idx: usize, f: &CanFrame, now_us: u64, out: &mut Outbox) {
+        let timing = self.cfg.timing;
         let n = &mut self.nodes[idx];
         let event = n.sdo.on_frame(f, now_us);
         match event {
@@ -1170,6 +1658,53 @@ impl Master {
                         (0x608F, 2) => n.units.motor_revolutions = value,
                         _ => {}
                     },
+                    Some(SdoStep::Probe {
+                        index: OBJ_PLANT_TIMING,
+                        sub,
+                    }) => {
+                        if let Some(t) = timing {
+                            let node = n.node;
+                            let target_mode = u32::from(t.lockstep);
+                            if sub == 1 {
+                                let mode = (value & 0xFF) as u8;
+                                n.plant_mode = Some(mode);
+                                if mode > 1 {
+                                    n.timing_check = TimingCheck::Unknown;
+                                } else if u32::from(mode) != target_mode {
+                                    self.stop(
+                                        StopReason::ConfigMismatch {
+                                            node,
+                                            what: ConfigItem::TimingMode,
+                                            plant: u32::from(mode),
+                                            target: target_mode,
+                                        },
+                                        now_us,
+                                    );
+                                    return;
+                                } else {
+                                    n.timing_check = TimingCheck::Ok;
+                                }
+                            } else {
+                                n.plant_period_us = Some(value);
+                                if t.lockstep && n.plant_mode == Some(1) {
+                                    if value == 0 || value == u32::MAX {
+                                        n.timing_check = TimingCheck::Unknown;
+                                    } else if value != t.period_us {
+                                        self.stop(
+                                            StopReason::ConfigMismatch {
+                                                node,
+                                                what: ConfigItem::LockstepPeriod,
+                                                plant: value,
+                                                target: t.period_us,
+                                            },
+                                            now_us,
+                                        );
+                                        return;
+                                    }
+                                }
+                            }
+                        }
+                    }
                     Some(SdoStep::Verify {
                         index,
                         sub,
@@ -1207,6 +1742,20 @@ impl Master {
             SdoClientEvent::Aborted(abort) | SdoClientEvent::Failed { abort, .. } => {
                 if let SdoClientEvent::Failed { send, .. } = event {
                     out.push(send);
+                }
+                let probing = n.monitor.is_none()
+                    && matches!(
+                        n.steps.get(n.step).copied().flatten(),
+                        Some(SdoStep::Probe { .. })
+                    );
+                if probing && matches!(event, SdoClientEvent::Aborted(_)) {
+                    // The object does not exist on this drive: skip the check (a warning).
+                    if n.timing_check == TimingCheck::NotChecked {
+                        n.timing_check = TimingCheck::Absent;
+                    }
+                    n.sdo_busy = false;
+                    n.step += 1;
+                    return;
                 }
                 let (index, sub) = n.current_object();
                 n.monitor = None;
@@ -1301,7 +1850,29 @@ impl Master {
             let first_lost = timed_out.as_slice().first().copied();
             if let Some(node) = first_lost {
                 if phase == Phase::Run {
-                    self.stop(StopReason::HeartbeatLost { node }, now_us);
+                    // Lockstep with the node's TPDOs fresh: it is alive, its clock is slower.
+                    let alive = self
+                        .nodes
+                        .iter()
+                        .find(|n| n.node == node)
+                        .is_some_and(|n| n.missing_streak == 0);
+                    let lockstep = self.cfg.timing.is_some_and(|t| t.lockstep);
+                    if lockstep && alive {
+                        if let Some(n) = self.nodes.iter_mut().find(|n| n.node == node) {
+                            n.lost = None;
+                        }
+                        self.stop(
+                            StopReason::ConfigMismatch {
+                                node,
+                                what: ConfigItem::HeartbeatTimeBase,
+                                plant: 0,
+                                target: u32::from(self.cfg.heartbeat_ms) * 1000,
+                            },
+                            now_us,
+                        );
+                    } else {
+                        self.stop(StopReason::HeartbeatLost { node }, now_us);
+                    }
                 }
             }
         }
@@ -1449,8 +2020,61 @@ impl Master {
                     cycle,
                 }),
                 units: n.units,
+                timing_check: n.timing_check,
+                plant_timing_mode: n.plant_mode,
+                plant_lockstep_period_us: n.plant_period_us,
             })
             .collect()
+    }
+
+    /// Foreign and duplicate traffic seen so far.
+    pub fn intruders(&self) -> &IntruderCounts {
+        &self.intruders
+    }
+
+    /// What the run should warn about: unchecked timing, foreign traffic let through by a
+    /// `warn` policy, duplicate boot-ups. Allocates: call off the cycle.
+    pub fn warnings(&self) -> Vec<String> {
+        let mut w = Vec::new();
+        for n in self.nodes.iter().filter(|n| n.is_drive) {
+            match n.timing_check {
+                TimingCheck::Unknown => w.push(format!(
+                    "node {}: the plant does not report its timing (0x{OBJ_PLANT_TIMING:04X}:01 = 0x{:02X}, :02 = {}): mode and lockstep period not checked",
+                    n.node,
+                    n.plant_mode.unwrap_or(TIMING_MODE_UNKNOWN),
+                    n.plant_period_us.unwrap_or(0)
+                )),
+                TimingCheck::Absent => w.push(format!(
+                    "node {}: no 0x{OBJ_PLANT_TIMING:04X} (not plant-emulator?): mode and lockstep period not checked",
+                    n.node
+                )),
+                TimingCheck::Ok | TimingCheck::NotChecked => {}
+            }
+        }
+        let i = &self.intruders;
+        for (what, c) in [
+            ("foreign RPDO", &i.foreign_rpdo),
+            ("foreign SYNC", &i.foreign_sync),
+            ("foreign NMT command", &i.foreign_nmt),
+            ("foreign SDO request", &i.foreign_sdo),
+            ("duplicate TPDO", &i.duplicate_tpdo),
+            ("unsolicited SDO response", &i.duplicate_sdo_response),
+            ("foreign master heartbeat", &i.foreign_master_heartbeat),
+        ] {
+            if let (Some(cob), Some(cycle)) = (c.first_cob_id, c.first_cycle) {
+                w.push(format!(
+                    "{} {what} frame(s) on the bus, the first 0x{cob:03X} at cycle {cycle}",
+                    c.count
+                ));
+            }
+        }
+        if i.duplicate_bootups > 0 {
+            w.push(format!(
+                "{} boot-up(s) beyond one per node after the NMT reset",
+                i.duplicate_bootups
+            ));
+        }
+        w
     }
 }
 
@@ -1532,6 +2156,10 @@ mod tests {
         velocity: [i32; 2],
         silent: bool,
         tpdo_late: bool,
+        /// NMT start seen: the nodes answer SYNC with TPDOs (not before: pre-operational).
+        operational: bool,
+        /// Every TPDO and SDO response twice (a second plant with the same node ids).
+        twin: bool,
         pending: Vec<CanFrame>,
         sent: Vec<CanFrame>,
     }
@@ -1563,6 +2191,8 @@ mod tests {
                 velocity: [0; 2],
                 silent: false,
                 tpdo_late: false,
+                operational: false,
+                twin: false,
                 pending: Vec::new(),
                 sent: Vec::new(),
             }
@@ -1571,13 +2201,27 @@ mod tests {
         fn answer(&mut self, f: &CanFrame) {
             let id = f.id() as u16;
             let d = f.data();
-            if id == 0x000 && d.first() == Some(&0x82) {
+            let before = self.pending.len();
+            self.answer_once(f);
+            if self.twin {
+                let copies: Vec<CanFrame> = self.pending[before..].to_vec();
+                self.pending.extend(copies);
+            }
+        }
+
+        fn answer_once(&mut self, f: &CanFrame) {
+            let id = f.id() as u16;
+            let d = f.data();
+            if id == 0x000 && d.first() == Some(&0x01) {
+                self.operational = true;
+            } else if id == 0x000 && d.first() == Some(&0x82) {
+                self.operational = false;
                 for node in [1u16, 2, 0x10] {
                     self.pending
                         .push(CanFrame::new(0x700 + node, &[0]).unwrap());
                 }
             } else if id == 0x080 {
-                if self.silent {
+                if self.silent || !self.operational {
                     return;
                 }
                 for i in 0..2 {
@@ -1654,9 +2298,10 @@ mod tests {
             self.now_us += 1000;
             let now = self.now_us;
             if !self.silent && now.is_multiple_of(100_000) {
+                let state = if self.operational { 0x05 } else { 0x7F };
                 for node in [1u16, 2, 0x10] {
                     self.pending
-                        .push(CanFrame::new(0x700 + node, &[0x05]).unwrap());
+                        .push(CanFrame::new(0x700 + node, &[state]).unwrap());
                 }
             }
             if self.tpdo_late {

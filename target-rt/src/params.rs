@@ -11,6 +11,7 @@ use rig_estimation::Discretization;
 use rig_params::{ParamError, ParamSet, ParamSpec, ParamType, ParamValue};
 
 use crate::app::{AppParams, EstimatorChoice, NominalAxis};
+use crate::master::{IntruderAction, IntruderPolicy};
 use crate::control::ControlGains;
 use crate::reference::Reference;
 
@@ -155,6 +156,17 @@ pub struct TargetParams {
     pub torque_rate_limit: f64,
     /// Feedback-loss fraction that fails the run.
     pub max_feedback_loss_rate: f64,
+    /// Foreign RPDOs to the master's drives: stop or warn. Stopped only.
+    pub intruder_rpdo: IntruderAction,
+    /// A second SYNC producer: stop or warn. Stopped only.
+    pub intruder_sync: IntruderAction,
+    /// Foreign NMT commands: stop or warn. Stopped only.
+    pub intruder_nmt: IntruderAction,
+    /// Foreign SDO requests to the master's nodes: stop or warn. Stopped only.
+    pub intruder_sdo: IntruderAction,
+    /// Two devices answering for one node id, a second master heartbeat: stop or warn.
+    /// Stopped only.
+    pub intruder_duplicate: IntruderAction,
 }
 
 const fn f(
@@ -215,6 +227,20 @@ const fn i(
         writable_while_running: false,
     }
 }
+
+/// An enum parameter that is read-only while running (taken at start).
+const fn es(
+    name: &'static str,
+    members: &'static [&'static str],
+    default: &'static str,
+    description: &'static str,
+) -> ParamSpec {
+    let mut s = e(name, members, default, description);
+    s.writable_while_running = false;
+    s
+}
+
+const INTRUDER_ACTIONS: &[&str] = &["stop", "warn"];
 
 const fn b(name: &'static str, default: bool, description: &'static str) -> ParamSpec {
     ParamSpec {
@@ -289,6 +315,11 @@ static SCHEMA: &[ParamSpec] = &[
     i("max_consecutive_overruns", "cycles", 0.0, 100_000.0, 5, "Realtime: this many consecutive overruns end the run with a controlled stop; 0 = off"),
     f("torque_rate_limit", "N·m/ms", 0.001, 100.0, 0.5, "Rate limit of the motor torque command (N·m per ms at the motor)"),
     f("max_feedback_loss_rate", "1", 0.0, 1.0, 0.01, "Missed feedback TPDOs above this fraction of those expected in the run phase fail the run (non-zero exit)"),
+    es("intruder_rpdo", INTRUDER_ACTIONS, "stop", "An RPDO (0x200/0x300/0x400/0x500 + n) to one of target-rt's drives that it did not send (another master): stop (controlled stop naming the COB-ID) or warn (count, report, keep running)"),
+    es("intruder_sync", INTRUDER_ACTIONS, "stop", "A SYNC (0x080) from someone else (a second SYNC producer): stop or warn"),
+    es("intruder_nmt", INTRUDER_ACTIONS, "stop", "An NMT command (0x000) from someone else (another NMT master): stop or warn"),
+    es("intruder_sdo", INTRUDER_ACTIONS, "stop", "An SDO request (0x600 + n) to one of target-rt's nodes from another SDO client: stop or warn (its responses are then not counted as duplicates; overlapping target-rt's own SDO it still fails that transfer)"),
+    es("intruder_duplicate", INTRUDER_ACTIONS, "stop", "Two devices answering for one node id (two TPDO1 for one SYNC, an SDO response without a request) or target-rt's own heartbeat id 0x77F from someone else: stop or warn"),
 ];
 
 impl Default for TargetParams {
@@ -349,6 +380,11 @@ impl TargetParams {
             max_consecutive_overruns: i64::from(app.safety.max_consecutive_overruns),
             torque_rate_limit: app.safety.torque_rate_limit,
             max_feedback_loss_rate: app.safety.max_feedback_loss_rate,
+            intruder_rpdo: app.safety.intruder_policy.rpdo,
+            intruder_sync: app.safety.intruder_policy.sync,
+            intruder_nmt: app.safety.intruder_policy.nmt,
+            intruder_sdo: app.safety.intruder_policy.sdo,
+            intruder_duplicate: app.safety.intruder_policy.duplicate,
         }
     }
 
@@ -413,6 +449,13 @@ impl TargetParams {
         s.max_consecutive_overruns = u32::try_from(self.max_consecutive_overruns).unwrap_or(5);
         s.torque_rate_limit = self.torque_rate_limit;
         s.max_feedback_loss_rate = self.max_feedback_loss_rate;
+        s.intruder_policy = IntruderPolicy {
+            rpdo: self.intruder_rpdo,
+            sync: self.intruder_sync,
+            nmt: self.intruder_nmt,
+            sdo: self.intruder_sdo,
+            duplicate: self.intruder_duplicate,
+        };
     }
 }
 
@@ -466,6 +509,11 @@ impl ParamSet for TargetParams {
             "max_consecutive_overruns" => I64(self.max_consecutive_overruns),
             "torque_rate_limit" => F64(self.torque_rate_limit),
             "max_feedback_loss_rate" => F64(self.max_feedback_loss_rate),
+            "intruder_rpdo" => Enum(Cow::Borrowed(self.intruder_rpdo.name())),
+            "intruder_sync" => Enum(Cow::Borrowed(self.intruder_sync.name())),
+            "intruder_nmt" => Enum(Cow::Borrowed(self.intruder_nmt.name())),
+            "intruder_sdo" => Enum(Cow::Borrowed(self.intruder_sdo.name())),
+            "intruder_duplicate" => Enum(Cow::Borrowed(self.intruder_duplicate.name())),
             _ => return None,
         })
     }
@@ -514,6 +562,17 @@ impl ParamSet for TargetParams {
             "max_consecutive_overruns" => self.max_consecutive_overruns = i()?,
             "torque_rate_limit" => self.torque_rate_limit = x()?,
             "max_feedback_loss_rate" => self.max_feedback_loss_rate = x()?,
+            "intruder_rpdo" | "intruder_sync" | "intruder_nmt" | "intruder_sdo"
+            | "intruder_duplicate" => {
+                let a = IntruderAction::from_name(s()?).ok_or_else(|| wrong(name))?;
+                match name {
+                    "intruder_rpdo" => self.intruder_rpdo = a,
+                    "intruder_sync" => self.intruder_sync = a,
+                    "intruder_nmt" => self.intruder_nmt = a,
+                    "intruder_sdo" => self.intruder_sdo = a,
+                    _ => self.intruder_duplicate = a,
+                }
+            }
             _ => {
                 return Err(ParamError::UnknownName {
                     name: name.to_owned(),

@@ -2,7 +2,7 @@
 
 use serde::Serialize;
 
-use crate::master::{DriveStatus, LostNode, Phase, StopReason};
+use crate::master::{DriveStatus, IntruderCounts, IntruderPolicy, LostNode, Phase, StopReason};
 use crate::runner::Mode;
 use rig_rt::stats::Percentiles;
 use rig_rt::RtSetup;
@@ -101,6 +101,13 @@ pub struct RunReport {
     pub final_phase: Phase,
     pub stop_reason: Option<StopReason>,
     pub bus: BusReport,
+    /// Foreign and duplicate traffic seen on the bus (see [`IntruderCounts`]).
+    pub intruders: IntruderCounts,
+    /// What each class of it did (stop / warn).
+    pub intruder_policy: IntruderPolicy,
+    /// What the run could not check or let through: unchecked plant timing (0x2130),
+    /// foreign traffic under a `warn` policy, duplicate boot-ups.
+    pub warnings: Vec<String>,
     pub rt: RtSetup,
     pub wall_time_s: f64,
     pub capture: Option<rig_capture::CaptureSummary>,
