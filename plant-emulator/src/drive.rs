@@ -443,6 +443,31 @@ pub fn drive_od(node: NodeId, p: &DriveParams) -> Result<ObjectDictionary, CanOp
     // keeps it off): with it the 1 ms cycle would not fit 1 Mbit/s.
     tpdos[1].comm.cob_id |= 0x8000_0000;
     insert_pdo_objects(&mut od, node, &rpdos, &tpdos)?;
+    // The emulator's timing, read by target-rt at bring-up to refuse a mode or lockstep
+    // period mismatch; "unknown" (0xFF / 0) until DriveNode::set_timing_info fills it in.
+    od.insert_record(
+        0x2130,
+        ObjectKind::Record,
+        "Emulator timing",
+        [
+            entry(
+                0x2130,
+                1,
+                T::U8,
+                Ro,
+                Value::U8(0xFF),
+                "Timing mode (0 realtime, 1 lockstep, 0xFF unknown)",
+            ),
+            entry(
+                0x2130,
+                2,
+                T::U32,
+                Ro,
+                Value::U32(0),
+                "Lockstep period us (0 unknown)",
+            ),
+        ],
+    )?;
     Ok(od)
 }
 
@@ -671,6 +696,16 @@ impl DriveNode {
     /// The drive's parameters.
     pub fn params(&self) -> &DriveParams {
         &self.params
+    }
+    /// Fills in 0x2130 (emulator timing): sub1 = 1 lockstep / 0 realtime, sub2 = the
+    /// lockstep period in us. target-rt reads it at bring-up and refuses to enable on a
+    /// mismatch. Call after construction (an NMT reset node rebuilds the OD: call again).
+    pub fn set_timing_info(&mut self, lockstep: bool, period_us: u32) {
+        let _ = self
+            .core
+            .od
+            .set_value(0x2130, 1, Value::U8(u8::from(lockstep)));
+        let _ = self.core.od.set_value(0x2130, 2, Value::U32(period_us));
     }
     /// The power state machine (read only).
     pub fn cia402(&self) -> &Drive402 {
