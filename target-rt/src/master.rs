@@ -87,9 +87,7 @@ pub const OBJ_PLANT_TIMING: u16 = 0x2130;
 pub const TIMING_MODE_UNKNOWN: u8 = 0xFF;
 
 /// What the master does on one class of foreign traffic.
-#[derive(
-    Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize,
-)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum IntruderAction {
     /// Controlled stop naming the COB-ID (the default: the bus is the master's alone).
@@ -120,9 +118,7 @@ impl IntruderAction {
 /// Per class of foreign traffic, stop or warn (parameters `intruder_rpdo`, `intruder_sync`,
 /// `intruder_nmt`, `intruder_sdo`, `intruder_duplicate`). A drive that resets or leaves
 /// OPERATIONAL under the master always stops: it has lost its configuration.
-#[derive(
-    Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize,
-)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
 #[serde(default)]
 pub struct IntruderPolicy {
     /// RPDOs (0x200/0x300/0x400/0x500 + n) to one of the master's nodes: another master.
@@ -1523,7 +1519,10 @@ impl Master {
             }
             CobFunction::Heartbeat(node) if node == self.cfg.master_node => {
                 self.intruders.foreign_master_heartbeat.note(id, cycle);
-                (p.duplicate, StopReason::ForeignMasterHeartbeat { cob_id: id })
+                (
+                    p.duplicate,
+                    StopReason::ForeignMasterHeartbeat { cob_id: id },
+                )
             }
             _ => return false,
         };
@@ -1583,7 +1582,8 @@ impl Master {
             if let Some(t0) = n.last_hb_us {
                 let interval = now_us.saturating_sub(t0);
                 let slack = 2 * u64::from(self.cfg.timing.map_or(0, |t| t.period_us));
-                let ok = interval + slack >= expected * 3 / 4 && interval <= expected * 4 / 3 + slack;
+                let ok =
+                    interval + slack >= expected * 3 / 4 && interval <= expected * 4 / 3 + slack;
                 n.hb_off = if ok { 0 } else { n.hb_off.saturating_add(1) };
                 if n.hb_off >= 2 {
                     self.stop(
@@ -1840,9 +1840,11 @@ impl Master {
                 }
             }
             let timed_out = self.heartbeat.check(now_us);
+            // Lockstep: a node whose TPDOs are fresh is alive; its clock is slower.
+            let lockstep = self.cfg.timing.is_some_and(|t| t.lockstep);
             for node in timed_out.iter() {
                 if let Some(n) = self.nodes.iter_mut().find(|n| n.node == node) {
-                    if n.lost.is_none() {
+                    if n.lost.is_none() && !(lockstep && n.missing_streak == 0) {
                         n.lost = Some((LossKind::Heartbeat, cycle));
                     }
                 }
@@ -1850,17 +1852,12 @@ impl Master {
             let first_lost = timed_out.as_slice().first().copied();
             if let Some(node) = first_lost {
                 if phase == Phase::Run {
-                    // Lockstep with the node's TPDOs fresh: it is alive, its clock is slower.
                     let alive = self
                         .nodes
                         .iter()
                         .find(|n| n.node == node)
                         .is_some_and(|n| n.missing_streak == 0);
-                    let lockstep = self.cfg.timing.is_some_and(|t| t.lockstep);
                     if lockstep && alive {
-                        if let Some(n) = self.nodes.iter_mut().find(|n| n.node == node) {
-                            n.lost = None;
-                        }
                         self.stop(
                             StopReason::ConfigMismatch {
                                 node,
@@ -2160,6 +2157,8 @@ mod tests {
         operational: bool,
         /// Every TPDO and SDO response twice (a second plant with the same node ids).
         twin: bool,
+        /// Heartbeat period of the nodes (us of the bench's time); 0 = none.
+        hb_every_us: u64,
         pending: Vec<CanFrame>,
         sent: Vec<CanFrame>,
     }
@@ -2193,14 +2192,13 @@ mod tests {
                 tpdo_late: false,
                 operational: false,
                 twin: false,
+                hb_every_us: 100_000,
                 pending: Vec::new(),
                 sent: Vec::new(),
             }
         }
 
         fn answer(&mut self, f: &CanFrame) {
-            let id = f.id() as u16;
-            let d = f.data();
             let before = self.pending.len();
             self.answer_once(f);
             if self.twin {
@@ -2297,7 +2295,7 @@ mod tests {
         fn cycle(&mut self) {
             self.now_us += 1000;
             let now = self.now_us;
-            if !self.silent && now.is_multiple_of(100_000) {
+            if !self.silent && self.hb_every_us > 0 && now.is_multiple_of(self.hb_every_us) {
                 let state = if self.operational { 0x05 } else { 0x7F };
                 for node in [1u16, 2, 0x10] {
                     self.pending
@@ -2631,5 +2629,342 @@ mod tests {
         let st = b.m.drive_status();
         assert_eq!(st[0].last_emcy_name, Some("RPDO timeout"));
         assert_eq!(st[0].emcy.len(), 1);
+    }
+
+    fn inject(b: &mut Bench, id: u16, data: &[u8]) {
+        b.out.clear();
+        b.m.on_frame(&CanFrame::new(id, data).unwrap(), b.now_us, &mut b.out);
+    }
+
+    /// Every kind of foreign frame, injected while running, stops with a reason naming it.
+    #[test]
+    fn foreign_frames_stop_with_the_cob_id() {
+        let rpdo = DriveRpdo1 {
+            controlword: 0x0F,
+            target_torque: 500,
+            mode: 10,
+        }
+        .encode();
+        let tp = DriveTpdo1 {
+            statusword: 0x27,
+            position: 0,
+            current: 0,
+        }
+        .encode();
+        let cases: [(u16, &[u8], StopReason, &str); 9] = [
+            (
+                0x201,
+                &rpdo,
+                StopReason::ForeignRpdo {
+                    node: 1,
+                    cob_id: 0x201,
+                },
+                "foreign RPDO 0x201 on the bus: another master is commanding node 1",
+            ),
+            (
+                0x080,
+                &[7],
+                StopReason::ForeignSync { cob_id: 0x080 },
+                "foreign SYNC 0x080",
+            ),
+            (
+                0x000,
+                &[0x81, 0],
+                StopReason::ForeignNmt {
+                    command: 0x81,
+                    node: 0,
+                },
+                "foreign NMT command 0x81 (reset node) for node 0 (all nodes) on COB-ID 0x000",
+            ),
+            (
+                0x602,
+                &[0x40, 0x41, 0x60, 0, 0, 0, 0, 0],
+                StopReason::ForeignSdo {
+                    node: 2,
+                    cob_id: 0x602,
+                },
+                "foreign SDO request 0x602",
+            ),
+            (
+                0x582,
+                &[0x4B, 0x41, 0x60, 0, 0x27, 0, 0, 0],
+                StopReason::DuplicateSdoResponse {
+                    node: 2,
+                    cob_id: 0x582,
+                },
+                "SDO response 0x582 without an open request",
+            ),
+            (
+                0x181,
+                &tp,
+                StopReason::DuplicateTpdo {
+                    node: 1,
+                    cob_id: 0x181,
+                },
+                "two TPDOs 0x181 for one SYNC",
+            ),
+            (
+                0x77F,
+                &[0x05],
+                StopReason::ForeignMasterHeartbeat { cob_id: 0x77F },
+                "heartbeat 0x77F",
+            ),
+            (
+                0x701,
+                &[0x00],
+                StopReason::NodeReset {
+                    node: 1,
+                    phase: Phase::Run,
+                },
+                "boot-up (0x701) in phase Run",
+            ),
+            (
+                0x702,
+                &[0x7F],
+                StopReason::NodeStateChanged {
+                    node: 2,
+                    state: 0x7F,
+                },
+                "heartbeat 0x702 reports PRE-OPERATIONAL",
+            ),
+        ];
+        for (id, data, reason, text) in cases {
+            let mut b = Bench::new(MasterConfig::default());
+            b.run_until(Phase::Run, 200);
+            // Past the first heartbeats (OPERATIONAL seen).
+            for _ in 0..120 {
+                b.cycle();
+            }
+            assert_eq!(b.m.phase(), Phase::Run, "{:?}", b.m.stop_reason());
+            if id == 0x181 {
+                // The one SYNC of slack (the plant may answer the SYNC sent just before NMT
+                // start) takes the first.
+                inject(&mut b, id, data);
+                assert_eq!(b.m.stop_reason(), None);
+            }
+            inject(&mut b, id, data);
+            assert_eq!(b.m.stop_reason(), Some(reason), "frame 0x{id:03X}");
+            let msg = reason.to_string();
+            assert!(msg.contains(text), "{msg}");
+            // The stop is the controlled one: quick stop on the next RPDO.
+            b.cycle();
+            b.sent.clear();
+            b.cycle();
+            let cmd = b.sent.iter().find(|f| f.id() == 0x201).unwrap();
+            assert_eq!(DriveRpdo1::decode(cmd.data()).unwrap().controlword, 0x0002);
+        }
+    }
+
+    #[test]
+    fn warn_policy_counts_and_keeps_running() {
+        let warn = IntruderAction::Warn;
+        let cfg = MasterConfig {
+            intruder_policy: IntruderPolicy {
+                rpdo: warn,
+                sync: warn,
+                nmt: warn,
+                sdo: warn,
+                duplicate: warn,
+            },
+            ..MasterConfig::default()
+        };
+        let mut b = Bench::new(cfg);
+        b.run_until(Phase::Run, 200);
+        for _ in 0..3 {
+            inject(&mut b, 0x080, &[1]);
+            inject(&mut b, 0x202, &[0x0F, 0, 0, 0, 10]);
+            inject(&mut b, 0x000, &[0x01, 2]);
+            // Another client's SDO and the drive's answer to it: not a duplicate.
+            inject(&mut b, 0x601, &[0x40, 0x41, 0x60, 0, 0, 0, 0, 0]);
+            inject(&mut b, 0x581, &[0x4B, 0x41, 0x60, 0, 0x27, 0, 0, 0]);
+            b.cycle();
+        }
+        for _ in 0..50 {
+            b.cycle();
+        }
+        assert_eq!(b.m.phase(), Phase::Run, "{:?}", b.m.stop_reason());
+        let i = *b.m.intruders();
+        assert_eq!(i.foreign_sync.count, 3);
+        assert_eq!(i.foreign_sync.first_cob_id, Some(0x080));
+        assert_eq!(i.foreign_rpdo.first_cob_id, Some(0x202));
+        assert_eq!(i.foreign_nmt.count, 3);
+        assert_eq!(i.foreign_sdo.first_cob_id, Some(0x601));
+        assert_eq!(i.duplicate_sdo_response.count, 0);
+        let w = b.m.warnings().join("\n");
+        assert!(
+            w.contains("3 foreign SYNC frame(s) on the bus, the first 0x080"),
+            "{w}"
+        );
+        assert!(w.contains("first 0x202"), "{w}");
+    }
+
+    #[test]
+    fn two_plants_on_one_bus_never_enable() {
+        let mut b = Bench::new(MasterConfig::default());
+        b.twin = true;
+        b.run_until(Phase::Stopped, 200);
+        let r = b.m.stop_reason().unwrap();
+        assert!(
+            matches!(r, StopReason::DuplicateSdoResponse { cob_id, .. } if cob_id == 0x581 || cob_id == 0x582 || cob_id == 0x590),
+            "{r:?}"
+        );
+        assert!(b.m.intruders().duplicate_bootups >= 3);
+        assert!(!b.m.reached_run());
+        // With SDO duplicates let through, the TPDOs give it away after NMT start.
+        let mut b = Bench::new(MasterConfig {
+            intruder_policy: IntruderPolicy {
+                duplicate: IntruderAction::Warn,
+                ..IntruderPolicy::default()
+            },
+            ..MasterConfig::default()
+        });
+        b.twin = true;
+        for _ in 0..100 {
+            b.cycle();
+        }
+        assert!(b.m.intruders().duplicate_tpdo.count > 0);
+        assert_eq!(b.m.intruders().duplicate_tpdo.first_cob_id, Some(0x181));
+    }
+
+    #[test]
+    fn boot_ups_before_the_reset_do_not_count() {
+        let mut b = Bench::new(MasterConfig::default());
+        for id in [0x701u16, 0x702, 0x710] {
+            inject(&mut b, id, &[0]);
+        }
+        assert_eq!(b.m.phase(), Phase::WaitBoot);
+        b.run_until(Phase::Run, 200);
+        assert_eq!(b.m.intruders().duplicate_bootups, 0);
+    }
+
+    #[test]
+    fn plant_timing_is_checked_at_bring_up() {
+        let lockstep = |period_us| MasterConfig {
+            timing: Some(TimingConfig {
+                lockstep: true,
+                period_us,
+            }),
+            ..MasterConfig::default()
+        };
+        // Mode: the plant is lockstep, the target realtime.
+        let mut b = Bench::new(MasterConfig::default());
+        for node in [1u8, 2] {
+            b.od.insert((node, OBJ_PLANT_TIMING, 1), 1);
+            b.od.insert((node, OBJ_PLANT_TIMING, 2), 1000);
+        }
+        b.run_until(Phase::Stopped, 200);
+        let r = b.m.stop_reason().unwrap();
+        assert_eq!(
+            r,
+            StopReason::ConfigMismatch {
+                node: 1,
+                what: ConfigItem::TimingMode,
+                plant: 1,
+                target: 0
+            }
+        );
+        assert!(
+            r.to_string()
+                .contains("timing mode differs: plant-emulator runs lockstep, target-rt realtime"),
+            "{r}"
+        );
+        // Refused before anything was written.
+        assert!(!b.od.contains_key(&(1, 0x1016, 1)));
+        // Lockstep period.
+        let mut b = Bench::new(lockstep(1000));
+        for node in [1u8, 2] {
+            b.od.insert((node, OBJ_PLANT_TIMING, 1), 1);
+            b.od.insert((node, OBJ_PLANT_TIMING, 2), 2000);
+        }
+        b.run_until(Phase::Stopped, 200);
+        let r = b.m.stop_reason().unwrap();
+        assert_eq!(
+            r,
+            StopReason::ConfigMismatch {
+                node: 1,
+                what: ConfigItem::LockstepPeriod,
+                plant: 2000,
+                target: 1000
+            }
+        );
+        assert!(
+            r.to_string()
+                .contains("plant-emulator 2000 us, target-rt 1000 us"),
+            "{r}"
+        );
+        // Agreeing, unknown (0xFF) and absent: enabled; the last two warn.
+        for (mode, check) in [
+            (Some(1), TimingCheck::Ok),
+            (Some(0xFF), TimingCheck::Unknown),
+            (None, TimingCheck::Absent),
+        ] {
+            let mut b = Bench::new(lockstep(1000));
+            if let Some(mode) = mode {
+                for node in [1u8, 2] {
+                    b.od.insert((node, OBJ_PLANT_TIMING, 1), mode);
+                    b.od.insert((node, OBJ_PLANT_TIMING, 2), 1000);
+                }
+            }
+            b.run_until(Phase::Run, 200);
+            let st = b.m.drive_status();
+            assert_eq!(st[0].timing_check, check);
+            let w = b.m.warnings();
+            assert_eq!(w.is_empty(), check == TimingCheck::Ok, "{w:?}");
+        }
+    }
+
+    #[test]
+    fn lockstep_time_base_mismatch_is_named_not_a_lost_heartbeat() {
+        let cfg = MasterConfig {
+            timing: Some(TimingConfig {
+                lockstep: true,
+                period_us: 1000,
+            }),
+            ..MasterConfig::default()
+        };
+        // The plant's clock runs twice as fast: heartbeats every 50 ms of target time.
+        let mut b = Bench::new(cfg.clone());
+        b.hb_every_us = 50_000;
+        b.run_until(Phase::Run, 200);
+        b.run_until(Phase::Stopped, 400);
+        let r = b.m.stop_reason().unwrap();
+        assert!(
+            matches!(
+                r,
+                StopReason::ConfigMismatch {
+                    what: ConfigItem::HeartbeatTimeBase,
+                    plant: 50_000,
+                    target: 100_000,
+                    ..
+                }
+            ),
+            "{r:?}"
+        );
+        assert!(r.to_string().contains("2.00x"), "{r}");
+        // Slower (a realtime plant behind a fast lockstep loop): no heartbeat in time.
+        let mut b = Bench::new(cfg.clone());
+        b.hb_every_us = 0;
+        b.run_until(Phase::Run, 200);
+        b.run_until(Phase::Stopped, 600);
+        let r = b.m.stop_reason().unwrap();
+        assert!(
+            matches!(
+                r,
+                StopReason::ConfigMismatch {
+                    what: ConfigItem::HeartbeatTimeBase,
+                    plant: 0,
+                    ..
+                }
+            ),
+            "{r:?}"
+        );
+        assert!(b.m.lost_nodes().is_empty());
+        // Matching time bases run on.
+        let mut b = Bench::new(cfg);
+        b.run_until(Phase::Run, 200);
+        for _ in 0..600 {
+            b.cycle();
+        }
+        assert_eq!(b.m.phase(), Phase::Run, "{:?}", b.m.stop_reason());
     }
 }

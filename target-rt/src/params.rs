@@ -11,8 +11,8 @@ use rig_estimation::Discretization;
 use rig_params::{ParamError, ParamSet, ParamSpec, ParamType, ParamValue};
 
 use crate::app::{AppParams, EstimatorChoice, NominalAxis};
-use crate::master::{IntruderAction, IntruderPolicy};
 use crate::control::ControlGains;
+use crate::master::{IntruderAction, IntruderPolicy};
 use crate::reference::Reference;
 
 /// Kind of the joint reference that the parameters can select.
