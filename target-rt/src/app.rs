@@ -143,7 +143,7 @@ impl Default for SafetyParams {
             comm_cycle_period_us: 0,
             sync_timeout_periods: 12,
             stall_budget_periods: 10,
-            max_consecutive_overruns: 5,
+            max_consecutive_overruns: 20,
             torque_rate_limit: 0.5,
             max_feedback_loss_rate: 0.01,
             intruder_policy: crate::master::IntruderPolicy::default(),

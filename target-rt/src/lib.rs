@@ -29,7 +29,7 @@
 //!   deadline are all counted in simulated time on both sides (during lockstep bring-up there
 //!   is no SYNC and the plant's clock stands still, so nothing can time out).
 //! - **Cycle stalls** (realtime): a wake more than `stall_budget_periods` (10) late or
-//!   `max_consecutive_overruns` (5) overruns in a row stop the run. The drives' SYNC timeout
+//!   `max_consecutive_overruns` (20) overruns in a row stop the run. The drives' SYNC timeout
 //!   and RPDO deadline (12 periods) are longer, so a stall of this host is stopped by target-rt
 //!   itself first and the drives' supervision is the backup for a dead or stopped target-rt;
 //!   the report's `abnormal_cause` says `host_stalled` or `plant_silent`. (This 2-core VM

@@ -1496,6 +1496,16 @@ impl Master {
         let (action, reason) = match func {
             CobFunction::Sync => {
                 self.intruders.foreign_sync.note(id, cycle);
+                // The drives answer any SYNC: its TPDOs are not duplicates.
+                if self.pdos_started {
+                    let cap = self
+                        .cfg
+                        .feedback_loss_cycles
+                        .saturating_add(TPDO_CREDIT_SLACK);
+                    for n in self.nodes.iter_mut() {
+                        n.tpdo_credit = n.tpdo_credit.saturating_add(1).min(cap);
+                    }
+                }
                 (p.sync, StopReason::ForeignSync { cob_id: id })
             }
             CobFunction::Nmt => {

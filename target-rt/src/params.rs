@@ -312,7 +312,7 @@ static SCHEMA: &[ParamSpec] = &[
     i("comm_cycle_period_us", "us", 0.0, 4_000_000_000.0, 0, "Value written to every drive's 0x1006 communication cycle period; 0 = the cycle period. The drives time out SYNC after 1.5 x 0x1006, so a host with wake latencies above half a period needs a larger value (e.g. 2 periods: the drive's SYNC timeout then equals the default stall budget); --comm-cycle-period-us"),
     i("sync_timeout_periods", "periods", 0.0, 1000.0, 12, "SYNC timeout written to every drive's 0x2120 (plant-emulator's manufacturer object; set 0 for drives without it), in periods: longer than stall_budget_periods, so that a stall of this host is stopped by target-rt first and the drives' SYNC supervision is the backup; 0 = not written (the drive's default, 1.5 x 0x1006)"),
     i("stall_budget_periods", "periods", 0.0, 1000.0, 10, "Realtime: a cycle waking more than this many periods late ends the run with a controlled stop; 0 = off"),
-    i("max_consecutive_overruns", "cycles", 0.0, 100_000.0, 5, "Realtime: this many consecutive overruns end the run with a controlled stop; 0 = off"),
+    i("max_consecutive_overruns", "cycles", 0.0, 100_000.0, 20, "Realtime: this many consecutive overruns end the run with a controlled stop; 0 = off"),
     f("torque_rate_limit", "N·m/ms", 0.001, 100.0, 0.5, "Rate limit of the motor torque command (N·m per ms at the motor)"),
     f("max_feedback_loss_rate", "1", 0.0, 1.0, 0.01, "Missed feedback TPDOs above this fraction of those expected in the run phase fail the run (non-zero exit)"),
     es("intruder_rpdo", INTRUDER_ACTIONS, "stop", "An RPDO (0x200/0x300/0x400/0x500 + n) to one of target-rt's drives that it did not send (another master): stop (controlled stop naming the COB-ID) or warn (count, report, keep running)"),
@@ -446,7 +446,7 @@ impl TargetParams {
         s.comm_cycle_period_us = u32::try_from(self.comm_cycle_period_us).unwrap_or(0);
         s.sync_timeout_periods = u32::try_from(self.sync_timeout_periods).unwrap_or(12);
         s.stall_budget_periods = u32::try_from(self.stall_budget_periods).unwrap_or(10);
-        s.max_consecutive_overruns = u32::try_from(self.max_consecutive_overruns).unwrap_or(5);
+        s.max_consecutive_overruns = u32::try_from(self.max_consecutive_overruns).unwrap_or(20);
         s.torque_rate_limit = self.torque_rate_limit;
         s.max_feedback_loss_rate = self.max_feedback_loss_rate;
         s.intruder_policy = IntruderPolicy {

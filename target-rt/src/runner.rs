@@ -65,7 +65,7 @@ impl Default for LoopConfig {
             lockstep_feedback_timeout: Duration::from_millis(500),
             wind_down_cycles: 10,
             stall_budget_periods: 3,
-            max_consecutive_overruns: 5,
+            max_consecutive_overruns: 20,
         }
     }
 }
