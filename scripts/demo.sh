@@ -28,7 +28,9 @@ if command -v python3 >/dev/null; then
     python3 - "$OUT/capture.csv" "$OUT/truth.csv" <<'PY'
 import csv, sys
 cap = list(csv.DictReader(open(sys.argv[1])))
-tru = list(csv.DictReader(open(sys.argv[2])))
+# The truth rows written at a SYNC (the plant also writes rows on its own clock when no
+# SYNC comes, e.g. after target-rt ended).
+tru = [r for r in csv.DictReader(open(sys.argv[2])) if r.get("sync_event", "1") == "1"]
 n = min(len(cap), len(tru))
 print("X-axis force, means over each weight plateau (sensorless estimate vs emulated sensor vs truth):")
 print("  weight    estimate (RTOB)    sensor    true force")

@@ -220,7 +220,11 @@ impl PlantTelemetry {
     ) {
         let es = emu.stats();
         for (slot, d) in self.drives.iter().zip(emu.drives()) {
-            slot.store(&d.status(), d.power_state(), d.core.nmt_state().heartbeat_byte());
+            slot.store(
+                &d.status(),
+                d.power_state(),
+                d.core.nmt_state().heartbeat_byte(),
+            );
         }
         self.drive_count
             .store(emu.drives().len() as u8, Ordering::Relaxed);
