@@ -40,6 +40,26 @@
 //!   wake-latency change above T/2) observers restart and the velocity is not differentiated
 //!   across the gap. Torque commands are rate limited (`torque_rate_limit`, 0.5 N·m/ms at the
 //!   motor).
+//! - **Foreign traffic** (the sans-I/O master, so UDP and SocketCAN alike: the UDP bus drops
+//!   its own echo and a SocketCAN raw socket does not receive its own frames, as rig-can's
+//!   vcan test checks, so anything below is someone else's): an RPDO to one of its nodes
+//!   (`ForeignRpdo`), any SYNC (`ForeignSync`), any NMT command (`ForeignNmt`), an SDO request
+//!   to one of its nodes (`ForeignSdo`), more TPDO1s from a node than SYNCs on the bus (credit
+//!   of `feedback_loss_cycles` + 2 SYNCs for a plant that answers a stall in a burst:
+//!   `DuplicateTpdo`), an SDO response without an open request (`DuplicateSdoResponse`), the
+//!   heartbeat 0x77F (`ForeignMasterHeartbeat`) each end the run with a controlled stop naming
+//!   the COB-ID, or with `intruder_rpdo` / `intruder_sync` / `intruder_nmt` / `intruder_sdo` /
+//!   `intruder_duplicate` = `warn` are counted (report `intruders`, `warnings`) and let through.
+//!   A boot-up after configuration began (`NodeReset`) or a heartbeat leaving OPERATIONAL
+//!   (`NodeStateChanged`) always stops; boot-ups before the NMT reset are ignored, extra ones
+//!   while waiting for boot-up are counted (`duplicate_bootups`).
+//! - **Configuration check**: before writing anything, bring-up reads the plant's 0x2130
+//!   (sub1 mode 0 realtime / 1 lockstep, sub2 lockstep period us) and refuses with
+//!   `ConfigMismatch` when mode or (lockstep) period differ; 0xFF / 0 ("unknown", not filled in)
+//!   or a missing object skip the check with a warning. In lockstep the plant's heartbeat rate
+//!   on target-rt's time base is checked as well (two intervals off 0x1017 by more than 25 %,
+//!   or a heartbeat timeout while the node's TPDOs are fresh): `ConfigMismatch` with
+//!   `heartbeat_time_base` instead of an exit 0 with a 2x time base or a `HeartbeatLost`.
 
 pub mod app;
 pub mod busplan;
