@@ -53,7 +53,7 @@ use plant_emulator::emulator::{Emulator, SyncTruth};
 use rig_can::{CanFrame, Outbox};
 use rig_physics::{Rig, RigParams};
 use target_rt::app::RigApp;
-use target_rt::master::{AxisFeedback, Master, MasterConfig, Phase, StopReason};
+use target_rt::master::{AxisFeedback, ConfigItem, Master, MasterConfig, Phase, StopReason};
 use target_rt::runner::{CycleApp, LoopConfig};
 use target_rt::RunOptions;
 
@@ -223,6 +223,15 @@ pub struct Snapshot {
     pub plant_time_s: f64,
 }
 
+/// Master cycle at which each phase was first seen (after `end_cycle` / the stop checks).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct PhaseCycles {
+    pub configure: Option<u64>,
+    pub enable: Option<u64>,
+    pub run: Option<u64>,
+    pub stopped: Option<u64>,
+}
+
 /// Counters of the harness bus.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct BusCounters {
@@ -275,10 +284,16 @@ pub struct Pair {
     overrun_next: u32,
     consecutive_overruns: u32,
     master_alive: bool,
+    plant_booted: bool,
+    /// The first frames the plant sent to a dead master (bounded).
+    pub unheard_log: VecDeque<CanFrame>,
     /// Set when the runner would have left its loop (stop settled + wind-down).
     pub finished: bool,
     /// Step at which the master was first seen stopped.
     pub stopped_at_step: Option<u64>,
+    /// Master cycle (`Master::cycle` after the `end_cycle` that entered it) at which each
+    /// phase was entered: configure, enable, run, stopped.
+    pub entered: PhaseCycles,
     cycles_after_stop: u64,
     settled_cycles: u32,
     trace: Vec<Snapshot>,
@@ -327,6 +342,11 @@ pub fn master_config(opts: &RunOptions) -> MasterConfig {
                 .saturating_mul(u64::from(safety.sync_timeout_periods)),
         )
         .unwrap_or(u32::MAX),
+        intruder_policy: safety.intruder_policy,
+        timing: Some(target_rt::master::TimingConfig {
+            lockstep: opts.mode == target_rt::runner::Mode::Lockstep,
+            period_us: u32::try_from(opts.period_us).unwrap_or(u32::MAX),
+        }),
         ..MasterConfig::default()
     }
 }
@@ -367,12 +387,7 @@ impl Pair {
             max_consecutive_overruns: safety.max_consecutive_overruns,
             ..LoopConfig::default()
         };
-        let mut emu = build_emulator(rig);
-        let mut out = Outbox::default();
-        // Power-on: the plant's boot-ups wait on the bus for the master's first drain.
-        emu.boot(0, &mut out);
-        let mut q_master = VecDeque::with_capacity(BUS_CAPACITY);
-        q_master.extend(out.iter().copied());
+        let emu = build_emulator(rig);
         let period_us = opts.period_us;
         Self {
             master,
@@ -387,7 +402,7 @@ impl Pair {
             base_us: 0,
             period_us,
             q_plant: VecDeque::with_capacity(BUS_CAPACITY),
-            q_master,
+            q_master: VecDeque::with_capacity(BUS_CAPACITY),
             held_plant: VecDeque::with_capacity(BUS_CAPACITY),
             held_master: VecDeque::with_capacity(BUS_CAPACITY),
             filter_to_plant: None,
@@ -401,8 +416,11 @@ impl Pair {
             overrun_next: 0,
             consecutive_overruns: 0,
             master_alive: true,
+            plant_booted: false,
+            unheard_log: VecDeque::with_capacity(64),
             finished: false,
             stopped_at_step: None,
+            entered: PhaseCycles::default(),
             cycles_after_stop: 0,
             settled_cycles: 0,
             trace: Vec::with_capacity(trace_capacity),
@@ -423,7 +441,14 @@ impl Pair {
         self.master_alive && !self.finished
     }
 
-    /// Puts a foreign frame on the bus towards the plant (no filter), delivered in the next
+    /// Puts a foreign frame on the bus (no filter): both the plant and the master receive it
+    /// in the next cycle, as every node on a CAN bus does.
+    pub fn inject(&mut self, f: CanFrame) {
+        self.inject_to_plant(f);
+        self.inject_to_master(f);
+    }
+
+    /// Puts a foreign frame on the bus towards the plant only (no filter), delivered in the next
     /// cycle before the master's frames.
     pub fn inject_to_plant(&mut self, f: CanFrame) {
         push_bounded(&mut self.q_plant, f, &mut self.bus.overflow);
@@ -553,6 +578,9 @@ impl Pair {
             self.send_out(Dir::ToMaster, &out);
         } else {
             self.bus.unheard += out.len() as u64;
+            for f in out.iter() {
+                push_bounded(&mut self.unheard_log, *f, &mut self.bus.overflow);
+            }
         }
     }
 
@@ -613,6 +641,15 @@ impl Pair {
             }
         }
         alloc::set_side(prev);
+        if !self.plant_booted {
+            // Power-on: the plant's boot-ups (through the filter) wait for the first drain.
+            self.plant_booted = true;
+            let mut o = Outbox::default();
+            let p = alloc::set_side(alloc::Side::Plant);
+            self.emu.boot(0, &mut o);
+            alloc::set_side(p);
+            self.send_out(Dir::ToMaster, &o);
+        }
         // Frames held back last cycle arrive now, before this cycle's SYNC.
         while let Some(f) = self.held_master.pop_front() {
             push_bounded(&mut self.q_master, f, &mut self.bus.overflow);
@@ -666,6 +703,7 @@ impl Pair {
             self.app.step(self.k, t_s, &mut self.master);
             self.k += 1;
         }
+        self.note_phase();
         // Realtime mirror of the runner's overrun count.
         if self.overrun_next > 0 {
             self.overrun_next -= 1;
@@ -710,8 +748,22 @@ impl Pair {
                 self.finished = true;
             }
         }
+        self.note_phase();
         alloc::set_side(prev);
         self.record();
+    }
+
+    fn note_phase(&mut self) {
+        let c = self.master.cycle();
+        let e = &mut self.entered;
+        let slot = match self.master.phase() {
+            Phase::WaitBoot => return,
+            Phase::Configure => &mut e.configure,
+            Phase::Enable => &mut e.enable,
+            Phase::Run => &mut e.run,
+            Phase::Stopped => &mut e.stopped,
+        };
+        slot.get_or_insert(c);
     }
 
     fn record(&mut self) {
@@ -791,12 +843,6 @@ fn push_bounded(q: &mut VecDeque<CanFrame>, f: CanFrame, overflow: &mut u64) {
 // Frame helpers
 // ---------------------------------------------------------------------------------------------
 
-/// Node of a COB-ID in a function range `base..base + 0x80`.
-fn node_of(f: &CanFrame, base: u32) -> Option<u8> {
-    let id = f.id();
-    (id > base && id < base + 0x80).then(|| (id - base) as u8)
-}
-
 /// An SDO server response (0x580 + node) for `index:sub`.
 fn is_sdo_reply(f: &CanFrame, node: u8, index: u16) -> bool {
     f.id() == 0x580 + u32::from(node)
@@ -844,6 +890,18 @@ struct StopOutcome {
     /// Plant ticks after target-rt exited until every axis was safe (0: safe at exit).
     settle_ticks: u64,
     reached_run: bool,
+    entered: PhaseCycles,
+}
+
+impl StopOutcome {
+    /// Stop cycle counted from the run phase's entry.
+    fn after_run(&self) -> u64 {
+        self.stop_cycle - self.entered.run.expect("run phase reached")
+    }
+    /// Stop cycle counted from NMT start (the enable phase's entry).
+    fn after_enable(&self) -> u64 {
+        self.stop_cycle - self.entered.enable.expect("enable phase reached")
+    }
 }
 
 /// Runs `pair` until the runner's loop ends, then the plant alone until every axis is safe;
@@ -866,8 +924,10 @@ fn finish_and_settle(mut pair: Pair, max_steps: u64) -> (StopOutcome, Pair) {
         finished_at_step,
         settle_ticks,
         reached_run: pair.master.reached_run(),
+        entered: pair.entered,
     };
     eprintln!("{o:?}");
+    assert!(o.stopped_at_step <= o.finished_at_step);
     (o, pair)
 }
 
@@ -912,4 +972,689 @@ fn bring_up_then_2000_run_cycles_allocate_nothing() {
         assert_eq!(t.statusword[i] & OE_MASK.0, OE_MASK.1);
         assert!(!t.axes[i].brake_engaged);
     }
+}
+
+#[test]
+fn counting_allocator_counts_per_side() {
+    alloc::arm();
+    let prev = alloc::set_side(alloc::Side::Target);
+    let b = std::hint::black_box(Box::new(7u64));
+    drop(b);
+    alloc::set_side(prev);
+    let c = alloc::disarm();
+    assert_eq!(c.allocs, [0, 1, 0]);
+    assert_eq!(c.frees, [0, 1, 0]);
+}
+
+/// A pair in the run phase, `extra` cycles in (brakes released, controller tracking).
+fn running(extra: u64) -> Pair {
+    let (mut p, _) = run_phase_pair();
+    for _ in 0..extra {
+        p.step();
+    }
+    assert_eq!(p.master.phase(), Phase::Run);
+    p
+}
+
+/// Where a stop cycle is counted from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum At {
+    /// `Master::stop_cycle` itself (bring-up: counts 1 ms bring-up steps).
+    Abs(u64),
+    /// Cycles after NMT start (the enable phase's entry).
+    Enable(u64),
+    /// Cycles after the run phase's entry.
+    Run(u64),
+}
+
+/// Asserts the outcome's reason, exact stop cycle and the plant ticks after target-rt's exit
+/// until every axis was safe (0: safe when target-rt exited).
+fn expect_stop(o: &StopOutcome, reason: StopReason, at: At, settle_ticks: u64) {
+    let got = match at {
+        At::Abs(_) => At::Abs(o.stop_cycle),
+        At::Enable(_) => At::Enable(o.after_enable()),
+        At::Run(_) => At::Run(o.after_run()),
+    };
+    assert_eq!(
+        (o.reason, got, o.settle_ticks),
+        (reason, at, settle_ticks),
+        "{o:?}"
+    );
+}
+
+const STOP_MAX_STEPS: u64 = 10_000;
+/// NodeCore's EMCY for a SYNC timeout (CiA 301 0x8100, communication).
+const EMCY_SYNC_LOST: u16 = 0x8100;
+/// The boot timeout (3 s) on the 1 ms bring-up clock.
+const BOOT_TIMEOUT_CYCLE: u64 = 3_001;
+
+#[test]
+fn stop_boot_timeout() {
+    let mut p = Pair::new(0);
+    p.on_to_master(|_, f| {
+        if is_heartbeat(f, 2) {
+            Fate::Drop
+        } else {
+            Fate::Pass
+        }
+    });
+    let (o, _) = finish_and_settle(p, STOP_MAX_STEPS);
+    expect_stop(
+        &o,
+        StopReason::BootTimeout { missing_node: 2 },
+        At::Abs(BOOT_TIMEOUT_CYCLE),
+        0,
+    );
+    assert!(!o.reached_run);
+}
+
+#[test]
+fn stop_sdo_failed_by_abort() {
+    let mut p = Pair::new(0);
+    let mut first = true;
+    p.on_to_master(move |_, f| {
+        if first && f.id() == 0x581 {
+            first = false;
+            Fate::Replace(abort_of(f, 0x0602_0000))
+        } else {
+            Fate::Pass
+        }
+    });
+    let (o, _) = finish_and_settle(p, STOP_MAX_STEPS);
+    expect_stop(
+        &o,
+        StopReason::SdoFailed {
+            node: 1,
+            index: 0x1000,
+            sub: 0,
+            abort_code: 0x0602_0000,
+        },
+        At::Abs(2),
+        0,
+    );
+}
+
+#[test]
+fn stop_sdo_failed_by_timeout() {
+    let mut p = Pair::new(0);
+    p.on_to_master(|_, f| {
+        if f.id() == 0x582 {
+            Fate::Drop
+        } else {
+            Fate::Pass
+        }
+    });
+    let (o, _) = finish_and_settle(p, STOP_MAX_STEPS);
+    expect_stop(
+        &o,
+        StopReason::SdoFailed {
+            node: 2,
+            index: 0x1000,
+            sub: 0,
+            abort_code: 0x0504_0000,
+        },
+        At::Abs(1003),
+        0,
+    );
+}
+
+#[test]
+fn stop_wrong_device_type() {
+    let mut p = Pair::new(0);
+    p.on_to_master(|_, f| {
+        if is_sdo_reply(f, 2, 0x1000) && is_upload_reply(f) {
+            Fate::Replace(with_value(f, 0x0002_0191))
+        } else {
+            Fate::Pass
+        }
+    });
+    let (o, _) = finish_and_settle(p, STOP_MAX_STEPS);
+    expect_stop(
+        &o,
+        StopReason::WrongDeviceType {
+            node: 2,
+            device_type: 0x0002_0191,
+        },
+        At::Abs(2),
+        0,
+    );
+}
+
+#[test]
+fn stop_verify_mismatch() {
+    let mut p = Pair::new(0);
+    p.on_to_master(|ctx, f| {
+        if ctx.phase == Phase::Configure && is_sdo_reply(f, 1, 0x6072) && is_upload_reply(f) {
+            Fate::Replace(with_value(f, 1000))
+        } else {
+            Fate::Pass
+        }
+    });
+    let (o, _) = finish_and_settle(p, STOP_MAX_STEPS);
+    expect_stop(
+        &o,
+        StopReason::VerifyMismatch {
+            node: 1,
+            index: 0x6072,
+            sub: 0,
+            written: 19_200,
+            read: 1000,
+        },
+        At::Abs(22),
+        0,
+    );
+}
+
+#[test]
+fn stop_enable_timeout() {
+    let mut p = Pair::new(0);
+    p.on_to_plant(|_, f| {
+        if f.id() == 0x202 {
+            Fate::Drop
+        } else {
+            Fate::Pass
+        }
+    });
+    let (o, _) = finish_and_settle(p, STOP_MAX_STEPS);
+    expect_stop(
+        &o,
+        StopReason::EnableTimeout { node: 2 },
+        At::Enable(2001),
+        0,
+    );
+    assert!(!o.reached_run);
+}
+
+#[test]
+fn stop_feedback_lost() {
+    let mut p = running(100);
+    p.on_to_master(|_, f| {
+        if f.id() == 0x181 {
+            Fate::Drop
+        } else {
+            Fate::Pass
+        }
+    });
+    let (o, _) = finish_and_settle(p, STOP_MAX_STEPS);
+    expect_stop(&o, StopReason::FeedbackLost { node: 1 }, At::Run(109), 9);
+}
+
+/// Node 1's heartbeats stop. In lockstep target-rt checks the plant's heartbeat rate on its
+/// own time base and names the silence a time-base mismatch (plant 0 = none within the
+/// consumer timeout) in the same cycle the heartbeat consumer would have fired.
+#[test]
+fn stop_heartbeat_lost_in_lockstep_is_named_a_time_base_mismatch() {
+    let mut p = running(100);
+    p.on_to_master(|_, f| {
+        if is_heartbeat(f, 1) {
+            Fate::Drop
+        } else {
+            Fate::Pass
+        }
+    });
+    let (o, _) = finish_and_settle(p, STOP_MAX_STEPS);
+    expect_stop(
+        &o,
+        StopReason::ConfigMismatch {
+            node: 1,
+            what: ConfigItem::HeartbeatTimeBase,
+            plant: 0,
+            target: 100_000,
+        },
+        At::Run(393),
+        9,
+    );
+}
+
+/// Without target-rt's lockstep timing check (its options say realtime; the harness still
+/// runs lockstep) the same silence is `HeartbeatLost`.
+#[test]
+fn stop_heartbeat_lost() {
+    let url = "udp://239.74.163.2:43113".parse().expect("url");
+    let opts = RunOptions::new(url);
+    let mut p = Pair::with_options(opts, &RigParams::default(), 0);
+    p.run_to_run_phase(10_000);
+    for _ in 0..100 {
+        p.step();
+    }
+    p.on_to_master(|_, f| {
+        if is_heartbeat(f, 1) {
+            Fate::Drop
+        } else {
+            Fate::Pass
+        }
+    });
+    let (o, _) = finish_and_settle(p, STOP_MAX_STEPS);
+    expect_stop(&o, StopReason::HeartbeatLost { node: 1 }, At::Run(393), 9);
+}
+
+#[test]
+fn stop_drive_fault_from_a_corrupted_rpdo() {
+    let mut p = running(100);
+    let mut first = true;
+    p.on_to_plant(move |_, f| {
+        if first && f.id() == 0x201 {
+            first = false;
+            Fate::Replace(CanFrame::new(0x201, &f.data()[..3]).expect("frame"))
+        } else {
+            Fate::Pass
+        }
+    });
+    let (o, _) = finish_and_settle(p, STOP_MAX_STEPS);
+    expect_stop(
+        &o,
+        StopReason::DriveFault {
+            node: 1,
+            emcy_code: 0x8210,
+        },
+        At::Run(100),
+        9,
+    );
+}
+
+/// A foreign NMT stop for node 2 (another master on the bus): the drive quick-stops per
+/// 0x6007 and falls silent (no PDO, no EMCY in NMT STOPPED), so target-rt sees it as lost
+/// feedback after `feedback_loss_cycles`.
+#[test]
+fn stop_feedback_lost_after_a_foreign_nmt_stop() {
+    let mut p = running(100);
+    p.inject_to_plant(CanFrame::new(0x000, &[0x02, 2]).expect("frame"));
+    let (o, _) = finish_and_settle(p, STOP_MAX_STEPS);
+    expect_stop(&o, StopReason::FeedbackLost { node: 2 }, At::Run(109), 9);
+}
+
+#[test]
+fn stop_requested_by_the_run_bound() {
+    let url = "udp://239.74.163.2:43113".parse().expect("url");
+    let mut opts = RunOptions::new(url);
+    opts.mode = target_rt::runner::Mode::Lockstep;
+    opts.max_cycles = Some(500);
+    let p = Pair::with_options(opts, &RigParams::default(), 0);
+    let (o, _) = finish_and_settle(p, STOP_MAX_STEPS);
+    expect_stop(&o, StopReason::Requested, At::Enable(500), 0);
+}
+
+#[test]
+fn stop_by_signal() {
+    let mut p = running(100);
+    p.stop_request = Some(StopReason::Signal { signal: 15 });
+    let (o, _) = finish_and_settle(p, STOP_MAX_STEPS);
+    expect_stop(&o, StopReason::Signal { signal: 15 }, At::Run(101), 9);
+}
+
+#[test]
+fn stop_limit_changed() {
+    let mut p = running(0);
+    p.on_to_master(|ctx, f| {
+        if ctx.phase == Phase::Run && is_sdo_reply(f, 2, 0x6073) && is_upload_reply(f) {
+            Fate::Replace(with_value(f, 5000))
+        } else {
+            Fate::Pass
+        }
+    });
+    let (o, _) = finish_and_settle(p, STOP_MAX_STEPS);
+    expect_stop(
+        &o,
+        StopReason::LimitChanged {
+            node: 2,
+            index: 0x6073,
+            expected: 6000,
+            read: 5000,
+        },
+        At::Run(393),
+        9,
+    );
+}
+
+#[test]
+fn stop_cycle_stall_realtime_mirror() {
+    let mut p = running(100);
+    p.realtime_stall_budget = Some(p.loop_cfg.stall_budget_periods);
+    p.stall_master(p.loop_cfg.stall_budget_periods + 1);
+    let (o, p) = finish_and_settle(p, STOP_MAX_STEPS);
+    expect_stop(
+        &o,
+        StopReason::CycleStall {
+            late_us: 11_000,
+            budget_us: 10_000,
+        },
+        At::Run(100),
+        9,
+    );
+    // Caught by target-rt first: no drive's supervision fired.
+    for d in p.emu.drives() {
+        assert_eq!(d.status().last_emcy, 0, "{:?}", d.status());
+    }
+}
+
+#[test]
+fn stop_overruns_realtime_mirror() {
+    let mut p = running(100);
+    p.realtime_max_overruns = Some(p.loop_cfg.max_consecutive_overruns);
+    p.overrun_next(p.loop_cfg.max_consecutive_overruns);
+    let (o, _) = finish_and_settle(p, STOP_MAX_STEPS);
+    expect_stop(&o, StopReason::Overruns { count: 20 }, At::Run(120), 9);
+}
+
+/// A stall beyond the drives' own SYNC timeout and RPDO deadline: the drives quick-stop on
+/// their own (EMCY 0x8130 SYNC lost), and target-rt, waking, stops with `CycleStall` before
+/// it reads their feedback.
+#[test]
+fn stall_beyond_the_drives_supervision_trips_both() {
+    let mut p = running(100);
+    p.realtime_stall_budget = Some(p.loop_cfg.stall_budget_periods);
+    p.stall_master(20);
+    let (o, p) = finish_and_settle(p, STOP_MAX_STEPS);
+    expect_stop(
+        &o,
+        StopReason::CycleStall {
+            late_us: 20_000,
+            budget_us: 10_000,
+        },
+        At::Run(100),
+        6,
+    );
+    // The drives' SYNC-lost EMCY (0x8100) reached target-rt after its wake (the drives cleared it
+    // with EMCY 0x0000 when SYNC came back).
+    for d in p.master.drive_status() {
+        assert!(
+            d.emcy.iter().any(|e| e.code == EMCY_SYNC_LOST),
+            "node {}: {:?}",
+            d.node,
+            d.emcy
+        );
+    }
+    // And the drives had left OPERATION ENABLED during the stall.
+    let end_of_stall = &p.trace()[..]
+        .iter()
+        .rfind(|s| s.step == 150)
+        .expect("snapshot of the stall's last tick")
+        .truth;
+    for i in 0..2 {
+        assert_ne!(end_of_stall.statusword[i] & OE_MASK.0, OE_MASK.1);
+    }
+}
+
+/// One scenario with impairments (dropped and late TPDOs of node 2) and a SIGTERM stop.
+fn impaired_run(drop_every: u64) -> Vec<String> {
+    let mut p = Pair::new(4_000);
+    let mut n = 0u64;
+    p.on_to_master(move |ctx, f| {
+        if ctx.phase == Phase::Run && f.id() == 0x182 {
+            n += 1;
+            if n.is_multiple_of(drop_every) {
+                return Fate::Drop;
+            }
+            if n.is_multiple_of(131) {
+                return Fate::Hold;
+            }
+        }
+        Fate::Pass
+    });
+    p.run_until(2_000, |p| p.k >= 1_000).expect("1000 cycles");
+    p.stop_request = Some(StopReason::Signal { signal: 15 });
+    p.run_to_finish(STOP_MAX_STEPS);
+    p.settle_plant(200).expect("safe");
+    assert!(p.master.missed_feedback() > 0 && p.master.late_feedback() > 0);
+    p.trace().iter().map(|s| format!("{s:?}")).collect()
+}
+
+#[test]
+fn same_inputs_same_truth_and_master_states() {
+    let a = impaired_run(97);
+    let b = impaired_run(97);
+    assert!(a.len() > 1_000, "{}", a.len());
+    assert_eq!(a.len(), b.len());
+    for (i, (x, y)) in a.iter().zip(&b).enumerate() {
+        assert_eq!(x, y, "step {}", i + 1);
+    }
+    // The comparison sees a change of input.
+    assert_ne!(a, impaired_run(89));
+}
+
+/// target-rt killed mid-run (no last frame): the drives' own supervision, as target-rt
+/// configured it at bring-up (read back from the plant's object dictionaries), takes every
+/// axis out of OPERATION ENABLED within the shortest configured time plus one tick of the
+/// plant's clock, then to the safe state (quick stop ramp, rest, brake engage delay), and the
+/// arm stays put.
+#[test]
+fn killed_master_every_axis_safe_by_the_drives_supervision() {
+    let mut p = running(300);
+    let period_us = p.period_us;
+    let od = &p.emu.drives()[0].core.od;
+    let sync_timeout_us = u64::from(od.get_u32(0x2120, 0).expect("0x2120"));
+    let rpdo_deadline_us = u64::from(od.get_u16(0x1400, 5).expect("0x1400:5")) * 1000;
+    let consumer = od.get_u32(0x1016, 1).expect("0x1016:1");
+    assert_eq!(consumer >> 16, 0x7F, "consumes the master's heartbeat");
+    let consumer_us = u64::from(consumer & 0xFFFF) * 1000;
+    eprintln!("configured: SYNC timeout {sync_timeout_us} us, RPDO deadline {rpdo_deadline_us} us, consumer {consumer_us} us");
+    assert_eq!(
+        (sync_timeout_us, rpdo_deadline_us, consumer_us),
+        (12_000, 12_000, 60_000)
+    );
+    let budget_ticks = sync_timeout_us.min(rpdo_deadline_us).min(consumer_us) / period_us;
+    let at_kill = *p.emu.last_truth();
+    for i in 0..2 {
+        assert_eq!(at_kill.statusword[i] & OE_MASK.0, OE_MASK.1);
+        assert!(!at_kill.axes[i].brake_engaged);
+    }
+    p.kill_master();
+    let mut left_oe = [None; 2];
+    let mut safe = [None; 2];
+    let mut excursion = [0.0f64; 2];
+    for tick in 1..=200u64 {
+        p.step();
+        let t = *p.emu.last_truth();
+        for i in 0..2 {
+            excursion[i] = excursion[i].max((t.axes[i].theta - at_kill.axes[i].theta).abs());
+            if left_oe[i].is_none() && t.statusword[i] & OE_MASK.0 != OE_MASK.1 {
+                left_oe[i] = Some(tick);
+            }
+            match safe[i] {
+                None if axis_safe(&t, i) => safe[i] = Some(tick),
+                Some(_) => assert!(axis_safe(&t, i), "axis {i} unsafe again at {tick}"),
+                None => {}
+            }
+        }
+    }
+    // The EMCYs the drives sent into the void, in order: (node, code).
+    let emcy: Vec<(u32, u16)> = p
+        .unheard_log
+        .iter()
+        .filter(|f| f.id() > 0x80 && f.id() < 0x100 && f.len() == 8)
+        .map(|f| {
+            (
+                f.id() - 0x80,
+                u16::from_le_bytes([f.data()[0], f.data()[1]]),
+            )
+        })
+        .collect();
+    eprintln!(
+        "killed: left OE at ticks {left_oe:?}, safe at ticks {safe:?} (budget {budget_ticks} + 1), excursion {excursion:?} rad, EMCY {emcy:x?}, unheard frames {}",
+        p.bus.unheard
+    );
+    for i in 0..2 {
+        let left = left_oe[i].expect("left OPERATION ENABLED");
+        assert!(left <= budget_ticks + 1, "axis {i}: {left} ticks");
+        assert!(safe[i].is_some(), "axis {i} never safe");
+        assert!(excursion[i] < 0.005, "axis {i}: {} rad", excursion[i]);
+    }
+    // Exact (deterministic): detected at tick 12 (13 ms after the drives' last SYNC stamp >
+    // 12 ms), visible in the truth from the next servo tick; safe after the quick stop ramp,
+    // the rest detection and the brake engage delay (0x2110, 20 ms).
+    assert_eq!(left_oe, [Some(budget_ticks + 1); 2]);
+    assert_eq!(safe, [Some(44); 2]);
+    // SYNC timeout and RPDO deadline in the same poll, later the heartbeat consumer (60 ms).
+    // SYNC timeout first (the RPDO deadline expires in the same poll; no second EMCY while
+    // the communication error stands), later the heartbeat consumer (60 ms).
+    assert_eq!(
+        emcy,
+        vec![(1, 0x8100), (2, 0x8100), (1, 0x8130), (2, 0x8130)]
+    );
+}
+
+/// Sets up one case on a pair in the run phase.
+type Setup = fn(&mut Pair);
+
+/// target-rt's intruder and configuration checks, each reached in the harness: a foreign
+/// frame on the bus (both sides receive it) or a frame changed in flight.
+#[test]
+fn stop_intruders_and_config_checks() {
+    fn frame(id: u16, d: &[u8]) -> CanFrame {
+        CanFrame::new(id, d).expect("frame")
+    }
+    let cases: Vec<(&str, Setup, StopReason, At)> = vec![
+        (
+            "foreign RPDO to node 1",
+            |p| p.inject(frame(0x201, &[0x0F, 0, 0, 0, 10])),
+            StopReason::ForeignRpdo {
+                node: 1,
+                cob_id: 0x201,
+            },
+            At::Run(100),
+        ),
+        (
+            "second SYNC producer",
+            |p| p.inject(frame(0x080, &[1])),
+            StopReason::ForeignSync { cob_id: 0x080 },
+            At::Run(100),
+        ),
+        (
+            "foreign NMT stop of node 2",
+            |p| p.inject(frame(0x000, &[0x02, 2])),
+            StopReason::ForeignNmt {
+                command: 0x02,
+                node: 2,
+            },
+            At::Run(100),
+        ),
+        (
+            "foreign SDO request to node 1",
+            |p| p.inject(frame(0x601, &[0x40, 0x00, 0x10, 0, 0, 0, 0, 0])),
+            StopReason::ForeignSdo {
+                node: 1,
+                cob_id: 0x601,
+            },
+            At::Run(100),
+        ),
+        (
+            "second master heartbeat",
+            |p| p.inject(frame(0x77F, &[0x05])),
+            StopReason::ForeignMasterHeartbeat { cob_id: 0x77F },
+            At::Run(100),
+        ),
+        (
+            "a second device answering every SYNC as node 2",
+            |p| {
+                p.on_to_master(|_, f| {
+                    if f.id() == 0x182 {
+                        Fate::Duplicate
+                    } else {
+                        Fate::Pass
+                    }
+                })
+            },
+            StopReason::DuplicateTpdo {
+                node: 2,
+                cob_id: 0x182,
+            },
+            // The first duplicate uses up the one TPDO credit in hand; the second is caught.
+            At::Run(101),
+        ),
+        (
+            "duplicate SDO response of node 1",
+            |p| {
+                p.on_to_master(|_, f| {
+                    if f.id() == 0x581 {
+                        Fate::Duplicate
+                    } else {
+                        Fate::Pass
+                    }
+                })
+            },
+            StopReason::DuplicateSdoResponse {
+                node: 1,
+                cob_id: 0x581,
+            },
+            // At the first limit re-read SDO after the run phase's entry.
+            At::Run(193),
+        ),
+        (
+            "boot-up of node 1 while running",
+            |p| p.inject_to_master(frame(0x701, &[0x00])),
+            StopReason::NodeReset {
+                node: 1,
+                phase: Phase::Run,
+            },
+            At::Run(100),
+        ),
+        (
+            "node 2 heartbeat pre-operational",
+            |p| {
+                p.on_to_master(|_, f| {
+                    if is_heartbeat(f, 2) {
+                        Fate::Replace(frame(0x702, &[0x7F]))
+                    } else {
+                        Fate::Pass
+                    }
+                })
+            },
+            StopReason::NodeStateChanged {
+                node: 2,
+                state: 0x7F,
+            },
+            // At node 2's next heartbeat (100 ms period).
+            At::Run(192),
+        ),
+    ];
+    let mut failures = Vec::new();
+    for (name, setup, reason, at) in cases {
+        let mut p = running(100);
+        setup(&mut p);
+        let (o, _) = finish_and_settle(p, STOP_MAX_STEPS);
+        let got = match at {
+            At::Abs(_) => At::Abs(o.stop_cycle),
+            At::Enable(_) => At::Enable(o.after_enable()),
+            At::Run(_) => At::Run(o.after_run()),
+        };
+        eprintln!(
+            "{name}: {:?} at {got:?}, safe {} ticks after exit",
+            o.reason, o.settle_ticks
+        );
+        if (o.reason, got) != (reason, at) {
+            failures.push(format!(
+                "{name}: got {:?} at {got:?}, want {reason:?} at {at:?}",
+                o.reason
+            ));
+        }
+    }
+    assert!(failures.is_empty(), "{failures:#?}");
+}
+
+/// The plant reports another lockstep period in 0x2130:2 (changed in flight: the emulator
+/// does not fill 0x2130 itself yet): `ConfigMismatch` at bring-up.
+#[test]
+fn stop_config_mismatch_lockstep_period() {
+    let mut p = Pair::new(0);
+    p.on_to_master(|_, f| {
+        if f.id() == 0x581 && is_upload_reply(f) && f.data()[1..4] == [0x30, 0x21, 1] {
+            Fate::Replace(with_value(f, 1))
+        } else if f.id() == 0x581 && is_upload_reply(f) && f.data()[1..4] == [0x30, 0x21, 2] {
+            Fate::Replace(with_value(f, 2000))
+        } else {
+            Fate::Pass
+        }
+    });
+    let (o, _) = finish_and_settle(p, STOP_MAX_STEPS);
+    expect_stop(
+        &o,
+        StopReason::ConfigMismatch {
+            node: 1,
+            what: ConfigItem::LockstepPeriod,
+            plant: 2000,
+            target: 1000,
+        },
+        At::Abs(4),
+        0,
+    );
 }
