@@ -26,8 +26,8 @@
 //!
 //! Frames are filtered where they enter the bus ([`Pair::filter_to_plant`],
 //! [`Pair::filter_to_master`]: pass, drop, duplicate, replace (corrupt) or hold to the next
-//! cycle); [`Pair::inject_to_plant`] / [`Pair::inject_to_master`] put a foreign frame on the
-//! bus. [`Pair::stall_master`] lets the plant run N periods on its own clock
+//! cycle); [`Pair::inject`] puts a foreign frame on the bus (both sides receive it, as on a
+//! real CAN bus), [`Pair::inject_to_plant`] / [`Pair::inject_to_master`] towards one side. [`Pair::stall_master`] lets the plant run N periods on its own clock
 //! (`servo_tick` + `poll`, as a realtime plant does) while the master sleeps; with
 //! [`Pair::realtime_stall_budget`] set the harness applies the runner's realtime stall check
 //! at the wake (`CycleStall`). [`Pair::step_without_sync`] runs a master cycle with SYNC off
@@ -40,10 +40,12 @@
 //!
 //! # Adding a case
 //!
-//! Build a [`Pair::new`], install filters or schedule requests, [`Pair::run_until`] a
-//! condition (or step by hand), then assert on [`Master::stop_reason`],
-//! [`Master::stop_cycle`] (exact: the harness is deterministic), [`Pair::trace`] and
-//! [`Pair::settle_plant`] / [`axis_safe`] for the plant's truth.
+//! Build a [`Pair::new`] (or `running(n)` for a pair `n` cycles into the run phase), install
+//! filters or set [`Pair::stop_request`], then `finish_and_settle` (runs until the runner
+//! would exit, then the plant alone until every axis is safe, asserting it) and
+//! `expect_stop(reason, At::Run(n) | At::Enable(n) | At::Abs(n), settle_ticks)`. Count stop
+//! cycles from a phase entry ([`Pair::entered`]) so that a change of the bring-up's SDO list
+//! moves only the bring-up cases. Everything is exact: the harness is deterministic.
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::collections::VecDeque;
