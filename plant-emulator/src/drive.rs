@@ -227,6 +227,8 @@ pub struct DriveNode {
     last_now_us: u64,
     /// A fault reset latched at SYNC: send the error-reset EMCY at the next tick.
     pending_error_reset: bool,
+    /// The emulator's timing for 0x2130 (re-applied after NMT reset node).
+    timing: Option<(bool, u32)>,
 }
 
 fn entry(index: u16, sub: u8, dt: DataType, access: Access, v: Value, name: &str) -> Entry {
@@ -663,6 +665,7 @@ impl DriveNode {
             last_fault_code: 0,
             last_now_us: 0,
             pending_error_reset: false,
+            timing: None,
         };
         n.reset_drive();
         n.refresh_status();
@@ -699,8 +702,9 @@ impl DriveNode {
     }
     /// Fills in 0x2130 (emulator timing): sub1 = 1 lockstep / 0 realtime, sub2 = the
     /// lockstep period in us. target-rt reads it at bring-up and refuses to enable on a
-    /// mismatch. Call after construction (an NMT reset node rebuilds the OD: call again).
+    /// mismatch. Kept across NMT reset node (which rebuilds the OD). RT-safe.
     pub fn set_timing_info(&mut self, lockstep: bool, period_us: u32) {
+        self.timing = Some((lockstep, period_us));
         let _ = self
             .core
             .od
@@ -1003,8 +1007,10 @@ impl DriveNode {
     }
 
     fn reset_application(&mut self, now_us: u64, out: &mut Outbox) {
-        if let Ok(od) = drive_od(self.core.id(), &self.params) {
-            self.core.od = od;
+        // The whole dictionary back to its power-on values, in place (no allocation).
+        self.core.od.restore_defaults(0x0000..=0xFFFF);
+        if let Some((lockstep, period_us)) = self.timing {
+            self.set_timing_info(lockstep, period_us);
         }
         let _ = self.core.reload_pdos();
         self.reset_drive();

@@ -380,6 +380,14 @@ impl Emulator {
         None
     }
 
+    /// Tells every drive the timing mode and lockstep period, which they report in 0x2130 so
+    /// that a master can refuse a mismatch at bring-up. RT-safe.
+    pub fn set_timing(&mut self, lockstep: bool, period_us: u32) {
+        for d in self.drives.iter_mut() {
+            d.set_timing_info(lockstep, period_us);
+        }
+    }
+
     /// True if `f` is a SYNC for any node (each node's 0x1005). RT-safe.
     pub fn is_sync(&self, f: &CanFrame) -> bool {
         self.drives.iter().any(|d| d.core.is_sync(f))

@@ -221,6 +221,10 @@ pub fn run_loop_with<B: CanBus + ?Sized>(
         (Mode::Lockstep, Some((t0, w0))) => t0 + w0.elapsed().as_secs_f64(),
         (Mode::Realtime, _) => wall_s(&start),
     };
+    emu.set_timing(
+        cfg.mode == Mode::Lockstep,
+        u32::try_from((cfg.period_s * 1e6).round() as u64).unwrap_or(u32::MAX),
+    );
     out.clear();
     emu.boot((now_s(emu, &free_run) * 1e6) as u64, &mut out);
     send_all(bus, &out, &mut send_errors);

@@ -71,9 +71,8 @@ impl SensorNode {
             .core
             .on_frame(f, now_us, out, &mut rig_canopen::od::accept_all);
         if ev == NodeEvent::ResetApplication {
-            if let Ok(od) = sensor_od(self.core.id()) {
-                self.core.od = od;
-            }
+            // Power-on values, in place (no allocation on the frame path).
+            self.core.od.restore_defaults(0x0000..=0xFFFF);
             let _ = self.core.reload_pdos();
             self.core.boot(now_us, out);
         }

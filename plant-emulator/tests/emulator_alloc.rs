@@ -1,5 +1,5 @@
 //! The emulator's cycle path allocates nothing after construction: a whole run through the
-//! sans-I/O `Emulator` -- boot, NMT reset communication, SDO configuration (segmented upload,
+//! sans-I/O `Emulator` -- boot, NMT reset communication and reset node, SDO configuration (segmented upload,
 //! supervision objects), the master's heartbeat, the CiA 402 enable by RPDO, lockstep SYNCs
 //! with physics, servo ticks on the plant's own clock, a quick stop, a lost master and its
 //! 0x6007 reaction, fault reset -- counted by a global allocator while armed. A second run
@@ -186,6 +186,12 @@ fn scenario(run: &mut Run) {
     run.frame(&f(0x000, &[0x82, 0]));
     run.frame(&f(0x000, &[0x01, 0]));
     for _ in 0..50 {
+        run.cycle(0x00, 0);
+    }
+    // NMT reset node: the whole dictionary back to power-on values, in place.
+    run.frame(&f(0x000, &[0x81, 0]));
+    run.frame(&f(0x000, &[0x01, 0]));
+    for _ in 0..10 {
         run.cycle(0x00, 0);
     }
 }
