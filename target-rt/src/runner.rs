@@ -63,7 +63,10 @@ impl Default for LoopConfig {
             max_cycles: Some(2000),
             feedback_window: 0.8,
             lockstep_feedback_timeout: Duration::from_millis(500),
-            wind_down_cycles: 10,
+            // Long enough for the drives' stop: the quick stop ramp, rest detection (5 ms) and
+            // the brake engage delay (0x2110, 20 ms) at a 1 ms period, so the plant is safe
+            // before target-rt exits (the in-process harness measures it).
+            wind_down_cycles: 40,
             stall_budget_periods: 3,
             max_consecutive_overruns: 20,
         }

@@ -1178,7 +1178,7 @@ fn stop_feedback_lost() {
         }
     });
     let (o, _) = finish_and_settle(p, STOP_MAX_STEPS);
-    expect_stop(&o, StopReason::FeedbackLost { node: 1 }, At::Run(109), 9);
+    expect_stop(&o, StopReason::FeedbackLost { node: 1 }, At::Run(109), 0);
 }
 
 /// Node 1's heartbeats stop. In lockstep target-rt checks the plant's heartbeat rate on its
@@ -1204,7 +1204,7 @@ fn stop_heartbeat_lost_in_lockstep_is_named_a_time_base_mismatch() {
             target: 100_000,
         },
         At::Run(393),
-        9,
+        0,
     );
 }
 
@@ -1227,7 +1227,7 @@ fn stop_heartbeat_lost() {
         }
     });
     let (o, _) = finish_and_settle(p, STOP_MAX_STEPS);
-    expect_stop(&o, StopReason::HeartbeatLost { node: 1 }, At::Run(393), 9);
+    expect_stop(&o, StopReason::HeartbeatLost { node: 1 }, At::Run(393), 0);
 }
 
 #[test]
@@ -1250,7 +1250,7 @@ fn stop_drive_fault_from_a_corrupted_rpdo() {
             emcy_code: 0x8210,
         },
         At::Run(100),
-        9,
+        0,
     );
 }
 
@@ -1262,7 +1262,7 @@ fn stop_feedback_lost_after_a_foreign_nmt_stop() {
     let mut p = running(100);
     p.inject_to_plant(CanFrame::new(0x000, &[0x02, 2]).expect("frame"));
     let (o, _) = finish_and_settle(p, STOP_MAX_STEPS);
-    expect_stop(&o, StopReason::FeedbackLost { node: 2 }, At::Run(109), 9);
+    expect_stop(&o, StopReason::FeedbackLost { node: 2 }, At::Run(109), 0);
 }
 
 #[test]
@@ -1281,7 +1281,7 @@ fn stop_by_signal() {
     let mut p = running(100);
     p.stop_request = Some(StopReason::Signal { signal: 15 });
     let (o, _) = finish_and_settle(p, STOP_MAX_STEPS);
-    expect_stop(&o, StopReason::Signal { signal: 15 }, At::Run(101), 9);
+    expect_stop(&o, StopReason::Signal { signal: 15 }, At::Run(101), 0);
 }
 
 #[test]
@@ -1304,7 +1304,7 @@ fn stop_limit_changed() {
             read: 5000,
         },
         At::Run(393),
-        9,
+        0,
     );
 }
 
@@ -1321,7 +1321,7 @@ fn stop_cycle_stall_realtime_mirror() {
             budget_us: 10_000,
         },
         At::Run(100),
-        9,
+        0,
     );
     // Caught by target-rt first: no drive's supervision fired.
     for d in p.emu.drives() {
@@ -1335,7 +1335,7 @@ fn stop_overruns_realtime_mirror() {
     p.realtime_max_overruns = Some(p.loop_cfg.max_consecutive_overruns);
     p.overrun_next(p.loop_cfg.max_consecutive_overruns);
     let (o, _) = finish_and_settle(p, STOP_MAX_STEPS);
-    expect_stop(&o, StopReason::Overruns { count: 20 }, At::Run(120), 9);
+    expect_stop(&o, StopReason::Overruns { count: 20 }, At::Run(120), 0);
 }
 
 /// A stall beyond the drives' own SYNC timeout and RPDO deadline: the drives quick-stop on
@@ -1354,7 +1354,7 @@ fn stall_beyond_the_drives_supervision_trips_both() {
             budget_us: 10_000,
         },
         At::Run(100),
-        6,
+        0,
     );
     // The drives' SYNC-lost EMCY (0x8100) reached target-rt after its wake (the drives cleared it
     // with EMCY 0x0000 when SYNC came back).
