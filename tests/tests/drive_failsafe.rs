@@ -149,8 +149,14 @@ fn sigkill_of_target_rt_in_realtime_leaves_every_axis_safe() {
         );
         // Counted from the last SYNC the plant saw (the RPDO deadline from the last RPDO,
         // received just before it); 2 ms of slack for the host's scheduling of the plant.
-        assert!(detect <= DETECTION_BUDGET_S + 0.002, "{a}: detection {detect} s");
-        assert!(safe_after <= SAFE_BUDGET_S, "{a}: safe after {safe_after} s");
+        assert!(
+            detect <= DETECTION_BUDGET_S + 0.002,
+            "{a}: detection {detect} s"
+        );
+        assert!(
+            safe_after <= SAFE_BUDGET_S,
+            "{a}: safe after {safe_after} s"
+        );
         assert!(*exc <= EXCURSION_BOUND_RAD, "{a}: excursion {exc} rad");
     }
 }
@@ -179,7 +185,10 @@ fn sigkill_of_target_rt_in_lockstep_leaves_every_axis_safe() {
         // In plant time the reaction follows the last SYNC at once (the wall-clock timeout
         // passes while the plant's clock stands still).
         assert!(detect <= 0.002, "{a}: detection {detect} s of plant time");
-        assert!(safe_after <= SAFE_BUDGET_S, "{a}: safe after {safe_after} s");
+        assert!(
+            safe_after <= SAFE_BUDGET_S,
+            "{a}: safe after {safe_after} s"
+        );
         assert!(*exc <= EXCURSION_BOUND_RAD, "{a}: excursion {exc} rad");
     }
 }
