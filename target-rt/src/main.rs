@@ -62,8 +62,8 @@ struct Cli {
     #[arg(long)]
     print_params_md: bool,
     /// Value written to every drive's 0x1006 communication cycle period (us) [default: the
-    /// period]. The drives time out SYNC after 1.5 x this; on a host whose wake latency exceeds
-    /// half a period give e.g. 2 periods.
+    /// period]. For more SYNC tolerance on a jittery host use `--set sync_timeout_periods=N`
+    /// (the drives' 0x2120) and keep 0x1006 the true period.
     #[arg(long)]
     comm_cycle_period_us: Option<u32>,
     /// Set an online parameter before the run, NAME=VALUE (repeatable; names and ranges as
