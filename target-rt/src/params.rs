@@ -659,3 +659,18 @@ mod tests {
         assert!(md.contains("| `period_us` | i64 | us | [100, 100000] | 1000 | stopped only |"));
     }
 }
+
+#[cfg(test)]
+mod docs_tests {
+    /// docs/parameters.md carries this process's generated table (regenerate with
+    /// `--print-params-md` when the schema changes).
+    #[test]
+    fn docs_parameters_md_has_the_current_table() {
+        let doc = include_str!("../../docs/parameters.md");
+        let table = super::markdown();
+        assert!(
+            doc.contains(table.trim()),
+            "docs/parameters.md is out of date: paste the output of --print-params-md"
+        );
+    }
+}
