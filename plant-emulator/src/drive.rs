@@ -71,6 +71,22 @@ pub struct DriveParams {
     pub inertia_kgm2: f64,
 }
 
+impl DriveParams {
+    /// The drive parameters of each axis of `rig`, as a commissioned drive knows its motor:
+    /// torque constant, encoder resolution and the gear ratio from the rig's axes.
+    pub fn for_rig(rig: &rig_physics::RigParams) -> Vec<DriveParams> {
+        rig.axes
+            .iter()
+            .map(|a| DriveParams {
+                kt_nm_per_a: a.axis.kt_nm_per_a,
+                encoder_counts_per_rev: a.encoder.counts_per_rev,
+                gear_ratio: a.axis.belt_ratio * a.axis.reducer_ratio,
+                ..DriveParams::default()
+            })
+            .collect()
+    }
+}
+
 impl Default for DriveParams {
     fn default() -> Self {
         Self {

@@ -205,16 +205,7 @@ fn real_main() -> Result<()> {
             params.axes[i].load = parse_load(spec).map_err(anyhow::Error::msg)?;
         }
     }
-    let drive_params: Vec<DriveParams> = params
-        .axes
-        .iter()
-        .map(|a| DriveParams {
-            kt_nm_per_a: a.axis.kt_nm_per_a,
-            encoder_counts_per_rev: a.encoder.counts_per_rev,
-            gear_ratio: a.axis.belt_ratio * a.axis.reducer_ratio,
-            ..DriveParams::default()
-        })
-        .collect();
+    let drive_params = DriveParams::for_rig(&params);
     let mut emu = match &cli.plant_fmu {
         Some(fmu) => fmu_emulator(
             fmu,

@@ -6,52 +6,15 @@
 //! does the same with a fault scenario in force (every kind: drops, delays, duplicates, a
 //! stall, sensor, encoder and drive faults) and the online fault parameters.
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
+use rig_rt::alloc_count::{self, CountingAlloc};
 
 use plant_emulator::drive::DriveParams;
 use plant_emulator::emulator::Emulator;
 use rig_can::{CanFrame, Outbox};
 use rig_physics::{Rig, RigParams};
 
-struct Counting;
-
-thread_local! {
-    static ARMED: Cell<bool> = const { Cell::new(false) };
-    static COUNT: Cell<u64> = const { Cell::new(0) };
-}
-
-fn note() {
-    if ARMED.try_with(Cell::get).unwrap_or(false) {
-        let _ = COUNT.try_with(|c| c.set(c.get() + 1));
-    }
-}
-
-// SAFETY: forwards to the system allocator unchanged; only counts.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        note();
-        // SAFETY: same contract as the caller's.
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
-        note();
-        // SAFETY: same contract as the caller's.
-        unsafe { System.alloc_zeroed(layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        note();
-        // SAFETY: same contract as the caller's.
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        // SAFETY: same contract as the caller's.
-        unsafe { System.dealloc(ptr, layout) }
-    }
-}
-
 #[global_allocator]
-static GLOBAL: Counting = Counting;
+static GLOBAL: CountingAlloc = CountingAlloc;
 
 fn f(id: u16, d: &[u8]) -> CanFrame {
     CanFrame::new(id, d).unwrap()
@@ -212,11 +175,10 @@ fn the_emulator_cycle_path_does_not_allocate() {
     let warm_sent = run.sent;
     assert!(warm_sent > 1000, "the scenario produced {warm_sent} frames");
     run.sent = 0;
-    COUNT.with(|c| c.set(0));
-    ARMED.with(|a| a.set(true));
+    alloc_count::arm();
     scenario(&mut run);
-    ARMED.with(|a| a.set(false));
-    let n = COUNT.with(Cell::get);
+    let counted = alloc_count::disarm();
+    let n = counted.allocations;
     assert_eq!(n, 0, "{n} allocations on the emulator's cycle path");
     assert!(run.sent > 1000);
     // The scenario did what it says: the drives ran, stopped, and the master loss was seen.
@@ -251,8 +213,7 @@ fn the_cycle_path_with_faults_in_force_does_not_allocate() {
     scenario(&mut run);
     let warm = run.emu.stats();
     assert!(warm.fault_dropped > 0 && warm.fault_delayed > 0 && warm.fault_duplicated > 0);
-    COUNT.with(|c| c.set(0));
-    ARMED.with(|a| a.set(true));
+    alloc_count::arm();
     // One-shot online faults mid-run (PlantParams is edited in place: no allocation).
     p.fault_stall_ms = 3.0;
     p.fault_drive_node = 1;
@@ -260,8 +221,8 @@ fn the_cycle_path_with_faults_in_force_does_not_allocate() {
     p.fault_encoder_offset_counts[0] = 77;
     run.emu.apply_params(&mut p).unwrap();
     scenario(&mut run);
-    ARMED.with(|a| a.set(false));
-    let n = COUNT.with(Cell::get);
+    let counted = alloc_count::disarm();
+    let n = counted.allocations;
     assert_eq!(
         n, 0,
         "{n} allocations on the cycle path with faults in force"
@@ -278,10 +239,9 @@ fn the_cycle_path_with_faults_in_force_does_not_allocate() {
 /// The counter itself works (a test that cannot fail proves nothing).
 #[test]
 fn the_counter_sees_allocations() {
-    COUNT.with(|c| c.set(0));
-    ARMED.with(|a| a.set(true));
+    alloc_count::arm();
     let v: Vec<u8> = Vec::with_capacity(64);
-    ARMED.with(|a| a.set(false));
+    let counted = alloc_count::disarm();
     drop(v);
-    assert!(COUNT.with(Cell::get) >= 1);
+    assert!(counted.allocations >= 1);
 }

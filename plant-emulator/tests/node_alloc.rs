@@ -2,8 +2,7 @@
 //! communication), SDO traffic (expedited, segmented, aborts, PDO remapping), RPDOs, SYNC,
 //! poll with supervision timeouts and EMCYs, counted by a global allocator while armed.
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
+use rig_rt::alloc_count::{self, CountingAlloc};
 
 use plant_emulator::node::{NodeCore, NodeEvent};
 use rig_can::{CanFrame, Outbox};
@@ -11,40 +10,8 @@ use rig_canopen::od::{Access, DataType, Entry, ObjectDictionary, Value};
 use rig_canopen::pdo::{insert_pdo_objects, PdoDefault, PdoKind};
 use rig_canopen::{NodeId, SdoAbort};
 
-struct Counting;
-
-thread_local! {
-    static ARMED: Cell<bool> = const { Cell::new(false) };
-    static COUNT: Cell<u64> = const { Cell::new(0) };
-}
-
-fn note() {
-    // `try_with`: the thread-locals may be gone while a thread is torn down.
-    if ARMED.try_with(Cell::get).unwrap_or(false) {
-        let _ = COUNT.try_with(|c| c.set(c.get() + 1));
-    }
-}
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        note();
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
-        note();
-        unsafe { System.alloc_zeroed(layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        note();
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        unsafe { System.dealloc(ptr, layout) }
-    }
-}
-
 #[global_allocator]
-static GLOBAL: Counting = Counting;
+static GLOBAL: CountingAlloc = CountingAlloc;
 
 const ID: u8 = 3;
 
@@ -126,7 +93,7 @@ fn node_core_frame_path_does_not_allocate() {
         f(0x77F, &[0x05]),
     ];
     let mut events = 0usize;
-    ARMED.with(|a| a.set(true));
+    alloc_count::arm();
     let mut t = 0u64;
     n.boot(t, &mut out);
     for frame in &script {
@@ -156,8 +123,8 @@ fn node_core_frame_path_does_not_allocate() {
     n.emcy(0, 0, &mut out);
     n.clear_communication_error(&mut out);
     n.on_frame(&f(0x000, &[0x82, 0]), t, &mut out, &mut hook);
-    ARMED.with(|a| a.set(false));
-    let allocations = COUNT.with(Cell::get);
+    let counted = alloc_count::disarm();
+    let allocations = counted.allocations;
     assert_eq!(allocations, 0, "allocations on the frame path");
     // The script did what it says (so the zero above means something).
     assert!(events >= 10, "{events} events");
@@ -169,9 +136,9 @@ fn node_core_frame_path_does_not_allocate() {
 
 #[test]
 fn the_counter_sees_allocations() {
-    ARMED.with(|a| a.set(true));
+    alloc_count::arm();
     let b = std::hint::black_box(Box::new(7u64));
-    ARMED.with(|a| a.set(false));
+    let counted = alloc_count::disarm();
     drop(b);
-    assert!(COUNT.with(Cell::get) >= 1);
+    assert!(counted.allocations >= 1);
 }

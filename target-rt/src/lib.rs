@@ -190,45 +190,10 @@ fn run_with_stop<S: runner::StopFlag + Send + Sync + 'static>(
         }
         None => (opts.params.feedback_loss_cycles, opts.params.safety),
     };
-    let master_cfg = MasterConfig {
-        drives: rig_profile::DRIVE_NODES[..opts.axes.min(3)].to_vec(),
-        feedback_loss_cycles,
-        consumer_time_ms: safety.consumer_time_ms,
-        abort_connection_option: safety.abort_connection_option,
-        period_us: if safety.comm_cycle_period_us > 0 {
-            safety.comm_cycle_period_us
-        } else {
-            u32::try_from(opts.period_us).unwrap_or(u32::MAX)
-        },
-        rpdo_deadline_ms: if safety.rpdo_deadline_periods == 0 {
-            0
-        } else {
-            master::rpdo_deadline_ms(opts.period_us, safety.rpdo_deadline_periods)
-        },
-        max_torque_permille: safety.max_torque_permille,
-        max_current_permille: safety.max_current_permille,
-        sync_timeout_us: u32::try_from(
-            opts.period_us
-                .saturating_mul(u64::from(safety.sync_timeout_periods)),
-        )
-        .unwrap_or(u32::MAX),
-        intruder_policy: safety.intruder_policy,
-        timing: Some(master::TimingConfig {
-            lockstep: opts.mode == Mode::Lockstep,
-            period_us: u32::try_from(opts.period_us).unwrap_or(u32::MAX),
-        }),
-        ..MasterConfig::default()
-    };
+    let master_cfg = master_config(&opts, feedback_loss_cycles, &safety);
     let drives = master_cfg.drives.clone();
     let mut master = Master::new(master_cfg).context("configuring the CANopen master")?;
-    let loop_cfg = LoopConfig {
-        mode: opts.mode,
-        period_us: opts.period_us,
-        max_cycles: opts.max_cycles,
-        stall_budget_periods: safety.stall_budget_periods,
-        max_consecutive_overruns: safety.max_consecutive_overruns,
-        ..LoopConfig::default()
-    };
+    let loop_cfg = loop_config(&opts, &safety);
     let feedback_window = loop_cfg.feedback_window;
     let prio = opts.rt_priority;
     let cpu = opts.cpu;
@@ -361,4 +326,55 @@ fn run_with_stop<S: runner::StopFlag + Send + Sync + 'static>(
     };
     rep.judge();
     Ok(rep)
+}
+
+/// The master's configuration for a run with `opts` (drives, supervision written at bring-up,
+/// limits, intruder policy, timing check), as [`run`] builds it; `feedback_loss_cycles` and
+/// `safety` are the values in force at the start (after the initial parameter snapshot).
+pub fn master_config(
+    opts: &RunOptions,
+    feedback_loss_cycles: u32,
+    safety: &app::SafetyParams,
+) -> MasterConfig {
+    MasterConfig {
+        drives: rig_profile::DRIVE_NODES[..opts.axes.min(3)].to_vec(),
+        feedback_loss_cycles,
+        consumer_time_ms: safety.consumer_time_ms,
+        abort_connection_option: safety.abort_connection_option,
+        period_us: if safety.comm_cycle_period_us > 0 {
+            safety.comm_cycle_period_us
+        } else {
+            u32::try_from(opts.period_us).unwrap_or(u32::MAX)
+        },
+        rpdo_deadline_ms: if safety.rpdo_deadline_periods == 0 {
+            0
+        } else {
+            master::rpdo_deadline_ms(opts.period_us, safety.rpdo_deadline_periods)
+        },
+        max_torque_permille: safety.max_torque_permille,
+        max_current_permille: safety.max_current_permille,
+        sync_timeout_us: u32::try_from(
+            opts.period_us
+                .saturating_mul(u64::from(safety.sync_timeout_periods)),
+        )
+        .unwrap_or(u32::MAX),
+        intruder_policy: safety.intruder_policy,
+        timing: Some(master::TimingConfig {
+            lockstep: opts.mode == Mode::Lockstep,
+            period_us: u32::try_from(opts.period_us).unwrap_or(u32::MAX),
+        }),
+        ..MasterConfig::default()
+    }
+}
+
+/// The cycle loop's configuration for a run with `opts`, as [`run`] builds it.
+pub fn loop_config(opts: &RunOptions, safety: &app::SafetyParams) -> LoopConfig {
+    LoopConfig {
+        mode: opts.mode,
+        period_us: opts.period_us,
+        max_cycles: opts.max_cycles,
+        stall_budget_periods: safety.stall_budget_periods,
+        max_consecutive_overruns: safety.max_consecutive_overruns,
+        ..LoopConfig::default()
+    }
 }

@@ -4,6 +4,7 @@
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::sync::atomic::{AtomicU16, Ordering};
+use std::time::{Duration, Instant};
 
 /// Path of a workspace binary: `$<NAME>_BIN` if set, else next to the test executable's
 /// target directory (`target/<profile>/<name>`). Build the binaries first
@@ -151,4 +152,59 @@ impl Csv {
             .unwrap_or_else(|| panic!("no column {name} in {:?}", self.header));
         self.rows.iter().map(|r| r[i]).collect()
     }
+}
+
+/// Realtime on a shared, loaded test host: wake latencies of several ms happen (other builds
+/// run beside the tests), which the default supervision rightly treats as a stall. These tests
+/// are about the stop and the loss reports, so they widen the timing supervision: drive SYNC
+/// timeout 75 ms (0x2120), RPDO deadline 100 ms, stall budget 50 periods, no overrun limit,
+/// feedback loss up to 50 %.
+pub const HOST_TOLERANT: [&str; 10] = [
+    "--set",
+    "sync_timeout_periods=75",
+    "--set",
+    "stall_budget_periods=50",
+    "--set",
+    "max_consecutive_overruns=0",
+    "--set",
+    "rpdo_deadline_periods=100",
+    "--set",
+    "max_feedback_loss_rate=0.5",
+];
+
+pub fn report(path: &std::path::Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(path).expect("report")).expect("report JSON")
+}
+
+pub fn spawn_target(bus: &str, args: &[&str]) -> Proc {
+    let child = Command::new(bin("target-rt"))
+        .arg("--bus")
+        .arg(bus)
+        .args(args)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("starting target-rt");
+    Proc(child)
+}
+
+pub fn finish(mut p: Proc, secs: u64) -> (i32, String, String) {
+    let deadline = Instant::now() + Duration::from_secs(secs);
+    loop {
+        if let Ok(Some(_)) = p.0.try_wait() {
+            break;
+        }
+        assert!(Instant::now() < deadline, "target-rt did not exit");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let child = std::mem::replace(
+        &mut p.0,
+        Command::new("true").spawn().expect("placeholder process"),
+    );
+    let out = child.wait_with_output().expect("target-rt output");
+    (
+        out.status.code().unwrap_or(-1),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
 }

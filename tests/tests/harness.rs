@@ -304,53 +304,14 @@ pub struct Pair {
 /// The emulator as plant-emulator's `main` builds it: the native rig with its drive
 /// parameters taken from the rig's axes, the force sensor.
 pub fn build_emulator(params: &RigParams) -> Emulator {
-    let drive_params: Vec<DriveParams> = params
-        .axes
-        .iter()
-        .map(|a| DriveParams {
-            kt_nm_per_a: a.axis.kt_nm_per_a,
-            encoder_counts_per_rev: a.encoder.counts_per_rev,
-            gear_ratio: a.axis.belt_ratio * a.axis.reducer_ratio,
-            ..DriveParams::default()
-        })
-        .collect();
+    let drive_params = DriveParams::for_rig(params);
     let rig = Rig::new(params.clone()).expect("rig parameters");
     Emulator::with_rig(rig, &drive_params, true).expect("emulator")
 }
 
-/// The master configuration as `target_rt::run` builds it from `opts` (copied from
-/// `run_with_stop`, which does not expose it).
+/// The master configuration as `target_rt::run` builds it from `opts`.
 pub fn master_config(opts: &RunOptions) -> MasterConfig {
-    let safety = opts.params.safety;
-    MasterConfig {
-        drives: rig_profile::DRIVE_NODES[..opts.axes.min(3)].to_vec(),
-        feedback_loss_cycles: opts.params.feedback_loss_cycles,
-        consumer_time_ms: safety.consumer_time_ms,
-        abort_connection_option: safety.abort_connection_option,
-        period_us: if safety.comm_cycle_period_us > 0 {
-            safety.comm_cycle_period_us
-        } else {
-            u32::try_from(opts.period_us).unwrap_or(u32::MAX)
-        },
-        rpdo_deadline_ms: if safety.rpdo_deadline_periods == 0 {
-            0
-        } else {
-            target_rt::master::rpdo_deadline_ms(opts.period_us, safety.rpdo_deadline_periods)
-        },
-        max_torque_permille: safety.max_torque_permille,
-        max_current_permille: safety.max_current_permille,
-        sync_timeout_us: u32::try_from(
-            opts.period_us
-                .saturating_mul(u64::from(safety.sync_timeout_periods)),
-        )
-        .unwrap_or(u32::MAX),
-        intruder_policy: safety.intruder_policy,
-        timing: Some(target_rt::master::TimingConfig {
-            lockstep: opts.mode == target_rt::runner::Mode::Lockstep,
-            period_us: u32::try_from(opts.period_us).unwrap_or(u32::MAX),
-        }),
-        ..MasterConfig::default()
-    }
+    target_rt::master_config(opts, opts.params.feedback_loss_cycles, &opts.params.safety)
 }
 
 /// Whether axis `i` is safe in the plant's truth: holding brake engaged (physics), target
@@ -380,15 +341,7 @@ impl Pair {
     pub fn with_options(opts: RunOptions, rig: &RigParams, trace_capacity: usize) -> Self {
         let master = Master::new(master_config(&opts)).expect("master");
         let app = RigApp::new(opts.params.clone(), opts.axes, None).expect("app");
-        let safety = opts.params.safety;
-        let loop_cfg = LoopConfig {
-            mode: opts.mode,
-            period_us: opts.period_us,
-            max_cycles: opts.max_cycles,
-            stall_budget_periods: safety.stall_budget_periods,
-            max_consecutive_overruns: safety.max_consecutive_overruns,
-            ..LoopConfig::default()
-        };
+        let loop_cfg = target_rt::loop_config(&opts, &opts.params.safety);
         let emu = build_emulator(rig);
         let period_us = opts.period_us;
         Self {

@@ -7,64 +7,10 @@
 //! The injector is rig-can's own UDP bus opened on the test's private port: to target-rt it is
 //! just another node (its own frames are never echoed back to it).
 
-use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use rig_can::{CanBus, CanFrame};
-use rig_tests::{bin, private_bus, scratch, start_plant, Proc};
-
-/// Realtime on a loaded 2-core host: widen the timing supervision (these tests are about
-/// foreign frames, not wake latency).
-const HOST_TOLERANT: [&str; 10] = [
-    "--set",
-    "sync_timeout_periods=75",
-    "--set",
-    "stall_budget_periods=50",
-    "--set",
-    "max_consecutive_overruns=0",
-    "--set",
-    "rpdo_deadline_periods=100",
-    "--set",
-    "max_feedback_loss_rate=0.5",
-];
-
-fn report(path: &std::path::Path) -> serde_json::Value {
-    serde_json::from_str(&std::fs::read_to_string(path).expect("report")).expect("report JSON")
-}
-
-fn spawn_target(bus: &str, args: &[&str]) -> Proc {
-    let child = Command::new(bin("target-rt"))
-        .arg("--bus")
-        .arg(bus)
-        .args(args)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("starting target-rt");
-    Proc(child)
-}
-
-/// Waits for target-rt to exit (panics after `secs`): (exit code, stdout, stderr).
-fn finish(mut p: Proc, secs: u64) -> (i32, String, String) {
-    let deadline = Instant::now() + Duration::from_secs(secs);
-    loop {
-        if let Ok(Some(_)) = p.0.try_wait() {
-            break;
-        }
-        assert!(Instant::now() < deadline, "target-rt did not exit");
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    let child = std::mem::replace(
-        &mut p.0,
-        Command::new("true").spawn().expect("placeholder process"),
-    );
-    let out = child.wait_with_output().expect("target-rt output");
-    (
-        out.status.code().unwrap_or(-1),
-        String::from_utf8_lossy(&out.stdout).into_owned(),
-        String::from_utf8_lossy(&out.stderr).into_owned(),
-    )
-}
+use rig_tests::{finish, private_bus, report, scratch, spawn_target, start_plant, HOST_TOLERANT};
 
 /// Waits until the capture has `rows` rows with `running` = 1 (or panics after `secs`).
 fn wait_running(capture: &std::path::Path, rows: usize, secs: u64) {

@@ -5,49 +5,17 @@
 //! Exit codes (target-rt `report::exit`): 0 bound reached cleanly, 1 abnormal, 3 signal with
 //! the controlled stop cut short, 128 + signal (143 SIGTERM) signal with a completed stop.
 
-use std::process::{Command, Stdio};
+use std::process::Command;
 use std::time::{Duration, Instant};
 
-use rig_tests::{bin, private_bus, scratch, start_plant, Csv, Proc};
+use rig_tests::{
+    finish, private_bus, report, scratch, spawn_target, start_plant, Csv, Proc, HOST_TOLERANT,
+};
 
 /// Cycles from the plant's drive leaving OPERATION ENABLED to zero target current for good.
 const MAX_CYCLES_TO_ZERO_TORQUE: usize = 600;
 /// Joint excursion after the stop (rad).
 const MAX_EXCURSION_RAD: f64 = 0.05;
-
-/// Realtime on a shared, loaded test host: wake latencies of several ms happen (other builds
-/// run beside the tests), which the default supervision rightly treats as a stall. These tests
-/// are about the stop and the loss reports, so they widen the timing supervision: drive SYNC
-/// timeout 75 ms (0x2120), RPDO deadline 100 ms, stall budget 50 periods, no overrun limit,
-/// feedback loss up to 50 %.
-const HOST_TOLERANT: [&str; 10] = [
-    "--set",
-    "sync_timeout_periods=75",
-    "--set",
-    "stall_budget_periods=50",
-    "--set",
-    "max_consecutive_overruns=0",
-    "--set",
-    "rpdo_deadline_periods=100",
-    "--set",
-    "max_feedback_loss_rate=0.5",
-];
-
-fn report(path: &std::path::Path) -> serde_json::Value {
-    serde_json::from_str(&std::fs::read_to_string(path).expect("report")).expect("report JSON")
-}
-
-fn spawn_target(bus: &str, args: &[&str]) -> Proc {
-    let child = Command::new(bin("target-rt"))
-        .arg("--bus")
-        .arg(bus)
-        .args(args)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("starting target-rt");
-    Proc(child)
-}
 
 /// Waits until the capture has `rows` rows with `running` = 1 (or panics after `secs`).
 fn wait_running(capture: &std::path::Path, rows: usize, secs: u64) {
@@ -79,27 +47,6 @@ fn signal(p: &Proc, sig: &str) {
         .expect("kill")
         .success();
     assert!(ok, "kill -{sig} failed");
-}
-
-fn finish(mut p: Proc, secs: u64) -> (i32, String, String) {
-    let deadline = Instant::now() + Duration::from_secs(secs);
-    loop {
-        if let Ok(Some(_)) = p.0.try_wait() {
-            break;
-        }
-        assert!(Instant::now() < deadline, "target-rt did not exit");
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    let child = std::mem::replace(
-        &mut p.0,
-        Command::new("true").spawn().expect("placeholder process"),
-    );
-    let out = child.wait_with_output().expect("target-rt output");
-    (
-        out.status.code().unwrap_or(-1),
-        String::from_utf8_lossy(&out.stdout).into_owned(),
-        String::from_utf8_lossy(&out.stderr).into_owned(),
-    )
 }
 
 /// From the truth: (cycles from the drive leaving OPERATION ENABLED to zero target current

@@ -1,34 +1,12 @@
 //! `Rig::advance`, `Rig::sample` and `Rig::truth` must not allocate (they run on the 1 kHz
 //! cycle thread). A counting allocator checks it on this test's thread.
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
+use rig_rt::alloc_count::{self, CountingAlloc};
 
 use rig_physics::{ForceProfile, LoadConfig, Rig, RigParams, RopeLoad};
 
-struct Counting;
-
-thread_local! {
-    static ARMED: Cell<bool> = const { Cell::new(false) };
-    static COUNT: Cell<usize> = const { Cell::new(0) };
-}
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        if ARMED.with(Cell::get) {
-            COUNT.with(|c| c.set(c.get() + 1));
-        }
-        // SAFETY: forwarded unchanged to the system allocator.
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        // SAFETY: forwarded unchanged to the system allocator.
-        unsafe { System.dealloc(ptr, layout) }
-    }
-}
-
 #[global_allocator]
-static GLOBAL: Counting = Counting;
+static GLOBAL: CountingAlloc = CountingAlloc;
 
 #[test]
 fn advance_and_sample_do_not_allocate() {
@@ -41,7 +19,7 @@ fn advance_and_sample_do_not_allocate() {
     params.axes[1].load = LoadConfig::Force(ForceProfile::sine_sweep_30n());
     let mut rig = Rig::new(params).unwrap();
     let cmds = [0.4, -0.3, 0.1];
-    ARMED.with(|a| a.set(true));
+    alloc_count::arm();
     let mut acc = 0.0;
     for _ in 0..2000 {
         rig.advance(1e-3, &cmds).unwrap();
@@ -53,16 +31,16 @@ fn advance_and_sample_do_not_allocate() {
         assert!(rig.sample(9).is_err());
         assert!(rig.advance(1e-3, &cmds[..1]).is_err());
     }
-    ARMED.with(|a| a.set(false));
+    let counted = alloc_count::disarm();
     assert!(acc.is_finite());
-    assert_eq!(COUNT.with(Cell::get), 0, "allocations on the hot path");
+    assert_eq!(counted.allocations, 0, "allocations on the hot path");
 }
 
 #[test]
 fn brake_calls_and_braked_steps_do_not_allocate() {
     let mut rig = Rig::new(RigParams::with_z()).unwrap();
     let cmds = [0.4, -0.3, 0.1];
-    ARMED.with(|a| a.set(true));
+    alloc_count::arm();
     let mut acc = 0.0;
     for k in 0..2000 {
         for a in 0..3 {
@@ -74,7 +52,7 @@ fn brake_calls_and_braked_steps_do_not_allocate() {
         assert!(rig.set_brake(9, true).is_err());
         rig.set_brake_holding_torque(1, 1.3).unwrap();
     }
-    ARMED.with(|a| a.set(false));
+    let counted = alloc_count::disarm();
     assert!(acc.is_finite());
-    assert_eq!(COUNT.with(Cell::get), 0, "allocations on the brake path");
+    assert_eq!(counted.allocations, 0, "allocations on the brake path");
 }

@@ -2,6 +2,7 @@
 //! (monotonic with absolute sleeps, or a mock), best-effort [`thread`] setup (SCHED_FIFO,
 //! mlockall, affinity) and allocation-free latency [`stats`].
 
+pub mod alloc_count;
 pub mod clock;
 pub mod stats;
 pub mod thread;
