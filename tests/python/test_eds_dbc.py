@@ -398,7 +398,9 @@ def test_dbc_decodes_a_recorded_two_process_run(dbc_path, recorded_lockstep):
             assert abs(d["current"]) <= 6.0, (node, k, d["current"])  # 0x6073: 6000 per mille of 1 A
             compared += 1
         assert compared >= CYCLES - 2, f"node {node}: only {compared} TPDO1 matched to truth rows"
-        late = [d for _, d in rows[len(rows) * 3 // 4: len(rows) * 9 // 10]]
+        # Well inside the run (the bound is followed by a quick stop and a wind-down whose
+        # TPDOs show the drives leaving operation enabled).
+        late = [d for _, d in rows[CYCLES * 6 // 10: CYCLES * 8 // 10]]
         assert late and all(d["statusword"] & 0x6F == 0x27 for d in late), "not operation enabled"
         assert rows[0][1]["statusword"] & 0x6F != 0x27
         # Enabled and controlled: some current flows.

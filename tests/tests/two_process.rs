@@ -45,7 +45,9 @@ fn lockstep_run_enables_drives_and_tracks() {
     let r = report(&rep);
     // The bound plus the wind-down cycles that disable the drives.
     let cycles = r["cycles"].as_u64().unwrap();
-    assert!((4000..=4020).contains(&cycles), "{r}");
+    // The bound plus the quick stop and the wind-down (40 cycles: the drives' brake engage
+    // delay) that disable the drives.
+    assert!((4000..=4100).contains(&cycles), "{r}");
     assert_eq!(r["missed_feedback"], 0, "{r}");
     // Only the specified frames: no TPDO2 (disabled by default) or other strays.
     assert_eq!(r["bus"]["unexpected_frames"], 0, "{r}");
