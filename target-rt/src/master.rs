@@ -36,6 +36,9 @@ pub struct MasterConfig {
     pub boot_timeout_us: u64,
     /// How long to wait for operation enabled after NMT start (us).
     pub enable_timeout_us: u64,
+    /// Fault reset edges the enable sequence sends a drive before it reports the fault as
+    /// persistent ([`StopReason::FaultPersists`]) instead of resetting on.
+    pub max_fault_resets: u32,
     /// Mode written to 0x6060.
     pub mode: ModeOfOperation,
     /// Node id of the master's own heartbeat (0x700 + id), produced from the first cycle on.
@@ -246,6 +249,7 @@ impl Default for MasterConfig {
             feedback_loss_cycles: 10,
             boot_timeout_us: 3_000_000,
             enable_timeout_us: 2_000_000,
+            max_fault_resets: 3,
             mode: ModeOfOperation::CyclicSyncTorque,
             master_node: rig_profile::NODE_MASTER,
             master_heartbeat_ms: rig_profile::MASTER_HEARTBEAT_MS,
@@ -302,6 +306,12 @@ pub enum StopReason {
     },
     EnableTimeout {
         node: u8,
+    },
+    /// A drive stayed in Fault through the bounded fault resets of the enable sequence.
+    FaultPersists {
+        node: u8,
+        resets: u32,
+        emcy_code: u16,
     },
     FeedbackLost {
         node: u8,
@@ -437,6 +447,15 @@ impl std::fmt::Display for StopReason {
             StopReason::WrongDeviceType { node, device_type } => write!(
                 f,
                 "node {node}: device type 0x1000:00 is 0x{device_type:08X}, not the profile's"
+            ),
+            StopReason::FaultPersists {
+                node,
+                resets,
+                emcy_code,
+            } => write!(
+                f,
+                "node {node}: still in FAULT after {resets} fault resets (last EMCY 0x{emcy_code:04X}, {})",
+                emcy_text(emcy_code)
             ),
             StopReason::EnableTimeout { node } => write!(
                 f,
@@ -827,7 +846,11 @@ impl NodeLink {
             step: 0,
             sdo_busy: false,
             configured: false,
-            sequencer: EnableSequencer::new(),
+            sequencer: {
+                let mut seq = EnableSequencer::new();
+                seq.set_max_fault_resets(Some(cfg.max_fault_resets));
+                seq
+            },
             feedback: None,
             fresh: false,
             missing_streak: 0,
@@ -1217,7 +1240,21 @@ impl Master {
             }
             Phase::Configure => self.configure(now_us, out),
             Phase::Enable => {
-                if now_us.saturating_sub(self.phase_since_us) > self.cfg.enable_timeout_us {
+                let persistent = self
+                    .nodes
+                    .iter()
+                    .find(|n| n.is_drive && n.sequencer.gave_up())
+                    .map(|n| (n.node, n.sequencer.fault_resets(), n.last_emcy.unwrap_or(0)));
+                if let Some((node, resets, emcy_code)) = persistent {
+                    self.stop(
+                        StopReason::FaultPersists {
+                            node,
+                            resets,
+                            emcy_code,
+                        },
+                        now_us,
+                    );
+                } else if now_us.saturating_sub(self.phase_since_us) > self.cfg.enable_timeout_us {
                     let node = self
                         .nodes
                         .iter()

@@ -1120,6 +1120,45 @@ fn stop_enable_timeout() {
     assert!(!o.reached_run);
 }
 
+/// Node 2 keeps reporting FAULT (its TPDO1 statusword is replaced in flight, after an EMCY
+/// 0x2310 of its own): the enable sequence tries a bounded number of fault resets (3), then
+/// stops naming the node, the count and the EMCY instead of resetting until the timeout.
+#[test]
+fn stop_fault_persists_after_bounded_resets() {
+    let mut p = Pair::new(0);
+    p.on_to_master(move |_, f| {
+        if f.id() == 0x182 && f.len() == 8 {
+            let mut d = [0u8; 8];
+            d.copy_from_slice(f.data());
+            d[0] = 0x08; // statusword: FAULT
+            d[1] = 0x02;
+            Fate::Replace(CanFrame::new(0x182, &d).expect("frame"))
+        } else {
+            Fate::Pass
+        }
+    });
+    p.inject_to_master(CanFrame::new(0x082, &[0x10, 0x23, 0x03, 0, 0, 0, 0, 0]).expect("frame"));
+    let (o, _) = finish_and_settle(p, STOP_MAX_STEPS);
+    assert!(!o.reached_run);
+    let StopReason::FaultPersists {
+        node,
+        resets,
+        emcy_code,
+    } = o.reason
+    else {
+        panic!("{o:?}");
+    };
+    assert_eq!((node, resets), (2, 3), "{o:?}");
+    assert_eq!(emcy_code, 0x2310, "last EMCY {emcy_code:#06x}");
+    // Well before the 2 s enable timeout: three reset edges take a few cycles each.
+    assert!(o.after_enable() < 100, "{o:?}");
+    let msg = o.reason.to_string();
+    assert!(
+        msg.contains("node 2") && msg.contains("3 fault resets"),
+        "{msg}"
+    );
+}
+
 #[test]
 fn stop_feedback_lost() {
     let mut p = running(100);

@@ -34,6 +34,10 @@ pub struct EnableSequencer {
     goal: SequencerGoal,
     /// True when the last controlword sent in Fault was 0x0000, so 0x0080 now is an edge.
     reset_armed: bool,
+    /// Fault reset edges sent since the last [`Self::request_enable`].
+    resets: u32,
+    /// Most fault reset edges per enable request (`None`: unbounded).
+    max_resets: Option<u32>,
 }
 
 impl EnableSequencer {
@@ -47,9 +51,27 @@ impl EnableSequencer {
         self.goal = goal;
     }
 
-    /// Shorthand for `set_goal(SequencerGoal::Enable)`.
+    /// Shorthand for `set_goal(SequencerGoal::Enable)`; restarts the fault reset count.
     pub fn request_enable(&mut self) {
+        self.resets = 0;
         self.set_goal(SequencerGoal::Enable);
+    }
+
+    /// Bounds the fault resets per enable request: a fault that is still there after
+    /// `max` reset edges is left alone (0x0000 is sent) and [`Self::gave_up`] turns true, so
+    /// the master can report it instead of resetting forever. RT-safe.
+    pub fn set_max_fault_resets(&mut self, max: Option<u32>) {
+        self.max_resets = max;
+    }
+
+    /// Fault reset edges sent since the last enable request. RT-safe.
+    pub fn fault_resets(&self) -> u32 {
+        self.resets
+    }
+
+    /// True once the reset bound is used up and the drive is still in Fault. RT-safe.
+    pub fn gave_up(&self) -> bool {
+        self.max_resets.is_some_and(|m| self.resets >= m)
     }
 
     /// Shorthand for `set_goal(SequencerGoal::Disable)`.
@@ -91,10 +113,12 @@ impl EnableSequencer {
             SequencerGoal::Disable => Controlword::DISABLE_VOLTAGE,
             SequencerGoal::QuickStop => Controlword::QUICK_STOP,
             SequencerGoal::Enable => match state {
+                Some(PowerState::Fault) if self.gave_up() => Controlword::DISABLE_VOLTAGE,
                 Some(PowerState::Fault) => {
                     // Alternate 0x0000 / 0x0080 so every second word is a fresh edge, also
                     // when a reset was not accepted (e.g. the fault is still present).
                     let cw = if self.reset_armed {
+                        self.resets = self.resets.saturating_add(1);
                         Controlword::FAULT_RESET
                     } else {
                         Controlword::DISABLE_VOLTAGE
@@ -281,5 +305,30 @@ mod tests {
         seq.request_enable();
         assert_eq!(seq.next(0x0001), 0x0000);
         assert!(!seq.reached(0x0001));
+    }
+
+    /// A fault that stays after the bounded number of resets is left alone: no endless reset
+    /// loop, and the count says how many were tried.
+    #[test]
+    fn fault_resets_are_bounded() {
+        let mut d = drive_in(S::Fault, DriveConfig::default());
+        let mut seq = EnableSequencer::new();
+        seq.set_max_fault_resets(Some(3));
+        seq.request_enable();
+        for _ in 0..100 {
+            let cw = seq.next(d.statusword(0));
+            d.on_controlword(cw);
+            // The fault is still present: the drive faults again at once.
+            if d.state() != S::Fault {
+                d.on_fault(0x2310);
+                d.fault_reaction_done();
+            }
+        }
+        assert_eq!(seq.fault_resets(), 3);
+        assert!(seq.gave_up());
+        assert_eq!(seq.next(d.statusword(0)), 0x0000);
+        // A new enable request starts counting again.
+        seq.request_enable();
+        assert!(!seq.gave_up());
     }
 }
