@@ -64,7 +64,7 @@ pair() {
     shift 3
     say "$name: plant-emulator + target-rt, $mode, $*"
     dump_start "$name.candump.log"
-    "$PLANT" --bus "$BUS" --mode "$mode" --period-us "$period" --idle-exit-s 3 --truth "$OUT/$name.truth.csv" \
+    "$PLANT" --bus "$BUS" --mode "$mode" --period-us "$period" --idle-exit-s 10 --truth "$OUT/$name.truth.csv" \
         >"$OUT/$name.plant.out" 2>"$OUT/$name.plant.err" &
     plant_pid=$!
     # Let the plant open the bus and send its boot-ups before the master resets the nodes.
@@ -73,7 +73,8 @@ pair() {
         --capture "$OUT/$name.capture.csv" >"$OUT/$name.target.out" 2>"$OUT/$name.target.err"
     rc=$?
     step "$name.target" "$rc"
-    # The plant leaves by itself 3 s after the last frame; give it 30 s of emulated time.
+    # The plant leaves by itself 10 s after the last frame (target-rt can take more than 3 s
+    # to send its first one on the emulated CPU); give it 30 s of emulated time.
     for _ in $(seq 300); do
         kill -0 "$plant_pid" 2>/dev/null || break
         sleep 0.1
