@@ -157,9 +157,11 @@ impl Csv {
 /// Realtime on a shared, loaded test host: wake latencies of several ms happen (other builds
 /// run beside the tests), which the default supervision rightly treats as a stall. These tests
 /// are about the stop and the loss reports, so they widen the timing supervision: drive SYNC
-/// timeout 75 ms (0x2120), RPDO deadline 100 ms, stall budget 50 periods, no overrun limit,
-/// feedback loss up to 50 %.
-pub const HOST_TOLERANT: [&str; 10] = [
+/// timeout 75 ms (0x2120), RPDO deadline 100 ms, heartbeat consumer time 500 ms, stall budget
+/// 50 periods, no overrun limit, feedback loss up to 50 %.
+pub const HOST_TOLERANT: [&str; 12] = [
+    "--set",
+    "consumer_time_ms=500",
     "--set",
     "sync_timeout_periods=75",
     "--set",

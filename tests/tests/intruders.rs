@@ -10,7 +10,9 @@
 use std::time::{Duration, Instant};
 
 use rig_can::{CanBus, CanFrame};
-use rig_tests::{finish, private_bus, report, scratch, spawn_target, start_plant, HOST_TOLERANT};
+use rig_tests::{
+    finish, private_bus, report, scratch, spawn_target, start_plant, Csv, HOST_TOLERANT,
+};
 
 /// Waits until the capture has `rows` rows with `running` = 1 (or panics after `secs`).
 fn wait_running(capture: &std::path::Path, rows: usize, secs: u64) {
@@ -48,6 +50,8 @@ struct Run {
     code: i32,
     out: String,
     report: serde_json::Value,
+    /// The plant's ground truth of the whole run.
+    truth: Csv,
 }
 
 /// Plant + target-rt in `mode`; once target-rt has run 300 cycles, `frames` are injected;
@@ -55,11 +59,22 @@ struct Run {
 fn run_with_injection(name: &str, mode: &str, frames: &[(u16, &[u8])], extra: &[&str]) -> Run {
     let dir = scratch(name);
     let bus = private_bus();
-    let mut plant_args = vec!["--mode", mode, "--rt-priority", "0", "--http", "off"];
+    let truth = dir.join("truth.csv");
+    let truth_arg = truth.to_str().unwrap().to_string();
+    let mut plant_args = vec![
+        "--mode",
+        mode,
+        "--rt-priority",
+        "0",
+        "--http",
+        "off",
+        "--truth",
+        &truth_arg,
+    ];
     if mode == "lockstep" {
         plant_args.extend(["--idle-exit-s", "3"]);
     }
-    let _plant = start_plant(&bus, &plant_args);
+    let mut plant = start_plant(&bus, &plant_args);
     let rep = dir.join("report.json");
     let cap = dir.join("capture.csv");
     let mut args = vec![
@@ -84,10 +99,16 @@ fn run_with_injection(name: &str, mode: &str, frames: &[(u16, &[u8])], extra: &[
     wait_running(&cap, 300, 60);
     inject(&bus, frames);
     let (code, stdout, stderr) = finish(target, 90);
+    // SIGTERM: the plant flushes its truth and exits.
+    let _ = std::process::Command::new("kill")
+        .args(["-TERM", &plant.0.id().to_string()])
+        .status();
+    let _ = plant.0.wait();
     Run {
         code,
         out: format!("{stdout}\n{stderr}"),
         report: report(&rep),
+        truth: Csv::read(&truth),
     }
 }
 
@@ -108,6 +129,24 @@ fn assert_stopped_for(r: &Run, kind: &str, cob: &str) {
     assert!(rep["quick_stop_cycles"].is_u64(), "{rep}");
     for d in rep["drives"].as_array().unwrap() {
         assert_ne!(d["power_state"], "OperationEnabled", "{d}");
+    }
+    // And in the plant's ground truth: every axis safe at the end (brake engaged, no current,
+    // not enabled), whatever the foreign frame commanded.
+    let t = &r.truth;
+    let last = t.rows.len().checked_sub(1).expect("truth rows");
+    for a in ["x", "y"] {
+        let sw = t.col(&format!("{a}.statusword"))[last] as u16;
+        assert_ne!(sw & 0x6F, 0x27, "{a}: still enabled in the truth");
+        assert_eq!(
+            t.col(&format!("{a}.brake_engaged"))[last],
+            1.0,
+            "{a}: brake"
+        );
+        assert_eq!(
+            t.col(&format!("{a}.target_current_a"))[last],
+            0.0,
+            "{a}: current"
+        );
     }
 }
 
