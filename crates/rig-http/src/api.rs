@@ -2,6 +2,7 @@
 
 use crate::access::{AccessPolicy, AuthError};
 use crate::capture::{CaptureError, CaptureHub, CaptureRequest, SampleBlock, SignalInfo};
+use crate::host::{HostError, HostPolicy};
 use crate::openapi::openapi_document;
 use axum::body::Bytes;
 use axum::extract::rejection::BytesRejection;
@@ -50,6 +51,8 @@ pub struct AppState<C, P> {
     pub access: AccessPolicy,
     /// Shown as the web page's title (e.g. `target-rt`).
     pub title: String,
+    /// Which `Host` / `Origin` values are served (default: localhost and IP literals).
+    pub hosts: HostPolicy,
 }
 
 impl<C: ControlPlane, P: ParamSet> AppState<C, P> {
@@ -76,7 +79,14 @@ impl<C: ControlPlane, P: ParamSet> AppState<C, P> {
             captures,
             access,
             title: title.to_owned(),
+            hosts: HostPolicy::default(),
         }
+    }
+
+    /// The same state with another host policy.
+    pub fn with_hosts(mut self, hosts: HostPolicy) -> Self {
+        self.hosts = hosts;
+        self
     }
 }
 
@@ -150,9 +160,160 @@ pub fn router<C: ControlPlane, P: ParamSet>(state: Arc<AppState<C, P>>) -> Route
             get(get_capture::<C, P>).delete(delete_capture::<C, P>),
         )
         .route("/stream", get(stream::<C, P>))
+        .route("/page.js", get(page_js))
+        .route("/page.css", get(page_css))
+        .fallback(not_found)
+        .method_not_allowed_fallback(method_not_allowed)
         .layer(middleware::from_fn_with_state(state.clone(), auth::<C, P>))
         .layer(DefaultBodyLimit::max(MAX_BODY_BYTES))
+        .layer(middleware::from_fn(harden))
         .with_state(state)
+}
+
+/// Longest accepted request target (path and query), bytes; longer ones get 414.
+pub const MAX_URI_BYTES: usize = 8 * 1024;
+
+/// Largest accepted total of request header names and values, bytes; more gets 431. (hyper
+/// itself refuses a request head over its read buffer, ~400 KiB, with a bare 431.)
+pub const MAX_HEADER_BYTES: usize = 16 * 1024;
+
+/// Content-Security-Policy of every response: no inline script or style, nothing from
+/// elsewhere, no framing.
+pub const CSP: &str = "default-src 'none'; script-src 'self'; style-src 'self'; \
+connect-src 'self'; img-src 'self' data:; base-uri 'none'; form-action 'none'; \
+frame-ancestors 'none'";
+
+async fn not_found(req: Request) -> ApiError {
+    ApiError::new(
+        StatusCode::NOT_FOUND,
+        "not_found",
+        format!("no route for {}", req.uri().path()),
+    )
+}
+
+async fn method_not_allowed(req: Request) -> ApiError {
+    ApiError::new(
+        StatusCode::METHOD_NOT_ALLOWED,
+        "method_not_allowed",
+        format!("{} is not allowed on {}", req.method(), req.uri().path()),
+    )
+}
+
+fn kind_for(status: StatusCode) -> &'static str {
+    match status.as_u16() {
+        400 => "bad_request",
+        404 => "not_found",
+        405 => "method_not_allowed",
+        408 => "request_timeout",
+        413 => "payload_too_large",
+        414 => "uri_too_long",
+        415 => "unsupported_media_type",
+        422 => "unprocessable",
+        431 => "headers_too_large",
+        503 => "unavailable",
+        _ => "error",
+    }
+}
+
+/// Outermost layer: request-size checks, JSON bodies for every error (extractor rejections and
+/// fallbacks included) and the security headers on every response.
+async fn harden(req: Request, next: Next) -> Response {
+    let uri_len = req.uri().path_and_query().map_or(0, |p| p.as_str().len());
+    let header_len: usize = req
+        .headers()
+        .iter()
+        .map(|(k, v)| k.as_str().len() + v.len() + 4)
+        .sum();
+    let mut resp = if uri_len > MAX_URI_BYTES {
+        ApiError::new(
+            StatusCode::URI_TOO_LONG,
+            "uri_too_long",
+            format!("the request target exceeds {MAX_URI_BYTES} bytes"),
+        )
+        .into_response()
+    } else if header_len > MAX_HEADER_BYTES {
+        ApiError::new(
+            StatusCode::REQUEST_HEADER_FIELDS_TOO_LARGE,
+            "headers_too_large",
+            format!("the request headers exceed {MAX_HEADER_BYTES} bytes"),
+        )
+        .into_response()
+    } else {
+        next.run(req).await
+    };
+    let status = resp.status();
+    let is_json = resp
+        .headers()
+        .get(header::CONTENT_TYPE)
+        .is_some_and(|v| v.as_bytes().starts_with(b"application/json"));
+    if (status.is_client_error() || status.is_server_error()) && !is_json {
+        let (parts, body) = resp.into_parts();
+        let text = axum::body::to_bytes(body, 4096)
+            .await
+            .map(|b| String::from_utf8_lossy(&b).trim().to_owned())
+            .unwrap_or_default();
+        let msg = if text.is_empty() {
+            status.canonical_reason().unwrap_or("error").to_owned()
+        } else {
+            text
+        };
+        let mut r = ApiError::new(status, kind_for(status), msg).into_response();
+        for (k, v) in parts.headers.iter() {
+            if k != header::CONTENT_TYPE && k != header::CONTENT_LENGTH {
+                r.headers_mut().insert(k.clone(), v.clone());
+            }
+        }
+        *r.extensions_mut() = parts.extensions;
+        resp = r;
+    }
+    let h = resp.headers_mut();
+    h.insert(
+        header::CONTENT_SECURITY_POLICY,
+        HeaderValue::from_static(CSP),
+    );
+    h.insert(header::X_FRAME_OPTIONS, HeaderValue::from_static("DENY"));
+    h.insert(
+        header::X_CONTENT_TYPE_OPTIONS,
+        HeaderValue::from_static("nosniff"),
+    );
+    h.insert(
+        header::REFERRER_POLICY,
+        HeaderValue::from_static("no-referrer"),
+    );
+    resp
+}
+
+async fn page_js() -> Response {
+    (
+        [
+            (header::CONTENT_TYPE, "text/javascript; charset=utf-8"),
+            (header::CACHE_CONTROL, "no-cache"),
+        ],
+        crate::page::SCRIPT,
+    )
+        .into_response()
+}
+
+async fn page_css() -> Response {
+    (
+        [
+            (header::CONTENT_TYPE, "text/css; charset=utf-8"),
+            (header::CACHE_CONTROL, "no-cache"),
+        ],
+        crate::page::STYLE,
+    )
+        .into_response()
+}
+
+/// Parameter names a write handler touched, for the audit line.
+#[derive(Clone, Debug)]
+pub(crate) struct AuditNames(pub Vec<String>);
+
+fn is_write(m: &axum::http::Method) -> bool {
+    !matches!(
+        *m,
+        axum::http::Method::GET | axum::http::Method::HEAD | axum::http::Method::OPTIONS
+    )
 }
 
 async fn auth<C: ControlPlane, P: ParamSet>(
@@ -160,18 +321,64 @@ async fn auth<C: ControlPlane, P: ParamSet>(
     req: Request,
     next: Next,
 ) -> Response {
-    match st.access.check(req.method(), req.headers()) {
-        Ok(()) => next.run(req).await,
-        Err(e) => {
-            // Never log the header or token: only the outcome and the path.
-            tracing::info!(method = %req.method(), path = %req.uri().path(), "refused write: {e}");
-            let kind = match e {
-                AuthError::Missing => "missing_token",
-                AuthError::Invalid => "invalid_token",
-            };
-            ApiError::new(StatusCode::UNAUTHORIZED, kind, e.to_string()).into_response()
-        }
+    let method = req.method().clone();
+    let path = req.uri().path().to_owned();
+    let remote = req
+        .extensions()
+        .get::<axum::extract::ConnectInfo<std::net::SocketAddr>>()
+        .map_or_else(|| "-".to_owned(), |c| c.0.to_string());
+    let refused = match st.hosts.check(req.method(), req.uri(), req.headers()) {
+        Err(e @ HostError::Host(_)) => Some(
+            ApiError::new(
+                StatusCode::MISDIRECTED_REQUEST,
+                "host_not_allowed",
+                e.to_string(),
+            )
+            .into_response(),
+        ),
+        Err(e @ HostError::Origin(_)) => Some(
+            ApiError::new(StatusCode::FORBIDDEN, "origin_not_allowed", e.to_string())
+                .into_response(),
+        ),
+        Ok(()) => match st.access.check(req.method(), req.headers()) {
+            Ok(()) => None,
+            Err(e) => {
+                let kind = match e {
+                    AuthError::Missing => "missing_token",
+                    AuthError::Invalid => "invalid_token",
+                };
+                Some(ApiError::new(StatusCode::UNAUTHORIZED, kind, e.to_string()).into_response())
+            }
+        },
+    };
+    let resp = match refused {
+        Some(r) => r,
+        None => next.run(req).await,
+    };
+    if is_write(&method) {
+        // Never log the Authorization header or the token.
+        let names = resp
+            .extensions()
+            .get::<AuditNames>()
+            .map(|n| n.0.join(","))
+            .unwrap_or_default();
+        let result = if resp.status().is_success() {
+            "accepted"
+        } else {
+            "refused"
+        };
+        tracing::info!(
+            target: "rig_http::audit",
+            remote = %remote,
+            method = %method,
+            path = %path,
+            params = %names,
+            status = resp.status().as_u16(),
+            result,
+            "write {result}"
+        );
     }
+    resp
 }
 
 fn spec_json(s: &ParamSpec) -> Value {
@@ -253,9 +460,8 @@ fn require_json(headers: &HeaderMap) -> Result<(), ApiError> {
     }
 }
 
-fn read_json(headers: &HeaderMap, body: Result<Bytes, BytesRejection>) -> Result<Value, ApiError> {
-    require_json(headers)?;
-    let bytes = body.map_err(|e| {
+fn body_bytes(body: Result<Bytes, BytesRejection>) -> Result<Bytes, ApiError> {
+    body.map_err(|e| {
         if e.status() == StatusCode::PAYLOAD_TOO_LARGE {
             ApiError::new(
                 StatusCode::PAYLOAD_TOO_LARGE,
@@ -265,49 +471,211 @@ fn read_json(headers: &HeaderMap, body: Result<Bytes, BytesRejection>) -> Result
         } else {
             ApiError::new(e.status(), "bad_body", e.body_text())
         }
-    })?;
-    serde_json::from_slice(&bytes).map_err(|e| {
-        ApiError::new(
-            StatusCode::BAD_REQUEST,
-            "malformed_json",
-            format!("malformed JSON: {e}"),
-        )
     })
 }
 
-fn parse_if_match(headers: &HeaderMap) -> Result<Option<u64>, ApiError> {
-    let Some(raw) = headers.get(header::IF_MATCH) else {
-        return Ok(None);
-    };
-    let bad = || {
-        ApiError::new(
-            StatusCode::BAD_REQUEST,
-            "bad_if_match",
-            "If-Match must be a parameter version (e.g. `3` or `\"3\"`) or `*`",
-        )
-    };
-    let s = raw.to_str().map_err(|_| bad())?.trim();
-    if s == "*" {
-        return Ok(None);
+fn malformed(e: serde_json::Error) -> ApiError {
+    ApiError::new(
+        StatusCode::BAD_REQUEST,
+        "malformed_json",
+        format!("malformed JSON: {e}"),
+    )
+}
+
+fn read_json(headers: &HeaderMap, body: Result<Bytes, BytesRejection>) -> Result<Value, ApiError> {
+    require_json(headers)?;
+    let bytes = body_bytes(body)?;
+    serde_json::from_slice(&bytes).map_err(malformed)
+}
+
+/// A top-level JSON value whose object keys are checked for duplicates.
+enum Strict {
+    Object(serde_json::Map<String, Value>),
+    Duplicate(String),
+    Other,
+}
+
+impl<'de> serde::Deserialize<'de> for Strict {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct V;
+        impl<'de> serde::de::Visitor<'de> for V {
+            type Value = Strict;
+            fn expecting(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+                f.write_str("a JSON value")
+            }
+            fn visit_map<A: serde::de::MapAccess<'de>>(self, mut m: A) -> Result<Strict, A::Error> {
+                let mut out = serde_json::Map::new();
+                let mut dup = None;
+                while let Some(k) = m.next_key::<String>()? {
+                    let v: Value = m.next_value()?;
+                    if out.contains_key(&k) {
+                        dup.get_or_insert(k);
+                    } else {
+                        out.insert(k, v);
+                    }
+                }
+                Ok(dup.map_or(Strict::Object(out), Strict::Duplicate))
+            }
+            fn visit_seq<A: serde::de::SeqAccess<'de>>(self, mut s: A) -> Result<Strict, A::Error> {
+                while s.next_element::<serde::de::IgnoredAny>()?.is_some() {}
+                Ok(Strict::Other)
+            }
+            fn visit_bool<E>(self, _: bool) -> Result<Strict, E> {
+                Ok(Strict::Other)
+            }
+            fn visit_i64<E>(self, _: i64) -> Result<Strict, E> {
+                Ok(Strict::Other)
+            }
+            fn visit_u64<E>(self, _: u64) -> Result<Strict, E> {
+                Ok(Strict::Other)
+            }
+            fn visit_f64<E>(self, _: f64) -> Result<Strict, E> {
+                Ok(Strict::Other)
+            }
+            fn visit_str<E>(self, _: &str) -> Result<Strict, E> {
+                Ok(Strict::Other)
+            }
+            fn visit_unit<E>(self) -> Result<Strict, E> {
+                Ok(Strict::Other)
+            }
+        }
+        d.deserialize_any(V)
     }
-    let s = s.strip_prefix("W/").unwrap_or(s);
-    let s = s.trim_matches('"');
-    s.parse::<u64>().map(Some).map_err(|_| bad())
+}
+
+/// `If-Match` per RFC 9110 section 13.1.1: `*` (`Any`) or a list of entity tags, of which only
+/// strong ones can match (`W/` tags never do). A malformed field is a 400.
+#[derive(Debug, PartialEq)]
+enum IfMatch {
+    Absent,
+    Any,
+    /// Versions named by strong tags (other strong tags and weak tags match nothing).
+    Versions(Vec<u64>),
+}
+
+fn bad_if_match() -> ApiError {
+    ApiError::new(
+        StatusCode::BAD_REQUEST,
+        "bad_if_match",
+        "If-Match must be `*` or a list of entity tags such as `\"3\"` (RFC 9110)",
+    )
+}
+
+fn parse_if_match(headers: &HeaderMap) -> Result<IfMatch, ApiError> {
+    let mut versions = Vec::new();
+    let mut any_field = false;
+    for raw in headers.get_all(header::IF_MATCH) {
+        any_field = true;
+        let s = raw.to_str().map_err(|_| bad_if_match())?.trim();
+        if s == "*" {
+            return Ok(IfMatch::Any);
+        }
+        let mut rest = s;
+        loop {
+            rest = rest.trim_start_matches([' ', '\t']);
+            let weak = rest.starts_with("W/");
+            if weak {
+                rest = &rest[2..];
+            }
+            let body = rest.strip_prefix('"').ok_or_else(bad_if_match)?;
+            let end = body.find('"').ok_or_else(bad_if_match)?;
+            let opaque = &body[..end];
+            // etagc = %x21 / %x23-7E / obs-text
+            if !opaque
+                .bytes()
+                .all(|b| b == 0x21 || (0x23..=0x7e).contains(&b) || b >= 0x80)
+            {
+                return Err(bad_if_match());
+            }
+            if !weak {
+                if let Ok(v) = opaque.parse::<u64>() {
+                    if opaque == v.to_string() {
+                        versions.push(v);
+                    }
+                }
+            }
+            rest = body[end + 1..].trim_start_matches([' ', '\t']);
+            if rest.is_empty() {
+                break;
+            }
+            rest = rest.strip_prefix(',').ok_or_else(bad_if_match)?;
+            if rest.trim().is_empty() {
+                break;
+            }
+        }
+    }
+    Ok(if any_field {
+        IfMatch::Versions(versions)
+    } else {
+        IfMatch::Absent
+    })
+}
+
+fn stale(tags: &str, current: u64) -> ApiError {
+    ApiError::new(
+        StatusCode::PRECONDITION_FAILED,
+        "precondition_failed",
+        format!("If-Match version {tags} is stale: the current version is {current}"),
+    )
 }
 
 async fn patch_params<C: ControlPlane, P: ParamSet>(
     State(st): St<C, P>,
     headers: HeaderMap,
     body: Result<Bytes, BytesRejection>,
+) -> Response {
+    let mut names = Vec::new();
+    let mut r = match patch_inner(&st, &headers, body, &mut names).await {
+        Ok(r) => r,
+        Err(e) => e.into_response(),
+    };
+    r.extensions_mut().insert(AuditNames(names));
+    r
+}
+
+async fn patch_inner<C: ControlPlane, P: ParamSet>(
+    st: &AppState<C, P>,
+    headers: &HeaderMap,
+    body: Result<Bytes, BytesRejection>,
+    names: &mut Vec<String>,
 ) -> Result<Response, ApiError> {
-    let v = read_json(&headers, body)?;
-    let if_match = parse_if_match(&headers)?;
-    let Value::Object(batch) = v else {
-        return Err(ApiError::new(
-            StatusCode::BAD_REQUEST,
-            "not_an_object",
-            "body must be a JSON object mapping parameter names to values",
-        ));
+    require_json(headers)?;
+    let bytes = body_bytes(body)?;
+    let batch = match serde_json::from_slice::<Strict>(&bytes).map_err(malformed)? {
+        Strict::Object(m) => m,
+        Strict::Duplicate(k) => {
+            *names = vec![k.clone()];
+            return Err(ApiError {
+                status: StatusCode::UNPROCESSABLE_ENTITY,
+                kind: "duplicate_key",
+                message: format!("parameter `{k}` is given more than once"),
+                details: vec![json!({"name": k, "error": "duplicate_key"})],
+            });
+        }
+        Strict::Other => {
+            return Err(ApiError::new(
+                StatusCode::BAD_REQUEST,
+                "not_an_object",
+                "body must be a JSON object mapping parameter names to values",
+            ))
+        }
+    };
+    *names = batch.keys().cloned().collect();
+    let if_match = match parse_if_match(headers)? {
+        IfMatch::Absent | IfMatch::Any => None,
+        IfMatch::Versions(vs) => {
+            let current = st.params.version();
+            if vs.contains(&current) {
+                Some(current)
+            } else {
+                let shown = match vs.as_slice() {
+                    [v] => v.to_string(),
+                    [] => "(no strong tag naming a version)".to_owned(),
+                    _ => format!("{vs:?}"),
+                };
+                return Err(stale(&shown, current));
+            }
+        }
     };
     match st.params.patch(&batch, if_match).await {
         Ok(out) => {
@@ -315,6 +683,7 @@ async fn patch_params<C: ControlPlane, P: ParamSet>(
                 AppliedAt::Cycle { cycle, time_s } => (Some(cycle), Some(time_s), "cycle"),
                 AppliedAt::NotRunning => (None, None, "not_running"),
                 AppliedAt::Pending => (None, None, "pending"),
+                AppliedAt::Unchanged => (None, None, "unchanged"),
             };
             let body = json!({
                 "version": out.version,
@@ -325,11 +694,9 @@ async fn patch_params<C: ControlPlane, P: ParamSet>(
             });
             Ok((etag(out.version), Json(body)).into_response())
         }
-        Err(PatchError::Conflict { expected, current }) => Err(ApiError::new(
-            StatusCode::PRECONDITION_FAILED,
-            "precondition_failed",
-            format!("If-Match version {expected} is stale: the current version is {current}"),
-        )),
+        Err(PatchError::Conflict { expected, current }) => {
+            Err(stale(&expected.to_string(), current))
+        }
         Err(PatchError::Invalid(b)) => {
             let (status, kind) = if b.only_read_only() {
                 (StatusCode::CONFLICT, "read_only_while_running")

@@ -25,16 +25,21 @@
 mod access;
 mod api;
 mod capture;
+mod host;
 mod openapi;
 mod page;
 pub mod server;
 
 pub use access::{AccessError, AccessPolicy, AuthError};
-pub use api::{router, ApiError, AppState, ControlPlane, MAX_BODY_BYTES, MAX_STREAM_DECIMATION};
+pub use api::{
+    router, ApiError, AppState, ControlPlane, CSP, MAX_BODY_BYTES, MAX_HEADER_BYTES,
+    MAX_STREAM_DECIMATION, MAX_URI_BYTES,
+};
 pub use capture::{
     CaptureError, CaptureHub, CaptureLimits, CaptureRequest, CaptureState, CaptureStatus, Edge,
     RecordingStatus, SampleBlock, SampleSink, SignalInfo, SinkError, TriggerSpec,
 };
+pub use host::{HostError, HostPolicy};
 pub use openapi::{openapi_document, ROUTES};
 pub use server::{serve, HttpOptions, HttpOptionsError, HttpServer, ServeError, TOKEN_ENV};
 

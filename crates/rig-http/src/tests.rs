@@ -1,4 +1,5 @@
 use super::*;
+use crate::host::HostPolicy;
 use axum::body::{Body, Bytes};
 use axum::http::{HeaderMap, Request, StatusCode};
 use axum::Router;
@@ -342,9 +343,15 @@ async fn patch_rejects_bad_requests_with_the_right_status() {
         .unwrap();
     assert_eq!(call(&r.app, req).await.0, StatusCode::BAD_REQUEST);
     assert_eq!(r.params.get(), (Demo::default(), 0));
-    // Matching If-Match, bare or quoted.
+    // A bare version is not an entity tag (RFC 9110): 400.
     let req = patch_req()
         .header("if-match", "0")
+        .body(Body::from(r#"{"kp": 4}"#))
+        .unwrap();
+    assert_eq!(call(&r.app, req).await.0, StatusCode::BAD_REQUEST);
+    // Matching If-Match.
+    let req = patch_req()
+        .header("if-match", "\"0\"")
         .body(Body::from(r#"{"kp": 4}"#))
         .unwrap();
     let (s, h, _) = call(&r.app, req).await;
@@ -504,11 +511,44 @@ async fn status_metrics_signals_openapi_and_page() {
     assert!(h["content-type"].to_str().unwrap().starts_with("text/html"));
     let html = String::from_utf8(b.to_vec()).unwrap();
     assert!(html.contains("<title>test-rig</title>"));
-    assert!(html.contains("<canvas") && html.contains("EventSource") && html.contains("PATCH"));
+    assert!(html.contains("<canvas") && html.contains("src=\"page.js\""));
     assert!(
         !html.contains("src=\"http") && !html.contains("href=\"http"),
         "no external assets"
     );
+    // No inline script or style: the CSP forbids them.
+    assert!(!html.contains("<script>") && !html.contains("style=") && !html.contains("<style"));
+    assert_eq!(h["content-security-policy"], CSP);
+    assert!(h["content-security-policy"]
+        .to_str()
+        .unwrap()
+        .contains("frame-ancestors 'none'"));
+    assert_eq!(h["x-frame-options"], "DENY");
+    assert_eq!(h["x-content-type-options"], "nosniff");
+    assert_eq!(h["referrer-policy"], "no-referrer");
+    let (s, h, b) = call(
+        &r.app,
+        Request::get("/page.js").body(Body::empty()).unwrap(),
+    )
+    .await;
+    assert_eq!(s, StatusCode::OK);
+    assert!(h["content-type"]
+        .to_str()
+        .unwrap()
+        .starts_with("text/javascript"));
+    assert_eq!(h["x-content-type-options"], "nosniff");
+    let js = String::from_utf8(b.to_vec()).unwrap();
+    assert!(js.contains("EventSource") && js.contains("PATCH"));
+    let (s, h, _) = call(
+        &r.app,
+        Request::get("/page.css").body(Body::empty()).unwrap(),
+    )
+    .await;
+    assert_eq!(s, StatusCode::OK);
+    assert!(h["content-type"].to_str().unwrap().starts_with("text/css"));
+    // Security headers on errors and JSON too.
+    let (_, h, _) = call(&r.app, Request::get("/nope").body(Body::empty()).unwrap()).await;
+    assert_eq!(h["x-frame-options"], "DENY");
 }
 
 #[tokio::test]
@@ -889,4 +929,332 @@ async fn spawned_drain_feeds_captures() {
     }
     task.abort();
     assert_eq!(state, "done");
+}
+
+async fn send(app: &Router, req: Request<Body>) -> (StatusCode, Value) {
+    let (s, _, b) = call(app, req).await;
+    (s, serde_json::from_slice(&b).unwrap_or(Value::Null))
+}
+
+#[tokio::test]
+async fn forged_host_and_origin_are_refused() {
+    let r = rig();
+    let base = r.params.get();
+    // Forged Host on a read and on every write: 421 with a JSON error, nothing changes.
+    let (s, v) = send(
+        &r.app,
+        Request::get("/params")
+            .header("host", "evil.example:8701")
+            .body(Body::empty())
+            .unwrap(),
+    )
+    .await;
+    assert_eq!(s, StatusCode::MISDIRECTED_REQUEST, "{v}");
+    assert_eq!(v["error"], "host_not_allowed");
+    let (s, v) = send(
+        &r.app,
+        patch_req()
+            .header("host", "attacker.test")
+            .body(Body::from(r#"{"kp": 9}"#))
+            .unwrap(),
+    )
+    .await;
+    assert_eq!(
+        (s, v["error"].as_str()),
+        (StatusCode::MISDIRECTED_REQUEST, Some("host_not_allowed"))
+    );
+    let cap = json!({"signals": ["ramp"], "length": 10}).to_string();
+    let (s, _) = send(
+        &r.app,
+        Request::post("/captures")
+            .header("host", "attacker.test")
+            .header("content-type", "application/json")
+            .body(Body::from(cap.clone()))
+            .unwrap(),
+    )
+    .await;
+    assert_eq!(s, StatusCode::MISDIRECTED_REQUEST);
+    // Allowed hosts, with and without port.
+    for h in [
+        "localhost",
+        "localhost:8701",
+        "127.0.0.1:8701",
+        "[::1]:8701",
+        "[::1]",
+    ] {
+        let (s, _) = send(
+            &r.app,
+            Request::get("/status")
+                .header("host", h)
+                .body(Body::empty())
+                .unwrap(),
+        )
+        .await;
+        assert_eq!(s, StatusCode::OK, "{h}");
+    }
+    // Cross-origin writes: 403 JSON.
+    for origin in [
+        "http://evil.example",
+        "null",
+        "https://localhost:8701",
+        "http://localhost.evil.example",
+    ] {
+        let (s, v) = send(
+            &r.app,
+            patch_req()
+                .header("host", "localhost:8701")
+                .header("origin", origin)
+                .body(Body::from(r#"{"kp": 9}"#))
+                .unwrap(),
+        )
+        .await;
+        assert_eq!(s, StatusCode::FORBIDDEN, "{origin}: {v}");
+        assert_eq!(v["error"], "origin_not_allowed");
+        let (s, _) = send(
+            &r.app,
+            Request::post("/captures")
+                .header("host", "127.0.0.1:8701")
+                .header("origin", origin)
+                .header("content-type", "application/json")
+                .body(Body::from(cap.clone()))
+                .unwrap(),
+        )
+        .await;
+        assert_eq!(s, StatusCode::FORBIDDEN, "{origin}");
+        let (s, _) = send(
+            &r.app,
+            Request::delete("/captures/1")
+                .header("host", "127.0.0.1:8701")
+                .header("origin", origin)
+                .body(Body::empty())
+                .unwrap(),
+        )
+        .await;
+        assert_eq!(s, StatusCode::FORBIDDEN, "{origin}");
+    }
+    assert_eq!(r.params.get(), base);
+    assert!(r.hub.list().is_empty());
+    // Same-origin write passes; so does a write without Origin (curl).
+    let (s, _) = send(
+        &r.app,
+        patch_req()
+            .header("host", "localhost:8701")
+            .header("origin", "http://localhost:8701")
+            .body(Body::from(r#"{"kp": 9}"#))
+            .unwrap(),
+    )
+    .await;
+    assert_eq!(s, StatusCode::OK);
+    let (s, v) = send(
+        &r.app,
+        Request::post("/captures")
+            .header("host", "127.0.0.1:8701")
+            .header("content-type", "application/json")
+            .body(Body::from(cap))
+            .unwrap(),
+    )
+    .await;
+    assert_eq!(s, StatusCode::CREATED, "{v}");
+    let (s, _) = send(
+        &r.app,
+        Request::delete(format!("/captures/{}", v["id"]))
+            .header("host", "127.0.0.1:8701")
+            .header("origin", "http://127.0.0.1:8701")
+            .body(Body::empty())
+            .unwrap(),
+    )
+    .await;
+    assert_eq!(s, StatusCode::NO_CONTENT);
+}
+
+#[tokio::test]
+async fn allowed_host_names_are_served() {
+    let ch = ParamChannel::new(Demo::default());
+    let (hub, _sink) = CaptureHub::new(sigs().into_iter().take(2).collect(), 64);
+    let st = AppState::new(Control, ch.handle, hub, AccessPolicy::Open, "t")
+        .with_hosts(HostPolicy::new(["rig.lab"]));
+    let app = router(Arc::new(st));
+    let (s, _) = send(
+        &app,
+        patch_req()
+            .header("host", "rig.lab:8701")
+            .header("origin", "http://rig.lab:8701")
+            .body(Body::from(r#"{"kp": 9}"#))
+            .unwrap(),
+    )
+    .await;
+    assert_eq!(s, StatusCode::OK);
+    let (s, _) = send(
+        &app,
+        Request::get("/")
+            .header("host", "other.lab")
+            .body(Body::empty())
+            .unwrap(),
+    )
+    .await;
+    assert_eq!(s, StatusCode::MISDIRECTED_REQUEST);
+}
+
+#[tokio::test]
+async fn duplicate_keys_noop_patches_and_if_match_rules() {
+    let r = rig();
+    let (s, v) = patch(&r.app, r#"{"kp": 4, "kp": 5}"#).await;
+    assert_eq!(s, StatusCode::UNPROCESSABLE_ENTITY, "{v}");
+    assert_eq!(v["error"], "duplicate_key");
+    assert!(v["message"].as_str().unwrap().contains("`kp`"), "{v}");
+    assert_eq!(r.params.get(), (Demo::default(), 0));
+    // No-op: same values -> same version and ETag.
+    let (s, v) = patch(&r.app, r#"{"kp": 2.5, "mode": "position"}"#).await;
+    assert_eq!(s, StatusCode::OK, "{v}");
+    assert_eq!(
+        (v["version"].clone(), v["applied"].clone()),
+        (json!(0), json!("unchanged"))
+    );
+    let (_, v) = patch(&r.app, r#"{"kp": 3}"#).await;
+    assert_eq!(v["version"], 1);
+    let (_, v) = patch(&r.app, r#"{"kp": 3}"#).await;
+    assert_eq!(v["version"], 1);
+    let im = |tag: &str| {
+        patch_req()
+            .header("if-match", tag)
+            .body(Body::from(r#"{"kp": 7}"#))
+            .unwrap()
+    };
+    // Weak tags never match (strong comparison): 412.
+    assert_eq!(
+        call(&r.app, im("W/\"1\"")).await.0,
+        StatusCode::PRECONDITION_FAILED
+    );
+    // Malformed / unbalanced: 400.
+    for bad in ["\"1", "1\"", "\"1\"x", "\"1\",,x", "W/1", "\"a\"b\""] {
+        assert_eq!(
+            call(&r.app, im(bad)).await.0,
+            StatusCode::BAD_REQUEST,
+            "{bad}"
+        );
+    }
+    assert_eq!(r.params.version(), 1);
+    // A list containing the current strong tag matches.
+    assert_eq!(
+        call(&r.app, im("\"7\", W/\"1\", \"1\"")).await.0,
+        StatusCode::OK
+    );
+    assert_eq!(r.params.version(), 2);
+    assert_eq!(call(&r.app, im("*")).await.0, StatusCode::OK);
+}
+
+#[tokio::test]
+async fn every_error_is_json() {
+    let r = rig();
+    let cases = [
+        (
+            Request::get("/nope").body(Body::empty()).unwrap(),
+            StatusCode::NOT_FOUND,
+        ),
+        (
+            Request::put("/params").body(Body::empty()).unwrap(),
+            StatusCode::METHOD_NOT_ALLOWED,
+        ),
+        (
+            Request::get("/stream?decimation=%ZZ")
+                .body(Body::empty())
+                .unwrap(),
+            StatusCode::BAD_REQUEST,
+        ),
+        (
+            Request::get("/params/%FF%FE").body(Body::empty()).unwrap(),
+            StatusCode::BAD_REQUEST,
+        ),
+        (
+            Request::get(format!("/params/{}", "a".repeat(10_000)))
+                .body(Body::empty())
+                .unwrap(),
+            StatusCode::URI_TOO_LONG,
+        ),
+        (
+            Request::get("/status")
+                .header("x-big", "a".repeat(20_000))
+                .body(Body::empty())
+                .unwrap(),
+            StatusCode::REQUEST_HEADER_FIELDS_TOO_LARGE,
+        ),
+    ];
+    for (req, want) in cases {
+        let uri = req.uri().to_string();
+        let (s, h, b) = call(&r.app, req).await;
+        assert_eq!(s, want, "{uri}");
+        assert_eq!(h["content-type"], "application/json", "{uri}");
+        let v: Value = serde_json::from_slice(&b).unwrap();
+        assert!(
+            v["error"].is_string() && v["message"].is_string(),
+            "{uri}: {v}"
+        );
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn cancelled_patches_lose_nothing() {
+    let Rig {
+        app,
+        mut cycle_end,
+        current,
+        params,
+        ..
+    } = rig();
+    let stop = Arc::new(AtomicBool::new(false));
+    let stop2 = stop.clone();
+    let (started_tx, started_rx) = std::sync::mpsc::channel();
+    let cycle = std::thread::spawn(move || {
+        let mut current = current;
+        cycle_end.start(&mut current);
+        started_tx.send(()).unwrap();
+        let mut versions = vec![0u64];
+        let mut n = 0u64;
+        while !stop2.load(Ordering::Relaxed) {
+            if let Some(a) = cycle_end.apply_pending(&mut current, n, n as f64 * 1e-3) {
+                versions.push(a.version);
+            }
+            n += 1;
+            std::thread::sleep(Duration::from_micros(200));
+        }
+        // Drain what is still queued, then report what the cycle runs.
+        for _ in 0..10 {
+            if let Some(a) = cycle_end.apply_pending(&mut current, n, 0.0) {
+                versions.push(a.version);
+            }
+        }
+        cycle_end.stop();
+        (versions, *current, cycle_end.applied_version())
+    });
+    started_rx.recv().unwrap();
+    let mut cancelled = 0;
+    for i in 0..200u32 {
+        let kp = f64::from(i % 90) + 1.0 + f64::from(i) * 1e-6;
+        let req = patch_req()
+            .body(Body::from(format!(r#"{{"kp": {kp}}}"#)))
+            .unwrap();
+        // Dropped after a few hundred microseconds: usually after the handoff, before the ack.
+        let limit = Duration::from_micros(50 + u64::from(i % 7) * 150);
+        if tokio::time::timeout(limit, app.clone().oneshot(req))
+            .await
+            .is_err()
+        {
+            cancelled += 1;
+        }
+    }
+    // Let the cycle pick up the last one.
+    tokio::time::sleep(Duration::from_millis(50)).await;
+    stop.store(true, Ordering::Relaxed);
+    let (versions, running, applied) = cycle.join().unwrap();
+    assert!(cancelled > 0, "no request was cancelled");
+    assert!(
+        versions.windows(2).all(|w| w[0] < w[1]),
+        "versions not strictly increasing: {versions:?}"
+    );
+    let (p, v) = params.get();
+    assert_eq!(v, applied, "GET /params version differs from the cycle's");
+    assert_eq!(p, running, "GET /params differs from what the cycle runs");
+    let (_, body) = get_json(&app, "/params").await;
+    assert_eq!(body["version"], applied);
+    assert_eq!(body["values"]["kp"], json!(running.kp));
 }

@@ -45,6 +45,9 @@ pub enum AppliedAt {
     /// The cycle is running but did not acknowledge within the timeout; the snapshot is queued
     /// and takes effect at a later boundary.
     Pending,
+    /// Every value in the batch equals the current one: nothing was sent and the version did
+    /// not change.
+    Unchanged,
 }
 
 /// The result of a successful [`ParamsHandle::patch`].
@@ -238,75 +241,91 @@ impl<P: ParamSet> ParamsHandle<P> {
         // Acks of snapshots whose patch already gave up; nobody waits for them.
         while w.ack_rx.pop().is_ok() {}
 
-        let (new, version, changed) = {
-            let mut st = self.shared.lock();
-            if let Some(expected) = if_match {
-                if expected != st.version {
-                    return Err(PatchError::Conflict {
-                        expected,
-                        current: st.version,
+        // Validate, and when the cycle runs, hand the snapshot over and record the new value and
+        // version in one critical section, before any await: a caller dropped at any await
+        // below (client gone) leaves `current`/`version` equal to what the cycle will run, and
+        // no version is ever handed out twice.
+        let deadline = tokio::time::Instant::now() + self.cfg.ack_timeout;
+        let mut pending: Option<Snapshot<P>> = None;
+        let (version, changed) = loop {
+            {
+                let mut st = self.shared.lock();
+                if let Some(expected) = if_match {
+                    if expected != st.version {
+                        return Err(PatchError::Conflict {
+                            expected,
+                            current: st.version,
+                        });
+                    }
+                }
+                let running = self.shared.running.load(Ordering::Acquire);
+                // The writer lock is held: nobody else changes `current` meanwhile.
+                let new = apply_batch(&st.current, batch, running)?;
+                let changed = changed_names(&st.current, &new);
+                if changed.is_empty() {
+                    return Ok(PatchOutcome {
+                        version: st.version,
+                        applied: AppliedAt::Unchanged,
+                        changed,
                     });
                 }
-            }
-            let running = self.shared.running.load(Ordering::Acquire);
-            let new = apply_batch(&st.current, batch, running)?;
-            let changed = changed_names(&st.current, &new);
-            if !running {
-                st.current = new;
-                st.version += 1;
-                return Ok(PatchOutcome {
-                    version: st.version,
-                    applied: AppliedAt::NotRunning,
-                    changed,
-                });
-            }
-            (new, st.version + 1, changed)
-        };
-
-        let mut unsent = Some(Snapshot {
-            version,
-            value: Box::new(new.clone()),
-        });
-        let deadline = tokio::time::Instant::now() + self.cfg.ack_timeout;
-        let commit = |st: &mut State<P>, new: P| {
-            st.current = new;
-            st.version = version;
-        };
-        loop {
-            if let Some(s) = unsent.take() {
-                if let Err(rtrb::PushError::Full(s)) = w.snap_tx.push(s) {
-                    unsent = Some(s);
-                }
-            }
-            w.collect_trash();
-            if let Some(a) = find_ack(&mut w.ack_rx, version) {
-                commit(&mut self.shared.lock(), new);
-                return Ok(applied_outcome(a, changed));
-            }
-            if !self.shared.running.load(Ordering::Acquire) {
-                let mut st = self.shared.lock();
-                // Re-check under the lock: `start` sets the flag under it.
-                if !self.shared.running.load(Ordering::Acquire) {
-                    // The cycle may have applied it just before stopping.
-                    if let Some(a) = find_ack(&mut w.ack_rx, version) {
-                        commit(&mut st, new);
-                        return Ok(applied_outcome(a, changed));
-                    }
-                    // A queued snapshot is skipped as stale by `start`/`apply_pending`.
-                    commit(&mut st, new);
+                let version = st.version + 1;
+                if !running {
+                    st.current = new;
+                    st.version = version;
                     return Ok(PatchOutcome {
                         version,
                         applied: AppliedAt::NotRunning,
                         changed,
                     });
                 }
+                let snap = match pending.take() {
+                    Some(mut s) => {
+                        s.version = version;
+                        *s.value = new.clone();
+                        s
+                    }
+                    None => Snapshot {
+                        version,
+                        value: Box::new(new.clone()),
+                    },
+                };
+                match w.snap_tx.push(snap) {
+                    Ok(()) => {
+                        st.current = new;
+                        st.version = version;
+                        break (version, changed);
+                    }
+                    Err(rtrb::PushError::Full(s)) => pending = Some(s),
+                }
+            }
+            // The ring is full (stalled cycle): nothing was handed over yet.
+            w.collect_trash();
+            if tokio::time::Instant::now() >= deadline {
+                return Err(PatchError::Timeout(self.cfg.ack_timeout));
+            }
+            tokio::time::sleep(self.cfg.poll_interval).await;
+        };
+
+        loop {
+            w.collect_trash();
+            if let Some(a) = find_ack(&mut w.ack_rx, version) {
+                return Ok(applied_outcome(a, changed));
+            }
+            if !self.shared.running.load(Ordering::Acquire) {
+                // The cycle may have applied it just before stopping; otherwise the queued
+                // snapshot is skipped as stale by `start` (which copies `current`).
+                if let Some(a) = find_ack(&mut w.ack_rx, version) {
+                    return Ok(applied_outcome(a, changed));
+                }
+                return Ok(PatchOutcome {
+                    version,
+                    applied: AppliedAt::NotRunning,
+                    changed,
+                });
             }
             if tokio::time::Instant::now() >= deadline {
-                if unsent.is_some() {
-                    return Err(PatchError::Timeout(self.cfg.ack_timeout));
-                }
                 // Queued: the cycle will apply it later; the value is the one in force from now.
-                commit(&mut self.shared.lock(), new);
                 return Ok(PatchOutcome {
                     version,
                     applied: AppliedAt::Pending,

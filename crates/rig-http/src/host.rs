@@ -1,0 +1,154 @@
+//! Host and Origin checks against DNS rebinding and cross-site writes.
+//!
+//! A request is served only if its `Host` (or, without one, the URI authority) names an
+//! allowed host: `localhost`, any IP literal (a rebinding attack needs a DNS name the attacker
+//! controls, so IP literals are safe), or a name given with `--http-allow-host`. The port is
+//! not checked. A write (any method but GET/HEAD/OPTIONS) that carries an `Origin` header is
+//! served only if that origin is `http://` + an allowed host; `Origin: null` is refused. A
+//! write without `Origin` (curl, scripts) passes this check.
+
+use axum::http::{header, HeaderMap, Method, Uri};
+use std::net::IpAddr;
+
+/// Which `Host` names are served (see the module docs).
+#[derive(Debug, Clone, PartialEq, Eq, Default)]
+pub struct HostPolicy {
+    /// Extra DNS names (lower case, without port), e.g. `rig-bench.local`.
+    pub names: Vec<String>,
+}
+
+/// Why a request was refused by the host policy.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum HostError {
+    /// The `Host` header names a host this server does not answer for.
+    #[error("host `{0}` is not served here (allowed: localhost, IP literals and --http-allow-host names)")]
+    Host(String),
+    /// A write came from a page of another origin.
+    #[error(
+        "writes from origin `{0}` are refused (only this server's own http origins may write)"
+    )]
+    Origin(String),
+}
+
+/// Splits `host[:port]` / `[v6][:port]` and returns the host part, lower case.
+fn host_part(authority: &str) -> Option<String> {
+    let a = authority.trim();
+    if a.is_empty() || a.contains(['/', '@', ' ', '?', '#']) {
+        return None;
+    }
+    let host = if let Some(rest) = a.strip_prefix('[') {
+        let (h, after) = rest.split_once(']')?;
+        if !(after.is_empty() || valid_port(after.strip_prefix(':')?)) {
+            return None;
+        }
+        h.parse::<std::net::Ipv6Addr>().ok()?;
+        return Some(format!("[{}]", h.to_ascii_lowercase()));
+    } else {
+        match a.rsplit_once(':') {
+            Some((h, p)) if valid_port(p) => h,
+            Some(_) => return None,
+            None => a,
+        }
+    };
+    Some(host.trim_end_matches('.').to_ascii_lowercase())
+}
+
+fn valid_port(p: &str) -> bool {
+    !p.is_empty() && p.len() <= 5 && p.bytes().all(|b| b.is_ascii_digit())
+}
+
+impl HostPolicy {
+    /// A policy allowing `names` besides localhost and IP literals.
+    pub fn new<I: IntoIterator<Item = S>, S: AsRef<str>>(names: I) -> Self {
+        Self {
+            names: names
+                .into_iter()
+                .filter_map(|n| host_part(n.as_ref()))
+                .collect(),
+        }
+    }
+
+    /// Whether `authority` (`host[:port]`) names an allowed host.
+    pub fn allows(&self, authority: &str) -> bool {
+        let Some(h) = host_part(authority) else {
+            return false;
+        };
+        if h == "localhost" || h.parse::<IpAddr>().is_ok() || self.names.contains(&h) {
+            return true;
+        }
+        h.strip_prefix('[')
+            .and_then(|x| x.strip_suffix(']'))
+            .is_some_and(|x| x.parse::<IpAddr>().is_ok())
+    }
+
+    /// Checks one request's `Host` and, for writes, its `Origin`.
+    pub fn check(&self, method: &Method, uri: &Uri, headers: &HeaderMap) -> Result<(), HostError> {
+        let host = match headers.get(header::HOST) {
+            Some(v) => Some(
+                v.to_str()
+                    .map_err(|_| HostError::Host("<not ASCII>".into()))?
+                    .to_owned(),
+            ),
+            None => uri.authority().map(|a| a.as_str().to_owned()),
+        };
+        if let Some(h) = host {
+            if !self.allows(&h) {
+                return Err(HostError::Host(h));
+            }
+        }
+        if matches!(*method, Method::GET | Method::HEAD | Method::OPTIONS) {
+            return Ok(());
+        }
+        let Some(origin) = headers.get(header::ORIGIN) else {
+            return Ok(());
+        };
+        let o = origin
+            .to_str()
+            .map_err(|_| HostError::Origin("<not ASCII>".into()))?;
+        let ok = o
+            .strip_prefix("http://")
+            .is_some_and(|rest| !rest.ends_with('/') && self.allows(rest));
+        if ok {
+            Ok(())
+        } else {
+            Err(HostError::Origin(o.to_owned()))
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn hosts() {
+        let p = HostPolicy::new(["Rig.Local"]);
+        for ok in [
+            "localhost",
+            "localhost:8701",
+            "127.0.0.1",
+            "127.0.0.1:8701",
+            "[::1]",
+            "[::1]:8701",
+            "rig.local:80",
+            "RIG.LOCAL",
+            "10.0.0.5:1",
+        ] {
+            assert!(p.allows(ok), "{ok}");
+        }
+        for bad in [
+            "evil.example",
+            "evil.example:8701",
+            "localhost.evil.example",
+            "127.0.0.1.nip.io",
+            "",
+            "[::1",
+            "[::1]x",
+            "localhost:",
+            "localhost:abc",
+            "a@localhost",
+        ] {
+            assert!(!p.allows(bad), "{bad}");
+        }
+    }
+}
