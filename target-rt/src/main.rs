@@ -80,6 +80,25 @@ enum Command {
     /// Run one of the paper's experiments against a lockstep plant and write CSV, plots and
     /// metrics.json into --out.
     Experiment(ExperimentArgs),
+    /// Print the force estimate against the emulated sensor and the truth over every load
+    /// plateau of a finished run (any load spec; plateaus are found in the truth).
+    Summarize(SummarizeArgs),
+}
+
+#[derive(clap::Args, Debug)]
+struct SummarizeArgs {
+    /// target-rt's capture of the run (`--capture`).
+    #[arg(long)]
+    capture: PathBuf,
+    /// plant-emulator's truth of the run (`--truth`).
+    #[arg(long)]
+    truth: PathBuf,
+    /// Cycle period of the run (us).
+    #[arg(long, default_value_t = 1000, value_parser = clap::value_parser!(u64).range(100..=100_000))]
+    period_us: u64,
+    /// Also write the rows as JSON here.
+    #[arg(long)]
+    json: Option<PathBuf>,
 }
 
 #[derive(clap::Args, Debug)]
@@ -163,8 +182,22 @@ fn main() {
 /// Runs and returns the exit code (documented in `target_rt::report::exit` and the README).
 fn real_main() -> Result<i32> {
     let cli = Cli::parse();
-    if let Some(Command::Experiment(a)) = cli.command {
-        return experiment(a).map(|()| 0);
+    match cli.command {
+        Some(Command::Experiment(a)) => return experiment(a).map(|()| 0),
+        Some(Command::Summarize(a)) => {
+            let rows = target_rt::experiment::summary::summarize_files(
+                &a.capture,
+                &a.truth,
+                a.period_us as f64 * 1e-6,
+            )?;
+            print!("{}", target_rt::experiment::summary::render(&rows));
+            if let Some(path) = a.json {
+                std::fs::write(&path, serde_json::to_string_pretty(&rows)?)
+                    .with_context(|| format!("writing {}", path.display()))?;
+            }
+            return Ok(0);
+        }
+        None => {}
     }
     if let Some(cpu) = cli.cpu {
         // Before any other thread starts, so that they inherit the mask.

@@ -79,7 +79,7 @@ pub fn plateaus(
         if ends {
             if i - start >= min_len {
                 let a = start + skip;
-                let b = (a + len).min(i);
+                let b = a.saturating_add(len).min(i);
                 if b > a {
                     out.push((a, b));
                 }

@@ -10,6 +10,7 @@
 pub mod data;
 pub mod metrics;
 pub mod plot;
+pub mod summary;
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
