@@ -26,6 +26,42 @@ pub const MAX_BODY_BYTES: usize = 64 * 1024;
 /// Largest decimation `GET /stream` accepts.
 pub const MAX_STREAM_DECIMATION: u64 = 1_000_000;
 
+/// Bounds of the HTTP side, with their defaults (see `docs/http-api.md`).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct HttpLimits {
+    /// Connections open at once; more are closed at once after accept. Default 64.
+    pub max_connections: usize,
+    /// Concurrent `GET /stream` clients; more get 503. Default 8.
+    pub max_sse_streams: usize,
+    /// Sample events queued per SSE stream; beyond it samples are skipped and a `lagged`
+    /// event says how many. Default 1024.
+    pub sse_queue_events: usize,
+    /// Time for a client to send a request head. Default 10 s.
+    pub header_read_timeout: std::time::Duration,
+    /// A connection that moves no byte either way for this long is dropped (a stalled or
+    /// non-reading client). Longer than the SSE keep-alive (15 s). Default 60 s.
+    pub idle_timeout: std::time::Duration,
+    /// Time for a client to send a whole request body. Default 10 s.
+    pub body_timeout: std::time::Duration,
+    /// Memory all captures of the process may hold together (bytes); a `POST /captures`
+    /// beyond it gets 507. Default 256 MiB.
+    pub capture_memory_bytes: usize,
+}
+
+impl Default for HttpLimits {
+    fn default() -> Self {
+        Self {
+            max_connections: 64,
+            max_sse_streams: 8,
+            sse_queue_events: 1024,
+            header_read_timeout: std::time::Duration::from_secs(10),
+            idle_timeout: std::time::Duration::from_secs(60),
+            body_timeout: std::time::Duration::from_secs(10),
+            capture_memory_bytes: 256 << 20,
+        }
+    }
+}
+
 /// What a process provides to the HTTP control plane. Methods are called from async handlers,
 /// so they must be quick and must not block (read atomics or a snapshot).
 pub trait ControlPlane: Send + Sync + 'static {
@@ -53,6 +89,9 @@ pub struct AppState<C, P> {
     pub title: String,
     /// Which `Host` / `Origin` values are served (default: localhost and IP literals).
     pub hosts: HostPolicy,
+    /// Bounds (SSE streams, body timeout; the server uses the rest).
+    pub limits: HttpLimits,
+    sse_slots: Arc<tokio::sync::Semaphore>,
 }
 
 impl<C: ControlPlane, P: ParamSet> AppState<C, P> {
@@ -80,7 +119,18 @@ impl<C: ControlPlane, P: ParamSet> AppState<C, P> {
             access,
             title: title.to_owned(),
             hosts: HostPolicy::default(),
+            sse_slots: Arc::new(tokio::sync::Semaphore::new(
+                HttpLimits::default().max_sse_streams,
+            )),
+            limits: HttpLimits::default(),
         }
+    }
+
+    /// The same state with other limits.
+    pub fn with_limits(mut self, limits: HttpLimits) -> Self {
+        self.sse_slots = Arc::new(tokio::sync::Semaphore::new(limits.max_sse_streams));
+        self.limits = limits;
+        self
     }
 
     /// The same state with another host policy.
@@ -353,6 +403,35 @@ async fn auth<C: ControlPlane, P: ParamSet>(
     };
     let resp = match refused {
         Some(r) => r,
+        None if is_write(&method) => {
+            // Read the (small, bounded) body within the body timeout: a client that stalls
+            // mid-body does not hold a handler.
+            let (parts, body) = req.into_parts();
+            let limit = MAX_BODY_BYTES + 1;
+            match tokio::time::timeout(st.limits.body_timeout, axum::body::to_bytes(body, limit))
+                .await
+            {
+                Err(_) => ApiError::new(
+                    StatusCode::REQUEST_TIMEOUT,
+                    "body_timeout",
+                    format!(
+                        "the request body did not arrive within {:?}",
+                        st.limits.body_timeout
+                    ),
+                )
+                .into_response(),
+                Ok(Err(_)) => ApiError::new(
+                    StatusCode::PAYLOAD_TOO_LARGE,
+                    "payload_too_large",
+                    format!("request body exceeds {MAX_BODY_BYTES} bytes"),
+                )
+                .into_response(),
+                Ok(Ok(b)) => {
+                    next.run(Request::from_parts(parts, axum::body::Body::from(b)))
+                        .await
+                }
+            }
+        }
         None => next.run(req).await,
     };
     if is_write(&method) {
@@ -863,31 +942,89 @@ async fn delete_capture<C: ControlPlane, P: ParamSet>(
     Ok(StatusCode::NO_CONTENT)
 }
 
-struct StreamState {
+pub(crate) struct StreamState {
     rx: broadcast::Receiver<Arc<SampleBlock>>,
     cols: Vec<usize>,
     decimation: u64,
     phase: u64,
     queue: VecDeque<Event>,
+    cap: usize,
+    /// Samples not sent since the last `lagged` event.
+    pub(crate) skipped: u64,
+    last_cycle: Option<u64>,
+    _slot: tokio::sync::OwnedSemaphorePermit,
 }
 
 impl StreamState {
+    /// Samples (after decimation) among `records` records that are skipped; advances the phase.
+    pub(crate) fn skip_records(&mut self, records: u64) {
+        let d = self.decimation;
+        let k0 = (d - self.phase) % d;
+        if records > k0 {
+            self.skipped += (records - 1 - k0) / d + 1;
+        }
+        self.phase = (self.phase + records % d) % d;
+    }
+
     fn enqueue(&mut self, b: &SampleBlock) {
+        // Records lost between blocks (the broadcast lagged): count their samples.
+        if let (Some(last), Some(&first)) = (self.last_cycle, b.cycles.first()) {
+            if first > last + 1 {
+                self.skip_records(first - last - 1);
+            }
+        }
         for i in 0..b.len() {
             if self.phase == 0 {
-                let row = b.row(i);
-                let vals: Vec<Value> = self
-                    .cols
-                    .iter()
-                    .map(|&c| json!(row.get(c).copied().unwrap_or(f64::NAN)))
-                    .collect();
-                let data = json!({"cycle": b.cycles[i], "time_s": b.times[i], "values": vals});
-                self.queue
-                    .push_back(Event::default().event("sample").data(data.to_string()));
+                let sample_events = self.queue.len();
+                if sample_events >= self.cap {
+                    self.skipped += 1;
+                } else {
+                    if self.skipped > 0 {
+                        self.queue.push_back(lagged_event(self.skipped));
+                        self.skipped = 0;
+                    }
+                    let row = b.row(i);
+                    let vals: Vec<Value> = self
+                        .cols
+                        .iter()
+                        .map(|&c| json!(row.get(c).copied().unwrap_or(f64::NAN)))
+                        .collect();
+                    let data = json!({"cycle": b.cycles[i], "time_s": b.times[i], "values": vals});
+                    self.queue
+                        .push_back(Event::default().event("sample").data(data.to_string()));
+                }
             }
             self.phase = (self.phase + 1) % self.decimation;
         }
+        if let Some(&c) = b.cycles.last() {
+            self.last_cycle = Some(c);
+        }
     }
+}
+
+#[cfg(test)]
+pub(crate) fn test_stream_state(
+    decimation: u64,
+    slot: tokio::sync::OwnedSemaphorePermit,
+) -> StreamState {
+    let (_tx, rx) = broadcast::channel(1);
+    StreamState {
+        rx,
+        cols: Vec::new(),
+        decimation,
+        phase: 0,
+        queue: VecDeque::new(),
+        cap: 1,
+        skipped: 0,
+        last_cycle: None,
+        _slot: slot,
+    }
+}
+
+fn lagged_event(skipped: u64) -> Event {
+    Event::default()
+        .event("lagged")
+        .data(json!({"skipped_samples": skipped}).to_string())
 }
 
 async fn stream<C: ControlPlane, P: ParamSet>(
@@ -926,6 +1063,16 @@ async fn stream<C: ControlPlane, P: ParamSet>(
                 )
             })?,
     };
+    let slot = st.sse_slots.clone().try_acquire_owned().map_err(|_| {
+        ApiError::new(
+            StatusCode::SERVICE_UNAVAILABLE,
+            "too_many_streams",
+            format!(
+                "{} live streams are open; close one or try later",
+                st.limits.max_sse_streams
+            ),
+        )
+    })?;
     let meta = Event::default()
         .event("meta")
         .data(json!({"signals": names, "decimation": decimation}).to_string());
@@ -935,19 +1082,24 @@ async fn stream<C: ControlPlane, P: ParamSet>(
         decimation,
         phase: 0,
         queue: VecDeque::from([meta]),
+        cap: st.limits.sse_queue_events.max(1),
+        skipped: 0,
+        last_cycle: None,
+        _slot: slot,
     };
     let events = futures_util::stream::unfold(state, |mut s| async move {
         loop {
             if let Some(e) = s.queue.pop_front() {
                 return Some((Ok::<Event, Infallible>(e), s));
             }
+            if s.skipped > 0 {
+                let n = std::mem::take(&mut s.skipped);
+                return Some((Ok(lagged_event(n)), s));
+            }
             match s.rx.recv().await {
                 Ok(block) => s.enqueue(&block),
-                Err(broadcast::error::RecvError::Lagged(n)) => s.queue.push_back(
-                    Event::default()
-                        .event("lagged")
-                        .data(json!({"skipped_blocks": n}).to_string()),
-                ),
+                // The gap is counted from the cycle numbers of the next block.
+                Err(broadcast::error::RecvError::Lagged(_)) => {}
                 Err(broadcast::error::RecvError::Closed) => return None,
             }
         }

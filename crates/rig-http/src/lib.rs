@@ -32,7 +32,7 @@ pub mod server;
 
 pub use access::{AccessError, AccessPolicy, AuthError};
 pub use api::{
-    router, ApiError, AppState, ControlPlane, CSP, MAX_BODY_BYTES, MAX_HEADER_BYTES,
+    router, ApiError, AppState, ControlPlane, HttpLimits, CSP, MAX_BODY_BYTES, MAX_HEADER_BYTES,
     MAX_STREAM_DECIMATION, MAX_URI_BYTES,
 };
 pub use capture::{

@@ -1,14 +1,21 @@
-//! Serving the router for a process: `--http` / `--http-token` parsing and a one-worker tokio
+//! Serving the router for a process: `--http` / `--http-token` / `--http-token-file` /
+//! `--http-allow-host` parsing, a bounded accept loop with timeouts, and a one-worker tokio
 //! runtime whose threads are apart from the cycle. Both processes use this; only their default
 //! address, title and control plane differ.
 
 use std::net::SocketAddr;
+use std::pin::Pin;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
-use std::time::Duration;
+use std::task::{Context, Poll};
+use std::time::{Duration, Instant};
 
 use rig_params::{ParamSet, ParamsHandle};
+use tokio::io::{AsyncRead, AsyncWrite, ReadBuf};
 
-use crate::{router, AccessError, AccessPolicy, AppState, CaptureHub, ControlPlane};
+use crate::{
+    router, AccessError, AccessPolicy, AppState, CaptureHub, ControlPlane, HostPolicy, HttpLimits,
+};
 
 /// Environment variable read for the bearer token when `--http-token` is not given.
 pub const TOKEN_ENV: &str = "RIG_HTTP_TOKEN";
@@ -23,6 +30,10 @@ pub struct HttpOptions {
     /// If binding fails, warn and run without HTTP instead of failing (used for the default
     /// address, so that several processes on one machine still run).
     pub optional: bool,
+    /// DNS names served besides `localhost` and IP literals (`--http-allow-host NAME`).
+    pub allowed_hosts: Vec<String>,
+    /// Connection, stream, timeout and memory bounds.
+    pub limits: HttpLimits,
 }
 
 /// Why `--http` / `--http-token` were refused.
@@ -34,6 +45,33 @@ pub enum HttpOptionsError {
     /// A bad token, or a non-loopback address without one.
     #[error("--http-token")]
     Access(#[from] AccessError),
+    /// `--http-token-file` could not be read or holds no token.
+    #[error("--http-token-file {path}: {reason}")]
+    TokenFile { path: String, reason: String },
+}
+
+/// Reads a bearer token from `path`: the file's content without surrounding whitespace
+/// (a trailing newline is fine). Fails on an unreadable or empty file.
+pub fn read_token_file(path: &str) -> Result<String, HttpOptionsError> {
+    let err = |reason: String| HttpOptionsError::TokenFile {
+        path: path.to_owned(),
+        reason,
+    };
+    let text = std::fs::read_to_string(path).map_err(|e| err(e.to_string()))?;
+    let t = text.trim();
+    if t.is_empty() {
+        return Err(err("the file is empty".into()));
+    }
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        if let Ok(m) = std::fs::metadata(path) {
+            if m.permissions().mode() & 0o077 != 0 {
+                tracing::warn!(path, "the token file is readable by group or others");
+            }
+        }
+    }
+    Ok(t.to_owned())
 }
 
 /// Why serving could not start.
@@ -71,6 +109,18 @@ impl HttpOptions {
         token: Option<String>,
         default_addr: &str,
     ) -> Result<Option<Self>, HttpOptionsError> {
+        Self::from_cli_full(http, token, None, &[], default_addr)
+    }
+
+    /// As [`HttpOptions::from_cli`], with `--http-token-file PATH` (used when `--http-token`
+    /// is not given; before [`TOKEN_ENV`]) and `--http-allow-host NAME` (repeatable).
+    pub fn from_cli_full(
+        http: Option<&str>,
+        token: Option<String>,
+        token_file: Option<&str>,
+        allow_hosts: &[String],
+        default_addr: &str,
+    ) -> Result<Option<Self>, HttpOptionsError> {
         let optional = http.is_none();
         let given = http.unwrap_or(default_addr);
         let Some(addr) = parse_http_addr(given).ok_or_else(|| HttpOptionsError::InvalidAddr {
@@ -80,12 +130,18 @@ impl HttpOptions {
         else {
             return Ok(None);
         };
-        let token = token.or_else(|| std::env::var(TOKEN_ENV).ok().filter(|t| !t.is_empty()));
+        let token = match (token, token_file) {
+            (Some(t), _) => Some(t),
+            (None, Some(path)) => Some(read_token_file(path)?),
+            (None, None) => std::env::var(TOKEN_ENV).ok().filter(|t| !t.is_empty()),
+        };
         AccessPolicy::for_bind(addr, token.clone())?;
         Ok(Some(HttpOptions {
             addr,
             token,
             optional,
+            allowed_hosts: allow_hosts.to_vec(),
+            limits: HttpLimits::default(),
         }))
     }
 }
@@ -144,20 +200,146 @@ pub fn serve<C: ControlPlane, P: ParamSet>(
         .thread_name("http")
         .enable_all()
         .build()?;
-    let state = Arc::new(AppState::new(control, params, hub.clone(), access, title));
-    let title_owned = title.to_owned();
+    let state = Arc::new(
+        AppState::new(control, params, hub.clone(), access, title)
+            .with_hosts(HostPolicy::new(&opts.allowed_hosts))
+            .with_limits(opts.limits.clone()),
+    );
+    let limits = opts.limits.clone();
     runtime.block_on(async {
         hub.spawn_drain(Duration::from_millis(10));
         let listener = tokio::net::TcpListener::from_std(listener)?;
-        tokio::spawn(async move {
-            if let Err(e) = axum::serve(listener, router(state)).await {
-                eprintln!("{title_owned}: HTTP server stopped: {e}");
-            }
-        });
+        tokio::spawn(accept_loop(listener, router(state), limits));
         Ok::<(), std::io::Error>(())
     })?;
     eprintln!("{title}: HTTP on http://{addr}/");
     Ok(Some(HttpServer { runtime, addr }))
+}
+
+/// Accepts connections: at most `max_connections` at once (more are closed at once), each
+/// served by hyper's HTTP/1.1 with `header_read_timeout`, and dropped after `idle_timeout`
+/// without a byte read or written (a stalled or non-reading client).
+pub async fn accept_loop(listener: tokio::net::TcpListener, app: axum::Router, limits: HttpLimits) {
+    use tower::ServiceExt;
+    let slots = Arc::new(tokio::sync::Semaphore::new(limits.max_connections.max(1)));
+    loop {
+        let (stream, remote) = match listener.accept().await {
+            Ok(x) => x,
+            Err(e) => {
+                // EMFILE and the like: back off instead of spinning.
+                tracing::warn!("HTTP accept: {e}");
+                tokio::time::sleep(Duration::from_millis(50)).await;
+                continue;
+            }
+        };
+        let Ok(permit) = slots.clone().try_acquire_owned() else {
+            tracing::warn!(%remote, "HTTP connection refused: {} connections open", limits.max_connections);
+            drop(stream);
+            continue;
+        };
+        let app = app.clone();
+        let limits = limits.clone();
+        tokio::spawn(async move {
+            let _permit = permit;
+            let _ = stream.set_nodelay(true);
+            let start = Instant::now();
+            let last = Arc::new(AtomicU64::new(0));
+            let io = hyper_util::rt::TokioIo::new(Tracked {
+                inner: stream,
+                start,
+                last: last.clone(),
+            });
+            let svc = hyper::service::service_fn(
+                move |mut req: hyper::Request<hyper::body::Incoming>| {
+                    req.extensions_mut()
+                        .insert(axum::extract::ConnectInfo(remote));
+                    app.clone().oneshot(req.map(axum::body::Body::new))
+                },
+            );
+            let conn = hyper::server::conn::http1::Builder::new()
+                .timer(hyper_util::rt::TokioTimer::new())
+                .header_read_timeout(limits.header_read_timeout)
+                .serve_connection(io, svc);
+            tokio::pin!(conn);
+            let idle = limits.idle_timeout;
+            let mut tick = tokio::time::interval((idle / 4).max(Duration::from_millis(10)));
+            loop {
+                tokio::select! {
+                    _ = conn.as_mut() => break,
+                    _ = tick.tick() => {
+                        let quiet = start.elapsed().saturating_sub(Duration::from_millis(last.load(Ordering::Relaxed)));
+                        if quiet >= idle {
+                            tracing::info!(%remote, "HTTP connection dropped: idle for {quiet:?}");
+                            break;
+                        }
+                    }
+                }
+            }
+        });
+    }
+}
+
+/// A stream that records when it last moved a byte.
+struct Tracked {
+    inner: tokio::net::TcpStream,
+    start: Instant,
+    last: Arc<AtomicU64>,
+}
+
+impl Tracked {
+    fn touch(&self) {
+        self.last
+            .store(self.start.elapsed().as_millis() as u64, Ordering::Relaxed);
+    }
+}
+
+impl AsyncRead for Tracked {
+    fn poll_read(
+        mut self: Pin<&mut Self>,
+        cx: &mut Context<'_>,
+        buf: &mut ReadBuf<'_>,
+    ) -> Poll<std::io::Result<()>> {
+        let before = buf.filled().len();
+        let r = Pin::new(&mut self.inner).poll_read(cx, buf);
+        if matches!(r, Poll::Ready(Ok(()))) && buf.filled().len() > before {
+            self.touch();
+        }
+        r
+    }
+}
+
+impl AsyncWrite for Tracked {
+    fn poll_write(
+        mut self: Pin<&mut Self>,
+        cx: &mut Context<'_>,
+        data: &[u8],
+    ) -> Poll<std::io::Result<usize>> {
+        let r = Pin::new(&mut self.inner).poll_write(cx, data);
+        if matches!(r, Poll::Ready(Ok(n)) if n > 0) {
+            self.touch();
+        }
+        r
+    }
+    fn poll_flush(mut self: Pin<&mut Self>, cx: &mut Context<'_>) -> Poll<std::io::Result<()>> {
+        Pin::new(&mut self.inner).poll_flush(cx)
+    }
+    fn poll_shutdown(mut self: Pin<&mut Self>, cx: &mut Context<'_>) -> Poll<std::io::Result<()>> {
+        Pin::new(&mut self.inner).poll_shutdown(cx)
+    }
+    fn poll_write_vectored(
+        mut self: Pin<&mut Self>,
+        cx: &mut Context<'_>,
+        bufs: &[std::io::IoSlice<'_>],
+    ) -> Poll<std::io::Result<usize>> {
+        let r = Pin::new(&mut self.inner).poll_write_vectored(cx, bufs);
+        if matches!(r, Poll::Ready(Ok(n)) if n > 0) {
+            self.touch();
+        }
+        r
+    }
+    fn is_write_vectored(&self) -> bool {
+        self.inner.is_write_vectored()
+    }
 }
 
 #[cfg(test)]
@@ -197,6 +379,32 @@ mod tests {
             HttpOptions::from_cli(Some("0.0.0.0:1"), None, d),
             Err(HttpOptionsError::Access(AccessError::TokenRequired(_)))
         ));
+        // Token file: trimmed; an empty or missing file is refused; --http-token wins.
+        let dir = std::env::temp_dir().join(format!("rig-http-token-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let f = dir.join("token");
+        std::fs::write(&f, "s3cret-from-file\n").unwrap();
+        let fp = f.to_str().unwrap();
+        let hosts = vec!["rig.lab".to_owned()];
+        let o = HttpOptions::from_cli_full(Some("0.0.0.0:1"), None, Some(fp), &hosts, d)
+            .unwrap()
+            .unwrap();
+        assert_eq!(o.token.as_deref(), Some("s3cret-from-file"));
+        assert_eq!(o.allowed_hosts, hosts);
+        let o = HttpOptions::from_cli_full(Some("0.0.0.0:1"), Some("cli".into()), Some(fp), &[], d)
+            .unwrap()
+            .unwrap();
+        assert_eq!(o.token.as_deref(), Some("cli"));
+        std::fs::write(&f, " \n").unwrap();
+        assert!(matches!(
+            HttpOptions::from_cli_full(Some("0.0.0.0:1"), None, Some(fp), &[], d),
+            Err(HttpOptionsError::TokenFile { .. })
+        ));
+        assert!(matches!(
+            HttpOptions::from_cli_full(None, None, Some("/nonexistent/token"), &[], d),
+            Err(HttpOptionsError::TokenFile { .. })
+        ));
+        std::fs::remove_dir_all(&dir).unwrap();
         assert!(
             HttpOptions::from_cli(Some("0.0.0.0:1"), Some("s3cret".into()), d)
                 .unwrap()

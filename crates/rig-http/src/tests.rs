@@ -1258,3 +1258,167 @@ async fn cancelled_patches_lose_nothing() {
     assert_eq!(body["version"], applied);
     assert_eq!(body["values"]["kp"], json!(running.kp));
 }
+
+fn rig_limited(limits: HttpLimits) -> (Router, SampleSink, CaptureHub) {
+    let ch = ParamChannel::new(Demo::default());
+    let (hub, sink) = CaptureHub::new(sigs().into_iter().take(2).collect(), 1024);
+    let st =
+        AppState::new(Control, ch.handle, hub.clone(), AccessPolicy::Open, "t").with_limits(limits);
+    (router(Arc::new(st)), sink, hub)
+}
+
+#[tokio::test]
+async fn sse_streams_are_bounded_and_lagged_events_count_samples() {
+    let (app, mut sink, hub) = rig_limited(HttpLimits {
+        max_sse_streams: 2,
+        sse_queue_events: 5,
+        ..HttpLimits::default()
+    });
+    let open = || async {
+        app.clone()
+            .oneshot(
+                Request::get("/stream?signals=ramp")
+                    .body(Body::empty())
+                    .unwrap(),
+            )
+            .await
+            .unwrap()
+    };
+    let a = open().await;
+    let b = open().await;
+    assert_eq!((a.status(), b.status()), (StatusCode::OK, StatusCode::OK));
+    let c = open().await;
+    assert_eq!(c.status(), StatusCode::SERVICE_UNAVAILABLE);
+    let v: Value =
+        serde_json::from_slice(&c.into_body().collect().await.unwrap().to_bytes()).unwrap();
+    assert_eq!(v["error"], "too_many_streams");
+    drop(b);
+    let mut body = a.into_body();
+    assert!(next_event(&mut body).await.starts_with("event: meta"));
+    let b = open().await;
+    assert_eq!(b.status(), StatusCode::OK, "a closed stream frees its slot");
+    // 20 records at once into a queue of 5: 5 samples, then `lagged` with 15 skipped.
+    push_cycles(&mut sink, 0..20);
+    hub.drain_now();
+    for c in 0..5 {
+        let ev = next_event(&mut body).await;
+        assert!(ev.contains(&format!("\"cycle\":{c},")), "{ev}");
+    }
+    let ev = next_event(&mut body).await;
+    assert!(ev.starts_with("event: lagged"), "{ev}");
+    assert!(ev.contains(r#"{"skipped_samples":15}"#), "{ev}");
+    push_cycles(&mut sink, 20..21);
+    hub.drain_now();
+    assert!(next_event(&mut body).await.contains("\"cycle\":20,"));
+}
+
+#[test]
+fn lagged_gap_counts_decimated_samples() {
+    // A gap of cycles between blocks (broadcast lag) is reported in samples after decimation.
+    let slot = Arc::new(tokio::sync::Semaphore::new(1))
+        .try_acquire_owned()
+        .unwrap();
+    let mut s = crate::api::test_stream_state(3, slot);
+    // phase 0: records 0..10 contain samples at 0,3,6,9 -> 4
+    s.skip_records(10);
+    assert_eq!(s.skipped, 4);
+    // phase now 1: 5 records at phases 1,2,0,1,2 -> 1 sample
+    s.skip_records(5);
+    assert_eq!(s.skipped, 5);
+    s.skip_records(1);
+    assert_eq!(s.skipped, 6, "phase 0 again");
+}
+
+async fn serve_test(limits: HttpLimits) -> std::net::SocketAddr {
+    let (app, _sink, _hub) = rig_limited(limits.clone());
+    let l = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let addr = l.local_addr().unwrap();
+    tokio::spawn(crate::server::accept_loop(l, app, limits));
+    addr
+}
+
+async fn read_all(s: &mut tokio::net::TcpStream, within: Duration) -> Option<String> {
+    use tokio::io::AsyncReadExt;
+    let mut buf = Vec::new();
+    match tokio::time::timeout(within, s.read_to_end(&mut buf)).await {
+        Ok(_) => Some(String::from_utf8_lossy(&buf).into_owned()),
+        Err(_) => None,
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn stalled_clients_are_dropped_and_connections_bounded() {
+    use tokio::io::AsyncWriteExt;
+    let limits = HttpLimits {
+        max_connections: 3,
+        header_read_timeout: Duration::from_millis(300),
+        idle_timeout: Duration::from_millis(600),
+        body_timeout: Duration::from_millis(300),
+        ..HttpLimits::default()
+    };
+    let addr = serve_test(limits).await;
+    // A client that never finishes its request head is closed after the header-read timeout.
+    let t0 = std::time::Instant::now();
+    let mut slow = tokio::net::TcpStream::connect(addr).await.unwrap();
+    slow.write_all(b"GET /status HTTP/1.1\r\nHost: local")
+        .await
+        .unwrap();
+    let _ = read_all(&mut slow, Duration::from_secs(3))
+        .await
+        .expect("closed by the server");
+    assert!(t0.elapsed() < Duration::from_secs(2), "{:?}", t0.elapsed());
+    // A client that stops mid-body gets 408 after the body timeout.
+    let mut body = tokio::net::TcpStream::connect(addr).await.unwrap();
+    body.write_all(
+        b"PATCH /params HTTP/1.1\r\nHost: localhost\r\nContent-Type: application/json\r\nContent-Length: 20\r\n\r\n{\"kp\"",
+    )
+    .await
+    .unwrap();
+    let text = read_all(&mut body, Duration::from_secs(3))
+        .await
+        .expect("answered and closed");
+    assert!(text.starts_with("HTTP/1.1 408"), "{text}");
+    assert!(text.contains("body_timeout"), "{text}");
+    // An idle keep-alive connection is dropped after the idle timeout.
+    let mut idle = tokio::net::TcpStream::connect(addr).await.unwrap();
+    idle.write_all(b"GET /status HTTP/1.1\r\nHost: localhost\r\n\r\n")
+        .await
+        .unwrap();
+    let t0 = std::time::Instant::now();
+    let text = read_all(&mut idle, Duration::from_secs(4))
+        .await
+        .expect("dropped when idle");
+    assert!(text.starts_with("HTTP/1.1 200"), "{text}");
+    assert!(
+        t0.elapsed() >= Duration::from_millis(250),
+        "{:?}",
+        t0.elapsed()
+    );
+    // At most 3 connections: the 4th is closed at once; a slot frees when one closes.
+    let mut held = Vec::new();
+    for _ in 0..3 {
+        let mut s = tokio::net::TcpStream::connect(addr).await.unwrap();
+        s.write_all(b"GET /status HTTP/1.1\r\nHost: localhost\r\n\r\n")
+            .await
+            .unwrap();
+        held.push(s);
+    }
+    tokio::time::sleep(Duration::from_millis(50)).await;
+    let mut extra = tokio::net::TcpStream::connect(addr).await.unwrap();
+    let _ = extra
+        .write_all(b"GET /status HTTP/1.1\r\nHost: localhost\r\n\r\n")
+        .await;
+    let text = read_all(&mut extra, Duration::from_millis(200))
+        .await
+        .expect("closed at once");
+    assert!(text.is_empty(), "{text}");
+    drop(held);
+    tokio::time::sleep(Duration::from_millis(50)).await;
+    let mut again = tokio::net::TcpStream::connect(addr).await.unwrap();
+    again
+        .write_all(b"GET /status HTTP/1.1\r\nHost: localhost\r\nConnection: close\r\n\r\n")
+        .await
+        .unwrap();
+    let text = read_all(&mut again, Duration::from_secs(2)).await.unwrap();
+    assert!(text.starts_with("HTTP/1.1 200"), "{text}");
+}
