@@ -5,18 +5,26 @@
 //! boundary (before the physics advance of that SYNC) and applied by
 //! [`crate::emulator::Emulator::apply_params`].
 
-use std::borrow::Cow;
-
-use rig_params::{ParamError, ParamSet, ParamSpec, ParamType, ParamValue};
+use rig_params::ParamEnum;
 use rig_physics::{FrictionModelKind, LoadConfig, RigParams};
 
 /// Most axes whose load the parameters hold.
 pub const LOAD_AXES: usize = 3;
 
+rig_params::param_enum! {
+    /// The schema names of [`FrictionModelKind`].
+    pub FrictionKindNames: FrictionModelKind { LuGre => "lugre", Static => "static", None => "none" }
+}
+
+rig_params::param_enum! {
+    /// The schema names of [`LoadMode`].
+    pub LoadModeNames: LoadMode { Cli => "cli", Mass => "mass" }
+}
+
 /// Names of [`FrictionModelKind`] in the schema.
-pub const FRICTION_KINDS: &[&str] = &["lugre", "static", "none"];
+pub const FRICTION_KINDS: &[&str] = FrictionKindNames::NAMES;
 /// Names of [`LoadMode`] in the schema.
-pub const LOAD_MODES: &[&str] = &["cli", "mass"];
+pub const LOAD_MODES: &[&str] = LoadModeNames::NAMES;
 
 /// What acts on one axis' lever.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -25,39 +33,6 @@ pub enum LoadMode {
     Cli,
     /// A constant weight of `load_<axis>_mass_kg` on the rope (negative: the other rope).
     Mass,
-}
-
-impl LoadMode {
-    fn name(self) -> &'static str {
-        match self {
-            LoadMode::Cli => "cli",
-            LoadMode::Mass => "mass",
-        }
-    }
-    fn from_name(s: &str) -> Option<Self> {
-        match s {
-            "cli" => Some(LoadMode::Cli),
-            "mass" => Some(LoadMode::Mass),
-            _ => None,
-        }
-    }
-}
-
-fn kind_name(k: FrictionModelKind) -> &'static str {
-    match k {
-        FrictionModelKind::LuGre => "lugre",
-        FrictionModelKind::Static => "static",
-        FrictionModelKind::None => "none",
-    }
-}
-
-fn kind_from(s: &str) -> Option<FrictionModelKind> {
-    match s {
-        "lugre" => Some(FrictionModelKind::LuGre),
-        "static" => Some(FrictionModelKind::Static),
-        "none" => Some(FrictionModelKind::None),
-        _ => None,
-    }
 }
 
 /// Every parameter the plant exposes, in schema order. Applied to every axis.
@@ -133,147 +108,88 @@ pub struct PlantParams {
     pub cli_loads: [LoadConfig; LOAD_AXES],
 }
 
-const fn f(
-    name: &'static str,
-    unit: &'static str,
-    min: f64,
-    max: f64,
-    default: f64,
-    description: &'static str,
-) -> ParamSpec {
-    ParamSpec {
-        name,
-        ty: ParamType::F64,
-        unit,
-        min: Some(min),
-        max: Some(max),
-        default: ParamValue::F64(default),
-        description,
-        writable_while_running: true,
+// The schema, `get` and `set`: one entry per parameter, in display order (see
+// `rig_params::param_set!` and docs/design.md, "Adding a parameter"). Defaults are rig_physics'
+// nominal values (a test checks them against `RigParams::default()`). `cli_loads` is no entry.
+rig_params::param_set! {
+    impl ParamSet for PlantParams {
+        friction_kind: enum(FrictionKindNames) = "lugre", always,
+            "Joint friction model of every axis: lugre (stiction, presliding, Stribeck), static curve, or none";
+        fc_pos_nm: f64 [0.0, 50.0] "N·m" = 2.0, always,
+            "Coulomb friction for positive velocity (Fc+)";
+        fc_neg_nm: f64 [0.0, 50.0] "N·m" = 1.8, always,
+            "Coulomb friction magnitude for negative velocity (Fc-)";
+        fs_pos_nm: f64 [0.0, 50.0] "N·m" = 2.6, always,
+            "Static (breakaway) friction for positive velocity (Fs+)";
+        fs_neg_nm: f64 [0.0, 50.0] "N·m" = 2.6, always,
+            "Static (breakaway) friction magnitude for negative velocity (Fs-)";
+        vs_rad_s: f64 [1e-4, 10.0] "rad/s" = 0.05, always,
+            "Stribeck velocity vs";
+        b_nm_s_per_rad: f64 [0.0, 100.0] "N·m·s/rad" = 3.0, always,
+            "Viscous friction B";
+        sigma0_nm_per_rad: f64 [1.0, 1e7] "N·m/rad" = 1e5, always,
+            "LuGre bristle stiffness sigma0 (integrator stability is checked)";
+        sigma1_nm_s_per_rad: f64 [0.0, 1e5] "N·m·s/rad" = 300.0, always,
+            "LuGre bristle damping sigma1 (integrator stability is checked)";
+        rotor_inertia_kgm2: f64 [1e-6, 1e-2] "kg·m²" = 1.8e-4, always,
+            "Motor rotor inertia Jm (joint inertia J = N² Jm + rocker + tray + extra)";
+        extra_inertia_kgm2: f64 [0.0, 100.0] "kg·m²" = 0.0, always,
+            "Extra joint-side inertia";
+        current_noise_std_a: f64 [0.0, 1.0] "A" = 0.005, always,
+            "Current measurement noise (rms)";
+        force_noise_std_n: f64 [0.0, 50.0] "N" = 0.15, always,
+            "Force sensor noise (rms)";
+        force_bias_n: f64 [-100.0, 100.0] "N" = 0.3, always,
+            "Force sensor tare bias";
+        force_cutoff_hz: f64 [0.0, 5000.0] "Hz" = 200.0, stopped,
+            "Force sensor bandwidth (first-order low-pass; 0 = none); set with --config";
+        encoder_counts_per_rev: i64 [4.0, 16_777_216.0] "counts/rev" = 10_000, stopped,
+            "Encoder resolution (motor side); set with --config";
+        load_mode[0] as "load_x_mode": enum(LoadModeNames) = "cli", always,
+            "Load of the X axis: cli (the --load-x load, schedule included) or mass (constant weight load_x_mass_kg)";
+        load_mass_kg[0] as "load_x_mass_kg": f64 [-20.0, 20.0] "kg" = 0.0, always,
+            "Constant weight on the X rope in mass mode (negative: the other rope)";
+        load_mode[1] as "load_y_mode": enum(LoadModeNames) = "cli", always,
+            "Load of the Y axis: cli (the --load-y load) or mass (constant weight load_y_mass_kg)";
+        load_mass_kg[1] as "load_y_mass_kg": f64 [-20.0, 20.0] "kg" = 0.0, always,
+            "Constant weight on the Y rope in mass mode";
+        load_mode[2] as "load_z_mode": enum(LoadModeNames) = "cli", always,
+            "Load of the Z axis (if present): cli or mass";
+        load_mass_kg[2] as "load_z_mass_kg": f64 [-20.0, 20.0] "kg" = 0.0, always,
+            "Constant weight on the Z rope in mass mode";
+        tpdo_drop_probability: f64 [0.0, 1.0] "1" = 0.0, always,
+            "Bus impairment: probability that the plant does not send a TPDO (seeded RNG)";
+        fault_drop_cob_id: i64 [0.0, 2047.0] "" = 0, always,
+            "Fault: COB-ID whose frames the plant does not send (0 = none)";
+        fault_drop_probability: f64 [0.0, 1.0] "1" = 1.0, always,
+            "Fault: probability of each drop of fault_drop_cob_id (1 = every frame; seeded RNG)";
+        fault_delay_cob_id: i64 [0.0, 2047.0] "" = 0, always,
+            "Fault: COB-ID whose frames are held and sent later, in order (0 = none)";
+        fault_delay_syncs: i64 [0.0, 10_000.0] "SYNCs" = 0, always,
+            "Fault: delay of fault_delay_cob_id (sent with the answers of the N-th SYNC after)";
+        fault_duplicate_cob_id: i64 [0.0, 2047.0] "" = 0, always,
+            "Fault: COB-ID whose frames are sent twice (0 = none)";
+        fault_stall_ms: f64 [0.0, 600_000.0] "ms" = 0.0, always,
+            "Fault, one-shot: a change to a non-zero value stalls the plant (answers nothing) this long from the SYNC it is applied at (lockstep: round(ms / period) SYNCs)";
+        fault_sensor_stuck: bool = false, always, "Fault: the force sensor holds its last value";
+        fault_sensor_bias_n: f64 [-1e4, 1e4] "N" = 0.0, always,
+            "Fault: bias step on every force channel";
+        fault_sensor_noise_std_n: f64 [0.0, 1e4] "N" = 0.0, always,
+            "Fault: extra force noise (rms; seeded RNG)";
+        fault_sensor_spike_n: f64 [-1e5, 1e5] "N" = 0.0, always,
+            "Fault, one-shot: a change to a non-zero value adds it to the next SYNC's force sample";
+        fault_encoder_offset_counts[0] as "fault_encoder_x_offset_counts": i64 [-1e9, 1e9] "counts" = 0, always,
+            "Fault: offset of the X encoder reading (a change jumps it; the physics keeps its true angle)";
+        fault_encoder_offset_counts[1] as "fault_encoder_y_offset_counts": i64 [-1e9, 1e9] "counts" = 0, always,
+            "Fault: offset of the Y encoder reading";
+        fault_encoder_offset_counts[2] as "fault_encoder_z_offset_counts": i64 [-1e9, 1e9] "counts" = 0, always,
+            "Fault: offset of the Z encoder reading";
+        fault_drive_node: i64 [0.0, 127.0] "" = 0, always,
+            "Fault, one-shot with fault_drive_emcy_code: the drive node to fault (0 = none)";
+        fault_drive_emcy_code: i64 [0.0, 65535.0] "" = 0, always,
+            "Fault, one-shot: EMCY code of the drive fault; a change of the (node, code) pair to non-zero values faults the drive at the next SYNC";
     }
 }
-
-const fn i(
-    name: &'static str,
-    unit: &'static str,
-    min: f64,
-    max: f64,
-    description: &'static str,
-) -> ParamSpec {
-    ParamSpec {
-        name,
-        ty: ParamType::I64,
-        unit,
-        min: Some(min),
-        max: Some(max),
-        default: ParamValue::I64(0),
-        description,
-        writable_while_running: true,
-    }
-}
-
-const fn load_mode(name: &'static str, description: &'static str) -> ParamSpec {
-    ParamSpec {
-        name,
-        ty: ParamType::Enum(LOAD_MODES),
-        unit: "",
-        min: None,
-        max: None,
-        default: ParamValue::Enum(Cow::Borrowed("cli")),
-        description,
-        writable_while_running: true,
-    }
-}
-
-// Defaults are rig_physics' nominal values (a test checks them against `RigParams::default()`).
-static SCHEMA: &[ParamSpec] = &[
-    ParamSpec {
-        name: "friction_kind",
-        ty: ParamType::Enum(FRICTION_KINDS),
-        unit: "",
-        min: None,
-        max: None,
-        default: ParamValue::Enum(Cow::Borrowed("lugre")),
-        description: "Joint friction model of every axis: lugre (stiction, presliding, Stribeck), static curve, or none",
-        writable_while_running: true,
-    },
-    f("fc_pos_nm", "N·m", 0.0, 50.0, 2.0, "Coulomb friction for positive velocity (Fc+)"),
-    f("fc_neg_nm", "N·m", 0.0, 50.0, 1.8, "Coulomb friction magnitude for negative velocity (Fc-)"),
-    f("fs_pos_nm", "N·m", 0.0, 50.0, 2.6, "Static (breakaway) friction for positive velocity (Fs+)"),
-    f("fs_neg_nm", "N·m", 0.0, 50.0, 2.6, "Static (breakaway) friction magnitude for negative velocity (Fs-)"),
-    f("vs_rad_s", "rad/s", 1e-4, 10.0, 0.05, "Stribeck velocity vs"),
-    f("b_nm_s_per_rad", "N·m·s/rad", 0.0, 100.0, 3.0, "Viscous friction B"),
-    f("sigma0_nm_per_rad", "N·m/rad", 1.0, 1e7, 1e5, "LuGre bristle stiffness sigma0 (integrator stability is checked)"),
-    f("sigma1_nm_s_per_rad", "N·m·s/rad", 0.0, 1e5, 300.0, "LuGre bristle damping sigma1 (integrator stability is checked)"),
-    f("rotor_inertia_kgm2", "kg·m²", 1e-6, 1e-2, 1.8e-4, "Motor rotor inertia Jm (joint inertia J = N² Jm + rocker + tray + extra)"),
-    f("extra_inertia_kgm2", "kg·m²", 0.0, 100.0, 0.0, "Extra joint-side inertia"),
-    f("current_noise_std_a", "A", 0.0, 1.0, 0.005, "Current measurement noise (rms)"),
-    f("force_noise_std_n", "N", 0.0, 50.0, 0.15, "Force sensor noise (rms)"),
-    f("force_bias_n", "N", -100.0, 100.0, 0.3, "Force sensor tare bias"),
-    ParamSpec {
-        name: "force_cutoff_hz",
-        ty: ParamType::F64,
-        unit: "Hz",
-        min: Some(0.0),
-        max: Some(5000.0),
-        default: ParamValue::F64(200.0),
-        description: "Force sensor bandwidth (first-order low-pass; 0 = none); set with --config",
-        writable_while_running: false,
-    },
-    ParamSpec {
-        name: "encoder_counts_per_rev",
-        ty: ParamType::I64,
-        unit: "counts/rev",
-        min: Some(4.0),
-        max: Some(16_777_216.0),
-        default: ParamValue::I64(10_000),
-        description: "Encoder resolution (motor side); set with --config",
-        writable_while_running: false,
-    },
-    load_mode("load_x_mode", "Load of the X axis: cli (the --load-x load, schedule included) or mass (constant weight load_x_mass_kg)"),
-    f("load_x_mass_kg", "kg", -20.0, 20.0, 0.0, "Constant weight on the X rope in mass mode (negative: the other rope)"),
-    load_mode("load_y_mode", "Load of the Y axis: cli (the --load-y load) or mass (constant weight load_y_mass_kg)"),
-    f("load_y_mass_kg", "kg", -20.0, 20.0, 0.0, "Constant weight on the Y rope in mass mode"),
-    load_mode("load_z_mode", "Load of the Z axis (if present): cli or mass"),
-    f("load_z_mass_kg", "kg", -20.0, 20.0, 0.0, "Constant weight on the Z rope in mass mode"),
-    f("tpdo_drop_probability", "1", 0.0, 1.0, 0.0, "Bus impairment: probability that the plant does not send a TPDO (seeded RNG)"),
-    i("fault_drop_cob_id", "", 0.0, 2047.0, "Fault: COB-ID whose frames the plant does not send (0 = none)"),
-    f("fault_drop_probability", "1", 0.0, 1.0, 1.0, "Fault: probability of each drop of fault_drop_cob_id (1 = every frame; seeded RNG)"),
-    i("fault_delay_cob_id", "", 0.0, 2047.0, "Fault: COB-ID whose frames are held and sent later, in order (0 = none)"),
-    i("fault_delay_syncs", "SYNCs", 0.0, 10_000.0, "Fault: delay of fault_delay_cob_id (sent with the answers of the N-th SYNC after)"),
-    i("fault_duplicate_cob_id", "", 0.0, 2047.0, "Fault: COB-ID whose frames are sent twice (0 = none)"),
-    f("fault_stall_ms", "ms", 0.0, 600_000.0, 0.0, "Fault, one-shot: a change to a non-zero value stalls the plant (answers nothing) this long from the SYNC it is applied at (lockstep: round(ms / period) SYNCs)"),
-    ParamSpec {
-        name: "fault_sensor_stuck",
-        ty: ParamType::Bool,
-        unit: "",
-        min: None,
-        max: None,
-        default: ParamValue::Bool(false),
-        description: "Fault: the force sensor holds its last value",
-        writable_while_running: true,
-    },
-    f("fault_sensor_bias_n", "N", -1e4, 1e4, 0.0, "Fault: bias step on every force channel"),
-    f("fault_sensor_noise_std_n", "N", 0.0, 1e4, 0.0, "Fault: extra force noise (rms; seeded RNG)"),
-    f("fault_sensor_spike_n", "N", -1e5, 1e5, 0.0, "Fault, one-shot: a change to a non-zero value adds it to the next SYNC's force sample"),
-    i("fault_encoder_x_offset_counts", "counts", -1e9, 1e9, "Fault: offset of the X encoder reading (a change jumps it; the physics keeps its true angle)"),
-    i("fault_encoder_y_offset_counts", "counts", -1e9, 1e9, "Fault: offset of the Y encoder reading"),
-    i("fault_encoder_z_offset_counts", "counts", -1e9, 1e9, "Fault: offset of the Z encoder reading"),
-    i("fault_drive_node", "", 0.0, 127.0, "Fault, one-shot with fault_drive_emcy_code: the drive node to fault (0 = none)"),
-    i("fault_drive_emcy_code", "", 0.0, 65535.0, "Fault, one-shot: EMCY code of the drive fault; a change of the (node, code) pair to non-zero values faults the drive at the next SYNC"),
-];
-
-const ENCODER_NAMES: [&str; LOAD_AXES] = [
-    "fault_encoder_x_offset_counts",
-    "fault_encoder_y_offset_counts",
-    "fault_encoder_z_offset_counts",
-];
-
-const LOAD_NAMES: [(&str, &str); LOAD_AXES] = [
-    ("load_x_mode", "load_x_mass_kg"),
-    ("load_y_mode", "load_y_mass_kg"),
-    ("load_z_mode", "load_z_mass_kg"),
-];
 
 impl Default for PlantParams {
     fn default() -> Self {
@@ -371,126 +287,6 @@ impl PlantParams {
     }
 }
 
-fn wrong(name: &str) -> ParamError {
-    ParamError::Rejected {
-        name: name.to_owned(),
-        reason: "wrong value variant".into(),
-    }
-}
-
-impl ParamSet for PlantParams {
-    fn schema() -> &'static [ParamSpec] {
-        SCHEMA
-    }
-
-    fn get(&self, name: &str) -> Option<ParamValue> {
-        use ParamValue::{Enum, F64, I64};
-        if let Some(i) = LOAD_NAMES.iter().position(|(m, _)| *m == name) {
-            return Some(Enum(Cow::Borrowed(self.load_mode[i].name())));
-        }
-        if let Some(i) = LOAD_NAMES.iter().position(|(_, k)| *k == name) {
-            return Some(F64(self.load_mass_kg[i]));
-        }
-        if let Some(i) = ENCODER_NAMES.iter().position(|k| *k == name) {
-            return Some(I64(self.fault_encoder_offset_counts[i]));
-        }
-        Some(match name {
-            "friction_kind" => Enum(Cow::Borrowed(kind_name(self.friction_kind))),
-            "fc_pos_nm" => F64(self.fc_pos_nm),
-            "fc_neg_nm" => F64(self.fc_neg_nm),
-            "fs_pos_nm" => F64(self.fs_pos_nm),
-            "fs_neg_nm" => F64(self.fs_neg_nm),
-            "vs_rad_s" => F64(self.vs_rad_s),
-            "b_nm_s_per_rad" => F64(self.b_nm_s_per_rad),
-            "sigma0_nm_per_rad" => F64(self.sigma0_nm_per_rad),
-            "sigma1_nm_s_per_rad" => F64(self.sigma1_nm_s_per_rad),
-            "rotor_inertia_kgm2" => F64(self.rotor_inertia_kgm2),
-            "extra_inertia_kgm2" => F64(self.extra_inertia_kgm2),
-            "current_noise_std_a" => F64(self.current_noise_std_a),
-            "force_noise_std_n" => F64(self.force_noise_std_n),
-            "force_bias_n" => F64(self.force_bias_n),
-            "force_cutoff_hz" => F64(self.force_cutoff_hz),
-            "encoder_counts_per_rev" => I64(self.encoder_counts_per_rev),
-            "tpdo_drop_probability" => F64(self.tpdo_drop_probability),
-            "fault_drop_cob_id" => I64(self.fault_drop_cob_id),
-            "fault_drop_probability" => F64(self.fault_drop_probability),
-            "fault_delay_cob_id" => I64(self.fault_delay_cob_id),
-            "fault_delay_syncs" => I64(self.fault_delay_syncs),
-            "fault_duplicate_cob_id" => I64(self.fault_duplicate_cob_id),
-            "fault_stall_ms" => F64(self.fault_stall_ms),
-            "fault_sensor_stuck" => ParamValue::Bool(self.fault_sensor_stuck),
-            "fault_sensor_bias_n" => F64(self.fault_sensor_bias_n),
-            "fault_sensor_noise_std_n" => F64(self.fault_sensor_noise_std_n),
-            "fault_sensor_spike_n" => F64(self.fault_sensor_spike_n),
-            "fault_drive_node" => I64(self.fault_drive_node),
-            "fault_drive_emcy_code" => I64(self.fault_drive_emcy_code),
-            _ => return None,
-        })
-    }
-
-    fn set(&mut self, name: &str, v: &ParamValue) -> Result<(), ParamError> {
-        let x = || v.as_f64().ok_or_else(|| wrong(name));
-        if let Some(i) = LOAD_NAMES.iter().position(|(m, _)| *m == name) {
-            let s = v.as_enum().ok_or_else(|| wrong(name))?;
-            self.load_mode[i] = LoadMode::from_name(s).ok_or_else(|| wrong(name))?;
-            return Ok(());
-        }
-        if let Some(i) = LOAD_NAMES.iter().position(|(_, k)| *k == name) {
-            self.load_mass_kg[i] = x()?;
-            return Ok(());
-        }
-        let n = || v.as_i64().ok_or_else(|| wrong(name));
-        if let Some(i) = ENCODER_NAMES.iter().position(|k| *k == name) {
-            self.fault_encoder_offset_counts[i] = n()?;
-            return Ok(());
-        }
-        match name {
-            "friction_kind" => {
-                let s = v.as_enum().ok_or_else(|| wrong(name))?;
-                self.friction_kind = kind_from(s).ok_or_else(|| wrong(name))?;
-            }
-            "fc_pos_nm" => self.fc_pos_nm = x()?,
-            "fc_neg_nm" => self.fc_neg_nm = x()?,
-            "fs_pos_nm" => self.fs_pos_nm = x()?,
-            "fs_neg_nm" => self.fs_neg_nm = x()?,
-            "vs_rad_s" => self.vs_rad_s = x()?,
-            "b_nm_s_per_rad" => self.b_nm_s_per_rad = x()?,
-            "sigma0_nm_per_rad" => self.sigma0_nm_per_rad = x()?,
-            "sigma1_nm_s_per_rad" => self.sigma1_nm_s_per_rad = x()?,
-            "rotor_inertia_kgm2" => self.rotor_inertia_kgm2 = x()?,
-            "extra_inertia_kgm2" => self.extra_inertia_kgm2 = x()?,
-            "current_noise_std_a" => self.current_noise_std_a = x()?,
-            "force_noise_std_n" => self.force_noise_std_n = x()?,
-            "force_bias_n" => self.force_bias_n = x()?,
-            "force_cutoff_hz" => self.force_cutoff_hz = x()?,
-            "encoder_counts_per_rev" => {
-                self.encoder_counts_per_rev = v.as_i64().ok_or_else(|| wrong(name))?
-            }
-            "tpdo_drop_probability" => self.tpdo_drop_probability = x()?,
-            "fault_drop_cob_id" => self.fault_drop_cob_id = n()?,
-            "fault_drop_probability" => self.fault_drop_probability = x()?,
-            "fault_delay_cob_id" => self.fault_delay_cob_id = n()?,
-            "fault_delay_syncs" => self.fault_delay_syncs = n()?,
-            "fault_duplicate_cob_id" => self.fault_duplicate_cob_id = n()?,
-            "fault_stall_ms" => self.fault_stall_ms = x()?,
-            "fault_sensor_stuck" => {
-                self.fault_sensor_stuck = v.as_bool().ok_or_else(|| wrong(name))?
-            }
-            "fault_sensor_bias_n" => self.fault_sensor_bias_n = x()?,
-            "fault_sensor_noise_std_n" => self.fault_sensor_noise_std_n = x()?,
-            "fault_sensor_spike_n" => self.fault_sensor_spike_n = x()?,
-            "fault_drive_node" => self.fault_drive_node = n()?,
-            "fault_drive_emcy_code" => self.fault_drive_emcy_code = n()?,
-            _ => {
-                return Err(ParamError::UnknownName {
-                    name: name.to_owned(),
-                })
-            }
-        }
-        Ok(())
-    }
-}
-
 /// The markdown parameter table (`--print-params-md`).
 pub fn markdown() -> String {
     rig_params::markdown_table::<PlantParams>()
@@ -499,6 +295,7 @@ pub fn markdown() -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use rig_params::{ParamSet, ParamValue};
     use serde_json::json;
 
     #[test]

@@ -5,10 +5,8 @@
 //! A validated snapshot is swapped in at a cycle boundary and applied by
 //! [`crate::app::RigApp::apply_params`] (RT-safe).
 
-use std::borrow::Cow;
-
 use rig_estimation::Discretization;
-use rig_params::{ParamError, ParamSet, ParamSpec, ParamType, ParamValue};
+use rig_params::ParamEnum;
 
 use crate::app::{AppParams, EstimatorChoice, NominalAxis};
 use crate::control::ControlGains;
@@ -24,62 +22,46 @@ pub enum RefKind {
     Hold,
 }
 
+rig_params::param_enum! {
+    /// The schema names of [`RefKind`].
+    pub RefKindNames: RefKind { Sine => "sine", Hold => "hold" }
+}
+
+rig_params::param_enum! {
+    /// The schema names of [`EstimatorChoice`].
+    pub EstimatorNames: EstimatorChoice { Rtob => "rtob", Dob => "dob", Momentum => "momentum" }
+}
+
+rig_params::param_enum! {
+    /// The schema names of [`Discretization`].
+    pub DiscretizationNames: Discretization {
+        Tustin => "tustin",
+        Zoh => "zoh",
+        BackwardEuler => "backward_euler",
+    }
+}
+
+/// The schema names of [`IntruderAction`] (its own `name`/`from_name`).
+#[derive(Debug, Clone, Copy)]
+pub struct IntruderActionNames;
+
+impl ParamEnum for IntruderActionNames {
+    type Value = IntruderAction;
+    const NAMES: &'static [&'static str] = &["stop", "warn"];
+    fn name(v: IntruderAction) -> &'static str {
+        v.name()
+    }
+    fn from_name(s: &str) -> Option<IntruderAction> {
+        IntruderAction::from_name(s)
+    }
+}
+
 /// Names of [`RefKind`] in the schema.
-pub const REF_KINDS: &[&str] = &["sine", "hold"];
+pub const REF_KINDS: &[&str] = RefKindNames::NAMES;
 /// Names of [`EstimatorChoice`] in the schema.
-pub const ESTIMATORS: &[&str] = &["rtob", "dob", "momentum"];
+pub const ESTIMATORS: &[&str] = EstimatorNames::NAMES;
 /// Names of [`Discretization`] in the schema.
-pub const DISCRETIZATIONS: &[&str] = &["tustin", "zoh", "backward_euler"];
-
-impl RefKind {
-    fn name(self) -> &'static str {
-        match self {
-            RefKind::Sine => "sine",
-            RefKind::Hold => "hold",
-        }
-    }
-    fn from_name(s: &str) -> Option<Self> {
-        match s {
-            "sine" => Some(RefKind::Sine),
-            "hold" => Some(RefKind::Hold),
-            _ => None,
-        }
-    }
-}
-
-fn estimator_name(e: EstimatorChoice) -> &'static str {
-    match e {
-        EstimatorChoice::Rtob => "rtob",
-        EstimatorChoice::Dob => "dob",
-        EstimatorChoice::Momentum => "momentum",
-    }
-}
-
-fn estimator_from(s: &str) -> Option<EstimatorChoice> {
-    match s {
-        "rtob" => Some(EstimatorChoice::Rtob),
-        "dob" => Some(EstimatorChoice::Dob),
-        "momentum" => Some(EstimatorChoice::Momentum),
-        _ => None,
-    }
-}
-
-fn disc_name(d: Discretization) -> &'static str {
-    match d {
-        Discretization::Tustin => "tustin",
-        Discretization::Zoh => "zoh",
-        Discretization::BackwardEuler => "backward_euler",
-    }
-}
-
-fn disc_from(s: &str) -> Option<Discretization> {
-    match s {
-        "tustin" => Some(Discretization::Tustin),
-        "zoh" => Some(Discretization::Zoh),
-        "backward_euler" => Some(Discretization::BackwardEuler),
-        _ => None,
-    }
-}
+pub const DISCRETIZATIONS: &[&str] = DiscretizationNames::NAMES;
 
 /// Every parameter target-rt exposes, flat, in schema order. Read by the cycle thread; edited
 /// (as a whole new snapshot) by the HTTP side.
@@ -169,158 +151,96 @@ pub struct TargetParams {
     pub intruder_duplicate: IntruderAction,
 }
 
-const fn f(
-    name: &'static str,
-    unit: &'static str,
-    min: f64,
-    max: f64,
-    default: f64,
-    description: &'static str,
-) -> ParamSpec {
-    ParamSpec {
-        name,
-        ty: ParamType::F64,
-        unit,
-        min: Some(min),
-        max: Some(max),
-        default: ParamValue::F64(default),
-        description,
-        writable_while_running: true,
-    }
-}
-
-const fn e(
-    name: &'static str,
-    members: &'static [&'static str],
-    default: &'static str,
-    description: &'static str,
-) -> ParamSpec {
-    ParamSpec {
-        name,
-        ty: ParamType::Enum(members),
-        unit: "",
-        min: None,
-        max: None,
-        default: ParamValue::Enum(Cow::Borrowed(default)),
-        description,
-        writable_while_running: true,
-    }
-}
-
-/// An integer parameter that is read-only while running (taken at start).
-const fn i(
-    name: &'static str,
-    unit: &'static str,
-    min: f64,
-    max: f64,
-    default: i64,
-    description: &'static str,
-) -> ParamSpec {
-    ParamSpec {
-        name,
-        ty: ParamType::I64,
-        unit,
-        min: Some(min),
-        max: Some(max),
-        default: ParamValue::I64(default),
-        description,
-        writable_while_running: false,
-    }
-}
-
-/// An enum parameter that is read-only while running (taken at start).
-const fn es(
-    name: &'static str,
-    members: &'static [&'static str],
-    default: &'static str,
-    description: &'static str,
-) -> ParamSpec {
-    let mut s = e(name, members, default, description);
-    s.writable_while_running = false;
-    s
-}
-
-const INTRUDER_ACTIONS: &[&str] = &["stop", "warn"];
-
-const fn b(name: &'static str, default: bool, description: &'static str) -> ParamSpec {
-    ParamSpec {
-        name,
-        ty: ParamType::Bool,
-        unit: "",
-        min: None,
-        max: None,
-        default: ParamValue::Bool(default),
-        description,
-        writable_while_running: true,
-    }
-}
-
 // Defaults mirror `AppParams::default()` (a test checks it).
 const NOMINAL_N: f64 = 60.0;
 const DEFAULT_KTN: f64 = 0.32 * 1.03;
 const DEFAULT_JN: f64 = 1.017 / (NOMINAL_N * NOMINAL_N) * 0.95;
 const DEFAULT_G: f64 = 10.59 * 1.02;
 
-static SCHEMA: &[ParamSpec] = &[
-    ParamSpec {
-        name: "period_us",
-        ty: ParamType::I64,
-        unit: "us",
-        min: Some(100.0),
-        max: Some(100_000.0),
-        default: ParamValue::I64(1000),
-        description: "Cycle period (set with --period-us)",
-        writable_while_running: false,
-    },
-    ParamSpec {
-        name: "feedback_loss_cycles",
-        ty: ParamType::I64,
-        unit: "cycles",
-        min: Some(1.0),
-        max: Some(1000.0),
-        default: ParamValue::I64(10),
-        description: "Consecutive cycles without a drive's TPDO after which feedback counts as lost and the drives are disabled",
-        writable_while_running: false,
-    },
-    f("kp_pos", "1/s", 0.0, 200.0, 12.0, "Position gain: velocity command per rad of position error"),
-    f("kv", "N·m·s/rad", 0.0, 500.0, 40.0, "Velocity loop proportional gain (joint side)"),
-    f("ki", "N·m/rad", 0.0, 5000.0, 300.0, "Velocity loop integral gain (joint side)"),
-    f("torque_limit", "N·m", 0.0, 200.0, 100.0, "Joint torque limit (with anti-windup)"),
-    f("velocity_filter_hz", "Hz", 0.0, 500.0, 60.0, "Cut-off of the velocity estimate's low-pass (0 = unfiltered)"),
-    f("gravity_ff", "N·m", 0.0, 100.0, DEFAULT_G, "Gravity feedforward amplitude: adds G sin(theta)"),
-    e("ref_kind", REF_KINDS, "sine", "Joint reference of every axis: sine (ref_amplitude sin(2 pi t / ref_period_s)) or hold (constant ref_amplitude)"),
-    f("ref_amplitude", "rad", -1.0, 1.0, 0.25, "Reference amplitude (sine) or angle (hold)"),
-    f("ref_period_s", "s", 0.05, 1000.0, 20.0, "Reference period (sine)"),
-    f("observer_g", "rad/s", 1.0, 3000.0, 100.0, "Observer cut-off g (DOB/RTOB), also the momentum observer gain K_O; a change restarts the observers"),
-    e("discretization", DISCRETIZATIONS, "tustin", "Discretization of the observers' low-pass Q; a change restarts the observers"),
-    f("ktn", "N·m/A", 0.01, 10.0, DEFAULT_KTN, "Nominal torque constant Ktn of the observers; a change restarts the observers"),
-    f("jn", "kg·m²", 1e-6, 1.0, DEFAULT_JN, "Nominal motor-side inertia Jn of the observers; a change restarts the observers"),
-    f("fc_pos", "N·m", 0.0, 100.0, 0.0, "RTOB friction model: Coulomb level for v > 0 (joint side)"),
-    f("b_pos", "N·m·s/rad", -10.0, 100.0, 0.0, "RTOB friction model: viscous coefficient for v > 0"),
-    f("fc_neg", "N·m", 0.0, 100.0, 0.0, "RTOB friction model: Coulomb magnitude for v < 0"),
-    f("b_neg", "N·m·s/rad", -10.0, 100.0, 0.0, "RTOB friction model: viscous coefficient for v < 0"),
-    f("k", "s/rad", 0.0, 10_000.0, 0.0, "RTOB friction model: sigmoid slope k (capped by the model's k_cap)"),
-    f("gravity_amplitude", "N·m", 0.0, 100.0, DEFAULT_G, "RTOB gravity model amplitude G (tau_g = -G sin(theta))"),
-    e("estimator", ESTIMATORS, "rtob", "Which estimate the <axis>.f_est signal shows: rtob (with the compensations below), dob, momentum"),
-    b("compensate_friction", true, "f_est (rtob) subtracts the friction model"),
-    b("compensate_gravity", true, "f_est (rtob) subtracts the gravity model"),
-    i("max_torque_permille", "‰", 0.0, 65_535.0, 19_200, "0x6072 max torque written to every drive at bring-up (per mille of rated torque), read back, and re-read while running"),
-    i("max_current_permille", "‰", 0.0, 65_535.0, 6_000, "0x6073 max current written to every drive at bring-up (per mille of rated current), read back, and re-read while running"),
-    i("abort_connection_option", "", 0.0, 3.0, 3, "0x6007 abort connection option code written to every drive: 0 none, 1 fault, 2 disable voltage, 3 quick stop"),
-    i("consumer_time_ms", "ms", 1.0, 65_535.0, 60, "0x1016 sub1 consumer time of the master's heartbeat (node 0x7F, produced every 20 ms) written to every drive"),
-    i("rpdo_deadline_periods", "periods", 0.0, 1000.0, 12, "RPDO1 deadline 0x1400 sub5 written to every drive, in periods (rounded up to ms, at least 1 ms); 0 = not written"),
-    i("comm_cycle_period_us", "us", 0.0, 4_000_000_000.0, 0, "Value written to every drive's 0x1006 communication cycle period; 0 = the cycle period (keep it: give a jittery host more SYNC tolerance with sync_timeout_periods instead); --comm-cycle-period-us"),
-    i("sync_timeout_periods", "periods", 0.0, 1000.0, 12, "SYNC timeout written to every drive's 0x2120 (plant-emulator's manufacturer object; set 0 for drives without it), in periods: longer than stall_budget_periods, so that a stall of this host is stopped by target-rt first and the drives' SYNC supervision is the backup; 0 = not written (the drive's default, 1.5 x 0x1006)"),
-    i("stall_budget_periods", "periods", 0.0, 1000.0, 10, "Realtime: a cycle waking more than this many periods late ends the run with a controlled stop; 0 = off"),
-    i("max_consecutive_overruns", "cycles", 0.0, 100_000.0, 20, "Realtime: this many consecutive overruns end the run with a controlled stop; 0 = off"),
-    f("torque_rate_limit", "N·m/ms", 0.001, 100.0, 0.5, "Rate limit of the motor torque command (N·m per ms at the motor)"),
-    f("max_feedback_loss_rate", "1", 0.0, 1.0, 0.01, "Missed feedback TPDOs above this fraction of those expected in the run phase fail the run (non-zero exit)"),
-    es("intruder_rpdo", INTRUDER_ACTIONS, "stop", "An RPDO (0x200/0x300/0x400/0x500 + n) to one of target-rt's drives that it did not send (another master): stop (controlled stop naming the COB-ID) or warn (count, report, keep running)"),
-    es("intruder_sync", INTRUDER_ACTIONS, "stop", "A SYNC (0x080) from someone else (a second SYNC producer): stop or warn"),
-    es("intruder_nmt", INTRUDER_ACTIONS, "stop", "An NMT command (0x000) from someone else (another NMT master): stop or warn"),
-    es("intruder_sdo", INTRUDER_ACTIONS, "stop", "An SDO request (0x600 + n) to one of target-rt's nodes from another SDO client: stop or warn (its responses are then not counted as duplicates; overlapping target-rt's own SDO it still fails that transfer)"),
-    es("intruder_duplicate", INTRUDER_ACTIONS, "stop", "Two devices answering for one node id (two TPDO1 for one SYNC, an SDO response without a request) or target-rt's own heartbeat id 0x77F from someone else: stop or warn"),
-];
+// The schema, `get` and `set`: one entry per parameter, in display order (see
+// `rig_params::param_set!` and docs/design.md, "Adding a parameter").
+rig_params::param_set! {
+    impl ParamSet for TargetParams {
+        period_us: i64 [100.0, 100_000.0] "us" = 1000, stopped,
+            "Cycle period (set with --period-us)";
+        feedback_loss_cycles: i64 [1.0, 1000.0] "cycles" = 10, stopped,
+            "Consecutive cycles without a drive's TPDO after which feedback counts as lost and the drives are disabled";
+        kp_pos: f64 [0.0, 200.0] "1/s" = 12.0, always,
+            "Position gain: velocity command per rad of position error";
+        kv: f64 [0.0, 500.0] "N·m·s/rad" = 40.0, always,
+            "Velocity loop proportional gain (joint side)";
+        ki: f64 [0.0, 5000.0] "N·m/rad" = 300.0, always,
+            "Velocity loop integral gain (joint side)";
+        torque_limit: f64 [0.0, 200.0] "N·m" = 100.0, always,
+            "Joint torque limit (with anti-windup)";
+        velocity_filter_hz: f64 [0.0, 500.0] "Hz" = 60.0, always,
+            "Cut-off of the velocity estimate's low-pass (0 = unfiltered)";
+        gravity_ff: f64 [0.0, 100.0] "N·m" = DEFAULT_G, always,
+            "Gravity feedforward amplitude: adds G sin(theta)";
+        ref_kind: enum(RefKindNames) = "sine", always,
+            "Joint reference of every axis: sine (ref_amplitude sin(2 pi t / ref_period_s)) or hold (constant ref_amplitude)";
+        ref_amplitude: f64 [-1.0, 1.0] "rad" = 0.25, always,
+            "Reference amplitude (sine) or angle (hold)";
+        ref_period_s: f64 [0.05, 1000.0] "s" = 20.0, always,
+            "Reference period (sine)";
+        observer_g: f64 [1.0, 3000.0] "rad/s" = 100.0, always,
+            "Observer cut-off g (DOB/RTOB), also the momentum observer gain K_O; a change restarts the observers";
+        discretization: enum(DiscretizationNames) = "tustin", always,
+            "Discretization of the observers' low-pass Q; a change restarts the observers";
+        ktn: f64 [0.01, 10.0] "N·m/A" = DEFAULT_KTN, always,
+            "Nominal torque constant Ktn of the observers; a change restarts the observers";
+        jn: f64 [1e-6, 1.0] "kg·m²" = DEFAULT_JN, always,
+            "Nominal motor-side inertia Jn of the observers; a change restarts the observers";
+        fc_pos: f64 [0.0, 100.0] "N·m" = 0.0, always,
+            "RTOB friction model: Coulomb level for v > 0 (joint side)";
+        b_pos: f64 [-10.0, 100.0] "N·m·s/rad" = 0.0, always,
+            "RTOB friction model: viscous coefficient for v > 0";
+        fc_neg: f64 [0.0, 100.0] "N·m" = 0.0, always,
+            "RTOB friction model: Coulomb magnitude for v < 0";
+        b_neg: f64 [-10.0, 100.0] "N·m·s/rad" = 0.0, always,
+            "RTOB friction model: viscous coefficient for v < 0";
+        k: f64 [0.0, 10_000.0] "s/rad" = 0.0, always,
+            "RTOB friction model: sigmoid slope k (capped by the model's k_cap)";
+        gravity_amplitude: f64 [0.0, 100.0] "N·m" = DEFAULT_G, always,
+            "RTOB gravity model amplitude G (tau_g = -G sin(theta))";
+        estimator: enum(EstimatorNames) = "rtob", always,
+            "Which estimate the <axis>.f_est signal shows: rtob (with the compensations below), dob, momentum";
+        compensate_friction: bool = true, always, "f_est (rtob) subtracts the friction model";
+        compensate_gravity: bool = true, always, "f_est (rtob) subtracts the gravity model";
+        max_torque_permille: i64 [0.0, 65_535.0] "‰" = 19_200, stopped,
+            "0x6072 max torque written to every drive at bring-up (per mille of rated torque), read back, and re-read while running";
+        max_current_permille: i64 [0.0, 65_535.0] "‰" = 6_000, stopped,
+            "0x6073 max current written to every drive at bring-up (per mille of rated current), read back, and re-read while running";
+        abort_connection_option: i64 [0.0, 3.0] "" = 3, stopped,
+            "0x6007 abort connection option code written to every drive: 0 none, 1 fault, 2 disable voltage, 3 quick stop";
+        consumer_time_ms: i64 [1.0, 65_535.0] "ms" = 60, stopped,
+            "0x1016 sub1 consumer time of the master's heartbeat (node 0x7F, produced every 20 ms) written to every drive";
+        rpdo_deadline_periods: i64 [0.0, 1000.0] "periods" = 12, stopped,
+            "RPDO1 deadline 0x1400 sub5 written to every drive, in periods (rounded up to ms, at least 1 ms); 0 = not written";
+        comm_cycle_period_us: i64 [0.0, 4_000_000_000.0] "us" = 0, stopped,
+            "Value written to every drive's 0x1006 communication cycle period; 0 = the cycle period (keep it: give a jittery host more SYNC tolerance with sync_timeout_periods instead); --comm-cycle-period-us";
+        sync_timeout_periods: i64 [0.0, 1000.0] "periods" = 12, stopped,
+            "SYNC timeout written to every drive's 0x2120 (plant-emulator's manufacturer object; set 0 for drives without it), in periods: longer than stall_budget_periods, so that a stall of this host is stopped by target-rt first and the drives' SYNC supervision is the backup; 0 = not written (the drive's default, 1.5 x 0x1006)";
+        stall_budget_periods: i64 [0.0, 1000.0] "periods" = 10, stopped,
+            "Realtime: a cycle waking more than this many periods late ends the run with a controlled stop; 0 = off";
+        max_consecutive_overruns: i64 [0.0, 100_000.0] "cycles" = 20, stopped,
+            "Realtime: this many consecutive overruns end the run with a controlled stop; 0 = off";
+        torque_rate_limit: f64 [0.001, 100.0] "N·m/ms" = 0.5, always,
+            "Rate limit of the motor torque command (N·m per ms at the motor)";
+        max_feedback_loss_rate: f64 [0.0, 1.0] "1" = 0.01, always,
+            "Missed feedback TPDOs above this fraction of those expected in the run phase fail the run (non-zero exit)";
+        intruder_rpdo: enum(IntruderActionNames) = "stop", stopped,
+            "An RPDO (0x200/0x300/0x400/0x500 + n) to one of target-rt's drives that it did not send (another master): stop (controlled stop naming the COB-ID) or warn (count, report, keep running)";
+        intruder_sync: enum(IntruderActionNames) = "stop", stopped,
+            "A SYNC (0x080) from someone else (a second SYNC producer): stop or warn";
+        intruder_nmt: enum(IntruderActionNames) = "stop", stopped,
+            "An NMT command (0x000) from someone else (another NMT master): stop or warn";
+        intruder_sdo: enum(IntruderActionNames) = "stop", stopped,
+            "An SDO request (0x600 + n) to one of target-rt's nodes from another SDO client: stop or warn (its responses are then not counted as duplicates; overlapping target-rt's own SDO it still fails that transfer)";
+        intruder_duplicate: enum(IntruderActionNames) = "stop", stopped,
+            "Two devices answering for one node id (two TPDO1 for one SYNC, an SDO response without a request) or target-rt's own heartbeat id 0x77F from someone else: stop or warn";
+    }
+}
 
 impl Default for TargetParams {
     fn default() -> Self {
@@ -459,130 +379,6 @@ impl TargetParams {
     }
 }
 
-fn wrong(name: &str) -> ParamError {
-    ParamError::Rejected {
-        name: name.to_owned(),
-        reason: "wrong value variant".into(),
-    }
-}
-
-impl ParamSet for TargetParams {
-    fn schema() -> &'static [ParamSpec] {
-        SCHEMA
-    }
-
-    fn get(&self, name: &str) -> Option<ParamValue> {
-        use ParamValue::{Bool, Enum, F64, I64};
-        Some(match name {
-            "period_us" => I64(self.period_us),
-            "feedback_loss_cycles" => I64(self.feedback_loss_cycles),
-            "kp_pos" => F64(self.kp_pos),
-            "kv" => F64(self.kv),
-            "ki" => F64(self.ki),
-            "torque_limit" => F64(self.torque_limit),
-            "velocity_filter_hz" => F64(self.velocity_filter_hz),
-            "gravity_ff" => F64(self.gravity_ff),
-            "ref_kind" => Enum(Cow::Borrowed(self.ref_kind.name())),
-            "ref_amplitude" => F64(self.ref_amplitude),
-            "ref_period_s" => F64(self.ref_period_s),
-            "observer_g" => F64(self.observer_g),
-            "discretization" => Enum(Cow::Borrowed(disc_name(self.discretization))),
-            "ktn" => F64(self.ktn),
-            "jn" => F64(self.jn),
-            "fc_pos" => F64(self.fc_pos),
-            "b_pos" => F64(self.b_pos),
-            "fc_neg" => F64(self.fc_neg),
-            "b_neg" => F64(self.b_neg),
-            "k" => F64(self.k),
-            "gravity_amplitude" => F64(self.gravity_amplitude),
-            "estimator" => Enum(Cow::Borrowed(estimator_name(self.estimator))),
-            "compensate_friction" => Bool(self.compensate_friction),
-            "compensate_gravity" => Bool(self.compensate_gravity),
-            "max_torque_permille" => I64(self.max_torque_permille),
-            "max_current_permille" => I64(self.max_current_permille),
-            "abort_connection_option" => I64(self.abort_connection_option),
-            "consumer_time_ms" => I64(self.consumer_time_ms),
-            "rpdo_deadline_periods" => I64(self.rpdo_deadline_periods),
-            "comm_cycle_period_us" => I64(self.comm_cycle_period_us),
-            "sync_timeout_periods" => I64(self.sync_timeout_periods),
-            "stall_budget_periods" => I64(self.stall_budget_periods),
-            "max_consecutive_overruns" => I64(self.max_consecutive_overruns),
-            "torque_rate_limit" => F64(self.torque_rate_limit),
-            "max_feedback_loss_rate" => F64(self.max_feedback_loss_rate),
-            "intruder_rpdo" => Enum(Cow::Borrowed(self.intruder_rpdo.name())),
-            "intruder_sync" => Enum(Cow::Borrowed(self.intruder_sync.name())),
-            "intruder_nmt" => Enum(Cow::Borrowed(self.intruder_nmt.name())),
-            "intruder_sdo" => Enum(Cow::Borrowed(self.intruder_sdo.name())),
-            "intruder_duplicate" => Enum(Cow::Borrowed(self.intruder_duplicate.name())),
-            _ => return None,
-        })
-    }
-
-    fn set(&mut self, name: &str, v: &ParamValue) -> Result<(), ParamError> {
-        let x = || v.as_f64().ok_or_else(|| wrong(name));
-        let i = || v.as_i64().ok_or_else(|| wrong(name));
-        let s = || v.as_enum().ok_or_else(|| wrong(name));
-        match name {
-            "period_us" => self.period_us = i()?,
-            "feedback_loss_cycles" => self.feedback_loss_cycles = i()?,
-            "kp_pos" => self.kp_pos = x()?,
-            "kv" => self.kv = x()?,
-            "ki" => self.ki = x()?,
-            "torque_limit" => self.torque_limit = x()?,
-            "velocity_filter_hz" => self.velocity_filter_hz = x()?,
-            "gravity_ff" => self.gravity_ff = x()?,
-            "ref_kind" => self.ref_kind = RefKind::from_name(s()?).ok_or_else(|| wrong(name))?,
-            "ref_amplitude" => self.ref_amplitude = x()?,
-            "ref_period_s" => self.ref_period_s = x()?,
-            "observer_g" => self.observer_g = x()?,
-            "discretization" => self.discretization = disc_from(s()?).ok_or_else(|| wrong(name))?,
-            "ktn" => self.ktn = x()?,
-            "jn" => self.jn = x()?,
-            "fc_pos" => self.fc_pos = x()?,
-            "b_pos" => self.b_pos = x()?,
-            "fc_neg" => self.fc_neg = x()?,
-            "b_neg" => self.b_neg = x()?,
-            "k" => self.k = x()?,
-            "gravity_amplitude" => self.gravity_amplitude = x()?,
-            "estimator" => self.estimator = estimator_from(s()?).ok_or_else(|| wrong(name))?,
-            "compensate_friction" => {
-                self.compensate_friction = v.as_bool().ok_or_else(|| wrong(name))?
-            }
-            "compensate_gravity" => {
-                self.compensate_gravity = v.as_bool().ok_or_else(|| wrong(name))?
-            }
-            "max_torque_permille" => self.max_torque_permille = i()?,
-            "max_current_permille" => self.max_current_permille = i()?,
-            "abort_connection_option" => self.abort_connection_option = i()?,
-            "consumer_time_ms" => self.consumer_time_ms = i()?,
-            "rpdo_deadline_periods" => self.rpdo_deadline_periods = i()?,
-            "comm_cycle_period_us" => self.comm_cycle_period_us = i()?,
-            "sync_timeout_periods" => self.sync_timeout_periods = i()?,
-            "stall_budget_periods" => self.stall_budget_periods = i()?,
-            "max_consecutive_overruns" => self.max_consecutive_overruns = i()?,
-            "torque_rate_limit" => self.torque_rate_limit = x()?,
-            "max_feedback_loss_rate" => self.max_feedback_loss_rate = x()?,
-            "intruder_rpdo" | "intruder_sync" | "intruder_nmt" | "intruder_sdo"
-            | "intruder_duplicate" => {
-                let a = IntruderAction::from_name(s()?).ok_or_else(|| wrong(name))?;
-                match name {
-                    "intruder_rpdo" => self.intruder_rpdo = a,
-                    "intruder_sync" => self.intruder_sync = a,
-                    "intruder_nmt" => self.intruder_nmt = a,
-                    "intruder_sdo" => self.intruder_sdo = a,
-                    _ => self.intruder_duplicate = a,
-                }
-            }
-            _ => {
-                return Err(ParamError::UnknownName {
-                    name: name.to_owned(),
-                })
-            }
-        }
-        Ok(())
-    }
-}
-
 /// The markdown parameter table (`--print-params-md`).
 pub fn markdown() -> String {
     rig_params::markdown_table::<TargetParams>()
@@ -591,6 +387,7 @@ pub fn markdown() -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use rig_params::{ParamSet, ParamValue};
     use serde_json::json;
 
     #[test]

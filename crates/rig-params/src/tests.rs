@@ -459,3 +459,120 @@ async fn stalled_cycle_reports_pending_then_applies_later() {
     );
     assert_eq!(out.version, 2);
 }
+
+mod declared {
+    //! A params struct declared with `param_set!` / `param_enum!`.
+    use crate::{ParamEnum, ParamSet, ParamType, ParamValue};
+
+    #[derive(Debug, Clone, Copy, PartialEq)]
+    enum Mode {
+        Position,
+        Torque,
+    }
+
+    crate::param_enum! {
+        /// Names of [`Mode`].
+        ModeNames: Mode { Position => "position", Torque => "torque" }
+    }
+
+    #[derive(Debug, Clone, PartialEq)]
+    struct Declared {
+        kp: f64,
+        limits: [i64; 2],
+        feedforward: bool,
+        mode: Mode,
+        internal: u8,
+    }
+
+    impl Default for Declared {
+        fn default() -> Self {
+            Declared {
+                kp: 2.5,
+                limits: [3, 3],
+                feedforward: true,
+                mode: Mode::Position,
+                internal: 7,
+            }
+        }
+    }
+
+    crate::param_set! {
+        impl ParamSet for Declared {
+            kp: f64 [0.0, 100.0] "A/rad" = 2.5, always, "Position gain";
+            limits[0] as "limit_x": i64 [1.0, 50.0] "cycles" = 3, stopped, "Limit of X";
+            limits[1] as "limit_y": i64 [1.0, 50.0] "cycles" = 3, stopped, "Limit of Y";
+            feedforward: bool = true, always, "Use velocity feed-forward";
+            mode: enum(ModeNames) = "position", stopped, "Control mode";
+        }
+    }
+
+    #[test]
+    fn the_declaration_gives_schema_get_and_set() {
+        let s = Declared::schema();
+        let names: Vec<_> = s.iter().map(|s| s.name).collect();
+        assert_eq!(names, ["kp", "limit_x", "limit_y", "feedforward", "mode"]);
+        assert_eq!(s[0].unit, "A/rad");
+        assert_eq!((s[0].min, s[0].max), (Some(0.0), Some(100.0)));
+        assert!(s[0].writable_while_running);
+        assert_eq!(s[1].ty, ParamType::I64);
+        assert!(!s[1].writable_while_running);
+        assert_eq!((s[3].unit, s[3].min, s[3].max), ("", None, None));
+        assert_eq!(s[4].ty, ParamType::Enum(&["position", "torque"]));
+        assert_eq!(ModeNames::NAMES, ["position", "torque"]);
+        assert_eq!(s[4].default, ParamValue::Enum("position".into()));
+        crate::check_schema_consistency(Declared::default()).unwrap();
+
+        let mut d = Declared::default();
+        d.set("limit_y", &ParamValue::I64(9)).unwrap();
+        d.set("mode", &ParamValue::Enum("torque".into())).unwrap();
+        d.set("kp", &ParamValue::I64(4)).unwrap(); // widened, as validate() does
+        assert_eq!((d.limits, d.mode, d.kp), ([3, 9], Mode::Torque, 4.0));
+        assert_eq!(d.get("limit_y"), Some(ParamValue::I64(9)));
+        assert_eq!(d.get("mode"), Some(ParamValue::Enum("torque".into())));
+        assert_eq!(d.get("internal"), None);
+        assert_eq!(d.internal, 7);
+    }
+
+    #[test]
+    fn the_declaration_refuses_wrong_variants_and_unknown_names() {
+        let mut d = Declared::default();
+        let kinds = [
+            d.set("kp", &ParamValue::Bool(true)),
+            d.set("limit_x", &ParamValue::F64(1.5)),
+            d.set("mode", &ParamValue::Enum("velocity".into())),
+            d.set("feedforward", &ParamValue::I64(1)),
+            d.set("internal", &ParamValue::I64(1)),
+        ]
+        .map(|r| r.unwrap_err().kind());
+        assert_eq!(
+            kinds,
+            [
+                "rejected",
+                "rejected",
+                "rejected",
+                "rejected",
+                "unknown_name"
+            ]
+        );
+        assert_eq!(d, Declared::default());
+    }
+
+    #[derive(Debug, Clone, PartialEq, Default)]
+    struct Twice {
+        a: f64,
+        b: f64,
+    }
+
+    crate::param_set! {
+        impl ParamSet for Twice {
+            a: f64 [0.0, 1.0] "" = 0.0, always, "A";
+            b as "a": f64 [0.0, 1.0] "" = 0.0, always, "A again";
+        }
+    }
+
+    #[test]
+    fn a_name_declared_twice_is_found() {
+        let e = crate::check_schema_consistency(Twice::default()).unwrap_err();
+        assert_eq!(e, crate::SchemaError::DuplicateName { name: "a" });
+    }
+}

@@ -9,4 +9,4 @@ pub mod thread;
 
 pub use clock::{monotonic_now_ns, Clock, MockClock, MonotonicClock};
 pub use stats::{AtomicHistogram, LatencyHistogram, Percentiles};
-pub use thread::{keep_off_cpu, setup_current_thread, RtSetup};
+pub use thread::{keep_off_cpu, setup_current_thread, KeepOffCpuError, RtSetup};

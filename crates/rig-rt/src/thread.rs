@@ -66,13 +66,41 @@ pub fn setup_current_thread(
     out
 }
 
+/// Why [`keep_off_cpu`] could not keep the calling thread off a CPU.
+#[derive(Debug, thiserror::Error)]
+pub enum KeepOffCpuError {
+    /// Fewer than two CPUs are online.
+    #[error("only {online} CPU: cannot keep CPU {cpu} free")]
+    TooFewCpus {
+        /// CPUs online.
+        online: usize,
+        /// The CPU to keep free.
+        cpu: usize,
+    },
+    /// No CPU besides `cpu` is usable (in range of `CPU_SETSIZE`).
+    #[error("no CPU left besides {cpu}")]
+    NoCpuLeft {
+        /// The CPU to keep free.
+        cpu: usize,
+    },
+    /// `sched_setaffinity` failed.
+    #[error("keeping threads off CPU {cpu} refused ({source})")]
+    Refused {
+        /// The CPU to keep free.
+        cpu: usize,
+        /// The OS error.
+        #[source]
+        source: std::io::Error,
+    },
+}
+
 /// Keeps the calling thread (and every thread it creates from now on, e.g. an HTTP runtime)
 /// off `cpu`, so that the cycle thread pinned there shares it with nothing else of this
 /// process. Call early in `main`, before starting other threads. Not RT-safe (startup only).
-pub fn keep_off_cpu(cpu: usize) -> Result<(), String> {
+pub fn keep_off_cpu(cpu: usize) -> Result<(), KeepOffCpuError> {
     let online = std::thread::available_parallelism().map_or(1, |n| n.get());
     if online < 2 {
-        return Err(format!("only {online} CPU: cannot keep CPU {cpu} free"));
+        return Err(KeepOffCpuError::TooFewCpus { online, cpu });
     }
     // SAFETY: cpu_set_t is plain data; CPU_SET stays in bounds below CPU_SETSIZE.
     unsafe {
@@ -83,13 +111,13 @@ pub fn keep_off_cpu(cpu: usize) -> Result<(), String> {
             any = true;
         }
         if !any {
-            return Err(format!("no CPU left besides {cpu}"));
+            return Err(KeepOffCpuError::NoCpuLeft { cpu });
         }
         if libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) != 0 {
-            return Err(format!(
-                "keeping threads off CPU {cpu} refused ({})",
-                std::io::Error::last_os_error()
-            ));
+            return Err(KeepOffCpuError::Refused {
+                cpu,
+                source: std::io::Error::last_os_error(),
+            });
         }
     }
     Ok(())

@@ -1,0 +1,327 @@
+//! Declaring a parameter set once: [`param_set!`](crate::param_set) turns one line per parameter
+//! into the schema, `get` and `set` of a [`ParamSet`](crate::ParamSet) implementation, and
+//! [`param_enum!`](crate::param_enum) declares the names of an enum parameter once.
+//!
+//! The generated `get`/`set` compare the name against each entry in schema order and convert
+//! through [`ParamCodec`]; neither allocates on success (as before: they run on the async side,
+//! the cycle reads the struct's fields directly).
+
+use crate::spec::{ParamError, ParamType, ParamValue};
+
+/// Conversion between a field's Rust type and a [`ParamValue`]: implemented for `f64`, `i64`
+/// and `bool`, and for the marker type of every [`param_enum!`](crate::param_enum).
+pub trait ParamCodec {
+    /// The field type.
+    type Value;
+    /// The schema type.
+    const TY: ParamType;
+    /// The field's value as a `ParamValue` (no allocation).
+    fn to_value(v: &Self::Value) -> ParamValue;
+    /// The field value of an already validated `ParamValue`, or `None` for the wrong variant
+    /// (or an enum name that is not a member).
+    fn from_value(v: &ParamValue) -> Option<Self::Value>;
+}
+
+impl ParamCodec for f64 {
+    type Value = f64;
+    const TY: ParamType = ParamType::F64;
+    fn to_value(v: &f64) -> ParamValue {
+        ParamValue::F64(*v)
+    }
+    /// An `I64` is widened (as [`ParamValue::as_f64`]).
+    fn from_value(v: &ParamValue) -> Option<f64> {
+        v.as_f64()
+    }
+}
+
+impl ParamCodec for i64 {
+    type Value = i64;
+    const TY: ParamType = ParamType::I64;
+    fn to_value(v: &i64) -> ParamValue {
+        ParamValue::I64(*v)
+    }
+    fn from_value(v: &ParamValue) -> Option<i64> {
+        v.as_i64()
+    }
+}
+
+impl ParamCodec for bool {
+    type Value = bool;
+    const TY: ParamType = ParamType::Bool;
+    fn to_value(v: &bool) -> ParamValue {
+        ParamValue::Bool(*v)
+    }
+    fn from_value(v: &ParamValue) -> Option<bool> {
+        v.as_bool()
+    }
+}
+
+/// The member names of an enum parameter and their values. Implement it with
+/// [`param_enum!`](crate::param_enum), or by hand for an enum that already has its names.
+pub trait ParamEnum {
+    /// The enum.
+    type Value: Copy;
+    /// Member names, in schema (docs) order.
+    const NAMES: &'static [&'static str];
+    /// The name of `v` (one of [`Self::NAMES`]).
+    fn name(v: Self::Value) -> &'static str;
+    /// The value named `s`, if it is a member.
+    fn from_name(s: &str) -> Option<Self::Value>;
+}
+
+impl<E: ParamEnum> ParamCodec for E {
+    type Value = E::Value;
+    const TY: ParamType = ParamType::Enum(E::NAMES);
+    fn to_value(v: &E::Value) -> ParamValue {
+        ParamValue::Enum(std::borrow::Cow::Borrowed(E::name(*v)))
+    }
+    fn from_value(v: &ParamValue) -> Option<E::Value> {
+        v.as_enum().and_then(E::from_name)
+    }
+}
+
+/// The error of a generated `set` for a value of the wrong variant (allocates: error path only).
+#[doc(hidden)]
+pub fn wrong_variant(name: &str) -> ParamError {
+    ParamError::Rejected {
+        name: name.to_owned(),
+        reason: "wrong value variant".into(),
+    }
+}
+
+/// Declares the member names of an enum parameter once: a marker type implementing
+/// [`ParamEnum`] (and so [`ParamCodec`]) for `enum(Marker)` entries of [`param_set!`].
+///
+/// ```
+/// #[derive(Debug, Clone, Copy, PartialEq)]
+/// pub enum Mode { Position, Torque }
+/// rig_params::param_enum! {
+///     /// Names of [`Mode`] in the schema.
+///     pub ModeNames: Mode { Position => "position", Torque => "torque" }
+/// }
+/// use rig_params::ParamEnum;
+/// assert_eq!(ModeNames::NAMES, ["position", "torque"]);
+/// assert_eq!(ModeNames::from_name("torque"), Some(Mode::Torque));
+/// ```
+///
+/// The `name` match is exhaustive: a new variant without a name does not compile.
+#[macro_export]
+macro_rules! param_enum {
+    (
+        $(#[$meta:meta])*
+        $vis:vis $marker:ident : $ty:ident { $($variant:ident => $name:literal),+ $(,)? }
+    ) => {
+        $(#[$meta])*
+        #[derive(Debug, Clone, Copy)]
+        $vis struct $marker;
+
+        impl $crate::ParamEnum for $marker {
+            type Value = $ty;
+            const NAMES: &'static [&'static str] = &[$($name),+];
+            fn name(v: $ty) -> &'static str {
+                match v {
+                    $($ty::$variant => $name,)+
+                }
+            }
+            fn from_name(s: &str) -> ::std::option::Option<$ty> {
+                match s {
+                    $($name => ::std::option::Option::Some($ty::$variant),)+
+                    _ => ::std::option::Option::None,
+                }
+            }
+        }
+    };
+}
+
+/// Implements [`ParamSet`](crate::ParamSet) for a params struct from one entry per parameter:
+/// the schema (in entry order), `get` and `set` all come from it.
+///
+/// Entry: `field[index]? (as "name")?: kind [[min, max] "unit"] = default, writable, "description";`
+///
+/// (`?` marks the optional parts.)
+/// - `field` (optionally `field[i]` for an array element) is the struct field it reads and
+///   writes; the parameter's name is the field name unless given with `as "name"`;
+/// - `kind` is `f64`, `i64`, `bool` or `enum(Marker)` (a [`param_enum!`] marker); it must fit
+///   the field's type (checked by the compiler);
+/// - `[min, max] "unit"` (optional; inclusive bounds as `f64`, and the unit) for numeric kinds only;
+/// - `default` is a number, a bool or the enum member's name;
+/// - `writable` is `always` or `stopped` (not while the cycle runs).
+///
+/// ```
+/// #[derive(Debug, Clone, Copy, PartialEq)]
+/// pub enum Mode { Position, Torque }
+/// rig_params::param_enum! { pub ModeNames: Mode { Position => "position", Torque => "torque" } }
+///
+/// #[derive(Debug, Clone, PartialEq)]
+/// pub struct Demo { kp: f64, limit: [i64; 2], ff: bool, mode: Mode }
+///
+/// rig_params::param_set! {
+///     impl ParamSet for Demo {
+///         kp: f64 [0.0, 100.0] "A/rad" = 2.5, always, "Position gain";
+///         limit[0] as "limit_x": i64 [1.0, 50.0] "cycles" = 3, stopped, "Lost cycles limit of X";
+///         ff: bool = true, always, "Velocity feed-forward";
+///         mode: enum(ModeNames) = "position", stopped, "Control mode";
+///     }
+/// }
+///
+/// use rig_params::{ParamSet, ParamValue};
+/// let mut d = Demo { kp: 2.5, limit: [3, 4], ff: true, mode: Mode::Position };
+/// assert_eq!(Demo::schema()[1].name, "limit_x");
+/// assert_eq!(d.get("limit_x"), Some(ParamValue::I64(3)));
+/// d.set("mode", &ParamValue::Enum("torque".into())).unwrap();
+/// assert_eq!(d.mode, Mode::Torque);
+/// let defaults = Demo { kp: 2.5, limit: [3, 4], ff: true, mode: Mode::Position };
+/// rig_params::check_schema_consistency(defaults).unwrap();
+/// ```
+#[macro_export]
+macro_rules! param_set {
+    (
+        impl ParamSet for $params:ty {
+            $(
+                $field:ident $([$index:literal])? $(as $name:literal)? :
+                $kind:ident $(($marker:path))?
+                $([$min:expr, $max:expr] $unit:literal)?
+                = $default:expr, $writable:ident, $description:expr;
+            )*
+        }
+    ) => {
+        impl $crate::ParamSet for $params {
+            fn schema() -> &'static [$crate::ParamSpec] {
+                static SCHEMA: &[$crate::ParamSpec] = &[$(
+                    $crate::ParamSpec {
+                        name: $crate::__param_name!($field $([$index])? $(as $name)?),
+                        ty: <$crate::__param_codec!($kind $(($marker))?) as $crate::ParamCodec>::TY,
+                        unit: $crate::__param_or!($($unit)?; ""),
+                        min: $crate::__param_or!($(::std::option::Option::Some($min))?; ::std::option::Option::None),
+                        max: $crate::__param_or!($(::std::option::Option::Some($max))?; ::std::option::Option::None),
+                        default: $crate::__param_default!($kind $(($marker))? = $default),
+                        description: $description,
+                        writable_while_running: $crate::__param_writable!($writable),
+                    },
+                )*];
+                SCHEMA
+            }
+
+            fn get(&self, name: &str) -> ::std::option::Option<$crate::ParamValue> {
+                $(
+                    if name == $crate::__param_name!($field $([$index])? $(as $name)?) {
+                        return ::std::option::Option::Some(
+                            <$crate::__param_codec!($kind $(($marker))?) as $crate::ParamCodec>::to_value(
+                                &self.$field $([$index])?,
+                            ),
+                        );
+                    }
+                )*
+                ::std::option::Option::None
+            }
+
+            fn set(
+                &mut self,
+                name: &str,
+                v: &$crate::ParamValue,
+            ) -> ::std::result::Result<(), $crate::ParamError> {
+                $(
+                    if name == $crate::__param_name!($field $([$index])? $(as $name)?) {
+                        self.$field $([$index])? =
+                            <$crate::__param_codec!($kind $(($marker))?) as $crate::ParamCodec>::from_value(v)
+                                .ok_or_else(|| $crate::__macro_support::wrong_variant(name))?;
+                        return ::std::result::Result::Ok(());
+                    }
+                )*
+                ::std::result::Result::Err($crate::ParamError::UnknownName {
+                    name: ::std::borrow::ToOwned::to_owned(name),
+                })
+            }
+        }
+    };
+}
+
+#[doc(hidden)]
+#[macro_export]
+macro_rules! __param_name {
+    ($field:ident $([$index:literal])? as $name:literal) => {
+        $name
+    };
+    ($field:ident) => {
+        ::std::stringify!($field)
+    };
+    ($field:ident [$index:literal]) => {
+        ::std::compile_error!(::std::concat!(
+            "an array element needs a name: `",
+            ::std::stringify!($field),
+            "[",
+            ::std::stringify!($index),
+            "] as \"...\"`"
+        ))
+    };
+}
+
+#[doc(hidden)]
+#[macro_export]
+macro_rules! __param_codec {
+    (f64) => {
+        f64
+    };
+    (i64) => {
+        i64
+    };
+    (bool) => {
+        bool
+    };
+    (enum ($marker:path)) => {
+        $marker
+    };
+    ($($other:tt)*) => {
+        ::std::compile_error!(::std::concat!(
+            "parameter kind must be f64, i64, bool or enum(Marker), not `",
+            ::std::stringify!($($other)*),
+            "`"
+        ))
+    };
+}
+
+#[doc(hidden)]
+#[macro_export]
+macro_rules! __param_default {
+    (f64 = $d:expr) => {
+        $crate::ParamValue::F64($d)
+    };
+    (i64 = $d:expr) => {
+        $crate::ParamValue::I64($d)
+    };
+    (bool = $d:expr) => {
+        $crate::ParamValue::Bool($d)
+    };
+    (enum ($marker:path) = $d:expr) => {
+        $crate::ParamValue::Enum(::std::borrow::Cow::Borrowed($d))
+    };
+}
+
+#[doc(hidden)]
+#[macro_export]
+macro_rules! __param_writable {
+    (always) => {
+        true
+    };
+    (stopped) => {
+        false
+    };
+    ($other:ident) => {
+        ::std::compile_error!(::std::concat!(
+            "writable must be `always` or `stopped`, not `",
+            ::std::stringify!($other),
+            "`"
+        ))
+    };
+}
+
+#[doc(hidden)]
+#[macro_export]
+macro_rules! __param_or {
+    ($given:expr; $fallback:expr) => {
+        $given
+    };
+    (; $fallback:expr) => {
+        $fallback
+    };
+}
