@@ -57,7 +57,7 @@ impl Default for HttpLimits {
             header_read_timeout: std::time::Duration::from_secs(10),
             idle_timeout: std::time::Duration::from_secs(60),
             body_timeout: std::time::Duration::from_secs(10),
-            capture_memory_bytes: 256 << 20,
+            capture_memory_bytes: crate::capture::DEFAULT_CAPTURE_MEMORY_BYTES,
         }
     }
 }
@@ -128,6 +128,7 @@ impl<C: ControlPlane, P: ParamSet> AppState<C, P> {
 
     /// The same state with other limits.
     pub fn with_limits(mut self, limits: HttpLimits) -> Self {
+        self.captures.set_memory_budget(limits.capture_memory_bytes);
         self.sse_slots = Arc::new(tokio::sync::Semaphore::new(limits.max_sse_streams));
         self.limits = limits;
         self
@@ -179,6 +180,9 @@ impl From<CaptureError> for ApiError {
             CaptureError::Invalid(_) => (StatusCode::UNPROCESSABLE_ENTITY, "invalid_request"),
             CaptureError::TooMany(_) => (StatusCode::CONFLICT, "too_many_captures"),
             CaptureError::NotFound(_) => (StatusCode::NOT_FOUND, "not_found"),
+            CaptureError::OverBudget { .. } => {
+                (StatusCode::INSUFFICIENT_STORAGE, "capture_memory_budget")
+            }
             CaptureError::NotDone { .. } => (StatusCode::CONFLICT, "not_done"),
             CaptureError::Io(_) => (StatusCode::INTERNAL_SERVER_ERROR, "io"),
         };
@@ -906,18 +910,21 @@ async fn get_capture<C: ControlPlane, P: ParamSet>(
     Ok(match fmt {
         Format::Status => Json(st.captures.status(id)?).into_response(),
         Format::Json => {
-            let v = st.captures.json(id)?;
+            let body = axum::body::Body::from_stream(st.captures.json_stream(id)?);
             (
-                [(
-                    header::CONTENT_DISPOSITION,
-                    format!("attachment; filename=\"capture-{id}.json\""),
-                )],
-                Json(v),
+                [
+                    (header::CONTENT_TYPE, "application/json".to_owned()),
+                    (
+                        header::CONTENT_DISPOSITION,
+                        format!("attachment; filename=\"capture-{id}.json\""),
+                    ),
+                ],
+                body,
             )
                 .into_response()
         }
         Format::Csv => {
-            let text = st.captures.csv(id)?;
+            let text = axum::body::Body::from_stream(st.captures.csv_stream(id)?);
             (
                 [
                     (header::CONTENT_TYPE, "text/csv; charset=utf-8".to_owned()),

@@ -255,6 +255,16 @@ pub enum CaptureError {
     /// No capture with this id.
     #[error("no capture with id {0}")]
     NotFound(u64),
+    /// The capture would take the process's captures over their memory budget.
+    #[error("capture needs {need} bytes but only {free} of the {budget}-byte capture memory budget are free; delete a capture or ask for fewer samples")]
+    OverBudget {
+        /// Bytes this capture may hold at most.
+        need: usize,
+        /// Bytes free in the budget.
+        free: usize,
+        /// The budget.
+        budget: usize,
+    },
     /// The capture is not done yet.
     #[error("capture {id} is {state}, not done yet")]
     NotDone {
@@ -314,9 +324,37 @@ struct Capture {
     first: Option<(u64, f64)>,
 }
 
+/// Grows `v` (doubling, from 1024) so that one more element fits, never past `cap` elements:
+/// buffers fill as samples arrive instead of being allocated at full size up front.
+fn grow<T>(v: &mut Vec<T>, cap: usize, per: usize) {
+    if v.len() + per > v.capacity() {
+        let want = (v.capacity() * 2)
+            .max(1024 * per)
+            .min(cap.max(v.len() + per));
+        v.reserve_exact(want - v.len());
+    }
+}
+
+/// Bytes a capture of `length` records of `signals` values (with `pre_trigger` history) may
+/// hold at most; what the memory budget counts.
+pub(crate) fn capture_cost(length: usize, pre_trigger: usize, signals: usize) -> usize {
+    let row = 16 + 8 * signals;
+    length
+        .saturating_mul(row)
+        .saturating_add(pre_trigger.saturating_mul(row + 40))
+}
+
 impl Capture {
+    fn cost(&self) -> usize {
+        capture_cost(self.req.length, self.req.pre_trigger, self.cols.len())
+    }
+
     fn store(&mut self, cycle: u64, t: f64, row: &[f64], overflow: u64) {
         self.first.get_or_insert((cycle, t));
+        let n = self.cols.len();
+        grow(&mut self.cycles, self.req.length, 1);
+        grow(&mut self.times, self.req.length, 1);
+        grow(&mut self.values, self.req.length * n, n);
         self.cycles.push(cycle);
         self.times.push(t);
         self.values.extend(self.cols.iter().map(|&c| at(row, c)));
@@ -463,7 +501,11 @@ struct HubInner {
     engine: Mutex<Engine>,
     live: broadcast::Sender<Arc<SampleBlock>>,
     limits: CaptureLimits,
+    memory_budget: std::sync::atomic::AtomicUsize,
 }
+
+/// Default total capture memory budget of a hub (bytes), as `HttpLimits::capture_memory_bytes`.
+pub const DEFAULT_CAPTURE_MEMORY_BYTES: usize = 256 << 20;
 
 /// The async side of the capture engine. Cheap to clone.
 #[derive(Clone)]
@@ -474,6 +516,13 @@ pub struct CaptureHub {
 fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
     // The guarded data stays consistent across a panic in another holder: keep serving.
     m.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+/// Rows formatted per chunk of a streamed download.
+pub const DOWNLOAD_CHUNK_ROWS: usize = 2048;
+
+fn gone(id: u64) -> std::io::Error {
+    std::io::Error::other(format!("capture {id} was deleted during the download"))
 }
 
 /// Most records handled per drain call, so one call stays short.
@@ -509,6 +558,7 @@ impl CaptureHub {
                 }),
                 live,
                 limits,
+                memory_budget: std::sync::atomic::AtomicUsize::new(DEFAULT_CAPTURE_MEMORY_BYTES),
             }),
         };
         let sink = SampleSink {
@@ -518,6 +568,17 @@ impl CaptureHub {
             rejected,
         };
         (hub, sink)
+    }
+
+    /// Sets the memory all captures may hold together (bytes); a [`CaptureHub::create`]
+    /// beyond it fails with [`CaptureError::OverBudget`]. Existing captures are kept.
+    pub fn set_memory_budget(&self, bytes: usize) {
+        self.inner.memory_budget.store(bytes, Ordering::Relaxed);
+    }
+
+    /// The capture memory budget (bytes).
+    pub fn memory_budget(&self) -> usize {
+        self.inner.memory_budget.load(Ordering::Relaxed)
     }
 
     /// The record layout the hub was built with.
@@ -695,6 +756,16 @@ impl CaptureHub {
                 None => return Err(CaptureError::TooMany(lim.max_captures)),
             }
         }
+        let budget = self.inner.memory_budget.load(Ordering::Relaxed);
+        let need = capture_cost(req.length, req.pre_trigger, cols.len());
+        let used: usize = eng.captures.values().map(Capture::cost).sum();
+        if used.saturating_add(need) > budget {
+            return Err(CaptureError::OverBudget {
+                need,
+                free: budget.saturating_sub(used),
+                budget,
+            });
+        }
         let id = eng.next_id;
         eng.next_id += 1;
         let state = if trig.is_some() {
@@ -709,10 +780,10 @@ impl CaptureHub {
             state,
             phase: 0,
             prev_trig: None,
-            history: VecDeque::with_capacity(req.pre_trigger),
-            cycles: Vec::with_capacity(req.length),
-            times: Vec::with_capacity(req.length),
-            values: Vec::with_capacity(req.length * req.signals.len()),
+            history: VecDeque::new(),
+            cycles: Vec::new(),
+            times: Vec::new(),
+            values: Vec::new(),
             overflow_start,
             overflow_end: None,
             first: None,
@@ -825,6 +896,161 @@ impl CaptureHub {
                 "data": data,
             })
         })
+    }
+    /// The CSV download of a done capture as a stream of chunks (same text as
+    /// [`CaptureHub::csv`]): rows are formatted [`DOWNLOAD_CHUNK_ROWS`] at a time under the
+    /// engine lock, so the whole file is never built in memory. If the capture is deleted
+    /// mid-download the stream ends with an error (the client sees a cut transfer).
+    pub fn csv_stream(
+        &self,
+        id: u64,
+    ) -> Result<impl futures_util::Stream<Item = Result<bytes::Bytes, std::io::Error>>, CaptureError>
+    {
+        let header = self.done(id, |c, st| {
+            let mut out = String::new();
+            let _ = writeln!(
+                out,
+                "# capture id={} decimation={} length={} pre_trigger={} overflow={}",
+                st.id, st.decimation, st.length, st.pre_trigger, st.overflow
+            );
+            if let Some(t) = &st.trigger {
+                let _ = writeln!(
+                    out,
+                    "# trigger signal={} level={} edge={} cycle={}",
+                    t.signal,
+                    t.level,
+                    t.edge.as_str(),
+                    st.trigger_cycle.unwrap_or(0)
+                );
+            }
+            out.push_str("cycle,time_s");
+            for s in &st.signals {
+                out.push(',');
+                out.push_str(s);
+            }
+            out.push('\n');
+            let _ = c;
+            out
+        })?;
+        let hub = self.clone();
+        Ok(futures_util::stream::unfold(
+            (Some(header), 0usize, false),
+            move |(header, row, finished)| {
+                let hub = hub.clone();
+                async move {
+                    if finished {
+                        return None;
+                    }
+                    if let Some(h) = header {
+                        return Some((Ok(bytes::Bytes::from(h)), (None, row, false)));
+                    }
+                    let eng = lock(&hub.inner.engine);
+                    let Some(c) = eng.captures.get(&id) else {
+                        return Some((Err(gone(id)), (None, row, true)));
+                    };
+                    let n = c.cols.len();
+                    let end = (row + DOWNLOAD_CHUNK_ROWS).min(c.cycles.len());
+                    if row >= end {
+                        return None;
+                    }
+                    let mut out = String::with_capacity((end - row) * (24 + 12 * n));
+                    for i in row..end {
+                        push_csv_row(
+                            &mut out,
+                            c.cycles[i],
+                            c.times[i],
+                            &c.values[i * n..(i + 1) * n],
+                        );
+                    }
+                    Some((Ok(bytes::Bytes::from(out)), (None, end, false)))
+                }
+            },
+        ))
+    }
+
+    /// The JSON download of a done capture as a stream of chunks (the same document as
+    /// [`CaptureHub::json`], keys in the order status, cycle, time_s, data).
+    pub fn json_stream(
+        &self,
+        id: u64,
+    ) -> Result<impl futures_util::Stream<Item = Result<bytes::Bytes, std::io::Error>>, CaptureError>
+    {
+        let (status, names) = self.done(id, |_, st| {
+            (
+                serde_json::to_string(&st).unwrap_or_else(|_| "null".into()),
+                st.signals.clone(),
+            )
+        })?;
+        let hub = self.clone();
+        // (column, row): column 0 = cycle, 1 = time_s, 2 + j = signal j; past the last: done.
+        let cols = 2 + names.len();
+        Ok(futures_util::stream::unfold(
+            (0usize, 0usize, false),
+            move |(col, row, finished)| {
+                let hub = hub.clone();
+                let names = names.clone();
+                let status = status.clone();
+                async move {
+                    if finished {
+                        return None;
+                    }
+                    if col == cols {
+                        return Some((Ok(bytes::Bytes::from_static(b"]}}")), (col, row, true)));
+                    }
+                    let mut out = String::new();
+                    if row == 0 {
+                        let key = |k: &str| serde_json::to_string(k).unwrap_or_default();
+                        match col {
+                            0 => {
+                                out.push_str("{\"status\":");
+                                out.push_str(&status);
+                                out.push_str(",\"cycle\":[");
+                            }
+                            1 => out.push_str("],\"time_s\":["),
+                            2 => {
+                                out.push_str("],\"data\":{");
+                                out.push_str(&key(&names[0]));
+                                out.push_str(":[");
+                            }
+                            _ => {
+                                out.push_str("],");
+                                out.push_str(&key(&names[col - 2]));
+                                out.push_str(":[");
+                            }
+                        }
+                    }
+                    let eng = lock(&hub.inner.engine);
+                    let Some(c) = eng.captures.get(&id) else {
+                        return Some((Err(gone(id)), (col, row, true)));
+                    };
+                    let n = c.cols.len();
+                    let len = c.cycles.len();
+                    let end = (row + DOWNLOAD_CHUNK_ROWS).min(len);
+                    for i in row..end {
+                        if i > 0 {
+                            out.push(',');
+                        }
+                        match col {
+                            0 => {
+                                let _ = write!(out, "{}", c.cycles[i]);
+                            }
+                            1 => out
+                                .push_str(&serde_json::to_string(&c.times[i]).unwrap_or_default()),
+                            _ => out.push_str(
+                                &serde_json::to_string(&c.values[i * n + col - 2])
+                                    .unwrap_or_default(),
+                            ),
+                        }
+                    }
+                    let next = if end >= len {
+                        (col + 1, 0, false)
+                    } else {
+                        (col, end, false)
+                    };
+                    Some((Ok(bytes::Bytes::from(out)), next))
+                }
+            },
+        ))
     }
 
     /// Starts a continuous CSV recording of every record (all signals) to `path`, replacing any

@@ -200,6 +200,7 @@ pub fn serve<C: ControlPlane, P: ParamSet>(
         .thread_name("http")
         .enable_all()
         .build()?;
+    hub.set_memory_budget(opts.limits.capture_memory_bytes);
     let state = Arc::new(
         AppState::new(control, params, hub.clone(), access, title)
             .with_hosts(HostPolicy::new(&opts.allowed_hosts))

@@ -1422,3 +1422,77 @@ async fn stalled_clients_are_dropped_and_connections_bounded() {
     let text = read_all(&mut again, Duration::from_secs(2)).await.unwrap();
     assert!(text.starts_with("HTTP/1.1 200"), "{text}");
 }
+
+#[tokio::test]
+async fn capture_budget_and_streamed_downloads() {
+    let (app, mut sink, hub) = rig_limited(HttpLimits {
+        capture_memory_bytes: 200_000,
+        ..HttpLimits::default()
+    });
+    // 5000 records × (16 + 8) bytes = 120 000: fits; a second one does not -> 507 JSON.
+    let (s, v) = post_json(
+        &app,
+        "/captures",
+        json!({"signals": ["ramp"], "length": 5000}),
+    )
+    .await;
+    assert_eq!(s, StatusCode::CREATED, "{v}");
+    let id = v["id"].as_u64().unwrap();
+    let (s, v) = post_json(
+        &app,
+        "/captures",
+        json!({"signals": ["ramp"], "length": 5000}),
+    )
+    .await;
+    assert_eq!(s, StatusCode::INSUFFICIENT_STORAGE, "{v}");
+    assert_eq!(v["error"], "capture_memory_budget");
+    // Buffers grow as they fill.
+    for k in 0..10 {
+        push_cycles(&mut sink, k * 500..(k + 1) * 500);
+        hub.drain_now();
+    }
+    // Streamed CSV and JSON (several chunks) equal the whole-built documents.
+    let (s, h, b) = call(
+        &app,
+        Request::get(format!("/captures/{id}.csv"))
+            .body(Body::empty())
+            .unwrap(),
+    )
+    .await;
+    assert_eq!(s, StatusCode::OK);
+    assert!(
+        h.get("content-length").is_none(),
+        "streamed, not built whole"
+    );
+    assert_eq!(String::from_utf8(b.to_vec()).unwrap(), hub.csv(id).unwrap());
+    let (s, h, b) = call(
+        &app,
+        Request::get(format!("/captures/{id}.json"))
+            .body(Body::empty())
+            .unwrap(),
+    )
+    .await;
+    assert_eq!(s, StatusCode::OK);
+    assert_eq!(h["content-type"], "application/json");
+    let v: Value = serde_json::from_slice(&b).unwrap();
+    // Both through the same text parser (it is not exactly round-trip for floats).
+    let whole: Value = serde_json::from_str(&hub.json(id).unwrap().to_string()).unwrap();
+    assert_eq!(v, whole);
+    assert_eq!(v["cycle"].as_array().unwrap().len(), 5000);
+    // Deleting frees the budget.
+    let (s, _) = send(
+        &app,
+        Request::delete(format!("/captures/{id}"))
+            .body(Body::empty())
+            .unwrap(),
+    )
+    .await;
+    assert_eq!(s, StatusCode::NO_CONTENT);
+    let (s, _) = post_json(
+        &app,
+        "/captures",
+        json!({"signals": ["ramp", "sine"], "length": 5000}),
+    )
+    .await;
+    assert_eq!(s, StatusCode::CREATED);
+}
