@@ -1496,3 +1496,81 @@ async fn capture_budget_and_streamed_downloads() {
     .await;
     assert_eq!(s, StatusCode::CREATED);
 }
+
+/// Collects the fields of `rig_http::audit` events.
+#[derive(Clone, Default)]
+struct AuditLog(Arc<std::sync::Mutex<Vec<String>>>);
+
+struct Fields(String);
+
+impl tracing::field::Visit for Fields {
+    fn record_debug(&mut self, f: &tracing::field::Field, v: &dyn std::fmt::Debug) {
+        self.0.push_str(&format!("{}={:?} ", f.name(), v));
+    }
+    fn record_str(&mut self, f: &tracing::field::Field, v: &str) {
+        self.0.push_str(&format!("{}={} ", f.name(), v));
+    }
+}
+
+impl tracing::Subscriber for AuditLog {
+    fn enabled(&self, m: &tracing::Metadata<'_>) -> bool {
+        m.target() == "rig_http::audit"
+    }
+    fn new_span(&self, _: &tracing::span::Attributes<'_>) -> tracing::span::Id {
+        tracing::span::Id::from_u64(1)
+    }
+    fn record(&self, _: &tracing::span::Id, _: &tracing::span::Record<'_>) {}
+    fn record_follows_from(&self, _: &tracing::span::Id, _: &tracing::span::Id) {}
+    fn event(&self, e: &tracing::Event<'_>) {
+        assert_eq!(*e.metadata().level(), tracing::Level::INFO);
+        let mut f = Fields(String::new());
+        e.record(&mut f);
+        self.0.lock().unwrap().push(f.0);
+    }
+    fn enter(&self, _: &tracing::span::Id) {}
+    fn exit(&self, _: &tracing::span::Id) {}
+}
+
+#[tokio::test]
+async fn every_write_leaves_an_audit_line() {
+    let log = AuditLog::default();
+    let _guard = tracing::subscriber::set_default(log.clone());
+    let r = rig_with(AccessPolicy::token("s3cret".into()).unwrap(), 64);
+    let mut req = patch_req()
+        .header("authorization", "Bearer s3cret")
+        .body(Body::from(r#"{"kp": 7, "mode": "velocity"}"#))
+        .unwrap();
+    req.extensions_mut()
+        .insert(axum::extract::ConnectInfo(std::net::SocketAddr::from((
+            [127, 0, 0, 9],
+            5555,
+        ))));
+    assert_eq!(call(&r.app, req).await.0, StatusCode::OK);
+    // Refused: no token; forged origin; invalid value.
+    assert_eq!(
+        patch(&r.app, r#"{"kp": 8}"#).await.0,
+        StatusCode::UNAUTHORIZED
+    );
+    let req = patch_req()
+        .header("authorization", "Bearer s3cret")
+        .header("origin", "http://evil.example")
+        .body(Body::from(r#"{"kp": 8}"#))
+        .unwrap();
+    assert_eq!(call(&r.app, req).await.0, StatusCode::FORBIDDEN);
+    let req = patch_req()
+        .header("authorization", "Bearer s3cret")
+        .body(Body::from(r#"{"kp": -1}"#))
+        .unwrap();
+    assert_eq!(call(&r.app, req).await.0, StatusCode::UNPROCESSABLE_ENTITY);
+    // A read leaves none.
+    get_json(&r.app, "/params").await;
+    let lines = log.0.lock().unwrap().clone();
+    assert_eq!(lines.len(), 4, "{lines:#?}");
+    assert!(lines[0].contains("remote=127.0.0.9:5555"), "{}", lines[0]);
+    assert!(lines[0].contains("method=PATCH") && lines[0].contains("path=/params"));
+    assert!(lines[0].contains("params=kp,mode") && lines[0].contains("result=accepted"));
+    assert!(lines[1].contains("status=401") && lines[1].contains("result=refused"));
+    assert!(lines[2].contains("status=403"), "{}", lines[2]);
+    assert!(lines[3].contains("params=kp") && lines[3].contains("status=422"));
+    assert!(lines.iter().all(|l| !l.contains("s3cret")));
+}
