@@ -2,7 +2,8 @@
 //!
 //! Each process describes its parameters once, one [`param_set!`] entry per parameter, which
 //! generates the static [`ParamSpec`] table and the [`ParamSet`] implementation for its plain
-//! params struct ([`param_enum!`] names the members of an enum parameter once). From that one table this crate provides:
+//! params struct ([`param_enum!`] names the members of an enum parameter once). From that one
+//! table this crate provides:
 //! - single-value validation ([`validate`]) and atomic batch validation ([`apply_batch`]);
 //! - documentation ([`markdown_table`]) and an OpenAPI/JSON Schema fragment ([`openapi_schema`]);
 //! - the RT handoff of whole validated snapshots to a hard-timed cycle ([`ParamChannel`]).

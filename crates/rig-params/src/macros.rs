@@ -1,6 +1,7 @@
-//! Declaring a parameter set once: [`param_set!`](crate::param_set) turns one line per parameter
-//! into the schema, `get` and `set` of a [`ParamSet`](crate::ParamSet) implementation, and
-//! [`param_enum!`](crate::param_enum) declares the names of an enum parameter once.
+//! Declaring a parameter set once: [`param_set!`](crate::param_set) turns one entry per
+//! parameter into the schema, `get` and `set` of a [`ParamSet`](crate::ParamSet)
+//! implementation, and [`param_enum!`](crate::param_enum) declares the names of an enum
+//! parameter once.
 //!
 //! The generated `get`/`set` compare the name against each entry in schema order and convert
 //! through [`ParamCodec`]; neither allocates on success (as before: they run on the async side,
@@ -90,7 +91,8 @@ pub fn wrong_variant(name: &str) -> ParamError {
 }
 
 /// Declares the member names of an enum parameter once: a marker type implementing
-/// [`ParamEnum`] (and so [`ParamCodec`]) for `enum(Marker)` entries of [`param_set!`].
+/// [`ParamEnum`] (and so [`ParamCodec`]) for `enum(Marker)` entries of
+/// [`param_set!`](crate::param_set).
 ///
 /// ```
 /// #[derive(Debug, Clone, Copy, PartialEq)]

@@ -335,7 +335,8 @@ pub fn validate(spec: &ParamSpec, v: &serde_json::Value) -> Result<ParamValue, P
 /// A process's parameter set: one plain struct with a static schema.
 ///
 /// `get`/`set` translate between field values and [`ParamValue`]s; they run on the async side
-/// only. The cycle thread reads the struct's fields directly.
+/// only. The cycle thread reads the struct's fields directly. Implement it with
+/// [`param_set!`](crate::param_set): one entry per parameter gives the schema, `get` and `set`.
 pub trait ParamSet: Clone + Send + Sync + 'static {
     /// The schema: one entry per parameter, in display order.
     fn schema() -> &'static [ParamSpec];
