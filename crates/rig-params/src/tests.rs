@@ -533,6 +533,50 @@ mod declared {
         assert_eq!(d.internal, 7);
     }
 
+    /// Counts the allocations of the current thread (the test binary's allocator).
+    struct Counting;
+
+    thread_local! {
+        static ALLOCATIONS: std::cell::Cell<usize> = const { std::cell::Cell::new(0) };
+    }
+
+    // SAFETY: forwards to the system allocator; the counter is a const-initialized
+    // thread-local without destructor, so touching it cannot allocate or recurse.
+    unsafe impl std::alloc::GlobalAlloc for Counting {
+        unsafe fn alloc(&self, layout: std::alloc::Layout) -> *mut u8 {
+            ALLOCATIONS.with(|n| n.set(n.get() + 1));
+            // SAFETY: the caller's contract is passed on unchanged.
+            unsafe { std::alloc::System.alloc(layout) }
+        }
+        unsafe fn dealloc(&self, ptr: *mut u8, layout: std::alloc::Layout) {
+            // SAFETY: as above.
+            unsafe { std::alloc::System.dealloc(ptr, layout) }
+        }
+    }
+
+    #[global_allocator]
+    static COUNTING: Counting = Counting;
+
+    #[test]
+    fn generated_get_and_set_do_not_allocate() {
+        let mut d = Declared::default();
+        let values = [
+            ("kp", ParamValue::F64(3.0)),
+            ("limit_y", ParamValue::I64(5)),
+            ("feedforward", ParamValue::Bool(false)),
+            (
+                "mode",
+                ParamValue::Enum(std::borrow::Cow::Borrowed("torque")),
+            ),
+        ];
+        let before = ALLOCATIONS.with(|n| n.get());
+        for (name, v) in &values {
+            d.set(name, v).unwrap();
+            assert_eq!(d.get(name).as_ref(), Some(v));
+        }
+        assert_eq!(ALLOCATIONS.with(|n| n.get()), before);
+    }
+
     #[test]
     fn the_declaration_refuses_wrong_variants_and_unknown_names() {
         let mut d = Declared::default();
