@@ -2,7 +2,9 @@
 //!
 //! Protocol:
 //! 1. [`ParamsHandle::patch`] validates a whole batch against the current value, builds a complete
-//!    new `Box<P>` and pushes it with its version through an SPSC ring.
+//!    new `Box<P>` and pushes it with its version through an SPSC ring; the new value and version
+//!    become current in the same critical section (before any await, so a dropped request
+//!    cannot leave them behind the cycle).
 //! 2. At each cycle boundary the cycle calls [`ParamsCycleEnd::apply_pending`], which swaps the box
 //!    in, sends the old box back through a second ring (so it is freed off the cycle thread) and
 //!    pushes an ack `{version, cycle, time_s}` through a third. No lock, no allocation.
@@ -231,6 +233,12 @@ impl<P: ParamSet> ParamsHandle<P> {
     /// version, [`PatchError::Invalid`] listing every bad entry, or [`PatchError::Timeout`] if a
     /// stalled cycle never made room in the ring. On any error nothing changed. Patches are
     /// serialized; a second one waits for the first to be acknowledged.
+    ///
+    /// Cancel-safe: the new value and version are recorded in the same critical section that
+    /// hands the snapshot to the cycle, before the wait for the ack; dropping the future after
+    /// that leaves [`ParamsHandle::get`] equal to what the cycle runs (from its next boundary)
+    /// and the version is never handed out again. A batch that changes no value returns
+    /// [`AppliedAt::Unchanged`] with the current version and sends nothing.
     pub async fn patch(
         &self,
         batch: &serde_json::Map<String, serde_json::Value>,
@@ -432,5 +440,77 @@ impl<P: ParamSet> ParamsCycleEnd<P> {
 impl<P> Drop for ParamsCycleEnd<P> {
     fn drop(&mut self) {
         self.shared.running.store(false, Ordering::Release);
+    }
+}
+
+#[cfg(test)]
+mod cancel_tests {
+    use super::*;
+    use crate::spec::{ParamError, ParamSpec, ParamType, ParamValue};
+
+    static SCHEMA: &[ParamSpec] = &[ParamSpec {
+        name: "k",
+        ty: ParamType::F64,
+        unit: "",
+        min: Some(0.0),
+        max: Some(1000.0),
+        default: ParamValue::F64(1.0),
+        description: "a gain",
+        writable_while_running: true,
+    }];
+
+    #[derive(Debug, Clone, PartialEq)]
+    struct One {
+        k: f64,
+    }
+
+    impl ParamSet for One {
+        fn schema() -> &'static [ParamSpec] {
+            SCHEMA
+        }
+        fn get(&self, name: &str) -> Option<ParamValue> {
+            (name == "k").then_some(ParamValue::F64(self.k))
+        }
+        fn set(&mut self, name: &str, v: &ParamValue) -> Result<(), ParamError> {
+            match (name, v.as_f64()) {
+                ("k", Some(x)) => {
+                    self.k = x;
+                    Ok(())
+                }
+                _ => Err(ParamError::UnknownName {
+                    name: name.to_owned(),
+                }),
+            }
+        }
+    }
+
+    fn batch(k: f64) -> serde_json::Map<String, serde_json::Value> {
+        let mut m = serde_json::Map::new();
+        m.insert("k".into(), serde_json::json!(k));
+        m
+    }
+
+    #[tokio::test]
+    async fn a_dropped_patch_keeps_its_version_and_value() {
+        let ch = ParamChannel::new(One { k: 1.0 });
+        let (h, mut end, mut cur) = (ch.handle, ch.cycle_end, ch.initial);
+        end.start(&mut cur);
+        // The cycle does not run a boundary: the patch waits for the ack and is dropped.
+        let r = tokio::time::timeout(Duration::from_millis(20), h.patch(&batch(5.0), None)).await;
+        assert!(r.is_err(), "still waiting for the cycle");
+        assert_eq!(h.get(), (One { k: 5.0 }, 1), "recorded before the wait");
+        let a = end.apply_pending(&mut cur, 10, 0.01).unwrap();
+        assert_eq!((a.version, cur.k), (1, 5.0));
+        // The next one gets a new version, which the cycle applies (not skipped as stale).
+        let r = tokio::time::timeout(Duration::from_millis(20), h.patch(&batch(6.0), None)).await;
+        assert!(r.is_err());
+        let a = end.apply_pending(&mut cur, 11, 0.011).unwrap();
+        assert_eq!((a.version, cur.k), (2, 6.0));
+        assert_eq!(h.get(), (One { k: 6.0 }, 2));
+        // A no-op: nothing sent, version kept.
+        let out = h.patch(&batch(6.0), None).await.unwrap();
+        assert_eq!((out.version, out.applied), (2, AppliedAt::Unchanged));
+        assert!(end.apply_pending(&mut cur, 12, 0.012).is_none());
+        end.stop();
     }
 }
