@@ -217,7 +217,8 @@ pub fn serve<C: ControlPlane, P: ParamSet>(
     Ok(Some(HttpServer { runtime, addr }))
 }
 
-/// Accepts connections: at most `max_connections` at once (more are closed at once), each
+/// Accepts connections: at most `max_connections` at once (more get a 503 JSON and are closed
+/// at once), each
 /// served by hyper's HTTP/1.1 with `header_read_timeout`, and dropped after `idle_timeout`
 /// without a byte read or written (a stalled or non-reading client).
 pub async fn accept_loop(listener: tokio::net::TcpListener, app: axum::Router, limits: HttpLimits) {
@@ -235,6 +236,16 @@ pub async fn accept_loop(listener: tokio::net::TcpListener, app: axum::Router, l
         };
         let Ok(permit) = slots.clone().try_acquire_owned() else {
             tracing::warn!(%remote, "HTTP connection refused: {} connections open", limits.max_connections);
+            // One non-blocking write of a 503 (it fits any socket buffer), then close.
+            let body = format!(
+                "{{\"error\":\"too_many_connections\",\"message\":\"{} connections are open; try later\",\"details\":[]}}",
+                limits.max_connections
+            );
+            let head = format!(
+                "HTTP/1.1 503 Service Unavailable\r\ncontent-type: application/json\r\ncontent-length: {}\r\nconnection: close\r\n\r\n",
+                body.len()
+            );
+            let _ = stream.try_write(format!("{head}{body}").as_bytes());
             drop(stream);
             continue;
         };

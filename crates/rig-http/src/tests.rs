@@ -1404,14 +1404,14 @@ async fn stalled_clients_are_dropped_and_connections_bounded() {
         held.push(s);
     }
     tokio::time::sleep(Duration::from_millis(50)).await;
+    // (It sends nothing: unread request bytes at the server's close would turn the FIN into a
+    // reset that may discard the 503 before it is read.)
     let mut extra = tokio::net::TcpStream::connect(addr).await.unwrap();
-    let _ = extra
-        .write_all(b"GET /status HTTP/1.1\r\nHost: localhost\r\n\r\n")
-        .await;
-    let text = read_all(&mut extra, Duration::from_millis(200))
+    let text = read_all(&mut extra, Duration::from_millis(500))
         .await
         .expect("closed at once");
-    assert!(text.is_empty(), "{text}");
+    assert!(text.starts_with("HTTP/1.1 503"), "{text}");
+    assert!(text.contains("too_many_connections"), "{text}");
     drop(held);
     tokio::time::sleep(Duration::from_millis(50)).await;
     let mut again = tokio::net::TcpStream::connect(addr).await.unwrap();
