@@ -358,8 +358,16 @@ pub use rig_http::{HttpOptions, HttpServer, TOKEN_ENV};
 pub fn options_from_cli(
     http: Option<&str>,
     token: Option<String>,
+    token_file: Option<&str>,
+    allow_hosts: &[String],
 ) -> anyhow::Result<Option<HttpOptions>> {
-    Ok(HttpOptions::from_cli(http, token, DEFAULT_HTTP_ADDR)?)
+    Ok(HttpOptions::from_cli_full(
+        http,
+        token,
+        token_file,
+        allow_hosts,
+        DEFAULT_HTTP_ADDR,
+    )?)
 }
 
 /// What the bus loop needs from the HTTP side.
@@ -410,10 +418,18 @@ mod tests {
     #[test]
     fn options_and_signals() {
         std::env::remove_var(TOKEN_ENV);
-        assert!(options_from_cli(Some("0.0.0.0:1"), None).is_err());
-        assert!(options_from_cli(Some("nonsense"), None).is_err());
-        assert_eq!(options_from_cli(Some("off"), None).unwrap(), None);
-        assert!(options_from_cli(None, None).unwrap().unwrap().optional);
+        assert!(options_from_cli(Some("0.0.0.0:1"), None, None, &[]).is_err());
+        assert!(options_from_cli(Some("nonsense"), None, None, &[]).is_err());
+        assert_eq!(
+            options_from_cli(Some("off"), None, None, &[]).unwrap(),
+            None
+        );
+        assert!(
+            options_from_cli(None, None, None, &[])
+                .unwrap()
+                .unwrap()
+                .optional
+        );
         let s = http_signals(&["x", "y"]);
         assert_eq!(s.len(), 18);
         assert_eq!(s[9].name, "y.theta");

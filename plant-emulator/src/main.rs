@@ -79,9 +79,18 @@ struct Cli {
     /// the plant runs without HTTP].
     #[arg(long, value_name = "ADDR|off")]
     http: Option<String>,
-    /// Bearer token for HTTP writes (else $RIG_HTTP_TOKEN); required for a non-loopback --http.
+    /// Bearer token for HTTP writes (else --http-token-file, else $RIG_HTTP_TOKEN); required
+    /// for a non-loopback --http. Prefer the file: a token on the command line is visible in
+    /// the process list.
     #[arg(long)]
     http_token: Option<String>,
+    /// Read the HTTP bearer token from this file (first line).
+    #[arg(long, value_name = "PATH")]
+    http_token_file: Option<String>,
+    /// A Host name the HTTP server answers to besides localhost and IP addresses (repeat for
+    /// more), e.g. the machine's name on a lab network; other Host headers get 421.
+    #[arg(long, value_name = "NAME")]
+    http_allow_host: Vec<String>,
     /// Print the online parameters as a markdown table and exit.
     #[arg(long)]
     print_params_md: bool,
@@ -175,7 +184,12 @@ fn real_main() -> Result<()> {
         print!("{}", plant_emulator::params::markdown());
         return Ok(());
     }
-    let http = plant_emulator::http::options_from_cli(cli.http.as_deref(), cli.http_token.clone())?;
+    let http = plant_emulator::http::options_from_cli(
+        cli.http.as_deref(),
+        cli.http_token.clone(),
+        cli.http_token_file.as_deref(),
+        &cli.http_allow_host,
+    )?;
     let url: BusUrl = cli
         .bus
         .parse()

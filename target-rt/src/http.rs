@@ -25,8 +25,16 @@ pub use rig_http::{HttpOptions, HttpServer, TOKEN_ENV};
 pub fn options_from_cli(
     http: Option<&str>,
     token: Option<String>,
+    token_file: Option<&str>,
+    allow_hosts: &[String],
 ) -> anyhow::Result<Option<HttpOptions>> {
-    Ok(HttpOptions::from_cli(http, token, DEFAULT_HTTP_ADDR)?)
+    Ok(HttpOptions::from_cli_full(
+        http,
+        token,
+        token_file,
+        allow_hosts,
+        DEFAULT_HTTP_ADDR,
+    )?)
 }
 
 /// What `/status` and `/metrics` report, read from the cycle's atomics.
@@ -231,16 +239,27 @@ mod tests {
     #[test]
     fn non_loopback_needs_a_token() {
         std::env::remove_var(TOKEN_ENV);
-        assert!(options_from_cli(Some("0.0.0.0:8701"), None).is_err());
-        let o = options_from_cli(Some("0.0.0.0:8701"), Some("s3cret".into()))
+        assert!(options_from_cli(Some("0.0.0.0:8701"), None, None, &[]).is_err());
+        let o = options_from_cli(Some("0.0.0.0:8701"), Some("s3cret".into()), None, &[])
             .unwrap()
             .unwrap();
         assert_eq!(o.token.as_deref(), Some("s3cret"));
         assert!(!o.optional);
-        let d = options_from_cli(None, None).unwrap().unwrap();
+        let d = options_from_cli(None, None, None, &[]).unwrap().unwrap();
         assert!(d.optional);
         assert_eq!(d.addr, DEFAULT_HTTP_ADDR.parse().unwrap());
-        assert_eq!(options_from_cli(Some("off"), None).unwrap(), None);
+        assert_eq!(
+            options_from_cli(Some("off"), None, None, &[]).unwrap(),
+            None
+        );
+        // The token from a file; a non-loopback bind accepts it.
+        let f = std::env::temp_dir().join(format!("rig-token-{}", std::process::id()));
+        std::fs::write(&f, "from-file\n").unwrap();
+        let o = options_from_cli(Some("0.0.0.0:8701"), None, f.to_str(), &["bench".into()])
+            .unwrap()
+            .unwrap();
+        assert_eq!(o.token.as_deref(), Some("from-file"));
+        let _ = std::fs::remove_file(&f);
     }
 
     #[test]
