@@ -14,10 +14,17 @@ echo "identifying friction (constant-velocity sweeps, lockstep, a plant of its o
 "$BIN/target-rt" experiment friction-id --out "$OUT/friction-id" --plant-bin "$BIN/plant-emulator" >"$OUT/friction-id.txt"
 head -1 "$OUT/friction-id.txt"
 echo "running both processes in realtime on the default bus for $SECONDS_TO_RUN s, weights on the X axis..."
-"$BIN/plant-emulator" --mode realtime --load-x "rope:2=1,4=2,6=0" --truth "$OUT/truth.csv" --idle-exit-s 2 &
+rm -f "$OUT/plant.err"
+"$BIN/plant-emulator" --mode realtime --load-x "rope:2=1,4=2,6=0" --truth "$OUT/truth.csv" --idle-exit-s 2 \
+    2> >(tee "$OUT/plant.err" >&2) &
 PLANT=$!
 trap 'kill $PLANT 2>/dev/null || true' EXIT
-# No sleep: target-rt resets the nodes and waits (3 s) for their boot-ups.
+# Ready when the plant says it is on the bus (its nodes boot right after), not after a sleep.
+for _ in $(seq 100); do
+    grep -q "axes on" "$OUT/plant.err" 2>/dev/null && break
+    kill -0 $PLANT 2>/dev/null || { echo "plant-emulator did not start" >&2; exit 1; }
+    sleep 0.05
+done
 rc=0
 "$BIN/target-rt" --mode realtime --duration "$SECONDS_TO_RUN" --report "$OUT/report.json" --capture "$OUT/capture.csv" \
     --friction-model "$OUT/friction-id/friction-model.json" || rc=$?

@@ -226,6 +226,9 @@ fn nmt_state_name(state: u8) -> &'static str {
     }
 }
 
+/// Configuration restarts a node may cause by booting again during bring-up.
+const MAX_CONFIG_RESTARTS: u8 = 3;
+
 /// 0x1400 sub5 deadline (ms) for `periods` cycles of `period_us`, rounded up, at least 1 ms.
 pub fn rpdo_deadline_ms(period_us: u64, periods: u32) -> u16 {
     let us = period_us.saturating_mul(u64::from(periods));
@@ -718,6 +721,11 @@ struct NodeLink {
     configured: bool,
     // Drives only.
     sequencer: EnableSequencer,
+    /// Boot-ups during configuration (a late power-on boot-up, then the reset's): each
+    /// restarts this node's SDO configuration, a few times at most.
+    config_restarts: u8,
+    /// A boot-up came while an SDO transfer ran: restart when it completes.
+    restart_pending: bool,
     feedback: Option<DriveTpdo1>,
     fresh: bool,
     missing_streak: u32,
@@ -846,6 +854,8 @@ impl NodeLink {
             step: 0,
             sdo_busy: false,
             configured: false,
+            config_restarts: 0,
+            restart_pending: false,
             sequencer: {
                 let mut seq = EnableSequencer::new();
                 seq.set_max_fault_resets(Some(cfg.max_fault_resets));
@@ -876,6 +886,16 @@ impl NodeLink {
             timing_check: TimingCheck::NotChecked,
             last_hb_us: None,
             hb_off: 0,
+        }
+    }
+
+    /// After the SDO transfer that was running when the node booted again: configure it
+    /// from the first step. RT-safe.
+    fn restart_if_pending(&mut self) {
+        if self.restart_pending {
+            self.restart_pending = false;
+            self.step = 0;
+            self.configured = false;
         }
     }
 
@@ -1598,6 +1618,20 @@ impl Master {
                     n.booted = true;
                     n.nmt = Some(NmtState::PreOperational);
                 }
+                // A node started after the master's NMT reset sends its power-on boot-up, then
+                // the reset's: it lost nothing yet that bring-up cannot redo, so its
+                // configuration restarts (bounded; a node that keeps resetting is stopped).
+                Phase::Configure if n.config_restarts < MAX_CONFIG_RESTARTS => {
+                    n.nmt = Some(NmtState::PreOperational);
+                    n.config_restarts += 1;
+                    self.intruders.duplicate_bootups += 1;
+                    if n.sdo_busy {
+                        n.restart_pending = true;
+                    } else {
+                        n.step = 0;
+                        n.configured = false;
+                    }
+                }
                 Phase::Configure | Phase::Enable | Phase::Run => {
                     n.nmt = Some(NmtState::PreOperational);
                     self.stop(StopReason::NodeReset { node, phase }, now_us);
@@ -1781,10 +1815,12 @@ impl Master {
                     _ => {}
                 }
                 n.step += 1;
+                n.restart_if_pending();
             }
             SdoClientEvent::DownloadDone => {
                 n.step += 1;
                 n.sdo_busy = false;
+                n.restart_if_pending();
             }
             SdoClientEvent::Aborted(abort) | SdoClientEvent::Failed { abort, .. } => {
                 if let SdoClientEvent::Failed { send, .. } = event {

@@ -893,6 +893,31 @@ fn run_phase_pair() -> (Pair, u64) {
     (p, n)
 }
 
+/// A node that boots twice during bring-up (its late power-on boot-up, then the NMT reset's,
+/// as when both processes start at once) gets its configuration redone, not a stop; a boot-up
+/// in the run phase still stops (the node lost its configuration under the master).
+#[test]
+fn a_second_boot_up_during_configuration_restarts_it() {
+    let mut p = Pair::new(0);
+    let mut injected = 0;
+    for _ in 0..40 {
+        if p.master.phase() == Phase::Configure && injected < 2 {
+            p.inject_to_master(CanFrame::new(0x701, &[0x00]).expect("frame"));
+            injected += 1;
+        }
+        p.step();
+    }
+    assert_eq!(injected, 2, "configuration never seen");
+    let n = p.run_to_run_phase(10_000);
+    assert_eq!(
+        p.master.phase(),
+        Phase::Run,
+        "after {n} steps: {:?}",
+        p.master.stop_reason()
+    );
+    assert!(p.master.stop_reason().is_none());
+}
+
 #[test]
 fn bring_up_then_2000_run_cycles_allocate_nothing() {
     let (mut p, bringup) = run_phase_pair();

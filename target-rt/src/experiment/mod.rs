@@ -136,7 +136,9 @@ fn two_process_run(
             .stderr(Stdio::from(log))
             .spawn()
             .context("starting plant-emulator")?;
-        plant = Some(PlantProc(child));
+        let mut child = PlantProc(child);
+        wait_plant_ready(&mut child, &dir.join("plant.log"))?;
+        plant = Some(child);
     }
     let capture_path = dir.join("capture.csv");
     let cycles = (duration_s * 1e6 / opts.period_us as f64).round() as u64;
@@ -192,6 +194,27 @@ fn two_process_run(
     let capture = Table::read(&capture_path)?;
     let truth = Table::read(&truth_path)?;
     Joined::new(capture, truth, opts.period_us as f64 * 1e-6)
+}
+
+/// Waits until the plant says it is on the bus (its nodes boot right after), so that the
+/// master's NMT reset reaches a listening plant; fails if the plant exits first.
+fn wait_plant_ready(plant: &mut PlantProc, log: &Path) -> Result<()> {
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(10);
+    loop {
+        if std::fs::read_to_string(log).is_ok_and(|t| t.contains(" axes on ")) {
+            return Ok(());
+        }
+        if let Some(status) = plant.0.try_wait()? {
+            bail!(
+                "plant-emulator exited ({status}) before it was ready; see {}",
+                log.display()
+            );
+        }
+        if std::time::Instant::now() > deadline {
+            bail!("plant-emulator not ready after 10 s; see {}", log.display());
+        }
+        std::thread::sleep(std::time::Duration::from_millis(10));
+    }
 }
 
 fn base_params(opts: &ExperimentOptions) -> Result<AppParams> {
