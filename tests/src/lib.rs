@@ -210,3 +210,50 @@ pub fn finish(mut p: Proc, secs: u64) -> (i32, String, String) {
         String::from_utf8_lossy(&out.stderr).into_owned(),
     )
 }
+
+/// Waits until the capture has `rows` rows with `running` = 1 (or panics after `secs`).
+pub fn wait_running(capture: &Path, rows: usize, secs: u64) {
+    let deadline = Instant::now() + Duration::from_secs(secs);
+    loop {
+        if let Ok(text) = std::fs::read_to_string(capture) {
+            let running = text
+                .lines()
+                .skip(1)
+                .filter(|l| l.split(',').nth(3) == Some("1"))
+                .count();
+            if running >= rows {
+                return;
+            }
+        }
+        assert!(
+            Instant::now() < deadline,
+            "target-rt never ran {rows} cycles"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+/// True for a CiA 402 statusword in OPERATION ENABLED.
+pub fn operation_enabled(sw: f64) -> bool {
+    (sw as u16) & 0x6F == 0x27
+}
+
+/// Asserts that every axis of the truth's last row is safe: brake engaged, no current
+/// command, not OPERATION ENABLED.
+pub fn assert_safe_at_end(t: &Csv) {
+    let last = t.rows.len().checked_sub(1).expect("truth rows");
+    for a in ["x", "y"] {
+        let sw = t.col(&format!("{a}.statusword"))[last];
+        assert!(!operation_enabled(sw), "{a}: still enabled at the end");
+        assert_eq!(
+            t.col(&format!("{a}.brake_engaged"))[last],
+            1.0,
+            "{a}: brake"
+        );
+        assert_eq!(
+            t.col(&format!("{a}.target_current_a"))[last],
+            0.0,
+            "{a}: current"
+        );
+    }
+}

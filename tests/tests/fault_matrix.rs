@@ -7,7 +7,10 @@
 use std::process::Command;
 use std::time::Duration;
 
-use rig_tests::{finish, private_bus, report, scratch, spawn_target, start_plant, Csv};
+use rig_tests::{
+    assert_safe_at_end, finish, operation_enabled, private_bus, report, scratch, spawn_target,
+    start_plant, Csv,
+};
 
 fn signal(pid: u32, sig: &str) {
     let ok = Command::new("kill")
@@ -16,29 +19,6 @@ fn signal(pid: u32, sig: &str) {
         .map(|s| s.success())
         .unwrap_or(false);
     assert!(ok, "kill -{sig} {pid}");
-}
-
-fn enabled(sw: f64) -> bool {
-    (sw as u16) & 0x6F == 0x27
-}
-
-/// Every axis in the truth's last row: brake engaged, no current command, not enabled.
-fn safe_at_end(t: &Csv) {
-    let last = t.rows.len() - 1;
-    for a in ["x", "y"] {
-        let sw = t.col(&format!("{a}.statusword"))[last];
-        assert!(!enabled(sw), "{a}: still enabled at the end");
-        assert_eq!(
-            t.col(&format!("{a}.brake_engaged"))[last],
-            1.0,
-            "{a}: brake"
-        );
-        assert_eq!(
-            t.col(&format!("{a}.target_current_a"))[last],
-            0.0,
-            "{a}: current"
-        );
-    }
 }
 
 /// target-rt's process is stopped for 200 ms mid-run. The drives' SYNC supervision (here 50
@@ -138,7 +118,7 @@ fn target_rt_stalled_for_200_ms() {
     for a in ["x", "y"] {
         let sw = t.col(&format!("{a}.statusword"));
         let left = (0..ts.len())
-            .find(|&i| ts[i] > gap_start && !enabled(sw[i]))
+            .find(|&i| ts[i] > gap_start && !operation_enabled(sw[i]))
             .map(|i| ts[i] - gap_start)
             .expect("the drive left operation enabled");
         eprintln!(
@@ -147,7 +127,7 @@ fn target_rt_stalled_for_200_ms() {
         );
         assert!(left <= 0.050 + 0.003, "{a}: {left} s");
     }
-    safe_at_end(&t);
+    assert_safe_at_end(&t);
 }
 
 fn loss_run(p: f64) -> (i32, serde_json::Value, Csv) {
@@ -246,6 +226,6 @@ fn frame_loss_1_10_30_percent() {
         if p >= 0.10 {
             assert_eq!(code, 1, "p {p}: a run with {rate} loss must fail");
         }
-        safe_at_end(&t);
+        assert_safe_at_end(&t);
     }
 }

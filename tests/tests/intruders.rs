@@ -7,34 +7,13 @@
 //! The injector is rig-can's own UDP bus opened on the test's private port: to target-rt it is
 //! just another node (its own frames are never echoed back to it).
 
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use rig_can::{CanBus, CanFrame};
 use rig_tests::{
-    finish, private_bus, report, scratch, spawn_target, start_plant, Csv, HOST_TOLERANT,
+    assert_safe_at_end, finish, private_bus, report, scratch, spawn_target, start_plant,
+    wait_running, Csv, HOST_TOLERANT,
 };
-
-/// Waits until the capture has `rows` rows with `running` = 1 (or panics after `secs`).
-fn wait_running(capture: &std::path::Path, rows: usize, secs: u64) {
-    let deadline = Instant::now() + Duration::from_secs(secs);
-    loop {
-        if let Ok(text) = std::fs::read_to_string(capture) {
-            let running = text
-                .lines()
-                .skip(1)
-                .filter(|l| l.split(',').nth(3) == Some("1"))
-                .count();
-            if running >= rows {
-                return;
-            }
-        }
-        assert!(
-            Instant::now() < deadline,
-            "target-rt never ran {rows} cycles"
-        );
-        std::thread::sleep(Duration::from_millis(20));
-    }
-}
 
 /// A third node on `bus` that sends `frames` (id, data).
 fn inject(bus: &str, frames: &[(u16, &[u8])]) {
@@ -130,24 +109,9 @@ fn assert_stopped_for(r: &Run, kind: &str, cob: &str) {
     for d in rep["drives"].as_array().unwrap() {
         assert_ne!(d["power_state"], "OperationEnabled", "{d}");
     }
-    // And in the plant's ground truth: every axis safe at the end (brake engaged, no current,
-    // not enabled), whatever the foreign frame commanded.
-    let t = &r.truth;
-    let last = t.rows.len().checked_sub(1).expect("truth rows");
-    for a in ["x", "y"] {
-        let sw = t.col(&format!("{a}.statusword"))[last] as u16;
-        assert_ne!(sw & 0x6F, 0x27, "{a}: still enabled in the truth");
-        assert_eq!(
-            t.col(&format!("{a}.brake_engaged"))[last],
-            1.0,
-            "{a}: brake"
-        );
-        assert_eq!(
-            t.col(&format!("{a}.target_current_a"))[last],
-            0.0,
-            "{a}: current"
-        );
-    }
+    // And in the plant's ground truth: every axis safe at the end, whatever the foreign frame
+    // commanded.
+    assert_safe_at_end(&r.truth);
 }
 
 #[test]

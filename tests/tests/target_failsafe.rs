@@ -6,38 +6,16 @@
 //! the controlled stop cut short, 128 + signal (143 SIGTERM) signal with a completed stop.
 
 use std::process::Command;
-use std::time::{Duration, Instant};
 
 use rig_tests::{
-    finish, private_bus, report, scratch, spawn_target, start_plant, Csv, Proc, HOST_TOLERANT,
+    finish, private_bus, report, scratch, spawn_target, start_plant, wait_running, Csv, Proc,
+    HOST_TOLERANT,
 };
 
 /// Cycles from the plant's drive leaving OPERATION ENABLED to zero target current for good.
 const MAX_CYCLES_TO_ZERO_TORQUE: usize = 600;
 /// Joint excursion after the stop (rad).
 const MAX_EXCURSION_RAD: f64 = 0.05;
-
-/// Waits until the capture has `rows` rows with `running` = 1 (or panics after `secs`).
-fn wait_running(capture: &std::path::Path, rows: usize, secs: u64) {
-    let deadline = Instant::now() + Duration::from_secs(secs);
-    loop {
-        if let Ok(text) = std::fs::read_to_string(capture) {
-            let running = text
-                .lines()
-                .skip(1)
-                .filter(|l| l.split(',').nth(3) == Some("1"))
-                .count();
-            if running >= rows {
-                return;
-            }
-        }
-        assert!(
-            Instant::now() < deadline,
-            "target-rt never ran {rows} cycles"
-        );
-        std::thread::sleep(Duration::from_millis(50));
-    }
-}
 
 fn signal(p: &Proc, sig: &str) {
     let ok = Command::new("kill")

@@ -898,7 +898,7 @@ impl CaptureHub {
         })
     }
     /// The CSV download of a done capture as a stream of chunks (same text as
-    /// [`CaptureHub::csv`]): rows are formatted [`DOWNLOAD_CHUNK_ROWS`] at a time under the
+    /// [`CaptureHub::csv`]): rows are formatted `DOWNLOAD_CHUNK_ROWS` at a time under the
     /// engine lock, so the whole file is never built in memory. If the capture is deleted
     /// mid-download the stream ends with an error (the client sees a cut transfer).
     pub fn csv_stream(
