@@ -257,3 +257,12 @@ pub fn assert_safe_at_end(t: &Csv) {
         );
     }
 }
+
+/// Sends `sig` (a name such as `TERM`, `STOP`) to process `pid` with kill(1); true if it was
+/// delivered.
+pub fn send_signal(pid: u32, sig: &str) -> bool {
+    Command::new("kill")
+        .args([&format!("-{sig}"), &pid.to_string()])
+        .status()
+        .is_ok_and(|s| s.success())
+}

@@ -6,7 +6,7 @@
 use std::process::{Command, Stdio};
 use std::time::Duration;
 
-use rig_tests::{bin, private_bus, scratch, start_plant, Csv};
+use rig_tests::{bin, operation_enabled, private_bus, scratch, send_signal, start_plant, Csv};
 
 /// The drives' supervision as the realtime test has target-rt configure it (SYNC timeout
 /// 0x2120 and RPDO deadline 0x1400:5 of 40 periods, heartbeat consumer time 60 ms: wider than
@@ -18,12 +18,6 @@ const DETECTION_BUDGET_S: f64 = 0.040 + 0.001;
 const SAFE_BUDGET_S: f64 = DETECTION_BUDGET_S + 0.060;
 /// Joint excursion allowed after the kill (rad).
 const EXCURSION_BOUND_RAD: f64 = 0.005;
-
-const OPERATION_ENABLED: (u16, u16) = (0x6F, 0x27);
-
-fn enabled(sw: f64) -> bool {
-    (sw as u16) & OPERATION_ENABLED.0 == OPERATION_ENABLED.1
-}
 
 struct Outcome {
     /// Plant time of the last SYNC row.
@@ -48,14 +42,14 @@ fn analyse(truth: &Csv, axes: &[&str]) -> Outcome {
         let cur = truth.col(&format!("{a}.target_current_a"));
         let brake = truth.col(&format!("{a}.brake_engaged"));
         let theta = truth.col(&format!("{a}.theta"));
-        assert!(enabled(sw[last]), "{a}: not enabled at the kill");
+        assert!(operation_enabled(sw[last]), "{a}: not enabled at the kill");
         let left = (last..t.len())
-            .find(|&i| !enabled(sw[i]))
+            .find(|&i| !operation_enabled(sw[i]))
             .unwrap_or_else(|| panic!("{a}: still operation enabled at the end"));
         // The first row from which every later row is safe.
         let safe_from = (last..t.len())
             .rev()
-            .take_while(|&i| cur[i] == 0.0 && brake[i] == 1.0 && !enabled(sw[i]))
+            .take_while(|&i| cur[i] == 0.0 && brake[i] == 1.0 && !operation_enabled(sw[i]))
             .last()
             .unwrap_or_else(|| panic!("{a}: not in the safe state at the end"));
         let excursion = theta[last..]
@@ -107,8 +101,7 @@ fn kill_target_mid_run(mode: &str, run_args: &[&str], run_for: Duration, after: 
     let _ = target.wait();
     std::thread::sleep(after);
     // SIGTERM: the plant flushes its truth and exits 0.
-    let pid = plant.0.id().to_string();
-    let _ = Command::new("kill").args(["-TERM", &pid]).status();
+    let _ = send_signal(plant.0.id(), "TERM");
     let status = plant.0.wait().expect("plant exit");
     assert!(status.success(), "plant exit {status:?}");
     Csv::read(&truth)

@@ -4,22 +4,12 @@
 //! (Lockstep stall and loss cases, and every stop reason, are in harness.rs; intruders in
 //! intruders.rs; kills and signals in drive_failsafe.rs and target_failsafe.rs.)
 
-use std::process::Command;
 use std::time::Duration;
 
 use rig_tests::{
-    assert_safe_at_end, finish, operation_enabled, private_bus, report, scratch, spawn_target,
-    start_plant, Csv,
+    assert_safe_at_end, finish, operation_enabled, private_bus, report, scratch, send_signal,
+    spawn_target, start_plant, Csv,
 };
-
-fn signal(pid: u32, sig: &str) {
-    let ok = Command::new("kill")
-        .args([&format!("-{sig}"), &pid.to_string()])
-        .status()
-        .map(|s| s.success())
-        .unwrap_or(false);
-    assert!(ok, "kill -{sig} {pid}");
-}
 
 /// target-rt's process is stopped for 200 ms mid-run. The drives' SYNC supervision (here 50
 /// periods, wide enough for a loaded CI host) quick-stops them while it sleeps; when it runs
@@ -73,11 +63,11 @@ fn target_rt_stalled_for_200_ms() {
     );
     std::thread::sleep(Duration::from_millis(2500));
     let pid = target.0.id();
-    signal(pid, "STOP");
+    assert!(send_signal(pid, "STOP"), "kill -STOP");
     std::thread::sleep(Duration::from_millis(200));
-    signal(pid, "CONT");
+    assert!(send_signal(pid, "CONT"), "kill -CONT");
     let (code, stdout, stderr) = finish(target, 20);
-    signal(plant.0.id(), "TERM");
+    assert!(send_signal(plant.0.id(), "TERM"), "kill -TERM");
     assert!(plant.0.wait().expect("plant").success());
     assert_eq!(code, 1, "{stdout}\n{stderr}");
     let r = report(&rep);
@@ -187,7 +177,7 @@ fn loss_run(p: f64) -> (i32, serde_json::Value, Csv) {
         ],
     );
     let (code, stdout, stderr) = finish(target, 30);
-    signal(plant.0.id(), "TERM");
+    assert!(send_signal(plant.0.id(), "TERM"), "kill -TERM");
     assert!(plant.0.wait().expect("plant").success());
     let r = report(&rep);
     eprintln!(

@@ -11,8 +11,8 @@ use std::time::Duration;
 
 use rig_can::{CanBus, CanFrame};
 use rig_tests::{
-    assert_safe_at_end, finish, private_bus, report, scratch, spawn_target, start_plant,
-    wait_running, Csv, HOST_TOLERANT,
+    assert_safe_at_end, finish, private_bus, report, scratch, send_signal, spawn_target,
+    start_plant, wait_running, Csv, HOST_TOLERANT,
 };
 
 /// A third node on `bus` that sends `frames` (id, data).
@@ -79,9 +79,7 @@ fn run_with_injection(name: &str, mode: &str, frames: &[(u16, &[u8])], extra: &[
     inject(&bus, frames);
     let (code, stdout, stderr) = finish(target, 90);
     // SIGTERM: the plant flushes its truth and exits.
-    let _ = std::process::Command::new("kill")
-        .args(["-TERM", &plant.0.id().to_string()])
-        .status();
+    let _ = send_signal(plant.0.id(), "TERM");
     let _ = plant.0.wait();
     Run {
         code,

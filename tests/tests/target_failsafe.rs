@@ -5,27 +5,15 @@
 //! Exit codes (target-rt `report::exit`): 0 bound reached cleanly, 1 abnormal, 3 signal with
 //! the controlled stop cut short, 128 + signal (143 SIGTERM) signal with a completed stop.
 
-use std::process::Command;
-
 use rig_tests::{
-    finish, private_bus, report, scratch, spawn_target, start_plant, wait_running, Csv, Proc,
-    HOST_TOLERANT,
+    finish, operation_enabled, private_bus, report, scratch, send_signal, spawn_target,
+    start_plant, wait_running, Csv, HOST_TOLERANT,
 };
 
 /// Cycles from the plant's drive leaving OPERATION ENABLED to zero target current for good.
 const MAX_CYCLES_TO_ZERO_TORQUE: usize = 600;
 /// Joint excursion after the stop (rad).
 const MAX_EXCURSION_RAD: f64 = 0.05;
-
-fn signal(p: &Proc, sig: &str) {
-    let ok = Command::new("kill")
-        .arg(format!("-{sig}"))
-        .arg(p.0.id().to_string())
-        .status()
-        .expect("kill")
-        .success();
-    assert!(ok, "kill -{sig} failed");
-}
 
 /// From the truth: (cycles from the drive leaving OPERATION ENABLED to zero target current
 /// for the rest of the file, max |theta - theta at the stop|) for axis `a`.
@@ -34,12 +22,14 @@ fn stop_in_truth(truth: &Csv, a: &str) -> (usize, f64) {
     let cur = truth.col(&format!("{a}.target_current_a"));
     let theta = truth.col(&format!("{a}.theta"));
     let event = truth.col("sync_event");
-    let enabled = |s: f64| (s as u32) & 0x6F == 0x27;
-    let first_enabled = sw.iter().position(|&s| enabled(s)).expect("never enabled");
+    let first_enabled = sw
+        .iter()
+        .position(|&s| operation_enabled(s))
+        .expect("never enabled");
     let stop = first_enabled
         + sw[first_enabled..]
             .iter()
-            .position(|&s| !enabled(s))
+            .position(|&s| !operation_enabled(s))
             .expect("never left operation enabled");
     let last_nonzero = cur
         .iter()
@@ -95,10 +85,10 @@ fn sigterm_mid_run(mode: &str) {
     }
     let target = spawn_target(&bus, &args);
     wait_running(&cap, 1500, 30);
-    signal(&target, "TERM");
+    assert!(send_signal(target.0.id(), "TERM"), "kill -TERM failed");
     let (code, stdout, stderr) = finish(target, 20);
     // SIGTERM lets the plant flush its truth file.
-    signal(&plant, "TERM");
+    assert!(send_signal(plant.0.id(), "TERM"), "kill -TERM failed");
     let _ = finish(plant, 20);
     assert_eq!(code, 143, "exit code\n{stdout}\n{stderr}");
     let r = report(&rep);
