@@ -51,7 +51,7 @@ struct Cli {
     /// Lockstep: a master silent this long (wall time, ms) after its first SYNC is lost; the
     /// drives apply their 0x6007 reaction and the plant free-runs on the wall clock until
     /// SYNCs return. 0 disables it.
-    #[arg(long, default_value_t = 1000)]
+    #[arg(long, default_value_t = LoopConfig::DEFAULT_MASTER_TIMEOUT.as_millis() as u64)]
     master_timeout_ms: u64,
     /// Fault scenario (JSON, see docs/safety.md "Fault injection"): time-stamped drops,
     /// delays, duplicates, stalls, sensor, encoder and drive faults; applied at exact SYNC

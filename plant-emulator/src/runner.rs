@@ -214,12 +214,11 @@ pub fn run_loop_with<B: CanBus + ?Sized>(
     // Lockstep after a master timeout: the plant free-runs on the wall clock from this plant
     // time / wall instant until a SYNC arrives.
     let mut free_run: Option<(f64, Instant)> = None;
-    let wall_s = |start: &Instant| start.elapsed().as_secs_f64();
     // The emulator's clock: lockstep the plant's time, realtime the wall clock since start.
     let now_s = |emu: &Emulator, free_run: &Option<(f64, Instant)>| match (cfg.mode, free_run) {
         (Mode::Lockstep, None) => emu.time_s(),
         (Mode::Lockstep, Some((t0, w0))) => t0 + w0.elapsed().as_secs_f64(),
-        (Mode::Realtime, _) => wall_s(&start),
+        (Mode::Realtime, _) => start.elapsed().as_secs_f64(),
     };
     emu.set_timing(
         cfg.mode == Mode::Lockstep,
