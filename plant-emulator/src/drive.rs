@@ -20,8 +20,6 @@ use rig_canopen::emcy;
 pub const SUPPORTED_MODES: u32 = (1 << 7) | (1 << 8) | (1 << 9);
 /// EMCY code when the joint leaves its allowed range (CiA 402 "reference limit").
 pub const EMCY_POSITION_LIMIT: u16 = 0x8612;
-/// EMCY code when SYNC stops arriving while enabled (realtime only).
-pub const EMCY_SYNC_LOST: u16 = 0x8130;
 /// Error code (0x603F) when NMT leaves Operational while enabled and 0x6007 = 1 (fault):
 /// CiA 301 generic "communication" error.
 pub const EMCY_NMT_LEFT_OPERATIONAL: u16 = 0x8100;

@@ -758,17 +758,10 @@ impl NodeCore {
                 self.clear_conditions(COND_SYNC, out);
             }
         }
-        self.send_sync_tpdos_inner(out);
+        self.send_sync_tpdos(out);
     }
 
-    /// Old name of the TPDO part of [`NodeCore::on_sync`] (no SYNC supervision: without
-    /// `on_sync` the SYNC timeout never starts). Kept for callers not yet ported; to be
-    /// removed. RT-safe.
-    pub fn send_sync_tpdos(&mut self, out: &mut Outbox) {
-        self.send_sync_tpdos_inner(out);
-    }
-
-    fn send_sync_tpdos_inner(&mut self, out: &mut Outbox) {
+    fn send_sync_tpdos(&mut self, out: &mut Outbox) {
         if !self.nmt.pdo_allowed() {
             return;
         }
@@ -1336,15 +1329,13 @@ mod tests {
     }
 
     #[test]
-    fn every_nth_sync_tpdo_and_old_wrapper() {
+    fn every_nth_sync_tpdo() {
         let (mut n, mut out) = node();
         write(&mut n, 0x1800, 2, 2, 1).unwrap();
         start(&mut n, &mut out);
-        for k in 0..4 {
+        for k in 0..6 {
             n.on_sync(k * MS, &mut out);
         }
-        n.send_sync_tpdos(&mut out);
-        n.send_sync_tpdos(&mut out);
         assert_eq!(tpdos(&out, 0x180 + u32::from(ID)).len(), 3);
     }
 

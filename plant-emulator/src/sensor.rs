@@ -79,13 +79,6 @@ impl SensorNode {
         ev
     }
 
-    /// At SYNC: publishes forces (N, per axis) and sends the TPDO. Without the SYNC's time
-    /// this does no SYNC supervision: prefer [`SensorNode::on_sync_at`]. RT-safe.
-    pub fn on_sync(&mut self, forces_n: &[f64], out: &mut Outbox) {
-        self.publish(forces_n);
-        self.core.send_sync_tpdos(out);
-    }
-
     /// At a SYNC received at `now_us`: publishes forces (N, per axis), notes the SYNC for
     /// supervision (0x1006) and sends the synchronous TPDOs due ([`NodeCore::on_sync`]).
     /// RT-safe.
