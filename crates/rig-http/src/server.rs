@@ -5,7 +5,7 @@
 
 use std::net::SocketAddr;
 use std::pin::Pin;
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 use std::sync::Arc;
 use std::task::{Context, Poll};
 use std::time::{Duration, Instant};
@@ -217,13 +217,167 @@ pub fn serve<C: ControlPlane, P: ParamSet>(
     Ok(Some(HttpServer { runtime, addr }))
 }
 
-/// Accepts connections: at most `max_connections` at once (more get a 503 JSON and are closed
-/// at once), each
-/// served by hyper's HTTP/1.1 with `header_read_timeout`, and dropped after `idle_timeout`
-/// without a byte read or written (a stalled or non-reading client).
+/// What the accept loop knows of one open connection's activity, in milliseconds since the
+/// loop's epoch.
+struct Activity {
+    epoch: Instant,
+    /// When a byte last moved either way.
+    last: AtomicU64,
+    /// Requests whose response has not been sent completely (SSE streams, downloads,
+    /// PATCHes waiting for their cycle).
+    in_flight: AtomicUsize,
+    /// When the connection last had no request in flight (its start, or the end of its last
+    /// response).
+    idle_since: AtomicU64,
+}
+
+impl Activity {
+    fn new(epoch: Instant) -> Self {
+        let now = Self::ms(epoch);
+        Self {
+            epoch,
+            last: AtomicU64::new(now),
+            in_flight: AtomicUsize::new(0),
+            idle_since: AtomicU64::new(now),
+        }
+    }
+
+    fn ms(epoch: Instant) -> u64 {
+        epoch.elapsed().as_millis() as u64
+    }
+
+    fn now_ms(&self) -> u64 {
+        Self::ms(self.epoch)
+    }
+
+    fn touch(&self) {
+        self.last.store(self.now_ms(), Ordering::Relaxed);
+    }
+}
+
+/// One open connection as the accept loop sees it, for choosing whom to drop at the cap.
+struct OpenConn {
+    id: u64,
+    activity: Arc<Activity>,
+    evict: Arc<tokio::sync::Notify>,
+}
+
+/// The connections open at once, shared by the accept loop and the connection tasks (HTTP
+/// side only; the cycle never sees it).
+#[derive(Default)]
+struct OpenConns {
+    conns: std::sync::Mutex<Vec<OpenConn>>,
+}
+
+impl OpenConns {
+    fn lock(&self) -> std::sync::MutexGuard<'_, Vec<OpenConn>> {
+        // A panicked connection task cannot leave the list half-written: use it as it is.
+        self.conns.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    fn remove(&self, id: u64) {
+        self.lock().retain(|c| c.id != id);
+    }
+}
+
+/// Takes a connection off the list when its task ends, however it ends.
+struct Registered {
+    open: Arc<OpenConns>,
+    id: u64,
+}
+
+impl Drop for Registered {
+    fn drop(&mut self) {
+        self.open.remove(self.id);
+    }
+}
+
+/// How long a connection with no request in flight is safe from being dropped for a new one:
+/// time enough for any client to send its request head after connecting or after a response.
+pub const EVICTION_GRACE: Duration = Duration::from_millis(500);
+
+/// Of the open connections, the one to drop for a new one at the cap: among those with no
+/// request in flight for [`EVICTION_GRACE`] (idle keep-alive, or a request head trickled byte
+/// by byte) and those in flight that moved no byte for `stalled_after` (a client that does not
+/// read its download), the one idle the longest. `None` when every connection is busy.
+fn eviction_candidate(conns: &[OpenConn], now_ms: u64, stalled_after: Duration) -> Option<usize> {
+    let grace_ms = EVICTION_GRACE.as_millis() as u64;
+    let stalled_ms = stalled_after.as_millis() as u64;
+    conns
+        .iter()
+        .enumerate()
+        .filter_map(|(i, c)| {
+            let a = &c.activity;
+            if a.in_flight.load(Ordering::Relaxed) == 0 {
+                let since = a.idle_since.load(Ordering::Relaxed);
+                (now_ms.saturating_sub(since) >= grace_ms).then_some((i, since))
+            } else {
+                let last = a.last.load(Ordering::Relaxed);
+                (now_ms.saturating_sub(last) >= stalled_ms).then_some((i, last))
+            }
+        })
+        .min_by_key(|&(_, since)| since)
+        .map(|(i, _)| i)
+}
+
+/// Counts a request as in flight until its response body is dropped (sent or abandoned).
+struct InFlight(Arc<Activity>);
+
+impl InFlight {
+    fn new(a: &Arc<Activity>) -> Self {
+        a.in_flight.fetch_add(1, Ordering::Relaxed);
+        Self(a.clone())
+    }
+}
+
+impl Drop for InFlight {
+    fn drop(&mut self) {
+        if self.0.in_flight.fetch_sub(1, Ordering::Relaxed) == 1 {
+            self.0.idle_since.store(self.0.now_ms(), Ordering::Relaxed);
+        }
+    }
+}
+
+/// A response body that holds its request's [`InFlight`] count.
+struct CountedBody {
+    inner: axum::body::Body,
+    _in_flight: InFlight,
+}
+
+impl hyper::body::Body for CountedBody {
+    type Data = bytes::Bytes;
+    type Error = axum::Error;
+
+    fn poll_frame(
+        mut self: Pin<&mut Self>,
+        cx: &mut Context<'_>,
+    ) -> Poll<Option<Result<hyper::body::Frame<Self::Data>, Self::Error>>> {
+        Pin::new(&mut self.inner).poll_frame(cx)
+    }
+
+    fn is_end_stream(&self) -> bool {
+        self.inner.is_end_stream()
+    }
+
+    fn size_hint(&self) -> hyper::body::SizeHint {
+        self.inner.size_hint()
+    }
+}
+
+/// Accepts connections and serves each with hyper's HTTP/1.1, with `header_read_timeout`,
+/// dropping a connection after `idle_timeout` without a byte read or written (a stalled or
+/// non-reading client).
+///
+/// At most `max_connections` are open at once. At the cap a new connection takes the slot of
+/// the least recently active one that is idle between requests or stalled (see
+/// [`eviction_candidate`]), so that clients which open connections and then trickle or sit
+/// cannot lock the operator out; only when every open connection is busy and moving does the
+/// new one get a 503 JSON and is closed at once.
 pub async fn accept_loop(listener: tokio::net::TcpListener, app: axum::Router, limits: HttpLimits) {
     use tower::ServiceExt;
-    let slots = Arc::new(tokio::sync::Semaphore::new(limits.max_connections.max(1)));
+    let open = Arc::new(OpenConns::default());
+    let epoch = Instant::now();
+    let mut next_id = 0u64;
     loop {
         let (stream, remote) = match listener.accept().await {
             Ok(x) => x,
@@ -234,11 +388,36 @@ pub async fn accept_loop(listener: tokio::net::TcpListener, app: axum::Router, l
                 continue;
             }
         };
-        let Ok(permit) = slots.clone().try_acquire_owned() else {
-            tracing::warn!(%remote, "HTTP connection refused: {} connections open", limits.max_connections);
+        let activity = Arc::new(Activity::new(epoch));
+        let now_ms = activity.now_ms();
+        let evict = Arc::new(tokio::sync::Notify::new());
+        let id = next_id;
+        next_id += 1;
+        let admitted = {
+            let mut conns = open.lock();
+            if conns.len() >= limits.max_connections.max(1) {
+                if let Some(i) = eviction_candidate(&conns, now_ms, limits.header_read_timeout) {
+                    let old = conns.swap_remove(i);
+                    old.evict.notify_one();
+                    tracing::warn!(%remote, "HTTP connection cap ({}) reached: dropped the least recently active idle or stalled connection", limits.max_connections);
+                }
+            }
+            if conns.len() < limits.max_connections.max(1) {
+                conns.push(OpenConn {
+                    id,
+                    activity: activity.clone(),
+                    evict: evict.clone(),
+                });
+                true
+            } else {
+                false
+            }
+        };
+        if !admitted {
+            tracing::warn!(%remote, "HTTP connection refused: {} connections open and busy", limits.max_connections);
             // One non-blocking write of a 503 (it fits any socket buffer), then close.
             let body = format!(
-                "{{\"error\":\"too_many_connections\",\"message\":\"{} connections are open; try later\",\"details\":[]}}",
+                "{{\"error\":\"too_many_connections\",\"message\":\"{} connections are open and busy; try later\",\"details\":[]}}",
                 limits.max_connections
             );
             let head = format!(
@@ -248,24 +427,31 @@ pub async fn accept_loop(listener: tokio::net::TcpListener, app: axum::Router, l
             let _ = stream.try_write(format!("{head}{body}").as_bytes());
             drop(stream);
             continue;
-        };
+        }
         let app = app.clone();
         let limits = limits.clone();
+        let open = open.clone();
         tokio::spawn(async move {
-            let _permit = permit;
+            let _registered = Registered { open, id };
             let _ = stream.set_nodelay(true);
-            let start = Instant::now();
-            let last = Arc::new(AtomicU64::new(0));
             let io = hyper_util::rt::TokioIo::new(Tracked {
                 inner: stream,
-                start,
-                last: last.clone(),
+                activity: activity.clone(),
             });
+            let requests = activity.clone();
             let svc = hyper::service::service_fn(
                 move |mut req: hyper::Request<hyper::body::Incoming>| {
+                    let counted = InFlight::new(&requests);
                     req.extensions_mut()
                         .insert(axum::extract::ConnectInfo(remote));
-                    app.clone().oneshot(req.map(axum::body::Body::new))
+                    let call = app.clone().oneshot(req.map(axum::body::Body::new));
+                    async move {
+                        let resp = call.await?;
+                        Ok::<_, std::convert::Infallible>(resp.map(|inner| CountedBody {
+                            inner,
+                            _in_flight: counted,
+                        }))
+                    }
                 },
             );
             let conn = hyper::server::conn::http1::Builder::new()
@@ -278,8 +464,14 @@ pub async fn accept_loop(listener: tokio::net::TcpListener, app: axum::Router, l
             loop {
                 tokio::select! {
                     _ = conn.as_mut() => break,
+                    _ = evict.notified() => {
+                        tracing::info!(%remote, "HTTP connection dropped for a new one at the cap");
+                        break;
+                    }
                     _ = tick.tick() => {
-                        let quiet = start.elapsed().saturating_sub(Duration::from_millis(last.load(Ordering::Relaxed)));
+                        let quiet = Duration::from_millis(
+                            activity.now_ms().saturating_sub(activity.last.load(Ordering::Relaxed)),
+                        );
                         if quiet >= idle {
                             tracing::info!(%remote, "HTTP connection dropped: idle for {quiet:?}");
                             break;
@@ -294,14 +486,12 @@ pub async fn accept_loop(listener: tokio::net::TcpListener, app: axum::Router, l
 /// A stream that records when it last moved a byte.
 struct Tracked {
     inner: tokio::net::TcpStream,
-    start: Instant,
-    last: Arc<AtomicU64>,
+    activity: Arc<Activity>,
 }
 
 impl Tracked {
     fn touch(&self) {
-        self.last
-            .store(self.start.elapsed().as_millis() as u64, Ordering::Relaxed);
+        self.activity.touch();
     }
 }
 

@@ -1394,16 +1394,50 @@ async fn stalled_clients_are_dropped_and_connections_bounded() {
         "{:?}",
         t0.elapsed()
     );
-    // At most 3 connections: the 4th is closed at once; a slot frees when one closes.
+    // At most 3 connections. Three idle keep-alive connections: a 4th takes the slot of the
+    // least recently active one, which is closed.
     let mut held = Vec::new();
     for _ in 0..3 {
         let mut s = tokio::net::TcpStream::connect(addr).await.unwrap();
         s.write_all(b"GET /status HTTP/1.1\r\nHost: localhost\r\n\r\n")
             .await
             .unwrap();
+        let mut head = [0u8; 12];
+        use tokio::io::AsyncReadExt;
+        s.read_exact(&mut head).await.unwrap();
+        assert_eq!(&head, b"HTTP/1.1 200");
         held.push(s);
+        tokio::time::sleep(Duration::from_millis(20)).await;
     }
+    // Past the grace a fresh connection has to send its request head.
+    tokio::time::sleep(crate::server::EVICTION_GRACE + Duration::from_millis(100)).await;
+    let mut fourth = tokio::net::TcpStream::connect(addr).await.unwrap();
+    fourth
+        .write_all(b"GET /status HTTP/1.1\r\nHost: localhost\r\nConnection: close\r\n\r\n")
+        .await
+        .unwrap();
+    let text = read_all(&mut fourth, Duration::from_secs(2)).await.unwrap();
+    assert!(text.starts_with("HTTP/1.1 200"), "{text}");
+    // The rest of its first response, then end of stream.
+    let oldest = read_all(&mut held[0], Duration::from_secs(2))
+        .await
+        .expect("the oldest idle connection was closed");
+    assert!(oldest.ends_with('}'), "{oldest}");
+    drop(held);
     tokio::time::sleep(Duration::from_millis(50)).await;
+    // Three live streams are busy and moving: a 4th connection gets 503 and is closed.
+    let mut streams = Vec::new();
+    for _ in 0..3 {
+        let mut s = tokio::net::TcpStream::connect(addr).await.unwrap();
+        s.write_all(b"GET /stream?signals=ramp HTTP/1.1\r\nHost: localhost\r\n\r\n")
+            .await
+            .unwrap();
+        let mut head = [0u8; 12];
+        use tokio::io::AsyncReadExt;
+        s.read_exact(&mut head).await.unwrap();
+        assert_eq!(&head, b"HTTP/1.1 200");
+        streams.push(s);
+    }
     // (It sends nothing: unread request bytes at the server's close would turn the FIN into a
     // reset that may discard the 503 before it is read.)
     let mut extra = tokio::net::TcpStream::connect(addr).await.unwrap();
@@ -1412,7 +1446,7 @@ async fn stalled_clients_are_dropped_and_connections_bounded() {
         .expect("closed at once");
     assert!(text.starts_with("HTTP/1.1 503"), "{text}");
     assert!(text.contains("too_many_connections"), "{text}");
-    drop(held);
+    drop(streams);
     tokio::time::sleep(Duration::from_millis(50)).await;
     let mut again = tokio::net::TcpStream::connect(addr).await.unwrap();
     again
@@ -1573,4 +1607,156 @@ async fn every_write_leaves_an_audit_line() {
     assert!(lines[2].contains("status=403"), "{}", lines[2]);
     assert!(lines[3].contains("params=kp") && lines[3].contains("status=422"));
     assert!(lines.iter().all(|l| !l.contains("s3cret")));
+}
+
+/// Sends one request on a fresh connection and reads the status line's code.
+async fn status_of(addr: std::net::SocketAddr, request: &'static [u8]) -> Option<u16> {
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+    let mut s = tokio::net::TcpStream::connect(addr).await.ok()?;
+    s.write_all(request).await.ok()?;
+    let mut head = [0u8; 12];
+    s.read_exact(&mut head).await.ok()?;
+    std::str::from_utf8(&head[9..12]).ok()?.parse().ok()
+}
+
+/// As [`status_of`], retrying after 20 ms while the answer is a 503 (all connections busy).
+async fn status_retrying(addr: std::net::SocketAddr, request: &'static [u8]) -> (Option<u16>, u32) {
+    let mut refusals = 0;
+    loop {
+        match status_of(addr, request).await {
+            Some(503) => {
+                refusals += 1;
+                tokio::time::sleep(Duration::from_millis(20)).await;
+            }
+            other => return (other, refusals),
+        }
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn five_hundred_stream_clients_are_refused_beyond_the_cap_and_the_operator_gets_through() {
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+    let limits = HttpLimits::default();
+    let addr = serve_test(limits.clone()).await;
+    // 500 clients ask for a live stream at once; the streams they get stay open.
+    let clients: Vec<_> = (0..500)
+        .map(|_| {
+            tokio::spawn(async move {
+                let mut s = tokio::net::TcpStream::connect(addr).await.ok()?;
+                s.write_all(b"GET /stream?signals=ramp HTTP/1.1\r\nHost: localhost\r\n\r\n")
+                    .await
+                    .ok()?;
+                let mut head = [0u8; 12];
+                s.read_exact(&mut head).await.ok()?;
+                if &head == b"HTTP/1.1 200" {
+                    return Some((200, String::new(), Some(s)));
+                }
+                // A refusal is JSON and the server closes the connection after it.
+                let rest = read_all(&mut s, Duration::from_secs(5)).await?;
+                Some((503, rest, None))
+            })
+        })
+        .collect();
+    // Meanwhile the operator reads the status and edits a parameter, each on a new connection.
+    let (mut worst, mut busy) = (Duration::ZERO, 0);
+    for _ in 0..10 {
+        let t0 = std::time::Instant::now();
+        let (code, r1) = status_retrying(
+            addr,
+            b"GET /status HTTP/1.1\r\nHost: localhost\r\nConnection: close\r\n\r\n",
+        )
+        .await;
+        assert_eq!(code, Some(200));
+        let (code, r2) = status_retrying(
+            addr,
+            b"PATCH /params HTTP/1.1\r\nHost: localhost\r\nContent-Type: application/json\r\nContent-Length: 10\r\nConnection: close\r\n\r\n{\"kp\":3.0}",
+        )
+        .await;
+        assert_eq!(code, Some(200), "PATCH answered (applied or pending)");
+        worst = worst.max(t0.elapsed());
+        busy += r1 + r2;
+    }
+    let mut streams = Vec::new();
+    let (mut refused_streams, mut refused_conns) = (0, 0);
+    for c in clients {
+        let (code, body, sock) = c.await.unwrap().expect("every client got an answer");
+        match code {
+            200 => streams.push(sock),
+            _ => {
+                if body.contains("too_many_streams") {
+                    refused_streams += 1;
+                } else if body.contains("too_many_connections") {
+                    refused_conns += 1;
+                } else {
+                    panic!("unexpected refusal: {body}");
+                }
+            }
+        }
+    }
+    assert_eq!(
+        streams.len(),
+        limits.max_sse_streams,
+        "exactly the cap streams"
+    );
+    assert_eq!(streams.len() + refused_streams + refused_conns, 500);
+    // With the refused clients gone, the operator is served at once.
+    let t0 = std::time::Instant::now();
+    let code = status_of(
+        addr,
+        b"GET /status HTTP/1.1\r\nHost: localhost\r\nConnection: close\r\n\r\n",
+    )
+    .await;
+    assert_eq!(code, Some(200));
+    eprintln!(
+        "500 stream clients: {} streams, {refused_streams} refused (streams), {refused_conns} refused (connections); operator's worst GET+PATCH {:?} ({busy} busy refusals), after: {:?}",
+        streams.len(),
+        worst,
+        t0.elapsed()
+    );
+    // The stated bound (docs/http-api.md): the operator is answered within 2 s (a PATCH
+    // waits up to the parameter channel's acknowledgement time when no cycle runs).
+    assert!(worst < Duration::from_secs(3), "{worst:?}");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn trickling_clients_cannot_lock_the_operator_out() {
+    use tokio::io::AsyncWriteExt;
+    // Default limits: 64 connections, header-read timeout 10 s. 64 clients hold connections
+    // with an unfinished request head; the operator is still answered at once, and a live
+    // stream opened before is never the one dropped.
+    let limits = HttpLimits::default();
+    let addr = serve_test(limits.clone()).await;
+    let mut stream = tokio::net::TcpStream::connect(addr).await.unwrap();
+    stream
+        .write_all(b"GET /stream?signals=ramp HTTP/1.1\r\nHost: localhost\r\n\r\n")
+        .await
+        .unwrap();
+    let mut slow = Vec::new();
+    for _ in 0..limits.max_connections {
+        let mut s = tokio::net::TcpStream::connect(addr).await.unwrap();
+        s.write_all(b"GET /status HTTP/1.1\r\nHost: loc")
+            .await
+            .unwrap();
+        slow.push(s);
+    }
+    // Past the grace a fresh connection has to send its request head.
+    tokio::time::sleep(crate::server::EVICTION_GRACE + Duration::from_millis(100)).await;
+    for _ in 0..5 {
+        let t0 = std::time::Instant::now();
+        let code = status_of(
+            addr,
+            b"GET /status HTTP/1.1\r\nHost: localhost\r\nConnection: close\r\n\r\n",
+        )
+        .await;
+        assert_eq!(code, Some(200));
+        assert!(t0.elapsed() < Duration::from_secs(1), "{:?}", t0.elapsed());
+    }
+    // The stream is still open and answering: its head arrives in full.
+    let mut head = [0u8; 12];
+    use tokio::io::AsyncReadExt;
+    tokio::time::timeout(Duration::from_secs(1), stream.read_exact(&mut head))
+        .await
+        .expect("stream still open")
+        .unwrap();
+    assert_eq!(&head, b"HTTP/1.1 200");
 }

@@ -1,0 +1,228 @@
+#!/usr/bin/env python3
+"""Hostile HTTP clients vs the cycle and the memory, interleaved in ONE realtime run.
+
+Every WINDOW seconds the hostile load is switched on or off. On: 500 clients ask for a live
+stream and never read it, 20 send half a request head, 10 half a PATCH body, 10 download a
+capture and never read. Off: all of them closed. Throughout, an operator times GET /status
+every 50 ms, and target-rt's RSS (VmRSS) is sampled every 50 ms. Each cycle is attributed by
+its deadline on CLOCK_MONOTONIC (capture column deadline_mono_s) to an on or off window (the
+first 50 ms after a switch are dropped), so a neighbour's noise hits both sides alike.
+
+Prints side by side (off, on, ratio): the cycle's wake latency p50 / p99 / p99.9 / max, the
+RSS max, the operator's /status latency p50 / max and its status codes; writes them as JSON
+with --json FILE.
+
+Usage: http_hostile_interleaved.py PLANT_BIN TARGET_BIN [DURATION_S=20] [WINDOW_S=1.0]
+       [--clients N] [--json FILE]
+Loopback only; both processes on a private UDP multicast port.
+"""
+import argparse
+import csv
+import http.client
+import json
+import os
+import random
+import socket
+import subprocess
+import tempfile
+import threading
+import time
+
+from http_load_interleaved import free_port, pct
+
+
+def rss_kib(pid):
+    try:
+        with open(f"/proc/{pid}/status") as f:
+            for line in f:
+                if line.startswith("VmRSS:"):
+                    return int(line.split()[1])
+    except OSError:
+        pass
+    return None
+
+
+def raw(port, data):
+    s = socket.socket()
+    s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+    s.settimeout(1)
+    s.connect(("127.0.0.1", port))
+    s.sendall(data)
+    return s
+
+
+def hostile_open(port, clients, capture_id):
+    host = f"127.0.0.1:{port}".encode()
+    socks, refused = [], 0
+    plan = [(clients, b"GET /stream?decimation=1 HTTP/1.1\r\nHost: " + host + b"\r\n\r\n"),
+            (20, b"GET /status HTTP/1.1\r\nHost: loc"),
+            (10, b"PATCH /params HTTP/1.1\r\nHost: " + host
+             + b"\r\nContent-Type: application/json\r\nContent-Length: 100\r\n\r\n{\"x\"")]
+    if capture_id is not None:
+        plan.append((10, f"GET /captures/{capture_id}.csv HTTP/1.1\r\nHost: ".encode() + host
+                     + b"\r\n\r\n"))
+    for n, data in plan:
+        for _ in range(n):
+            try:
+                socks.append(raw(port, data))
+            except OSError:
+                refused += 1
+    return socks, refused
+
+
+def operator(port, stop, samples):
+    """GET /status every 50 ms on a new connection: (monotonic time, latency ms, code)."""
+    while not stop.is_set():
+        t0 = time.monotonic()
+        try:
+            c = http.client.HTTPConnection("127.0.0.1", port, timeout=3)
+            c.request("GET", "/status")
+            r = c.getresponse()
+            r.read()
+            code = r.status
+            c.close()
+        except (OSError, http.client.HTTPException):
+            code = "error"
+        samples.append((t0, (time.monotonic() - t0) * 1e3, code))
+        time.sleep(0.05)
+
+
+def rss_sampler(pid, stop, samples):
+    while not stop.is_set():
+        v = rss_kib(pid)
+        if v is not None:
+            samples.append((time.monotonic(), v))
+        time.sleep(0.05)
+
+
+def side(windows, t, on):
+    for w0, w1, o in windows:
+        if w0 + 0.05 <= t < w1:
+            return o is on
+    return False
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("plant")
+    ap.add_argument("target")
+    ap.add_argument("duration", nargs="?", type=float, default=20.0)
+    ap.add_argument("window", nargs="?", type=float, default=1.0)
+    ap.add_argument("--clients", type=int, default=500)
+    ap.add_argument("--json")
+    a = ap.parse_args()
+    work = tempfile.mkdtemp(prefix="http-hostile-")
+    bus = f"udp://239.74.163.2:{46900 + random.randrange(80)}"
+    port = free_port()
+    cap = os.path.join(work, "capture.csv")
+    p = subprocess.Popen([a.plant, "--bus", bus, "--mode", "realtime", "--rt-priority", "70",
+                          "--http", "off", "--idle-exit-s", "2"],
+                         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    time.sleep(0.3)
+    t = subprocess.Popen([a.target, "--bus", bus, "--mode", "realtime", "--rt-priority", "80",
+                          "--duration", str(a.duration + 4), "--http", f"127.0.0.1:{port}",
+                          "--capture", cap],
+                         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    stop = threading.Event()
+    ops, rss = [], []
+    threads = []
+    try:
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline:
+            try:
+                c = http.client.HTTPConnection("127.0.0.1", port, timeout=1)
+                c.request("GET", "/status")
+                if json.loads(c.getresponse().read()).get("phase") == "run":
+                    break
+            except (OSError, http.client.HTTPException, ValueError):
+                pass
+            time.sleep(0.05)
+        # A done capture for the non-reading downloads (2000 rows of every signal).
+        capture_id = None
+        try:
+            c = http.client.HTTPConnection("127.0.0.1", port, timeout=2)
+            c.request("GET", "/signals")
+            names = [sig["name"] for sig in json.loads(c.getresponse().read())]
+            c.request("POST", "/captures", json.dumps({"signals": names, "length": 2000}),
+                      {"Content-Type": "application/json"})
+            capture_id = json.loads(c.getresponse().read()).get("id")
+        except (OSError, http.client.HTTPException, ValueError, KeyError, TypeError):
+            pass
+        time.sleep(2.5)
+        threads = [threading.Thread(target=operator, args=(port, stop, ops), daemon=True),
+                   threading.Thread(target=rss_sampler, args=(t.pid, stop, rss), daemon=True)]
+        for th in threads:
+            th.start()
+        windows, opened, refused_at_connect = [], 0, 0
+        start = time.monotonic()
+        i = 0
+        while time.monotonic() - start < a.duration:
+            w0 = time.monotonic()
+            on = i % 2 == 1
+            socks = []
+            if on:
+                socks, refused = hostile_open(port, a.clients, capture_id)
+                opened += len(socks)
+                refused_at_connect += refused
+            time.sleep(max(0.0, w0 + a.window - time.monotonic()))
+            for s in socks:
+                s.close()
+            windows.append((w0, time.monotonic(), on))
+            i += 1
+        stop.set()
+        t.wait(timeout=a.duration + 30)
+    finally:
+        stop.set()
+        for proc in (t, p):
+            if proc.poll() is None:
+                proc.terminate()
+        p.wait(timeout=10)
+    rows = list(csv.DictReader(open(cap)))
+    lat = {True: [], False: []}
+    for r in rows:
+        if r["running"] != "1":
+            continue
+        d = float(r["deadline_mono_s"])
+        for on in (True, False):
+            if side(windows, d, on):
+                lat[on].append(float(r["wake_latency_us"]))
+    res = {"duration_s": a.duration, "window_s": a.window, "clients": a.clients,
+           "hostile_connections_opened": opened, "refused_at_connect": refused_at_connect,
+           "sides": {}}
+    for on in (False, True):
+        name = "on" if on else "off"
+        ol = [ms for t0, ms, _ in ops if side(windows, t0, on)]
+        codes = {}
+        for t0, _, code in ops:
+            if side(windows, t0, on):
+                codes[str(code)] = codes.get(str(code), 0) + 1
+        rs = [v for t0, v in rss if side(windows, t0, on)]
+        res["sides"][name] = {
+            "cycles": len(lat[on]),
+            "wake_p50_us": pct(lat[on], 0.5), "wake_p99_us": pct(lat[on], 0.99),
+            "wake_p999_us": pct(lat[on], 0.999), "wake_max_us": max(lat[on], default=float("nan")),
+            "rss_max_kib": max(rs, default=0), "status_p50_ms": pct(ol, 0.5),
+            "status_max_ms": max(ol, default=float("nan")), "status_codes": codes,
+        }
+    off, on = res["sides"]["off"], res["sides"]["on"]
+    print(f"one realtime run, {a.duration:.0f} s, hostile load switched every {a.window} s: "
+          f"{a.clients} non-reading SSE clients, 20 half heads, 10 half bodies, "
+          f"{'10' if capture_id is not None else 'no'} non-reading downloads "
+          f"({opened} connections opened in all, {refused_at_connect} refused at connect)")
+    print(f"cycles attributed: off {off['cycles']}, on {on['cycles']}")
+    print(f"{'':24}{'off':>10}{'on':>10}{'ratio':>8}")
+    for label, key in [("wake latency p50 us", "wake_p50_us"), ("wake latency p99 us", "wake_p99_us"),
+                       ("wake latency p99.9 us", "wake_p999_us"), ("wake latency max us", "wake_max_us"),
+                       ("RSS max KiB", "rss_max_kib"), ("/status p50 ms", "status_p50_ms"),
+                       ("/status max ms", "status_max_ms")]:
+        x, y = off[key], on[key]
+        ratio = y / x if x and x == x and x > 0 else float("nan")
+        print(f"{label:24}{x:10.1f}{y:10.1f}{ratio:8.2f}")
+    print(f"/status codes: off {off['status_codes']}, on {on['status_codes']}")
+    if a.json:
+        with open(a.json, "w") as f:
+            json.dump(res, f, indent=2)
+
+
+if __name__ == "__main__":
+    main()
