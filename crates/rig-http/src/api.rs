@@ -232,8 +232,9 @@ pub fn router<C: ControlPlane, P: ParamSet>(state: Arc<AppState<C, P>>) -> Route
 /// Longest accepted request target (path and query), bytes; longer ones get 414.
 pub const MAX_URI_BYTES: usize = 8 * 1024;
 
-/// Largest accepted total of request header names and values, bytes; more gets 431. (hyper
-/// itself refuses a request head over its read buffer, ~400 KiB, with a bare 431.)
+/// Largest accepted total of request header names and values, bytes; more gets 431. (A head
+/// over `server::MAX_HEAD_READ_BYTES` is answered with a JSON 431 by the accept loop, before
+/// hyper's own bare 431 for its ~400 KiB read buffer.)
 pub const MAX_HEADER_BYTES: usize = 16 * 1024;
 
 /// Content-Security-Policy of every response: no inline script or style, nothing from

@@ -229,6 +229,8 @@ struct Activity {
     /// When the connection last had no request in flight (its start, or the end of its last
     /// response).
     idle_since: AtomicU64,
+    /// Request heads parsed so far on this connection.
+    requests: AtomicU64,
 }
 
 impl Activity {
@@ -239,6 +241,7 @@ impl Activity {
             last: AtomicU64::new(now),
             in_flight: AtomicUsize::new(0),
             idle_since: AtomicU64::new(now),
+            requests: AtomicU64::new(0),
         }
     }
 
@@ -325,6 +328,7 @@ struct InFlight(Arc<Activity>);
 
 impl InFlight {
     fn new(a: &Arc<Activity>) -> Self {
+        a.requests.fetch_add(1, Ordering::Relaxed);
         a.in_flight.fetch_add(1, Ordering::Relaxed);
         Self(a.clone())
     }
@@ -434,10 +438,7 @@ pub async fn accept_loop(listener: tokio::net::TcpListener, app: axum::Router, l
         tokio::spawn(async move {
             let _registered = Registered { open, id };
             let _ = stream.set_nodelay(true);
-            let io = hyper_util::rt::TokioIo::new(Tracked {
-                inner: stream,
-                activity: activity.clone(),
-            });
+            let io = hyper_util::rt::TokioIo::new(Tracked::new(stream, activity.clone()));
             let requests = activity.clone();
             let svc = hyper::service::service_fn(
                 move |mut req: hyper::Request<hyper::body::Incoming>| {
@@ -483,15 +484,49 @@ pub async fn accept_loop(listener: tokio::net::TcpListener, app: axum::Router, l
     }
 }
 
-/// A stream that records when it last moved a byte.
+/// Bytes a client may send while no request is in flight (a request head, and what follows it
+/// in the same reads) before the connection is answered with a JSON 431 and closed. Above the
+/// router's own 16 KiB header limit (which answers heads up to this size), below hyper's
+/// ~400 KiB read buffer (whose own 431 has an empty body).
+pub const MAX_HEAD_READ_BYTES: usize = 128 * 1024;
+
+/// A stream that records when it last moved a byte, and answers an oversized request head
+/// itself.
 struct Tracked {
     inner: tokio::net::TcpStream,
     activity: Arc<Activity>,
+    /// Bytes read since the last request head was parsed, while no request was in flight.
+    head_bytes: usize,
+    requests_seen: u64,
 }
 
 impl Tracked {
+    fn new(inner: tokio::net::TcpStream, activity: Arc<Activity>) -> Self {
+        Self {
+            inner,
+            activity,
+            head_bytes: 0,
+            requests_seen: 0,
+        }
+    }
+
     fn touch(&self) {
         self.activity.touch();
+    }
+
+    /// Counts `n` bytes just read; `false` when they take a request head over
+    /// [`MAX_HEAD_READ_BYTES`].
+    fn count_head_bytes(&mut self, n: usize) -> bool {
+        let requests = self.activity.requests.load(Ordering::Relaxed);
+        if requests != self.requests_seen {
+            self.requests_seen = requests;
+            self.head_bytes = 0;
+        }
+        if self.activity.in_flight.load(Ordering::Relaxed) > 0 {
+            return true;
+        }
+        self.head_bytes += n;
+        self.head_bytes <= MAX_HEAD_READ_BYTES
     }
 }
 
@@ -503,8 +538,20 @@ impl AsyncRead for Tracked {
     ) -> Poll<std::io::Result<()>> {
         let before = buf.filled().len();
         let r = Pin::new(&mut self.inner).poll_read(cx, buf);
-        if matches!(r, Poll::Ready(Ok(()))) && buf.filled().len() > before {
+        let n = buf.filled().len() - before;
+        if matches!(r, Poll::Ready(Ok(()))) && n > 0 {
             self.touch();
+            if !self.count_head_bytes(n) {
+                let body = format!(
+                    "{{\"error\":\"headers_too_large\",\"message\":\"the request head exceeds {MAX_HEAD_READ_BYTES} bytes\",\"details\":[]}}"
+                );
+                let reply = format!(
+                    "HTTP/1.1 431 Request Header Fields Too Large\r\ncontent-type: application/json\r\ncontent-length: {}\r\nconnection: close\r\n\r\n{body}",
+                    body.len()
+                );
+                let _ = self.inner.try_write(reply.as_bytes());
+                return Poll::Ready(Err(std::io::Error::other("request head too large")));
+            }
         }
         r
     }

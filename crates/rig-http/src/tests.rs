@@ -1760,3 +1760,73 @@ async fn trickling_clients_cannot_lock_the_operator_out() {
         .unwrap();
     assert_eq!(&head, b"HTTP/1.1 200");
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_oversized_request_head_gets_a_json_431() {
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+    let addr = serve_test(HttpLimits::default()).await;
+    // 500 KiB of headers: past hyper's own read buffer, whose 431 would have no body.
+    let mut head = b"GET /status HTTP/1.1\r\nHost: localhost\r\n".to_vec();
+    while head.len() < 500 * 1024 {
+        head.extend_from_slice(b"X-Filler: ");
+        head.extend_from_slice(&[b'a'; 1000]);
+        head.extend_from_slice(b"\r\n");
+    }
+    head.extend_from_slice(b"\r\n");
+    let mut s = tokio::net::TcpStream::connect(addr).await.unwrap();
+    // The server answers after 128 KiB; the rest of the write may fail once it has closed.
+    let (mut rd, mut wr) = s.split();
+    let (_, reply) = tokio::join!(wr.write_all(&head), async {
+        let mut buf = Vec::new();
+        let _ = tokio::time::timeout(Duration::from_secs(3), rd.read_to_end(&mut buf)).await;
+        String::from_utf8_lossy(&buf).into_owned()
+    });
+    assert!(reply.starts_with("HTTP/1.1 431"), "{reply}");
+    let body = &reply[reply.find("\r\n\r\n").unwrap() + 4..];
+    let v: Value = serde_json::from_str(body).unwrap();
+    assert_eq!(v["error"], "headers_too_large");
+    // A 40 KiB head (over the 16 KiB limit, under the read limit) gets the router's JSON 431.
+    let mut head = b"GET /status HTTP/1.1\r\nHost: localhost\r\nConnection: close\r\n".to_vec();
+    for _ in 0..40 {
+        head.extend_from_slice(b"X-Filler: ");
+        head.extend_from_slice(&[b'a'; 1000]);
+        head.extend_from_slice(b"\r\n");
+    }
+    head.extend_from_slice(b"\r\n");
+    let mut s = tokio::net::TcpStream::connect(addr).await.unwrap();
+    s.write_all(&head).await.unwrap();
+    let reply = read_all(&mut s, Duration::from_secs(3)).await.unwrap();
+    assert!(reply.starts_with("HTTP/1.1 431"), "{reply}");
+    assert!(reply.contains("headers_too_large"), "{reply}");
+    // Keep-alive requests and bodies never add up to the head limit: 200 requests of 1 KiB.
+    let mut s = tokio::net::TcpStream::connect(addr).await.unwrap();
+    for _ in 0..200 {
+        let mut req = b"GET /status HTTP/1.1\r\nHost: localhost\r\nX-Filler: ".to_vec();
+        req.extend_from_slice(&[b'a'; 1000]);
+        req.extend_from_slice(b"\r\n\r\n");
+        s.write_all(&req).await.unwrap();
+        let mut got = [0u8; 12];
+        s.read_exact(&mut got).await.unwrap();
+        assert_eq!(&got, b"HTTP/1.1 200");
+        // Read the rest of this response (its length is in the head).
+        let mut rest = Vec::new();
+        loop {
+            let mut b = [0u8; 1];
+            s.read_exact(&mut b).await.unwrap();
+            rest.push(b[0]);
+            if rest.ends_with(b"\r\n\r\n") {
+                break;
+            }
+        }
+        let text = String::from_utf8_lossy(&rest).to_ascii_lowercase();
+        let len: usize = text
+            .lines()
+            .find_map(|l| l.strip_prefix("content-length: "))
+            .unwrap()
+            .trim()
+            .parse()
+            .unwrap();
+        let mut body = vec![0u8; len];
+        s.read_exact(&mut body).await.unwrap();
+    }
+}
