@@ -374,7 +374,7 @@ impl hyper::body::Body for CountedBody {
 ///
 /// At most `max_connections` are open at once. At the cap a new connection takes the slot of
 /// the least recently active one that is idle between requests or stalled (see
-/// [`eviction_candidate`]), so that clients which open connections and then trickle or sit
+/// [`EVICTION_GRACE`]), so that clients which open connections and then trickle or sit
 /// cannot lock the operator out; only when every open connection is busy and moving does the
 /// new one get a 503 JSON and is closed at once.
 pub async fn accept_loop(listener: tokio::net::TcpListener, app: axum::Router, limits: HttpLimits) {
