@@ -9,13 +9,14 @@
 //! estimate. Gravity is `tau_g = -G * sin(theta)`.
 //!
 //! The per-cycle types ([`LowPass`], [`Dob`], [`ForceEstimator`], [`MomentumObserver`],
-//! [`FrictionModel`] evaluation) are RT-safe: no allocation, no locks, no panics. The
+//! [`KalmanObserver`], [`FrictionModel`] evaluation) are RT-safe: no allocation, no locks, no panics. The
 //! offline parts ([`identify`], [`metrics`], JSON I/O) allocate.
 
 mod dob;
 mod force;
 mod friction;
 mod identify;
+mod kalman;
 mod lowpass;
 pub mod metrics;
 mod momentum;
@@ -24,6 +25,7 @@ pub use dob::{Dob, DobParams};
 pub use force::{force, rtob_torque, ForceEstimate, ForceEstimator, ForceEstimatorParams};
 pub use friction::{sigmoid, FrictionModel, DEFAULT_K_CAP};
 pub use identify::{identify, identify_with, FrictionFit, IdentifyOptions, KFitMode, SweepPoint};
+pub use kalman::{KalmanEstimate, KalmanModel, KalmanNoise, KalmanObserver, KalmanParams};
 pub use lowpass::{Discretization, LowPass};
 pub use momentum::MomentumObserver;
 
