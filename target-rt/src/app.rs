@@ -1,11 +1,11 @@
 //! The application inside each cycle: per axis, the force estimators (DOB, RTOB, momentum
-//! observer) and the joint controller; it also captures the signals and the tracking error.
+//! observer, Kalman observer) and the joint controller; it also captures the signals and the tracking error.
 //! Everything here is allocation-free after construction and RT-safe per cycle.
 
 use rig_capture::CaptureSink;
 use rig_estimation::{
-    Discretization, DobParams, ForceEstimator, ForceEstimatorParams, FrictionModel,
-    MomentumObserver,
+    Discretization, DobParams, ForceEstimator, ForceEstimatorParams, FrictionModel, KalmanNoise,
+    KalmanObserver, KalmanParams, MomentumObserver,
 };
 use serde::{Deserialize, Serialize};
 
@@ -28,6 +28,8 @@ pub enum EstimatorChoice {
     Dob,
     /// The generalized-momentum observer.
     Momentum,
+    /// The Kalman force observer (friction and gravity models as inputs).
+    Kalman,
 }
 
 fn default_true() -> bool {
@@ -84,6 +86,9 @@ pub struct AppParams {
     /// Which estimate `f_est` shows.
     #[serde(default)]
     pub estimator: EstimatorChoice,
+    /// Noise figures the Kalman observer's gain is derived from.
+    #[serde(default = "KalmanNoise::rig_default")]
+    pub kalman: KalmanNoise,
     /// The RTOB's `f_est` subtracts the friction model.
     #[serde(default = "default_true")]
     pub compensate_friction: bool,
@@ -175,6 +180,7 @@ impl Default for AppParams {
             ],
             period_s: 1e-3,
             estimator: EstimatorChoice::Rtob,
+            kalman: KalmanNoise::rig_default(),
             compensate_friction: true,
             compensate_gravity: true,
             feedback_loss_cycles: default_feedback_loss_cycles(),
@@ -197,6 +203,8 @@ pub struct AxisSignals {
     pub f_dob_friction: f64,
     /// Generalized-momentum observer with friction and gravity compensation (N).
     pub f_momentum: f64,
+    /// Kalman force observer (friction and gravity models as inputs) (N).
+    pub f_kalman: f64,
     /// Emulated force sensor (N).
     pub f_sensor: f64,
     pub statusword: f64,
@@ -211,7 +219,7 @@ pub struct AxisSignals {
 }
 
 /// Signal names per axis, in capture order.
-pub const AXIS_SIGNALS: [&str; 13] = [
+pub const AXIS_SIGNALS: [&str; 14] = [
     "theta_ref",
     "theta",
     "omega",
@@ -225,10 +233,11 @@ pub const AXIS_SIGNALS: [&str; 13] = [
     "fresh",
     "tau_dis",
     "feedback_age",
+    "f_kalman",
 ];
 
 impl AxisSignals {
-    fn values(&self) -> [f64; 13] {
+    fn values(&self) -> [f64; 14] {
         [
             self.theta_ref,
             self.theta,
@@ -243,6 +252,7 @@ impl AxisSignals {
             self.fresh,
             self.tau_dis,
             self.feedback_age,
+            self.f_kalman,
         ]
     }
 }
@@ -270,7 +280,7 @@ pub fn capture_header(axis_names: &[&str]) -> Vec<String> {
 }
 
 /// Per-axis signals published over HTTP (`/signals`, `/stream`, captures), with units.
-pub const HTTP_AXIS_SIGNALS: [(&str, &str, &str); 10] = [
+pub const HTTP_AXIS_SIGNALS: [(&str, &str, &str); 11] = [
     ("theta_ref", "rad", "joint reference angle"),
     ("theta", "rad", "joint angle from the encoder"),
     (
@@ -295,6 +305,7 @@ pub const HTTP_AXIS_SIGNALS: [(&str, &str, &str); 10] = [
         "RTOB force: DOB with friction and gravity compensation",
     ),
     ("f_momentum", "N", "generalized-momentum observer force"),
+    ("f_kalman", "N", "Kalman force observer"),
     (
         "f_est",
         "N",
@@ -321,7 +332,7 @@ pub fn http_signals(axis_names: &[&str]) -> Vec<rig_http::SignalInfo> {
 }
 
 impl AxisSignals {
-    fn http_values(&self) -> [f64; 10] {
+    fn http_values(&self) -> [f64; 11] {
         [
             self.theta_ref,
             self.theta,
@@ -331,6 +342,7 @@ impl AxisSignals {
             self.f_dob,
             self.f_dob_friction,
             self.f_momentum,
+            self.f_kalman,
             self.f_est,
             self.f_sensor,
         ]
@@ -349,6 +361,7 @@ struct AxisApp {
     controller: JointController,
     estimator: ForceEstimator,
     momentum: MomentumObserver,
+    kalman: KalmanObserver,
     last_motor_torque: f64,
     /// Motor torque commanded last cycle (N·m, motor side): the rate limit's reference.
     last_motor_cmd: f64,
@@ -408,6 +421,20 @@ fn make_momentum(p: &AppParams) -> Result<MomentumObserver, rig_estimation::Esti
     MomentumObserver::new(j, p.observer_g, p.period_s)
 }
 
+fn make_kalman(p: &AppParams) -> Result<KalmanObserver, rig_estimation::EstimationError> {
+    KalmanObserver::new(
+        KalmanParams {
+            ktn: p.nominal.ktn,
+            gear_ratio: p.nominal.gear_ratio,
+            j_joint: p.nominal.jn * p.nominal.gear_ratio.powi(2),
+            lever_m: p.nominal.lever_m,
+            period_s: p.period_s,
+            noise: p.kalman,
+        },
+        p.friction,
+    )
+}
+
 impl RigApp {
     /// Builds the application for `axes` axes (allocates; call before the cycle starts).
     pub fn new(
@@ -421,6 +448,7 @@ impl RigApp {
                 controller: JointController::default(),
                 estimator: make_estimator(&params)?,
                 momentum: make_momentum(&params)?,
+                kalman: make_kalman(&params)?,
                 last_motor_torque: 0.0,
                 last_motor_cmd: 0.0,
                 last_theta: None,
@@ -432,7 +460,7 @@ impl RigApp {
             });
         }
         Ok(Self {
-            row: Vec::with_capacity(5 + axes * AXIS_SIGNALS.len()),
+            row: Vec::with_capacity(7 + axes * AXIS_SIGNALS.len()),
             params,
             axes: list,
             capture,
@@ -487,7 +515,9 @@ impl RigApp {
 
     /// Applies a parameter snapshot: gains, reference, friction model and compensation flags in
     /// place; a change of `observer_g`, `discretization`, `ktn` or `jn` rebuilds the observers
-    /// (their state restarts as at the first sample). The period is not changed. If the new
+    /// (their state restarts as at the first sample); so does a change of the Kalman noise
+    /// figures for the Kalman observer (its Riccati iteration: allocation-free, well under a
+    /// millisecond). The period is not changed. If the new
     /// observers cannot be built (the schema's ranges rule that out) they keep their old
     /// configuration and the error is returned. RT-safe: no allocation (the reference list
     /// keeps its length; observers are plain values built on the stack).
@@ -500,7 +530,15 @@ impl RigApp {
             || p.discretization != old.discretization
             || p.ktn != old.nominal.ktn
             || p.jn != old.nominal.jn;
+        let rebuild_kalman = rebuild || p.kalman_noise() != old.kalman;
         p.write_into(&mut self.params);
+        // Built on the stack (the Riccati iteration is allocation-free but not short: only on
+        // a change of its inputs).
+        let kalman = if rebuild_kalman {
+            Some(make_kalman(&self.params)?)
+        } else {
+            None
+        };
         let rebuilt = if rebuild {
             Some((make_estimator(&self.params)?, make_momentum(&self.params)?))
         } else {
@@ -516,6 +554,10 @@ impl RigApp {
                     self.params.compensate_friction,
                     self.params.compensate_gravity,
                 );
+            }
+            match kalman.as_ref() {
+                Some(k) => a.kalman = k.clone(),
+                None => a.kalman.set_friction(self.params.friction),
             }
         }
         Ok(())
@@ -597,6 +639,7 @@ impl crate::runner::CycleApp for RigApp {
                 a.controller.reset();
                 a.estimator.reset();
                 a.momentum.reset();
+                a.kalman.reset();
             }
         }
         let t_run = self.run_start.map_or(0.0, |k0| {
@@ -631,6 +674,7 @@ impl crate::runner::CycleApp for RigApp {
                 a.gap = false;
                 a.estimator.reset();
                 a.momentum.reset();
+                a.kalman.reset();
                 a.last_theta = None;
                 a.controller.restart_velocity();
             }
@@ -642,6 +686,7 @@ impl crate::runner::CycleApp for RigApp {
             let r = a
                 .momentum
                 .step(tau_motor_joint, theta_d, est.tau_friction, est.tau_gravity);
+            let f_kalman = a.kalman.step(fb.current_a, fb.motor_angle_rad).force;
             let reference = p
                 .references
                 .get(i)
@@ -682,6 +727,7 @@ impl crate::runner::CycleApp for RigApp {
                 EstimatorChoice::Rtob => est.force,
                 EstimatorChoice::Dob => f_dob,
                 EstimatorChoice::Momentum => f_momentum,
+                EstimatorChoice::Kalman => f_kalman,
             };
             a.signals = AxisSignals {
                 theta_ref,
@@ -692,6 +738,7 @@ impl crate::runner::CycleApp for RigApp {
                 f_dob,
                 f_dob_friction: est.rtob_force,
                 f_momentum,
+                f_kalman,
                 f_sensor: sensor.get(i).copied().unwrap_or(0.0),
                 statusword: f64::from(fb.statusword),
                 fresh: if fb.fresh { 1.0 } else { 0.0 },

@@ -283,6 +283,6 @@ mod tests {
             m.contains("target_rt_wake_latency_us{quantile=\"1\"} 20\n"),
             "{m}"
         );
-        assert_eq!(c.signals().len(), 12);
+        assert_eq!(c.signals().len(), 2 + crate::app::HTTP_AXIS_SIGNALS.len());
     }
 }

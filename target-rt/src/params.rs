@@ -29,7 +29,7 @@ rig_params::param_enum! {
 
 rig_params::param_enum! {
     /// The schema names of [`EstimatorChoice`].
-    pub EstimatorNames: EstimatorChoice { Rtob => "rtob", Dob => "dob", Momentum => "momentum" }
+    pub EstimatorNames: EstimatorChoice { Rtob => "rtob", Dob => "dob", Momentum => "momentum", Kalman => "kalman" }
 }
 
 rig_params::param_enum! {
@@ -112,6 +112,12 @@ pub struct TargetParams {
     pub gravity_amplitude: f64,
     /// Which estimate the `f_est` signal shows.
     pub estimator: EstimatorChoice,
+    /// Kalman observer: expected external force bandwidth (Hz).
+    pub kalman_bandwidth_hz: f64,
+    /// Kalman observer: current measurement noise (A rms).
+    pub kalman_current_noise_a: f64,
+    /// Kalman observer: encoder increments per motor revolution it assumes.
+    pub kalman_encoder_counts: i64,
     /// The RTOB's `f_est` subtracts the friction model.
     pub compensate_friction: bool,
     /// The RTOB's `f_est` subtracts the gravity model.
@@ -156,6 +162,8 @@ const NOMINAL_N: f64 = 60.0;
 const DEFAULT_KTN: f64 = 0.32 * 1.03;
 const DEFAULT_JN: f64 = 1.017 / (NOMINAL_N * NOMINAL_N) * 0.95;
 const DEFAULT_G: f64 = 10.59 * 1.02;
+// KalmanNoise::rig_default(): 5 mA rms and the 12-bit/±6 A ADC quantum.
+const DEFAULT_KALMAN_CURRENT_NOISE: f64 = 0.005_071_021_173_028_632;
 
 // The schema, `get` and `set`: one entry per parameter, in display order (see
 // `rig_params::param_set!` and docs/design.md, "Adding a parameter").
@@ -204,7 +212,13 @@ rig_params::param_set! {
         gravity_amplitude: f64 [0.0, 100.0] "N·m" = DEFAULT_G, always,
             "RTOB gravity model amplitude G (tau_g = -G sin(theta))";
         estimator: enum(EstimatorNames) = "rtob", always,
-            "Which estimate the <axis>.f_est signal shows: rtob (with the compensations below), dob, momentum";
+            "Which estimate the <axis>.f_est signal shows: rtob (with the compensations below), dob, momentum, kalman";
+        kalman_bandwidth_hz: f64 [0.1, 200.0] "Hz" = 10.0, always,
+            "Kalman observer: expected bandwidth of the external force; sets the torque random walk so that it crosses the noise floor there (see docs/estimation.md); a change restarts the Kalman observer";
+        kalman_current_noise_a: f64 [1e-5, 1.0] "A" = DEFAULT_KALMAN_CURRENT_NOISE, always,
+            "Kalman observer: rms noise of the measured motor current (incl. the ADC quantum); a change restarts the Kalman observer";
+        kalman_encoder_counts: i64 [4.0, 16_777_216.0] "counts/rev" = 10_000, always,
+            "Kalman observer: encoder increments per motor revolution (the drives' 0x608F:1), for the quantisation noise q^2/12; a change restarts the Kalman observer";
         compensate_friction: bool = true, always, "f_est (rtob) subtracts the friction model";
         compensate_gravity: bool = true, always, "f_est (rtob) subtracts the gravity model";
         max_torque_permille: i64 [0.0, 65_535.0] "‰" = 19_200, stopped,
@@ -287,6 +301,9 @@ impl TargetParams {
             k: m.k,
             gravity_amplitude: m.gravity_amplitude,
             estimator: app.estimator,
+            kalman_bandwidth_hz: app.kalman.force_bandwidth_hz,
+            kalman_current_noise_a: app.kalman.current_noise_a,
+            kalman_encoder_counts: app.kalman.encoder_counts_per_rev.round() as i64,
             compensate_friction: app.compensate_friction,
             compensate_gravity: app.compensate_gravity,
             max_torque_permille: i64::from(app.safety.max_torque_permille),
@@ -326,6 +343,15 @@ impl TargetParams {
         }
     }
 
+    /// The Kalman observer's noise figures. RT-safe.
+    pub fn kalman_noise(&self) -> rig_estimation::KalmanNoise {
+        rig_estimation::KalmanNoise {
+            current_noise_a: self.kalman_current_noise_a,
+            encoder_counts_per_rev: self.kalman_encoder_counts as f64,
+            force_bandwidth_hz: self.kalman_bandwidth_hz,
+        }
+    }
+
     /// Writes these values into `app` in place (no allocation: the reference list keeps its
     /// length). The period is not touched (read-only while running). RT-safe.
     pub fn write_into(&self, app: &mut AppParams) {
@@ -354,6 +380,7 @@ impl TargetParams {
         app.friction.k = self.k;
         app.friction.gravity_amplitude = self.gravity_amplitude;
         app.estimator = self.estimator;
+        app.kalman = self.kalman_noise();
         app.compensate_friction = self.compensate_friction;
         app.compensate_gravity = self.compensate_gravity;
         app.feedback_loss_cycles = u32::try_from(self.feedback_loss_cycles).unwrap_or(u32::MAX);

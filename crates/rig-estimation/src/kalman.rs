@@ -29,9 +29,10 @@ impl KalmanNoise {
     /// (`2.93 mA / √12`), 10 000 counts per revolution, forces up to 10 Hz (a person's arm
     /// and weights on a rope).
     pub fn rig_default() -> Self {
-        let lsb: f64 = 12.0 / 4096.0;
         Self {
-            current_noise_a: (0.005f64.powi(2) + lsb * lsb / 12.0).sqrt(),
+            // √((5 mA)² + (12 A / 4096)² / 12), a literal so that schemas can use it as a
+            // default (a test checks it).
+            current_noise_a: 0.005_071_021_173_028_632,
             encoder_counts_per_rev: 10_000.0,
             force_bandwidth_hz: 10.0,
         }
@@ -485,6 +486,13 @@ mod tests {
         assert!(w > 0.25);
         // Sine of 1 N·m at 2 rad/s: a lag of ~10 ms gives ~0.02 N·m.
         assert!(worst < 0.05, "worst error {worst} N·m");
+    }
+
+    #[test]
+    fn default_current_noise_is_the_stated_figure() {
+        let lsb: f64 = 12.0 / 4096.0;
+        let expect = (0.005f64 * 0.005 + lsb * lsb / 12.0).sqrt();
+        assert!((KalmanNoise::rig_default().current_noise_a - expect).abs() < 1e-15);
     }
 
     #[test]

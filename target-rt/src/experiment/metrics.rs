@@ -15,22 +15,25 @@ pub struct SourceMetrics {
     pub plateau_rel_error_weight: Option<f64>,
 }
 
-/// The four sources the experiments compare.
+/// The five sources the experiments compare.
 #[derive(Debug, Clone, Copy, Default, Serialize, PartialEq)]
 pub struct MetricsTable {
     pub dob: SourceMetrics,
     pub dob_friction: SourceMetrics,
     pub momentum: SourceMetrics,
+    /// The Kalman force observer.
+    pub kalman: SourceMetrics,
     pub sensor: SourceMetrics,
 }
 
 impl MetricsTable {
     /// (name, metrics) in table order.
-    pub fn rows(&self) -> [(&'static str, &SourceMetrics); 4] {
+    pub fn rows(&self) -> [(&'static str, &SourceMetrics); 5] {
         [
             ("dob", &self.dob),
             ("dob_friction", &self.dob_friction),
             ("momentum", &self.momentum),
+            ("kalman", &self.kalman),
             ("sensor", &self.sensor),
         ]
     }

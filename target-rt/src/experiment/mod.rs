@@ -484,6 +484,7 @@ fn metrics_for(j: &Joined, name: &str, plats: &[(usize, usize)]) -> Result<Metri
         dob: m("f_dob")?,
         dob_friction: m("f_dob_friction")?,
         momentum: m("f_momentum")?,
+        kalman: m("f_kalman")?,
         sensor: m("f_sensor")?,
     })
 }
@@ -583,6 +584,7 @@ fn weights(opts: &ExperimentOptions, axis: usize) -> Result<Outcome> {
     let est = j.cap(&format!("{name}.f_dob_friction"))?;
     let dob = j.cap(&format!("{name}.f_dob"))?;
     let mom = j.cap(&format!("{name}.f_momentum"))?;
+    let kal = j.cap(&format!("{name}.f_kalman"))?;
     let sensor = j.cap(&format!("{name}.f_sensor"))?;
     let csv = dir.join(format!("{name}-weights.csv"));
     write_csv(
@@ -595,9 +597,12 @@ fn weights(opts: &ExperimentOptions, axis: usize) -> Result<Outcome> {
             "f_dob_n",
             "f_dob_friction_n",
             "f_momentum_n",
+            "f_kalman_n",
             "f_sensor_n",
         ],
-        &[&t, &theta, &f_true, &weight, &dob, &est, &mom, &sensor],
+        &[
+            &t, &theta, &f_true, &weight, &dob, &est, &mom, &kal, &sensor,
+        ],
     )?;
     files.push(csv);
     let svg = dir.join(format!("{name}-weights.svg"));
@@ -634,6 +639,13 @@ fn weights(opts: &ExperimentOptions, axis: usize) -> Result<Outcome> {
                         x: &t,
                         y: &est,
                         color: BLUE,
+                        points: false,
+                    },
+                    Series {
+                        label: "Kalman observer",
+                        x: &t,
+                        y: &kal,
+                        color: GREEN,
                         points: false,
                     },
                     Series {
@@ -751,6 +763,7 @@ fn force_sweep(opts: &ExperimentOptions) -> Result<Outcome> {
         &mut table.dob,
         &mut table.dob_friction,
         &mut table.momentum,
+        &mut table.kalman,
         &mut table.sensor,
     ] {
         m.lag_ms = None;
