@@ -127,13 +127,22 @@ pub fn run(opts: RunOptions, stop: Arc<AtomicBool>) -> anyhow::Result<RunReport>
     run_with_http(opts, None, stop)
 }
 
+/// [`run`] publishing the cycle's counters into `telemetry` (e.g. for a progress bar).
+pub fn run_observed(
+    opts: RunOptions,
+    stop: Arc<AtomicBool>,
+    telemetry: Arc<CycleTelemetry>,
+) -> anyhow::Result<RunReport> {
+    run_with_stop(opts, None, stop, Some(telemetry))
+}
+
 /// [`run_with_http`] with any stop flag (e.g. [`signals::SignalStop`]).
 pub fn run_with_http<S: runner::StopFlag + Send + Sync + 'static>(
     opts: RunOptions,
     http: Option<http::HttpOptions>,
     stop: Arc<S>,
 ) -> anyhow::Result<RunReport> {
-    run_with_stop(opts, http, stop)
+    run_with_stop(opts, http, stop, None)
 }
 
 /// [`run`] with the HTTP control plane (`None`: without): parameters are edited online and
@@ -143,6 +152,7 @@ fn run_with_stop<S: runner::StopFlag + Send + Sync + 'static>(
     opts: RunOptions,
     http: Option<http::HttpOptions>,
     stop: Arc<S>,
+    telemetry: Option<Arc<CycleTelemetry>>,
 ) -> anyhow::Result<RunReport> {
     let mut bus =
         rig_can::url::open_bus(&opts.url).with_context(|| format!("opening bus {}", opts.url))?;
@@ -156,7 +166,7 @@ fn run_with_stop<S: runner::StopFlag + Send + Sync + 'static>(
         }
         None => (None, None),
     };
-    let telemetry = Arc::new(CycleTelemetry::new());
+    let telemetry = telemetry.unwrap_or_else(|| Arc::new(CycleTelemetry::new()));
     let mut app =
         RigApp::new(opts.params.clone(), opts.axes, sink).context("building the estimators")?;
     app.attach_telemetry(telemetry.clone());

@@ -111,13 +111,16 @@ struct SummarizeArgs {
 }
 
 #[derive(clap::Args, Debug)]
+#[command(args_conflicts_with_subcommands = true, subcommand_negates_reqs = true)]
 struct ExperimentArgs {
+    #[command(subcommand)]
+    sub: Option<ExperimentSub>,
     /// Which experiment.
-    #[arg(value_enum)]
-    name: target_rt::experiment::Experiment,
+    #[arg(value_enum, required = true)]
+    name: Option<target_rt::experiment::Experiment>,
     /// Output folder.
-    #[arg(long)]
-    out: PathBuf,
+    #[arg(long, required = true)]
+    out: Option<PathBuf>,
     /// plant-emulator binary [default: next to target-rt].
     #[arg(long)]
     plant_bin: Option<PathBuf>,
@@ -145,7 +148,243 @@ struct ExperimentArgs {
     period_us: u64,
 }
 
+#[derive(clap::Subcommand, Debug)]
+enum ExperimentSub {
+    /// Run an experiment over a grid of parameters, one lockstep process pair per point
+    /// (`--jobs` at a time, or one point per job-array task with `--index`), then merge the
+    /// rows into results.csv / results.json and plot noise against lag. Syntax of --param:
+    /// `NAME=v1,v2,...`, `NAME=LO..HI:N` (geometric), `NAME=lin:LO..HI:N`; names: observer_g
+    /// (g), seed, encoder_counts, kt_error, or any online parameter (see docs/estimation.md).
+    Sweep(SweepArgs),
+    /// Merge the point rows of sweep folders (e.g. written by separate job-array tasks) into
+    /// one table and plot; refuses gaps, conflicting duplicates and rows of another sweep.
+    SweepMerge(SweepMergeArgs),
+}
+
+#[derive(clap::Args, Debug)]
+struct SweepArgs {
+    /// The experiment each point runs.
+    #[arg(long, value_enum, default_value = "x-weights")]
+    experiment: target_rt::experiment::Experiment,
+    /// A swept parameter, NAME=VALUES (repeatable; cartesian product unless --zip).
+    #[arg(long = "param", value_name = "NAME=VALUES")]
+    params: Vec<String>,
+    /// Pair the --param lists element by element instead of the cartesian product.
+    #[arg(long)]
+    zip: bool,
+    /// A fixed online parameter for every point, NAME=VALUE (repeatable).
+    #[arg(long = "set", value_name = "NAME=VALUE")]
+    set: Vec<String>,
+    /// Estimators drawn in the plot beside the sensor (the table has all).
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "dob,rtob,momentum,kalman"
+    )]
+    estimators: Vec<String>,
+    /// Points run at the same time (each a target-rt + plant-emulator pair).
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..=64))]
+    jobs: u64,
+    /// Output folder (points/, runs/, logs/, results.csv, results.json, noise-vs-lag.svg).
+    #[arg(long, required_unless_present = "count")]
+    out: Option<PathBuf>,
+    /// Run only this point (0-based) and write out/points/NNNNN.json: one job-array task
+    /// (e.g. --index $SLURM_ARRAY_TASK_ID). Needs --friction-model.
+    #[arg(long)]
+    index: Option<usize>,
+    /// Print the number of points and exit (for --array=0-(N-1)).
+    #[arg(long)]
+    count: bool,
+    /// Friction model for every point [default: identified once first, into out/friction-id].
+    #[arg(long)]
+    friction_model: Option<PathBuf>,
+    /// Keep each point's capture.csv and truth.csv (large) in out/runs.
+    #[arg(long)]
+    keep_runs: bool,
+    /// plant-emulator binary [default: next to target-rt].
+    #[arg(long)]
+    plant_bin: Option<PathBuf>,
+    /// Noise seed of the plant (the same for every point unless `seed` is swept).
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Cycle period (us).
+    #[arg(long, default_value_t = 1000, value_parser = clap::value_parser!(u64).range(100..=100_000))]
+    period_us: u64,
+}
+
+#[derive(clap::Args, Debug)]
+struct SweepMergeArgs {
+    /// Output folder for results.csv, results.json and noise-vs-lag.svg.
+    #[arg(long)]
+    out: PathBuf,
+    /// Estimators drawn in the plot beside the sensor.
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "dob,rtob,momentum,kalman"
+    )]
+    estimators: Vec<String>,
+    /// Sweep folders holding points/*.json.
+    #[arg(required = true)]
+    inputs: Vec<PathBuf>,
+}
+
+fn parse_set(set: &[String]) -> Result<Vec<(String, serde_json::Value)>> {
+    set.iter()
+        .map(|kv| {
+            let Some((name, value)) = kv.split_once('=') else {
+                bail!("--set {kv}: expected NAME=VALUE");
+            };
+            let v = serde_json::from_str(value)
+                .unwrap_or_else(|_| serde_json::Value::String(value.to_string()));
+            Ok((name.trim().to_string(), v))
+        })
+        .collect()
+}
+
+fn sweep(a: SweepArgs) -> Result<()> {
+    use clap::ValueEnum as _;
+    use target_rt::experiment::{sweep as sw, Experiment, ExperimentOptions};
+    let params = a
+        .params
+        .iter()
+        .map(|p| sw::parse_param(p))
+        .collect::<Result<Vec<_>>>()?;
+    let pts = sw::points(&params, a.zip)?;
+    if a.count {
+        println!("{}", pts.len());
+        return Ok(());
+    }
+    for e in &a.estimators {
+        if !sw::SOURCES.iter().any(|(s, _)| s == e) || e == "sensor" {
+            bail!("--estimators: unknown `{e}` (dob, rtob, momentum, kalman)");
+        }
+    }
+    let set = parse_set(&a.set)?;
+    let Some(out) = a.out.clone() else {
+        bail!("--out is required");
+    };
+    std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+    let model_path = match (&a.friction_model, a.index) {
+        (Some(p), _) => p.clone(),
+        (None, Some(_)) => bail!("--index needs --friction-model (the same file for every task)"),
+        (None, None) => {
+            let dir = out.join("friction-id");
+            let mut o = ExperimentOptions::new(Experiment::FrictionId, dir.clone());
+            o.plant_bin = a.plant_bin.clone();
+            o.seed = a.seed;
+            o.period_us = a.period_us;
+            o.set = set.iter().cloned().collect();
+            println!("identifying the friction model first ({})", dir.display());
+            target_rt::experiment::run_experiment(&o)?;
+            dir.join(if matches!(a.experiment, Experiment::YWeights) {
+                "friction-model-y.json"
+            } else {
+                "friction-model.json"
+            })
+        }
+    };
+    let model_text = std::fs::read_to_string(&model_path)
+        .with_context(|| format!("reading {}", model_path.display()))?;
+    let opts = sw::SweepOptions {
+        spec: sw::SweepSpec {
+            experiment: a.experiment,
+            params,
+            zip: a.zip,
+            set,
+            seed: a.seed,
+            period_us: a.period_us,
+            friction_model: model_text,
+        },
+        out: out.clone(),
+        plant_bin: a.plant_bin.clone(),
+        friction_model_path: model_path.clone(),
+        jobs: a.jobs as usize,
+        index: a.index,
+        estimators: a.estimators.clone(),
+        keep_runs: a.keep_runs,
+    };
+    if let Some(i) = a.index {
+        let row = sw::run_point(&opts, i)?;
+        println!(
+            "point {i} of {}: {:?} -> {}",
+            row.total,
+            row.params,
+            out.join("points").display()
+        );
+        return Ok(());
+    }
+    let name = a
+        .experiment
+        .to_possible_value()
+        .map(|v| v.get_name().to_string())
+        .unwrap_or_default();
+    let args = |i: usize| -> Vec<String> {
+        let mut v: Vec<String> = vec![
+            "experiment".into(),
+            "sweep".into(),
+            "--experiment".into(),
+            name.clone(),
+            "--out".into(),
+            out.display().to_string(),
+            "--friction-model".into(),
+            model_path.display().to_string(),
+            "--seed".into(),
+            a.seed.to_string(),
+            "--period-us".into(),
+            a.period_us.to_string(),
+            "--index".into(),
+            i.to_string(),
+        ];
+        for p in &a.params {
+            v.push("--param".into());
+            v.push(p.clone());
+        }
+        for s in &a.set {
+            v.push("--set".into());
+            v.push(s.clone());
+        }
+        if a.zip {
+            v.push("--zip".into());
+        }
+        if a.keep_runs {
+            v.push("--keep-runs".into());
+        }
+        if let Some(p) = &a.plant_bin {
+            v.push("--plant-bin".into());
+            v.push(p.display().to_string());
+        }
+        v
+    };
+    let (rows, wall) = sw::run_sweep(&opts, &args)?;
+    println!(
+        "sweep: {} points with --jobs {} in {wall:.1} s; wrote {}/results.csv, results.json, noise-vs-lag.svg",
+        rows.len(),
+        a.jobs,
+        out.display()
+    );
+    Ok(())
+}
+
 fn experiment(a: ExperimentArgs) -> Result<()> {
+    match a.sub {
+        Some(ExperimentSub::Sweep(s)) => return sweep(s),
+        Some(ExperimentSub::SweepMerge(m)) => {
+            let rows = target_rt::experiment::sweep::merge(&m.inputs, &m.out, &m.estimators)?;
+            println!(
+                "merged {} points into {}/results.csv, results.json, noise-vs-lag.svg",
+                rows.len(),
+                m.out.display()
+            );
+            return Ok(());
+        }
+        None => {}
+    }
+    let (Some(name), Some(out)) = (a.name, a.out) else {
+        bail!(
+            "experiment: give an experiment name and --out, or a subcommand (sweep, sweep-merge)"
+        );
+    };
     if !(a.observer_g.is_finite() && a.observer_g > 0.0) {
         bail!(
             "--observer-g must be a positive number, got {}",
@@ -157,8 +396,6 @@ fn experiment(a: ExperimentArgs) -> Result<()> {
         None => None,
     };
     let opts = target_rt::experiment::ExperimentOptions {
-        experiment: a.name,
-        out: a.out,
         plant_bin: a.plant_bin,
         bus,
         use_running_plant: a.use_running_plant,
@@ -167,6 +404,7 @@ fn experiment(a: ExperimentArgs) -> Result<()> {
         observer_g: a.observer_g,
         friction_model: a.friction_model,
         period_us: a.period_us,
+        ..target_rt::experiment::ExperimentOptions::new(name, out)
     };
     let started = std::time::Instant::now();
     let outcome = target_rt::experiment::run_experiment(&opts)?;

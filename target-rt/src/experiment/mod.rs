@@ -6,11 +6,15 @@
 //!   sigmoid blend, gravity term; the model goes to `friction-model.json` (Figure 10).
 //! - `force-sweep`: -30 N to +30 N applied to the X axis while it moves slowly (Figure 11).
 //! - `x-weights`, `y-weights`: square-wave weights on a rope (Figures 17, 18).
+//!
+//! [`sweep`] runs one of them over a grid of parameters, one lockstep process pair per point.
 
 pub mod data;
 pub mod metrics;
 pub mod plot;
+pub mod progress;
 pub mod summary;
+pub mod sweep;
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -31,7 +35,7 @@ use metrics::{plateaus, source_metrics, MetricsTable};
 use plot::{figure, Panel, Series, BLUE, GREEN, GREY, ORANGE, PURPLE, RED};
 
 /// The experiments.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize, serde::Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Experiment {
     FrictionId,
@@ -57,6 +61,33 @@ pub struct ExperimentOptions {
     pub observer_g: f64,
     pub friction_model: Option<PathBuf>,
     pub period_us: u64,
+    /// Online parameters of target-rt set before the runs (as `--set NAME=VALUE`).
+    pub set: serde_json::Map<String, serde_json::Value>,
+    /// A RigParams JSON for the plant (`plant-emulator --config`), e.g. another encoder.
+    pub plant_config: Option<PathBuf>,
+    /// Show a progress bar with the time left (only if stderr is a terminal).
+    pub progress: bool,
+}
+
+impl ExperimentOptions {
+    /// The defaults of the command line for `experiment` into `out`.
+    pub fn new(experiment: Experiment, out: PathBuf) -> Self {
+        Self {
+            experiment,
+            out,
+            plant_bin: None,
+            bus: None,
+            use_running_plant: false,
+            truth: None,
+            seed: 1,
+            observer_g: 100.0,
+            friction_model: None,
+            period_us: 1000,
+            set: serde_json::Map::new(),
+            plant_config: None,
+            progress: true,
+        }
+    }
 }
 
 /// Nominal tray mass (kg) behind the sensor, for the "estimated sensor reading".
@@ -131,6 +162,11 @@ fn two_process_run(
             .arg(opts.seed.to_string())
             .arg("--truth")
             .arg(&truth_path)
+            .args(
+                opts.plant_config
+                    .iter()
+                    .flat_map(|c| [std::ffi::OsStr::new("--config"), c.as_os_str()]),
+            )
             .args(plant_args)
             .stdout(Stdio::null())
             .stderr(Stdio::from(log))
@@ -142,7 +178,11 @@ fn two_process_run(
     }
     let capture_path = dir.join("capture.csv");
     let cycles = (duration_s * 1e6 / opts.period_us as f64).round() as u64;
-    let report = crate::run(
+    let telemetry = Arc::new(crate::runner::CycleTelemetry::new());
+    let _bar = opts.progress.then(|| {
+        progress::CycleProgress::start(&format!("{}", dir.display()), cycles, telemetry.clone())
+    });
+    let report = crate::run_observed(
         RunOptions {
             url: bus,
             mode: Mode::Lockstep,
@@ -155,6 +195,7 @@ fn two_process_run(
             params,
         },
         Arc::new(AtomicBool::new(false)),
+        telemetry,
     )?;
     std::fs::write(
         dir.join("report.json"),
@@ -223,6 +264,20 @@ fn base_params(opts: &ExperimentOptions) -> Result<AppParams> {
         observer_g: opts.observer_g,
         ..AppParams::default()
     };
+    if !opts.set.is_empty() {
+        let current = crate::params::TargetParams::from_app(&p);
+        let next = rig_params::apply_batch(&current, &opts.set, false).map_err(|e| {
+            anyhow::anyhow!(
+                "parameters: {}",
+                e.errors
+                    .iter()
+                    .map(|x| x.to_string())
+                    .collect::<Vec<_>>()
+                    .join("; ")
+            )
+        })?;
+        next.write_into(&mut p);
+    }
     if let Some(path) = &opts.friction_model {
         p.friction = load_model(path)?;
     }
