@@ -91,10 +91,24 @@ ARGS=(--experiment force-sweep --param g=50,100,200,400 --param kalman_bandwidth
     --friction-model "$D/model.json" --plant-bin "$PLANT")
 N=$("$TARGET" experiment sweep "${ARGS[@]}" --count)
 t0=$SECONDS
-sbatch --wait --quiet --array=0-$((N - 1)) --output="$D/task-%a.log" --chdir="$D" \
-    --wrap "$TARGET experiment sweep ${ARGS[*]} --out $D/array --index \$SLURM_ARRAY_TASK_ID"
+JOB=$(sbatch --parsable --array=0-$((N - 1)) --output="$D/task-%a.log" --chdir="$D" \
+    --wrap "$TARGET experiment sweep ${ARGS[*]} --out $D/array --index \$SLURM_ARRAY_TASK_ID")
+# squeue rather than sbatch --wait (which polls every several seconds); a failed task leaves
+# its point out, and the merge refuses the gap.
+for _ in $(seq 1200); do
+    [ -z "$(squeue -h -j "${JOB%%;*}" 2>/dev/null)" ] && break
+    sleep 0.25
+done
+# A task's job can leave the queue a moment before its output is visible.
+for _ in $(seq 40); do
+    [ "$(ls "$D"/array/points/*.json 2>/dev/null | wc -l)" -ge "$N" ] && break
+    sleep 0.25
+done
 echo "job array of $N tasks: $((SECONDS - t0)) s"
-"$TARGET" experiment sweep-merge --out "$D/array-merged" "$D/array"
+if ! "$TARGET" experiment sweep-merge --out "$D/array-merged" "$D/array"; then
+    for f in "$D"/task-*.log; do echo "== $f"; tail -5 "$f"; done
+    exit 1
+fi
 t0=$SECONDS
 "$TARGET" experiment sweep "${ARGS[@]}" --jobs 2 --out "$D/local" >/dev/null
 echo "local --jobs 2: $((SECONDS - t0)) s"
