@@ -81,6 +81,9 @@ stage "cargo doc" env RUSTDOCFLAGS="-D warnings" cargo doc --workspace --no-deps
 stage "python venv" python_env
 stage "python peer tests (python-can, canopen, cantools)" python_tests
 stage "FMU: export, FMPy validate/simulate, hosting (scripts/fmu/test.sh)" bash scripts/fmu/test.sh
+# A real single-node Slurm (Debian packages, installed once) runs a sweep as a job array and
+# its merged table must equal the local run's (about a minute).
+stage "Slurm job array sweep (tests/slurm/run.sh)" bash tests/slurm/run.sh
 for extra in tests/vcan/run.sh tests/browser/run.sh; do
     if [ -x "$extra" ] || [ -f "$extra" ]; then
         stage "$extra" bash "$extra"
