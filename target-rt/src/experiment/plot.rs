@@ -56,6 +56,23 @@ fn decimate<'a>(x: &'a [f64], y: &'a [f64], max: usize) -> impl Iterator<Item = 
 
 /// Draws panels stacked vertically into an SVG file.
 pub fn figure(path: &Path, width: u32, panel_height: u32, panels: &[Panel<'_>]) -> Result<()> {
+    figure_with_legend(
+        path,
+        width,
+        panel_height,
+        panels,
+        SeriesLabelPosition::UpperLeft,
+    )
+}
+
+/// [`figure`] with the legend at `legend`.
+pub fn figure_with_legend(
+    path: &Path,
+    width: u32,
+    panel_height: u32,
+    panels: &[Panel<'_>],
+    legend: SeriesLabelPosition,
+) -> Result<()> {
     let height = panel_height * panels.len().max(1) as u32;
     let root = SVGBackend::new(path, (width, height)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| anyhow!("plot: {e}"))?;
@@ -102,7 +119,7 @@ pub fn figure(path: &Path, width: u32, panel_height: u32, panels: &[Panel<'_>]) 
             .configure_series_labels()
             .background_style(WHITE.mix(0.8))
             .border_style(BLACK)
-            .position(SeriesLabelPosition::UpperLeft)
+            .position(legend.clone())
             .draw()
             .map_err(|e| anyhow!("plot: {e}"))?;
     }

@@ -29,7 +29,7 @@ use std::time::{Duration, Instant};
 use anyhow::{bail, Context, Result};
 use serde::{Deserialize, Serialize};
 
-use super::plot::{figure, Panel, Series, BLUE, GREEN, GREY, ORANGE, PURPLE};
+use super::plot::{figure_with_legend, Panel, Series, BLUE, GREEN, GREY, ORANGE, PURPLE};
 use super::{run_experiment, Experiment, ExperimentOptions};
 
 /// The plant's true torque constant (rig-physics' default), N·m/A: `kt_error` is relative to it.
@@ -506,7 +506,7 @@ fn plot(path: &Path, rows: &[Row], estimators: &[String]) -> Result<()> {
             swept.join(", ")
         }
     );
-    figure(
+    figure_with_legend(
         path,
         900,
         560,
@@ -525,6 +525,7 @@ fn plot(path: &Path, rows: &[Row], estimators: &[String]) -> Result<()> {
                 })
                 .collect(),
         }],
+        plotters::prelude::SeriesLabelPosition::UpperRight,
     )
 }
 
