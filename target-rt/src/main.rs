@@ -88,7 +88,7 @@ struct Cli {
 enum Command {
     /// Run one of the paper's experiments against a lockstep plant and write CSV, plots and
     /// metrics.json into --out.
-    Experiment(ExperimentArgs),
+    Experiment(Box<ExperimentArgs>),
     /// Print the force estimate against the emulated sensor and the truth over every load
     /// plateau of a finished run (any load spec; plateaus are found in the truth).
     Summarize(SummarizeArgs),
@@ -430,7 +430,7 @@ fn main() {
 fn real_main() -> Result<i32> {
     let cli = Cli::parse();
     match cli.command {
-        Some(Command::Experiment(a)) => return experiment(a).map(|()| 0),
+        Some(Command::Experiment(a)) => return experiment(*a).map(|()| 0),
         Some(Command::Summarize(a)) => {
             let rows = target_rt::experiment::summary::summarize_files(
                 &a.capture,

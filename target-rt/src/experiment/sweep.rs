@@ -58,7 +58,7 @@ pub fn parse_param(s: &str) -> Result<SweptParam> {
     };
     let name = match name.trim() {
         "g" => "observer_g".to_string(),
-        n if n.is_empty() => bail!("--param {s}: empty name"),
+        "" => bail!("--param {s}: empty name"),
         n => n.to_string(),
     };
     let spec = spec.trim();
@@ -385,7 +385,7 @@ pub fn run_sweep(
             o.out.display()
         );
     }
-    let rows = merge(&[o.out.clone()], &o.out, &o.estimators)?;
+    let rows = merge(std::slice::from_ref(&o.out), &o.out, &o.estimators)?;
     Ok((rows, wall))
 }
 
