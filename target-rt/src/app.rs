@@ -516,8 +516,8 @@ impl RigApp {
     /// Applies a parameter snapshot: gains, reference, friction model and compensation flags in
     /// place; a change of `observer_g`, `discretization`, `ktn` or `jn` rebuilds the observers
     /// (their state restarts as at the first sample); so does a change of the Kalman noise
-    /// figures for the Kalman observer (its Riccati iteration: allocation-free, well under a
-    /// millisecond). The period is not changed. If the new
+    /// figures for the Kalman observer (its Riccati iteration: allocation-free, about 2 000
+    /// iterations and under 0.1 ms at the schema's lowest bandwidth, 1 Hz). The period is not changed. If the new
     /// observers cannot be built (the schema's ranges rule that out) they keep their old
     /// configuration and the error is returned. RT-safe: no allocation (the reference list
     /// keeps its length; observers are plain values built on the stack).

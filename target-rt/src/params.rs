@@ -213,7 +213,7 @@ rig_params::param_set! {
             "RTOB gravity model amplitude G (tau_g = -G sin(theta))";
         estimator: enum(EstimatorNames) = "rtob", always,
             "Which estimate the <axis>.f_est signal shows: rtob (with the compensations below), dob, momentum, kalman";
-        kalman_bandwidth_hz: f64 [0.1, 200.0] "Hz" = 10.0, always,
+        kalman_bandwidth_hz: f64 [1.0, 200.0] "Hz" = 10.0, always,
             "Kalman observer: expected bandwidth of the external force; sets the torque random walk so that it crosses the noise floor there (see docs/estimation.md); a change restarts the Kalman observer";
         kalman_current_noise_a: f64 [1e-5, 1.0] "A" = DEFAULT_KALMAN_CURRENT_NOISE, always,
             "Kalman observer: rms noise of the measured motor current (incl. the ADC quantum); a change restarts the Kalman observer";

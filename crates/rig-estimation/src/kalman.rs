@@ -114,7 +114,7 @@ const MAX_RICCATI: usize = 200_000;
 
 impl KalmanModel {
     /// Discretises the model and iterates the Riccati equation to the steady-state gain.
-    /// Allocation-free (fixed-size matrices); bounded by [`MAX_RICCATI`] iterations of 3×3
+    /// Allocation-free (fixed-size matrices); bounded by 200 000 iterations of 3×3
     /// products (typically a few hundred).
     pub fn derive(p: &KalmanParams) -> Result<Self, EstimationError> {
         p.validate()?;
