@@ -47,7 +47,7 @@ impl CycleProgress {
         }
         let pb = bar(
             cycles,
-            "{msg} [{bar:30}] {pos}/{len} cycles, {per_sec}, {eta} left",
+            "{msg} [{bar:30}] {pos}/{len} cycles, {elapsed} elapsed, {eta} left",
             label,
         );
         let flag = done.clone();
