@@ -475,6 +475,23 @@ mod tests {
     }
 
     #[test]
+    fn kalman_figures_round_trip_and_are_validated() {
+        let mut app = AppParams::default();
+        assert_eq!(app.kalman, rig_estimation::KalmanNoise::rig_default());
+        let p = TargetParams::from_app(&app);
+        assert_eq!(p.kalman_noise(), app.kalman);
+        let batch = json!({"kalman_bandwidth_hz": 36.8, "kalman_encoder_counts": 131072, "estimator": "kalman"});
+        let next = rig_params::apply_batch(&p, batch.as_object().unwrap(), true).unwrap();
+        next.write_into(&mut app);
+        assert_eq!(app.kalman.force_bandwidth_hz, 36.8);
+        assert_eq!(app.kalman.encoder_counts_per_rev, 131_072.0);
+        assert_eq!(app.estimator, EstimatorChoice::Kalman);
+        let bad = json!({"kalman_bandwidth_hz": 0.5, "kalman_current_noise_a": 0});
+        let err = rig_params::apply_batch(&p, bad.as_object().unwrap(), true).unwrap_err();
+        assert_eq!(err.errors.len(), 2);
+    }
+
+    #[test]
     fn markdown_lists_every_parameter() {
         let md = markdown();
         for s in TargetParams::schema() {

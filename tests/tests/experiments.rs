@@ -59,7 +59,7 @@ fn x_weights_friction_compensation_tracks_the_true_force() {
     }
 
     let all = json(&dir.join("metrics.json"));
-    for src in ["dob", "dob_friction", "momentum", "sensor"] {
+    for src in ["dob", "dob_friction", "momentum", "kalman", "sensor"] {
         for key in [
             "rmse_n",
             "rmse_plateau_n",
