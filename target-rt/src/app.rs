@@ -1,6 +1,7 @@
 //! The application inside each cycle: per axis, the force estimators (DOB, RTOB, momentum
-//! observer) and the joint controller; it also captures the signals and the tracking error.
-//! Everything here is allocation-free after construction and RT-safe per cycle.
+//! observer) and the velocity estimate, then the [`Controller`] (one call per cycle), then the
+//! torque rate limit; it also captures the signals and the tracking error. Everything here is
+//! allocation-free after construction and RT-safe per cycle.
 
 use rig_capture::CaptureSink;
 use rig_estimation::{
@@ -9,7 +10,11 @@ use rig_estimation::{
 };
 use serde::{Deserialize, Serialize};
 
-use crate::control::{ControlGains, JointController};
+use crate::control::{ControlGains, VelocityFilter};
+use crate::controller::{
+    AdmittanceParams, AxisCommand, AxisInput, Controller, ControllerChoice, ControllerConfig,
+    ControllerError, ControllerFault, CycleInput, ImpedanceGains, MAX_AXES,
+};
 use crate::master::{Master, Phase};
 use crate::params::TargetParams;
 use crate::reference::Reference;
@@ -36,6 +41,28 @@ fn default_true() -> bool {
 
 fn default_feedback_loss_cycles() -> u32 {
     10
+}
+
+fn default_controller_budget_us() -> u32 {
+    500
+}
+
+fn default_controller_max_overruns() -> u32 {
+    5
+}
+
+/// Number of tunable-parameter slots of a controller FMU (`fmu_param_1` ...).
+pub const FMU_PARAM_SLOTS: usize = 4;
+
+/// Errors of building the application.
+#[derive(Debug, thiserror::Error)]
+pub enum AppError {
+    /// The observers could not be built.
+    #[error(transparent)]
+    Estimation(#[from] rig_estimation::EstimationError),
+    /// The controller could not be set up.
+    #[error(transparent)]
+    Controller(#[from] ControllerError),
 }
 
 /// Nominal (datasheet) model of one axis as target-rt believes it; deliberately not the
@@ -97,6 +124,24 @@ pub struct AppParams {
     /// Supervision and limits the master writes to every drive during bring-up.
     #[serde(default)]
     pub safety: SafetyParams,
+    /// Which control law runs.
+    #[serde(default)]
+    pub controller: ControllerChoice,
+    /// Gains of the impedance controller.
+    #[serde(default)]
+    pub impedance: ImpedanceGains,
+    /// Virtual dynamics of the admittance controller.
+    #[serde(default)]
+    pub admittance: AdmittanceParams,
+    /// A controller step longer than this (us) counts as an overrun; 0 = not checked.
+    #[serde(default = "default_controller_budget_us")]
+    pub controller_budget_us: u32,
+    /// This many controller overruns in a row end the run with the controlled stop.
+    #[serde(default = "default_controller_max_overruns")]
+    pub controller_max_overruns: u32,
+    /// Values of the controller FMU's tunable parameters (the mapping's `tunable` list).
+    #[serde(default)]
+    pub fmu_params: [f64; FMU_PARAM_SLOTS],
 }
 
 /// Fail-safe settings: what bring-up writes to the drives (and verifies), the cycle-stall
@@ -179,6 +224,12 @@ impl Default for AppParams {
             compensate_gravity: true,
             feedback_loss_cycles: default_feedback_loss_cycles(),
             safety: SafetyParams::default(),
+            controller: ControllerChoice::default(),
+            impedance: ImpedanceGains::default(),
+            admittance: AdmittanceParams::default(),
+            controller_budget_us: default_controller_budget_us(),
+            controller_max_overruns: default_controller_max_overruns(),
+            fmu_params: [0.0; FMU_PARAM_SLOTS],
         }
     }
 }
@@ -346,7 +397,7 @@ pub struct ParamsLink {
 }
 
 struct AxisApp {
-    controller: JointController,
+    velocity: VelocityFilter,
     estimator: ForceEstimator,
     momentum: MomentumObserver,
     last_motor_torque: f64,
@@ -381,6 +432,19 @@ pub struct RigApp {
     late_wake: bool,
     /// Late-wake gaps seen.
     timing_gaps: u64,
+    controller: Box<dyn Controller>,
+    /// The controller's per-cycle input and output (preallocated, one per axis).
+    inputs: [AxisInput; MAX_AXES],
+    commands: [AxisCommand; MAX_AXES],
+    /// `start` was called and `stop` not yet.
+    controller_running: bool,
+    /// The first fault (the run was stopped for it).
+    controller_fault: Option<ControllerFault>,
+    /// A fault found outside `step` (e.g. applying parameters), acted on at the next step.
+    pending_fault: Option<ControllerFault>,
+    controller_overruns: u32,
+    /// Duration of every controller step.
+    controller_step: rig_rt::stats::LatencyHistogram,
 }
 
 /// Builds the estimator of one axis.
@@ -409,16 +473,35 @@ fn make_momentum(p: &AppParams) -> Result<MomentumObserver, rig_estimation::Esti
 }
 
 impl RigApp {
-    /// Builds the application for `axes` axes (allocates; call before the cycle starts).
-    pub fn new(
+    /// Builds the application for `axes` axes with the built-in controller
+    /// `params.controller` (allocates; call before the cycle starts).
+    pub fn new(params: AppParams, axes: usize, capture: Option<CaptureSink>) -> Result<Self, AppError> {
+        let controller = crate::controller::builtin(
+            params.controller,
+            &ControllerConfig {
+                axes,
+                period_s: params.period_s,
+                params: &params,
+            },
+        )?;
+        Self::with_controller(params, axes, capture, controller)
+    }
+
+    /// Builds the application with a configured `controller` (e.g. an FMU). Allocates; call
+    /// before the cycle starts.
+    pub fn with_controller(
         params: AppParams,
         axes: usize,
         capture: Option<CaptureSink>,
-    ) -> Result<Self, rig_estimation::EstimationError> {
+        controller: Box<dyn Controller>,
+    ) -> Result<Self, AppError> {
+        if axes > MAX_AXES {
+            return Err(ControllerError::Config(format!("{axes} axes, at most {MAX_AXES}")).into());
+        }
         let mut list = Vec::with_capacity(axes);
         for _ in 0..axes {
             list.push(AxisApp {
-                controller: JointController::default(),
+                velocity: VelocityFilter::default(),
                 estimator: make_estimator(&params)?,
                 momentum: make_momentum(&params)?,
                 last_motor_torque: 0.0,
@@ -446,21 +529,63 @@ impl RigApp {
             prev_wake_latency_ns: 0,
             late_wake: false,
             timing_gaps: 0,
+            controller,
+            inputs: [AxisInput::default(); MAX_AXES],
+            commands: [AxisCommand::default(); MAX_AXES],
+            controller_running: false,
+            controller_fault: None,
+            pending_fault: None,
+            controller_overruns: 0,
+            controller_step: rig_rt::stats::LatencyHistogram::new(),
         })
+    }
+
+    /// Name of the controller in the cycle.
+    pub fn controller_name(&self) -> &'static str {
+        self.controller.name()
+    }
+
+    /// The fault that stopped the run, if a controller fault did.
+    pub fn controller_fault(&self) -> Option<ControllerFault> {
+        self.controller_fault
+    }
+
+    /// Durations of the controller's steps.
+    pub fn controller_step_times(&self) -> &rig_rt::stats::LatencyHistogram {
+        &self.controller_step
     }
 
     /// Connects the online parameters: from now on [`crate::runner::CycleApp::step`] swaps in
     /// pending snapshots at the start of each cycle. Calls [`ParamsCycleEnd::start`] (not
     /// RT-safe; call before the loop) and applies the snapshot in force.
-    pub fn attach_params(
-        &mut self,
-        mut link: ParamsLink,
-    ) -> Result<(), rig_estimation::EstimationError> {
+    /// A `controller` edited before the start (it is stopped-only) is built here.
+    pub fn attach_params(&mut self, mut link: ParamsLink) -> Result<(), AppError> {
         link.cycle_end.start(&mut link.current);
         self.params_version = link.cycle_end.applied_version();
+        let before = self.params.controller;
         let r = self.apply_params(&link.current);
+        let wanted = self.params.controller;
         self.link = Some(link);
-        r
+        r?;
+        if wanted != before {
+            if wanted == ControllerChoice::Fmu || before == ControllerChoice::Fmu {
+                return Err(ControllerError::Config(format!(
+                    "controller {} -> {}: an FMU controller is chosen with --controller-fmu",
+                    before.name(),
+                    wanted.name()
+                ))
+                .into());
+            }
+            self.controller = crate::controller::builtin(
+                wanted,
+                &ControllerConfig {
+                    axes: self.axes.len(),
+                    period_s: self.params.period_s,
+                    params: &self.params,
+                },
+            )?;
+        }
+        Ok(())
     }
 
     /// Marks the parameter channel stopped (later patches apply at once). RT-safe.
@@ -506,6 +631,9 @@ impl RigApp {
         } else {
             None
         };
+        if let Err(f) = self.controller.apply_params(&self.params) {
+            self.pending_fault.get_or_insert(f);
+        }
         for a in self.axes.iter_mut() {
             if let Some((est, mom)) = rebuilt.as_ref() {
                 a.estimator = est.clone();
@@ -590,11 +718,11 @@ impl crate::runner::CycleApp for RigApp {
         // The cycle boundary: a new snapshot is in force from this cycle's computation on,
         // so this cycle's capture row already shows it.
         self.apply_pending(cycle, t_s);
-        let running = master.phase() == Phase::Run;
+        let mut running = master.phase() == Phase::Run;
         if running && self.run_start.is_none() {
             self.run_start = Some(cycle);
             for a in self.axes.iter_mut() {
-                a.controller.reset();
+                a.velocity.reset();
                 a.estimator.reset();
                 a.momentum.reset();
             }
@@ -606,7 +734,13 @@ impl crate::runner::CycleApp for RigApp {
         let p = &self.params;
         let n = p.nominal.gear_ratio;
         let lever = p.nominal.lever_m;
+        let n_axes = self.axes.len();
+        // First the measurements and estimates of every axis, then one controller call, then
+        // the commands.
         for (i, a) in self.axes.iter_mut().enumerate() {
+            let input = &mut self.inputs[i];
+            input.fresh = false;
+            input.restarted = false;
             let Some(fb) = master.axis_feedback(i) else {
                 continue;
             };
@@ -632,7 +766,8 @@ impl crate::runner::CycleApp for RigApp {
                 a.estimator.reset();
                 a.momentum.reset();
                 a.last_theta = None;
-                a.controller.restart_velocity();
+                a.velocity.restart();
+                input.restarted = true;
             }
             let est = a.estimator.step(fb.current_a, fb.motor_angle_rad);
             // Momentum observer: torque applied over the last period, backward-difference velocity.
@@ -652,16 +787,121 @@ impl crate::runner::CycleApp for RigApp {
             } else {
                 (theta, 0.0)
             };
-            let out = if running {
-                a.controller
-                    .step(&p.gains, theta, theta_ref, omega_ref, p.period_s)
+            let omega = if running {
+                a.velocity.step(theta, p.gains.velocity_filter_hz, p.period_s)
             } else {
-                a.controller.reset();
-                Default::default()
+                a.velocity.reset();
+                0.0
             };
+            let f_dob = (est.tau_dis_joint - est.tau_gravity) / lever;
+            let f_momentum = r / lever;
+            let f_est = match p.estimator {
+                EstimatorChoice::Rtob => est.force,
+                EstimatorChoice::Dob => f_dob,
+                EstimatorChoice::Momentum => f_momentum,
+            };
+            let f_sensor = sensor.get(i).copied().unwrap_or(0.0);
+            *input = AxisInput {
+                fresh: true,
+                restarted: input.restarted,
+                theta,
+                omega,
+                current_a: fb.current_a,
+                f_est,
+                f_dob,
+                f_rtob: est.rtob_force,
+                f_momentum,
+                f_sensor,
+                theta_ref,
+                omega_ref,
+            };
+            a.signals = AxisSignals {
+                theta_ref,
+                theta,
+                omega,
+                current_a: fb.current_a,
+                torque_cmd: a.signals.torque_cmd,
+                f_dob,
+                f_dob_friction: est.rtob_force,
+                f_momentum,
+                f_sensor,
+                statusword: f64::from(fb.statusword),
+                fresh: 1.0,
+                feedback_age: f64::from(fb.age_cycles),
+                f_est,
+                tau_dis: est.tau_dis_joint,
+            };
+        }
+
+        // The controller: started at the first run-phase cycle, stopped when the run ends.
+        // A fault stops the run (controlled stop): no command from this cycle reaches a drive.
+        for c in self.commands.iter_mut() {
+            *c = AxisCommand::default();
+        }
+        if running {
+            let input = CycleInput {
+                cycle,
+                t_run,
+                dt: p.period_s,
+                lever_m: lever,
+                axes: &self.inputs[..n_axes],
+            };
+            if !self.controller_running {
+                self.controller.start(&input);
+                self.controller_running = true;
+            }
+            let t0 = std::time::Instant::now();
+            let mut result = match self.pending_fault.take() {
+                Some(f) => Err(f),
+                None => self.controller.step(&input, &mut self.commands[..n_axes]),
+            };
+            let step_ns = u64::try_from(t0.elapsed().as_nanos()).unwrap_or(u64::MAX);
+            self.controller_step.record(step_ns);
+            let budget_ns = u64::from(p.controller_budget_us) * 1_000;
+            if budget_ns > 0 && step_ns > budget_ns {
+                self.controller_overruns += 1;
+                if self.controller_overruns >= p.controller_max_overruns.max(1) && result.is_ok()
+                {
+                    result = Err(ControllerFault::Overrun {
+                        step_us: step_ns / 1_000,
+                        budget_us: u64::from(p.controller_budget_us),
+                        count: self.controller_overruns,
+                    });
+                }
+            } else {
+                self.controller_overruns = 0;
+            }
+            if result.is_ok() {
+                for (i, c) in self.commands[..n_axes].iter().enumerate() {
+                    let AxisCommand::Torque(t) = *c;
+                    if self.inputs[i].fresh && !t.is_finite() {
+                        result = Err(ControllerFault::NonFinite { axis: i });
+                        break;
+                    }
+                }
+            }
+            if let Err(f) = result {
+                self.controller_fault.get_or_insert(f);
+                // Requested: the report names the controller fault and fails the run.
+                master.stop(crate::master::StopReason::Requested, (t_s * 1e6).round() as u64);
+                running = false;
+            }
+        }
+        if !running && self.controller_running {
+            self.controller.stop();
+            self.controller_running = false;
+        }
+
+        for (i, a) in self.axes.iter_mut().enumerate() {
+            let input = &self.inputs[i];
+            if !input.fresh {
+                continue;
+            }
+            let AxisCommand::Torque(torque) = self.commands[i];
+            let torque = if running { torque } else { 0.0 };
             // Torque rate limit at the motor (N·m per ms).
             let max_step = p.safety.torque_rate_limit * p.period_s * 1e3;
-            let wanted = out.torque / n;
+            let wanted = torque / n;
             let limited = if running {
                 wanted.clamp(a.last_motor_cmd - max_step, a.last_motor_cmd + max_step)
             } else {
@@ -670,35 +910,13 @@ impl crate::runner::CycleApp for RigApp {
             let commanded = master.set_motor_torque(i, limited) * n;
             a.last_motor_cmd = commanded / n;
             a.last_motor_torque = commanded;
+            a.signals.torque_cmd = commanded;
             if running {
-                let e = theta_ref - theta;
+                let e = input.theta_ref - input.theta;
                 a.err_sq += e * e;
                 a.err_max = a.err_max.max(e.abs());
                 a.samples += 1;
             }
-            let f_dob = (est.tau_dis_joint - est.tau_gravity) / lever;
-            let f_momentum = r / lever;
-            let f_est = match p.estimator {
-                EstimatorChoice::Rtob => est.force,
-                EstimatorChoice::Dob => f_dob,
-                EstimatorChoice::Momentum => f_momentum,
-            };
-            a.signals = AxisSignals {
-                theta_ref,
-                theta,
-                omega: out.velocity,
-                current_a: fb.current_a,
-                torque_cmd: commanded,
-                f_dob,
-                f_dob_friction: est.rtob_force,
-                f_momentum,
-                f_sensor: sensor.get(i).copied().unwrap_or(0.0),
-                statusword: f64::from(fb.statusword),
-                fresh: if fb.fresh { 1.0 } else { 0.0 },
-                feedback_age: f64::from(fb.age_cycles),
-                f_est,
-                tau_dis: est.tau_dis_joint,
-            };
         }
         if let Some(sink) = self.capture.as_mut() {
             self.row.clear();

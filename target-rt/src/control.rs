@@ -1,5 +1,6 @@
-//! The joint control law: position P cascaded with velocity PI, gravity feedforward, torque
-//! limit with anti-windup. Sans-I/O and allocation-free.
+//! The joint control law of the default controller ([`crate::controller::Cascade`]): position
+//! P cascaded with velocity PI, gravity feedforward, torque limit with anti-windup; and the
+//! velocity estimate every controller gets. Sans-I/O and allocation-free.
 
 use serde::{Deserialize, Serialize};
 
@@ -34,50 +35,32 @@ impl Default for ControlGains {
     }
 }
 
-/// State of one joint's loop.
+/// The velocity estimate every controller gets: backward difference of the joint angle,
+/// first-order low-pass at `velocity_filter_hz`. After a gap the first sample keeps the
+/// filtered velocity instead of differentiating across the gap. RT-safe.
 #[derive(Debug, Clone, Copy, Default)]
-pub struct JointController {
-    integral: f64,
+pub struct VelocityFilter {
     velocity: f64,
     last_theta: Option<f64>,
     /// After a gap: the first step keeps the filtered velocity instead of differentiating.
     hold_velocity: bool,
 }
 
-/// What the controller computed this cycle.
-#[derive(Debug, Clone, Copy, Default, PartialEq)]
-pub struct ControlOutput {
-    /// Joint torque command (N·m), after the limit.
-    pub torque: f64,
-    /// Filtered velocity estimate (rad/s).
-    pub velocity: f64,
-    /// True when the torque limit clipped the command.
-    pub saturated: bool,
-}
-
-impl JointController {
-    /// Clears the integrator and the velocity filter (on enable). RT-safe.
+impl VelocityFilter {
+    /// Clears the filter (on enable). RT-safe.
     pub fn reset(&mut self) {
         *self = Self::default();
     }
 
     /// Forgets the last position so the next step does not differentiate across a gap; the
-    /// filtered velocity and the integrator are kept. RT-safe.
-    pub fn restart_velocity(&mut self) {
+    /// filtered velocity is kept. RT-safe.
+    pub fn restart(&mut self) {
         self.last_theta = None;
         self.hold_velocity = true;
     }
 
-    /// One control step. `theta` is the measured joint angle, `(theta_ref, omega_ref)` the
-    /// reference, `dt` the period. RT-safe.
-    pub fn step(
-        &mut self,
-        gains: &ControlGains,
-        theta: f64,
-        theta_ref: f64,
-        omega_ref: f64,
-        dt: f64,
-    ) -> ControlOutput {
+    /// One sample: returns the filtered velocity (rad/s). RT-safe.
+    pub fn step(&mut self, theta: f64, cutoff_hz: f64, dt: f64) -> f64 {
         let raw_velocity = match self.last_theta {
             Some(prev) if dt > 0.0 => (theta - prev) / dt,
             _ if self.hold_velocity => self.velocity,
@@ -85,16 +68,52 @@ impl JointController {
         };
         self.hold_velocity = false;
         self.last_theta = Some(theta);
-        let alpha = if gains.velocity_filter_hz > 0.0 && dt > 0.0 {
-            let wc = 2.0 * std::f64::consts::PI * gains.velocity_filter_hz * dt;
+        let alpha = if cutoff_hz > 0.0 && dt > 0.0 {
+            let wc = 2.0 * std::f64::consts::PI * cutoff_hz * dt;
             wc / (1.0 + wc)
         } else {
             1.0
         };
         self.velocity += alpha * (raw_velocity - self.velocity);
+        self.velocity
+    }
+}
 
+/// State of one joint's loop.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct JointController {
+    integral: f64,
+}
+
+/// What the controller computed this cycle.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct ControlOutput {
+    /// Joint torque command (N·m), after the limit.
+    pub torque: f64,
+    /// True when the torque limit clipped the command.
+    pub saturated: bool,
+}
+
+impl JointController {
+    /// Clears the integrator (on enable). RT-safe.
+    pub fn reset(&mut self) {
+        *self = Self::default();
+    }
+
+    /// One control step. `theta` / `omega` are the measured joint angle and the filtered
+    /// velocity ([`VelocityFilter`]), `(theta_ref, omega_ref)` the reference, `dt` the period.
+    /// RT-safe.
+    pub fn step(
+        &mut self,
+        gains: &ControlGains,
+        theta: f64,
+        omega: f64,
+        theta_ref: f64,
+        omega_ref: f64,
+        dt: f64,
+    ) -> ControlOutput {
         let omega_cmd = omega_ref + gains.kp_pos * (theta_ref - theta);
-        let e = omega_cmd - self.velocity;
+        let e = omega_cmd - omega;
         let ff = gains.gravity_ff * theta.sin();
         let unclipped = gains.kv * e + self.integral + ff;
         let limit = gains.torque_limit.abs();
@@ -104,11 +123,7 @@ impl JointController {
         if !saturated || (unclipped > limit) != (e > 0.0) {
             self.integral += gains.ki * e * dt;
         }
-        ControlOutput {
-            torque,
-            velocity: self.velocity,
-            saturated,
-        }
+        ControlOutput { torque, saturated }
     }
 }
 
@@ -121,9 +136,11 @@ mod tests {
         let (j, b, dt) = (1.0, 3.0, 1e-3);
         let (mut theta, mut omega) = (0.0, 0.0);
         let mut c = JointController::default();
+        let mut v = VelocityFilter::default();
         let target = 0.2;
         for _ in 0..steps {
-            let u = c.step(gains, theta, target, 0.0, dt).torque;
+            let w = v.step(theta, gains.velocity_filter_hz, dt);
+            let u = c.step(gains, theta, w, target, 0.0, dt).torque;
             for _ in 0..10 {
                 let acc = (u - b * omega - load) / j;
                 omega += acc * dt / 10.0;
@@ -147,7 +164,7 @@ mod tests {
         };
         let mut c = JointController::default();
         for _ in 0..1000 {
-            let out = c.step(&gains, 0.0, 1.0, 0.0, 1e-3);
+            let out = c.step(&gains, 0.0, 0.0, 1.0, 0.0, 1e-3);
             assert!(out.torque.abs() <= 1.0 + 1e-12);
             assert!(out.saturated);
         }

@@ -65,6 +65,7 @@ pub mod app;
 pub mod busplan;
 
 pub mod control;
+pub mod controller;
 pub mod experiment;
 pub mod http;
 pub mod master;
@@ -102,6 +103,52 @@ pub struct RunOptions {
     pub cpu: Option<usize>,
     pub capture: Option<PathBuf>,
     pub params: AppParams,
+    /// A controller FMU instead of the built-in controller (`--controller-fmu`, feature `fmu`).
+    pub controller_fmu: Option<ControllerFmuOptions>,
+}
+
+/// The controller FMU and its mapping file.
+#[derive(Debug, Clone)]
+pub struct ControllerFmuOptions {
+    /// The `.fmu` (FMI 3.0 or 2.0 co-simulation).
+    pub fmu: PathBuf,
+    /// The mapping (JSON); without it, variables are matched by name (docs/controllers.md).
+    pub mapping: Option<PathBuf>,
+}
+
+/// Builds the controller a run with `opts` uses (the FMU, else `params.controller`) and the
+/// parameters in force with it (an FMU's tunable start values fill `fmu_param_*`). Not RT-safe.
+pub fn build_controller(
+    opts: &RunOptions,
+) -> anyhow::Result<(Box<dyn controller::Controller>, AppParams)> {
+    let params = opts.params.clone();
+    fn cfg<'a>(opts: &RunOptions, p: &'a AppParams) -> controller::ControllerConfig<'a> {
+        controller::ControllerConfig {
+            axes: opts.axes,
+            period_s: opts.period_us as f64 * 1e-6,
+            params: p,
+        }
+    }
+    match &opts.controller_fmu {
+        None => {
+            let c = controller::builtin(params.controller, &cfg(opts, &params))?;
+            Ok((c, params))
+        }
+        #[cfg(feature = "fmu")]
+        Some(f) => {
+            let mut params = params;
+            params.controller = controller::ControllerChoice::Fmu;
+            let mut c = controller::fmu::FmuController::load(&f.fmu, f.mapping.as_deref())?;
+            c.fill_params(&mut params);
+            controller::Controller::configure(&mut c, &cfg(opts, &params))?;
+            Ok((Box::new(c), params))
+        }
+        #[cfg(not(feature = "fmu"))]
+        Some(f) => anyhow::bail!(
+            "--controller-fmu {}: this target-rt is built without FMU support (cargo build -p target-rt --features fmu)",
+            f.fmu.display()
+        ),
+    }
 }
 
 impl RunOptions {
@@ -118,6 +165,7 @@ impl RunOptions {
             cpu: None,
             capture: None,
             params: AppParams::default(),
+            controller_fmu: None,
         }
     }
 }
@@ -157,13 +205,14 @@ fn run_with_stop<S: runner::StopFlag + Send + Sync + 'static>(
         None => (None, None),
     };
     let telemetry = Arc::new(CycleTelemetry::new());
-    let mut app =
-        RigApp::new(opts.params.clone(), opts.axes, sink).context("building the estimators")?;
+    let (controller, start_params) = build_controller(&opts).context("setting up the controller")?;
+    let mut app = RigApp::with_controller(start_params.clone(), opts.axes, sink, controller)
+        .context("building the estimators")?;
     app.attach_telemetry(telemetry.clone());
     let served = match &http {
         Some(h) => Some(http::start(
             h,
-            params::TargetParams::from_app(&opts.params),
+            params::TargetParams::from_app(&start_params),
             telemetry.clone(),
             names,
             opts.mode,
@@ -323,6 +372,13 @@ fn run_with_stop<S: runner::StopFlag + Send + Sync + 'static>(
         rt,
         wall_time_s: stats.wall_time_s,
         capture,
+        controller: report::ControllerReport {
+            name: app.controller_name().to_string(),
+            step_us: app.controller_step_times().percentiles(),
+            steps: app.controller_step_times().count(),
+            fault: app.controller_fault(),
+            fault_message: app.controller_fault().map(|f| f.to_string()),
+        },
     };
     rep.judge();
     Ok(rep)

@@ -79,6 +79,18 @@ struct Cli {
     /// --print-params-md lists them, e.g. --set stall_budget_periods=10).
     #[arg(long = "set", value_name = "NAME=VALUE")]
     set: Vec<String>,
+    /// Control law: cascade (default), impedance, admittance (same as --set controller=NAME;
+    /// docs/controllers.md).
+    #[arg(long, value_name = "NAME", value_parser = ["cascade", "impedance", "admittance"])]
+    controller: Option<String>,
+    /// Run this FMI 3.0 / 2.0 co-simulation FMU as the controller, one doStep per cycle (needs
+    /// target-rt built with feature `fmu`).
+    #[arg(long, value_name = "FILE.fmu")]
+    controller_fmu: Option<PathBuf>,
+    /// Mapping of the controller FMU's variables (JSON; default: match by name, see
+    /// docs/controllers.md).
+    #[arg(long, value_name = "MAP.json", requires = "controller_fmu")]
+    controller_mapping: Option<PathBuf>,
     /// CAN bitrate (bit/s) for the start-up bus budget check; the interface itself is set up outside.
     #[arg(long, default_value_t = target_rt::busplan::DEFAULT_BITRATE, value_parser = clap::value_parser!(u32).range(10_000..=1_000_000))]
     bitrate: u32,
@@ -143,6 +155,23 @@ struct ExperimentArgs {
     /// Cycle period (us).
     #[arg(long, default_value_t = 1000, value_parser = clap::value_parser!(u64).range(100..=100_000))]
     period_us: u64,
+    /// Controller of the weight experiments: cascade, impedance, admittance (the arm yields
+    /// to the weights; writes admittance.json and <axis>-admittance.svg).
+    #[arg(long, default_value = "cascade", value_parser = ["cascade", "impedance", "admittance"])]
+    controller: String,
+    /// Set an online parameter for the weight run, NAME=VALUE (repeatable).
+    #[arg(long = "set", value_name = "NAME=VALUE")]
+    set: Vec<String>,
+}
+
+fn controller_choice(name: &str) -> Result<target_rt::controller::ControllerChoice> {
+    use target_rt::controller::ControllerChoice as C;
+    Ok(match name {
+        "cascade" => C::Cascade,
+        "impedance" => C::Impedance,
+        "admittance" => C::Admittance,
+        other => bail!("unknown controller {other:?}"),
+    })
 }
 
 fn experiment(a: ExperimentArgs) -> Result<()> {
@@ -167,6 +196,8 @@ fn experiment(a: ExperimentArgs) -> Result<()> {
         observer_g: a.observer_g,
         friction_model: a.friction_model,
         period_us: a.period_us,
+        controller: controller_choice(&a.controller)?,
+        set: a.set,
     };
     let started = std::time::Instant::now();
     let outcome = target_rt::experiment::run_experiment(&opts)?;
@@ -242,29 +273,12 @@ fn real_main() -> Result<i32> {
         period_s: cli.period_us as f64 * 1e-6,
         ..AppParams::default()
     };
-    if !cli.set.is_empty() {
-        let mut batch = serde_json::Map::new();
-        for kv in &cli.set {
-            let Some((name, value)) = kv.split_once('=') else {
-                bail!("--set {kv}: expected NAME=VALUE");
-            };
-            let v = serde_json::from_str(value)
-                .unwrap_or_else(|_| serde_json::Value::String(value.to_string()));
-            batch.insert(name.trim().to_string(), v);
-        }
-        let current = target_rt::params::TargetParams::from_app(&params);
-        let next = rig_params::apply_batch(&current, &batch, false).map_err(|e| {
-            anyhow::anyhow!(
-                "--set: {}",
-                e.errors
-                    .iter()
-                    .map(|x| x.to_string())
-                    .collect::<Vec<_>>()
-                    .join("; ")
-            )
-        })?;
-        next.write_into(&mut params);
+    let mut settings = Vec::new();
+    if let Some(c) = &cli.controller {
+        settings.push(format!("controller={c}"));
     }
+    settings.extend(cli.set.iter().cloned());
+    target_rt::params::apply_set(&mut params, &settings)?;
     if let Some(v) = cli.comm_cycle_period_us {
         params.safety.comm_cycle_period_us = v;
     }
@@ -284,6 +298,13 @@ fn real_main() -> Result<i32> {
         cpu: cli.cpu,
         capture: cli.capture.clone(),
         params,
+        controller_fmu: cli
+            .controller_fmu
+            .clone()
+            .map(|fmu| target_rt::ControllerFmuOptions {
+                fmu,
+                mapping: cli.controller_mapping.clone(),
+            }),
     };
     // Checked before the run: a cycle whose frames do not fit the period cannot keep it.
     let drives = &rig_profile::DRIVE_NODES[..usize::from(cli.axes)];
@@ -378,6 +399,18 @@ fn print_summary(r: &RunReport, report_path: Option<&std::path::Path>) {
             ))
         );
     }
+    println!(
+        "  controller {}: step us p50 {:.1} p99 {:.1} max {:.1} ({} steps){}",
+        r.controller.name,
+        r.controller.step_us.p50,
+        r.controller.step_us.p99,
+        r.controller.step_us.max,
+        r.controller.steps,
+        r.controller
+            .fault_message
+            .as_deref()
+            .map_or_else(String::new, |m| format!(", FAULT: {m}"))
+    );
     for t in &r.tracking {
         println!(
             "  tracking node {}: rms {:.2e} rad, max {:.2e} rad",

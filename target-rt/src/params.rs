@@ -10,6 +10,7 @@ use rig_params::ParamEnum;
 
 use crate::app::{AppParams, EstimatorChoice, NominalAxis};
 use crate::control::ControlGains;
+use crate::controller::{AdmittanceParams, ControllerChoice, ImpedanceGains};
 use crate::master::{IntruderAction, IntruderPolicy};
 use crate::reference::Reference;
 
@@ -41,6 +42,16 @@ rig_params::param_enum! {
     }
 }
 
+rig_params::param_enum! {
+    /// The schema names of [`ControllerChoice`].
+    pub ControllerNames: ControllerChoice {
+        Cascade => "cascade",
+        Impedance => "impedance",
+        Admittance => "admittance",
+        Fmu => "fmu",
+    }
+}
+
 /// The schema names of [`IntruderAction`] (its own `name`/`from_name`).
 #[derive(Debug, Clone, Copy)]
 pub struct IntruderActionNames;
@@ -62,6 +73,8 @@ pub const REF_KINDS: &[&str] = RefKindNames::NAMES;
 pub const ESTIMATORS: &[&str] = EstimatorNames::NAMES;
 /// Names of [`Discretization`] in the schema.
 pub const DISCRETIZATIONS: &[&str] = DiscretizationNames::NAMES;
+/// Names of [`ControllerChoice`] in the schema.
+pub const CONTROLLERS: &[&str] = ControllerNames::NAMES;
 
 /// Every parameter target-rt exposes, flat, in schema order. Read by the cycle thread; edited
 /// (as a whole new snapshot) by the HTTP side.
@@ -138,6 +151,31 @@ pub struct TargetParams {
     pub torque_rate_limit: f64,
     /// Feedback-loss fraction that fails the run.
     pub max_feedback_loss_rate: f64,
+    /// Which control law runs. Stopped only.
+    pub controller: ControllerChoice,
+    /// Impedance stiffness (N·m/rad).
+    pub imp_stiffness: f64,
+    /// Impedance damping (N·m·s/rad).
+    pub imp_damping: f64,
+    /// Admittance virtual inertia (kg·m²).
+    pub adm_mass: f64,
+    /// Admittance virtual damping (N·m·s/rad).
+    pub adm_damping: f64,
+    /// Admittance virtual stiffness (N·m/rad).
+    pub adm_stiffness: f64,
+    /// Admittance offset limit (rad).
+    pub adm_max_offset: f64,
+    /// Admittance force deadband (N).
+    pub adm_deadband: f64,
+    /// Controller step budget (us), 0 = off.
+    pub controller_budget_us: i64,
+    /// Consecutive controller overruns that stop the run.
+    pub controller_max_overruns: i64,
+    /// Controller FMU tunable parameter slots.
+    pub fmu_param_1: f64,
+    pub fmu_param_2: f64,
+    pub fmu_param_3: f64,
+    pub fmu_param_4: f64,
     /// Foreign RPDOs to the master's drives: stop or warn. Stopped only.
     pub intruder_rpdo: IntruderAction,
     /// A second SYNC producer: stop or warn. Stopped only.
@@ -229,6 +267,34 @@ rig_params::param_set! {
             "Rate limit of the motor torque command (N·m per ms at the motor)";
         max_feedback_loss_rate: f64 [0.0, 1.0] "1" = 0.01, always,
             "Missed feedback TPDOs above this fraction of those expected in the run phase fail the run (non-zero exit)";
+        controller: enum(ControllerNames) = "cascade", stopped,
+            "Control law in the cycle: cascade (position P / velocity PI, gravity feedforward), impedance (spring-damper to the reference), admittance (the force estimate f_est drives a virtual mass-damper-spring that offsets the reference, tracked by the cascade), fmu (the --controller-fmu FMU); --controller NAME. See docs/controllers.md";
+        imp_stiffness: f64 [0.0, 5000.0] "N·m/rad" = 200.0, always,
+            "Impedance controller: stiffness K of tau = K (theta_ref - theta) + D (omega_ref - omega) + gravity_ff sin(theta), limited to torque_limit";
+        imp_damping: f64 [0.0, 500.0] "N·m·s/rad" = 20.0, always,
+            "Impedance controller: damping D";
+        adm_mass: f64 [0.01, 100.0] "kg·m²" = 2.0, always,
+            "Admittance controller: virtual inertia M of M x'' + D x' + K x = -lever f_est (x offsets the reference)";
+        adm_damping: f64 [0.0, 5000.0] "N·m·s/rad" = 60.0, always,
+            "Admittance controller: virtual damping D";
+        adm_stiffness: f64 [0.0, 10_000.0] "N·m/rad" = 120.0, always,
+            "Admittance controller: virtual stiffness K (a steady push f deflects the arm by -lever f / K; 0 = no spring)";
+        adm_max_offset: f64 [0.0, 1.0] "rad" = 0.3, always,
+            "Admittance controller: largest offset x from the reference";
+        adm_deadband: f64 [0.0, 50.0] "N" = 0.5, always,
+            "Admittance controller: force estimates of at most this magnitude count as zero";
+        controller_budget_us: i64 [0.0, 100_000.0] "us" = 500, always,
+            "A controller step longer than this counts as a controller overrun (0 = not checked); the step time is part of the cycle's execution time";
+        controller_max_overruns: i64 [1.0, 100_000.0] "cycles" = 5, always,
+            "This many controller overruns in a row end the run with the controlled stop";
+        fmu_param_1: f64 [-1e12, 1e12] "" = 0.0, always,
+            "Controller FMU: value of the mapping's tunable[0] (set into the FMU at the cycle the PATCH names; start value from the FMU or the mapping)";
+        fmu_param_2: f64 [-1e12, 1e12] "" = 0.0, always,
+            "Controller FMU: value of the mapping's tunable[1]";
+        fmu_param_3: f64 [-1e12, 1e12] "" = 0.0, always,
+            "Controller FMU: value of the mapping's tunable[2]";
+        fmu_param_4: f64 [-1e12, 1e12] "" = 0.0, always,
+            "Controller FMU: value of the mapping's tunable[3]";
         intruder_rpdo: enum(IntruderActionNames) = "stop", stopped,
             "An RPDO (0x200/0x300/0x400/0x500 + n) to one of target-rt's drives that it did not send (another master): stop (controlled stop naming the COB-ID) or warn (count, report, keep running)";
         intruder_sync: enum(IntruderActionNames) = "stop", stopped,
@@ -300,6 +366,20 @@ impl TargetParams {
             max_consecutive_overruns: i64::from(app.safety.max_consecutive_overruns),
             torque_rate_limit: app.safety.torque_rate_limit,
             max_feedback_loss_rate: app.safety.max_feedback_loss_rate,
+            controller: app.controller,
+            imp_stiffness: app.impedance.stiffness,
+            imp_damping: app.impedance.damping,
+            adm_mass: app.admittance.mass,
+            adm_damping: app.admittance.damping,
+            adm_stiffness: app.admittance.stiffness,
+            adm_max_offset: app.admittance.max_offset,
+            adm_deadband: app.admittance.deadband,
+            controller_budget_us: i64::from(app.controller_budget_us),
+            controller_max_overruns: i64::from(app.controller_max_overruns),
+            fmu_param_1: app.fmu_params[0],
+            fmu_param_2: app.fmu_params[1],
+            fmu_param_3: app.fmu_params[2],
+            fmu_param_4: app.fmu_params[3],
             intruder_rpdo: app.safety.intruder_policy.rpdo,
             intruder_sync: app.safety.intruder_policy.sync,
             intruder_nmt: app.safety.intruder_policy.nmt,
@@ -357,6 +437,26 @@ impl TargetParams {
         app.compensate_friction = self.compensate_friction;
         app.compensate_gravity = self.compensate_gravity;
         app.feedback_loss_cycles = u32::try_from(self.feedback_loss_cycles).unwrap_or(u32::MAX);
+        app.controller = self.controller;
+        app.impedance = ImpedanceGains {
+            stiffness: self.imp_stiffness,
+            damping: self.imp_damping,
+        };
+        app.admittance = AdmittanceParams {
+            mass: self.adm_mass,
+            damping: self.adm_damping,
+            stiffness: self.adm_stiffness,
+            max_offset: self.adm_max_offset,
+            deadband: self.adm_deadband,
+        };
+        app.controller_budget_us = u32::try_from(self.controller_budget_us).unwrap_or(500);
+        app.controller_max_overruns = u32::try_from(self.controller_max_overruns).unwrap_or(5);
+        app.fmu_params = [
+            self.fmu_param_1,
+            self.fmu_param_2,
+            self.fmu_param_3,
+            self.fmu_param_4,
+        ];
         let s = &mut app.safety;
         s.max_torque_permille = u16::try_from(self.max_torque_permille).unwrap_or(u16::MAX);
         s.max_current_permille = u16::try_from(self.max_current_permille).unwrap_or(u16::MAX);
@@ -377,6 +477,36 @@ impl TargetParams {
             duplicate: self.intruder_duplicate,
         };
     }
+}
+
+/// Applies `NAME=VALUE` settings (the `--set` syntax; a value that is not JSON is taken as a
+/// string) to `app`, validated by the schema as stopped-time edits. Not RT-safe.
+pub fn apply_set(app: &mut AppParams, settings: &[String]) -> anyhow::Result<()> {
+    if settings.is_empty() {
+        return Ok(());
+    }
+    let mut batch = serde_json::Map::new();
+    for kv in settings {
+        let Some((name, value)) = kv.split_once('=') else {
+            anyhow::bail!("--set {kv}: expected NAME=VALUE");
+        };
+        let v = serde_json::from_str(value)
+            .unwrap_or_else(|_| serde_json::Value::String(value.to_string()));
+        batch.insert(name.trim().to_string(), v);
+    }
+    let current = TargetParams::from_app(app);
+    let next = rig_params::apply_batch(&current, &batch, false).map_err(|e| {
+        anyhow::anyhow!(
+            "--set: {}",
+            e.errors
+                .iter()
+                .map(|x| x.to_string())
+                .collect::<Vec<_>>()
+                .join("; ")
+        )
+    })?;
+    next.write_into(app);
+    Ok(())
 }
 
 /// The markdown parameter table (`--print-params-md`).

@@ -111,6 +111,23 @@ pub struct RunReport {
     pub rt: RtSetup,
     pub wall_time_s: f64,
     pub capture: Option<rig_capture::CaptureSummary>,
+    /// The controller in the cycle: name, step times, the fault that stopped the run.
+    pub controller: ControllerReport,
+}
+
+/// What the report says about the controller.
+#[derive(Debug, Clone, Serialize, Default)]
+pub struct ControllerReport {
+    /// `cascade`, `impedance`, `admittance` or `fmu`.
+    pub name: String,
+    /// Duration of its steps (us; wall time, includes the FMU's doStep and get/set).
+    pub step_us: Percentiles,
+    /// Steps timed.
+    pub steps: u64,
+    /// The fault that ended the run with the controlled stop.
+    pub fault: Option<crate::controller::ControllerFault>,
+    /// The fault in words.
+    pub fault_message: Option<String>,
 }
 
 impl RunReport {
@@ -131,6 +148,9 @@ impl RunReport {
                 exit::ABNORMAL,
                 format!("ended in phase {:?}", self.final_phase),
             );
+        }
+        if let Some(m) = &self.controller.fault_message {
+            return (exit::ABNORMAL, format!("controller fault: {m}"));
         }
         match reason {
             StopReason::Requested | StopReason::Signal { .. } => {}

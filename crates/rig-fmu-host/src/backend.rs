@@ -146,6 +146,29 @@ impl Backend {
         found.ok_or_else(|| FmuHostError::UnknownVariable(name.to_owned()))
     }
 
+    /// Whether the Real (2.0) / Float64 (3.0) variable `name` is `tunable`.
+    pub(crate) fn is_tunable(&self, name: &str) -> bool {
+        use fmi::schema::fmi3::AbstractVariableTrait as _;
+        match self {
+            Backend::V2 { import, .. } => import
+                .model_description()
+                .model_variables
+                .variables
+                .iter()
+                .any(|v| {
+                    v.name == name && v.variability == Some(fmi::fmi2::schema::Variability::Tunable)
+                }),
+            Backend::V3 { import, .. } => import
+                .model_description()
+                .model_variables
+                .float64()
+                .into_iter()
+                .any(|v| {
+                    v.name() == name && v.variability() == fmi::schema::fmi3::Variability::Tunable
+                }),
+        }
+    }
+
     /// Sets `params`, then initializes at `start_time` and (3.0) enters Step Mode.
     pub(crate) fn initialize(
         &mut self,

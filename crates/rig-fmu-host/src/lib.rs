@@ -12,6 +12,7 @@
 //! `scripts/fmu/test.sh` (see `docs/fmu.md`).
 
 mod backend;
+mod instance;
 pub mod mapping;
 
 use rand::SeedableRng;
@@ -20,6 +21,7 @@ use rig_physics::{
     AxisTruth, CurrentSensorParams, Encoder, ForceSensor, Measurements, PhysicsError, Plant,
 };
 
+pub use instance::FmuInstance;
 pub use mapping::{AxisMap, FmuMapping, VarMap};
 
 use backend::{Backend, VarType};

@@ -23,6 +23,7 @@ use rig_estimation::{identify_with, FrictionModel, IdentifyOptions, SweepPoint};
 use serde::Serialize;
 
 use crate::app::AppParams;
+use crate::controller::{AdmittanceParams, AdmittanceState, ControllerChoice};
 use crate::reference::{Reference, SweepPlan};
 use crate::runner::Mode;
 use crate::RunOptions;
@@ -57,6 +58,12 @@ pub struct ExperimentOptions {
     pub observer_g: f64,
     pub friction_model: Option<PathBuf>,
     pub period_us: u64,
+    /// Controller of the weight experiments (friction identification and the force sweep
+    /// always track with the cascade). With `admittance` the arm yields to the weights and
+    /// `admittance.json` / `<axis>-admittance.svg` compare it with the configured dynamics.
+    pub controller: ControllerChoice,
+    /// Online parameters set before the weight run, NAME=VALUE (as `--set`).
+    pub set: Vec<String>,
 }
 
 /// Nominal tray mass (kg) behind the sensor, for the "estimated sensor reading".
@@ -153,6 +160,7 @@ fn two_process_run(
             cpu: None,
             capture: Some(capture_path.clone()),
             params,
+            controller_fmu: None,
         },
         Arc::new(AtomicBool::new(false)),
     )?;
@@ -534,6 +542,8 @@ fn weights(opts: &ExperimentOptions, axis: usize) -> Result<Outcome> {
     let (model, model_note) = model_for(opts, axis)?;
     let mut params = base_params(opts)?;
     params.friction = model;
+    params.controller = opts.controller;
+    crate::params::apply_set(&mut params, &opts.set)?;
     let sine = Reference::Sine {
         amplitude: 0.25,
         period_s: 20.0,
@@ -547,7 +557,7 @@ fn weights(opts: &ExperimentOptions, axis: usize) -> Result<Outcome> {
         opts,
         &dir,
         &[load_flag.to_string(), "paper".to_string()],
-        params,
+        params.clone(),
         50.5,
     )?;
     let weight = j.truth(&format!("{name}.weight_n"))?;
@@ -680,6 +690,12 @@ fn weights(opts: &ExperimentOptions, axis: usize) -> Result<Outcome> {
         static_.len(),
         table_static.render(),
     );
+    let mut summary = summary;
+    if params.controller == ControllerChoice::Admittance {
+        let (text, mut more) = admittance_outputs(&j, &dir, name, &params, &plats)?;
+        summary.push_str(&text);
+        files.append(&mut more);
+    }
     std::fs::write(dir.join("summary.txt"), &summary)?;
     Ok(Outcome {
         experiment: opts.experiment,
@@ -688,6 +704,154 @@ fn weights(opts: &ExperimentOptions, axis: usize) -> Result<Outcome> {
         metrics: Some(table),
         summary,
     })
+}
+
+/// One weight plateau under the admittance controller.
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct AdmittancePlateau {
+    pub t_start_s: f64,
+    pub t_end_s: f64,
+    /// Mean true force at the lever end (N).
+    pub force_true_n: f64,
+    /// Mean of theta - theta_ref (rad): how far the arm yielded.
+    pub deflection_rad: f64,
+    /// What the configured dynamics give for the true force: `-L (F -+ deadband) / K` (rad).
+    pub expected_rad: f64,
+}
+
+/// The admittance figures: per plateau the yield against `-L F / K`, and the whole run's
+/// angle against the configured dynamics driven by the true force.
+fn admittance_outputs(
+    j: &Joined,
+    dir: &Path,
+    name: &str,
+    params: &AppParams,
+    plats: &[(usize, usize)],
+) -> Result<(String, Vec<PathBuf>)> {
+    let t = j.t();
+    let f_true = j.truth(&format!("{name}.force_true_n"))?;
+    let theta = j.truth(&format!("{name}.theta"))?;
+    let theta_ref = j.cap(&format!("{name}.theta_ref"))?;
+    let f_est = j.cap(&format!("{name}.f_dob_friction"))?;
+    let a: AdmittanceParams = params.admittance;
+    let lever = params.nominal.lever_m;
+    let push = |f: f64| {
+        let db = a.deadband.abs();
+        let f = if f.abs() <= db { 0.0 } else { f - db.copysign(f) };
+        -lever * f
+    };
+    // The configured dynamics driven by the true force (what an ideal estimate would give).
+    let mut st = AdmittanceState::default();
+    let configured: Vec<f64> = f_true
+        .iter()
+        .zip(&theta_ref)
+        .map(|(&f, &r)| {
+            st.step(&a, push(f), j.dt);
+            r + st.x
+        })
+        .collect();
+    let mean = |v: &[f64], p: (usize, usize)| {
+        let s = &v[p.0..p.1.min(v.len())];
+        s.iter().sum::<f64>() / s.len().max(1) as f64
+    };
+    let dev: Vec<f64> = theta.iter().zip(&theta_ref).map(|(a, b)| a - b).collect();
+    let rows: Vec<AdmittancePlateau> = plats
+        .iter()
+        .map(|&p| {
+            let f = mean(&f_true, p);
+            AdmittancePlateau {
+                t_start_s: p.0 as f64 * j.dt,
+                t_end_s: p.1 as f64 * j.dt,
+                force_true_n: f,
+                deflection_rad: mean(&dev, p),
+                expected_rad: if a.stiffness > 0.0 {
+                    (push(f) / a.stiffness).clamp(-a.max_offset, a.max_offset)
+                } else {
+                    f64::NAN
+                },
+            }
+        })
+        .collect();
+    let json_path = dir.join("admittance.json");
+    std::fs::write(
+        &json_path,
+        serde_json::to_string_pretty(&serde_json::json!({
+            "params": a,
+            "lever_m": lever,
+            "plateaus": rows,
+        }))?,
+    )?;
+    let mut text = format!(
+        "admittance M {} kg·m², D {} N·m·s/rad, K {} N·m/rad, deadband {} N (admittance.json):\n  {:>7} {:>7} {:>9} {:>11} {:>11}\n",
+        a.mass, a.damping, a.stiffness, a.deadband, "t0 s", "t1 s", "F true N", "yield rad", "-L F/K rad"
+    );
+    for r in &rows {
+        text.push_str(&format!(
+            "  {:>7.1} {:>7.1} {:>9.2} {:>11.4} {:>11.4}\n",
+            r.t_start_s, r.t_end_s, r.force_true_n, r.deflection_rad, r.expected_rad
+        ));
+    }
+    let svg = dir.join(format!("{name}-admittance.svg"));
+    figure(
+        &svg,
+        1100,
+        420,
+        &[
+            Panel {
+                title: &format!(
+                    "{} axis, admittance controller: the arm yields to the weights",
+                    name.to_uppercase()
+                ),
+                x_label: "time (s)",
+                y_label: "angle (rad)",
+                series: vec![
+                    Series {
+                        label: "reference",
+                        x: &t,
+                        y: &theta_ref,
+                        color: GREY,
+                        points: false,
+                    },
+                    Series {
+                        label: "configured M-D-K response to the true force",
+                        x: &t,
+                        y: &configured,
+                        color: RED,
+                        points: false,
+                    },
+                    Series {
+                        label: "measured angle",
+                        x: &t,
+                        y: &theta,
+                        color: BLUE,
+                        points: false,
+                    },
+                ],
+            },
+            Panel {
+                title: "force at the lever end",
+                x_label: "time (s)",
+                y_label: "force (N)",
+                series: vec![
+                    Series {
+                        label: "true force",
+                        x: &t,
+                        y: &f_true,
+                        color: RED,
+                        points: false,
+                    },
+                    Series {
+                        label: "RTOB estimate (drives the admittance)",
+                        x: &t,
+                        y: &f_est,
+                        color: BLUE,
+                        points: false,
+                    },
+                ],
+            },
+        ],
+    )?;
+    Ok((text, vec![json_path, svg]))
 }
 
 /// Second difference of a signal (central), smoothed by a moving average of `w` samples.

@@ -1,0 +1,98 @@
+//! The default controller: per axis the position P / velocity PI cascade of
+//! [`crate::control`] with gravity feedforward.
+
+use super::{
+    check_axes, AxisCommand, Controller, ControllerConfig, ControllerError, ControllerFault,
+    CycleInput, MAX_AXES,
+};
+use crate::app::AppParams;
+use crate::control::{ControlGains, JointController};
+
+/// Position P cascaded with velocity PI (`kp_pos`, `kv`, `ki`, `gravity_ff`, `torque_limit`).
+#[derive(Debug, Clone, Default)]
+pub struct Cascade {
+    gains: ControlGains,
+    joints: [JointController; MAX_AXES],
+}
+
+impl Cascade {
+    /// The joint torque for one axis, `(theta_ref, omega_ref)` overriding the input's
+    /// reference (the admittance controller's inner loop). RT-safe.
+    pub(crate) fn axis_torque(
+        &mut self,
+        axis: usize,
+        a: &super::AxisInput,
+        theta_ref: f64,
+        omega_ref: f64,
+        dt: f64,
+    ) -> f64 {
+        match self.joints.get_mut(axis) {
+            Some(j) => {
+                j.step(&self.gains, a.theta, a.omega, theta_ref, omega_ref, dt)
+                    .torque
+            }
+            None => 0.0,
+        }
+    }
+
+    /// Sets the gains. RT-safe.
+    pub(crate) fn set_gains(&mut self, gains: ControlGains) {
+        self.gains = gains;
+    }
+
+    /// Clears every integrator. RT-safe.
+    pub(crate) fn reset(&mut self) {
+        for j in self.joints.iter_mut() {
+            j.reset();
+        }
+    }
+}
+
+impl Controller for Cascade {
+    fn name(&self) -> &'static str {
+        "cascade"
+    }
+
+    fn configure(&mut self, cfg: &ControllerConfig<'_>) -> Result<(), ControllerError> {
+        check_axes(cfg)?;
+        self.gains = cfg.params.gains;
+        self.reset();
+        Ok(())
+    }
+
+    /// RT-safe.
+    fn start(&mut self, _input: &CycleInput<'_>) {
+        self.reset();
+    }
+
+    /// RT-safe.
+    fn step(
+        &mut self,
+        input: &CycleInput<'_>,
+        out: &mut [AxisCommand],
+    ) -> Result<(), ControllerFault> {
+        for (i, (a, o)) in input.axes.iter().zip(out.iter_mut()).enumerate() {
+            if a.fresh {
+                *o = AxisCommand::Torque(self.axis_torque(
+                    i,
+                    a,
+                    a.theta_ref,
+                    a.omega_ref,
+                    input.dt,
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    /// RT-safe.
+    fn stop(&mut self) {
+        self.reset();
+    }
+
+    /// RT-safe.
+    fn apply_params(&mut self, params: &AppParams) -> Result<(), ControllerFault> {
+        self.gains = params.gains;
+        Ok(())
+    }
+}
