@@ -71,10 +71,11 @@ python_tests() {
 }
 
 stage "cargo fmt --check" cargo fmt --all -- --check
-# plant-emulator's optional FMU hosting (libclang at build time) is part of what CI checks.
-FEATURES=(--features plant-emulator/fmu)
+# The optional FMU hosting (libclang at build time) of plant-emulator (plant FMU) and target-rt
+# (controller FMU) is part of what CI checks.
+FEATURES=(--features plant-emulator/fmu,target-rt/fmu)
 stage "cargo clippy -D warnings" cargo clippy --workspace --all-targets "${FEATURES[@]}" -q -- -D warnings
-stage "cargo clippy -D warnings (default features)" cargo clippy -p plant-emulator --all-targets -q -- -D warnings
+stage "cargo clippy -D warnings (default features)" cargo clippy -p plant-emulator -p target-rt --all-targets -q -- -D warnings
 stage "cargo build (binaries)" cargo build --workspace --bins "${FEATURES[@]}" -q
 stage "cargo test" cargo test --workspace "${FEATURES[@]}" -q
 stage "cargo doc" env RUSTDOCFLAGS="-D warnings" cargo doc --workspace --no-deps "${FEATURES[@]}" -q

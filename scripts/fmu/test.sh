@@ -15,9 +15,21 @@ cargo test -p rig-fmu-host -- --include-ignored
 # plant-emulator --plant-fmu against the native rig, both processes in lockstep. The FMU-enabled
 # binary is copied aside (PLANT_BIN), so that a build of plant-emulator without the feature
 # (cargo test of rig-tests, or another build in the same target dir) cannot replace it.
-cargo build -q -p plant-emulator -p target-rt --features plant-emulator/fmu
+cargo build -q -p plant-emulator -p target-rt --features plant-emulator/fmu,target-rt/fmu
 TARGET_DIR="${CARGO_TARGET_DIR:-$ROOT/target}"
 mkdir -p "$TARGET_DIR/fmu"
+# rm first: the target dir may hold hard links shared with other checkouts.
+rm -f "$TARGET_DIR/fmu/plant-emulator-fmu" "$TARGET_DIR/fmu/target-rt-fmu"
 cp "$TARGET_DIR/debug/plant-emulator" "$TARGET_DIR/fmu/plant-emulator-fmu"
+cp "$TARGET_DIR/debug/target-rt" "$TARGET_DIR/fmu/target-rt-fmu"
 PLANT_BIN="$TARGET_DIR/fmu/plant-emulator-fmu" \
     cargo test -q -p rig-tests --test fmu_plant -- --include-ignored
+# target-rt --controller-fmu (pythonfmu controller, needs libpython preloaded) against the plant.
+LIBPYTHON="$("$ROOT/.venv/bin/python" -c "import sysconfig, os; print(os.path.join(sysconfig.get_config_var('LIBDIR'), sysconfig.get_config_var('LDLIBRARY')))")"
+TARGET_BIN="$TARGET_DIR/fmu/target-rt-fmu" PLANT_BIN="$TARGET_DIR/fmu/plant-emulator-fmu" \
+    CONTROLLER_FMU="$ROOT/target/fmu/ImpedanceController.fmu" LIBPYTHON="$LIBPYTHON" \
+    cargo test -q -p rig-tests --test controller_fmu -- --include-ignored --test-threads 1
+# The per-step cost of the FMU controller against the built-in one (figures, not a pass/fail).
+cargo build -q -p target-rt --features fmu --example bench_controller
+LD_PRELOAD="$LIBPYTHON" "$TARGET_DIR/debug/examples/bench_controller" \
+    "$ROOT/target/fmu/ImpedanceController.fmu"

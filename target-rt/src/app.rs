@@ -475,7 +475,11 @@ fn make_momentum(p: &AppParams) -> Result<MomentumObserver, rig_estimation::Esti
 impl RigApp {
     /// Builds the application for `axes` axes with the built-in controller
     /// `params.controller` (allocates; call before the cycle starts).
-    pub fn new(params: AppParams, axes: usize, capture: Option<CaptureSink>) -> Result<Self, AppError> {
+    pub fn new(
+        params: AppParams,
+        axes: usize,
+        capture: Option<CaptureSink>,
+    ) -> Result<Self, AppError> {
         let controller = crate::controller::builtin(
             params.controller,
             &ControllerConfig {
@@ -788,7 +792,8 @@ impl crate::runner::CycleApp for RigApp {
                 (theta, 0.0)
             };
             let omega = if running {
-                a.velocity.step(theta, p.gains.velocity_filter_hz, p.period_s)
+                a.velocity
+                    .step(theta, p.gains.velocity_filter_hz, p.period_s)
             } else {
                 a.velocity.reset();
                 0.0
@@ -860,8 +865,7 @@ impl crate::runner::CycleApp for RigApp {
             let budget_ns = u64::from(p.controller_budget_us) * 1_000;
             if budget_ns > 0 && step_ns > budget_ns {
                 self.controller_overruns += 1;
-                if self.controller_overruns >= p.controller_max_overruns.max(1) && result.is_ok()
-                {
+                if self.controller_overruns >= p.controller_max_overruns.max(1) && result.is_ok() {
                     result = Err(ControllerFault::Overrun {
                         step_us: step_ns / 1_000,
                         budget_us: u64::from(p.controller_budget_us),
@@ -883,7 +887,10 @@ impl crate::runner::CycleApp for RigApp {
             if let Err(f) = result {
                 self.controller_fault.get_or_insert(f);
                 // Requested: the report names the controller fault and fails the run.
-                master.stop(crate::master::StopReason::Requested, (t_s * 1e6).round() as u64);
+                master.stop(
+                    crate::master::StopReason::Requested,
+                    (t_s * 1e6).round() as u64,
+                );
                 running = false;
             }
         }

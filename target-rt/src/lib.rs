@@ -205,7 +205,8 @@ fn run_with_stop<S: runner::StopFlag + Send + Sync + 'static>(
         None => (None, None),
     };
     let telemetry = Arc::new(CycleTelemetry::new());
-    let (controller, start_params) = build_controller(&opts).context("setting up the controller")?;
+    let (controller, start_params) =
+        build_controller(&opts).context("setting up the controller")?;
     let mut app = RigApp::with_controller(start_params.clone(), opts.axes, sink, controller)
         .context("building the estimators")?;
     app.attach_telemetry(telemetry.clone());

@@ -273,6 +273,20 @@ fn real_main() -> Result<i32> {
         period_s: cli.period_us as f64 * 1e-6,
         ..AppParams::default()
     };
+    if cli.controller_fmu.is_some() {
+        if cli.controller.is_some() {
+            bail!("--controller and --controller-fmu exclude each other");
+        }
+        if let Some(s) = cli
+            .set
+            .iter()
+            .find(|s| s.trim_start().starts_with("fmu_param_"))
+        {
+            bail!(
+                "--set {s}: the FMU's tunable parameters start at the FMU's values (set them in the mapping's \"parameters\"); change them online with PATCH /params"
+            );
+        }
+    }
     let mut settings = Vec::new();
     if let Some(c) = &cli.controller {
         settings.push(format!("controller={c}"));

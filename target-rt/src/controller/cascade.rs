@@ -73,13 +73,8 @@ impl Controller for Cascade {
     ) -> Result<(), ControllerFault> {
         for (i, (a, o)) in input.axes.iter().zip(out.iter_mut()).enumerate() {
             if a.fresh {
-                *o = AxisCommand::Torque(self.axis_torque(
-                    i,
-                    a,
-                    a.theta_ref,
-                    a.omega_ref,
-                    input.dt,
-                ));
+                *o =
+                    AxisCommand::Torque(self.axis_torque(i, a, a.theta_ref, a.omega_ref, input.dt));
             }
         }
         Ok(())

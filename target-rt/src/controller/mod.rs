@@ -131,6 +131,15 @@ pub enum AxisCommand {
     Torque(f64),
 }
 
+impl AxisCommand {
+    /// The joint torque of a torque command. RT-safe.
+    pub fn torque(self) -> Option<f64> {
+        match self {
+            AxisCommand::Torque(t) => Some(t),
+        }
+    }
+}
+
 impl Default for AxisCommand {
     fn default() -> Self {
         AxisCommand::Torque(0.0)

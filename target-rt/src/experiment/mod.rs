@@ -737,7 +737,11 @@ fn admittance_outputs(
     let lever = params.nominal.lever_m;
     let push = |f: f64| {
         let db = a.deadband.abs();
-        let f = if f.abs() <= db { 0.0 } else { f - db.copysign(f) };
+        let f = if f.abs() <= db {
+            0.0
+        } else {
+            f - db.copysign(f)
+        };
         -lever * f
     };
     // The configured dynamics driven by the true force (what an ideal estimate would give).
