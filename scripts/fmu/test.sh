@@ -24,12 +24,16 @@ cp "$TARGET_DIR/debug/plant-emulator" "$TARGET_DIR/fmu/plant-emulator-fmu"
 cp "$TARGET_DIR/debug/target-rt" "$TARGET_DIR/fmu/target-rt-fmu"
 PLANT_BIN="$TARGET_DIR/fmu/plant-emulator-fmu" \
     cargo test -q -p rig-tests --test fmu_plant -- --include-ignored
-# target-rt --controller-fmu (pythonfmu controller, needs libpython preloaded) against the plant.
+# target-rt --controller-fmu against the plant: the pythonfmu controller (needs libpython
+# preloaded) and the Rust one (fmu-controller/).
+"$ROOT/scripts/fmu/build_controller.sh" >/dev/null
+cargo test -q -p rig-controller-fmu
 LIBPYTHON="$("$ROOT/.venv/bin/python" -c "import sysconfig, os; print(os.path.join(sysconfig.get_config_var('LIBDIR'), sysconfig.get_config_var('LDLIBRARY')))")"
 TARGET_BIN="$TARGET_DIR/fmu/target-rt-fmu" PLANT_BIN="$TARGET_DIR/fmu/plant-emulator-fmu" \
     CONTROLLER_FMU="$ROOT/target/fmu/ImpedanceController.fmu" LIBPYTHON="$LIBPYTHON" \
+    RUST_CONTROLLER_FMU="$ROOT/target/fmu/rig_controller.fmu" \
     cargo test -q -p rig-tests --test controller_fmu -- --include-ignored --test-threads 1
 # The per-step cost of the FMU controller against the built-in one (figures, not a pass/fail).
 cargo build -q -p target-rt --features fmu --example bench_controller
 LD_PRELOAD="$LIBPYTHON" "$TARGET_DIR/debug/examples/bench_controller" \
-    "$ROOT/target/fmu/ImpedanceController.fmu"
+    "$ROOT/target/fmu/rig_controller.fmu" "$ROOT/target/fmu/ImpedanceController.fmu"

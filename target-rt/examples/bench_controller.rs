@@ -5,7 +5,8 @@
 //!
 //!     cargo run --release -p target-rt --example bench_controller
 //!     LD_PRELOAD=<libpython.so> cargo run --release -p target-rt --features fmu \
-//!         --example bench_controller -- target/fmu/ImpedanceController.fmu
+//!         --example bench_controller -- target/fmu/rig_controller.fmu \
+//!         target/fmu/ImpedanceController.fmu
 
 use std::time::Instant;
 
@@ -94,23 +95,19 @@ fn main() {
             Err(e) => eprintln!("{}: {e}", choice.name()),
         }
     }
-    let fmu = std::env::args().nth(1);
+    let fmus: Vec<String> = std::env::args().skip(1).collect();
     #[cfg(feature = "fmu")]
-    if let Some(path) = fmu {
-        let mapping = std::env::args().nth(2);
-        match target_rt::controller::fmu::FmuController::load(
-            std::path::Path::new(&path),
-            mapping.as_deref().map(std::path::Path::new),
-        ) {
+    for path in &fmus {
+        match target_rt::controller::fmu::FmuController::load(std::path::Path::new(path), None) {
             Ok(mut c) => match c.configure(&cfg) {
-                Ok(()) => bench(&format!("fmu ({})", c.fmi_version()), &mut c),
+                Ok(()) => bench(&format!("fmu {}", c.fmi_version()), &mut c),
                 Err(e) => eprintln!("{path}: {e}"),
             },
             Err(e) => eprintln!("{path}: {e}"),
         }
     }
     #[cfg(not(feature = "fmu"))]
-    if fmu.is_some() {
-        eprintln!("built without feature fmu: the FMU is not benchmarked");
+    if !fmus.is_empty() {
+        eprintln!("built without feature fmu: the FMUs are not benchmarked");
     }
 }

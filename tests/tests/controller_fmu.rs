@@ -4,12 +4,15 @@
 //! force at the cycle the reply names, and a failing or overrunning FMU ends the run with the
 //! controlled stop and the drives safe.
 //!
-//! Needs the built FMU and an FMU-enabled target-rt: run through `scripts/fmu/test.sh` (sets
-//! CONTROLLER_FMU, TARGET_BIN, LIBPYTHON), hence ignored in a plain `cargo test`.
+//! The Rust controller FMU (fmu-controller/, FMI 3.0) gives the same trajectory too.
+//!
+//! Needs the built FMUs and an FMU-enabled target-rt: run through `scripts/fmu/test.sh` (sets
+//! CONTROLLER_FMU, RUST_CONTROLLER_FMU, TARGET_BIN, LIBPYTHON), hence ignored in a plain
+//! `cargo test`.
 
 use std::io::{Read, Write};
 use std::net::{SocketAddr, TcpListener, TcpStream};
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
@@ -58,8 +61,9 @@ fn lockstep(tag: &str, cycles: u64, target_args: &[&str]) -> Run {
             "lockstep",
             "--seed",
             "3",
+            // Long enough for a loaded machine to start Python inside target-rt.
             "--idle-exit-s",
-            "2",
+            "8",
             "--http",
             "off",
             "--truth",
@@ -91,41 +95,52 @@ fn lockstep(tag: &str, cycles: u64, target_args: &[&str]) -> Run {
     }
 }
 
+/// The built-in impedance controller against the same law as an FMU: `fmu` is the pythonfmu
+/// FMU (FMI 2.0) and, when RUST_CONTROLLER_FMU is set, the Rust one of fmu-controller/ (FMI
+/// 3.0).
 #[test]
 #[ignore = "needs the controller FMU and target-rt --features fmu (scripts/fmu/test.sh)"]
 fn fmu_controller_matches_the_builtin_impedance_controller() {
-    let fmu = fmu();
+    let mut fmus = vec![("python", fmu())];
+    if let Ok(f) = std::env::var("RUST_CONTROLLER_FMU") {
+        fmus.push(("rust", f));
+    }
     let builtin = lockstep("ctrl-builtin", 3000, &["--controller", "impedance"]);
-    let hosted = lockstep("ctrl-fmu", 3000, &["--controller-fmu", &fmu]);
     assert_eq!(builtin.code, 0, "{}", builtin.out);
-    assert_eq!(hosted.code, 0, "{}", hosted.out);
-    assert_eq!(hosted.report["controller"]["name"], "fmu");
     assert_eq!(builtin.report["controller"]["name"], "impedance");
-    assert_eq!(builtin.truth.rows.len(), hosted.truth.rows.len());
-    // The same law in IEEE doubles on both sides: the stated tolerance is 1e-9 (rad, rad/s,
-    // N·m); in practice the trajectories are identical.
-    for col in ["x.theta", "y.theta", "x.omega", "x.current_a"] {
-        let (a, b) = (builtin.truth.col(col), hosted.truth.col(col));
-        let worst = a
-            .iter()
-            .zip(&b)
-            .map(|(x, y)| (x - y).abs())
-            .fold(0.0, f64::max);
-        assert!(worst <= 1e-9, "truth {col}: differs by {worst}");
+    for (tag, fmu) in &fmus {
+        let hosted = lockstep(&format!("ctrl-fmu-{tag}"), 3000, &["--controller-fmu", fmu]);
+        assert_eq!(hosted.code, 0, "{tag}: {}", hosted.out);
+        assert_eq!(hosted.report["controller"]["name"], "fmu");
+        assert_eq!(builtin.truth.rows.len(), hosted.truth.rows.len(), "{tag}");
+        // The same law in IEEE doubles on both sides: the stated tolerance is 1e-9 (rad,
+        // rad/s, A, N·m); in practice the trajectories are identical.
+        for col in ["x.theta", "y.theta", "x.omega", "x.current_a"] {
+            let (a, b) = (builtin.truth.col(col), hosted.truth.col(col));
+            let worst = a
+                .iter()
+                .zip(&b)
+                .map(|(x, y)| (x - y).abs())
+                .fold(0.0, f64::max);
+            assert!(worst <= 1e-9, "{tag}: truth {col} differs by {worst}");
+        }
+        for col in ["x.torque_cmd", "y.torque_cmd", "x.theta_ref"] {
+            let (a, b) = (builtin.capture.col(col), hosted.capture.col(col));
+            assert_eq!(a.len(), b.len());
+            let worst = a
+                .iter()
+                .zip(&b)
+                .map(|(x, y)| (x - y).abs())
+                .fold(0.0, f64::max);
+            assert!(worst <= 1e-9, "{tag}: capture {col} differs by {worst}");
+        }
+        // The closed loop did move the arm.
+        let theta = hosted.truth.col("x.theta");
+        assert!(
+            theta.iter().fold(0.0f64, |m, v| m.max(v.abs())) > 0.05,
+            "{tag}"
+        );
     }
-    for col in ["x.torque_cmd", "y.torque_cmd", "x.theta_ref"] {
-        let (a, b) = (builtin.capture.col(col), hosted.capture.col(col));
-        assert_eq!(a.len(), b.len());
-        let worst = a
-            .iter()
-            .zip(&b)
-            .map(|(x, y)| (x - y).abs())
-            .fold(0.0, f64::max);
-        assert!(worst <= 1e-9, "capture {col}: differs by {worst}");
-    }
-    // The closed loop did move the arm.
-    let theta = hosted.truth.col("x.theta");
-    assert!(theta.iter().fold(0.0f64, |m, v| m.max(v.abs())) > 0.05);
 }
 
 fn last_running_row(c: &Csv) -> usize {
@@ -262,8 +277,8 @@ fn wait_status(addr: SocketAddr, secs: u64, pred: impl Fn(&Value) -> bool) -> Va
 }
 
 /// The impedance law of the FMU (fixed G and limit as in impedance_controller.py).
-fn law(k: f64, d: f64, theta: f64, omega: f64, theta_ref: f64) -> f64 {
-    let tau = k * (theta_ref - theta) + d * (0.0 - omega) + 10.59 * 1.02 * theta.sin();
+fn law(k: f64, d: f64, theta: f64, omega: f64, theta_ref: f64, omega_ref: f64) -> f64 {
+    let tau = k * (theta_ref - theta) + d * (omega_ref - omega) + 10.59 * 1.02 * theta.sin();
     tau.clamp(-100.0, 100.0)
 }
 
@@ -282,7 +297,7 @@ fn patch_of_an_fmu_parameter_is_in_force_at_the_named_cycle() {
             "--mode",
             "lockstep",
             "--idle-exit-s",
-            "3",
+            "8",
             "--http",
             "off",
             "--truth",
@@ -290,14 +305,13 @@ fn patch_of_an_fmu_parameter_is_in_force_at_the_named_cycle() {
         ],
     );
     let map = mapping();
-    // A hold reference away from the start: a steady error for the spring to act on.
+    // The default sine reference: a tracking error of some mrad for the spring to act on.
     let mut target = Proc(
         target_cmd(&bus)
             .args(["--cycles", "30000", "--http", &http_addr.to_string()])
             .args(["--capture", cap.to_str().unwrap()])
             .args(["--controller-fmu", &fmu])
             .args(["--controller-mapping", map.to_str().unwrap()])
-            .args(["--set", "ref_kind=hold", "--set", "ref_amplitude=0.1"])
             .stdout(Stdio::null())
             .stderr(Stdio::inherit())
             .spawn()
@@ -320,6 +334,11 @@ fn patch_of_an_fmu_parameter_is_in_force_at_the_named_cycle() {
     let r: Value = serde_json::from_str(&text).unwrap();
     assert_eq!(r["applied"], "cycle", "{r}");
     let k_applied = r["applied_cycle"].as_u64().unwrap();
+    let s = wait_status(http_addr, 10, |_| true);
+    let after = s["run_cycles"].as_u64().unwrap_or(0) + 600;
+    wait_status(http_addr, 60, |s| {
+        s["run_cycles"].as_u64().unwrap_or(0) > after
+    });
     let _ = rig_tests::send_signal(target.0.id(), "TERM");
     let deadline = Instant::now() + Duration::from_secs(30);
     while target.0.try_wait().unwrap().is_none() {
@@ -339,19 +358,55 @@ fn patch_of_an_fmu_parameter_is_in_force_at_the_named_cycle() {
         .iter()
         .position(|k| *k as u64 == k_applied)
         .expect("the named cycle in the capture");
-    // Each cycle's command is the law with the stiffness in force then (quantized by the
-    // drive's torque unit, well below the 160 N·m/rad x error difference of the two laws).
-    for j in i.saturating_sub(200)..(i + 200).min(cycle.len()) {
+    // The reference velocity is not captured: the default sine's derivative from the first
+    // running cycle.
+    let running = c.col("running");
+    let k0 = cycle[running.iter().position(|r| *r == 1.0).unwrap()];
+    let omega_ref = |dk: f64| {
+        let w = 2.0 * std::f64::consts::PI / 20.0;
+        0.25 * w * (w * dk * 1e-3).cos()
+    };
+    // Each cycle's command is the law with the stiffness in force then, to the drive's torque
+    // quantum (0.01 N·m at the joint); the other stiffness is off by 160 N·m/rad x the
+    // tracking error, mostly far more than that.
+    let window = i.saturating_sub(300)..(i + 300).min(cycle.len());
+    assert!(
+        window.clone().all(|j| running[j] == 1.0),
+        "the window is not all running"
+    );
+    let mut told_apart = 0;
+    for j in window.clone() {
         let k = if j >= i { 40.0 } else { 200.0 };
         let other = if j >= i { 200.0 } else { 40.0 };
-        let want = law(k, 20.0, theta[j], omega[j], theta_ref[j]);
-        let wrong = law(other, 20.0, theta[j], omega[j], theta_ref[j]);
+        let want = law(
+            k,
+            20.0,
+            theta[j],
+            omega[j],
+            theta_ref[j],
+            omega_ref(cycle[j] - k0),
+        );
+        let wrong = law(
+            other,
+            20.0,
+            theta[j],
+            omega[j],
+            theta_ref[j],
+            omega_ref(cycle[j] - k0),
+        );
         assert!(
-            (tq[j] - want).abs() < 0.05 && (tq[j] - wrong).abs() > 0.1,
+            (tq[j] - want).abs() < 0.02,
             "cycle {}: torque {} vs law with K={k}: {want} (K={other}: {wrong}), applied at {k_applied}",
             cycle[j],
             tq[j]
         );
+        if (tq[j] - wrong).abs() > 0.05 {
+            told_apart += 1;
+        }
     }
-    let _ = Path::new(&map);
+    assert!(
+        told_apart * 10 >= window.len() * 8,
+        "only {told_apart} of {} cycles tell the two stiffnesses apart",
+        window.len()
+    );
 }

@@ -94,3 +94,56 @@ fn x_weights_friction_compensation_tracks_the_true_force() {
     // Over all plateaus compensation still helps (the static hold limits it).
     assert!(num(&all, "dob_friction", "rmse_plateau_n") < num(&all, "dob", "rmse_plateau_n"));
 }
+
+/// `--controller admittance` on the X-axis weight scenario: the force estimate drives the
+/// virtual mass-damper-spring, so on every weight plateau the arm yields by `-L F / K` (the
+/// configured stiffness), up to the estimate's error.
+#[test]
+fn x_weights_admittance_yields_to_the_weights_as_configured() {
+    let dir = scratch("x-weights-admittance");
+    let out = Command::new(bin("target-rt"))
+        .args([
+            "experiment",
+            "x-weights",
+            "--controller",
+            "admittance",
+            "--out",
+        ])
+        .arg(&dir)
+        .arg("--plant-bin")
+        .arg(bin("plant-emulator"))
+        .output()
+        .expect("running the experiment");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(dir.join("x-admittance.svg").is_file());
+    let a = json(&dir.join("admittance.json"));
+    let k = a["params"]["stiffness"].as_f64().unwrap();
+    assert_eq!(k, 120.0, "{a}");
+    let plateaus = a["plateaus"].as_array().unwrap();
+    assert_eq!(plateaus.len(), 10, "{a}");
+    let mut loaded = 0;
+    for p in plateaus {
+        let f = p["force_true_n"].as_f64().unwrap();
+        let got = p["deflection_rad"].as_f64().unwrap();
+        let want = p["expected_rad"].as_f64().unwrap();
+        if f.abs() > 5.0 {
+            // The arm yields away from the pull, by the configured amount within 15 % (the
+            // RTOB's plateau error is about 1.3 N of up to 30 N) plus 5 mrad.
+            assert!(got * f < 0.0, "plateau {p}: yields the wrong way\n{stdout}");
+            assert!(
+                (got - want).abs() <= 0.15 * want.abs() + 0.005,
+                "plateau {p}: yield {got} rad, configured {want} rad\n{stdout}"
+            );
+            loaded += 1;
+        } else {
+            // No weight: back at the reference (the estimate's offset over K).
+            assert!(got.abs() < 0.015, "plateau {p}: {got} rad without a weight");
+        }
+    }
+    assert!(loaded >= 6, "{a}");
+}
