@@ -335,7 +335,9 @@ impl Controller for FmuController {
         }
         for (axis, name) in AXIS_NAMES.iter().enumerate().take(cfg.axes) {
             if !self.out_dst.iter().any(|d| d.0 == axis) {
-                return Err(ControllerError::Fmu(format!("no output drives axis {name}")));
+                return Err(ControllerError::Fmu(format!(
+                    "no output drives axis {name}"
+                )));
             }
         }
         if !(cfg.period_s.is_finite() && cfg.period_s > 0.0) {
