@@ -1677,3 +1677,96 @@ fn stop_config_mismatch_lockstep_period() {
         0,
     );
 }
+
+/// A controller that commands the cascade's torque, then NaN from run-phase cycle `nan_at`.
+struct NanAfter {
+    inner: Box<dyn target_rt::controller::Controller>,
+    steps: u64,
+    nan_at: u64,
+}
+
+impl target_rt::controller::Controller for NanAfter {
+    fn name(&self) -> &'static str {
+        "nan-after"
+    }
+    fn configure(
+        &mut self,
+        _cfg: &target_rt::controller::ControllerConfig<'_>,
+    ) -> Result<(), target_rt::controller::ControllerError> {
+        Ok(())
+    }
+    fn start(&mut self, input: &target_rt::controller::CycleInput<'_>) {
+        self.inner.start(input);
+    }
+    fn step(
+        &mut self,
+        input: &target_rt::controller::CycleInput<'_>,
+        out: &mut [target_rt::controller::AxisCommand],
+    ) -> Result<(), target_rt::controller::ControllerFault> {
+        self.steps += 1;
+        self.inner.step(input, out)?;
+        if self.steps >= self.nan_at {
+            out[1] = target_rt::controller::AxisCommand::Torque(f64::NAN);
+        }
+        Ok(())
+    }
+    fn stop(&mut self) {
+        self.inner.stop();
+    }
+    fn apply_params(
+        &mut self,
+        p: &target_rt::app::AppParams,
+    ) -> Result<(), target_rt::controller::ControllerFault> {
+        self.inner.apply_params(p)
+    }
+}
+
+/// A controller's NaN command never reaches a drive: the cycle it appears in stops the run
+/// with the controlled stop (the master's quick stop, torque 0 from that cycle), the fault is
+/// kept for the report, and every axis ends safe in the plant's truth.
+#[test]
+fn a_nan_controller_command_ends_in_the_controlled_stop() {
+    let mut p = Pair::new(16_384);
+    let params = p.opts.params.clone();
+    let inner = target_rt::controller::builtin(
+        target_rt::controller::ControllerChoice::Cascade,
+        &target_rt::controller::ControllerConfig {
+            axes: 2,
+            period_s: params.period_s,
+            params: &params,
+        },
+    )
+    .unwrap();
+    p.app = RigApp::with_controller(
+        params,
+        2,
+        None,
+        Box::new(NanAfter {
+            inner,
+            steps: 0,
+            nan_at: 300,
+        }),
+    )
+    .unwrap();
+    p.run_to_run_phase(10_000);
+    let run_cycle = p.master.cycle();
+    let stopped = p
+        .run_until(1_000, |p| p.master.phase() == Phase::Stopped)
+        .expect("stopped");
+    // Stopped in the cycle of the 300th step (the app runs after end_cycle).
+    assert!(
+        (298..=302).contains(&stopped),
+        "stopped after {stopped} steps"
+    );
+    assert_eq!(
+        p.app.controller_fault(),
+        Some(target_rt::controller::ControllerFault::NonFinite { axis: 1 })
+    );
+    assert_eq!(p.master.stop_reason(), Some(StopReason::Requested));
+    assert!(p.master.stop_cycle().unwrap() >= run_cycle);
+    for i in 0..2 {
+        assert_eq!(p.app.signals(i).unwrap().torque_cmd, 0.0, "axis {i}");
+    }
+    let (o, _) = finish_and_settle(p, 5_000);
+    assert!(o.reached_run);
+}
