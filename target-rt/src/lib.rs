@@ -40,6 +40,10 @@
 //!   wake-latency change above T/2) observers restart and the velocity is not differentiated
 //!   across the gap. Torque commands are rate limited (`torque_rate_limit`, 0.5 N·m/ms at the
 //!   motor).
+//! - **Controller faults** ([`controller`]): an `Err` from the controller's step, a NaN or
+//!   infinite command, or `controller_max_overruns` steps in a row longer than
+//!   `controller_budget_us` stop the run with the controlled stop from that cycle (no command
+//!   of it reaches a drive); the report's `controller.fault` names it and the exit code is 1.
 //! - **Foreign traffic** (the sans-I/O master, so UDP and SocketCAN alike: the UDP bus drops
 //!   its own echo and a SocketCAN raw socket does not receive its own frames, as rig-can's
 //!   vcan test checks, so anything below is someone else's): an RPDO to one of its nodes

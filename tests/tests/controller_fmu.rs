@@ -109,7 +109,18 @@ fn fmu_controller_matches_the_builtin_impedance_controller() {
     assert_eq!(builtin.code, 0, "{}", builtin.out);
     assert_eq!(builtin.report["controller"]["name"], "impedance");
     for (tag, fmu) in &fmus {
-        let hosted = lockstep(&format!("ctrl-fmu-{tag}"), 3000, &["--controller-fmu", fmu]);
+        // Lockstep: wall-clock step times do not matter to the plant; a generous budget keeps
+        // a loaded machine from stopping the comparison (the overrun test uses a tight one).
+        let hosted = lockstep(
+            &format!("ctrl-fmu-{tag}"),
+            3000,
+            &[
+                "--controller-fmu",
+                fmu,
+                "--set",
+                "controller_budget_us=50000",
+            ],
+        );
         assert_eq!(hosted.code, 0, "{tag}: {}", hosted.out);
         assert_eq!(hosted.report["controller"]["name"], "fmu");
         assert_eq!(builtin.truth.rows.len(), hosted.truth.rows.len(), "{tag}");
@@ -312,6 +323,7 @@ fn patch_of_an_fmu_parameter_is_in_force_at_the_named_cycle() {
             .args(["--capture", cap.to_str().unwrap()])
             .args(["--controller-fmu", &fmu])
             .args(["--controller-mapping", map.to_str().unwrap()])
+            .args(["--set", "controller_budget_us=50000"])
             .stdout(Stdio::null())
             .stderr(Stdio::inherit())
             .spawn()
