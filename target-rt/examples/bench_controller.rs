@@ -30,6 +30,7 @@ fn inputs(k: usize) -> [AxisInput; 2] {
         f_dob: 0.0,
         f_rtob: 0.0,
         f_momentum: 0.0,
+        f_kalman: 0.0,
         f_sensor: 0.0,
         theta_ref: 0.25 * (t + phase).sin(),
         omega_ref: 0.25 * (t + phase).cos(),
