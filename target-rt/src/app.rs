@@ -266,6 +266,10 @@ pub fn capture_header(axis_names: &[&str]) -> Vec<String> {
     // latency, so that benchmarks can attribute every cycle to what ran beside it.
     h.push("deadline_mono_s".to_string());
     h.push("wake_latency_us".to_string());
+    // The force sensor's raw channels as mapped (the scaled values are `<axis>.f_sensor`).
+    for c in ["fx", "fy", "fz"] {
+        h.push(format!("sensor.raw_{c}"));
+    }
     h
 }
 
@@ -712,6 +716,9 @@ impl crate::runner::CycleApp for RigApp {
             self.row.push(self.params_version as f64);
             self.row.push(self.deadline_mono_s);
             self.row.push(self.wake_latency_us);
+            for raw in master.sensor_raw() {
+                self.row.push(f64::from(raw));
+            }
             sink.push(&self.row);
         }
         if let Some(sink) = self.http.as_mut() {

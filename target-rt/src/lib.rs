@@ -102,6 +102,56 @@ pub struct RunOptions {
     pub cpu: Option<usize>,
     pub capture: Option<PathBuf>,
     pub params: AppParams,
+    /// Node ids, bring-up timeouts, drive profile (the CANopen setup of the bench).
+    pub canopen: CanOpenSetup,
+}
+
+/// How the bench's CANopen nodes are set up (startup flags; docs/canopen.md).
+#[derive(Debug, Clone)]
+pub struct CanOpenSetup {
+    /// Drive node ids, one per axis; `None`: 1, 2, 3 for the axes.
+    pub drive_nodes: Option<Vec<u8>>,
+    /// Force sensor node id; `None`: no sensor.
+    pub sensor_node: Option<u8>,
+    pub boot_timeout_us: u64,
+    pub enable_timeout_us: u64,
+    pub sdo_timeout_us: u64,
+    /// Heartbeats supervised on the wall clock (real drives in lockstep).
+    pub heartbeat_wall_clock: bool,
+    pub drive_profile: master::DriveProfile,
+    pub sensor_profile: master::SensorProfile,
+    /// See [`MasterConfig::emcy_fault_classes`].
+    pub emcy_fault_classes: u16,
+    /// See [`MasterConfig::sync_counter_overflow`].
+    pub sync_counter_overflow: u8,
+}
+
+impl Default for CanOpenSetup {
+    fn default() -> Self {
+        let m = MasterConfig::default();
+        Self {
+            drive_nodes: None,
+            sensor_node: m.sensor,
+            boot_timeout_us: m.boot_timeout_us,
+            enable_timeout_us: m.enable_timeout_us,
+            sdo_timeout_us: m.sdo_timeout_us,
+            heartbeat_wall_clock: m.heartbeat_wall_clock,
+            drive_profile: m.drive_profile,
+            sensor_profile: m.sensor_profile,
+            emcy_fault_classes: m.emcy_fault_classes,
+            sync_counter_overflow: m.sync_counter_overflow,
+        }
+    }
+}
+
+impl CanOpenSetup {
+    /// The drive node ids for `axes` axes.
+    pub fn drives(&self, axes: usize) -> Vec<u8> {
+        match &self.drive_nodes {
+            Some(v) => v.iter().copied().take(axes.min(3)).collect(),
+            None => rig_profile::DRIVE_NODES[..axes.min(3)].to_vec(),
+        }
+    }
 }
 
 impl RunOptions {
@@ -118,6 +168,7 @@ impl RunOptions {
             cpu: None,
             capture: None,
             params: AppParams::default(),
+            canopen: CanOpenSetup::default(),
         }
     }
 }
@@ -336,8 +387,18 @@ pub fn master_config(
     feedback_loss_cycles: u32,
     safety: &app::SafetyParams,
 ) -> MasterConfig {
+    let c = &opts.canopen;
     MasterConfig {
-        drives: rig_profile::DRIVE_NODES[..opts.axes.min(3)].to_vec(),
+        drives: c.drives(opts.axes),
+        sensor: c.sensor_node,
+        boot_timeout_us: c.boot_timeout_us,
+        enable_timeout_us: c.enable_timeout_us,
+        sdo_timeout_us: c.sdo_timeout_us,
+        heartbeat_wall_clock: c.heartbeat_wall_clock,
+        drive_profile: c.drive_profile,
+        sensor_profile: c.sensor_profile,
+        emcy_fault_classes: c.emcy_fault_classes,
+        sync_counter_overflow: c.sync_counter_overflow,
         feedback_loss_cycles,
         consumer_time_ms: safety.consumer_time_ms,
         abort_connection_option: safety.abort_connection_option,

@@ -82,6 +82,98 @@ struct Cli {
     /// CAN bitrate (bit/s) for the start-up bus budget check; the interface itself is set up outside.
     #[arg(long, default_value_t = target_rt::busplan::DEFAULT_BITRATE, value_parser = clap::value_parser!(u32).range(10_000..=1_000_000))]
     bitrate: u32,
+    #[command(flatten)]
+    canopen: CanOpenArgs,
+}
+
+/// The CANopen setup of the bench (docs/canopen.md, "Bringing up a real drive").
+#[derive(clap::Args, Debug)]
+struct CanOpenArgs {
+    /// Drive node ids, one per axis, comma separated [default: 1,2,3 for the axes].
+    #[arg(long, value_delimiter = ',', value_parser = clap::value_parser!(u8).range(1..=127))]
+    drive_nodes: Option<Vec<u8>>,
+    /// Force sensor node id (decimal or 0x..), or `none` for a bench without a sensor.
+    #[arg(long, default_value = "0x10", value_name = "ID|none")]
+    sensor_node: String,
+    /// How long to wait for every boot-up after the NMT reset (ms).
+    #[arg(long, default_value_t = 3000)]
+    boot_timeout_ms: u64,
+    /// How long the drives may take to reach OPERATION ENABLED after NMT start (ms).
+    #[arg(long, default_value_t = 2000)]
+    enable_timeout_ms: u64,
+    /// Timeout of one SDO transfer during bring-up (ms).
+    #[arg(long, default_value_t = 1000)]
+    sdo_timeout_ms: u64,
+    /// Drive profile file (JSON): PDO mappings and scaling fallbacks (docs/canopen.md).
+    #[arg(long, value_name = "FILE")]
+    drive_profile: Option<PathBuf>,
+    /// Clock the nodes' heartbeats are supervised on: `cycle` (the cycle's time base; in
+    /// lockstep the plant's simulated time, as plant-emulator produces them) or `wall` (real
+    /// drives, whose heartbeats run on their own clock, in lockstep).
+    #[arg(long, default_value = "cycle", value_parser = ["cycle", "wall"])]
+    heartbeat_clock: String,
+    /// EMCY error classes (hex digit of the code's top nibble, comma separated) that stop the
+    /// run as a fault; the others are logged as warnings. A fault in the statusword always stops.
+    #[arg(long, value_delimiter = ',', default_value = "1,2,5,6,7,8,9")]
+    emcy_fault_classes: Vec<String>,
+    /// SYNC counter overflow written to 0x1019 (2..=240), or 0 for SYNC without a counter.
+    #[arg(long, default_value_t = 240)]
+    sync_counter: u8,
+}
+
+impl CanOpenArgs {
+    fn setup(&self) -> Result<target_rt::CanOpenSetup> {
+        let mut c = target_rt::CanOpenSetup {
+            drive_nodes: self.drive_nodes.clone(),
+            ..Default::default()
+        };
+        c.sensor_node = match self.sensor_node.trim() {
+            "none" => None,
+            s => {
+                let v = match s.strip_prefix("0x") {
+                    Some(h) => u8::from_str_radix(h, 16),
+                    None => s.parse(),
+                };
+                match v {
+                    Ok(v) if (1..=127).contains(&v) => Some(v),
+                    _ => bail!("--sensor-node {s}: a node id 1..=127 (decimal or 0x..) or none"),
+                }
+            }
+        };
+        if let Some(d) = &self.drive_nodes {
+            let mut all: Vec<u8> = d.clone();
+            all.extend(c.sensor_node);
+            all.sort_unstable();
+            if all.windows(2).any(|w| w[0] == w[1]) {
+                bail!("--drive-nodes / --sensor-node: a node id is used twice");
+            }
+        }
+        c.boot_timeout_us = self.boot_timeout_ms * 1000;
+        c.enable_timeout_us = self.enable_timeout_ms * 1000;
+        c.sdo_timeout_us = self.sdo_timeout_ms * 1000;
+        c.heartbeat_wall_clock = self.heartbeat_clock == "wall";
+        let mut classes = 0u16;
+        for k in &self.emcy_fault_classes {
+            match u8::from_str_radix(k.trim().trim_start_matches("0x"), 16) {
+                Ok(v) if v < 16 => classes |= 1 << v,
+                _ => bail!("--emcy-fault-classes {k}: a hex digit 0..F"),
+            }
+        }
+        c.emcy_fault_classes = classes;
+        if self.sync_counter == 1 || self.sync_counter > 240 {
+            bail!("--sync-counter {}: 0 (no counter) or 2..=240", self.sync_counter);
+        }
+        c.sync_counter_overflow = self.sync_counter;
+        if let Some(path) = &self.drive_profile {
+            let text = std::fs::read_to_string(path)
+                .with_context(|| format!("reading drive profile {}", path.display()))?;
+            let (d, s) = target_rt::master::profile::parse(&text)
+                .with_context(|| format!("drive profile {}", path.display()))?;
+            c.drive_profile = d;
+            c.sensor_profile = s;
+        }
+        Ok(c)
+    }
 }
 
 #[derive(clap::Subcommand, Debug)]
@@ -274,6 +366,14 @@ fn real_main() -> Result<i32> {
         params.friction = rig_estimation::FrictionModel::from_json_str(&text)
             .with_context(|| format!("parsing friction model {}", path.display()))?;
     }
+    let canopen = cli.canopen.setup()?;
+    if let Some(d) = &canopen.drive_nodes {
+        if d.len() < usize::from(cli.axes) {
+            bail!("--drive-nodes names {} node(s) for --axes {}", d.len(), cli.axes);
+        }
+    }
+    let drives = canopen.drives(usize::from(cli.axes));
+    let sensor = canopen.sensor_node;
     let opts = target_rt::RunOptions {
         url,
         mode: cli.mode,
@@ -284,11 +384,10 @@ fn real_main() -> Result<i32> {
         cpu: cli.cpu,
         capture: cli.capture.clone(),
         params,
+        canopen,
     };
     // Checked before the run: a cycle whose frames do not fit the period cannot keep it.
-    let drives = &rig_profile::DRIVE_NODES[..usize::from(cli.axes)];
-    let sensor = target_rt::master::MasterConfig::default().sensor;
-    let plan = target_rt::busplan::BusPlan::for_cycle(drives, sensor, cli.bitrate, cli.period_us)?;
+    let plan = target_rt::busplan::BusPlan::for_cycle(&drives, sensor, cli.bitrate, cli.period_us)?;
     if let Some(w) = plan.warning() {
         eprintln!("target-rt: warning: {w}");
     }
@@ -316,9 +415,15 @@ fn real_main() -> Result<i32> {
     );
     if report.exit_code != 0 {
         // The Debug name too: scripts and tests grep for it.
+        // The reason's name (scripts and tests grep for it), then its message: codes in hex.
+        let name = report
+            .stop_reason
+            .map(|r| format!("{r:?}"))
+            .and_then(|d| d.split([' ', '{']).next().map(str::to_string))
+            .unwrap_or_else(|| "None".into());
         eprintln!(
-            "target-rt: run ended abnormally (exit {}): phase {:?}, reason {:?}: {}",
-            report.exit_code, report.final_phase, report.stop_reason, report.outcome
+            "target-rt: run ended abnormally (exit {}): phase {:?}, reason {name}: {}",
+            report.exit_code, report.final_phase, report.outcome
         );
     }
     Ok(report.exit_code)

@@ -158,7 +158,7 @@ impl RunReport {
                 format!("{reason}; controlled stop completed"),
             );
         }
-        if !self.reached_run {
+        if !self.reached_run || self.run_cycles == 0 {
             return (exit::ABNORMAL, "the run phase was never reached".into());
         }
         (exit::OK, "ok".into())

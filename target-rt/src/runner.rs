@@ -338,6 +338,7 @@ pub fn run_loop_with<B: CanBus, C: Clock, A: CycleApp, S: StopFlag + ?Sized>(
             }
         }
 
+        master.set_wall_clock_us(wake_ns / 1_000);
         // Fresh feedback only: whatever is waiting now arrived before this cycle's SYNC, so a
         // TPDO among it answers an earlier SYNC and counts as late (SDO answers, heartbeats
         // and EMCY are handled as usual).

@@ -153,6 +153,7 @@ fn two_process_run(
             cpu: None,
             capture: Some(capture_path.clone()),
             params,
+            canopen: Default::default(),
         },
         Arc::new(AtomicBool::new(false)),
     )?;

@@ -12,9 +12,15 @@ use rig_canopen::sdo::{SdoClient, SdoClientEvent};
 use rig_canopen::sync::SyncProducer;
 use rig_canopen::{classify, CobFunction, NodeId};
 use rig_cia402::{EnableSequencer, ModeOfOperation, PowerState};
-use rig_profile::{DriveRpdo1, DriveTpdo1, SensorTpdo1};
+use rig_profile::{DriveRpdo1, DriveTpdo1};
 
 use rig_can::Outbox;
+
+pub mod pdo;
+pub mod profile;
+
+use pdo::{DriveCommandRaw, DriveRpdoLayout, DriveTpdoLayout, MapEntry, PdoMap, SensorTpdoLayout};
+pub use profile::{DriveProfile, SensorProfile};
 
 /// Most drives the master handles.
 pub const MAX_DRIVES: usize = 3;
@@ -72,6 +78,32 @@ pub struct MasterConfig {
     /// This process's timing, checked against the plant's 0x2130 at bring-up and, in
     /// lockstep, against the plant's heartbeat rate while running; `None` = not checked.
     pub timing: Option<TimingConfig>,
+    /// What the drives map and the scaling fallbacks (the profile file).
+    pub drive_profile: DriveProfile,
+    /// How the force sensor is read (the profile file).
+    pub sensor_profile: SensorProfile,
+    /// Timeout of one SDO transfer during bring-up (us).
+    pub sdo_timeout_us: u64,
+    /// Supervise heartbeats on the wall clock ([`Master::set_wall_clock_us`]) instead of the
+    /// cycle's time base: for real drives in lockstep, whose heartbeats run on their own clock.
+    pub heartbeat_wall_clock: bool,
+    /// EMCY error classes (bit k = codes 0xk000..0xkFFF) that stop the run as a fault; the
+    /// others are warnings (logged, reported); a fault in the statusword (bit 3) always stops.
+    pub emcy_fault_classes: u16,
+    /// SYNC counter overflow written to each node's 0x1019 (2..=240), or 0: SYNC without a
+    /// counter and 0x1019 written 0.
+    pub sync_counter_overflow: u8,
+}
+
+/// Default EMCY fault classes: generic 0x1, current 0x2, device hardware 0x5, software 0x6,
+/// additional modules 0x7, monitoring 0x8, external 0x9. Warnings: voltage 0x3, temperature
+/// 0x4, additional functions 0xF, and 0xFFxx device specific (class 0xF).
+pub const DEFAULT_EMCY_FAULT_CLASSES: u16 =
+    (1 << 1) | (1 << 2) | (1 << 5) | (1 << 6) | (1 << 7) | (1 << 8) | (1 << 9);
+
+/// True when EMCY `code` belongs to a class in `classes`. RT-safe.
+pub fn emcy_is_fault(code: u16, classes: u16) -> bool {
+    code != 0 && classes & (1 << (code >> 12)) != 0
 }
 
 /// The timing target-rt runs with, for the configuration check.
@@ -241,6 +273,14 @@ const REST_COUNTS: i32 = 2;
 const REST_CYCLES: u32 = 5;
 /// EMCY codes kept per node for the report.
 const EMCY_HISTORY: usize = 8;
+/// Warning / error-reset EMCYs kept for the report.
+const EMCY_LOG: usize = 16;
+/// Realtime: cycles after NMT start, in units of `feedback_loss_cycles`, within which a node
+/// must have sent its first feedback TPDO.
+const FIRST_FEEDBACK_FACTOR: u32 = 10;
+/// Lockstep: every SYNC is answered within its window, so a node silent for this many cycles
+/// after NMT start will not answer (the first SYNC may precede the start).
+const FIRST_FEEDBACK_LOCKSTEP_CYCLES: u32 = 3;
 
 impl Default for MasterConfig {
     fn default() -> Self {
@@ -270,6 +310,12 @@ impl Default for MasterConfig {
                 lockstep: false,
                 period_us: 1000,
             }),
+            drive_profile: DriveProfile::default(),
+            sensor_profile: SensorProfile::default(),
+            sdo_timeout_us: rig_canopen::sdo::DEFAULT_TIMEOUT_US,
+            heartbeat_wall_clock: false,
+            emcy_fault_classes: DEFAULT_EMCY_FAULT_CLASSES,
+            sync_counter_overflow: rig_profile::SYNC_COUNTER_OVERFLOW,
         }
     }
 }
@@ -407,7 +453,54 @@ pub enum StopReason {
         plant: u32,
         target: u32,
     },
+    /// A feedback TPDO whose length is not that of its mapping.
+    MalformedFeedback {
+        node: u8,
+        cob_id: u16,
+        len: u8,
+        expected: u8,
+    },
+    /// No feedback TPDO at all for `cycles` cycles after NMT start.
+    NoFeedback {
+        node: u8,
+        cob_id: u16,
+        cycles: u32,
+    },
+    /// A scaling object is missing and the profile file gives no value for it.
+    UnknownScaling {
+        node: u8,
+        index: u16,
+        sub: u8,
+    },
+    /// 0x6502 does not list the configured mode.
+    ModeNotSupported {
+        node: u8,
+        mode: i8,
+        supported: u32,
+    },
+    /// 0x6061 does not show the mode written to 0x6060.
+    ModeNotAccepted {
+        node: u8,
+        mode: i8,
+        display: i8,
+    },
+    /// A PDO mapping (written or read back) target-rt cannot use.
+    BadMapping {
+        node: u8,
+        index: u16,
+        what: &'static str,
+    },
+    /// A CiA 404 channel's physical unit (0x6131) is not newton.
+    WrongUnit {
+        node: u8,
+        index: u16,
+        sub: u8,
+        unit: u32,
+    },
 }
+
+/// CiA 303-2 unit code of the newton (0x6131 bits 16..23; bits 24..31 the decimal prefix).
+pub const SI_NEWTON: u8 = 0x21;
 
 /// Name of a signal number (for messages).
 pub fn signal_name(signal: i32) -> &'static str {
@@ -423,6 +516,42 @@ pub fn signal_name(signal: i32) -> &'static str {
 /// Standard text of an EMCY error code (see [`rig_canopen::emcy::code_text`]). RT-safe.
 pub fn emcy_text(code: u16) -> &'static str {
     rig_canopen::emcy::code_text(code)
+}
+
+fn scaling_object_name(index: u16) -> &'static str {
+    match index {
+        0x6075 => "motor rated current",
+        0x6076 => "motor rated torque",
+        0x608F => "position encoder resolution",
+        0x6131 => "AI physical unit (CiA 404)",
+        0x6132 => "AI decimal digits (CiA 404)",
+        0x1A00 => "force sensor TPDO1 mapping",
+        _ => "scaling object",
+    }
+}
+
+fn scaling_profile_key(index: u16) -> &'static str {
+    match index {
+        0x6075 => "drive.rated_current_ma",
+        0x6076 => "drive.rated_torque_mnm",
+        0x608F => "drive.encoder_increments / drive.motor_revolutions",
+        _ => "sensor.newton_per_unit",
+    }
+}
+
+/// Name of a CiA 402 mode of operation.
+pub fn mode_of_operation_name(mode: i8) -> &'static str {
+    match mode {
+        1 => "profile position",
+        3 => "profile velocity",
+        4 => "profile torque",
+        6 => "homing",
+        7 => "interpolated position",
+        8 => "cyclic synchronous position",
+        9 => "cyclic synchronous velocity",
+        10 => "cyclic synchronous torque",
+        _ => "unknown mode",
+    }
 }
 
 fn sdo_text(code: u32) -> &'static str {
@@ -449,7 +578,64 @@ impl std::fmt::Display for StopReason {
             ),
             StopReason::WrongDeviceType { node, device_type } => write!(
                 f,
-                "node {node}: device type 0x1000:00 is 0x{device_type:08X}, not the profile's"
+                "node {node}: device type 0x1000:00 is 0x{device_type:08X}: device profile {} (0x{:04X}) is not the one expected (CiA 402 drive 0x0192, CiA 404 sensor 0x0194 or 0, or the profile file's drive.device_profile)",
+                device_type & 0xFFFF,
+                device_type & 0xFFFF
+            ),
+            StopReason::MalformedFeedback {
+                node,
+                cob_id,
+                len,
+                expected,
+            } => write!(
+                f,
+                "node {node}: feedback TPDO 0x{cob_id:03X} has {len} bytes, its mapping {expected}: the PDO mapping is not the one configured"
+            ),
+            StopReason::NoFeedback {
+                node,
+                cob_id,
+                cycles,
+            } => write!(
+                f,
+                "node {node}: no feedback TPDO 0x{cob_id:03X} in {cycles} cycles after NMT start (is the TPDO enabled, synchronous, and does the node accept this SYNC?)"
+            ),
+            StopReason::UnknownScaling { node, index, sub } => write!(
+                f,
+                "node {node}: object 0x{index:04X}:{sub:02X} ({}) is missing and the drive profile file gives no fallback ({}): refused before enable",
+                scaling_object_name(index),
+                scaling_profile_key(index)
+            ),
+            StopReason::ModeNotSupported {
+                node,
+                mode,
+                supported,
+            } => write!(
+                f,
+                "node {node}: mode {mode} ({}) is not among the supported drive modes 0x6502 = 0x{supported:08X}",
+                mode_of_operation_name(mode)
+            ),
+            StopReason::ModeNotAccepted {
+                node,
+                mode,
+                display,
+            } => write!(
+                f,
+                "node {node}: wrote mode {mode} ({}) to 0x6060, but 0x6061 shows {display} ({})",
+                mode_of_operation_name(mode),
+                mode_of_operation_name(display)
+            ),
+            StopReason::WrongUnit {
+                node,
+                index,
+                sub,
+                unit,
+            } => write!(
+                f,
+                "node {node}: 0x{index:04X}:{sub:02X} = 0x{unit:08X} is not newton (CiA 303-2 unit 0x{SI_NEWTON:02X} in bits 16..23): set sensor.newton_per_unit in the profile file"
+            ),
+            StopReason::BadMapping { node, index, what } => write!(
+                f,
+                "node {node}: PDO mapping 0x{index:04X}: {what}"
             ),
             StopReason::FaultPersists {
                 node,
@@ -594,11 +780,14 @@ enum SdoStep {
         index: u16,
         sub: u8,
     },
+    /// `optional`: an abort "object / sub-index does not exist" skips it (and its Verify)
+    /// with a warning.
     Write {
         index: u16,
         sub: u8,
         value: [u8; 4],
         len: u8,
+        optional: bool,
     },
     /// Read back a value written earlier; a difference refuses the enable.
     Verify {
@@ -612,6 +801,23 @@ enum SdoStep {
         index: u16,
         sub: u8,
     },
+    /// No transfer: evaluate what was read so far.
+    Check(Check),
+}
+
+/// The evaluations between transfers.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Check {
+    /// 0x6502 against the configured mode.
+    Modes,
+    /// The drive's PDO layouts (as written or read back).
+    DriveMaps,
+    /// Position, current and torque scaling.
+    DriveUnits,
+    /// The sensor's TPDO layout.
+    SensorMap,
+    /// The sensor's channel scaling.
+    SensorScaling,
 }
 
 impl SdoStep {
@@ -621,12 +827,46 @@ impl SdoStep {
             | SdoStep::Write { index, sub, .. }
             | SdoStep::Verify { index, sub, .. }
             | SdoStep::Probe { index, sub } => (index, sub),
+            SdoStep::Check(_) => (0, 0),
         }
     }
 }
 
+/// SDO aborts that mean "this object is not there" (an optional object is skipped).
+fn is_absent(code: u32) -> bool {
+    matches!(code, 0x0602_0000 | 0x0609_0011)
+}
+
+/// 0x60C2 (interpolation time period): `value * 10^index` s for `period_us`, if exact.
+pub fn interpolation_period(period_us: u32) -> Option<(u8, i8)> {
+    let (mut v, mut idx) = (period_us, -6i8);
+    while v >= 10 && v % 10 == 0 {
+        v /= 10;
+        idx += 1;
+    }
+    u8::try_from(v).ok().filter(|&v| v > 0).map(|v| (v, idx))
+}
+
+/// A warning of one node's bring-up or run (kept in a small fixed list).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum NodeNote {
+    /// An optional object was skipped: (index, sub, abort code).
+    Skipped(u16, u8, u32),
+    /// A scaling fallback was used: the object that was missing.
+    Fallback(u16),
+    /// 0x6502 is missing: the mode was not checked against it.
+    ModesUnchecked,
+    /// The sensor's device type is 0 (no standard profile).
+    DeviceTypeZero,
+}
+
+/// Notes kept per node.
+const MAX_NOTES: usize = 12;
+/// Values read during configuration kept per node.
+const MAX_SEEN: usize = 64;
+
 /// Most SDO steps of one node's configuration.
-const MAX_STEPS: usize = 28;
+const MAX_STEPS: usize = 112;
 /// SYNCs a node may be behind with its TPDO1, beyond `feedback_loss_cycles`, before a
 /// further TPDO counts as a duplicate: a plant that stalls answers the SYNCs it missed in a
 /// burst, and one that stalls longer is lost anyway.
@@ -661,7 +901,7 @@ enum StopStage {
     Disable,
 }
 
-/// Units a drive reported during configuration.
+/// Units a drive reported during configuration (or the profile file's fallbacks).
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
 pub struct DriveUnits {
     /// 0x6075, mA.
@@ -672,6 +912,12 @@ pub struct DriveUnits {
     pub encoder_increments: u32,
     /// 0x608F:2, motor revolutions for those increments.
     pub motor_revolutions: u32,
+    /// 0x6091:1 / :2 (motor revolutions : shaft revolutions), when the drive has it.
+    pub gear_ratio: Option<(u32, u32)>,
+    /// 0x6092:1 / :2 (feed : shaft revolutions), when the drive has it.
+    pub feed_constant: Option<(u32, u32)>,
+    /// Motor angle (rad) of one unit of the position fed back (0x6064 or 0x6063).
+    pub motor_rad_per_unit: f64,
 }
 
 impl Default for DriveUnits {
@@ -681,15 +927,35 @@ impl Default for DriveUnits {
             rated_torque_mnm: rig_profile::RATED_TORQUE_MNM,
             encoder_increments: 10_000,
             motor_revolutions: 1,
+            gear_ratio: None,
+            feed_constant: None,
+            motor_rad_per_unit: 2.0 * std::f64::consts::PI / 10_000.0,
         }
     }
 }
 
+/// Motor angle (rad) per position unit, CiA 402's factor group: position (increments) =
+/// position (units) x encoder resolution x gear ratio / feed constant, so one unit is
+/// `gear / feed` motor revolutions; without gear ratio and feed constant (or for 0x6063)
+/// positions are increments, `motor_revolutions / encoder_increments` revolutions each.
+/// `None` when a factor is zero.
+pub fn motor_rad_per_unit(
+    encoder: Option<(u32, u32)>,
+    gear: Option<(u32, u32)>,
+    feed: Option<(u32, u32)>,
+) -> Option<f64> {
+    let tau = 2.0 * std::f64::consts::PI;
+    let ratio = |(a, b): (u32, u32)| (a > 0 && b > 0).then(|| f64::from(a) / f64::from(b));
+    match (gear, feed) {
+        (Some(g), Some(f)) => Some(tau * ratio(g)? / ratio(f)?),
+        _ => encoder.and_then(ratio).map(|inc_per_rev| tau / inc_per_rev),
+    }
+}
+
 impl DriveUnits {
-    /// Motor angle (rad) of a position in counts. RT-safe.
+    /// Motor angle (rad) of a position in position units. RT-safe.
     pub fn counts_to_motor_rad(&self, counts: i32) -> f64 {
-        let per_rev = self.encoder_increments.max(1) as f64 / self.motor_revolutions.max(1) as f64;
-        f64::from(counts) * 2.0 * std::f64::consts::PI / per_rev
+        f64::from(counts) * self.motor_rad_per_unit
     }
     /// Motor current (A) of a 0x6078 value. RT-safe.
     pub fn current_a(&self, raw: i16) -> f64 {
@@ -704,6 +970,11 @@ impl DriveUnits {
     /// Motor torque (N·m) of a 0x6071 value. RT-safe.
     pub fn torque_nm(&self, raw: i16) -> f64 {
         f64::from(raw) * self.rated_torque_mnm as f64 / 1_000.0 / 1_000.0
+    }
+    /// Position units of a motor angle (rad), rounded and saturated. RT-safe.
+    pub fn motor_rad_to_units(&self, rad: f64) -> i32 {
+        let u = (rad / self.motor_rad_per_unit).round();
+        u.clamp(f64::from(i32::MIN), f64::from(i32::MAX)) as i32
     }
 }
 
@@ -756,11 +1027,30 @@ struct NodeLink {
     /// Time of the last heartbeat since NMT start, and consecutive intervals off 0x1017.
     last_hb_us: Option<u64>,
     hb_off: u8,
+    /// Values uploaded during configuration: (index, sub, value).
+    seen: [(u16, u8, u32); MAX_SEEN],
+    seen_len: usize,
+    notes: [Option<NodeNote>; MAX_NOTES],
+    /// How feedback is decoded and commands encoded (set by the map checks).
+    tpdo: Option<DriveTpdoLayout>,
+    rpdo: Option<DriveRpdoLayout>,
+    sensor_layout: Option<SensorTpdoLayout>,
+    /// The last feedback TPDO had a wrong length (answered, but not decodable).
+    answered: bool,
+    /// Cycles since NMT start without any feedback TPDO (drives: bounded in Enable).
+    never_fresh_cycles: u32,
+    ever_fresh: bool,
+    /// Why this node failed bring-up (the first reason), when it did.
+    failure: Option<StopReason>,
+    /// CSP / CSV targets (position / velocity units) for RPDOs that map them.
+    target_position: i32,
+    target_velocity: i32,
 }
 
 impl NodeLink {
     fn new(node_id: NodeId, is_drive: bool, cfg: &MasterConfig) -> Self {
         let node = node_id.get();
+        let n16 = u16::from(node);
         let hb = cfg.heartbeat_ms.to_le_bytes();
         let mut steps: [Option<SdoStep>; MAX_STEPS] = [None; MAX_STEPS];
         let mut n = 0;
@@ -769,6 +1059,19 @@ impl NodeLink {
                 steps[n] = Some(s);
                 n += 1;
             }
+        };
+        let write = |index: u16, sub: u8, v: u32, len: u8, optional: bool| SdoStep::Write {
+            index,
+            sub,
+            value: v.to_le_bytes(),
+            len,
+            optional,
+        };
+        let verify = |index: u16, sub: u8, expected: u32, len: u8| SdoStep::Verify {
+            index,
+            sub,
+            expected,
+            len,
         };
         add(SdoStep::Read {
             index: 0x1000,
@@ -783,65 +1086,144 @@ impl NodeLink {
                 });
             }
         }
-        add(SdoStep::Write {
-            index: 0x1017,
-            sub: 0,
-            value: [hb[0], hb[1], 0, 0],
-            len: 2,
-        });
-        if is_drive {
-            add(SdoStep::Write {
-                index: 0x6060,
-                sub: 0,
-                value: [i8::from(cfg.mode) as u8, 0, 0, 0],
-                len: 1,
-            });
-            for (index, sub) in [(0x6075, 0), (0x6076, 0), (0x608F, 1), (0x608F, 2)] {
-                add(SdoStep::Read { index, sub });
+        add(write(0x1017, 0, u32::from_le_bytes([hb[0], hb[1], 0, 0]), 2, false));
+        // The CiA 301 PDO sequence: invalid, sub 0 = 0, entries, sub 0 = n, type, valid.
+        let pdo_sequence = |add: &mut dyn FnMut(SdoStep),
+                                comm: u16,
+                                map_index: u16,
+                                cob: u32,
+                                map: &PdoMap,
+                                tpdo: bool| {
+            let valid = if tpdo { 0x4000_0000 | cob } else { cob };
+            add(write(comm, 1, 0x8000_0000 | valid, 4, false));
+            add(write(map_index, 0, 0, 1, false));
+            for (k, e) in map.entries().iter().enumerate() {
+                add(write(map_index, k as u8 + 1, e.raw(), 4, false));
             }
+            add(write(map_index, 0, map.entries().len() as u32, 1, false));
+            add(write(comm, 2, 1, 1, false));
+            add(write(comm, 1, valid, 4, false));
+            add(verify(map_index, 0, map.entries().len() as u32, 1));
+            for (k, e) in map.entries().iter().enumerate() {
+                add(verify(map_index, k as u8 + 1, e.raw(), 4));
+            }
+            add(verify(comm, 2, 1, 1));
+        };
+        let read_back = |add: &mut dyn FnMut(SdoStep), comm: u16, map_index: u16| {
+            add(SdoStep::Read {
+                index: comm,
+                sub: 1,
+            });
+            add(SdoStep::Read {
+                index: map_index,
+                sub: 0,
+            });
+            for sub in 1..=pdo::MAX_ENTRIES as u8 {
+                add(SdoStep::Probe {
+                    index: map_index,
+                    sub,
+                });
+            }
+        };
+        if is_drive {
+            let p = &cfg.drive_profile;
+            let mode = i8::from(cfg.mode);
+            add(SdoStep::Probe {
+                index: 0x6502,
+                sub: 0,
+            });
+            add(SdoStep::Check(Check::Modes));
+            add(write(0x6060, 0, u32::from(mode as u8), 1, false));
+            add(SdoStep::Read {
+                index: 0x6061,
+                sub: 0,
+            });
+            for (index, sub) in [
+                (0x6075, 0),
+                (0x6076, 0),
+                (0x608F, 1),
+                (0x608F, 2),
+                (0x6091, 1),
+                (0x6091, 2),
+                (0x6092, 1),
+                (0x6092, 2),
+            ] {
+                add(SdoStep::Probe { index, sub });
+            }
+            if p.write_pdos {
+                pdo_sequence(&mut add, 0x1800, 0x1A00, 0x180 + u32::from(n16), &p.tpdo1, true);
+                pdo_sequence(&mut add, 0x1400, 0x1600, 0x200 + u32::from(n16), &p.rpdo1, false);
+                // Unused TPDOs off: their traffic is not the master's feedback.
+                for k in 1..4u16 {
+                    let cob = u32::from(0x180 + 0x100 * k + n16);
+                    add(write(0x1800 + k, 1, 0xC000_0000 | cob, 4, true));
+                }
+            } else {
+                read_back(&mut add, 0x1800, 0x1A00);
+                read_back(&mut add, 0x1400, 0x1600);
+            }
+            add(SdoStep::Check(Check::DriveMaps));
+            add(SdoStep::Check(Check::DriveUnits));
+        } else {
+            let p = &cfg.sensor_profile;
+            match &p.tpdo1 {
+                Some(map) => {
+                    pdo_sequence(&mut add, 0x1800, 0x1A00, 0x180 + u32::from(n16), map, true)
+                }
+                None => read_back(&mut add, 0x1800, 0x1A00),
+            }
+            add(SdoStep::Check(Check::SensorMap));
+            for index in [0x6131, 0x6132] {
+                for sub in 1..=3 {
+                    add(SdoStep::Probe { index, sub });
+                }
+            }
+            add(SdoStep::Check(Check::SensorScaling));
+        }
+        // SYNC: the counter (0x1019, written while 0x1006 is still 0 after the reset), then
+        // the period.
+        add(write(0x1019, 0, u32::from(cfg.sync_counter_overflow), 1, true));
+        add(verify(0x1019, 0, u32::from(cfg.sync_counter_overflow), 1));
+        if is_drive {
             // Supervision of the master and the limits: written, then read back.
-            let mut supervision: [(u16, u8, u32, u8); 7] = [
+            let supervision: [(u16, u8, u32, u8, bool); 7] = [
                 (
                     0x1016,
                     1,
                     (u32::from(cfg.master_node) << 16) | u32::from(cfg.consumer_time_ms),
                     4,
+                    false,
                 ),
-                (0x6007, 0, u32::from(cfg.abort_connection_option as u16), 2),
-                (0x1006, 0, cfg.period_us, 4),
-                (0x1400, 5, u32::from(cfg.rpdo_deadline_ms), 2),
-                (0x6072, 0, u32::from(cfg.max_torque_permille), 2),
-                (0x6073, 0, u32::from(cfg.max_current_permille), 2),
+                (0x6007, 0, u32::from(cfg.abort_connection_option as u16), 2, false),
+                (0x1006, 0, cfg.period_us, 4, false),
+                // Not configured (0): leave the drive's own value.
+                (
+                    0x1400,
+                    5,
+                    u32::from(cfg.rpdo_deadline_ms),
+                    if cfg.rpdo_deadline_ms == 0 { 0 } else { 2 },
+                    true,
+                ),
+                (0x6072, 0, u32::from(cfg.max_torque_permille), 2, false),
+                (0x6073, 0, u32::from(cfg.max_current_permille), 2, false),
                 (
                     rig_canopen::objects::SYNC_TIMEOUT,
                     0,
                     cfg.sync_timeout_us,
-                    4,
+                    if cfg.sync_timeout_us == 0 { 0 } else { 4 },
+                    true,
                 ),
             ];
-            // Not configured: leave the drive's own value.
-            if cfg.rpdo_deadline_ms == 0 {
-                supervision[3].3 = 0;
+            for &(index, sub, v, len, optional) in supervision.iter().filter(|e| e.3 > 0) {
+                add(write(index, sub, v, len, optional));
+                add(verify(index, sub, v, len));
             }
-            if cfg.sync_timeout_us == 0 {
-                supervision[6].3 = 0;
+            if let Some((v, idx)) = interpolation_period(cfg.period_us) {
+                add(write(0x60C2, 1, u32::from(v), 1, true));
+                add(write(0x60C2, 2, u32::from(idx as u8), 1, true));
             }
-            for &(index, sub, v, len) in supervision.iter().filter(|e| e.3 > 0) {
-                add(SdoStep::Write {
-                    index,
-                    sub,
-                    value: v.to_le_bytes(),
-                    len,
-                });
-            }
-            for &(index, sub, expected, len) in supervision.iter().filter(|e| e.3 > 0) {
-                add(SdoStep::Verify {
-                    index,
-                    sub,
-                    expected,
-                    len,
-                });
-            }
+        } else {
+            add(write(0x1006, 0, cfg.period_us, 4, true));
         }
         Self {
             node,
@@ -849,7 +1231,7 @@ impl NodeLink {
             is_drive,
             booted: false,
             nmt: None,
-            sdo: SdoClient::new(),
+            sdo: SdoClient::with_timeout(cfg.sdo_timeout_us),
             steps,
             step: 0,
             sdo_busy: false,
@@ -886,7 +1268,62 @@ impl NodeLink {
             timing_check: TimingCheck::NotChecked,
             last_hb_us: None,
             hb_off: 0,
+            seen: [(0, 0, 0); MAX_SEEN],
+            seen_len: 0,
+            notes: [None; MAX_NOTES],
+            tpdo: None,
+            rpdo: None,
+            sensor_layout: None,
+            answered: false,
+            never_fresh_cycles: 0,
+            ever_fresh: false,
+            failure: None,
+            target_position: 0,
+            target_velocity: 0,
         }
+    }
+
+    /// A value uploaded during configuration (the latest). RT-safe.
+    fn value(&self, index: u16, sub: u8) -> Option<u32> {
+        self.seen[..self.seen_len]
+            .iter()
+            .rev()
+            .find(|e| e.0 == index && e.1 == sub)
+            .map(|e| e.2)
+    }
+
+    fn remember(&mut self, index: u16, sub: u8, value: u32) {
+        if let Some(e) = self.seen[..self.seen_len]
+            .iter_mut()
+            .find(|e| e.0 == index && e.1 == sub)
+        {
+            e.2 = value;
+        } else if self.seen_len < MAX_SEEN {
+            self.seen[self.seen_len] = (index, sub, value);
+            self.seen_len += 1;
+        }
+    }
+
+    fn note(&mut self, note: NodeNote) {
+        if self.notes.contains(&Some(note)) {
+            return;
+        }
+        if let Some(slot) = self.notes.iter_mut().find(|s| s.is_none()) {
+            *slot = Some(note);
+        }
+    }
+
+    /// A mapping read back (sub 0 and the entries probed), if complete. RT-safe.
+    fn read_back_map(&self, map_index: u16) -> Option<PdoMap> {
+        let count = usize::try_from(self.value(map_index, 0)?).ok()?;
+        let mut e = [MapEntry::default(); pdo::MAX_ENTRIES];
+        if count > pdo::MAX_ENTRIES {
+            return None;
+        }
+        for (k, slot) in e.iter_mut().enumerate().take(count) {
+            *slot = MapEntry::from_raw(self.value(map_index, k as u8 + 1)?);
+        }
+        PdoMap::new(&e[..count]).ok()
     }
 
     /// After the SDO transfer that was running when the node booted again: configure it
@@ -972,8 +1409,14 @@ pub struct Master {
     sync: SyncProducer,
     heartbeat: HeartbeatConsumer,
     stop_reason: Option<StopReason>,
-    sensor_force_mn: [i32; 2],
+    /// The sensor's raw channel values and newton per raw unit.
+    sensor_raw: [i32; 3],
+    sensor_scale: [f64; 3],
     sensor_fresh: bool,
+    wall_us: u64,
+    /// EMCYs that did not stop the run: (node, code, cycle), a ring of the last ones.
+    emcy_log: [(u8, u16, u64); EMCY_LOG],
+    emcy_logged: usize,
     missed_feedback: u64,
     unexpected_frames: u64,
     malformed_frames: u64,
@@ -1017,11 +1460,15 @@ impl Master {
             nodes,
             phase: Phase::WaitBoot,
             phase_since_us: 0,
-            sync: SyncProducer::new(rig_profile::SYNC_COUNTER_OVERFLOW, 0)?,
+            sync: SyncProducer::new(cfg.sync_counter_overflow, 0)?,
             heartbeat,
             stop_reason: None,
-            sensor_force_mn: [0; 2],
+            sensor_raw: [0; 3],
+            sensor_scale: [0.0; 3],
             sensor_fresh: false,
+            wall_us: 0,
+            emcy_log: [(0, 0, 0); EMCY_LOG],
+            emcy_logged: 0,
             missed_feedback: 0,
             unexpected_frames: 0,
             malformed_frames: 0,
@@ -1213,12 +1660,21 @@ impl Master {
         }
         for n in self.nodes.iter_mut() {
             n.fresh = false;
+            n.answered = false;
         }
         self.sensor_fresh = false;
         let pdo_phase = matches!(self.phase, Phase::Enable | Phase::Run | Phase::Stopped);
         if pdo_phase {
             for n in self.nodes.iter().filter(|n| n.is_drive) {
-                if let Ok(f) = CanFrame::new(0x200 + u16::from(n.node), &n.command.encode()) {
+                let Some(layout) = n.rpdo else { continue };
+                let (buf, len) = layout.encode(&DriveCommandRaw {
+                    controlword: n.command.controlword,
+                    target_torque: n.command.target_torque,
+                    mode: n.command.mode,
+                    target_position: n.target_position,
+                    target_velocity: n.target_velocity,
+                });
+                if let Ok(f) = CanFrame::new(0x200 + u16::from(n.node), &buf[..len]) {
                     out.push(f);
                 }
             }
@@ -1250,6 +1706,12 @@ impl Master {
                     self.set_phase(Phase::Configure, now_us);
                 } else if now_us.saturating_sub(self.phase_since_us) > self.cfg.boot_timeout_us {
                     let missing = self.nodes.iter().find(|n| !n.booted).map_or(0, |n| n.node);
+                    // Every missing node is named (warnings), the first in the reason.
+                    for n in self.nodes.iter_mut().filter(|n| !n.booted) {
+                        n.failure = Some(StopReason::BootTimeout {
+                            missing_node: n.node,
+                        });
+                    }
                     self.stop(
                         StopReason::BootTimeout {
                             missing_node: missing,
@@ -1292,8 +1754,8 @@ impl Master {
             Phase::Run => self.monitor_limits(now_us, out),
             Phase::Stopped => {}
         }
-        let mut failed = None;
-        for n in self.nodes.iter_mut() {
+        for idx in 0..self.nodes.len() {
+            let n = &mut self.nodes[idx];
             let polled = n.sdo.poll(now_us);
             if let SdoClientEvent::Aborted(abort) | SdoClientEvent::Failed { abort, .. } = polled {
                 if let SdoClientEvent::Failed { send, .. } = polled {
@@ -1302,18 +1764,14 @@ impl Master {
                 let (index, sub) = n.current_object();
                 n.monitor = None;
                 n.sdo_busy = false;
-                if failed.is_none() {
-                    failed = Some(StopReason::SdoFailed {
-                        node: n.node,
-                        index,
-                        sub,
-                        abort_code: abort.code(),
-                    });
-                }
+                let reason = StopReason::SdoFailed {
+                    node: n.node,
+                    index,
+                    sub,
+                    abort_code: abort.code(),
+                };
+                self.fail_node(idx, reason, now_us);
             }
-        }
-        if let Some(reason) = failed {
-            self.stop(reason, now_us);
         }
     }
 
@@ -1347,52 +1805,313 @@ impl Master {
     }
 
     fn configure(&mut self, now_us: u64, out: &mut Outbox) {
-        for n in self.nodes.iter_mut() {
-            if n.configured || n.sdo_busy {
-                continue;
-            }
-            match n.steps.get(n.step).copied().flatten() {
-                None => n.configured = true,
-                Some(
-                    SdoStep::Read { index, sub }
-                    | SdoStep::Verify { index, sub, .. }
-                    | SdoStep::Probe { index, sub },
-                ) => {
-                    out.push(n.sdo.upload(n.node_id, index, sub, now_us));
-                    n.sdo_busy = true;
+        for idx in 0..self.nodes.len() {
+            loop {
+                let n = &mut self.nodes[idx];
+                if n.configured || n.sdo_busy {
+                    break;
                 }
-                Some(SdoStep::Write {
-                    index,
-                    sub,
-                    value,
-                    len,
-                }) => {
-                    // At most 4 bytes: cannot exceed the client's buffer.
-                    if let Ok(f) =
-                        n.sdo
-                            .download(n.node_id, index, sub, &value[..usize::from(len)], now_us)
-                    {
-                        out.push(f);
+                match n.steps.get(n.step).copied().flatten() {
+                    None => n.configured = true,
+                    Some(SdoStep::Check(check)) => {
+                        match self.check(idx, check) {
+                            Ok(()) => self.nodes[idx].step += 1,
+                            Err(reason) => self.fail_node(idx, reason, now_us),
+                        }
+                        continue;
                     }
-                    n.sdo_busy = true;
+                    Some(
+                        SdoStep::Read { index, sub }
+                        | SdoStep::Verify { index, sub, .. }
+                        | SdoStep::Probe { index, sub },
+                    ) => {
+                        out.push(n.sdo.upload(n.node_id, index, sub, now_us));
+                        n.sdo_busy = true;
+                    }
+                    Some(SdoStep::Write {
+                        index,
+                        sub,
+                        value,
+                        len,
+                        ..
+                    }) => {
+                        // At most 4 bytes: cannot exceed the client's buffer.
+                        if let Ok(f) = n.sdo.download(
+                            n.node_id,
+                            index,
+                            sub,
+                            &value[..usize::from(len)],
+                            now_us,
+                        ) {
+                            out.push(f);
+                        }
+                        n.sdo_busy = true;
+                    }
+                }
+                break;
+            }
+        }
+        if self.phase != Phase::Configure || !self.nodes.iter().all(|n| n.configured) {
+            return;
+        }
+        // Every node is through: refuse with the first failure (the others are reported as
+        // warnings), or start.
+        if let Some(reason) = self.nodes.iter().find_map(|n| n.failure) {
+            self.stop(reason, now_us);
+            return;
+        }
+        out.push(encode_nmt(NmtCommand::Start, 0));
+        self.pdos_started = true;
+        for n in self.nodes.iter_mut() {
+            n.sequencer.request_enable();
+            n.command.controlword = 0;
+            // This cycle's SYNC went out just before the start: a plant that answers
+            // SYNCs on its own tick may answer it already operational.
+            n.tpdo_credit = 1;
+            n.last_hb_us = None;
+        }
+        let hb_now = self.hb_now(now_us);
+        self.heartbeat.arm(hb_now);
+        self.monitor_next_us = now_us + self.cfg.limit_check_interval_us;
+        self.set_phase(Phase::Enable, now_us);
+    }
+
+    /// The time heartbeats are supervised on. RT-safe.
+    fn hb_now(&self, now_us: u64) -> u64 {
+        if self.cfg.heartbeat_wall_clock {
+            self.wall_us
+        } else {
+            now_us
+        }
+    }
+
+    /// The wall clock (us, any epoch) for heartbeat supervision with
+    /// [`MasterConfig::heartbeat_wall_clock`]; the runner sets it every cycle. RT-safe.
+    pub fn set_wall_clock_us(&mut self, wall_us: u64) {
+        self.wall_us = wall_us;
+    }
+
+    /// A node failed bring-up: during configuration it is marked done and failed (the other
+    /// nodes go on, so that every failing node is reported); otherwise the run stops. RT-safe.
+    fn fail_node(&mut self, idx: usize, reason: StopReason, now_us: u64) {
+        if self.phase == Phase::Configure {
+            let n = &mut self.nodes[idx];
+            if n.failure.is_none() {
+                n.failure = Some(reason);
+            }
+            n.configured = true;
+            n.sdo_busy = false;
+            n.monitor = None;
+        } else {
+            self.stop(reason, now_us);
+        }
+    }
+
+    /// One evaluation step of node `idx`'s configuration. RT-safe.
+    fn check(&mut self, idx: usize, check: Check) -> Result<(), StopReason> {
+        let mode = i8::from(self.cfg.mode);
+        let dp = self.cfg.drive_profile;
+        let sp = self.cfg.sensor_profile;
+        let n = &mut self.nodes[idx];
+        let node = n.node;
+        let bad = |index: u16, e: pdo::MapError| StopReason::BadMapping {
+            node,
+            index,
+            what: match e {
+                pdo::MapError::Missing(what) => what,
+                pdo::MapError::TooLong => "the entries exceed 64 bits",
+                pdo::MapError::TooManyEntries => "more than 8 entries",
+                pdo::MapError::NotBytes(_) => "an entry is not whole bytes",
+                pdo::MapError::UnknownRpdoObject(_) => {
+                    "an entry is not a controlword, target, mode or dummy"
+                }
+            },
+        };
+        let disabled = |n: &NodeLink, comm: u16| n.value(comm, 1).is_some_and(|v| v & 0x8000_0000 != 0);
+        match check {
+            Check::Modes => match n.value(0x6502, 0) {
+                Some(supported) => {
+                    let bit = u32::try_from(i32::from(mode) - 1).ok().filter(|b| *b < 32);
+                    if bit.is_none_or(|b| supported & (1 << b) == 0) {
+                        return Err(StopReason::ModeNotSupported {
+                            node,
+                            mode,
+                            supported,
+                        });
+                    }
+                }
+                None => n.note(NodeNote::ModesUnchecked),
+            },
+            Check::DriveMaps => {
+                let (tmap, rmap) = if dp.write_pdos {
+                    (Some(dp.tpdo1), Some(dp.rpdo1))
+                } else {
+                    if disabled(n, 0x1800) {
+                        return Err(StopReason::BadMapping {
+                            node,
+                            index: 0x1800,
+                            what: "TPDO1 is disabled (COB-ID 0x1800:01 bit 31) and write_pdos is false",
+                        });
+                    }
+                    if disabled(n, 0x1400) {
+                        return Err(StopReason::BadMapping {
+                            node,
+                            index: 0x1400,
+                            what: "RPDO1 is disabled (COB-ID 0x1400:01 bit 31) and write_pdos is false",
+                        });
+                    }
+                    (n.read_back_map(0x1A00), n.read_back_map(0x1600))
+                };
+                let unreadable = "the mapping read back is incomplete or longer than 64 bits";
+                let tmap = tmap.ok_or(StopReason::BadMapping {
+                    node,
+                    index: 0x1A00,
+                    what: unreadable,
+                })?;
+                let rmap = rmap.ok_or(StopReason::BadMapping {
+                    node,
+                    index: 0x1600,
+                    what: unreadable,
+                })?;
+                n.tpdo = Some(DriveTpdoLayout::from_map(&tmap).map_err(|e| bad(0x1A00, e))?);
+                n.rpdo = Some(DriveRpdoLayout::from_map(&rmap).map_err(|e| bad(0x1600, e))?);
+            }
+            Check::DriveUnits => {
+                let layout = n.tpdo.ok_or(StopReason::BadMapping {
+                    node,
+                    index: 0x1A00,
+                    what: "no TPDO1 layout",
+                })?;
+                let nonzero = |v: Option<u32>| v.filter(|&v| v > 0);
+                let mut u = DriveUnits::default();
+                u.rated_torque_mnm = match (nonzero(n.value(0x6076, 0)), dp.rated_torque_mnm) {
+                    (Some(v), _) => v,
+                    (None, Some(v)) => {
+                        n.note(NodeNote::Fallback(0x6076));
+                        v
+                    }
+                    (None, None) => {
+                        return Err(StopReason::UnknownScaling {
+                            node,
+                            index: 0x6076,
+                            sub: 0,
+                        })
+                    }
+                };
+                u.rated_current_ma = match (nonzero(n.value(0x6075, 0)), dp.rated_current_ma) {
+                    (Some(v), _) => v,
+                    (None, Some(v)) => {
+                        n.note(NodeNote::Fallback(0x6075));
+                        v
+                    }
+                    // Not fed back: nothing to scale.
+                    (None, None) if layout.current.is_none() => u.rated_current_ma,
+                    (None, None) => {
+                        return Err(StopReason::UnknownScaling {
+                            node,
+                            index: 0x6075,
+                            sub: 0,
+                        })
+                    }
+                };
+                let encoder = match (
+                    nonzero(n.value(0x608F, 1)),
+                    nonzero(n.value(0x608F, 2)).or(Some(1)),
+                ) {
+                    (Some(inc), Some(rev)) => Some((inc, rev)),
+                    _ => dp.encoder_increments.map(|inc| {
+                        n.note(NodeNote::Fallback(0x608F));
+                        (inc, dp.motor_revolutions.unwrap_or(1))
+                    }),
+                };
+                if let Some((inc, rev)) = encoder {
+                    u.encoder_increments = inc;
+                    u.motor_revolutions = rev;
+                }
+                let pair = |n: &NodeLink, index: u16| match (n.value(index, 1), n.value(index, 2)) {
+                    (Some(a), Some(b)) => Some((a, b)),
+                    _ => None,
+                };
+                u.gear_ratio = pair(n, 0x6091);
+                u.feed_constant = pair(n, 0x6092);
+                let per_unit = if let Some(units) = dp.position_units_per_motor_rev {
+                    Some(2.0 * std::f64::consts::PI / units)
+                } else if layout.position_internal {
+                    motor_rad_per_unit(encoder, None, None)
+                } else {
+                    motor_rad_per_unit(encoder, u.gear_ratio, u.feed_constant)
+                };
+                u.motor_rad_per_unit = per_unit.ok_or(StopReason::UnknownScaling {
+                    node,
+                    index: 0x608F,
+                    sub: 1,
+                })?;
+                n.units = u;
+            }
+            Check::SensorMap => {
+                let map = match sp.tpdo1 {
+                    Some(m) => Some(m),
+                    None => {
+                        if disabled(n, 0x1800) {
+                            return Err(StopReason::BadMapping {
+                                node,
+                                index: 0x1800,
+                                what: "the sensor's TPDO1 is disabled (COB-ID 0x1800:01 bit 31); map it with sensor.tpdo1 in the profile file",
+                            });
+                        }
+                        n.read_back_map(0x1A00)
+                    }
+                };
+                let map = map.ok_or(StopReason::BadMapping {
+                    node,
+                    index: 0x1A00,
+                    what: "the mapping read back is incomplete or longer than 64 bits",
+                })?;
+                n.sensor_layout =
+                    Some(SensorTpdoLayout::from_map(&map).map_err(|e| bad(0x1A00, e))?);
+            }
+            Check::SensorScaling => {
+                let layout = n.sensor_layout.ok_or(StopReason::BadMapping {
+                    node,
+                    index: 0x1A00,
+                    what: "no TPDO1 layout",
+                })?;
+                let plant_sensor = n.value(0x1000, 0).is_some_and(|v| v & 0xFFFF == 0x0194);
+                for (k, ch) in layout.channels.iter().enumerate() {
+                    let Some((e, _)) = ch else { continue };
+                    let scale = if let Some(s) = sp.newton_per_unit {
+                        s[k]
+                    } else if e.index == rig_profile::OBJ_FORCE && plant_sensor {
+                        // plant-emulator's manufacturer object: millinewton.
+                        1e-3
+                    } else {
+                        let Some(unit) = n.value(0x6131, e.sub) else {
+                            return Err(StopReason::UnknownScaling {
+                                node,
+                                index: 0x6131,
+                                sub: e.sub,
+                            });
+                        };
+                        if (unit >> 16) & 0xFF != u32::from(SI_NEWTON) {
+                            return Err(StopReason::WrongUnit {
+                                node,
+                                index: 0x6131,
+                                sub: e.sub,
+                                unit,
+                            });
+                        }
+                        let prefix = i32::from((unit >> 24) as u8 as i8);
+                        let digits = n.value(0x6132, e.sub).map_or(0, |d| i32::from(d as u8));
+                        if n.value(0x6132, e.sub).is_none() {
+                            n.note(NodeNote::Fallback(0x6132));
+                        }
+                        10f64.powi(prefix - digits)
+                    };
+                    self.sensor_scale[k] = scale;
                 }
             }
         }
-        if self.nodes.iter().all(|n| n.configured) {
-            out.push(encode_nmt(NmtCommand::Start, 0));
-            self.pdos_started = true;
-            for n in self.nodes.iter_mut() {
-                n.sequencer.request_enable();
-                n.command.controlword = 0;
-                // This cycle's SYNC went out just before the start: a plant that answers
-                // SYNCs on its own tick may answer it already operational.
-                n.tpdo_credit = 1;
-                n.last_hb_us = None;
-            }
-            self.heartbeat.arm(now_us);
-            self.monitor_next_us = now_us + self.cfg.limit_check_interval_us;
-            self.set_phase(Phase::Enable, now_us);
-        }
+        Ok(())
     }
 
     /// Handles one received frame. RT-safe.
@@ -1453,7 +2172,8 @@ impl Master {
                     self.unexpected_frames += 1;
                     return;
                 };
-                let state = match self.heartbeat.on_frame(f, now_us) {
+                let hb_now = self.hb_now(now_us);
+                let state = match self.heartbeat.on_frame(f, hb_now) {
                     Some((_, state)) => state,
                     // Not supervised (timeout 0): decode ourselves.
                     None => match rig_canopen::heartbeat::decode_heartbeat(f) {
@@ -1471,23 +2191,44 @@ impl Master {
                     self.unexpected_frames += 1;
                     return;
                 };
-                if self.nodes[idx].is_drive {
-                    match DriveTpdo1::decode(f.data()) {
-                        Some(fb) => {
-                            let n = &mut self.nodes[idx];
-                            n.feedback = Some(fb);
-                            n.fresh = true;
-                        }
-                        None => self.malformed_frames += 1,
-                    }
+                let data = f.data();
+                let n = &mut self.nodes[idx];
+                let decoded = if n.is_drive {
+                    n.tpdo.and_then(|l| l.decode(data)).map(|raw| {
+                        n.feedback = Some(DriveTpdo1 {
+                            statusword: raw.statusword,
+                            position: raw.position,
+                            current: raw.current,
+                        });
+                    })
                 } else {
-                    match SensorTpdo1::decode(f.data()) {
-                        Some(s) => {
-                            self.sensor_force_mn = s.force_mn;
-                            self.sensor_fresh = true;
-                            self.nodes[idx].fresh = true;
-                        }
-                        None => self.malformed_frames += 1,
+                    n.sensor_layout.and_then(|l| l.decode(data)).map(|raw| {
+                        self.sensor_raw = raw;
+                        self.sensor_fresh = true;
+                    })
+                };
+                if decoded.is_some() {
+                    n.fresh = true;
+                    n.ever_fresh = true;
+                } else {
+                    self.malformed_frames += 1;
+                    n.answered = true;
+                    let expected = if n.is_drive {
+                        n.tpdo.map_or(0, |l| l.len)
+                    } else {
+                        n.sensor_layout.map_or(0, |l| l.len)
+                    };
+                    // Named at once: waiting out the window every cycle tells nobody why.
+                    if matches!(self.phase, Phase::Enable | Phase::Run) {
+                        self.stop(
+                            StopReason::MalformedFeedback {
+                                node,
+                                cob_id: id,
+                                len: data.len() as u8,
+                                expected,
+                            },
+                            now_us,
+                        );
                     }
                 }
             }
@@ -1526,7 +2267,8 @@ impl Master {
                         n.last_emcy = Some(e.code);
                         n.emcy_history[n.emcy_count % EMCY_HISTORY] = e.code;
                         n.emcy_count += 1;
-                        if e.code != 0 && self.nodes[idx].is_drive && self.phase == Phase::Run {
+                        let fault = emcy_is_fault(e.code, self.cfg.emcy_fault_classes);
+                        if fault && n.is_drive && self.phase == Phase::Run {
                             self.stop(
                                 StopReason::DriveFault {
                                     node,
@@ -1534,6 +2276,10 @@ impl Master {
                                 },
                                 now_us,
                             );
+                        } else if !fault {
+                            // A warning or an error reset: logged; the statusword decides.
+                            self.emcy_log[self.emcy_logged % EMCY_LOG] = (node, e.code, self.cycle);
+                            self.emcy_logged += 1;
                         }
                     }
                     Err(_) => self.malformed_frames += 1,
@@ -1657,7 +2403,8 @@ impl Master {
         }
         // Lockstep: both clocks advance one period per SYNC, so the plant's heartbeat comes
         // every 0x1017 of this master's time; another rate means another time base.
-        let lockstep = self.cfg.timing.is_some_and(|t| t.lockstep);
+        let lockstep =
+            self.cfg.timing.is_some_and(|t| t.lockstep) && !self.cfg.heartbeat_wall_clock;
         let expected = u64::from(self.cfg.heartbeat_ms) * 1000;
         if lockstep && expected > 0 {
             if let Some(t0) = n.last_hb_us {
@@ -1713,17 +2460,29 @@ impl Master {
                     }
                     return;
                 }
-                match n.steps.get(n.step).copied().flatten() {
+                let step = n.steps.get(n.step).copied().flatten();
+                if let Some(st) = step {
+                    let (index, sub) = st.object();
+                    n.remember(index, sub, value);
+                }
+                match step {
                     Some(SdoStep::Read { index, sub }) => match (index, sub) {
                         (0x1000, 0) => {
-                            let expected = if n.is_drive {
-                                rig_profile::DEVICE_TYPE_SERVO_DRIVE
+                            let profile = value & 0xFFFF;
+                            let ok = if n.is_drive {
+                                profile == u32::from(self.cfg.drive_profile.device_profile)
                             } else {
-                                rig_profile::DEVICE_TYPE_FORCE_SENSOR
+                                // CiA 404, or 0 (no standard profile: many sensors).
+                                if value == 0 {
+                                    n.note(NodeNote::DeviceTypeZero);
+                                }
+                                profile == rig_profile::DEVICE_TYPE_FORCE_SENSOR & 0xFFFF
+                                    || value == 0
                             };
-                            if value & 0xFFFF != expected & 0xFFFF {
+                            if !ok {
                                 let node = n.node;
-                                self.stop(
+                                self.fail_node(
+                                    idx,
                                     StopReason::WrongDeviceType {
                                         node,
                                         device_type: value,
@@ -1733,10 +2492,23 @@ impl Master {
                                 return;
                             }
                         }
-                        (0x6075, 0) => n.units.rated_current_ma = value,
-                        (0x6076, 0) => n.units.rated_torque_mnm = value,
-                        (0x608F, 1) => n.units.encoder_increments = value,
-                        (0x608F, 2) => n.units.motor_revolutions = value,
+                        (0x6061, 0) => {
+                            let mode = i8::from(self.cfg.mode);
+                            let display = value as u8 as i8;
+                            if display != mode {
+                                let node = n.node;
+                                self.fail_node(
+                                    idx,
+                                    StopReason::ModeNotAccepted {
+                                        node,
+                                        mode,
+                                        display,
+                                    },
+                                    now_us,
+                                );
+                                return;
+                            }
+                        }
                         _ => {}
                     },
                     Some(SdoStep::Probe {
@@ -1799,7 +2571,8 @@ impl Master {
                         };
                         if value & mask != expected & mask {
                             let node = n.node;
-                            self.stop(
+                            self.fail_node(
+                                idx,
                                 StopReason::VerifyMismatch {
                                     node,
                                     index,
@@ -1826,25 +2599,53 @@ impl Master {
                 if let SdoClientEvent::Failed { send, .. } = event {
                     out.push(send);
                 }
-                let probing = n.monitor.is_none()
-                    && matches!(
-                        n.steps.get(n.step).copied().flatten(),
-                        Some(SdoStep::Probe { .. })
-                    );
-                if probing && matches!(event, SdoClientEvent::Aborted(_)) {
-                    // The object does not exist on this drive: skip the check (a warning).
-                    if n.timing_check == TimingCheck::NotChecked {
+                let step = if n.monitor.is_none() {
+                    n.steps.get(n.step).copied().flatten()
+                } else {
+                    None
+                };
+                let aborted = matches!(event, SdoClientEvent::Aborted(_));
+                if let (true, Some(SdoStep::Probe { index, .. })) = (aborted, step) {
+                    // The object does not exist on this node: skip it (checks that need it
+                    // use a fallback or refuse).
+                    if index == OBJ_PLANT_TIMING && n.timing_check == TimingCheck::NotChecked {
                         n.timing_check = TimingCheck::Absent;
                     }
                     n.sdo_busy = false;
                     n.step += 1;
+                    n.restart_if_pending();
+                    return;
+                }
+                if let (
+                    true,
+                    Some(SdoStep::Write {
+                        index,
+                        sub,
+                        optional: true,
+                        ..
+                    }),
+                ) = (aborted && is_absent(abort.code()), step)
+                {
+                    // An optional object this node does not have: skipped with its Verify.
+                    n.note(NodeNote::Skipped(index, sub, abort.code()));
+                    n.sdo_busy = false;
+                    n.step += 1;
+                    if let Some(SdoStep::Verify { index: i, sub: s, .. }) =
+                        n.steps.get(n.step).copied().flatten()
+                    {
+                        if (i, s) == (index, sub) {
+                            n.step += 1;
+                        }
+                    }
+                    n.restart_if_pending();
                     return;
                 }
                 let (index, sub) = n.current_object();
                 n.monitor = None;
                 let node = n.node;
                 n.sdo_busy = false;
-                self.stop(
+                self.fail_node(
+                    idx,
                     StopReason::SdoFailed {
                         node,
                         index,
@@ -1864,9 +2665,11 @@ impl Master {
     /// True once every node that owes a TPDO this cycle has sent it. RT-safe.
     pub fn feedback_complete(&self) -> bool {
         match self.phase {
-            Phase::Enable | Phase::Run => self.nodes.iter().all(|n| n.fresh),
+            Phase::Enable | Phase::Run => self.nodes.iter().all(|n| n.fresh || n.answered),
             // Winding down after NMT start: the drives still answer every SYNC.
-            Phase::Stopped if self.pdos_started => self.nodes.iter().all(|n| n.fresh),
+            Phase::Stopped if self.pdos_started => {
+                self.nodes.iter().all(|n| n.fresh || n.answered)
+            }
             // Nothing cyclic is expected before NMT start.
             _ => true,
         }
@@ -1883,7 +2686,20 @@ impl Master {
             let mut missed = 0;
             let cycle = self.cycle;
             let loss_cycles = self.cfg.feedback_loss_cycles;
+            let lockstep = self.cfg.timing.is_some_and(|t| t.lockstep);
+            let first_within = if lockstep {
+                FIRST_FEEDBACK_LOCKSTEP_CYCLES
+            } else {
+                loss_cycles.saturating_mul(FIRST_FEEDBACK_FACTOR)
+            };
+            let mut silent = None;
             for n in self.nodes.iter_mut() {
+                if phase == Phase::Enable && !n.ever_fresh {
+                    n.never_fresh_cycles = n.never_fresh_cycles.saturating_add(1);
+                    if n.never_fresh_cycles >= first_within && silent.is_none() {
+                        silent = Some(n.node);
+                    }
+                }
                 if n.fresh {
                     n.missing_streak = 0;
                     n.feedback_age = 0;
@@ -1917,14 +2733,26 @@ impl Master {
             if phase == Phase::Run {
                 self.missed_feedback += missed;
             }
+            if let Some(node) = silent {
+                self.stop(
+                    StopReason::NoFeedback {
+                        node,
+                        cob_id: 0x180 + u16::from(node),
+                        cycles: first_within,
+                    },
+                    now_us,
+                );
+            }
             if let Some(node) = lost {
                 if phase == Phase::Run {
                     self.stop(StopReason::FeedbackLost { node }, now_us);
                 }
             }
-            let timed_out = self.heartbeat.check(now_us);
-            // Lockstep: a node whose TPDOs are fresh is alive; its clock is slower.
-            let lockstep = self.cfg.timing.is_some_and(|t| t.lockstep);
+            let hb_now = self.hb_now(now_us);
+            let timed_out = self.heartbeat.check(hb_now);
+            // Lockstep on the cycle's time base: a node whose TPDOs are fresh is alive; its
+            // clock is slower. On the wall clock a timeout is a timeout.
+            let lockstep = lockstep && !self.cfg.heartbeat_wall_clock;
             for node in timed_out.iter() {
                 if let Some(n) = self.nodes.iter_mut().find(|n| n.node == node) {
                     if n.lost.is_none() && !(lockstep && n.missing_streak == 0) {
@@ -2027,15 +2855,41 @@ impl Master {
         })
     }
 
-    /// The force sensor's last reading in newton (Fx, Fy) and whether it is from this cycle.
-    pub fn sensor_force(&self) -> ([f64; 2], bool) {
-        (
-            [
-                f64::from(self.sensor_force_mn[0]) / 1_000.0,
-                f64::from(self.sensor_force_mn[1]) / 1_000.0,
-            ],
-            self.sensor_fresh,
-        )
+    /// The force sensor's last reading in newton (Fx, Fy, Fz; 0 for a channel not mapped, or
+    /// without a sensor) and whether it is from this cycle. RT-safe.
+    pub fn sensor_force(&self) -> ([f64; 3], bool) {
+        let mut f = [0.0; 3];
+        for (k, v) in f.iter_mut().enumerate() {
+            *v = f64::from(self.sensor_raw[k]) * self.sensor_scale[k];
+        }
+        (f, self.sensor_fresh)
+    }
+
+    /// The force sensor's last raw channel values (as mapped, before scaling). RT-safe.
+    pub fn sensor_raw(&self) -> [i32; 3] {
+        self.sensor_raw
+    }
+
+    /// Newton per raw unit of each sensor channel (0 when not mapped or no sensor).
+    pub fn sensor_scale(&self) -> [f64; 3] {
+        self.sensor_scale
+    }
+
+    /// Sets the CSP / CSV target of drive `axis` (motor angle in rad, motor speed in rad/s)
+    /// for the next RPDO; used when the drive profile maps 0x607A / 0x60FF (velocity units
+    /// are taken as position units per second). Zero unless running. RT-safe.
+    pub fn set_command(&mut self, axis: usize, motor_angle_rad: f64, motor_speed_rad_s: f64) {
+        let running = self.phase == Phase::Run;
+        let Some(n) = self.nodes.iter_mut().filter(|n| n.is_drive).nth(axis) else {
+            return;
+        };
+        if running {
+            n.target_position = n.units.motor_rad_to_units(motor_angle_rad);
+            n.target_velocity = n.units.motor_rad_to_units(motor_speed_rad_s);
+        } else {
+            n.target_position = n.feedback.map_or(0, |f| f.position);
+            n.target_velocity = 0;
+        }
     }
 
     /// Sets the motor torque command of drive `axis` for the next RPDO (zero unless running).
@@ -2130,6 +2984,57 @@ impl Master {
                 )),
                 TimingCheck::Ok | TimingCheck::NotChecked => {}
             }
+        }
+        for n in &self.nodes {
+            if let Some(f) = n.failure {
+                if Some(f) != self.stop_reason {
+                    w.push(format!("also failed bring-up: {f}"));
+                }
+            }
+            for note in n.notes.iter().flatten() {
+                let node = n.node;
+                w.push(match *note {
+                    NodeNote::Skipped(index, sub, code) => format!(
+                        "node {node}: optional object 0x{index:04X}:{sub:02X} not written: abort 0x{code:08X} ({})",
+                        sdo_text(code)
+                    ),
+                    NodeNote::Fallback(index) => format!(
+                        "node {node}: no 0x{index:04X} ({}): the fallback ({}) is used",
+                        scaling_object_name(index),
+                        if index == 0x6132 {
+                            "0 decimal digits"
+                        } else {
+                            scaling_profile_key(index)
+                        }
+                    ),
+                    NodeNote::ModesUnchecked => format!(
+                        "node {node}: no 0x6502 (supported drive modes): mode {} not checked before writing 0x6060",
+                        i8::from(self.cfg.mode)
+                    ),
+                    NodeNote::DeviceTypeZero => {
+                        format!("node {node}: device type 0x1000 is 0 (no standard device profile)")
+                    }
+                });
+            }
+        }
+        let logged = self.emcy_logged.min(EMCY_LOG);
+        for k in self.emcy_logged - logged..self.emcy_logged {
+            let (node, code, cycle) = self.emcy_log[k % EMCY_LOG];
+            w.push(if code == 0 {
+                format!("node {node}: EMCY 0x0000 (error reset) at cycle {cycle}")
+            } else {
+                format!(
+                    "node {node}: EMCY 0x{code:04X} ({}) at cycle {cycle}: class 0x{:X} is a warning (emcy_fault_classes), the run went on",
+                    emcy_text(code),
+                    code >> 12
+                )
+            });
+        }
+        if self.emcy_logged > EMCY_LOG {
+            w.push(format!(
+                "{} earlier warning / error-reset EMCYs not listed",
+                self.emcy_logged - EMCY_LOG
+            ));
         }
         let i = &self.intruders;
         for (what, c) in [
@@ -2260,7 +3165,14 @@ mod tests {
                 od.insert((node, 0x6076, 0), rig_profile::RATED_TORQUE_MNM);
                 od.insert((node, 0x608F, 1), 10_000);
                 od.insert((node, 0x608F, 2), 1);
+                od.insert((node, 0x6061, 0), 10);
+                od.insert((node, 0x6502, 0), 0x380);
             }
+            // The sensor's TPDO1 as plant-emulator maps it (read back by the master).
+            od.insert((0x10, 0x1800, 1), 0x4000_0190);
+            od.insert((0x10, 0x1A00, 0), 2);
+            od.insert((0x10, 0x1A00, 1), 0x2100_0120);
+            od.insert((0x10, 0x1A00, 2), 0x2100_0220);
             Self {
                 m: Master::new(cfg).unwrap(),
                 out: Outbox::default(),
@@ -2315,7 +3227,7 @@ mod tests {
                     self.pending
                         .push(CanFrame::new(0x181 + i as u16, &tp.encode()).unwrap());
                 }
-                let s = SensorTpdo1 { force_mn: [0, 0] };
+                let s = rig_profile::SensorTpdo1 { force_mn: [0, 0] };
                 self.pending
                     .push(CanFrame::new(0x190, &s.encode()).unwrap());
             } else if (0x201..=0x202).contains(&id) {
@@ -2366,6 +3278,9 @@ mod tests {
                                 }
                             }
                             self.od.insert((node, index, sub), value);
+                            if index == 0x6060 {
+                                self.od.insert((node, 0x6061, 0), value);
+                            }
                             r[0] = 0x60;
                         }
                     }

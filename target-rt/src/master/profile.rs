@@ -1,0 +1,211 @@
+//! The drive profile file (JSON, `--drive-profile FILE`): what target-rt maps and which
+//! scaling it assumes where a drive or sensor lacks an optional object. Every field is
+//! optional; docs/canopen.md lists them with their defaults.
+
+use super::pdo::{MapEntry, MapError, PdoMap, DEFAULT_DRIVE_RPDO1, DEFAULT_DRIVE_TPDO1};
+use serde::Deserialize;
+
+/// How the drives are set up (one profile for every drive of the rig).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DriveProfile {
+    /// 0x1000's low 16 bits (the device profile) a drive must report (402 = 0x0192).
+    pub device_profile: u16,
+    /// TPDO1 mapping written to 0x1A00 (statusword and 0x6064 or 0x6063 required).
+    pub tpdo1: PdoMap,
+    /// RPDO1 mapping written to 0x1600 (controlword required).
+    pub rpdo1: PdoMap,
+    /// false: do not write the mappings; read 0x1A00 / 0x1600 back and decode by them.
+    pub write_pdos: bool,
+    /// Used when the drive has no 0x6075 (mA).
+    pub rated_current_ma: Option<u32>,
+    /// Used when the drive has no 0x6076 (mN·m).
+    pub rated_torque_mnm: Option<u32>,
+    /// Used when the drive has no 0x608F (increments per `motor_revolutions`).
+    pub encoder_increments: Option<u32>,
+    pub motor_revolutions: Option<u32>,
+    /// Overrides the factor group: position units (0x6064) per motor revolution.
+    pub position_units_per_motor_rev: Option<f64>,
+}
+
+impl Default for DriveProfile {
+    fn default() -> Self {
+        Self {
+            device_profile: 0x0192,
+            tpdo1: PdoMap::new(&DEFAULT_DRIVE_TPDO1).unwrap_or_default(),
+            rpdo1: PdoMap::new(&DEFAULT_DRIVE_RPDO1).unwrap_or_default(),
+            write_pdos: true,
+            rated_current_ma: None,
+            rated_torque_mnm: None,
+            encoder_increments: None,
+            motor_revolutions: None,
+            position_units_per_motor_rev: None,
+        }
+    }
+}
+
+/// How the force sensor is set up.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct SensorProfile {
+    /// TPDO1 mapping to write; `None`: read 0x1A00 back and decode by it.
+    pub tpdo1: Option<PdoMap>,
+    /// Newton per raw unit of each channel (Fx, Fy, Fz); `None`: from 0x6131 / 0x6132 (CiA
+    /// 404) or plant-emulator's 0x2100 (mN).
+    pub newton_per_unit: Option<[f64; 3]>,
+}
+
+/// Why a profile file cannot be used.
+#[derive(Debug, thiserror::Error)]
+pub enum ProfileError {
+    #[error("not valid profile JSON: {0}")]
+    Json(#[from] serde_json::Error),
+    #[error("{what}: mapping entry {entry:?} is not IIII:SS:BITS (hex index, hex sub, decimal bits)")]
+    Entry { what: &'static str, entry: String },
+    #[error("{what}: {source}")]
+    Map {
+        what: &'static str,
+        source: MapError,
+    },
+    #[error("{0}")]
+    Value(String),
+}
+
+#[derive(Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+struct RawFile {
+    #[serde(default)]
+    drive: RawDrive,
+    #[serde(default)]
+    sensor: RawSensor,
+}
+
+#[derive(Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+struct RawDrive {
+    device_profile: Option<u16>,
+    tpdo1: Option<Vec<String>>,
+    rpdo1: Option<Vec<String>>,
+    write_pdos: Option<bool>,
+    rated_current_ma: Option<u32>,
+    rated_torque_mnm: Option<u32>,
+    encoder_increments: Option<u32>,
+    motor_revolutions: Option<u32>,
+    position_units_per_motor_rev: Option<f64>,
+}
+
+#[derive(Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+struct RawSensor {
+    tpdo1: Option<Vec<String>>,
+    newton_per_unit: Option<Vec<f64>>,
+}
+
+fn parse_map(what: &'static str, entries: &[String]) -> Result<PdoMap, ProfileError> {
+    let mut v = Vec::with_capacity(entries.len());
+    for e in entries {
+        v.push(MapEntry::parse(e).ok_or_else(|| ProfileError::Entry {
+            what,
+            entry: e.clone(),
+        })?);
+    }
+    PdoMap::new(&v).map_err(|source| ProfileError::Map { what, source })
+}
+
+/// Parses a profile file's text.
+pub fn parse(text: &str) -> Result<(DriveProfile, SensorProfile), ProfileError> {
+    let raw: RawFile = serde_json::from_str(text)?;
+    let mut d = DriveProfile::default();
+    if let Some(p) = raw.drive.device_profile {
+        d.device_profile = p;
+    }
+    if let Some(t) = &raw.drive.tpdo1 {
+        d.tpdo1 = parse_map("drive.tpdo1", t)?;
+    }
+    if let Some(r) = &raw.drive.rpdo1 {
+        d.rpdo1 = parse_map("drive.rpdo1", r)?;
+    }
+    // Checked now, not at bring-up.
+    super::pdo::DriveTpdoLayout::from_map(&d.tpdo1).map_err(|source| ProfileError::Map {
+        what: "drive.tpdo1",
+        source,
+    })?;
+    super::pdo::DriveRpdoLayout::from_map(&d.rpdo1).map_err(|source| ProfileError::Map {
+        what: "drive.rpdo1",
+        source,
+    })?;
+    d.write_pdos = raw.drive.write_pdos.unwrap_or(true);
+    d.rated_current_ma = raw.drive.rated_current_ma;
+    d.rated_torque_mnm = raw.drive.rated_torque_mnm;
+    d.encoder_increments = raw.drive.encoder_increments;
+    d.motor_revolutions = raw.drive.motor_revolutions;
+    d.position_units_per_motor_rev = raw.drive.position_units_per_motor_rev;
+    for (name, v) in [
+        ("drive.rated_current_ma", d.rated_current_ma),
+        ("drive.rated_torque_mnm", d.rated_torque_mnm),
+        ("drive.encoder_increments", d.encoder_increments),
+        ("drive.motor_revolutions", d.motor_revolutions),
+    ] {
+        if v == Some(0) {
+            return Err(ProfileError::Value(format!("{name} must be > 0")));
+        }
+    }
+    if let Some(u) = d.position_units_per_motor_rev {
+        if !(u.is_finite() && u > 0.0) {
+            return Err(ProfileError::Value(
+                "drive.position_units_per_motor_rev must be > 0".into(),
+            ));
+        }
+    }
+    let mut s = SensorProfile::default();
+    if let Some(t) = &raw.sensor.tpdo1 {
+        let m = parse_map("sensor.tpdo1", t)?;
+        super::pdo::SensorTpdoLayout::from_map(&m).map_err(|source| ProfileError::Map {
+            what: "sensor.tpdo1",
+            source,
+        })?;
+        s.tpdo1 = Some(m);
+    }
+    if let Some(n) = &raw.sensor.newton_per_unit {
+        if n.is_empty() || n.len() > 3 || n.iter().any(|x| !x.is_finite() || *x == 0.0) {
+            return Err(ProfileError::Value(
+                "sensor.newton_per_unit: 1 to 3 finite, non-zero numbers".into(),
+            ));
+        }
+        let mut a = [n[0]; 3];
+        a[..n.len()].copy_from_slice(n);
+        s.newton_per_unit = Some(a);
+    }
+    Ok((d, s))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_empty_file_is_the_default() {
+        let (d, s) = parse("{}").unwrap();
+        assert_eq!(d, DriveProfile::default());
+        assert_eq!(s, SensorProfile::default());
+    }
+
+    #[test]
+    fn a_full_file_parses_and_bad_ones_are_named() {
+        let (d, s) = parse(
+            r#"{"drive": {"tpdo1": ["6041:00:16", "6063:00:32"], "rated_torque_mnm": 250,
+                "write_pdos": true},
+               "sensor": {"tpdo1": ["7130:01:16", "7130:02:16"], "newton_per_unit": [0.1, 0.1]}}"#,
+        )
+        .unwrap();
+        assert_eq!(d.tpdo1.byte_len(), 6);
+        assert_eq!(d.rated_torque_mnm, Some(250));
+        assert_eq!(s.tpdo1.unwrap().byte_len(), 4);
+        assert_eq!(s.newton_per_unit, Some([0.1, 0.1, 0.1]));
+        let e = parse(r#"{"drive": {"tpdo1": ["6064:00:32"]}}"#).unwrap_err();
+        assert!(e.to_string().contains("statusword 0x6041"), "{e}");
+        let e = parse(r#"{"drive": {"rpdo1": ["6040:00:16", "2000:00:16"]}}"#).unwrap_err();
+        assert!(e.to_string().contains("0x2000"), "{e}");
+        let e = parse(r#"{"drive": {"tpdo1": ["6041:00"]}}"#).unwrap_err();
+        assert!(e.to_string().contains("6041:00"), "{e}");
+        assert!(parse(r#"{"drive": {"typo": 1}}"#).is_err());
+    }
+}
