@@ -161,7 +161,10 @@ impl CanOpenArgs {
         }
         c.emcy_fault_classes = classes;
         if self.sync_counter == 1 || self.sync_counter > 240 {
-            bail!("--sync-counter {}: 0 (no counter) or 2..=240", self.sync_counter);
+            bail!(
+                "--sync-counter {}: 0 (no counter) or 2..=240",
+                self.sync_counter
+            );
         }
         c.sync_counter_overflow = self.sync_counter;
         if let Some(path) = &self.drive_profile {
@@ -369,7 +372,11 @@ fn real_main() -> Result<i32> {
     let canopen = cli.canopen.setup()?;
     if let Some(d) = &canopen.drive_nodes {
         if d.len() < usize::from(cli.axes) {
-            bail!("--drive-nodes names {} node(s) for --axes {}", d.len(), cli.axes);
+            bail!(
+                "--drive-nodes names {} node(s) for --axes {}",
+                d.len(),
+                cli.axes
+            );
         }
     }
     let drives = canopen.drives(usize::from(cli.axes));

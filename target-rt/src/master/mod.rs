@@ -648,7 +648,7 @@ impl std::fmt::Display for StopReason {
             ),
             StopReason::EnableTimeout { node } => write!(
                 f,
-                "node {node}: did not reach OPERATION ENABLED (statusword 0x6041) in time"
+                "node {node}: did not reach OPERATION ENABLED (statusword 0x6041) within the enable timeout (--enable-timeout-ms, default 2000 ms; a drive that needs longer, e.g. for a commutation search or its brake, needs a longer one)"
             ),
             StopReason::FeedbackLost { node } => write!(
                 f,
@@ -780,14 +780,14 @@ enum SdoStep {
         index: u16,
         sub: u8,
     },
-    /// `optional`: an abort "object / sub-index does not exist" skips it (and its Verify)
-    /// with a warning.
+    /// `optional`: an abort "object / sub-index does not exist" (or, for
+    /// [`Need::BestEffort`], any abort) skips it and its Verify with a warning.
     Write {
         index: u16,
         sub: u8,
         value: [u8; 4],
         len: u8,
-        optional: bool,
+        optional: Need,
     },
     /// Read back a value written earlier; a difference refuses the enable.
     Verify {
@@ -803,6 +803,17 @@ enum SdoStep {
     },
     /// No transfer: evaluate what was read so far.
     Check(Check),
+}
+
+/// How much a write matters.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Need {
+    /// Any abort refuses.
+    Required,
+    /// Skipped when the node does not have the object.
+    IfPresent,
+    /// Skipped on any abort (switching off PDOs the master does not use).
+    BestEffort,
 }
 
 /// The evaluations between transfers.
@@ -1065,7 +1076,11 @@ impl NodeLink {
             sub,
             value: v.to_le_bytes(),
             len,
-            optional,
+            optional: if optional {
+                Need::IfPresent
+            } else {
+                Need::Required
+            },
         };
         let verify = |index: u16, sub: u8, expected: u32, len: u8| SdoStep::Verify {
             index,
@@ -1086,14 +1101,20 @@ impl NodeLink {
                 });
             }
         }
-        add(write(0x1017, 0, u32::from_le_bytes([hb[0], hb[1], 0, 0]), 2, false));
+        add(write(
+            0x1017,
+            0,
+            u32::from_le_bytes([hb[0], hb[1], 0, 0]),
+            2,
+            false,
+        ));
         // The CiA 301 PDO sequence: invalid, sub 0 = 0, entries, sub 0 = n, type, valid.
         let pdo_sequence = |add: &mut dyn FnMut(SdoStep),
-                                comm: u16,
-                                map_index: u16,
-                                cob: u32,
-                                map: &PdoMap,
-                                tpdo: bool| {
+                            comm: u16,
+                            map_index: u16,
+                            cob: u32,
+                            map: &PdoMap,
+                            tpdo: bool| {
             let valid = if tpdo { 0x4000_0000 | cob } else { cob };
             add(write(comm, 1, 0x8000_0000 | valid, 4, false));
             add(write(map_index, 0, 0, 1, false));
@@ -1151,12 +1172,32 @@ impl NodeLink {
                 add(SdoStep::Probe { index, sub });
             }
             if p.write_pdos {
-                pdo_sequence(&mut add, 0x1800, 0x1A00, 0x180 + u32::from(n16), &p.tpdo1, true);
-                pdo_sequence(&mut add, 0x1400, 0x1600, 0x200 + u32::from(n16), &p.rpdo1, false);
+                pdo_sequence(
+                    &mut add,
+                    0x1800,
+                    0x1A00,
+                    0x180 + u32::from(n16),
+                    &p.tpdo1,
+                    true,
+                );
+                pdo_sequence(
+                    &mut add,
+                    0x1400,
+                    0x1600,
+                    0x200 + u32::from(n16),
+                    &p.rpdo1,
+                    false,
+                );
                 // Unused TPDOs off: their traffic is not the master's feedback.
                 for k in 1..4u16 {
                     let cob = u32::from(0x180 + 0x100 * k + n16);
-                    add(write(0x1800 + k, 1, 0xC000_0000 | cob, 4, true));
+                    add(SdoStep::Write {
+                        index: 0x1800 + k,
+                        sub: 1,
+                        value: (0xC000_0000 | cob).to_le_bytes(),
+                        len: 4,
+                        optional: Need::BestEffort,
+                    });
                 }
             } else {
                 read_back(&mut add, 0x1800, 0x1A00);
@@ -1182,7 +1223,13 @@ impl NodeLink {
         }
         // SYNC: the counter (0x1019, written while 0x1006 is still 0 after the reset), then
         // the period.
-        add(write(0x1019, 0, u32::from(cfg.sync_counter_overflow), 1, true));
+        add(write(
+            0x1019,
+            0,
+            u32::from(cfg.sync_counter_overflow),
+            1,
+            true,
+        ));
         add(verify(0x1019, 0, u32::from(cfg.sync_counter_overflow), 1));
         if is_drive {
             // Supervision of the master and the limits: written, then read back.
@@ -1194,7 +1241,13 @@ impl NodeLink {
                     4,
                     false,
                 ),
-                (0x6007, 0, u32::from(cfg.abort_connection_option as u16), 2, false),
+                (
+                    0x6007,
+                    0,
+                    u32::from(cfg.abort_connection_option as u16),
+                    2,
+                    false,
+                ),
                 (0x1006, 0, cfg.period_us, 4, false),
                 // Not configured (0): leave the drive's own value.
                 (
@@ -1222,9 +1275,9 @@ impl NodeLink {
                 add(write(0x60C2, 1, u32::from(v), 1, true));
                 add(write(0x60C2, 2, u32::from(idx as u8), 1, true));
             }
-        } else {
-            add(write(0x1006, 0, cfg.period_us, 4, true));
         }
+        // The sensor's 0x1006 is left alone: with it a sensor would supervise SYNC with its
+        // own reaction (0x1029), which target-rt does not configure for it.
         Self {
             node,
             node_id,
@@ -1927,7 +1980,8 @@ impl Master {
                 }
             },
         };
-        let disabled = |n: &NodeLink, comm: u16| n.value(comm, 1).is_some_and(|v| v & 0x8000_0000 != 0);
+        let disabled =
+            |n: &NodeLink, comm: u16| n.value(comm, 1).is_some_and(|v| v & 0x8000_0000 != 0);
         match check {
             Check::Modes => match n.value(0x6502, 0) {
                 Some(supported) => {
@@ -2370,6 +2424,8 @@ impl Master {
                 Phase::Configure if n.config_restarts < MAX_CONFIG_RESTARTS => {
                     n.nmt = Some(NmtState::PreOperational);
                     n.config_restarts += 1;
+                    // A failure before the boot-up (a timeout while it rebooted) is redone.
+                    n.failure = None;
                     self.intruders.duplicate_bootups += 1;
                     if n.sdo_busy {
                         n.restart_pending = true;
@@ -2616,29 +2672,37 @@ impl Master {
                     n.restart_if_pending();
                     return;
                 }
+                let skip = |need: Need| match need {
+                    Need::Required => false,
+                    Need::IfPresent => is_absent(abort.code()),
+                    Need::BestEffort => true,
+                };
                 if let (
                     true,
                     Some(SdoStep::Write {
                         index,
                         sub,
-                        optional: true,
+                        optional,
                         ..
                     }),
-                ) = (aborted && is_absent(abort.code()), step)
+                ) = (aborted, step)
                 {
-                    // An optional object this node does not have: skipped with its Verify.
-                    n.note(NodeNote::Skipped(index, sub, abort.code()));
-                    n.sdo_busy = false;
-                    n.step += 1;
-                    if let Some(SdoStep::Verify { index: i, sub: s, .. }) =
-                        n.steps.get(n.step).copied().flatten()
-                    {
-                        if (i, s) == (index, sub) {
-                            n.step += 1;
+                    if skip(optional) {
+                        // An optional object this node does not have: skipped with its Verify.
+                        n.note(NodeNote::Skipped(index, sub, abort.code()));
+                        n.sdo_busy = false;
+                        n.step += 1;
+                        if let Some(SdoStep::Verify {
+                            index: i, sub: s, ..
+                        }) = n.steps.get(n.step).copied().flatten()
+                        {
+                            if (i, s) == (index, sub) {
+                                n.step += 1;
+                            }
                         }
+                        n.restart_if_pending();
+                        return;
                     }
-                    n.restart_if_pending();
-                    return;
                 }
                 let (index, sub) = n.current_object();
                 n.monitor = None;
@@ -2667,9 +2731,7 @@ impl Master {
         match self.phase {
             Phase::Enable | Phase::Run => self.nodes.iter().all(|n| n.fresh || n.answered),
             // Winding down after NMT start: the drives still answer every SYNC.
-            Phase::Stopped if self.pdos_started => {
-                self.nodes.iter().all(|n| n.fresh || n.answered)
-            }
+            Phase::Stopped if self.pdos_started => self.nodes.iter().all(|n| n.fresh || n.answered),
             // Nothing cyclic is expected before NMT start.
             _ => true,
         }
@@ -3627,6 +3689,219 @@ mod tests {
         let st = b.m.drive_status();
         assert_eq!(st[0].last_emcy_name, Some("RPDO timeout"));
         assert_eq!(st[0].emcy.len(), 1);
+    }
+
+    #[test]
+    fn warning_emcys_are_logged_fault_classes_stop() {
+        let mut b = Bench::new(MasterConfig::default());
+        b.run_until(Phase::Run, 200);
+        // 0x3220 DC link under-voltage (class 3) and an error reset: the run goes on.
+        inject(&mut b, 0x081, &[0x20, 0x32, 0x05, 0, 0, 0, 0, 0]);
+        inject(&mut b, 0x081, &[0x00, 0x00, 0x00, 0, 0, 0, 0, 0]);
+        for _ in 0..20 {
+            b.cycle();
+        }
+        assert_eq!(b.m.phase(), Phase::Run, "{:?}", b.m.stop_reason());
+        let w = b.m.warnings().join("\n");
+        assert!(w.contains("node 1: EMCY 0x3220"), "{w}");
+        assert!(w.contains("class 0x3 is a warning"), "{w}");
+        assert!(w.contains("node 1: EMCY 0x0000 (error reset)"), "{w}");
+        // 0x2310 over-current (class 2): a fault.
+        inject(&mut b, 0x082, &[0x10, 0x23, 0x03, 0, 0, 0, 0, 0]);
+        assert_eq!(
+            b.m.stop_reason(),
+            Some(StopReason::DriveFault {
+                node: 2,
+                emcy_code: 0x2310
+            })
+        );
+        assert!(emcy_is_fault(0x8612, DEFAULT_EMCY_FAULT_CLASSES));
+        assert!(!emcy_is_fault(0x4210, DEFAULT_EMCY_FAULT_CLASSES));
+        assert!(!emcy_is_fault(0x0000, DEFAULT_EMCY_FAULT_CLASSES));
+    }
+
+    #[test]
+    fn malformed_feedback_is_named_at_once() {
+        let mut b = Bench::new(MasterConfig::default());
+        b.run_until(Phase::Enable, 200);
+        // A 6-byte TPDO1 (vendor default: statusword + position) for an 8-byte mapping.
+        inject(&mut b, 0x182, &[0x40, 0x02, 0, 0, 0, 0]);
+        let r = b.m.stop_reason().unwrap();
+        assert_eq!(
+            r,
+            StopReason::MalformedFeedback {
+                node: 2,
+                cob_id: 0x182,
+                len: 6,
+                expected: 8
+            }
+        );
+        assert!(
+            r.to_string().contains("0x182 has 6 bytes, its mapping 8"),
+            "{r}"
+        );
+    }
+
+    #[test]
+    fn silent_feedback_after_start_is_named() {
+        let cfg = MasterConfig {
+            timing: Some(TimingConfig {
+                lockstep: true,
+                period_us: 1000,
+            }),
+            ..MasterConfig::default()
+        };
+        let mut b = Bench::new(cfg);
+        b.run_until(Phase::Enable, 200);
+        b.silent = true;
+        b.run_until(Phase::Stopped, 10);
+        assert!(
+            matches!(
+                b.m.stop_reason(),
+                Some(StopReason::NoFeedback {
+                    node: 1,
+                    cob_id: 0x181,
+                    cycles: FIRST_FEEDBACK_LOCKSTEP_CYCLES
+                })
+            ),
+            "{:?}",
+            b.m.stop_reason()
+        );
+    }
+
+    #[test]
+    fn the_pdo_mapping_is_written_the_cia301_way_and_read_back() {
+        let mut b = Bench::new(MasterConfig::default());
+        b.run_until(Phase::Run, 300);
+        // Order of the writes to drive 1's TPDO1.
+        let writes: Vec<(u16, u8, u32)> = b
+            .sent
+            .iter()
+            .filter(|f| f.id() == 0x601 && f.data()[0] & 0xE0 == 0x20)
+            .map(|f| {
+                let d = f.data();
+                (
+                    u16::from_le_bytes([d[1], d[2]]),
+                    d[3],
+                    u32::from_le_bytes([d[4], d[5], d[6], d[7]]),
+                )
+            })
+            .filter(|w| w.0 == 0x1800 || w.0 == 0x1A00)
+            .collect();
+        let (one, one_map, ty) = (0x1800u16, 0x1A00u16, 2u8);
+        assert_eq!(
+            writes,
+            vec![
+                (one, 1, 0xC000_0181),
+                (one_map, 0, 0),
+                (one_map, 1, 0x6041_0010),
+                (one_map, 2, 0x6064_0020),
+                (one_map, 3, 0x6078_0010),
+                (one_map, 0, 3),
+                (one, ty, 1),
+                (one, 1, 0x4000_0181),
+            ]
+        );
+        // A drive that keeps another mapping is refused, naming the entry.
+        let mut b = Bench::new(MasterConfig::default());
+        b.clamp = Some((0x1A00, 3, 0x6077_0010));
+        b.run_until(Phase::Stopped, 300);
+        assert_eq!(
+            b.m.stop_reason(),
+            Some(StopReason::VerifyMismatch {
+                node: 1,
+                index: 0x1A00,
+                sub: 3,
+                written: 0x6078_0010,
+                read: 0x6077_0010
+            })
+        );
+        // Every failing node is reported: node 2 in the warnings.
+        let w = b.m.warnings().join("\n");
+        assert!(
+            w.contains("also failed bring-up: node 2: object 0x1A00:03"),
+            "{w}"
+        );
+    }
+
+    #[test]
+    fn missing_scaling_objects_refuse_or_use_the_profile() {
+        let mut b = Bench::new(MasterConfig::default());
+        b.od.remove(&(1, 0x6076, 0));
+        b.run_until(Phase::Stopped, 300);
+        let r = b.m.stop_reason().unwrap();
+        assert_eq!(
+            r,
+            StopReason::UnknownScaling {
+                node: 1,
+                index: 0x6076,
+                sub: 0
+            }
+        );
+        assert!(r.to_string().contains("drive.rated_torque_mnm"), "{r}");
+        assert!(!b
+            .sent
+            .iter()
+            .any(|f| f.id() == 0x000 && f.data()[0] == 0x01));
+        let mut cfg = MasterConfig::default();
+        cfg.drive_profile.rated_torque_mnm = Some(250);
+        let mut b = Bench::new(cfg);
+        b.od.remove(&(1, 0x6076, 0));
+        // User units: 0x6064 in 0.1 degree of a 60:1 joint.
+        b.od.insert((2, 0x6091, 1), 60);
+        b.od.insert((2, 0x6091, 2), 1);
+        b.od.insert((2, 0x6092, 1), 3600);
+        b.od.insert((2, 0x6092, 2), 1);
+        b.run_until(Phase::Run, 300);
+        assert_eq!(b.m.units(0).rated_torque_mnm, 250);
+        let per = b.m.units(1).motor_rad_per_unit;
+        assert!((per - 2.0 * std::f64::consts::PI * 60.0 / 3600.0).abs() < 1e-12);
+        assert!(b.m.warnings().iter().any(|w| w.contains("no 0x6076")));
+    }
+
+    #[test]
+    fn modes_are_checked_against_0x6502_and_0x6061() {
+        let mut b = Bench::new(MasterConfig::default());
+        b.od.insert((2, 0x6502, 0), 1 << 7); // CSP only
+        b.run_until(Phase::Stopped, 300);
+        assert_eq!(
+            b.m.stop_reason(),
+            Some(StopReason::ModeNotSupported {
+                node: 2,
+                mode: 10,
+                supported: 0x80
+            })
+        );
+        let mut b = Bench::new(MasterConfig::default());
+        b.clamp = Some((0x6060, 0, 8)); // the drive stores (and displays) another mode
+        b.run_until(Phase::Stopped, 300);
+        let r = b.m.stop_reason().unwrap();
+        assert_eq!(
+            r,
+            StopReason::ModeNotAccepted {
+                node: 1,
+                mode: 10,
+                display: 8
+            }
+        );
+        assert!(r
+            .to_string()
+            .contains("0x6061 shows 8 (cyclic synchronous position)"));
+    }
+
+    #[test]
+    fn factor_group_and_interpolation_period() {
+        let tau = 2.0 * std::f64::consts::PI;
+        let inc = motor_rad_per_unit(Some((10_000, 1)), None, None).unwrap();
+        assert!((inc - tau / 10_000.0).abs() < 1e-15);
+        let user = motor_rad_per_unit(Some((10_000, 1)), Some((60, 1)), Some((3600, 1))).unwrap();
+        assert!((user - tau * 60.0 / 3600.0).abs() < 1e-15);
+        assert!(motor_rad_per_unit(None, None, None).is_none());
+        assert!(motor_rad_per_unit(Some((1, 1)), Some((0, 1)), Some((1, 1))).is_none());
+        assert_eq!(interpolation_period(1000), Some((1, -3)));
+        assert_eq!(interpolation_period(500), Some((5, -4)));
+        assert_eq!(interpolation_period(250), Some((25, -5)));
+        assert_eq!(interpolation_period(1234), None);
     }
 
     fn inject(b: &mut Bench, id: u16, data: &[u8]) {

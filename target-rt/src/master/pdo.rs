@@ -46,7 +46,11 @@ impl MapEntry {
 
 impl std::fmt::Display for MapEntry {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(f, "0x{:04X}:{:02X} ({} bit)", self.index, self.sub, self.bits)
+        write!(
+            f,
+            "0x{:04X}:{:02X} ({} bit)",
+            self.index, self.sub, self.bits
+        )
     }
 }
 
@@ -356,7 +360,10 @@ mod tests {
             current: -321,
         };
         let d = t.decode(&fb.encode()).unwrap();
-        assert_eq!((d.statusword, d.position, d.current), (0x1237, -123_456, -321));
+        assert_eq!(
+            (d.statusword, d.position, d.current),
+            (0x1237, -123_456, -321)
+        );
         assert!(t.decode(&fb.encode()[..6]).is_none());
         let r = DriveRpdoLayout::from_map(&PdoMap::new(&DEFAULT_DRIVE_RPDO1).unwrap()).unwrap();
         let c = DriveRpdo1 {

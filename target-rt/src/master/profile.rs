@@ -58,7 +58,9 @@ pub struct SensorProfile {
 pub enum ProfileError {
     #[error("not valid profile JSON: {0}")]
     Json(#[from] serde_json::Error),
-    #[error("{what}: mapping entry {entry:?} is not IIII:SS:BITS (hex index, hex sub, decimal bits)")]
+    #[error(
+        "{what}: mapping entry {entry:?} is not IIII:SS:BITS (hex index, hex sub, decimal bits)"
+    )]
     Entry { what: &'static str, entry: String },
     #[error("{what}: {source}")]
     Map {
