@@ -124,6 +124,8 @@ pub struct CanOpenSetup {
     pub emcy_fault_classes: u16,
     /// See [`MasterConfig::sync_counter_overflow`].
     pub sync_counter_overflow: u8,
+    /// Mode written to 0x6060 (CST unless a controller commands position / velocity).
+    pub mode: rig_cia402::ModeOfOperation,
 }
 
 impl Default for CanOpenSetup {
@@ -140,6 +142,7 @@ impl Default for CanOpenSetup {
             sensor_profile: m.sensor_profile,
             emcy_fault_classes: m.emcy_fault_classes,
             sync_counter_overflow: m.sync_counter_overflow,
+            mode: m.mode,
         }
     }
 }
@@ -399,6 +402,7 @@ pub fn master_config(
         sensor_profile: c.sensor_profile,
         emcy_fault_classes: c.emcy_fault_classes,
         sync_counter_overflow: c.sync_counter_overflow,
+        mode: c.mode,
         feedback_loss_cycles,
         consumer_time_ms: safety.consumer_time_ms,
         abort_connection_option: safety.abort_connection_option,

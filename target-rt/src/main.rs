@@ -119,6 +119,11 @@ struct CanOpenArgs {
     /// SYNC counter overflow written to 0x1019 (2..=240), or 0 for SYNC without a counter.
     #[arg(long, default_value_t = 240)]
     sync_counter: u8,
+    /// Drive mode written to 0x6060: cst (torque, what the controller commands), csp / csv
+    /// (RPDO1 maps 0x607A / 0x60FF; the drives hold their position until a controller uses
+    /// `Master::set_command`).
+    #[arg(long, default_value = "cst", value_parser = ["cst", "csp", "csv"])]
+    drive_mode: String,
 }
 
 impl CanOpenArgs {
@@ -167,6 +172,11 @@ impl CanOpenArgs {
             );
         }
         c.sync_counter_overflow = self.sync_counter;
+        c.mode = match self.drive_mode.as_str() {
+            "csp" => rig_cia402::ModeOfOperation::CyclicSyncPosition,
+            "csv" => rig_cia402::ModeOfOperation::CyclicSyncVelocity,
+            _ => rig_cia402::ModeOfOperation::CyclicSyncTorque,
+        };
         if let Some(path) = &self.drive_profile {
             let text = std::fs::read_to_string(path)
                 .with_context(|| format!("reading drive profile {}", path.display()))?;

@@ -8,8 +8,8 @@ from the standard objects only (CiA 301 / CiA 402 / CiA 404), not from plant-emu
 - `Cia404Sensor`: a force sensor with 3 x INTEGER16 process values (0x7130) in 0.1 N, scaled by
   0x6131 (physical unit) / 0x6132 (decimal digits), TPDO1 synchronous.
 
-Frames are handled in python canopen's notifier thread (one thread: no races between SYNC, RPDO
-and SDO); heartbeats run on python-can's periodic sender, i.e. on the wall clock, as a real
+Frames are handled in python canopen's notifier thread (one thread for every device of a
+network: no races between SYNC, RPDO and SDO); heartbeats run on python-can's periodic sender, i.e. on the wall clock, as a real
 drive's do.
 """
 
@@ -119,9 +119,10 @@ class Device:
             return False
 
     # -- bus ------------------------------------------------------------------------------
-    def connect(self, port, channel=GROUP):
-        self.network = canopen.Network()
-        self.network.connect(interface="udp_multicast", channel=channel, port=port)
+    def connect(self, network):
+        """Joins `network` (one python canopen Network for all devices of a test: one socket,
+        one receive thread)."""
+        self.network = network
         self.node = canopen.LocalNode(self.node_id, self.od)
         self.network.add_node(self.node)
         # NMT is ours: python canopen's slave sends no boot-up after a reset command.
@@ -133,10 +134,7 @@ class Device:
         self.power_on()
 
     def close(self):
-        try:
-            self.node.nmt.stop_heartbeat()
-        finally:
-            self.network.disconnect()
+        self.node.nmt.stop_heartbeat()
 
     def power_on(self):
         with self.lock:

@@ -1049,7 +1049,9 @@ fn stop_sdo_failed_by_abort() {
             sub: 0,
             abort_code: 0x0602_0000,
         },
-        At::Abs(2),
+        // Every node is configured through before the stop (each failing node is named), so
+        // the stop comes when the last node has finished its configuration.
+        At::Abs(63),
         0,
     );
 }
@@ -1073,7 +1075,7 @@ fn stop_sdo_failed_by_timeout() {
             sub: 0,
             abort_code: 0x0504_0000,
         },
-        At::Abs(1003),
+        At::Abs(1004),
         0,
     );
 }
@@ -1095,7 +1097,7 @@ fn stop_wrong_device_type() {
             node: 2,
             device_type: 0x0002_0191,
         },
-        At::Abs(2),
+        At::Abs(63),
         0,
     );
 }
@@ -1120,7 +1122,7 @@ fn stop_verify_mismatch() {
             written: 19_200,
             read: 1000,
         },
-        At::Abs(22),
+        At::Abs(63),
         0,
     );
 }
@@ -1363,6 +1365,7 @@ fn stall_beyond_the_drives_supervision_trips_both() {
     let mut p = running(100);
     p.realtime_stall_budget = Some(p.loop_cfg.stall_budget_periods);
     p.stall_master(20);
+    let stall_end = p.steps;
     let (o, p) = finish_and_settle(p, STOP_MAX_STEPS);
     expect_stop(
         &o,
@@ -1386,7 +1389,7 @@ fn stall_beyond_the_drives_supervision_trips_both() {
     // And the drives had left OPERATION ENABLED during the stall.
     let end_of_stall = &p.trace()[..]
         .iter()
-        .rfind(|s| s.step == 150)
+        .rfind(|s| s.step == stall_end)
         .expect("snapshot of the stall's last tick")
         .truth;
     for i in 0..2 {

@@ -843,6 +843,25 @@ impl SdoStep {
     }
 }
 
+/// The RPDO1 mapping written: the profile's, or for CSP / CSV (when the profile keeps the
+/// default torque mapping) controlword, the target of the mode (32 bit), mode.
+fn drive_rpdo1(p: &DriveProfile, mode: ModeOfOperation) -> PdoMap {
+    let target = match mode {
+        ModeOfOperation::CyclicSyncPosition => 0x607A,
+        ModeOfOperation::CyclicSyncVelocity => 0x60FF,
+        _ => return p.rpdo1,
+    };
+    if p.rpdo1 != DriveProfile::default().rpdo1 {
+        return p.rpdo1;
+    }
+    PdoMap::new(&[
+        MapEntry::new(0x6040, 0, 16),
+        MapEntry::new(target, 0, 32),
+        MapEntry::new(0x6060, 0, 8),
+    ])
+    .unwrap_or(p.rpdo1)
+}
+
 /// SDO aborts that mean "this object is not there" (an optional object is skipped).
 fn is_absent(code: u32) -> bool {
     matches!(code, 0x0602_0000 | 0x0609_0011)
@@ -1056,6 +1075,8 @@ struct NodeLink {
     /// CSP / CSV targets (position / velocity units) for RPDOs that map them.
     target_position: i32,
     target_velocity: i32,
+    /// [`Master::set_command`] was called since the last RPDO.
+    command_set: bool,
 }
 
 impl NodeLink {
@@ -1185,7 +1206,7 @@ impl NodeLink {
                     0x1400,
                     0x1600,
                     0x200 + u32::from(n16),
-                    &p.rpdo1,
+                    &drive_rpdo1(p, cfg.mode),
                     false,
                 );
                 // Unused TPDOs off: their traffic is not the master's feedback.
@@ -1333,6 +1354,7 @@ impl NodeLink {
             failure: None,
             target_position: 0,
             target_velocity: 0,
+            command_set: false,
         }
     }
 
@@ -1718,8 +1740,13 @@ impl Master {
         self.sensor_fresh = false;
         let pdo_phase = matches!(self.phase, Phase::Enable | Phase::Run | Phase::Stopped);
         if pdo_phase {
-            for n in self.nodes.iter().filter(|n| n.is_drive) {
+            for n in self.nodes.iter_mut().filter(|n| n.is_drive) {
                 let Some(layout) = n.rpdo else { continue };
+                // CSP / CSV without a command this cycle hold where the drive is.
+                if !std::mem::take(&mut n.command_set) {
+                    n.target_position = n.feedback.map_or(0, |f| f.position);
+                    n.target_velocity = 0;
+                }
                 let (buf, len) = layout.encode(&DriveCommandRaw {
                     controlword: n.command.controlword,
                     target_torque: n.command.target_torque,
@@ -1998,7 +2025,7 @@ impl Master {
             },
             Check::DriveMaps => {
                 let (tmap, rmap) = if dp.write_pdos {
-                    (Some(dp.tpdo1), Some(dp.rpdo1))
+                    (Some(dp.tpdo1), Some(drive_rpdo1(&dp, self.cfg.mode)))
                 } else {
                     if disabled(n, 0x1800) {
                         return Err(StopReason::BadMapping {
@@ -2028,7 +2055,24 @@ impl Master {
                     what: unreadable,
                 })?;
                 n.tpdo = Some(DriveTpdoLayout::from_map(&tmap).map_err(|e| bad(0x1A00, e))?);
-                n.rpdo = Some(DriveRpdoLayout::from_map(&rmap).map_err(|e| bad(0x1600, e))?);
+                let rpdo = DriveRpdoLayout::from_map(&rmap).map_err(|e| bad(0x1600, e))?;
+                let (needed, what) = match self.cfg.mode {
+                    ModeOfOperation::CyclicSyncPosition => {
+                        (0x607A, "RPDO1 does not map 0x607A target position (CSP)")
+                    }
+                    ModeOfOperation::CyclicSyncVelocity => {
+                        (0x60FF, "RPDO1 does not map 0x60FF target velocity (CSV)")
+                    }
+                    _ => (0x6071, "RPDO1 does not map 0x6071 target torque (CST)"),
+                };
+                if !rpdo.has(needed) {
+                    return Err(StopReason::BadMapping {
+                        node,
+                        index: 0x1600,
+                        what,
+                    });
+                }
+                n.rpdo = Some(rpdo);
             }
             Check::DriveUnits => {
                 let layout = n.tpdo.ok_or(StopReason::BadMapping {
@@ -2939,7 +2983,8 @@ impl Master {
 
     /// Sets the CSP / CSV target of drive `axis` (motor angle in rad, motor speed in rad/s)
     /// for the next RPDO; used when the drive profile maps 0x607A / 0x60FF (velocity units
-    /// are taken as position units per second). Zero unless running. RT-safe.
+    /// are taken as position units per second). Until it is called in a cycle (and while not
+    /// running) the RPDO holds the drive's own position and zero velocity. RT-safe.
     pub fn set_command(&mut self, axis: usize, motor_angle_rad: f64, motor_speed_rad_s: f64) {
         let running = self.phase == Phase::Run;
         let Some(n) = self.nodes.iter_mut().filter(|n| n.is_drive).nth(axis) else {
@@ -2948,9 +2993,7 @@ impl Master {
         if running {
             n.target_position = n.units.motor_rad_to_units(motor_angle_rad);
             n.target_velocity = n.units.motor_rad_to_units(motor_speed_rad_s);
-        } else {
-            n.target_position = n.feedback.map_or(0, |f| f.position);
-            n.target_velocity = 0;
+            n.command_set = true;
         }
     }
 
@@ -3887,6 +3930,26 @@ mod tests {
         assert!(r
             .to_string()
             .contains("0x6061 shows 8 (cyclic synchronous position)"));
+    }
+
+    #[test]
+    fn csp_and_csv_map_their_target_and_hold_without_a_command() {
+        let p = DriveProfile::default();
+        let csp = drive_rpdo1(&p, ModeOfOperation::CyclicSyncPosition);
+        assert_eq!(csp.entries()[1], MapEntry::new(0x607A, 0, 32));
+        let csv = drive_rpdo1(&p, ModeOfOperation::CyclicSyncVelocity);
+        assert_eq!(csv.entries()[1], MapEntry::new(0x60FF, 0, 32));
+        assert_eq!(drive_rpdo1(&p, ModeOfOperation::CyclicSyncTorque), p.rpdo1);
+        let l = DriveRpdoLayout::from_map(&csp).unwrap();
+        let (buf, len) = l.encode(&DriveCommandRaw {
+            controlword: 0x0F,
+            target_position: -2,
+            mode: 8,
+            ..Default::default()
+        });
+        assert_eq!(&buf[..len], &[0x0F, 0, 0xFE, 0xFF, 0xFF, 0xFF, 8]);
+        let u = DriveUnits::default();
+        assert_eq!(u.motor_rad_to_units(2.0 * std::f64::consts::PI), 10_000);
     }
 
     #[test]
