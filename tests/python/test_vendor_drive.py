@@ -197,3 +197,34 @@ def test_refused_mapping_names_node_object_and_abort(target_bin, spawn, tmp_path
     # Both drives refused it: the second is named too.
     assert any("node 2" in w and "0x1A00:03" in w for w in rep["warnings"]), rep["warnings"]
     assert "reason SdoFailed" in child.stderr()
+
+
+def test_sensor_elsewhere_with_other_decimal_digits(target_bin, spawn, tmp_path, udp_port, rig):
+    # Node 0x11, 0.01 N per unit (0x6132 = 2): read as such, not 10x off.
+    rig(VendorDrive(1), VendorDrive(2), Cia404Sensor(0x11, digits=2))
+    code, rep, child = run_target(target_bin, spawn, tmp_path, udp_port, "--mode", "lockstep",
+                                  "--cycles", "1500", "--heartbeat-clock", "wall",
+                                  "--sensor-node", "0x11")
+    assert_ran(code, rep, child)
+    cap = read_capture(tmp_path / "capture.csv")
+    assert cap["sensor.raw_fx"][-1] == 1230
+    assert cap["x.f_sensor"][-1] == pytest.approx(12.3)
+    # Without a sensor on the bus where one is expected: named at boot-up.
+    (tmp_path / "report.json").unlink()
+    code, rep, child = run_target(target_bin, spawn, tmp_path, udp_port, "--mode", "lockstep",
+                                  "--cycles", "1500", "--boot-timeout-ms", "500")
+    assert code != 0 and rep["stop_reason"] == {"kind": "boot_timeout", "missing_node": 16}
+
+
+def test_wall_clock_heartbeats_on_the_cycle_clock_are_named(target_bin, spawn, tmp_path,
+                                                            udp_port, rig):
+    # Lockstep runs faster than the wall clock here: a real drive's heartbeats (wall clock)
+    # look too slow on the cycle's time base. Without --heartbeat-clock wall that is named,
+    # with the flag to use, instead of a lost node.
+    rig(VendorDrive(1), VendorDrive(2))
+    code, rep, child = run_target(target_bin, spawn, tmp_path, udp_port, "--mode", "lockstep",
+                                  "--cycles", "20000", "--sensor-node", "none")
+    if code == 0:
+        pytest.skip("lockstep ran no faster than the wall clock on this host")
+    assert rep["stop_reason"]["kind"] == "config_mismatch", rep["stop_reason"]
+    assert "--heartbeat-clock wall" in rep["stop_message"], rep["stop_message"]

@@ -488,14 +488,14 @@ class VendorDrive(Device):
 
 
 class Cia404Sensor(Device):
-    """A CiA 404 force sensor: 0x7130:1..3 (INTEGER16) in 0.1 N per 0x6131 / 0x6132, TPDO1 =
-    the three channels, synchronous (type 1)."""
+    """A CiA 404 force sensor: 0x7130:1..3 (INTEGER16) in 10^-digits N per 0x6131 / 0x6132
+    (default 0.1 N), TPDO1 = the three channels, synchronous (type 1)."""
 
     DEVICE_TYPE = 0x00000194
     PRODUCT = 0x404
     NEWTON = 0x00210000  # CiA 303-2: unit 0x21 (N), prefix 0
 
-    def __init__(self, node_id, forces_n=(12.3, -4.5, 0.7), strict_sync=False):
+    def __init__(self, node_id, forces_n=(12.3, -4.5, 0.7), strict_sync=False, digits=1):
         self.forces = forces_n
         super().__init__(node_id, strict_sync)
         n = node_id
@@ -509,7 +509,8 @@ class Cia404Sensor(Device):
                     sub0=3)
         self.record(0x7130, "AI input PV", [(k, dt.INTEGER16, 0, "ro") for k in (1, 2, 3)])
         self.record(0x6131, "AI physical unit PV", [(k, dt.UNSIGNED32, self.NEWTON) for k in (1, 2, 3)])
-        self.record(0x6132, "AI decimal digits PV", [(k, dt.UNSIGNED8, 1) for k in (1, 2, 3)])
+        self.record(0x6132, "AI decimal digits PV",
+                    [(k, dt.UNSIGNED8, digits) for k in (1, 2, 3)])
 
     def on_sync_app(self, dt_s):
         for k, f in enumerate(self.forces, start=1):

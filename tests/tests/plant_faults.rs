@@ -92,14 +92,18 @@ fn dropped_tpdo1_of_node1_stops_target_with_feedback_lost_node1() {
         .iter()
         .any(|n| n["node"] == 1 && n["kind"] == "feedback"));
     // Stopped while the drop was in force (detection within the drop window of 30 SYNCs).
+    // Master cycles count the lockstep bring-up (no SYNC) too: SYNC k is sent in cycle
+    // `bring_up + k`, with `bring_up` the cycles without a SYNC row in the truth.
+    let t = Csv::read(&r.truth).sync_rows();
+    let bring_up = r.report["cycles"].as_u64().unwrap() - t.col("sync").len() as u64;
     let stop_cycle = lost.iter().find(|n| n["node"] == 1).unwrap()["cycle"]
         .as_u64()
-        .unwrap();
+        .unwrap()
+        - bring_up;
     assert!(
         (600..=640).contains(&stop_cycle),
-        "lost at cycle {stop_cycle}"
+        "lost at SYNC {stop_cycle} (bring-up {bring_up} cycles)"
     );
-    let t = Csv::read(&r.truth).sync_rows();
     let (sync, faults) = (t.col("sync"), t.col("faults"));
     for (s, f) in sync.iter().zip(&faults) {
         let in_drop = (600.0..630.0).contains(s);

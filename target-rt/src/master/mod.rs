@@ -756,13 +756,13 @@ impl std::fmt::Display for StopReason {
                 ),
                 ConfigItem::HeartbeatTimeBase if plant == 0 => write!(
                     f,
-                    "node {node}: time base differs: no heartbeat 0x{:03X} within the consumer timeout of target-rt's lockstep time while its TPDOs arrive every cycle (0x1017 = {} ms): the plant's clock runs slower than target-rt's (plant in realtime, or a longer lockstep period?); check --mode and --period-us of both",
+                    "node {node}: time base differs: no heartbeat 0x{:03X} within the consumer timeout of target-rt's lockstep time while its TPDOs arrive every cycle (0x1017 = {} ms): the plant's clock runs slower than target-rt's (plant in realtime, or a longer lockstep period?); check --mode and --period-us of both, or for a real drive (heartbeats on its own clock) use --heartbeat-clock wall",
                     0x700 + u16::from(node),
                     target / 1000
                 ),
                 ConfigItem::HeartbeatTimeBase => write!(
                     f,
-                    "node {node}: time base differs: heartbeat 0x{:03X} every {} us of target-rt's lockstep time, 0x1017 = {} us (the plant's clock runs {:.2}x target-rt's): check --mode and --period-us of both",
+                    "node {node}: time base differs: heartbeat 0x{:03X} every {} us of target-rt's lockstep time, 0x1017 = {} us (the plant's clock runs {:.2}x target-rt's): check --mode and --period-us of both, or for a real drive (heartbeats on its own clock) use --heartbeat-clock wall",
                     0x700 + u16::from(node),
                     plant,
                     target,
@@ -1269,6 +1269,15 @@ impl NodeLink {
                     2,
                     false,
                 ),
+                // The SYNC timeout before the period that arms SYNC supervision (else the
+                // drive supervises 1.5 x 0x1006 until 0x2120 comes).
+                (
+                    rig_canopen::objects::SYNC_TIMEOUT,
+                    0,
+                    cfg.sync_timeout_us,
+                    if cfg.sync_timeout_us == 0 { 0 } else { 4 },
+                    true,
+                ),
                 (0x1006, 0, cfg.period_us, 4, false),
                 // Not configured (0): leave the drive's own value.
                 (
@@ -1280,16 +1289,12 @@ impl NodeLink {
                 ),
                 (0x6072, 0, u32::from(cfg.max_torque_permille), 2, false),
                 (0x6073, 0, u32::from(cfg.max_current_permille), 2, false),
-                (
-                    rig_canopen::objects::SYNC_TIMEOUT,
-                    0,
-                    cfg.sync_timeout_us,
-                    if cfg.sync_timeout_us == 0 { 0 } else { 4 },
-                    true,
-                ),
             ];
+            // All written, then all read back (a write skipped as absent skips its Verify).
             for &(index, sub, v, len, optional) in supervision.iter().filter(|e| e.3 > 0) {
                 add(write(index, sub, v, len, optional));
+            }
+            for &(index, sub, v, len, _) in supervision.iter().filter(|e| e.3 > 0) {
                 add(verify(index, sub, v, len));
             }
             if let Some((v, idx)) = interpolation_period(cfg.period_us) {
@@ -1893,6 +1898,14 @@ impl Master {
                 }
                 match n.steps.get(n.step).copied().flatten() {
                     None => n.configured = true,
+                    Some(SdoStep::Verify { index, sub, .. })
+                        if n.notes.iter().flatten().any(
+                            |x| matches!(x, NodeNote::Skipped(i, s, _) if (*i, *s) == (index, sub)),
+                        ) =>
+                    {
+                        n.step += 1;
+                        continue;
+                    }
                     Some(SdoStep::Check(check)) => {
                         match self.check(idx, check) {
                             Ok(()) => self.nodes[idx].step += 1,
