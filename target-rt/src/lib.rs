@@ -333,6 +333,7 @@ fn run_with_stop<S: runner::StopFlag + Send + Sync + 'static>(
         outcome: String::new(),
         stop_message: stop_reason.map(|r| r.to_string()),
         reached_run: master.reached_run(),
+        nmt_start_cycle: master.nmt_start_cycle(),
         late_feedback: master.late_feedback(),
         feedback_loss_rate,
         max_feedback_loss_rate: safety.max_feedback_loss_rate,

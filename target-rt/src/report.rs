@@ -68,6 +68,9 @@ pub struct RunReport {
     pub stop_message: Option<String>,
     /// Whether every drive reached OPERATION ENABLED.
     pub reached_run: bool,
+    /// Master cycle of the NMT start (master cycles, as `lost_nodes[].cycle`, count the
+    /// bring-up too; `cycles` does not in lockstep).
+    pub nmt_start_cycle: Option<u64>,
     /// Feedback TPDOs that arrived after their cycle (before the next SYNC went out).
     pub late_feedback: u64,
     /// Missed feedback over the TPDOs expected in the run phase.

@@ -93,9 +93,9 @@ fn dropped_tpdo1_of_node1_stops_target_with_feedback_lost_node1() {
         .any(|n| n["node"] == 1 && n["kind"] == "feedback"));
     // Stopped while the drop was in force (detection within the drop window of 30 SYNCs).
     // Master cycles count the lockstep bring-up (no SYNC) too: SYNC k is sent in cycle
-    // `bring_up + k`, with `bring_up` the cycles without a SYNC row in the truth.
+    // `bring_up + k`, the bring-up ending with the NMT start.
     let t = Csv::read(&r.truth).sync_rows();
-    let bring_up = r.report["cycles"].as_u64().unwrap() - t.col("sync").len() as u64;
+    let bring_up = r.report["nmt_start_cycle"].as_u64().unwrap();
     let stop_cycle = lost.iter().find(|n| n["node"] == 1).unwrap()["cycle"]
         .as_u64()
         .unwrap()

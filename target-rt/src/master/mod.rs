@@ -1494,6 +1494,7 @@ pub struct Master {
     sensor_scale: [f64; 3],
     sensor_fresh: bool,
     wall_us: u64,
+    nmt_start_cycle: Option<u64>,
     /// EMCYs that did not stop the run: (node, code, cycle), a ring of the last ones.
     emcy_log: [(u8, u16, u64); EMCY_LOG],
     emcy_logged: usize,
@@ -1547,6 +1548,7 @@ impl Master {
             sensor_scale: [0.0; 3],
             sensor_fresh: false,
             wall_us: 0,
+            nmt_start_cycle: None,
             emcy_log: [(0, 0, 0); EMCY_LOG],
             emcy_logged: 0,
             missed_feedback: 0,
@@ -1590,6 +1592,10 @@ impl Master {
     /// while draining the socket right before sending SYNC. RT-safe.
     pub fn set_rx_late(&mut self, late: bool) {
         self.rx_late = late;
+    }
+    /// Master cycle in which NMT start was sent (the end of bring-up), once it was.
+    pub fn nmt_start_cycle(&self) -> Option<u64> {
+        self.nmt_start_cycle
     }
     /// True once the run phase was reached (every drive in OPERATION ENABLED).
     pub fn reached_run(&self) -> bool {
@@ -1955,6 +1961,7 @@ impl Master {
         }
         out.push(encode_nmt(NmtCommand::Start, 0));
         self.pdos_started = true;
+        self.nmt_start_cycle = Some(self.cycle);
         for n in self.nodes.iter_mut() {
             n.sequencer.request_enable();
             n.command.controlword = 0;
