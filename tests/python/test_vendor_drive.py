@@ -228,3 +228,44 @@ def test_wall_clock_heartbeats_on_the_cycle_clock_are_named(target_bin, spawn, t
         pytest.skip("lockstep ran no faster than the wall clock on this host")
     assert rep["stop_reason"]["kind"] == "config_mismatch", rep["stop_reason"]
     assert "--heartbeat-clock wall" in rep["stop_message"], rep["stop_message"]
+
+
+def commissioned(drive):
+    """A drive whose stored configuration (what reset communication restores) already has
+    RPDO1 = controlword, target torque, mode and a synchronous TPDO1 = statusword + position."""
+    n = drive.node_id
+    drive.od[0x1400][1].default = 0x200 + n
+    drive.od[0x1400][2].default = 1
+    for sub, v in ((1, 0x60400010), (2, 0x60710010), (3, 0x60600008)):
+        drive.od[0x1600][sub].default = v
+    drive.od[0x1600][0].default = 3
+    drive.od[0x1800][2].default = 1
+    return drive
+
+
+def test_mapping_read_back_instead_of_written(target_bin, spawn, tmp_path, udp_port, rig):
+    profile = tmp_path / "drive.json"
+    profile.write_text(json.dumps({"drive": {"write_pdos": False}}))
+    # Vendor defaults (RPDO1 disabled): refused before enable, naming why.
+    rig(VendorDrive(1), VendorDrive(2))
+    code, rep, child = run_target(target_bin, spawn, tmp_path, udp_port, "--mode", "lockstep",
+                                  "--cycles", "500", "--sensor-node", "none",
+                                  "--drive-profile", profile)
+    assert code != 0 and not rep["reached_run"]
+    assert rep["stop_message"].startswith(
+        "node 1: PDO mapping 0x1400: RPDO1 is disabled (COB-ID 0x1400:01 bit 31)"), rep
+
+
+def test_commissioned_drive_decoded_by_its_own_6_byte_mapping(target_bin, spawn, tmp_path,
+                                                               udp_port, rig):
+    profile = tmp_path / "drive.json"
+    profile.write_text(json.dumps({"drive": {"write_pdos": False}}))
+    x, y = rig(commissioned(VendorDrive(1)), commissioned(VendorDrive(2)))
+    code, rep, child = run_target(target_bin, spawn, tmp_path, udp_port, "--mode", "lockstep",
+                                  "--cycles", "2000", "--sensor-node", "none",
+                                  "--heartbeat-clock", "wall", "--drive-profile", profile)
+    assert_ran(code, rep, child)
+    # Nothing was mapped by target-rt: TPDO1 is still the drive's statusword + position.
+    assert x.get(0x1A00, 0) == 2
+    cap = read_capture(tmp_path / "capture.csv")
+    assert all(c == 0.0 for c in cap["x.current_a"])  # 0x6078 not mapped: no current
