@@ -1,7 +1,8 @@
 //! Start-up bus budget: does one cycle's planned PDO traffic fit the cycle period?
 //!
 //! One cycle puts on the wire: one RPDO1 per drive (5 bytes), the SYNC (1-byte counter), one
-//! TPDO1 per drive (8 bytes) and the force sensor's TPDO1 (8 bytes). Frame lengths are the
+//! TPDO1 per drive (8 bytes) and the force sensor's TPDO1 (8 bytes): the default mappings;
+//! [`BusPlan::for_cycle_with`] takes those of a drive profile file. Frame lengths are the
 //! worst case of [`rig_can::busload`] (stuff bits and the 3-bit interframe space included), so
 //! a plan that fits here fits on a real bus at that bitrate, heartbeats and SDO aside (those
 //! are sporadic: about 3 frames per 100 ms).
@@ -32,6 +33,26 @@ pub enum BusPlanError {
     Frame(u16),
 }
 
+/// Payload bytes of the cyclic PDOs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct PdoLengths {
+    pub drive_rpdo: usize,
+    pub drive_tpdo: usize,
+    /// The sensor's mapping is read back at bring-up: 8 (the worst case) unless a profile
+    /// file maps it.
+    pub sensor_tpdo: usize,
+}
+
+impl Default for PdoLengths {
+    fn default() -> Self {
+        Self {
+            drive_rpdo: DriveRpdo1::LEN,
+            drive_tpdo: 8,
+            sensor_tpdo: 8,
+        }
+    }
+}
+
 /// One cycle's planned traffic against the period.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct BusPlan {
@@ -48,11 +69,24 @@ pub struct BusPlan {
 }
 
 impl BusPlan {
-    /// Plans a cycle for `drives` (node ids) and an optional force `sensor` node. Not RT-safe
-    /// (called once at start-up; builds a handful of frames).
+    /// Plans a cycle for `drives` (node ids) and an optional force `sensor` node with the
+    /// default PDO lengths (RPDO1 5, TPDO1 8, sensor 8 bytes). Not RT-safe (called once at
+    /// start-up; builds a handful of frames).
     pub fn for_cycle(
         drives: &[u8],
         sensor: Option<u8>,
+        bitrate: u32,
+        period_us: u64,
+    ) -> Result<Self, BusPlanError> {
+        Self::for_cycle_with(drives, sensor, PdoLengths::default(), bitrate, period_us)
+    }
+
+    /// [`BusPlan::for_cycle`] with the PDO lengths of the mappings target-rt writes (a drive
+    /// profile file changes them).
+    pub fn for_cycle_with(
+        drives: &[u8],
+        sensor: Option<u8>,
+        lengths: PdoLengths,
         bitrate: u32,
         period_us: u64,
     ) -> Result<Self, BusPlanError> {
@@ -74,12 +108,15 @@ impl BusPlan {
         let mut frames: Vec<CanFrame> = Vec::with_capacity(2 * drives.len() + 2);
         for &d in drives {
             let d = node_ok(d)?;
-            frames.push(std_frame(cob::RPDO_BASE[0] + d, DriveRpdo1::LEN)?);
-            frames.push(std_frame(cob::TPDO_BASE[0] + d, 8)?);
+            frames.push(std_frame(cob::RPDO_BASE[0] + d, lengths.drive_rpdo)?);
+            frames.push(std_frame(cob::TPDO_BASE[0] + d, lengths.drive_tpdo)?);
         }
         frames.push(std_frame(cob::SYNC, 1)?);
         if let Some(s) = sensor {
-            frames.push(std_frame(cob::TPDO_BASE[0] + node_ok(s)?, 8)?);
+            frames.push(std_frame(
+                cob::TPDO_BASE[0] + node_ok(s)?,
+                lengths.sensor_tpdo,
+            )?);
         }
         let bits: u64 = frames
             .iter()
@@ -140,6 +177,24 @@ fn std_frame(id: u16, len: usize) -> Result<CanFrame, BusPlanError> {
 
 #[cfg(test)]
 mod tests {
+
+    #[test]
+    fn profile_lengths_change_the_plan() {
+        let d = BusPlan::for_cycle(&[1, 2], Some(0x10), 1_000_000, 1000).unwrap();
+        let same =
+            BusPlan::for_cycle_with(&[1, 2], Some(0x10), PdoLengths::default(), 1_000_000, 1000)
+                .unwrap();
+        assert_eq!(d, same);
+        let vendor = PdoLengths {
+            drive_rpdo: 7,
+            drive_tpdo: 6,
+            sensor_tpdo: 6,
+        };
+        let v = BusPlan::for_cycle_with(&[1, 2], Some(0x10), vendor, 1_000_000, 1000).unwrap();
+        assert_eq!(v.frames, d.frames);
+        assert!(v.bits != d.bits);
+    }
+
     use super::*;
 
     // Hand-computed classic standard frames, worst case: 47 + 8n bits + (34 + 8n - 1) / 4 stuff.

@@ -404,7 +404,19 @@ fn real_main() -> Result<i32> {
         canopen,
     };
     // Checked before the run: a cycle whose frames do not fit the period cannot keep it.
-    let plan = target_rt::busplan::BusPlan::for_cycle(&drives, sensor, cli.bitrate, cli.period_us)?;
+    let c = &opts.canopen;
+    let lengths = target_rt::busplan::PdoLengths {
+        drive_rpdo: target_rt::master::drive_rpdo1(&c.drive_profile, c.mode).byte_len(),
+        drive_tpdo: c.drive_profile.tpdo1.byte_len(),
+        sensor_tpdo: c.sensor_profile.tpdo1.map_or(8, |m| m.byte_len()),
+    };
+    let plan = target_rt::busplan::BusPlan::for_cycle_with(
+        &drives,
+        sensor,
+        lengths,
+        cli.bitrate,
+        cli.period_us,
+    )?;
     if let Some(w) = plan.warning() {
         eprintln!("target-rt: warning: {w}");
     }

@@ -845,7 +845,7 @@ impl SdoStep {
 
 /// The RPDO1 mapping written: the profile's, or for CSP / CSV (when the profile keeps the
 /// default torque mapping) controlword, the target of the mode (32 bit), mode.
-fn drive_rpdo1(p: &DriveProfile, mode: ModeOfOperation) -> PdoMap {
+pub fn drive_rpdo1(p: &DriveProfile, mode: ModeOfOperation) -> PdoMap {
     let target = match mode {
         ModeOfOperation::CyclicSyncPosition => 0x607A,
         ModeOfOperation::CyclicSyncVelocity => 0x60FF,
