@@ -16,7 +16,12 @@
 //!   lost node, bring-up failure, run phase never reached, feedback loss above
 //!   `max_feedback_loss_rate`, error); 3 signal but the quick stop was cut short or timed out;
 //!   128 + signal (130 SIGINT, 143 SIGTERM) signal with a completed controlled stop.
-//! - **Bring-up** writes to every drive and reads back (a mismatch refuses the enable):
+//! - **Bring-up** maps every drive's TPDO1 / RPDO1 the CiA 301 way after the NMT reset and
+//!   decodes by the mapping read back, takes the units from the drive (0x608F / 0x6091 /
+//!   0x6092 / 0x6075 / 0x6076, or the drive profile file), checks the mode against 0x6502 and
+//!   0x6061, sets 0x1019 / 0x60C2, and refuses before enable naming node, object and abort code
+//!   (every failing node is listed); see docs/canopen.md. It
+//!   writes to every drive and reads back (a mismatch refuses the enable):
 //!   0x1016:1 = (0x7F << 16) | `consumer_time_ms` (60), 0x6007 = `abort_connection_option` (3),
 //!   0x1006 = the period in us (or `comm_cycle_period_us`), 0x2120 (SYNC timeout, the plant's
 //!   manufacturer object) = `sync_timeout_periods` (12) periods in us, 0x1400:5 =

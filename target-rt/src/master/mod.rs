@@ -3272,6 +3272,8 @@ mod tests {
         twin: bool,
         /// Heartbeat period of the nodes (us of the bench's time); 0 = none.
         hb_every_us: u64,
+        /// The master's wall clock runs at bench time / this (0: not set).
+        wall_div: u64,
         pending: Vec<CanFrame>,
         sent: Vec<CanFrame>,
     }
@@ -3313,6 +3315,7 @@ mod tests {
                 operational: false,
                 twin: false,
                 hb_every_us: 100_000,
+                wall_div: 0,
                 pending: Vec::new(),
                 sent: Vec::new(),
             }
@@ -3418,6 +3421,9 @@ mod tests {
         fn cycle(&mut self) {
             self.now_us += 1000;
             let now = self.now_us;
+            if self.wall_div > 0 {
+                self.m.set_wall_clock_us(now / self.wall_div);
+            }
             if !self.silent && self.hb_every_us > 0 && now.is_multiple_of(self.hb_every_us) {
                 let state = if self.operational { 0x05 } else { 0x7F };
                 for node in [1u16, 2, 0x10] {
@@ -3970,6 +3976,49 @@ mod tests {
         assert_eq!(&buf[..len], &[0x0F, 0, 0xFE, 0xFF, 0xFF, 0xFF, 8]);
         let u = DriveUnits::default();
         assert_eq!(u.motor_rad_to_units(2.0 * std::f64::consts::PI), 10_000);
+    }
+
+    /// Lockstep twice as fast as the wall clock: a drive's heartbeats every 100 ms of wall time
+    /// come every 200 cycles. On the cycle clock that is a time-base mismatch; with
+    /// `heartbeat_wall_clock` they are on time, and a real silence is still a lost node.
+    #[test]
+    fn wall_clock_heartbeat_supervision_in_lockstep() {
+        let cfg = MasterConfig {
+            timing: Some(TimingConfig {
+                lockstep: true,
+                period_us: 1000,
+            }),
+            ..MasterConfig::default()
+        };
+        let mut b = Bench::new(cfg.clone());
+        b.hb_every_us = 200_000;
+        b.run_until(Phase::Run, 300);
+        b.run_until(Phase::Stopped, 1500);
+        assert!(matches!(
+            b.m.stop_reason(),
+            Some(StopReason::ConfigMismatch {
+                what: ConfigItem::HeartbeatTimeBase,
+                ..
+            })
+        ));
+        let mut b = Bench::new(MasterConfig {
+            heartbeat_wall_clock: true,
+            ..cfg
+        });
+        b.hb_every_us = 200_000;
+        b.wall_div = 2;
+        b.run_until(Phase::Run, 300);
+        for _ in 0..3000 {
+            b.cycle();
+        }
+        assert_eq!(b.m.phase(), Phase::Run, "{:?}", b.m.stop_reason());
+        b.hb_every_us = 0;
+        b.run_until(Phase::Stopped, 1500);
+        assert!(
+            matches!(b.m.stop_reason(), Some(StopReason::HeartbeatLost { .. })),
+            "{:?}",
+            b.m.stop_reason()
+        );
     }
 
     #[test]
