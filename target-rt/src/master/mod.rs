@@ -3421,8 +3421,8 @@ mod tests {
         fn cycle(&mut self) {
             self.now_us += 1000;
             let now = self.now_us;
-            if self.wall_div > 0 {
-                self.m.set_wall_clock_us(now / self.wall_div);
+            if let Some(wall) = now.checked_div(self.wall_div) {
+                self.m.set_wall_clock_us(wall);
             }
             if !self.silent && self.hb_every_us > 0 && now.is_multiple_of(self.hb_every_us) {
                 let state = if self.operational { 0x05 } else { 0x7F };
