@@ -1232,7 +1232,18 @@ impl NodeLink {
                 Some(map) => {
                     pdo_sequence(&mut add, 0x1800, 0x1A00, 0x180 + u32::from(n16), map, true)
                 }
-                None => read_back(&mut add, 0x1800, 0x1A00),
+                None => {
+                    read_back(&mut add, 0x1800, 0x1A00);
+                    // Every SYNC (an event-driven sensor would answer when it likes); a sensor
+                    // that refuses keeps its own type (a warning).
+                    add(SdoStep::Write {
+                        index: 0x1800,
+                        sub: 2,
+                        value: [1, 0, 0, 0],
+                        len: 1,
+                        optional: Need::BestEffort,
+                    });
+                }
             }
             add(SdoStep::Check(Check::SensorMap));
             for index in [0x6131, 0x6132] {
