@@ -132,6 +132,7 @@ def test_warning_emcy_after_enable_is_logged_not_a_fault(target_bin, spawn, tmp_
     assert x.warned
     w = " ".join(rep["warnings"])
     assert "node 1: EMCY 0x3220" in w and "is a warning" in w, w
+    assert "node 1: statusword warning (0x6041 bit 7) set 1 time(s)" in w, w
 
 
 def test_slow_enable_is_refused_by_default_and_runs_with_a_longer_timeout(

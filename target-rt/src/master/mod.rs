@@ -1077,6 +1077,10 @@ struct NodeLink {
     target_velocity: i32,
     /// [`Master::set_command`] was called since the last RPDO.
     command_set: bool,
+    /// Rising edges of statusword bit 7 (warning) while enabled, and the cycle of the first.
+    sw_warnings: u32,
+    sw_warning_first: Option<u64>,
+    sw_warning_prev: bool,
 }
 
 impl NodeLink {
@@ -1371,6 +1375,9 @@ impl NodeLink {
             target_position: 0,
             target_velocity: 0,
             command_set: false,
+            sw_warnings: 0,
+            sw_warning_first: None,
+            sw_warning_prev: false,
         }
     }
 
@@ -2942,8 +2949,18 @@ impl Master {
         }
         // Next controlwords.
         let mut all_enabled = true;
+        let cycle = self.cycle;
         for n in self.nodes.iter_mut().filter(|n| n.is_drive) {
             let sw = n.feedback.map_or(0, |f| f.statusword);
+            // Statusword bit 7: a warning (the drive stays enabled): counted and reported.
+            let warning = n.fresh && sw & 0x80 != 0;
+            if warning && !n.sw_warning_prev && self.phase == Phase::Run {
+                n.sw_warnings += 1;
+                n.sw_warning_first.get_or_insert(cycle);
+            }
+            if n.fresh {
+                n.sw_warning_prev = warning;
+            }
             n.command.controlword = n.sequencer.next(sw);
             if PowerState::from_statusword(sw) != Some(PowerState::OperationEnabled) {
                 all_enabled = false;
@@ -3152,6 +3169,14 @@ impl Master {
                     }
                 });
             }
+        }
+        for n in self.nodes.iter().filter(|n| n.sw_warnings > 0) {
+            w.push(format!(
+                "node {}: statusword warning (0x6041 bit 7) set {} time(s) while running, first at cycle {}",
+                n.node,
+                n.sw_warnings,
+                n.sw_warning_first.unwrap_or(0)
+            ));
         }
         let logged = self.emcy_logged.min(EMCY_LOG);
         for k in self.emcy_logged - logged..self.emcy_logged {
