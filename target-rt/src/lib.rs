@@ -16,7 +16,12 @@
 //!   lost node, bring-up failure, run phase never reached, feedback loss above
 //!   `max_feedback_loss_rate`, error); 3 signal but the quick stop was cut short or timed out;
 //!   128 + signal (130 SIGINT, 143 SIGTERM) signal with a completed controlled stop.
-//! - **Bring-up** writes to every drive and reads back (a mismatch refuses the enable):
+//! - **Bring-up** maps every drive's TPDO1 / RPDO1 the CiA 301 way after the NMT reset and
+//!   decodes by the mapping read back, takes the units from the drive (0x608F / 0x6091 /
+//!   0x6092 / 0x6075 / 0x6076, or the drive profile file), checks the mode against 0x6502 and
+//!   0x6061, sets 0x1019 / 0x60C2, and refuses before enable naming node, object and abort code
+//!   (every failing node is listed); see docs/canopen.md. It
+//!   writes to every drive and reads back (a mismatch refuses the enable):
 //!   0x1016:1 = (0x7F << 16) | `consumer_time_ms` (60), 0x6007 = `abort_connection_option` (3),
 //!   0x1006 = the period in us (or `comm_cycle_period_us`), 0x2120 (SYNC timeout, the plant's
 //!   manufacturer object) = `sync_timeout_periods` (12) periods in us, 0x1400:5 =
@@ -109,6 +114,8 @@ pub struct RunOptions {
     pub params: AppParams,
     /// A controller FMU instead of the built-in controller (`--controller-fmu`, feature `fmu`).
     pub controller_fmu: Option<ControllerFmuOptions>,
+    /// Node ids, bring-up timeouts, drive profile (the CANopen setup of the bench).
+    pub canopen: CanOpenSetup,
 }
 
 /// The controller FMU and its mapping file.
@@ -155,6 +162,57 @@ pub fn build_controller(
     }
 }
 
+/// How the bench's CANopen nodes are set up (startup flags; docs/canopen.md).
+#[derive(Debug, Clone)]
+pub struct CanOpenSetup {
+    /// Drive node ids, one per axis; `None`: 1, 2, 3 for the axes.
+    pub drive_nodes: Option<Vec<u8>>,
+    /// Force sensor node id; `None`: no sensor.
+    pub sensor_node: Option<u8>,
+    pub boot_timeout_us: u64,
+    pub enable_timeout_us: u64,
+    pub sdo_timeout_us: u64,
+    /// Heartbeats supervised on the wall clock (real drives in lockstep).
+    pub heartbeat_wall_clock: bool,
+    pub drive_profile: master::DriveProfile,
+    pub sensor_profile: master::SensorProfile,
+    /// See [`MasterConfig::emcy_fault_classes`].
+    pub emcy_fault_classes: u16,
+    /// See [`MasterConfig::sync_counter_overflow`].
+    pub sync_counter_overflow: u8,
+    /// Mode written to 0x6060 (CST unless a controller commands position / velocity).
+    pub mode: rig_cia402::ModeOfOperation,
+}
+
+impl Default for CanOpenSetup {
+    fn default() -> Self {
+        let m = MasterConfig::default();
+        Self {
+            drive_nodes: None,
+            sensor_node: m.sensor,
+            boot_timeout_us: m.boot_timeout_us,
+            enable_timeout_us: m.enable_timeout_us,
+            sdo_timeout_us: m.sdo_timeout_us,
+            heartbeat_wall_clock: m.heartbeat_wall_clock,
+            drive_profile: m.drive_profile,
+            sensor_profile: m.sensor_profile,
+            emcy_fault_classes: m.emcy_fault_classes,
+            sync_counter_overflow: m.sync_counter_overflow,
+            mode: m.mode,
+        }
+    }
+}
+
+impl CanOpenSetup {
+    /// The drive node ids for `axes` axes.
+    pub fn drives(&self, axes: usize) -> Vec<u8> {
+        match &self.drive_nodes {
+            Some(v) => v.iter().copied().take(axes.min(3)).collect(),
+            None => rig_profile::DRIVE_NODES[..axes.min(3)].to_vec(),
+        }
+    }
+}
+
 impl RunOptions {
     /// Defaults for `url`: realtime, 1 ms, unbounded, two axes, no RT priority, no capture.
     /// Code that builds options should start from here so that new fields get defaults.
@@ -170,6 +228,7 @@ impl RunOptions {
             capture: None,
             params: AppParams::default(),
             controller_fmu: None,
+            canopen: CanOpenSetup::default(),
         }
     }
 }
@@ -343,6 +402,7 @@ fn run_with_stop<S: runner::StopFlag + Send + Sync + 'static>(
         outcome: String::new(),
         stop_message: stop_reason.map(|r| r.to_string()),
         reached_run: master.reached_run(),
+        nmt_start_cycle: master.nmt_start_cycle(),
         late_feedback: master.late_feedback(),
         feedback_loss_rate,
         max_feedback_loss_rate: safety.max_feedback_loss_rate,
@@ -407,8 +467,19 @@ pub fn master_config(
     feedback_loss_cycles: u32,
     safety: &app::SafetyParams,
 ) -> MasterConfig {
+    let c = &opts.canopen;
     MasterConfig {
-        drives: rig_profile::DRIVE_NODES[..opts.axes.min(3)].to_vec(),
+        drives: c.drives(opts.axes),
+        sensor: c.sensor_node,
+        boot_timeout_us: c.boot_timeout_us,
+        enable_timeout_us: c.enable_timeout_us,
+        sdo_timeout_us: c.sdo_timeout_us,
+        heartbeat_wall_clock: c.heartbeat_wall_clock,
+        drive_profile: c.drive_profile,
+        sensor_profile: c.sensor_profile,
+        emcy_fault_classes: c.emcy_fault_classes,
+        sync_counter_overflow: c.sync_counter_overflow,
+        mode: c.mode,
         feedback_loss_cycles,
         consumer_time_ms: safety.consumer_time_ms,
         abort_connection_option: safety.abort_connection_option,

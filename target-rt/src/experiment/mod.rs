@@ -200,6 +200,7 @@ fn two_process_run(
             capture: Some(capture_path.clone()),
             params,
             controller_fmu: None,
+            canopen: Default::default(),
         },
         Arc::new(AtomicBool::new(false)),
         telemetry,
