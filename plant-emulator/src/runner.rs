@@ -149,11 +149,10 @@ pub struct LoopStats {
     pub wall_time_s: f64,
 }
 
+// One batch per call (one `sendmmsg` on the UDP bus); nothing to do for an empty outbox.
 fn send_all<B: CanBus + ?Sized>(bus: &mut B, out: &Outbox, errors: &mut u64) {
-    for f in out.iter() {
-        if bus.send(f).is_err() {
-            *errors += 1;
-        }
+    if !out.is_empty() {
+        *errors += bus.send_outbox(out);
     }
 }
 

@@ -125,11 +125,10 @@ impl StopFlag for std::sync::atomic::AtomicBool {
     }
 }
 
+// One batch per call (one `sendmmsg` on the UDP bus); nothing to do for an empty outbox.
 fn send_all<B: CanBus>(bus: &mut B, out: &Outbox, errors: &mut u64) {
-    for f in out.iter() {
-        if bus.send(f).is_err() {
-            *errors += 1;
-        }
+    if !out.is_empty() {
+        *errors += bus.send_outbox(out);
     }
 }
 

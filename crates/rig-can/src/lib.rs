@@ -18,7 +18,7 @@ pub mod url;
 pub use busload::{frame_bits_worst_case, frame_time_ns, BusLoadMeter};
 pub use frame::{CanFrame, ReceivedFrame};
 pub use memory::{MemoryHub, MemoryPort};
-pub use outbox::Outbox;
+pub use outbox::{Outbox, OUTBOX_CAPACITY};
 pub use udp::{UdpConfig, UdpMulticastBus};
 pub use url::{open_bus, BusUrl};
 
@@ -60,6 +60,19 @@ pub trait CanBus: Send {
     /// Sends one frame. Validates it first; never blocks for long. RT-safe for every backend.
     fn send(&mut self, frame: &CanFrame) -> Result<(), BusError>;
 
+    /// Sends every frame of `out` in order and returns how many could not be sent (each one
+    /// that failed is skipped, the rest still go out, as with [`CanBus::send`] one by one).
+    /// Backends may hand the whole batch to the kernel in one system call. RT-safe.
+    fn send_outbox(&mut self, out: &Outbox) -> u64 {
+        let mut failed = 0;
+        for f in out.iter() {
+            if self.send(f).is_err() {
+                failed += 1;
+            }
+        }
+        failed
+    }
+
     /// Returns the next received frame, if one is waiting. Never blocks. RT-safe.
     /// Undecodable input is counted in [`BusStats::rx_rejected`] and skipped, never an error.
     fn try_recv(&mut self) -> Result<Option<ReceivedFrame>, BusError>;
@@ -77,6 +90,9 @@ pub trait CanBus: Send {
 impl<B: CanBus + ?Sized> CanBus for Box<B> {
     fn send(&mut self, frame: &CanFrame) -> Result<(), BusError> {
         (**self).send(frame)
+    }
+    fn send_outbox(&mut self, out: &Outbox) -> u64 {
+        (**self).send_outbox(out)
     }
     fn try_recv(&mut self) -> Result<Option<ReceivedFrame>, BusError> {
         (**self).try_recv()

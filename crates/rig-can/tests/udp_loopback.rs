@@ -159,3 +159,64 @@ fn ipv6_loopback_bus_when_the_host_supports_it() {
         .is_none());
     assert_eq!(a.stats().rx_echo_dropped, 1);
 }
+
+#[test]
+fn the_kernel_drops_own_echoes_but_not_a_peer_on_the_same_port_of_another_address() {
+    let port = 47_308;
+    let (mut a, mut b) = pair(port);
+    assert!(
+        a.kernel_echo_filter(),
+        "the socket filter should attach on Linux"
+    );
+    for i in 0..20u8 {
+        a.send(&CanFrame::new(0x100 + u16::from(i), &[i]).unwrap())
+            .unwrap();
+    }
+    for i in 0..20u8 {
+        let got = b.recv_timeout(WAIT).unwrap().unwrap();
+        assert_eq!(got.frame.data(), &[i]);
+    }
+    assert!(a
+        .recv_timeout(Duration::from_millis(100))
+        .unwrap()
+        .is_none());
+    // None of the 20 reached a's process: the kernel dropped them.
+    assert_eq!(a.echoes_received(), 0);
+    assert_eq!(a.stats().rx_echo_dropped, 20);
+    // Same source port as a's send socket, other address: not an echo, so a receives it.
+    let own = a.local_send_addr();
+    let s = socket2::Socket::new(socket2::Domain::IPV4, socket2::Type::DGRAM, None).unwrap();
+    s.set_multicast_if_v4(&Ipv4Addr::LOCALHOST).unwrap();
+    s.set_multicast_ttl_v4(0).unwrap();
+    s.bind(&SocketAddr::from((Ipv4Addr::new(127, 0, 0, 2), own.port())).into())
+        .unwrap();
+    let mut buf = [0u8; codec::MAX_ENCODED_LEN];
+    let f = CanFrame::new(0x55, &[5]).unwrap();
+    let n = codec::encode(&f, 0.0, &mut buf).unwrap();
+    let dest: socket2::SockAddr = SocketAddr::from((Ipv4Addr::new(239, 74, 163, 2), port)).into();
+    s.send_to(&buf[..n], &dest).unwrap();
+    assert_eq!(a.recv_timeout(WAIT).unwrap().unwrap().frame, f);
+}
+
+#[test]
+fn send_outbox_sends_a_batch_in_order_in_one_go() {
+    let (mut a, mut b) = pair(47_309);
+    let mut out = rig_can::Outbox::default();
+    for i in 0..40u16 {
+        out.push(CanFrame::new(0x200 + i, &[i as u8; 8]).unwrap());
+    }
+    out.push(CanFrame::new_extended(0x1FFF_FFFF, &[1]).unwrap());
+    let failed = a.send_outbox(&out);
+    assert_eq!(failed, 0);
+    assert_eq!(a.stats().tx_frames, 41);
+    for i in 0..40u16 {
+        let got = b.recv_timeout(WAIT).unwrap().unwrap();
+        assert_eq!(got.frame.id(), u32::from(0x200 + i));
+    }
+    assert_eq!(
+        b.recv_timeout(WAIT).unwrap().unwrap().frame.id(),
+        0x1FFF_FFFF
+    );
+    assert!(b.recv_timeout(Duration::from_millis(50)).unwrap().is_none());
+    assert_eq!(b.stats().rx_frames, 41);
+}

@@ -9,7 +9,13 @@
 //! `SO_REUSEPORT`, so several processes (ours and python-can) share the port; the send socket is
 //! bound to an ephemeral port on the interface address. Multicast loop hands our own datagrams
 //! back to the receive socket; they are recognised by their source address (that of the send
-//! socket: python-can peers send from the bus port instead) and dropped.
+//! socket: python-can peers send from the bus port instead) and dropped, by the kernel where it
+//! can (a classic BPF socket filter on the receive socket matching that source address and
+//! port, so an own frame costs no receive call and no wake-up), else here.
+//!
+//! System calls are batched: [`CanBus::send_outbox`] hands a cycle's frames to the kernel in
+//! one `sendmmsg`, and the receive side reads up to [`RX_BATCH`] datagrams per `recvmmsg`,
+//! so that a burst (SYNC plus all TPDOs) costs one wake-up and one read.
 
 pub mod codec;
 
@@ -19,7 +25,7 @@ use std::time::Duration;
 
 use socket2::{Domain, Protocol, SockAddr, Socket, Type};
 
-use crate::{BusError, BusStats, CanBus, CanFrame, ReceivedFrame};
+use crate::{BusError, BusStats, CanBus, CanFrame, Outbox, ReceivedFrame, OUTBOX_CAPACITY};
 
 /// python-can's default IPv4 group.
 pub const DEFAULT_GROUP_V4: Ipv4Addr = Ipv4Addr::new(239, 74, 163, 2);
@@ -33,6 +39,9 @@ pub const DEFAULT_PORT: u16 = 43113;
 /// Receive buffer: python-can reads up to 4096 bytes; any valid frame needs at most
 /// [`codec::MAX_ENCODED_LEN`].
 const RX_BUF_LEN: usize = 4096;
+
+/// Datagrams read per `recvmmsg` at most.
+pub const RX_BATCH: usize = 16;
 
 /// Where a [`UdpMulticastBus`] lives.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
@@ -96,7 +105,18 @@ pub struct UdpMulticastBus {
     tx_local: SocketAddr,
     dest: SocketAddr,
     stats: BusStats,
-    rx_buf: Box<[u8; RX_BUF_LEN]>,
+    /// `RX_BATCH` receive buffers of `RX_BUF_LEN` bytes, back to back.
+    rx_bufs: Box<[u8]>,
+    /// Frames read by the last `recvmmsg` and not yet returned: `rx_pending[rx_next..rx_len]`.
+    rx_pending: Box<[Option<ReceivedFrame>; RX_BATCH]>,
+    rx_next: usize,
+    rx_len: usize,
+    /// `OUTBOX_CAPACITY` encode buffers of `codec::MAX_ENCODED_LEN` bytes for `sendmmsg`.
+    tx_bufs: Box<[u8]>,
+    /// True when the kernel drops our own looped-back datagrams (socket filter attached).
+    kernel_echo_filter: bool,
+    /// Own datagrams that still reached this process (0 with the kernel filter).
+    echoes_received: u64,
 }
 
 impl core::fmt::Debug for UdpMulticastBus {
@@ -142,6 +162,8 @@ impl UdpMulticastBus {
         let tx_local = tx
             .local_addr()
             .map_err(ctx("local address of the send socket"))?;
+        // Best effort: without the filter the echo is dropped below, as before.
+        let kernel_echo_filter = attach_echo_filter(&rx, tx_local).is_ok();
         Ok(Self {
             config: *config,
             rx,
@@ -149,8 +171,98 @@ impl UdpMulticastBus {
             tx_local,
             dest,
             stats: BusStats::default(),
-            rx_buf: Box::new([0u8; RX_BUF_LEN]),
+            rx_bufs: vec![0u8; RX_BATCH * RX_BUF_LEN].into_boxed_slice(),
+            rx_pending: Box::new([None; RX_BATCH]),
+            rx_next: 0,
+            rx_len: 0,
+            tx_bufs: vec![0u8; OUTBOX_CAPACITY * codec::MAX_ENCODED_LEN].into_boxed_slice(),
+            kernel_echo_filter,
+            echoes_received: 0,
         })
+    }
+
+    /// True when the kernel drops this node's own looped-back datagrams before they are queued
+    /// (a socket filter on the receive socket), so that they cost no receive call.
+    pub fn kernel_echo_filter(&self) -> bool {
+        self.kernel_echo_filter
+    }
+
+    /// Own datagrams that reached this process and were dropped here (0 while the kernel
+    /// filter works).
+    pub fn echoes_received(&self) -> u64 {
+        self.echoes_received
+    }
+
+    /// Reads one batch of datagrams (non-blocking) into `rx_pending`. Returns false when the
+    /// socket had nothing. RT-safe (one `recvmmsg`, no allocation).
+    fn fill(&mut self) -> Result<bool, BusError> {
+        // SAFETY (all zeroed structs below): plain C structs for which all-zero is valid.
+        let mut addrs: [libc::sockaddr_storage; RX_BATCH] = unsafe { std::mem::zeroed() };
+        let mut iovs: [libc::iovec; RX_BATCH] = unsafe { std::mem::zeroed() };
+        let mut msgs: [libc::mmsghdr; RX_BATCH] = unsafe { std::mem::zeroed() };
+        for (i, chunk) in self.rx_bufs.chunks_exact_mut(RX_BUF_LEN).enumerate() {
+            iovs[i].iov_base = chunk.as_mut_ptr().cast();
+            iovs[i].iov_len = RX_BUF_LEN;
+        }
+        for i in 0..RX_BATCH {
+            msgs[i].msg_hdr.msg_name = (&mut addrs[i] as *mut libc::sockaddr_storage).cast();
+            msgs[i].msg_hdr.msg_namelen =
+                std::mem::size_of::<libc::sockaddr_storage>() as libc::socklen_t;
+            msgs[i].msg_hdr.msg_iov = &mut iovs[i];
+            msgs[i].msg_hdr.msg_iovlen = 1;
+        }
+        let n = loop {
+            // SAFETY: `msgs` points at RX_BATCH valid headers whose buffers and address
+            // storage live until the call returns; no timeout.
+            let rc = unsafe {
+                libc::recvmmsg(
+                    self.rx.as_raw_fd(),
+                    msgs.as_mut_ptr(),
+                    RX_BATCH as libc::c_uint,
+                    libc::MSG_DONTWAIT,
+                    std::ptr::null_mut(),
+                )
+            };
+            if rc >= 0 {
+                break rc as usize;
+            }
+            let e = std::io::Error::last_os_error();
+            match e.kind() {
+                std::io::ErrorKind::WouldBlock => return Ok(false),
+                std::io::ErrorKind::Interrupted => continue,
+                _ => return Err(BusError::Io(e)),
+            }
+        };
+        let timestamp_ns = crate::monotonic_ns();
+        self.rx_next = 0;
+        self.rx_len = 0;
+        for i in 0..n.min(RX_BATCH) {
+            let len = msgs[i].msg_len as usize;
+            // SAFETY: the kernel wrote a socket address of `msg_namelen` bytes into `addrs[i]`.
+            let src = unsafe { SockAddr::new(addrs[i], msgs[i].msg_hdr.msg_namelen) }.as_socket();
+            if src == Some(self.tx_local) {
+                self.stats.rx_echo_dropped += 1;
+                self.echoes_received += 1;
+                continue;
+            }
+            // A datagram that filled the buffer was probably truncated.
+            if len >= RX_BUF_LEN || msgs[i].msg_hdr.msg_flags & libc::MSG_TRUNC != 0 {
+                self.stats.rx_rejected += 1;
+                continue;
+            }
+            let bytes = &self.rx_bufs[i * RX_BUF_LEN..i * RX_BUF_LEN + len];
+            match codec::decode(bytes) {
+                Ok(frame) => {
+                    self.rx_pending[self.rx_len] = Some(ReceivedFrame {
+                        frame,
+                        timestamp_ns,
+                    });
+                    self.rx_len += 1;
+                }
+                Err(_) => self.stats.rx_rejected += 1,
+            }
+        }
+        Ok(true)
     }
 
     /// The configuration this bus was opened with.
@@ -201,6 +313,76 @@ fn open_v4(
         .map_err(ctx("binding the send socket"))?;
     tx.set_nonblocking(true).map_err(ctx("O_NONBLOCK"))?;
     Ok((rx, tx))
+}
+
+/// Attaches a classic BPF filter to the receive socket that drops datagrams from `own` (the
+/// send socket's address and port) and accepts everything else. For a UDP socket the filter
+/// sees the packet from the UDP header on (offset 0: source port); the IP header is reached
+/// through `SKF_NET_OFF`. Not RT-safe (startup only).
+fn attach_echo_filter(rx: &impl AsRawFd, own: SocketAddr) -> std::io::Result<()> {
+    const SKF_NET_OFF: u32 = (-0x100000i32) as u32;
+    const LD_H_ABS: u16 = (libc::BPF_LD | libc::BPF_H | libc::BPF_ABS) as u16;
+    const LD_W_ABS: u16 = (libc::BPF_LD | libc::BPF_W | libc::BPF_ABS) as u16;
+    const JEQ_K: u16 = (libc::BPF_JMP | libc::BPF_JEQ | libc::BPF_K) as u16;
+    const RET_K: u16 = (libc::BPF_RET | libc::BPF_K) as u16;
+    let op = |code: u16, jt: u8, jf: u8, k: u32| libc::sock_filter { code, jt, jf, k };
+    // The source address as 32-bit words at their offsets in the IP header.
+    let mut words: [(u32, u32); 4] = [(0, 0); 4];
+    let n_words = match own.ip() {
+        IpAddr::V4(a) => {
+            words[0] = (12, u32::from(a));
+            1
+        }
+        IpAddr::V6(a) => {
+            let o = a.octets();
+            for (i, w) in words.iter_mut().enumerate() {
+                let b = [o[4 * i], o[4 * i + 1], o[4 * i + 2], o[4 * i + 3]];
+                *w = (8 + 4 * i as u32, u32::from_be_bytes(b));
+            }
+            4
+        }
+    };
+    // Program: port == own? then every address word == own? then drop; else accept.
+    let mut prog = [op(0, 0, 0, 0); 12];
+    let mut n = 0;
+    let total = 2 + 2 * n_words + 2; // port load+cmp, word load+cmp each, two returns
+    let accept_at = total - 1;
+    let mut push = |f: libc::sock_filter, n: &mut usize| {
+        prog[*n] = f;
+        *n += 1;
+    };
+    push(op(LD_H_ABS, 0, 0, 0), &mut n);
+    let jf = (accept_at - n - 1) as u8;
+    push(op(JEQ_K, 0, jf, u32::from(own.port())), &mut n);
+    for &(off, val) in &words[..n_words] {
+        push(op(LD_W_ABS, 0, 0, SKF_NET_OFF.wrapping_add(off)), &mut n);
+        let jf = (accept_at - n - 1) as u8;
+        push(op(JEQ_K, 0, jf, val), &mut n);
+    }
+    // All matched: our own datagram.
+    push(op(RET_K, 0, 0, 0), &mut n);
+    push(op(RET_K, 0, 0, u32::MAX), &mut n);
+    debug_assert_eq!(n, total);
+    let fprog = libc::sock_fprog {
+        len: n as u16,
+        filter: prog.as_mut_ptr(),
+    };
+    // SAFETY: `fprog` points at `n` valid instructions that outlive the call (the kernel
+    // copies them).
+    let rc = unsafe {
+        libc::setsockopt(
+            rx.as_raw_fd(),
+            libc::SOL_SOCKET,
+            libc::SO_ATTACH_FILTER,
+            (&fprog as *const libc::sock_fprog).cast(),
+            std::mem::size_of::<libc::sock_fprog>() as libc::socklen_t,
+        )
+    };
+    if rc == 0 {
+        Ok(())
+    } else {
+        Err(std::io::Error::last_os_error())
+    }
 }
 
 fn loopback_ifindex() -> Result<u32, BusError> {
@@ -265,37 +447,85 @@ impl CanBus for UdpMulticastBus {
             }
         }
         self.stats.tx_frames += 1;
+        if self.kernel_echo_filter {
+            // Multicast loop hands it back; the kernel filter drops it before it is queued.
+            self.stats.rx_echo_dropped += 1;
+        }
         Ok(())
     }
 
-    /// Reads datagrams until a valid frame from another node or an empty queue. RT-safe.
+    /// Encodes every frame (invalid ones are counted as failed and skipped) and sends them in
+    /// order with `sendmmsg`: one system call for a whole cycle. RT-safe (preallocated
+    /// buffers; non-blocking socket).
+    fn send_outbox(&mut self, out: &Outbox) -> u64 {
+        const L: usize = codec::MAX_ENCODED_LEN;
+        let mut failed = 0u64;
+        let ts = wall_clock_s();
+        // SAFETY: plain C structs for which all-zero is valid.
+        let mut iovs: [libc::iovec; OUTBOX_CAPACITY] = unsafe { std::mem::zeroed() };
+        let mut msgs: [libc::mmsghdr; OUTBOX_CAPACITY] = unsafe { std::mem::zeroed() };
+        let mut count = 0usize;
+        for f in out.iter().take(OUTBOX_CAPACITY) {
+            let buf = &mut self.tx_bufs[count * L..(count + 1) * L];
+            match codec::encode(f, ts, buf) {
+                Ok(n) => {
+                    iovs[count].iov_base = buf.as_mut_ptr().cast();
+                    iovs[count].iov_len = n;
+                    count += 1;
+                }
+                Err(_) => failed += 1,
+            }
+        }
+        for i in 0..count {
+            msgs[i].msg_hdr.msg_iov = &mut iovs[i];
+            msgs[i].msg_hdr.msg_iovlen = 1;
+        }
+        let mut next = 0usize;
+        while next < count {
+            // SAFETY: `msgs[next..count]` are valid headers (connected socket: no address)
+            // whose buffers live until the call returns.
+            let rc = unsafe {
+                libc::sendmmsg(
+                    self.tx.as_raw_fd(),
+                    msgs[next..].as_mut_ptr(),
+                    (count - next) as libc::c_uint,
+                    0,
+                )
+            };
+            if rc > 0 {
+                next += rc as usize;
+                self.stats.tx_frames += rc as u64;
+                if self.kernel_echo_filter {
+                    self.stats.rx_echo_dropped += rc as u64;
+                }
+                continue;
+            }
+            let e = std::io::Error::last_os_error();
+            if rc < 0 && e.kind() == std::io::ErrorKind::Interrupted {
+                continue;
+            }
+            // The first of the rest failed (e.g. a full send queue): skip it, as `send` would.
+            failed += 1;
+            next += 1;
+        }
+        failed
+    }
+
+    /// Returns a frame read earlier or reads datagrams (up to [`RX_BATCH`] per call) until a
+    /// valid frame from another node or an empty queue. RT-safe.
     fn try_recv(&mut self) -> Result<Option<ReceivedFrame>, BusError> {
         loop {
-            let (n, src) = match self.rx.recv_from(&mut self.rx_buf[..]) {
-                Ok(v) => v,
-                Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => return Ok(None),
-                Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
-                Err(e) => return Err(BusError::Io(e)),
-            };
-            let timestamp_ns = crate::monotonic_ns();
-            if src.ip() == self.tx_local.ip() && src.port() == self.tx_local.port() {
-                self.stats.rx_echo_dropped += 1;
-                continue;
-            }
-            // A datagram that filled the buffer was probably truncated.
-            if n >= RX_BUF_LEN {
-                self.stats.rx_rejected += 1;
-                continue;
-            }
-            match codec::decode(&self.rx_buf[..n]) {
-                Ok(frame) => {
+            if self.rx_next < self.rx_len {
+                let f = self.rx_pending[self.rx_next].take();
+                self.rx_next += 1;
+                if let Some(f) = f {
                     self.stats.rx_frames += 1;
-                    return Ok(Some(ReceivedFrame {
-                        frame,
-                        timestamp_ns,
-                    }));
+                    return Ok(Some(f));
                 }
-                Err(_) => self.stats.rx_rejected += 1,
+                continue;
+            }
+            if !self.fill()? {
+                return Ok(None);
             }
         }
     }
