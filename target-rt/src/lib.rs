@@ -87,7 +87,7 @@ use crate::app::{capture_header, AppParams, RigApp};
 use crate::master::{Master, MasterConfig};
 use crate::report::{AxisTracking, BusReport, RunReport};
 use crate::runner::{run_loop_with, CycleTelemetry, LoopConfig, Mode};
-use rig_rt::clock::MonotonicClock;
+use rig_rt::clock::SpinTailClock;
 
 /// Everything one run needs.
 #[derive(Debug, Clone)]
@@ -100,6 +100,9 @@ pub struct RunOptions {
     pub rt_priority: Option<i32>,
     /// CPU the cycle thread is pinned to (the rest of the process keeps off it, see main).
     pub cpu: Option<usize>,
+    /// Realtime: the cycle thread sleeps until this long before each deadline and spins to it
+    /// ([`rig_rt::SpinTailClock`]); 0 = a plain kernel sleep.
+    pub spin_us: u64,
     pub capture: Option<PathBuf>,
     pub params: AppParams,
 }
@@ -116,6 +119,7 @@ impl RunOptions {
             axes: 2,
             rt_priority: None,
             cpu: None,
+            spin_us: 0,
             capture: None,
             params: AppParams::default(),
         }
@@ -197,13 +201,20 @@ fn run_with_stop<S: runner::StopFlag + Send + Sync + 'static>(
     let feedback_window = loop_cfg.feedback_window;
     let prio = opts.rt_priority;
     let cpu = opts.cpu;
+    // Lockstep has no deadlines to spin for.
+    let spin_ns = match opts.mode {
+        Mode::Realtime => opts.spin_us * 1_000,
+        Mode::Lockstep => 0,
+    };
+    let clock = Arc::new(SpinTailClock::new(spin_ns));
+    let clock_stats = Arc::clone(&clock);
     let handle = std::thread::Builder::new()
         .name("cycle".into())
         .spawn(move || {
             let rt = rig_rt::setup_current_thread(prio, prio.is_some(), cpu);
             let stats = run_loop_with(
                 &mut bus,
-                &MonotonicClock,
+                &*clock,
                 &mut master,
                 &mut app,
                 &loop_cfg,
@@ -322,6 +333,7 @@ fn run_with_stop<S: runner::StopFlag + Send + Sync + 'static>(
         warnings: master.warnings(),
         rt,
         wall_time_s: stats.wall_time_s,
+        timing: report::TimingReport::new(&stats, opts.period_us, &clock_stats),
         capture,
     };
     rep.judge();

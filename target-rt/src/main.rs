@@ -48,6 +48,11 @@ struct Cli {
     /// off it.
     #[arg(long)]
     cpu: Option<usize>,
+    /// Realtime: sleep until this many us before each deadline, then spin to it, so that the
+    /// cycle starts on time whenever the kernel's wake-up latency is below it (costs up to this
+    /// much busy CPU per cycle; 0 = plain sleep). See docs/performance.md.
+    #[arg(long, default_value_t = 0)]
+    spin_us: u64,
     /// Friction + gravity model (JSON) for the reaction torque observer.
     #[arg(long)]
     friction_model: Option<PathBuf>,
@@ -282,6 +287,7 @@ fn real_main() -> Result<i32> {
         axes: usize::from(cli.axes),
         rt_priority: (cli.rt_priority > 0).then_some(cli.rt_priority),
         cpu: cli.cpu,
+        spin_us: cli.spin_us,
         capture: cli.capture.clone(),
         params,
     };

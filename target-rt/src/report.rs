@@ -110,7 +110,61 @@ pub struct RunReport {
     pub warnings: Vec<String>,
     pub rt: RtSetup,
     pub wall_time_s: f64,
+    pub timing: TimingReport,
     pub capture: Option<rig_capture::CaptureSummary>,
+}
+
+/// How fast and how punctual the cycle was (tests/bench/timing.sh reads these).
+#[derive(Debug, Clone, Serialize)]
+pub struct TimingReport {
+    /// SYNC sent to the cycle's feedback complete (us): the plant's answer plus the bus.
+    pub feedback_latency_us: Percentiles,
+    /// Run-phase cycles whose feedback was complete in time (inside the feedback window in
+    /// realtime), and their share of the run-phase cycles.
+    pub feedback_on_time_cycles: u64,
+    pub feedback_on_time_share: f64,
+    /// Wall time from the first SYNC to the end (lockstep: without the bring-up).
+    pub sync_wall_time_s: f64,
+    /// SYNC cycles per second of that wall time.
+    pub cycles_per_s: f64,
+    /// Rig time (cycles x period) over that wall time: 1 in realtime, the speed-up in lockstep.
+    pub rig_time_per_wall_time: f64,
+    /// Realtime spin tail before each deadline (us; 0 = plain sleep).
+    pub spin_us: f64,
+    /// Sleeps that had time left to spin, and those whose kernel wake-up already came after
+    /// the deadline (tail too short for the machine's wake-up latency).
+    pub spun_wakes: u64,
+    pub late_kernel_wakes: u64,
+}
+
+impl TimingReport {
+    /// From a finished loop.
+    pub fn new(
+        stats: &crate::runner::LoopStats,
+        period_us: u64,
+        clock: &rig_rt::SpinTailClock,
+    ) -> Self {
+        let cycles_per_s = if stats.sync_wall_time_s > 0.0 {
+            stats.cycles as f64 / stats.sync_wall_time_s
+        } else {
+            0.0
+        };
+        Self {
+            feedback_latency_us: stats.feedback_latency.percentiles(),
+            feedback_on_time_cycles: stats.feedback_on_time_cycles,
+            feedback_on_time_share: if stats.run_cycles > 0 {
+                stats.feedback_on_time_cycles as f64 / stats.run_cycles as f64
+            } else {
+                0.0
+            },
+            sync_wall_time_s: stats.sync_wall_time_s,
+            cycles_per_s,
+            rig_time_per_wall_time: cycles_per_s * period_us as f64 * 1e-6,
+            spin_us: clock.spin_ns() as f64 * 1e-3,
+            spun_wakes: clock.spun(),
+            late_kernel_wakes: clock.late_wakes(),
+        }
+    }
 }
 
 impl RunReport {

@@ -100,6 +100,15 @@ pub struct LoopStats {
     pub wake_latency_before_stop_ns: u64,
     /// Cycles from the stop to the end of the loop.
     pub cycles_after_stop: u64,
+    /// SYNC sent to the cycle's feedback complete (the plant's answer as the master sees
+    /// it, bus included), for the cycles whose feedback completed.
+    pub feedback_latency: LatencyHistogram,
+    /// Run-phase cycles whose feedback was complete inside the window (realtime) or before
+    /// the lockstep timeout.
+    pub feedback_on_time_cycles: u64,
+    /// Wall time from the first SYNC cycle to the end of the loop (lockstep: without the
+    /// bring-up), for cycles per second and the rig-time / wall-time ratio.
+    pub sync_wall_time_s: f64,
 }
 
 /// Cycles of wake latency kept to judge an abnormal end.
@@ -281,7 +290,11 @@ pub fn run_loop_with<B: CanBus, C: Clock, A: CycleApp, S: StopFlag + ?Sized>(
         outbox_overflow: 0,
         wake_latency_before_stop_ns: 0,
         cycles_after_stop: 0,
+        feedback_latency: LatencyHistogram::new(),
+        feedback_on_time_cycles: 0,
+        sync_wall_time_s: 0.0,
     };
+    let mut first_sync_ns: Option<u64> = None;
     let mut recent_wakes = [0u64; RECENT_WAKES];
     let mut consecutive_overruns = 0u32;
     let mut was_stopped = false;
@@ -352,6 +365,11 @@ pub fn run_loop_with<B: CanBus, C: Clock, A: CycleApp, S: StopFlag + ?Sized>(
         master.begin_cycle(now_us, &mut out);
         send_all(bus, &out, &mut stats.send_errors);
         stats.outbox_overflow = out.overflowed();
+        let sync_sent_ns = clock.now_ns();
+        if !lockstep_bringup && first_sync_ns.is_none() {
+            first_sync_ns = Some(wake_ns);
+        }
+        let mut complete_ns: Option<u64> = None;
 
         // Collect feedback.
         let window_end_ns = if lockstep_bringup {
@@ -364,6 +382,7 @@ pub fn run_loop_with<B: CanBus, C: Clock, A: CycleApp, S: StopFlag + ?Sized>(
         };
         loop {
             if !bringup && master.feedback_complete() {
+                complete_ns = Some(clock.now_ns());
                 break;
             }
             let now = clock.now_ns();
@@ -388,6 +407,14 @@ pub fn run_loop_with<B: CanBus, C: Clock, A: CycleApp, S: StopFlag + ?Sized>(
             out.clear();
             master.on_frame(&rx.frame, now_us, &mut out);
             send_all(bus, &out, &mut stats.send_errors);
+        }
+        if let Some(c) = complete_ns {
+            stats
+                .feedback_latency
+                .record(c.saturating_sub(sync_sent_ns));
+            if master.phase() == Phase::Run {
+                stats.feedback_on_time_cycles += 1;
+            }
         }
         master.end_cycle(now_us);
 
@@ -466,7 +493,9 @@ pub fn run_loop_with<B: CanBus, C: Clock, A: CycleApp, S: StopFlag + ?Sized>(
         }
     }
     stats.bus = bus.stats();
-    stats.wall_time_s = (clock.now_ns() - start_ns) as f64 * 1e-9;
+    let end_ns = clock.now_ns();
+    stats.wall_time_s = (end_ns - start_ns) as f64 * 1e-9;
+    stats.sync_wall_time_s = first_sync_ns.map_or(0.0, |t| end_ns.saturating_sub(t) as f64 * 1e-9);
     if let Some(t) = telemetry {
         t.publish(&stats, master, stats.bus);
         t.state.store(CycleState::Finished as u8, Ordering::Relaxed);

@@ -45,6 +45,70 @@ impl Clock for MonotonicClock {
     }
 }
 
+/// [`MonotonicClock`] whose absolute sleep ends early by a spin tail: it sleeps in the kernel
+/// until `deadline - spin`, then polls the clock until the deadline. The thread's start then
+/// depends on the kernel's wake-up latency only when that is longer than the tail; the price is
+/// up to `spin` of busy CPU per sleep. `spin = 0` is [`MonotonicClock`].
+#[derive(Debug, Default)]
+pub struct SpinTailClock {
+    spin_ns: u64,
+    /// Sleeps whose kernel wake-up came after the deadline itself (the tail was too short).
+    late_wakes: AtomicU64,
+    /// Sleeps that had time left to spin.
+    spun: AtomicU64,
+}
+
+impl SpinTailClock {
+    /// A clock with a spin tail of `spin_ns`.
+    pub fn new(spin_ns: u64) -> Self {
+        Self {
+            spin_ns,
+            late_wakes: AtomicU64::new(0),
+            spun: AtomicU64::new(0),
+        }
+    }
+    /// The tail in nanoseconds.
+    pub fn spin_ns(&self) -> u64 {
+        self.spin_ns
+    }
+    /// Sleeps whose kernel wake-up was already past the deadline (spin tail too short).
+    pub fn late_wakes(&self) -> u64 {
+        self.late_wakes.load(Ordering::Relaxed)
+    }
+    /// Sleeps that woke before the deadline and spun to it.
+    pub fn spun(&self) -> u64 {
+        self.spun.load(Ordering::Relaxed)
+    }
+}
+
+impl Clock for SpinTailClock {
+    fn now_ns(&self) -> u64 {
+        monotonic_now_ns()
+    }
+
+    /// RT-safe: a kernel sleep, then a bounded busy wait (at most the tail) reading the vDSO
+    /// clock; relaxed counter updates.
+    fn sleep_until(&self, deadline_ns: u64) {
+        if self.spin_ns == 0 {
+            return MonotonicClock.sleep_until(deadline_ns);
+        }
+        let wake_at = deadline_ns.saturating_sub(self.spin_ns);
+        if monotonic_now_ns() < wake_at {
+            MonotonicClock.sleep_until(wake_at);
+        }
+        let mut now = monotonic_now_ns();
+        if now >= deadline_ns {
+            self.late_wakes.fetch_add(1, Ordering::Relaxed);
+            return;
+        }
+        self.spun.fetch_add(1, Ordering::Relaxed);
+        while now < deadline_ns {
+            std::hint::spin_loop();
+            now = monotonic_now_ns();
+        }
+    }
+}
+
 /// Reads `CLOCK_MONOTONIC` in nanoseconds. RT-safe (vDSO call).
 pub fn monotonic_now_ns() -> u64 {
     let mut ts = libc::timespec {
@@ -106,6 +170,28 @@ mod tests {
         assert_eq!(c.now_ns(), 250);
         c.advance(5);
         assert_eq!(c.clone().now_ns(), 255);
+    }
+
+    #[test]
+    fn spin_tail_clock_returns_at_the_deadline_not_before() {
+        let c = SpinTailClock::new(200_000);
+        for _ in 0..20 {
+            let deadline = c.now_ns() + 1_000_000;
+            c.sleep_until(deadline);
+            let now = c.now_ns();
+            assert!(now >= deadline);
+        }
+        assert_eq!(c.spun() + c.late_wakes(), 20);
+        // A passed deadline returns at once and counts as late.
+        let before = c.late_wakes();
+        c.sleep_until(c.now_ns().saturating_sub(1));
+        assert_eq!(c.late_wakes(), before + 1);
+        // Without a tail it is the plain clock.
+        let plain = SpinTailClock::new(0);
+        let d = plain.now_ns() + 500_000;
+        plain.sleep_until(d);
+        assert!(plain.now_ns() >= d);
+        assert_eq!(plain.spun(), 0);
     }
 
     #[test]

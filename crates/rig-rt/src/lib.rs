@@ -7,6 +7,9 @@ pub mod clock;
 pub mod stats;
 pub mod thread;
 
-pub use clock::{monotonic_now_ns, Clock, MockClock, MonotonicClock};
+pub use clock::{monotonic_now_ns, Clock, MockClock, MonotonicClock, SpinTailClock};
 pub use stats::{AtomicHistogram, LatencyHistogram, Percentiles};
-pub use thread::{keep_off_cpu, setup_current_thread, KeepOffCpuError, RtSetup};
+pub use thread::{
+    keep_off_cpu, prefault_stack, setup_current_thread, KeepOffCpuError, RtSetup,
+    PREFAULT_STACK_BYTES,
+};

@@ -14,6 +14,8 @@ const BUCKETS: usize = 100_000;
 pub struct Percentiles {
     pub p50: f64,
     pub p99: f64,
+    /// The 99.9th percentile (one cycle in a thousand is later).
+    pub p999: f64,
     pub max: f64,
     pub mean: f64,
     pub count: u64,
@@ -94,6 +96,7 @@ impl LatencyHistogram {
         Percentiles {
             p50: self.quantile_us(0.50),
             p99: self.quantile_us(0.99),
+            p999: self.quantile_us(0.999),
             max: self.max_ns as f64 / 1_000.0,
             mean: if self.count == 0 {
                 0.0
@@ -175,6 +178,7 @@ impl AtomicHistogram {
         Percentiles {
             p50: q(0.5),
             p99: q(0.99),
+            p999: q(0.999),
             max: max_ns as f64 / 1_000.0,
             mean: if n == 0 {
                 0.0

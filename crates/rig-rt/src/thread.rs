@@ -6,7 +6,37 @@ pub struct RtSetup {
     pub sched_fifo_priority: Option<i32>,
     pub memory_locked: bool,
     pub cpu: Option<usize>,
+    /// Bytes of the calling thread's stack touched in advance ([`prefault_stack`]).
+    pub stack_prefaulted: usize,
     pub notes: Vec<String>,
+}
+
+/// Stack the cycle threads touch in advance: far more than a cycle uses (a few KiB of frames
+/// and outboxes), well inside Rust's default 2 MiB thread stack.
+pub const PREFAULT_STACK_BYTES: usize = 256 * 1024;
+
+/// Touches `bytes` of the calling thread's stack so that its pages are mapped (and, after
+/// `mlockall(MCL_CURRENT | MCL_FUTURE)`, locked) before the cycle starts: the first deep call
+/// inside the loop does not take a page fault. Returns the bytes touched. Not RT-safe in
+/// spirit (startup only), though it does not allocate.
+#[inline(never)]
+pub fn prefault_stack(bytes: usize) -> usize {
+    const CHUNK: usize = 16 * 1024;
+    #[inline(never)]
+    fn touch(left: usize) -> usize {
+        let mut buf = [0u8; CHUNK];
+        // Write one byte per page; black_box keeps the buffer and the writes.
+        for i in (0..CHUNK).step_by(4096) {
+            buf[i] = 1;
+        }
+        std::hint::black_box(&mut buf);
+        if left > CHUNK {
+            CHUNK + touch(left - CHUNK)
+        } else {
+            CHUNK
+        }
+    }
+    touch(bytes.max(1))
 }
 
 /// Tries SCHED_FIFO at `priority` for the calling thread, `mlockall`, and pinning to `cpu`.
@@ -44,6 +74,8 @@ pub fn setup_current_thread(
             ));
         }
     }
+    // After mlockall: the touched pages stay resident.
+    out.stack_prefaulted = prefault_stack(PREFAULT_STACK_BYTES);
     if let Some(cpu) = cpu {
         // SAFETY: cpu_set_t is plain data; CPU_SET stays in bounds for cpu < CPU_SETSIZE.
         unsafe {

@@ -151,6 +151,7 @@ fn two_process_run(
             axes: 2,
             rt_priority: None,
             cpu: None,
+            spin_us: 0,
             capture: Some(capture_path.clone()),
             params,
         },

@@ -1,0 +1,274 @@
+#!/usr/bin/env bash
+# Benchmark (not a timed test): the rig's hard timing against this machine's own limits, side by
+# side in one run, interleaved (rounds alternate the order) so that a neighbour's noise falls on
+# both sides alike.
+#
+#   Realtime (DURATION_S each, ROUNDS times): cyclictest (Debian's rt-tests; SCHED_FIFO PRIO,
+#     mlockall, 1 kHz, one thread pinned to CPU) against target-rt + plant-emulator in realtime
+#     (cycle thread SCHED_FIFO PRIO pinned to CPU, plant PRIO-10 on the same CPU, both HTTP
+#     servers on loopback kept off CPU): wake latency p50/p99/p99.9/max, exec time, missed and
+#     late feedback, feedback inside the window, SYNC-to-answer latency.
+#   Lockstep (LOCKSTEP_S of ping-pong, LOCKSTEP_CYCLES of rig, PY_CYCLES of python, ROUNDS times):
+#     cycles/s of the rig against a C ping-pong of one datagram on the same loopback multicast
+#     (tests/bench/pingpong.c, built here with gcc) and a python-can peer with the rig's frame
+#     pattern (tests/bench/pycan_peer.py, in a private network namespace: python-can does not
+#     pin itself to loopback). All contenders run at the same SCHED_FIFO priority when root.
+#
+#   tests/bench/timing.sh [DURATION_S=10] [ROUNDS=2]
+# Env: LOCKSTEP_CYCLES (20000), LOCKSTEP_S (2), PY_CYCLES (3000), PRIO (80), CPU (last CPU),
+#   SPIN_US (target-rt --spin-us, 150), OUT (JSON, target/bench/timing.json), PLANT_BIN/TARGET_BIN
+#   (else the release build is built), PYTHON (else /var/lib/hil-rig/venv/bin/python).
+# Needs root for SCHED_FIFO/mlockall and to install rt-tests; without root it runs, and says so.
+# The machines are shared: compare the columns of one run; the JSON records uptime's load.
+set -euo pipefail
+here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
+root="$(cd "$here/../.." && pwd)"
+duration=${1:-10}
+rounds=${2:-2}
+cycles=${LOCKSTEP_CYCLES:-20000}
+pp_s=${LOCKSTEP_S:-2}
+py_cycles=${PY_CYCLES:-3000}
+prio=${PRIO:-80}
+plant_prio=$(( prio > 10 ? prio - 10 : 1 ))
+ncpu=$(nproc)
+cpu=${CPU:-$(( ncpu - 1 ))}
+spin=${SPIN_US:-150}
+out=${OUT:-$root/target/bench/timing.json}
+python=${PYTHON:-/var/lib/hil-rig/venv/bin/python}
+is_root=0; [ "$(id -u)" = 0 ] && is_root=1
+
+if [ -z "${PLANT_BIN:-}" ] || [ -z "${TARGET_BIN:-}" ]; then
+    (cd "$root" && cargo build -q --release -p plant-emulator -p target-rt)
+    dir="${CARGO_TARGET_DIR:-$root/target}/release"
+    PLANT_BIN="$dir/plant-emulator"
+    TARGET_BIN="$dir/target-rt"
+fi
+if ! command -v cyclictest >/dev/null; then
+    if [ "$is_root" = 1 ]; then
+        echo "installing rt-tests (cyclictest) from Debian ..."
+        DEBIAN_FRONTEND=noninteractive apt-get install -y -q rt-tests >/dev/null 2>&1 ||
+            { apt-get update -q >/dev/null && DEBIAN_FRONTEND=noninteractive apt-get install -y -q rt-tests >/dev/null; }
+    else
+        echo "cyclictest missing and not root: install Debian's rt-tests" >&2; exit 1
+    fi
+fi
+"$python" -c 'import can' 2>/dev/null || { echo "python-can missing in $python (see README set-up)" >&2; exit 1; }
+command -v gcc >/dev/null || { echo "gcc missing" >&2; exit 1; }
+
+work=$(mktemp -d)
+pids=()
+cleanup() {
+    for p in "${pids[@]}"; do kill "$p" 2>/dev/null || true; done
+    wait 2>/dev/null || true
+    rm -rf "$work"
+}
+trap cleanup EXIT
+gcc -O2 -Wall -o "$work/pingpong" "$here/pingpong.c"
+mkdir -p "$(dirname "$out")"
+free_port() { python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1",0)); print(s.getsockname()[1])'; }
+bus_port() { echo $(( 46000 + RANDOM % 900 )); }
+# Same scheduling for every lockstep contender (target-rt sets its own cycle thread to it too).
+fifo() { if [ "$is_root" = 1 ]; then chrt -f "$prio" "$@"; else "$@"; fi; }
+rt_prio=$([ "$is_root" = 1 ] && echo "$prio" || echo 0)
+rt_plant=$([ "$is_root" = 1 ] && echo "$plant_prio" || echo 0)
+
+uptime_before=$(uptime)
+echo "machine: $(nproc) CPUs, $(uname -r); load before: ${uptime_before##*load average: }"
+echo "realtime ${duration} s x ${rounds} rounds on CPU $cpu, SCHED_FIFO $prio; lockstep rig ${cycles} cycles, C ${pp_s} s, python ${py_cycles} cycles"
+
+cyclic() { # ROUND
+    local h="$work/cyclic$1.hist"
+    local args=(-m -p "$prio" -i 1000 -D "${duration}s" -t 1 -a "$cpu" -q -h 20000 --histfile="$h")
+    [ "$is_root" = 1 ] || args=(-i 1000 -D "${duration}s" -t 1 -a "$cpu" -q -h 20000 --histfile="$h")
+    cyclictest "${args[@]}" >"$work/cyclic$1.log" 2>&1
+}
+
+rig_rt() { # ROUND
+    local bus="udp://239.74.163.2:$(bus_port)"
+    local hp tp
+    hp=$(free_port); tp=$(free_port)
+    "$PLANT_BIN" --bus "$bus" --mode realtime --rt-priority "$rt_plant" --cpu "$cpu" \
+        --http "127.0.0.1:$hp" --idle-exit-s 2 >"$work/rt$1.plant.log" 2>&1 &
+    local plant=$!
+    pids+=("$plant")
+    "$TARGET_BIN" --bus "$bus" --mode realtime --rt-priority "$rt_prio" --cpu "$cpu" --spin-us "$spin" \
+        --duration "$duration" --http "127.0.0.1:$tp" --report "$work/rt$1.json" \
+        >"$work/rt$1.target.log" 2>&1 || true
+    wait "$plant" || true
+    [ -s "$work/rt$1.json" ] || { echo "target-rt gave no report:" >&2; cat "$work/rt$1.target.log" "$work/rt$1.plant.log" >&2; exit 1; }
+}
+
+rig_lockstep() { # ROUND
+    local bus="udp://239.74.163.2:$(bus_port)"
+    fifo "$PLANT_BIN" --bus "$bus" --mode lockstep --http off --idle-exit-s 2 >"$work/ls$1.plant.log" 2>&1 &
+    local plant=$!
+    pids+=("$plant")
+    "$TARGET_BIN" --bus "$bus" --mode lockstep --rt-priority "$rt_prio" --http off \
+        --cycles "$cycles" --report "$work/ls$1.json" >"$work/ls$1.target.log" 2>&1 || true
+    wait "$plant" || true
+    [ -s "$work/ls$1.json" ] || { echo "lockstep target-rt gave no report:" >&2; cat "$work/ls$1.target.log" >&2; exit 1; }
+}
+
+pingpong() { # ROUND
+    fifo "$work/pingpong" 239.74.163.2 "$(bus_port)" "$pp_s" >"$work/pp$1.json"
+}
+
+pycan() { # ROUND
+    local port; port=$(bus_port)
+    local f=""; [ "$is_root" = 1 ] && f="chrt -f $prio"
+    # Inside the namespace the user is root of a user namespace only: no SCHED_FIFO there, so
+    # chrt is applied outside, and unshare's children inherit it.
+    $f unshare -rn sh -c "ip link set lo up; ip route add 239.0.0.0/8 dev lo;
+        '$python' '$here/pycan_peer.py' plant $port & sleep 0.5;
+        '$python' '$here/pycan_peer.py' master $port $py_cycles; wait" >"$work/py$1.json" 2>"$work/py$1.log"
+}
+
+for r in $(seq 1 "$rounds"); do
+    echo "round $r/$rounds ..."
+    if [ $(( r % 2 )) = 1 ]; then cyclic "$r"; rig_rt "$r"; else rig_rt "$r"; cyclic "$r"; fi
+    case $(( r % 3 )) in
+        1) pingpong "$r"; rig_lockstep "$r"; pycan "$r" ;;
+        2) rig_lockstep "$r"; pycan "$r"; pingpong "$r" ;;
+        0) pycan "$r"; pingpong "$r"; rig_lockstep "$r" ;;
+    esac
+done
+uptime_after=$(uptime)
+
+"$python" - "$work" "$rounds" "$out" "$duration" "$cpu" "$prio" "$spin" "$is_root" \
+    "$uptime_before" "$uptime_after" "$cycles" <<'PY'
+import json, platform, statistics, subprocess, sys
+work, rounds, out = sys.argv[1], int(sys.argv[2]), sys.argv[3]
+duration, cpu, prio, spin, is_root = float(sys.argv[4]), int(sys.argv[5]), int(sys.argv[6]), int(sys.argv[7]), sys.argv[8] == "1"
+up_before, up_after, cycles = sys.argv[9], sys.argv[10], int(sys.argv[11])
+
+def cyclic(r):
+    counts, mx = {}, None
+    for line in open(f"{work}/cyclic{r}.hist"):
+        if line.startswith("# Max Latencies:"):
+            mx = float(line.split(":")[1].split()[0])
+        elif line[:1].isdigit():
+            us, n = line.split()[:2]
+            counts[int(us)] = int(n)
+    total = sum(counts.values())
+    def q(p):
+        rank, seen = max(1, int(-(-p * total // 1))), 0
+        for us in sorted(counts):
+            seen += counts[us]
+            if seen >= rank:
+                return float(us)
+        return mx
+    return {"p50": q(0.5), "p99": q(0.99), "p999": q(0.999), "max": mx, "count": total}
+
+rt, cy, ls, pp, py = [], [], [], [], []
+for r in range(1, rounds + 1):
+    rep = json.load(open(f"{work}/rt{r}.json"))
+    t = rep["timing"]
+    rt.append({
+        "wake_latency_us": rep["wake_latency_us"], "exec_us": rep["exec_us"],
+        "feedback_latency_us": t["feedback_latency_us"], "missed_feedback": rep["missed_feedback"],
+        "late_feedback": rep["late_feedback"], "overruns": rep["overruns"],
+        "run_cycles": rep["run_cycles"], "feedback_on_time_share": t["feedback_on_time_share"],
+        "late_kernel_wakes": t["late_kernel_wakes"], "spun_wakes": t["spun_wakes"],
+        "outcome": rep["outcome"], "rt": rep["rt"],
+    })
+    cy.append(cyclic(r))
+    l = json.load(open(f"{work}/ls{r}.json"))
+    ls.append({"cycles_per_s": l["timing"]["cycles_per_s"], "cycles": l["cycles"],
+               "feedback_latency_us": l["timing"]["feedback_latency_us"],
+               "missed_feedback": l["missed_feedback"], "outcome": l["outcome"]})
+    pp.append(json.load(open(f"{work}/pp{r}.json")))
+    try:
+        py.append(json.loads(open(f"{work}/py{r}.json").read().strip().splitlines()[-1]))
+    except Exception:
+        sys.exit("python-can peer failed:\n" + open(f"{work}/py{r}.log").read())
+
+med = statistics.median
+def m(rows, *path):
+    vals = []
+    for row in rows:
+        v = row
+        for k in path:
+            v = v[k]
+        vals.append(v)
+    return med(vals)
+
+def worst(rows, *path):
+    vals = []
+    for row in rows:
+        v = row
+        for k in path:
+            v = v[k]
+        vals.append(v)
+    return max(vals)
+
+def ratio(a, b):
+    return a / b if b else float("nan")
+
+res = {"rounds": rounds, "realtime": {}, "lockstep": {}}
+print()
+print(f"Realtime, 1 kHz, {duration:g} s x {rounds} rounds, CPU {cpu}, SCHED_FIFO {prio}"
+      f"{'' if is_root else ' (NOT ROOT: SCHED_OTHER)'}, spin tail {spin} us; median over rounds, max = worst round")
+print(f"{'wake latency (us)':28}{'cyclictest':>12}{'target-rt':>12}{'rig/cyclic':>12}")
+for k, agg in [("p50", m), ("p99", m), ("p999", m), ("max", worst)]:
+    c = agg(cy, k)
+    t = agg(rt, "wake_latency_us", k)
+    res["realtime"][f"wake_{k}_us"] = {"cyclictest": c, "target_rt": t, "ratio": ratio(t, c)}
+    print(f"{k:28}{c:12.1f}{t:12.1f}{ratio(t, c):12.2f}")
+fb = {k: m(rt, "feedback_latency_us", k) for k in ("p50", "p99", "p999")}
+fb["max"] = worst(rt, "feedback_latency_us", "max")
+ex = {k: m(rt, "exec_us", k) for k in ("p50", "p99", "p999")}
+ex["max"] = worst(rt, "exec_us", "max")
+share = min(r["feedback_on_time_share"] for r in rt)
+res["realtime"].update({
+    "exec_us": ex, "sync_to_answer_us": fb, "feedback_on_time_share_min": share,
+    "missed_feedback": sum(r["missed_feedback"] for r in rt),
+    "late_feedback": sum(r["late_feedback"] for r in rt),
+    "overruns": sum(r["overruns"] for r in rt),
+    "run_cycles": sum(r["run_cycles"] for r in rt),
+    "late_kernel_wakes": sum(r["late_kernel_wakes"] for r in rt),
+    "outcomes": [r["outcome"] for r in rt], "rt_setup": rt[0]["rt"],
+    "per_round": {"cyclictest": cy, "target_rt": rt},
+})
+print(f"{'exec (us) p50/p99/p99.9/max':28}{ex['p50']:8.1f}{ex['p99']:8.1f}{ex['p999']:8.1f}{ex['max']:8.1f}")
+print(f"{'SYNC->answer (us) same':28}{fb['p50']:8.1f}{fb['p99']:8.1f}{fb['p999']:8.1f}{fb['max']:8.1f}")
+print(f"feedback inside the window: {100 * share:.3f} % of run cycles (worst round); "
+      f"missed {res['realtime']['missed_feedback']}, late {res['realtime']['late_feedback']}, "
+      f"overruns {res['realtime']['overruns']}, kernel wakes past the spin tail {res['realtime']['late_kernel_wakes']}")
+
+c_pp, c_rig, c_py = m(pp, "per_s"), m(ls, "cycles_per_s"), m(py, "per_s")
+res["lockstep"] = {
+    "c_pingpong_round_trips_per_s": c_pp, "rig_cycles_per_s": c_rig, "python_can_cycles_per_s": c_py,
+    "rig_over_c": ratio(c_rig, c_pp), "rig_over_python": ratio(c_rig, c_py),
+    "rig_sync_to_answer_us": {k: m(ls, "feedback_latency_us", k) for k in ("p50", "p99", "max")},
+    "per_round": {"c": pp, "rig": ls, "python": py},
+}
+print()
+print(f"Lockstep, median of {rounds} rounds (rig: {cycles} cycles each; a cycle = 2 RPDOs + SYNC out, 2 TPDOs + sensor back)")
+print(f"{'':34}{'per s':>12}{'rig / it':>10}")
+print(f"{'C ping-pong, 1 datagram each way':34}{c_pp:12.0f}{ratio(c_rig, c_pp):10.2f}")
+print(f"{'python-can peer, rig pattern':34}{c_py:12.0f}{ratio(c_rig, c_py):10.2f}")
+print(f"{'rig (target-rt + plant-emulator)':34}{c_rig:12.0f}")
+
+def run(cmd):
+    try:
+        return subprocess.run(cmd, capture_output=True, text=True, check=False).stdout.strip()
+    except OSError:
+        return ""
+res["machine"] = {
+    "kernel": platform.release(), "cpus": int(run(["nproc"]) or 0),
+    "lscpu": run(["lscpu"]), "load_before": up_before.strip(), "load_after": up_after.strip(),
+    "root": is_root,
+}
+res["targets"] = {
+    "wake_p99_at_or_below_cyclictest": res["realtime"]["wake_p99_us"]["target_rt"] <= res["realtime"]["wake_p99_us"]["cyclictest"],
+    "wake_max_at_or_below_cyclictest": res["realtime"]["wake_max_us"]["target_rt"] <= res["realtime"]["wake_max_us"]["cyclictest"],
+    "feedback_on_time_999": share >= 0.999,
+    "lockstep_half_of_c": res["lockstep"]["rig_over_c"] >= 0.5,
+    "lockstep_5x_python": res["lockstep"]["rig_over_python"] >= 5.0,
+}
+print()
+print("targets:", ", ".join(f"{k} {'MET' if v else 'MISSED'}" for k, v in res["targets"].items()))
+print(f"load before: {up_before.split('load average:')[-1].strip()}; after: {up_after.split('load average:')[-1].strip()}")
+json.dump(res, open(out, "w"), indent=1)
+print(f"JSON: {out}")
+PY
