@@ -86,6 +86,51 @@ fn plant_bin(opts: &ExperimentOptions) -> Result<PathBuf> {
     Ok(p)
 }
 
+/// Rig time and wall time of this thread's runs since [`speed_reset`] (experiments run their
+/// passes on the calling thread).
+#[derive(Clone, Copy, Default)]
+struct Speed {
+    rig_s: f64,
+    /// Each run from the plant's start to its exit.
+    wall_s: f64,
+    /// Each run's SYNC phase only (without process start and bring-up).
+    sync_wall_s: f64,
+    runs: u32,
+}
+
+thread_local! {
+    static SPEED: std::cell::Cell<Speed> = const { std::cell::Cell::new(Speed { rig_s: 0.0, wall_s: 0.0, sync_wall_s: 0.0, runs: 0 }) };
+}
+
+fn speed_reset() {
+    SPEED.with(|s| s.set(Speed::default()));
+}
+
+fn speed_add(rig_s: f64, wall_s: f64, sync_wall_s: f64) {
+    SPEED.with(|s| {
+        let mut v = s.get();
+        v.rig_s += rig_s;
+        v.wall_s += wall_s;
+        v.sync_wall_s += sync_wall_s;
+        v.runs += 1;
+        s.set(v);
+    });
+}
+
+/// The summary's last line: rig time over wall time of the experiment's runs.
+fn speed_line() -> String {
+    let v = SPEED.with(|s| s.get());
+    let r = |w: f64| if w > 0.0 { v.rig_s / w } else { 0.0 };
+    format!(
+        "speed: {:.1} s of rig time in {:.1} s of wall time over {} run(s): rig/wall {:.1}x          end to end, {:.1}x in the SYNC phase\n",
+        v.rig_s,
+        v.wall_s,
+        v.runs,
+        r(v.wall_s),
+        r(v.sync_wall_s)
+    )
+}
+
 /// One lockstep two-process run; returns the joined data.
 fn two_process_run(
     opts: &ExperimentOptions,
@@ -95,6 +140,7 @@ fn two_process_run(
     duration_s: f64,
 ) -> Result<Joined> {
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    let started = std::time::Instant::now();
     let bus = match &opts.bus {
         Some(b) => b.clone(),
         None => format!(
@@ -161,6 +207,8 @@ fn two_process_run(
         dir.join("report.json"),
         serde_json::to_string_pretty(&report)?,
     )?;
+    let rig_s = report.cycles as f64 * report.period_us as f64 * 1e-6;
+    let sync_wall_s = report.timing.sync_wall_time_s;
     if !matches!(
         report.stop_reason,
         Some(crate::master::StopReason::Requested)
@@ -192,6 +240,7 @@ fn two_process_run(
             std::thread::sleep(std::time::Duration::from_millis(100));
         }
     }
+    speed_add(rig_s, started.elapsed().as_secs_f64(), sync_wall_s);
     let capture = Table::read(&capture_path)?;
     let truth = Table::read(&truth_path)?;
     Joined::new(capture, truth, opts.period_us as f64 * 1e-6)
@@ -251,12 +300,16 @@ pub struct Outcome {
 pub fn run_experiment(opts: &ExperimentOptions) -> Result<Outcome> {
     std::fs::create_dir_all(&opts.out)
         .with_context(|| format!("creating {}", opts.out.display()))?;
-    match opts.experiment {
+    speed_reset();
+    let mut outcome = match opts.experiment {
         Experiment::FrictionId => friction_id(opts, &opts.out).map(|(o, _)| o),
         Experiment::ForceSweep => force_sweep(opts),
         Experiment::XWeights => weights(opts, 0),
         Experiment::YWeights => weights(opts, 1),
-    }
+    }?;
+    outcome.summary.push_str(&speed_line());
+    std::fs::write(outcome.out.join("summary.txt"), &outcome.summary)?;
+    Ok(outcome)
 }
 
 /// Sweep velocities (joint rad/s): the brief's ±{0.01 ... 0.8}, alternating sign so the
