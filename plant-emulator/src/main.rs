@@ -68,6 +68,10 @@ struct Cli {
     /// writer) off it.
     #[arg(long)]
     cpu: Option<usize>,
+    /// Lockstep: poll the bus without sleeping for up to this many us before blocking, so
+    /// that the master's next SYNC costs no sleep and wake-up (busy CPU; 0 = always block).
+    #[arg(long, default_value_t = 50)]
+    busy_poll_us: u64,
     /// Write the drive's and the sensor's EDS files into this folder and exit.
     #[arg(long)]
     write_eds: Option<PathBuf>,
@@ -248,6 +252,9 @@ fn real_main() -> Result<()> {
         );
     }
     let mut bus = rig_can::url::open_bus(&url).with_context(|| format!("opening bus {url}"))?;
+    if cli.mode == Mode::Lockstep {
+        bus.set_busy_poll(std::time::Duration::from_micros(cli.busy_poll_us));
+    }
 
     let axis_names = ["x", "y", "z"];
     let (mut sink, writer) = match &cli.truth {

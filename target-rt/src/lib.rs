@@ -103,6 +103,9 @@ pub struct RunOptions {
     /// Realtime: the cycle thread sleeps until this long before each deadline and spins to it
     /// ([`rig_rt::SpinTailClock`]); 0 = a plain kernel sleep.
     pub spin_us: u64,
+    /// Lockstep: the bus polls without sleeping for up to this long before it blocks
+    /// ([`rig_can::CanBus::set_busy_poll`]); ignored in realtime.
+    pub busy_poll_us: u64,
     pub capture: Option<PathBuf>,
     pub params: AppParams,
 }
@@ -120,6 +123,7 @@ impl RunOptions {
             rt_priority: None,
             cpu: None,
             spin_us: 0,
+            busy_poll_us: 0,
             capture: None,
             params: AppParams::default(),
         }
@@ -150,6 +154,9 @@ fn run_with_stop<S: runner::StopFlag + Send + Sync + 'static>(
 ) -> anyhow::Result<RunReport> {
     let mut bus =
         rig_can::url::open_bus(&opts.url).with_context(|| format!("opening bus {}", opts.url))?;
+    if opts.mode == Mode::Lockstep {
+        bus.set_busy_poll(std::time::Duration::from_micros(opts.busy_poll_us));
+    }
     let axis_names = ["x", "y", "z"];
     let names = &axis_names[..opts.axes.min(3)];
     let (sink, writer) = match &opts.capture {

@@ -53,6 +53,10 @@ struct Cli {
     /// much busy CPU per cycle; 0 = plain sleep). See docs/performance.md.
     #[arg(long, default_value_t = 0)]
     spin_us: u64,
+    /// Lockstep: poll the bus without sleeping for up to this many us before blocking, so
+    /// that the plant's answer costs no sleep and wake-up (busy CPU; 0 = always block).
+    #[arg(long, default_value_t = 50)]
+    busy_poll_us: u64,
     /// Friction + gravity model (JSON) for the reaction torque observer.
     #[arg(long)]
     friction_model: Option<PathBuf>,
@@ -288,6 +292,7 @@ fn real_main() -> Result<i32> {
         rt_priority: (cli.rt_priority > 0).then_some(cli.rt_priority),
         cpu: cli.cpu,
         spin_us: cli.spin_us,
+        busy_poll_us: cli.busy_poll_us,
         capture: cli.capture.clone(),
         params,
     };

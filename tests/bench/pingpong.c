@@ -2,9 +2,15 @@
  * with the rig's socket set-up (receive socket bound to the group and port with SO_REUSEADDR/
  * SO_REUSEPORT, joined on 127.0.0.1; send socket bound to 127.0.0.1:0, connected to the group,
  * IP_MULTICAST_IF 127.0.0.1, TTL 0, loop on; own echoes dropped by the same classic BPF filter
- * the rig uses). Blocking receives: one wake-up per datagram and side.
+ * the rig uses). SPIN_US = 0: blocking receives, one wake-up per datagram and side; SPIN_US > 0:
+ * each receive polls without sleeping for up to SPIN_US first (as the rig's lockstep
+ * --busy-poll-us does), then blocks.
  *
- *   pingpong GROUP PORT SECONDS      prints {"round_trips": N, "seconds": S, "per_s": R}
+ * FRAMES > 1: each side sends FRAMES datagrams per turn (one sendmmsg) and waits for FRAMES: the
+ * bus's ceiling for the rig's pattern (3 out, 3 back).
+ *
+ *   pingpong GROUP PORT SECONDS [SPIN_US [FRAMES]]
+ * prints {"round_trips": N, "seconds": S, "per_s": R, "frames": F, "spin_us": U}
  */
 #define _GNU_SOURCE
 #include <arpa/inet.h>
@@ -28,6 +34,36 @@ static double now_s(void) {
 }
 
 struct bus { int rx, tx; };
+
+static double spin_s;
+static int frames = 1;
+static char msg[80];
+
+/* One turn: FRAMES datagrams in one system call. */
+static int tx(int fd) {
+    struct iovec iov[64];
+    struct mmsghdr m[64];
+    memset(m, 0, sizeof m);
+    for (int i = 0; i < frames; i++) {
+        iov[i].iov_base = msg;
+        iov[i].iov_len = sizeof msg;
+        m[i].msg_hdr.msg_iov = &iov[i];
+        m[i].msg_hdr.msg_iovlen = 1;
+    }
+    return sendmmsg(fd, m, frames, 0) == frames ? 0 : -1;
+}
+
+/* A receive that busy-polls for up to spin_s before it blocks. */
+static ssize_t rx(int fd, char *buf, size_t len) {
+    if (spin_s > 0) {
+        double t0 = now_s();
+        do {
+            ssize_t n = recv(fd, buf, len, MSG_DONTWAIT);
+            if (n >= 0) return n;
+        } while (now_s() - t0 < spin_s);
+    }
+    return recv(fd, buf, len, 0);
+}
 
 static struct bus open_bus(const char *group, int port) {
     struct bus b;
@@ -71,12 +107,15 @@ static struct bus open_bus(const char *group, int port) {
 }
 
 int main(int argc, char **argv) {
-    if (argc != 4) { fprintf(stderr, "usage: pingpong GROUP PORT SECONDS\n"); return 2; }
+    if (argc < 4 || argc > 6) { fprintf(stderr, "usage: pingpong GROUP PORT SECONDS [SPIN_US [FRAMES]]\n"); return 2; }
+    spin_s = argc >= 5 ? atof(argv[4]) * 1e-6 : 0;
+    frames = argc >= 6 ? atoi(argv[5]) : 1;
+    if (frames < 1 || frames > 64) { fprintf(stderr, "FRAMES: 1..64\n"); return 2; }
     const char *group = argv[1];
     int port = atoi(argv[2]);
     double secs = atof(argv[3]);
     /* About the size of one of the rig's encoded frames. */
-    char msg[80], buf[4096];
+    char buf[4096];
     memset(msg, 0xa5, sizeof msg);
     int ready[2];
     if (pipe(ready)) die("pipe");
@@ -86,10 +125,12 @@ int main(int argc, char **argv) {
         struct bus b = open_bus(group, port);
         if (write(ready[1], "r", 1) != 1) die("ready");
         for (;;) {
-            ssize_t n = recv(b.rx, buf, sizeof buf, 0);
-            if (n < 0) die("pong recv");
-            if (n == 1) return 0; /* the stop datagram */
-            if (send(b.tx, msg, sizeof msg, 0) < 0) die("pong send");
+            for (int i = 0; i < frames; i++) {
+                ssize_t n = rx(b.rx, buf, sizeof buf);
+                if (n < 0) die("pong recv");
+                if (n == 1) return 0; /* the stop datagram */
+            }
+            if (tx(b.tx) < 0) die("pong send");
         }
     }
     struct bus b = open_bus(group, port);
@@ -100,20 +141,23 @@ int main(int argc, char **argv) {
     long n = 0;
     /* Warm-up, then the timed part. */
     for (int i = 0; i < 1000; i++) {
-        send(b.tx, msg, sizeof msg, 0);
-        if (recv(b.rx, buf, sizeof buf, 0) < 0) die("warm-up recv");
+        if (tx(b.tx) < 0) die("warm-up send");
+        for (int j = 0; j < frames; j++)
+            if (rx(b.rx, buf, sizeof buf) < 0) die("warm-up recv");
     }
     double t0 = now_s(), t;
     do {
         for (int i = 0; i < 256; i++) {
-            if (send(b.tx, msg, sizeof msg, 0) < 0) die("ping send");
-            if (recv(b.rx, buf, sizeof buf, 0) < 0) die("ping recv");
+            if (tx(b.tx) < 0) die("ping send");
+            for (int j = 0; j < frames; j++)
+                if (rx(b.rx, buf, sizeof buf) < 0) die("ping recv");
         }
         n += 256;
         t = now_s();
     } while (t - t0 < secs);
     send(b.tx, "x", 1, 0);
     waitpid(child, NULL, 0);
-    printf("{\"round_trips\": %ld, \"seconds\": %.6f, \"per_s\": %.1f}\n", n, t - t0, n / (t - t0));
+    printf("{\"round_trips\": %ld, \"seconds\": %.6f, \"per_s\": %.1f, \"frames\": %d, \"spin_us\": %g}\n",
+           n, t - t0, n / (t - t0), frames, spin_s * 1e6);
     return 0;
 }

@@ -16,7 +16,8 @@
 #
 #   tests/bench/timing.sh [DURATION_S=10] [ROUNDS=2]
 # Env: LOCKSTEP_CYCLES (20000), LOCKSTEP_S (2), PY_CYCLES (3000), PRIO (80), CPU (last CPU),
-#   SPIN_US (target-rt --spin-us, 150), OUT (JSON, target/bench/timing.json), PLANT_BIN/TARGET_BIN
+#   SPIN_US (target-rt --spin-us, 150), BUSY_POLL_US (lockstep --busy-poll-us of both and of the C
+#   ping-pong, 50), OUT (JSON, target/bench/timing.json), PLANT_BIN/TARGET_BIN
 #   (else the release build is built), PYTHON (else /var/lib/hil-rig/venv/bin/python).
 # Needs root for SCHED_FIFO/mlockall and to install rt-tests; without root it runs, and says so.
 # The machines are shared: compare the columns of one run; the JSON records uptime's load.
@@ -33,6 +34,7 @@ plant_prio=$(( prio > 10 ? prio - 10 : 1 ))
 ncpu=$(nproc)
 cpu=${CPU:-$(( ncpu - 1 ))}
 spin=${SPIN_US:-150}
+busy=${BUSY_POLL_US:-50}
 out=${OUT:-$root/target/bench/timing.json}
 python=${PYTHON:-/var/lib/hil-rig/venv/bin/python}
 is_root=0; [ "$(id -u)" = 0 ] && is_root=1
@@ -98,19 +100,28 @@ rig_rt() { # ROUND
     [ -s "$work/rt$1.json" ] || { echo "target-rt gave no report:" >&2; cat "$work/rt$1.target.log" "$work/rt$1.plant.log" >&2; exit 1; }
 }
 
-rig_lockstep() { # ROUND
+rig_lockstep() { # NAME BUSY_POLL_US
     local bus="udp://239.74.163.2:$(bus_port)"
-    fifo "$PLANT_BIN" --bus "$bus" --mode lockstep --http off --idle-exit-s 2 >"$work/ls$1.plant.log" 2>&1 &
+    fifo "$PLANT_BIN" --bus "$bus" --mode lockstep --http off --idle-exit-s 2 --busy-poll-us "$2" \
+        >"$work/$1.plant.log" 2>&1 &
     local plant=$!
     pids+=("$plant")
-    "$TARGET_BIN" --bus "$bus" --mode lockstep --rt-priority "$rt_prio" --http off \
-        --cycles "$cycles" --report "$work/ls$1.json" >"$work/ls$1.target.log" 2>&1 || true
+    "$TARGET_BIN" --bus "$bus" --mode lockstep --rt-priority "$rt_prio" --http off --busy-poll-us "$2" \
+        --cycles "$cycles" --report "$work/$1.json" >"$work/$1.target.log" 2>&1 || true
     wait "$plant" || true
-    [ -s "$work/ls$1.json" ] || { echo "lockstep target-rt gave no report:" >&2; cat "$work/ls$1.target.log" >&2; exit 1; }
+    [ -s "$work/$1.json" ] || { echo "lockstep target-rt gave no report:" >&2; cat "$work/$1.target.log" >&2; exit 1; }
+}
+rigs() { # ROUND
+    rig_lockstep "ls$1" "$busy"
+    rig_lockstep "lsb$1" 0
 }
 
+# The C ping-pong three ways: one datagram each way with blocking receives, the same with the
+# busy poll the rig uses in lockstep, and the rig's pattern (3 datagrams out, 3 back) busy-polled.
 pingpong() { # ROUND
-    fifo "$work/pingpong" 239.74.163.2 "$(bus_port)" "$pp_s" >"$work/pp$1.json"
+    fifo "$work/pingpong" 239.74.163.2 "$(bus_port)" "$pp_s" 0 1 >"$work/pp$1.json"
+    fifo "$work/pingpong" 239.74.163.2 "$(bus_port)" "$pp_s" "$busy" 1 >"$work/pps$1.json"
+    fifo "$work/pingpong" 239.74.163.2 "$(bus_port)" "$pp_s" "$busy" 3 >"$work/pp3$1.json"
 }
 
 pycan() { # ROUND
@@ -127,9 +138,9 @@ for r in $(seq 1 "$rounds"); do
     echo "round $r/$rounds ..."
     if [ $(( r % 2 )) = 1 ]; then cyclic "$r"; rig_rt "$r"; else rig_rt "$r"; cyclic "$r"; fi
     case $(( r % 3 )) in
-        1) pingpong "$r"; rig_lockstep "$r"; pycan "$r" ;;
-        2) rig_lockstep "$r"; pycan "$r"; pingpong "$r" ;;
-        0) pycan "$r"; pingpong "$r"; rig_lockstep "$r" ;;
+        1) pingpong "$r"; rigs "$r"; pycan "$r" ;;
+        2) rigs "$r"; pycan "$r"; pingpong "$r" ;;
+        0) pycan "$r"; pingpong "$r"; rigs "$r" ;;
     esac
 done
 uptime_after=$(uptime)
@@ -159,7 +170,7 @@ def cyclic(r):
         return mx
     return {"p50": q(0.5), "p99": q(0.99), "p999": q(0.999), "max": mx, "count": total}
 
-rt, cy, ls, pp, py = [], [], [], [], []
+rt, cy, ls, lsb, pp, pps, pp3, py = [], [], [], [], [], [], [], []
 for r in range(1, rounds + 1):
     rep = json.load(open(f"{work}/rt{r}.json"))
     t = rep["timing"]
@@ -172,11 +183,14 @@ for r in range(1, rounds + 1):
         "outcome": rep["outcome"], "rt": rep["rt"],
     })
     cy.append(cyclic(r))
-    l = json.load(open(f"{work}/ls{r}.json"))
-    ls.append({"cycles_per_s": l["timing"]["cycles_per_s"], "cycles": l["cycles"],
-               "feedback_latency_us": l["timing"]["feedback_latency_us"],
-               "missed_feedback": l["missed_feedback"], "outcome": l["outcome"]})
+    for name, rows in (("ls", ls), ("lsb", lsb)):
+        l = json.load(open(f"{work}/{name}{r}.json"))
+        rows.append({"cycles_per_s": l["timing"]["cycles_per_s"], "cycles": l["cycles"],
+                     "feedback_latency_us": l["timing"]["feedback_latency_us"],
+                     "missed_feedback": l["missed_feedback"], "outcome": l["outcome"]})
     pp.append(json.load(open(f"{work}/pp{r}.json")))
+    pps.append(json.load(open(f"{work}/pps{r}.json")))
+    pp3.append(json.load(open(f"{work}/pp3{r}.json")))
     try:
         py.append(json.loads(open(f"{work}/py{r}.json").read().strip().splitlines()[-1]))
     except Exception:
@@ -235,19 +249,29 @@ print(f"feedback inside the window: {100 * share:.3f} % of run cycles (worst rou
       f"missed {res['realtime']['missed_feedback']}, late {res['realtime']['late_feedback']}, "
       f"overruns {res['realtime']['overruns']}, kernel wakes past the spin tail {res['realtime']['late_kernel_wakes']}")
 
-c_pp, c_rig, c_py = m(pp, "per_s"), m(ls, "cycles_per_s"), m(py, "per_s")
+c_pp, c_pps, c_pp3 = m(pp, "per_s"), m(pps, "per_s"), m(pp3, "per_s")
+c_rig, c_rigb, c_py = m(ls, "cycles_per_s"), m(lsb, "cycles_per_s"), m(py, "per_s")
+# The ceiling is the fastest one-datagram ping-pong of this run.
+ceiling = max(c_pp, c_pps)
 res["lockstep"] = {
-    "c_pingpong_round_trips_per_s": c_pp, "rig_cycles_per_s": c_rig, "python_can_cycles_per_s": c_py,
-    "rig_over_c": ratio(c_rig, c_pp), "rig_over_python": ratio(c_rig, c_py),
+    "c_pingpong_blocking_per_s": c_pp, "c_pingpong_busy_poll_per_s": c_pps,
+    "c_pingpong_3x3_busy_poll_per_s": c_pp3, "c_ceiling_per_s": ceiling,
+    "rig_cycles_per_s": c_rig, "rig_no_busy_poll_cycles_per_s": c_rigb,
+    "python_can_cycles_per_s": c_py,
+    "rig_over_c": ratio(c_rig, ceiling), "rig_over_c_blocking": ratio(c_rig, c_pp),
+    "rig_over_c_3x3": ratio(c_rig, c_pp3), "rig_over_python": ratio(c_rig, c_py),
     "rig_sync_to_answer_us": {k: m(ls, "feedback_latency_us", k) for k in ("p50", "p99", "max")},
-    "per_round": {"c": pp, "rig": ls, "python": py},
+    "per_round": {"c_blocking": pp, "c_busy_poll": pps, "c_3x3": pp3, "rig": ls, "rig_no_busy_poll": lsb, "python": py},
 }
 print()
 print(f"Lockstep, median of {rounds} rounds (rig: {cycles} cycles each; a cycle = 2 RPDOs + SYNC out, 2 TPDOs + sensor back)")
-print(f"{'':34}{'per s':>12}{'rig / it':>10}")
-print(f"{'C ping-pong, 1 datagram each way':34}{c_pp:12.0f}{ratio(c_rig, c_pp):10.2f}")
-print(f"{'python-can peer, rig pattern':34}{c_py:12.0f}{ratio(c_rig, c_py):10.2f}")
-print(f"{'rig (target-rt + plant-emulator)':34}{c_rig:12.0f}")
+print(f"{'':46}{'per s':>10}{'rig / it':>10}")
+print(f"{'C ping-pong, 1 datagram each way, blocking':46}{c_pp:10.0f}{ratio(c_rig, c_pp):10.2f}")
+print(f"{'C ping-pong, 1 datagram each way, busy poll':46}{c_pps:10.0f}{ratio(c_rig, c_pps):10.2f}")
+print(f"{'C ping-pong, 3 datagrams each way, busy poll':46}{c_pp3:10.0f}{ratio(c_rig, c_pp3):10.2f}")
+print(f"{'python-can peer, rig pattern':46}{c_py:10.0f}{ratio(c_rig, c_py):10.2f}")
+print(f"{'rig without busy poll':46}{c_rigb:10.0f}{ratio(c_rig, c_rigb):10.2f}")
+print(f"{'rig (target-rt + plant-emulator)':46}{c_rig:10.0f}")
 
 def run(cmd):
     try:

@@ -80,6 +80,13 @@ pub trait CanBus: Send {
     /// Waits up to `timeout` for the next received frame. RT-safe (a bounded blocking wait).
     fn recv_timeout(&mut self, timeout: Duration) -> Result<Option<ReceivedFrame>, BusError>;
 
+    /// Lets [`CanBus::recv_timeout`] poll without sleeping for up to `spin` before it blocks
+    /// (busy polling: a frame that arrives within it costs no sleep and no wake-up, the price
+    /// is CPU). For unpaced lockstep runs, where the peer answers within microseconds; keep
+    /// it 0 (the default) when the peer shares this CPU at a lower priority. Backends
+    /// without it ignore the call.
+    fn set_busy_poll(&mut self, _spin: Duration) {}
+
     /// Counters so far.
     fn stats(&self) -> BusStats;
 
@@ -99,6 +106,9 @@ impl<B: CanBus + ?Sized> CanBus for Box<B> {
     }
     fn recv_timeout(&mut self, timeout: Duration) -> Result<Option<ReceivedFrame>, BusError> {
         (**self).recv_timeout(timeout)
+    }
+    fn set_busy_poll(&mut self, spin: Duration) {
+        (**self).set_busy_poll(spin)
     }
     fn stats(&self) -> BusStats {
         (**self).stats()

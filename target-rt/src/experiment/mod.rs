@@ -198,6 +198,8 @@ fn two_process_run(
             rt_priority: None,
             cpu: None,
             spin_us: 0,
+            // Unpaced: the plant's answer is microseconds away.
+            busy_poll_us: 50,
             capture: Some(capture_path.clone()),
             params,
         },

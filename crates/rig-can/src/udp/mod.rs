@@ -117,6 +117,8 @@ pub struct UdpMulticastBus {
     kernel_echo_filter: bool,
     /// Own datagrams that still reached this process (0 with the kernel filter).
     echoes_received: u64,
+    /// [`CanBus::set_busy_poll`].
+    busy_poll: Duration,
 }
 
 impl core::fmt::Debug for UdpMulticastBus {
@@ -178,6 +180,7 @@ impl UdpMulticastBus {
             tx_bufs: vec![0u8; OUTBOX_CAPACITY * codec::MAX_ENCODED_LEN].into_boxed_slice(),
             kernel_echo_filter,
             echoes_received: 0,
+            busy_poll: Duration::ZERO,
         })
     }
 
@@ -532,8 +535,28 @@ impl CanBus for UdpMulticastBus {
 
     /// Polls the receive socket until a frame arrives or `timeout` passes. RT-safe.
     fn recv_timeout(&mut self, timeout: Duration) -> Result<Option<ReceivedFrame>, BusError> {
+        if !self.busy_poll.is_zero() {
+            let start = std::time::Instant::now();
+            let spin = self.busy_poll.min(timeout);
+            loop {
+                if let Some(f) = self.try_recv()? {
+                    return Ok(Some(f));
+                }
+                if start.elapsed() >= spin {
+                    break;
+                }
+                std::hint::spin_loop();
+            }
+            let left = timeout.saturating_sub(start.elapsed());
+            let fd = self.rx.as_raw_fd();
+            return crate::poll::recv_until(fd, left, || self.try_recv());
+        }
         let fd = self.rx.as_raw_fd();
         crate::poll::recv_until(fd, timeout, || self.try_recv())
+    }
+
+    fn set_busy_poll(&mut self, spin: Duration) {
+        self.busy_poll = spin;
     }
 
     fn stats(&self) -> BusStats {
