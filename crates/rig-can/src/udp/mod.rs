@@ -545,7 +545,9 @@ impl CanBus for UdpMulticastBus {
                 if start.elapsed() >= spin {
                     break;
                 }
-                std::hint::spin_loop();
+                // Lets a peer on this CPU (same priority, or any under SCHED_OTHER) run: the
+                // frame awaited may be its to send. SAFETY: no preconditions.
+                unsafe { libc::sched_yield() };
             }
             let left = timeout.saturating_sub(start.elapsed());
             let fd = self.rx.as_raw_fd();
