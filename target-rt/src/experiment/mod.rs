@@ -122,7 +122,7 @@ fn speed_line() -> String {
     let v = SPEED.with(|s| s.get());
     let r = |w: f64| if w > 0.0 { v.rig_s / w } else { 0.0 };
     format!(
-        "speed: {:.1} s of rig time in {:.1} s of wall time over {} run(s): rig/wall {:.1}x          end to end, {:.1}x in the SYNC phase\n",
+        "speed: {:.1} s of rig time in {:.1} s of wall time over {} run(s): rig/wall {:.1}x end to end, {:.1}x in the SYNC phase\n",
         v.rig_s,
         v.wall_s,
         v.runs,
