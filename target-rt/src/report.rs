@@ -152,8 +152,8 @@ impl TimingReport {
         Self {
             feedback_latency_us: stats.feedback_latency.percentiles(),
             feedback_on_time_cycles: stats.feedback_on_time_cycles,
-            feedback_on_time_share: if stats.run_cycles > 0 {
-                stats.feedback_on_time_cycles as f64 / stats.run_cycles as f64
+            feedback_on_time_share: if stats.feedback_run_cycles > 0 {
+                stats.feedback_on_time_cycles as f64 / stats.feedback_run_cycles as f64
             } else {
                 0.0
             },

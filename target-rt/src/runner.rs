@@ -106,6 +106,8 @@ pub struct LoopStats {
     /// Run-phase cycles whose feedback was complete inside the window (realtime) or before
     /// the lockstep timeout.
     pub feedback_on_time_cycles: u64,
+    /// Run-phase cycles at the same point (the denominator of the share on time).
+    pub feedback_run_cycles: u64,
     /// Wall time from the first SYNC cycle to the end of the loop (lockstep: without the
     /// bring-up), for cycles per second and the rig-time / wall-time ratio.
     pub sync_wall_time_s: f64,
@@ -292,6 +294,7 @@ pub fn run_loop_with<B: CanBus, C: Clock, A: CycleApp, S: StopFlag + ?Sized>(
         cycles_after_stop: 0,
         feedback_latency: LatencyHistogram::new(),
         feedback_on_time_cycles: 0,
+        feedback_run_cycles: 0,
         sync_wall_time_s: 0.0,
     };
     let mut first_sync_ns: Option<u64> = None;
@@ -407,6 +410,9 @@ pub fn run_loop_with<B: CanBus, C: Clock, A: CycleApp, S: StopFlag + ?Sized>(
             out.clear();
             master.on_frame(&rx.frame, now_us, &mut out);
             send_all(bus, &out, &mut stats.send_errors);
+        }
+        if !bringup && master.phase() == Phase::Run {
+            stats.feedback_run_cycles += 1;
         }
         if let Some(c) = complete_ns {
             stats

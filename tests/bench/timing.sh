@@ -54,7 +54,18 @@ if ! command -v cyclictest >/dev/null; then
         echo "cyclictest missing and not root: install Debian's rt-tests" >&2; exit 1
     fi
 fi
-"$python" -c 'import can' 2>/dev/null || { echo "python-can missing in $python (see README set-up)" >&2; exit 1; }
+if ! "$python" -c 'import can' 2>/dev/null; then
+    # A fresh machine: a venv of its own with the tests' python-can pin (cached).
+    venv="${HIL_CACHE:-/var/cache/hil-rig}/bench-venv"
+    if [ ! -x "$venv/bin/python" ] || ! "$venv/bin/python" -c 'import can' 2>/dev/null; then
+        echo "creating $venv with python-can ..."
+        mkdir -p "$(dirname "$venv")"
+        python3 -m venv "$venv"
+        pin=$(grep -i '^python-can' "$root/tests/python/requirements.txt" || echo python-can)
+        "$venv/bin/pip" install -q "$pin" msgpack
+    fi
+    python="$venv/bin/python"
+fi
 command -v gcc >/dev/null || { echo "gcc missing" >&2; exit 1; }
 
 work=$(mktemp -d)
