@@ -49,7 +49,9 @@ pub struct BusStats {
     pub rx_frames: u64,
     /// Incoming datagrams / frames that could not be decoded or failed validation.
     pub rx_rejected: u64,
-    /// Own frames seen again (multicast loop) and dropped.
+    /// Own frames seen again (multicast loop) and dropped. Where the UDP bus's kernel filter
+    /// drops them before they reach this process, each sent frame counts here when it is sent
+    /// (the loop always hands it back, and the filter always drops it).
     pub rx_echo_dropped: u64,
     /// Error frames received (SocketCAN).
     pub rx_error_frames: u64,
