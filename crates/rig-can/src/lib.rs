@@ -18,7 +18,7 @@ pub mod url;
 pub use busload::{frame_bits_worst_case, frame_time_ns, BusLoadMeter};
 pub use frame::{CanFrame, ReceivedFrame};
 pub use memory::{MemoryHub, MemoryPort};
-pub use outbox::Outbox;
+pub use outbox::{Outbox, OUTBOX_CAPACITY};
 pub use udp::{UdpConfig, UdpMulticastBus};
 pub use url::{open_bus, BusUrl};
 
@@ -49,7 +49,9 @@ pub struct BusStats {
     pub rx_frames: u64,
     /// Incoming datagrams / frames that could not be decoded or failed validation.
     pub rx_rejected: u64,
-    /// Own frames seen again (multicast loop) and dropped.
+    /// Own frames seen again (multicast loop) and dropped. Where the UDP bus's kernel filter
+    /// drops them before they reach this process, each sent frame counts here when it is sent
+    /// (the loop always hands it back, and the filter always drops it).
     pub rx_echo_dropped: u64,
     /// Error frames received (SocketCAN).
     pub rx_error_frames: u64,
@@ -60,12 +62,32 @@ pub trait CanBus: Send {
     /// Sends one frame. Validates it first; never blocks for long. RT-safe for every backend.
     fn send(&mut self, frame: &CanFrame) -> Result<(), BusError>;
 
+    /// Sends every frame of `out` in order and returns how many could not be sent (each one
+    /// that failed is skipped, the rest still go out, as with [`CanBus::send`] one by one).
+    /// Backends may hand the whole batch to the kernel in one system call. RT-safe.
+    fn send_outbox(&mut self, out: &Outbox) -> u64 {
+        let mut failed = 0;
+        for f in out.iter() {
+            if self.send(f).is_err() {
+                failed += 1;
+            }
+        }
+        failed
+    }
+
     /// Returns the next received frame, if one is waiting. Never blocks. RT-safe.
     /// Undecodable input is counted in [`BusStats::rx_rejected`] and skipped, never an error.
     fn try_recv(&mut self) -> Result<Option<ReceivedFrame>, BusError>;
 
     /// Waits up to `timeout` for the next received frame. RT-safe (a bounded blocking wait).
     fn recv_timeout(&mut self, timeout: Duration) -> Result<Option<ReceivedFrame>, BusError>;
+
+    /// Lets [`CanBus::recv_timeout`] poll without sleeping for up to `spin` before it blocks
+    /// (busy polling: a frame that arrives within it costs no sleep and no wake-up, the price
+    /// is CPU). For unpaced lockstep runs, where the peer answers within microseconds; keep
+    /// it 0 (the default) when the peer shares this CPU at a lower priority. Backends
+    /// without it ignore the call.
+    fn set_busy_poll(&mut self, _spin: Duration) {}
 
     /// Counters so far.
     fn stats(&self) -> BusStats;
@@ -78,11 +100,17 @@ impl<B: CanBus + ?Sized> CanBus for Box<B> {
     fn send(&mut self, frame: &CanFrame) -> Result<(), BusError> {
         (**self).send(frame)
     }
+    fn send_outbox(&mut self, out: &Outbox) -> u64 {
+        (**self).send_outbox(out)
+    }
     fn try_recv(&mut self) -> Result<Option<ReceivedFrame>, BusError> {
         (**self).try_recv()
     }
     fn recv_timeout(&mut self, timeout: Duration) -> Result<Option<ReceivedFrame>, BusError> {
         (**self).recv_timeout(timeout)
+    }
+    fn set_busy_poll(&mut self, spin: Duration) {
+        (**self).set_busy_poll(spin)
     }
     fn stats(&self) -> BusStats {
         (**self).stats()
