@@ -5,7 +5,7 @@
 use std::sync::atomic::{AtomicU64, AtomicU8, Ordering};
 use std::sync::Arc;
 
-use rig_http::{CaptureHub, ControlPlane, SignalInfo};
+use rig_http::{CaptureHub, ControlPlane, SignalInfo, ViewPane};
 use serde_json::json;
 
 use crate::params::PlantParams;
@@ -348,6 +348,22 @@ impl ControlPlane for PlantControl {
 
     fn signals(&self) -> Vec<SignalInfo> {
         self.signals.clone()
+    }
+
+    fn default_view(&self) -> Vec<ViewPane> {
+        vec![
+            ViewPane::new(
+                "Force X: truth vs sensor",
+                &["x.force_true_n", "x.force_sensor_n"],
+                &["x.f_est"],
+            ),
+            ViewPane::new(
+                "Force Y: truth vs sensor",
+                &["y.force_true_n", "y.force_sensor_n"],
+                &["y.f_est"],
+            ),
+            ViewPane::new("Drive currents", &["x.current_a", "y.current_a"], &[]),
+        ]
     }
 }
 

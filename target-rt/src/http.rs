@@ -3,13 +3,121 @@
 //! threads are apart from the cycle thread. The cycle never waits on anything here: it swaps in
 //! parameter snapshots, pushes samples into a lock-free ring and stores atomics.
 
-use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU64, AtomicU8, Ordering};
+use std::sync::{Arc, Mutex};
 
-use rig_http::{CaptureHub, ControlPlane, SignalInfo};
+use rig_http::{CaptureHub, ControlPlane, SignalInfo, ViewPane};
 use serde_json::json;
 
+use crate::master::{LossKind, Master, StopReason};
 use crate::params::TargetParams;
 use crate::runner::{CycleTelemetry, Mode};
+
+/// Drives the live status shows.
+pub const MAX_LIVE_DRIVES: usize = 4;
+
+/// Drive states and the stop reason as the cycle last published them (for `/status`).
+#[derive(Default)]
+pub struct LiveStatus {
+    // Per drive: node 0..8, NMT heartbeat byte 8..16 (valid 16), statusword 17..33 (valid
+    // 33), last EMCY 34..50 (valid 50), its error register 51..59 (valid 59), lost 60..62
+    // (1 feedback, 2 heartbeat), published 63.
+    drives: [AtomicU64; MAX_LIVE_DRIVES],
+    count: AtomicU8,
+    stop_set: AtomicBool,
+    // Written once by the cycle with try_lock (never waits), read by HTTP.
+    stop: Mutex<Option<StopReason>>,
+}
+
+fn opt_bits(v: Option<u64>, shift: u32, width: u32) -> u64 {
+    v.map_or(0, |x| ((x & ((1 << width) - 1)) | 1 << width) << shift)
+}
+
+fn get_bits(w: u64, shift: u32, width: u32) -> Option<u64> {
+    ((w >> (shift + width)) & 1 == 1).then(|| (w >> shift) & ((1 << width) - 1))
+}
+
+impl LiveStatus {
+    /// Stores the master's drive states and, once, its stop reason. RT-safe: relaxed stores
+    /// and one `try_lock` (never waits) when the master has stopped.
+    pub fn publish(&self, master: &Master) {
+        let mut n = 0;
+        for (i, slot) in self.drives.iter().enumerate() {
+            let Some(d) = master.drive_live(i) else { break };
+            let lost = match d.lost {
+                None => 0,
+                Some(LossKind::Feedback) => 1,
+                Some(LossKind::Heartbeat) => 2,
+            };
+            let w = u64::from(d.node)
+                | opt_bits(d.nmt.map(|s| u64::from(s.heartbeat_byte())), 8, 8)
+                | opt_bits(d.statusword.map(u64::from), 17, 16)
+                | opt_bits(d.last_emcy.map(u64::from), 34, 16)
+                | opt_bits(d.error_register.map(u64::from), 51, 8)
+                | lost << 60
+                | 1 << 63;
+            slot.store(w, Ordering::Relaxed);
+            n += 1;
+        }
+        self.count.store(n as u8, Ordering::Relaxed);
+        if !self.stop_set.load(Ordering::Relaxed) {
+            if let Some(r) = master.stop_reason() {
+                if let Ok(mut g) = self.stop.try_lock() {
+                    *g = Some(r);
+                    self.stop_set.store(true, Ordering::Relaxed);
+                }
+            }
+        }
+    }
+
+    /// Why the run stopped, once the master has stopped. Off the cycle.
+    pub fn stop_reason(&self) -> Option<StopReason> {
+        self.stop.lock().ok().and_then(|g| *g)
+    }
+
+    /// The drives as `/status` shows them. Off the cycle.
+    pub fn drives_json(&self) -> Vec<serde_json::Value> {
+        let n = usize::from(self.count.load(Ordering::Relaxed)).min(MAX_LIVE_DRIVES);
+        self.drives[..n]
+            .iter()
+            .map(|a| a.load(Ordering::Relaxed))
+            .filter(|w| w >> 63 == 1)
+            .map(|w| {
+                let nmt = get_bits(w, 8, 8)
+                    .and_then(|b| rig_canopen::nmt::NmtState::from_heartbeat_byte(b as u8).ok());
+                let sw = get_bits(w, 17, 16).map(|s| s as u16);
+                let state = sw.and_then(rig_cia402::PowerState::from_statusword);
+                let emcy = get_bits(w, 34, 16).map(|c| c as u16);
+                json!({
+                    "node": w as u8,
+                    "nmt": nmt.map_or_else(|| "unknown".to_owned(), |s| snake(&format!("{s:?}"))),
+                    "cia402": state.map_or_else(|| "unknown".to_owned(), |s| snake(&format!("{s:?}"))),
+                    "statusword": sw.map(|s| format!("0x{s:04X}")),
+                    "error_register": get_bits(w, 51, 8).map(|r| format!("0x{r:02X}")),
+                    "last_emcy": emcy.map(|c| format!("0x{c:04X}")),
+                    "last_emcy_text": emcy.map(crate::master::emcy_text),
+                    "lost": match (w >> 60) & 3 { 1 => Some("feedback"), 2 => Some("heartbeat"), _ => None },
+                })
+            })
+            .collect()
+    }
+}
+
+/// `OperationEnabled` -> `operation_enabled`.
+fn snake(s: &str) -> String {
+    let mut out = String::with_capacity(s.len() + 4);
+    for (i, c) in s.chars().enumerate() {
+        if c.is_ascii_uppercase() {
+            if i > 0 {
+                out.push('_');
+            }
+            out.push(c.to_ascii_lowercase());
+        } else {
+            out.push(c);
+        }
+    }
+    out
+}
 
 /// Default address of target-rt's HTTP server.
 pub const DEFAULT_HTTP_ADDR: &str = "127.0.0.1:8701";
@@ -105,7 +213,30 @@ impl ControlPlane for TargetControl {
                 "rx_rejected": t.rx_rejected.load(Relaxed),
             },
             "samples_dropped": self.hub.overflow_count(),
+            "drives": t.live.drives_json(),
+            "stop_reason": t.live.stop_reason(),
+            "stop_message": t.live.stop_reason().map(|r| r.to_string()),
         })
+    }
+
+    fn default_view(&self) -> Vec<ViewPane> {
+        vec![
+            ViewPane::new(
+                "Joint angle: reference vs measured",
+                &["x.theta_ref", "x.theta", "y.theta_ref", "y.theta"],
+                &[],
+            ),
+            ViewPane::new(
+                "Force X: estimates vs sensor",
+                &["x.f_est", "x.f_dob", "x.f_momentum", "x.f_sensor"],
+                &["x.force_true_n"],
+            ),
+            ViewPane::new(
+                "Force Y: estimate vs sensor",
+                &["y.f_est", "y.f_sensor"],
+                &["y.force_true_n"],
+            ),
+        ]
     }
 
     fn metrics_text(&self) -> String {

@@ -67,6 +67,14 @@ struct Cli {
     /// more), e.g. the machine's name on a lab network; other Host headers get 421.
     #[arg(long, value_name = "NAME")]
     http_allow_host: Vec<String>,
+    /// The other rig process's HTTP origin (e.g. http://127.0.0.1:8701): this page also plots
+    /// its stream, and pages from that origin may read (GET only) this server.
+    #[arg(long, value_name = "URL")]
+    http_peer: Option<String>,
+    /// Keep the HTTP server up this long after the run ends, so that the live view shows the
+    /// final status and the stop reason.
+    #[arg(long, value_name = "SECS", default_value_t = 0.0)]
+    http_linger_s: f64,
     /// Print the online parameters as a markdown table and exit.
     #[arg(long)]
     print_params_md: bool,
@@ -223,7 +231,12 @@ fn real_main() -> Result<i32> {
         cli.http_token.clone(),
         cli.http_token_file.as_deref(),
         &cli.http_allow_host,
-    )?;
+    )?
+    .map(|h| {
+        h.with_linger_s(cli.http_linger_s)
+            .with_peer(cli.http_peer.as_deref())
+    })
+    .transpose()?;
     let url: BusUrl = cli
         .bus
         .parse()

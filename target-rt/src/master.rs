@@ -736,6 +736,8 @@ struct NodeLink {
     units: DriveUnits,
     command: DriveRpdo1,
     last_emcy: Option<u16>,
+    /// Error register (0x1001) carried by the last EMCY.
+    last_emcy_register: Option<u8>,
     emcy_history: [u16; EMCY_HISTORY],
     emcy_count: usize,
     lost: Option<(LossKind, u64)>,
@@ -873,6 +875,7 @@ impl NodeLink {
                 mode: i8::from(cfg.mode),
             },
             last_emcy: None,
+            last_emcy_register: None,
             emcy_history: [0; EMCY_HISTORY],
             emcy_count: 0,
             lost: None,
@@ -948,6 +951,18 @@ pub struct DriveStatus {
     pub plant_timing_mode: Option<u8>,
     /// 0x2130:2 as read (lockstep period, us; 0 unknown).
     pub plant_lockstep_period_us: Option<u32>,
+}
+
+/// What the live view shows of a drive ([`Master::drive_live`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct DriveLive {
+    pub node: u8,
+    pub nmt: Option<NmtState>,
+    pub statusword: Option<u16>,
+    pub last_emcy: Option<u16>,
+    /// Error register of the last EMCY.
+    pub error_register: Option<u8>,
+    pub lost: Option<LossKind>,
 }
 
 /// Feedback of one cycle, per axis, in SI units (motor side).
@@ -1524,6 +1539,7 @@ impl Master {
                     Ok((_, e)) => {
                         let n = &mut self.nodes[idx];
                         n.last_emcy = Some(e.code);
+                        n.last_emcy_register = Some(e.register);
                         n.emcy_history[n.emcy_count % EMCY_HISTORY] = e.code;
                         n.emcy_count += 1;
                         if e.code != 0 && self.nodes[idx].is_drive && self.phase == Phase::Run {
@@ -2061,6 +2077,19 @@ impl Master {
             .filter(|n| n.is_drive)
             .nth(axis)
             .map_or_else(DriveUnits::default, |n| n.units)
+    }
+
+    /// Drive `i`'s live state (in [`Master::drive_status`] order) for the HTTP status. RT-safe.
+    pub fn drive_live(&self, i: usize) -> Option<DriveLive> {
+        let n = self.nodes.iter().filter(|n| n.is_drive).nth(i)?;
+        Some(DriveLive {
+            node: n.node,
+            nmt: n.nmt,
+            statusword: n.feedback.map(|f| f.statusword),
+            last_emcy: n.last_emcy,
+            error_register: n.last_emcy_register,
+            lost: n.lost.map(|(kind, _)| kind),
+        })
     }
 
     /// Every drive's state (allocates: call off the cycle).

@@ -182,6 +182,8 @@ pub struct CycleTelemetry {
     pub wake_latency: AtomicHistogram,
     /// Execution time of one cycle (wake to done).
     pub exec: AtomicHistogram,
+    /// Drive states and the stop reason for the live view.
+    pub live: crate::http::LiveStatus,
 }
 
 impl CycleTelemetry {
@@ -240,6 +242,7 @@ impl CycleTelemetry {
         self.tx_frames.store(bus.tx_frames, Ordering::Relaxed);
         self.rx_frames.store(bus.rx_frames, Ordering::Relaxed);
         self.rx_rejected.store(bus.rx_rejected, Ordering::Relaxed);
+        self.live.publish(master);
     }
 }
 

@@ -1,9 +1,11 @@
 #!/usr/bin/env bash
-# Browser test of the web page at `/` on a real target-rt (with a real plant-emulator), in
-# headless Chromium through playwright-core. Installs what it needs (scripts/http/
-# install-chromium.sh), builds the binaries unless PLANT_BIN/TARGET_BIN are set, runs both
-# processes in lockstep on a private UDP port with HTTP on loopback, and prints
-# "N passed, M failed". Exits non-zero on any failure.
+# Browser test of the live view at `/` of a real target-rt and a real plant-emulator (each
+# the other's --http-peer), in headless Chromium through playwright-core. Installs what it
+# needs (scripts/http/install-chromium.sh), builds the binaries unless PLANT_BIN/TARGET_BIN
+# are set, runs both processes in lockstep on a private UDP port with HTTP on loopback, and
+# prints "N passed, M failed". Exits non-zero on any failure. Screenshots go to
+# $BROWSER_ARTIFACTS (default target/browser-artifacts); with RIG_UPDATE_DOCS_IMG=1 also to
+# docs/img (the pictures in docs/http-api.md).
 set -uo pipefail
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
 root="$(cd "$here/../.." && pwd)"
@@ -19,7 +21,9 @@ fi
 
 port=$((45500 + RANDOM % 400))
 bus="udp://239.74.163.2:$port"
-http_port=$(python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1",0)); print(s.getsockname()[1])')
+free_port() { python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1",0)); print(s.getsockname()[1])'; }
+t_port=$(free_port)
+p_port=$(free_port)
 work=$(mktemp -d)
 pids=()
 cleanup() {
@@ -30,17 +34,22 @@ cleanup() {
 trap cleanup EXIT
 
 # Lockstep: immune to a loaded machine (realtime without RT priority can lose feedback there);
-# it runs faster than real time, so the bound is generous.
-"$PLANT_BIN" --bus "$bus" --mode lockstep --http off --idle-exit-s 5 >"$work/plant.log" 2>&1 &
+# it runs faster than real time, so the bound is generous. The linger keeps both pages up
+# after the drive fault the test injects ends the run. The heartbeat consumer time is long:
+# chromium and the builds beside it can starve the processes for a second (wall time).
+"$PLANT_BIN" --bus "$bus" --mode lockstep --http "127.0.0.1:$p_port" \
+    --http-peer "http://127.0.0.1:$t_port" --http-linger-s 20 --idle-exit-s 5 >"$work/plant.log" 2>&1 &
 pids+=($!)
-"$TARGET_BIN" --bus "$bus" --mode lockstep --rt-priority 0 --cycles 5000000 \
-    --http "127.0.0.1:$http_port" >"$work/target.log" 2>&1 &
+"$TARGET_BIN" --bus "$bus" --mode lockstep --rt-priority 0 --cycles 50000000 \
+    --http "127.0.0.1:$t_port" --http-peer "http://127.0.0.1:$p_port" --http-linger-s 20 \
+    --set consumer_time_ms=30000 \
+    >"$work/target.log" 2>&1 &
 pids+=($!)
 
 # Wait for the run phase (boot and enable take about a second).
 ok=0
 for _ in $(seq 1 100); do
-    if curl -fsS "http://127.0.0.1:$http_port/status" 2>/dev/null | grep -q '"phase":"run"'; then
+    if curl -fsS "http://127.0.0.1:$t_port/status" 2>/dev/null | grep -q '"phase":"run"'; then
         ok=1
         break
     fi
@@ -53,7 +62,12 @@ if [ $ok -ne 1 ]; then
     exit 1
 fi
 
-(cd "$here" && node page_test.mjs "http://127.0.0.1:$http_port/")
+artifacts="${BROWSER_ARTIFACTS:-$root/target/browser-artifacts}"
+mkdir -p "$artifacts"
+docs_img=""
+[ "${RIG_UPDATE_DOCS_IMG:-0}" = 1 ] && docs_img="$root/docs/img"
+(cd "$here" && node page_test.mjs "http://127.0.0.1:$t_port/" "http://127.0.0.1:$p_port/" "$artifacts" "$docs_img")
 rc=$?
-[ $rc -eq 0 ] || { echo "--- target-rt log"; cat "$work/target.log"; }
+[ $rc -eq 0 ] || { echo "--- target-rt log"; cat "$work/target.log"; echo "--- plant log"; cat "$work/plant.log"; }
+echo "screenshots: $artifacts"
 exit $rc

@@ -73,6 +73,34 @@ pub trait ControlPlane: Send + Sync + 'static {
     /// The signals the process publishes; the same list, in the same order, that the
     /// [`CaptureHub`] was built with.
     fn signals(&self) -> Vec<SignalInfo>;
+    /// The plot panes the web page opens with (`GET /view`). Default: none (the page then
+    /// shows the first signals).
+    fn default_view(&self) -> Vec<ViewPane> {
+        Vec::new()
+    }
+}
+
+/// One plot pane of the web page's default view.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct ViewPane {
+    /// Pane title, e.g. `Force X`.
+    pub title: String,
+    /// This process's signals plotted in it.
+    pub signals: Vec<String>,
+    /// Signals of the peer process (`--http-peer`) plotted beside them, if a peer is given.
+    pub peer_signals: Vec<String>,
+}
+
+impl ViewPane {
+    /// A pane of local signals and, when a peer is configured, peer signals.
+    pub fn new(title: &str, signals: &[&str], peer_signals: &[&str]) -> Self {
+        let own = |v: &[&str]| v.iter().map(|s| (*s).to_owned()).collect();
+        Self {
+            title: title.to_owned(),
+            signals: own(signals),
+            peer_signals: own(peer_signals),
+        }
+    }
 }
 
 /// Everything the router serves from.
@@ -91,6 +119,9 @@ pub struct AppState<C, P> {
     pub hosts: HostPolicy,
     /// Bounds (SSE streams, body timeout; the server uses the rest).
     pub limits: HttpLimits,
+    /// The peer process's origin (`--http-peer`): it may GET this server's resources
+    /// (CORS), and this page may connect to it (CSP `connect-src`).
+    pub peer: Option<String>,
     sse_slots: Arc<tokio::sync::Semaphore>,
 }
 
@@ -123,7 +154,14 @@ impl<C: ControlPlane, P: ParamSet> AppState<C, P> {
                 HttpLimits::default().max_sse_streams,
             )),
             limits: HttpLimits::default(),
+            peer: None,
         }
+    }
+
+    /// The same state with a peer origin (see [`AppState::peer`]).
+    pub fn with_peer(mut self, peer: Option<String>) -> Self {
+        self.peer = peer;
+        self
     }
 
     /// The same state with other limits.
@@ -214,14 +252,44 @@ pub fn router<C: ControlPlane, P: ParamSet>(state: Arc<AppState<C, P>>) -> Route
             get(get_capture::<C, P>).delete(delete_capture::<C, P>),
         )
         .route("/stream", get(stream::<C, P>))
+        .route("/view", get(view::<C, P>))
         .route("/page.js", get(page_js))
         .route("/page.css", get(page_css))
+        .route("/vendor/{file}", get(vendor))
         .fallback(not_found)
         .method_not_allowed_fallback(method_not_allowed)
         .layer(middleware::from_fn_with_state(state.clone(), auth::<C, P>))
         .layer(DefaultBodyLimit::max(MAX_BODY_BYTES))
-        .layer(middleware::from_fn(harden))
+        .layer(middleware::from_fn_with_state(
+            Arc::new(Hardening::new(state.peer.as_deref())),
+            harden,
+        ))
         .with_state(state)
+}
+
+/// The CSP for a server whose page also connects to `peer` (an origin), else [`CSP`].
+pub fn csp_for(peer: Option<&str>) -> String {
+    match peer {
+        Some(p) => CSP.replace("connect-src 'self'", &format!("connect-src 'self' {p}")),
+        None => CSP.to_owned(),
+    }
+}
+
+/// What [`harden`] adds to every response.
+struct Hardening {
+    csp: HeaderValue,
+    /// The one origin (the peer's) whose GETs get `Access-Control-Allow-Origin`.
+    cors: Option<HeaderValue>,
+}
+
+impl Hardening {
+    fn new(peer: Option<&str>) -> Self {
+        Self {
+            csp: HeaderValue::from_str(&csp_for(peer))
+                .unwrap_or_else(|_| HeaderValue::from_static(CSP)),
+            cors: peer.and_then(|p| HeaderValue::from_str(p).ok()),
+        }
+    }
 }
 
 /// Longest accepted request target (path and query), bytes; longer ones get 414.
@@ -271,7 +339,16 @@ fn kind_for(status: StatusCode) -> &'static str {
 
 /// Outermost layer: request-size checks, JSON bodies for every error (extractor rejections and
 /// fallbacks included) and the security headers on every response.
-async fn harden(req: Request, next: Next) -> Response {
+async fn harden(State(hard): State<Arc<Hardening>>, req: Request, next: Next) -> Response {
+    // CORS for the peer's page: GET/HEAD only (no preflight is ever answered, so a page of the
+    // peer's origin cannot write), only the one named origin, never with credentials.
+    let cors = hard.cors.as_ref().filter(|o| {
+        matches!(
+            *req.method(),
+            axum::http::Method::GET | axum::http::Method::HEAD
+        ) && req.headers().get(header::ORIGIN) == Some(*o)
+    });
+    let cors = cors.cloned();
     let uri_len = req.uri().path_and_query().map_or(0, |p| p.as_str().len());
     let header_len: usize = req
         .headers()
@@ -321,10 +398,13 @@ async fn harden(req: Request, next: Next) -> Response {
         resp = r;
     }
     let h = resp.headers_mut();
-    h.insert(
-        header::CONTENT_SECURITY_POLICY,
-        HeaderValue::from_static(CSP),
-    );
+    h.insert(header::CONTENT_SECURITY_POLICY, hard.csp.clone());
+    if hard.cors.is_some() {
+        h.insert(header::VARY, HeaderValue::from_static("Origin"));
+    }
+    if let Some(o) = cors {
+        h.insert(header::ACCESS_CONTROL_ALLOW_ORIGIN, o);
+    }
     h.insert(header::X_FRAME_OPTIONS, HeaderValue::from_static("DENY"));
     h.insert(
         header::X_CONTENT_TYPE_OPTIONS,
@@ -357,6 +437,35 @@ async fn page_css() -> Response {
         crate::page::STYLE,
     )
         .into_response()
+}
+
+async fn vendor(Path(file): Path<String>) -> Result<Response, ApiError> {
+    let (mime, body) = crate::page::vendor_file(&file).ok_or_else(|| {
+        ApiError::new(
+            StatusCode::NOT_FOUND,
+            "not_found",
+            format!("no vendored file `{file}`"),
+        )
+    })?;
+    Ok((
+        [
+            (header::CONTENT_TYPE, mime),
+            // Versioned by the binary: a day is safe and spares reloads.
+            (header::CACHE_CONTROL, "max-age=86400"),
+        ],
+        body,
+    )
+        .into_response())
+}
+
+async fn view<C: ControlPlane, P: ParamSet>(State(st): St<C, P>) -> Json<Value> {
+    let mut panes = st.control.default_view();
+    if st.peer.is_none() {
+        for p in &mut panes {
+            p.peer_signals.clear();
+        }
+    }
+    Json(json!({"process": st.title, "peer": st.peer, "panes": panes}))
 }
 
 /// Parameter names a write handler touched, for the audit line.
@@ -849,7 +958,7 @@ async fn openapi<C: ControlPlane, P: ParamSet>(State(st): St<C, P>) -> Json<Valu
 }
 
 async fn index<C: ControlPlane, P: ParamSet>(State(st): St<C, P>) -> Html<String> {
-    Html(crate::page::render(&st.title))
+    Html(crate::page::render(&st.title, st.peer.as_deref()))
 }
 
 async fn create_capture<C: ControlPlane, P: ParamSet>(

@@ -116,6 +116,20 @@ impl HostPolicy {
     }
 }
 
+/// The origin `http://host:port` (lower case) of a `--http-peer` URL: `http://` and an
+/// authority with an explicit port, at most a trailing `/`. `None` for anything else (https,
+/// paths, user info, queries): the peer is another rig process on plain loopback HTTP.
+pub fn peer_origin(url: &str) -> Option<String> {
+    let rest = url.trim().strip_prefix("http://")?;
+    let auth = rest.strip_suffix('/').unwrap_or(rest);
+    let host = host_part(auth)?;
+    let port = auth.rsplit_once(':').map(|(_, p)| p)?;
+    if host.is_empty() || !valid_port(port) || auth.ends_with(']') {
+        return None;
+    }
+    Some(format!("http://{host}:{port}"))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -149,6 +163,34 @@ mod tests {
             "a@localhost",
         ] {
             assert!(!p.allows(bad), "{bad}");
+        }
+    }
+
+    #[test]
+    fn peer_origins() {
+        assert_eq!(
+            peer_origin("http://127.0.0.1:8701/").as_deref(),
+            Some("http://127.0.0.1:8701")
+        );
+        assert_eq!(
+            peer_origin("http://LocalHost:8702").as_deref(),
+            Some("http://localhost:8702")
+        );
+        assert_eq!(
+            peer_origin("http://[::1]:8701").as_deref(),
+            Some("http://[::1]:8701")
+        );
+        for bad in [
+            "https://127.0.0.1:8701",
+            "http://127.0.0.1",
+            "http://127.0.0.1:8701/status",
+            "http://a@127.0.0.1:8701",
+            "127.0.0.1:8701",
+            "http://[::1]",
+            "http://127.0.0.1:87011",
+            "http://:8701",
+        ] {
+            assert_eq!(peer_origin(bad), None, "{bad}");
         }
     }
 }

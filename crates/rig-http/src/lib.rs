@@ -32,14 +32,14 @@ pub mod server;
 
 pub use access::{AccessError, AccessPolicy, AuthError};
 pub use api::{
-    router, ApiError, AppState, ControlPlane, HttpLimits, CSP, MAX_BODY_BYTES, MAX_HEADER_BYTES,
-    MAX_STREAM_DECIMATION, MAX_URI_BYTES,
+    csp_for, router, ApiError, AppState, ControlPlane, HttpLimits, ViewPane, CSP, MAX_BODY_BYTES,
+    MAX_HEADER_BYTES, MAX_STREAM_DECIMATION, MAX_URI_BYTES,
 };
 pub use capture::{
     CaptureError, CaptureHub, CaptureLimits, CaptureRequest, CaptureState, CaptureStatus, Edge,
     RecordingStatus, SampleBlock, SampleSink, SignalInfo, SinkError, TriggerSpec,
 };
-pub use host::{HostError, HostPolicy};
+pub use host::{peer_origin, HostError, HostPolicy};
 pub use openapi::{openapi_document, ROUTES};
 pub use server::{serve, HttpOptions, HttpOptionsError, HttpServer, ServeError, TOKEN_ENV};
 

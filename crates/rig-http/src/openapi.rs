@@ -20,6 +20,7 @@ pub const ROUTES: &[(&str, &str)] = &[
     ("get", "/captures/{id}.csv"),
     ("get", "/captures/{id}.json"),
     ("get", "/stream"),
+    ("get", "/view"),
 ];
 
 fn err(desc: &str) -> Value {
@@ -108,6 +109,13 @@ pub fn openapi_document<P: ParamSet>(title: &str) -> Value {
                 "responses": {"200": {"description": "Text exposition 0.0.4", "content": {"text/plain": {"schema": {"type": "string"}}}}}}},
             "/signals": {"get": {"summary": "Signals available for capture and streaming",
                 "responses": {"200": ok_json("Signals", json!({"type": "array", "items": {"$ref": "#/components/schemas/SignalInfo"}}))}}},
+            "/view": {"get": {"summary": "The web page's default plot panes and the peer origin (--http-peer)",
+                "responses": {"200": ok_json("View", json!({"type": "object", "properties": {
+                    "process": {"type": "string"}, "peer": {"type": ["string", "null"]},
+                    "panes": {"type": "array", "items": {"type": "object", "properties": {
+                        "title": {"type": "string"},
+                        "signals": {"type": "array", "items": {"type": "string"}},
+                        "peer_signals": {"type": "array", "items": {"type": "string"}}}}}}}))}}},
             "/openapi.json": {"get": {"summary": "This document", "responses": {"200": ok_json("OpenAPI 3.1", json!({"type": "object"}))}}},
             "/captures": {
                 "get": {"summary": "All kept captures", "responses": {"200": ok_json("Captures",

@@ -34,6 +34,12 @@ pub struct HttpOptions {
     pub allowed_hosts: Vec<String>,
     /// Connection, stream, timeout and memory bounds.
     pub limits: HttpLimits,
+    /// The other process's HTTP origin (`--http-peer URL`, e.g. `http://127.0.0.1:8701`):
+    /// this page may read its stream, and it may read (GET only) this one's.
+    pub peer: Option<String>,
+    /// How long [`HttpServer::shutdown`] keeps serving after the run (`--http-linger-s`), so
+    /// that the live view can still read the final status and stop reason. Default 0.
+    pub linger: Duration,
 }
 
 /// Why `--http` / `--http-token` were refused.
@@ -48,6 +54,9 @@ pub enum HttpOptionsError {
     /// `--http-token-file` could not be read or holds no token.
     #[error("--http-token-file {path}: {reason}")]
     TokenFile { path: String, reason: String },
+    /// `--http-peer` is not an `http://HOST:PORT` origin.
+    #[error("--http-peer {0:?}: expected an origin such as http://127.0.0.1:8701 (no path)")]
+    InvalidPeer(String),
 }
 
 /// Reads a bearer token from `path`: the file's content without surrounding whitespace
@@ -142,7 +151,32 @@ impl HttpOptions {
             optional,
             allowed_hosts: allow_hosts.to_vec(),
             limits: HttpLimits::default(),
+            peer: None,
+            linger: Duration::ZERO,
         }))
+    }
+
+    /// The same options with `--http-linger-s SECS` (see [`HttpOptions::linger`]; at most an
+    /// hour, negative or NaN is 0).
+    pub fn with_linger_s(mut self, secs: f64) -> Self {
+        self.linger = Duration::from_secs_f64(if secs.is_finite() {
+            secs.clamp(0.0, 3600.0)
+        } else {
+            0.0
+        });
+        self
+    }
+
+    /// The same options with `--http-peer URL` (see [`HttpOptions::peer`]); `None` leaves
+    /// them as they are.
+    pub fn with_peer(mut self, url: Option<&str>) -> Result<Self, HttpOptionsError> {
+        if let Some(u) = url {
+            self.peer = Some(
+                crate::host::peer_origin(u)
+                    .ok_or_else(|| HttpOptionsError::InvalidPeer(u.into()))?,
+            );
+        }
+        Ok(self)
     }
 }
 
@@ -150,6 +184,8 @@ impl HttpOptions {
 pub struct HttpServer {
     runtime: tokio::runtime::Runtime,
     addr: SocketAddr,
+    linger: Duration,
+    title: String,
 }
 
 impl HttpServer {
@@ -158,8 +194,16 @@ impl HttpServer {
         self.addr
     }
 
-    /// Stops serving; open streams are dropped after at most a second.
+    /// Stops serving, after the linger time if one was set (blocking); open streams are
+    /// dropped after at most a second more.
     pub fn shutdown(self) {
+        if !self.linger.is_zero() {
+            eprintln!(
+                "{}: run over; HTTP stays up {:?} for the live view (--http-linger-s)",
+                self.title, self.linger
+            );
+            std::thread::sleep(self.linger);
+        }
         self.runtime.shutdown_timeout(Duration::from_secs(1));
     }
 }
@@ -204,7 +248,8 @@ pub fn serve<C: ControlPlane, P: ParamSet>(
     let state = Arc::new(
         AppState::new(control, params, hub.clone(), access, title)
             .with_hosts(HostPolicy::new(&opts.allowed_hosts))
-            .with_limits(opts.limits.clone()),
+            .with_limits(opts.limits.clone())
+            .with_peer(opts.peer.clone()),
     );
     let limits = opts.limits.clone();
     runtime.block_on(async {
@@ -214,7 +259,12 @@ pub fn serve<C: ControlPlane, P: ParamSet>(
         Ok::<(), std::io::Error>(())
     })?;
     eprintln!("{title}: HTTP on http://{addr}/");
-    Ok(Some(HttpServer { runtime, addr }))
+    Ok(Some(HttpServer {
+        runtime,
+        addr,
+        linger: opts.linger,
+        title: title.to_owned(),
+    }))
 }
 
 /// Accepts connections: at most `max_connections` at once (more get a 503 JSON and are closed
