@@ -9,7 +9,7 @@ use std::sync::{Arc, Mutex};
 use rig_http::{CaptureHub, ControlPlane, SignalInfo, ViewPane};
 use serde_json::json;
 
-use crate::master::{LossKind, Master, StopReason};
+use crate::master::{DriveLive, LossKind, Master, StopReason};
 use crate::params::TargetParams;
 use crate::runner::{CycleTelemetry, Mode};
 
@@ -42,30 +42,41 @@ impl LiveStatus {
     /// and one `try_lock` (never waits) when the master has stopped.
     pub fn publish(&self, master: &Master) {
         let mut n = 0;
-        for (i, slot) in self.drives.iter().enumerate() {
-            let Some(d) = master.drive_live(i) else { break };
-            let lost = match d.lost {
-                None => 0,
-                Some(LossKind::Feedback) => 1,
-                Some(LossKind::Heartbeat) => 2,
-            };
-            let w = u64::from(d.node)
-                | opt_bits(d.nmt.map(|s| u64::from(s.heartbeat_byte())), 8, 8)
-                | opt_bits(d.statusword.map(u64::from), 17, 16)
-                | opt_bits(d.last_emcy.map(u64::from), 34, 16)
-                | opt_bits(d.error_register.map(u64::from), 51, 8)
-                | lost << 60
-                | 1 << 63;
-            slot.store(w, Ordering::Relaxed);
+        while n < MAX_LIVE_DRIVES {
+            let Some(d) = master.drive_live(n) else { break };
+            self.store(n, &d);
             n += 1;
         }
         self.count.store(n as u8, Ordering::Relaxed);
-        if !self.stop_set.load(Ordering::Relaxed) {
-            if let Some(r) = master.stop_reason() {
-                if let Ok(mut g) = self.stop.try_lock() {
-                    *g = Some(r);
-                    self.stop_set.store(true, Ordering::Relaxed);
-                }
+        self.note_stop(master.stop_reason());
+    }
+
+    /// Stores drive `i`'s state (ignored past [`MAX_LIVE_DRIVES`]). RT-safe.
+    pub fn store(&self, i: usize, d: &DriveLive) {
+        let lost = match d.lost {
+            None => 0,
+            Some(LossKind::Feedback) => 1,
+            Some(LossKind::Heartbeat) => 2,
+        };
+        let w = u64::from(d.node)
+            | opt_bits(d.nmt.map(|s| u64::from(s.heartbeat_byte())), 8, 8)
+            | opt_bits(d.statusword.map(u64::from), 17, 16)
+            | opt_bits(d.last_emcy.map(u64::from), 34, 16)
+            | opt_bits(d.error_register.map(u64::from), 51, 8)
+            | lost << 60
+            | 1 << 63;
+        if let Some(slot) = self.drives.get(i) {
+            slot.store(w, Ordering::Relaxed);
+        }
+    }
+
+    /// Records the stop reason the first time there is one. RT-safe: one `try_lock`, retried
+    /// at the next call if the HTTP side held the lock.
+    pub fn note_stop(&self, reason: Option<StopReason>) {
+        if let (false, Some(r)) = (self.stop_set.load(Ordering::Relaxed), reason) {
+            if let Ok(mut g) = self.stop.try_lock() {
+                *g = Some(r);
+                self.stop_set.store(true, Ordering::Relaxed);
             }
         }
     }
@@ -391,6 +402,64 @@ mod tests {
             .unwrap();
         assert_eq!(o.token.as_deref(), Some("from-file"));
         let _ = std::fs::remove_file(&f);
+    }
+
+    /// /status's drive badges and stop reason come through the packed atomics.
+    #[test]
+    fn live_drives_and_stop_reason_round_trip() {
+        use rig_canopen::nmt::NmtState;
+        let l = LiveStatus::default();
+        assert!(l.drives_json().is_empty() && l.stop_reason().is_none());
+        l.store(
+            0,
+            &DriveLive {
+                node: 1,
+                nmt: Some(NmtState::Operational),
+                statusword: Some(0x1237),
+                last_emcy: None,
+                error_register: None,
+                lost: None,
+            },
+        );
+        l.store(
+            1,
+            &DriveLive {
+                node: 2,
+                nmt: Some(NmtState::PreOperational),
+                statusword: Some(0x0208),
+                last_emcy: Some(0x2310),
+                error_register: Some(0x03),
+                lost: Some(LossKind::Heartbeat),
+            },
+        );
+        l.count.store(2, Ordering::Relaxed);
+        let d = l.drives_json();
+        assert_eq!(
+            d[0],
+            json!({"node": 1, "nmt": "operational", "cia402": "operation_enabled",
+                "statusword": "0x1237", "error_register": null, "last_emcy": null,
+                "last_emcy_text": null, "lost": null})
+        );
+        assert_eq!(d[1]["nmt"], "pre_operational");
+        assert_eq!(d[1]["cia402"], "fault");
+        assert_eq!(d[1]["error_register"], "0x03");
+        assert_eq!(d[1]["last_emcy"], "0x2310");
+        assert_eq!(d[1]["last_emcy_text"], crate::master::emcy_text(0x2310));
+        assert_eq!(d[1]["lost"], "heartbeat");
+        // The first stop reason stays.
+        l.note_stop(None);
+        l.note_stop(Some(StopReason::DriveFault {
+            node: 2,
+            emcy_code: 0x2310,
+        }));
+        l.note_stop(Some(StopReason::Requested));
+        assert_eq!(
+            l.stop_reason(),
+            Some(StopReason::DriveFault {
+                node: 2,
+                emcy_code: 0x2310
+            })
+        );
     }
 
     #[test]

@@ -124,7 +124,7 @@ pub fn peer_origin(url: &str) -> Option<String> {
     let auth = rest.strip_suffix('/').unwrap_or(rest);
     let host = host_part(auth)?;
     let port = auth.rsplit_once(':').map(|(_, p)| p)?;
-    if host.is_empty() || !valid_port(port) || auth.ends_with(']') {
+    if host.is_empty() || port.parse::<u16>().is_err() || auth.ends_with(']') {
         return None;
     }
     Some(format!("http://{host}:{port}"))

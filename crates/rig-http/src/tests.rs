@@ -511,7 +511,11 @@ async fn status_metrics_signals_openapi_and_page() {
     assert!(h["content-type"].to_str().unwrap().starts_with("text/html"));
     let html = String::from_utf8(b.to_vec()).unwrap();
     assert!(html.contains("<title>test-rig</title>"));
-    assert!(html.contains("<canvas") && html.contains("src=\"page.js\""));
+    assert!(html.contains("src=\"vendor/uPlot.iife.min.js\"") && html.contains("src=\"page.js\""));
+    assert!(
+        html.contains("data-peer=\"\""),
+        "no peer without --http-peer"
+    );
     assert!(
         !html.contains("src=\"http") && !html.contains("href=\"http"),
         "no external assets"
@@ -538,7 +542,36 @@ async fn status_metrics_signals_openapi_and_page() {
         .starts_with("text/javascript"));
     assert_eq!(h["x-content-type-options"], "nosniff");
     let js = String::from_utf8(b.to_vec()).unwrap();
-    assert!(js.contains("EventSource") && js.contains("PATCH"));
+    assert!(js.contains("EventSource") && js.contains("PATCH") && js.contains("new uPlot("));
+    // The vendored plotting library, from the binary; its licence beside it.
+    for (file, mime, needle) in [
+        ("uPlot.iife.min.js", "text/javascript", "var uPlot="),
+        ("uPlot.min.css", "text/css", ".uplot"),
+        ("uPlot.LICENSE", "text/plain", "MIT"),
+    ] {
+        let (s, h, b) = call(
+            &r.app,
+            Request::get(format!("/vendor/{file}"))
+                .body(Body::empty())
+                .unwrap(),
+        )
+        .await;
+        assert_eq!(s, StatusCode::OK, "{file}");
+        assert!(
+            h["content-type"].to_str().unwrap().starts_with(mime),
+            "{file}"
+        );
+        assert!(String::from_utf8_lossy(&b).contains(needle), "{file}");
+    }
+    let (s, v) = get_json(&r.app, "/vendor/..%2Fpage.rs").await;
+    assert_eq!(
+        (s, v["error"].as_str()),
+        (StatusCode::NOT_FOUND, Some("not_found"))
+    );
+    // Without a default view and a peer: no panes, no peer.
+    let (s, v) = get_json(&r.app, "/view").await;
+    assert_eq!(s, StatusCode::OK);
+    assert_eq!(v, json!({"process": "test-rig", "peer": null, "panes": []}));
     let (s, h, _) = call(
         &r.app,
         Request::get("/page.css").body(Body::empty()).unwrap(),
@@ -1573,4 +1606,115 @@ async fn every_write_leaves_an_audit_line() {
     assert!(lines[2].contains("status=403"), "{}", lines[2]);
     assert!(lines[3].contains("params=kp") && lines[3].contains("status=422"));
     assert!(lines.iter().all(|l| !l.contains("s3cret")));
+}
+
+struct ViewControl;
+
+impl ControlPlane for ViewControl {
+    fn status(&self) -> Value {
+        json!({})
+    }
+    fn metrics_text(&self) -> String {
+        String::new()
+    }
+    fn signals(&self) -> Vec<SignalInfo> {
+        sigs().into_iter().take(2).collect()
+    }
+    fn default_view(&self) -> Vec<crate::ViewPane> {
+        vec![crate::ViewPane::new("Sine", &["sine"], &["x.f_est"])]
+    }
+}
+
+fn peer_app(peer: Option<&str>) -> Router {
+    let ch = ParamChannel::new(Demo::default());
+    let (hub, _sink) = CaptureHub::new(sigs().into_iter().take(2).collect(), 64);
+    let state = AppState::new(ViewControl, ch.handle, hub, AccessPolicy::Open, "peer-rig")
+        .with_peer(peer.map(|p| crate::peer_origin(p).unwrap()));
+    router(Arc::new(state))
+}
+
+/// `--http-peer`: the page may connect to the peer (CSP), the peer's page may GET from here
+/// (CORS for that one origin), and nothing lets a page of another origin write.
+#[tokio::test]
+async fn peer_origin_gets_read_only_cors_and_the_csp_names_it() {
+    let peer = "http://127.0.0.1:8701";
+    let app = peer_app(Some("http://127.0.0.1:8701/"));
+    let get = |uri: &str, origin: Option<&str>| {
+        let mut b = Request::get(uri);
+        if let Some(o) = origin {
+            b = b.header("origin", o);
+        }
+        b.body(Body::empty()).unwrap()
+    };
+    let (s, h, b) = call(&app, get("/", None)).await;
+    assert_eq!(s, StatusCode::OK);
+    let csp = h["content-security-policy"].to_str().unwrap();
+    assert!(
+        csp.contains(&format!("connect-src 'self' {peer};")),
+        "{csp}"
+    );
+    assert!(
+        csp.contains("script-src 'self';") && !csp.contains("unsafe"),
+        "{csp}"
+    );
+    assert_eq!(csp, crate::csp_for(Some(peer)));
+    assert!(String::from_utf8_lossy(&b).contains(&format!("data-peer=\"{peer}\"")));
+    let (_, v) = get_json(&app, "/view").await;
+    assert_eq!(v["peer"], peer);
+    assert_eq!(v["panes"][0]["peer_signals"], json!(["x.f_est"]));
+    // The peer's origin may read; others (another port, a name) get no CORS header.
+    for uri in ["/signals", "/status", "/stream?signals=sine"] {
+        let resp = app.clone().oneshot(get(uri, Some(peer))).await.unwrap();
+        assert_eq!(resp.status(), StatusCode::OK, "{uri}");
+        assert_eq!(resp.headers()["access-control-allow-origin"], peer, "{uri}");
+        assert_eq!(resp.headers()["vary"], "Origin");
+        assert!(resp
+            .headers()
+            .get("access-control-allow-credentials")
+            .is_none());
+    }
+    for other in [
+        "http://127.0.0.1:8799",
+        "http://localhost:8701",
+        "null",
+        "http://evil.example",
+    ] {
+        let (_, h, _) = call(&app, get("/signals", Some(other))).await;
+        assert!(h.get("access-control-allow-origin").is_none(), "{other}");
+    }
+    // No preflight is answered and writes get no CORS header: the peer's page cannot write.
+    let (s, h, _) = call(
+        &app,
+        Request::options("/params")
+            .header("origin", peer)
+            .header("access-control-request-method", "PATCH")
+            .body(Body::empty())
+            .unwrap(),
+    )
+    .await;
+    assert_eq!(s, StatusCode::METHOD_NOT_ALLOWED);
+    assert!(h.get("access-control-allow-origin").is_none());
+    assert!(h.get("access-control-allow-methods").is_none());
+    let (_, h, _) = call(
+        &app,
+        Request::post("/captures")
+            .header("origin", peer)
+            .header("content-type", "application/json")
+            .body(Body::from(r#"{"signals": ["sine"], "length": 4}"#))
+            .unwrap(),
+    )
+    .await;
+    assert!(h.get("access-control-allow-origin").is_none());
+    // Without a peer: the default CSP, no CORS at all, and the view drops peer signals.
+    let app = peer_app(None);
+    let (_, h, _) = call(&app, get("/signals", Some(peer))).await;
+    assert_eq!(h["content-security-policy"], CSP);
+    assert!(h.get("access-control-allow-origin").is_none());
+    assert!(h.get("vary").is_none());
+    let (_, v) = get_json(&app, "/view").await;
+    assert_eq!(
+        v,
+        json!({"process": "peer-rig", "peer": null,
+            "panes": [{"title": "Sine", "signals": ["sine"], "peer_signals": []}]})
+    );
 }
