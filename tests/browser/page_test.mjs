@@ -36,7 +36,8 @@ async function getJson(base, path) {
 }
 async function shot(page, name) {
   const file = join(artifacts, name);
-  await page.screenshot({ path: file, fullPage: true });
+  await page.evaluate(() => window.scrollTo(0, 0));
+  await page.screenshot({ path: file });
   if (docsImg) { mkdirSync(docsImg, { recursive: true }); copyFileSync(file, join(docsImg, name)); }
 }
 
@@ -134,7 +135,7 @@ try {
     executablePath: process.env.CHROMIUM || "/usr/bin/chromium",
     headless: true,
     acceptDownloads: true,
-    viewport: { width: 1600, height: 1000 },
+    viewport: { width: 1600, height: 1250 },
     args: [
       "--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
       "--disable-component-update", "--disable-sync", "--no-first-run",
@@ -147,8 +148,8 @@ try {
     const resp = await tp.goto(targetUrl, { waitUntil: "load" });
     assert(resp && resp.ok(), `GET / -> ${resp && resp.status()}`);
     assert((await tp.title()) === "target-rt", `title ${await tp.title()}`);
-    await tp.waitForSelector('#pgroups [data-name="kv"]', { timeout: 10000 });
-    await tp.waitForSelector("#drives .drive", { timeout: 10000 });
+    await tp.waitForSelector('#pgroups input[data-name="kv"]', { timeout: 20000 });
+    await tp.waitForSelector("#drives .drive", { timeout: 20000 });
   });
 
   await check("target-rt: default panes (reference vs angle, estimates vs sensor, peer truth) draw data", async () => {
@@ -197,7 +198,7 @@ try {
     const resp = await pp.goto(plantUrl, { waitUntil: "load" });
     assert(resp && resp.ok(), `GET / -> ${resp && resp.status()}`);
     assert((await pp.title()) === "plant-emulator", `title ${await pp.title()}`);
-    await pp.waitForSelector("#drives .drive", { timeout: 10000 });
+    await pp.waitForSelector("#drives .drive", { timeout: 20000 });
   });
 
   await check("plant: default panes (truth vs sensor, target-rt's estimate beside them, currents) draw data", async () => {

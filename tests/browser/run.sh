@@ -38,6 +38,7 @@ trap cleanup EXIT
 # after the drive fault the test injects ends the run. The heartbeat consumer time is long:
 # chromium and the builds beside it can starve the processes for a second (wall time).
 "$PLANT_BIN" --bus "$bus" --mode lockstep --http "127.0.0.1:$p_port" \
+    --load-x paper --load-y force:sine:5:0.2 \
     --http-peer "http://127.0.0.1:$t_port" --http-linger-s 20 --idle-exit-s 5 >"$work/plant.log" 2>&1 &
 pids+=($!)
 "$TARGET_BIN" --bus "$bus" --mode lockstep --rt-priority 0 --cycles 50000000 \

@@ -62,11 +62,14 @@ function openStream(src, names) {
     const s = JSON.parse(ev.data);
     src.last = s; src.count++;
     if (src === peer) {
-      // Align the peer's clock on this process's: both streams arrive with the same small
-      // delay, so the difference of the latest times is the offset (smoothed).
+      // The two processes count the same SYNCs (target-rt sends one per cycle, the plant's
+      // SYNC index counts them), so their times agree. Only if they differ by far more than
+      // the streams' arrival jitter (a plant that served an earlier run) is the peer aligned
+      // on arrival: the smoothed difference of the latest times.
       if (local.last) {
         const d = s.time_s - local.last.time_s;
-        src.offset = src.offset === null ? d : src.offset + 0.02 * (d - src.offset);
+        src.arrival = src.arrival === undefined ? d : src.arrival + 0.02 * (d - src.arrival);
+        src.offset = Math.abs(src.arrival) < 5 ? 0 : src.arrival;
       }
       if (src.offset === null) return;
     }
@@ -142,23 +145,30 @@ function tickFmt(u, splits, ax, space, incr) {
   return splits.map((v) => (v === null ? "" : v.toFixed(d)));
 }
 
+// Axes and series for signals with `units`: one y scale per unit, the first on the left,
+// the second on the right (more units share the first axis' side, unlabelled).
+const AX = { stroke: "#9aa3ad", grid: { stroke: "#2a3039", width: 1 }, ticks: { stroke: "#2a3039" }, labelSize: 18, font: "11px system-ui", labelFont: "11px system-ui", values: tickFmt };
+function unitAxes(units, xLabel) {
+  const list = [...new Set(units.map((u) => u || "1"))];
+  const axes = [{ ...AX, label: xLabel }];
+  list.forEach((u, i) => axes.push({ ...AX, scale: u, label: u === "1" ? "" : u, size: 64, side: i === 1 ? 1 : 3, grid: { ...AX.grid, show: i === 0 } }));
+  return axes;
+}
+
 function buildPlot(pane) {
   if (pane.u) { pane.u.destroy(); pane.u = null; }
-  const units = [...new Set(pane.sigs.map(unitOf).filter((x) => x))];
   const width = Math.max(300, pane.plotBox.clientWidth || 800);
   const opts = {
     width, height: pane.height || 230,
     scales: { x: { time: false } },
     cursor: { sync: { key: "rig" }, drag: { x: true, y: false, setScale: false }, bind: { dblclick: () => null } },
     legend: { live: true },
-    axes: [
-      { stroke: "#9aa3ad", grid: { stroke: "#2a3039", width: 1 }, ticks: { stroke: "#2a3039" }, label: "time [s]", labelSize: 18, font: "11px system-ui", labelFont: "11px system-ui", values: tickFmt },
-      { stroke: "#9aa3ad", grid: { stroke: "#2a3039", width: 1 }, ticks: { stroke: "#2a3039" }, label: units.join(", "), labelSize: 18, size: 64, font: "11px system-ui", labelFont: "11px system-ui", values: tickFmt },
-    ],
+    axes: unitAxes(pane.sigs.map(unitOf), "time [s]"),
     series: [
       { label: "t [s]", value: (u, v) => (v === null || v === undefined ? "–" : v.toFixed(4)) },
       ...pane.sigs.map((s, i) => ({
         label: sigLabel(s) + (unitOf(s) ? " [" + unitOf(s) + "]" : ""),
+        scale: unitOf(s) || "1",
         stroke: colorFor(pane, i), width: 1.5, spanGaps: true, points: { show: false },
         dash: s.src === peer ? [6, 3] : undefined,
         value: (u, v) => fmt(v),
@@ -190,6 +200,20 @@ function sliceSrc(src, names, t0) {
   return [src.t.slice(i0), ...names.map((n) => (src.cols[n] || []).slice(i0))];
 }
 
+// Joined with the peer's, each stream's samples fall between the other's: interpolate linearly
+// between them and hold the last one, so that lines and the legend read a value at every time.
+function fillGaps(t, col) {
+  const out = Array.from(col);
+  let prev = -1;
+  for (let i = 0; i < out.length; i++) {
+    if (out[i] === null || out[i] === undefined) continue;
+    if (prev >= 0 && i - prev > 1) for (let k = prev + 1; k < i; k++) out[k] = out[prev] + (out[i] - out[prev]) * (t[k] - t[prev]) / (t[i] - t[prev]);
+    prev = i;
+  }
+  if (prev >= 0) for (let k = prev + 1; k < out.length; k++) out[k] = out[prev];
+  return out;
+}
+
 function paneData(pane, all) {
   const t1 = local.t.length ? local.t[local.t.length - 1] : (peer && peer.t.length ? peer.t[peer.t.length - 1] : 0);
   const t0 = all ? null : t1 - winS();
@@ -198,7 +222,10 @@ function paneData(pane, all) {
   let data;
   if (!ps.length) data = sliceSrc(local, ls, t0);
   else if (!ls.length) data = sliceSrc(peer, ps, t0);
-  else data = uPlot.join([sliceSrc(local, ls, t0), sliceSrc(peer, ps, t0)]);
+  else {
+    data = uPlot.join([sliceSrc(local, ls, t0), sliceSrc(peer, ps, t0)]);
+    for (let c = 1; c < data.length; c++) data[c] = fillGaps(data[0], data[c]);
+  }
   // Reorder columns into the pane's order (join puts local first, then peer).
   const order = [...ls.map((n) => "l" + n), ...ps.map((n) => "p" + n)];
   const out = [data[0]];
@@ -294,16 +321,17 @@ document.addEventListener("keydown", (e) => {
 $("addPane").onclick = () => addPane("Pane " + (panes.length + 1), []);
 $("dec").onchange = () => { $("decAuto").checked = false; restartStreams(); };
 // Auto decimation: about 250 samples/s whatever the cycle rate (lockstep runs unpaced).
+// From the cycle rate (an unpaced lockstep run is far faster than real time).
 function autoDecimation() {
   if (!$("decAuto").checked || !(cycleRate > 0)) return;
-  const want = Math.max(1, Math.ceil(cycleRate / 250));
   const cur = Number($("dec").value) || 1;
+  const want = Math.max(1, Math.round(cycleRate / 250));
   if (want > cur * 2 || want < cur / 2) { $("dec").value = want; restartStreams(); }
 }
 $("win").onchange = () => { dirty = true; };
 window.addEventListener("resize", () => { for (const p of panes) if (p.u) p.u.setSize({ width: Math.max(300, p.plotBox.clientWidth), height: p.height || 230 }); });
 
-let lastCount = 0, lastRateT = performance.now();
+let lastCount = 0, lastRateT = performance.now(), lastRateCycle = null;
 function frame() {
   if (!paused && dirty) {
     dirty = false;
@@ -314,6 +342,11 @@ function frame() {
   const now = performance.now();
   if (now - lastRateT > 1000) {
     local.rate = (local.count - lastCount) * 1000 / (now - lastRateT);
+    if (local.last && lastRateCycle !== null && local.last.cycle > lastRateCycle) {
+      const r = (local.last.cycle - lastRateCycle) * 1000 / (now - lastRateT);
+      cycleRate = cycleRate > 0 ? 0.6 * cycleRate + 0.4 * r : r;
+    }
+    lastRateCycle = local.last ? local.last.cycle : null;
     lastCount = local.count; lastRateT = now;
     const parts = [];
     if (local.last) parts.push("cycle " + local.last.cycle + " · t " + local.last.time_s.toFixed(2) + " s · " + local.rate.toFixed(0) + " samples/s");
@@ -351,7 +384,7 @@ function renderDrives(drives) {
     b.dataset.node = d.node;
     const h = el("div", "dhead");
     h.appendChild(el("span", "dnode", "node " + d.node));
-    h.appendChild(el("span", "dnmt", d.nmt || "?"));
+    h.appendChild(el("span", "dnmt", (d.nmt || "?").replace(/_/g, "-")));
     b.appendChild(h);
     b.appendChild(el("div", "dstate", (d.cia402 || "unknown").replace(/_/g, " ")));
     const kv = el("div", "dkv mono");
@@ -387,7 +420,8 @@ function renderStatus(s) {
   p.textContent = (phase || state || "?").replace(/_/g, " ") + (s.mode ? " · " + s.mode : "");
   const cycles = s.cycles !== undefined ? s.cycles : s.syncs;
   const now = performance.now();
-  if (lastCycles !== null && now > lastCyclesT) {
+  // Without a stream, from the status (coarser: replies can arrive bunched).
+  if (!local.last && lastCycles !== null && now - lastCyclesT > 300) {
     const r = (cycles - lastCycles) * 1000 / (now - lastCyclesT);
     cycleRate = cycleRate > 0 ? 0.7 * cycleRate + 0.3 * r : r;
   }
@@ -540,10 +574,9 @@ const plotCapture = guard(async (id) => {
   const opts = {
     width: Math.max(300, $("capPlot").clientWidth || 800), height: 260,
     scales: { x: { time: false } }, legend: { live: true },
-    axes: [{ stroke: "#9aa3ad", grid: { stroke: "#2a3039" }, ticks: { stroke: "#2a3039" }, label: c.status.trigger ? "time from trigger [s]" : "time [s]", labelSize: 18, font: "11px system-ui" },
-      { stroke: "#9aa3ad", grid: { stroke: "#2a3039" }, ticks: { stroke: "#2a3039" }, size: 60, font: "11px system-ui" }],
+    axes: unitAxes(names.map((n) => local.unit[n]), c.status.trigger ? "time from trigger [s]" : "time [s]"),
     series: [{ label: "t [s]", value: (u, v) => (v === null ? "–" : v.toFixed(4)) },
-      ...names.map((n, i) => ({ label: n + (local.unit[n] ? " [" + local.unit[n] + "]" : ""), stroke: PALETTE[i % PALETTE.length], width: 1.5, value: (u, v) => fmt(v) }))],
+      ...names.map((n, i) => ({ label: n + (local.unit[n] ? " [" + local.unit[n] + "]" : ""), scale: local.unit[n] || "1", stroke: PALETTE[i % PALETTE.length], width: 1.5, value: (u, v) => fmt(v) }))],
   };
   capUplot = new uPlot(opts, [c.time_s.map((t) => t - t0), ...names.map((n) => c.data[n])], $("capPlot"));
   box.dataset.id = id;
@@ -569,6 +602,7 @@ const groupOf = (name) => (GROUPS.find(([, re]) => re.test(name)) || ["Other"])[
 let pversion = null, pspecs = [], prunning = false;
 const openGroups = new Set(["Control loop", "Reference", "Observers and estimate", "Friction", "Loads", "Sensors"]);
 
+const short = (v, inf) => (v === null || v === undefined ? inf : Math.abs(v) >= 1e6 ? v.toExponential(0).replace("+", "") : String(v));
 function valueText(s, v) { return s.type === "f64" ? fmt(v, 6) : String(v); }
 function effectOf(s) {
   if (!s.writable_while_running && prunning) return "refused (409) while the cycle runs: set it at start";
@@ -614,11 +648,19 @@ const loadParams = guard(async () => {
       if (!s.writable_while_running && p.running) inp.disabled = false; // server refuses with the reason
       inp.oninput = inp.onchange = updatePending;
       cell.appendChild(inp);
+      if (/cob_id|emcy_code/.test(s.name)) {
+        const hx = el("span", "hex mono");
+        const show = () => { const n = Number(inp.value); hx.textContent = Number.isInteger(n) && n > 0 ? "0x" + n.toString(16).toUpperCase() : ""; };
+        inp.addEventListener("input", show); show();
+        cell.appendChild(hx);
+      }
       const unit = el("td", "unit", s.unit);
-      const range = el("td", "range", s.type === "enum" || s.type === "bool" ? "" : "[" + (s.min ?? "-∞") + ", " + (s.max ?? "∞") + "]");
-      const def = el("td", "def");
-      if (JSON.stringify(s.value) !== JSON.stringify(s.default)) { tr.classList.add("changed"); def.textContent = "default " + valueText(s, s.default); diff++; }
-      tr.append(name, cell, unit, range, def);
+      const range = el("td", "range", s.type === "enum" || s.type === "bool" ? "" : "[" + short(s.min, "-∞") + ", " + short(s.max, "∞") + "]");
+      if (JSON.stringify(s.value) !== JSON.stringify(s.default)) {
+        tr.classList.add("changed"); diff++;
+        range.appendChild(el("div", "def", "default " + valueText(s, s.default)));
+      }
+      tr.append(name, cell, unit, range);
       tr.title = s.description;
       body.appendChild(tr);
     }
