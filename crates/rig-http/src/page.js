@@ -201,7 +201,7 @@ function sliceSrc(src, names, t0) {
 }
 
 // Joined with the peer's, each stream's samples fall between the other's: interpolate linearly
-// between them and hold the last one, so that lines and the legend read a value at every time.
+// between them, so that lines and the cursor read a value at every time (not past the last).
 function fillGaps(t, col) {
   const out = Array.from(col);
   let prev = -1;
@@ -210,8 +210,14 @@ function fillGaps(t, col) {
     if (prev >= 0 && i - prev > 1) for (let k = prev + 1; k < i; k++) out[k] = out[prev] + (out[i] - out[prev]) * (t[k] - t[prev]) / (t[i] - t[prev]);
     prev = i;
   }
-  if (prev >= 0) for (let k = prev + 1; k < out.length; k++) out[k] = out[prev];
   return out;
+}
+
+// The last index at which every series has a value (a stream may lag the other a little).
+function lastFull(d) {
+  const n = d[0].length;
+  for (let i = n - 1; i >= Math.max(0, n - 500); i--) if (d.every((c) => c[i] !== null && c[i] !== undefined)) return i;
+  return n - 1;
 }
 
 function paneData(pane, all) {
@@ -338,7 +344,7 @@ function frame() {
     for (const p of panes) if (p.u) p.u.setData(paneData(p));
   }
   // Without the mouse over a plot its legend reads the latest values.
-  if (!paused) for (const p of panes) if (p.u && !p.hover && p.u.data[0].length) p.u.setLegend({ idx: p.u.data[0].length - 1 });
+  if (!paused) for (const p of panes) if (p.u && !p.hover && p.u.data[0].length) p.u.setLegend({ idx: lastFull(p.u.data) });
   const now = performance.now();
   if (now - lastRateT > 1000) {
     local.rate = (local.count - lastCount) * 1000 / (now - lastRateT);
