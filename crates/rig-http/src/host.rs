@@ -127,6 +127,13 @@ pub fn peer_origin(url: &str) -> Option<String> {
     if host.is_empty() || port.parse::<u16>().is_err() || auth.ends_with(']') {
         return None;
     }
+    // A DNS name or an IP literal only: the origin goes into the CSP and a CORS header.
+    let name_ok = host
+        .bytes()
+        .all(|b| b.is_ascii_alphanumeric() || b == b'.' || b == b'-');
+    if !(name_ok || host.starts_with('[')) {
+        return None;
+    }
     Some(format!("http://{host}:{port}"))
 }
 
@@ -189,6 +196,8 @@ mod tests {
             "http://[::1]",
             "http://127.0.0.1:87011",
             "http://:8701",
+            "http://a;script-src:8701",
+            "http://a'b:8701",
         ] {
             assert_eq!(peer_origin(bad), None, "{bad}");
         }

@@ -467,6 +467,26 @@ mod tests {
             Err(HttpOptionsError::TokenFile { .. })
         ));
         std::fs::remove_dir_all(&dir).unwrap();
+        // --http-peer must be an http origin; --http-linger-s is clamped.
+        let o = HttpOptions::from_cli(Some("127.0.0.1:1"), None, d)
+            .unwrap()
+            .unwrap();
+        assert_eq!(o.peer, None);
+        assert_eq!(o.linger, Duration::ZERO);
+        let p = o.clone().with_peer(Some("http://127.0.0.1:8702/")).unwrap();
+        assert_eq!(p.peer.as_deref(), Some("http://127.0.0.1:8702"));
+        assert!(matches!(
+            o.clone().with_peer(Some("https://127.0.0.1:8702")),
+            Err(HttpOptionsError::InvalidPeer(_))
+        ));
+        assert_eq!(o.clone().with_peer(None).unwrap().peer, None);
+        assert_eq!(
+            o.clone().with_linger_s(2.5).linger,
+            Duration::from_millis(2500)
+        );
+        assert_eq!(o.clone().with_linger_s(-1.0).linger, Duration::ZERO);
+        assert_eq!(o.clone().with_linger_s(f64::NAN).linger, Duration::ZERO);
+        assert_eq!(o.with_linger_s(1e9).linger, Duration::from_secs(3600));
         assert!(
             HttpOptions::from_cli(Some("0.0.0.0:1"), Some("s3cret".into()), d)
                 .unwrap()
