@@ -158,6 +158,23 @@ try {
     for (const s of ["x.theta_ref", "x.theta", "x.f_est", "x.f_sensor", "peer:x.force_true_n"]) assert(all.includes(s), `default view lacks ${s}: ${JSON.stringify(p)}`);
   });
 
+  await check("target-rt: a drag zooms every pane and pauses; Resume returns to live", async () => {
+    const box = await tp.locator(".pane .u-over").first().boundingBox();
+    const span0 = await tp.evaluate(() => panes[0].u.scales.x.max - panes[0].u.scales.x.min);
+    await tp.mouse.move(box.x + box.width * 0.3, box.y + box.height / 2);
+    await tp.mouse.down();
+    await tp.mouse.move(box.x + box.width * 0.5, box.y + box.height / 2, { steps: 5 });
+    await tp.mouse.up();
+    await tp.waitForFunction(() => paused && document.getElementById("pause").textContent === "Resume", null, { timeout: 5000 });
+    const spans = await tp.evaluate(() => panes.map((p) => p.u.scales.x.max - p.u.scales.x.min));
+    assert(spans.every((x) => x < span0 * 0.5 && Math.abs(x - spans[0]) < 1e-9), `zoom ${span0} -> ${spans}`);
+    const frozen = await tp.evaluate(() => panes[0].u.scales.x.max);
+    await tp.waitForTimeout(600);
+    assert((await tp.evaluate(() => panes[0].u.scales.x.max)) === frozen, "paused view moved");
+    await tp.click("#pause");
+    await tp.waitForFunction((f) => !paused && panes[0].u.scales.x.max > f, frozen, { timeout: 5000 });
+  });
+
   await check("target-rt: status panel shows run phase, timing and a badge per drive", async () => {
     await tp.waitForFunction(() => /run/.test(document.getElementById("phase").textContent), null, { timeout: 5000 });
     const badges = await tp.$$eval("#drives .drive", (d) => d.map((x) => x.className + " " + x.textContent));
