@@ -207,6 +207,20 @@ try {
     await tp.waitForFunction(() => document.getElementById("ppending").classList.contains("hidden"), null, { timeout: 5000 });
   });
 
+  await check("target-rt: the layout survives a reload; Default view restores the defaults", async () => {
+    await tp.selectOption(".pane .addsig >> nth=0", "x.omega");
+    await tp.waitForFunction(() => panes[0].sigs.some((s) => s.name === "x.omega"), null, { timeout: 5000 });
+    await tp.reload({ waitUntil: "load" });
+    await tp.waitForFunction(() => typeof panes !== "undefined" && panes.length >= 3 && panes[0].sigs.some((s) => s.name === "x.omega"), null, { timeout: 15000 });
+    await tp.click("#resetView");
+    await tp.waitForFunction(() => panes.length === 3 && !panes[0].sigs.some((s) => s.name === "x.omega"), null, { timeout: 10000 });
+    await plotsDraw(tp, 3);
+    // The capture list comes back from the server after the reload.
+    await tp.waitForSelector('#capList a[data-ext="csv"]', { timeout: 10000 });
+    await tp.click('#capList .linkish');
+    await tp.waitForFunction(() => capUplot && capUplot.data[0].length > 0, null, { timeout: 10000 });
+  });
+
   await check("target-rt: screenshot", async () => { await tp.waitForTimeout(500); await shot(tp, "live-target-rt.png"); });
 
   const pp = await ctx.newPage();

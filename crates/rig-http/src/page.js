@@ -99,7 +99,19 @@ const unitOf = (s) => (s.src.unit[s.name] || "");
 
 function colorFor(pane, i) { return PALETTE[i % PALETTE.length]; }
 
+// The layout (panes, their signals, the window) is kept per process in localStorage.
+const LAYOUT_KEY = "rig-live-layout:" + TITLE + (PEER ? "+peer" : "");
+function saveLayout() {
+  try {
+    localStorage.setItem(LAYOUT_KEY, JSON.stringify({ win: $("win").value, panes: panes.map((p) => ({ title: p.title, sigs: p.sigs.map(sigKey) })) }));
+  } catch (e) { /* storage disabled: nothing kept */ }
+}
+function loadLayout() {
+  try { return JSON.parse(localStorage.getItem(LAYOUT_KEY) || "null"); } catch (e) { return null; }
+}
+
 function restartStreams() {
+  saveLayout();
   const want = (src) => [...new Set(panes.flatMap((p) => p.sigs.filter((s) => s.src === src).map((s) => s.name)))];
   openStream(local, want(local));
   if (peer) openStream(peer, want(peer));
@@ -245,7 +257,7 @@ function addPane(title, sigs) {
   const head = el("div", "pane-head");
   const t = el("span", "pane-title", title);
   t.title = "click to rename";
-  t.onclick = () => { const n = prompt("Pane title", pane.title); if (n) { pane.title = n; t.textContent = n; } };
+  t.onclick = () => { const n = prompt("Pane title", pane.title); if (n) { pane.title = n; t.textContent = n; saveLayout(); } };
   head.appendChild(t);
   const chips = el("span", "chips");
   head.appendChild(chips);
@@ -334,7 +346,13 @@ function autoDecimation() {
   const want = Math.max(1, Math.round(cycleRate / 250));
   if (want > cur * 2 || want < cur / 2) { $("dec").value = want; restartStreams(); }
 }
-$("win").onchange = () => { dirty = true; };
+$("win").onchange = () => { dirty = true; saveLayout(); };
+$("resetView").onclick = () => {
+  try { localStorage.removeItem(LAYOUT_KEY); } catch (e) { /* nothing kept */ }
+  for (const p of panes) { if (p.u) p.u.destroy(); p.box.remove(); }
+  panes = [];
+  defaultPanes().then(restartStreams);
+};
 window.addEventListener("resize", () => { for (const p of panes) if (p.u) p.u.setSize({ width: Math.max(300, p.plotBox.clientWidth), height: p.height || 230 }); });
 
 let lastCount = 0, lastRateT = performance.now(), lastRateCycle = null;
@@ -742,6 +760,16 @@ $("reload").onclick = loadParams;
 
 // ---------------------------------------------------------------- start
 async function defaultPanes() {
+  const saved = loadLayout();
+  if (saved && saved.panes && saved.panes.length) {
+    const known = (src, n) => src && src.signals.some((s) => s.name === n);
+    $("win").value = saved.win || $("win").value;
+    for (const p of saved.panes) {
+      const sigs = p.sigs.map((k) => (k.startsWith("peer:") ? { src: peer, name: k.slice(5) } : { src: local, name: k })).filter((s) => known(s.src, s.name));
+      addPane(p.title, sigs);
+    }
+    if (panes.length) return;
+  }
   let view = { panes: [] };
   try { const r = await fetch("view"); if (r.ok) view = await r.json(); } catch (e) { /* older server: no /view */ }
   const known = (src, n) => src && src.signals.some((s) => s.name === n);
