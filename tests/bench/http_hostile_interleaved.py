@@ -13,7 +13,7 @@ RSS max, the operator's /status latency p50 / max and its status codes; writes t
 with --json FILE.
 
 Usage: http_hostile_interleaved.py PLANT_BIN TARGET_BIN [DURATION_S=20] [WINDOW_S=1.0]
-       [--clients N] [--json FILE]
+       [--clients N] [--json FILE] [--cpu N]
 Loopback only; both processes on a private UDP multicast port.
 """
 import argparse
@@ -110,18 +110,20 @@ def main():
     ap.add_argument("window", nargs="?", type=float, default=1.0)
     ap.add_argument("--clients", type=int, default=500)
     ap.add_argument("--json")
+    ap.add_argument("--cpu", help="pin both cycles to this CPU (their HTTP runtimes keep off it)")
     a = ap.parse_args()
     work = tempfile.mkdtemp(prefix="http-hostile-")
     bus = f"udp://239.74.163.2:{46900 + random.randrange(80)}"
     port = free_port()
     cap = os.path.join(work, "capture.csv")
+    pin = ["--cpu", a.cpu] if a.cpu is not None else []
     p = subprocess.Popen([a.plant, "--bus", bus, "--mode", "realtime", "--rt-priority", "70",
-                          "--http", "off", "--idle-exit-s", "2"],
+                          "--http", "off", "--idle-exit-s", "2", *pin],
                          stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     time.sleep(0.3)
     t = subprocess.Popen([a.target, "--bus", bus, "--mode", "realtime", "--rt-priority", "80",
                           "--duration", str(a.duration + 4), "--http", f"127.0.0.1:{port}",
-                          "--capture", cap],
+                          "--capture", cap, *pin],
                          stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     stop = threading.Event()
     ops, rss = [], []
@@ -208,7 +210,8 @@ def main():
     print(f"one realtime run, {a.duration:.0f} s, hostile load switched every {a.window} s: "
           f"{a.clients} non-reading SSE clients, 20 half heads, 10 half bodies, "
           f"{'10' if capture_id is not None else 'no'} non-reading downloads "
-          f"({opened} connections opened in all, {refused_at_connect} refused at connect)")
+          f"({opened} connections opened in all, {refused_at_connect} refused at connect)"
+          + (f"; cycles pinned to CPU {a.cpu}" if a.cpu is not None else ""))
     print(f"cycles attributed: off {off['cycles']}, on {on['cycles']}")
     print(f"{'':24}{'off':>10}{'on':>10}{'ratio':>8}")
     for label, key in [("wake latency p50 us", "wake_p50_us"), ("wake latency p99 us", "wake_p99_us"),
