@@ -521,10 +521,22 @@ pub fn apply_set(app: &mut AppParams, settings: &[String]) -> anyhow::Result<()>
             .unwrap_or_else(|_| serde_json::Value::String(value.to_string()));
         batch.insert(name.trim().to_string(), v);
     }
+    apply_map(app, &batch).map_err(|e| anyhow::anyhow!("--set: {e}"))
+}
+
+/// Applies a batch `{name: value}` to `app`, validated by the schema as stopped-time edits;
+/// the error lists every refused parameter. Not RT-safe.
+pub fn apply_map(
+    app: &mut AppParams,
+    batch: &serde_json::Map<String, serde_json::Value>,
+) -> anyhow::Result<()> {
+    if batch.is_empty() {
+        return Ok(());
+    }
     let current = TargetParams::from_app(app);
-    let next = rig_params::apply_batch(&current, &batch, false).map_err(|e| {
+    let next = rig_params::apply_batch(&current, batch, false).map_err(|e| {
         anyhow::anyhow!(
-            "--set: {}",
+            "{}",
             e.errors
                 .iter()
                 .map(|x| x.to_string())

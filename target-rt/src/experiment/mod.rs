@@ -324,20 +324,7 @@ fn base_params(opts: &ExperimentOptions) -> Result<AppParams> {
         observer_g: opts.observer_g,
         ..AppParams::default()
     };
-    if !opts.set.is_empty() {
-        let current = crate::params::TargetParams::from_app(&p);
-        let next = rig_params::apply_batch(&current, &opts.set, false).map_err(|e| {
-            anyhow::anyhow!(
-                "parameters: {}",
-                e.errors
-                    .iter()
-                    .map(|x| x.to_string())
-                    .collect::<Vec<_>>()
-                    .join("; ")
-            )
-        })?;
-        next.write_into(&mut p);
-    }
+    crate::params::apply_map(&mut p, &opts.set).map_err(|e| anyhow::anyhow!("parameters: {e}"))?;
     if let Some(path) = &opts.friction_model {
         p.friction = load_model(path)?;
     }
