@@ -1,0 +1,399 @@
+//! target-rt's `Master` with its application `RigApp`, against the in-process emulator and
+//! random frames, drops and corruptions on the bus.
+
+use std::collections::VecDeque;
+
+use arbitrary::{Arbitrary, Unstructured};
+use plant_emulator::emulator::Emulator;
+use rig_can::{CanFrame, Outbox};
+use rig_profile::pdo::DriveRpdo1;
+use target_rt::app::{AppParams, RigApp};
+use target_rt::master::{Master, MasterConfig, Phase, StopReason, TimingConfig};
+use target_rt::runner::CycleApp;
+
+use crate::classic;
+
+/// One step of the input sequence.
+#[derive(Arbitrary, Debug)]
+enum Op {
+    /// Lockstep cycles with the emulator as the plant.
+    Cycles(u8),
+    /// Cycles with a silent plant (nothing answers).
+    Silent(u8),
+    /// A frame only the master sees (a foreign node, or a forged answer).
+    ToMaster { id: u16, data: Vec<u8> },
+    /// A frame on the bus: both the master and the plant see it.
+    ToBus { id: u16, data: Vec<u8> },
+    /// Lose the next `n` plant frames.
+    Drop(u8),
+    /// XOR `mask` into byte `byte` of the plant frame `nth` from now.
+    Corrupt { nth: u8, byte: u8, mask: u8 },
+    /// Deliver the plant's frames one cycle late from now on (or on time again).
+    Late(bool),
+    /// A stop request (signal, HTTP, run bound).
+    Stop,
+    /// The second signal: disable at once.
+    DisableNow,
+}
+
+#[derive(Arbitrary, Debug)]
+struct Input {
+    /// Clean cycles first (so that most inputs reach the run phase).
+    warm: u8,
+    ops: Vec<Op>,
+}
+
+struct Bench {
+    master: Master,
+    app: RigApp,
+    emu: Emulator,
+    cfg: MasterConfig,
+    out: Outbox,
+    plant_out: Outbox,
+    /// Plant frames on their way to the master.
+    to_master: VecDeque<CanFrame>,
+    late: VecDeque<CanFrame>,
+    is_late: bool,
+    drop: u32,
+    corrupt: Option<(u32, u8, u8)>,
+    now_us: u64,
+    k: u64,
+    /// Invariant state.
+    configured: bool,
+    stop: Option<StopReason>,
+    /// end_cycle calls since the stop.
+    ends_since_stop: u32,
+    /// Seed recording: every frame on the bus.
+    recording: bool,
+    log: Vec<CanFrame>,
+}
+
+fn is_enable_operation(cw: u16) -> bool {
+    // Enable operation: bits 0-3 set, fault reset (7) clear (CiA 402 table 5).
+    cw & 0x008F == 0x000F
+}
+
+impl Bench {
+    fn new() -> Self {
+        let cfg = MasterConfig {
+            timing: Some(TimingConfig {
+                lockstep: true,
+                period_us: 1000,
+            }),
+            ..MasterConfig::default()
+        };
+        let master = Master::new(cfg.clone()).expect("master");
+        let app = RigApp::new(AppParams::default(), 2, None).expect("app");
+        let mut emu = crate::emulator::new_emulator();
+        emu.set_timing(true, 1000);
+        let mut plant_out = Outbox::default();
+        emu.boot(0, &mut plant_out);
+        let mut b = Self {
+            master,
+            app,
+            emu,
+            cfg,
+            out: Outbox::default(),
+            plant_out: Outbox::default(),
+            to_master: VecDeque::new(),
+            late: VecDeque::new(),
+            is_late: false,
+            drop: 0,
+            corrupt: None,
+            now_us: 0,
+            k: 0,
+            configured: false,
+            stop: None,
+            ends_since_stop: 0,
+            recording: false,
+            log: Vec::new(),
+        };
+        b.queue_plant(&plant_out);
+        b
+    }
+
+    fn queue_plant(&mut self, out: &Outbox) {
+        for f in out.iter() {
+            if self.drop > 0 {
+                self.drop -= 1;
+                continue;
+            }
+            let mut f = *f;
+            if let Some((nth, byte, mask)) = self.corrupt {
+                if nth == 0 {
+                    let mut d = [0u8; 8];
+                    let n = f.len().min(8);
+                    d[..n].copy_from_slice(&f.data()[..n]);
+                    if n > 0 {
+                        d[usize::from(byte) % n] ^= mask;
+                    }
+                    f = classic(f.id() as u16, &d[..n]);
+                    self.corrupt = None;
+                } else {
+                    self.corrupt = Some((nth - 1, byte, mask));
+                }
+            }
+            if self.recording {
+                self.log.push(f);
+            }
+            if self.is_late {
+                self.late.push_back(f);
+            } else {
+                self.to_master.push_back(f);
+            }
+        }
+    }
+
+    /// Checks what the master sends; delivers it to the plant if `plant`.
+    fn master_sent(&mut self, plant: bool) {
+        let frames: Vec<CanFrame> = self.out.iter().copied().collect();
+        self.out.clear();
+        let phase = self.master.phase();
+        if matches!(phase, Phase::Enable | Phase::Run) {
+            self.configured = true;
+        }
+        for f in &frames {
+            self.check_sent(f);
+            if self.recording {
+                self.log.push(*f);
+            }
+            if plant {
+                self.plant_out.clear();
+                self.emu
+                    .on_frame(f, self.emu.time_s(), Some(1e-3), &mut self.plant_out);
+                let po = std::mem::take(&mut self.plant_out);
+                self.queue_plant(&po);
+                self.plant_out = po;
+            }
+        }
+    }
+
+    fn check_sent(&self, f: &CanFrame) {
+        assert!(!f.is_extended() && !f.is_remote() && f.len() <= 8, "{f:?}");
+        let id = f.id();
+        if id == 0 && f.data().first() == Some(&0x01) {
+            assert!(
+                self.stop.is_none(),
+                "NMT start after the stop ({:?})",
+                self.stop
+            );
+        }
+        let drive = self.cfg.drives.iter().any(|n| id == 0x200 + u32::from(*n));
+        if !drive {
+            return;
+        }
+        let cmd = DriveRpdo1::decode(f.data()).expect("the master's RPDO1 has 5 bytes");
+        let limit = i32::from(self.cfg.max_torque_permille);
+        assert!(
+            i32::from(cmd.target_torque).abs() <= limit,
+            "torque command {} beyond the configured limit {limit} (phase {:?})",
+            cmd.target_torque,
+            self.master.phase()
+        );
+        if is_enable_operation(cmd.controlword) {
+            assert!(
+                self.configured,
+                "enable operation 0x{:04X} before bring-up completed (phase {:?})",
+                cmd.controlword,
+                self.master.phase()
+            );
+            // The RPDOs queued before the stop's first end_cycle still carry the controlword
+            // computed before it (Master::stop zeroes the torque at once, the controlword
+            // follows one cycle later): see docs/fuzzing.md, "Findings".
+            assert!(
+                self.stop.is_none() || self.ends_since_stop == 0,
+                "enable operation {} cycles after the stop ({:?})",
+                self.ends_since_stop,
+                self.stop
+            );
+        }
+        if self.stop.is_some() {
+            assert_eq!(cmd.target_torque, 0, "torque after the stop");
+        }
+        if self.master.phase() != Phase::Run {
+            assert_eq!(cmd.target_torque, 0, "torque outside the run phase");
+        }
+    }
+
+    fn check_state(&mut self) {
+        let phase = self.master.phase();
+        if let Some(s) = self.stop {
+            assert_eq!(
+                phase,
+                Phase::Stopped,
+                "a stop was undone: {s:?} then {phase:?}"
+            );
+            assert_eq!(
+                self.master.stop_reason(),
+                Some(s),
+                "the stop reason changed"
+            );
+        } else if let Some(s) = self.master.stop_reason() {
+            assert_eq!(phase, Phase::Stopped);
+            self.stop = Some(s);
+        }
+        if matches!(phase, Phase::Enable | Phase::Run) {
+            self.configured = true;
+        }
+    }
+
+    fn deliver(&mut self) {
+        let mut budget = 256;
+        while let Some(f) = self.to_master.pop_front() {
+            self.out.clear();
+            self.master.on_frame(&f, self.now_us, &mut self.out);
+            self.master_sent(true);
+            self.check_state();
+            budget -= 1;
+            if budget == 0 {
+                self.to_master.clear();
+            }
+        }
+    }
+
+    fn cycle(&mut self, plant: bool) {
+        let bringup = matches!(self.master.phase(), Phase::WaitBoot | Phase::Configure);
+        self.now_us += 1000;
+        // Late frames (from the previous cycle) arrive before this cycle's SYNC.
+        self.master.set_rx_late(true);
+        let late: Vec<CanFrame> = self.late.drain(..).collect();
+        self.to_master.extend(late);
+        if plant {
+            self.deliver();
+        } else {
+            self.to_master.clear();
+        }
+        self.master.set_rx_late(false);
+        self.out.clear();
+        self.master.set_sync_enabled(!bringup);
+        self.master.begin_cycle(self.now_us, &mut self.out);
+        self.check_state();
+        self.master_sent(plant);
+        if plant {
+            self.plant_out.clear();
+            self.emu.poll(self.emu.time_s(), &mut self.plant_out);
+            let po = std::mem::take(&mut self.plant_out);
+            self.queue_plant(&po);
+            self.plant_out = po;
+            self.deliver();
+        } else {
+            self.to_master.clear();
+        }
+        self.master.end_cycle(self.now_us);
+        if self.stop.is_some() {
+            self.ends_since_stop += 1;
+        }
+        self.check_state();
+        if !bringup {
+            self.app.cycle_timing(0, 0);
+            let t_s = self.k as f64 * 1e-3;
+            self.app.step(self.k, t_s, &mut self.master);
+            self.k += 1;
+        }
+        self.check_state();
+    }
+
+    fn op(&mut self, op: &Op) {
+        match op {
+            Op::Cycles(n) => (0..*n % 64 + 1).for_each(|_| self.cycle(true)),
+            Op::Silent(n) => (0..*n % 32 + 1).for_each(|_| self.cycle(false)),
+            Op::ToMaster { id, data } => {
+                self.out.clear();
+                self.master
+                    .on_frame(&classic(*id, data), self.now_us, &mut self.out);
+                self.master_sent(true);
+            }
+            Op::ToBus { id, data } => {
+                let f = classic(*id, data);
+                self.plant_out.clear();
+                self.emu
+                    .on_frame(&f, self.emu.time_s(), Some(1e-3), &mut self.plant_out);
+                let po = std::mem::take(&mut self.plant_out);
+                self.queue_plant(&po);
+                self.plant_out = po;
+                self.out.clear();
+                self.master.on_frame(&f, self.now_us, &mut self.out);
+                self.master_sent(true);
+            }
+            Op::Drop(n) => self.drop = u32::from(*n % 16),
+            Op::Corrupt { nth, byte, mask } => {
+                self.corrupt = Some((u32::from(*nth % 32), *byte, (*mask).max(1)))
+            }
+            Op::Late(on) => self.is_late = *on,
+            Op::Stop => self.master.stop(StopReason::Requested, self.now_us),
+            Op::DisableNow => self.master.disable_now(StopReason::Requested, self.now_us),
+        }
+        self.check_state();
+    }
+}
+
+/// Random bus traffic, drops, corruption, late feedback and stop requests around a
+/// master + application + emulator lockstep run: never a panic; never a torque command
+/// beyond the configured limit (0x6072), nor a non-zero one outside the run phase or after
+/// the stop; never enable operation before bring-up completed; a stop once started is never
+/// undone (the phase stays stopped, the reason stays, no enable, no torque, no NMT start).
+pub fn frames(data: &[u8]) {
+    let mut u = Unstructured::new(data);
+    let Ok(input) = Input::arbitrary(&mut u) else {
+        return;
+    };
+    let mut b = Bench::new();
+    for _ in 0..input.warm {
+        b.cycle(true);
+    }
+    let mut cycles = 0usize;
+    for op in &input.ops {
+        cycles += match op {
+            Op::Cycles(n) => usize::from(*n % 64 + 1),
+            Op::Silent(n) => usize::from(*n % 32 + 1),
+            _ => 0,
+        };
+        if cycles > 2000 {
+            break;
+        }
+        b.op(op);
+    }
+    // Whatever happened, a stop ends in a stopped master.
+    b.master.stop(StopReason::Requested, b.now_us);
+    for _ in 0..5 {
+        b.cycle(true);
+    }
+    assert_eq!(b.master.phase(), Phase::Stopped);
+}
+
+/// Every frame of a clean lockstep run of `cycles` cycles (bring-up, enable, run), master's
+/// and plant's, in bus order: the "recorded run" the seed corpora are made from.
+pub fn record_run(cycles: usize) -> Vec<CanFrame> {
+    let mut b = Bench::new();
+    let mut seen = Vec::new();
+    for _ in 0..cycles {
+        // Tap the plant side: whatever is queued for the master before it is delivered.
+        b.cycle_recorded(&mut seen);
+    }
+    seen
+}
+
+impl Bench {
+    fn cycle_recorded(&mut self, seen: &mut Vec<CanFrame>) {
+        self.recording = true;
+        self.cycle(true);
+        seen.append(&mut self.log);
+        self.recording = false;
+    }
+}
+
+/// The phase and the number of RPDOs with a non-zero torque after `cycles` clean cycles (the
+/// bench works: the run phase is reached and torque is commanded).
+pub fn clean_run(cycles: usize) -> (Phase, usize) {
+    let frames = record_run(cycles);
+    let mut b = Bench::new();
+    for _ in 0..cycles {
+        b.cycle(true);
+    }
+    let torques = frames
+        .iter()
+        .filter(|f| (f.id() == 0x201 || f.id() == 0x202) && f.len() == 5)
+        .filter(|f| DriveRpdo1::decode(f.data()).is_some_and(|c| c.target_torque != 0))
+        .count();
+    (b.master.phase(), torques)
+}

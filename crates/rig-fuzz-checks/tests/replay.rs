@@ -1,0 +1,91 @@
+//! Replays every committed fuzz input on stable: the seed corpora (`fuzz/corpus/<target>/`)
+//! and the minimised crash inputs (`fuzz/regressions/<target>/`), through the same checks
+//! the fuzz targets run. A corpus is small by design (see docs/fuzzing.md).
+
+use std::path::{Path, PathBuf};
+
+use rig_rt::alloc_count::CountingAlloc;
+
+// The targets assert "no allocation" on the RT-safe paths: count them here too.
+#[global_allocator]
+static GLOBAL: CountingAlloc = CountingAlloc;
+
+fn fuzz_dir() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../fuzz")
+}
+
+fn inputs(kind: &str, target: &str) -> Vec<PathBuf> {
+    let dir = fuzz_dir().join(kind).join(target);
+    let Ok(rd) = std::fs::read_dir(&dir) else {
+        return Vec::new();
+    };
+    let mut v: Vec<PathBuf> = rd
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.is_file())
+        .collect();
+    v.sort();
+    v
+}
+
+fn replay(kind: &str) -> usize {
+    let mut n = 0;
+    for t in rig_fuzz_checks::TARGETS {
+        for p in inputs(kind, t) {
+            let data = std::fs::read(&p).unwrap();
+            let r = std::panic::catch_unwind(|| rig_fuzz_checks::run(t, &data));
+            assert!(r.is_ok(), "{t}: {} fails", p.display());
+            n += 1;
+        }
+    }
+    n
+}
+
+#[test]
+fn every_target_has_a_fuzz_target_and_a_seed_corpus() {
+    for t in rig_fuzz_checks::TARGETS {
+        let src = fuzz_dir().join("fuzz_targets").join(format!("{t}.rs"));
+        assert!(src.is_file(), "{} missing", src.display());
+        assert!(!inputs("corpus", t).is_empty(), "no seed corpus for {t}");
+    }
+}
+
+#[test]
+fn seed_corpora_replay() {
+    let n = replay("corpus");
+    assert!(n >= rig_fuzz_checks::TARGETS.len(), "{n} inputs");
+}
+
+#[test]
+fn regression_inputs_replay() {
+    replay("regressions");
+}
+
+/// The checks do find something: a known-bad input for a checked invariant panics (a replay
+/// that cannot fail proves nothing).
+#[test]
+fn checks_can_fail() {
+    assert!(std::panic::catch_unwind(|| rig_fuzz_checks::run("nope", b"")).is_err());
+    // The CiA 402 graph: SWITCH ON DISABLED never goes straight to OPERATION ENABLED.
+    use rig_cia402::PowerState::*;
+    assert!(!rig_fuzz_checks::emulator::legal(
+        SwitchOnDisabled,
+        OperationEnabled
+    ));
+    assert!(rig_fuzz_checks::emulator::legal(
+        SwitchedOn,
+        OperationEnabled
+    ));
+    assert!(rig_fuzz_checks::emulator::legal(
+        OperationEnabled,
+        SwitchOnDisabled
+    ));
+}
+
+/// The master bench reaches the run phase and commands torque (else the master target would
+/// only ever test bring-up).
+#[test]
+fn the_master_bench_reaches_the_run_phase() {
+    let (phase, torques) = rig_fuzz_checks::master::clean_run(300);
+    assert_eq!(phase, target_rt::master::Phase::Run);
+    assert!(torques > 100, "{torques} RPDOs with torque");
+}
