@@ -450,7 +450,10 @@ pub fn nmt_hb_emcy(data: &[u8]) {
             }
             if let Ok((who, state)) = decode_heartbeat(&f) {
                 let who = NodeId::new(who).expect("a decoded heartbeat has a valid node id");
-                assert_eq!(encode_heartbeat(who, state), f, "heartbeat round trip");
+                // Bit 7 (the node-guarding toggle) is ignored on decode, by design.
+                let back = encode_heartbeat(who, state);
+                assert_eq!(back.id(), f.id(), "heartbeat round trip");
+                assert_eq!(back.data()[0], f.data()[0] & 0x7F, "heartbeat round trip");
             }
             if let Ok((who, e)) = Emcy::decode(&f) {
                 let who = NodeId::new(who).expect("a decoded EMCY has a valid node id");

@@ -1,0 +1,84 @@
+#!/usr/bin/env bash
+# Coverage-guided fuzzing of every input from outside (cargo-fuzz / libFuzzer, nightly).
+#
+# Usage: bash tests/bench/fuzz.sh [SECONDS] [TARGET...]
+#   SECONDS  time per target (default 60); env RUNS caps the executions per target as well
+#            (e.g. RUNS=10000000 stops a fast target at 10^7).
+#   TARGET   default: every target in fuzz/fuzz_targets/.
+# Env: HIL_CACHE (default /var/cache/hil-rig; cargo-fuzz is installed under it if missing),
+#      FUZZ_WORK (default fuzz/corpus-run: the growing working corpora, not committed),
+#      FUZZ_LOGS (default /tmp/fuzz-logs).
+#
+# One target at a time, under nice -n 19. Each starts from its committed seeds
+# (fuzz/corpus/<t>) and regression inputs (fuzz/regressions/<t>); a crash stops that target,
+# its input is in fuzz/artifacts/<t>/. Prints one row per target: executions, time, rate,
+# coverage (libFuzzer's cov = edges, ft = features), corpus size and crashes. Not part of
+# scripts/test.sh: the test command only replays the committed inputs (rig-fuzz-checks).
+set -euo pipefail
+cd "$(dirname "$0")/../.."
+SECS=${1:-60}
+shift || true
+CACHE=${HIL_CACHE:-/var/cache/hil-rig}
+WORK=${FUZZ_WORK:-fuzz/corpus-run}
+LOGS=${FUZZ_LOGS:-/tmp/fuzz-logs}
+mkdir -p "$LOGS" "$WORK"
+
+if ! cargo +nightly --version >/dev/null 2>&1; then
+    echo "fuzz.sh: needs a nightly toolchain (rustup toolchain install nightly)" >&2
+    exit 2
+fi
+FUZZ_ROOT="$CACHE/cargo-fuzz"
+if [ ! -x "$FUZZ_ROOT/bin/cargo-fuzz" ]; then
+    echo "installing cargo-fuzz into $FUZZ_ROOT" >&2
+    nice -n 19 cargo install cargo-fuzz --locked --root "$FUZZ_ROOT" >&2
+fi
+export PATH="$FUZZ_ROOT/bin:$PATH"
+
+if [ $# -gt 0 ]; then
+    TARGETS=("$@")
+else
+    TARGETS=()
+    for f in fuzz/fuzz_targets/*.rs; do TARGETS+=("$(basename "$f" .rs)"); done
+fi
+
+# No sanitizer (safe Rust; libFuzzer's coverage guidance stays), debug assertions on so that
+# integer overflow panics, release optimisation.
+BUILD=(-s none -a)
+echo "building ${#TARGETS[@]} targets (cargo +nightly fuzz build ${BUILD[*]})" >&2
+(cd fuzz && nice -n 19 cargo +nightly fuzz build "${BUILD[@]}" >"$LOGS/build.log" 2>&1) || {
+    tail -30 "$LOGS/build.log" >&2
+    exit 1
+}
+
+EXTRA=()
+[ -n "${RUNS:-}" ] && EXTRA+=("-runs=$RUNS")
+rows=()
+for t in "${TARGETS[@]}"; do
+    mkdir -p "$WORK/$t"
+    seeds=("corpus/$t")
+    [ -d "fuzz/regressions/$t" ] && seeds+=("regressions/$t")
+    log="$LOGS/$t.log"
+    echo "fuzzing $t for ${SECS}s ${RUNS:+(at most $RUNS runs)}" >&2
+    start=$(date +%s.%N)
+    set +e
+    (cd fuzz && nice -n 19 cargo +nightly fuzz run "${BUILD[@]}" "$t" "../$WORK/$t" "${seeds[@]}" -- \
+        -max_total_time="$SECS" -print_final_stats=1 -max_len=4096 -timeout=10 \
+        -rss_limit_mb=1024 "${EXTRA[@]}" >"$log" 2>&1)
+    rc=$?
+    set -e
+    end=$(date +%s.%N)
+    execs=$(grep -o 'stat::number_of_executed_units: *[0-9]*' "$log" | grep -o '[0-9]*$' | tail -1)
+    last=$(grep -E '^#[0-9]+' "$log" | tail -1)
+    cov=$(sed -n 's/.* cov: \([0-9]*\).*/\1/p' <<<"$last")
+    ft=$(sed -n 's/.* ft: \([0-9]*\).*/\1/p' <<<"$last")
+    corp=$(sed -n 's/.* corp: \([0-9]*\).*/\1/p' <<<"$last")
+    crashes=$(ls "fuzz/artifacts/$t" 2>/dev/null | grep -cE '^(crash|oom|timeout|leak)-' || true)
+    secs=$(awk -v a="$start" -v b="$end" 'BEGIN { printf "%.0f", b - a }')
+    rate=$(awk -v n="${execs:-0}" -v s="$secs" 'BEGIN { printf "%.0f", (s > 0 ? n / s : 0) }')
+    status=ok
+    [ "$rc" -ne 0 ] && status="FAILED rc=$rc (see $log)"
+    rows+=("$(printf '%-15s %12s %6s %9s %6s %7s %6s %7s  %s' "$t" "${execs:-?}" "$secs" "$rate" \
+        "${cov:-?}" "${ft:-?}" "${corp:-?}" "$crashes" "$status")")
+done
+printf '\n%-15s %12s %6s %9s %6s %7s %6s %7s  %s\n' target executions s exec/s cov ft corpus crashes status
+printf '%s\n' "${rows[@]}"
