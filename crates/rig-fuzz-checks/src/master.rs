@@ -397,3 +397,49 @@ pub fn clean_run(cycles: usize) -> (Phase, usize) {
         .count();
     (b.master.phase(), torques)
 }
+
+/// The controlwords of drive 1's RPDOs in the cycles right after a stop requested in the run
+/// phase (docs/fuzzing.md, "Findings": the first still carries the pre-stop controlword).
+pub fn controlwords_after_stop(warm: usize) -> Vec<u16> {
+    let mut b = Bench::new();
+    for _ in 0..warm {
+        b.cycle(true);
+    }
+    b.master.stop(StopReason::Requested, b.now_us);
+    b.recording = true;
+    for _ in 0..3 {
+        b.cycle(true);
+    }
+    b.log
+        .iter()
+        .filter(|f| f.id() == 0x201)
+        .filter_map(|f| DriveRpdo1::decode(f.data()))
+        .map(|c| c.controlword)
+        .collect()
+}
+
+/// For the findings: the first warm-up length at which a stop requested in the enable phase
+/// is followed by drive 1 entering OPERATION ENABLED; `None` if no such length up to `max`.
+pub fn enable_after_stop_in_enable_phase(max: usize) -> Option<usize> {
+    for warm in 1..max {
+        let mut b = Bench::new();
+        for _ in 0..warm {
+            b.cycle(true);
+        }
+        if b.master.phase() != Phase::Enable {
+            continue;
+        }
+        let before = b.emu.drives()[0].power_state();
+        b.master.stop(StopReason::Requested, b.now_us);
+        for _ in 0..3 {
+            b.cycle(true);
+            let now = b.emu.drives()[0].power_state();
+            if now == rig_cia402::PowerState::OperationEnabled
+                && before != rig_cia402::PowerState::OperationEnabled
+            {
+                return Some(warm);
+            }
+        }
+    }
+    None
+}
