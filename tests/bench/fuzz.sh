@@ -73,8 +73,10 @@ for t in "${TARGETS[@]}"; do
     ft=$(sed -n 's/.* ft: \([0-9]*\).*/\1/p' <<<"$last")
     corp=$(sed -n 's/.* corp: \([0-9]*\).*/\1/p' <<<"$last")
     crashes=$(ls "fuzz/artifacts/$t" 2>/dev/null | grep -cE '^(crash|oom|timeout|leak)-' || true)
-    secs=$(awk -v a="$start" -v b="$end" 'BEGIN { printf "%.0f", b - a }')
-    rate=$(awk -v n="${execs:-0}" -v s="$secs" 'BEGIN { printf "%.0f", (s > 0 ? n / s : 0) }')
+    # libFuzzer's own time and rate (the build before the run is not counted).
+    secs=$(sed -n 's/^Done [0-9]* runs in \([0-9]*\) second.*/\1/p' "$log" | tail -1)
+    [ -z "$secs" ] && secs=$(awk -v a="$start" -v b="$end" 'BEGIN { printf "%.0f", b - a }')
+    rate=$(grep -o 'stat::average_exec_per_sec: *[0-9]*' "$log" | grep -o '[0-9]*$' | tail -1)
     status=ok
     [ "$rc" -ne 0 ] && status="FAILED rc=$rc (see $log)"
     rows+=("$(printf '%-15s %12s %6s %9s %6s %7s %6s %7s  %s' "$t" "${execs:-?}" "$secs" "$rate" \
