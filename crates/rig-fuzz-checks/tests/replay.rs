@@ -1,0 +1,113 @@
+//! Replays every committed fuzz input on stable: the seed corpora (`fuzz/corpus/<target>/`)
+//! and the minimised crash inputs (`fuzz/regressions/<target>/`), through the same checks
+//! the fuzz targets run. A corpus is small by design (see docs/fuzzing.md).
+
+use std::path::{Path, PathBuf};
+
+use rig_rt::alloc_count::CountingAlloc;
+
+// The targets assert "no allocation" on the RT-safe paths: count them here too.
+#[global_allocator]
+static GLOBAL: CountingAlloc = CountingAlloc;
+
+fn fuzz_dir() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../fuzz")
+}
+
+fn inputs(kind: &str, target: &str) -> Vec<PathBuf> {
+    let dir = fuzz_dir().join(kind).join(target);
+    let Ok(rd) = std::fs::read_dir(&dir) else {
+        return Vec::new();
+    };
+    let mut v: Vec<PathBuf> = rd
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.is_file())
+        .collect();
+    v.sort();
+    v
+}
+
+fn replay(kind: &str) -> usize {
+    let mut n = 0;
+    for t in rig_fuzz_checks::TARGETS {
+        for p in inputs(kind, t) {
+            let data = std::fs::read(&p).unwrap();
+            let r = std::panic::catch_unwind(|| rig_fuzz_checks::run(t, &data));
+            assert!(r.is_ok(), "{t}: {} fails", p.display());
+            n += 1;
+        }
+    }
+    n
+}
+
+#[test]
+fn every_target_has_a_fuzz_target_and_a_seed_corpus() {
+    for t in rig_fuzz_checks::TARGETS {
+        let src = fuzz_dir().join("fuzz_targets").join(format!("{t}.rs"));
+        assert!(src.is_file(), "{} missing", src.display());
+        assert!(!inputs("corpus", t).is_empty(), "no seed corpus for {t}");
+    }
+}
+
+#[test]
+fn seed_corpora_replay() {
+    let n = replay("corpus");
+    assert!(n >= rig_fuzz_checks::TARGETS.len(), "{n} inputs");
+}
+
+#[test]
+fn regression_inputs_replay() {
+    replay("regressions");
+}
+
+/// The checks do find something: a known-bad input for a checked invariant panics (a replay
+/// that cannot fail proves nothing).
+#[test]
+fn checks_can_fail() {
+    assert!(std::panic::catch_unwind(|| rig_fuzz_checks::run("nope", b"")).is_err());
+    // The CiA 402 graph: SWITCH ON DISABLED never goes straight to OPERATION ENABLED.
+    use rig_cia402::PowerState::*;
+    assert!(!rig_fuzz_checks::emulator::legal(
+        SwitchOnDisabled,
+        OperationEnabled
+    ));
+    assert!(rig_fuzz_checks::emulator::legal(
+        SwitchedOn,
+        OperationEnabled
+    ));
+    assert!(rig_fuzz_checks::emulator::legal(
+        OperationEnabled,
+        SwitchOnDisabled
+    ));
+}
+
+/// The master bench reaches the run phase and commands torque (else the master target would
+/// only ever test bring-up).
+#[test]
+fn the_master_bench_reaches_the_run_phase() {
+    let (phase, torques) = rig_fuzz_checks::master::clean_run(300);
+    assert_eq!(phase, target_rt::master::Phase::Run);
+    assert!(torques > 100, "{torques} RPDOs with torque");
+}
+
+/// Documents what the master oracle allows (docs/fuzzing.md, "Findings"): after a stop in the
+/// run phase, the RPDO of the next cycle still carries enable operation (0x000F, torque 0),
+/// the quick stop (0x0002) follows one cycle later. If this changes, tighten the oracle in
+/// `master::Bench::check_sent`.
+#[test]
+fn the_stop_controlword_follows_one_cycle_after_the_stop() {
+    let cws = rig_fuzz_checks::master::controlwords_after_stop(300);
+    assert_eq!(cws.first(), Some(&0x000F), "{cws:04X?}");
+    assert_eq!(cws.get(1), Some(&0x0002), "{cws:04X?}");
+}
+
+/// The same in the enable phase: a stop requested while a drive is being enabled can still
+/// let it enter OPERATION ENABLED one cycle later (torque 0). Documents the finding.
+#[test]
+fn a_stop_in_the_enable_phase_can_still_enable_a_drive() {
+    let warm = rig_fuzz_checks::master::enable_after_stop_in_enable_phase(300);
+    assert!(
+        warm.is_some(),
+        "no longer reproduces: tighten the master oracle"
+    );
+}
