@@ -197,11 +197,10 @@ impl Bench {
                 cmd.controlword,
                 self.master.phase()
             );
-            // The RPDOs queued before the stop's first end_cycle still carry the controlword
-            // computed before it (Master::stop zeroes the torque at once, the controlword
-            // follows one cycle later): see docs/fuzzing.md, "Findings".
+            // Master::stop sets the stop controlword at once, so no RPDO sent after the stop
+            // enables (a finding of this target, fixed: docs/fuzzing.md, "Findings").
             assert!(
-                self.stop.is_none() || self.ends_since_stop == 0,
+                self.stop.is_none(),
                 "enable operation {} cycles after the stop ({:?})",
                 self.ends_since_stop,
                 self.stop

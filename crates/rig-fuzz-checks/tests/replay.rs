@@ -90,24 +90,19 @@ fn the_master_bench_reaches_the_run_phase() {
     assert!(torques > 100, "{torques} RPDOs with torque");
 }
 
-/// Documents what the master oracle allows (docs/fuzzing.md, "Findings"): after a stop in the
-/// run phase, the RPDO of the next cycle still carries enable operation (0x000F, torque 0),
-/// the quick stop (0x0002) follows one cycle later. If this changes, tighten the oracle in
-/// `master::Bench::check_sent`.
+/// Regression of the master target's finding (docs/fuzzing.md, "Findings"): after a stop in
+/// the run phase, the very next RPDO carries quick stop (0x0002), not the enable operation
+/// computed before the stop.
 #[test]
-fn the_stop_controlword_follows_one_cycle_after_the_stop() {
+fn the_stop_controlword_goes_out_with_the_next_rpdo() {
     let cws = rig_fuzz_checks::master::controlwords_after_stop(300);
-    assert_eq!(cws.first(), Some(&0x000F), "{cws:04X?}");
-    assert_eq!(cws.get(1), Some(&0x0002), "{cws:04X?}");
+    assert_eq!(cws.first(), Some(&0x0002), "{cws:04X?}");
 }
 
-/// The same in the enable phase: a stop requested while a drive is being enabled can still
-/// let it enter OPERATION ENABLED one cycle later (torque 0). Documents the finding.
+/// The same in the enable phase: a stop requested while a drive is being enabled never lets
+/// it enter OPERATION ENABLED afterwards.
 #[test]
-fn a_stop_in_the_enable_phase_can_still_enable_a_drive() {
+fn a_stop_in_the_enable_phase_never_enables_a_drive() {
     let warm = rig_fuzz_checks::master::enable_after_stop_in_enable_phase(300);
-    assert!(
-        warm.is_some(),
-        "no longer reproduces: tighten the master oracle"
-    );
+    assert_eq!(warm, None, "a drive was enabled after the stop");
 }

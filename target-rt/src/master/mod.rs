@@ -1740,6 +1740,9 @@ impl Master {
                 } else {
                     n.sequencer.request_disable();
                 }
+                // The next RPDO (queued by the next begin_cycle) must already carry the stop:
+                // the controlword computed before it could still say enable operation.
+                n.command.controlword = n.sequencer.next(n.feedback.map_or(0, |f| f.statusword));
                 n.command.target_torque = 0;
                 n.rest_cycles = 0;
             }
@@ -1761,6 +1764,7 @@ impl Master {
     fn begin_disable(&mut self, timed_out: bool) {
         for n in self.nodes.iter_mut().filter(|n| n.is_drive) {
             n.sequencer.request_disable();
+            n.command.controlword = n.sequencer.next(n.feedback.map_or(0, |f| f.statusword));
             n.command.target_torque = 0;
         }
         self.quick_stop_cycles = Some(self.cycle - self.stop_cycle.unwrap_or(self.cycle));
