@@ -422,6 +422,39 @@ pub fn drive_od(node: NodeId, p: &DriveParams) -> Result<ObjectDictionary, CanOp
         Value::U32(SUPPORTED_MODES),
         "Supported drive modes",
     ))?;
+    // Stored for the master (CiA 402: the cyclic modes' interpolation period, value x 10^index
+    // s); the drive follows each SYNC whatever it says.
+    od.insert_record(
+        0x60C2,
+        ObjectKind::Record,
+        "Interpolation time period",
+        [
+            entry(
+                0x60C2,
+                0,
+                T::U8,
+                Ro,
+                Value::U8(2),
+                "Highest sub-index supported",
+            ),
+            entry(
+                0x60C2,
+                1,
+                T::U8,
+                Rw,
+                Value::U8(1),
+                "Interpolation time period value",
+            ),
+            entry(
+                0x60C2,
+                2,
+                T::I8,
+                Rw,
+                Value::I8(-3),
+                "Interpolation time index",
+            ),
+        ],
+    )?;
 
     let rpdos = [
         PdoDefault::standard(

@@ -17,6 +17,9 @@ pub const COB_ID_SYNC: u16 = 0x1005;
 pub const COMMUNICATION_CYCLE_PERIOD: u16 = 0x1006;
 /// Consumer heartbeat time (ARRAY of UNSIGNED32: bits 16..23 node id, 0..15 time in ms).
 pub const CONSUMER_HEARTBEAT: u16 = 0x1016;
+/// Synchronous counter overflow value (UNSIGNED8): 0 = SYNC without a counter, 2..=240 = the
+/// counter's highest value.
+pub const SYNC_COUNTER_OVERFLOW: u16 = 0x1019;
 /// Manufacturer object: SYNC timeout, UNSIGNED32 us; 0 = 1.5 x 0x1006 (as CANopenNode). A
 /// master on a host with wake latencies above half a period sets a longer one here instead of
 /// misstating its period in 0x1006.
@@ -114,6 +117,9 @@ pub fn insert_communication_objects(
 ///   written, which clears the field; anything else aborts 0x06090030), subs 1..=8 UNSIGNED32
 ///   ro, newest at sub 1;
 /// - 0x1006 communication cycle period: UNSIGNED32 us, rw, default 0 (SYNC supervision off);
+/// - 0x1019 synchronous counter overflow value: UNSIGNED8, rw, default 0; only 0 or 2..=240,
+///   and only while 0x1006 is 0 (else abort 0x08000022), as CiA 301 rules; SYNC frames are
+///   accepted with or without a counter either way;
 /// - 0x2120 SYNC timeout (manufacturer): UNSIGNED32 us, rw, default 0 = 1.5 x 0x1006;
 /// - 0x1016 consumer heartbeat time: ARRAY, sub 0 = 4, subs 1..=4 UNSIGNED32 rw, default 0
 ///   (bits 16..23 producer node id, bits 0..15 time in ms);
@@ -146,6 +152,16 @@ pub fn insert_supervision_objects(od: &mut ObjectDictionary) -> Result<(), CanOp
             Value::U32(0),
         )
         .name("Communication cycle period"),
+    )?;
+    od.insert(
+        Entry::new(
+            SYNC_COUNTER_OVERFLOW,
+            0,
+            DataType::U8,
+            Access::Rw,
+            Value::U8(0),
+        )
+        .name("Synchronous counter overflow value"),
     )?;
     od.insert(
         Entry::new(SYNC_TIMEOUT, 0, DataType::U32, Access::Rw, Value::U32(0))
@@ -340,5 +356,27 @@ mod tests {
             Err(SdoAbort::VALUE_RANGE)
         );
         assert_eq!(od.get_u8(0x1029, 1).unwrap(), 2);
+    }
+
+    #[test]
+    fn sync_counter_overflow_rules() {
+        let mut od = comm_od();
+        assert_eq!(od.get_u8(0x1019, 0).unwrap(), 0);
+        od.write_bytes_from_sdo(0x1019, 0, &[240]).unwrap();
+        for bad in [1u8, 241, 255] {
+            assert_eq!(
+                od.write_bytes_from_sdo(0x1019, 0, &[bad]),
+                Err(SdoAbort::VALUE_RANGE),
+                "{bad}"
+            );
+        }
+        od.write_bytes_from_sdo(0x1006, 0, &1000u32.to_le_bytes())
+            .unwrap();
+        assert_eq!(
+            od.write_bytes_from_sdo(0x1019, 0, &[16]),
+            Err(SdoAbort::DEVICE_STATE),
+            "only while SYNC production is off (0x1006 = 0)"
+        );
+        assert_eq!(od.get_u8(0x1019, 0).unwrap(), 240);
     }
 }

@@ -86,6 +86,17 @@ pub fn check_sdo_write(
             }
         }
         0x1016 if sub >= 1 => check_consumer_heartbeat(od, sub, data),
+        0x1019 if sub == 0 => {
+            let v = *data.first().ok_or(SdoAbort::LENGTH_MISMATCH)?;
+            if v == 1 || v > 240 {
+                Err(SdoAbort::VALUE_RANGE)
+            } else if od.get_u32(0x1006, 0).unwrap_or(0) != 0 {
+                // CiA 301: the overflow value may change only while SYNC production is off.
+                Err(SdoAbort::DEVICE_STATE)
+            } else {
+                Ok(())
+            }
+        }
         0x1029 if sub == 1 => match data.first() {
             Some(0..=2) => Ok(()),
             _ => Err(SdoAbort::VALUE_RANGE),
