@@ -16,7 +16,7 @@
 #
 #   tests/bench/timing.sh [DURATION_S=10] [ROUNDS=2]
 # Env: LOCKSTEP_CYCLES (20000), LOCKSTEP_S (2), PY_CYCLES (3000), PRIO (80), CPU (last CPU),
-#   SPIN_US (target-rt --spin-us, 150), BUSY_POLL_US (lockstep --busy-poll-us of both and of the C
+#   PLANT_CPU (the realtime plant's CPU, default CPU), SPIN_US (target-rt --spin-us, 150), BUSY_POLL_US (lockstep --busy-poll-us of both and of the C
 #   ping-pong, 50), OUT (JSON, target/bench/timing.json), PLANT_BIN/TARGET_BIN
 #   (else the release build is built), PYTHON (else /var/lib/hil-rig/venv/bin/python).
 # Needs root for SCHED_FIFO/mlockall and to install rt-tests; without root it runs, and says so.
@@ -100,7 +100,7 @@ rig_rt() { # ROUND
     local bus="udp://239.74.163.2:$(bus_port)"
     local hp tp
     hp=$(free_port); tp=$(free_port)
-    "$PLANT_BIN" --bus "$bus" --mode realtime --rt-priority "$rt_plant" --cpu "$cpu" \
+    "$PLANT_BIN" --bus "$bus" --mode realtime --rt-priority "$rt_plant" --cpu "${PLANT_CPU:-$cpu}" \
         --http "127.0.0.1:$hp" --idle-exit-s 2 >"$work/rt$1.plant.log" 2>&1 &
     local plant=$!
     pids+=("$plant")
