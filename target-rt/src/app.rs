@@ -938,9 +938,8 @@ impl crate::runner::CycleApp for RigApp {
             }
             if let Err(f) = result {
                 self.controller_fault.get_or_insert(f);
-                // Requested: the report names the controller fault and fails the run.
                 master.stop(
-                    crate::master::StopReason::Requested,
+                    crate::master::StopReason::ControllerFault,
                     (t_s * 1e6).round() as u64,
                 );
                 running = false;

@@ -1051,7 +1051,7 @@ fn stop_sdo_failed_by_abort() {
         },
         // Every node is configured through before the stop (each failing node is named), so
         // the stop comes when the last node has finished its configuration.
-        At::Abs(63),
+        At::Abs(64),
         0,
     );
 }
@@ -1097,7 +1097,7 @@ fn stop_wrong_device_type() {
             node: 2,
             device_type: 0x0002_0191,
         },
-        At::Abs(63),
+        At::Abs(64),
         0,
     );
 }
@@ -1122,7 +1122,7 @@ fn stop_verify_mismatch() {
             written: 19_200,
             read: 1000,
         },
-        At::Abs(63),
+        At::Abs(64),
         0,
     );
 }
@@ -1765,7 +1765,7 @@ fn a_nan_controller_command_ends_in_the_controlled_stop() {
         p.app.controller_fault(),
         Some(target_rt::controller::ControllerFault::NonFinite { axis: 1 })
     );
-    assert_eq!(p.master.stop_reason(), Some(StopReason::Requested));
+    assert_eq!(p.master.stop_reason(), Some(StopReason::ControllerFault));
     assert!(p.master.stop_cycle().unwrap() >= run_cycle);
     for i in 0..2 {
         assert_eq!(p.app.signals(i).unwrap().torque_cmd, 0.0, "axis {i}");

@@ -374,6 +374,9 @@ pub enum StopReason {
     },
     /// The run's bound (cycles / duration) or a stop request (HTTP, library caller).
     Requested,
+    /// The application's controller failed (a step error, a non-finite command, or its step
+    /// time over budget too often); the report's `controller.fault` says which.
+    ControllerFault,
     /// SIGINT / SIGTERM (the signal number).
     Signal {
         signal: i32,
@@ -666,6 +669,10 @@ impl std::fmt::Display for StopReason {
                 emcy_text(emcy_code)
             ),
             StopReason::Requested => write!(f, "stop requested (run bound reached or stop command)"),
+            StopReason::ControllerFault => write!(
+                f,
+                "the controller failed (step error, non-finite command or step time over budget; see the report's controller section)"
+            ),
             StopReason::Signal { signal } => write!(
                 f,
                 "stop requested by {} (signal {signal})",
