@@ -23,12 +23,11 @@ import json
 import os
 import random
 import socket
-import subprocess
 import tempfile
 import threading
 import time
 
-from http_load_interleaved import free_port, pct
+from http_load_interleaved import free_port, pct, start_rig, wait_running
 
 
 def rss_kib(pid):
@@ -117,28 +116,12 @@ def main():
     port = free_port()
     cap = os.path.join(work, "capture.csv")
     pin = ["--cpu", a.cpu] if a.cpu is not None else []
-    p = subprocess.Popen([a.plant, "--bus", bus, "--mode", "realtime", "--rt-priority", "70",
-                          "--http", "off", "--idle-exit-s", "2", *pin],
-                         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    time.sleep(0.3)
-    t = subprocess.Popen([a.target, "--bus", bus, "--mode", "realtime", "--rt-priority", "80",
-                          "--duration", str(a.duration + 4), "--http", f"127.0.0.1:{port}",
-                          "--capture", cap, *pin],
-                         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    p, t = start_rig(a.plant, a.target, bus, port, cap, a.duration + 4, pin)
     stop = threading.Event()
     ops, rss = [], []
     threads = []
     try:
-        deadline = time.monotonic() + 10
-        while time.monotonic() < deadline:
-            try:
-                c = http.client.HTTPConnection("127.0.0.1", port, timeout=1)
-                c.request("GET", "/status")
-                if json.loads(c.getresponse().read()).get("phase") == "run":
-                    break
-            except (OSError, http.client.HTTPException, ValueError):
-                pass
-            time.sleep(0.05)
+        wait_running(port)
         # A done capture for the non-reading downloads (2000 rows of every signal).
         capture_id = None
         try:

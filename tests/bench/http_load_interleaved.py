@@ -37,6 +37,34 @@ def pct(values, q):
     return v[min(len(v) - 1, max(0, int(round(q * len(v) + 0.5)) - 1))]
 
 
+def start_rig(plant, target, bus, port, capture, run_s, pin):
+    """Starts plant-emulator and target-rt in realtime on `bus` (target-rt's HTTP on `port`,
+    its capture to `capture`, running `run_s` seconds); returns the (plant, target) processes."""
+    p = subprocess.Popen([plant, "--bus", bus, "--mode", "realtime", "--rt-priority", "70",
+                          "--http", "off", "--idle-exit-s", "2", *pin],
+                         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    time.sleep(0.3)
+    t = subprocess.Popen([target, "--bus", bus, "--mode", "realtime", "--rt-priority", "80",
+                          "--duration", str(run_s), "--http", f"127.0.0.1:{port}",
+                          "--capture", capture, *pin],
+                         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    return p, t
+
+
+def wait_running(port, timeout_s=10):
+    """Polls target-rt's /status until its phase is `run` (or the timeout passes)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        try:
+            c = http.client.HTTPConnection("127.0.0.1", port, timeout=1)
+            c.request("GET", "/status")
+            if json.loads(c.getresponse().read()).get("phase") == "run":
+                return
+        except (OSError, http.client.HTTPException, ValueError):
+            pass
+        time.sleep(0.05)
+
+
 def load_window(port, rate, until):
     """GET /status at `rate` and one SSE stream until time.monotonic() >= until."""
     stop = threading.Event()
@@ -92,25 +120,9 @@ def main():
     port = free_port()
     cap = os.path.join(work, "capture.csv")
     pin = ["--cpu", cpu] if cpu is not None else []
-    p = subprocess.Popen([plant, "--bus", bus, "--mode", "realtime", "--rt-priority", "70",
-                          "--http", "off", "--idle-exit-s", "2", *pin],
-                         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    time.sleep(0.3)
-    t = subprocess.Popen([target, "--bus", bus, "--mode", "realtime", "--rt-priority", "80",
-                          "--duration", str(duration + 3), "--http", f"127.0.0.1:{port}",
-                          "--capture", cap, *pin],
-                         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    p, t = start_rig(plant, target, bus, port, cap, duration + 3, pin)
     try:
-        deadline = time.monotonic() + 10
-        while time.monotonic() < deadline:
-            try:
-                c = http.client.HTTPConnection("127.0.0.1", port, timeout=1)
-                c.request("GET", "/status")
-                if json.loads(c.getresponse().read()).get("phase") == "run":
-                    break
-            except (OSError, http.client.HTTPException, ValueError):
-                pass
-            time.sleep(0.05)
+        wait_running(port)
         windows = []
         start = time.monotonic()
         i = 0
