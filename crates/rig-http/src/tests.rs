@@ -1431,14 +1431,11 @@ async fn stalled_clients_are_dropped_and_connections_bounded() {
     // least recently active one, which is closed.
     let mut held = Vec::new();
     for _ in 0..3 {
-        let mut s = tokio::net::TcpStream::connect(addr).await.unwrap();
-        s.write_all(b"GET /status HTTP/1.1\r\nHost: localhost\r\n\r\n")
-            .await
-            .unwrap();
-        let mut head = [0u8; 12];
-        use tokio::io::AsyncReadExt;
-        s.read_exact(&mut head).await.unwrap();
-        assert_eq!(&head, b"HTTP/1.1 200");
+        let (s, code) =
+            send_and_read_status(addr, b"GET /status HTTP/1.1\r\nHost: localhost\r\n\r\n")
+                .await
+                .unwrap();
+        assert_eq!(code, 200);
         held.push(s);
         tokio::time::sleep(Duration::from_millis(20)).await;
     }
@@ -1461,14 +1458,13 @@ async fn stalled_clients_are_dropped_and_connections_bounded() {
     // Three live streams are busy and moving: a 4th connection gets 503 and is closed.
     let mut streams = Vec::new();
     for _ in 0..3 {
-        let mut s = tokio::net::TcpStream::connect(addr).await.unwrap();
-        s.write_all(b"GET /stream?signals=ramp HTTP/1.1\r\nHost: localhost\r\n\r\n")
-            .await
-            .unwrap();
-        let mut head = [0u8; 12];
-        use tokio::io::AsyncReadExt;
-        s.read_exact(&mut head).await.unwrap();
-        assert_eq!(&head, b"HTTP/1.1 200");
+        let (s, code) = send_and_read_status(
+            addr,
+            b"GET /stream?signals=ramp HTTP/1.1\r\nHost: localhost\r\n\r\n",
+        )
+        .await
+        .unwrap();
+        assert_eq!(code, 200);
         streams.push(s);
     }
     // (It sends nothing: unread request bytes at the server's close would turn the FIN into a
@@ -1642,14 +1638,29 @@ async fn every_write_leaves_an_audit_line() {
     assert!(lines.iter().all(|l| !l.contains("s3cret")));
 }
 
-/// Sends one request on a fresh connection and reads the status line's code.
-async fn status_of(addr: std::net::SocketAddr, request: &'static [u8]) -> Option<u16> {
+/// Sends `request` on a fresh connection and reads the status line's code; the connection
+/// stays open with the rest of the response unread.
+async fn send_and_read_status(
+    addr: std::net::SocketAddr,
+    request: &[u8],
+) -> Option<(tokio::net::TcpStream, u16)> {
     use tokio::io::{AsyncReadExt, AsyncWriteExt};
     let mut s = tokio::net::TcpStream::connect(addr).await.ok()?;
     s.write_all(request).await.ok()?;
     let mut head = [0u8; 12];
     s.read_exact(&mut head).await.ok()?;
-    std::str::from_utf8(&head[9..12]).ok()?.parse().ok()
+    let code = std::str::from_utf8(head.strip_prefix(b"HTTP/1.1 ")?)
+        .ok()?
+        .parse()
+        .ok()?;
+    Some((s, code))
+}
+
+/// Sends one request on a fresh connection and reads the status line's code.
+async fn status_of(addr: std::net::SocketAddr, request: &'static [u8]) -> Option<u16> {
+    send_and_read_status(addr, request)
+        .await
+        .map(|(_, code)| code)
 }
 
 /// As [`status_of`], retrying after 20 ms while the answer is a 503 (all connections busy).
@@ -1668,20 +1679,18 @@ async fn status_retrying(addr: std::net::SocketAddr, request: &'static [u8]) -> 
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn five_hundred_stream_clients_are_refused_beyond_the_cap_and_the_operator_gets_through() {
-    use tokio::io::{AsyncReadExt, AsyncWriteExt};
     let limits = HttpLimits::default();
     let addr = serve_test(limits.clone()).await;
     // 500 clients ask for a live stream at once; the streams they get stay open.
     let clients: Vec<_> = (0..500)
         .map(|_| {
             tokio::spawn(async move {
-                let mut s = tokio::net::TcpStream::connect(addr).await.ok()?;
-                s.write_all(b"GET /stream?signals=ramp HTTP/1.1\r\nHost: localhost\r\n\r\n")
-                    .await
-                    .ok()?;
-                let mut head = [0u8; 12];
-                s.read_exact(&mut head).await.ok()?;
-                if &head == b"HTTP/1.1 200" {
+                let (mut s, code) = send_and_read_status(
+                    addr,
+                    b"GET /stream?signals=ramp HTTP/1.1\r\nHost: localhost\r\n\r\n",
+                )
+                .await?;
+                if code == 200 {
                     return Some((200, String::new(), Some(s)));
                 }
                 // A refusal is JSON and the server closes the connection after it.
