@@ -3268,6 +3268,17 @@ impl Master {
 mod tests {
     use super::*;
 
+    /// The default configuration for a lockstep run at `period_us`.
+    fn lockstep_config(period_us: u32) -> MasterConfig {
+        MasterConfig {
+            timing: Some(TimingConfig {
+                lockstep: true,
+                period_us,
+            }),
+            ..MasterConfig::default()
+        }
+    }
+
     #[test]
     fn random_frames_are_counted_never_panic() {
         let mut m = Master::new(MasterConfig::default()).unwrap();
@@ -3889,13 +3900,7 @@ mod tests {
 
     #[test]
     fn silent_feedback_after_start_is_named() {
-        let cfg = MasterConfig {
-            timing: Some(TimingConfig {
-                lockstep: true,
-                period_us: 1000,
-            }),
-            ..MasterConfig::default()
-        };
+        let cfg = lockstep_config(1000);
         let mut b = Bench::new(cfg);
         b.run_until(Phase::Enable, 200);
         b.silent = true;
@@ -4059,13 +4064,7 @@ mod tests {
     /// `heartbeat_wall_clock` they are on time, and a real silence is still a lost node.
     #[test]
     fn wall_clock_heartbeat_supervision_in_lockstep() {
-        let cfg = MasterConfig {
-            timing: Some(TimingConfig {
-                lockstep: true,
-                period_us: 1000,
-            }),
-            ..MasterConfig::default()
-        };
+        let cfg = lockstep_config(1000);
         let mut b = Bench::new(cfg.clone());
         b.hb_every_us = 200_000;
         b.run_until(Phase::Run, 300);
@@ -4320,13 +4319,7 @@ mod tests {
 
     #[test]
     fn plant_timing_is_checked_at_bring_up() {
-        let lockstep = |period_us| MasterConfig {
-            timing: Some(TimingConfig {
-                lockstep: true,
-                period_us,
-            }),
-            ..MasterConfig::default()
-        };
+        let lockstep = lockstep_config;
         // Mode: the plant is lockstep, the target realtime.
         let mut b = Bench::new(MasterConfig::default());
         for node in [1u8, 2] {
@@ -4396,13 +4389,7 @@ mod tests {
 
     #[test]
     fn lockstep_time_base_mismatch_is_named_not_a_lost_heartbeat() {
-        let cfg = MasterConfig {
-            timing: Some(TimingConfig {
-                lockstep: true,
-                period_us: 1000,
-            }),
-            ..MasterConfig::default()
-        };
+        let cfg = lockstep_config(1000);
         // The plant's clock runs twice as fast: heartbeats every 50 ms of target time.
         let mut b = Bench::new(cfg.clone());
         b.hb_every_us = 50_000;
