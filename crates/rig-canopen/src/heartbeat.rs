@@ -193,6 +193,17 @@ impl HeartbeatConsumer {
         }
     }
 
+    /// Starts every monitored node's timeout afresh at `now_us`, heard or not, and clears
+    /// earlier timeouts: for a change of time base (a lockstep master supervises bring-up on
+    /// wall time, then on cycle time, while a lockstep plant's heartbeat timer only runs from
+    /// its first SYNC). The states heard stay. RT-safe.
+    pub fn restart(&mut self, now_us: u64) {
+        for m in self.entries.iter_mut().flatten() {
+            m.last_seen_us = Some(now_us);
+            m.timed_out = false;
+        }
+    }
+
     fn find_mut(&mut self, node: u8) -> Option<&mut Monitored> {
         self.entries.iter_mut().flatten().find(|m| m.node == node)
     }
@@ -318,6 +329,23 @@ mod tests {
         assert!(c.check(20_100_000).is_empty());
         assert_eq!(c.check(20_200_000).iter().collect::<Vec<_>>(), vec![4]);
         assert!(c.check(20_300_000).is_empty());
+    }
+
+    #[test]
+    fn consumer_restart_starts_every_timeout_afresh() {
+        let mut c = HeartbeatConsumer::new();
+        c.add(n(1), 100).unwrap();
+        c.add(n(2), 100).unwrap();
+        // Node 1 heard long ago (a boot-up), node 2 never; node 1 already reported lost.
+        c.on_frame(&CanFrame::new(0x701, &[0]).unwrap(), 0);
+        assert_eq!(c.check(500_000).as_slice(), &[1]);
+        c.restart(1_000_000);
+        // Neither is overdue before a full timeout from the restart; then both are reported.
+        assert!(c.check(1_100_000).is_empty());
+        assert_eq!(c.check(1_100_001).as_slice(), &[1, 2]);
+        // The state heard stays (node 2 was never heard: not alive).
+        assert_eq!(c.state_of(1), Some(NmtState::Initialising));
+        assert!(!c.is_alive(2));
     }
 
     #[test]

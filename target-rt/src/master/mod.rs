@@ -2014,8 +2014,11 @@ impl Master {
             n.tpdo_credit = 1;
             n.last_hb_us = None;
         }
+        // Each node's timeout runs from the start, on the time base of the run: in lockstep,
+        // bring-up ran on wall time and a plant's heartbeat timer only runs from its first
+        // SYNC, so a boot-up heard during a long bring-up must not count against it.
         let hb_now = self.hb_now(now_us);
-        self.heartbeat.arm(hb_now);
+        self.heartbeat.restart(hb_now);
         self.monitor_next_us = now_us + self.cfg.limit_check_interval_us;
         self.set_phase(Phase::Enable, now_us);
     }
@@ -3361,6 +3364,12 @@ mod tests {
         hb_every_us: u64,
         /// The master's wall clock runs at bench time / this (0: not set).
         wall_div: u64,
+        /// A lockstep plant: bring-up cycles take this much of the master's (wall) time, no
+        /// SYNC goes out before NMT start, and the nodes' heartbeat timer counts SYNCs only
+        /// (0: off, the bench's one clock).
+        lockstep_bringup_us: u64,
+        /// SYNCs answered (the lockstep plant's clock, in periods of 1 ms).
+        syncs: u64,
         pending: Vec<CanFrame>,
         sent: Vec<CanFrame>,
     }
@@ -3403,6 +3412,8 @@ mod tests {
                 twin: false,
                 hb_every_us: 100_000,
                 wall_div: 0,
+                lockstep_bringup_us: 0,
+                syncs: 0,
                 pending: Vec::new(),
                 sent: Vec::new(),
             }
@@ -3429,6 +3440,7 @@ mod tests {
                         .push(CanFrame::new(0x700 + node, &[0]).unwrap());
                 }
             } else if id == 0x080 {
+                self.syncs += 1;
                 if self.silent || !self.operational {
                     return;
                 }
@@ -3506,12 +3518,31 @@ mod tests {
         }
 
         fn cycle(&mut self) {
-            self.now_us += 1000;
+            let bringup = matches!(self.m.phase(), Phase::WaitBoot | Phase::Configure);
+            let lockstep_plant = self.lockstep_bringup_us > 0;
+            self.now_us += if lockstep_plant && bringup {
+                self.lockstep_bringup_us
+            } else {
+                1000
+            };
             let now = self.now_us;
             if let Some(wall) = now.checked_div(self.wall_div) {
                 self.m.set_wall_clock_us(wall);
             }
-            if !self.silent && self.hb_every_us > 0 && now.is_multiple_of(self.hb_every_us) {
+            if lockstep_plant {
+                self.m.set_sync_enabled(!bringup);
+            }
+            let hb_clock = if lockstep_plant {
+                self.syncs * 1000
+            } else {
+                now
+            };
+            let hb_due = hb_clock > 0 && !(lockstep_plant && bringup);
+            if !self.silent
+                && self.hb_every_us > 0
+                && hb_due
+                && hb_clock.is_multiple_of(self.hb_every_us)
+            {
                 let state = if self.operational { 0x05 } else { 0x7F };
                 for node in [1u16, 2, 0x10] {
                     self.pending
@@ -4385,6 +4416,46 @@ mod tests {
             let w = b.m.warnings();
             assert_eq!(w.is_empty(), check == TimingCheck::Ok, "{w:?}");
         }
+    }
+
+    /// The vcan guest's failure: bring-up took 205 ms of wall time after the boot-ups, and
+    /// a lockstep plant's first heartbeat comes 100 SYNCs after the start. The boot-up must
+    /// not count against the heartbeat timeout of the run's time base.
+    #[test]
+    fn a_long_lockstep_bring_up_does_not_time_out_the_first_heartbeat() {
+        let mut b = Bench::new(lockstep_config(1000));
+        // Bring-up cycles of 4 ms of wall time: ~250 ms from the boot-ups to NMT start, so
+        // that boot-up + 300 ms falls after the enable phase, before the first heartbeat.
+        b.lockstep_bringup_us = 4_000;
+        b.run_until(Phase::Configure, 400);
+        let boot = b.now_us;
+        b.run_until(Phase::Enable, 400);
+        assert!(
+            (200_000..300_000).contains(&(b.now_us - boot)),
+            "{boot} {}",
+            b.now_us
+        );
+        b.run_until(Phase::Run, 400);
+        let t0 = b.now_us;
+        for _ in 0..1000 {
+            b.cycle();
+        }
+        assert_eq!(b.m.phase(), Phase::Run, "{:?}", b.m.stop_reason());
+        assert!(b.now_us - t0 >= 1_000_000);
+        // A plant that stops sending heartbeats is still caught.
+        b.hb_every_us = 0;
+        b.run_until(Phase::Stopped, 500);
+        assert!(
+            matches!(
+                b.m.stop_reason(),
+                Some(StopReason::ConfigMismatch {
+                    what: ConfigItem::HeartbeatTimeBase,
+                    ..
+                })
+            ),
+            "{:?}",
+            b.m.stop_reason()
+        );
     }
 
     #[test]
