@@ -192,7 +192,7 @@ impl Emulator {
         &mut self,
         scenario: FaultScenario,
         lockstep_period_s: Option<f64>,
-    ) -> Result<(), String> {
+    ) -> Result<(), crate::faults::ScenarioError> {
         let drives: Vec<u8> = self.drives.iter().map(|d| d.core.id().get()).collect();
         let bound = scenario.bind(&drives, self.sensor.is_some(), lockstep_period_s)?;
         self.faults.configure(bound, lockstep_period_s);

@@ -95,19 +95,19 @@ impl Frames {
 
     /// Parses the scenario form: a COB-ID (`0x181`, `385`), `tpdos:NODE`, `tpdos`,
     /// `sensor_tpdo`, `emcy`, `emcy:NODE`, `heartbeat`, `heartbeat:NODE`.
-    pub fn parse(s: &str) -> Result<Self, String> {
-        let bad = || {
-            format!(
-                "frames \"{s}\": expected a COB-ID (e.g. \"0x181\"), \"tpdos:NODE\", \"tpdos\", \
-                 \"sensor_tpdo\", \"emcy\", \"emcy:NODE\", \"heartbeat\" or \"heartbeat:NODE\""
-            )
+    pub fn parse(s: &str) -> Result<Self, FramesError> {
+        let bad = || FramesError::Syntax {
+            spec: s.to_string(),
         };
-        let node = |v: &str| -> Result<u8, String> {
+        let node = |v: &str| -> Result<u8, FramesError> {
             let n = parse_u64(v).ok_or_else(bad)?;
             if (1..=127).contains(&n) {
                 Ok(n as u8)
             } else {
-                Err(format!("frames \"{s}\": node {n} is not in 1..=127"))
+                Err(FramesError::Node {
+                    spec: s.to_string(),
+                    node: n,
+                })
             }
         };
         let s = s.trim();
@@ -119,7 +119,10 @@ impl Frames {
                 "heartbeat" => Frames::Heartbeat(None),
                 _ => {
                     let id = parse_u64(s).ok_or_else(bad)?;
-                    cob_id(id).map_err(|e| format!("frames \"{s}\": {e}"))?
+                    cob_id(id).map_err(|range| FramesError::CobId {
+                        spec: s.to_string(),
+                        range,
+                    })?
                 }
             },
             Some(("tpdos", n)) => Frames::NodeTpdos(node(n)?),
@@ -130,11 +133,46 @@ impl Frames {
     }
 }
 
-fn cob_id(id: u64) -> Result<Frames, String> {
+/// A `frames` selector that does not parse ([`Frames::parse`]).
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum FramesError {
+    /// None of the accepted forms.
+    #[error(
+        "frames \"{spec}\": expected a COB-ID (e.g. \"0x181\"), \"tpdos:NODE\", \"tpdos\", \
+         \"sensor_tpdo\", \"emcy\", \"emcy:NODE\", \"heartbeat\" or \"heartbeat:NODE\""
+    )]
+    Syntax {
+        /// The selector as given.
+        spec: String,
+    },
+    /// A node id outside 1..=127.
+    #[error("frames \"{spec}\": node {node} is not in 1..=127")]
+    Node {
+        /// The selector as given.
+        spec: String,
+        /// The node id.
+        node: u64,
+    },
+    /// A COB-ID outside 0x001..=0x7FF.
+    #[error("frames \"{spec}\": {range}")]
+    CobId {
+        /// The selector as given.
+        spec: String,
+        /// The COB-ID.
+        range: CobIdOutOfRange,
+    },
+}
+
+/// A COB-ID outside 0x001..=0x7FF.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+#[error("COB-ID 0x{0:X} is not in 0x001..=0x7FF")]
+pub struct CobIdOutOfRange(pub u64);
+
+fn cob_id(id: u64) -> Result<Frames, CobIdOutOfRange> {
     if (1..=0x7FF).contains(&id) {
         Ok(Frames::CobId(id as u16))
     } else {
-        Err(format!("COB-ID 0x{id:X} is not in 0x001..=0x7FF"))
+        Err(CobIdOutOfRange(id))
     }
 }
 
@@ -510,17 +548,89 @@ struct RawFile {
     faults: Vec<Entry>,
 }
 
+/// A fault scenario that cannot be read, does not parse or does not fit the rig.
+#[derive(Debug, thiserror::Error)]
+pub enum ScenarioError {
+    /// Not a valid scenario; the message names the line, column and field.
+    #[error("{0}")]
+    Parse(serde_json::Error),
+    /// The file cannot be read.
+    #[error("{}: {error}", path.display())]
+    Read {
+        /// The file.
+        path: std::path::PathBuf,
+        /// The cause.
+        error: std::io::Error,
+    },
+    /// The file is not a valid scenario.
+    #[error("{}: {error}", path.display())]
+    ParseFile {
+        /// The file.
+        path: std::path::PathBuf,
+        /// Why, naming the line, column and field.
+        error: serde_json::Error,
+    },
+    /// An entry does not fit the rig ([`FaultScenario::bind`]).
+    #[error("faults[{index}] ({fault:?}): {problem}")]
+    Bind {
+        /// The entry's index in the file.
+        index: usize,
+        /// Its fault.
+        fault: Fault,
+        /// What the rig lacks.
+        problem: BindProblem,
+    },
+}
+
+/// Why an entry does not fit the rig ([`ScenarioError::Bind`]).
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum BindProblem {
+    /// The axis is not on the rig.
+    #[error("axis {axis} is not on this rig ({axes} axes)")]
+    NoSuchAxis {
+        /// The axis.
+        axis: usize,
+        /// The rig's axes.
+        axes: usize,
+    },
+    /// A drive fault on a node that is no drive.
+    #[error("node {node} is not a drive of this rig {drives:?}")]
+    NotADrive {
+        /// The node.
+        node: u8,
+        /// The rig's drives.
+        drives: Vec<u8>,
+    },
+    /// A sensor fault on a plant without the force sensor.
+    #[error("the plant runs without the force sensor")]
+    NoSensor,
+    /// Frames of a node the rig does not have.
+    #[error("node {node} is not on this rig")]
+    NoSuchNode {
+        /// The node.
+        node: u8,
+    },
+}
+
 impl FaultScenario {
     /// Parses a scenario (JSON). Errors name the line and column and the field. Not RT-safe.
-    pub fn parse(text: &str) -> Result<Self, String> {
-        let f: RawFile = serde_json::from_str(text).map_err(|e| e.to_string())?;
+    pub fn parse(text: &str) -> Result<Self, ScenarioError> {
+        let f: RawFile = serde_json::from_str(text).map_err(ScenarioError::Parse)?;
         Ok(Self { entries: f.faults })
     }
 
     /// Reads and parses a scenario file. Not RT-safe.
-    pub fn from_file(path: &std::path::Path) -> Result<Self, String> {
-        let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
-        Self::parse(&text).map_err(|e| format!("{}: {e}", path.display()))
+    pub fn from_file(path: &std::path::Path) -> Result<Self, ScenarioError> {
+        let text = std::fs::read_to_string(path).map_err(|error| ScenarioError::Read {
+            path: path.to_path_buf(),
+            error,
+        })?;
+        serde_json::from_str::<RawFile>(&text)
+            .map(|f| Self { entries: f.faults })
+            .map_err(|error| ScenarioError::ParseFile {
+                path: path.to_path_buf(),
+                error,
+            })
     }
 
     /// Checks the entries against the rig (`axes` drive axes with nodes `drives`, a sensor
@@ -533,24 +643,26 @@ impl FaultScenario {
         drives: &[u8],
         with_sensor: bool,
         lockstep_period_s: Option<f64>,
-    ) -> Result<Self, String> {
+    ) -> Result<Self, ScenarioError> {
         let axes = drives.len();
         for (i, e) in self.entries.iter_mut().enumerate() {
-            let which = || format!("faults[{i}] ({:?})", e.fault);
+            let fault = e.fault;
+            let unfit = |problem| ScenarioError::Bind {
+                index: i,
+                fault,
+                problem,
+            };
             if let Some(a) = e.fault.axis() {
                 if a >= axes {
-                    return Err(format!(
-                        "{}: axis {a} is not on this rig ({axes} axes)",
-                        which()
-                    ));
+                    return Err(unfit(BindProblem::NoSuchAxis { axis: a, axes }));
                 }
             }
             if let Fault::DriveFault { node, .. } = e.fault {
                 if !drives.contains(&node) {
-                    return Err(format!(
-                        "{}: node {node} is not a drive of this rig {drives:?}",
-                        which()
-                    ));
+                    return Err(unfit(BindProblem::NotADrive {
+                        node,
+                        drives: drives.to_vec(),
+                    }));
                 }
             }
             let sensor_kind = matches!(
@@ -561,10 +673,7 @@ impl FaultScenario {
                     | Fault::SensorSpike { .. }
             );
             if sensor_kind && !with_sensor {
-                return Err(format!(
-                    "{}: the plant runs without the force sensor",
-                    which()
-                ));
+                return Err(unfit(BindProblem::NoSensor));
             }
             if let Fault::Drop { frames, .. }
             | Fault::Delay { frames, .. }
@@ -574,7 +683,7 @@ impl FaultScenario {
                     let known =
                         drives.contains(&n) || (with_sensor && n == rig_profile::NODE_FORCE_SENSOR);
                     if !known {
-                        return Err(format!("{}: node {n} is not on this rig", which()));
+                        return Err(unfit(BindProblem::NoSuchNode { node: n }));
                     }
                 }
             }
@@ -1168,7 +1277,7 @@ mod tests {
     use super::*;
 
     fn err(text: &str) -> String {
-        FaultScenario::parse(text).unwrap_err()
+        FaultScenario::parse(text).unwrap_err().to_string()
     }
 
     #[test]
@@ -1234,16 +1343,42 @@ mod tests {
             r#"{"faults": [{"sync": 1, "fault": {"kind": "encoder_jump", "axis": "z", "counts": 1}}]}"#,
         )
         .unwrap();
-        assert!(s.bind(&[1, 2], true, None).unwrap_err().contains("axis 2"));
+        let e = s.bind(&[1, 2], true, None).unwrap_err();
+        assert!(
+            matches!(
+                e,
+                ScenarioError::Bind {
+                    index: 0,
+                    problem: BindProblem::NoSuchAxis { axis: 2, axes: 2 },
+                    ..
+                }
+            ),
+            "{e:?}"
+        );
+        assert!(
+            e.to_string()
+                .starts_with("faults[0] (EncoderJump { axis: 2, counts: 1 }): axis 2 is not on this rig (2 axes)"),
+            "{e}"
+        );
         let s = FaultScenario::parse(
             r#"{"faults": [{"sync": 1, "fault": {"kind": "drive_fault", "node": 3, "emcy": 8976}}]}"#,
         )
         .unwrap();
-        assert!(s.bind(&[1, 2], true, None).unwrap_err().contains("node 3"));
+        let e = s.bind(&[1, 2], true, None).unwrap_err().to_string();
+        assert!(
+            e.contains("node 3 is not a drive of this rig [1, 2]"),
+            "{e}"
+        );
         let s =
             FaultScenario::parse(r#"{"faults": [{"sync": 1, "fault": {"kind": "sensor_stuck"}}]}"#)
                 .unwrap();
-        assert!(s.bind(&[1, 2], false, None).is_err());
+        assert!(matches!(
+            s.bind(&[1, 2], false, None),
+            Err(ScenarioError::Bind {
+                problem: BindProblem::NoSensor,
+                ..
+            })
+        ));
     }
 
     #[test]
@@ -1261,6 +1396,25 @@ mod tests {
             Ok(Frames::Heartbeat(Some(16)))
         );
         assert!(Frames::parse("0x800").is_err() && Frames::parse("emcy:0").is_err());
+        assert_eq!(
+            Frames::parse("0x800"),
+            Err(FramesError::CobId {
+                spec: "0x800".into(),
+                range: CobIdOutOfRange(0x800)
+            })
+        );
+        assert_eq!(
+            Frames::parse("0x800").unwrap_err().to_string(),
+            "frames \"0x800\": COB-ID 0x800 is not in 0x001..=0x7FF"
+        );
+        assert_eq!(
+            Frames::parse("emcy:0").unwrap_err().to_string(),
+            "frames \"emcy:0\": node 0 is not in 1..=127"
+        );
+        assert!(matches!(
+            Frames::parse("tpdo:1"),
+            Err(FramesError::Syntax { .. })
+        ));
     }
 
     #[test]

@@ -1,20 +1,69 @@
 //! Parsing of `--load-x` / `--load-y` load specifications.
 
-use rig_physics::{ForceProfile, LoadConfig, RopeLoad, Schedule};
+use rig_physics::{ForceProfile, LoadConfig, PhysicsError, RopeLoad, Schedule};
 
 /// Accepted forms, for error messages and `--help`.
 pub const LOAD_SPEC_FORMS: &str = "none | paper | rope:T=KG,T=KG,... (weights in kg from time T s) | \
 force:const:N | force:sine:AMP_N:FREQ_HZ | force:sweep:START_S:DURATION_S:FROM_N:TO_N | @FILE.json (a LoadConfig)";
 
+/// A load specification that does not parse or does not describe a valid load.
+#[derive(Debug, thiserror::Error)]
+#[error("bad load spec {spec:?}: {problem}; accepted: {LOAD_SPEC_FORMS}")]
+pub struct LoadSpecError {
+    /// The specification as given.
+    pub spec: String,
+    /// What is wrong with it.
+    pub problem: LoadSpecProblem,
+}
+
+/// What is wrong with a load specification ([`LoadSpecError`]).
+#[derive(Debug, thiserror::Error)]
+pub enum LoadSpecProblem {
+    /// A number field that is not a finite number.
+    #[error("{0:?} is not a finite number")]
+    NotANumber(String),
+    /// A `rope:` step that is not `T=KG`.
+    #[error("{0:?} is not T=KG")]
+    NotAStep(String),
+    /// A `force:` profile other than const, sine and sweep (or the wrong number of fields).
+    #[error("unknown force profile")]
+    UnknownForceProfile,
+    /// None of the accepted forms.
+    #[error("unknown form")]
+    UnknownForm,
+    /// An `@FILE` that cannot be read.
+    #[error("reading {path}: {error}")]
+    Read {
+        /// The file.
+        path: String,
+        /// The cause.
+        error: std::io::Error,
+    },
+    /// An `@FILE` that is no LoadConfig JSON.
+    #[error("parsing {path}: {error}")]
+    Parse {
+        /// The file.
+        path: String,
+        /// The cause.
+        error: serde_json::Error,
+    },
+    /// A load the physics refuses (e.g. a schedule going back in time).
+    #[error("{0}")]
+    Invalid(PhysicsError),
+}
+
 /// Parses a load specification.
-pub fn parse_load(spec: &str) -> Result<LoadConfig, String> {
-    let bad = |why: &str| format!("bad load spec {spec:?}: {why}; accepted: {LOAD_SPEC_FORMS}");
-    let num = |s: &str| -> Result<f64, String> {
+pub fn parse_load(spec: &str) -> Result<LoadConfig, LoadSpecError> {
+    let bad = |problem| LoadSpecError {
+        spec: spec.to_string(),
+        problem,
+    };
+    let num = |s: &str| -> Result<f64, LoadSpecError> {
         s.trim()
             .parse::<f64>()
             .ok()
             .filter(|v| v.is_finite())
-            .ok_or_else(|| bad(&format!("{s:?} is not a finite number")))
+            .ok_or_else(|| bad(LoadSpecProblem::NotANumber(s.to_string())))
     };
     let cfg = if spec == "none" {
         LoadConfig::None
@@ -28,10 +77,11 @@ pub fn parse_load(spec: &str) -> Result<LoadConfig, String> {
         for part in rest.split(',').filter(|p| !p.trim().is_empty()) {
             let (t, m) = part
                 .split_once('=')
-                .ok_or_else(|| bad(&format!("{part:?} is not T=KG")))?;
+                .ok_or_else(|| bad(LoadSpecProblem::NotAStep(part.to_string())))?;
             steps.push((num(t)?, num(m)?));
         }
-        let schedule = Schedule::from_steps(0.0, &steps, 0.06).map_err(|e| bad(&e.to_string()))?;
+        let schedule = Schedule::from_steps(0.0, &steps, 0.06)
+            .map_err(|e| bad(LoadSpecProblem::Invalid(e)))?;
         LoadConfig::Rope(RopeLoad {
             mass_kg: schedule,
             ..RopeLoad::default()
@@ -52,16 +102,26 @@ pub fn parse_load(spec: &str) -> Result<LoadConfig, String> {
                 from_n: num(from)?,
                 to_n: num(to)?,
             }),
-            _ => return Err(bad("unknown force profile")),
+            _ => return Err(bad(LoadSpecProblem::UnknownForceProfile)),
         }
     } else if let Some(path) = spec.strip_prefix('@') {
-        let text =
-            std::fs::read_to_string(path).map_err(|e| bad(&format!("reading {path}: {e}")))?;
-        serde_json::from_str(&text).map_err(|e| bad(&format!("parsing {path}: {e}")))?
+        let text = std::fs::read_to_string(path).map_err(|error| {
+            bad(LoadSpecProblem::Read {
+                path: path.to_string(),
+                error,
+            })
+        })?;
+        serde_json::from_str(&text).map_err(|error| {
+            bad(LoadSpecProblem::Parse {
+                path: path.to_string(),
+                error,
+            })
+        })?
     } else {
-        return Err(bad("unknown form"));
+        return Err(bad(LoadSpecProblem::UnknownForm));
     };
-    cfg.validate().map_err(|e| bad(&e.to_string()))?;
+    cfg.validate()
+        .map_err(|e| bad(LoadSpecProblem::Invalid(e)))?;
     Ok(cfg)
 }
 
@@ -98,8 +158,33 @@ mod tests {
             "weights",
             "rope:2=1,1=2",
         ] {
-            let e = parse_load(bad).unwrap_err();
+            let e = parse_load(bad).unwrap_err().to_string();
             assert!(e.contains("accepted"), "{bad}: {e}");
         }
+    }
+
+    #[test]
+    fn errors_say_what_and_where() {
+        let e = parse_load("rope:1=x").unwrap_err();
+        assert!(
+            matches!(&e.problem, LoadSpecProblem::NotANumber(v) if v == "x"),
+            "{e:?}"
+        );
+        assert_eq!(
+            e.to_string(),
+            format!("bad load spec \"rope:1=x\": \"x\" is not a finite number; accepted: {LOAD_SPEC_FORMS}")
+        );
+        let e = parse_load("@/nonexistent/load.json").unwrap_err();
+        assert!(matches!(e.problem, LoadSpecProblem::Read { .. }), "{e:?}");
+        assert!(
+            e.to_string().contains("reading /nonexistent/load.json: "),
+            "{e}"
+        );
+        let e = parse_load("rope:2=1,1=2").unwrap_err();
+        assert!(matches!(e.problem, LoadSpecProblem::Invalid(_)), "{e:?}");
+        assert!(matches!(
+            parse_load("force:ramp:1").unwrap_err().problem,
+            LoadSpecProblem::UnknownForceProfile
+        ));
     }
 }
