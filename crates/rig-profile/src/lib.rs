@@ -3,7 +3,9 @@
 //! mappings from these constants; target-rt decodes with the same layouts.
 
 pub mod dbc;
+pub mod objects;
 pub mod pdo;
+pub mod units;
 
 pub use pdo::{DriveRpdo1, DriveTpdo1, SensorTpdo1};
 
@@ -32,7 +34,7 @@ pub const RATED_CURRENT_MA: u32 = 1000;
 /// Rated torque 0x6076 in mN·m: 0x6071 / 0x6077 (per mille of it) are then in 0.1 mN·m.
 pub const RATED_TORQUE_MNM: u32 = 100;
 /// Object of the sensor's force values (sub 1 = Fx, 2 = Fy, 3 = Fz; i32 mN).
-pub const OBJ_FORCE: u16 = 0x2100;
+pub const OBJ_FORCE: u16 = objects::FORCE;
 
 /// Joint-side SYNC counter overflow used by target-rt (CiA 301 0x1019).
 pub const SYNC_COUNTER_OVERFLOW: u8 = 240;

@@ -5,8 +5,11 @@
 /// (i32, encoder counts), current actual 0x6078 (i16, per mille of rated current 0x6075).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct DriveTpdo1 {
+    /// 0x6041 statusword.
     pub statusword: u16,
+    /// 0x6064 position actual value (encoder counts).
     pub position: i32,
+    /// 0x6078 current actual value (per mille of 0x6075).
     pub current: i16,
 }
 
@@ -36,8 +39,11 @@ impl DriveTpdo1 {
 /// target torque 0x6071 (i16, per mille of rated torque 0x6076), modes of operation 0x6060 (i8).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct DriveRpdo1 {
+    /// 0x6040 controlword.
     pub controlword: u16,
+    /// 0x6071 target torque (per mille of 0x6076).
     pub target_torque: i16,
+    /// 0x6060 modes of operation.
     pub mode: i8,
 }
 
@@ -69,6 +75,7 @@ impl DriveRpdo1 {
 /// (objects 0x2100:1 and 0x2100:2).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct SensorTpdo1 {
+    /// Fx, Fy (0x2100:1, :2) in millinewton.
     pub force_mn: [i32; 2],
 }
 
