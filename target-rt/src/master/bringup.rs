@@ -1,0 +1,975 @@
+//! Bring-up: the SDO steps that configure each node (built once, in [`NodeLink::new`]), the
+//! checks between them, and the handling of their answers.
+
+use rig_can::{CanFrame, Outbox};
+use rig_canopen::nmt::{encode_nmt, NmtCommand};
+use rig_canopen::sdo::SdoClientEvent;
+use rig_cia402::ModeOfOperation;
+
+use super::node::NodeLink;
+use super::pdo::{self, DriveRpdoLayout, DriveTpdoLayout, MapEntry, PdoMap, SensorTpdoLayout};
+use super::reason::SI_NEWTON;
+use super::units::{motor_rad_per_unit, DriveUnits};
+use super::{ConfigItem, DriveProfile, Master, MasterConfig, Phase, StopReason};
+
+/// plant-emulator's manufacturer object with its timing (read-only): sub1 mode (0 realtime,
+/// 1 lockstep, [`TIMING_MODE_UNKNOWN`] not filled in), sub2 lockstep period in us (0 unknown).
+pub const OBJ_PLANT_TIMING: u16 = 0x2130;
+
+/// 0x2130:1 before the plant filled it in: the check is skipped with a warning.
+pub const TIMING_MODE_UNKNOWN: u8 = 0xFF;
+
+/// Outcome of a drive's 0x2130 timing check.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TimingCheck {
+    /// Not (yet) read, or no check configured.
+    NotChecked,
+    /// Mode (and in lockstep the period) agree.
+    Ok,
+    /// 0x2130 holds "unknown": the plant did not fill it in; not checked (a warning).
+    Unknown,
+    /// The drive has no 0x2130 (a third-party drive); not checked (a warning).
+    Absent,
+}
+
+/// Configuration restarts a node may cause by booting again during bring-up.
+pub(super) const MAX_CONFIG_RESTARTS: u8 = 3;
+
+/// One SDO step of the configuration.
+#[derive(Debug, Clone, Copy)]
+pub(super) enum SdoStep {
+    Read {
+        index: u16,
+        sub: u8,
+    },
+    /// `optional`: an abort "object / sub-index does not exist" (or, for
+    /// [`Need::BestEffort`], any abort) skips it and its Verify with a warning.
+    Write {
+        index: u16,
+        sub: u8,
+        value: [u8; 4],
+        len: u8,
+        optional: Need,
+    },
+    /// Read back a value written earlier; a difference refuses the enable.
+    Verify {
+        index: u16,
+        sub: u8,
+        expected: u32,
+        len: u8,
+    },
+    /// Read an object that may not exist (an abort skips it: a third-party drive).
+    Probe {
+        index: u16,
+        sub: u8,
+    },
+    /// No transfer: evaluate what was read so far.
+    Check(Check),
+}
+
+/// How much a write matters.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(super) enum Need {
+    /// Any abort refuses.
+    Required,
+    /// Skipped when the node does not have the object.
+    IfPresent,
+    /// Skipped on any abort (switching off PDOs the master does not use).
+    BestEffort,
+}
+
+/// The evaluations between transfers.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(super) enum Check {
+    /// 0x6502 against the configured mode.
+    Modes,
+    /// The drive's PDO layouts (as written or read back).
+    DriveMaps,
+    /// Position, current and torque scaling.
+    DriveUnits,
+    /// The sensor's TPDO layout.
+    SensorMap,
+    /// The sensor's channel scaling.
+    SensorScaling,
+}
+
+impl SdoStep {
+    pub(super) fn object(self) -> (u16, u8) {
+        match self {
+            SdoStep::Read { index, sub }
+            | SdoStep::Write { index, sub, .. }
+            | SdoStep::Verify { index, sub, .. }
+            | SdoStep::Probe { index, sub } => (index, sub),
+            SdoStep::Check(_) => (0, 0),
+        }
+    }
+}
+
+/// The RPDO1 mapping written: the profile's, or for CSP / CSV (when the profile keeps the
+/// default torque mapping) controlword, the target of the mode (32 bit), mode.
+pub fn drive_rpdo1(p: &DriveProfile, mode: ModeOfOperation) -> PdoMap {
+    let target = match mode {
+        ModeOfOperation::CyclicSyncPosition => 0x607A,
+        ModeOfOperation::CyclicSyncVelocity => 0x60FF,
+        _ => return p.rpdo1,
+    };
+    if p.rpdo1 != DriveProfile::default().rpdo1 {
+        return p.rpdo1;
+    }
+    PdoMap::new(&[
+        MapEntry::new(0x6040, 0, 16),
+        MapEntry::new(target, 0, 32),
+        MapEntry::new(0x6060, 0, 8),
+    ])
+    .unwrap_or(p.rpdo1)
+}
+
+/// SDO aborts that mean "this object is not there" (an optional object is skipped).
+pub(super) fn is_absent(code: u32) -> bool {
+    matches!(code, 0x0602_0000 | 0x0609_0011)
+}
+
+/// 0x60C2 (interpolation time period): `value * 10^index` s for `period_us`, if exact.
+pub fn interpolation_period(period_us: u32) -> Option<(u8, i8)> {
+    let (mut v, mut idx) = (period_us, -6i8);
+    while v >= 10 && v % 10 == 0 {
+        v /= 10;
+        idx += 1;
+    }
+    u8::try_from(v).ok().filter(|&v| v > 0).map(|v| (v, idx))
+}
+
+/// A warning of one node's bring-up or run (kept in a small fixed list).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(super) enum NodeNote {
+    /// An optional object was skipped: (index, sub, abort code).
+    Skipped(u16, u8, u32),
+    /// A scaling fallback was used: the object that was missing.
+    Fallback(u16),
+    /// 0x6502 is missing: the mode was not checked against it.
+    ModesUnchecked,
+    /// The sensor's device type is 0 (no standard profile).
+    DeviceTypeZero,
+}
+
+/// Most SDO steps of one node's configuration.
+pub(super) const MAX_STEPS: usize = 112;
+
+impl Master {
+    pub(super) fn configure(&mut self, now_us: u64, out: &mut Outbox) {
+        for idx in 0..self.nodes.len() {
+            loop {
+                let n = &mut self.nodes[idx];
+                if n.configured || n.sdo_busy {
+                    break;
+                }
+                match n.steps.get(n.step).copied().flatten() {
+                    None => n.configured = true,
+                    Some(SdoStep::Verify { index, sub, .. })
+                        if n.notes.iter().flatten().any(
+                            |x| matches!(x, NodeNote::Skipped(i, s, _) if (*i, *s) == (index, sub)),
+                        ) =>
+                    {
+                        n.step += 1;
+                        continue;
+                    }
+                    Some(SdoStep::Check(check)) => {
+                        match self.check(idx, check) {
+                            Ok(()) => self.nodes[idx].step += 1,
+                            Err(reason) => self.fail_node(idx, reason, now_us),
+                        }
+                        continue;
+                    }
+                    Some(
+                        SdoStep::Read { index, sub }
+                        | SdoStep::Verify { index, sub, .. }
+                        | SdoStep::Probe { index, sub },
+                    ) => {
+                        out.push(n.sdo.upload(n.node_id, index, sub, now_us));
+                        n.sdo_busy = true;
+                    }
+                    Some(SdoStep::Write {
+                        index,
+                        sub,
+                        value,
+                        len,
+                        ..
+                    }) => {
+                        // At most 4 bytes: cannot exceed the client's buffer.
+                        if let Ok(f) = n.sdo.download(
+                            n.node_id,
+                            index,
+                            sub,
+                            &value[..usize::from(len)],
+                            now_us,
+                        ) {
+                            out.push(f);
+                        }
+                        n.sdo_busy = true;
+                    }
+                }
+                break;
+            }
+        }
+        if self.phase != Phase::Configure || !self.nodes.iter().all(|n| n.configured) {
+            return;
+        }
+        // Every node is through: refuse with the first failure (the others are reported as
+        // warnings), or start.
+        if let Some(reason) = self.nodes.iter().find_map(|n| n.failure) {
+            self.stop(reason, now_us);
+            return;
+        }
+        out.push(encode_nmt(NmtCommand::Start, 0));
+        self.pdos_started = true;
+        self.nmt_start_cycle = Some(self.cycle);
+        for n in self.nodes.iter_mut() {
+            n.sequencer.request_enable();
+            n.command.controlword = 0;
+            // This cycle's SYNC went out just before the start: a plant that answers
+            // SYNCs on its own tick may answer it already operational.
+            n.tpdo_credit = 1;
+            n.last_hb_us = None;
+        }
+        // Each node's timeout runs from the start, on the time base of the run: in lockstep,
+        // bring-up ran on wall time and a plant's heartbeat timer only runs from its first
+        // SYNC, so a boot-up heard during a long bring-up must not count against it.
+        let hb_now = self.hb_now(now_us);
+        self.heartbeat.restart(hb_now);
+        self.monitor_next_us = now_us + self.cfg.limit_check_interval_us;
+        self.set_phase(Phase::Enable, now_us);
+    }
+
+    /// A node failed bring-up: during configuration it is marked done and failed (the other
+    /// nodes go on, so that every failing node is reported); otherwise the run stops. RT-safe.
+    pub(super) fn fail_node(&mut self, idx: usize, reason: StopReason, now_us: u64) {
+        if self.phase == Phase::Configure {
+            let n = &mut self.nodes[idx];
+            if n.failure.is_none() {
+                n.failure = Some(reason);
+            }
+            n.configured = true;
+            n.sdo_busy = false;
+            n.monitor = None;
+        } else {
+            self.stop(reason, now_us);
+        }
+    }
+
+    /// One evaluation step of node `idx`'s configuration. RT-safe.
+    pub(super) fn check(&mut self, idx: usize, check: Check) -> Result<(), StopReason> {
+        let mode = i8::from(self.cfg.mode);
+        let dp = self.cfg.drive_profile;
+        let sp = self.cfg.sensor_profile;
+        let n = &mut self.nodes[idx];
+        let node = n.node;
+        let bad = |index: u16, e: pdo::MapError| StopReason::BadMapping {
+            node,
+            index,
+            what: match e {
+                pdo::MapError::Missing(what) => what,
+                pdo::MapError::TooLong => "the entries exceed 64 bits",
+                pdo::MapError::TooManyEntries => "more than 8 entries",
+                pdo::MapError::NotBytes(_) => "an entry is not whole bytes",
+                pdo::MapError::UnknownRpdoObject(_) => {
+                    "an entry is not a controlword, target, mode or dummy"
+                }
+            },
+        };
+        let disabled =
+            |n: &NodeLink, comm: u16| n.value(comm, 1).is_some_and(|v| v & 0x8000_0000 != 0);
+        match check {
+            Check::Modes => match n.value(0x6502, 0) {
+                Some(supported) => {
+                    let bit = u32::try_from(i32::from(mode) - 1).ok().filter(|b| *b < 32);
+                    if bit.is_none_or(|b| supported & (1 << b) == 0) {
+                        return Err(StopReason::ModeNotSupported {
+                            node,
+                            mode,
+                            supported,
+                        });
+                    }
+                }
+                None => n.note(NodeNote::ModesUnchecked),
+            },
+            Check::DriveMaps => {
+                let (tmap, rmap) = if dp.write_pdos {
+                    (Some(dp.tpdo1), Some(drive_rpdo1(&dp, self.cfg.mode)))
+                } else {
+                    if disabled(n, 0x1800) {
+                        return Err(StopReason::BadMapping {
+                            node,
+                            index: 0x1800,
+                            what: "TPDO1 is disabled (COB-ID 0x1800:01 bit 31) and write_pdos is false",
+                        });
+                    }
+                    if disabled(n, 0x1400) {
+                        return Err(StopReason::BadMapping {
+                            node,
+                            index: 0x1400,
+                            what: "RPDO1 is disabled (COB-ID 0x1400:01 bit 31) and write_pdos is false",
+                        });
+                    }
+                    (n.read_back_map(0x1A00), n.read_back_map(0x1600))
+                };
+                let unreadable = "the mapping read back is incomplete or longer than 64 bits";
+                let tmap = tmap.ok_or(StopReason::BadMapping {
+                    node,
+                    index: 0x1A00,
+                    what: unreadable,
+                })?;
+                let rmap = rmap.ok_or(StopReason::BadMapping {
+                    node,
+                    index: 0x1600,
+                    what: unreadable,
+                })?;
+                n.tpdo = Some(DriveTpdoLayout::from_map(&tmap).map_err(|e| bad(0x1A00, e))?);
+                let rpdo = DriveRpdoLayout::from_map(&rmap).map_err(|e| bad(0x1600, e))?;
+                let (needed, what) = match self.cfg.mode {
+                    ModeOfOperation::CyclicSyncPosition => {
+                        (0x607A, "RPDO1 does not map 0x607A target position (CSP)")
+                    }
+                    ModeOfOperation::CyclicSyncVelocity => {
+                        (0x60FF, "RPDO1 does not map 0x60FF target velocity (CSV)")
+                    }
+                    _ => (0x6071, "RPDO1 does not map 0x6071 target torque (CST)"),
+                };
+                if !rpdo.has(needed) {
+                    return Err(StopReason::BadMapping {
+                        node,
+                        index: 0x1600,
+                        what,
+                    });
+                }
+                n.rpdo = Some(rpdo);
+            }
+            Check::DriveUnits => {
+                let layout = n.tpdo.ok_or(StopReason::BadMapping {
+                    node,
+                    index: 0x1A00,
+                    what: "no TPDO1 layout",
+                })?;
+                let nonzero = |v: Option<u32>| v.filter(|&v| v > 0);
+                let mut u = DriveUnits::default();
+                u.rated_torque_mnm = match (nonzero(n.value(0x6076, 0)), dp.rated_torque_mnm) {
+                    (Some(v), _) => v,
+                    (None, Some(v)) => {
+                        n.note(NodeNote::Fallback(0x6076));
+                        v
+                    }
+                    (None, None) => {
+                        return Err(StopReason::UnknownScaling {
+                            node,
+                            index: 0x6076,
+                            sub: 0,
+                        })
+                    }
+                };
+                u.rated_current_ma = match (nonzero(n.value(0x6075, 0)), dp.rated_current_ma) {
+                    (Some(v), _) => v,
+                    (None, Some(v)) => {
+                        n.note(NodeNote::Fallback(0x6075));
+                        v
+                    }
+                    // Not fed back: nothing to scale.
+                    (None, None) if layout.current.is_none() => u.rated_current_ma,
+                    (None, None) => {
+                        return Err(StopReason::UnknownScaling {
+                            node,
+                            index: 0x6075,
+                            sub: 0,
+                        })
+                    }
+                };
+                let encoder = match (
+                    nonzero(n.value(0x608F, 1)),
+                    nonzero(n.value(0x608F, 2)).or(Some(1)),
+                ) {
+                    (Some(inc), Some(rev)) => Some((inc, rev)),
+                    _ => dp.encoder_increments.map(|inc| {
+                        n.note(NodeNote::Fallback(0x608F));
+                        (inc, dp.motor_revolutions.unwrap_or(1))
+                    }),
+                };
+                if let Some((inc, rev)) = encoder {
+                    u.encoder_increments = inc;
+                    u.motor_revolutions = rev;
+                }
+                let pair = |n: &NodeLink, index: u16| match (n.value(index, 1), n.value(index, 2)) {
+                    (Some(a), Some(b)) => Some((a, b)),
+                    _ => None,
+                };
+                u.gear_ratio = pair(n, 0x6091);
+                u.feed_constant = pair(n, 0x6092);
+                let per_unit = if let Some(units) = dp.position_units_per_motor_rev {
+                    Some(2.0 * std::f64::consts::PI / units)
+                } else if layout.position_internal {
+                    motor_rad_per_unit(encoder, None, None)
+                } else {
+                    motor_rad_per_unit(encoder, u.gear_ratio, u.feed_constant)
+                };
+                u.motor_rad_per_unit = per_unit.ok_or(StopReason::UnknownScaling {
+                    node,
+                    index: 0x608F,
+                    sub: 1,
+                })?;
+                n.units = u;
+            }
+            Check::SensorMap => {
+                let map = match sp.tpdo1 {
+                    Some(m) => Some(m),
+                    None => {
+                        if disabled(n, 0x1800) {
+                            return Err(StopReason::BadMapping {
+                                node,
+                                index: 0x1800,
+                                what: "the sensor's TPDO1 is disabled (COB-ID 0x1800:01 bit 31); map it with sensor.tpdo1 in the profile file",
+                            });
+                        }
+                        n.read_back_map(0x1A00)
+                    }
+                };
+                let map = map.ok_or(StopReason::BadMapping {
+                    node,
+                    index: 0x1A00,
+                    what: "the mapping read back is incomplete or longer than 64 bits",
+                })?;
+                n.sensor_layout =
+                    Some(SensorTpdoLayout::from_map(&map).map_err(|e| bad(0x1A00, e))?);
+            }
+            Check::SensorScaling => {
+                let layout = n.sensor_layout.ok_or(StopReason::BadMapping {
+                    node,
+                    index: 0x1A00,
+                    what: "no TPDO1 layout",
+                })?;
+                let plant_sensor = n.value(0x1000, 0).is_some_and(|v| v & 0xFFFF == 0x0194);
+                for (k, ch) in layout.channels.iter().enumerate() {
+                    let Some((e, _)) = ch else { continue };
+                    let scale = if let Some(s) = sp.newton_per_unit {
+                        s[k]
+                    } else if e.index == rig_profile::OBJ_FORCE && plant_sensor {
+                        // plant-emulator's manufacturer object: millinewton.
+                        1e-3
+                    } else {
+                        let Some(unit) = n.value(0x6131, e.sub) else {
+                            return Err(StopReason::UnknownScaling {
+                                node,
+                                index: 0x6131,
+                                sub: e.sub,
+                            });
+                        };
+                        if (unit >> 16) & 0xFF != u32::from(SI_NEWTON) {
+                            return Err(StopReason::WrongUnit {
+                                node,
+                                index: 0x6131,
+                                sub: e.sub,
+                                unit,
+                            });
+                        }
+                        let prefix = i32::from((unit >> 24) as u8 as i8);
+                        let digits = n.value(0x6132, e.sub).map_or(0, |d| i32::from(d as u8));
+                        if n.value(0x6132, e.sub).is_none() {
+                            n.note(NodeNote::Fallback(0x6132));
+                        }
+                        10f64.powi(prefix - digits)
+                    };
+                    self.sensor_scale[k] = scale;
+                }
+            }
+        }
+        Ok(())
+    }
+
+    pub(super) fn on_sdo(&mut self, idx: usize, f: &CanFrame, now_us: u64, out: &mut Outbox) {
+        let timing = self.cfg.timing;
+        let n = &mut self.nodes[idx];
+        let event = n.sdo.on_frame(f, now_us);
+        match event {
+            SdoClientEvent::None => {}
+            SdoClientEvent::Send(frame) => out.push(frame),
+            SdoClientEvent::UploadDone { data } => {
+                let bytes = data.as_slice();
+                let mut v = [0u8; 4];
+                let k = bytes.len().min(4);
+                v[..k].copy_from_slice(&bytes[..k]);
+                let value = u32::from_le_bytes(v);
+                n.sdo_busy = false;
+                if let Some((index, expected)) = n.monitor.take() {
+                    let node = n.node;
+                    self.limit_checks += 1;
+                    if value & 0xFFFF != expected & 0xFFFF {
+                        self.stop(
+                            StopReason::LimitChanged {
+                                node,
+                                index,
+                                expected,
+                                read: value,
+                            },
+                            now_us,
+                        );
+                    }
+                    return;
+                }
+                let step = n.steps.get(n.step).copied().flatten();
+                if let Some(st) = step {
+                    let (index, sub) = st.object();
+                    n.remember(index, sub, value);
+                }
+                match step {
+                    Some(SdoStep::Read { index, sub }) => match (index, sub) {
+                        (0x1000, 0) => {
+                            let profile = value & 0xFFFF;
+                            let ok = if n.is_drive {
+                                profile == u32::from(self.cfg.drive_profile.device_profile)
+                            } else {
+                                // CiA 404, or 0 (no standard profile: many sensors).
+                                if value == 0 {
+                                    n.note(NodeNote::DeviceTypeZero);
+                                }
+                                profile == rig_profile::DEVICE_TYPE_FORCE_SENSOR & 0xFFFF
+                                    || value == 0
+                            };
+                            if !ok {
+                                let node = n.node;
+                                self.fail_node(
+                                    idx,
+                                    StopReason::WrongDeviceType {
+                                        node,
+                                        device_type: value,
+                                    },
+                                    now_us,
+                                );
+                                return;
+                            }
+                        }
+                        (0x6061, 0) => {
+                            let mode = i8::from(self.cfg.mode);
+                            let display = value as u8 as i8;
+                            if display != mode {
+                                let node = n.node;
+                                self.fail_node(
+                                    idx,
+                                    StopReason::ModeNotAccepted {
+                                        node,
+                                        mode,
+                                        display,
+                                    },
+                                    now_us,
+                                );
+                                return;
+                            }
+                        }
+                        _ => {}
+                    },
+                    Some(SdoStep::Probe {
+                        index: OBJ_PLANT_TIMING,
+                        sub,
+                    }) => {
+                        if let Some(t) = timing {
+                            let node = n.node;
+                            let target_mode = u32::from(t.lockstep);
+                            if sub == 1 {
+                                let mode = (value & 0xFF) as u8;
+                                n.plant_mode = Some(mode);
+                                if mode > 1 {
+                                    n.timing_check = TimingCheck::Unknown;
+                                } else if u32::from(mode) != target_mode {
+                                    self.stop(
+                                        StopReason::ConfigMismatch {
+                                            node,
+                                            what: ConfigItem::TimingMode,
+                                            plant: u32::from(mode),
+                                            target: target_mode,
+                                        },
+                                        now_us,
+                                    );
+                                    return;
+                                } else {
+                                    n.timing_check = TimingCheck::Ok;
+                                }
+                            } else {
+                                n.plant_period_us = Some(value);
+                                if t.lockstep && n.plant_mode == Some(1) {
+                                    if value == 0 || value == u32::MAX {
+                                        n.timing_check = TimingCheck::Unknown;
+                                    } else if value != t.period_us {
+                                        self.stop(
+                                            StopReason::ConfigMismatch {
+                                                node,
+                                                what: ConfigItem::LockstepPeriod,
+                                                plant: value,
+                                                target: t.period_us,
+                                            },
+                                            now_us,
+                                        );
+                                        return;
+                                    }
+                                }
+                            }
+                        }
+                    }
+                    Some(SdoStep::Verify {
+                        index,
+                        sub,
+                        expected,
+                        len,
+                    }) => {
+                        let mask = if len >= 4 {
+                            u32::MAX
+                        } else {
+                            (1u32 << (8 * u32::from(len))) - 1
+                        };
+                        if value & mask != expected & mask {
+                            let node = n.node;
+                            self.fail_node(
+                                idx,
+                                StopReason::VerifyMismatch {
+                                    node,
+                                    index,
+                                    sub,
+                                    written: expected,
+                                    read: value,
+                                },
+                                now_us,
+                            );
+                            return;
+                        }
+                    }
+                    _ => {}
+                }
+                n.step += 1;
+                n.restart_if_pending();
+            }
+            SdoClientEvent::DownloadDone => {
+                n.step += 1;
+                n.sdo_busy = false;
+                n.restart_if_pending();
+            }
+            SdoClientEvent::Aborted(abort) | SdoClientEvent::Failed { abort, .. } => {
+                if let SdoClientEvent::Failed { send, .. } = event {
+                    out.push(send);
+                }
+                let step = if n.monitor.is_none() {
+                    n.steps.get(n.step).copied().flatten()
+                } else {
+                    None
+                };
+                let aborted = matches!(event, SdoClientEvent::Aborted(_));
+                if let (true, Some(SdoStep::Probe { index, .. })) = (aborted, step) {
+                    // The object does not exist on this node: skip it (checks that need it
+                    // use a fallback or refuse).
+                    if index == OBJ_PLANT_TIMING && n.timing_check == TimingCheck::NotChecked {
+                        n.timing_check = TimingCheck::Absent;
+                    }
+                    n.sdo_busy = false;
+                    n.step += 1;
+                    n.restart_if_pending();
+                    return;
+                }
+                let skip = |need: Need| match need {
+                    Need::Required => false,
+                    Need::IfPresent => is_absent(abort.code()),
+                    Need::BestEffort => true,
+                };
+                if let (
+                    true,
+                    Some(SdoStep::Write {
+                        index,
+                        sub,
+                        optional,
+                        ..
+                    }),
+                ) = (aborted, step)
+                {
+                    if skip(optional) {
+                        // An optional object this node does not have: skipped with its Verify.
+                        n.note(NodeNote::Skipped(index, sub, abort.code()));
+                        n.sdo_busy = false;
+                        n.step += 1;
+                        if let Some(SdoStep::Verify {
+                            index: i, sub: s, ..
+                        }) = n.steps.get(n.step).copied().flatten()
+                        {
+                            if (i, s) == (index, sub) {
+                                n.step += 1;
+                            }
+                        }
+                        n.restart_if_pending();
+                        return;
+                    }
+                }
+                let (index, sub) = n.current_object();
+                n.monitor = None;
+                let node = n.node;
+                n.sdo_busy = false;
+                self.fail_node(
+                    idx,
+                    StopReason::SdoFailed {
+                        node,
+                        index,
+                        sub,
+                        abort_code: abort.code(),
+                    },
+                    now_us,
+                );
+            }
+        }
+    }
+}
+
+/// The SDO steps of node `node`'s configuration, in order: device type, the plant's timing,
+/// heartbeat, modes, scaling, the PDOs (written the CiA 301 way, or read back), SYNC, and for
+/// drives the supervision of the master and the limits, written and then read back.
+pub(super) fn config_steps(
+    node: u8,
+    is_drive: bool,
+    cfg: &MasterConfig,
+) -> [Option<SdoStep>; MAX_STEPS] {
+    let n16 = u16::from(node);
+    let hb = cfg.heartbeat_ms.to_le_bytes();
+    let mut steps: [Option<SdoStep>; MAX_STEPS] = [None; MAX_STEPS];
+    let mut n = 0;
+    let mut add = |s: SdoStep| {
+        if n < MAX_STEPS {
+            steps[n] = Some(s);
+            n += 1;
+        }
+    };
+    let write = |index: u16, sub: u8, v: u32, len: u8, optional: bool| SdoStep::Write {
+        index,
+        sub,
+        value: v.to_le_bytes(),
+        len,
+        optional: if optional {
+            Need::IfPresent
+        } else {
+            Need::Required
+        },
+    };
+    let verify = |index: u16, sub: u8, expected: u32, len: u8| SdoStep::Verify {
+        index,
+        sub,
+        expected,
+        len,
+    };
+    add(SdoStep::Read {
+        index: 0x1000,
+        sub: 0,
+    });
+    if is_drive && cfg.timing.is_some() {
+        // Timing of the plant first: a mismatch refuses before anything is written.
+        for sub in [1, 2] {
+            add(SdoStep::Probe {
+                index: OBJ_PLANT_TIMING,
+                sub,
+            });
+        }
+    }
+    add(write(
+        0x1017,
+        0,
+        u32::from_le_bytes([hb[0], hb[1], 0, 0]),
+        2,
+        false,
+    ));
+    // The CiA 301 PDO sequence: invalid, sub 0 = 0, entries, sub 0 = n, type, valid.
+    let pdo_sequence = |add: &mut dyn FnMut(SdoStep),
+                        comm: u16,
+                        map_index: u16,
+                        cob: u32,
+                        map: &PdoMap,
+                        tpdo: bool| {
+        let valid = if tpdo { 0x4000_0000 | cob } else { cob };
+        add(write(comm, 1, 0x8000_0000 | valid, 4, false));
+        add(write(map_index, 0, 0, 1, false));
+        for (k, e) in map.entries().iter().enumerate() {
+            add(write(map_index, k as u8 + 1, e.raw(), 4, false));
+        }
+        add(write(map_index, 0, map.entries().len() as u32, 1, false));
+        add(write(comm, 2, 1, 1, false));
+        add(write(comm, 1, valid, 4, false));
+        add(verify(map_index, 0, map.entries().len() as u32, 1));
+        for (k, e) in map.entries().iter().enumerate() {
+            add(verify(map_index, k as u8 + 1, e.raw(), 4));
+        }
+        add(verify(comm, 2, 1, 1));
+    };
+    let read_back = |add: &mut dyn FnMut(SdoStep), comm: u16, map_index: u16| {
+        add(SdoStep::Read {
+            index: comm,
+            sub: 1,
+        });
+        add(SdoStep::Read {
+            index: map_index,
+            sub: 0,
+        });
+        for sub in 1..=pdo::MAX_ENTRIES as u8 {
+            add(SdoStep::Probe {
+                index: map_index,
+                sub,
+            });
+        }
+    };
+    if is_drive {
+        let p = &cfg.drive_profile;
+        let mode = i8::from(cfg.mode);
+        add(SdoStep::Probe {
+            index: 0x6502,
+            sub: 0,
+        });
+        add(SdoStep::Check(Check::Modes));
+        add(write(0x6060, 0, u32::from(mode as u8), 1, false));
+        add(SdoStep::Read {
+            index: 0x6061,
+            sub: 0,
+        });
+        for (index, sub) in [
+            (0x6075, 0),
+            (0x6076, 0),
+            (0x608F, 1),
+            (0x608F, 2),
+            (0x6091, 1),
+            (0x6091, 2),
+            (0x6092, 1),
+            (0x6092, 2),
+        ] {
+            add(SdoStep::Probe { index, sub });
+        }
+        if p.write_pdos {
+            pdo_sequence(
+                &mut add,
+                0x1800,
+                0x1A00,
+                0x180 + u32::from(n16),
+                &p.tpdo1,
+                true,
+            );
+            pdo_sequence(
+                &mut add,
+                0x1400,
+                0x1600,
+                0x200 + u32::from(n16),
+                &drive_rpdo1(p, cfg.mode),
+                false,
+            );
+            // Unused TPDOs off: their traffic is not the master's feedback.
+            for k in 1..4u16 {
+                let cob = u32::from(0x180 + 0x100 * k + n16);
+                add(SdoStep::Write {
+                    index: 0x1800 + k,
+                    sub: 1,
+                    value: (0xC000_0000 | cob).to_le_bytes(),
+                    len: 4,
+                    optional: Need::BestEffort,
+                });
+            }
+        } else {
+            read_back(&mut add, 0x1800, 0x1A00);
+            read_back(&mut add, 0x1400, 0x1600);
+        }
+        add(SdoStep::Check(Check::DriveMaps));
+        add(SdoStep::Check(Check::DriveUnits));
+    } else {
+        let p = &cfg.sensor_profile;
+        match &p.tpdo1 {
+            Some(map) => pdo_sequence(&mut add, 0x1800, 0x1A00, 0x180 + u32::from(n16), map, true),
+            None => {
+                read_back(&mut add, 0x1800, 0x1A00);
+                // Every SYNC (an event-driven sensor would answer when it likes); a sensor
+                // that refuses keeps its own type (a warning).
+                add(SdoStep::Write {
+                    index: 0x1800,
+                    sub: 2,
+                    value: [1, 0, 0, 0],
+                    len: 1,
+                    optional: Need::BestEffort,
+                });
+            }
+        }
+        add(SdoStep::Check(Check::SensorMap));
+        for index in [0x6131, 0x6132] {
+            for sub in 1..=3 {
+                add(SdoStep::Probe { index, sub });
+            }
+        }
+        add(SdoStep::Check(Check::SensorScaling));
+    }
+    // SYNC: the counter (0x1019, written while 0x1006 is still 0 after the reset), then
+    // the period.
+    add(write(
+        0x1019,
+        0,
+        u32::from(cfg.sync_counter_overflow),
+        1,
+        true,
+    ));
+    add(verify(0x1019, 0, u32::from(cfg.sync_counter_overflow), 1));
+    if is_drive {
+        // Supervision of the master and the limits: written, then read back.
+        let supervision: [(u16, u8, u32, u8, bool); 7] = [
+            (
+                0x1016,
+                1,
+                (u32::from(cfg.master_node) << 16) | u32::from(cfg.consumer_time_ms),
+                4,
+                false,
+            ),
+            (
+                0x6007,
+                0,
+                u32::from(cfg.abort_connection_option as u16),
+                2,
+                false,
+            ),
+            // The SYNC timeout before the period that arms SYNC supervision (else the
+            // drive supervises 1.5 x 0x1006 until 0x2120 comes).
+            (
+                rig_canopen::objects::SYNC_TIMEOUT,
+                0,
+                cfg.sync_timeout_us,
+                if cfg.sync_timeout_us == 0 { 0 } else { 4 },
+                true,
+            ),
+            (0x1006, 0, cfg.period_us, 4, false),
+            // Not configured (0): leave the drive's own value.
+            (
+                0x1400,
+                5,
+                u32::from(cfg.rpdo_deadline_ms),
+                if cfg.rpdo_deadline_ms == 0 { 0 } else { 2 },
+                true,
+            ),
+            (0x6072, 0, u32::from(cfg.max_torque_permille), 2, false),
+            (0x6073, 0, u32::from(cfg.max_current_permille), 2, false),
+        ];
+        // All written, then all read back (a write skipped as absent skips its Verify).
+        for &(index, sub, v, len, optional) in supervision.iter().filter(|e| e.3 > 0) {
+            add(write(index, sub, v, len, optional));
+        }
+        for &(index, sub, v, len, _) in supervision.iter().filter(|e| e.3 > 0) {
+            add(verify(index, sub, v, len));
+        }
+        if let Some((v, idx)) = interpolation_period(cfg.period_us) {
+            add(write(0x60C2, 1, u32::from(v), 1, true));
+            add(write(0x60C2, 2, u32::from(idx as u8), 1, true));
+        }
+    }
+    // The sensor's 0x1006 is left alone: with it a sensor would supervise SYNC with its
+    // own reaction (0x1029), which target-rt does not configure for it.
+    steps
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn interpolation_period_is_value_and_index() {
+        assert_eq!(interpolation_period(1000), Some((1, -3)));
+        assert_eq!(interpolation_period(500), Some((5, -4)));
+        assert_eq!(interpolation_period(250), Some((25, -5)));
+        assert_eq!(interpolation_period(1234), None);
+    }
+}

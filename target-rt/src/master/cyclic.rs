@@ -1,0 +1,422 @@
+//! One cycle ([`Master::begin_cycle`], [`Master::end_cycle`]) and the application's side of
+//! it: feedback in SI units, torque and CSP / CSV commands.
+
+use rig_can::{CanFrame, Outbox};
+use rig_canopen::nmt::{encode_nmt, NmtCommand, NmtState};
+use rig_canopen::sdo::SdoClientEvent;
+use rig_cia402::PowerState;
+
+use super::pdo::DriveCommandRaw;
+use super::stop::{StopStage, REST_COUNTS, REST_CYCLES};
+use super::supervision::{
+    FIRST_FEEDBACK_FACTOR, FIRST_FEEDBACK_LOCKSTEP_CYCLES, TPDO_CREDIT_SLACK,
+};
+use super::{ConfigItem, DriveUnits, LossKind, Master, Phase, StopReason};
+
+/// Feedback of one cycle, per axis, in SI units (motor side).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct AxisFeedback {
+    /// True when this cycle's TPDO arrived.
+    pub fresh: bool,
+    pub statusword: u16,
+    pub motor_angle_rad: f64,
+    pub current_a: f64,
+    pub position_counts: i32,
+    /// Cycles since the last fresh TPDO (0 when fresh).
+    pub age_cycles: u32,
+}
+
+impl Master {
+    /// Starts a cycle: queues the RPDOs computed last cycle, then SYNC, then any NMT / SDO
+    /// requests the bring-up needs. Call [`Master::on_frame`] for every frame received until
+    /// [`Master::feedback_complete`] or the cycle's deadline, then [`Master::end_cycle`]. RT-safe.
+    pub fn begin_cycle(&mut self, now_us: u64, out: &mut Outbox) {
+        if !self.reset_sent {
+            out.push(encode_nmt(NmtCommand::ResetCommunication, 0));
+            self.reset_sent = true;
+            self.phase_since_us = now_us;
+        }
+        for n in self.nodes.iter_mut() {
+            n.fresh = false;
+            n.answered = false;
+        }
+        self.sensor_fresh = false;
+        let pdo_phase = matches!(self.phase, Phase::Enable | Phase::Run | Phase::Stopped);
+        if pdo_phase {
+            for n in self.nodes.iter_mut().filter(|n| n.is_drive) {
+                let Some(layout) = n.rpdo else { continue };
+                // CSP / CSV without a command this cycle hold where the drive is.
+                if !std::mem::take(&mut n.command_set) {
+                    n.target_position = n.feedback.map_or(0, |f| f.position);
+                    n.target_velocity = 0;
+                }
+                let (buf, len) = layout.encode(&DriveCommandRaw {
+                    controlword: n.command.controlword,
+                    target_torque: n.command.target_torque,
+                    mode: n.command.mode,
+                    target_position: n.target_position,
+                    target_velocity: n.target_velocity,
+                });
+                if let Ok(f) = CanFrame::new(0x200 + u16::from(n.node), &buf[..len]) {
+                    out.push(f);
+                }
+            }
+        }
+        if self.sync_enabled {
+            let sync = self.sync.next_frame();
+            self.sync_counter = sync.data().first().copied().unwrap_or(0);
+            out.push(sync);
+            if self.pdos_started {
+                let cap = self
+                    .cfg
+                    .feedback_loss_cycles
+                    .saturating_add(TPDO_CREDIT_SLACK);
+                for n in self.nodes.iter_mut() {
+                    n.tpdo_credit = n.tpdo_credit.saturating_add(1).min(cap);
+                }
+            }
+        }
+        // The master's own heartbeat, on the cycle's time base (lockstep: the plant's clock).
+        if let Some(hb) = self.master_heartbeat.as_mut() {
+            if let Some(f) = hb.poll(now_us, NmtState::Operational) {
+                out.push(f);
+            }
+        }
+
+        match self.phase {
+            Phase::WaitBoot => {
+                if self.nodes.iter().all(|n| n.booted) {
+                    self.set_phase(Phase::Configure, now_us);
+                } else if now_us.saturating_sub(self.phase_since_us) > self.cfg.boot_timeout_us {
+                    let missing = self.nodes.iter().find(|n| !n.booted).map_or(0, |n| n.node);
+                    // Every missing node is named (warnings), the first in the reason.
+                    for n in self.nodes.iter_mut().filter(|n| !n.booted) {
+                        n.failure = Some(StopReason::BootTimeout {
+                            missing_node: n.node,
+                        });
+                    }
+                    self.stop(
+                        StopReason::BootTimeout {
+                            missing_node: missing,
+                        },
+                        now_us,
+                    );
+                }
+            }
+            Phase::Configure => self.configure(now_us, out),
+            Phase::Enable => {
+                let persistent = self
+                    .nodes
+                    .iter()
+                    .find(|n| n.is_drive && n.sequencer.gave_up())
+                    .map(|n| (n.node, n.sequencer.fault_resets(), n.last_emcy.unwrap_or(0)));
+                if let Some((node, resets, emcy_code)) = persistent {
+                    self.stop(
+                        StopReason::FaultPersists {
+                            node,
+                            resets,
+                            emcy_code,
+                        },
+                        now_us,
+                    );
+                } else if now_us.saturating_sub(self.phase_since_us) > self.cfg.enable_timeout_us {
+                    let node = self
+                        .nodes
+                        .iter()
+                        .find(|n| {
+                            n.is_drive
+                                && n.feedback.is_none_or(|f| {
+                                    PowerState::from_statusword(f.statusword)
+                                        != Some(PowerState::OperationEnabled)
+                                })
+                        })
+                        .map_or(0, |n| n.node);
+                    self.stop(StopReason::EnableTimeout { node }, now_us);
+                }
+            }
+            Phase::Run => self.monitor_limits(now_us, out),
+            Phase::Stopped => {}
+        }
+        for idx in 0..self.nodes.len() {
+            let n = &mut self.nodes[idx];
+            let polled = n.sdo.poll(now_us);
+            if let SdoClientEvent::Aborted(abort) | SdoClientEvent::Failed { abort, .. } = polled {
+                if let SdoClientEvent::Failed { send, .. } = polled {
+                    out.push(send);
+                }
+                let (index, sub) = n.current_object();
+                n.monitor = None;
+                n.sdo_busy = false;
+                let reason = StopReason::SdoFailed {
+                    node: n.node,
+                    index,
+                    sub,
+                    abort_code: abort.code(),
+                };
+                self.fail_node(idx, reason, now_us);
+            }
+        }
+    }
+
+    /// True once every node that owes a TPDO this cycle has sent it. RT-safe.
+    pub fn feedback_complete(&self) -> bool {
+        match self.phase {
+            Phase::Enable | Phase::Run => self.nodes.iter().all(|n| n.fresh || n.answered),
+            // Winding down after NMT start: the drives still answer every SYNC.
+            Phase::Stopped if self.pdos_started => self.nodes.iter().all(|n| n.fresh || n.answered),
+            // Nothing cyclic is expected before NMT start.
+            _ => true,
+        }
+    }
+
+    /// Closes the cycle: counts missing feedback, supervises heartbeats, advances the enable
+    /// sequence and the stop sequence. RT-safe.
+    pub fn end_cycle(&mut self, now_us: u64) {
+        let phase = self.phase;
+        let cyclic = matches!(phase, Phase::Enable | Phase::Run)
+            || (phase == Phase::Stopped && self.pdos_started);
+        if cyclic {
+            let mut lost = None;
+            let mut missed = 0;
+            let cycle = self.cycle;
+            let loss_cycles = self.cfg.feedback_loss_cycles;
+            let lockstep = self.cfg.timing.is_some_and(|t| t.lockstep);
+            let first_within = if lockstep {
+                FIRST_FEEDBACK_LOCKSTEP_CYCLES
+            } else {
+                loss_cycles.saturating_mul(FIRST_FEEDBACK_FACTOR)
+            };
+            let mut silent = None;
+            for n in self.nodes.iter_mut() {
+                if phase == Phase::Enable && !n.ever_fresh {
+                    n.never_fresh_cycles = n.never_fresh_cycles.saturating_add(1);
+                    if n.never_fresh_cycles >= first_within && silent.is_none() {
+                        silent = Some(n.node);
+                    }
+                }
+                if n.fresh {
+                    n.missing_streak = 0;
+                    n.feedback_age = 0;
+                    if let Some(fb) = n.feedback {
+                        if n.rest_prev
+                            .is_some_and(|p| (fb.position - p).abs() <= REST_COUNTS)
+                        {
+                            n.rest_cycles = n.rest_cycles.saturating_add(1);
+                        } else {
+                            n.rest_cycles = 0;
+                        }
+                        n.rest_prev = Some(fb.position);
+                    }
+                } else {
+                    missed += 1;
+                    n.missing_streak = n.missing_streak.saturating_add(1);
+                    n.feedback_age = n.feedback_age.saturating_add(1);
+                    n.rest_prev = None;
+                    n.rest_cycles = 0;
+                    if n.missing_streak >= loss_cycles && phase != Phase::Enable {
+                        if n.lost.is_none() {
+                            n.lost = Some((LossKind::Feedback, cycle));
+                        }
+                        if n.is_drive && lost.is_none() {
+                            lost = Some(n.node);
+                        }
+                    }
+                }
+            }
+            // The first cycle after NMT start may legitimately see no PDO yet.
+            if phase == Phase::Run {
+                self.missed_feedback += missed;
+            }
+            if let Some(node) = silent {
+                self.stop(
+                    StopReason::NoFeedback {
+                        node,
+                        cob_id: 0x180 + u16::from(node),
+                        cycles: first_within,
+                    },
+                    now_us,
+                );
+            }
+            if let Some(node) = lost {
+                if phase == Phase::Run {
+                    self.stop(StopReason::FeedbackLost { node }, now_us);
+                }
+            }
+            let hb_now = self.hb_now(now_us);
+            let timed_out = self.heartbeat.check(hb_now);
+            // Lockstep on the cycle's time base: a node whose TPDOs are fresh is alive; its
+            // clock is slower. On the wall clock a timeout is a timeout.
+            let lockstep = lockstep && !self.cfg.heartbeat_wall_clock;
+            for node in timed_out.iter() {
+                if let Some(n) = self.nodes.iter_mut().find(|n| n.node == node) {
+                    if n.lost.is_none() && !(lockstep && n.missing_streak == 0) {
+                        n.lost = Some((LossKind::Heartbeat, cycle));
+                    }
+                }
+            }
+            let first_lost = timed_out.as_slice().first().copied();
+            if let Some(node) = first_lost {
+                if phase == Phase::Run {
+                    let alive = self
+                        .nodes
+                        .iter()
+                        .find(|n| n.node == node)
+                        .is_some_and(|n| n.missing_streak == 0);
+                    if lockstep && alive {
+                        self.stop(
+                            StopReason::ConfigMismatch {
+                                node,
+                                what: ConfigItem::HeartbeatTimeBase,
+                                plant: 0,
+                                target: u32::from(self.cfg.heartbeat_ms) * 1000,
+                            },
+                            now_us,
+                        );
+                    } else {
+                        self.stop(StopReason::HeartbeatLost { node }, now_us);
+                    }
+                }
+            }
+        }
+        // The stop sequence: quick stop until every drive is safe (or the timeout), then
+        // disable voltage.
+        if let StopStage::QuickStop { since_us } = self.stage {
+            let timed_out = now_us.saturating_sub(since_us) >= self.cfg.quick_stop_timeout_us;
+            let all_safe = !self.pdos_started
+                || self.nodes.iter().filter(|n| n.is_drive).all(|n| {
+                    n.lost.is_some()
+                        || match n.power_state() {
+                            Some(PowerState::QuickStopActive) => n.rest_cycles >= REST_CYCLES,
+                            Some(
+                                PowerState::OperationEnabled | PowerState::FaultReactionActive,
+                            ) => false,
+                            _ => true,
+                        }
+                });
+            if all_safe || timed_out {
+                self.begin_disable(!all_safe);
+            }
+        }
+        // Next controlwords.
+        let mut all_enabled = true;
+        let cycle = self.cycle;
+        for n in self.nodes.iter_mut().filter(|n| n.is_drive) {
+            let sw = n.feedback.map_or(0, |f| f.statusword);
+            // Statusword bit 7: a warning (the drive stays enabled): counted and reported.
+            let warning = n.fresh && sw & 0x80 != 0;
+            if warning && !n.sw_warning_prev && self.phase == Phase::Run {
+                n.sw_warnings += 1;
+                n.sw_warning_first.get_or_insert(cycle);
+            }
+            if n.fresh {
+                n.sw_warning_prev = warning;
+            }
+            n.command.controlword = n.sequencer.next(sw);
+            if PowerState::from_statusword(sw) != Some(PowerState::OperationEnabled) {
+                all_enabled = false;
+            }
+        }
+        if self.phase == Phase::Enable && all_enabled {
+            self.reached_run = true;
+            self.set_phase(Phase::Run, now_us);
+        }
+        if self.phase == Phase::Run {
+            if let Some(node) = self
+                .nodes
+                .iter()
+                .filter(|n| n.is_drive)
+                .find(|n| n.power_state() != Some(PowerState::OperationEnabled))
+                .map(|n| n.node)
+            {
+                let code = self
+                    .nodes
+                    .iter()
+                    .find(|n| n.node == node)
+                    .and_then(|n| n.last_emcy);
+                self.stop(
+                    StopReason::DriveFault {
+                        node,
+                        emcy_code: code.unwrap_or(0),
+                    },
+                    now_us,
+                );
+            }
+        }
+        self.cycle += 1;
+    }
+
+    /// Feedback of drive `axis` this cycle. RT-safe.
+    pub fn axis_feedback(&self, axis: usize) -> Option<AxisFeedback> {
+        let n = self.nodes.iter().filter(|n| n.is_drive).nth(axis)?;
+        let fb = n.feedback?;
+        Some(AxisFeedback {
+            fresh: n.fresh,
+            statusword: fb.statusword,
+            motor_angle_rad: n.units.counts_to_motor_rad(fb.position),
+            current_a: n.units.current_a(fb.current),
+            position_counts: fb.position,
+            age_cycles: n.feedback_age,
+        })
+    }
+
+    /// The force sensor's last reading in newton (Fx, Fy, Fz; 0 for a channel not mapped, or
+    /// without a sensor) and whether it is from this cycle. RT-safe.
+    pub fn sensor_force(&self) -> ([f64; 3], bool) {
+        let mut f = [0.0; 3];
+        for (k, v) in f.iter_mut().enumerate() {
+            *v = f64::from(self.sensor_raw[k]) * self.sensor_scale[k];
+        }
+        (f, self.sensor_fresh)
+    }
+
+    /// The force sensor's last raw channel values (as mapped, before scaling). RT-safe.
+    pub fn sensor_raw(&self) -> [i32; 3] {
+        self.sensor_raw
+    }
+
+    /// Newton per raw unit of each sensor channel (0 when not mapped or no sensor).
+    pub fn sensor_scale(&self) -> [f64; 3] {
+        self.sensor_scale
+    }
+
+    /// Sets the CSP / CSV target of drive `axis` (motor angle in rad, motor speed in rad/s)
+    /// for the next RPDO; used when the drive profile maps 0x607A / 0x60FF (velocity units
+    /// are taken as position units per second). Until it is called in a cycle (and while not
+    /// running) the RPDO holds the drive's own position and zero velocity. RT-safe.
+    pub fn set_command(&mut self, axis: usize, motor_angle_rad: f64, motor_speed_rad_s: f64) {
+        let running = self.phase == Phase::Run;
+        let Some(n) = self.nodes.iter_mut().filter(|n| n.is_drive).nth(axis) else {
+            return;
+        };
+        if running {
+            n.target_position = n.units.motor_rad_to_units(motor_angle_rad);
+            n.target_velocity = n.units.motor_rad_to_units(motor_speed_rad_s);
+            n.command_set = true;
+        }
+    }
+
+    /// Sets the motor torque command of drive `axis` for the next RPDO (zero unless running).
+    /// Returns the torque actually commanded after quantisation. RT-safe.
+    pub fn set_motor_torque(&mut self, axis: usize, motor_torque_nm: f64) -> f64 {
+        let running = self.phase == Phase::Run;
+        let Some(n) = self.nodes.iter_mut().filter(|n| n.is_drive).nth(axis) else {
+            return 0.0;
+        };
+        let raw = if running {
+            n.units.torque_raw(motor_torque_nm)
+        } else {
+            0
+        };
+        n.command.target_torque = raw;
+        n.units.torque_nm(raw)
+    }
+
+    /// Units drive `axis` reported.
+    pub fn units(&self, axis: usize) -> DriveUnits {
+        self.nodes
+            .iter()
+            .filter(|n| n.is_drive)
+            .nth(axis)
+            .map_or_else(DriveUnits::default, |n| n.units)
+    }
+}

@@ -1,0 +1,234 @@
+//! Per-node bookkeeping ([`NodeLink`]).
+
+use rig_canopen::nmt::NmtState;
+use rig_canopen::sdo::SdoClient;
+use rig_canopen::NodeId;
+use rig_cia402::{EnableSequencer, PowerState};
+use rig_profile::{DriveRpdo1, DriveTpdo1};
+
+use super::bringup::{config_steps, NodeNote, SdoStep, MAX_STEPS};
+use super::pdo::{self, DriveRpdoLayout, DriveTpdoLayout, MapEntry, PdoMap, SensorTpdoLayout};
+use super::{DriveUnits, LossKind, MasterConfig, StopReason, TimingCheck};
+
+/// EMCY codes kept per node for the report.
+pub(super) const EMCY_HISTORY: usize = 8;
+
+/// Notes kept per node.
+pub(super) const MAX_NOTES: usize = 12;
+
+/// Values read during configuration kept per node.
+pub(super) const MAX_SEEN: usize = 64;
+
+/// Per-node bookkeeping.
+pub(super) struct NodeLink {
+    pub(super) node: u8,
+    pub(super) node_id: NodeId,
+    pub(super) is_drive: bool,
+    pub(super) booted: bool,
+    pub(super) nmt: Option<NmtState>,
+    pub(super) sdo: SdoClient,
+    pub(super) steps: [Option<SdoStep>; MAX_STEPS],
+    pub(super) step: usize,
+    pub(super) sdo_busy: bool,
+    pub(super) configured: bool,
+    // Drives only.
+    pub(super) sequencer: EnableSequencer,
+    /// Boot-ups during configuration (a late power-on boot-up, then the reset's): each
+    /// restarts this node's SDO configuration, a few times at most.
+    pub(super) config_restarts: u8,
+    /// A boot-up came while an SDO transfer ran: restart when it completes.
+    pub(super) restart_pending: bool,
+    pub(super) feedback: Option<DriveTpdo1>,
+    pub(super) fresh: bool,
+    pub(super) missing_streak: u32,
+    /// Cycles since the last fresh TPDO (saturating).
+    pub(super) feedback_age: u32,
+    /// Master cycle at which any frame of this node was last received.
+    pub(super) last_heard: Option<u64>,
+    pub(super) units: DriveUnits,
+    pub(super) command: DriveRpdo1,
+    pub(super) last_emcy: Option<u16>,
+    /// Error register (0x1001) carried by the last EMCY.
+    pub(super) last_emcy_register: Option<u8>,
+    pub(super) emcy_history: [u16; EMCY_HISTORY],
+    pub(super) emcy_count: usize,
+    pub(super) lost: Option<(LossKind, u64)>,
+    /// Position of the previous fresh TPDO and how many cycles it has not moved.
+    pub(super) rest_prev: Option<i32>,
+    pub(super) rest_cycles: u32,
+    /// A run-phase re-read of a limit in flight: (index, expected).
+    pub(super) monitor: Option<(u16, u32)>,
+    /// SYNCs sent since NMT start not yet answered by a TPDO1 (capped): a TPDO1 without
+    /// credit is a second answer to one SYNC.
+    pub(super) tpdo_credit: u32,
+    /// A foreign SDO request to this node is open (policy warn): its response is not ours.
+    pub(super) foreign_sdo_open: bool,
+    /// 0x2130:1 / :2 as read.
+    pub(super) plant_mode: Option<u8>,
+    pub(super) plant_period_us: Option<u32>,
+    pub(super) timing_check: TimingCheck,
+    /// Time of the last heartbeat since NMT start, and consecutive intervals off 0x1017.
+    pub(super) last_hb_us: Option<u64>,
+    pub(super) hb_off: u8,
+    /// Values uploaded during configuration: (index, sub, value).
+    pub(super) seen: [(u16, u8, u32); MAX_SEEN],
+    pub(super) seen_len: usize,
+    pub(super) notes: [Option<NodeNote>; MAX_NOTES],
+    /// How feedback is decoded and commands encoded (set by the map checks).
+    pub(super) tpdo: Option<DriveTpdoLayout>,
+    pub(super) rpdo: Option<DriveRpdoLayout>,
+    pub(super) sensor_layout: Option<SensorTpdoLayout>,
+    /// The last feedback TPDO had a wrong length (answered, but not decodable).
+    pub(super) answered: bool,
+    /// Cycles since NMT start without any feedback TPDO (drives: bounded in Enable).
+    pub(super) never_fresh_cycles: u32,
+    pub(super) ever_fresh: bool,
+    /// Why this node failed bring-up (the first reason), when it did.
+    pub(super) failure: Option<StopReason>,
+    /// CSP / CSV targets (position / velocity units) for RPDOs that map them.
+    pub(super) target_position: i32,
+    pub(super) target_velocity: i32,
+    /// [`Master::set_command`] was called since the last RPDO.
+    pub(super) command_set: bool,
+    /// Rising edges of statusword bit 7 (warning) while enabled, and the cycle of the first.
+    pub(super) sw_warnings: u32,
+    pub(super) sw_warning_first: Option<u64>,
+    pub(super) sw_warning_prev: bool,
+}
+
+impl NodeLink {
+    pub(super) fn new(node_id: NodeId, is_drive: bool, cfg: &MasterConfig) -> Self {
+        let node = node_id.get();
+        let steps = config_steps(node, is_drive, cfg);
+        Self {
+            node,
+            node_id,
+            is_drive,
+            booted: false,
+            nmt: None,
+            sdo: SdoClient::with_timeout(cfg.sdo_timeout_us),
+            steps,
+            step: 0,
+            sdo_busy: false,
+            configured: false,
+            config_restarts: 0,
+            restart_pending: false,
+            sequencer: {
+                let mut seq = EnableSequencer::new();
+                seq.set_max_fault_resets(Some(cfg.max_fault_resets));
+                seq
+            },
+            feedback: None,
+            fresh: false,
+            missing_streak: 0,
+            feedback_age: 0,
+            last_heard: None,
+            units: DriveUnits::default(),
+            command: DriveRpdo1 {
+                controlword: 0,
+                target_torque: 0,
+                mode: i8::from(cfg.mode),
+            },
+            last_emcy: None,
+            last_emcy_register: None,
+            emcy_history: [0; EMCY_HISTORY],
+            emcy_count: 0,
+            lost: None,
+            rest_prev: None,
+            rest_cycles: 0,
+            monitor: None,
+            tpdo_credit: 0,
+            foreign_sdo_open: false,
+            plant_mode: None,
+            plant_period_us: None,
+            timing_check: TimingCheck::NotChecked,
+            last_hb_us: None,
+            hb_off: 0,
+            seen: [(0, 0, 0); MAX_SEEN],
+            seen_len: 0,
+            notes: [None; MAX_NOTES],
+            tpdo: None,
+            rpdo: None,
+            sensor_layout: None,
+            answered: false,
+            never_fresh_cycles: 0,
+            ever_fresh: false,
+            failure: None,
+            target_position: 0,
+            target_velocity: 0,
+            command_set: false,
+            sw_warnings: 0,
+            sw_warning_first: None,
+            sw_warning_prev: false,
+        }
+    }
+
+    /// A value uploaded during configuration (the latest). RT-safe.
+    pub(super) fn value(&self, index: u16, sub: u8) -> Option<u32> {
+        self.seen[..self.seen_len]
+            .iter()
+            .rev()
+            .find(|e| e.0 == index && e.1 == sub)
+            .map(|e| e.2)
+    }
+
+    pub(super) fn remember(&mut self, index: u16, sub: u8, value: u32) {
+        if let Some(e) = self.seen[..self.seen_len]
+            .iter_mut()
+            .find(|e| e.0 == index && e.1 == sub)
+        {
+            e.2 = value;
+        } else if self.seen_len < MAX_SEEN {
+            self.seen[self.seen_len] = (index, sub, value);
+            self.seen_len += 1;
+        }
+    }
+
+    pub(super) fn note(&mut self, note: NodeNote) {
+        if self.notes.contains(&Some(note)) {
+            return;
+        }
+        if let Some(slot) = self.notes.iter_mut().find(|s| s.is_none()) {
+            *slot = Some(note);
+        }
+    }
+
+    /// A mapping read back (sub 0 and the entries probed), if complete. RT-safe.
+    pub(super) fn read_back_map(&self, map_index: u16) -> Option<PdoMap> {
+        let count = usize::try_from(self.value(map_index, 0)?).ok()?;
+        let mut e = [MapEntry::default(); pdo::MAX_ENTRIES];
+        if count > pdo::MAX_ENTRIES {
+            return None;
+        }
+        for (k, slot) in e.iter_mut().enumerate().take(count) {
+            *slot = MapEntry::from_raw(self.value(map_index, k as u8 + 1)?);
+        }
+        PdoMap::new(&e[..count]).ok()
+    }
+
+    /// After the SDO transfer that was running when the node booted again: configure it
+    /// from the first step. RT-safe.
+    pub(super) fn restart_if_pending(&mut self) {
+        if self.restart_pending {
+            self.restart_pending = false;
+            self.step = 0;
+            self.configured = false;
+        }
+    }
+
+    pub(super) fn current_object(&self) -> (u16, u8) {
+        if let Some((index, _)) = self.monitor {
+            return (index, 0);
+        }
+        self.steps
+            .get(self.step)
+            .copied()
+            .flatten()
+            .map_or((0, 0), SdoStep::object)
+    }
+
+    pub(super) fn power_state(&self) -> Option<PowerState> {
+        self.feedback
+            .and_then(|f| PowerState::from_statusword(f.statusword))
+    }
+}

@@ -1,0 +1,538 @@
+//! Why the master stops ([`StopReason`]) and the messages that say so.
+
+use super::{Phase, OBJ_PLANT_TIMING};
+
+/// What the bring-up configuration check compares.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ConfigItem {
+    /// 0x2130:1, 0 realtime / 1 lockstep.
+    TimingMode,
+    /// 0x2130:2, the plant's lockstep period (us) against target-rt's period.
+    LockstepPeriod,
+    /// Lockstep: the plant's heartbeat interval measured on target-rt's time base (us; 0 =
+    /// none within the consumer timeout) against the 0x1017 written (us).
+    HeartbeatTimeBase,
+}
+
+pub(super) fn mode_name(lockstep: u32) -> &'static str {
+    match lockstep {
+        0 => "realtime",
+        1 => "lockstep",
+        _ => "unknown",
+    }
+}
+
+pub(super) fn nmt_command_name(cs: u8) -> &'static str {
+    match cs {
+        0x01 => "start",
+        0x02 => "stop",
+        0x80 => "enter pre-operational",
+        0x81 => "reset node",
+        0x82 => "reset communication",
+        _ => "unknown command",
+    }
+}
+
+pub(super) fn nmt_state_name(state: u8) -> &'static str {
+    match state {
+        0x00 => "BOOT-UP",
+        0x04 => "STOPPED",
+        0x05 => "OPERATIONAL",
+        0x7F => "PRE-OPERATIONAL",
+        _ => "an unknown state",
+    }
+}
+
+/// Why the master stopped.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case", tag = "kind")]
+pub enum StopReason {
+    BootTimeout {
+        missing_node: u8,
+    },
+    SdoFailed {
+        node: u8,
+        index: u16,
+        sub: u8,
+        abort_code: u32,
+    },
+    WrongDeviceType {
+        node: u8,
+        device_type: u32,
+    },
+    EnableTimeout {
+        node: u8,
+    },
+    /// A drive stayed in Fault through the bounded fault resets of the enable sequence.
+    FaultPersists {
+        node: u8,
+        resets: u32,
+        emcy_code: u16,
+    },
+    FeedbackLost {
+        node: u8,
+    },
+    HeartbeatLost {
+        node: u8,
+    },
+    DriveFault {
+        node: u8,
+        emcy_code: u16,
+    },
+    /// The run's bound (cycles / duration) or a stop request (HTTP, library caller).
+    Requested,
+    /// The application's controller failed (a step error, a non-finite command, or its step
+    /// time over budget too often); the report's `controller.fault` says which.
+    ControllerFault,
+    /// SIGINT / SIGTERM (the signal number).
+    Signal {
+        signal: i32,
+    },
+    /// A value written during bring-up read back differently.
+    VerifyMismatch {
+        node: u8,
+        index: u16,
+        sub: u8,
+        written: u32,
+        read: u32,
+    },
+    /// A limit (0x6072 / 0x6073) re-read while running no longer has the value written.
+    LimitChanged {
+        node: u8,
+        index: u16,
+        expected: u32,
+        read: u32,
+    },
+    /// The cycle thread woke `late_us` after its deadline, beyond the budget.
+    CycleStall {
+        late_us: u64,
+        budget_us: u64,
+    },
+    /// `count` consecutive cycles overran their deadline.
+    Overruns {
+        count: u32,
+    },
+    /// An RPDO to one of the master's nodes that it did not send (its own are not echoed).
+    ForeignRpdo {
+        node: u8,
+        cob_id: u16,
+    },
+    /// A SYNC (0x080) received: a second SYNC producer.
+    ForeignSync {
+        cob_id: u16,
+    },
+    /// An NMT command (0x000) received: another NMT master.
+    ForeignNmt {
+        command: u8,
+        node: u8,
+    },
+    /// An SDO request (0x600 + n) to one of the master's nodes from another client.
+    ForeignSdo {
+        node: u8,
+        cob_id: u16,
+    },
+    /// A second TPDO for one SYNC from one node: two devices answer for that node id.
+    DuplicateTpdo {
+        node: u8,
+        cob_id: u16,
+    },
+    /// An SDO response while no request of the master was open: a second device answers.
+    DuplicateSdoResponse {
+        node: u8,
+        cob_id: u16,
+    },
+    /// The master's own heartbeat id (0x700 + 0x7F) from someone else: a second master.
+    ForeignMasterHeartbeat {
+        cob_id: u16,
+    },
+    /// A boot-up of a node after it was booted and configuration had begun: it reset under
+    /// the master and lost its configuration (or a second node with its id booted).
+    NodeReset {
+        node: u8,
+        phase: Phase,
+    },
+    /// A node's heartbeat left OPERATIONAL after it had reported OPERATIONAL.
+    NodeStateChanged {
+        node: u8,
+        state: u8,
+    },
+    /// The plant and target-rt disagree on their timing (mode, lockstep period, time base).
+    ConfigMismatch {
+        node: u8,
+        what: ConfigItem,
+        plant: u32,
+        target: u32,
+    },
+    /// A feedback TPDO whose length is not that of its mapping.
+    MalformedFeedback {
+        node: u8,
+        cob_id: u16,
+        len: u8,
+        expected: u8,
+    },
+    /// No feedback TPDO at all for `cycles` cycles after NMT start.
+    NoFeedback {
+        node: u8,
+        cob_id: u16,
+        cycles: u32,
+    },
+    /// A scaling object is missing and the profile file gives no value for it.
+    UnknownScaling {
+        node: u8,
+        index: u16,
+        sub: u8,
+    },
+    /// 0x6502 does not list the configured mode.
+    ModeNotSupported {
+        node: u8,
+        mode: i8,
+        supported: u32,
+    },
+    /// 0x6061 does not show the mode written to 0x6060.
+    ModeNotAccepted {
+        node: u8,
+        mode: i8,
+        display: i8,
+    },
+    /// A PDO mapping (written or read back) target-rt cannot use.
+    BadMapping {
+        node: u8,
+        index: u16,
+        what: &'static str,
+    },
+    /// A CiA 404 channel's physical unit (0x6131) is not newton.
+    WrongUnit {
+        node: u8,
+        index: u16,
+        sub: u8,
+        unit: u32,
+    },
+}
+
+/// CiA 303-2 unit code of the newton (0x6131 bits 16..23; bits 24..31 the decimal prefix).
+pub const SI_NEWTON: u8 = 0x21;
+
+/// Name of a signal number (for messages).
+pub fn signal_name(signal: i32) -> &'static str {
+    match signal {
+        1 => "SIGHUP",
+        2 => "SIGINT",
+        3 => "SIGQUIT",
+        15 => "SIGTERM",
+        _ => "signal",
+    }
+}
+
+/// Standard text of an EMCY error code (see [`rig_canopen::emcy::code_text`]). RT-safe.
+pub fn emcy_text(code: u16) -> &'static str {
+    rig_canopen::emcy::code_text(code)
+}
+
+pub(super) fn scaling_object_name(index: u16) -> &'static str {
+    match index {
+        0x6075 => "motor rated current",
+        0x6076 => "motor rated torque",
+        0x608F => "position encoder resolution",
+        0x6131 => "AI physical unit (CiA 404)",
+        0x6132 => "AI decimal digits (CiA 404)",
+        0x1A00 => "force sensor TPDO1 mapping",
+        _ => "scaling object",
+    }
+}
+
+pub(super) fn scaling_profile_key(index: u16) -> &'static str {
+    match index {
+        0x6075 => "drive.rated_current_ma",
+        0x6076 => "drive.rated_torque_mnm",
+        0x608F => "drive.encoder_increments / drive.motor_revolutions",
+        _ => "sensor.newton_per_unit",
+    }
+}
+
+/// Name of a CiA 402 mode of operation.
+pub fn mode_of_operation_name(mode: i8) -> &'static str {
+    match mode {
+        1 => "profile position",
+        3 => "profile velocity",
+        4 => "profile torque",
+        6 => "homing",
+        7 => "interpolated position",
+        8 => "cyclic synchronous position",
+        9 => "cyclic synchronous velocity",
+        10 => "cyclic synchronous torque",
+        _ => "unknown mode",
+    }
+}
+
+pub(super) fn sdo_text(code: u32) -> &'static str {
+    rig_canopen::SdoAbort(code).text()
+}
+
+impl std::fmt::Display for StopReason {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match *self {
+            StopReason::BootTimeout { missing_node } => write!(
+                f,
+                "node {missing_node}: no boot-up (heartbeat 0x{:03X}) after the NMT reset",
+                0x700 + u16::from(missing_node)
+            ),
+            StopReason::SdoFailed {
+                node,
+                index,
+                sub,
+                abort_code,
+            } => write!(
+                f,
+                "node {node}: SDO transfer of object 0x{index:04X}:{sub:02X} failed with abort 0x{abort_code:08X} ({})",
+                sdo_text(abort_code)
+            ),
+            StopReason::WrongDeviceType { node, device_type } => write!(
+                f,
+                "node {node}: device type 0x1000:00 is 0x{device_type:08X}: device profile {} (0x{:04X}) is not the one expected (CiA 402 drive 0x0192, CiA 404 sensor 0x0194 or 0, or the profile file's drive.device_profile)",
+                device_type & 0xFFFF,
+                device_type & 0xFFFF
+            ),
+            StopReason::MalformedFeedback {
+                node,
+                cob_id,
+                len,
+                expected,
+            } => write!(
+                f,
+                "node {node}: feedback TPDO 0x{cob_id:03X} has {len} bytes, its mapping {expected}: the PDO mapping is not the one configured"
+            ),
+            StopReason::NoFeedback {
+                node,
+                cob_id,
+                cycles,
+            } => write!(
+                f,
+                "node {node}: no feedback TPDO 0x{cob_id:03X} in {cycles} cycles after NMT start (is the TPDO enabled, synchronous, and does the node accept this SYNC?)"
+            ),
+            StopReason::UnknownScaling { node, index, sub } => write!(
+                f,
+                "node {node}: object 0x{index:04X}:{sub:02X} ({}) is missing and the drive profile file gives no fallback ({}): refused before enable",
+                scaling_object_name(index),
+                scaling_profile_key(index)
+            ),
+            StopReason::ModeNotSupported {
+                node,
+                mode,
+                supported,
+            } => write!(
+                f,
+                "node {node}: mode {mode} ({}) is not among the supported drive modes 0x6502 = 0x{supported:08X}",
+                mode_of_operation_name(mode)
+            ),
+            StopReason::ModeNotAccepted {
+                node,
+                mode,
+                display,
+            } => write!(
+                f,
+                "node {node}: wrote mode {mode} ({}) to 0x6060, but 0x6061 shows {display} ({})",
+                mode_of_operation_name(mode),
+                mode_of_operation_name(display)
+            ),
+            StopReason::WrongUnit {
+                node,
+                index,
+                sub,
+                unit,
+            } => write!(
+                f,
+                "node {node}: 0x{index:04X}:{sub:02X} = 0x{unit:08X} is not newton (CiA 303-2 unit 0x{SI_NEWTON:02X} in bits 16..23): set sensor.newton_per_unit in the profile file"
+            ),
+            StopReason::BadMapping { node, index, what } => write!(
+                f,
+                "node {node}: PDO mapping 0x{index:04X}: {what}"
+            ),
+            StopReason::FaultPersists {
+                node,
+                resets,
+                emcy_code,
+            } => write!(
+                f,
+                "node {node}: still in FAULT after {resets} fault resets (last EMCY 0x{emcy_code:04X}, {})",
+                emcy_text(emcy_code)
+            ),
+            StopReason::EnableTimeout { node } => write!(
+                f,
+                "node {node}: did not reach OPERATION ENABLED (statusword 0x6041) within the enable timeout (--enable-timeout-ms, default 2000 ms; a drive that needs longer, e.g. for a commutation search or its brake, needs a longer one)"
+            ),
+            StopReason::FeedbackLost { node } => write!(
+                f,
+                "node {node}: feedback TPDO1 (0x{:03X}, statusword 0x6041) lost",
+                0x180 + u16::from(node)
+            ),
+            StopReason::HeartbeatLost { node } => write!(
+                f,
+                "node {node}: heartbeat (0x{:03X}, 0x1017) timed out",
+                0x700 + u16::from(node)
+            ),
+            StopReason::DriveFault { node, emcy_code } => write!(
+                f,
+                "node {node}: drive left OPERATION ENABLED (statusword 0x6041), EMCY 0x{emcy_code:04X} ({})",
+                emcy_text(emcy_code)
+            ),
+            StopReason::Requested => write!(f, "stop requested (run bound reached or stop command)"),
+            StopReason::ControllerFault => write!(
+                f,
+                "the controller failed (step error, non-finite command or step time over budget; see the report's controller section)"
+            ),
+            StopReason::Signal { signal } => write!(
+                f,
+                "stop requested by {} (signal {signal})",
+                signal_name(signal)
+            ),
+            StopReason::VerifyMismatch {
+                node,
+                index,
+                sub,
+                written,
+                read,
+            } => write!(
+                f,
+                "node {node}: object 0x{index:04X}:{sub:02X} read back 0x{read:X} ({read}) after writing 0x{written:X} ({written})"
+            ),
+            StopReason::LimitChanged {
+                node,
+                index,
+                expected,
+                read,
+            } => write!(
+                f,
+                "node {node}: limit 0x{index:04X}:00 changed while running: {read}, configured {expected}"
+            ),
+            StopReason::CycleStall { late_us, budget_us } => write!(
+                f,
+                "cycle stalled: woke {late_us} us after its deadline (budget {budget_us} us)"
+            ),
+            StopReason::Overruns { count } => {
+                write!(f, "{count} consecutive cycles overran their deadline")
+            }
+            StopReason::ForeignRpdo { node, cob_id } => write!(
+                f,
+                "foreign RPDO 0x{cob_id:03X} on the bus: another master is commanding node {node}"
+            ),
+            StopReason::ForeignSync { cob_id } => write!(
+                f,
+                "foreign SYNC 0x{cob_id:03X} on the bus: a second SYNC producer (another master?)"
+            ),
+            StopReason::ForeignNmt { command, node } => write!(
+                f,
+                "foreign NMT command 0x{command:02X} ({}) for node {node}{} on COB-ID 0x000: another NMT master is on the bus",
+                nmt_command_name(command),
+                if node == 0 { " (all nodes)" } else { "" }
+            ),
+            StopReason::ForeignSdo { node, cob_id } => write!(
+                f,
+                "foreign SDO request 0x{cob_id:03X} on the bus: another SDO client is accessing node {node}"
+            ),
+            StopReason::DuplicateTpdo { node, cob_id } => write!(
+                f,
+                "two TPDOs 0x{cob_id:03X} for one SYNC: a second device answers for node {node} (two plants on one bus?)"
+            ),
+            StopReason::DuplicateSdoResponse { node, cob_id } => write!(
+                f,
+                "SDO response 0x{cob_id:03X} without an open request: a second device answers for node {node} (two plants on one bus?)"
+            ),
+            StopReason::ForeignMasterHeartbeat { cob_id } => write!(
+                f,
+                "heartbeat 0x{cob_id:03X} of the master's own node id on the bus: a second master (another target-rt?)"
+            ),
+            StopReason::NodeReset { node, phase } => write!(
+                f,
+                "node {node}: boot-up (0x{:03X}) in phase {phase:?}: the node reset under the master and lost its configuration, or a second node answers for id {node}",
+                0x700 + u16::from(node)
+            ),
+            StopReason::NodeStateChanged { node, state } => write!(
+                f,
+                "node {node}: heartbeat 0x{:03X} reports {} (0x{state:02X}) after OPERATIONAL: the node left OPERATIONAL under the master, or a second node answers for id {node}",
+                0x700 + u16::from(node),
+                nmt_state_name(state)
+            ),
+            StopReason::ConfigMismatch {
+                node,
+                what,
+                plant,
+                target,
+            } => match what {
+                ConfigItem::TimingMode => write!(
+                    f,
+                    "node {node}: timing mode differs: plant-emulator runs {}, target-rt {} (0x{OBJ_PLANT_TIMING:04X}:01): start both with the same --mode",
+                    mode_name(plant),
+                    mode_name(target)
+                ),
+                ConfigItem::LockstepPeriod => write!(
+                    f,
+                    "node {node}: lockstep period differs: plant-emulator {plant} us, target-rt {target} us (0x{OBJ_PLANT_TIMING:04X}:02): give both the same --period-us"
+                ),
+                ConfigItem::HeartbeatTimeBase if plant == 0 => write!(
+                    f,
+                    "node {node}: time base differs: no heartbeat 0x{:03X} within the consumer timeout of target-rt's lockstep time while its TPDOs arrive every cycle (0x1017 = {} ms): the plant's clock runs slower than target-rt's (plant in realtime, or a longer lockstep period?); check --mode and --period-us of both, or for a real drive (heartbeats on its own clock) use --heartbeat-clock wall",
+                    0x700 + u16::from(node),
+                    target / 1000
+                ),
+                ConfigItem::HeartbeatTimeBase => write!(
+                    f,
+                    "node {node}: time base differs: heartbeat 0x{:03X} every {} us of target-rt's lockstep time, 0x1017 = {} us (the plant's clock runs {:.2}x target-rt's): check --mode and --period-us of both, or for a real drive (heartbeats on its own clock) use --heartbeat-clock wall",
+                    0x700 + u16::from(node),
+                    plant,
+                    target,
+                    f64::from(target) / f64::from(plant.max(1))
+                ),
+            },
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn emcy_codes_have_names_and_every_reason_a_message() {
+        assert_eq!(emcy_text(0x8130), "life guard error or heartbeat error");
+        assert_eq!(emcy_text(0x8250), "RPDO timeout");
+        assert_eq!(emcy_text(0x8612), "reference limit");
+        assert_eq!(emcy_text(0x2399), "current");
+        let m = StopReason::DriveFault {
+            node: 2,
+            emcy_code: 0x8130,
+        }
+        .to_string();
+        assert!(
+            m.contains("node 2") && m.contains("0x8130") && m.contains("heartbeat"),
+            "{m}"
+        );
+        for r in [
+            StopReason::BootTimeout { missing_node: 1 },
+            StopReason::EnableTimeout { node: 1 },
+            StopReason::FeedbackLost { node: 1 },
+            StopReason::HeartbeatLost { node: 1 },
+            StopReason::WrongDeviceType {
+                node: 1,
+                device_type: 5,
+            },
+            StopReason::LimitChanged {
+                node: 1,
+                index: 0x6072,
+                expected: 1,
+                read: 2,
+            },
+        ] {
+            assert!(r.to_string().contains("node 1"), "{r}");
+        }
+        assert!(StopReason::CycleStall {
+            late_us: 4200,
+            budget_us: 3000
+        }
+        .to_string()
+        .contains("4200 us"));
+        assert!(StopReason::Signal { signal: 15 }
+            .to_string()
+            .contains("SIGTERM"));
+    }
+}

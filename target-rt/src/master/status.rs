@@ -1,0 +1,238 @@
+//! What the run report, the HTTP status and the live view show of the master.
+
+use rig_canopen::nmt::NmtState;
+use rig_cia402::PowerState;
+
+use super::bringup::{NodeNote, OBJ_PLANT_TIMING, TIMING_MODE_UNKNOWN};
+use super::node::EMCY_HISTORY;
+use super::reason::{scaling_object_name, scaling_profile_key, sdo_text};
+use super::supervision::EMCY_LOG;
+use super::{emcy_text, DriveUnits, IntruderCounts, LossKind, LostNode, Master, TimingCheck};
+
+/// One EMCY code as the report shows it.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct EmcyEntry {
+    pub code: u16,
+    pub name: &'static str,
+}
+
+/// A drive's state as the report shows it.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct DriveStatus {
+    pub node: u8,
+    pub nmt_state: String,
+    pub power_state: String,
+    pub statusword: Option<u16>,
+    /// Cycles since any frame of this node was last received (None: never heard).
+    pub age_cycles: Option<u64>,
+    /// Cycles since its last fresh feedback TPDO.
+    pub feedback_age_cycles: u32,
+    pub last_emcy: Option<u16>,
+    /// Standard text of `last_emcy`.
+    pub last_emcy_name: Option<&'static str>,
+    /// The last EMCY codes received from this node (oldest first, at most 8).
+    pub emcy: Vec<EmcyEntry>,
+    /// How and when (cycle) the node was lost, if it was.
+    pub lost: Option<LostNode>,
+    pub units: DriveUnits,
+    /// The bring-up check of the plant's timing (0x2130).
+    pub timing_check: TimingCheck,
+    /// 0x2130:1 as read (0 realtime, 1 lockstep, 0xFF unknown).
+    pub plant_timing_mode: Option<u8>,
+    /// 0x2130:2 as read (lockstep period, us; 0 unknown).
+    pub plant_lockstep_period_us: Option<u32>,
+}
+
+/// What the live view shows of a drive ([`Master::drive_live`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct DriveLive {
+    pub node: u8,
+    pub nmt: Option<NmtState>,
+    pub statusword: Option<u16>,
+    pub last_emcy: Option<u16>,
+    /// Error register of the last EMCY.
+    pub error_register: Option<u8>,
+    pub lost: Option<LossKind>,
+}
+
+impl Master {
+    /// Every node found lost (feedback or heartbeat), in node order. Allocates: off the cycle.
+    pub fn lost_nodes(&self) -> Vec<LostNode> {
+        self.nodes
+            .iter()
+            .filter_map(|n| {
+                n.lost.map(|(kind, cycle)| LostNode {
+                    node: n.node,
+                    kind,
+                    cycle,
+                })
+            })
+            .collect()
+    }
+
+    /// Drive `i`'s live state (in [`Master::drive_status`] order) for the HTTP status. RT-safe.
+    pub fn drive_live(&self, i: usize) -> Option<DriveLive> {
+        let n = self.nodes.iter().filter(|n| n.is_drive).nth(i)?;
+        Some(DriveLive {
+            node: n.node,
+            nmt: n.nmt,
+            statusword: n.feedback.map(|f| f.statusword),
+            last_emcy: n.last_emcy,
+            error_register: n.last_emcy_register,
+            lost: n.lost.map(|(kind, _)| kind),
+        })
+    }
+
+    /// Every drive's state (allocates: call off the cycle).
+    pub fn drive_status(&self) -> Vec<DriveStatus> {
+        self.nodes
+            .iter()
+            .filter(|n| n.is_drive)
+            .map(|n| DriveStatus {
+                node: n.node,
+                nmt_state: n
+                    .nmt
+                    .map_or_else(|| "unknown".to_string(), |s| format!("{s:?}")),
+                power_state: n
+                    .feedback
+                    .and_then(|f| PowerState::from_statusword(f.statusword))
+                    .map_or_else(|| "unknown".to_string(), |s| format!("{s:?}")),
+                statusword: n.feedback.map(|f| f.statusword),
+                age_cycles: n.last_heard.map(|c| self.cycle.saturating_sub(c)),
+                feedback_age_cycles: n.feedback_age,
+                last_emcy: n.last_emcy,
+                last_emcy_name: n.last_emcy.map(emcy_text),
+                emcy: {
+                    let count = n.emcy_count.min(EMCY_HISTORY);
+                    (n.emcy_count - count..n.emcy_count)
+                        .map(|i| {
+                            let code = n.emcy_history[i % EMCY_HISTORY];
+                            EmcyEntry {
+                                code,
+                                name: emcy_text(code),
+                            }
+                        })
+                        .collect()
+                },
+                lost: n.lost.map(|(kind, cycle)| LostNode {
+                    node: n.node,
+                    kind,
+                    cycle,
+                }),
+                units: n.units,
+                timing_check: n.timing_check,
+                plant_timing_mode: n.plant_mode,
+                plant_lockstep_period_us: n.plant_period_us,
+            })
+            .collect()
+    }
+
+    /// Foreign and duplicate traffic seen so far.
+    pub fn intruders(&self) -> &IntruderCounts {
+        &self.intruders
+    }
+
+    /// What the run should warn about: unchecked timing, foreign traffic let through by a
+    /// `warn` policy, duplicate boot-ups. Allocates: call off the cycle.
+    pub fn warnings(&self) -> Vec<String> {
+        let mut w = Vec::new();
+        for n in self.nodes.iter().filter(|n| n.is_drive) {
+            match n.timing_check {
+                TimingCheck::Unknown => w.push(format!(
+                    "node {}: the plant does not report its timing (0x{OBJ_PLANT_TIMING:04X}:01 = 0x{:02X}, :02 = {}): mode and lockstep period not checked",
+                    n.node,
+                    n.plant_mode.unwrap_or(TIMING_MODE_UNKNOWN),
+                    n.plant_period_us.unwrap_or(0)
+                )),
+                TimingCheck::Absent => w.push(format!(
+                    "node {}: no 0x{OBJ_PLANT_TIMING:04X} (not plant-emulator?): mode and lockstep period not checked",
+                    n.node
+                )),
+                TimingCheck::Ok | TimingCheck::NotChecked => {}
+            }
+        }
+        for n in &self.nodes {
+            if let Some(f) = n.failure {
+                if Some(f) != self.stop_reason {
+                    w.push(format!("also failed bring-up: {f}"));
+                }
+            }
+            for note in n.notes.iter().flatten() {
+                let node = n.node;
+                w.push(match *note {
+                    NodeNote::Skipped(index, sub, code) => format!(
+                        "node {node}: optional object 0x{index:04X}:{sub:02X} not written: abort 0x{code:08X} ({})",
+                        sdo_text(code)
+                    ),
+                    NodeNote::Fallback(index) => format!(
+                        "node {node}: no 0x{index:04X} ({}): the fallback ({}) is used",
+                        scaling_object_name(index),
+                        if index == 0x6132 {
+                            "0 decimal digits"
+                        } else {
+                            scaling_profile_key(index)
+                        }
+                    ),
+                    NodeNote::ModesUnchecked => format!(
+                        "node {node}: no 0x6502 (supported drive modes): mode {} not checked before writing 0x6060",
+                        i8::from(self.cfg.mode)
+                    ),
+                    NodeNote::DeviceTypeZero => {
+                        format!("node {node}: device type 0x1000 is 0 (no standard device profile)")
+                    }
+                });
+            }
+        }
+        for n in self.nodes.iter().filter(|n| n.sw_warnings > 0) {
+            w.push(format!(
+                "node {}: statusword warning (0x6041 bit 7) set {} time(s) while running, first at cycle {}",
+                n.node,
+                n.sw_warnings,
+                n.sw_warning_first.unwrap_or(0)
+            ));
+        }
+        let logged = self.emcy_logged.min(EMCY_LOG);
+        for k in self.emcy_logged - logged..self.emcy_logged {
+            let (node, code, cycle) = self.emcy_log[k % EMCY_LOG];
+            w.push(if code == 0 {
+                format!("node {node}: EMCY 0x0000 (error reset) at cycle {cycle}")
+            } else {
+                format!(
+                    "node {node}: EMCY 0x{code:04X} ({}) at cycle {cycle}: class 0x{:X} is a warning (emcy_fault_classes), the run went on",
+                    emcy_text(code),
+                    code >> 12
+                )
+            });
+        }
+        if self.emcy_logged > EMCY_LOG {
+            w.push(format!(
+                "{} earlier warning / error-reset EMCYs not listed",
+                self.emcy_logged - EMCY_LOG
+            ));
+        }
+        let i = &self.intruders;
+        for (what, c) in [
+            ("foreign RPDO", &i.foreign_rpdo),
+            ("foreign SYNC", &i.foreign_sync),
+            ("foreign NMT command", &i.foreign_nmt),
+            ("foreign SDO request", &i.foreign_sdo),
+            ("duplicate TPDO", &i.duplicate_tpdo),
+            ("unsolicited SDO response", &i.duplicate_sdo_response),
+            ("foreign master heartbeat", &i.foreign_master_heartbeat),
+        ] {
+            if let (Some(cob), Some(cycle)) = (c.first_cob_id, c.first_cycle) {
+                w.push(format!(
+                    "{} {what} frame(s) on the bus, the first 0x{cob:03X} at cycle {cycle}",
+                    c.count
+                ));
+            }
+        }
+        if i.duplicate_bootups > 0 {
+            w.push(format!(
+                "{} boot-up(s) beyond one per node after the NMT reset",
+                i.duplicate_bootups
+            ));
+        }
+        w
+    }
+}

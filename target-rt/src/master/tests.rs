@@ -1,0 +1,1175 @@
+//! The master against a hand-driven rig ([`Bench`]): bring-up, run, stops, intruders.
+
+use super::*;
+use pdo::{DriveCommandRaw, DriveRpdoLayout, MapEntry};
+use rig_can::{CanFrame, Outbox};
+use rig_cia402::ModeOfOperation;
+use rig_profile::{DriveRpdo1, DriveTpdo1};
+use supervision::FIRST_FEEDBACK_LOCKSTEP_CYCLES;
+
+/// The default configuration for a lockstep run at `period_us`.
+fn lockstep_config(period_us: u32) -> MasterConfig {
+    MasterConfig {
+        timing: Some(TimingConfig {
+            lockstep: true,
+            period_us,
+        }),
+        ..MasterConfig::default()
+    }
+}
+
+#[test]
+fn random_frames_are_counted_never_panic() {
+    let mut m = Master::new(MasterConfig::default()).unwrap();
+    let mut out = Outbox::default();
+    m.begin_cycle(0, &mut out);
+    let mut x: u64 = 0xDEAD_BEEF_1234_5678;
+    for i in 0..100_000u64 {
+        x ^= x << 13;
+        x ^= x >> 7;
+        x ^= x << 17;
+        let len = (x % 9) as usize;
+        let data = x.to_le_bytes();
+        let id = match x % 3 {
+            0 => (x >> 16) as u16 & 0x7FF,
+            1 => [0x181, 0x182, 0x190, 0x581, 0x582, 0x701, 0x081][(x >> 20) as usize % 7],
+            _ => 0x700 + ((x >> 24) as u16 % 0x80),
+        };
+        out.clear();
+        m.on_frame(&CanFrame::new(id, &data[..len]).unwrap(), i, &mut out);
+        if i % 1000 == 0 {
+            m.end_cycle(i);
+            out.clear();
+            m.begin_cycle(i, &mut out);
+        }
+    }
+    assert!(m.malformed_frames() + m.unexpected_frames() > 0);
+}
+
+#[test]
+fn boot_timeout_names_the_missing_node() {
+    let mut m = Master::new(MasterConfig::default()).unwrap();
+    let mut out = Outbox::default();
+    m.begin_cycle(0, &mut out);
+    // Boot-ups of drive 1 and the sensor, not of drive 2.
+    for id in [0x701u16, 0x710] {
+        m.on_frame(&CanFrame::new(id, &[0]).unwrap(), 10, &mut out);
+    }
+    m.end_cycle(10);
+    out.clear();
+    m.begin_cycle(4_000_000, &mut out);
+    assert_eq!(m.phase(), Phase::Stopped);
+    assert_eq!(
+        m.stop_reason(),
+        Some(StopReason::BootTimeout { missing_node: 2 })
+    );
+}
+
+/// A hand-driven rig: answers SDO from an object table, NMT, SYNC (TPDOs with a CiA 402
+/// state per drive) and RPDOs (controlwords), one cycle per call, 1 ms apart.
+struct Bench {
+    m: Master,
+    out: Outbox,
+    now_us: u64,
+    od: std::collections::HashMap<(u8, u16, u8), u32>,
+    /// Objects whose download is refused with this abort code (0x06020000 as the drives
+    /// did before they had the supervision objects).
+    refuse: Option<(u16, u8, u32)>,
+    /// A write of this object stores something else (a drive that clamps).
+    clamp: Option<(u16, u8, u32)>,
+    sw: [u16; 2],
+    pos: [i32; 2],
+    velocity: [i32; 2],
+    silent: bool,
+    tpdo_late: bool,
+    /// NMT start seen: the nodes answer SYNC with TPDOs (not before: pre-operational).
+    operational: bool,
+    /// Every TPDO and SDO response twice (a second plant with the same node ids).
+    twin: bool,
+    /// Heartbeat period of the nodes (us of the bench's time); 0 = none.
+    hb_every_us: u64,
+    /// The master's wall clock runs at bench time / this (0: not set).
+    wall_div: u64,
+    /// A lockstep plant: bring-up cycles take this much of the master's (wall) time, no
+    /// SYNC goes out before NMT start, and the nodes' heartbeat timer counts SYNCs only
+    /// (0: off, the bench's one clock).
+    lockstep_bringup_us: u64,
+    /// SYNCs answered (the lockstep plant's clock, in periods of 1 ms).
+    syncs: u64,
+    pending: Vec<CanFrame>,
+    sent: Vec<CanFrame>,
+}
+
+impl Bench {
+    fn new(cfg: MasterConfig) -> Self {
+        let mut od = std::collections::HashMap::new();
+        for node in [1u8, 2, 0x10] {
+            let dt = if node == 0x10 {
+                rig_profile::DEVICE_TYPE_FORCE_SENSOR
+            } else {
+                rig_profile::DEVICE_TYPE_SERVO_DRIVE
+            };
+            od.insert((node, 0x1000, 0), dt);
+            od.insert((node, 0x6075, 0), rig_profile::RATED_CURRENT_MA);
+            od.insert((node, 0x6076, 0), rig_profile::RATED_TORQUE_MNM);
+            od.insert((node, 0x608F, 1), 10_000);
+            od.insert((node, 0x608F, 2), 1);
+            od.insert((node, 0x6061, 0), 10);
+            od.insert((node, 0x6502, 0), 0x380);
+        }
+        // The sensor's TPDO1 as plant-emulator maps it (read back by the master).
+        od.insert((0x10, 0x1800, 1), 0x4000_0190);
+        od.insert((0x10, 0x1A00, 0), 2);
+        od.insert((0x10, 0x1A00, 1), 0x2100_0120);
+        od.insert((0x10, 0x1A00, 2), 0x2100_0220);
+        Self {
+            m: Master::new(cfg).unwrap(),
+            out: Outbox::default(),
+            now_us: 0,
+            od,
+            refuse: None,
+            clamp: None,
+            sw: [0x40; 2],
+            pos: [0; 2],
+            velocity: [0; 2],
+            silent: false,
+            tpdo_late: false,
+            operational: false,
+            twin: false,
+            hb_every_us: 100_000,
+            wall_div: 0,
+            lockstep_bringup_us: 0,
+            syncs: 0,
+            pending: Vec::new(),
+            sent: Vec::new(),
+        }
+    }
+
+    fn answer(&mut self, f: &CanFrame) {
+        let before = self.pending.len();
+        self.answer_once(f);
+        if self.twin {
+            let copies: Vec<CanFrame> = self.pending[before..].to_vec();
+            self.pending.extend(copies);
+        }
+    }
+
+    fn answer_once(&mut self, f: &CanFrame) {
+        let id = f.id() as u16;
+        let d = f.data();
+        if id == 0x000 && d.first() == Some(&0x01) {
+            self.operational = true;
+        } else if id == 0x000 && d.first() == Some(&0x82) {
+            self.operational = false;
+            for node in [1u16, 2, 0x10] {
+                self.pending
+                    .push(CanFrame::new(0x700 + node, &[0]).unwrap());
+            }
+        } else if id == 0x080 {
+            self.syncs += 1;
+            if self.silent || !self.operational {
+                return;
+            }
+            for i in 0..2 {
+                self.pos[i] += self.velocity[i];
+                let tp = DriveTpdo1 {
+                    statusword: self.sw[i],
+                    position: self.pos[i],
+                    current: 0,
+                };
+                self.pending
+                    .push(CanFrame::new(0x181 + i as u16, &tp.encode()).unwrap());
+            }
+            let s = rig_profile::SensorTpdo1 { force_mn: [0, 0] };
+            self.pending
+                .push(CanFrame::new(0x190, &s.encode()).unwrap());
+        } else if (0x201..=0x202).contains(&id) {
+            let i = usize::from(id - 0x201);
+            let cw = DriveRpdo1::decode(d).unwrap().controlword;
+            let enabled = self.sw[i] & 0x6F == 0x27;
+            self.sw[i] = match cw & 0x8F {
+                0x06 => 0x21,
+                0x07 => 0x23,
+                0x0F => 0x27,
+                0x02 | 0x82 if enabled || self.sw[i] & 0x6F == 0x07 => 0x07,
+                _ => 0x40,
+            };
+            if self.sw[i] != 0x27 && self.sw[i] != 0x07 {
+                self.velocity[i] = 0;
+            }
+        } else if (0x601..=0x67F).contains(&id) {
+            let node = (id - 0x600) as u8;
+            let index = u16::from_le_bytes([d[1], d[2]]);
+            let sub = d[3];
+            let mut r = [0u8; 8];
+            r[1..4].copy_from_slice(&d[1..4]);
+            if d[0] == 0x40 {
+                match self.od.get(&(node, index, sub)) {
+                    Some(v) => {
+                        r[0] = 0x43;
+                        r[4..8].copy_from_slice(&v.to_le_bytes());
+                    }
+                    None => {
+                        r[0] = 0x80;
+                        r[4..8].copy_from_slice(&0x0602_0000u32.to_le_bytes());
+                    }
+                }
+            } else if d[0] & 0xE0 == 0x20 {
+                let n = 4 - usize::from((d[0] >> 2) & 3);
+                let mut v = [0u8; 4];
+                v[..n].copy_from_slice(&d[4..4 + n]);
+                match self.refuse {
+                    Some((i, s, code)) if i == index && s == sub => {
+                        r[0] = 0x80;
+                        r[4..8].copy_from_slice(&code.to_le_bytes());
+                    }
+                    _ => {
+                        let mut value = u32::from_le_bytes(v);
+                        if let Some((i, s, c)) = self.clamp {
+                            if i == index && s == sub {
+                                value = value.min(c);
+                            }
+                        }
+                        self.od.insert((node, index, sub), value);
+                        if index == 0x6060 {
+                            self.od.insert((node, 0x6061, 0), value);
+                        }
+                        r[0] = 0x60;
+                    }
+                }
+            }
+            self.pending
+                .push(CanFrame::new(0x580 + u16::from(node), &r).unwrap());
+        }
+    }
+
+    fn cycle(&mut self) {
+        let bringup = matches!(self.m.phase(), Phase::WaitBoot | Phase::Configure);
+        let lockstep_plant = self.lockstep_bringup_us > 0;
+        self.now_us += if lockstep_plant && bringup {
+            self.lockstep_bringup_us
+        } else {
+            1000
+        };
+        let now = self.now_us;
+        if let Some(wall) = now.checked_div(self.wall_div) {
+            self.m.set_wall_clock_us(wall);
+        }
+        if lockstep_plant {
+            self.m.set_sync_enabled(!bringup);
+        }
+        let hb_clock = if lockstep_plant {
+            self.syncs * 1000
+        } else {
+            now
+        };
+        let hb_due = hb_clock > 0 && !(lockstep_plant && bringup);
+        if !self.silent
+            && self.hb_every_us > 0
+            && hb_due
+            && hb_clock.is_multiple_of(self.hb_every_us)
+        {
+            let state = if self.operational { 0x05 } else { 0x7F };
+            for node in [1u16, 2, 0x10] {
+                self.pending
+                    .push(CanFrame::new(0x700 + node, &[state]).unwrap());
+            }
+        }
+        if self.tpdo_late {
+            // Last cycle's answers arrive only now, before this cycle's SYNC.
+            self.m.set_rx_late(true);
+            let late: Vec<CanFrame> = std::mem::take(&mut self.pending);
+            for f in &late {
+                self.out.clear();
+                self.m.on_frame(f, now, &mut self.out);
+            }
+            self.m.set_rx_late(false);
+        }
+        self.out.clear();
+        self.m.begin_cycle(now, &mut self.out);
+        let mut frames: Vec<CanFrame> = self.out.iter().copied().collect();
+        loop {
+            for f in &frames {
+                self.sent.push(*f);
+                self.answer(f);
+            }
+            if self.tpdo_late {
+                break;
+            }
+            let rx: Vec<CanFrame> = std::mem::take(&mut self.pending);
+            if rx.is_empty() {
+                break;
+            }
+            frames.clear();
+            for f in &rx {
+                self.out.clear();
+                self.m.on_frame(f, now, &mut self.out);
+                frames.extend(self.out.iter().copied());
+            }
+        }
+        self.m.end_cycle(now);
+    }
+
+    fn run_until(&mut self, phase: Phase, max: usize) {
+        for _ in 0..max {
+            if self.m.phase() == phase {
+                return;
+            }
+            self.cycle();
+        }
+        panic!(
+            "phase {:?} not reached: {:?} / {:?}",
+            phase,
+            self.m.phase(),
+            self.m.stop_reason()
+        );
+    }
+}
+
+#[test]
+fn bring_up_writes_and_verifies_supervision_and_limits() {
+    let mut b = Bench::new(MasterConfig::default());
+    b.run_until(Phase::Run, 200);
+    let master = u32::from(rig_profile::NODE_MASTER);
+    for node in [1u8, 2] {
+        assert_eq!(b.od[&(node, 0x1016, 1)], (master << 16) | 60);
+        assert_eq!(b.od[&(node, 0x6007, 0)], 3);
+        assert_eq!(b.od[&(node, 0x1006, 0)], 1000);
+        assert_eq!(b.od[&(node, 0x1400, 5)], 12);
+        assert_eq!(b.od[&(node, 0x2120, 0)], 12_000);
+        assert_eq!(b.od[&(node, 0x6072, 0)], 19_200);
+        assert_eq!(b.od[&(node, 0x6073, 0)], 6_000);
+    }
+    // The sensor gets no drive objects.
+    assert!(!b.od.contains_key(&(0x10, 0x1016, 1)));
+    assert!(b.m.reached_run());
+    assert_eq!(rpdo_deadline_ms(250, 2), 1);
+    assert_eq!(rpdo_deadline_ms(1500, 10), 15);
+}
+
+#[test]
+fn master_heartbeat_goes_out_every_20_ms_from_the_first_cycle() {
+    let mut b = Bench::new(MasterConfig::default());
+    for _ in 0..100 {
+        b.cycle();
+    }
+    let hb: Vec<_> = b
+        .sent
+        .iter()
+        .filter(|f| f.id() == 0x700 + u32::from(rig_profile::NODE_MASTER))
+        .collect();
+    // Cycles 1..100 ms: due at 21, 41, 61, 81 ms (the first poll schedules).
+    assert_eq!(hb.len(), 4, "{hb:?}");
+    assert_eq!(hb[0].data(), &[0x05]);
+}
+
+#[test]
+fn a_missing_supervision_object_refuses_the_enable_with_a_clear_message() {
+    let mut b = Bench::new(MasterConfig::default());
+    b.refuse = Some((0x1016, 1, 0x0602_0000));
+    b.run_until(Phase::Stopped, 200);
+    let r = b.m.stop_reason().unwrap();
+    assert_eq!(
+        r,
+        StopReason::SdoFailed {
+            node: 1,
+            index: 0x1016,
+            sub: 1,
+            abort_code: 0x0602_0000
+        }
+    );
+    let msg = r.to_string();
+    assert!(msg.contains("node 1"), "{msg}");
+    assert!(msg.contains("0x1016:01"), "{msg}");
+    assert!(msg.contains("0x06020000"), "{msg}");
+    assert!(msg.contains("object does not exist"), "{msg}");
+    assert!(!b.m.reached_run());
+    // Never enabled: no RPDO ever asked for operation.
+    assert!(!b.sent.iter().any(|f| (0x201..=0x202).contains(&f.id())));
+}
+
+#[test]
+fn a_read_back_mismatch_refuses_the_enable() {
+    let mut b = Bench::new(MasterConfig::default());
+    b.clamp = Some((0x6072, 0, 10_000));
+    b.run_until(Phase::Stopped, 200);
+    let r = b.m.stop_reason().unwrap();
+    assert_eq!(
+        r,
+        StopReason::VerifyMismatch {
+            node: 1,
+            index: 0x6072,
+            sub: 0,
+            written: 19_200,
+            read: 10_000
+        }
+    );
+    assert!(r.to_string().contains("0x6072:00"), "{r}");
+    assert!(!b.m.reached_run());
+}
+
+#[test]
+fn limits_are_re_read_while_running_and_a_change_stops() {
+    let mut b = Bench::new(MasterConfig::default());
+    b.run_until(Phase::Run, 200);
+    for _ in 0..450 {
+        b.cycle();
+    }
+    assert_eq!(b.m.phase(), Phase::Run, "{:?}", b.m.stop_reason());
+    // One SDO per 100 ms.
+    assert!(
+        (4..=5).contains(&b.m.limit_checks()),
+        "{}",
+        b.m.limit_checks()
+    );
+    b.od.insert((2, 0x6073, 0), 1_000);
+    b.run_until(Phase::Stopped, 500);
+    assert_eq!(
+        b.m.stop_reason(),
+        Some(StopReason::LimitChanged {
+            node: 2,
+            index: 0x6073,
+            expected: 6_000,
+            read: 1_000
+        })
+    );
+}
+
+#[test]
+fn stop_quick_stops_waits_for_rest_then_disables() {
+    let mut b = Bench::new(MasterConfig::default());
+    b.run_until(Phase::Run, 200);
+    b.velocity = [5, -5];
+    for _ in 0..10 {
+        b.cycle();
+    }
+    b.m.stop(StopReason::Signal { signal: 15 }, b.now_us);
+    b.cycle();
+    // The next RPDO carries quick stop and zero torque.
+    b.sent.clear();
+    b.cycle();
+    let rpdo = b.sent.iter().find(|f| f.id() == 0x201).unwrap();
+    let cmd = DriveRpdo1::decode(rpdo.data()).unwrap();
+    assert_eq!(cmd.controlword, 0x0002);
+    assert_eq!(cmd.target_torque, 0);
+    assert_eq!(b.sw[0] & 0x6F, 0x07, "quick stop active");
+    assert!(!b.m.stop_settled());
+    // The drive keeps moving for a while: no disable yet.
+    for _ in 0..20 {
+        b.cycle();
+    }
+    assert_eq!(b.sw[0] & 0x6F, 0x07);
+    assert!(!b.m.stop_settled());
+    // At rest: after REST_CYCLES still cycles the master disables voltage.
+    b.velocity = [0, 0];
+    let mut n = 0;
+    while !b.m.stop_settled() {
+        b.cycle();
+        n += 1;
+        assert!(n < 20);
+    }
+    assert_eq!(b.sw, [0x40, 0x40]);
+    let (cycles, timed_out) = b.m.quick_stop_outcome();
+    assert!(!timed_out);
+    assert!(cycles.unwrap() > 20, "{cycles:?}");
+    assert_eq!(b.m.stop_reason(), Some(StopReason::Signal { signal: 15 }));
+}
+
+#[test]
+fn quick_stop_wait_is_bounded_and_disable_now_skips_it() {
+    let mut b = Bench::new(MasterConfig::default());
+    b.run_until(Phase::Run, 200);
+    b.velocity = [5, 5];
+    b.m.stop(StopReason::Requested, b.now_us);
+    let mut n = 0;
+    while !b.m.stop_settled() {
+        b.cycle();
+        n += 1;
+        assert!(n < 600);
+    }
+    let (cycles, timed_out) = b.m.quick_stop_outcome();
+    assert!(timed_out);
+    assert!((499..=502).contains(&cycles.unwrap()), "{cycles:?}");
+
+    let mut b = Bench::new(MasterConfig::default());
+    b.run_until(Phase::Run, 200);
+    b.velocity = [5, 5];
+    b.m.stop(StopReason::Signal { signal: 2 }, b.now_us);
+    b.cycle();
+    b.m.disable_now(StopReason::Signal { signal: 2 }, b.now_us);
+    b.cycle();
+    b.cycle();
+    assert_eq!(b.sw, [0x40, 0x40]);
+    assert!(b.m.stop_settled());
+    assert!(b.m.quick_stop_outcome().1);
+}
+
+#[test]
+fn feedback_before_sync_is_late_not_fresh() {
+    let mut b = Bench::new(MasterConfig::default());
+    b.run_until(Phase::Run, 200);
+    b.tpdo_late = true;
+    for _ in 0..3 {
+        b.cycle();
+    }
+    assert!(b.m.late_feedback() >= 4, "{}", b.m.late_feedback());
+    assert!(b.m.missed_feedback() >= 6);
+    let fb = b.m.axis_feedback(0).unwrap();
+    assert!(!fb.fresh);
+    assert_eq!(fb.age_cycles, 3);
+}
+
+#[test]
+fn every_lost_node_is_reported() {
+    let mut b = Bench::new(MasterConfig::default());
+    b.run_until(Phase::Run, 200);
+    for _ in 0..5 {
+        b.cycle();
+    }
+    b.silent = true;
+    b.run_until(Phase::Stopped, 50);
+    assert_eq!(
+        b.m.stop_reason(),
+        Some(StopReason::FeedbackLost { node: 1 })
+    );
+    b.cycle();
+    let lost: Vec<u8> = b.m.lost_nodes().iter().map(|l| l.node).collect();
+    assert_eq!(lost, [1, 2, 0x10]);
+    // Lost drives do not hold up the stop.
+    assert!(b.m.stop_settled());
+    let st = b.m.drive_status();
+    assert!(st[0].age_cycles.unwrap() >= 10, "{:?}", st[0]);
+}
+
+#[test]
+fn emcy_history_is_reported_by_name() {
+    let mut b = Bench::new(MasterConfig::default());
+    b.run_until(Phase::Run, 200);
+    let emcy = CanFrame::new(0x081, &[0x50, 0x82, 0x10, 0, 0, 0, 0, 0]).unwrap();
+    b.out.clear();
+    b.m.on_frame(&emcy, b.now_us, &mut b.out);
+    assert_eq!(
+        b.m.stop_reason(),
+        Some(StopReason::DriveFault {
+            node: 1,
+            emcy_code: 0x8250
+        })
+    );
+    let st = b.m.drive_status();
+    assert_eq!(st[0].last_emcy_name, Some("RPDO timeout"));
+    assert_eq!(st[0].emcy.len(), 1);
+}
+
+#[test]
+fn warning_emcys_are_logged_fault_classes_stop() {
+    let mut b = Bench::new(MasterConfig::default());
+    b.run_until(Phase::Run, 200);
+    // 0x3220 DC link under-voltage (class 3) and an error reset: the run goes on.
+    inject(&mut b, 0x081, &[0x20, 0x32, 0x05, 0, 0, 0, 0, 0]);
+    inject(&mut b, 0x081, &[0x00, 0x00, 0x00, 0, 0, 0, 0, 0]);
+    for _ in 0..20 {
+        b.cycle();
+    }
+    assert_eq!(b.m.phase(), Phase::Run, "{:?}", b.m.stop_reason());
+    let w = b.m.warnings().join("\n");
+    assert!(w.contains("node 1: EMCY 0x3220"), "{w}");
+    assert!(w.contains("class 0x3 is a warning"), "{w}");
+    assert!(w.contains("node 1: EMCY 0x0000 (error reset)"), "{w}");
+    // 0x2310 over-current (class 2): a fault.
+    inject(&mut b, 0x082, &[0x10, 0x23, 0x03, 0, 0, 0, 0, 0]);
+    assert_eq!(
+        b.m.stop_reason(),
+        Some(StopReason::DriveFault {
+            node: 2,
+            emcy_code: 0x2310
+        })
+    );
+    assert!(emcy_is_fault(0x8612, DEFAULT_EMCY_FAULT_CLASSES));
+    assert!(!emcy_is_fault(0x4210, DEFAULT_EMCY_FAULT_CLASSES));
+    assert!(!emcy_is_fault(0x0000, DEFAULT_EMCY_FAULT_CLASSES));
+}
+
+#[test]
+fn malformed_feedback_is_named_at_once() {
+    let mut b = Bench::new(MasterConfig::default());
+    b.run_until(Phase::Enable, 200);
+    // A 6-byte TPDO1 (vendor default: statusword + position) for an 8-byte mapping.
+    inject(&mut b, 0x182, &[0x40, 0x02, 0, 0, 0, 0]);
+    let r = b.m.stop_reason().unwrap();
+    assert_eq!(
+        r,
+        StopReason::MalformedFeedback {
+            node: 2,
+            cob_id: 0x182,
+            len: 6,
+            expected: 8
+        }
+    );
+    assert!(
+        r.to_string().contains("0x182 has 6 bytes, its mapping 8"),
+        "{r}"
+    );
+}
+
+#[test]
+fn silent_feedback_after_start_is_named() {
+    let cfg = lockstep_config(1000);
+    let mut b = Bench::new(cfg);
+    b.run_until(Phase::Enable, 200);
+    b.silent = true;
+    b.run_until(Phase::Stopped, 10);
+    assert!(
+        matches!(
+            b.m.stop_reason(),
+            Some(StopReason::NoFeedback {
+                node: 1,
+                cob_id: 0x181,
+                cycles: FIRST_FEEDBACK_LOCKSTEP_CYCLES
+            })
+        ),
+        "{:?}",
+        b.m.stop_reason()
+    );
+}
+
+#[test]
+fn the_pdo_mapping_is_written_the_cia301_way_and_read_back() {
+    let mut b = Bench::new(MasterConfig::default());
+    b.run_until(Phase::Run, 300);
+    // Order of the writes to drive 1's TPDO1.
+    let writes: Vec<(u16, u8, u32)> = b
+        .sent
+        .iter()
+        .filter(|f| f.id() == 0x601 && f.data()[0] & 0xE0 == 0x20)
+        .map(|f| {
+            let d = f.data();
+            (
+                u16::from_le_bytes([d[1], d[2]]),
+                d[3],
+                u32::from_le_bytes([d[4], d[5], d[6], d[7]]),
+            )
+        })
+        .filter(|w| w.0 == 0x1800 || w.0 == 0x1A00)
+        .collect();
+    let (one, one_map, ty) = (0x1800u16, 0x1A00u16, 2u8);
+    assert_eq!(
+        writes,
+        vec![
+            (one, 1, 0xC000_0181),
+            (one_map, 0, 0),
+            (one_map, 1, 0x6041_0010),
+            (one_map, 2, 0x6064_0020),
+            (one_map, 3, 0x6078_0010),
+            (one_map, 0, 3),
+            (one, ty, 1),
+            (one, 1, 0x4000_0181),
+        ]
+    );
+    // A drive that keeps another mapping is refused, naming the entry.
+    let mut b = Bench::new(MasterConfig::default());
+    b.clamp = Some((0x1A00, 3, 0x6077_0010));
+    b.run_until(Phase::Stopped, 300);
+    assert_eq!(
+        b.m.stop_reason(),
+        Some(StopReason::VerifyMismatch {
+            node: 1,
+            index: 0x1A00,
+            sub: 3,
+            written: 0x6078_0010,
+            read: 0x6077_0010
+        })
+    );
+    // Every failing node is reported: node 2 in the warnings.
+    let w = b.m.warnings().join("\n");
+    assert!(
+        w.contains("also failed bring-up: node 2: object 0x1A00:03"),
+        "{w}"
+    );
+}
+
+#[test]
+fn missing_scaling_objects_refuse_or_use_the_profile() {
+    let mut b = Bench::new(MasterConfig::default());
+    b.od.remove(&(1, 0x6076, 0));
+    b.run_until(Phase::Stopped, 300);
+    let r = b.m.stop_reason().unwrap();
+    assert_eq!(
+        r,
+        StopReason::UnknownScaling {
+            node: 1,
+            index: 0x6076,
+            sub: 0
+        }
+    );
+    assert!(r.to_string().contains("drive.rated_torque_mnm"), "{r}");
+    assert!(!b
+        .sent
+        .iter()
+        .any(|f| f.id() == 0x000 && f.data()[0] == 0x01));
+    let mut cfg = MasterConfig::default();
+    cfg.drive_profile.rated_torque_mnm = Some(250);
+    let mut b = Bench::new(cfg);
+    b.od.remove(&(1, 0x6076, 0));
+    // User units: 0x6064 in 0.1 degree of a 60:1 joint.
+    b.od.insert((2, 0x6091, 1), 60);
+    b.od.insert((2, 0x6091, 2), 1);
+    b.od.insert((2, 0x6092, 1), 3600);
+    b.od.insert((2, 0x6092, 2), 1);
+    b.run_until(Phase::Run, 300);
+    assert_eq!(b.m.units(0).rated_torque_mnm, 250);
+    let per = b.m.units(1).motor_rad_per_unit;
+    assert!((per - 2.0 * std::f64::consts::PI * 60.0 / 3600.0).abs() < 1e-12);
+    assert!(b.m.warnings().iter().any(|w| w.contains("no 0x6076")));
+}
+
+#[test]
+fn modes_are_checked_against_0x6502_and_0x6061() {
+    let mut b = Bench::new(MasterConfig::default());
+    b.od.insert((2, 0x6502, 0), 1 << 7); // CSP only
+    b.run_until(Phase::Stopped, 300);
+    assert_eq!(
+        b.m.stop_reason(),
+        Some(StopReason::ModeNotSupported {
+            node: 2,
+            mode: 10,
+            supported: 0x80
+        })
+    );
+    let mut b = Bench::new(MasterConfig::default());
+    b.clamp = Some((0x6060, 0, 8)); // the drive stores (and displays) another mode
+    b.run_until(Phase::Stopped, 300);
+    let r = b.m.stop_reason().unwrap();
+    assert_eq!(
+        r,
+        StopReason::ModeNotAccepted {
+            node: 1,
+            mode: 10,
+            display: 8
+        }
+    );
+    assert!(r
+        .to_string()
+        .contains("0x6061 shows 8 (cyclic synchronous position)"));
+}
+
+#[test]
+fn csp_and_csv_map_their_target_and_hold_without_a_command() {
+    let p = DriveProfile::default();
+    let csp = drive_rpdo1(&p, ModeOfOperation::CyclicSyncPosition);
+    assert_eq!(csp.entries()[1], MapEntry::new(0x607A, 0, 32));
+    let csv = drive_rpdo1(&p, ModeOfOperation::CyclicSyncVelocity);
+    assert_eq!(csv.entries()[1], MapEntry::new(0x60FF, 0, 32));
+    assert_eq!(drive_rpdo1(&p, ModeOfOperation::CyclicSyncTorque), p.rpdo1);
+    let l = DriveRpdoLayout::from_map(&csp).unwrap();
+    let (buf, len) = l.encode(&DriveCommandRaw {
+        controlword: 0x0F,
+        target_position: -2,
+        mode: 8,
+        ..Default::default()
+    });
+    assert_eq!(&buf[..len], &[0x0F, 0, 0xFE, 0xFF, 0xFF, 0xFF, 8]);
+    let u = DriveUnits::default();
+    assert_eq!(u.motor_rad_to_units(2.0 * std::f64::consts::PI), 10_000);
+}
+
+/// Lockstep twice as fast as the wall clock: a drive's heartbeats every 100 ms of wall time
+/// come every 200 cycles. On the cycle clock that is a time-base mismatch; with
+/// `heartbeat_wall_clock` they are on time, and a real silence is still a lost node.
+#[test]
+fn wall_clock_heartbeat_supervision_in_lockstep() {
+    let cfg = lockstep_config(1000);
+    let mut b = Bench::new(cfg.clone());
+    b.hb_every_us = 200_000;
+    b.run_until(Phase::Run, 300);
+    b.run_until(Phase::Stopped, 1500);
+    assert!(matches!(
+        b.m.stop_reason(),
+        Some(StopReason::ConfigMismatch {
+            what: ConfigItem::HeartbeatTimeBase,
+            ..
+        })
+    ));
+    let mut b = Bench::new(MasterConfig {
+        heartbeat_wall_clock: true,
+        ..cfg
+    });
+    b.hb_every_us = 200_000;
+    b.wall_div = 2;
+    b.run_until(Phase::Run, 300);
+    for _ in 0..3000 {
+        b.cycle();
+    }
+    assert_eq!(b.m.phase(), Phase::Run, "{:?}", b.m.stop_reason());
+    b.hb_every_us = 0;
+    b.run_until(Phase::Stopped, 1500);
+    assert!(
+        matches!(b.m.stop_reason(), Some(StopReason::HeartbeatLost { .. })),
+        "{:?}",
+        b.m.stop_reason()
+    );
+}
+
+fn inject(b: &mut Bench, id: u16, data: &[u8]) {
+    b.out.clear();
+    b.m.on_frame(&CanFrame::new(id, data).unwrap(), b.now_us, &mut b.out);
+}
+
+/// Every kind of foreign frame, injected while running, stops with a reason naming it.
+#[test]
+fn foreign_frames_stop_with_the_cob_id() {
+    let rpdo = DriveRpdo1 {
+        controlword: 0x0F,
+        target_torque: 500,
+        mode: 10,
+    }
+    .encode();
+    let tp = DriveTpdo1 {
+        statusword: 0x27,
+        position: 0,
+        current: 0,
+    }
+    .encode();
+    let cases: [(u16, &[u8], StopReason, &str); 9] = [
+        (
+            0x201,
+            &rpdo,
+            StopReason::ForeignRpdo {
+                node: 1,
+                cob_id: 0x201,
+            },
+            "foreign RPDO 0x201 on the bus: another master is commanding node 1",
+        ),
+        (
+            0x080,
+            &[7],
+            StopReason::ForeignSync { cob_id: 0x080 },
+            "foreign SYNC 0x080",
+        ),
+        (
+            0x000,
+            &[0x81, 0],
+            StopReason::ForeignNmt {
+                command: 0x81,
+                node: 0,
+            },
+            "foreign NMT command 0x81 (reset node) for node 0 (all nodes) on COB-ID 0x000",
+        ),
+        (
+            0x602,
+            &[0x40, 0x41, 0x60, 0, 0, 0, 0, 0],
+            StopReason::ForeignSdo {
+                node: 2,
+                cob_id: 0x602,
+            },
+            "foreign SDO request 0x602",
+        ),
+        (
+            0x582,
+            &[0x4B, 0x41, 0x60, 0, 0x27, 0, 0, 0],
+            StopReason::DuplicateSdoResponse {
+                node: 2,
+                cob_id: 0x582,
+            },
+            "SDO response 0x582 without an open request",
+        ),
+        (
+            0x181,
+            &tp,
+            StopReason::DuplicateTpdo {
+                node: 1,
+                cob_id: 0x181,
+            },
+            "two TPDOs 0x181 for one SYNC",
+        ),
+        (
+            0x77F,
+            &[0x05],
+            StopReason::ForeignMasterHeartbeat { cob_id: 0x77F },
+            "heartbeat 0x77F",
+        ),
+        (
+            0x701,
+            &[0x00],
+            StopReason::NodeReset {
+                node: 1,
+                phase: Phase::Run,
+            },
+            "boot-up (0x701) in phase Run",
+        ),
+        (
+            0x702,
+            &[0x7F],
+            StopReason::NodeStateChanged {
+                node: 2,
+                state: 0x7F,
+            },
+            "heartbeat 0x702 reports PRE-OPERATIONAL",
+        ),
+    ];
+    for (id, data, reason, text) in cases {
+        let mut b = Bench::new(MasterConfig::default());
+        b.run_until(Phase::Run, 200);
+        // Past the first heartbeats (OPERATIONAL seen).
+        for _ in 0..120 {
+            b.cycle();
+        }
+        assert_eq!(b.m.phase(), Phase::Run, "{:?}", b.m.stop_reason());
+        if id == 0x181 {
+            // The one SYNC of slack (the plant may answer the SYNC sent just before NMT
+            // start) takes the first.
+            inject(&mut b, id, data);
+            assert_eq!(b.m.stop_reason(), None);
+        }
+        inject(&mut b, id, data);
+        assert_eq!(b.m.stop_reason(), Some(reason), "frame 0x{id:03X}");
+        let msg = reason.to_string();
+        assert!(msg.contains(text), "{msg}");
+        // The stop is the controlled one: quick stop on the next RPDO.
+        b.cycle();
+        b.sent.clear();
+        b.cycle();
+        let cmd = b.sent.iter().find(|f| f.id() == 0x201).unwrap();
+        assert_eq!(DriveRpdo1::decode(cmd.data()).unwrap().controlword, 0x0002);
+    }
+}
+
+#[test]
+fn warn_policy_counts_and_keeps_running() {
+    let warn = IntruderAction::Warn;
+    let cfg = MasterConfig {
+        intruder_policy: IntruderPolicy {
+            rpdo: warn,
+            sync: warn,
+            nmt: warn,
+            sdo: warn,
+            duplicate: warn,
+        },
+        ..MasterConfig::default()
+    };
+    let mut b = Bench::new(cfg);
+    b.run_until(Phase::Run, 200);
+    for _ in 0..3 {
+        inject(&mut b, 0x080, &[1]);
+        inject(&mut b, 0x202, &[0x0F, 0, 0, 0, 10]);
+        inject(&mut b, 0x000, &[0x01, 2]);
+        // Another client's SDO and the drive's answer to it: not a duplicate.
+        inject(&mut b, 0x601, &[0x40, 0x41, 0x60, 0, 0, 0, 0, 0]);
+        inject(&mut b, 0x581, &[0x4B, 0x41, 0x60, 0, 0x27, 0, 0, 0]);
+        b.cycle();
+    }
+    for _ in 0..50 {
+        b.cycle();
+    }
+    assert_eq!(b.m.phase(), Phase::Run, "{:?}", b.m.stop_reason());
+    let i = *b.m.intruders();
+    assert_eq!(i.foreign_sync.count, 3);
+    assert_eq!(i.foreign_sync.first_cob_id, Some(0x080));
+    assert_eq!(i.foreign_rpdo.first_cob_id, Some(0x202));
+    assert_eq!(i.foreign_nmt.count, 3);
+    assert_eq!(i.foreign_sdo.first_cob_id, Some(0x601));
+    assert_eq!(i.duplicate_sdo_response.count, 0);
+    let w = b.m.warnings().join("\n");
+    assert!(
+        w.contains("3 foreign SYNC frame(s) on the bus, the first 0x080"),
+        "{w}"
+    );
+    assert!(w.contains("first 0x202"), "{w}");
+}
+
+#[test]
+fn two_plants_on_one_bus_never_enable() {
+    let mut b = Bench::new(MasterConfig::default());
+    b.twin = true;
+    b.run_until(Phase::Stopped, 200);
+    let r = b.m.stop_reason().unwrap();
+    assert!(
+        matches!(r, StopReason::DuplicateSdoResponse { cob_id, .. } if cob_id == 0x581 || cob_id == 0x582 || cob_id == 0x590),
+        "{r:?}"
+    );
+    assert!(b.m.intruders().duplicate_bootups >= 3);
+    assert!(!b.m.reached_run());
+    // With SDO duplicates let through, the TPDOs give it away after NMT start.
+    let mut b = Bench::new(MasterConfig {
+        intruder_policy: IntruderPolicy {
+            duplicate: IntruderAction::Warn,
+            ..IntruderPolicy::default()
+        },
+        ..MasterConfig::default()
+    });
+    b.twin = true;
+    for _ in 0..100 {
+        b.cycle();
+    }
+    assert!(b.m.intruders().duplicate_tpdo.count > 0);
+    assert_eq!(b.m.intruders().duplicate_tpdo.first_cob_id, Some(0x181));
+}
+
+#[test]
+fn boot_ups_before_the_reset_do_not_count() {
+    let mut b = Bench::new(MasterConfig::default());
+    for id in [0x701u16, 0x702, 0x710] {
+        inject(&mut b, id, &[0]);
+    }
+    assert_eq!(b.m.phase(), Phase::WaitBoot);
+    b.run_until(Phase::Run, 200);
+    assert_eq!(b.m.intruders().duplicate_bootups, 0);
+}
+
+#[test]
+fn plant_timing_is_checked_at_bring_up() {
+    let lockstep = lockstep_config;
+    // Mode: the plant is lockstep, the target realtime.
+    let mut b = Bench::new(MasterConfig::default());
+    for node in [1u8, 2] {
+        b.od.insert((node, OBJ_PLANT_TIMING, 1), 1);
+        b.od.insert((node, OBJ_PLANT_TIMING, 2), 1000);
+    }
+    b.run_until(Phase::Stopped, 200);
+    let r = b.m.stop_reason().unwrap();
+    assert_eq!(
+        r,
+        StopReason::ConfigMismatch {
+            node: 1,
+            what: ConfigItem::TimingMode,
+            plant: 1,
+            target: 0
+        }
+    );
+    assert!(
+        r.to_string()
+            .contains("timing mode differs: plant-emulator runs lockstep, target-rt realtime"),
+        "{r}"
+    );
+    // Refused before anything was written.
+    assert!(!b.od.contains_key(&(1, 0x1016, 1)));
+    // Lockstep period.
+    let mut b = Bench::new(lockstep(1000));
+    for node in [1u8, 2] {
+        b.od.insert((node, OBJ_PLANT_TIMING, 1), 1);
+        b.od.insert((node, OBJ_PLANT_TIMING, 2), 2000);
+    }
+    b.run_until(Phase::Stopped, 200);
+    let r = b.m.stop_reason().unwrap();
+    assert_eq!(
+        r,
+        StopReason::ConfigMismatch {
+            node: 1,
+            what: ConfigItem::LockstepPeriod,
+            plant: 2000,
+            target: 1000
+        }
+    );
+    assert!(
+        r.to_string()
+            .contains("plant-emulator 2000 us, target-rt 1000 us"),
+        "{r}"
+    );
+    // Agreeing, unknown (0xFF) and absent: enabled; the last two warn.
+    for (mode, check) in [
+        (Some(1), TimingCheck::Ok),
+        (Some(0xFF), TimingCheck::Unknown),
+        (None, TimingCheck::Absent),
+    ] {
+        let mut b = Bench::new(lockstep(1000));
+        if let Some(mode) = mode {
+            for node in [1u8, 2] {
+                b.od.insert((node, OBJ_PLANT_TIMING, 1), mode);
+                b.od.insert((node, OBJ_PLANT_TIMING, 2), 1000);
+            }
+        }
+        b.run_until(Phase::Run, 200);
+        let st = b.m.drive_status();
+        assert_eq!(st[0].timing_check, check);
+        let w = b.m.warnings();
+        assert_eq!(w.is_empty(), check == TimingCheck::Ok, "{w:?}");
+    }
+}
+
+/// The vcan guest's failure: bring-up took 205 ms of wall time after the boot-ups, and
+/// a lockstep plant's first heartbeat comes 100 SYNCs after the start. The boot-up must
+/// not count against the heartbeat timeout of the run's time base.
+#[test]
+fn a_long_lockstep_bring_up_does_not_time_out_the_first_heartbeat() {
+    let mut b = Bench::new(lockstep_config(1000));
+    // Bring-up cycles of 4 ms of wall time: ~250 ms from the boot-ups to NMT start, so
+    // that boot-up + 300 ms falls after the enable phase, before the first heartbeat.
+    b.lockstep_bringup_us = 4_000;
+    b.run_until(Phase::Configure, 400);
+    let boot = b.now_us;
+    b.run_until(Phase::Enable, 400);
+    assert!(
+        (200_000..300_000).contains(&(b.now_us - boot)),
+        "{boot} {}",
+        b.now_us
+    );
+    b.run_until(Phase::Run, 400);
+    let t0 = b.now_us;
+    for _ in 0..1000 {
+        b.cycle();
+    }
+    assert_eq!(b.m.phase(), Phase::Run, "{:?}", b.m.stop_reason());
+    assert!(b.now_us - t0 >= 1_000_000);
+    // A plant that stops sending heartbeats is still caught.
+    b.hb_every_us = 0;
+    b.run_until(Phase::Stopped, 500);
+    assert!(
+        matches!(
+            b.m.stop_reason(),
+            Some(StopReason::ConfigMismatch {
+                what: ConfigItem::HeartbeatTimeBase,
+                ..
+            })
+        ),
+        "{:?}",
+        b.m.stop_reason()
+    );
+}
+
+#[test]
+fn lockstep_time_base_mismatch_is_named_not_a_lost_heartbeat() {
+    let cfg = lockstep_config(1000);
+    // The plant's clock runs twice as fast: heartbeats every 50 ms of target time.
+    let mut b = Bench::new(cfg.clone());
+    b.hb_every_us = 50_000;
+    b.run_until(Phase::Run, 200);
+    b.run_until(Phase::Stopped, 400);
+    let r = b.m.stop_reason().unwrap();
+    assert!(
+        matches!(
+            r,
+            StopReason::ConfigMismatch {
+                what: ConfigItem::HeartbeatTimeBase,
+                plant: 50_000,
+                target: 100_000,
+                ..
+            }
+        ),
+        "{r:?}"
+    );
+    assert!(r.to_string().contains("2.00x"), "{r}");
+    // Slower (a realtime plant behind a fast lockstep loop): no heartbeat in time.
+    let mut b = Bench::new(cfg.clone());
+    b.hb_every_us = 0;
+    b.run_until(Phase::Run, 200);
+    b.run_until(Phase::Stopped, 600);
+    let r = b.m.stop_reason().unwrap();
+    assert!(
+        matches!(
+            r,
+            StopReason::ConfigMismatch {
+                what: ConfigItem::HeartbeatTimeBase,
+                plant: 0,
+                ..
+            }
+        ),
+        "{r:?}"
+    );
+    assert!(b.m.lost_nodes().is_empty());
+    // Matching time bases run on.
+    let mut b = Bench::new(cfg);
+    b.run_until(Phase::Run, 200);
+    for _ in 0..600 {
+        b.cycle();
+    }
+    assert_eq!(b.m.phase(), Phase::Run, "{:?}", b.m.stop_reason());
+}
