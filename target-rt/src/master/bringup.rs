@@ -4,6 +4,7 @@
 use rig_can::{CanFrame, Outbox};
 use rig_canopen::nmt::{encode_nmt, NmtCommand};
 use rig_canopen::sdo::SdoClientEvent;
+use rig_canopen::SdoAbort;
 use rig_cia402::ModeOfOperation;
 
 use super::node::NodeLink;
@@ -164,7 +165,7 @@ impl Master {
                 if n.configured || n.sdo_busy {
                     break;
                 }
-                match n.steps.get(n.step).copied().flatten() {
+                match n.current_step() {
                     None => n.configured = true,
                     Some(SdoStep::Verify { index, sub, .. })
                         if n.notes.iter().flatten().any(
@@ -255,6 +256,24 @@ impl Master {
         } else {
             self.stop(reason, now_us);
         }
+    }
+
+    /// The one path of a failed SDO transfer of node `idx` (an abort that is not a skip, a
+    /// timeout, a transfer the client gave up on), in bring-up or a limit re-read: the object
+    /// in flight is named and the failure goes through [`Master::fail_node`] (so through
+    /// [`Master::stop`], which keeps the first reason). RT-safe.
+    pub(super) fn sdo_failed(&mut self, idx: usize, abort: SdoAbort, now_us: u64) {
+        let n = &mut self.nodes[idx];
+        let (index, sub) = n.current_object();
+        n.monitor = None;
+        n.sdo_busy = false;
+        let reason = StopReason::SdoFailed {
+            node: n.node,
+            index,
+            sub,
+            abort_code: abort.code(),
+        };
+        self.fail_node(idx, reason, now_us);
     }
 
     /// One evaluation step of node `idx`'s configuration. RT-safe.
@@ -512,7 +531,7 @@ impl Master {
                     }
                     return;
                 }
-                let step = n.steps.get(n.step).copied().flatten();
+                let step = n.current_step();
                 if let Some(st) = step {
                     let (index, sub) = st.object();
                     n.remember(index, sub, value);
@@ -652,7 +671,7 @@ impl Master {
                     out.push(send);
                 }
                 let step = if n.monitor.is_none() {
-                    n.steps.get(n.step).copied().flatten()
+                    n.current_step()
                 } else {
                     None
                 };
@@ -690,7 +709,7 @@ impl Master {
                         n.step += 1;
                         if let Some(SdoStep::Verify {
                             index: i, sub: s, ..
-                        }) = n.steps.get(n.step).copied().flatten()
+                        }) = n.current_step()
                         {
                             if (i, s) == (index, sub) {
                                 n.step += 1;
@@ -700,20 +719,7 @@ impl Master {
                         return;
                     }
                 }
-                let (index, sub) = n.current_object();
-                n.monitor = None;
-                let node = n.node;
-                n.sdo_busy = false;
-                self.fail_node(
-                    idx,
-                    StopReason::SdoFailed {
-                        node,
-                        index,
-                        sub,
-                        abort_code: abort.code(),
-                    },
-                    now_us,
-                );
+                self.sdo_failed(idx, abort, now_us);
             }
         }
     }

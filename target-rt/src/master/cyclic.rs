@@ -4,13 +4,11 @@
 use rig_can::{CanFrame, Outbox};
 use rig_canopen::nmt::{encode_nmt, NmtCommand, NmtState};
 use rig_canopen::sdo::SdoClientEvent;
-use rig_cia402::PowerState;
+use rig_cia402::{PowerState, Statusword};
 
 use super::pdo::DriveCommandRaw;
 use super::stop::{StopStage, REST_COUNTS, REST_CYCLES};
-use super::supervision::{
-    FIRST_FEEDBACK_FACTOR, FIRST_FEEDBACK_LOCKSTEP_CYCLES, TPDO_CREDIT_SLACK,
-};
+use super::supervision::{FIRST_FEEDBACK_FACTOR, FIRST_FEEDBACK_LOCKSTEP_CYCLES};
 use super::{ConfigItem, DriveUnits, LossKind, Master, Phase, StopReason};
 
 /// Feedback of one cycle, per axis, in SI units (motor side).
@@ -43,7 +41,7 @@ impl Master {
         self.sensor_fresh = false;
         let pdo_phase = matches!(self.phase, Phase::Enable | Phase::Run | Phase::Stopped);
         if pdo_phase {
-            for n in self.nodes.iter_mut().filter(|n| n.is_drive) {
+            for n in self.drives_mut() {
                 let Some(layout) = n.rpdo else { continue };
                 // CSP / CSV without a command this cycle hold where the drive is.
                 if !std::mem::take(&mut n.command_set) {
@@ -66,15 +64,7 @@ impl Master {
             let sync = self.sync.next_frame();
             self.sync_counter = sync.data().first().copied().unwrap_or(0);
             out.push(sync);
-            if self.pdos_started {
-                let cap = self
-                    .cfg
-                    .feedback_loss_cycles
-                    .saturating_add(TPDO_CREDIT_SLACK);
-                for n in self.nodes.iter_mut() {
-                    n.tpdo_credit = n.tpdo_credit.saturating_add(1).min(cap);
-                }
-            }
+            self.credit_sync();
         }
         // The master's own heartbeat, on the cycle's time base (lockstep: the plant's clock).
         if let Some(hb) = self.master_heartbeat.as_mut() {
@@ -144,16 +134,7 @@ impl Master {
                 if let SdoClientEvent::Failed { send, .. } = polled {
                     out.push(send);
                 }
-                let (index, sub) = n.current_object();
-                n.monitor = None;
-                n.sdo_busy = false;
-                let reason = StopReason::SdoFailed {
-                    node: n.node,
-                    index,
-                    sub,
-                    abort_code: abort.code(),
-                };
-                self.fail_node(idx, reason, now_us);
+                self.sdo_failed(idx, abort, now_us);
             }
         }
     }
@@ -283,7 +264,7 @@ impl Master {
         if let StopStage::QuickStop { since_us } = self.stage {
             let timed_out = now_us.saturating_sub(since_us) >= self.cfg.quick_stop_timeout_us;
             let all_safe = !self.pdos_started
-                || self.nodes.iter().filter(|n| n.is_drive).all(|n| {
+                || self.drives().all(|n| {
                     n.lost.is_some()
                         || match n.power_state() {
                             Some(PowerState::QuickStopActive) => n.rest_cycles >= REST_CYCLES,
@@ -300,11 +281,12 @@ impl Master {
         // Next controlwords.
         let mut all_enabled = true;
         let cycle = self.cycle;
-        for n in self.nodes.iter_mut().filter(|n| n.is_drive) {
+        let running = self.phase == Phase::Run;
+        for n in self.drives_mut() {
             let sw = n.feedback.map_or(0, |f| f.statusword);
             // Statusword bit 7: a warning (the drive stays enabled): counted and reported.
-            let warning = n.fresh && sw & 0x80 != 0;
-            if warning && !n.sw_warning_prev && self.phase == Phase::Run {
+            let warning = n.fresh && sw & Statusword::WARNING != 0;
+            if warning && !n.sw_warning_prev && running {
                 n.sw_warnings += 1;
                 n.sw_warning_first.get_or_insert(cycle);
             }
@@ -321,25 +303,12 @@ impl Master {
             self.set_phase(Phase::Run, now_us);
         }
         if self.phase == Phase::Run {
-            if let Some(node) = self
-                .nodes
-                .iter()
-                .filter(|n| n.is_drive)
+            let left = self
+                .drives()
                 .find(|n| n.power_state() != Some(PowerState::OperationEnabled))
-                .map(|n| n.node)
-            {
-                let code = self
-                    .nodes
-                    .iter()
-                    .find(|n| n.node == node)
-                    .and_then(|n| n.last_emcy);
-                self.stop(
-                    StopReason::DriveFault {
-                        node,
-                        emcy_code: code.unwrap_or(0),
-                    },
-                    now_us,
-                );
+                .map(|n| (n.node, n.last_emcy.unwrap_or(0)));
+            if let Some((node, emcy_code)) = left {
+                self.stop(StopReason::DriveFault { node, emcy_code }, now_us);
             }
         }
         self.cycle += 1;
@@ -347,7 +316,7 @@ impl Master {
 
     /// Feedback of drive `axis` this cycle. RT-safe.
     pub fn axis_feedback(&self, axis: usize) -> Option<AxisFeedback> {
-        let n = self.nodes.iter().filter(|n| n.is_drive).nth(axis)?;
+        let n = self.drive(axis)?;
         let fb = n.feedback?;
         Some(AxisFeedback {
             fresh: n.fresh,
@@ -385,7 +354,7 @@ impl Master {
     /// running) the RPDO holds the drive's own position and zero velocity. RT-safe.
     pub fn set_command(&mut self, axis: usize, motor_angle_rad: f64, motor_speed_rad_s: f64) {
         let running = self.phase == Phase::Run;
-        let Some(n) = self.nodes.iter_mut().filter(|n| n.is_drive).nth(axis) else {
+        let Some(n) = self.drive_mut(axis) else {
             return;
         };
         if running {
@@ -399,7 +368,7 @@ impl Master {
     /// Returns the torque actually commanded after quantisation. RT-safe.
     pub fn set_motor_torque(&mut self, axis: usize, motor_torque_nm: f64) -> f64 {
         let running = self.phase == Phase::Run;
-        let Some(n) = self.nodes.iter_mut().filter(|n| n.is_drive).nth(axis) else {
+        let Some(n) = self.drive_mut(axis) else {
             return 0.0;
         };
         let raw = if running {
@@ -413,9 +382,7 @@ impl Master {
 
     /// Units drive `axis` reported.
     pub fn units(&self, axis: usize) -> DriveUnits {
-        self.nodes
-            .iter()
-            .filter(|n| n.is_drive)
+        self.drives()
             .nth(axis)
             .map_or_else(DriveUnits::default, |n| n.units)
     }

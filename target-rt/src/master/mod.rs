@@ -236,7 +236,7 @@ impl Master {
     }
     /// Number of drives.
     pub fn drive_count(&self) -> usize {
-        self.nodes.iter().filter(|n| n.is_drive).count()
+        self.drives().count()
     }
 
     fn set_phase(&mut self, phase: Phase, now_us: u64) {
@@ -259,7 +259,33 @@ impl Master {
         self.wall_us = wall_us;
     }
 
+    /// Index of node `node` in the node table (drives in axis order, then the sensor). RT-safe.
     fn index_of(&self, node: u8) -> Option<usize> {
         self.nodes.iter().position(|n| n.node == node)
+    }
+
+    /// Node `node`'s link, if it is one of the master's. RT-safe.
+    fn node_mut(&mut self, node: u8) -> Option<&mut NodeLink> {
+        self.nodes.iter_mut().find(|n| n.node == node)
+    }
+
+    /// The drives' links, in axis order. RT-safe.
+    fn drives(&self) -> impl Iterator<Item = &NodeLink> {
+        self.nodes.iter().filter(|n| n.is_drive)
+    }
+
+    /// The drives' links, in axis order, mutable. RT-safe.
+    fn drives_mut(&mut self) -> impl Iterator<Item = &mut NodeLink> {
+        self.nodes.iter_mut().filter(|n| n.is_drive)
+    }
+
+    /// Drive `axis` (the order of [`MasterConfig::drives`]). RT-safe.
+    fn drive(&self, axis: usize) -> Option<&NodeLink> {
+        self.drives().nth(axis)
+    }
+
+    /// Drive `axis`, mutable. RT-safe.
+    fn drive_mut(&mut self, axis: usize) -> Option<&mut NodeLink> {
+        self.drives_mut().nth(axis)
     }
 }

@@ -216,15 +216,17 @@ impl NodeLink {
         }
     }
 
+    /// The configuration step at the cursor, if any is left. RT-safe.
+    pub(super) fn current_step(&self) -> Option<SdoStep> {
+        self.steps.get(self.step).copied().flatten()
+    }
+
+    /// The object of the transfer in flight: a limit re-read, or the current step. RT-safe.
     pub(super) fn current_object(&self) -> (u16, u8) {
         if let Some((index, _)) = self.monitor {
             return (index, 0);
         }
-        self.steps
-            .get(self.step)
-            .copied()
-            .flatten()
-            .map_or((0, 0), SdoStep::object)
+        self.current_step().map_or((0, 0), SdoStep::object)
     }
 
     pub(super) fn power_state(&self) -> Option<PowerState> {

@@ -72,7 +72,7 @@ impl Master {
 
     /// Drive `i`'s live state (in [`Master::drive_status`] order) for the HTTP status. RT-safe.
     pub fn drive_live(&self, i: usize) -> Option<DriveLive> {
-        let n = self.nodes.iter().filter(|n| n.is_drive).nth(i)?;
+        let n = self.drive(i)?;
         Some(DriveLive {
             node: n.node,
             nmt: n.nmt,
@@ -85,9 +85,7 @@ impl Master {
 
     /// Every drive's state (allocates: call off the cycle).
     pub fn drive_status(&self) -> Vec<DriveStatus> {
-        self.nodes
-            .iter()
-            .filter(|n| n.is_drive)
+        self.drives()
             .map(|n| DriveStatus {
                 node: n.node,
                 nmt_state: n
@@ -136,7 +134,7 @@ impl Master {
     /// `warn` policy, duplicate boot-ups. Allocates: call off the cycle.
     pub fn warnings(&self) -> Vec<String> {
         let mut w = Vec::new();
-        for n in self.nodes.iter().filter(|n| n.is_drive) {
+        for n in self.drives() {
             match n.timing_check {
                 TimingCheck::Unknown => w.push(format!(
                     "node {}: the plant does not report its timing (0x{OBJ_PLANT_TIMING:04X}:01 = 0x{:02X}, :02 = {}): mode and lockstep period not checked",

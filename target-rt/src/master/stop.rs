@@ -31,7 +31,7 @@ impl Master {
         if self.phase != Phase::Stopped {
             self.stop_reason = Some(reason);
             self.stop_cycle = Some(self.cycle);
-            for n in self.nodes.iter_mut().filter(|n| n.is_drive) {
+            for n in self.drives_mut() {
                 if matches!(
                     n.power_state(),
                     Some(PowerState::OperationEnabled | PowerState::QuickStopActive)
@@ -62,7 +62,7 @@ impl Master {
     }
 
     pub(super) fn begin_disable(&mut self, timed_out: bool) {
-        for n in self.nodes.iter_mut().filter(|n| n.is_drive) {
+        for n in self.drives_mut() {
             n.sequencer.request_disable();
             n.command.controlword = n.sequencer.next(n.feedback.map_or(0, |f| f.statusword));
             n.command.target_torque = 0;
@@ -83,7 +83,7 @@ impl Master {
             return true;
         }
         self.stage == StopStage::Disable
-            && self.nodes.iter().filter(|n| n.is_drive).all(|n| {
+            && self.drives().all(|n| {
                 n.lost.is_some()
                     || !matches!(
                         n.power_state(),

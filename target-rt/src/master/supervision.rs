@@ -84,7 +84,7 @@ impl Master {
         if self.cfg.limit_check_interval_us == 0 || now_us < self.monitor_next_us {
             return;
         }
-        let drives = self.nodes.iter().filter(|n| n.is_drive).count();
+        let drives = self.drives().count();
         if drives == 0 {
             return;
         }
@@ -94,7 +94,7 @@ impl Master {
         } else {
             (0x6073, u32::from(self.cfg.max_current_permille))
         };
-        let Some(n) = self.nodes.iter_mut().filter(|n| n.is_drive).nth(k / 2) else {
+        let Some(n) = self.drive_mut(k / 2) else {
             return;
         };
         if n.sdo_busy {
@@ -124,7 +124,7 @@ impl Master {
         | CobFunction::Emcy(node) = func
         {
             let cycle = self.cycle;
-            if let Some(n) = self.nodes.iter_mut().find(|n| n.node == node) {
+            if let Some(n) = self.node_mut(node) {
                 n.last_heard = Some(cycle);
             }
         }
@@ -161,8 +161,7 @@ impl Master {
         }
         match func {
             CobFunction::Heartbeat(node) => {
-                let Some(idx) = self.index_of(node) else {
-                    self.unexpected_frames += 1;
+                let Some(idx) = self.own_node(node) else {
                     return;
                 };
                 let hb_now = self.hb_now(now_us);
@@ -180,8 +179,7 @@ impl Master {
                 self.on_heartbeat(idx, state, now_us);
             }
             CobFunction::Tpdo(1, node) => {
-                let Some(idx) = self.index_of(node) else {
-                    self.unexpected_frames += 1;
+                let Some(idx) = self.own_node(node) else {
                     return;
                 };
                 let data = f.data();
@@ -226,8 +224,7 @@ impl Master {
                 }
             }
             CobFunction::SdoTx(node) => {
-                let Some(idx) = self.index_of(node) else {
-                    self.unexpected_frames += 1;
+                let Some(idx) = self.own_node(node) else {
                     return;
                 };
                 if !self.nodes[idx].sdo_busy {
@@ -250,8 +247,7 @@ impl Master {
                 self.on_sdo(idx, f, now_us, out);
             }
             CobFunction::Emcy(node) => {
-                let Some(idx) = self.index_of(node) else {
-                    self.unexpected_frames += 1;
+                let Some(idx) = self.own_node(node) else {
                     return;
                 };
                 match rig_canopen::emcy::Emcy::decode(f) {
@@ -284,6 +280,30 @@ impl Master {
         }
     }
 
+    /// A SYNC went out (or a foreign one was seen): after NMT start every node owes one more
+    /// TPDO1 (capped, see [`TPDO_CREDIT_SLACK`]). RT-safe.
+    pub(super) fn credit_sync(&mut self) {
+        if self.pdos_started {
+            let cap = self
+                .cfg
+                .feedback_loss_cycles
+                .saturating_add(TPDO_CREDIT_SLACK);
+            for n in self.nodes.iter_mut() {
+                n.tpdo_credit = n.tpdo_credit.saturating_add(1).min(cap);
+            }
+        }
+    }
+
+    /// The index of `node` among the master's nodes; a frame of any other node is counted as
+    /// unexpected. RT-safe.
+    fn own_node(&mut self, node: u8) -> Option<usize> {
+        let idx = self.index_of(node);
+        if idx.is_none() {
+            self.unexpected_frames += 1;
+        }
+        idx
+    }
+
     /// Frames nobody but the master may send, or that name the master's own node id: counted,
     /// and a stop unless the class's policy is `warn`. True when the frame was one. RT-safe.
     pub(super) fn intruder(&mut self, func: CobFunction, f: &CanFrame, now_us: u64) -> bool {
@@ -294,15 +314,7 @@ impl Master {
             CobFunction::Sync => {
                 self.intruders.foreign_sync.note(id, cycle);
                 // The drives answer any SYNC: its TPDOs are not duplicates.
-                if self.pdos_started {
-                    let cap = self
-                        .cfg
-                        .feedback_loss_cycles
-                        .saturating_add(TPDO_CREDIT_SLACK);
-                    for n in self.nodes.iter_mut() {
-                        n.tpdo_credit = n.tpdo_credit.saturating_add(1).min(cap);
-                    }
-                }
+                self.credit_sync();
                 (p.sync, StopReason::ForeignSync { cob_id: id })
             }
             CobFunction::Nmt => {
