@@ -3,9 +3,11 @@
 
 use rig_can::{CanFrame, Outbox};
 use rig_canopen::nmt::{encode_nmt, NmtCommand};
+use rig_canopen::pdo::{COB_ID_INVALID, COB_ID_NO_RTR};
 use rig_canopen::sdo::SdoClientEvent;
-use rig_canopen::SdoAbort;
+use rig_canopen::{cob, objects as comm, SdoAbort};
 use rig_cia402::ModeOfOperation;
+use rig_profile::objects as obj;
 
 use super::node::NodeLink;
 use super::pdo::{self, DriveRpdoLayout, DriveTpdoLayout, MapEntry, PdoMap, SensorTpdoLayout};
@@ -15,7 +17,7 @@ use super::{ConfigItem, DriveProfile, Master, MasterConfig, Phase, StopReason};
 
 /// plant-emulator's manufacturer object with its timing (read-only): sub1 mode (0 realtime,
 /// 1 lockstep, [`TIMING_MODE_UNKNOWN`] not filled in), sub2 lockstep period in us (0 unknown).
-pub const OBJ_PLANT_TIMING: u16 = 0x2130;
+pub const OBJ_PLANT_TIMING: u16 = obj::PLANT_TIMING;
 
 /// 0x2130:1 before the plant filled it in: the check is skipped with a warning.
 pub const TIMING_MODE_UNKNOWN: u8 = 0xFF;
@@ -111,24 +113,24 @@ impl SdoStep {
 /// default torque mapping) controlword, the target of the mode (32 bit), mode.
 pub fn drive_rpdo1(p: &DriveProfile, mode: ModeOfOperation) -> PdoMap {
     let target = match mode {
-        ModeOfOperation::CyclicSyncPosition => 0x607A,
-        ModeOfOperation::CyclicSyncVelocity => 0x60FF,
+        ModeOfOperation::CyclicSyncPosition => obj::TARGET_POSITION,
+        ModeOfOperation::CyclicSyncVelocity => obj::TARGET_VELOCITY,
         _ => return p.rpdo1,
     };
     if p.rpdo1 != DriveProfile::default().rpdo1 {
         return p.rpdo1;
     }
     PdoMap::new(&[
-        MapEntry::new(0x6040, 0, 16),
+        MapEntry::new(obj::CONTROLWORD, 0, 16),
         MapEntry::new(target, 0, 32),
-        MapEntry::new(0x6060, 0, 8),
+        MapEntry::new(obj::MODES_OF_OPERATION, 0, 8),
     ])
     .unwrap_or(p.rpdo1)
 }
 
 /// SDO aborts that mean "this object is not there" (an optional object is skipped).
 pub(super) fn is_absent(code: u32) -> bool {
-    matches!(code, 0x0602_0000 | 0x0609_0011)
+    code == SdoAbort::NO_OBJECT.0 || code == SdoAbort::NO_SUBINDEX.0
 }
 
 /// 0x60C2 (interpolation time period): `value * 10^index` s for `period_us`, if exact.
@@ -297,9 +299,9 @@ impl Master {
             },
         };
         let disabled =
-            |n: &NodeLink, comm: u16| n.value(comm, 1).is_some_and(|v| v & 0x8000_0000 != 0);
+            |n: &NodeLink, comm: u16| n.value(comm, 1).is_some_and(|v| v & COB_ID_INVALID != 0);
         match check {
-            Check::Modes => match n.value(0x6502, 0) {
+            Check::Modes => match n.value(obj::SUPPORTED_DRIVE_MODES, 0) {
                 Some(supported) => {
                     let bit = u32::try_from(i32::from(mode) - 1).ok().filter(|b| *b < 32);
                     if bit.is_none_or(|b| supported & (1 << b) == 0) {
@@ -316,48 +318,58 @@ impl Master {
                 let (tmap, rmap) = if dp.write_pdos {
                     (Some(dp.tpdo1), Some(drive_rpdo1(&dp, self.cfg.mode)))
                 } else {
-                    if disabled(n, 0x1800) {
+                    if disabled(n, obj::TPDO1_COMM) {
                         return Err(StopReason::BadMapping {
                             node,
-                            index: 0x1800,
+                            index: obj::TPDO1_COMM,
                             what: "TPDO1 is disabled (COB-ID 0x1800:01 bit 31) and write_pdos is false",
                         });
                     }
-                    if disabled(n, 0x1400) {
+                    if disabled(n, obj::RPDO1_COMM) {
                         return Err(StopReason::BadMapping {
                             node,
-                            index: 0x1400,
+                            index: obj::RPDO1_COMM,
                             what: "RPDO1 is disabled (COB-ID 0x1400:01 bit 31) and write_pdos is false",
                         });
                     }
-                    (n.read_back_map(0x1A00), n.read_back_map(0x1600))
+                    (
+                        n.read_back_map(obj::TPDO1_MAPPING),
+                        n.read_back_map(obj::RPDO1_MAPPING),
+                    )
                 };
                 let unreadable = "the mapping read back is incomplete or longer than 64 bits";
                 let tmap = tmap.ok_or(StopReason::BadMapping {
                     node,
-                    index: 0x1A00,
+                    index: obj::TPDO1_MAPPING,
                     what: unreadable,
                 })?;
                 let rmap = rmap.ok_or(StopReason::BadMapping {
                     node,
-                    index: 0x1600,
+                    index: obj::RPDO1_MAPPING,
                     what: unreadable,
                 })?;
-                n.tpdo = Some(DriveTpdoLayout::from_map(&tmap).map_err(|e| bad(0x1A00, e))?);
-                let rpdo = DriveRpdoLayout::from_map(&rmap).map_err(|e| bad(0x1600, e))?;
+                n.tpdo =
+                    Some(DriveTpdoLayout::from_map(&tmap).map_err(|e| bad(obj::TPDO1_MAPPING, e))?);
+                let rpdo =
+                    DriveRpdoLayout::from_map(&rmap).map_err(|e| bad(obj::RPDO1_MAPPING, e))?;
                 let (needed, what) = match self.cfg.mode {
-                    ModeOfOperation::CyclicSyncPosition => {
-                        (0x607A, "RPDO1 does not map 0x607A target position (CSP)")
-                    }
-                    ModeOfOperation::CyclicSyncVelocity => {
-                        (0x60FF, "RPDO1 does not map 0x60FF target velocity (CSV)")
-                    }
-                    _ => (0x6071, "RPDO1 does not map 0x6071 target torque (CST)"),
+                    ModeOfOperation::CyclicSyncPosition => (
+                        obj::TARGET_POSITION,
+                        "RPDO1 does not map 0x607A target position (CSP)",
+                    ),
+                    ModeOfOperation::CyclicSyncVelocity => (
+                        obj::TARGET_VELOCITY,
+                        "RPDO1 does not map 0x60FF target velocity (CSV)",
+                    ),
+                    _ => (
+                        obj::TARGET_TORQUE,
+                        "RPDO1 does not map 0x6071 target torque (CST)",
+                    ),
                 };
                 if !rpdo.has(needed) {
                     return Err(StopReason::BadMapping {
                         node,
-                        index: 0x1600,
+                        index: obj::RPDO1_MAPPING,
                         what,
                     });
                 }
@@ -366,29 +378,35 @@ impl Master {
             Check::DriveUnits => {
                 let layout = n.tpdo.ok_or(StopReason::BadMapping {
                     node,
-                    index: 0x1A00,
+                    index: obj::TPDO1_MAPPING,
                     what: "no TPDO1 layout",
                 })?;
                 let nonzero = |v: Option<u32>| v.filter(|&v| v > 0);
                 let mut u = DriveUnits::default();
-                u.rated_torque_mnm = match (nonzero(n.value(0x6076, 0)), dp.rated_torque_mnm) {
+                u.rated_torque_mnm = match (
+                    nonzero(n.value(obj::MOTOR_RATED_TORQUE, 0)),
+                    dp.rated_torque_mnm,
+                ) {
                     (Some(v), _) => v,
                     (None, Some(v)) => {
-                        n.note(NodeNote::Fallback(0x6076));
+                        n.note(NodeNote::Fallback(obj::MOTOR_RATED_TORQUE));
                         v
                     }
                     (None, None) => {
                         return Err(StopReason::UnknownScaling {
                             node,
-                            index: 0x6076,
+                            index: obj::MOTOR_RATED_TORQUE,
                             sub: 0,
                         })
                     }
                 };
-                u.rated_current_ma = match (nonzero(n.value(0x6075, 0)), dp.rated_current_ma) {
+                u.rated_current_ma = match (
+                    nonzero(n.value(obj::MOTOR_RATED_CURRENT, 0)),
+                    dp.rated_current_ma,
+                ) {
                     (Some(v), _) => v,
                     (None, Some(v)) => {
-                        n.note(NodeNote::Fallback(0x6075));
+                        n.note(NodeNote::Fallback(obj::MOTOR_RATED_CURRENT));
                         v
                     }
                     // Not fed back: nothing to scale.
@@ -396,18 +414,18 @@ impl Master {
                     (None, None) => {
                         return Err(StopReason::UnknownScaling {
                             node,
-                            index: 0x6075,
+                            index: obj::MOTOR_RATED_CURRENT,
                             sub: 0,
                         })
                     }
                 };
                 let encoder = match (
-                    nonzero(n.value(0x608F, 1)),
-                    nonzero(n.value(0x608F, 2)).or(Some(1)),
+                    nonzero(n.value(obj::POSITION_ENCODER_RESOLUTION, 1)),
+                    nonzero(n.value(obj::POSITION_ENCODER_RESOLUTION, 2)).or(Some(1)),
                 ) {
                     (Some(inc), Some(rev)) => Some((inc, rev)),
                     _ => dp.encoder_increments.map(|inc| {
-                        n.note(NodeNote::Fallback(0x608F));
+                        n.note(NodeNote::Fallback(obj::POSITION_ENCODER_RESOLUTION));
                         (inc, dp.motor_revolutions.unwrap_or(1))
                     }),
                 };
@@ -419,8 +437,8 @@ impl Master {
                     (Some(a), Some(b)) => Some((a, b)),
                     _ => None,
                 };
-                u.gear_ratio = pair(n, 0x6091);
-                u.feed_constant = pair(n, 0x6092);
+                u.gear_ratio = pair(n, obj::GEAR_RATIO);
+                u.feed_constant = pair(n, obj::FEED_CONSTANT);
                 let per_unit = if let Some(units) = dp.position_units_per_motor_rev {
                     Some(2.0 * std::f64::consts::PI / units)
                 } else if layout.position_internal {
@@ -430,7 +448,7 @@ impl Master {
                 };
                 u.motor_rad_per_unit = per_unit.ok_or(StopReason::UnknownScaling {
                     node,
-                    index: 0x608F,
+                    index: obj::POSITION_ENCODER_RESOLUTION,
                     sub: 1,
                 })?;
                 n.units = u;
@@ -439,31 +457,33 @@ impl Master {
                 let map = match sp.tpdo1 {
                     Some(m) => Some(m),
                     None => {
-                        if disabled(n, 0x1800) {
+                        if disabled(n, obj::TPDO1_COMM) {
                             return Err(StopReason::BadMapping {
                                 node,
-                                index: 0x1800,
+                                index: obj::TPDO1_COMM,
                                 what: "the sensor's TPDO1 is disabled (COB-ID 0x1800:01 bit 31); map it with sensor.tpdo1 in the profile file",
                             });
                         }
-                        n.read_back_map(0x1A00)
+                        n.read_back_map(obj::TPDO1_MAPPING)
                     }
                 };
                 let map = map.ok_or(StopReason::BadMapping {
                     node,
-                    index: 0x1A00,
+                    index: obj::TPDO1_MAPPING,
                     what: "the mapping read back is incomplete or longer than 64 bits",
                 })?;
                 n.sensor_layout =
-                    Some(SensorTpdoLayout::from_map(&map).map_err(|e| bad(0x1A00, e))?);
+                    Some(SensorTpdoLayout::from_map(&map).map_err(|e| bad(obj::TPDO1_MAPPING, e))?);
             }
             Check::SensorScaling => {
                 let layout = n.sensor_layout.ok_or(StopReason::BadMapping {
                     node,
-                    index: 0x1A00,
+                    index: obj::TPDO1_MAPPING,
                     what: "no TPDO1 layout",
                 })?;
-                let plant_sensor = n.value(0x1000, 0).is_some_and(|v| v & 0xFFFF == 0x0194);
+                let plant_sensor = n
+                    .value(comm::DEVICE_TYPE, 0)
+                    .is_some_and(|v| v & 0xFFFF == u32::from(obj::PROFILE_CIA404));
                 for (k, ch) in layout.channels.iter().enumerate() {
                     let Some((e, _)) = ch else { continue };
                     let scale = if let Some(s) = sp.newton_per_unit {
@@ -472,25 +492,27 @@ impl Master {
                         // plant-emulator's manufacturer object: millinewton.
                         1e-3
                     } else {
-                        let Some(unit) = n.value(0x6131, e.sub) else {
+                        let Some(unit) = n.value(obj::AI_PHYSICAL_UNIT, e.sub) else {
                             return Err(StopReason::UnknownScaling {
                                 node,
-                                index: 0x6131,
+                                index: obj::AI_PHYSICAL_UNIT,
                                 sub: e.sub,
                             });
                         };
                         if (unit >> 16) & 0xFF != u32::from(SI_NEWTON) {
                             return Err(StopReason::WrongUnit {
                                 node,
-                                index: 0x6131,
+                                index: obj::AI_PHYSICAL_UNIT,
                                 sub: e.sub,
                                 unit,
                             });
                         }
                         let prefix = i32::from((unit >> 24) as u8 as i8);
-                        let digits = n.value(0x6132, e.sub).map_or(0, |d| i32::from(d as u8));
-                        if n.value(0x6132, e.sub).is_none() {
-                            n.note(NodeNote::Fallback(0x6132));
+                        let digits = n
+                            .value(obj::AI_DECIMAL_DIGITS, e.sub)
+                            .map_or(0, |d| i32::from(d as u8));
+                        if n.value(obj::AI_DECIMAL_DIGITS, e.sub).is_none() {
+                            n.note(NodeNote::Fallback(obj::AI_DECIMAL_DIGITS));
                         }
                         10f64.powi(prefix - digits)
                     };
@@ -538,7 +560,7 @@ impl Master {
                 }
                 match step {
                     Some(SdoStep::Read { index, sub }) => match (index, sub) {
-                        (0x1000, 0) => {
+                        (comm::DEVICE_TYPE, 0) => {
                             let profile = value & 0xFFFF;
                             let ok = if n.is_drive {
                                 profile == u32::from(self.cfg.drive_profile.device_profile)
@@ -563,7 +585,7 @@ impl Master {
                                 return;
                             }
                         }
-                        (0x6061, 0) => {
+                        (obj::MODES_OF_OPERATION_DISPLAY, 0) => {
                             let mode = i8::from(self.cfg.mode);
                             let display = value as u8 as i8;
                             if display != mode {
@@ -761,7 +783,7 @@ pub(super) fn config_steps(
         len,
     };
     add(SdoStep::Read {
-        index: 0x1000,
+        index: comm::DEVICE_TYPE,
         sub: 0,
     });
     if is_drive && cfg.timing.is_some() {
@@ -774,7 +796,7 @@ pub(super) fn config_steps(
         }
     }
     add(write(
-        0x1017,
+        comm::PRODUCER_HEARTBEAT,
         0,
         u32::from_le_bytes([hb[0], hb[1], 0, 0]),
         2,
@@ -787,8 +809,8 @@ pub(super) fn config_steps(
                         cob: u32,
                         map: &PdoMap,
                         tpdo: bool| {
-        let valid = if tpdo { 0x4000_0000 | cob } else { cob };
-        add(write(comm, 1, 0x8000_0000 | valid, 4, false));
+        let valid = if tpdo { COB_ID_NO_RTR | cob } else { cob };
+        add(write(comm, 1, COB_ID_INVALID | valid, 4, false));
         add(write(map_index, 0, 0, 1, false));
         for (k, e) in map.entries().iter().enumerate() {
             add(write(map_index, k as u8 + 1, e.raw(), 4, false));
@@ -822,71 +844,84 @@ pub(super) fn config_steps(
         let p = &cfg.drive_profile;
         let mode = i8::from(cfg.mode);
         add(SdoStep::Probe {
-            index: 0x6502,
+            index: obj::SUPPORTED_DRIVE_MODES,
             sub: 0,
         });
         add(SdoStep::Check(Check::Modes));
-        add(write(0x6060, 0, u32::from(mode as u8), 1, false));
+        add(write(
+            obj::MODES_OF_OPERATION,
+            0,
+            u32::from(mode as u8),
+            1,
+            false,
+        ));
         add(SdoStep::Read {
-            index: 0x6061,
+            index: obj::MODES_OF_OPERATION_DISPLAY,
             sub: 0,
         });
         for (index, sub) in [
-            (0x6075, 0),
-            (0x6076, 0),
-            (0x608F, 1),
-            (0x608F, 2),
-            (0x6091, 1),
-            (0x6091, 2),
-            (0x6092, 1),
-            (0x6092, 2),
+            (obj::MOTOR_RATED_CURRENT, 0),
+            (obj::MOTOR_RATED_TORQUE, 0),
+            (obj::POSITION_ENCODER_RESOLUTION, 1),
+            (obj::POSITION_ENCODER_RESOLUTION, 2),
+            (obj::GEAR_RATIO, 1),
+            (obj::GEAR_RATIO, 2),
+            (obj::FEED_CONSTANT, 1),
+            (obj::FEED_CONSTANT, 2),
         ] {
             add(SdoStep::Probe { index, sub });
         }
         if p.write_pdos {
             pdo_sequence(
                 &mut add,
-                0x1800,
-                0x1A00,
-                0x180 + u32::from(n16),
+                obj::TPDO1_COMM,
+                obj::TPDO1_MAPPING,
+                u32::from(cob::TPDO_BASE[0] + n16),
                 &p.tpdo1,
                 true,
             );
             pdo_sequence(
                 &mut add,
-                0x1400,
-                0x1600,
-                0x200 + u32::from(n16),
+                obj::RPDO1_COMM,
+                obj::RPDO1_MAPPING,
+                u32::from(cob::RPDO_BASE[0] + n16),
                 &drive_rpdo1(p, cfg.mode),
                 false,
             );
             // Unused TPDOs off: their traffic is not the master's feedback.
             for k in 1..4u16 {
-                let cob = u32::from(0x180 + 0x100 * k + n16);
+                let cob = u32::from(cob::TPDO_BASE[usize::from(k)] + n16);
                 add(SdoStep::Write {
-                    index: 0x1800 + k,
+                    index: obj::TPDO1_COMM + k,
                     sub: 1,
-                    value: (0xC000_0000 | cob).to_le_bytes(),
+                    value: (COB_ID_INVALID | COB_ID_NO_RTR | cob).to_le_bytes(),
                     len: 4,
                     optional: Need::BestEffort,
                 });
             }
         } else {
-            read_back(&mut add, 0x1800, 0x1A00);
-            read_back(&mut add, 0x1400, 0x1600);
+            read_back(&mut add, obj::TPDO1_COMM, obj::TPDO1_MAPPING);
+            read_back(&mut add, obj::RPDO1_COMM, obj::RPDO1_MAPPING);
         }
         add(SdoStep::Check(Check::DriveMaps));
         add(SdoStep::Check(Check::DriveUnits));
     } else {
         let p = &cfg.sensor_profile;
         match &p.tpdo1 {
-            Some(map) => pdo_sequence(&mut add, 0x1800, 0x1A00, 0x180 + u32::from(n16), map, true),
+            Some(map) => pdo_sequence(
+                &mut add,
+                obj::TPDO1_COMM,
+                obj::TPDO1_MAPPING,
+                u32::from(cob::TPDO_BASE[0] + n16),
+                map,
+                true,
+            ),
             None => {
-                read_back(&mut add, 0x1800, 0x1A00);
+                read_back(&mut add, obj::TPDO1_COMM, obj::TPDO1_MAPPING);
                 // Every SYNC (an event-driven sensor would answer when it likes); a sensor
                 // that refuses keeps its own type (a warning).
                 add(SdoStep::Write {
-                    index: 0x1800,
+                    index: obj::TPDO1_COMM,
                     sub: 2,
                     value: [1, 0, 0, 0],
                     len: 1,
@@ -895,7 +930,7 @@ pub(super) fn config_steps(
             }
         }
         add(SdoStep::Check(Check::SensorMap));
-        for index in [0x6131, 0x6132] {
+        for index in [obj::AI_PHYSICAL_UNIT, obj::AI_DECIMAL_DIGITS] {
             for sub in 1..=3 {
                 add(SdoStep::Probe { index, sub });
             }
@@ -905,25 +940,30 @@ pub(super) fn config_steps(
     // SYNC: the counter (0x1019, written while 0x1006 is still 0 after the reset), then
     // the period.
     add(write(
-        0x1019,
+        comm::SYNC_COUNTER_OVERFLOW,
         0,
         u32::from(cfg.sync_counter_overflow),
         1,
         true,
     ));
-    add(verify(0x1019, 0, u32::from(cfg.sync_counter_overflow), 1));
+    add(verify(
+        comm::SYNC_COUNTER_OVERFLOW,
+        0,
+        u32::from(cfg.sync_counter_overflow),
+        1,
+    ));
     if is_drive {
         // Supervision of the master and the limits: written, then read back.
         let supervision: [(u16, u8, u32, u8, bool); 7] = [
             (
-                0x1016,
+                comm::CONSUMER_HEARTBEAT,
                 1,
                 (u32::from(cfg.master_node) << 16) | u32::from(cfg.consumer_time_ms),
                 4,
                 false,
             ),
             (
-                0x6007,
+                obj::ABORT_CONNECTION_OPTION,
                 0,
                 u32::from(cfg.abort_connection_option as u16),
                 2,
@@ -938,17 +978,29 @@ pub(super) fn config_steps(
                 if cfg.sync_timeout_us == 0 { 0 } else { 4 },
                 true,
             ),
-            (0x1006, 0, cfg.period_us, 4, false),
+            (comm::COMMUNICATION_CYCLE_PERIOD, 0, cfg.period_us, 4, false),
             // Not configured (0): leave the drive's own value.
             (
-                0x1400,
+                obj::RPDO1_COMM,
                 5,
                 u32::from(cfg.rpdo_deadline_ms),
                 if cfg.rpdo_deadline_ms == 0 { 0 } else { 2 },
                 true,
             ),
-            (0x6072, 0, u32::from(cfg.max_torque_permille), 2, false),
-            (0x6073, 0, u32::from(cfg.max_current_permille), 2, false),
+            (
+                obj::MAX_TORQUE,
+                0,
+                u32::from(cfg.max_torque_permille),
+                2,
+                false,
+            ),
+            (
+                obj::MAX_CURRENT,
+                0,
+                u32::from(cfg.max_current_permille),
+                2,
+                false,
+            ),
         ];
         // All written, then all read back (a write skipped as absent skips its Verify).
         for &(index, sub, v, len, optional) in supervision.iter().filter(|e| e.3 > 0) {
@@ -958,8 +1010,20 @@ pub(super) fn config_steps(
             add(verify(index, sub, v, len));
         }
         if let Some((v, idx)) = interpolation_period(cfg.period_us) {
-            add(write(0x60C2, 1, u32::from(v), 1, true));
-            add(write(0x60C2, 2, u32::from(idx as u8), 1, true));
+            add(write(
+                obj::INTERPOLATION_TIME_PERIOD,
+                1,
+                u32::from(v),
+                1,
+                true,
+            ));
+            add(write(
+                obj::INTERPOLATION_TIME_PERIOD,
+                2,
+                u32::from(idx as u8),
+                1,
+                true,
+            ));
         }
     }
     // The sensor's 0x1006 is left alone: with it a sensor would supervise SYNC with its

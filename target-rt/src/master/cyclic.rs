@@ -2,6 +2,7 @@
 //! it: feedback in SI units, torque and CSP / CSV commands.
 
 use rig_can::{CanFrame, Outbox};
+use rig_canopen::cob;
 use rig_canopen::nmt::{encode_nmt, NmtCommand, NmtState};
 use rig_canopen::sdo::SdoClientEvent;
 use rig_cia402::{PowerState, Statusword};
@@ -55,7 +56,8 @@ impl Master {
                     target_position: n.target_position,
                     target_velocity: n.target_velocity,
                 });
-                if let Ok(f) = CanFrame::new(0x200 + u16::from(n.node), &buf[..len]) {
+                let id = cob::RPDO_BASE[0] + u16::from(n.node);
+                if let Ok(f) = CanFrame::new(id, &buf[..len]) {
                     out.push(f);
                 }
             }
@@ -212,7 +214,7 @@ impl Master {
                 self.stop(
                     StopReason::NoFeedback {
                         node,
-                        cob_id: 0x180 + u16::from(node),
+                        cob_id: cob::TPDO_BASE[0] + u16::from(node),
                         cycles: first_within,
                     },
                     now_us,

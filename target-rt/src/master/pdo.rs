@@ -3,6 +3,7 @@
 //! Plain fixed-size data (no allocation): layouts are built once at bring-up and used on the
 //! cycle.
 
+use rig_profile::objects as obj;
 use serde::{Deserialize, Serialize};
 
 /// Most entries of one PDO mapping (CiA 301: sub 1..8 for 8-bit entries, 64 bits in all).
@@ -152,17 +153,17 @@ impl Field {
 }
 
 /// Statusword.
-pub const OBJ_STATUSWORD: u16 = 0x6041;
+pub const OBJ_STATUSWORD: u16 = obj::STATUSWORD;
 /// Position actual value (user / position units, scaled by 0x608F, 0x6091, 0x6092).
-pub const OBJ_POSITION_ACTUAL: u16 = 0x6064;
+pub const OBJ_POSITION_ACTUAL: u16 = obj::POSITION_ACTUAL;
 /// Position actual internal value (increments, 0x608F only).
-pub const OBJ_POSITION_INTERNAL: u16 = 0x6063;
+pub const OBJ_POSITION_INTERNAL: u16 = obj::POSITION_INTERNAL;
 /// Current actual value (per mille of 0x6075).
-pub const OBJ_CURRENT_ACTUAL: u16 = 0x6078;
+pub const OBJ_CURRENT_ACTUAL: u16 = obj::CURRENT_ACTUAL;
 /// Torque actual value (per mille of 0x6076).
-pub const OBJ_TORQUE_ACTUAL: u16 = 0x6077;
+pub const OBJ_TORQUE_ACTUAL: u16 = obj::TORQUE_ACTUAL;
 /// Velocity actual value (velocity units).
-pub const OBJ_VELOCITY_ACTUAL: u16 = 0x606C;
+pub const OBJ_VELOCITY_ACTUAL: u16 = obj::VELOCITY_ACTUAL;
 
 /// How the master reads a drive's feedback TPDO.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -235,7 +236,13 @@ pub struct DriveCommandRaw {
 }
 
 /// Objects an RPDO may map (plus dummies 0x0001..0x0007, sent as 0).
-pub const RPDO_OBJECTS: [u16; 5] = [0x6040, 0x6071, 0x6060, 0x607A, 0x60FF];
+pub const RPDO_OBJECTS: [u16; 5] = [
+    obj::CONTROLWORD,
+    obj::TARGET_TORQUE,
+    obj::MODES_OF_OPERATION,
+    obj::TARGET_POSITION,
+    obj::TARGET_VELOCITY,
+];
 
 /// Encodes a drive RPDO by its mapping.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -251,7 +258,7 @@ impl DriveRpdoLayout {
                 return Err(MapError::UnknownRpdoObject(e.index));
             }
         }
-        map.find(0x6040, 0)
+        map.find(obj::CONTROLWORD, 0)
             .ok_or(MapError::Missing("controlword 0x6040"))?;
         Ok(Self { map: *map })
     }
@@ -269,11 +276,11 @@ impl DriveRpdoLayout {
                 bytes: e.bits / 8,
             };
             let v = match e.index {
-                0x6040 => u32::from(c.controlword),
-                0x6071 => c.target_torque as u16 as u32,
-                0x6060 => c.mode as u8 as u32,
-                0x607A => c.target_position as u32,
-                0x60FF => c.target_velocity as u32,
+                obj::CONTROLWORD => u32::from(c.controlword),
+                obj::TARGET_TORQUE => c.target_torque as u16 as u32,
+                obj::MODES_OF_OPERATION => c.mode as u8 as u32,
+                obj::TARGET_POSITION => c.target_position as u32,
+                obj::TARGET_VELOCITY => c.target_velocity as u32,
                 _ => 0,
             };
             f.put(&mut buf, v);
@@ -335,15 +342,15 @@ impl SensorTpdoLayout {
 
 /// plant-emulator's drive TPDO1 (also what target-rt writes by default).
 pub const DEFAULT_DRIVE_TPDO1: [MapEntry; 3] = [
-    MapEntry::new(0x6041, 0, 16),
-    MapEntry::new(0x6064, 0, 32),
-    MapEntry::new(0x6078, 0, 16),
+    MapEntry::new(obj::STATUSWORD, 0, 16),
+    MapEntry::new(obj::POSITION_ACTUAL, 0, 32),
+    MapEntry::new(obj::CURRENT_ACTUAL, 0, 16),
 ];
 /// plant-emulator's drive RPDO1 (also what target-rt writes by default).
 pub const DEFAULT_DRIVE_RPDO1: [MapEntry; 3] = [
-    MapEntry::new(0x6040, 0, 16),
-    MapEntry::new(0x6071, 0, 16),
-    MapEntry::new(0x6060, 0, 8),
+    MapEntry::new(obj::CONTROLWORD, 0, 16),
+    MapEntry::new(obj::TARGET_TORQUE, 0, 16),
+    MapEntry::new(obj::MODES_OF_OPERATION, 0, 8),
 ];
 
 #[cfg(test)]

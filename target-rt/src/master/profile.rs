@@ -30,7 +30,7 @@ pub struct DriveProfile {
 impl Default for DriveProfile {
     fn default() -> Self {
         Self {
-            device_profile: 0x0192,
+            device_profile: rig_profile::objects::PROFILE_CIA402,
             tpdo1: PdoMap::new(&DEFAULT_DRIVE_TPDO1).unwrap_or_default(),
             rpdo1: PdoMap::new(&DEFAULT_DRIVE_RPDO1).unwrap_or_default(),
             write_pdos: true,

@@ -1,5 +1,8 @@
 //! Why the master stops ([`StopReason`]) and the messages that say so.
 
+use rig_canopen::cob;
+use rig_profile::objects as obj;
+
 use super::{Phase, OBJ_PLANT_TIMING};
 
 /// What the bring-up configuration check compares.
@@ -231,21 +234,21 @@ pub fn emcy_text(code: u16) -> &'static str {
 
 pub(super) fn scaling_object_name(index: u16) -> &'static str {
     match index {
-        0x6075 => "motor rated current",
-        0x6076 => "motor rated torque",
-        0x608F => "position encoder resolution",
-        0x6131 => "AI physical unit (CiA 404)",
-        0x6132 => "AI decimal digits (CiA 404)",
-        0x1A00 => "force sensor TPDO1 mapping",
+        obj::MOTOR_RATED_CURRENT => "motor rated current",
+        obj::MOTOR_RATED_TORQUE => "motor rated torque",
+        obj::POSITION_ENCODER_RESOLUTION => "position encoder resolution",
+        obj::AI_PHYSICAL_UNIT => "AI physical unit (CiA 404)",
+        obj::AI_DECIMAL_DIGITS => "AI decimal digits (CiA 404)",
+        obj::TPDO1_MAPPING => "force sensor TPDO1 mapping",
         _ => "scaling object",
     }
 }
 
 pub(super) fn scaling_profile_key(index: u16) -> &'static str {
     match index {
-        0x6075 => "drive.rated_current_ma",
-        0x6076 => "drive.rated_torque_mnm",
-        0x608F => "drive.encoder_increments / drive.motor_revolutions",
+        obj::MOTOR_RATED_CURRENT => "drive.rated_current_ma",
+        obj::MOTOR_RATED_TORQUE => "drive.rated_torque_mnm",
+        obj::POSITION_ENCODER_RESOLUTION => "drive.encoder_increments / drive.motor_revolutions",
         _ => "sensor.newton_per_unit",
     }
 }
@@ -275,7 +278,7 @@ impl std::fmt::Display for StopReason {
             StopReason::BootTimeout { missing_node } => write!(
                 f,
                 "node {missing_node}: no boot-up (heartbeat 0x{:03X}) after the NMT reset",
-                0x700 + u16::from(missing_node)
+                cob::HEARTBEAT_BASE + u16::from(missing_node)
             ),
             StopReason::SdoFailed {
                 node,
@@ -364,12 +367,12 @@ impl std::fmt::Display for StopReason {
             StopReason::FeedbackLost { node } => write!(
                 f,
                 "node {node}: feedback TPDO1 (0x{:03X}, statusword 0x6041) lost",
-                0x180 + u16::from(node)
+                cob::TPDO_BASE[0] + u16::from(node)
             ),
             StopReason::HeartbeatLost { node } => write!(
                 f,
                 "node {node}: heartbeat (0x{:03X}, 0x1017) timed out",
-                0x700 + u16::from(node)
+                cob::HEARTBEAT_BASE + u16::from(node)
             ),
             StopReason::DriveFault { node, emcy_code } => write!(
                 f,
@@ -445,12 +448,12 @@ impl std::fmt::Display for StopReason {
             StopReason::NodeReset { node, phase } => write!(
                 f,
                 "node {node}: boot-up (0x{:03X}) in phase {phase:?}: the node reset under the master and lost its configuration, or a second node answers for id {node}",
-                0x700 + u16::from(node)
+                cob::HEARTBEAT_BASE + u16::from(node)
             ),
             StopReason::NodeStateChanged { node, state } => write!(
                 f,
                 "node {node}: heartbeat 0x{:03X} reports {} (0x{state:02X}) after OPERATIONAL: the node left OPERATIONAL under the master, or a second node answers for id {node}",
-                0x700 + u16::from(node),
+                cob::HEARTBEAT_BASE + u16::from(node),
                 nmt_state_name(state)
             ),
             StopReason::ConfigMismatch {
@@ -472,13 +475,13 @@ impl std::fmt::Display for StopReason {
                 ConfigItem::HeartbeatTimeBase if plant == 0 => write!(
                     f,
                     "node {node}: time base differs: no heartbeat 0x{:03X} within the consumer timeout of target-rt's lockstep time while its TPDOs arrive every cycle (0x1017 = {} ms): the plant's clock runs slower than target-rt's (plant in realtime, or a longer lockstep period?); check --mode and --period-us of both, or for a real drive (heartbeats on its own clock) use --heartbeat-clock wall",
-                    0x700 + u16::from(node),
+                    cob::HEARTBEAT_BASE + u16::from(node),
                     target / 1000
                 ),
                 ConfigItem::HeartbeatTimeBase => write!(
                     f,
                     "node {node}: time base differs: heartbeat 0x{:03X} every {} us of target-rt's lockstep time, 0x1017 = {} us (the plant's clock runs {:.2}x target-rt's): check --mode and --period-us of both, or for a real drive (heartbeats on its own clock) use --heartbeat-clock wall",
-                    0x700 + u16::from(node),
+                    cob::HEARTBEAT_BASE + u16::from(node),
                     plant,
                     target,
                     f64::from(target) / f64::from(plant.max(1))

@@ -2,6 +2,7 @@
 
 use rig_canopen::nmt::NmtState;
 use rig_cia402::PowerState;
+use rig_profile::objects as obj;
 
 use super::bringup::{NodeNote, OBJ_PLANT_TIMING, TIMING_MODE_UNKNOWN};
 use super::node::EMCY_HISTORY;
@@ -165,7 +166,7 @@ impl Master {
                     NodeNote::Fallback(index) => format!(
                         "node {node}: no 0x{index:04X} ({}): the fallback ({}) is used",
                         scaling_object_name(index),
-                        if index == 0x6132 {
+                        if index == obj::AI_DECIMAL_DIGITS {
                             "0 decimal digits"
                         } else {
                             scaling_profile_key(index)

@@ -4,6 +4,7 @@
 use rig_can::{CanFrame, Outbox};
 use rig_canopen::nmt::NmtState;
 use rig_canopen::{classify, CobFunction};
+use rig_profile::objects as obj;
 use rig_profile::DriveTpdo1;
 
 use super::bringup::MAX_CONFIG_RESTARTS;
@@ -90,9 +91,9 @@ impl Master {
         }
         let k = self.monitor_cursor % (2 * drives);
         let (index, expected) = if k.is_multiple_of(2) {
-            (0x6072, u32::from(self.cfg.max_torque_permille))
+            (obj::MAX_TORQUE, u32::from(self.cfg.max_torque_permille))
         } else {
-            (0x6073, u32::from(self.cfg.max_current_permille))
+            (obj::MAX_CURRENT, u32::from(self.cfg.max_current_permille))
         };
         let Some(n) = self.drive_mut(k / 2) else {
             return;
