@@ -11,6 +11,7 @@ use rig_cia402::{
     ModeOfOperation, Motion, PowerState, QuickStopOption, Statusword, StopRamp,
 };
 use rig_physics::Measurements;
+use rig_profile::units;
 
 pub use crate::node::CommLoss;
 use crate::node::{NodeCore, NodeEvent};
@@ -824,23 +825,22 @@ impl DriveNode {
         self.comm_warning = false;
     }
 
-    // ---- unit conversions (rig_profile: 0x6075 = 1000 mA, 0x6076 = 100 mN·m) ----
+    // ---- unit conversions (rig_profile::units: 0x6075 = 1000 mA, 0x6076 = 100 mN·m) ----
 
-    fn rated_torque_nm() -> f64 {
-        f64::from(rig_profile::RATED_TORQUE_MNM) / 1000.0
-    }
     fn counts_per_rad(&self) -> f64 {
         f64::from(self.params.encoder_counts_per_rev.max(1)) / (2.0 * std::f64::consts::PI)
     }
     /// 0x6072 (per mille of rated torque) in N·m at the motor.
     fn max_torque_nm(&self) -> f64 {
-        f64::from(self.core.od.get_u16(0x6072, 0).unwrap_or(19_200)) / 1000.0
-            * Self::rated_torque_nm()
+        units::per_mille_to_si(
+            f64::from(self.core.od.get_u16(0x6072, 0).unwrap_or(19_200)),
+            rig_profile::RATED_TORQUE_MNM,
+        )
     }
     /// 0x6073 (per mille of rated current) in A.
     fn max_current_a(&self) -> f64 {
         let per_mille = f64::from(self.core.od.get_u16(0x6073, 0).unwrap_or(6000));
-        per_mille * f64::from(rig_profile::RATED_CURRENT_MA) / 1000.0 / 1000.0
+        units::per_mille_to_si(per_mille, rig_profile::RATED_CURRENT_MA)
     }
     fn joint_angle_rad(&self, counts: i32) -> f64 {
         f64::from(counts) / self.counts_per_rad() / self.params.gear_ratio.max(1e-9)
@@ -1107,13 +1107,11 @@ impl DriveNode {
         self.last_now_us = now_us;
         self.last_meas = *m;
         let counts = m.encoder_counts;
-        let ma = (m.current_measured_a * 1000.0 / f64::from(rig_profile::RATED_CURRENT_MA) * 1000.0)
-            .round()
-            .clamp(f64::from(i16::MIN), f64::from(i16::MAX)) as i16;
-        let torque_units = (m.current_measured_a * self.params.kt_nm_per_a * 1000.0 * 1000.0
-            / f64::from(rig_profile::RATED_TORQUE_MNM))
-        .round()
-        .clamp(f64::from(i16::MIN), f64::from(i16::MAX)) as i16;
+        let ma = units::si_to_per_mille(m.current_measured_a, rig_profile::RATED_CURRENT_MA);
+        let torque_units = units::si_to_per_mille(
+            m.current_measured_a * self.params.kt_nm_per_a,
+            rig_profile::RATED_TORQUE_MNM,
+        );
         let _ = self.core.od.set_i32(0x6064, 0, counts);
         let _ = self
             .core
@@ -1385,8 +1383,8 @@ impl DriveNode {
         match self.mode() {
             Some(ModeOfOperation::CyclicSyncTorque) => {
                 let raw = f64::from(self.core.od.get_i16(0x6071, 0).unwrap_or(0));
-                let mut target =
-                    (raw / 1000.0 * Self::rated_torque_nm()).clamp(-max_torque, max_torque);
+                let mut target = units::per_mille_to_si(raw, rig_profile::RATED_TORQUE_MNM)
+                    .clamp(-max_torque, max_torque);
                 if pushes_out(target) {
                     target = 0.0;
                     self.internal_limit = true;
@@ -1394,7 +1392,8 @@ impl DriveNode {
                 // 0x6087 torque slope, per mille of rated torque per second; 0 = no limit.
                 let slope = f64::from(self.core.od.get_u32(0x6087, 0).unwrap_or(0));
                 self.torque_demand_nm = if slope > 0.0 {
-                    let max_step = slope / 1000.0 * Self::rated_torque_nm() * dt;
+                    let max_step =
+                        units::per_mille_to_si(slope, rig_profile::RATED_TORQUE_MNM) * dt;
                     self.torque_demand_nm
                         + (target - self.torque_demand_nm).clamp(-max_step, max_step)
                 } else {

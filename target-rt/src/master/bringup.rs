@@ -440,7 +440,7 @@ impl Master {
                 u.gear_ratio = pair(n, obj::GEAR_RATIO);
                 u.feed_constant = pair(n, obj::FEED_CONSTANT);
                 let per_unit = if let Some(units) = dp.position_units_per_motor_rev {
-                    Some(2.0 * std::f64::consts::PI / units)
+                    Some(rig_profile::units::TAU / units)
                 } else if layout.position_internal {
                     motor_rad_per_unit(encoder, None, None)
                 } else {

@@ -17,9 +17,13 @@ use super::{ConfigItem, DriveUnits, LossKind, Master, Phase, StopReason};
 pub struct AxisFeedback {
     /// True when this cycle's TPDO arrived.
     pub fresh: bool,
+    /// 0x6041 statusword.
     pub statusword: u16,
+    /// Motor angle (rad) of the position fed back.
     pub motor_angle_rad: f64,
+    /// Motor current (A) of 0x6078.
     pub current_a: f64,
+    /// The position as fed back (position units).
     pub position_counts: i32,
     /// Cycles since the last fresh TPDO (0 when fresh).
     pub age_cycles: u32,

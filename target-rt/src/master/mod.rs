@@ -67,7 +67,48 @@ pub enum Phase {
     Stopped,
 }
 
-/// The CANopen master.
+/// The CANopen master of the rig: one per process, driving every node of the bus.
+///
+/// `Master` is a sans-I/O state machine: it owns no socket, no clock and no thread. The
+/// caller moves frames between it and the bus, tells it the time, and calls it once per
+/// cycle; everything it wants to send goes into the caller's [`Outbox`](rig_can::Outbox).
+/// Nothing allocates after [`Master::new`], so the cycle methods are RT-safe.
+///
+/// # Calling protocol
+///
+/// Every cycle, in this order (target-rt's `runner::run_loop` is the reference caller):
+///
+/// 1. With [`MasterConfig::heartbeat_wall_clock`], [`Master::set_wall_clock_us`].
+/// 2. Frames that arrived since the last cycle: [`Master::on_frame`] for each, inside
+///    [`Master::set_rx_late`]`(true)` ... `(false)` (a TPDO among them answers an earlier
+///    SYNC: counted as late, not used as feedback).
+/// 3. [`Master::begin_cycle`]: the RPDOs computed last cycle, SYNC (unless
+///    [`Master::set_sync_enabled`]`(false)`, for a lockstep bring-up), the master's heartbeat,
+///    then the NMT and SDO requests of bring-up. Send the outbox in order.
+/// 4. [`Master::on_frame`] for every frame received, sending what it queues, until
+///    [`Master::feedback_complete`] or the cycle's feedback deadline.
+/// 5. [`Master::end_cycle`]: missing feedback, heartbeat timeouts, the enable and stop
+///    sequences, the next controlwords. It closes the cycle ([`Master::cycle`] counts them).
+/// 6. The application, in [`Phase::Run`]: [`Master::axis_feedback`] and
+///    [`Master::sensor_force`] in, [`Master::set_motor_torque`] (or
+///    [`Master::set_command`] for CSP / CSV) out; the commands go out with the next
+///    `begin_cycle`. Outside the run phase the commands are zero (or hold position).
+///
+/// `now_us` is the cycle's time base, monotonic, the same for every call of one cycle
+/// (lockstep: one period per SYNC).
+///
+/// # Phases and stops
+///
+/// [`Master::phase`] goes `WaitBoot` (NMT reset sent, boot-ups awaited) -> `Configure` (the SDO
+/// steps of every node) -> `Enable` (NMT start sent, the CiA 402 enable sequence) -> `Run`,
+/// and from any of them to `Stopped`. Every stop, the master's own (a lost node, a fault, a
+/// failed bring-up) or the caller's ([`Master::stop`], [`Master::disable_now`]), goes through
+/// [`Master::stop`], which keeps the first [`StopReason`] only. A stop is controlled: quick
+/// stop, the wait until every drive is safe, then disable voltage. Keep calling the cycle until
+/// [`Master::stop_settled`]; then the drives cannot move under power any more, and the caller
+/// may leave. [`Master::stop_reason`] says why, [`Master::warnings`] and
+/// [`Master::drive_status`] what else was seen (they allocate: call them off the cycle).
+#[derive(Debug)]
 pub struct Master {
     cfg: MasterConfig,
     nodes: Vec<NodeLink>,

@@ -51,36 +51,58 @@ pub(super) fn nmt_state_name(state: u8) -> &'static str {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
 #[serde(rename_all = "snake_case", tag = "kind")]
 pub enum StopReason {
+    /// A node sent no boot-up within the boot timeout after the NMT reset.
     BootTimeout {
+        /// The first node without a boot-up.
         missing_node: u8,
     },
+    /// An SDO transfer of bring-up or a limit re-read failed (abort or timeout).
     SdoFailed {
+        /// The node id.
         node: u8,
+        /// Object index.
         index: u16,
+        /// Sub-index.
         sub: u8,
+        /// SDO abort code.
         abort_code: u32,
     },
+    /// 0x1000 names another device profile.
     WrongDeviceType {
+        /// The node id.
         node: u8,
+        /// 0x1000 as read.
         device_type: u32,
     },
+    /// A drive did not reach OPERATION ENABLED within the enable timeout.
     EnableTimeout {
+        /// The node id.
         node: u8,
     },
     /// A drive stayed in Fault through the bounded fault resets of the enable sequence.
     FaultPersists {
+        /// The node id.
         node: u8,
+        /// Fault resets sent.
         resets: u32,
+        /// The last EMCY code (0: none).
         emcy_code: u16,
     },
+    /// A drive's feedback TPDO stopped while running.
     FeedbackLost {
+        /// The node id.
         node: u8,
     },
+    /// A node's heartbeat timed out while running.
     HeartbeatLost {
+        /// The node id.
         node: u8,
     },
+    /// A drive left OPERATION ENABLED while running, or sent a fault-class EMCY.
     DriveFault {
+        /// The node id.
         node: u8,
+        /// The last EMCY code (0: none).
         emcy_code: u16,
     },
     /// The run's bound (cycles / duration) or a stop request (HTTP, library caller).
@@ -90,125 +112,181 @@ pub enum StopReason {
     ControllerFault,
     /// SIGINT / SIGTERM (the signal number).
     Signal {
+        /// The signal number.
         signal: i32,
     },
     /// A value written during bring-up read back differently.
     VerifyMismatch {
+        /// The node id.
         node: u8,
+        /// Object index.
         index: u16,
+        /// Sub-index.
         sub: u8,
+        /// The value written.
         written: u32,
+        /// The value read back.
         read: u32,
     },
     /// A limit (0x6072 / 0x6073) re-read while running no longer has the value written.
     LimitChanged {
+        /// The node id.
         node: u8,
+        /// Object index.
         index: u16,
+        /// The value configured.
         expected: u32,
+        /// The value read back.
         read: u32,
     },
     /// The cycle thread woke `late_us` after its deadline, beyond the budget.
     CycleStall {
+        /// How late (us).
         late_us: u64,
+        /// The budget (us).
         budget_us: u64,
     },
     /// `count` consecutive cycles overran their deadline.
     Overruns {
+        /// How many.
         count: u32,
     },
     /// An RPDO to one of the master's nodes that it did not send (its own are not echoed).
     ForeignRpdo {
+        /// The node id.
         node: u8,
+        /// The frame's COB-ID.
         cob_id: u16,
     },
     /// A SYNC (0x080) received: a second SYNC producer.
     ForeignSync {
+        /// The frame's COB-ID.
         cob_id: u16,
     },
     /// An NMT command (0x000) received: another NMT master.
     ForeignNmt {
+        /// The NMT command specifier.
         command: u8,
+        /// The node id.
         node: u8,
     },
     /// An SDO request (0x600 + n) to one of the master's nodes from another client.
     ForeignSdo {
+        /// The node id.
         node: u8,
+        /// The frame's COB-ID.
         cob_id: u16,
     },
     /// A second TPDO for one SYNC from one node: two devices answer for that node id.
     DuplicateTpdo {
+        /// The node id.
         node: u8,
+        /// The frame's COB-ID.
         cob_id: u16,
     },
     /// An SDO response while no request of the master was open: a second device answers.
     DuplicateSdoResponse {
+        /// The node id.
         node: u8,
+        /// The frame's COB-ID.
         cob_id: u16,
     },
     /// The master's own heartbeat id (0x700 + 0x7F) from someone else: a second master.
     ForeignMasterHeartbeat {
+        /// The frame's COB-ID.
         cob_id: u16,
     },
     /// A boot-up of a node after it was booted and configuration had begun: it reset under
     /// the master and lost its configuration (or a second node with its id booted).
     NodeReset {
+        /// The node id.
         node: u8,
+        /// The phase it came in.
         phase: Phase,
     },
     /// A node's heartbeat left OPERATIONAL after it had reported OPERATIONAL.
     NodeStateChanged {
+        /// The node id.
         node: u8,
+        /// The heartbeat's state byte.
         state: u8,
     },
     /// The plant and target-rt disagree on their timing (mode, lockstep period, time base).
     ConfigMismatch {
+        /// The node id.
         node: u8,
+        /// What differs.
         what: ConfigItem,
+        /// The plant's value.
         plant: u32,
+        /// target-rt's value.
         target: u32,
     },
     /// A feedback TPDO whose length is not that of its mapping.
     MalformedFeedback {
+        /// The node id.
         node: u8,
+        /// The frame's COB-ID.
         cob_id: u16,
+        /// Its length.
         len: u8,
+        /// The value configured.
         expected: u8,
     },
     /// No feedback TPDO at all for `cycles` cycles after NMT start.
     NoFeedback {
+        /// The node id.
         node: u8,
+        /// The frame's COB-ID.
         cob_id: u16,
+        /// Cycles waited.
         cycles: u32,
     },
     /// A scaling object is missing and the profile file gives no value for it.
     UnknownScaling {
+        /// The node id.
         node: u8,
+        /// Object index.
         index: u16,
+        /// Sub-index.
         sub: u8,
     },
     /// 0x6502 does not list the configured mode.
     ModeNotSupported {
+        /// The node id.
         node: u8,
+        /// The configured mode.
         mode: i8,
+        /// 0x6502 as read.
         supported: u32,
     },
     /// 0x6061 does not show the mode written to 0x6060.
     ModeNotAccepted {
+        /// The node id.
         node: u8,
+        /// The configured mode.
         mode: i8,
+        /// 0x6061 as read.
         display: i8,
     },
     /// A PDO mapping (written or read back) target-rt cannot use.
     BadMapping {
+        /// The node id.
         node: u8,
+        /// Object index.
         index: u16,
+        /// What differs.
         what: &'static str,
     },
     /// A CiA 404 channel's physical unit (0x6131) is not newton.
     WrongUnit {
+        /// The node id.
         node: u8,
+        /// Object index.
         index: u16,
+        /// Sub-index.
         sub: u8,
+        /// 0x6131 as read.
         unit: u32,
     },
 }

@@ -13,21 +13,28 @@ use super::{emcy_text, DriveUnits, IntruderCounts, LossKind, LostNode, Master, T
 /// One EMCY code as the report shows it.
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct EmcyEntry {
+    /// The EMCY error code.
     pub code: u16,
+    /// Its standard text.
     pub name: &'static str,
 }
 
 /// A drive's state as the report shows it.
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct DriveStatus {
+    /// The drive's node id.
     pub node: u8,
+    /// NMT state from its heartbeat (`unknown` before the first).
     pub nmt_state: String,
+    /// CiA 402 power state from its statusword (`unknown` before the first).
     pub power_state: String,
+    /// The last statusword received.
     pub statusword: Option<u16>,
     /// Cycles since any frame of this node was last received (None: never heard).
     pub age_cycles: Option<u64>,
     /// Cycles since its last fresh feedback TPDO.
     pub feedback_age_cycles: u32,
+    /// The last EMCY code received.
     pub last_emcy: Option<u16>,
     /// Standard text of `last_emcy`.
     pub last_emcy_name: Option<&'static str>,
@@ -35,6 +42,7 @@ pub struct DriveStatus {
     pub emcy: Vec<EmcyEntry>,
     /// How and when (cycle) the node was lost, if it was.
     pub lost: Option<LostNode>,
+    /// The units used for its feedback and commands.
     pub units: DriveUnits,
     /// The bring-up check of the plant's timing (0x2130).
     pub timing_check: TimingCheck,
@@ -47,12 +55,17 @@ pub struct DriveStatus {
 /// What the live view shows of a drive ([`Master::drive_live`]).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct DriveLive {
+    /// The drive's node id.
     pub node: u8,
+    /// NMT state from its heartbeat.
     pub nmt: Option<NmtState>,
+    /// The last statusword received.
     pub statusword: Option<u16>,
+    /// The last EMCY code received.
     pub last_emcy: Option<u16>,
     /// Error register of the last EMCY.
     pub error_register: Option<u8>,
+    /// How it was lost, if it was.
     pub lost: Option<LossKind>,
 }
 

@@ -14,7 +14,9 @@ use super::{emcy_is_fault, ConfigItem, IntruderAction, Master, Phase, StopReason
 /// How often one kind of foreign frame was seen, and the first one.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
 pub struct IntruderCount {
+    /// How many.
     pub count: u64,
+    /// COB-ID of the first one.
     pub first_cob_id: Option<u16>,
     /// Master cycle of the first one.
     pub first_cycle: Option<u64>,
@@ -33,12 +35,19 @@ impl IntruderCount {
 /// Foreign and duplicate traffic seen on the bus (the report's `intruders`).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
 pub struct IntruderCounts {
+    /// RPDOs to the master's nodes that it did not send.
     pub foreign_rpdo: IntruderCount,
+    /// SYNCs from another producer.
     pub foreign_sync: IntruderCount,
+    /// NMT commands from another master.
     pub foreign_nmt: IntruderCount,
+    /// SDO requests to the master's nodes from another client.
     pub foreign_sdo: IntruderCount,
+    /// TPDO1s beyond one per SYNC from one node.
     pub duplicate_tpdo: IntruderCount,
+    /// SDO responses without an open request of the master.
     pub duplicate_sdo_response: IntruderCount,
+    /// Heartbeats with the master's own node id.
     pub foreign_master_heartbeat: IntruderCount,
     /// Boot-ups while waiting for boot-up beyond one per node (after the NMT reset).
     pub duplicate_bootups: u64,
@@ -73,8 +82,11 @@ pub enum LossKind {
 /// A node found lost, and when (master cycle count).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
 pub struct LostNode {
+    /// The node id.
     pub node: u8,
+    /// What was lost.
     pub kind: LossKind,
+    /// Master cycle at which it was found lost.
     pub cycle: u64,
 }
 

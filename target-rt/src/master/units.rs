@@ -2,6 +2,8 @@
 //! conversions of its feedback and commands; the formulas are rig-profile's, shared with the
 //! plant.
 
+use rig_profile::units;
+
 /// Units a drive reported during configuration (or the profile file's fallbacks).
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
 pub struct DriveUnits {
@@ -30,7 +32,7 @@ impl Default for DriveUnits {
             motor_revolutions: 1,
             gear_ratio: None,
             feed_constant: None,
-            motor_rad_per_unit: 2.0 * std::f64::consts::PI / 10_000.0,
+            motor_rad_per_unit: units::TAU / 10_000.0,
         }
     }
 }
@@ -45,11 +47,10 @@ pub fn motor_rad_per_unit(
     gear: Option<(u32, u32)>,
     feed: Option<(u32, u32)>,
 ) -> Option<f64> {
-    let tau = 2.0 * std::f64::consts::PI;
     let ratio = |(a, b): (u32, u32)| (a > 0 && b > 0).then(|| f64::from(a) / f64::from(b));
     match (gear, feed) {
-        (Some(g), Some(f)) => Some(tau * ratio(g)? / ratio(f)?),
-        _ => encoder.and_then(ratio).map(|inc_per_rev| tau / inc_per_rev),
+        (Some(g), Some(f)) => Some(units::TAU * ratio(g)? / ratio(f)?),
+        _ => encoder.and_then(|(inc, rev)| units::motor_rad_per_increment(inc, rev)),
     }
 }
 
@@ -60,17 +61,15 @@ impl DriveUnits {
     }
     /// Motor current (A) of a 0x6078 value. RT-safe.
     pub fn current_a(&self, raw: i16) -> f64 {
-        f64::from(raw) * self.rated_current_ma as f64 / 1_000.0 / 1_000.0
+        units::per_mille_to_si(f64::from(raw), self.rated_current_ma)
     }
     /// 0x6071 value for a motor torque (N·m), saturated to i16. RT-safe.
     pub fn torque_raw(&self, motor_torque_nm: f64) -> i16 {
-        let per_unit = self.rated_torque_mnm.max(1) as f64 / 1_000.0 / 1_000.0;
-        let raw = (motor_torque_nm / per_unit).round();
-        raw.clamp(f64::from(i16::MIN), f64::from(i16::MAX)) as i16
+        units::si_to_per_mille(motor_torque_nm, self.rated_torque_mnm)
     }
     /// Motor torque (N·m) of a 0x6071 value. RT-safe.
     pub fn torque_nm(&self, raw: i16) -> f64 {
-        f64::from(raw) * self.rated_torque_mnm as f64 / 1_000.0 / 1_000.0
+        units::per_mille_to_si(f64::from(raw), self.rated_torque_mnm)
     }
     /// Position units of a motor angle (rad), rounded and saturated. RT-safe.
     pub fn motor_rad_to_units(&self, rad: f64) -> i32 {
