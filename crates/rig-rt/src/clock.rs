@@ -4,6 +4,8 @@
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 
+use crate::time::Nanos;
+
 /// A monotonic time source in nanoseconds with an absolute sleep.
 pub trait Clock: Send {
     /// Nanoseconds since an arbitrary fixed origin. RT-safe.
@@ -11,6 +13,15 @@ pub trait Clock: Send {
     /// Sleeps until `deadline_ns` on this clock's time line (returns at once if it has passed).
     /// RT-safe (a kernel sleep; no allocation).
     fn sleep_until(&self, deadline_ns: u64);
+
+    /// [`Clock::now_ns`] as [`Nanos`]. RT-safe.
+    fn now(&self) -> Nanos {
+        Nanos(self.now_ns())
+    }
+    /// [`Clock::sleep_until`] a [`Nanos`] deadline. RT-safe.
+    fn sleep_to(&self, deadline: Nanos) {
+        self.sleep_until(deadline.0);
+    }
 }
 
 /// `CLOCK_MONOTONIC` with `clock_nanosleep(TIMER_ABSTIME)`: no drift from relative sleeps.

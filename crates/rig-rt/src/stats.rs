@@ -12,12 +12,17 @@ const BUCKETS: usize = 100_000;
 /// Percentiles of a latency distribution, in microseconds.
 #[derive(Debug, Clone, Copy, Default, Serialize, PartialEq)]
 pub struct Percentiles {
+    /// The median.
     pub p50: f64,
+    /// The 99th percentile.
     pub p99: f64,
     /// The 99.9th percentile (one cycle in a thousand is later).
     pub p999: f64,
+    /// The exact maximum.
     pub max: f64,
+    /// The exact mean.
     pub mean: f64,
+    /// Values recorded.
     pub count: u64,
 }
 
@@ -28,6 +33,16 @@ pub struct LatencyHistogram {
     count: u64,
     sum_ns: u128,
     max_ns: u64,
+}
+
+impl std::fmt::Debug for LatencyHistogram {
+    // The buckets are too many to print.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("LatencyHistogram")
+            .field("count", &self.count)
+            .field("max_ns", &self.max_ns)
+            .finish_non_exhaustive()
+    }
 }
 
 impl Default for LatencyHistogram {
@@ -119,6 +134,16 @@ pub struct AtomicHistogram {
     count: AtomicU64,
     sum_ns: AtomicU64,
     max_ns: AtomicU64,
+}
+
+impl std::fmt::Debug for AtomicHistogram {
+    // The buckets are too many to print.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("AtomicHistogram")
+            .field("count", &self.count.load(Ordering::Relaxed))
+            .field("max_ns", &self.max_ns.load(Ordering::Relaxed))
+            .finish_non_exhaustive()
+    }
 }
 
 impl Default for AtomicHistogram {

@@ -3,11 +3,15 @@
 /// What real-time setup achieved; reported, never fatal (an unprivileged user still gets a run).
 #[derive(Debug, Clone, Default, serde::Serialize)]
 pub struct RtSetup {
+    /// The SCHED_FIFO priority in force, if it was granted.
     pub sched_fifo_priority: Option<i32>,
+    /// `mlockall` succeeded.
     pub memory_locked: bool,
+    /// The CPU the thread is pinned to, if pinning succeeded.
     pub cpu: Option<usize>,
     /// Bytes of the calling thread's stack touched in advance ([`prefault_stack`]).
     pub stack_prefaulted: usize,
+    /// What was refused, for the log and the report.
     pub notes: Vec<String>,
 }
 
