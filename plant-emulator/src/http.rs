@@ -14,9 +14,6 @@ use crate::runner::Mode;
 /// Default address of the plant's HTTP server.
 pub const DEFAULT_HTTP_ADDR: &str = "127.0.0.1:8702";
 
-/// Records the sample ring holds (about 4 s at 1 kHz).
-pub const SAMPLE_RING_RECORDS: usize = 4096;
-
 /// Per-axis truth signals published over HTTP, with units.
 pub const HTTP_AXIS_SIGNALS: [(&str, &str, &str); 9] = [
     ("theta", "rad", "true joint angle"),
@@ -90,10 +87,11 @@ pub fn summary(h: &AtomicHistogram) -> serde_json::Value {
 }
 
 /// Counters the bus loop publishes (relaxed atomic stores, RT-safe); read by the HTTP side.
-#[derive(Default)]
+#[derive(Debug, Default)]
 pub struct PlantTelemetry {
-    /// 0 starting, 1 running, 2 finished.
-    pub state: AtomicU8,
+    /// What every loop publishes: state, bus counters, send errors, parameters in force
+    /// (`params_applied_at` is the SYNC index from which they are in force).
+    pub common: rig_rt::LoopTelemetry,
     /// SYNCs handled (the truth capture's `sync` of the last one).
     pub syncs: AtomicU64,
     /// Frames received.
@@ -104,20 +102,6 @@ pub struct PlantTelemetry {
     pub physics_errors: AtomicU64,
     /// TPDOs dropped by the impairment.
     pub tpdo_dropped: AtomicU64,
-    /// Bus frames sent.
-    pub tx_frames: AtomicU64,
-    /// Bus frames received.
-    pub rx_frames: AtomicU64,
-    /// Bus frames rejected.
-    pub rx_rejected: AtomicU64,
-    /// Frames that could not be sent.
-    pub send_errors: AtomicU64,
-    /// Parameter version in force.
-    pub params_version: AtomicU64,
-    /// SYNC index from which it is in force.
-    pub params_sync: AtomicU64,
-    /// Snapshots the physics refused (in part).
-    pub params_apply_errors: AtomicU64,
     /// Time from receiving a SYNC to having sent its answers.
     pub sync_exec: AtomicHistogram,
     /// Per drive: NMT, CiA 402 state, error register, last EMCY, brake (packed words).
@@ -146,7 +130,7 @@ const POWER_STATES: [rig_cia402::PowerState; 8] = {
 
 /// One drive's status as two relaxed atomic words (the loop stores, HTTP loads; a reader may
 /// see the two words of different ticks, which /status tolerates).
-#[derive(Default)]
+#[derive(Debug, Default)]
 pub struct DriveTelemetry {
     // statusword 0..16, last EMCY 16..32, error register 32..40, NMT heartbeat byte 40..48,
     // power state index 48..52, brake 52, mode 53..61, valid 63.
@@ -202,15 +186,6 @@ impl DriveTelemetry {
 }
 
 impl PlantTelemetry {
-    /// Records that parameter `version` is in force from SYNC `sync`. RT-safe.
-    pub fn note_params_applied(&self, version: u64, sync: u64, ok: bool) {
-        self.params_version.store(version, Ordering::Relaxed);
-        self.params_sync.store(sync, Ordering::Relaxed);
-        if !ok {
-            self.params_apply_errors.fetch_add(1, Ordering::Relaxed);
-        }
-    }
-
     /// Publishes the emulator's and the bus's counters. RT-safe.
     pub fn publish(
         &self,
@@ -238,10 +213,7 @@ impl PlantTelemetry {
         self.physics_errors
             .store(es.physics_errors, Ordering::Relaxed);
         self.tpdo_dropped.store(es.tpdo_dropped, Ordering::Relaxed);
-        self.tx_frames.store(bus.tx_frames, Ordering::Relaxed);
-        self.rx_frames.store(bus.rx_frames, Ordering::Relaxed);
-        self.rx_rejected.store(bus.rx_rejected, Ordering::Relaxed);
-        self.send_errors.store(send_errors, Ordering::Relaxed);
+        self.common.publish_bus(bus, send_errors);
     }
 }
 
@@ -254,18 +226,23 @@ pub struct PlantControl {
     hub: CaptureHub,
 }
 
+impl std::fmt::Debug for PlantControl {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("PlantControl")
+            .field("mode", &self.mode)
+            .field("axes", &self.axes)
+            .finish_non_exhaustive()
+    }
+}
+
 impl ControlPlane for PlantControl {
     fn status(&self) -> serde_json::Value {
         use std::sync::atomic::Ordering::Relaxed;
         let t = &self.telemetry;
-        let state = match t.state.load(Relaxed) {
-            1 => "running",
-            2 => "finished",
-            _ => "starting",
-        };
+        let c = &t.common;
         json!({
             "process": "plant-emulator",
-            "state": state,
+            "state": c.state.get().as_str(),
             "mode": self.mode,
             "axes": self.axes,
             "syncs": t.syncs.load(Relaxed),
@@ -273,15 +250,15 @@ impl ControlPlane for PlantControl {
             "malformed_frames": t.malformed_frames.load(Relaxed),
             "physics_errors": t.physics_errors.load(Relaxed),
             "tpdo_dropped": t.tpdo_dropped.load(Relaxed),
-            "send_errors": t.send_errors.load(Relaxed),
-            "params_version": t.params_version.load(Relaxed),
-            "params_applied_sync": t.params_sync.load(Relaxed),
-            "params_apply_errors": t.params_apply_errors.load(Relaxed),
+            "send_errors": c.send_errors.load(Relaxed),
+            "params_version": c.params_version.load(Relaxed),
+            "params_applied_sync": c.params_applied_at.load(Relaxed),
+            "params_apply_errors": c.params_apply_errors.load(Relaxed),
             "sync_exec_us": summary(&t.sync_exec),
             "bus": {
-                "tx_frames": t.tx_frames.load(Relaxed),
-                "rx_frames": t.rx_frames.load(Relaxed),
-                "rx_rejected": t.rx_rejected.load(Relaxed),
+                "tx_frames": c.tx_frames.load(Relaxed),
+                "rx_frames": c.rx_frames.load(Relaxed),
+                "rx_rejected": c.rx_rejected.load(Relaxed),
             },
             "samples_dropped": self.hub.overflow_count(),
             "master_timeouts": t.master_timeouts.load(Relaxed),
@@ -319,14 +296,22 @@ impl ControlPlane for PlantControl {
             (
                 "send_errors_total",
                 "Frames that could not be sent.",
-                &t.send_errors,
+                &t.common.send_errors,
             ),
-            ("bus_tx_frames_total", "CAN frames sent.", &t.tx_frames),
-            ("bus_rx_frames_total", "CAN frames received.", &t.rx_frames),
+            (
+                "bus_tx_frames_total",
+                "CAN frames sent.",
+                &t.common.tx_frames,
+            ),
+            (
+                "bus_rx_frames_total",
+                "CAN frames received.",
+                &t.common.rx_frames,
+            ),
             (
                 "bus_rx_rejected_total",
                 "CAN frames rejected.",
-                &t.rx_rejected,
+                &t.common.rx_rejected,
             ),
         ] {
             let _ = write!(
@@ -367,24 +352,7 @@ impl ControlPlane for PlantControl {
     }
 }
 
-pub use rig_http::{HttpOptions, HttpServer, TOKEN_ENV};
-
-/// Builds [`HttpOptions`] from `--http` (`off`, `IP:PORT`, or [`DEFAULT_HTTP_ADDR`]) and
-/// `--http-token` (else [`TOKEN_ENV`]). `None` when disabled.
-pub fn options_from_cli(
-    http: Option<&str>,
-    token: Option<String>,
-    token_file: Option<&str>,
-    allow_hosts: &[String],
-) -> anyhow::Result<Option<HttpOptions>> {
-    Ok(HttpOptions::from_cli_full(
-        http,
-        token,
-        token_file,
-        allow_hosts,
-        DEFAULT_HTTP_ADDR,
-    )?)
-}
+pub use rig_http::{HttpArgs, HttpOptions, HttpServer, TOKEN_ENV};
 
 /// What the bus loop needs from the HTTP side.
 pub struct PlantLink {
@@ -398,6 +366,15 @@ pub struct PlantLink {
     pub telemetry: Arc<PlantTelemetry>,
 }
 
+impl std::fmt::Debug for PlantLink {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("PlantLink")
+            .field("applied_version", &self.cycle_end.applied_version())
+            .field("sink", &self.sink.is_some())
+            .finish_non_exhaustive()
+    }
+}
+
 /// Builds the parameter channel and capture hub and starts serving (unless binding the default
 /// address failed). Returns the server and the loop's side.
 pub fn start(
@@ -406,25 +383,28 @@ pub fn start(
     axis_names: &[&str],
     mode: Mode,
 ) -> anyhow::Result<(Option<HttpServer>, PlantLink)> {
-    let ch = rig_params::ParamChannel::new(initial);
     let telemetry = Arc::new(PlantTelemetry::default());
-    let signals = http_signals(axis_names);
-    let (hub, sink) = CaptureHub::new(signals.clone(), SAMPLE_RING_RECORDS);
-    let control = PlantControl {
-        telemetry: telemetry.clone(),
-        signals,
-        mode,
-        axes: axis_names.len(),
-        hub: hub.clone(),
-    };
-    let server = rig_http::serve(opts, control, ch.handle, hub, "plant-emulator")?;
+    let axes = axis_names.len();
+    let s = rig_http::cli::start(
+        opts,
+        initial,
+        http_signals(axis_names),
+        "plant-emulator",
+        |signals, hub| PlantControl {
+            telemetry: telemetry.clone(),
+            signals,
+            mode,
+            axes,
+            hub,
+        },
+    )?;
     let link = PlantLink {
-        cycle_end: ch.cycle_end,
-        current: ch.initial,
-        sink: server.is_some().then_some(sink),
+        cycle_end: s.cycle_end,
+        current: s.current,
+        sink: s.sink,
         telemetry,
     };
-    Ok((server, link))
+    Ok((s.server, link))
 }
 
 #[cfg(test)]
@@ -433,6 +413,17 @@ mod tests {
 
     #[test]
     fn options_and_signals() {
+        let options_from_cli =
+            |http: Option<&str>, token: Option<String>, file: Option<&str>, hosts: &[String]| {
+                HttpArgs {
+                    http: http.map(str::to_owned),
+                    http_token: token,
+                    http_token_file: file.map(str::to_owned),
+                    http_allow_host: hosts.to_vec(),
+                    ..HttpArgs::default()
+                }
+                .options(DEFAULT_HTTP_ADDR)
+            };
         std::env::remove_var(TOKEN_ENV);
         assert!(options_from_cli(Some("0.0.0.0:1"), None, None, &[]).is_err());
         assert!(options_from_cli(Some("nonsense"), None, None, &[]).is_err());

@@ -10,9 +10,10 @@ use clap::Parser;
 use plant_emulator::drive::{drive_od, DriveParams};
 use plant_emulator::emulator::Emulator;
 use plant_emulator::load_spec::{parse_load, LOAD_SPEC_FORMS};
-use plant_emulator::runner::{run_loop_with, truth_header, LoopConfig, Mode};
+use plant_emulator::runner::{run_loop, truth_header, LoopConfig, Mode};
 use rig_can::url::BusUrl;
 use rig_physics::{Rig, RigParams};
+use rig_rt::{CycleTiming, Micros};
 
 /// The emulated EULRR rig: CiA 402 drives and a force sensor on a CAN bus, with ground truth.
 #[derive(Parser, Debug)]
@@ -79,30 +80,8 @@ struct Cli {
     /// generated from rig-profile's layouts) to this file and exit.
     #[arg(long, value_name = "FILE")]
     write_dbc: Option<PathBuf>,
-    /// HTTP control plane address IP:PORT, or `off` [default: 127.0.0.1:8702; if that is taken,
-    /// the plant runs without HTTP].
-    #[arg(long, value_name = "ADDR|off")]
-    http: Option<String>,
-    /// Bearer token for HTTP writes (else --http-token-file, else $RIG_HTTP_TOKEN); required
-    /// for a non-loopback --http. Prefer the file: a token on the command line is visible in
-    /// the process list.
-    #[arg(long)]
-    http_token: Option<String>,
-    /// Read the HTTP bearer token from this file (first line).
-    #[arg(long, value_name = "PATH")]
-    http_token_file: Option<String>,
-    /// A Host name the HTTP server answers to besides localhost and IP addresses (repeat for
-    /// more), e.g. the machine's name on a lab network; other Host headers get 421.
-    #[arg(long, value_name = "NAME")]
-    http_allow_host: Vec<String>,
-    /// The other rig process's HTTP origin (e.g. http://127.0.0.1:8701): this page also plots
-    /// its stream, and pages from that origin may read (GET only) this server.
-    #[arg(long, value_name = "URL")]
-    http_peer: Option<String>,
-    /// Keep the HTTP server up this long after the run ends, so that the live view shows the
-    /// final status and the stop reason.
-    #[arg(long, value_name = "SECS", default_value_t = 0.0)]
-    http_linger_s: f64,
+    #[command(flatten)]
+    http: rig_http::HttpArgs,
     /// Print the online parameters as a markdown table and exit.
     #[arg(long)]
     print_params_md: bool,
@@ -196,17 +175,7 @@ fn real_main() -> Result<()> {
         print!("{}", plant_emulator::params::markdown());
         return Ok(());
     }
-    let http = plant_emulator::http::options_from_cli(
-        cli.http.as_deref(),
-        cli.http_token.clone(),
-        cli.http_token_file.as_deref(),
-        &cli.http_allow_host,
-    )?
-    .map(|h| {
-        h.with_linger_s(cli.http_linger_s)
-            .with_peer(cli.http_peer.as_deref())
-    })
-    .transpose()?;
+    let http = cli.http.options(plant_emulator::http::DEFAULT_HTTP_ADDR)?;
     let url: BusUrl = cli
         .bus
         .parse()
@@ -253,7 +222,8 @@ fn real_main() -> Result<()> {
     };
     emu.seed_impairments(cli.seed);
     if let Some(path) = &cli.faults {
-        let lockstep_period = (cli.mode == Mode::Lockstep).then_some(cli.period_us as f64 * 1e-6);
+        let lockstep_period =
+            (cli.mode == Mode::Lockstep).then_some(Micros(cli.period_us).as_secs_f64());
         let scenario = plant_emulator::faults::FaultScenario::from_file(path)
             .map_err(|e| anyhow::anyhow!("--faults {e}"))?;
         let n = scenario.entries.len();
@@ -288,8 +258,10 @@ fn real_main() -> Result<()> {
         None => None,
     };
     let cfg = LoopConfig {
-        mode: cli.mode,
-        period_s: cli.period_us as f64 * 1e-6,
+        timing: CycleTiming {
+            mode: cli.mode,
+            period: Micros(cli.period_us),
+        },
         idle_exit,
         master_timeout: (cli.master_timeout_ms > 0)
             .then(|| Duration::from_millis(cli.master_timeout_ms)),
@@ -322,7 +294,7 @@ fn real_main() -> Result<()> {
             eprintln!("plant-emulator: {note}");
         }
     }
-    let stats = run_loop_with(
+    let stats = run_loop(
         &mut bus,
         &mut emu,
         &cfg,

@@ -14,27 +14,20 @@
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
-use rig_can::{BusStats, CanBus, Outbox};
+use rig_can::{BusStats, CanBus};
 use rig_capture::CaptureSink;
+use rig_rt::cycle::{CycleTiming, FrameSender, LoopState};
 
 use crate::emulator::{Emulator, SyncTruth};
 use crate::http::PlantLink;
 
-/// Timing mode of the plant.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Mode {
-    /// Physics free-runs against the wall clock and samples on SYNC.
-    Realtime,
-    /// Each SYNC advances the physics by exactly one period.
-    Lockstep,
-}
+pub use rig_rt::cycle::Mode;
 
 /// Loop configuration.
 #[derive(Debug, Clone)]
 pub struct LoopConfig {
-    pub mode: Mode,
-    pub period_s: f64,
+    /// Mode and period (the servo tick; in lockstep the step per SYNC).
+    pub timing: CycleTiming,
     /// Exit after this long without any frame (wall time); `None` runs until stopped.
     pub idle_exit: Option<Duration>,
     /// Lockstep only: a master that sent a SYNC once and then none for this long (wall time)
@@ -144,27 +137,12 @@ fn truth_row(t: &SyncTruth, sync_event: bool, row: &mut [f64; TRUTH_ROW_MAX]) ->
 /// What the loop did.
 #[derive(Debug, Clone, Copy)]
 pub struct LoopStats {
+    /// The bus's counters at the end.
     pub bus: BusStats,
+    /// Frames not sent (refused by the bus or by a full outbox).
     pub send_errors: u64,
+    /// Wall time of the loop (s).
     pub wall_time_s: f64,
-}
-
-// One batch per call (one `sendmmsg` on the UDP bus); nothing to do for an empty outbox.
-fn send_all<B: CanBus + ?Sized>(bus: &mut B, out: &Outbox, errors: &mut u64) {
-    if !out.is_empty() {
-        *errors += bus.send_outbox(out);
-    }
-}
-
-/// Runs until `stop` or the idle time-out. The loop is RT-safe (no allocation).
-pub fn run_loop<B: CanBus + ?Sized>(
-    bus: &mut B,
-    emu: &mut Emulator,
-    cfg: &LoopConfig,
-    stop: &AtomicBool,
-    truth: Option<&mut CaptureSink>,
-) -> LoopStats {
-    run_loop_with(bus, emu, cfg, stop, truth, None)
 }
 
 // At a SYNC boundary, before the SYNC is handled: swap in a pending parameter snapshot. It is
@@ -177,15 +155,18 @@ fn apply_pending(link: &mut PlantLink, emu: &mut Emulator) {
         .apply_pending(&mut link.current, sync, emu.time_s())
     {
         let ok = emu.apply_params(&mut link.current).is_ok();
-        link.telemetry.note_params_applied(a.version, sync, ok);
+        link.telemetry
+            .common
+            .note_params_applied(a.version, sync, ok);
     }
 }
 
-/// [`run_loop`] with the HTTP side: online parameters swapped in at SYNC boundaries, every
-/// truth row pushed to the sample sink, counters published to the telemetry atomics. The
-/// loop stays RT-safe: lock-free rings and relaxed atomic stores only. Calls
+/// Runs until `stop` or the idle time-out, writing every truth row to `truth`. With the HTTP
+/// side (`link`): online parameters swapped in at SYNC boundaries, every truth row pushed to
+/// the sample sink, counters published to the telemetry atomics. The loop is RT-safe (no
+/// allocation; lock-free rings and relaxed atomic stores only). Calls
 /// [`rig_params::ParamsCycleEnd::start`] (not RT-safe) once before the loop.
-pub fn run_loop_with<B: CanBus + ?Sized>(
+pub fn run_loop<B: CanBus + ?Sized>(
     bus: &mut B,
     emu: &mut Emulator,
     cfg: &LoopConfig,
@@ -198,35 +179,37 @@ pub fn run_loop_with<B: CanBus + ?Sized>(
         let ok = emu.apply_params(&mut l.current).is_ok();
         let v = l.cycle_end.applied_version();
         l.telemetry
+            .common
             .note_params_applied(v, emu.stats().syncs + 1, ok);
-        l.telemetry.state.store(1, Ordering::Relaxed);
+        l.telemetry.common.state.set(LoopState::Running);
     }
     let mut http_row = [0.0f64; crate::http::MAX_HTTP_VALUES];
     let start = Instant::now();
-    let mut out = Outbox::default();
-    let mut send_errors = 0;
+    let mut tx = FrameSender::new();
     let mut row = [0.0f64; TRUTH_ROW_MAX];
     let mut last_rx = Instant::now();
-    let period = cfg.period_s.max(1e-5);
+    let mode = cfg.timing.mode;
+    // The emulator's time is f64 seconds (its API); the loop converts at that boundary.
+    let period_s = cfg.timing.period.as_secs_f64();
+    let period = period_s.max(1e-5);
     // Wall time of the last SYNC (lockstep master supervision).
     let mut last_sync_wall: Option<Instant> = None;
     // Lockstep after a master timeout: the plant free-runs on the wall clock from this plant
     // time / wall instant until a SYNC arrives.
     let mut free_run: Option<(f64, Instant)> = None;
     // The emulator's clock: lockstep the plant's time, realtime the wall clock since start.
-    let now_s = |emu: &Emulator, free_run: &Option<(f64, Instant)>| match (cfg.mode, free_run) {
+    let now_s = |emu: &Emulator, free_run: &Option<(f64, Instant)>| match (mode, free_run) {
         (Mode::Lockstep, None) => emu.time_s(),
         (Mode::Lockstep, Some((t0, w0))) => t0 + w0.elapsed().as_secs_f64(),
         (Mode::Realtime, _) => start.elapsed().as_secs_f64(),
     };
     emu.set_timing(
-        cfg.mode == Mode::Lockstep,
-        u32::try_from((cfg.period_s * 1e6).round() as u64).unwrap_or(u32::MAX),
+        cfg.timing.lockstep(),
+        u32::try_from(cfg.timing.period.get()).unwrap_or(u32::MAX),
     );
-    out.clear();
-    emu.boot((now_s(emu, &free_run) * 1e6) as u64, &mut out);
-    send_all(bus, &out, &mut send_errors);
-    let lockstep_period = (cfg.mode == Mode::Lockstep).then_some(cfg.period_s);
+    let boot_us = (now_s(emu, &free_run) * 1e6) as u64;
+    tx.send(bus, |out| emu.boot(boot_us, out));
+    let lockstep_period = cfg.timing.lockstep().then_some(period_s);
 
     let mut push_truth = |tr: &SyncTruth,
                           sync_event: bool,
@@ -245,7 +228,7 @@ pub fn run_loop_with<B: CanBus + ?Sized>(
 
     while !stop.load(Ordering::Relaxed) {
         // Wake for the next frame or the plant's next servo tick, whichever comes first.
-        let wait = if cfg.mode == Mode::Realtime || free_run.is_some() {
+        let wait = if mode == Mode::Realtime || free_run.is_some() {
             let ahead = emu.time_s() + period - now_s(emu, &free_run);
             Duration::from_secs_f64(ahead.clamp(0.0, 0.005))
         } else {
@@ -254,7 +237,7 @@ pub fn run_loop_with<B: CanBus + ?Sized>(
         // Realtime stall fault: the plant does not read the bus (frames queue in the
         // socket); its physics runs on by the servo ticks below. In lockstep the emulator
         // itself swallows the stall's SYNCs (deterministic).
-        let stalled_rt = cfg.mode == Mode::Realtime && emu.stalled();
+        let stalled_rt = mode == Mode::Realtime && emu.stalled();
         let rx = if stalled_rt {
             std::thread::sleep(wait);
             // The master is not seen while stalled: rows below are the plant's own.
@@ -266,7 +249,6 @@ pub fn run_loop_with<B: CanBus + ?Sized>(
         match rx {
             Ok(Some(rx)) => {
                 last_rx = Instant::now();
-                out.clear();
                 let is_sync = emu.is_sync(&rx.frame);
                 if is_sync {
                     last_sync_wall = Some(last_rx);
@@ -277,10 +259,10 @@ pub fn run_loop_with<B: CanBus + ?Sized>(
                     }
                 }
                 let t = now_s(emu, &free_run);
-                if let Some(tr) = emu.on_frame(&rx.frame, t, lockstep_period, &mut out) {
+                if let Some(tr) = emu.on_frame(&rx.frame, t, lockstep_period, tx.batch()) {
                     push_truth(tr, true, &mut truth, &mut link);
                 }
-                send_all(bus, &out, &mut send_errors);
+                tx.flush(bus);
                 if let Some(l) = link.as_deref() {
                     if is_sync {
                         l.telemetry
@@ -292,38 +274,34 @@ pub fn run_loop_with<B: CanBus + ?Sized>(
             Ok(None) => {}
             Err(_) => std::thread::sleep(Duration::from_millis(1)),
         }
-        if cfg.mode == Mode::Lockstep && free_run.is_none() {
+        if mode == Mode::Lockstep && free_run.is_none() {
             if let (Some(limit), Some(at)) = (cfg.master_timeout, last_sync_wall) {
                 if at.elapsed() > limit {
-                    out.clear();
-                    emu.on_master_silent(&mut out);
-                    send_all(bus, &out, &mut send_errors);
+                    tx.send(bus, |out| emu.on_master_silent(out));
                     free_run = Some((emu.time_s(), Instant::now()));
                     last_sync_wall = None;
                 }
             }
         }
-        if cfg.mode == Mode::Realtime || free_run.is_some() {
+        if mode == Mode::Realtime || free_run.is_some() {
             // The plant's own clock: whole servo ticks up to now. After a long stall of this
             // process the missed time is replayed (bounded) so the truth stays continuous.
             let now = now_s(emu, &free_run);
             let silent = last_sync_wall.is_none_or(|w| w.elapsed().as_secs_f64() > 2.0 * period);
             let mut ticks = 0u32;
             while emu.time_s() + period <= now && ticks < MAX_CATCH_UP_TICKS {
-                out.clear();
-                let tr = emu.servo_tick(period, &mut out);
+                let tr = emu.servo_tick(period, tx.batch());
                 if silent {
                     push_truth(tr, false, &mut truth, &mut link);
                 }
-                send_all(bus, &out, &mut send_errors);
+                tx.flush(bus);
                 ticks += 1;
             }
         }
-        out.clear();
-        emu.poll(now_s(emu, &free_run), &mut out);
-        send_all(bus, &out, &mut send_errors);
+        let t = now_s(emu, &free_run);
+        tx.send(bus, |out| emu.poll(t, out));
         if let Some(l) = link.as_deref() {
-            l.telemetry.publish(emu, &bus.stats(), send_errors);
+            l.telemetry.publish(emu, &bus.stats(), tx.send_errors());
         }
         if let Some(idle) = cfg.idle_exit {
             if last_rx.elapsed() > idle {
@@ -333,12 +311,12 @@ pub fn run_loop_with<B: CanBus + ?Sized>(
     }
     if let Some(l) = link {
         l.cycle_end.stop();
-        l.telemetry.publish(emu, &bus.stats(), send_errors);
-        l.telemetry.state.store(2, Ordering::Relaxed);
+        l.telemetry.publish(emu, &bus.stats(), tx.send_errors());
+        l.telemetry.common.state.set(LoopState::Finished);
     }
     LoopStats {
         bus: bus.stats(),
-        send_errors,
+        send_errors: tx.send_errors(),
         wall_time_s: start.elapsed().as_secs_f64(),
     }
 }

@@ -34,8 +34,10 @@ fn the_bus_loop_allocates_nothing() {
     let header = truth_header(&["x", "y"]);
     let (mut sink, writer) = rig_capture::start(&dir.join("truth.csv"), &header, 1 << 14).unwrap();
     let cfg = LoopConfig {
-        mode: Mode::Lockstep,
-        period_s: 1e-3,
+        timing: rig_rt::CycleTiming {
+            mode: Mode::Lockstep,
+            period: rig_rt::Micros(1000),
+        },
         idle_exit: Some(Duration::from_millis(400)),
         master_timeout: Some(Duration::from_millis(100)),
     };
@@ -72,7 +74,14 @@ fn the_bus_loop_allocates_nothing() {
         answers
     });
     alloc_count::arm();
-    let stats = run_loop(&mut plant_port, &mut emu, &cfg, &stop, Some(&mut sink));
+    let stats = run_loop(
+        &mut plant_port,
+        &mut emu,
+        &cfg,
+        &stop,
+        Some(&mut sink),
+        None,
+    );
     let counted = alloc_count::disarm();
     let answers = driver.join().unwrap();
     drop(sink);

@@ -412,6 +412,39 @@ pub struct ParamsLink {
     pub current: Box<TargetParams>,
 }
 
+impl std::fmt::Debug for ParamsLink {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("ParamsLink")
+            .field("applied_version", &self.cycle_end.applied_version())
+            .finish_non_exhaustive()
+    }
+}
+
+/// What a run wires the application to, fixed at construction ([`RigApp::wired`]); each
+/// slot may stay empty.
+#[derive(Default)]
+pub struct AppIo {
+    /// The CSV capture (`--capture`): one row per cycle.
+    pub capture: Option<CaptureSink>,
+    /// The online parameters: pending snapshots are swapped in at the start of each cycle.
+    pub params: Option<ParamsLink>,
+    /// The HTTP sample sink: each cycle pushes the [`http_signals`] values.
+    pub http: Option<rig_http::SampleSink>,
+    /// The published counters (applied parameter version and cycle).
+    pub telemetry: Option<Arc<CycleTelemetry>>,
+}
+
+impl std::fmt::Debug for AppIo {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("AppIo")
+            .field("capture", &self.capture.is_some())
+            .field("params", &self.params)
+            .field("http", &self.http.is_some())
+            .field("telemetry", &self.telemetry.is_some())
+            .finish()
+    }
+}
+
 struct AxisApp {
     velocity: VelocityFilter,
     estimator: ForceEstimator,
@@ -434,12 +467,10 @@ struct AxisApp {
 pub struct RigApp {
     params: AppParams,
     axes: Vec<AxisApp>,
-    capture: Option<CaptureSink>,
+    /// The outputs and inputs wired at construction.
+    io: AppIo,
     row: Vec<f64>,
     run_start: Option<u64>,
-    link: Option<ParamsLink>,
-    http: Option<rig_http::SampleSink>,
-    telemetry: Option<Arc<CycleTelemetry>>,
     params_version: u64,
     deadline_mono_s: f64,
     wake_latency_us: f64,
@@ -462,6 +493,18 @@ pub struct RigApp {
     controller_overruns: u32,
     /// Duration of every controller step.
     controller_step: rig_rt::stats::LatencyHistogram,
+}
+
+impl std::fmt::Debug for RigApp {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("RigApp")
+            .field("axes", &self.axes.len())
+            .field("controller", &self.controller.name())
+            .field("io", &self.io)
+            .field("run_start", &self.run_start)
+            .field("params_version", &self.params_version)
+            .finish_non_exhaustive()
+    }
 }
 
 /// Builds the estimator of one axis.
@@ -554,11 +597,11 @@ impl RigApp {
             row: Vec::with_capacity(7 + axes * AXIS_SIGNALS.len()),
             params,
             axes: list,
-            capture,
+            io: AppIo {
+                capture,
+                ..AppIo::default()
+            },
             run_start: None,
-            link: None,
-            http: None,
-            telemetry: None,
             params_version: 0,
             deadline_mono_s: 0.0,
             wake_latency_us: 0.0,
@@ -591,17 +634,41 @@ impl RigApp {
         &self.controller_step
     }
 
-    /// Connects the online parameters: from now on [`crate::runner::CycleApp::step`] swaps in
-    /// pending snapshots at the start of each cycle. Calls [`ParamsCycleEnd::start`] (not
-    /// RT-safe; call before the loop) and applies the snapshot in force.
-    /// A `controller` edited before the start (it is stopped-only) is built here.
-    pub fn attach_params(&mut self, mut link: ParamsLink) -> Result<(), AppError> {
+    /// Builds the application wired to `io` for a run: the capture, the HTTP sample sink, the
+    /// published counters and the online parameters. The parameter channel starts here
+    /// ([`ParamsCycleEnd::start`]: from now on stopped-only parameters are read-only) and its
+    /// snapshot in force is applied, so that [`RigApp::params`] is what the master is to be
+    /// configured from; a `controller` edited before (it is stopped-only) is built here.
+    /// Allocates; call before the cycle starts.
+    pub fn wired(
+        params: AppParams,
+        axes: usize,
+        controller: Box<dyn Controller>,
+        io: AppIo,
+    ) -> Result<Self, AppError> {
+        let AppIo {
+            capture,
+            params: link,
+            http,
+            telemetry,
+        } = io;
+        let mut app = Self::with_controller(params, axes, capture, controller)?;
+        app.io.http = http;
+        app.io.telemetry = telemetry;
+        if let Some(link) = link {
+            app.start_params(link)?;
+        }
+        Ok(app)
+    }
+
+    // Starts the parameter channel and applies the snapshot in force (see `wired`).
+    fn start_params(&mut self, mut link: ParamsLink) -> Result<(), AppError> {
         link.cycle_end.start(&mut link.current);
         self.params_version = link.cycle_end.applied_version();
         let before = self.params.controller;
         let r = self.apply_params(&link.current);
         let wanted = self.params.controller;
-        self.link = Some(link);
+        self.io.params = Some(link);
         r?;
         if wanted != before {
             if wanted == ControllerChoice::Fmu || before == ControllerChoice::Fmu {
@@ -622,28 +689,6 @@ impl RigApp {
             )?;
         }
         Ok(())
-    }
-
-    /// Marks the parameter channel stopped (later patches apply at once). RT-safe.
-    pub fn detach_params(&mut self) {
-        if let Some(l) = self.link.as_mut() {
-            l.cycle_end.stop();
-        }
-    }
-
-    /// Connects the HTTP sample sink: each cycle pushes the [`http_signals`] values.
-    pub fn attach_http(&mut self, sink: rig_http::SampleSink) {
-        self.http = Some(sink);
-    }
-
-    /// Connects the published counters (applied parameter version and cycle).
-    pub fn attach_telemetry(&mut self, t: Arc<CycleTelemetry>) {
-        self.telemetry = Some(t);
-    }
-
-    /// The parameter version in force.
-    pub fn params_version(&self) -> u64 {
-        self.params_version
     }
 
     /// Applies a parameter snapshot: gains, reference, friction model and compensation flags in
@@ -701,17 +746,18 @@ impl RigApp {
 
     // At the cycle boundary: swap in a pending snapshot and apply it. RT-safe.
     fn apply_pending(&mut self, cycle: u64, t_s: f64) {
-        let Some(mut link) = self.link.take() else {
+        // Out of `io` while `apply_params` borrows all of `self`; put back below.
+        let Some(mut link) = self.io.params.take() else {
             return;
         };
         if let Some(applied) = link.cycle_end.apply_pending(&mut link.current, cycle, t_s) {
             let ok = self.apply_params(&link.current).is_ok();
             self.params_version = applied.version;
-            if let Some(t) = self.telemetry.as_ref() {
-                t.note_params_applied(applied.version, cycle, ok);
+            if let Some(t) = self.io.telemetry.as_ref() {
+                t.common.note_params_applied(applied.version, cycle, ok);
             }
         }
-        self.link = Some(link);
+        self.io.params = Some(link);
     }
 
     /// The parameters in force.
@@ -738,19 +784,24 @@ impl RigApp {
             })
             .collect()
     }
-
-    /// Takes the capture sink back (to finish the writer).
-    pub fn take_capture(&mut self) -> Option<CaptureSink> {
-        self.capture.take()
-    }
-
-    /// Cycle index at which the run phase began.
-    pub fn run_start(&self) -> Option<u64> {
-        self.run_start
-    }
 }
 
 impl crate::runner::CycleApp for RigApp {
+    /// Ends what [`RigApp::wired`] connected: the parameter channel is marked stopped (later
+    /// patches apply at once), the capture and HTTP sinks are released so that their writers
+    /// can finish, a controller still running is stopped.
+    fn stop(&mut self, _master: &mut Master) {
+        if let Some(l) = self.io.params.as_mut() {
+            l.cycle_end.stop();
+        }
+        self.io.capture = None;
+        self.io.http = None;
+        if self.controller_running {
+            self.controller.stop();
+            self.controller_running = false;
+        }
+    }
+
     fn cycle_timing(&mut self, deadline_ns: u64, wake_latency_ns: u64) {
         self.deadline_mono_s = deadline_ns as f64 * 1e-9;
         self.wake_latency_us = wake_latency_ns as f64 * 1e-3;
@@ -976,7 +1027,7 @@ impl crate::runner::CycleApp for RigApp {
                 a.samples += 1;
             }
         }
-        if let Some(sink) = self.capture.as_mut() {
+        if let Some(sink) = self.io.capture.as_mut() {
             self.row.clear();
             self.row.push(cycle as f64);
             self.row.push(t_s);
@@ -993,7 +1044,7 @@ impl crate::runner::CycleApp for RigApp {
             }
             sink.push(&self.row);
         }
-        if let Some(sink) = self.http.as_mut() {
+        if let Some(sink) = self.io.http.as_mut() {
             // A fixed array: no allocation on the cycle.
             let mut vals = [0.0f64; MAX_HTTP_VALUES];
             vals[0] = if running { 1.0 } else { 0.0 };

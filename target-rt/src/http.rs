@@ -17,7 +17,7 @@ use crate::runner::{CycleTelemetry, Mode};
 pub const MAX_LIVE_DRIVES: usize = 4;
 
 /// Drive states and the stop reason as the cycle last published them (for `/status`).
-#[derive(Default)]
+#[derive(Debug, Default)]
 pub struct LiveStatus {
     // Per drive: node 0..8, NMT heartbeat byte 8..16 (valid 16), statusword 17..33 (valid
     // 33), last EMCY 34..50 (valid 50), its error register 51..59 (valid 59), lost 60..62
@@ -133,28 +133,7 @@ fn snake(s: &str) -> String {
 /// Default address of target-rt's HTTP server.
 pub const DEFAULT_HTTP_ADDR: &str = "127.0.0.1:8701";
 
-/// Records the capture ring holds (about 4 s at 1 kHz).
-pub const SAMPLE_RING_RECORDS: usize = 4096;
-
-pub use rig_http::{HttpOptions, HttpServer, TOKEN_ENV};
-
-/// Builds [`HttpOptions`] from the command line: `--http` (or [`DEFAULT_HTTP_ADDR`]),
-/// `--http-token` or [`TOKEN_ENV`]. `None` when disabled. Fails on a bad address, or on a
-/// non-loopback address without a token.
-pub fn options_from_cli(
-    http: Option<&str>,
-    token: Option<String>,
-    token_file: Option<&str>,
-    allow_hosts: &[String],
-) -> anyhow::Result<Option<HttpOptions>> {
-    Ok(HttpOptions::from_cli_full(
-        http,
-        token,
-        token_file,
-        allow_hosts,
-        DEFAULT_HTTP_ADDR,
-    )?)
-}
+pub use rig_http::{HttpArgs, HttpOptions, HttpServer, TOKEN_ENV};
 
 /// What `/status` and `/metrics` report, read from the cycle's atomics.
 pub struct TargetControl {
@@ -187,6 +166,16 @@ impl TargetControl {
     }
 }
 
+impl std::fmt::Debug for TargetControl {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("TargetControl")
+            .field("mode", &self.mode)
+            .field("period_us", &self.period_us)
+            .field("axes", &self.axes)
+            .finish_non_exhaustive()
+    }
+}
+
 fn percentiles_json(p: &rig_rt::stats::Percentiles) -> serde_json::Value {
     json!({"p50": p.p50, "p99": p.p99, "max": p.max, "mean": p.mean, "count": p.count})
 }
@@ -195,14 +184,10 @@ impl ControlPlane for TargetControl {
     fn status(&self) -> serde_json::Value {
         use std::sync::atomic::Ordering::Relaxed;
         let t = &self.telemetry;
-        let state = match t.cycle_state() {
-            crate::runner::CycleState::Starting => "starting",
-            crate::runner::CycleState::Running => "running",
-            crate::runner::CycleState::Finished => "finished",
-        };
+        let c = &t.common;
         json!({
             "process": "target-rt",
-            "state": state,
+            "state": c.state.get().as_str(),
             "phase": t.phase_name(),
             "mode": self.mode,
             "period_us": self.period_us,
@@ -212,16 +197,16 @@ impl ControlPlane for TargetControl {
             "overruns": t.overruns.load(Relaxed),
             "missed_feedback": t.missed_feedback.load(Relaxed),
             "late_feedback": t.late_feedback.load(Relaxed),
-            "send_errors": t.send_errors.load(Relaxed),
-            "params_version": t.params_version.load(Relaxed),
-            "params_applied_cycle": t.params_cycle.load(Relaxed),
-            "params_apply_errors": t.params_apply_errors.load(Relaxed),
+            "send_errors": c.send_errors.load(Relaxed),
+            "params_version": c.params_version.load(Relaxed),
+            "params_applied_cycle": c.params_applied_at.load(Relaxed),
+            "params_apply_errors": c.params_apply_errors.load(Relaxed),
             "exec_us": percentiles_json(&t.exec.percentiles()),
             "wake_latency_us": percentiles_json(&t.wake_latency.percentiles()),
             "bus": {
-                "tx_frames": t.tx_frames.load(Relaxed),
-                "rx_frames": t.rx_frames.load(Relaxed),
-                "rx_rejected": t.rx_rejected.load(Relaxed),
+                "tx_frames": c.tx_frames.load(Relaxed),
+                "rx_frames": c.rx_frames.load(Relaxed),
+                "rx_rejected": c.rx_rejected.load(Relaxed),
             },
             "samples_dropped": self.hub.overflow_count(),
             "drives": t.live.drives_json(),
@@ -285,22 +270,22 @@ impl ControlPlane for TargetControl {
         counter(
             "send_errors_total",
             "Frames that could not be sent.",
-            t.send_errors.load(Relaxed),
+            t.common.send_errors.load(Relaxed),
         );
         counter(
             "bus_tx_frames_total",
             "CAN frames sent.",
-            t.tx_frames.load(Relaxed),
+            t.common.tx_frames.load(Relaxed),
         );
         counter(
             "bus_rx_frames_total",
             "CAN frames received.",
-            t.rx_frames.load(Relaxed),
+            t.common.rx_frames.load(Relaxed),
         );
         counter(
             "bus_rx_rejected_total",
             "CAN frames rejected as undecodable or invalid.",
-            t.rx_rejected.load(Relaxed),
+            t.common.rx_rejected.load(Relaxed),
         );
         let _ = write!(
             s,
@@ -330,15 +315,24 @@ impl ControlPlane for TargetControl {
     }
 }
 
-/// Builds the parameter channel, capture hub and control plane for a run and starts serving.
-/// Returns the server (if any), the parameter channel's cycle side and the sample sink.
+/// target-rt's started control plane.
 pub struct TargetHttp {
     /// The server, if it is running.
     pub server: Option<HttpServer>,
     /// Cycle side of the parameter channel and its first snapshot.
     pub link: crate::app::ParamsLink,
-    /// Sample sink for the cycle.
+    /// Sample sink for the cycle (`None` without a server).
     pub sink: Option<rig_http::SampleSink>,
+}
+
+impl std::fmt::Debug for TargetHttp {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("TargetHttp")
+            .field("serving", &self.server.is_some())
+            .field("link", &self.link)
+            .field("sink", &self.sink.is_some())
+            .finish()
+    }
 }
 
 /// Starts target-rt's HTTP side for `initial` parameters: everything [`TargetHttp`] holds.
@@ -350,27 +344,21 @@ pub fn start(
     mode: Mode,
     period_us: u64,
 ) -> anyhow::Result<TargetHttp> {
-    let ch = rig_params::ParamChannel::new(initial);
-    let signals = crate::app::http_signals(axis_names);
-    let (hub, sink) = CaptureHub::new(signals.clone(), SAMPLE_RING_RECORDS);
-    let control = TargetControl::new(
-        telemetry,
-        signals,
-        mode,
-        period_us,
-        axis_names.len(),
-        hub.clone(),
-    );
-    let server = rig_http::serve(opts, control, ch.handle, hub, "target-rt")?;
-    let link = crate::app::ParamsLink {
-        cycle_end: ch.cycle_end,
-        current: ch.initial,
-    };
+    let axes = axis_names.len();
+    let s = rig_http::cli::start(
+        opts,
+        initial,
+        crate::app::http_signals(axis_names),
+        "target-rt",
+        |signals, hub| TargetControl::new(telemetry, signals, mode, period_us, axes, hub),
+    )?;
     Ok(TargetHttp {
-        // Without a server nobody drains the ring: do not push into it.
-        sink: server.is_some().then_some(sink),
-        server,
-        link,
+        server: s.server,
+        link: crate::app::ParamsLink {
+            cycle_end: s.cycle_end,
+            current: s.current,
+        },
+        sink: s.sink,
     })
 }
 
@@ -380,6 +368,17 @@ mod tests {
 
     #[test]
     fn non_loopback_needs_a_token() {
+        let options_from_cli =
+            |http: Option<&str>, token: Option<String>, file: Option<&str>, hosts: &[String]| {
+                HttpArgs {
+                    http: http.map(str::to_owned),
+                    http_token: token,
+                    http_token_file: file.map(str::to_owned),
+                    http_allow_host: hosts.to_vec(),
+                    ..HttpArgs::default()
+                }
+                .options(DEFAULT_HTTP_ADDR)
+            };
         std::env::remove_var(TOKEN_ENV);
         assert!(options_from_cli(Some("0.0.0.0:8701"), None, None, &[]).is_err());
         let o = options_from_cli(Some("0.0.0.0:8701"), Some("s3cret".into()), None, &[])
@@ -467,6 +466,7 @@ mod tests {
         use std::sync::atomic::Ordering::Relaxed;
         let t = Arc::new(CycleTelemetry::new());
         t.cycles.store(1234, Relaxed);
+        t.common.params_applied_at.store(77, Relaxed);
         t.phase.store(3, Relaxed);
         t.wake_latency.record(20_000);
         let sigs = crate::app::http_signals(&["x"]);
@@ -476,6 +476,7 @@ mod tests {
         assert_eq!(s["cycles"], 1234);
         assert_eq!(s["phase"], "run");
         assert_eq!(s["state"], "starting");
+        assert_eq!(s["params_applied_cycle"], 77);
         assert_eq!(s["wake_latency_us"]["max"], 20.0);
         let m = c.metrics_text();
         assert!(m.contains("target_rt_cycles_total 1234\n"), "{m}");

@@ -93,11 +93,13 @@ use std::sync::Arc;
 use anyhow::Context;
 use rig_can::url::BusUrl;
 
-use crate::app::{capture_header, AppParams, RigApp};
+use crate::app::{capture_header, AppIo, AppParams, RigApp};
 use crate::master::{Master, MasterConfig};
 use crate::report::{AxisTracking, BusReport, RunReport};
-use crate::runner::{run_loop_with, CycleTelemetry, LoopConfig, Mode};
+use crate::runner::{run_loop, CycleTelemetry, LoopConfig, Mode};
 use rig_rt::clock::SpinTailClock;
+use rig_rt::cycle::CycleTiming;
+use rig_rt::time::{Micros, Nanos};
 
 /// Everything one run needs.
 #[derive(Debug, Clone)]
@@ -291,9 +293,6 @@ fn run_with_stop<S: runner::StopFlag + Send + Sync + 'static>(
     let telemetry = telemetry.unwrap_or_else(|| Arc::new(CycleTelemetry::new()));
     let (controller, start_params) =
         build_controller(&opts).context("setting up the controller")?;
-    let mut app = RigApp::with_controller(start_params.clone(), opts.axes, sink, controller)
-        .context("building the estimators")?;
-    app.attach_telemetry(telemetry.clone());
     let served = match &http {
         Some(h) => Some(http::start(
             h,
@@ -305,25 +304,26 @@ fn run_with_stop<S: runner::StopFlag + Send + Sync + 'static>(
         )?),
         None => None,
     };
-    let (server, link) = match served {
-        Some(s) => {
-            if let Some(sink) = s.sink {
-                app.attach_http(sink);
-            }
-            (s.server, Some(s.link))
-        }
-        None => (None, None),
+    let (server, link, http_sink) = match served {
+        Some(s) => (s.server, Some(s.link), s.sink),
+        None => (None, None, None),
     };
     // Parameters edited before the cycle starts (stopped-only ones included) are in force
     // from the start: the master is configured from them.
-    let (feedback_loss_cycles, safety) = match link {
-        Some(l) => {
-            app.attach_params(l)
-                .context("applying the initial parameters")?;
-            (app.params().feedback_loss_cycles, app.params().safety)
-        }
-        None => (opts.params.feedback_loss_cycles, opts.params.safety),
-    };
+    let app = RigApp::wired(
+        start_params,
+        opts.axes,
+        controller,
+        AppIo {
+            capture: sink,
+            params: link,
+            http: http_sink,
+            telemetry: Some(telemetry.clone()),
+        },
+    )
+    .context("building the application (estimators, initial parameters)")?;
+    let feedback_loss_cycles = app.params().feedback_loss_cycles;
+    let safety = app.params().safety;
     let master_cfg = master_config(&opts, feedback_loss_cycles, &safety);
     let drives = master_cfg.drives.clone();
     let mut master = Master::new(master_cfg).context("configuring the CANopen master")?;
@@ -341,27 +341,27 @@ fn run_with_stop<S: runner::StopFlag + Send + Sync + 'static>(
     let handle = std::thread::Builder::new()
         .name("cycle".into())
         .spawn(move || {
+            let mut app = app;
             let rt = rig_rt::setup_current_thread(prio, prio.is_some(), cpu);
-            let stats = run_loop_with(
+            let stats = run_loop(
                 &mut bus,
                 &*clock,
                 &mut master,
                 &mut app,
                 &loop_cfg,
                 &*stop,
-                Some(&*telemetry),
+                &telemetry,
             );
-            app.detach_params();
             (stats, master, app, bus.describe(), rt)
         })
         .context("starting the cycle thread")?;
-    let (stats, master, mut app, bus_desc, rt) = handle
+    let (stats, master, app, bus_desc, rt) = handle
         .join()
         .map_err(|_| anyhow::anyhow!("the cycle thread panicked"))?;
     if let Some(s) = server {
         s.shutdown();
     }
-    drop(app.take_capture());
+    // The application's stop released the capture sink: the writer can finish.
     let capture = match writer {
         Some(w) => Some(w.finish().context("finishing the capture")?),
         None => None,
@@ -408,8 +408,9 @@ fn run_with_stop<S: runner::StopFlag + Send + Sync + 'static>(
         _ => None,
     }
     .map(|()| {
-        let window_ns = (opts.period_us as f64 * 1e3 * feedback_window) as u64;
-        if stats.wake_latency_before_stop_ns > window_ns {
+        let window =
+            Nanos((Micros(opts.period_us).to_nanos().get() as f64 * feedback_window) as u64);
+        if stats.wake_latency_before_stop > window {
             report::AbnormalCause::HostStalled
         } else {
             report::AbnormalCause::PlantSilent
@@ -426,7 +427,7 @@ fn run_with_stop<S: runner::StopFlag + Send + Sync + 'static>(
         max_feedback_loss_rate: safety.max_feedback_loss_rate,
         lost_nodes: master.lost_nodes(),
         abnormal_cause,
-        wake_latency_before_stop_us: stats.wake_latency_before_stop_ns as f64 * 1e-3,
+        wake_latency_before_stop_us: stats.wake_latency_before_stop.as_micros_f64(),
         quick_stop_cycles,
         quick_stop_timed_out,
         cycles_after_stop: stats.cycles_after_stop,
@@ -531,8 +532,10 @@ pub fn master_config(
 /// The cycle loop's configuration for a run with `opts`, as [`run`] builds it.
 pub fn loop_config(opts: &RunOptions, safety: &app::SafetyParams) -> LoopConfig {
     LoopConfig {
-        mode: opts.mode,
-        period_us: opts.period_us,
+        timing: CycleTiming {
+            mode: opts.mode,
+            period: Micros(opts.period_us),
+        },
         max_cycles: opts.max_cycles,
         stall_budget_periods: safety.stall_budget_periods,
         max_consecutive_overruns: safety.max_consecutive_overruns,

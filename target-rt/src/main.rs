@@ -60,30 +60,8 @@ struct Cli {
     /// Friction + gravity model (JSON) for the reaction torque observer.
     #[arg(long)]
     friction_model: Option<PathBuf>,
-    /// HTTP control plane address IP:PORT, or `off` [default: 127.0.0.1:8701; if that is taken,
-    /// the run goes on without HTTP].
-    #[arg(long, value_name = "ADDR|off")]
-    http: Option<String>,
-    /// Bearer token for HTTP writes (else --http-token-file, else $RIG_HTTP_TOKEN); required
-    /// for a non-loopback --http. Prefer the file: a token on the command line is visible in
-    /// the process list.
-    #[arg(long)]
-    http_token: Option<String>,
-    /// Read the HTTP bearer token from this file (first line).
-    #[arg(long, value_name = "PATH")]
-    http_token_file: Option<String>,
-    /// A Host name the HTTP server answers to besides localhost and IP addresses (repeat for
-    /// more), e.g. the machine's name on a lab network; other Host headers get 421.
-    #[arg(long, value_name = "NAME")]
-    http_allow_host: Vec<String>,
-    /// The other rig process's HTTP origin (e.g. http://127.0.0.1:8701): this page also plots
-    /// its stream, and pages from that origin may read (GET only) this server.
-    #[arg(long, value_name = "URL")]
-    http_peer: Option<String>,
-    /// Keep the HTTP server up this long after the run ends, so that the live view shows the
-    /// final status and the stop reason.
-    #[arg(long, value_name = "SECS", default_value_t = 0.0)]
-    http_linger_s: f64,
+    #[command(flatten)]
+    http: rig_http::HttpArgs,
     /// Print the online parameters as a markdown table and exit.
     #[arg(long)]
     print_params_md: bool,
@@ -609,17 +587,7 @@ fn real_main() -> Result<i32> {
         print!("{}", target_rt::params::markdown());
         return Ok(0);
     }
-    let http = target_rt::http::options_from_cli(
-        cli.http.as_deref(),
-        cli.http_token.clone(),
-        cli.http_token_file.as_deref(),
-        &cli.http_allow_host,
-    )?
-    .map(|h| {
-        h.with_linger_s(cli.http_linger_s)
-            .with_peer(cli.http_peer.as_deref())
-    })
-    .transpose()?;
+    let http = cli.http.options(target_rt::http::DEFAULT_HTTP_ADDR)?;
     let url: BusUrl = cli
         .bus
         .parse()

@@ -12,25 +12,18 @@ use std::time::Duration;
 use rig_can::{BusStats, CanBus};
 
 use crate::master::{Master, Phase, StopReason};
-use rig_can::Outbox;
 use rig_rt::clock::Clock;
+use rig_rt::cycle::{CycleTiming, FrameSender, LoopState, LoopTelemetry};
 use rig_rt::stats::LatencyHistogram;
+use rig_rt::time::{Micros, Nanos};
 
-/// Timing mode of the loop.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Mode {
-    /// Paced by absolute deadlines on the monotonic clock.
-    Realtime,
-    /// Unpaced; one plant period per SYNC (the plant must run `--mode lockstep` too).
-    Lockstep,
-}
+pub use rig_rt::cycle::Mode;
 
 /// Bounds and timing of a run.
 #[derive(Debug, Clone)]
 pub struct LoopConfig {
-    pub mode: Mode,
-    pub period_us: u64,
+    /// Mode and SYNC period.
+    pub timing: CycleTiming,
     /// Stop after this many SYNC cycles.
     pub max_cycles: Option<u64>,
     /// Feedback must arrive within this fraction of the period after SYNC (realtime).
@@ -51,15 +44,14 @@ impl LoopConfig {
     /// Most cycles the loop runs after a stop: the master's quick stop bound (0.5 s) plus
     /// twice the wind-down, at least 100.
     pub fn quick_stop_cycles_cap(&self) -> u64 {
-        500_000 / self.period_us.max(1) + 2 * u64::from(self.wind_down_cycles) + 100
+        500_000 / self.timing.period.get().max(1) + 2 * u64::from(self.wind_down_cycles) + 100
     }
 }
 
 impl Default for LoopConfig {
     fn default() -> Self {
         Self {
-            mode: Mode::Realtime,
-            period_us: 1000,
+            timing: CycleTiming::default(),
             max_cycles: Some(2000),
             feedback_window: 0.8,
             lockstep_feedback_timeout: Duration::from_millis(500),
@@ -73,31 +65,48 @@ impl Default for LoopConfig {
     }
 }
 
-/// The application that runs inside each SYNC cycle after the feedback arrived.
+/// The application that runs inside each SYNC cycle after the feedback arrived, with a
+/// lifecycle: wired at construction, [`CycleApp::start`] on the cycle thread before the first
+/// cycle, [`CycleApp::step`] every SYNC cycle, [`CycleApp::stop`] after the last one.
 pub trait CycleApp {
+    /// Before the first cycle, on the cycle thread. Not on the cycle path: may allocate.
+    fn start(&mut self, _master: &mut Master) {}
+
+    /// This cycle's timing, just before [`CycleApp::step`]: the deadline on the monotonic
+    /// clock and how late the thread woke, in ns (both 0 in lockstep, which has no deadlines,
+    /// so that lockstep captures stay deterministic). RT-safe.
+    fn cycle_timing(&mut self, _deadline_ns: u64, _wake_latency_ns: u64) {}
+
     /// One control step at cycle `cycle` (time `t_s = cycle * period`). Must be RT-safe.
     fn step(&mut self, cycle: u64, t_s: f64, master: &mut Master);
 
-    /// This cycle's timing, just before [`CycleApp::step`]: the deadline on the monotonic
-    /// clock and how late the thread woke (both 0 in lockstep, which has no deadlines, so that
-    /// lockstep captures stay deterministic). RT-safe.
-    fn cycle_timing(&mut self, _deadline_ns: u64, _wake_latency_ns: u64) {}
+    /// After the last cycle, on the cycle thread: release what was wired in. Not on the cycle
+    /// path.
+    fn stop(&mut self, _master: &mut Master) {}
 }
 
 /// Statistics of a finished loop.
+#[derive(Debug)]
 pub struct LoopStats {
+    /// SYNC cycles run (the capture's rows).
     pub cycles: u64,
+    /// Of those, cycles in the run phase.
     pub run_cycles: u64,
+    /// Realtime deadline overruns.
     pub overruns: u64,
+    /// Frames not sent (refused by the bus or by a full outbox).
     pub send_errors: u64,
+    /// Execution time of each loop pass (wake to done).
     pub exec: LatencyHistogram,
+    /// Realtime wake-up latency (actual wake minus deadline).
     pub wake_latency: LatencyHistogram,
+    /// The bus's counters at the end.
     pub bus: BusStats,
+    /// Wall time of the whole loop (s).
     pub wall_time_s: f64,
-    pub outbox_overflow: u64,
-    /// Largest wake latency (ns) over the last [`RECENT_WAKES`] cycles before the master
-    /// stopped (realtime; 0 in lockstep): tells a host stall from a silent plant.
-    pub wake_latency_before_stop_ns: u64,
+    /// Largest wake latency over the last [`RECENT_WAKES`] cycles before the master stopped
+    /// (realtime; 0 in lockstep): tells a host stall from a silent plant.
+    pub wake_latency_before_stop: Nanos,
     /// Cycles from the stop to the end of the loop.
     pub cycles_after_stop: u64,
     /// SYNC sent to the cycle's feedback complete (the plant's answer as the master sees
@@ -111,6 +120,28 @@ pub struct LoopStats {
     /// Wall time from the first SYNC cycle to the end of the loop (lockstep: without the
     /// bring-up), for cycles per second and the rig-time / wall-time ratio.
     pub sync_wall_time_s: f64,
+}
+
+impl LoopStats {
+    /// Zeroed statistics (allocates the histograms: before the loop).
+    fn new() -> Self {
+        Self {
+            cycles: 0,
+            run_cycles: 0,
+            overruns: 0,
+            send_errors: 0,
+            exec: LatencyHistogram::new(),
+            wake_latency: LatencyHistogram::new(),
+            bus: BusStats::default(),
+            wall_time_s: 0.0,
+            wake_latency_before_stop: Nanos::ZERO,
+            cycles_after_stop: 0,
+            feedback_latency: LatencyHistogram::new(),
+            feedback_on_time_cycles: 0,
+            feedback_run_cycles: 0,
+            sync_wall_time_s: 0.0,
+        }
+    }
 }
 
 /// Cycles of wake latency kept to judge an abnormal end.
@@ -136,32 +167,15 @@ impl StopFlag for std::sync::atomic::AtomicBool {
     }
 }
 
-// One batch per call (one `sendmmsg` on the UDP bus); nothing to do for an empty outbox.
-fn send_all<B: CanBus>(bus: &mut B, out: &Outbox, errors: &mut u64) {
-    if !out.is_empty() {
-        *errors += bus.send_outbox(out);
-    }
-}
-
-pub use rig_rt::stats::{AtomicHistogram, ATOMIC_HISTOGRAM_BUCKETS};
-
-/// Where the cycle thread is, as published in [`CycleTelemetry::state`].
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum CycleState {
-    /// Not started yet.
-    Starting = 0,
-    /// In the loop.
-    Running = 1,
-    /// The loop ended.
-    Finished = 2,
-}
+pub use rig_rt::stats::AtomicHistogram;
 
 /// Counters the cycle publishes for `/status` and `/metrics`: atomics written by the cycle
 /// (relaxed stores, RT-safe), read by the HTTP side.
-#[derive(Default)]
+#[derive(Debug, Default)]
 pub struct CycleTelemetry {
-    /// [`CycleState`] as u8.
-    pub state: AtomicU8,
+    /// What every loop publishes: state, bus counters, send errors, parameters in force
+    /// (`params_applied_at` is a cycle).
+    pub common: LoopTelemetry,
     /// Master [`Phase`] as u8 (0 wait_boot, 1 configure, 2 enable, 3 run, 4 stopped).
     pub phase: AtomicU8,
     /// Cycles counted (as in the capture's `cycle` column + 1).
@@ -174,20 +188,6 @@ pub struct CycleTelemetry {
     pub missed_feedback: AtomicU64,
     /// Feedback TPDOs that arrived before the next SYNC was sent, answering an earlier one.
     pub late_feedback: AtomicU64,
-    /// Frames that could not be sent.
-    pub send_errors: AtomicU64,
-    /// Bus frames sent.
-    pub tx_frames: AtomicU64,
-    /// Bus frames received.
-    pub rx_frames: AtomicU64,
-    /// Bus frames rejected (undecodable or invalid).
-    pub rx_rejected: AtomicU64,
-    /// Parameter version in force.
-    pub params_version: AtomicU64,
-    /// Cycle at which that version took effect.
-    pub params_cycle: AtomicU64,
-    /// Snapshots the application could not apply.
-    pub params_apply_errors: AtomicU64,
     /// Wake-up latency (realtime): actual wake minus deadline.
     pub wake_latency: AtomicHistogram,
     /// Execution time of one cycle (wake to done).
@@ -202,24 +202,6 @@ impl CycleTelemetry {
         Self::default()
     }
 
-    /// Records that parameter `version` took effect at `cycle`. RT-safe.
-    pub fn note_params_applied(&self, version: u64, cycle: u64, ok: bool) {
-        self.params_version.store(version, Ordering::Relaxed);
-        self.params_cycle.store(cycle, Ordering::Relaxed);
-        if !ok {
-            self.params_apply_errors.fetch_add(1, Ordering::Relaxed);
-        }
-    }
-
-    /// The published cycle state.
-    pub fn cycle_state(&self) -> CycleState {
-        match self.state.load(Ordering::Relaxed) {
-            1 => CycleState::Running,
-            2 => CycleState::Finished,
-            _ => CycleState::Starting,
-        }
-    }
-
     /// The published master phase name (`wait_boot`, ..., `stopped`).
     pub fn phase_name(&self) -> &'static str {
         match self.phase.load(Ordering::Relaxed) {
@@ -232,7 +214,7 @@ impl CycleTelemetry {
     }
 
     // Once per cycle. RT-safe: relaxed stores only.
-    fn publish(&self, stats: &LoopStats, master: &Master, bus: BusStats) {
+    fn publish(&self, stats: &LoopStats, master: &Master, bus: &BusStats) {
         let phase = match master.phase() {
             Phase::WaitBoot => 0,
             Phase::Configure => 1,
@@ -244,20 +226,28 @@ impl CycleTelemetry {
         self.cycles.store(stats.cycles, Ordering::Relaxed);
         self.run_cycles.store(stats.run_cycles, Ordering::Relaxed);
         self.overruns.store(stats.overruns, Ordering::Relaxed);
-        self.send_errors.store(stats.send_errors, Ordering::Relaxed);
         self.missed_feedback
             .store(master.missed_feedback(), Ordering::Relaxed);
         self.late_feedback
             .store(master.late_feedback(), Ordering::Relaxed);
-        self.tx_frames.store(bus.tx_frames, Ordering::Relaxed);
-        self.rx_frames.store(bus.rx_frames, Ordering::Relaxed);
-        self.rx_rejected.store(bus.rx_rejected, Ordering::Relaxed);
+        self.common.publish_bus(bus, stats.send_errors);
         self.live.publish(master);
     }
 }
 
-/// Runs the cycle loop until the cycle bound, a stop request, or the master stopping.
-/// Allocates only before the loop starts; the loop itself is RT-safe.
+// Every frame waiting in the socket, handed to the master (answers sent at once), without
+// blocking. RT-safe.
+fn drain<B: CanBus>(bus: &mut B, master: &mut Master, now: Micros, tx: &mut FrameSender) {
+    while let Ok(Some(rx)) = bus.try_recv() {
+        tx.send(bus, |out| master.on_frame(&rx.frame, now.get(), out));
+    }
+}
+
+/// Runs the cycle loop until the cycle bound, a stop request, or the master stopping, and
+/// publishes its counters and latencies to `telemetry` every cycle. Calls the application's
+/// [`CycleApp::start`] before the first cycle and [`CycleApp::stop`] after the last.
+/// Allocates only before the loop starts; the loop itself is RT-safe (relaxed atomic stores
+/// for the telemetry).
 pub fn run_loop<B: CanBus, C: Clock, A: CycleApp, S: StopFlag + ?Sized>(
     bus: &mut B,
     clock: &C,
@@ -265,142 +255,100 @@ pub fn run_loop<B: CanBus, C: Clock, A: CycleApp, S: StopFlag + ?Sized>(
     app: &mut A,
     cfg: &LoopConfig,
     stop: &S,
+    telemetry: &CycleTelemetry,
 ) -> LoopStats {
-    run_loop_with(bus, clock, master, app, cfg, stop, None)
-}
-
-/// [`run_loop`] that also publishes its counters and latencies to `telemetry` every cycle
-/// (relaxed atomic stores: still RT-safe).
-pub fn run_loop_with<B: CanBus, C: Clock, A: CycleApp, S: StopFlag + ?Sized>(
-    bus: &mut B,
-    clock: &C,
-    master: &mut Master,
-    app: &mut A,
-    cfg: &LoopConfig,
-    stop: &S,
-    telemetry: Option<&CycleTelemetry>,
-) -> LoopStats {
-    if let Some(t) = telemetry {
-        t.state.store(CycleState::Running as u8, Ordering::Relaxed);
-    }
-    let mut stats = LoopStats {
-        cycles: 0,
-        run_cycles: 0,
-        overruns: 0,
-        send_errors: 0,
-        exec: LatencyHistogram::new(),
-        wake_latency: LatencyHistogram::new(),
-        bus: BusStats::default(),
-        wall_time_s: 0.0,
-        outbox_overflow: 0,
-        wake_latency_before_stop_ns: 0,
-        cycles_after_stop: 0,
-        feedback_latency: LatencyHistogram::new(),
-        feedback_on_time_cycles: 0,
-        feedback_run_cycles: 0,
-        sync_wall_time_s: 0.0,
-    };
-    let mut first_sync_ns: Option<u64> = None;
-    let mut recent_wakes = [0u64; RECENT_WAKES];
+    app.start(master);
+    telemetry.common.state.set(LoopState::Running);
+    let mut stats = LoopStats::new();
+    let mut first_sync: Option<Nanos> = None;
+    let mut recent_wakes = [Nanos::ZERO; RECENT_WAKES];
     let mut consecutive_overruns = 0u32;
     let mut was_stopped = false;
     let mut settled_cycles = 0u32;
     // Hard bound on the stop sequence (the master bounds its quick stop wait itself).
     let stop_cycle_cap = cfg.quick_stop_cycles_cap();
-    let period_ns = cfg.period_us.max(1) * 1_000;
-    let mut out = Outbox::default();
-    let start_ns = clock.now_ns();
+    let period = cfg.timing.period;
+    let period_ns = period.max(Micros(1)).to_nanos();
+    let lockstep = cfg.timing.lockstep();
+    let mut tx = FrameSender::new();
+    let start = clock.now();
     // Lockstep keeps bring-up on wall time, then counts cycles from its end.
-    let mut lockstep_base_us = 0u64;
-    let mut deadline_ns = start_ns;
+    let mut lockstep_base = Micros::ZERO;
+    let mut deadline = start;
     let mut k: u64 = 0;
 
     loop {
         let bringup = matches!(master.phase(), Phase::WaitBoot | Phase::Configure);
-        let lockstep_bringup = cfg.mode == Mode::Lockstep && bringup;
-        let wake_ns;
-        let now_us;
-        match cfg.mode {
-            Mode::Realtime => {
-                clock.sleep_until(deadline_ns);
-                wake_ns = clock.now_ns();
-                let late = wake_ns.saturating_sub(deadline_ns);
-                stats.wake_latency.record(late);
-                if let Some(t) = telemetry {
-                    t.wake_latency.record(late);
-                }
-                recent_wakes[(k as usize) % RECENT_WAKES] = late;
-                now_us = k * cfg.period_us;
-                let budget_ns = u64::from(cfg.stall_budget_periods) * period_ns;
-                if cfg.stall_budget_periods > 0
-                    && late > budget_ns
-                    && matches!(master.phase(), Phase::Enable | Phase::Run)
-                {
-                    master.stop(
-                        StopReason::CycleStall {
-                            late_us: late / 1_000,
-                            budget_us: budget_ns / 1_000,
-                        },
-                        now_us,
-                    );
-                }
+        let lockstep_bringup = lockstep && bringup;
+        let wake;
+        // The master's time base: `k * T` (plus the bring-up in lockstep).
+        let now;
+        if lockstep {
+            wake = clock.now();
+            if lockstep_bringup {
+                now = (wake - start).to_micros();
+                lockstep_base = now;
+            } else {
+                now = lockstep_base + period * k;
             }
-            Mode::Lockstep => {
-                wake_ns = clock.now_ns();
-                if lockstep_bringup {
-                    now_us = (wake_ns - start_ns) / 1_000;
-                    lockstep_base_us = now_us;
-                } else {
-                    now_us = lockstep_base_us + k * cfg.period_us;
-                }
+        } else {
+            clock.sleep_to(deadline);
+            wake = clock.now();
+            let late = wake.saturating_sub(deadline);
+            stats.wake_latency.record(late.get());
+            telemetry.wake_latency.record(late.get());
+            recent_wakes[(k as usize) % RECENT_WAKES] = late;
+            now = period * k;
+            let budget = period_ns * u64::from(cfg.stall_budget_periods);
+            if cfg.stall_budget_periods > 0
+                && late > budget
+                && matches!(master.phase(), Phase::Enable | Phase::Run)
+            {
+                master.stop(
+                    StopReason::CycleStall {
+                        late_us: late.to_micros().get(),
+                        budget_us: budget.to_micros().get(),
+                    },
+                    now.get(),
+                );
             }
         }
 
-        master.set_wall_clock_us(wake_ns / 1_000);
+        master.set_wall_clock_us(wake.to_micros().get());
         // Fresh feedback only: whatever is waiting now arrived before this cycle's SYNC, so a
         // TPDO among it answers an earlier SYNC and counts as late (SDO answers, heartbeats
         // and EMCY are handled as usual).
         master.set_rx_late(true);
-        while let Ok(Some(rx)) = bus.try_recv() {
-            out.clear();
-            master.on_frame(&rx.frame, now_us, &mut out);
-            send_all(bus, &out, &mut stats.send_errors);
-        }
+        drain(bus, master, now, &mut tx);
         master.set_rx_late(false);
-        out.clear();
         master.set_sync_enabled(!lockstep_bringup);
-        master.begin_cycle(now_us, &mut out);
-        send_all(bus, &out, &mut stats.send_errors);
-        stats.outbox_overflow = out.overflowed();
-        let sync_sent_ns = clock.now_ns();
-        if !lockstep_bringup && first_sync_ns.is_none() {
-            first_sync_ns = Some(wake_ns);
+        tx.send(bus, |out| master.begin_cycle(now.get(), out));
+        let sync_sent = clock.now();
+        if !lockstep_bringup && first_sync.is_none() {
+            first_sync = Some(wake);
         }
-        let mut complete_ns: Option<u64> = None;
+        let mut complete: Option<Nanos> = None;
 
         // Collect feedback.
-        let window_end_ns = if lockstep_bringup {
-            wake_ns + 1_000_000
+        let window_end = if lockstep_bringup {
+            wake + Nanos(1_000_000)
+        } else if lockstep {
+            wake + Nanos::from_duration(cfg.lockstep_feedback_timeout)
         } else {
-            match cfg.mode {
-                Mode::Realtime => deadline_ns + (period_ns as f64 * cfg.feedback_window) as u64,
-                Mode::Lockstep => wake_ns + cfg.lockstep_feedback_timeout.as_nanos() as u64,
-            }
+            deadline + Nanos((period_ns.get() as f64 * cfg.feedback_window) as u64)
         };
         loop {
             if !bringup && master.feedback_complete() {
-                complete_ns = Some(clock.now_ns());
+                complete = Some(clock.now());
                 break;
             }
-            let now = clock.now_ns();
-            if now >= window_end_ns {
+            let t = clock.now();
+            if t >= window_end {
                 break;
             }
-            match bus.recv_timeout(Duration::from_nanos(window_end_ns - now)) {
+            match bus.recv_timeout((window_end - t).to_duration()) {
                 Ok(Some(rx)) => {
-                    out.clear();
-                    master.on_frame(&rx.frame, now_us, &mut out);
-                    send_all(bus, &out, &mut stats.send_errors);
+                    tx.send(bus, |out| master.on_frame(&rx.frame, now.get(), out));
                 }
                 Ok(None) => {}
                 Err(_) => {
@@ -409,32 +357,27 @@ pub fn run_loop_with<B: CanBus, C: Clock, A: CycleApp, S: StopFlag + ?Sized>(
                 }
             }
         }
-        // Drain whatever else is waiting (heartbeats, EMCY) without blocking.
-        while let Ok(Some(rx)) = bus.try_recv() {
-            out.clear();
-            master.on_frame(&rx.frame, now_us, &mut out);
-            send_all(bus, &out, &mut stats.send_errors);
-        }
+        // Whatever else is waiting (heartbeats, EMCY).
+        drain(bus, master, now, &mut tx);
         if !bringup && master.phase() == Phase::Run {
             stats.feedback_run_cycles += 1;
         }
-        if let Some(c) = complete_ns {
+        if let Some(c) = complete {
             stats
                 .feedback_latency
-                .record(c.saturating_sub(sync_sent_ns));
+                .record(c.saturating_sub(sync_sent).get());
             if master.phase() == Phase::Run {
                 stats.feedback_on_time_cycles += 1;
             }
         }
-        master.end_cycle(now_us);
+        master.end_cycle(now.get());
 
         if !lockstep_bringup {
-            let t_s = k as f64 * cfg.period_us as f64 * 1e-6;
-            match cfg.mode {
-                Mode::Realtime => {
-                    app.cycle_timing(deadline_ns, wake_ns.saturating_sub(deadline_ns))
-                }
-                Mode::Lockstep => app.cycle_timing(0, 0),
+            let t_s = (period * k).as_secs_f64();
+            if lockstep {
+                app.cycle_timing(0, 0);
+            } else {
+                app.cycle_timing(deadline.get(), wake.saturating_sub(deadline).get());
             }
             app.step(k, t_s, master);
             if master.phase() == Phase::Run {
@@ -443,16 +386,16 @@ pub fn run_loop_with<B: CanBus, C: Clock, A: CycleApp, S: StopFlag + ?Sized>(
             k += 1;
             stats.cycles = k;
         }
-        let done_ns = clock.now_ns();
-        stats.exec.record(done_ns.saturating_sub(wake_ns));
-        if let Some(t) = telemetry {
-            t.exec.record(done_ns.saturating_sub(wake_ns));
-            t.publish(&stats, master, bus.stats());
-        }
+        stats.send_errors = tx.send_errors();
+        let done = clock.now();
+        let exec = done.saturating_sub(wake);
+        stats.exec.record(exec.get());
+        telemetry.exec.record(exec.get());
+        telemetry.publish(&stats, master, &bus.stats());
 
-        if cfg.mode == Mode::Realtime {
-            deadline_ns += period_ns;
-            if done_ns > deadline_ns {
+        if !lockstep {
+            deadline += period_ns;
+            if done > deadline {
                 stats.overruns += 1;
                 consecutive_overruns += 1;
                 if cfg.max_consecutive_overruns > 0
@@ -463,13 +406,13 @@ pub fn run_loop_with<B: CanBus, C: Clock, A: CycleApp, S: StopFlag + ?Sized>(
                         StopReason::Overruns {
                             count: consecutive_overruns,
                         },
-                        now_us,
+                        now.get(),
                     );
                 }
                 // Far behind: resynchronise instead of bursting to catch up.
-                if done_ns > deadline_ns + 10 * period_ns {
-                    let behind = (done_ns - deadline_ns) / period_ns;
-                    deadline_ns += behind * period_ns;
+                if done > deadline + period_ns * 10 {
+                    let behind = (done - deadline).get() / period_ns.get();
+                    deadline += period_ns * behind;
                 }
             } else {
                 consecutive_overruns = 0;
@@ -480,18 +423,19 @@ pub fn run_loop_with<B: CanBus, C: Clock, A: CycleApp, S: StopFlag + ?Sized>(
         // goes on until the master's stop settled (quick stop done, disable voltage reached),
         // then `wind_down_cycles` more, bounded by `stop_cycle_cap`.
         if stop.stop_requested() {
-            master.stop(stop.reason(), now_us);
+            master.stop(stop.reason(), now.get());
         }
         if stop.immediate() {
-            master.disable_now(stop.reason(), now_us);
+            master.disable_now(stop.reason(), now.get());
         }
         if cfg.max_cycles.is_some_and(|m| k >= m) {
-            master.stop(StopReason::Requested, now_us);
+            master.stop(StopReason::Requested, now.get());
         }
         if master.phase() == Phase::Stopped {
             if !was_stopped {
                 was_stopped = true;
-                stats.wake_latency_before_stop_ns = recent_wakes.iter().copied().max().unwrap_or(0);
+                stats.wake_latency_before_stop =
+                    recent_wakes.iter().copied().max().unwrap_or(Nanos::ZERO);
             }
             stats.cycles_after_stop += 1;
             if master.stop_settled() {
@@ -503,12 +447,11 @@ pub fn run_loop_with<B: CanBus, C: Clock, A: CycleApp, S: StopFlag + ?Sized>(
         }
     }
     stats.bus = bus.stats();
-    let end_ns = clock.now_ns();
-    stats.wall_time_s = (end_ns - start_ns) as f64 * 1e-9;
-    stats.sync_wall_time_s = first_sync_ns.map_or(0.0, |t| end_ns.saturating_sub(t) as f64 * 1e-9);
-    if let Some(t) = telemetry {
-        t.publish(&stats, master, stats.bus);
-        t.state.store(CycleState::Finished as u8, Ordering::Relaxed);
-    }
+    let end = clock.now();
+    stats.wall_time_s = (end - start).as_secs_f64();
+    stats.sync_wall_time_s = first_sync.map_or(0.0, |t| end.saturating_sub(t).as_secs_f64());
+    app.stop(master);
+    telemetry.publish(&stats, master, &stats.bus);
+    telemetry.common.state.set(LoopState::Finished);
     stats
 }

@@ -25,6 +25,7 @@
 mod access;
 mod api;
 mod capture;
+pub mod cli;
 mod host;
 mod openapi;
 mod page;
@@ -39,6 +40,7 @@ pub use capture::{
     CaptureError, CaptureHub, CaptureLimits, CaptureRequest, CaptureState, CaptureStatus, Edge,
     RecordingStatus, SampleBlock, SampleSink, SignalInfo, SinkError, TriggerSpec,
 };
+pub use cli::{HttpArgs, Started, SAMPLE_RING_RECORDS};
 pub use host::{peer_origin, HostError, HostPolicy};
 pub use openapi::{openapi_document, ROUTES};
 pub use server::{serve, HttpOptions, HttpOptionsError, HttpServer, ServeError, TOKEN_ENV};
