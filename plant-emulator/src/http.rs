@@ -412,31 +412,15 @@ mod tests {
     use super::*;
 
     #[test]
-    fn options_and_signals() {
-        let options_from_cli =
-            |http: Option<&str>, token: Option<String>, file: Option<&str>, hosts: &[String]| {
-                HttpArgs {
-                    http: http.map(str::to_owned),
-                    http_token: token,
-                    http_token_file: file.map(str::to_owned),
-                    http_allow_host: hosts.to_vec(),
-                    ..HttpArgs::default()
-                }
-                .options(DEFAULT_HTTP_ADDR)
-            };
+    fn default_address_and_signals() {
+        // The flags themselves are tested in rig-http; here the default address.
         std::env::remove_var(TOKEN_ENV);
-        assert!(options_from_cli(Some("0.0.0.0:1"), None, None, &[]).is_err());
-        assert!(options_from_cli(Some("nonsense"), None, None, &[]).is_err());
-        assert_eq!(
-            options_from_cli(Some("off"), None, None, &[]).unwrap(),
-            None
-        );
-        assert!(
-            options_from_cli(None, None, None, &[])
-                .unwrap()
-                .unwrap()
-                .optional
-        );
+        let d = HttpArgs::default()
+            .options(DEFAULT_HTTP_ADDR)
+            .unwrap()
+            .unwrap();
+        assert!(d.optional);
+        assert_eq!(d.addr, "127.0.0.1:8702".parse().unwrap());
         let s = http_signals(&["x", "y"]);
         assert_eq!(s.len(), 18);
         assert_eq!(s[9].name, "y.theta");

@@ -11,23 +11,15 @@ use plant_emulator::drive::{drive_od, DriveParams};
 use plant_emulator::emulator::Emulator;
 use plant_emulator::load_spec::{parse_load, LOAD_SPEC_FORMS};
 use plant_emulator::runner::{run_loop, truth_header, LoopConfig, Mode};
-use rig_can::url::BusUrl;
 use rig_physics::{Rig, RigParams};
-use rig_rt::{CycleTiming, Micros};
+use rig_rt::Micros;
 
 /// The emulated EULRR rig: CiA 402 drives and a force sensor on a CAN bus, with ground truth.
 #[derive(Parser, Debug)]
 #[command(version, about)]
 struct Cli {
-    /// CAN bus: udp://GROUP:PORT (userspace, python-can compatible) or socketcan:IFNAME.
-    #[arg(long, default_value = rig_can::DEFAULT_BUS_URL)]
-    bus: String,
-    /// realtime: physics against the wall clock; lockstep: one period per SYNC.
-    #[arg(long, value_enum, default_value_t = Mode::Realtime)]
-    mode: Mode,
-    /// Lockstep period in microseconds (must match target-rt's --period-us).
-    #[arg(long, default_value_t = 1000, value_parser = clap::value_parser!(u64).range(100..=100_000))]
-    period_us: u64,
+    #[command(flatten)]
+    cycle: rig_rt::CycleArgs,
     /// Seed of all measurement noise.
     #[arg(long, default_value_t = 1)]
     seed: u64,
@@ -176,10 +168,7 @@ fn real_main() -> Result<()> {
         return Ok(());
     }
     let http = cli.http.options(plant_emulator::http::DEFAULT_HTTP_ADDR)?;
-    let url: BusUrl = cli
-        .bus
-        .parse()
-        .with_context(|| format!("--bus {}", cli.bus))?;
+    let url = cli.cycle.bus_url()?;
     let mut params = match &cli.config {
         Some(path) => {
             let text = std::fs::read_to_string(path)
@@ -223,7 +212,7 @@ fn real_main() -> Result<()> {
     emu.seed_impairments(cli.seed);
     if let Some(path) = &cli.faults {
         let lockstep_period =
-            (cli.mode == Mode::Lockstep).then_some(Micros(cli.period_us).as_secs_f64());
+            (cli.cycle.mode == Mode::Lockstep).then_some(Micros(cli.cycle.period_us).as_secs_f64());
         let scenario = plant_emulator::faults::FaultScenario::from_file(path)
             .map_err(|e| anyhow::anyhow!("--faults {e}"))?;
         let n = scenario.entries.len();
@@ -235,7 +224,7 @@ fn real_main() -> Result<()> {
         );
     }
     let mut bus = rig_can::url::open_bus(&url).with_context(|| format!("opening bus {url}"))?;
-    if cli.mode == Mode::Lockstep {
+    if cli.cycle.mode == Mode::Lockstep {
         bus.set_busy_poll(std::time::Duration::from_micros(cli.busy_poll_us));
     }
 
@@ -258,10 +247,7 @@ fn real_main() -> Result<()> {
         None => None,
     };
     let cfg = LoopConfig {
-        timing: CycleTiming {
-            mode: cli.mode,
-            period: Micros(cli.period_us),
-        },
+        timing: cli.cycle.timing(),
         idle_exit,
         master_timeout: (cli.master_timeout_ms > 0)
             .then(|| Duration::from_millis(cli.master_timeout_ms)),
@@ -270,7 +256,7 @@ fn real_main() -> Result<()> {
         "plant-emulator: {} axes on {} ({:?}), nodes {:?}{}",
         axes,
         bus.describe(),
-        cli.mode,
+        cli.cycle.mode,
         &rig_profile::DRIVE_NODES[..axes],
         if cli.no_sensor {
             ""
@@ -283,12 +269,12 @@ fn real_main() -> Result<()> {
         Some(h) => {
             let initial = plant_emulator::params::PlantParams::from_rig_params(&params);
             let (server, link) =
-                plant_emulator::http::start(h, initial, &axis_names[..axes], cli.mode)?;
+                plant_emulator::http::start(h, initial, &axis_names[..axes], cli.cycle.mode)?;
             (server, Some(link))
         }
         None => (None, None),
     };
-    if cli.mode == Mode::Realtime && cli.rt_priority > 0 {
+    if cli.cycle.mode == Mode::Realtime && cli.rt_priority > 0 {
         let rt = rig_rt::setup_current_thread(Some(cli.rt_priority), true, cli.cpu);
         for note in &rt.notes {
             eprintln!("plant-emulator: {note}");

@@ -366,41 +366,16 @@ pub fn start(
 mod tests {
     use super::*;
 
+    /// The flags themselves are tested in rig-http; here the default address.
     #[test]
-    fn non_loopback_needs_a_token() {
-        let options_from_cli =
-            |http: Option<&str>, token: Option<String>, file: Option<&str>, hosts: &[String]| {
-                HttpArgs {
-                    http: http.map(str::to_owned),
-                    http_token: token,
-                    http_token_file: file.map(str::to_owned),
-                    http_allow_host: hosts.to_vec(),
-                    ..HttpArgs::default()
-                }
-                .options(DEFAULT_HTTP_ADDR)
-            };
+    fn default_address_is_target_rts() {
         std::env::remove_var(TOKEN_ENV);
-        assert!(options_from_cli(Some("0.0.0.0:8701"), None, None, &[]).is_err());
-        let o = options_from_cli(Some("0.0.0.0:8701"), Some("s3cret".into()), None, &[])
+        let d = HttpArgs::default()
+            .options(DEFAULT_HTTP_ADDR)
             .unwrap()
             .unwrap();
-        assert_eq!(o.token.as_deref(), Some("s3cret"));
-        assert!(!o.optional);
-        let d = options_from_cli(None, None, None, &[]).unwrap().unwrap();
         assert!(d.optional);
-        assert_eq!(d.addr, DEFAULT_HTTP_ADDR.parse().unwrap());
-        assert_eq!(
-            options_from_cli(Some("off"), None, None, &[]).unwrap(),
-            None
-        );
-        // The token from a file; a non-loopback bind accepts it.
-        let f = std::env::temp_dir().join(format!("rig-token-{}", std::process::id()));
-        std::fs::write(&f, "from-file\n").unwrap();
-        let o = options_from_cli(Some("0.0.0.0:8701"), None, f.to_str(), &["bench".into()])
-            .unwrap()
-            .unwrap();
-        assert_eq!(o.token.as_deref(), Some("from-file"));
-        let _ = std::fs::remove_file(&f);
+        assert_eq!(d.addr, "127.0.0.1:8701".parse().unwrap());
     }
 
     /// /status's drive badges and stop reason come through the packed atomics.

@@ -9,7 +9,6 @@ use clap::Parser;
 use rig_can::url::BusUrl;
 use target_rt::app::AppParams;
 use target_rt::report::RunReport;
-use target_rt::runner::Mode;
 
 /// The rig controller: a fixed-period cycle, a CANopen master for CiA 402 drives, force observers.
 #[derive(Parser, Debug)]
@@ -17,15 +16,8 @@ use target_rt::runner::Mode;
 struct Cli {
     #[command(subcommand)]
     command: Option<Command>,
-    /// CAN bus: udp://GROUP:PORT (userspace, python-can compatible) or socketcan:IFNAME.
-    #[arg(long, default_value = rig_can::DEFAULT_BUS_URL)]
-    bus: String,
-    /// realtime: paced by absolute deadlines; lockstep: unpaced, one plant period per SYNC.
-    #[arg(long, value_enum, default_value_t = Mode::Realtime)]
-    mode: Mode,
-    /// Cycle period in microseconds.
-    #[arg(long, default_value_t = 1000, value_parser = clap::value_parser!(u64).range(100..=100_000))]
-    period_us: u64,
+    #[command(flatten)]
+    cycle: rig_rt::CycleArgs,
     /// Stop after N cycles.
     #[arg(long, conflicts_with = "duration")]
     cycles: Option<u64>,
@@ -588,22 +580,19 @@ fn real_main() -> Result<i32> {
         return Ok(0);
     }
     let http = cli.http.options(target_rt::http::DEFAULT_HTTP_ADDR)?;
-    let url: BusUrl = cli
-        .bus
-        .parse()
-        .with_context(|| format!("--bus {}", cli.bus))?;
+    let url = cli.cycle.bus_url()?;
     let max_cycles = match (cli.cycles, cli.duration) {
         (Some(c), _) => Some(c),
         (None, Some(d)) => {
             if !(d.is_finite() && d > 0.0) {
                 bail!("--duration must be a positive number of seconds, got {d}");
             }
-            Some((d * 1e6 / cli.period_us as f64).round() as u64)
+            Some((d * 1e6 / cli.cycle.period_us as f64).round() as u64)
         }
         (None, None) => None,
     };
     let mut params = AppParams {
-        period_s: cli.period_us as f64 * 1e-6,
+        period_s: cli.cycle.period_us as f64 * 1e-6,
         ..AppParams::default()
     };
     if cli.controller_fmu.is_some() {
@@ -649,8 +638,8 @@ fn real_main() -> Result<i32> {
     let sensor = canopen.sensor_node;
     let opts = target_rt::RunOptions {
         url,
-        mode: cli.mode,
-        period_us: cli.period_us,
+        mode: cli.cycle.mode,
+        period_us: cli.cycle.period_us,
         max_cycles,
         axes: usize::from(cli.axes),
         rt_priority: (cli.rt_priority > 0).then_some(cli.rt_priority),
@@ -680,7 +669,7 @@ fn real_main() -> Result<i32> {
         sensor,
         lengths,
         cli.bitrate,
-        cli.period_us,
+        cli.cycle.period_us,
     )?;
     if let Some(w) = plan.warning() {
         eprintln!("target-rt: warning: {w}");

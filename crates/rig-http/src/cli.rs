@@ -100,3 +100,61 @@ pub fn start<P: ParamSet, C: ControlPlane>(
         current: ch.initial,
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::TOKEN_ENV;
+
+    fn options(
+        http: Option<&str>,
+        token: Option<&str>,
+        file: Option<&str>,
+        hosts: &[&str],
+    ) -> Result<Option<HttpOptions>, HttpOptionsError> {
+        HttpArgs {
+            http: http.map(str::to_owned),
+            http_token: token.map(str::to_owned),
+            http_token_file: file.map(str::to_owned),
+            http_allow_host: hosts.iter().map(|h| h.to_string()).collect(),
+            http_peer: Some("http://127.0.0.1:8701".into()),
+            http_linger_s: 2.5,
+        }
+        .options("127.0.0.1:8799")
+    }
+
+    #[test]
+    fn the_flags_make_the_options() {
+        std::env::remove_var(TOKEN_ENV);
+        // A non-loopback bind needs a token.
+        assert!(options(Some("0.0.0.0:8701"), None, None, &[]).is_err());
+        assert!(options(Some("nonsense"), None, None, &[]).is_err());
+        let o = options(Some("0.0.0.0:8701"), Some("s3cret"), None, &[])
+            .unwrap()
+            .unwrap();
+        assert_eq!(o.token.as_deref(), Some("s3cret"));
+        assert!(!o.optional);
+        assert_eq!(o.linger, std::time::Duration::from_millis(2500));
+        assert!(o.peer.is_some());
+        // Without --http: the process's default address, optional.
+        let d = options(None, None, None, &[]).unwrap().unwrap();
+        assert!(d.optional);
+        assert_eq!(d.addr, "127.0.0.1:8799".parse().unwrap());
+        assert_eq!(options(Some("off"), None, None, &[]).unwrap(), None);
+        // The token from a file; a non-loopback bind accepts it.
+        let f = std::env::temp_dir().join(format!("rig-cli-token-{}", std::process::id()));
+        std::fs::write(&f, "from-file\n").unwrap();
+        let o = options(Some("0.0.0.0:8701"), None, f.to_str(), &["bench"])
+            .unwrap()
+            .unwrap();
+        let _ = std::fs::remove_file(&f);
+        assert_eq!(o.token.as_deref(), Some("from-file"));
+        assert_eq!(o.allowed_hosts, vec!["bench".to_string()]);
+        // A bad peer is refused.
+        let bad = HttpArgs {
+            http_peer: Some("not a url".into()),
+            ..HttpArgs::default()
+        };
+        assert!(bad.options("127.0.0.1:8799").is_err());
+    }
+}

@@ -47,6 +47,52 @@ impl CycleTiming {
     }
 }
 
+/// The flags both processes take to meet each other: the bus, the mode, the period
+/// (`#[command(flatten)]` into a process's CLI).
+#[derive(clap::Args, Debug, Clone)]
+pub struct CycleArgs {
+    /// CAN bus: udp://GROUP:PORT (userspace, python-can compatible) or socketcan:IFNAME.
+    #[arg(long, default_value = rig_can::DEFAULT_BUS_URL)]
+    pub bus: String,
+    /// realtime: paced by the monotonic clock (target-rt on absolute deadlines, the plant's
+    /// physics against it); lockstep: unpaced, one plant period per SYNC. Both processes of a
+    /// run use the same.
+    #[arg(long, value_enum, default_value_t = Mode::Realtime)]
+    pub mode: Mode,
+    /// Cycle period in microseconds (both processes of a run use the same).
+    #[arg(long, default_value_t = 1000, value_parser = clap::value_parser!(u64).range(100..=100_000))]
+    pub period_us: u64,
+}
+
+/// `--bus` is not a bus URL.
+#[derive(Debug, thiserror::Error)]
+#[error("--bus {given}")]
+pub struct BusArgError {
+    /// What was given.
+    pub given: String,
+    /// Why it is not a bus.
+    #[source]
+    pub source: rig_can::BusError,
+}
+
+impl CycleArgs {
+    /// The mode and the period.
+    pub fn timing(&self) -> CycleTiming {
+        CycleTiming {
+            mode: self.mode,
+            period: Micros(self.period_us),
+        }
+    }
+
+    /// The parsed `--bus`.
+    pub fn bus_url(&self) -> Result<rig_can::BusUrl, BusArgError> {
+        self.bus.parse().map_err(|source| BusArgError {
+            given: self.bus.clone(),
+            source,
+        })
+    }
+}
+
 /// Where a loop is, as its telemetry publishes it (`/status` `state`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum LoopState {
@@ -187,6 +233,30 @@ impl LoopTelemetry {
 mod tests {
     use super::*;
     use rig_can::{CanFrame, MemoryHub, OUTBOX_CAPACITY};
+
+    #[test]
+    fn cycle_args_parse_and_name_a_bad_bus() {
+        use clap::Parser;
+        #[derive(clap::Parser)]
+        struct Cli {
+            #[command(flatten)]
+            cycle: CycleArgs,
+        }
+        let c = Cli::parse_from(["x", "--mode", "lockstep", "--period-us", "500"]).cycle;
+        assert_eq!(
+            c.timing(),
+            CycleTiming {
+                mode: Mode::Lockstep,
+                period: Micros(500)
+            }
+        );
+        assert!(c.bus_url().is_ok());
+        assert!(Cli::try_parse_from(["x", "--period-us", "50"]).is_err());
+        let bad = Cli::parse_from(["x", "--bus", "nonsense"]).cycle;
+        let e = bad.bus_url().unwrap_err();
+        assert_eq!(e.to_string(), "--bus nonsense");
+        assert!(std::error::Error::source(&e).is_some());
+    }
 
     #[test]
     fn loop_state_round_trips() {

@@ -11,7 +11,10 @@ pub mod thread;
 pub mod time;
 
 pub use clock::{monotonic_now_ns, Clock, MockClock, MonotonicClock, SpinTailClock};
-pub use cycle::{AtomicLoopState, CycleTiming, FrameSender, LoopState, LoopTelemetry, Mode};
+pub use cycle::{
+    AtomicLoopState, BusArgError, CycleArgs, CycleTiming, FrameSender, LoopState, LoopTelemetry,
+    Mode,
+};
 pub use stats::{AtomicHistogram, LatencyHistogram, Percentiles};
 pub use thread::{
     keep_off_cpu, prefault_stack, setup_current_thread, KeepOffCpuError, RtSetup,
