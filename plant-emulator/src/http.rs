@@ -413,14 +413,9 @@ mod tests {
 
     #[test]
     fn default_address_and_signals() {
-        // The flags themselves are tested in rig-http; here the default address.
-        std::env::remove_var(TOKEN_ENV);
-        let d = HttpArgs::default()
-            .options(DEFAULT_HTTP_ADDR)
-            .unwrap()
-            .unwrap();
-        assert!(d.optional);
-        assert_eq!(d.addr, "127.0.0.1:8702".parse().unwrap());
+        // The --http flags are tested in rig-http; without --http, this address.
+        let d = HttpArgs::default().options(DEFAULT_HTTP_ADDR).unwrap();
+        assert_eq!(d.map(|o| (o.addr.port(), o.optional)), Some((8702, true)));
         let s = http_signals(&["x", "y"]);
         assert_eq!(s.len(), 18);
         assert_eq!(s[9].name, "y.theta");

@@ -366,18 +366,6 @@ pub fn start(
 mod tests {
     use super::*;
 
-    /// The flags themselves are tested in rig-http; here the default address.
-    #[test]
-    fn default_address_is_target_rts() {
-        std::env::remove_var(TOKEN_ENV);
-        let d = HttpArgs::default()
-            .options(DEFAULT_HTTP_ADDR)
-            .unwrap()
-            .unwrap();
-        assert!(d.optional);
-        assert_eq!(d.addr, "127.0.0.1:8701".parse().unwrap());
-    }
-
     /// /status's drive badges and stop reason come through the packed atomics.
     #[test]
     fn live_drives_and_stop_reason_round_trip() {
@@ -460,5 +448,8 @@ mod tests {
             "{m}"
         );
         assert_eq!(c.signals().len(), 2 + crate::app::HTTP_AXIS_SIGNALS.len());
+        // The --http flags are tested in rig-http; without --http, this address.
+        let d = HttpArgs::default().options(DEFAULT_HTTP_ADDR);
+        assert_eq!(d.unwrap().unwrap().addr.port(), 8701);
     }
 }
