@@ -9,7 +9,6 @@ use clap::Parser;
 use rig_can::url::BusUrl;
 use target_rt::app::AppParams;
 use target_rt::report::RunReport;
-use target_rt::runner::Mode;
 
 /// The rig controller: a fixed-period cycle, a CANopen master for CiA 402 drives, force observers.
 #[derive(Parser, Debug)]
@@ -17,15 +16,8 @@ use target_rt::runner::Mode;
 struct Cli {
     #[command(subcommand)]
     command: Option<Command>,
-    /// CAN bus: udp://GROUP:PORT (userspace, python-can compatible) or socketcan:IFNAME.
-    #[arg(long, default_value = rig_can::DEFAULT_BUS_URL)]
-    bus: String,
-    /// realtime: paced by absolute deadlines; lockstep: unpaced, one plant period per SYNC.
-    #[arg(long, value_enum, default_value_t = Mode::Realtime)]
-    mode: Mode,
-    /// Cycle period in microseconds.
-    #[arg(long, default_value_t = 1000, value_parser = clap::value_parser!(u64).range(100..=100_000))]
-    period_us: u64,
+    #[command(flatten)]
+    cycle: rig_rt::CycleArgs,
     /// Stop after N cycles.
     #[arg(long, conflicts_with = "duration")]
     cycles: Option<u64>,
@@ -60,30 +52,8 @@ struct Cli {
     /// Friction + gravity model (JSON) for the reaction torque observer.
     #[arg(long)]
     friction_model: Option<PathBuf>,
-    /// HTTP control plane address IP:PORT, or `off` [default: 127.0.0.1:8701; if that is taken,
-    /// the run goes on without HTTP].
-    #[arg(long, value_name = "ADDR|off")]
-    http: Option<String>,
-    /// Bearer token for HTTP writes (else --http-token-file, else $RIG_HTTP_TOKEN); required
-    /// for a non-loopback --http. Prefer the file: a token on the command line is visible in
-    /// the process list.
-    #[arg(long)]
-    http_token: Option<String>,
-    /// Read the HTTP bearer token from this file (first line).
-    #[arg(long, value_name = "PATH")]
-    http_token_file: Option<String>,
-    /// A Host name the HTTP server answers to besides localhost and IP addresses (repeat for
-    /// more), e.g. the machine's name on a lab network; other Host headers get 421.
-    #[arg(long, value_name = "NAME")]
-    http_allow_host: Vec<String>,
-    /// The other rig process's HTTP origin (e.g. http://127.0.0.1:8701): this page also plots
-    /// its stream, and pages from that origin may read (GET only) this server.
-    #[arg(long, value_name = "URL")]
-    http_peer: Option<String>,
-    /// Keep the HTTP server up this long after the run ends, so that the live view shows the
-    /// final status and the stop reason.
-    #[arg(long, value_name = "SECS", default_value_t = 0.0)]
-    http_linger_s: f64,
+    #[command(flatten)]
+    http: rig_http::HttpArgs,
     /// Print the online parameters as a markdown table and exit.
     #[arg(long)]
     print_params_md: bool,
@@ -609,33 +579,20 @@ fn real_main() -> Result<i32> {
         print!("{}", target_rt::params::markdown());
         return Ok(0);
     }
-    let http = target_rt::http::options_from_cli(
-        cli.http.as_deref(),
-        cli.http_token.clone(),
-        cli.http_token_file.as_deref(),
-        &cli.http_allow_host,
-    )?
-    .map(|h| {
-        h.with_linger_s(cli.http_linger_s)
-            .with_peer(cli.http_peer.as_deref())
-    })
-    .transpose()?;
-    let url: BusUrl = cli
-        .bus
-        .parse()
-        .with_context(|| format!("--bus {}", cli.bus))?;
+    let http = cli.http.options(target_rt::http::DEFAULT_HTTP_ADDR)?;
+    let url = cli.cycle.bus_url()?;
     let max_cycles = match (cli.cycles, cli.duration) {
         (Some(c), _) => Some(c),
         (None, Some(d)) => {
             if !(d.is_finite() && d > 0.0) {
                 bail!("--duration must be a positive number of seconds, got {d}");
             }
-            Some((d * 1e6 / cli.period_us as f64).round() as u64)
+            Some((d * 1e6 / cli.cycle.period_us as f64).round() as u64)
         }
         (None, None) => None,
     };
     let mut params = AppParams {
-        period_s: cli.period_us as f64 * 1e-6,
+        period_s: cli.cycle.period_us as f64 * 1e-6,
         ..AppParams::default()
     };
     if cli.controller_fmu.is_some() {
@@ -681,8 +638,8 @@ fn real_main() -> Result<i32> {
     let sensor = canopen.sensor_node;
     let opts = target_rt::RunOptions {
         url,
-        mode: cli.mode,
-        period_us: cli.period_us,
+        mode: cli.cycle.mode,
+        period_us: cli.cycle.period_us,
         max_cycles,
         axes: usize::from(cli.axes),
         rt_priority: (cli.rt_priority > 0).then_some(cli.rt_priority),
@@ -712,7 +669,7 @@ fn real_main() -> Result<i32> {
         sensor,
         lengths,
         cli.bitrate,
-        cli.period_us,
+        cli.cycle.period_us,
     )?;
     if let Some(w) = plan.warning() {
         eprintln!("target-rt: warning: {w}");
