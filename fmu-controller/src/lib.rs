@@ -30,20 +30,28 @@ pub struct ImpedanceFmu {
     /// Torque limit (N·m).
     #[variable(causality = Parameter, variability = Fixed, start = 100.0)]
     pub torque_limit: f64,
+    /// Measured joint angle of X (rad).
     #[variable(causality = Input, start = 0.0)]
     pub x_theta: f64,
+    /// Measured joint velocity of X (rad/s).
     #[variable(causality = Input, start = 0.0)]
     pub x_omega: f64,
+    /// Reference joint angle of X (rad).
     #[variable(causality = Input, start = 0.0)]
     pub x_theta_ref: f64,
+    /// Reference joint velocity of X (rad/s).
     #[variable(causality = Input, start = 0.0)]
     pub x_omega_ref: f64,
+    /// Measured joint angle of Y (rad).
     #[variable(causality = Input, start = 0.0)]
     pub y_theta: f64,
+    /// Measured joint velocity of Y (rad/s).
     #[variable(causality = Input, start = 0.0)]
     pub y_omega: f64,
+    /// Reference joint angle of Y (rad).
     #[variable(causality = Input, start = 0.0)]
     pub y_theta_ref: f64,
+    /// Reference joint velocity of Y (rad/s).
     #[variable(causality = Input, start = 0.0)]
     pub y_omega_ref: f64,
     /// Joint torque command of X (N·m).
@@ -76,7 +84,8 @@ impl Default for ImpedanceFmu {
 }
 
 impl ImpedanceFmu {
-    /// The law for one axis.
+    /// One axis' torque command (N·m) from its angle (rad), velocity (rad/s) and their
+    /// references, clamped to `±torque_limit`. RT-safe: arithmetic only.
     pub fn law(&self, theta: f64, omega: f64, theta_ref: f64, omega_ref: f64) -> f64 {
         let tau = self.stiffness * (theta_ref - theta)
             + self.damping * (omega_ref - omega)

@@ -6,6 +6,24 @@
 // compile time and `tests/symbols.rs` the symbol table of the built library.
 #![allow(missing_docs, clippy::all)]
 
+/// Calls fmi-export's implementation of one FMI 3.0 function inside the panic guard: the body
+/// of every export below.
+macro_rules! rig_forward {
+    ($ty:ty, $trait:ident :: $f:ident ( $($arg:expr),* $(,)? )) => {
+        $crate::guard::ffi_guard(|| {
+            // SAFETY: the arguments are the export's own, passed on unchanged to fmi-export's
+            // function of the same name and signature, whose contract is the one FMI 3.0 puts on
+            // the importer, the caller of this `unsafe extern "C"` function: `instance` is the
+            // pointer an `fmi3Instantiate*` of this FMU returned and `fmi3FreeInstance` has not
+            // freed (fmi-export rejects null); each array argument points to at least the element
+            // count passed beside it (`n_value_references`, `n_values`, ...); each output pointer
+            // points to writable storage of its type; each `fmi3String` is NUL-terminated and
+            // valid for the call; calls on one instance are not concurrent.
+            unsafe { <$ty as ::fmi_export::fmi3::$trait>::$f($($arg),*) }
+        })
+    };
+}
+
 /// Generates getter and setter functions for FMI3 data types.
 macro_rules! rig_generate_getset_functions {
     ($ty:ty, $type_name:ident, $fmi_type:ty) => {
@@ -18,13 +36,13 @@ macro_rules! rig_generate_getset_functions {
                 values: *mut $fmi_type,
                 n_values: usize,
             ) -> ::fmi::fmi3::binding::fmi3Status {
-                $crate::guard::ffi_guard(|| unsafe { <$ty as ::fmi_export::fmi3::Fmi3Common>::[<fmi3_get_ $type_name:snake>](
+                rig_forward!($ty, Fmi3Common::[<fmi3_get_ $type_name:snake>](
                     instance,
                     value_references,
                     n_value_references,
                     values,
                     n_values
-                ) })
+                ))
             }
 
             #[unsafe(export_name = stringify!([<fmi3Set $type_name>]))]
@@ -35,13 +53,13 @@ macro_rules! rig_generate_getset_functions {
                 values: *const $fmi_type,
                 n_values: usize,
             ) -> ::fmi::fmi3::binding::fmi3Status {
-                $crate::guard::ffi_guard(|| unsafe { <$ty as ::fmi_export::fmi3::Fmi3Common>::[<fmi3_set_ $type_name:snake>](
+                rig_forward!($ty, Fmi3Common::[<fmi3_set_ $type_name:snake>](
                     instance,
                     value_references,
                     n_value_references,
                     values,
                     n_values
-                ) })
+                ))
             }
         }
     };
@@ -111,7 +129,7 @@ macro_rules! rig_export_fmu {
 
         #[unsafe(export_name = "fmi3GetVersion")]
         pub unsafe extern "C" fn fmi3_get_version() -> *const ::std::os::raw::c_char {
-            $crate::guard::ffi_guard(|| unsafe { <$ty as ::fmi_export::fmi3::Fmi3Common>::fmi3_get_version() })
+            rig_forward!($ty, Fmi3Common::fmi3_get_version())
         }
 
         #[unsafe(export_name = "fmi3SetDebugLogging")]
@@ -121,12 +139,12 @@ macro_rules! rig_export_fmu {
             n_categories: usize,
             categories: *const ::fmi::fmi3::binding::fmi3String,
         ) -> ::fmi::fmi3::binding::fmi3Status {
-            $crate::guard::ffi_guard(|| unsafe { <$ty as ::fmi_export::fmi3::Fmi3Common>::fmi3_set_debug_logging(
+            rig_forward!($ty, Fmi3Common::fmi3_set_debug_logging(
                 instance,
                 logging_on,
                 n_categories,
                 categories,
-            ) })
+            ))
         }
 
         // Creation and destruction of FMU instances
@@ -141,7 +159,7 @@ macro_rules! rig_export_fmu {
             instance_environment: ::fmi::fmi3::binding::fmi3InstanceEnvironment,
             log_message: ::fmi::fmi3::binding::fmi3LogMessageCallback,
         ) -> ::fmi::fmi3::binding::fmi3Instance {
-            $crate::guard::ffi_guard(|| unsafe { <$ty as ::fmi_export::fmi3::Fmi3Common>::fmi3_instantiate_model_exchange(
+            rig_forward!($ty, Fmi3Common::fmi3_instantiate_model_exchange(
                 instance_name,
                 instantiation_token,
                 resource_path,
@@ -149,7 +167,7 @@ macro_rules! rig_export_fmu {
                 logging_on,
                 instance_environment,
                 log_message,
-            ) })
+            ))
         }
 
         #[unsafe(export_name = "fmi3InstantiateCoSimulation")]
@@ -167,7 +185,7 @@ macro_rules! rig_export_fmu {
             log_message: ::fmi::fmi3::binding::fmi3LogMessageCallback,
             intermediate_update: ::fmi::fmi3::binding::fmi3IntermediateUpdateCallback,
         ) -> ::fmi::fmi3::binding::fmi3Instance {
-            $crate::guard::ffi_guard(|| unsafe { <$ty as ::fmi_export::fmi3::Fmi3Common>::fmi3_instantiate_co_simulation(
+            rig_forward!($ty, Fmi3Common::fmi3_instantiate_co_simulation(
                 instance_name,
                 instantiation_token,
                 resource_path,
@@ -180,7 +198,7 @@ macro_rules! rig_export_fmu {
                 instance_environment,
                 log_message,
                 intermediate_update,
-            ) })
+            ))
         }
 
         #[unsafe(export_name = "fmi3InstantiateScheduledExecution")]
@@ -196,7 +214,7 @@ macro_rules! rig_export_fmu {
             lock_preemption: ::fmi::fmi3::binding::fmi3LockPreemptionCallback,
             unlock_preemption: ::fmi::fmi3::binding::fmi3UnlockPreemptionCallback,
         ) -> ::fmi::fmi3::binding::fmi3Instance {
-            $crate::guard::ffi_guard(|| unsafe { <$ty as ::fmi_export::fmi3::Fmi3Common>::fmi3_instantiate_scheduled_execution(
+            rig_forward!($ty, Fmi3Common::fmi3_instantiate_scheduled_execution(
                 instance_name,
                 instantiation_token,
                 resource_path,
@@ -207,12 +225,12 @@ macro_rules! rig_export_fmu {
                 clock_update,
                 lock_preemption,
                 unlock_preemption,
-            ) })
+            ))
         }
 
         #[unsafe(export_name = "fmi3FreeInstance")]
         unsafe extern "C" fn fmi3_free_instance(instance: ::fmi::fmi3::binding::fmi3Instance) {
-            $crate::guard::ffi_guard(|| unsafe { <$ty as ::fmi_export::fmi3::Fmi3Common>::fmi3_free_instance(instance) })
+            rig_forward!($ty, Fmi3Common::fmi3_free_instance(instance))
         }
 
         // Enter and exit initialization mode, terminate and reset
@@ -226,42 +244,42 @@ macro_rules! rig_export_fmu {
             stop_time_defined: ::fmi::fmi3::binding::fmi3Boolean,
             stop_time: ::fmi::fmi3::binding::fmi3Float64,
         ) -> ::fmi::fmi3::binding::fmi3Status {
-            $crate::guard::ffi_guard(|| unsafe { <$ty as ::fmi_export::fmi3::Fmi3Common>::fmi3_enter_initialization_mode(
+            rig_forward!($ty, Fmi3Common::fmi3_enter_initialization_mode(
                 instance,
                 tolerance_defined,
                 tolerance,
                 start_time,
                 stop_time_defined,
                 stop_time,
-            ) })
+            ))
         }
 
         #[unsafe(export_name = "fmi3ExitInitializationMode")]
         unsafe extern "C" fn fmi3_exit_initialization_mode(
             instance: ::fmi::fmi3::binding::fmi3Instance,
         ) -> ::fmi::fmi3::binding::fmi3Status {
-            $crate::guard::ffi_guard(|| unsafe { <$ty as ::fmi_export::fmi3::Fmi3Common>::fmi3_exit_initialization_mode(instance) })
+            rig_forward!($ty, Fmi3Common::fmi3_exit_initialization_mode(instance))
         }
 
         #[unsafe(export_name = "fmi3EnterEventMode")]
         unsafe extern "C" fn fmi3_enter_event_mode(
             instance: ::fmi::fmi3::binding::fmi3Instance,
         ) -> ::fmi::fmi3::binding::fmi3Status {
-            $crate::guard::ffi_guard(|| unsafe { <$ty as ::fmi_export::fmi3::Fmi3Common>::fmi3_enter_event_mode(instance) })
+            rig_forward!($ty, Fmi3Common::fmi3_enter_event_mode(instance))
         }
 
         #[unsafe(export_name = "fmi3Terminate")]
         unsafe extern "C" fn fmi3_terminate(
             instance: ::fmi::fmi3::binding::fmi3Instance,
         ) -> ::fmi::fmi3::binding::fmi3Status {
-            $crate::guard::ffi_guard(|| unsafe { <$ty as ::fmi_export::fmi3::Fmi3Common>::fmi3_terminate(instance) })
+            rig_forward!($ty, Fmi3Common::fmi3_terminate(instance))
         }
 
         #[unsafe(export_name = "fmi3Reset")]
         unsafe extern "C" fn fmi3_reset(
             instance: ::fmi::fmi3::binding::fmi3Instance,
         ) -> ::fmi::fmi3::binding::fmi3Status {
-            $crate::guard::ffi_guard(|| unsafe { <$ty as ::fmi_export::fmi3::Fmi3Common>::fmi3_reset(instance) })
+            rig_forward!($ty, Fmi3Common::fmi3_reset(instance))
         }
 
         // Getting and setting variable values
@@ -287,13 +305,13 @@ macro_rules! rig_export_fmu {
             values: *mut ::fmi::fmi3::binding::fmi3String,
             n_values: usize,
         ) -> ::fmi::fmi3::binding::fmi3Status {
-            $crate::guard::ffi_guard(|| unsafe { <$ty as ::fmi_export::fmi3::Fmi3Common>::fmi3_get_string(
+            rig_forward!($ty, Fmi3Common::fmi3_get_string(
                 instance,
                 value_references,
                 n_value_references,
                 values,
                 n_values,
-            ) })
+            ))
         }
 
         #[unsafe(export_name = "fmi3SetString")]
@@ -304,13 +322,13 @@ macro_rules! rig_export_fmu {
             values: *const ::fmi::fmi3::binding::fmi3String,
             n_values: usize,
         ) -> ::fmi::fmi3::binding::fmi3Status {
-            $crate::guard::ffi_guard(|| unsafe { <$ty as ::fmi_export::fmi3::Fmi3Common>::fmi3_set_string(
+            rig_forward!($ty, Fmi3Common::fmi3_set_string(
                 instance,
                 value_references,
                 n_value_references,
                 values,
                 n_values,
-            ) })
+            ))
         }
 
         #[unsafe(export_name = "fmi3GetBinary")]
@@ -324,14 +342,14 @@ macro_rules! rig_export_fmu {
             n_values: usize,
         ) -> ::fmi::fmi3::binding::fmi3Status {
             let values = values as *mut *mut ::fmi::fmi3::binding::fmi3Byte;
-            $crate::guard::ffi_guard(|| unsafe { <$ty as ::fmi_export::fmi3::Fmi3Common>::fmi3_get_binary(
+            rig_forward!($ty, Fmi3Common::fmi3_get_binary(
                 instance,
                 value_references,
                 n_value_references,
                 value_sizes,
                 values,
                 n_values,
-            ) })
+            ))
         }
 
         #[unsafe(export_name = "fmi3SetBinary")]
@@ -343,14 +361,14 @@ macro_rules! rig_export_fmu {
             values: *const *const ::fmi::fmi3::binding::fmi3Byte,
             n_values: usize,
         ) -> ::fmi::fmi3::binding::fmi3Status {
-            $crate::guard::ffi_guard(|| unsafe { <$ty as ::fmi_export::fmi3::Fmi3Common>::fmi3_set_binary(
+            rig_forward!($ty, Fmi3Common::fmi3_set_binary(
                 instance,
                 value_references,
                 n_value_references,
                 value_sizes,
                 values,
                 n_values,
-            ) })
+            ))
         }
 
         #[unsafe(export_name = "fmi3GetClock")]
@@ -360,12 +378,12 @@ macro_rules! rig_export_fmu {
             n_value_references: usize,
             values: *mut ::fmi::fmi3::binding::fmi3Clock,
         ) -> ::fmi::fmi3::binding::fmi3Status {
-            $crate::guard::ffi_guard(|| unsafe { <$ty as ::fmi_export::fmi3::Fmi3Common>::fmi3_get_clock(
+            rig_forward!($ty, Fmi3Common::fmi3_get_clock(
                 instance,
                 value_references,
                 n_value_references,
                 values,
-            ) })
+            ))
         }
 
         #[unsafe(export_name = "fmi3SetClock")]
@@ -375,12 +393,12 @@ macro_rules! rig_export_fmu {
             n_value_references: usize,
             values: *const ::fmi::fmi3::binding::fmi3Clock,
         ) -> ::fmi::fmi3::binding::fmi3Status {
-            $crate::guard::ffi_guard(|| unsafe { <$ty as ::fmi_export::fmi3::Fmi3Common>::fmi3_set_clock(
+            rig_forward!($ty, Fmi3Common::fmi3_set_clock(
                 instance,
                 value_references,
                 n_value_references,
                 values,
-            ) })
+            ))
         }
 
         // Getting Variable Dependency Information
@@ -391,11 +409,11 @@ macro_rules! rig_export_fmu {
             value_reference: ::fmi::fmi3::binding::fmi3ValueReference,
             n_dependencies: *mut usize,
         ) -> ::fmi::fmi3::binding::fmi3Status {
-            $crate::guard::ffi_guard(|| unsafe { <$ty as ::fmi_export::fmi3::Fmi3Common>::fmi3_get_number_of_variable_dependencies(
+            rig_forward!($ty, Fmi3Common::fmi3_get_number_of_variable_dependencies(
                 instance,
                 value_reference,
                 n_dependencies,
-            ) })
+            ))
         }
 
         #[unsafe(export_name = "fmi3GetVariableDependencies")]
@@ -408,7 +426,7 @@ macro_rules! rig_export_fmu {
             dependency_kinds: *mut ::fmi::fmi3::binding::fmi3DependencyKind,
             n_dependencies: usize,
         ) -> ::fmi::fmi3::binding::fmi3Status {
-            $crate::guard::ffi_guard(|| unsafe { <$ty as ::fmi_export::fmi3::Fmi3Common>::fmi3_get_variable_dependencies(
+            rig_forward!($ty, Fmi3Common::fmi3_get_variable_dependencies(
                 instance,
                 dependent,
                 element_indices_of_dependent,
@@ -416,7 +434,7 @@ macro_rules! rig_export_fmu {
                 element_indices_of_independents,
                 dependency_kinds,
                 n_dependencies,
-            ) })
+            ))
         }
 
         // Getting and setting the internal FMU state
@@ -426,7 +444,7 @@ macro_rules! rig_export_fmu {
             instance: ::fmi::fmi3::binding::fmi3Instance,
             fmu_state: *mut ::fmi::fmi3::binding::fmi3FMUState,
         ) -> ::fmi::fmi3::binding::fmi3Status {
-            $crate::guard::ffi_guard(|| unsafe { <$ty as ::fmi_export::fmi3::Fmi3Common>::fmi3_get_fmu_state(instance, fmu_state) })
+            rig_forward!($ty, Fmi3Common::fmi3_get_fmu_state(instance, fmu_state))
         }
 
         #[unsafe(export_name = "fmi3SetFMUState")]
@@ -434,7 +452,7 @@ macro_rules! rig_export_fmu {
             instance: ::fmi::fmi3::binding::fmi3Instance,
             fmu_state: ::fmi::fmi3::binding::fmi3FMUState,
         ) -> ::fmi::fmi3::binding::fmi3Status {
-            $crate::guard::ffi_guard(|| unsafe { <$ty as ::fmi_export::fmi3::Fmi3Common>::fmi3_set_fmu_state(instance, fmu_state) })
+            rig_forward!($ty, Fmi3Common::fmi3_set_fmu_state(instance, fmu_state))
         }
 
         #[unsafe(export_name = "fmi3FreeFMUState")]
@@ -442,7 +460,7 @@ macro_rules! rig_export_fmu {
             instance: ::fmi::fmi3::binding::fmi3Instance,
             fmu_state: *mut ::fmi::fmi3::binding::fmi3FMUState,
         ) -> ::fmi::fmi3::binding::fmi3Status {
-            $crate::guard::ffi_guard(|| unsafe { <$ty as ::fmi_export::fmi3::Fmi3Common>::fmi3_free_fmu_state(instance, fmu_state) })
+            rig_forward!($ty, Fmi3Common::fmi3_free_fmu_state(instance, fmu_state))
         }
 
         #[unsafe(export_name = "fmi3SerializedFMUStateSize")]
@@ -451,9 +469,9 @@ macro_rules! rig_export_fmu {
             fmu_state: ::fmi::fmi3::binding::fmi3FMUState,
             size: *mut usize,
         ) -> ::fmi::fmi3::binding::fmi3Status {
-            $crate::guard::ffi_guard(|| unsafe { <$ty as ::fmi_export::fmi3::Fmi3Common>::fmi3_serialized_fmu_state_size(
+            rig_forward!($ty, Fmi3Common::fmi3_serialized_fmu_state_size(
                 instance, fmu_state, size,
-            ) })
+            ))
         }
 
         #[unsafe(export_name = "fmi3SerializeFMUState")]
@@ -463,12 +481,12 @@ macro_rules! rig_export_fmu {
             serialized_state: *mut ::fmi::fmi3::binding::fmi3Byte,
             size: usize,
         ) -> ::fmi::fmi3::binding::fmi3Status {
-            $crate::guard::ffi_guard(|| unsafe { <$ty as ::fmi_export::fmi3::Fmi3Common>::fmi3_serialize_fmu_state(
+            rig_forward!($ty, Fmi3Common::fmi3_serialize_fmu_state(
                 instance,
                 fmu_state,
                 serialized_state,
                 size,
-            ) })
+            ))
         }
 
         #[unsafe(export_name = "fmi3DeserializeFMUState")]
@@ -478,12 +496,12 @@ macro_rules! rig_export_fmu {
             size: usize,
             fmu_state: *mut ::fmi::fmi3::binding::fmi3FMUState,
         ) -> ::fmi::fmi3::binding::fmi3Status {
-            $crate::guard::ffi_guard(|| unsafe { <$ty as ::fmi_export::fmi3::Fmi3Common>::fmi3_deserialize_fmu_state(
+            rig_forward!($ty, Fmi3Common::fmi3_deserialize_fmu_state(
                 instance,
                 serialized_state,
                 size,
                 fmu_state,
-            ) })
+            ))
         }
 
         // Getting partial derivatives
@@ -500,7 +518,7 @@ macro_rules! rig_export_fmu {
             sensitivity: *mut ::fmi::fmi3::binding::fmi3Float64,
             n_sensitivity: usize,
         ) -> ::fmi::fmi3::binding::fmi3Status {
-            $crate::guard::ffi_guard(|| unsafe { <$ty as ::fmi_export::fmi3::Fmi3Common>::fmi3_get_directional_derivative(
+            rig_forward!($ty, Fmi3Common::fmi3_get_directional_derivative(
                 instance,
                 unknowns,
                 n_unknowns,
@@ -510,7 +528,7 @@ macro_rules! rig_export_fmu {
                 n_seed,
                 sensitivity,
                 n_sensitivity,
-            ) })
+            ))
         }
 
         #[unsafe(export_name = "fmi3GetAdjointDerivative")]
@@ -525,7 +543,7 @@ macro_rules! rig_export_fmu {
             sensitivity: *mut ::fmi::fmi3::binding::fmi3Float64,
             n_sensitivity: usize,
         ) -> ::fmi::fmi3::binding::fmi3Status {
-            $crate::guard::ffi_guard(|| unsafe { <$ty as ::fmi_export::fmi3::Fmi3Common>::fmi3_get_adjoint_derivative(
+            rig_forward!($ty, Fmi3Common::fmi3_get_adjoint_derivative(
                 instance,
                 unknowns,
                 n_unknowns,
@@ -535,7 +553,7 @@ macro_rules! rig_export_fmu {
                 n_seed,
                 sensitivity,
                 n_sensitivity,
-            ) })
+            ))
         }
 
         // Entering and exiting the Configuration or Reconfiguration Mode
@@ -544,14 +562,14 @@ macro_rules! rig_export_fmu {
         unsafe extern "C" fn fmi3_enter_configuration_mode(
             instance: ::fmi::fmi3::binding::fmi3Instance,
         ) -> ::fmi::fmi3::binding::fmi3Status {
-            $crate::guard::ffi_guard(|| unsafe { <$ty as ::fmi_export::fmi3::Fmi3Common>::fmi3_enter_configuration_mode(instance) })
+            rig_forward!($ty, Fmi3Common::fmi3_enter_configuration_mode(instance))
         }
 
         #[unsafe(export_name = "fmi3ExitConfigurationMode")]
         unsafe extern "C" fn fmi3_exit_configuration_mode(
             instance: ::fmi::fmi3::binding::fmi3Instance,
         ) -> ::fmi::fmi3::binding::fmi3Status {
-            $crate::guard::ffi_guard(|| unsafe { <$ty as ::fmi_export::fmi3::Fmi3Common>::fmi3_exit_configuration_mode(instance) })
+            rig_forward!($ty, Fmi3Common::fmi3_exit_configuration_mode(instance))
         }
 
         // Clock related functions
@@ -564,13 +582,13 @@ macro_rules! rig_export_fmu {
             intervals: *mut ::fmi::fmi3::binding::fmi3Float64,
             qualifiers: *mut ::fmi::fmi3::binding::fmi3IntervalQualifier,
         ) -> ::fmi::fmi3::binding::fmi3Status {
-            $crate::guard::ffi_guard(|| unsafe { <$ty as ::fmi_export::fmi3::Fmi3Common>::fmi3_get_interval_decimal(
+            rig_forward!($ty, Fmi3Common::fmi3_get_interval_decimal(
                 instance,
                 value_references,
                 n_value_references,
                 intervals,
                 qualifiers,
-            ) })
+            ))
         }
 
         #[unsafe(export_name = "fmi3GetIntervalFraction")]
@@ -582,14 +600,14 @@ macro_rules! rig_export_fmu {
             resolutions: *mut ::fmi::fmi3::binding::fmi3UInt64,
             qualifiers: *mut ::fmi::fmi3::binding::fmi3IntervalQualifier,
         ) -> ::fmi::fmi3::binding::fmi3Status {
-            $crate::guard::ffi_guard(|| unsafe { <$ty as ::fmi_export::fmi3::Fmi3Common>::fmi3_get_interval_fraction(
+            rig_forward!($ty, Fmi3Common::fmi3_get_interval_fraction(
                 instance,
                 value_references,
                 n_value_references,
                 counters,
                 resolutions,
                 qualifiers,
-            ) })
+            ))
         }
 
         #[unsafe(export_name = "fmi3GetShiftDecimal")]
@@ -599,12 +617,12 @@ macro_rules! rig_export_fmu {
             n_value_references: usize,
             shifts: *mut ::fmi::fmi3::binding::fmi3Float64,
         ) -> ::fmi::fmi3::binding::fmi3Status {
-            $crate::guard::ffi_guard(|| unsafe { <$ty as ::fmi_export::fmi3::Fmi3Common>::fmi3_get_shift_decimal(
+            rig_forward!($ty, Fmi3Common::fmi3_get_shift_decimal(
                 instance,
                 value_references,
                 n_value_references,
                 shifts,
-            ) })
+            ))
         }
 
         #[unsafe(export_name = "fmi3GetShiftFraction")]
@@ -615,13 +633,13 @@ macro_rules! rig_export_fmu {
             counters: *mut ::fmi::fmi3::binding::fmi3UInt64,
             resolutions: *mut ::fmi::fmi3::binding::fmi3UInt64,
         ) -> ::fmi::fmi3::binding::fmi3Status {
-            $crate::guard::ffi_guard(|| unsafe { <$ty as ::fmi_export::fmi3::Fmi3Common>::fmi3_get_shift_fraction(
+            rig_forward!($ty, Fmi3Common::fmi3_get_shift_fraction(
                 instance,
                 value_references,
                 n_value_references,
                 counters,
                 resolutions,
-            ) })
+            ))
         }
 
         #[unsafe(export_name = "fmi3SetIntervalDecimal")]
@@ -631,12 +649,12 @@ macro_rules! rig_export_fmu {
             n_value_references: usize,
             intervals: *const ::fmi::fmi3::binding::fmi3Float64,
         ) -> ::fmi::fmi3::binding::fmi3Status {
-            $crate::guard::ffi_guard(|| unsafe { <$ty as ::fmi_export::fmi3::Fmi3Common>::fmi3_set_interval_decimal(
+            rig_forward!($ty, Fmi3Common::fmi3_set_interval_decimal(
                 instance,
                 value_references,
                 n_value_references,
                 intervals,
-            ) })
+            ))
         }
 
         #[unsafe(export_name = "fmi3SetIntervalFraction")]
@@ -647,13 +665,13 @@ macro_rules! rig_export_fmu {
             counters: *const ::fmi::fmi3::binding::fmi3UInt64,
             resolutions: *const ::fmi::fmi3::binding::fmi3UInt64,
         ) -> ::fmi::fmi3::binding::fmi3Status {
-            $crate::guard::ffi_guard(|| unsafe { <$ty as ::fmi_export::fmi3::Fmi3Common>::fmi3_set_interval_fraction(
+            rig_forward!($ty, Fmi3Common::fmi3_set_interval_fraction(
                 instance,
                 value_references,
                 n_value_references,
                 counters,
                 resolutions,
-            ) })
+            ))
         }
 
         #[unsafe(export_name = "fmi3SetShiftDecimal")]
@@ -663,12 +681,12 @@ macro_rules! rig_export_fmu {
             n_value_references: usize,
             shifts: *const ::fmi::fmi3::binding::fmi3Float64,
         ) -> ::fmi::fmi3::binding::fmi3Status {
-            $crate::guard::ffi_guard(|| unsafe { <$ty as ::fmi_export::fmi3::Fmi3Common>::fmi3_set_shift_decimal(
+            rig_forward!($ty, Fmi3Common::fmi3_set_shift_decimal(
                 instance,
                 value_references,
                 n_value_references,
                 shifts,
-            ) })
+            ))
         }
 
         #[unsafe(export_name = "fmi3SetShiftFraction")]
@@ -679,20 +697,20 @@ macro_rules! rig_export_fmu {
             counters: *const ::fmi::fmi3::binding::fmi3UInt64,
             resolutions: *const ::fmi::fmi3::binding::fmi3UInt64,
         ) -> ::fmi::fmi3::binding::fmi3Status {
-            $crate::guard::ffi_guard(|| unsafe { <$ty as ::fmi_export::fmi3::Fmi3Common>::fmi3_set_shift_fraction(
+            rig_forward!($ty, Fmi3Common::fmi3_set_shift_fraction(
                 instance,
                 value_references,
                 n_value_references,
                 counters,
                 resolutions,
-            ) })
+            ))
         }
 
         #[unsafe(export_name = "fmi3EvaluateDiscreteStates")]
         unsafe extern "C" fn fmi3_evaluate_discrete_states(
             instance: ::fmi::fmi3::binding::fmi3Instance,
         ) -> ::fmi::fmi3::binding::fmi3Status {
-            $crate::guard::ffi_guard(|| unsafe { <$ty as ::fmi_export::fmi3::Fmi3Common>::fmi3_evaluate_discrete_states(instance) })
+            rig_forward!($ty, Fmi3Common::fmi3_evaluate_discrete_states(instance))
         }
 
         #[unsafe(export_name = "fmi3UpdateDiscreteStates")]
@@ -705,7 +723,7 @@ macro_rules! rig_export_fmu {
             next_event_time_defined: *mut ::fmi::fmi3::binding::fmi3Boolean,
             next_event_time: *mut ::fmi::fmi3::binding::fmi3Float64,
         ) -> ::fmi::fmi3::binding::fmi3Status {
-            $crate::guard::ffi_guard(|| unsafe { <$ty as ::fmi_export::fmi3::Fmi3Common>::fmi3_update_discrete_states(
+            rig_forward!($ty, Fmi3Common::fmi3_update_discrete_states(
                 instance,
                 discrete_states_need_update,
                 terminate_simulation,
@@ -713,7 +731,7 @@ macro_rules! rig_export_fmu {
                 values_of_continuous_states_changed,
                 next_event_time_defined,
                 next_event_time,
-            ) })
+            ))
         }
 
         // # Functions for Model Exchange
@@ -722,7 +740,7 @@ macro_rules! rig_export_fmu {
         unsafe extern "C" fn fmi3_enter_continuous_time_mode(
             instance: ::fmi::fmi3::binding::fmi3Instance,
         ) -> ::fmi::fmi3::binding::fmi3Status {
-            $crate::guard::ffi_guard(|| unsafe { <$ty as ::fmi_export::fmi3::Fmi3ModelExchange>::fmi3_enter_continuous_time_mode(instance) })
+            rig_forward!($ty, Fmi3ModelExchange::fmi3_enter_continuous_time_mode(instance))
         }
 
         #[unsafe(export_name = "fmi3CompletedIntegratorStep")]
@@ -732,12 +750,12 @@ macro_rules! rig_export_fmu {
             enter_event_mode: *mut ::fmi::fmi3::binding::fmi3Boolean,
             terminate_simulation: *mut ::fmi::fmi3::binding::fmi3Boolean,
         ) -> ::fmi::fmi3::binding::fmi3Status {
-            $crate::guard::ffi_guard(|| unsafe { <$ty as ::fmi_export::fmi3::Fmi3ModelExchange>::fmi3_completed_integrator_step(
+            rig_forward!($ty, Fmi3ModelExchange::fmi3_completed_integrator_step(
                 instance,
                 no_set_fmu_state_prior,
                 enter_event_mode,
                 terminate_simulation,
-            ) })
+            ))
         }
 
         // Providing independent variables and re-initialization of caching
@@ -747,7 +765,7 @@ macro_rules! rig_export_fmu {
             instance: ::fmi::fmi3::binding::fmi3Instance,
             time: ::fmi::fmi3::binding::fmi3Float64,
         ) -> ::fmi::fmi3::binding::fmi3Status {
-            $crate::guard::ffi_guard(|| unsafe { <$ty as ::fmi_export::fmi3::Fmi3ModelExchange>::fmi3_set_time(instance, time) })
+            rig_forward!($ty, Fmi3ModelExchange::fmi3_set_time(instance, time))
         }
 
         #[unsafe(export_name = "fmi3SetContinuousStates")]
@@ -756,11 +774,11 @@ macro_rules! rig_export_fmu {
             continuous_states: *const ::fmi::fmi3::binding::fmi3Float64,
             n_continuous_states: usize,
         ) -> ::fmi::fmi3::binding::fmi3Status {
-            $crate::guard::ffi_guard(|| unsafe { <$ty as ::fmi_export::fmi3::Fmi3ModelExchange>::fmi3_set_continuous_states(
+            rig_forward!($ty, Fmi3ModelExchange::fmi3_set_continuous_states(
                 instance,
                 continuous_states,
                 n_continuous_states,
-            ) })
+            ))
         }
 
         // Evaluation of the model equations
@@ -771,11 +789,11 @@ macro_rules! rig_export_fmu {
             derivatives: *mut ::fmi::fmi3::binding::fmi3Float64,
             n_continuous_states: usize,
         ) -> ::fmi::fmi3::binding::fmi3Status {
-            $crate::guard::ffi_guard(|| unsafe { <$ty as ::fmi_export::fmi3::Fmi3ModelExchange>::fmi3_get_continuous_state_derivatives(
+            rig_forward!($ty, Fmi3ModelExchange::fmi3_get_continuous_state_derivatives(
                 instance,
                 derivatives,
                 n_continuous_states,
-            ) })
+            ))
         }
 
         #[unsafe(export_name = "fmi3GetEventIndicators")]
@@ -784,11 +802,11 @@ macro_rules! rig_export_fmu {
             event_indicators: *mut ::fmi::fmi3::binding::fmi3Float64,
             n_event_indicators: usize,
         ) -> ::fmi::fmi3::binding::fmi3Status {
-            $crate::guard::ffi_guard(|| unsafe { <$ty as ::fmi_export::fmi3::Fmi3ModelExchange>::fmi3_get_event_indicators(
+            rig_forward!($ty, Fmi3ModelExchange::fmi3_get_event_indicators(
                 instance,
                 event_indicators,
                 n_event_indicators,
-            ) })
+            ))
         }
 
         #[unsafe(export_name = "fmi3GetContinuousStates")]
@@ -797,11 +815,11 @@ macro_rules! rig_export_fmu {
             continuous_states: *mut ::fmi::fmi3::binding::fmi3Float64,
             n_continuous_states: usize,
         ) -> ::fmi::fmi3::binding::fmi3Status {
-            $crate::guard::ffi_guard(|| unsafe { <$ty as ::fmi_export::fmi3::Fmi3ModelExchange>::fmi3_get_continuous_states(
+            rig_forward!($ty, Fmi3ModelExchange::fmi3_get_continuous_states(
                 instance,
                 continuous_states,
                 n_continuous_states,
-            ) })
+            ))
         }
 
         #[unsafe(export_name = "fmi3GetNominalsOfContinuousStates")]
@@ -810,11 +828,11 @@ macro_rules! rig_export_fmu {
             nominals: *mut ::fmi::fmi3::binding::fmi3Float64,
             n_continuous_states: usize,
         ) -> ::fmi::fmi3::binding::fmi3Status {
-            $crate::guard::ffi_guard(|| unsafe { <$ty as ::fmi_export::fmi3::Fmi3ModelExchange>::fmi3_get_nominals_of_continuous_states(
+            rig_forward!($ty, Fmi3ModelExchange::fmi3_get_nominals_of_continuous_states(
                 instance,
                 nominals,
                 n_continuous_states,
-            ) })
+            ))
         }
 
         #[unsafe(export_name = "fmi3GetNumberOfEventIndicators")]
@@ -822,10 +840,10 @@ macro_rules! rig_export_fmu {
             instance: ::fmi::fmi3::binding::fmi3Instance,
             n_event_indicators: *mut usize,
         ) -> ::fmi::fmi3::binding::fmi3Status {
-            $crate::guard::ffi_guard(|| unsafe { <$ty as ::fmi_export::fmi3::Fmi3ModelExchange>::fmi3_get_number_of_event_indicators(
+            rig_forward!($ty, Fmi3ModelExchange::fmi3_get_number_of_event_indicators(
                 instance,
                 n_event_indicators,
-            ) })
+            ))
         }
 
         #[unsafe(export_name = "fmi3GetNumberOfContinuousStates")]
@@ -833,10 +851,10 @@ macro_rules! rig_export_fmu {
             instance: ::fmi::fmi3::binding::fmi3Instance,
             n_continuous_states: *mut usize,
         ) -> ::fmi::fmi3::binding::fmi3Status {
-            $crate::guard::ffi_guard(|| unsafe { <$ty as ::fmi_export::fmi3::Fmi3ModelExchange>::fmi3_get_number_of_continuous_states(
+            rig_forward!($ty, Fmi3ModelExchange::fmi3_get_number_of_continuous_states(
                 instance,
                 n_continuous_states,
-            ) })
+            ))
         }
 
         // # Functions for Co-Simulation
@@ -845,7 +863,7 @@ macro_rules! rig_export_fmu {
         unsafe extern "C" fn fmi3_enter_step_mode(
             instance: ::fmi::fmi3::binding::fmi3Instance,
         ) -> ::fmi::fmi3::binding::fmi3Status {
-            $crate::guard::ffi_guard(|| unsafe { <$ty as ::fmi_export::fmi3::Fmi3CoSimulation>::fmi3_enter_step_mode(instance) })
+            rig_forward!($ty, Fmi3CoSimulation::fmi3_enter_step_mode(instance))
         }
 
         #[unsafe(export_name = "fmi3GetOutputDerivatives")]
@@ -857,14 +875,14 @@ macro_rules! rig_export_fmu {
             values: *mut ::fmi::fmi3::binding::fmi3Float64,
             n_values: usize,
         ) -> ::fmi::fmi3::binding::fmi3Status {
-            $crate::guard::ffi_guard(|| unsafe { <$ty as ::fmi_export::fmi3::Fmi3CoSimulation>::fmi3_get_output_derivatives(
+            rig_forward!($ty, Fmi3CoSimulation::fmi3_get_output_derivatives(
                 instance,
                 value_references,
                 n_value_references,
                 orders,
                 values,
                 n_values,
-            ) })
+            ))
         }
 
         #[unsafe(export_name = "fmi3DoStep")]
@@ -878,7 +896,7 @@ macro_rules! rig_export_fmu {
             early_return: *mut ::fmi::fmi3::binding::fmi3Boolean,
             last_successful_time: *mut ::fmi::fmi3::binding::fmi3Float64,
         ) -> ::fmi::fmi3::binding::fmi3Status {
-            $crate::guard::ffi_guard(|| unsafe { <$ty as ::fmi_export::fmi3::Fmi3CoSimulation>::fmi3_do_step(
+            rig_forward!($ty, Fmi3CoSimulation::fmi3_do_step(
                 instance,
                 current_communication_point,
                 communication_step_size,
@@ -887,7 +905,7 @@ macro_rules! rig_export_fmu {
                 terminate_simulation,
                 early_return,
                 last_successful_time,
-            ) })
+            ))
         }
 
         #[unsafe(export_name = "fmi3ActivateModelPartition")]
@@ -896,11 +914,11 @@ macro_rules! rig_export_fmu {
             clock_reference: ::fmi::fmi3::binding::fmi3ValueReference,
             activation_time: ::fmi::fmi3::binding::fmi3Float64,
         ) -> ::fmi::fmi3::binding::fmi3Status {
-            $crate::guard::ffi_guard(|| unsafe { <$ty as ::fmi_export::fmi3::Fmi3ScheduledExecution>::fmi3_activate_model_partition(
+            rig_forward!($ty, Fmi3ScheduledExecution::fmi3_activate_model_partition(
                 instance,
                 clock_reference,
                 activation_time,
-            ) })
+            ))
         }
     };
 }

@@ -135,7 +135,7 @@ impl Quantity {
 }
 
 /// What a variable is, and so when it may be set.
-#[derive(Clone, Copy)]
+#[derive(Debug, Clone, Copy)]
 pub enum Kind {
     /// Continuous input, held over each communication step.
     Input,
@@ -162,7 +162,7 @@ pub enum DataType {
 }
 
 /// One per-axis variable.
-#[derive(Clone, Copy)]
+#[derive(Debug, Clone, Copy)]
 pub struct AxisVar {
     /// Name without the axis prefix (the FMI name is `X.name`).
     pub name: &'static str,
@@ -172,7 +172,7 @@ pub struct AxisVar {
     pub ty: DataType,
     /// Quantity (type and unit; ignored for Boolean variables).
     pub quantity: Quantity,
-    /// Kind.
+    /// Input, output or parameter: when it may be set and, for outputs, how it is read.
     pub kind: Kind,
     /// Start value for inputs and tunable parameters (fixed ones take theirs from `get`).
     pub start: f64,
@@ -488,7 +488,7 @@ pub const AXIS_VARS: [AxisVar; 24] = [
 ];
 
 /// A variable of the value array, resolved from its index.
-#[derive(Clone, Copy)]
+#[derive(Debug, Clone, Copy)]
 pub enum Var {
     /// The global substep \[s\].
     Substep,

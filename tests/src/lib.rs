@@ -55,6 +55,7 @@ pub fn scratch(name: &str) -> PathBuf {
 }
 
 /// A child process killed on drop.
+#[derive(Debug)]
 pub struct Proc(pub Child);
 
 impl Drop for Proc {
@@ -107,8 +108,11 @@ pub fn wait_exit(p: &mut Proc, secs: u64) -> bool {
 }
 
 /// A CSV file as a header and rows of numbers.
+#[derive(Debug)]
 pub struct Csv {
+    /// Column names, in file order.
     pub header: Vec<String>,
+    /// Data rows; a cell that is not a number reads as NaN.
     pub rows: Vec<Vec<f64>>,
 }
 
@@ -174,10 +178,12 @@ pub const HOST_TOLERANT: [&str; 12] = [
     "max_feedback_loss_rate=0.5",
 ];
 
+/// Reads a JSON run report (`--report`); panics if it is missing or not JSON.
 pub fn report(path: &std::path::Path) -> serde_json::Value {
     serde_json::from_str(&std::fs::read_to_string(path).expect("report")).expect("report JSON")
 }
 
+/// Starts target-rt with `args` (plus `--bus`), stdout and stderr piped for [`finish`].
 pub fn spawn_target(bus: &str, args: &[&str]) -> Proc {
     let child = Command::new(bin("target-rt"))
         .arg("--bus")
@@ -190,6 +196,8 @@ pub fn spawn_target(bus: &str, args: &[&str]) -> Proc {
     Proc(child)
 }
 
+/// Waits up to `secs` for a [`spawn_target`] process to exit (panics after) and returns its
+/// exit code (-1 if killed by a signal), stdout and stderr.
 pub fn finish(mut p: Proc, secs: u64) -> (i32, String, String) {
     let deadline = Instant::now() + Duration::from_secs(secs);
     loop {

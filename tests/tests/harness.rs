@@ -70,8 +70,11 @@ pub mod alloc {
     /// Who is running when an allocation happens.
     #[derive(Debug, Clone, Copy, PartialEq, Eq)]
     pub enum Side {
+        /// The harness itself (the bus, filters, bookkeeping).
         Harness = 0,
+        /// target-rt's master and application.
         Target = 1,
+        /// plant-emulator's emulator.
         Plant = 2,
     }
 
@@ -86,7 +89,9 @@ pub mod alloc {
     /// deallocations, per [`Side`].
     #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
     pub struct Counts {
+        /// Allocations, indexed by `Side as usize`.
         pub allocs: [u64; 3],
+        /// Deallocations, indexed by `Side as usize`.
         pub frees: [u64; 3],
     }
 
@@ -143,19 +148,24 @@ struct Counting;
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
         alloc::note(false);
-        System.alloc(layout)
+        // SAFETY: the caller's `GlobalAlloc::alloc` contract (non-zero size) is passed on.
+        unsafe { System.alloc(layout) }
     }
     unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
         alloc::note(false);
-        System.alloc_zeroed(layout)
+        // SAFETY: as for `alloc`.
+        unsafe { System.alloc_zeroed(layout) }
     }
     unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
         alloc::note(false);
-        System.realloc(ptr, layout, new_size)
+        // SAFETY: `ptr` came from this allocator, i.e. from `System`, with `layout`; the
+        // caller's contract on `new_size` is passed on.
+        unsafe { System.realloc(ptr, layout, new_size) }
     }
     unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
         alloc::note(true);
-        System.dealloc(ptr, layout)
+        // SAFETY: `ptr` came from this allocator, i.e. from `System`, with `layout`.
+        unsafe { System.dealloc(ptr, layout) }
     }
 }
 
@@ -178,15 +188,20 @@ pub const OE_MASK: (u16, u16) = (0x6F, 0x27);
 /// Direction of a frame on the bus.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Dir {
+    /// Sent by the master (or injected), on its way to the emulator.
     ToPlant,
+    /// Sent by the emulator (or injected), on its way to the master.
     ToMaster,
 }
 
 /// What a filter does with a frame in flight.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Fate {
+    /// Delivered unchanged.
     Pass,
+    /// Lost on the bus (counted in [`BusCounters::dropped`]).
     Drop,
+    /// Delivered twice, back to back.
     Duplicate,
     /// Delivered instead of the original (a corrupted frame).
     Replace(CanFrame),
@@ -201,7 +216,9 @@ pub struct FrameCtx {
     pub step: u64,
     /// Master cycles closed so far (`Master::cycle`).
     pub master_cycle: u64,
+    /// The master's phase at that moment.
     pub phase: Phase,
+    /// Which way the frame travels.
     pub dir: Dir,
 }
 
@@ -211,38 +228,59 @@ pub type Filter = Box<dyn FnMut(&FrameCtx, &CanFrame) -> Fate>;
 /// One step's state on both sides.
 #[derive(Debug, Clone, Copy)]
 pub struct Snapshot {
+    /// Harness steps taken ([`Pair::steps`]).
     pub step: u64,
+    /// False once the master is no longer called (killed, or the runner's loop ended).
     pub master_alive: bool,
+    /// The master's phase.
     pub phase: Phase,
+    /// Master cycles closed (`Master::cycle`).
     pub master_cycle: u64,
+    /// Why the master stopped, once it has.
     pub stop_reason: Option<StopReason>,
+    /// Counter of the last SYNC the master sent.
     pub sync_counter: u8,
+    /// Feedback TPDOs that did not arrive within their cycle (`Master::missed_feedback`).
     pub missed_feedback: u64,
+    /// Feedback TPDOs received after the next SYNC was due (`Master::late_feedback`).
     pub late_feedback: u64,
+    /// The master's latest feedback per axis (X, Y), if any yet.
     pub feedback: [Option<AxisFeedback>; 2],
     /// The plant's truth after the step (last SYNC or own-clock tick).
     pub truth: SyncTruth,
+    /// The emulator's clock (s).
     pub plant_time_s: f64,
 }
 
 /// Master cycle at which each phase was first seen (after `end_cycle` / the stop checks).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct PhaseCycles {
+    /// First cycle in `Configure`.
     pub configure: Option<u64>,
+    /// First cycle in `Enable`.
     pub enable: Option<u64>,
+    /// First cycle in `Run`.
     pub run: Option<u64>,
+    /// First cycle in `Stopped`.
     pub stopped: Option<u64>,
 }
 
 /// Counters of the harness bus.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct BusCounters {
+    /// Frames delivered to the emulator.
     pub to_plant: u64,
+    /// Frames delivered to the master.
     pub to_master: u64,
+    /// Frames a filter dropped ([`Fate::Drop`]).
     pub dropped: u64,
+    /// Frames a filter duplicated ([`Fate::Duplicate`]).
     pub duplicated: u64,
+    /// Frames a filter replaced ([`Fate::Replace`]).
     pub replaced: u64,
+    /// Frames a filter held to the next cycle ([`Fate::Hold`]).
     pub held: u64,
+    /// Frames lost to a full queue ([`BUS_CAPACITY`]).
     pub overflow: u64,
     /// Plant frames sent while the master was dead (nobody listens).
     pub unheard: u64,
@@ -252,10 +290,15 @@ pub struct BusCounters {
 
 /// target-rt's master and application against plant-emulator's emulator.
 pub struct Pair {
+    /// target-rt's CANopen master.
     pub master: Master,
+    /// target-rt's application (the controller).
     pub app: RigApp,
+    /// plant-emulator's emulator (the drives and the rig).
     pub emu: Emulator,
+    /// The runner's loop settings (period, wind-down, ...).
     pub loop_cfg: LoopConfig,
+    /// The run options target-rt was given.
     pub opts: RunOptions,
     /// Steps taken (every call of [`Pair::step`] and every stalled plant tick).
     pub steps: u64,
@@ -265,13 +308,17 @@ pub struct Pair {
     pub now_us: u64,
     bringup_us: u64,
     base_us: u64,
+    /// Cycle period T (us).
     pub period_us: u64,
     q_plant: VecDeque<CanFrame>,
     q_master: VecDeque<CanFrame>,
     held_plant: VecDeque<CanFrame>,
     held_master: VecDeque<CanFrame>,
+    /// Filter on frames to the emulator (`None`: all pass).
     pub filter_to_plant: Option<Filter>,
+    /// Filter on frames to the master (`None`: all pass).
     pub filter_to_master: Option<Filter>,
+    /// What the bus did so far.
     pub bus: BusCounters,
     /// A stop request polled at the end of each cycle (the runner's `StopFlag`).
     pub stop_request: Option<StopReason>,
@@ -299,6 +346,19 @@ pub struct Pair {
     cycles_after_stop: u64,
     settled_cycles: u32,
     trace: Vec<Snapshot>,
+}
+
+// By hand: the filters are closures, and the two sides are summed up by `snapshot`.
+impl std::fmt::Debug for Pair {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Pair")
+            .field("snapshot", &self.snapshot())
+            .field("k", &self.k)
+            .field("now_us", &self.now_us)
+            .field("bus", &self.bus)
+            .field("finished", &self.finished)
+            .finish_non_exhaustive()
+    }
 }
 
 /// The emulator as plant-emulator's `main` builds it: the native rig with its drive

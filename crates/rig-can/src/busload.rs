@@ -18,8 +18,6 @@
 //! (12), the error delimiter (8) and the IFS (3). This says nothing about the frame the error
 //! destroyed.
 
-use std::time::Duration;
-
 use crate::CanFrame;
 
 /// Interframe space (intermission) included in every length here.
@@ -63,95 +61,6 @@ pub fn frame_time_ns(frame: &CanFrame, bitrate: u32) -> u64 {
         return u64::MAX;
     }
     (u64::from(frame_bits_worst_case(frame)) * 1_000_000_000).div_ceil(u64::from(bitrate))
-}
-
-/// Accumulates worst-case frame bits over fixed, back-to-back windows and reports the load of
-/// the last complete window: bits / (bitrate × window).
-///
-/// Feed it every frame seen on the bus (sent and received) with a timestamp on one clock.
-/// A userspace bus has no real bitrate limit, so the raw load can exceed 1;
-/// [`BusLoadMeter::load`] clamps to 0..=1, [`BusLoadMeter::raw_load`] does not.
-#[derive(Clone, Debug)]
-pub struct BusLoadMeter {
-    bitrate: u32,
-    window_ns: u64,
-    window_start_ns: Option<u64>,
-    bits: u64,
-    last_raw_load: f64,
-    frames: u64,
-}
-
-impl BusLoadMeter {
-    /// A meter for a bus at `bitrate` bit/s over windows of `window` (at least 1 ns).
-    pub fn new(bitrate: u32, window: Duration) -> Self {
-        let window_ns = u64::try_from(window.as_nanos()).unwrap_or(u64::MAX).max(1);
-        Self {
-            bitrate,
-            window_ns,
-            window_start_ns: None,
-            bits: 0,
-            last_raw_load: 0.0,
-            frames: 0,
-        }
-    }
-
-    /// Counts one frame seen at `now_ns`. RT-safe.
-    pub fn record(&mut self, frame: &CanFrame, now_ns: u64) {
-        self.tick(now_ns);
-        self.bits += u64::from(frame_bits_worst_case(frame));
-        self.frames += 1;
-    }
-
-    /// Closes the windows that ended by `now_ns`. Call it now and then when the bus is idle so
-    /// that the load falls back to zero. RT-safe.
-    pub fn tick(&mut self, now_ns: u64) {
-        let start = *self.window_start_ns.get_or_insert(now_ns);
-        if now_ns < start {
-            // A clock that stepped back: count the frame in the current window.
-            return;
-        }
-        let elapsed_windows = (now_ns - start) / self.window_ns;
-        if elapsed_windows == 0 {
-            return;
-        }
-        // The window that just closed holds the bits; any later closed window was empty.
-        self.last_raw_load = if elapsed_windows == 1 {
-            self.bits_as_load(self.bits)
-        } else {
-            0.0
-        };
-        self.bits = 0;
-        self.window_start_ns =
-            Some(start.saturating_add(elapsed_windows.saturating_mul(self.window_ns)));
-    }
-
-    fn bits_as_load(&self, bits: u64) -> f64 {
-        if self.bitrate == 0 {
-            return if bits == 0 { 0.0 } else { f64::INFINITY };
-        }
-        bits as f64 / (f64::from(self.bitrate) * self.window_ns as f64 * 1e-9)
-    }
-
-    /// Load of the last complete window, clamped to 0..=1. RT-safe.
-    pub fn load(&self) -> f64 {
-        self.last_raw_load.clamp(0.0, 1.0)
-    }
-
-    /// Load of the last complete window, unclamped (above 1 means more traffic than a real bus
-    /// at this bitrate could carry). RT-safe.
-    pub fn raw_load(&self) -> f64 {
-        self.last_raw_load
-    }
-
-    /// Load so far in the current, incomplete window, relative to the whole window. RT-safe.
-    pub fn current_window_load(&self) -> f64 {
-        self.bits_as_load(self.bits)
-    }
-
-    /// Frames recorded since creation.
-    pub fn frames(&self) -> u64 {
-        self.frames
-    }
 }
 
 #[cfg(test)]
@@ -210,35 +119,5 @@ mod tests {
         // 55 bits at 3 bit/s = 18.33 s, rounded up.
         assert_eq!(frame_time_ns(&std(0), 3), 18_333_333_334);
         assert_eq!(frame_time_ns(&std(0), 0), u64::MAX);
-    }
-
-    #[test]
-    fn meter_reports_load_of_last_window() {
-        // 1 Mbit/s, 1 ms windows: 1000 bits per window.
-        let mut m = BusLoadMeter::new(1_000_000, Duration::from_millis(1));
-        assert_eq!(m.load(), 0.0);
-        // Four 8-byte frames (4 × 135 = 540 bits) in the first window.
-        for i in 0..4 {
-            m.record(&std(8), 1_000_000 + i * 100_000);
-        }
-        assert_eq!(m.load(), 0.0, "window not complete yet");
-        assert!((m.current_window_load() - 0.54).abs() < 1e-9);
-        m.tick(2_000_000);
-        assert!((m.load() - 0.54).abs() < 1e-9, "{}", m.load());
-        // An empty window follows.
-        m.tick(3_000_000);
-        assert_eq!(m.load(), 0.0);
-        // Overload: 10 frames in one window.
-        for i in 0..10 {
-            m.record(&std(8), 3_000_000 + i * 10_000);
-        }
-        m.tick(4_500_000);
-        assert!((m.raw_load() - 1.35).abs() < 1e-9);
-        assert_eq!(m.load(), 1.0);
-        // A long idle gap: the closed windows after the busy one were empty.
-        m.record(&std(8), 4_600_000);
-        m.tick(10_000_000);
-        assert_eq!(m.load(), 0.0);
-        assert_eq!(m.frames(), 15);
     }
 }

@@ -189,6 +189,8 @@ pub fn is_valid_fd_len(len: usize) -> bool {
 /// clock for the in-memory bus).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct ReceivedFrame {
+    /// The frame.
     pub frame: CanFrame,
+    /// Receive time (ns) on the bus's clock, as above.
     pub timestamp_ns: u64,
 }

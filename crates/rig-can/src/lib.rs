@@ -15,7 +15,7 @@ pub mod text;
 pub mod udp;
 pub mod url;
 
-pub use busload::{frame_bits_worst_case, frame_time_ns, BusLoadMeter};
+pub use busload::{frame_bits_worst_case, frame_time_ns};
 pub use frame::{CanFrame, ReceivedFrame};
 pub use memory::{MemoryHub, MemoryPort};
 pub use outbox::{Outbox, OUTBOX_CAPACITY};
@@ -28,16 +28,25 @@ use std::time::Duration;
 /// cycle thread uses, so that they do not allocate.
 #[derive(Debug, thiserror::Error)]
 pub enum BusError {
+    /// A frame that cannot be encoded or a datagram that does not decode to one (identifier
+    /// out of range, payload too long, malformed msgpack); says which rule failed.
     #[error("invalid CAN frame: {0}")]
     InvalidFrame(&'static str),
+    /// A `--bus` URL that does not parse. Only at startup, so it may allocate.
     #[error("invalid bus URL {url:?}: {reason}")]
-    InvalidUrl { url: String, reason: String },
+    InvalidUrl {
+        /// The URL as given.
+        url: String,
+        /// What is wrong with it.
+        reason: String,
+    },
+    /// The bus cannot be opened here: no kernel CAN, interface missing or down, no loopback.
+    /// Only when opening.
     #[error("bus unavailable: {0}")]
     Unavailable(String),
+    /// A socket call failed (send, receive, socket options).
     #[error("bus I/O error: {0}")]
     Io(#[from] std::io::Error),
-    #[error("bus closed")]
-    Closed,
 }
 
 /// Counters every bus keeps. Plain values; a bus may expose them through atomics.

@@ -22,6 +22,16 @@ impl Default for Outbox {
     }
 }
 
+// Only the queued frames: the rest of the array is stale.
+impl std::fmt::Debug for Outbox {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Outbox")
+            .field("frames", &&self.frames[..self.len])
+            .field("overflowed", &self.overflowed)
+            .finish()
+    }
+}
+
 impl Outbox {
     /// Queues a frame; a full outbox counts an overflow. RT-safe.
     pub fn push(&mut self, f: CanFrame) {

@@ -506,6 +506,7 @@ mod tests {
         // vcan never raises errors itself: inject a bus-off + controller error frame through a
         // raw socket, as a controller driver would report it.
         let raw = CanSocket::open(&ifname).unwrap();
+        // SAFETY: can_frame is plain C data (integers and a byte array): all-zero is valid.
         let mut cf: libc::can_frame = unsafe { std::mem::zeroed() };
         cf.can_id = CAN_ERR_FLAG | class::BUSOFF | class::CRTL;
         cf.can_dlc = 8;

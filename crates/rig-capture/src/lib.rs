@@ -13,7 +13,8 @@ use std::time::Duration;
 /// Most values one record can hold.
 pub const MAX_SIGNALS: usize = 48;
 
-/// One row: `len` values, the first being the cycle index.
+/// One row: `len` values, the first being the cycle index. Fixed size so the ring never
+/// allocates per row.
 #[derive(Clone, Copy)]
 pub struct Record {
     len: u8,
@@ -31,13 +32,21 @@ impl Record {
             values: v,
         }
     }
-    /// The values.
+    /// The row's values, cycle index first (only the `len` that were pushed).
     pub fn values(&self) -> &[f64] {
         &self.values[..usize::from(self.len)]
     }
 }
 
+// Only the used values: the unused tail of the array is zeros.
+impl std::fmt::Debug for Record {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_tuple("Record").field(&self.values()).finish()
+    }
+}
+
 /// The cycle's end of a capture.
+#[derive(Debug)]
 pub struct CaptureSink {
     producer: rtrb::Producer<Record>,
     dropped: Arc<AtomicU64>,
@@ -53,6 +62,7 @@ impl CaptureSink {
 }
 
 /// The writer thread and its result.
+#[derive(Debug)]
 pub struct CaptureWriter {
     handle: Option<JoinHandle<std::io::Result<u64>>>,
     stop: Arc<AtomicBool>,
@@ -63,8 +73,11 @@ pub struct CaptureWriter {
 /// What a finished capture wrote.
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct CaptureSummary {
+    /// The CSV file written.
     pub path: PathBuf,
+    /// Data rows written (the header not counted).
     pub rows: u64,
+    /// Rows the cycle dropped because the ring was full.
     pub dropped: u64,
 }
 

@@ -125,6 +125,21 @@ pub struct AppState<C, P> {
     sse_slots: Arc<tokio::sync::Semaphore>,
 }
 
+// By hand: no `C: Debug` bound (the control plane is the process's own type).
+impl<C, P> std::fmt::Debug for AppState<C, P> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("AppState")
+            .field("params", &self.params)
+            .field("captures", &self.captures)
+            .field("access", &self.access)
+            .field("title", &self.title)
+            .field("hosts", &self.hosts)
+            .field("limits", &self.limits)
+            .field("peer", &self.peer)
+            .finish_non_exhaustive()
+    }
+}
+
 impl<C: ControlPlane, P: ParamSet> AppState<C, P> {
     /// Bundles the parts; warns (via `tracing`) if `control.signals()` and the hub's layout differ.
     pub fn new(

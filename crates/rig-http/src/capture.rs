@@ -54,6 +54,7 @@ pub enum SinkError {
 }
 
 /// The cycle-side producer of samples. Move it to the cycle thread.
+#[derive(Debug)]
 pub struct SampleSink {
     tx: rtrb::Producer<u64>,
     n: usize,
@@ -511,6 +512,18 @@ pub const DEFAULT_CAPTURE_MEMORY_BYTES: usize = 256 << 20;
 #[derive(Clone)]
 pub struct CaptureHub {
     inner: Arc<HubInner>,
+}
+
+// By hand: the engine and rings hold buffers, not worth printing.
+impl std::fmt::Debug for CaptureHub {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("CaptureHub")
+            .field("signals", &self.inner.signals.len())
+            .field("overflow", &self.inner.overflow.load(Ordering::Relaxed))
+            .field("rejected", &self.inner.rejected.load(Ordering::Relaxed))
+            .field("limits", &self.inner.limits)
+            .finish_non_exhaustive()
+    }
 }
 
 fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {

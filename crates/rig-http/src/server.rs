@@ -47,13 +47,23 @@ pub struct HttpOptions {
 pub enum HttpOptionsError {
     /// Not `off` and not an `IP:PORT`.
     #[error("--http {given:?}: expected IP:PORT (e.g. {example}) or `off`")]
-    InvalidAddr { given: String, example: String },
+    InvalidAddr {
+        /// The value given.
+        given: String,
+        /// An address of the right form for this process, for the message.
+        example: String,
+    },
     /// A bad token, or a non-loopback address without one.
     #[error("--http-token")]
     Access(#[from] AccessError),
     /// `--http-token-file` could not be read or holds no token.
     #[error("--http-token-file {path}: {reason}")]
-    TokenFile { path: String, reason: String },
+    TokenFile {
+        /// The file named.
+        path: String,
+        /// Why it yields no token (I/O error or empty).
+        reason: String,
+    },
     /// `--http-peer` is not an `http://HOST:PORT` origin.
     #[error("--http-peer {0:?}: expected an origin such as http://127.0.0.1:8701 (no path)")]
     InvalidPeer(String),
@@ -92,7 +102,9 @@ pub enum ServeError {
     /// The address could not be bound.
     #[error("binding HTTP to {addr}: {source}")]
     Bind {
+        /// The address asked for.
         addr: SocketAddr,
+        /// The bind error (in use, not permitted, ...).
         source: std::io::Error,
     },
     /// The runtime or the listener could not be set up.
@@ -181,6 +193,7 @@ impl HttpOptions {
 }
 
 /// A running HTTP server and its runtime; dropping it (or [`HttpServer::shutdown`]) stops it.
+#[derive(Debug)]
 pub struct HttpServer {
     runtime: tokio::runtime::Runtime,
     addr: SocketAddr,

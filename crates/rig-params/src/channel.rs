@@ -142,6 +142,7 @@ impl<P> Writer<P> {
 }
 
 /// Creates the async-side handle and the cycle-side end for one parameter set.
+#[derive(Debug)]
 pub struct ParamChannel<P> {
     /// Async side (cheap to clone).
     pub handle: ParamsHandle<P>,
@@ -198,6 +199,17 @@ pub struct ParamsHandle<P> {
     shared: Arc<Shared<P>>,
     writer: Arc<tokio::sync::Mutex<Writer<P>>>,
     cfg: ChannelConfig,
+}
+
+// By hand: no `P: Debug` bound. Takes the state lock briefly, as `version` does.
+impl<P> std::fmt::Debug for ParamsHandle<P> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("ParamsHandle")
+            .field("version", &self.shared.lock().version)
+            .field("running", &self.shared.running.load(Ordering::Relaxed))
+            .field("cfg", &self.cfg)
+            .finish_non_exhaustive()
+    }
 }
 
 impl<P> Clone for ParamsHandle<P> {
@@ -372,6 +384,15 @@ pub struct ParamsCycleEnd<P> {
     ack_tx: rtrb::Producer<Applied>,
     trash_tx: rtrb::Producer<Box<P>>,
     applied_version: u64,
+}
+
+// By hand: no `P: Debug` bound; the rings' contents are not shown.
+impl<P> std::fmt::Debug for ParamsCycleEnd<P> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("ParamsCycleEnd")
+            .field("applied_version", &self.applied_version)
+            .finish_non_exhaustive()
+    }
 }
 
 impl<P: ParamSet> ParamsCycleEnd<P> {

@@ -199,9 +199,11 @@ impl UdpMulticastBus {
     /// Reads one batch of datagrams (non-blocking) into `rx_pending`. Returns false when the
     /// socket had nothing. RT-safe (one `recvmmsg`, no allocation).
     fn fill(&mut self) -> Result<bool, BusError> {
-        // SAFETY (all zeroed structs below): plain C structs for which all-zero is valid.
+        // SAFETY: sockaddr_storage is plain C data (integers and padding): all-zero is valid.
         let mut addrs: [libc::sockaddr_storage; RX_BATCH] = unsafe { std::mem::zeroed() };
+        // SAFETY: an all-zero iovec is a null pointer with length 0, valid until set below.
         let mut iovs: [libc::iovec; RX_BATCH] = unsafe { std::mem::zeroed() };
+        // SAFETY: an all-zero mmsghdr has null buffers with zero lengths, valid until set below.
         let mut msgs: [libc::mmsghdr; RX_BATCH] = unsafe { std::mem::zeroed() };
         for (i, chunk) in self.rx_bufs.chunks_exact_mut(RX_BUF_LEN).enumerate() {
             iovs[i].iov_base = chunk.as_mut_ptr().cast();
@@ -464,8 +466,9 @@ impl CanBus for UdpMulticastBus {
         const L: usize = codec::MAX_ENCODED_LEN;
         let mut failed = 0u64;
         let ts = wall_clock_s();
-        // SAFETY: plain C structs for which all-zero is valid.
+        // SAFETY: an all-zero iovec is a null pointer with length 0, valid until set below.
         let mut iovs: [libc::iovec; OUTBOX_CAPACITY] = unsafe { std::mem::zeroed() };
+        // SAFETY: an all-zero mmsghdr has null buffers with zero lengths, valid until set below.
         let mut msgs: [libc::mmsghdr; OUTBOX_CAPACITY] = unsafe { std::mem::zeroed() };
         let mut count = 0usize;
         for f in out.iter().take(OUTBOX_CAPACITY) {
