@@ -53,13 +53,6 @@ impl CurrentLoop {
         &self.params
     }
 
-    /// Replaces the parameters (validated), keeping the current. RT-safe.
-    pub fn set_params(&mut self, params: CurrentLoopParams) -> Result<(), PhysicsError> {
-        params.validate()?;
-        self.params = params;
-        Ok(())
-    }
-
     /// Actual current \[A\].
     pub fn actual_a(&self) -> f64 {
         self.actual_a

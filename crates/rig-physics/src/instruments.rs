@@ -228,15 +228,6 @@ impl ForceSensor {
         self.delay_line.len()
     }
 
-    /// Replaces all parameters. Reallocates the delay line and refills it with the current
-    /// output: not RT-safe.
-    pub fn set_params(&mut self, params: ForceSensorParams) -> Result<(), PhysicsError> {
-        params.validate()?;
-        self.params = params;
-        self.configure();
-        Ok(())
-    }
-
     /// Sets the noise level \[N rms\] (must be finite and ≥ 0). RT-safe.
     pub fn set_noise_std(&mut self, noise_std_n: f64) -> Result<(), PhysicsError> {
         non_negative("force_sensor.noise_std_n", noise_std_n)?;

@@ -486,15 +486,6 @@ impl Rig {
         Ok(())
     }
 
-    /// Replaces the current-loop parameters of `axis`. RT-safe.
-    pub fn set_current_loop(
-        &mut self,
-        axis: usize,
-        params: CurrentLoopParams,
-    ) -> Result<(), PhysicsError> {
-        self.channel_mut(axis)?.current_loop.set_params(params)
-    }
-
     /// Sets the current-measurement noise of `axis` \[A rms\]. RT-safe.
     pub fn set_current_noise_std(
         &mut self,
@@ -503,17 +494,6 @@ impl Rig {
     ) -> Result<(), PhysicsError> {
         non_negative("current_sensor.noise_std_a", noise_std_a)?;
         self.channel_mut(axis)?.current_sensor.noise_std_a = noise_std_a;
-        Ok(())
-    }
-
-    /// Replaces the current-measurement parameters of `axis`. RT-safe.
-    pub fn set_current_sensor(
-        &mut self,
-        axis: usize,
-        params: CurrentSensorParams,
-    ) -> Result<(), PhysicsError> {
-        params.validate()?;
-        self.channel_mut(axis)?.current_sensor = params;
         Ok(())
     }
 
@@ -531,14 +511,5 @@ impl Rig {
     /// Sets the force-sensor tare bias of `axis` \[N\]. RT-safe.
     pub fn set_force_bias(&mut self, axis: usize, bias_n: f64) -> Result<(), PhysicsError> {
         self.channel_mut(axis)?.force_sensor.set_bias(bias_n)
-    }
-
-    /// Replaces all force-sensor parameters of `axis`. Not RT-safe (reallocates the delay line).
-    pub fn set_force_sensor(
-        &mut self,
-        axis: usize,
-        params: ForceSensorParams,
-    ) -> Result<(), PhysicsError> {
-        self.channel_mut(axis)?.force_sensor.set_params(params)
     }
 }
