@@ -185,9 +185,11 @@ impl Master {
                     n.missing_streak = 0;
                     n.feedback_age = 0;
                     if let Some(fb) = n.feedback {
-                        if n.rest_prev
-                            .is_some_and(|p| (fb.position - p).abs() <= REST_COUNTS)
-                        {
+                        // Wrapping: the bus may carry any i32, and an encoder count that
+                        // wraps from i32::MAX to i32::MIN moved one count.
+                        if n.rest_prev.is_some_and(|p| {
+                            fb.position.wrapping_sub(p).unsigned_abs() <= REST_COUNTS
+                        }) {
                             n.rest_cycles = n.rest_cycles.saturating_add(1);
                         } else {
                             n.rest_cycles = 0;

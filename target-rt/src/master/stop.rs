@@ -5,7 +5,7 @@ use rig_cia402::PowerState;
 use super::{Master, Phase, StopReason};
 
 /// Position change (counts per cycle) below which a drive counts as at rest.
-pub(super) const REST_COUNTS: i32 = 2;
+pub(super) const REST_COUNTS: u32 = 2;
 
 /// Consecutive cycles at rest that end the wait for a quick-stopped drive.
 pub(super) const REST_CYCLES: u32 = 5;

@@ -1173,3 +1173,17 @@ fn lockstep_time_base_mismatch_is_named_not_a_lost_heartbeat() {
     }
     assert_eq!(b.m.phase(), Phase::Run, "{:?}", b.m.stop_reason());
 }
+
+/// Found by the `master` fuzz target: feedback positions far apart (any i32 can come from the
+/// bus) overflowed the rest detector's difference (a panic with overflow checks). A wrap from
+/// i32::MAX to i32::MIN is one count: at rest.
+#[test]
+fn feedback_positions_at_the_ends_of_i32_do_not_overflow() {
+    let mut b = Bench::new(lockstep_config(1000));
+    b.run_until(Phase::Run, 200);
+    for pos in [i32::MIN, i32::MAX, i32::MIN, 0, i32::MAX] {
+        b.pos = [pos; 2];
+        b.cycle();
+    }
+    assert_eq!(b.m.phase(), Phase::Run, "{:?}", b.m.stop_reason());
+}
