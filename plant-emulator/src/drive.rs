@@ -59,8 +59,11 @@ pub struct DriveParams {
     pub gear_ratio: f64,
     /// Joint angle beyond which the drive faults (rad).
     pub position_limit_rad: f64,
-    /// CSV loop gains on the motor side: torque (N·m) per rad/s and per rad.
+    /// CSV loop proportional gain on the motor side: torque (N·m) per rad/s of velocity
+    /// error.
     pub csv_kp: f64,
+    /// CSV loop integral gain on the motor side: torque (N·m) per rad of integrated velocity
+    /// error.
     pub csv_ki: f64,
     /// CSP position gain (1/s).
     pub csp_kp: f64,
@@ -203,7 +206,9 @@ pub const fn power_state_name(s: PowerState) -> &'static str {
 /// out than where it was enabled; once back inside, the normal limit applies again. The
 /// software limits 0x607D (min < max; min >= max switches them off) clamp the CSP target
 /// and zero a CSV/CST demand that pushes further beyond them (statusword bit 11).
+#[derive(Debug)]
 pub struct DriveNode {
+    /// The CiA 301 side: NMT, SDO, PDOs, EMCY, heartbeat and the object dictionary.
     pub core: NodeCore,
     axis: usize,
     params: DriveParams,

@@ -25,10 +25,15 @@ pub const MAX_SYNC_STEP_S: f64 = 0.1;
 /// Counters of the emulator.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
 pub struct EmulatorStats {
+    /// Frames handed to [`Emulator::on_frame`], whatever became of them.
     pub frames_in: u64,
+    /// SYNCs handled (any node's SYNC COB-ID); the truth's `sync` index of the last one.
     pub syncs: u64,
+    /// Frames that could not be decoded (a SYNC of the wrong length).
     pub malformed_frames: u64,
+    /// Error, remote, extended-ID and CAN FD frames, not looked at.
     pub ignored_frames: u64,
+    /// Physics steps or samples the plant refused (the sample then reads zero).
     pub physics_errors: u64,
     /// TPDOs not sent because of the `tpdo_drop_probability` impairment.
     pub tpdo_dropped: u64,
@@ -53,14 +58,21 @@ pub struct EmulatorStats {
 /// Ground truth and measurements of one SYNC, for capture (never sent on the bus).
 #[derive(Debug, Clone, Copy, Default)]
 pub struct SyncTruth {
+    /// SYNCs handled so far, this one included (1 for the first SYNC): the truth's `sync`.
     pub sync_index: u64,
+    /// The SYNC's counter byte (0 when the SYNC carries none).
     pub sync_counter: u8,
+    /// Plant time after the step (s).
     pub t_s: f64,
+    /// The plant's true state per axis (the first `axis_count` are valid).
     pub axes: [AxisTruth; MAX_AXES],
+    /// What the instruments read per axis, faults (sensor, encoder) included.
     pub meas: [Measurements; MAX_AXES],
+    /// Current each drive commands into the plant for the next interval (A).
     pub target_current_a: [f64; MAX_AXES],
     /// Each drive's statusword (0x6041) after the step.
     pub statusword: [u16; MAX_AXES],
+    /// Axes of the plant in use (at most [`MAX_AXES`]).
     pub axis_count: usize,
     /// Active faults at this row ([`crate::faults::bits`]); the truth's `faults` column.
     pub faults: u32,
@@ -113,6 +125,24 @@ pub struct Emulator {
     load_in_force: [(LoadMode, f64); LOAD_AXES],
     /// Brake command in force in the plant per axis (`None` before the first).
     brakes: [Option<bool>; MAX_AXES],
+}
+
+// By hand: the plant is a trait object; its axis count and time say which one it is.
+impl std::fmt::Debug for Emulator {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let plant = self.plant.get();
+        f.debug_struct("Emulator")
+            .field("native", &matches!(self.plant, PlantSlot::Native(_)))
+            .field("plant_axes", &plant.axis_count())
+            .field("plant_time_s", &plant.time())
+            .field("drives", &self.drives)
+            .field("sensor", &self.sensor)
+            .field("stats", &self.stats)
+            .field("commands", &self.commands)
+            .field("faults", &self.faults)
+            .field("brakes", &self.brakes)
+            .finish_non_exhaustive()
+    }
 }
 
 impl Emulator {

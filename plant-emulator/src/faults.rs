@@ -197,25 +197,69 @@ pub enum Delay {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Fault {
     /// Frames not sent: each selected frame with `probability` (1 = every frame).
-    Drop { frames: Frames, probability: f64 },
+    Drop {
+        /// The plant's transmissions it acts on.
+        frames: Frames,
+        /// Chance that each selected frame is dropped (0..=1; seeded RNG).
+        probability: f64,
+    },
     /// Frames held and sent later, in the order they were due.
-    Delay { frames: Frames, delay: Delay },
+    Delay {
+        /// The plant's transmissions it acts on.
+        frames: Frames,
+        /// How much later they go out (SYNCs or ms).
+        delay: Delay,
+    },
     /// Frames sent twice.
-    Duplicate { frames: Frames },
+    Duplicate {
+        /// The plant's transmissions it acts on.
+        frames: Frames,
+    },
     /// The plant answers nothing for `ms` (lockstep: that many periods' SYNCs, rounded).
-    Stall { ms: f64 },
+    Stall {
+        /// Length of the stall (plant time, ms).
+        ms: f64,
+    },
     /// The force reading holds its last value (one axis' channel or all).
-    SensorStuck { axis: Option<usize> },
+    SensorStuck {
+        /// Axis index (0 = X); `None`: every channel.
+        axis: Option<usize>,
+    },
     /// The force reading is offset by `n` N.
-    SensorBias { axis: Option<usize>, n: f64 },
+    SensorBias {
+        /// Axis index (0 = X); `None`: every channel.
+        axis: Option<usize>,
+        /// The offset added (N).
+        n: f64,
+    },
     /// Extra Gaussian noise of `std_n` N rms on the force reading.
-    SensorNoise { axis: Option<usize>, std_n: f64 },
+    SensorNoise {
+        /// Axis index (0 = X); `None`: every channel.
+        axis: Option<usize>,
+        /// Standard deviation of the added noise (N; seeded RNG).
+        std_n: f64,
+    },
     /// One sample (the next SYNC's) of +`n` N.
-    SensorSpike { axis: Option<usize>, n: f64 },
+    SensorSpike {
+        /// Axis index (0 = X); `None`: every channel.
+        axis: Option<usize>,
+        /// Size of the spike added to that one sample (N).
+        n: f64,
+    },
     /// The encoder reading of `axis` jumps by `counts` (the physics keeps its true angle).
-    EncoderJump { axis: usize, counts: i32 },
+    EncoderJump {
+        /// Axis index (0 = X).
+        axis: usize,
+        /// Offset added to the reported encoder position (counts, may be negative).
+        counts: i32,
+    },
     /// The drive `node` faults with EMCY `code` ([`crate::drive::DriveNode::fault`]).
-    DriveFault { node: u8, code: u16 },
+    DriveFault {
+        /// CANopen node-ID of the drive.
+        node: u8,
+        /// The EMCY error code it reports (e.g. 0x2310 overcurrent).
+        code: u16,
+    },
 }
 
 impl Fault {
@@ -276,7 +320,9 @@ pub enum Span {
 /// One scenario entry.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Entry {
+    /// When the fault starts (plant time, or a SYNC index).
     pub start: Start,
+    /// What happens.
     pub fault: Fault,
     /// `None`: until the end of the run (instant kinds have none).
     pub duration: Option<Span>,
@@ -285,6 +331,7 @@ pub struct Entry {
 /// A parsed, validated scenario.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct FaultScenario {
+    /// The entries in file order; [`FaultScenario::bind`] sorts them by start.
     pub entries: Vec<Entry>,
 }
 
@@ -776,21 +823,36 @@ struct Slot {
 
 /// The fault-related online parameters in force (see [`crate::params`]).
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
+/// Each field mirrors one `fault_*` parameter (or `tpdo_drop_probability`).
 pub struct OnlineFaults {
+    /// Chance that the plant does not send a TPDO (0..=1; `tpdo_drop_probability`).
     pub tpdo_drop_probability: f64,
+    /// COB-ID whose frames are dropped (0 = none).
     pub drop_cob_id: u16,
+    /// Chance of each drop of `drop_cob_id` (0..=1; 1 = every frame).
     pub drop_probability: f64,
+    /// COB-ID whose frames are held and sent later (0 = none).
     pub delay_cob_id: u16,
+    /// Delay of `delay_cob_id`: sent with the answers of the N-th SYNC after (SYNCs).
     pub delay_syncs: u32,
+    /// COB-ID whose frames are sent twice (0 = none).
     pub duplicate_cob_id: u16,
+    /// Every force channel holds its last value.
     pub sensor_stuck: bool,
+    /// Bias step on every force channel (N).
     pub sensor_bias_n: f64,
+    /// Extra force noise on every channel (N rms).
     pub sensor_noise_std_n: f64,
+    /// Encoder reading offset per axis (counts; a change is a jump by the difference).
     pub encoder_offset_counts: [i32; AXES],
-    /// One-shot triggers: a change to a non-zero value fires once.
+    /// One-shot (as the fields after it: a change to a non-zero value fires once): stall the
+    /// plant this long (ms).
     pub stall_ms: f64,
+    /// One-shot: a spike added to the next SYNC's force sample (N).
     pub sensor_spike_n: f64,
+    /// One-shot with `drive_fault_emcy`: the drive node to fault (0 = none).
     pub drive_fault_node: u8,
+    /// The EMCY code of that drive fault; the pair firing when it changes to non-zero.
     pub drive_fault_emcy: u16,
 }
 
@@ -838,6 +900,23 @@ pub struct FaultEngine {
     /// One-row bits (spike, drive fault) of the SYNC being handled.
     events: u32,
     stats: FaultStats,
+}
+
+// By hand: the delay ring holds DELAY_QUEUE frames; its fill level says enough.
+impl std::fmt::Debug for FaultEngine {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("FaultEngine")
+            .field("scenario_entries", &self.scenario.len())
+            .field("next", &self.next)
+            .field("active", &self.slots.iter().flatten().count())
+            .field("online", &self.online)
+            .field("queued", &self.q_len)
+            .field("stall_until", &self.stall_until)
+            .field("enc_offset", &self.enc_offset)
+            .field("lockstep_period_s", &self.lockstep_period_s)
+            .field("stats", &self.stats)
+            .finish_non_exhaustive()
+    }
 }
 
 impl Default for FaultEngine {

@@ -23,13 +23,21 @@ use rig_canopen::{classify, CanOpenError, CobFunction, NodeId, SdoAbort};
 /// Counters of one node.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
 pub struct NodeStats {
+    /// SDO request frames received for this node while SDO was allowed.
     pub sdo_requests: u64,
+    /// SDO abort frames this node sent (a refused request or a timed-out transfer).
     pub sdo_aborts_sent: u64,
+    /// RPDOs received while PDOs were allowed (Operational), wrong lengths included.
     pub rpdos: u64,
+    /// Of those, RPDOs whose length did not match the mapping (EMCY 0x8210 / 0x8220 sent).
     pub rpdo_length_errors: u64,
+    /// TPDOs sent (synchronous and event-driven).
     pub tpdos: u64,
+    /// EMCY frames sent (only in states that allow them).
     pub emcys: u64,
+    /// Valid NMT commands for this node or for all nodes.
     pub nmt_commands: u64,
+    /// Boot-ups: initialisations, the first one and every NMT reset.
     pub boots: u64,
     /// Communication losses detected (heartbeat consumer, SYNC, RPDO deadline).
     pub comm_losses: u64,
@@ -41,13 +49,19 @@ pub struct NodeStats {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
 pub enum CommLoss {
     /// No heartbeat from `producer` within its 0x1016 consumer time (EMCY 0x8130).
-    Heartbeat { producer: u8 },
+    Heartbeat {
+        /// Node-ID of the silent heartbeat producer (the master).
+        producer: u8,
+    },
     /// No SYNC for longer than 0x2120 (default 1.5 x 0x1006) (EMCY 0x8100, manufacturer byte
     /// 0x18).
     Sync,
     /// RPDO number `rpdo` (1..=4, object 0x1400 + rpdo - 1) missed its event-timer deadline
     /// (EMCY 0x8250).
-    RpdoTimeout { rpdo: u8 },
+    RpdoTimeout {
+        /// The RPDO's number (1..=4).
+        rpdo: u8,
+    },
 }
 
 /// What a received frame or a poll did to the node.
@@ -64,12 +78,19 @@ pub enum NodeEvent {
     /// An SDO download to (index, sub) completed (the value is in the OD). The changed flags
     /// of application objects (outside 0x1000..=0x1FFF) stay set for the application; the
     /// communication area's flags are consumed by the node.
-    SdoWrite { index: u16, sub: u8 },
+    SdoWrite {
+        /// Object index written.
+        index: u16,
+        /// Sub-index written.
+        sub: u8,
+    },
     /// A communication loss was detected; the EMCY is sent, 0x1001 bit 4 set, 0x1003 holds
     /// the code. `nmt` is the new NMT state when the 0x1029 reaction changed it (treat it as
     /// [`NodeEvent::NmtChanged`]).
     CommunicationLost {
+        /// Which supervision fired.
         loss: CommLoss,
+        /// The NMT state the 0x1029 error behaviour switched to (`None`: unchanged).
         nmt: Option<NmtState>,
     },
 }
@@ -175,6 +196,7 @@ fn consumer_entry(v: u32) -> Option<(NodeId, u16)> {
 /// CiA 301 node core.
 pub struct NodeCore {
     id: NodeId,
+    /// The node's object dictionary: communication objects plus the application's.
     pub od: ObjectDictionary,
     nmt: NmtSlave,
     sdo: SdoServer,
@@ -192,7 +214,23 @@ pub struct NodeCore {
     comm_errors: u8,
     last_emcy: u16,
     events: Events,
+    /// What the node received and sent so far.
     pub stats: NodeStats,
+}
+
+// By hand: the object dictionary and the PDO slots would print hundreds of lines.
+impl std::fmt::Debug for NodeCore {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("NodeCore")
+            .field("id", &self.id)
+            .field("nmt", &self.nmt.state())
+            .field("last_sync_us", &self.last_sync_us)
+            .field("sync_timed_out", &self.sync_timed_out)
+            .field("comm_errors", &self.comm_errors)
+            .field("last_emcy", &self.last_emcy)
+            .field("stats", &self.stats)
+            .finish_non_exhaustive()
+    }
 }
 
 impl NodeCore {

@@ -53,7 +53,9 @@ pub fn sensor_od(node: NodeId) -> Result<ObjectDictionary, CanOpenError> {
 }
 
 /// The sensor node.
+#[derive(Debug)]
 pub struct SensorNode {
+    /// The CiA 301 side: NMT, SDO, the force TPDO and the object dictionary.
     pub core: NodeCore,
 }
 

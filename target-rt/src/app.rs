@@ -99,10 +99,13 @@ impl Default for NominalAxis {
 /// Everything the cycle application is configured with.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct AppParams {
+    /// The nominal axis model the observers and the controller use (same for every axis).
     pub nominal: NominalAxis,
+    /// Gains and limits of the cascade position loop.
     pub gains: ControlGains,
     /// Observer cut-off g (rad/s), also the momentum observer gain K_O.
     pub observer_g: f64,
+    /// How the observers' low-pass Q(s) = g/(s+g) is discretised.
     pub discretization: Discretization,
     /// The friction + gravity model of the RTOB (identified or loaded).
     pub friction: FrictionModel,
@@ -243,10 +246,15 @@ impl Default for AppParams {
 /// Per-axis signals of one cycle (also what the capture writes).
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct AxisSignals {
+    /// Joint reference angle (rad; the measured angle outside the run phase).
     pub theta_ref: f64,
+    /// Joint angle from the encoder (rad).
     pub theta: f64,
+    /// Filtered joint velocity of the controller (rad/s; 0 outside the run phase).
     pub omega: f64,
+    /// Motor current reported by the drive (A).
     pub current_a: f64,
+    /// Joint torque commanded, after quantisation to the drive's units (N·m).
     pub torque_cmd: f64,
     /// DOB with gravity compensation, no friction compensation (N).
     pub f_dob: f64,
@@ -258,7 +266,9 @@ pub struct AxisSignals {
     pub f_kalman: f64,
     /// Emulated force sensor (N).
     pub f_sensor: f64,
+    /// The drive's last statusword 0x6041 (as a number, for the capture).
     pub statusword: f64,
+    /// 1 when this cycle's feedback arrived in time, 0 when it did not (command held).
     pub fresh: f64,
     /// Cycles since this axis's last fresh feedback (0 = fresh).
     pub feedback_age: f64,

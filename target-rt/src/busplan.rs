@@ -36,7 +36,9 @@ pub enum BusPlanError {
 /// Payload bytes of the cyclic PDOs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct PdoLengths {
+    /// Each drive's command RPDO1 (bytes; 5 with the default mapping).
     pub drive_rpdo: usize,
+    /// Each drive's feedback TPDO1 (bytes; 8 with the default mapping).
     pub drive_tpdo: usize,
     /// The sensor's mapping is read back at bring-up: 8 (the worst case) unless a profile
     /// file maps it.

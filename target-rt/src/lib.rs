@@ -104,11 +104,18 @@ use rig_rt::time::{Micros, Nanos};
 /// Everything one run needs.
 #[derive(Debug, Clone)]
 pub struct RunOptions {
+    /// The bus to open (`--bus`: UDP multicast or SocketCAN).
     pub url: BusUrl,
+    /// Realtime or lockstep (`--mode`; the plant must run the same).
     pub mode: Mode,
+    /// The SYNC period (us, `--period-us`).
     pub period_us: u64,
+    /// Stop (controlled) after this many SYNC cycles (`--cycles`, or `--duration` over the
+    /// period); `None`: run until a stop command or signal.
     pub max_cycles: Option<u64>,
+    /// Drive axes controlled (X, Y, Z: 1..=3).
     pub axes: usize,
+    /// SCHED_FIFO priority of the cycle thread; `None`: the default scheduler.
     pub rt_priority: Option<i32>,
     /// CPU the cycle thread is pinned to (the rest of the process keeps off it, see main).
     pub cpu: Option<usize>,
@@ -118,7 +125,9 @@ pub struct RunOptions {
     /// Lockstep: the bus polls without sleeping for up to this long before it blocks
     /// ([`rig_can::CanBus::set_busy_poll`]); ignored in realtime.
     pub busy_poll_us: u64,
+    /// Where to write the per-cycle CSV capture (`--capture`); `None`: no capture.
     pub capture: Option<PathBuf>,
+    /// The cycle application's parameters at the start (online parameters may change them).
     pub params: AppParams,
     /// A controller FMU instead of the built-in controller (`--controller-fmu`, feature `fmu`).
     pub controller_fmu: Option<ControllerFmuOptions>,
@@ -177,12 +186,17 @@ pub struct CanOpenSetup {
     pub drive_nodes: Option<Vec<u8>>,
     /// Force sensor node id; `None`: no sensor.
     pub sensor_node: Option<u8>,
+    /// How long to wait for every boot-up after the NMT reset (us).
     pub boot_timeout_us: u64,
+    /// How long the drives may take to reach OPERATION ENABLED after NMT start (us).
     pub enable_timeout_us: u64,
+    /// Timeout of one SDO transfer during bring-up (us).
     pub sdo_timeout_us: u64,
     /// Heartbeats supervised on the wall clock (real drives in lockstep).
     pub heartbeat_wall_clock: bool,
+    /// PDO mappings and scaling fallbacks of the drives (`--drive-profile`).
     pub drive_profile: master::DriveProfile,
+    /// How the force sensor's TPDO is mapped and scaled (the profile file's `sensor`).
     pub sensor_profile: master::SensorProfile,
     /// See [`MasterConfig::emcy_fault_classes`].
     pub emcy_fault_classes: u16,

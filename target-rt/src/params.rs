@@ -177,10 +177,14 @@ pub struct TargetParams {
     pub controller_budget_us: i64,
     /// Consecutive controller overruns that stop the run.
     pub controller_max_overruns: i64,
-    /// Controller FMU tunable parameter slots.
+    /// Controller FMU: value of the mapping's `tunable[0]` (unit the FMU's; unused without
+    /// a controller FMU).
     pub fmu_param_1: f64,
+    /// Controller FMU: value of the mapping's `tunable[1]`.
     pub fmu_param_2: f64,
+    /// Controller FMU: value of the mapping's `tunable[2]`.
     pub fmu_param_3: f64,
+    /// Controller FMU: value of the mapping's `tunable[3]`.
     pub fmu_param_4: f64,
     /// Foreign RPDOs to the master's drives: stop or warn. Stopped only.
     pub intruder_rpdo: IntruderAction,

@@ -9,11 +9,17 @@ use serde::{Deserialize, Serialize};
 #[serde(tag = "kind", rename_all = "snake_case")]
 pub enum Reference {
     /// Hold a fixed angle.
-    Hold { theta: f64 },
+    Hold {
+        /// The angle held (rad).
+        theta: f64,
+    },
     /// `amplitude * sin(2 pi t / period)` until `hold_after_s`, then hold the value reached.
     Sine {
+        /// Peak angle (rad).
         amplitude: f64,
+        /// Period of the sine (s).
         period_s: f64,
+        /// Run time after which the angle is held (s).
         hold_after_s: f64,
     },
     /// Piecewise constant-velocity sweeps (friction identification): see [`SweepPlan`].
@@ -29,6 +35,7 @@ pub struct SweepPlan {
     pub velocities: [f64; 16],
     /// Cruise time of each pass (s).
     pub cruise: [f64; 16],
+    /// Passes used: the first `count` entries of `velocities` and `cruise` (at most 16).
     pub count: usize,
     /// Ramp time to reach each velocity (s).
     pub ramp_s: f64,
@@ -39,11 +46,14 @@ pub struct SweepPlan {
 /// Where a sweep is at time t.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SweepPhase {
+    /// Index of the current pass (0-based; `count` once all passes are done).
     pub pass: usize,
     /// True while cruising at constant velocity (the samples friction identification uses).
     pub cruising: bool,
     /// Time since the cruise of this pass began (s); negative before it.
     pub since_cruise_start: f64,
+    /// The profile's joint velocity at t (rad/s): ramping, cruising, 0 in the pause and after
+    /// the last pass.
     pub velocity: f64,
 }
 

@@ -7,26 +7,43 @@ use crate::runner::Mode;
 use rig_rt::stats::Percentiles;
 use rig_rt::RtSetup;
 
-/// Bus counters in the report.
+/// Bus counters in the report: the JSON object `bus`, one key per field, counted over the
+/// whole run (bring-up and stop included).
 #[derive(Debug, Clone, Serialize)]
 pub struct BusReport {
+    /// `bus.url`: the bus as the endpoint describes itself, e.g.
+    /// `udp://239.74.163.2:43113 on 127.0.0.1` or the SocketCAN interface.
     pub url: String,
+    /// `bus.tx_frames`: frames handed to the medium.
     pub tx_frames: u64,
+    /// `bus.rx_frames`: frames received from other nodes and passed to the master.
     pub rx_frames: u64,
+    /// `bus.rx_rejected`: datagrams / frames the bus could not decode or validate (dropped).
     pub rx_rejected: u64,
+    /// `bus.rx_echo_dropped`: the master's own frames seen again (multicast loop) and dropped.
     pub rx_echo_dropped: u64,
+    /// `bus.rx_error_frames`: CAN error frames received (SocketCAN only; 0 on UDP).
     pub rx_error_frames: u64,
+    /// `bus.send_errors`: frames not sent, refused by the bus or by a full outbox.
     pub send_errors: u64,
+    /// `bus.unexpected_frames`: well-formed frames the master did not expect (other nodes,
+    /// other services).
     pub unexpected_frames: u64,
+    /// `bus.malformed_frames`: frames with a wrong length or content for their COB-ID.
     pub malformed_frames: u64,
 }
 
-/// Tracking quality of one axis over the run phase.
+/// Tracking quality of one axis over the run phase: one element of the JSON array `tracking`.
+/// The error is the joint position reference minus the measured joint position.
 #[derive(Debug, Clone, Serialize)]
 pub struct AxisTracking {
+    /// `node`: the CANopen node-ID of the axis's drive.
     pub node: u8,
+    /// `rms_rad`: RMS of the position error (rad) over the run-phase steps.
     pub rms_rad: f64,
+    /// `max_abs_rad`: largest absolute position error (rad) over the same steps.
     pub max_abs_rad: f64,
+    /// `samples`: run-phase controller steps that contributed (0: both values are 0).
     pub samples: u64,
 }
 
@@ -57,7 +74,8 @@ pub mod exit {
     }
 }
 
-/// Everything a run reports.
+/// Everything a run reports: the JSON document of `--report`, one key per field (nested
+/// objects for the structured fields).
 #[derive(Debug, Clone, Serialize)]
 pub struct RunReport {
     /// The process exit code for this outcome (see [`exit`]).
@@ -75,6 +93,8 @@ pub struct RunReport {
     pub late_feedback: u64,
     /// Missed feedback over the TPDOs expected in the run phase.
     pub feedback_loss_rate: f64,
+    /// The limit on `feedback_loss_rate` (a fraction, from the safety parameters): above it
+    /// the run is abnormal even if it stopped cleanly.
     pub max_feedback_loss_rate: f64,
     /// Every node found lost, not only the first.
     pub lost_nodes: Vec<LostNode>,
@@ -86,23 +106,39 @@ pub struct RunReport {
     pub quick_stop_cycles: Option<u64>,
     /// The quick stop wait ended by its timeout (or a second signal), not by safe drives.
     pub quick_stop_timed_out: bool,
+    /// SYNC loop passes from the stop to the end of the loop (the controlled stop's length).
     pub cycles_after_stop: u64,
     /// Run-phase re-reads of 0x6072 / 0x6073 completed.
     pub limit_checks: u64,
+    /// `realtime` or `lockstep` (`--mode`).
     pub mode: Mode,
+    /// The SYNC period (us, `--period-us`).
     pub period_us: u64,
+    /// SYNC cycles run (the capture's rows; in lockstep without the bring-up).
     pub cycles: u64,
+    /// Of those, cycles in the run phase (all drives OPERATION ENABLED).
     pub run_cycles: u64,
+    /// Realtime cycles that finished after their deadline (0 in lockstep).
     pub overruns: u64,
+    /// Feedback TPDOs that did not arrive within their cycle (enable and run phases).
     pub missed_feedback: u64,
+    /// Execution time of each loop pass, wake to done (us percentiles).
     pub exec_us: Percentiles,
+    /// Realtime wake-up latency, actual wake minus deadline (us percentiles; empty in
+    /// lockstep).
     pub wake_latency_us: Percentiles,
+    /// Per configured drive at the end of the run: NMT and CiA 402 state, EMCY history,
+    /// feedback age, units and the plant timing check.
     pub drives: Vec<DriveStatus>,
     /// RMS over all axes of the joint position error (rad) while running.
     pub tracking_error_rms: f64,
+    /// The same per axis, with the largest error.
     pub tracking: Vec<AxisTracking>,
+    /// The master's phase when the loop ended (`stopped` after a controlled stop).
     pub final_phase: Phase,
+    /// Why the master stopped (`null`: it never did, an abnormal end).
     pub stop_reason: Option<StopReason>,
+    /// The bus counters.
     pub bus: BusReport,
     /// Foreign and duplicate traffic seen on the bus (see [`IntruderCounts`]).
     pub intruders: IntruderCounts,
@@ -111,15 +147,20 @@ pub struct RunReport {
     /// What the run could not check or let through: unchecked plant timing (0x2130),
     /// foreign traffic under a `warn` policy, duplicate boot-ups.
     pub warnings: Vec<String>,
+    /// What the cycle thread's real-time setup achieved (priority, memory lock, CPU).
     pub rt: RtSetup,
+    /// Wall time of the whole cycle loop, bring-up included (s).
     pub wall_time_s: f64,
+    /// Cycle speed and punctuality.
     pub timing: TimingReport,
+    /// What the capture wrote (`null` without `--capture`).
     pub capture: Option<rig_capture::CaptureSummary>,
     /// The controller in the cycle: name, step times, the fault that stopped the run.
     pub controller: ControllerReport,
 }
 
-/// What the report says about the controller.
+/// What the report says about the controller: the report's `controller` object, one key per
+/// field.
 #[derive(Debug, Clone, Serialize, Default)]
 pub struct ControllerReport {
     /// `cascade`, `impedance`, `admittance` or `fmu`.
@@ -134,7 +175,8 @@ pub struct ControllerReport {
     pub fault_message: Option<String>,
 }
 
-/// How fast and how punctual the cycle was (tests/bench/timing.sh reads these).
+/// How fast and how punctual the cycle was: the report's `timing` object, one key per field
+/// (tests/bench/timing.sh reads these).
 #[derive(Debug, Clone, Serialize)]
 pub struct TimingReport {
     /// SYNC sent to the cycle's feedback complete (us): the plant's answer plus the bus.
@@ -142,6 +184,7 @@ pub struct TimingReport {
     /// Run-phase cycles whose feedback was complete in time (inside the feedback window in
     /// realtime), and their share of the run-phase cycles.
     pub feedback_on_time_cycles: u64,
+    /// `feedback_on_time_cycles` over the run-phase cycles (0 to 1; 0 without a run phase).
     pub feedback_on_time_share: f64,
     /// Wall time from the first SYNC to the end (lockstep: without the bring-up).
     pub sync_wall_time_s: f64,
@@ -154,6 +197,7 @@ pub struct TimingReport {
     /// Sleeps that had time left to spin, and those whose kernel wake-up already came after
     /// the deadline (tail too short for the machine's wake-up latency).
     pub spun_wakes: u64,
+    /// Sleeps whose kernel wake-up came after the deadline (see `spun_wakes`).
     pub late_kernel_wakes: u64,
 }
 

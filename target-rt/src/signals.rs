@@ -45,7 +45,7 @@ pub fn received() -> (u32, i32) {
 }
 
 /// The process's stop flag: the signals above plus a programmatic flag (HTTP, callers).
-#[derive(Clone, Default)]
+#[derive(Debug, Clone, Default)]
 pub struct SignalStop {
     /// Set to request a controlled stop without a signal.
     pub requested: Arc<AtomicBool>,

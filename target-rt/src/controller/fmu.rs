@@ -99,14 +99,17 @@ pub struct OutputMap {
 #[derive(Debug, Clone, Default, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ControllerMapping {
+    /// `inputs`: the FMU inputs set from the cycle's signals before each `doStep`.
     #[serde(default)]
     pub inputs: Vec<InputMap>,
+    /// `outputs`: the FMU outputs read after each `doStep` as the axis commands.
     #[serde(default)]
     pub outputs: Vec<OutputMap>,
-    /// Set before initialization.
+    /// `parameters`: FMU variable name to value, set before initialization.
     #[serde(default)]
     pub parameters: std::collections::BTreeMap<String, f64>,
-    /// Tunable parameters, in `fmu_param_1` ... order.
+    /// `tunable`: FMU parameters exposed as the online parameters `fmu_param_1` ... in this
+    /// order (at most [`FMU_PARAM_SLOTS`]).
     #[serde(default)]
     pub tunable: Vec<String>,
 }

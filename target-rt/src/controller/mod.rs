@@ -104,8 +104,9 @@ pub struct AxisInput {
     pub f_kalman: f64,
     /// Emulated force sensor (N).
     pub f_sensor: f64,
-    /// Reference angle (rad) and velocity (rad/s).
+    /// Reference angle (rad).
     pub theta_ref: f64,
+    /// Reference velocity (rad/s), the derivative of `theta_ref`.
     pub omega_ref: f64,
 }
 

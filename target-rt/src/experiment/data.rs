@@ -8,8 +8,11 @@ use anyhow::{bail, Context, Result};
 /// A numeric CSV table by column name.
 #[derive(Debug, Clone, Default)]
 pub struct Table {
+    /// Column names in file order (the header line).
     pub columns: Vec<String>,
+    /// Each column's values by name, one per row.
     pub data: HashMap<String, Vec<f64>>,
+    /// Data rows read (the header excluded).
     pub rows: usize,
 }
 
@@ -90,10 +93,13 @@ impl Table {
 /// restricted to the run phase. Time `t` starts at the first running cycle.
 #[derive(Debug, Clone)]
 pub struct Joined {
+    /// target-rt's capture CSV.
     pub capture: Table,
+    /// plant-emulator's truth CSV, one row per SYNC (rows between SYNCs dropped).
     pub truth: Table,
     /// Row indices (into both tables) of the running cycles.
     pub running: Vec<usize>,
+    /// Sample time: the cycle period (s).
     pub dt: f64,
 }
 

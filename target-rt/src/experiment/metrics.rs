@@ -3,26 +3,42 @@
 use rig_estimation::metrics as m;
 use serde::Serialize;
 
-/// Figures of one source (None where undefined for the experiment, e.g. no plateau).
+/// Figures of one source against the true interaction force (None, JSON `null`, where
+/// undefined for the experiment, e.g. no plateau). JSON: one object per source in
+/// `metrics.json`, one key per field.
 #[derive(Debug, Clone, Copy, Default, Serialize, PartialEq)]
 pub struct SourceMetrics {
+    /// `rmse_n`: RMS error over all run-phase samples (N).
     pub rmse_n: Option<f64>,
+    /// `rmse_plateau_n`: RMS error over the plateau windows only (N).
     pub rmse_plateau_n: Option<f64>,
+    /// `max_plateau_error_n`: largest absolute error inside the plateau windows (N).
     pub max_plateau_error_n: Option<f64>,
+    /// `lag_ms`: delay behind the truth by cross-correlation (ms; positive when lagging).
     pub lag_ms: Option<f64>,
+    /// `noise_std_n`: standard deviation around a 0.1 s centred moving average, on the
+    /// plateaus if any, else over the whole run (N).
     pub noise_std_n: Option<f64>,
+    /// `plateau_rel_error_true`: mean over plateaus of |mean estimate - mean truth| / |mean
+    /// truth| (a fraction; plateaus below 1 N skipped).
     pub plateau_rel_error_true: Option<f64>,
+    /// `plateau_rel_error_weight`: the same against the nominal weight force m·g.
     pub plateau_rel_error_weight: Option<f64>,
 }
 
-/// The five sources the experiments compare.
+/// The five sources the experiments compare: `metrics.json`, one key per source.
 #[derive(Debug, Clone, Copy, Default, Serialize, PartialEq)]
 pub struct MetricsTable {
+    /// `dob`: the DOB with gravity, without friction compensation (capture `f_dob`).
     pub dob: SourceMetrics,
+    /// `dob_friction`: the RTOB, DOB with friction and gravity compensation
+    /// (`f_dob_friction`).
     pub dob_friction: SourceMetrics,
+    /// `momentum`: the generalized-momentum observer (`f_momentum`).
     pub momentum: SourceMetrics,
-    /// The Kalman force observer.
+    /// `kalman`: the Kalman force observer (`f_kalman`).
     pub kalman: SourceMetrics,
+    /// `sensor`: the emulated force sensor (`f_sensor`), the reference to beat.
     pub sensor: SourceMetrics,
 }
 

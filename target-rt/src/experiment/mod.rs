@@ -36,15 +36,18 @@ pub use run::load_model;
 pub use scenarios::weights::AdmittancePlateau;
 
 /// The experiments.
-// No doc comments on the variants: clap would print them as help of the possible values,
-// and the command line stays as it is.
-#[allow(missing_docs)]
+// The variants' doc comments are also the help of the possible values (`--help`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize, serde::Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Experiment {
+    /// Constant-velocity sweeps both ways: identifies the friction and gravity model
+    /// (friction-model.json)
     FrictionId,
+    /// -30 N to +30 N on the X axis while it moves slowly: every estimate against the force
     ForceSweep,
+    /// Square-wave weights on a rope at the X axis: the estimates on the plateaus
     XWeights,
+    /// The same weights at the Y axis
     YWeights,
 }
 

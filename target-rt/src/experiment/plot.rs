@@ -6,29 +6,45 @@ use anyhow::{anyhow, Result};
 use plotters::prelude::*;
 
 /// One line series.
+#[derive(Debug)]
 pub struct Series<'a> {
+    /// Legend text.
     pub label: &'a str,
+    /// X values, in the panel's x unit (paired with `y`; the shorter sets the length).
     pub x: &'a [f64],
+    /// Y values, in the panel's y unit.
     pub y: &'a [f64],
+    /// Line or point colour (one of the palette constants).
     pub color: RGBColor,
     /// Draw as points instead of a line.
     pub points: bool,
 }
 
 /// One panel of a figure.
+#[derive(Debug)]
 pub struct Panel<'a> {
+    /// Caption above the panel.
     pub title: &'a str,
+    /// X axis label, with its unit.
     pub x_label: &'a str,
+    /// Y axis label, with its unit.
     pub y_label: &'a str,
+    /// The series drawn, in legend order; the axes span all of them.
     pub series: Vec<Series<'a>>,
 }
 
-/// Palette used by the experiments.
+// Palette used by the experiments: matplotlib's tab10 colours, so figures look familiar.
+/// tab10 blue.
 pub const BLUE: RGBColor = RGBColor(31, 119, 180);
+/// tab10 orange.
 pub const ORANGE: RGBColor = RGBColor(255, 127, 14);
+/// tab10 green.
 pub const GREEN: RGBColor = RGBColor(44, 160, 44);
+/// tab10 red.
 pub const RED: RGBColor = RGBColor(214, 39, 40);
+/// tab10 purple.
 pub const PURPLE: RGBColor = RGBColor(148, 103, 189);
+/// A dark grey (darker than tab10's), for the sensor and reference lines.
 pub const GREY: RGBColor = RGBColor(90, 90, 90);
 
 fn range(vals: impl Iterator<Item = f64>) -> (f64, f64) {

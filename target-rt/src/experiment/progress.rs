@@ -32,6 +32,7 @@ fn bar(len: u64, template: &str, msg: &str) -> ProgressBar {
 
 /// A bar over one run's cycles, fed from [`CycleTelemetry::cycles`] by a watcher thread;
 /// cleared when dropped.
+#[derive(Debug)]
 pub struct CycleProgress {
     done: Arc<AtomicBool>,
     thread: Option<std::thread::JoinHandle<()>>,

@@ -20,8 +20,9 @@ const SETTLE: usize = 500;
 pub struct PlateauSummary {
     /// Axis name (`x`, `y`).
     pub axis: &'static str,
-    /// Time span of the averaged samples since the run began (s).
+    /// Start of the averaged samples since the run began (s).
     pub t0_s: f64,
+    /// End of the averaged samples since the run began (s).
     pub t1_s: f64,
     /// Nominal weight on the rope (kg, from the truth's weight force).
     pub weight_kg: f64,

@@ -44,10 +44,12 @@ pub const SOURCES: [(&str, &str); 5] = [
     ("sensor", "sensor"),
 ];
 
-/// One swept parameter and its values.
+/// One swept parameter and its values (JSON, inside the spec: `{"name": .., "values": [..]}`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct SweptParam {
+    /// `name`: the parameter, `g` already expanded to `observer_g` (see the module docs).
     pub name: String,
+    /// `values`: its values in sweep order, in the parameter's own unit.
     pub values: Vec<f64>,
 }
 
@@ -151,13 +153,19 @@ pub fn points(params: &[SweptParam], zip: bool) -> Result<Vec<Vec<(String, f64)>
 
 /// Everything a sweep is defined by (identical for every task of one sweep).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+/// Its canonical JSON (one key per field) is hashed into [`SweepSpec::id`].
 pub struct SweepSpec {
+    /// `experiment`: what each point runs (`--experiment`).
     pub experiment: Experiment,
+    /// `params`: the swept parameters in `--param` order.
     pub params: Vec<SweptParam>,
+    /// `zip`: the lists are paired element by element instead of the cartesian product.
     pub zip: bool,
     /// Fixed online parameters (`--set`), in order.
     pub set: Vec<(String, serde_json::Value)>,
+    /// `seed`: the plant's noise seed of every point (unless `seed` is swept).
     pub seed: u64,
+    /// `period_us`: the cycle period of every point (us).
     pub period_us: u64,
     /// The friction model file's content (every point uses the same model).
     pub friction_model: String,
@@ -179,10 +187,15 @@ impl SweepSpec {
 
 /// One point's results: its parameters and the figures of every source.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+/// JSON: `points/NNNNN.json` and the elements of `results.json`, one key per field.
 pub struct Row {
+    /// `sweep_id`: [`SweepSpec::id`] of the sweep it belongs to (merge refuses others).
     pub sweep_id: String,
+    /// `index`: the point's 0-based position in the grid (`--index`).
     pub index: usize,
+    /// `total`: the points in the grid (merge refuses gaps).
     pub total: usize,
+    /// `params`: the point's `[name, value]` pairs in `--param` order.
     pub params: Vec<(String, f64)>,
     /// `<source>.<figure>` -> value (None where undefined), sorted by name.
     pub metrics: BTreeMap<String, Option<f64>>,
@@ -191,10 +204,15 @@ pub struct Row {
 /// Options of a sweep run (the command line).
 #[derive(Debug, Clone)]
 pub struct SweepOptions {
+    /// What defines the sweep (the same in every task).
     pub spec: SweepSpec,
+    /// The output folder (`--out`): points/, runs/, logs/ and the merged results.
     pub out: PathBuf,
+    /// The plant-emulator binary (`--plant-bin`; `None`: next to target-rt).
     pub plant_bin: Option<PathBuf>,
+    /// The friction model file every point uses (its content is in `spec`).
     pub friction_model_path: PathBuf,
+    /// Points run at the same time (`--jobs`, each a worker process pair).
     pub jobs: usize,
     /// Run only this point (a job-array task) into `out/points/<index>.json`.
     pub index: Option<usize>,

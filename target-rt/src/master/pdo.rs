@@ -12,12 +12,16 @@ pub const MAX_ENTRIES: usize = 8;
 /// One mapping entry: object, sub-index, length in bits (the value of 0x16xx / 0x1Axx sub n).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 pub struct MapEntry {
+    /// Object index of the mapped value (e.g. 0x6041), or 0x0001..0x0007 for a dummy.
     pub index: u16,
+    /// Sub-index of the mapped value.
     pub sub: u8,
+    /// Length of the mapped value in bits (a whole number of bytes for target-rt).
     pub bits: u8,
 }
 
 impl MapEntry {
+    /// An entry for `index:sub` of `bits` bits (not checked: [`PdoMap::new`] does).
     pub const fn new(index: u16, sub: u8, bits: u8) -> Self {
         Self { index, sub, bits }
     }
@@ -25,6 +29,8 @@ impl MapEntry {
     pub fn raw(self) -> u32 {
         (u32::from(self.index) << 16) | (u32::from(self.sub) << 8) | u32::from(self.bits)
     }
+    /// From the 32-bit value of a mapping sub-index, as read back by SDO (inverse of
+    /// [`MapEntry::raw`]).
     pub fn from_raw(v: u32) -> Self {
         Self {
             index: (v >> 16) as u16,
@@ -58,14 +64,19 @@ impl std::fmt::Display for MapEntry {
 /// Why a mapping cannot be used.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
 pub enum MapError {
+    /// More than [`MAX_ENTRIES`] entries.
     #[error("more than {MAX_ENTRIES} entries")]
     TooManyEntries,
+    /// An entry of 0 bits, more than 32, or not a multiple of 8.
     #[error("entry {0} is not a whole number of bytes (1..=32 bits)")]
     NotBytes(MapEntry),
+    /// The entries add up to more than the 8 bytes of a CAN frame.
     #[error("the entries exceed 64 bits")]
     TooLong,
+    /// An RPDO entry for an object outside [`RPDO_OBJECTS`] and not a dummy (the index).
     #[error("object 0x{0:04X} is not one target-rt can fill in an RPDO")]
     UnknownRpdoObject(u16),
+    /// A required object is not mapped (its name and index, e.g. `statusword 0x6041`).
     #[error("the mapping has no {0}")]
     Missing(&'static str),
 }
@@ -98,6 +109,7 @@ impl PdoMap {
         m.len = entries.len() as u8;
         Ok(m)
     }
+    /// The entries in mapping order (sub 1 first). RT-safe.
     pub fn entries(&self) -> &[MapEntry] {
         &self.entries[..usize::from(self.len)]
     }
@@ -124,7 +136,9 @@ impl PdoMap {
 /// Byte position of one mapped value.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Field {
+    /// Byte offset of the value in the PDO payload.
     pub offset: u8,
+    /// Length of the value in bytes (1..=4).
     pub bytes: u8,
 }
 
@@ -168,23 +182,30 @@ pub const OBJ_VELOCITY_ACTUAL: u16 = obj::VELOCITY_ACTUAL;
 /// How the master reads a drive's feedback TPDO.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct DriveTpdoLayout {
+    /// Payload length in bytes: a TPDO of any other length is malformed.
     pub len: u8,
+    /// Where the statusword 0x6041 lies.
     pub statusword: Field,
+    /// Where the position lies (0x6064, or 0x6063 when `position_internal`).
     pub position: Field,
     /// Position is 0x6063 (increments) rather than 0x6064 (position units).
     pub position_internal: bool,
+    /// Where the current actual value 0x6078 lies, if mapped.
     pub current: Option<Field>,
+    /// Where the torque actual value 0x6077 lies, if mapped.
     pub torque: Option<Field>,
 }
 
 /// One decoded drive feedback TPDO.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct DriveFeedbackRaw {
+    /// Statusword 0x6041.
     pub statusword: u16,
+    /// Position actual 0x6064 (position units) or 0x6063 (increments), as the layout says.
     pub position: i32,
-    /// 0x6078, 0 when not mapped.
+    /// Current actual 0x6078 (per mille of rated current 0x6075), 0 when not mapped.
     pub current: i16,
-    /// 0x6077 when mapped.
+    /// Torque actual 0x6077 (per mille of rated torque 0x6076) when mapped.
     pub torque: Option<i16>,
 }
 
@@ -225,13 +246,18 @@ impl DriveTpdoLayout {
     }
 }
 
-/// What the master puts into a drive's RPDO.
+/// What the master puts into a drive's RPDO; values the mapping does not carry are left out.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct DriveCommandRaw {
+    /// Controlword 0x6040.
     pub controlword: u16,
+    /// Target torque 0x6071 (per mille of rated torque 0x6076).
     pub target_torque: i16,
+    /// Modes of operation 0x6060 (CiA 402 code, e.g. 10 cyclic synchronous torque).
     pub mode: i8,
+    /// Target position 0x607A (position units).
     pub target_position: i32,
+    /// Target velocity 0x60FF (velocity units).
     pub target_velocity: i32,
 }
 
@@ -293,7 +319,10 @@ impl DriveRpdoLayout {
 /// Up to three force channels of a sensor TPDO.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct SensorTpdoLayout {
+    /// Payload length in bytes: a TPDO of any other length is malformed.
     pub len: u8,
+    /// Fx, Fy, Fz in mapping order: the mapped object and where it lies (`None`: not
+    /// mapped).
     pub channels: [Option<(MapEntry, Field)>; 3],
 }
 

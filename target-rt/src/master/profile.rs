@@ -5,7 +5,8 @@
 use super::pdo::{MapEntry, MapError, PdoMap, DEFAULT_DRIVE_RPDO1, DEFAULT_DRIVE_TPDO1};
 use serde::Deserialize;
 
-/// How the drives are set up (one profile for every drive of the rig).
+/// How the drives are set up (one profile for every drive of the rig): the file's `drive`
+/// object, one key per field (JSON mappings as `"IIII:SS:BITS"` strings).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct DriveProfile {
     /// 0x1000's low 16 bits (the device profile) a drive must report (402 = 0x0192).
@@ -22,6 +23,8 @@ pub struct DriveProfile {
     pub rated_torque_mnm: Option<u32>,
     /// Used when the drive has no 0x608F (increments per `motor_revolutions`).
     pub encoder_increments: Option<u32>,
+    /// Used with `encoder_increments` when the drive has no 0x608F: the motor revolutions
+    /// those increments span (0x608F:2).
     pub motor_revolutions: Option<u32>,
     /// Overrides the factor group: position units (0x6064) per motor revolution.
     pub position_units_per_motor_rev: Option<f64>,
@@ -43,7 +46,7 @@ impl Default for DriveProfile {
     }
 }
 
-/// How the force sensor is set up.
+/// How the force sensor is set up: the file's `sensor` object, one key per field.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct SensorProfile {
     /// TPDO1 mapping to write; `None`: read 0x1A00 back and decode by it.
@@ -56,17 +59,28 @@ pub struct SensorProfile {
 /// Why a profile file cannot be used.
 #[derive(Debug, thiserror::Error)]
 pub enum ProfileError {
+    /// The text is not JSON, or has an unknown key or a value of the wrong type.
     #[error("not valid profile JSON: {0}")]
     Json(#[from] serde_json::Error),
+    /// A mapping entry string that does not parse.
     #[error(
         "{what}: mapping entry {entry:?} is not IIII:SS:BITS (hex index, hex sub, decimal bits)"
     )]
-    Entry { what: &'static str, entry: String },
+    Entry {
+        /// The mapping's key, e.g. `drive.tpdo1`.
+        what: &'static str,
+        /// The entry as written in the file.
+        entry: String,
+    },
+    /// A mapping that parses but cannot be used (too long, a required object missing ...).
     #[error("{what}: {source}")]
     Map {
+        /// The mapping's key, e.g. `drive.tpdo1`.
         what: &'static str,
+        /// What is wrong with it.
         source: MapError,
     },
+    /// A value out of range, the message naming its key.
     #[error("{0}")]
     Value(String),
 }
