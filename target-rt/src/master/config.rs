@@ -25,7 +25,8 @@ pub struct MasterConfig {
     /// How long to wait for operation enabled after NMT start (us).
     pub enable_timeout_us: u64,
     /// Fault reset edges the enable sequence sends a drive before it reports the fault as
-    /// persistent ([`StopReason::FaultPersists`]) instead of resetting on.
+    /// persistent ([`StopReason::FaultPersists`](super::StopReason::FaultPersists)) instead
+    /// of resetting on.
     pub max_fault_resets: u32,
     /// Mode written to 0x6060.
     pub mode: ModeOfOperation,
@@ -66,7 +67,8 @@ pub struct MasterConfig {
     pub sensor_profile: SensorProfile,
     /// Timeout of one SDO transfer during bring-up (us).
     pub sdo_timeout_us: u64,
-    /// Supervise heartbeats on the wall clock ([`Master::set_wall_clock_us`]) instead of the
+    /// Supervise heartbeats on the wall clock
+    /// ([`Master::set_wall_clock_us`](super::Master::set_wall_clock_us)) instead of the
     /// cycle's time base: for real drives in lockstep, whose heartbeats run on their own clock.
     pub heartbeat_wall_clock: bool,
     /// EMCY error classes (bit k = codes 0xk000..0xkFFF) that stop the run as a fault; the
