@@ -202,6 +202,7 @@ pub const fn power_state_name(s: PowerState) -> &'static str {
 /// out than where it was enabled; once back inside, the normal limit applies again. The
 /// software limits 0x607D (min < max; min >= max switches them off) clamp the CSP target
 /// and zero a CSV/CST demand that pushes further beyond them (statusword bit 11).
+#[derive(Clone)]
 pub struct DriveNode {
     pub core: NodeCore,
     axis: usize,

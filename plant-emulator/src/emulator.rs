@@ -180,6 +180,26 @@ impl Emulator {
         Ok(emu)
     }
 
+    /// A copy of this emulator in its current state (a snapshot, e.g. for fuzzing), or
+    /// `None` if the plant is not the native rig (a hosted plant cannot be copied).
+    pub fn try_clone(&self) -> Option<Self> {
+        let PlantSlot::Native(rig) = &self.plant else {
+            return None;
+        };
+        Some(Self {
+            plant: PlantSlot::Native(rig.clone()),
+            drives: self.drives.clone(),
+            sensor: self.sensor.clone(),
+            stats: self.stats,
+            commands: self.commands,
+            last: self.last,
+            faults: self.faults.clone(),
+            scratch: self.scratch.clone(),
+            load_in_force: self.load_in_force,
+            brakes: self.brakes,
+        })
+    }
+
     /// Seeds the bus-impairment generators (use the run's `--seed` for reproducible drops
     /// and noise bursts).
     pub fn seed_impairments(&mut self, seed: u64) {

@@ -707,6 +707,7 @@ pub struct FaultStats {
 }
 
 /// The fault engine of one emulator.
+#[derive(Clone)]
 pub struct FaultEngine {
     scenario: Vec<Entry>,
     next: usize,

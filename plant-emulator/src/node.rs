@@ -124,6 +124,7 @@ struct RpdoSlot {
 const EVENT_QUEUE: usize = 16;
 
 /// Latched events returned one per [`NodeCore::poll`]. Fixed capacity.
+#[derive(Clone)]
 struct Events {
     buf: [NodeEvent; EVENT_QUEUE],
     head: usize,
@@ -173,6 +174,7 @@ fn consumer_entry(v: u32) -> Option<(NodeId, u16)> {
 }
 
 /// CiA 301 node core.
+#[derive(Clone)]
 pub struct NodeCore {
     id: NodeId,
     pub od: ObjectDictionary,

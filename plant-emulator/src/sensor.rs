@@ -53,6 +53,7 @@ pub fn sensor_od(node: NodeId) -> Result<ObjectDictionary, CanOpenError> {
 }
 
 /// The sensor node.
+#[derive(Clone)]
 pub struct SensorNode {
     pub core: NodeCore,
 }

@@ -6,6 +6,7 @@ use crate::CanFrame;
 pub const OUTBOX_CAPACITY: usize = 64;
 
 /// Frames queued for sending, in order.
+#[derive(Clone)]
 pub struct Outbox {
     frames: [Option<CanFrame>; OUTBOX_CAPACITY],
     len: usize,

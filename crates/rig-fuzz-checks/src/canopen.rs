@@ -6,7 +6,7 @@ use rig_can::CanFrame;
 use rig_canopen::emcy::Emcy;
 use rig_canopen::heartbeat::{decode_heartbeat, encode_heartbeat, HeartbeatConsumer};
 use rig_canopen::nmt::{decode_nmt, encode_nmt, NmtSlave};
-use rig_canopen::od::{accept_all, ObjectDictionary, Value};
+use rig_canopen::od::{accept_all, EntryInfo, ObjectDictionary, Value};
 use rig_canopen::pdo::{PdoKind, PdoMapping};
 use rig_canopen::sdo::SdoServer;
 use rig_canopen::{rules, NodeId};
@@ -22,6 +22,34 @@ pub fn drive_od() -> ObjectDictionary {
         .expect("the drive OD builds")
 }
 
+/// The fresh drive dictionary, already checked, and its PDO-mappable entries: built once
+/// per process (the build costs more than a whole input), cloned per input.
+struct Template {
+    od: ObjectDictionary,
+    checker: OdChecker,
+    /// (index, sub, bits) of every PDO-mappable fixed-size entry.
+    mappable: Vec<(u16, u8, u8)>,
+}
+
+fn template() -> &'static Template {
+    static T: std::sync::OnceLock<Template> = std::sync::OnceLock::new();
+    T.get_or_init(|| {
+        let od = drive_od();
+        let mut checker = OdChecker::new();
+        checker.check(&od);
+        let mappable = od
+            .entries()
+            .filter(|e| e.pdo_mappable)
+            .filter_map(|e| Some((e.index, e.sub, (e.data_type.size()? * 8) as u8)))
+            .collect();
+        Template {
+            od,
+            checker,
+            mappable,
+        }
+    })
+}
+
 /// Invariants of any dictionary after any sequence of SDO writes: every value fits its
 /// capacity, has its type's size, and lies within the entry's SDO limits (an SDO write is
 /// range-checked, so an out-of-range value means a write went past the check); and every PDO
@@ -29,40 +57,117 @@ pub fn drive_od() -> ObjectDictionary {
 /// a mapping can only be changed while its PDO is invalid, and is checked before validation).
 pub fn od_invariants(od: &ObjectDictionary) {
     for e in od.entries() {
-        assert!(
-            e.value.len() <= e.capacity,
-            "{:04X}:{} overflows",
-            e.index,
-            e.sub
-        );
-        if let Some(size) = e.data_type.size() {
-            assert_eq!(e.value.len(), size, "{:04X}:{} size", e.index, e.sub);
-        }
-        if !e.access.writable() {
-            continue;
-        }
-        if let Some(v) = Value::from_le(e.data_type, e.value) {
-            if let Some(hi) = e.high {
-                assert_ne!(
-                    v.compare(hi),
-                    Some(std::cmp::Ordering::Greater),
-                    "{:04X}:{} = {v:?} above {hi:?}",
-                    e.index,
-                    e.sub
-                );
-            }
-            if let Some(lo) = e.low {
-                assert_ne!(
-                    v.compare(lo),
-                    Some(std::cmp::Ordering::Less),
-                    "{:04X}:{} = {v:?} below {lo:?}",
-                    e.index,
-                    e.sub
-                );
-            }
-        }
+        entry_invariants(&e);
     }
     pdo_invariants(od);
+}
+
+/// The per-entry part of [`od_invariants`]: a function of the entry alone.
+fn entry_invariants(e: &EntryInfo<'_>) {
+    assert!(
+        e.value.len() <= e.capacity,
+        "{:04X}:{} overflows",
+        e.index,
+        e.sub
+    );
+    if let Some(size) = e.data_type.size() {
+        assert_eq!(e.value.len(), size, "{:04X}:{} size", e.index, e.sub);
+    }
+    if !e.access.writable() {
+        return;
+    }
+    if let Some(v) = Value::from_le(e.data_type, e.value) {
+        if let Some(hi) = e.high {
+            assert_ne!(
+                v.compare(hi),
+                Some(std::cmp::Ordering::Greater),
+                "{:04X}:{} = {v:?} above {hi:?}",
+                e.index,
+                e.sub
+            );
+        }
+        if let Some(lo) = e.low {
+            assert_ne!(
+                v.compare(lo),
+                Some(std::cmp::Ordering::Less),
+                "{:04X}:{} = {v:?} below {lo:?}",
+                e.index,
+                e.sub
+            );
+        }
+    }
+}
+
+/// [`od_invariants`] made incremental, with exactly the same assertions: it remembers the
+/// value bytes it last checked and re-checks only the entries whose bytes changed since, and
+/// [`pdo_invariants`] only when a PDO communication or mapping object (0x1400..=0x1BFF)
+/// changed. That is equivalent to the full check because an entry's invariants depend only
+/// on its own metadata and value, and the PDO invariants only on those objects' values and
+/// on metadata, which nothing but building a dictionary sets (a valid mapping only maps
+/// fixed-size objects, whose sizes the entry check holds). Use one checker per dictionary
+/// (a clone of a dictionary may take a clone of its checker); entries other than the last
+/// ones seen (another layout) get a full check.
+#[derive(Clone, Debug, Default)]
+pub struct OdChecker {
+    /// (index, sub, capacity, length of the last checked value) of every entry.
+    slots: Vec<(u16, u8, usize, usize)>,
+    /// The last checked values, entry after entry, `capacity` bytes each.
+    bytes: Vec<u8>,
+}
+
+impl OdChecker {
+    /// A checker that has seen nothing yet (its first check is a full one).
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Asserts [`od_invariants`] on `od`; see [`OdChecker`] for what is re-checked.
+    pub fn check(&mut self, od: &ObjectDictionary) {
+        if od.len() == self.slots.len() && self.check_changed(od) {
+            return;
+        }
+        od_invariants(od);
+        self.remember(od);
+    }
+
+    /// Checks what changed; false (and nothing asserted on the PDOs) if the layout differs.
+    fn check_changed(&mut self, od: &ObjectDictionary) -> bool {
+        let mut pdo_changed = false;
+        let mut off = 0;
+        for (e, slot) in od.entries().zip(self.slots.iter_mut()) {
+            let (index, sub, cap, len) = *slot;
+            if e.index != index || e.sub != sub || e.capacity != cap {
+                return false;
+            }
+            let region = self.bytes.get_mut(off..off + cap).unwrap_or_default();
+            off += cap;
+            if region.get(..len) == Some(e.value) {
+                continue;
+            }
+            entry_invariants(&e);
+            // The entry check held, so the value fits its capacity.
+            if let Some(dst) = region.get_mut(..e.value.len()) {
+                dst.copy_from_slice(e.value);
+                slot.3 = e.value.len();
+            }
+            pdo_changed |= (0x1400..=0x1BFF).contains(&e.index);
+        }
+        if pdo_changed {
+            pdo_invariants(od);
+        }
+        true
+    }
+
+    fn remember(&mut self, od: &ObjectDictionary) {
+        self.slots.clear();
+        self.bytes.clear();
+        for e in od.entries() {
+            let off = self.bytes.len();
+            self.slots.push((e.index, e.sub, e.capacity, e.value.len()));
+            self.bytes.extend_from_slice(e.value);
+            self.bytes.resize(off + e.capacity, 0);
+        }
+    }
 }
 
 /// Every valid PDO has a consistent mapping.
@@ -164,7 +269,9 @@ pub fn sdo_server(data: &[u8]) {
     let Ok(ops) = Vec::<SdoOp>::arbitrary(&mut u) else {
         return;
     };
-    let mut od = drive_od();
+    let t = template();
+    let mut od = t.od.clone();
+    let mut checker = t.checker.clone();
     let mut server = SdoServer::new(NodeId::new(NODE).expect("node"));
     let mut now_us = 0u64;
     let mut m = Model {
@@ -282,7 +389,7 @@ pub fn sdo_server(data: &[u8]) {
         let (n, resp) = crate::allocations(|| server.handle(&mut od, &f, now_us, &mut accept_all));
         assert_eq!(n, 0, "SDO handle allocated {n} times on {op:?}");
         let Some(resp) = resp else {
-            od_invariants(&od);
+            checker.check(&od);
             continue;
         };
         check_response(&resp);
@@ -353,7 +460,7 @@ pub fn sdo_server(data: &[u8]) {
             }
             _ => {}
         }
-        od_invariants(&od);
+        checker.check(&od);
     }
 }
 
@@ -383,13 +490,11 @@ pub fn pdo_mapping(data: &[u8]) {
     let Ok(writes) = Vec::<PdoWrite>::arbitrary(&mut u) else {
         return;
     };
-    let mut od = drive_od();
-    let mappable: Vec<(u16, u8, u8)> = od
-        .entries()
-        .filter(|e| e.pdo_mappable)
-        .filter_map(|e| Some((e.index, e.sub, (e.data_type.size()? * 8) as u8)))
-        .collect();
-    od_invariants(&od);
+    let t = template();
+    let mappable = &t.mappable;
+    // The template's checker has checked the fresh dictionary.
+    let mut od = t.od.clone();
+    let mut checker = t.checker.clone();
     for w in writes.iter().take(128) {
         let base = [0x1400u16, 0x1600, 0x1800, 0x1A00][usize::from(w.object % 4)];
         let index = base + u16::from(w.pdo % 4);
@@ -412,7 +517,7 @@ pub fn pdo_mapping(data: &[u8]) {
             od.write_bytes_from_sdo_checked(index, sub, bytes, &mut accept_all)
         });
         assert_eq!(n, 0, "a PDO write allocated");
-        od_invariants(&od);
+        checker.check(&od);
     }
 }
 

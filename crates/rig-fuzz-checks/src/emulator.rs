@@ -8,6 +8,7 @@ use rig_can::{CanFrame, Outbox};
 use rig_cia402::PowerState;
 use rig_physics::{Rig, RigParams};
 
+use crate::canopen::OdChecker;
 use crate::classic;
 
 /// The two-axis rig with its force sensor, as plant-emulator runs it.
@@ -18,7 +19,7 @@ pub fn new_emulator() -> Emulator {
 
 /// Where the inputs go.
 #[derive(Arbitrary, Debug, Clone, Copy)]
-pub enum Node {
+enum Node {
     Drive1,
     Drive2,
     Sensor,
@@ -38,7 +39,7 @@ impl Node {
 
 /// One step of the input sequence.
 #[derive(Arbitrary, Debug)]
-pub enum Op {
+enum Op {
     /// Any classic frame.
     Frame { id: u16, data: Vec<u8> },
     /// A frame the emulator must ignore (extended, remote, FD or error).
@@ -254,29 +255,88 @@ fn warm_up(emu: &mut Emulator, t: &mut f64, out: &mut Outbox) {
     }
 }
 
+/// The emulator right after [`warm_up`], its clock, and one [`OdChecker`] per node that has
+/// checked its dictionary there.
+struct Snapshot {
+    emu: Emulator,
+    t: f64,
+    checkers: Vec<OdChecker>,
+}
+
+impl Snapshot {
+    fn new() -> Self {
+        let mut emu = new_emulator();
+        let mut out = Outbox::default();
+        let mut t = 0.0;
+        warm_up(&mut emu, &mut t, &mut out);
+        let mut checkers = Vec::new();
+        check_ods(&emu, &mut checkers);
+        Self { emu, t, checkers }
+    }
+
+    fn get(&self) -> (Emulator, f64, Vec<OdChecker>) {
+        let emu = self.emu.try_clone().expect("the native rig clones");
+        (emu, self.t, self.checkers.clone())
+    }
+}
+
+thread_local! {
+    // Building and warming up an emulator costs as much as a long input: once per thread.
+    static SNAPSHOT: Snapshot = Snapshot::new();
+}
+
+/// The invariants of every node's dictionary (drives, then the sensor), one checker each.
+fn check_ods(emu: &Emulator, checkers: &mut Vec<OdChecker>) {
+    let ods = emu
+        .drives()
+        .iter()
+        .map(|d| &d.core.od)
+        .chain(emu.sensor().map(|s| &s.core.od));
+    for (i, od) in ods.enumerate() {
+        if checkers.len() <= i {
+            checkers.push(OdChecker::new());
+        }
+        checkers[i].check(od);
+    }
+}
+
 /// Random frame sequences with times into the emulator (lockstep, 1 ms): never a panic;
 /// no allocation after the warm-up; every frame it sends is valid for python-can; each
 /// node's object dictionary keeps its invariants; a drive never leaves the CiA 402 state
-/// graph (at most one commanded transition per input, plus its own).
+/// graph (at most one commanded transition per input, plus its own). Each input starts
+/// from a copy of one warmed-up emulator ([`Emulator::try_clone`]); [`snapshot_is_fresh`]
+/// holds the copy to be the same as a fresh one.
 pub fn frames(data: &[u8]) {
     let mut u = Unstructured::new(data);
     let Ok(ops) = Vec::<Op>::arbitrary(&mut u) else {
         return;
     };
-    let mut emu = new_emulator();
+    let (mut emu, mut t, mut checkers) = SNAPSHOT.with(Snapshot::get);
+    run_ops(&mut emu, &mut t, &mut checkers, &ops, None);
+}
+
+/// Runs `ops` (at most 400) with every check; appends each op's frames to `sent` if given.
+fn run_ops(
+    emu: &mut Emulator,
+    t: &mut f64,
+    checkers: &mut Vec<OdChecker>,
+    ops: &[Op],
+    mut sent: Option<&mut Vec<CanFrame>>,
+) {
     let mut out = Outbox::default();
-    let mut t = 0.0;
-    warm_up(&mut emu, &mut t, &mut out);
     for op in ops.iter().take(400) {
-        let before = states(&emu);
+        let before = states(emu);
         out.clear();
-        let (n, reset) = crate::allocations(|| apply(&mut emu, op, &mut t, &mut out));
+        let (n, reset) = crate::allocations(|| apply(emu, op, t, &mut out));
         assert_eq!(n, 0, "{n} allocations on {op:?}");
         for f in out.iter() {
             validate_outgoing(f).unwrap_or_else(|e| panic!("sent an invalid frame {f:?}: {e}"));
             assert!(!f.is_extended() && !f.is_fd() && f.len() <= 8, "{f:?}");
         }
-        let after = states(&emu);
+        if let Some(v) = sent.as_mut() {
+            v.extend(out.iter().copied());
+        }
+        let after = states(emu);
         for (a, b) in before.iter().zip(after.iter()) {
             if let (Some(a), Some(b)) = (a, b) {
                 assert!(
@@ -285,14 +345,45 @@ pub fn frames(data: &[u8]) {
                 );
             }
         }
-        for d in emu.drives() {
-            crate::canopen::od_invariants(&d.core.od);
-        }
-        if let Some(s) = emu.sensor() {
-            crate::canopen::od_invariants(&s.core.od);
-        }
+        check_ods(emu, checkers);
         assert!(emu.time_s().is_finite());
         let truth = emu.last_truth();
         assert!(truth.t_s.is_finite());
     }
+}
+
+/// The snapshot [`frames`] starts from behaves as a freshly built and warmed-up emulator:
+/// on `data`'s ops both send the same frames and end in the same drive states and
+/// dictionaries (values of every entry). Panics otherwise (or on any check of [`frames`]).
+pub fn snapshot_is_fresh(data: &[u8]) {
+    let mut u = Unstructured::new(data);
+    let Ok(ops) = Vec::<Op>::arbitrary(&mut u) else {
+        return;
+    };
+    let mut fresh = new_emulator();
+    let mut t_fresh = 0.0;
+    warm_up(&mut fresh, &mut t_fresh, &mut Outbox::default());
+    let (mut snap, mut t_snap, mut checkers) = SNAPSHOT.with(Snapshot::get);
+    assert_eq!(t_fresh.to_bits(), t_snap.to_bits(), "the clocks differ");
+    let (mut a, mut b) = (Vec::new(), Vec::new());
+    run_ops(
+        &mut fresh,
+        &mut t_fresh,
+        &mut Vec::new(),
+        &ops,
+        Some(&mut a),
+    );
+    run_ops(&mut snap, &mut t_snap, &mut checkers, &ops, Some(&mut b));
+    assert_eq!(a, b, "the snapshot sent other frames than a fresh emulator");
+    assert_eq!(states(&fresh), states(&snap), "drive states differ");
+    assert_eq!(fresh.time_s().to_bits(), snap.time_s().to_bits());
+    let values = |e: &Emulator| -> Vec<Vec<u8>> {
+        e.drives()
+            .iter()
+            .map(|d| &d.core.od)
+            .chain(e.sensor().map(|s| &s.core.od))
+            .flat_map(|od| od.entries().map(|x| x.value.to_vec()).collect::<Vec<_>>())
+            .collect()
+    };
+    assert!(values(&fresh) == values(&snap), "dictionaries differ");
 }

@@ -46,6 +46,25 @@ struct Server {
     sink: SampleSink,
 }
 
+thread_local! {
+    // A server whose state an input left as it found it, for the next input.
+    static PRISTINE: std::cell::RefCell<Option<Server>> = const { std::cell::RefCell::new(None) };
+}
+
+/// Runs `f` on a server in its initial state: the one the last input left pristine, or a new
+/// one (building the router costs more than most requests). `f` returns whether the server
+/// is still in its initial state; only then is it kept.
+fn with_server<R>(f: impl FnOnce(&mut Server) -> (R, bool)) -> R {
+    let mut s = PRISTINE
+        .with(|p| p.borrow_mut().take())
+        .unwrap_or_else(server);
+    let (r, pristine) = f(&mut s);
+    if pristine {
+        PRISTINE.with(|p| *p.borrow_mut() = Some(s));
+    }
+    r
+}
+
 fn server() -> Server {
     let ch = ParamChannel::new(TargetParams::default());
     let (hub, sink) = CaptureHub::new(signals(), 256);
@@ -127,7 +146,13 @@ pub fn patch(data: &[u8]) {
         req = req.header(header::IF_MATCH, v);
     }
     let req = req.body(Body::from(body.to_vec())).expect("a request");
-    let s = server();
+    // A PATCH that kept the version kept the parameters (asserted below), and the channel's
+    // state is the value and its version: the server is as new.
+    with_server(|s| ((), patch_on(s, req)));
+}
+
+/// One PATCH with its checks; true if the version is unchanged.
+fn patch_on(s: &Server, req: Request<Body>) -> bool {
     let (before, v0) = s.params.get();
     RT.with(|rt| {
         rt.block_on(async {
@@ -144,24 +169,30 @@ pub fn patch(data: &[u8]) {
                 assert_eq!(v1, v0, "a refused PATCH bumped the version");
                 assert!(after == before, "a refused PATCH changed parameters");
             }
+            v1 == v0
         })
-    });
+    })
 }
 
 /// `POST /captures`: any body; then samples, the status, the JSON and the CSV of whatever
 /// was created. Never a 5xx or a panic; errors are JSON; a created capture can be read.
 pub fn capture(data: &[u8]) {
-    let mut s = server();
     let req = Request::post("/captures")
         .header(header::CONTENT_TYPE, "application/json")
         .body(Body::from(data.to_vec()))
         .expect("a request");
+    // A refused POST into an empty hub changes nothing (no capture, no id taken).
+    with_server(|s| ((), !capture_on(s, req)));
+}
+
+/// The POST and, if it created a capture, the rest; true if a capture was created.
+fn capture_on(s: &mut Server, req: Request<Body>) -> bool {
     RT.with(|rt| {
         rt.block_on(async {
             let (status, resp) = call(&s.app, req).await;
             check_answer("POST /captures", status, &resp);
             if !status.is_success() {
-                return;
+                return false;
             }
             let v: Value = serde_json::from_slice(&resp).expect("a JSON answer");
             let id = v["id"].as_u64().expect("a created capture has an id");
@@ -186,6 +217,7 @@ pub fn capture(data: &[u8]) {
                 .expect("a request");
             let (status, resp) = call(&s.app, req).await;
             check_answer("DELETE", status, &resp);
+            true
         })
-    });
+    })
 }

@@ -66,6 +66,20 @@ struct Bench {
     /// Seed recording: every frame on the bus.
     recording: bool,
     log: Vec<CanFrame>,
+    /// The master's frames being checked (kept for its capacity).
+    scratch: Vec<CanFrame>,
+}
+
+thread_local! {
+    // The plant right after its boot-up, and the boot-up frames: built once per thread
+    // (building the emulator's dictionaries costs more than many cycles), copied per input.
+    static BOOTED: (Emulator, Outbox) = {
+        let mut emu = crate::emulator::new_emulator();
+        emu.set_timing(true, 1000);
+        let mut out = Outbox::default();
+        emu.boot(0, &mut out);
+        (emu, out)
+    };
 }
 
 fn is_enable_operation(cw: u16) -> bool {
@@ -84,10 +98,8 @@ impl Bench {
         };
         let master = Master::new(cfg.clone()).expect("master");
         let app = RigApp::new(AppParams::default(), 2, None).expect("app");
-        let mut emu = crate::emulator::new_emulator();
-        emu.set_timing(true, 1000);
-        let mut plant_out = Outbox::default();
-        emu.boot(0, &mut plant_out);
+        let (emu, plant_out) = BOOTED
+            .with(|(emu, out)| (emu.try_clone().expect("the native rig clones"), out.clone()));
         let mut b = Self {
             master,
             app,
@@ -107,6 +119,7 @@ impl Bench {
             ends_since_stop: 0,
             recording: false,
             log: Vec::new(),
+            scratch: Vec::new(),
         };
         b.queue_plant(&plant_out);
         b
@@ -146,7 +159,9 @@ impl Bench {
 
     /// Checks what the master sends; delivers it to the plant if `plant`.
     fn master_sent(&mut self, plant: bool) {
-        let frames: Vec<CanFrame> = self.out.iter().copied().collect();
+        let mut frames = std::mem::take(&mut self.scratch);
+        frames.clear();
+        frames.extend(self.out.iter().copied());
         self.out.clear();
         let phase = self.master.phase();
         if matches!(phase, Phase::Enable | Phase::Run) {
@@ -166,6 +181,7 @@ impl Bench {
                 self.plant_out = po;
             }
         }
+        self.scratch = frames;
     }
 
     fn check_sent(&self, f: &CanFrame) {
@@ -255,8 +271,7 @@ impl Bench {
         self.now_us += 1000;
         // Late frames (from the previous cycle) arrive before this cycle's SYNC.
         self.master.set_rx_late(true);
-        let late: Vec<CanFrame> = self.late.drain(..).collect();
-        self.to_master.extend(late);
+        self.to_master.extend(self.late.drain(..));
         if plant {
             self.deliver();
         } else {

@@ -106,3 +106,60 @@ fn a_stop_in_the_enable_phase_never_enables_a_drive() {
     let warm = rig_fuzz_checks::master::enable_after_stop_in_enable_phase(300);
     assert_eq!(warm, None, "a drive was enabled after the stop");
 }
+
+/// The emulator target starts each input from a copy of one warmed-up emulator: on every
+/// emulator seed the copy sends the same frames and ends in the same state as a fresh one.
+#[test]
+fn the_emulator_snapshot_behaves_as_a_fresh_emulator() {
+    let seeds = inputs("corpus", "emulator");
+    assert!(!seeds.is_empty());
+    for p in seeds {
+        let data = std::fs::read(&p).unwrap();
+        rig_fuzz_checks::emulator::snapshot_is_fresh(&data);
+    }
+}
+
+/// The incremental dictionary check finds what the full one finds: a value written past its
+/// limits after a first (clean) check fails the next check.
+#[test]
+fn the_incremental_od_check_sees_a_changed_entry() {
+    use rig_canopen::od::Value;
+    let mut od = rig_fuzz_checks::canopen::drive_od();
+    let mut checker = rig_fuzz_checks::canopen::OdChecker::new();
+    checker.check(&od);
+    checker.check(&od);
+    // A writable entry with an upper SDO limit; the application write skips the limits.
+    let (index, sub, above) = od
+        .entries()
+        .filter(|e| e.access.writable())
+        .find_map(|e| match e.high? {
+            Value::U8(h) if h < u8::MAX => Some((e.index, e.sub, Value::U8(h + 1))),
+            Value::U16(h) if h < u16::MAX => Some((e.index, e.sub, Value::U16(h + 1))),
+            Value::U32(h) if h < u32::MAX => Some((e.index, e.sub, Value::U32(h + 1))),
+            _ => None,
+        })
+        .expect("the drive has a limited entry");
+    od.set_value(index, sub, above).unwrap();
+    let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| checker.check(&od)));
+    assert!(
+        r.is_err(),
+        "a value above the limit passed the incremental check"
+    );
+    // A PDO made valid with a mapping beyond 64 bits: the PDO part runs again.
+    let mut od = rig_fuzz_checks::canopen::drive_od();
+    let mut checker = rig_fuzz_checks::canopen::OdChecker::new();
+    checker.check(&od);
+    let cob = od.get_u32(0x1800, 1).unwrap();
+    od.set_u32(0x1800, 1, cob | 0x8000_0000).unwrap();
+    checker.check(&od);
+    for sub in 1..=8u8 {
+        let _ = od.set_u32(0x1A00, sub, 0x6041_0040);
+    }
+    let _ = od.set_u8(0x1A00, 0, 8);
+    od.set_u32(0x1800, 1, cob & !0x8000_0000).unwrap();
+    let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| checker.check(&od)));
+    assert!(
+        r.is_err(),
+        "a bad valid mapping passed the incremental check"
+    );
+}
