@@ -206,7 +206,7 @@ pub const fn power_state_name(s: PowerState) -> &'static str {
 /// out than where it was enabled; once back inside, the normal limit applies again. The
 /// software limits 0x607D (min < max; min >= max switches them off) clamp the CSP target
 /// and zero a CSV/CST demand that pushes further beyond them (statusword bit 11).
-#[derive(Debug)]
+#[derive(Debug, Clone)]
 pub struct DriveNode {
     /// The CiA 301 side: NMT, SDO, PDOs, EMCY, heartbeat and the object dictionary.
     pub core: NodeCore,

@@ -145,6 +145,7 @@ struct RpdoSlot {
 const EVENT_QUEUE: usize = 16;
 
 /// Latched events returned one per [`NodeCore::poll`]. Fixed capacity.
+#[derive(Clone)]
 struct Events {
     buf: [NodeEvent; EVENT_QUEUE],
     head: usize,
@@ -194,6 +195,7 @@ fn consumer_entry(v: u32) -> Option<(NodeId, u16)> {
 }
 
 /// CiA 301 node core.
+#[derive(Clone)]
 pub struct NodeCore {
     id: NodeId,
     /// The node's object dictionary: communication objects plus the application's.

@@ -53,7 +53,7 @@ pub fn sensor_od(node: NodeId) -> Result<ObjectDictionary, CanOpenError> {
 }
 
 /// The sensor node.
-#[derive(Debug)]
+#[derive(Debug, Clone)]
 pub struct SensorNode {
     /// The CiA 301 side: NMT, SDO, the force TPDO and the object dictionary.
     pub core: NodeCore,
