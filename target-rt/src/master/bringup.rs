@@ -813,14 +813,14 @@ pub(super) fn config_steps(
         add(write(comm, 1, COB_ID_INVALID | valid, 4, false));
         add(write(map_index, 0, 0, 1, false));
         for (k, e) in map.entries().iter().enumerate() {
-            add(write(map_index, k as u8 + 1, e.raw(), 4, false));
+            add(write(map_index, k as u8 + 1, e.encode(), 4, false));
         }
         add(write(map_index, 0, map.entries().len() as u32, 1, false));
         add(write(comm, 2, 1, 1, false));
         add(write(comm, 1, valid, 4, false));
         add(verify(map_index, 0, map.entries().len() as u32, 1));
         for (k, e) in map.entries().iter().enumerate() {
-            add(verify(map_index, k as u8 + 1, e.raw(), 4));
+            add(verify(map_index, k as u8 + 1, e.encode(), 4));
         }
         add(verify(comm, 2, 1, 1));
     };

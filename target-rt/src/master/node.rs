@@ -202,7 +202,7 @@ impl NodeLink {
             return None;
         }
         for (k, slot) in e.iter_mut().enumerate().take(count) {
-            *slot = MapEntry::from_raw(self.value(map_index, k as u8 + 1)?);
+            *slot = MapEntry::decode(self.value(map_index, k as u8 + 1)?);
         }
         PdoMap::new(&e[..count]).ok()
     }

@@ -4,62 +4,13 @@
 //! cycle.
 
 use rig_profile::objects as obj;
-use serde::{Deserialize, Serialize};
 
 /// Most entries of one PDO mapping (CiA 301: sub 1..8 for 8-bit entries, 64 bits in all).
-pub const MAX_ENTRIES: usize = 8;
+pub const MAX_ENTRIES: usize = rig_canopen::pdo::MAX_MAPPED;
 
-/// One mapping entry: object, sub-index, length in bits (the value of 0x16xx / 0x1Axx sub n).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
-pub struct MapEntry {
-    /// Object index of the mapped value (e.g. 0x6041), or 0x0001..0x0007 for a dummy.
-    pub index: u16,
-    /// Sub-index of the mapped value.
-    pub sub: u8,
-    /// Length of the mapped value in bits (a whole number of bytes for target-rt).
-    pub bits: u8,
-}
-
-impl MapEntry {
-    /// An entry for `index:sub` of `bits` bits (not checked: [`PdoMap::new`] does).
-    pub const fn new(index: u16, sub: u8, bits: u8) -> Self {
-        Self { index, sub, bits }
-    }
-    /// The 32-bit value of a mapping sub-index.
-    pub fn raw(self) -> u32 {
-        (u32::from(self.index) << 16) | (u32::from(self.sub) << 8) | u32::from(self.bits)
-    }
-    /// From the 32-bit value of a mapping sub-index, as read back by SDO (inverse of
-    /// [`MapEntry::raw`]).
-    pub fn from_raw(v: u32) -> Self {
-        Self {
-            index: (v >> 16) as u16,
-            sub: (v >> 8) as u8,
-            bits: v as u8,
-        }
-    }
-    /// `IIII:SS:BB` in hex (the profile file's notation).
-    pub fn parse(s: &str) -> Option<Self> {
-        let mut it = s.split(':');
-        let index = u16::from_str_radix(it.next()?.trim().trim_start_matches("0x"), 16).ok()?;
-        let sub = u8::from_str_radix(it.next()?.trim(), 16).ok()?;
-        let bits = it.next()?.trim().parse::<u8>().ok()?;
-        if it.next().is_some() {
-            return None;
-        }
-        Some(Self { index, sub, bits })
-    }
-}
-
-impl std::fmt::Display for MapEntry {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(
-            f,
-            "0x{:04X}:{:02X} ({} bit)",
-            self.index, self.sub, self.bits
-        )
-    }
-}
+/// One mapping entry (object, sub-index, length in bits): the CiA 301 type of rig-canopen,
+/// shared with the plant's object dictionary.
+pub use rig_canopen::pdo::MapEntry;
 
 /// Why a mapping cannot be used.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
@@ -422,7 +373,10 @@ mod tests {
             MapEntry::parse("6064:00:32"),
             Some(MapEntry::new(0x6064, 0, 32))
         );
-        assert_eq!(MapEntry::parse("0x7130:01:16").unwrap().raw(), 0x7130_0110);
+        assert_eq!(
+            MapEntry::parse("0x7130:01:16").unwrap().encode(),
+            0x7130_0110
+        );
         assert!(MapEntry::parse("6064:00").is_none());
         let too_long = [MapEntry::new(0x6064, 0, 32); 3];
         assert_eq!(PdoMap::new(&too_long), Err(MapError::TooLong));

@@ -45,6 +45,29 @@ impl MapEntry {
     fn bytes(self) -> usize {
         usize::from(self.bits / 8)
     }
+    /// Parses `IIII:SS:BB`: index and sub-index in hex (the index may start with `0x`), length
+    /// in bits in decimal, e.g. `6064:00:32` (the notation of target-rt's drive profile file).
+    /// Not checked beyond the syntax: [`PdoMapping::new`] does.
+    pub fn parse(s: &str) -> Option<Self> {
+        let mut it = s.split(':');
+        let index = u16::from_str_radix(it.next()?.trim().trim_start_matches("0x"), 16).ok()?;
+        let sub = u8::from_str_radix(it.next()?.trim(), 16).ok()?;
+        let bits = it.next()?.trim().parse::<u8>().ok()?;
+        if it.next().is_some() {
+            return None;
+        }
+        Some(Self { index, sub, bits })
+    }
+}
+
+impl core::fmt::Display for MapEntry {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        write!(
+            f,
+            "0x{:04X}:{:02X} ({} bit)",
+            self.index, self.sub, self.bits
+        )
+    }
 }
 
 /// The mapping of one PDO: up to [`MAX_MAPPED`] entries, at most 64 bits.
