@@ -10,14 +10,14 @@
 //! CONTROLLER_FMU, RUST_CONTROLLER_FMU, TARGET_BIN, LIBPYTHON), hence ignored in a plain
 //! `cargo test`.
 
-use std::io::{Read, Write};
-use std::net::{SocketAddr, TcpListener, TcpStream};
+use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use rig_tests::{
-    assert_safe_at_end, bin, private_bus, report, scratch, start_plant, wait_exit, Csv, Proc,
+    assert_safe_at_end, bin, free_addr, private_bus, report, scratch, start_plant, try_http,
+    wait_exit, Csv, Proc,
 };
 use serde_json::{json, Value};
 
@@ -241,38 +241,10 @@ fn failing_fmu_ends_in_the_controlled_stop() {
     assert_eq!(r.report["controller"]["fault"]["count"], 5);
 }
 
-fn free_addr() -> SocketAddr {
-    let l = TcpListener::bind("127.0.0.1:0").unwrap();
-    l.local_addr().unwrap()
-}
-
-fn http(addr: SocketAddr, method: &str, path: &str, body: Option<&Value>) -> Option<(u16, String)> {
-    let mut s = TcpStream::connect_timeout(&addr, Duration::from_secs(2)).ok()?;
-    s.set_read_timeout(Some(Duration::from_secs(10))).ok()?;
-    let payload = body.map(|b| b.to_string()).unwrap_or_default();
-    let mut req = format!("{method} {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n");
-    if body.is_some() {
-        req.push_str(&format!(
-            "Content-Type: application/json\r\nContent-Length: {}\r\n",
-            payload.len()
-        ));
-    }
-    req.push_str("\r\n");
-    req.push_str(&payload);
-    s.write_all(req.as_bytes()).ok()?;
-    let mut raw = String::new();
-    s.read_to_string(&mut raw).ok()?;
-    let (head, body) = raw.split_once("\r\n\r\n")?;
-    Some((
-        head.split_whitespace().nth(1)?.parse().ok()?,
-        body.to_string(),
-    ))
-}
-
 fn wait_status(addr: SocketAddr, secs: u64, pred: impl Fn(&Value) -> bool) -> Value {
     let deadline = Instant::now() + Duration::from_secs(secs);
     loop {
-        if let Some((200, body)) = http(addr, "GET", "/status", None) {
+        if let Some((200, body)) = try_http(addr, "GET", "/status", None) {
             if let Ok(v) = serde_json::from_str::<Value>(&body) {
                 if pred(&v) {
                     return v;
@@ -332,10 +304,10 @@ fn patch_of_an_fmu_parameter_is_in_force_at_the_named_cycle() {
     wait_status(http_addr, 60, |s| {
         s["phase"] == "run" && s["run_cycles"].as_u64().unwrap_or(0) > 1500
     });
-    let (code, text) = http(http_addr, "GET", "/params/fmu_param_1", None).unwrap();
+    let (code, text) = try_http(http_addr, "GET", "/params/fmu_param_1", None).unwrap();
     assert_eq!(code, 200, "{text}");
     assert!(text.contains("200"), "start value of the stiffness: {text}");
-    let (code, text) = http(
+    let (code, text) = try_http(
         http_addr,
         "PATCH",
         "/params",
