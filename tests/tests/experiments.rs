@@ -5,6 +5,27 @@ use std::process::Command;
 
 use rig_tests::{bin, scratch};
 
+/// `target-rt experiment ARGS --out DIR --plant-bin plant-emulator`, which must succeed; its
+/// stdout.
+fn run_experiment(args: &[&str], dir: &std::path::Path) -> String {
+    let out = Command::new(bin("target-rt"))
+        .arg("experiment")
+        .args(args)
+        .arg("--out")
+        .arg(dir)
+        .arg("--plant-bin")
+        .arg(bin("plant-emulator"))
+        .output()
+        .expect("running the experiment");
+    let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
+    assert!(
+        out.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    stdout
+}
+
 fn json(path: &std::path::Path) -> serde_json::Value {
     serde_json::from_str(
         &std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display())),
@@ -21,19 +42,7 @@ fn num(v: &serde_json::Value, src: &str, key: &str) -> f64 {
 #[test]
 fn x_weights_friction_compensation_tracks_the_true_force() {
     let dir = scratch("x-weights");
-    let out = Command::new(bin("target-rt"))
-        .args(["experiment", "x-weights", "--out"])
-        .arg(&dir)
-        .arg("--plant-bin")
-        .arg(bin("plant-emulator"))
-        .output()
-        .expect("running the experiment");
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(
-        out.status.success(),
-        "{stdout}\n{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let stdout = run_experiment(&["x-weights"], &dir);
     for f in [
         "metrics.json",
         "metrics-moving.json",
@@ -101,25 +110,7 @@ fn x_weights_friction_compensation_tracks_the_true_force() {
 #[test]
 fn x_weights_admittance_yields_to_the_weights_as_configured() {
     let dir = scratch("x-weights-admittance");
-    let out = Command::new(bin("target-rt"))
-        .args([
-            "experiment",
-            "x-weights",
-            "--controller",
-            "admittance",
-            "--out",
-        ])
-        .arg(&dir)
-        .arg("--plant-bin")
-        .arg(bin("plant-emulator"))
-        .output()
-        .expect("running the experiment");
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(
-        out.status.success(),
-        "{stdout}\n{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let stdout = run_experiment(&["x-weights", "--controller", "admittance"], &dir);
     assert!(dir.join("x-admittance.svg").is_file());
     let a = json(&dir.join("admittance.json"));
     let k = a["params"]["stiffness"].as_f64().unwrap();
