@@ -455,6 +455,7 @@ impl std::fmt::Debug for AppIo {
     }
 }
 
+#[derive(Clone)]
 struct AxisApp {
     velocity: VelocityFilter,
     estimator: ForceEstimator,
@@ -626,6 +627,49 @@ impl RigApp {
             pending_fault: None,
             controller_overruns: 0,
             controller_step: rig_rt::stats::LatencyHistogram::new(),
+        })
+    }
+
+    /// A copy with the whole state (observers, controller, statistics), for snapshots of a
+    /// run such as the fuzz bench's after its warm-up. `None` when the application is wired to
+    /// anything outside it (capture, parameter channel, HTTP sink, published counters: a copy
+    /// would share or lose them) or its controller cannot be copied
+    /// ([`Controller::try_clone`]). Not RT-safe (allocates).
+    pub fn try_clone(&self) -> Option<Self> {
+        let AppIo {
+            capture: None,
+            params: None,
+            http: None,
+            telemetry: None,
+        } = &self.io
+        else {
+            return None;
+        };
+        Some(Self {
+            params: self.params.clone(),
+            axes: self.axes.clone(),
+            io: AppIo::default(),
+            // The same capacity: the cycle fills the row without allocating.
+            row: {
+                let mut row = Vec::with_capacity(self.row.capacity());
+                row.extend_from_slice(&self.row);
+                row
+            },
+            run_start: self.run_start,
+            params_version: self.params_version,
+            deadline_mono_s: self.deadline_mono_s,
+            wake_latency_us: self.wake_latency_us,
+            prev_wake_latency_ns: self.prev_wake_latency_ns,
+            late_wake: self.late_wake,
+            timing_gaps: self.timing_gaps,
+            controller: self.controller.try_clone()?,
+            inputs: self.inputs,
+            commands: self.commands,
+            controller_running: self.controller_running,
+            controller_fault: self.controller_fault,
+            pending_fault: self.pending_fault,
+            controller_overruns: self.controller_overruns,
+            controller_step: self.controller_step.clone(),
         })
     }
 
@@ -1069,5 +1113,43 @@ impl crate::runner::CycleApp for RigApp {
             // A full ring drops the sample and counts it; the cycle never waits.
             let _ = sink.push(cycle, t_s, &vals[..n]);
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::controller::ControllerChoice;
+
+    #[test]
+    fn an_unwired_app_copies_and_a_wired_one_does_not() {
+        for choice in [
+            ControllerChoice::Cascade,
+            ControllerChoice::Impedance,
+            ControllerChoice::Admittance,
+        ] {
+            let params = AppParams {
+                controller: choice,
+                ..AppParams::default()
+            };
+            let app = RigApp::new(params, 2, None).unwrap();
+            let copy = app.try_clone().expect("a built-in controller copies");
+            assert_eq!(copy.controller_name(), app.controller_name());
+        }
+        let app = RigApp::new(AppParams::default(), 2, None).unwrap();
+        let wired = RigApp::wired(
+            AppParams::default(),
+            2,
+            app.controller.try_clone().unwrap(),
+            AppIo {
+                telemetry: Some(Arc::new(CycleTelemetry::new())),
+                ..AppIo::default()
+            },
+        )
+        .unwrap();
+        assert!(
+            wired.try_clone().is_none(),
+            "a copy would share the counters"
+        );
     }
 }

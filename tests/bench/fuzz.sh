@@ -7,7 +7,11 @@
 #   TARGET   default: every target in fuzz/fuzz_targets/.
 # Env: HIL_CACHE (default /var/cache/hil-rig; cargo-fuzz is installed under it if missing),
 #      FUZZ_WORK (default fuzz/corpus-run: the growing working corpora, not committed),
-#      FUZZ_LOGS (default /tmp/fuzz-logs).
+#      FUZZ_LOGS (default /tmp/fuzz-logs),
+#      NO_CMP_TARGETS (default "master emulator"): targets built without libFuzzer's
+#      trace-compares instrumentation (cargo fuzz --no-trace-compares, in fuzz/target-nocmp):
+#      the stateful targets spend most of their time in the emulator's per-cycle code, where
+#      the compare callbacks take half of it (docs/fuzzing.md); "" builds every target with it.
 #
 # One target at a time, under nice -n 19. Each starts from its committed seeds
 # (fuzz/corpus/<t>) and regression inputs (fuzz/regressions/<t>); a crash stops that target,
@@ -44,11 +48,30 @@ fi
 # No sanitizer (safe Rust; libFuzzer's coverage guidance stays), debug assertions on so that
 # integer overflow panics, release optimisation.
 BUILD=(-s none -a)
+NO_CMP=(--no-trace-compares --target-dir target-nocmp)
+NO_CMP_TARGETS=${NO_CMP_TARGETS-master emulator}
+flags_for() {
+    local t=$1
+    if [[ " $NO_CMP_TARGETS " == *" $t "* ]]; then
+        echo "${BUILD[*]} ${NO_CMP[*]}"
+    else
+        echo "${BUILD[*]}"
+    fi
+}
 echo "building ${#TARGETS[@]} targets (cargo +nightly fuzz build ${BUILD[*]})" >&2
 (cd fuzz && nice -n 19 cargo +nightly fuzz build "${BUILD[@]}" >"$LOGS/build.log" 2>&1) || {
     tail -30 "$LOGS/build.log" >&2
     exit 1
 }
+for t in "${TARGETS[@]}"; do
+    [[ " $NO_CMP_TARGETS " == *" $t "* ]] || continue
+    echo "building $t without trace-compares ($(flags_for "$t"))" >&2
+    # shellcheck disable=SC2046
+    (cd fuzz && nice -n 19 cargo +nightly fuzz build $(flags_for "$t") "$t" >>"$LOGS/build.log" 2>&1) || {
+        tail -30 "$LOGS/build.log" >&2
+        exit 1
+    }
+done
 
 EXTRA=()
 [ -n "${RUNS:-}" ] && EXTRA+=("-runs=$RUNS")
@@ -61,7 +84,8 @@ for t in "${TARGETS[@]}"; do
     echo "fuzzing $t for ${SECS}s ${RUNS:+(at most $RUNS runs)}" >&2
     start=$(date +%s.%N)
     set +e
-    (cd fuzz && nice -n 19 cargo +nightly fuzz run "${BUILD[@]}" "$t" "../$WORK/$t" "${seeds[@]}" -- \
+    # shellcheck disable=SC2046
+    (cd fuzz && nice -n 19 cargo +nightly fuzz run $(flags_for "$t") "$t" "../$WORK/$t" "${seeds[@]}" -- \
         -max_total_time="$SECS" -print_final_stats=1 -max_len=4096 -timeout=10 \
         -rss_limit_mb=1024 "${EXTRA[@]}" >"$log" 2>&1)
     rc=$?

@@ -452,6 +452,24 @@ pub struct ObjectDictionary {
     slots: Vec<Slot>,
     objects: Vec<ObjectDecl>,
     changed: usize,
+    /// Open-addressing hash table of (key, position in `slots`), key [`lookup_key`] (a free
+    /// bucket has [`FREE_BUCKET`]), at most half full; rebuilt by every insert. A lookup is
+    /// one or two probes instead of a binary search (the drives read and write a few dozen
+    /// entries per SYNC).
+    lookup: Vec<(u32, u32)>,
+}
+
+/// The key of a free bucket: no (index, sub) has it (a key uses 24 bits).
+const FREE_BUCKET: u32 = u32::MAX;
+
+/// (index, sub) as one key of the lookup table.
+fn lookup_key(index: u16, sub: u8) -> u32 {
+    (u32::from(index) << 8) | u32::from(sub)
+}
+
+/// Home bucket of `key` in a table of `mask + 1` buckets (Fibonacci hashing).
+fn lookup_home(key: u32, mask: usize) -> usize {
+    (key.wrapping_mul(0x9E37_79B9) >> 8) as usize & mask
 }
 
 fn od_err(index: u16, sub: u8, reason: &'static str) -> CanOpenError {
@@ -530,7 +548,24 @@ impl ObjectDictionary {
                 changed: false,
             },
         );
+        self.rebuild_lookup();
         Ok(())
+    }
+
+    // Positions after an insert shift: the table is rebuilt (construction time, O(n)).
+    fn rebuild_lookup(&mut self) {
+        let buckets = (self.slots.len() * 2).next_power_of_two().max(16);
+        let mask = buckets - 1;
+        self.lookup.clear();
+        self.lookup.resize(buckets, (FREE_BUCKET, 0));
+        for (p, s) in self.slots.iter().enumerate() {
+            let key = lookup_key(s.index, s.sub);
+            let mut b = lookup_home(key, mask);
+            while self.lookup[b].0 != FREE_BUCKET {
+                b = (b + 1) & mask;
+            }
+            self.lookup[b] = (key, p as u32);
+        }
     }
 
     /// Inserts a visible string at (index, sub). Not RT-safe.
@@ -605,6 +640,22 @@ impl ObjectDictionary {
 
     /// Position of (index, sub), or the abort an SDO access gets. RT-safe.
     fn find(&self, index: u16, sub: u8) -> Result<usize, SdoAbort> {
+        let mask = self.lookup.len().wrapping_sub(1);
+        if !self.lookup.is_empty() {
+            // At most half full: the probe ends at a free bucket.
+            let key = lookup_key(index, sub);
+            let mut b = lookup_home(key, mask);
+            while let Some(&(k, p)) = self.lookup.get(b) {
+                if k == key {
+                    return Ok(p as usize);
+                }
+                if k == FREE_BUCKET {
+                    break;
+                }
+                b = (b + 1) & mask;
+            }
+        }
+        // Absent (or no table yet): the sorted slots tell which abort it is.
         match self.slots.binary_search_by(|s| s.key().cmp(&(index, sub))) {
             Ok(p) => Ok(p),
             Err(p) => {
@@ -1020,6 +1071,50 @@ mod tests {
         od.insert_string(0x1008, 0, Access::Const, "drive").unwrap();
         od.insert(Entry::domain(0x2002, 0, Access::Rw, 16)).unwrap();
         od
+    }
+
+    #[test]
+    fn every_entry_is_found_after_inserts_in_any_order() {
+        // 600 entries in a scrambled order (collisions and wrapped probes in the table):
+        // after each insert every entry so far reads its own value, absent ones the right
+        // abort.
+        let mut od = ObjectDictionary::new();
+        let mut keys: Vec<(u16, u8)> = (0..600u32)
+            .map(|i| (0x2000 + (i / 40) as u16 * 0x11, (i % 40) as u8 * 3))
+            .collect();
+        let mut x = 12345u32;
+        for i in (1..keys.len()).rev() {
+            x = x.wrapping_mul(1_103_515_245).wrapping_add(12_345);
+            keys.swap(i, (x >> 8) as usize % (i + 1));
+        }
+        let value = |index: u16, sub: u8| (u32::from(index) << 8) | u32::from(sub);
+        for (n, &(index, sub)) in keys.iter().enumerate() {
+            od.insert(Entry::new(
+                index,
+                sub,
+                DataType::U32,
+                Access::Rw,
+                Value::U32(value(index, sub)),
+            ))
+            .unwrap();
+            if n % 97 == 0 || n == keys.len() - 1 {
+                for &(i, s) in &keys[..=n] {
+                    assert_eq!(od.get_u32(i, s), Ok(value(i, s)), "0x{i:04X}:{s}");
+                }
+            }
+        }
+        assert_eq!(od.len(), 600);
+        assert_eq!(od.get_u32(0x2000, 1), Err(SdoAbort::NO_SUBINDEX));
+        assert_eq!(od.get_u32(0x2001, 0), Err(SdoAbort::NO_OBJECT));
+        assert_eq!(
+            ObjectDictionary::new().get_u32(0x1000, 0),
+            Err(SdoAbort::NO_OBJECT)
+        );
+        // A copy finds the same entries.
+        let copy = od.clone();
+        for &(i, s) in &keys {
+            assert_eq!(copy.get_u32(i, s), Ok(value(i, s)));
+        }
     }
 
     #[test]

@@ -1,6 +1,7 @@
 //! target-rt's `Master` with its application `RigApp`, against the in-process emulator and
 //! random frames, drops and corruptions on the bus.
 
+use std::cell::RefCell;
 use std::collections::VecDeque;
 
 use arbitrary::{Arbitrary, Unstructured};
@@ -82,6 +83,36 @@ thread_local! {
     };
 }
 
+thread_local! {
+    // The bench after `warm` clean cycles, for each `warm` asked for so far: the state after
+    // the warm-up depends on `warm` alone, so each input starts from a copy instead of
+    // running the bring-up and warm-up again (`frames_trace` holds the copy to the fresh run).
+    static WARMED: RefCell<Vec<Option<Bench>>> =
+        RefCell::new((0..=usize::from(u8::MAX)).map(|_| None).collect());
+}
+
+/// A copy of the bench after `warm` clean cycles, from the nearest state cached before
+/// (every state walked through on the way is cached too).
+fn warmed(warm: u8) -> Bench {
+    WARMED.with(|cache| {
+        let mut cache = cache.borrow_mut();
+        let w = usize::from(warm);
+        let (mut k, mut b) = (0..=w)
+            .rev()
+            .find_map(|k| cache[k].as_ref().map(|b| (k, b.copy())))
+            .unwrap_or_else(|| (0, Bench::new()));
+        if cache[k].is_none() {
+            cache[k] = Some(b.copy());
+        }
+        while k < w {
+            b.cycle(true);
+            k += 1;
+            cache[k] = Some(b.copy());
+        }
+        b
+    })
+}
+
 fn is_enable_operation(cw: u16) -> bool {
     // Enable operation: bits 0-3 set, fault reset (7) clear (CiA 402 table 5).
     cw & 0x008F == 0x000F
@@ -123,6 +154,34 @@ impl Bench {
         };
         b.queue_plant(&plant_out);
         b
+    }
+
+    /// A copy of the whole bench: master, application, emulator, bus and invariant state.
+    fn copy(&self) -> Self {
+        Self {
+            master: self.master.clone(),
+            app: self
+                .app
+                .try_clone()
+                .expect("the bench's application is not wired"),
+            emu: self.emu.try_clone().expect("the native rig clones"),
+            cfg: self.cfg.clone(),
+            out: self.out.clone(),
+            plant_out: self.plant_out.clone(),
+            to_master: self.to_master.clone(),
+            late: self.late.clone(),
+            is_late: self.is_late,
+            drop: self.drop,
+            corrupt: self.corrupt,
+            now_us: self.now_us,
+            k: self.k,
+            configured: self.configured,
+            stop: self.stop,
+            ends_since_stop: self.ends_since_stop,
+            recording: self.recording,
+            log: self.log.clone(),
+            scratch: Vec::with_capacity(self.scratch.capacity()),
+        }
     }
 
     fn queue_plant(&mut self, out: &Outbox) {
@@ -347,14 +406,30 @@ impl Bench {
 /// the stop; never enable operation before bring-up completed; a stop once started is never
 /// undone (the phase stays stopped, the reason stays, no enable, no torque, no NMT start).
 pub fn frames(data: &[u8]) {
+    run_input(data, true, false);
+}
+
+/// [`frames`], returning every frame on the bus after the warm-up (master's and plant's, in
+/// bus order), or `None` for an input that does not decode. `snapshot`: start from the
+/// cached copy of the warmed-up bench (as the fuzz target does), else build the bench and
+/// run the warm-up (the two must give the same frames: the replay test compares them).
+pub fn frames_trace(data: &[u8], snapshot: bool) -> Option<Vec<CanFrame>> {
+    run_input(data, snapshot, true)
+}
+
+fn run_input(data: &[u8], snapshot: bool, record: bool) -> Option<Vec<CanFrame>> {
     let mut u = Unstructured::new(data);
-    let Ok(input) = Input::arbitrary(&mut u) else {
-        return;
+    let input = Input::arbitrary(&mut u).ok()?;
+    let mut b = if snapshot {
+        warmed(input.warm)
+    } else {
+        let mut b = Bench::new();
+        for _ in 0..input.warm {
+            b.cycle(true);
+        }
+        b
     };
-    let mut b = Bench::new();
-    for _ in 0..input.warm {
-        b.cycle(true);
-    }
+    b.recording = record;
     let mut cycles = 0usize;
     for op in &input.ops {
         cycles += match op {
@@ -373,6 +448,7 @@ pub fn frames(data: &[u8]) {
         b.cycle(true);
     }
     assert_eq!(b.master.phase(), Phase::Stopped);
+    Some(b.log)
 }
 
 /// Every frame of a clean lockstep run of `cycles` cycles (bring-up, enable, run), master's
@@ -456,4 +532,24 @@ pub fn enable_after_stop_in_enable_phase(max: usize) -> Option<usize> {
         }
     }
     None
+}
+
+/// The warm-up and the op cycles (after the 2000 cap) of an input, `None` if it does not
+/// decode: the cost of an input is about their sum (for docs/fuzzing.md's figures).
+pub fn input_cycles(data: &[u8]) -> Option<(usize, usize)> {
+    let mut u = Unstructured::new(data);
+    let input = Input::arbitrary(&mut u).ok()?;
+    let mut cycles = 0usize;
+    for op in &input.ops {
+        let n = match op {
+            Op::Cycles(n) => usize::from(*n % 64 + 1),
+            Op::Silent(n) => usize::from(*n % 32 + 1),
+            _ => 0,
+        };
+        if cycles + n > 2000 {
+            break;
+        }
+        cycles += n;
+    }
+    Some((usize::from(input.warm), cycles))
 }

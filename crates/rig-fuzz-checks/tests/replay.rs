@@ -119,6 +119,40 @@ fn the_emulator_snapshot_behaves_as_a_fresh_emulator() {
     }
 }
 
+/// The master target starts each input from a cached copy of the bench after its warm-up:
+/// on every master seed and regression input, and with other warm-up lengths (the first
+/// byte, so that copies are also taken from a shorter warm-up cached before), the copy puts
+/// the same frames on the bus as a bench built and warmed up for that input.
+#[test]
+fn the_master_snapshot_behaves_as_a_fresh_bench() {
+    let mut seeds = inputs("corpus", "master");
+    seeds.extend(inputs("regressions", "master"));
+    assert!(!seeds.is_empty());
+    let mut compared = 0;
+    for (i, p) in seeds.iter().enumerate() {
+        let mut data = std::fs::read(p).unwrap();
+        // Own warm-up first, then a longer one, then one between two cached ones.
+        for warm in [None, Some(250u8), Some(40 + (i as u8 % 7) * 31)] {
+            if let (Some(w), Some(first)) = (warm, data.first_mut()) {
+                *first = w;
+            }
+            let copy = rig_fuzz_checks::master::frames_trace(&data, true);
+            let fresh = rig_fuzz_checks::master::frames_trace(&data, false);
+            assert_eq!(copy.is_some(), fresh.is_some());
+            if let (Some(copy), Some(fresh)) = (copy, fresh) {
+                assert!(!copy.is_empty(), "{}", p.display());
+                assert!(
+                    copy == fresh,
+                    "{}: the snapshot's frames differ",
+                    p.display()
+                );
+                compared += 1;
+            }
+        }
+    }
+    assert!(compared > 0);
+}
+
 /// The incremental dictionary check finds what the full one finds: a value written past its
 /// limits after a first (clean) check fails the next check.
 #[test]

@@ -27,7 +27,8 @@ pub struct Percentiles {
 }
 
 /// A fixed-bucket histogram (1 us buckets up to 100 ms) with exact max and mean.
-/// Allocated once at construction; `record` is RT-safe.
+/// Allocated once at construction (and by `clone`); `record` is RT-safe.
+#[derive(Clone)]
 pub struct LatencyHistogram {
     buckets: Box<[u32]>,
     count: u64,

@@ -100,6 +100,10 @@ impl Controller for Admittance {
         "admittance"
     }
 
+    fn try_clone(&self) -> Option<Box<dyn Controller>> {
+        Some(Box::new(self.clone()))
+    }
+
     fn configure(&mut self, cfg: &ControllerConfig<'_>) -> Result<(), ControllerError> {
         self.inner.configure(cfg)?;
         self.params = cfg.params.admittance;

@@ -53,6 +53,10 @@ impl Controller for Cascade {
         "cascade"
     }
 
+    fn try_clone(&self) -> Option<Box<dyn Controller>> {
+        Some(Box::new(self.clone()))
+    }
+
     fn configure(&mut self, cfg: &ControllerConfig<'_>) -> Result<(), ControllerError> {
         check_axes(cfg)?;
         self.gains = cfg.params.gains;

@@ -60,6 +60,10 @@ impl Controller for Impedance {
         "impedance"
     }
 
+    fn try_clone(&self) -> Option<Box<dyn Controller>> {
+        Some(Box::new(*self))
+    }
+
     fn configure(&mut self, cfg: &ControllerConfig<'_>) -> Result<(), ControllerError> {
         check_axes(cfg)?;
         self.set(cfg.params);

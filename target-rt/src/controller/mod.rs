@@ -241,6 +241,12 @@ pub trait Controller: Send {
 
     /// A new parameter snapshot is in force from this cycle on. RT-safe.
     fn apply_params(&mut self, params: &AppParams) -> Result<(), ControllerFault>;
+
+    /// A copy of this controller with its whole state, for snapshots of a run (the fuzz
+    /// bench's); `None` (the default) if it cannot be copied (an FMU instance). Not RT-safe.
+    fn try_clone(&self) -> Option<Box<dyn Controller>> {
+        None
+    }
 }
 
 /// Builds one of the built-in controllers (`choice` other than `Fmu`). Not RT-safe.

@@ -30,14 +30,81 @@ pub struct AxisFeedback {
 }
 
 impl Master {
-    /// Starts a cycle: queues the RPDOs computed last cycle, then SYNC, then any NMT / SDO
-    /// requests the bring-up needs. Call [`Master::on_frame`] for every frame received until
+    /// Starts a cycle: checks the deadlines (SDO, boot and enable timeouts; a stop they cause
+    /// is already in this cycle's RPDOs), queues the RPDOs computed last cycle, then SYNC,
+    /// then any NMT / SDO requests the bring-up needs. Call [`Master::on_frame`] for every frame received until
     /// [`Master::feedback_complete`] or the cycle's deadline, then [`Master::end_cycle`]. RT-safe.
     pub fn begin_cycle(&mut self, now_us: u64, out: &mut Outbox) {
         if !self.reset_sent {
             out.push(encode_nmt(NmtCommand::ResetCommunication, 0));
             self.reset_sent = true;
             self.phase_since_us = now_us;
+        }
+        // Deadlines first (SDO timeouts, boot and enable timeouts, a persistent fault): a stop
+        // they cause sets the stop controlword at once, so it goes out with this cycle's RPDOs
+        // rather than one cycle after an RPDO that still enables (a `master` fuzz finding).
+        let phase_at_start = self.phase;
+        for idx in 0..self.nodes.len() {
+            let n = &mut self.nodes[idx];
+            let polled = n.sdo.poll(now_us);
+            if let SdoClientEvent::Aborted(abort) | SdoClientEvent::Failed { abort, .. } = polled {
+                if let SdoClientEvent::Failed { send, .. } = polled {
+                    out.push(send);
+                }
+                self.sdo_failed(idx, abort, now_us);
+            }
+        }
+        match self.phase {
+            Phase::WaitBoot => {
+                if self.nodes.iter().all(|n| n.booted) {
+                    self.set_phase(Phase::Configure, now_us);
+                } else if now_us.saturating_sub(self.phase_since_us) > self.cfg.boot_timeout_us {
+                    let missing = self.nodes.iter().find(|n| !n.booted).map_or(0, |n| n.node);
+                    // Every missing node is named (warnings), the first in the reason.
+                    for n in self.nodes.iter_mut().filter(|n| !n.booted) {
+                        n.failure = Some(StopReason::BootTimeout {
+                            missing_node: n.node,
+                        });
+                    }
+                    self.stop(
+                        StopReason::BootTimeout {
+                            missing_node: missing,
+                        },
+                        now_us,
+                    );
+                }
+            }
+            Phase::Enable => {
+                let persistent = self
+                    .nodes
+                    .iter()
+                    .find(|n| n.is_drive && n.sequencer.gave_up())
+                    .map(|n| (n.node, n.sequencer.fault_resets(), n.last_emcy.unwrap_or(0)));
+                if let Some((node, resets, emcy_code)) = persistent {
+                    self.stop(
+                        StopReason::FaultPersists {
+                            node,
+                            resets,
+                            emcy_code,
+                        },
+                        now_us,
+                    );
+                } else if now_us.saturating_sub(self.phase_since_us) > self.cfg.enable_timeout_us {
+                    let node = self
+                        .nodes
+                        .iter()
+                        .find(|n| {
+                            n.is_drive
+                                && n.feedback.is_none_or(|f| {
+                                    PowerState::from_statusword(f.statusword)
+                                        != Some(PowerState::OperationEnabled)
+                                })
+                        })
+                        .map_or(0, |n| n.node);
+                    self.stop(StopReason::EnableTimeout { node }, now_us);
+                }
+            }
+            Phase::Configure | Phase::Run | Phase::Stopped => {}
         }
         for n in self.nodes.iter_mut() {
             n.fresh = false;
@@ -79,69 +146,11 @@ impl Master {
             }
         }
 
-        match self.phase {
-            Phase::WaitBoot => {
-                if self.nodes.iter().all(|n| n.booted) {
-                    self.set_phase(Phase::Configure, now_us);
-                } else if now_us.saturating_sub(self.phase_since_us) > self.cfg.boot_timeout_us {
-                    let missing = self.nodes.iter().find(|n| !n.booted).map_or(0, |n| n.node);
-                    // Every missing node is named (warnings), the first in the reason.
-                    for n in self.nodes.iter_mut().filter(|n| !n.booted) {
-                        n.failure = Some(StopReason::BootTimeout {
-                            missing_node: n.node,
-                        });
-                    }
-                    self.stop(
-                        StopReason::BootTimeout {
-                            missing_node: missing,
-                        },
-                        now_us,
-                    );
-                }
-            }
-            Phase::Configure => self.configure(now_us, out),
-            Phase::Enable => {
-                let persistent = self
-                    .nodes
-                    .iter()
-                    .find(|n| n.is_drive && n.sequencer.gave_up())
-                    .map(|n| (n.node, n.sequencer.fault_resets(), n.last_emcy.unwrap_or(0)));
-                if let Some((node, resets, emcy_code)) = persistent {
-                    self.stop(
-                        StopReason::FaultPersists {
-                            node,
-                            resets,
-                            emcy_code,
-                        },
-                        now_us,
-                    );
-                } else if now_us.saturating_sub(self.phase_since_us) > self.cfg.enable_timeout_us {
-                    let node = self
-                        .nodes
-                        .iter()
-                        .find(|n| {
-                            n.is_drive
-                                && n.feedback.is_none_or(|f| {
-                                    PowerState::from_statusword(f.statusword)
-                                        != Some(PowerState::OperationEnabled)
-                                })
-                        })
-                        .map_or(0, |n| n.node);
-                    self.stop(StopReason::EnableTimeout { node }, now_us);
-                }
-            }
-            Phase::Run => self.monitor_limits(now_us, out),
-            Phase::Stopped => {}
-        }
-        for idx in 0..self.nodes.len() {
-            let n = &mut self.nodes[idx];
-            let polled = n.sdo.poll(now_us);
-            if let SdoClientEvent::Aborted(abort) | SdoClientEvent::Failed { abort, .. } = polled {
-                if let SdoClientEvent::Failed { send, .. } = polled {
-                    out.push(send);
-                }
-                self.sdo_failed(idx, abort, now_us);
-            }
+        // The phase's requests, unless the deadlines above just stopped or advanced it.
+        match (phase_at_start, self.phase) {
+            (Phase::Configure, Phase::Configure) => self.configure(now_us, out),
+            (Phase::Run, Phase::Run) => self.monitor_limits(now_us, out),
+            _ => {}
         }
     }
 

@@ -108,7 +108,10 @@ pub enum Phase {
 /// [`Master::stop_settled`]; then the drives cannot move under power any more, and the caller
 /// may leave. [`Master::stop_reason`] says why, [`Master::warnings`] and
 /// [`Master::drive_status`] what else was seen (they allocate: call them off the cycle).
-#[derive(Debug)]
+///
+/// `Clone` copies the whole state (a snapshot, e.g. the fuzz bench's after its warm-up; not
+/// RT-safe: the node table is allocated).
+#[derive(Debug, Clone)]
 pub struct Master {
     cfg: MasterConfig,
     nodes: Vec<NodeLink>,

@@ -20,7 +20,7 @@ pub(super) const MAX_NOTES: usize = 12;
 pub(super) const MAX_SEEN: usize = 64;
 
 /// Per-node bookkeeping.
-#[derive(Debug)]
+#[derive(Debug, Clone)]
 pub(super) struct NodeLink {
     pub(super) node: u8,
     pub(super) node_id: NodeId,

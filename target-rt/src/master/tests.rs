@@ -98,6 +98,10 @@ struct Bench {
     syncs: u64,
     pending: Vec<CanFrame>,
     sent: Vec<CanFrame>,
+    /// SDO requests go unanswered.
+    mute_sdo: bool,
+    /// The drives stay SWITCHED ON when told to enable operation.
+    hold_switched_on: bool,
 }
 
 impl Bench {
@@ -142,6 +146,8 @@ impl Bench {
             syncs: 0,
             pending: Vec::new(),
             sent: Vec::new(),
+            mute_sdo: false,
+            hold_switched_on: false,
         }
     }
 
@@ -190,6 +196,7 @@ impl Bench {
             self.sw[i] = match cw & 0x8F {
                 0x06 => 0x21,
                 0x07 => 0x23,
+                0x0F if self.hold_switched_on => 0x23,
                 0x0F => 0x27,
                 0x02 | 0x82 if enabled || self.sw[i] & 0x6F == 0x07 => 0x07,
                 _ => 0x40,
@@ -197,7 +204,7 @@ impl Bench {
             if self.sw[i] != 0x27 && self.sw[i] != 0x07 {
                 self.velocity[i] = 0;
             }
-        } else if (0x601..=0x67F).contains(&id) {
+        } else if (0x601..=0x67F).contains(&id) && !self.mute_sdo {
             let node = (id - 0x600) as u8;
             let index = u16::from_le_bytes([d[1], d[2]]);
             let sub = d[3];
@@ -433,6 +440,65 @@ fn limits_are_re_read_while_running_and_a_change_stops() {
             read: 1_000
         })
     );
+}
+
+/// Runs cycles until the master stops; returns the reason and the controlwords of the RPDOs
+/// sent in the cycle that stopped it.
+fn stop_cycle_controlwords(b: &mut Bench, max: usize) -> (StopReason, Vec<u16>) {
+    for _ in 0..max {
+        let from = b.sent.len();
+        b.cycle();
+        if let Some(r) = b.m.stop_reason() {
+            let cws = b.sent[from..]
+                .iter()
+                .filter(|f| (0x201..=0x202).contains(&f.id()))
+                .map(|f| DriveRpdo1::decode(f.data()).unwrap().controlword)
+                .collect();
+            return (r, cws);
+        }
+    }
+    panic!("no stop in {max} cycles ({:?})", b.m.phase());
+}
+
+fn enables_operation(cw: u16) -> bool {
+    cw & 0x8F == 0x0F
+}
+
+#[test]
+fn an_sdo_timeout_in_the_run_phase_stops_in_the_rpdos_of_that_cycle() {
+    // The limit re-read (every 100 ms) goes unanswered: its timeout, found at the start of a
+    // cycle, quick-stops the drives in that cycle's RPDOs, not one cycle later.
+    let mut b = Bench::new(MasterConfig::default());
+    b.run_until(Phase::Run, 200);
+    b.mute_sdo = true;
+    let (reason, cws) = stop_cycle_controlwords(&mut b, 2000);
+    assert!(
+        matches!(
+            reason,
+            StopReason::SdoFailed {
+                abort_code: 0x0504_0000,
+                ..
+            }
+        ),
+        "{reason:?}"
+    );
+    assert_eq!(cws.len(), 2, "both drives get the RPDO of the stop cycle");
+    assert!(!cws.iter().any(|&cw| enables_operation(cw)), "{cws:04X?}");
+}
+
+#[test]
+fn an_enable_timeout_never_sends_enable_operation_in_its_cycle() {
+    // Drives that stay SWITCHED ON: the enable phase times out; that cycle's RPDOs carry the
+    // stop, not the enable operation of the sequence.
+    let mut b = Bench::new(MasterConfig::default());
+    b.hold_switched_on = true;
+    let (reason, cws) = stop_cycle_controlwords(&mut b, 5000);
+    assert!(
+        matches!(reason, StopReason::EnableTimeout { .. }),
+        "{reason:?}"
+    );
+    assert_eq!(cws.len(), 2);
+    assert!(!cws.iter().any(|&cw| enables_operation(cw)), "{cws:04X?}");
 }
 
 #[test]
