@@ -1135,7 +1135,9 @@ fn stop_sdo_failed_by_timeout() {
             sub: 0,
             abort_code: 0x0504_0000,
         },
-        At::Abs(1004),
+        // The request went out at step 2; its 1 s timeout is found at the start of cycle 1003
+        // and the configuration stops in that same cycle.
+        At::Abs(1003),
         0,
     );
 }
