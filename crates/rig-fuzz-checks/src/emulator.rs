@@ -72,9 +72,10 @@ enum Op {
 fn commanded(a: PowerState) -> &'static [PowerState] {
     use PowerState::*;
     match a {
-        NotReadyToSwitchOn => &[SwitchOnDisabled],          // 1
-        SwitchOnDisabled => &[ReadyToSwitchOn],             // 2
-        ReadyToSwitchOn => &[SwitchedOn, SwitchOnDisabled], // 3, 7
+        NotReadyToSwitchOn => &[SwitchOnDisabled], // 1
+        SwitchOnDisabled => &[ReadyToSwitchOn],    // 2
+        // 3+4: "switch on + enable operation" (0x000F) chains both in one command.
+        ReadyToSwitchOn => &[SwitchedOn, OperationEnabled, SwitchOnDisabled], // 3, 3+4, 7
         SwitchedOn => &[OperationEnabled, ReadyToSwitchOn, SwitchOnDisabled], // 4, 6, 10
         OperationEnabled => &[
             SwitchedOn,
@@ -82,9 +83,9 @@ fn commanded(a: PowerState) -> &'static [PowerState] {
             SwitchOnDisabled,
             QuickStopActive,
         ], // 5, 8, 9, 11
-        QuickStopActive => &[SwitchOnDisabled, OperationEnabled], // 12, 16
-        FaultReactionActive => &[Fault],                    // 14
-        Fault => &[SwitchOnDisabled],                       // 15
+        QuickStopActive => &[SwitchOnDisabled, OperationEnabled],             // 12, 16
+        FaultReactionActive => &[Fault],                                      // 14
+        Fault => &[SwitchOnDisabled],                                         // 15
     }
 }
 

@@ -79,6 +79,14 @@ fn checks_can_fail() {
         OperationEnabled,
         SwitchOnDisabled
     ));
+    // "Switch on + enable operation" chains 3+4 (the drive does, as CiA 402 says; the oracle
+    // once refused it: docs/fuzzing.md, finding 5). One command, not two: never from
+    // SWITCH ON DISABLED, never from FAULT.
+    assert!(rig_fuzz_checks::emulator::legal(
+        ReadyToSwitchOn,
+        OperationEnabled
+    ));
+    assert!(!rig_fuzz_checks::emulator::legal(Fault, OperationEnabled));
 }
 
 /// The master bench reaches the run phase and commands torque (else the master target would
