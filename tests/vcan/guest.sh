@@ -13,7 +13,7 @@ set -uo pipefail
 
 : "${BIN:?}" "${PY:?}" "${OUT:?}"
 LS_CYCLES=${VCAN_LOCKSTEP_CYCLES:-2000}
-RT_SECONDS=${VCAN_REALTIME_S:-2}
+RT_SECONDS=${VCAN_REALTIME_S:-5}
 # The emulated guest needs about 2 ms per lockstep cycle, and target-rt stops after 10 cycles
 # without feedback: at 1 ms the realtime run would end on "feedback lost", not on request.
 RT_PERIOD_US=${VCAN_REALTIME_PERIOD_US:-10000}

@@ -16,7 +16,7 @@
 #
 # Knobs: VCAN_OUT (default $CARGO_TARGET_DIR or target, + /vcan-test), VCAN_PYTHON (a python that
 # has python-can and canopen), VCAN_TIMEOUT (guest time-out, s, default 600),
-# VCAN_LOCKSTEP_CYCLES (2000), VCAN_REALTIME_S (2), VCAN_REALTIME_PERIOD_US (10000); the
+# VCAN_LOCKSTEP_CYCLES (2000), VCAN_REALTIME_S (5), VCAN_REALTIME_PERIOD_US (10000); the
 # checker's VCAN_EXPECT_* and VCAN_TRACKING_RMS_MAX (see check.py).
 set -euo pipefail
 
@@ -112,7 +112,7 @@ set +e
 bash "$ROOT/scripts/vcan/run-in-guest.sh" --timeout "${VCAN_TIMEOUT:-600}" --rwdir "$OUT" \
     --env BIN="$BIN" --env PY="$PY" --env OUT="$OUT" --env RIGCAN_TESTS="$RIGCAN_TESTS" \
     --env VCAN_LOCKSTEP_CYCLES="${VCAN_LOCKSTEP_CYCLES:-2000}" \
-    --env VCAN_REALTIME_S="${VCAN_REALTIME_S:-2}" \
+    --env VCAN_REALTIME_S="${VCAN_REALTIME_S:-5}" \
     --env VCAN_REALTIME_PERIOD_US="${VCAN_REALTIME_PERIOD_US:-10000}" \
     -- bash "$HERE/guest.sh"
 guest_rc=$?

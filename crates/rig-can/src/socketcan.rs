@@ -155,11 +155,12 @@ fn no_can_message() -> String {
 /// Timestamps: the kernel stamps each frame on `CLOCK_REALTIME` when it arrives; we subtract the
 /// frame's age (realtime now minus kernel stamp) from `CLOCK_MONOTONIC` now, which keeps the
 /// kernel's arrival precision on the clock the other buses use. Without a kernel stamp the
-/// monotonic clock at read time is used.
+/// monotonic clock at read time is used. A socket's stamps never go backwards.
 pub struct SocketCanBus {
     sock: CanSocket,
     ifname: String,
     stats: BusStats,
+    stamps: StampConverter,
 }
 
 impl core::fmt::Debug for SocketCanBus {
@@ -219,6 +220,7 @@ impl SocketCanBus {
             sock,
             ifname: ifname.to_owned(),
             stats: BusStats::default(),
+            stamps: StampConverter::default(),
         })
     }
 
@@ -236,15 +238,78 @@ fn interface_is_up(ifname: &str) -> std::io::Result<bool> {
     Ok(flags & libc::IFF_UP as u32 != 0)
 }
 
-fn to_monotonic(kernel: Option<SystemTime>) -> u64 {
-    let mono = crate::monotonic_ns();
-    let Some(ts) = kernel else { return mono };
-    let Ok(since_epoch) = ts.duration_since(UNIX_EPOCH) else {
-        return mono;
-    };
-    let stamped = u64::try_from(since_epoch.as_nanos()).unwrap_or(u64::MAX);
-    let age = crate::realtime_ns().saturating_sub(stamped);
-    mono.saturating_sub(age)
+/// One reading of both clocks: `CLOCK_REALTIME` between two `CLOCK_MONOTONIC` reads.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct ClockSample {
+    mono_before: u64,
+    real: u64,
+    mono_after: u64,
+}
+
+impl ClockSample {
+    fn read() -> Self {
+        Self {
+            mono_before: crate::monotonic_ns(),
+            real: crate::realtime_ns(),
+            mono_after: crate::monotonic_ns(),
+        }
+    }
+
+    fn spread(&self) -> u64 {
+        self.mono_after.saturating_sub(self.mono_before)
+    }
+}
+
+/// Clock samples taken per frame: the narrowest is used, so that a preemption between the
+/// two clock reads (common on a loaded or emulated CPU) does not shift the stamp.
+const CLOCK_SAMPLES: usize = 3;
+
+/// Moves the kernel's `CLOCK_REALTIME` frame stamps onto `CLOCK_MONOTONIC`.
+///
+/// A stamp is the monotonic time of the clock sample minus the frame's age on the realtime
+/// clock. Stamps of one socket never go backwards (frames come out of the socket in arrival
+/// order; a realtime clock step or a preempted sample could otherwise reorder them) and never
+/// lie after the sample (the frame has arrived). Sans-I/O: the clocks are passed in.
+#[derive(Debug, Default, Clone)]
+struct StampConverter {
+    last_ns: u64,
+}
+
+impl StampConverter {
+    /// `kernel_real_ns`: the kernel's stamp (ns since the epoch), `None` without one; `read`
+    /// samples both clocks (at most [`CLOCK_SAMPLES`] times). Arithmetic only.
+    fn convert(
+        &mut self,
+        kernel_real_ns: Option<u64>,
+        mut read: impl FnMut() -> ClockSample,
+    ) -> u64 {
+        let stamp = match kernel_real_ns {
+            None => read().mono_after,
+            Some(kernel) => {
+                let mut best = read();
+                for _ in 1..CLOCK_SAMPLES {
+                    if best.spread() == 0 {
+                        break;
+                    }
+                    let s = read();
+                    if s.spread() < best.spread() {
+                        best = s;
+                    }
+                }
+                let mid = best.mono_before + best.spread() / 2;
+                let age = best.real.saturating_sub(kernel);
+                mid.saturating_sub(age).min(best.mono_after)
+            }
+        };
+        let stamp = stamp.max(self.last_ns);
+        self.last_ns = stamp;
+        stamp
+    }
+}
+
+fn kernel_stamp_ns(kernel: Option<SystemTime>) -> Option<u64> {
+    let since_epoch = kernel?.duration_since(UNIX_EPOCH).ok()?;
+    Some(u64::try_from(since_epoch.as_nanos()).unwrap_or(u64::MAX))
 }
 
 impl CanBus for SocketCanBus {
@@ -298,7 +363,9 @@ impl CanBus for SocketCanBus {
                 }
                 Err(e) => return Err(BusError::Io(e)),
             };
-            let timestamp_ns = to_monotonic(ts.socket);
+            let timestamp_ns = self
+                .stamps
+                .convert(kernel_stamp_ns(ts.socket), ClockSample::read);
             let c: &libc::can_frame = raw.as_ref();
             match frame_from_raw(c.can_id, c.can_dlc, &c.data) {
                 Ok(frame) => {
@@ -533,12 +600,64 @@ mod tests {
 
     #[test]
     fn kernel_stamp_moves_onto_the_monotonic_clock() {
-        let now = SystemTime::now();
-        let a = to_monotonic(now.checked_sub(Duration::from_millis(50)));
+        let real_now = crate::realtime_ns();
+        let a = StampConverter::default().convert(Some(real_now - 50_000_000), ClockSample::read);
         let b = crate::monotonic_ns();
         // 50 ms old, give or take scheduling.
         let age = b.saturating_sub(a);
         assert!((49_000_000..1_000_000_000).contains(&age), "age {age}");
-        assert!(to_monotonic(None) <= crate::monotonic_ns());
+        assert!(
+            StampConverter::default().convert(None, ClockSample::read) <= crate::monotonic_ns()
+        );
+    }
+
+    /// Samples handed out in order (mono before, real, mono after).
+    fn samples(list: &[(u64, u64, u64)]) -> impl FnMut() -> ClockSample + '_ {
+        let mut i = 0;
+        move || {
+            let (mono_before, real, mono_after) = list[i.min(list.len() - 1)];
+            i += 1;
+            ClockSample {
+                mono_before,
+                real,
+                mono_after,
+            }
+        }
+    }
+
+    #[test]
+    fn a_preempted_clock_sample_does_not_shift_the_stamp() {
+        // Realtime = monotonic + 1_000_000. The first sample was preempted for 5 ms between
+        // its reads; the second is tight: the stamp comes from the second.
+        let mut c = StampConverter::default();
+        let kernel = 1_000_000 + 10_000; // arrived at monotonic 10_000
+        let s = c.convert(
+            Some(kernel),
+            samples(&[
+                (20_000, 1_025_000, 5_020_000),
+                (5_030_000, 6_030_000, 5_030_000),
+            ]),
+        );
+        assert_eq!(s, 10_000);
+    }
+
+    #[test]
+    fn stamps_never_go_backwards_or_ahead_of_the_read() {
+        let mut c = StampConverter::default();
+        // Arrived at monotonic 1000 (realtime = monotonic + 10^9).
+        let first = c.convert(
+            Some(1_000_001_000),
+            samples(&[(2_000, 1_000_002_000, 2_000)]),
+        );
+        assert_eq!(first, 1_000);
+        // The realtime clock then steps back 1 s (NTP): the next frame's age looks negative
+        // (its stamp after "now") and then huge; neither goes before the first or after the read.
+        let second = c.convert(Some(1_000_003_000), samples(&[(4_000, 4_000, 4_000)]));
+        assert_eq!(second, 4_000, "clamped to the read, not in the future");
+        let third = c.convert(Some(1_000), samples(&[(5_000, 999_999_000, 5_000)]));
+        assert_eq!(third, 4_000, "never before the previous stamp");
+        // Without a kernel stamp: the read time, still monotonic.
+        assert_eq!(c.convert(None, samples(&[(6_000, 0, 6_500)])), 6_500);
+        assert_eq!(c.convert(None, samples(&[(1, 0, 2)])), 6_500);
     }
 }
