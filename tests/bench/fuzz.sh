@@ -58,14 +58,10 @@ flags_for() {
         echo "${BUILD[*]}"
     fi
 }
-echo "building ${#TARGETS[@]} targets (cargo +nightly fuzz build ${BUILD[*]})" >&2
-(cd fuzz && nice -n 19 cargo +nightly fuzz build "${BUILD[@]}" >"$LOGS/build.log" 2>&1) || {
-    tail -30 "$LOGS/build.log" >&2
-    exit 1
-}
+: >"$LOGS/build.log"
+# Only the targets asked for (cargo fuzz build without a name builds every target).
 for t in "${TARGETS[@]}"; do
-    [[ " $NO_CMP_TARGETS " == *" $t "* ]] || continue
-    echo "building $t without trace-compares ($(flags_for "$t"))" >&2
+    echo "building $t ($(flags_for "$t"))" >&2
     # shellcheck disable=SC2046
     (cd fuzz && nice -n 19 cargo +nightly fuzz build $(flags_for "$t") "$t" >>"$LOGS/build.log" 2>&1) || {
         tail -30 "$LOGS/build.log" >&2
