@@ -1597,6 +1597,12 @@ impl tracing::Subscriber for AuditLog {
 #[tokio::test]
 async fn every_write_leaves_an_audit_line() {
     let log = AuditLog::default();
+    // With a single scoped subscriber, tracing-core (0.1.37) computes a callsite's interest
+    // from the default of whichever thread hits it first: another test thread's PATCH (no
+    // subscriber) cached "never" for the audit callsite and this test saw no line (once in CI;
+    // reproduced by a PATCH on another thread before this one's: 0 lines, 1 with the fix).
+    // A second live dispatcher makes it ask every registered subscriber instead.
+    let _second = tracing::Dispatch::new(tracing::subscriber::NoSubscriber::default());
     let _guard = tracing::subscriber::set_default(log.clone());
     let r = rig_with(AccessPolicy::token("s3cret".into()).unwrap(), 64);
     let mut req = patch_req()
