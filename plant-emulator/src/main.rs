@@ -146,6 +146,7 @@ fn main() {
 
 fn real_main() -> Result<()> {
     let cli = Cli::parse();
+    rig_rt::logging::init();
     if cli.print_od_md {
         print!("{}", plant_emulator::od_doc::od_tables_markdown()?);
         return Ok(());

@@ -552,6 +552,7 @@ fn main() {
 /// Runs and returns the exit code (documented in `target_rt::report::exit` and the README).
 fn real_main() -> Result<i32> {
     let cli = Cli::parse();
+    rig_rt::logging::init();
     match cli.command {
         Some(Command::Experiment(a)) => return experiment(*a).map(|()| 0),
         Some(Command::Summarize(a)) => {

@@ -52,13 +52,15 @@ fn patch_mid_run_takes_effect_at_the_named_cycle() {
     let (plant_http, target_http) = (free_addr(), free_addr());
     let truth = dir.join("truth.csv");
     let cap = dir.join("capture.csv");
+    let (plant_log, target_log) = (dir.join("plant.err"), dir.join("target.err"));
     let mut plant = Proc(
         Command::new(bin("plant-emulator"))
             .args(["--bus", &bus, "--mode", "lockstep", "--idle-exit-s", "3"])
             .args(["--http", &plant_http.to_string()])
             .args(["--truth", truth.to_str().unwrap()])
+            .env_remove("RUST_LOG")
             .stdout(Stdio::null())
-            .stderr(Stdio::inherit())
+            .stderr(std::fs::File::create(&plant_log).unwrap())
             .spawn()
             .unwrap(),
     );
@@ -68,8 +70,9 @@ fn patch_mid_run_takes_effect_at_the_named_cycle() {
             .args(["--bus", &bus, "--mode", "lockstep", "--cycles", "40000"])
             .args(["--rt-priority", "0", "--http", &target_http.to_string()])
             .args(["--capture", cap.to_str().unwrap()])
+            .env_remove("RUST_LOG")
             .stdout(Stdio::null())
-            .stderr(Stdio::inherit())
+            .stderr(std::fs::File::create(&target_log).unwrap())
             .spawn()
             .unwrap(),
     );
@@ -121,6 +124,41 @@ fn patch_mid_run_takes_effect_at_the_named_cycle() {
         "target-rt did not finish cleanly"
     );
     assert!(wait_exit(&mut plant, 15), "plant did not exit cleanly");
+
+    // Each write left one audit line on the process's stderr, in order, refused ones too.
+    let audit = |path: &std::path::Path| -> Vec<String> {
+        std::fs::read_to_string(path)
+            .unwrap()
+            .lines()
+            .filter(|l| l.contains("rig_http::audit"))
+            .map(str::to_owned)
+            .collect()
+    };
+    let t = audit(&target_log);
+    assert_eq!(t.len(), 3, "{t:#?}");
+    assert!(
+        t[0].contains("status=422") && t[0].contains("result=refused"),
+        "{}",
+        t[0]
+    );
+    assert!(
+        t[1].contains("status=409") && t[1].contains("params=period_us"),
+        "{}",
+        t[1]
+    );
+    assert!(
+        t[2].contains("params=ref_amplitude") && t[2].contains("result=accepted"),
+        "{}",
+        t[2]
+    );
+    let p = audit(&plant_log);
+    assert_eq!(p.len(), 1, "{p:#?}");
+    assert!(
+        p[0].contains("params=load_x_mode,load_x_mass_kg")
+            || p[0].contains("params=load_x_mass_kg,load_x_mode"),
+        "{}",
+        p[0]
+    );
 
     // target-rt's capture: theta_ref follows 0.25 sin before the named cycle, 0.1 sin from it.
     let c = Csv::read(&cap);

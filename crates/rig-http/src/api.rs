@@ -587,7 +587,7 @@ async fn auth<C: ControlPlane, P: ParamSet>(
             path = %path,
             params = %names,
             status = resp.status().as_u16(),
-            result,
+            result = %result,
             "write {result}"
         );
     }

@@ -6,6 +6,7 @@
 pub mod alloc_count;
 pub mod clock;
 pub mod cycle;
+pub mod logging;
 pub mod stats;
 pub mod thread;
 pub mod time;
