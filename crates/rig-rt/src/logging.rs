@@ -2,7 +2,8 @@
 //! warnings) as text on stderr.
 //!
 //! Only the async side emits events (the cycle threads never log); a line is written on the
-//! thread that emits it. Filter: `RUST_LOG` (e.g. `RUST_LOG=rig_http::audit=info,warn`), else
+//! thread that emits it. The `log` facade is not bridged (tracing-subscriber without its
+//! `tracing-log` feature): a dependency's `log` call stays a no-op (`tests/logging.rs`). Filter: `RUST_LOG` (e.g. `RUST_LOG=rig_http::audit=info,warn`), else
 //! `info`.
 
 use tracing_subscriber::EnvFilter;
