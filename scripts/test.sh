@@ -17,6 +17,8 @@ export PLANT_BIN=$BIN/plant-emulator TARGET_BIN=$BIN/target-rt RIGCAN_BIN=$BIN/r
 passed=0
 failed=0
 failures=()
+TABLE=()
+T_START=$SECONDS
 stage() { # name, command...
     local name=$1
     shift
@@ -25,10 +27,12 @@ stage() { # name, command...
     if "$@"; then
         passed=$((passed + 1))
         echo "<== $name: ok ($((SECONDS - t0)) s)"
+        TABLE+=("$(printf '%-64s %6s s  ok' "$name" $((SECONDS - t0)))")
     else
         failed=$((failed + 1))
         failures+=("$name")
         echo "<== $name: FAILED ($((SECONDS - t0)) s)"
+        TABLE+=("$(printf '%-64s %6s s  FAILED' "$name" $((SECONDS - t0)))")
     fi
 }
 
@@ -70,28 +74,61 @@ python_tests() {
     unshare -rn sh -c 'ip link set lo up && ip route add 239.0.0.0/8 dev lo && exec .venv/bin/python -m pytest -q -p no:cacheprovider --ignore=tests/python/test_fmu.py tests/python'
 }
 
+# Machine preparation that needs the network more than the CPU (Debian packages of the later
+# stages, the Python venv, the vcan guest's kernel and virtme-ng, Chromium and playwright-core)
+# runs in the background while the CPU-bound cargo stages build; its stage waits for it.
+PREP_LOG=$(mktemp /tmp/hil-prepare.XXXXXX)
+prepare_machine() {
+    local pkgs=(slurmctld slurmd slurm-client munge chromium nodejs npm qemu-system-x86 kmod
+        can-utils busybox-static python3-venv stress-ng)
+    local missing=() p
+    for p in "${pkgs[@]}"; do
+        [ "$(dpkg-query -W -f='${db:Status-Status}' "$p" 2>/dev/null)" = installed ] || missing+=("$p")
+    done
+    if [ ${#missing[@]} -gt 0 ] && [ "$(id -u)" = 0 ]; then
+        echo "apt-get install ${missing[*]}"
+        local apt=(apt-get -q -o DPkg::Lock::Timeout=600 install -y --no-install-recommends)
+        DEBIAN_FRONTEND=noninteractive "${apt[@]}" "${missing[@]}" ||
+            { apt-get -q -o DPkg::Lock::Timeout=600 update && DEBIAN_FRONTEND=noninteractive "${apt[@]}" "${missing[@]}"; } ||
+            return 1
+    fi
+    python_env || return 1
+    if [ "$(id -u)" = 0 ]; then
+        bash scripts/vcan/setup.sh || return 1
+    fi
+    bash scripts/http/install-chromium.sh || return 1
+}
+prepare_machine >"$PREP_LOG" 2>&1 &
+PREP_PID=$!
+prepare_done() {
+    local rc=0
+    wait "$PREP_PID" || rc=$?
+    tail -n 20 "$PREP_LOG"
+    return $rc
+}
+
 stage "cargo fmt --check" cargo fmt --all -- --check
-# The optional FMU hosting (libclang at build time) of plant-emulator (plant FMU) and target-rt
-# (controller FMU) is part of what CI checks.
+stage "links in README.md and docs/ (tests/check_links.py)" python3 tests/check_links.py
+# One feature set for clippy, the binaries, the tests and the docs, so each configuration of a
+# crate is built once: FMU hosting (libclang at build time) is part of what CI checks.
 FEATURES=(--features plant-emulator/fmu,target-rt/fmu)
 stage "cargo clippy -D warnings" cargo clippy --workspace --all-targets "${FEATURES[@]}" -q -- -D warnings
-stage "cargo clippy -D warnings (default features)" cargo clippy -p plant-emulator -p target-rt --all-targets -q -- -D warnings
 stage "cargo build (binaries)" cargo build --workspace --bins "${FEATURES[@]}" -q
 stage "cargo test" cargo test --workspace "${FEATURES[@]}" -q
 stage "cargo doc" env RUSTDOCFLAGS="-D warnings" cargo doc --workspace --no-deps "${FEATURES[@]}" -q
-stage "python venv" python_env
+stage "machine preparation (background: apt, venv, vcan guest, chromium)" prepare_done
 stage "python peer tests (python-can, canopen, cantools)" python_tests
 stage "FMU: export, FMPy validate/simulate, hosting (scripts/fmu/test.sh)" bash scripts/fmu/test.sh
-# A real single-node Slurm (Debian packages, installed once) runs a sweep as a job array and
-# its merged table must equal the local run's (about a minute).
+# A real single-node Slurm (Debian packages) runs a sweep as a job array and its merged table
+# must equal the local run's (about a minute).
 stage "Slurm job array sweep (tests/slurm/run.sh)" bash tests/slurm/run.sh
-for extra in tests/vcan/run.sh tests/browser/run.sh; do
-    if [ -x "$extra" ] || [ -f "$extra" ]; then
-        stage "$extra" bash "$extra"
-    fi
-done
+stage "vcan0 in a QEMU guest (tests/vcan/run.sh)" bash tests/vcan/run.sh
+stage "browser: the live view in headless Chromium (tests/browser/run.sh)" bash tests/browser/run.sh
 
 echo
+echo "stage                                                            time      result"
+printf '%s\n' "${TABLE[@]}"
+echo "total: $((SECONDS - T_START)) s"
 echo "test suites: $passed passed, $failed failed"
 if [ "$failed" -gt 0 ]; then
     printf '  failed: %s\n' "${failures[@]}"
