@@ -325,6 +325,9 @@ pub struct Drive402 {
     quick_stop_ramping: bool,
     /// A shutdown (8) or disable operation (5) waiting for the slow down ramp (option 1).
     pending_disable: Option<(u8, PowerState)>,
+    /// The fault came while power was enabled: the 0x605E ramp runs. A fault of a disabled
+    /// drive has nothing to stop; its reaction is Off (the brake stays engaged).
+    reaction_ramps: bool,
 }
 
 impl Default for Drive402 {
@@ -344,6 +347,7 @@ impl Drive402 {
             reaction_elapsed_s: 0.0,
             quick_stop_ramping: false,
             pending_disable: None,
+            reaction_ramps: false,
         }
     }
 
@@ -529,8 +533,8 @@ impl Drive402 {
                 }
             }
             PowerState::FaultReactionActive => match self.config.fault_reaction_option.ramp() {
-                Some(r) => Motion::Stop(r),
-                None => Motion::Off,
+                Some(r) if self.reaction_ramps => Motion::Stop(r),
+                _ => Motion::Off,
             },
             _ => Motion::Off,
         }
@@ -576,6 +580,7 @@ impl Drive402 {
             _ => {
                 self.fault_code = code;
                 self.reaction_elapsed_s = 0.0;
+                self.reaction_ramps = self.power_enabled();
                 self.go(13, PowerState::FaultReactionActive)
             }
         }
@@ -1114,6 +1119,27 @@ pub(crate) mod tests {
                 },
             );
             assert_eq!(d.motion(), ramp.map_or(Motion::Off, Motion::Stop));
+        }
+    }
+
+    /// A fault of a drive whose power is off has nothing to stop: no ramp (the owner would
+    /// release the brake to run one), the reaction is Off whatever 0x605E says.
+    #[test]
+    fn fault_of_a_disabled_drive_does_not_ramp() {
+        let c = DriveConfig {
+            fault_reaction_option: FaultReactionOption::try_from(2).unwrap(),
+            ..cfg()
+        };
+        for s in [S::SwitchOnDisabled, S::ReadyToSwitchOn, S::SwitchedOn] {
+            let mut d = drive_in(s, c);
+            d.on_fault(0x8100);
+            assert_eq!(d.state(), S::FaultReactionActive, "{s:?}");
+            assert_eq!(d.motion(), Motion::Off, "{s:?}");
+        }
+        for s in [S::OperationEnabled, S::QuickStopActive] {
+            let mut d = drive_in(s, c);
+            d.on_fault(0x8100);
+            assert_eq!(d.motion(), Motion::Stop(StopRamp::QuickStop), "{s:?}");
         }
     }
 
