@@ -270,6 +270,7 @@ pub fn drive_od(node: NodeId, p: &DriveParams) -> Result<ObjectDictionary, CanOp
         "EULRR emulated servo drive",
         rig_profile::HEARTBEAT_MS,
     )?;
+    rig_canopen::objects::insert_emcy_cob_id(&mut od, node)?;
     let map = |e: Entry| e.pdo_mappable(true);
     od.insert(entry(0x603F, 0, T::U16, Ro, Value::U16(0), "Error code"))?;
     od.insert(map(entry(
@@ -1009,9 +1010,22 @@ impl DriveNode {
 
     /// NMT left Operational: no more cyclic commands. A drive that may hold torque reacts
     /// as 0x6007 says (0: keeps its state). RT-safe.
+    ///
+    /// A fault here is the drive's own (no supervision announced it): it sends EMCY 0x8100
+    /// (error register bit 4) and records it in 0x1001 / 0x1003; in Stopped the EMCY waits
+    /// until the node leaves Stopped (NodeCore).
     fn on_nmt_left_operational(&mut self, out: &mut Outbox) {
         if self.drive.motion() != Motion::Off {
-            self.abort_connection(EMCY_NMT_LEFT_OPERATIONAL, out);
+            if self.abort_connection_option() == AbortConnectionOption::Fault {
+                self.raise_fault(
+                    EMCY_NMT_LEFT_OPERATIONAL,
+                    emcy::register::COMMUNICATION,
+                    true,
+                    out,
+                );
+            } else {
+                self.abort_connection(EMCY_NMT_LEFT_OPERATIONAL, out);
+            }
         }
     }
 
@@ -1112,11 +1126,25 @@ impl DriveNode {
         self.last_now_us = now_us;
         self.last_meas = *m;
         let counts = m.encoder_counts;
+        let (ma, torque_units) = self.actual_units(m);
+        self.publish_actuals(counts, ma, torque_units);
+        self.refresh_status();
+        self.core.on_sync(self.last_now_us, out);
+    }
+
+    fn actual_units(&self, m: &Measurements) -> (i16, i16) {
         let ma = units::si_to_per_mille(m.current_measured_a, rig_profile::RATED_CURRENT_MA);
         let torque_units = units::si_to_per_mille(
             m.current_measured_a * self.params.kt_nm_per_a,
             rig_profile::RATED_TORQUE_MNM,
         );
+        (ma, torque_units)
+    }
+
+    /// 0x6064 position, 0x606C velocity (the servo's estimate), 0x6078 current, 0x6077
+    /// torque into the OD: at every servo tick and at SYNC, so SDO reads and event TPDOs
+    /// follow the physics with or without SYNC.
+    fn publish_actuals(&mut self, counts: i32, ma: i16, torque_units: i16) {
         let _ = self.core.od.set_i32(0x6064, 0, counts);
         let _ = self
             .core
@@ -1124,8 +1152,6 @@ impl DriveNode {
             .set_i32(0x606C, 0, self.velocity_counts_s.round() as i32);
         let _ = self.core.od.set_i16(0x6078, 0, ma);
         let _ = self.core.od.set_i16(0x6077, 0, torque_units);
-        self.refresh_status();
-        self.core.on_sync(self.last_now_us, out);
     }
 
     /// SYNC step 2: the RPDOs latched before this SYNC become the commands. RT-safe.
@@ -1193,6 +1219,8 @@ impl DriveNode {
         } else {
             0.0
         };
+        let (ma, torque_units) = self.actual_units(m);
+        self.publish_actuals(counts, ma, torque_units);
         self.refresh_status();
     }
 
@@ -1233,7 +1261,14 @@ impl DriveNode {
         // Stage transitions.
         match (self.brake, motion) {
             (BrakeStage::Engaged, Motion::Off) => {}
-            (BrakeStage::Engaged, _) => {
+            // Only an enabled drive that is to follow its command opens the brake. A stop
+            // asked of an axis still on its brake (disabled, or enabled this very tick) is
+            // done at once; a hold keeps the brake.
+            (BrakeStage::Engaged, Motion::Stop(_)) => {
+                self.drive.stop_done();
+            }
+            (BrakeStage::Engaged, Motion::Hold) => {}
+            (BrakeStage::Engaged, Motion::Follow) => {
                 self.start_release(counts);
             }
             (BrakeStage::Releasing | BrakeStage::Released, Motion::Off) => {
@@ -1958,6 +1993,163 @@ mod tests {
         assert_eq!(sdo_write(&mut d, 0x6007, 0, &3i16.to_le_bytes()), 0);
         d.on_frame(&frame(0x000, &[0x80, 0]), 0, &mut out);
         assert_eq!(d.power_state(), PowerState::QuickStopActive);
+    }
+
+    /// SDO upload of (index, sub); the 4 data bytes as u32 (None on abort).
+    fn sdo_read(d: &mut DriveNode, index: u16, sub: u8) -> Option<u32> {
+        let i = index.to_le_bytes();
+        let mut out = Outbox::default();
+        d.on_frame(
+            &frame(0x601, &[0x40, i[0], i[1], sub, 0, 0, 0, 0]),
+            0,
+            &mut out,
+        );
+        let r = out.iter().find(|f| f.id() == 0x581).copied()?;
+        let r = r.data();
+        (r[0] & 0xE0 == 0x40).then(|| u32::from_le_bytes([r[4], r[5], r[6], r[7]]))
+    }
+
+    fn emcy_codes(out: &Outbox, id: u32) -> Vec<u16> {
+        out.iter()
+            .filter(|f| f.id() == id)
+            .map(|f| u16::from_le_bytes([f.data()[0], f.data()[1]]))
+            .collect()
+    }
+
+    /// NMT Pre-operational to an enabled drive (0x6007 = 1): FAULT with 0x603F = 0x8100, and
+    /// the CiA 301 bookkeeping: EMCY 0x8100, 0x1001 bits 0 and 4, 0x1003:1 = 0x8100.
+    #[test]
+    fn nmt_pre_operational_fault_sends_emcy_and_records_it() {
+        let (mut d, _m, mut out) = enabled(10, 0.0);
+        d.on_frame(&frame(0x000, &[0x01, 0]), 0, &mut out);
+        out.clear();
+        d.on_frame(&frame(0x000, &[0x80, 0]), 0, &mut out);
+        assert_eq!(emcy_codes(&out, 0x081), vec![EMCY_NMT_LEFT_OPERATIONAL]);
+        assert!(matches!(
+            d.power_state(),
+            PowerState::FaultReactionActive | PowerState::Fault
+        ));
+        assert_eq!(sdo_read(&mut d, 0x603F, 0), Some(0x8100));
+        assert_eq!(sdo_read(&mut d, 0x1001, 0), Some(0x11));
+        assert_eq!(sdo_read(&mut d, 0x1003, 0), Some(1));
+        assert_eq!(sdo_read(&mut d, 0x1003, 1), Some(0x8100));
+    }
+
+    /// NMT Stopped to an enabled drive: the fault is recorded at once but its EMCY waits
+    /// (CiA 301: no EMCY in Stopped) and goes out when the node leaves Stopped.
+    #[test]
+    fn nmt_stopped_fault_emcy_waits_until_stopped_is_left() {
+        let (mut d, _m, mut out) = enabled(10, 0.0);
+        d.on_frame(&frame(0x000, &[0x01, 0]), 0, &mut out);
+        out.clear();
+        d.on_frame(&frame(0x000, &[0x02, 0]), 0, &mut out);
+        assert!(emcy_codes(&out, 0x081).is_empty(), "no EMCY in Stopped");
+        assert_eq!(d.core.error_register(), 0x11);
+        assert_eq!(d.core.od.get_u32(0x1003, 1).unwrap(), 0x8100);
+        for _ in 0..50 {
+            d.tick(&meas(0), 1e-3, &mut out);
+            d.poll(0, &mut out);
+        }
+        assert!(emcy_codes(&out, 0x081).is_empty(), "still stopped");
+        assert_eq!(d.power_state(), PowerState::Fault);
+        d.on_frame(&frame(0x000, &[0x80, 0]), 0, &mut out);
+        assert_eq!(emcy_codes(&out, 0x081), vec![EMCY_NMT_LEFT_OPERATIONAL]);
+        // Sent once.
+        out.clear();
+        d.on_frame(&frame(0x000, &[0x01, 0]), 0, &mut out);
+        assert!(emcy_codes(&out, 0x081).is_empty());
+    }
+
+    /// 0x1014: readable, writable by the CiA 301 rules, and the EMCY goes where it says (or
+    /// nowhere with bit 31 set, the bookkeeping still done).
+    #[test]
+    fn emcy_cob_id_0x1014_moves_and_silences_the_emcy() {
+        let mut d = node();
+        let mut out = Outbox::default();
+        d.on_frame(&frame(0x000, &[0x80, 0]), 0, &mut out);
+        assert_eq!(sdo_read(&mut d, 0x1014, 0), Some(0x81));
+        assert_eq!(
+            sdo_write(&mut d, 0x1014, 0, &0x95u32.to_le_bytes()),
+            SdoAbort::VALUE_RANGE.0
+        );
+        assert_eq!(
+            sdo_write(&mut d, 0x1014, 0, &0x8000_0095u32.to_le_bytes()),
+            0
+        );
+        out.clear();
+        d.fault(0x2310, &mut out);
+        assert!(
+            out.iter().all(|f| !(0x81..=0xFF).contains(&f.id())),
+            "bit 31: not sent"
+        );
+        assert_eq!(d.core.od.get_u32(0x1003, 1).unwrap(), 0x2310);
+        assert_eq!(sdo_write(&mut d, 0x1014, 0, &0x95u32.to_le_bytes()), 0);
+        assert_eq!(sdo_read(&mut d, 0x1014, 0), Some(0x95));
+        out.clear();
+        d.fault(0x2310, &mut out); // already faulted: ignored
+        d.core.emcy(0x5000, 0, &mut out);
+        assert_eq!(emcy_codes(&out, 0x095), vec![0x5000]);
+        // Reset communication restores 0x80 + node id.
+        d.on_frame(&frame(0x000, &[0x82, 0]), 0, &mut out);
+        assert_eq!(sdo_read(&mut d, 0x1014, 0), Some(0x81));
+    }
+
+    /// A drive that is not enabled never opens its brake: a communication loss with 0x6007 =
+    /// 1 and 0x605E = 2 (quick stop ramp) faults it straight through, brake engaged on every
+    /// tick.
+    #[test]
+    fn fault_of_a_disabled_drive_keeps_the_brake() {
+        for state_cw in [None, Some(0x06u16), Some(0x07)] {
+            let mut d = node();
+            let mut out = Outbox::default();
+            if let Some(c) = state_cw {
+                cw(&mut d, 0x06);
+                cw(&mut d, c);
+            }
+            d.tick(&meas(0), 1e-3, &mut out);
+            d.on_communication_lost(CommLoss::Sync, &mut out);
+            for _ in 0..100 {
+                d.tick(&meas(0), 1e-3, &mut out);
+                assert!(d.brake_engaged(), "{state_cw:?}: brake opened");
+                assert_eq!(d.target_current_a(), 0.0);
+            }
+            assert_eq!(d.power_state(), PowerState::Fault, "{state_cw:?}");
+        }
+    }
+
+    /// Reset node: 0x6007 (and every application object) back to its power-on value (no
+    /// store/restore objects), and the drive disabled with its brake engaged.
+    #[test]
+    fn reset_node_restores_0x6007_and_the_brake_stays() {
+        let (mut d, _m, mut out) = enabled(10, 0.0);
+        assert_eq!(sdo_write(&mut d, 0x6007, 0, &2i16.to_le_bytes()), 0);
+        d.on_frame(&frame(0x000, &[0x81, 0]), 0, &mut out);
+        assert_eq!(d.abort_connection_option(), AbortConnectionOption::Fault);
+        assert!(d.brake_engaged());
+        d.on_communication_lost(CommLoss::Sync, &mut out);
+        for _ in 0..100 {
+            d.tick(&meas(0), 1e-3, &mut out);
+            assert!(d.brake_engaged());
+        }
+    }
+
+    /// Actual values follow every servo tick (no SYNC): 0x6064, 0x606C, 0x6078, 0x6077.
+    #[test]
+    fn actual_values_follow_the_servo_tick() {
+        let mut d = node();
+        let mut out = Outbox::default();
+        for k in 1..=10 {
+            let m = Measurements {
+                encoder_counts: 100 * k,
+                current_measured_a: 0.5,
+                ..Measurements::default()
+            };
+            d.tick(&m, 1e-3, &mut out);
+            assert_eq!(sdo_read(&mut d, 0x6064, 0), Some((100 * k) as u32));
+        }
+        assert_eq!(sdo_read(&mut d, 0x606C, 0), Some(100_000));
+        assert_eq!(sdo_read(&mut d, 0x6078, 0).map(|v| v as i16), Some(500));
+        assert_eq!(sdo_read(&mut d, 0x6077, 0).map(|v| v as i16), Some(1600));
     }
 
     #[test]

@@ -455,13 +455,35 @@ impl Emulator {
     /// One servo tick of the plant's own clock (no SYNC): advances the physics by `dt_s` with
     /// the currents in force, samples the instruments and runs every drive's servo update.
     /// Returns the truth after the tick (its `sync_index` is the last SYNC's). RT-safe.
+    ///
+    /// The drives' supervision (SYNC timeout, heartbeat consumer, RPDO deadline) and their
+    /// time-driven services run first, at the plant time this tick reaches: a tick replayed
+    /// after the plant process itself stalled sees the master as silent as it was, and the
+    /// drive reacts in the tick its deadline falls in, not when the host let the plant run.
     pub fn servo_tick(&mut self, dt_s: f64, out: &mut Outbox) -> &SyncTruth {
         self.stats.servo_ticks += 1;
         let t = self.plant.get().time();
         self.faults.advance(self.stats.syncs, false, t);
         self.scratch.clear();
         self.inject_drive_faults();
+        if !self.faults.stalled() {
+            let dt = if dt_s.is_finite() { dt_s.max(0.0) } else { 0.0 };
+            let now_us = ((t + dt).max(0.0) * 1e6) as u64;
+            for d in self.drives.iter_mut() {
+                d.poll(now_us, &mut self.scratch);
+            }
+            if let Some(s) = self.sensor.as_mut() {
+                s.core.poll(now_us, &mut self.scratch);
+            }
+        }
         self.step(dt_s, false);
+        if let Some(s) = self.sensor.as_mut() {
+            let mut forces = [0.0; MAX_AXES];
+            for (f, m) in forces.iter_mut().zip(self.last.meas.iter()) {
+                *f = m.force_sensor_n;
+            }
+            s.publish(&forces[..self.drives.len().min(MAX_AXES)]);
+        }
         self.emit(out);
         self.last.t_s = self.plant.get().time();
         self.last.faults = self.faults.mask();
@@ -724,6 +746,123 @@ mod tests {
         let emcy = out.iter().next().copied().unwrap();
         assert_eq!(emcy.id(), 0x081);
         assert_eq!(&emcy.data()[0..2], &0x8210u16.to_le_bytes());
+    }
+
+    /// Realtime: SYNC every 1 ms with a servo tick between, drive 1 enabled in CST with a
+    /// torque command and SYNC timeout 0x2120 = `sync_timeout_us` (0: off, 0x1006 is 0).
+    /// Returns the emulator and the plant time of the last SYNC.
+    fn enabled_realtime(sync_timeout_us: u32) -> (Emulator, f64) {
+        let mut e = emulator();
+        let mut out = Outbox::default();
+        e.boot(0, &mut out);
+        e.on_frame(&frame(0x000, &[0x01, 0]), 0.0, None, &mut out);
+        let v = sync_timeout_us.to_le_bytes();
+        let w = [0x23, 0x20, 0x21, 0, v[0], v[1], v[2], v[3]];
+        e.on_frame(&frame(0x601, &w), 0.0, None, &mut out);
+        let mut t = 0.0;
+        for k in 0..60u32 {
+            let cw = [0x06u16, 0x07, 0x0F][(k as usize).min(2)];
+            let rpdo = rig_profile::DriveRpdo1 {
+                controlword: cw,
+                target_torque: if k > 30 { 1000 } else { 0 },
+                mode: 10,
+            };
+            e.on_frame(&frame(0x201, &rpdo.encode()), t, None, &mut out);
+            t += 1e-3;
+            e.servo_tick(1e-3, &mut out);
+            e.on_frame(&frame(0x080, &[]), t, None, &mut out);
+        }
+        assert_eq!(
+            e.drives()[0].power_state(),
+            rig_cia402::PowerState::OperationEnabled
+        );
+        (e, t)
+    }
+
+    /// The plant's own stall (the runner replays the missed ticks): supervision runs in every
+    /// replayed tick, so the drive leaves OPERATION ENABLED within its SYNC timeout + one tick
+    /// of plant time after the last SYNC, however late the host let the plant run.
+    #[test]
+    fn replayed_servo_ticks_run_the_supervision() {
+        let (mut e, t_sync) = enabled_realtime(13_000);
+        let mut out = Outbox::default();
+        let mut left = None;
+        for _ in 0..2000 {
+            let tr = *e.servo_tick(1e-3, &mut out);
+            if left.is_none() && tr.statusword[0] & 0x6F != 0x27 {
+                left = Some(tr.t_s);
+            }
+            assert!(tr.statusword[1] & 0x6F != 0x27);
+        }
+        let after = left.expect("left operation enabled") - t_sync;
+        assert!(
+            after <= 0.013 + 0.001 + 1e-9,
+            "{after} s after the last SYNC"
+        );
+        assert!(after > 0.013 - 1e-9, "{after}: not before the timeout");
+        let emcy = out
+            .iter()
+            .find(|f| f.id() == 0x081)
+            .expect("EMCY of the loss");
+        assert_eq!(&emcy.data()[0..2], &0x8100u16.to_le_bytes());
+        assert_eq!(e.drives()[0].power_state(), rig_cia402::PowerState::Fault);
+        assert!(e.drives()[0].brake_engaged());
+    }
+
+    /// Without SYNC the actual values still follow the physics: an event-driven TPDO (type
+    /// 255) mapping 0x6064 fires on change, respecting its inhibit time.
+    #[test]
+    fn event_tpdo_of_position_fires_without_sync() {
+        let (mut e, _) = enabled_realtime(0);
+        let mut out = Outbox::default();
+        // TPDO2 of node 1: 0x6064 only, type 255, inhibit 2 ms (20 x 100 us), then valid.
+        for req in [
+            [0x23u8, 0x01, 0x18, 1, 0x81, 0x02, 0, 0x80], // COB-ID 0x281 invalid
+            [0x2F, 0x01, 0x1A, 0, 0, 0, 0, 0],
+            [0x23, 0x01, 0x1A, 1, 0x20, 0, 0x64, 0x60],
+            [0x2F, 0x01, 0x1A, 0, 1, 0, 0, 0],
+            [0x2F, 0x01, 0x18, 2, 255, 0, 0, 0],
+            [0x2B, 0x01, 0x18, 3, 20, 0, 0, 0],
+            [0x23, 0x01, 0x18, 1, 0x81, 0x02, 0, 0],
+        ] {
+            out.clear();
+            e.on_frame(&frame(0x601, &req), e.time_s(), None, &mut out);
+            let r = out.iter().find(|f| f.id() == 0x581).expect("SDO reply");
+            assert_eq!(r.data()[0], 0x60, "{req:x?}: {:x?}", r.data());
+        }
+        out.clear();
+        let mut sent = Vec::new();
+        for _ in 0..200 {
+            e.servo_tick(1e-3, &mut out);
+            let t = e.time_s();
+            e.poll(t, &mut out);
+            for f in out.iter().filter(|f| f.id() == 0x281) {
+                sent.push((t, i32::from_le_bytes(f.data()[0..4].try_into().unwrap())));
+            }
+            out.clear();
+        }
+        assert!(sent.len() > 20, "{} TPDOs", sent.len());
+        assert!(
+            sent.windows(2).all(|w| w[1].0 - w[0].0 >= 0.002 - 1e-9),
+            "inhibit"
+        );
+        assert!(sent.windows(2).all(|w| w[1].1 != w[0].1), "only on change");
+        // And an SDO read gives the encoder of the last tick.
+        out.clear();
+        e.on_frame(
+            &frame(0x601, &[0x40, 0x64, 0x60, 0, 0, 0, 0, 0]),
+            e.time_s(),
+            None,
+            &mut out,
+        );
+        let r = out.iter().find(|f| f.id() == 0x581).expect("SDO reply");
+        let counts = i32::from_le_bytes(r.data()[4..8].try_into().unwrap());
+        assert_eq!(counts, e.last_truth().meas[0].encoder_counts);
+        assert!(
+            (counts - sent[0].1).abs() > 100,
+            "moved {}",
+            counts - sent[0].1
+        );
     }
 
     /// Random frames of every shape: counted or ignored, never a panic, and the nodes still work.

@@ -12,8 +12,9 @@ use rig_canopen::emcy::{self, register, Emcy};
 use rig_canopen::heartbeat::{HeartbeatConsumer, HeartbeatProducer, CONSUMER_CAPACITY};
 use rig_canopen::nmt::{NmtAction, NmtCommand, NmtSlave, NmtState};
 use rig_canopen::objects::{
-    COB_ID_SYNC, COMMUNICATION_CYCLE_PERIOD, CONSUMER_HEARTBEAT, ERROR_BEHAVIOUR, ERROR_FIELD,
-    ERROR_FIELD_DEPTH, ERROR_REGISTER, PRODUCER_HEARTBEAT, SYNC_TIMEOUT,
+    COB_ID_EMCY, COB_ID_SYNC, COMMUNICATION_CYCLE_PERIOD, CONSUMER_HEARTBEAT, EMCY_INVALID,
+    ERROR_BEHAVIOUR, ERROR_FIELD, ERROR_FIELD_DEPTH, ERROR_REGISTER, PRODUCER_HEARTBEAT,
+    SYNC_TIMEOUT,
 };
 use rig_canopen::od::ObjectDictionary;
 use rig_canopen::pdo::{PdoComm, PdoKind, PdoMapping, RpdoLatch, RpdoPayload, TpdoTrigger};
@@ -143,6 +144,8 @@ struct RpdoSlot {
 }
 
 const EVENT_QUEUE: usize = 16;
+/// EMCYs raised in Stopped that wait for the node to leave it (the newest are kept).
+const DEFERRED_EMCY: usize = 4;
 
 /// Latched events returned one per [`NodeCore::poll`]. Fixed capacity.
 #[derive(Clone)]
@@ -215,6 +218,9 @@ pub struct NodeCore {
     /// Active communication-loss conditions (`COND_*`).
     comm_errors: u8,
     last_emcy: u16,
+    /// EMCYs raised while Stopped (CiA 301: no EMCY there), sent on leaving Stopped.
+    deferred: [Emcy; DEFERRED_EMCY],
+    deferred_len: usize,
     events: Events,
     /// What the node received and sent so far.
     pub stats: NodeStats,
@@ -255,6 +261,8 @@ impl NodeCore {
             sync_timed_out: false,
             comm_errors: 0,
             last_emcy: 0,
+            deferred: [Emcy::new(0, 0); DEFERRED_EMCY],
+            deferred_len: 0,
             events: Events::new(),
             stats: NodeStats::default(),
         };
@@ -429,6 +437,7 @@ impl NodeCore {
         self.restart_supervision();
         self.comm_errors = 0;
         self.last_emcy = 0;
+        self.deferred_len = 0;
         self.events.clear();
         self.sdo.reset();
         self.stats.boots += 1;
@@ -481,10 +490,58 @@ impl NodeCore {
         );
     }
 
+    /// The EMCY COB-ID of 0x1014, `None` while bit 31 says the EMCY is not valid. RT-safe.
+    pub fn emcy_cob_id(&self) -> Option<u16> {
+        let v = self
+            .od
+            .get_u32(COB_ID_EMCY, 0)
+            .unwrap_or(u32::from(rig_canopen::cob::emcy(self.id)));
+        (v & EMCY_INVALID == 0).then_some((v & 0x7FF) as u16)
+    }
+
+    /// Sends `e` where CiA 301 allows it (Pre-operational, Operational). In Stopped it waits
+    /// for the node to leave Stopped: an error reset drops the errors raised in Stopped (they
+    /// were never announced) and is itself kept only if nothing was dropped (the errors it
+    /// resets were announced before).
     fn send_emcy(&mut self, e: Emcy, out: &mut Outbox) {
-        if self.nmt.state().emcy_allowed() {
-            out.push(e.encode(self.id));
+        let state = self.nmt.state();
+        if state.emcy_allowed() {
+            self.push_emcy(e, out);
+        } else if state == NmtState::Stopped {
+            if e.code == emcy::NO_ERROR && self.deferred_len > 0 {
+                self.deferred_len = 0;
+                return;
+            }
+            if self.deferred_len == DEFERRED_EMCY {
+                // Full: the oldest falls off (0x1003 keeps the whole story).
+                self.deferred.copy_within(1.., 0);
+                self.deferred_len -= 1;
+            }
+            if let Some(slot) = self.deferred.get_mut(self.deferred_len) {
+                *slot = e;
+                self.deferred_len += 1;
+            }
+        }
+    }
+
+    fn push_emcy(&mut self, e: Emcy, out: &mut Outbox) {
+        let Some(cob) = self.emcy_cob_id() else {
+            return;
+        };
+        if let Ok(f) = CanFrame::new(cob, &e.to_bytes()) {
+            out.push(f);
             self.stats.emcys += 1;
+        }
+    }
+
+    /// Left Stopped: the EMCYs raised there go out now (errors still recorded in 0x1001).
+    fn flush_deferred_emcys(&mut self, out: &mut Outbox) {
+        let n = self.deferred_len.min(DEFERRED_EMCY);
+        self.deferred_len = 0;
+        for k in 0..n {
+            if let Some(e) = self.deferred.get(k).copied() {
+                self.push_emcy(e, out);
+            }
         }
     }
 
@@ -555,7 +612,7 @@ impl NodeCore {
             [tag, i[0], i[1], i[2], i[3]],
             out,
         );
-        let nmt = self.error_reaction();
+        let nmt = self.error_reaction(out);
         self.stats.comm_losses += 1;
         if !self.events.push(NodeEvent::CommunicationLost { loss, nmt }) {
             self.stats.events_dropped += 1;
@@ -564,7 +621,7 @@ impl NodeCore {
 
     /// 0x1029 sub 1: 0 = Pre-operational if Operational, 1 = no change, 2 = Stopped (other
     /// values: no change).
-    fn error_reaction(&mut self) -> Option<NmtState> {
+    fn error_reaction(&mut self, out: &mut Outbox) -> Option<NmtState> {
         let cmd = match self.od.get_u8(ERROR_BEHAVIOUR, 1).unwrap_or(0) {
             0 if self.nmt.state() == NmtState::Operational => NmtCommand::EnterPreOperational,
             2 => NmtCommand::Stop,
@@ -572,7 +629,7 @@ impl NodeCore {
         };
         match self.nmt.on_command(cmd) {
             NmtAction::StateChanged(s) => {
-                self.on_state_changed(s);
+                self.on_state_changed(s, out);
                 Some(s)
             }
             _ => None,
@@ -580,7 +637,10 @@ impl NodeCore {
     }
 
     /// Side effects of entering `s`.
-    fn on_state_changed(&mut self, s: NmtState) {
+    fn on_state_changed(&mut self, s: NmtState, out: &mut Outbox) {
+        if matches!(s, NmtState::PreOperational | NmtState::Operational) {
+            self.flush_deferred_emcys(out);
+        }
         match s {
             NmtState::Operational => {
                 for t in self.tpdos.iter_mut().flatten() {
@@ -629,7 +689,7 @@ impl NodeCore {
                     match action {
                         NmtAction::None => NodeEvent::None,
                         NmtAction::StateChanged(s) => {
-                            self.on_state_changed(s);
+                            self.on_state_changed(s, out);
                             NodeEvent::NmtChanged(s)
                         }
                         NmtAction::ResetApplication => NodeEvent::ResetApplication,

@@ -197,17 +197,22 @@ pub fn run_loop<B: CanBus + ?Sized>(
     // Lockstep after a master timeout: the plant free-runs on the wall clock from this plant
     // time / wall instant until a SYNC arrives.
     let mut free_run: Option<(f64, Instant)> = None;
+    // Wall time the plant did not replay after a stall of its own longer than
+    // MAX_REPLAY_TICKS (s): its clock resumes that much behind the wall clock.
+    let mut skipped_s = 0.0f64;
     // The emulator's clock: lockstep the plant's time, realtime the wall clock since start.
-    let now_s = |emu: &Emulator, free_run: &Option<(f64, Instant)>| match (mode, free_run) {
+    let now_s = |emu: &Emulator, free_run: &Option<(f64, Instant)>, skipped_s: f64| match (
+        mode, free_run,
+    ) {
         (Mode::Lockstep, None) => emu.time_s(),
-        (Mode::Lockstep, Some((t0, w0))) => t0 + w0.elapsed().as_secs_f64(),
-        (Mode::Realtime, _) => start.elapsed().as_secs_f64(),
+        (Mode::Lockstep, Some((t0, w0))) => t0 + w0.elapsed().as_secs_f64() - skipped_s,
+        (Mode::Realtime, _) => start.elapsed().as_secs_f64() - skipped_s,
     };
     emu.set_timing(
         cfg.timing.lockstep(),
         u32::try_from(cfg.timing.period.get()).unwrap_or(u32::MAX),
     );
-    let boot_us = (now_s(emu, &free_run) * 1e6) as u64;
+    let boot_us = (now_s(emu, &free_run, skipped_s) * 1e6) as u64;
     tx.send(bus, |out| emu.boot(boot_us, out));
     let lockstep_period = cfg.timing.lockstep().then_some(period_s);
 
@@ -229,7 +234,7 @@ pub fn run_loop<B: CanBus + ?Sized>(
     while !stop.load(Ordering::Relaxed) {
         // Wake for the next frame or the plant's next servo tick, whichever comes first.
         let wait = if mode == Mode::Realtime || free_run.is_some() {
-            let ahead = emu.time_s() + period - now_s(emu, &free_run);
+            let ahead = emu.time_s() + period - now_s(emu, &free_run, skipped_s);
             Duration::from_secs_f64(ahead.clamp(0.0, 0.005))
         } else {
             Duration::from_millis(5)
@@ -246,6 +251,27 @@ pub fn run_loop<B: CanBus + ?Sized>(
         } else {
             bus.recv_timeout(wait)
         };
+        if mode == Mode::Realtime || free_run.is_some() {
+            // The plant's own clock, before the frame just read: every servo tick up to now,
+            // supervision included (Emulator::servo_tick), so a frame read after this process
+            // stalled (SIGSTOP, a host hiccup) finds the drives where their own time took
+            // them. A stall beyond MAX_REPLAY_TICKS is replayed that far; the rest is skipped.
+            let now = now_s(emu, &free_run, skipped_s);
+            let silent = last_sync_wall.is_none_or(|w| w.elapsed().as_secs_f64() > 2.0 * period);
+            let mut ticks = 0u32;
+            while emu.time_s() + period <= now {
+                if ticks >= MAX_REPLAY_TICKS {
+                    skipped_s += now - emu.time_s();
+                    break;
+                }
+                let tr = emu.servo_tick(period, tx.batch());
+                if silent {
+                    push_truth(tr, false, &mut truth, &mut link);
+                }
+                tx.flush(bus);
+                ticks += 1;
+            }
+        }
         match rx {
             Ok(Some(rx)) => {
                 last_rx = Instant::now();
@@ -253,12 +279,14 @@ pub fn run_loop<B: CanBus + ?Sized>(
                 if is_sync {
                     last_sync_wall = Some(last_rx);
                     // A master that comes back makes lockstep SYNC-driven again.
-                    free_run = None;
+                    if free_run.take().is_some() {
+                        skipped_s = 0.0;
+                    }
                     if let Some(l) = link.as_deref_mut() {
                         apply_pending(l, emu);
                     }
                 }
-                let t = now_s(emu, &free_run);
+                let t = now_s(emu, &free_run, skipped_s);
                 if let Some(tr) = emu.on_frame(&rx.frame, t, lockstep_period, tx.batch()) {
                     push_truth(tr, true, &mut truth, &mut link);
                 }
@@ -279,26 +307,12 @@ pub fn run_loop<B: CanBus + ?Sized>(
                 if at.elapsed() > limit {
                     tx.send(bus, |out| emu.on_master_silent(out));
                     free_run = Some((emu.time_s(), Instant::now()));
+                    skipped_s = 0.0;
                     last_sync_wall = None;
                 }
             }
         }
-        if mode == Mode::Realtime || free_run.is_some() {
-            // The plant's own clock: whole servo ticks up to now. After a long stall of this
-            // process the missed time is replayed (bounded) so the truth stays continuous.
-            let now = now_s(emu, &free_run);
-            let silent = last_sync_wall.is_none_or(|w| w.elapsed().as_secs_f64() > 2.0 * period);
-            let mut ticks = 0u32;
-            while emu.time_s() + period <= now && ticks < MAX_CATCH_UP_TICKS {
-                let tr = emu.servo_tick(period, tx.batch());
-                if silent {
-                    push_truth(tr, false, &mut truth, &mut link);
-                }
-                tx.flush(bus);
-                ticks += 1;
-            }
-        }
-        let t = now_s(emu, &free_run);
+        let t = now_s(emu, &free_run, skipped_s);
         tx.send(bus, |out| emu.poll(t, out));
         if let Some(l) = link.as_deref() {
             l.telemetry.publish(emu, &bus.stats(), tx.send_errors());
@@ -321,6 +335,7 @@ pub fn run_loop<B: CanBus + ?Sized>(
     }
 }
 
-/// Most servo ticks one loop pass replays after the process fell behind (the rest follows in
-/// the next passes, so frames keep being served while the plant catches up).
-pub const MAX_CATCH_UP_TICKS: u32 = 1_000;
+/// Most servo ticks replayed after this process fell behind its clock (10 s at 1 ms): far
+/// beyond every supervision time, so the drives have reacted within the replay. The rest of a
+/// longer gap is not simulated: the plant's clock resumes that much behind the wall clock.
+pub const MAX_REPLAY_TICKS: u32 = 10_000;

@@ -21,6 +21,7 @@ pub fn sensor_od(node: NodeId) -> Result<ObjectDictionary, CanOpenError> {
         "EULRR emulated force sensor",
         rig_profile::HEARTBEAT_MS,
     )?;
+    rig_canopen::objects::insert_emcy_cob_id(&mut od, node)?;
     let f = |sub: u8, name: &str| {
         Entry::new(
             rig_profile::OBJ_FORCE,
@@ -89,7 +90,9 @@ impl SensorNode {
         self.core.on_sync(now_us, out);
     }
 
-    fn publish(&mut self, forces_n: &[f64]) {
+    /// Forces (N, per axis) into 0x2100 (mN): at every servo tick and at SYNC, so SDO reads
+    /// and event-driven TPDOs follow the instrument with or without SYNC. RT-safe.
+    pub fn publish(&mut self, forces_n: &[f64]) {
         for (i, f) in forces_n.iter().take(3).enumerate() {
             let mn = (f * 1000.0)
                 .round()

@@ -117,6 +117,11 @@ fn clean(s: &str) -> String {
         .collect()
 }
 
+/// A ParameterName: one line and no `=` (some EDS parsers split a line at every `=`).
+fn clean_name(s: &str) -> String {
+    clean(s).replace('=', "-")
+}
+
 fn format_value(dt: DataType, bytes: &[u8]) -> String {
     match dt {
         DataType::VisibleString => clean(&String::from_utf8_lossy(bytes)),
@@ -149,7 +154,7 @@ fn write_var(out: &mut String, section: &str, e: &EntryInfo<'_>, default: Defaul
     let name = if e.name.is_empty() {
         format!("Object 0x{:04X} sub {}", e.index, e.sub)
     } else {
-        clean(e.name)
+        clean_name(e.name)
     };
     let _ = writeln!(out, "[{section}]");
     let _ = writeln!(out, "ParameterName={name}");
@@ -396,7 +401,7 @@ fn write_eds_with(
         let name = if o.name.is_empty() {
             format!("Object 0x{:04X}", o.index)
         } else {
-            clean(o.name)
+            clean_name(o.name)
         };
         let _ = writeln!(out, "[{:04X}]", o.index);
         let _ = writeln!(out, "ParameterName={name}");
@@ -502,6 +507,26 @@ mod tests {
         let t1 = PdoDefault::standard(PdoKind::Tpdo, 1, node, 1, &[(0x6064, 0, 32)]).unwrap();
         insert_pdo_objects(&mut od, node, &[r1], &[t1]).unwrap();
         od
+    }
+
+    /// Every ParameterName is one `=` only (the key's): a name with `=` (0x2120 once read
+    /// "SYNC timeout us (0 = 1.5 x 0x1006)") crashes eds-utils' parser.
+    #[test]
+    fn parameter_names_carry_no_equals_sign() {
+        let mut od = sample_od();
+        od.insert(Entry::new(0x2003, 0, DataType::U8, Access::Rw, Value::U8(0)).name("a = b\nc"))
+            .unwrap();
+        let text = write_eds(&od, &EdsInfo::default());
+        let names: Vec<&str> = text
+            .lines()
+            .filter_map(|l| l.strip_prefix("ParameterName="))
+            .collect();
+        assert!(names.len() > 30, "{} names", names.len());
+        for n in &names {
+            assert!(!n.contains('='), "{n}");
+        }
+        assert!(names.contains(&"a - b c"));
+        assert!(names.contains(&"SYNC timeout us"));
     }
 
     #[test]

@@ -28,6 +28,10 @@ pub const SYNC_TIMEOUT: u16 = 0x2120;
 pub const CONSUMER_HEARTBEAT_ENTRIES: u8 = 4;
 /// Error behaviour (ARRAY of UNSIGNED8; sub 1 = communication error reaction).
 pub const ERROR_BEHAVIOUR: u16 = 0x1029;
+/// COB-ID EMCY (UNSIGNED32: bit 31 = 1 EMCY not sent, bits 0..10 the CAN id).
+pub const COB_ID_EMCY: u16 = 0x1014;
+/// Bit 31 of 0x1014: the EMCY is not valid (not sent).
+pub const EMCY_INVALID: u32 = 0x8000_0000;
 /// Manufacturer device name.
 pub const DEVICE_NAME: u16 = 0x1008;
 /// Manufacturer hardware version.
@@ -111,6 +115,24 @@ pub fn insert_communication_objects(
     )
 }
 
+/// Inserts 0x1014 COB-ID EMCY, rw, default 0x80 + `node` (CiA 301; written as `$NODEID+0x80`
+/// in a node-relative EDS). Its write rules are in [`crate::rules`]. Not RT-safe.
+pub fn insert_emcy_cob_id(
+    od: &mut ObjectDictionary,
+    node: crate::NodeId,
+) -> Result<(), CanOpenError> {
+    od.insert(
+        Entry::new(
+            COB_ID_EMCY,
+            0,
+            DataType::U32,
+            Access::Rw,
+            Value::U32(u32::from(crate::cob::emcy(node))),
+        )
+        .name("COB-ID EMCY"),
+    )
+}
+
 /// Inserts the error history and supervision objects (not RT-safe):
 ///
 /// - 0x1003 pre-defined error field: ARRAY, sub 0 = number of errors (rw: only 0 may be
@@ -165,7 +187,7 @@ pub fn insert_supervision_objects(od: &mut ObjectDictionary) -> Result<(), CanOp
     )?;
     od.insert(
         Entry::new(SYNC_TIMEOUT, 0, DataType::U32, Access::Rw, Value::U32(0))
-            .name("SYNC timeout us (0 = 1.5 x 0x1006)"),
+            .name("SYNC timeout us"),
     )?;
     let mut consumers = vec![Entry::new(
         CONSUMER_HEARTBEAT,

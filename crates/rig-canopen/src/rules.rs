@@ -9,6 +9,7 @@
 //! |---|---|---|
 //! | 0x1003:0 | only 0 may be written (clears the history) | 0x06090030 |
 //! | 0x1005 | bits 11..31 must be 0 (no 29-bit id, this node does not produce SYNC), the CAN id must not be restricted | 0x06090030 |
+//! | 0x1014 | bits 11..30 must be 0 (no 29-bit id), the CAN id must not be restricted; while the EMCY is valid (bit 31 = 0) its CAN id cannot change (set bit 31 first) | 0x06090030 |
 //! | 0x1016:n | bits 24..31 must be 0, node id 1..=127 when the time is not 0 | 0x06090030 |
 //! | 0x1016:n | another entry with a non-zero time already monitors that node | 0x06040043 |
 //! | 0x1029:1 | 0, 1 or 2 | 0x06090030 |
@@ -80,6 +81,21 @@ pub fn check_sdo_write(
         0x1005 if sub == 0 => {
             let v = u32_of(data).ok_or(SdoAbort::LENGTH_MISMATCH)?;
             if v & 0xFFFF_F800 != 0 || is_restricted_can_id((v & 0x7FF) as u16) {
+                Err(SdoAbort::VALUE_RANGE)
+            } else {
+                Ok(())
+            }
+        }
+        0x1014 if sub == 0 => {
+            let v = u32_of(data).ok_or(SdoAbort::LENGTH_MISMATCH)?;
+            let can_id = (v & 0x7FF) as u16;
+            let current = od.get_u32(0x1014, 0).unwrap_or(0x8000_0000);
+            let valid_now = current & 0x8000_0000 == 0;
+            let valid = v & 0x8000_0000 == 0;
+            if v & 0x7FFF_F800 != 0
+                || is_restricted_can_id(can_id)
+                || (valid_now && valid && (current & 0x7FF) as u16 != can_id)
+            {
                 Err(SdoAbort::VALUE_RANGE)
             } else {
                 Ok(())
@@ -293,6 +309,37 @@ mod tests {
         ] {
             assert!(!is_restricted_can_id(id), "{id:#x}");
         }
+    }
+
+    /// 0x1014 as CiA 301 / CANopenNode: the CAN id changes only while bit 31 is set; no
+    /// 29-bit id, no reserved bit, no restricted id.
+    #[test]
+    fn emcy_cob_id_rules() {
+        let mut od = od();
+        crate::objects::insert_emcy_cob_id(&mut od, NodeId::new(1).unwrap()).unwrap();
+        assert_eq!(od.get_u32(0x1014, 0).unwrap(), 0x81);
+        let w = |od: &mut ObjectDictionary, v: u32| {
+            od.write_bytes_from_sdo(0x1014, 0, &v.to_le_bytes())
+        };
+        // Valid: the id is locked, the same value is fine.
+        assert_eq!(w(&mut od, 0x0000_0091), Err(SdoAbort::VALUE_RANGE));
+        w(&mut od, 0x0000_0081).unwrap();
+        // Invalidate, change, re-validate.
+        w(&mut od, 0x8000_0081).unwrap();
+        w(&mut od, 0x8000_0091).unwrap();
+        w(&mut od, 0x0000_0091).unwrap();
+        assert_eq!(od.get_u32(0x1014, 0).unwrap(), 0x91);
+        // 29-bit frame bit, reserved bit 30, a restricted id: refused in any state.
+        for v in [
+            0xA000_0091,
+            0xC000_0091,
+            0x8000_0701,
+            0x0000_0701,
+            0x8000_0000,
+        ] {
+            assert_eq!(w(&mut od, v), Err(SdoAbort::VALUE_RANGE), "{v:#x}");
+        }
+        assert_eq!(od.get_u32(0x1014, 0).unwrap(), 0x91);
     }
 
     #[test]
