@@ -214,6 +214,9 @@ pub struct NodeCore {
     latch: RpdoLatch<4>,
     /// Time of the last SYNC received in Pre-operational or Operational.
     last_sync_us: Option<u64>,
+    /// Latest time [`NodeCore::poll`] saw: its clock never runs backwards (the emulator polls
+    /// at servo ticks in plant time and between them at the loop's time).
+    last_poll_us: u64,
     sync_timed_out: bool,
     /// Active communication-loss conditions (`COND_*`).
     comm_errors: u8,
@@ -258,6 +261,7 @@ impl NodeCore {
             rpdos: [None; 4],
             latch: RpdoLatch::new([255; 4]),
             last_sync_us: None,
+            last_poll_us: 0,
             sync_timed_out: false,
             comm_errors: 0,
             last_emcy: 0,
@@ -982,6 +986,8 @@ impl NodeCore {
     /// event (a [`NodeEvent::CommunicationLost`]); further ones stay latched for the next
     /// calls: call it until it returns [`NodeEvent::None`]. RT-safe.
     pub fn poll(&mut self, now_us: u64, out: &mut Outbox) -> NodeEvent {
+        let now_us = now_us.max(self.last_poll_us);
+        self.last_poll_us = now_us;
         if let Some(f) = self.heartbeat.poll(now_us, self.nmt.state()) {
             out.push(f);
         }

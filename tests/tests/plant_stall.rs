@@ -41,8 +41,9 @@ fn analyse(truth: &Csv, axes: &[&str], stall_s: f64, t_stop: f64) -> Result<Stal
     let ev = truth.col("sync_event");
     let mut runs = Vec::new();
     let mut run_start = None;
-    for i in 0..=t.len() {
-        let own = i < t.len() && ev[i] == 0.0;
+    // One past the end closes a run that lasts to the last row.
+    for (i, e) in ev.iter().chain([&1.0]).enumerate() {
+        let own = *e == 0.0;
         match (own, run_start) {
             (true, None) => run_start = Some(i),
             (false, Some(s)) => {
