@@ -1564,10 +1564,11 @@ fn killed_master_every_axis_safe_by_the_drives_supervision() {
         assert!(excursion[i] < 0.005, "axis {i}: {} rad", excursion[i]);
     }
     // Exact (deterministic): detected at tick 12 (13 ms after the drives' last SYNC stamp >
-    // 12 ms), visible in the truth from the next servo tick; safe after the quick stop ramp,
-    // the rest detection and the brake engage delay (0x2110, 20 ms).
-    assert_eq!(left_oe, [Some(budget_ticks + 1); 2]);
-    assert_eq!(safe, [Some(44); 2]);
+    // 12 ms) by the supervision the servo tick runs first, so visible in that tick's truth;
+    // safe after the quick stop ramp, the rest detection and the brake engage delay (0x2110,
+    // 20 ms).
+    assert_eq!(left_oe, [Some(budget_ticks); 2]);
+    assert_eq!(safe, [Some(43); 2]);
     // SYNC timeout and RPDO deadline in the same poll, later the heartbeat consumer (60 ms).
     // SYNC timeout first (the RPDO deadline expires in the same poll; no second EMCY while
     // the communication error stands), later the heartbeat consumer (60 ms).
