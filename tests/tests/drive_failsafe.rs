@@ -73,8 +73,11 @@ fn kill_target_mid_run(mode: &str, run_args: &[&str], run_for: Duration, after: 
         &[
             "--mode",
             mode,
+            // SCHED_FIFO where the host allows it (else a note): a loaded host (two CPU hogs)
+            // starved both processes for 10 ms and more at priority 0, and target-rt stopped
+            // on lost feedback before the kill, with the base binaries as well.
             "--rt-priority",
-            "0",
+            "50",
             "--http",
             "off",
             "--idle-exit-s",
@@ -85,17 +88,18 @@ fn kill_target_mid_run(mode: &str, run_args: &[&str], run_for: Duration, after: 
     );
     std::thread::sleep(Duration::from_millis(300));
     let mut target = Command::new(bin("target-rt"))
-        .args(["--bus", &bus, "--mode", mode, "--rt-priority", "0"])
+        .args(["--bus", &bus, "--mode", mode, "--rt-priority", "50"])
         .args(["--http", "off"])
         .args(run_args)
         .stdout(Stdio::null())
-        .stderr(Stdio::null())
+        .stderr(std::fs::File::create(dir.join("target.stderr")).expect("target.stderr"))
         .spawn()
         .expect("starting target-rt");
     std::thread::sleep(run_for);
     assert!(
         target.try_wait().unwrap().is_none(),
-        "target-rt ended before the kill"
+        "target-rt ended before the kill: {}",
+        std::fs::read_to_string(dir.join("target.stderr")).unwrap_or_default()
     );
     target.kill().expect("SIGKILL target-rt");
     let _ = target.wait();
@@ -126,6 +130,10 @@ fn sigkill_of_target_rt_in_realtime_leaves_every_axis_safe() {
             "sync_timeout_periods=40",
             "--set",
             "rpdo_deadline_periods=40",
+            "--set",
+            "feedback_loss_cycles=30",
+            "--set",
+            "max_feedback_loss_rate=0.5",
         ],
         Duration::from_millis(2500),
         Duration::from_millis(700),
