@@ -42,6 +42,8 @@ struct Run {
     t: f64,
     k: u8,
     sent: usize,
+    /// EMCYs held in Stopped and sent on leaving it, on 0x1014's moved id.
+    held_emcys: usize,
 }
 
 impl Run {
@@ -151,6 +153,31 @@ fn scenario(run: &mut Run) {
     for _ in 0..50 {
         run.cycle(0x00, 0);
     }
+    // Issue 24 paths: 0x1014 moved, NMT stop of an enabled drive (EMCY held in Stopped,
+    // servo ticks with actual values and supervision), NMT pre-operational (held EMCY sent).
+    for node in [1u8, 2] {
+        run.frame(&sdo_w(node, 0x1014, 0, 0x8000_0090 + u32::from(node), 4));
+        run.frame(&sdo_w(node, 0x1014, 0, 0x0000_0090 + u32::from(node), 4));
+        run.frame(&sdo_w(node, 0x6007, 0, 1, 2));
+    }
+    for cw in [0x06, 0x07, 0x0F] {
+        run.cycle(cw, 0);
+    }
+    for _ in 0..30 {
+        run.cycle(0x0F, 0);
+    }
+    run.frame(&f(0x000, &[0x02, 0]));
+    for _ in 0..50 {
+        run.out.clear();
+        run.emu.servo_tick(1e-3, &mut run.out);
+        run.sent += run.out.len();
+    }
+    run.frame(&f(0x000, &[0x80, 0]));
+    run.held_emcys += run.out.iter().filter(|f| f.id() == 0x091).count();
+    run.frame(&f(0x000, &[0x01, 0]));
+    for _ in 0..5 {
+        run.cycle(0x80, 0);
+    }
     // NMT reset node: the whole dictionary back to power-on values, in place.
     run.frame(&f(0x000, &[0x81, 0]));
     run.frame(&f(0x000, &[0x01, 0]));
@@ -169,6 +196,7 @@ fn the_emulator_cycle_path_does_not_allocate() {
         t: 0.0,
         k: 0,
         sent: 0,
+        held_emcys: 0,
     };
     // Warm-up pass: anything lazily sized on first use is sized now.
     scenario(&mut run);
@@ -185,6 +213,7 @@ fn the_emulator_cycle_path_does_not_allocate() {
     assert!(run.emu.stats().syncs > 1000);
     assert_eq!(run.emu.stats().master_timeouts, 2);
     assert!(run.emu.stats().servo_ticks >= 400);
+    assert_eq!(run.held_emcys, 2, "both passes sent node 1's held EMCY");
 }
 
 #[test]
@@ -209,6 +238,7 @@ fn the_cycle_path_with_faults_in_force_does_not_allocate() {
         t: 0.0,
         k: 0,
         sent: 0,
+        held_emcys: 0,
     };
     scenario(&mut run);
     let warm = run.emu.stats();
