@@ -1043,6 +1043,20 @@ impl DriveNode {
         self.refresh_status();
     }
 
+    /// The master supervision alone (heartbeat consumer, SYNC timeout, RPDO deadlines) at
+    /// `now_us`, with the 0x6007 reaction to a loss it detects: what the emulator runs at the
+    /// start of every servo tick, in plant time. RT-safe.
+    pub fn supervise(&mut self, now_us: u64, out: &mut Outbox) {
+        for _ in 0..16 {
+            let ev = self.core.supervise_at(now_us, out);
+            if ev == NodeEvent::None {
+                break;
+            }
+            self.on_event(ev, out);
+        }
+        self.refresh_status();
+    }
+
     /// The master is lost (a heartbeat, SYNC or RPDO deadline missed, or the emulator's
     /// wall-clock timeout in lockstep): sends the EMCY of the loss (error register bit 4,
     /// communication) and applies 0x6007: 0 nothing (statusword warning), 1 fault (Fault

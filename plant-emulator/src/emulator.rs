@@ -13,7 +13,7 @@ use rig_physics::{RopeLoad, Schedule};
 
 use crate::drive::{DriveNode, DriveParams};
 use crate::faults::{FaultEngine, FaultScenario};
-use crate::node::CommLoss;
+use crate::node::{CommLoss, NodeEvent};
 use crate::params::{LoadMode, PlantParams, LOAD_AXES};
 use crate::sensor::SensorNode;
 
@@ -456,10 +456,11 @@ impl Emulator {
     /// the currents in force, samples the instruments and runs every drive's servo update.
     /// Returns the truth after the tick (its `sync_index` is the last SYNC's). RT-safe.
     ///
-    /// The drives' supervision (SYNC timeout, heartbeat consumer, RPDO deadline) and their
-    /// time-driven services run first, at the plant time this tick reaches: a tick replayed
-    /// after the plant process itself stalled sees the master as silent as it was, and the
-    /// drive reacts in the tick its deadline falls in, not when the host let the plant run.
+    /// The drives' supervision (SYNC timeout, heartbeat consumer, RPDO deadline) runs first,
+    /// at the plant time this tick reaches: a tick replayed after the plant process itself
+    /// stalled sees the master as silent as it was, and the drive reacts in the tick its
+    /// deadline falls in, not when the host let the plant run. Heartbeats and event-driven
+    /// TPDOs stay with [`Self::poll`] (the loop's clock).
     pub fn servo_tick(&mut self, dt_s: f64, out: &mut Outbox) -> &SyncTruth {
         self.stats.servo_ticks += 1;
         let t = self.plant.get().time();
@@ -470,10 +471,15 @@ impl Emulator {
             let dt = if dt_s.is_finite() { dt_s.max(0.0) } else { 0.0 };
             let now_us = ((t + dt).max(0.0) * 1e6) as u64;
             for d in self.drives.iter_mut() {
-                d.poll(now_us, &mut self.scratch);
+                d.supervise(now_us, &mut self.scratch);
             }
             if let Some(s) = self.sensor.as_mut() {
-                s.core.poll(now_us, &mut self.scratch);
+                // Bounded: the node's event queue holds 16.
+                for _ in 0..16 {
+                    if s.core.supervise_at(now_us, &mut self.scratch) == NodeEvent::None {
+                        break;
+                    }
+                }
             }
         }
         self.step(dt_s, false);

@@ -981,6 +981,16 @@ impl NodeCore {
         }
     }
 
+    /// Only the supervision of [`NodeCore::poll`] (heartbeat consumer, SYNC timeout, RPDO
+    /// deadlines) at `now_us`, for the plant's servo ticks: they run it in plant time, also
+    /// when replayed after the plant's own stall, while heartbeats and event-driven TPDOs stay
+    /// on the loop's clock (their timing is the bus's). Returns at most one event, as `poll`.
+    /// RT-safe.
+    pub fn supervise_at(&mut self, now_us: u64, out: &mut Outbox) -> NodeEvent {
+        self.supervise(now_us, out);
+        self.events.pop().unwrap_or(NodeEvent::None)
+    }
+
     /// Time-driven services at `now_us`: heartbeat producer, SDO server timeout, event-driven
     /// TPDOs, heartbeat consumer / SYNC / RPDO deadline supervision. Returns at most one
     /// event (a [`NodeEvent::CommunicationLost`]); further ones stay latched for the next
