@@ -492,6 +492,8 @@ pub struct RigApp {
     /// Late-wake gaps seen.
     timing_gaps: u64,
     controller: Box<dyn Controller>,
+    /// Parameter changes at exact cycles (`--param-schedule`).
+    schedule: crate::schedule::ParamSchedule,
     /// The controller's per-cycle input and output (preallocated, one per axis).
     inputs: [AxisInput; MAX_AXES],
     commands: [AxisCommand; MAX_AXES],
@@ -620,6 +622,7 @@ impl RigApp {
             late_wake: false,
             timing_gaps: 0,
             controller,
+            schedule: Default::default(),
             inputs: [AxisInput::default(); MAX_AXES],
             commands: [AxisCommand::default(); MAX_AXES],
             controller_running: false,
@@ -663,6 +666,7 @@ impl RigApp {
             late_wake: self.late_wake,
             timing_gaps: self.timing_gaps,
             controller: self.controller.try_clone()?,
+            schedule: Default::default(),
             inputs: self.inputs,
             commands: self.commands,
             controller_running: self.controller_running,
@@ -798,8 +802,19 @@ impl RigApp {
         Ok(())
     }
 
+    /// Sets the parameter changes at exact cycles ([`crate::schedule`]). Call before the cycle.
+    pub fn set_schedule(&mut self, schedule: crate::schedule::ParamSchedule) {
+        self.schedule = schedule;
+    }
+
     // At the cycle boundary: swap in a pending snapshot and apply it. RT-safe.
     fn apply_pending(&mut self, cycle: u64, t_s: f64) {
+        // Out of `self` while `apply_params` borrows it; an empty schedule does not allocate.
+        let mut schedule = std::mem::take(&mut self.schedule);
+        if let Some(p) = schedule.due(cycle) {
+            let _ = self.apply_params(p);
+        }
+        self.schedule = schedule;
         // Out of `io` while `apply_params` borrows all of `self`; put back below.
         let Some(mut link) = self.io.params.take() else {
             return;

@@ -84,6 +84,7 @@ pub mod reference;
 pub mod report;
 
 pub mod runner;
+pub mod schedule;
 pub mod signals;
 
 use std::path::PathBuf;
@@ -133,6 +134,8 @@ pub struct RunOptions {
     pub controller_fmu: Option<ControllerFmuOptions>,
     /// Node ids, bring-up timeouts, drive profile (the CANopen setup of the bench).
     pub canopen: CanOpenSetup,
+    /// Parameter changes at exact cycles (`--param-schedule`, JSON text; [`schedule`]).
+    pub param_schedule: Option<String>,
 }
 
 /// The controller FMU and its mapping file.
@@ -253,6 +256,7 @@ impl RunOptions {
             params: AppParams::default(),
             controller_fmu: None,
             canopen: CanOpenSetup::default(),
+            param_schedule: None,
         }
     }
 }
@@ -336,6 +340,10 @@ fn run_with_stop<S: runner::StopFlag + Send + Sync + 'static>(
         },
     )
     .context("building the application (estimators, initial parameters)")?;
+    let mut app = app;
+    if let Some(text) = &opts.param_schedule {
+        app.set_schedule(schedule::ParamSchedule::parse(text, app.params())?);
+    }
     let feedback_loss_cycles = app.params().feedback_loss_cycles;
     let safety = app.params().safety;
     let master_cfg = master_config(&opts, feedback_loss_cycles, &safety);

@@ -83,6 +83,10 @@ struct Cli {
     bitrate: u32,
     #[command(flatten)]
     canopen: CanOpenArgs,
+    /// Online parameter changes at exact cycles (JSON: {"entries": [{"cycle": N or "t_s": S,
+    /// "set": {NAME: VALUE}}]}; see target-rt/src/schedule.rs), validated at start.
+    #[arg(long, value_name = "FILE.json")]
+    param_schedule: Option<PathBuf>,
 }
 
 /// The CANopen setup of the bench (docs/canopen.md, "Bringing up a real drive").
@@ -196,6 +200,97 @@ enum Command {
     /// Print the force estimate against the emulated sensor and the truth over every load
     /// plateau of a finished run (any load spec; plateaus are found in the truth).
     Summarize(SummarizeArgs),
+    /// Run bench test files (TOML, docs/testing.md): each test a lockstep (or realtime)
+    /// process pair on a private bus, assessed against the plant's truth; JUnit XML, an HTML
+    /// report, per-test records. Exit 0 only when every test passes.
+    Test(TestArgs),
+}
+
+#[derive(clap::Args, Debug)]
+struct TestArgs {
+    /// Test files (TOML).
+    #[arg(required_unless_present = "schema")]
+    files: Vec<PathBuf>,
+    /// Tests run at the same time (each a process pair).
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..=64))]
+    jobs: u64,
+    /// Run only this test (0-based over the filtered list): one task of a cluster job array.
+    #[arg(long)]
+    index: Option<usize>,
+    /// Print the number of tests (after --filter) and exit.
+    #[arg(long)]
+    count: bool,
+    /// Only tests whose FILE-STEM/NAME contains this (`*` matches anything).
+    #[arg(long)]
+    filter: Option<String>,
+    /// Override a target-rt parameter in every test, NAME=VALUE (repeatable).
+    #[arg(long = "set", value_name = "NAME=VALUE")]
+    set: Vec<String>,
+    /// Run every test against this controller FMU.
+    #[arg(long, value_name = "FILE.fmu")]
+    controller_fmu: Option<PathBuf>,
+    /// Its mapping (JSON).
+    #[arg(long, value_name = "MAP.json", requires = "controller_fmu")]
+    controller_mapping: Option<PathBuf>,
+    /// Write JUnit XML here.
+    #[arg(long, value_name = "FILE")]
+    junit: Option<PathBuf>,
+    /// Per-test capture, truth, run report and result.json, and report.html.
+    #[arg(long, default_value = "bench-report", value_name = "DIR")]
+    report_dir: PathBuf,
+    /// plant-emulator binary [default: next to target-rt].
+    #[arg(long)]
+    plant_bin: Option<PathBuf>,
+    /// Print the JSON Schema of the test file format and exit.
+    #[arg(long)]
+    schema: bool,
+}
+
+fn bench_test(a: TestArgs) -> Result<i32> {
+    if a.schema {
+        println!("{}", rig_bench::spec::json_schema());
+        return Ok(0);
+    }
+    let opts = target_rt::experiment::bench::BenchOptions {
+        files: a.files,
+        jobs: a.jobs as usize,
+        index: a.index,
+        filter: a.filter,
+        set: parse_set(&a.set)?,
+        controller_fmu: a.controller_fmu,
+        controller_mapping: a.controller_mapping,
+        junit: a.junit,
+        report_dir: a.report_dir,
+        plant_bin: a.plant_bin,
+        progress: target_rt::experiment::progress::enabled(),
+    };
+    if a.count {
+        println!("{}", target_rt::experiment::bench::load(&opts)?.len());
+        return Ok(0);
+    }
+    let out = target_rt::experiment::bench::run(&opts)?;
+    for (r, t) in out.results.iter().zip(&out.times) {
+        let why = match (&r.error, &r.first_violation) {
+            (Some(e), _) => format!(": {e}"),
+            (None, Some((n, v))) => format!(": {n}: {v}"),
+            _ => String::new(),
+        };
+        println!(
+            "{:5} {} ({t:.1} s){why}",
+            r.verdict.to_string().to_uppercase(),
+            r.name
+        );
+    }
+    let n = |v: rig_bench::Verdict| out.results.iter().filter(|r| r.verdict == v).count();
+    println!(
+        "{} tests: {} passed, {} failed, {} errors; report {}",
+        out.results.len(),
+        n(rig_bench::Verdict::Pass),
+        n(rig_bench::Verdict::Fail),
+        n(rig_bench::Verdict::Error),
+        opts.report_dir.display()
+    );
+    Ok(if out.all_pass() { 0 } else { 1 })
 }
 
 #[derive(clap::Args, Debug)]
@@ -555,6 +650,7 @@ fn real_main() -> Result<i32> {
     rig_rt::logging::init();
     match cli.command {
         Some(Command::Experiment(a)) => return experiment(*a).map(|()| 0),
+        Some(Command::Test(a)) => return bench_test(a),
         Some(Command::Summarize(a)) => {
             let rows = target_rt::experiment::summary::summarize_files(
                 &a.capture,
@@ -657,6 +753,13 @@ fn real_main() -> Result<i32> {
                 mapping: cli.controller_mapping.clone(),
             }),
         canopen,
+        param_schedule: match &cli.param_schedule {
+            Some(p) => Some(
+                std::fs::read_to_string(p)
+                    .with_context(|| format!("reading the parameter schedule {}", p.display()))?,
+            ),
+            None => None,
+        },
     };
     // Checked before the run: a cycle whose frames do not fit the period cannot keep it.
     let c = &opts.canopen;

@@ -537,33 +537,34 @@ fn assess_inner(a: &Assessment, data: &RunData) -> Result<Outcome, String> {
             }
             let mut v = doc;
             for part in path.split('.') {
-                v =
-                    match v {
-                        serde_json::Value::Object(m) => match m.get(part) {
+                v = match v {
+                    serde_json::Value::Object(m) => match m.get(part) {
+                        Some(x) => x,
+                        None => {
+                            let keys: Vec<&str> = m.keys().map(String::as_str).collect();
+                            return Err(format!(
+                                "field `{field}`: no `{part}`; known there: {}",
+                                keys.join(", ")
+                            ));
+                        }
+                    },
+                    serde_json::Value::Array(arr) => {
+                        match part.parse::<usize>().ok().and_then(|i| arr.get(i)) {
                             Some(x) => x,
                             None => {
-                                let keys: Vec<&str> = m.keys().map(String::as_str).collect();
                                 return Err(format!(
-                                    "field `{field}`: no `{part}`; known there: {}",
-                                    keys.join(", ")
-                                ));
-                            }
-                        },
-                        serde_json::Value::Array(arr) => {
-                            match part.parse::<usize>().ok().and_then(|i| arr.get(i)) {
-                                Some(x) => x,
-                                None => return Err(format!(
                                     "field `{field}`: `{part}` is not an index of an array of {}",
                                     arr.len()
-                                )),
+                                ))
                             }
                         }
-                        _ => {
-                            return Err(format!(
-                                "field `{field}`: `{part}` of a value that has no fields"
-                            ))
-                        }
-                    };
+                    }
+                    _ => {
+                        return Err(format!(
+                            "field `{field}`: `{part}` of a value that has no fields"
+                        ))
+                    }
+                };
             }
             let shown = v.to_string();
             if let Some(want) = &a.equals {

@@ -164,10 +164,23 @@ pub struct Step {
     pub stop_ms: Option<u64>,
     /// SIGKILL this process.
     pub kill: Option<Process>,
+    /// Send a frame from a third node on the test's bus (a foreign master, an intruder).
+    pub inject: Option<Frame>,
     /// A condition on the recorded signals: its event is the first time it holds.
     pub wait: Option<String>,
     /// With `wait`: the longest wait (s after the previous step or the start); the test fails if it passes.
     pub timeout_s: Option<f64>,
+}
+
+/// A CAN frame to inject.
+#[derive(Debug, Clone, PartialEq, Eq, Deserialize, Serialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct Frame {
+    /// The COB-ID (11 bit; TOML takes `0x080`).
+    pub id: u16,
+    /// Up to 8 data bytes.
+    #[serde(default)]
+    pub data: Vec<u8>,
 }
 
 /// What an assessment checks.
@@ -428,6 +441,7 @@ fn check(p: &ParsedSuite) -> Result<(), SpecError> {
                 s.fault.is_some(),
                 s.signal.is_some(),
                 s.kill.is_some(),
+                s.inject.is_some(),
                 s.wait.is_some(),
             ]
             .iter()
@@ -435,7 +449,7 @@ fn check(p: &ParsedSuite) -> Result<(), SpecError> {
             .count();
             if actions != 1 {
                 return Err(at(
-                    "exactly one of `set`, `fault`, `signal`, `kill`, `wait` per step",
+                    "exactly one of `set`, `fault`, `signal`, `kill`, `inject`, `wait` per step",
                 ));
             }
             match (s.at, &s.wait) {
@@ -453,6 +467,13 @@ fn check(p: &ParsedSuite) -> Result<(), SpecError> {
             }
             if s.signal == Some(Signal::Stop) && s.stop_ms.is_none() {
                 return Err(at("field `stop_ms` is required with SIGSTOP"));
+            }
+            if let Some(f) = &s.inject {
+                if f.id > 0x7FF || f.data.len() > 8 {
+                    return Err(at(
+                        "field `inject`: an 11-bit `id` and at most 8 `data` bytes",
+                    ));
+                }
             }
             if s.duration.is_some() && s.fault.is_none() {
                 return Err(at("field `duration` belongs to a `fault` step"));

@@ -182,6 +182,11 @@ impl PlantProcess {
         })
     }
 
+    /// Its process id.
+    pub fn pid(&self) -> u32 {
+        self.child.id()
+    }
+
     /// The log file of its stderr.
     pub fn log(&self) -> &Path {
         &self.log

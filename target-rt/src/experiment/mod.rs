@@ -14,6 +14,7 @@
 //! lockstep process pair per point.
 
 mod analysis;
+pub mod bench;
 pub mod data;
 pub mod launch;
 pub mod metrics;

@@ -119,6 +119,7 @@ pub(super) fn two_process_run(
             params,
             controller_fmu: None,
             canopen: Default::default(),
+            param_schedule: None,
         },
         Arc::new(AtomicBool::new(false)),
         telemetry,
