@@ -762,9 +762,13 @@ fn execute(
             if let Some(ev) = data.truth.col("truth.sync_event") {
                 let time = &data.truth.time;
                 // The send came after /status showed t_obs: the silence starts at or after it.
-                if let Some(k) = (1..ev.len())
-                    .find(|&k| ev[k] == 0.0 && ev[k - 1] == 1.0 && time[k - 1] >= t_obs - period_s)
-                {
+                // Within 0.5 s of cycle time of the send; else no silence was seen.
+                if let Some(k) = (1..ev.len()).find(|&k| {
+                    ev[k] == 0.0
+                        && ev[k - 1] == 1.0
+                        && time[k - 1] >= t_obs - period_s
+                        && time[k - 1] <= t_obs + 0.5
+                }) {
                     t_ev = time[k - 1];
                 }
             }
