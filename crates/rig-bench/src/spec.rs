@@ -55,6 +55,10 @@ pub struct TestSpec {
     /// The cycle period (us).
     #[serde(default = "period")]
     pub period_us: u64,
+    /// SCHED_FIFO priority of target-rt's cycle thread (the plant's bus loop gets 10 less);
+    /// 0 = none. Needs root or CAP_SYS_NICE; refused, the processes run without it.
+    #[serde(default)]
+    pub rt_priority: u8,
     /// The plant's setup.
     #[serde(default)]
     pub plant: PlantSetup,
@@ -422,6 +426,9 @@ fn check(p: &ParsedSuite) -> Result<(), SpecError> {
                     "field `duration_s`: 0 < s <= 3600; `cycles` > 0".into(),
                 ))
             }
+        }
+        if t.rt_priority > 99 {
+            return Err(at(l.test, "field `rt_priority`: 0..=99".into()));
         }
         if !(100..=100_000).contains(&t.period_us) {
             return Err(at(l.test, "field `period_us`: 100..=100000".into()));

@@ -242,29 +242,33 @@ pub fn run(opts: &BenchOptions) -> Result<SuiteOutcome> {
     let bar = opts
         .progress
         .then(|| super::progress::points_bar(selected.len() as u64, "test"));
-    let next = AtomicUsize::new(0);
     let slots: Mutex<Vec<Option<(TestResult, f64)>>> = Mutex::new(vec![None; selected.len()]);
-    let jobs = opts.jobs.clamp(1, 64).min(selected.len());
-    std::thread::scope(|s| {
-        for _ in 0..jobs {
-            s.spawn(|| loop {
-                let k = next.fetch_add(1, Ordering::SeqCst);
-                let Some((i, case)) = selected.get(k) else {
-                    break;
-                };
-                let started = Instant::now();
-                let r = run_case(opts, &plant_bin, &exe, *i, case);
-                let wall = started.elapsed().as_secs_f64();
-                if let Some(b) = &bar {
-                    b.inc(1);
-                    b.set_message(format!("{} {}", r.verdict, r.name));
-                }
-                if let Ok(mut v) = slots.lock() {
-                    v[k] = Some((r, wall));
-                }
-            });
-        }
-    });
+    // Lockstep tests `jobs` at a time; then each realtime test alone (its timing is the test).
+    let (lockstep, realtime): (Vec<usize>, Vec<usize>) =
+        (0..selected.len()).partition(|&k| selected[k].1.spec.mode == Mode::Lockstep);
+    for (order, jobs) in [(lockstep, opts.jobs.clamp(1, 64)), (realtime, 1)] {
+        let next = AtomicUsize::new(0);
+        std::thread::scope(|s| {
+            for _ in 0..jobs.min(order.len()) {
+                s.spawn(|| loop {
+                    let Some(&k) = order.get(next.fetch_add(1, Ordering::SeqCst)) else {
+                        break;
+                    };
+                    let (i, case) = &selected[k];
+                    let started = Instant::now();
+                    let r = run_case(opts, &plant_bin, &exe, *i, case);
+                    let wall = started.elapsed().as_secs_f64();
+                    if let Some(b) = &bar {
+                        b.inc(1);
+                        b.set_message(format!("{} {}", r.verdict, r.name));
+                    }
+                    if let Ok(mut v) = slots.lock() {
+                        v[k] = Some((r, wall));
+                    }
+                });
+            }
+        });
+    }
     if let Some(b) = bar {
         b.finish_and_clear();
     }
@@ -313,6 +317,61 @@ pub fn run(opts: &BenchOptions) -> Result<SuiteOutcome> {
     std::fs::write(opts.report_dir.join(&name), html)
         .with_context(|| format!("writing {}", opts.report_dir.join(&name).display()))?;
     Ok(SuiteOutcome { results, times })
+}
+
+/// How long after the last SYNC the truth record of a test with signal, kill or inject steps
+/// goes on (the drives' reaction to a silent master), in plant time.
+pub const TRUTH_TAIL_S: f64 = 1.0;
+
+/// The truth up to `tail_s` after its last SYNC row. After the master's end the plant writes
+/// rows on its own clock until its idle exit, as many and as timed as the wall clock makes
+/// them: cut at the last SYNC (`tail_s` = 0) the record is the same for the same run.
+pub fn trim_truth(text: &str, tail_s: f64) -> String {
+    let mut lines = text.lines();
+    let Some(header) = lines.next() else {
+        return String::new();
+    };
+    let cols: Vec<&str> = header.split(',').collect();
+    let (Some(ti), Some(ei)) = (
+        cols.iter().position(|c| *c == "t_s"),
+        cols.iter().position(|c| *c == "sync_event"),
+    ) else {
+        return text.to_string();
+    };
+    let rows: Vec<&str> = lines.collect();
+    let cell = |l: &str, i: usize| l.split(',').nth(i).and_then(|v| v.parse::<f64>().ok());
+    let last_sync = rows
+        .iter()
+        .filter(|l| cell(l, ei) == Some(1.0))
+        .filter_map(|l| cell(l, ti))
+        .fold(f64::NEG_INFINITY, f64::max);
+    let mut out = String::with_capacity(text.len());
+    out.push_str(header);
+    out.push('\n');
+    for l in rows {
+        if cell(l, ti).is_some_and(|t| t <= last_sync + tail_s + 1e-9) {
+            out.push_str(l);
+            out.push('\n');
+        }
+    }
+    out
+}
+
+/// A command's arguments for the report, without what differs between runs of the same
+/// test (the private bus port, the record's folder).
+fn shown_args(cmd: &Command, bus: &str, dir: &Path) -> String {
+    let d = format!("{}/", dir.display());
+    cmd.get_args()
+        .map(|a| {
+            let a = a.to_string_lossy();
+            if a == bus {
+                "<private bus>".to_string()
+            } else {
+                a.replace(&d, "")
+            }
+        })
+        .collect::<Vec<_>>()
+        .join(" ")
 }
 
 /// A loopback port nobody listens on now.
@@ -487,9 +546,11 @@ fn execute(
     // The plant.
     let truth = dir.join("truth.csv");
     let mut pcmd = Command::new(plant_bin);
+    let prio = i32::from(t.rt_priority);
     pcmd.arg("--bus")
         .arg(&bus)
-        .args(["--mode", mode, "--rt-priority", "0"])
+        .args(["--mode", mode, "--rt-priority"])
+        .arg(if prio > 0 { (prio - 10).max(1) } else { 0 }.to_string())
         .arg("--idle-exit-s")
         .arg(if t.mode == Mode::Lockstep { "2" } else { "3" })
         .arg("--period-us")
@@ -534,10 +595,7 @@ fn execute(
         pcmd.arg("--faults").arg(&path);
     }
     pcmd.args(&p.args);
-    setup.push((
-        "plant-emulator".into(),
-        format!("{:?}", pcmd.get_args().collect::<Vec<_>>()),
-    ));
+    setup.push(("plant-emulator".into(), shown_args(&pcmd, &bus, dir)));
     let mut plant = PlantProcess::spawn(pcmd, &dir.join("plant.log"))?;
     if let Err(e) = plant.wait_ready(READY_TIMEOUT) {
         bail!("the plant did not start: {e}: {}", tail(plant.log(), 5));
@@ -570,7 +628,8 @@ fn execute(
     let mut cmd = Command::new(exe);
     cmd.arg("--bus")
         .arg(&bus)
-        .args(["--mode", mode, "--rt-priority", "0"])
+        .args(["--mode", mode, "--rt-priority"])
+        .arg(prio.to_string())
         .arg("--cycles")
         .arg(cycles.to_string())
         .arg("--period-us")
@@ -631,10 +690,7 @@ fn execute(
         cmd.arg("--param-schedule").arg(&path);
     }
     cmd.args(&c.args);
-    setup.push((
-        "target-rt".into(),
-        format!("{:?}", cmd.get_args().collect::<Vec<_>>()),
-    ));
+    setup.push(("target-rt".into(), shown_args(&cmd, &bus, dir)));
     setup.push(("seed".into(), t.seed.to_string()));
     setup.push(("mode".into(), mode.into()));
     setup.push(("cycles".into(), cycles.to_string()));
@@ -724,7 +780,13 @@ fn execute(
         .and_then(|s| serde_json::from_str(&s).ok())
         .unwrap_or(serde_json::Value::Null);
     let cap_text = std::fs::read_to_string(&capture).unwrap_or_default();
-    let truth_text = std::fs::read_to_string(&truth).unwrap_or_default();
+    // Without live steps the record ends at the last SYNC: the same seed and files give the
+    // same bytes. With them (not reproducible to the cycle anyway) the drives' reaction to a
+    // silent master is kept.
+    let tail_s = if live.is_empty() { 0.0 } else { TRUTH_TAIL_S };
+    let truth_text = trim_truth(&std::fs::read_to_string(&truth).unwrap_or_default(), tail_s);
+    // The record: the same seed and files give the same bytes (see `trim_truth`).
+    std::fs::write(&truth, &truth_text)?;
     let mut data = RunData::load(
         period_s,
         &cap_text,
@@ -821,6 +883,20 @@ fn execute(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_truth_record_ends_a_second_after_the_last_sync() {
+        let t = "sync,t_s,sync_event\n1,0.001,1\n2,0.002,1\n2,0.5,0\n2,1.002,0\n2,1.003,0\n";
+        assert_eq!(
+            trim_truth(t, 1.0),
+            "sync,t_s,sync_event\n1,0.001,1\n2,0.002,1\n2,0.5,0\n2,1.002,0\n"
+        );
+        assert_eq!(
+            trim_truth(t, 0.0),
+            "sync,t_s,sync_event\n1,0.001,1\n2,0.002,1\n"
+        );
+        assert_eq!(trim_truth("", 0.0), "");
+    }
 
     #[test]
     fn filters() {

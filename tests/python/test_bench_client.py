@@ -1,0 +1,149 @@
+"""The bench's Python client (python/rig_bench) against real process pairs, and
+`target-rt test` driven from pytest: JUnit read back with xml.etree, overrides that fail the
+right tests, determinism of the records, refusal of malformed files.
+
+Needs the binaries (cargo build -p plant-emulator -p target-rt; PLANT_BIN / TARGET_BIN or
+CARGO_TARGET_DIR) and numpy. The processes pin their UDP bus to loopback.
+"""
+
+import json
+import pathlib
+import signal
+import subprocess
+import sys
+import xml.etree.ElementTree as ET
+
+import numpy as np
+import pytest
+
+REPO = pathlib.Path(__file__).resolve().parents[2]
+try:
+    import rig_bench
+except ImportError:  # not pip-installed: the checkout's copy
+    sys.path.insert(0, str(REPO / "python"))
+    import rig_bench
+
+from rig_bench import HttpError, Rig
+from rig_bench.pytest_plugin import rig  # noqa: F401  (the fixture, also without the entry point)
+
+SUITE = REPO / "examples" / "bench-tests"
+
+
+def test_read_and_write_parameters_name_their_cycle(rig):
+    before = rig.target.read("kp_pos")
+    assert before == 12.0
+    res = rig.target.write(kp_pos=20.0)
+    assert res.changed == ["kp_pos"]
+    assert res.version == 1
+    assert isinstance(res.applied_cycle, int) and res.applied_cycle > 0
+    assert rig.target.read("kp_pos") == 20.0
+    with pytest.raises(KeyError, match="known: .*kv"):
+        rig.target.read("kp_poz")
+    with pytest.raises(HttpError) as e:
+        rig.target.write(kp_pos=1e9)
+    assert e.value.status == 422
+
+
+def test_capture_as_numpy_arrays_tracks_the_reference(rig):
+    cap = rig.target.capture(["x.theta", "x.theta_ref"], length=500, decimation=2)
+    assert cap["x.theta"].shape == (500,)
+    assert np.all(np.diff(cap.cycle) == 2)
+    err = np.abs(cap["x.theta"] - cap["x.theta_ref"])
+    assert err.max() < 0.01, err.max()
+    assert np.ptp(cap["x.theta_ref"]) > 0.0
+
+
+def test_wait_until_a_live_condition(rig):
+    s = rig.target.wait_until(lambda v: v["x.theta"] > 0.05, ["x.theta"], timeout=30)
+    assert s["x.theta"] > 0.05 and s["cycle"] > 0
+
+
+def test_status_and_drive_states(rig):
+    st = rig.target.status()
+    assert st["phase"] == "run"
+    drives = rig.target.drives()
+    assert [d["node"] for d in drives] == [1, 2]
+    assert rig.plant.status()["process"] == "plant-emulator"
+
+
+def test_an_injected_drive_fault_stops_the_run_and_the_truth_shows_it_safe(rig):
+    rig.plant.inject_drive_fault(1, 0x2310)
+    out = rig.wait(timeout=30)
+    assert out["exit_code"] == 1
+    assert out["report"]["stop_reason"]["kind"] == "drive_fault"
+    rig.stop()
+    truth = np.genfromtxt(rig.truth_path, delimiter=",", names=True)
+    x, y = truth["xstatusword"].astype(int), truth["ystatusword"].astype(int)
+    assert (x[-1] & 0x4F) == 0x08, hex(x[-1])  # the faulted drive: FAULT
+    assert (y[-1] & 0x4F) == 0x40, hex(y[-1])  # the other: SWITCH ON DISABLED
+
+
+@pytest.mark.rig(target_set={"ref_amplitude": 0.1})
+def test_sigterm_is_a_controlled_stop(rig):
+    assert rig.target.read("ref_amplitude") == 0.1
+    rig.signal_target(signal.SIGTERM)
+    out = rig.wait(timeout=30)
+    assert out["exit_code"] == 143
+    assert out["report"]["stop_reason"]["kind"] == "signal"
+
+
+def _bench(args, tmp):
+    target = rig_bench.find_binary("target-rt")
+    plant = rig_bench.find_binary("plant-emulator")
+    return subprocess.run([str(target), "test", *args, "--plant-bin", str(plant)],
+                          capture_output=True, text=True, cwd=tmp, timeout=600)
+
+
+def test_bench_suite_junit_reads_back(tmp_path):
+    r = _bench([str(SUITE / "params.toml"), "--jobs", "2", "--junit", "j.xml", "--report-dir", "r"], tmp_path)
+    assert r.returncode == 0, r.stdout + r.stderr
+    root = ET.parse(tmp_path / "j.xml").getroot()
+    assert root.tag == "testsuites"
+    cases = root.findall("./testsuite/testcase")
+    assert len(cases) == 3
+    assert int(root.get("tests")) == 3 and int(root.get("failures")) == 0 and int(root.get("errors")) == 0
+    for c in cases:
+        assert c.get("classname") == "params" and float(c.get("time")) >= 0
+        assert c.find("failure") is None and c.find("error") is None
+    html = (tmp_path / "r" / "report.html").read_text()
+    assert "<script" not in html and "<svg" in html
+    res = json.loads((tmp_path / "r" / "params" / "gain_change_mid_run" / "result.json").read_text())
+    assert res["verdict"] == "pass"
+
+
+def test_an_override_fails_the_right_tests_naming_the_first_violation(tmp_path):
+    r = _bench([str(SUITE / "params.toml"), "--set", "kp_pos=0", "--junit", "j.xml", "--report-dir", "r"], tmp_path)
+    assert r.returncode == 1, r.stdout + r.stderr
+    root = ET.parse(tmp_path / "j.xml").getroot()
+    verdicts = {c.get("name"): c for c in root.iter("testcase")}
+    # kp_pos = 0: the cascade's position loop is open; the impedance controller does not use it.
+    assert verdicts["reference_change_mid_run"].find("failure") is not None
+    msg = verdicts["reference_change_mid_run"].find("failure").get("message")
+    assert "|x.theta - x.theta_ref|" in msg and "at t = " in msg and "bound <= 0.01" in msg, msg
+    assert verdicts["impedance_tracking"].find("failure") is None
+
+
+def test_same_files_same_seed_identical_records(tmp_path):
+    for d in ("a", "b"):
+        r = _bench([str(SUITE / "params.toml"), "--filter", "reference_change", "--report-dir", d], tmp_path)
+        assert r.returncode == 0, r.stdout + r.stderr
+    for f in ("capture.csv", "truth.csv", "result.json"):
+        a = (tmp_path / "a" / "params" / "reference_change_mid_run" / f).read_bytes()
+        b = (tmp_path / "b" / "params" / "reference_change_mid_run" / f).read_bytes()
+        assert a == b, f
+
+
+def test_a_malformed_file_is_refused_before_anything_runs(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[[test]]\nname = "t"\nduration_s = 1.0\n\n[[test.assess]]\nkind = "bound"\nsignal = "x.thetaa"\nmax = 1\n')
+    r = _bench([str(bad), "--report-dir", "r"], tmp_path)
+    assert r.returncode != 0
+    assert "bad.toml:5:" in r.stderr and "field `signal`" in r.stderr and "unknown signal `x.thetaa`" in r.stderr, r.stderr
+    assert "x.theta_ref" in r.stderr  # the known ones are named
+    assert not (tmp_path / "r").exists()
+    bad.write_text('[[test]]\nname = "t"\nduration_s = 1.0\nseeed = 2\n')
+    r = _bench([str(bad)], tmp_path)
+    assert r.returncode != 0 and "bad.toml:4:" in r.stderr and "seeed" in r.stderr, r.stderr
+    bad.write_text('[[test]]\nname = "t"\nduration_s = 1.0\n[test.controller]\nset = { kp_poz = 1 }\n')
+    r = _bench([str(bad)], tmp_path)
+    assert r.returncode != 0 and "kp_poz" in r.stderr, r.stderr
