@@ -244,6 +244,10 @@ struct TestArgs {
     /// Print the JSON Schema of the test file format and exit.
     #[arg(long)]
     schema: bool,
+    /// Run every test on this bus (e.g. socketcan:vcan0), one at a time [default: a private
+    /// UDP multicast port on loopback per test].
+    #[arg(long)]
+    bus: Option<String>,
 }
 
 fn bench_test(a: TestArgs) -> Result<i32> {
@@ -263,6 +267,7 @@ fn bench_test(a: TestArgs) -> Result<i32> {
         report_dir: a.report_dir,
         plant_bin: a.plant_bin,
         progress: target_rt::experiment::progress::enabled(),
+        bus: a.bus,
     };
     if a.count {
         println!("{}", target_rt::experiment::bench::load(&opts)?.len());

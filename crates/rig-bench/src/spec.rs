@@ -666,3 +666,14 @@ within_ms = 50
         assert!(s.contains("within_ms") && s.contains("duration_s"), "{s}");
     }
 }
+
+#[cfg(test)]
+mod schema_file {
+    /// The committed schema (examples/bench-tests/data/schema.json, for editors) is the one the
+    /// format has: `target-rt test --schema > examples/bench-tests/data/schema.json`.
+    #[test]
+    fn the_committed_schema_is_current() {
+        let committed = include_str!("../../../examples/bench-tests/data/schema.json");
+        assert_eq!(committed.trim_end(), super::json_schema().trim_end());
+    }
+}

@@ -48,6 +48,9 @@ pub struct BenchOptions {
     pub plant_bin: Option<PathBuf>,
     /// Show a progress bar (on a terminal).
     pub progress: bool,
+    /// Run every test on this bus (e.g. `socketcan:vcan0`), one at a time, instead of a
+    /// private UDP port each.
+    pub bus: Option<String>,
 }
 
 /// One test to run.
@@ -246,24 +249,29 @@ pub fn run(opts: &BenchOptions) -> Result<SuiteOutcome> {
     // Lockstep tests `jobs` at a time; then each realtime test alone (its timing is the test).
     let (lockstep, realtime): (Vec<usize>, Vec<usize>) =
         (0..selected.len()).partition(|&k| selected[k].1.spec.mode == Mode::Lockstep);
-    for (order, jobs) in [(lockstep, opts.jobs.clamp(1, 64)), (realtime, 1)] {
+    // One shared bus (--bus): one test at a time.
+    let jobs = if opts.bus.is_some() {
+        1
+    } else {
+        opts.jobs.clamp(1, 64)
+    };
+    for (order, jobs) in [(lockstep, jobs), (realtime, 1)] {
         let next = AtomicUsize::new(0);
         std::thread::scope(|s| {
             for _ in 0..jobs.min(order.len()) {
-                s.spawn(|| loop {
-                    let Some(&k) = order.get(next.fetch_add(1, Ordering::SeqCst)) else {
-                        break;
-                    };
-                    let (i, case) = &selected[k];
-                    let started = Instant::now();
-                    let r = run_case(opts, &plant_bin, &exe, *i, case);
-                    let wall = started.elapsed().as_secs_f64();
-                    if let Some(b) = &bar {
-                        b.inc(1);
-                        b.set_message(format!("{} {}", r.verdict, r.name));
-                    }
-                    if let Ok(mut v) = slots.lock() {
-                        v[k] = Some((r, wall));
+                s.spawn(|| {
+                    while let Some(&k) = order.get(next.fetch_add(1, Ordering::SeqCst)) {
+                        let (i, case) = &selected[k];
+                        let started = Instant::now();
+                        let r = run_case(opts, &plant_bin, &exe, *i, case);
+                        let wall = started.elapsed().as_secs_f64();
+                        if let Some(b) = &bar {
+                            b.inc(1);
+                            b.set_message(format!("{} {}", r.verdict, r.name));
+                        }
+                        if let Ok(mut v) = slots.lock() {
+                            v[k] = Some((r, wall));
+                        }
                     }
                 });
             }
@@ -484,7 +492,10 @@ fn execute(
         Mode::Lockstep => "lockstep",
         Mode::Realtime => "realtime",
     };
-    let bus = format!("udp://239.74.163.2:{}", bus_port(index));
+    let bus = match &opts.bus {
+        Some(b) => b.clone(),
+        None => format!("udp://239.74.163.2:{}", bus_port(index)),
+    };
     // Timed faults: the plant's scenario, at exact SYNCs in lockstep (cycle c sends SYNC c + 1).
     let mut faults = Vec::new();
     let mut schedule = Vec::new();
