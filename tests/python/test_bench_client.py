@@ -147,3 +147,15 @@ def test_a_malformed_file_is_refused_before_anything_runs(tmp_path):
     bad.write_text('[[test]]\nname = "t"\nduration_s = 1.0\n[test.controller]\nset = { kp_poz = 1 }\n')
     r = _bench([str(bad)], tmp_path)
     assert r.returncode != 0 and "kp_poz" in r.stderr, r.stderr
+
+
+def test_a_test_that_cannot_start_is_an_error_not_a_failure(tmp_path):
+    f = tmp_path / "nostart.toml"
+    f.write_text('[[test]]\nname = "nostart"\nduration_s = 1.0\n[test.plant]\nload_x = "bogus"\n'
+                 '[[test.assess]]\nkind = "report"\nfield = "overruns"\nequals = 0\n')
+    r = _bench([str(f), "--junit", "j.xml", "--report-dir", "r"], tmp_path)
+    assert r.returncode == 1
+    case = ET.parse(tmp_path / "j.xml").getroot().find("./testsuite/testcase")
+    assert case.find("failure") is None
+    err = case.find("error")
+    assert err is not None and "the plant did not start" in err.get("message") and "bogus" in err.get("message")
