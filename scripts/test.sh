@@ -66,6 +66,8 @@ python_env() {
         done
         echo "$want" >"$stamp"
     fi
+    # The bench's Python client (python/rig_bench), editable so the checkout's code is tested.
+    "$venv/bin/pip" install -q --no-deps -e python/ >/dev/null || return 1
     ln -sfn "$venv" "$ROOT/.venv"
 }
 
@@ -118,6 +120,23 @@ stage "cargo test" cargo test --workspace "${FEATURES[@]}" -q
 stage "cargo doc" env RUSTDOCFLAGS="-D warnings" cargo doc --workspace --no-deps "${FEATURES[@]}" -q
 stage "machine preparation (background: apt, venv, vcan guest, chromium)" prepare_done
 stage "python peer tests (python-can, canopen, cantools)" python_tests
+bench_suite() {
+    # The example bench tests (issue 26): every test passes, the JUnit file parses, the HTML
+    # report opens in headless Chromium without a script error or an outside request.
+    local out=$CARGO_TARGET_DIR/bench-suite
+    rm -rf "$out"
+    "$TARGET_BIN" test examples/bench-tests/*.toml --jobs 2 --junit "$out/junit.xml" --report-dir "$out/report" || return 1
+    .venv/bin/python - "$out/junit.xml" <<'PY' || return 1
+import sys, xml.etree.ElementTree as ET
+root = ET.parse(sys.argv[1]).getroot()
+cases = root.findall(".//testcase")
+bad = [c.get("name") for c in cases if c.find("failure") is not None or c.find("error") is not None]
+print(f"junit: {len(cases)} test cases, {len(bad)} not passed")
+sys.exit(0 if len(cases) >= 12 and not bad else 1)
+PY
+    node tests/browser/bench_report_test.mjs "$out/report/report.html" "$out/browser"
+}
+stage "bench tests: target-rt test examples/bench-tests (JUnit, HTML report)" bench_suite
 stage "FMU: export, FMPy validate/simulate, hosting (scripts/fmu/test.sh)" bash scripts/fmu/test.sh
 # A real single-node Slurm (Debian packages) runs a sweep as a job array and its merged table
 # must equal the local run's (about a minute).
