@@ -15,12 +15,14 @@
 //! - [`rules`]: the CiA 301 write rules of the communication area (PDO configuration, 0x1003,
 //!   0x1005, 0x1016, 0x1029), enforced on every SDO download.
 //! - [`eds`]: a CiA 306 EDS writer.
+//! - [`eds_read`]: a CiA 306 EDS / DCF reader building an [`od::ObjectDictionary`].
 //!
 //! Functions that the 1 kHz cycle thread may call say "RT-safe" in their docs: they neither
 //! allocate nor block.
 
 pub mod cob;
 pub mod eds;
+pub mod eds_read;
 pub mod emcy;
 mod error;
 pub mod heartbeat;

@@ -320,6 +320,24 @@ impl Entry {
         }
     }
 
+    /// A domain of at most `capacity` bytes holding `data` (its EDS default; the insert
+    /// refuses data longer than the capacity).
+    pub fn domain_with(
+        index: u16,
+        sub: u8,
+        access: Access,
+        data: Vec<u8>,
+        capacity: usize,
+    ) -> Self {
+        Entry {
+            init: Init::Bytes {
+                data,
+                capacity: Some(capacity),
+            },
+            ..Entry::domain(index, sub, access, capacity)
+        }
+    }
+
     /// Sets the parameter name (EDS `ParameterName`).
     pub fn name(mut self, name: impl Into<String>) -> Self {
         self.name = name.into();
