@@ -1,0 +1,259 @@
+//! A node built from a vendor's EDS or DCF (`plant-emulator --node ID=FILE.eds`).
+//!
+//! The object dictionary is the file's, every object and sub-index
+//! ([`rig_canopen::eds_read`]), served by the CiA 301 core of [`crate::node`] (SDO, PDO
+//! mapping rules, NMT, heartbeat, EMCY, SYNC, supervision). What the node adds:
+//!
+//! - 0x6060 accepts only the modes 0x6502 claims (else SDO abort 0x06090030, value range);
+//!   0x6061 follows 0x6060. See [`supported_modes`] for where the claim comes from.
+//! - Defaults the file lacks: 0x1000 = 0x0002_0192 for a CiA 402 file (0x6040 and 0x6041
+//!   present), 0x1018 sub 1..3 from `[DeviceInfo]`, 0x6502 from [`supported_modes`].
+//!
+//! Not yet modelled: the CiA 402 objects are stored, not bound to a physics axis (the state
+//! machine and profile modes are the next step of issue 28).
+
+use rig_can::{CanFrame, Outbox};
+use rig_canopen::eds_read::{EdsFile, EdsReadError};
+use rig_canopen::od::Value;
+use rig_canopen::{CanOpenError, NodeId, SdoAbort};
+
+use crate::node::{NodeCore, NodeEvent};
+
+/// Modes of operation (0x6060 values) and their 0x6502 bits (CiA 402).
+pub const MODE_BITS: [(i8, u32); 10] = [
+    (1, 1 << 0),  // profile position
+    (2, 1 << 1),  // velocity
+    (3, 1 << 2),  // profile velocity
+    (4, 1 << 3),  // profile torque
+    (6, 1 << 5),  // homing
+    (7, 1 << 6),  // interpolated position
+    (8, 1 << 7),  // cyclic synchronous position
+    (9, 1 << 8),  // cyclic synchronous velocity
+    (10, 1 << 9), // cyclic synchronous torque
+    (11, 1 << 10),
+];
+
+/// The modes claimed when neither 0x6502 has a default nor 0x6060 has limits: PP, PV, HM,
+/// CSP, CSV, CST (0x3A5, what drives for cyclic masters commonly support).
+pub const DEFAULT_SUPPORTED_MODES: u32 = 0x3A5;
+
+/// Why a node could not be built from its file.
+#[derive(Debug, thiserror::Error)]
+pub enum EdsNodeError {
+    /// The file could not be read.
+    #[error("reading {path}: {source}")]
+    Io {
+        /// The file.
+        path: String,
+        /// The I/O error.
+        source: std::io::Error,
+    },
+    /// The file is not a usable EDS.
+    #[error("{path}: {source}")]
+    Eds {
+        /// The file.
+        path: String,
+        /// The reader's error.
+        source: EdsReadError,
+    },
+    /// The dictionary lacks what the CiA 301 core needs.
+    #[error("{path}: {source}")]
+    CanOpen {
+        /// The file.
+        path: String,
+        /// The stack's error.
+        source: CanOpenError,
+    },
+}
+
+/// The 0x6502 value of a file: its default; else the positive 0x6060 values between
+/// 0x6060's limits; else [`DEFAULT_SUPPORTED_MODES`].
+pub fn supported_modes(f: &EdsFile, node: u8) -> u32 {
+    let has_default = |i: u16| {
+        f.object(i)
+            .and_then(|o| o.subs.first())
+            .is_some_and(|s| s.default.as_deref().is_some_and(|d| !d.trim().is_empty()))
+    };
+    if has_default(0x6502) {
+        if let Some(Value::U32(v)) = f.default_value(0x6502, 0, node) {
+            return v;
+        }
+    }
+    let limits = f.object(0x6060).and_then(|o| o.subs.first()).and_then(|s| {
+        let num = |t: &Option<String>| {
+            let t = t.as_deref()?.trim();
+            let n = if let Some(h) = t.strip_prefix("0x").or_else(|| t.strip_prefix("0X")) {
+                i64::from_str_radix(h, 16).ok()?
+            } else {
+                t.parse::<i64>().ok()?
+            };
+            // INTEGER8 limits may be written as unsigned hex.
+            Some(if n > 127 { n - 256 } else { n })
+        };
+        Some((num(&s.low)?, num(&s.high)?))
+    });
+    match limits {
+        Some((lo, hi)) if hi >= 1 && !(lo <= -128 && hi >= 127) => MODE_BITS
+            .iter()
+            .filter(|(m, _)| (lo..=hi).contains(&i64::from(*m)))
+            .fold(0, |acc, (_, b)| acc | b),
+        _ => DEFAULT_SUPPORTED_MODES,
+    }
+}
+
+/// Sets the default of (index, sub) if the file has the entry without one.
+fn fill_default(f: &mut EdsFile, index: u16, sub: u8, text: String) {
+    let entry = f
+        .objects
+        .iter_mut()
+        .find(|o| o.index == index)
+        .and_then(|o| o.subs.iter_mut().find(|s| s.sub == sub));
+    if let Some(s) = entry {
+        if s.default.as_deref().is_none_or(|d| d.trim().is_empty()) {
+            s.default = Some(text);
+        }
+    }
+}
+
+/// True if 0x6060 may take `mode` on a node claiming `supported` (0 = no mode, always).
+/// Manufacturer modes (negative) are refused: 0x6502 has no standard bit for them. RT-safe.
+pub fn mode_allowed(supported: u32, mode: i8) -> bool {
+    mode == 0
+        || MODE_BITS
+            .iter()
+            .any(|&(m, b)| m == mode && supported & b != 0)
+}
+
+/// A node whose dictionary comes from an EDS.
+#[derive(Clone, Debug)]
+pub struct EdsNode {
+    /// The CiA 301 core serving the file's dictionary.
+    pub core: NodeCore,
+    /// 0x6502 in force.
+    supported: u32,
+    /// The file it came from (for messages).
+    label: String,
+}
+
+impl EdsNode {
+    /// Reads `path` and builds node `id`. Not RT-safe.
+    pub fn from_file(id: NodeId, path: &std::path::Path) -> Result<Self, EdsNodeError> {
+        let label = path.display().to_string();
+        let bytes = std::fs::read(path).map_err(|source| EdsNodeError::Io {
+            path: label.clone(),
+            source,
+        })?;
+        Self::from_bytes(id, &bytes, &label)
+    }
+
+    /// Builds node `id` from the bytes of an EDS or DCF; `label` names it in errors. Not
+    /// RT-safe.
+    pub fn from_bytes(id: NodeId, bytes: &[u8], label: &str) -> Result<Self, EdsNodeError> {
+        let eds = |source| EdsNodeError::Eds {
+            path: label.to_owned(),
+            source,
+        };
+        let mut f = EdsFile::parse(bytes).map_err(eds)?;
+        let supported = supported_modes(&f, id.get());
+        let is_402 = f.object(0x6040).is_some() && f.object(0x6041).is_some();
+        // Defaults the file leaves open, where the file or CiA 402 says what they are:
+        // written into the file's defaults, so that a reset restores them too.
+        if is_402 {
+            fill_default(&mut f, 0x1000, 0, "0x00020192".into());
+        }
+        for (sub, v) in [
+            (1, f.vendor_number),
+            (2, f.product_number),
+            (3, f.revision_number),
+        ] {
+            if let Some(v) = v {
+                fill_default(&mut f, 0x1018, sub, format!("0x{v:08X}"));
+            }
+        }
+        fill_default(&mut f, 0x6502, 0, format!("0x{supported:08X}"));
+        // The mode check replaces 0x6060's limits, so that every unclaimed mode gets the
+        // same abort (0x06090030) rather than "too high" for some.
+        if let Some(s) = f
+            .objects
+            .iter_mut()
+            .find(|o| o.index == 0x6060)
+            .and_then(|o| o.subs.first_mut())
+        {
+            s.low = None;
+            s.high = None;
+        }
+        let od = f.object_dictionary(id.get()).map_err(eds)?;
+        let core = NodeCore::new(id, od).map_err(|source| EdsNodeError::CanOpen {
+            path: label.to_owned(),
+            source,
+        })?;
+        Ok(Self {
+            core,
+            supported,
+            label: label.to_owned(),
+        })
+    }
+
+    /// The modes this node accepts in 0x6060 (0x6502 bits). RT-safe.
+    pub fn supported_modes(&self) -> u32 {
+        self.supported
+    }
+
+    /// The file this node was built from.
+    pub fn label(&self) -> &str {
+        &self.label
+    }
+
+    /// One frame (not the SYNC). RT-safe.
+    pub fn on_frame(&mut self, f: &CanFrame, now_us: u64, out: &mut Outbox) -> NodeEvent {
+        let supported = self.supported;
+        let mut mode_written = false;
+        let mut hook = |index: u16, sub: u8, data: &[u8]| -> Result<(), SdoAbort> {
+            if (index, sub) == (0x6060, 0) {
+                let mode = data.first().map_or(0, |&b| b as i8);
+                if !mode_allowed(supported, mode) {
+                    return Err(SdoAbort::VALUE_RANGE);
+                }
+                mode_written = true;
+            }
+            Ok(())
+        };
+        let ev = self.core.on_frame(f, now_us, out, &mut hook);
+        match ev {
+            NodeEvent::ResetApplication => {
+                self.core.od.restore_defaults(0x0000..=0xFFFF);
+                let _ = self.core.reload_pdos();
+                self.core.boot(now_us, out);
+            }
+            _ if mode_written => self.follow_mode(),
+            _ => {}
+        }
+        ev
+    }
+
+    /// 0x6061 shows the mode 0x6060 selected (no transition delay is modelled yet).
+    fn follow_mode(&mut self) {
+        if let Ok(Value::I8(m)) = self.core.od.get_value_any(0x6060, 0) {
+            let _ = self.core.od.set_value(0x6061, 0, Value::I8(m));
+        }
+    }
+
+    /// A SYNC: synchronous TPDOs go out, latched RPDOs apply. RT-safe.
+    pub fn on_sync(&mut self, now_us: u64, out: &mut Outbox) {
+        self.core.on_sync(now_us, out);
+        // An RPDO-mapped 0x6060 is not vetted by the SDO hook: an unclaimed mode is ignored.
+        let before = self.core.od.get_value_any(0x6060, 0).ok();
+        if self.core.apply_latched_rpdos() {
+            if let Ok(Value::I8(m)) = self.core.od.get_value_any(0x6060, 0) {
+                if mode_allowed(self.supported, m) {
+                    self.follow_mode();
+                } else if let Some(v) = before {
+                    let _ = self.core.od.set_value(0x6060, 0, v);
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests;
