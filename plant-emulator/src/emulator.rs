@@ -12,6 +12,7 @@ use rig_physics::{AxisParams, AxisTruth, LoadConfig, Measurements, PhysicsError,
 use rig_physics::{RopeLoad, Schedule};
 
 use crate::drive::{DriveNode, DriveParams};
+use crate::eds_node::EdsNode;
 use crate::faults::{FaultEngine, FaultScenario};
 use crate::node::{CommLoss, NodeEvent};
 use crate::params::{LoadMode, PlantParams, LOAD_AXES};
@@ -116,6 +117,8 @@ pub struct Emulator {
     plant: PlantSlot,
     drives: Vec<DriveNode>,
     sensor: Option<SensorNode>,
+    /// Nodes built from vendor EDS files (`--node`): served, not yet bound to an axis.
+    eds_nodes: Vec<EdsNode>,
     stats: EmulatorStats,
     commands: [f64; MAX_AXES],
     last: SyncTruth,
@@ -192,6 +195,7 @@ impl Emulator {
             plant,
             drives,
             sensor,
+            eds_nodes: Vec::new(),
             stats: EmulatorStats::default(),
             commands: [0.0; MAX_AXES],
             last: SyncTruth {
@@ -220,6 +224,7 @@ impl Emulator {
             plant: PlantSlot::Native(rig.clone()),
             drives: self.drives.clone(),
             sensor: self.sensor.clone(),
+            eds_nodes: self.eds_nodes.clone(),
             stats: self.stats,
             commands: self.commands,
             last: self.last,
@@ -333,6 +338,9 @@ impl Emulator {
         if let Some(s) = self.sensor.as_mut() {
             s.core.boot(now_us, &mut self.scratch);
         }
+        for n in self.eds_nodes.iter_mut() {
+            n.core.boot(now_us, &mut self.scratch);
+        }
         self.emit(out);
     }
 
@@ -359,6 +367,23 @@ impl Emulator {
     /// The drives.
     pub fn drives(&self) -> &[DriveNode] {
         &self.drives
+    }
+    /// Adds a node built from an EDS (before [`Self::boot`]). Refuses an id already in use.
+    /// Not RT-safe.
+    pub fn add_eds_node(&mut self, node: EdsNode) -> Result<(), CanOpenError> {
+        let id = node.core.id();
+        let taken = self.drives.iter().any(|d| d.core.id() == id)
+            || self.sensor.as_ref().is_some_and(|s| s.core.id() == id)
+            || self.eds_nodes.iter().any(|n| n.core.id() == id);
+        if taken {
+            return Err(CanOpenError::InvalidNodeId(id.get()));
+        }
+        self.eds_nodes.push(node);
+        Ok(())
+    }
+    /// The nodes built from EDS files.
+    pub fn eds_nodes(&self) -> &[EdsNode] {
+        &self.eds_nodes
     }
     /// The sensor node.
     pub fn sensor(&self) -> Option<&SensorNode> {
@@ -426,6 +451,9 @@ impl Emulator {
         if let Some(s) = self.sensor.as_mut() {
             s.on_frame(f, now_us, &mut self.scratch);
         }
+        for n in self.eds_nodes.iter_mut() {
+            n.on_frame(f, now_us, &mut self.scratch);
+        }
         self.emit(out);
         None
     }
@@ -442,6 +470,7 @@ impl Emulator {
     pub fn is_sync(&self, f: &CanFrame) -> bool {
         self.drives.iter().any(|d| d.core.is_sync(f))
             || self.sensor.as_ref().is_some_and(|s| s.core.is_sync(f))
+            || self.eds_nodes.iter().any(|n| n.core.is_sync(f))
     }
 
     // The SYNC that drives lockstep time: the first drive's (or the sensor's without drives).
@@ -477,6 +506,13 @@ impl Emulator {
                 // Bounded: the node's event queue holds 16.
                 for _ in 0..16 {
                     if s.core.supervise_at(now_us, &mut self.scratch) == NodeEvent::None {
+                        break;
+                    }
+                }
+            }
+            for n in self.eds_nodes.iter_mut() {
+                for _ in 0..16 {
+                    if n.core.supervise_at(now_us, &mut self.scratch) == NodeEvent::None {
                         break;
                     }
                 }
@@ -531,6 +567,9 @@ impl Emulator {
             }
             if let Some(s) = self.sensor.as_mut() {
                 s.core.poll(now_us, &mut self.scratch);
+            }
+            for n in self.eds_nodes.iter_mut() {
+                n.core.poll(now_us, &mut self.scratch);
             }
         }
         self.emit(out);
@@ -619,6 +658,9 @@ impl Emulator {
         }
         if let Some(s) = self.sensor.as_mut().filter(|s| s.core.is_sync(f)) {
             s.on_sync_at(now_us, &forces[..axes], &mut self.scratch);
+        }
+        for n in self.eds_nodes.iter_mut().filter(|n| n.core.is_sync(f)) {
+            n.on_sync(now_us, &mut self.scratch);
         }
         // The RPDOs latched before this SYNC set the commands for the next period.
         for axis in 0..axes {

@@ -51,6 +51,11 @@ struct Cli {
     /// indices in lockstep, at plant time in realtime. A bad file is refused at start.
     #[arg(long, value_name = "FILE.json")]
     faults: Option<PathBuf>,
+    /// A node built from a vendor's EDS or DCF: `ID=FILE.eds` (repeatable; id 1..=127, not
+    /// one of the built-in nodes). Its whole object dictionary is served over SDO; see
+    /// docs/canopen.md "Emulating your own drive" for what is modelled.
+    #[arg(long = "node", value_name = "ID=FILE.eds")]
+    nodes: Vec<String>,
     /// Run without the force sensor node.
     #[arg(long)]
     no_sensor: bool,
@@ -137,6 +142,27 @@ fn fmu_emulator(
     )
 }
 
+/// `ID=FILE.eds[,profile=...]` into a node (a quirk profile is not supported yet: refused).
+fn parse_node_spec(spec: &str) -> Result<plant_emulator::eds_node::EdsNode> {
+    let (id, rest) = spec
+        .split_once('=')
+        .with_context(|| format!("--node {spec}: expected ID=FILE.eds"))?;
+    let id = id.trim();
+    let id: u8 = match id.strip_prefix("0x").or_else(|| id.strip_prefix("0X")) {
+        Some(h) => u8::from_str_radix(h, 16).ok(),
+        None => id.parse().ok(),
+    }
+    .with_context(|| format!("--node {spec}: bad node id"))?;
+    let id = rig_canopen::NodeId::new(id).with_context(|| format!("--node {spec}"))?;
+    let mut parts = rest.split(',');
+    let file = parts.next().unwrap_or("");
+    if let Some(extra) = parts.next() {
+        bail!("--node {spec}: {extra:?}: quirk profiles are not implemented yet");
+    }
+    plant_emulator::eds_node::EdsNode::from_file(id, std::path::Path::new(file))
+        .with_context(|| format!("--node {spec}"))
+}
+
 fn main() {
     if let Err(e) = real_main() {
         eprintln!("plant-emulator: error: {e:#}");
@@ -211,6 +237,11 @@ fn real_main() -> Result<()> {
         }
     };
     emu.seed_impairments(cli.seed);
+    for spec in &cli.nodes {
+        let node = parse_node_spec(spec)?;
+        emu.add_eds_node(node)
+            .with_context(|| format!("--node {spec}: node id already in use"))?;
+    }
     if let Some(path) = &cli.faults {
         let lockstep_period =
             (cli.cycle.mode == Mode::Lockstep).then_some(Micros(cli.cycle.period_us).as_secs_f64());
