@@ -41,29 +41,32 @@ pub const DEFAULT_SUPPORTED_MODES: u32 = 0x3A5;
 #[derive(Debug, thiserror::Error)]
 pub enum EdsNodeError {
     /// The file could not be read.
-    #[error("reading {path}: {source}")]
+    #[error("reading {path}: {error}")]
     Io {
         /// The file.
         path: String,
-        /// The I/O error.
-        source: std::io::Error,
+        /// The I/O error (in the message, so not a `source`: no doubled chain).
+        error: std::io::Error,
     },
     /// The file is not a usable EDS.
-    #[error("{path}: {source}")]
+    #[error("{path}: {error}")]
     Eds {
         /// The file.
         path: String,
         /// The reader's error.
-        source: EdsReadError,
+        error: EdsReadError,
     },
     /// The dictionary lacks what the CiA 301 core needs.
-    #[error("{path}: {source}")]
+    #[error("{path}: {error}")]
     CanOpen {
         /// The file.
         path: String,
         /// The stack's error.
-        source: CanOpenError,
+        error: CanOpenError,
     },
+    /// Another node already has this id.
+    #[error("node id {0} is already in use")]
+    IdInUse(u8),
 }
 
 /// The 0x6502 value of a file: its default; else the positive 0x6060 values between
@@ -139,9 +142,9 @@ impl EdsNode {
     /// Reads `path` and builds node `id`. Not RT-safe.
     pub fn from_file(id: NodeId, path: &std::path::Path) -> Result<Self, EdsNodeError> {
         let label = path.display().to_string();
-        let bytes = std::fs::read(path).map_err(|source| EdsNodeError::Io {
+        let bytes = std::fs::read(path).map_err(|error| EdsNodeError::Io {
             path: label.clone(),
-            source,
+            error,
         })?;
         Self::from_bytes(id, &bytes, &label)
     }
@@ -149,9 +152,9 @@ impl EdsNode {
     /// Builds node `id` from the bytes of an EDS or DCF; `label` names it in errors. Not
     /// RT-safe.
     pub fn from_bytes(id: NodeId, bytes: &[u8], label: &str) -> Result<Self, EdsNodeError> {
-        let eds = |source| EdsNodeError::Eds {
+        let eds = |error| EdsNodeError::Eds {
             path: label.to_owned(),
-            source,
+            error,
         };
         let mut f = EdsFile::parse(bytes).map_err(eds)?;
         let supported = supported_modes(&f, id.get());
@@ -183,9 +186,9 @@ impl EdsNode {
             s.high = None;
         }
         let od = f.object_dictionary(id.get()).map_err(eds)?;
-        let core = NodeCore::new(id, od).map_err(|source| EdsNodeError::CanOpen {
+        let core = NodeCore::new(id, od).map_err(|error| EdsNodeError::CanOpen {
             path: label.to_owned(),
-            source,
+            error,
         })?;
         Ok(Self {
             core,

@@ -370,13 +370,13 @@ impl Emulator {
     }
     /// Adds a node built from an EDS (before [`Self::boot`]). Refuses an id already in use.
     /// Not RT-safe.
-    pub fn add_eds_node(&mut self, node: EdsNode) -> Result<(), CanOpenError> {
+    pub fn add_eds_node(&mut self, node: EdsNode) -> Result<(), crate::eds_node::EdsNodeError> {
         let id = node.core.id();
         let taken = self.drives.iter().any(|d| d.core.id() == id)
             || self.sensor.as_ref().is_some_and(|s| s.core.id() == id)
             || self.eds_nodes.iter().any(|n| n.core.id() == id);
         if taken {
-            return Err(CanOpenError::InvalidNodeId(id.get()));
+            return Err(crate::eds_node::EdsNodeError::IdInUse(id.get()));
         }
         self.eds_nodes.push(node);
         Ok(())

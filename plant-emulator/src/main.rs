@@ -240,7 +240,7 @@ fn real_main() -> Result<()> {
     for spec in &cli.nodes {
         let node = parse_node_spec(spec)?;
         emu.add_eds_node(node)
-            .with_context(|| format!("--node {spec}: node id already in use"))?;
+            .with_context(|| format!("--node {spec}"))?;
     }
     if let Some(path) = &cli.faults {
         let lockstep_period =
