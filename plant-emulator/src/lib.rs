@@ -12,5 +12,6 @@ pub mod load_spec;
 pub mod node;
 pub mod od_doc;
 pub mod params;
+pub mod profile_modes;
 pub mod runner;
 pub mod sensor;

@@ -1,0 +1,255 @@
+//! CiA 402 profile position and profile velocity set-point generators (sans I/O, unit-agnostic:
+//! positions in position units, velocities per second). Each tick turns the mode's objects
+//! (target, profile velocity / acceleration / deceleration, windows) and the controlword bits
+//! into a reference (position, velocity, acceleration) that a drive's servo loop follows, and
+//! the mode-specific statusword bits.
+//!
+//! Profile position: a trapezoid computed online from the reference's own state, so that a
+//! "change set immediately" target (controlword bit 5) blends from the current motion and a
+//! halt (bit 8) brakes with the deceleration. Set-point handshake: a rising edge of bit 4 takes
+//! 0x607A (relative to the last target with bit 6) and raises statusword bit 12 until bit 4
+//! falls; without bit 5 a new set-point waits until the running one is reached (one buffered).
+//! Target reached (bit 10): the actual position within 0x6067 of the target for 0x6068 ms.
+//!
+//! Profile velocity: the reference ramps to 0x60FF with 0x6083 / 0x6084; target reached (bit 10)
+//! when the actual velocity is within 0x606D of the target for 0x606E ms; speed zero (bit 12)
+//! when |actual| <= 0x606F. Halt ramps to zero with 0x6084. All RT-safe (no allocation).
+
+/// Controlword bit 4: new set-point (PP).
+pub const CW_NEW_SETPOINT: u16 = 1 << 4;
+/// Controlword bit 5: change set immediately (PP).
+pub const CW_CHANGE_IMMEDIATELY: u16 = 1 << 5;
+/// Controlword bit 6: relative target (PP).
+pub const CW_RELATIVE: u16 = 1 << 6;
+/// Controlword bit 8: halt.
+pub const CW_HALT: u16 = 1 << 8;
+/// Statusword bit 10: target reached.
+pub const SW_TARGET_REACHED: u16 = 1 << 10;
+/// Statusword bit 12: set-point acknowledge (PP) / speed zero (PV).
+pub const SW_BIT12: u16 = 1 << 12;
+
+/// The reference a servo loop follows.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Reference {
+    /// Position (units).
+    pub pos: f64,
+    /// Velocity (units/s).
+    pub vel: f64,
+    /// Acceleration over the last tick (units/s²).
+    pub acc: f64,
+}
+
+/// Profile parameters (0x6081 / 0x60FF, 0x6083, 0x6084); non-positive values are treated as
+/// "no motion" limits (the reference stays put).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Limits {
+    /// Profile velocity 0x6081 (PP; units/s).
+    pub velocity: f64,
+    /// Profile acceleration 0x6083 (units/s²).
+    pub acceleration: f64,
+    /// Profile deceleration 0x6084 (units/s²).
+    pub deceleration: f64,
+}
+
+/// A window check that must hold for a time (0x6067/0x6068, 0x606D/0x606E).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+struct Window {
+    held_s: f64,
+}
+
+impl Window {
+    fn update(&mut self, inside: bool, time_s: f64, dt: f64) -> bool {
+        if inside {
+            self.held_s += dt;
+        } else {
+            self.held_s = 0.0;
+        }
+        inside && self.held_s + 1e-9 >= time_s
+    }
+}
+
+/// Moves `r` one tick towards a velocity `v_target` with the acceleration limits (speeding up
+/// with `acc`, slowing down with `dec`).
+fn ramp_velocity(r: &mut Reference, v_target: f64, acc: f64, dec: f64, dt: f64) {
+    let v0 = r.vel;
+    let speeding_up = v_target.abs() > v0.abs() && v_target * v0 >= 0.0;
+    let a = if speeding_up { acc } else { dec }.max(0.0);
+    let dv = (v_target - v0).clamp(-a * dt, a * dt);
+    let v1 = v0 + dv;
+    r.pos += 0.5 * (v0 + v1) * dt;
+    r.vel = v1;
+    r.acc = if dt > 0.0 { dv / dt } else { 0.0 };
+}
+
+/// Profile position generator.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct ProfilePosition {
+    /// The reference.
+    pub reference: Reference,
+    target: Option<f64>,
+    buffered: Option<f64>,
+    last_cw: u16,
+    ack: bool,
+    window: Window,
+}
+
+impl ProfilePosition {
+    /// A generator at rest at `pos` with no target.
+    pub fn at(pos: f64) -> Self {
+        Self {
+            reference: Reference {
+                pos,
+                ..Reference::default()
+            },
+            ..Self::default()
+        }
+    }
+
+    /// The target in force.
+    pub fn target(&self) -> Option<f64> {
+        self.target
+    }
+
+    /// One tick of `dt` s: `cw` the controlword, `target` 0x607A, `actual` 0x6064,
+    /// `window` / `window_time_s` 0x6067 / 0x6068. Returns the statusword bits 10 and 12.
+    /// RT-safe.
+    #[allow(clippy::too_many_arguments)]
+    pub fn tick(
+        &mut self,
+        cw: u16,
+        target: f64,
+        lim: &Limits,
+        actual: f64,
+        window: f64,
+        window_time_s: f64,
+        dt: f64,
+    ) -> u16 {
+        let rising = cw & CW_NEW_SETPOINT != 0 && self.last_cw & CW_NEW_SETPOINT == 0;
+        self.last_cw = cw;
+        if cw & CW_NEW_SETPOINT == 0 {
+            self.ack = false;
+        }
+        if rising {
+            let base = self.buffered.or(self.target).unwrap_or(self.reference.pos);
+            let t = if cw & CW_RELATIVE != 0 {
+                base + target
+            } else {
+                target
+            };
+            let running = self
+                .target
+                .is_some_and(|p| (p - self.reference.pos).abs() > 0.0)
+                || self.reference.vel != 0.0;
+            if cw & CW_CHANGE_IMMEDIATELY != 0 || !running {
+                self.target = Some(t);
+                self.buffered = None;
+            } else {
+                self.buffered = Some(t);
+            }
+            self.ack = true;
+        }
+        let r = &mut self.reference;
+        if cw & CW_HALT != 0 {
+            ramp_velocity(r, 0.0, lim.acceleration, lim.deceleration, dt);
+        } else if let Some(t) = self.target {
+            let rem = t - r.pos;
+            let dec = lim.deceleration.max(0.0);
+            // Fastest speed from which the deceleration still stops at the target.
+            let v_stop = (2.0 * dec * rem.abs()).sqrt();
+            let v_cmd = rem.signum() * lim.velocity.max(0.0).min(v_stop);
+            ramp_velocity(r, v_cmd, lim.acceleration, lim.deceleration, dt);
+            // Arrive exactly: the last step would overshoot, or the reference crawls in.
+            let rem_after = t - r.pos;
+            if rem_after * rem <= 0.0 || (rem_after.abs() < 1e-9 && r.vel.abs() < dec * dt) {
+                let v0 = r.vel;
+                r.pos = t;
+                r.vel = 0.0;
+                r.acc = if dt > 0.0 { -v0 / dt } else { 0.0 };
+            }
+            if r.pos == t && r.vel == 0.0 {
+                if let Some(b) = self.buffered.take() {
+                    self.target = Some(b);
+                }
+            }
+        } else {
+            r.acc = 0.0;
+        }
+        let reached = match self.target {
+            Some(t) if cw & CW_HALT == 0 => {
+                self.reference.pos == t
+                    && self
+                        .window
+                        .update((actual - t).abs() <= window, window_time_s, dt)
+            }
+            // Halted: reached once at rest (CiA 402: bit 10 = 1 when the halt stopped the axis).
+            _ => self.reference.vel == 0.0,
+        };
+        let mut sw = 0;
+        if reached {
+            sw |= SW_TARGET_REACHED;
+        }
+        if self.ack {
+            sw |= SW_BIT12;
+        }
+        sw
+    }
+}
+
+/// Profile velocity generator.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct ProfileVelocity {
+    /// The reference.
+    pub reference: Reference,
+    window: Window,
+}
+
+impl ProfileVelocity {
+    /// A generator at `pos`, at rest.
+    pub fn at(pos: f64) -> Self {
+        Self {
+            reference: Reference {
+                pos,
+                ..Reference::default()
+            },
+            ..Self::default()
+        }
+    }
+
+    /// One tick: `target` 0x60FF, `actual_vel` 0x606C, `window` / `window_time_s` 0x606D /
+    /// 0x606E, `zero_threshold` 0x606F. Returns the statusword bits 10 and 12. RT-safe.
+    #[allow(clippy::too_many_arguments)]
+    pub fn tick(
+        &mut self,
+        cw: u16,
+        target: f64,
+        lim: &Limits,
+        actual_vel: f64,
+        window: f64,
+        window_time_s: f64,
+        zero_threshold: f64,
+        dt: f64,
+    ) -> u16 {
+        let v = if cw & CW_HALT != 0 { 0.0 } else { target };
+        ramp_velocity(
+            &mut self.reference,
+            v,
+            lim.acceleration,
+            lim.deceleration,
+            dt,
+        );
+        let mut sw = 0;
+        if self
+            .window
+            .update((actual_vel - v).abs() <= window, window_time_s, dt)
+        {
+            sw |= SW_TARGET_REACHED;
+        }
+        if actual_vel.abs() <= zero_threshold {
+            sw |= SW_BIT12;
+        }
+        sw
+    }
+}
+
+#[cfg(test)]
+mod tests;
