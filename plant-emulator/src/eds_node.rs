@@ -9,14 +9,15 @@
 //! - Defaults the file lacks: 0x1000 = 0x0002_0192 for a CiA 402 file (0x6040 and 0x6041
 //!   present), 0x1018 sub 1..3 from `[DeviceInfo]`, 0x6502 from [`supported_modes`].
 //!
-//! Not yet modelled: the CiA 402 objects are stored, not bound to a physics axis (the state
-//! machine and profile modes are the next step of issue 28).
+//! A file with 0x6040 and 0x6041 gets an [`EdsAxis`]: the CiA 402 state machine, its own
+//! physics axis and the modes PP, PV, CSP, CSV (see there), stepped by [`EdsNode::tick`].
 
 use rig_can::{CanFrame, Outbox};
 use rig_canopen::eds_read::{EdsFile, EdsReadError};
 use rig_canopen::od::Value;
 use rig_canopen::{CanOpenError, NodeId, SdoAbort};
 
+use crate::eds_axis::EdsAxis;
 use crate::node::{NodeCore, NodeEvent};
 
 /// Modes of operation (0x6060 values) and their 0x6502 bits (CiA 402).
@@ -136,6 +137,8 @@ pub struct EdsNode {
     supported: u32,
     /// The file it came from (for messages).
     label: String,
+    /// The CiA 402 axis of a file with 0x6040 and 0x6041.
+    axis: Option<EdsAxis>,
 }
 
 impl EdsNode {
@@ -190,16 +193,33 @@ impl EdsNode {
             path: label.to_owned(),
             error,
         })?;
+        let axis = if is_402 { EdsAxis::new(&core.od) } else { None };
         Ok(Self {
             core,
             supported,
             label: label.to_owned(),
+            axis,
         })
     }
 
     /// The modes this node accepts in 0x6060 (0x6502 bits). RT-safe.
     pub fn supported_modes(&self) -> u32 {
         self.supported
+    }
+
+    /// The CiA 402 axis, if the file is a drive's.
+    pub fn axis(&self) -> Option<&EdsAxis> {
+        self.axis.as_ref()
+    }
+
+    /// One servo period of `dt` s of the CiA 402 axis (nothing for other files); a fault
+    /// raised in it is sent as EMCY (error register bit 0, generic). RT-safe.
+    pub fn tick(&mut self, dt: f64, out: &mut Outbox) {
+        if let Some(a) = self.axis.as_mut() {
+            if let Some(code) = a.tick(&mut self.core.od, dt) {
+                self.core.emcy(code, 0x01, out);
+            }
+        }
     }
 
     /// The file this node was built from.

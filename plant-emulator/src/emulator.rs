@@ -516,6 +516,7 @@ impl Emulator {
                         break;
                     }
                 }
+                n.tick(dt, &mut self.scratch);
             }
         }
         self.step(dt_s, false);
@@ -659,8 +660,12 @@ impl Emulator {
         if let Some(s) = self.sensor.as_mut().filter(|s| s.core.is_sync(f)) {
             s.on_sync_at(now_us, &forces[..axes], &mut self.scratch);
         }
-        for n in self.eds_nodes.iter_mut().filter(|n| n.core.is_sync(f)) {
-            n.on_sync(now_us, &mut self.scratch);
+        for n in self.eds_nodes.iter_mut() {
+            // Their axes advance with the plant's time, SYNC or not.
+            n.tick(dt, &mut self.scratch);
+            if n.core.is_sync(f) {
+                n.on_sync(now_us, &mut self.scratch);
+            }
         }
         // The RPDOs latched before this SYNC set the commands for the next period.
         for axis in 0..axes {

@@ -4,6 +4,7 @@
 //! sensor node), [`emulator`] (physics + nodes, SYNC semantics), [`faults`] (fault injection). [`runner`] puts them on a bus.
 
 pub mod drive;
+pub mod eds_axis;
 pub mod eds_node;
 pub mod emulator;
 pub mod faults;

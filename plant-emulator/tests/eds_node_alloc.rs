@@ -41,6 +41,7 @@ fn eds_node_frame_path_does_not_allocate() {
     for round in 0..3u64 {
         for f in &frames {
             out.clear();
+            n.tick(0.001, &mut out);
             if f.id() == 0x80 {
                 n.on_sync(round * 1000, &mut out);
             } else {

@@ -23,6 +23,8 @@ EDS_DIR = pathlib.Path(os.environ.get("RIG_EDS_DIR", REPO.parent / "shared" / "d
 FILES = sorted(EDS_DIR.glob("*.eds"))
 # What the plant claims when a file states no modes at all (plant-emulator/src/eds_node.rs).
 DEFAULT_SUPPORTED_MODES = 0x3A5
+# Actual values the emulated axis writes (statusword, positions, velocity): live, not defaults.
+LIVE = {0x6041, 0x6063, 0x6064, 0x606C}
 MODE_BITS = {1: 0, 2: 1, 3: 2, 4: 3, 6: 5, 7: 6, 8: 7, 9: 8, 10: 9, 11: 10}
 
 
@@ -68,7 +70,7 @@ def test_every_object_uploads_its_eds_default(vendor):
     for var in variables(node.object_dictionary):
         if not var.readable:
             continue
-        if var.default is None:
+        if var.default is None or var.index in LIVE:
             continue
         got = node.sdo.upload(var.index, var.subindex)
         if var.data_type == canopen.objectdictionary.VISIBLE_STRING:

@@ -188,3 +188,131 @@ fn bad_files_are_errors_not_panics() {
         Err(EdsNodeError::Io { .. })
     ));
 }
+
+/// An SDO download of `v` in the size of the entry the file declares.
+fn put(n: &mut EdsNode, index: u16, v: i64) {
+    let size = n
+        .core
+        .od
+        .fixed_size(index, 0)
+        .unwrap_or_else(|| panic!("0x{index:04X}"));
+    let b = v.to_le_bytes();
+    download(n, index, 0, &b[..size]).unwrap_or_else(|a| panic!("0x{index:04X} = {v}: {a}"));
+}
+
+fn statusword(n: &mut EdsNode) -> u16 {
+    let b = upload(n, 0x6041, 0).expect("0x6041");
+    u16::from_le_bytes([b[0], b[1]])
+}
+
+/// Runs `ticks` servo periods of 1 ms; returns the truth (pos, vel, acc) of each.
+fn run(n: &mut EdsNode, ticks: usize) -> Vec<(f64, f64, f64)> {
+    let mut out = Outbox::default();
+    (0..ticks)
+        .map(|_| {
+            out.clear();
+            n.tick(0.001, &mut out);
+            n.axis().expect("402 axis").truth()
+        })
+        .collect()
+}
+
+fn enable(n: &mut EdsNode) {
+    for cw in [0x06, 0x07, 0x0F] {
+        put(n, 0x6040, cw);
+        run(n, 2);
+    }
+    assert_eq!(statusword(n) & 0x6F, 0x27, "operation enabled");
+}
+
+/// Profile position on the Faulhaber file (PP, PV, HM), from the axis's truth: cruise at
+/// 0x6081, ramp at 0x6083 within 2 %, target reached (bit 10) inside 0x6067; then quick
+/// stop and disable.
+#[test]
+fn faulhaber_profile_position_from_truth() {
+    let (mut n, _) = vendor("faulhaber", 3);
+    put(&mut n, 0x6060, 1);
+    // Inside the file's limits (0x6081 <= 30000, 0x6083 / 0x6084 <= 32000).
+    put(&mut n, 0x6081, 20_000);
+    put(&mut n, 0x6083, 30_000);
+    put(&mut n, 0x6084, 30_000);
+    put(&mut n, 0x6067, 50);
+    enable(&mut n);
+    put(&mut n, 0x607A, 60_000);
+    put(&mut n, 0x6040, 0x1F);
+    let mut truth = run(&mut n, 5);
+    assert!(
+        statusword(&mut n) & (1 << 12) != 0,
+        "set-point acknowledged"
+    );
+    put(&mut n, 0x6040, 0x0F);
+    truth.extend(run(&mut n, 4500));
+    let peak = truth.iter().map(|t| t.1).fold(0.0, f64::max);
+    assert!((peak - 20_000.0).abs() <= 400.0, "cruise {peak}");
+    let i10 = truth.iter().position(|t| t.1 >= 2_000.0).expect("10 %");
+    let i90 = truth.iter().position(|t| t.1 >= 18_000.0).expect("90 %");
+    let a = (truth[i90].1 - truth[i10].1) / ((i90 - i10) as f64 * 0.001);
+    assert!((a - 30_000.0).abs() <= 600.0, "acceleration {a}");
+    eprintln!("faulhaber PP truth: cruise {peak:.1} counts/s (20000), acc {a:.1} (30000)");
+    let sw = statusword(&mut n);
+    assert!(sw & (1 << 10) != 0, "target reached: {sw:04X}");
+    let pos = truth.last().expect("ran").0;
+    assert!((pos - 60_000.0).abs() <= 50.0, "position {pos}");
+    let p = upload(&mut n, 0x6064, 0).expect("0x6064");
+    assert!((f64::from(i32::from_le_bytes([p[0], p[1], p[2], p[3]])) - pos).abs() <= 1.0);
+    // PV, then quick stop: the truth comes to rest and the drive leaves operation enabled.
+    put(&mut n, 0x6060, 3);
+    put(&mut n, 0x60FF, 15_000);
+    run(&mut n, 800);
+    let v = n.axis().expect("axis").truth().1;
+    assert!((v - 15_000.0).abs() <= 300.0, "PV velocity {v}");
+    put(&mut n, 0x6040, 0x02);
+    let t = run(&mut n, 1000);
+    assert!(
+        t.last().expect("ran").1.abs() < 100.0,
+        "at rest after quick stop"
+    );
+    assert_eq!(
+        statusword(&mut n) & 0x4F,
+        0x40,
+        "switch on disabled after the quick stop"
+    );
+    enable(&mut n);
+    put(&mut n, 0x6040, 0x06);
+    run(&mut n, 2);
+    assert_eq!(statusword(&mut n) & 0x6F, 0x21, "ready to switch on");
+}
+
+/// A following error window 0x6065 / 0x6066 the axis cannot keep faults with 0x8611.
+#[test]
+fn following_error_faults_with_8611() {
+    let (mut n, _) = vendor("maxon", 3);
+    put(&mut n, 0x6060, 1);
+    put(&mut n, 0x6081, 400_000);
+    put(&mut n, 0x6083, 100_000_000);
+    put(&mut n, 0x6084, 100_000_000);
+    put(&mut n, 0x6065, 10);
+    put(&mut n, 0x6085, 1_000_000);
+    enable(&mut n);
+    put(&mut n, 0x607A, 1_000_000);
+    put(&mut n, 0x6040, 0x1F);
+    let mut out = Outbox::default();
+    let mut emcy = None;
+    // The fault reaction ramps down with 0x6085 before Fault.
+    for _ in 0..3000 {
+        out.clear();
+        n.tick(0.001, &mut out);
+        emcy = emcy.or_else(|| {
+            out.iter()
+                .find(|f| f.id() == 0x83)
+                .map(|f| f.data().to_vec())
+        });
+    }
+    let sw = statusword(&mut n);
+    assert_eq!(sw & 0x4F, 0x08, "fault: {sw:04X}");
+    assert!(sw & (1 << 13) != 0, "following error bit");
+    assert_eq!(
+        emcy.as_deref().map(|d| u16::from_le_bytes([d[0], d[1]])),
+        Some(0x8611)
+    );
+}
