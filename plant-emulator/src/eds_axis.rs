@@ -42,6 +42,16 @@ pub struct EdsAxis {
     was_following: bool,
     /// A stop ramp (or the hold after it) runs from `stop`.
     stopping: bool,
+    /// Integral of the position error (rad·s): friction leaves no standing error.
+    integral: f64,
+}
+
+/// A window object (0x6065, 0x6067, UNSIGNED32 in CiA 402; some files say INTEGER32) as its
+/// unsigned value; `None` for 0xFFFFFFFF (check off) or a missing object.
+fn window(od: &ObjectDictionary, index: u16) -> Option<f64> {
+    let v = get_f64(od, index, 0)?;
+    let v = if v < 0.0 { v + 4_294_967_296.0 } else { v };
+    (v < 4_294_967_295.0).then_some(v)
 }
 
 fn get_f64(od: &ObjectDictionary, index: u16, sub: u8) -> Option<f64> {
@@ -107,6 +117,7 @@ impl EdsAxis {
             following_error: false,
             was_following: false,
             stopping: false,
+            integral: 0.0,
         })
     }
 
@@ -142,10 +153,12 @@ impl EdsAxis {
         }
         let (pos, vel, _) = self.truth();
         let g = |i, s| get_f64(od, i, s);
+        let acceleration = g(0x6083, 0).unwrap_or(0.0);
         let lim = Limits {
             velocity: g(0x6081, 0).unwrap_or(0.0),
-            acceleration: g(0x6083, 0).unwrap_or(0.0),
-            deceleration: g(0x6084, 0).unwrap_or(0.0),
+            acceleration,
+            // A file without 0x6084 (Technosoft) decelerates with 0x6083.
+            deceleration: g(0x6084, 0).filter(|d| *d > 0.0).unwrap_or(acceleration),
         };
         let mode = match od.get_value_any(0x6061, 0) {
             Ok(Value::I8(m)) => m,
@@ -169,7 +182,7 @@ impl EdsAxis {
             Motion::Follow => match mode {
                 1 => {
                     let target = g(0x607A, 0).unwrap_or(pos);
-                    let window = g(0x6067, 0).unwrap_or(f64::INFINITY);
+                    let window = window(od, 0x6067).unwrap_or(f64::INFINITY);
                     let wtime = g(0x6068, 0).unwrap_or(0.0) / 1000.0;
                     bits |= self.pp.tick(cw, target, &lim, pos, window, wtime, dt);
                     self.pp.reference
@@ -252,7 +265,7 @@ impl EdsAxis {
         };
         // Following error (PP, CSP): 0x6065 window for 0x6066 ms.
         if following && matches!(mode, 1 | 8) {
-            let window = g(0x6065, 0).filter(|w| *w < f64::from(u32::MAX));
+            let window = window(od, 0x6065);
             let time = g(0x6066, 0).unwrap_or(0.0) / 1000.0;
             if let Some(w) = window {
                 if (reference.pos - pos).abs() > w {
@@ -275,9 +288,10 @@ impl EdsAxis {
             self.stopping = false;
         }
         let current = if matches!(motion, Motion::Off) {
+            self.integral = 0.0;
             0.0
         } else {
-            self.servo_current(&reference)
+            self.servo_current(&reference, dt)
         };
         let _ = self.axis.step(dt, current, 0.0);
         let (pos, vel, _) = self.truth();
@@ -293,12 +307,15 @@ impl EdsAxis {
     }
 
     /// Torque feedforward J·a plus PD on the reference (joint side), as a motor current.
-    fn servo_current(&self, r: &Reference) -> f64 {
+    fn servo_current(&mut self, r: &Reference, dt: f64) -> f64 {
         let j = self.axis.inertia();
         let s = self.axis.state();
         let k = self.counts_per_rad;
-        let (kp, kd) = (j * 2500.0, j * 100.0);
-        let tau = j * r.acc / k + kp * (r.pos / k - s.theta) + kd * (r.vel / k - s.omega);
+        let (kp, kd, ki) = (j * 2500.0, j * 100.0, j * 25_000.0);
+        let e = r.pos / k - s.theta;
+        // Bounded so that a long block (an end of travel, a stall) does not wind it up.
+        self.integral = (self.integral + e * dt).clamp(-0.01, 0.01);
+        let tau = j * r.acc / k + kp * e + ki * self.integral + kd * (r.vel / k - s.omega);
         let p = self.axis.params();
         let gain = p.efficiency * p.ratio() * p.kt_nm_per_a;
         if gain > 0.0 && tau.is_finite() {

@@ -7,7 +7,8 @@
 //! - 0x6060 accepts only the modes 0x6502 claims (else SDO abort 0x06090030, value range);
 //!   0x6061 follows 0x6060. See [`supported_modes`] for where the claim comes from.
 //! - Defaults the file lacks: 0x1000 = 0x0002_0192 for a CiA 402 file (0x6040 and 0x6041
-//!   present), 0x1018 sub 1..3 from `[DeviceInfo]`, 0x6502 from [`supported_modes`].
+//!   present), 0x1018 sub 1..3 from `[DeviceInfo]`, 0x6502 from [`supported_modes`],
+//!   0x6065 / 0x6067 = 0xFFFFFFFF (check off, CiA 402).
 //!
 //! A file with 0x6040 and 0x6041 gets an [`EdsAxis`]: the CiA 402 state machine, its own
 //! physics axis and the modes PP, PV, CSP, CSV (see there), stepped by [`EdsNode::tick`].
@@ -177,6 +178,12 @@ impl EdsNode {
             }
         }
         fill_default(&mut f, 0x6502, 0, format!("0x{supported:08X}"));
+        // CiA 402: 0xFFFFFFFF switches the following-error and position-window checks off;
+        // a file that states no default gets that rather than a window of 0.
+        if is_402 {
+            fill_default(&mut f, 0x6065, 0, "0xFFFFFFFF".into());
+            fill_default(&mut f, 0x6067, 0, "0xFFFFFFFF".into());
+        }
         // The mode check replaces 0x6060's limits, so that every unclaimed mode gets the
         // same abort (0x06090030) rather than "too high" for some.
         if let Some(s) = f

@@ -37,6 +37,8 @@ def vendor(request, plant_bin, udp_port, spawn):
     eds = request.param
     network = canopen.Network()
     node = canopen.RemoteNode(NODE, str(eds))
+    # A shared, busy machine: the plant may answer late (python canopen's default is 0.3 s).
+    node.sdo.RESPONSE_TIMEOUT = 2.0
     network.add_node(node)
     booted = threading.Event()
     network.subscribe(0x700 + NODE, lambda cob, data, ts: booted.set() if bytes(data) == b"\x00" else None)
@@ -105,3 +107,64 @@ def test_unclaimed_modes_are_refused(vendor):
             with pytest.raises(SdoAbortedError) as err:
                 node.sdo[0x6060].raw = mode
             assert err.value.code == 0x06090030, f"mode {mode}: {err.value.code:08X}"
+
+
+def wait_for(fn, timeout=5.0):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if fn():
+            return True
+        time.sleep(0.01)
+    return fn()
+
+
+def i32(node, index):
+    return node.sdo[index].raw
+
+
+@pytest.mark.parametrize("vendor", FILES, ids=[p.stem for p in FILES], indirect=True)
+def test_base_node_402_brings_up_moves_quick_stops_and_disables(vendor):
+    """BaseNode402 with the vendor's EDS (over SDO) enables the drive, moves it in each claimed
+    mode the plant emulates (PP, PV, CSV), quick stops and disables it."""
+    remote, plant = vendor
+    node = canopen.BaseNode402(NODE, remote.object_dictionary)
+    node.sdo.RESPONSE_TIMEOUT = 2.0
+    remote.network.add_node(node)
+    claimed = node.sdo[0x6502].raw
+    node.state = "SWITCH ON DISABLED"
+    done = []
+    for mode, name in ((1, "PROFILED POSITION"), (3, "PROFILED VELOCITY"), (9, "CYCLIC SYNCHRONOUS VELOCITY")):
+        if not claimed & (1 << MODE_BITS[mode]):
+            continue
+        node.op_mode = name
+        if mode == 1:
+            node.sdo[0x6081].raw = 20000
+            node.sdo[0x6083].raw = 30000
+            if 0x6084 in node.object_dictionary:
+                node.sdo[0x6084].raw = 30000
+            node.state = "OPERATION ENABLED"
+            start = i32(node, 0x6064)
+            node.sdo[0x607A].raw = start + 40000
+            node.controlword = 0x1F
+            assert wait_for(lambda: node.statusword & (1 << 12)), "set-point acknowledge"
+            node.controlword = 0x0F
+            assert wait_for(lambda: node.statusword & (1 << 10), 10), f"target reached: {node.statusword:04X} at {i32(node, 0x6064)} from {start}, v {i32(node, 0x606C)}"
+            assert abs(i32(node, 0x6064) - (start + 40000)) <= max(20, node.sdo[0x6067].raw if 0x6067 in node.object_dictionary and node.sdo[0x6067].raw < 1 << 31 else 20)
+        else:
+            node.sdo[0x6083].raw = 30000
+            node.state = "OPERATION ENABLED"
+            node.sdo[0x60FF].raw = 15000
+            assert wait_for(lambda: abs(i32(node, 0x606C) - 15000) <= 300, 5), f"velocity {i32(node, 0x606C)}"
+            node.sdo[0x60FF].raw = 0
+            assert wait_for(lambda: abs(i32(node, 0x606C)) <= 300, 5)
+        done.append(name)
+        node.state = "SWITCH ON DISABLED"
+    assert done, f"no emulated mode claimed (0x6502 = {claimed:08X})"
+    # Quick stop from a motion: the drive stops and leaves operation enabled.
+    node.state = "OPERATION ENABLED"
+    node.sdo[0x6060].raw = 1
+    node.controlword = 0x02
+    assert wait_for(lambda: node.state in ("SWITCH ON DISABLED", "QUICK STOP ACTIVE"), 5), node.state
+    node.state = "SWITCH ON DISABLED"
+    node.state = "READY TO SWITCH ON"
+    assert node.state == "READY TO SWITCH ON"
