@@ -316,3 +316,33 @@ fn following_error_faults_with_8611() {
         Some(0x8611)
     );
 }
+
+/// Halt (controlword bit 8) in profile velocity on the ZeroErr file: the truth decelerates
+/// with 0x6084 (within 2 %) to rest, and runs again when the halt is released.
+#[test]
+fn zeroerr_halt_in_profile_velocity_from_truth() {
+    let (mut n, _) = vendor("zeroerr", 3);
+    put(&mut n, 0x6060, 3);
+    put(&mut n, 0x6083, 40_000);
+    put(&mut n, 0x6084, 20_000);
+    put(&mut n, 0x606F, 50);
+    enable(&mut n);
+    put(&mut n, 0x60FF, 20_000);
+    run(&mut n, 1000);
+    let v = n.axis().expect("axis").truth().1;
+    assert!((v - 20_000.0).abs() <= 400.0, "velocity {v}");
+    put(&mut n, 0x6040, 0x010F);
+    let t = run(&mut n, 1500);
+    let i90 = t.iter().position(|x| x.1 <= 18_000.0).expect("90 %");
+    let i10 = t.iter().position(|x| x.1 <= 2_000.0).expect("10 %");
+    let d = (t[i90].1 - t[i10].1) / ((i10 - i90) as f64 * 0.001);
+    eprintln!("zeroerr halt truth: deceleration {d:.1} counts/s² (20000)");
+    assert!((d - 20_000.0).abs() <= 400.0, "halt deceleration {d}");
+    assert!(t.last().expect("ran").1.abs() < 100.0, "at rest");
+    assert!(statusword(&mut n) & (1 << 12) != 0, "speed zero");
+    assert_eq!(statusword(&mut n) & 0x6F, 0x27, "still operation enabled");
+    put(&mut n, 0x6040, 0x0F);
+    run(&mut n, 1000);
+    let v = n.axis().expect("axis").truth().1;
+    assert!((v - 20_000.0).abs() <= 400.0, "running again: {v}");
+}
