@@ -4,6 +4,8 @@
 //! sensor node), [`emulator`] (physics + nodes, SYNC semantics), [`faults`] (fault injection). [`runner`] puts them on a bus.
 
 pub mod drive;
+pub mod eds_axis;
+pub mod eds_node;
 pub mod emulator;
 pub mod faults;
 pub mod http;
@@ -11,5 +13,6 @@ pub mod load_spec;
 pub mod node;
 pub mod od_doc;
 pub mod params;
+pub mod profile_modes;
 pub mod runner;
 pub mod sensor;

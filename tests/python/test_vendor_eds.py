@@ -1,0 +1,170 @@
+"""Vendor drives emulated from their own EDS (`plant-emulator --node ID=FILE.eds`, issue 28).
+
+python canopen's `import_od` of the same file is the oracle: every object it reads with a
+default uploads as exactly that default, and a mode of operation the file does not claim is
+refused. The files are the vendors' (RIG_EDS_DIR, default ../shared/data/eds beside the repo).
+"""
+
+import os
+import pathlib
+import signal
+import threading
+import time
+
+import canopen
+import pytest
+from canopen.sdo.exceptions import SdoAbortedError
+
+from conftest import REPO
+
+GROUP = "239.74.163.2"
+NODE = 32
+EDS_DIR = pathlib.Path(os.environ.get("RIG_EDS_DIR", REPO.parent / "shared" / "data" / "eds"))
+FILES = sorted(EDS_DIR.glob("*.eds"))
+# What the plant claims when a file states no modes at all (plant-emulator/src/eds_node.rs).
+DEFAULT_SUPPORTED_MODES = 0x3A5
+# Actual values the emulated axis writes (statusword, positions, velocity): live, not defaults.
+LIVE = {0x6041, 0x6063, 0x6064, 0x606C}
+MODE_BITS = {1: 0, 2: 1, 3: 2, 4: 3, 6: 5, 7: 6, 8: 7, 9: 8, 10: 9, 11: 10}
+
+
+def test_the_five_vendor_files_are_there():
+    assert len(FILES) == 5, f"expected the five vendor EDS files in {EDS_DIR} (set RIG_EDS_DIR)"
+
+
+@pytest.fixture
+def vendor(request, plant_bin, udp_port, spawn):
+    eds = request.param
+    network = canopen.Network()
+    node = canopen.RemoteNode(NODE, str(eds))
+    # A shared, busy machine: the plant may answer late (python canopen's default is 0.3 s).
+    node.sdo.RESPONSE_TIMEOUT = 2.0
+    network.add_node(node)
+    booted = threading.Event()
+    network.subscribe(0x700 + NODE, lambda cob, data, ts: booted.set() if bytes(data) == b"\x00" else None)
+    network.connect(interface="udp_multicast", channel=GROUP, port=udp_port)
+    try:
+        argv = [plant_bin, "--bus", f"udp://{GROUP}:{udp_port}", "--mode", "realtime", "--idle-exit-s", "10",
+                "--rt-priority", "0", "--node", f"{NODE}={eds}"]
+        plant = spawn(argv, "plant")
+        assert booted.wait(10), f"no boot-up of node {NODE}: {plant.stderr()!r}"
+        yield node, plant
+        assert plant.alive(), f"plant died: {plant.stderr()!r}"
+        assert plant.signal(signal.SIGTERM, timeout=10) == 0, plant.stderr()
+    finally:
+        network.disconnect()
+
+
+def variables(od):
+    for obj in od.values():
+        if obj.index < 0x1000:  # data types and DummyUsage entries
+            continue
+        if isinstance(obj, canopen.objectdictionary.ODVariable):
+            yield obj
+        else:
+            yield from obj.values()
+
+
+@pytest.mark.parametrize("vendor", FILES, ids=[p.stem for p in FILES], indirect=True)
+def test_every_object_uploads_its_eds_default(vendor):
+    node, _ = vendor
+    checked = 0
+    for var in variables(node.object_dictionary):
+        if not var.readable:
+            continue
+        if var.default is None or var.index in LIVE:
+            continue
+        got = node.sdo.upload(var.index, var.subindex)
+        if var.data_type == canopen.objectdictionary.VISIBLE_STRING:
+            assert got.decode("latin-1") == var.default, f"0x{var.index:04X}sub{var.subindex}"
+        else:
+            try:
+                want = var.encode_raw(var.default)
+            except (ValueError, OverflowError):
+                # canopen 2.4.1 keeps a signed default written as its unsigned hex pattern
+                # (Trinamic: INTEGER32 0x80000001) unsigned: the bytes are that pattern.
+                size = len(got)
+                assert var.data_type in canopen.objectdictionary.SIGNED_TYPES, var.name
+                assert 0 <= var.default < 1 << (8 * size), var.name
+                want = var.default.to_bytes(size, "little")
+            assert got == want, f"0x{var.index:04X}sub{var.subindex} {var.name}: {got.hex()} != {want.hex()}"
+        checked += 1
+    assert checked > 100
+
+
+@pytest.mark.parametrize("vendor", FILES, ids=[p.stem for p in FILES], indirect=True)
+def test_unclaimed_modes_are_refused(vendor):
+    node, _ = vendor
+    claimed = node.object_dictionary[0x6502].default
+    if claimed is None:
+        claimed = DEFAULT_SUPPORTED_MODES
+    assert node.sdo[0x6502].raw == claimed
+    for mode, bit in MODE_BITS.items():
+        if claimed & (1 << bit):
+            node.sdo[0x6060].raw = mode
+            assert node.sdo[0x6061].raw == mode
+        else:
+            with pytest.raises(SdoAbortedError) as err:
+                node.sdo[0x6060].raw = mode
+            assert err.value.code == 0x06090030, f"mode {mode}: {err.value.code:08X}"
+
+
+def wait_for(fn, timeout=5.0):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if fn():
+            return True
+        time.sleep(0.01)
+    return fn()
+
+
+def i32(node, index):
+    return node.sdo[index].raw
+
+
+@pytest.mark.parametrize("vendor", FILES, ids=[p.stem for p in FILES], indirect=True)
+def test_base_node_402_brings_up_moves_quick_stops_and_disables(vendor):
+    """BaseNode402 with the vendor's EDS (over SDO) enables the drive, moves it in each claimed
+    mode the plant emulates (PP, PV, CSV), quick stops and disables it."""
+    remote, plant = vendor
+    node = canopen.BaseNode402(NODE, remote.object_dictionary)
+    node.sdo.RESPONSE_TIMEOUT = 2.0
+    remote.network.add_node(node)
+    claimed = node.sdo[0x6502].raw
+    node.state = "SWITCH ON DISABLED"
+    done = []
+    for mode, name in ((1, "PROFILED POSITION"), (3, "PROFILED VELOCITY"), (9, "CYCLIC SYNCHRONOUS VELOCITY")):
+        if not claimed & (1 << MODE_BITS[mode]):
+            continue
+        node.op_mode = name
+        if mode == 1:
+            node.sdo[0x6081].raw = 20000
+            node.sdo[0x6083].raw = 30000
+            if 0x6084 in node.object_dictionary:
+                node.sdo[0x6084].raw = 30000
+            node.state = "OPERATION ENABLED"
+            start = i32(node, 0x6064)
+            node.sdo[0x607A].raw = start + 40000
+            node.controlword = 0x1F
+            assert wait_for(lambda: node.statusword & (1 << 12)), "set-point acknowledge"
+            node.controlword = 0x0F
+            assert wait_for(lambda: node.statusword & (1 << 10), 10), f"target reached: {node.statusword:04X} at {i32(node, 0x6064)} from {start}, v {i32(node, 0x606C)}"
+            assert abs(i32(node, 0x6064) - (start + 40000)) <= max(20, node.sdo[0x6067].raw if 0x6067 in node.object_dictionary and node.sdo[0x6067].raw < 1 << 31 else 20)
+        else:
+            node.sdo[0x6083].raw = 30000
+            node.state = "OPERATION ENABLED"
+            node.sdo[0x60FF].raw = 15000
+            assert wait_for(lambda: abs(i32(node, 0x606C) - 15000) <= 300, 5), f"velocity {i32(node, 0x606C)}"
+            node.sdo[0x60FF].raw = 0
+            assert wait_for(lambda: abs(i32(node, 0x606C)) <= 300, 5)
+        done.append(name)
+        node.state = "SWITCH ON DISABLED"
+    assert done, f"no emulated mode claimed (0x6502 = {claimed:08X})"
+    # Quick stop from a motion: the drive stops and leaves operation enabled.
+    node.state = "OPERATION ENABLED"
+    node.sdo[0x6060].raw = 1
+    node.controlword = 0x02
+    assert wait_for(lambda: node.state in ("SWITCH ON DISABLED", "QUICK STOP ACTIVE"), 5), node.state
+    node.state = "SWITCH ON DISABLED"
+    node.state = "READY TO SWITCH ON"
+    assert node.state == "READY TO SWITCH ON"
