@@ -14,6 +14,18 @@ export PIP_CACHE_DIR=$HIL_CACHE/pip
 BIN=$CARGO_TARGET_DIR/debug
 export PLANT_BIN=$BIN/plant-emulator TARGET_BIN=$BIN/target-rt RIGCAN_BIN=$BIN/rigcan
 
+# The vendor EDS files the tests read (never copied into the repository): beside the checkout
+# (../shared/data/eds), else this workplace's shared folder; RIG_EDS_DIR overrides.
+if [ -z "${RIG_EDS_DIR:-}" ]; then
+    for d in "$ROOT/../shared/data/eds" /work/shared/data/eds; do
+        if [ -d "$d" ]; then
+            RIG_EDS_DIR=$(cd "$d" && pwd)
+            export RIG_EDS_DIR
+            break
+        fi
+    done
+fi
+
 passed=0
 failed=0
 failures=()
