@@ -404,32 +404,59 @@ fn run_with_stop<S: runner::StopFlag + Send + Sync + 'static>(
     };
     let stop_reason = master.stop_reason();
     let (quick_stop_cycles, quick_stop_timed_out) = master.quick_stop_outcome();
-    // Realtime, an abnormal end: did the host stall (a wake later than the feedback window
-    // before the stop) or did the plant go silent?
+    // Realtime, an abnormal end: did the host stall (a cycle past its deadline beyond the
+    // stall budget, or beyond the feedback window for a loss) or did the plant go silent? A
+    // stall of this process is the cause whatever the drives did meanwhile: their own
+    // reaction (SYNC / RPDO timeout EMCY, leaving OPERATION ENABLED) is a consequence.
+    let realtime = opts.mode == Mode::Realtime;
+    let period_ns = Micros(opts.period_us).to_nanos().get();
+    let window = Nanos((period_ns as f64 * feedback_window) as u64);
+    let stall_budget = Nanos(period_ns.saturating_mul(u64::from(safety.stall_budget_periods)));
+    let stalled = safety.stall_budget_periods > 0 && stats.wake_latency_before_stop > stall_budget;
     let abnormal_cause = match stop_reason {
+        None
+        | Some(master::StopReason::Requested)
+        | Some(master::StopReason::Signal { .. })
+        | Some(master::StopReason::ControllerFault) => None,
+        _ if !realtime => None,
+        Some(master::StopReason::CycleStall { .. }) => Some(report::AbnormalCause::HostStalled),
+        _ if stalled => Some(report::AbnormalCause::HostStalled),
         Some(
             master::StopReason::FeedbackLost { .. }
             | master::StopReason::HeartbeatLost { .. }
-            | master::StopReason::CycleStall { .. }
             | master::StopReason::Overruns { .. },
-        ) if opts.mode == Mode::Realtime => Some(()),
-        // The drive's own supervision (SYNC, RPDO deadline, heartbeat: EMCY 0x81xx / 0x82xx).
-        Some(master::StopReason::DriveFault { emcy_code, .. })
-            if opts.mode == Mode::Realtime && matches!(emcy_code >> 8, 0x81 | 0x82) =>
-        {
-            Some(())
-        }
-        _ => None,
-    }
-    .map(|()| {
-        let window =
-            Nanos((Micros(opts.period_us).to_nanos().get() as f64 * feedback_window) as u64);
-        if stats.wake_latency_before_stop > window {
+        ) => Some(if stats.wake_latency_before_stop > window {
             report::AbnormalCause::HostStalled
         } else {
             report::AbnormalCause::PlantSilent
+        }),
+        // The drive's own supervision (SYNC, RPDO deadline, heartbeat: EMCY 0x81xx / 0x82xx).
+        Some(master::StopReason::DriveFault { emcy_code, .. })
+            if matches!(emcy_code >> 8, 0x81 | 0x82) =>
+        {
+            Some(if stats.wake_latency_before_stop > window {
+                report::AbnormalCause::HostStalled
+            } else {
+                report::AbnormalCause::PlantSilent
+            })
         }
-    });
+        _ => None,
+    };
+    let drive_status = master.drive_status();
+    // What the drives reported of a host stall (their supervision's EMCY).
+    let consequences: Vec<String> = if abnormal_cause == Some(report::AbnormalCause::HostStalled) {
+        drive_status
+            .iter()
+            .flat_map(|d| {
+                d.emcy
+                    .iter()
+                    .filter(|e| matches!(e.code >> 8, 0x81 | 0x82))
+                    .map(move |e| format!("node {}: EMCY 0x{:04X} ({})", d.node, e.code, e.name))
+            })
+            .collect()
+    } else {
+        Vec::new()
+    };
     let mut rep = RunReport {
         exit_code: 0,
         outcome: String::new(),
@@ -441,6 +468,7 @@ fn run_with_stop<S: runner::StopFlag + Send + Sync + 'static>(
         max_feedback_loss_rate: safety.max_feedback_loss_rate,
         lost_nodes: master.lost_nodes(),
         abnormal_cause,
+        abnormal_consequences: consequences,
         wake_latency_before_stop_us: stats.wake_latency_before_stop.as_micros_f64(),
         quick_stop_cycles,
         quick_stop_timed_out,
@@ -454,7 +482,7 @@ fn run_with_stop<S: runner::StopFlag + Send + Sync + 'static>(
         missed_feedback: master.missed_feedback(),
         exec_us: stats.exec.percentiles(),
         wake_latency_us: stats.wake_latency.percentiles(),
-        drives: master.drive_status(),
+        drives: drive_status,
         tracking_error_rms: if count > 0 {
             (total / count as f64).sqrt()
         } else {
@@ -487,6 +515,10 @@ fn run_with_stop<S: runner::StopFlag + Send + Sync + 'static>(
             steps: app.controller_step_times().count(),
             fault: app.controller_fault(),
             fault_message: app.controller_fault().map(|f| f.to_string()),
+        },
+        start: report::StartReport {
+            ramp: Some(app.params().start),
+            axes: app.starts(),
         },
     };
     rep.judge();
@@ -535,6 +567,7 @@ pub fn master_config(
         )
         .unwrap_or(u32::MAX),
         intruder_policy: safety.intruder_policy,
+        reset_faults: safety.reset_faults,
         timing: Some(master::TimingConfig {
             lockstep: opts.mode == Mode::Lockstep,
             period_us: u32::try_from(opts.period_us).unwrap_or(u32::MAX),

@@ -154,6 +154,12 @@ impl Master {
         }
     }
 
+    /// True once any node has answered this cycle's SYNC with its TPDO (the plant is alive
+    /// this cycle). RT-safe.
+    pub fn feedback_any(&self) -> bool {
+        self.nodes.iter().any(|n| n.fresh || n.answered)
+    }
+
     /// True once every node that owes a TPDO this cycle has sent it. RT-safe.
     pub fn feedback_complete(&self) -> bool {
         match self.phase {

@@ -43,7 +43,7 @@ pub use profile::{DriveProfile, SensorProfile};
 pub use reason::{
     emcy_text, mode_of_operation_name, signal_name, ConfigItem, StopReason, SI_NEWTON,
 };
-pub use status::{DriveLive, DriveStatus, EmcyEntry};
+pub use status::{DriveLive, DriveStatus, EmcyEntry, FoundAtBringup};
 pub use supervision::{IntruderCount, IntruderCounts, LossKind, LostNode};
 pub use units::{motor_rad_per_unit, DriveUnits};
 
