@@ -33,12 +33,24 @@
 //!   plant's simulated clock advances by T per SYNC, so consumer time, SYNC timeout and RPDO
 //!   deadline are all counted in simulated time on both sides (during lockstep bring-up there
 //!   is no SYNC and the plant's clock stands still, so nothing can time out).
-//! - **Cycle stalls** (realtime): a wake more than `stall_budget_periods` (10) late or
+//! - **Cycle stalls** (realtime): a cycle more than `stall_budget_periods` (10) past its
+//!   deadline (at the wake, before each feedback frame and after the window: a stall of this
+//!   process is named before any frame of its aftermath reaches the master) or
 //!   `max_consecutive_overruns` (20) overruns in a row stop the run. The drives' SYNC timeout
 //!   and RPDO deadline (12 periods) are longer, so a stall of this host is stopped by target-rt
 //!   itself first and the drives' supervision is the backup for a dead or stopped target-rt;
-//!   the report's `abnormal_cause` says `host_stalled` or `plant_silent`. (This 2-core VM
+//!   the report's `abnormal_cause` says `host_stalled` (always for a stall over the budget,
+//!   whatever the drives did meanwhile; their EMCY about it are `abnormal_consequences`) or
+//!   `plant_silent`. (This 2-core VM
 //!   shows wake latencies up to ~4 ms idle and ~12 ms under load: see docs/safety.md.)
+//! - **Bumpless start** ([`app`]): the reference is blended from the measured pose, the
+//!   enable and the integrators start at the holding torque, and a torque envelope around
+//!   any controller bounds the start (`start_*` parameters; report `start`).
+//! - **Drive state at bring-up**: a drive found in FAULT is refused naming its 0x603F and
+//!   0x1003 (exit 4) unless `reset_faults`; one found enabled or in QUICK STOP ACTIVE is
+//!   refused.
+//! - **Lockstep waits** ([`runner::LoopConfig`]): adaptive per cycle, with a 1 s silence
+//!   budget, so a lost plant ends the run in about a second.
 //! - **Fresh feedback only**: the socket is drained right before SYNC is sent; TPDOs read then
 //!   answer an earlier SYNC and count as `late_feedback`. Without this cycle's feedback the
 //!   application holds its last torque and steps nothing; after any gap (missing feedback, a

@@ -29,9 +29,10 @@ pub struct LoopConfig {
     /// Feedback must arrive within this fraction of the period after SYNC (realtime).
     pub feedback_window: f64,
     /// Lockstep: the longest wait for a cycle's first feedback frame. Once the plant has
-    /// answered, the wait adapts: 10 x the largest recent feedback latency, at least
-    /// [`LOCKSTEP_MIN_WAIT`]; once one node answered, the others get 4 x the largest recent
-    /// spread of one answer, at least [`LOCKSTEP_MIN_GRACE`].
+    /// answered, the wait adapts: 2 x the largest recent feedback latency, at least
+    /// [`LOCKSTEP_MIN_WAIT`]; once one node answered, the others get 2 x the largest recent
+    /// spread of one answer, at least [`LOCKSTEP_MIN_GRACE`], and none once the node that
+    /// answers last has ([`Master::feedback_answer_over`]).
     pub lockstep_feedback_timeout: Duration,
     /// Lockstep: wall time the plant may stay silent (no feedback frame at all) over
     /// consecutive cycles; then the loop waits no more and the master's loss count ends the
@@ -156,9 +157,9 @@ impl LoopStats {
 pub const RECENT_WAKES: usize = 32;
 
 /// Lockstep: shortest wait for the first feedback frame once the plant has answered.
-pub const LOCKSTEP_MIN_WAIT: Nanos = Nanos(50_000_000);
+pub const LOCKSTEP_MIN_WAIT: Nanos = Nanos(20_000_000);
 /// Lockstep: shortest wait for the rest of an answer once one node answered.
-pub const LOCKSTEP_MIN_GRACE: Nanos = Nanos(1_000_000);
+pub const LOCKSTEP_MIN_GRACE: Nanos = Nanos(500_000);
 
 // A running maximum that forgets slowly (halves over about 700 cycles): the lockstep waits
 // follow the plant's recent answers.
@@ -367,7 +368,7 @@ pub fn run_loop<B: CanBus, C: Clock, A: CycleApp, S: StopFlag + ?Sized>(
         let lockstep_cyclic = lockstep && !lockstep_bringup;
         let first_wait = match latency_max {
             _ if silent > Nanos::ZERO => max_wait.min(silence_budget.saturating_sub(silent)),
-            Some(l) => Nanos(l.saturating_mul(10))
+            Some(l) => Nanos(l.saturating_mul(2))
                 .max(LOCKSTEP_MIN_WAIT)
                 .min(max_wait),
             None => max_wait,
@@ -389,8 +390,12 @@ pub fn run_loop<B: CanBus, C: Clock, A: CycleApp, S: StopFlag + ?Sized>(
             if lockstep_cyclic && first_frame.is_none() && master.feedback_any() {
                 // Part of the answer is here: the rest comes in the same burst or was lost.
                 first_frame = Some(t);
-                let grace = Nanos(spread_max.saturating_mul(4)).max(LOCKSTEP_MIN_GRACE);
+                let grace = Nanos(spread_max.saturating_mul(2)).max(LOCKSTEP_MIN_GRACE);
                 window_end = window_end.min(t + grace.min(first_wait));
+            }
+            if lockstep_cyclic && first_frame.is_some() && master.feedback_answer_over() {
+                // The plant's last frame of this answer is in: the missing ones were lost.
+                break;
             }
             if t >= window_end {
                 break;
