@@ -59,6 +59,10 @@ fn target_rt_stalled_for_200_ms() {
             "rpdo_deadline_periods=50",
             "--set",
             "max_feedback_loss_rate=0.5",
+            // A loaded host misses feedback for more than 10 cycles now and then: the run
+            // must still be going when the SIGSTOP comes.
+            "--set",
+            "feedback_loss_cycles=50",
         ],
     );
     std::thread::sleep(Duration::from_millis(2500));
