@@ -1962,8 +1962,8 @@ fn ten_restarts_from_spread_positions_start_bumpless() {
         for (n, &target) in targets.iter().enumerate() {
             let s = run_one_start(&mut p, restart_opts(controller, target));
             let rep = p.app.starts();
-            for i in 0..2 {
-                let st = rep[i].expect("the axis started");
+            for (i, st) in rep.iter().enumerate().take(2) {
+                let st = st.expect("the axis started");
                 // The report names the start: the measured angle and the offset to the
                 // reference (the encoder against the truth: within a few counts).
                 assert!(
