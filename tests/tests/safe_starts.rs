@@ -165,6 +165,9 @@ fn restarts_on_one_plant_are_bumpless_in_realtime() {
     // judged here, not the host.
     let mut args = vec!["--duration", "5", "--set", "feedback_loss_cycles=50"];
     args.extend(HOST_TOLERANT);
+    // Under load 12-15 on two cores a run missed 62 % of its feedback: the loss policy is
+    // tested elsewhere; here every run must go to its bound so that all ten starts happen.
+    args.extend(["--set", "max_feedback_loss_rate=1"]);
     let starts = restarts("realtime", &runs, &args);
     assert_eq!(starts.len(), runs.len(), "one start per run");
     let th: Vec<f64> = starts.iter().map(|s| s.theta0[0]).collect();
