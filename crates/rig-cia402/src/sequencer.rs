@@ -219,7 +219,11 @@ mod tests {
         let mut seq = EnableSequencer::new();
         seq.request_enable();
         let mut sent = Vec::new();
-        while d.state() != S::OperationEnabled {
+        // Bounded: a regression must fail here, not hang the test run.
+        for _ in 0..10 {
+            if d.state() == S::OperationEnabled {
+                break;
+            }
             let cw = seq.next(d.statusword(0));
             sent.push(cw);
             d.on_controlword(cw);
