@@ -219,14 +219,17 @@ def test_sensor_elsewhere_with_other_decimal_digits(target_bin, spawn, tmp_path,
 
 def test_wall_clock_heartbeats_on_the_cycle_clock_are_named(target_bin, spawn, tmp_path,
                                                             udp_port, rig):
-    # Lockstep runs faster than the wall clock here: a real drive's heartbeats (wall clock)
-    # look too slow on the cycle's time base. Without --heartbeat-clock wall that is named,
-    # with the flag to use, instead of a lost node.
+    # Lockstep runs faster than the wall clock: a real drive's heartbeats (wall clock) look
+    # too slow on the cycle's time base. Without --heartbeat-clock wall that is named, with
+    # the flag to use, instead of a lost node. 100 ms per lockstep cycle makes the cycle clock
+    # outrun the heartbeats (every 100 ms of wall time, 300 ms
+    # timeout: 3 cycles) at any rate above 30 cycles/s, so even a slow host judges (no
+    # run-time skip); the 3000 cycles bound the run if it did not.
     rig(VendorDrive(1), VendorDrive(2))
     code, rep, child = run_target(target_bin, spawn, tmp_path, udp_port, "--mode", "lockstep",
-                                  "--cycles", "20000", "--sensor-node", "none")
-    if code == 0:
-        pytest.skip("lockstep ran no faster than the wall clock on this host")
+                                  "--period-us", "100000", "--cycles", "3000",
+                                  "--sensor-node", "none")
+    assert code != 0 and rep is not None, (code, child.stderr())
     assert rep["stop_reason"]["kind"] == "config_mismatch", rep["stop_reason"]
     assert "--heartbeat-clock wall" in rep["stop_message"], rep["stop_message"]
 

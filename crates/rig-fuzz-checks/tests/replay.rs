@@ -57,7 +57,14 @@ fn seed_corpora_replay() {
 
 #[test]
 fn regression_inputs_replay() {
-    replay("regressions");
+    // The committed findings (docs/fuzzing.md): a missing or emptied directory must fail,
+    // not pass with nothing replayed. Raise these when a finding is added.
+    for (target, least) in [("emulator", 1), ("master", 2)] {
+        let n = inputs("regressions", target).len();
+        assert!(n >= least, "{n} regression inputs for {target}, expected at least {least}");
+    }
+    let n = replay("regressions");
+    assert!(n >= 3, "{n} regression inputs replayed");
 }
 
 /// The checks do find something: a known-bad input for a checked invariant panics (a replay

@@ -16,12 +16,34 @@ fn counts_allocations_and_frees_of_this_thread_only() {
     let (n, x) = alloc_count::count(|| (0..1000u64).map(|i| i * i).sum::<u64>());
     assert_eq!(n, alloc_count::Counts::default());
     assert!(x > 0);
-    // Another thread's allocations are not counted here: a big vector made and freed there
-    // leaves no more frees here than this thread's own allocations explain.
-    alloc_count::arm();
-    std::thread::scope(|s| {
-        s.spawn(|| drop(vec![0u8; 1 << 20]));
+}
+
+/// Per-thread, not global: while this thread is armed, another (unarmed) thread allocates
+/// and frees 1000 times, and this thread's count stays exactly zero. A global counter would
+/// count at least those 1000. The other thread, armed itself, counts its own.
+#[test]
+fn another_threads_allocations_are_not_counted_here() {
+    use std::sync::Barrier;
+    const N: u64 = 1000;
+    // Made before arming: the barrier and the thread's setup allocate.
+    let armed = Barrier::new(2);
+    let done = Barrier::new(2);
+    let (here, there) = std::thread::scope(|s| {
+        let worker = s.spawn(|| {
+            armed.wait();
+            for i in 0..N {
+                drop(std::hint::black_box(vec![i as u8; 64]));
+            }
+            let (n, ()) = alloc_count::count(|| drop(std::hint::black_box(vec![1u8; 64])));
+            done.wait();
+            n
+        });
+        alloc_count::arm();
+        armed.wait();
+        done.wait();
+        let here = alloc_count::disarm();
+        (here, worker.join().expect("worker thread"))
     });
-    let n = alloc_count::disarm();
-    assert!(n.frees <= n.allocations, "{n:?}");
+    assert_eq!(here, alloc_count::Counts::default(), "counted another thread's");
+    assert_eq!((there.allocations, there.frees), (1, 1));
 }
