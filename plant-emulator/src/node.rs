@@ -1590,6 +1590,8 @@ mod tests {
     fn garbage_frames_never_panic() {
         let (mut n, mut out) = node();
         start(&mut n, &mut out);
+        let before = n.stats;
+        let (mut sdo, mut rpdo) = (0u64, 0u64);
         let mut x = 0x1234_5678_9ABC_DEF0u64;
         for k in 0..20_000u64 {
             x ^= x << 13;
@@ -1598,16 +1600,96 @@ mod tests {
             let id = (x % 0x800) as u16;
             let id = if k % 3 == 0 {
                 0x600 + u16::from(ID)
+            } else if id == 0 {
+                // No NMT command: the state must stay Operational to be checked below.
+                0x001
             } else {
                 id
             };
             let len = (x >> 16) as usize % 9;
             let data = (x >> 8).to_le_bytes();
             if let Ok(f) = CanFrame::new(id, &data[..len]) {
+                sdo += u64::from(id == 0x600 + u16::from(ID));
+                rpdo += u64::from(id == 0x200 + u16::from(ID));
                 n.on_frame(&f, k * 100, &mut out, &mut accept);
             }
             n.poll(k * 100, &mut out);
             out.clear();
         }
+        // Every SDO request and RPDO was seen and counted; no NMT command, no reboot.
+        assert_eq!(n.stats.sdo_requests - before.sdo_requests, sdo);
+        assert_eq!(n.stats.rpdos - before.rpdos, rpdo);
+        assert!(sdo > 6000 && rpdo > 0, "{sdo} SDO, {rpdo} RPDO frames");
+        assert_eq!(n.stats.nmt_commands, before.nmt_commands);
+        assert_eq!(n.stats.boots, before.boots);
+        assert_eq!(n.nmt_state(), NmtState::Operational);
+        // The node still answers: an expedited upload of 0x1000 after the garbage.
+        let t = 20_000 * 100 + 2_000_000; // past any SDO timeout of a transfer left open
+        n.poll(t, &mut out);
+        out.clear();
+        n.on_frame(
+            &frame(0x600 + u16::from(ID), &[0x40, 0x00, 0x10, 0, 0, 0, 0, 0]),
+            t,
+            &mut out,
+            &mut accept,
+        );
+        let reply = out
+            .iter()
+            .find(|f| f.id() == 0x580 + u32::from(ID))
+            .expect("SDO reply after garbage");
+        let device_type = n.od.get_u32(0x1000, 0).unwrap();
+        let mut want = [0x43, 0x00, 0x10, 0, 0, 0, 0, 0];
+        want[4..].copy_from_slice(&device_type.to_le_bytes());
+        assert_eq!(reply.data(), &want[..]);
+        // And NMT still acts.
+        assert_eq!(
+            nmt(&mut n, 0x02, t, &mut out),
+            NodeEvent::NmtChanged(NmtState::Stopped)
+        );
+    }
+
+    /// Rewriting one 0x1016 entry moves supervision from the old producer to the new one and
+    /// leaves the other entries alone (mutation testing, issue 33: a consumer removal that
+    /// dropped every other entry and kept the old one went unseen).
+    #[test]
+    fn rewriting_one_consumer_entry_keeps_the_others() {
+        let (mut n, mut out) = node();
+        w32(&mut n, 0x1016, 1, 0x0001_000A).unwrap(); // node 1, 10 ms
+        w32(&mut n, 0x1016, 2, 0x0002_000A).unwrap(); // node 2, 10 ms
+        start(&mut n, &mut out);
+        heartbeat(&mut n, 1, 0, &mut out);
+        heartbeat(&mut n, 2, 0, &mut out);
+        // Sub 1 now supervises node 3; node 1 falls silent.
+        w32(&mut n, 0x1016, 1, 0x0003_000A).unwrap();
+        heartbeat(&mut n, 3, 0, &mut out);
+        for t in (5..=50).step_by(5) {
+            heartbeat(&mut n, 2, t * MS, &mut out);
+            heartbeat(&mut n, 3, t * MS, &mut out);
+            assert_eq!(n.poll(t * MS, &mut out), NodeEvent::None, "at {t} ms");
+        }
+        // Node 2 falls silent: its entry survived the rewrite, so its loss is reported.
+        let mut lost = None;
+        for t in (55..=100).step_by(5) {
+            heartbeat(&mut n, 3, t * MS, &mut out);
+            match n.poll(t * MS, &mut out) {
+                NodeEvent::None => {}
+                ev => {
+                    lost = Some((t, ev));
+                    break;
+                }
+            }
+        }
+        let (t, ev) = lost.expect("node 2's loss reported");
+        assert!(t <= 65, "reported at {t} ms");
+        assert!(
+            matches!(
+                ev,
+                NodeEvent::CommunicationLost {
+                    loss: CommLoss::Heartbeat { producer: 2 },
+                    ..
+                }
+            ),
+            "{ev:?}"
+        );
     }
 }

@@ -15,6 +15,8 @@
 # Env: HIL_CACHE (/var/cache/hil-rig: cargo-mutants is installed under tools/ once),
 #   CARGO_TARGET_DIR (shared by every mutant build), OUT (target dir/mutants),
 #   MUTANTS_BUDGET_S (in-diff only; 0 = unbounded), MUTANTS_JOBS (1).
+# The in-diff stage runs each core's own crate tests only (the two-process tests take minutes
+# a mutant); the full runs add the dependants' tests listed per core.
 set -euo pipefail
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
 root="$(cd "$here/../.." && pwd)"
@@ -70,7 +72,11 @@ run_core() {
     local f
     for f in $files; do args+=(--file "$f"); done
     args+=(--test-package "$pkg")
-    for f in $extra; do args+=(--test-package "$f"); done
+    # The in-diff stage keeps to the crate's own tests: the two-process tests take minutes a
+    # mutant, more than its budget. The full runs include them.
+    if [[ -z ${in_diff:-} ]]; then
+        for f in $extra; do args+=(--test-package "$f"); done
+    fi
     mkdir -p "$out/$name"
     local rc=0
     nice -n 19 "$mutants" "${args[@]}" "$@" >"$out/$name/log.txt" 2>&1 || rc=$?
@@ -117,8 +123,11 @@ if [[ ${1:-} == --in-diff ]]; then
     budget=${MUTANTS_BUDGET_S:-300}
     mb=$(git merge-base "$base" HEAD)
     mkdir -p "$out"
+    out="$out/in-diff"
+    mkdir -p "$out"
     diff="$out/in-diff.patch"
     git diff "$mb" -- '*.rs' >"$diff"
+    in_diff=1
     start=$SECONDS
     worst=0
     ran=0
@@ -146,7 +155,7 @@ if [[ ${1:-} == --in-diff ]]; then
         rc=0
         if ((budget > 0)); then
             # The in-diff run skips the baseline (the test command ran the tests already).
-            timeout --kill-after=10 "$left" bash -c "$(declare -p cores out jobs mutants); $(declare -f run_core summarize); run_core $name --in-diff $diff --baseline skip --timeout 120" || rc=$?
+            timeout --kill-after=10 "$left" bash -c "$(declare -p cores out jobs mutants in_diff); $(declare -f run_core summarize); run_core $name --in-diff $diff --baseline skip --timeout 120" || rc=$?
         else
             run_core "$name" --in-diff "$diff" || rc=$?
         fi

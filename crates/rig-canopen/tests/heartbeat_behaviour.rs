@@ -151,3 +151,18 @@ fn producer_period_getter_and_change() {
     assert!(p.poll(69_999, OP).is_none());
     assert!(p.poll(70_000, OP).is_some());
 }
+
+#[test]
+fn the_timed_out_set_reports_its_size() {
+    let mut c = HeartbeatConsumer::new();
+    c.add(n(1), 10).unwrap();
+    c.add(n(2), 10).unwrap();
+    c.arm(0);
+    let none = c.check(10_000);
+    assert!(none.is_empty());
+    assert_eq!(none.len(), 0);
+    let lost = c.check(10_001);
+    assert!(!lost.is_empty());
+    assert_eq!(lost.len(), 2);
+    assert_eq!(lost.iter().collect::<Vec<_>>(), [1, 2]);
+}

@@ -25,7 +25,7 @@ pub enum Command {
 
 impl Controlword {
     /// Bit 0: switch on.
-    pub const SWITCH_ON_BIT: u16 = 1 << 0;
+    pub const SWITCH_ON_BIT: u16 = 0x0001;
     /// Bit 1: enable voltage.
     pub const ENABLE_VOLTAGE_BIT: u16 = 1 << 1;
     /// Bit 2: quick stop, active LOW (0 requests a quick stop).

@@ -81,7 +81,7 @@ pub struct Statusword(pub u16);
 
 impl Statusword {
     /// Bit 0: ready to switch on.
-    pub const READY_TO_SWITCH_ON: u16 = 1 << 0;
+    pub const READY_TO_SWITCH_ON: u16 = 0x0001;
     /// Bit 1: switched on.
     pub const SWITCHED_ON: u16 = 1 << 1;
     /// Bit 2: operation enabled.

@@ -15,7 +15,10 @@ const EO: u16 = Controlword::ENABLE_OPERATION_BIT;
 fn controlwords_built_from_the_bits_drive_the_state_machine() {
     assert_eq!(Controlword(EV | QS), Controlword::SHUTDOWN);
     assert_eq!(Controlword(EV | QS | SO), Controlword::SWITCH_ON);
-    assert_eq!(Controlword(EV | QS | SO | EO), Controlword::ENABLE_OPERATION);
+    assert_eq!(
+        Controlword(EV | QS | SO | EO),
+        Controlword::ENABLE_OPERATION
+    );
     assert_eq!(Controlword(EV), Controlword::QUICK_STOP);
     assert_eq!(
         Controlword(Controlword::FAULT_RESET_BIT),
@@ -88,4 +91,16 @@ fn statusword_bits_describe_the_drive_states() {
     // `has` needs every bit of the mask.
     assert!(Statusword(0x0027).has(0x0007));
     assert!(!Statusword(0x0023).has(0x0007));
+}
+
+#[test]
+fn raw_values_and_goals_read_back() {
+    assert_eq!(Statusword(0x1234).bits(), 0x1234);
+    assert_eq!(Controlword(0x4321).bits(), 0x4321);
+    let mut seq = rig_cia402::EnableSequencer::new();
+    assert_eq!(seq.goal(), rig_cia402::SequencerGoal::Disable);
+    seq.request_enable();
+    assert_eq!(seq.goal(), rig_cia402::SequencerGoal::Enable);
+    seq.request_quick_stop();
+    assert_eq!(seq.goal(), rig_cia402::SequencerGoal::QuickStop);
 }

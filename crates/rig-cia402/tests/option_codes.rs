@@ -125,3 +125,47 @@ fn quick_stop_ramp_is_not_cut_by_the_master_holding_quick_stop() {
     assert_eq!(d.quick_stop_done().state(), S::SwitchOnDisabled);
     assert!(!d.quick_stop_ramp_active());
 }
+
+#[test]
+fn option_codes_read_back_as_their_object_values() {
+    // What an SDO upload of 0x605A / 0x605E / 0x605B / 0x605C returns.
+    for v in 0..=8 {
+        assert_eq!(QuickStopOption::try_from(v).unwrap().as_i16(), v);
+    }
+    for v in 0..=4 {
+        assert_eq!(FaultReactionOption::try_from(v).unwrap().as_i16(), v);
+    }
+    for v in 0..=1 {
+        assert_eq!(DisableOption::try_from(v).unwrap().as_i16(), v);
+    }
+    assert_eq!(QuickStopOption::default().as_i16(), 2);
+}
+
+#[test]
+fn a_zero_fault_reaction_time_is_valid_and_ends_the_reaction_at_the_first_step() {
+    let c = DriveConfig {
+        fault_reaction_time_s: Some(0.0),
+        ..DriveConfig::default()
+    };
+    assert_eq!(c.validate(), Ok(()));
+    let mut d = Drive402::with_config(c).expect("0 s is a valid reaction time");
+    d.init_done();
+    d.on_fault(0x3210);
+    assert_eq!(d.step(0.0).state(), S::Fault);
+}
+
+#[test]
+fn stop_done_while_holding_in_quick_stop_active_is_ignored() {
+    let mut d = enabled();
+    d.set_quick_stop_option(QuickStopOption::QuickStopRampStay);
+    d.on_controlword(0x0002);
+    assert_eq!(d.stop_done(), Transition::Held(S::QuickStopActive));
+    // Holding at rest: no stop is running, so there is nothing to complete.
+    assert_eq!(d.stop_done(), Transition::Ignored(S::QuickStopActive));
+    assert_eq!(d.motion(), Motion::Hold);
+    // Option written to 2 while holding: still no stop running; the drive keeps holding
+    // instead of dropping to Switch On Disabled.
+    d.set_quick_stop_option(QuickStopOption::QuickStopRamp);
+    assert_eq!(d.stop_done(), Transition::Ignored(S::QuickStopActive));
+    assert!(d.power_enabled());
+}

@@ -61,7 +61,10 @@ fn regression_inputs_replay() {
     // not pass with nothing replayed. Raise these when a finding is added.
     for (target, least) in [("emulator", 1), ("master", 2)] {
         let n = inputs("regressions", target).len();
-        assert!(n >= least, "{n} regression inputs for {target}, expected at least {least}");
+        assert!(
+            n >= least,
+            "{n} regression inputs for {target}, expected at least {least}"
+        );
     }
     let n = replay("regressions");
     assert!(n >= 3, "{n} regression inputs replayed");

@@ -44,6 +44,10 @@ fn another_threads_allocations_are_not_counted_here() {
         let here = alloc_count::disarm();
         (here, worker.join().expect("worker thread"))
     });
-    assert_eq!(here, alloc_count::Counts::default(), "counted another thread's");
+    assert_eq!(
+        here,
+        alloc_count::Counts::default(),
+        "counted another thread's"
+    );
     assert_eq!((there.allocations, there.frees), (1, 1));
 }

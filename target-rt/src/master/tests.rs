@@ -23,27 +23,105 @@ fn random_frames_are_counted_never_panic() {
     let mut m = Master::new(MasterConfig::default()).unwrap();
     let mut out = Outbox::default();
     m.begin_cycle(0, &mut out);
+    let own: Vec<u8> = (1..=127u8).filter(|&n| m.index_of(n).is_some()).collect();
+    assert!(!own.is_empty());
+    let foreign: Vec<u8> = (1..=127u8)
+        .filter(|n| !own.contains(n) && *n != m.cfg.master_node)
+        .collect();
     let mut x: u64 = 0xDEAD_BEEF_1234_5678;
-    for i in 0..100_000u64 {
+    let mut next = move || {
         x ^= x << 13;
         x ^= x >> 7;
         x ^= x << 17;
-        let len = (x % 9) as usize;
-        let data = x.to_le_bytes();
-        let id = match x % 3 {
-            0 => (x >> 16) as u16 & 0x7FF,
-            1 => [0x181, 0x182, 0x190, 0x581, 0x582, 0x701, 0x081][(x >> 20) as usize % 7],
-            _ => 0x700 + ((x >> 24) as u16 % 0x80),
+        x
+    };
+    // Frames whose meaning is fixed, counted exactly: any function of a node that is not the
+    // master's, and remote frames, are unexpected; a heartbeat or EMCY of one of the master's
+    // nodes with the wrong length is malformed. None of them is answered or changes the phase.
+    let (mut unexpected, mut malformed) = (0u64, 0u64);
+    for i in 0..50_000u64 {
+        let r = next();
+        let data = r.to_le_bytes();
+        let f = match r % 4 {
+            0 | 1 => {
+                let bases = [
+                    0x080, 0x180, 0x200, 0x280, 0x300, 0x380, 0x400, 0x480, 0x500,
+                ];
+                let base = [bases[(r >> 8) as usize % bases.len()], 0x580, 0x600, 0x700]
+                    [(r >> 12) as usize % 4];
+                let node = foreign[(r >> 20) as usize % foreign.len()];
+                unexpected += 1;
+                CanFrame::new(base + u16::from(node), &data[..(r >> 40) as usize % 9]).unwrap()
+            }
+            2 => {
+                unexpected += 1;
+                CanFrame::new_remote((r >> 16) as u16 & 0x7FF, (r >> 32) as u8 % 9).unwrap()
+            }
+            _ => {
+                let node = own[(r >> 20) as usize % own.len()];
+                malformed += 1;
+                if r & 0x100 == 0 {
+                    // Heartbeat: anything but 1 byte.
+                    let len = [0, 2, 3, 4, 5, 6, 7, 8][(r >> 40) as usize % 8];
+                    CanFrame::new(0x700 + u16::from(node), &data[..len]).unwrap()
+                } else {
+                    // EMCY: anything but 8 bytes.
+                    CanFrame::new(0x080 + u16::from(node), &data[..(r >> 40) as usize % 8]).unwrap()
+                }
+            }
         };
         out.clear();
-        m.on_frame(&CanFrame::new(id, &data[..len]).unwrap(), i, &mut out);
+        m.on_frame(&f, i, &mut out);
+        assert!(out.is_empty(), "{f:?} was answered");
         if i % 1000 == 0 {
             m.end_cycle(i);
             out.clear();
             m.begin_cycle(i, &mut out);
         }
     }
-    assert!(m.malformed_frames() + m.unexpected_frames() > 0);
+    assert_eq!(m.unexpected_frames(), unexpected);
+    assert_eq!(m.malformed_frames(), malformed);
+    assert_eq!(m.phase(), Phase::WaitBoot);
+    assert_eq!(m.stop_reason(), None);
+    // The master still works: the boot-ups of its nodes start the configuration.
+    m.end_cycle(50_000);
+    out.clear();
+    m.begin_cycle(50_000, &mut out);
+    for &n in &own {
+        m.on_frame(
+            &CanFrame::new(0x700 + u16::from(n), &[0]).unwrap(),
+            50_010,
+            &mut out,
+        );
+    }
+    m.end_cycle(50_010);
+    out.clear();
+    m.begin_cycle(51_000, &mut out);
+    assert_eq!(m.phase(), Phase::Configure);
+    assert!(!out.is_empty(), "no configuration SDO after the boot-ups");
+    // And the fully random mix (every id, length and kind) never panics.
+    for i in 0..50_000u64 {
+        let r = next();
+        let data = r.to_le_bytes();
+        let len = (r % 9) as usize;
+        let id = match (r >> 4) % 3 {
+            0 => (r >> 16) as u16 & 0x7FF,
+            1 => [0x181, 0x182, 0x190, 0x581, 0x582, 0x701, 0x081][(r >> 20) as usize % 7],
+            _ => 0x700 + ((r >> 24) as u16 % 0x80),
+        };
+        out.clear();
+        m.on_frame(
+            &CanFrame::new(id, &data[..len]).unwrap(),
+            60_000 + i,
+            &mut out,
+        );
+        if i % 1000 == 0 {
+            m.end_cycle(60_000 + i);
+            out.clear();
+            m.begin_cycle(60_000 + i, &mut out);
+        }
+    }
+    assert!(m.malformed_frames() + m.unexpected_frames() > unexpected + malformed);
 }
 
 #[test]
