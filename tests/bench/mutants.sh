@@ -14,7 +14,9 @@
 # Equivalent mutants are excluded in .cargo/mutants.toml, each with its reason.
 # Env: HIL_CACHE (/var/cache/hil-rig: cargo-mutants is installed under tools/ once),
 #   CARGO_TARGET_DIR (shared by every mutant build), OUT (target dir/mutants),
-#   MUTANTS_BUDGET_S (in-diff only; 0 = unbounded), MUTANTS_JOBS (1).
+#   MUTANTS_BUDGET_S (in-diff only; 0 = unbounded), MUTANTS_IN_PLACE (in-diff: 1, mutate
+#   the work tree itself; empty = in a scratch copy), MUTANTS_JOBS (1), MUTANTS_ARGS (more
+#   cargo-mutants arguments, e.g. "-F REGEX" to re-test the mutants a run missed).
 # The in-diff stage runs each core's own crate tests only (the two-process tests take minutes
 # a mutant); the full runs add the dependants' tests listed per core.
 set -euo pipefail
@@ -68,7 +70,11 @@ run_core() {
         echo "mutants: no core named $want (see --list)" >&2
         return 2
     fi
-    local args=(mutants --package "$pkg" --jobs "$jobs" --output "$out/$name" --no-times --colors never)
+    local args=(mutants --package "$pkg" --output "$out/$name" --no-times --colors never)
+    # In place (in-diff default): no scratch copy whose fresh mtimes make cargo rebuild every
+    # workspace crate the tests need before the first mutant. cargo-mutants restores the file
+    # after each mutant and on SIGINT (the budget's timeout sends SIGINT).
+    if [[ -n ${in_place:-} ]]; then args+=(--in-place); else args+=(--jobs "$jobs"); fi
     local f
     for f in $files; do args+=(--file "$f"); done
     args+=(--test-package "$pkg")
@@ -77,9 +83,12 @@ run_core() {
     if [[ -z ${in_diff:-} ]]; then
         for f in $extra; do args+=(--test-package "$f"); done
     fi
+    # MUTANTS_ARGS: more cargo-mutants arguments, e.g. "-F REGEX" to re-test some mutants.
+    # shellcheck disable=SC2206 # split on purpose
+    local more=(${MUTANTS_ARGS:-})
     mkdir -p "$out/$name"
     local rc=0
-    nice -n 19 "$mutants" "${args[@]}" "$@" >"$out/$name/log.txt" 2>&1 || rc=$?
+    nice -n 19 "$mutants" "${args[@]}" "${more[@]}" "$@" >"$out/$name/log.txt" 2>&1 || rc=$?
     summarize "$name" "$rc"
 }
 
@@ -128,6 +137,7 @@ if [[ ${1:-} == --in-diff ]]; then
     diff="$out/in-diff.patch"
     git diff "$mb" -- '*.rs' >"$diff"
     in_diff=1
+    in_place=${MUTANTS_IN_PLACE-1}
     start=$SECONDS
     worst=0
     ran=0
@@ -155,7 +165,7 @@ if [[ ${1:-} == --in-diff ]]; then
         rc=0
         if ((budget > 0)); then
             # The in-diff run skips the baseline (the test command ran the tests already).
-            timeout --kill-after=10 "$left" bash -c "$(declare -p cores out jobs mutants in_diff); $(declare -f run_core summarize); run_core $name --in-diff $diff --baseline skip --timeout 120" || rc=$?
+            timeout -s INT --kill-after=60 "$left" bash -c "$(declare -p cores out jobs mutants in_diff in_place); $(declare -f run_core summarize); run_core $name --in-diff $diff --baseline skip --timeout 120" || rc=$?
         else
             run_core "$name" --in-diff "$diff" || rc=$?
         fi
