@@ -16,7 +16,7 @@ Build: pythonfmu build -f impedance_controller.py -d <out dir>  (gives Impedance
 """
 import math
 
-from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Real
+from pythonfmu import Fmi2Causality, Fmi2Initial, Fmi2Slave, Fmi2Variability, Real
 
 AXES = ("x", "y")
 
@@ -44,7 +44,8 @@ class ImpedanceController(Fmi2Slave):
                 setattr(self, f"{a}_{s}", 0.0)
                 self.register_variable(Real(f"{a}_{s}", causality=Fmi2Causality.input))
             setattr(self, f"{a}_tau", 0.0)
-            self.register_variable(Real(f"{a}_tau", causality=Fmi2Causality.output))
+            self.register_variable(Real(f"{a}_tau", causality=Fmi2Causality.output,
+                                    initial=Fmi2Initial.exact))
 
     def do_step(self, current_time, step_size):
         if 0.0 <= self.fail_at_s <= current_time:

@@ -1,25 +1,33 @@
 #!/usr/bin/env bash
-# Builds the FMUs the tests need: target/fmu/rig_plant.fmu (ours, FMI 3.0, via build.sh),
-# target/fmu/Inertia.fmu (not ours: FMI 2.0 co-simulation from pythonfmu) and
-# target/fmu/ImpedanceController.fmu (target-rt's controller FMU, pythonfmu), and makes sure
-# the Python venv (.venv) has FMPy, pytest and pythonfmu at the pinned versions.
+# Builds the FMUs the tests need, all into target/fmu/:
+#   rig_plant.fmu              ours (Rust, FMI 3.0, build.sh)
+#   rig_controller.fmu         ours (Rust, FMI 3.0, build_controller.sh)
+#   Inertia.fmu                pythonfmu (FMI 2.0) from crates/rig-fmu-host/tests/fmus/inertia.py
+#   Inertia3.fmu               pythonfmu3 (FMI 3.0) from crates/rig-fmu-host/tests/fmus/inertia3.py
+#   ImpedanceController.fmu    pythonfmu (FMI 2.0) from fmu-controller/python/impedance_controller.py
+#   ImpedanceController3.fmu   pythonfmu3 (FMI 3.0) from fmu-controller/python/impedance_controller3.py
+# and makes sure the Python venv (RIG_VENV, default .venv) has FMPy, pytest, pythonfmu and
+# pythonfmu3 at the pinned versions. pythonfmu / pythonfmu3 are exporters this project did not
+# write (from PyPI).
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)"
 cd "$ROOT"
-VENV="$ROOT/.venv"
+VENV="${RIG_VENV:-$ROOT/.venv}"
 [[ -x "$VENV/bin/python" ]] || python3 -m venv "$VENV"
-"$VENV/bin/python" -m pip install -q fmpy==0.3.32 pytest pythonfmu==0.7.0
+"$VENV/bin/python" -m pip install -q fmpy==0.3.32 pytest pythonfmu==0.7.0 pythonfmu3==0.3.4
 
 "$ROOT/scripts/fmu/build.sh" >/dev/null
-SRC="$ROOT/crates/rig-fmu-host/tests/fmus/inertia.py"
-OUT="$ROOT/target/fmu/Inertia.fmu"
-if [[ ! -f "$OUT" || "$SRC" -nt "$OUT" ]]; then
-    "$VENV/bin/pythonfmu" build -f "$SRC" -d "$ROOT/target/fmu" >/dev/null
-fi
-# The controller FMU of target-rt's --controller-fmu tests (pythonfmu, FMI 2.0).
-CSRC="$ROOT/fmu-controller/python/impedance_controller.py"
-COUT="$ROOT/target/fmu/ImpedanceController.fmu"
-if [[ ! -f "$COUT" || "$CSRC" -nt "$COUT" ]]; then
-    "$VENV/bin/pythonfmu" build -f "$CSRC" -d "$ROOT/target/fmu" >/dev/null
-fi
-echo "$ROOT/target/fmu/rig_plant.fmu $OUT $COUT"
+"$ROOT/scripts/fmu/build_controller.sh" >/dev/null
+OUTDIR="$ROOT/target/fmu"
+# tool source output
+while read -r tool src out; do
+    if [[ ! -f "$OUTDIR/$out" || "$ROOT/$src" -nt "$OUTDIR/$out" ]]; then
+        "$VENV/bin/$tool" build -f "$ROOT/$src" -d "$OUTDIR" >/dev/null
+    fi
+done <<'LIST'
+pythonfmu crates/rig-fmu-host/tests/fmus/inertia.py Inertia.fmu
+pythonfmu3 crates/rig-fmu-host/tests/fmus/inertia3.py Inertia3.fmu
+pythonfmu fmu-controller/python/impedance_controller.py ImpedanceController.fmu
+pythonfmu3 fmu-controller/python/impedance_controller3.py ImpedanceController3.fmu
+LIST
+echo "$OUTDIR"

@@ -1,39 +1,33 @@
 #!/usr/bin/env bash
-# One command for all FMU checks: builds the FMUs, runs rig-fmu-host's tests (including the
-# ones marked #[ignore] because they need the built FMUs), then the FMPy checks.
+# One command for all FMU checks: builds the FMUs (ours and the pythonfmu / pythonfmu3 ones),
+# checks the checked-in fmi bindings against the headers, runs rig-fmu-host's tests (including
+# the ones marked #[ignore] because they need the built FMUs), the FMPy checks (validate on
+# every FMU built), and target-rt / plant-emulator hosting FMUs in lockstep. The default build
+# has FMU support; no LD_PRELOAD anywhere (the host loads libpython for pythonfmu FMUs).
 #
-#   scripts/fmu/test.sh
+#   scripts/fmu/test.sh          (RIG_VENV: the Python venv, default .venv)
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)"
 cd "$ROOT"
+VENV="${RIG_VENV:-$ROOT/.venv}"
 "$ROOT/scripts/fmu/build_test_fmus.sh" >/dev/null
-export RIG_PLANT_FMU="$ROOT/target/fmu/rig_plant.fmu"
-export INERTIA_FMU="$ROOT/target/fmu/Inertia.fmu"
+FMUS="$ROOT/target/fmu"
+export RIG_PLANT_FMU="$FMUS/rig_plant.fmu"
+export INERTIA_FMU="$FMUS/Inertia.fmu" INERTIA3_FMU="$FMUS/Inertia3.fmu"
 cargo test -p rig-plant-fmu
-cargo test -p rig-fmu-host -- --include-ignored
-"$ROOT/.venv/bin/python" -m pytest -q "$ROOT/tests/python/test_fmu.py"
-# plant-emulator --plant-fmu against the native rig, both processes in lockstep. The FMU-enabled
-# binary is copied aside (PLANT_BIN), so that a build of plant-emulator without the feature
-# (cargo test of rig-tests, or another build in the same target dir) cannot replace it.
-cargo build -q -p plant-emulator -p target-rt --features plant-emulator/fmu,target-rt/fmu
-TARGET_DIR="${CARGO_TARGET_DIR:-$ROOT/target}"
-mkdir -p "$TARGET_DIR/fmu"
-# rm first: the target dir may hold hard links shared with other checkouts.
-rm -f "$TARGET_DIR/fmu/plant-emulator-fmu" "$TARGET_DIR/fmu/target-rt-fmu"
-cp "$TARGET_DIR/debug/plant-emulator" "$TARGET_DIR/fmu/plant-emulator-fmu"
-cp "$TARGET_DIR/debug/target-rt" "$TARGET_DIR/fmu/target-rt-fmu"
-PLANT_BIN="$TARGET_DIR/fmu/plant-emulator-fmu" \
-    cargo test -q -p rig-tests --test fmu_plant -- --include-ignored
-# target-rt --controller-fmu against the plant: the pythonfmu controller (needs libpython
-# preloaded) and the Rust one (fmu-controller/).
-"$ROOT/scripts/fmu/build_controller.sh" >/dev/null
-cargo test -q -p rig-controller-fmu
-LIBPYTHON="$("$ROOT/.venv/bin/python" -c "import sysconfig, os; print(os.path.join(sysconfig.get_config_var('LIBDIR'), sysconfig.get_config_var('LDLIBRARY')))")"
-TARGET_BIN="$TARGET_DIR/fmu/target-rt-fmu" PLANT_BIN="$TARGET_DIR/fmu/plant-emulator-fmu" \
-    CONTROLLER_FMU="$ROOT/target/fmu/ImpedanceController.fmu" LIBPYTHON="$LIBPYTHON" \
-    RUST_CONTROLLER_FMU="$ROOT/target/fmu/rig_controller.fmu" \
+cargo test -p rig-controller-fmu
+# The bindings test must not skip here: libclang is there in CI.
+FMI_SYS_REQUIRE_BINDGEN=1 cargo test -p rig-fmu-host -- --include-ignored
+"$VENV/bin/python" -m pytest -q "$ROOT/tests/python/test_fmu.py"
+# plant-emulator --plant-fmu against the native rig, and target-rt --controller-fmu (pythonfmu
+# FMI 2.0, pythonfmu3 FMI 3.0, the Rust FMU of fmu-controller/) against the plant, in lockstep,
+# with the default binaries.
+cargo build -q -p plant-emulator -p target-rt
+cargo test -q -p rig-tests --test fmu_plant -- --include-ignored
+CONTROLLER_FMU="$FMUS/ImpedanceController.fmu" CONTROLLER_FMU3="$FMUS/ImpedanceController3.fmu" \
+    RUST_CONTROLLER_FMU="$FMUS/rig_controller.fmu" \
     cargo test -q -p rig-tests --test controller_fmu -- --include-ignored --test-threads 1
 # The per-step cost of the FMU controller against the built-in one (figures, not a pass/fail).
-cargo build -q -p target-rt --features fmu --example bench_controller
-LD_PRELOAD="$LIBPYTHON" "$TARGET_DIR/debug/examples/bench_controller" \
-    "$ROOT/target/fmu/rig_controller.fmu" "$ROOT/target/fmu/ImpedanceController.fmu"
+TARGET_DIR="${CARGO_TARGET_DIR:-$ROOT/target}"
+cargo build -q -p target-rt --example bench_controller
+"$TARGET_DIR/debug/examples/bench_controller" "$FMUS/rig_controller.fmu" "$FMUS/ImpedanceController.fmu"

@@ -4,11 +4,11 @@
 //! force at the cycle the reply names, and a failing or overrunning FMU ends the run with the
 //! controlled stop and the drives safe.
 //!
-//! The Rust controller FMU (fmu-controller/, FMI 3.0) gives the same trajectory too.
+//! The pythonfmu3 controller (FMI 3.0) and the Rust controller FMU (fmu-controller/, FMI 3.0)
+//! give the same trajectory too. No LD_PRELOAD: target-rt loads libpython itself.
 //!
-//! Needs the built FMUs and an FMU-enabled target-rt: run through `scripts/fmu/test.sh` (sets
-//! CONTROLLER_FMU, RUST_CONTROLLER_FMU, TARGET_BIN, LIBPYTHON), hence ignored in a plain
-//! `cargo test`.
+//! Needs the built FMUs: run through `scripts/fmu/test.sh` (sets CONTROLLER_FMU,
+//! CONTROLLER_FMU3, RUST_CONTROLLER_FMU, TARGET_BIN), hence ignored in a plain `cargo test`.
 
 use std::net::SocketAddr;
 use std::path::PathBuf;
@@ -30,12 +30,11 @@ fn mapping() -> PathBuf {
         .join("../fmu-controller/python/impedance_controller.json")
 }
 
-/// target-rt with libpython preloaded (pythonfmu's binary needs its symbols).
+/// target-rt without any preloaded library: the pythonfmu FMUs need libpython's symbols,
+/// and target-rt (rig-fmu-host) must load it by itself.
 fn target_cmd(bus: &str) -> Command {
     let mut c = Command::new(bin("target-rt"));
-    if let Ok(lib) = std::env::var("LIBPYTHON") {
-        c.env("LD_PRELOAD", lib);
-    }
+    c.env_remove("LD_PRELOAD");
     c.args(["--bus", bus, "--mode", "lockstep", "--rt-priority", "0"]);
     c
 }
@@ -96,12 +95,14 @@ fn lockstep(tag: &str, cycles: u64, target_args: &[&str]) -> Run {
 }
 
 /// The built-in impedance controller against the same law as an FMU: `fmu` is the pythonfmu
-/// FMU (FMI 2.0) and, when RUST_CONTROLLER_FMU is set, the Rust one of fmu-controller/ (FMI
-/// 3.0).
+/// FMU (FMI 2.0), CONTROLLER_FMU3 the pythonfmu3 one (FMI 3.0) and, when RUST_CONTROLLER_FMU
+/// is set, the Rust one of fmu-controller/ (FMI 3.0).
 #[test]
-#[ignore = "needs the controller FMU and target-rt --features fmu (scripts/fmu/test.sh)"]
+#[ignore = "needs the controller FMUs (scripts/fmu/test.sh)"]
 fn fmu_controller_matches_the_builtin_impedance_controller() {
-    let mut fmus = vec![("python", fmu())];
+    let fmu3 = std::env::var("CONTROLLER_FMU3")
+        .expect("CONTROLLER_FMU3: path of ImpedanceController3.fmu (pythonfmu3)");
+    let mut fmus = vec![("python", fmu()), ("python3", fmu3)];
     if let Ok(f) = std::env::var("RUST_CONTROLLER_FMU") {
         fmus.push(("rust", f));
     }
@@ -196,7 +197,7 @@ fn assert_controlled_stop(r: &Run, kind: &str) {
 }
 
 #[test]
-#[ignore = "needs the controller FMU and target-rt --features fmu (scripts/fmu/test.sh)"]
+#[ignore = "needs the controller FMUs (scripts/fmu/test.sh)"]
 fn failing_fmu_ends_in_the_controlled_stop() {
     let fmu = fmu();
     let dir = scratch("ctrl-maps");
@@ -266,7 +267,7 @@ fn law(k: f64, d: f64, theta: f64, omega: f64, theta_ref: f64, omega_ref: f64) -
 }
 
 #[test]
-#[ignore = "needs the controller FMU and target-rt --features fmu (scripts/fmu/test.sh)"]
+#[ignore = "needs the controller FMUs (scripts/fmu/test.sh)"]
 fn patch_of_an_fmu_parameter_is_in_force_at_the_named_cycle() {
     let fmu = fmu();
     let dir = scratch("ctrl-patch");

@@ -60,6 +60,9 @@ impl Backend {
         match peek.major_version().map_err(import_err)? {
             MajorVersion::FMI2 => {
                 let import: Fmi2Import = fmi::import::from_path(path).map_err(import_err)?;
+                if crate::runtime::fmu_needs_python(import.archive_path()) {
+                    crate::runtime::ensure_python()?;
+                }
                 let inst = import
                     .instantiate_cs("rig-fmu-host", false, false)
                     .map_err(import_err)?;
@@ -70,6 +73,9 @@ impl Backend {
             }
             MajorVersion::FMI3 => {
                 let import: Fmi3Import = fmi::import::from_path(path).map_err(import_err)?;
+                if crate::runtime::fmu_needs_python(import.archive_path()) {
+                    crate::runtime::ensure_python()?;
+                }
                 let inst = import
                     .instantiate_cs("rig-fmu-host", false, false, false, false, &[])
                     .map_err(import_err)?;

@@ -14,6 +14,7 @@
 mod backend;
 mod instance;
 pub mod mapping;
+mod runtime;
 
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -43,6 +44,9 @@ pub enum FmuHostError {
     /// The FMU could not be imported or instantiated.
     #[error("FMU import: {0}")]
     Import(String),
+    /// A language runtime the FMU needs (libpython for pythonfmu FMUs) could not be loaded.
+    #[error("FMU runtime: {0}")]
+    Runtime(String),
     /// A mapped or parameter variable is not a Real/Float64 variable of the FMU.
     #[error("FMU has no Real/Float64 variable {0:?}")]
     UnknownVariable(String),

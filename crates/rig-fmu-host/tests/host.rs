@@ -1,7 +1,8 @@
 //! FmuPlant against reference results. The tests marked `#[ignore]` need built FMUs: run them
-//! with `scripts/fmu/test.sh`, which builds `target/fmu/rig_plant.fmu` (ours, FMI 3.0) and
-//! `target/fmu/Inertia.fmu` (pythonfmu, FMI 2.0) and passes `--include-ignored`.
-//! `RIG_PLANT_FMU` / `INERTIA_FMU` override the paths.
+//! with `scripts/fmu/test.sh`, which builds `target/fmu/rig_plant.fmu` (ours, FMI 3.0),
+//! `target/fmu/Inertia.fmu` (pythonfmu, FMI 2.0) and `target/fmu/Inertia3.fmu` (pythonfmu3,
+//! FMI 3.0) and passes `--include-ignored`. `RIG_PLANT_FMU` / `INERTIA_FMU` / `INERTIA3_FMU`
+//! override the paths. Nothing here preloads libpython: the host does that itself.
 
 use std::path::PathBuf;
 
@@ -41,32 +42,18 @@ fn inertia_fmu() -> PathBuf {
         "{} missing: run scripts/fmu/build_test_fmus.sh",
         p.display()
     );
-    load_libpython();
+    // No libpython preloaded here: FmuPlant::load finds and loads it (src/runtime.rs).
     p
 }
 
-/// pythonfmu's binary expects libpython's symbols in the process (as in a Python host):
-/// load it globally first. The library comes from the venv's interpreter (`RIG_PYTHON`,
-/// default `.venv/bin/python`).
-fn load_libpython() {
-    let python = std::env::var_os("RIG_PYTHON")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| {
-            PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../.venv/bin/python")
-        });
-    let out = std::process::Command::new(&python)
-        .args([
-            "-c",
-            "import sysconfig, os; print(os.path.join(sysconfig.get_config_var('LIBDIR'), \
-             sysconfig.get_config_var('LDLIBRARY')))",
-        ])
-        .output()
-        .unwrap();
-    let lib = String::from_utf8(out.stdout).unwrap();
-    let c = std::ffi::CString::new(lib.trim()).unwrap();
-    // SAFETY: dlopen with a valid C string; the handle is kept for the process' lifetime.
-    let h = unsafe { libc::dlopen(c.as_ptr(), libc::RTLD_NOW | libc::RTLD_GLOBAL) };
-    assert!(!h.is_null(), "could not load {}", lib.trim());
+fn inertia3_fmu() -> PathBuf {
+    let p = fmu_path("INERTIA3_FMU", "Inertia3.fmu");
+    assert!(
+        p.is_file(),
+        "{} missing: run scripts/fmu/build_test_fmus.sh",
+        p.display()
+    );
+    p
 }
 
 fn close(a: f64, b: f64, tol: f64) -> bool {
@@ -301,10 +288,10 @@ fn unknown_variable_and_bad_parameter_are_load_errors() {
     ));
 }
 
-#[test]
-#[ignore = "needs target/fmu/Inertia.fmu (scripts/fmu/test.sh)"]
-fn pythonfmu_inertia_matches_analytic_solution() {
-    let _python = python_lock();
+/// The inertia FMU (`J ω̇ = τ − bω`, angle in degrees) as the plant against its analytic
+/// solution: pythonfmu's FMI 2.0 build (`inertia.py`) and pythonfmu3's FMI 3.0 one
+/// (`inertia3.py`), both from exporters this project did not write.
+fn inertia_matches_analytic_solution(fmu: PathBuf, version: &str) {
     let (j, b, torque_per_amp, i_cmd) = (0.5, 2.0, 2.0, 1.5);
     let mapping = FmuMapping::from_json(&format!(
         r#"{{
@@ -321,8 +308,8 @@ fn pythonfmu_inertia_matches_analytic_solution() {
         deg = std::f64::consts::PI / 180.0
     ))
     .unwrap();
-    let mut p = FmuPlant::load(inertia_fmu(), &mapping).unwrap();
-    assert_eq!(p.fmi_version(), "2.0");
+    let mut p = FmuPlant::load(fmu, &mapping).unwrap();
+    assert_eq!(p.fmi_version(), version);
     let tau = torque_per_amp * i_cmd;
     let mut max_err: f64 = 0.0;
     for _ in 0..10 {
@@ -350,6 +337,20 @@ fn pythonfmu_inertia_matches_analytic_solution() {
     }
     assert!(max_err < 1e-9, "max error {max_err}");
     assert!((p.time() - 1.0).abs() < 1e-12);
+}
+
+#[test]
+#[ignore = "needs target/fmu/Inertia.fmu (scripts/fmu/test.sh)"]
+fn pythonfmu_inertia_matches_analytic_solution() {
+    let _python = python_lock();
+    inertia_matches_analytic_solution(inertia_fmu(), "2.0");
+}
+
+#[test]
+#[ignore = "needs target/fmu/Inertia3.fmu (scripts/fmu/test.sh)"]
+fn pythonfmu3_inertia_matches_analytic_solution() {
+    let _python = python_lock();
+    inertia_matches_analytic_solution(inertia3_fmu(), "3.0");
 }
 
 #[test]

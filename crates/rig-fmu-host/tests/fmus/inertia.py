@@ -15,7 +15,7 @@ Build: pythonfmu build -f inertia.py -d <out dir>   (gives Inertia.fmu)
 """
 import math
 
-from pythonfmu import Boolean, Fmi2Causality, Fmi2Slave, Fmi2Variability, Real
+from pythonfmu import Boolean, Fmi2Causality, Fmi2Initial, Fmi2Slave, Fmi2Variability, Real
 
 
 class Inertia(Fmi2Slave):
@@ -38,15 +38,19 @@ class Inertia(Fmi2Slave):
         self.register_variable(Real("b", causality=Fmi2Causality.parameter,
                                     variability=Fmi2Variability.fixed))
         self.register_variable(Real("tau", causality=Fmi2Causality.input))
-        self.register_variable(Real("phi_deg", causality=Fmi2Causality.output))
-        self.register_variable(Real("omega", causality=Fmi2Causality.output))
+        self.register_variable(Real("phi_deg", causality=Fmi2Causality.output,
+                                    initial=Fmi2Initial.exact))
+        self.register_variable(Real("omega", causality=Fmi2Causality.output,
+                                    initial=Fmi2Initial.exact))
         self.register_variable(Boolean("clamp", causality=Fmi2Causality.input,
                                        variability=Fmi2Variability.discrete))
         self.register_variable(Real("clamp_cmd", causality=Fmi2Causality.input,
                                     variability=Fmi2Variability.discrete))
         self.register_variable(Boolean("clamped", causality=Fmi2Causality.output,
+                                       initial=Fmi2Initial.exact,
                                        variability=Fmi2Variability.discrete))
-        self.register_variable(Real("clamp_torque", causality=Fmi2Causality.output))
+        self.register_variable(Real("clamp_torque", causality=Fmi2Causality.output,
+                                    initial=Fmi2Initial.exact))
 
     def do_step(self, current_time, step_size):
         self.clamped = bool(self.clamp) or self.clamp_cmd > 0.5
