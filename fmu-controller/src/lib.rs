@@ -54,11 +54,13 @@ pub struct ImpedanceFmu {
     /// Reference joint velocity of Y (rad/s).
     #[variable(causality = Input, start = 0.0)]
     pub y_omega_ref: f64,
-    /// Joint torque command of X (N·m).
-    #[variable(causality = Output, start = 0.0)]
+    /// Joint torque command of X (N·m). `initial = Exact`: 0 until the first `fmi3DoStep`
+    /// (the law runs in the step), so it is no initial unknown and may carry the start value.
+    #[variable(causality = Output, initial = Exact, start = 0.0)]
     pub x_tau: f64,
-    /// Joint torque command of Y (N·m).
-    #[variable(causality = Output, start = 0.0)]
+    /// Joint torque command of Y (N·m). `initial = Exact`: 0 until the first `fmi3DoStep`
+    /// (the law runs in the step), so it is no initial unknown and may carry the start value.
+    #[variable(causality = Output, initial = Exact, start = 0.0)]
     pub y_tau: f64,
 }
 

@@ -1,12 +1,11 @@
 //! Per-step cost of the controllers, side by side in one run: the built-in `cascade`,
-//! `impedance` and `admittance`, and (feature `fmu`) a controller FMU given on the command
+//! `impedance` and `admittance`, and (feature `fmu`, default) a controller FMU given on the command
 //! line, all stepped with the same synthetic two-axis inputs. Prints ns per step (mean, p50,
 //! p99, max). Timing figures on a shared machine are disturbed by whatever runs beside.
 //!
 //!     cargo run --release -p target-rt --example bench_controller
-//!     LD_PRELOAD=<libpython.so> cargo run --release -p target-rt --features fmu \
-//!         --example bench_controller -- target/fmu/rig_controller.fmu \
-//!         target/fmu/ImpedanceController.fmu
+//!     cargo run --release -p target-rt --example bench_controller -- \
+//!         target/fmu/rig_controller.fmu target/fmu/ImpedanceController.fmu
 
 use std::time::Instant;
 

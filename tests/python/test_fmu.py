@@ -56,6 +56,20 @@ def test_validate_passes(fmu):
     assert validate_fmu(fmu) == []
 
 
+# Every FMU the project builds (scripts/fmu/build_test_fmus.sh): ours (Rust, FMI 3.0) and the
+# test / example FMUs made with pythonfmu (FMI 2.0) and pythonfmu3 (FMI 3.0).
+PROJECT_FMUS = ["rig_plant.fmu", "rig_controller.fmu", "Inertia.fmu", "Inertia3.fmu",
+                "ImpedanceController.fmu", "ImpedanceController3.fmu"]
+
+
+@pytest.mark.parametrize("name", PROJECT_FMUS)
+def test_every_project_fmu_validates(name):
+    path = pathlib.Path(os.environ.get("RIG_FMU_DIR", ROOT / "target" / "fmu")) / name
+    if not path.is_file():
+        pytest.fail(f"{path} missing: run scripts/fmu/build_test_fmus.sh first")
+    assert validate_fmu(str(path)) == [], name
+
+
 def test_model_description_has_units_ranges_and_default_experiment(fmu):
     md = read_model_description(fmu)
     assert md.fmiVersion == "3.0"
