@@ -49,7 +49,6 @@ stage() { # name, command...
 }
 
 need_apt=()
-dpkg -s libclang-dev >/dev/null 2>&1 || need_apt+=(libclang-dev)
 command -v ip >/dev/null 2>&1 || need_apt+=(iproute2)
 command -v unshare >/dev/null 2>&1 || need_apt+=(util-linux)
 if [ ${#need_apt[@]} -gt 0 ]; then
@@ -93,7 +92,7 @@ python_tests() {
 # runs in the background while the CPU-bound cargo stages build; its stage waits for it.
 PREP_LOG=$(mktemp /tmp/hil-prepare.XXXXXX)
 prepare_machine() {
-    local pkgs=(slurmctld slurmd slurm-client munge chromium nodejs npm qemu-system-x86 kmod
+    local pkgs=(libclang-dev slurmctld slurmd slurm-client munge chromium nodejs npm qemu-system-x86 kmod
         can-utils busybox-static python3-venv stress-ng)
     local missing=() p
     for p in "${pkgs[@]}"; do
@@ -123,13 +122,13 @@ prepare_done() {
 
 stage "cargo fmt --check" cargo fmt --all -- --check
 stage "links in README.md and docs/ (tests/check_links.py)" python3 tests/check_links.py
-# One feature set for clippy, the binaries, the tests and the docs, so each configuration of a
-# crate is built once: FMU hosting (libclang at build time) is part of what CI checks.
-FEATURES=(--features plant-emulator/fmu,target-rt/fmu)
-stage "cargo clippy -D warnings" cargo clippy --workspace --all-targets "${FEATURES[@]}" -q -- -D warnings
-stage "cargo build (binaries)" cargo build --workspace --bins "${FEATURES[@]}" -q
-stage "cargo test" cargo test --workspace "${FEATURES[@]}" -q
-stage "cargo doc" env RUSTDOCFLAGS="-D warnings" cargo doc --workspace --no-deps "${FEATURES[@]}" -q
+# One feature set (the default, FMU hosting included) for clippy, the binaries, the tests and
+# the docs, so each configuration of a crate is built once. libclang (background preparation)
+# is needed only by scripts/fmu/test.sh's check of the checked-in FMI bindings.
+stage "cargo clippy -D warnings" cargo clippy --workspace --all-targets -q -- -D warnings
+stage "cargo build (binaries)" cargo build --workspace --bins -q
+stage "cargo test" cargo test --workspace -q
+stage "cargo doc" env RUSTDOCFLAGS="-D warnings" cargo doc --workspace --no-deps -q
 stage "machine preparation (background: apt, venv, vcan guest, chromium)" prepare_done
 stage "python peer tests (python-can, canopen, cantools)" python_tests
 bench_suite() {
