@@ -46,6 +46,9 @@ pub struct HttpLimits {
     /// Memory all captures of the process may hold together (bytes); a `POST /captures`
     /// beyond it gets 507. Default 256 MiB.
     pub capture_memory_bytes: usize,
+    /// Memory the unsent chunks of all streamed downloads may hold together (bytes); beyond
+    /// it downloads wait for their chunks to be sent. Default 4 MiB.
+    pub response_memory_bytes: usize,
 }
 
 impl Default for HttpLimits {
@@ -58,6 +61,7 @@ impl Default for HttpLimits {
             idle_timeout: std::time::Duration::from_secs(60),
             body_timeout: std::time::Duration::from_secs(10),
             capture_memory_bytes: crate::capture::DEFAULT_CAPTURE_MEMORY_BYTES,
+            response_memory_bytes: crate::capture::DEFAULT_RESPONSE_MEMORY_BYTES,
         }
     }
 }
@@ -182,6 +186,8 @@ impl<C: ControlPlane, P: ParamSet> AppState<C, P> {
     /// The same state with other limits.
     pub fn with_limits(mut self, limits: HttpLimits) -> Self {
         self.captures.set_memory_budget(limits.capture_memory_bytes);
+        self.captures
+            .set_response_budget(limits.response_memory_bytes);
         self.sse_slots = Arc::new(tokio::sync::Semaphore::new(limits.max_sse_streams));
         self.limits = limits;
         self
@@ -201,6 +207,8 @@ pub struct ApiError {
     kind: &'static str,
     message: String,
     details: Vec<Value>,
+    /// Entries left out of `details` before it was built (see [`MAX_ERROR_DETAILS`]).
+    omitted: usize,
 }
 
 impl ApiError {
@@ -210,13 +218,49 @@ impl ApiError {
             kind,
             message: message.into(),
             details: Vec::new(),
+            omitted: 0,
         }
     }
 }
 
+/// Most entries an error's `details` lists; the rest are counted in `details_omitted`.
+pub const MAX_ERROR_DETAILS: usize = 32;
+
+/// Longest error `message`, and longest string inside `details`, in bytes (longer ones are
+/// cut at a character boundary and end in `...`): a request cannot make an error body large.
+pub const MAX_ERROR_TEXT: usize = 512;
+
+fn cap_text(s: &mut String) {
+    if s.len() > MAX_ERROR_TEXT {
+        let mut end = MAX_ERROR_TEXT - 3;
+        while !s.is_char_boundary(end) {
+            end -= 1;
+        }
+        s.truncate(end);
+        s.push_str("...");
+    }
+}
+
+fn cap_value(v: &mut Value) {
+    match v {
+        Value::String(s) => cap_text(s),
+        Value::Array(a) => a.iter_mut().for_each(cap_value),
+        Value::Object(m) => m.values_mut().for_each(cap_value),
+        _ => {}
+    }
+}
+
 impl IntoResponse for ApiError {
-    fn into_response(self) -> Response {
-        let body = json!({"error": self.kind, "message": self.message, "details": self.details});
+    fn into_response(mut self) -> Response {
+        cap_text(&mut self.message);
+        let omitted = self.omitted + self.details.len().saturating_sub(MAX_ERROR_DETAILS);
+        self.details.truncate(MAX_ERROR_DETAILS);
+        self.details.iter_mut().for_each(cap_value);
+        let mut body =
+            json!({"error": self.kind, "message": self.message, "details": self.details});
+        if omitted > 0 {
+            body["details_omitted"] = json!(omitted);
+        }
         let mut r = (self.status, Json(body)).into_response();
         if self.status == StatusCode::UNAUTHORIZED {
             r.headers_mut()
@@ -370,12 +414,23 @@ async fn harden(State(hard): State<Arc<Hardening>>, req: Request, next: Next) ->
         ) && req.headers().get(header::ORIGIN) == Some(*o)
     });
     let cors = cors.cloned();
+    // The downloads share the route of /captures/{id} (GET, DELETE) but are read-only.
+    let download = {
+        let p = req.uri().path();
+        p.starts_with("/captures/") && (p.ends_with(".csv") || p.ends_with(".json"))
+    };
     let uri_len = req.uri().path_and_query().map_or(0, |p| p.as_str().len());
     let header_len: usize = req
         .headers()
         .iter()
         .map(|(k, v)| k.as_str().len() + v.len() + 4)
         .sum();
+    // hyper has already refused a malformed or repeated-and-differing Content-Length.
+    let declared_len = req
+        .headers()
+        .get(header::CONTENT_LENGTH)
+        .and_then(|v| v.to_str().ok())
+        .and_then(|v| v.trim().parse::<u64>().ok());
     let mut resp = if uri_len > MAX_URI_BYTES {
         ApiError::new(
             StatusCode::URI_TOO_LONG,
@@ -390,6 +445,18 @@ async fn harden(State(hard): State<Arc<Hardening>>, req: Request, next: Next) ->
             format!("the request headers exceed {MAX_HEADER_BYTES} bytes"),
         )
         .into_response()
+    } else if declared_len.is_some_and(|n| n > MAX_BODY_BYTES as u64) {
+        // Refused from the head alone: the body is never read, and the connection is closed
+        // rather than drained.
+        let mut r = ApiError::new(
+            StatusCode::PAYLOAD_TOO_LARGE,
+            "payload_too_large",
+            format!("request body exceeds {MAX_BODY_BYTES} bytes (Content-Length)"),
+        )
+        .into_response();
+        r.headers_mut()
+            .insert(header::CONNECTION, HeaderValue::from_static("close"));
+        r
     } else {
         next.run(req).await
     };
@@ -419,6 +486,9 @@ async fn harden(State(hard): State<Arc<Hardening>>, req: Request, next: Next) ->
         resp = r;
     }
     let h = resp.headers_mut();
+    if download && status == StatusCode::METHOD_NOT_ALLOWED {
+        h.insert(header::ALLOW, HeaderValue::from_static("GET,HEAD"));
+    }
     h.insert(header::CONTENT_SECURITY_POLICY, hard.csp.clone());
     if hard.cors.is_some() {
         h.insert(header::VARY, HeaderValue::from_static("Origin"));
@@ -511,7 +581,14 @@ async fn auth<C: ControlPlane, P: ParamSet>(
         .extensions()
         .get::<axum::extract::ConnectInfo<std::net::SocketAddr>>()
         .map_or_else(|| "-".to_owned(), |c| c.0.to_string());
-    let refused = match st.hosts.check(req.method(), req.uri(), req.headers()) {
+    let local = req
+        .extensions()
+        .get::<crate::host::LocalAddr>()
+        .map(|l| l.0);
+    let refused = match st
+        .hosts
+        .check(req.method(), req.uri(), req.headers(), local)
+    {
         Err(e @ HostError::Host(_)) => Some(
             ApiError::new(
                 StatusCode::MISDIRECTED_REQUEST,
@@ -863,6 +940,7 @@ async fn patch_inner<C: ControlPlane, P: ParamSet>(
                 kind: "duplicate_key",
                 message: format!("parameter `{k}` is given more than once"),
                 details: vec![json!({"name": k, "error": "duplicate_key"})],
+                omitted: 0,
             });
         }
         Strict::Other => {
@@ -916,16 +994,32 @@ async fn patch_inner<C: ControlPlane, P: ParamSet>(
             } else {
                 (StatusCode::UNPROCESSABLE_ENTITY, "invalid_params")
             };
-            let details = b
+            // Built only for the entries shown: one request naming thousands of unknown
+            // parameters must not cost megabytes.
+            let details: Vec<Value> = b
                 .errors
                 .iter()
+                .take(MAX_ERROR_DETAILS)
                 .map(|e| json!({"name": e.name(), "error": e.kind(), "message": e.to_string()}))
                 .collect();
+            let n = b.errors.len();
+            // As BatchError's Display, but stops at the text cap instead of joining all.
+            let mut message = format!("{n} invalid parameter(s): ");
+            for (i, e) in b.errors.iter().enumerate() {
+                if message.len() > MAX_ERROR_TEXT {
+                    break;
+                }
+                if i > 0 {
+                    message.push_str("; ");
+                }
+                let _ = std::fmt::Write::write_fmt(&mut message, format_args!("{e}"));
+            }
             Err(ApiError {
                 status,
                 kind,
-                message: b.to_string(),
+                message,
                 details,
+                omitted: n.saturating_sub(MAX_ERROR_DETAILS),
             })
         }
         Err(e @ PatchError::Timeout(_)) => Err(ApiError::new(
@@ -1073,10 +1167,22 @@ async fn get_capture<C: ControlPlane, P: ParamSet>(
 async fn delete_capture<C: ControlPlane, P: ParamSet>(
     State(st): St<C, P>,
     Path(raw): Path<String>,
-) -> Result<StatusCode, ApiError> {
-    let (id, _) = parse_capture_path(&raw)?;
+) -> Result<Response, ApiError> {
+    let (id, fmt) = parse_capture_path(&raw)?;
+    if !matches!(fmt, Format::Status) {
+        // The downloads are read-only views; only the capture itself can be deleted.
+        let mut r = ApiError::new(
+            StatusCode::METHOD_NOT_ALLOWED,
+            "method_not_allowed",
+            format!("DELETE is not allowed on /captures/{raw}; delete /captures/{id}"),
+        )
+        .into_response();
+        r.headers_mut()
+            .insert(header::ALLOW, HeaderValue::from_static("GET,HEAD"));
+        return Ok(r);
+    }
     st.captures.delete(id)?;
-    Ok(StatusCode::NO_CONTENT)
+    Ok(StatusCode::NO_CONTENT.into_response())
 }
 
 pub(crate) struct StreamState {

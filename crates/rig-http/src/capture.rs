@@ -502,6 +502,10 @@ struct HubInner {
     engine: Mutex<Engine>,
     live: broadcast::Sender<Arc<SampleBlock>>,
     limits: CaptureLimits,
+    /// KiB permits for the download chunks built and not yet sent, of all downloads.
+    response_budget: Arc<tokio::sync::Semaphore>,
+    /// The budget's size in permits.
+    response_total: std::sync::atomic::AtomicUsize,
     memory_budget: std::sync::atomic::AtomicUsize,
 }
 
@@ -531,8 +535,47 @@ fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
     m.lock().unwrap_or_else(|e| e.into_inner())
 }
 
-/// Rows formatted per chunk of a streamed download.
+/// Most rows formatted per chunk of a streamed download.
 pub const DOWNLOAD_CHUNK_ROWS: usize = 2048;
+
+/// A streamed download's chunk ends at the first row that takes it to this size (bytes): what
+/// one download holds at a time besides hyper's write buffer is one such chunk, whatever the
+/// signal count (2048 rows of 40 signals would be 1.5 MiB).
+pub const DOWNLOAD_CHUNK_BYTES: usize = 16 * 1024;
+
+/// Default memory all streamed download chunks of a hub may hold at once (bytes), as
+/// `HttpLimits::response_memory_bytes`: beyond it a download waits for a chunk to be sent.
+pub const DEFAULT_RESPONSE_MEMORY_BYTES: usize = 4 << 20;
+
+/// A download chunk's text and its share of the response memory budget, given back when the
+/// chunk has been written to the socket (hyper drops it).
+struct BudgetedChunk {
+    text: Vec<u8>,
+    _permit: tokio::sync::OwnedSemaphorePermit,
+}
+
+impl AsRef<[u8]> for BudgetedChunk {
+    fn as_ref(&self) -> &[u8] {
+        &self.text
+    }
+}
+
+/// Takes a chunk's share of the response memory budget (in KiB permits), waiting while other
+/// downloads' unsent chunks hold it. `None` if the hub is gone.
+async fn reserve_chunk(
+    budget: &Arc<tokio::sync::Semaphore>,
+    bytes: usize,
+) -> Option<tokio::sync::OwnedSemaphorePermit> {
+    let kib = u32::try_from(bytes.div_ceil(1024)).unwrap_or(u32::MAX);
+    budget.clone().acquire_many_owned(kib).await.ok()
+}
+
+fn budgeted(text: String, permit: tokio::sync::OwnedSemaphorePermit) -> bytes::Bytes {
+    bytes::Bytes::from_owner(BudgetedChunk {
+        text: text.into_bytes(),
+        _permit: permit,
+    })
+}
 
 fn gone(id: u64) -> std::io::Error {
     std::io::Error::other(format!("capture {id} was deleted during the download"))
@@ -571,6 +614,12 @@ impl CaptureHub {
                 }),
                 live,
                 limits,
+                response_budget: Arc::new(tokio::sync::Semaphore::new(
+                    DEFAULT_RESPONSE_MEMORY_BYTES / 1024,
+                )),
+                response_total: std::sync::atomic::AtomicUsize::new(
+                    DEFAULT_RESPONSE_MEMORY_BYTES / 1024,
+                ),
                 memory_budget: std::sync::atomic::AtomicUsize::new(DEFAULT_CAPTURE_MEMORY_BYTES),
             }),
         };
@@ -587,6 +636,37 @@ impl CaptureHub {
     /// beyond it fails with [`CaptureError::OverBudget`]. Existing captures are kept.
     pub fn set_memory_budget(&self, bytes: usize) {
         self.inner.memory_budget.store(bytes, Ordering::Relaxed);
+    }
+
+    /// The memory the chunks of all streamed downloads may hold at once (bytes, at least one
+    /// chunk's worth): a download that cannot take its next chunk's share waits until another
+    /// chunk has been sent. Call before serving (it replaces the budget).
+    pub fn set_response_budget(&self, bytes: usize) {
+        let permits = (bytes / 1024).max(DOWNLOAD_CHUNK_BYTES / 1024 * 4);
+        let cur = self.inner.response_total.swap(permits, Ordering::Relaxed);
+        if permits > cur {
+            self.inner.response_budget.add_permits(permits - cur);
+        } else {
+            self.inner.response_budget.forget_permits(cur - permits);
+        }
+    }
+
+    /// Response memory (bytes) held by download chunks not yet sent.
+    pub fn response_memory_in_use(&self) -> usize {
+        self.budget_total()
+            .saturating_sub(self.inner.response_budget.available_permits())
+            * 1024
+    }
+
+    fn budget_total(&self) -> usize {
+        self.inner.response_total.load(Ordering::Relaxed)
+    }
+
+    fn column_count(&self, id: u64) -> usize {
+        lock(&self.inner.engine)
+            .captures
+            .get(&id)
+            .map_or(0, |c| c.cols.len())
     }
 
     /// The capture memory budget (bytes).
@@ -957,25 +1037,33 @@ impl CaptureHub {
                     if let Some(h) = header {
                         return Some((Ok(bytes::Bytes::from(h)), (None, row, false)));
                     }
+                    let n = hub.column_count(id);
+                    // A row is at most 21 + 25 chars per value (u64, f64s in shortest form).
+                    let cap = DOWNLOAD_CHUNK_BYTES + 24 + 26 * n;
+                    let Some(permit) = reserve_chunk(&hub.inner.response_budget, cap).await else {
+                        return Some((Err(gone(id)), (None, row, true)));
+                    };
                     let eng = lock(&hub.inner.engine);
                     let Some(c) = eng.captures.get(&id) else {
                         return Some((Err(gone(id)), (None, row, true)));
                     };
                     let n = c.cols.len();
-                    let end = (row + DOWNLOAD_CHUNK_ROWS).min(c.cycles.len());
-                    if row >= end {
+                    let last = (row + DOWNLOAD_CHUNK_ROWS).min(c.cycles.len());
+                    if row >= last {
                         return None;
                     }
-                    let mut out = String::with_capacity((end - row) * (24 + 12 * n));
-                    for i in row..end {
+                    let mut out = String::with_capacity(cap);
+                    let mut end = row;
+                    while end < last && out.len() < DOWNLOAD_CHUNK_BYTES {
                         push_csv_row(
                             &mut out,
-                            c.cycles[i],
-                            c.times[i],
-                            &c.values[i * n..(i + 1) * n],
+                            c.cycles[end],
+                            c.times[end],
+                            &c.values[end * n..(end + 1) * n],
                         );
+                        end += 1;
                     }
-                    Some((Ok(bytes::Bytes::from(out)), (None, end, false)))
+                    Some((Ok(budgeted(out, permit)), (None, end, false)))
                 }
             },
         ))
@@ -1010,7 +1098,11 @@ impl CaptureHub {
                     if col == cols {
                         return Some((Ok(bytes::Bytes::from_static(b"]}}")), (col, row, true)));
                     }
-                    let mut out = String::new();
+                    let cap = DOWNLOAD_CHUNK_BYTES + 64;
+                    let Some(permit) = reserve_chunk(&hub.inner.response_budget, cap).await else {
+                        return Some((Err(gone(id)), (col, row, true)));
+                    };
+                    let mut out = String::with_capacity(cap);
                     if row == 0 {
                         let key = |k: &str| serde_json::to_string(k).unwrap_or_default();
                         match col {
@@ -1038,8 +1130,11 @@ impl CaptureHub {
                     };
                     let n = c.cols.len();
                     let len = c.cycles.len();
-                    let end = (row + DOWNLOAD_CHUNK_ROWS).min(len);
-                    for i in row..end {
+                    let last = (row + DOWNLOAD_CHUNK_ROWS).min(len);
+                    let mut end = row;
+                    while end < last && out.len() < DOWNLOAD_CHUNK_BYTES {
+                        let i = end;
+                        end += 1;
                         if i > 0 {
                             out.push(',');
                         }
@@ -1060,7 +1155,7 @@ impl CaptureHub {
                     } else {
                         (col, end, false)
                     };
-                    Some((Ok(bytes::Bytes::from(out)), next))
+                    Some((Ok(budgeted(out, permit)), next))
                 }
             },
         ))

@@ -1,21 +1,36 @@
 //! Host and Origin checks against DNS rebinding and cross-site writes.
 //!
-//! A request is served only if its `Host` (or, without one, the URI authority) names an
-//! allowed host: `localhost`, any IP literal (a rebinding attack needs a DNS name the attacker
-//! controls, so IP literals are safe), or a name given with `--http-allow-host`. The port is
-//! not checked. A write (any method but GET/HEAD/OPTIONS) that carries an `Origin` header is
-//! served only if that origin is `http://` + an allowed host; `Origin: null` is refused. A
+//! A request is served only if its `Host` and, for an absolute-form request target
+//! (`PATCH http://host/params`), the target's authority name an allowed host: `localhost`, any
+//! IP literal (a rebinding attack needs a DNS name the attacker controls, so IP literals are
+//! safe), or a name given with `--http-allow-host`. The port is not checked there.
+//!
+//! A write (any method but GET/HEAD/OPTIONS) that carries an `Origin` header is served only if
+//! that origin is one of the server's own: its scheme (`http`, `https` with TLS), the port it
+//! serves, and as host a loopback name (`localhost`, `127.0.0.1`, `[::1]`, when it serves on
+//! loopback or on every address), the address the connection arrived on, or an
+//! `--http-allow-host` name. Any other origin, IP literal or not, and `Origin: null` get 403. A
 //! write without `Origin` (curl, scripts) passes this check.
 
 use axum::http::{header, HeaderMap, Method, Uri};
-use std::net::IpAddr;
+use std::net::{IpAddr, SocketAddr};
 
-/// Which `Host` names are served (see the module docs).
+/// Which `Host` names are served and which origins may write (see the module docs).
 #[derive(Debug, Clone, PartialEq, Eq, Default)]
 pub struct HostPolicy {
     /// Extra DNS names (lower case, without port), e.g. `rig-bench.local`.
     pub names: Vec<String>,
+    /// The address the server is bound to ([`HostPolicy::serving`]): its port is the only one
+    /// an origin may name. `None` (a router used without `serve`): origins may name any port.
+    pub bound: Option<SocketAddr>,
+    /// The server speaks TLS: its origins are `https://`.
+    pub tls: bool,
 }
+
+/// The local address a connection arrived on, put into each request's extensions by the
+/// accept loop: on a wildcard bind it is the address the client used, one of the server's own.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct LocalAddr(pub SocketAddr);
 
 /// Why a request was refused by the host policy.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
@@ -65,7 +80,66 @@ impl HostPolicy {
                 .into_iter()
                 .filter_map(|n| host_part(n.as_ref()))
                 .collect(),
+            bound: None,
+            tls: false,
         }
+    }
+
+    /// The same policy for a server bound to `addr`, speaking TLS or not.
+    pub fn serving(mut self, addr: SocketAddr, tls: bool) -> Self {
+        self.bound = Some(addr);
+        self.tls = tls;
+        self
+    }
+
+    /// Whether `origin` (an `Origin` header value) is one of this server's own, for a request
+    /// that arrived on `local` (if known).
+    pub fn own_origin(&self, origin: &str, local: Option<SocketAddr>) -> bool {
+        let (scheme, default_port) = if self.tls {
+            ("https://", 443)
+        } else {
+            ("http://", 80)
+        };
+        let Some(auth) = origin.strip_prefix(scheme) else {
+            return false;
+        };
+        let Some(host) = host_part(auth) else {
+            return false;
+        };
+        // host_part accepted the authority: after the host there is at most `:digits`.
+        let port = match auth.rsplit_once(':') {
+            Some((_, p)) if !auth.ends_with(']') => match p.parse::<u16>() {
+                Ok(p) => p,
+                Err(_) => return false,
+            },
+            _ => default_port,
+        };
+        let serves = local.or(self.bound);
+        if serves.is_some_and(|a| a.port() != port) {
+            return false;
+        }
+        if self.names.contains(&host) {
+            return true;
+        }
+        let ip = host
+            .strip_prefix('[')
+            .and_then(|h| h.strip_suffix(']'))
+            .unwrap_or(&host)
+            .parse::<IpAddr>()
+            .ok();
+        let bound_ip = self.bound.map(|a| a.ip());
+        let on_loopback = bound_ip.is_none_or(|b| b.is_loopback() || b.is_unspecified());
+        if host == "localhost" {
+            return on_loopback;
+        }
+        let Some(ip) = ip else {
+            return false;
+        };
+        let canonical_loopback =
+            ip == IpAddr::from([127, 0, 0, 1]) || ip == IpAddr::from(std::net::Ipv6Addr::LOCALHOST);
+        (canonical_loopback && on_loopback)
+            || local.is_some_and(|l| l.ip() == ip)
+            || bound_ip.is_some_and(|b| b == ip && !b.is_unspecified())
     }
 
     /// Whether `authority` (`host[:port]`) names an allowed host.
@@ -81,19 +155,27 @@ impl HostPolicy {
             .is_some_and(|x| x.parse::<IpAddr>().is_ok())
     }
 
-    /// Checks one request's `Host` and, for writes, its `Origin`.
-    pub fn check(&self, method: &Method, uri: &Uri, headers: &HeaderMap) -> Result<(), HostError> {
-        let host = match headers.get(header::HOST) {
-            Some(v) => Some(
-                v.to_str()
-                    .map_err(|_| HostError::Host("<not ASCII>".into()))?
-                    .to_owned(),
-            ),
-            None => uri.authority().map(|a| a.as_str().to_owned()),
-        };
-        if let Some(h) = host {
-            if !self.allows(&h) {
-                return Err(HostError::Host(h));
+    /// Checks one request's `Host`, its target's authority (absolute form) and, for writes,
+    /// its `Origin`; `local` is the address the connection arrived on, if known.
+    pub fn check(
+        &self,
+        method: &Method,
+        uri: &Uri,
+        headers: &HeaderMap,
+        local: Option<SocketAddr>,
+    ) -> Result<(), HostError> {
+        if let Some(v) = headers.get(header::HOST) {
+            let h = v
+                .to_str()
+                .map_err(|_| HostError::Host("<not ASCII>".into()))?;
+            if !self.allows(h) {
+                return Err(HostError::Host(h.to_owned()));
+            }
+        }
+        // RFC 9112 3.2.2: with an absolute-form target the server uses its authority, not Host.
+        if let Some(a) = uri.authority() {
+            if !self.allows(a.as_str()) {
+                return Err(HostError::Host(a.as_str().to_owned()));
             }
         }
         if matches!(*method, Method::GET | Method::HEAD | Method::OPTIONS) {
@@ -105,10 +187,7 @@ impl HostPolicy {
         let o = origin
             .to_str()
             .map_err(|_| HostError::Origin("<not ASCII>".into()))?;
-        let ok = o
-            .strip_prefix("http://")
-            .is_some_and(|rest| !rest.ends_with('/') && self.allows(rest));
-        if ok {
+        if self.own_origin(o, local) {
             Ok(())
         } else {
             Err(HostError::Origin(o.to_owned()))

@@ -41,7 +41,7 @@ pub use capture::{
     RecordingStatus, SampleBlock, SampleSink, SignalInfo, SinkError, TriggerSpec,
 };
 pub use cli::{HttpArgs, Started, SAMPLE_RING_RECORDS};
-pub use host::{peer_origin, HostError, HostPolicy};
+pub use host::{peer_origin, HostError, HostPolicy, LocalAddr};
 pub use openapi::{openapi_document, ROUTES};
 pub use server::{serve, HttpOptions, HttpOptionsError, HttpServer, ServeError, TOKEN_ENV};
 

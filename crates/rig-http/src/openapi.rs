@@ -151,11 +151,12 @@ pub fn openapi_document<P: ParamSet>(title: &str) -> Value {
                     "version": {"type": "integer"},
                     "applied_cycle": {"type": ["integer", "null"]},
                     "applied_time_s": {"type": ["number", "null"]},
-                    "applied": {"type": "string", "enum": ["cycle", "not_running", "pending"]},
+                    "applied": {"type": "string", "enum": ["cycle", "not_running", "pending", "unchanged"]},
                     "changed": {"type": "array", "items": {"type": "string"}}}},
-                "Error": {"type": "object", "required": ["error", "message"], "properties": {
-                    "error": {"type": "string"}, "message": {"type": "string"},
-                    "details": {"type": "array", "items": {"type": "object", "properties": {
+                "Error": {"type": "object", "required": ["error", "message", "details"], "properties": {
+                    "error": {"type": "string"}, "message": {"type": "string", "maxLength": 512},
+                    "details_omitted": {"type": "integer", "minimum": 1},
+                    "details": {"type": "array", "maxItems": 32, "items": {"type": "object", "properties": {
                         "name": {"type": "string"}, "error": {"type": "string"}, "message": {"type": "string"}}}}}},
                 "SignalInfo": {"type": "object", "properties": {
                     "name": {"type": "string"}, "unit": {"type": "string"}, "description": {"type": "string"}}},

@@ -258,9 +258,10 @@ pub fn serve<C: ControlPlane, P: ParamSet>(
         .enable_all()
         .build()?;
     hub.set_memory_budget(opts.limits.capture_memory_bytes);
+    hub.set_response_budget(opts.limits.response_memory_bytes);
     let state = Arc::new(
         AppState::new(control, params, hub.clone(), access, title)
-            .with_hosts(HostPolicy::new(&opts.allowed_hosts))
+            .with_hosts(HostPolicy::new(&opts.allowed_hosts).serving(addr, false))
             .with_limits(opts.limits.clone())
             .with_peer(opts.peer.clone()),
     );
@@ -498,6 +499,7 @@ pub async fn accept_loop(listener: tokio::net::TcpListener, app: axum::Router, l
         let app = app.clone();
         let limits = limits.clone();
         let open = open.clone();
+        let local = stream.local_addr().ok();
         tokio::spawn(async move {
             let _registered = Registered { open, id };
             let _ = stream.set_nodelay(true);
@@ -508,6 +510,9 @@ pub async fn accept_loop(listener: tokio::net::TcpListener, app: axum::Router, l
                     let counted = InFlight::new(&requests);
                     req.extensions_mut()
                         .insert(axum::extract::ConnectInfo(remote));
+                    if let Some(l) = local {
+                        req.extensions_mut().insert(crate::host::LocalAddr(l));
+                    }
                     let call = app.clone().oneshot(req.map(axum::body::Body::new));
                     async move {
                         let resp = call.await?;
@@ -520,6 +525,7 @@ pub async fn accept_loop(listener: tokio::net::TcpListener, app: axum::Router, l
             );
             let conn = hyper::server::conn::http1::Builder::new()
                 .timer(hyper_util::rt::TokioTimer::new())
+                .max_buf_size(HYPER_BUF_BYTES)
                 .header_read_timeout(limits.header_read_timeout)
                 .serve_connection(io, svc);
             tokio::pin!(conn);
@@ -549,9 +555,58 @@ pub async fn accept_loop(listener: tokio::net::TcpListener, app: axum::Router, l
 
 /// Bytes a client may send while no request is in flight (a request head, and what follows it
 /// in the same reads) before the connection is answered with a JSON 431 and closed. Above the
-/// router's own 16 KiB header limit (which answers heads up to this size), below hyper's
-/// ~400 KiB read buffer (whose own 431 has an empty body).
-pub const MAX_HEAD_READ_BYTES: usize = 128 * 1024;
+/// router's own 16 KiB header limit (which answers heads up to this size), below hyper's read
+/// buffer ([`HYPER_BUF_BYTES`]).
+pub const MAX_HEAD_READ_BYTES: usize = 48 * 1024;
+
+/// hyper's read and write buffer per connection (its default is ~400 KiB). The write side is
+/// what matters: a client that does not read its download leaves at most this much queued in
+/// the process (plus one chunk, `DOWNLOAD_CHUNK_BYTES`), the rest waits in the kernel's socket
+/// buffer or is never built.
+pub const HYPER_BUF_BYTES: usize = 64 * 1024;
+
+/// The JSON reply that replaces an error response hyper wrote itself (it answers a head it
+/// cannot parse with 400, 414, 431 or 505 and an empty body, before any handler runs): `data`
+/// is the start of a write while no request is in flight. Every response the router produces
+/// for an error carries `content-type: application/json`, so a >= 400 head without one is
+/// hyper's.
+fn json_for_hyper_error(data: &[u8]) -> Option<Vec<u8>> {
+    let rest = data
+        .strip_prefix(b"HTTP/1.1 ")
+        .or_else(|| data.strip_prefix(b"HTTP/1.0 "))?;
+    let code = std::str::from_utf8(rest.get(..3)?)
+        .ok()?
+        .parse::<u16>()
+        .ok()?;
+    if code < 400 {
+        return None;
+    }
+    let end = data.windows(4).position(|w| w == b"\r\n\r\n")?;
+    let head = String::from_utf8_lossy(&data[..end]).to_ascii_lowercase();
+    if head.contains("\r\ncontent-type:") {
+        return None;
+    }
+    let status = axum::http::StatusCode::from_u16(code).ok()?;
+    let reason = status.canonical_reason().unwrap_or("Error");
+    let kind = match code {
+        400 => "bad_request",
+        408 => "request_timeout",
+        414 => "uri_too_long",
+        431 => "headers_too_large",
+        505 => "http_version_not_supported",
+        _ => "error",
+    };
+    let body = format!(
+        "{{\"error\":\"{kind}\",\"message\":\"the request head was refused before routing: {reason}\",\"details\":[]}}"
+    );
+    Some(
+        format!(
+            "HTTP/1.1 {code} {reason}\r\ncontent-type: application/json\r\ncontent-length: {}\r\nconnection: close\r\nx-content-type-options: nosniff\r\n\r\n{body}",
+            body.len()
+        )
+        .into_bytes(),
+    )
+}
 
 /// A stream that records when it last moved a byte, and answers an oversized request head
 /// itself.
@@ -561,6 +616,8 @@ struct Tracked {
     /// Bytes read since the last request head was parsed, while no request was in flight.
     head_bytes: usize,
     requests_seen: u64,
+    /// hyper's own error response was replaced by a JSON one: the rest of its bytes are dropped.
+    replaced: bool,
 }
 
 impl Tracked {
@@ -570,11 +627,33 @@ impl Tracked {
             activity,
             head_bytes: 0,
             requests_seen: 0,
+            replaced: false,
         }
     }
 
     fn touch(&self) {
         self.activity.touch();
+    }
+
+    /// Replaces a write of hyper's own (bodiless) error response by its JSON form, sent with
+    /// one non-blocking write (it fits any socket buffer). `true` if `data` was such a write
+    /// or follows one.
+    fn replace_hyper_error(&mut self, data: &[u8]) -> bool {
+        if self.replaced {
+            return true;
+        }
+        if self.activity.in_flight.load(Ordering::Relaxed) > 0 {
+            return false;
+        }
+        match json_for_hyper_error(data) {
+            Some(reply) => {
+                let _ = self.inner.try_write(&reply);
+                self.replaced = true;
+                self.touch();
+                true
+            }
+            None => false,
+        }
     }
 
     /// Counts `n` bytes just read; `false` when they take a request head over
@@ -626,6 +705,9 @@ impl AsyncWrite for Tracked {
         cx: &mut Context<'_>,
         data: &[u8],
     ) -> Poll<std::io::Result<usize>> {
+        if self.replace_hyper_error(data) {
+            return Poll::Ready(Ok(data.len()));
+        }
         let r = Pin::new(&mut self.inner).poll_write(cx, data);
         if matches!(r, Poll::Ready(Ok(n)) if n > 0) {
             self.touch();
@@ -643,6 +725,11 @@ impl AsyncWrite for Tracked {
         cx: &mut Context<'_>,
         bufs: &[std::io::IoSlice<'_>],
     ) -> Poll<std::io::Result<usize>> {
+        if let Some(first) = bufs.iter().find(|b| !b.is_empty()) {
+            if self.replace_hyper_error(first) {
+                return Poll::Ready(Ok(bufs.iter().map(|b| b.len()).sum()));
+            }
+        }
         let r = Pin::new(&mut self.inner).poll_write_vectored(cx, bufs);
         if matches!(r, Poll::Ready(Ok(n)) if n > 0) {
             self.touch();

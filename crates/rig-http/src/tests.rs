@@ -134,13 +134,11 @@ fn rig_with(access: AccessPolicy, ring_records: usize) -> Rig {
     let ch = ParamChannel::new(Demo::default());
     let hub_sigs = sigs().into_iter().take(2).collect();
     let (hub, sink) = CaptureHub::new(hub_sigs, ring_records);
-    let state = Arc::new(AppState::new(
-        Control,
-        ch.handle.clone(),
-        hub.clone(),
-        access,
-        "test-rig",
-    ));
+    // As `serve` would set it up on the default address.
+    let state = Arc::new(
+        AppState::new(Control, ch.handle.clone(), hub.clone(), access, "test-rig")
+            .with_hosts(HostPolicy::default().serving(([127, 0, 0, 1], 8701).into(), false)),
+    );
     Rig {
         app: router(state),
         cycle_end: ch.cycle_end,
@@ -1025,12 +1023,28 @@ async fn forged_host_and_origin_are_refused() {
         .await;
         assert_eq!(s, StatusCode::OK, "{h}");
     }
-    // Cross-origin writes: 403 JSON.
+    // Cross-origin writes: 403 JSON. IP literals are no exception, nor are the server's own
+    // hosts on another port or scheme.
     for origin in [
         "http://evil.example",
         "null",
         "https://localhost:8701",
         "http://localhost.evil.example",
+        "http://203.0.113.5",
+        "http://203.0.113.5:8701",
+        "http://10.0.0.1",
+        "http://[2001:db8::1]",
+        "http://[2001:db8::1]:8701",
+        "http://0.0.0.0",
+        "http://0.0.0.0:8701",
+        "http://127.0.0.2:8701",
+        "http://localhost",
+        "http://127.0.0.1",
+        "http://127.0.0.1:8702",
+        "http://[::1]:80",
+        "http://127.0.0.1:8701/",
+        "http://user@127.0.0.1:8701",
+        "http://127.0.0.1:08701x",
     ] {
         let (s, v) = send(
             &r.app,
@@ -1098,6 +1112,82 @@ async fn forged_host_and_origin_are_refused() {
     )
     .await;
     assert_eq!(s, StatusCode::NO_CONTENT);
+    for origin in [
+        "http://127.0.0.1:8701",
+        "http://[::1]:8701",
+        "http://LOCALHOST:8701",
+    ] {
+        let (s, v) = send(
+            &r.app,
+            patch_req()
+                .header("host", "127.0.0.1:8701")
+                .header("origin", origin)
+                .body(Body::from(r#"{"kp": 8}"#))
+                .unwrap(),
+        )
+        .await;
+        assert_eq!(s, StatusCode::OK, "{origin}: {v}");
+    }
+    // An absolute-form target names the authority the server must use (RFC 9112 3.2.2): a
+    // foreign one is refused even with an allowed Host header.
+    let before = r.params.get();
+    for target in [
+        "http://evil.example/params",
+        "http://evil.example:8701/params",
+    ] {
+        let (s, v) = send(
+            &r.app,
+            patch_req()
+                .uri(target)
+                .header("host", "127.0.0.1:8701")
+                .body(Body::from(r#"{"kp": 3}"#))
+                .unwrap(),
+        )
+        .await;
+        assert_eq!(
+            (s, v["error"].as_str()),
+            (StatusCode::MISDIRECTED_REQUEST, Some("host_not_allowed")),
+            "{target}"
+        );
+    }
+    assert_eq!(r.params.get(), before);
+    let (s, _) = send(
+        &r.app,
+        patch_req()
+            .uri("http://127.0.0.1:8701/params")
+            .header("host", "127.0.0.1:8701")
+            .body(Body::from(r#"{"kp": 3}"#))
+            .unwrap(),
+    )
+    .await;
+    assert_eq!(s, StatusCode::OK);
+}
+
+#[test]
+fn own_origins_follow_the_bound_address() {
+    use std::net::SocketAddr;
+    let wild: SocketAddr = "0.0.0.0:8701".parse().unwrap();
+    let lan: SocketAddr = "10.0.0.2:8701".parse().unwrap();
+    let p = HostPolicy::new(["rig.lab"]).serving(wild, false);
+    // On a wildcard bind: the loopback names, the connection's own address, the names.
+    assert!(p.own_origin("http://127.0.0.1:8701", None));
+    assert!(p.own_origin("http://rig.lab:8701", None));
+    assert!(p.own_origin("http://10.0.0.2:8701", Some(lan)));
+    assert!(!p.own_origin("http://10.0.0.3:8701", Some(lan)));
+    assert!(!p.own_origin("http://0.0.0.0:8701", Some(lan)));
+    assert!(!p.own_origin("http://10.0.0.2:8701", None));
+    // On a LAN address only: not the loopback names (another server may serve them).
+    let p = HostPolicy::default().serving(lan, false);
+    assert!(p.own_origin("http://10.0.0.2:8701", None));
+    assert!(!p.own_origin("http://127.0.0.1:8701", None));
+    assert!(!p.own_origin("http://localhost:8701", None));
+    // TLS: only https origins; the default port may be left out.
+    let p = HostPolicy::default().serving("127.0.0.1:443".parse().unwrap(), true);
+    assert!(p.own_origin("https://localhost", None));
+    assert!(p.own_origin("https://127.0.0.1:443", None));
+    assert!(!p.own_origin("http://localhost:443", None));
+    let p = HostPolicy::default().serving("127.0.0.1:80".parse().unwrap(), false);
+    assert!(p.own_origin("http://localhost", None));
 }
 
 #[tokio::test]
