@@ -47,7 +47,8 @@ pub struct HttpLimits {
     /// beyond it gets 507. Default 256 MiB.
     pub capture_memory_bytes: usize,
     /// Memory the unsent chunks of all streamed downloads may hold together (bytes); beyond
-    /// it downloads wait for their chunks to be sent. Default 4 MiB.
+    /// it downloads wait for their chunks to be sent. Default 8 MiB (the connection cap times
+    /// what hyper queues per connection fits in it).
     pub response_memory_bytes: usize,
 }
 

@@ -545,7 +545,7 @@ pub const DOWNLOAD_CHUNK_BYTES: usize = 16 * 1024;
 
 /// Default memory all streamed download chunks of a hub may hold at once (bytes), as
 /// `HttpLimits::response_memory_bytes`: beyond it a download waits for a chunk to be sent.
-pub const DEFAULT_RESPONSE_MEMORY_BYTES: usize = 4 << 20;
+pub const DEFAULT_RESPONSE_MEMORY_BYTES: usize = 8 << 20;
 
 /// A download chunk's text and its share of the response memory budget, given back when the
 /// chunk has been written to the socket (hyper drops it).

@@ -2079,3 +2079,282 @@ async fn peer_origin_gets_read_only_cors_and_the_csp_names_it() {
             "panes": [{"title": "Sine", "signals": ["sine"], "peer_signals": []}]})
     );
 }
+
+/// Sends `data` on a new connection and reads the whole reply (the server closes after an
+/// error of the request head).
+async fn raw_exchange(addr: std::net::SocketAddr, data: &[u8]) -> String {
+    use tokio::io::AsyncWriteExt;
+    let mut s = tokio::net::TcpStream::connect(addr).await.unwrap();
+    // The server may answer and close before all of an oversized head is written.
+    let _ = s.write_all(data).await;
+    read_all(&mut s, Duration::from_secs(5))
+        .await
+        .expect("the server closes the connection after answering")
+}
+
+/// The status and JSON body of one raw HTTP/1.1 reply (the first, if several).
+fn parse_reply(reply: &str) -> (u16, Value) {
+    let (head, body) = reply.split_once("\r\n\r\n").unwrap_or((reply, ""));
+    let code = head
+        .split(' ')
+        .nth(1)
+        .and_then(|c| c.parse().ok())
+        .unwrap_or(0);
+    let lower = head.to_ascii_lowercase();
+    assert!(
+        lower.contains("\r\ncontent-type: application/json"),
+        "not JSON: {head}"
+    );
+    let len = lower
+        .split("\r\n")
+        .find_map(|l| l.strip_prefix("content-length: "))
+        .and_then(|l| l.trim().parse::<usize>().ok())
+        .unwrap_or(body.len());
+    let v = serde_json::from_str(&body[..len.min(body.len())])
+        .unwrap_or_else(|e| panic!("{e}: {reply}"));
+    (code, v)
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn errors_over_raw_sockets_are_json_even_hypers_own() {
+    let addr = serve_test(HttpLimits::default()).await;
+    let host = format!("Host: {addr}\r\n");
+    let many_headers: String = (0..150).map(|i| format!("x-h{i}: v\r\n")).collect();
+    let cases: Vec<(Vec<u8>, u16)> = vec![
+        // hyper's own refusals: before any handler, an empty body unless rewritten.
+        (b"GARBAGE\r\n\r\n".to_vec(), 400),
+        (b"GET /status HTTP/1.1\r\nbad header\r\n\r\n".to_vec(), 400),
+        (
+            format!("GET /status HTTP/1.1\r\n{host}Content-Length: 1\r\nContent-Length: 2\r\n\r\n")
+                .into_bytes(),
+            400,
+        ),
+        (
+            format!("GET /status HTTP/1.1\r\n{host}{many_headers}\r\n").into_bytes(),
+            431,
+        ),
+        // hyper's 414 starts at 64 KiB of target, which its 64 KiB buffer cannot hold: 431.
+        (
+            format!("GET /{} HTTP/1.1\r\n{host}\r\n", "a".repeat(70_000)).into_bytes(),
+            431,
+        ),
+        // The router's own limits.
+        (
+            format!(
+                "GET /{} HTTP/1.1\r\n{host}Connection: close\r\n\r\n",
+                "a".repeat(9_000)
+            )
+            .into_bytes(),
+            414,
+        ),
+        (
+            format!(
+                "GET /status HTTP/1.1\r\n{host}Connection: close\r\nx-big: {}\r\n\r\n",
+                "a".repeat(20_000)
+            )
+            .into_bytes(),
+            431,
+        ),
+        (
+            format!(
+                "GET /status HTTP/1.1\r\n{host}x-big: {}\r\n\r\n",
+                "a".repeat(50_000)
+            )
+            .into_bytes(),
+            431,
+        ),
+        // The request target's authority is checked like Host.
+        (
+            format!("GET http://evil.example/status HTTP/1.1\r\n{host}Connection: close\r\n\r\n")
+                .into_bytes(),
+            421,
+        ),
+    ];
+    for (req, want) in cases {
+        let shown = String::from_utf8_lossy(&req[..req.len().min(60)]).into_owned();
+        let reply = raw_exchange(addr, &req).await;
+        let (code, v) = parse_reply(&reply);
+        assert_eq!(code, want, "{shown:?}: {reply}");
+        assert!(
+            v["error"].is_string() && v["message"].is_string() && v["details"].is_array(),
+            "{shown:?}: {v}"
+        );
+    }
+    // A declared 1 GB body: 413 from the head alone, at once, without sending a byte of it.
+    let t0 = std::time::Instant::now();
+    let reply = raw_exchange(
+        addr,
+        format!(
+            "PATCH /params HTTP/1.1\r\n{host}Content-Type: application/json\r\nContent-Length: 1000000000\r\n\r\n"
+        )
+        .as_bytes(),
+    )
+    .await;
+    let (code, v) = parse_reply(&reply);
+    assert_eq!(
+        (code, v["error"].as_str()),
+        (413, Some("payload_too_large"))
+    );
+    assert!(t0.elapsed() < Duration::from_secs(2), "{:?}", t0.elapsed());
+    // Same for a POST and a GET with a body.
+    for m in ["POST /captures", "GET /status"] {
+        let reply = raw_exchange(
+            addr,
+            format!("{m} HTTP/1.1\r\n{host}Content-Length: 70000\r\n\r\n").as_bytes(),
+        )
+        .await;
+        assert_eq!(parse_reply(&reply).0, 413, "{m}");
+    }
+}
+
+#[tokio::test]
+async fn error_details_are_capped() {
+    let r = rig();
+    // 5000 unknown names: the reply lists 32, counts the rest, and stays small.
+    let body: String = format!(
+        "{{{}}}",
+        (0..5000)
+            .map(|i| format!("\"n{i}\":1"))
+            .collect::<Vec<_>>()
+            .join(",")
+    );
+    assert!(body.len() < crate::MAX_BODY_BYTES);
+    let (s, _, b) = call(&r.app, patch_req().body(Body::from(body)).unwrap()).await;
+    assert_eq!(s, StatusCode::UNPROCESSABLE_ENTITY);
+    let v: Value = serde_json::from_slice(&b).unwrap();
+    assert_eq!(v["details"].as_array().map(Vec::len), Some(32), "{v}");
+    assert_eq!(v["details_omitted"], 5000 - 32);
+    assert!(v["message"].as_str().unwrap().len() <= 512);
+    assert!(v["message"]
+        .as_str()
+        .unwrap()
+        .starts_with("5000 invalid parameter(s): "));
+    assert!(b.len() < 8 * 1024, "{} bytes", b.len());
+    // A long name is cut in the message and in its detail.
+    let long = "n".repeat(20_000);
+    let (s, _, b) = call(
+        &r.app,
+        patch_req()
+            .body(Body::from(format!("{{\"{long}\":1}}")))
+            .unwrap(),
+    )
+    .await;
+    assert_eq!(s, StatusCode::UNPROCESSABLE_ENTITY);
+    assert!(b.len() < 2 * 1024, "{} bytes", b.len());
+    let v: Value = serde_json::from_slice(&b).unwrap();
+    assert!(v["details"][0]["name"].as_str().unwrap().ends_with("..."));
+    assert!(v.get("details_omitted").is_none());
+}
+
+#[tokio::test]
+async fn downloads_are_read_only() {
+    let mut r = rig();
+    let (s, v) = post_json(
+        &r.app,
+        "/captures",
+        json!({"signals": ["ramp"], "length": 4}),
+    )
+    .await;
+    assert_eq!(s, StatusCode::CREATED, "{v}");
+    let id = v["id"].as_u64().unwrap();
+    push_cycles(&mut r.sink, 0..10);
+    r.hub.drain_now();
+    for ext in ["csv", "json"] {
+        let (s, h, _) = call(
+            &r.app,
+            Request::delete(format!("/captures/{id}.{ext}"))
+                .body(Body::empty())
+                .unwrap(),
+        )
+        .await;
+        assert_eq!(s, StatusCode::METHOD_NOT_ALLOWED, "{ext}");
+        assert_eq!(h["allow"], "GET,HEAD");
+        let (s, h, _) = call(
+            &r.app,
+            Request::put(format!("/captures/{id}.{ext}"))
+                .body(Body::empty())
+                .unwrap(),
+        )
+        .await;
+        assert_eq!(s, StatusCode::METHOD_NOT_ALLOWED, "{ext}");
+        assert_eq!(h["allow"], "GET,HEAD");
+    }
+    // Still there, and deletable as itself.
+    let (s, _) = get_json(&r.app, &format!("/captures/{id}")).await;
+    assert_eq!(s, StatusCode::OK);
+    let (s, _, _) = call(
+        &r.app,
+        Request::delete(format!("/captures/{id}"))
+            .body(Body::empty())
+            .unwrap(),
+    )
+    .await;
+    assert_eq!(s, StatusCode::NO_CONTENT);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn non_reading_downloads_hold_bounded_memory() {
+    use tokio::io::AsyncWriteExt;
+    let limits = HttpLimits {
+        response_memory_bytes: 512 * 1024,
+        ..HttpLimits::default()
+    };
+    let (app, mut sink, hub) = rig_limited(limits.clone());
+    let l = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let addr = l.local_addr().unwrap();
+    tokio::spawn(crate::server::accept_loop(l, app, limits));
+    // A done capture of 100 000 rows: ~3 MB of CSV, far more than the socket buffers hold.
+    let rows = 100_000u64;
+    let id = hub
+        .create(
+            serde_json::from_value(json!({"signals": ["ramp", "sine"], "length": rows})).unwrap(),
+            &sigs(),
+        )
+        .unwrap();
+    for start in (0..rows).step_by(1000) {
+        push_cycles(&mut sink, start..start + 1000);
+        hub.drain_now();
+    }
+    assert_eq!(hub.status(id).unwrap().state, crate::CaptureState::Done);
+    // Ten clients ask for it and never read.
+    let mut idle = Vec::new();
+    for _ in 0..10 {
+        let sock = tokio::net::TcpSocket::new_v4().unwrap();
+        sock.set_recv_buffer_size(4096).unwrap();
+        let mut s = sock.connect(addr).await.unwrap();
+        s.write_all(format!("GET /captures/{id}.csv HTTP/1.1\r\nHost: {addr}\r\n\r\n").as_bytes())
+            .await
+            .unwrap();
+        idle.push(s);
+    }
+    tokio::time::sleep(Duration::from_millis(800)).await;
+    // What they hold is at most hyper's buffer plus a chunk each, and never past the budget.
+    let held = hub.response_memory_in_use();
+    let per_conn =
+        crate::server::HYPER_BUF_BYTES + 2 * (crate::capture::DOWNLOAD_CHUNK_BYTES + 1024);
+    assert!(held > 0, "the downloads started");
+    assert!(held <= 512 * 1024, "{held} bytes held");
+    assert!(held <= 10 * per_conn, "{held} bytes held");
+    // A client that reads still gets the whole file while they sit (the budget is shared).
+    let mut reader = tokio::net::TcpStream::connect(addr).await.unwrap();
+    reader
+        .write_all(
+            format!("GET /captures/{id}.csv HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n")
+                .as_bytes(),
+        )
+        .await
+        .unwrap();
+    let text = read_all(&mut reader, Duration::from_secs(20))
+        .await
+        .expect("the reading client's download completes");
+    let body = text.split_once("\r\n\r\n").map_or("", |x| x.1);
+    // Chunks end on row boundaries: the chunked-coding size lines are lines of their own.
+    let csv_rows = body
+        .lines()
+        .filter(|l| l.split(',').count() == 4 && l.split(',').all(|f| f.parse::<f64>().is_ok()))
+        .count();
+    assert_eq!(csv_rows as u64, rows);
+    drop(idle);
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    assert_eq!(hub.response_memory_in_use(), 0, "the budget is given back");
+}
