@@ -127,6 +127,9 @@ pub struct AppState<C, P> {
     /// The peer process's origin (`--http-peer`): it may GET this server's resources
     /// (CORS), and this page may connect to it (CSP `connect-src`).
     pub peer: Option<String>,
+    /// Warnings about how the server is exposed (e.g. off loopback in clear text), served in
+    /// `GET /status` as `http_warnings`.
+    pub warnings: Vec<String>,
     sse_slots: Arc<tokio::sync::Semaphore>,
 }
 
@@ -175,7 +178,14 @@ impl<C: ControlPlane, P: ParamSet> AppState<C, P> {
             )),
             limits: HttpLimits::default(),
             peer: None,
+            warnings: Vec::new(),
         }
+    }
+
+    /// The same state with these exposure warnings (see [`AppState::warnings`]).
+    pub fn with_warnings(mut self, warnings: Vec<String>) -> Self {
+        self.warnings = warnings;
+        self
     }
 
     /// The same state with a peer origin (see [`AppState::peer`]).
@@ -1032,7 +1042,11 @@ async fn patch_inner<C: ControlPlane, P: ParamSet>(
 }
 
 async fn status<C: ControlPlane, P: ParamSet>(State(st): St<C, P>) -> Json<Value> {
-    Json(st.control.status())
+    let mut v = st.control.status();
+    if let Value::Object(m) = &mut v {
+        m.insert("http_warnings".into(), json!(st.warnings));
+    }
+    Json(v)
 }
 
 async fn metrics<C: ControlPlane, P: ParamSet>(State(st): St<C, P>) -> Response {

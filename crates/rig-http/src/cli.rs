@@ -38,6 +38,13 @@ pub struct HttpArgs {
     /// final status and the stop reason.
     #[arg(long, value_name = "SECS", default_value_t = 0.0)]
     pub http_linger_s: f64,
+    /// Serve HTTPS with this certificate chain (PEM, leaf first); with --http-tls-key. Use it
+    /// for any address off loopback: without it the token travels in clear text.
+    #[arg(long, value_name = "PEM")]
+    pub http_tls_cert: Option<String>,
+    /// The private key (PEM) of --http-tls-cert.
+    #[arg(long, value_name = "PEM")]
+    pub http_tls_key: Option<String>,
 }
 
 impl HttpArgs {
@@ -53,7 +60,8 @@ impl HttpArgs {
         )?
         .map(|h| {
             h.with_linger_s(self.http_linger_s)
-                .with_peer(self.http_peer.as_deref())
+                .with_peer(self.http_peer.as_deref())?
+                .with_tls(self.http_tls_cert.as_deref(), self.http_tls_key.as_deref())
         })
         .transpose()
     }
@@ -119,6 +127,7 @@ mod tests {
             http_allow_host: hosts.iter().map(|h| h.to_string()).collect(),
             http_peer: Some("http://127.0.0.1:8701".into()),
             http_linger_s: 2.5,
+            ..HttpArgs::default()
         }
         .options("127.0.0.1:8799")
     }

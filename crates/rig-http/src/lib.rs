@@ -43,7 +43,9 @@ pub use capture::{
 pub use cli::{HttpArgs, Started, SAMPLE_RING_RECORDS};
 pub use host::{peer_origin, HostError, HostPolicy, LocalAddr};
 pub use openapi::{openapi_document, ROUTES};
-pub use server::{serve, HttpOptions, HttpOptionsError, HttpServer, ServeError, TOKEN_ENV};
+pub use server::{
+    serve, HttpOptions, HttpOptionsError, HttpServer, ServeError, TlsFiles, TOKEN_ENV,
+};
 
 #[cfg(test)]
 mod tests;

@@ -40,6 +40,17 @@ pub struct HttpOptions {
     /// How long [`HttpServer::shutdown`] keeps serving after the run (`--http-linger-s`), so
     /// that the live view can still read the final status and stop reason. Default 0.
     pub linger: Duration,
+    /// Serve HTTPS with this certificate chain and key (`--http-tls-cert`, `--http-tls-key`).
+    pub tls: Option<TlsFiles>,
+}
+
+/// PEM files of a TLS server identity.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct TlsFiles {
+    /// The certificate chain, leaf first (PEM).
+    pub cert: std::path::PathBuf,
+    /// The private key (PEM: PKCS#8, PKCS#1 or SEC1).
+    pub key: std::path::PathBuf,
 }
 
 /// Why `--http` / `--http-token` were refused.
@@ -67,6 +78,9 @@ pub enum HttpOptionsError {
     /// `--http-peer` is not an `http://HOST:PORT` origin.
     #[error("--http-peer {0:?}: expected an origin such as http://127.0.0.1:8701 (no path)")]
     InvalidPeer(String),
+    /// Only one of `--http-tls-cert` / `--http-tls-key` was given.
+    #[error("--http-tls-cert and --http-tls-key go together")]
+    TlsPair,
 }
 
 /// Reads a bearer token from `path`: the file's content without surrounding whitespace
@@ -110,6 +124,38 @@ pub enum ServeError {
     /// The runtime or the listener could not be set up.
     #[error("starting the HTTP runtime: {0}")]
     Runtime(#[from] std::io::Error),
+    /// The TLS certificate or key could not be loaded.
+    #[error("TLS: {0}")]
+    Tls(String),
+}
+
+/// A TLS acceptor for `files` (TLS 1.2 and 1.3, no client certificates, ALPN `http/1.1`).
+pub fn tls_acceptor(files: &TlsFiles) -> Result<tokio_rustls::TlsAcceptor, ServeError> {
+    use rustls_pki_types::pem::PemObject;
+    use rustls_pki_types::{CertificateDer, PrivateKeyDer};
+    let e = |what: &str, p: &std::path::Path, err: &dyn std::fmt::Display| {
+        ServeError::Tls(format!("{what} {}: {err}", p.display()))
+    };
+    let certs = CertificateDer::pem_file_iter(&files.cert)
+        .map_err(|x| e("certificate", &files.cert, &x))?
+        .collect::<Result<Vec<_>, _>>()
+        .map_err(|x| e("certificate", &files.cert, &x))?;
+    if certs.is_empty() {
+        return Err(e("certificate", &files.cert, &"no certificate in the file"));
+    }
+    let key = PrivateKeyDer::from_pem_file(&files.key).map_err(|x| e("key", &files.key, &x))?;
+    // rustls deprecates ring's provider for lacking post-quantum key exchange; aws-lc-rs would
+    // need cmake to build. A recorded session to a lab instrument does not warrant either.
+    #[allow(deprecated)]
+    let provider = Arc::new(tokio_rustls::rustls::crypto::ring::default_provider());
+    let mut cfg = tokio_rustls::rustls::ServerConfig::builder_with_provider(provider)
+        .with_safe_default_protocol_versions()
+        .map_err(|x| ServeError::Tls(x.to_string()))?
+        .with_no_client_auth()
+        .with_single_cert(certs, key)
+        .map_err(|x| ServeError::Tls(format!("certificate and key: {x}")))?;
+    cfg.alpn_protocols = vec![b"http/1.1".to_vec()];
+    Ok(tokio_rustls::TlsAcceptor::from(Arc::new(cfg)))
 }
 
 /// Parses `--http`: `off` disables the server (`None`), otherwise an `IP:PORT`.
@@ -165,7 +211,25 @@ impl HttpOptions {
             limits: HttpLimits::default(),
             peer: None,
             linger: Duration::ZERO,
+            tls: None,
         }))
+    }
+
+    /// The same options with `--http-tls-cert` / `--http-tls-key` (both or neither).
+    pub fn with_tls(
+        mut self,
+        cert: Option<&str>,
+        key: Option<&str>,
+    ) -> Result<Self, HttpOptionsError> {
+        self.tls = match (cert, key) {
+            (Some(c), Some(k)) => Some(TlsFiles {
+                cert: c.into(),
+                key: k.into(),
+            }),
+            (None, None) => None,
+            _ => return Err(HttpOptionsError::TlsPair),
+        };
+        Ok(self)
     }
 
     /// The same options with `--http-linger-s SECS` (see [`HttpOptions::linger`]; at most an
@@ -233,6 +297,8 @@ pub fn serve<C: ControlPlane, P: ParamSet>(
     title: &str,
 ) -> Result<Option<HttpServer>, ServeError> {
     let access = AccessPolicy::for_bind(opts.addr, opts.token.clone())?;
+    // Before binding: a bad certificate fails the start, it does not fall back to clear text.
+    let tls = opts.tls.as_ref().map(tls_acceptor).transpose()?;
     let listener = match std::net::TcpListener::bind(opts.addr) {
         Ok(l) => l,
         Err(e) if opts.optional => {
@@ -259,26 +325,46 @@ pub fn serve<C: ControlPlane, P: ParamSet>(
         .build()?;
     hub.set_memory_budget(opts.limits.capture_memory_bytes);
     hub.set_response_budget(opts.limits.response_memory_bytes);
+    let warnings = exposure_warnings(addr, tls.is_some());
+    for w in &warnings {
+        eprintln!("{title}: warning: {w}");
+    }
     let state = Arc::new(
         AppState::new(control, params, hub.clone(), access, title)
-            .with_hosts(HostPolicy::new(&opts.allowed_hosts).serving(addr, false))
+            .with_hosts(HostPolicy::new(&opts.allowed_hosts).serving(addr, tls.is_some()))
             .with_limits(opts.limits.clone())
-            .with_peer(opts.peer.clone()),
+            .with_peer(opts.peer.clone())
+            .with_warnings(warnings),
     );
     let limits = opts.limits.clone();
-    runtime.block_on(async {
-        hub.spawn_drain(Duration::from_millis(10));
-        let listener = tokio::net::TcpListener::from_std(listener)?;
-        tokio::spawn(accept_loop(listener, router(state), limits));
-        Ok::<(), std::io::Error>(())
-    })?;
-    eprintln!("{title}: HTTP on http://{addr}/");
+    runtime
+        .block_on(async {
+            hub.spawn_drain(Duration::from_millis(10));
+            let listener = tokio::net::TcpListener::from_std(listener)?;
+            let scheme = if tls.is_some() { "https" } else { "http" };
+            tokio::spawn(accept_loop_tls(listener, router(state), limits, tls));
+            Ok::<&str, std::io::Error>(scheme)
+        })
+        .map(|scheme| eprintln!("{title}: HTTP on {scheme}://{addr}/"))?;
     Ok(Some(HttpServer {
         runtime,
         addr,
         linger: opts.linger,
         title: title.to_owned(),
     }))
+}
+
+/// Warnings for a server bound to `addr`: off loopback without TLS, the bearer token and every
+/// reply travel in clear text (see docs/http-api.md for a lab network).
+pub fn exposure_warnings(addr: SocketAddr, tls: bool) -> Vec<String> {
+    if tls || addr.ip().is_loopback() {
+        return Vec::new();
+    }
+    vec![format!(
+        "HTTP on {addr} is reachable off loopback in clear text: the bearer token, parameters \
+         and captures can be read and the token replayed by anyone on the network path; give \
+         --http-tls-cert and --http-tls-key (docs/http-api.md)"
+    )]
 }
 
 /// What the accept loop knows of one open connection's activity, in milliseconds since the
@@ -442,7 +528,17 @@ impl hyper::body::Body for CountedBody {
 /// cannot lock the operator out; only when every open connection is busy and moving does the
 /// new one get a 503 JSON and is closed at once.
 pub async fn accept_loop(listener: tokio::net::TcpListener, app: axum::Router, limits: HttpLimits) {
-    use tower::ServiceExt;
+    accept_loop_tls(listener, app, limits, None).await
+}
+
+/// As [`accept_loop`], speaking TLS on every connection when `tls` is given (the handshake
+/// must end within `header_read_timeout`; the timeouts and the cap count from accept).
+pub async fn accept_loop_tls(
+    listener: tokio::net::TcpListener,
+    app: axum::Router,
+    limits: HttpLimits,
+    tls: Option<tokio_rustls::TlsAcceptor>,
+) {
     let open = Arc::new(OpenConns::default());
     let epoch = Instant::now();
     let mut next_id = 0u64;
@@ -483,6 +579,11 @@ pub async fn accept_loop(listener: tokio::net::TcpListener, app: axum::Router, l
         };
         if !admitted {
             tracing::warn!(%remote, "HTTP connection refused: {} connections open and busy", limits.max_connections);
+            if tls.is_some() {
+                // A clear-text 503 means nothing to a TLS client: just close.
+                drop(stream);
+                continue;
+            }
             // One non-blocking write of a 503 (it fits any socket buffer), then close.
             let body = format!(
                 "{{\"error\":\"too_many_connections\",\"message\":\"{} connections are open and busy; try later\",\"details\":[]}}",
@@ -500,56 +601,106 @@ pub async fn accept_loop(listener: tokio::net::TcpListener, app: axum::Router, l
         let limits = limits.clone();
         let open = open.clone();
         let local = stream.local_addr().ok();
+        let tls = tls.clone();
         tokio::spawn(async move {
             let _registered = Registered { open, id };
             let _ = stream.set_nodelay(true);
-            let io = hyper_util::rt::TokioIo::new(Tracked::new(stream, activity.clone()));
-            let requests = activity.clone();
-            let svc = hyper::service::service_fn(
-                move |mut req: hyper::Request<hyper::body::Incoming>| {
-                    let counted = InFlight::new(&requests);
-                    req.extensions_mut()
-                        .insert(axum::extract::ConnectInfo(remote));
-                    if let Some(l) = local {
-                        req.extensions_mut().insert(crate::host::LocalAddr(l));
-                    }
-                    let call = app.clone().oneshot(req.map(axum::body::Body::new));
-                    async move {
-                        let resp = call.await?;
-                        Ok::<_, std::convert::Infallible>(resp.map(|inner| CountedBody {
-                            inner,
-                            _in_flight: counted,
-                        }))
-                    }
-                },
-            );
-            let conn = hyper::server::conn::http1::Builder::new()
-                .timer(hyper_util::rt::TokioTimer::new())
-                .max_buf_size(HYPER_BUF_BYTES)
-                .header_read_timeout(limits.header_read_timeout)
-                .serve_connection(io, svc);
-            tokio::pin!(conn);
-            let idle = limits.idle_timeout;
-            let mut tick = tokio::time::interval((idle / 4).max(Duration::from_millis(10)));
-            loop {
-                tokio::select! {
-                    _ = conn.as_mut() => break,
-                    _ = evict.notified() => {
-                        tracing::info!(%remote, "HTTP connection dropped for a new one at the cap");
-                        break;
-                    }
-                    _ = tick.tick() => {
-                        let quiet = Duration::from_millis(
-                            activity.now_ms().saturating_sub(activity.last.load(Ordering::Relaxed)),
-                        );
-                        if quiet >= idle {
-                            tracing::info!(%remote, "HTTP connection dropped: idle for {quiet:?}");
-                            break;
-                        }
+            let conn = Conn {
+                app,
+                limits,
+                activity,
+                evict,
+                remote,
+                local,
+            };
+            match tls {
+                None => conn.serve(stream).await,
+                Some(acceptor) => {
+                    let hs = tokio::time::timeout(
+                        conn.limits.header_read_timeout,
+                        acceptor.accept(stream),
+                    );
+                    match hs.await {
+                        Ok(Ok(s)) => conn.serve(s).await,
+                        Ok(Err(e)) => tracing::info!(%remote, "TLS handshake failed: {e}"),
+                        Err(_) => tracing::info!(%remote, "TLS handshake timed out"),
                     }
                 }
             }
         });
+    }
+}
+
+/// One admitted connection, before its byte stream is chosen (plain TCP or TLS).
+struct Conn {
+    app: axum::Router,
+    limits: HttpLimits,
+    activity: Arc<Activity>,
+    evict: Arc<tokio::sync::Notify>,
+    remote: SocketAddr,
+    local: Option<SocketAddr>,
+}
+
+impl Conn {
+    /// Serves HTTP/1.1 on `stream` until it ends, is evicted or stays idle too long.
+    async fn serve<S>(self, stream: S)
+    where
+        S: AsyncRead + AsyncWrite + Unpin + Send + 'static,
+    {
+        use tower::ServiceExt;
+        let Conn {
+            app,
+            limits,
+            activity,
+            evict,
+            remote,
+            local,
+        } = self;
+        let io = hyper_util::rt::TokioIo::new(Tracked::new(stream, activity.clone()));
+        let requests = activity.clone();
+        let svc =
+            hyper::service::service_fn(move |mut req: hyper::Request<hyper::body::Incoming>| {
+                let counted = InFlight::new(&requests);
+                req.extensions_mut()
+                    .insert(axum::extract::ConnectInfo(remote));
+                if let Some(l) = local {
+                    req.extensions_mut().insert(crate::host::LocalAddr(l));
+                }
+                let call = app.clone().oneshot(req.map(axum::body::Body::new));
+                async move {
+                    let resp = call.await?;
+                    Ok::<_, std::convert::Infallible>(resp.map(|inner| CountedBody {
+                        inner,
+                        _in_flight: counted,
+                    }))
+                }
+            });
+        let conn = hyper::server::conn::http1::Builder::new()
+            .timer(hyper_util::rt::TokioTimer::new())
+            .max_buf_size(HYPER_BUF_BYTES)
+            .header_read_timeout(limits.header_read_timeout)
+            .serve_connection(io, svc);
+        tokio::pin!(conn);
+        let idle = limits.idle_timeout;
+        let mut tick = tokio::time::interval((idle / 4).max(Duration::from_millis(10)));
+        loop {
+            tokio::select! {
+                _ = conn.as_mut() => break,
+                _ = evict.notified() => {
+                    tracing::info!(%remote, "HTTP connection dropped for a new one at the cap");
+                    break;
+                }
+                _ = tick.tick() => {
+                    let quiet = Duration::from_millis(
+                        activity.now_ms().saturating_sub(activity.last.load(Ordering::Relaxed)),
+                    );
+                    if quiet >= idle {
+                        tracing::info!(%remote, "HTTP connection dropped: idle for {quiet:?}");
+                        break;
+                    }
+                }
+            }
+        }
     }
 }
 
@@ -610,8 +761,8 @@ fn json_for_hyper_error(data: &[u8]) -> Option<Vec<u8>> {
 
 /// A stream that records when it last moved a byte, and answers an oversized request head
 /// itself.
-struct Tracked {
-    inner: tokio::net::TcpStream,
+struct Tracked<S> {
+    inner: S,
     activity: Arc<Activity>,
     /// Bytes read since the last request head was parsed, while no request was in flight.
     head_bytes: usize,
@@ -620,8 +771,8 @@ struct Tracked {
     replaced: bool,
 }
 
-impl Tracked {
-    fn new(inner: tokio::net::TcpStream, activity: Arc<Activity>) -> Self {
+impl<S: AsyncRead + AsyncWrite + Unpin> Tracked<S> {
+    fn new(inner: S, activity: Arc<Activity>) -> Self {
         Self {
             inner,
             activity,
@@ -635,10 +786,22 @@ impl Tracked {
         self.activity.touch();
     }
 
-    /// Replaces a write of hyper's own (bodiless) error response by its JSON form, sent with
-    /// one non-blocking write (it fits any socket buffer). `true` if `data` was such a write
-    /// or follows one.
-    fn replace_hyper_error(&mut self, data: &[u8]) -> bool {
+    /// Writes `reply` without waiting (best effort: it is small and fits any socket buffer),
+    /// flushing it through a TLS layer.
+    fn inject(&mut self, cx: &mut Context<'_>, reply: &[u8]) {
+        let mut at = 0;
+        while at < reply.len() {
+            match Pin::new(&mut self.inner).poll_write(cx, &reply[at..]) {
+                Poll::Ready(Ok(n)) if n > 0 => at += n,
+                _ => break,
+            }
+        }
+        let _ = Pin::new(&mut self.inner).poll_flush(cx);
+    }
+
+    /// Replaces a write of hyper's own (bodiless) error response by its JSON form (see
+    /// [`Tracked::inject`]). `true` if `data` was such a write or follows one.
+    fn replace_hyper_error(&mut self, cx: &mut Context<'_>, data: &[u8]) -> bool {
         if self.replaced {
             return true;
         }
@@ -647,7 +810,7 @@ impl Tracked {
         }
         match json_for_hyper_error(data) {
             Some(reply) => {
-                let _ = self.inner.try_write(&reply);
+                self.inject(cx, &reply);
                 self.replaced = true;
                 self.touch();
                 true
@@ -672,7 +835,7 @@ impl Tracked {
     }
 }
 
-impl AsyncRead for Tracked {
+impl<S: AsyncRead + AsyncWrite + Unpin> AsyncRead for Tracked<S> {
     fn poll_read(
         mut self: Pin<&mut Self>,
         cx: &mut Context<'_>,
@@ -691,7 +854,7 @@ impl AsyncRead for Tracked {
                     "HTTP/1.1 431 Request Header Fields Too Large\r\ncontent-type: application/json\r\ncontent-length: {}\r\nconnection: close\r\n\r\n{body}",
                     body.len()
                 );
-                let _ = self.inner.try_write(reply.as_bytes());
+                self.inject(cx, reply.as_bytes());
                 return Poll::Ready(Err(std::io::Error::other("request head too large")));
             }
         }
@@ -699,13 +862,13 @@ impl AsyncRead for Tracked {
     }
 }
 
-impl AsyncWrite for Tracked {
+impl<S: AsyncRead + AsyncWrite + Unpin> AsyncWrite for Tracked<S> {
     fn poll_write(
         mut self: Pin<&mut Self>,
         cx: &mut Context<'_>,
         data: &[u8],
     ) -> Poll<std::io::Result<usize>> {
-        if self.replace_hyper_error(data) {
+        if self.replace_hyper_error(cx, data) {
             return Poll::Ready(Ok(data.len()));
         }
         let r = Pin::new(&mut self.inner).poll_write(cx, data);
@@ -726,7 +889,7 @@ impl AsyncWrite for Tracked {
         bufs: &[std::io::IoSlice<'_>],
     ) -> Poll<std::io::Result<usize>> {
         if let Some(first) = bufs.iter().find(|b| !b.is_empty()) {
-            if self.replace_hyper_error(first) {
+            if self.replace_hyper_error(cx, first) {
                 return Poll::Ready(Ok(bufs.iter().map(|b| b.len()).sum()));
             }
         }
@@ -755,6 +918,20 @@ mod tests {
         );
         assert!(parse_http_addr("localhost").is_none());
         assert!(parse_http_addr("127.0.0.1").is_none());
+    }
+
+    #[test]
+    fn off_loopback_warns() {
+        assert!(exposure_warnings("127.0.0.1:8701".parse().unwrap(), false).is_empty());
+        assert!(exposure_warnings("[::1]:8701".parse().unwrap(), false).is_empty());
+        for a in ["0.0.0.0:8701", "10.0.0.2:8701", "[::]:8701"] {
+            let w = exposure_warnings(a.parse().unwrap(), false);
+            assert!(w.len() == 1 && w[0].contains("clear text"), "{a}");
+            assert!(
+                exposure_warnings(a.parse().unwrap(), true).is_empty(),
+                "{a}"
+            );
+        }
     }
 
     #[test]

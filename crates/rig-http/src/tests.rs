@@ -464,7 +464,10 @@ async fn status_metrics_signals_openapi_and_page() {
     let (s, v) = get_json(&r.app, "/status").await;
     assert_eq!(
         (s, v),
-        (StatusCode::OK, json!({"state": "idle", "cycles": 0}))
+        (
+            StatusCode::OK,
+            json!({"state": "idle", "cycles": 0, "http_warnings": []})
+        )
     );
 
     let (s, h, b) = call(
@@ -2357,4 +2360,309 @@ async fn non_reading_downloads_hold_bounded_memory() {
     drop(idle);
     tokio::time::sleep(Duration::from_millis(300)).await;
     assert_eq!(hub.response_memory_in_use(), 0, "the budget is given back");
+}
+
+/// Checks `v` against the subset of JSON Schema the served document uses (`$ref`, `type`,
+/// `enum`, `required`, `properties`, `additionalProperties: false`, `items`, `maxItems`,
+/// `maxLength`); returns the first violation.
+fn schema_violation(doc: &Value, schema: &Value, v: &Value, at: &str) -> Option<String> {
+    if let Some(r) = schema["$ref"].as_str() {
+        let name = r.trim_start_matches("#/components/schemas/");
+        return schema_violation(doc, &doc["components"]["schemas"][name], v, at);
+    }
+    let type_ok = |t: &str| match t {
+        "object" => v.is_object(),
+        "array" => v.is_array(),
+        "string" => v.is_string(),
+        "integer" => v.is_i64() || v.is_u64(),
+        "number" => v.is_number(),
+        "boolean" => v.is_boolean(),
+        "null" => v.is_null(),
+        _ => true,
+    };
+    match &schema["type"] {
+        Value::String(t) if !type_ok(t) => return Some(format!("{at}: {v} is not {t}")),
+        Value::Array(ts) if !ts.iter().any(|t| t.as_str().is_some_and(type_ok)) => {
+            return Some(format!("{at}: {v} is none of {ts:?}"))
+        }
+        _ => {}
+    }
+    if let Some(e) = schema["enum"].as_array() {
+        if !e.contains(v) {
+            return Some(format!("{at}: {v} not in {e:?}"));
+        }
+    }
+    if let (Some(max), Some(s)) = (schema["maxLength"].as_u64(), v.as_str()) {
+        if s.chars().count() as u64 > max {
+            return Some(format!("{at}: longer than {max}"));
+        }
+    }
+    if let Some(m) = v.as_object() {
+        for k in schema["required"].as_array().into_iter().flatten() {
+            if !m.contains_key(k.as_str().unwrap_or_default()) {
+                return Some(format!("{at}: missing {k}"));
+            }
+        }
+        let props = schema["properties"].as_object();
+        for (k, x) in m {
+            match props.and_then(|p| p.get(k)) {
+                Some(s) => {
+                    if let Some(e) = schema_violation(doc, s, x, &format!("{at}.{k}")) {
+                        return Some(e);
+                    }
+                }
+                None if schema["additionalProperties"] == json!(false) => {
+                    return Some(format!("{at}: undocumented property {k}"))
+                }
+                None => {}
+            }
+        }
+    }
+    if let Some(a) = v.as_array() {
+        if let Some(max) = schema["maxItems"].as_u64() {
+            if a.len() as u64 > max {
+                return Some(format!("{at}: more than {max} items"));
+            }
+        }
+        for (i, x) in a.iter().enumerate() {
+            if let Some(e) = schema_violation(doc, &schema["items"], x, &format!("{at}[{i}]")) {
+                return Some(e);
+            }
+        }
+    }
+    None
+}
+
+/// The served OpenAPI document against the handlers: every method on every documented path
+/// is served exactly when documented (405 otherwise), and each reply below has a documented
+/// status whose JSON schema the body satisfies. What drifted before: `applied: "unchanged"`,
+/// DELETE on the downloads.
+#[tokio::test]
+async fn openapi_document_matches_the_handlers() {
+    let mut r = rig();
+    let (_, doc) = get_json(&r.app, "/openapi.json").await;
+    // A done capture (id 1) and an armed one (id 2).
+    let (s, _) = post_json(
+        &r.app,
+        "/captures",
+        json!({"signals": ["ramp", "sine"], "length": 3}),
+    )
+    .await;
+    assert_eq!(s, StatusCode::CREATED);
+    push_cycles(&mut r.sink, 0..5);
+    r.hub.drain_now();
+    let trig =
+        json!({"signals": ["ramp"], "length": 3, "trigger": {"signal": "sine", "level": 9.0}});
+    assert_eq!(
+        post_json(&r.app, "/captures", trig).await.0,
+        StatusCode::CREATED
+    );
+    let concrete = |p: &str| p.replace("{name}", "kp").replace("{id}", "1");
+    let paths = doc["paths"].as_object().unwrap();
+    // Methods: documented exactly when served.
+    for (path, ops) in paths {
+        for m in ["get", "post", "put", "patch", "delete"] {
+            let documented = ops.get(m).is_some();
+            let req = Request::builder()
+                .method(m.to_uppercase().as_str())
+                .uri(concrete(path))
+                .header("content-type", "application/json")
+                .body(Body::from("{}"))
+                .unwrap();
+            // The status only: GET /stream never ends.
+            let s = r.app.clone().oneshot(req).await.unwrap().status();
+            assert_eq!(
+                s != StatusCode::METHOD_NOT_ALLOWED,
+                documented,
+                "{m} {path}: {s}, documented: {documented}"
+            );
+        }
+    }
+    // Replies: documented statuses, bodies that fit their schemas.
+    let cases: Vec<(&str, &str, String, Option<&str>)> = vec![
+        ("get", "/params", "/params".into(), None),
+        ("get", "/params/{name}", "/params/kp".into(), None),
+        ("get", "/params/{name}", "/params/nope".into(), None),
+        ("patch", "/params", "/params".into(), Some(r#"{"kp": 2}"#)),
+        ("patch", "/params", "/params".into(), Some(r#"{"kp": 2}"#)),
+        (
+            "patch",
+            "/params",
+            "/params".into(),
+            Some(r#"{"kp": "x", "nope": 1}"#),
+        ),
+        ("patch", "/params", "/params".into(), Some("[1]")),
+        ("patch", "/params", "/params".into(), Some("{")),
+        ("get", "/status", "/status".into(), None),
+        ("get", "/signals", "/signals".into(), None),
+        ("get", "/view", "/view".into(), None),
+        ("get", "/captures", "/captures".into(), None),
+        ("get", "/captures/{id}", "/captures/1".into(), None),
+        ("get", "/captures/{id}", "/captures/99".into(), None),
+        (
+            "get",
+            "/captures/{id}.json",
+            "/captures/1.json".into(),
+            None,
+        ),
+        (
+            "get",
+            "/captures/{id}.json",
+            "/captures/2.json".into(),
+            None,
+        ),
+        ("get", "/captures/{id}.csv", "/captures/2.csv".into(), None),
+        (
+            "post",
+            "/captures",
+            "/captures".into(),
+            Some(r#"{"signals": ["nope"], "length": 3}"#),
+        ),
+        (
+            "post",
+            "/captures",
+            "/captures".into(),
+            Some(r#"{"signals": ["ramp"], "length": 3, "x": 1}"#),
+        ),
+        ("delete", "/captures/{id}", "/captures/99".into(), None),
+        ("delete", "/captures/{id}", "/captures/1".into(), None),
+    ];
+    for (m, path, uri, body) in cases {
+        let op = &doc["paths"][path][m];
+        let mut req = Request::builder()
+            .method(m.to_uppercase().as_str())
+            .uri(&uri);
+        if body.is_some() {
+            req = req.header("content-type", "application/json");
+        }
+        let (s, h, b) = call(
+            &r.app,
+            req.body(body.map_or_else(Body::empty, |b| Body::from(b.to_owned())))
+                .unwrap(),
+        )
+        .await;
+        let resp = &op["responses"][s.as_str()];
+        assert!(resp.is_object(), "{m} {uri}: {s} is not documented");
+        let ct = h
+            .get("content-type")
+            .map_or("", |v| v.to_str().unwrap_or(""));
+        if ct.starts_with("application/json") {
+            let schema = &resp["content"]["application/json"]["schema"];
+            assert!(schema.is_object(), "{m} {uri}: {s} JSON not documented");
+            let v: Value = serde_json::from_slice(&b).unwrap();
+            if let Some(e) = schema_violation(&doc, schema, &v, "body") {
+                panic!("{m} {uri} -> {s}: {e}: {v}");
+            }
+        }
+    }
+}
+
+/// Runs `cmd` and returns (exit success, stdout).
+fn run_cmd(cmd: &mut std::process::Command) -> (bool, String) {
+    let out = cmd.output().unwrap_or_else(|e| panic!("{cmd:?}: {e}"));
+    (
+        out.status.success(),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+    )
+}
+
+/// HTTPS end to end: a self-signed certificate made by the openssl CLI, the real `serve`,
+/// and curl as the client.
+#[test]
+fn https_with_a_self_signed_certificate_answers_curl() {
+    use std::process::Command;
+    let dir = std::env::temp_dir().join(format!("rig-http-tls-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let (cert, key) = (dir.join("cert.pem"), dir.join("key.pem"));
+    let (ok, _) = run_cmd(
+        Command::new("openssl")
+            .args(["req", "-x509", "-newkey", "ec", "-pkeyopt"])
+            .args(["ec_paramgen_curve:prime256v1", "-nodes", "-days", "1"])
+            .args(["-subj", "/CN=localhost"])
+            .args(["-addext", "subjectAltName=DNS:localhost,IP:127.0.0.1"])
+            .arg("-keyout")
+            .arg(&key)
+            .arg("-out")
+            .arg(&cert)
+            .stderr(std::process::Stdio::null()),
+    );
+    assert!(ok, "openssl could not make a certificate");
+    let opts = HttpOptions::from_cli(Some("127.0.0.1:0"), None, "127.0.0.1:8701")
+        .unwrap()
+        .unwrap()
+        .with_tls(cert.to_str(), key.to_str())
+        .unwrap();
+    let ch = ParamChannel::new(Demo::default());
+    let (hub, _sink) = CaptureHub::new(sigs().into_iter().take(2).collect(), 64);
+    let server = crate::serve(&opts, Control, ch.handle, hub, "tls-test")
+        .unwrap()
+        .unwrap();
+    let port = server.local_addr().port();
+    let base = format!("https://localhost:{port}");
+    let curl = |args: &[&str]| {
+        run_cmd(
+            Command::new("curl")
+                .args(["-s", "--max-time", "10", "-o", "-", "-w", "\n%{http_code}"])
+                .arg("--cacert")
+                .arg(&cert)
+                .args(args)
+                .stderr(std::process::Stdio::null()),
+        )
+    };
+    let (ok, out) = curl(&[&format!("{base}/status")]);
+    assert!(ok, "{out}");
+    let (body, code) = out.rsplit_once('\n').unwrap();
+    assert_eq!(code, "200", "{out}");
+    let v: Value = serde_json::from_str(body).unwrap();
+    assert_eq!(v["http_warnings"], json!([]), "{v}");
+    // Writes: the https origin of this server is its own, the http one is not.
+    let cap = r#"{"signals": ["ramp"], "length": 3}"#;
+    for (origin, want) in [
+        (format!("https://localhost:{port}"), "201"),
+        (format!("http://localhost:{port}"), "403"),
+        (format!("https://203.0.113.5:{port}"), "403"),
+    ] {
+        let (ok, out) = curl(&[
+            "-X",
+            "POST",
+            "-H",
+            "Content-Type: application/json",
+            "-H",
+            &format!("Origin: {origin}"),
+            "--data",
+            cap,
+            &format!("{base}/captures"),
+        ]);
+        assert!(ok, "{origin}: {out}");
+        assert_eq!(out.rsplit_once('\n').unwrap().1, want, "{origin}: {out}");
+    }
+    // Clear text to the TLS port gets no HTTP answer; without the CA the client refuses.
+    let (_, out) = curl(&[&format!("http://127.0.0.1:{port}/status")]);
+    assert!(!out.ends_with("200"), "{out}");
+    let (ok, _) = run_cmd(
+        Command::new("curl")
+            .args(["-s", "--max-time", "10", &format!("{base}/status")])
+            .stderr(std::process::Stdio::null()),
+    );
+    assert!(
+        !ok,
+        "curl accepted a self-signed certificate it was not given"
+    );
+    server.shutdown();
+    // A missing key fails the start instead of serving clear text.
+    let bad = opts
+        .clone()
+        .with_tls(cert.to_str(), Some("/nonexistent/key.pem"))
+        .unwrap();
+    let ch = ParamChannel::new(Demo::default());
+    let (hub, _sink) = CaptureHub::new(sigs().into_iter().take(2).collect(), 64);
+    assert!(matches!(
+        crate::serve(&bad, Control, ch.handle, hub, "tls-test"),
+        Err(crate::ServeError::Tls(_))
+    ));
+    assert!(matches!(
+        opts.with_tls(cert.to_str(), None),
+        Err(crate::HttpOptionsError::TlsPair)
+    ));
+    let _ = std::fs::remove_dir_all(&dir);
 }
