@@ -605,6 +605,9 @@ pub async fn accept_loop_tls(
         tokio::spawn(async move {
             let _registered = Registered { open, id };
             let _ = stream.set_nodelay(true);
+            // The kernel would otherwise take megabytes of a download nobody reads (send
+            // buffer autotuning), and the HTTP thread would spend its time formatting them.
+            let _ = socket2::SockRef::from(&stream).set_send_buffer_size(SEND_BUFFER_BYTES);
             let conn = Conn {
                 app,
                 limits,
@@ -709,6 +712,10 @@ impl Conn {
 /// router's own 16 KiB header limit (which answers heads up to this size), below hyper's read
 /// buffer ([`HYPER_BUF_BYTES`]).
 pub const MAX_HEAD_READ_BYTES: usize = 48 * 1024;
+
+/// The kernel send buffer of each accepted connection (bytes; Linux doubles it for its own
+/// bookkeeping): a client that stops reading stalls its download after about this much.
+pub const SEND_BUFFER_BYTES: usize = 64 * 1024;
 
 /// hyper's read and write buffer per connection (its default is ~400 KiB). The write side is
 /// what matters: a client that does not read its download leaves at most this much queued in
