@@ -134,13 +134,11 @@ fn rig_with(access: AccessPolicy, ring_records: usize) -> Rig {
     let ch = ParamChannel::new(Demo::default());
     let hub_sigs = sigs().into_iter().take(2).collect();
     let (hub, sink) = CaptureHub::new(hub_sigs, ring_records);
-    let state = Arc::new(AppState::new(
-        Control,
-        ch.handle.clone(),
-        hub.clone(),
-        access,
-        "test-rig",
-    ));
+    // As `serve` would set it up on the default address.
+    let state = Arc::new(
+        AppState::new(Control, ch.handle.clone(), hub.clone(), access, "test-rig")
+            .with_hosts(HostPolicy::default().serving(([127, 0, 0, 1], 8701).into(), false)),
+    );
     Rig {
         app: router(state),
         cycle_end: ch.cycle_end,
@@ -466,7 +464,10 @@ async fn status_metrics_signals_openapi_and_page() {
     let (s, v) = get_json(&r.app, "/status").await;
     assert_eq!(
         (s, v),
-        (StatusCode::OK, json!({"state": "idle", "cycles": 0}))
+        (
+            StatusCode::OK,
+            json!({"state": "idle", "cycles": 0, "http_warnings": []})
+        )
     );
 
     let (s, h, b) = call(
@@ -1025,12 +1026,28 @@ async fn forged_host_and_origin_are_refused() {
         .await;
         assert_eq!(s, StatusCode::OK, "{h}");
     }
-    // Cross-origin writes: 403 JSON.
+    // Cross-origin writes: 403 JSON. IP literals are no exception, nor are the server's own
+    // hosts on another port or scheme.
     for origin in [
         "http://evil.example",
         "null",
         "https://localhost:8701",
         "http://localhost.evil.example",
+        "http://203.0.113.5",
+        "http://203.0.113.5:8701",
+        "http://10.0.0.1",
+        "http://[2001:db8::1]",
+        "http://[2001:db8::1]:8701",
+        "http://0.0.0.0",
+        "http://0.0.0.0:8701",
+        "http://127.0.0.2:8701",
+        "http://localhost",
+        "http://127.0.0.1",
+        "http://127.0.0.1:8702",
+        "http://[::1]:80",
+        "http://127.0.0.1:8701/",
+        "http://user@127.0.0.1:8701",
+        "http://127.0.0.1:08701x",
     ] {
         let (s, v) = send(
             &r.app,
@@ -1098,6 +1115,82 @@ async fn forged_host_and_origin_are_refused() {
     )
     .await;
     assert_eq!(s, StatusCode::NO_CONTENT);
+    for origin in [
+        "http://127.0.0.1:8701",
+        "http://[::1]:8701",
+        "http://LOCALHOST:8701",
+    ] {
+        let (s, v) = send(
+            &r.app,
+            patch_req()
+                .header("host", "127.0.0.1:8701")
+                .header("origin", origin)
+                .body(Body::from(r#"{"kp": 8}"#))
+                .unwrap(),
+        )
+        .await;
+        assert_eq!(s, StatusCode::OK, "{origin}: {v}");
+    }
+    // An absolute-form target names the authority the server must use (RFC 9112 3.2.2): a
+    // foreign one is refused even with an allowed Host header.
+    let before = r.params.get();
+    for target in [
+        "http://evil.example/params",
+        "http://evil.example:8701/params",
+    ] {
+        let (s, v) = send(
+            &r.app,
+            patch_req()
+                .uri(target)
+                .header("host", "127.0.0.1:8701")
+                .body(Body::from(r#"{"kp": 3}"#))
+                .unwrap(),
+        )
+        .await;
+        assert_eq!(
+            (s, v["error"].as_str()),
+            (StatusCode::MISDIRECTED_REQUEST, Some("host_not_allowed")),
+            "{target}"
+        );
+    }
+    assert_eq!(r.params.get(), before);
+    let (s, _) = send(
+        &r.app,
+        patch_req()
+            .uri("http://127.0.0.1:8701/params")
+            .header("host", "127.0.0.1:8701")
+            .body(Body::from(r#"{"kp": 3}"#))
+            .unwrap(),
+    )
+    .await;
+    assert_eq!(s, StatusCode::OK);
+}
+
+#[test]
+fn own_origins_follow_the_bound_address() {
+    use std::net::SocketAddr;
+    let wild: SocketAddr = "0.0.0.0:8701".parse().unwrap();
+    let lan: SocketAddr = "10.0.0.2:8701".parse().unwrap();
+    let p = HostPolicy::new(["rig.lab"]).serving(wild, false);
+    // On a wildcard bind: the loopback names, the connection's own address, the names.
+    assert!(p.own_origin("http://127.0.0.1:8701", None));
+    assert!(p.own_origin("http://rig.lab:8701", None));
+    assert!(p.own_origin("http://10.0.0.2:8701", Some(lan)));
+    assert!(!p.own_origin("http://10.0.0.3:8701", Some(lan)));
+    assert!(!p.own_origin("http://0.0.0.0:8701", Some(lan)));
+    assert!(!p.own_origin("http://10.0.0.2:8701", None));
+    // On a LAN address only: not the loopback names (another server may serve them).
+    let p = HostPolicy::default().serving(lan, false);
+    assert!(p.own_origin("http://10.0.0.2:8701", None));
+    assert!(!p.own_origin("http://127.0.0.1:8701", None));
+    assert!(!p.own_origin("http://localhost:8701", None));
+    // TLS: only https origins; the default port may be left out.
+    let p = HostPolicy::default().serving("127.0.0.1:443".parse().unwrap(), true);
+    assert!(p.own_origin("https://localhost", None));
+    assert!(p.own_origin("https://127.0.0.1:443", None));
+    assert!(!p.own_origin("http://localhost:443", None));
+    let p = HostPolicy::default().serving("127.0.0.1:80".parse().unwrap(), false);
+    assert!(p.own_origin("http://localhost", None));
 }
 
 #[tokio::test]
@@ -1988,4 +2081,588 @@ async fn peer_origin_gets_read_only_cors_and_the_csp_names_it() {
         json!({"process": "peer-rig", "peer": null,
             "panes": [{"title": "Sine", "signals": ["sine"], "peer_signals": []}]})
     );
+}
+
+/// Sends `data` on a new connection and reads the whole reply (the server closes after an
+/// error of the request head).
+async fn raw_exchange(addr: std::net::SocketAddr, data: &[u8]) -> String {
+    use tokio::io::AsyncWriteExt;
+    let mut s = tokio::net::TcpStream::connect(addr).await.unwrap();
+    // The server may answer and close before all of an oversized head is written.
+    let _ = s.write_all(data).await;
+    read_all(&mut s, Duration::from_secs(5))
+        .await
+        .expect("the server closes the connection after answering")
+}
+
+/// The status and JSON body of one raw HTTP/1.1 reply (the first, if several).
+fn parse_reply(reply: &str) -> (u16, Value) {
+    let (head, body) = reply.split_once("\r\n\r\n").unwrap_or((reply, ""));
+    let code = head
+        .split(' ')
+        .nth(1)
+        .and_then(|c| c.parse().ok())
+        .unwrap_or(0);
+    let lower = head.to_ascii_lowercase();
+    assert!(
+        lower.contains("\r\ncontent-type: application/json"),
+        "not JSON: {head}"
+    );
+    let len = lower
+        .split("\r\n")
+        .find_map(|l| l.strip_prefix("content-length: "))
+        .and_then(|l| l.trim().parse::<usize>().ok())
+        .unwrap_or(body.len());
+    let v = serde_json::from_str(&body[..len.min(body.len())])
+        .unwrap_or_else(|e| panic!("{e}: {reply}"));
+    (code, v)
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn errors_over_raw_sockets_are_json_even_hypers_own() {
+    let addr = serve_test(HttpLimits::default()).await;
+    let host = format!("Host: {addr}\r\n");
+    let many_headers: String = (0..150).map(|i| format!("x-h{i}: v\r\n")).collect();
+    let cases: Vec<(Vec<u8>, u16)> = vec![
+        // hyper's own refusals: before any handler, an empty body unless rewritten.
+        (b"GARBAGE\r\n\r\n".to_vec(), 400),
+        (b"GET /status HTTP/1.1\r\nbad header\r\n\r\n".to_vec(), 400),
+        (
+            format!("GET /status HTTP/1.1\r\n{host}Content-Length: 1\r\nContent-Length: 2\r\n\r\n")
+                .into_bytes(),
+            400,
+        ),
+        (
+            format!("GET /status HTTP/1.1\r\n{host}{many_headers}\r\n").into_bytes(),
+            431,
+        ),
+        // hyper's 414 starts at 64 KiB of target, which its 64 KiB buffer cannot hold: 431.
+        (
+            format!("GET /{} HTTP/1.1\r\n{host}\r\n", "a".repeat(70_000)).into_bytes(),
+            431,
+        ),
+        // The router's own limits.
+        (
+            format!(
+                "GET /{} HTTP/1.1\r\n{host}Connection: close\r\n\r\n",
+                "a".repeat(9_000)
+            )
+            .into_bytes(),
+            414,
+        ),
+        (
+            format!(
+                "GET /status HTTP/1.1\r\n{host}Connection: close\r\nx-big: {}\r\n\r\n",
+                "a".repeat(20_000)
+            )
+            .into_bytes(),
+            431,
+        ),
+        (
+            format!(
+                "GET /status HTTP/1.1\r\n{host}x-big: {}\r\n\r\n",
+                "a".repeat(50_000)
+            )
+            .into_bytes(),
+            431,
+        ),
+        // The request target's authority is checked like Host.
+        (
+            format!("GET http://evil.example/status HTTP/1.1\r\n{host}Connection: close\r\n\r\n")
+                .into_bytes(),
+            421,
+        ),
+    ];
+    for (req, want) in cases {
+        let shown = String::from_utf8_lossy(&req[..req.len().min(60)]).into_owned();
+        let reply = raw_exchange(addr, &req).await;
+        let (code, v) = parse_reply(&reply);
+        assert_eq!(code, want, "{shown:?}: {reply}");
+        assert!(
+            v["error"].is_string() && v["message"].is_string() && v["details"].is_array(),
+            "{shown:?}: {v}"
+        );
+    }
+    // A declared 1 GB body: 413 from the head alone, at once, without sending a byte of it.
+    let t0 = std::time::Instant::now();
+    let reply = raw_exchange(
+        addr,
+        format!(
+            "PATCH /params HTTP/1.1\r\n{host}Content-Type: application/json\r\nContent-Length: 1000000000\r\n\r\n"
+        )
+        .as_bytes(),
+    )
+    .await;
+    let (code, v) = parse_reply(&reply);
+    assert_eq!(
+        (code, v["error"].as_str()),
+        (413, Some("payload_too_large"))
+    );
+    assert!(t0.elapsed() < Duration::from_secs(2), "{:?}", t0.elapsed());
+    // Same for a POST and a GET with a body.
+    for m in ["POST /captures", "GET /status"] {
+        let reply = raw_exchange(
+            addr,
+            format!("{m} HTTP/1.1\r\n{host}Content-Length: 70000\r\n\r\n").as_bytes(),
+        )
+        .await;
+        assert_eq!(parse_reply(&reply).0, 413, "{m}");
+    }
+}
+
+#[tokio::test]
+async fn error_details_are_capped() {
+    let r = rig();
+    // 5000 unknown names: the reply lists 32, counts the rest, and stays small.
+    let body: String = format!(
+        "{{{}}}",
+        (0..5000)
+            .map(|i| format!("\"n{i}\":1"))
+            .collect::<Vec<_>>()
+            .join(",")
+    );
+    assert!(body.len() < crate::MAX_BODY_BYTES);
+    let (s, _, b) = call(&r.app, patch_req().body(Body::from(body)).unwrap()).await;
+    assert_eq!(s, StatusCode::UNPROCESSABLE_ENTITY);
+    let v: Value = serde_json::from_slice(&b).unwrap();
+    assert_eq!(v["details"].as_array().map(Vec::len), Some(32), "{v}");
+    assert_eq!(v["details_omitted"], 5000 - 32);
+    assert!(v["message"].as_str().unwrap().len() <= 512);
+    assert!(v["message"]
+        .as_str()
+        .unwrap()
+        .starts_with("5000 invalid parameter(s): "));
+    assert!(b.len() < 8 * 1024, "{} bytes", b.len());
+    // A long name is cut in the message and in its detail.
+    let long = "n".repeat(20_000);
+    let (s, _, b) = call(
+        &r.app,
+        patch_req()
+            .body(Body::from(format!("{{\"{long}\":1}}")))
+            .unwrap(),
+    )
+    .await;
+    assert_eq!(s, StatusCode::UNPROCESSABLE_ENTITY);
+    assert!(b.len() < 2 * 1024, "{} bytes", b.len());
+    let v: Value = serde_json::from_slice(&b).unwrap();
+    assert!(v["details"][0]["name"].as_str().unwrap().ends_with("..."));
+    assert!(v.get("details_omitted").is_none());
+}
+
+#[tokio::test]
+async fn downloads_are_read_only() {
+    let mut r = rig();
+    let (s, v) = post_json(
+        &r.app,
+        "/captures",
+        json!({"signals": ["ramp"], "length": 4}),
+    )
+    .await;
+    assert_eq!(s, StatusCode::CREATED, "{v}");
+    let id = v["id"].as_u64().unwrap();
+    push_cycles(&mut r.sink, 0..10);
+    r.hub.drain_now();
+    for ext in ["csv", "json"] {
+        let (s, h, _) = call(
+            &r.app,
+            Request::delete(format!("/captures/{id}.{ext}"))
+                .body(Body::empty())
+                .unwrap(),
+        )
+        .await;
+        assert_eq!(s, StatusCode::METHOD_NOT_ALLOWED, "{ext}");
+        assert_eq!(h["allow"], "GET,HEAD");
+        let (s, h, _) = call(
+            &r.app,
+            Request::put(format!("/captures/{id}.{ext}"))
+                .body(Body::empty())
+                .unwrap(),
+        )
+        .await;
+        assert_eq!(s, StatusCode::METHOD_NOT_ALLOWED, "{ext}");
+        assert_eq!(h["allow"], "GET,HEAD");
+    }
+    // Still there, and deletable as itself.
+    let (s, _) = get_json(&r.app, &format!("/captures/{id}")).await;
+    assert_eq!(s, StatusCode::OK);
+    let (s, _, _) = call(
+        &r.app,
+        Request::delete(format!("/captures/{id}"))
+            .body(Body::empty())
+            .unwrap(),
+    )
+    .await;
+    assert_eq!(s, StatusCode::NO_CONTENT);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn non_reading_downloads_hold_bounded_memory() {
+    use tokio::io::AsyncWriteExt;
+    let limits = HttpLimits {
+        response_memory_bytes: 512 * 1024,
+        ..HttpLimits::default()
+    };
+    let (app, mut sink, hub) = rig_limited(limits.clone());
+    let l = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let addr = l.local_addr().unwrap();
+    tokio::spawn(crate::server::accept_loop(l, app, limits));
+    // A done capture of 100 000 rows: ~3 MB of CSV, far more than the socket buffers hold.
+    let rows = 100_000u64;
+    let id = hub
+        .create(
+            serde_json::from_value(json!({"signals": ["ramp", "sine"], "length": rows})).unwrap(),
+            &sigs(),
+        )
+        .unwrap();
+    for start in (0..rows).step_by(1000) {
+        push_cycles(&mut sink, start..start + 1000);
+        hub.drain_now();
+    }
+    assert_eq!(hub.status(id).unwrap().state, crate::CaptureState::Done);
+    // Ten clients ask for it and never read.
+    let mut idle = Vec::new();
+    for _ in 0..10 {
+        let sock = tokio::net::TcpSocket::new_v4().unwrap();
+        sock.set_recv_buffer_size(4096).unwrap();
+        let mut s = sock.connect(addr).await.unwrap();
+        s.write_all(format!("GET /captures/{id}.csv HTTP/1.1\r\nHost: {addr}\r\n\r\n").as_bytes())
+            .await
+            .unwrap();
+        idle.push(s);
+    }
+    tokio::time::sleep(Duration::from_millis(800)).await;
+    // What they hold is at most hyper's buffer plus a chunk each, and never past the budget.
+    let held = hub.response_memory_in_use();
+    let per_conn =
+        crate::server::HYPER_BUF_BYTES + 2 * (crate::capture::DOWNLOAD_CHUNK_BYTES + 1024);
+    assert!(held > 0, "the downloads started");
+    assert!(held <= 512 * 1024, "{held} bytes held");
+    assert!(held <= 10 * per_conn, "{held} bytes held");
+    // A client that reads still gets the whole file while they sit (the budget is shared).
+    let mut reader = tokio::net::TcpStream::connect(addr).await.unwrap();
+    reader
+        .write_all(
+            format!("GET /captures/{id}.csv HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n")
+                .as_bytes(),
+        )
+        .await
+        .unwrap();
+    let text = read_all(&mut reader, Duration::from_secs(20))
+        .await
+        .expect("the reading client's download completes");
+    let body = text.split_once("\r\n\r\n").map_or("", |x| x.1);
+    // Chunks end on row boundaries: the chunked-coding size lines are lines of their own.
+    let csv_rows = body
+        .lines()
+        .filter(|l| l.split(',').count() == 4 && l.split(',').all(|f| f.parse::<f64>().is_ok()))
+        .count();
+    assert_eq!(csv_rows as u64, rows);
+    drop(idle);
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    assert_eq!(hub.response_memory_in_use(), 0, "the budget is given back");
+}
+
+/// Checks `v` against the subset of JSON Schema the served document uses (`$ref`, `type`,
+/// `enum`, `required`, `properties`, `additionalProperties: false`, `items`, `maxItems`,
+/// `maxLength`); returns the first violation.
+fn schema_violation(doc: &Value, schema: &Value, v: &Value, at: &str) -> Option<String> {
+    if let Some(r) = schema["$ref"].as_str() {
+        let name = r.trim_start_matches("#/components/schemas/");
+        return schema_violation(doc, &doc["components"]["schemas"][name], v, at);
+    }
+    let type_ok = |t: &str| match t {
+        "object" => v.is_object(),
+        "array" => v.is_array(),
+        "string" => v.is_string(),
+        "integer" => v.is_i64() || v.is_u64(),
+        "number" => v.is_number(),
+        "boolean" => v.is_boolean(),
+        "null" => v.is_null(),
+        _ => true,
+    };
+    match &schema["type"] {
+        Value::String(t) if !type_ok(t) => return Some(format!("{at}: {v} is not {t}")),
+        Value::Array(ts) if !ts.iter().any(|t| t.as_str().is_some_and(type_ok)) => {
+            return Some(format!("{at}: {v} is none of {ts:?}"))
+        }
+        _ => {}
+    }
+    if let Some(e) = schema["enum"].as_array() {
+        if !e.contains(v) {
+            return Some(format!("{at}: {v} not in {e:?}"));
+        }
+    }
+    if let (Some(max), Some(s)) = (schema["maxLength"].as_u64(), v.as_str()) {
+        if s.chars().count() as u64 > max {
+            return Some(format!("{at}: longer than {max}"));
+        }
+    }
+    if let Some(m) = v.as_object() {
+        for k in schema["required"].as_array().into_iter().flatten() {
+            if !m.contains_key(k.as_str().unwrap_or_default()) {
+                return Some(format!("{at}: missing {k}"));
+            }
+        }
+        let props = schema["properties"].as_object();
+        for (k, x) in m {
+            match props.and_then(|p| p.get(k)) {
+                Some(s) => {
+                    if let Some(e) = schema_violation(doc, s, x, &format!("{at}.{k}")) {
+                        return Some(e);
+                    }
+                }
+                None if schema["additionalProperties"] == json!(false) => {
+                    return Some(format!("{at}: undocumented property {k}"))
+                }
+                None => {}
+            }
+        }
+    }
+    if let Some(a) = v.as_array() {
+        if let Some(max) = schema["maxItems"].as_u64() {
+            if a.len() as u64 > max {
+                return Some(format!("{at}: more than {max} items"));
+            }
+        }
+        for (i, x) in a.iter().enumerate() {
+            if let Some(e) = schema_violation(doc, &schema["items"], x, &format!("{at}[{i}]")) {
+                return Some(e);
+            }
+        }
+    }
+    None
+}
+
+/// The served OpenAPI document against the handlers: every method on every documented path
+/// is served exactly when documented (405 otherwise), and each reply below has a documented
+/// status whose JSON schema the body satisfies. What drifted before: `applied: "unchanged"`,
+/// DELETE on the downloads.
+#[tokio::test]
+async fn openapi_document_matches_the_handlers() {
+    let mut r = rig();
+    let (_, doc) = get_json(&r.app, "/openapi.json").await;
+    // A done capture (id 1) and an armed one (id 2).
+    let (s, _) = post_json(
+        &r.app,
+        "/captures",
+        json!({"signals": ["ramp", "sine"], "length": 3}),
+    )
+    .await;
+    assert_eq!(s, StatusCode::CREATED);
+    push_cycles(&mut r.sink, 0..5);
+    r.hub.drain_now();
+    let trig =
+        json!({"signals": ["ramp"], "length": 3, "trigger": {"signal": "sine", "level": 9.0}});
+    assert_eq!(
+        post_json(&r.app, "/captures", trig).await.0,
+        StatusCode::CREATED
+    );
+    let concrete = |p: &str| p.replace("{name}", "kp").replace("{id}", "1");
+    let paths = doc["paths"].as_object().unwrap();
+    // Methods: documented exactly when served.
+    for (path, ops) in paths {
+        for m in ["get", "post", "put", "patch", "delete"] {
+            let documented = ops.get(m).is_some();
+            let req = Request::builder()
+                .method(m.to_uppercase().as_str())
+                .uri(concrete(path))
+                .header("content-type", "application/json")
+                .body(Body::from("{}"))
+                .unwrap();
+            // The status only: GET /stream never ends.
+            let s = r.app.clone().oneshot(req).await.unwrap().status();
+            assert_eq!(
+                s != StatusCode::METHOD_NOT_ALLOWED,
+                documented,
+                "{m} {path}: {s}, documented: {documented}"
+            );
+        }
+    }
+    // Replies: documented statuses, bodies that fit their schemas.
+    let cases: Vec<(&str, &str, String, Option<&str>)> = vec![
+        ("get", "/params", "/params".into(), None),
+        ("get", "/params/{name}", "/params/kp".into(), None),
+        ("get", "/params/{name}", "/params/nope".into(), None),
+        ("patch", "/params", "/params".into(), Some(r#"{"kp": 2}"#)),
+        ("patch", "/params", "/params".into(), Some(r#"{"kp": 2}"#)),
+        (
+            "patch",
+            "/params",
+            "/params".into(),
+            Some(r#"{"kp": "x", "nope": 1}"#),
+        ),
+        ("patch", "/params", "/params".into(), Some("[1]")),
+        ("patch", "/params", "/params".into(), Some("{")),
+        ("get", "/status", "/status".into(), None),
+        ("get", "/signals", "/signals".into(), None),
+        ("get", "/view", "/view".into(), None),
+        ("get", "/captures", "/captures".into(), None),
+        ("get", "/captures/{id}", "/captures/1".into(), None),
+        ("get", "/captures/{id}", "/captures/99".into(), None),
+        (
+            "get",
+            "/captures/{id}.json",
+            "/captures/1.json".into(),
+            None,
+        ),
+        (
+            "get",
+            "/captures/{id}.json",
+            "/captures/2.json".into(),
+            None,
+        ),
+        ("get", "/captures/{id}.csv", "/captures/2.csv".into(), None),
+        (
+            "post",
+            "/captures",
+            "/captures".into(),
+            Some(r#"{"signals": ["nope"], "length": 3}"#),
+        ),
+        (
+            "post",
+            "/captures",
+            "/captures".into(),
+            Some(r#"{"signals": ["ramp"], "length": 3, "x": 1}"#),
+        ),
+        ("delete", "/captures/{id}", "/captures/99".into(), None),
+        ("delete", "/captures/{id}", "/captures/1".into(), None),
+    ];
+    for (m, path, uri, body) in cases {
+        let op = &doc["paths"][path][m];
+        let mut req = Request::builder()
+            .method(m.to_uppercase().as_str())
+            .uri(&uri);
+        if body.is_some() {
+            req = req.header("content-type", "application/json");
+        }
+        let (s, h, b) = call(
+            &r.app,
+            req.body(body.map_or_else(Body::empty, |b| Body::from(b.to_owned())))
+                .unwrap(),
+        )
+        .await;
+        let resp = &op["responses"][s.as_str()];
+        assert!(resp.is_object(), "{m} {uri}: {s} is not documented");
+        let ct = h
+            .get("content-type")
+            .map_or("", |v| v.to_str().unwrap_or(""));
+        if ct.starts_with("application/json") {
+            let schema = &resp["content"]["application/json"]["schema"];
+            assert!(schema.is_object(), "{m} {uri}: {s} JSON not documented");
+            let v: Value = serde_json::from_slice(&b).unwrap();
+            if let Some(e) = schema_violation(&doc, schema, &v, "body") {
+                panic!("{m} {uri} -> {s}: {e}: {v}");
+            }
+        }
+    }
+}
+
+/// Runs `cmd` and returns (exit success, stdout).
+fn run_cmd(cmd: &mut std::process::Command) -> (bool, String) {
+    let out = cmd.output().unwrap_or_else(|e| panic!("{cmd:?}: {e}"));
+    (
+        out.status.success(),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+    )
+}
+
+/// HTTPS end to end: a self-signed certificate made by the openssl CLI, the real `serve`,
+/// and curl as the client.
+#[test]
+fn https_with_a_self_signed_certificate_answers_curl() {
+    use std::process::Command;
+    let dir = std::env::temp_dir().join(format!("rig-http-tls-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let (cert, key) = (dir.join("cert.pem"), dir.join("key.pem"));
+    let (ok, _) = run_cmd(
+        Command::new("openssl")
+            .args(["req", "-x509", "-newkey", "ec", "-pkeyopt"])
+            .args(["ec_paramgen_curve:prime256v1", "-nodes", "-days", "1"])
+            .args(["-subj", "/CN=localhost"])
+            .args(["-addext", "subjectAltName=DNS:localhost,IP:127.0.0.1"])
+            .arg("-keyout")
+            .arg(&key)
+            .arg("-out")
+            .arg(&cert)
+            .stderr(std::process::Stdio::null()),
+    );
+    assert!(ok, "openssl could not make a certificate");
+    let opts = HttpOptions::from_cli(Some("127.0.0.1:0"), None, "127.0.0.1:8701")
+        .unwrap()
+        .unwrap()
+        .with_tls(cert.to_str(), key.to_str())
+        .unwrap();
+    let ch = ParamChannel::new(Demo::default());
+    let (hub, _sink) = CaptureHub::new(sigs().into_iter().take(2).collect(), 64);
+    let server = crate::serve(&opts, Control, ch.handle, hub, "tls-test")
+        .unwrap()
+        .unwrap();
+    let port = server.local_addr().port();
+    let base = format!("https://localhost:{port}");
+    let curl = |args: &[&str]| {
+        run_cmd(
+            Command::new("curl")
+                .args(["-s", "--max-time", "10", "-o", "-", "-w", "\n%{http_code}"])
+                .arg("--cacert")
+                .arg(&cert)
+                .args(args)
+                .stderr(std::process::Stdio::null()),
+        )
+    };
+    let (ok, out) = curl(&[&format!("{base}/status")]);
+    assert!(ok, "{out}");
+    let (body, code) = out.rsplit_once('\n').unwrap();
+    assert_eq!(code, "200", "{out}");
+    let v: Value = serde_json::from_str(body).unwrap();
+    assert_eq!(v["http_warnings"], json!([]), "{v}");
+    // Writes: the https origin of this server is its own, the http one is not.
+    let cap = r#"{"signals": ["ramp"], "length": 3}"#;
+    for (origin, want) in [
+        (format!("https://localhost:{port}"), "201"),
+        (format!("http://localhost:{port}"), "403"),
+        (format!("https://203.0.113.5:{port}"), "403"),
+    ] {
+        let (ok, out) = curl(&[
+            "-X",
+            "POST",
+            "-H",
+            "Content-Type: application/json",
+            "-H",
+            &format!("Origin: {origin}"),
+            "--data",
+            cap,
+            &format!("{base}/captures"),
+        ]);
+        assert!(ok, "{origin}: {out}");
+        assert_eq!(out.rsplit_once('\n').unwrap().1, want, "{origin}: {out}");
+    }
+    // Clear text to the TLS port gets no HTTP answer; without the CA the client refuses.
+    let (_, out) = curl(&[&format!("http://127.0.0.1:{port}/status")]);
+    assert!(!out.ends_with("200"), "{out}");
+    let (ok, _) = run_cmd(
+        Command::new("curl")
+            .args(["-s", "--max-time", "10", &format!("{base}/status")])
+            .stderr(std::process::Stdio::null()),
+    );
+    assert!(
+        !ok,
+        "curl accepted a self-signed certificate it was not given"
+    );
+    server.shutdown();
+    // A missing key fails the start instead of serving clear text.
+    let bad = opts
+        .clone()
+        .with_tls(cert.to_str(), Some("/nonexistent/key.pem"))
+        .unwrap();
+    let ch = ParamChannel::new(Demo::default());
+    let (hub, _sink) = CaptureHub::new(sigs().into_iter().take(2).collect(), 64);
+    assert!(matches!(
+        crate::serve(&bad, Control, ch.handle, hub, "tls-test"),
+        Err(crate::ServeError::Tls(_))
+    ));
+    assert!(matches!(
+        opts.with_tls(cert.to_str(), None),
+        Err(crate::HttpOptionsError::TlsPair)
+    ));
+    let _ = std::fs::remove_dir_all(&dir);
 }
