@@ -155,6 +155,20 @@ stage "Slurm job array sweep (tests/slurm/run.sh)" bash tests/slurm/run.sh
 stage "vcan0 in a QEMU guest (tests/vcan/run.sh)" bash tests/vcan/run.sh
 stage "browser: the live view in headless Chromium (tests/browser/run.sh)" bash tests/browser/run.sh
 
+mutants_in_diff() {
+    # The change's own mutants on the safety cores (tests/bench/mutants.sh, docs/testing.md):
+    # the diff from the merge base with origin/main, or the last commit on main itself. A
+    # missed mutant fails; a spent time budget (exit 3) is reported, not failed.
+    local base
+    base=$(git merge-base HEAD origin/main 2>/dev/null || git rev-parse HEAD~1)
+    [ "$base" != "$(git rev-parse HEAD)" ] || base=$(git rev-parse HEAD~1)
+    local rc=0
+    MUTANTS_BUDGET_S=${MUTANTS_BUDGET_S:-300} bash tests/bench/mutants.sh --in-diff "$base" || rc=$?
+    [ $rc -eq 3 ] && { echo "mutants: time budget spent; the untested mutants are named above"; return 0; }
+    return $rc
+}
+stage "mutation testing of the change (tests/bench/mutants.sh --in-diff)" mutants_in_diff
+
 echo
 echo "stage                                                            time      result"
 printf '%s\n' "${TABLE[@]}"
