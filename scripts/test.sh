@@ -92,8 +92,10 @@ python_tests() {
 # runs in the background while the CPU-bound cargo stages build; its stage waits for it.
 PREP_LOG=$(mktemp /tmp/hil-prepare.XXXXXX)
 prepare_machine() {
-    local pkgs=(libclang-dev slurmctld slurmd slurm-client munge chromium nodejs npm qemu-system-x86 kmod
-        can-utils busybox-static python3-venv stress-ng)
+    # Not nodejs / npm: a machine may have Node.js from elsewhere, which Debian's conflict;
+    # install-chromium.sh installs them only where node is missing.
+    local pkgs=(libclang-dev slurmctld slurmd slurm-client munge chromium qemu-system-x86 kmod
+        can-utils busybox-static python3-venv)
     local missing=() p
     for p in "${pkgs[@]}"; do
         [ "$(dpkg-query -W -f='${db:Status-Status}' "$p" 2>/dev/null)" = installed ] || missing+=("$p")
@@ -103,13 +105,16 @@ prepare_machine() {
         local apt=(apt-get -q -o DPkg::Lock::Timeout=600 install -y --no-install-recommends)
         DEBIAN_FRONTEND=noninteractive "${apt[@]}" "${missing[@]}" ||
             { apt-get -q -o DPkg::Lock::Timeout=600 update && DEBIAN_FRONTEND=noninteractive "${apt[@]}" "${missing[@]}"; } ||
-            return 1
+            echo "apt-get install failed; the stages that need these packages install them again"
     fi
-    python_env || return 1
+    # Each part on its own: one failing must not leave the others undone.
+    local rc=0
+    python_env || rc=1
     if [ "$(id -u)" = 0 ]; then
-        bash scripts/vcan/setup.sh || return 1
+        bash scripts/vcan/setup.sh || rc=1
     fi
-    bash scripts/http/install-chromium.sh || return 1
+    bash scripts/http/install-chromium.sh || rc=1
+    return $rc
 }
 prepare_machine >"$PREP_LOG" 2>&1 &
 PREP_PID=$!
@@ -127,7 +132,7 @@ stage "links in README.md and docs/ (tests/check_links.py)" python3 tests/check_
 # is needed only by scripts/fmu/test.sh's check of the checked-in FMI bindings.
 stage "cargo clippy -D warnings" cargo clippy --workspace --all-targets -q -- -D warnings
 stage "cargo build (binaries)" cargo build --workspace --bins -q
-stage "cargo test" cargo test --workspace -q
+stage "cargo test" cargo test --workspace --no-fail-fast -q
 stage "cargo doc" env RUSTDOCFLAGS="-D warnings" cargo doc --workspace --no-deps -q
 stage "machine preparation (background: apt, venv, vcan guest, chromium)" prepare_done
 stage "python peer tests (python-can, canopen, cantools)" python_tests

@@ -2298,8 +2298,24 @@ async fn downloads_are_read_only() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn non_reading_downloads_hold_bounded_memory() {
     use tokio::io::AsyncWriteExt;
+    // What one non-reading download can hold: hyper's buffer plus two chunks in flight.
+    let per_conn =
+        crate::server::HYPER_BUF_BYTES + 2 * (crate::capture::DOWNLOAD_CHUNK_BYTES + 1024);
+    // The guarantee that readers are never starved: with the defaults, the connection cap's
+    // worth of non-readers cannot hold the whole response budget. (A budget below that, as
+    // this test once used with 10 idle clients, let them hold every permit: the reader then
+    // waited forever, seen once in CI.)
+    let defaults = HttpLimits::default();
+    assert!(
+        defaults.max_connections * per_conn < defaults.response_memory_bytes,
+        "{} connections x {per_conn} bytes reach the {}-byte response budget",
+        defaults.max_connections,
+        defaults.response_memory_bytes
+    );
+    // The same proportion here: ten idle clients and a budget above what they can hold.
+    let budget = 12 * per_conn;
     let limits = HttpLimits {
-        response_memory_bytes: 512 * 1024,
+        response_memory_bytes: budget,
         ..HttpLimits::default()
     };
     let (app, mut sink, hub) = rig_limited(limits.clone());
@@ -2333,10 +2349,8 @@ async fn non_reading_downloads_hold_bounded_memory() {
     tokio::time::sleep(Duration::from_millis(800)).await;
     // What they hold is at most hyper's buffer plus a chunk each, and never past the budget.
     let held = hub.response_memory_in_use();
-    let per_conn =
-        crate::server::HYPER_BUF_BYTES + 2 * (crate::capture::DOWNLOAD_CHUNK_BYTES + 1024);
     assert!(held > 0, "the downloads started");
-    assert!(held <= 512 * 1024, "{held} bytes held");
+    assert!(held <= budget, "{held} bytes held");
     assert!(held <= 10 * per_conn, "{held} bytes held");
     // A client that reads still gets the whole file while they sit (the budget is shared).
     let mut reader = tokio::net::TcpStream::connect(addr).await.unwrap();
