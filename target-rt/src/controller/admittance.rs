@@ -113,7 +113,7 @@ impl Controller for Admittance {
 
     /// RT-safe.
     fn start(&mut self, input: &CycleInput<'_>) {
-        self.inner.start_at_hold(input);
+        self.inner.start(input);
         self.state = Default::default();
     }
 
@@ -131,9 +131,7 @@ impl Controller for Admittance {
                 continue;
             };
             if !a.restarted && a.f_est.is_finite() {
-                // The offset ramps in with the start blend.
-                let tau = human_torque(a.f_est, input.lever_m, self.params.deadband)
-                    * (1.0 - a.start_blend.clamp(0.0, 1.0));
+                let tau = human_torque(a.f_est, input.lever_m, self.params.deadband);
                 s.step(&self.params, tau, input.dt);
             }
             let (x, v) = (s.x, s.v);
