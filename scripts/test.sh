@@ -79,6 +79,8 @@ python_env() {
     fi
     # The bench's Python client (python/rig_bench), editable so the checkout's code is tested.
     "$venv/bin/pip" install -q --no-deps -e python/ >/dev/null || return 1
+    # .venv must be the link: a directory there (another tool's venv) would take the link inside.
+    [ -L "$ROOT/.venv" ] || rm -rf "$ROOT/.venv"
     ln -sfn "$venv" "$ROOT/.venv"
 }
 
