@@ -164,7 +164,9 @@ def test_base_node_402_brings_up_moves_quick_stops_and_disables(vendor):
     node.state = "OPERATION ENABLED"
     node.sdo[0x6060].raw = 1
     node.controlword = 0x02
-    assert wait_for(lambda: node.state in ("SWITCH ON DISABLED", "QUICK STOP ACTIVE"), 5), node.state
-    node.state = "SWITCH ON DISABLED"
+    # Quick stop option 2 (the emulated axis's 0x605A): the ramp, then SWITCH ON DISABLED. Wait
+    # for that end state: asking BaseNode402 for a transition while the drive leaves QUICK STOP
+    # ACTIVE on its own read a passing statusword as UNKNOWN once (CI, zeroerr; see the notes).
+    assert wait_for(lambda: node.state == "SWITCH ON DISABLED", 5), node.state
     node.state = "READY TO SWITCH ON"
     assert node.state == "READY TO SWITCH ON"
