@@ -40,27 +40,7 @@ impl LoopConfig {
     pub const DEFAULT_MASTER_TIMEOUT: Duration = Duration::from_millis(1000);
 }
 
-/// Truth capture columns per axis.
-pub const TRUTH_AXIS_SIGNALS: [&str; 18] = [
-    "theta",
-    "omega",
-    "alpha",
-    "current_a",
-    "target_current_a",
-    "motor_torque_nm",
-    "tau_friction",
-    "tau_gravity",
-    "tau_int",
-    "force_true_n",
-    "force_sensor_true_n",
-    "force_sensor_n",
-    "rope_tension_n",
-    "weight_n",
-    "encoder_counts",
-    "brake_engaged",
-    "tau_brake",
-    "statusword",
-];
+pub use rig_profile::TRUTH_AXIS_SIGNALS;
 
 /// Header of the truth capture.
 ///

@@ -17,28 +17,7 @@ pub use assess::{judge, TestResult, Verdict, Violation};
 pub use data::{Event, RunData};
 pub use spec::{parse_suite, ParsedSuite, SpecError, Suite, TestSpec};
 
-/// The per-axis signals of the plant's truth (plant-emulator's `TRUTH_AXIS_SIGNALS`; a test
-/// in tests/ checks that they agree), for naming the known signals before a run.
-pub const TRUTH_AXIS_SIGNALS: [&str; 18] = [
-    "theta",
-    "omega",
-    "alpha",
-    "current_a",
-    "target_current_a",
-    "motor_torque_nm",
-    "tau_friction",
-    "tau_gravity",
-    "tau_int",
-    "force_true_n",
-    "force_sensor_true_n",
-    "force_sensor_n",
-    "rope_tension_n",
-    "weight_n",
-    "encoder_counts",
-    "brake_engaged",
-    "tau_brake",
-    "statusword",
-];
+pub use rig_profile::TRUTH_AXIS_SIGNALS;
 
 /// The truth's columns for `axes` (`truth.sync`, `truth.t_s`, ..., `truth.x.theta`, ...).
 pub fn truth_signals(axes: &[&str]) -> Vec<String> {

@@ -9,6 +9,29 @@ pub mod units;
 
 pub use pdo::{DriveRpdo1, DriveTpdo1, SensorTpdo1};
 
+/// The per-axis columns of the plant's truth capture (`truth.x.theta`, ...): the plant writes
+/// them, bench tests and records name them.
+pub const TRUTH_AXIS_SIGNALS: [&str; 18] = [
+    "theta",
+    "omega",
+    "alpha",
+    "current_a",
+    "target_current_a",
+    "motor_torque_nm",
+    "tau_friction",
+    "tau_gravity",
+    "tau_int",
+    "force_true_n",
+    "force_sensor_true_n",
+    "force_sensor_n",
+    "rope_tension_n",
+    "weight_n",
+    "encoder_counts",
+    "brake_engaged",
+    "tau_brake",
+    "statusword",
+];
+
 /// Node id of the X-axis drive.
 pub const NODE_DRIVE_X: u8 = 1;
 /// Node id of the Y-axis drive.
