@@ -4,25 +4,11 @@
 
 #[path = "../../scripts/fmu/model_description.rs"]
 #[allow(dead_code, missing_docs)]
+#[macro_use]
 mod md;
 
-fn main() -> Result<(), fmi::schema::Error> {
-    let pkg = md::Package {
-        model_identifier: "rig_controller",
-        name: env!("CARGO_PKG_NAME"),
-        version: env!("CARGO_PKG_VERSION"),
-        description: env!("CARGO_PKG_DESCRIPTION"),
-        license: env!("CARGO_PKG_LICENSE"),
-    };
-    let experiment = fmi::schema::fmi3::DefaultExperiment {
-        start_time: Some(0.0),
-        stop_time: Some(10.0),
-        step_size: Some(0.001),
-        ..Default::default()
-    };
-    println!(
-        "{}",
-        md::model_description_xml::<rig_controller::ImpedanceFmu>(&pkg, Some(experiment))?
-    );
-    Ok(())
-}
+model_description_main!(
+    rig_controller::ImpedanceFmu,
+    "rig_controller",
+    stop_time = 10.0
+);

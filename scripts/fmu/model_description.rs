@@ -61,3 +61,30 @@ pub fn model_description_xml<M: Model>(
     };
     fmi::schema::serialize(&md, false)
 }
+
+/// The `main` of a `model_description` example: prints `$model`'s description with the
+/// including crate's package facts and a default experiment from 0 to `$stop` s in 1 ms steps.
+macro_rules! model_description_main {
+    ($model:ty, $id:literal, stop_time = $stop:expr) => {
+        fn main() -> Result<(), fmi::schema::Error> {
+            let pkg = md::Package {
+                model_identifier: $id,
+                name: env!("CARGO_PKG_NAME"),
+                version: env!("CARGO_PKG_VERSION"),
+                description: env!("CARGO_PKG_DESCRIPTION"),
+                license: env!("CARGO_PKG_LICENSE"),
+            };
+            let experiment = fmi::schema::fmi3::DefaultExperiment {
+                start_time: Some(0.0),
+                stop_time: Some($stop),
+                step_size: Some(0.001),
+                ..Default::default()
+            };
+            println!(
+                "{}",
+                md::model_description_xml::<$model>(&pkg, Some(experiment))?
+            );
+            Ok(())
+        }
+    };
+}
