@@ -144,13 +144,18 @@ bench_suite() {
     local out=$CARGO_TARGET_DIR/bench-suite
     rm -rf "$out"
     "$TARGET_BIN" test examples/bench-tests/*.toml --jobs 2 --junit "$out/junit.xml" --report-dir "$out/report" || return 1
+    # Read back by a real JUnit parser (junitparser, tests/python/requirements.txt), as a CI
+    # server would: every case passed, at least 12 of them, the counts agree with the cases.
     .venv/bin/python - "$out/junit.xml" <<'PY' || return 1
-import sys, xml.etree.ElementTree as ET
-root = ET.parse(sys.argv[1]).getroot()
-cases = root.findall(".//testcase")
-bad = [c.get("name") for c in cases if c.find("failure") is not None or c.find("error") is not None]
-print(f"junit: {len(cases)} test cases, {len(bad)} not passed")
-sys.exit(0 if len(cases) >= 12 and not bad else 1)
+import sys
+from junitparser import JUnitXml, TestSuite
+xml = JUnitXml.fromfile(sys.argv[1])
+suites = [xml] if isinstance(xml, TestSuite) else list(xml)
+cases = [c for s in suites for c in s]
+bad = [f"{s.name}/{c.name}" for s in suites for c in s if not c.is_passed]
+declared = sum(s.tests for s in suites)
+print(f"junit (junitparser): {len(suites)} suites, {len(cases)} test cases, {len(bad)} not passed {bad}")
+sys.exit(0 if len(cases) >= 12 and declared == len(cases) and not bad else 1)
 PY
     node tests/browser/bench_report_test.mjs "$out/report/report.html" "$out/browser"
 }
