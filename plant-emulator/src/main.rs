@@ -46,6 +46,11 @@ struct Cli {
     /// SYNCs return. 0 disables it.
     #[arg(long, default_value_t = LoopConfig::DEFAULT_MASTER_TIMEOUT.as_millis() as u64)]
     master_timeout_ms: u64,
+    /// Lockstep: after a master timeout free-run at most this many seconds of plant time,
+    /// then wait for the master (what `target-rt test` uses so that a silence's truth is the
+    /// same whatever its wall-clock length). Default: free-run until SYNCs return.
+    #[arg(long, value_name = "S")]
+    free_run_max_s: Option<f64>,
     /// Fault scenario (JSON, see docs/safety.md "Fault injection"): time-stamped drops,
     /// delays, duplicates, stalls, sensor, encoder and drive faults; applied at exact SYNC
     /// indices in lockstep, at plant time in realtime. A bad file is refused at start.
@@ -283,6 +288,12 @@ fn real_main() -> Result<()> {
         idle_exit,
         master_timeout: (cli.master_timeout_ms > 0)
             .then(|| Duration::from_millis(cli.master_timeout_ms)),
+        free_run_max_s: match cli.free_run_max_s {
+            Some(s) if !(s.is_finite() && s >= 0.0) => {
+                bail!("--free-run-max-s must be a non-negative number")
+            }
+            s => s,
+        },
     };
     eprintln!(
         "plant-emulator: {} axes on {} ({:?}), nodes {:?}{}",

@@ -33,6 +33,10 @@ pub struct LoopConfig {
     /// Lockstep only: a master that sent a SYNC once and then none for this long (wall time)
     /// is lost. `None` disables the check.
     pub master_timeout: Option<Duration>,
+    /// Lockstep only: after a master timeout the plant free-runs at most this much of its own
+    /// time (s), then waits for the master; `None` free-runs until SYNCs return. Bounded, a
+    /// silence's truth does not depend on how long it lasted in wall time (bench tests).
+    pub free_run_max_s: Option<f64>,
 }
 
 impl LoopConfig {
@@ -233,7 +237,10 @@ pub fn run_loop<B: CanBus + ?Sized>(
 
     while !stop.load(Ordering::Relaxed) {
         // Wake for the next frame or the plant's next servo tick, whichever comes first.
-        let wait = if mode == Mode::Realtime || free_run.is_some() {
+        // A free run at its bound waits for the master like lockstep does.
+        let capped = matches!((free_run, cfg.free_run_max_s),
+            (Some((t0, _)), Some(max)) if emu.time_s() + period > t0 + max + 1e-9);
+        let wait = if !capped && (mode == Mode::Realtime || free_run.is_some()) {
             let ahead = emu.time_s() + period - now_s(emu, &free_run, skipped_s);
             Duration::from_secs_f64(ahead.clamp(0.0, 0.005))
         } else {
@@ -256,7 +263,10 @@ pub fn run_loop<B: CanBus + ?Sized>(
             // supervision included (Emulator::servo_tick), so a frame read after this process
             // stalled (SIGSTOP, a host hiccup) finds the drives where their own time took
             // them. A stall beyond MAX_REPLAY_TICKS is replayed that far; the rest is skipped.
-            let now = now_s(emu, &free_run, skipped_s);
+            let mut now = now_s(emu, &free_run, skipped_s);
+            if let (Some((t0, _)), Some(max)) = (free_run, cfg.free_run_max_s) {
+                now = now.min(t0 + max + 1e-9);
+            }
             let silent = last_sync_wall.is_none_or(|w| w.elapsed().as_secs_f64() > 2.0 * period);
             let mut ticks = 0u32;
             while emu.time_s() + period <= now {

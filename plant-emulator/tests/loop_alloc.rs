@@ -40,6 +40,7 @@ fn the_bus_loop_allocates_nothing() {
         },
         idle_exit: Some(Duration::from_millis(400)),
         master_timeout: Some(Duration::from_millis(100)),
+        free_run_max_s: None,
     };
     let stop = AtomicBool::new(false);
     let driver = std::thread::spawn(move || {

@@ -194,6 +194,7 @@ impl ControlPlane for TargetControl {
             "axes": self.axes,
             "cycles": t.cycles.load(Relaxed),
             "run_cycles": t.run_cycles.load(Relaxed),
+            "held_at": t.held_at.load(std::sync::atomic::Ordering::Acquire),
             "overruns": t.overruns.load(Relaxed),
             "missed_feedback": t.missed_feedback.load(Relaxed),
             "late_feedback": t.late_feedback.load(Relaxed),

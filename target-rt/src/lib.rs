@@ -136,6 +136,8 @@ pub struct RunOptions {
     pub canopen: CanOpenSetup,
     /// Parameter changes at exact cycles (`--param-schedule`, JSON text; [`schedule`]).
     pub param_schedule: Option<String>,
+    /// Lockstep holds before these cycles (`--hold-at-cycle`, ascending; [`LoopConfig::hold_at`]).
+    pub hold_at: Vec<u64>,
 }
 
 /// The controller FMU and its mapping file.
@@ -257,6 +259,7 @@ impl RunOptions {
             controller_fmu: None,
             canopen: CanOpenSetup::default(),
             param_schedule: None,
+            hold_at: Vec::new(),
         }
     }
 }
@@ -561,6 +564,7 @@ pub fn loop_config(opts: &RunOptions, safety: &app::SafetyParams) -> LoopConfig 
         max_cycles: opts.max_cycles,
         stall_budget_periods: safety.stall_budget_periods,
         max_consecutive_overruns: safety.max_consecutive_overruns,
+        hold_at: opts.hold_at.clone(),
         ..LoopConfig::default()
     }
 }

@@ -87,6 +87,11 @@ struct Cli {
     /// "set": {NAME: VALUE}}]}; see target-rt/src/schedule.rs), validated at start.
     #[arg(long, value_name = "FILE.json")]
     param_schedule: Option<PathBuf>,
+    /// Lockstep: park before cycle N until a SIGUSR1 (or a stop) releases it, one SIGUSR1 a
+    /// hold; `/status` shows `held_at`. What `target-rt test` uses to send a signal, kill or
+    /// foreign frame at an exact cycle. Repeatable.
+    #[arg(long, value_name = "N")]
+    hold_at_cycle: Vec<u64>,
 }
 
 /// The CANopen setup of the bench (docs/canopen.md, "Bringing up a real drive").
@@ -765,7 +770,19 @@ fn real_main() -> Result<i32> {
             ),
             None => None,
         },
+        hold_at: {
+            let mut h = cli.hold_at_cycle.clone();
+            h.sort_unstable();
+            h.dedup();
+            h
+        },
     };
+    if !opts.hold_at.is_empty() {
+        if opts.mode != target_rt::runner::Mode::Lockstep {
+            anyhow::bail!("--hold-at-cycle needs --mode lockstep");
+        }
+        target_rt::signals::install_hold_release().context("installing the SIGUSR1 handler")?;
+    }
     // Checked before the run: a cycle whose frames do not fit the period cannot keep it.
     let c = &opts.canopen;
     let lengths = target_rt::busplan::PdoLengths {

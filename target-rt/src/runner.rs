@@ -38,6 +38,11 @@ pub struct LoopConfig {
     pub stall_budget_periods: u32,
     /// Realtime: this many consecutive overruns stop the run (controlled); 0 = off.
     pub max_consecutive_overruns: u32,
+    /// Lockstep only, ascending: before cycle N (after cycle N - 1's step, before the stop
+    /// check) the loop parks until released ([`crate::signals::hold_releases`]) or a stop is
+    /// requested, so that a signal, a kill or a foreign frame lands at an exact cycle (bench
+    /// tests). `/status` shows `held_at`.
+    pub hold_at: Vec<u64>,
 }
 
 impl LoopConfig {
@@ -61,6 +66,7 @@ impl Default for LoopConfig {
             wind_down_cycles: 40,
             stall_budget_periods: 3,
             max_consecutive_overruns: 20,
+            hold_at: Vec::new(),
         }
     }
 }
@@ -194,6 +200,8 @@ pub struct CycleTelemetry {
     pub exec: AtomicHistogram,
     /// Drive states and the stop reason for the live view.
     pub live: crate::http::LiveStatus,
+    /// The cycle the loop is parked before (`LoopConfig::hold_at`), 0 when not parked.
+    pub held_at: AtomicU64,
 }
 
 impl CycleTelemetry {
@@ -243,6 +251,26 @@ fn drain<B: CanBus>(bus: &mut B, master: &mut Master, now: Micros, tx: &mut Fram
     }
 }
 
+/// Longest a lockstep hold waits for its release (a runner that died): then the run goes on.
+const HOLD_GUARD: Nanos = Nanos(60_000_000_000);
+
+// Parks the lockstep loop before cycle `k` until the `n`th release or a stop request. Lockstep
+// has no deadlines: waiting here is what a slow plant does to it anyway.
+fn hold<C: Clock, S: StopFlag + ?Sized>(
+    clock: &C,
+    stop: &S,
+    telemetry: &CycleTelemetry,
+    k: u64,
+    n: u64,
+) {
+    telemetry.held_at.store(k, Ordering::Release);
+    let until = clock.now() + HOLD_GUARD;
+    while crate::signals::hold_releases() < n && !stop.stop_requested() && clock.now() < until {
+        std::thread::sleep(Duration::from_micros(200));
+    }
+    telemetry.held_at.store(0, Ordering::Release);
+}
+
 /// Runs the cycle loop until the cycle bound, a stop request, or the master stopping, and
 /// publishes its counters and latencies to `telemetry` every cycle. Calls the application's
 /// [`CycleApp::start`] before the first cycle and [`CycleApp::stop`] after the last.
@@ -276,6 +304,7 @@ pub fn run_loop<B: CanBus, C: Clock, A: CycleApp, S: StopFlag + ?Sized>(
     let mut lockstep_base = Micros::ZERO;
     let mut deadline = start;
     let mut k: u64 = 0;
+    let mut holds = 0usize;
 
     loop {
         let bringup = matches!(master.phase(), Phase::WaitBoot | Phase::Configure);
@@ -419,6 +448,10 @@ pub fn run_loop<B: CanBus, C: Clock, A: CycleApp, S: StopFlag + ?Sized>(
             }
         }
 
+        if lockstep && cfg.hold_at.get(holds) == Some(&k) {
+            holds += 1;
+            hold(clock, stop, telemetry, k, holds as u64);
+        }
         // End conditions: a stop request or the bound starts the controlled stop; the loop
         // goes on until the master's stop settled (quick stop done, disable voltage reached),
         // then `wind_down_cycles` more, bounded by `stop_cycle_cap`.

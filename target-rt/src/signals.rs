@@ -2,7 +2,7 @@
 //! the cycle polls [`SignalStop`] once per cycle. The first signal starts the controlled stop
 //! (quick stop, then disable voltage, wind-down, report), a second one disables at once.
 
-use std::sync::atomic::{AtomicBool, AtomicI32, AtomicU32, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicI32, AtomicU32, AtomicU64, Ordering};
 use std::sync::Arc;
 
 use crate::master::StopReason;
@@ -34,6 +34,35 @@ pub fn install() -> std::io::Result<()> {
         }
     }
     Ok(())
+}
+
+static HOLD_RELEASES: AtomicU64 = AtomicU64::new(0);
+
+extern "C" fn on_release(_signal: libc::c_int) {
+    HOLD_RELEASES.fetch_add(1, Ordering::Release);
+}
+
+/// Installs SIGUSR1 as the release of a lockstep hold (`--hold-at-cycle`): each SIGUSR1 lets
+/// the loop go on past one hold. Only where holds are asked for (SIGUSR1 otherwise keeps its
+/// default action).
+pub fn install_hold_release() -> std::io::Result<()> {
+    // SAFETY: as in `install`; the handler only touches an atomic.
+    let rc = unsafe {
+        let mut sa: libc::sigaction = std::mem::zeroed();
+        sa.sa_sigaction = on_release as extern "C" fn(libc::c_int) as usize;
+        sa.sa_flags = libc::SA_RESTART;
+        libc::sigemptyset(&mut sa.sa_mask);
+        libc::sigaction(libc::SIGUSR1, &sa, std::ptr::null_mut())
+    };
+    if rc != 0 {
+        return Err(std::io::Error::last_os_error());
+    }
+    Ok(())
+}
+
+/// SIGUSR1s received so far: the lockstep holds released. RT-safe.
+pub fn hold_releases() -> u64 {
+    HOLD_RELEASES.load(Ordering::Acquire)
 }
 
 /// Signals received so far and the last one's number (0 if none).

@@ -5,8 +5,10 @@
 //!
 //! Determinism: timed parameter changes go through `--param-schedule` (an exact cycle) and
 //! timed faults through the plant's `--faults` scenario (an exact SYNC), so a lockstep test
-//! without signal or kill steps gives the same records for the same seed. Signals and kills
-//! are sent when target-rt's `/status` shows the cycle reached: their cycle varies.
+//! gives the same records for the same seed. Signals, kills and foreign frames (live steps)
+//! land at an exact cycle in lockstep too: target-rt parks before that cycle
+//! (`--hold-at-cycle`), the runner acts on the parked process and releases it (SIGUSR1). In
+//! realtime they are sent when `/status` shows the cycle reached.
 
 use std::collections::BTreeMap;
 use std::io::{Read, Write};
@@ -331,6 +333,9 @@ pub fn run(opts: &BenchOptions) -> Result<SuiteOutcome> {
 /// goes on (the drives' reaction to a silent master), in plant time.
 pub const TRUTH_TAIL_S: f64 = 1.0;
 
+/// The lockstep plant's master timeout (plant-emulator's default `--master-timeout-ms`), s.
+const PLANT_MASTER_TIMEOUT_S: f64 = 1.0;
+
 /// The truth up to `tail_s` after its last SYNC row. After the master's end the plant writes
 /// rows on its own clock until its idle exit, as many and as timed as the wall clock makes
 /// them: cut at the last SYNC (`tail_s` = 0) the record is the same for the same run.
@@ -367,6 +372,8 @@ pub fn trim_truth(text: &str, tail_s: f64) -> String {
 
 /// A command's arguments for the report, without what differs between runs of the same
 /// test (the private bus port, the record's folder).
+// The command line as the record shows it: the private bus and HTTP port (chosen per run) and
+// the test's folder masked, so that the same files give the same record.
 fn shown_args(cmd: &Command, bus: &str, dir: &Path) -> String {
     let d = format!("{}/", dir.display());
     cmd.get_args()
@@ -374,6 +381,8 @@ fn shown_args(cmd: &Command, bus: &str, dir: &Path) -> String {
             let a = a.to_string_lossy();
             if a == bus {
                 "<private bus>".to_string()
+            } else if a.starts_with("127.0.0.1:") {
+                "<private http>".to_string()
             } else {
                 a.replace(&d, "")
             }
@@ -563,13 +572,32 @@ fn execute(
         .args(["--mode", mode, "--rt-priority"])
         .arg(if prio > 0 { (prio - 10).max(1) } else { 0 }.to_string())
         .arg("--idle-exit-s")
-        .arg(if t.mode == Mode::Lockstep { "2" } else { "3" })
+        // With live steps the truth keeps TRUTH_TAIL_S of the plant's own clock after the
+        // master's end: its free run (from the 1 s master timeout on) must outlast that.
+        .arg(match (t.mode, live.is_empty()) {
+            (Mode::Lockstep, true) => "2",
+            (Mode::Lockstep, false) => "4",
+            (Mode::Realtime, _) => "3",
+        })
         .arg("--period-us")
         .arg(t.period_us.to_string())
         .arg("--seed")
         .arg(t.seed.to_string())
         .arg("--truth")
         .arg(&truth);
+    if t.mode == Mode::Lockstep && !live.is_empty() {
+        // The plant's free run after a master timeout, bounded in plant time: the truth of a
+        // silence is then the same whatever its wall-clock length. Within a SIGSTOP it must
+        // end before the master returns (the stall minus the 1 s master timeout, halved).
+        let window = live
+            .iter()
+            .filter(|(_, s)| s.signal == Some(Signal::Stop))
+            .map(|(_, s)| s.stop_ms.unwrap_or(0) as f64 * 1e-3 - PLANT_MASTER_TIMEOUT_S)
+            .filter(|w| *w > 0.0)
+            .fold(f64::INFINITY, f64::min);
+        let max = TRUTH_TAIL_S.min(window / 2.0);
+        pcmd.arg("--free-run-max-s").arg(format!("{max}"));
+    }
     let plant_http = if t.plant.set.is_empty() {
         None
     } else {
@@ -700,6 +728,19 @@ fn execute(
         )?;
         cmd.arg("--param-schedule").arg(&path);
     }
+    // Live steps in time order; in lockstep each gets its hold (see below).
+    live.sort_by(|a, b| {
+        a.1.at
+            .partial_cmp(&b.1.at)
+            .unwrap_or(std::cmp::Ordering::Equal)
+    });
+    let held = t.mode == Mode::Lockstep && !live.is_empty();
+    if held {
+        for (_, s) in &live {
+            cmd.arg("--hold-at-cycle")
+                .arg(cycle_of(s.at.unwrap_or(0.0)).to_string());
+        }
+    }
     cmd.args(&c.args);
     setup.push(("target-rt".into(), shown_args(&cmd, &bus, dir)));
     setup.push(("seed".into(), t.seed.to_string()));
@@ -720,44 +761,62 @@ fn execute(
         Mode::Realtime => 30.0 + 2.0 * run_s,
     });
     let started = Instant::now();
-    // Live steps, in time order: sent when /status shows the cycle.
+    // Live steps, in time order. Lockstep: target-rt parks before the step's cycle
+    // (`--hold-at-cycle`), the step acts on the parked process, a SIGUSR1 releases it: the
+    // signal, kill or frame lands at that exact cycle. Realtime: sent when /status shows the
+    // cycle.
     let mut observed: Vec<(usize, f64)> = Vec::new();
     if let Some(port) = target_http {
-        live.sort_by(|a, b| {
-            a.1.at
-                .partial_cmp(&b.1.at)
-                .unwrap_or(std::cmp::Ordering::Equal)
-        });
-        'steps: for (i, s) in &live {
+        let hold_of = |j: usize| -> Option<u64> {
+            live.get(j)
+                .filter(|_| held)
+                .map(|(_, s)| cycle_of(s.at.unwrap_or(0.0)))
+        };
+        'steps: for (j, (i, s)) in live.iter().enumerate() {
             let at = s.at.unwrap_or(0.0);
+            let hold = hold_of(j);
+            // Steps that share a cycle share its hold: the first waits, the last releases.
+            let waited = j > 0 && hold.is_some() && hold_of(j - 1) == hold;
+            let release = hold.is_some() && hold_of(j + 1) != hold;
             loop {
                 if target.try_wait()?.is_some() || started.elapsed() > limit {
                     break 'steps;
                 }
-                let cyc = http(port, "GET", "/status", None).and_then(|v| v["cycles"].as_u64());
-                if let Some(cyc) = cyc {
-                    if cyc as f64 * period_s >= at {
-                        let sent = match (s.signal, s.kill) {
-                            (Some(Signal::Term), _) => send(target_pid, libc::SIGTERM),
-                            (Some(Signal::Int), _) => send(target_pid, libc::SIGINT),
-                            (Some(Signal::Stop), _) => {
-                                let ok = send(target_pid, libc::SIGSTOP);
-                                std::thread::sleep(Duration::from_millis(s.stop_ms.unwrap_or(0)));
-                                ok && send(target_pid, libc::SIGCONT)
-                            }
-                            (None, Some(Process::Target)) => send(target_pid, libc::SIGKILL),
-                            (None, Some(Process::Plant)) => send(plant_pid, libc::SIGKILL),
-                            _ => match &s.inject {
-                                Some(f) => inject(&bus, f).is_ok(),
-                                None => false,
-                            },
-                        };
-                        if !sent {
-                            bail!("step {}: the signal could not be sent", i + 1);
+                let st = http(port, "GET", "/status", None);
+                let cyc = st.as_ref().and_then(|v| v["cycles"].as_u64());
+                let reached = match (hold, &st) {
+                    (Some(_), Some(_)) if waited => true,
+                    (Some(n), Some(v)) => v["held_at"].as_u64() == Some(n),
+                    (None, _) => cyc.is_some_and(|c| c as f64 * period_s >= at),
+                    _ => false,
+                };
+                if let (true, Some(cyc)) = (reached, cyc) {
+                    let sent = match (s.signal, s.kill) {
+                        (Some(Signal::Term), _) => send(target_pid, libc::SIGTERM),
+                        (Some(Signal::Int), _) => send(target_pid, libc::SIGINT),
+                        (Some(Signal::Stop), _) => {
+                            let ok = send(target_pid, libc::SIGSTOP);
+                            std::thread::sleep(Duration::from_millis(s.stop_ms.unwrap_or(0)));
+                            ok && send(target_pid, libc::SIGCONT)
                         }
-                        observed.push((*i, cyc as f64 * period_s));
-                        continue 'steps;
+                        (None, Some(Process::Target)) => send(target_pid, libc::SIGKILL),
+                        (None, Some(Process::Plant)) => send(plant_pid, libc::SIGKILL),
+                        _ => match &s.inject {
+                            Some(f) => inject(&bus, f).is_ok(),
+                            None => false,
+                        },
+                    };
+                    if !sent {
+                        bail!("step {}: the signal could not be sent", i + 1);
                     }
+                    if release && s.kill != Some(Process::Target) {
+                        // Let the frame or signal arrive before the next SYNC; one release
+                        // per hold (a stop request also ends it: the count stays aligned).
+                        std::thread::sleep(Duration::from_millis(20));
+                        send(target_pid, libc::SIGUSR1);
+                    }
+                    observed.push((*i, cyc as f64 * period_s));
+                    continue 'steps;
                 }
                 std::thread::sleep(Duration::from_millis(1));
             }
