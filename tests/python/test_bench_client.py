@@ -105,6 +105,14 @@ def test_bench_suite_junit_reads_back(tmp_path):
     for c in cases:
         assert c.get("classname") == "params" and float(c.get("time")) >= 0
         assert c.find("failure") is None and c.find("error") is None
+    # A real JUnit parser (junitparser, as CI servers' plugins read it) sees the same.
+    from junitparser import JUnitXml
+    suites = list(JUnitXml.fromfile(str(tmp_path / "j.xml")))
+    assert len(suites) == 1 and suites[0].name.endswith("params.toml"), [s.name for s in suites]
+    parsed = [c for s in suites for c in s]
+    assert sorted(c.name for c in parsed) == sorted(c.get("name") for c in cases)
+    assert all(c.is_passed and c.classname == "params" for c in parsed)
+    assert suites[0].tests == 3 and suites[0].failures == 0 and suites[0].errors == 0
     html = (tmp_path / "r" / "report.html").read_text()
     assert "<script" not in html and "<svg" in html
     res = json.loads((tmp_path / "r" / "params" / "gain_change_mid_run" / "result.json").read_text())
@@ -121,6 +129,12 @@ def test_an_override_fails_the_right_tests_naming_the_first_violation(tmp_path):
     msg = verdicts["reference_change_mid_run"].find("failure").get("message")
     assert "|x.theta - x.theta_ref|" in msg and "at t = " in msg and "bound <= 0.01" in msg, msg
     assert verdicts["impedance_tracking"].find("failure") is None
+    # junitparser reads the failure the same way.
+    from junitparser import Failure, JUnitXml
+    parsed = {c.name: c for s in JUnitXml.fromfile(str(tmp_path / "j.xml")) for c in s}
+    res = parsed["reference_change_mid_run"].result
+    assert res and isinstance(res[0], Failure) and res[0].message == msg
+    assert parsed["impedance_tracking"].is_passed
 
 
 def test_same_files_same_seed_identical_records(tmp_path):
@@ -131,6 +145,82 @@ def test_same_files_same_seed_identical_records(tmp_path):
         a = (tmp_path / "a" / "params" / "reference_change_mid_run" / f).read_bytes()
         b = (tmp_path / "b" / "params" / "reference_change_mid_run" / f).read_bytes()
         assert a == b, f
+
+
+# report.json holds measured wall-clock timings (exec_us, wall_time_s): not a record to compare.
+RECORDS = ("capture.csv", "truth.csv", "result.json")
+
+
+def _differing(a, b):
+    """The records of two report dirs that differ (test/file), and the tests only one has."""
+    tests = lambda d: {p.parent.relative_to(d) for p in d.glob("*/*/result.json")}
+    ta, tb = tests(a), tests(b)
+    bad = [str(t) for t in ta ^ tb]
+    for t in sorted(ta & tb):
+        for f in RECORDS:
+            if (a / t / f).read_bytes() != (b / t / f).read_bytes():
+                bad.append(f"{t}/{f}")
+    return sorted(ta), bad
+
+
+def test_signal_kill_and_inject_steps_give_identical_records(tmp_path):
+    # faults.toml has every live step kind (SIGSTOP, SIGTERM, SIGKILL, a foreign frame) beside
+    # timed faults: in lockstep each lands at its exact cycle (--hold-at-cycle), so two runs
+    # give the same verdicts and the same bytes in every record.
+    verdicts = []
+    for d in ("a", "b"):
+        r = _bench([str(SUITE / "faults.toml"), "--jobs", "2", "--junit", f"{d}.xml", "--report-dir", d], tmp_path)
+        assert r.returncode == 0, r.stdout + r.stderr
+        verdicts.append(sorted((c.get("name"), c.find("failure") is None and c.find("error") is None)
+                               for c in ET.parse(tmp_path / f"{d}.xml").getroot().iter("testcase")))
+    assert verdicts[0] == verdicts[1]
+    tests, bad = _differing(tmp_path / "a", tmp_path / "b")
+    assert len(tests) == 6, tests
+    assert not bad, bad
+    # The live steps' events sit on their cycle: SIGTERM at t = 1.000 s exactly.
+    res = json.loads((tmp_path / "a" / "faults" / "master_sigterm" / "result.json").read_text())
+    term = [e for e in res["events"] if e["name"] == "step term"]
+    assert term and abs(term[0]["t_s"] - 1.0) < 1e-9, term
+
+
+def _pythonfmu_build(script, *project_files, out):
+    subprocess.run([sys.executable, "-m", "pythonfmu", "build", "-f", str(script),
+                    *map(str, project_files), "-d", str(out)],
+                   check=True, capture_output=True, text=True, timeout=300)
+
+
+def test_a_broken_controller_fmu_fails_the_right_acceptance_tests(tmp_path):
+    # The project's own impedance controller FMU passes the acceptance suite; the same source
+    # with the position error's sign flipped (fmu-controller/python/broken_impedance_controller.py)
+    # fails the tests of the closed loop, each naming its first violation.
+    src = REPO / "fmu-controller" / "python"
+    _pythonfmu_build(src / "impedance_controller.py", out=tmp_path)
+    _pythonfmu_build(src / "broken_impedance_controller.py", src / "impedance_controller.py", out=tmp_path)
+    suite = str(SUITE / "controller_acceptance.toml")
+    mapping = str(src / "impedance_controller.json")
+
+    def run(fmu, tag):
+        r = _bench([suite, "--controller-fmu", str(tmp_path / fmu),
+                    "--controller-mapping", mapping, "--junit", f"{tag}.xml", "--report-dir", tag], tmp_path)
+        cases = {c.get("name"): c for c in ET.parse(tmp_path / f"{tag}.xml").getroot().iter("testcase")}
+        return r, cases
+
+    r, good = run("ImpedanceController.fmu", "good")
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert len(good) == 3
+    r, bad = run("BrokenImpedanceController.fmu", "bad")
+    assert r.returncode == 1, r.stdout + r.stderr
+    # The wrong sign drives the arm away until a drive trips (EMCY 0x8612, reference limit)
+    # before 1 s: the first violation is the loop no longer running, with its time.
+    for name in ("accept_tracking", "accept_hold"):
+        f = bad[name].find("failure")
+        assert f is not None, (name, r.stdout)
+        msg = f.get("message")
+        assert msg.startswith("runs to the end: running = 0 at t = ") and "bound >= 1" in msg, msg
+        t = float(msg.split("at t = ")[1].split(" s")[0])
+        assert 0.0 < t < 1.5, msg
+    # Stopped before the fault at 1.5 s: no safe stop to see.
+    assert bad["accept_safe_stop"].find("failure") is not None or bad["accept_safe_stop"].find("error") is not None
 
 
 def test_a_malformed_file_is_refused_before_anything_runs(tmp_path):

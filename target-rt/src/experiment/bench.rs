@@ -564,6 +564,7 @@ fn execute(
         }
     }
     // The plant.
+    let fmu_controller = opts.controller_fmu.is_some() || t.controller.fmu.is_some();
     let truth = dir.join("truth.csv");
     let mut pcmd = Command::new(plant_bin);
     let prio = i32::from(t.rt_priority);
@@ -574,10 +575,13 @@ fn execute(
         .arg("--idle-exit-s")
         // With live steps the truth keeps TRUTH_TAIL_S of the plant's own clock after the
         // master's end: its free run (from the 1 s master timeout on) must outlast that.
-        .arg(match (t.mode, live.is_empty()) {
-            (Mode::Lockstep, true) => "2",
-            (Mode::Lockstep, false) => "4",
-            (Mode::Realtime, _) => "3",
+        // A controller FMU may take seconds to load before target-rt's first frame (a Python
+        // runtime on a loaded host): the plant must not give up on it meanwhile.
+        .arg(match (t.mode, live.is_empty(), fmu_controller) {
+            (Mode::Lockstep, true, false) => "2",
+            (Mode::Lockstep, false, false) => "4",
+            (Mode::Realtime, _, false) => "3",
+            (_, _, true) => "15",
         })
         .arg("--period-us")
         .arg(t.period_us.to_string())
@@ -837,6 +841,10 @@ fn execute(
         }
         std::thread::sleep(Duration::from_millis(10));
     };
+    if fmu_controller && live.is_empty() {
+        // Its record ends at the last SYNC anyway: no need to wait for the long idle exit.
+        send(plant_pid, libc::SIGTERM);
+    }
     let plant_status = plant.wait_exit(EXIT_TIMEOUT).ok();
     use std::os::unix::process::ExitStatusExt;
     let process = serde_json::json!({
