@@ -1,17 +1,22 @@
 //! The CiA 402 side of an EDS node: the power state machine of rig-cia402 on 0x6040 / 0x6041,
 //! an own rig-physics axis (no gravity, no end stops: a motor on its load) and a servo loop
 //! following the mode's reference: profile position and profile velocity
-//! ([`crate::profile_modes`]), CSP and CSV; quick stop, halt and following error. Sans I/O,
-//! RT-safe ([`EdsAxis::tick`] neither allocates nor blocks).
+//! ([`crate::profile_modes`]), homing against emulated limit switches and index pulses
+//! ([`crate::homing`]), CSP and CSV; profile torque (0x6071 ramped with 0x6087) drives the
+//! motor current directly; quick stop, halt and following error. Sans I/O, RT-safe
+//! ([`EdsAxis::tick`] neither allocates nor blocks).
 //!
 //! Units: position units are encoder counts of the motor, `0x608F:1` per motor revolution
 //! (4096 if the file has no 0x608F or it is 0); velocities counts/s, accelerations counts/s².
-//! The feed constant / gear objects 0x6091 / 0x6092 are stored, not applied.
+//! Torques per mille of 0x6076 (mN·m; [`DEFAULT_RATED_TORQUE_NM`] without it). After homing,
+//! 0x6064 / 0x6063 read 0x607C at the home position (the plant's position shifted by a
+//! constant). The feed constant / gear objects 0x6091 / 0x6092 are stored, not applied.
 
 use rig_canopen::od::{ObjectDictionary, Value};
 use rig_cia402::{Drive402, DriveConfig, Motion, StopRamp};
 use rig_physics::{Axis, AxisParams, AxisState};
 
+use crate::homing::{Homing, HomingParams, Switches};
 use crate::profile_modes::{
     Limits, ProfilePosition, ProfileVelocity, Reference, CW_HALT, SW_TARGET_REACHED,
 };
@@ -24,6 +29,10 @@ pub const FOLLOWING_ERROR_CODE: u16 = 0x8611;
 pub const SW_FOLLOWING_ERROR: u16 = 1 << 13;
 /// Quick-stop deceleration used when 0x6085 is missing or 0 (counts/s²).
 pub const DEFAULT_QUICK_STOP_DECEL: f64 = 100_000.0;
+/// Homing acceleration used when 0x609A and 0x6083 are missing or 0 (counts/s²).
+pub const DEFAULT_HOMING_ACCEL: f64 = 10_000.0;
+/// Motor rated torque used when 0x6076 is missing or 0 (N·m).
+pub const DEFAULT_RATED_TORQUE_NM: f64 = 0.1;
 
 /// The axis behind one EDS node.
 #[derive(Debug, Clone)]
@@ -44,6 +53,17 @@ pub struct EdsAxis {
     stopping: bool,
     /// Integral of the position error (rad·s): friction leaves no standing error.
     integral: f64,
+    homing: Homing,
+    switches: Switches,
+    /// Published position minus the plant's (set by homing), counts.
+    offset: f64,
+    /// Profile torque reference, per mille of the rated torque.
+    torque: f64,
+    /// The mode the generators were seated for.
+    last_mode: i8,
+    /// 0x6077 has been written (it keeps its file default until the drive first runs).
+    torque_published: bool,
+    homed: bool,
 }
 
 /// A window object (0x6065, 0x6067, UNSIGNED32 in CiA 402; some files say INTEGER32) as its
@@ -118,7 +138,45 @@ impl EdsAxis {
             was_following: false,
             stopping: false,
             integral: 0.0,
+            homing: Homing::default(),
+            switches: Switches::for_counts_per_rev(cpr),
+            offset: 0.0,
+            torque: 0.0,
+            last_mode: 0,
+            torque_published: false,
+            homed: false,
         })
+    }
+
+    /// The emulated limit switches and index pulses (plant positions, counts).
+    pub fn switches(&self) -> &Switches {
+        &self.switches
+    }
+
+    /// Moves the emulated switches (before a run; plant positions, counts).
+    pub fn set_switches(&mut self, switches: Switches) {
+        self.switches = switches;
+    }
+
+    /// Published position (0x6064) minus the plant's, set by homing (counts).
+    pub fn position_offset(&self) -> f64 {
+        self.offset
+    }
+
+    /// True once a homing has found its home (kept over disable / enable).
+    pub fn homed(&self) -> bool {
+        self.homed
+    }
+
+    /// The plant's truth of the motor torque over the last tick (motor side, N·m).
+    pub fn motor_torque_nm(&self) -> f64 {
+        let p = self.axis.params();
+        let g = p.efficiency * p.ratio();
+        if g > 0.0 {
+            self.axis.truth().motor_torque_nm / g
+        } else {
+            0.0
+        }
     }
 
     /// The plant's truth: (position counts, velocity counts/s, acceleration counts/s²).
@@ -151,7 +209,9 @@ impl EdsAxis {
             self.last_cw = Some(cw);
             self.drive.on_controlword(cw);
         }
-        let (pos, vel, _) = self.truth();
+        let (plant_pos, vel, _) = self.truth();
+        // Positions below are the published ones (0x6064's), shifted from the plant's by homing.
+        let pos = plant_pos + self.offset;
         let g = |i, s| get_f64(od, i, s);
         let acceleration = g(0x6083, 0).unwrap_or(0.0);
         let lim = Limits {
@@ -160,6 +220,10 @@ impl EdsAxis {
             // A file without 0x6084 (Technosoft) decelerates with 0x6083.
             deceleration: g(0x6084, 0).filter(|d| *d > 0.0).unwrap_or(acceleration),
         };
+        // Motor rated torque, N·m.
+        let rated = g(0x6076, 0)
+            .filter(|r| *r > 0.0)
+            .map_or(DEFAULT_RATED_TORQUE_NM, |r| r / 1000.0);
         let mode = match od.get_value_any(0x6061, 0) {
             Ok(Value::I8(m)) => m,
             _ => 0,
@@ -168,16 +232,24 @@ impl EdsAxis {
         let mut fault = None;
         let motion = self.drive.motion();
         let following = motion == Motion::Follow;
-        if following && !self.was_following {
-            // Bumpless: the generators start where the axis is.
+        if following && (!self.was_following || mode != self.last_mode) {
+            // Bumpless: the generators start where the axis is (on enable and on a mode
+            // change while enabled).
             self.pp = ProfilePosition::at(pos);
             self.pp.reference.vel = vel;
             self.pv = ProfileVelocity::at(pos);
             self.pv.reference.vel = vel;
+            self.homing = Homing::at(plant_pos);
+            self.homing.reference.vel = vel;
+            if !self.was_following {
+                self.torque = 0.0;
+            }
             self.following_s = 0.0;
             self.following_error = false;
         }
         self.was_following = following;
+        self.last_mode = mode;
+        let mut torque_mode = false;
         let reference = match motion {
             Motion::Follow => match mode {
                 1 => {
@@ -217,6 +289,48 @@ impl EdsAxis {
                     r.acc = 0.0;
                     self.pv.reference = r;
                     r
+                }
+                4 => {
+                    torque_mode = true;
+                    let halted = cw & CW_HALT != 0;
+                    let max = g(0x6072, 0).filter(|m| *m > 0.0).unwrap_or(f64::INFINITY);
+                    let goal = if halted {
+                        0.0
+                    } else {
+                        g(0x6071, 0).unwrap_or(0.0).clamp(-max, max)
+                    };
+                    // 0x6087 = 0: no slope limit (a step).
+                    let step = g(0x6087, 0)
+                        .filter(|s| *s > 0.0)
+                        .map_or(f64::INFINITY, |s| s * dt);
+                    self.torque += (goal - self.torque).clamp(-step, step);
+                    if self.torque == goal {
+                        bits |= SW_TARGET_REACHED;
+                    }
+                    Reference { pos, vel, acc: 0.0 }
+                }
+                6 => {
+                    let hp = HomingParams {
+                        method: g(0x6098, 0).unwrap_or(0.0) as i8,
+                        fast: g(0x6099, 1).unwrap_or(0.0),
+                        slow: g(0x6099, 2).unwrap_or(0.0),
+                        acceleration: g(0x609A, 0)
+                            .filter(|a| *a > 0.0)
+                            .or((acceleration > 0.0).then_some(acceleration))
+                            .unwrap_or(DEFAULT_HOMING_ACCEL),
+                    };
+                    let (b, found) = self.homing.tick(cw, &hp, &self.switches, plant_pos, dt);
+                    bits |= b;
+                    if let Some(home) = found {
+                        // 0x6064 reads the home offset at the home position.
+                        self.offset = g(0x607C, 0).unwrap_or(0.0) - home;
+                        self.homed = true;
+                    }
+                    let r = self.homing.reference;
+                    Reference {
+                        pos: r.pos + self.offset,
+                        ..r
+                    }
                 }
                 // No mode or one without a generator: hold where the axis is.
                 _ => Reference {
@@ -290,12 +404,22 @@ impl EdsAxis {
         let current = if matches!(motion, Motion::Off) {
             self.integral = 0.0;
             0.0
+        } else if torque_mode && following {
+            // Profile torque: the motor torque itself, no position loop.
+            self.integral = 0.0;
+            let kt = self.axis.params().kt_nm_per_a;
+            if kt > 0.0 {
+                rated * self.torque / 1000.0 / kt
+            } else {
+                0.0
+            }
         } else {
             self.servo_current(&reference, dt)
         };
         let _ = self.axis.step(dt, current, 0.0);
-        let (pos, vel, _) = self.truth();
-        if cw & CW_HALT != 0 && following && !matches!(mode, 1 | 3) {
+        let (plant_pos, vel, _) = self.truth();
+        let pos = plant_pos + self.offset;
+        if cw & CW_HALT != 0 && following && !matches!(mode, 1 | 3 | 4 | 6) {
             bits &= !SW_TARGET_REACHED;
         }
         let sw = self.drive.statusword(bits);
@@ -303,6 +427,16 @@ impl EdsAxis {
         put_int(od, 0x6064, pos);
         put_int(od, 0x6063, pos);
         put_int(od, 0x606C, vel);
+        if self.torque_published || !matches!(motion, Motion::Off) {
+            self.torque_published = true;
+            put_int(od, 0x6077, 1000.0 * self.motor_torque_nm() / rated);
+        }
+        // Digital inputs (CiA 402): bit 0 negative, bit 1 positive limit switch.
+        if let Ok(Value::U32(di)) = od.get_value_any(0x60FD, 0) {
+            let bits = u32::from(self.switches.negative(plant_pos))
+                | u32::from(self.switches.positive(plant_pos)) << 1;
+            let _ = od.set_value(0x60FD, 0, Value::U32((di & !3) | bits));
+        }
         fault
     }
 
@@ -312,7 +446,7 @@ impl EdsAxis {
         let s = self.axis.state();
         let k = self.counts_per_rad;
         let (kp, kd, ki) = (j * 2500.0, j * 100.0, j * 25_000.0);
-        let e = r.pos / k - s.theta;
+        let e = (r.pos - self.offset) / k - s.theta;
         // Bounded so that a long block (an end of travel, a stall) does not wind it up.
         self.integral = (self.integral + e * dt).clamp(-0.01, 0.01);
         let tau = j * r.acc / k + kp * e + ki * self.integral + kd * (r.vel / k - s.omega);

@@ -70,7 +70,7 @@ impl Window {
 
 /// Moves `r` one tick towards a velocity `v_target` with the acceleration limits (speeding up
 /// with `acc`, slowing down with `dec`).
-fn ramp_velocity(r: &mut Reference, v_target: f64, acc: f64, dec: f64, dt: f64) {
+pub(crate) fn ramp_velocity(r: &mut Reference, v_target: f64, acc: f64, dec: f64, dt: f64) {
     let v0 = r.vel;
     let speeding_up = v_target.abs() > v0.abs() && v_target * v0 >= 0.0;
     let a = if speeding_up { acc } else { dec }.max(0.0);

@@ -200,6 +200,13 @@ fn put(n: &mut EdsNode, index: u16, v: i64) {
     download(n, index, 0, &b[..size]).unwrap_or_else(|a| panic!("0x{index:04X} = {v}: {a}"));
 }
 
+/// As [`put`], for an object a file may lack or limit lower: skipped then.
+fn try_put(n: &mut EdsNode, index: u16, v: i64) {
+    if let Some(size) = n.core.od.fixed_size(index, 0) {
+        let _ = download(n, index, 0, &v.to_le_bytes()[..size]);
+    }
+}
+
 fn statusword(n: &mut EdsNode) -> u16 {
     let b = upload(n, 0x6041, 0).expect("0x6041");
     u16::from_le_bytes([b[0], b[1]])
@@ -345,4 +352,280 @@ fn zeroerr_halt_in_profile_velocity_from_truth() {
     run(&mut n, 1000);
     let v = n.axis().expect("axis").truth().1;
     assert!((v - 20_000.0).abs() <= 400.0, "running again: {v}");
+}
+
+/// Every statusword the axis publishes decodes to a state (by the CiA 402 table, the same as
+/// python canopen's `SW_MASK`, whose miss is its "UNKNOWN"): after every frame and every servo
+/// tick, through every transition of the power state machine (each command from each state,
+/// with the axis moving so that the quick stop and fault reaction ramps take many ticks and
+/// end on their own, halt, following error and fault reset, NMT resets), on every vendor file.
+#[test]
+fn every_published_statusword_decodes_to_a_state() {
+    use rig_canopen::nmt::{encode_nmt, NmtCommand};
+    use rig_cia402::PowerState as S;
+    // Controlwords: disable voltage, quick stop (two forms), shutdown, switch on, enable
+    // operation, halt, new set-point, fault reset (edge and held).
+    const CWS: [u16; 10] = [0x00, 0x02, 0x0B, 0x06, 0x07, 0x0F, 0x10F, 0x1F, 0x80, 0x8F];
+    let mut seen = std::collections::BTreeSet::new();
+    let mut transitions = std::collections::BTreeSet::new();
+    for (i, prefix) in FILES.into_iter().enumerate() {
+        let (mut n, _) = vendor(prefix, 7);
+        // PP (following error possible) on some files, PV on the others.
+        let mode: i64 = if i % 2 == 1 && n.supported_modes() & (1 << 2) != 0 {
+            3
+        } else {
+            1
+        };
+        put(&mut n, 0x6060, mode);
+        // Within every file's limits (Faulhaber: 0x6081 <= 30000, 0x6083 <= 32000).
+        try_put(&mut n, 0x6081, 20_000);
+        try_put(&mut n, 0x6083, 30_000);
+        try_put(&mut n, 0x6084, 30_000);
+        // Slow: the quick stop ramp runs over many ticks.
+        try_put(&mut n, 0x6085, 20_000);
+        let check = |n: &mut EdsNode, what: &str| {
+            let sw = statusword(n);
+            rig_cia402::PowerState::from_statusword(sw)
+                .unwrap_or_else(|| panic!("{prefix} {what}: {sw:04X} decodes to no state"))
+        };
+        let mut last = check(&mut n, "boot");
+        // Random walk over the commands, long enough to visit every state often.
+        let mut rng = 0x9E37_79B9_7F4A_7C15u64 ^ u64::from(prefix.len() as u8);
+        for step in 0..1500 {
+            rng ^= rng << 13;
+            rng ^= rng >> 7;
+            rng ^= rng << 17;
+            let cw = CWS[(rng % CWS.len() as u64) as usize];
+            if mode == 3 {
+                try_put(&mut n, 0x60FF, if step % 2 == 0 { 20_000 } else { -20_000 });
+            } else {
+                try_put(
+                    &mut n,
+                    0x607A,
+                    if step % 2 == 0 { 500_000 } else { -500_000 },
+                );
+            }
+            put(&mut n, 0x6040, i64::from(cw));
+            check(&mut n, &format!("after cw {cw:04X}"));
+            // A run of ticks of random length: short ones catch the ramps mid-way.
+            let ticks = 1 + (rng >> 32) % 400;
+            let mut out = Outbox::default();
+            for _ in 0..ticks {
+                out.clear();
+                n.tick(0.001, &mut out);
+                let now = check(&mut n, &format!("tick after cw {cw:04X}"));
+                if now != last {
+                    transitions.insert((format!("{last:?}"), format!("{now:?}")));
+                }
+                last = now;
+                seen.insert(format!("{now:?}"));
+            }
+            if step % 97 == 0 {
+                // A following error: a window the axis cannot keep.
+                try_put(&mut n, 0x6065, 1);
+            } else if step % 97 == 1 {
+                try_put(&mut n, 0x6065, 0x7FFF_FFFF);
+            }
+            if step % 331 == 0 {
+                for cmd in [NmtCommand::ResetCommunication, NmtCommand::ResetNode] {
+                    let mut out = Outbox::default();
+                    n.on_frame(&encode_nmt(cmd, 7), 0, &mut out);
+                    check(&mut n, &format!("after NMT {cmd:?}"));
+                    run(&mut n, 1);
+                    check(&mut n, &format!("tick after NMT {cmd:?}"));
+                }
+                // The file's defaults again (a reset restores them).
+                put(&mut n, 0x6060, mode);
+                try_put(&mut n, 0x6081, 20_000);
+                try_put(&mut n, 0x6083, 30_000);
+            }
+        }
+    }
+    for s in [
+        S::SwitchOnDisabled,
+        S::ReadyToSwitchOn,
+        S::SwitchedOn,
+        S::OperationEnabled,
+        S::QuickStopActive,
+        S::FaultReactionActive,
+        S::Fault,
+    ] {
+        assert!(seen.contains(&format!("{s:?}")), "never in {s:?}: {seen:?}");
+    }
+    for (a, b) in [
+        ("QuickStopActive", "SwitchOnDisabled"),
+        ("OperationEnabled", "QuickStopActive"),
+        ("FaultReactionActive", "Fault"),
+        ("Fault", "SwitchOnDisabled"),
+    ] {
+        assert!(
+            transitions.contains(&(a.into(), b.into())),
+            "{a} -> {b} never taken: {transitions:?}"
+        );
+    }
+}
+
+/// Runs servo ticks of 1 ms until `done(statusword)` or `max` ticks; returns the truth of each.
+fn run_until(n: &mut EdsNode, max: usize, done: impl Fn(u16) -> bool) -> Vec<(f64, f64, f64)> {
+    let mut out = Outbox::default();
+    let mut t = Vec::new();
+    for _ in 0..max {
+        out.clear();
+        n.tick(0.001, &mut out);
+        t.push(n.axis().expect("402 axis").truth());
+        if done(n.core.od.get_u16(0x6041, 0).expect("0x6041")) {
+            break;
+        }
+    }
+    t
+}
+
+fn put_sub(n: &mut EdsNode, index: u16, sub: u8, v: i64) {
+    let size = n.core.od.fixed_size(index, sub).expect("entry");
+    let b = v.to_le_bytes();
+    download(n, index, sub, &b[..size]).unwrap_or_else(|a| panic!("0x{index:04X}sub{sub}: {a}"));
+}
+
+/// Homing on the Faulhaber file (claims HM) from the plant's truth: each method ends with the
+/// axis at the emulated switch edge or index pulse it homes on, 0x6064 = 0x607C there,
+/// statusword bits 10 and 12 set and 13 clear; the search runs at 0x6099:1 (within 2 %), and
+/// the limit-switch methods reach their switch (0x60FD shows it).
+#[test]
+fn faulhaber_homing_finds_the_switch_or_index_from_truth() {
+    const HOME_OFFSET: i64 = 1234;
+    for method in [1i64, 2, 17, 18, 33, 34, 35] {
+        let (mut n, _) = vendor("faulhaber", 3);
+        let sw = *n.axis().expect("axis").switches();
+        // Independent of the generator: the edges and pulses of the emulated switches.
+        let index_above = |p: f64| {
+            sw.index_phase + sw.index_period * ((p - sw.index_phase) / sw.index_period).ceil()
+        };
+        let index_below = |p: f64| {
+            sw.index_phase + sw.index_period * ((p - sw.index_phase) / sw.index_period).floor()
+        };
+        let want = match method {
+            1 => index_above(sw.negative_limit),
+            2 => index_below(sw.positive_limit),
+            17 => sw.negative_limit,
+            18 => sw.positive_limit,
+            33 => index_below(0.0),
+            34 => index_above(0.0),
+            _ => 0.0,
+        };
+        put(&mut n, 0x6060, 6);
+        put(&mut n, 0x6098, method);
+        put_sub(&mut n, 0x6099, 1, 4000);
+        put_sub(&mut n, 0x6099, 2, 1000);
+        put(&mut n, 0x609A, 20_000);
+        put(&mut n, 0x607C, HOME_OFFSET);
+        enable(&mut n);
+        put(&mut n, 0x6040, 0x1F);
+        let mut di_seen = 0u32;
+        let mut t = Vec::new();
+        for _ in 0..200 {
+            t.extend(run_until(&mut n, 100, |s| s & 0x3400 == 0x1400));
+            if let Ok(Value::U32(d)) = n.core.od.get_value_any(0x60FD, 0) {
+                di_seen |= d & 3;
+            }
+            if statusword(&mut n) & 0x3400 == 0x1400 {
+                break;
+            }
+        }
+        let s = statusword(&mut n);
+        assert_eq!(s & 0x3400, 0x1400, "method {method}: homed ({s:04X})");
+        let (pos, _, _) = *t.last().expect("ran");
+        assert!(
+            (pos - want).abs() <= 5.0,
+            "method {method}: at {pos:.1}, home {want}"
+        );
+        let p = upload(&mut n, 0x6064, 0).expect("0x6064");
+        let p = i32::from_le_bytes([p[0], p[1], p[2], p[3]]);
+        assert!(
+            (i64::from(p) - HOME_OFFSET).abs() <= 5,
+            "method {method}: 0x6064 {p}"
+        );
+        let (lo, hi) = t
+            .iter()
+            .fold((f64::MAX, f64::MIN), |(l, h), x| (l.min(x.0), h.max(x.0)));
+        match method {
+            1 | 17 => {
+                assert!(lo <= sw.negative_limit, "method {method}: reached {lo}");
+                assert_eq!(di_seen & 1, 1, "0x60FD bit 0 seen");
+            }
+            2 | 18 => {
+                assert!(hi >= sw.positive_limit, "method {method}: reached {hi}");
+                assert_eq!(di_seen & 2, 2, "0x60FD bit 1 seen");
+            }
+            _ => {}
+        }
+        // Mean search speed: from 100 ms after first at 98 % of it (the servo's overshoot
+        // settled) until the switch (or the index) is hit.
+        let speed = if matches!(method, 33 | 34) {
+            1000.0
+        } else {
+            4000.0
+        };
+        let mut cruise = f64::NAN;
+        if method != 35 {
+            let i0 = t
+                .iter()
+                .position(|x| x.1.abs() >= 0.98 * speed)
+                .expect("search speed reached")
+                + 100;
+            let hit = |x: &(f64, f64, f64)| match method {
+                1 | 17 => x.0 <= sw.negative_limit,
+                2 | 18 => x.0 >= sw.positive_limit,
+                33 => x.0 <= want,
+                _ => x.0 >= want,
+            };
+            let i1 = i0 + t[i0..].iter().position(hit).expect("switch or index hit");
+            cruise = (t[i1].0 - t[i0].0).abs() / ((i1 - i0) as f64 * 0.001);
+            assert!(
+                (cruise - speed).abs() <= 0.02 * speed,
+                "method {method}: search speed {cruise:.1} ({speed})"
+            );
+        }
+        eprintln!("faulhaber homing {method}: home at {pos:.2} (switch/index {want}), search speed {cruise:.1} ({speed})");
+    }
+}
+
+/// Profile torque on the ZeroErr file (claims TQ) from the plant's truth: the motor torque
+/// ramps to 0x6071 at 0x6087 (within 2 %), bit 10 once there; halt ramps it back to zero.
+#[test]
+fn zeroerr_profile_torque_slope_from_truth() {
+    let (mut n, _) = vendor("zeroerr", 3);
+    put(&mut n, 0x6060, 4);
+    // 0x6076 is read-only and 0 in the file: the documented default rated torque.
+    assert_eq!(upload(&mut n, 0x6076, 0).expect("0x6076"), vec![0; 4]);
+    let rated = crate::eds_axis::DEFAULT_RATED_TORQUE_NM;
+    put(&mut n, 0x6087, 400); // ‰/s
+    enable(&mut n);
+    put(&mut n, 0x6071, 200); // 20 % of rated
+    let mut out = Outbox::default();
+    let mut tq = Vec::new();
+    for _ in 0..800 {
+        out.clear();
+        n.tick(0.001, &mut out);
+        tq.push(n.axis().expect("axis").motor_torque_nm());
+    }
+    let goal = 0.2 * rated;
+    let i10 = tq.iter().position(|t| *t >= 0.1 * goal).expect("10 %");
+    let i90 = tq.iter().position(|t| *t >= 0.9 * goal).expect("90 %");
+    // ‰ of the rated torque per second.
+    let slope = (tq[i90] - tq[i10]) / ((i90 - i10) as f64 * 0.001) / rated * 1000.0;
+    eprintln!("zeroerr torque slope truth: {slope:.2} ‰/s (400)");
+    assert!((slope - 400.0).abs() <= 8.0, "slope {slope}");
+    let last = *tq.last().expect("ran");
+    assert!((last - goal).abs() <= 0.01 * goal, "torque {last}");
+    assert!(statusword(&mut n) & (1 << 10) != 0, "target reached");
+    let a = upload(&mut n, 0x6077, 0).expect("0x6077");
+    let a = i16::from_le_bytes([a[0], a[1]]);
+    assert!((i32::from(a) - 200).abs() <= 4, "0x6077 {a}");
+    // Halt: back to zero torque at the slope.
+    put(&mut n, 0x6040, 0x010F);
+    let t = run(&mut n, 600);
+    let _ = t;
+    let now = n.axis().expect("axis").motor_torque_nm();
+    assert!(now.abs() <= 1e-9, "halted torque {now}");
+    assert_eq!(statusword(&mut n) & 0x6F, 0x27, "still operation enabled");
 }

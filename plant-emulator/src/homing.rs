@@ -1,0 +1,255 @@
+//! CiA 402 homing (mode 6) against emulated limit switches and encoder index pulses (sans I/O,
+//! unit-agnostic like [`crate::profile_modes`]; positions are the plant's, not shifted by a
+//! home offset).
+//!
+//! Methods (0x6098): 1 / 2 negative / positive limit switch then the first index pulse off
+//! it; 17 / 18 the same, home on the switch edge; 33 / 34 the next index pulse in the negative
+//! / positive direction; 35 and 37 the current position. Any other method ends at once with a
+//! homing error (statusword bit 13). The search for a switch runs at 0x6099:1, the search for
+//! the edge and the index (and the return to the home found) at 0x6099:2, ramped with 0x609A.
+//! A rising edge of controlword bit 4 starts homing, a falling edge or halt (bit 8) interrupts
+//! it (the reference decelerates to rest). Statusword: bit 10 target reached (homed and at
+//! rest, or interrupted / not started and at rest), bit 12 homing attained, bit 13 homing
+//! error. RT-safe (no allocation).
+
+use crate::profile_modes::SW_TARGET_REACHED;
+use crate::profile_modes::{ramp_velocity, Reference, CW_HALT, CW_NEW_SETPOINT, SW_BIT12};
+
+/// Statusword bit 13 in homing mode: homing error.
+pub const SW_HOMING_ERROR: u16 = 1 << 13;
+/// Statusword bit 12 in homing mode: homing attained.
+pub const SW_HOMING_ATTAINED: u16 = SW_BIT12;
+
+/// The emulated switches and index pulses of one axis (plant positions).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Switches {
+    /// The negative limit switch is active at and below this position.
+    pub negative_limit: f64,
+    /// The positive limit switch is active at and above this position.
+    pub positive_limit: f64,
+    /// Index pulses at `index_phase + k * index_period` (one per motor revolution).
+    pub index_period: f64,
+    /// Position of the index pulse nearest above 0.
+    pub index_phase: f64,
+}
+
+impl Switches {
+    /// Limit switches at ±2 revolutions of the start position, an index a quarter turn in:
+    /// none of them where the axis starts.
+    pub fn for_counts_per_rev(cpr: f64) -> Self {
+        Self {
+            negative_limit: -2.0 * cpr,
+            positive_limit: 2.0 * cpr,
+            index_period: cpr,
+            index_phase: 0.25 * cpr,
+        }
+    }
+
+    /// True if the negative limit switch is active at `pos`. RT-safe.
+    pub fn negative(&self, pos: f64) -> bool {
+        pos <= self.negative_limit
+    }
+
+    /// True if the positive limit switch is active at `pos`. RT-safe.
+    pub fn positive(&self, pos: f64) -> bool {
+        pos >= self.positive_limit
+    }
+
+    /// The index pulse passed moving from `from` to `to` in direction `dir` (sign), if any:
+    /// the last one passed. RT-safe.
+    pub fn index_between(&self, from: f64, to: f64, dir: f64) -> Option<f64> {
+        if self.index_period.is_nan() || self.index_period <= 0.0 || (to - from) * dir <= 0.0 {
+            return None;
+        }
+        let k = |p: f64| ((p - self.index_phase) / self.index_period).floor();
+        let (kf, kt) = (k(from), k(to));
+        if kf == kt {
+            return None;
+        }
+        Some(self.index_phase + self.index_period * kf.max(kt))
+    }
+}
+
+/// Homing parameters (0x6098, 0x6099:1/2, 0x609A).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct HomingParams {
+    /// 0x6098.
+    pub method: i8,
+    /// 0x6099:1, speed during the search for a switch (units/s).
+    pub fast: f64,
+    /// 0x6099:2, speed during the search for zero (units/s).
+    pub slow: f64,
+    /// 0x609A (units/s²).
+    pub acceleration: f64,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+enum Phase {
+    /// Not started, or interrupted.
+    #[default]
+    Idle,
+    /// Towards the limit switch of `dir` at the fast speed.
+    Search { dir: f64, index: bool },
+    /// Off the switch in `dir` at the slow speed until it releases.
+    Leave { dir: f64, index: bool },
+    /// To the next index pulse in `dir` at the slow speed.
+    Index { dir: f64 },
+    /// Back to the home found, then done.
+    Return { home: f64 },
+    /// Homing attained.
+    Done,
+    /// Homing error.
+    Error,
+}
+
+/// The homing generator.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Homing {
+    /// The reference (plant positions).
+    pub reference: Reference,
+    phase: Phase,
+    last_cw: u16,
+    prev_actual: Option<f64>,
+}
+
+impl Homing {
+    /// A generator at rest at `pos`, not started.
+    pub fn at(pos: f64) -> Self {
+        Self {
+            reference: Reference {
+                pos,
+                ..Reference::default()
+            },
+            ..Self::default()
+        }
+    }
+
+    /// True once homing is attained (until the next start).
+    pub fn attained(&self) -> bool {
+        self.phase == Phase::Done
+    }
+
+    /// One tick of `dt` s: `cw` the controlword, `actual` the axis position. Returns the
+    /// statusword bits 10, 12, 13 and the home position when it is found in this tick (the
+    /// owner maps it to 0x607C). RT-safe.
+    pub fn tick(
+        &mut self,
+        cw: u16,
+        p: &HomingParams,
+        sw: &Switches,
+        actual: f64,
+        dt: f64,
+    ) -> (u16, Option<f64>) {
+        let start = cw & CW_NEW_SETPOINT != 0 && self.last_cw & CW_NEW_SETPOINT == 0;
+        let dropped = cw & CW_NEW_SETPOINT == 0 && self.last_cw & CW_NEW_SETPOINT != 0;
+        self.last_cw = cw;
+        let prev = self.prev_actual.replace(actual).unwrap_or(actual);
+        let mut found = None;
+        let active = !matches!(self.phase, Phase::Idle | Phase::Done | Phase::Error);
+        if start && cw & CW_HALT == 0 {
+            self.phase = match p.method {
+                1 | 17 => {
+                    let index = p.method == 1;
+                    if sw.negative(actual) {
+                        Phase::Leave { dir: 1.0, index }
+                    } else {
+                        Phase::Search { dir: -1.0, index }
+                    }
+                }
+                2 | 18 => {
+                    let index = p.method == 2;
+                    if sw.positive(actual) {
+                        Phase::Leave { dir: -1.0, index }
+                    } else {
+                        Phase::Search { dir: 1.0, index }
+                    }
+                }
+                33 => Phase::Index { dir: -1.0 },
+                34 => Phase::Index { dir: 1.0 },
+                35 | 37 => {
+                    found = Some(actual);
+                    Phase::Done
+                }
+                _ => Phase::Error,
+            };
+        } else if active && (dropped || cw & CW_HALT != 0) {
+            self.phase = Phase::Idle;
+        }
+        // Switch and index events from the actual position.
+        match self.phase {
+            Phase::Search { dir, index } => {
+                let on = if dir < 0.0 {
+                    sw.negative(actual)
+                } else {
+                    sw.positive(actual)
+                };
+                if on {
+                    self.phase = Phase::Leave { dir: -dir, index };
+                }
+            }
+            Phase::Leave { dir, index } => {
+                // Moving off the switch of the other direction.
+                let (on, edge) = if dir > 0.0 {
+                    (sw.negative(actual), sw.negative_limit)
+                } else {
+                    (sw.positive(actual), sw.positive_limit)
+                };
+                if !on {
+                    if index {
+                        // An index pulse right at the edge counts from the edge on.
+                        self.phase = Phase::Index { dir };
+                        if let Some(h) = sw.index_between(edge, actual, dir) {
+                            found = Some(h);
+                            self.phase = Phase::Return { home: h };
+                        }
+                    } else {
+                        found = Some(edge);
+                        self.phase = Phase::Return { home: edge };
+                    }
+                }
+            }
+            Phase::Index { dir } => {
+                if let Some(h) = sw.index_between(prev, actual, dir) {
+                    found = Some(h);
+                    self.phase = Phase::Return { home: h };
+                }
+            }
+            _ => {}
+        }
+        let acc = p.acceleration.max(0.0);
+        let r = &mut self.reference;
+        match self.phase {
+            Phase::Search { dir, .. } => ramp_velocity(r, dir * p.fast.abs(), acc, acc, dt),
+            Phase::Leave { dir, .. } | Phase::Index { dir } => {
+                ramp_velocity(r, dir * p.slow.abs(), acc, acc, dt)
+            }
+            Phase::Return { home } => {
+                let rem = home - r.pos;
+                let v_stop = (2.0 * acc * rem.abs()).sqrt();
+                ramp_velocity(r, rem.signum() * p.slow.abs().min(v_stop), acc, acc, dt);
+                let after = home - r.pos;
+                if after * rem <= 0.0 || (after.abs() < 1e-9 && r.vel.abs() < acc * dt) {
+                    let v0 = r.vel;
+                    r.pos = home;
+                    r.vel = 0.0;
+                    r.acc = if dt > 0.0 { -v0 / dt } else { 0.0 };
+                    self.phase = Phase::Done;
+                }
+            }
+            Phase::Idle | Phase::Done | Phase::Error => ramp_velocity(r, 0.0, acc, acc, dt),
+        }
+        let at_rest = self.reference.vel == 0.0;
+        let bits = match self.phase {
+            Phase::Done if at_rest => SW_HOMING_ATTAINED | SW_TARGET_REACHED,
+            Phase::Done => SW_HOMING_ATTAINED,
+            Phase::Error if at_rest => SW_HOMING_ERROR | SW_TARGET_REACHED,
+            Phase::Error => SW_HOMING_ERROR,
+            Phase::Idle if at_rest => SW_TARGET_REACHED,
+            _ => 0,
+        };
+        (bits, found)
+    }
+}
+
+#[cfg(test)]
+mod tests;
