@@ -585,6 +585,27 @@ impl Master {
                                 return;
                             }
                         }
+                        (comm::IDENTITY, sub @ 1..=4) => {
+                            let node = n.node;
+                            let expected = self
+                                .cfg
+                                .drive_profile
+                                .identity(node)
+                                .and_then(|i| i.subs[usize::from(sub - 1)]);
+                            if let Some(expected) = expected.filter(|e| *e != value) {
+                                self.fail_node(
+                                    idx,
+                                    StopReason::IdentityMismatch {
+                                        node,
+                                        sub,
+                                        expected,
+                                        read: value,
+                                    },
+                                    now_us,
+                                );
+                                return;
+                            }
+                        }
                         (obj::MODES_OF_OPERATION_DISPLAY, 0) => {
                             let mode = i8::from(self.cfg.mode);
                             let display = value as u8 as i8;
@@ -786,6 +807,17 @@ pub(super) fn config_steps(
         index: comm::DEVICE_TYPE,
         sub: 0,
     });
+    // CiA 302-style: the identity the profile file expects, before anything is written.
+    if let Some(id) = cfg.drive_profile.identity(node) {
+        for (k, v) in id.subs.iter().enumerate() {
+            if v.is_some() {
+                add(SdoStep::Read {
+                    index: comm::IDENTITY,
+                    sub: k as u8 + 1,
+                });
+            }
+        }
+    }
     if is_drive && cfg.timing.is_some() {
         // Timing of the plant first: a mismatch refuses before anything is written.
         for sub in [1, 2] {

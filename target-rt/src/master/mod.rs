@@ -39,7 +39,7 @@ pub use config::{
     DEFAULT_EMCY_FAULT_CLASSES, MAX_DRIVES,
 };
 pub use cyclic::AxisFeedback;
-pub use profile::{DriveProfile, SensorProfile};
+pub use profile::{DriveProfile, ExpectedIdentity, SensorProfile, MAX_IDENTITIES};
 pub use reason::{
     emcy_text, mode_of_operation_name, signal_name, ConfigItem, StopReason, SI_NEWTON,
 };

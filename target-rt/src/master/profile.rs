@@ -28,6 +28,29 @@ pub struct DriveProfile {
     pub motor_revolutions: Option<u32>,
     /// Overrides the factor group: position units (0x6064) per motor revolution.
     pub position_units_per_motor_rev: Option<f64>,
+    /// The identity (0x1018) each listed node must report before it is configured (the
+    /// file's `identity` object, keyed by node id; drives and the sensor alike).
+    pub identities: [Option<ExpectedIdentity>; MAX_IDENTITIES],
+}
+
+/// Most nodes a profile file can give an expected identity for.
+pub const MAX_IDENTITIES: usize = 8;
+
+/// What one node must report in 0x1018 (CiA 302-style boot check).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct ExpectedIdentity {
+    /// The node id.
+    pub node: u8,
+    /// 0x1018 sub 1..4: vendor-ID, product code, revision number, serial number; `None` =
+    /// not checked.
+    pub subs: [Option<u32>; 4],
+}
+
+impl DriveProfile {
+    /// The identity node `node` must report, if the file gives one.
+    pub fn identity(&self, node: u8) -> Option<&ExpectedIdentity> {
+        self.identities.iter().flatten().find(|i| i.node == node)
+    }
 }
 
 impl Default for DriveProfile {
@@ -42,6 +65,7 @@ impl Default for DriveProfile {
             encoder_increments: None,
             motor_revolutions: None,
             position_units_per_motor_rev: None,
+            identities: [None; MAX_IDENTITIES],
         }
     }
 }
@@ -92,6 +116,43 @@ struct RawFile {
     drive: RawDrive,
     #[serde(default)]
     sensor: RawSensor,
+    #[serde(default)]
+    identity: std::collections::BTreeMap<String, RawIdentity>,
+}
+
+#[derive(Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+struct RawIdentity {
+    vendor_id: Option<RawU32>,
+    product_code: Option<RawU32>,
+    revision_number: Option<RawU32>,
+    serial_number: Option<RawU32>,
+}
+
+/// A number, or a string with one in hex (`0x...`) or decimal (EDS style).
+#[derive(Deserialize)]
+#[serde(untagged)]
+enum RawU32 {
+    Num(u32),
+    Text(String),
+}
+
+impl RawU32 {
+    fn value(&self, what: &str) -> Result<u32, ProfileError> {
+        match self {
+            RawU32::Num(v) => Ok(*v),
+            RawU32::Text(t) => {
+                let t = t.trim();
+                let v = match t.strip_prefix("0x").or_else(|| t.strip_prefix("0X")) {
+                    Some(h) => u32::from_str_radix(h, 16).ok(),
+                    None => t.parse().ok(),
+                };
+                v.ok_or_else(|| {
+                    ProfileError::Value(format!("{what}: {t:?} is not a 32-bit number"))
+                })
+            }
+        }
+    }
 }
 
 #[derive(Deserialize, Default)]
@@ -171,6 +232,35 @@ pub fn parse(text: &str) -> Result<(DriveProfile, SensorProfile), ProfileError> 
             ));
         }
     }
+    if raw.identity.len() > MAX_IDENTITIES {
+        return Err(ProfileError::Value(format!(
+            "identity: at most {MAX_IDENTITIES} nodes"
+        )));
+    }
+    for (slot, (key, id)) in d.identities.iter_mut().zip(&raw.identity) {
+        let node = key
+            .parse::<u8>()
+            .ok()
+            .filter(|n| (1..=127).contains(n))
+            .ok_or_else(|| {
+                ProfileError::Value(format!("identity: key {key:?} is not a node id 1..127"))
+            })?;
+        let mut subs = [None; 4];
+        for (k, (name, v)) in [
+            ("vendor_id", &id.vendor_id),
+            ("product_code", &id.product_code),
+            ("revision_number", &id.revision_number),
+            ("serial_number", &id.serial_number),
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            if let Some(v) = v {
+                subs[k] = Some(v.value(&format!("identity.{key}.{name}"))?);
+            }
+        }
+        *slot = Some(ExpectedIdentity { node, subs });
+    }
     let mut s = SensorProfile::default();
     if let Some(t) = &raw.sensor.tpdo1 {
         let m = parse_map("sensor.tpdo1", t)?;
@@ -223,5 +313,28 @@ mod tests {
         let e = parse(r#"{"drive": {"tpdo1": ["6041:00"]}}"#).unwrap_err();
         assert!(e.to_string().contains("6041:00"), "{e}");
         assert!(parse(r#"{"drive": {"typo": 1}}"#).is_err());
+    }
+
+    #[test]
+    fn identities_parse_by_node_in_hex_or_decimal() {
+        let (d, _) = parse(
+            r#"{"identity": {"32": {"vendor_id": "0x000000FB", "product_code": 5,
+                "revision_number": "65536"}, "1": {"serial_number": "0XAB"}}}"#,
+        )
+        .unwrap();
+        assert_eq!(
+            d.identity(32).map(|i| i.subs),
+            Some([Some(0xFB), Some(5), Some(65_536), None])
+        );
+        assert_eq!(
+            d.identity(1).map(|i| i.subs),
+            Some([None, None, None, Some(0xAB)])
+        );
+        assert_eq!(d.identity(2), None);
+        let e = parse(r#"{"identity": {"200": {"vendor_id": 1}}}"#).unwrap_err();
+        assert!(e.to_string().contains("\"200\""), "{e}");
+        let e = parse(r#"{"identity": {"3": {"vendor_id": "0xZZ"}}}"#).unwrap_err();
+        assert!(e.to_string().contains("identity.3.vendor_id"), "{e}");
+        assert!(parse(r#"{"identity": {"3": {"vendor": 1}}}"#).is_err());
     }
 }

@@ -37,6 +37,17 @@ pub(super) fn nmt_command_name(cs: u8) -> &'static str {
     }
 }
 
+/// The name of a 0x1018 sub-index.
+pub(super) fn identity_name(sub: u8) -> &'static str {
+    match sub {
+        1 => "vendor-ID",
+        2 => "product code",
+        3 => "revision number",
+        4 => "serial number",
+        _ => "identity",
+    }
+}
+
 pub(super) fn nmt_state_name(state: u8) -> &'static str {
     match state {
         0x00 => "BOOT-UP",
@@ -73,6 +84,18 @@ pub enum StopReason {
         node: u8,
         /// 0x1000 as read.
         device_type: u32,
+    },
+    /// 0x1018 (identity) differs from what the profile file expects for this node id: another
+    /// device (or another revision) answers at that id. Checked before anything is written.
+    IdentityMismatch {
+        /// The node id.
+        node: u8,
+        /// 0x1018 sub-index: 1 vendor-ID, 2 product code, 3 revision number, 4 serial number.
+        sub: u8,
+        /// The profile file's value.
+        expected: u32,
+        /// The node's value.
+        read: u32,
     },
     /// A drive did not reach OPERATION ENABLED within the enable timeout.
     EnableTimeout {
@@ -368,6 +391,16 @@ impl std::fmt::Display for StopReason {
                 "node {node}: SDO transfer of object 0x{index:04X}:{sub:02X} failed with abort 0x{abort_code:08X} ({})",
                 sdo_text(abort_code)
             ),
+            StopReason::IdentityMismatch {
+                node,
+                sub,
+                expected,
+                read,
+            } => write!(
+                f,
+                "node {node}: identity 0x1018:{sub:02X} ({}) is 0x{read:08X}, the profile file expects 0x{expected:08X} (identity.\"{node}\"): another device answers at this node id; nothing was configured",
+                identity_name(sub)
+            ),
             StopReason::WrongDeviceType { node, device_type } => write!(
                 f,
                 "node {node}: device type 0x1000:00 is 0x{device_type:08X}: device profile {} (0x{:04X}) is not the one expected (CiA 402 drive 0x0192, CiA 404 sensor 0x0194 or 0, or the profile file's drive.device_profile)",
@@ -596,6 +629,12 @@ mod tests {
             StopReason::WrongDeviceType {
                 node: 1,
                 device_type: 5,
+            },
+            StopReason::IdentityMismatch {
+                node: 1,
+                sub: 2,
+                expected: 3,
+                read: 4,
             },
             StopReason::LimitChanged {
                 node: 1,

@@ -1331,3 +1331,58 @@ fn feedback_positions_at_the_ends_of_i32_do_not_overflow() {
     }
     assert_eq!(b.m.phase(), Phase::Run, "{:?}", b.m.stop_reason());
 }
+
+/// CiA 302-style boot check: the identity the profile file expects for a node is read before
+/// anything is written; a difference refuses naming both values, a match brings the rig up.
+#[test]
+fn an_unexpected_identity_is_refused_before_configuring() {
+    let expect = |serial: u32| {
+        let mut cfg = MasterConfig::default();
+        cfg.drive_profile.identities[0] = Some(ExpectedIdentity {
+            node: 2,
+            subs: [Some(0xFB), Some(0x30), None, Some(serial)],
+        });
+        cfg
+    };
+    let bench = |cfg| {
+        let mut b = Bench::new(cfg);
+        b.od.insert((2, 0x1018, 1), 0xFB);
+        b.od.insert((2, 0x1018, 2), 0x30);
+        b.od.insert((2, 0x1018, 4), 1234);
+        b
+    };
+    let mut b = bench(expect(1234));
+    b.run_until(Phase::Run, 300);
+    assert!(b.m.reached_run(), "{:?}", b.m.stop_reason());
+
+    let mut b = bench(expect(4321));
+    b.run_until(Phase::Stopped, 300);
+    let r = b.m.stop_reason().unwrap();
+    assert_eq!(
+        r,
+        StopReason::IdentityMismatch {
+            node: 2,
+            sub: 4,
+            expected: 4321,
+            read: 1234
+        }
+    );
+    let msg = r.to_string();
+    for part in [
+        "node 2",
+        "0x1018:04",
+        "serial number",
+        "0x000004D2",
+        "0x000010E1",
+    ] {
+        assert!(msg.contains(part), "{part}: {msg}");
+    }
+    // Nothing was written to node 2 (no SDO download request to it).
+    assert!(
+        !b.sent
+            .iter()
+            .any(|f| f.id() == 0x602 && f.data().first().is_some_and(|c| c & 0xE0 == 0x20)),
+        "node 2 configured despite the mismatch"
+    );
+    assert!(!b.m.reached_run());
+}
