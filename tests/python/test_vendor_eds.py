@@ -170,3 +170,73 @@ def test_base_node_402_brings_up_moves_quick_stops_and_disables(vendor):
     assert wait_for(lambda: node.state == "SWITCH ON DISABLED", 5), node.state
     node.state = "READY TO SWITCH ON"
     assert node.state == "READY TO SWITCH ON"
+
+
+def counts_per_rev(node):
+    """0x608F:1 as the plant uses it (4096 without the object or with 0)."""
+    try:
+        cpr = node.sdo[0x608F][1].raw
+    except (KeyError, SdoAbortedError):
+        return 4096
+    return cpr or 4096
+
+
+@pytest.mark.parametrize("vendor", FILES, ids=[p.stem for p in FILES], indirect=True)
+def test_homing_on_the_negative_limit_switch_where_claimed(vendor):
+    """Homing method 17 where the file claims HM: the drive reports homing attained and
+    target reached (0x1400 under 0x3400, python canopen's 'TARGET REACHED'), the limit switch
+    was seen in 0x60FD, and 0x6064 reads the home offset 0x607C at the home."""
+    remote, _ = vendor
+    node = canopen.BaseNode402(NODE, remote.object_dictionary)
+    node.sdo.RESPONSE_TIMEOUT = 2.0
+    remote.network.add_node(node)
+    if not node.sdo[0x6502].raw & (1 << MODE_BITS[6]):
+        pytest.skip("homing not claimed")
+    cpr = counts_per_rev(node)
+    node.state = "SWITCH ON DISABLED"
+    node.op_mode = "HOMING"
+    node.sdo[0x6098].raw = 17
+    # The plant's switches sit at ±2 revolutions: about a second of search.
+    node.sdo[0x6099][1].raw = max(2 * cpr, 2)
+    node.sdo[0x6099][2].raw = max(cpr // 4, 1)
+    node.sdo[0x609A].raw = max(8 * cpr, 8)
+    offset = 0
+    if 0x607C in node.object_dictionary:  # maxon's file has none: 0
+        offset = 777
+        node.sdo[0x607C].raw = offset
+    node.state = "OPERATION ENABLED"
+    node.controlword = 0x1F
+    seen = [0]
+
+    def homed():
+        if 0x60FD in node.object_dictionary:
+            seen[0] |= node.sdo[0x60FD].raw & 1
+        return node.statusword & 0x3400 == 0x1400
+
+    assert wait_for(homed, 20), f"statusword {node.statusword:04X}"
+    assert abs(i32(node, 0x6064) - offset) <= 5, i32(node, 0x6064)
+    if 0x60FD in node.object_dictionary:
+        assert seen[0] == 1, "negative limit switch never seen in 0x60FD"
+    node.controlword = 0x0F
+    node.state = "SWITCH ON DISABLED"
+
+
+@pytest.mark.parametrize("vendor", FILES, ids=[p.stem for p in FILES], indirect=True)
+def test_profile_torque_where_claimed(vendor):
+    """Profile torque where the file claims TQ: 0x6077 reaches 0x6071 along 0x6087, bit 10."""
+    remote, _ = vendor
+    node = canopen.BaseNode402(NODE, remote.object_dictionary)
+    node.sdo.RESPONSE_TIMEOUT = 2.0
+    remote.network.add_node(node)
+    if not node.sdo[0x6502].raw & (1 << MODE_BITS[4]):
+        pytest.skip("profile torque not claimed")
+    node.state = "SWITCH ON DISABLED"
+    node.op_mode = "PROFILED TORQUE"
+    node.sdo[0x6087].raw = 500
+    node.state = "OPERATION ENABLED"
+    node.sdo[0x6071].raw = 100
+    assert wait_for(lambda: node.statusword & (1 << 10) and abs(node.sdo[0x6077].raw - 100) <= 2, 5), (
+        f"torque {node.sdo[0x6077].raw}, statusword {node.statusword:04X}")
+    node.sdo[0x6071].raw = 0
+    assert wait_for(lambda: abs(node.sdo[0x6077].raw) <= 2, 5)
+    node.state = "SWITCH ON DISABLED"
