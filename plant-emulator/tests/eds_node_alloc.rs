@@ -60,4 +60,76 @@ fn eds_node_frame_path_does_not_allocate() {
         n.core.od.get_value_any(0x6061, 0),
         Ok(rig_canopen::od::Value::I8(8))
     );
+    homing_and_profile_torque_ticks_do_not_allocate();
+}
+
+/// The axis's servo tick in homing (Faulhaber file, method 17 to the switch and back) and in
+/// profile torque (ZeroErr file), enabled over SDO while armed, allocates nothing. Called from
+/// the one test above: the counter is global, a parallel test would count into it.
+fn homing_and_profile_torque_ticks_do_not_allocate() {
+    let dir = std::env::var_os("RIG_EDS_DIR").map_or_else(
+        || std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/eds"),
+        std::path::PathBuf::from,
+    );
+    let sdo = |id: u16, cmd: u8, index: u16, sub: u8, v: u32| {
+        let [lo, hi] = index.to_le_bytes();
+        let d = v.to_le_bytes();
+        CanFrame::new(0x600 + id, &[cmd, lo, hi, sub, d[0], d[1], d[2], d[3]]).expect("frame")
+    };
+    for (file, setup) in [
+        (
+            "faulhaber-mcbl300x-co-fw3150.67B.eds",
+            vec![
+                (0x2F, 0x6060, 0, 6),
+                (0x2F, 0x6098, 0, 17),
+                (0x23, 0x6099, 1, 4000),
+                (0x23, 0x6099, 2, 1000),
+                (0x23, 0x609A, 0, 20_000),
+            ],
+        ),
+        (
+            "zeroerr-edriver-v1.5.eds",
+            vec![
+                (0x2F, 0x6060, 0, 4),
+                (0x23, 0x6087, 0, 400),
+                (0x2B, 0x6071, 0, 200),
+            ],
+        ),
+    ] {
+        let id = NodeId::new(4).expect("id");
+        let mut n = EdsNode::from_file(id, &dir.join(file)).expect("node");
+        let mut frames: Vec<CanFrame> = setup
+            .iter()
+            .map(|&(c, i, s, v)| sdo(4, c, i, s, v))
+            .collect();
+        for cw in [0x06, 0x07, 0x0F, 0x1F] {
+            frames.push(sdo(4, 0x2B, 0x6040, 0, cw));
+        }
+        let mut out = Outbox::default();
+        n.core.boot(0, &mut out);
+        alloc_count::arm();
+        for f in &frames {
+            out.clear();
+            n.on_frame(f, 0, &mut out);
+            n.tick(0.001, &mut out);
+        }
+        for _ in 0..6000 {
+            out.clear();
+            n.tick(0.001, &mut out);
+        }
+        let counted = alloc_count::disarm();
+        assert_eq!(
+            counted.allocations, 0,
+            "{file}: {} allocations",
+            counted.allocations
+        );
+        // It ran: homed (bits 10 and 12) or at the torque (bit 10).
+        let sw = n.core.od.get_u16(0x6041, 0).expect("0x6041");
+        let want = if file.starts_with("faulhaber") {
+            0x1400
+        } else {
+            0x0400
+        };
+        assert_eq!(sw & want, want, "{file}: statusword {sw:04X}");
+    }
 }
