@@ -81,19 +81,48 @@ pub struct CaptureSummary {
     pub dropped: u64,
 }
 
+/// A consumer of the capture's rows besides the CSV (a recorder), run on the writer thread:
+/// it may allocate, block and do I/O; the cycle never waits for it.
+pub trait RowTap: Send {
+    /// One row, in the order the cycle pushed them (cycle index first).
+    fn row(&mut self, values: &[f64]);
+    /// Called when the ring is empty (about every 2 ms while idle): drain other sources, flush.
+    fn idle(&mut self) {}
+    /// The capture ended; `dropped` rows were lost to a full ring over the whole run.
+    fn finish(&mut self, dropped: u64);
+}
+
 /// Opens `path`, writes the header and starts the writer thread. `capacity` rows of slack.
 pub fn start(
     path: &Path,
     header: &[String],
     capacity: usize,
 ) -> std::io::Result<(CaptureSink, CaptureWriter)> {
-    let file = File::create(path)?;
-    let mut out = BufWriter::with_capacity(1 << 16, file);
-    writeln!(out, "{}", header.join(","))?;
+    start_with_taps(Some(path), header, capacity, Vec::new())
+}
+
+/// [`start`] with extra consumers of every row (`taps`), and the CSV optional (`csv` `None`:
+/// rows go to the taps only; the summary's `path` is then empty).
+pub fn start_with_taps(
+    csv: Option<&Path>,
+    header: &[String],
+    capacity: usize,
+    mut taps: Vec<Box<dyn RowTap>>,
+) -> std::io::Result<(CaptureSink, CaptureWriter)> {
+    let mut out = match csv {
+        Some(path) => {
+            let file = File::create(path)?;
+            let mut out = BufWriter::with_capacity(1 << 16, file);
+            writeln!(out, "{}", header.join(","))?;
+            Some(out)
+        }
+        None => None,
+    };
     let (producer, mut consumer) = rtrb::RingBuffer::<Record>::new(capacity.max(16));
     let stop = Arc::new(AtomicBool::new(false));
     let dropped = Arc::new(AtomicU64::new(0));
     let stop_w = stop.clone();
+    let dropped_w = dropped.clone();
     let handle = std::thread::Builder::new()
         .name("capture-writer".into())
         .spawn(move || -> std::io::Result<u64> {
@@ -104,16 +133,26 @@ pub fn start(
                 let mut any = false;
                 while let Ok(rec) = consumer.pop() {
                     any = true;
-                    line.clear();
-                    for (i, v) in rec.values().iter().enumerate() {
-                        if i > 0 {
-                            line.push(',');
+                    if let Some(out) = out.as_mut() {
+                        line.clear();
+                        for (i, v) in rec.values().iter().enumerate() {
+                            if i > 0 {
+                                line.push(',');
+                            }
+                            format_value(&mut line, *v);
                         }
-                        format_value(&mut line, *v);
+                        line.push('\n');
+                        out.write_all(line.as_bytes())?;
                     }
-                    line.push('\n');
-                    out.write_all(line.as_bytes())?;
+                    for t in taps.iter_mut() {
+                        t.row(rec.values());
+                    }
                     rows += 1;
+                }
+                if !any {
+                    for t in taps.iter_mut() {
+                        t.idle();
+                    }
                 }
                 if stopping && !any {
                     break;
@@ -122,7 +161,12 @@ pub fn start(
                     std::thread::sleep(Duration::from_millis(2));
                 }
             }
-            out.flush()?;
+            for t in taps.iter_mut() {
+                t.finish(dropped_w.load(Ordering::Relaxed));
+            }
+            if let Some(out) = out.as_mut() {
+                out.flush()?;
+            }
             Ok(rows)
         })?;
     Ok((
@@ -134,7 +178,7 @@ pub fn start(
             handle: Some(handle),
             stop,
             dropped,
-            path: path.to_path_buf(),
+            path: csv.map(Path::to_path_buf).unwrap_or_default(),
         },
     ))
 }
