@@ -11,6 +11,7 @@ use plant_emulator::drive::{drive_od, DriveParams};
 use plant_emulator::emulator::Emulator;
 use plant_emulator::load_spec::{parse_load, LOAD_SPEC_FORMS};
 use plant_emulator::runner::{run_loop, truth_header, LoopConfig, Mode};
+use rig_can::CanBus as _;
 use rig_physics::{Rig, RigParams};
 use rig_rt::Micros;
 
@@ -38,6 +39,10 @@ struct Cli {
     /// Write the ground truth of every SYNC (CSV) here.
     #[arg(long)]
     truth: Option<PathBuf>,
+    /// Record the truth and the bus (signals, CAN frames, events) to FILE, the format from
+    /// its extension: .mcap, .mf4, .log (candump -L), .asc (repeatable; docs/recording.md).
+    #[arg(long = "record", value_name = "FILE")]
+    record: Vec<PathBuf>,
     /// Exit after this many seconds without a frame.
     #[arg(long)]
     idle_exit_s: Option<f64>,
@@ -255,20 +260,16 @@ fn real_main() -> Result<()> {
             path.display()
         );
     }
-    let mut bus = rig_can::url::open_bus(&url).with_context(|| format!("opening bus {url}"))?;
+    let bus = rig_can::url::open_bus(&url).with_context(|| format!("opening bus {url}"))?;
+    let axis_names = ["x", "y", "z"];
+    let record = record_options(&cli, &truth_header(&axis_names[..axes]), &bus.describe());
+    let mut capture = rig_record::start_capture(cli.truth.as_deref(), &record, 1 << 16)
+        .context("creating the truth / record files")?;
+    let mut bus = capture.tap_bus(bus);
+    let mut sink = capture.sink.take();
     if cli.cycle.mode == Mode::Lockstep {
         bus.set_busy_poll(std::time::Duration::from_micros(cli.busy_poll_us));
     }
-
-    let axis_names = ["x", "y", "z"];
-    let (mut sink, writer) = match &cli.truth {
-        Some(path) => {
-            let (s, w) = rig_capture::start(path, &truth_header(&axis_names[..axes]), 1 << 16)
-                .with_context(|| format!("creating {}", path.display()))?;
-            (Some(s), Some(w))
-        }
-        None => (None, None),
-    };
     let stop = Arc::new(AtomicBool::new(false));
     for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
         signal_hook::flag::register(sig, stop.clone()).context("installing signal handlers")?;
@@ -324,8 +325,8 @@ fn real_main() -> Result<()> {
         s.shutdown();
     }
     drop(sink);
-    if let Some(w) = writer {
-        let s = w.finish().context("finishing the truth capture")?;
+    let captured = capture.finish().context("finishing the truth capture")?;
+    if let Some(s) = captured.csv {
         eprintln!(
             "plant-emulator: truth {} ({} rows, {} dropped)",
             s.path.display(),
@@ -333,12 +334,86 @@ fn real_main() -> Result<()> {
             s.dropped
         );
     }
+    if let Some(r) = captured.record {
+        print_record(&r);
+    }
     let es = emu.stats();
     eprintln!(
         "plant-emulator: {} SYNCs, {} frames in, {} malformed, bus tx {} rx {} rejected {}, {:.2} s",
         es.syncs, es.frames_in, es.malformed_frames, stats.bus.tx_frames, stats.bus.rx_frames, stats.bus.rx_rejected, stats.wall_time_s
     );
     Ok(())
+}
+
+/// Units of the truth columns (`<axis>.<signal>`).
+const TRUTH_UNITS: [(&str, &str); 16] = [
+    ("theta", "rad"),
+    ("omega", "rad/s"),
+    ("alpha", "rad/s^2"),
+    ("current_a", "A"),
+    ("target_current_a", "A"),
+    ("motor_torque_nm", "N·m"),
+    ("tau_friction", "N·m"),
+    ("tau_gravity", "N·m"),
+    ("tau_int", "N·m"),
+    ("force_true_n", "N"),
+    ("force_sensor_true_n", "N"),
+    ("force_sensor_n", "N"),
+    ("rope_tension_n", "N"),
+    ("weight_n", "N"),
+    ("encoder_counts", "counts"),
+    ("tau_brake", "N·m"),
+];
+
+fn record_options(cli: &Cli, header: &[String], bus: &str) -> rig_record::RecordOptions {
+    let mut metadata = std::collections::BTreeMap::new();
+    metadata.insert("process".into(), "plant-emulator".into());
+    metadata.insert("version".into(), env!("CARGO_PKG_VERSION").into());
+    metadata.insert(
+        "mode".into(),
+        format!("{:?}", cli.cycle.mode).to_lowercase(),
+    );
+    metadata.insert("period_us".into(), cli.cycle.period_us.to_string());
+    metadata.insert("axes".into(), cli.axes.to_string());
+    metadata.insert("seed".into(), cli.seed.to_string());
+    metadata.insert("bus".into(), bus.to_string());
+    if let Some(c) = &cli.config {
+        metadata.insert("config".into(), c.display().to_string());
+    }
+    if let Some(f) = &cli.faults {
+        metadata.insert("faults".into(), f.display().to_string());
+    }
+    rig_record::RecordOptions {
+        files: cli.record.clone(),
+        source: "plant".into(),
+        header: header.to_vec(),
+        units: rig_record::units_for(header, &TRUTH_UNITS),
+        metadata,
+        lockstep_period_ns: (cli.cycle.mode == Mode::Lockstep)
+            .then(|| Micros(cli.cycle.period_us).to_nanos().get()),
+        iface: "can0".into(),
+        frame_capacity: 1 << 16,
+    }
+}
+
+fn print_record(r: &rig_record::RecordReport) {
+    for f in &r.files {
+        eprintln!(
+            "plant-emulator: record {} ({} rows, {} frames, {} events{})",
+            f.path.display(),
+            f.rows,
+            f.frames,
+            f.events,
+            f.error
+                .as_deref()
+                .map(|e| format!("; stopped: {e}"))
+                .unwrap_or_default()
+        );
+    }
+    eprintln!(
+        "plant-emulator: record dropped {} rows, {} frames, {} unlogged sent frames",
+        r.dropped_rows, r.dropped_frames, r.unlogged_tx_frames
+    );
 }
 
 fn write_eds(dir: &std::path::Path) -> Result<()> {

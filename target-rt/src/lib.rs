@@ -128,6 +128,8 @@ pub struct RunOptions {
     pub busy_poll_us: u64,
     /// Where to write the per-cycle CSV capture (`--capture`); `None`: no capture.
     pub capture: Option<PathBuf>,
+    /// Record files (`--record`: MCAP, MF4, candump log, ASC; [`rig_record`]).
+    pub record: Vec<PathBuf>,
     /// The cycle application's parameters at the start (online parameters may change them).
     pub params: AppParams,
     /// A controller FMU instead of the built-in controller (`--controller-fmu`, feature `fmu`).
@@ -253,6 +255,7 @@ impl RunOptions {
             spin_us: 0,
             busy_poll_us: 0,
             capture: None,
+            record: Vec::new(),
             params: AppParams::default(),
             controller_fmu: None,
             canopen: CanOpenSetup::default(),
@@ -300,14 +303,14 @@ fn run_with_stop<S: runner::StopFlag + Send + Sync + 'static>(
     }
     let axis_names = ["x", "y", "z"];
     let names = &axis_names[..opts.axes.min(3)];
-    let (sink, writer) = match &opts.capture {
-        Some(path) => {
-            let (s, w) = rig_capture::start(path, &capture_header(names), 1 << 16)
-                .with_context(|| format!("creating capture {}", path.display()))?;
-            (Some(s), Some(w))
-        }
-        None => (None, None),
-    };
+    let mut capture = rig_record::start_capture(
+        opts.capture.as_deref(),
+        &record_options(&opts, names, &bus.describe()),
+        1 << 16,
+    )
+    .context("creating the capture / record files")?;
+    let mut bus = capture.tap_bus(bus);
+    let sink = capture.sink.take();
     let telemetry = telemetry.unwrap_or_else(|| Arc::new(CycleTelemetry::new()));
     let (controller, start_params) =
         build_controller(&opts).context("setting up the controller")?;
@@ -374,7 +377,7 @@ fn run_with_stop<S: runner::StopFlag + Send + Sync + 'static>(
                 &*stop,
                 &telemetry,
             );
-            (stats, master, app, bus.describe(), rt)
+            (stats, master, app, rig_can::CanBus::describe(&bus), rt)
         })
         .context("starting the cycle thread")?;
     let (stats, master, app, bus_desc, rt) = handle
@@ -384,10 +387,8 @@ fn run_with_stop<S: runner::StopFlag + Send + Sync + 'static>(
         s.shutdown();
     }
     // The application's stop released the capture sink: the writer can finish.
-    let capture = match writer {
-        Some(w) => Some(w.finish().context("finishing the capture")?),
-        None => None,
-    };
+    let captured = capture.finish().context("finishing the capture")?;
+    let capture = captured.csv;
     let tracking: Vec<AxisTracking> = app
         .tracking()
         .into_iter()
@@ -489,6 +490,7 @@ fn run_with_stop<S: runner::StopFlag + Send + Sync + 'static>(
         wall_time_s: stats.wall_time_s,
         timing: report::TimingReport::new(&stats, opts.period_us, &clock_stats),
         capture,
+        record: captured.record,
         controller: report::ControllerReport {
             name: app.controller_name().to_string(),
             step_us: app.controller_step_times().percentiles(),
@@ -562,5 +564,36 @@ pub fn loop_config(opts: &RunOptions, safety: &app::SafetyParams) -> LoopConfig 
         stall_budget_periods: safety.stall_budget_periods,
         max_consecutive_overruns: safety.max_consecutive_overruns,
         ..LoopConfig::default()
+    }
+}
+
+/// What `--record` writes beside the capture's columns: units and the run's description.
+fn record_options(opts: &RunOptions, names: &[&str], bus: &str) -> rig_record::RecordOptions {
+    let header = capture_header(names);
+    let table: Vec<(&str, &str)> = app::HTTP_AXIS_SIGNALS
+        .iter()
+        .map(|(n, u, _)| (*n, *u))
+        .collect();
+    let mut metadata = std::collections::BTreeMap::new();
+    metadata.insert("process".into(), "target-rt".into());
+    metadata.insert("version".into(), env!("CARGO_PKG_VERSION").into());
+    metadata.insert("mode".into(), format!("{:?}", opts.mode).to_lowercase());
+    metadata.insert("period_us".into(), opts.period_us.to_string());
+    metadata.insert("axes".into(), opts.axes.to_string());
+    metadata.insert("bus".into(), bus.to_string());
+    metadata.insert(
+        "params".into(),
+        serde_json::to_string(&opts.params).unwrap_or_default(),
+    );
+    rig_record::RecordOptions {
+        files: opts.record.clone(),
+        source: "target".into(),
+        units: rig_record::units_for(&header, &table),
+        header,
+        metadata,
+        lockstep_period_ns: (opts.mode == Mode::Lockstep)
+            .then(|| Micros(opts.period_us).to_nanos().get()),
+        iface: "can0".into(),
+        frame_capacity: 1 << 16,
     }
 }

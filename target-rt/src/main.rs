@@ -27,6 +27,10 @@ struct Cli {
     /// Write the JSON run report here.
     #[arg(long)]
     report: Option<PathBuf>,
+    /// Record the run (signals, CAN frames, events) to FILE, the format from its extension:
+    /// .mcap, .mf4, .log (candump -L), .asc (repeatable; see docs/recording.md).
+    #[arg(long = "record", value_name = "FILE")]
+    record: Vec<PathBuf>,
     /// Write the per-cycle capture (CSV) here.
     #[arg(long)]
     capture: Option<PathBuf>,
@@ -749,6 +753,7 @@ fn real_main() -> Result<i32> {
         spin_us: cli.spin_us,
         busy_poll_us: cli.busy_poll_us,
         capture: cli.capture.clone(),
+        record: cli.record.clone(),
         params,
         controller_fmu: cli
             .controller_fmu
@@ -903,6 +908,25 @@ fn print_summary(r: &RunReport, report_path: Option<&std::path::Path>) {
             c.path.display(),
             c.rows,
             c.dropped
+        );
+    }
+    if let Some(rec) = &r.record {
+        for f in &rec.files {
+            println!(
+                "  record: {} ({} rows, {} frames, {} events{})",
+                f.path.display(),
+                f.rows,
+                f.frames,
+                f.events,
+                f.error
+                    .as_deref()
+                    .map(|e| format!("; stopped: {e}"))
+                    .unwrap_or_default()
+            );
+        }
+        println!(
+            "  record dropped: {} rows, {} frames, {} unlogged sent frames",
+            rec.dropped_rows, rec.dropped_frames, rec.unlogged_tx_frames
         );
     }
     if let Some(p) = report_path {

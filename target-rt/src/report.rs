@@ -155,6 +155,9 @@ pub struct RunReport {
     pub timing: TimingReport,
     /// What the capture wrote (`null` without `--capture`).
     pub capture: Option<rig_capture::CaptureSummary>,
+    /// What `--record` wrote and lost (absent without it).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub record: Option<rig_record::RecordReport>,
     /// The controller in the cycle: name, step times, the fault that stopped the run.
     pub controller: ControllerReport,
 }

@@ -120,6 +120,7 @@ pub(super) fn two_process_run(
             controller_fmu: None,
             canopen: Default::default(),
             param_schedule: None,
+            record: Vec::new(),
         },
         Arc::new(AtomicBool::new(false)),
         telemetry,
