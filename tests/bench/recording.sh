@@ -16,6 +16,7 @@ rounds=${2:-3}
 prio=${PRIO:-80}
 port=${PORT:-45990}
 out=${OUT:-$(mktemp -d /tmp/rec-bench.XXXXXX)}
+mkdir -p "$out"
 if [ -z "${PLANT_BIN:-}" ] || [ -z "${TARGET_BIN:-}" ]; then
     (cd "$root" && cargo build -q --release -p plant-emulator -p target-rt)
     dir="${CARGO_TARGET_DIR:-$root/target}/release"

@@ -361,7 +361,7 @@ impl Meta {
         self.buf.extend_from_slice(&l.to_le_bytes());
     }
     fn align(&mut self) {
-        while self.buf.len() % 8 != 0 {
+        while self.buf.len() & 7 != 0 {
             self.buf.push(0);
         }
     }

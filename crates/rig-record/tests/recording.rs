@@ -98,13 +98,12 @@ fn the_cycle_side_of_a_recording_allocates_nothing() {
 #[test]
 fn a_write_error_stops_that_file_and_the_rest_goes_on() {
     let d = dir("full");
-    // /dev/full: every write fails with ENOSPC (once the buffer is flushed).
-    let files = vec![PathBuf::from("/dev/full.log"), d.join("ok.log")];
-    // /dev/full.log cannot be created; a symlink named .log to /dev/full can.
+    // /dev/full: every write fails with ENOSPC (once the buffer is flushed); a symlink to it
+    // gives the file name its format.
     let full = d.join("full.log");
     let _ = std::fs::remove_file(&full);
     std::os::unix::fs::symlink("/dev/full", &full).unwrap();
-    let files = vec![full, files[1].clone()];
+    let files = vec![full, d.join("ok.log")];
     let mut cap = start_capture(None, &options(files), 1 << 12).unwrap();
     let hub = MemoryHub::new();
     let mut bus = cap.tap_bus(hub.connect());
