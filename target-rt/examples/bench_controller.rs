@@ -33,6 +33,8 @@ fn inputs(k: usize) -> [AxisInput; 2] {
         f_sensor: 0.0,
         theta_ref: 0.25 * (t + phase).sin(),
         omega_ref: 0.25 * (t + phase).cos(),
+        hold_torque: 0.0,
+        start_blend: 0.0,
     };
     [mk(0.0), mk(1.0)]
 }

@@ -150,6 +150,9 @@ pub struct AppParams {
     /// Values of the controller FMU's tunable parameters (the mapping's `tunable` list).
     #[serde(default)]
     pub fmu_params: [f64; FMU_PARAM_SLOTS],
+    /// The bumpless start.
+    #[serde(default)]
+    pub start: StartParams,
 }
 
 /// Fail-safe settings: what bring-up writes to the drives (and verifies), the cycle-stall
@@ -183,6 +186,8 @@ pub struct SafetyParams {
     pub max_feedback_loss_rate: f64,
     /// Per class of foreign traffic on the bus: stop (default) or warn.
     pub intruder_policy: crate::master::IntruderPolicy,
+    /// A drive found in FAULT at bring-up is reset and enabled (reported); off: refused.
+    pub reset_faults: bool,
 }
 
 impl Default for SafetyParams {
@@ -200,8 +205,91 @@ impl Default for SafetyParams {
             torque_rate_limit: 0.5,
             max_feedback_loss_rate: 0.01,
             intruder_policy: crate::master::IntruderPolicy::default(),
+            reset_faults: false,
         }
     }
+}
+
+/// The bumpless start ([`crate::app`] module docs): how the run phase begins from the
+/// measured state. Online parameters `start_*` (docs/parameters.md).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct StartParams {
+    /// Peak reference velocity of the blend from the measured pose (rad/s).
+    pub velocity: f64,
+    /// Peak reference acceleration of the blend (rad/s²).
+    pub acceleration: f64,
+    /// Shortest start window (s): the blend, the admittance offset and the torque envelope
+    /// take at least this long.
+    pub min_s: f64,
+    /// Half-width of the torque envelope around the holding torque at the enable (N·m).
+    pub torque_margin: f64,
+    /// Growth of the envelope's half-width (N·m/s); it ends once it reaches `torque_limit`.
+    pub torque_rate: f64,
+}
+
+impl Default for StartParams {
+    fn default() -> Self {
+        // A 0.5 s look at the start stays within hold + 1.5 N·m (the issue-24 criterion is
+        // 1.5 x hold + 2 N·m and 0.2 rad/s).
+        Self {
+            velocity: 0.1,
+            acceleration: 0.2,
+            min_s: 1.0,
+            torque_margin: 0.5,
+            torque_rate: 2.0,
+        }
+    }
+}
+
+impl StartParams {
+    /// Blend duration (s) for an offset of `d` rad: the quintic's peak velocity
+    /// `15/8 d/T` and acceleration `10/sqrt(3) d/T²` within the limits, at least `min_s`.
+    /// RT-safe.
+    pub fn blend_s(&self, d: f64) -> f64 {
+        let d = d.abs();
+        let by_v = if self.velocity > 0.0 {
+            1.875 * d / self.velocity
+        } else {
+            0.0
+        };
+        let by_a = if self.acceleration > 0.0 {
+            (5.773_502_691_896_258 * d / self.acceleration).sqrt()
+        } else {
+            0.0
+        };
+        by_v.max(by_a).max(self.min_s.max(0.0))
+    }
+}
+
+/// Quintic smoothstep on [0, 1] and its derivative (zero slope and curvature at both ends).
+fn smoothstep5(tau: f64) -> (f64, f64) {
+    let t = tau.clamp(0.0, 1.0);
+    let q = t * t * t * (10.0 - 15.0 * t + 6.0 * t * t);
+    let dq = 30.0 * t * t * (1.0 - t) * (1.0 - t);
+    (q, dq)
+}
+
+/// What the start of one axis was (the report's `start.axes`).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct AxisStart {
+    /// Run time at which this axis started (s; later than 0 if its first run-phase feedback
+    /// was missing).
+    pub t0_s: f64,
+    /// Measured joint angle at the start (rad).
+    pub theta0_rad: f64,
+    /// The reference at the start (rad).
+    pub reference0_rad: f64,
+    /// Start offset: measured minus reference (rad); the blend removes it.
+    pub offset_rad: f64,
+    /// Holding torque at the start: the gravity model's `-G sin(theta0)` (N·m).
+    pub hold_torque_nm: f64,
+    /// Length of the blend (s).
+    pub blend_s: f64,
+    /// Largest |command - holding torque| while the envelope was in force (N·m).
+    pub max_torque_above_hold_nm: f64,
+    /// Cycles in which the envelope clipped the controller's command.
+    pub envelope_clipped_cycles: u64,
 }
 
 impl Default for AppParams {
@@ -239,6 +327,7 @@ impl Default for AppParams {
             controller_budget_us: default_controller_budget_us(),
             controller_max_overruns: default_controller_max_overruns(),
             fmu_params: [0.0; FMU_PARAM_SLOTS],
+            start: StartParams::default(),
         }
     }
 }
@@ -469,6 +558,8 @@ struct AxisApp {
     /// velocity estimate restart at the next fresh sample.
     gap: bool,
     signals: AxisSignals,
+    /// Set at this axis's first fresh run-phase cycle.
+    start: Option<AxisStart>,
     err_sq: f64,
     err_max: f64,
     samples: u64,
@@ -601,6 +692,7 @@ impl RigApp {
                 last_theta: None,
                 gap: false,
                 signals: AxisSignals::default(),
+                start: None,
                 err_sq: 0.0,
                 err_max: 0.0,
                 samples: 0,
@@ -839,6 +931,11 @@ impl RigApp {
         self.axes.get(axis).map(|a| a.signals)
     }
 
+    /// How each axis started (`None` for an axis that never ran).
+    pub fn starts(&self) -> Vec<Option<AxisStart>> {
+        self.axes.iter().map(|a| a.start).collect()
+    }
+
     /// RMS and max |error| (rad) and sample count of the position tracking per axis.
     pub fn tracking(&self) -> Vec<(f64, f64, u64)> {
         self.axes
@@ -955,8 +1052,39 @@ impl crate::runner::CycleApp for RigApp {
                 .get(i)
                 .copied()
                 .unwrap_or(Reference::Hold { theta: 0.0 });
+            // The bumpless start: from this axis's first fresh run-phase cycle the reference
+            // is blended from the measured pose (at rest) into the trajectory.
+            // Holding torque: the drive torque that balances the gravity model's load
+            // torque (load convention, `J theta'' = tau_motor - tau_g`).
+            let hold_torque = p.friction.gravity(theta);
+            let mut start_blend = 0.0;
             let (theta_ref, omega_ref) = if running {
-                reference.at(t_run)
+                let (r, rv) = reference.at(t_run);
+                let st = match a.start {
+                    Some(st) => st,
+                    None => {
+                        let st = AxisStart {
+                            t0_s: t_run,
+                            theta0_rad: theta,
+                            reference0_rad: r,
+                            offset_rad: theta - r,
+                            hold_torque_nm: hold_torque,
+                            blend_s: p.start.blend_s(theta - r),
+                            ..AxisStart::default()
+                        };
+                        a.start = Some(st);
+                        st
+                    }
+                };
+                let t = t_run - st.t0_s;
+                if t < st.blend_s {
+                    let (q, dq) = smoothstep5(t / st.blend_s);
+                    start_blend = 1.0 - q;
+                    let gap = r - st.theta0_rad;
+                    (st.theta0_rad + q * gap, q * rv + dq / st.blend_s * gap)
+                } else {
+                    (r, rv)
+                }
             } else {
                 (theta, 0.0)
             };
@@ -990,6 +1118,8 @@ impl crate::runner::CycleApp for RigApp {
                 f_sensor,
                 theta_ref,
                 omega_ref,
+                hold_torque,
+                start_blend,
             };
             a.signals = AxisSignals {
                 theta_ref,
@@ -1076,7 +1206,29 @@ impl crate::runner::CycleApp for RigApp {
                 continue;
             }
             let AxisCommand::Torque(torque) = self.commands[i];
-            let torque = if running { torque } else { 0.0 };
+            let hold = input.hold_torque;
+            // The start envelope around whatever controller runs: the command stays within
+            // the holding torque +- a half-width growing from `start_torque_margin`.
+            let half = a.start.map_or(f64::INFINITY, |st| {
+                (p.start.torque_margin + p.start.torque_rate * (t_run - st.t0_s)).max(0.0)
+            });
+            let in_envelope = running && half < p.gains.torque_limit.abs() && hold.is_finite();
+            let torque = if in_envelope {
+                let c = torque.clamp(hold - half, hold + half);
+                if c != torque {
+                    if let Some(st) = a.start.as_mut() {
+                        st.envelope_clipped_cycles += 1;
+                    }
+                }
+                c
+            } else if running {
+                torque
+            } else if self.run_start.is_none() && master.phase() == Phase::Enable {
+                // Enabling: hold the arm where the brakes left it.
+                hold
+            } else {
+                0.0
+            };
             // Torque rate limit at the motor (N·m per ms).
             let max_step = p.safety.torque_rate_limit * p.period_s * 1e3;
             let wanted = torque / n;
@@ -1089,6 +1241,12 @@ impl crate::runner::CycleApp for RigApp {
             a.last_motor_cmd = commanded / n;
             a.last_motor_torque = commanded;
             a.signals.torque_cmd = commanded;
+            if in_envelope {
+                if let Some(st) = a.start.as_mut() {
+                    st.max_torque_above_hold_nm =
+                        st.max_torque_above_hold_nm.max((commanded - hold).abs());
+                }
+            }
             if running {
                 let e = input.theta_ref - input.theta;
                 a.err_sq += e * e;

@@ -100,6 +100,11 @@ impl JointController {
         *self = Self::default();
     }
 
+    /// Sets the integrator (the start at the holding torque). RT-safe.
+    pub fn preset(&mut self, integral: f64) {
+        self.integral = integral;
+    }
+
     /// One control step. `theta` / `omega` are the measured joint angle and the filtered
     /// velocity ([`VelocityFilter`]), `(theta_ref, omega_ref)` the reference, `dt` the period.
     /// RT-safe.

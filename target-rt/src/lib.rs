@@ -33,12 +33,24 @@
 //!   plant's simulated clock advances by T per SYNC, so consumer time, SYNC timeout and RPDO
 //!   deadline are all counted in simulated time on both sides (during lockstep bring-up there
 //!   is no SYNC and the plant's clock stands still, so nothing can time out).
-//! - **Cycle stalls** (realtime): a wake more than `stall_budget_periods` (10) late or
+//! - **Cycle stalls** (realtime): a cycle more than `stall_budget_periods` (10) past its
+//!   deadline (at the wake, before each feedback frame and after the window: a stall of this
+//!   process is named before any frame of its aftermath reaches the master) or
 //!   `max_consecutive_overruns` (20) overruns in a row stop the run. The drives' SYNC timeout
 //!   and RPDO deadline (12 periods) are longer, so a stall of this host is stopped by target-rt
 //!   itself first and the drives' supervision is the backup for a dead or stopped target-rt;
-//!   the report's `abnormal_cause` says `host_stalled` or `plant_silent`. (This 2-core VM
+//!   the report's `abnormal_cause` says `host_stalled` (always for a stall over the budget,
+//!   whatever the drives did meanwhile; their EMCY about it are `abnormal_consequences`) or
+//!   `plant_silent`. (This 2-core VM
 //!   shows wake latencies up to ~4 ms idle and ~12 ms under load: see docs/safety.md.)
+//! - **Bumpless start** ([`app`]): the reference is blended from the measured pose, the
+//!   enable and the integrators start at the holding torque, and a torque envelope around
+//!   any controller bounds the start (`start_*` parameters; report `start`).
+//! - **Drive state at bring-up**: a drive found in FAULT is refused naming its 0x603F and
+//!   0x1003 (exit 4) unless `reset_faults`; one found enabled or in QUICK STOP ACTIVE is
+//!   refused.
+//! - **Lockstep waits** ([`runner::LoopConfig`]): adaptive per cycle, with a 1 s silence
+//!   budget, so a lost plant ends the run in about a second.
 //! - **Fresh feedback only**: the socket is drained right before SYNC is sent; TPDOs read then
 //!   answer an earlier SYNC and count as `late_feedback`. Without this cycle's feedback the
 //!   application holds its last torque and steps nothing; after any gap (missing feedback, a
@@ -412,32 +424,59 @@ fn run_with_stop<S: runner::StopFlag + Send + Sync + 'static>(
     };
     let stop_reason = master.stop_reason();
     let (quick_stop_cycles, quick_stop_timed_out) = master.quick_stop_outcome();
-    // Realtime, an abnormal end: did the host stall (a wake later than the feedback window
-    // before the stop) or did the plant go silent?
+    // Realtime, an abnormal end: did the host stall (a cycle past its deadline beyond the
+    // stall budget, or beyond the feedback window for a loss) or did the plant go silent? A
+    // stall of this process is the cause whatever the drives did meanwhile: their own
+    // reaction (SYNC / RPDO timeout EMCY, leaving OPERATION ENABLED) is a consequence.
+    let realtime = opts.mode == Mode::Realtime;
+    let period_ns = Micros(opts.period_us).to_nanos().get();
+    let window = Nanos((period_ns as f64 * feedback_window) as u64);
+    let stall_budget = Nanos(period_ns.saturating_mul(u64::from(safety.stall_budget_periods)));
+    let stalled = safety.stall_budget_periods > 0 && stats.wake_latency_before_stop > stall_budget;
     let abnormal_cause = match stop_reason {
+        None
+        | Some(master::StopReason::Requested)
+        | Some(master::StopReason::Signal { .. })
+        | Some(master::StopReason::ControllerFault) => None,
+        _ if !realtime => None,
+        Some(master::StopReason::CycleStall { .. }) => Some(report::AbnormalCause::HostStalled),
+        _ if stalled => Some(report::AbnormalCause::HostStalled),
         Some(
             master::StopReason::FeedbackLost { .. }
             | master::StopReason::HeartbeatLost { .. }
-            | master::StopReason::CycleStall { .. }
             | master::StopReason::Overruns { .. },
-        ) if opts.mode == Mode::Realtime => Some(()),
-        // The drive's own supervision (SYNC, RPDO deadline, heartbeat: EMCY 0x81xx / 0x82xx).
-        Some(master::StopReason::DriveFault { emcy_code, .. })
-            if opts.mode == Mode::Realtime && matches!(emcy_code >> 8, 0x81 | 0x82) =>
-        {
-            Some(())
-        }
-        _ => None,
-    }
-    .map(|()| {
-        let window =
-            Nanos((Micros(opts.period_us).to_nanos().get() as f64 * feedback_window) as u64);
-        if stats.wake_latency_before_stop > window {
+        ) => Some(if stats.wake_latency_before_stop > window {
             report::AbnormalCause::HostStalled
         } else {
             report::AbnormalCause::PlantSilent
+        }),
+        // The drive's own supervision (SYNC, RPDO deadline, heartbeat: EMCY 0x81xx / 0x82xx).
+        Some(master::StopReason::DriveFault { emcy_code, .. })
+            if matches!(emcy_code >> 8, 0x81 | 0x82) =>
+        {
+            Some(if stats.wake_latency_before_stop > window {
+                report::AbnormalCause::HostStalled
+            } else {
+                report::AbnormalCause::PlantSilent
+            })
         }
-    });
+        _ => None,
+    };
+    let drive_status = master.drive_status();
+    // What the drives reported of a host stall (their supervision's EMCY).
+    let consequences: Vec<String> = if abnormal_cause == Some(report::AbnormalCause::HostStalled) {
+        drive_status
+            .iter()
+            .flat_map(|d| {
+                d.emcy
+                    .iter()
+                    .filter(|e| matches!(e.code >> 8, 0x81 | 0x82))
+                    .map(move |e| format!("node {}: EMCY 0x{:04X} ({})", d.node, e.code, e.name))
+            })
+            .collect()
+    } else {
+        Vec::new()
+    };
     let mut rep = RunReport {
         exit_code: 0,
         outcome: String::new(),
@@ -449,6 +488,7 @@ fn run_with_stop<S: runner::StopFlag + Send + Sync + 'static>(
         max_feedback_loss_rate: safety.max_feedback_loss_rate,
         lost_nodes: master.lost_nodes(),
         abnormal_cause,
+        abnormal_consequences: consequences,
         wake_latency_before_stop_us: stats.wake_latency_before_stop.as_micros_f64(),
         quick_stop_cycles,
         quick_stop_timed_out,
@@ -462,7 +502,7 @@ fn run_with_stop<S: runner::StopFlag + Send + Sync + 'static>(
         missed_feedback: master.missed_feedback(),
         exec_us: stats.exec.percentiles(),
         wake_latency_us: stats.wake_latency.percentiles(),
-        drives: master.drive_status(),
+        drives: drive_status,
         tracking_error_rms: if count > 0 {
             (total / count as f64).sqrt()
         } else {
@@ -495,6 +535,10 @@ fn run_with_stop<S: runner::StopFlag + Send + Sync + 'static>(
             steps: app.controller_step_times().count(),
             fault: app.controller_fault(),
             fault_message: app.controller_fault().map(|f| f.to_string()),
+        },
+        start: report::StartReport {
+            ramp: Some(app.params().start),
+            axes: app.starts(),
         },
     };
     rep.judge();
@@ -543,6 +587,7 @@ pub fn master_config(
         )
         .unwrap_or(u32::MAX),
         intruder_policy: safety.intruder_policy,
+        reset_faults: safety.reset_faults,
         timing: Some(master::TimingConfig {
             lockstep: opts.mode == Mode::Lockstep,
             period_us: u32::try_from(opts.period_us).unwrap_or(u32::MAX),

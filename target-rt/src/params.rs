@@ -157,6 +157,18 @@ pub struct TargetParams {
     pub torque_rate_limit: f64,
     /// Feedback-loss fraction that fails the run.
     pub max_feedback_loss_rate: f64,
+    /// Reset and enable a drive found in FAULT at bring-up. Stopped only.
+    pub reset_faults: bool,
+    /// Bumpless start: peak reference velocity of the blend (rad/s).
+    pub start_velocity: f64,
+    /// Bumpless start: peak reference acceleration of the blend (rad/s²).
+    pub start_acceleration: f64,
+    /// Bumpless start: shortest start window (s).
+    pub start_min_s: f64,
+    /// Bumpless start: torque envelope half-width at the enable (N·m).
+    pub start_torque_margin: f64,
+    /// Bumpless start: growth of the envelope's half-width (N·m/s).
+    pub start_torque_rate: f64,
     /// Which control law runs. Stopped only.
     pub controller: ControllerChoice,
     /// Impedance stiffness (N·m/rad).
@@ -285,6 +297,18 @@ rig_params::param_set! {
             "Rate limit of the motor torque command (N·m per ms at the motor)";
         max_feedback_loss_rate: f64 [0.0, 1.0] "1" = 0.01, always,
             "Missed feedback TPDOs above this fraction of those expected in the run phase fail the run (non-zero exit)";
+        reset_faults: bool = false, stopped,
+            "A drive found in FAULT at bring-up (0x6041, before anything is written) is named with its 0x603F code and 0x1003 history and refused (stop reason fault_at_bringup, exit 4); true: it is fault-reset and enabled and the report says what was cleared. A drive found enabled or in QUICK STOP ACTIVE is always refused (drive_not_idle)";
+        start_velocity: f64 [0.001, 5.0] "rad/s" = 0.1, always,
+            "Bumpless start: peak velocity of the reference's blend from the measured pose (quintic, at rest at both ends) into the trajectory; the blend lasts max(15/8 |offset| / start_velocity, sqrt(5.77 |offset| / start_acceleration), start_min_s)";
+        start_acceleration: f64 [0.001, 50.0] "rad/s²" = 0.2, always,
+            "Bumpless start: peak acceleration of the reference's blend";
+        start_min_s: f64 [0.0, 60.0] "s" = 1.0, always,
+            "Bumpless start: shortest blend; the admittance offset ramps in over the blend as well";
+        start_torque_margin: f64 [0.0, 200.0] "N·m" = 0.5, always,
+            "Bumpless start: from the first run-phase cycle every controller's command (built-in or FMU) is kept within the holding torque (the gravity model's -gravity_amplitude sin(theta) at the measured pose) +- a half-width starting at this value";
+        start_torque_rate: f64 [0.0, 10_000.0] "N·m/s" = 2.0, always,
+            "Bumpless start: growth of that half-width; the envelope ends when it reaches torque_limit";
         controller: enum(ControllerNames) = "cascade", stopped,
             "Control law in the cycle: cascade (position P / velocity PI, gravity feedforward), impedance (spring-damper to the reference), admittance (the force estimate f_est drives a virtual mass-damper-spring that offsets the reference, tracked by the cascade), fmu (the --controller-fmu FMU); --controller NAME. See docs/controllers.md";
         imp_stiffness: f64 [0.0, 5000.0] "N·m/rad" = 200.0, always,
@@ -387,6 +411,12 @@ impl TargetParams {
             max_consecutive_overruns: i64::from(app.safety.max_consecutive_overruns),
             torque_rate_limit: app.safety.torque_rate_limit,
             max_feedback_loss_rate: app.safety.max_feedback_loss_rate,
+            reset_faults: app.safety.reset_faults,
+            start_velocity: app.start.velocity,
+            start_acceleration: app.start.acceleration,
+            start_min_s: app.start.min_s,
+            start_torque_margin: app.start.torque_margin,
+            start_torque_rate: app.start.torque_rate,
             controller: app.controller,
             imp_stiffness: app.impedance.stiffness,
             imp_damping: app.impedance.damping,
@@ -488,6 +518,13 @@ impl TargetParams {
             self.fmu_param_3,
             self.fmu_param_4,
         ];
+        app.start = crate::app::StartParams {
+            velocity: self.start_velocity,
+            acceleration: self.start_acceleration,
+            min_s: self.start_min_s,
+            torque_margin: self.start_torque_margin,
+            torque_rate: self.start_torque_rate,
+        };
         let s = &mut app.safety;
         s.max_torque_permille = u16::try_from(self.max_torque_permille).unwrap_or(u16::MAX);
         s.max_current_permille = u16::try_from(self.max_current_permille).unwrap_or(u16::MAX);
@@ -500,6 +537,7 @@ impl TargetParams {
         s.max_consecutive_overruns = u32::try_from(self.max_consecutive_overruns).unwrap_or(20);
         s.torque_rate_limit = self.torque_rate_limit;
         s.max_feedback_loss_rate = self.max_feedback_loss_rate;
+        s.reset_faults = self.reset_faults;
         s.intruder_policy = IntruderPolicy {
             rpdo: self.intruder_rpdo,
             sync: self.intruder_sync,

@@ -51,7 +51,8 @@ pub struct AxisTracking {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "snake_case")]
 pub enum AbnormalCause {
-    /// The cycle thread woke later than the feedback window before the stop: the host stalled.
+    /// The cycle thread ran late before the stop: past the stall budget (whatever the stop
+    /// reason), or past the feedback window before a loss of feedback or heartbeat.
     HostStalled,
     /// The cycle kept its timing but the feedback stopped: the plant (or the bus) went silent.
     PlantSilent,
@@ -67,6 +68,10 @@ pub mod exit {
     /// Stopped by a signal but the controlled stop was cut short (a second signal) or the
     /// drives did not reach a safe state within the quick stop bound.
     pub const SIGNAL_UNCLEAN: i32 = 3;
+    /// Bring-up refused a drive by the state it was found in: FAULT (without
+    /// `reset_faults`), enabled or in QUICK STOP ACTIVE (`fault_at_bringup`,
+    /// `drive_not_idle`). Nothing was written to it.
+    pub const DRIVE_STATE_REFUSED: i32 = 4;
     /// Stopped by a signal, controlled stop completed: 128 + the signal (130 SIGINT, 143
     /// SIGTERM), the shell convention.
     pub const fn signal(signal: i32) -> i32 {
@@ -100,7 +105,11 @@ pub struct RunReport {
     pub lost_nodes: Vec<LostNode>,
     /// Realtime abnormal ends: host stall or silent plant.
     pub abnormal_cause: Option<AbnormalCause>,
-    /// Largest wake latency over the 32 cycles before the stop (us).
+    /// With `host_stalled`: what the drives reported of it (their SYNC / RPDO / heartbeat
+    /// supervision EMCY), as consequences, not causes.
+    pub abnormal_consequences: Vec<String>,
+    /// Largest lateness over the 32 cycles before the stop (us): a late wake, or a pass that
+    /// ended past its deadline (stalled while waiting or computing).
     pub wake_latency_before_stop_us: f64,
     /// Cycles from the stop until disable voltage was commanded.
     pub quick_stop_cycles: Option<u64>,
@@ -157,6 +166,18 @@ pub struct RunReport {
     pub capture: Option<rig_capture::CaptureSummary>,
     /// The controller in the cycle: name, step times, the fault that stopped the run.
     pub controller: ControllerReport,
+    /// The bumpless start: the ramp's parameters and, per axis, the start offset, the
+    /// holding torque, the blend and what the torque envelope did.
+    pub start: StartReport,
+}
+
+/// The report's `start` object.
+#[derive(Debug, Clone, Serialize, Default)]
+pub struct StartReport {
+    /// The ramp in force at the end of the run (`start_*` parameters).
+    pub ramp: Option<crate::app::StartParams>,
+    /// Per configured drive (`null`: the axis never ran).
+    pub axes: Vec<Option<crate::app::AxisStart>>,
 }
 
 /// What the report says about the controller: the report's `controller` object, one key per
@@ -255,6 +276,12 @@ impl RunReport {
         }
         match reason {
             StopReason::Requested | StopReason::Signal { .. } => {}
+            StopReason::FaultAtBringup { .. } | StopReason::DriveNotIdle { .. } => {
+                return (
+                    exit::DRIVE_STATE_REFUSED,
+                    format!("refused at bring-up: {reason}"),
+                )
+            }
             other => return (exit::ABNORMAL, format!("stopped: {other}")),
         }
         if self.feedback_loss_rate > self.max_feedback_loss_rate {

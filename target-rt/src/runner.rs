@@ -28,8 +28,16 @@ pub struct LoopConfig {
     pub max_cycles: Option<u64>,
     /// Feedback must arrive within this fraction of the period after SYNC (realtime).
     pub feedback_window: f64,
-    /// Lockstep: how long to wait for a cycle's feedback before counting it missing.
+    /// Lockstep: the longest wait for a cycle's first feedback frame. Once the plant has
+    /// answered, the wait adapts: 2 x the largest recent feedback latency, at least
+    /// [`LOCKSTEP_MIN_WAIT`]; once one node answered, the others get 2 x the largest recent
+    /// spread of one answer, at least [`LOCKSTEP_MIN_GRACE`], and none once the node that
+    /// answers last has ([`Master::feedback_answer_over`]).
     pub lockstep_feedback_timeout: Duration,
+    /// Lockstep: wall time the plant may stay silent (no feedback frame at all) over
+    /// consecutive cycles; then the loop waits no more and the master's loss count ends the
+    /// run quickly.
+    pub lockstep_silence_budget: Duration,
     /// Cycles to keep sending (disable commands) after the stop settled, so drives switch off
     /// cleanly.
     pub wind_down_cycles: u32,
@@ -55,6 +63,7 @@ impl Default for LoopConfig {
             max_cycles: Some(2000),
             feedback_window: 0.8,
             lockstep_feedback_timeout: Duration::from_millis(500),
+            lockstep_silence_budget: Duration::from_millis(1000),
             // Long enough for the drives' stop: the quick stop ramp, rest detection (5 ms) and
             // the brake engage delay (0x2110, 20 ms) at a 1 ms period, so the plant is safe
             // before target-rt exits (the in-process harness measures it).
@@ -147,6 +156,17 @@ impl LoopStats {
 /// Cycles of wake latency kept to judge an abnormal end.
 pub const RECENT_WAKES: usize = 32;
 
+/// Lockstep: shortest wait for the first feedback frame once the plant has answered.
+pub const LOCKSTEP_MIN_WAIT: Nanos = Nanos(20_000_000);
+/// Lockstep: shortest wait for the rest of an answer once one node answered.
+pub const LOCKSTEP_MIN_GRACE: Nanos = Nanos(500_000);
+
+// A running maximum that forgets slowly (halves over about 700 cycles): the lockstep waits
+// follow the plant's recent answers.
+fn decayed_max(prev: u64, sample: u64) -> u64 {
+    sample.max(prev - prev / 1024)
+}
+
 /// A stop request the loop polls once per cycle (for signals or an HTTP command).
 pub trait StopFlag {
     /// True when the run should end (controlled: quick stop, then disable).
@@ -235,6 +255,24 @@ impl CycleTelemetry {
     }
 }
 
+// Realtime: a cycle `late` past its deadline beyond the budget stops the run as a stall of
+// this host (before any frame of the stall's aftermath is handed to the master, so that the
+// drives' reaction to it is not taken for the cause). RT-safe.
+fn check_stall(master: &mut Master, cfg: &LoopConfig, late: Nanos, budget: Nanos, now: Micros) {
+    if cfg.stall_budget_periods > 0
+        && late > budget
+        && matches!(master.phase(), Phase::Enable | Phase::Run)
+    {
+        master.stop(
+            StopReason::CycleStall {
+                late_us: late.to_micros().get(),
+                budget_us: budget.to_micros().get(),
+            },
+            now.get(),
+        );
+    }
+}
+
 // Every frame waiting in the socket, handed to the master (answers sent at once), without
 // blocking. RT-safe.
 fn drain<B: CanBus>(bus: &mut B, master: &mut Master, now: Micros, tx: &mut FrameSender) {
@@ -276,6 +314,15 @@ pub fn run_loop<B: CanBus, C: Clock, A: CycleApp, S: StopFlag + ?Sized>(
     let mut lockstep_base = Micros::ZERO;
     let mut deadline = start;
     let mut k: u64 = 0;
+    // Lockstep's adaptive feedback wait (see `LoopConfig::lockstep_feedback_timeout`).
+    let max_wait = Nanos::from_duration(cfg.lockstep_feedback_timeout);
+    let silence_budget = Nanos::from_duration(cfg.lockstep_silence_budget);
+    let mut latency_max: Option<u64> = None;
+    let mut spread_max = 0u64;
+    let mut silent = Nanos::ZERO;
+    // Realtime: how far past a deadline a cycle may be (anywhere in its pass: asleep, waiting
+    // for feedback or computing) before it counts as a stall of this host.
+    let stall_budget = period_ns * u64::from(cfg.stall_budget_periods);
 
     loop {
         let bringup = matches!(master.phase(), Phase::WaitBoot | Phase::Configure);
@@ -299,19 +346,7 @@ pub fn run_loop<B: CanBus, C: Clock, A: CycleApp, S: StopFlag + ?Sized>(
             telemetry.wake_latency.record(late.get());
             recent_wakes[(k as usize) % RECENT_WAKES] = late;
             now = period * k;
-            let budget = period_ns * u64::from(cfg.stall_budget_periods);
-            if cfg.stall_budget_periods > 0
-                && late > budget
-                && matches!(master.phase(), Phase::Enable | Phase::Run)
-            {
-                master.stop(
-                    StopReason::CycleStall {
-                        late_us: late.to_micros().get(),
-                        budget_us: budget.to_micros().get(),
-                    },
-                    now.get(),
-                );
-            }
+            check_stall(master, cfg, late, stall_budget, now);
         }
 
         master.set_wall_clock_us(wake.to_micros().get());
@@ -330,24 +365,48 @@ pub fn run_loop<B: CanBus, C: Clock, A: CycleApp, S: StopFlag + ?Sized>(
         let mut complete: Option<Nanos> = None;
 
         // Collect feedback.
-        let window_end = if lockstep_bringup {
+        let lockstep_cyclic = lockstep && !lockstep_bringup;
+        let first_wait = match latency_max {
+            _ if silent > Nanos::ZERO => max_wait.min(silence_budget.saturating_sub(silent)),
+            Some(l) => Nanos(l.saturating_mul(2))
+                .max(LOCKSTEP_MIN_WAIT)
+                .min(max_wait),
+            None => max_wait,
+        };
+        let mut window_end = if lockstep_bringup {
             wake + Nanos(1_000_000)
         } else if lockstep {
-            wake + Nanos::from_duration(cfg.lockstep_feedback_timeout)
+            sync_sent + first_wait
         } else {
             deadline + Nanos((period_ns.get() as f64 * cfg.feedback_window) as u64)
         };
+        let mut first_frame: Option<Nanos> = None;
         loop {
             if !bringup && master.feedback_complete() {
                 complete = Some(clock.now());
                 break;
             }
             let t = clock.now();
+            if lockstep_cyclic && first_frame.is_none() && master.feedback_any() {
+                // Part of the answer is here: the rest comes in the same burst or was lost.
+                first_frame = Some(t);
+                let grace = Nanos(spread_max.saturating_mul(2)).max(LOCKSTEP_MIN_GRACE);
+                window_end = window_end.min(t + grace.min(first_wait));
+            }
+            if lockstep_cyclic && first_frame.is_some() && master.feedback_answer_over() {
+                // The plant's last frame of this answer is in: the missing ones were lost.
+                break;
+            }
             if t >= window_end {
                 break;
             }
             match bus.recv_timeout((window_end - t).to_duration()) {
                 Ok(Some(rx)) => {
+                    if !lockstep {
+                        // Stalled while waiting: the host's fault, whatever the frame says.
+                        let late = clock.now().saturating_sub(deadline);
+                        check_stall(master, cfg, late, stall_budget, now);
+                    }
                     tx.send(bus, |out| master.on_frame(&rx.frame, now.get(), out));
                 }
                 Ok(None) => {}
@@ -356,6 +415,24 @@ pub fn run_loop<B: CanBus, C: Clock, A: CycleApp, S: StopFlag + ?Sized>(
                     break;
                 }
             }
+        }
+        if lockstep_cyclic {
+            let t = clock.now();
+            if master.feedback_any() {
+                silent = Nanos::ZERO;
+                if let Some(c) = complete {
+                    let l = c.saturating_sub(sync_sent).get();
+                    latency_max = Some(latency_max.map_or(l, |m| decayed_max(m, l)));
+                    if let Some(f) = first_frame {
+                        spread_max = decayed_max(spread_max, c.saturating_sub(f).get());
+                    }
+                }
+            } else {
+                silent += t.saturating_sub(sync_sent);
+            }
+        } else if !lockstep {
+            let late = clock.now().saturating_sub(deadline);
+            check_stall(master, cfg, late, stall_budget, now);
         }
         // Whatever else is waiting (heartbeats, EMCY).
         drain(bus, master, now, &mut tx);
@@ -389,6 +466,11 @@ pub fn run_loop<B: CanBus, C: Clock, A: CycleApp, S: StopFlag + ?Sized>(
         stats.send_errors = tx.send_errors();
         let done = clock.now();
         let exec = done.saturating_sub(wake);
+        if !lockstep {
+            // A stall anywhere in this pass counts like a late wake when judging the end.
+            let slot = &mut recent_wakes[(k.wrapping_sub(1) as usize) % RECENT_WAKES];
+            *slot = (*slot).max(done.saturating_sub(deadline));
+        }
         stats.exec.record(exec.get());
         telemetry.exec.record(exec.get());
         telemetry.publish(&stats, master, &bus.stats());

@@ -59,6 +59,10 @@ fn target_rt_stalled_for_200_ms() {
             "rpdo_deadline_periods=50",
             "--set",
             "max_feedback_loss_rate=0.5",
+            // A loaded host misses feedback for more than 10 cycles now and then: the run
+            // must still be going when the SIGSTOP comes.
+            "--set",
+            "feedback_loss_cycles=50",
         ],
     );
     std::thread::sleep(Duration::from_millis(2500));
@@ -75,17 +79,12 @@ fn target_rt_stalled_for_200_ms() {
         .as_str()
         .unwrap_or_default()
         .to_string();
-    // Either target-rt saw its own late wake first, or the drives' quick stop reached it first
-    // (their statusword left OPERATION ENABLED): both are a controlled stop after the stall.
-    assert!(
-        kind == "cycle_stall" || kind == "drive_fault" || kind == "feedback_lost",
-        "{r}"
-    );
-    if kind == "cycle_stall" {
-        let late = r["stop_reason"]["late_us"].as_u64().unwrap_or(0);
-        assert!(late >= 150_000, "late {late} us: {r}");
-        assert_eq!(r["abnormal_cause"], "host_stalled", "{r}");
-    }
+    // The stall of target-rt's own process is the cause, whatever the drives did meanwhile
+    // (their SYNC timeout fired during it): checked before any frame of its aftermath.
+    assert_eq!(kind, "cycle_stall", "{r}");
+    let late = r["stop_reason"]["late_us"].as_u64().unwrap_or(0);
+    assert!(late >= 150_000, "late {late} us: {r}");
+    assert_eq!(r["abnormal_cause"], "host_stalled", "{r}");
     let t = Csv::read(&truth);
     let ts = t.col("t_s");
     let ev = t.col("sync_event");

@@ -446,6 +446,36 @@ impl Pair {
         self.period_us as f64 * 1e-6
     }
 
+    /// A new target-rt process on the same plant (the plant keeps running, its brakes hold
+    /// the arm where the last run left it): a fresh master and application from `opts`, the
+    /// runner's state from zero, the bus emptied; the trace is kept.
+    pub fn restart_target(&mut self, opts: RunOptions) {
+        self.master = Master::new(master_config(&opts)).expect("master");
+        self.app = RigApp::new(opts.params.clone(), opts.axes, None).expect("app");
+        self.loop_cfg = target_rt::loop_config(&opts, &opts.params.safety);
+        self.period_us = opts.period_us;
+        self.opts = opts;
+        self.k = 0;
+        self.now_us = 0;
+        self.bringup_us = 0;
+        self.base_us = 0;
+        self.q_plant.clear();
+        self.q_master.clear();
+        self.held_plant.clear();
+        self.held_master.clear();
+        self.stop_request = None;
+        self.immediate = false;
+        self.pending_late_us = None;
+        self.overrun_next = 0;
+        self.consecutive_overruns = 0;
+        self.master_alive = true;
+        self.finished = false;
+        self.stopped_at_step = None;
+        self.entered = PhaseCycles::default();
+        self.cycles_after_stop = 0;
+        self.settled_cycles = 0;
+    }
+
     /// The snapshots so far (one per step, up to the capacity given at construction).
     pub fn trace(&self) -> &[Snapshot] {
         &self.trace
@@ -1111,7 +1141,7 @@ fn stop_sdo_failed_by_abort() {
         },
         // Every node is configured through before the stop (each failing node is named), so
         // the stop comes when the last node has finished its configuration.
-        At::Abs(64),
+        At::Abs(71),
         0,
     );
 }
@@ -1159,7 +1189,7 @@ fn stop_wrong_device_type() {
             node: 2,
             device_type: 0x0002_0191,
         },
-        At::Abs(64),
+        At::Abs(71),
         0,
     );
 }
@@ -1184,7 +1214,7 @@ fn stop_verify_mismatch() {
             written: 19_200,
             read: 1000,
         },
-        At::Abs(64),
+        At::Abs(71),
         0,
     );
 }
@@ -1566,9 +1596,10 @@ fn killed_master_every_axis_safe_by_the_drives_supervision() {
     // Exact (deterministic): detected at tick 12 (13 ms after the drives' last SYNC stamp >
     // 12 ms) by the supervision the servo tick runs first, so visible in that tick's truth;
     // safe after the quick stop ramp, the rest detection and the brake engage delay (0x2110,
-    // 20 ms).
+    // 20 ms); the arm moves slowly at the kill (the bumpless start's blend), so the ramp is
+    // short.
     assert_eq!(left_oe, [Some(budget_ticks); 2]);
-    assert_eq!(safe, [Some(43); 2]);
+    assert_eq!(safe, [Some(36); 2]);
     // SYNC timeout and RPDO deadline in the same poll, later the heartbeat consumer (60 ms).
     // SYNC timeout first (the RPDO deadline expires in the same poll; no second EMCY while
     // the communication error stands), later the heartbeat consumer (60 ms).
@@ -1835,4 +1866,131 @@ fn a_nan_controller_command_ends_in_the_controlled_stop() {
     }
     let (o, _) = finish_and_settle(p, 5_000);
     assert!(o.reached_run);
+}
+
+// ---------------------------------------------------------------------------------------------
+// Bumpless starts (issue 24)
+// ---------------------------------------------------------------------------------------------
+
+/// What the plant's truth shows of one start: the 0.5 s after every drive reached OPERATION
+/// ENABLED.
+#[derive(Debug, Clone, Copy, Default)]
+struct StartSeen {
+    /// Joint angle at the enable (rad), per axis.
+    theta0: [f64; 2],
+    /// |true gravity torque| at the enable (N·m): what holding the arm takes.
+    hold: [f64; 2],
+    /// Peak |joint-side drive torque| in the window (N·m).
+    peak_torque: [f64; 2],
+    /// Peak |omega| in the window (rad/s).
+    peak_omega: [f64; 2],
+}
+
+/// The issue's criterion: peak torque <= 1.5 x hold + 2 N·m, |omega| <= 0.2 rad/s.
+fn start_ok(s: &StartSeen, i: usize) -> bool {
+    s.peak_torque[i] <= 1.5 * s.hold[i] + 2.0 && s.peak_omega[i] <= 0.2
+}
+
+/// Runs target-rt's whole process life (bring-up, `opts.max_cycles`, controlled stop) on the
+/// pair's plant, then lets the plant settle with the brakes engaged; judges the start from
+/// the truth.
+fn run_one_start(p: &mut Pair, opts: RunOptions) -> StartSeen {
+    p.restart_target(opts);
+    let window = (0.5 / p.period_s()).round() as u64;
+    let mut seen = StartSeen::default();
+    let mut since_enable: Option<u64> = None;
+    for _ in 0..200_000 {
+        p.step();
+        let t = *p.emu.last_truth();
+        let all_oe = (0..2).all(|i| t.statusword[i] & OE_MASK.0 == OE_MASK.1);
+        if since_enable.is_none() && all_oe {
+            since_enable = Some(0);
+            for i in 0..2 {
+                seen.theta0[i] = t.axes[i].theta;
+                seen.hold[i] = t.axes[i].tau_gravity.abs();
+            }
+        }
+        if let Some(n) = since_enable.as_mut() {
+            if *n <= window {
+                for i in 0..2 {
+                    seen.peak_torque[i] = seen.peak_torque[i].max(t.axes[i].motor_torque_nm.abs());
+                    seen.peak_omega[i] = seen.peak_omega[i].max(t.axes[i].omega.abs());
+                }
+            }
+            *n += 1;
+        }
+        if p.finished {
+            break;
+        }
+    }
+    assert!(p.finished, "the run did not end");
+    assert!(since_enable.is_some(), "never enabled");
+    assert_eq!(p.master.stop_reason(), Some(StopReason::Requested));
+    p.settle_plant(500).expect("every axis safe after the run");
+    seen
+}
+
+/// Options for one restart: lockstep, `controller`, every axis holding `target` (rad).
+fn restart_opts(controller: target_rt::controller::ControllerChoice, target: f64) -> RunOptions {
+    let url = "udp://239.74.163.2:43113".parse().expect("url");
+    let mut opts = RunOptions::new(url);
+    opts.mode = target_rt::runner::Mode::Lockstep;
+    opts.params.controller = controller;
+    opts.params.references = vec![target_rt::reference::Reference::Hold { theta: target }; 2];
+    // Long enough for the blend of the largest step (0.75 rad at 0.1 rad/s: 14 s) to end.
+    opts.max_cycles = Some(16_000);
+    opts
+}
+
+/// Issue 24, "every restart yanks the arm": ten target-rt processes one after the other on
+/// one plant, each holding a new angle, so every start begins where the last run's brakes
+/// left the arm (spread over +-0.5 rad, both axes); for each built-in controller the
+/// plant's truth shows, in the 0.5 s after the enable, a peak joint torque of at most
+/// 1.5 x the holding torque + 2 N·m and |omega| <= 0.2 rad/s. The report side (start offset,
+/// blend) is checked against the truth's start angle.
+#[test]
+fn ten_restarts_from_spread_positions_start_bumpless() {
+    use target_rt::controller::ControllerChoice;
+    let targets = [0.35, -0.15, 0.5, 0.05, -0.45, 0.2, -0.3, 0.45, -0.05, 0.3];
+    for controller in [
+        ControllerChoice::Cascade,
+        ControllerChoice::Impedance,
+        ControllerChoice::Admittance,
+    ] {
+        let mut p = Pair::new(0);
+        let mut starts = Vec::new();
+        let mut failures = Vec::new();
+        for (n, &target) in targets.iter().enumerate() {
+            let s = run_one_start(&mut p, restart_opts(controller, target));
+            let rep = p.app.starts();
+            for (i, st) in rep.iter().enumerate().take(2) {
+                let st = st.expect("the axis started");
+                // The report names the start: the measured angle and the offset to the
+                // reference (the encoder against the truth: within a few counts).
+                assert!(
+                    (st.theta0_rad - s.theta0[i]).abs() < 2e-3,
+                    "{controller:?} start {n} axis {i}: report {st:?} truth {s:?}"
+                );
+                assert!((st.offset_rad - (st.theta0_rad - target)).abs() < 1e-9);
+                assert!(st.blend_s >= 1.875 * st.offset_rad.abs() / 0.1 - 1e-9);
+                if !start_ok(&s, i) {
+                    failures.push(format!("start {n} axis {i}: {s:?}"));
+                }
+            }
+            eprintln!("{controller:?} start {n} -> {target}: {s:?}");
+            starts.push(s);
+        }
+        assert!(failures.is_empty(), "{controller:?}: {failures:#?}");
+        // The starts really were spread (each run moved the arm to its target).
+        let th: Vec<f64> = starts.iter().map(|s| s.theta0[0]).collect();
+        let (lo, hi) = th
+            .iter()
+            .fold((f64::MAX, f64::MIN), |(a, b), &t| (a.min(t), b.max(t)));
+        assert!(hi - lo > 0.7, "{controller:?}: start angles {th:?}");
+        let worst = starts
+            .iter()
+            .flat_map(|s| (0..2).map(move |i| s.peak_torque[i] - 1.5 * s.hold[i]))
+            .fold(f64::MIN, f64::max);
+        eprintln!("{controller:?}: worst peak torque - 1.5 x hold = {worst:.3} N·m");
+    }
 }

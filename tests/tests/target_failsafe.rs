@@ -81,10 +81,14 @@ fn sigterm_mid_run(mode: &str) {
         cap.to_str().unwrap(),
     ];
     if mode == "realtime" {
+        // A loaded host (two CPU hogs, parallel builds) misses feedback for more than the
+        // default 10 cycles now and then: the run would end with feedback_lost before the
+        // signal and never show the signal's stop.
         args.extend(HOST_TOLERANT);
+        args.extend(["--set", "feedback_loss_cycles=50"]);
     }
     let target = spawn_target(&bus, &args);
-    wait_running(&cap, 1500, 30);
+    wait_running(&cap, 1500, 60);
     assert!(send_signal(target.0.id(), "TERM"), "kill -TERM failed");
     let (code, stdout, stderr) = finish(target, 20);
     // SIGTERM lets the plant flush its truth file.

@@ -113,7 +113,7 @@ impl Controller for Admittance {
 
     /// RT-safe.
     fn start(&mut self, input: &CycleInput<'_>) {
-        self.inner.start(input);
+        self.inner.start_at_hold(input);
         self.state = Default::default();
     }
 
@@ -131,7 +131,9 @@ impl Controller for Admittance {
                 continue;
             };
             if !a.restarted && a.f_est.is_finite() {
-                let tau = human_torque(a.f_est, input.lever_m, self.params.deadband);
+                // The offset ramps in with the start blend.
+                let tau = human_torque(a.f_est, input.lever_m, self.params.deadband)
+                    * (1.0 - a.start_blend.clamp(0.0, 1.0));
                 s.step(&self.params, tau, input.dt);
             }
             let (x, v) = (s.x, s.v);

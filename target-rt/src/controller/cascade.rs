@@ -40,6 +40,17 @@ impl Cascade {
         self.gains = gains;
     }
 
+    /// Integrators at the holding torque less the feedforward, so that the first command is
+    /// the holding torque. RT-safe.
+    pub(crate) fn start_at_hold(&mut self, input: &CycleInput<'_>) {
+        self.reset();
+        for (j, a) in self.joints.iter_mut().zip(input.axes.iter()) {
+            if a.fresh && a.hold_torque.is_finite() {
+                j.preset(a.hold_torque - self.gains.gravity_ff * a.theta.sin());
+            }
+        }
+    }
+
     /// Clears every integrator. RT-safe.
     pub(crate) fn reset(&mut self) {
         for j in self.joints.iter_mut() {
@@ -65,8 +76,8 @@ impl Controller for Cascade {
     }
 
     /// RT-safe.
-    fn start(&mut self, _input: &CycleInput<'_>) {
-        self.reset();
+    fn start(&mut self, input: &CycleInput<'_>) {
+        self.start_at_hold(input);
     }
 
     /// RT-safe.

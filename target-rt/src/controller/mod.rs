@@ -108,6 +108,13 @@ pub struct AxisInput {
     pub theta_ref: f64,
     /// Reference velocity (rad/s), the derivative of `theta_ref`.
     pub omega_ref: f64,
+    /// Holding torque at the measured pose: target-rt's gravity model (N·m). Integrators
+    /// start from it ([`Controller::start`]).
+    pub hold_torque: f64,
+    /// Share of the start still to blend in: 1 at the first run-phase cycle, falling to 0 at
+    /// the end of the start window (0 afterwards). The references already carry the blend;
+    /// a controller that adds its own offset scales it by `1 - start_blend`.
+    pub start_blend: f64,
 }
 
 /// The typed view of one cycle.
@@ -225,7 +232,8 @@ pub trait Controller: Send {
     /// Once before the cycle starts. Not RT-safe (may allocate, load files).
     fn configure(&mut self, cfg: &ControllerConfig<'_>) -> Result<(), ControllerError>;
 
-    /// At the first cycle of the run phase: clear internal state. RT-safe.
+    /// At the first cycle of the run phase: clear internal state; integrators start at the
+    /// axes' `hold_torque` (the arm at rest, as the brakes left it). RT-safe.
     fn start(&mut self, input: &CycleInput<'_>);
 
     /// Once per run-phase cycle: writes one command per axis into `out` (`out.len()` equals

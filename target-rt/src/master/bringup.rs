@@ -6,7 +6,7 @@ use rig_canopen::nmt::{encode_nmt, NmtCommand};
 use rig_canopen::pdo::{COB_ID_INVALID, COB_ID_NO_RTR};
 use rig_canopen::sdo::SdoClientEvent;
 use rig_canopen::{cob, objects as comm, SdoAbort};
-use rig_cia402::ModeOfOperation;
+use rig_cia402::{ModeOfOperation, PowerState};
 use rig_profile::objects as obj;
 
 use super::node::NodeLink;
@@ -95,6 +95,8 @@ pub(super) enum Check {
     SensorMap,
     /// The sensor's channel scaling.
     SensorScaling,
+    /// The drive's state before anything is written: FAULT, enabled, QUICK STOP ACTIVE.
+    DriveState,
 }
 
 impl SdoStep {
@@ -154,7 +156,17 @@ pub(super) enum NodeNote {
     ModesUnchecked,
     /// The sensor's device type is 0 (no standard profile).
     DeviceTypeZero,
+    /// Found in FAULT at bring-up with this 0x603F; `reset_faults` clears it.
+    FaultCleared(u16),
 }
+
+/// 0x1003 entries read at bring-up (newest first).
+pub const ERROR_HISTORY_READ: u8 = 4;
+
+/// 0x603F error code (CiA 402).
+pub const OBJ_ERROR_CODE: u16 = 0x603F;
+/// 0x1003 pre-defined error field (CiA 301).
+pub const OBJ_ERROR_HISTORY: u16 = 0x1003;
 
 /// Most SDO steps of one node's configuration.
 pub(super) const MAX_STEPS: usize = 112;
@@ -283,6 +295,7 @@ impl Master {
         let mode = i8::from(self.cfg.mode);
         let dp = self.cfg.drive_profile;
         let sp = self.cfg.sensor_profile;
+        let reset_faults = self.cfg.reset_faults;
         let n = &mut self.nodes[idx];
         let node = n.node;
         let bad = |index: u16, e: pdo::MapError| StopReason::BadMapping {
@@ -301,6 +314,35 @@ impl Master {
         let disabled =
             |n: &NodeLink, comm: u16| n.value(comm, 1).is_some_and(|v| v & COB_ID_INVALID != 0);
         match check {
+            Check::DriveState => {
+                let Some(sw) = n.value(obj::STATUSWORD, 0) else {
+                    return Ok(());
+                };
+                let sw = sw as u16;
+                let code = n.value(OBJ_ERROR_CODE, 0).map_or(0, |c| c as u16);
+                let state = PowerState::from_statusword(sw);
+                n.found_statusword = Some(sw);
+                match state {
+                    Some(PowerState::Fault | PowerState::FaultReactionActive) => {
+                        n.found_fault = Some(code);
+                        if reset_faults {
+                            n.note(NodeNote::FaultCleared(code));
+                        } else {
+                            return Err(StopReason::FaultAtBringup {
+                                node,
+                                error_code: code,
+                            });
+                        }
+                    }
+                    Some(PowerState::OperationEnabled | PowerState::QuickStopActive) => {
+                        return Err(StopReason::DriveNotIdle {
+                            node,
+                            statusword: sw,
+                        });
+                    }
+                    _ => {}
+                }
+            }
             Check::Modes => match n.value(obj::SUPPORTED_DRIVE_MODES, 0) {
                 Some(supported) => {
                     let bit = u32::try_from(i32::from(mode) - 1).ok().filter(|b| *b < 32);
@@ -794,6 +836,24 @@ pub(super) fn config_steps(
                 sub,
             });
         }
+    }
+    if is_drive {
+        // The drive's state as found, before anything is written: a drive left in FAULT is
+        // named with its 0x603F and 0x1003 history, an enabled one is not touched.
+        for (index, sub) in [
+            (obj::STATUSWORD, 0),
+            (OBJ_ERROR_CODE, 0),
+            (OBJ_ERROR_HISTORY, 0),
+        ] {
+            add(SdoStep::Probe { index, sub });
+        }
+        for sub in 1..=ERROR_HISTORY_READ {
+            add(SdoStep::Probe {
+                index: OBJ_ERROR_HISTORY,
+                sub,
+            });
+        }
+        add(SdoStep::Check(Check::DriveState));
     }
     add(write(
         comm::PRODUCER_HEARTBEAT,

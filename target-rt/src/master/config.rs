@@ -28,6 +28,9 @@ pub struct MasterConfig {
     /// persistent ([`StopReason::FaultPersists`](super::StopReason::FaultPersists)) instead
     /// of resetting on.
     pub max_fault_resets: u32,
+    /// A drive found in FAULT at bring-up is fault-reset and enabled (and the report says
+    /// what was cleared); off: bring-up refuses it ([`StopReason::FaultAtBringup`](super::StopReason::FaultAtBringup)).
+    pub reset_faults: bool,
     /// Mode written to 0x6060.
     pub mode: ModeOfOperation,
     /// Node id of the master's own heartbeat (0x700 + id), produced from the first cycle on.
@@ -164,6 +167,7 @@ impl Default for MasterConfig {
             boot_timeout_us: 3_000_000,
             enable_timeout_us: 2_000_000,
             max_fault_resets: 3,
+            reset_faults: false,
             mode: ModeOfOperation::CyclicSyncTorque,
             master_node: rig_profile::NODE_MASTER,
             master_heartbeat_ms: rig_profile::MASTER_HEARTBEAT_MS,

@@ -43,7 +43,7 @@ pub use profile::{DriveProfile, SensorProfile};
 pub use reason::{
     emcy_text, mode_of_operation_name, signal_name, ConfigItem, StopReason, SI_NEWTON,
 };
-pub use status::{DriveLive, DriveStatus, EmcyEntry};
+pub use status::{DriveLive, DriveStatus, EmcyEntry, FoundAtBringup};
 pub use supervision::{IntruderCount, IntruderCounts, LossKind, LostNode};
 pub use units::{motor_rad_per_unit, DriveUnits};
 
@@ -124,6 +124,11 @@ pub struct Master {
     sensor_raw: [i32; 3],
     sensor_scale: [f64; 3],
     sensor_fresh: bool,
+    /// Node (index) whose feedback TPDO came in last this cycle.
+    cycle_last_arrival: Option<usize>,
+    /// The node that answered last in complete cycles, and for how many in a row.
+    learned_last: Option<usize>,
+    learned_last_runs: u32,
     wall_us: u64,
     nmt_start_cycle: Option<u64>,
     /// EMCYs that did not stop the run: (node, code, cycle), a ring of the last ones.
@@ -178,6 +183,9 @@ impl Master {
             sensor_raw: [0; 3],
             sensor_scale: [0.0; 3],
             sensor_fresh: false,
+            cycle_last_arrival: None,
+            learned_last: None,
+            learned_last_runs: 0,
             wall_us: 0,
             nmt_start_cycle: None,
             emcy_log: [(0, 0, 0); EMCY_LOG],

@@ -17,7 +17,7 @@ pub(super) const EMCY_HISTORY: usize = 8;
 pub(super) const MAX_NOTES: usize = 12;
 
 /// Values read during configuration kept per node.
-pub(super) const MAX_SEEN: usize = 64;
+pub(super) const MAX_SEEN: usize = 80;
 
 /// Per-node bookkeeping.
 #[derive(Debug, Clone)]
@@ -81,6 +81,10 @@ pub(super) struct NodeLink {
     pub(super) sensor_layout: Option<SensorTpdoLayout>,
     /// The last feedback TPDO had a wrong length (answered, but not decodable).
     pub(super) answered: bool,
+    /// Statusword read at bring-up, before anything was written.
+    pub(super) found_statusword: Option<u16>,
+    /// Found in FAULT at bring-up: its 0x603F.
+    pub(super) found_fault: Option<u16>,
     /// Cycles since NMT start without any feedback TPDO (drives: bounded in Enable).
     pub(super) never_fresh_cycles: u32,
     pub(super) ever_fresh: bool,
@@ -152,6 +156,8 @@ impl NodeLink {
             rpdo: None,
             sensor_layout: None,
             answered: false,
+            found_statusword: None,
+            found_fault: None,
             never_fresh_cycles: 0,
             ever_fresh: false,
             failure: None,
@@ -171,6 +177,36 @@ impl NodeLink {
             .rev()
             .find(|e| e.0 == index && e.1 == sub)
             .map(|e| e.2)
+    }
+
+    /// 0x1003 entries read at bring-up, newest first. Allocates: for the report.
+    pub(super) fn error_history(&self) -> Vec<super::EmcyEntry> {
+        let count = self
+            .value(super::bringup::OBJ_ERROR_HISTORY, 0)
+            .unwrap_or(0)
+            .min(u32::from(super::bringup::ERROR_HISTORY_READ)) as u8;
+        (1..=count)
+            .filter_map(|sub| self.value(super::bringup::OBJ_ERROR_HISTORY, sub))
+            .map(|v| {
+                let code = (v & 0xFFFF) as u16;
+                super::EmcyEntry {
+                    code,
+                    name: super::emcy_text(code),
+                }
+            })
+            .collect()
+    }
+
+    /// [`NodeLink::error_history`] in words. Allocates.
+    pub(super) fn error_history_text(&self) -> String {
+        let h = self.error_history();
+        if h.is_empty() {
+            return "empty or not readable".into();
+        }
+        h.iter()
+            .map(|e| format!("0x{:04X} ({})", e.code, e.name))
+            .collect::<Vec<_>>()
+            .join(", ")
     }
 
     pub(super) fn remember(&mut self, index: u16, sub: u8, value: u32) {

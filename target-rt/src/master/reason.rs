@@ -74,6 +74,22 @@ pub enum StopReason {
         /// 0x1000 as read.
         device_type: u32,
     },
+    /// A drive was found in FAULT at bring-up (before anything was written) and
+    /// `reset_faults` is off: it is not reset nor enabled.
+    FaultAtBringup {
+        /// The node id.
+        node: u8,
+        /// Its 0x603F error code (0: not readable).
+        error_code: u16,
+    },
+    /// A drive was found enabled (OPERATION ENABLED) or in QUICK STOP ACTIVE at bring-up:
+    /// another master may be driving it; it is not touched.
+    DriveNotIdle {
+        /// The node id.
+        node: u8,
+        /// Its statusword 0x6041.
+        statusword: u16,
+    },
     /// A drive did not reach OPERATION ENABLED within the enable timeout.
     EnableTimeout {
         /// The node id.
@@ -437,6 +453,19 @@ impl std::fmt::Display for StopReason {
                 f,
                 "node {node}: still in FAULT after {resets} fault resets (last EMCY 0x{emcy_code:04X}, {})",
                 emcy_text(emcy_code)
+            ),
+            StopReason::FaultAtBringup { node, error_code } => write!(
+                f,
+                "node {node}: found in FAULT at bring-up, 0x603F = 0x{error_code:04X} ({}); not reset nor enabled (set reset_faults=true to clear it)",
+                emcy_text(error_code)
+            ),
+            StopReason::DriveNotIdle { node, statusword } => write!(
+                f,
+                "node {node}: found {} at bring-up (statusword 0x{statusword:04X}): another master may drive it; not touched",
+                match rig_cia402::PowerState::from_statusword(statusword) {
+                    Some(rig_cia402::PowerState::QuickStopActive) => "in QUICK STOP ACTIVE",
+                    _ => "enabled (OPERATION ENABLED)",
+                }
             ),
             StopReason::EnableTimeout { node } => write!(
                 f,

@@ -19,6 +19,25 @@ pub struct EmcyEntry {
     pub name: &'static str,
 }
 
+/// A drive's state as bring-up found it, before anything was written.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct FoundAtBringup {
+    /// 0x6041 as read.
+    pub statusword: u16,
+    /// Its CiA 402 power state.
+    pub power_state: String,
+    /// In FAULT: 0x603F.
+    pub fault_code: Option<u16>,
+    /// Standard text of `fault_code`.
+    pub fault_text: Option<&'static str>,
+    /// 0x1003:0, the number of errors in the history.
+    pub error_count: Option<u32>,
+    /// 0x1003:1.. as read (newest first; error code in the low 16 bits).
+    pub error_history: Vec<EmcyEntry>,
+    /// The fault was reset at the enable (`reset_faults`).
+    pub fault_cleared: bool,
+}
+
 /// A drive's state as the report shows it.
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct DriveStatus {
@@ -50,6 +69,8 @@ pub struct DriveStatus {
     pub plant_timing_mode: Option<u8>,
     /// 0x2130:2 as read (lockstep period, us; 0 unknown).
     pub plant_lockstep_period_us: Option<u32>,
+    /// What bring-up found before writing anything (`null`: not read).
+    pub found_at_bringup: Option<FoundAtBringup>,
 }
 
 /// What the live view shows of a drive ([`Master::drive_live`]).
@@ -135,6 +156,16 @@ impl Master {
                 timing_check: n.timing_check,
                 plant_timing_mode: n.plant_mode,
                 plant_lockstep_period_us: n.plant_period_us,
+                found_at_bringup: n.found_statusword.map(|sw| FoundAtBringup {
+                    statusword: sw,
+                    power_state: PowerState::from_statusword(sw)
+                        .map_or_else(|| "unknown".to_string(), |s| format!("{s:?}")),
+                    fault_code: n.found_fault,
+                    fault_text: n.found_fault.map(emcy_text),
+                    error_count: n.value(super::bringup::OBJ_ERROR_HISTORY, 0),
+                    error_history: n.error_history(),
+                    fault_cleared: n.found_fault.is_some() && self.cfg.reset_faults,
+                }),
             })
             .collect()
     }
@@ -192,6 +223,11 @@ impl Master {
                     NodeNote::DeviceTypeZero => {
                         format!("node {node}: device type 0x1000 is 0 (no standard device profile)")
                     }
+                    NodeNote::FaultCleared(code) => format!(
+                        "node {node}: found in FAULT at bring-up, 0x603F = 0x{code:04X} ({}), error history {}; cleared by fault reset (reset_faults)",
+                        emcy_text(code),
+                        n.error_history_text()
+                    ),
                 });
             }
         }

@@ -211,6 +211,7 @@ impl Master {
                         self.sensor_fresh = true;
                     })
                 };
+                self.cycle_last_arrival = Some(idx);
                 if decoded.is_some() {
                     n.fresh = true;
                     n.ever_fresh = true;

@@ -1,0 +1,437 @@
+//! Issue 24, target side, judged by the plant's ground truth: bumpless restarts on one plant
+//! (lockstep and realtime, every built-in controller), a drive left in FAULT refused and named
+//! at bring-up (and cleared only on request), a SIGSTOP of target-rt named `host_stalled`, a
+//! lost plant ending a lockstep run within 2 s, TPDO loss not slowing lockstep to a crawl.
+
+use std::time::{Duration, Instant};
+
+use rig_tests::{
+    finish, operation_enabled, private_bus, report, scratch, send_signal, spawn_target,
+    start_plant, wait_running, Csv, Proc, HOST_TOLERANT,
+};
+
+/// One start as the truth shows it: the 0.5 s after both drives reached OPERATION ENABLED.
+#[derive(Debug, Clone, Copy)]
+struct Start {
+    theta0: [f64; 2],
+    hold: [f64; 2],
+    peak_torque: [f64; 2],
+    peak_omega: [f64; 2],
+}
+
+/// Every start in a truth file (a rising edge of "both drives OPERATION ENABLED").
+fn starts_in_truth(t: &Csv) -> Vec<Start> {
+    let time = t.col("t_s");
+    let cols = |s: &str| [t.col(&format!("x.{s}")), t.col(&format!("y.{s}"))];
+    let (sw, theta, omega, torque, grav) = (
+        cols("statusword"),
+        cols("theta"),
+        cols("omega"),
+        cols("motor_torque_nm"),
+        cols("tau_gravity"),
+    );
+    let oe = |r: usize| operation_enabled(sw[0][r]) && operation_enabled(sw[1][r]);
+    let mut out = Vec::new();
+    for r in 1..time.len() {
+        if !oe(r) || oe(r - 1) {
+            continue;
+        }
+        let mut s = Start {
+            theta0: [theta[0][r], theta[1][r]],
+            hold: [grav[0][r].abs(), grav[1][r].abs()],
+            peak_torque: [0.0; 2],
+            peak_omega: [0.0; 2],
+        };
+        for q in r..time.len() {
+            if time[q] > time[r] + 0.5 {
+                break;
+            }
+            for i in 0..2 {
+                s.peak_torque[i] = s.peak_torque[i].max(torque[i][q].abs());
+                s.peak_omega[i] = s.peak_omega[i].max(omega[i][q].abs());
+            }
+        }
+        out.push(s);
+    }
+    out
+}
+
+/// The issue's criterion: peak torque <= 1.5 x hold + 2 N·m and |omega| <= 0.2 rad/s.
+fn judge(starts: &[Start], what: &str) {
+    let mut bad = Vec::new();
+    for (n, s) in starts.iter().enumerate() {
+        println!("{what} start {n}: {s:?}");
+        for i in 0..2 {
+            if s.peak_torque[i] > 1.5 * s.hold[i] + 2.0 || s.peak_omega[i] > 0.2 {
+                bad.push(format!("start {n} axis {i}: {s:?}"));
+            }
+        }
+    }
+    assert!(bad.is_empty(), "{what}: {bad:#?}");
+}
+
+/// Ten target-rt runs on one plant, each holding its own angle, so that each start begins
+/// where the previous run's brakes left the arm; returns the truth's starts.
+fn restarts(mode: &str, runs: &[(&str, f64)], run_args: &[&str]) -> Vec<Start> {
+    let dir = scratch(&format!("restarts-{mode}"));
+    let bus = private_bus();
+    let truth = dir.join("truth.csv");
+    let plant = start_plant(
+        &bus,
+        &[
+            "--mode",
+            mode,
+            "--rt-priority",
+            "0",
+            "--http",
+            "off",
+            "--truth",
+            truth.to_str().unwrap(),
+        ],
+    );
+    for (n, &(controller, target)) in runs.iter().enumerate() {
+        let rep = dir.join(format!("report-{n}.json"));
+        let ref_amp = format!("ref_amplitude={target}");
+        let mut args = vec![
+            "--mode",
+            mode,
+            "--rt-priority",
+            "0",
+            "--http",
+            "off",
+            "--controller",
+            controller,
+            "--set",
+            "ref_kind=hold",
+            "--set",
+            &ref_amp,
+            "--report",
+            rep.to_str().unwrap(),
+        ];
+        args.extend_from_slice(run_args);
+        let (code, out, err) = finish(spawn_target(&bus, &args), 120);
+        assert_eq!(
+            code, 0,
+            "{mode} run {n} ({controller} -> {target})\n{out}\n{err}"
+        );
+        let r = report(&rep);
+        // The report names the start: offset and blend per axis, and the ramp.
+        let st = &r["start"];
+        assert!(st["ramp"]["velocity"].as_f64().is_some(), "{st}");
+        for a in st["axes"].as_array().unwrap() {
+            let off = a["offset_rad"].as_f64().unwrap();
+            let theta0 = a["theta0_rad"].as_f64().unwrap();
+            assert!((off - (theta0 - target)).abs() < 1e-9, "{a}");
+            assert!(a["blend_s"].as_f64().unwrap() >= 1.0, "{a}");
+        }
+    }
+    // SIGTERM lets the plant flush its truth.
+    assert!(send_signal(plant.0.id(), "TERM"));
+    let _ = finish(plant, 20);
+    let t = Csv::read(&truth);
+    starts_in_truth(&t)
+}
+
+const TARGETS: [f64; 10] = [0.3, -0.3, 0.25, -0.1, 0.3, -0.3, 0.0, 0.3, -0.25, 0.15];
+
+/// Lockstep: ten restarts per built-in controller on one plant, each peak torque within 0.5 s
+/// of the enable <= 1.5 x hold + 2 N·m, |omega| <= 0.2 rad/s (the probe saw 100 N·m and
+/// 2 rad/s from 0.24 rad).
+#[test]
+fn restarts_on_one_plant_are_bumpless_in_lockstep() {
+    for controller in ["cascade", "impedance", "admittance"] {
+        let runs: Vec<(&str, f64)> = TARGETS.iter().map(|&t| (controller, t)).collect();
+        let starts = restarts("lockstep", &runs, &["--cycles", "8000"]);
+        assert_eq!(starts.len(), runs.len(), "one start per run");
+        let th: Vec<f64> = starts.iter().map(|s| s.theta0[0]).collect();
+        let spread = th.iter().cloned().fold(f64::MIN, f64::max)
+            - th.iter().cloned().fold(f64::MAX, f64::min);
+        assert!(spread > 0.4, "start angles {th:?}");
+        judge(&starts, &format!("lockstep {controller}"));
+    }
+}
+
+/// Realtime: ten restarts on one plant, the controllers in turn (the probe saw 57-77 N·m and
+/// up to 1.45 rad/s in 13 of 13 realtime restarts).
+#[test]
+fn restarts_on_one_plant_are_bumpless_in_realtime() {
+    let controllers = ["cascade", "impedance", "admittance"];
+    let runs: Vec<(&str, f64)> = TARGETS
+        .iter()
+        .enumerate()
+        .map(|(n, &t)| (controllers[n % 3], t))
+        .collect();
+    // A loaded host may miss feedback for more than the default 10 cycles: the starts are
+    // judged here, not the host.
+    let mut args = vec!["--duration", "5", "--set", "feedback_loss_cycles=50"];
+    args.extend(HOST_TOLERANT);
+    // Under load 12-15 on two cores a run missed 62 % of its feedback: the loss policy is
+    // tested elsewhere; here every run must go to its bound so that all ten starts happen.
+    args.extend(["--set", "max_feedback_loss_rate=1"]);
+    let starts = restarts("realtime", &runs, &args);
+    assert_eq!(starts.len(), runs.len(), "one start per run");
+    let th: Vec<f64> = starts.iter().map(|s| s.theta0[0]).collect();
+    let spread =
+        th.iter().cloned().fold(f64::MIN, f64::max) - th.iter().cloned().fold(f64::MAX, f64::min);
+    assert!(spread > 0.2, "start angles {th:?}");
+    judge(&starts, "realtime");
+}
+
+fn lockstep_plant(bus: &str, extra: &[&str]) -> Proc {
+    let mut args = vec!["--mode", "lockstep", "--rt-priority", "0", "--http", "off"];
+    args.extend_from_slice(extra);
+    start_plant(bus, &args)
+}
+
+/// A drive left in FAULT (0x2310, over-current) by a first run is refused at the next
+/// bring-up, named with its 0x603F code, text and 0x1003 history (exit 4, stop reason
+/// `fault_at_bringup`), and the plant's truth shows it never enabled; with
+/// `reset_faults=true` it is cleared, enabled and the report says what was cleared.
+#[test]
+fn a_faulted_drive_is_refused_and_named_and_cleared_only_on_request() {
+    let dir = scratch("faulted-drive");
+    let bus = private_bus();
+    let faults = dir.join("faults.json");
+    std::fs::write(
+        &faults,
+        r#"{"faults": [{"sync": 300, "fault": {"kind": "drive_fault", "node": 1, "emcy": 8976}}]}"#,
+    )
+    .unwrap();
+    let truth = dir.join("truth.csv");
+    let plant = lockstep_plant(
+        &bus,
+        &[
+            "--faults",
+            faults.to_str().unwrap(),
+            "--truth",
+            truth.to_str().unwrap(),
+        ],
+    );
+    let run = |n: usize, extra: &[&str]| {
+        let rep = dir.join(format!("report-{n}.json"));
+        let mut args = vec![
+            "--mode",
+            "lockstep",
+            "--cycles",
+            "2000",
+            "--rt-priority",
+            "0",
+            "--http",
+            "off",
+            "--report",
+            rep.to_str().unwrap(),
+        ];
+        args.extend_from_slice(extra);
+        let (code, out, err) = finish(spawn_target(&bus, &args), 60);
+        (code, report(&rep), out, err)
+    };
+    // 1: the drive faults mid-run (the plant's fault engine, EMCY 0x2310).
+    let (code, r, _, _) = run(0, &[]);
+    assert_eq!(code, 1, "{r}");
+    assert_eq!(r["stop_reason"]["kind"], "drive_fault", "{r}");
+    // 2: found in FAULT: refused, named, nothing enabled.
+    let (code, r, out, err) = run(1, &[]);
+    assert_eq!(code, 4, "{r}\n{out}\n{err}");
+    assert_eq!(r["stop_reason"]["kind"], "fault_at_bringup", "{r}");
+    assert_eq!(r["stop_reason"]["node"], 1, "{r}");
+    assert_eq!(r["stop_reason"]["error_code"], 0x2310, "{r}");
+    assert!(
+        r["stop_message"].as_str().unwrap().contains("over-current"),
+        "{r}"
+    );
+    assert_eq!(r["reached_run"], false, "{r}");
+    let found = &r["drives"][0]["found_at_bringup"];
+    assert_eq!(found["fault_code"], 0x2310, "{found}");
+    assert_eq!(found["fault_cleared"], false, "{found}");
+    // 0x1003 was read and is reported as the drive holds it.
+    assert!(found["error_count"].is_u64(), "0x1003:0 not read: {found}");
+    assert!(found["error_history"].is_array(), "{found}");
+    // 3: asked to: cleared, enabled, run to its bound, reported.
+    let (code, r, out, err) = run(2, &["--set", "reset_faults=true"]);
+    assert_eq!(code, 0, "{r}\n{out}\n{err}");
+    assert_eq!(
+        r["drives"][0]["found_at_bringup"]["fault_cleared"], true,
+        "{r}"
+    );
+    assert!(
+        r["warnings"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .any(|w| w.as_str().unwrap().contains("0x2310")
+                && w.as_str().unwrap().contains("cleared")),
+        "{r}"
+    );
+    assert!(send_signal(plant.0.id(), "TERM"));
+    let _ = finish(plant, 20);
+    // The truth: node 1 was not enabled between its fault and the run with reset_faults.
+    let t = Csv::read(&truth);
+    let sw = t.col("x.statusword");
+    let fault_row = sw
+        .iter()
+        .position(|&s| (s as u16) & 0x4F == 0x08)
+        .expect("x faulted");
+    let enables: usize = (fault_row + 1..sw.len())
+        .filter(|&r| operation_enabled(sw[r]) && !operation_enabled(sw[r - 1]))
+        .count();
+    assert_eq!(
+        enables, 1,
+        "x enabled once after its fault (the reset_faults run)"
+    );
+}
+
+/// A SIGSTOP of target-rt longer than the drives' SYNC timeout: the drives fault on their own
+/// (EMCY 0x8100) while target-rt sleeps; the report names the stall (`cycle_stall`,
+/// `host_stalled`) and lists the drives' EMCY as consequences.
+#[test]
+fn a_sigstopped_target_is_named_host_stalled() {
+    let dir = scratch("sigstop");
+    let bus = private_bus();
+    let _plant = start_plant(
+        &bus,
+        &["--mode", "realtime", "--rt-priority", "0", "--http", "off"],
+    );
+    let rep = dir.join("report.json");
+    let cap = dir.join("capture.csv");
+    let mut args = vec![
+        "--mode",
+        "realtime",
+        "--cycles",
+        "200000",
+        "--rt-priority",
+        "0",
+        "--http",
+        "off",
+        "--report",
+        rep.to_str().unwrap(),
+        "--capture",
+        cap.to_str().unwrap(),
+    ];
+    args.extend(HOST_TOLERANT);
+    // The loaded host's own feedback gaps must not end the run before the SIGSTOP does.
+    args.extend(["--set", "feedback_loss_cycles=50"]);
+    let target = spawn_target(&bus, &args);
+    wait_running(&cap, 500, 60);
+    let pid = target.0.id();
+    assert!(send_signal(pid, "STOP"));
+    // Longer than the stall budget (50 periods) and the drives' SYNC timeout (75 periods).
+    std::thread::sleep(Duration::from_millis(600));
+    assert!(send_signal(pid, "CONT"));
+    let (code, out, err) = finish(target, 30);
+    assert_eq!(code, 1, "{out}\n{err}");
+    let r = report(&rep);
+    assert_eq!(r["abnormal_cause"], "host_stalled", "{r}");
+    assert_eq!(r["stop_reason"]["kind"], "cycle_stall", "{r}");
+    assert!(
+        r["stop_reason"]["late_us"].as_u64().unwrap() >= 400_000,
+        "{r}"
+    );
+    let cons = r["abnormal_consequences"].as_array().unwrap();
+    assert!(
+        cons.iter().any(|c| c.as_str().unwrap().contains("0x81")),
+        "the drives' own report of the stall: {r}"
+    );
+}
+
+/// A plant killed mid-run in lockstep: target-rt ends within 2 s of wall time (it waited
+/// 500 ms per cycle: 25 s).
+#[test]
+fn a_lost_plant_ends_a_lockstep_run_within_2_s() {
+    let dir = scratch("lockstep-plant-loss");
+    let bus = private_bus();
+    let mut plant = lockstep_plant(&bus, &[]);
+    let rep = dir.join("report.json");
+    let cap = dir.join("capture.csv");
+    let target = spawn_target(
+        &bus,
+        &[
+            "--mode",
+            "lockstep",
+            "--cycles",
+            "10000000",
+            "--rt-priority",
+            "0",
+            "--http",
+            "off",
+            "--report",
+            rep.to_str().unwrap(),
+            "--capture",
+            cap.to_str().unwrap(),
+        ],
+    );
+    wait_running(&cap, 2000, 60);
+    let _ = plant.0.kill();
+    let killed = Instant::now();
+    let (code, out, err) = finish(target, 30);
+    let took = killed.elapsed();
+    println!("exit {took:?} after the plant's kill");
+    assert_eq!(code, 1, "{out}\n{err}");
+    assert!(took < Duration::from_secs(2), "took {took:?}\n{err}");
+    let r = report(&rep);
+    let kind = r["stop_reason"]["kind"].as_str().unwrap().to_string();
+    assert!(kind == "feedback_lost" || kind == "heartbeat_lost", "{r}");
+}
+
+fn lockstep_rate(extra_plant: &[&str], name: &str) -> serde_json::Value {
+    let dir = scratch(name);
+    let bus = private_bus();
+    let _plant = lockstep_plant(&bus, extra_plant);
+    let rep = dir.join("report.json");
+    let (_, out, err) = finish(
+        spawn_target(
+            &bus,
+            &[
+                "--mode",
+                "lockstep",
+                "--cycles",
+                "12000",
+                "--rt-priority",
+                "0",
+                "--http",
+                "off",
+                "--report",
+                rep.to_str().unwrap(),
+            ],
+        ),
+        120,
+    );
+    let r = report(&rep);
+    println!(
+        "{name}: {} cycles/s, missed {} ({out}{err})",
+        r["timing"]["cycles_per_s"], r["missed_feedback"]
+    );
+    r
+}
+
+/// 10 % TPDO loss (the plant's fault engine): the lockstep run keeps at least half its
+/// loss-free cycle rate (it did 1304 of 12000 cycles in 45 s); the losses are counted and
+/// the loss policy (`max_feedback_loss_rate`, 1 %) fails the run.
+#[test]
+fn tpdo_loss_keeps_half_the_lockstep_cycle_rate() {
+    let clean = lockstep_rate(&[], "rate-clean");
+    assert_eq!(clean["exit_code"], 0, "{clean}");
+    let dir = scratch("rate-lossy-faults");
+    let faults = dir.join("faults.json");
+    std::fs::write(
+        &faults,
+        r#"{"faults": [{"sync": 1, "fault": {"kind": "drop", "frames": "tpdos", "probability": 0.1}}]}"#,
+    )
+    .unwrap();
+    let lossy = lockstep_rate(&["--faults", faults.to_str().unwrap()], "rate-lossy");
+    assert_eq!(
+        lossy["stop_reason"]["kind"], "requested",
+        "ran to its bound: {lossy}"
+    );
+    let missed = lossy["missed_feedback"].as_u64().unwrap();
+    // About 10 % of 2 x 12000 drive TPDOs (+ the sensor's).
+    assert!(missed > 1500, "{lossy}");
+    assert_eq!(
+        lossy["exit_code"], 1,
+        "loss above max_feedback_loss_rate fails: {lossy}"
+    );
+    let (a, b) = (
+        clean["timing"]["cycles_per_s"].as_f64().unwrap(),
+        lossy["timing"]["cycles_per_s"].as_f64().unwrap(),
+    );
+    assert!(b >= 0.5 * a, "lossy {b:.0} cycles/s, loss-free {a:.0}");
+}
