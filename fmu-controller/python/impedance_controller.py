@@ -3,7 +3,7 @@ target-rt --controller-fmu (docs/controllers.md).
 
 Per axis (x, y), the same law as target-rt's built-in `impedance` controller:
 
-    tau = K (theta_ref - theta) + D (omega_ref - omega) + G sin(theta),  |tau| <= tau_max
+    tau = K (theta_ref - theta) + D (omega_ref - omega) - G sin(theta),  |tau| <= tau_max
 
 Inputs x_theta, x_omega, x_theta_ref, x_omega_ref (and y_...), output x_tau / y_tau: the
 names target-rt maps without a mapping file. K (`stiffness`) and D (`damping`) are tunable
@@ -29,7 +29,7 @@ class ImpedanceController(Fmi2Slave):
         super().__init__(**kwargs)
         self.stiffness = 200.0     # N m/rad
         self.damping = 20.0        # N m s/rad
-        self.gravity_ff = 10.59 * 1.02  # N m, target-rt's nominal G
+        self.gravity_ff = 10.59 * 1.02  # N m, target-rt's nominal G (upright: tau_g = -G sin(theta))
         self.torque_limit = 100.0  # N m
         self.fail_at_s = -1.0
         self.nan_at_s = -1.0
@@ -55,7 +55,7 @@ class ImpedanceController(Fmi2Slave):
             theta = getattr(self, f"{a}_theta")
             tau = (self.stiffness * (getattr(self, f"{a}_theta_ref") - theta)
                    + self.damping * (getattr(self, f"{a}_omega_ref") - getattr(self, f"{a}_omega"))
-                   + self.gravity_ff * math.sin(theta))
+                   - self.gravity_ff * math.sin(theta))  # holding torque: tau_g = -G sin
             lim = abs(self.torque_limit)
             tau = min(max(tau, -lim), lim)
             setattr(self, f"{a}_tau", float("nan") if nan else tau)

@@ -2,7 +2,7 @@
 with pythonfmu3, for target-rt --controller-fmu (an FMI 3.0 exporter this project did not
 write). Same law, variable names and parameters:
 
-    tau = K (theta_ref - theta) + D (omega_ref - omega) + G sin(theta),  |tau| <= tau_max
+    tau = K (theta_ref - theta) + D (omega_ref - omega) - G sin(theta),  |tau| <= tau_max
 
 Build: pythonfmu3 build -f impedance_controller3.py -d <out dir>
        (gives ImpedanceController3.fmu)
@@ -23,7 +23,7 @@ class ImpedanceController3(Fmi3Slave):
         self.time = 0.0
         self.stiffness = 200.0     # N m/rad
         self.damping = 20.0        # N m s/rad
-        self.gravity_ff = 10.59 * 1.02  # N m, target-rt's nominal G
+        self.gravity_ff = 10.59 * 1.02  # N m, target-rt's nominal G (upright: tau_g = -G sin(theta))
         self.torque_limit = 100.0  # N m
         self.register_variable(Float64("time", causality=Fmi3Causality.independent,
                                        variability=Fmi3Variability.continuous))
@@ -45,7 +45,7 @@ class ImpedanceController3(Fmi3Slave):
             theta = getattr(self, f"{a}_theta")
             tau = (self.stiffness * (getattr(self, f"{a}_theta_ref") - theta)
                    + self.damping * (getattr(self, f"{a}_omega_ref") - getattr(self, f"{a}_omega"))
-                   + self.gravity_ff * math.sin(theta))
+                   - self.gravity_ff * math.sin(theta))  # holding torque: tau_g = -G sin
             lim = abs(self.torque_limit)
             setattr(self, f"{a}_tau", min(max(tau, -lim), lim))
         self.time = current_time + step_size

@@ -1,7 +1,10 @@
 //! target-rt's built-in impedance law exported as an FMI 3.0 co-simulation FMU, the example
 //! of a controller FMU written in Rust (docs/controllers.md). Per axis (x, y):
 //!
-//! `tau = K (theta_ref - theta) + D (omega_ref - omega) + G sin(theta)`, `|tau| <= tau_max`
+//! `tau = K (theta_ref - theta) + D (omega_ref - omega) - G sin(theta)`, `|tau| <= tau_max`
+//!
+//! (`-G sin(theta)` is the holding torque against the load torque `tau_g = -G sin(theta)` of
+//! the upright rocker, target-rt's gravity convention.)
 //!
 //! Inputs `x_theta`, `x_omega`, `x_theta_ref`, `x_omega_ref` (and `y_...`), outputs `x_tau`,
 //! `y_tau`: the names target-rt maps without a mapping file. `stiffness` and `damping` are
@@ -24,7 +27,7 @@ pub struct ImpedanceFmu {
     /// Damping D (N·m·s/rad).
     #[variable(causality = Parameter, variability = Tunable, start = 20.0)]
     pub damping: f64,
-    /// Gravity feedforward G (N·m).
+    /// Gravity feedforward G (N·m): adds the holding torque `-G sin(theta)`.
     #[variable(causality = Parameter, variability = Fixed, start = 10.59 * 1.02)]
     pub gravity_ff: f64,
     /// Torque limit (N·m).
@@ -91,7 +94,7 @@ impl ImpedanceFmu {
     pub fn law(&self, theta: f64, omega: f64, theta_ref: f64, omega_ref: f64) -> f64 {
         let tau = self.stiffness * (theta_ref - theta)
             + self.damping * (omega_ref - omega)
-            + self.gravity_ff * theta.sin();
+            - self.gravity_ff * theta.sin();
         let lim = self.torque_limit.abs();
         tau.clamp(-lim, lim)
     }
@@ -141,7 +144,7 @@ mod tests {
         let m = ImpedanceFmu::default();
         let g = 10.59 * 1.02;
         let tau = m.law(0.1, 0.2, 0.15, 0.0);
-        let want = 200.0 * 0.05 - 20.0 * 0.2 + g * 0.1f64.sin();
+        let want = 200.0 * 0.05 - 20.0 * 0.2 - g * 0.1f64.sin();
         assert!((tau - want).abs() < 1e-12);
         assert_eq!(m.law(0.0, 0.0, 10.0, 0.0), 100.0);
     }

@@ -27,6 +27,9 @@ cargo test -q -p rig-tests --test fmu_plant -- --include-ignored
 CONTROLLER_FMU="$FMUS/ImpedanceController.fmu" CONTROLLER_FMU3="$FMUS/ImpedanceController3.fmu" \
     RUST_CONTROLLER_FMU="$FMUS/rig_controller.fmu" \
     cargo test -q -p rig-tests --test controller_fmu -- --include-ignored --test-threads 1
+# Issue 24: ten restarts with the Rust controller FMU start bumpless (from the truth).
+RUST_CONTROLLER_FMU="$FMUS/rig_controller.fmu" \
+    cargo test -q -p rig-tests --test safe_starts -- --ignored restarts_with_a_controller_fmu
 # The per-step cost of the FMU controller against the built-in one (figures, not a pass/fail).
 TARGET_DIR="${CARGO_TARGET_DIR:-$ROOT/target}"
 cargo build -q -p target-rt --example bench_controller

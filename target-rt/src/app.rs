@@ -222,27 +222,39 @@ pub struct StartParams {
     /// Shortest start window (s): the blend, the admittance offset and the torque envelope
     /// take at least this long.
     pub min_s: f64,
-    /// Half-width of the torque envelope around the holding torque at the enable (N·m).
+    /// Half-width of the torque envelope around the holding torque (N·m), for the first
+    /// `torque_hold_s` of the run phase.
     pub torque_margin: f64,
-    /// Growth of the envelope's half-width (N·m/s); it ends once it reaches `torque_limit`.
+    /// How long the envelope keeps `torque_margin` (s).
+    pub torque_hold_s: f64,
+    /// Then the half-width grows by this (N·m/s); the envelope ends once it reaches
+    /// `torque_limit`.
     pub torque_rate: f64,
 }
 
 impl Default for StartParams {
     fn default() -> Self {
-        // A 0.5 s look at the start stays within hold + 1.5 N·m (the issue-24 criterion is
-        // 1.5 x hold + 2 N·m and 0.2 rad/s).
+        // The issue-24 criterion for the 0.5 s after the enable is 1.5 x hold + 2 N·m and
+        // 0.2 rad/s: hold +- 1.5 N·m for 0.5 s, then open at 200 N·m/s, so that the default
+        // 100 N·m torque_limit is free about 1 s after the enable (a push early in a run
+        // meets the whole controller).
         Self {
             velocity: 0.1,
             acceleration: 0.2,
             min_s: 1.0,
-            torque_margin: 0.5,
-            torque_rate: 2.0,
+            torque_margin: 1.5,
+            torque_hold_s: 0.5,
+            torque_rate: 200.0,
         }
     }
 }
 
 impl StartParams {
+    /// Half-width of the torque envelope `t` s after the axis started (N·m). RT-safe.
+    pub fn envelope_half_width(&self, t: f64) -> f64 {
+        (self.torque_margin + self.torque_rate * (t - self.torque_hold_s).max(0.0)).max(0.0)
+    }
+
     /// Blend duration (s) for an offset of `d` rad: the quintic's peak velocity
     /// `15/8 d/T` and acceleration `10/sqrt(3) d/T²` within the limits, at least `min_s`.
     /// RT-safe.
@@ -1056,7 +1068,8 @@ impl crate::runner::CycleApp for RigApp {
             // is blended from the measured pose (at rest) into the trajectory.
             // Holding torque: the drive torque that balances the gravity model's load
             // torque (load convention, `J theta'' = tau_motor - tau_g`).
-            let hold_torque = p.friction.gravity(theta);
+            let hold_torque =
+                crate::control::holding_torque(p.friction.gravity_amplitude, theta);
             let mut start_blend = 0.0;
             let (theta_ref, omega_ref) = if running {
                 let (r, rv) = reference.at(t_run);
@@ -1207,10 +1220,11 @@ impl crate::runner::CycleApp for RigApp {
             }
             let AxisCommand::Torque(torque) = self.commands[i];
             let hold = input.hold_torque;
-            // The start envelope around whatever controller runs: the command stays within
-            // the holding torque +- a half-width growing from `start_torque_margin`.
+            // The start envelope around whatever controller runs (a safety net: the blend
+            // and the integrator preset start bumpless): the command stays within the holding
+            // torque +- `start_torque_margin` for `start_torque_hold_s`, then opens fast.
             let half = a.start.map_or(f64::INFINITY, |st| {
-                (p.start.torque_margin + p.start.torque_rate * (t_run - st.t0_s)).max(0.0)
+                p.start.envelope_half_width(t_run - st.t0_s)
             });
             let in_envelope = running && half < p.gains.torque_limit.abs() && hold.is_finite();
             let torque = if in_envelope {
@@ -1293,6 +1307,17 @@ impl crate::runner::CycleApp for RigApp {
 mod tests {
     use super::*;
     use crate::controller::ControllerChoice;
+
+    /// The default envelope bounds the first 0.5 s and frees the default 100 N·m torque
+    /// limit about 1 s after the start.
+    #[test]
+    fn the_default_start_envelope_is_short() {
+        let s = StartParams::default();
+        assert_eq!(s.envelope_half_width(0.0), 1.5);
+        assert_eq!(s.envelope_half_width(0.5), 1.5);
+        assert!(s.envelope_half_width(0.75) > 40.0);
+        assert!(s.envelope_half_width(1.0) >= AppParams::default().gains.torque_limit);
+    }
 
     #[test]
     fn an_unwired_app_copies_and_a_wired_one_does_not() {

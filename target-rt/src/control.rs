@@ -1,8 +1,27 @@
 //! The joint control law of the default controller ([`crate::controller::Cascade`]): position
 //! P cascaded with velocity PI, gravity feedforward, torque limit with anti-windup; and the
 //! velocity estimate every controller gets. Sans-I/O and allocation-free.
+//!
+//! # Gravity convention
+//!
+//! The one home of target-rt's gravity sign: the load torque of gravity is
+//! `tau_g = -G sin(theta)` and the joint obeys `J theta'' = tau_motor - tau_friction - tau_g`
+//! (load convention, as the plant's rig-physics axis and rig-estimation's models), so the
+//! drive torque that holds the arm still is [`holding_torque`] `= -G sin(theta)`. `G > 0` is
+//! the plant's default upright rocker (`GravityConvention::Upright`, gravity pulls away from
+//! theta = 0); a hanging rocker (`GravityConvention::Hanging`, `tau_g = +G sin(theta)`) is
+//! `G < 0`. Every built-in controller's feedforward (`gravity_ff`) and the start's holding
+//! torque (`gravity_amplitude`) go through [`holding_torque`].
 
 use serde::{Deserialize, Serialize};
+
+/// The drive torque (joint side, N·m) that holds the arm at `theta` against gravity of
+/// amplitude `g` (see [Gravity convention](self#gravity-convention)): `-g sin(theta)`.
+/// RT-safe.
+#[inline]
+pub fn holding_torque(g: f64, theta: f64) -> f64 {
+    -g * theta.sin()
+}
 
 /// Gains and limits of one joint's loop (joint side units).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -17,7 +36,8 @@ pub struct ControlGains {
     pub torque_limit: f64,
     /// Cut-off of the velocity estimate's low-pass (Hz).
     pub velocity_filter_hz: f64,
-    /// Gravity feedforward amplitude (N·m): adds `G sin(theta)` to cancel `tau_g = -G sin(theta)`.
+    /// Gravity feedforward amplitude G (N·m): adds the holding torque `-G sin(theta)`
+    /// ([`holding_torque`]), which cancels `tau_g = -G sin(theta)`; `G < 0` for a hanging rocker.
     pub gravity_ff: f64,
 }
 
@@ -119,7 +139,7 @@ impl JointController {
     ) -> ControlOutput {
         let omega_cmd = omega_ref + gains.kp_pos * (theta_ref - theta);
         let e = omega_cmd - omega;
-        let ff = gains.gravity_ff * theta.sin();
+        let ff = holding_torque(gains.gravity_ff, theta);
         let unclipped = gains.kv * e + self.integral + ff;
         let limit = gains.torque_limit.abs();
         let torque = unclipped.clamp(-limit, limit);
@@ -159,6 +179,24 @@ mod tests {
     fn integral_action_removes_a_constant_load_error() {
         let (theta, target) = simulate(&ControlGains::default(), 15.0, 5_000);
         assert!((theta - target).abs() < 1e-4, "theta = {theta}");
+    }
+
+    /// At rest on its reference the loop commands the holding torque, the drive torque that
+    /// balances the plant's `tau_g = -G sin(theta)` (rig-physics, upright rocker).
+    #[test]
+    fn feedforward_is_the_holding_torque() {
+        let gains = ControlGains {
+            gravity_ff: 10.8,
+            ..ControlGains::default()
+        };
+        let mut c = JointController::default();
+        let out = c.step(&gains, 0.5, 0.0, 0.5, 0.0, 1e-3);
+        let tau_g = -10.8 * 0.5f64.sin();
+        // J theta'' = tau_m - tau_g = 0.
+        assert!((out.torque - tau_g).abs() < 1e-12, "{}", out.torque);
+        assert!(out.torque < 0.0);
+        // A hanging rocker (tau_g = +G sin(theta)) is G < 0.
+        assert!((holding_torque(-10.8, 0.5) + tau_g).abs() < 1e-12);
     }
 
     #[test]

@@ -165,9 +165,11 @@ pub struct TargetParams {
     pub start_acceleration: f64,
     /// Bumpless start: shortest start window (s).
     pub start_min_s: f64,
-    /// Bumpless start: torque envelope half-width at the enable (N·m).
+    /// Bumpless start: torque envelope half-width at the start (N·m).
     pub start_torque_margin: f64,
-    /// Bumpless start: growth of the envelope's half-width (N·m/s).
+    /// Bumpless start: how long the envelope keeps its margin (s).
+    pub start_torque_hold_s: f64,
+    /// Bumpless start: then the growth of the envelope's half-width (N·m/s).
     pub start_torque_rate: f64,
     /// Which control law runs. Stopped only.
     pub controller: ControllerChoice,
@@ -237,8 +239,8 @@ rig_params::param_set! {
             "Joint torque limit (with anti-windup)";
         velocity_filter_hz: f64 [0.0, 500.0] "Hz" = 60.0, always,
             "Cut-off of the velocity estimate's low-pass (0 = unfiltered)";
-        gravity_ff: f64 [0.0, 100.0] "N·m" = DEFAULT_G, always,
-            "Gravity feedforward amplitude: adds G sin(theta)";
+        gravity_ff: f64 [-100.0, 100.0] "N·m" = DEFAULT_G, always,
+            "Gravity feedforward amplitude G of cascade, impedance and admittance: adds the holding torque -G sin(theta), which cancels the load torque tau_g = -G sin(theta) (G > 0: upright rocker, the plant's default; G < 0: hanging rocker). See docs/controllers.md, gravity convention";
         ref_kind: enum(RefKindNames) = "sine", always,
             "Joint reference of every axis: sine (ref_amplitude sin(2 pi t / ref_period_s)) or hold (constant ref_amplitude)";
         ref_amplitude: f64 [-1.0, 1.0] "rad" = 0.25, always,
@@ -263,8 +265,8 @@ rig_params::param_set! {
             "RTOB friction model: viscous coefficient for v < 0";
         k: f64 [0.0, 10_000.0] "s/rad" = 0.0, always,
             "RTOB friction model: sigmoid slope k (capped by the model's k_cap)";
-        gravity_amplitude: f64 [0.0, 100.0] "N·m" = DEFAULT_G, always,
-            "RTOB gravity model amplitude G (tau_g = -G sin(theta))";
+        gravity_amplitude: f64 [-100.0, 100.0] "N·m" = DEFAULT_G, always,
+            "Gravity model amplitude G of the observers and of the start's holding torque -G sin(theta) (tau_g = -G sin(theta); G < 0: hanging rocker)";
         estimator: enum(EstimatorNames) = "rtob", always,
             "Which estimate the <axis>.f_est signal shows: rtob (with the compensations below), dob, momentum, kalman";
         kalman_bandwidth_hz: f64 [1.0, 200.0] "Hz" = 10.0, always,
@@ -305,14 +307,16 @@ rig_params::param_set! {
             "Bumpless start: peak acceleration of the reference's blend";
         start_min_s: f64 [0.0, 60.0] "s" = 1.0, always,
             "Bumpless start: shortest blend; the admittance offset ramps in over the blend as well";
-        start_torque_margin: f64 [0.0, 200.0] "N·m" = 0.5, always,
-            "Bumpless start: from the first run-phase cycle every controller's command (built-in or FMU) is kept within the holding torque (the gravity model's -gravity_amplitude sin(theta) at the measured pose) +- a half-width starting at this value";
-        start_torque_rate: f64 [0.0, 10_000.0] "N·m/s" = 2.0, always,
-            "Bumpless start: growth of that half-width; the envelope ends when it reaches torque_limit";
+        start_torque_margin: f64 [0.0, 200.0] "N·m" = 1.5, always,
+            "Bumpless start: from the first run-phase cycle every controller's command (built-in or FMU) is kept within the holding torque (the gravity model's -gravity_amplitude sin(theta) at the measured pose) +- this half-width, for start_torque_hold_s";
+        start_torque_hold_s: f64 [0.0, 60.0] "s" = 0.5, always,
+            "Bumpless start: how long the torque envelope keeps start_torque_margin";
+        start_torque_rate: f64 [0.0, 10_000.0] "N·m/s" = 200.0, always,
+            "Bumpless start: then the envelope's half-width grows at this rate; it ends when it reaches torque_limit (defaults: 100 N·m free about 1 s after the start)";
         controller: enum(ControllerNames) = "cascade", stopped,
             "Control law in the cycle: cascade (position P / velocity PI, gravity feedforward), impedance (spring-damper to the reference), admittance (the force estimate f_est drives a virtual mass-damper-spring that offsets the reference, tracked by the cascade), fmu (the --controller-fmu FMU); --controller NAME. See docs/controllers.md";
         imp_stiffness: f64 [0.0, 5000.0] "N·m/rad" = 200.0, always,
-            "Impedance controller: stiffness K of tau = K (theta_ref - theta) + D (omega_ref - omega) + gravity_ff sin(theta), limited to torque_limit";
+            "Impedance controller: stiffness K of tau = K (theta_ref - theta) + D (omega_ref - omega) - gravity_ff sin(theta), limited to torque_limit";
         imp_damping: f64 [0.0, 500.0] "N·m·s/rad" = 20.0, always,
             "Impedance controller: damping D";
         adm_mass: f64 [0.01, 100.0] "kg·m²" = 2.0, always,
@@ -416,6 +420,7 @@ impl TargetParams {
             start_acceleration: app.start.acceleration,
             start_min_s: app.start.min_s,
             start_torque_margin: app.start.torque_margin,
+            start_torque_hold_s: app.start.torque_hold_s,
             start_torque_rate: app.start.torque_rate,
             controller: app.controller,
             imp_stiffness: app.impedance.stiffness,
@@ -523,6 +528,7 @@ impl TargetParams {
             acceleration: self.start_acceleration,
             min_s: self.start_min_s,
             torque_margin: self.start_torque_margin,
+            torque_hold_s: self.start_torque_hold_s,
             torque_rate: self.start_torque_rate,
         };
         let s = &mut app.safety;

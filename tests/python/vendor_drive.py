@@ -455,8 +455,9 @@ class VendorDrive(Device):
             if s == QUICK_STOP_ACTIVE:
                 # Quick stop ramp: brake the joint to rest with the drive's own loop.
                 tau_m = max(-1.0, min(1.0, -2.0 * self.omega * self.INERTIA / self.GEAR / dt_s
-                                      * 0.05 + self.GRAVITY * math.sin(self.theta) / self.GEAR))
-            acc = (self.GEAR * tau_m - self.GRAVITY * math.sin(self.theta)
+                                      * 0.05 - self.GRAVITY * math.sin(self.theta) / self.GEAR))
+            # Upright rocker as the plant: J acc = tau_m - tau_g, tau_g = -G sin(theta).
+            acc = (self.GEAR * tau_m + self.GRAVITY * math.sin(self.theta)
                    - self.DAMPING * self.omega) / self.INERTIA
             self.omega += acc * dt_s
             self.theta += self.omega * dt_s

@@ -262,7 +262,7 @@ fn wait_status(addr: SocketAddr, secs: u64, pred: impl Fn(&Value) -> bool) -> Va
 
 /// The impedance law of the FMU (fixed G and limit as in impedance_controller.py).
 fn law(k: f64, d: f64, theta: f64, omega: f64, theta_ref: f64, omega_ref: f64) -> f64 {
-    let tau = k * (theta_ref - theta) + d * (omega_ref - omega) + 10.59 * 1.02 * theta.sin();
+    let tau = k * (theta_ref - theta) + d * (omega_ref - omega) - 10.59 * 1.02 * theta.sin();
     tau.clamp(-100.0, 100.0)
 }
 

@@ -71,7 +71,8 @@ fn judge(starts: &[Start], what: &str) {
 }
 
 /// Ten target-rt runs on one plant, each holding its own angle, so that each start begins
-/// where the previous run's brakes left the arm; returns the truth's starts.
+/// where the previous run's brakes left the arm; returns the truth's starts. A controller
+/// named `fmu:PATH` is the controller FMU at PATH.
 fn restarts(mode: &str, runs: &[(&str, f64)], run_args: &[&str]) -> Vec<Start> {
     let dir = scratch(&format!("restarts-{mode}"));
     let bus = private_bus();
@@ -92,6 +93,10 @@ fn restarts(mode: &str, runs: &[(&str, f64)], run_args: &[&str]) -> Vec<Start> {
     for (n, &(controller, target)) in runs.iter().enumerate() {
         let rep = dir.join(format!("report-{n}.json"));
         let ref_amp = format!("ref_amplitude={target}");
+        let ctrl = match controller.strip_prefix("fmu:") {
+            Some(path) => ["--controller-fmu", path],
+            None => ["--controller", controller],
+        };
         let mut args = vec![
             "--mode",
             mode,
@@ -99,8 +104,8 @@ fn restarts(mode: &str, runs: &[(&str, f64)], run_args: &[&str]) -> Vec<Start> {
             "0",
             "--http",
             "off",
-            "--controller",
-            controller,
+            ctrl[0],
+            ctrl[1],
             "--set",
             "ref_kind=hold",
             "--set",
@@ -148,6 +153,109 @@ fn restarts_on_one_plant_are_bumpless_in_lockstep() {
             - th.iter().cloned().fold(f64::MAX, f64::min);
         assert!(spread > 0.4, "start angles {th:?}");
         judge(&starts, &format!("lockstep {controller}"));
+    }
+}
+
+/// Lockstep: ten restarts with a controller FMU (the Rust impedance FMU of fmu-controller/,
+/// `RUST_CONTROLLER_FMU`, or the pythonfmu one, `CONTROLLER_FMU`): the blend reaches the FMU
+/// through `theta_ref` / `omega_ref` and the envelope bounds whatever it commands.
+#[test]
+#[ignore = "needs a controller FMU (scripts/fmu/test.sh)"]
+fn restarts_with_a_controller_fmu_are_bumpless_in_lockstep() {
+    let fmu = std::env::var("RUST_CONTROLLER_FMU")
+        .or_else(|_| std::env::var("CONTROLLER_FMU"))
+        .expect("RUST_CONTROLLER_FMU or CONTROLLER_FMU: a controller FMU");
+    let name = format!("fmu:{fmu}");
+    let runs: Vec<(&str, f64)> = TARGETS.iter().map(|&t| (name.as_str(), t)).collect();
+    let starts = restarts(
+        "lockstep",
+        &runs,
+        &["--cycles", "8000", "--set", "controller_budget_us=50000"],
+    );
+    assert_eq!(starts.len(), runs.len(), "one start per run");
+    judge(&starts, "lockstep fmu");
+}
+
+/// The gravity feedforward's sign, from the truth: held at 0.5 rad with a soft loop and no
+/// integral action, the arm settles where the feedforward alone balances gravity. The plant
+/// has `J theta'' = tau_m - tau_f - tau_g`, `tau_g = -G sin(theta)`: with the holding torque
+/// `-G sin(theta)` as feedforward the position error is within the static friction over the
+/// loop's stiffness (2.4 N·m / 120 N·m/rad = 0.02 rad); with `+G sin(theta)` (gravity
+/// doubled) it is (2 G sin(0.5) - 2.4) / 120 = 0.065 rad or more. Cascade (kp_pos 3, kv 40,
+/// ki 0) and impedance (K 100, D 20).
+#[test]
+fn gravity_feedforward_holds_the_arm_at_half_a_radian() {
+    for (controller, gains) in [
+        ("cascade", ["kp_pos=3", "ki=0"]),
+        ("impedance", ["imp_stiffness=100", "imp_damping=20"]),
+    ] {
+        let dir = scratch(&format!("gravity-ff-{controller}"));
+        let bus = private_bus();
+        let truth = dir.join("truth.csv");
+        let plant = lockstep_plant(&bus, &["--truth", truth.to_str().unwrap()]);
+        let rep = dir.join("report.json");
+        let mut args = vec![
+            "--mode",
+            "lockstep",
+            "--cycles",
+            "6000",
+            "--rt-priority",
+            "0",
+            "--http",
+            "off",
+            "--controller",
+            controller,
+            "--report",
+            rep.to_str().unwrap(),
+        ];
+        // A short blend from 0 to 0.5 rad (1.2 s), so that the last seconds are at rest.
+        for set in [
+            "ref_kind=hold",
+            "ref_amplitude=0.5",
+            "start_velocity=1",
+            "start_acceleration=2",
+            gains[0],
+            gains[1],
+        ] {
+            args.extend(["--set", set]);
+        }
+        let (code, out, err) = finish(spawn_target(&bus, &args), 120);
+        assert_eq!(code, 0, "{controller}\n{out}\n{err}");
+        assert!(send_signal(plant.0.id(), "TERM"));
+        let _ = finish(plant, 20);
+        let t = Csv::read(&truth);
+        let (time, sw, theta, torque, grav) = (
+            t.col("t_s"),
+            t.col("x.statusword"),
+            t.col("x.theta"),
+            t.col("x.motor_torque_nm"),
+            t.col("x.tau_gravity"),
+        );
+        let last_oe = (0..time.len())
+            .rev()
+            .find(|&r| operation_enabled(sw[r]))
+            .expect("x was enabled");
+        // The last 2 s of the run, clear of the stop at its end.
+        let rows: Vec<usize> = (0..last_oe)
+            .filter(|&r| {
+                operation_enabled(sw[r])
+                    && time[r] > time[last_oe] - 2.2
+                    && time[r] < time[last_oe] - 0.2
+            })
+            .collect();
+        assert!(rows.len() > 100, "{} rows at rest", rows.len());
+        let n = rows.len() as f64;
+        let mean = |c: &[f64]| rows.iter().map(|&r| c[r]).sum::<f64>() / n;
+        let (th, tq, tg) = (mean(&theta), mean(&torque), mean(&grav));
+        println!("{controller}: theta {th:.4} rad, torque {tq:.3} N·m, tau_g {tg:.3} N·m");
+        // At rest the drive holds gravity (within the static friction) ...
+        assert!((tq - tg).abs() < 3.0, "{controller}: torque {tq} vs tau_g {tg}");
+        assert!(tq < -3.0, "{controller}: holding 0.5 rad needs about -5 N·m: {tq}");
+        // ... and the feedforward did it, not a position error.
+        assert!(
+            (th - 0.5).abs() < 0.035,
+            "{controller}: theta {th} at rest, reference 0.5 rad (feedforward sign?)"
+        );
     }
 }
 

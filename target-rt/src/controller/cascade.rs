@@ -46,7 +46,9 @@ impl Cascade {
         self.reset();
         for (j, a) in self.joints.iter_mut().zip(input.axes.iter()) {
             if a.fresh && a.hold_torque.is_finite() {
-                j.preset(a.hold_torque - self.gains.gravity_ff * a.theta.sin());
+                j.preset(
+                    a.hold_torque - crate::control::holding_torque(self.gains.gravity_ff, a.theta),
+                );
             }
         }
     }

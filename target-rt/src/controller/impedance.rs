@@ -1,7 +1,8 @@
 //! Joint impedance: a virtual spring and damper between the arm and the reference,
-//! `tau = K (theta_ref - theta) + D (omega_ref - omega) + G sin(theta)`, limited to
+//! `tau = K (theta_ref - theta) + D (omega_ref - omega) - G sin(theta)`, limited to
 //! `torque_limit`. Stateless; the arm is as stiff as `imp_stiffness`, so a push deflects it
-//! by `tau_ext / K` (no integral action to fight the patient).
+//! by `tau_ext / K` (no integral action to fight the patient). `-G sin(theta)` is the holding
+//! torque ([`crate::control::holding_torque`], `G = gravity_ff`).
 
 use serde::{Deserialize, Serialize};
 
@@ -43,7 +44,7 @@ impl Impedance {
     pub fn torque(&self, theta: f64, omega: f64, theta_ref: f64, omega_ref: f64) -> f64 {
         let tau = self.gains.stiffness * (theta_ref - theta)
             + self.gains.damping * (omega_ref - omega)
-            + self.gravity_ff * theta.sin();
+            + crate::control::holding_torque(self.gravity_ff, theta);
         let limit = self.torque_limit.abs();
         tau.clamp(-limit, limit)
     }

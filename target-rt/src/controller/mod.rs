@@ -5,7 +5,8 @@
 //! - `cascade` ([`Cascade`], the default): position P cascaded with velocity PI, gravity
 //!   feedforward, torque limit with anti-windup ([`crate::control`]).
 //! - `impedance` ([`Impedance`]): a virtual spring-damper to the reference,
-//!   `tau = K (theta_ref - theta) + D (omega_ref - omega) + G sin(theta)`.
+//!   `tau = K (theta_ref - theta) + D (omega_ref - omega) - G sin(theta)` (the holding torque,
+//!   [`crate::control::holding_torque`]).
 //! - `admittance` ([`Admittance`]): the force estimate drives a virtual mass-damper-spring
 //!   whose position offsets the reference; the cascade tracks the result (the patient pushes,
 //!   the robot follows).
