@@ -235,15 +235,17 @@ pub struct StartParams {
 impl Default for StartParams {
     fn default() -> Self {
         // The issue-24 criterion for the 0.5 s after the enable is 1.5 x hold + 2 N·m and
-        // 0.2 rad/s: hold +- 1.5 N·m for 0.5 s, then open at 200 N·m/s, so that the default
-        // 100 N·m torque_limit is free about 1 s after the enable (a push early in a run
-        // meets the whole controller).
+        // 0.2 rad/s. The blend (at least 1 s, at most 0.18 rad/s: under 0.18 rad/s in its
+        // first 0.5 s) and the integrator preset keep the start there; the envelope is only
+        // a net that opens at once (200 N·m/s from hold +- 1.5 N·m, the default 100 N·m in
+        // 0.5 s): a load already on the arm at the enable (a push, a weight) must meet the
+        // controller, not a clamp that lets it push the arm away.
         Self {
-            velocity: 0.1,
-            acceleration: 0.2,
+            velocity: 0.18,
+            acceleration: 0.6,
             min_s: 1.0,
             torque_margin: 1.5,
-            torque_hold_s: 0.5,
+            torque_hold_s: 0.0,
             torque_rate: 200.0,
         }
     }
@@ -1308,15 +1310,17 @@ mod tests {
     use super::*;
     use crate::controller::ControllerChoice;
 
-    /// The default envelope bounds the first 0.5 s and frees the default 100 N·m torque
-    /// limit about 1 s after the start.
+    /// The default envelope starts at hold +- 1.5 N·m and frees the default 100 N·m torque
+    /// limit within 0.5 s of the start; a 0.1 rad offset blends in about 1 s.
     #[test]
     fn the_default_start_envelope_is_short() {
         let s = StartParams::default();
         assert_eq!(s.envelope_half_width(0.0), 1.5);
-        assert_eq!(s.envelope_half_width(0.5), 1.5);
-        assert!(s.envelope_half_width(0.75) > 40.0);
-        assert!(s.envelope_half_width(1.0) >= AppParams::default().gains.torque_limit);
+        assert!((s.envelope_half_width(0.1) - 21.5).abs() < 1e-9);
+        assert!(s.envelope_half_width(0.5) >= AppParams::default().gains.torque_limit);
+        let t = s.blend_s(0.1);
+        assert!((1.0..1.1).contains(&t), "{t}");
+        assert!(1.875 * 0.1 / t <= s.velocity + 1e-12);
     }
 
     #[test]

@@ -301,18 +301,18 @@ rig_params::param_set! {
             "Missed feedback TPDOs above this fraction of those expected in the run phase fail the run (non-zero exit)";
         reset_faults: bool = false, stopped,
             "A drive found in FAULT at bring-up (0x6041, before anything is written) is named with its 0x603F code and 0x1003 history and refused (stop reason fault_at_bringup, exit 4); true: it is fault-reset and enabled and the report says what was cleared. A drive found enabled or in QUICK STOP ACTIVE is always refused (drive_not_idle)";
-        start_velocity: f64 [0.001, 5.0] "rad/s" = 0.1, always,
+        start_velocity: f64 [0.001, 5.0] "rad/s" = 0.18, always,
             "Bumpless start: peak velocity of the reference's blend from the measured pose (quintic, at rest at both ends) into the trajectory; the blend lasts max(15/8 |offset| / start_velocity, sqrt(5.77 |offset| / start_acceleration), start_min_s)";
-        start_acceleration: f64 [0.001, 50.0] "rad/s²" = 0.2, always,
+        start_acceleration: f64 [0.001, 50.0] "rad/s²" = 0.6, always,
             "Bumpless start: peak acceleration of the reference's blend";
         start_min_s: f64 [0.0, 60.0] "s" = 1.0, always,
             "Bumpless start: shortest blend; the admittance offset ramps in over the blend as well";
         start_torque_margin: f64 [0.0, 200.0] "N·m" = 1.5, always,
             "Bumpless start: from the first run-phase cycle every controller's command (built-in or FMU) is kept within the holding torque (the gravity model's -gravity_amplitude sin(theta) at the measured pose) +- this half-width, for start_torque_hold_s";
-        start_torque_hold_s: f64 [0.0, 60.0] "s" = 0.5, always,
+        start_torque_hold_s: f64 [0.0, 60.0] "s" = 0.0, always,
             "Bumpless start: how long the torque envelope keeps start_torque_margin";
         start_torque_rate: f64 [0.0, 10_000.0] "N·m/s" = 200.0, always,
-            "Bumpless start: then the envelope's half-width grows at this rate; it ends when it reaches torque_limit (defaults: 100 N·m free about 1 s after the start)";
+            "Bumpless start: then the envelope's half-width grows at this rate; it ends when it reaches torque_limit (defaults: 100 N·m free 0.5 s after the start)";
         controller: enum(ControllerNames) = "cascade", stopped,
             "Control law in the cycle: cascade (position P / velocity PI, gravity feedforward), impedance (spring-damper to the reference), admittance (the force estimate f_est drives a virtual mass-damper-spring that offsets the reference, tracked by the cascade), fmu (the --controller-fmu FMU); --controller NAME. See docs/controllers.md";
         imp_stiffness: f64 [0.0, 5000.0] "N·m/rad" = 200.0, always,

@@ -1937,7 +1937,7 @@ fn restart_opts(controller: target_rt::controller::ControllerChoice, target: f64
     opts.mode = target_rt::runner::Mode::Lockstep;
     opts.params.controller = controller;
     opts.params.references = vec![target_rt::reference::Reference::Hold { theta: target }; 2];
-    // Long enough for the blend of the largest step (0.75 rad at 0.1 rad/s: 14 s) to end.
+    // Long enough for the blend of the largest step (0.75 rad at 0.18 rad/s: 8 s) to end.
     opts.max_cycles = Some(16_000);
     opts
 }
@@ -1972,7 +1972,7 @@ fn ten_restarts_from_spread_positions_start_bumpless() {
                     "{controller:?} start {n} axis {i}: report {st:?} truth {s:?}"
                 );
                 assert!((st.offset_rad - (st.theta0_rad - target)).abs() < 1e-9);
-                assert!(st.blend_s >= 1.875 * st.offset_rad.abs() / 0.1 - 1e-9);
+                assert!(st.blend_s >= 1.875 * st.offset_rad.abs() / 0.18 - 1e-9);
                 if !start_ok(&s, i) {
                     failures.push(format!("start {n} axis {i}: {s:?}"));
                 }
