@@ -219,9 +219,11 @@ pub struct StartParams {
     pub velocity: f64,
     /// Peak reference acceleration of the blend (rad/s²).
     pub acceleration: f64,
-    /// Shortest start window (s): the blend, the admittance offset and the torque envelope
-    /// take at least this long.
+    /// Shortest blend (s).
     pub min_s: f64,
+    /// The reference stays at the measured pose this long before the blend moves it (s):
+    /// the arm is first held where the brakes left it, with the whole controller.
+    pub dwell_s: f64,
     /// Half-width of the torque envelope around the holding torque (N·m), for the first
     /// `torque_hold_s` of the run phase.
     pub torque_margin: f64,
@@ -235,15 +237,17 @@ pub struct StartParams {
 impl Default for StartParams {
     fn default() -> Self {
         // The issue-24 criterion for the 0.5 s after the enable is 1.5 x hold + 2 N·m and
-        // 0.2 rad/s. The blend (at least 1 s, at most 0.18 rad/s: under 0.18 rad/s in its
-        // first 0.5 s) and the integrator preset keep the start there; the envelope is only
-        // a net that opens at once (200 N·m/s from hold +- 1.5 N·m, the default 100 N·m in
-        // 0.5 s): a load already on the arm at the enable (a push, a weight) must meet the
-        // controller, not a clamp that lets it push the arm away.
+        // 0.2 rad/s. The arm is held where it is for 0.5 s (integrators preset to the holding
+        // torque), then moved by the blend at most 0.18 rad/s, 0.6 rad/s²: moving it at all
+        // takes the static friction (about 2.5 N·m), so no motion belongs in that window.
+        // The envelope is only a net that opens at once (200 N·m/s from hold +- 1.5 N·m,
+        // the default 100 N·m in 0.5 s): a load already on the arm at the enable (a push, a
+        // weight) must meet the controller, not a clamp that lets it push the arm away.
         Self {
             velocity: 0.18,
             acceleration: 0.6,
-            min_s: 1.0,
+            min_s: 0.5,
+            dwell_s: 0.5,
             torque_margin: 1.5,
             torque_hold_s: 0.0,
             torque_rate: 200.0,
@@ -298,6 +302,8 @@ pub struct AxisStart {
     pub offset_rad: f64,
     /// Holding torque at the start: the gravity model's `-G sin(theta0)` (N·m).
     pub hold_torque_nm: f64,
+    /// Time the reference stayed at the measured pose before the blend (s).
+    pub dwell_s: f64,
     /// Length of the blend (s).
     pub blend_s: f64,
     /// Largest |command - holding torque| while the envelope was in force (N·m).
@@ -1084,6 +1090,7 @@ impl crate::runner::CycleApp for RigApp {
                             reference0_rad: r,
                             offset_rad: theta - r,
                             hold_torque_nm: hold_torque,
+                            dwell_s: p.start.dwell_s.max(0.0),
                             blend_s: p.start.blend_s(theta - r),
                             ..AxisStart::default()
                         };
@@ -1091,8 +1098,11 @@ impl crate::runner::CycleApp for RigApp {
                         st
                     }
                 };
-                let t = t_run - st.t0_s;
-                if t < st.blend_s {
+                let t = t_run - st.t0_s - st.dwell_s;
+                if t < 0.0 {
+                    start_blend = 1.0;
+                    (st.theta0_rad, 0.0)
+                } else if t < st.blend_s {
                     let (q, dq) = smoothstep5(t / st.blend_s);
                     start_blend = 1.0 - q;
                     let gap = r - st.theta0_rad;
@@ -1320,6 +1330,7 @@ mod tests {
         assert!(s.envelope_half_width(0.5) >= AppParams::default().gains.torque_limit);
         let t = s.blend_s(0.1);
         assert!((1.0..1.1).contains(&t), "{t}");
+        assert_eq!(s.dwell_s, 0.5);
         assert!(1.875 * 0.1 / t <= s.velocity + 1e-12);
     }
 

@@ -165,6 +165,8 @@ pub struct TargetParams {
     pub start_acceleration: f64,
     /// Bumpless start: shortest start window (s).
     pub start_min_s: f64,
+    /// Bumpless start: the reference stays at the measured pose this long first (s).
+    pub start_dwell_s: f64,
     /// Bumpless start: torque envelope half-width at the start (N·m).
     pub start_torque_margin: f64,
     /// Bumpless start: how long the envelope keeps its margin (s).
@@ -305,8 +307,10 @@ rig_params::param_set! {
             "Bumpless start: peak velocity of the reference's blend from the measured pose (quintic, at rest at both ends) into the trajectory; the blend lasts max(15/8 |offset| / start_velocity, sqrt(5.77 |offset| / start_acceleration), start_min_s)";
         start_acceleration: f64 [0.001, 50.0] "rad/s²" = 0.6, always,
             "Bumpless start: peak acceleration of the reference's blend";
-        start_min_s: f64 [0.0, 60.0] "s" = 1.0, always,
-            "Bumpless start: shortest blend; the admittance offset ramps in over the blend as well";
+        start_min_s: f64 [0.0, 60.0] "s" = 0.5, always,
+            "Bumpless start: shortest blend; the admittance offset ramps in over the dwell and the blend";
+        start_dwell_s: f64 [0.0, 60.0] "s" = 0.5, always,
+            "Bumpless start: the reference stays at the measured pose (where the brakes left the arm) this long before the blend starts, the whole controller holding it";
         start_torque_margin: f64 [0.0, 200.0] "N·m" = 1.5, always,
             "Bumpless start: from the first run-phase cycle every controller's command (built-in or FMU) is kept within the holding torque (the gravity model's -gravity_amplitude sin(theta) at the measured pose) +- this half-width, for start_torque_hold_s";
         start_torque_hold_s: f64 [0.0, 60.0] "s" = 0.0, always,
@@ -419,6 +423,7 @@ impl TargetParams {
             start_velocity: app.start.velocity,
             start_acceleration: app.start.acceleration,
             start_min_s: app.start.min_s,
+            start_dwell_s: app.start.dwell_s,
             start_torque_margin: app.start.torque_margin,
             start_torque_hold_s: app.start.torque_hold_s,
             start_torque_rate: app.start.torque_rate,
@@ -527,6 +532,7 @@ impl TargetParams {
             velocity: self.start_velocity,
             acceleration: self.start_acceleration,
             min_s: self.start_min_s,
+            dwell_s: self.start_dwell_s,
             torque_margin: self.start_torque_margin,
             torque_hold_s: self.start_torque_hold_s,
             torque_rate: self.start_torque_rate,

@@ -127,7 +127,8 @@ fn restarts(mode: &str, runs: &[(&str, f64)], run_args: &[&str]) -> Vec<Start> {
             let off = a["offset_rad"].as_f64().unwrap();
             let theta0 = a["theta0_rad"].as_f64().unwrap();
             assert!((off - (theta0 - target)).abs() < 1e-9, "{a}");
-            assert!(a["blend_s"].as_f64().unwrap() >= 1.0, "{a}");
+            assert!(a["blend_s"].as_f64().unwrap() >= 0.5, "{a}");
+            assert_eq!(a["dwell_s"].as_f64(), Some(0.5), "{a}");
         }
     }
     // SIGTERM lets the plant flush its truth.
