@@ -1596,10 +1596,10 @@ fn killed_master_every_axis_safe_by_the_drives_supervision() {
     // Exact (deterministic): detected at tick 12 (13 ms after the drives' last SYNC stamp >
     // 12 ms) by the supervision the servo tick runs first, so visible in that tick's truth;
     // safe after the quick stop ramp, the rest detection and the brake engage delay (0x2110,
-    // 20 ms); the arm moves slowly at the kill (the bumpless start's blend), so the ramp is
-    // short.
+    // 20 ms); the arm is at rest at the kill (300 cycles in: the bumpless start's dwell holds
+    // it where it was), so the ramp ends at once.
     assert_eq!(left_oe, [Some(budget_ticks); 2]);
-    assert_eq!(safe, [Some(36); 2]);
+    assert_eq!(safe, [Some(17); 2]);
     // SYNC timeout and RPDO deadline in the same poll, later the heartbeat consumer (60 ms).
     // SYNC timeout first (the RPDO deadline expires in the same poll; no second EMCY while
     // the communication error stands), later the heartbeat consumer (60 ms).
