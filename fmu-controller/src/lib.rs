@@ -92,8 +92,7 @@ impl ImpedanceFmu {
     /// One axis' torque command (N·m) from its angle (rad), velocity (rad/s) and their
     /// references, clamped to `±torque_limit`. RT-safe: arithmetic only.
     pub fn law(&self, theta: f64, omega: f64, theta_ref: f64, omega_ref: f64) -> f64 {
-        let tau = self.stiffness * (theta_ref - theta)
-            + self.damping * (omega_ref - omega)
+        let tau = self.stiffness * (theta_ref - theta) + self.damping * (omega_ref - omega)
             - self.gravity_ff * theta.sin();
         let lim = self.torque_limit.abs();
         tau.clamp(-lim, lim)

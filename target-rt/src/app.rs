@@ -1076,8 +1076,7 @@ impl crate::runner::CycleApp for RigApp {
             // is blended from the measured pose (at rest) into the trajectory.
             // Holding torque: the drive torque that balances the gravity model's load
             // torque (load convention, `J theta'' = tau_motor - tau_g`).
-            let hold_torque =
-                crate::control::holding_torque(p.friction.gravity_amplitude, theta);
+            let hold_torque = crate::control::holding_torque(p.friction.gravity_amplitude, theta);
             let mut start_blend = 0.0;
             let (theta_ref, omega_ref) = if running {
                 let (r, rv) = reference.at(t_run);

@@ -251,7 +251,10 @@ fn gravity_feedforward_holds_the_arm_at_half_a_radian() {
         println!("{controller}: theta {th:.4} rad, torque {tq:.3} N·m, tau_g {tg:.3} N·m");
         // At rest the drive holds gravity, up to the static friction (the arm comes from
         // below: friction bears up to about 2.6 N·m of it) ...
-        assert!((tq - tg).abs() < 3.0, "{controller}: torque {tq} vs tau_g {tg}");
+        assert!(
+            (tq - tg).abs() < 3.0,
+            "{controller}: torque {tq} vs tau_g {tg}"
+        );
         // ... and the feedforward did it, not a position error.
         assert!(
             (th - 0.5).abs() < 0.035,
