@@ -1,14 +1,16 @@
 //! CAN frames and the buses that carry them, behind one trait.
 //!
 //! Backends: [`udp`] (userspace CAN over UDP multicast, byte-compatible with python-can's
-//! `udp_multicast` interface, pinned to loopback), [`socketcan`] (Linux SocketCAN) and
-//! [`memory`] (in-process, for tests). [`open_bus`] picks one from a URL.
+//! `udp_multicast` interface, pinned to loopback), [`socketcan`] (Linux SocketCAN), [`shm`]
+//! (shared memory between the processes of one host, Linux) and [`memory`] (in-process, for
+//! tests). [`open_bus`] picks one from a URL.
 
 pub mod busload;
 pub mod frame;
 pub mod memory;
 pub mod outbox;
 mod poll;
+pub mod shm;
 #[cfg(target_os = "linux")]
 pub mod socketcan;
 pub mod text;

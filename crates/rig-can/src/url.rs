@@ -6,6 +6,8 @@
 //!   `udp://239.74.163.2:43113?iface=192.0.2.7` uses that interface instead of loopback.
 //! - `udp://[ff15:7079:7468:6f6e:6465:6d6f:6d63:6173]:43113` — the same over IPv6 (on `lo`).
 //! - `socketcan:vcan0` — a Linux SocketCAN interface (name of 1 to 15 characters).
+//! - `shm://NAME` — the shared-memory bus of the processes on this host (Linux; NAME of 1 to
+//!   64 characters `A-Z a-z 0-9 _ - .`), see [`crate::shm`].
 
 use std::fmt;
 use std::net::{IpAddr, Ipv4Addr};
@@ -16,7 +18,8 @@ use crate::{BusError, CanBus};
 
 /// The accepted forms, for error messages.
 pub const ACCEPTED_FORMS: &str = "udp://GROUP:PORT (e.g. udp://239.74.163.2:43113, \
-optionally ?iface=IPV4ADDR), udp://[IPV6GROUP]:PORT, or socketcan:IFNAME (e.g. socketcan:vcan0)";
+optionally ?iface=IPV4ADDR), udp://[IPV6GROUP]:PORT, socketcan:IFNAME (e.g. socketcan:vcan0), \
+or shm://NAME (shared memory on this host, e.g. shm://rig1)";
 
 /// Longest Linux interface name (`IFNAMSIZ` - 1).
 pub const IFNAME_MAX: usize = 15;
@@ -30,6 +33,11 @@ pub enum BusUrl {
     SocketCan {
         /// Interface name, e.g. `vcan0`.
         ifname: String,
+    },
+    /// The shared-memory bus of this host with that name.
+    Shm {
+        /// Bus name (the segment is `/dev/shm/rig-can.NAME`).
+        name: String,
     },
 }
 
@@ -72,6 +80,14 @@ impl FromStr for BusUrl {
             validate_ifname(ifname).map_err(|r| invalid(s, r))?;
             return Ok(BusUrl::SocketCan {
                 ifname: ifname.to_owned(),
+            });
+        }
+        if let Some(name) = s.strip_prefix("shm:") {
+            // `shm://NAME`, or `shm:NAME` as with socketcan.
+            let name = name.strip_prefix("//").unwrap_or(name);
+            crate::shm::validate_name(name).map_err(|r| invalid(s, r))?;
+            return Ok(BusUrl::Shm {
+                name: name.to_owned(),
             });
         }
         if s.starts_with("memory:") {
@@ -169,6 +185,7 @@ impl fmt::Display for BusUrl {
                 Ok(())
             }
             BusUrl::SocketCan { ifname } => write!(f, "socketcan:{ifname}"),
+            BusUrl::Shm { name } => write!(f, "shm://{name}"),
         }
     }
 }
@@ -184,6 +201,7 @@ pub fn open_bus(url: &BusUrl) -> Result<Box<dyn CanBus>, BusError> {
             "SocketCAN exists only on Linux; use the userspace bus --bus {}",
             crate::DEFAULT_BUS_URL
         ))),
+        BusUrl::Shm { name } => Ok(Box::new(crate::shm::ShmBus::open(name)?)),
     }
 }
 
@@ -235,12 +253,25 @@ mod tests {
     }
 
     #[test]
+    fn parses_shm() {
+        for s in ["shm://rig1", "shm:rig1"] {
+            assert_eq!(
+                s.parse::<BusUrl>().unwrap(),
+                BusUrl::Shm {
+                    name: "rig1".to_owned()
+                }
+            );
+        }
+    }
+
+    #[test]
     fn display_roundtrips() {
         for s in [
             "udp://239.74.163.2:43113",
             "udp://239.0.0.9:1?iface=10.1.2.3",
             "udp://[ff15:7079:7468:6f6e:6465:6d6f:6d63:6173]:43113",
             "socketcan:vcan0",
+            "shm://rig-1.a_b",
         ] {
             let u: BusUrl = s.parse().unwrap();
             assert_eq!(u.to_string(), s);
@@ -270,6 +301,9 @@ mod tests {
             ("socketcan:", "empty interface"),
             ("socketcan:sixteen_chars_xx", "longer than 15"),
             ("socketcan:a/b", "does not allow"),
+            ("shm://", "empty shared-memory bus name"),
+            ("shm://../x", "starts with `.`"),
+            ("shm://a/b", "has a character"),
         ];
         for (url, needle) in cases {
             let msg = url.parse::<BusUrl>().unwrap_err().to_string();
