@@ -13,6 +13,11 @@
 #     (tests/bench/pingpong.c, built here with gcc) and a python-can peer with the rig's frame
 #     pattern (tests/bench/pycan_peer.py, in a private network namespace: python-can does not
 #     pin itself to loopback). All contenders run at the same SCHED_FIFO priority when root.
+#   Shared memory, in the same rounds: the rig in lockstep over --bus shm://NAME against its own
+#     ceiling, a ping-pong over the same shared-memory bus (crates/rig-can/examples/
+#     shm_pingpong.rs: ShmBus alone, 1 and 3 frames each way, busy-polled).
+#   Fixed cost per run: wall time of a whole lockstep run of FIXED_CYCLES (10) cycles, process
+#     starts, bring-up and enable included, over UDP and over shm (median of FIXED_RUNS, 5).
 #
 #   tests/bench/timing.sh [DURATION_S=10] [ROUNDS=2]
 # Env: LOCKSTEP_CYCLES (20000), LOCKSTEP_S (2), PY_CYCLES (3000), PRIO (80), CPU (last CPU),
@@ -45,6 +50,12 @@ if [ -z "${PLANT_BIN:-}" ] || [ -z "${TARGET_BIN:-}" ]; then
     PLANT_BIN="$dir/plant-emulator"
     TARGET_BIN="$dir/target-rt"
 fi
+if [ -z "${SHM_PINGPONG_BIN:-}" ]; then
+    (cd "$root" && cargo build -q --release -p rig-can --example shm_pingpong)
+    SHM_PINGPONG_BIN="${CARGO_TARGET_DIR:-$root/target}/release/examples/shm_pingpong"
+fi
+fixed_cycles=${FIXED_CYCLES:-10}
+fixed_runs=${FIXED_RUNS:-5}
 if ! command -v cyclictest >/dev/null; then
     if [ "$is_root" = 1 ]; then
         echo "installing rt-tests (cyclictest) from Debian ..."
@@ -111,8 +122,9 @@ rig_rt() { # ROUND
     [ -s "$work/rt$1.json" ] || { echo "target-rt gave no report:" >&2; cat "$work/rt$1.target.log" "$work/rt$1.plant.log" >&2; exit 1; }
 }
 
-rig_lockstep() { # NAME BUSY_POLL_US
-    local bus="udp://239.74.163.2:$(bus_port)"
+shm_bus() { echo "shm://timing-$$-$RANDOM"; }
+rig_lockstep() { # NAME BUSY_POLL_US [BUS]
+    local bus="${3:-udp://239.74.163.2:$(bus_port)}"
     fifo "$PLANT_BIN" --bus "$bus" --mode lockstep --http off --idle-exit-s 2 --busy-poll-us "$2" \
         >"$work/$1.plant.log" 2>&1 &
     local plant=$!
@@ -125,6 +137,31 @@ rig_lockstep() { # NAME BUSY_POLL_US
 rigs() { # ROUND
     rig_lockstep "ls$1" "$busy"
     rig_lockstep "lsb$1" 0
+    rig_lockstep "lsm$1" "$busy" "$(shm_bus)"
+    fifo "$SHM_PINGPONG_BIN" "timing-pp-$$" "$pp_s" "$busy" 1 >"$work/ppm$1.json"
+    fifo "$SHM_PINGPONG_BIN" "timing-pp-$$" "$pp_s" "$busy" 3 >"$work/ppm3$1.json"
+}
+
+# Wall time (ms) of whole short lockstep runs: both processes started, bring-up, enable, the
+# cycles, the exit of target-rt (the plant exits on its own later and is not waited for).
+fixed_cost() { # ROUND
+    local i bus t0 t1
+    for kind in udp shm; do
+        : >"$work/fixed-$kind$1.txt"
+        for i in $(seq 1 "$fixed_runs"); do
+            if [ "$kind" = udp ]; then bus="udp://239.74.163.2:$(bus_port)"; else bus=$(shm_bus); fi
+            t0=$(date +%s%N)
+            "$PLANT_BIN" --bus "$bus" --mode lockstep --http off --idle-exit-s 1 --busy-poll-us "$busy" \
+                >/dev/null 2>&1 &
+            local plant=$!
+            pids+=("$plant")
+            "$TARGET_BIN" --bus "$bus" --mode lockstep --rt-priority 0 --http off --busy-poll-us "$busy" \
+                --cycles "$fixed_cycles" >/dev/null 2>&1 || true
+            t1=$(date +%s%N)
+            echo $(( (t1 - t0) / 1000 )) >>"$work/fixed-$kind$1.txt"
+            wait "$plant" || true
+        done
+    done
 }
 
 # The C ping-pong three ways: one datagram each way with blocking receives, the same with the
@@ -153,11 +190,12 @@ for r in $(seq 1 "$rounds"); do
         2) rigs "$r"; pycan "$r"; pingpong "$r" ;;
         0) pycan "$r"; pingpong "$r"; rigs "$r" ;;
     esac
+    fixed_cost "$r"
 done
 uptime_after=$(uptime)
 
 "$python" - "$work" "$rounds" "$out" "$duration" "$cpu" "$prio" "$spin" "$is_root" \
-    "$uptime_before" "$uptime_after" "$cycles" <<'PY'
+    "$uptime_before" "$uptime_after" "$cycles" "$fixed_cycles" <<'PY'
 import json, platform, statistics, subprocess, sys
 work, rounds, out = sys.argv[1], int(sys.argv[2]), sys.argv[3]
 duration, cpu, prio, spin, is_root = float(sys.argv[4]), int(sys.argv[5]), int(sys.argv[6]), int(sys.argv[7]), sys.argv[8] == "1"
@@ -182,6 +220,7 @@ def cyclic(r):
     return {"p50": q(0.5), "p99": q(0.99), "p999": q(0.999), "max": mx, "count": total}
 
 rt, cy, ls, lsb, pp, pps, pp3, py = [], [], [], [], [], [], [], []
+lsm, ppm, ppm3, fixed_udp, fixed_shm = [], [], [], [], []
 for r in range(1, rounds + 1):
     rep = json.load(open(f"{work}/rt{r}.json"))
     t = rep["timing"]
@@ -194,7 +233,11 @@ for r in range(1, rounds + 1):
         "outcome": rep["outcome"], "rt": rep["rt"],
     })
     cy.append(cyclic(r))
-    for name, rows in (("ls", ls), ("lsb", lsb)):
+    ppm.append(json.load(open(f"{work}/ppm{r}.json")))
+    ppm3.append(json.load(open(f"{work}/ppm3{r}.json")))
+    fixed_udp += [int(x) / 1000 for x in open(f"{work}/fixed-udp{r}.txt").read().split()]
+    fixed_shm += [int(x) / 1000 for x in open(f"{work}/fixed-shm{r}.txt").read().split()]
+    for name, rows in (("ls", ls), ("lsb", lsb), ("lsm", lsm)):
         l = json.load(open(f"{work}/{name}{r}.json"))
         rows.append({"cycles_per_s": l["timing"]["cycles_per_s"], "cycles": l["cycles"],
                      "feedback_latency_us": l["timing"]["feedback_latency_us"],
@@ -284,6 +327,33 @@ print(f"{'python-can peer, rig pattern':46}{c_py:10.0f}{ratio(c_rig, c_py):10.2f
 print(f"{'rig without busy poll':46}{c_rigb:10.0f}{ratio(c_rig, c_rigb):10.2f}")
 print(f"{'rig (target-rt + plant-emulator)':46}{c_rig:10.0f}")
 
+c_rigm, c_ppm, c_ppm3 = m(lsm, "cycles_per_s"), m(ppm, "per_s"), m(ppm3, "per_s")
+res["shm"] = {
+    "rig_cycles_per_s": c_rigm, "pingpong_per_s": c_ppm, "pingpong_3x3_per_s": c_ppm3,
+    "rig_over_pingpong": ratio(c_rigm, c_ppm), "rig_over_pingpong_3x3": ratio(c_rigm, c_ppm3),
+    "rig_over_udp_rig": ratio(c_rigm, c_rig),
+    "rig_sync_to_answer_us": {k: m(lsm, "feedback_latency_us", k) for k in ("p50", "p99", "max")},
+    "per_round": {"rig": lsm, "pingpong": ppm, "pingpong_3x3": ppm3},
+}
+print()
+print(f"Shared memory (--bus shm://NAME), median of {rounds} rounds, same busy poll as the UDP rows")
+print(f"{'':46}{'per s':>10}{'rig / it':>10}")
+print(f"{'shm ping-pong, 1 frame each way, busy poll':46}{c_ppm:10.0f}{ratio(c_rigm, c_ppm):10.2f}")
+print(f"{'shm ping-pong, 3 frames each way, busy poll':46}{c_ppm3:10.0f}{ratio(c_rigm, c_ppm3):10.2f}")
+print(f"{'rig over UDP (above)':46}{c_rig:10.0f}{ratio(c_rigm, c_rig):10.2f}")
+print(f"{'rig over shm (target-rt + plant-emulator)':46}{c_rigm:10.0f}")
+
+fixed_cycles = int(sys.argv[12])
+res["fixed_cost_ms"] = {
+    "cycles": fixed_cycles,
+    "udp": {"median": med(fixed_udp), "min": min(fixed_udp), "max": max(fixed_udp), "runs": fixed_udp},
+    "shm": {"median": med(fixed_shm), "min": min(fixed_shm), "max": max(fixed_shm), "runs": fixed_shm},
+}
+print()
+print(f"Fixed cost: wall time of a whole lockstep run of {fixed_cycles} cycles (process starts, bring-up, enable)")
+for k, v in (("udp", fixed_udp), ("shm", fixed_shm)):
+    print(f"{k:46}median {med(v):8.1f} ms  min {min(v):8.1f}  max {max(v):8.1f}  ({len(v)} runs)")
+
 def run(cmd):
     try:
         return subprocess.run(cmd, capture_output=True, text=True, check=False).stdout.strip()
@@ -300,6 +370,9 @@ res["targets"] = {
     "feedback_on_time_999": share >= 0.999,
     "lockstep_half_of_c": res["lockstep"]["rig_over_c"] >= 0.5,
     "lockstep_5x_python": res["lockstep"]["rig_over_python"] >= 5.0,
+    "shm_lockstep_100k": c_rigm >= 100_000,
+    "shm_lockstep_half_of_shm_pingpong": res["shm"]["rig_over_pingpong"] >= 0.5,
+    "fixed_cost_50ms": res["fixed_cost_ms"]["shm"]["median"] <= 50,
 }
 print()
 print("targets:", ", ".join(f"{k} {'MET' if v else 'MISSED'}" for k, v in res["targets"].items()))
