@@ -35,7 +35,7 @@ fn main() -> ExitCode {
     ) else {
         return usage();
     };
-    if !(1..=64).contains(&frames) || !(seconds > 0.0) {
+    if !(1..=64).contains(&frames) || seconds.is_nan() || seconds <= 0.0 {
         return usage();
     }
     match ping(&args[1], seconds, spin_us, frames) {

@@ -482,7 +482,7 @@ impl CanBus for ShmBus {
                     break;
                 }
                 n = n.wrapping_add(1);
-                if n % 64 == 0 {
+                if n.is_multiple_of(64) {
                     // Lets a peer on this CPU run now and then. SAFETY: no preconditions.
                     unsafe { libc::sched_yield() };
                 }
@@ -649,7 +649,7 @@ mod tests {
         }
         let mut got = 0u64;
         let first = b.try_recv().unwrap().unwrap();
-        assert_eq!(first.frame.id() as u64, 10 % 0x800);
+        assert_eq!(first.frame.id() as u64, 10);
         got += 1;
         while b.try_recv().unwrap().is_some() {
             got += 1;

@@ -92,7 +92,7 @@ pub struct Slot {
 }
 
 // The slots follow the header in the mapping: it must keep them aligned.
-const _: () = assert!(std::mem::size_of::<Header>() % std::mem::align_of::<Slot>() == 0);
+const _: () = assert!(std::mem::size_of::<Header>().is_multiple_of(std::mem::align_of::<Slot>()));
 const _: () = assert!(std::mem::size_of::<Slot>() == 128);
 
 /// Bytes a segment of `capacity` slots needs.
@@ -487,7 +487,6 @@ mod tests {
         const PER: u16 = 1000;
         std::thread::scope(|s| {
             for t in 0..3u16 {
-                let r = r;
                 s.spawn(move || {
                     let me = r.join();
                     for i in 0..PER {
@@ -497,7 +496,6 @@ mod tests {
             }
             let mut orders = Vec::new();
             for _ in 0..2 {
-                let r = r;
                 orders.push(s.spawn(move || {
                     let mut got = Vec::new();
                     let mut cur = start;
