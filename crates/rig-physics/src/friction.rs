@@ -308,6 +308,59 @@ mod tests {
         assert!((tau - 1e5 * z).abs() < 1e-12);
     }
 
+    /// The standstill dither (target-rt) relies on this: a symmetric oscillation that slides
+    /// in both directions leaves a zero-mean friction torque whatever the bristle preload at
+    /// its start (a held load leaves z anywhere in ±Fs/σ0), because each reversal resets z
+    /// to the other side. The mean is taken over whole periods after the first.
+    #[test]
+    fn gross_sliding_oscillation_has_zero_mean_friction_from_any_preload() {
+        let p = FrictionParams::default();
+        let dt = 1e-4;
+        let f = 10.0;
+        let per = (1.0 / (f * dt)).round() as usize;
+        // Joint amplitude 1e-4 rad: about 4x the presliding range Fs/σ0 = 26 µrad.
+        let amp = 1e-4;
+        let w = std::f64::consts::TAU * f;
+        for z0 in [-0.9, 0.0, 0.9] {
+            let mut fr = Friction::new(p).unwrap();
+            fr.z = z0 * p.fs_pos_nm / p.sigma0_nm_per_rad;
+            let (mut sum, mut n) = (0.0, 0);
+            for k in 0..(5 * per) {
+                let v = amp * w * (w * k as f64 * dt).cos();
+                let tau = fr.step(dt, v);
+                if k >= per {
+                    sum += tau;
+                    n += 1;
+                }
+            }
+            let mean = sum / n as f64;
+            // Fs is the same both ways: the mean is zero to the discretisation.
+            assert!(mean.abs() < 0.02, "preload {z0}: mean friction {mean}");
+        }
+        // Without the oscillation the preload is held: friction at rest is σ0 z, anywhere in ±Fs.
+        let mut fr = Friction::new(p).unwrap();
+        fr.z = 0.9 * p.fs_pos_nm / p.sigma0_nm_per_rad;
+        assert!((fr.step(dt, 0.0) - 0.9 * p.fs_pos_nm).abs() < 1e-9);
+    }
+
+    /// A caveat the dither must stay clear of: LuGre also relaxes a preload under an
+    /// oscillation *inside* the presliding range (its known drift), which real presliding with
+    /// hysteresis does not. The dither is therefore sized for gross sliding (the experiments
+    /// report the handle's peak-to-peak motion against the presliding range).
+    #[test]
+    fn lugre_relaxes_a_preload_even_inside_presliding() {
+        let p = FrictionParams::default();
+        let dt = 1e-4;
+        let w = std::f64::consts::TAU * 10.0;
+        let amp = 2e-6; // 1/13 of the presliding range
+        let mut fr = Friction::new(p).unwrap();
+        fr.z = 0.9 * p.fs_pos_nm / p.sigma0_nm_per_rad;
+        for k in 0..100_000 {
+            fr.step(dt, amp * w * (w * k as f64 * dt).cos());
+        }
+        assert!(fr.z().abs() < 0.5 * 0.9 * p.fs_pos_nm / p.sigma0_nm_per_rad);
+    }
+
     #[test]
     fn static_model_matches_formula() {
         let p = FrictionParams {

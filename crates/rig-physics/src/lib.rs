@@ -39,6 +39,8 @@ pub use friction::{Friction, FrictionModelKind, FrictionParams};
 pub use instruments::{
     CurrentSensorParams, Encoder, EncoderParams, ForceSensor, ForceSensorParams,
 };
-pub use load::{ForceProfile, LoadConfig, LoadCoupling, RopeLoad, Schedule, ScheduleStep};
+pub use load::{
+    ForceProfile, HandLoad, LoadConfig, LoadCoupling, RopeLoad, Schedule, ScheduleStep,
+};
 pub use plant::Plant;
 pub use rig::{AxisConfig, AxisTruth, Measurements, Rig, RigParams};

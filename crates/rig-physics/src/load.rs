@@ -194,6 +194,10 @@ pub enum ForceProfile {
         /// Phase \[rad\].
         phase_rad: f64,
     },
+    /// Piecewise linear through `(t_s, force_n)` points in time order: held at the first
+    /// value before the first point and at the last after it (steps with short edges, ramps,
+    /// a sampled slow sine).
+    Points(Vec<(f64, f64)>),
     /// A smooth one-way sweep: `from` until `t_start`, raised-cosine transition over
     /// `duration`, then `to`.
     Sweep {
@@ -224,6 +228,27 @@ impl ForceProfile {
         match self {
             ForceProfile::Constant(f) => finite("force.constant", *f),
             ForceProfile::Steps(s) => s.validate(),
+            ForceProfile::Points(pts) => {
+                if pts.is_empty() {
+                    return Err(PhysicsError::InvalidParameter {
+                        name: "force.points",
+                        reason: "needs at least one point",
+                    });
+                }
+                let mut prev = f64::NEG_INFINITY;
+                for &(t, f) in pts {
+                    finite("force.points.t_s", t)?;
+                    finite("force.points.force_n", f)?;
+                    if t <= prev {
+                        return Err(PhysicsError::InvalidParameter {
+                            name: "force.points",
+                            reason: "times must increase",
+                        });
+                    }
+                    prev = t;
+                }
+                Ok(())
+            }
             ForceProfile::Sine {
                 amplitude_n,
                 frequency_hz,
@@ -254,6 +279,15 @@ impl ForceProfile {
         match self {
             ForceProfile::Constant(f) => *f,
             ForceProfile::Steps(s) => s.value_at(t),
+            ForceProfile::Points(pts) => {
+                let idx = pts.partition_point(|p| p.0 <= t);
+                match (idx.checked_sub(1).and_then(|i| pts.get(i)), pts.get(idx)) {
+                    (Some(&(t0, f0)), Some(&(t1, f1))) => f0 + (f1 - f0) * (t - t0) / (t1 - t0),
+                    (Some(&(_, f0)), None) => f0,
+                    (None, Some(&(_, f1))) => f1,
+                    (None, None) => 0.0,
+                }
+            }
             ForceProfile::Sine {
                 amplitude_n,
                 frequency_hz,
@@ -287,6 +321,33 @@ pub enum LoadConfig {
     Rope(RopeLoad),
     /// A prescribed tangential force.
     Force(ForceProfile),
+    /// A person's hand on the handle: an intended push plus the hand's own inertia and damping.
+    Hand(HandLoad),
+}
+
+/// A hand pushing on the handle (isometric exercises): `F_t = push(t) + m_h a + b_h v` with the
+/// handle's tangential acceleration `a = L θ̈` and velocity `v = L θ̇`. The hand moves with the
+/// handle, so what it feels of a vibration is its inertial and damping force, part of F_t.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct HandLoad {
+    /// The force the person means to push with \[N\] (load convention).
+    pub push: ForceProfile,
+    /// Effective hand-forearm mass moving with the handle \[kg\].
+    pub mass_kg: f64,
+    /// Damping of the hand and arm \[N·s/m\].
+    pub damping_n_s_per_m: f64,
+}
+
+impl Default for HandLoad {
+    fn default() -> Self {
+        // Effective mass and damping of a hand-forearm pushing isometrically, of the order
+        // reported for the human arm end point (about 1–2 kg, 5–20 N·s/m).
+        Self {
+            push: ForceProfile::Constant(0.0),
+            mass_kg: 1.5,
+            damping_n_s_per_m: 10.0,
+        }
+    }
 }
 
 impl LoadConfig {
@@ -306,6 +367,11 @@ impl LoadConfig {
                 positive("rope.pulley_eps_mps", r.pulley_eps_mps)
             }
             LoadConfig::Force(f) => f.validate(),
+            LoadConfig::Hand(h) => {
+                h.push.validate()?;
+                non_negative("hand.mass_kg", h.mass_kg)?;
+                non_negative("hand.damping_n_s_per_m", h.damping_n_s_per_m)
+            }
         }
     }
 
@@ -327,6 +393,20 @@ impl LoadConfig {
                 LoadCoupling {
                     tau0: force * lever_m,
                     force0: force,
+                    ..LoadCoupling::default()
+                }
+            }
+            LoadConfig::Hand(h) => {
+                let push = h.push.value_at(t);
+                let force0 = push + h.damping_n_s_per_m * lever_m * omega;
+                let force_per_alpha = h.mass_kg * lever_m;
+                LoadCoupling {
+                    tau0: force0 * lever_m,
+                    inertia: force_per_alpha * lever_m,
+                    force0,
+                    force_per_alpha,
+                    // The intended push is the nominal force (plateaus, "rel. err. W").
+                    weight_n: push,
                     ..LoadCoupling::default()
                 }
             }
@@ -481,6 +561,44 @@ mod tests {
             from_n: 0.0,
             to_n: 1.0
         }
+        .validate()
+        .is_err());
+    }
+
+    #[test]
+    fn points_profile_is_piecewise_linear_and_validated() {
+        let p = ForceProfile::Points(vec![(1.0, 0.0), (2.0, 10.0), (4.0, -10.0)]);
+        p.validate().unwrap();
+        assert_eq!(p.value_at(0.0), 0.0);
+        assert!((p.value_at(1.5) - 5.0).abs() < 1e-12);
+        assert!((p.value_at(3.0) - 0.0).abs() < 1e-12);
+        assert_eq!(p.value_at(9.0), -10.0);
+        assert!(ForceProfile::Points(vec![]).validate().is_err());
+        assert!(ForceProfile::Points(vec![(1.0, 0.0), (1.0, 2.0)])
+            .validate()
+            .is_err());
+        assert!(ForceProfile::Points(vec![(f64::NAN, 0.0)]).validate().is_err());
+    }
+
+    #[test]
+    fn hand_adds_its_inertia_and_damping_to_the_push() {
+        let hand = LoadConfig::Hand(HandLoad {
+            push: ForceProfile::Constant(20.0),
+            mass_kg: 1.5,
+            damping_n_s_per_m: 10.0,
+        });
+        hand.validate().unwrap();
+        // L = 0.5, θ̇ = 2 rad/s: v = 1 m/s; θ̈ = 4: a = 2 m/s².
+        let c = hand.coupling(0.0, 0.0, 1.0, 2.0, 0.5, 9.8);
+        let (_, f, tau) = c.resolve(4.0);
+        assert!((f - (20.0 + 10.0 + 3.0)).abs() < 1e-12);
+        assert!((tau - 0.5 * f).abs() < 1e-12);
+        assert!((c.inertia - 1.5 * 0.25).abs() < 1e-12);
+        assert_eq!(c.weight_n, 20.0);
+        assert!(LoadConfig::Hand(HandLoad {
+            mass_kg: -1.0,
+            ..HandLoad::default()
+        })
         .validate()
         .is_err());
     }
