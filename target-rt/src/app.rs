@@ -5,8 +5,8 @@
 
 use rig_capture::CaptureSink;
 use rig_estimation::{
-    Discretization, DobParams, ForceEstimator, ForceEstimatorParams, FrictionModel, KalmanNoise,
-    KalmanObserver, KalmanParams, MomentumObserver,
+    Discretization, Dither, DitherParams, DobParams, ForceEstimator, ForceEstimatorParams,
+    FrictionModel, KalmanNoise, KalmanObserver, KalmanParams, MomentumObserver, PeriodMean,
 };
 use serde::{Deserialize, Serialize};
 
@@ -150,6 +150,10 @@ pub struct AppParams {
     /// Values of the controller FMU's tunable parameters (the mapping's `tunable` list).
     #[serde(default)]
     pub fmu_params: [f64; FMU_PARAM_SLOTS],
+    /// Standstill dither: added to the torque command while an axis's reference holds still
+    /// (off at amplitude 0, the default); `f_static` averages `f_kalman` over its period.
+    #[serde(default)]
+    pub dither: DitherParams,
 }
 
 /// Fail-safe settings: what bring-up writes to the drives (and verifies), the cycle-stall
@@ -239,6 +243,7 @@ impl Default for AppParams {
             controller_budget_us: default_controller_budget_us(),
             controller_max_overruns: default_controller_max_overruns(),
             fmu_params: [0.0; FMU_PARAM_SLOTS],
+            dither: DitherParams::default(),
         }
     }
 }
@@ -277,10 +282,14 @@ pub struct AxisSignals {
     /// Raw DOB output on the joint side, `N * tau_dis_hat` (N·m): friction identification
     /// regresses on it.
     pub tau_dis: f64,
+    /// The standstill estimate: `f_kalman` averaged over one dither period (N).
+    pub f_static: f64,
+    /// Dither torque added to this cycle's command (N·m, joint side, before the rate limit).
+    pub dither_nm: f64,
 }
 
 /// Signal names per axis, in capture order.
-pub const AXIS_SIGNALS: [&str; 14] = [
+pub const AXIS_SIGNALS: [&str; 16] = [
     "theta_ref",
     "theta",
     "omega",
@@ -295,10 +304,12 @@ pub const AXIS_SIGNALS: [&str; 14] = [
     "tau_dis",
     "feedback_age",
     "f_kalman",
+    "f_static",
+    "dither_nm",
 ];
 
 impl AxisSignals {
-    fn values(&self) -> [f64; 14] {
+    fn values(&self) -> [f64; 16] {
         [
             self.theta_ref,
             self.theta,
@@ -314,6 +325,8 @@ impl AxisSignals {
             self.tau_dis,
             self.feedback_age,
             self.f_kalman,
+            self.f_static,
+            self.dither_nm,
         ]
     }
 }
@@ -345,7 +358,7 @@ pub fn capture_header(axis_names: &[&str]) -> Vec<String> {
 }
 
 /// Per-axis signals published over HTTP (`/signals`, `/stream`, captures), with units.
-pub const HTTP_AXIS_SIGNALS: [(&str, &str, &str); 11] = [
+pub const HTTP_AXIS_SIGNALS: [(&str, &str, &str); 12] = [
     ("theta_ref", "rad", "joint reference angle"),
     ("theta", "rad", "joint angle from the encoder"),
     (
@@ -372,6 +385,11 @@ pub const HTTP_AXIS_SIGNALS: [(&str, &str, &str); 11] = [
     ("f_momentum", "N", "generalized-momentum observer force"),
     ("f_kalman", "N", "Kalman force observer"),
     (
+        "f_static",
+        "N",
+        "standstill estimate: f_kalman averaged over one dither period",
+    ),
+    (
         "f_est",
         "N",
         "the estimate selected by the `estimator` parameter",
@@ -397,7 +415,7 @@ pub fn http_signals(axis_names: &[&str]) -> Vec<rig_http::SignalInfo> {
 }
 
 impl AxisSignals {
-    fn http_values(&self) -> [f64; 11] {
+    fn http_values(&self) -> [f64; 12] {
         [
             self.theta_ref,
             self.theta,
@@ -408,6 +426,7 @@ impl AxisSignals {
             self.f_dob_friction,
             self.f_momentum,
             self.f_kalman,
+            self.f_static,
             self.f_est,
             self.f_sensor,
         ]
@@ -461,6 +480,10 @@ struct AxisApp {
     estimator: ForceEstimator,
     momentum: MomentumObserver,
     kalman: KalmanObserver,
+    dither: Dither,
+    static_mean: PeriodMean,
+    /// This cycle's dither torque (N·m, joint side).
+    dither_torque: f64,
     last_motor_torque: f64,
     /// Motor torque commanded last cycle (N·m, motor side): the rate limit's reference.
     last_motor_cmd: f64,
@@ -596,6 +619,9 @@ impl RigApp {
                 estimator: make_estimator(&params)?,
                 momentum: make_momentum(&params)?,
                 kalman: make_kalman(&params)?,
+                dither: Dither::default(),
+                static_mean: PeriodMean::default(),
+                dither_torque: 0.0,
                 last_motor_torque: 0.0,
                 last_motor_cmd: 0.0,
                 last_theta: None,
@@ -896,6 +922,8 @@ impl crate::runner::CycleApp for RigApp {
                 a.estimator.reset();
                 a.momentum.reset();
                 a.kalman.reset();
+                a.dither.reset();
+                a.static_mean.reset();
             }
         }
         let t_run = self.run_start.map_or(0.0, |k0| {
@@ -937,6 +965,7 @@ impl crate::runner::CycleApp for RigApp {
                 a.estimator.reset();
                 a.momentum.reset();
                 a.kalman.reset();
+                a.static_mean.reset();
                 a.last_theta = None;
                 a.velocity.restart();
                 input.restarted = true;
@@ -950,6 +979,9 @@ impl crate::runner::CycleApp for RigApp {
                 .momentum
                 .step(tau_motor_joint, theta_d, est.tau_friction, est.tau_gravity);
             let f_kalman = a.kalman.step(fb.current_a, fb.motor_angle_rad).force;
+            let f_static = a
+                .static_mean
+                .step(f_kalman, p.dither.period_samples(p.period_s));
             let reference = p
                 .references
                 .get(i)
@@ -960,6 +992,10 @@ impl crate::runner::CycleApp for RigApp {
             } else {
                 (theta, 0.0)
             };
+            // The dither runs only while the reference holds still (a commanded standstill).
+            a.dither_torque = a
+                .dither
+                .step(&p.dither, running && omega_ref == 0.0, p.period_s);
             let omega = if running {
                 a.velocity
                     .step(theta, p.gains.velocity_filter_hz, p.period_s)
@@ -1007,6 +1043,8 @@ impl crate::runner::CycleApp for RigApp {
                 feedback_age: f64::from(fb.age_cycles),
                 f_est,
                 tau_dis: est.tau_dis_joint,
+                f_static,
+                dither_nm: a.dither_torque,
             };
         }
 
@@ -1076,7 +1114,11 @@ impl crate::runner::CycleApp for RigApp {
                 continue;
             }
             let AxisCommand::Torque(torque) = self.commands[i];
-            let torque = if running { torque } else { 0.0 };
+            let torque = if running {
+                torque + a.dither_torque
+            } else {
+                0.0
+            };
             // Torque rate limit at the motor (N·m per ms).
             let max_step = p.safety.torque_rate_limit * p.period_s * 1e3;
             let wanted = torque / n;

@@ -186,6 +186,10 @@ pub struct TargetParams {
     pub fmu_param_3: f64,
     /// Controller FMU: value of the mapping's `tunable[3]`.
     pub fmu_param_4: f64,
+    /// Standstill dither: joint torque amplitude (N·m); 0 = off.
+    pub dither_amplitude_nm: f64,
+    /// Standstill dither: frequency (Hz), rounded to a whole number of periods.
+    pub dither_freq_hz: f64,
     /// Foreign RPDOs to the master's drives: stop or warn. Stopped only.
     pub intruder_rpdo: IntruderAction,
     /// A second SYNC producer: stop or warn. Stopped only.
@@ -313,6 +317,10 @@ rig_params::param_set! {
             "Controller FMU: value of the mapping's tunable[2]";
         fmu_param_4: f64 [-1e12, 1e12] "" = 0.0, always,
             "Controller FMU: value of the mapping's tunable[3]";
+        dither_amplitude_nm: f64 [0.0, 20.0] "N·m" = 0.0, always,
+            "Standstill dither: amplitude of the sinusoidal joint torque added to the command while an axis's reference holds still (faded in and out over 0.25 s); 0 = off. f_static averages f_kalman over one dither period (see docs/estimation.md)";
+        dither_freq_hz: f64 [1.0, 100.0] "Hz" = 10.0, always,
+            "Standstill dither: frequency; the period is rounded to whole cycles, and f_static averages over it";
         intruder_rpdo: enum(IntruderActionNames) = "stop", stopped,
             "An RPDO (0x200/0x300/0x400/0x500 + n) to one of target-rt's drives that it did not send (another master): stop (controlled stop naming the COB-ID) or warn (count, report, keep running)";
         intruder_sync: enum(IntruderActionNames) = "stop", stopped,
@@ -401,6 +409,8 @@ impl TargetParams {
             fmu_param_2: app.fmu_params[1],
             fmu_param_3: app.fmu_params[2],
             fmu_param_4: app.fmu_params[3],
+            dither_amplitude_nm: app.dither.amplitude_nm,
+            dither_freq_hz: app.dither.frequency_hz,
             intruder_rpdo: app.safety.intruder_policy.rpdo,
             intruder_sync: app.safety.intruder_policy.sync,
             intruder_nmt: app.safety.intruder_policy.nmt,
@@ -488,6 +498,8 @@ impl TargetParams {
             self.fmu_param_3,
             self.fmu_param_4,
         ];
+        app.dither.amplitude_nm = self.dither_amplitude_nm;
+        app.dither.frequency_hz = self.dither_freq_hz;
         let s = &mut app.safety;
         s.max_torque_permille = u16::try_from(self.max_torque_permille).unwrap_or(u16::MAX);
         s.max_current_permille = u16::try_from(self.max_current_permille).unwrap_or(u16::MAX);

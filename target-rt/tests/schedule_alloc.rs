@@ -14,7 +14,8 @@ fn due_snapshots_apply_without_allocating() {
     let text = r#"{"entries": [
         {"cycle": 100, "set": {"kp_pos": 30}},
         {"cycle": 200, "set": {"ref_amplitude": 0.1, "kv": 20}},
-        {"cycle": 300, "set": {"observer_g": 50}}
+        {"cycle": 300, "set": {"observer_g": 50}},
+        {"cycle": 400, "set": {"dither_amplitude_nm": 3.5, "dither_freq_hz": 20}}
     ]}"#;
     let mut schedule = ParamSchedule::parse(text, &start).unwrap();
     let mut app = RigApp::new(start, 2, None).unwrap();
@@ -28,10 +29,12 @@ fn due_snapshots_apply_without_allocating() {
         }
         applied
     });
-    assert_eq!(applied, 3);
+    assert_eq!(applied, 4);
     assert_eq!(counts.allocations, 0, "{counts:?}");
     assert_eq!(counts.frees, 0, "{counts:?}");
     assert_eq!(app.params().gains.kp_pos, 30.0);
     assert_eq!(app.params().gains.kv, 20.0);
     assert_eq!(app.params().observer_g, 50.0);
+    assert_eq!(app.params().dither.amplitude_nm, 3.5);
+    assert_eq!(app.params().dither.frequency_hz, 20.0);
 }

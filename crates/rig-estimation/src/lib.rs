@@ -9,9 +9,10 @@
 //! estimate. Gravity is `tau_g = -G * sin(theta)`.
 //!
 //! The per-cycle types ([`LowPass`], [`Dob`], [`ForceEstimator`], [`MomentumObserver`],
-//! [`KalmanObserver`], [`FrictionModel`] evaluation) are RT-safe: no allocation, no locks, no panics. The
+//! [`KalmanObserver`], [`Dither`], [`PeriodMean`], [`FrictionModel`] evaluation) are RT-safe: no allocation, no locks, no panics. The
 //! offline parts ([`identify`], [`metrics`], JSON I/O) allocate.
 
+mod dither;
 mod dob;
 mod force;
 mod friction;
@@ -21,6 +22,7 @@ mod lowpass;
 pub mod metrics;
 mod momentum;
 
+pub use dither::{Dither, DitherParams, PeriodMean, MAX_PERIOD_SAMPLES};
 pub use dob::{Dob, DobParams};
 pub use force::{force, rtob_torque, ForceEstimate, ForceEstimator, ForceEstimatorParams};
 pub use friction::{sigmoid, FrictionModel, DEFAULT_K_CAP};

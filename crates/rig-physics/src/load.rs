@@ -577,7 +577,9 @@ mod tests {
         assert!(ForceProfile::Points(vec![(1.0, 0.0), (1.0, 2.0)])
             .validate()
             .is_err());
-        assert!(ForceProfile::Points(vec![(f64::NAN, 0.0)]).validate().is_err());
+        assert!(ForceProfile::Points(vec![(f64::NAN, 0.0)])
+            .validate()
+            .is_err());
     }
 
     #[test]

@@ -119,6 +119,7 @@ pub(super) fn metrics_for(
         dob_friction: m("f_dob_friction")?,
         momentum: m("f_momentum")?,
         kalman: m("f_kalman")?,
+        kalman_static: m("f_static")?,
         sensor: m("f_sensor")?,
     })
 }
@@ -158,6 +159,136 @@ pub(super) fn benchmark_lines(t: &MetricsTable, g: f64) -> String {
         ));
     }
     s
+}
+
+/// What the patient feels of the standstill dither, from the plant's truth: the part of each
+/// signal that a centred mean over one dither period removes, on the plateaus `plats`.
+/// JSON: `dither.json`.
+#[derive(Debug, Clone, Copy, Default, serde::Serialize, PartialEq)]
+pub(crate) struct DitherFelt {
+    /// `amplitude_nm`, `frequency_hz`: the dither (joint torque).
+    pub amplitude_nm: f64,
+    /// Dither frequency (Hz) after rounding the period to whole samples.
+    pub frequency_hz: f64,
+    /// `felt_force_rms_n`, `felt_force_peak_n`: the true tangential force at the handle minus
+    /// its period mean (N).
+    pub felt_force_rms_n: Option<f64>,
+    /// Peak of the same (N).
+    pub felt_force_peak_n: Option<f64>,
+    /// `handle_accel_rms_mps2`, `handle_accel_peak_mps2`: tangential acceleration of the handle,
+    /// L θ̈, minus its period mean (m/s²).
+    pub handle_accel_rms_mps2: Option<f64>,
+    /// Peak of the same (m/s²).
+    pub handle_accel_peak_mps2: Option<f64>,
+    /// `handle_motion_pp_m`: the largest peak-to-peak excursion of the handle, L θ, within one
+    /// dither period (m).
+    pub handle_motion_pp_m: Option<f64>,
+    /// `current_ripple_rms_a`: the true motor current minus its period mean (A rms).
+    pub current_ripple_rms_a: Option<f64>,
+    /// `copper_loss_ratio`: mean I² over mean (period-mean I)²: the extra heat (1 = none).
+    pub copper_loss_ratio: Option<f64>,
+}
+
+/// Centred mean over `w` samples.
+fn centred_mean(x: &[f64], w: usize) -> Vec<f64> {
+    let n = x.len();
+    let w = w.max(1);
+    let mut prefix = vec![0.0; n + 1];
+    for k in 0..n {
+        prefix[k + 1] = prefix[k] + x[k];
+    }
+    (0..n)
+        .map(|k| {
+            let lo = k.saturating_sub(w / 2);
+            let hi = (lo + w).min(n);
+            (prefix[hi] - prefix[lo]) / (hi - lo).max(1) as f64
+        })
+        .collect()
+}
+
+/// The felt dither on `plats` (see [`DitherFelt`]); `lever` in m, `period` in samples.
+pub(super) fn dither_felt(
+    j: &Joined,
+    name: &str,
+    plats: &[(usize, usize)],
+    dither: &rig_estimation::DitherParams,
+    lever: f64,
+) -> Result<DitherFelt> {
+    let period = dither.period_samples(j.dt);
+    let f = j.truth(&format!("{name}.force_true_n"))?;
+    let alpha = j.truth(&format!("{name}.alpha"))?;
+    let theta = j.truth(&format!("{name}.theta"))?;
+    let current = j.truth(&format!("{name}.current_a"))?;
+    let acc: Vec<f64> = alpha.iter().map(|a| a * lever).collect();
+    let ripple = |x: &[f64]| -> (Option<f64>, Option<f64>) {
+        let m = centred_mean(x, period);
+        let (mut sq, mut peak, mut n) = (0.0, 0.0f64, 0usize);
+        for &(a, b) in plats {
+            for k in a..b.min(x.len()) {
+                let e = x[k] - m[k];
+                sq += e * e;
+                peak = peak.max(e.abs());
+                n += 1;
+            }
+        }
+        if n == 0 {
+            (None, None)
+        } else {
+            (Some((sq / n as f64).sqrt()), Some(peak))
+        }
+    };
+    let (felt_force_rms_n, felt_force_peak_n) = ripple(&f);
+    let (handle_accel_rms_mps2, handle_accel_peak_mps2) = ripple(&acc);
+    let (current_ripple_rms_a, _) = ripple(&current);
+    let mut pp: Option<f64> = None;
+    let cm = centred_mean(&current, period);
+    let (mut i2, mut m2) = (0.0, 0.0);
+    for &(a, b) in plats {
+        let b = b.min(theta.len());
+        let mut k = a;
+        while k + period <= b {
+            let w = &theta[k..k + period];
+            let hi = w.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
+            let lo = w.iter().cloned().fold(f64::INFINITY, f64::min);
+            let v = (hi - lo) * lever;
+            pp = Some(pp.map_or(v, |p: f64| p.max(v)));
+            k += period;
+        }
+        for k in a..b.min(current.len()) {
+            i2 += current[k] * current[k];
+            m2 += cm[k] * cm[k];
+        }
+    }
+    Ok(DitherFelt {
+        amplitude_nm: dither.amplitude_nm,
+        frequency_hz: 1.0 / (period as f64 * j.dt),
+        felt_force_rms_n,
+        felt_force_peak_n,
+        handle_accel_rms_mps2,
+        handle_accel_peak_mps2,
+        handle_motion_pp_m: pp,
+        current_ripple_rms_a,
+        copper_loss_ratio: if m2 > 0.0 { Some(i2 / m2) } else { None },
+    })
+}
+
+impl DitherFelt {
+    /// One summary line.
+    pub(crate) fn line(&self) -> String {
+        let f = |v: Option<f64>, d: usize| v.map_or("-".to_string(), |x| format!("{x:.*}", d));
+        format!(
+            "dither {:.2} N·m at {:.2} Hz: felt force {} N rms / {} N peak, handle acceleration {} / {} m/s² rms / peak, handle motion {} mm p-p, current ripple {} A rms, copper loss x{}\n",
+            self.amplitude_nm,
+            self.frequency_hz,
+            f(self.felt_force_rms_n, 3),
+            f(self.felt_force_peak_n, 3),
+            f(self.handle_accel_rms_mps2, 3),
+            f(self.handle_accel_peak_mps2, 3),
+            f(self.handle_motion_pp_m.map(|m| m * 1e3), 4),
+            f(self.current_ripple_rms_a, 4),
+            f(self.copper_loss_ratio, 3),
+        )
+    }
 }
 
 /// Writes `metrics.json` into `dir`; returns its path.

@@ -26,7 +26,7 @@ pub struct SourceMetrics {
     pub plateau_rel_error_weight: Option<f64>,
 }
 
-/// The five sources the experiments compare: `metrics.json`, one key per source.
+/// The six sources the experiments compare: `metrics.json`, one key per source.
 #[derive(Debug, Clone, Copy, Default, Serialize, PartialEq)]
 pub struct MetricsTable {
     /// `dob`: the DOB with gravity, without friction compensation (capture `f_dob`).
@@ -38,18 +38,22 @@ pub struct MetricsTable {
     pub momentum: SourceMetrics,
     /// `kalman`: the Kalman force observer (`f_kalman`).
     pub kalman: SourceMetrics,
+    /// `kalman_static`: the standstill estimate, `f_kalman` averaged over one dither period
+    /// (`f_static`).
+    pub kalman_static: SourceMetrics,
     /// `sensor`: the emulated force sensor (`f_sensor`), the reference to beat.
     pub sensor: SourceMetrics,
 }
 
 impl MetricsTable {
     /// (name, metrics) in table order.
-    pub fn rows(&self) -> [(&'static str, &SourceMetrics); 5] {
+    pub fn rows(&self) -> [(&'static str, &SourceMetrics); 6] {
         [
             ("dob", &self.dob),
             ("dob_friction", &self.dob_friction),
             ("momentum", &self.momentum),
             ("kalman", &self.kalman),
+            ("kalman_static", &self.kalman_static),
             ("sensor", &self.sensor),
         ]
     }

@@ -6,6 +6,8 @@
 //!   sigmoid blend, gravity term; the model goes to `friction-model.json` (Figure 10).
 //! - `force-sweep`: -30 N to +30 N applied to the X axis while it moves slowly (Figure 11).
 //! - `x-weights`, `y-weights`: square-wave weights on a rope (Figures 17, 18).
+//! - `isometric`: the X axis held at three poses while an emulated hand pushes (beyond the
+//!   paper: the standstill dither and its period-mean estimate).
 //!
 //! The pieces: [`launch`] starts the plant and waits for it to be ready, `run` runs both
 //! processes once and joins their data ([`data`]), `scenarios` holds the experiments,
@@ -50,6 +52,9 @@ pub enum Experiment {
     XWeights,
     /// The same weights at the Y axis
     YWeights,
+    /// The X axis held at several poses while an emulated hand pushes steps, ramps and a slow
+    /// sine (the standstill dither on)
+    Isometric,
 }
 
 /// Options of an experiment run.
@@ -137,6 +142,7 @@ pub fn run_experiment(opts: &ExperimentOptions) -> Result<Outcome> {
         Experiment::ForceSweep => scenarios::force_sweep::force_sweep(opts),
         Experiment::XWeights => scenarios::weights::weights(opts, 0),
         Experiment::YWeights => scenarios::weights::weights(opts, 1),
+        Experiment::Isometric => scenarios::isometric::isometric(opts),
     }?;
     outcome.summary.push_str(&run::speed_line());
     std::fs::write(outcome.out.join("summary.txt"), &outcome.summary)?;

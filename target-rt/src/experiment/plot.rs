@@ -46,6 +46,8 @@ pub const RED: RGBColor = RGBColor(214, 39, 40);
 pub const PURPLE: RGBColor = RGBColor(148, 103, 189);
 /// A dark grey (darker than tab10's), for the sensor and reference lines.
 pub const GREY: RGBColor = RGBColor(90, 90, 90);
+/// Black (the standstill estimate).
+pub const BLACK: RGBColor = RGBColor(0, 0, 0);
 
 fn range(vals: impl Iterator<Item = f64>) -> (f64, f64) {
     let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);

@@ -29,18 +29,19 @@ use std::time::{Duration, Instant};
 use anyhow::{bail, Context, Result};
 use serde::{Deserialize, Serialize};
 
-use super::plot::{figure_with_legend, Panel, Series, BLUE, GREEN, GREY, ORANGE, PURPLE};
+use super::plot::{figure_with_legend, Panel, Series, BLUE, GREEN, GREY, ORANGE, PURPLE, RED};
 use super::{run_experiment, Experiment, ExperimentOptions};
 
 /// The plant's true torque constant (rig-physics' default), N·m/A: `kt_error` is relative to it.
 pub const PLANT_KT: f64 = 0.32;
 
 /// The force sources a row reports (`f_<name>` in the capture), sensor last.
-pub const SOURCES: [(&str, &str); 5] = [
+pub const SOURCES: [(&str, &str); 6] = [
     ("dob", "dob"),
     ("rtob", "dob_friction"),
     ("momentum", "momentum"),
     ("kalman", "kalman"),
+    ("static", "kalman_static"),
     ("sensor", "sensor"),
 ];
 
@@ -228,6 +229,12 @@ fn point_path(out: &Path, index: usize) -> PathBuf {
 
 /// Runs one point (in this process) and writes its row.
 pub fn run_point(o: &SweepOptions, index: usize) -> Result<Row> {
+    if matches!(
+        o.spec.experiment,
+        Experiment::FrictionId | Experiment::Isometric
+    ) {
+        bail!("the sweep runs x-weights, y-weights or force-sweep");
+    }
     let pts = points(&o.spec.params, o.spec.zip)?;
     let Some(point) = pts.get(index) else {
         bail!("--index {index}: the sweep has {} points", pts.len());
@@ -315,6 +322,25 @@ pub fn run_point(o: &SweepOptions, index: usize) -> Result<Row> {
             ("plateau_rmse_all_n", "rmse_plateau_n", &all),
         ] {
             metrics.insert(format!("{src}.{fig}"), table[key][json_key].as_f64());
+        }
+    }
+    // Weights: the standstill plateaus and what the patient feels of the dither.
+    if !matches!(o.spec.experiment, Experiment::ForceSweep) {
+        let stat = read("metrics-static.json")?;
+        for (src, key) in SOURCES {
+            metrics.insert(
+                format!("{src}.static_plateau_rmse_n"),
+                stat[key]["rmse_plateau_n"].as_f64(),
+            );
+        }
+        let felt = read("dither.json")?;
+        for k in [
+            "felt_force_rms_n",
+            "felt_force_peak_n",
+            "handle_accel_rms_mps2",
+            "current_ripple_rms_a",
+        ] {
+            metrics.insert(format!("dither.{k}"), felt[k].as_f64());
         }
     }
     if !o.keep_runs {
@@ -490,7 +516,7 @@ fn write_csv(path: &Path, rows: &[Row]) -> Result<()> {
 }
 
 fn plot(path: &Path, rows: &[Row], estimators: &[String]) -> Result<()> {
-    let colors = [ORANGE, BLUE, PURPLE, GREEN, GREY];
+    let colors = [ORANGE, BLUE, PURPLE, GREEN, RED, GREY];
     let mut data: Vec<(String, Vec<f64>, Vec<f64>, plotters::style::RGBColor)> = Vec::new();
     for ((src, _), color) in SOURCES.iter().zip(colors) {
         if *src != "sensor" && !estimators.iter().any(|e| e == src) {

@@ -60,6 +60,7 @@ pub(crate) fn force_sweep(opts: &ExperimentOptions) -> Result<Outcome> {
         &mut table.dob_friction,
         &mut table.momentum,
         &mut table.kalman,
+        &mut table.kalman_static,
         &mut table.sensor,
     ] {
         m.lag_ms = None;

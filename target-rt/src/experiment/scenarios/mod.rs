@@ -3,6 +3,7 @@
 
 pub(super) mod force_sweep;
 pub(super) mod friction_id;
+pub(super) mod isometric;
 pub(super) mod weights;
 
 use anyhow::Result;

@@ -9,10 +9,12 @@ use serde::Serialize;
 use super::model_for;
 use crate::app::AppParams;
 use crate::controller::{AdmittanceParams, AdmittanceState, ControllerChoice};
-use crate::experiment::analysis::{benchmark_lines, metrics_for, write_metrics};
+use crate::experiment::analysis::{benchmark_lines, dither_felt, metrics_for, write_metrics};
 use crate::experiment::data::{write_csv, Joined};
 use crate::experiment::metrics::plateaus;
-use crate::experiment::plot::{figure, Panel, Series, BLUE, GREEN, GREY, ORANGE, PURPLE, RED};
+use crate::experiment::plot::{
+    figure, Panel, Series, BLACK, BLUE, GREEN, GREY, ORANGE, PURPLE, RED,
+};
 use crate::experiment::run::{base_params, two_process_run};
 use crate::experiment::{ExperimentOptions, Outcome};
 use crate::reference::Reference;
@@ -66,6 +68,10 @@ pub(crate) fn weights(opts: &ExperimentOptions, axis: usize) -> Result<Outcome> 
     let static_path = dir.join("metrics-static.json");
     std::fs::write(&static_path, serde_json::to_string_pretty(&table_static)?)?;
     files.push(static_path);
+    let felt = dither_felt(&j, name, &static_, &params.dither, params.nominal.lever_m)?;
+    let dither_path = dir.join("dither.json");
+    std::fs::write(&dither_path, serde_json::to_string_pretty(&felt)?)?;
+    files.push(dither_path);
 
     let t = j.t();
     let f_true = j.truth(&format!("{name}.force_true_n"))?;
@@ -74,6 +80,7 @@ pub(crate) fn weights(opts: &ExperimentOptions, axis: usize) -> Result<Outcome> 
     let dob = j.cap(&format!("{name}.f_dob"))?;
     let mom = j.cap(&format!("{name}.f_momentum"))?;
     let kal = j.cap(&format!("{name}.f_kalman"))?;
+    let stat = j.cap(&format!("{name}.f_static"))?;
     let sensor = j.cap(&format!("{name}.f_sensor"))?;
     let csv = dir.join(format!("{name}-weights.csv"));
     write_csv(
@@ -87,10 +94,11 @@ pub(crate) fn weights(opts: &ExperimentOptions, axis: usize) -> Result<Outcome> 
             "f_dob_friction_n",
             "f_momentum_n",
             "f_kalman_n",
+            "f_static_n",
             "f_sensor_n",
         ],
         &[
-            &t, &theta, &f_true, &weight, &dob, &est, &mom, &kal, &sensor,
+            &t, &theta, &f_true, &weight, &dob, &est, &mom, &kal, &stat, &sensor,
         ],
     )?;
     files.push(csv);
@@ -138,6 +146,13 @@ pub(crate) fn weights(opts: &ExperimentOptions, axis: usize) -> Result<Outcome> 
                         points: false,
                     },
                     Series {
+                        label: "Kalman, period mean (standstill)",
+                        x: &t,
+                        y: &stat,
+                        color: BLACK,
+                        points: false,
+                    },
+                    Series {
                         label: "true force",
                         x: &t,
                         y: &f_true,
@@ -169,7 +184,7 @@ pub(crate) fn weights(opts: &ExperimentOptions, axis: usize) -> Result<Outcome> 
     )?;
     files.push(svg);
     let summary = format!(
-        "{} axis weight experiment, g = {} rad/s, {model_note}\nall {} plateaus (metrics.json):\n{}{}\n{} plateaus while moving, t < 40 s (metrics-moving.json):\n{}{}\n{} plateaus at standstill, t >= 40 s (metrics-static.json):\n{}",
+        "{} axis weight experiment, g = {} rad/s, {model_note}\nall {} plateaus (metrics.json):\n{}{}\n{} plateaus while moving, t < 40 s (metrics-moving.json):\n{}{}\n{} plateaus at standstill, t >= 40 s (metrics-static.json):\n{}{}",
         name.to_uppercase(),
         opts.observer_g,
         plats.len(),
@@ -180,6 +195,7 @@ pub(crate) fn weights(opts: &ExperimentOptions, axis: usize) -> Result<Outcome> 
         benchmark_lines(&table_moving, opts.observer_g),
         static_.len(),
         table_static.render(),
+        felt.line(),
     );
     let mut summary = summary;
     if params.controller == ControllerChoice::Admittance {
