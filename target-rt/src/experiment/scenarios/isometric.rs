@@ -26,9 +26,9 @@ const DURATION_S: f64 = 40.5;
 const HAND_MASS_KG: f64 = 1.5;
 const HAND_DAMPING_N_S_PER_M: f64 = 10.0;
 /// Dither of this experiment unless `--set` says otherwise (see docs/estimation.md).
-pub const DEFAULT_DITHER_NM: f64 = 4.0;
+pub const DEFAULT_DITHER_NM: f64 = 3.0;
 /// Dither frequency of this experiment unless `--set` says otherwise.
-pub const DEFAULT_DITHER_HZ: f64 = 10.0;
+pub const DEFAULT_DITHER_HZ: f64 = 5.0;
 
 /// The push (N, load convention), relative to [`PUSH_START_S`]: steps of 10 N and −15 N
 /// (60 ms edges), a ramp 0 → 20 N → −20 N, a 0.1 Hz sine of 15 N, then 0.
@@ -154,8 +154,8 @@ pub(crate) fn isometric(opts: &ExperimentOptions) -> Result<Outcome> {
             }
             segments.insert(seg.to_string(), row);
         }
-        let held: Vec<(usize, usize)> = vec![(start, samples(DURATION_S - 0.6))];
-        let felt = dither_felt(&j, "x", &held, &params.dither, params.nominal.lever_m)?;
+        // On the step plateaus: elsewhere the push's own changes would count as vibration.
+        let felt = dither_felt(&j, "x", &plats, &params.dither, params.nominal.lever_m)?;
         let csv = dir.join("isometric.csv");
         write_csv(
             &csv,
@@ -257,17 +257,21 @@ pub(crate) fn isometric(opts: &ExperimentOptions) -> Result<Outcome> {
             felt,
         });
     }
-    let worst = |f: &dyn Fn(&MetricsTable) -> Option<f64>| {
-        results
-            .iter()
-            .filter_map(|r| f(&r.plateaus))
-            .fold(None, |m: Option<f64>, v| Some(m.map_or(v, |m| m.max(v))))
-    };
-    let est = worst(&|t| t.kalman_static.rmse_plateau_n);
-    let sen = worst(&|t| t.sensor.rmse_plateau_n);
-    if let (Some(e), Some(s)) = (est, sen) {
+    // The worst pose by the ratio to that pose's sensor.
+    let worst = results
+        .iter()
+        .filter_map(|r| {
+            let t = &r.plateaus;
+            Some((
+                r.theta_rad,
+                t.kalman_static.rmse_plateau_n?,
+                t.sensor.rmse_plateau_n?,
+            ))
+        })
+        .max_by(|a, b| (a.1 / a.2).total_cmp(&(b.1 / b.2)));
+    if let Some((pose, e, s)) = worst {
         summary.push_str(&format!(
-            "benchmark: worst pose's kalman_static plateau RMSE {e:.3} N vs the sensor's {s:.3} N: {:.2}x (target <= 1.5x): {}\n",
+            "benchmark: worst pose ({pose:+.2} rad): kalman_static plateau RMSE {e:.3} N vs the sensor's {s:.3} N: {:.2}x (target <= 1.5x): {}\n",
             e / s,
             if e <= 1.5 * s { "met" } else { "NOT met" }
         ));
