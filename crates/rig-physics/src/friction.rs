@@ -316,7 +316,7 @@ mod tests {
     fn gross_sliding_oscillation_has_zero_mean_friction_from_any_preload() {
         let p = FrictionParams::default();
         let dt = 1e-4;
-        let f = 10.0;
+        let f: f64 = 10.0;
         let per = (1.0 / (f * dt)).round() as usize;
         // Joint amplitude 1e-4 rad: about 4x the presliding range Fs/σ0 = 26 µrad.
         let amp = 1e-4;
