@@ -5,8 +5,8 @@
 
 use rig_capture::CaptureSink;
 use rig_estimation::{
-    Discretization, DobParams, ForceEstimator, ForceEstimatorParams, FrictionModel, KalmanNoise,
-    KalmanObserver, KalmanParams, MomentumObserver,
+    Discretization, Dither, DitherParams, DobParams, ForceEstimator, ForceEstimatorParams,
+    FrictionModel, KalmanNoise, KalmanObserver, KalmanParams, MomentumObserver, PeriodMean,
 };
 use serde::{Deserialize, Serialize};
 
@@ -153,6 +153,10 @@ pub struct AppParams {
     /// The bumpless start.
     #[serde(default)]
     pub start: StartParams,
+    /// Standstill dither: added to the torque command while an axis's reference holds still
+    /// (off at amplitude 0, the default); `f_static` averages `f_kalman` over its period.
+    #[serde(default)]
+    pub dither: DitherParams,
 }
 
 /// Fail-safe settings: what bring-up writes to the drives (and verifies), the cycle-stall
@@ -348,6 +352,7 @@ impl Default for AppParams {
             controller_max_overruns: default_controller_max_overruns(),
             fmu_params: [0.0; FMU_PARAM_SLOTS],
             start: StartParams::default(),
+            dither: DitherParams::default(),
         }
     }
 }
@@ -386,10 +391,14 @@ pub struct AxisSignals {
     /// Raw DOB output on the joint side, `N * tau_dis_hat` (N·m): friction identification
     /// regresses on it.
     pub tau_dis: f64,
+    /// The standstill estimate: `f_kalman` averaged over one dither period (N).
+    pub f_static: f64,
+    /// Dither torque added to this cycle's command (N·m, joint side, before the rate limit).
+    pub dither_nm: f64,
 }
 
 /// Signal names per axis, in capture order.
-pub const AXIS_SIGNALS: [&str; 14] = [
+pub const AXIS_SIGNALS: [&str; 16] = [
     "theta_ref",
     "theta",
     "omega",
@@ -404,10 +413,12 @@ pub const AXIS_SIGNALS: [&str; 14] = [
     "tau_dis",
     "feedback_age",
     "f_kalman",
+    "f_static",
+    "dither_nm",
 ];
 
 impl AxisSignals {
-    fn values(&self) -> [f64; 14] {
+    fn values(&self) -> [f64; 16] {
         [
             self.theta_ref,
             self.theta,
@@ -423,6 +434,8 @@ impl AxisSignals {
             self.tau_dis,
             self.feedback_age,
             self.f_kalman,
+            self.f_static,
+            self.dither_nm,
         ]
     }
 }
@@ -454,7 +467,7 @@ pub fn capture_header(axis_names: &[&str]) -> Vec<String> {
 }
 
 /// Per-axis signals published over HTTP (`/signals`, `/stream`, captures), with units.
-pub const HTTP_AXIS_SIGNALS: [(&str, &str, &str); 11] = [
+pub const HTTP_AXIS_SIGNALS: [(&str, &str, &str); 12] = [
     ("theta_ref", "rad", "joint reference angle"),
     ("theta", "rad", "joint angle from the encoder"),
     (
@@ -481,6 +494,11 @@ pub const HTTP_AXIS_SIGNALS: [(&str, &str, &str); 11] = [
     ("f_momentum", "N", "generalized-momentum observer force"),
     ("f_kalman", "N", "Kalman force observer"),
     (
+        "f_static",
+        "N",
+        "standstill estimate: f_kalman averaged over one dither period",
+    ),
+    (
         "f_est",
         "N",
         "the estimate selected by the `estimator` parameter",
@@ -506,7 +524,7 @@ pub fn http_signals(axis_names: &[&str]) -> Vec<rig_http::SignalInfo> {
 }
 
 impl AxisSignals {
-    fn http_values(&self) -> [f64; 11] {
+    fn http_values(&self) -> [f64; 12] {
         [
             self.theta_ref,
             self.theta,
@@ -517,6 +535,7 @@ impl AxisSignals {
             self.f_dob_friction,
             self.f_momentum,
             self.f_kalman,
+            self.f_static,
             self.f_est,
             self.f_sensor,
         ]
@@ -570,6 +589,10 @@ struct AxisApp {
     estimator: ForceEstimator,
     momentum: MomentumObserver,
     kalman: KalmanObserver,
+    dither: Dither,
+    static_mean: PeriodMean,
+    /// This cycle's dither torque (N·m, joint side).
+    dither_torque: f64,
     last_motor_torque: f64,
     /// Motor torque commanded last cycle (N·m, motor side): the rate limit's reference.
     last_motor_cmd: f64,
@@ -707,6 +730,9 @@ impl RigApp {
                 estimator: make_estimator(&params)?,
                 momentum: make_momentum(&params)?,
                 kalman: make_kalman(&params)?,
+                dither: Dither::default(),
+                static_mean: PeriodMean::default(),
+                dither_torque: 0.0,
                 last_motor_torque: 0.0,
                 last_motor_cmd: 0.0,
                 last_theta: None,
@@ -1013,6 +1039,8 @@ impl crate::runner::CycleApp for RigApp {
                 a.estimator.reset();
                 a.momentum.reset();
                 a.kalman.reset();
+                a.dither.reset();
+                a.static_mean.reset();
             }
         }
         let t_run = self.run_start.map_or(0.0, |k0| {
@@ -1054,6 +1082,7 @@ impl crate::runner::CycleApp for RigApp {
                 a.estimator.reset();
                 a.momentum.reset();
                 a.kalman.reset();
+                a.static_mean.reset();
                 a.last_theta = None;
                 a.velocity.restart();
                 input.restarted = true;
@@ -1067,6 +1096,9 @@ impl crate::runner::CycleApp for RigApp {
                 .momentum
                 .step(tau_motor_joint, theta_d, est.tau_friction, est.tau_gravity);
             let f_kalman = a.kalman.step(fb.current_a, fb.motor_angle_rad).force;
+            let f_static = a
+                .static_mean
+                .step(f_kalman, p.dither.period_samples(p.period_s));
             let reference = p
                 .references
                 .get(i)
@@ -1112,6 +1144,10 @@ impl crate::runner::CycleApp for RigApp {
             } else {
                 (theta, 0.0)
             };
+            // The dither runs only while the reference holds still (a commanded standstill).
+            a.dither_torque = a
+                .dither
+                .step(&p.dither, running && omega_ref == 0.0, p.period_s);
             let omega = if running {
                 a.velocity
                     .step(theta, p.gains.velocity_filter_hz, p.period_s)
@@ -1161,6 +1197,8 @@ impl crate::runner::CycleApp for RigApp {
                 feedback_age: f64::from(fb.age_cycles),
                 f_est,
                 tau_dis: est.tau_dis_joint,
+                f_static,
+                dither_nm: a.dither_torque,
             };
         }
 
@@ -1230,6 +1268,8 @@ impl crate::runner::CycleApp for RigApp {
                 continue;
             }
             let AxisCommand::Torque(torque) = self.commands[i];
+            // The standstill dither (0 unless asked) is part of the command the envelope bounds.
+            let torque = if running { torque + a.dither_torque } else { torque };
             let hold = input.hold_torque;
             // The start envelope around whatever controller runs (a safety net: the blend
             // and the integrator preset start bumpless): the command stays within the holding
