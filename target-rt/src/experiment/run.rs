@@ -120,11 +120,8 @@ pub(super) fn two_process_run(
             controller_fmu: None,
             canopen: Default::default(),
             param_schedule: None,
-<<<<<<< HEAD
             hold_at: Vec::new(),
-=======
             record: Vec::new(),
->>>>>>> s8-B
         },
         Arc::new(AtomicBool::new(false)),
         telemetry,
