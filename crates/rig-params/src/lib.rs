@@ -22,7 +22,7 @@ pub use channel::{
 };
 pub use check::{check_schema_consistency, SchemaError};
 pub use docs::{markdown_table, openapi_schema, param_value_schema};
-pub use macros::{ParamCodec, ParamEnum};
+pub use macros::{ParamCodec, ParamEnum, ParamExtension};
 pub use spec::{
     spec_of, validate, with_defaults, ParamError, ParamSet, ParamSpec, ParamType, ParamValue,
 };

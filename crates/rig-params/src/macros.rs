@@ -81,6 +81,15 @@ impl<E: ParamEnum> ParamCodec for E {
     }
 }
 
+/// The parameters of a [`param_set!`](crate::param_set) `extend FIELD with ...` clause: the
+/// names the static entries do not have. Off the cycle, like `get`/`set`.
+pub trait ParamExtension {
+    /// The value of `name`, or `None` if there is no such parameter.
+    fn get_ext(&self, name: &str) -> Option<ParamValue>;
+    /// Sets `name` to an already validated value ([`ParamError::UnknownName`] if none).
+    fn set_ext(&mut self, name: &str, v: &ParamValue) -> Result<(), ParamError>;
+}
+
 /// The error of a generated `set` for a value of the wrong variant (allocates: error path only).
 #[doc(hidden)]
 pub fn wrong_variant(name: &str) -> ParamError {
@@ -175,17 +184,40 @@ macro_rules! param_enum {
 /// let defaults = Demo { kp: 2.5, limit: [3, 4], ff: true, mode: Mode::Position };
 /// rig_params::check_schema_consistency(defaults).unwrap();
 /// ```
+///
+/// # Extension parameters
+///
+/// A set whose schema is completed at run time (parameters of a plug-in registered before
+/// the schema is first read) ends with `extend FIELD with COMBINE;`: `COMBINE` is a
+/// `fn(&'static [ParamSpec]) -> &'static [ParamSpec]` called once, on the first `schema()`,
+/// with the entries above (it may append specs and adjust the entries' enum members), and
+/// `get`/`set` of any other name go to `FIELD`, a [`ParamExtension`](crate::ParamExtension).
 #[macro_export]
 macro_rules! param_set {
     (
-        impl ParamSet for $params:ty {
+        impl ParamSet for $params:ty { $($body:tt)* }
+    ) => {
+        $crate::__param_set_impl! { $params; ; $($body)* }
+    };
+    (
+        impl ParamSet for $params:ty { $($body:tt)* }
+        extend $ext:ident with $combine:path;
+    ) => {
+        $crate::__param_set_impl! { $params; $ext, $combine; $($body)* }
+    };
+}
+
+#[doc(hidden)]
+#[macro_export]
+macro_rules! __param_set_impl {
+    (
+        $params:ty; $($ext:ident, $combine:path)?;
             $(
                 $field:ident $([$index:literal])? $(as $name:literal)? :
                 $kind:ident $(($marker:path))?
                 $([$min:expr, $max:expr] $unit:literal)?
                 = $default:expr, $writable:ident, $description:expr;
             )*
-        }
     ) => {
         impl $crate::ParamSet for $params {
             fn schema() -> &'static [$crate::ParamSpec] {
@@ -201,7 +233,7 @@ macro_rules! param_set {
                         writable_while_running: $crate::__param_writable!($writable),
                     },
                 )*];
-                SCHEMA
+                $crate::__param_schema_end!(SCHEMA $(, $combine)?)
             }
 
             fn get(&self, name: &str) -> ::std::option::Option<$crate::ParamValue> {
@@ -214,7 +246,7 @@ macro_rules! param_set {
                         );
                     }
                 )*
-                ::std::option::Option::None
+                $crate::__param_get_end!(self, name $(, $ext)?)
             }
 
             fn set(
@@ -230,11 +262,46 @@ macro_rules! param_set {
                         return ::std::result::Result::Ok(());
                     }
                 )*
-                ::std::result::Result::Err($crate::ParamError::UnknownName {
-                    name: ::std::borrow::ToOwned::to_owned(name),
-                })
+                $crate::__param_set_end!(self, name, v $(, $ext)?)
             }
         }
+    };
+}
+
+#[doc(hidden)]
+#[macro_export]
+macro_rules! __param_schema_end {
+    ($schema:ident) => {
+        $schema
+    };
+    ($schema:ident, $combine:path) => {{
+        static ALL: ::std::sync::OnceLock<&'static [$crate::ParamSpec]> =
+            ::std::sync::OnceLock::new();
+        *ALL.get_or_init(|| $combine($schema))
+    }};
+}
+
+#[doc(hidden)]
+#[macro_export]
+macro_rules! __param_get_end {
+    ($self:tt, $name:ident) => {
+        ::std::option::Option::None
+    };
+    ($self:tt, $name:ident, $ext:ident) => {
+        $crate::ParamExtension::get_ext(&$self.$ext, $name)
+    };
+}
+
+#[doc(hidden)]
+#[macro_export]
+macro_rules! __param_set_end {
+    ($self:tt, $name:ident, $v:ident) => {
+        ::std::result::Result::Err($crate::ParamError::UnknownName {
+            name: ::std::borrow::ToOwned::to_owned($name),
+        })
+    };
+    ($self:tt, $name:ident, $v:ident, $ext:ident) => {
+        $crate::ParamExtension::set_ext(&mut $self.$ext, $name, $v)
     };
 }
 

@@ -462,7 +462,8 @@ async fn stalled_cycle_reports_pending_then_applies_later() {
 
 mod declared {
     //! A params struct declared with `param_set!` / `param_enum!`.
-    use crate::{ParamEnum, ParamSet, ParamType, ParamValue};
+    use crate::{ParamEnum, ParamError, ParamSet, ParamSpec, ParamType, ParamValue};
+    use serde_json::json;
 
     #[derive(Debug, Clone, Copy, PartialEq)]
     enum Mode {
@@ -618,5 +619,72 @@ mod declared {
     fn a_name_declared_twice_is_found() {
         let e = crate::check_schema_consistency(Twice::default()).unwrap_err();
         assert_eq!(e, crate::SchemaError::DuplicateName { name: "a" });
+    }
+
+    /// Extension parameters: a second table appended at the first `schema()`, `get`/`set`
+    /// of its names through the extension field.
+    #[derive(Debug, Clone, PartialEq, Default)]
+    struct Extra {
+        gain: f64,
+    }
+
+    impl crate::ParamExtension for Extra {
+        fn get_ext(&self, name: &str) -> Option<ParamValue> {
+            (name == "extra_gain").then_some(ParamValue::F64(self.gain))
+        }
+        fn set_ext(&mut self, name: &str, v: &ParamValue) -> Result<(), ParamError> {
+            match (name, v.as_f64()) {
+                ("extra_gain", Some(x)) => {
+                    self.gain = x;
+                    Ok(())
+                }
+                _ => Err(ParamError::UnknownName { name: name.into() }),
+            }
+        }
+    }
+
+    #[derive(Debug, Clone, PartialEq, Default)]
+    struct Extended {
+        a: f64,
+        ext: Extra,
+    }
+
+    fn add_extra(base: &'static [ParamSpec]) -> &'static [ParamSpec] {
+        let mut v = base.to_vec();
+        v.push(ParamSpec {
+            name: "extra_gain",
+            ty: ParamType::F64,
+            unit: "1",
+            min: Some(0.0),
+            max: Some(10.0),
+            default: ParamValue::F64(0.0),
+            description: "Extension",
+            writable_while_running: true,
+        });
+        Vec::leak(v)
+    }
+
+    crate::param_set! {
+        impl ParamSet for Extended {
+            a: f64 [0.0, 1.0] "" = 0.0, always, "A";
+        }
+        extend ext with add_extra;
+    }
+
+    #[test]
+    fn an_extension_adds_parameters_to_the_schema_get_and_set() {
+        let names: Vec<_> = Extended::schema().iter().map(|s| s.name).collect();
+        assert_eq!(names, ["a", "extra_gain"]);
+        assert!(std::ptr::eq(Extended::schema(), Extended::schema()));
+        let mut e = Extended::default();
+        e.set("extra_gain", &ParamValue::F64(2.0)).unwrap();
+        assert_eq!(e.ext.gain, 2.0);
+        assert_eq!(e.get("extra_gain"), Some(ParamValue::F64(2.0)));
+        assert_eq!(e.get("a"), Some(ParamValue::F64(0.0)));
+        assert!(e.set("nope", &ParamValue::F64(1.0)).is_err());
+        let batch = json!({"extra_gain": 11.0});
+        let out = crate::apply_batch(&e, batch.as_object().unwrap(), false);
+        assert!(out.is_err(), "the range of the extension's spec holds");
+        crate::check_schema_consistency(Extended::default()).unwrap();
     }
 }
