@@ -150,6 +150,9 @@ pub struct AppParams {
     /// Values of the controller FMU's tunable parameters (the mapping's `tunable` list).
     #[serde(default)]
     pub fmu_params: [f64; FMU_PARAM_SLOTS],
+    /// Values of the binary's registered parameters ([`crate::registry`]).
+    #[serde(skip)]
+    pub ext: crate::registry::ExtValues,
 }
 
 /// Fail-safe settings: what bring-up writes to the drives (and verifies), the cycle-stall
@@ -239,6 +242,7 @@ impl Default for AppParams {
             controller_budget_us: default_controller_budget_us(),
             controller_max_overruns: default_controller_max_overruns(),
             fmu_params: [0.0; FMU_PARAM_SLOTS],
+            ext: crate::registry::ExtValues::default(),
         }
     }
 }
@@ -344,6 +348,27 @@ pub fn capture_header(axis_names: &[&str]) -> Vec<String> {
     h
 }
 
+/// [`capture_header`] followed by the controller's signals, `ctrl.<name>`.
+pub fn capture_header_with(
+    axis_names: &[&str],
+    controller: &[crate::registry::ControllerSignal],
+) -> Vec<String> {
+    let mut h = capture_header(axis_names);
+    h.extend(controller.iter().map(|s| format!("ctrl.{}", s.name)));
+    h
+}
+
+/// The controller's signals as HTTP signals (`ctrl.<name>`), after [`http_signals`].
+pub fn controller_http_signals(
+    controller: &[crate::registry::ControllerSignal],
+) -> Vec<rig_http::SignalInfo> {
+    controller
+        .iter()
+        .take(crate::registry::MAX_CONTROLLER_SIGNALS)
+        .map(|s| rig_http::SignalInfo::new(&format!("ctrl.{}", s.name), &s.unit, &s.description))
+        .collect()
+}
+
 /// Per-axis signals published over HTTP (`/signals`, `/stream`, captures), with units.
 pub const HTTP_AXIS_SIGNALS: [(&str, &str, &str); 11] = [
     ("theta_ref", "rad", "joint reference angle"),
@@ -379,8 +404,10 @@ pub const HTTP_AXIS_SIGNALS: [(&str, &str, &str); 11] = [
     ("f_sensor", "N", "force sensor reading"),
 ];
 
-/// Most values one HTTP sample holds: `running`, `params_version`, then 3 axes.
-pub const MAX_HTTP_VALUES: usize = 2 + 3 * HTTP_AXIS_SIGNALS.len();
+/// Most values one HTTP sample holds: `running`, `params_version`, then 3 axes, then the
+/// controller's own signals.
+pub const MAX_HTTP_VALUES: usize =
+    2 + 3 * HTTP_AXIS_SIGNALS.len() + crate::registry::MAX_CONTROLLER_SIGNALS;
 
 /// The HTTP signal list for these axes: `running`, `params_version`, then `<axis>.<signal>`.
 pub fn http_signals(axis_names: &[&str]) -> Vec<rig_http::SignalInfo> {
@@ -506,6 +533,11 @@ pub struct RigApp {
     controller_overruns: u32,
     /// Duration of every controller step.
     controller_step: rig_rt::stats::LatencyHistogram,
+    /// The controller's published signals ([`Controller::signals`]), written after each
+    /// step: this many in the capture row and the HTTP sample.
+    ctrl_values: [f64; crate::registry::MAX_CONTROLLER_SIGNALS],
+    ctrl_capture: usize,
+    ctrl_http: usize,
 }
 
 impl std::fmt::Debug for RigApp {
@@ -630,6 +662,9 @@ impl RigApp {
             pending_fault: None,
             controller_overruns: 0,
             controller_step: rig_rt::stats::LatencyHistogram::new(),
+            ctrl_values: [0.0; crate::registry::MAX_CONTROLLER_SIGNALS],
+            ctrl_capture: 0,
+            ctrl_http: 0,
         })
     }
 
@@ -674,7 +709,33 @@ impl RigApp {
             pending_fault: self.pending_fault,
             controller_overruns: self.controller_overruns,
             controller_step: self.controller_step.clone(),
+            ctrl_values: self.ctrl_values,
+            ctrl_capture: self.ctrl_capture,
+            ctrl_http: self.ctrl_http,
         })
+    }
+
+    /// The signals the controller in the cycle publishes (at most
+    /// [`crate::registry::MAX_CONTROLLER_SIGNALS`] are carried).
+    pub fn controller_signals(&self) -> &[crate::registry::ControllerSignal] {
+        let s = self.controller.signals();
+        &s[..s.len().min(crate::registry::MAX_CONTROLLER_SIGNALS)]
+    }
+
+    /// Wires the capture after construction (its header then knows the controller's
+    /// signals, [`capture_header_with`]); from now on each row ends with them. Allocates;
+    /// call before the cycle starts.
+    pub fn attach_capture(&mut self, sink: CaptureSink) {
+        self.ctrl_capture = self.controller_signals().len();
+        // cycle, t_s, sync, running, the axes, params_version, deadline, wake, 3 raw sensor.
+        self.row = Vec::with_capacity(10 + self.axes.len() * AXIS_SIGNALS.len() + self.ctrl_capture);
+        self.io.capture = Some(sink);
+    }
+
+    /// The HTTP sample carries this many controller signals (as announced when the server
+    /// started: [`controller_http_signals`]); missing values are 0. Before the cycle.
+    pub fn set_http_controller_signals(&mut self, n: usize) {
+        self.ctrl_http = n.min(crate::registry::MAX_CONTROLLER_SIGNALS);
     }
 
     /// Name of the controller in the cycle.
@@ -1056,6 +1117,10 @@ impl crate::runner::CycleApp for RigApp {
                     }
                 }
             }
+            if result.is_ok() {
+                let n = self.controller_signals().len();
+                self.controller.read_signals(&mut self.ctrl_values[..n]);
+            }
             if let Err(f) = result {
                 self.controller_fault.get_or_insert(f);
                 master.stop(
@@ -1111,6 +1176,8 @@ impl crate::runner::CycleApp for RigApp {
             for raw in master.sensor_raw() {
                 self.row.push(f64::from(raw));
             }
+            self.row
+                .extend_from_slice(&self.ctrl_values[..self.ctrl_capture]);
             sink.push(&self.row);
         }
         if let Some(sink) = self.io.http.as_mut() {
@@ -1124,6 +1191,10 @@ impl crate::runner::CycleApp for RigApp {
                     vals[n] = v;
                     n += 1;
                 }
+            }
+            for v in &self.ctrl_values[..self.ctrl_http] {
+                vals[n] = *v;
+                n += 1;
             }
             // A full ring drops the sample and counts it; the cycle never waits.
             let _ = sink.push(cycle, t_s, &vals[..n]);

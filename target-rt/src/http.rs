@@ -216,7 +216,13 @@ impl ControlPlane for TargetControl {
     }
 
     fn default_view(&self) -> Vec<ViewPane> {
-        vec![
+        let ctrl: Vec<&str> = self
+            .signals
+            .iter()
+            .map(|s| s.name.as_str())
+            .filter(|n| n.starts_with("ctrl."))
+            .collect();
+        let mut panes = vec![
             ViewPane::new(
                 "Joint angle: reference vs measured",
                 &["x.theta_ref", "x.theta", "y.theta_ref", "y.theta"],
@@ -232,7 +238,11 @@ impl ControlPlane for TargetControl {
                 &["y.f_est", "y.f_sensor"],
                 &["y.force_true_n"],
             ),
-        ]
+        ];
+        if !ctrl.is_empty() {
+            panes.push(ViewPane::new("Controller signals", &ctrl, &[]));
+        }
+        panes
     }
 
     fn metrics_text(&self) -> String {
@@ -344,11 +354,35 @@ pub fn start(
     mode: Mode,
     period_us: u64,
 ) -> anyhow::Result<TargetHttp> {
+    start_with(
+        opts,
+        initial,
+        telemetry,
+        axis_names,
+        Vec::new(),
+        mode,
+        period_us,
+    )
+}
+
+/// [`start`] with the controller's own signals after the axes' (`ctrl.<name>`,
+/// [`crate::app::controller_http_signals`]).
+pub fn start_with(
+    opts: &HttpOptions,
+    initial: TargetParams,
+    telemetry: Arc<CycleTelemetry>,
+    axis_names: &[&str],
+    controller_signals: Vec<SignalInfo>,
+    mode: Mode,
+    period_us: u64,
+) -> anyhow::Result<TargetHttp> {
     let axes = axis_names.len();
+    let mut signals = crate::app::http_signals(axis_names);
+    signals.extend(controller_signals);
     let s = rig_http::cli::start(
         opts,
         initial,
-        crate::app::http_signals(axis_names),
+        signals,
         "target-rt",
         |signals, hub| TargetControl::new(telemetry, signals, mode, period_us, axes, hub),
     )?;

@@ -70,8 +70,15 @@
 //!   or a heartbeat timeout while the node's TPDOs are fresh): `ConfigMismatch` with
 //!   `heartbeat_time_base` instead of an exit 0 with a 2x time base or a `HeartbeatLost`.
 
+// The command line (`target-rt`'s own main and a user's, [`main_with`]) names this crate
+// by its name, as a binary would.
+extern crate self as target_rt;
+
 pub mod app;
 pub mod busplan;
+mod cli;
+pub use cli::main_with;
+pub use registry::Registry;
 
 pub mod control;
 pub mod controller;
@@ -81,6 +88,7 @@ pub mod master;
 pub mod params;
 
 pub mod reference;
+pub mod registry;
 pub mod report;
 
 pub mod runner;
@@ -94,7 +102,7 @@ use std::sync::Arc;
 use anyhow::Context;
 use rig_can::url::BusUrl;
 
-use crate::app::{capture_header, AppIo, AppParams, RigApp};
+use crate::app::{AppIo, AppParams, RigApp};
 use crate::master::{Master, MasterConfig};
 use crate::report::{AxisTracking, BusReport, RunReport};
 use crate::runner::{run_loop, CycleTelemetry, LoopConfig, Mode};
@@ -300,23 +308,18 @@ fn run_with_stop<S: runner::StopFlag + Send + Sync + 'static>(
     }
     let axis_names = ["x", "y", "z"];
     let names = &axis_names[..opts.axes.min(3)];
-    let (sink, writer) = match &opts.capture {
-        Some(path) => {
-            let (s, w) = rig_capture::start(path, &capture_header(names), 1 << 16)
-                .with_context(|| format!("creating capture {}", path.display()))?;
-            (Some(s), Some(w))
-        }
-        None => (None, None),
-    };
     let telemetry = telemetry.unwrap_or_else(|| Arc::new(CycleTelemetry::new()));
     let (controller, start_params) =
         build_controller(&opts).context("setting up the controller")?;
+    let http_ctrl = app::controller_http_signals(controller.signals());
+    let http_ctrl_count = http_ctrl.len();
     let served = match &http {
-        Some(h) => Some(http::start(
+        Some(h) => Some(http::start_with(
             h,
             params::TargetParams::from_app(&start_params),
             telemetry.clone(),
             names,
+            http_ctrl,
             opts.mode,
             opts.period_us,
         )?),
@@ -333,7 +336,7 @@ fn run_with_stop<S: runner::StopFlag + Send + Sync + 'static>(
         opts.axes,
         controller,
         AppIo {
-            capture: sink,
+            capture: None,
             params: link,
             http: http_sink,
             telemetry: Some(telemetry.clone()),
@@ -341,6 +344,19 @@ fn run_with_stop<S: runner::StopFlag + Send + Sync + 'static>(
     )
     .context("building the application (estimators, initial parameters)")?;
     let mut app = app;
+    app.set_http_controller_signals(http_ctrl_count);
+    // After wiring: the controller in force (a `controller` patched before the start is
+    // built there) names the capture's last columns.
+    let writer = match &opts.capture {
+        Some(path) => {
+            let header = app::capture_header_with(names, app.controller_signals());
+            let (s, w) = rig_capture::start(path, &header, 1 << 16)
+                .with_context(|| format!("creating capture {}", path.display()))?;
+            app.attach_capture(s);
+            Some(w)
+        }
+        None => None,
+    };
     if let Some(text) = &opts.param_schedule {
         app.set_schedule(schedule::ParamSchedule::parse(text, app.params())?);
     }

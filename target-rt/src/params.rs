@@ -42,13 +42,25 @@ rig_params::param_enum! {
     }
 }
 
-rig_params::param_enum! {
-    /// The schema names of [`ControllerChoice`].
-    pub ControllerNames: ControllerChoice {
-        Cascade => "cascade",
-        Impedance => "impedance",
-        Admittance => "admittance",
-        Fmu => "fmu",
+/// The schema names of [`ControllerChoice`]: the built-ins, then the controllers of the
+/// binary's [`crate::registry::Registry`] (added to the schema's members at run time).
+#[derive(Debug, Clone, Copy)]
+pub struct ControllerNames;
+
+impl ParamEnum for ControllerNames {
+    type Value = ControllerChoice;
+    const NAMES: &'static [&'static str] = &["cascade", "impedance", "admittance", "fmu"];
+    fn name(v: ControllerChoice) -> &'static str {
+        v.name()
+    }
+    fn from_name(s: &str) -> Option<ControllerChoice> {
+        match s {
+            "cascade" => Some(ControllerChoice::Cascade),
+            "impedance" => Some(ControllerChoice::Impedance),
+            "admittance" => Some(ControllerChoice::Admittance),
+            "fmu" => Some(ControllerChoice::Fmu),
+            other => crate::registry::find_controller(other),
+        }
     }
 }
 
@@ -197,6 +209,8 @@ pub struct TargetParams {
     /// Two devices answering for one node id, a second master heartbeat: stop or warn.
     /// Stopped only.
     pub intruder_duplicate: IntruderAction,
+    /// The parameters of the binary's registry ([`crate::registry`]).
+    pub ext: crate::registry::ExtValues,
 }
 
 // Defaults mirror `AppParams::default()` (a test checks it).
@@ -324,6 +338,8 @@ rig_params::param_set! {
         intruder_duplicate: enum(IntruderActionNames) = "stop", stopped,
             "Two devices answering for one node id (two TPDO1 for one SYNC, an SDO response without a request) or target-rt's own heartbeat id 0x77F from someone else: stop or warn";
     }
+    // The parameters of the binary's registry (crate::registry) follow these.
+    extend ext with crate::registry::combine_schema;
 }
 
 impl Default for TargetParams {
@@ -406,6 +422,7 @@ impl TargetParams {
             intruder_nmt: app.safety.intruder_policy.nmt,
             intruder_sdo: app.safety.intruder_policy.sdo,
             intruder_duplicate: app.safety.intruder_policy.duplicate,
+            ext: app.ext,
         }
     }
 
@@ -507,6 +524,7 @@ impl TargetParams {
             sdo: self.intruder_sdo,
             duplicate: self.intruder_duplicate,
         };
+        app.ext = self.ext;
     }
 }
 

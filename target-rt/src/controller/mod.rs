@@ -63,6 +63,8 @@ pub enum ControllerChoice {
     Admittance,
     /// A co-simulation FMU (`--controller-fmu`, feature `fmu`).
     Fmu,
+    /// Registered controller number N of the binary's [`crate::registry::Registry`].
+    Custom(u8),
 }
 
 impl ControllerChoice {
@@ -73,6 +75,7 @@ impl ControllerChoice {
             ControllerChoice::Impedance => "impedance",
             ControllerChoice::Admittance => "admittance",
             ControllerChoice::Fmu => "fmu",
+            ControllerChoice::Custom(i) => crate::registry::controller_name(i).unwrap_or("custom"),
         }
     }
 }
@@ -247,6 +250,17 @@ pub trait Controller: Send {
     fn try_clone(&self) -> Option<Box<dyn Controller>> {
         None
     }
+
+    /// The internal signals this controller publishes, fixed once `configure` returned
+    /// (capture columns and HTTP signals `ctrl.<name>`; at most
+    /// [`crate::registry::MAX_CONTROLLER_SIGNALS`]). Default: none. Not RT-safe.
+    fn signals(&self) -> &[crate::registry::ControllerSignal] {
+        &[]
+    }
+
+    /// Writes the current values of [`Controller::signals`] into `out` (as many as it
+    /// names), after each `step`. RT-safe: must not allocate.
+    fn read_signals(&self, _out: &mut [f64]) {}
 }
 
 /// Builds one of the built-in controllers (`choice` other than `Fmu`). Not RT-safe.
@@ -258,6 +272,9 @@ pub fn builtin(
         ControllerChoice::Cascade => Box::new(Cascade::default()),
         ControllerChoice::Impedance => Box::new(Impedance::default()),
         ControllerChoice::Admittance => Box::new(Admittance::default()),
+        ControllerChoice::Custom(i) => crate::registry::make_controller(i).ok_or_else(|| {
+            ControllerError::Config(format!("no registered controller number {i}"))
+        })?,
         ControllerChoice::Fmu => {
             return Err(ControllerError::Config(
                 "controller = fmu needs --controller-fmu FILE.fmu (and target-rt built with feature fmu)"
