@@ -728,7 +728,8 @@ impl RigApp {
     pub fn attach_capture(&mut self, sink: CaptureSink) {
         self.ctrl_capture = self.controller_signals().len();
         // cycle, t_s, sync, running, the axes, params_version, deadline, wake, 3 raw sensor.
-        self.row = Vec::with_capacity(10 + self.axes.len() * AXIS_SIGNALS.len() + self.ctrl_capture);
+        self.row =
+            Vec::with_capacity(10 + self.axes.len() * AXIS_SIGNALS.len() + self.ctrl_capture);
         self.io.capture = Some(sink);
     }
 

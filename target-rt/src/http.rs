@@ -379,13 +379,9 @@ pub fn start_with(
     let axes = axis_names.len();
     let mut signals = crate::app::http_signals(axis_names);
     signals.extend(controller_signals);
-    let s = rig_http::cli::start(
-        opts,
-        initial,
-        signals,
-        "target-rt",
-        |signals, hub| TargetControl::new(telemetry, signals, mode, period_us, axes, hub),
-    )?;
+    let s = rig_http::cli::start(opts, initial, signals, "target-rt", |signals, hub| {
+        TargetControl::new(telemetry, signals, mode, period_us, axes, hub)
+    })?;
     Ok(TargetHttp {
         server: s.server,
         link: crate::app::ParamsLink {

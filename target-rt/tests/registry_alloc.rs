@@ -50,9 +50,17 @@ impl Controller for Gain {
         Ok(())
     }
     fn start(&mut self, _input: &CycleInput<'_>) {}
-    fn step(&mut self, input: &CycleInput<'_>, out: &mut [AxisCommand]) -> Result<(), ControllerFault> {
+    fn step(
+        &mut self,
+        input: &CycleInput<'_>,
+        out: &mut [AxisCommand],
+    ) -> Result<(), ControllerFault> {
         for (i, (a, o)) in input.axes.iter().zip(out.iter_mut()).enumerate() {
-            let t = if self.p.on { self.p.gain * (a.theta_ref - a.theta) } else { 0.0 };
+            let t = if self.p.on {
+                self.p.gain * (a.theta_ref - a.theta)
+            } else {
+                0.0
+            };
             self.last[i] = t;
             *o = AxisCommand::Torque(t);
         }
@@ -76,7 +84,11 @@ impl Controller for Gain {
 
 fn make() -> Box<dyn Controller> {
     Box::new(Gain {
-        p: TestParams { gain: 0.0, steps: 0, on: false },
+        p: TestParams {
+            gain: 0.0,
+            steps: 0,
+            on: false,
+        },
         last: [0.0; 3],
         signals: Vec::new(),
     })
@@ -101,18 +113,27 @@ fn registered_controller_parameters_and_signals() {
     let ctl = schema.iter().find(|s| s.name == "controller").unwrap();
     assert!(matches!(ctl.ty, rig_params::ParamType::Enum(m) if m.contains(&"t-gain")));
     rig_params::check_schema_consistency(TargetParams::default()).unwrap();
-    assert!(target_rt::params::markdown().contains("| `t_gain` | f64 | N·m/rad | [0, 10] | 2 | always |"));
+    assert!(target_rt::params::markdown()
+        .contains("| `t_gain` | f64 | N·m/rad | [0, 10] | 2 | always |"));
 
     // --set reaches the typed struct; the controller is chosen by name.
     let mut params = AppParams::default();
     target_rt::params::apply_set(
         &mut params,
-        &["controller=t-gain".into(), "t_gain=3".into(), "t_steps=9".into()],
+        &[
+            "controller=t-gain".into(),
+            "t_gain=3".into(),
+            "t_steps=9".into(),
+        ],
     )
     .unwrap();
     assert_eq!(params.controller, ControllerChoice::Custom(0));
     assert!(target_rt::params::apply_set(&mut params, &["t_gain=11".into()]).is_err());
-    let cfg = ControllerConfig { axes: 2, period_s: 1e-3, params: &params };
+    let cfg = ControllerConfig {
+        axes: 2,
+        period_s: 1e-3,
+        params: &params,
+    };
     let mut c = builtin(params.controller, &cfg).unwrap();
     assert_eq!(c.name(), "t-gain");
     assert_eq!(c.signals().len(), 2);
@@ -120,15 +141,29 @@ fn registered_controller_parameters_and_signals() {
     let mut changed = params.clone();
     target_rt::params::apply_set(&mut changed, &["t_gain=5".into(), "t_on=false".into()]).unwrap();
     let axes = [
-        AxisInput { fresh: true, theta_ref: 0.1, ..AxisInput::default() },
-        AxisInput { fresh: true, theta_ref: -0.1, ..AxisInput::default() },
+        AxisInput {
+            fresh: true,
+            theta_ref: 0.1,
+            ..AxisInput::default()
+        },
+        AxisInput {
+            fresh: true,
+            theta_ref: -0.1,
+            ..AxisInput::default()
+        },
     ];
     let mut out = [AxisCommand::default(); 2];
     let mut sig = [0.0; 2];
     let mut seen = Vec::with_capacity(4);
     let (counts, ()) = alloc_count::count(|| {
         for k in 0..2_000u64 {
-            let input = CycleInput { cycle: k, t_run: k as f64 * 1e-3, dt: 1e-3, lever_m: 0.55, axes: &axes };
+            let input = CycleInput {
+                cycle: k,
+                t_run: k as f64 * 1e-3,
+                dt: 1e-3,
+                lever_m: 0.55,
+                axes: &axes,
+            };
             if k == 0 {
                 c.start(&input);
             }
@@ -145,7 +180,10 @@ fn registered_controller_parameters_and_signals() {
     });
     assert_eq!(counts.allocations, 0, "{counts:?}");
     // gain 3 from --set, then 5 with the switch off from the cycle it was applied.
-    assert!((seen[0].0 - 3.0).abs() < 1e-12 && (seen[0].1 - 0.3).abs() < 1e-12, "{seen:?}");
+    assert!(
+        (seen[0].0 - 3.0).abs() < 1e-12 && (seen[0].1 - 0.3).abs() < 1e-12,
+        "{seen:?}"
+    );
     assert_eq!(seen[1], (5.0, 0.0));
 
     // Through the application: a schedule entry naming a registered parameter.

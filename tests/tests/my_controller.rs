@@ -28,7 +28,10 @@ fn the_registered_parameters_are_in_the_schema_and_the_docs_table() {
         md.contains("| `my_kp` | f64 | N·m/rad | [0, 5000] | 400 | always |"),
         "{md}"
     );
-    assert!(md.contains("`my_kd`") && md.contains("`my_gravity`"), "{md}");
+    assert!(
+        md.contains("`my_kd`") && md.contains("`my_gravity`"),
+        "{md}"
+    );
     // The controller is a member of the `controller` enum.
     assert!(md.contains("my-pd"), "{md}");
     // The built-in target-rt has none of it.
@@ -39,12 +42,22 @@ fn the_registered_parameters_are_in_the_schema_and_the_docs_table() {
     assert!(!String::from_utf8_lossy(&plain.stdout).contains("my_kp"));
     // Out of range: refused like any built-in parameter, before the bus is opened.
     let bad = Command::new(my_target_rt())
-        .args(["--controller", "my-pd", "--set", "my_kp=9000", "--cycles", "1"])
+        .args([
+            "--controller",
+            "my-pd",
+            "--set",
+            "my_kp=9000",
+            "--cycles",
+            "1",
+        ])
         .output()
         .expect("running my-target-rt");
     assert!(!bad.status.success());
     let err = String::from_utf8_lossy(&bad.stderr);
-    assert!(err.contains("my_kp") && err.contains("out of range"), "{err}");
+    assert!(
+        err.contains("my_kp") && err.contains("out of range"),
+        "{err}"
+    );
 }
 
 #[test]
@@ -77,7 +90,9 @@ fn my_pd_tracks_the_reference_in_lockstep() {
             "--controller",
             "my-pd",
             "--set",
-            "my_kp=500",
+            "my_kp=2000",
+            "--set",
+            "my_kd=60",
             "--report",
             rep.to_str().unwrap(),
             "--capture",
@@ -87,7 +102,10 @@ fn my_pd_tracks_the_reference_in_lockstep() {
         .expect("running my-target-rt");
     let stdout = String::from_utf8_lossy(&out.stdout);
     let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(out.status.success(), "my-target-rt failed:\n{stdout}\n{stderr}");
+    assert!(
+        out.status.success(),
+        "my-target-rt failed:\n{stdout}\n{stderr}"
+    );
     assert!(wait_exit(&mut plant, 10), "plant did not exit cleanly");
     let r = report(&rep);
     assert_eq!(r["controller"]["name"], "my-pd", "{r}");
