@@ -153,6 +153,7 @@ fn my_pd_tracks_the_reference_in_lockstep() {
         let rms = (sq / n as f64).sqrt();
         eprintln!("my-pd {axis}: rms {rms:.2e} rad, max {worst:.2e} rad over {n} cycles");
         assert!(n > 4500, "{n}");
-        assert!(rms < 5e-3 && worst < 1e-2, "{axis}: rms {rms}, max {worst}");
+        // Measured: rms 1.70e-3, max 3.98e-3 rad on both axes (lockstep is deterministic).
+        assert!(rms < 3e-3 && worst < 8e-3, "{axis}: rms {rms}, max {worst}");
     }
 }
