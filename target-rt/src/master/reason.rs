@@ -96,6 +96,7 @@ pub enum StopReason {
         expected: u32,
         /// The node's value.
         read: u32,
+    },
     /// A drive was found in FAULT at bring-up (before anything was written) and
     /// `reset_faults` is off: it is not reset nor enabled.
     FaultAtBringup {
