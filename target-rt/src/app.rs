@@ -1335,7 +1335,11 @@ impl crate::runner::CycleApp for RigApp {
             }
             let AxisCommand::Torque(torque) = self.commands[i];
             // The standstill dither (0 unless asked) is part of the command the envelope bounds.
-            let torque = if running { torque + a.dither_torque } else { torque };
+            let torque = if running {
+                torque + a.dither_torque
+            } else {
+                torque
+            };
             let hold = input.hold_torque;
             // The start envelope around whatever controller runs (a safety net: the blend
             // and the integrator preset start bumpless): the command stays within the holding
