@@ -28,11 +28,10 @@ pub struct LoopConfig {
     pub max_cycles: Option<u64>,
     /// Feedback must arrive within this fraction of the period after SYNC (realtime).
     pub feedback_window: f64,
-    /// Lockstep: the longest wait for a cycle's first feedback frame. Once the plant has
-    /// answered, the wait adapts: 2 x the largest recent feedback latency, at least
-    /// [`LOCKSTEP_MIN_WAIT`]; once one node answered, the others get 2 x the largest recent
-    /// spread of one answer, at least [`LOCKSTEP_MIN_GRACE`], and none once the node that
-    /// answers last has ([`Master::feedback_answer_over`]).
+    /// Lockstep: the longest wait for a cycle's complete feedback. The wait does not adapt to
+    /// the answers' wall timing (an adaptive wait declared frames of a plant delayed by the
+    /// host lost, and lockstep runs stopped being deterministic): only a silent plant
+    /// shortens it ([`LoopConfig::lockstep_silence_budget`]).
     pub lockstep_feedback_timeout: Duration,
     /// Lockstep: wall time the plant may stay silent (no feedback frame at all) over
     /// consecutive cycles; then the loop waits no more and the master's loss count ends the
@@ -68,7 +67,7 @@ impl Default for LoopConfig {
             max_cycles: Some(2000),
             feedback_window: 0.8,
             lockstep_feedback_timeout: Duration::from_millis(500),
-            lockstep_silence_budget: Duration::from_millis(1000),
+            lockstep_silence_budget: Duration::from_millis(500),
             // Long enough for the drives' stop: the quick stop ramp, rest detection (5 ms) and
             // the brake engage delay (0x2110, 20 ms) at a 1 ms period, so the plant is safe
             // before target-rt exits (the in-process harness measures it).
@@ -162,16 +161,10 @@ impl LoopStats {
 /// Cycles of wake latency kept to judge an abnormal end.
 pub const RECENT_WAKES: usize = 32;
 
-/// Lockstep: shortest wait for the first feedback frame once the plant has answered.
-pub const LOCKSTEP_MIN_WAIT: Nanos = Nanos(20_000_000);
-/// Lockstep: shortest wait for the rest of an answer once one node answered.
-pub const LOCKSTEP_MIN_GRACE: Nanos = Nanos(500_000);
-
-// A running maximum that forgets slowly (halves over about 700 cycles): the lockstep waits
-// follow the plant's recent answers.
-fn decayed_max(prev: u64, sample: u64) -> u64 {
-    sample.max(prev - prev / 1024)
-}
+/// Lockstep: the wait per cycle once the plant's silence spent its budget: short, so the
+/// master's loss count ends the run of a lost plant quickly, yet long enough for a plant that
+/// only skipped some SYNCs (its stall fault) to be heard again.
+pub const LOCKSTEP_SILENT_WAIT: Nanos = Nanos(5_000_000);
 
 /// A stop request the loop polls once per cycle (for signals or an HTTP command).
 pub trait StopFlag {
@@ -346,8 +339,6 @@ pub fn run_loop<B: CanBus, C: Clock, A: CycleApp, S: StopFlag + ?Sized>(
     // Lockstep's adaptive feedback wait (see `LoopConfig::lockstep_feedback_timeout`).
     let max_wait = Nanos::from_duration(cfg.lockstep_feedback_timeout);
     let silence_budget = Nanos::from_duration(cfg.lockstep_silence_budget);
-    let mut latency_max: Option<u64> = None;
-    let mut spread_max = 0u64;
     let mut silent = Nanos::ZERO;
     // Realtime: how far past a deadline a cycle may be (anywhere in its pass: asleep, waiting
     // for feedback or computing) before it counts as a stall of this host.
@@ -395,37 +386,29 @@ pub fn run_loop<B: CanBus, C: Clock, A: CycleApp, S: StopFlag + ?Sized>(
 
         // Collect feedback.
         let lockstep_cyclic = lockstep && !lockstep_bringup;
-        let first_wait = match latency_max {
-            _ if silent > Nanos::ZERO => max_wait.min(silence_budget.saturating_sub(silent)),
-            Some(l) => Nanos(l.saturating_mul(2))
-                .max(LOCKSTEP_MIN_WAIT)
-                .min(max_wait),
-            None => max_wait,
+        // Lockstep waits for the whole answer (deterministic whatever the host's load); only a
+        // plant that stays silent over consecutive cycles shortens the wait, so a lost plant
+        // ends the run within the silence budget.
+        let first_wait = if silent > Nanos::ZERO {
+            max_wait
+                .min(silence_budget.saturating_sub(silent))
+                .max(LOCKSTEP_SILENT_WAIT)
+        } else {
+            max_wait
         };
-        let mut window_end = if lockstep_bringup {
+        let window_end = if lockstep_bringup {
             wake + Nanos(1_000_000)
         } else if lockstep {
             sync_sent + first_wait
         } else {
             deadline + Nanos((period_ns.get() as f64 * cfg.feedback_window) as u64)
         };
-        let mut first_frame: Option<Nanos> = None;
         loop {
             if !bringup && master.feedback_complete() {
                 complete = Some(clock.now());
                 break;
             }
             let t = clock.now();
-            if lockstep_cyclic && first_frame.is_none() && master.feedback_any() {
-                // Part of the answer is here: the rest comes in the same burst or was lost.
-                first_frame = Some(t);
-                let grace = Nanos(spread_max.saturating_mul(2)).max(LOCKSTEP_MIN_GRACE);
-                window_end = window_end.min(t + grace.min(first_wait));
-            }
-            if lockstep_cyclic && first_frame.is_some() && master.feedback_answer_over() {
-                // The plant's last frame of this answer is in: the missing ones were lost.
-                break;
-            }
             if t >= window_end {
                 break;
             }
@@ -449,13 +432,6 @@ pub fn run_loop<B: CanBus, C: Clock, A: CycleApp, S: StopFlag + ?Sized>(
             let t = clock.now();
             if master.feedback_any() {
                 silent = Nanos::ZERO;
-                if let Some(c) = complete {
-                    let l = c.saturating_sub(sync_sent).get();
-                    latency_max = Some(latency_max.map_or(l, |m| decayed_max(m, l)));
-                    if let Some(f) = first_frame {
-                        spread_max = decayed_max(spread_max, c.saturating_sub(f).get());
-                    }
-                }
             } else {
                 silent += t.saturating_sub(sync_sent);
             }

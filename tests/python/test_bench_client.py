@@ -149,6 +149,8 @@ def test_same_files_same_seed_identical_records(tmp_path):
 
 # report.json holds measured wall-clock timings (exec_us, wall_time_s): not a record to compare.
 RECORDS = ("capture.csv", "truth.csv", "result.json")
+# Tests that SIGKILL target-rt: its capture ends where its writer thread last flushed.
+KILLED_TARGET = {"master_killed"}
 
 
 def _differing(a, b):
@@ -158,7 +160,14 @@ def _differing(a, b):
     bad = [str(t) for t in ta ^ tb]
     for t in sorted(ta & tb):
         for f in RECORDS:
-            if (a / t / f).read_bytes() != (b / t / f).read_bytes():
+            x, y = (a / t / f).read_bytes(), (b / t / f).read_bytes()
+            if t.name in KILLED_TARGET and f != "truth.csv":
+                # A SIGKILLed target-rt leaves the capture rows its writer thread had flushed:
+                # the same rows, but not always as many (the verdicts are compared apart).
+                if f == "capture.csv" and not (x.startswith(y) or y.startswith(x)):
+                    bad.append(f"{t}/{f}")
+                continue
+            if x != y:
                 bad.append(f"{t}/{f}")
     return sorted(ta), bad
 

@@ -68,6 +68,9 @@ fn patch_mid_run_takes_effect_at_the_named_cycle() {
     let mut target = Proc(
         Command::new(bin("target-rt"))
             .args(["--bus", &bus, "--mode", "lockstep", "--cycles", "40000"])
+            // The arm starts at the reference's start (0): no dwell, and a blend of the
+            // encoder's few-microradian offset only (skipped below), so theta_ref is the law.
+            .args(["--set", "start_dwell_s=0", "--set", "start_min_s=0"])
             .args(["--rt-priority", "0", "--http", &target_http.to_string()])
             .args(["--capture", cap.to_str().unwrap()])
             .env_remove("RUST_LOG")
@@ -175,6 +178,9 @@ fn patch_mid_run_takes_effect_at_the_named_cycle() {
             break;
         }
         let t = (cycle[i] - k0_cycle) * 1e-3;
+        if t < 0.05 {
+            continue;
+        }
         let new = cycle[i] as u64 >= k_applied;
         let amp = if new { 0.1 } else { 0.25 };
         let expected = amp * (w * t).sin();

@@ -128,7 +128,10 @@ impl Bench {
             ..MasterConfig::default()
         };
         let master = Master::new(cfg.clone()).expect("master");
-        let app = RigApp::new(AppParams::default(), 2, None).expect("app");
+        // No dwell at the measured pose: the short runs the fuzzer makes reach motion.
+        let mut params = AppParams::default();
+        params.start.dwell_s = 0.0;
+        let app = RigApp::new(params, 2, None).expect("app");
         let (emu, plant_out) = BOOTED
             .with(|(emu, out)| (emu.try_clone().expect("the native rig clones"), out.clone()));
         let mut b = Self {
