@@ -64,7 +64,7 @@ pair() {
     shift 3
     say "$name: plant-emulator + target-rt, $mode, $*"
     dump_start "$name.candump.log"
-    "$PLANT" --bus "$BUS" --mode "$mode" --period-us "$period" --idle-exit-s 10 --truth "$OUT/$name.truth.csv" \
+    "$PLANT" --bus "$BUS" --mode "$mode" --period-us "$period" --idle-exit-s 30 --truth "$OUT/$name.truth.csv" \
         >"$OUT/$name.plant.out" 2>"$OUT/$name.plant.err" &
     plant_pid=$!
     # Let the plant open the bus and send its boot-ups before the master resets the nodes.
@@ -73,9 +73,9 @@ pair() {
         --capture "$OUT/$name.capture.csv" >"$OUT/$name.target.out" 2>"$OUT/$name.target.err"
     rc=$?
     step "$name.target" "$rc"
-    # The plant leaves by itself 10 s after the last frame (target-rt can take more than 3 s
-    # to send its first one on the emulated CPU); give it 30 s of emulated time.
-    for _ in $(seq 300); do
+    # The plant leaves by itself 30 s after the last frame (target-rt took more than 10 s to
+    # send its first one on the emulated CPU of a loaded host); give it 45 s of emulated time.
+    for _ in $(seq 450); do
         kill -0 "$plant_pid" 2>/dev/null || break
         sleep 0.1
     done
