@@ -299,8 +299,9 @@ impl StartParams {
             return t_blend;
         }
         for _ in 0..BLEND_MAX_GROWTHS {
-            let (v_max, a_max) = self.blend_bounds(reference, t_b, t_blend);
-            let (v, a) = blend_peaks(reference, theta0, t_b, t_blend);
+            let peaks = WindowPeaks::of(reference, theta0, t_b, t_blend);
+            let (v_max, a_max) = self.bounds_for(peaks.trajectory);
+            let (v, a) = peaks.blend;
             if v <= v_max * (1.0 + 1e-9) + 1e-12 && a <= a_max * 1.02 + 1e-9 {
                 break;
             }
@@ -314,7 +315,11 @@ impl StartParams {
     /// limit (a trajectory faster than the start limit is joined at its speed, the blend
     /// adding at most the limit). RT-safe.
     pub fn blend_bounds(&self, reference: &Reference, t_b: f64, t_blend: f64) -> (f64, f64) {
-        let (rv, ra) = trajectory_peaks(reference, t_b, t_blend);
+        self.bounds_for(WindowPeaks::of(reference, 0.0, t_b, t_blend).trajectory)
+    }
+
+    /// [`Self::blend_bounds`] from the trajectory's peak velocity and acceleration.
+    fn bounds_for(&self, (rv, ra): (f64, f64)) -> (f64, f64) {
         let bound = |limit: f64, own: f64| if own <= limit { limit } else { own + limit };
         (bound(self.velocity, rv), bound(self.acceleration, ra))
     }
@@ -326,39 +331,54 @@ pub const BLEND_CHECK_SAMPLES: usize = 100;
 /// guess) before it settles for the longest.
 pub const BLEND_MAX_GROWTHS: usize = 12;
 
-/// Peak |velocity| and |acceleration| (finite differences) of the trajectory over the window.
-/// RT-safe.
-fn trajectory_peaks(reference: &Reference, t_b: f64, t_blend: f64) -> (f64, f64) {
-    let dt = t_blend / BLEND_CHECK_SAMPLES as f64;
-    let (mut v_peak, mut a_peak) = (0.0f64, 0.0f64);
-    let mut prev: Option<f64> = None;
-    for k in 0..=BLEND_CHECK_SAMPLES {
-        let (_, rv) = reference.at(t_b + k as f64 * dt);
-        v_peak = v_peak.max(rv.abs());
-        if let Some(p) = prev {
-            a_peak = a_peak.max(((rv - p) / dt).abs());
-        }
-        prev = Some(rv);
-    }
-    (v_peak, a_peak)
+/// Peak |velocity| and |acceleration| (finite differences over [`BLEND_CHECK_SAMPLES`]
+/// steps) of the trajectory and of the blend into it, over one blend window; one pass, each
+/// reference point evaluated once.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct WindowPeaks {
+    trajectory: (f64, f64),
+    blend: (f64, f64),
 }
 
-/// Peak |velocity| and |acceleration| (finite differences) of the blended reference. RT-safe.
-fn blend_peaks(reference: &Reference, theta0: f64, t_b: f64, t_blend: f64) -> (f64, f64) {
-    let dt = t_blend / BLEND_CHECK_SAMPLES as f64;
-    let (mut v_peak, mut a_peak) = (0.0f64, 0.0f64);
-    let mut prev: Option<f64> = None;
-    for k in 0..=BLEND_CHECK_SAMPLES {
-        let tau = k as f64 / BLEND_CHECK_SAMPLES as f64;
-        let (r, rv) = reference.at(t_b + tau * t_blend);
-        let (_, v) = blend_point(theta0, r, rv, tau, t_blend);
-        v_peak = v_peak.max(v.abs());
-        if let Some(p) = prev {
-            a_peak = a_peak.max(((v - p) / dt).abs());
+impl WindowPeaks {
+    /// The peaks of a blend from `theta0` over `[t_b, t_b + t_blend]`. RT-safe.
+    fn of(reference: &Reference, theta0: f64, t_b: f64, t_blend: f64) -> Self {
+        let dt = t_blend / BLEND_CHECK_SAMPLES as f64;
+        let mut trajectory = PeakTracker::default();
+        let mut blend = PeakTracker::default();
+        for k in 0..=BLEND_CHECK_SAMPLES {
+            let tau = k as f64 / BLEND_CHECK_SAMPLES as f64;
+            let (r, rv) = reference.at(t_b + tau * t_blend);
+            trajectory.push(rv, dt);
+            blend.push(blend_point(theta0, r, rv, tau, t_blend).1, dt);
         }
-        prev = Some(v);
+        Self {
+            trajectory: trajectory.peaks(),
+            blend: blend.peaks(),
+        }
     }
-    (v_peak, a_peak)
+}
+
+/// Running peak of |v| and of |dv/dt| by finite differences.
+#[derive(Debug, Default, Clone, Copy)]
+struct PeakTracker {
+    v_peak: f64,
+    a_peak: f64,
+    prev: Option<f64>,
+}
+
+impl PeakTracker {
+    fn push(&mut self, v: f64, dt: f64) {
+        self.v_peak = self.v_peak.max(v.abs());
+        if let Some(p) = self.prev {
+            self.a_peak = self.a_peak.max(((v - p) / dt).abs());
+        }
+        self.prev = Some(v);
+    }
+
+    fn peaks(&self) -> (f64, f64) {
+        (self.v_peak, self.a_peak)
+    }
 }
 
 /// The blended reference (position, velocity) at `tau` in [0, 1] of a blend of `t_blend` s
@@ -1567,7 +1587,7 @@ mod tests {
             let t_b = s.dwell_s;
             let first_guess = s.blend_s(reference.at(t_b).0);
             if reference == default_sine {
-                let (v, _) = blend_peaks(&reference, 0.0, t_b, first_guess);
+                let (v, _) = WindowPeaks::of(&reference, 0.0, t_b, first_guess).blend;
                 assert!(v > 0.24, "the offset-sized blend was too fast: {v}");
             }
             for k in -8..=8 {
