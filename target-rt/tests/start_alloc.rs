@@ -58,7 +58,10 @@ fn the_start_blend_sizing_does_not_allocate() {
     assert_eq!(counts.allocations, 0, "{counts:?}");
     // The work counted is real: every blend is sized, and a start far from a fast trajectory
     // takes longer than one on it.
-    assert!(blends.iter().all(|b| b.is_finite() && *b > 0.0), "{blends:?}");
+    assert!(
+        blends.iter().all(|b| b.is_finite() && *b > 0.0),
+        "{blends:?}"
+    );
     let fast = &blends[2 * 17..3 * 17];
     assert!(fast[0] > fast[8], "{fast:?}");
 }

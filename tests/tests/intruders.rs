@@ -36,6 +36,12 @@ struct Run {
 /// Plant + target-rt in `mode`; once target-rt has run 300 cycles, `frames` are injected;
 /// waits for target-rt to exit.
 fn run_with_injection(name: &str, mode: &str, frames: &[(u16, &[u8])], extra: &[&str]) -> Run {
+    run_with_intrusion(name, mode, |bus| inject(bus, frames), extra)
+}
+
+/// Plant + target-rt in `mode`; once target-rt has run 300 cycles, `intrude` is called with
+/// the bus URL; waits for target-rt to exit.
+fn run_with_intrusion(name: &str, mode: &str, intrude: impl FnOnce(&str), extra: &[&str]) -> Run {
     let dir = scratch(name);
     let bus = private_bus();
     let truth = dir.join("truth.csv");
@@ -59,8 +65,6 @@ fn run_with_injection(name: &str, mode: &str, frames: &[(u16, &[u8])], extra: &[
     let mut args = vec![
         "--mode",
         mode,
-        "--cycles",
-        "60000",
         "--rt-priority",
         "0",
         "--http",
@@ -70,13 +74,16 @@ fn run_with_injection(name: &str, mode: &str, frames: &[(u16, &[u8])], extra: &[
         "--capture",
         cap.to_str().unwrap(),
     ];
+    if !extra.contains(&"--cycles") {
+        args.extend(["--cycles", "60000"]);
+    }
     if mode == "realtime" {
         args.extend(HOST_TOLERANT);
     }
     args.extend(extra);
     let target = spawn_target(&bus, &args);
     wait_running(&cap, 300, 60);
-    inject(&bus, frames);
+    intrude(&bus);
     let (code, stdout, stderr) = finish(target, 90);
     // SIGTERM: the plant flushes its truth and exits.
     let _ = send_signal(plant.0.id(), "TERM");
@@ -330,4 +337,75 @@ fn mode_mismatch_is_a_config_mismatch() {
     );
     let msg = r["stop_message"].as_str().unwrap_or_default();
     assert!(msg.contains("--mode"), "{msg}");
+}
+
+/// A stranger that forges the lockstep plant's end-of-answer marker: it echoes every SYNC it
+/// sees with a 0x1F000080 frame carrying the SYNC's counter, as the plant does, until the
+/// SYNCs stop for 2 s. Runs on its own thread.
+fn forge_answer_markers(bus: &str) {
+    let url = bus.parse().expect("bus URL");
+    let mut b = rig_can::url::open_bus(&url).expect("opening the forger's bus");
+    std::thread::spawn(move || {
+        let mut last_sync = std::time::Instant::now();
+        while last_sync.elapsed() < Duration::from_secs(2) {
+            let Ok(Some(rx)) = b.recv_timeout(Duration::from_millis(100)) else {
+                continue;
+            };
+            let f = rx.frame;
+            if !f.is_extended() && f.id() == 0x080 && f.data().len() == 1 {
+                last_sync = std::time::Instant::now();
+                let marker = CanFrame::new_extended(rig_profile::LOCKSTEP_ANSWER_END_ID, f.data())
+                    .expect("marker");
+                let _ = b.send(&marker);
+            }
+        }
+    });
+}
+
+/// A forged end-of-answer marker could end a lockstep wait before the real answer: the
+/// second marker for one SYNC is a duplicate, and the default policy stops the run under
+/// control naming it; the truth shows every axis safe.
+#[test]
+fn forged_answer_end_markers_stop_a_lockstep_run() {
+    let r = run_with_intrusion("forged-marker", "lockstep", forge_answer_markers, &[]);
+    assert_stopped_for(&r, "duplicate_answer_end", "0x1F000080");
+    assert!(
+        r.report["intruders"]["duplicate_answer_end"]["count"]
+            .as_u64()
+            .is_some_and(|n| n >= 1),
+        "{}",
+        r.report
+    );
+}
+
+/// With `intruder_duplicate=warn` the run goes on to its end, markers distrusted (the
+/// wall-clock wait again): the feedback stays whole, and the truth tracks the reference as
+/// well as without the stranger.
+#[test]
+fn forged_answer_end_markers_under_warn_are_distrusted() {
+    let r = run_with_intrusion(
+        "forged-marker-warn",
+        "lockstep",
+        forge_answer_markers,
+        &["--cycles", "3000", "--set", "intruder_duplicate=warn"],
+    );
+    let rep = &r.report;
+    assert_eq!(r.code, 0, "{}", r.out);
+    assert_eq!(rep["stop_reason"]["kind"], "requested", "{rep}");
+    let forged = rep["intruders"]["duplicate_answer_end"]["count"]
+        .as_u64()
+        .unwrap_or(0);
+    assert!(forged >= 1, "{rep}");
+    let warnings = rep["warnings"].to_string();
+    assert!(
+        warnings.contains("duplicate end-of-answer marker") && warnings.contains("0x1F000080"),
+        "{warnings}"
+    );
+    // At most the cycles before the stranger was caught went without their feedback.
+    let missed = rep["missed_feedback"].as_u64().unwrap_or(u64::MAX);
+    assert!(missed <= 50, "missed feedback {missed}\n{rep}");
+    // From the truth: the arm followed the reference all along, no jerk from a lost cycle.
+    let omega = r.truth.col("x.omega");
+    let peak = omega.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+    assert!(peak < 0.3, "peak |omega| {peak} rad/s");
 }

@@ -137,6 +137,7 @@ impl Master {
         if self.sync_enabled {
             let sync = self.sync.next_frame();
             self.sync_counter = sync.data().first().copied().unwrap_or(0);
+            self.answer_marker_seen = false;
             out.push(sync);
             self.credit_sync();
         }

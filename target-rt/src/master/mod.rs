@@ -149,6 +149,10 @@ pub struct Master {
     /// The plant's end-of-answer marker for this cycle's SYNC arrived (lockstep).
     answer_end: bool,
     answer_end_markers: u64,
+    /// A marker echoing this cycle's SYNC counter was taken (a second one is a duplicate).
+    answer_marker_seen: bool,
+    /// A duplicate marker was seen: markers no longer end a wait (`warn` policy).
+    answer_markers_distrusted: bool,
     cycle: u64,
     monitor_next_us: u64,
     monitor_cursor: usize,
@@ -210,6 +214,8 @@ impl Master {
             rx_late: false,
             answer_end: false,
             answer_end_markers: 0,
+            answer_marker_seen: false,
+            answer_markers_distrusted: false,
             cycle: 0,
             monitor_next_us: 0,
             monitor_cursor: 0,
@@ -241,14 +247,36 @@ impl Master {
     pub fn answer_end_markers(&self) -> u64 {
         self.answer_end_markers
     }
+    /// True once a second end-of-answer marker for one SYNC was seen: from then on markers
+    /// end no wait (the run goes on at the wall-clock wait, if the `duplicate` policy lets it).
+    pub fn answer_markers_distrusted(&self) -> bool {
+        self.answer_markers_distrusted
+    }
     // The plant's end-of-answer marker: taken only for the SYNC just sent, i.e. not while
     // draining before it and only if it echoes that SYNC's counter (a SYNC without a counter
     // cannot be told from an earlier one: its markers are ignored and the wait is as before).
-    // RT-safe.
-    pub(super) fn on_answer_end(&mut self, f: &rig_can::CanFrame) {
+    // A second marker echoing the counter of the SYNC in force (this cycle's, or while
+    // draining, the previous one) is a stranger's or a second plant's: the `duplicate`
+    // intruder policy applies and markers are distrusted from then on, since a forged one
+    // may have ended a wait before the real answer. RT-safe.
+    pub(super) fn on_answer_end(&mut self, f: &rig_can::CanFrame, now_us: u64) {
         self.answer_end_markers += 1;
         let counter = self.sync_counter;
-        if !self.rx_late && counter != 0 && f.data() == [counter] {
+        if counter == 0 || f.data() != [counter] {
+            return;
+        }
+        if std::mem::replace(&mut self.answer_marker_seen, true) {
+            let cycle = self.cycle;
+            self.intruders
+                .duplicate_answer_end
+                .note(rig_profile::LOCKSTEP_ANSWER_END_ID, cycle);
+            self.answer_markers_distrusted = true;
+            if self.cfg.intruder_policy.duplicate == IntruderAction::Stop {
+                self.stop(StopReason::DuplicateAnswerEnd { counter }, now_us);
+            }
+            return;
+        }
+        if !self.rx_late && !self.answer_markers_distrusted {
             self.answer_end = true;
         }
     }

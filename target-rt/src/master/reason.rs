@@ -234,6 +234,12 @@ pub enum StopReason {
         /// The frame's COB-ID.
         cob_id: u16,
     },
+    /// A second end-of-answer marker (0x1F000080) echoing one SYNC's counter (lockstep): a
+    /// stranger forges the plant's marker, or two plants answer.
+    DuplicateAnswerEnd {
+        /// The SYNC counter both echoed.
+        counter: u8,
+    },
     /// An SDO response while no request of the master was open: a second device answers.
     DuplicateSdoResponse {
         /// The node id.
@@ -596,6 +602,11 @@ impl std::fmt::Display for StopReason {
             StopReason::DuplicateTpdo { node, cob_id } => write!(
                 f,
                 "two TPDOs 0x{cob_id:03X} for one SYNC: a second device answers for node {node} (two plants on one bus?)"
+            ),
+            StopReason::DuplicateAnswerEnd { counter } => write!(
+                f,
+                "two end-of-answer markers 0x{:08X} for SYNC counter {counter}: a stranger forges the plant's marker, or two plants answer",
+                rig_profile::LOCKSTEP_ANSWER_END_ID
             ),
             StopReason::DuplicateSdoResponse { node, cob_id } => write!(
                 f,

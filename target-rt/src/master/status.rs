@@ -267,6 +267,7 @@ impl Master {
             ("duplicate TPDO", &i.duplicate_tpdo),
             ("unsolicited SDO response", &i.duplicate_sdo_response),
             ("foreign master heartbeat", &i.foreign_master_heartbeat),
+            ("duplicate end-of-answer marker", &i.duplicate_answer_end),
         ] {
             if let (Some(cob), Some(cycle)) = (c.first_cob_id, c.first_cycle) {
                 w.push(format!(

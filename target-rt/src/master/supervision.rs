@@ -17,16 +17,16 @@ pub struct IntruderCount {
     /// How many.
     pub count: u64,
     /// COB-ID of the first one.
-    pub first_cob_id: Option<u16>,
+    pub first_cob_id: Option<u32>,
     /// Master cycle of the first one.
     pub first_cycle: Option<u64>,
 }
 
 impl IntruderCount {
-    pub(super) fn note(&mut self, cob_id: u16, cycle: u64) {
+    pub(super) fn note(&mut self, cob_id: impl Into<u32>, cycle: u64) {
         self.count += 1;
         if self.first_cob_id.is_none() {
-            self.first_cob_id = Some(cob_id);
+            self.first_cob_id = Some(cob_id.into());
             self.first_cycle = Some(cycle);
         }
     }
@@ -49,6 +49,9 @@ pub struct IntruderCounts {
     pub duplicate_sdo_response: IntruderCount,
     /// Heartbeats with the master's own node id.
     pub foreign_master_heartbeat: IntruderCount,
+    /// End-of-answer markers beyond one per SYNC (lockstep): someone forges the plant's
+    /// marker, or two plants answer.
+    pub duplicate_answer_end: IntruderCount,
     /// Boot-ups while waiting for boot-up beyond one per node (after the NMT reset).
     pub duplicate_bootups: u64,
 }
@@ -123,7 +126,7 @@ impl Master {
     /// Handles one received frame. RT-safe.
     pub fn on_frame(&mut self, f: &CanFrame, now_us: u64, out: &mut Outbox) {
         if f.is_extended() && f.id() == rig_profile::LOCKSTEP_ANSWER_END_ID && !f.is_remote() {
-            self.on_answer_end(f);
+            self.on_answer_end(f, now_us);
             return;
         }
         if f.is_error() || f.is_extended() || f.is_remote() {

@@ -1558,15 +1558,23 @@ fn the_answer_end_marker_counts_only_for_the_sync_just_sent() {
     let mut m = Master::new(lockstep_config(1000)).unwrap();
     let mut out = Outbox::default();
     m.begin_cycle(0, &mut out);
+    m.end_cycle(0);
     out.clear();
-    let c = m.sync_counter();
-    assert_ne!(c, 0, "the rig's SYNC carries a counter");
-    // Drained before this cycle's SYNC: an earlier answer's marker.
+    let earlier = m.sync_counter();
+    assert_ne!(earlier, 0, "the rig's SYNC carries a counter");
+    // Drained before the next cycle's SYNC: the earlier answer's marker.
     m.set_rx_late(true);
-    m.on_frame(&marker(&[c]), 0, &mut out);
+    m.on_frame(&marker(&[earlier]), 0, &mut out);
     m.set_rx_late(false);
     assert!(!m.answer_ended());
-    // Another SYNC's counter, none, a remote frame with the marker's id: not this answer's.
+    m.begin_cycle(1000, &mut out);
+    out.clear();
+    let c = m.sync_counter();
+    assert_ne!(c, earlier);
+    assert!(!m.answer_ended());
+    // The earlier SYNC's counter, another, none, a remote frame with the marker's id: not
+    // this answer's.
+    m.on_frame(&marker(&[earlier]), 0, &mut out);
     m.on_frame(&marker(&[c.wrapping_add(1)]), 0, &mut out);
     m.on_frame(&marker(&[]), 0, &mut out);
     let remote = CanFrame::new_remote_with(rig_profile::LOCKSTEP_ANSWER_END_ID, true, 1).unwrap();
@@ -1574,12 +1582,17 @@ fn the_answer_end_marker_counts_only_for_the_sync_just_sent() {
     assert!(!m.answer_ended());
     m.on_frame(&marker(&[c]), 0, &mut out);
     assert!(m.answer_ended());
-    assert_eq!(m.answer_end_markers(), 4, "every marker is counted");
+    assert_eq!(
+        m.answer_end_markers(),
+        5,
+        "every marker is counted (a remote frame is none)"
+    );
     assert!(out.is_empty(), "a marker is never answered");
+    assert_eq!(m.intruders().duplicate_answer_end.count, 0);
     // The next cycle starts without it.
-    m.end_cycle(0);
+    m.end_cycle(1000);
     out.clear();
-    m.begin_cycle(1000, &mut out);
+    m.begin_cycle(2000, &mut out);
     assert!(!m.answer_ended());
     assert_ne!(m.sync_counter(), c);
     // A SYNC without a counter cannot be told from an earlier one: its markers are ignored.
@@ -1593,4 +1606,55 @@ fn the_answer_end_marker_counts_only_for_the_sync_just_sent() {
     m.on_frame(&marker(&[]), 0, &mut out);
     m.on_frame(&marker(&[0]), 0, &mut out);
     assert!(!m.answer_ended());
+}
+
+/// A second marker echoing one SYNC's counter (a stranger forging 0x1F000080, or two plants)
+/// is a duplicate: the default policy stops the run naming it; `warn` runs on, and markers
+/// end no wait from then on (a forged one may have cut the real answer short).
+#[test]
+fn a_second_answer_end_marker_for_one_sync_is_a_duplicate() {
+    let marker = |c: u8| CanFrame::new_extended(rig_profile::LOCKSTEP_ANSWER_END_ID, &[c]).unwrap();
+    for policy in [IntruderAction::Stop, IntruderAction::Warn] {
+        let mut cfg = lockstep_config(1000);
+        cfg.intruder_policy.duplicate = policy;
+        let mut b = Bench::new(cfg);
+        b.run_until(Phase::Run, 400);
+        // The marker drained late for the SYNC in force, then a second one at the next SYNC's
+        // drain: both echo one counter.
+        let mut out = Outbox::default();
+        let c = b.m.sync_counter();
+        b.m.set_rx_late(true);
+        b.m.on_frame(&marker(c), 1, &mut out);
+        assert_eq!(b.m.intruders().duplicate_answer_end.count, 0);
+        b.m.on_frame(&marker(c), 1, &mut out);
+        b.m.set_rx_late(false);
+        let i = b.m.intruders().duplicate_answer_end;
+        assert_eq!(i.count, 1, "{policy:?}");
+        assert_eq!(i.first_cob_id, Some(rig_profile::LOCKSTEP_ANSWER_END_ID));
+        assert!(b.m.answer_markers_distrusted());
+        match policy {
+            IntruderAction::Stop => {
+                assert_eq!(b.m.phase(), Phase::Stopped);
+                assert_eq!(
+                    b.m.stop_reason(),
+                    Some(StopReason::DuplicateAnswerEnd { counter: c })
+                );
+            }
+            _ => {
+                assert_eq!(b.m.phase(), Phase::Run);
+                // The next SYNC's own, single marker ends no wait any more.
+                b.m.begin_cycle(b.now_us, &mut out);
+                let next = b.m.sync_counter();
+                b.m.on_frame(&marker(next), b.now_us, &mut out);
+                assert!(!b.m.answer_ended());
+                assert_eq!(b.m.intruders().duplicate_answer_end.count, 1);
+                assert!(b
+                    .m
+                    .warnings()
+                    .iter()
+                    .any(|w| w.contains("duplicate end-of-answer marker")
+                        && w.contains("0x1F000080")));
+            }
+        }
+    }
 }
