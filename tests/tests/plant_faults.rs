@@ -2,7 +2,9 @@
 //! must fail safe on the injected fault, naming node and code, and a run with a scenario is
 //! reproducible. Build the binaries first (`cargo build --bins -p plant-emulator -p target-rt`).
 
-use rig_tests::{private_bus, run_target, scratch, start_plant, wait_exit, Csv};
+use rig_tests::{
+    assert_safe_at_end, private_bus, run_target, scratch, start_plant, wait_exit, Csv,
+};
 use std::path::{Path, PathBuf};
 
 /// SYNCs from the injected drive fault until the faulted axis is safe (brake engaged, current
@@ -200,4 +202,63 @@ fn scratch_truth(text: &str) -> PathBuf {
     let p = scratch("det-join").join("truth.csv");
     std::fs::write(&p, text).unwrap();
     p
+}
+
+/// (d) Node 1's TPDO1 dropped 4 SYNCs in every 5 from SYNC 600 on: never the 10 in a row
+/// `feedback_loss_cycles` counts, but 80 % of the feedback-loss window (512 cycles, rate
+/// 0.5): target-rt stops with `feedback_loss_window` naming node 1 once more than 256 of the
+/// last 512 cycles missed (about 320 SYNCs in), and the truth shows both axes safe at the end
+/// and no jerk from the sparse feedback (the cycle holds on stale samples).
+#[test]
+fn sparse_feedback_stops_on_the_loss_window_and_the_truth_is_safe() {
+    let entries: Vec<String> = (0..200)
+        .map(|k| {
+            format!(
+                r#"{{ "sync": {}, "fault": {{ "kind": "drop", "frames": "0x181" }}, "duration_syncs": 4 }}"#,
+                600 + 5 * k
+            )
+        })
+        .collect();
+    let scenario = scratch("sparse-scenario").join("sparse.json");
+    std::fs::write(
+        &scenario,
+        format!(r#"{{ "faults": [{}] }}"#, entries.join(",\n")),
+    )
+    .unwrap();
+    let r = run("sparse", &scenario, 3000);
+    assert!(!r.ok, "target-rt must fail: {}", r.stderr);
+    let reason = &r.report["stop_reason"];
+    assert_eq!(reason["kind"], "feedback_loss_window", "{}", r.report);
+    assert_eq!(reason["node"], 1, "{}", r.report);
+    assert_eq!(reason["window"], 512, "{}", r.report);
+    assert!(reason["missed"].as_u64().unwrap() > 256, "{}", r.report);
+    let msg = r.report["stop_message"].as_str().unwrap();
+    assert!(msg.contains("node 1") && msg.contains("0x181"), "{msg}");
+    let bring_up = r.report["nmt_start_cycle"].as_u64().unwrap();
+    let stop_sync = r.report["lost_nodes"]
+        .as_array()
+        .and_then(|l| l.first())
+        .and_then(|n| n["cycle"].as_u64())
+        .map(|c| c - bring_up);
+    // The loss window, not the consecutive count: lost_nodes stays empty.
+    assert_eq!(stop_sync, None, "{}", r.report);
+    let t = Csv::read(&r.truth);
+    assert_safe_at_end(&t);
+    // Stopped at the first cycle beyond the rate: 257 of 512 missed, about 320 SYNCs after
+    // the first drop (master cycles count from the start of bring-up, as SYNCs do).
+    assert_eq!(reason["missed"], 257, "{}", r.report);
+    let stop_cycle =
+        r.report["cycles"].as_u64().unwrap() - r.report["cycles_after_stop"].as_u64().unwrap();
+    assert!(
+        (600 + 300..=600 + 340).contains(&stop_cycle),
+        "stopped at cycle {stop_cycle}"
+    );
+    let (faults, omega) = (t.col("faults"), t.col("x.omega"));
+    assert!(
+        faults.iter().any(|f| *f as u32 & 1 == 1),
+        "no drop in force"
+    );
+    let peak = omega.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+    assert!(peak < 0.3, "peak |omega| {peak} rad/s");
+    eprintln!("stopped on the loss window at cycle {stop_cycle}, peak |omega| {peak}");
 }
