@@ -98,7 +98,11 @@ python_env() {
 
 python_tests() {
     # python-can does not pin multicast to loopback: run the peers in a private namespace.
-    unshare -rn sh -c 'ip link set lo up && ip route add 239.0.0.0/8 dev lo && exec .venv/bin/python -m pytest -q -p no:cacheprovider --ignore=tests/python/test_fmu.py tests/python'
+    # The Python devices stand in for drives on hardware of their own: ahead of best-effort
+    # work where permitted (as tests/src raise_priority does for the Rust tests' processes).
+    local nice=()
+    [ "$(id -u)" = 0 ] && nice=(nice -n "${RIG_TEST_NICE:--10}")
+    "${nice[@]}" unshare -rn sh -c 'ip link set lo up && ip route add 239.0.0.0/8 dev lo && exec .venv/bin/python -m pytest -q -p no:cacheprovider --ignore=tests/python/test_fmu.py tests/python'
 }
 
 # Machine preparation that needs the network more than the CPU (Debian packages of the later

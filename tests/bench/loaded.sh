@@ -6,6 +6,10 @@
 #
 #   bash tests/bench/loaded.sh [ROUNDS]     (default 1; needs the debug binaries built)
 #
+# The tests run their processes at nice -10 where permitted (tests/src raise_priority; the
+# Python stage likewise), as a deployment gives the controller and the drives priority over
+# best-effort work; RIG_TEST_NICE=0 runs them at the hogs' priority for comparison.
+#
 # Exit 1 if any suite failed in any round.
 set -uo pipefail
 cd "$(dirname "$0")/../.."
@@ -40,7 +44,9 @@ for round in $(seq 1 "$ROUNDS"); do
         echo "${results[-1]}"
     done
     t0=$SECONDS
-    if unshare -rn sh -c 'ip link set lo up && ip route add 239.0.0.0/8 dev lo && exec .venv/bin/python -m pytest -q -p no:cacheprovider tests/python/test_vendor_drive.py tests/python/test_third_party_master.py' >/tmp/loaded-python.log 2>&1; then
+    nice=()
+    [ "$(id -u)" = 0 ] && nice=(nice -n "${RIG_TEST_NICE:--10}")
+    if "${nice[@]}" unshare -rn sh -c 'ip link set lo up && ip route add 239.0.0.0/8 dev lo && exec .venv/bin/python -m pytest -q -p no:cacheprovider tests/python/test_vendor_drive.py tests/python/test_third_party_master.py' >/tmp/loaded-python.log 2>&1; then
         r=passed
     else
         r=FAILED

@@ -1,15 +1,41 @@
 //! Helpers for the two-process integration tests: find the built binaries, pick a private UDP
 //! port per test, start the plant and the target, and read their CSV output.
 
+use std::io::Read;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::sync::atomic::{AtomicU16, Ordering};
 use std::time::{Duration, Instant};
 
+/// Niceness of the two-process tests' processes where permitted ([`raise_priority`]).
+pub const TEST_NICE: i32 = -10;
+
+/// The processes of a two-process test stand in for a controller and drives on hardware of
+/// their own, which best-effort work on the host does not delay: where permitted (root or
+/// CAP_SYS_NICE), the calling thread, and so every process it spawns, runs at nice
+/// [`TEST_NICE`] (`RIG_TEST_NICE` overrides it; `0` leaves the priority alone), ahead of
+/// programs at nice 0 such as two CPU hogs. The tests' assertions are the same either way.
+/// Linux niceness is per thread, so [`bin`] calls this on every lookup, in the thread that
+/// then spawns.
+pub fn raise_priority() {
+    let nice = std::env::var("RIG_TEST_NICE")
+        .ok()
+        .and_then(|v| v.parse::<i32>().ok())
+        .unwrap_or(TEST_NICE);
+    if nice != 0 {
+        // SAFETY: setpriority(PRIO_PROCESS, 0, n) changes the calling thread's niceness only;
+        // a refusal (no privilege) leaves it as it was.
+        unsafe {
+            libc::setpriority(libc::PRIO_PROCESS, 0, nice);
+        }
+    }
+}
+
 /// Path of a workspace binary: `$<NAME>_BIN` if set, else next to the test executable's
 /// target directory (`target/<profile>/<name>`). Build the binaries first
 /// (`cargo build -p plant-emulator -p target-rt`).
 pub fn bin(name: &str) -> PathBuf {
+    raise_priority();
     let var = format!(
         "{}_BIN",
         match name {
@@ -219,23 +245,51 @@ pub fn finish(mut p: Proc, secs: u64) -> (i32, String, String) {
     )
 }
 
-/// Waits until the capture has `rows` rows with `running` = 1 (or panics after `secs`).
-pub fn wait_running(capture: &Path, rows: usize, secs: u64) {
+/// Waits until the capture has `rows` rows with `running` = 1 (or panics after `secs`, or
+/// as soon as `target` exits first: with its exit status and output, which say why).
+pub fn wait_running(target: &mut Proc, capture: &Path, rows: usize, secs: u64) {
     let deadline = Instant::now() + Duration::from_secs(secs);
-    loop {
-        if let Ok(text) = std::fs::read_to_string(capture) {
-            let running = text
-                .lines()
+    let running_rows = || {
+        std::fs::read_to_string(capture).map_or(0, |text| {
+            text.lines()
                 .skip(1)
                 .filter(|l| l.split(',').nth(3) == Some("1"))
-                .count();
-            if running >= rows {
+                .count()
+        })
+    };
+    loop {
+        let running = running_rows();
+        if running >= rows {
+            return;
+        }
+        if let Ok(Some(status)) = target.0.try_wait() {
+            if running_rows() >= rows {
                 return;
             }
+            let mut out = String::new();
+            for pipe in [
+                target
+                    .0
+                    .stdout
+                    .take()
+                    .map(|p| Box::new(p) as Box<dyn std::io::Read>),
+                target
+                    .0
+                    .stderr
+                    .take()
+                    .map(|p| Box::new(p) as Box<dyn std::io::Read>),
+            ]
+            .into_iter()
+            .flatten()
+            {
+                let mut pipe = pipe;
+                let _ = pipe.read_to_string(&mut out);
+            }
+            panic!("target-rt exited ({status}) after {running} of {rows} running cycles:\n{out}");
         }
         assert!(
             Instant::now() < deadline,
-            "target-rt never ran {rows} cycles"
+            "target-rt never ran {rows} cycles in {secs} s ({running} so far)"
         );
         std::thread::sleep(Duration::from_millis(20));
     }

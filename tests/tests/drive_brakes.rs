@@ -34,7 +34,7 @@ fn master_timeout_after_a_foreign_reset_node_never_opens_a_brake() {
             truth.to_str().unwrap(),
         ],
     );
-    let target = spawn_target(
+    let mut target = spawn_target(
         &bus,
         &[
             "--mode",
@@ -49,7 +49,7 @@ fn master_timeout_after_a_foreign_reset_node_never_opens_a_brake() {
             cap.to_str().unwrap(),
         ],
     );
-    wait_running(&cap, 300, 60);
+    wait_running(&mut target, &cap, 300, 60);
     {
         let url = bus.parse().expect("bus URL");
         let mut b = rig_can::url::open_bus(&url).expect("opening the injector's bus");

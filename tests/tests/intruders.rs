@@ -81,8 +81,8 @@ fn run_with_intrusion(name: &str, mode: &str, intrude: impl FnOnce(&str), extra:
         args.extend(HOST_TOLERANT);
     }
     args.extend(extra);
-    let target = spawn_target(&bus, &args);
-    wait_running(&cap, 300, 60);
+    let mut target = spawn_target(&bus, &args);
+    wait_running(&mut target, &cap, 300, 60);
     intrude(&bus);
     let (code, stdout, stderr) = finish(target, 90);
     // SIGTERM: the plant flushes its truth and exits.
@@ -188,7 +188,7 @@ fn warn_policy_reports_and_runs_on() {
     );
     let rep = dir.join("report.json");
     let cap = dir.join("capture.csv");
-    let target = spawn_target(
+    let mut target = spawn_target(
         &bus,
         &[
             "--mode",
@@ -207,7 +207,7 @@ fn warn_policy_reports_and_runs_on() {
             cap.to_str().unwrap(),
         ],
     );
-    wait_running(&cap, 300, 60);
+    wait_running(&mut target, &cap, 300, 60);
     inject(&bus, &[(0x080, &[0x01]), (0x080, &[0x02])]);
     let (code, stdout, stderr) = finish(target, 90);
     let r = report(&rep);

@@ -422,8 +422,8 @@ fn a_sigstopped_target_is_named_host_stalled() {
     args.extend(HOST_TOLERANT);
     // The loaded host's own feedback gaps must not end the run before the SIGSTOP does.
     args.extend(["--set", "feedback_loss_cycles=50"]);
-    let target = spawn_target(&bus, &args);
-    wait_running(&cap, 500, 60);
+    let mut target = spawn_target(&bus, &args);
+    wait_running(&mut target, &cap, 500, 60);
     let pid = target.0.id();
     assert!(send_signal(pid, "STOP"));
     // Longer than the stall budget (50 periods) and the drives' SYNC timeout (75 periods).
@@ -454,7 +454,7 @@ fn a_lost_plant_ends_a_lockstep_run_within_2_s() {
     let mut plant = lockstep_plant(&bus, &[]);
     let rep = dir.join("report.json");
     let cap = dir.join("capture.csv");
-    let target = spawn_target(
+    let mut target = spawn_target(
         &bus,
         &[
             "--mode",
@@ -471,7 +471,7 @@ fn a_lost_plant_ends_a_lockstep_run_within_2_s() {
             cap.to_str().unwrap(),
         ],
     );
-    wait_running(&cap, 2000, 60);
+    wait_running(&mut target, &cap, 2000, 60);
     let _ = plant.0.kill();
     let killed = Instant::now();
     let (code, out, err) = finish(target, 30);

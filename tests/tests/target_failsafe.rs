@@ -87,8 +87,8 @@ fn sigterm_mid_run(mode: &str) {
         args.extend(HOST_TOLERANT);
         args.extend(["--set", "feedback_loss_cycles=50"]);
     }
-    let target = spawn_target(&bus, &args);
-    wait_running(&cap, 1500, 60);
+    let mut target = spawn_target(&bus, &args);
+    wait_running(&mut target, &cap, 1500, 60);
     assert!(send_signal(target.0.id(), "TERM"), "kill -TERM failed");
     let (code, stdout, stderr) = finish(target, 20);
     // SIGTERM lets the plant flush its truth file.
@@ -142,7 +142,7 @@ fn killed_plant_report_names_every_lost_node() {
     let mut plant = start_plant(&bus, &["--mode", "realtime", "--rt-priority", "0"]);
     let rep = dir.join("report.json");
     let cap = dir.join("capture.csv");
-    let target = spawn_target(
+    let mut target = spawn_target(
         &bus,
         &[
             "--mode",
@@ -167,7 +167,7 @@ fn killed_plant_report_names_every_lost_node() {
             cap.to_str().unwrap(),
         ],
     );
-    wait_running(&cap, 1000, 30);
+    wait_running(&mut target, &cap, 1000, 30);
     let _ = plant.0.kill();
     let (code, stdout, stderr) = finish(target, 20);
     assert_eq!(code, 1, "{stdout}\n{stderr}");
