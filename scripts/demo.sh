@@ -15,7 +15,7 @@ echo "identifying friction (constant-velocity sweeps, lockstep, a plant of its o
 head -1 "$OUT/friction-id.txt"
 echo "running both processes in realtime on the default bus for $SECONDS_TO_RUN s, weights on the X axis..."
 rm -f "$OUT/plant.err"
-"$BIN/plant-emulator" --mode realtime --load-x "rope:2=1,4=2,6=0" --truth "$OUT/truth.csv" --idle-exit-s 2 \
+"$BIN/plant-emulator" --mode realtime --tuned --load-x "rope:2=1,4=2,6=0" --truth "$OUT/truth.csv" --idle-exit-s 2 \
     2> >(tee "$OUT/plant.err" >&2) &
 PLANT=$!
 trap 'kill $PLANT 2>/dev/null || true' EXIT
@@ -26,7 +26,7 @@ for _ in $(seq 100); do
     sleep 0.05
 done
 rc=0
-"$BIN/target-rt" --mode realtime --duration "$SECONDS_TO_RUN" --report "$OUT/report.json" --capture "$OUT/capture.csv" \
+"$BIN/target-rt" --mode realtime --tuned --duration "$SECONDS_TO_RUN" --report "$OUT/report.json" --capture "$OUT/capture.csv" \
     --friction-model "$OUT/friction-id/friction-model.json" || rc=$?
 wait $PLANT || true
 trap - EXIT

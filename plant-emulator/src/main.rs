@@ -80,6 +80,11 @@ struct Cli {
     /// writer) off it.
     #[arg(long)]
     cpu: Option<usize>,
+    /// Realtime timing as tests/bench/timing.sh measures it: with two or more CPUs, the bus
+    /// loop on the last CPU this process may use (the rest of the process off it), beside
+    /// target-rt --tuned's cycle at a lower SCHED_FIFO priority. An explicit --cpu wins.
+    #[arg(long)]
+    tuned: bool,
     /// Lockstep: poll the bus without sleeping for up to this many us before blocking, so
     /// that the master's next SYNC costs no sleep and wake-up (busy CPU; 0 = always block).
     #[arg(long, default_value_t = 50)]
@@ -197,7 +202,17 @@ fn real_main() -> Result<()> {
     if let Some(path) = &cli.write_dbc {
         return write_dbc(path);
     }
-    if let Some(cpu) = cli.cpu {
+    let tuning = rig_rt::Tuning::resolve(
+        cli.tuned && cli.cycle.mode == Mode::Realtime,
+        cli.cpu,
+        Some(0),
+        rig_rt::tuned_cpu(),
+    );
+    if let Some(note) = &tuning.note {
+        eprintln!("plant-emulator: {}", note.replace(", spin tail 0 us", ""));
+    }
+    let cpu = tuning.cpu;
+    if let Some(cpu) = cpu {
         // Before any other thread starts, so that they inherit the mask; the bus loop (this
         // thread) pins itself to `cpu` later.
         if let Err(e) = rig_rt::keep_off_cpu(cpu) {
@@ -324,7 +339,7 @@ fn real_main() -> Result<()> {
         None => (None, None),
     };
     if cli.cycle.mode == Mode::Realtime && cli.rt_priority > 0 {
-        let rt = rig_rt::setup_current_thread(Some(cli.rt_priority), true, cli.cpu);
+        let rt = rig_rt::setup_current_thread(Some(cli.rt_priority), true, cpu);
         for note in &rt.notes {
             eprintln!("plant-emulator: {note}");
         }

@@ -47,9 +47,16 @@ struct Cli {
     cpu: Option<usize>,
     /// Realtime: sleep until this many us before each deadline, then spin to it, so that the
     /// cycle starts on time whenever the kernel's wake-up latency is below it (costs up to this
-    /// much busy CPU per cycle; 0 = plain sleep). See docs/performance.md.
-    #[arg(long, default_value_t = 0)]
-    spin_us: u64,
+    /// much busy CPU per cycle; 0 = plain sleep) [default: 0, with --tuned 150]. See
+    /// docs/performance.md.
+    #[arg(long)]
+    spin_us: Option<u64>,
+    /// Realtime timing as tests/bench/timing.sh measures it against cyclictest: with two or
+    /// more CPUs, the cycle thread on the last CPU this process may use (the rest of the
+    /// process off it) and a 150 us spin tail (up to 15 % of that CPU at 1 kHz). Explicit
+    /// --cpu / --spin-us win. Use it with the plant's --tuned (docs/performance.md).
+    #[arg(long)]
+    tuned: bool,
     /// Lockstep: poll the bus without sleeping for up to this many us before blocking, so
     /// that the plant's answer costs no sleep and wake-up (busy CPU; 0 = always block).
     #[arg(long, default_value_t = 50)]
@@ -722,7 +729,16 @@ fn real_main(cli: Cli) -> Result<i32> {
         }
         None => {}
     }
-    if let Some(cpu) = cli.cpu {
+    let tuning = rig_rt::Tuning::resolve(
+        cli.tuned && cli.cycle.mode == rig_rt::Mode::Realtime,
+        cli.cpu,
+        cli.spin_us,
+        rig_rt::tuned_cpu(),
+    );
+    if let Some(note) = &tuning.note {
+        eprintln!("target-rt: {note}");
+    }
+    if let Some(cpu) = tuning.cpu {
         // Before any other thread starts, so that they inherit the mask.
         if let Err(e) = rig_rt::keep_off_cpu(cpu) {
             eprintln!("target-rt: warning: {e}");
@@ -785,8 +801,8 @@ fn real_main(cli: Cli) -> Result<i32> {
         max_cycles,
         axes: usize::from(cli.axes),
         rt_priority: (cli.rt_priority > 0).then_some(cli.rt_priority),
-        cpu: cli.cpu,
-        spin_us: cli.spin_us,
+        cpu: tuning.cpu,
+        spin_us: tuning.spin_us,
         busy_poll_us: cli.busy_poll_us,
         capture: cli.capture.clone(),
         record: cli.record.clone(),

@@ -43,6 +43,14 @@ plant_prio=$(( prio > 10 ? prio - 10 : 1 ))
 ncpu=$(nproc)
 cpu=${CPU:-$(( ncpu - 1 ))}
 spin=${SPIN_US:-150}
+# Without CPU / PLANT_CPU / SPIN_US the realtime rig runs with its one documented switch,
+# --tuned on both processes (the same placement and spin tail, chosen by the binaries).
+if [ -z "${CPU:-}${PLANT_CPU:-}${SPIN_US:-}" ]; then
+    plant_place=(--tuned); target_place=(--tuned); placement="--tuned"
+else
+    plant_place=(--cpu "${PLANT_CPU:-$cpu}"); target_place=(--cpu "$cpu" --spin-us "$spin")
+    placement="--cpu $cpu --spin-us $spin, plant --cpu ${PLANT_CPU:-$cpu}"
+fi
 busy=${BUSY_POLL_US:-50}
 out=${OUT:-$root/target/bench/timing.json}
 python=${PYTHON:-/var/lib/hil-rig/venv/bin/python}
@@ -104,7 +112,7 @@ rt_plant=$([ "$is_root" = 1 ] && echo "$plant_prio" || echo 0)
 
 uptime_before=$(uptime)
 echo "machine: $(nproc) CPUs, $(uname -r); load before: ${uptime_before##*load average: }"
-echo "realtime ${duration} s x ${rounds} rounds on CPU $cpu, SCHED_FIFO $prio; lockstep rig ${cycles} cycles, C ${pp_s} s, python ${py_cycles} cycles"
+echo "realtime ${duration} s x ${rounds} rounds ($placement; cyclictest on CPU $cpu), SCHED_FIFO $prio; lockstep rig ${cycles} cycles, C ${pp_s} s, python ${py_cycles} cycles"
 
 cyclic() { # ROUND
     local h="$work/cyclic$1.hist"
@@ -117,11 +125,11 @@ rig_rt() { # ROUND
     local bus="udp://239.74.163.2:$(bus_port)"
     local hp tp
     hp=$(free_port); tp=$(free_port)
-    "$PLANT_BIN" --bus "$bus" --mode realtime --rt-priority "$rt_plant" --cpu "${PLANT_CPU:-$cpu}" \
+    "$PLANT_BIN" --bus "$bus" --mode realtime --rt-priority "$rt_plant" "${plant_place[@]}" \
         --http "127.0.0.1:$hp" --idle-exit-s 2 >"$work/rt$1.plant.log" 2>&1 &
     local plant=$!
     pids+=("$plant")
-    "$TARGET_BIN" --bus "$bus" --mode realtime --rt-priority "$rt_prio" --cpu "$cpu" --spin-us "$spin" \
+    "$TARGET_BIN" --bus "$bus" --mode realtime --rt-priority "$rt_prio" "${target_place[@]}" \
         --duration "$duration" --http "127.0.0.1:$tp" --report "$work/rt$1.json" \
         >"$work/rt$1.target.log" 2>&1 || true
     wait "$plant" || true

@@ -18,7 +18,7 @@ pub use cycle::{
 };
 pub use stats::{AtomicHistogram, LatencyHistogram, Percentiles};
 pub use thread::{
-    keep_off_cpu, prefault_stack, setup_current_thread, KeepOffCpuError, RtSetup,
-    PREFAULT_STACK_BYTES,
+    keep_off_cpu, prefault_stack, setup_current_thread, tuned_cpu, KeepOffCpuError, RtSetup,
+    Tuning, PREFAULT_STACK_BYTES, TUNED_SPIN_US,
 };
 pub use time::{Micros, Nanos};

@@ -158,3 +158,108 @@ pub fn keep_off_cpu(cpu: usize) -> Result<(), KeepOffCpuError> {
     }
     Ok(())
 }
+
+/// The spin tail (us) of `--tuned`: the benchmark's setting (docs/performance.md), up to
+/// 15 % of one CPU at 1 kHz.
+pub const TUNED_SPIN_US: u64 = 150;
+
+/// The CPU `--tuned` pins a cycle to: the highest this thread may run on, if it may run on
+/// two or more (one is left for the rest of the process and the host). None otherwise. Not
+/// RT-safe (startup only).
+pub fn tuned_cpu() -> Option<usize> {
+    // SAFETY: cpu_set_t is plain data filled by sched_getaffinity; CPU_ISSET stays in bounds.
+    unsafe {
+        let mut set: libc::cpu_set_t = std::mem::zeroed();
+        if libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut set) != 0 {
+            return None;
+        }
+        let allowed: Vec<usize> = (0..libc::CPU_SETSIZE as usize)
+            .filter(|&c| libc::CPU_ISSET(c, &set))
+            .collect();
+        (allowed.len() >= 2).then(|| allowed[allowed.len() - 1])
+    }
+}
+
+/// How `--tuned` resolves the CPU and the spin tail: explicit values win; else, with two or
+/// more CPUs, [`tuned_cpu`] and [`TUNED_SPIN_US`]; else none and no spin (`note` says why).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Tuning {
+    /// CPU to pin the cycle to.
+    pub cpu: Option<usize>,
+    /// Spin tail (us).
+    pub spin_us: u64,
+    /// What `--tuned` did, for the start-up message (None without `--tuned`).
+    pub note: Option<String>,
+}
+
+impl Tuning {
+    /// Resolves `--tuned` against the explicit `--cpu` / `--spin-us`, with `tuned_cpu` the
+    /// CPU found (see [`tuned_cpu`]). Pure: the caller passes what the host has.
+    pub fn resolve(
+        tuned: bool,
+        cpu: Option<usize>,
+        spin_us: Option<u64>,
+        tuned_cpu: Option<usize>,
+    ) -> Self {
+        if !tuned {
+            return Self {
+                cpu,
+                spin_us: spin_us.unwrap_or(0),
+                note: None,
+            };
+        }
+        let Some(found) = tuned_cpu else {
+            return Self {
+                cpu,
+                spin_us: spin_us.unwrap_or(0),
+                note: Some("--tuned: fewer than two CPUs, no pinning and no spin tail".into()),
+            };
+        };
+        let cpu = cpu.unwrap_or(found);
+        let spin_us = spin_us.unwrap_or(TUNED_SPIN_US);
+        Self {
+            cpu: Some(cpu),
+            spin_us,
+            note: Some(format!(
+                "--tuned: cycle on CPU {cpu} (the rest of the process off it), spin tail {spin_us} us"
+            )),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tuning_tests {
+    use super::*;
+
+    #[test]
+    fn tuned_fills_in_only_what_is_not_given() {
+        let plain = Tuning::resolve(false, None, None, Some(3));
+        assert_eq!((plain.cpu, plain.spin_us, plain.note), (None, 0, None));
+        let t = Tuning::resolve(true, None, None, Some(3));
+        assert_eq!((t.cpu, t.spin_us), (Some(3), TUNED_SPIN_US));
+        assert!(t.note.unwrap().contains("CPU 3"));
+        let explicit = Tuning::resolve(true, Some(1), Some(40), Some(3));
+        assert_eq!((explicit.cpu, explicit.spin_us), (Some(1), 40));
+        let single = Tuning::resolve(true, None, None, None);
+        assert_eq!((single.cpu, single.spin_us), (None, 0));
+        assert!(single.note.unwrap().contains("fewer than two"));
+    }
+
+    #[test]
+    fn the_tuned_cpu_is_one_this_thread_may_use() {
+        let online = std::thread::available_parallelism().map_or(1, |n| n.get());
+        match tuned_cpu() {
+            Some(c) => {
+                assert!(online >= 2);
+                // SAFETY: as in tuned_cpu.
+                let allowed = unsafe {
+                    let mut set: libc::cpu_set_t = std::mem::zeroed();
+                    libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut set);
+                    libc::CPU_ISSET(c, &set)
+                };
+                assert!(allowed);
+            }
+            None => assert!(online < 2),
+        }
+    }
+}
