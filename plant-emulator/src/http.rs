@@ -271,10 +271,10 @@ impl ControlPlane for PlantControl {
     }
 
     fn metrics_text(&self) -> String {
-        use std::fmt::Write as _;
+        use rig_http::prometheus::{Metrics, Summary};
         use std::sync::atomic::Ordering::Relaxed;
         let t = &self.telemetry;
-        let mut s = String::new();
+        let mut m = Metrics::new("plant");
         for (name, help, v) in [
             ("syncs_total", "SYNCs handled.", &t.syncs),
             (
@@ -314,21 +314,21 @@ impl ControlPlane for PlantControl {
                 &t.common.rx_rejected,
             ),
         ] {
-            let _ = write!(
-                s,
-                "# HELP plant_{name} {help}\n# TYPE plant_{name} counter\nplant_{name} {}\n",
-                v.load(Relaxed)
-            );
+            m.counter(name, help, v.load(Relaxed));
         }
-        let e = summary(&t.sync_exec);
-        let _ = write!(
-            s,
-            "# HELP plant_sync_exec_us SYNC handling time (microseconds).\n# TYPE plant_sync_exec_us summary\n\
-             plant_sync_exec_us{{quantile=\"0.5\"}} {}\nplant_sync_exec_us{{quantile=\"0.99\"}} {}\n\
-             plant_sync_exec_us{{quantile=\"1\"}} {}\nplant_sync_exec_us_count {}\n",
-            e["p50"], e["p99"], e["max"], e["count"]
+        let e = t.sync_exec.percentiles();
+        m.summary(
+            "sync_exec_us",
+            "SYNC handling time (microseconds).",
+            Summary {
+                p50: e.p50,
+                p99: e.p99,
+                max: e.max,
+                sum: None,
+                count: e.count,
+            },
         );
-        s
+        m.into_text()
     }
 
     fn signals(&self) -> Vec<SignalInfo> {

@@ -247,78 +247,71 @@ impl ControlPlane for TargetControl {
     }
 
     fn metrics_text(&self) -> String {
-        use std::fmt::Write as _;
+        use rig_http::prometheus::{Metrics, Summary};
         use std::sync::atomic::Ordering::Relaxed;
         let t = &self.telemetry;
-        let mut s = String::new();
-        let mut counter = |name: &str, help: &str, v: u64| {
-            let _ = write!(
-                s,
-                "# HELP target_rt_{name} {help}\n# TYPE target_rt_{name} counter\ntarget_rt_{name} {v}\n"
-            );
-        };
-        counter("cycles_total", "Cycles run.", t.cycles.load(Relaxed));
-        counter(
-            "run_cycles_total",
-            "Cycles in the run phase.",
-            t.run_cycles.load(Relaxed),
-        );
-        counter(
-            "overruns_total",
-            "Realtime deadline overruns.",
-            t.overruns.load(Relaxed),
-        );
-        counter(
-            "missed_feedback_total",
-            "Feedback TPDOs missed in the run phase.",
-            t.missed_feedback.load(Relaxed),
-        );
-        counter(
-            "late_feedback_total",
-            "Feedback TPDOs that arrived after their cycle (before the next SYNC).",
-            t.late_feedback.load(Relaxed),
-        );
-        counter(
-            "send_errors_total",
-            "Frames that could not be sent.",
-            t.common.send_errors.load(Relaxed),
-        );
-        counter(
-            "bus_tx_frames_total",
-            "CAN frames sent.",
-            t.common.tx_frames.load(Relaxed),
-        );
-        counter(
-            "bus_rx_frames_total",
-            "CAN frames received.",
-            t.common.rx_frames.load(Relaxed),
-        );
-        counter(
-            "bus_rx_rejected_total",
-            "CAN frames rejected as undecodable or invalid.",
-            t.common.rx_rejected.load(Relaxed),
-        );
-        let _ = write!(
-            s,
-            "# HELP target_rt_phase Master phase (0 wait_boot, 1 configure, 2 enable, 3 run, 4 stopped).\n\
-             # TYPE target_rt_phase gauge\ntarget_rt_phase {}\n",
-            t.phase.load(Relaxed)
+        let mut m = Metrics::new("target_rt");
+        for (name, help, v) in [
+            ("cycles_total", "Cycles run.", &t.cycles),
+            (
+                "run_cycles_total",
+                "Cycles in the run phase.",
+                &t.run_cycles,
+            ),
+            ("overruns_total", "Realtime deadline overruns.", &t.overruns),
+            (
+                "missed_feedback_total",
+                "Feedback TPDOs missed in the run phase.",
+                &t.missed_feedback,
+            ),
+            (
+                "late_feedback_total",
+                "Feedback TPDOs that arrived after their cycle (before the next SYNC).",
+                &t.late_feedback,
+            ),
+            (
+                "send_errors_total",
+                "Frames that could not be sent.",
+                &t.common.send_errors,
+            ),
+            (
+                "bus_tx_frames_total",
+                "CAN frames sent.",
+                &t.common.tx_frames,
+            ),
+            (
+                "bus_rx_frames_total",
+                "CAN frames received.",
+                &t.common.rx_frames,
+            ),
+            (
+                "bus_rx_rejected_total",
+                "CAN frames rejected as undecodable or invalid.",
+                &t.common.rx_rejected,
+            ),
+        ] {
+            m.counter(name, help, v.load(Relaxed));
+        }
+        m.gauge(
+            "phase",
+            "Master phase (0 wait_boot, 1 configure, 2 enable, 3 run, 4 stopped).",
+            t.phase.load(Relaxed),
         );
         for (name, h) in [("wake_latency_us", &t.wake_latency), ("exec_us", &t.exec)] {
             let p = h.percentiles();
-            let _ = write!(
-                s,
-                "# HELP target_rt_{name} Cycle {name} (microseconds).\n# TYPE target_rt_{name} summary\n\
-                 target_rt_{name}{{quantile=\"0.5\"}} {}\ntarget_rt_{name}{{quantile=\"0.99\"}} {}\n\
-                 target_rt_{name}{{quantile=\"1\"}} {}\ntarget_rt_{name}_sum {}\ntarget_rt_{name}_count {}\n",
-                p.p50,
-                p.p99,
-                p.max,
-                p.mean * p.count as f64,
-                p.count
+            m.summary(
+                name,
+                &format!("Cycle {name} (microseconds)."),
+                Summary {
+                    p50: p.p50,
+                    p99: p.p99,
+                    max: p.max,
+                    sum: Some(p.mean * p.count as f64),
+                    count: p.count,
+                },
             );
         }
-        s
+        m.into_text()
     }
 
     fn signals(&self) -> Vec<SignalInfo> {

@@ -1059,20 +1059,23 @@ async fn metrics<C: ControlPlane, P: ParamSet>(State(st): St<C, P>) -> Response 
         text.push('\n');
     }
     let hub = &st.captures;
-    text.push_str(&format!(
-        "# HELP rig_capture_ring_overflow_total Samples dropped because the capture ring was full.\n\
-         # TYPE rig_capture_ring_overflow_total counter\n\
-         rig_capture_ring_overflow_total {}\n\
-         # HELP rig_capture_rejected_total Samples dropped for a wrong value count.\n\
-         # TYPE rig_capture_rejected_total counter\n\
-         rig_capture_rejected_total {}\n\
-         # HELP rig_params_version Current parameter version.\n\
-         # TYPE rig_params_version gauge\n\
-         rig_params_version {}\n",
+    let mut m = crate::prometheus::Metrics::new("rig");
+    m.counter(
+        "capture_ring_overflow_total",
+        "Samples dropped because the capture ring was full.",
         hub.overflow_count(),
+    )
+    .counter(
+        "capture_rejected_total",
+        "Samples dropped for a wrong value count.",
         hub.rejected_count(),
-        st.params.version()
-    ));
+    )
+    .gauge(
+        "params_version",
+        "Current parameter version.",
+        st.params.version(),
+    );
+    text.push_str(&m.into_text());
     (
         [(
             header::CONTENT_TYPE,

@@ -30,6 +30,7 @@ mod foxglove;
 mod host;
 mod openapi;
 mod page;
+pub mod prometheus;
 pub mod server;
 
 pub use access::{AccessError, AccessPolicy, AuthError};
