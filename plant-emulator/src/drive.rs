@@ -421,6 +421,24 @@ pub fn drive_od(node: NodeId, p: &DriveParams) -> Result<ObjectDictionary, CanOp
         Value::I32(0),
         "Target velocity",
     )))?;
+    // CiA 402 offsets, added to the cyclic modes' set-points (velocity units as 0x60FF,
+    // per mille of rated torque as 0x6071).
+    od.insert(map(entry(
+        0x60B1,
+        0,
+        T::I32,
+        Rw,
+        Value::I32(0),
+        "Velocity offset",
+    )))?;
+    od.insert(map(entry(
+        0x60B2,
+        0,
+        T::I16,
+        Rw,
+        Value::I16(0),
+        "Torque offset",
+    )))?;
     od.insert(entry(
         0x6502,
         0,
@@ -1436,7 +1454,9 @@ impl DriveNode {
         let _ = self.core.od.set_i32(0x60F4, 0, 0);
         match self.mode() {
             Some(ModeOfOperation::CyclicSyncTorque) => {
-                let raw = f64::from(self.core.od.get_i16(0x6071, 0).unwrap_or(0));
+                // 0x60B2 torque offset adds to the target torque (CiA 402 CST).
+                let raw = f64::from(self.core.od.get_i16(0x6071, 0).unwrap_or(0))
+                    + f64::from(self.core.od.get_i16(0x60B2, 0).unwrap_or(0));
                 let mut target = units::per_mille_to_si(raw, rig_profile::RATED_TORQUE_MNM)
                     .clamp(-max_torque, max_torque);
                 if pushes_out(target) {
@@ -1458,12 +1478,16 @@ impl DriveNode {
                 self.torque_demand_nm
             }
             Some(ModeOfOperation::CyclicSyncVelocity) => {
-                let mut v = f64::from(self.core.od.get_i32(0x60FF, 0).unwrap_or(0));
+                // CiA 402 CSV: velocity demand = target + 0x60B1 offset; 0x60B2 adds to
+                // the velocity loop's torque.
+                let mut v = f64::from(self.core.od.get_i32(0x60FF, 0).unwrap_or(0))
+                    + self.velocity_offset();
                 if pushes_out(v) {
                     v = 0.0;
                     self.internal_limit = true;
                 }
                 let t = self.velocity_control(v, 0.0, dt);
+                let t = self.offset_torque(t, max_torque);
                 self.torque_demand_nm = t;
                 t
             }
@@ -1480,13 +1504,29 @@ impl DriveNode {
                 let _ = self.core.od.set_i32(0x60F4, 0, err);
                 let window = self.core.od.get_u32(0x6065, 0).unwrap_or(u32::MAX);
                 self.following_error = window != u32::MAX && err.unsigned_abs() > window;
-                let v = self.params.csp_kp * f64::from(err);
+                // CiA 402 CSP: 0x60B1 is the velocity feed-forward into the velocity loop,
+                // 0x60B2 the torque feed-forward.
+                let v = self.params.csp_kp * f64::from(err) + self.velocity_offset();
                 let t = self.velocity_control(v, 0.0, dt);
+                let t = self.offset_torque(t, max_torque);
                 self.torque_demand_nm = t;
                 t
             }
             _ => 0.0,
         }
+    }
+
+    /// 0x60B1 velocity offset (velocity units, as 0x60FF). RT-safe.
+    fn velocity_offset(&self) -> f64 {
+        f64::from(self.core.od.get_i32(0x60B1, 0).unwrap_or(0))
+    }
+
+    /// `torque` plus the 0x60B2 torque offset (per mille of rated torque), within 0x6072.
+    /// RT-safe.
+    fn offset_torque(&self, torque: f64, max_torque: f64) -> f64 {
+        let raw = f64::from(self.core.od.get_i16(0x60B2, 0).unwrap_or(0));
+        (torque + units::per_mille_to_si(raw, rig_profile::RATED_TORQUE_MNM))
+            .clamp(-max_torque, max_torque)
     }
 }
 
@@ -1923,6 +1963,67 @@ mod tests {
         assert_eq!(d.power_state(), PowerState::OperationEnabled);
         d.tick(&meas(joint_rad_to_counts(&p, 1.15)), 1e-3, &mut out);
         assert_eq!(d.power_state(), PowerState::FaultReactionActive);
+    }
+
+    #[test]
+    fn offsets_are_mappable_with_the_set_point_types() {
+        let d = node();
+        for (index, len) in [(0x60B1u16, 4usize), (0x60B2, 2)] {
+            let e = d.core.od.entry(index, 0).unwrap();
+            assert!(e.pdo_mappable, "0x{index:04X}");
+            let want = if len == 4 { DataType::I32 } else { DataType::I16 };
+            assert_eq!(e.data_type, want, "0x{index:04X}");
+        }
+        assert_eq!(d.core.od.get_i32(0x60B1, 0), Ok(0));
+        assert_eq!(d.core.od.get_i16(0x60B2, 0), Ok(0));
+    }
+
+    /// CSV: 0x60B1 adds to 0x60FF; the motor settles at the sum.
+    #[test]
+    fn csv_adds_the_velocity_offset() {
+        let (mut d, mut m, mut out) = enabled(9, 0.0);
+        assert_eq!(sdo_write(&mut d, 0x60FF, 0, &3_000i32.to_le_bytes()), 0);
+        assert_eq!(sdo_write(&mut d, 0x60B1, 0, &2_000i32.to_le_bytes()), 0);
+        for _ in 0..2000 {
+            m.step(&mut d, 1e-3, &mut out);
+        }
+        assert!((m.vel_counts_s - 5_000.0).abs() < 100.0, "{}", m.vel_counts_s);
+    }
+
+    /// CSP at rest on its target: the torque demand is the 0x60B2 offset, and 0x60B1 feeds
+    /// the velocity loop forward (at rest on target with an offset the motor moves).
+    #[test]
+    fn csp_adds_the_torque_and_velocity_offsets() {
+        let (mut d, _m, mut out) = enabled(8, 0.0);
+        // 100 per mille of the rated torque.
+        assert_eq!(sdo_write(&mut d, 0x60B2, 0, &100i16.to_le_bytes()), 0);
+        d.tick(&meas(0), 1e-3, &mut out);
+        let rated = f64::from(rig_profile::RATED_TORQUE_MNM) * 1e-3;
+        let torque = d.target_current_a() * d.params().kt_nm_per_a;
+        assert!((torque - 0.1 * rated).abs() < 1e-3 * rated, "{torque}");
+        // A negative offset gives a negative torque: signed.
+        assert_eq!(sdo_write(&mut d, 0x60B2, 0, &(-100i16).to_le_bytes()), 0);
+        d.tick(&meas(0), 1e-3, &mut out);
+        let torque = d.target_current_a() * d.params().kt_nm_per_a;
+        assert!((torque + 0.1 * rated).abs() < 1e-3 * rated, "{torque}");
+        assert_eq!(sdo_write(&mut d, 0x60B2, 0, &0i16.to_le_bytes()), 0);
+        // Velocity offset alone on target: the velocity loop pushes forward.
+        let before = d.target_current_a();
+        assert_eq!(sdo_write(&mut d, 0x60B1, 0, &5_000i32.to_le_bytes()), 0);
+        d.tick(&meas(0), 1e-3, &mut out);
+        assert!(d.target_current_a() > before + 1e-6, "{}", d.target_current_a());
+    }
+
+    /// CST: 0x60B2 adds to 0x6071.
+    #[test]
+    fn cst_adds_the_torque_offset() {
+        let (mut d, _m, mut out) = enabled(10, 0.0);
+        assert_eq!(sdo_write(&mut d, 0x6071, 0, &200i16.to_le_bytes()), 0);
+        assert_eq!(sdo_write(&mut d, 0x60B2, 0, &(-50i16).to_le_bytes()), 0);
+        d.tick(&meas(0), 1e-3, &mut out);
+        let rated = f64::from(rig_profile::RATED_TORQUE_MNM) * 1e-3;
+        let torque = d.target_current_a() * d.params().kt_nm_per_a;
+        assert!((torque - 0.15 * rated).abs() < 1e-3 * rated, "{torque}");
     }
 
     #[test]
