@@ -1971,7 +1971,11 @@ mod tests {
         for (index, len) in [(0x60B1u16, 4usize), (0x60B2, 2)] {
             let e = d.core.od.entry(index, 0).unwrap();
             assert!(e.pdo_mappable, "0x{index:04X}");
-            let want = if len == 4 { DataType::I32 } else { DataType::I16 };
+            let want = if len == 4 {
+                DataType::I32
+            } else {
+                DataType::I16
+            };
             assert_eq!(e.data_type, want, "0x{index:04X}");
         }
         assert_eq!(d.core.od.get_i32(0x60B1, 0), Ok(0));
@@ -1987,7 +1991,11 @@ mod tests {
         for _ in 0..2000 {
             m.step(&mut d, 1e-3, &mut out);
         }
-        assert!((m.vel_counts_s - 5_000.0).abs() < 100.0, "{}", m.vel_counts_s);
+        assert!(
+            (m.vel_counts_s - 5_000.0).abs() < 100.0,
+            "{}",
+            m.vel_counts_s
+        );
     }
 
     /// CSP at rest on its target: the torque demand is the 0x60B2 offset, and 0x60B1 feeds
@@ -2011,7 +2019,11 @@ mod tests {
         let before = d.target_current_a();
         assert_eq!(sdo_write(&mut d, 0x60B1, 0, &5_000i32.to_le_bytes()), 0);
         d.tick(&meas(0), 1e-3, &mut out);
-        assert!(d.target_current_a() > before + 1e-6, "{}", d.target_current_a());
+        assert!(
+            d.target_current_a() > before + 1e-6,
+            "{}",
+            d.target_current_a()
+        );
     }
 
     /// CST: 0x60B2 adds to 0x6071.

@@ -12,8 +12,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::control::{ControlGains, VelocityFilter};
 use crate::controller::{
-    AdmittanceParams, AxisCommand, AxisInput, Controller, ControllerChoice, ControllerConfig,
-    ControllerError, ControllerFault, CycleInput, ImpedanceGains, MAX_AXES,
+    AdmittanceParams, AxisCommand, AxisInput, CommandKind, Controller, ControllerChoice,
+    ControllerConfig, ControllerError, ControllerFault, CycleInput, ImpedanceGains, MAX_AXES,
 };
 use crate::master::{Master, Phase};
 use crate::params::TargetParams;
@@ -184,6 +184,12 @@ pub struct SafetyParams {
     pub max_consecutive_overruns: u32,
     /// Motor torque rate limit (N·m per ms at the motor).
     pub torque_rate_limit: f64,
+    /// Position commands (CSP): the joint speed the commanded position may move at (rad/s):
+    /// its step per cycle is this times the period.
+    pub position_rate_limit: f64,
+    /// Velocity commands (CSV): the joint acceleration the commanded velocity may change at
+    /// (rad/s²).
+    pub velocity_rate_limit: f64,
     /// Missed feedback above this fraction of the expected TPDOs fails the run.
     pub max_feedback_loss_rate: f64,
     /// More than this fraction of a drive's feedback missing over the master's loss window
@@ -208,6 +214,8 @@ impl Default for SafetyParams {
             stall_budget_periods: 10,
             max_consecutive_overruns: 20,
             torque_rate_limit: 0.5,
+            position_rate_limit: 1.0,
+            velocity_rate_limit: 20.0,
             max_feedback_loss_rate: 0.01,
             feedback_loss_window_rate: 0.5,
             intruder_policy: crate::master::IntruderPolicy::default(),
@@ -704,6 +712,10 @@ struct AxisApp {
     last_motor_torque: f64,
     /// Motor torque commanded last cycle (N·m, motor side): the rate limit's reference.
     last_motor_cmd: f64,
+    /// Position / velocity commanded last cycle (joint rad, rad/s): the step and rate
+    /// limits' reference; `None` before this axis's first run-phase command (the first
+    /// position command then starts from the measured angle, the velocity from rest).
+    last_motion: Option<(f64, f64)>,
     last_theta: Option<f64>,
     /// A gap (missed feedback or late wake) since the last fresh step: observers and the
     /// velocity estimate restart at the next fresh sample.
@@ -734,6 +746,8 @@ pub struct RigApp {
     /// Late-wake gaps seen.
     timing_gaps: u64,
     controller: Box<dyn Controller>,
+    /// What the controller commands (declared at configure; fixed for the run).
+    command_kind: CommandKind,
     /// Parameter changes at exact cycles (`--param-schedule`).
     schedule: crate::schedule::ParamSchedule,
     /// The controller's per-cycle input and output (preallocated, one per axis).
@@ -851,6 +865,7 @@ impl RigApp {
                 dither_torque: 0.0,
                 last_motor_torque: 0.0,
                 last_motor_cmd: 0.0,
+                last_motion: None,
                 last_theta: None,
                 gap: false,
                 signals: AxisSignals::default(),
@@ -875,6 +890,7 @@ impl RigApp {
             prev_wake_latency_ns: 0,
             late_wake: false,
             timing_gaps: 0,
+            command_kind: controller.command_kind(),
             controller,
             schedule: Default::default(),
             inputs: [AxisInput::default(); MAX_AXES],
@@ -924,6 +940,7 @@ impl RigApp {
             late_wake: self.late_wake,
             timing_gaps: self.timing_gaps,
             controller: self.controller.try_clone()?,
+            command_kind: self.command_kind,
             schedule: Default::default(),
             inputs: self.inputs,
             commands: self.commands,
@@ -966,6 +983,12 @@ impl RigApp {
     /// Name of the controller in the cycle.
     pub fn controller_name(&self) -> &'static str {
         self.controller.name()
+    }
+
+    /// What the controller in the cycle commands: the master's mode of operation and RPDO
+    /// mapping follow it ([`crate::master_config`]).
+    pub fn command_kind(&self) -> CommandKind {
+        self.command_kind
     }
 
     /// The fault that stopped the run, if a controller fault did.
@@ -1031,6 +1054,7 @@ impl RigApp {
                     params: &self.params,
                 },
             )?;
+            self.command_kind = self.controller.command_kind();
         }
         Ok(())
     }
@@ -1228,7 +1252,28 @@ impl crate::runner::CycleApp for RigApp {
             }
             if !fb.fresh {
                 let hold = if running { a.last_motor_cmd } else { 0.0 };
-                let commanded = master.set_motor_torque(i, hold) * n;
+                let commanded = if self.command_kind == CommandKind::Torque {
+                    master.set_motor_torque(i, hold) * n
+                } else {
+                    // Blind: the position held (no velocity feed-forward), the velocity ramped
+                    // to rest, the torque feed-forward held.
+                    let dv = p.safety.velocity_rate_limit * p.period_s;
+                    if let (true, Some((pos, vel))) = (running, a.last_motion) {
+                        let vel = match self.command_kind {
+                            CommandKind::Velocity { .. } => vel - vel.clamp(-dv, dv),
+                            _ => 0.0,
+                        };
+                        a.last_motion = Some((pos, vel));
+                        let v_target = if matches!(self.command_kind, CommandKind::Velocity { .. })
+                        {
+                            vel
+                        } else {
+                            0.0
+                        };
+                        master.set_command(i, pos * n, v_target * n);
+                    }
+                    master.set_offsets(i, 0.0, hold) * n
+                };
                 a.last_motor_cmd = commanded / n;
                 a.signals.torque_cmd = commanded;
                 a.signals.fresh = 0.0;
@@ -1403,9 +1448,12 @@ impl crate::runner::CycleApp for RigApp {
             }
             if result.is_ok() {
                 for (i, c) in self.commands[..n_axes].iter().enumerate() {
-                    let AxisCommand::Torque(t) = *c;
-                    if self.inputs[i].fresh && !t.is_finite() {
+                    if self.inputs[i].fresh && !c.is_finite() {
                         result = Err(ControllerFault::NonFinite { axis: i });
+                        break;
+                    }
+                    if self.inputs[i].fresh && !c.is_kind(self.command_kind) {
+                        result = Err(ControllerFault::WrongKind { axis: i });
                         break;
                     }
                 }
@@ -1433,7 +1481,13 @@ impl crate::runner::CycleApp for RigApp {
             if !input.fresh {
                 continue;
             }
-            let AxisCommand::Torque(torque) = self.commands[i];
+            // The torque command, or the torque feed-forward of a position / velocity one:
+            // the same envelope and rate limit apply.
+            let torque = match self.commands[i] {
+                AxisCommand::Torque(t) => t,
+                AxisCommand::Position { torque_ff, .. }
+                | AxisCommand::Velocity { torque_ff, .. } => torque_ff,
+            };
             // The standstill dither (0 unless asked) is part of the command the envelope bounds.
             let torque = if running {
                 torque + a.dither_torque
@@ -1472,7 +1526,12 @@ impl crate::runner::CycleApp for RigApp {
             } else {
                 wanted
             };
-            let commanded = master.set_motor_torque(i, limited) * n;
+            let commanded = if self.command_kind == CommandKind::Torque {
+                master.set_motor_torque(i, limited) * n
+            } else {
+                let vff = motion_command(i, a, self.commands[i], input, running, p, master);
+                master.set_offsets(i, vff * n, limited) * n
+            };
             a.last_motor_cmd = commanded / n;
             a.last_motor_torque = commanded;
             a.signals.torque_cmd = commanded;
@@ -1526,6 +1585,53 @@ impl crate::runner::CycleApp for RigApp {
             }
             // A full ring drops the sample and counts it; the cycle never waits.
             let _ = sink.push(cycle, t_s, &vals[..n]);
+        }
+    }
+}
+
+/// The position / velocity command of axis `i` through the step and rate limits (joint
+/// units; the first of a run starts from the measured angle, at rest), sent to the master;
+/// returns the velocity feed-forward (rad/s) for 0x60B1. Nothing while not running (the
+/// master then holds where the drive is). RT-safe.
+fn motion_command(
+    i: usize,
+    a: &mut AxisApp,
+    cmd: AxisCommand,
+    input: &AxisInput,
+    running: bool,
+    p: &AppParams,
+    master: &mut Master,
+) -> f64 {
+    if !running {
+        a.last_motion = None;
+        return 0.0;
+    }
+    let n = p.nominal.gear_ratio;
+    let (pos0, vel0) = a.last_motion.unwrap_or((input.theta, 0.0));
+    let dp = p.safety.position_rate_limit.abs() * p.period_s;
+    let dv = p.safety.velocity_rate_limit.abs() * p.period_s;
+    match cmd {
+        AxisCommand::Position {
+            position,
+            velocity_ff,
+            ..
+        } => {
+            let pos = position.clamp(pos0 - dp, pos0 + dp);
+            let vff = velocity_ff.clamp(vel0 - dv, vel0 + dv);
+            a.last_motion = Some((pos, vff));
+            master.set_command(i, pos * n, 0.0);
+            vff
+        }
+        AxisCommand::Velocity { velocity, .. } => {
+            let vel = velocity.clamp(vel0 - dv, vel0 + dv);
+            a.last_motion = Some((input.theta, vel));
+            master.set_command(i, input.theta * n, vel * n);
+            0.0
+        }
+        // Another kind stopped the run (`ControllerFault::WrongKind`): hold.
+        _ => {
+            master.set_command(i, pos0 * n, 0.0);
+            0.0
         }
     }
 }

@@ -383,7 +383,8 @@ fn run_with_stop<S: runner::StopFlag + Send + Sync + 'static>(
     }
     let feedback_loss_cycles = app.params().feedback_loss_cycles;
     let safety = app.params().safety;
-    let master_cfg = master_config(&opts, feedback_loss_cycles, &safety);
+    let mut master_cfg = master_config(&opts, feedback_loss_cycles, &safety);
+    apply_command_kind(&mut master_cfg, app.command_kind())?;
     let drives = master_cfg.drives.clone();
     let mut master = Master::new(master_cfg).context("configuring the CANopen master")?;
     let loop_cfg = loop_config(&opts, &safety);
@@ -620,6 +621,32 @@ pub fn master_config(
         }),
         ..MasterConfig::default()
     }
+}
+
+/// The drives' mode of operation (0x6060) and the RPDO offsets (0x60B1 / 0x60B2) follow the
+/// controller's command kind: chosen before the run, never switched during it. A torque
+/// controller keeps `--drive-mode` (in CSP / CSV the drives then hold their position); a
+/// position or velocity controller with another `--drive-mode` than CST or its own is refused.
+pub fn apply_command_kind(
+    cfg: &mut MasterConfig,
+    kind: controller::CommandKind,
+) -> anyhow::Result<()> {
+    use rig_cia402::ModeOfOperation as M;
+    if kind == controller::CommandKind::Torque {
+        return Ok(());
+    }
+    let want = kind.mode();
+    if cfg.mode != M::CyclicSyncTorque && cfg.mode != want {
+        anyhow::bail!(
+            "--drive-mode {:?} but the controller commands {} ({:?})",
+            cfg.mode,
+            kind.name(),
+            want
+        );
+    }
+    cfg.mode = want;
+    (cfg.velocity_offset, cfg.torque_offset) = kind.offsets();
+    Ok(())
 }
 
 /// The cycle loop's configuration for a run with `opts`, as [`run`] builds it.

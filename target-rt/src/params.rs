@@ -49,7 +49,8 @@ pub struct ControllerNames;
 
 impl ParamEnum for ControllerNames {
     type Value = ControllerChoice;
-    const NAMES: &'static [&'static str] = &["cascade", "impedance", "admittance", "fmu"];
+    const NAMES: &'static [&'static str] =
+        &["cascade", "impedance", "admittance", "fmu", "csp", "csv"];
     fn name(v: ControllerChoice) -> &'static str {
         v.name()
     }
@@ -59,6 +60,8 @@ impl ParamEnum for ControllerNames {
             "impedance" => Some(ControllerChoice::Impedance),
             "admittance" => Some(ControllerChoice::Admittance),
             "fmu" => Some(ControllerChoice::Fmu),
+            "csp" => Some(ControllerChoice::Csp),
+            "csv" => Some(ControllerChoice::Csv),
             other => crate::registry::find_controller(other),
         }
     }
@@ -167,6 +170,10 @@ pub struct TargetParams {
     pub max_consecutive_overruns: i64,
     /// Motor torque rate limit (N·m/ms).
     pub torque_rate_limit: f64,
+    /// Position commands: joint speed the commanded position may move at (rad/s).
+    pub position_rate_limit: f64,
+    /// Velocity commands: joint acceleration of the commanded velocity (rad/s²).
+    pub velocity_rate_limit: f64,
     /// Feedback-loss fraction that fails the run.
     pub max_feedback_loss_rate: f64,
     /// Feedback-loss fraction over the loss window that stops the run. Stopped only.
@@ -244,7 +251,7 @@ rig_params::param_set! {
         feedback_loss_cycles: i64 [1.0, 1000.0] "cycles" = 10, stopped,
             "Consecutive cycles without a drive's TPDO after which feedback counts as lost and the drives are disabled";
         kp_pos: f64 [0.0, 200.0] "1/s" = 12.0, always,
-            "Position gain: velocity command per rad of position error";
+            "Position gain: velocity command per rad of position error (cascade, and the csv controller's velocity command)";
         kv: f64 [0.0, 500.0] "N·m·s/rad" = 40.0, always,
             "Velocity loop proportional gain (joint side)";
         ki: f64 [0.0, 5000.0] "N·m/rad" = 300.0, always,
@@ -254,7 +261,7 @@ rig_params::param_set! {
         velocity_filter_hz: f64 [0.0, 500.0] "Hz" = 60.0, always,
             "Cut-off of the velocity estimate's low-pass (0 = unfiltered)";
         gravity_ff: f64 [-100.0, 100.0] "N·m" = DEFAULT_G, always,
-            "Gravity feedforward amplitude G of cascade, impedance and admittance: adds the holding torque -G sin(theta), which cancels the load torque tau_g = -G sin(theta) (G > 0: upright rocker, the plant's default; G < 0: hanging rocker). See docs/controllers.md, gravity convention";
+            "Gravity feedforward amplitude G of cascade, impedance, admittance, csp and csv (their 0x60B2 torque feed-forward): adds the holding torque -G sin(theta), which cancels the load torque tau_g = -G sin(theta) (G > 0: upright rocker, the plant's default; G < 0: hanging rocker). See docs/controllers.md, gravity convention";
         ref_kind: enum(RefKindNames) = "sine", always,
             "Joint reference of every axis: sine (ref_amplitude sin(2 pi t / ref_period_s)) or hold (constant ref_amplitude)";
         ref_amplitude: f64 [-1.0, 1.0] "rad" = 0.25, always,
@@ -311,6 +318,10 @@ rig_params::param_set! {
             "Realtime: this many consecutive overruns end the run with a controlled stop; 0 = off";
         torque_rate_limit: f64 [0.001, 100.0] "N·m/ms" = 0.5, always,
             "Rate limit of the motor torque command (N·m per ms at the motor)";
+        position_rate_limit: f64 [0.001, 100.0] "rad/s" = 1.0, always,
+            "Position commands (CSP, --controller csp): the commanded joint position moves at most this fast (its step per cycle is this times the period); the first command of a run is the measured position";
+        velocity_rate_limit: f64 [0.001, 10_000.0] "rad/s²" = 20.0, always,
+            "Velocity commands (CSV, --controller csv) and the CSP velocity feed-forward: the commanded joint velocity changes at most this fast; the first command of a run starts from rest";
         max_feedback_loss_rate: f64 [0.0, 1.0] "1" = 0.01, always,
             "Missed feedback TPDOs above this fraction of those expected in the run phase fail the run (non-zero exit)";
         feedback_loss_window_rate: f64 [0.0, 1.0] "1" = 0.5, stopped,
@@ -332,7 +343,7 @@ rig_params::param_set! {
         start_torque_rate: f64 [0.0, 10_000.0] "N·m/s" = 200.0, always,
             "Bumpless start: then the envelope's half-width grows at this rate; it ends when it reaches torque_limit (defaults: 100 N·m free 0.5 s after the start)";
         controller: enum(ControllerNames) = "cascade", stopped,
-            "Control law in the cycle: cascade (position P / velocity PI, gravity feedforward), impedance (spring-damper to the reference), admittance (the force estimate f_est drives a virtual mass-damper-spring that offsets the reference, tracked by the cascade), fmu (the --controller-fmu FMU); --controller NAME. See docs/controllers.md";
+            "Control law in the cycle: cascade (position P / velocity PI, gravity feedforward), impedance (spring-damper to the reference), admittance (the force estimate f_est drives a virtual mass-damper-spring that offsets the reference, tracked by the cascade), fmu (the --controller-fmu FMU), csp (position commands: the reference passed through to the drives in CSP), csv (velocity commands: a kp_pos position loop, drives in CSV); --controller NAME. See docs/controllers.md";
         imp_stiffness: f64 [0.0, 5000.0] "N·m/rad" = 200.0, always,
             "Impedance controller: stiffness K of tau = K (theta_ref - theta) + D (omega_ref - omega) - gravity_ff sin(theta), limited to torque_limit";
         imp_damping: f64 [0.0, 500.0] "N·m·s/rad" = 20.0, always,
@@ -430,6 +441,8 @@ impl TargetParams {
             stall_budget_periods: i64::from(app.safety.stall_budget_periods),
             max_consecutive_overruns: i64::from(app.safety.max_consecutive_overruns),
             torque_rate_limit: app.safety.torque_rate_limit,
+            position_rate_limit: app.safety.position_rate_limit,
+            velocity_rate_limit: app.safety.velocity_rate_limit,
             max_feedback_loss_rate: app.safety.max_feedback_loss_rate,
             feedback_loss_window_rate: app.safety.feedback_loss_window_rate,
             reset_faults: app.safety.reset_faults,
@@ -556,6 +569,8 @@ impl TargetParams {
         s.stall_budget_periods = u32::try_from(self.stall_budget_periods).unwrap_or(10);
         s.max_consecutive_overruns = u32::try_from(self.max_consecutive_overruns).unwrap_or(20);
         s.torque_rate_limit = self.torque_rate_limit;
+        s.position_rate_limit = self.position_rate_limit;
+        s.velocity_rate_limit = self.velocity_rate_limit;
         s.max_feedback_loss_rate = self.max_feedback_loss_rate;
         s.feedback_loss_window_rate = self.feedback_loss_window_rate;
         s.reset_faults = self.reset_faults;

@@ -10,6 +10,11 @@
 //! - `admittance` ([`Admittance`]): the force estimate drives a virtual mass-damper-spring
 //!   whose position offsets the reference; the cascade tracks the result (the patient pushes,
 //!   the robot follows).
+//! - `csp` ([`CspPassThrough`]): position commands (CSP): the reference itself, with its
+//!   velocity and the holding torque `-G sin(theta)` fed forward; the drive's own position
+//!   loop tracks it.
+//! - `csv` ([`CsvPosition`]): velocity commands (CSV) from a position P loop,
+//!   `omega_ref + kp_pos (theta_ref - theta)`, with the holding torque fed forward.
 //! - `fmu` (feature `fmu`, `--controller-fmu FILE.fmu`): an FMI 2.0 / 3.0 co-simulation FMU
 //!   stepped once per cycle (`fmu::FmuController`).
 //!
@@ -29,20 +34,34 @@
 //!
 //! # Commands
 //!
-//! [`AxisCommand`] has one variant today, [`AxisCommand::Torque`] (joint side N·m, what the
-//! CiA 402 drives run in cyclic synchronous torque mode). Position and velocity variants (CSP
-//! / CSV) come with the master's CSP / CSV support; the enum is `#[non_exhaustive]` so that
-//! adding them does not break controllers written against it.
+//! [`AxisCommand`] is one of three kinds (joint side, SI units):
+//!
+//! - [`AxisCommand::Torque`] (N·m): cyclic synchronous torque (CST, 0x6060 = 10, 0x6071);
+//! - [`AxisCommand::Position`] (rad, with a velocity feed-forward in rad/s and a torque
+//!   feed-forward in N·m): cyclic synchronous position (CSP, 8; 0x607A, 0x60B1, 0x60B2);
+//! - [`AxisCommand::Velocity`] (rad/s, with a torque feed-forward in N·m): cyclic
+//!   synchronous velocity (CSV, 9; 0x60FF, 0x60B2).
+//!
+//! A controller declares its kind with [`Controller::command_kind`] (asked once `configure`
+//! returned): the drives' mode of operation and the RPDO mapping follow it, set at bring-up
+//! and never switched during a run. A `step` that returns another kind is a
+//! [`ControllerFault::WrongKind`]. The safety envelope applies to every kind (see
+//! docs/safety.md): stale feedback holds the last command, position and velocity commands
+//! are step / rate limited (`position_rate_limit`, `velocity_rate_limit`), the torque
+//! feed-forward goes through the torque envelope and the torque rate limit, and the first
+//! position command of a run is the measured position.
 
 pub mod admittance;
 pub mod cascade;
 #[cfg(feature = "fmu")]
 pub mod fmu;
 pub mod impedance;
+pub mod motion;
 
 pub use admittance::{Admittance, AdmittanceParams, AdmittanceState};
 pub use cascade::Cascade;
 pub use impedance::{Impedance, ImpedanceGains};
+pub use motion::{CspPassThrough, CsvPosition};
 
 use serde::{Deserialize, Serialize};
 
@@ -64,6 +83,11 @@ pub enum ControllerChoice {
     Admittance,
     /// A co-simulation FMU (`--controller-fmu`, feature `fmu`).
     Fmu,
+    /// CSP pass-through of the reference (position commands, [`CspPassThrough`]).
+    Csp,
+    /// Position P loop commanding velocity with gravity torque feed-forward (CSV,
+    /// [`CsvPosition`]).
+    Csv,
     /// Registered controller number N of the binary's [`crate::registry::Registry`].
     Custom(u8),
 }
@@ -76,6 +100,8 @@ impl ControllerChoice {
             ControllerChoice::Impedance => "impedance",
             ControllerChoice::Admittance => "admittance",
             ControllerChoice::Fmu => "fmu",
+            ControllerChoice::Csp => "csp",
+            ControllerChoice::Csv => "csv",
             ControllerChoice::Custom(i) => crate::registry::controller_name(i).unwrap_or("custom"),
         }
     }
@@ -136,13 +162,32 @@ pub struct CycleInput<'a> {
     pub axes: &'a [AxisInput],
 }
 
-/// What the controller asks of one axis.
+/// What the controller asks of one axis (joint side; the master converts to the drive's
+/// units through the gear ratio and the drive's scaling).
 #[derive(Debug, Clone, Copy, PartialEq)]
 #[non_exhaustive]
 pub enum AxisCommand {
-    /// Joint torque (N·m), cyclic synchronous torque. Position / velocity (CSP / CSV)
-    /// variants come with the master's CSP / CSV support.
+    /// Joint torque (N·m), cyclic synchronous torque (0x6071).
     Torque(f64),
+    /// Cyclic synchronous position: the joint angle to be at (rad, 0x607A), a velocity
+    /// feed-forward (rad/s, 0x60B1) and a torque feed-forward (N·m, 0x60B2). A feed-forward
+    /// the controller did not declare ([`CommandKind::Position`]) is not sent.
+    Position {
+        /// Joint angle (rad).
+        position: f64,
+        /// Joint velocity feed-forward (rad/s).
+        velocity_ff: f64,
+        /// Joint torque feed-forward (N·m).
+        torque_ff: f64,
+    },
+    /// Cyclic synchronous velocity: the joint velocity (rad/s, 0x60FF) and a torque
+    /// feed-forward (N·m, 0x60B2; sent only if declared, [`CommandKind::Velocity`]).
+    Velocity {
+        /// Joint velocity (rad/s).
+        velocity: f64,
+        /// Joint torque feed-forward (N·m).
+        torque_ff: f64,
+    },
 }
 
 impl AxisCommand {
@@ -150,13 +195,94 @@ impl AxisCommand {
     pub fn torque(self) -> Option<f64> {
         match self {
             AxisCommand::Torque(t) => Some(t),
+            _ => None,
         }
+    }
+
+    /// True when every value is finite. RT-safe.
+    pub fn is_finite(self) -> bool {
+        match self {
+            AxisCommand::Torque(t) => t.is_finite(),
+            AxisCommand::Position {
+                position,
+                velocity_ff,
+                torque_ff,
+            } => position.is_finite() && velocity_ff.is_finite() && torque_ff.is_finite(),
+            AxisCommand::Velocity {
+                velocity,
+                torque_ff,
+            } => velocity.is_finite() && torque_ff.is_finite(),
+        }
+    }
+
+    /// True when this command is of kind `kind`. RT-safe.
+    pub fn is_kind(self, kind: CommandKind) -> bool {
+        matches!(
+            (self, kind),
+            (AxisCommand::Torque(_), CommandKind::Torque)
+                | (AxisCommand::Position { .. }, CommandKind::Position { .. })
+                | (AxisCommand::Velocity { .. }, CommandKind::Velocity { .. })
+        )
     }
 }
 
 impl Default for AxisCommand {
     fn default() -> Self {
         AxisCommand::Torque(0.0)
+    }
+}
+
+/// What a controller commands for the whole run ([`Controller::command_kind`]): it picks
+/// the drives' mode of operation (0x6060) and the RPDO mapping at bring-up.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum CommandKind {
+    /// Torque (CST), the default.
+    #[default]
+    Torque,
+    /// Position (CSP); the flags say which feed-forwards the RPDOs carry (0x60B1, 0x60B2).
+    Position {
+        /// Velocity feed-forward used (0x60B1 mapped).
+        velocity_ff: bool,
+        /// Torque feed-forward used (0x60B2 mapped).
+        torque_ff: bool,
+    },
+    /// Velocity (CSV); the flag says whether the torque feed-forward is carried (0x60B2).
+    Velocity {
+        /// Torque feed-forward used (0x60B2 mapped).
+        torque_ff: bool,
+    },
+}
+
+impl CommandKind {
+    /// The CiA 402 mode of operation of this kind.
+    pub fn mode(self) -> rig_cia402::ModeOfOperation {
+        match self {
+            CommandKind::Torque => rig_cia402::ModeOfOperation::CyclicSyncTorque,
+            CommandKind::Position { .. } => rig_cia402::ModeOfOperation::CyclicSyncPosition,
+            CommandKind::Velocity { .. } => rig_cia402::ModeOfOperation::CyclicSyncVelocity,
+        }
+    }
+
+    /// `torque`, `position`, `velocity`.
+    pub fn name(self) -> &'static str {
+        match self {
+            CommandKind::Torque => "torque",
+            CommandKind::Position { .. } => "position",
+            CommandKind::Velocity { .. } => "velocity",
+        }
+    }
+
+    /// The offsets the RPDOs carry: (0x60B1 velocity offset, 0x60B2 torque offset).
+    pub fn offsets(self) -> (bool, bool) {
+        match self {
+            CommandKind::Torque => (false, false),
+            CommandKind::Position {
+                velocity_ff,
+                torque_ff,
+            } => (velocity_ff, torque_ff),
+            CommandKind::Velocity { torque_ff } => (false, torque_ff),
+        }
     }
 }
 
@@ -197,6 +323,11 @@ pub enum ControllerFault {
         /// The axis.
         axis: usize,
     },
+    /// A command of another kind than [`Controller::command_kind`] declared.
+    WrongKind {
+        /// The axis.
+        axis: usize,
+    },
     /// The step took longer than `controller_budget_us` for `count` cycles in a row.
     Overrun {
         /// Duration of the last step (us).
@@ -215,6 +346,10 @@ impl std::fmt::Display for ControllerFault {
             ControllerFault::NonFinite { axis } => {
                 write!(f, "controller command of axis {axis} is not finite")
             }
+            ControllerFault::WrongKind { axis } => write!(
+                f,
+                "controller command of axis {axis} is not of the kind the controller declared"
+            ),
             ControllerFault::Overrun {
                 step_us,
                 budget_us,
@@ -251,6 +386,13 @@ pub trait Controller: Send {
     /// When the run phase ends (stop of any kind). RT-safe.
     fn stop(&mut self);
 
+    /// What this controller commands (torque, position or velocity, with which
+    /// feed-forwards), fixed once `configure` returned: it sets the drives' mode of
+    /// operation and RPDO mapping for the whole run. Default: torque. Not RT-safe.
+    fn command_kind(&self) -> CommandKind {
+        CommandKind::Torque
+    }
+
     /// A new parameter snapshot is in force from this cycle on. RT-safe.
     fn apply_params(&mut self, params: &AppParams) -> Result<(), ControllerFault>;
 
@@ -281,6 +423,8 @@ pub fn builtin(
         ControllerChoice::Cascade => Box::new(Cascade::default()),
         ControllerChoice::Impedance => Box::new(Impedance::default()),
         ControllerChoice::Admittance => Box::new(Admittance::default()),
+        ControllerChoice::Csp => Box::new(CspPassThrough::default()),
+        ControllerChoice::Csv => Box::new(CsvPosition::default()),
         ControllerChoice::Custom(i) => crate::registry::make_controller(i).ok_or_else(|| {
             ControllerError::Config(format!("no registered controller number {i}"))
         })?,

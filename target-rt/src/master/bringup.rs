@@ -130,6 +130,37 @@ pub fn drive_rpdo1(p: &DriveProfile, mode: ModeOfOperation) -> PdoMap {
     .unwrap_or(p.rpdo1)
 }
 
+/// The RPDO mappings written for `cfg`: RPDO1 ([`drive_rpdo1`], but for CSP / CSV with a
+/// torque feed-forward on the default profile controlword, target, 0x60B2: 0x6060 is set by
+/// SDO at bring-up and fixed for the run) and, for a CSP velocity feed-forward, RPDO2 with
+/// 0x60B1 (RPDO1 has no room for it). A profile's own RPDO1 is kept (it must map what the
+/// mode and the feed-forwards need: checked at bring-up).
+pub fn drive_rpdo_maps(cfg: &MasterConfig) -> (PdoMap, Option<PdoMap>) {
+    let p = &cfg.drive_profile;
+    let target = match cfg.mode {
+        ModeOfOperation::CyclicSyncPosition => obj::TARGET_POSITION,
+        ModeOfOperation::CyclicSyncVelocity => obj::TARGET_VELOCITY,
+        _ => return (p.rpdo1, None),
+    };
+    if p.rpdo1 != DriveProfile::default().rpdo1 {
+        return (p.rpdo1, None);
+    }
+    let rpdo1 = if cfg.torque_offset {
+        PdoMap::new(&[
+            MapEntry::new(obj::CONTROLWORD, 0, 16),
+            MapEntry::new(target, 0, 32),
+            MapEntry::new(pdo::OBJ_TORQUE_OFFSET, 0, 16),
+        ])
+        .unwrap_or(p.rpdo1)
+    } else {
+        drive_rpdo1(p, cfg.mode)
+    };
+    let rpdo2 = (cfg.velocity_offset && cfg.mode == ModeOfOperation::CyclicSyncPosition)
+        .then(|| PdoMap::new(&[MapEntry::new(pdo::OBJ_VELOCITY_OFFSET, 0, 32)]).ok())
+        .flatten();
+    (rpdo1, rpdo2)
+}
+
 /// SDO aborts that mean "this object is not there" (an optional object is skipped).
 pub(super) fn is_absent(code: u32) -> bool {
     code == SdoAbort::NO_OBJECT.0 || code == SdoAbort::NO_SUBINDEX.0
@@ -370,7 +401,7 @@ impl Master {
             },
             Check::DriveMaps => {
                 let (tmap, rmap) = if dp.write_pdos {
-                    (Some(dp.tpdo1), Some(drive_rpdo1(&dp, self.cfg.mode)))
+                    (Some(dp.tpdo1), Some(drive_rpdo_maps(&self.cfg).0))
                 } else {
                     if disabled(n, obj::TPDO1_COMM) {
                         return Err(StopReason::BadMapping {
@@ -427,7 +458,33 @@ impl Master {
                         what,
                     });
                 }
+                // The feed-forwards the controller declared must reach the drive.
+                let rpdo2 = match drive_rpdo_maps(&self.cfg).1 {
+                    Some(m) if dp.write_pdos => Some(
+                        DriveRpdoLayout::second(&m).map_err(|e| bad(obj::RPDO1_MAPPING + 1, e))?,
+                    ),
+                    _ => None,
+                };
+                let carries = |index: u16| rpdo.has(index) || rpdo2.is_some_and(|l| l.has(index));
+                if self.cfg.torque_offset && !carries(pdo::OBJ_TORQUE_OFFSET) {
+                    return Err(StopReason::BadMapping {
+                        node,
+                        index: obj::RPDO1_MAPPING,
+                        what: "RPDO1 does not map 0x60B2 torque offset (the controller feeds torque forward)",
+                    });
+                }
+                if self.cfg.velocity_offset
+                    && self.cfg.mode == ModeOfOperation::CyclicSyncPosition
+                    && !carries(pdo::OBJ_VELOCITY_OFFSET)
+                {
+                    return Err(StopReason::BadMapping {
+                        node,
+                        index: obj::RPDO1_MAPPING,
+                        what: "no RPDO maps 0x60B1 velocity offset (the controller feeds velocity forward)",
+                    });
+                }
                 n.rpdo = Some(rpdo);
+                n.rpdo2 = rpdo2;
             }
             Check::DriveUnits => {
                 let layout = n.tpdo.ok_or(StopReason::BadMapping {
@@ -989,9 +1046,19 @@ pub(super) fn config_steps(
                 obj::RPDO1_COMM,
                 obj::RPDO1_MAPPING,
                 u32::from(cob::RPDO_BASE[0] + n16),
-                &drive_rpdo1(p, cfg.mode),
+                &drive_rpdo_maps(cfg).0,
                 false,
             );
+            if let Some(m) = drive_rpdo_maps(cfg).1 {
+                pdo_sequence(
+                    &mut add,
+                    obj::RPDO1_COMM + 1,
+                    obj::RPDO1_MAPPING + 1,
+                    u32::from(cob::RPDO_BASE[1] + n16),
+                    &m,
+                    false,
+                );
+            }
             // Unused TPDOs off: their traffic is not the master's feedback.
             for k in 1..4u16 {
                 let cob = u32::from(cob::TPDO_BASE[usize::from(k)] + n16);

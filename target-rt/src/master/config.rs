@@ -35,8 +35,13 @@ pub struct MasterConfig {
     /// A drive found in FAULT at bring-up is fault-reset and enabled (and the report says
     /// what was cleared); off: bring-up refuses it ([`StopReason::FaultAtBringup`](super::StopReason::FaultAtBringup)).
     pub reset_faults: bool,
-    /// Mode written to 0x6060.
+    /// Mode written to 0x6060 at bring-up (from the controller's command kind; never
+    /// switched during a run).
     pub mode: ModeOfOperation,
+    /// CSP: the RPDOs carry 0x60B1 velocity offset (the controller's velocity feed-forward).
+    pub velocity_offset: bool,
+    /// CSP / CSV: the RPDOs carry 0x60B2 torque offset (the controller's torque feed-forward).
+    pub torque_offset: bool,
     /// Node id of the master's own heartbeat (0x700 + id), produced from the first cycle on.
     pub master_node: u8,
     /// Period of the master's heartbeat (ms), on the cycle's time base; 0 = none.
@@ -174,6 +179,8 @@ impl Default for MasterConfig {
             max_fault_resets: 3,
             reset_faults: false,
             mode: ModeOfOperation::CyclicSyncTorque,
+            velocity_offset: false,
+            torque_offset: false,
             master_node: rig_profile::NODE_MASTER,
             master_heartbeat_ms: rig_profile::MASTER_HEARTBEAT_MS,
             consumer_time_ms: rig_profile::MASTER_CONSUMER_TIME_MS,

@@ -116,18 +116,32 @@ impl Master {
         if pdo_phase {
             for n in self.drives_mut() {
                 let Some(layout) = n.rpdo else { continue };
-                // CSP / CSV without a command this cycle hold where the drive is.
+                // CSP / CSV without a command this cycle hold where the drive is, with no
+                // velocity offset (the torque offset stays: zero unless running).
                 if !std::mem::take(&mut n.command_set) {
                     n.target_position = n.feedback.map_or(0, |f| f.position);
                     n.target_velocity = 0;
+                    n.velocity_offset = 0;
                 }
-                let (buf, len) = layout.encode(&DriveCommandRaw {
+                let raw = DriveCommandRaw {
                     controlword: n.command.controlword,
                     target_torque: n.command.target_torque,
                     mode: n.command.mode,
                     target_position: n.target_position,
                     target_velocity: n.target_velocity,
-                });
+                    velocity_offset: n.velocity_offset,
+                    torque_offset: n.torque_offset,
+                };
+                // RPDO2 first: the drive latches both at the SYNC, and RPDO1's controlword
+                // then comes last, as with RPDO1 alone.
+                if let Some(second) = n.rpdo2 {
+                    let (buf, len) = second.encode(&raw);
+                    let id = cob::RPDO_BASE[1] + u16::from(n.node);
+                    if let Ok(f) = CanFrame::new(id, &buf[..len]) {
+                        out.push(f);
+                    }
+                }
+                let (buf, len) = layout.encode(&raw);
                 let id = cob::RPDO_BASE[0] + u16::from(n.node);
                 if let Ok(f) = CanFrame::new(id, &buf[..len]) {
                     out.push(f);
@@ -403,6 +417,34 @@ impl Master {
             n.target_velocity = n.units.motor_rad_to_units(motor_speed_rad_s);
             n.command_set = true;
         }
+    }
+
+    /// Sets the CSP / CSV feed-forwards of drive `axis` for the next RPDO (0x60B1 in motor
+    /// rad/s, taken as position units per second like 0x60FF; 0x60B2 in motor N·m), where
+    /// the mapping carries them; call after [`Master::set_command`] in the same cycle. Zero
+    /// unless running. Returns the torque offset actually commanded after quantisation
+    /// (N·m at the motor). RT-safe.
+    pub fn set_offsets(
+        &mut self,
+        axis: usize,
+        motor_velocity_offset_rad_s: f64,
+        motor_torque_offset_nm: f64,
+    ) -> f64 {
+        let running = self.phase == Phase::Run;
+        let Some(n) = self.drive_mut(axis) else {
+            return 0.0;
+        };
+        let (v, t) = if running {
+            (
+                n.units.motor_rad_to_units(motor_velocity_offset_rad_s),
+                n.units.torque_raw(motor_torque_offset_nm),
+            )
+        } else {
+            (0, 0)
+        };
+        n.velocity_offset = v;
+        n.torque_offset = t;
+        n.units.torque_nm(t)
     }
 
     /// Sets the motor torque command of drive `axis` for the next RPDO (zero unless running).

@@ -33,7 +33,8 @@ pub mod units;
 mod tests;
 
 pub use bringup::{
-    drive_rpdo1, interpolation_period, TimingCheck, OBJ_PLANT_TIMING, TIMING_MODE_UNKNOWN,
+    drive_rpdo1, drive_rpdo_maps, interpolation_period, TimingCheck, OBJ_PLANT_TIMING,
+    TIMING_MODE_UNKNOWN,
 };
 pub use config::{
     emcy_is_fault, rpdo_deadline_ms, IntruderAction, IntruderPolicy, MasterConfig, TimingConfig,

@@ -80,6 +80,8 @@ pub(super) struct NodeLink {
     /// How feedback is decoded and commands encoded (set by the map checks).
     pub(super) tpdo: Option<DriveTpdoLayout>,
     pub(super) rpdo: Option<DriveRpdoLayout>,
+    /// RPDO2 (0x300 + node): the offsets RPDO1 has no room for (CSP velocity feed-forward).
+    pub(super) rpdo2: Option<DriveRpdoLayout>,
     pub(super) sensor_layout: Option<SensorTpdoLayout>,
     /// The last feedback TPDO had a wrong length (answered, but not decodable).
     pub(super) answered: bool,
@@ -95,6 +97,9 @@ pub(super) struct NodeLink {
     /// CSP / CSV targets (position / velocity units) for RPDOs that map them.
     pub(super) target_position: i32,
     pub(super) target_velocity: i32,
+    /// 0x60B1 / 0x60B2 for RPDOs that map them (velocity units, per mille of rated torque).
+    pub(super) velocity_offset: i32,
+    pub(super) torque_offset: i16,
     /// [`Master::set_command`] was called since the last RPDO.
     pub(super) command_set: bool,
     /// Rising edges of statusword bit 7 (warning) while enabled, and the cycle of the first.
@@ -157,6 +162,7 @@ impl NodeLink {
             notes: [None; MAX_NOTES],
             tpdo: None,
             rpdo: None,
+            rpdo2: None,
             sensor_layout: None,
             answered: false,
             found_statusword: None,
@@ -166,6 +172,8 @@ impl NodeLink {
             failure: None,
             target_position: 0,
             target_velocity: 0,
+            velocity_offset: 0,
+            torque_offset: 0,
             command_set: false,
             sw_warnings: 0,
             sw_warning_first: None,

@@ -210,15 +210,26 @@ pub struct DriveCommandRaw {
     pub target_position: i32,
     /// Target velocity 0x60FF (velocity units).
     pub target_velocity: i32,
+    /// Velocity offset 0x60B1 (velocity units, as 0x60FF).
+    pub velocity_offset: i32,
+    /// Torque offset 0x60B2 (per mille of rated torque, as 0x6071).
+    pub torque_offset: i16,
 }
 
+/// Velocity offset (CiA 402; CSP velocity feed-forward, CSV added to 0x60FF).
+pub const OBJ_VELOCITY_OFFSET: u16 = 0x60B1;
+/// Torque offset (CiA 402; torque feed-forward of CSP / CSV, added to 0x6071 in CST).
+pub const OBJ_TORQUE_OFFSET: u16 = 0x60B2;
+
 /// Objects an RPDO may map (plus dummies 0x0001..0x0007, sent as 0).
-pub const RPDO_OBJECTS: [u16; 5] = [
+pub const RPDO_OBJECTS: [u16; 7] = [
     obj::CONTROLWORD,
     obj::TARGET_TORQUE,
     obj::MODES_OF_OPERATION,
     obj::TARGET_POSITION,
     obj::TARGET_VELOCITY,
+    OBJ_VELOCITY_OFFSET,
+    OBJ_TORQUE_OFFSET,
 ];
 
 /// Encodes a drive RPDO by its mapping.
@@ -228,15 +239,21 @@ pub struct DriveRpdoLayout {
 }
 
 impl DriveRpdoLayout {
-    /// Every entry must be a controlword, target, mode or a dummy; the controlword is required.
+    /// Every entry must be a controlword, target, offset, mode or a dummy; the controlword
+    /// is required.
     pub fn from_map(map: &PdoMap) -> Result<Self, MapError> {
+        let l = Self::second(map)?;
+        map.find(obj::CONTROLWORD, 0)
+            .ok_or(MapError::Missing("controlword 0x6040"))?;
+        Ok(l)
+    }
+    /// A second RPDO (RPDO2: offsets that do not fit RPDO1): no controlword required.
+    pub fn second(map: &PdoMap) -> Result<Self, MapError> {
         for e in map.entries() {
             if !(RPDO_OBJECTS.contains(&e.index) || (1..=7).contains(&e.index)) {
                 return Err(MapError::UnknownRpdoObject(e.index));
             }
         }
-        map.find(obj::CONTROLWORD, 0)
-            .ok_or(MapError::Missing("controlword 0x6040"))?;
         Ok(Self { map: *map })
     }
     /// True when the mapping carries `index`.
@@ -258,6 +275,8 @@ impl DriveRpdoLayout {
                 obj::MODES_OF_OPERATION => c.mode as u8 as u32,
                 obj::TARGET_POSITION => c.target_position as u32,
                 obj::TARGET_VELOCITY => c.target_velocity as u32,
+                OBJ_VELOCITY_OFFSET => c.velocity_offset as u32,
+                OBJ_TORQUE_OFFSET => c.torque_offset as u16 as u32,
                 _ => 0,
             };
             f.put(&mut buf, v);

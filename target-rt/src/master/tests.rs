@@ -272,7 +272,8 @@ impl Bench {
                 .push(CanFrame::new(0x190, &s.encode()).unwrap());
         } else if (0x201..=0x202).contains(&id) {
             let i = usize::from(id - 0x201);
-            let cw = DriveRpdo1::decode(d).unwrap().controlword;
+            // The controlword leads every RPDO1 mapping the master writes.
+            let cw = u16::from_le_bytes([d[0], d[1]]);
             let enabled = self.sw[i] & 0x6F == 0x27;
             self.sw[i] = match cw & 0x8F {
                 0x06 => 0x21,
@@ -917,6 +918,219 @@ fn csp_and_csv_map_their_target_and_hold_without_a_command() {
     assert_eq!(&buf[..len], &[0x0F, 0, 0xFE, 0xFF, 0xFF, 0xFF, 8]);
     let u = DriveUnits::default();
     assert_eq!(u.motor_rad_to_units(2.0 * std::f64::consts::PI), 10_000);
+}
+
+/// SDO downloads of the bring-up to `node`: (index, sub, value).
+fn sdo_writes(b: &Bench, node: u16) -> Vec<(u16, u8, u32)> {
+    b.sent
+        .iter()
+        .filter(|f| f.id() == 0x600 + u32::from(node) && f.data()[0] & 0xE0 == 0x20)
+        .map(|f| {
+            let d = f.data();
+            (
+                u16::from_le_bytes([d[1], d[2]]),
+                d[3],
+                u32::from_le_bytes([d[4], d[5], d[6], d[7]]),
+            )
+        })
+        .collect()
+}
+
+/// The last frame sent with `id`.
+fn last_sent(b: &Bench, id: u32) -> Option<Vec<u8>> {
+    b.sent
+        .iter()
+        .rev()
+        .find(|f| f.id() == id)
+        .map(|f| f.data().to_vec())
+}
+
+/// CSP with both feed-forwards: 0x6060 = 8 by SDO, RPDO1 = controlword, 0x607A, 0x60B2
+/// (the mode is not mapped: fixed for the run), RPDO2 at 0x300 + node = 0x60B1; the
+/// commands land in them in the drive's units; without a command the drive's position is
+/// held with no velocity offset, and nothing but zero offsets go out before the run.
+#[test]
+fn csp_with_feed_forwards_maps_and_sends_the_offsets() {
+    let cfg = MasterConfig {
+        mode: ModeOfOperation::CyclicSyncPosition,
+        velocity_offset: true,
+        torque_offset: true,
+        ..MasterConfig::default()
+    };
+    let (r1, r2) = drive_rpdo_maps(&cfg);
+    assert_eq!(
+        r1.entries(),
+        &[
+            MapEntry::new(0x6040, 0, 16),
+            MapEntry::new(0x607A, 0, 32),
+            MapEntry::new(0x60B2, 0, 16)
+        ]
+    );
+    assert_eq!(
+        r2.map(|m| m.entries().to_vec()),
+        Some(vec![MapEntry::new(0x60B1, 0, 32)])
+    );
+    let mut b = Bench::new(cfg);
+    b.pos = [1234, -50];
+    b.run_until(Phase::Enable, 300);
+    let w = sdo_writes(&b, 1);
+    assert!(w.contains(&(0x6060, 0, 8)), "{w:x?}");
+    let rpdo1: Vec<u32> = w
+        .iter()
+        .filter(|x| x.0 == 0x1600 && x.1 > 0)
+        .map(|x| x.2)
+        .collect();
+    assert_eq!(rpdo1, vec![0x6040_0010, 0x607A_0020, 0x60B2_0010]);
+    let rpdo2: Vec<u32> = w
+        .iter()
+        .filter(|x| x.0 == 0x1601 && x.1 > 0)
+        .map(|x| x.2)
+        .collect();
+    assert_eq!(rpdo2, vec![0x60B1_0020]);
+    assert!(
+        w.contains(&(0x1401, 1, 0x301)),
+        "RPDO2 enabled at 0x301: {w:x?}"
+    );
+    // Enabling (after the first feedback): nothing commanded, the drive's position held,
+    // zero offsets.
+    b.cycle();
+    b.cycle();
+    assert_eq!(b.m.phase(), Phase::Enable);
+    let d = last_sent(&b, 0x201).unwrap();
+    assert_eq!(d.len(), 8);
+    assert_eq!(i32::from_le_bytes([d[2], d[3], d[4], d[5]]), 1234);
+    assert_eq!(i16::from_le_bytes([d[6], d[7]]), 0);
+    assert_eq!(last_sent(&b, 0x301), Some(vec![0, 0, 0, 0]));
+    b.run_until(Phase::Run, 300);
+    // 0.5 rev of the motor = 5 000 units; 1 rev/s = 10 000 units/s; 0.1 of the rated torque.
+    let rated_nm = f64::from(rig_profile::RATED_TORQUE_MNM) * 1e-3;
+    b.m.set_command(0, std::f64::consts::PI, 0.0);
+    let t =
+        b.m.set_offsets(0, 2.0 * std::f64::consts::PI, -0.1 * rated_nm);
+    assert!((t + 0.1 * rated_nm).abs() < 1e-9, "{t}");
+    b.cycle();
+    let d = last_sent(&b, 0x201).unwrap();
+    assert_eq!(i32::from_le_bytes([d[2], d[3], d[4], d[5]]), 5_000);
+    assert_eq!(i16::from_le_bytes([d[6], d[7]]), -100);
+    let d = last_sent(&b, 0x301).unwrap();
+    assert_eq!(i32::from_le_bytes([d[0], d[1], d[2], d[3]]), 10_000);
+    // RPDO2 goes out before RPDO1 (the controlword last).
+    let k2 = b.sent.iter().rposition(|f| f.id() == 0x301).unwrap();
+    let k1 = b.sent.iter().rposition(|f| f.id() == 0x201).unwrap();
+    assert!(k2 < k1);
+    // A cycle without a command: the drive's position, no velocity offset.
+    b.cycle();
+    let d = last_sent(&b, 0x201).unwrap();
+    assert_eq!(i32::from_le_bytes([d[2], d[3], d[4], d[5]]), 1234);
+    assert_eq!(last_sent(&b, 0x301), Some(vec![0, 0, 0, 0]));
+}
+
+/// CSV with a torque feed-forward: RPDO1 = controlword, 0x60FF, 0x60B2; no RPDO2. Without
+/// feed-forwards CSP / CSV keep their mapping (controlword, target, mode) and CST is the
+/// profile's.
+#[test]
+fn csv_maps_the_torque_offset_and_the_defaults_stay() {
+    let cfg = MasterConfig {
+        mode: ModeOfOperation::CyclicSyncVelocity,
+        torque_offset: true,
+        velocity_offset: true,
+        ..MasterConfig::default()
+    };
+    let (r1, r2) = drive_rpdo_maps(&cfg);
+    assert_eq!(
+        r1.entries(),
+        &[
+            MapEntry::new(0x6040, 0, 16),
+            MapEntry::new(0x60FF, 0, 32),
+            MapEntry::new(0x60B2, 0, 16)
+        ]
+    );
+    assert!(r2.is_none(), "CSV adds 0x60B1 to 0x60FF itself: no RPDO2");
+    let mut b = Bench::new(cfg);
+    b.run_until(Phase::Run, 300);
+    assert!(sdo_writes(&b, 2).contains(&(0x6060, 0, 9)));
+    b.m.set_command(1, 0.0, -std::f64::consts::PI);
+    b.m.set_offsets(1, 0.0, 0.0);
+    b.cycle();
+    let d = last_sent(&b, 0x202).unwrap();
+    assert_eq!(i32::from_le_bytes([d[2], d[3], d[4], d[5]]), -5_000);
+    assert!(last_sent(&b, 0x302).is_none());
+    // No feed-forwards: the mappings of before.
+    for mode in [
+        ModeOfOperation::CyclicSyncPosition,
+        ModeOfOperation::CyclicSyncVelocity,
+    ] {
+        let cfg = MasterConfig {
+            mode,
+            ..MasterConfig::default()
+        };
+        assert_eq!(
+            drive_rpdo_maps(&cfg),
+            (drive_rpdo1(&cfg.drive_profile, mode), None)
+        );
+    }
+    let cst = MasterConfig {
+        torque_offset: true,
+        ..MasterConfig::default()
+    };
+    assert_eq!(drive_rpdo_maps(&cst), (cst.drive_profile.rpdo1, None));
+}
+
+/// A profile's own RPDO1 that lacks the declared torque offset is refused at bring-up.
+#[test]
+fn a_profile_rpdo_without_the_declared_offset_is_refused() {
+    let mut cfg = MasterConfig {
+        mode: ModeOfOperation::CyclicSyncVelocity,
+        torque_offset: true,
+        ..MasterConfig::default()
+    };
+    cfg.drive_profile.rpdo1 =
+        pdo::PdoMap::new(&[MapEntry::new(0x6040, 0, 16), MapEntry::new(0x60FF, 0, 32)]).unwrap();
+    let mut b = Bench::new(cfg);
+    b.run_until(Phase::Stopped, 300);
+    assert!(
+        matches!(b.m.stop_reason(), Some(StopReason::BadMapping { what, .. }) if what.contains("0x60B2")),
+        "{:?}",
+        b.m.stop_reason()
+    );
+}
+
+/// The drives' mode follows the controller's command kind; a torque controller keeps
+/// `--drive-mode`; a conflicting `--drive-mode` is refused.
+#[test]
+fn the_mode_follows_the_command_kind() {
+    use crate::controller::CommandKind;
+    let mut c = MasterConfig::default();
+    crate::apply_command_kind(&mut c, CommandKind::Torque).unwrap();
+    assert_eq!(
+        (c.mode, c.velocity_offset, c.torque_offset),
+        (ModeOfOperation::CyclicSyncTorque, false, false)
+    );
+    crate::apply_command_kind(
+        &mut c,
+        CommandKind::Position {
+            velocity_ff: true,
+            torque_ff: false,
+        },
+    )
+    .unwrap();
+    assert_eq!(
+        (c.mode, c.velocity_offset, c.torque_offset),
+        (ModeOfOperation::CyclicSyncPosition, true, false)
+    );
+    let mut c = MasterConfig::default();
+    crate::apply_command_kind(&mut c, CommandKind::Velocity { torque_ff: true }).unwrap();
+    assert_eq!(
+        (c.mode, c.torque_offset),
+        (ModeOfOperation::CyclicSyncVelocity, true)
+    );
+    let mut c = MasterConfig {
+        mode: ModeOfOperation::CyclicSyncPosition,
+        ..MasterConfig::default()
+    };
+    assert!(crate::apply_command_kind(&mut c, CommandKind::Velocity { torque_ff: true }).is_err());
+    crate::apply_command_kind(&mut c, CommandKind::Torque).unwrap();
+    assert_eq!(c.mode, ModeOfOperation::CyclicSyncPosition);
 }
 
 /// Lockstep twice as fast as the wall clock: a drive's heartbeats every 100 ms of wall time
