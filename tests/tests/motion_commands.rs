@@ -1,0 +1,271 @@
+//! Issue 30 item 2: position (CSP) and velocity (CSV) commands, the two real binaries in
+//! lockstep, judged by the plant's truth: the built-in `csp` and `csv` controllers track the
+//! default reference, and ten restarts from a braked arm over the range are bumpless with
+//! each (the criteria of safe_starts.rs).
+
+use rig_tests::{
+    finish, operation_enabled, private_bus, report, scratch, send_signal, spawn_target,
+    start_plant, wait_exit, Csv,
+};
+
+/// Tracking bounds (rad), truth angle against the capture's reference, over the run phase of
+/// one period (20 s) of the default 0.25 rad / 20 s sine: measured 2.4 mrad max / 0.38 mrad rms (csp),
+/// 3.4 / 0.55 (csv), the largest in the start blend.
+const TRACK_MAX_RAD: f64 = 6e-3;
+const TRACK_RMS_RAD: f64 = 1.5e-3;
+
+/// Per axis: (max |error|, rms error) of the truth's angle against the capture's reference
+/// over the run phase. Lockstep: truth row k is the plant at SYNC k, capture row k the cycle
+/// of that SYNC (two_process.rs checks the counters agree).
+fn tracking(cap: &Csv, truth: &Csv) -> [(f64, f64); 2] {
+    assert_eq!(cap.rows.len(), truth.rows.len(), "one truth row per cycle");
+    let running = cap.col("running");
+    let mut out = [(0.0, 0.0); 2];
+    for (i, a) in ["x", "y"].iter().enumerate() {
+        let r = cap.col(&format!("{a}.theta_ref"));
+        let th = truth.col(&format!("{a}.theta"));
+        let (mut max, mut sq, mut n) = (0.0f64, 0.0, 0usize);
+        for k in 0..r.len() {
+            if running[k] != 1.0 {
+                continue;
+            }
+            let e = th[k] - r[k];
+            max = max.max(e.abs());
+            sq += e * e;
+            n += 1;
+        }
+        assert!(n > 19_000, "{a}: {n} running cycles");
+        out[i] = (max, (sq / n as f64).sqrt());
+    }
+    out
+}
+
+/// `--controller csp` and `--controller csv` track the default reference within
+/// [`TRACK_MAX_RAD`] / [`TRACK_RMS_RAD`]. Neither commands 0x6071: the drives run their own
+/// position / velocity loops (a drive left in CST with no target torque would let the arm
+/// sink under gravity), fed forward the holding torque through 0x60B2.
+#[test]
+fn csp_and_csv_track_the_reference_in_lockstep() {
+    for controller in ["csp", "csv"] {
+        let dir = scratch(&format!("motion-track-{controller}"));
+        let bus = private_bus();
+        let truth = dir.join("truth.csv");
+        let mut plant = start_plant(
+            &bus,
+            &[
+                "--mode",
+                "lockstep",
+                "--idle-exit-s",
+                "2",
+                "--http",
+                "off",
+                "--truth",
+                truth.to_str().unwrap(),
+            ],
+        );
+        let rep = dir.join("report.json");
+        let cap = dir.join("capture.csv");
+        let (code, out, err) = finish(
+            spawn_target(
+                &bus,
+                &[
+                    "--mode",
+                    "lockstep",
+                    "--cycles",
+                    "20000",
+                    "--rt-priority",
+                    "0",
+                    "--http",
+                    "off",
+                    "--controller",
+                    controller,
+                    "--report",
+                    rep.to_str().unwrap(),
+                    "--capture",
+                    cap.to_str().unwrap(),
+                ],
+            ),
+            300,
+        );
+        assert_eq!(code, 0, "{controller}\n{out}\n{err}");
+        assert!(wait_exit(&mut plant, 10), "plant did not exit cleanly");
+        let r = report(&rep);
+        assert_eq!(r["stop_reason"]["kind"], "requested", "{r}");
+        assert_eq!(r["missed_feedback"], 0, "{r}");
+        assert_eq!(r["bus"]["unexpected_frames"], 0, "{r}");
+        assert_eq!(r["bus"]["malformed_frames"], 0, "{r}");
+        assert_eq!(r["controller"]["name"], controller, "{r}");
+        let c = Csv::read(&cap);
+        let t = Csv::read(&truth).sync_rows();
+        let e = tracking(&c, &t);
+        println!("{controller}: tracking (max, rms) per axis {e:?}");
+        for (i, (max, rms)) in e.iter().enumerate() {
+            assert!(
+                *max < TRACK_MAX_RAD && *rms < TRACK_RMS_RAD,
+                "{controller} axis {i}: max {max} rms {rms}"
+            );
+        }
+        // The reference moved the arm (not a run that held still).
+        let th = t.col("x.theta");
+        let span = th.iter().cloned().fold(f64::MIN, f64::max)
+            - th.iter().cloned().fold(f64::MAX, f64::min);
+        assert!(span > 0.45, "x moved {span} rad");
+        // The torque the capture shows is the feed-forward: the holding torque, never the
+        // cascade's.
+        let running = c.col("running");
+        let tq = c.col("x.torque_cmd");
+        let theta = c.col("x.theta");
+        let g = 10.59 * 1.02;
+        for k in 0..tq.len() {
+            if running[k] == 1.0 {
+                let hold = -g * theta[k].sin();
+                assert!(
+                    (tq[k] - hold).abs() < 0.3,
+                    "cycle {k}: torque_cmd {} hold {hold}",
+                    tq[k]
+                );
+            }
+        }
+    }
+}
+
+/// One start as the truth shows it: the 0.5 s after both drives reached OPERATION ENABLED.
+#[derive(Debug, Clone, Copy)]
+struct Start {
+    theta0: [f64; 2],
+    hold: [f64; 2],
+    peak_torque: [f64; 2],
+    peak_omega: [f64; 2],
+}
+
+/// Every start in a truth file (a rising edge of "both drives OPERATION ENABLED").
+fn starts_in_truth(t: &Csv) -> Vec<Start> {
+    let time = t.col("t_s");
+    let cols = |s: &str| [t.col(&format!("x.{s}")), t.col(&format!("y.{s}"))];
+    let (sw, theta, omega, torque, grav) = (
+        cols("statusword"),
+        cols("theta"),
+        cols("omega"),
+        cols("motor_torque_nm"),
+        cols("tau_gravity"),
+    );
+    let oe = |r: usize| operation_enabled(sw[0][r]) && operation_enabled(sw[1][r]);
+    let mut out = Vec::new();
+    for r in 1..time.len() {
+        if !oe(r) || oe(r - 1) {
+            continue;
+        }
+        let mut s = Start {
+            theta0: [theta[0][r], theta[1][r]],
+            hold: [grav[0][r].abs(), grav[1][r].abs()],
+            peak_torque: [0.0; 2],
+            peak_omega: [0.0; 2],
+        };
+        for q in r..time.len() {
+            if time[q] > time[r] + 0.5 {
+                break;
+            }
+            for i in 0..2 {
+                s.peak_torque[i] = s.peak_torque[i].max(torque[i][q].abs());
+                s.peak_omega[i] = s.peak_omega[i].max(omega[i][q].abs());
+            }
+        }
+        out.push(s);
+    }
+    out
+}
+
+const TARGETS: [f64; 10] = [0.3, -0.3, 0.25, -0.1, 0.3, -0.3, 0.0, 0.3, -0.25, 0.15];
+
+/// Lockstep: ten target-rt runs per controller on one plant, each holding its own angle, so
+/// that each start begins where the previous run's brakes left the arm: every peak torque
+/// within 0.5 s of the enable <= 1.5 x hold + 2 N·m and |omega| <= 0.2 rad/s (as
+/// safe_starts.rs for the torque controllers), and each run ends at its target.
+#[test]
+fn restarts_with_csp_and_csv_are_bumpless_in_lockstep() {
+    for controller in ["csp", "csv"] {
+        let dir = scratch(&format!("motion-restarts-{controller}"));
+        let bus = private_bus();
+        let truth = dir.join("truth.csv");
+        let plant = start_plant(
+            &bus,
+            &[
+                "--mode",
+                "lockstep",
+                "--rt-priority",
+                "0",
+                "--http",
+                "off",
+                "--truth",
+                truth.to_str().unwrap(),
+            ],
+        );
+        for (n, &target) in TARGETS.iter().enumerate() {
+            let rep = dir.join(format!("report-{n}.json"));
+            let ref_amp = format!("ref_amplitude={target}");
+            let (code, out, err) = finish(
+                spawn_target(
+                    &bus,
+                    &[
+                        "--mode",
+                        "lockstep",
+                        "--rt-priority",
+                        "0",
+                        "--http",
+                        "off",
+                        "--controller",
+                        controller,
+                        "--set",
+                        "ref_kind=hold",
+                        "--set",
+                        &ref_amp,
+                        "--cycles",
+                        "6000",
+                        "--report",
+                        rep.to_str().unwrap(),
+                    ],
+                ),
+                120,
+            );
+            assert_eq!(code, 0, "{controller} run {n} (-> {target})\n{out}\n{err}");
+            let r = report(&rep);
+            for a in r["start"]["axes"].as_array().unwrap() {
+                let off = a["offset_rad"].as_f64().unwrap();
+                let theta0 = a["theta0_rad"].as_f64().unwrap();
+                assert!((off - (theta0 - target)).abs() < 1e-9, "{a}");
+            }
+        }
+        assert!(send_signal(plant.0.id(), "TERM"));
+        let _ = finish(plant, 20);
+        let t = Csv::read(&truth);
+        let starts = starts_in_truth(&t);
+        assert_eq!(
+            starts.len(),
+            TARGETS.len(),
+            "{controller}: one start per run"
+        );
+        // Each start is where the previous run left the arm: at its target.
+        for (n, s) in starts.iter().enumerate().skip(1) {
+            let prev = TARGETS[n - 1];
+            for i in 0..2 {
+                assert!(
+                    (s.theta0[i] - prev).abs() < 0.02,
+                    "{controller} start {n} axis {i}: {s:?}, previous target {prev}"
+                );
+            }
+        }
+        let spread = starts.iter().map(|s| s.theta0[0]).fold(f64::MIN, f64::max)
+            - starts.iter().map(|s| s.theta0[0]).fold(f64::MAX, f64::min);
+        assert!(spread > 0.4, "start angles spread {spread}");
+        let mut bad = Vec::new();
+        for (n, s) in starts.iter().enumerate() {
+            println!("{controller} start {n}: {s:?}");
+            for i in 0..2 {
+                if s.peak_torque[i] > 1.5 * s.hold[i] + 2.0 || s.peak_omega[i] > 0.2 {
+                    bad.push(format!("start {n} axis {i}: {s:?}"));
+                }
+            }
+        }
+        assert!(bad.is_empty(), "{controller}: {bad:#?}");
+    }
+}
