@@ -8,6 +8,10 @@
 #   ImpedanceController3.fmu   pythonfmu3 (FMI 3.0) from fmu-controller/python/impedance_controller3.py
 #   TunableController3.fmu     pythonfmu3 (FMI 3.0) from fmu-controller/python/tunable_controller3.py
 #                              (seven tunable parameters; units / ranges inserted below)
+#   CspController3.fmu         pythonfmu3 (FMI 3.0) from fmu-controller/python/csp_controller3.py
+#                              (position commands)
+#   CsvController3.fmu         pythonfmu3 (FMI 3.0) from fmu-controller/python/csv_controller3.py
+#                              (velocity commands)
 # and makes sure the Python venv (RIG_VENV, default .venv) has FMPy, pytest, pythonfmu and
 # pythonfmu3 at the pinned versions. pythonfmu / pythonfmu3 are exporters this project did not
 # write (from PyPI).
@@ -44,6 +48,8 @@ pythonfmu3 crates/rig-fmu-host/tests/fmus/inertia3.py Inertia3.fmu
 pythonfmu fmu-controller/python/impedance_controller.py ImpedanceController.fmu
 pythonfmu3 fmu-controller/python/impedance_controller3.py ImpedanceController3.fmu
 pythonfmu3 fmu-controller/python/tunable_controller3.py TunableController3.fmu
+pythonfmu3 fmu-controller/python/csp_controller3.py CspController3.fmu
+pythonfmu3 fmu-controller/python/csv_controller3.py CsvController3.fmu
 LIST
 # pythonfmu3 writes no TypeDefinitions: the declared types of tunable_controller3.py (units,
 # min, max), inserted in place (idempotent).

@@ -34,6 +34,10 @@ TUNABLE_FMU="$FMUS/TunableController3.fmu" \
     cargo test -q -p target-rt --test fmu_params -- --include-ignored
 TUNABLE_FMU="$FMUS/TunableController3.fmu" \
     cargo test -q -p rig-tests --test fmu_params -- --include-ignored
+# Issue 30: position and velocity commands from controller FMUs (pythonfmu3, FMI 3.0): the
+# same truth as the built-in csp / csv, tracking bounds, ten bumpless restarts each.
+CSP_CONTROLLER_FMU="$FMUS/CspController3.fmu" CSV_CONTROLLER_FMU="$FMUS/CsvController3.fmu" \
+    cargo test -q -p rig-tests --test motion_commands -- --include-ignored --test-threads 1
 # Issue 24: ten restarts with the Rust controller FMU start bumpless (from the truth).
 RUST_CONTROLLER_FMU="$FMUS/rig_controller.fmu" \
     cargo test -q -p rig-tests --test safe_starts -- --ignored restarts_with_a_controller_fmu

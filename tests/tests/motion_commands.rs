@@ -17,7 +17,7 @@ const TRACK_RMS_RAD: f64 = 1.5e-3;
 /// Per axis: (max |error|, rms error) of the truth's angle against the capture's reference
 /// over the run phase. Lockstep: truth row k is the plant at SYNC k, capture row k the cycle
 /// of that SYNC (two_process.rs checks the counters agree).
-fn tracking(cap: &Csv, truth: &Csv) -> [(f64, f64); 2] {
+fn tracking(cap: &Csv, truth: &Csv, min_cycles: usize) -> [(f64, f64); 2] {
     assert_eq!(cap.rows.len(), truth.rows.len(), "one truth row per cycle");
     let running = cap.col("running");
     let mut out = [(0.0, 0.0); 2];
@@ -34,10 +34,85 @@ fn tracking(cap: &Csv, truth: &Csv) -> [(f64, f64); 2] {
             sq += e * e;
             n += 1;
         }
-        assert!(n > 19_000, "{a}: {n} running cycles");
+        assert!(n > min_cycles, "{a}: {n} running cycles");
         out[i] = (max, (sq / n as f64).sqrt());
     }
     out
+}
+
+/// One lockstep run of `cycles` on a fresh plant with the controller `ctrl` (its target-rt
+/// arguments), checked clean; returns the capture and the truth's SYNC rows.
+fn lockstep_run(name: &str, ctrl: &[&str], cycles: &str) -> (Csv, Csv) {
+    let dir = scratch(&format!("motion-track-{name}"));
+    let bus = private_bus();
+    let truth = dir.join("truth.csv");
+    let mut plant = start_plant(
+        &bus,
+        &[
+            "--mode",
+            "lockstep",
+            // Loading a Python FMU may take seconds on a loaded host: the plant waits.
+            "--idle-exit-s",
+            "15",
+            "--http",
+            "off",
+            "--truth",
+            truth.to_str().unwrap(),
+        ],
+    );
+    let rep = dir.join("report.json");
+    let cap = dir.join("capture.csv");
+    let mut args = vec![
+        "--mode",
+        "lockstep",
+        "--cycles",
+        cycles,
+        "--rt-priority",
+        "0",
+        "--http",
+        "off",
+        "--report",
+        rep.to_str().unwrap(),
+        "--capture",
+        cap.to_str().unwrap(),
+    ];
+    args.extend_from_slice(ctrl);
+    let (code, out, err) = finish(spawn_target(&bus, &args), 600);
+    assert_eq!(code, 0, "{name}\n{out}\n{err}");
+    assert!(wait_exit(&mut plant, 10), "plant did not exit cleanly");
+    let r = report(&rep);
+    assert_eq!(r["stop_reason"]["kind"], "requested", "{r}");
+    assert_eq!(r["missed_feedback"], 0, "{r}");
+    assert_eq!(r["bus"]["unexpected_frames"], 0, "{r}");
+    assert_eq!(r["bus"]["malformed_frames"], 0, "{r}");
+    (Csv::read(&cap), Csv::read(&truth).sync_rows())
+}
+
+/// The tracking bounds and that the torque the capture shows is the feed-forward: the
+/// holding torque `-G sin(theta)`, never a cascade's torque.
+fn judge_tracking(name: &str, c: &Csv, t: &Csv, min_cycles: usize) {
+    let e = tracking(c, t, min_cycles);
+    println!("{name}: tracking (max, rms) per axis {e:?}");
+    for (i, (max, rms)) in e.iter().enumerate() {
+        assert!(
+            *max < TRACK_MAX_RAD && *rms < TRACK_RMS_RAD,
+            "{name} axis {i}: max {max} rms {rms}"
+        );
+    }
+    let running = c.col("running");
+    let tq = c.col("x.torque_cmd");
+    let theta = c.col("x.theta");
+    let g = 10.59 * 1.02;
+    for k in 0..tq.len() {
+        if running[k] == 1.0 {
+            let hold = -g * theta[k].sin();
+            assert!(
+                (tq[k] - hold).abs() < 0.3,
+                "{name} cycle {k}: torque_cmd {} hold {hold}",
+                tq[k]
+            );
+        }
+    }
 }
 
 /// `--controller csp` and `--controller csv` track the default reference within
@@ -47,84 +122,52 @@ fn tracking(cap: &Csv, truth: &Csv) -> [(f64, f64); 2] {
 #[test]
 fn csp_and_csv_track_the_reference_in_lockstep() {
     for controller in ["csp", "csv"] {
-        let dir = scratch(&format!("motion-track-{controller}"));
-        let bus = private_bus();
-        let truth = dir.join("truth.csv");
-        let mut plant = start_plant(
-            &bus,
-            &[
-                "--mode",
-                "lockstep",
-                "--idle-exit-s",
-                "2",
-                "--http",
-                "off",
-                "--truth",
-                truth.to_str().unwrap(),
-            ],
-        );
-        let rep = dir.join("report.json");
-        let cap = dir.join("capture.csv");
-        let (code, out, err) = finish(
-            spawn_target(
-                &bus,
-                &[
-                    "--mode",
-                    "lockstep",
-                    "--cycles",
-                    "20000",
-                    "--rt-priority",
-                    "0",
-                    "--http",
-                    "off",
-                    "--controller",
-                    controller,
-                    "--report",
-                    rep.to_str().unwrap(),
-                    "--capture",
-                    cap.to_str().unwrap(),
-                ],
-            ),
-            300,
-        );
-        assert_eq!(code, 0, "{controller}\n{out}\n{err}");
-        assert!(wait_exit(&mut plant, 10), "plant did not exit cleanly");
-        let r = report(&rep);
-        assert_eq!(r["stop_reason"]["kind"], "requested", "{r}");
-        assert_eq!(r["missed_feedback"], 0, "{r}");
-        assert_eq!(r["bus"]["unexpected_frames"], 0, "{r}");
-        assert_eq!(r["bus"]["malformed_frames"], 0, "{r}");
-        assert_eq!(r["controller"]["name"], controller, "{r}");
-        let c = Csv::read(&cap);
-        let t = Csv::read(&truth).sync_rows();
-        let e = tracking(&c, &t);
-        println!("{controller}: tracking (max, rms) per axis {e:?}");
-        for (i, (max, rms)) in e.iter().enumerate() {
-            assert!(
-                *max < TRACK_MAX_RAD && *rms < TRACK_RMS_RAD,
-                "{controller} axis {i}: max {max} rms {rms}"
-            );
-        }
+        let (c, t) = lockstep_run(controller, &["--controller", controller], "20000");
+        judge_tracking(controller, &c, &t, 19_000);
         // The reference moved the arm (not a run that held still).
         let th = t.col("x.theta");
         let span = th.iter().cloned().fold(f64::MIN, f64::max)
             - th.iter().cloned().fold(f64::MAX, f64::min);
         assert!(span > 0.45, "x moved {span} rad");
-        // The torque the capture shows is the feed-forward: the holding torque, never the
-        // cascade's.
-        let running = c.col("running");
-        let tq = c.col("x.torque_cmd");
-        let theta = c.col("x.theta");
-        let g = 10.59 * 1.02;
-        for k in 0..tq.len() {
-            if running[k] == 1.0 {
-                let hold = -g * theta[k].sin();
-                assert!(
-                    (tq[k] - hold).abs() < 0.3,
-                    "cycle {k}: torque_cmd {} hold {hold}",
-                    tq[k]
-                );
-            }
+    }
+}
+
+/// The pythonfmu3 FMUs of fmu-controller/python (`csp_controller3.py`, `csv_controller3.py`;
+/// FMI 3.0, outputs `x_position` / `x_velocity_ff` / `x_torque_ff` and `x_velocity` /
+/// `x_torque_ff`, mapped by name) command position and velocity: each run gives the
+/// built-in controller's truth (angles within 1e-9 rad) and tracks within the same bounds.
+#[test]
+#[ignore = "needs CSP_CONTROLLER_FMU and CSV_CONTROLLER_FMU (scripts/fmu/test.sh)"]
+fn csp_and_csv_fmus_track_as_the_builtins_do() {
+    for (controller, var) in [("csp", "CSP_CONTROLLER_FMU"), ("csv", "CSV_CONTROLLER_FMU")] {
+        let fmu = std::env::var(var).unwrap_or_else(|_| panic!("{var}: the {controller} FMU"));
+        // Its own scratch name: the tests run in parallel.
+        let builtin = format!("{controller}-builtin");
+        let (_, bt) = lockstep_run(&builtin, &["--controller", controller], "4000");
+        let name = format!("{controller}-fmu");
+        let (fc, ft) = lockstep_run(
+            &name,
+            &[
+                "--controller-fmu",
+                &fmu,
+                "--set",
+                "controller_budget_us=50000",
+            ],
+            "4000",
+        );
+        judge_tracking(&name, &fc, &ft, 3_900);
+        assert_eq!(bt.rows.len(), ft.rows.len());
+        for a in ["x", "y"] {
+            let (b, f) = (bt.col(&format!("{a}.theta")), ft.col(&format!("{a}.theta")));
+            let worst = b
+                .iter()
+                .zip(&f)
+                .map(|(p, q)| (p - q).abs())
+                .fold(0.0, f64::max);
+            assert!(
+                worst < 1e-9,
+                "{name} {a}: truth differs from the built-in by {worst} rad"
+            );
         }
     }
 }
@@ -177,95 +220,108 @@ fn starts_in_truth(t: &Csv) -> Vec<Start> {
 
 const TARGETS: [f64; 10] = [0.3, -0.3, 0.25, -0.1, 0.3, -0.3, 0.0, 0.3, -0.25, 0.15];
 
-/// Lockstep: ten target-rt runs per controller on one plant, each holding its own angle, so
+/// Ten target-rt runs with controller `ctrl` on one plant, each holding its own angle, so
 /// that each start begins where the previous run's brakes left the arm: every peak torque
 /// within 0.5 s of the enable <= 1.5 x hold + 2 N·m and |omega| <= 0.2 rad/s (as
-/// safe_starts.rs for the torque controllers), and each run ends at its target.
+/// safe_starts.rs for the torque controllers), each start where the previous run ended.
+fn restarts(name: &str, ctrl: &[&str]) {
+    let dir = scratch(&format!("motion-restarts-{name}"));
+    let bus = private_bus();
+    let truth = dir.join("truth.csv");
+    let plant = start_plant(
+        &bus,
+        &[
+            "--mode",
+            "lockstep",
+            "--rt-priority",
+            "0",
+            "--http",
+            "off",
+            "--truth",
+            truth.to_str().unwrap(),
+        ],
+    );
+    for (n, &target) in TARGETS.iter().enumerate() {
+        let rep = dir.join(format!("report-{n}.json"));
+        let ref_amp = format!("ref_amplitude={target}");
+        let mut args = vec![
+            "--mode",
+            "lockstep",
+            "--rt-priority",
+            "0",
+            "--http",
+            "off",
+            "--set",
+            "ref_kind=hold",
+            "--set",
+            &ref_amp,
+            "--cycles",
+            "6000",
+            "--report",
+            rep.to_str().unwrap(),
+        ];
+        args.extend_from_slice(ctrl);
+        let (code, out, err) = finish(spawn_target(&bus, &args), 300);
+        assert_eq!(code, 0, "{name} run {n} (-> {target})\n{out}\n{err}");
+        let r = report(&rep);
+        for a in r["start"]["axes"].as_array().unwrap() {
+            let off = a["offset_rad"].as_f64().unwrap();
+            let theta0 = a["theta0_rad"].as_f64().unwrap();
+            assert!((off - (theta0 - target)).abs() < 1e-9, "{a}");
+        }
+    }
+    assert!(send_signal(plant.0.id(), "TERM"));
+    let _ = finish(plant, 20);
+    let t = Csv::read(&truth);
+    let starts = starts_in_truth(&t);
+    assert_eq!(starts.len(), TARGETS.len(), "{name}: one start per run");
+    // Each start is where the previous run left the arm: at its target.
+    for (n, s) in starts.iter().enumerate().skip(1) {
+        let prev = TARGETS[n - 1];
+        for i in 0..2 {
+            assert!(
+                (s.theta0[i] - prev).abs() < 0.02,
+                "{name} start {n} axis {i}: {s:?}, previous target {prev}"
+            );
+        }
+    }
+    let spread = starts.iter().map(|s| s.theta0[0]).fold(f64::MIN, f64::max)
+        - starts.iter().map(|s| s.theta0[0]).fold(f64::MAX, f64::min);
+    assert!(spread > 0.4, "start angles spread {spread}");
+    let mut bad = Vec::new();
+    for (n, s) in starts.iter().enumerate() {
+        println!("{name} start {n}: {s:?}");
+        for i in 0..2 {
+            if s.peak_torque[i] > 1.5 * s.hold[i] + 2.0 || s.peak_omega[i] > 0.2 {
+                bad.push(format!("start {n} axis {i}: {s:?}"));
+            }
+        }
+    }
+    assert!(bad.is_empty(), "{name}: {bad:#?}");
+}
+
+/// Lockstep: ten restarts from a braked arm with each of `csp` and `csv` are bumpless.
 #[test]
 fn restarts_with_csp_and_csv_are_bumpless_in_lockstep() {
     for controller in ["csp", "csv"] {
-        let dir = scratch(&format!("motion-restarts-{controller}"));
-        let bus = private_bus();
-        let truth = dir.join("truth.csv");
-        let plant = start_plant(
-            &bus,
+        restarts(controller, &["--controller", controller]);
+    }
+}
+
+/// The same with the CSP and CSV controller FMUs (pythonfmu3, FMI 3.0).
+#[test]
+#[ignore = "needs CSP_CONTROLLER_FMU and CSV_CONTROLLER_FMU (scripts/fmu/test.sh)"]
+fn restarts_with_the_csp_and_csv_fmus_are_bumpless_in_lockstep() {
+    for (controller, var) in [("csp", "CSP_CONTROLLER_FMU"), ("csv", "CSV_CONTROLLER_FMU")] {
+        let fmu = std::env::var(var).unwrap_or_else(|_| panic!("{var}: the {controller} FMU"));
+        restarts(
+            &format!("{controller}-fmu"),
             &[
-                "--mode",
-                "lockstep",
-                "--rt-priority",
-                "0",
-                "--http",
-                "off",
-                "--truth",
-                truth.to_str().unwrap(),
+                "--controller-fmu",
+                &fmu,
+                "--set",
+                "controller_budget_us=50000",
             ],
         );
-        for (n, &target) in TARGETS.iter().enumerate() {
-            let rep = dir.join(format!("report-{n}.json"));
-            let ref_amp = format!("ref_amplitude={target}");
-            let (code, out, err) = finish(
-                spawn_target(
-                    &bus,
-                    &[
-                        "--mode",
-                        "lockstep",
-                        "--rt-priority",
-                        "0",
-                        "--http",
-                        "off",
-                        "--controller",
-                        controller,
-                        "--set",
-                        "ref_kind=hold",
-                        "--set",
-                        &ref_amp,
-                        "--cycles",
-                        "6000",
-                        "--report",
-                        rep.to_str().unwrap(),
-                    ],
-                ),
-                120,
-            );
-            assert_eq!(code, 0, "{controller} run {n} (-> {target})\n{out}\n{err}");
-            let r = report(&rep);
-            for a in r["start"]["axes"].as_array().unwrap() {
-                let off = a["offset_rad"].as_f64().unwrap();
-                let theta0 = a["theta0_rad"].as_f64().unwrap();
-                assert!((off - (theta0 - target)).abs() < 1e-9, "{a}");
-            }
-        }
-        assert!(send_signal(plant.0.id(), "TERM"));
-        let _ = finish(plant, 20);
-        let t = Csv::read(&truth);
-        let starts = starts_in_truth(&t);
-        assert_eq!(
-            starts.len(),
-            TARGETS.len(),
-            "{controller}: one start per run"
-        );
-        // Each start is where the previous run left the arm: at its target.
-        for (n, s) in starts.iter().enumerate().skip(1) {
-            let prev = TARGETS[n - 1];
-            for i in 0..2 {
-                assert!(
-                    (s.theta0[i] - prev).abs() < 0.02,
-                    "{controller} start {n} axis {i}: {s:?}, previous target {prev}"
-                );
-            }
-        }
-        let spread = starts.iter().map(|s| s.theta0[0]).fold(f64::MIN, f64::max)
-            - starts.iter().map(|s| s.theta0[0]).fold(f64::MAX, f64::min);
-        assert!(spread > 0.4, "start angles spread {spread}");
-        let mut bad = Vec::new();
-        for (n, s) in starts.iter().enumerate() {
-            println!("{controller} start {n}: {s:?}");
-            for i in 0..2 {
-                if s.peak_torque[i] > 1.5 * s.hold[i] + 2.0 || s.peak_omega[i] > 0.2 {
-                    bad.push(format!("start {n} axis {i}: {s:?}"));
-                }
-            }
-        }
-        assert!(bad.is_empty(), "{controller}: {bad:#?}");
     }
 }

@@ -16,15 +16,20 @@
 //! }
 //! ```
 //!
-//! `signal` is one of [`SIGNALS`]; `command` is `torque` (joint N·m; position / velocity come
-//! with the master's CSP / CSV support); `parameters` are set before initialization.
+//! `signal` is one of [`SIGNALS`]; `command` is one of [`COMMANDS`]: `torque` (joint N·m),
+//! `position` (rad, CSP) or `velocity` (rad/s, CSV), one per axis and the same for every axis,
+//! plus the feed-forwards `velocity_ff` (rad/s, with `position`) and `torque_ff` (N·m, with
+//! `position` or `velocity`); the FMU's command kind follows ([`Controller::command_kind`]).
+//! `parameters` are set before initialization.
 //!
 //! Every parameter of the FMU (Real / Float64, Integer / Int32, Boolean) is an online
 //! parameter `fmu.<name>` ([`fmu_param_vars`], registered at start by target-rt's main):
 //! tunable ones are set between steps from the cycle the PATCH names, fixed ones before
 //! initialization (`--set`). Without a mapping file every variable named
 //! `<axis>_<signal>` (`x_theta`, `y_f_est`, ...) that the FMU has is an input and
-//! `<axis>_tau` is each axis's torque output.
+//! `<axis>_tau` is each axis's torque output; an FMU without them but with `<axis>_position`
+//! or `<axis>_velocity` commands position or velocity, with `<axis>_velocity_ff` /
+//! `<axis>_torque_ff` as feed-forwards where it has them.
 
 use std::path::Path;
 
@@ -32,7 +37,7 @@ use rig_fmu_host::FmuInstance;
 use serde::Deserialize;
 
 use super::{
-    check_axes, AxisCommand, AxisInput, Controller, ControllerConfig, ControllerError,
+    check_axes, AxisCommand, AxisInput, CommandKind, Controller, ControllerConfig, ControllerError,
     ControllerFault, CycleInput,
 };
 use crate::app::AppParams;
@@ -102,6 +107,87 @@ pub const SIGNALS: [&str; 14] = [
 
 const AXIS_NAMES: [&str; 3] = ["x", "y", "z"];
 
+/// The commands an output can carry: a primary (`torque`, `position`, `velocity`; one per
+/// axis, the same kind on every axis) or a feed-forward (`velocity_ff` with `position`,
+/// `torque_ff` with `position` / `velocity`).
+pub const COMMANDS: [&str; 5] = ["torque", "position", "velocity", "velocity_ff", "torque_ff"];
+
+/// What an output sets in its axis's command.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Role {
+    Primary,
+    VelocityFf,
+    TorqueFf,
+}
+
+/// The command kind and the role of each output (by [`COMMANDS`] name), checked: one
+/// primary per axis, one kind for all, feed-forwards that kind accepts.
+fn command_roles(outputs: &[(usize, &str)]) -> Result<(CommandKind, Vec<Role>), ControllerError> {
+    let mut primary: Option<&str> = None;
+    let mut roles = Vec::with_capacity(outputs.len());
+    let (mut vff, mut tff) = (false, false);
+    for &(axis, c) in outputs {
+        let role = match c {
+            "torque" | "position" | "velocity" => {
+                match primary {
+                    Some(p) if p != c => {
+                        return Err(ControllerError::Fmu(format!(
+                            "outputs command {p} and {c}: one command kind for every axis"
+                        )))
+                    }
+                    _ => primary = Some(c),
+                }
+                if outputs
+                    .iter()
+                    .filter(|(a, k)| *a == axis && matches!(*k, "torque" | "position" | "velocity"))
+                    .count()
+                    > 1
+                {
+                    return Err(ControllerError::Fmu(format!(
+                        "axis {}: more than one {c} / torque / position / velocity output",
+                        AXIS_NAMES[axis]
+                    )));
+                }
+                Role::Primary
+            }
+            "velocity_ff" => {
+                vff = true;
+                Role::VelocityFf
+            }
+            "torque_ff" => {
+                tff = true;
+                Role::TorqueFf
+            }
+            other => {
+                return Err(ControllerError::Fmu(format!(
+                    "command {other:?}: expected one of {COMMANDS:?}"
+                )))
+            }
+        };
+        roles.push(role);
+    }
+    let kind = match primary {
+        Some("position") => CommandKind::Position {
+            velocity_ff: vff,
+            torque_ff: tff,
+        },
+        Some("velocity") if !vff => CommandKind::Velocity { torque_ff: tff },
+        Some("torque") | None if !vff && !tff => CommandKind::Torque,
+        Some(p) => {
+            return Err(ControllerError::Fmu(format!(
+                "a {} feed-forward output does not go with {p} commands",
+                if vff { "velocity_ff" } else { "torque_ff" }
+            )))
+        }
+        None => {
+            return Err(ControllerError::Fmu(
+                "feed-forward outputs without a torque / position / velocity output".into(),
+            ))
+        }
+    };
+    Ok((kind, roles))
+}
+
 fn one() -> f64 {
     1.0
 }
@@ -133,7 +219,7 @@ pub struct OutputMap {
     pub variable: String,
     /// Axis name.
     pub axis: String,
-    /// `torque` (the only command today).
+    /// One of [`COMMANDS`] (default `torque`).
     #[serde(default = "torque")]
     pub command: String,
     /// Command = FMU value × scale.
@@ -193,6 +279,22 @@ fn signal_value(k: usize, a: &AxisInput, c: &CycleInput<'_>) -> f64 {
     }
 }
 
+/// Writes output value `v` into the field of `o` that `role` names. RT-safe.
+fn set_output(o: &mut AxisCommand, role: Role, v: f64) {
+    match (o, role) {
+        (AxisCommand::Torque(t), Role::Primary) => *t = v,
+        (AxisCommand::Position { position, .. }, Role::Primary) => *position = v,
+        (AxisCommand::Velocity { velocity, .. }, Role::Primary) => *velocity = v,
+        (AxisCommand::Position { velocity_ff, .. }, Role::VelocityFf) => *velocity_ff = v,
+        (
+            AxisCommand::Position { torque_ff, .. } | AxisCommand::Velocity { torque_ff, .. },
+            Role::TorqueFf,
+        ) => *torque_ff = v,
+        // `command_roles` allows no other pairing.
+        _ => {}
+    }
+}
+
 fn fmu_err(what: &str, e: impl std::fmt::Display) -> ControllerError {
     ControllerError::Fmu(format!("{what}: {e}"))
 }
@@ -206,8 +308,10 @@ pub struct FmuController {
     in_src: Vec<(usize, usize, f64)>,
     out_vrs: Vec<u32>,
     out_vals: Vec<f64>,
-    /// Per output: (axis, scale).
-    out_dst: Vec<(usize, f64)>,
+    /// Per output: (axis, scale, what it sets).
+    out_dst: Vec<(usize, f64, Role)>,
+    /// What the outputs command.
+    kind: CommandKind,
     /// Tunable parameters: index in `AppParams::ext`, type, value reference, the value last
     /// set.
     tunable: Vec<(usize, ParamType, u32, f64)>,
@@ -288,12 +392,28 @@ impl FmuController {
                         });
                     }
                 }
+                // No torque outputs: position or velocity ones, with their feed-forwards.
+                if m.outputs.is_empty() {
+                    for axis in AXIS_NAMES {
+                        for command in ["position", "velocity", "velocity_ff", "torque_ff"] {
+                            let variable = format!("{axis}_{command}");
+                            if inst.float_vr(&variable).is_ok() {
+                                m.outputs.push(OutputMap {
+                                    variable,
+                                    axis: axis.into(),
+                                    command: command.into(),
+                                    scale: 1.0,
+                                });
+                            }
+                        }
+                    }
+                }
                 m
             }
         };
         if map.outputs.is_empty() {
             return Err(ControllerError::Fmu(if by_name {
-                "no output named x_tau / y_tau / z_tau (give a --controller-mapping)".into()
+                "no output named x_tau / y_tau / z_tau or x_position / x_velocity ... (give a --controller-mapping)".into()
             } else {
                 "the mapping has no outputs".into()
             }));
@@ -314,17 +434,16 @@ impl FmuController {
             in_vrs.push(vr(&inst, &i.variable)?);
             in_src.push((axis_index(&i.axis)?, signal_index(&i.signal)?, i.scale));
         }
+        let mut axes = Vec::with_capacity(map.outputs.len());
+        for o in &map.outputs {
+            axes.push((axis_index(&o.axis)?, o.command.as_str()));
+        }
+        let (kind, roles) = command_roles(&axes)?;
         let mut out_vrs = Vec::new();
         let mut out_dst = Vec::new();
-        for o in &map.outputs {
-            if o.command != "torque" {
-                return Err(ControllerError::Fmu(format!(
-                    "output {:?}: command {:?} (only torque: position / velocity come with CSP / CSV support)",
-                    o.variable, o.command
-                )));
-            }
+        for ((o, (axis, _)), role) in map.outputs.iter().zip(&axes).zip(roles) {
             out_vrs.push(vr(&inst, &o.variable)?);
-            out_dst.push((axis_index(&o.axis)?, o.scale));
+            out_dst.push((*axis, o.scale, role));
         }
         let mut params = Vec::new();
         for (name, &value) in &map.parameters {
@@ -362,6 +481,7 @@ impl FmuController {
             out_vals: vec![0.0; out_vrs.len()],
             out_vrs,
             out_dst,
+            kind,
             tunable,
             float_params,
             inst,
@@ -406,14 +526,18 @@ impl Controller for FmuController {
 
     fn configure(&mut self, cfg: &ControllerConfig<'_>) -> Result<(), ControllerError> {
         check_axes(cfg)?;
-        if let Some(&(axis, _)) = self.out_dst.iter().find(|d| d.0 >= cfg.axes) {
+        if let Some(&(axis, _, _)) = self.out_dst.iter().find(|d| d.0 >= cfg.axes) {
             return Err(ControllerError::Fmu(format!(
                 "an output drives axis {} but the run has {} axes",
                 AXIS_NAMES[axis], cfg.axes
             )));
         }
         for (axis, name) in AXIS_NAMES.iter().enumerate().take(cfg.axes) {
-            if !self.out_dst.iter().any(|d| d.0 == axis) {
+            if !self
+                .out_dst
+                .iter()
+                .any(|d| d.0 == axis && d.2 == Role::Primary)
+            {
                 return Err(ControllerError::Fmu(format!(
                     "no output drives axis {name}"
                 )));
@@ -424,6 +548,10 @@ impl Controller for FmuController {
         }
         self.step_s = cfg.period_s;
         Ok(())
+    }
+
+    fn command_kind(&self) -> CommandKind {
+        self.kind
     }
 
     /// RT-safe. The FMU was initialized before the run; its time starts at 0 with the first
@@ -457,13 +585,29 @@ impl Controller for FmuController {
         if self.inst.get(&self.out_vrs, &mut self.out_vals).is_err() {
             return self.fault(ControllerFault::FmiError { call: "get" });
         }
-        for (k, &(axis, scale)) in self.out_dst.iter().enumerate() {
+        // Every axis starts at the kind's zero command; the outputs fill it in.
+        let zero = match self.kind {
+            CommandKind::Torque => AxisCommand::Torque(0.0),
+            CommandKind::Position { .. } => AxisCommand::Position {
+                position: 0.0,
+                velocity_ff: 0.0,
+                torque_ff: 0.0,
+            },
+            CommandKind::Velocity { .. } => AxisCommand::Velocity {
+                velocity: 0.0,
+                torque_ff: 0.0,
+            },
+        };
+        for o in out.iter_mut() {
+            *o = zero;
+        }
+        for (k, &(axis, scale, role)) in self.out_dst.iter().enumerate() {
             let v = self.out_vals[k] * scale;
             if !v.is_finite() {
                 return self.fault(ControllerFault::NonFinite { axis });
             }
             if let Some(o) = out.get_mut(axis) {
-                *o = AxisCommand::Torque(v);
+                set_output(o, role, v);
             }
         }
         Ok(())
@@ -488,5 +632,60 @@ impl Controller for FmuController {
             }
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn outputs_pick_the_command_kind() {
+        let k = |o: &[(usize, &str)]| command_roles(o).map(|r| r.0);
+        assert_eq!(
+            k(&[(0, "torque"), (1, "torque")]).unwrap(),
+            CommandKind::Torque
+        );
+        assert_eq!(
+            k(&[(0, "position"), (0, "torque_ff"), (1, "position")]).unwrap(),
+            CommandKind::Position {
+                velocity_ff: false,
+                torque_ff: true
+            }
+        );
+        assert_eq!(
+            k(&[(0, "velocity"), (1, "velocity"), (1, "torque_ff")]).unwrap(),
+            CommandKind::Velocity { torque_ff: true }
+        );
+        // Refused: two kinds, two primaries on one axis, a feed-forward the kind has not,
+        // feed-forwards alone, an unknown command.
+        for bad in [
+            &[(0, "position"), (1, "velocity")][..],
+            &[(0, "position"), (0, "position")],
+            &[(0, "velocity"), (0, "velocity_ff")],
+            &[(0, "torque"), (0, "torque_ff")],
+            &[(0, "torque_ff")],
+            &[(0, "angle")],
+        ] {
+            assert!(k(bad).is_err(), "{bad:?}");
+        }
+        let (_, roles) =
+            command_roles(&[(0, "position"), (0, "velocity_ff"), (0, "torque_ff")]).unwrap();
+        let mut o = AxisCommand::Position {
+            position: 0.0,
+            velocity_ff: 0.0,
+            torque_ff: 0.0,
+        };
+        for (r, v) in roles.iter().zip([0.1, 0.2, 0.3]) {
+            set_output(&mut o, *r, v);
+        }
+        assert_eq!(
+            o,
+            AxisCommand::Position {
+                position: 0.1,
+                velocity_ff: 0.2,
+                torque_ff: 0.3
+            }
+        );
     }
 }
