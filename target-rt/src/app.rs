@@ -1264,13 +1264,7 @@ impl crate::runner::CycleApp for RigApp {
                             _ => 0.0,
                         };
                         a.last_motion = Some((pos, vel));
-                        let v_target = if matches!(self.command_kind, CommandKind::Velocity { .. })
-                        {
-                            vel
-                        } else {
-                            0.0
-                        };
-                        master.set_command(i, pos * n, v_target * n);
+                        master.set_command(i, pos * n, vel * n);
                     }
                     master.set_offsets(i, 0.0, hold) * n
                 };
@@ -1617,7 +1611,15 @@ fn motion_command(
             ..
         } => {
             let pos = position.clamp(pos0 - dp, pos0 + dp);
-            let vff = velocity_ff.clamp(vel0 - dv, vel0 + dv);
+            // The feed-forward is a velocity of the position: while the step limit holds the
+            // position back, the limited motion's own velocity; never faster than the limit.
+            let vmax = p.safety.position_rate_limit.abs();
+            let wanted = if pos != position && p.period_s > 0.0 {
+                (pos - pos0) / p.period_s
+            } else {
+                velocity_ff
+            };
+            let vff = wanted.clamp(vel0 - dv, vel0 + dv).clamp(-vmax, vmax);
             a.last_motion = Some((pos, vff));
             master.set_command(i, pos * n, 0.0);
             vff

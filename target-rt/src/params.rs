@@ -319,7 +319,7 @@ rig_params::param_set! {
         torque_rate_limit: f64 [0.001, 100.0] "N·m/ms" = 0.5, always,
             "Rate limit of the motor torque command (N·m per ms at the motor)";
         position_rate_limit: f64 [0.001, 100.0] "rad/s" = 1.0, always,
-            "Position commands (CSP, --controller csp): the commanded joint position moves at most this fast (its step per cycle is this times the period); the first command of a run is the measured position";
+            "Position commands (CSP, --controller csp): the commanded joint position moves at most this fast (its step per cycle is this times the period), and the velocity feed-forward is at most this; the first command of a run is the measured position";
         velocity_rate_limit: f64 [0.001, 10_000.0] "rad/s²" = 20.0, always,
             "Velocity commands (CSV, --controller csv) and the CSP velocity feed-forward: the commanded joint velocity changes at most this fast; the first command of a run starts from rest";
         max_feedback_loss_rate: f64 [0.0, 1.0] "1" = 0.01, always,

@@ -27,6 +27,8 @@ fn builtin_controllers_do_not_allocate_per_cycle() {
         ControllerChoice::Cascade,
         ControllerChoice::Impedance,
         ControllerChoice::Admittance,
+        ControllerChoice::Csp,
+        ControllerChoice::Csv,
     ] {
         let mut c = builtin(choice, &cfg).unwrap();
         let mut axes = [AxisInput::default(); 3];

@@ -376,6 +376,14 @@ pub fn master_config(opts: &RunOptions) -> MasterConfig {
 
 /// Whether axis `i` is safe in the plant's truth: holding brake engaged (physics), target
 /// current 0, drive not in OPERATION ENABLED.
+/// [`master_config`] with the drives' mode and RPDOs following the controller's command kind,
+/// as `target_rt::run` does.
+fn kind_config(opts: &RunOptions, app: &RigApp) -> MasterConfig {
+    let mut c = master_config(opts);
+    target_rt::apply_command_kind(&mut c, app.command_kind()).expect("command kind");
+    c
+}
+
 pub fn axis_safe(t: &SyncTruth, i: usize) -> bool {
     t.axes[i].brake_engaged
         && t.target_current_a[i] == 0.0
@@ -399,8 +407,8 @@ impl Pair {
 
     /// A pair from target-rt's options and the plant's rig parameters.
     pub fn with_options(opts: RunOptions, rig: &RigParams, trace_capacity: usize) -> Self {
-        let master = Master::new(master_config(&opts)).expect("master");
         let app = RigApp::new(opts.params.clone(), opts.axes, None).expect("app");
+        let master = Master::new(kind_config(&opts, &app)).expect("master");
         let loop_cfg = target_rt::loop_config(&opts, &opts.params.safety);
         let emu = build_emulator(rig);
         let period_us = opts.period_us;
@@ -450,8 +458,8 @@ impl Pair {
     /// the arm where the last run left it): a fresh master and application from `opts`, the
     /// runner's state from zero, the bus emptied; the trace is kept.
     pub fn restart_target(&mut self, opts: RunOptions) {
-        self.master = Master::new(master_config(&opts)).expect("master");
         self.app = RigApp::new(opts.params.clone(), opts.axes, None).expect("app");
+        self.master = Master::new(kind_config(&opts, &self.app)).expect("master");
         self.loop_cfg = target_rt::loop_config(&opts, &opts.params.safety);
         self.period_us = opts.period_us;
         self.opts = opts;
@@ -1041,6 +1049,54 @@ fn bring_up_then_2000_run_cycles_allocate_nothing() {
     for i in 0..2 {
         assert_eq!(t.statusword[i] & OE_MASK.0, OE_MASK.1);
         assert!(!t.axes[i].brake_engaged);
+    }
+}
+
+/// Position and velocity commands (CSP / CSV, the built-in `csp` and `csv`): the cycle path
+/// of target-rt (application, controller, master with RPDO2) allocates nothing either.
+#[test]
+fn csp_and_csv_run_cycles_allocate_nothing() {
+    for choice in [
+        target_rt::controller::ControllerChoice::Csp,
+        target_rt::controller::ControllerChoice::Csv,
+    ] {
+        let url = "udp://239.74.163.2:43113".parse().expect("url");
+        let mut opts = RunOptions::new(url);
+        opts.mode = target_rt::runner::Mode::Lockstep;
+        opts.params.controller = choice;
+        let mut p = Pair::with_options(opts, &RigParams::default(), 16_384);
+        p.run_to_run_phase(10_000);
+        assert_eq!(p.master.phase(), Phase::Run, "{choice:?}");
+        for _ in 0..100 {
+            p.step();
+        }
+        alloc::arm();
+        for _ in 0..2000 {
+            p.step();
+        }
+        let counts = alloc::disarm();
+        assert_eq!(
+            p.master.phase(),
+            Phase::Run,
+            "{choice:?}: {:?}",
+            p.master.stop_reason()
+        );
+        assert_eq!(
+            counts.of(alloc::Side::Target),
+            0,
+            "{choice:?} target side: {counts:?}"
+        );
+        assert_eq!(
+            counts.of(alloc::Side::Plant),
+            0,
+            "{choice:?} plant side: {counts:?}"
+        );
+        assert_eq!(p.master.missed_feedback(), 0);
+        let t = p.emu.last_truth();
+        for i in 0..2 {
+            assert_eq!(t.statusword[i] & OE_MASK.0, OE_MASK.1, "{choice:?}");
+            assert!(!t.axes[i].brake_engaged, "{choice:?}");
+        }
     }
 }
 

@@ -79,7 +79,8 @@ fn lockstep_run(name: &str, ctrl: &[&str], cycles: &str) -> (Csv, Csv) {
     args.extend_from_slice(ctrl);
     let (code, out, err) = finish(spawn_target(&bus, &args), 600);
     assert_eq!(code, 0, "{name}\n{out}\n{err}");
-    assert!(wait_exit(&mut plant, 10), "plant did not exit cleanly");
+    // The plant's idle exit (15 s) comes after target-rt's.
+    assert!(wait_exit(&mut plant, 30), "plant did not exit cleanly");
     let r = report(&rep);
     assert_eq!(r["stop_reason"]["kind"], "requested", "{r}");
     assert_eq!(r["missed_feedback"], 0, "{r}");
@@ -324,4 +325,153 @@ fn restarts_with_the_csp_and_csv_fmus_are_bumpless_in_lockstep() {
             ],
         );
     }
+}
+
+/// Runs `ctrl` in lockstep on a fresh plant with `extra` target-rt arguments and plant
+/// arguments `plant_extra`; returns the truth's SYNC rows and the capture.
+fn run_with(name: &str, ctrl: &[&str], extra: &[&str], plant_extra: &[&str]) -> (Csv, Csv) {
+    let dir = scratch(&format!("motion-env-{name}"));
+    let bus = private_bus();
+    let truth = dir.join("truth.csv");
+    let mut pargs = vec![
+        "--mode",
+        "lockstep",
+        "--idle-exit-s",
+        "15",
+        "--http",
+        "off",
+        "--truth",
+        truth.to_str().unwrap(),
+    ];
+    pargs.extend_from_slice(plant_extra);
+    let mut plant = start_plant(&bus, &pargs);
+    let cap = dir.join("capture.csv");
+    let mut args = vec![
+        "--mode",
+        "lockstep",
+        "--rt-priority",
+        "0",
+        "--http",
+        "off",
+        "--capture",
+        cap.to_str().unwrap(),
+    ];
+    args.extend_from_slice(ctrl);
+    args.extend_from_slice(extra);
+    let (code, out, err) = finish(spawn_target(&bus, &args), 300);
+    assert_eq!(code, 0, "{name}\n{out}\n{err}");
+    assert!(wait_exit(&mut plant, 20), "plant did not exit cleanly");
+    (Csv::read(&truth).sync_rows(), Csv::read(&cap))
+}
+
+/// The step / rate limits in position and velocity units bind, seen in the truth (run-phase
+/// rows: the final quick stop is the drive's own ramp): a start blend of 3 rad/s peak
+/// (start_velocity 5, start_acceleration 50, no dwell) to 0.3 rad is followed by the csp
+/// controller at most at `position_rate_limit` = 0.5 rad/s (the arm's peak speed stays near
+/// it, 0.2 rad take 0.4 s; the blend alone would move it at up to 3 rad/s), and the csv
+/// controller's velocity changes at most at `velocity_rate_limit` = 2 rad/s² (the arm's
+/// speed changes by at most about that over 50 ms; measured 2.7 rad/s², the drive's loop
+/// overshooting each change; and the P loop behind the limited velocity overshoots: 0.47 rad
+/// for the 0.3 rad target, then settles).
+#[test]
+fn position_and_velocity_rate_limits_bind() {
+    let fast = [
+        "--cycles",
+        "5000",
+        "--set",
+        "ref_kind=hold",
+        "--set",
+        "ref_amplitude=0.3",
+        "--set",
+        "start_dwell_s=0",
+        "--set",
+        "start_min_s=0",
+        "--set",
+        "start_velocity=5",
+        "--set",
+        "start_acceleration=50",
+    ];
+    let running_rows = |c: &Csv| -> Vec<usize> {
+        let r = c.col("running");
+        (0..r.len()).filter(|&k| r[k] == 1.0).collect()
+    };
+    let mut args: Vec<&str> = fast.to_vec();
+    args.extend_from_slice(&["--set", "position_rate_limit=0.5"]);
+    let (t, c) = run_with("csp-rate", &["--controller", "csp"], &args, &[]);
+    let run = running_rows(&c);
+    let (om, th, time) = (t.col("x.omega"), t.col("x.theta"), t.col("t_s"));
+    let peak = run.iter().map(|&k| om[k].abs()).fold(0.0f64, f64::max);
+    let at = |x: f64| time[th.iter().position(|v| *v >= x).expect("reached")];
+    let transfer = at(0.25) - at(0.05);
+    println!(
+        "csp, position_rate_limit 0.5 rad/s: peak |omega| {peak} rad/s, 0.05 -> 0.25 rad in {transfer} s"
+    );
+    // The drive's loop overshoots the limited target's speed a little at the start.
+    assert!(peak > 0.4 && peak < 0.75, "peak |omega| {peak}");
+    // 0.2 rad at 0.5 rad/s: 0.4 s (the blend alone: under 0.2 s).
+    assert!(transfer > 0.36, "0.05 -> 0.25 rad in {transfer} s");
+    let last = *run.last().expect("run rows");
+    assert!((th[last] - 0.3).abs() < 0.01, "{}", th[last]);
+
+    let mut args: Vec<&str> = fast.to_vec();
+    args.extend_from_slice(&["--set", "velocity_rate_limit=2"]);
+    let (t, c) = run_with("csv-rate", &["--controller", "csv"], &args, &[]);
+    let run = running_rows(&c);
+    let (om, th) = (t.col("x.omega"), t.col("x.theta"));
+    let w = 50;
+    let slope = run
+        .iter()
+        .filter(|&&k| k >= run[0] + w)
+        .map(|&k| (om[k] - om[k - w]).abs() / (w as f64 * 1e-3))
+        .fold(0.0f64, f64::max);
+    let over = run.iter().map(|&k| th[k]).fold(f64::MIN, f64::max);
+    println!(
+        "csv, velocity_rate_limit 2 rad/s²: peak acceleration over 50 ms {slope} rad/s², peak angle {over} rad"
+    );
+    assert!(slope > 1.0 && slope < 3.0, "peak acceleration {slope}");
+    let last = *run.last().expect("run rows");
+    assert!((th[last] - 0.3).abs() < 0.01, "{}", th[last]);
+}
+
+/// Stale feedback holds a position command: with x's TPDOs dropped for 60 cycles while the
+/// arm follows a 0.25 rad / 4 s sine (up to 0.39 rad/s), csp holds x's last target (no
+/// velocity feed-forward) and the drive stops the arm there, while y goes on with the
+/// reference: over the gap x moves less than a third of y's motion.
+#[test]
+fn stale_feedback_holds_a_position_command() {
+    let dir = scratch("motion-stale-scenario");
+    let scenario = dir.join("drop.json");
+    // Sync 4050: about 4 s into the run (after some 50 bring-up SYNCs), the sine's zero
+    // crossing, where the arm is fastest.
+    std::fs::write(
+        &scenario,
+        r#"{"faults": [{"sync": 4050, "fault": {"kind": "drop", "frames": "0x181"}, "duration_syncs": 60}]}"#,
+    )
+    .unwrap();
+    let (t, c) = run_with(
+        "csp-stale",
+        &["--controller", "csp"],
+        &[
+            "--cycles",
+            "7000",
+            "--set",
+            "ref_period_s=4",
+            "--set",
+            "feedback_loss_cycles=100",
+        ],
+        &["--faults", scenario.to_str().unwrap()],
+    );
+    let fresh = c.col("x.fresh");
+    let running = c.col("running");
+    let stale: Vec<usize> = (0..fresh.len())
+        .filter(|&k| running[k] == 1.0 && fresh[k] == 0.0)
+        .collect();
+    assert!(stale.len() >= 55, "{} stale cycles", stale.len());
+    let (k0, k1) = (stale[0], stale[stale.len() - 1]);
+    let (x, y) = (t.col("x.theta"), t.col("y.theta"));
+    let dx = (x[k1] - x[k0]).abs();
+    let dy = (y[k1] - y[k0]).abs();
+    println!("stale cycles {k0}..{k1}: x moved {dx} rad, y {dy} rad");
+    assert!(dy > 0.01, "y moved {dy}");
+    assert!(dx < dy / 3.0, "x moved {dx} rad while blind, y {dy}");
 }
