@@ -374,8 +374,6 @@ pub fn master_config(opts: &RunOptions) -> MasterConfig {
     target_rt::master_config(opts, opts.params.feedback_loss_cycles, &opts.params.safety)
 }
 
-/// Whether axis `i` is safe in the plant's truth: holding brake engaged (physics), target
-/// current 0, drive not in OPERATION ENABLED.
 /// [`master_config`] with the drives' mode and RPDOs following the controller's command kind,
 /// as `target_rt::run` does.
 fn kind_config(opts: &RunOptions, app: &RigApp) -> MasterConfig {
@@ -384,6 +382,8 @@ fn kind_config(opts: &RunOptions, app: &RigApp) -> MasterConfig {
     c
 }
 
+/// Whether axis `i` is safe in the plant's truth: holding brake engaged (physics), target
+/// current 0, drive not in OPERATION ENABLED.
 pub fn axis_safe(t: &SyncTruth, i: usize) -> bool {
     t.axes[i].brake_engaged
         && t.target_current_a[i] == 0.0
