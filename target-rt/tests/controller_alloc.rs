@@ -69,6 +69,11 @@ fn builtin_controllers_do_not_allocate_per_cycle() {
         });
         assert_eq!(steps, 5_000);
         assert_eq!(counts.allocations, 0, "{}: {counts:?}", choice.name());
-        assert!(out.iter().all(|o| o.torque().is_some_and(f64::is_finite)));
+        let kind = c.command_kind();
+        assert!(
+            out.iter().all(|o| o.is_finite() && o.is_kind(kind)),
+            "{}: {out:?}",
+            choice.name()
+        );
     }
 }
