@@ -27,6 +27,8 @@ fn builtin_controllers_do_not_allocate_per_cycle() {
         ControllerChoice::Cascade,
         ControllerChoice::Impedance,
         ControllerChoice::Admittance,
+        ControllerChoice::Csp,
+        ControllerChoice::Csv,
     ] {
         let mut c = builtin(choice, &cfg).unwrap();
         let mut axes = [AxisInput::default(); 3];
@@ -67,6 +69,11 @@ fn builtin_controllers_do_not_allocate_per_cycle() {
         });
         assert_eq!(steps, 5_000);
         assert_eq!(counts.allocations, 0, "{}: {counts:?}", choice.name());
-        assert!(out.iter().all(|o| o.torque().is_some_and(f64::is_finite)));
+        let kind = c.command_kind();
+        assert!(
+            out.iter().all(|o| o.is_finite() && o.is_kind(kind)),
+            "{}: {out:?}",
+            choice.name()
+        );
     }
 }
