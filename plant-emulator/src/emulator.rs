@@ -104,7 +104,8 @@ impl PlantSlot {
 /// Why a parameter snapshot could not be applied (in full) to the plant.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum ApplyError {
-    /// The plant is not the native rig; only the bus impairment was applied.
+    /// The plant is not the native rig and a native physics entry changed: only the bus
+    /// impairment and the plant's own parameters (a plant FMU's `fmu.*`) were applied.
     #[error("the plant is not the native rig: physics parameters cannot be edited")]
     NotNative,
     /// The physics refused a value (e.g. an unstable friction/inertia combination).
@@ -128,6 +129,9 @@ pub struct Emulator {
     load_in_force: [(LoadMode, f64); LOAD_AXES],
     /// Brake command in force in the plant per axis (`None` before the first).
     brakes: [Option<bool>; MAX_AXES],
+    /// A hosted plant: the native-only entries of the first snapshot applied (a change of
+    /// them later is [`ApplyError::NotNative`]).
+    hosted_physics: Option<[f64; 20]>,
 }
 
 // By hand: the plant is a trait object; its axis count and time say which one it is.
@@ -206,6 +210,7 @@ impl Emulator {
             scratch: Outbox::default(),
             load_in_force: [(LoadMode::Cli, 0.0); LOAD_AXES],
             brakes: [None; MAX_AXES],
+            hosted_physics: None,
         };
         // Power-on: every drive starts disabled, its brake engaged before the first step.
         for axis in 0..emu.drives.len() {
@@ -232,6 +237,7 @@ impl Emulator {
             scratch: self.scratch.clone(),
             load_in_force: self.load_in_force,
             brakes: self.brakes,
+            hosted_physics: self.hosted_physics,
         })
     }
 
@@ -283,12 +289,28 @@ impl Emulator {
     /// Read-only-while-running entries (encoder resolution, sensor cut-off) are not applied.
     /// Stops at the first value the physics refuses (e.g. an unstable sigma0/inertia pair) and
     /// returns it; entries of earlier axes stay applied.
+    ///
+    /// A hosted plant (an FMU) takes its own parameters (`p.fmu`, through
+    /// [`Plant::set_model_params`]: in force from its next step, RT-safe) and the bus
+    /// impairment; a change of a native-only entry is [`ApplyError::NotNative`].
     pub fn apply_params(&mut self, p: &mut PlantParams) -> Result<(), ApplyError> {
         self.faults.set_online(p.online_faults());
         let axes = self.drives.len();
         let mut load_in_force = self.load_in_force;
-        let PlantSlot::Native(rig) = &mut self.plant else {
-            return Err(ApplyError::NotNative);
+        let rig = match &mut self.plant {
+            PlantSlot::Native(rig) => rig,
+            PlantSlot::Hosted(plant) => {
+                plant.set_model_params(p.fmu.as_slice())?;
+                let now = p.native_physics();
+                let first = *self.hosted_physics.get_or_insert(now);
+                // Bitwise: the same snapshot values, not a tolerance.
+                let same = first.iter().zip(&now).all(|(a, b)| a.to_bits() == b.to_bits());
+                return if same {
+                    Ok(())
+                } else {
+                    Err(ApplyError::NotNative)
+                };
+            }
         };
         for axis in 0..axes {
             let cur: AxisParams = *rig.axis(axis)?.params();

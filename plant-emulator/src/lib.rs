@@ -8,6 +8,7 @@ pub mod eds_axis;
 pub mod eds_node;
 pub mod emulator;
 pub mod faults;
+pub mod fmu_params;
 pub mod homing;
 pub mod http;
 pub mod load_spec;

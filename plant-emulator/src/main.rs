@@ -107,6 +107,11 @@ struct Cli {
     /// of our own rig_plant.fmu].
     #[arg(long, value_name = "FILE.json", requires = "plant_fmu")]
     fmu_mapping: Option<PathBuf>,
+    /// Set an online parameter before the start: NAME=VALUE (repeatable; a value that is not
+    /// JSON is a string), validated by the schema as a stopped-time edit. A plant FMU's fixed
+    /// parameters (`fmu.<name>`) are set this way, before its initialization.
+    #[arg(long = "set", value_name = "NAME=VALUE")]
+    set: Vec<String>,
 }
 
 /// An emulator whose mechanics come from an FMU.
@@ -117,14 +122,11 @@ fn fmu_emulator(
     seed: u64,
     drive_params: &[DriveParams],
     with_sensor: bool,
+    fmu_values: &[f64],
 ) -> Result<Emulator> {
-    let mut mapping = match mapping {
-        Some(m) => rig_fmu_host::FmuMapping::from_file(m)
-            .with_context(|| format!("reading the FMU mapping {}", m.display()))?,
-        None => rig_fmu_host::FmuMapping::rig_plant(),
-    };
+    let mut mapping = read_mapping(mapping)?;
     mapping.seed = seed;
-    let plant = rig_fmu_host::FmuPlant::load(fmu, &mapping)
+    let plant = rig_fmu_host::FmuPlant::load_with(fmu, &mapping, fmu_values)
         .with_context(|| format!("loading the plant FMU {}", fmu.display()))?;
     eprintln!(
         "plant-emulator: mechanics from {} (FMI {})",
@@ -140,6 +142,104 @@ fn fmu_emulator(
     Emulator::new(Box::new(plant), drive_params, with_sensor).context("building the CANopen nodes")
 }
 
+#[cfg(feature = "fmu")]
+fn read_mapping(mapping: Option<&std::path::Path>) -> Result<rig_fmu_host::FmuMapping> {
+    Ok(match mapping {
+        Some(m) => rig_fmu_host::FmuMapping::from_file(m)
+            .with_context(|| format!("reading the FMU mapping {}", m.display()))?,
+        None => rig_fmu_host::FmuMapping::rig_plant(),
+    })
+}
+
+/// `--plant-fmu`: its parameters join the schema as `fmu.<name>` (before anything reads
+/// the schema), and the mapping's `parameters` become their values at start.
+#[cfg(feature = "fmu")]
+fn install_fmu_params(cli: &Cli) -> Result<Vec<String>> {
+    let Some(fmu) = &cli.plant_fmu else {
+        return Ok(Vec::new());
+    };
+    let found = rig_fmu_host::read_parameters(fmu)
+        .with_context(|| format!("reading the parameters of {}", fmu.display()))?;
+    if !found.skipped.is_empty() {
+        let names: Vec<String> = found
+            .skipped
+            .iter()
+            .map(|(n, why)| format!("{n} ({why})"))
+            .collect();
+        eprintln!(
+            "plant-emulator: warning: plant FMU parameters not online: {}",
+            names.join(", ")
+        );
+    }
+    let names = rig_fmu_host::online_names(&found.params);
+    plant_emulator::fmu_params::install(
+        &plant_emulator::fmu_params::from_fmu(&found.params),
+        &names,
+    )?;
+    Ok(found.params.into_iter().map(|p| p.name).collect())
+}
+
+#[cfg(not(feature = "fmu"))]
+fn install_fmu_params(_cli: &Cli) -> Result<Vec<String>> {
+    Ok(Vec::new())
+}
+
+/// The mapping's `parameters` as the start values of the `fmu.*` entries they name.
+#[cfg(feature = "fmu")]
+fn mapping_into_params(
+    cli: &Cli,
+    variables: &[String],
+    initial: &mut plant_emulator::params::PlantParams,
+) -> Result<()> {
+    if cli.plant_fmu.is_none() {
+        return Ok(());
+    }
+    let mapping = read_mapping(cli.fmu_mapping.as_deref())?;
+    for (name, &v) in &mapping.parameters {
+        if let Some(i) = variables.iter().position(|n| n == name) {
+            initial.fmu.set_raw(i, v);
+        }
+    }
+    Ok(())
+}
+
+#[cfg(not(feature = "fmu"))]
+fn mapping_into_params(
+    _cli: &Cli,
+    _variables: &[String],
+    _initial: &mut plant_emulator::params::PlantParams,
+) -> Result<()> {
+    Ok(())
+}
+
+/// `--set NAME=VALUE ...` applied to `p` as one stopped-time batch.
+fn apply_set(p: &mut plant_emulator::params::PlantParams, settings: &[String]) -> Result<()> {
+    if settings.is_empty() {
+        return Ok(());
+    }
+    let mut batch = serde_json::Map::new();
+    for kv in settings {
+        let Some((name, value)) = kv.split_once('=') else {
+            bail!("--set {kv}: expected NAME=VALUE");
+        };
+        let v = serde_json::from_str(value)
+            .unwrap_or_else(|_| serde_json::Value::String(value.to_string()));
+        batch.insert(name.trim().to_string(), v);
+    }
+    let next = rig_params::apply_batch(p, &batch, false).map_err(|e| {
+        anyhow::anyhow!(
+            "--set: {}",
+            e.errors
+                .iter()
+                .map(ToString::to_string)
+                .collect::<Vec<_>>()
+                .join("; ")
+        )
+    })?;
+    *p = next;
+    Ok(())
+}
+
 /// Without the `fmu` feature: a clear error instead of a silent native plant.
 #[cfg(not(feature = "fmu"))]
 fn fmu_emulator(
@@ -148,6 +248,7 @@ fn fmu_emulator(
     _seed: u64,
     _drive_params: &[DriveParams],
     _with_sensor: bool,
+    _fmu_values: &[f64],
 ) -> Result<Emulator> {
     bail!(
         "--plant-fmu {}: this plant-emulator was built without FMU support; rebuild with \
@@ -187,6 +288,8 @@ fn main() {
 fn real_main() -> Result<()> {
     let cli = Cli::parse();
     rig_rt::logging::init();
+    // Before anything reads the parameter schema.
+    let fmu_variables = install_fmu_params(&cli)?;
     if cli.print_od_md {
         print!("{}", plant_emulator::od_doc::od_tables_markdown()?);
         return Ok(());
@@ -236,6 +339,9 @@ fn real_main() -> Result<()> {
         }
     }
     let drive_params = DriveParams::for_rig(&params);
+    let mut initial = plant_emulator::params::PlantParams::from_rig_params(&params);
+    mapping_into_params(&cli, &fmu_variables, &mut initial)?;
+    apply_set(&mut initial, &cli.set)?;
     let mut emu = match &cli.plant_fmu {
         Some(fmu) => fmu_emulator(
             fmu,
@@ -243,6 +349,7 @@ fn real_main() -> Result<()> {
             cli.seed,
             &drive_params,
             !cli.no_sensor,
+            initial.fmu.as_slice(),
         )?,
         None => {
             let rig = Rig::new(params.clone()).context("invalid rig parameters")?;
@@ -250,6 +357,10 @@ fn real_main() -> Result<()> {
                 .context("building the CANopen nodes")?
         }
     };
+    if !cli.set.is_empty() {
+        // Without the HTTP side nothing else applies them.
+        emu.apply_params(&mut initial).context("--set")?;
+    }
     emu.seed_impairments(cli.seed);
     for spec in &cli.nodes {
         let node = parse_node_spec(spec)?;
@@ -316,7 +427,6 @@ fn real_main() -> Result<()> {
     // Before the RT setup below: threads inherit the creating thread's scheduling policy.
     let (server, mut link) = match &http {
         Some(h) => {
-            let initial = plant_emulator::params::PlantParams::from_rig_params(&params);
             let (server, link) =
                 plant_emulator::http::start(h, initial, &axis_names[..axes], cli.cycle.mode)?;
             (server, Some(link))

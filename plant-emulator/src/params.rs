@@ -106,6 +106,9 @@ pub struct PlantParams {
     /// The start-up loads, kept so that switching back to `cli` moves one in without
     /// allocating on the cycle. Not a schema entry.
     pub cli_loads: [LoadConfig; LOAD_AXES],
+    /// A plant FMU's own parameters, `fmu.<name>` (`--plant-fmu`; see
+    /// [`crate::fmu_params`]); empty otherwise.
+    pub fmu: crate::fmu_params::FmuValues,
 }
 
 // The schema, `get` and `set`: one entry per parameter, in display order (see
@@ -189,6 +192,7 @@ rig_params::param_set! {
         fault_drive_emcy_code: i64 [0.0, 65535.0] "" = 0, always,
             "Fault, one-shot: EMCY code of the drive fault; a change of the (node, code) pair to non-zero values faults the drive at the next SYNC";
     }
+    extend fmu with crate::fmu_params::combine_schema;
 }
 
 impl Default for PlantParams {
@@ -241,6 +245,7 @@ impl PlantParams {
             fault_drive_node: 0,
             fault_drive_emcy_code: 0,
             cli_loads,
+            fmu: crate::fmu_params::FmuValues::default(),
         }
     }
 
@@ -268,6 +273,38 @@ impl PlantParams {
             drive_fault_node: self.fault_drive_node.clamp(0, 127) as u8,
             drive_fault_emcy: self.fault_drive_emcy_code.clamp(0, 0xFFFF) as u16,
         }
+    }
+
+    /// The entries that only the native rig takes, as numbers (a hosted plant compares them
+    /// with the ones it started with). RT-safe.
+    pub fn native_physics(&self) -> [f64; 20] {
+        let kind = FRICTION_KINDS
+            .iter()
+            .position(|k| *k == FrictionKindNames::name(self.friction_kind))
+            .unwrap_or(0) as f64;
+        let mode = |m: LoadMode| f64::from(u8::from(m == LoadMode::Mass));
+        [
+            kind,
+            self.fc_pos_nm,
+            self.fc_neg_nm,
+            self.fs_pos_nm,
+            self.fs_neg_nm,
+            self.vs_rad_s,
+            self.b_nm_s_per_rad,
+            self.sigma0_nm_per_rad,
+            self.sigma1_nm_s_per_rad,
+            self.rotor_inertia_kgm2,
+            self.extra_inertia_kgm2,
+            self.current_noise_std_a,
+            self.force_noise_std_n,
+            self.force_bias_n,
+            mode(self.load_mode[0]),
+            self.load_mass_kg[0],
+            mode(self.load_mode[1]),
+            self.load_mass_kg[1],
+            mode(self.load_mode[2]),
+            self.load_mass_kg[2],
+        ]
     }
 
     /// The friction these parameters select, keeping `base`'s other fields. RT-safe.

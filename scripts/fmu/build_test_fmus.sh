@@ -8,6 +8,8 @@
 #   ImpedanceController3.fmu   pythonfmu3 (FMI 3.0) from fmu-controller/python/impedance_controller3.py
 #   TunableController3.fmu     pythonfmu3 (FMI 3.0) from fmu-controller/python/tunable_controller3.py
 #                              (seven tunable parameters; units / ranges inserted below)
+#   TunablePlant.fmu           pythonfmu (FMI 2.0) from crates/rig-fmu-host/tests/fmus/tunable_plant.py
+#                              (a plant with seven tunable parameters; unit definitions below)
 # and makes sure the Python venv (RIG_VENV, default .venv) has FMPy, pytest, pythonfmu and
 # pythonfmu3 at the pinned versions. pythonfmu / pythonfmu3 are exporters this project did not
 # write (from PyPI).
@@ -44,6 +46,7 @@ pythonfmu3 crates/rig-fmu-host/tests/fmus/inertia3.py Inertia3.fmu
 pythonfmu fmu-controller/python/impedance_controller.py ImpedanceController.fmu
 pythonfmu3 fmu-controller/python/impedance_controller3.py ImpedanceController3.fmu
 pythonfmu3 fmu-controller/python/tunable_controller3.py TunableController3.fmu
+pythonfmu crates/rig-fmu-host/tests/fmus/tunable_plant.py TunablePlant.fmu
 LIST
 # pythonfmu3 writes no TypeDefinitions: the declared types of tunable_controller3.py (units,
 # min, max), inserted in place (idempotent).
@@ -58,4 +61,9 @@ python3 "$ROOT/scripts/fmu/patch_model_description.py" "$OUTDIR/TunableControlle
 '<Float64Type name="TorqueLimit" unit="N.m" min="0" max="150"/>'\
 '<Int32Type name="Percent" min="0" max="200"/>'\
 '</TypeDefinitions>'
+# tunable_plant.py writes unit / min / max on its Real elements; FMI 2.0 wants the units
+# defined.
+python3 "$ROOT/scripts/fmu/patch_model_description.py" "$OUTDIR/TunablePlant.fmu" \
+'<UnitDefinitions><Unit name="kg.m2"/><Unit name="N.m.s/rad"/><Unit name="m/s2"/>'\
+'<Unit name="kg.m"/><Unit name="N.m"/><Unit name="rad"/></UnitDefinitions>'
 echo "$OUTDIR"

@@ -175,14 +175,31 @@ impl Backend {
         }
     }
 
-    /// Sets `params`, then initializes at `start_time` and (3.0) enters Step Mode.
+    /// Sets `params` (Real / Float64), `ints` (Integer / Int32) and `bools`, then
+    /// initializes at `start_time` and (3.0) enters Step Mode.
     pub(crate) fn initialize(
         &mut self,
         params: &[(u32, f64)],
+        ints: &[(u32, i32)],
+        bools: &[(u32, bool)],
         start_time: f64,
     ) -> Result<(), FmuHostError> {
         let vrs: Vec<u32> = params.iter().map(|p| p.0).collect();
         let vals: Vec<f64> = params.iter().map(|p| p.1).collect();
+        // FMI 2.0 sets parameters after SetupExperiment, 3.0 before EnterInitializationMode:
+        // both are before initialization, where fixed parameters may be set.
+        let typed = |b: &mut Self| -> Result<(), FmuHostError> {
+            for &(vr, v) in ints {
+                b.set_int(&[vr], &[v])?;
+            }
+            for &(vr, v) in bools {
+                b.set_bool(&[vr], &[v])?;
+            }
+            Ok(())
+        };
+        if let Backend::V3 { .. } = self {
+            typed(self)?;
+        }
         match self {
             Backend::V2 { inst, .. } => {
                 inst.setup_experiment(None, start_time, None)
@@ -190,6 +207,14 @@ impl Backend {
                 if !vrs.is_empty() {
                     inst.set_real(&vrs, &vals)
                         .map_err(|e| fmi_err("fmi2SetReal (parameters)", e))?;
+                }
+                for &(vr, v) in ints {
+                    inst.set_integer(&[vr], &[v])
+                        .map_err(|e| fmi_err("fmi2SetInteger (parameters)", e))?;
+                }
+                for &(vr, v) in bools {
+                    inst.set_boolean(&[vr], &[i32::from(v)])
+                        .map_err(|e| fmi_err("fmi2SetBoolean (parameters)", e))?;
                 }
                 inst.enter_initialization_mode()
                     .map_err(|e| fmi_err("fmi2EnterInitializationMode", e))?;

@@ -56,7 +56,7 @@ impl FmuInstance {
         params: &[(u32, f64)],
         start_time: f64,
     ) -> Result<(), FmuHostError> {
-        self.backend.initialize(params, start_time)
+        self.backend.initialize(params, &[], &[], start_time)
     }
 
     /// Sets Real / Float64 variables. RT-safe (FMU permitting).

@@ -25,7 +25,7 @@ use rig_physics::{
 
 pub use instance::FmuInstance;
 pub use mapping::{AxisMap, FmuMapping, VarMap};
-pub use params::{read_parameters, FmuParam, FmuParams, ParamKind};
+pub use params::{online_name, online_names, read_parameters, FmuParam, FmuParams, ParamKind};
 
 use backend::{Backend, VarType};
 
@@ -66,6 +66,18 @@ pub enum FmuHostError {
     /// An instrument model rejected its parameters.
     #[error("instrument: {0}")]
     Physics(#[from] PhysicsError),
+    /// A new value for a fixed FMU parameter (index in [`FmuPlant::parameters`]) after
+    /// initialization: FMI sets those only before it.
+    #[error("parameter {0} of the FMU is fixed: set it before the start")]
+    FixedParameter(usize),
+    /// A parameter value vector of the wrong length.
+    #[error("{got} parameter values for {expected} parameters")]
+    ParamCount {
+        /// The FMU's parameter count.
+        expected: usize,
+        /// Values given.
+        got: usize,
+    },
 }
 
 /// A Boolean variable, or a Real / Float64 one standing for it (value = scale when true).
@@ -126,6 +138,10 @@ pub struct FmuPlant {
     start_time: f64,
     steps: u64,
     last_error: Option<FmuHostError>,
+    /// The FMU's settable parameters (modelDescription.xml order) and the value last set
+    /// into each (its start if never set).
+    params: Vec<FmuParam>,
+    param_values: Vec<f64>,
 }
 
 // SAFETY: the FMU instance and its loaded library are owned by this value and only touched
@@ -152,7 +168,30 @@ impl FmuPlant {
         fmu_path: impl AsRef<std::path::Path>,
         mapping: &FmuMapping,
     ) -> Result<FmuPlant, FmuHostError> {
+        Self::load_with(fmu_path, mapping, &[])
+    }
+
+    /// As [`FmuPlant::load`], and then sets `values` (one per entry of
+    /// [`read_parameters`]`(fmu_path).params`, in that order; a bool as 0 / 1, an integer
+    /// rounded) before initialization wherever a value differs from the parameter's start,
+    /// after the mapping's `parameters`. Empty `values`: the starts. Not RT-safe.
+    pub fn load_with(
+        fmu_path: impl AsRef<std::path::Path>,
+        mapping: &FmuMapping,
+        values: &[f64],
+    ) -> Result<FmuPlant, FmuHostError> {
         mapping.validate()?;
+        let fmu_params = read_parameters(fmu_path.as_ref())?.params;
+        let param_values: Vec<f64> = if values.is_empty() {
+            fmu_params.iter().map(|p| p.start.unwrap_or(0.0)).collect()
+        } else if values.len() == fmu_params.len() {
+            values.to_vec()
+        } else {
+            return Err(FmuHostError::ParamCount {
+                expected: fmu_params.len(),
+                got: values.len(),
+            });
+        };
         let mut backend = Backend::load(fmu_path.as_ref())?;
         let resolve = |backend: &Backend, v: &VarMap| -> Result<(u32, f64), FmuHostError> {
             Ok((backend.float_vr(&v.name)?, v.scale))
@@ -199,7 +238,18 @@ impl FmuPlant {
         for (name, &value) in &mapping.parameters {
             params.push((backend.float_vr(name)?, value));
         }
-        backend.initialize(&params, mapping.start_time)?;
+        let (mut ints, mut bools) = (Vec::new(), Vec::new());
+        for (p, &v) in fmu_params.iter().zip(&param_values) {
+            if p.start == Some(v) {
+                continue;
+            }
+            match p.kind {
+                ParamKind::Float => params.push((p.vr, v)),
+                ParamKind::Int => ints.push((p.vr, v.round() as i32)),
+                ParamKind::Bool => bools.push((p.vr, v != 0.0)),
+            }
+        }
+        backend.initialize(&params, &ints, &bools, mapping.start_time)?;
 
         // Read order per axis (see `read_outputs`): θ, ω, α, current, force, force_sensor,
         // tau_brake, a Real brake_engaged; Boolean brake_engaged separately.
@@ -255,6 +305,8 @@ impl FmuPlant {
             start_time: mapping.start_time,
             steps: 0,
             last_error: None,
+            params: fmu_params,
+            param_values,
         };
         // Initial outputs; no history yet for finite differences.
         plant.read_outputs(0.0, &[])?;
@@ -264,6 +316,53 @@ impl FmuPlant {
     /// FMI version of the hosted FMU ("2.0" or "3.0").
     pub fn fmi_version(&self) -> &'static str {
         self.backend.version()
+    }
+
+    /// The FMU's settable parameters, in modelDescription.xml order (the order of
+    /// [`FmuPlant::set_param_values`] and [`Plant::set_model_params`]).
+    pub fn parameters(&self) -> &[FmuParam] {
+        &self.params
+    }
+
+    /// The value last set into each parameter (its start if never set).
+    pub fn param_values(&self) -> &[f64] {
+        &self.param_values
+    }
+
+    /// Sets every tunable parameter whose value in `values` differs from the one last set
+    /// (one FMI set call each, one-element slices), to be in force from the next FMU step.
+    /// A changed fixed parameter is [`FmuHostError::FixedParameter`] (the others of the
+    /// call are still set). Integers are rounded, bools are `!= 0`. RT-safe: no allocation
+    /// on the success path (FMU permitting).
+    pub fn set_param_values(&mut self, values: &[f64]) -> Result<(), FmuHostError> {
+        if values.len() != self.params.len() {
+            return Err(FmuHostError::ParamCount {
+                expected: self.params.len(),
+                got: values.len(),
+            });
+        }
+        let mut fixed = None;
+        for (i, (p, &v)) in self.params.iter().zip(values).enumerate() {
+            let last = &mut self.param_values[i];
+            // Bitwise: a NaN never equals itself and would be set every step.
+            if v.to_bits() == last.to_bits() {
+                continue;
+            }
+            if !p.tunable {
+                fixed.get_or_insert(i);
+                continue;
+            }
+            match p.kind {
+                ParamKind::Float => self.backend.set(&[p.vr], &[v])?,
+                ParamKind::Int => self.backend.set_int(&[p.vr], &[v.round() as i32])?,
+                ParamKind::Bool => self.backend.set_bool(&[p.vr], &[v != 0.0])?,
+            }
+            *last = v;
+        }
+        match fixed {
+            Some(i) => Err(FmuHostError::FixedParameter(i)),
+            None => Ok(()),
+        }
     }
 
     /// The communication step \[s\].
@@ -473,6 +572,19 @@ impl Plant for FmuPlant {
         }
         self.brake_cmd[axis] = engaged;
         Ok(())
+    }
+
+    /// [`FmuPlant::set_param_values`]; a failure is reported as
+    /// `PhysicsError::InvalidParameter { name: "fmu", .. }` with the details in
+    /// [`FmuPlant::last_error`]. RT-safe on the success path.
+    fn set_model_params(&mut self, values: &[f64]) -> Result<(), PhysicsError> {
+        self.set_param_values(values).map_err(|e| {
+            self.last_error = Some(e);
+            PhysicsError::InvalidParameter {
+                name: "fmu",
+                reason: "setting an FMU parameter failed (see FmuPlant::last_error)",
+            }
+        })
     }
 
     /// Encoder counts of `motor_ratio × θ`, measured current, force-sensor reading. RT-safe.

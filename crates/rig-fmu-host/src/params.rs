@@ -273,6 +273,41 @@ pub fn parse_parameters(xml: &str) -> Result<FmuParams, FmuHostError> {
     Ok(out)
 }
 
+/// The online name of FMU variable `variable`: `fmu.` and the name with every character
+/// outside `[A-Za-z0-9_.]` replaced by `_`; a name already in `taken` gets `_2`, `_3`, ...
+/// (first come, in modelDescription order). Deterministic; the same rule as target-rt's
+/// controller FMU parameters (`target_rt::registry::fmu_param_name`).
+pub fn online_name(variable: &str, taken: &[String]) -> String {
+    let mut base = String::from("fmu.");
+    base.extend(variable.chars().map(|c| {
+        if c.is_ascii_alphanumeric() || c == '_' || c == '.' {
+            c
+        } else {
+            '_'
+        }
+    }));
+    if base == "fmu." {
+        base.push('_');
+    }
+    let mut name = base.clone();
+    let mut n = 2;
+    while taken.contains(&name) {
+        name = format!("{base}_{n}");
+        n += 1;
+    }
+    name
+}
+
+/// [`online_name`] of every parameter, in order.
+pub fn online_names(params: &[FmuParam]) -> Vec<String> {
+    let mut taken: Vec<String> = Vec::with_capacity(params.len());
+    for p in params {
+        let n = online_name(&p.name, &taken);
+        taken.push(n);
+    }
+    taken
+}
+
 /// The parameters of the FMU at `path` (its modelDescription.xml read from the archive;
 /// nothing is unpacked, loaded or instantiated). Not RT-safe.
 pub fn read_parameters(path: &Path) -> Result<FmuParams, FmuHostError> {
@@ -295,6 +330,25 @@ pub fn read_parameters(path: &Path) -> Result<FmuParams, FmuHostError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn online_names_follow_target_rts_rule() {
+        let mut taken = Vec::new();
+        let mut next = |v: &str| {
+            let n = online_name(v, &taken);
+            taken.push(n.clone());
+            n
+        };
+        // The cases of target-rt's registry test: both hosts name alike.
+        assert_eq!(next("Kp"), "fmu.Kp");
+        assert_eq!(next("pid.k"), "fmu.pid.k");
+        assert_eq!(next("gain[1]"), "fmu.gain_1_");
+        assert_eq!(next("my gain"), "fmu.my_gain");
+        assert_eq!(next("my-gain"), "fmu.my_gain_2");
+        assert_eq!(next("my?gain"), "fmu.my_gain_3");
+        assert_eq!(next("Kµ"), "fmu.K_");
+        assert_eq!(next(""), "fmu._");
+    }
 
     #[test]
     fn fmi3_parameters_with_declared_types() {

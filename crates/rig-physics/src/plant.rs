@@ -33,6 +33,14 @@ pub trait Plant: Send {
         let _ = (axis, engaged);
         Err(PhysicsError::Unsupported("brake"))
     }
+
+    /// Sets the plant's own parameters (a hosted FMU's, in the order the plant lists them)
+    /// to `values`; the plant applies those that changed before its next step. Should be
+    /// RT-safe. The default, for plants without such parameters, ignores them.
+    fn set_model_params(&mut self, values: &[f64]) -> Result<(), PhysicsError> {
+        let _ = values;
+        Ok(())
+    }
 }
 
 impl Plant for Rig {
