@@ -34,6 +34,13 @@ TUNABLE_FMU="$FMUS/TunableController3.fmu" \
     cargo test -q -p target-rt --test fmu_params -- --include-ignored
 TUNABLE_FMU="$FMUS/TunableController3.fmu" \
     cargo test -q -p rig-tests --test fmu_params -- --include-ignored
+# Issue 30: a plant FMU's parameters by name (pythonfmu, FMI 2.0): the schema and no
+# allocation on the plant's cycle path (plant-emulator), GET / OpenAPI / --set / PATCH by
+# name at the named SYNC in lockstep, from the truth (rig-tests).
+TUNABLE_PLANT_FMU="$FMUS/TunablePlant.fmu" \
+    cargo test -q -p plant-emulator --test fmu_params_alloc -- --include-ignored
+TUNABLE_PLANT_FMU="$FMUS/TunablePlant.fmu" \
+    cargo test -q -p rig-tests --test fmu_plant_params -- --include-ignored
 # Issue 24: ten restarts with the Rust controller FMU start bumpless (from the truth).
 RUST_CONTROLLER_FMU="$FMUS/rig_controller.fmu" \
     cargo test -q -p rig-tests --test safe_starts -- --ignored restarts_with_a_controller_fmu

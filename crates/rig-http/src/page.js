@@ -609,7 +609,7 @@ $("capPlotClose").onclick = () => { $("capPlotBox").className = "pane hidden"; i
 
 // ---------------------------------------------------------------- parameters
 const GROUPS = [
-  ["Controller FMU", /^fmu\./],
+  ["FMU parameters", /^fmu\./],
   ["Control loop", /^(kp_pos|kv|ki|torque_limit|velocity_filter_hz|gravity_ff|torque_rate_limit)$/],
   ["Reference", /^ref_/],
   ["Observers and estimate", /^(observer_g|discretization|ktn|jn|estimator|compensate_)/],
@@ -625,7 +625,7 @@ const GROUPS = [
 ];
 const groupOf = (name) => (GROUPS.find(([, re]) => re.test(name)) || ["Other"])[0];
 let pversion = null, pspecs = [], prunning = false;
-const openGroups = new Set(["Controller FMU", "Control loop", "Reference", "Observers and estimate", "Friction", "Loads", "Sensors"]);
+const openGroups = new Set(["FMU parameters", "Control loop", "Reference", "Observers and estimate", "Friction", "Loads", "Sensors"]);
 
 const short = (v, inf) => (v === null || v === undefined ? inf : Math.abs(v) >= 1e6 ? v.toExponential(0).replace("+", "") : String(v));
 function valueText(s, v) { return s.type === "f64" ? fmt(v, 6) : String(v); }
