@@ -41,6 +41,14 @@ TUNABLE_PLANT_FMU="$FMUS/TunablePlant.fmu" \
     cargo test -q -p plant-emulator --test fmu_params_alloc -- --include-ignored
 TUNABLE_PLANT_FMU="$FMUS/TunablePlant.fmu" \
     cargo test -q -p rig-tests --test fmu_plant_params -- --include-ignored
+# Issue 30: fmu.* in bench tests (examples/bench-tests/fmu/tunable_controller.toml passes;
+# bad names, types and a fixed one in a step refused before any run).
+TUNABLE_FMU="$FMUS/TunableController3.fmu" \
+    cargo test -q -p rig-tests --test bench_fmu_params -- --include-ignored
+# Issue 30 done-when: the default build runs controller FMUs of other exporters (pythonfmu
+# FMI 2.0, pythonfmu3 FMI 3.0) in lockstep and in realtime (bounds for a loaded host).
+CONTROLLER_FMU="$FMUS/ImpedanceController.fmu" CONTROLLER_FMU3="$FMUS/ImpedanceController3.fmu" \
+    cargo test -q -p rig-tests --test controller_fmu_exporters -- --include-ignored
 # Issue 24: ten restarts with the Rust controller FMU start bumpless (from the truth).
 RUST_CONTROLLER_FMU="$FMUS/rig_controller.fmu" \
     cargo test -q -p rig-tests --test safe_starts -- --ignored restarts_with_a_controller_fmu

@@ -317,6 +317,20 @@ pub fn fmu_vars() -> impl Iterator<Item = (usize, &'static FmuVar)> {
     })
 }
 
+/// The schema entries `fmu.<name>` that `vars` become once installed (names as
+/// [`fmu_param_name`] gives them, in order), without installing anything: what a bench test
+/// runner validates a test's `fmu.*` settings against. Not RT-safe.
+pub fn fmu_specs(vars: &[FmuVar]) -> Vec<ParamSpec> {
+    let mut taken: Vec<String> = Vec::new();
+    vars.iter()
+        .map(|v| {
+            let name = fmu_param_name(&v.variable, &taken);
+            taken.push(name.clone());
+            fmu_spec(v, name)
+        })
+        .collect()
+}
+
 /// Set once the controller FMU is initialized: from then on a fixed FMU parameter refuses
 /// a new value (FMI sets those only before initialization).
 static FMU_FIXED_LOCKED: AtomicBool = AtomicBool::new(false);

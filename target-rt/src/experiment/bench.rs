@@ -160,14 +160,105 @@ fn apply_params(
     Ok(())
 }
 
+type Batch = serde_json::Map<String, serde_json::Value>;
+
+/// A batch split into its controller FMU parameters (`fmu.*`) and the rest.
+fn split_fmu(batch: &Batch) -> (Batch, Batch) {
+    let (fmu, rest): (Vec<_>, Vec<_>) = batch
+        .iter()
+        .map(|(k, v)| (k.clone(), v.clone()))
+        .partition(|(k, _)| k.starts_with("fmu."));
+    (rest.into_iter().collect(), fmu.into_iter().collect())
+}
+
+/// The controller FMU a test runs (`--controller-fmu` of `target-rt test`, else the test's
+/// `controller.fmu`, relative to its file) and its `fmu.*` schema entries, read from its
+/// modelDescription.xml as the run's target-rt will. `None` without a controller FMU.
+fn controller_fmu_specs(
+    opts: &BenchOptions,
+    dir: &Path,
+    t: &TestSpec,
+) -> std::result::Result<Option<(PathBuf, Vec<rig_params::ParamSpec>)>, String> {
+    let path = match (&opts.controller_fmu, &t.controller.fmu) {
+        (Some(f), _) => f.clone(),
+        (None, Some(f)) => rel(dir, f),
+        (None, None) => return Ok(None),
+    };
+    #[cfg(feature = "fmu")]
+    {
+        let (vars, _skipped) = crate::controller::fmu::fmu_param_vars(&path)
+            .map_err(|e| format!("controller FMU {}: {e}", path.display()))?;
+        Ok(Some((path, crate::registry::fmu_specs(&vars))))
+    }
+    #[cfg(not(feature = "fmu"))]
+    {
+        Ok(Some((path, Vec::new())))
+    }
+}
+
+/// Checks the `fmu.*` entries of a batch against the controller FMU's schema (`running`: a
+/// mid-run edit, where fixed ones are refused as the cycle would). The message names every
+/// bad entry and, for an unknown name, lists the FMU's parameters.
+fn check_fmu_params(
+    fmu: &Batch,
+    specs: Option<&(PathBuf, Vec<rig_params::ParamSpec>)>,
+    running: bool,
+) -> std::result::Result<(), String> {
+    if fmu.is_empty() {
+        return Ok(());
+    }
+    let Some((path, specs)) = specs else {
+        let names: Vec<&str> = fmu.keys().map(String::as_str).collect();
+        return Err(format!(
+            "{}: controller FMU parameters, but the test has no controller FMU (controller.fmu)",
+            names.join(", ")
+        ));
+    };
+    let mut errors = Vec::new();
+    let mut unknown = false;
+    for (name, v) in fmu {
+        let Some(spec) = specs.iter().find(|s| s.name == name) else {
+            errors.push(rig_params::ParamError::UnknownName { name: name.clone() }.to_string());
+            unknown = true;
+            continue;
+        };
+        if let Err(e) = rig_params::validate(spec, v) {
+            errors.push(e.to_string());
+        } else if running && !spec.writable_while_running {
+            errors.push(
+                rig_params::ParamError::ReadOnlyWhileRunning { name: name.clone() }.to_string(),
+            );
+        }
+    }
+    if errors.is_empty() {
+        return Ok(());
+    }
+    let mut msg = errors.join("; ");
+    if unknown {
+        let known: Vec<&str> = specs.iter().map(|s| s.name).collect();
+        msg.push_str(&format!(
+            "; the parameters of controller FMU {}: {}",
+            path.display(),
+            if known.is_empty() {
+                "none (or no FMU support in this build)".to_string()
+            } else {
+                known.join(", ")
+            }
+        ));
+    }
+    Err(msg)
+}
+
 /// Reads and checks every file before anything runs: malformed files, unknown signals and
-/// parameters are refused naming the file, the line and the field.
+/// parameters are refused naming the file, the line and the field. A controller FMU's
+/// parameters (`fmu.<name>`) are checked against that FMU's schema.
 pub fn load(opts: &BenchOptions) -> Result<Vec<Case>> {
     let known = known_signals();
     let mut cases = Vec::new();
-    // The overrides must be valid parameters too.
+    // The overrides must be valid parameters too (`fmu.*` ones: per test, with its FMU).
     let mut probe = crate::app::AppParams::default();
-    let global: serde_json::Map<String, serde_json::Value> = opts.set.iter().cloned().collect();
+    let global: Batch = opts.set.iter().cloned().collect();
+    let (global, global_fmu) = split_fmu(&global);
     apply_params(&mut probe, &global, false).map_err(|e| anyhow::anyhow!("--set: {e}"))?;
     for f in &expand(&opts.files)? {
         let name = f.display().to_string();
@@ -177,22 +268,42 @@ pub fn load(opts: &BenchOptions) -> Result<Vec<Case>> {
         for (i, t) in parsed.suite.test.iter().enumerate() {
             let line = parsed.lines.get(i).map_or(0, |l| l.test);
             let mut p = crate::app::AppParams::default();
-            let own: serde_json::Map<String, serde_json::Value> =
-                t.controller.set.clone().into_iter().collect();
-            apply_params(&mut p, &own, false).map_err(|e| {
-                parsed.error(
-                    line,
-                    format!("test `{}`: field `controller.set`: {e}", t.name),
-                )
+            let own: Batch = t.controller.set.clone().into_iter().collect();
+            let (own, own_fmu) = split_fmu(&own);
+            let dir = f.parent().map_or_else(PathBuf::new, Path::to_path_buf);
+            let uses_fmu = !own_fmu.is_empty()
+                || !global_fmu.is_empty()
+                || t.step
+                    .iter()
+                    .any(|s| s.set.keys().any(|k| k.starts_with("fmu.")));
+            let fmu_specs = if uses_fmu {
+                controller_fmu_specs(opts, &dir, t).map_err(|e| {
+                    parsed.error(line, format!("test `{}`: field `controller.fmu`: {e}", t.name))
+                })?
+            } else {
+                None
+            };
+            check_fmu_params(&global_fmu, fmu_specs.as_ref(), false).map_err(|e| {
+                anyhow::anyhow!("--set: test `{}` of {name}: {e}", t.name)
             })?;
+            apply_params(&mut p, &own, false)
+                .and_then(|()| check_fmu_params(&own_fmu, fmu_specs.as_ref(), false))
+                .map_err(|e| {
+                    parsed.error(
+                        line,
+                        format!("test `{}`: field `controller.set`: {e}", t.name),
+                    )
+                })?;
             for (si, s) in t.step.iter().enumerate() {
                 if s.set.is_empty() {
                     continue;
                 }
-                let batch: serde_json::Map<String, serde_json::Value> =
-                    s.set.clone().into_iter().collect();
+                let batch: Batch = s.set.clone().into_iter().collect();
+                let (batch, batch_fmu) = split_fmu(&batch);
                 // A running edit: what the cycle would refuse mid-run is refused here.
-                apply_params(&mut p.clone(), &batch, true).map_err(|e| {
+                apply_params(&mut p.clone(), &batch, true)
+                    .and_then(|()| check_fmu_params(&batch_fmu, fmu_specs.as_ref(), true))
+                    .map_err(|e| {
                     let sl = parsed.lines.get(i).and_then(|l| l.steps.get(si)).copied();
                     parsed.error(
                         sl.unwrap_or(line),
@@ -227,10 +338,14 @@ pub fn load(opts: &BenchOptions) -> Result<Vec<Case>> {
 }
 
 /// The plant's online parameter names, from `plant-emulator --print-params-md` (the table's
-/// first column, in backticks).
-fn plant_param_names(plant_bin: &Path) -> Result<Vec<String>> {
-    let out = Command::new(plant_bin)
-        .arg("--print-params-md")
+/// first column, in backticks); with a plant FMU (`fmu`, `--plant-fmu`) its `fmu.*` too.
+fn plant_param_names(plant_bin: &Path, fmu: Option<&Path>) -> Result<Vec<String>> {
+    let mut cmd = Command::new(plant_bin);
+    cmd.arg("--print-params-md");
+    if let Some(f) = fmu {
+        cmd.arg("--plant-fmu").arg(f);
+    }
+    let out = cmd
         .stdin(Stdio::null())
         .output()
         .with_context(|| format!("running {} --print-params-md", plant_bin.display()))?;
@@ -250,9 +365,11 @@ fn plant_param_names(plant_bin: &Path) -> Result<Vec<String>> {
 /// plant does not have, naming the file, the line, the field and the known ones. Values are
 /// checked by the plant itself (a refusal there is the test's error).
 fn check_plant_params<'a>(cases: impl Iterator<Item = &'a Case>, plant_bin: &Path) -> Result<()> {
-    let mut known: Option<Vec<String>> = None;
+    let mut by_fmu: BTreeMap<Option<PathBuf>, Vec<String>> = BTreeMap::new();
     for c in cases {
         let t = &c.spec;
+        let fmu = t.plant.fmu.as_deref().map(|f| rel(&c.dir, f));
+        let mut known: Option<Vec<String>> = by_fmu.get(&fmu).cloned();
         let uses = std::iter::once((c.lines.test, "plant.set".to_string(), &t.plant.set)).chain(
             t.step.iter().enumerate().map(|(si, s)| {
                 let line = c.lines.steps.get(si).copied().unwrap_or(c.lines.test);
@@ -265,10 +382,14 @@ fn check_plant_params<'a>(cases: impl Iterator<Item = &'a Case>, plant_bin: &Pat
         );
         for (line, field, set) in uses {
             let Some(bad) = set.keys().find(|k| {
-                let names =
-                    known.get_or_insert_with(|| plant_param_names(plant_bin).unwrap_or_default());
+                let names = known.get_or_insert_with(|| {
+                    plant_param_names(plant_bin, fmu.as_deref()).unwrap_or_default()
+                });
                 !names.is_empty() && !names.contains(k)
             }) else {
+                if let Some(k) = &known {
+                    by_fmu.insert(fmu.clone(), k.clone());
+                }
                 continue;
             };
             let names = known.as_deref().unwrap_or_default().join(", ");
