@@ -304,7 +304,10 @@ impl Emulator {
                 let now = p.native_physics();
                 let first = *self.hosted_physics.get_or_insert(now);
                 // Bitwise: the same snapshot values, not a tolerance.
-                let same = first.iter().zip(&now).all(|(a, b)| a.to_bits() == b.to_bits());
+                let same = first
+                    .iter()
+                    .zip(&now)
+                    .all(|(a, b)| a.to_bits() == b.to_bits());
                 return if same {
                     Ok(())
                 } else {

@@ -66,7 +66,11 @@ pub fn install(params: &[PlantFmuParam], names: &[String]) -> Result<(), Install
         .map_err(|_| InstallError::TooLate)?;
     // The schema must not have been completed without them.
     let schema = <crate::params::PlantParams as rig_params::ParamSet>::schema();
-    if params.iter().zip(names).any(|(_, n)| !schema.iter().any(|s| s.name == n)) {
+    if params
+        .iter()
+        .zip(names)
+        .any(|(_, n)| !schema.iter().any(|s| s.name == n))
+    {
         return Err(InstallError::TooLate);
     }
     Ok(())

@@ -43,7 +43,10 @@ fn batch(p: &PlantParams, v: serde_json::Value) -> PlantParams {
 #[test]
 #[ignore = "needs TunablePlant.fmu (scripts/fmu/test.sh)"]
 fn plant_fmu_parameters_are_online_and_allocation_free() {
-    assert!(std::env::var_os("LD_PRELOAD").is_none(), "run without LD_PRELOAD");
+    assert!(
+        std::env::var_os("LD_PRELOAD").is_none(),
+        "run without LD_PRELOAD"
+    );
     let path = std::path::PathBuf::from(
         std::env::var("TUNABLE_PLANT_FMU").expect("TUNABLE_PLANT_FMU: path of TunablePlant.fmu"),
     );
@@ -86,7 +89,7 @@ fn plant_fmu_parameters_are_online_and_allocation_free() {
             "m/s2",
             Some(0.0),
             Some(20.0),
-            &ParamValue::F64(9.806649999999999)
+            &ParamValue::F64(9.80665)
         )
     );
     assert_eq!(fmu[6].ty, ParamType::I64);
@@ -129,10 +132,19 @@ fn plant_fmu_parameters_are_online_and_allocation_free() {
             let i = 2.0 * (k as f64 * 0.01).sin();
             plant.set_model_params(snaps[which].fmu.as_slice()).unwrap();
             plant.advance(1e-3, &[i, -i]).unwrap();
-            *row = (before.theta, before.omega, i, plant.truth(0).unwrap().alpha, which);
+            *row = (
+                before.theta,
+                before.omega,
+                i,
+                plant.truth(0).unwrap().alpha,
+                which,
+            );
         }
     });
-    assert_eq!(n.allocations, 0, "{n:?} on the plant's parameter and step path");
+    assert_eq!(
+        n.allocations, 0,
+        "{n:?} on the plant's parameter and step path"
+    );
     for (k, (theta, omega, i, a, which)) in rows.iter().enumerate() {
         let want = alpha(snaps[*which], *theta, *omega, *i);
         assert!(

@@ -59,7 +59,8 @@ def test_validate_passes(fmu):
 # Every FMU the project builds (scripts/fmu/build_test_fmus.sh): ours (Rust, FMI 3.0) and the
 # test / example FMUs made with pythonfmu (FMI 2.0) and pythonfmu3 (FMI 3.0).
 PROJECT_FMUS = ["rig_plant.fmu", "rig_controller.fmu", "Inertia.fmu", "Inertia3.fmu",
-                "ImpedanceController.fmu", "ImpedanceController3.fmu", "TunableController3.fmu"]
+                "ImpedanceController.fmu", "ImpedanceController3.fmu", "TunableController3.fmu",
+                "TunablePlant.fmu"]
 
 
 @pytest.mark.parametrize("name", PROJECT_FMUS)

@@ -55,7 +55,10 @@ fn bench_tests_set_controller_fmu_parameters_by_name() {
     assert_eq!(code, 0, "{out}");
     assert!(out.contains("PASS  fmu_gain_cut_mid_run"), "{out}");
     let x = std::fs::read_to_string(&junit).unwrap();
-    assert!(x.contains("fmu_gain_cut_mid_run") && !x.contains("<failure"), "{x}");
+    assert!(
+        x.contains("fmu_gain_cut_mid_run") && !x.contains("<failure"),
+        "{x}"
+    );
 
     // Bad fmu.* entries: refused at load, before any process pair starts.
     let bad = dir.join("bad.toml");
@@ -81,8 +84,14 @@ set = { "fmu.Kq" = 1, "fmu.tau_max" = 40, kp_pos = 3 }
         report.to_str().unwrap(),
     ]);
     assert_ne!(code, 0, "{out}");
-    assert!(out.contains("bad.toml:4") || out.contains("bad.toml:1"), "{out}");
-    assert!(out.contains("fmu.gain_pct") && out.contains("integer"), "{out}");
+    assert!(
+        out.contains("bad.toml:4") || out.contains("bad.toml:1"),
+        "{out}"
+    );
+    assert!(
+        out.contains("fmu.gain_pct") && out.contains("integer"),
+        "{out}"
+    );
     // With a valid controller.set, the step's two bad entries, and the FMU's names.
     std::fs::write(
         &bad,
@@ -107,7 +116,11 @@ set = { "fmu.Kq" = 1, "fmu.tau_max" = 40, kp_pos = 3 }
     );
     assert!(out.contains("fmu.Kp, fmu.Kd, fmu.gravity_ff"), "{out}");
     // No controller FMU at all: fmu.* cannot be set.
-    let (code, out) = run(&[bad.to_str().unwrap(), "--report-dir", report.to_str().unwrap()]);
+    let (code, out) = run(&[
+        bad.to_str().unwrap(),
+        "--report-dir",
+        report.to_str().unwrap(),
+    ]);
     assert_ne!(code, 0, "{out}");
     assert!(out.contains("no controller FMU"), "{out}");
     assert!(

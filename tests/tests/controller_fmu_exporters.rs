@@ -90,7 +90,10 @@ fn closed_loop(tag: &str, mode: &str, cycles: u64, controller: &[&str]) -> Run {
         String::from_utf8_lossy(&out.stderr)
     );
     // Realtime: the plant runs on after the master until its idle time-out.
-    assert!(wait_exit(&mut plant, 20), "{tag}: plant did not exit\n{text}");
+    assert!(
+        wait_exit(&mut plant, 20),
+        "{tag}: plant did not exit\n{text}"
+    );
     Run {
         code: out.status.code().unwrap_or(-1),
         report: report(&rep),
@@ -128,27 +131,44 @@ fn controller_fmus_of_other_exporters_run_in_lockstep_and_realtime() {
             &[("lockstep", 4000), ("realtime", 6000)]
         };
         for &(mode, cycles) in modes {
-            let r = closed_loop(&format!("exporters-{tag}-{mode}"), mode, cycles, &controller);
+            let r = closed_loop(
+                &format!("exporters-{tag}-{mode}"),
+                mode,
+                cycles,
+                &controller,
+            );
             let rep = &r.report;
             assert_eq!(r.code, 0, "{tag} {mode}: {}", r.out);
             let name = if fmu.is_empty() { "impedance" } else { "fmu" };
             assert_eq!(rep["controller"]["name"], name, "{tag} {mode}: {rep}");
-            assert_eq!(rep["stop_reason"]["kind"], "requested", "{tag} {mode}: {rep}");
+            assert_eq!(
+                rep["stop_reason"]["kind"], "requested",
+                "{tag} {mode}: {rep}"
+            );
             let run = rep["run_cycles"].as_u64().unwrap_or(0);
             let missed = rep["missed_feedback"].as_u64().unwrap_or(u64::MAX);
             let rms = rep["tracking_error_rms"].as_f64().unwrap_or(f64::NAN);
             let loss = rep["feedback_loss_rate"].as_f64().unwrap_or(f64::NAN);
-            assert!(run * 10 >= cycles * 9, "{tag} {mode}: {run} run cycles: {rep}");
+            assert!(
+                run * 10 >= cycles * 9,
+                "{tag} {mode}: {run} run cycles: {rep}"
+            );
             if mode == "lockstep" {
                 assert_eq!(missed, 0, "{tag} lockstep: {rep}");
-                assert!(rms > 0.0 && rms < 1.5e-2, "{tag} lockstep: tracking rms {rms}");
+                assert!(
+                    rms > 0.0 && rms < 1.5e-2,
+                    "{tag} lockstep: tracking rms {rms}"
+                );
             } else {
                 // The supervision's own measure (cycles without fresh feedback over the run).
                 assert!(
                     loss < 0.45,
                     "{tag} realtime: feedback loss rate {loss} ({missed} TPDOs missed)"
                 );
-                assert!(rms > 0.0 && rms < 3e-2, "{tag} realtime: tracking rms {rms}");
+                assert!(
+                    rms > 0.0 && rms < 3e-2,
+                    "{tag} realtime: tracking rms {rms}"
+                );
             }
             // Every axis safe at the end, from the plant's ground truth.
             assert_safe_at_end(&r.truth);

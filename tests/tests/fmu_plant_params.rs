@@ -60,7 +60,10 @@ fn wait_syncs(addr: SocketAddr, at_least: u64, secs: u64) -> u64 {
                 return n;
             }
         }
-        assert!(Instant::now() < deadline, "timed out waiting for {at_least} SYNCs");
+        assert!(
+            Instant::now() < deadline,
+            "timed out waiting for {at_least} SYNCs"
+        );
         std::thread::sleep(Duration::from_millis(20));
     }
 }
@@ -96,8 +99,8 @@ const THETA0: f64 = 0.02;
 #[test]
 #[ignore = "needs TunablePlant.fmu (scripts/fmu/test.sh)"]
 fn plant_fmu_parameters_by_name_patch_at_the_named_sync() {
-    let fmu = std::env::var("TUNABLE_PLANT_FMU")
-        .expect("TUNABLE_PLANT_FMU: path of TunablePlant.fmu");
+    let fmu =
+        std::env::var("TUNABLE_PLANT_FMU").expect("TUNABLE_PLANT_FMU: path of TunablePlant.fmu");
     let dir = scratch("fmu-plant-params");
     let bus = private_bus();
     let http = free_addr();
@@ -148,7 +151,10 @@ fn plant_fmu_parameters_by_name_patch_at_the_named_sync() {
         .filter(|n| props[**n]["x-writable-while-running"] == json!(true))
         .count();
     assert_eq!(writable, 7, "seven tunable");
-    assert_eq!(props["fmu.theta0"]["x-writable-while-running"], json!(false));
+    assert_eq!(
+        props["fmu.theta0"]["x-writable-while-running"],
+        json!(false)
+    );
     assert_eq!(props["fmu.damping"]["x-unit"], "N.m.s/rad");
     assert_eq!(props["fmu.damping"]["minimum"], json!(0.0));
     assert_eq!(props["fmu.damping"]["maximum"], json!(50.0));
@@ -169,8 +175,14 @@ fn plant_fmu_parameters_by_name_patch_at_the_named_sync() {
         (json!({"fmu.friction_pct": 1.5}), "integer"),
         (json!({"fmu.gravity_on": 1}), "bool"),
         (json!({"fmu.no_such": 1.0}), "unknown"),
-        (json!({"fmu.theta0": 0.1}), "read-only while the cycle is running"),
-        (json!({"fmu.damping": 5.0, "fmu.inertia": 0.0}), "out of range"),
+        (
+            json!({"fmu.theta0": 0.1}),
+            "read-only while the cycle is running",
+        ),
+        (
+            json!({"fmu.damping": 5.0, "fmu.inertia": 0.0}),
+            "out of range",
+        ),
     ] {
         let (code, r) = patch(http, body.clone());
         assert!((400..500).contains(&code), "{body}: {code} {r}");

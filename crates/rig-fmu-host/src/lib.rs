@@ -240,7 +240,8 @@ impl FmuPlant {
         }
         let (mut ints, mut bools) = (Vec::new(), Vec::new());
         for (p, &v) in fmu_params.iter().zip(&param_values) {
-            if p.start == Some(v) {
+            // Only what differs from the start (a parameter without one reads as 0).
+            if p.start.unwrap_or(0.0) == v {
                 continue;
             }
             match p.kind {

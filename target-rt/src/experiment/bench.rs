@@ -278,14 +278,16 @@ pub fn load(opts: &BenchOptions) -> Result<Vec<Case>> {
                     .any(|s| s.set.keys().any(|k| k.starts_with("fmu.")));
             let fmu_specs = if uses_fmu {
                 controller_fmu_specs(opts, &dir, t).map_err(|e| {
-                    parsed.error(line, format!("test `{}`: field `controller.fmu`: {e}", t.name))
+                    parsed.error(
+                        line,
+                        format!("test `{}`: field `controller.fmu`: {e}", t.name),
+                    )
                 })?
             } else {
                 None
             };
-            check_fmu_params(&global_fmu, fmu_specs.as_ref(), false).map_err(|e| {
-                anyhow::anyhow!("--set: test `{}` of {name}: {e}", t.name)
-            })?;
+            check_fmu_params(&global_fmu, fmu_specs.as_ref(), false)
+                .map_err(|e| anyhow::anyhow!("--set: test `{}` of {name}: {e}", t.name))?;
             apply_params(&mut p, &own, false)
                 .and_then(|()| check_fmu_params(&own_fmu, fmu_specs.as_ref(), false))
                 .map_err(|e| {
@@ -304,12 +306,12 @@ pub fn load(opts: &BenchOptions) -> Result<Vec<Case>> {
                 apply_params(&mut p.clone(), &batch, true)
                     .and_then(|()| check_fmu_params(&batch_fmu, fmu_specs.as_ref(), true))
                     .map_err(|e| {
-                    let sl = parsed.lines.get(i).and_then(|l| l.steps.get(si)).copied();
-                    parsed.error(
-                        sl.unwrap_or(line),
-                        format!("test `{}`: step {}: field `set`: {e}", t.name, si + 1),
-                    )
-                })?;
+                        let sl = parsed.lines.get(i).and_then(|l| l.steps.get(si)).copied();
+                        parsed.error(
+                            sl.unwrap_or(line),
+                            format!("test `{}`: step {}: field `set`: {e}", t.name, si + 1),
+                        )
+                    })?;
             }
             let case = Case {
                 file: name.clone(),
