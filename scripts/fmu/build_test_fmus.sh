@@ -10,6 +10,8 @@
 #                              (seven tunable parameters; units / ranges inserted below)
 #   TunablePlant.fmu           pythonfmu (FMI 2.0) from crates/rig-fmu-host/tests/fmus/tunable_plant.py
 #                              (a plant with seven tunable parameters; unit definitions below)
+#   TunablePlant3.fmu          pythonfmu3 (FMI 3.0) from crates/rig-fmu-host/tests/fmus/tunable_plant3.py
+#                              (the same plant; units / ranges inserted below)
 # and makes sure the Python venv (RIG_VENV, default .venv) has FMPy, pytest, pythonfmu and
 # pythonfmu3 at the pinned versions. pythonfmu / pythonfmu3 are exporters this project did not
 # write (from PyPI).
@@ -47,6 +49,7 @@ pythonfmu fmu-controller/python/impedance_controller.py ImpedanceController.fmu
 pythonfmu3 fmu-controller/python/impedance_controller3.py ImpedanceController3.fmu
 pythonfmu3 fmu-controller/python/tunable_controller3.py TunableController3.fmu
 pythonfmu crates/rig-fmu-host/tests/fmus/tunable_plant.py TunablePlant.fmu
+pythonfmu3 crates/rig-fmu-host/tests/fmus/tunable_plant3.py TunablePlant3.fmu
 LIST
 # pythonfmu3 writes no TypeDefinitions: the declared types of tunable_controller3.py (units,
 # min, max), inserted in place (idempotent).
@@ -66,4 +69,16 @@ python3 "$ROOT/scripts/fmu/patch_model_description.py" "$OUTDIR/TunableControlle
 python3 "$ROOT/scripts/fmu/patch_model_description.py" "$OUTDIR/TunablePlant.fmu" \
 '<UnitDefinitions><Unit name="kg.m2"/><Unit name="N.m.s/rad"/><Unit name="m/s2"/>'\
 '<Unit name="kg.m"/><Unit name="N.m"/><Unit name="rad"/></UnitDefinitions>'
+python3 "$ROOT/scripts/fmu/patch_model_description.py" "$OUTDIR/TunablePlant3.fmu" \
+'<UnitDefinitions><Unit name="kg.m2"/><Unit name="N.m.s/rad"/><Unit name="m/s2"/>'\
+'<Unit name="kg.m"/><Unit name="N.m"/><Unit name="rad"/></UnitDefinitions>'\
+'<TypeDefinitions>'\
+'<Float64Type name="Inertia" unit="kg.m2" min="0.01" max="10"/>'\
+'<Float64Type name="Damping" unit="N.m.s/rad" min="0" max="50"/>'\
+'<Float64Type name="Gravity" unit="m/s2" min="0" max="20"/>'\
+'<Float64Type name="MassLength" unit="kg.m" min="0" max="10"/>'\
+'<Float64Type name="Offset" unit="N.m" min="-20" max="20"/>'\
+'<Float64Type name="Angle" unit="rad" min="-1" max="1"/>'\
+'<Int32Type name="Percent" min="0" max="200"/>'\
+'</TypeDefinitions>'
 echo "$OUTDIR"

@@ -34,12 +34,12 @@ TUNABLE_FMU="$FMUS/TunableController3.fmu" \
     cargo test -q -p target-rt --test fmu_params -- --include-ignored
 TUNABLE_FMU="$FMUS/TunableController3.fmu" \
     cargo test -q -p rig-tests --test fmu_params -- --include-ignored
-# Issue 30: a plant FMU's parameters by name (pythonfmu, FMI 2.0): the schema and no
+# Issue 30: a plant FMU's parameters by name (pythonfmu FMI 2.0, pythonfmu3 FMI 3.0): the schema and no
 # allocation on the plant's cycle path (plant-emulator), GET / OpenAPI / --set / PATCH by
 # name at the named SYNC in lockstep, from the truth (rig-tests).
 TUNABLE_PLANT_FMU="$FMUS/TunablePlant.fmu" \
     cargo test -q -p plant-emulator --test fmu_params_alloc -- --include-ignored
-TUNABLE_PLANT_FMU="$FMUS/TunablePlant.fmu" \
+TUNABLE_PLANT_FMU="$FMUS/TunablePlant.fmu" TUNABLE_PLANT3_FMU="$FMUS/TunablePlant3.fmu" \
     cargo test -q -p rig-tests --test fmu_plant_params -- --include-ignored
 # Issue 30: fmu.* in bench tests (examples/bench-tests/fmu/tunable_controller.toml passes;
 # bad names, types and a fixed one in a step refused before any run).

@@ -60,7 +60,7 @@ def test_validate_passes(fmu):
 # test / example FMUs made with pythonfmu (FMI 2.0) and pythonfmu3 (FMI 3.0).
 PROJECT_FMUS = ["rig_plant.fmu", "rig_controller.fmu", "Inertia.fmu", "Inertia3.fmu",
                 "ImpedanceController.fmu", "ImpedanceController3.fmu", "TunableController3.fmu",
-                "TunablePlant.fmu"]
+                "TunablePlant.fmu", "TunablePlant3.fmu"]
 
 
 @pytest.mark.parametrize("name", PROJECT_FMUS)

@@ -1,13 +1,13 @@
 //! A plant FMU's parameters by their own names, two processes in lockstep: plant-emulator
 //! with the pythonfmu FMU of crates/rig-fmu-host/tests/fmus/tunable_plant.py (FMI 2.0; seven
-//! tunable parameters and a fixed one) lists them as `fmu.<name>` in GET /params and
+//! tunable parameters and a fixed one; and the same model from pythonfmu3, FMI 3.0) lists them as `fmu.<name>` in GET /params and
 //! /openapi.json with the FMU's units, ranges and start values; `--set` sets the fixed one
 //! before initialization; bad values are refused and change nothing; a PATCH by name is in
 //! force from the SYNC its reply names: every unbraked step of the ground truth is the FMU's
 //! law with the parameters of its SYNC. No LD_PRELOAD: plant-emulator loads libpython.
 //!
-//! Needs the built FMU: run through `scripts/fmu/test.sh` (sets TUNABLE_PLANT_FMU), hence
-//! ignored in a plain `cargo test`.
+//! Needs the built FMUs: run through `scripts/fmu/test.sh` (sets TUNABLE_PLANT_FMU,
+//! TUNABLE_PLANT3_FMU), hence ignored in a plain `cargo test`.
 
 use std::net::SocketAddr;
 use std::process::{Command, Stdio};
@@ -98,10 +98,23 @@ const THETA0: f64 = 0.02;
 
 #[test]
 #[ignore = "needs TunablePlant.fmu (scripts/fmu/test.sh)"]
-fn plant_fmu_parameters_by_name_patch_at_the_named_sync() {
-    let fmu =
-        std::env::var("TUNABLE_PLANT_FMU").expect("TUNABLE_PLANT_FMU: path of TunablePlant.fmu");
-    let dir = scratch("fmu-plant-params");
+fn plant_fmu_parameters_by_name_patch_at_the_named_sync_fmi2() {
+    let fmu = std::env::var("TUNABLE_PLANT_FMU")
+        .expect("TUNABLE_PLANT_FMU: path of TunablePlant.fmu (pythonfmu, FMI 2.0)");
+    parameters_by_name(&fmu, "fmi2");
+}
+
+/// The same model from pythonfmu3 (FMI 3.0: Float64 / Int32 / Boolean, declared types).
+#[test]
+#[ignore = "needs TunablePlant3.fmu (scripts/fmu/test.sh)"]
+fn plant_fmu_parameters_by_name_patch_at_the_named_sync_fmi3() {
+    let fmu = std::env::var("TUNABLE_PLANT3_FMU")
+        .expect("TUNABLE_PLANT3_FMU: path of TunablePlant3.fmu (pythonfmu3, FMI 3.0)");
+    parameters_by_name(&fmu, "fmi3");
+}
+
+fn parameters_by_name(fmu: &str, tag: &str) {
+    let dir = scratch(&format!("fmu-plant-params-{tag}"));
     let bus = private_bus();
     let http = free_addr();
     let truth = dir.join("truth.csv");
@@ -110,7 +123,7 @@ fn plant_fmu_parameters_by_name_patch_at_the_named_sync() {
     pcmd.args(["--bus", &bus, "--mode", "lockstep", "--seed", "3"])
         .args(["--idle-exit-s", "8", "--http", &http.to_string()])
         .args(["--truth", truth.to_str().unwrap()])
-        .args(["--plant-fmu", &fmu, "--fmu-mapping", &mapping()])
+        .args(["--plant-fmu", fmu, "--fmu-mapping", &mapping()])
         // The fixed parameter, before initialization.
         .args(["--set", &format!("fmu.theta0={THETA0}")])
         .stdout(Stdio::null())
