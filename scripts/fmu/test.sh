@@ -43,7 +43,7 @@ TUNABLE_PLANT_FMU="$FMUS/TunablePlant.fmu" TUNABLE_PLANT3_FMU="$FMUS/TunablePlan
     cargo test -q -p rig-tests --test fmu_plant_params -- --include-ignored
 # Issue 30: fmu.* in bench tests (examples/bench-tests/fmu/tunable_controller.toml passes;
 # bad names, types and a fixed one in a step refused before any run).
-TUNABLE_FMU="$FMUS/TunableController3.fmu" \
+TUNABLE_FMU="$FMUS/TunableController3.fmu" TUNABLE_PLANT_FMU="$FMUS/TunablePlant.fmu" \
     cargo test -q -p rig-tests --test bench_fmu_params -- --include-ignored
 # Issue 30 done-when: the default build runs controller FMUs of other exporters (pythonfmu
 # FMI 2.0, pythonfmu3 FMI 3.0) in lockstep and in realtime (bounds for a loaded host).

@@ -2,10 +2,11 @@
 //! examples/bench-tests/fmu/tunable_controller.toml (a gain cut mid-run by name, a torque
 //! limit fixed at start) passes against TunableController3.fmu (pythonfmu3), and a test file
 //! with bad `fmu.*` settings is refused before anything runs, naming each bad entry and the
-//! FMU's parameters.
+//! FMU's parameters. With TUNABLE_PLANT_FMU set, a plant FMU's `fmu.*` in a step's
+//! `plant_set` runs and an unknown one is refused.
 //!
-//! Needs the built FMU: run through `scripts/fmu/test.sh` (sets TUNABLE_FMU), hence ignored
-//! in a plain `cargo test`.
+//! Needs the built FMUs: run through `scripts/fmu/test.sh` (sets TUNABLE_FMU,
+//! TUNABLE_PLANT_FMU), hence ignored in a plain `cargo test`.
 
 use std::process::Command;
 use std::time::{Duration, Instant};
@@ -129,4 +130,49 @@ set = { "fmu.Kq" = 1, "fmu.tau_max" = 40, kp_pos = 3 }
         t0.elapsed()
     );
     assert!(!report.join("bad").exists(), "a refused file ran");
+
+    // A plant FMU's parameters by name in a step's plant_set (the plant's HTTP, mid-run): the
+    // names come from `plant-emulator --print-params-md --plant-fmu` of the test's plant.
+    let Ok(plant_fmu) = std::env::var("TUNABLE_PLANT_FMU") else {
+        return;
+    };
+    let mapping = format!(
+        "{}/../crates/rig-fmu-host/tests/fmus/tunable_plant.json",
+        env!("CARGO_MANIFEST_DIR")
+    );
+    let pf = dir.join("plant_fmu.toml");
+    let text = format!(
+        r#"[[test]]
+name = "plant_fmu_param"
+duration_s = 3.0
+[test.plant]
+fmu = "{plant_fmu}"
+fmu_mapping = "{mapping}"
+[[test.step]]
+at = 2.0
+plant_set = {{ "fmu.gravity" = 4.0 }}
+[[test.assess]]
+kind = "report"
+field = "stop_reason.kind"
+equals = "requested"
+"#
+    );
+    std::fs::write(&pf, &text).unwrap();
+    let (code, out) = run(&[
+        pf.to_str().unwrap(),
+        "--report-dir",
+        report.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{out}");
+    std::fs::write(&pf, text.replace("fmu.gravity", "fmu.gravityy")).unwrap();
+    let (code, out) = run(&[
+        pf.to_str().unwrap(),
+        "--report-dir",
+        report.to_str().unwrap(),
+    ]);
+    assert_ne!(code, 0, "{out}");
+    assert!(
+        out.contains("unknown plant parameter `fmu.gravityy`") && out.contains("fmu.gravity,"),
+        "{out}"
+    );
 }
