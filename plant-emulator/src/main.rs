@@ -358,8 +358,9 @@ fn real_main() -> Result<()> {
         }
     };
     if !cli.set.is_empty() {
-        // Without the HTTP side nothing else applies them.
-        emu.apply_params(&mut initial).context("--set")?;
+        // Without the HTTP side nothing else applies them. A copy: a switch to a `mass`
+        // load takes the start-up load out of the snapshot, which the HTTP side still needs.
+        emu.apply_params(&mut initial.clone()).context("--set")?;
     }
     emu.seed_impairments(cli.seed);
     for spec in &cli.nodes {
