@@ -38,6 +38,21 @@ TUNABLE_FMU="$FMUS/TunableController3.fmu" \
 # same truth as the built-in csp / csv, tracking bounds, ten bumpless restarts each.
 CSP_CONTROLLER_FMU="$FMUS/CspController3.fmu" CSV_CONTROLLER_FMU="$FMUS/CsvController3.fmu" \
     cargo test -q -p rig-tests --test motion_commands -- --include-ignored --test-threads 1
+# Issue 30: a plant FMU's parameters by name (pythonfmu FMI 2.0, pythonfmu3 FMI 3.0): the schema and no
+# allocation on the plant's cycle path (plant-emulator), GET / OpenAPI / --set / PATCH by
+# name at the named SYNC in lockstep, from the truth (rig-tests).
+TUNABLE_PLANT_FMU="$FMUS/TunablePlant.fmu" \
+    cargo test -q -p plant-emulator --test fmu_params_alloc -- --include-ignored
+TUNABLE_PLANT_FMU="$FMUS/TunablePlant.fmu" TUNABLE_PLANT3_FMU="$FMUS/TunablePlant3.fmu" \
+    cargo test -q -p rig-tests --test fmu_plant_params -- --include-ignored
+# Issue 30: fmu.* in bench tests (examples/bench-tests/fmu/tunable_controller.toml passes;
+# bad names, types and a fixed one in a step refused before any run).
+TUNABLE_FMU="$FMUS/TunableController3.fmu" TUNABLE_PLANT_FMU="$FMUS/TunablePlant.fmu" \
+    cargo test -q -p rig-tests --test bench_fmu_params -- --include-ignored
+# Issue 30 done-when: the default build runs controller FMUs of other exporters (pythonfmu
+# FMI 2.0, pythonfmu3 FMI 3.0) in lockstep and in realtime (bounds for a loaded host).
+CONTROLLER_FMU="$FMUS/ImpedanceController.fmu" CONTROLLER_FMU3="$FMUS/ImpedanceController3.fmu" \
+    cargo test -q -p rig-tests --test controller_fmu_exporters -- --include-ignored
 # Issue 24: ten restarts with the Rust controller FMU start bumpless (from the truth).
 RUST_CONTROLLER_FMU="$FMUS/rig_controller.fmu" \
     cargo test -q -p rig-tests --test safe_starts -- --ignored restarts_with_a_controller_fmu
