@@ -361,25 +361,9 @@ fn real_main() -> Result<()> {
     Ok(())
 }
 
-/// Units of the truth columns (`<axis>.<signal>`).
-const TRUTH_UNITS: [(&str, &str); 16] = [
-    ("theta", "rad"),
-    ("omega", "rad/s"),
-    ("alpha", "rad/s^2"),
-    ("current_a", "A"),
-    ("target_current_a", "A"),
-    ("motor_torque_nm", "N·m"),
-    ("tau_friction", "N·m"),
-    ("tau_gravity", "N·m"),
-    ("tau_int", "N·m"),
-    ("force_true_n", "N"),
-    ("force_sensor_true_n", "N"),
-    ("force_sensor_n", "N"),
-    ("rope_tension_n", "N"),
-    ("weight_n", "N"),
-    ("encoder_counts", "counts"),
-    ("tau_brake", "N·m"),
-];
+// Units of the truth columns (`<axis>.<signal>`): in rig-record, which labels a run's MCAP
+// (target-rt test) with them too.
+use rig_record::run_mcap::PLANT_TRUTH_UNITS as TRUTH_UNITS;
 
 fn record_options(cli: &Cli, header: &[String], bus: &str) -> rig_record::RecordOptions {
     let mut metadata = std::collections::BTreeMap::new();

@@ -12,6 +12,7 @@
 pub mod canlog;
 pub mod mcap_out;
 pub mod mf4;
+pub mod run_mcap;
 
 use std::collections::BTreeMap;
 use std::fs::File;
@@ -413,23 +414,7 @@ pub fn start(opts: &RecordOptions) -> Result<Recording, RecordError> {
     let (producer, consumer) = rtrb::RingBuffer::new(opts.frame_capacity.max(64));
     let dropped = Arc::new(AtomicU64::new(0));
     let unlogged = Arc::new(AtomicU64::new(0));
-    let watch = opts
-        .header
-        .iter()
-        .map(|h| {
-            if h.ends_with(".statusword") {
-                Watch::Statusword
-            } else if h == "params_version" {
-                Watch::Params
-            } else if h == "running" {
-                Watch::Running
-            } else if h == "faults" {
-                Watch::Faults
-            } else {
-                Watch::None
-            }
-        })
-        .collect();
+    let watch = watch_of(&opts.header);
     let done = RecordHandle(Arc::new(Mutex::new(None)));
     let rec = Recorder {
         files,
@@ -458,6 +443,26 @@ pub fn start(opts: &RecordOptions) -> Result<Recording, RecordError> {
         }),
         handle: done,
     })
+}
+
+/// Which columns raise events when they change (by name, as both processes name them).
+fn watch_of(header: &[String]) -> Vec<Watch> {
+    header
+        .iter()
+        .map(|h| {
+            if h.ends_with(".statusword") {
+                Watch::Statusword
+            } else if h == "params_version" {
+                Watch::Params
+            } else if h == "running" {
+                Watch::Running
+            } else if h == "faults" {
+                Watch::Faults
+            } else {
+                Watch::None
+            }
+        })
+        .collect()
 }
 
 /// The CiA 402 state a statusword shows.

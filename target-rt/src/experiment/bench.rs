@@ -1081,6 +1081,26 @@ fn execute(
                 || f == "outcome"
         })
     });
+    // The run's MCAP beside the CSVs (the records as they are now, truth trimmed). A failure
+    // to write it leaves the CSVs and the verdict as they are: said on stderr.
+    let mut meta: BTreeMap<String, String> = setup.iter().cloned().collect();
+    meta.insert("process".into(), "target-rt test".into());
+    meta.insert("version".into(), env!("CARGO_PKG_VERSION").into());
+    meta.insert("test".into(), t.name.clone());
+    meta.insert("file".into(), case.file.clone());
+    meta.insert("period_us".into(), t.period_us.to_string());
+    let run_events: Vec<rig_record::run_mcap::RunEvent> = data
+        .events
+        .iter()
+        .map(|e| rig_record::run_mcap::RunEvent {
+            t_s: e.t_s,
+            name: e.name.clone(),
+            detail: e.detail.clone(),
+        })
+        .collect();
+    if let Err(e) = super::record::write(dir, &cap_text, &truth_text, &run_events, meta) {
+        eprintln!("target-rt test: {}: {e:#}", t.name);
+    }
     let mut error = None;
     if data.event("start").is_none() && !expects_stop {
         error = Some(format!(

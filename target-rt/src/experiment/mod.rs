@@ -22,6 +22,7 @@ pub mod launch;
 pub mod metrics;
 pub mod plot;
 pub mod progress;
+pub mod record;
 mod run;
 mod scenarios;
 pub mod summary;

@@ -344,7 +344,7 @@ pub fn run_point(o: &SweepOptions, index: usize) -> Result<Row> {
         }
     }
     if !o.keep_runs {
-        for f in ["capture.csv", "truth.csv"] {
+        for f in ["capture.csv", "truth.csv", super::record::RUN_MCAP] {
             let _ = std::fs::remove_file(dir.join(f));
         }
     }
