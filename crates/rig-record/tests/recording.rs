@@ -1,5 +1,6 @@
 //! The recorder end to end in-process: the cycle side (capture push, tapped bus) allocates
-//! nothing; a write error stops that file only, with a message, and the capture goes on.
+//! nothing; a write error stops that file only, with a message, and the capture goes on;
+//! drops are counted in the report and in the record.
 
 use std::collections::BTreeMap;
 use std::path::PathBuf;
@@ -132,5 +133,57 @@ fn a_write_error_stops_that_file_and_the_rest_goes_on() {
             .count() as u64,
         rec.files[1].frames
     );
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+#[test]
+fn drops_are_counted_in_the_report_and_the_mcap_metadata() {
+    let d = dir("drops");
+    let path = d.join("drops.mcap");
+    let mut opts = options(vec![path.clone()]);
+    // The smallest rings: a writer that formats JSON per frame cannot keep up with a tight loop.
+    opts.frame_capacity = 64;
+    let mut cap = start_capture(None, &opts, 16).unwrap();
+    let hub = MemoryHub::new();
+    let mut bus = cap.tap_bus(hub.connect());
+    let mut sink = cap.sink.take().unwrap();
+    let f = CanFrame::new(0x181, &[1, 2, 3, 4, 5, 6, 7, 8]).unwrap();
+    const N: u64 = 200_000;
+    for k in 0..N {
+        bus.send(&f).unwrap();
+        if k % 4 == 0 {
+            sink.push(&[k as f64, k as f64 * 1e-3, 0.0, 0.0]);
+        }
+    }
+    drop(sink);
+    let res = cap.finish().unwrap();
+    let rec = res.record.unwrap();
+    let file = &rec.files[0];
+    assert!(file.error.is_none(), "{:?}", file.error);
+    assert!(rec.dropped_frames > 0 && rec.dropped_rows > 0, "{rec:?}");
+    assert_eq!(file.frames + rec.dropped_frames, N);
+    assert_eq!(file.rows + rec.dropped_rows, N / 4);
+    // The file says the same: its message counts and the `recording` metadata record.
+    let bytes = std::fs::read(&path).unwrap();
+    let (mut can, mut rows) = (0u64, 0u64);
+    for m in mcap::MessageStream::new(&bytes).unwrap() {
+        match m.unwrap().channel.topic.as_str() {
+            "/target/can" => can += 1,
+            "/target/signals" => rows += 1,
+            _ => {}
+        }
+    }
+    assert_eq!((can, rows), (file.frames, file.rows));
+    let meta = mcap::read::LinearReader::new(&bytes)
+        .unwrap()
+        .filter_map(Result::ok)
+        .find_map(|r| match r {
+            mcap::records::Record::Metadata(m) if m.name == "recording" => Some(m.metadata),
+            _ => None,
+        })
+        .expect("the recording metadata");
+    assert_eq!(meta["dropped_frames"], rec.dropped_frames.to_string());
+    assert_eq!(meta["dropped_rows"], rec.dropped_rows.to_string());
+    assert_eq!(meta["frames"], file.frames.to_string());
     let _ = std::fs::remove_dir_all(&d);
 }
