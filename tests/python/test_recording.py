@@ -131,6 +131,25 @@ def test_python_can_reads_asc_and_candump_alike(run):
     assert abs((asc[-1].timestamp - asc[0].timestamp) - (log[-1].timestamp - log[0].timestamp)) < 1e-5
 
 
+def test_python_can_converts_the_candump_log_to_a_blf_that_reads_back_equal(run):
+    # No BLF writer of our own (docs/recording.md: no well-kept Rust one): python-can's
+    # logconvert makes the BLF that CANoe / CANalyzer open, from the candump log.
+    import subprocess
+    import sys
+    d, _, _ = run
+    subprocess.run([sys.executable, "-m", "can.logconvert", str(d / "target.log"), str(d / "target.blf")],
+                   check=True, capture_output=True, timeout=120)
+    log = candump(d, "target.log")
+    with can.BLFReader(d / "target.blf") as r:
+        blf = list(r)
+    assert len(blf) == len(log) > 3 * CYCLES
+    for a, b in zip(log, blf):
+        assert (a.arbitration_id, bytes(a.data), a.is_rx, a.is_extended_id, a.is_fd) == (
+            b.arbitration_id, bytes(b.data), b.is_rx, b.is_extended_id, b.is_fd)
+        # BLF stores times in ns since its start (SYSTEMTIME, ms) : equal to well under a ms.
+        assert abs(a.timestamp - b.timestamp) < 1e-3
+
+
 @pytest.mark.parametrize("name,csv_name", [("target", "capture.csv"), ("plant", "truth.csv")])
 def test_mcap_reader_reads_every_channel_equal_to_the_csv(run, name, csv_name):
     d, _, _ = run
