@@ -92,6 +92,9 @@ pub struct ExperimentOptions {
     /// always track with the cascade). With `admittance` the arm yields to the weights and
     /// `admittance.json` / `<axis>-admittance.svg` compare it with the configured dynamics.
     pub controller: ControllerChoice,
+    /// Write each run's `capture.mcap` beside its CSVs (a sweep does only with `--keep-runs`:
+    /// without it the CSVs go too).
+    pub run_mcap: bool,
 }
 
 impl ExperimentOptions {
@@ -112,6 +115,7 @@ impl ExperimentOptions {
             plant_config: None,
             progress: true,
             controller: ControllerChoice::default(),
+            run_mcap: true,
         }
     }
 }

@@ -152,7 +152,9 @@ pub(super) fn two_process_run(
         None => wait_truth_rows(&truth_path, report.cycles as usize)?,
     }
     speed_add(rig_s, started.elapsed().as_secs_f64(), sync_wall_s);
-    write_mcap(dir, &capture_path, &truth_path, opts, plant_args, &report);
+    if opts.run_mcap {
+        write_mcap(dir, &capture_path, &truth_path, opts, plant_args, &report);
+    }
     let capture = Table::read(&capture_path)?;
     let truth = Table::read(&truth_path)?;
     Joined::new(capture, truth, opts.period_us as f64 * 1e-6)

@@ -247,6 +247,7 @@ pub fn run_point(o: &SweepOptions, index: usize) -> Result<Row> {
     e.period_us = o.spec.period_us;
     e.friction_model = Some(o.friction_model_path.clone());
     e.progress = false;
+    e.run_mcap = o.keep_runs;
     for (k, v) in &o.spec.set {
         e.set.insert(k.clone(), v.clone());
     }
