@@ -9,6 +9,7 @@
 //! the rows as the live recorder derives them), plus `/run/events` for the run's own events
 //! (a bench test's steps, faults, run phase) and a `run` metadata record.
 //!
+//! Messages are in log-time order across all channels (one timeline for streaming readers).
 //! Deterministic: log time = `t_s` in ns from epoch 0 (no wall clock), and the content is a
 //! function of the CSV text, the events and the metadata: the same CSVs give the same bytes.
 
@@ -214,6 +215,19 @@ pub fn write_run_mcap<W: Write + Seek>(
     )?;
     let mut summary = RunMcapSummary::default();
     let mut j = String::with_capacity(2048);
+    // Channels first, then every message in log-time order across the sources (ties: source
+    // order, the run's events last), so that a streaming reader sees one timeline.
+    struct Out<'p> {
+        p: &'p Parsed,
+        name: &'p str,
+        enc: SignalsJson,
+        watch: Vec<crate::Watch>,
+        c_sig: u16,
+        c_ev: u16,
+        seq: [u32; 2],
+        next: usize,
+    }
+    let mut outs = Vec::with_capacity(sources.len());
     for (src, p) in sources.iter().zip(&parsed) {
         let units = units_for(&p.header, src.units);
         let schema = signals_schema(&p.header, &units).to_string();
@@ -232,40 +246,75 @@ pub fn write_run_mcap<W: Write + Seek>(
             "json",
             &BTreeMap::new(),
         )?;
-        let enc = SignalsJson::new(&p.header);
-        let watch = watch_of(&p.header);
-        let (mut seq_sig, mut seq_ev) = (0u32, 0u32);
-        let mut events: Vec<Event> = Vec::new();
-        let mut last: &[f64] = &[];
-        for row in &p.rows {
-            let t_s = p.t_index.and_then(|i| row.get(i).copied()).unwrap_or(0.0);
-            let t = log_time(t_s);
-            enc.encode(&mut j, row);
-            write(&mut w, c_sig, &mut seq_sig, t, &j)?;
-            events.clear();
-            row_events(&p.header, &watch, last, row, t_s, &mut events);
-            for ev in &events {
-                log_json(&mut j, t, ev.level, &ev.message, src.name, ev.kind);
-                write(&mut w, c_ev, &mut seq_ev, t, &j)?;
-                summary.events += 1;
-            }
-            last = row;
-        }
-        summary.rows.push(p.rows.len() as u64);
+        outs.push(Out {
+            p,
+            name: src.name,
+            enc: SignalsJson::new(&p.header),
+            watch: watch_of(&p.header),
+            c_sig,
+            c_ev,
+            seq: [0; 2],
+            next: 0,
+        });
     }
     let c_run = w.add_channel(s_log, "/run/events", "json", &BTreeMap::new())?;
     let mut ordered: Vec<&RunEvent> = run_events.iter().collect();
-    // MCAP readers want log-time order within a channel; a stable sort keeps ties as given.
+    // A stable sort keeps ties as given.
     ordered.sort_by_key(|e| log_time(e.t_s));
-    let mut seq = 0u32;
-    for ev in ordered {
+    let mut run_next = 0usize;
+    let mut run_seq = 0u32;
+    let row_time = |o: &Out<'_>| -> Option<(f64, u64)> {
+        let row = o.p.rows.get(o.next)?;
+        let t_s = o.p.t_index.and_then(|i| row.get(i).copied()).unwrap_or(0.0);
+        Some((t_s, log_time(t_s)))
+    };
+    let mut events: Vec<Event> = Vec::new();
+    loop {
+        // The source whose next row comes first.
+        let mut best: Option<(usize, f64, u64)> = None;
+        for (k, o) in outs.iter().enumerate() {
+            if let Some((t_s, t)) = row_time(o) {
+                if best.is_none_or(|(_, _, bt)| t < bt) {
+                    best = Some((k, t_s, t));
+                }
+            }
+        }
+        let run_t = ordered.get(run_next).map(|e| log_time(e.t_s));
+        match (best, run_t) {
+            (None, None) => break,
+            (Some((_, _, t)), Some(rt)) if rt < t => {}
+            (Some((k, t_s, t)), _) => {
+                let o = &mut outs[k];
+                let row = &o.p.rows[o.next];
+                o.enc.encode(&mut j, row);
+                write(&mut w, o.c_sig, &mut o.seq[0], t, &j)?;
+                events.clear();
+                let last: &[f64] = match o.next {
+                    0 => &[],
+                    n => &o.p.rows[n - 1],
+                };
+                row_events(&o.p.header, &o.watch, last, row, t_s, &mut events);
+                for ev in &events {
+                    log_json(&mut j, t, ev.level, &ev.message, o.name, ev.kind);
+                    write(&mut w, o.c_ev, &mut o.seq[1], t, &j)?;
+                    summary.events += 1;
+                }
+                o.next += 1;
+                continue;
+            }
+            (None, Some(_)) => {}
+        }
+        // The run's next event.
+        let ev = ordered[run_next];
+        run_next += 1;
         let t = log_time(ev.t_s);
         let level = if ev.name.starts_with("fault") { 3 } else { 2 };
         let message = format!("{}: {}", ev.name, ev.detail);
         log_json(&mut j, t, level, &message, "run", "run");
-        write(&mut w, c_run, &mut seq, t, &j)?;
+        write(&mut w, c_run, &mut run_seq, t, &j)?;
         summary.events += 1;
     }
+    summary.rows = outs.iter().map(|o| o.p.rows.len() as u64).collect();
     w.write_metadata(&Metadata {
         name: "run".into(),
         metadata,
@@ -321,14 +370,21 @@ mod tests {
         let a = write(CAP, TRUTH, &ev).unwrap();
         assert_eq!(a, write(CAP, TRUTH, &ev).unwrap(), "deterministic");
         let mut by_topic: BTreeMap<String, Vec<(u64, serde_json::Value)>> = BTreeMap::new();
+        let mut file_order = Vec::new();
         for m in mcap::MessageStream::new(&a).unwrap() {
             let m = m.unwrap();
+            file_order.push(m.log_time);
             let v: serde_json::Value = serde_json::from_slice(&m.data).unwrap();
             by_topic
                 .entry(m.channel.topic.clone())
                 .or_default()
                 .push((m.log_time, v));
         }
+        // One timeline in the file: the sources' rows and the run's events interleaved.
+        assert!(
+            file_order.windows(2).all(|w| w[0] <= w[1]),
+            "{file_order:?}"
+        );
         let sig = &by_topic["/target/signals"];
         assert_eq!(sig.len(), 3);
         assert_eq!(sig[1].0, 1_000_000, "log time is t_s, no wall clock");
