@@ -252,6 +252,8 @@ pub struct KalmanObserver {
     params: KalmanParams,
     model: KalmanModel,
     friction: FrictionModel,
+    /// Factor on Ktn in the drive torque (an adapted torque constant is `kt_scale · Ktn`).
+    kt_scale: f64,
     started: bool,
     x: Vector3<f64>,
 }
@@ -266,6 +268,7 @@ impl KalmanObserver {
             model: KalmanModel::derive(&params)?,
             params,
             friction,
+            kt_scale: 1.0,
             started: false,
             x: Vector3::zeros(),
         })
@@ -286,6 +289,15 @@ impl KalmanObserver {
         self.friction = friction;
     }
 
+    /// Scales Ktn in the drive torque (an adapted torque constant `c · Ktn`; the gain is not
+    /// re-derived: its current-noise term moves by c², negligible for |c − 1| of a few
+    /// 10 %). A non-finite or non-positive `c` is ignored. RT-safe.
+    pub fn set_kt_scale(&mut self, c: f64) {
+        if c.is_finite() && c > 0.0 {
+            self.kt_scale = c;
+        }
+    }
+
     /// Forgets the state; the next sample starts afresh. RT-safe.
     pub fn reset(&mut self) {
         self.started = false;
@@ -301,7 +313,7 @@ impl KalmanObserver {
         }
         let p = &self.params;
         let y = theta_m / p.gear_ratio;
-        let drive = p.gear_ratio * p.ktn * current_a;
+        let drive = p.gear_ratio * p.ktn * self.kt_scale * current_a;
         if !self.started {
             self.started = true;
             let tau = drive - self.friction.friction(0.0) - self.friction.gravity(y);

@@ -9,9 +9,10 @@
 //! estimate. Gravity is `tau_g = -G * sin(theta)`.
 //!
 //! The per-cycle types ([`LowPass`], [`Dob`], [`ForceEstimator`], [`MomentumObserver`],
-//! [`KalmanObserver`], [`Dither`], [`PeriodMean`], [`FrictionModel`] evaluation) are RT-safe: no allocation, no locks, no panics. The
+//! [`KalmanObserver`], [`FrictionAdapter`], [`Dither`], [`PeriodMean`], [`FrictionModel`] evaluation) are RT-safe: no allocation, no locks, no panics. The
 //! offline parts ([`identify`], [`metrics`], JSON I/O) allocate.
 
+mod adaptive;
 mod dither;
 mod dob;
 mod force;
@@ -22,6 +23,7 @@ mod lowpass;
 pub mod metrics;
 mod momentum;
 
+pub use adaptive::{AdaptEstimate, AdaptParams, FrictionAdapter, ADAPT_PARAMS, MAX_WINDOW_SAMPLES};
 pub use dither::{Dither, DitherParams, PeriodMean, MAX_PERIOD_SAMPLES};
 pub use dob::{Dob, DobParams};
 pub use force::{force, rtob_torque, ForceEstimate, ForceEstimator, ForceEstimatorParams};

@@ -1,0 +1,653 @@
+//! Online adaptation of the torque constant and the friction: recursive least squares with
+//! exponential forgetting on a filtered, differenced linear regression, with excitation gating,
+//! a force-change gate and a bounded covariance.
+//!
+//! Joint model (load convention), with the identified friction split into its Coulomb part
+//! `τc(v) = σ Fc+ − (1 − σ) Fc−` and its viscous part `τb(v) = (σ B+ + (1 − σ) B−) v`
+//! (`σ = σ(k v)`, [`FrictionModel`]):
+//!
+//! `J θ̈ + τg(θ) = c N Ktn I − ρc τc(v) − ρb τb(v) − τext`,
+//!
+//! linear in `p = [c, ρc, ρb]` (Kt = c Ktn; the friction's Coulomb and viscous terms scaled,
+//! its shape kept). Both sides go through the same low-pass `F = a/(s + a)` (θ̈ becomes
+//! `a (ω − F ω)`: no differentiation of quantised data), `y = J F{θ̈} + F{τg}`,
+//! `φ = F{[N Ktn I, −τc(v), −τb(v)]}`. The unknown external torque is removed by differencing
+//! over a window of D samples, `Δy_k = y_k − y_{k−D}`, `Δφ_k = φ_k − φ_{k−D}`: exact while the
+//! force is constant over the window (weights on a rope, an isometric push held), and a change
+//! of the force shows as a residual larger than the model explains, which the force-change gate
+//! excludes for one window. What tells c from a force is then how the current follows the pose
+//! (gravity G, identified, anchors c: every torque in the model scales with Kt, so c is relative
+//! to the identification), ρc shows at velocity reversals, ρb in velocity changes.
+//!
+//! Update: `P ← P / λ` (forgetting), `K = P Δφ / (r + Δφᵀ P Δφ)`, `p ← p + K (Δy − Δφᵀ p)`,
+//! `P ← (I − K Δφᵀ) P`. Excitation monitoring: only when the joint moves at `|v| ≥` the
+//! threshold at both ends of the window (at standstill and near reversals the friction is in
+//! presliding / Stribeck, where the model does not hold) and the window holds no detected force
+//! change (`|e| > gate + 3 √(Δφᵀ P Δφ)`: beyond what the parameters' uncertainty explains); otherwise p and P freeze (no forgetting: no wind-up). Anti-windup besides: no
+//! diagonal element of P may exceed its prior (rows and columns scaled, which keeps P
+//! positive); p is projected into physical bounds.
+//!
+//! RT-safe: fixed-size state (the window is a ring of [`MAX_WINDOW_SAMPLES`]), no allocation,
+//! non-finite input skipped.
+
+use nalgebra::{SMatrix, SVector};
+
+use crate::friction::{sigmoid, FrictionModel};
+use crate::EstimationError;
+
+/// Number of adapted parameters: `[c, ρc, ρb]`.
+pub const ADAPT_PARAMS: usize = 3;
+
+/// Longest differencing window (samples): 2 s at 1 kHz.
+pub const MAX_WINDOW_SAMPLES: usize = 2000;
+
+type Vec3 = SVector<f64, ADAPT_PARAMS>;
+type Mat3 = SMatrix<f64, ADAPT_PARAMS, ADAPT_PARAMS>;
+
+/// Settings of the [`FrictionAdapter`].
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct AdaptParams {
+    /// Nominal torque constant Ktn, N·m/A (motor side); c = 1 is Kt = Ktn.
+    pub ktn: f64,
+    /// Gear ratio N.
+    pub gear_ratio: f64,
+    /// Joint inertia J (nominal), kg·m².
+    pub j_joint: f64,
+    /// Sample period T, s.
+    pub period_s: f64,
+    /// Forgetting factor λ, in (0, 1]; the memory is about T / (1 − λ) of used samples.
+    pub forgetting: f64,
+    /// Excitation threshold: update only while |v| (joint, rad/s) is at least this at both ends
+    /// of the window.
+    pub excitation_rad_s: f64,
+    /// Cut-off a of the regression's low-pass, rad/s.
+    pub filter_rad_s: f64,
+    /// Differencing window D, samples (2..=[`MAX_WINDOW_SAMPLES`]).
+    pub window_samples: usize,
+    /// Force-change gate: a differenced residual beyond this (N·m) plus 3 σ of what the
+    /// parameters' uncertainty explains marks a change of the external force; the window is
+    /// then not used.
+    pub force_gate_nm: f64,
+    /// Variance r of the differenced residual, (N·m)².
+    pub residual_var: f64,
+    /// Prior standard deviations of `[c, ρc, ρb]` (also their covariance bound).
+    pub prior_std: [f64; ADAPT_PARAMS],
+}
+
+impl AdaptParams {
+    /// The rig's defaults for these nominal values: λ = 0.9999 (10 s of used samples at
+    /// 1 kHz), 0.02 rad/s excitation (out of the Stribeck region), a = 10 rad/s, a 1 s window, a
+    /// 0.5 N·m force gate (0.9 N at the handle), prior ±20 % on Kt, ±50 % on the friction.
+    pub fn rig_default(ktn: f64, gear_ratio: f64, j_joint: f64, period_s: f64) -> Self {
+        Self {
+            ktn,
+            gear_ratio,
+            j_joint,
+            period_s,
+            forgetting: 0.9999,
+            excitation_rad_s: 0.02,
+            filter_rad_s: 10.0,
+            window_samples: ((1.0 / period_s).round() as usize).clamp(2, MAX_WINDOW_SAMPLES),
+            force_gate_nm: 0.5,
+            residual_var: 0.01,
+            prior_std: [0.2, 0.5, 0.5],
+        }
+    }
+
+    /// Checks ranges (finite, positive; λ in (0, 1]; threshold ≥ 0; window in range).
+    pub fn validate(&self) -> Result<(), EstimationError> {
+        let pos = |v: f64| v.is_finite() && v > 0.0;
+        if ![
+            self.ktn,
+            self.gear_ratio,
+            self.j_joint,
+            self.period_s,
+            self.filter_rad_s,
+            self.force_gate_nm,
+            self.residual_var,
+        ]
+        .into_iter()
+        .all(pos)
+            || !self.prior_std.into_iter().all(pos)
+        {
+            return Err(EstimationError::InvalidParameter(
+                "adaptation parameters must be finite and > 0",
+            ));
+        }
+        if !(self.forgetting > 0.0 && self.forgetting <= 1.0) {
+            return Err(EstimationError::InvalidParameter(
+                "forgetting factor must be in (0, 1]",
+            ));
+        }
+        if !(self.excitation_rad_s.is_finite() && self.excitation_rad_s >= 0.0) {
+            return Err(EstimationError::InvalidParameter(
+                "excitation threshold must be finite and >= 0",
+            ));
+        }
+        if !(2..=MAX_WINDOW_SAMPLES).contains(&self.window_samples) {
+            return Err(EstimationError::InvalidParameter(
+                "window must be 2..=MAX_WINDOW_SAMPLES samples",
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// What the adapter believes after a sample.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AdaptEstimate {
+    /// Adapted torque constant `c Ktn`, N·m/A.
+    pub kt: f64,
+    /// The identified friction model with its Coulomb terms scaled by ρc and its viscous terms
+    /// by ρb (k and G as identified).
+    pub friction: FrictionModel,
+    /// Friction scales `[ρc, ρb]`.
+    pub friction_scale: [f64; 2],
+    /// The parameters were updated at this sample.
+    pub active: bool,
+}
+
+/// One sample of the filtered regression.
+#[derive(Debug, Clone, Copy, Default)]
+struct Row {
+    y: f64,
+    phi: [f64; ADAPT_PARAMS],
+    /// |v| at or above the threshold.
+    excited: bool,
+}
+
+/// The online estimator of Kt and friction. RT-safe.
+#[derive(Debug, Clone)]
+pub struct FrictionAdapter {
+    params: AdaptParams,
+    base: FrictionModel,
+    p: Vec3,
+    cov: Mat3,
+    ring: [Row; MAX_WINDOW_SAMPLES],
+    /// Next slot of the ring; samples in it since the (re)start.
+    head: usize,
+    filled: usize,
+    /// Filter states: regressor, gravity, velocity.
+    phi_f: [f64; ADAPT_PARAMS],
+    grav_f: f64,
+    omega_f: f64,
+    started: bool,
+    /// Samples still to skip after a detected force change.
+    holdoff: usize,
+    active: bool,
+    updates: u64,
+    force_changes: u64,
+    last_residual: f64,
+}
+
+const C_BOUNDS: (f64, f64) = (0.5, 1.5);
+const RHO_BOUNDS: (f64, f64) = (0.0, 3.0);
+
+impl FrictionAdapter {
+    /// Starts from the identified model `base` (c = ρc = ρb = 1).
+    pub fn new(params: AdaptParams, base: FrictionModel) -> Result<Self, EstimationError> {
+        params.validate()?;
+        base.validate()?;
+        let mut a = Self {
+            params,
+            base,
+            p: Vec3::zeros(),
+            cov: Mat3::zeros(),
+            ring: [Row::default(); MAX_WINDOW_SAMPLES],
+            head: 0,
+            filled: 0,
+            phi_f: [0.0; ADAPT_PARAMS],
+            grav_f: 0.0,
+            omega_f: 0.0,
+            started: false,
+            holdoff: 0,
+            active: false,
+            updates: 0,
+            force_changes: 0,
+            last_residual: 0.0,
+        };
+        a.reset();
+        Ok(a)
+    }
+
+    /// The settings.
+    pub fn params(&self) -> &AdaptParams {
+        &self.params
+    }
+
+    /// Changes λ and the excitation threshold (validated; the rest kept). RT-safe.
+    pub fn set_tuning(
+        &mut self,
+        forgetting: f64,
+        excitation_rad_s: f64,
+    ) -> Result<(), EstimationError> {
+        let p = AdaptParams {
+            forgetting,
+            excitation_rad_s,
+            ..self.params
+        };
+        p.validate()?;
+        self.params = p;
+        Ok(())
+    }
+
+    /// Swaps in a new identified model and starts from it again. RT-safe.
+    pub fn set_base(&mut self, base: FrictionModel) {
+        if base.validate().is_ok() {
+            self.base = base;
+            self.reset();
+        }
+    }
+
+    /// Back to the identified model (c = ρc = ρb = 1) and the prior covariance. RT-safe.
+    pub fn reset(&mut self) {
+        self.p = Vec3::new(1.0, 1.0, 1.0);
+        self.cov = Mat3::zeros();
+        for i in 0..ADAPT_PARAMS {
+            let s = self.params.prior_std[i];
+            self.cov[(i, i)] = s * s;
+        }
+        self.updates = 0;
+        self.force_changes = 0;
+        self.restart();
+    }
+
+    /// Restarts the filters and the window only (after a gap in the data), keeping what was
+    /// learnt. RT-safe.
+    pub fn restart(&mut self) {
+        self.started = false;
+        self.active = false;
+        self.head = 0;
+        self.filled = 0;
+        self.holdoff = 0;
+    }
+
+    /// Samples that updated the parameters so far.
+    pub fn updates(&self) -> u64 {
+        self.updates
+    }
+
+    /// Force changes the gate detected so far.
+    pub fn force_changes(&self) -> u64 {
+        self.force_changes
+    }
+
+    /// The last a-priori differenced residual `Δy − Δφᵀ p` (N·m).
+    pub fn last_residual(&self) -> f64 {
+        self.last_residual
+    }
+
+    fn regressor(&self, current_a: f64, v: f64) -> [f64; ADAPT_PARAMS] {
+        let b = &self.base;
+        let s = sigmoid(b.k_effective() * v);
+        [
+            self.params.gear_ratio * self.params.ktn * current_a,
+            -(s * b.fc_pos - (1.0 - s) * b.fc_neg),
+            -(s * b.b_pos + (1.0 - s) * b.b_neg) * v,
+        ]
+    }
+
+    /// One sample: the current applied over the last period (A), the joint angle (rad) and a
+    /// joint velocity estimate (rad/s, e.g. the Kalman observer's). Non-finite input is
+    /// skipped. RT-safe.
+    pub fn step(&mut self, current_a: f64, theta: f64, omega: f64) -> AdaptEstimate {
+        self.active = false;
+        if !(current_a.is_finite() && theta.is_finite() && omega.is_finite()) {
+            return self.estimate();
+        }
+        let pr = self.params;
+        let phi = self.regressor(current_a, omega);
+        let grav = self.base.gravity(theta);
+        if !self.started {
+            // Filters at steady state.
+            self.started = true;
+            self.phi_f = phi;
+            self.grav_f = grav;
+            self.omega_f = omega;
+        }
+        let h = pr.filter_rad_s * pr.period_s / (1.0 + pr.filter_rad_s * pr.period_s);
+        for (f, u) in self.phi_f.iter_mut().zip(phi) {
+            *f += h * (u - *f);
+        }
+        self.grav_f += h * (grav - self.grav_f);
+        self.omega_f += h * (omega - self.omega_f);
+        // F{θ̈} = a (ω − F ω), exact for this backward-Euler filter.
+        let row = Row {
+            y: pr.j_joint * pr.filter_rad_s * (omega - self.omega_f) + self.grav_f,
+            phi: self.phi_f,
+            excited: omega.abs() >= pr.excitation_rad_s,
+        };
+        let d = pr.window_samples;
+        // The row D samples back (the ring holds MAX_WINDOW_SAMPLES; D ≤ that).
+        let old = (self.filled >= d)
+            .then(|| self.ring[(self.head + MAX_WINDOW_SAMPLES - d) % MAX_WINDOW_SAMPLES]);
+        self.ring[self.head] = row;
+        self.head = (self.head + 1) % MAX_WINDOW_SAMPLES;
+        self.filled = (self.filled + 1).min(MAX_WINDOW_SAMPLES);
+        self.holdoff = self.holdoff.saturating_sub(1);
+        let Some(old) = old else {
+            return self.estimate();
+        };
+        let dy = row.y - old.y;
+        let dphi = Vec3::new(
+            row.phi[0] - old.phi[0],
+            row.phi[1] - old.phi[1],
+            row.phi[2] - old.phi[2],
+        );
+        let e = dy - dphi.dot(&self.p);
+        self.last_residual = e;
+        if !e.is_finite() {
+            return self.estimate();
+        }
+        let cov = self.cov / pr.forgetting;
+        let pphi = cov * dphi;
+        let explained = dphi.dot(&pphi);
+        // What the parameters' own uncertainty explains is no force change (3 σ of it).
+        if e.abs() > pr.force_gate_nm + 3.0 * explained.max(0.0).sqrt() {
+            // A force change inside the window: no update until it has left the window.
+            if self.holdoff == 0 {
+                self.force_changes += 1;
+            }
+            self.holdoff = d;
+        }
+        if self.holdoff > 0 || !(row.excited && old.excited) {
+            return self.estimate();
+        }
+        let s = pr.residual_var + explained;
+        if !(s.is_finite() && s > 0.0) {
+            return self.estimate();
+        }
+        let k = pphi / s;
+        let p = self.p + k * e;
+        let cov = (Mat3::identity() - k * dphi.transpose()) * cov;
+        self.cov = (cov + cov.transpose()) * 0.5;
+        self.p = p;
+        self.bound();
+        self.active = true;
+        self.updates += 1;
+        self.estimate()
+    }
+
+    // No diagonal above its prior: D P D with D = diag(min(1, √(prior/Pii))) stays positive;
+    // parameters into physical bounds; anything non-finite back to the prior.
+    fn bound(&mut self) {
+        let finite = self.p.iter().chain(self.cov.iter()).all(|v| v.is_finite());
+        if !finite {
+            let (u, f) = (self.updates, self.force_changes);
+            self.reset();
+            (self.updates, self.force_changes) = (u, f);
+            return;
+        }
+        let mut d = [1.0; ADAPT_PARAMS];
+        for (i, di) in d.iter_mut().enumerate() {
+            let max = self.params.prior_std[i].powi(2);
+            let pii = self.cov[(i, i)];
+            if pii > max {
+                *di = (max / pii).sqrt();
+            } else if pii <= 0.0 {
+                // Numerically lost: tiny but positive.
+                self.cov[(i, i)] = max * 1e-12;
+            }
+        }
+        for i in 0..ADAPT_PARAMS {
+            for j in 0..ADAPT_PARAMS {
+                self.cov[(i, j)] *= d[i] * d[j];
+            }
+        }
+        self.p[0] = self.p[0].clamp(C_BOUNDS.0, C_BOUNDS.1);
+        self.p[1] = self.p[1].clamp(RHO_BOUNDS.0, RHO_BOUNDS.1);
+        self.p[2] = self.p[2].clamp(RHO_BOUNDS.0, RHO_BOUNDS.1);
+    }
+
+    /// The current estimate. RT-safe.
+    pub fn estimate(&self) -> AdaptEstimate {
+        let b = &self.base;
+        let (rc, rb) = (self.p[1], self.p[2]);
+        AdaptEstimate {
+            kt: self.p[0] * self.params.ktn,
+            friction: FrictionModel {
+                fc_pos: b.fc_pos * rc,
+                fc_neg: b.fc_neg * rc,
+                b_pos: b.b_pos * rb,
+                b_neg: b.b_neg * rb,
+                ..*b
+            },
+            friction_scale: [rc, rb],
+            active: self.active,
+        }
+    }
+
+    /// Standard deviations of `[c, ρc, ρb]` from P.
+    pub fn std_devs(&self) -> [f64; ADAPT_PARAMS] {
+        let mut s = [0.0; ADAPT_PARAMS];
+        for (i, v) in s.iter_mut().enumerate() {
+            *v = self.cov[(i, i)].max(0.0).sqrt();
+        }
+        s
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const T: f64 = 1e-3;
+    const N: f64 = 60.0;
+    const KTN: f64 = 0.33;
+    const J: f64 = 1.0;
+
+    fn base() -> FrictionModel {
+        FrictionModel {
+            fc_pos: 2.4,
+            b_pos: 2.6,
+            fc_neg: 2.3,
+            b_neg: 2.4,
+            k: 200.0,
+            k_cap: 200.0,
+            gravity_amplitude: 10.9,
+        }
+    }
+
+    fn scaled(m: FrictionModel, f: f64) -> FrictionModel {
+        FrictionModel {
+            fc_pos: m.fc_pos * f,
+            fc_neg: m.fc_neg * f,
+            b_pos: m.b_pos * f,
+            b_neg: m.b_neg * f,
+            ..m
+        }
+    }
+
+    /// A position-controlled axis whose true model is the adapter's form with torque constant
+    /// `kt_scale · Ktn` and friction `truth`; the encoder is quantised (10 000 counts per motor
+    /// turn), the current noisy (5 mA, seeded). Returns the adapter after `seconds`.
+    struct Rig {
+        theta: f64,
+        omega: f64,
+        v_est: f64,
+        last_q: f64,
+        rng: u64,
+    }
+
+    impl Rig {
+        fn new() -> Self {
+            Self {
+                theta: 0.0,
+                omega: 0.0,
+                v_est: 0.0,
+                last_q: 0.0,
+                rng: 0x9E37_79B9_7F4A_7C15,
+            }
+        }
+
+        fn noise(&mut self) -> f64 {
+            // xorshift, uniform in ±√3 (unit variance).
+            self.rng ^= self.rng << 13;
+            self.rng ^= self.rng >> 7;
+            self.rng ^= self.rng << 17;
+            ((self.rng >> 11) as f64 / (1u64 << 53) as f64 - 0.5) * 2.0 * 3f64.sqrt()
+        }
+
+        /// One period: returns (measured current, quantised angle, velocity estimate).
+        fn period(
+            &mut self,
+            reference: (f64, f64),
+            kt_scale: f64,
+            truth: &FrictionModel,
+            tau_ext: f64,
+        ) -> (f64, f64, f64) {
+            let (r, rv) = reference;
+            let g = base().gravity_amplitude;
+            let tau = 400.0 * (r - self.theta) + 40.0 * (rv - self.v_est) - g * self.theta.sin();
+            let current = tau / (N * KTN);
+            for _ in 0..10 {
+                let dt = T / 10.0;
+                let net = kt_scale * N * KTN * current
+                    - truth.friction(self.omega)
+                    - truth.gravity(self.theta)
+                    - tau_ext;
+                self.omega += net / J * dt;
+                self.theta += self.omega * dt;
+            }
+            let q = 2.0 * std::f64::consts::PI / (10_000.0 * N);
+            let meas = (self.theta / q).floor() * q;
+            let v_raw = (meas - self.last_q) / T;
+            self.last_q = meas;
+            self.v_est += 0.2 * (v_raw - self.v_est);
+            (current + 0.005 * self.noise(), meas, self.v_est)
+        }
+    }
+
+    fn adapter() -> FrictionAdapter {
+        FrictionAdapter::new(AdaptParams::rig_default(KTN, N, J, T), base()).unwrap()
+    }
+
+    fn ext_at(t: f64) -> f64 {
+        // Weight-like steps of the external torque, 5 s each.
+        [0.0, 8.0, 16.0, 4.0, -10.0, 12.0][((t / 5.0) as usize) % 6]
+    }
+
+    fn run(
+        a: &mut FrictionAdapter,
+        rig: &mut Rig,
+        seconds: f64,
+        t0: f64,
+        kt_scale: f64,
+        truth: &FrictionModel,
+        moving: bool,
+    ) -> AdaptEstimate {
+        let mut est = a.estimate();
+        let n = (seconds / T) as usize;
+        for i in 0..n {
+            let t = t0 + i as f64 * T;
+            let w = 2.0 * std::f64::consts::PI / 4.0;
+            let reference = if moving {
+                (0.25 * (w * t).sin(), 0.25 * w * (w * t).cos())
+            } else {
+                (0.1, 0.0)
+            };
+            let (i_a, th, v) = rig.period(reference, kt_scale, truth, ext_at(t));
+            est = a.step(i_a, th, v);
+        }
+        est
+    }
+
+    #[test]
+    fn converges_to_a_drifted_kt_and_friction() {
+        let truth = scaled(base(), 1.2);
+        let mut a = adapter();
+        let mut rig = Rig::new();
+        let e = run(&mut a, &mut rig, 60.0, 0.0, 0.9, &truth, true);
+        assert!((e.kt / KTN - 0.9).abs() < 0.01, "c = {}", e.kt / KTN);
+        let [rc, rb] = e.friction_scale;
+        assert!((rc - 1.2).abs() < 0.05, "rho_c {rc}");
+        assert!((rb - 1.2).abs() < 0.3, "rho_b {rb}");
+        assert!((e.friction.fc_pos - truth.fc_pos).abs() < 0.12);
+        // Every step of the external torque (11 in 60 s) was seen by the gate.
+        assert!(
+            a.force_changes() >= 11,
+            "force changes {}",
+            a.force_changes()
+        );
+        assert!(a.updates() > 10_000, "updates {}", a.updates());
+    }
+
+    #[test]
+    fn with_the_identified_model_true_it_stays_there() {
+        let mut a = adapter();
+        let mut rig = Rig::new();
+        let e = run(&mut a, &mut rig, 40.0, 0.0, 1.0, &base(), true);
+        assert!((e.kt / KTN - 1.0).abs() < 0.01, "c = {}", e.kt / KTN);
+        assert!((e.friction_scale[0] - 1.0).abs() < 0.05);
+    }
+
+    #[test]
+    fn freezes_at_standstill_and_the_covariance_stays_bounded() {
+        let truth = scaled(base(), 1.2);
+        let mut a = adapter();
+        let mut rig = Rig::new();
+        run(&mut a, &mut rig, 20.0, 0.0, 0.9, &truth, true);
+        // Come to rest, then hold still for a minute while the external torque steps and Kt
+        // and friction differ from the estimate: nothing may move.
+        run(&mut a, &mut rig, 3.0, 20.0, 0.9, &truth, false);
+        let before = a.estimate();
+        let sd = a.std_devs();
+        let updates = a.updates();
+        let e = run(&mut a, &mut rig, 60.0, 23.0, 1.1, &base(), false);
+        assert_eq!(a.updates(), updates);
+        assert_eq!(e.kt, before.kt);
+        assert_eq!(e.friction, before.friction);
+        assert!(!e.active);
+        assert_eq!(a.std_devs(), sd);
+    }
+
+    #[test]
+    fn covariance_never_exceeds_the_prior_with_strong_forgetting() {
+        let mut a = adapter();
+        a.set_tuning(0.95, 0.0).unwrap();
+        let prior = a.std_devs();
+        let mut rig = Rig::new();
+        // Constant velocity: no information on c or ρc; strong forgetting would wind P up.
+        for i in 0..20_000 {
+            let t = i as f64 * T;
+            let (i_a, th, v) = rig.period((0.02 * t, 0.02), 1.0, &base(), 5.0);
+            a.step(i_a, th, v);
+            let sd = a.std_devs();
+            for j in 0..ADAPT_PARAMS {
+                assert!(
+                    sd[j] <= prior[j] * (1.0 + 1e-9),
+                    "{j}: {} > {}",
+                    sd[j],
+                    prior[j]
+                );
+            }
+        }
+        assert!(a.updates() > 0);
+        let e = a.estimate();
+        assert!(e.kt.is_finite() && (0.5..=1.5).contains(&(e.kt / KTN)));
+    }
+
+    #[test]
+    fn bad_input_is_skipped_and_bad_settings_refused() {
+        let mut a = adapter();
+        let e0 = a.step(0.1, 0.0, 0.0);
+        assert_eq!(a.step(f64::NAN, 0.0, 0.0), e0);
+        assert_eq!(a.step(0.1, f64::INFINITY, 0.0), e0);
+        assert_eq!(a.step(0.1, 0.0, f64::NAN), e0);
+        for _ in 0..3000 {
+            a.step(1e300, 1e300, 1e300);
+        }
+        let e = a.estimate();
+        assert!(e.kt.is_finite() && e.friction.fc_pos.is_finite());
+        assert!(a.set_tuning(0.0, 0.02).is_err());
+        assert!(a.set_tuning(1.01, 0.02).is_err());
+        assert!(a.set_tuning(0.999, -1.0).is_err());
+        assert!(a.set_tuning(0.999, f64::NAN).is_err());
+        let mut p = AdaptParams::rig_default(KTN, N, J, T);
+        p.filter_rad_s = 0.0;
+        assert!(FrictionAdapter::new(p, base()).is_err());
+        p = AdaptParams::rig_default(KTN, N, J, T);
+        p.window_samples = MAX_WINDOW_SAMPLES + 1;
+        assert!(FrictionAdapter::new(p, base()).is_err());
+    }
+}
