@@ -293,6 +293,7 @@ impl Emulator {
         for axis in 0..axes {
             let cur: AxisParams = *rig.axis(axis)?.params();
             let want = AxisParams {
+                kt_nm_per_a: p.kt_nm_per_a,
                 rotor_inertia_kgm2: p.rotor_inertia_kgm2,
                 extra_inertia_kgm2: p.extra_inertia_kgm2,
                 friction: p.friction(cur.friction),
@@ -1060,6 +1061,12 @@ mod params_tests {
         let a = *rig.axis(1).unwrap().params();
         assert_eq!(a.friction.b_nm_s_per_rad, 5.0);
         assert_eq!(a.extra_inertia_kgm2, 0.5);
+        // A Kt drift reaches the physics only: the drives keep converting with their own Kt.
+        p.kt_nm_per_a = 0.288;
+        emu.apply_params(&mut p).unwrap();
+        let rig = emu.rig_mut().unwrap();
+        assert_eq!(rig.axis(0).unwrap().params().kt_nm_per_a, 0.288);
+        assert_eq!(emu.drives[0].params().kt_nm_per_a, 0.32);
         // Back to the start-up load (none here).
         p.load_mode[0] = LoadMode::Cli;
         emu.apply_params(&mut p).unwrap();

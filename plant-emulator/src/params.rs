@@ -56,6 +56,8 @@ pub struct PlantParams {
     pub sigma0_nm_per_rad: f64,
     /// LuGre bristle damping σ1 (N·m·s/rad).
     pub sigma1_nm_s_per_rad: f64,
+    /// Motor torque constant Kt of the physics (N·m/A); the drives' own conversion is fixed.
+    pub kt_nm_per_a: f64,
     /// Motor rotor inertia Jm (kg·m²).
     pub rotor_inertia_kgm2: f64,
     /// Extra joint-side inertia (kg·m²).
@@ -131,6 +133,8 @@ rig_params::param_set! {
             "LuGre bristle stiffness sigma0 (integrator stability is checked)";
         sigma1_nm_s_per_rad: f64 [0.0, 1e5] "N·m·s/rad" = 300.0, always,
             "LuGre bristle damping sigma1 (integrator stability is checked)";
+        kt_nm_per_a: f64 [0.01, 10.0] "N·m/A" = 0.32, always,
+            "Motor torque constant Kt of the physics (a change is a drift: the drives keep converting torque with their own 0.32, the estimators keep their model)";
         rotor_inertia_kgm2: f64 [1e-6, 1e-2] "kg·m²" = 1.8e-4, always,
             "Motor rotor inertia Jm (joint inertia J = N² Jm + rocker + tray + extra)";
         extra_inertia_kgm2: f64 [0.0, 100.0] "kg·m²" = 0.0, always,
@@ -217,6 +221,7 @@ impl PlantParams {
             b_nm_s_per_rad: fr.b_nm_s_per_rad,
             sigma0_nm_per_rad: fr.sigma0_nm_per_rad,
             sigma1_nm_s_per_rad: fr.sigma1_nm_s_per_rad,
+            kt_nm_per_a: a.axis.kt_nm_per_a,
             rotor_inertia_kgm2: a.axis.rotor_inertia_kgm2,
             extra_inertia_kgm2: a.axis.extra_inertia_kgm2,
             current_noise_std_a: a.current_sensor.noise_std_a,

@@ -637,6 +637,26 @@ mod tests {
     }
 
     #[test]
+    fn a_kt_drift_online_scales_the_drive_torque_and_keeps_the_state() {
+        let p = ideal();
+        let mut ax = Axis::new(p, AxisState::default()).unwrap();
+        let dt = 1e-4;
+        for _ in 0..100 {
+            ax.step(dt, 0.5, 0.0);
+        }
+        let before = ax.state();
+        // Kt 10 % down mid-run (a warm motor): same current, 10 % less torque from the next step.
+        ax.set_params(AxisParams {
+            kt_nm_per_a: 0.9 * p.kt_nm_per_a,
+            ..p
+        })
+        .unwrap();
+        assert_eq!(ax.state(), before);
+        let expect = 0.9 * 60.0 * 0.32 * 0.5 / p.total_inertia();
+        assert!((ax.step(dt, 0.5, 0.0).alpha - expect).abs() < 1e-12);
+    }
+
+    #[test]
     fn interaction_torque_opposes_drive() {
         let mut ax = Axis::new(ideal(), AxisState::default()).unwrap();
         let t = ax.step(1e-4, 1.0, 19.2);
