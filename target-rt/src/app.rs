@@ -5,8 +5,9 @@
 
 use rig_capture::CaptureSink;
 use rig_estimation::{
-    Discretization, Dither, DitherParams, DobParams, ForceEstimator, ForceEstimatorParams,
-    FrictionModel, KalmanNoise, KalmanObserver, KalmanParams, MomentumObserver, PeriodMean,
+    AdaptParams, Discretization, Dither, DitherParams, DobParams, ForceEstimator,
+    ForceEstimatorParams, FrictionAdapter, FrictionModel, KalmanNoise, KalmanObserver,
+    KalmanParams, MomentumObserver, PeriodMean,
 };
 use serde::{Deserialize, Serialize};
 
@@ -62,6 +63,28 @@ pub enum AppError {
     /// The controller could not be set up.
     #[error(transparent)]
     Controller(#[from] ControllerError),
+}
+
+/// Online adaptation of Kt and friction ([`FrictionAdapter`]): the settings users change.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct AdaptSettings {
+    /// Adapt (off: the adapted model holds).
+    pub enabled: bool,
+    /// Forgetting factor λ.
+    pub forgetting: f64,
+    /// Excitation threshold, joint velocity (rad/s).
+    pub excitation_rad_s: f64,
+}
+
+impl Default for AdaptSettings {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            forgetting: 0.999,
+            excitation_rad_s: 0.02,
+        }
+    }
 }
 
 /// Nominal (datasheet) model of one axis as target-rt believes it; deliberately not the
@@ -151,6 +174,9 @@ pub struct AppParams {
     /// (off at amplitude 0, the default); `f_static` averages `f_kalman` over its period.
     #[serde(default)]
     pub dither: DitherParams,
+    /// Online adaptation of Kt and friction (`f_adaptive`).
+    #[serde(default)]
+    pub adapt: AdaptSettings,
     /// Values of the binary's registered parameters and the controller FMU's `fmu.*`
     /// ([`crate::registry`]).
     #[serde(skip)]
@@ -437,6 +463,7 @@ impl Default for AppParams {
             controller_max_overruns: default_controller_max_overruns(),
             start: StartParams::default(),
             dither: DitherParams::default(),
+            adapt: AdaptSettings::default(),
             ext: crate::registry::ExtValues::default(),
         }
     }
@@ -480,10 +507,24 @@ pub struct AxisSignals {
     pub f_static: f64,
     /// Dither torque added to this cycle's command (N·m, joint side, before the rate limit).
     pub dither_nm: f64,
+    /// Kalman force observer with the adapted Kt and friction (N).
+    pub f_adaptive: f64,
+    /// Adapted torque constant (N·m/A).
+    pub kt_adaptive: f64,
+    /// Adapted Coulomb friction Fc+ (N·m).
+    pub fc_pos_adaptive: f64,
+    /// Adapted Coulomb friction magnitude Fc− (N·m).
+    pub fc_neg_adaptive: f64,
+    /// Adapted viscous friction B+ (N·m·s/rad).
+    pub b_pos_adaptive: f64,
+    /// Adapted viscous friction B− (N·m·s/rad).
+    pub b_neg_adaptive: f64,
+    /// 1 when the adaptation updated at this cycle (excited, no force change in its window).
+    pub adapt_active: f64,
 }
 
 /// Signal names per axis, in capture order.
-pub const AXIS_SIGNALS: [&str; 16] = [
+pub const AXIS_SIGNALS: [&str; 23] = [
     "theta_ref",
     "theta",
     "omega",
@@ -500,10 +541,17 @@ pub const AXIS_SIGNALS: [&str; 16] = [
     "f_kalman",
     "f_static",
     "dither_nm",
+    "f_adaptive",
+    "kt_adaptive",
+    "fc_pos_adaptive",
+    "fc_neg_adaptive",
+    "b_pos_adaptive",
+    "b_neg_adaptive",
+    "adapt_active",
 ];
 
 impl AxisSignals {
-    fn values(&self) -> [f64; 16] {
+    fn values(&self) -> [f64; 23] {
         [
             self.theta_ref,
             self.theta,
@@ -521,6 +569,13 @@ impl AxisSignals {
             self.f_kalman,
             self.f_static,
             self.dither_nm,
+            self.f_adaptive,
+            self.kt_adaptive,
+            self.fc_pos_adaptive,
+            self.fc_neg_adaptive,
+            self.b_pos_adaptive,
+            self.b_neg_adaptive,
+            self.adapt_active,
         ]
     }
 }
@@ -573,7 +628,7 @@ pub fn controller_http_signals(
 }
 
 /// Per-axis signals published over HTTP (`/signals`, `/stream`, captures), with units.
-pub const HTTP_AXIS_SIGNALS: [(&str, &str, &str); 12] = [
+pub const HTTP_AXIS_SIGNALS: [(&str, &str, &str); 17] = [
     ("theta_ref", "rad", "joint reference angle"),
     ("theta", "rad", "joint angle from the encoder"),
     (
@@ -605,6 +660,19 @@ pub const HTTP_AXIS_SIGNALS: [(&str, &str, &str); 12] = [
         "standstill estimate: f_kalman averaged over one dither period",
     ),
     (
+        "f_adaptive",
+        "N",
+        "Kalman force observer with the adapted Kt and friction",
+    ),
+    ("kt_adaptive", "N·m/A", "adapted torque constant"),
+    ("fc_pos_adaptive", "N·m", "adapted Coulomb friction Fc+"),
+    (
+        "fc_neg_adaptive",
+        "N·m",
+        "adapted Coulomb friction magnitude Fc-",
+    ),
+    ("b_pos_adaptive", "N·m·s/rad", "adapted viscous friction B+"),
+    (
         "f_est",
         "N",
         "the estimate selected by the `estimator` parameter",
@@ -632,7 +700,7 @@ pub fn http_signals(axis_names: &[&str]) -> Vec<rig_http::SignalInfo> {
 }
 
 impl AxisSignals {
-    fn http_values(&self) -> [f64; 12] {
+    fn http_values(&self) -> [f64; 17] {
         [
             self.theta_ref,
             self.theta,
@@ -644,6 +712,11 @@ impl AxisSignals {
             self.f_momentum,
             self.f_kalman,
             self.f_static,
+            self.f_adaptive,
+            self.kt_adaptive,
+            self.fc_pos_adaptive,
+            self.fc_neg_adaptive,
+            self.b_pos_adaptive,
             self.f_est,
             self.f_sensor,
         ]
@@ -697,6 +770,9 @@ struct AxisApp {
     estimator: ForceEstimator,
     momentum: MomentumObserver,
     kalman: KalmanObserver,
+    /// Online Kt and friction, and the Kalman observer that uses them.
+    adapter: FrictionAdapter,
+    kalman_adaptive: KalmanObserver,
     dither: Dither,
     static_mean: PeriodMean,
     /// This cycle's dither torque (N·m, joint side).
@@ -809,6 +885,19 @@ fn make_kalman(p: &AppParams) -> Result<KalmanObserver, rig_estimation::Estimati
     )
 }
 
+fn adapt_params(p: &AppParams) -> AdaptParams {
+    AdaptParams {
+        forgetting: p.adapt.forgetting,
+        excitation_rad_s: p.adapt.excitation_rad_s,
+        ..AdaptParams::rig_default(
+            p.nominal.ktn,
+            p.nominal.gear_ratio,
+            p.nominal.jn * p.nominal.gear_ratio.powi(2),
+            p.period_s,
+        )
+    }
+}
+
 impl RigApp {
     /// Builds the application for `axes` axes with the built-in controller
     /// `params.controller` (allocates; call before the cycle starts).
@@ -846,6 +935,8 @@ impl RigApp {
                 estimator: make_estimator(&params)?,
                 momentum: make_momentum(&params)?,
                 kalman: make_kalman(&params)?,
+                adapter: FrictionAdapter::new(adapt_params(&params), params.friction)?,
+                kalman_adaptive: make_kalman(&params)?,
                 dither: Dither::default(),
                 static_mean: PeriodMean::default(),
                 dither_torque: 0.0,
@@ -1084,6 +1175,24 @@ impl RigApp {
                 Some(k) => a.kalman = k.clone(),
                 None => a.kalman.set_friction(self.params.friction),
             }
+            // The adaptation starts from the identified model again when it or the nominal
+            // model changes; λ and the threshold apply in place.
+            if rebuild || *a.adapter.base() != self.params.friction {
+                a.adapter.set_base(self.params.friction);
+                a.adapter.set_params(adapt_params(&self.params))?;
+            } else {
+                a.adapter.set_tuning(
+                    self.params.adapt.forgetting,
+                    self.params.adapt.excitation_rad_s,
+                )?;
+            }
+            if let Some(k) = kalman.as_ref() {
+                a.kalman_adaptive = k.clone();
+            }
+            let e = a.adapter.estimate();
+            a.kalman_adaptive
+                .set_kt_scale(e.kt / self.params.nominal.ktn);
+            a.kalman_adaptive.set_friction(e.friction);
         }
         Ok(())
     }
@@ -1198,6 +1307,8 @@ impl crate::runner::CycleApp for RigApp {
                 a.estimator.reset();
                 a.momentum.reset();
                 a.kalman.reset();
+                a.adapter.reset();
+                a.kalman_adaptive.reset();
                 a.dither.reset();
                 a.static_mean.reset();
             }
@@ -1241,6 +1352,8 @@ impl crate::runner::CycleApp for RigApp {
                 a.estimator.reset();
                 a.momentum.reset();
                 a.kalman.reset();
+                a.adapter.restart();
+                a.kalman_adaptive.reset();
                 a.static_mean.reset();
                 a.last_theta = None;
                 a.velocity.restart();
@@ -1254,7 +1367,20 @@ impl crate::runner::CycleApp for RigApp {
             let r = a
                 .momentum
                 .step(tau_motor_joint, theta_d, est.tau_friction, est.tau_gravity);
-            let f_kalman = a.kalman.step(fb.current_a, fb.motor_angle_rad).force;
+            let kal = a.kalman.step(fb.current_a, fb.motor_angle_rad);
+            let f_kalman = kal.force;
+            // The adaptation regresses on the Kalman observer's velocity; its model feeds the
+            // second Kalman observer from this sample on.
+            if p.adapt.enabled {
+                let e = a.adapter.step(fb.current_a, theta, kal.velocity);
+                a.kalman_adaptive.set_kt_scale(e.kt / p.nominal.ktn);
+                a.kalman_adaptive.set_friction(e.friction);
+            }
+            let adapted = a.adapter.estimate();
+            let f_adaptive = a
+                .kalman_adaptive
+                .step(fb.current_a, fb.motor_angle_rad)
+                .force;
             let f_static = a
                 .static_mean
                 .step(f_kalman, p.dither.period_samples(p.period_s));
@@ -1361,6 +1487,17 @@ impl crate::runner::CycleApp for RigApp {
                 tau_dis: est.tau_dis_joint,
                 f_static,
                 dither_nm: a.dither_torque,
+                f_adaptive,
+                kt_adaptive: adapted.kt,
+                fc_pos_adaptive: adapted.friction.fc_pos,
+                fc_neg_adaptive: adapted.friction.fc_neg,
+                b_pos_adaptive: adapted.friction.b_pos,
+                b_neg_adaptive: adapted.friction.b_neg,
+                adapt_active: if adapted.active && p.adapt.enabled {
+                    1.0
+                } else {
+                    0.0
+                },
             };
         }
 

@@ -212,6 +212,12 @@ pub struct TargetParams {
     pub dither_amplitude_nm: f64,
     /// Standstill dither: frequency (Hz), rounded to a whole number of periods.
     pub dither_freq_hz: f64,
+    /// Online adaptation of Kt and friction (`f_adaptive`) on.
+    pub adapt_enable: bool,
+    /// Adaptation: forgetting factor λ.
+    pub adapt_forgetting: f64,
+    /// Adaptation: excitation threshold (joint velocity, rad/s).
+    pub adapt_excitation_rad_s: f64,
     /// Foreign RPDOs to the master's drives: stop or warn. Stopped only.
     pub intruder_rpdo: IntruderAction,
     /// A second SYNC producer: stop or warn. Stopped only.
@@ -355,6 +361,12 @@ rig_params::param_set! {
             "Standstill dither: amplitude of the sinusoidal joint torque added to the command while an axis's reference holds still (faded in and out over 0.25 s); 0 = off. f_static averages f_kalman over one dither period (see docs/estimation.md)";
         dither_freq_hz: f64 [1.0, 100.0] "Hz" = 10.0, always,
             "Standstill dither: frequency; the period is rounded to whole cycles, and f_static averages over it";
+        adapt_enable: bool = true, always,
+            "Online adaptation of Kt and the friction scales (f_adaptive, kt_adaptive, ...; docs/estimation.md); off: they hold, f_adaptive keeps the last adapted model";
+        adapt_forgetting: f64 [0.9, 1.0] "1" = 0.999, always,
+            "Adaptation: forgetting factor lambda of the recursive least squares (memory about T / (1 - lambda) of excited samples)";
+        adapt_excitation_rad_s: f64 [0.0, 1.0] "rad/s" = 0.02, always,
+            "Adaptation: excitation threshold; Kt and friction update only while |joint velocity| is at least this at both ends of the 1 s window (frozen at standstill)";
         intruder_rpdo: enum(IntruderActionNames) = "stop", stopped,
             "An RPDO (0x200/0x300/0x400/0x500 + n) to one of target-rt's drives that it did not send (another master): stop (controlled stop naming the COB-ID) or warn (count, report, keep running)";
         intruder_sync: enum(IntruderActionNames) = "stop", stopped,
@@ -452,6 +464,9 @@ impl TargetParams {
             controller_max_overruns: i64::from(app.controller_max_overruns),
             dither_amplitude_nm: app.dither.amplitude_nm,
             dither_freq_hz: app.dither.frequency_hz,
+            adapt_enable: app.adapt.enabled,
+            adapt_forgetting: app.adapt.forgetting,
+            adapt_excitation_rad_s: app.adapt.excitation_rad_s,
             intruder_rpdo: app.safety.intruder_policy.rpdo,
             intruder_sync: app.safety.intruder_policy.sync,
             intruder_nmt: app.safety.intruder_policy.nmt,
@@ -545,6 +560,11 @@ impl TargetParams {
         };
         app.dither.amplitude_nm = self.dither_amplitude_nm;
         app.dither.frequency_hz = self.dither_freq_hz;
+        app.adapt = crate::app::AdaptSettings {
+            enabled: self.adapt_enable,
+            forgetting: self.adapt_forgetting,
+            excitation_rad_s: self.adapt_excitation_rad_s,
+        };
         let s = &mut app.safety;
         s.max_torque_permille = u16::try_from(self.max_torque_permille).unwrap_or(u16::MAX);
         s.max_current_permille = u16::try_from(self.max_current_permille).unwrap_or(u16::MAX);

@@ -12,8 +12,9 @@ use std::sync::Arc;
 use std::thread::JoinHandle;
 use std::time::Duration;
 
-/// Most values one record can hold.
-pub const MAX_SIGNALS: usize = 48;
+/// Most values one record can hold (2 axes of 23 signals, 10 run columns and controller
+/// signals fit).
+pub const MAX_SIGNALS: usize = 96;
 
 /// One row: `len` values, the first being the cycle index. Fixed size so the ring never
 /// allocates per row.

@@ -2,28 +2,38 @@
 //! exponential forgetting on a filtered, differenced linear regression, with excitation gating,
 //! a force-change gate and a bounded covariance.
 //!
-//! Joint model (load convention), with the identified friction split into its Coulomb part
-//! `τc(v) = σ Fc+ − (1 − σ) Fc−` and its viscous part `τb(v) = (σ B+ + (1 − σ) B−) v`
-//! (`σ = σ(k v)`, [`FrictionModel`]):
+//! Joint model (load convention), with the identified friction `τ̂f(v)` ([`FrictionModel`]):
 //!
-//! `J θ̈ + τg(θ) = c N Ktn I − ρc τc(v) − ρb τb(v) − τext`,
+//! `J θ̈ + τg(θ) = c N Ktn I − ρ τ̂f(v) − τext`,
 //!
-//! linear in `p = [c, ρc, ρb]` (Kt = c Ktn; the friction's Coulomb and viscous terms scaled,
-//! its shape kept). Both sides go through the same low-pass `F = a/(s + a)` (θ̈ becomes
+//! linear in `p = [c, ρ]` (Kt = c Ktn; the friction curve scaled, its shape kept: with an
+//! unknown constant force only the friction's change at a velocity reversal is observable, so
+//! its asymmetry cannot be adapted, and its slope at the velocities of a slow motion is the
+//! Stribeck region's, which a separate viscous term would chase). Both sides go through the same low-pass `F = a/(s + a)` (θ̈ becomes
 //! `a (ω − F ω)`: no differentiation of quantised data), `y = J F{θ̈} + F{τg}`,
 //! `φ = F{[N Ktn I, −τc(v), −τb(v)]}`. The unknown external torque is removed by differencing
 //! over a window of D samples, `Δy_k = y_k − y_{k−D}`, `Δφ_k = φ_k − φ_{k−D}`: exact while the
 //! force is constant over the window (weights on a rope, an isometric push held), and a change
 //! of the force shows as a residual larger than the model explains, which the force-change gate
-//! excludes for one window. What tells c from a force is then how the current follows the pose
-//! (gravity G, identified, anchors c: every torque in the model scales with Kt, so c is relative
-//! to the identification), ρc shows at velocity reversals, ρb in velocity changes.
+//! excludes: a window is used only when no change was detected from its start to M samples
+//! after its end (the update runs M samples late, so that the first samples of a force edge,
+//! below the gate, never enter). What tells c from a force is how the current follows the pose
+//! (gravity G, identified, anchors c: every torque in the model scales with Kt, so c is
+//! relative to the identification); ρ shows in windows across a velocity reversal.
 //!
-//! Update: `P ← P / λ` (forgetting), `K = P Δφ / (r + Δφᵀ P Δφ)`, `p ← p + K (Δy − Δφᵀ p)`,
-//! `P ← (I − K Δφᵀ) P`. Excitation monitoring: only when the joint moves at `|v| ≥` the
-//! threshold at both ends of the window (at standstill and near reversals the friction is in
+//! Update: `P ← Λ P Λ` (forgetting, `Λ = diag(λ^−½)` on the parameters updated),
+//! `K = P Δφ / (r + Δφᵀ P Δφ)`, `p ← p + K (Δy − Δφᵀ p)`,
+//! `P ← (I − K Δφᵀ) P (I − K Δφᵀ)ᵀ + r K Kᵀ` (Joseph form, valid for a masked K). ρ updates
+//! only in windows across a velocity reversal (its row of K is zeroed otherwise): between two
+//! velocities of one sign the friction's change is the Stribeck curve's, which the identified
+//! line does not follow, and it would drag ρ. For the same reason a window is used only when
+//! the speeds at its ends match (within 0.005 rad/s): around a speed maximum (the gravity
+//! term changes most: c) or across a reversal (ρ). Excitation monitoring: only when the joint
+//! moves at `|v| ≥` the threshold at both ends of the window (at standstill and near reversals the friction is in
 //! presliding / Stribeck, where the model does not hold) and the window holds no detected force
-//! change (`|e| > gate + 3 √(Δφᵀ P Δφ)`: beyond what the parameters' uncertainty explains); otherwise p and P freeze (no forgetting: no wind-up). Anti-windup besides: no
+//! change (the newest window's residual jumping by more than the gate within M samples, or
+//! `|e| > 4 gate + 3 √(Δφᵀ P Δφ)`);
+//! otherwise p and P freeze (no forgetting: no wind-up). Anti-windup besides: no
 //! diagonal element of P may exceed its prior (rows and columns scaled, which keeps P
 //! positive); p is projected into physical bounds.
 //!
@@ -32,17 +42,17 @@
 
 use nalgebra::{SMatrix, SVector};
 
-use crate::friction::{sigmoid, FrictionModel};
+use crate::friction::FrictionModel;
 use crate::EstimationError;
 
-/// Number of adapted parameters: `[c, ρc, ρb]`.
-pub const ADAPT_PARAMS: usize = 3;
+/// Number of adapted parameters: `[c, ρ]`.
+pub const ADAPT_PARAMS: usize = 2;
 
-/// Longest differencing window (samples): 2 s at 1 kHz.
-pub const MAX_WINDOW_SAMPLES: usize = 2000;
+/// Longest differencing window plus confirmation delay (samples): 2.5 s at 1 kHz.
+pub const MAX_WINDOW_SAMPLES: usize = 2500;
 
-type Vec3 = SVector<f64, ADAPT_PARAMS>;
-type Mat3 = SMatrix<f64, ADAPT_PARAMS, ADAPT_PARAMS>;
+type Vec2 = SVector<f64, ADAPT_PARAMS>;
+type Mat2 = SMatrix<f64, ADAPT_PARAMS, ADAPT_PARAMS>;
 
 /// Settings of the [`FrictionAdapter`].
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -60,37 +70,49 @@ pub struct AdaptParams {
     /// Excitation threshold: update only while |v| (joint, rad/s) is at least this at both ends
     /// of the window.
     pub excitation_rad_s: f64,
+    /// Speed match: a window is used only when |v| at its ends differs by at most this
+    /// (rad/s), so that the identified friction line's miss of the Stribeck curve cancels.
+    pub speed_match_rad_s: f64,
     /// Cut-off a of the regression's low-pass, rad/s.
     pub filter_rad_s: f64,
-    /// Differencing window D, samples (2..=[`MAX_WINDOW_SAMPLES`]).
+    /// Differencing window D, samples.
     pub window_samples: usize,
-    /// Force-change gate: a differenced residual beyond this (N·m) plus 3 σ of what the
-    /// parameters' uncertainty explains marks a change of the external force; the window is
-    /// then not used.
+    /// Confirmation delay M, samples: a window is used M samples after its end, if no force
+    /// change was detected up to then (`D + M < MAX_WINDOW_SAMPLES`).
+    pub confirm_samples: usize,
+    /// Force-change gate (N·m): a change of the newest window's residual by more than this
+    /// within M samples, or a residual beyond 4 times this plus 3 σ of what the parameters'
+    /// uncertainty explains, marks a change of the external force; windows holding it are not
+    /// used.
     pub force_gate_nm: f64,
     /// Variance r of the differenced residual, (N·m)².
     pub residual_var: f64,
-    /// Prior standard deviations of `[c, ρc, ρb]` (also their covariance bound).
+    /// Prior standard deviations of `[c, ρ]` (also their covariance bound).
     pub prior_std: [f64; ADAPT_PARAMS],
 }
 
 impl AdaptParams {
-    /// The rig's defaults for these nominal values: λ = 0.9999 (10 s of used samples at
-    /// 1 kHz), 0.02 rad/s excitation (out of the Stribeck region), a = 10 rad/s, a 1 s window, a
-    /// 0.5 N·m force gate (0.9 N at the handle), prior ±20 % on Kt, ±50 % on the friction.
+    /// The rig's defaults for these nominal values: λ = 0.999 (1 s of used samples, about one
+    /// and a half half-periods of the paper's sine), 0.02 rad/s excitation, ends matched within
+    /// 0.005 rad/s, a = 10 rad/s, a 2 s window
+    /// (it must span a reversal of the paper's 20 s sine with both ends at 0.02 rad/s), 100 ms
+    /// of confirmation (a 60 ms weight edge), a 1 N·m force gate (1.8 N at the handle), prior
+    /// ±5 % on Kt, ±20 % on the friction.
     pub fn rig_default(ktn: f64, gear_ratio: f64, j_joint: f64, period_s: f64) -> Self {
         Self {
             ktn,
             gear_ratio,
             j_joint,
             period_s,
-            forgetting: 0.9999,
+            forgetting: 0.999,
             excitation_rad_s: 0.02,
+            speed_match_rad_s: 0.005,
             filter_rad_s: 10.0,
-            window_samples: ((1.0 / period_s).round() as usize).clamp(2, MAX_WINDOW_SAMPLES),
-            force_gate_nm: 0.5,
-            residual_var: 0.01,
-            prior_std: [0.2, 0.5, 0.5],
+            window_samples: ((2.0 / period_s).round() as usize).clamp(2, MAX_WINDOW_SAMPLES - 2),
+            confirm_samples: ((0.1 / period_s).round() as usize).min(MAX_WINDOW_SAMPLES / 10),
+            force_gate_nm: 1.0,
+            residual_var: 0.04,
+            prior_std: [0.05, 0.2],
         }
     }
 
@@ -119,14 +141,20 @@ impl AdaptParams {
                 "forgetting factor must be in (0, 1]",
             ));
         }
-        if !(self.excitation_rad_s.is_finite() && self.excitation_rad_s >= 0.0) {
+        if !(self.excitation_rad_s.is_finite()
+            && self.excitation_rad_s >= 0.0
+            && self.speed_match_rad_s.is_finite()
+            && self.speed_match_rad_s >= 0.0)
+        {
             return Err(EstimationError::InvalidParameter(
                 "excitation threshold must be finite and >= 0",
             ));
         }
-        if !(2..=MAX_WINDOW_SAMPLES).contains(&self.window_samples) {
+        if self.window_samples < 2
+            || self.window_samples.saturating_add(self.confirm_samples) >= MAX_WINDOW_SAMPLES
+        {
             return Err(EstimationError::InvalidParameter(
-                "window must be 2..=MAX_WINDOW_SAMPLES samples",
+                "window must be >= 2 samples and window + confirmation < MAX_WINDOW_SAMPLES",
             ));
         }
         Ok(())
@@ -138,22 +166,23 @@ impl AdaptParams {
 pub struct AdaptEstimate {
     /// Adapted torque constant `c Ktn`, N·m/A.
     pub kt: f64,
-    /// The identified friction model with its Coulomb terms scaled by ρc and its viscous terms
-    /// by ρb (k and G as identified).
+    /// The identified friction model scaled by ρ (k and G as identified).
     pub friction: FrictionModel,
-    /// Friction scales `[ρc, ρb]`.
-    pub friction_scale: [f64; 2],
+    /// Friction scale ρ.
+    pub friction_scale: f64,
     /// The parameters were updated at this sample.
     pub active: bool,
 }
 
 /// One sample of the filtered regression.
-#[derive(Debug, Clone, Copy, Default)]
+#[derive(Debug, Clone, Copy)]
 struct Row {
     y: f64,
     phi: [f64; ADAPT_PARAMS],
-    /// |v| at or above the threshold.
-    excited: bool,
+    /// The velocity (rad/s).
+    v: f64,
+    /// The gate's residual of the window ending here (NaN: not evaluated).
+    gate_e: f64,
 }
 
 /// The online estimator of Kt and friction. RT-safe.
@@ -161,8 +190,8 @@ struct Row {
 pub struct FrictionAdapter {
     params: AdaptParams,
     base: FrictionModel,
-    p: Vec3,
-    cov: Mat3,
+    p: Vec2,
+    cov: Mat2,
     ring: [Row; MAX_WINDOW_SAMPLES],
     /// Next slot of the ring; samples in it since the (re)start.
     head: usize,
@@ -172,8 +201,9 @@ pub struct FrictionAdapter {
     grav_f: f64,
     omega_f: f64,
     started: bool,
-    /// Samples still to skip after a detected force change.
-    holdoff: usize,
+    /// Samples since the (re)start, and the last one at which a force change was detected.
+    sample: u64,
+    last_change: Option<u64>,
     active: bool,
     updates: u64,
     force_changes: u64,
@@ -181,26 +211,32 @@ pub struct FrictionAdapter {
 }
 
 const C_BOUNDS: (f64, f64) = (0.5, 1.5);
-const RHO_BOUNDS: (f64, f64) = (0.0, 3.0);
+const RHO_BOUNDS: (f64, f64) = (0.2, 3.0);
 
 impl FrictionAdapter {
-    /// Starts from the identified model `base` (c = ρc = ρb = 1).
+    /// Starts from the identified model `base` (c = ρ = 1).
     pub fn new(params: AdaptParams, base: FrictionModel) -> Result<Self, EstimationError> {
         params.validate()?;
         base.validate()?;
         let mut a = Self {
             params,
             base,
-            p: Vec3::zeros(),
-            cov: Mat3::zeros(),
-            ring: [Row::default(); MAX_WINDOW_SAMPLES],
+            p: Vec2::zeros(),
+            cov: Mat2::zeros(),
+            ring: [Row {
+                y: 0.0,
+                phi: [0.0; ADAPT_PARAMS],
+                v: 0.0,
+                gate_e: f64::NAN,
+            }; MAX_WINDOW_SAMPLES],
             head: 0,
             filled: 0,
             phi_f: [0.0; ADAPT_PARAMS],
             grav_f: 0.0,
             omega_f: 0.0,
             started: false,
-            holdoff: 0,
+            sample: 0,
+            last_change: None,
             active: false,
             updates: 0,
             force_changes: 0,
@@ -231,6 +267,20 @@ impl FrictionAdapter {
         Ok(())
     }
 
+    /// Replaces the settings (validated; on error nothing changes) and starts from the
+    /// identified model again. RT-safe (in place, no large value on the stack).
+    pub fn set_params(&mut self, params: AdaptParams) -> Result<(), EstimationError> {
+        params.validate()?;
+        self.params = params;
+        self.reset();
+        Ok(())
+    }
+
+    /// The identified model the scales apply to.
+    pub fn base(&self) -> &FrictionModel {
+        &self.base
+    }
+
     /// Swaps in a new identified model and starts from it again. RT-safe.
     pub fn set_base(&mut self, base: FrictionModel) {
         if base.validate().is_ok() {
@@ -239,10 +289,10 @@ impl FrictionAdapter {
         }
     }
 
-    /// Back to the identified model (c = ρc = ρb = 1) and the prior covariance. RT-safe.
+    /// Back to the identified model (c = ρ = 1) and the prior covariance. RT-safe.
     pub fn reset(&mut self) {
-        self.p = Vec3::new(1.0, 1.0, 1.0);
-        self.cov = Mat3::zeros();
+        self.p = Vec2::new(1.0, 1.0);
+        self.cov = Mat2::zeros();
         for i in 0..ADAPT_PARAMS {
             let s = self.params.prior_std[i];
             self.cov[(i, i)] = s * s;
@@ -259,7 +309,8 @@ impl FrictionAdapter {
         self.active = false;
         self.head = 0;
         self.filled = 0;
-        self.holdoff = 0;
+        self.sample = 0;
+        self.last_change = None;
     }
 
     /// Samples that updated the parameters so far.
@@ -278,12 +329,9 @@ impl FrictionAdapter {
     }
 
     fn regressor(&self, current_a: f64, v: f64) -> [f64; ADAPT_PARAMS] {
-        let b = &self.base;
-        let s = sigmoid(b.k_effective() * v);
         [
             self.params.gear_ratio * self.params.ktn * current_a,
-            -(s * b.fc_pos - (1.0 - s) * b.fc_neg),
-            -(s * b.b_pos + (1.0 - s) * b.b_neg) * v,
+            -self.base.friction(v),
         ]
     }
 
@@ -315,51 +363,86 @@ impl FrictionAdapter {
         let row = Row {
             y: pr.j_joint * pr.filter_rad_s * (omega - self.omega_f) + self.grav_f,
             phi: self.phi_f,
-            excited: omega.abs() >= pr.excitation_rad_s,
+            v: omega,
+            gate_e: f64::NAN,
         };
-        let d = pr.window_samples;
-        // The row D samples back (the ring holds MAX_WINDOW_SAMPLES; D ≤ that).
-        let old = (self.filled >= d)
-            .then(|| self.ring[(self.head + MAX_WINDOW_SAMPLES - d) % MAX_WINDOW_SAMPLES]);
+        let (d, m) = (pr.window_samples, pr.confirm_samples);
+        let at = |back: usize, head: usize| (head + MAX_WINDOW_SAMPLES - back) % MAX_WINDOW_SAMPLES;
         self.ring[self.head] = row;
+        let newest = self.head;
         self.head = (self.head + 1) % MAX_WINDOW_SAMPLES;
         self.filled = (self.filled + 1).min(MAX_WINDOW_SAMPLES);
-        self.holdoff = self.holdoff.saturating_sub(1);
-        let Some(old) = old else {
+        self.sample += 1;
+        let diff = |a: &Row, b: &Row| (a.y - b.y, Vec2::from_fn(|i, _| a.phi[i] - b.phi[i]));
+        // The gate, on the newest window (shorter while the ring fills: a change in the first
+        // D samples must be seen too).
+        // Only at an excited sample: elsewhere the model does not hold (presliding at a
+        // reversal would read as a force change), and every window used ends at one.
+        let back = d.min(self.filled - 1);
+        if back > 0 && omega.abs() >= pr.excitation_rad_s {
+            let (dy, dphi) = diff(&row, &self.ring[at(back, newest)]);
+            let e = dy - dphi.dot(&self.p);
+            let explained = dphi.dot(&(self.cov * dphi)).max(0.0);
+            self.ring[newest].gate_e = e;
+            // A force change is a jump of this residual within M samples (the model's misses
+            // vary with the motion, slowly), or a residual beyond 4 gates plus 3 σ of what the
+            // parameters' uncertainty explains (a change while the joint was not excited).
+            let before = self.ring[at(m.max(1), newest)].gate_e;
+            let jump = before.is_finite() && (e - before).abs() > pr.force_gate_nm;
+            if jump || !(e.abs() <= 4.0 * pr.force_gate_nm + 3.0 * explained.sqrt()) {
+                if self.last_change.is_none_or(|c| c + 1 < self.sample) {
+                    self.force_changes += 1;
+                }
+                self.last_change = Some(self.sample);
+            }
+        }
+        // The update, on the window that ended M samples ago, if no change was seen from its
+        // start until now.
+        if self.filled <= d + m {
             return self.estimate();
-        };
-        let dy = row.y - old.y;
-        let dphi = Vec3::new(
-            row.phi[0] - old.phi[0],
-            row.phi[1] - old.phi[1],
-            row.phi[2] - old.phi[2],
-        );
+        }
+        let end = at(m, newest);
+        let (r1, r0) = (self.ring[end], self.ring[at(d, end)]);
+        let end_sample = self.sample - m as u64;
+        let clean = self.last_change.is_none_or(|c| c + (d as u64) < end_sample);
+        let thr = pr.excitation_rad_s;
+        let matched = (r1.v.abs() - r0.v.abs()).abs() <= pr.speed_match_rad_s;
+        if !(clean && matched && r1.v.abs() >= thr && r0.v.abs() >= thr) {
+            return self.estimate();
+        }
+        // ρ only from windows across a reversal: between two velocities of one sign the
+        // friction's change is the Stribeck curve's, which the model's line does not follow.
+        let reversal = (r1.v > 0.0) != (r0.v > 0.0);
+        let (dy, dphi) = diff(&r1, &r0);
         let e = dy - dphi.dot(&self.p);
         self.last_residual = e;
-        if !e.is_finite() {
-            return self.estimate();
-        }
-        let cov = self.cov / pr.forgetting;
-        let pphi = cov * dphi;
-        let explained = dphi.dot(&pphi);
-        // What the parameters' own uncertainty explains is no force change (3 σ of it).
-        if e.abs() > pr.force_gate_nm + 3.0 * explained.max(0.0).sqrt() {
-            // A force change inside the window: no update until it has left the window.
-            if self.holdoff == 0 {
-                self.force_changes += 1;
+        let mut cov = self.cov;
+        // Forgetting of the directions updated.
+        let f = Vec2::new(1.0, if reversal { 1.0 } else { 0.0 }).map(|u| {
+            if u > 0.0 {
+                pr.forgetting.sqrt().recip()
+            } else {
+                1.0
             }
-            self.holdoff = d;
+        });
+        for i in 0..ADAPT_PARAMS {
+            for j in 0..ADAPT_PARAMS {
+                cov[(i, j)] *= f[i] * f[j];
+            }
         }
-        if self.holdoff > 0 || !(row.excited && old.excited) {
+        let pphi = cov * dphi;
+        let s = pr.residual_var + dphi.dot(&pphi);
+        if !(e.is_finite() && s.is_finite() && s > 0.0) {
             return self.estimate();
         }
-        let s = pr.residual_var + explained;
-        if !(s.is_finite() && s > 0.0) {
-            return self.estimate();
+        let mut k = pphi / s;
+        if !reversal {
+            k[1] = 0.0;
         }
-        let k = pphi / s;
         let p = self.p + k * e;
-        let cov = (Mat3::identity() - k * dphi.transpose()) * cov;
+        // Joseph form: valid for the masked gain too.
+        let a = Mat2::identity() - k * dphi.transpose();
+        let cov = a * cov * a.transpose() + k * k.transpose() * pr.residual_var;
         self.cov = (cov + cov.transpose()) * 0.5;
         self.p = p;
         self.bound();
@@ -396,28 +479,27 @@ impl FrictionAdapter {
         }
         self.p[0] = self.p[0].clamp(C_BOUNDS.0, C_BOUNDS.1);
         self.p[1] = self.p[1].clamp(RHO_BOUNDS.0, RHO_BOUNDS.1);
-        self.p[2] = self.p[2].clamp(RHO_BOUNDS.0, RHO_BOUNDS.1);
     }
 
     /// The current estimate. RT-safe.
     pub fn estimate(&self) -> AdaptEstimate {
         let b = &self.base;
-        let (rc, rb) = (self.p[1], self.p[2]);
+        let r = self.p[1];
         AdaptEstimate {
             kt: self.p[0] * self.params.ktn,
             friction: FrictionModel {
-                fc_pos: b.fc_pos * rc,
-                fc_neg: b.fc_neg * rc,
-                b_pos: b.b_pos * rb,
-                b_neg: b.b_neg * rb,
+                fc_pos: b.fc_pos * r,
+                fc_neg: b.fc_neg * r,
+                b_pos: b.b_pos * r,
+                b_neg: b.b_neg * r,
                 ..*b
             },
-            friction_scale: [rc, rb],
+            friction_scale: r,
             active: self.active,
         }
     }
 
-    /// Standard deviations of `[c, ρc, ρb]` from P.
+    /// Standard deviations of `[c, ρ]` from P.
     pub fn std_devs(&self) -> [f64; ADAPT_PARAMS] {
         let mut s = [0.0; ADAPT_PARAMS];
         for (i, v) in s.iter_mut().enumerate() {
@@ -559,9 +641,8 @@ mod tests {
         let mut rig = Rig::new();
         let e = run(&mut a, &mut rig, 60.0, 0.0, 0.9, &truth, true);
         assert!((e.kt / KTN - 0.9).abs() < 0.01, "c = {}", e.kt / KTN);
-        let [rc, rb] = e.friction_scale;
-        assert!((rc - 1.2).abs() < 0.05, "rho_c {rc}");
-        assert!((rb - 1.2).abs() < 0.3, "rho_b {rb}");
+        let r = e.friction_scale;
+        assert!((r - 1.2).abs() < 0.05, "rho {r}");
         assert!((e.friction.fc_pos - truth.fc_pos).abs() < 0.12);
         // Every step of the external torque (11 in 60 s) was seen by the gate.
         assert!(
@@ -569,7 +650,7 @@ mod tests {
             "force changes {}",
             a.force_changes()
         );
-        assert!(a.updates() > 10_000, "updates {}", a.updates());
+        assert!(a.updates() > 5_000, "updates {}", a.updates());
     }
 
     #[test]
@@ -578,7 +659,7 @@ mod tests {
         let mut rig = Rig::new();
         let e = run(&mut a, &mut rig, 40.0, 0.0, 1.0, &base(), true);
         assert!((e.kt / KTN - 1.0).abs() < 0.01, "c = {}", e.kt / KTN);
-        assert!((e.friction_scale[0] - 1.0).abs() < 0.05);
+        assert!((e.friction_scale - 1.0).abs() < 0.05);
     }
 
     #[test]
@@ -607,7 +688,7 @@ mod tests {
         a.set_tuning(0.95, 0.0).unwrap();
         let prior = a.std_devs();
         let mut rig = Rig::new();
-        // Constant velocity: no information on c or ρc; strong forgetting would wind P up.
+        // Constant velocity: no information on c or ρ; strong forgetting would wind P up.
         for i in 0..20_000 {
             let t = i as f64 * T;
             let (i_a, th, v) = rig.period((0.02 * t, 0.02), 1.0, &base(), 5.0);
@@ -647,7 +728,7 @@ mod tests {
         p.filter_rad_s = 0.0;
         assert!(FrictionAdapter::new(p, base()).is_err());
         p = AdaptParams::rig_default(KTN, N, J, T);
-        p.window_samples = MAX_WINDOW_SAMPLES + 1;
+        p.window_samples = MAX_WINDOW_SAMPLES - p.confirm_samples;
         assert!(FrictionAdapter::new(p, base()).is_err());
     }
 }
