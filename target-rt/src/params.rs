@@ -366,7 +366,7 @@ rig_params::param_set! {
         adapt_forgetting: f64 [0.9, 1.0] "1" = 0.999, always,
             "Adaptation: forgetting factor lambda of the recursive least squares (memory about T / (1 - lambda) of excited samples)";
         adapt_excitation_rad_s: f64 [0.0, 1.0] "rad/s" = 0.02, always,
-            "Adaptation: excitation threshold; Kt and friction update only while |joint velocity| is at least this at both ends of the 1 s window (frozen at standstill)";
+            "Adaptation: excitation threshold; Kt and friction update only while |joint velocity| is at least this at both ends of the 2 s window (frozen at standstill)";
         intruder_rpdo: enum(IntruderActionNames) = "stop", stopped,
             "An RPDO (0x200/0x300/0x400/0x500 + n) to one of target-rt's drives that it did not send (another master): stop (controlled stop naming the COB-ID) or warn (count, report, keep running)";
         intruder_sync: enum(IntruderActionNames) = "stop", stopped,
