@@ -389,7 +389,8 @@ impl FrictionAdapter {
             // parameters' uncertainty explains (a change while the joint was not excited).
             let before = self.ring[at(m.max(1), newest)].gate_e;
             let jump = before.is_finite() && (e - before).abs() > pr.force_gate_nm;
-            if jump || !(e.abs() <= 4.0 * pr.force_gate_nm + 3.0 * explained.sqrt()) {
+            let limit = 4.0 * pr.force_gate_nm + 3.0 * explained.sqrt();
+            if jump || e.is_nan() || e.abs() > limit {
                 if self.last_change.is_none_or(|c| c + 1 < self.sample) {
                     self.force_changes += 1;
                 }
