@@ -13,13 +13,14 @@
 //! constant). The feed constant / gear objects 0x6091 / 0x6092 are stored, not applied.
 
 use rig_canopen::od::{ObjectDictionary, Value};
-use rig_cia402::{Drive402, DriveConfig, Motion, StopRamp};
+use rig_cia402::{Drive402, DriveConfig, Motion, PowerState, StopRamp};
 use rig_physics::{Axis, AxisParams, AxisState};
 
 use crate::homing::{Homing, HomingParams, Switches};
 use crate::profile_modes::{
     Limits, ProfilePosition, ProfileVelocity, Reference, CW_HALT, SW_TARGET_REACHED,
 };
+use crate::quirks::{EarlyCommand, Quirks};
 
 /// Counts per motor revolution without a usable 0x608F:1.
 pub const DEFAULT_COUNTS_PER_REV: f64 = 4096.0;
@@ -27,6 +28,10 @@ pub const DEFAULT_COUNTS_PER_REV: f64 = 4096.0;
 pub const FOLLOWING_ERROR_CODE: u16 = 0x8611;
 /// Statusword bit 13: following error (PP, CSP).
 pub const SW_FOLLOWING_ERROR: u16 = 1 << 13;
+/// Statusword bit 7: warning (set while an STO input is low).
+pub const SW_WARNING: u16 = 1 << 7;
+/// Controlword bit 4: new set-point (PP).
+const CW_NEW_SET_POINT: u16 = 1 << 4;
 /// Quick-stop deceleration used when 0x6085 is missing or 0 (counts/s²).
 pub const DEFAULT_QUICK_STOP_DECEL: f64 = 100_000.0;
 /// Homing acceleration used when 0x609A and 0x6083 are missing or 0 (counts/s²).
@@ -64,6 +69,26 @@ pub struct EdsAxis {
     /// 0x6077 has been written (it keeps its file default until the drive first runs).
     torque_published: bool,
     homed: bool,
+    /// The node's quirk profile (the well-behaved drive by default).
+    quirks: Quirks,
+    /// Bit n: `quirks.required_before_enable[n]` was written since the last boot.
+    written: u32,
+    /// Time since the power state last changed (s).
+    since_transition_s: f64,
+    last_state: PowerState,
+    /// The refused enable attempt has had its EMCY.
+    refusal_reported: bool,
+}
+
+/// Why the drive stays in SWITCH ON DISABLED (a quirk gate is closed).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum EnableBlock {
+    /// The STO input is low.
+    StoLow,
+    /// This `required_before_enable` object has not been written since the boot.
+    NotWritten(u16, u8),
+    /// This `switch_on_disabled_until` object does not hold its value yet.
+    NotSet(u16, u8),
 }
 
 /// A window object (0x6065, 0x6067, UNSIGNED32 in CiA 402; some files say INTEGER32) as its
@@ -145,7 +170,87 @@ impl EdsAxis {
             last_mode: 0,
             torque_published: false,
             homed: false,
+            quirks: Quirks::default(),
+            written: 0,
+            since_transition_s: f64::INFINITY,
+            last_state: PowerState::SwitchOnDisabled,
+            refusal_reported: false,
         })
+    }
+
+    /// Sets the quirk profile (before a run). Not RT-safe (drops the old one).
+    pub fn set_quirks(&mut self, quirks: Quirks) {
+        self.quirks = quirks;
+    }
+
+    /// Notes an SDO download of (index, sub) for `required_before_enable`. RT-safe.
+    pub fn on_written(&mut self, index: u16, sub: u8) {
+        for (n, r) in self.quirks.required_before_enable.iter().enumerate() {
+            if (r.index, r.sub) == (index, sub) {
+                self.written |= 1 << n;
+            }
+        }
+    }
+
+    /// A boot (power-on, NMT reset): the required objects must be written again. RT-safe.
+    pub fn on_boot(&mut self) {
+        self.written = 0;
+    }
+
+    /// The first quirk gate keeping the drive in SWITCH ON DISABLED, if any. RT-safe.
+    pub fn enable_block(&self, od: &ObjectDictionary) -> Option<EnableBlock> {
+        if self.sto_low(od) {
+            return Some(EnableBlock::StoLow);
+        }
+        for (n, r) in self.quirks.required_before_enable.iter().enumerate() {
+            if self.written & (1 << n) == 0 {
+                return Some(EnableBlock::NotWritten(r.index, r.sub));
+            }
+        }
+        for v in &self.quirks.switch_on_disabled_until {
+            if get_f64(od, v.index, v.sub) != Some(v.value as f64) {
+                return Some(EnableBlock::NotSet(v.index, v.sub));
+            }
+        }
+        None
+    }
+
+    /// True if the profile has an STO input and it reads low (a missing object reads low).
+    fn sto_low(&self, od: &ObjectDictionary) -> bool {
+        self.quirks.sto.is_some_and(|s| {
+            let v = get_f64(od, s.index, s.sub).map_or(0, |v| v as i64 as u64);
+            v & (1 << s.bit) == 0
+        })
+    }
+
+    /// Applies a changed controlword through the quirk gates and the transition delay.
+    /// Returns an EMCY code for a refused enable (once per attempt). RT-safe.
+    fn apply_controlword(&mut self, od: &ObjectDictionary, cw: u16) -> Option<u16> {
+        if self.last_cw == Some(cw) {
+            return None;
+        }
+        let delay = self.quirks.transition_delay_ms / 1000.0;
+        if self.since_transition_s + 1e-9 < delay {
+            if self.quirks.early_command == EarlyCommand::Ignore {
+                self.last_cw = Some(cw);
+            }
+            return None;
+        }
+        // Shutdown (transition 2; bits 1, 2 set, 7 clear) is what leaves SWITCH ON DISABLED.
+        let leaves = cw & 0x86 == 0x06;
+        if self.drive.state() == PowerState::SwitchOnDisabled
+            && leaves
+            && self.enable_block(od).is_some()
+        {
+            // Retried every tick: the drive goes on once the gate opens.
+            let report = !self.refusal_reported;
+            self.refusal_reported = true;
+            return self.quirks.enable_refused_emcy.filter(|_| report);
+        }
+        self.refusal_reported = false;
+        self.last_cw = Some(cw);
+        self.drive.on_controlword(cw);
+        None
     }
 
     /// The emulated limit switches and index pulses (plant positions, counts).
@@ -205,9 +310,21 @@ impl EdsAxis {
             0.0
         };
         let cw = od.get_u16(0x6040, 0).unwrap_or(0);
-        if self.last_cw != Some(cw) {
-            self.last_cw = Some(cw);
-            self.drive.on_controlword(cw);
+        let mut fault = self.apply_controlword(od, cw);
+        // STO low with the power stage on: the drive faults (torque is off at once).
+        let sto_low = self.sto_low(od);
+        if let Some(sto) = self.quirks.sto.filter(|_| sto_low) {
+            if !matches!(
+                self.drive.state(),
+                PowerState::SwitchOnDisabled
+                    | PowerState::NotReadyToSwitchOn
+                    | PowerState::FaultReactionActive
+                    | PowerState::Fault
+            ) {
+                self.drive.on_fault(sto.emcy_code);
+                let _ = od.set_value(0x603F, 0, Value::U16(sto.emcy_code));
+                fault = Some(sto.emcy_code);
+            }
         }
         let (plant_pos, vel, _) = self.truth();
         // Positions below are the published ones (0x6064's), shifted from the plant's by homing.
@@ -229,7 +346,13 @@ impl EdsAxis {
             _ => 0,
         };
         let mut bits = 0u16;
-        let mut fault = None;
+        if sto_low {
+            bits |= SW_WARNING;
+        }
+        let fe_code = self
+            .quirks
+            .following_error_emcy
+            .unwrap_or(FOLLOWING_ERROR_CODE);
         let motion = self.drive.motion();
         let following = motion == Motion::Follow;
         if following && (!self.was_following || mode != self.last_mode) {
@@ -256,7 +379,13 @@ impl EdsAxis {
                     let target = g(0x607A, 0).unwrap_or(pos);
                     let window = window(od, 0x6067).unwrap_or(f64::INFINITY);
                     let wtime = g(0x6068, 0).unwrap_or(0.0) / 1000.0;
-                    bits |= self.pp.tick(cw, target, &lim, pos, window, wtime, dt);
+                    // A drive that needs homing first takes no set-point before it.
+                    let pp_cw = if self.quirks.homing_required_for_pp && !self.homed {
+                        cw & !CW_NEW_SET_POINT
+                    } else {
+                        cw
+                    };
+                    bits |= self.pp.tick(pp_cw, target, &lim, pos, window, wtime, dt);
                     self.pp.reference
                 }
                 3 => {
@@ -386,9 +515,9 @@ impl EdsAxis {
                     self.following_s += dt;
                     if self.following_s + 1e-9 >= time {
                         self.following_error = true;
-                        self.drive.on_fault(FOLLOWING_ERROR_CODE);
-                        fault = Some(FOLLOWING_ERROR_CODE);
-                        let _ = od.set_value(0x603F, 0, Value::U16(FOLLOWING_ERROR_CODE));
+                        self.drive.on_fault(fe_code);
+                        fault = Some(fe_code);
+                        let _ = od.set_value(0x603F, 0, Value::U16(fe_code));
                     }
                 } else {
                     self.following_s = 0.0;
@@ -401,7 +530,8 @@ impl EdsAxis {
         if !matches!(motion, Motion::Stop(_) | Motion::Hold) {
             self.stopping = false;
         }
-        let current = if matches!(motion, Motion::Off) {
+        // STO low: the power stage is off at once, the motor coasts.
+        let current = if matches!(motion, Motion::Off) || sto_low {
             self.integral = 0.0;
             0.0
         } else if torque_mode && following {
@@ -421,6 +551,13 @@ impl EdsAxis {
         let pos = plant_pos + self.offset;
         if cw & CW_HALT != 0 && following && !matches!(mode, 1 | 3 | 4 | 6) {
             bits &= !SW_TARGET_REACHED;
+        }
+        let state = self.drive.state();
+        if state == self.last_state {
+            self.since_transition_s += dt;
+        } else {
+            self.last_state = state;
+            self.since_transition_s = 0.0;
         }
         let sw = self.drive.statusword(bits);
         let _ = od.set_value(0x6041, 0, Value::U16(sw));

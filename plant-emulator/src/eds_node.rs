@@ -20,6 +20,11 @@ use rig_canopen::{CanOpenError, NodeId, SdoAbort};
 
 use crate::eds_axis::EdsAxis;
 use crate::node::{NodeCore, NodeEvent};
+use crate::quirks::{ms_to_us, Quirks, QuirksError};
+
+/// SDO responses a node with an SDO response delay holds at once (one server: one is the
+/// most a well-behaved client has outstanding; beyond it they go out at once).
+const HELD_CAPACITY: usize = 4;
 
 /// Modes of operation (0x6060 values) and their 0x6502 bits (CiA 402).
 pub const MODE_BITS: [(i8, u32); 10] = [
@@ -65,6 +70,19 @@ pub enum EdsNodeError {
         path: String,
         /// The stack's error.
         error: CanOpenError,
+    },
+    /// The quirk profile is not usable.
+    #[error(transparent)]
+    Quirks(#[from] QuirksError),
+    /// A quirk profile names an object the file does not have.
+    #[error("{path}: the quirk profile names 0x{index:04X}sub{sub}, which the file does not have")]
+    QuirkObject {
+        /// The EDS.
+        path: String,
+        /// The object.
+        index: u16,
+        /// Its sub-index.
+        sub: u8,
     },
     /// Another node already has this id.
     #[error("node id {0} is already in use")]
@@ -140,6 +158,17 @@ pub struct EdsNode {
     label: String,
     /// The CiA 402 axis of a file with 0x6040 and 0x6041.
     axis: Option<EdsAxis>,
+    /// Boot delay, late boot-up, SDO delay (µs) and the halt quirk of the profile.
+    boot_delay_us: u64,
+    late_boot_up_us: u64,
+    sdo_delay_us: u64,
+    halt_blocks_mode_change: bool,
+    /// Silent (booting) until this time: then the boot-up goes out.
+    silent_until: Option<u64>,
+    /// The boot-up message is due at this time (late boot-up).
+    boot_up_at: Option<u64>,
+    /// Delayed SDO responses and when they are due.
+    held: [Option<(u64, CanFrame)>; HELD_CAPACITY],
 }
 
 impl EdsNode {
@@ -206,7 +235,117 @@ impl EdsNode {
             supported,
             label: label.to_owned(),
             axis,
+            boot_delay_us: 0,
+            late_boot_up_us: 0,
+            sdo_delay_us: 0,
+            halt_blocks_mode_change: false,
+            silent_until: None,
+            boot_up_at: None,
+            held: [None; HELD_CAPACITY],
         })
+    }
+
+    /// Applies a quirk profile (before [`Self::boot`]); refuses one naming an object the
+    /// file lacks (a required object nobody can write would keep the drive disabled for
+    /// ever). Not RT-safe.
+    pub fn with_quirks(mut self, q: Quirks) -> Result<Self, EdsNodeError> {
+        let objects = q
+            .required_before_enable
+            .iter()
+            .map(|r| (r.index, r.sub))
+            .chain(q.switch_on_disabled_until.iter().map(|v| (v.index, v.sub)))
+            .chain(q.sto.iter().map(|s| (s.index, s.sub)));
+        for (index, sub) in objects {
+            if self.core.od.entry(index, sub).is_err() {
+                return Err(EdsNodeError::QuirkObject {
+                    path: self.label.clone(),
+                    index,
+                    sub,
+                });
+            }
+        }
+        self.boot_delay_us = ms_to_us(q.boot_delay_ms);
+        self.late_boot_up_us = ms_to_us(q.late_boot_up_ms);
+        self.sdo_delay_us = ms_to_us(q.sdo_response_delay_ms);
+        self.halt_blocks_mode_change = q.halt_blocks_mode_change;
+        if let Some(a) = self.axis.as_mut() {
+            a.set_quirks(q);
+        }
+        Ok(self)
+    }
+
+    /// Reads a quirk profile and applies it. Not RT-safe.
+    pub fn with_quirks_file(self, path: &std::path::Path) -> Result<Self, EdsNodeError> {
+        self.with_quirks(Quirks::from_file(path)?)
+    }
+
+    /// Power-on or application reset: the boot-up goes out now, or after the profile's boot
+    /// delay (silent until then) or late boot-up (serving, without the boot-up). RT-safe.
+    pub fn boot(&mut self, now_us: u64, out: &mut Outbox) {
+        self.held = [None; HELD_CAPACITY];
+        if let Some(a) = self.axis.as_mut() {
+            a.on_boot();
+        }
+        if self.boot_delay_us > 0 {
+            self.silent_until = Some(now_us.saturating_add(self.boot_delay_us));
+            return;
+        }
+        self.core_boot(now_us, out);
+    }
+
+    fn core_boot(&mut self, now_us: u64, out: &mut Outbox) {
+        self.silent_until = None;
+        if self.late_boot_up_us == 0 {
+            self.core.boot(now_us, out);
+            return;
+        }
+        let mut tmp = Outbox::default();
+        self.core.boot(now_us, &mut tmp);
+        let boot_up = 0x700 + u32::from(self.core.id().get());
+        for f in tmp.iter() {
+            if !(f.id() == boot_up && f.data() == [0]) {
+                out.push(*f);
+            }
+        }
+        self.boot_up_at = Some(now_us.saturating_add(self.late_boot_up_us));
+    }
+
+    /// True while the node is silent after power-on (the profile's boot delay).
+    pub fn booting(&self) -> bool {
+        self.silent_until.is_some()
+    }
+
+    /// Time-driven services at `now_us`: the CiA 301 core's, a due boot-up, due SDO
+    /// responses. RT-safe.
+    pub fn poll(&mut self, now_us: u64, out: &mut Outbox) {
+        self.release(now_us, out);
+        if self.silent_until.is_none() {
+            self.core.poll(now_us, out);
+        }
+    }
+
+    /// Sends what the quirk delays have made due by `now_us`. RT-safe.
+    pub fn release(&mut self, now_us: u64, out: &mut Outbox) {
+        if self.silent_until.is_some_and(|t| now_us >= t) {
+            self.core_boot(now_us, out);
+        }
+        if self.boot_up_at.is_some_and(|t| now_us >= t) {
+            self.boot_up_at = None;
+            if let Ok(f) = CanFrame::new(0x700 + u16::from(self.core.id().get()), &[0]) {
+                out.push(f);
+            }
+        }
+        // Earliest due first (the order they were queued in: one delay for all).
+        while let Some(slot) = self
+            .held
+            .iter_mut()
+            .filter(|s| s.is_some_and(|(due, _)| now_us >= due))
+            .min_by_key(|s| s.map_or(u64::MAX, |(due, _)| due))
+        {
+            if let Some((_, f)) = slot.take() {
+                out.push(f);
+            }
+        }
     }
 
     /// The modes this node accepts in 0x6060 (0x6502 bits). RT-safe.
@@ -222,6 +361,9 @@ impl EdsNode {
     /// One servo period of `dt` s of the CiA 402 axis (nothing for other files); a fault
     /// raised in it is sent as EMCY (error register bit 0, generic). RT-safe.
     pub fn tick(&mut self, dt: f64, out: &mut Outbox) {
+        if self.booting() {
+            return;
+        }
         if let Some(a) = self.axis.as_mut() {
             if let Some(code) = a.tick(&mut self.core.od, dt) {
                 self.core.emcy(code, 0x01, out);
@@ -236,29 +378,66 @@ impl EdsNode {
 
     /// One frame (not the SYNC). RT-safe.
     pub fn on_frame(&mut self, f: &CanFrame, now_us: u64, out: &mut Outbox) -> NodeEvent {
+        if self.booting() {
+            return NodeEvent::None;
+        }
         let supported = self.supported;
+        let halt_blocks = self.halt_blocks_mode_change && self.halted();
         let mut mode_written = false;
+        let mut written = None;
         let mut hook = |index: u16, sub: u8, data: &[u8]| -> Result<(), SdoAbort> {
             if (index, sub) == (0x6060, 0) {
                 let mode = data.first().map_or(0, |&b| b as i8);
                 if !mode_allowed(supported, mode) {
                     return Err(SdoAbort::VALUE_RANGE);
                 }
+                if halt_blocks {
+                    return Err(SdoAbort::DEVICE_STATE);
+                }
                 mode_written = true;
             }
+            written = Some((index, sub));
             Ok(())
         };
-        let ev = self.core.on_frame(f, now_us, out, &mut hook);
+        let mut tmp = Outbox::default();
+        let ev = self.core.on_frame(f, now_us, &mut tmp, &mut hook);
+        let sdo_tx = 0x580 + u32::from(self.core.id().get());
+        let mut aborted = false;
+        for r in tmp.iter() {
+            if r.id() != sdo_tx {
+                out.push(*r);
+                continue;
+            }
+            aborted |= r.data().first() == Some(&0x80);
+            let free = self.held.iter_mut().find(|s| s.is_none());
+            match free {
+                Some(slot) if self.sdo_delay_us > 0 => {
+                    *slot = Some((now_us.saturating_add(self.sdo_delay_us), *r));
+                }
+                _ => out.push(*r),
+            }
+        }
+        if let (Some((index, sub)), false, Some(a)) = (written, aborted, self.axis.as_mut()) {
+            a.on_written(index, sub);
+        }
         match ev {
             NodeEvent::ResetApplication => {
                 self.core.od.restore_defaults(0x0000..=0xFFFF);
                 let _ = self.core.reload_pdos();
-                self.core.boot(now_us, out);
+                self.boot(now_us, out);
             }
             _ if mode_written => self.follow_mode(),
             _ => {}
         }
         ev
+    }
+
+    /// Controlword bit 8 (halt) is set.
+    fn halted(&self) -> bool {
+        self.core
+            .od
+            .get_u16(0x6040, 0)
+            .is_ok_and(|c| c & crate::profile_modes::CW_HALT != 0)
     }
 
     /// 0x6061 shows the mode 0x6060 selected (no transition delay is modelled yet).
@@ -270,12 +449,17 @@ impl EdsNode {
 
     /// A SYNC: synchronous TPDOs go out, latched RPDOs apply. RT-safe.
     pub fn on_sync(&mut self, now_us: u64, out: &mut Outbox) {
+        if self.booting() {
+            return;
+        }
         self.core.on_sync(now_us, out);
+        let halt_blocks = self.halt_blocks_mode_change && self.halted();
         // An RPDO-mapped 0x6060 is not vetted by the SDO hook: an unclaimed mode is ignored.
         let before = self.core.od.get_value_any(0x6060, 0).ok();
         if self.core.apply_latched_rpdos() {
             if let Ok(Value::I8(m)) = self.core.od.get_value_any(0x6060, 0) {
-                if mode_allowed(self.supported, m) {
+                if mode_allowed(self.supported, m) && !(halt_blocks && Some(Value::I8(m)) != before)
+                {
                     self.follow_mode();
                 } else if let Some(v) = before {
                     let _ = self.core.od.set_value(0x6060, 0, v);

@@ -339,7 +339,7 @@ impl Emulator {
             s.core.boot(now_us, &mut self.scratch);
         }
         for n in self.eds_nodes.iter_mut() {
-            n.core.boot(now_us, &mut self.scratch);
+            n.boot(now_us, &mut self.scratch);
         }
         self.emit(out);
     }
@@ -526,6 +526,10 @@ impl Emulator {
                 }
             }
             for n in self.eds_nodes.iter_mut() {
+                n.release(now_us, &mut self.scratch);
+                if n.booting() {
+                    continue;
+                }
                 for _ in 0..16 {
                     if n.core.supervise_at(now_us, &mut self.scratch) == NodeEvent::None {
                         break;
@@ -585,7 +589,7 @@ impl Emulator {
                 s.core.poll(now_us, &mut self.scratch);
             }
             for n in self.eds_nodes.iter_mut() {
-                n.core.poll(now_us, &mut self.scratch);
+                n.poll(now_us, &mut self.scratch);
             }
         }
         self.emit(out);

@@ -15,5 +15,6 @@ pub mod node;
 pub mod od_doc;
 pub mod params;
 pub mod profile_modes;
+pub mod quirks;
 pub mod runner;
 pub mod sensor;

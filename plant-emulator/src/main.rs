@@ -65,10 +65,10 @@ struct Cli {
     /// indices in lockstep, at plant time in realtime. A bad file is refused at start.
     #[arg(long, value_name = "FILE.json")]
     faults: Option<PathBuf>,
-    /// A node built from a vendor's EDS or DCF: `ID=FILE.eds` (repeatable; id 1..=127, not
+    /// A node built from a vendor's EDS or DCF: `ID=FILE.eds[,profile=QUIRKS.json]` (repeatable; id 1..=127, not
     /// one of the built-in nodes). Its whole object dictionary is served over SDO; see
     /// docs/canopen.md "Emulating your own drive" for what is modelled.
-    #[arg(long = "node", value_name = "ID=FILE.eds")]
+    #[arg(long = "node", value_name = "ID=FILE.eds[,profile=QUIRKS.json]")]
     nodes: Vec<String>,
     /// Run without the force sensor node.
     #[arg(long)]
@@ -156,7 +156,7 @@ fn fmu_emulator(
     )
 }
 
-/// `ID=FILE.eds[,profile=...]` into a node (a quirk profile is not supported yet: refused).
+/// `ID=FILE.eds[,profile=QUIRKS.json]` into a node.
 fn parse_node_spec(spec: &str) -> Result<plant_emulator::eds_node::EdsNode> {
     let (id, rest) = spec
         .split_once('=')
@@ -170,11 +170,21 @@ fn parse_node_spec(spec: &str) -> Result<plant_emulator::eds_node::EdsNode> {
     let id = rig_canopen::NodeId::new(id).with_context(|| format!("--node {spec}"))?;
     let mut parts = rest.split(',');
     let file = parts.next().unwrap_or("");
-    if let Some(extra) = parts.next() {
-        bail!("--node {spec}: {extra:?}: quirk profiles are not implemented yet");
+    let mut profile = None;
+    for extra in parts {
+        match extra.split_once('=') {
+            Some(("profile", p)) if profile.is_none() => profile = Some(p),
+            _ => bail!("--node {spec}: {extra:?}: expected profile=QUIRKS.json (once)"),
+        }
     }
-    plant_emulator::eds_node::EdsNode::from_file(id, std::path::Path::new(file))
-        .with_context(|| format!("--node {spec}"))
+    let node = plant_emulator::eds_node::EdsNode::from_file(id, std::path::Path::new(file))
+        .with_context(|| format!("--node {spec}"))?;
+    match profile {
+        Some(p) => node
+            .with_quirks_file(std::path::Path::new(p))
+            .with_context(|| format!("--node {spec}")),
+        None => Ok(node),
+    }
 }
 
 fn main() {

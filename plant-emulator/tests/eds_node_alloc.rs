@@ -61,6 +61,74 @@ fn eds_node_frame_path_does_not_allocate() {
         Ok(rig_canopen::od::Value::I8(8))
     );
     homing_and_profile_torque_ticks_do_not_allocate();
+    quirky_node_does_not_allocate();
+}
+
+/// A node with every quirk of a profile (delayed SDO answers, late boot-up, STO, required
+/// objects, transition delay, halt-blocked mode change, homing before PP): its frame path,
+/// poll and servo ticks allocate nothing, a refused enable and an STO fault included.
+fn quirky_node_does_not_allocate() {
+    let dir = std::env::var_os("RIG_EDS_DIR").map_or_else(
+        || std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/eds"),
+        std::path::PathBuf::from,
+    );
+    let q = plant_emulator::quirks::Quirks::from_json(
+        r#"{"late_boot_up_ms": 5, "sdo_response_delay_ms": 2,
+            "required_before_enable": [{"index": "0x2406"}],
+            "sto": {"index": "0x2DFF", "bit": 0, "emcy_code": "0xFF10"},
+            "enable_refused_emcy": "0xFF01", "halt_blocks_mode_change": true,
+            "transition_delay_ms": 3, "homing_required_for_pp": true}"#,
+        "q",
+    )
+    .expect("profile");
+    let id = NodeId::new(3).expect("id");
+    let mut n = EdsNode::from_file(id, &dir.join("faulhaber-mcbl300x-co-fw3150.67B.eds"))
+        .expect("node")
+        .with_quirks(q)
+        .expect("objects");
+    let sdo = |cmd: u8, index: u16, sub: u8, v: u32| {
+        let [lo, hi] = index.to_le_bytes();
+        let d = v.to_le_bytes();
+        CanFrame::new(0x603, &[cmd, lo, hi, sub, d[0], d[1], d[2], d[3]]).expect("frame")
+    };
+    let steps = [
+        sdo(0x2F, 0x6060, 0, 1),
+        sdo(0x2B, 0x6040, 0, 0x06), // refused: STO low, 0x2406 not written
+        sdo(0x23, 0x2406, 0, 500),
+        sdo(0x23, 0x2DFF, 0, 1), // STO high
+        sdo(0x2B, 0x6040, 0, 0x07),
+        sdo(0x2B, 0x6040, 0, 0x0F),
+        sdo(0x2B, 0x6040, 0, 0x10F),
+        sdo(0x2F, 0x6060, 0, 3), // refused while halt is set
+        sdo(0x2B, 0x6040, 0, 0x1F),
+        sdo(0x23, 0x2DFF, 0, 0), // STO low while enabled: fault
+    ];
+    let mut out = Outbox::default();
+    n.boot(0, &mut out);
+    alloc_count::arm();
+    let mut t = 0u64;
+    for f in &steps {
+        out.clear();
+        n.on_frame(f, t, &mut out);
+        for _ in 0..10 {
+            t += 1000;
+            out.clear();
+            n.release(t, &mut out);
+            n.poll(t, &mut out);
+            n.tick(0.001, &mut out);
+        }
+    }
+    let counted = alloc_count::disarm();
+    assert_eq!(
+        counted.allocations, 0,
+        "{} allocations",
+        counted.allocations
+    );
+    assert_eq!(
+        n.axis().map(|a| a.cia402().fault_code()),
+        Some(0xFF10),
+        "the sequence reached the STO fault"
+    );
 }
 
 /// The axis's servo tick in homing (Faulhaber file, method 17 to the switch and back) and in

@@ -629,3 +629,332 @@ fn zeroerr_profile_torque_slope_from_truth() {
     assert!(now.abs() <= 1e-9, "halted torque {now}");
     assert_eq!(statusword(&mut n) & 0x6F, 0x27, "still operation enabled");
 }
+
+// ---- Quirk profiles (crate::quirks) ----
+
+fn quirky(prefix: &str, id: u8, json: &str) -> EdsNode {
+    let (n, _) = vendor(prefix, id);
+    let q = crate::quirks::Quirks::from_json(json, "test.json").unwrap_or_else(|e| panic!("{e}"));
+    let mut n = n.with_quirks(q).unwrap_or_else(|e| panic!("{e}"));
+    n.boot(0, &mut Outbox::default());
+    n
+}
+
+fn sdo_request(id: u8, index: u16, sub: u8) -> CanFrame {
+    let [lo, hi] = index.to_le_bytes();
+    CanFrame::new(0x600 + u16::from(id), &[0x40, lo, hi, sub, 0, 0, 0, 0]).expect("frame")
+}
+
+fn ids(out: &Outbox) -> Vec<u32> {
+    out.iter().map(|f| f.id()).collect()
+}
+
+/// Runs 1 ms ticks; returns the EMCY codes the node sent.
+fn run_emcy(n: &mut EdsNode, ticks: usize) -> Vec<u16> {
+    let emcy = 0x80 + u32::from(n.core.id().get());
+    let mut out = Outbox::default();
+    let mut codes = Vec::new();
+    for _ in 0..ticks {
+        out.clear();
+        n.tick(0.001, &mut out);
+        codes.extend(
+            out.iter()
+                .filter(|f| f.id() == emcy)
+                .map(|f| u16::from_le_bytes([f.data()[0], f.data()[1]])),
+        );
+    }
+    codes
+}
+
+fn state_bits(n: &mut EdsNode) -> u16 {
+    statusword(n) & 0x6F
+}
+const SWITCH_ON_DISABLED: u16 = 0x40;
+const OPERATION_ENABLED: u16 = 0x27;
+
+#[test]
+fn boot_delay_keeps_the_node_silent_then_boots() {
+    let (n, _) = vendor("faulhaber", 7);
+    let q = crate::quirks::Quirks::from_json(r#"{"boot_delay_ms": 500}"#, "q").expect("q");
+    let mut n = n.with_quirks(q).expect("objects");
+    let mut out = Outbox::default();
+    n.boot(1_000, &mut out);
+    assert!(out.is_empty(), "no boot-up yet: {:?}", ids(&out));
+    n.on_frame(&sdo_request(7, 0x1000, 0), 200_000, &mut out);
+    n.poll(400_000, &mut out);
+    assert!(out.is_empty(), "silent while booting: {:?}", ids(&out));
+    n.poll(501_000, &mut out);
+    assert_eq!(ids(&out), [0x707], "boot-up at 500 ms");
+    assert_eq!(out.iter().next().map(|f| f.data().to_vec()), Some(vec![0]));
+    out.clear();
+    n.on_frame(&sdo_request(7, 0x1000, 0), 502_000, &mut out);
+    assert_eq!(ids(&out), [0x587], "answers once booted");
+    // An application reset boots late again.
+    out.clear();
+    let reset = CanFrame::new(0, &[0x81, 7]).expect("frame");
+    n.on_frame(&reset, 600_000, &mut out);
+    n.poll(900_000, &mut out);
+    assert!(out.is_empty(), "{:?}", ids(&out));
+    n.poll(1_100_000, &mut out);
+    assert_eq!(ids(&out), [0x707]);
+}
+
+#[test]
+fn late_boot_up_serves_sdo_before_the_boot_up_message() {
+    let (n, _) = vendor("maxon", 8);
+    let q = crate::quirks::Quirks::from_json(r#"{"late_boot_up_ms": 800}"#, "q").expect("q");
+    let mut n = n.with_quirks(q).expect("objects");
+    let mut out = Outbox::default();
+    n.boot(0, &mut out);
+    assert!(!ids(&out).contains(&0x708), "{:?}", ids(&out));
+    out.clear();
+    n.on_frame(&sdo_request(8, 0x1000, 0), 10_000, &mut out);
+    assert_eq!(ids(&out), [0x588], "SDO served before the boot-up");
+    out.clear();
+    n.poll(799_000, &mut out);
+    assert!(!ids(&out).contains(&0x708));
+    n.poll(800_000, &mut out);
+    assert!(ids(&out).contains(&0x708), "{:?}", ids(&out));
+}
+
+#[test]
+fn sdo_responses_come_after_the_delay() {
+    let mut n = quirky("zeroerr", 9, r#"{"sdo_response_delay_ms": 5}"#);
+    let mut out = Outbox::default();
+    n.on_frame(&sdo_request(9, 0x1000, 0), 100_000, &mut out);
+    n.poll(104_999, &mut out);
+    assert!(out.is_empty(), "{:?}", ids(&out));
+    n.release(105_000, &mut out);
+    assert_eq!(ids(&out), [0x589]);
+    assert_eq!(
+        out.iter().next().map(|f| f.data()[0]),
+        Some(0x43),
+        "expedited upload"
+    );
+}
+
+#[test]
+fn required_objects_keep_switch_on_disabled_until_written() {
+    let mut n = quirky(
+        "maxon",
+        3,
+        r#"{"required_before_enable": [{"index": "0x3001", "sub": 1}, {"index": "0x3001", "sub": 5}],
+            "enable_refused_emcy": "0xFF01"}"#,
+    );
+    put(&mut n, 0x6040, 0x06);
+    let emcy = run_emcy(&mut n, 20);
+    assert_eq!(state_bits(&mut n), SWITCH_ON_DISABLED, "shutdown refused");
+    assert_eq!(emcy, [0xFF01], "one EMCY per refused attempt");
+    assert_eq!(
+        n.axis().expect("axis").enable_block(&n.core.od),
+        Some(crate::eds_axis::EnableBlock::NotWritten(0x3001, 1))
+    );
+    put_sub(&mut n, 0x3001, 1, 4000);
+    run(&mut n, 5);
+    assert_eq!(
+        state_bits(&mut n),
+        SWITCH_ON_DISABLED,
+        "0x3001:5 still missing"
+    );
+    put_sub(&mut n, 0x3001, 5, 30);
+    // The held shutdown goes through once the gate opens.
+    run(&mut n, 2);
+    assert_eq!(state_bits(&mut n), 0x21, "ready to switch on");
+    enable(&mut n);
+    // After an application reset they must be written again.
+    let reset = CanFrame::new(0, &[0x81, 3]).expect("frame");
+    n.on_frame(&reset, 0, &mut Outbox::default());
+    run(&mut n, 2);
+    put(&mut n, 0x6040, 0x06);
+    run(&mut n, 5);
+    assert_eq!(state_bits(&mut n), SWITCH_ON_DISABLED);
+}
+
+#[test]
+fn switch_on_disabled_until_a_manufacturer_object_is_set() {
+    let mut n = quirky(
+        "faulhaber",
+        3,
+        r#"{"switch_on_disabled_until": [{"index": "0x2DFF", "value": 1}]}"#,
+    );
+    put(&mut n, 0x6040, 0x06);
+    let emcy = run_emcy(&mut n, 10);
+    assert!(emcy.is_empty(), "no refusal EMCY configured: {emcy:?}");
+    assert_eq!(state_bits(&mut n), SWITCH_ON_DISABLED);
+    put(&mut n, 0x2DFF, 2);
+    run(&mut n, 5);
+    assert_eq!(state_bits(&mut n), SWITCH_ON_DISABLED, "2 is not the value");
+    put(&mut n, 0x2DFF, 1);
+    put(&mut n, 0x6040, 0x00);
+    run(&mut n, 2);
+    enable(&mut n);
+}
+
+#[test]
+fn a_mode_change_is_refused_while_halt_is_set() {
+    let mut n = quirky("faulhaber", 3, r#"{"halt_blocks_mode_change": true}"#);
+    put(&mut n, 0x6060, 3);
+    enable(&mut n);
+    put(&mut n, 0x6040, 0x10F);
+    run(&mut n, 2);
+    let size = n.core.od.fixed_size(0x6060, 0).expect("0x6060");
+    assert_eq!(
+        download(&mut n, 0x6060, 0, &1i64.to_le_bytes()[..size]),
+        Err(SdoAbort::DEVICE_STATE)
+    );
+    assert_eq!(upload(&mut n, 0x6061, 0), Ok(vec![3]), "mode kept");
+    put(&mut n, 0x6040, 0x0F);
+    put(&mut n, 0x6060, 1);
+    assert_eq!(upload(&mut n, 0x6061, 0), Ok(vec![1]));
+    // Without the quirk the same write is taken.
+    let (mut plain, _) = vendor("faulhaber", 4);
+    put(&mut plain, 0x6060, 3);
+    enable(&mut plain);
+    put(&mut plain, 0x6040, 0x10F);
+    put(&mut plain, 0x6060, 1);
+    assert_eq!(upload(&mut plain, 0x6061, 0), Ok(vec![1]));
+}
+
+/// STO input on a manufacturer object's bit: enable refused while low (warning bit 7, the
+/// refusal EMCY), enabled once high; dropping it while enabled faults with its code, from
+/// the truth the motor torque goes to 0.
+#[test]
+fn sto_low_refuses_enable_and_faults_an_enabled_drive() {
+    let mut n = quirky(
+        "faulhaber",
+        3,
+        r#"{"sto": {"index": "0x2DFF", "bit": 0, "emcy_code": "0xFF10"},
+            "enable_refused_emcy": "0xFF10"}"#,
+    );
+    put(&mut n, 0x6060, 3);
+    put(&mut n, 0x6083, 20_000);
+    put(&mut n, 0x6084, 20_000);
+    put(&mut n, 0x6040, 0x06);
+    let emcy = run_emcy(&mut n, 10);
+    let sw = statusword(&mut n);
+    assert_eq!(sw & 0x6F, SWITCH_ON_DISABLED, "{sw:04X}");
+    assert!(sw & 0x80 != 0, "warning while STO is low: {sw:04X}");
+    assert_eq!(emcy, [0xFF10]);
+    put(&mut n, 0x2DFF, 1);
+    run(&mut n, 2);
+    assert_eq!(state_bits(&mut n), 0x21);
+    assert_eq!(statusword(&mut n) & 0x80, 0, "no warning once high");
+    enable(&mut n);
+    put(&mut n, 0x60FF, 5_000);
+    run(&mut n, 500);
+    assert!(n.axis().expect("axis").truth().1 > 4_000.0, "moving");
+    put(&mut n, 0x2DFF, 0);
+    let emcy = run_emcy(&mut n, 1);
+    assert_eq!(emcy, [0xFF10], "STO fault EMCY");
+    let torque = n.axis().expect("axis").motor_torque_nm();
+    assert_eq!(torque, 0.0, "torque off at once (coasting)");
+    let emcy = run_emcy(&mut n, 3000);
+    assert!(emcy.is_empty(), "{emcy:?}");
+    assert_eq!(state_bits(&mut n) & 0x4F, 0x08, "fault");
+    // The file has no 0x603F: the code is the state machine's.
+    assert_eq!(n.axis().expect("axis").cia402().fault_code(), 0xFF10);
+}
+
+#[test]
+fn vendor_following_error_code() {
+    let mut n = quirky("maxon", 3, r#"{"following_error_emcy": "0x8611"}"#);
+    let mut m = quirky("maxon", 3, r#"{"following_error_emcy": "0xFF20"}"#);
+    for (n, want) in [(&mut n, 0x8611), (&mut m, 0xFF20)] {
+        put(n, 0x6060, 1);
+        put(n, 0x6081, 400_000);
+        put(n, 0x6083, 100_000_000);
+        put(n, 0x6084, 100_000_000);
+        put(n, 0x6065, 10);
+        put(n, 0x6085, 1_000_000);
+        enable(n);
+        put(n, 0x607A, 1_000_000);
+        put(n, 0x6040, 0x1F);
+        let emcy = run_emcy(n, 3000);
+        assert_eq!(emcy, [want]);
+        assert_eq!(upload(n, 0x603F, 0), Ok(u16::to_le_bytes(want).to_vec()));
+    }
+}
+
+/// A drive that needs 10 ms between transitions: with "ignore", a master stepping every
+/// 2 ms stalls (its commands are dropped); one that waits 12 ms per step gets through. With
+/// "defer" the quick master gets through, but only after the delays.
+#[test]
+fn enable_steps_need_their_delay() {
+    let ignore = r#"{"transition_delay_ms": 10, "early_command": "ignore"}"#;
+    let mut n = quirky("faulhaber", 3, ignore);
+    for cw in [0x06, 0x07, 0x0F] {
+        put(&mut n, 0x6040, cw);
+        run(&mut n, 2);
+    }
+    run(&mut n, 50);
+    assert_ne!(state_bits(&mut n), OPERATION_ENABLED, "too quick: dropped");
+    let mut n = quirky("faulhaber", 3, ignore);
+    for cw in [0x06, 0x07, 0x0F] {
+        put(&mut n, 0x6040, cw);
+        run(&mut n, 12);
+    }
+    assert_eq!(state_bits(&mut n), OPERATION_ENABLED);
+    let mut n = quirky("faulhaber", 3, r#"{"transition_delay_ms": 10}"#);
+    let mut enabled_at = None;
+    put(&mut n, 0x6040, 0x06);
+    run(&mut n, 2);
+    put(&mut n, 0x6040, 0x0F);
+    for t in 0..100 {
+        run(&mut n, 1);
+        if state_bits(&mut n) == OPERATION_ENABLED {
+            enabled_at = Some(t);
+            break;
+        }
+    }
+    let t = enabled_at.expect("deferred commands get through");
+    assert!(t >= 8, "not before the delay: {t} ms");
+}
+
+#[test]
+fn profile_position_needs_homing_first() {
+    let mut n = quirky("faulhaber", 3, r#"{"homing_required_for_pp": true}"#);
+    put(&mut n, 0x6060, 1);
+    put(&mut n, 0x6081, 20_000);
+    put(&mut n, 0x6083, 30_000);
+    put(&mut n, 0x6084, 30_000);
+    enable(&mut n);
+    put(&mut n, 0x607A, 10_000);
+    put(&mut n, 0x6040, 0x1F);
+    let t = run(&mut n, 200);
+    assert_eq!(
+        statusword(&mut n) & (1 << 12),
+        0,
+        "set-point not acknowledged"
+    );
+    assert!(t.iter().all(|t| t.0.abs() < 5.0), "no motion before homing");
+    put(&mut n, 0x6040, 0x0F);
+    put(&mut n, 0x6060, 6);
+    put(&mut n, 0x6098, 35);
+    put(&mut n, 0x6040, 0x1F);
+    run_until(&mut n, 2000, |s| s & 0x3400 == 0x1400);
+    assert!(n.axis().expect("axis").homed());
+    put(&mut n, 0x6040, 0x0F);
+    put(&mut n, 0x6060, 1);
+    put(&mut n, 0x6040, 0x1F);
+    run(&mut n, 5);
+    assert!(
+        statusword(&mut n) & (1 << 12) != 0,
+        "acknowledged after homing"
+    );
+    put(&mut n, 0x6040, 0x0F);
+    run(&mut n, 3000);
+    let p = n.axis().expect("axis").truth().0 + n.axis().expect("axis").position_offset();
+    assert!((p - 10_000.0).abs() < 20.0, "at the target: {p}");
+}
+
+#[test]
+fn a_profile_naming_a_missing_object_is_refused() {
+    let (n, _) = vendor("faulhaber", 3);
+    let q = crate::quirks::Quirks::from_json(
+        r#"{"required_before_enable": [{"index": "0x5FFF"}]}"#,
+        "q",
+    )
+    .expect("q");
+    let e = n.with_quirks(q).expect_err("missing object").to_string();
+    assert!(e.contains("0x5FFFsub0"), "{e}");
+}
