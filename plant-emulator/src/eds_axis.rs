@@ -18,7 +18,7 @@ use rig_physics::{Axis, AxisParams, AxisState};
 
 use crate::homing::{Homing, HomingParams, Switches};
 use crate::profile_modes::{
-    Limits, ProfilePosition, ProfileVelocity, Reference, CW_HALT, SW_TARGET_REACHED,
+    Interpolated, Limits, ProfilePosition, ProfileVelocity, Reference, CW_HALT, SW_TARGET_REACHED,
 };
 use crate::quirks::{EarlyCommand, Quirks};
 
@@ -46,6 +46,7 @@ pub struct EdsAxis {
     axis: Axis,
     pp: ProfilePosition,
     pv: ProfileVelocity,
+    ip: Interpolated,
     /// Reference of the stop ramps and of holding (counts).
     stop: Reference,
     /// Counts per joint radian.
@@ -114,6 +115,20 @@ fn get_f64(od: &ObjectDictionary, index: u16, sub: u8) -> Option<f64> {
     })
 }
 
+/// The interpolation period (s): 0x60C2:1 x 10^0x60C2:2 s; else the SYNC period 0x1006; else
+/// 1 ms.
+fn ip_period_s(od: &ObjectDictionary) -> f64 {
+    let units = get_f64(od, 0x60C2, 1).unwrap_or(0.0);
+    let index = get_f64(od, 0x60C2, 2).unwrap_or(-3.0).clamp(-128.0, 63.0);
+    if units > 0.0 {
+        return units * 10f64.powi(index as i32);
+    }
+    match get_f64(od, 0x1006, 0) {
+        Some(us) if us > 0.0 => us * 1e-6,
+        _ => 1e-3,
+    }
+}
+
 /// Writes `v` into an integer entry of whatever type the file declared (saturating).
 fn put_int(od: &mut ObjectDictionary, index: u16, v: f64) {
     let Ok(old) = od.get_value_any(index, 0) else {
@@ -155,6 +170,7 @@ impl EdsAxis {
             axis: Axis::new(params, AxisState::default()).ok()?,
             pp: ProfilePosition::default(),
             pv: ProfileVelocity::default(),
+            ip: Interpolated::default(),
             stop: Reference::default(),
             counts_per_rad,
             last_cw: None,
@@ -362,6 +378,8 @@ impl EdsAxis {
             self.pp.reference.vel = vel;
             self.pv = ProfileVelocity::at(pos);
             self.pv.reference.vel = vel;
+            self.ip = Interpolated::at(pos, g(0x60C1, 1));
+            self.ip.reference.vel = vel;
             self.homing = Homing::at(plant_pos);
             self.homing.reference.vel = vel;
             if !self.was_following {
@@ -410,6 +428,11 @@ impl EdsAxis {
                         acc: 0.0,
                     };
                     self.pp.reference
+                }
+                7 => {
+                    let setpoint = g(0x60C1, 1).unwrap_or(pos);
+                    bits |= self.ip.tick(cw, setpoint, ip_period_s(od), &lim, dt);
+                    self.ip.reference
                 }
                 9 => {
                     let mut r = self.pv.reference;
@@ -507,7 +530,7 @@ impl EdsAxis {
             },
         };
         // Following error (PP, CSP): 0x6065 window for 0x6066 ms.
-        if following && matches!(mode, 1 | 8) {
+        if following && matches!(mode, 1 | 7 | 8) {
             let window = window(od, 0x6065);
             let time = g(0x6066, 0).unwrap_or(0.0) / 1000.0;
             if let Some(w) = window {

@@ -396,6 +396,10 @@ impl EdsNode {
                 }
                 mode_written = true;
             }
+            // Interpolation sub-mode: only 0 (linear) is emulated.
+            if (index, sub) == (0x60C0, 0) && data.iter().any(|&b| b != 0) {
+                return Err(SdoAbort::VALUE_RANGE);
+            }
             written = Some((index, sub));
             Ok(())
         };

@@ -251,5 +251,84 @@ impl ProfileVelocity {
     }
 }
 
+/// Controlword bit 4 in interpolated position: enable ip mode.
+pub const CW_ENABLE_IP: u16 = 1 << 4;
+
+/// Interpolated position, sub-mode 0 (linear, 0x60C0 = 0): each new set-point 0x60C1:1 starts
+/// a straight segment from where the reference is to the set-point, lasting one
+/// interpolation period 0x60C2; at its end the reference holds. A master sending set-points
+/// once per period thus gets a continuous piecewise-linear path. Bit 4 (enable ip mode) runs
+/// it and raises statusword bit 12 (ip mode active); without bit 4 or with halt (bit 8) the
+/// reference brakes with the deceleration and holds. RT-safe.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Interpolated {
+    /// The reference the servo follows.
+    pub reference: Reference,
+    /// The set-point the running segment ends at.
+    end: f64,
+    /// Segment velocity (units/s).
+    slope: f64,
+    /// The set-point last seen (a change starts a segment).
+    last_setpoint: Option<f64>,
+}
+
+impl Interpolated {
+    /// At rest at `pos`; the current set-point `setpoint` is taken as already reached (a
+    /// stale 0x60C1:1 from before the mode change does not move the axis).
+    pub fn at(pos: f64, setpoint: Option<f64>) -> Self {
+        Self {
+            reference: Reference {
+                pos,
+                ..Reference::default()
+            },
+            end: pos,
+            slope: 0.0,
+            last_setpoint: setpoint,
+        }
+    }
+
+    /// One tick: `setpoint` 0x60C1:1, `period_s` 0x60C2 (s, > 0). Returns statusword bit 12
+    /// while interpolating. RT-safe.
+    pub fn tick(&mut self, cw: u16, setpoint: f64, period_s: f64, lim: &Limits, dt: f64) -> u16 {
+        let active = cw & CW_ENABLE_IP != 0 && cw & CW_HALT == 0;
+        let r = &mut self.reference;
+        if !active {
+            // Not interpolating: brake to rest; a set-point seen meanwhile is not replayed.
+            ramp_velocity(r, 0.0, lim.deceleration, lim.deceleration, dt);
+            self.end = r.pos;
+            self.slope = 0.0;
+            self.last_setpoint = Some(setpoint);
+            return 0;
+        }
+        if self.last_setpoint != Some(setpoint) {
+            self.last_setpoint = Some(setpoint);
+            self.end = setpoint;
+            self.slope = if period_s > 0.0 {
+                (setpoint - r.pos) / period_s
+            } else {
+                0.0
+            };
+        }
+        let v0 = r.vel;
+        let left = self.end - r.pos;
+        let step = self.slope * dt;
+        let (pos, vel) = if self.slope == 0.0 || step.abs() >= left.abs() {
+            (self.end, 0.0)
+        } else {
+            (r.pos + step, self.slope)
+        };
+        // At the segment's end the velocity is that of the next one, if it comes in time.
+        let v = if pos == self.end && vel == 0.0 && dt > 0.0 {
+            (pos - r.pos) / dt
+        } else {
+            vel
+        };
+        r.pos = pos;
+        r.vel = v;
+        r.acc = if dt > 0.0 { (v - v0) / dt } else { 0.0 };
+        SW_BIT12
+    }
+}
+
 #[cfg(test)]
 mod tests;

@@ -958,3 +958,62 @@ fn a_profile_naming_a_missing_object_is_refused() {
     let e = n.with_quirks(q).expect_err("missing object").to_string();
     assert!(e.contains("0x5FFFsub0"), "{e}");
 }
+
+/// Interpolated position (mode 7, linear) on the Technosoft file (claims IP), from the
+/// axis's truth: set-points 0x60C1:1 every 0x60C2 = 10 ms on a 5000 counts/s ramp are
+/// followed linearly (truth velocity within 2 %, position within 30 counts of the line
+/// between set-points), bit 12 "ip mode active" while bit 4 is set; a sub-mode other than
+/// linear is refused; without bit 4 the axis holds.
+#[test]
+fn technosoft_interpolated_position_from_truth() {
+    let (mut n, _) = vendor("technosoft", 3);
+    assert_eq!(
+        download(&mut n, 0x60C0, 0, &[0xFF, 0xFF]),
+        Err(SdoAbort::VALUE_RANGE)
+    );
+    download(&mut n, 0x60C0, 0, &[0, 0]).expect("linear");
+    put(&mut n, 0x6060, 7);
+    put_sub(&mut n, 0x60C2, 1, 10);
+    put_sub(&mut n, 0x60C2, 2, -3);
+    // The file has no 0x6084: 0x6083 decelerates too.
+    put(&mut n, 0x6083, 100_000);
+    enable(&mut n);
+    put_sub(&mut n, 0x60C1, 1, 0);
+    put(&mut n, 0x6040, 0x1F);
+    run(&mut n, 2);
+    assert!(statusword(&mut n) & (1 << 12) != 0, "ip mode active");
+    const V: f64 = 5000.0;
+    let mut truth = Vec::new();
+    for k in 1..=100i64 {
+        put_sub(&mut n, 0x60C1, 1, k * 50);
+        for t in run(&mut n, 10) {
+            truth.push(t);
+        }
+    }
+    // The path between set-points is the line at V (the servo lags a little).
+    let lag = truth
+        .iter()
+        .enumerate()
+        .skip(100)
+        .map(|(i, t)| ((i + 1) as f64 * 1e-3 * V - t.0).abs())
+        .fold(0.0, f64::max);
+    assert!(lag < 30.0, "off the line by {lag}");
+    let mid = &truth[200..900];
+    let v = (mid[mid.len() - 1].0 - mid[0].0) / ((mid.len() - 1) as f64 * 1e-3);
+    assert!((v - V).abs() <= 0.02 * V, "velocity {v}");
+    let vmax = mid.iter().map(|t| t.1).fold(0.0, f64::max);
+    assert!(vmax <= 1.1 * V, "no overshoot in velocity: {vmax}");
+    println!("IP (technosoft): velocity {v:.1} of {V}, max lag {lag:.2} counts");
+    run(&mut n, 300);
+    let end = n.axis().expect("axis").truth().0;
+    assert!(
+        (end - 5000.0).abs() < 10.0,
+        "holds the last set-point: {end}"
+    );
+    put(&mut n, 0x6040, 0x0F);
+    put_sub(&mut n, 0x60C1, 1, 20_000);
+    run(&mut n, 300);
+    assert_eq!(statusword(&mut n) & (1 << 12), 0, "bit 4 clear: not active");
+    let end = n.axis().expect("axis").truth().0;
+    assert!((end - 5000.0).abs() < 10.0, "no move without bit 4: {end}");
+}
