@@ -6,11 +6,14 @@
 //! motor current directly; quick stop, halt and following error. Sans I/O, RT-safe
 //! ([`EdsAxis::tick`] neither allocates nor blocks).
 //!
-//! Units: position units are encoder counts of the motor, `0x608F:1` per motor revolution
-//! (4096 if the file has no 0x608F or it is 0); velocities counts/s, accelerations counts/s².
+//! Units: the motor's encoder has `0x608F:1` counts per revolution (4096 if the file has no
+//! 0x608F or it is 0); 0x6063 reads counts. Position units (0x6064, 0x607A, windows, 0x607C,
+//! homing speeds, velocities per s, accelerations per s²) are counts x
+//! [`user_units_per_count`] (0x6092 / (0x6091 x 0x608F), CiA 402's factor group; 1 when the
+//! file gives no gear or feed).
 //! Torques per mille of 0x6076 (mN·m; [`DEFAULT_RATED_TORQUE_NM`] without it). After homing,
 //! 0x6064 / 0x6063 read 0x607C at the home position (the plant's position shifted by a
-//! constant). The feed constant / gear objects 0x6091 / 0x6092 are stored, not applied.
+//! constant).
 
 use rig_canopen::od::{ObjectDictionary, Value};
 use rig_cia402::{Drive402, DriveConfig, Motion, PowerState, StopRamp};
@@ -113,6 +116,29 @@ fn get_f64(od: &ObjectDictionary, index: u16, sub: u8) -> Option<f64> {
         Value::I64(v) => v as f64,
         Value::Bool(v) => f64::from(u8::from(v)),
     })
+}
+
+/// A ratio sub 1 / sub 2 of `index`; `None` if either is missing, 0 or not finite.
+fn ratio(od: &ObjectDictionary, index: u16) -> Option<f64> {
+    let n = get_f64(od, index, 1)?;
+    let d = get_f64(od, index, 2).unwrap_or(1.0);
+    let r = n / d;
+    (n != 0.0 && d != 0.0 && r.is_finite()).then_some(r)
+}
+
+/// Position units per encoder count, CiA 402's factor group: feed constant 0x6092 /
+/// (gear ratio 0x6091 x encoder resolution 0x608F). A stage the file leaves out (or 0) is
+/// the identity: gear 1, feed = one position unit per count. RT-safe.
+pub fn user_units_per_count(od: &ObjectDictionary) -> f64 {
+    let enc = ratio(od, 0x608F).unwrap_or(DEFAULT_COUNTS_PER_REV);
+    let gear = ratio(od, 0x6091).unwrap_or(1.0);
+    let feed = ratio(od, 0x6092).unwrap_or(enc * gear);
+    let u = feed / (gear * enc);
+    if u.is_finite() && u > 0.0 {
+        u
+    } else {
+        1.0
+    }
 }
 
 /// The interpolation period (s): 0x60C2:1 x 10^0x60C2:2 s; else the SYNC period 0x1006; else
@@ -346,12 +372,15 @@ impl EdsAxis {
         // Positions below are the published ones (0x6064's), shifted from the plant's by homing.
         let pos = plant_pos + self.offset;
         let g = |i, s| get_f64(od, i, s);
-        let acceleration = g(0x6083, 0).unwrap_or(0.0);
+        // Objects in position units (or units/s, units/s²), as counts (/s, /s²).
+        let u = user_units_per_count(od);
+        let gc = |i, s| get_f64(od, i, s).map(|v| v / u);
+        let acceleration = gc(0x6083, 0).unwrap_or(0.0);
         let lim = Limits {
-            velocity: g(0x6081, 0).unwrap_or(0.0),
+            velocity: gc(0x6081, 0).unwrap_or(0.0),
             acceleration,
             // A file without 0x6084 (Technosoft) decelerates with 0x6083.
-            deceleration: g(0x6084, 0).filter(|d| *d > 0.0).unwrap_or(acceleration),
+            deceleration: gc(0x6084, 0).filter(|d| *d > 0.0).unwrap_or(acceleration),
         };
         // Motor rated torque, N·m.
         let rated = g(0x6076, 0)
@@ -378,7 +407,7 @@ impl EdsAxis {
             self.pp.reference.vel = vel;
             self.pv = ProfileVelocity::at(pos);
             self.pv.reference.vel = vel;
-            self.ip = Interpolated::at(pos, g(0x60C1, 1));
+            self.ip = Interpolated::at(pos, gc(0x60C1, 1));
             self.ip.reference.vel = vel;
             self.homing = Homing::at(plant_pos);
             self.homing.reference.vel = vel;
@@ -394,8 +423,8 @@ impl EdsAxis {
         let reference = match motion {
             Motion::Follow => match mode {
                 1 => {
-                    let target = g(0x607A, 0).unwrap_or(pos);
-                    let window = window(od, 0x6067).unwrap_or(f64::INFINITY);
+                    let target = gc(0x607A, 0).unwrap_or(pos);
+                    let window = window(od, 0x6067).map_or(f64::INFINITY, |w| w / u);
                     let wtime = g(0x6068, 0).unwrap_or(0.0) / 1000.0;
                     // A drive that needs homing first takes no set-point before it.
                     let pp_cw = if self.quirks.homing_required_for_pp && !self.homed {
@@ -411,15 +440,15 @@ impl EdsAxis {
                         velocity: 0.0,
                         ..lim
                     };
-                    let target = g(0x60FF, 0).unwrap_or(0.0);
-                    let window = g(0x606D, 0).unwrap_or(f64::INFINITY);
+                    let target = gc(0x60FF, 0).unwrap_or(0.0);
+                    let window = gc(0x606D, 0).unwrap_or(f64::INFINITY);
                     let wtime = g(0x606E, 0).unwrap_or(0.0) / 1000.0;
-                    let zero = g(0x606F, 0).unwrap_or(0.0);
+                    let zero = gc(0x606F, 0).unwrap_or(0.0);
                     bits |= self.pv.tick(cw, target, &lim, vel, window, wtime, zero, dt);
                     self.pv.reference
                 }
                 8 => {
-                    let t = g(0x607A, 0).unwrap_or(pos);
+                    let t = gc(0x607A, 0).unwrap_or(pos);
                     let r = self.pp.reference;
                     let v = if dt > 0.0 { (t - r.pos) / dt } else { 0.0 };
                     self.pp.reference = Reference {
@@ -430,13 +459,13 @@ impl EdsAxis {
                     self.pp.reference
                 }
                 7 => {
-                    let setpoint = g(0x60C1, 1).unwrap_or(pos);
+                    let setpoint = gc(0x60C1, 1).unwrap_or(pos);
                     bits |= self.ip.tick(cw, setpoint, ip_period_s(od), &lim, dt);
                     self.ip.reference
                 }
                 9 => {
                     let mut r = self.pv.reference;
-                    r.vel = g(0x60FF, 0).unwrap_or(0.0);
+                    r.vel = gc(0x60FF, 0).unwrap_or(0.0);
                     r.pos += r.vel * dt;
                     r.acc = 0.0;
                     self.pv.reference = r;
@@ -464,9 +493,9 @@ impl EdsAxis {
                 6 => {
                     let hp = HomingParams {
                         method: g(0x6098, 0).unwrap_or(0.0) as i8,
-                        fast: g(0x6099, 1).unwrap_or(0.0),
-                        slow: g(0x6099, 2).unwrap_or(0.0),
-                        acceleration: g(0x609A, 0)
+                        fast: gc(0x6099, 1).unwrap_or(0.0),
+                        slow: gc(0x6099, 2).unwrap_or(0.0),
+                        acceleration: gc(0x609A, 0)
                             .filter(|a| *a > 0.0)
                             .or((acceleration > 0.0).then_some(acceleration))
                             .unwrap_or(DEFAULT_HOMING_ACCEL),
@@ -475,7 +504,7 @@ impl EdsAxis {
                     bits |= b;
                     if let Some(home) = found {
                         // 0x6064 reads the home offset at the home position.
-                        self.offset = g(0x607C, 0).unwrap_or(0.0) - home;
+                        self.offset = gc(0x607C, 0).unwrap_or(0.0) - home;
                         self.homed = true;
                     }
                     let r = self.homing.reference;
@@ -496,7 +525,7 @@ impl EdsAxis {
                     self.stopping = true;
                 }
                 let dec = match ramp {
-                    StopRamp::QuickStop => g(0x6085, 0)
+                    StopRamp::QuickStop => gc(0x6085, 0)
                         .filter(|d| *d > 0.0)
                         .unwrap_or(DEFAULT_QUICK_STOP_DECEL),
                     _ => lim.deceleration.max(1.0),
@@ -531,7 +560,7 @@ impl EdsAxis {
         };
         // Following error (PP, CSP): 0x6065 window for 0x6066 ms.
         if following && matches!(mode, 1 | 7 | 8) {
-            let window = window(od, 0x6065);
+            let window = window(od, 0x6065).map(|w| w / u);
             let time = g(0x6066, 0).unwrap_or(0.0) / 1000.0;
             if let Some(w) = window {
                 if (reference.pos - pos).abs() > w {
@@ -584,9 +613,10 @@ impl EdsAxis {
         }
         let sw = self.drive.statusword(bits);
         let _ = od.set_value(0x6041, 0, Value::U16(sw));
-        put_int(od, 0x6064, pos);
+        // 0x6063 in increments, 0x6064 / 0x606C in position units (CiA 402 factor group).
+        put_int(od, 0x6064, pos * u);
         put_int(od, 0x6063, pos);
-        put_int(od, 0x606C, vel);
+        put_int(od, 0x606C, vel * u);
         if self.torque_published || !matches!(motion, Motion::Off) {
             self.torque_published = true;
             put_int(od, 0x6077, 1000.0 * self.motor_torque_nm() / rated);

@@ -1017,3 +1017,59 @@ fn technosoft_interpolated_position_from_truth() {
     let end = n.axis().expect("axis").truth().0;
     assert!((end - 5000.0).abs() < 10.0, "no move without bit 4: {end}");
 }
+
+fn get_i64(n: &mut EdsNode, index: u16) -> i64 {
+    let b = upload(n, index, 0).expect("upload");
+    let mut v = [0u8; 8];
+    v[..b.len()].copy_from_slice(&b);
+    // Sign-extend 32-bit values.
+    i64::from(i32::from_le_bytes([v[0], v[1], v[2], v[3]]))
+}
+
+/// 0x6091 / 0x6092 applied (Faulhaber file, 0x608F = 3000/1): feed 6000 per shaft turn with
+/// gear 1/1 makes a position unit half a count. PP to 0x607A = 40000 units ends the truth at
+/// 20000 counts, cruises at 0x6081 = 20000 units/s = 10000 counts/s (within 2 %), 0x6064
+/// reads units, 0x6063 counts, 0x606C units/s; a gear 2/1 then makes the unit a count again.
+#[test]
+fn faulhaber_gear_and_feed_units_from_truth() {
+    let (mut n, _) = vendor("faulhaber", 3);
+    put_sub(&mut n, 0x6092, 1, 6000);
+    put_sub(&mut n, 0x6092, 2, 1);
+    put(&mut n, 0x6060, 1);
+    put(&mut n, 0x6081, 20_000);
+    put(&mut n, 0x6083, 30_000);
+    put(&mut n, 0x6084, 30_000);
+    put(&mut n, 0x6067, 20);
+    enable(&mut n);
+    put(&mut n, 0x607A, 40_000);
+    put(&mut n, 0x6040, 0x1F);
+    let mut truth = run(&mut n, 5);
+    put(&mut n, 0x6040, 0x0F);
+    let mut v_obj = 0;
+    for _ in 0..80 {
+        truth.extend(run(&mut n, 50));
+        v_obj = v_obj.max(get_i64(&mut n, 0x606C));
+    }
+    let peak = truth.iter().map(|t| t.1).fold(0.0, f64::max);
+    assert!((peak - 10_000.0).abs() <= 200.0, "cruise {peak} counts/s");
+    assert!((v_obj - 20_000).abs() <= 400, "0x606C {v_obj} units/s");
+    let end = truth.last().expect("ran").0;
+    assert!((end - 20_000.0).abs() < 10.0, "truth {end} counts");
+    assert!(
+        (get_i64(&mut n, 0x6064) - 40_000).abs() <= 20,
+        "0x6064 in units"
+    );
+    assert!(
+        (get_i64(&mut n, 0x6063) - 20_000).abs() <= 10,
+        "0x6063 in counts"
+    );
+    assert!(statusword(&mut n) & (1 << 10) != 0, "target reached");
+    println!("units: cruise {peak:.1} counts/s of 10000, end {end:.2} counts of 20000");
+    put_sub(&mut n, 0x6091, 1, 2);
+    put_sub(&mut n, 0x6091, 2, 1);
+    run(&mut n, 2);
+    assert!(
+        (get_i64(&mut n, 0x6064) - 20_000).abs() <= 10,
+        "gear 2: unit = count"
+    );
+}
