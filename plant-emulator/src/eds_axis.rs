@@ -621,11 +621,12 @@ impl EdsAxis {
             self.torque_published = true;
             put_int(od, 0x6077, 1000.0 * self.motor_torque_nm() / rated);
         }
-        // Digital inputs (CiA 402): bit 0 negative, bit 1 positive limit switch.
+        // Digital inputs (CiA 402): bit 0 negative, bit 1 positive limit switch, 2 home switch.
         if let Ok(Value::U32(di)) = od.get_value_any(0x60FD, 0) {
             let bits = u32::from(self.switches.negative(plant_pos))
-                | u32::from(self.switches.positive(plant_pos)) << 1;
-            let _ = od.set_value(0x60FD, 0, Value::U32((di & !3) | bits));
+                | u32::from(self.switches.positive(plant_pos)) << 1
+                | u32::from(self.switches.home(plant_pos)) << 2;
+            let _ = od.set_value(0x60FD, 0, Value::U32((di & !7) | bits));
         }
         fault
     }

@@ -4,8 +4,15 @@
 //!
 //! Methods (0x6098): 1 / 2 negative / positive limit switch then the first index pulse off
 //! it; 17 / 18 the same, home on the switch edge; 33 / 34 the next index pulse in the negative
-//! / positive direction; 35 and 37 the current position. Any other method ends at once with a
-//! homing error (statusword bit 13). The search for a switch runs at 0x6099:1, the search for
+//! / positive direction; 35 and 37 the current position; 3..6 and 19..22 on the home switch
+//! (0x60FD bit 2; a level that changes at one position): 3 / 4 read it as a positive home
+//! switch (active above its edge) and home on the first index pulse below / above the edge,
+//! 5 / 6 as a negative one (active below) with the index above / below, 19..22 the same on
+//! the edge itself. The side the axis starts on (the switch's state) sets the first
+//! direction; the final approach to the edge runs at 0x6099:2 in the method's direction. A
+//! search that reaches a limit switch (the method's polarity does not match the switch) ends
+//! in a homing error. Any other method (7..16, 23..32 with limit-switch reversals included)
+//! ends at once with a homing error (statusword bit 13). The search for a switch runs at 0x6099:1, the search for
 //! the edge and the index (and the return to the home found) at 0x6099:2, ramped with 0x609A.
 //! A rising edge of controlword bit 4 starts homing, a falling edge or halt (bit 8) interrupts
 //! it (the reference decelerates to rest). Statusword: bit 10 target reached (homed and at
@@ -31,17 +38,33 @@ pub struct Switches {
     pub index_period: f64,
     /// Position of the index pulse nearest above 0.
     pub index_phase: f64,
+    /// The home switch changes state here (0x60FD bit 2).
+    pub home_edge: f64,
+    /// The home switch is active at and below `home_edge` (a "negative home switch"),
+    /// else at and above it (a "positive home switch").
+    pub home_active_below: bool,
 }
 
 impl Switches {
-    /// Limit switches at ±2 revolutions of the start position, an index a quarter turn in:
-    /// none of them where the axis starts.
+    /// Limit switches at ±2 revolutions of the start position, an index a quarter turn in,
+    /// a positive home switch from 1.1 revolutions on: none of them where the axis starts.
     pub fn for_counts_per_rev(cpr: f64) -> Self {
         Self {
             negative_limit: -2.0 * cpr,
             positive_limit: 2.0 * cpr,
             index_period: cpr,
             index_phase: 0.25 * cpr,
+            home_edge: 1.1 * cpr,
+            home_active_below: false,
+        }
+    }
+
+    /// True if the home switch is active at `pos`. RT-safe.
+    pub fn home(&self, pos: f64) -> bool {
+        if self.home_active_below {
+            pos <= self.home_edge
+        } else {
+            pos >= self.home_edge
         }
     }
 
@@ -94,6 +117,16 @@ enum Phase {
     Leave { dir: f64, index: bool },
     /// To the next index pulse in `dir` at the slow speed.
     Index { dir: f64 },
+    /// Home-switch methods: at the fast speed in `dir` until the home switch reads `want`.
+    Seek {
+        dir: f64,
+        want: bool,
+        approach: f64,
+        index: bool,
+    },
+    /// Home-switch methods: at the slow speed in `dir` until the home switch leaves `from`
+    /// (the edge), then the edge or the next index pulse is home.
+    Approach { dir: f64, from: bool, index: bool },
     /// Back to the home found, then done.
     Return { home: f64 },
     /// Homing attained.
@@ -164,6 +197,32 @@ impl Homing {
                         Phase::Search { dir: 1.0, index }
                     }
                 }
+                3..=6 | 19..=22 => {
+                    // (approach direction, the switch state the approach starts from):
+                    // 3 / 4 positive home switch, home below / above its edge; 5 / 6 negative
+                    // home switch, home above / below it; 19..22 the same on the edge.
+                    let (approach, from) = match (p.method - 3) % 16 {
+                        0 => (-1.0, true),
+                        1 => (1.0, false),
+                        2 => (1.0, true),
+                        _ => (-1.0, false),
+                    };
+                    let index = p.method <= 6;
+                    if sw.home(actual) == from {
+                        Phase::Approach {
+                            dir: approach,
+                            from,
+                            index,
+                        }
+                    } else {
+                        Phase::Seek {
+                            dir: -approach,
+                            want: from,
+                            approach,
+                            index,
+                        }
+                    }
+                }
                 33 => Phase::Index { dir: -1.0 },
                 34 => Phase::Index { dir: 1.0 },
                 35 | 37 => {
@@ -214,12 +273,46 @@ impl Homing {
                     self.phase = Phase::Return { home: h };
                 }
             }
+            Phase::Seek {
+                want,
+                approach,
+                index,
+                ..
+            } if sw.home(actual) == want => {
+                self.phase = Phase::Approach {
+                    dir: approach,
+                    from: want,
+                    index,
+                };
+            }
+            Phase::Approach { dir, from, index } if sw.home(actual) != from => {
+                let edge = sw.home_edge;
+                if index {
+                    self.phase = Phase::Index { dir };
+                    if let Some(h) = sw.index_between(edge, actual, dir) {
+                        found = Some(h);
+                        self.phase = Phase::Return { home: h };
+                    }
+                } else {
+                    found = Some(edge);
+                    self.phase = Phase::Return { home: edge };
+                }
+            }
             _ => {}
+        }
+        // A home-switch search that runs into a limit switch has missed its switch.
+        if let Phase::Seek { dir, .. } | Phase::Approach { dir, .. } = self.phase {
+            if (dir < 0.0 && sw.negative(actual)) || (dir > 0.0 && sw.positive(actual)) {
+                self.phase = Phase::Error;
+            }
         }
         let acc = p.acceleration.max(0.0);
         let r = &mut self.reference;
         match self.phase {
-            Phase::Search { dir, .. } => ramp_velocity(r, dir * p.fast.abs(), acc, acc, dt),
+            Phase::Search { dir, .. } | Phase::Seek { dir, .. } => {
+                ramp_velocity(r, dir * p.fast.abs(), acc, acc, dt)
+            }
+            Phase::Approach { dir, .. } => ramp_velocity(r, dir * p.slow.abs(), acc, acc, dt),
             Phase::Leave { dir, .. } | Phase::Index { dir } => {
                 ramp_velocity(r, dir * p.slow.abs(), acc, acc, dt)
             }

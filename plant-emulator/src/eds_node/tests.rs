@@ -493,7 +493,7 @@ fn put_sub(n: &mut EdsNode, index: u16, sub: u8, v: i64) {
 #[test]
 fn faulhaber_homing_finds_the_switch_or_index_from_truth() {
     const HOME_OFFSET: i64 = 1234;
-    for method in [1i64, 2, 17, 18, 33, 34, 35] {
+    for method in [1i64, 2, 17, 18, 33, 34, 35, 3, 4, 19, 20] {
         let (mut n, _) = vendor("faulhaber", 3);
         let sw = *n.axis().expect("axis").switches();
         // Independent of the generator: the edges and pulses of the emulated switches.
@@ -510,6 +510,10 @@ fn faulhaber_homing_finds_the_switch_or_index_from_truth() {
             18 => sw.positive_limit,
             33 => index_below(0.0),
             34 => index_above(0.0),
+            // The positive home switch: the index below / above its edge, or the edge.
+            3 => index_below(sw.home_edge),
+            4 => index_above(sw.home_edge),
+            19 | 20 => sw.home_edge,
             _ => 0.0,
         };
         put(&mut n, 0x6060, 6);
@@ -525,7 +529,7 @@ fn faulhaber_homing_finds_the_switch_or_index_from_truth() {
         for _ in 0..200 {
             t.extend(run_until(&mut n, 100, |s| s & 0x3400 == 0x1400));
             if let Ok(Value::U32(d)) = n.core.od.get_value_any(0x60FD, 0) {
-                di_seen |= d & 3;
+                di_seen |= d & 7;
             }
             if statusword(&mut n) & 0x3400 == 0x1400 {
                 break;
@@ -556,11 +560,17 @@ fn faulhaber_homing_finds_the_switch_or_index_from_truth() {
                 assert!(hi >= sw.positive_limit, "method {method}: reached {hi}");
                 assert_eq!(di_seen & 2, 2, "0x60FD bit 1 seen");
             }
+            3 | 4 | 19 | 20 => {
+                assert!(hi >= sw.home_edge, "method {method}: reached {hi}");
+                assert_eq!(di_seen & 4, 4, "0x60FD bit 2 (home switch) seen");
+                assert!(hi < sw.positive_limit, "not on to the limit: {hi}");
+            }
             _ => {}
         }
         // Mean search speed: from 100 ms after first at 98 % of it (the servo's overshoot
         // settled) until the switch (or the index) is hit.
-        let speed = if matches!(method, 33 | 34) {
+        // 4 / 20 start below the positive home switch: straight into the slow approach.
+        let speed = if matches!(method, 33 | 34 | 4 | 20) {
             1000.0
         } else {
             4000.0
@@ -575,6 +585,7 @@ fn faulhaber_homing_finds_the_switch_or_index_from_truth() {
             let hit = |x: &(f64, f64, f64)| match method {
                 1 | 17 => x.0 <= sw.negative_limit,
                 2 | 18 => x.0 >= sw.positive_limit,
+                3 | 4 | 19 | 20 => x.0 >= sw.home_edge,
                 33 => x.0 <= want,
                 _ => x.0 >= want,
             };
