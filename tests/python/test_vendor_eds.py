@@ -5,6 +5,7 @@ default uploads as exactly that default, and a mode of operation the file does n
 refused. The files are the vendors' (RIG_EDS_DIR, default ../shared/data/eds beside the repo).
 """
 
+import contextlib
 import os
 import pathlib
 import signal
@@ -21,6 +22,7 @@ GROUP = "239.74.163.2"
 NODE = 32
 EDS_DIR = pathlib.Path(os.environ.get("RIG_EDS_DIR", REPO.parent / "shared" / "data" / "eds"))
 FILES = sorted(EDS_DIR.glob("*.eds"))
+QUIRKS = REPO / "plant-emulator" / "quirks"
 # What the plant claims when a file states no modes at all (plant-emulator/src/eds_node.rs).
 DEFAULT_SUPPORTED_MODES = 0x3A5
 # Actual values the emulated axis writes (statusword, positions, velocity): live, not defaults.
@@ -32,9 +34,9 @@ def test_the_five_vendor_files_are_there():
     assert len(FILES) == 5, f"expected the five vendor EDS files in {EDS_DIR} (set RIG_EDS_DIR)"
 
 
-@pytest.fixture
-def vendor(request, plant_bin, udp_port, spawn):
-    eds = request.param
+@contextlib.contextmanager
+def started(eds, plant_bin, udp_port, spawn, profile=None):
+    """The plant with `eds` as node NODE (and its quirk profile), a RemoteNode for it."""
     network = canopen.Network()
     node = canopen.RemoteNode(NODE, str(eds))
     # A shared, busy machine: the plant may answer late (python canopen's default is 0.3 s).
@@ -43,9 +45,10 @@ def vendor(request, plant_bin, udp_port, spawn):
     booted = threading.Event()
     network.subscribe(0x700 + NODE, lambda cob, data, ts: booted.set() if bytes(data) == b"\x00" else None)
     network.connect(interface="udp_multicast", channel=GROUP, port=udp_port)
+    spec = f"{NODE}={eds}" + (f",profile={profile}" if profile else "")
     try:
         argv = [plant_bin, "--bus", f"udp://{GROUP}:{udp_port}", "--mode", "realtime", "--idle-exit-s", "10",
-                "--rt-priority", "0", "--node", f"{NODE}={eds}"]
+                "--rt-priority", "0", "--node", spec]
         plant = spawn(argv, "plant")
         assert booted.wait(10), f"no boot-up of node {NODE}: {plant.stderr()!r}"
         yield node, plant
@@ -53,6 +56,21 @@ def vendor(request, plant_bin, udp_port, spawn):
         assert plant.signal(signal.SIGTERM, timeout=10) == 0, plant.stderr()
     finally:
         network.disconnect()
+
+
+@pytest.fixture
+def vendor(request, plant_bin, udp_port, spawn):
+    with started(request.param, plant_bin, udp_port, spawn) as v:
+        yield v
+
+
+@pytest.fixture
+def quirky(request, plant_bin, udp_port, spawn):
+    """param: (file name prefix, shipped profile in plant-emulator/quirks)."""
+    prefix, profile = request.param
+    eds = next(p for p in FILES if p.name.startswith(prefix))
+    with started(eds, plant_bin, udp_port, spawn, QUIRKS / profile) as v:
+        yield v
 
 
 def variables(od):
@@ -240,3 +258,64 @@ def test_profile_torque_where_claimed(vendor):
     node.sdo[0x6071].raw = 0
     assert wait_for(lambda: abs(node.sdo[0x6077].raw) <= 2, 5)
     node.state = "SWITCH ON DISABLED"
+
+
+def emcy_codes(node):
+    codes = []
+    node.network.subscribe(0x80 + NODE, lambda cob, data, ts: codes.append(int.from_bytes(bytes(data)[:2], "little")))
+    return codes
+
+
+@pytest.mark.parametrize("quirky", [("faulhaber", "sto-faulhaber.json")], indirect=True)
+def test_sto_low_refuses_enable_then_faults_with_its_emcy(quirky):
+    """sto-faulhaber.json: STO on 0x2DFF bit 0 (low at power-on). A shutdown is refused
+    (SWITCH ON DISABLED, warning bit 7, EMCY 0xFF10); STO high lets BaseNode402 enable; STO low
+    while enabled faults with 0xFF10."""
+    remote, _ = quirky
+    node = canopen.BaseNode402(NODE, remote.object_dictionary)
+    node.sdo.RESPONSE_TIMEOUT = 2.0
+    remote.network.add_node(node)
+    codes = emcy_codes(node)
+    node.sdo[0x6040].raw = 0x06
+    time.sleep(0.3)
+    sw = node.sdo[0x6041].raw
+    assert sw & 0x6F == 0x40 and sw & 0x80, f"{sw:04X}"
+    assert wait_for(lambda: 0xFF10 in codes), codes
+    node.sdo[0x2DFF].raw = 1
+    assert wait_for(lambda: node.sdo[0x6041].raw & 0x6F == 0x21), f"{node.sdo[0x6041].raw:04X}"
+    node.state = "OPERATION ENABLED"
+    codes.clear()
+    node.sdo[0x2DFF].raw = 0
+    assert wait_for(lambda: node.sdo[0x6041].raw & 0x4F == 0x08), f"{node.sdo[0x6041].raw:04X}"
+    assert codes and codes[0] == 0xFF10, codes
+
+
+@pytest.mark.parametrize("quirky", [("maxon", "epos4-style.json")], indirect=True)
+def test_required_objects_and_halt_blocked_mode_change(quirky):
+    """epos4-style.json on the maxon file (300 ms boot, 2 ms SDO answers): SWITCH ON DISABLED
+    until 0x3001:1 and 0x3001:5 are written (EMCY 0xFF01 for the refusal); then BaseNode402
+    enables; 0x6060 written with halt set is aborted 0x08000022."""
+    remote, _ = quirky
+    node = canopen.BaseNode402(NODE, remote.object_dictionary)
+    node.sdo.RESPONSE_TIMEOUT = 2.0
+    remote.network.add_node(node)
+    codes = emcy_codes(node)
+    node.sdo[0x6040].raw = 0x06
+    time.sleep(0.3)
+    assert node.sdo[0x6041].raw & 0x6F == 0x40
+    assert wait_for(lambda: 0xFF01 in codes), codes
+    node.sdo[0x3001][1].raw = 4000
+    time.sleep(0.2)
+    assert node.sdo[0x6041].raw & 0x6F == 0x40, "0x3001:5 still missing"
+    node.sdo[0x3001][5].raw = 30
+    assert wait_for(lambda: node.sdo[0x6041].raw & 0x6F == 0x21)
+    node.sdo[0x6060].raw = 3
+    node.state = "OPERATION ENABLED"
+    node.sdo[0x6040].raw = 0x10F
+    with pytest.raises(SdoAbortedError) as err:
+        node.sdo[0x6060].raw = 1
+    assert err.value.code == 0x08000022
+    assert node.sdo[0x6061].raw == 3
+    node.sdo[0x6040].raw = 0x0F
+    node.sdo[0x6060].raw = 1
+    assert node.sdo[0x6061].raw == 1
