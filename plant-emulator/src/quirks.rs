@@ -182,7 +182,13 @@ impl Quirks {
             path: label.to_owned(),
             line: e.line(),
             column: e.column(),
-            message: e.to_string(),
+            // serde_json appends " at line L column C": already in the prefix.
+            message: {
+                let m = e.to_string();
+                let suffix = format!(" at line {} column {}", e.line(), e.column());
+                m.strip_suffix(&suffix)
+                    .map_or_else(|| m.clone(), str::to_owned)
+            },
         })?;
         q.check().map_err(|reason| QuirksError::Invalid {
             path: label.to_owned(),
@@ -319,6 +325,7 @@ mod tests {
             .to_string();
         assert!(e.starts_with("q.json:3:"), "{e}");
         assert!(e.contains("unknown field `bogus`"), "{e}");
+        assert!(!e.contains("at line"), "the position once: {e}");
         let e = Quirks::from_json("{\"sto\": {\"index\": \"0x2000\", \"pin\": 1}}", "q.json")
             .expect_err("unknown nested field")
             .to_string();
