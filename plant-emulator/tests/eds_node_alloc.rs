@@ -62,6 +62,61 @@ fn eds_node_frame_path_does_not_allocate() {
     );
     homing_and_profile_torque_ticks_do_not_allocate();
     quirky_node_does_not_allocate();
+    interpolated_position_does_not_allocate();
+}
+
+/// Interpolated position (Technosoft file, claims IP; the unit factor is read every tick): enabled and
+/// fed set-points over SDO while armed, allocates nothing.
+fn interpolated_position_does_not_allocate() {
+    let dir = std::env::var_os("RIG_EDS_DIR").map_or_else(
+        || std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/eds"),
+        std::path::PathBuf::from,
+    );
+    let id = NodeId::new(6).expect("id");
+    let mut n = EdsNode::from_file(id, &dir.join("technosoft-ipos.eds")).expect("node");
+    let sdo = |cmd: u8, index: u16, sub: u8, v: u32| {
+        let [lo, hi] = index.to_le_bytes();
+        let d = v.to_le_bytes();
+        CanFrame::new(0x606, &[cmd, lo, hi, sub, d[0], d[1], d[2], d[3]]).expect("frame")
+    };
+    let setup = [
+        sdo(0x2F, 0x6060, 0, 7),
+        sdo(0x2F, 0x60C2, 1, 10),
+        sdo(0x2F, 0x60C2, 2, 0xFD),
+        sdo(0x23, 0x6083, 0, 100_000),
+        sdo(0x2B, 0x6040, 0, 0x06),
+        sdo(0x2B, 0x6040, 0, 0x07),
+        sdo(0x2B, 0x6040, 0, 0x0F),
+        sdo(0x2B, 0x6040, 0, 0x1F),
+    ];
+    let mut out = Outbox::default();
+    n.core.boot(0, &mut out);
+    alloc_count::arm();
+    for f in &setup {
+        out.clear();
+        n.on_frame(f, 0, &mut out);
+        n.tick(0.001, &mut out);
+        n.tick(0.001, &mut out);
+    }
+    for k in 1..=50u32 {
+        out.clear();
+        n.on_frame(&sdo(0x23, 0x60C1, 1, k * 50), 0, &mut out);
+        for _ in 0..10 {
+            out.clear();
+            n.tick(0.001, &mut out);
+        }
+    }
+    let counted = alloc_count::disarm();
+    assert_eq!(
+        counted.allocations, 0,
+        "{} allocations",
+        counted.allocations
+    );
+    let (pos, _, _) = n.axis().expect("axis").truth();
+    assert!(
+        (pos - 2500.0).abs() < 50.0,
+        "followed the set-points: {pos}"
+    );
 }
 
 /// A node with every quirk of a profile (delayed SDO answers, late boot-up, STO, required
