@@ -6,20 +6,24 @@
 //! motor current directly; quick stop, halt and following error. Sans I/O, RT-safe
 //! ([`EdsAxis::tick`] neither allocates nor blocks).
 //!
-//! Units: position units are encoder counts of the motor, `0x608F:1` per motor revolution
-//! (4096 if the file has no 0x608F or it is 0); velocities counts/s, accelerations counts/s².
+//! Units: the motor's encoder has `0x608F:1` counts per revolution (4096 if the file has no
+//! 0x608F or it is 0); 0x6063 reads counts. Position units (0x6064, 0x607A, windows, 0x607C,
+//! homing speeds, velocities per s, accelerations per s²) are counts x
+//! [`user_units_per_count`] (0x6092 / (0x6091 x 0x608F), CiA 402's factor group; 1 when the
+//! file gives no gear or feed).
 //! Torques per mille of 0x6076 (mN·m; [`DEFAULT_RATED_TORQUE_NM`] without it). After homing,
 //! 0x6064 / 0x6063 read 0x607C at the home position (the plant's position shifted by a
-//! constant). The feed constant / gear objects 0x6091 / 0x6092 are stored, not applied.
+//! constant).
 
 use rig_canopen::od::{ObjectDictionary, Value};
-use rig_cia402::{Drive402, DriveConfig, Motion, StopRamp};
+use rig_cia402::{Drive402, DriveConfig, Motion, PowerState, StopRamp};
 use rig_physics::{Axis, AxisParams, AxisState};
 
 use crate::homing::{Homing, HomingParams, Switches};
 use crate::profile_modes::{
-    Limits, ProfilePosition, ProfileVelocity, Reference, CW_HALT, SW_TARGET_REACHED,
+    Interpolated, Limits, ProfilePosition, ProfileVelocity, Reference, CW_HALT, SW_TARGET_REACHED,
 };
+use crate::quirks::{EarlyCommand, Quirks};
 
 /// Counts per motor revolution without a usable 0x608F:1.
 pub const DEFAULT_COUNTS_PER_REV: f64 = 4096.0;
@@ -27,6 +31,10 @@ pub const DEFAULT_COUNTS_PER_REV: f64 = 4096.0;
 pub const FOLLOWING_ERROR_CODE: u16 = 0x8611;
 /// Statusword bit 13: following error (PP, CSP).
 pub const SW_FOLLOWING_ERROR: u16 = 1 << 13;
+/// Statusword bit 7: warning (set while an STO input is low).
+pub const SW_WARNING: u16 = 1 << 7;
+/// Controlword bit 4: new set-point (PP).
+const CW_NEW_SET_POINT: u16 = 1 << 4;
 /// Quick-stop deceleration used when 0x6085 is missing or 0 (counts/s²).
 pub const DEFAULT_QUICK_STOP_DECEL: f64 = 100_000.0;
 /// Homing acceleration used when 0x609A and 0x6083 are missing or 0 (counts/s²).
@@ -41,6 +49,7 @@ pub struct EdsAxis {
     axis: Axis,
     pp: ProfilePosition,
     pv: ProfileVelocity,
+    ip: Interpolated,
     /// Reference of the stop ramps and of holding (counts).
     stop: Reference,
     /// Counts per joint radian.
@@ -64,6 +73,26 @@ pub struct EdsAxis {
     /// 0x6077 has been written (it keeps its file default until the drive first runs).
     torque_published: bool,
     homed: bool,
+    /// The node's quirk profile (the well-behaved drive by default).
+    quirks: Quirks,
+    /// Bit n: `quirks.required_before_enable[n]` was written since the last boot.
+    written: u32,
+    /// Time since the power state last changed (s).
+    since_transition_s: f64,
+    last_state: PowerState,
+    /// The refused enable attempt has had its EMCY.
+    refusal_reported: bool,
+}
+
+/// Why the drive stays in SWITCH ON DISABLED (a quirk gate is closed).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum EnableBlock {
+    /// The STO input is low.
+    StoLow,
+    /// This `required_before_enable` object has not been written since the boot.
+    NotWritten(u16, u8),
+    /// This `switch_on_disabled_until` object does not hold its value yet.
+    NotSet(u16, u8),
 }
 
 /// A window object (0x6065, 0x6067, UNSIGNED32 in CiA 402; some files say INTEGER32) as its
@@ -87,6 +116,43 @@ fn get_f64(od: &ObjectDictionary, index: u16, sub: u8) -> Option<f64> {
         Value::I64(v) => v as f64,
         Value::Bool(v) => f64::from(u8::from(v)),
     })
+}
+
+/// A ratio sub 1 / sub 2 of `index`; `None` if either is missing, 0 or not finite.
+fn ratio(od: &ObjectDictionary, index: u16) -> Option<f64> {
+    let n = get_f64(od, index, 1)?;
+    let d = get_f64(od, index, 2).unwrap_or(1.0);
+    let r = n / d;
+    (n != 0.0 && d != 0.0 && r.is_finite()).then_some(r)
+}
+
+/// Position units per encoder count, CiA 402's factor group: feed constant 0x6092 /
+/// (gear ratio 0x6091 x encoder resolution 0x608F). A stage the file leaves out (or 0) is
+/// the identity: gear 1, feed = one position unit per count. RT-safe.
+pub fn user_units_per_count(od: &ObjectDictionary) -> f64 {
+    let enc = ratio(od, 0x608F).unwrap_or(DEFAULT_COUNTS_PER_REV);
+    let gear = ratio(od, 0x6091).unwrap_or(1.0);
+    let feed = ratio(od, 0x6092).unwrap_or(enc * gear);
+    let u = feed / (gear * enc);
+    if u.is_finite() && u > 0.0 {
+        u
+    } else {
+        1.0
+    }
+}
+
+/// The interpolation period (s): 0x60C2:1 x 10^0x60C2:2 s; else the SYNC period 0x1006; else
+/// 1 ms.
+fn ip_period_s(od: &ObjectDictionary) -> f64 {
+    let units = get_f64(od, 0x60C2, 1).unwrap_or(0.0);
+    let index = get_f64(od, 0x60C2, 2).unwrap_or(-3.0).clamp(-128.0, 63.0);
+    if units > 0.0 {
+        return units * 10f64.powi(index as i32);
+    }
+    match get_f64(od, 0x1006, 0) {
+        Some(us) if us > 0.0 => us * 1e-6,
+        _ => 1e-3,
+    }
 }
 
 /// Writes `v` into an integer entry of whatever type the file declared (saturating).
@@ -130,6 +196,7 @@ impl EdsAxis {
             axis: Axis::new(params, AxisState::default()).ok()?,
             pp: ProfilePosition::default(),
             pv: ProfileVelocity::default(),
+            ip: Interpolated::default(),
             stop: Reference::default(),
             counts_per_rad,
             last_cw: None,
@@ -145,7 +212,87 @@ impl EdsAxis {
             last_mode: 0,
             torque_published: false,
             homed: false,
+            quirks: Quirks::default(),
+            written: 0,
+            since_transition_s: f64::INFINITY,
+            last_state: PowerState::SwitchOnDisabled,
+            refusal_reported: false,
         })
+    }
+
+    /// Sets the quirk profile (before a run). Not RT-safe (drops the old one).
+    pub fn set_quirks(&mut self, quirks: Quirks) {
+        self.quirks = quirks;
+    }
+
+    /// Notes an SDO download of (index, sub) for `required_before_enable`. RT-safe.
+    pub fn on_written(&mut self, index: u16, sub: u8) {
+        for (n, r) in self.quirks.required_before_enable.iter().enumerate() {
+            if (r.index, r.sub) == (index, sub) {
+                self.written |= 1 << n;
+            }
+        }
+    }
+
+    /// A boot (power-on, NMT reset): the required objects must be written again. RT-safe.
+    pub fn on_boot(&mut self) {
+        self.written = 0;
+    }
+
+    /// The first quirk gate keeping the drive in SWITCH ON DISABLED, if any. RT-safe.
+    pub fn enable_block(&self, od: &ObjectDictionary) -> Option<EnableBlock> {
+        if self.sto_low(od) {
+            return Some(EnableBlock::StoLow);
+        }
+        for (n, r) in self.quirks.required_before_enable.iter().enumerate() {
+            if self.written & (1 << n) == 0 {
+                return Some(EnableBlock::NotWritten(r.index, r.sub));
+            }
+        }
+        for v in &self.quirks.switch_on_disabled_until {
+            if get_f64(od, v.index, v.sub) != Some(v.value as f64) {
+                return Some(EnableBlock::NotSet(v.index, v.sub));
+            }
+        }
+        None
+    }
+
+    /// True if the profile has an STO input and it reads low (a missing object reads low).
+    fn sto_low(&self, od: &ObjectDictionary) -> bool {
+        self.quirks.sto.is_some_and(|s| {
+            let v = get_f64(od, s.index, s.sub).map_or(0, |v| v as i64 as u64);
+            v & (1 << s.bit) == 0
+        })
+    }
+
+    /// Applies a changed controlword through the quirk gates and the transition delay.
+    /// Returns an EMCY code for a refused enable (once per attempt). RT-safe.
+    fn apply_controlword(&mut self, od: &ObjectDictionary, cw: u16) -> Option<u16> {
+        if self.last_cw == Some(cw) {
+            return None;
+        }
+        let delay = self.quirks.transition_delay_ms / 1000.0;
+        if self.since_transition_s + 1e-9 < delay {
+            if self.quirks.early_command == EarlyCommand::Ignore {
+                self.last_cw = Some(cw);
+            }
+            return None;
+        }
+        // Shutdown (transition 2; bits 1, 2 set, 7 clear) is what leaves SWITCH ON DISABLED.
+        let leaves = cw & 0x86 == 0x06;
+        if self.drive.state() == PowerState::SwitchOnDisabled
+            && leaves
+            && self.enable_block(od).is_some()
+        {
+            // Retried every tick: the drive goes on once the gate opens.
+            let report = !self.refusal_reported;
+            self.refusal_reported = true;
+            return self.quirks.enable_refused_emcy.filter(|_| report);
+        }
+        self.refusal_reported = false;
+        self.last_cw = Some(cw);
+        self.drive.on_controlword(cw);
+        None
     }
 
     /// The emulated limit switches and index pulses (plant positions, counts).
@@ -205,20 +352,35 @@ impl EdsAxis {
             0.0
         };
         let cw = od.get_u16(0x6040, 0).unwrap_or(0);
-        if self.last_cw != Some(cw) {
-            self.last_cw = Some(cw);
-            self.drive.on_controlword(cw);
+        let mut fault = self.apply_controlword(od, cw);
+        // STO low with the power stage on: the drive faults (torque is off at once).
+        let sto_low = self.sto_low(od);
+        if let Some(sto) = self.quirks.sto.filter(|_| sto_low) {
+            if !matches!(
+                self.drive.state(),
+                PowerState::SwitchOnDisabled
+                    | PowerState::NotReadyToSwitchOn
+                    | PowerState::FaultReactionActive
+                    | PowerState::Fault
+            ) {
+                self.drive.on_fault(sto.emcy_code);
+                let _ = od.set_value(0x603F, 0, Value::U16(sto.emcy_code));
+                fault = Some(sto.emcy_code);
+            }
         }
         let (plant_pos, vel, _) = self.truth();
         // Positions below are the published ones (0x6064's), shifted from the plant's by homing.
         let pos = plant_pos + self.offset;
         let g = |i, s| get_f64(od, i, s);
-        let acceleration = g(0x6083, 0).unwrap_or(0.0);
+        // Objects in position units (or units/s, units/s²), as counts (/s, /s²).
+        let u = user_units_per_count(od);
+        let gc = |i, s| get_f64(od, i, s).map(|v| v / u);
+        let acceleration = gc(0x6083, 0).unwrap_or(0.0);
         let lim = Limits {
-            velocity: g(0x6081, 0).unwrap_or(0.0),
+            velocity: gc(0x6081, 0).unwrap_or(0.0),
             acceleration,
             // A file without 0x6084 (Technosoft) decelerates with 0x6083.
-            deceleration: g(0x6084, 0).filter(|d| *d > 0.0).unwrap_or(acceleration),
+            deceleration: gc(0x6084, 0).filter(|d| *d > 0.0).unwrap_or(acceleration),
         };
         // Motor rated torque, N·m.
         let rated = g(0x6076, 0)
@@ -229,7 +391,13 @@ impl EdsAxis {
             _ => 0,
         };
         let mut bits = 0u16;
-        let mut fault = None;
+        if sto_low {
+            bits |= SW_WARNING;
+        }
+        let fe_code = self
+            .quirks
+            .following_error_emcy
+            .unwrap_or(FOLLOWING_ERROR_CODE);
         let motion = self.drive.motion();
         let following = motion == Motion::Follow;
         if following && (!self.was_following || mode != self.last_mode) {
@@ -239,6 +407,8 @@ impl EdsAxis {
             self.pp.reference.vel = vel;
             self.pv = ProfileVelocity::at(pos);
             self.pv.reference.vel = vel;
+            self.ip = Interpolated::at(pos, gc(0x60C1, 1));
+            self.ip.reference.vel = vel;
             self.homing = Homing::at(plant_pos);
             self.homing.reference.vel = vel;
             if !self.was_following {
@@ -253,10 +423,16 @@ impl EdsAxis {
         let reference = match motion {
             Motion::Follow => match mode {
                 1 => {
-                    let target = g(0x607A, 0).unwrap_or(pos);
-                    let window = window(od, 0x6067).unwrap_or(f64::INFINITY);
+                    let target = gc(0x607A, 0).unwrap_or(pos);
+                    let window = window(od, 0x6067).map_or(f64::INFINITY, |w| w / u);
                     let wtime = g(0x6068, 0).unwrap_or(0.0) / 1000.0;
-                    bits |= self.pp.tick(cw, target, &lim, pos, window, wtime, dt);
+                    // A drive that needs homing first takes no set-point before it.
+                    let pp_cw = if self.quirks.homing_required_for_pp && !self.homed {
+                        cw & !CW_NEW_SET_POINT
+                    } else {
+                        cw
+                    };
+                    bits |= self.pp.tick(pp_cw, target, &lim, pos, window, wtime, dt);
                     self.pp.reference
                 }
                 3 => {
@@ -264,15 +440,15 @@ impl EdsAxis {
                         velocity: 0.0,
                         ..lim
                     };
-                    let target = g(0x60FF, 0).unwrap_or(0.0);
-                    let window = g(0x606D, 0).unwrap_or(f64::INFINITY);
+                    let target = gc(0x60FF, 0).unwrap_or(0.0);
+                    let window = gc(0x606D, 0).unwrap_or(f64::INFINITY);
                     let wtime = g(0x606E, 0).unwrap_or(0.0) / 1000.0;
-                    let zero = g(0x606F, 0).unwrap_or(0.0);
+                    let zero = gc(0x606F, 0).unwrap_or(0.0);
                     bits |= self.pv.tick(cw, target, &lim, vel, window, wtime, zero, dt);
                     self.pv.reference
                 }
                 8 => {
-                    let t = g(0x607A, 0).unwrap_or(pos);
+                    let t = gc(0x607A, 0).unwrap_or(pos);
                     let r = self.pp.reference;
                     let v = if dt > 0.0 { (t - r.pos) / dt } else { 0.0 };
                     self.pp.reference = Reference {
@@ -282,9 +458,14 @@ impl EdsAxis {
                     };
                     self.pp.reference
                 }
+                7 => {
+                    let setpoint = gc(0x60C1, 1).unwrap_or(pos);
+                    bits |= self.ip.tick(cw, setpoint, ip_period_s(od), &lim, dt);
+                    self.ip.reference
+                }
                 9 => {
                     let mut r = self.pv.reference;
-                    r.vel = g(0x60FF, 0).unwrap_or(0.0);
+                    r.vel = gc(0x60FF, 0).unwrap_or(0.0);
                     r.pos += r.vel * dt;
                     r.acc = 0.0;
                     self.pv.reference = r;
@@ -312,9 +493,9 @@ impl EdsAxis {
                 6 => {
                     let hp = HomingParams {
                         method: g(0x6098, 0).unwrap_or(0.0) as i8,
-                        fast: g(0x6099, 1).unwrap_or(0.0),
-                        slow: g(0x6099, 2).unwrap_or(0.0),
-                        acceleration: g(0x609A, 0)
+                        fast: gc(0x6099, 1).unwrap_or(0.0),
+                        slow: gc(0x6099, 2).unwrap_or(0.0),
+                        acceleration: gc(0x609A, 0)
                             .filter(|a| *a > 0.0)
                             .or((acceleration > 0.0).then_some(acceleration))
                             .unwrap_or(DEFAULT_HOMING_ACCEL),
@@ -323,7 +504,7 @@ impl EdsAxis {
                     bits |= b;
                     if let Some(home) = found {
                         // 0x6064 reads the home offset at the home position.
-                        self.offset = g(0x607C, 0).unwrap_or(0.0) - home;
+                        self.offset = gc(0x607C, 0).unwrap_or(0.0) - home;
                         self.homed = true;
                     }
                     let r = self.homing.reference;
@@ -344,7 +525,7 @@ impl EdsAxis {
                     self.stopping = true;
                 }
                 let dec = match ramp {
-                    StopRamp::QuickStop => g(0x6085, 0)
+                    StopRamp::QuickStop => gc(0x6085, 0)
                         .filter(|d| *d > 0.0)
                         .unwrap_or(DEFAULT_QUICK_STOP_DECEL),
                     _ => lim.deceleration.max(1.0),
@@ -378,17 +559,17 @@ impl EdsAxis {
             },
         };
         // Following error (PP, CSP): 0x6065 window for 0x6066 ms.
-        if following && matches!(mode, 1 | 8) {
-            let window = window(od, 0x6065);
+        if following && matches!(mode, 1 | 7 | 8) {
+            let window = window(od, 0x6065).map(|w| w / u);
             let time = g(0x6066, 0).unwrap_or(0.0) / 1000.0;
             if let Some(w) = window {
                 if (reference.pos - pos).abs() > w {
                     self.following_s += dt;
                     if self.following_s + 1e-9 >= time {
                         self.following_error = true;
-                        self.drive.on_fault(FOLLOWING_ERROR_CODE);
-                        fault = Some(FOLLOWING_ERROR_CODE);
-                        let _ = od.set_value(0x603F, 0, Value::U16(FOLLOWING_ERROR_CODE));
+                        self.drive.on_fault(fe_code);
+                        fault = Some(fe_code);
+                        let _ = od.set_value(0x603F, 0, Value::U16(fe_code));
                     }
                 } else {
                     self.following_s = 0.0;
@@ -401,7 +582,8 @@ impl EdsAxis {
         if !matches!(motion, Motion::Stop(_) | Motion::Hold) {
             self.stopping = false;
         }
-        let current = if matches!(motion, Motion::Off) {
+        // STO low: the power stage is off at once, the motor coasts.
+        let current = if matches!(motion, Motion::Off) || sto_low {
             self.integral = 0.0;
             0.0
         } else if torque_mode && following {
@@ -422,20 +604,29 @@ impl EdsAxis {
         if cw & CW_HALT != 0 && following && !matches!(mode, 1 | 3 | 4 | 6) {
             bits &= !SW_TARGET_REACHED;
         }
+        let state = self.drive.state();
+        if state == self.last_state {
+            self.since_transition_s += dt;
+        } else {
+            self.last_state = state;
+            self.since_transition_s = 0.0;
+        }
         let sw = self.drive.statusword(bits);
         let _ = od.set_value(0x6041, 0, Value::U16(sw));
-        put_int(od, 0x6064, pos);
+        // 0x6063 in increments, 0x6064 / 0x606C in position units (CiA 402 factor group).
+        put_int(od, 0x6064, pos * u);
         put_int(od, 0x6063, pos);
-        put_int(od, 0x606C, vel);
+        put_int(od, 0x606C, vel * u);
         if self.torque_published || !matches!(motion, Motion::Off) {
             self.torque_published = true;
             put_int(od, 0x6077, 1000.0 * self.motor_torque_nm() / rated);
         }
-        // Digital inputs (CiA 402): bit 0 negative, bit 1 positive limit switch.
+        // Digital inputs (CiA 402): bit 0 negative, bit 1 positive limit switch, 2 home switch.
         if let Ok(Value::U32(di)) = od.get_value_any(0x60FD, 0) {
             let bits = u32::from(self.switches.negative(plant_pos))
-                | u32::from(self.switches.positive(plant_pos)) << 1;
-            let _ = od.set_value(0x60FD, 0, Value::U32((di & !3) | bits));
+                | u32::from(self.switches.positive(plant_pos)) << 1
+                | u32::from(self.switches.home(plant_pos)) << 2;
+            let _ = od.set_value(0x60FD, 0, Value::U32((di & !7) | bits));
         }
         fault
     }
