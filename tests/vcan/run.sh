@@ -109,7 +109,9 @@ step_done python
 rm -rf "$OUT"
 mkdir -p "$OUT"
 set +e
-bash "$ROOT/scripts/vcan/run-in-guest.sh" --timeout "${VCAN_TIMEOUT:-600}" --rwdir "$OUT" \
+# The guest stands in for a Linux host of its own: ahead of best-effort work on this one (run.sh
+# runs as root), as tests/src raise_priority does for the two-process tests.
+nice -n "${RIG_TEST_NICE:--10}" bash "$ROOT/scripts/vcan/run-in-guest.sh" --timeout "${VCAN_TIMEOUT:-600}" --rwdir "$OUT" \
     --env BIN="$BIN" --env PY="$PY" --env OUT="$OUT" --env RIGCAN_TESTS="$RIGCAN_TESTS" \
     --env VCAN_LOCKSTEP_CYCLES="${VCAN_LOCKSTEP_CYCLES:-2000}" \
     --env VCAN_REALTIME_S="${VCAN_REALTIME_S:-5}" \
