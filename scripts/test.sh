@@ -159,7 +159,11 @@ bench_suite() {
     # report opens in headless Chromium without a script error or an outside request.
     local out=$CARGO_TARGET_DIR/bench-suite
     rm -rf "$out"
-    "$TARGET_BIN" test examples/bench-tests/*.toml --jobs 2 --junit "$out/junit.xml" --report-dir "$out/report" || return 1
+    # The bench's processes ahead of best-effort work where permitted (as the Rust and Python
+    # stages' are).
+    local nice=()
+    [ "$(id -u)" = 0 ] && nice=(nice -n "${RIG_TEST_NICE:--10}")
+    "${nice[@]}" "$TARGET_BIN" test examples/bench-tests/*.toml --jobs 2 --junit "$out/junit.xml" --report-dir "$out/report" || return 1
     # Read back by a real JUnit parser (junitparser, tests/python/requirements.txt), as a CI
     # server would: every case passed, at least 12 of them, the counts agree with the cases.
     .venv/bin/python - "$out/junit.xml" <<'PY' || return 1
