@@ -16,7 +16,8 @@
 #   CARGO_TARGET_DIR (shared by every mutant build), OUT (target dir/mutants),
 #   MUTANTS_BUDGET_S (in-diff only; 0 = unbounded), MUTANTS_IN_PLACE (in-diff: 1, mutate
 #   the work tree itself; empty = in a scratch copy), MUTANTS_JOBS (1), MUTANTS_ARGS (more
-#   cargo-mutants arguments, e.g. "-F REGEX" to re-test the mutants a run missed).
+#   cargo-mutants arguments, e.g. "-F REGEX" to re-test the mutants a run missed),
+#   MUTANTS_NICE (19; 10 = the share other builds on the machine take).
 # The in-diff stage runs each core's own crate tests only (the two-process tests take minutes
 # a mutant); the full runs add the dependants' tests listed per core.
 set -euo pipefail
@@ -30,6 +31,18 @@ mutants="$tools/bin/cargo-mutants"
 if ! "$mutants" mutants --version 2>/dev/null | grep -q " $version"; then
     echo "mutants: installing cargo-mutants $version under $tools" >&2
     nice -n 10 cargo install --locked cargo-mutants --version "$version" --root "$tools" >&2
+fi
+# The vendor EDS files some tests read sit beside the checkout (as in scripts/test.sh): name
+# them absolutely, since cargo-mutants' scratch copy is elsewhere (the relative default
+# then points nowhere and the baseline fails).
+if [[ -z ${RIG_EDS_DIR:-} ]]; then
+    for d in "$root/../shared/data/eds" /work/shared/data/eds; do
+        if [[ -d $d ]]; then
+            RIG_EDS_DIR=$(cd "$d" && pwd)
+            export RIG_EDS_DIR
+            break
+        fi
+    done
 fi
 target_dir="${CARGO_TARGET_DIR:-$root/target}"
 out="${OUT:-$target_dir/mutants}"
@@ -88,7 +101,7 @@ run_core() {
     local more=(${MUTANTS_ARGS:-})
     mkdir -p "$out/$name"
     local rc=0
-    nice -n 19 "$mutants" "${args[@]}" "${more[@]}" "$@" >"$out/$name/log.txt" 2>&1 || rc=$?
+    nice -n "${MUTANTS_NICE:-19}" "$mutants" "${args[@]}" "${more[@]}" "$@" >"$out/$name/log.txt" 2>&1 || rc=$?
     summarize "$name" "$rc"
 }
 
