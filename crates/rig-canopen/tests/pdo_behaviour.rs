@@ -295,3 +295,38 @@ fn map_entry_notation_parses_and_displays() {
         "0x1A00:0B (8 bit)"
     );
 }
+
+#[test]
+fn entries_of_sub_indexed_objects_keep_their_subindex() {
+    // CiA 301 mapping entry: index (bits 16..31), subindex (8..15), length (0..7).
+    assert_eq!(MapEntry::new(0x2001, 0x02, 16).encode(), 0x2001_0210);
+    assert_eq!(MapEntry::new(0x6064, 0xFF, 32).encode(), 0x6064_FF20);
+    assert_eq!(
+        MapEntry::decode(0x2001_0210),
+        MapEntry::new(0x2001, 0x02, 16)
+    );
+
+    // A TPDO mapping an array element (0x2001:2) as the mapping object stores it, and the
+    // element (not sub 1) is what the TPDO carries.
+    let mut od = od();
+    od.insert_record(
+        0x2001,
+        ObjectKind::Array,
+        "Analogue inputs",
+        [
+            Entry::new(0x2001, 1, DataType::U16, Access::Ro, Value::U16(0x1111)).pdo_mappable(true),
+            Entry::new(0x2001, 2, DataType::U16, Access::Ro, Value::U16(0x2222)).pdo_mappable(true),
+        ],
+    )
+    .expect("insert array");
+    let n = node(3);
+    let t1 =
+        PdoDefault::standard(PdoKind::Tpdo, 1, n, 255, &[(0x2001, 2, 16)]).expect("TPDO1 default");
+    insert_pdo_objects(&mut od, n, &[], &[t1]).expect("insert PDO objects");
+    assert_eq!(od.get_u32(0x1A00, 1), Ok(0x2001_0210));
+    let m = PdoMapping::from_od(&od, 0x1A00).expect("mapping from the dictionary");
+    assert_eq!(m.entries(), &[MapEntry::new(0x2001, 2, 16)]);
+    let mut out = [0u8; 8];
+    assert_eq!(m.pack(&od, &mut out), Ok(2));
+    assert_eq!(&out[..2], &[0x22, 0x22]);
+}
