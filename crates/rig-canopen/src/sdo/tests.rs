@@ -169,7 +169,10 @@ fn segmented_upload_30_bytes_with_toggle() {
     assert_eq!(r, [0x41, 0x08, 0x10, 0, 30, 0, 0, 0]);
     let mut got = Vec::new();
     let mut toggle = 0u8;
-    loop {
+    let mut last = false;
+    // 30 bytes are 5 segments of at most 7: a server that never ends the transfer fails
+    // here instead of hanging the test.
+    for _ in 0..5 {
         let r = handle(&mut s, &mut od, [0x60 | toggle, 0, 0, 0, 0, 0, 0, 0]);
         assert_eq!(r[0] & 0xE0, 0x00);
         assert_eq!(r[0] & 0x10, toggle);
@@ -177,9 +180,11 @@ fn segmented_upload_30_bytes_with_toggle() {
         got.extend_from_slice(&r[1..1 + n]);
         toggle ^= 0x10;
         if r[0] & 1 != 0 {
+            last = true;
             break;
         }
     }
+    assert!(last, "the 5th segment of 30 bytes is the last");
     assert_eq!(got, DEVICE_NAME.as_bytes());
     assert!(!s.is_busy());
 }
