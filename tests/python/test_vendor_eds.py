@@ -30,6 +30,24 @@ LIVE = {0x6041, 0x6063, 0x6064, 0x606C}
 MODE_BITS = {1: 0, 2: 1, 3: 2, 4: 3, 6: 5, 7: 6, 8: 7, 9: 8, 10: 9, 11: 10}
 
 
+def file_claims(path):
+    """0x6502 as the plant derives it from the file (test_unclaimed_modes_are_refused checks
+    that the node serves exactly this)."""
+    od = canopen.import_od(str(path), NODE)
+    claimed = od[0x6502].default if 0x6502 in od else None
+    return DEFAULT_SUPPORTED_MODES if claimed is None else int(claimed)
+
+
+def claiming(mode):
+    """The files that claim `mode`: a mode test runs on those only (chosen when the tests are
+    collected, not skipped at run time)."""
+    return [p for p in FILES if file_claims(p) & (1 << MODE_BITS[mode])]
+
+
+HOMING_FILES = claiming(6)
+TORQUE_FILES = claiming(4)
+
+
 def test_the_five_vendor_files_are_there():
     assert len(FILES) == 5, f"expected the five vendor EDS files in {EDS_DIR} (set RIG_EDS_DIR)"
 
@@ -199,7 +217,7 @@ def counts_per_rev(node):
     return cpr or 4096
 
 
-@pytest.mark.parametrize("vendor", FILES, ids=[p.stem for p in FILES], indirect=True)
+@pytest.mark.parametrize("vendor", HOMING_FILES, ids=[p.stem for p in HOMING_FILES], indirect=True)
 def test_homing_on_the_negative_limit_switch_where_claimed(vendor):
     """Homing method 17 where the file claims HM: the drive reports homing attained and
     target reached (0x1400 under 0x3400, python canopen's 'TARGET REACHED'), the limit switch
@@ -208,8 +226,7 @@ def test_homing_on_the_negative_limit_switch_where_claimed(vendor):
     node = canopen.BaseNode402(NODE, remote.object_dictionary)
     node.sdo.RESPONSE_TIMEOUT = 2.0
     remote.network.add_node(node)
-    if not node.sdo[0x6502].raw & (1 << MODE_BITS[6]):
-        pytest.skip("homing not claimed")
+    assert node.sdo[0x6502].raw & (1 << MODE_BITS[6]), "the file claims homing, the node does not"
     cpr = counts_per_rev(node)
     node.state = "SWITCH ON DISABLED"
     node.op_mode = "HOMING"
@@ -239,15 +256,14 @@ def test_homing_on_the_negative_limit_switch_where_claimed(vendor):
     node.state = "SWITCH ON DISABLED"
 
 
-@pytest.mark.parametrize("vendor", FILES, ids=[p.stem for p in FILES], indirect=True)
+@pytest.mark.parametrize("vendor", TORQUE_FILES, ids=[p.stem for p in TORQUE_FILES], indirect=True)
 def test_profile_torque_where_claimed(vendor):
     """Profile torque where the file claims TQ: 0x6077 reaches 0x6071 along 0x6087, bit 10."""
     remote, _ = vendor
     node = canopen.BaseNode402(NODE, remote.object_dictionary)
     node.sdo.RESPONSE_TIMEOUT = 2.0
     remote.network.add_node(node)
-    if not node.sdo[0x6502].raw & (1 << MODE_BITS[4]):
-        pytest.skip("profile torque not claimed")
+    assert node.sdo[0x6502].raw & (1 << MODE_BITS[4]), "the file claims profile torque, the node does not"
     node.state = "SWITCH ON DISABLED"
     node.op_mode = "PROFILED TORQUE"
     node.sdo[0x6087].raw = 500
