@@ -219,7 +219,7 @@ pub struct CycleTelemetry {
     /// What every loop publishes: state, bus counters, send errors, parameters in force
     /// (`params_applied_at` is a cycle).
     pub common: LoopTelemetry,
-    /// Master [`Phase`] as u8 (0 wait_boot, 1 configure, 2 enable, 3 run, 4 stopped).
+    /// Master [`Phase`] as its [`Phase::code`].
     pub phase: AtomicU8,
     /// Cycles counted (as in the capture's `cycle` column + 1).
     pub cycles: AtomicU64,
@@ -249,25 +249,12 @@ impl CycleTelemetry {
 
     /// The published master phase name (`wait_boot`, ..., `stopped`).
     pub fn phase_name(&self) -> &'static str {
-        match self.phase.load(Ordering::Relaxed) {
-            0 => "wait_boot",
-            1 => "configure",
-            2 => "enable",
-            3 => "run",
-            _ => "stopped",
-        }
+        Phase::from_code(self.phase.load(Ordering::Relaxed)).name()
     }
 
     // Once per cycle. RT-safe: relaxed stores only.
     fn publish(&self, stats: &LoopStats, master: &Master, bus: &BusStats) {
-        let phase = match master.phase() {
-            Phase::WaitBoot => 0,
-            Phase::Configure => 1,
-            Phase::Enable => 2,
-            Phase::Run => 3,
-            Phase::Stopped => 4,
-        };
-        self.phase.store(phase, Ordering::Relaxed);
+        self.phase.store(master.phase().code(), Ordering::Relaxed);
         self.cycles.store(stats.cycles, Ordering::Relaxed);
         self.run_cycles.store(stats.run_cycles, Ordering::Relaxed);
         self.overruns.store(stats.overruns, Ordering::Relaxed);

@@ -69,6 +69,51 @@ pub enum Phase {
     Stopped,
 }
 
+impl Phase {
+    /// Every phase, in the order of [`Phase::code`].
+    pub const ALL: [Phase; 5] = [
+        Phase::WaitBoot,
+        Phase::Configure,
+        Phase::Enable,
+        Phase::Run,
+        Phase::Stopped,
+    ];
+
+    /// The phase as published (`/status`, `/metrics`' `target_rt_phase`): 0 wait_boot,
+    /// 1 configure, 2 enable, 3 run, 4 stopped. RT-safe.
+    pub const fn code(self) -> u8 {
+        match self {
+            Phase::WaitBoot => 0,
+            Phase::Configure => 1,
+            Phase::Enable => 2,
+            Phase::Run => 3,
+            Phase::Stopped => 4,
+        }
+    }
+
+    /// The phase of a [`Phase::code`] (anything above 3 reads as stopped).
+    pub const fn from_code(code: u8) -> Phase {
+        match code {
+            0 => Phase::WaitBoot,
+            1 => Phase::Configure,
+            2 => Phase::Enable,
+            3 => Phase::Run,
+            _ => Phase::Stopped,
+        }
+    }
+
+    /// The phase's name, as the report serializes it (`wait_boot`, ..., `stopped`).
+    pub const fn name(self) -> &'static str {
+        match self {
+            Phase::WaitBoot => "wait_boot",
+            Phase::Configure => "configure",
+            Phase::Enable => "enable",
+            Phase::Run => "run",
+            Phase::Stopped => "stopped",
+        }
+    }
+}
+
 /// The CANopen master of the rig: one per process, driving every node of the bus.
 ///
 /// `Master` is a sans-I/O state machine: it owns no socket, no clock and no thread. The

@@ -1872,3 +1872,14 @@ fn a_second_answer_end_marker_for_one_sync_is_a_duplicate() {
         }
     }
 }
+
+/// One phase mapping: the code round-trips, the name is the report's serde name.
+#[test]
+fn phase_codes_and_names_agree_with_the_report() {
+    for (k, p) in Phase::ALL.into_iter().enumerate() {
+        assert_eq!(usize::from(p.code()), k);
+        assert_eq!(Phase::from_code(p.code()), p);
+        assert_eq!(serde_json::to_value(p).unwrap(), p.name());
+    }
+    assert_eq!(Phase::from_code(200), Phase::Stopped);
+}
