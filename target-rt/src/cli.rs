@@ -144,6 +144,84 @@ struct CanOpenArgs {
     /// `Master::set_command`).
     #[arg(long, default_value = "cst", value_parser = ["cst", "csp", "csv"])]
     drive_mode: String,
+    /// CiA 302-style identity check: NODE=VENDOR[:PRODUCT[:REVISION[:SERIAL]]] (0x1018 sub
+    /// 1..4, hex 0x.. or decimal; an empty field is not checked, e.g. 5=0xFB::0x10000), read
+    /// before anything is written; a mismatch refuses naming both values. Repeatable; wins
+    /// over the profile file's and a DCF's identity for that node.
+    #[arg(long, value_name = "NODE=V[:P[:R[:S]]]")]
+    expect_identity: Vec<String>,
+    /// DCF for a node: NODE=FILE.dcf (CiA 306 text: its ParameterValue entries) or
+    /// NODE=FILE.cdcf / .bin (concise DCF, CiA 302-3). Written at bring-up in the CiA 301
+    /// order and read back (docs/canopen.md, "target-rt and vendor drives"); the text DCF's
+    /// 0x1018 values are the identity expected. Repeatable.
+    #[arg(long, value_name = "NODE=FILE")]
+    dcf: Vec<String>,
+}
+
+/// `--expect-identity NODE=V[:P[:R[:S]]]`.
+fn parse_expect_identity(spec: &str) -> Result<target_rt::master::ExpectedIdentity> {
+    let (node, values) = spec.split_once('=').with_context(|| {
+        format!("--expect-identity {spec}: NODE=VENDOR[:PRODUCT[:REVISION[:SERIAL]]]")
+    })?;
+    let node = parse_node_id(node).with_context(|| format!("--expect-identity {spec}"))?;
+    let mut subs = [None; 4];
+    let fields: Vec<&str> = values.split(':').collect();
+    if fields.len() > 4 {
+        bail!("--expect-identity {spec}: at most 4 values (vendor, product, revision, serial)");
+    }
+    for (k, f) in fields.iter().enumerate() {
+        let f = f.trim();
+        if f.is_empty() {
+            continue;
+        }
+        let v = match f.strip_prefix("0x").or_else(|| f.strip_prefix("0X")) {
+            Some(h) => u32::from_str_radix(h, 16),
+            None => f.parse(),
+        };
+        subs[k] = Some(v.map_err(|_| {
+            anyhow::anyhow!("--expect-identity {spec}: {f:?} is not a u32 (hex 0x.. or decimal)")
+        })?);
+    }
+    if subs.iter().all(Option::is_none) {
+        bail!("--expect-identity {spec}: no value to check");
+    }
+    Ok(target_rt::master::ExpectedIdentity {
+        node,
+        subs,
+        source: target_rt::master::IdentitySource::Cli,
+    })
+}
+
+/// A node id 1..=127, decimal or 0x...
+fn parse_node_id(s: &str) -> Result<u8> {
+    let s = s.trim();
+    let v = match s.strip_prefix("0x") {
+        Some(h) => u8::from_str_radix(h, 16),
+        None => s.parse(),
+    };
+    match v {
+        Ok(v) if (1..=127).contains(&v) => Ok(v),
+        _ => bail!("{s:?} is not a node id 1..=127 (decimal or 0x..)"),
+    }
+}
+
+/// `--dcf NODE=FILE`: a concise DCF by its extension (.cdcf, .bin), else a text DCF.
+fn read_dcf(spec: &str) -> Result<target_rt::master::dcf::NodeDcf> {
+    let (node, file) = spec
+        .split_once('=')
+        .with_context(|| format!("--dcf {spec}: NODE=FILE"))?;
+    let node = parse_node_id(node).with_context(|| format!("--dcf {spec}"))?;
+    let bytes = std::fs::read(file).with_context(|| format!("--dcf {spec}: reading {file}"))?;
+    let concise = std::path::Path::new(file)
+        .extension()
+        .and_then(|e| e.to_str())
+        .is_some_and(|e| e.eq_ignore_ascii_case("cdcf") || e.eq_ignore_ascii_case("bin"));
+    let d = if concise {
+        target_rt::master::dcf::parse_concise(&bytes, node)
+    } else {
+        target_rt::master::dcf::parse_text(&bytes, node)
+    };
+    d.with_context(|| format!("--dcf {spec}"))
 }
 
 impl CanOpenArgs {
@@ -204,6 +282,36 @@ impl CanOpenArgs {
                 .with_context(|| format!("drive profile {}", path.display()))?;
             c.drive_profile = d;
             c.sensor_profile = s;
+        }
+        // Identity: a DCF's 0x1018 over the profile file's, --expect-identity over both.
+        for spec in &self.dcf {
+            let d = read_dcf(spec)?;
+            if c.dcf.iter().any(|x| x.node == d.node) {
+                bail!("--dcf {spec}: node {} has a DCF already", d.node);
+            }
+            if d.identity.iter().any(Option::is_some) {
+                let id = target_rt::master::ExpectedIdentity {
+                    node: d.node,
+                    subs: d.identity,
+                    source: target_rt::master::IdentitySource::Dcf,
+                };
+                if !c.drive_profile.set_identity(id) {
+                    bail!(
+                        "--dcf {spec}: identities for at most {} nodes",
+                        target_rt::master::MAX_IDENTITIES
+                    );
+                }
+            }
+            c.dcf.push(d);
+        }
+        for spec in &self.expect_identity {
+            let id = parse_expect_identity(spec)?;
+            if !c.drive_profile.set_identity(id) {
+                bail!(
+                    "--expect-identity {spec}: identities for at most {} nodes",
+                    target_rt::master::MAX_IDENTITIES
+                );
+            }
         }
         Ok(c)
     }

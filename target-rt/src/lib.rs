@@ -233,6 +233,8 @@ pub struct CanOpenSetup {
     pub sync_counter_overflow: u8,
     /// Mode written to 0x6060 (CST unless a controller commands position / velocity).
     pub mode: rig_cia402::ModeOfOperation,
+    /// DCF values per node (`--dcf`; [`master::dcf`]).
+    pub dcf: Vec<master::dcf::NodeDcf>,
 }
 
 impl Default for CanOpenSetup {
@@ -250,6 +252,7 @@ impl Default for CanOpenSetup {
             emcy_fault_classes: m.emcy_fault_classes,
             sync_counter_overflow: m.sync_counter_overflow,
             mode: m.mode,
+            dcf: m.dcf,
         }
     }
 }
@@ -592,6 +595,7 @@ pub fn master_config(
         emcy_fault_classes: c.emcy_fault_classes,
         sync_counter_overflow: c.sync_counter_overflow,
         mode: c.mode,
+        dcf: c.dcf.clone(),
         feedback_loss_cycles,
         feedback_loss_window_rate: safety.feedback_loss_window_rate,
         consumer_time_ms: safety.consumer_time_ms,

@@ -1288,7 +1288,11 @@ fn stop_enable_timeout() {
     let (o, _) = finish_and_settle(p, STOP_MAX_STEPS);
     expect_stop(
         &o,
-        StopReason::EnableTimeout { node: 2 },
+        StopReason::EnableTimeout {
+            node: 2,
+            statusword: Some(0x0240),
+            emcy_code: None,
+        },
         At::Enable(2001),
         0,
     );

@@ -102,6 +102,9 @@ pub struct EdsSub {
     pub pdo_mappable: bool,
     /// `ParameterValue` (DCF) or `DefaultValue` text, if any.
     pub default: Option<String>,
+    /// `default` is a DCF `ParameterValue` (a value to write at commissioning), not the
+    /// EDS's `DefaultValue`.
+    pub parameter_value: bool,
     /// `LowLimit` text.
     pub low: Option<String>,
     /// `HighLimit` text.
@@ -727,6 +730,7 @@ fn read_object(
             access: Access::Ro,
             pdo_mappable: false,
             default: Some(n.to_string()),
+            parameter_value: false,
             low: None,
             high: None,
             line: s.line,
@@ -807,6 +811,7 @@ fn read_sub(s: &Section, sub: u8, domain_object: bool) -> Result<EdsSub, EdsRead
         access,
         pdo_mappable,
         default: value.map(|v| v.0.to_owned()),
+        parameter_value: s.get("ParameterValue").is_some(),
         low: s.get("LowLimit").map(|v| v.0.to_owned()),
         high: s.get("HighLimit").map(|v| v.0.to_owned()),
         line: value.map_or(s.line, |v| v.1),

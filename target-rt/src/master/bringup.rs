@@ -80,6 +80,8 @@ pub(super) enum Need {
     IfPresent,
     /// Skipped on any abort (switching off PDOs the master does not use).
     BestEffort,
+    /// A DCF value (`--dcf`): any abort refuses, naming the value.
+    Dcf,
 }
 
 /// The evaluations between transfers.
@@ -161,6 +163,28 @@ pub fn drive_rpdo_maps(cfg: &MasterConfig) -> (PdoMap, Option<PdoMap>) {
     (rpdo1, rpdo2)
 }
 
+/// The drive mappings a node's configuration writes: at first those of the profile and the
+/// command kind ([`drive_rpdo_maps`]); an optional entry the drive lacks (feedback 0x6078 /
+/// 0x6077, the feed-forwards 0x60B1 / 0x60B2) is taken out when the drive refuses it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(super) struct PlannedMaps {
+    pub(super) tpdo1: PdoMap,
+    pub(super) rpdo1: PdoMap,
+    /// RPDO2; an empty mapping: left invalid (its only entry was dropped).
+    pub(super) rpdo2: Option<PdoMap>,
+}
+
+impl PlannedMaps {
+    pub(super) fn new(cfg: &MasterConfig) -> Self {
+        let (rpdo1, rpdo2) = drive_rpdo_maps(cfg);
+        Self {
+            tpdo1: cfg.drive_profile.tpdo1,
+            rpdo1,
+            rpdo2,
+        }
+    }
+}
+
 /// SDO aborts that mean "this object is not there" (an optional object is skipped).
 pub(super) fn is_absent(code: u32) -> bool {
     code == SdoAbort::NO_OBJECT.0 || code == SdoAbort::NO_SUBINDEX.0
@@ -189,6 +213,13 @@ pub(super) enum NodeNote {
     DeviceTypeZero,
     /// Found in FAULT at bring-up with this 0x603F; `reset_faults` clears it.
     FaultCleared(u16),
+    /// TPDO1 feedback entry (0x6078 / 0x6077) left out: the drive has no such object.
+    FeedbackDropped(u16, u32),
+    /// A feed-forward the controller declared (0x60B1 / 0x60B2) left out of the RPDOs: the
+    /// drive has no such object; the controller's feed-forward is not sent.
+    OffsetDropped(u16, u32),
+    /// No 0x6076 and the run neither commands nor feeds back torque: torque is not scaled.
+    TorqueUnscaled,
 }
 
 /// 0x1003 entries read at bring-up (newest first).
@@ -200,7 +231,7 @@ pub const OBJ_ERROR_CODE: u16 = 0x603F;
 pub const OBJ_ERROR_HISTORY: u16 = 0x1003;
 
 /// Most SDO steps of one node's configuration.
-pub(super) const MAX_STEPS: usize = 112;
+pub(super) const MAX_STEPS: usize = 112 + 2 * super::dcf::MAX_DCF_WRITES;
 
 impl Master {
     /// True when the bring-up waits on nothing it asked for: before configuration every node
@@ -401,7 +432,7 @@ impl Master {
             },
             Check::DriveMaps => {
                 let (tmap, rmap) = if dp.write_pdos {
-                    (Some(dp.tpdo1), Some(drive_rpdo_maps(&self.cfg).0))
+                    (Some(n.maps.tpdo1), Some(n.maps.rpdo1))
                 } else {
                     if disabled(n, obj::TPDO1_COMM) {
                         return Err(StopReason::BadMapping {
@@ -459,14 +490,23 @@ impl Master {
                     });
                 }
                 // The feed-forwards the controller declared must reach the drive.
-                let rpdo2 = match drive_rpdo_maps(&self.cfg).1 {
+                let rpdo2 = match n.maps.rpdo2.filter(|m| !m.entries().is_empty()) {
                     Some(m) if dp.write_pdos => Some(
                         DriveRpdoLayout::second(&m).map_err(|e| bad(obj::RPDO1_MAPPING + 1, e))?,
                     ),
                     _ => None,
                 };
                 let carries = |index: u16| rpdo.has(index) || rpdo2.is_some_and(|l| l.has(index));
-                if self.cfg.torque_offset && !carries(pdo::OBJ_TORQUE_OFFSET) {
+                let dropped = |index: u16| {
+                    n.notes
+                        .iter()
+                        .flatten()
+                        .any(|x| matches!(x, NodeNote::OffsetDropped(i, _) if *i == index))
+                };
+                if self.cfg.torque_offset
+                    && !carries(pdo::OBJ_TORQUE_OFFSET)
+                    && !dropped(pdo::OBJ_TORQUE_OFFSET)
+                {
                     return Err(StopReason::BadMapping {
                         node,
                         index: obj::RPDO1_MAPPING,
@@ -476,6 +516,7 @@ impl Master {
                 if self.cfg.velocity_offset
                     && self.cfg.mode == ModeOfOperation::CyclicSyncPosition
                     && !carries(pdo::OBJ_VELOCITY_OFFSET)
+                    && !dropped(pdo::OBJ_VELOCITY_OFFSET)
                 {
                     return Err(StopReason::BadMapping {
                         node,
@@ -502,6 +543,17 @@ impl Master {
                     (None, Some(v)) => {
                         n.note(NodeNote::Fallback(obj::MOTOR_RATED_TORQUE));
                         v
+                    }
+                    // Not commanded nor fed back (CSP / CSV without a torque offset):
+                    // nothing to scale (a warning).
+                    (None, None)
+                        if self.cfg.mode != ModeOfOperation::CyclicSyncTorque
+                            && !n.rpdo.is_some_and(|l| l.has(pdo::OBJ_TORQUE_OFFSET))
+                            && !n.rpdo2.is_some_and(|l| l.has(pdo::OBJ_TORQUE_OFFSET))
+                            && layout.torque.is_none() =>
+                    {
+                        n.note(NodeNote::TorqueUnscaled);
+                        u.rated_torque_mnm
                     }
                     (None, None) => {
                         return Err(StopReason::UnknownScaling {
@@ -703,6 +755,11 @@ impl Master {
                                 .drive_profile
                                 .identity(node)
                                 .and_then(|i| i.subs[usize::from(sub - 1)]);
+                            let source = self
+                                .cfg
+                                .drive_profile
+                                .identity(node)
+                                .map_or(super::IdentitySource::ProfileFile, |i| i.source);
                             if let Some(expected) = expected.filter(|e| *e != value) {
                                 self.fail_node(
                                     idx,
@@ -711,6 +768,7 @@ impl Master {
                                         sub,
                                         expected,
                                         read: value,
+                                        source,
                                     },
                                     now_us,
                                 );
@@ -842,7 +900,7 @@ impl Master {
                     return;
                 }
                 let skip = |need: Need| match need {
-                    Need::Required => false,
+                    Need::Required | Need::Dcf => false,
                     Need::IfPresent => is_absent(abort.code()),
                     Need::BestEffort => true,
                 };
@@ -873,19 +931,167 @@ impl Master {
                         return;
                     }
                 }
+                if let (
+                    true,
+                    Some(SdoStep::Write {
+                        index,
+                        sub,
+                        value,
+                        optional: Need::Dcf,
+                        ..
+                    }),
+                ) = (aborted, step)
+                {
+                    let n = &mut self.nodes[idx];
+                    n.sdo_busy = false;
+                    let node = n.node;
+                    self.fail_node(
+                        idx,
+                        StopReason::DcfRefused {
+                            node,
+                            index,
+                            sub,
+                            value: u32::from_le_bytes(value),
+                            abort_code: abort.code(),
+                        },
+                        now_us,
+                    );
+                    return;
+                }
+                if let (
+                    true,
+                    Some(SdoStep::Write {
+                        index, sub, value, ..
+                    }),
+                ) = (aborted, step)
+                {
+                    // A mapping entry naming an object the node does not have: an optional
+                    // feedback entry is dropped, anything else the run needs is refused
+                    // naming the object (not only the mapping sub-index).
+                    let code = abort.code();
+                    let entry = MapEntry::decode(u32::from_le_bytes(value));
+                    // An optional entry the drive lacks or cannot map is left out.
+                    if (is_absent(code) || code == SdoAbort::NOT_MAPPABLE.0)
+                        && is_mapping_index(index)
+                        && (1..=8).contains(&sub)
+                        && self.drop_optional_entry(idx, index, entry, code)
+                    {
+                        return;
+                    }
+                    if is_absent(code) && is_mapping_index(index) && (1..=8).contains(&sub) {
+                        let n = &mut self.nodes[idx];
+                        n.sdo_busy = false;
+                        let node = n.node;
+                        self.fail_node(
+                            idx,
+                            StopReason::MissingObject {
+                                node,
+                                index: entry.index,
+                                sub: entry.sub,
+                                mapping: index,
+                                map_sub: sub,
+                                abort_code: abort.code(),
+                            },
+                            now_us,
+                        );
+                        return;
+                    }
+                }
                 self.sdo_failed(idx, abort, now_us);
             }
         }
     }
 }
 
+/// 0x1600..0x17FF (RPDO) or 0x1A00..0x1BFF (TPDO) mapping parameters.
+pub(super) fn is_mapping_index(index: u16) -> bool {
+    (0x1600..=0x17FF).contains(&index) || (0x1A00..=0x1BFF).contains(&index)
+}
+
+/// Feedback entries of TPDO1 the run can do without (current and torque actual values).
+pub(super) fn optional_feedback(index: u16) -> bool {
+    index == obj::CURRENT_ACTUAL || index == obj::TORQUE_ACTUAL
+}
+
+/// RPDO entries the run can do without (the controller's feed-forwards).
+pub(super) fn optional_command(index: u16) -> bool {
+    index == pdo::OBJ_TORQUE_OFFSET || index == pdo::OBJ_VELOCITY_OFFSET
+}
+
+/// `map` without `entry` (RT-safe).
+fn without(map: &PdoMap, entry: MapEntry) -> Option<PdoMap> {
+    let mut kept = [MapEntry::default(); pdo::MAX_ENTRIES];
+    let mut len = 0;
+    for e in map.entries().iter().filter(|e| **e != entry) {
+        kept[len] = *e;
+        len += 1;
+    }
+    PdoMap::new(&kept[..len]).ok()
+}
+
+impl Master {
+    /// Node `idx` refused mapping entry `entry` as an object it does not have: when the
+    /// entry is optional (TPDO1 feedback 0x6078 / 0x6077, an RPDO feed-forward 0x60B1 /
+    /// 0x60B2), it is left out of the mapping (a warning), the remaining steps are rebuilt
+    /// for the shorter mapping (the steps done so far are the same in both: the entries
+    /// before it are unchanged, an RPDO2 left empty stays invalid) and the configuration goes
+    /// on; false otherwise. RT-safe (fixed-size arrays only).
+    fn drop_optional_entry(
+        &mut self,
+        idx: usize,
+        map_index: u16,
+        entry: MapEntry,
+        code: u32,
+    ) -> bool {
+        let n = &mut self.nodes[idx];
+        if !n.is_drive || !self.cfg.drive_profile.write_pdos {
+            return false;
+        }
+        let mut maps = n.maps;
+        let note = match map_index {
+            obj::TPDO1_MAPPING if optional_feedback(entry.index) => {
+                let Some(m) = without(&maps.tpdo1, entry) else {
+                    return false;
+                };
+                maps.tpdo1 = m;
+                NodeNote::FeedbackDropped(entry.index, code)
+            }
+            obj::RPDO1_MAPPING if optional_command(entry.index) => {
+                let Some(m) = without(&maps.rpdo1, entry) else {
+                    return false;
+                };
+                maps.rpdo1 = m;
+                NodeNote::OffsetDropped(entry.index, code)
+            }
+            i if i == obj::RPDO1_MAPPING + 1 && optional_command(entry.index) => {
+                let Some(m) = maps.rpdo2.and_then(|m| without(&m, entry)) else {
+                    return false;
+                };
+                maps.rpdo2 = Some(m);
+                NodeNote::OffsetDropped(entry.index, code)
+            }
+            _ => return false,
+        };
+        n.maps = maps;
+        n.steps = config_steps(n.node, true, &self.cfg, &maps);
+        n.note(note);
+        n.sdo_busy = false;
+        n.restart_if_pending();
+        true
+    }
+}
+
 /// The SDO steps of node `node`'s configuration, in order: device type, the plant's timing,
 /// heartbeat, modes, scaling, the PDOs (written the CiA 301 way, or read back), SYNC, and for
 /// drives the supervision of the master and the limits, written and then read back.
+///
+/// `maps` are the drive's mappings to write ([`PlannedMaps`]; `Master::drop_optional_entry`
+/// rebuilds the steps with fewer entries, the steps before the dropped entry the same).
 pub(super) fn config_steps(
     node: u8,
     is_drive: bool,
     cfg: &MasterConfig,
+    maps: &PlannedMaps,
 ) -> [Option<SdoStep>; MAX_STEPS] {
     let n16 = u16::from(node);
     let hb = cfg.heartbeat_ms.to_le_bytes();
@@ -956,6 +1162,22 @@ pub(super) fn config_steps(
         }
         add(SdoStep::Check(Check::DriveState));
     }
+    // The node's DCF: its values in the CiA 301 order (dcf::plan), then read back; before
+    // target-rt's own configuration, which wins for the objects it writes itself.
+    if let Some(d) = cfg.dcf.iter().find(|d| d.node == node) {
+        for w in &d.writes {
+            add(SdoStep::Write {
+                index: w.index,
+                sub: w.sub,
+                value: w.value.to_le_bytes(),
+                len: w.len,
+                optional: Need::Dcf,
+            });
+        }
+        for w in d.writes.iter().filter(|w| w.verify) {
+            add(verify(w.index, w.sub, w.value, w.len));
+        }
+    }
     add(write(
         comm::PRODUCER_HEARTBEAT,
         0,
@@ -973,6 +1195,10 @@ pub(super) fn config_steps(
         let valid = if tpdo { COB_ID_NO_RTR | cob } else { cob };
         add(write(comm, 1, COB_ID_INVALID | valid, 4, false));
         add(write(map_index, 0, 0, 1, false));
+        if map.entries().is_empty() {
+            // Every entry dropped: the PDO stays invalid.
+            return;
+        }
         for (k, e) in map.entries().iter().enumerate() {
             add(write(map_index, k as u8 + 1, e.encode(), 4, false));
         }
@@ -1038,7 +1264,7 @@ pub(super) fn config_steps(
                 obj::TPDO1_COMM,
                 obj::TPDO1_MAPPING,
                 u32::from(cob::TPDO_BASE[0] + n16),
-                &p.tpdo1,
+                &maps.tpdo1,
                 true,
             );
             pdo_sequence(
@@ -1046,10 +1272,10 @@ pub(super) fn config_steps(
                 obj::RPDO1_COMM,
                 obj::RPDO1_MAPPING,
                 u32::from(cob::RPDO_BASE[0] + n16),
-                &drive_rpdo_maps(cfg).0,
+                &maps.rpdo1,
                 false,
             );
-            if let Some(m) = drive_rpdo_maps(cfg).1 {
+            if let Some(m) = maps.rpdo2 {
                 pdo_sequence(
                     &mut add,
                     obj::RPDO1_COMM + 1,
@@ -1131,14 +1357,15 @@ pub(super) fn config_steps(
                 1,
                 (u32::from(cfg.master_node) << 16) | u32::from(cfg.consumer_time_ms),
                 4,
-                false,
+                true,
             ),
+            // Absent (e.g. the ZeroErr file): the drive's own reaction is unknown (a warning).
             (
                 obj::ABORT_CONNECTION_OPTION,
                 0,
                 u32::from(cfg.abort_connection_option as u16),
                 2,
-                false,
+                true,
             ),
             // The SYNC timeout before the period that arms SYNC supervision (else the
             // drive supervises 1.5 x 0x1006 until 0x2120 comes).
@@ -1149,7 +1376,9 @@ pub(super) fn config_steps(
                 if cfg.sync_timeout_us == 0 { 0 } else { 4 },
                 true,
             ),
-            (comm::COMMUNICATION_CYCLE_PERIOD, 0, cfg.period_us, 4, false),
+            // Absent (e.g. the maxon EPOS4 file): no SYNC supervision in the drive; the
+            // heartbeat and the RPDO deadline remain (a warning says so).
+            (comm::COMMUNICATION_CYCLE_PERIOD, 0, cfg.period_us, 4, true),
             // Not configured (0): leave the drive's own value.
             (
                 obj::RPDO1_COMM,
@@ -1158,19 +1387,20 @@ pub(super) fn config_steps(
                 if cfg.rpdo_deadline_ms == 0 { 0 } else { 2 },
                 true,
             ),
+            // Absent: the drive's own limit applies (a warning).
             (
                 obj::MAX_TORQUE,
                 0,
                 u32::from(cfg.max_torque_permille),
                 2,
-                false,
+                true,
             ),
             (
                 obj::MAX_CURRENT,
                 0,
                 u32::from(cfg.max_current_permille),
                 2,
-                false,
+                true,
             ),
         ];
         // All written, then all read back (a write skipped as absent skips its Verify).

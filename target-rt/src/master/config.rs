@@ -51,6 +51,9 @@ pub struct MasterConfig {
     /// 0x6007 abort connection option code written to each drive (0 none, 1 fault,
     /// 2 disable voltage, 3 quick stop).
     pub abort_connection_option: i16,
+    /// DCF values per node (`--dcf`), written and read back at bring-up after the identity
+    /// check and before target-rt's own configuration.
+    pub dcf: Vec<super::dcf::NodeDcf>,
     /// Cycle period (us), written to each drive's 0x1006 (SYNC supervision).
     pub period_us: u32,
     /// RPDO1 deadline (0x1400 sub5 event timer, ms) written to each drive; 0 = not written.
@@ -203,6 +206,7 @@ impl Default for MasterConfig {
             heartbeat_wall_clock: false,
             emcy_fault_classes: DEFAULT_EMCY_FAULT_CLASSES,
             sync_counter_overflow: rig_profile::SYNC_COUNTER_OVERFLOW,
+            dcf: Vec::new(),
         }
     }
 }

@@ -100,8 +100,18 @@ impl Master {
                                         != Some(PowerState::OperationEnabled)
                                 })
                         })
-                        .map_or(0, |n| n.node);
-                    self.stop(StopReason::EnableTimeout { node }, now_us);
+                        .map_or((0, None, None), |n| {
+                            (n.node, n.feedback.map(|f| f.statusword), n.last_emcy)
+                        });
+                    let (node, statusword, emcy_code) = node;
+                    self.stop(
+                        StopReason::EnableTimeout {
+                            node,
+                            statusword,
+                            emcy_code,
+                        },
+                        now_us,
+                    );
                 }
             }
             Phase::Configure | Phase::Run | Phase::Stopped => {}

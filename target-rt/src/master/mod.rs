@@ -19,6 +19,7 @@ use rig_canopen::NodeId;
 mod bringup;
 pub mod config;
 mod cyclic;
+pub mod dcf;
 pub mod loss_window;
 mod node;
 pub mod pdo;
@@ -41,7 +42,7 @@ pub use config::{
     DEFAULT_EMCY_FAULT_CLASSES, MAX_DRIVES,
 };
 pub use cyclic::AxisFeedback;
-pub use profile::{DriveProfile, ExpectedIdentity, SensorProfile, MAX_IDENTITIES};
+pub use profile::{DriveProfile, ExpectedIdentity, IdentitySource, SensorProfile, MAX_IDENTITIES};
 pub use reason::{
     emcy_text, mode_of_operation_name, signal_name, ConfigItem, StopReason, SI_NEWTON,
 };

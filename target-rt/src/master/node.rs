@@ -6,7 +6,7 @@ use rig_canopen::NodeId;
 use rig_cia402::{EnableSequencer, PowerState};
 use rig_profile::{DriveRpdo1, DriveTpdo1};
 
-use super::bringup::{config_steps, NodeNote, SdoStep, MAX_STEPS};
+use super::bringup::{config_steps, NodeNote, PlannedMaps, SdoStep, MAX_STEPS};
 use super::pdo::{self, DriveRpdoLayout, DriveTpdoLayout, MapEntry, PdoMap, SensorTpdoLayout};
 use super::{DriveUnits, LossKind, MasterConfig, StopReason, TimingCheck};
 
@@ -29,6 +29,9 @@ pub(super) struct NodeLink {
     pub(super) nmt: Option<NmtState>,
     pub(super) sdo: SdoClient,
     pub(super) steps: [Option<SdoStep>; MAX_STEPS],
+    /// The mappings written (drives): the profile's / the command kind's, less optional
+    /// entries the drive lacks.
+    pub(super) maps: PlannedMaps,
     pub(super) step: usize,
     pub(super) sdo_busy: bool,
     pub(super) configured: bool,
@@ -111,7 +114,8 @@ pub(super) struct NodeLink {
 impl NodeLink {
     pub(super) fn new(node_id: NodeId, is_drive: bool, cfg: &MasterConfig) -> Self {
         let node = node_id.get();
-        let steps = config_steps(node, is_drive, cfg);
+        let maps = PlannedMaps::new(cfg);
+        let steps = config_steps(node, is_drive, cfg, &maps);
         Self {
             node,
             node_id,
@@ -120,6 +124,7 @@ impl NodeLink {
             nmt: None,
             sdo: SdoClient::with_timeout(cfg.sdo_timeout_us),
             steps,
+            maps,
             step: 0,
             sdo_busy: false,
             configured: false,

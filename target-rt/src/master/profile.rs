@@ -44,6 +44,43 @@ pub struct ExpectedIdentity {
     /// 0x1018 sub 1..4: vendor-ID, product code, revision number, serial number; `None` =
     /// not checked.
     pub subs: [Option<u32>; 4],
+    /// Where the expectation comes from (named in a refusal).
+    pub source: IdentitySource,
+}
+
+/// Where an expected identity comes from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum IdentitySource {
+    /// The profile file's `identity` object.
+    #[default]
+    ProfileFile,
+    /// `--expect-identity`.
+    Cli,
+    /// 0x1018's `ParameterValue`s in the node's DCF (`--dcf`).
+    Dcf,
+}
+
+impl DriveProfile {
+    /// Sets (or replaces) the identity node `node` must report; false when every slot is
+    /// taken by other nodes.
+    pub fn set_identity(&mut self, id: ExpectedIdentity) -> bool {
+        let slot = self
+            .identities
+            .iter_mut()
+            .find(|s| s.is_some_and(|i| i.node == id.node));
+        if let Some(s) = slot {
+            *s = Some(id);
+            return true;
+        }
+        match self.identities.iter_mut().find(|s| s.is_none()) {
+            Some(s) => {
+                *s = Some(id);
+                true
+            }
+            None => false,
+        }
+    }
 }
 
 impl DriveProfile {
@@ -259,7 +296,11 @@ pub fn parse(text: &str) -> Result<(DriveProfile, SensorProfile), ProfileError> 
                 subs[k] = Some(v.value(&format!("identity.{key}.{name}"))?);
             }
         }
-        *slot = Some(ExpectedIdentity { node, subs });
+        *slot = Some(ExpectedIdentity {
+            node,
+            subs,
+            source: IdentitySource::ProfileFile,
+        });
     }
     let mut s = SensorProfile::default();
     if let Some(t) = &raw.sensor.tpdo1 {

@@ -78,6 +78,22 @@ pub enum StopReason {
         /// SDO abort code.
         abort_code: u32,
     },
+    /// An object the run needs does not exist on the node (found when mapping it: abort
+    /// 0x06020000 / 0x06090011), e.g. 0x6040 / 0x6041 or the mode's target.
+    MissingObject {
+        /// The node id.
+        node: u8,
+        /// The missing object.
+        index: u16,
+        /// Its sub-index.
+        sub: u8,
+        /// The mapping parameter it was being mapped into, and the entry's sub-index.
+        mapping: u16,
+        /// The entry's sub-index in the mapping.
+        map_sub: u8,
+        /// SDO abort code.
+        abort_code: u32,
+    },
     /// 0x1000 names another device profile.
     WrongDeviceType {
         /// The node id.
@@ -92,10 +108,25 @@ pub enum StopReason {
         node: u8,
         /// 0x1018 sub-index: 1 vendor-ID, 2 product code, 3 revision number, 4 serial number.
         sub: u8,
-        /// The profile file's value.
+        /// The expected value.
         expected: u32,
         /// The node's value.
         read: u32,
+        /// Where `expected` comes from.
+        source: super::IdentitySource,
+    },
+    /// A DCF value (`--dcf`) was refused by the node (SDO abort).
+    DcfRefused {
+        /// The node id.
+        node: u8,
+        /// Object index.
+        index: u16,
+        /// Sub-index.
+        sub: u8,
+        /// The value written.
+        value: u32,
+        /// SDO abort code.
+        abort_code: u32,
     },
     /// A drive was found in FAULT at bring-up (before anything was written) and
     /// `reset_faults` is off: it is not reset nor enabled.
@@ -117,6 +148,10 @@ pub enum StopReason {
     EnableTimeout {
         /// The node id.
         node: u8,
+        /// Its last statusword (None: no feedback TPDO arrived).
+        statusword: Option<u16>,
+        /// The last EMCY it sent (None: none since NMT start... or bring-up).
+        emcy_code: Option<u16>,
     },
     /// A drive stayed in Fault through the bounded fault resets of the enable sequence.
     FaultPersists {
@@ -402,6 +437,38 @@ pub fn mode_of_operation_name(mode: i8) -> &'static str {
     }
 }
 
+/// The CiA 402 name of a power state.
+pub(super) fn power_state_name(s: rig_cia402::PowerState) -> &'static str {
+    use rig_cia402::PowerState as P;
+    match s {
+        P::NotReadyToSwitchOn => "NOT READY TO SWITCH ON",
+        P::SwitchOnDisabled => "SWITCH ON DISABLED",
+        P::ReadyToSwitchOn => "READY TO SWITCH ON",
+        P::SwitchedOn => "SWITCHED ON",
+        P::OperationEnabled => "OPERATION ENABLED",
+        P::QuickStopActive => "QUICK STOP ACTIVE",
+        P::FaultReactionActive => "FAULT REACTION ACTIVE",
+        P::Fault => "FAULT",
+    }
+}
+
+/// What an object the master maps is (for a refusal naming it).
+pub(super) fn needed_object_name(index: u16) -> &'static str {
+    match index {
+        obj::CONTROLWORD => "controlword",
+        obj::STATUSWORD => "statusword",
+        obj::TARGET_POSITION => "target position, CSP",
+        obj::TARGET_VELOCITY => "target velocity, CSV",
+        obj::TARGET_TORQUE => "target torque, CST",
+        obj::MODES_OF_OPERATION => "modes of operation",
+        0x6064 => "position actual value",
+        0x6063 => "position actual internal value",
+        0x60B1 => "velocity offset",
+        0x60B2 => "torque offset",
+        _ => "mapped by the profile file",
+    }
+}
+
 pub(super) fn sdo_text(code: u32) -> &'static str {
     rig_canopen::SdoAbort(code).text()
 }
@@ -429,10 +496,41 @@ impl std::fmt::Display for StopReason {
                 sub,
                 expected,
                 read,
+                source,
+            } => {
+                write!(
+                    f,
+                    "node {node}: identity 0x1018:{sub:02X} ({}) is 0x{read:08X}, ",
+                    identity_name(sub)
+                )?;
+                match source {
+                    super::IdentitySource::ProfileFile => write!(
+                        f,
+                        "the profile file expects 0x{expected:08X} (identity.\"{node}\")"
+                    )?,
+                    super::IdentitySource::Cli => {
+                        write!(f, "--expect-identity expects 0x{expected:08X}")?
+                    }
+                    super::IdentitySource::Dcf => write!(
+                        f,
+                        "the DCF (--dcf {node}=...) expects 0x{expected:08X} (0x1018 ParameterValue)"
+                    )?,
+                }
+                write!(
+                    f,
+                    ": another device answers at this node id; nothing was configured"
+                )
+            }
+            StopReason::DcfRefused {
+                node,
+                index,
+                sub,
+                value,
+                abort_code,
             } => write!(
                 f,
-                "node {node}: identity 0x1018:{sub:02X} ({}) is 0x{read:08X}, the profile file expects 0x{expected:08X} (identity.\"{node}\"): another device answers at this node id; nothing was configured",
-                identity_name(sub)
+                "node {node}: DCF value 0x{index:04X}:{sub:02X} = 0x{value:X} ({value}) refused with abort 0x{abort_code:08X} ({}); the drive is not enabled",
+                sdo_text(abort_code)
             ),
             StopReason::WrongDeviceType { node, device_type } => write!(
                 f,
@@ -491,6 +589,18 @@ impl std::fmt::Display for StopReason {
                 f,
                 "node {node}: 0x{index:04X}:{sub:02X} = 0x{unit:08X} is not newton (CiA 303-2 unit 0x{SI_NEWTON:02X} in bits 16..23): set sensor.newton_per_unit in the profile file"
             ),
+            StopReason::MissingObject {
+                node,
+                index,
+                sub,
+                mapping,
+                map_sub,
+                abort_code,
+            } => write!(
+                f,
+                "node {node}: object 0x{index:04X}:{sub:02X} ({}) does not exist on this drive (abort 0x{abort_code:08X} mapping it into 0x{mapping:04X}:{map_sub:02X}): the run needs it; nothing was enabled",
+                needed_object_name(index)
+            ),
             StopReason::BadMapping { node, index, what } => write!(
                 f,
                 "node {node}: PDO mapping 0x{index:04X}: {what}"
@@ -517,10 +627,48 @@ impl std::fmt::Display for StopReason {
                     _ => "enabled (OPERATION ENABLED)",
                 }
             ),
-            StopReason::EnableTimeout { node } => write!(
-                f,
-                "node {node}: did not reach OPERATION ENABLED (statusword 0x6041) within the enable timeout (--enable-timeout-ms, default 2000 ms; a drive that needs longer, e.g. for a commutation search or its brake, needs a longer one)"
-            ),
+            StopReason::EnableTimeout {
+                node,
+                statusword,
+                emcy_code,
+            } => {
+                write!(
+                    f,
+                    "node {node}: did not reach OPERATION ENABLED within the enable timeout (--enable-timeout-ms, default 2000 ms): "
+                )?;
+                match statusword {
+                    None => write!(f, "no feedback TPDO (statusword) arrived")?,
+                    Some(sw) => {
+                        let state = rig_cia402::PowerState::from_statusword(sw);
+                        write!(
+                            f,
+                            "it stayed in {} (statusword 0x{sw:04X}{})",
+                            state.map_or("no CiA 402 state", power_state_name),
+                            if sw & 0x0080 != 0 { ", bit 7 warning set" } else { "" }
+                        )?;
+                    }
+                }
+                match emcy_code {
+                    Some(c) => write!(f, "; last EMCY 0x{c:04X} ({})", emcy_text(c))?,
+                    None => write!(f, "; no EMCY")?,
+                }
+                let hint = match statusword.and_then(rig_cia402::PowerState::from_statusword) {
+                    Some(rig_cia402::PowerState::SwitchOnDisabled) => {
+                        "the drive did not take shutdown (0x06): typically STO / an enable input low, parameters the drive requires after boot not written (e.g. motor data), or a manufacturer enable object (drive manual; the EMCY code names the vendor's reason)"
+                    }
+                    Some(rig_cia402::PowerState::NotReadyToSwitchOn) => {
+                        "the drive is still initialising"
+                    }
+                    Some(
+                        rig_cia402::PowerState::ReadyToSwitchOn
+                        | rig_cia402::PowerState::SwitchedOn,
+                    ) => {
+                        "the drive did not take switch on / enable operation: no power-stage supply, a commutation search or brake that needs a longer --enable-timeout-ms"
+                    }
+                    _ => "a drive that needs longer (commutation search, brake) needs a longer --enable-timeout-ms",
+                };
+                write!(f, ": {hint}")
+            }
             StopReason::FeedbackLost { node } => write!(
                 f,
                 "node {node}: feedback TPDO1 (0x{:03X}, statusword 0x6041) lost",
@@ -683,7 +831,11 @@ mod tests {
         );
         for r in [
             StopReason::BootTimeout { missing_node: 1 },
-            StopReason::EnableTimeout { node: 1 },
+            StopReason::EnableTimeout {
+                node: 1,
+                statusword: Some(0x0240),
+                emcy_code: Some(0xFF10),
+            },
             StopReason::FeedbackLost { node: 1 },
             StopReason::HeartbeatLost { node: 1 },
             StopReason::WrongDeviceType {
@@ -695,6 +847,7 @@ mod tests {
                 sub: 2,
                 expected: 3,
                 read: 4,
+                source: super::IdentitySource::Cli,
             },
             StopReason::LimitChanged {
                 node: 1,

@@ -204,8 +204,24 @@ impl Master {
                 let node = n.node;
                 w.push(match *note {
                     NodeNote::Skipped(index, sub, code) => format!(
-                        "node {node}: optional object 0x{index:04X}:{sub:02X} not written: abort 0x{code:08X} ({})",
-                        sdo_text(code)
+                        "node {node}: optional object 0x{index:04X}:{sub:02X} not written: abort 0x{code:08X} ({}){}",
+                        sdo_text(code),
+                        absent_consequence(index, sub)
+                    ),
+                    NodeNote::FeedbackDropped(index, code) => format!(
+                        "node {node}: 0x{index:04X} ({}) not mappable (abort 0x{code:08X}, {}): left out of TPDO1; the capture has no {} feedback from this drive",
+                        if index == obj::CURRENT_ACTUAL { "current actual value" } else { "torque actual value" },
+                        sdo_text(code),
+                        if index == obj::CURRENT_ACTUAL { "current" } else { "torque" }
+                    ),
+                    NodeNote::OffsetDropped(index, code) => format!(
+                        "node {node}: 0x{index:04X} ({}) not mappable (abort 0x{code:08X}, {}): left out of the RPDOs; the controller's {} feed-forward is not sent to this drive",
+                        if index == 0x60B2 { "torque offset" } else { "velocity offset" },
+                        sdo_text(code),
+                        if index == 0x60B2 { "torque" } else { "velocity" }
+                    ),
+                    NodeNote::TorqueUnscaled => format!(
+                        "node {node}: no 0x6076 (motor rated torque): torque is not scaled (this run neither commands nor feeds back torque)"
                     ),
                     NodeNote::Fallback(index) => format!(
                         "node {node}: no 0x{index:04X} ({}): the fallback ({}) is used",
@@ -283,5 +299,25 @@ impl Master {
             ));
         }
         w
+    }
+}
+
+/// What a drive without a supervision or limit object means for the run (the documented
+/// fallback of docs/canopen.md, "target-rt and vendor drives"); empty for other objects.
+fn absent_consequence(index: u16, sub: u8) -> &'static str {
+    match (index, sub) {
+        (rig_canopen::objects::COMMUNICATION_CYCLE_PERIOD, 0) => {
+            ": the drive does not supervise SYNC (no SYNC timeout); a lost master is caught by its heartbeat consumer (0x1016) and the RPDO deadline (0x1400:05) only"
+        }
+        (obj::ABORT_CONNECTION_OPTION, 0) => {
+            ": the drive's own reaction to a lost master (abort connection) is unknown; check it in the drive's manual"
+        }
+        (rig_canopen::objects::CONSUMER_HEARTBEAT, _) => {
+            ": the drive does not supervise the master's heartbeat; a lost master is caught by SYNC (0x1006) and the RPDO deadline only"
+        }
+        (obj::MAX_TORQUE, 0) | (obj::MAX_CURRENT, 0) => {
+            ": the master's limit is not in the drive; the drive's own limit applies"
+        }
+        _ => "",
     }
 }

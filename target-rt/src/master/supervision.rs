@@ -116,6 +116,16 @@ impl Master {
         if n.sdo_busy {
             return;
         }
+        // A drive without the limit object (skipped at bring-up, a warning) has nothing to
+        // re-read.
+        if n.notes
+            .iter()
+            .flatten()
+            .any(|x| matches!(x, super::bringup::NodeNote::Skipped(i, 0, _) if *i == index))
+        {
+            self.monitor_cursor = self.monitor_cursor.wrapping_add(1);
+            return;
+        }
         out.push(n.sdo.upload(n.node_id, index, 0, now_us));
         n.sdo_busy = true;
         n.monitor = Some((index, expected));
