@@ -99,6 +99,9 @@ pub(super) enum Check {
     SensorScaling,
     /// The drive's state before anything is written: FAULT, enabled, QUICK STOP ACTIVE.
     DriveState,
+    /// At least one way for the drive to notice a lost master was accepted (0x1016:1
+    /// heartbeat, 0x1006 SYNC, 0x1400:5 RPDO deadline).
+    Supervision,
 }
 
 impl SdoStep {
@@ -415,6 +418,20 @@ impl Master {
                         });
                     }
                     _ => {}
+                }
+            }
+            Check::Supervision => {
+                let skipped = |index: u16, sub: u8| {
+                    n.notes.iter().flatten().any(
+                        |x| matches!(x, NodeNote::Skipped(i, s, _) if (*i, *s) == (index, sub)),
+                    )
+                };
+                let heartbeat =
+                    self.cfg.consumer_time_ms > 0 && !skipped(comm::CONSUMER_HEARTBEAT, 1);
+                let sync = !skipped(comm::COMMUNICATION_CYCLE_PERIOD, 0);
+                let rpdo = self.cfg.rpdo_deadline_ms > 0 && !skipped(obj::RPDO1_COMM, 5);
+                if !(heartbeat || sync || rpdo) {
+                    return Err(StopReason::NoMasterSupervision { node });
                 }
             }
             Check::Modes => match n.value(obj::SUPPORTED_DRIVE_MODES, 0) {
@@ -1410,6 +1427,7 @@ pub(super) fn config_steps(
         for &(index, sub, v, len, _) in supervision.iter().filter(|e| e.3 > 0) {
             add(verify(index, sub, v, len));
         }
+        add(SdoStep::Check(Check::Supervision));
         if let Some((v, idx)) = interpolation_period(cfg.period_us) {
             add(write(
                 obj::INTERPOLATION_TIME_PERIOD,

@@ -122,7 +122,7 @@ pub fn parse_text(bytes: &[u8], node: u8) -> Result<NodeDcf, DcfError> {
 }
 
 /// A concise DCF (CiA 302-3: u32 number of entries, then per entry u16 index, u8 sub, u32
-/// size, the data; little-endian) for `node`. Entries are written as given, then read back.
+/// size, the data; little-endian) for `node`, written in the [`plan`] order, then read back.
 pub fn parse_concise(bytes: &[u8], node: u8) -> Result<NodeDcf, DcfError> {
     let take = |at: usize, n: usize| bytes.get(at..at + n).ok_or(DcfError::Concise("truncated"));
     let count = u32::from_le_bytes(
@@ -234,11 +234,13 @@ pub fn plan(raw: Vec<DcfWrite>) -> Result<Vec<DcfWrite>, DcfError> {
             .filter(|w| is_pdo_comm(w.index) && w.sub == 1)
             .copied(),
     );
+    let start = out.len();
     out.extend(
         raw.iter()
             .filter(|w| !is_pdo_comm(w.index) && !is_pdo_mapping(w.index))
             .copied(),
     );
+    out[start..].sort_by_key(|w| (w.index, w.sub));
     if out.len() > MAX_DCF_WRITES {
         return Err(DcfError::TooMany(out.len()));
     }

@@ -115,6 +115,12 @@ pub enum StopReason {
         /// Where `expected` comes from.
         source: super::IdentitySource,
     },
+    /// The drive accepted none of the master supervisions (0x1016:1 heartbeat consumer,
+    /// 0x1006 SYNC period, 0x1400:5 RPDO deadline): it would not notice a lost master.
+    NoMasterSupervision {
+        /// The node id.
+        node: u8,
+    },
     /// A DCF value (`--dcf`) was refused by the node (SDO abort).
     DcfRefused {
         /// The node id.
@@ -521,6 +527,10 @@ impl std::fmt::Display for StopReason {
                     ": another device answers at this node id; nothing was configured"
                 )
             }
+            StopReason::NoMasterSupervision { node } => write!(
+                f,
+                "node {node}: the drive has none of 0x1016:01 (heartbeat consumer), 0x1006 (SYNC period) and 0x1400:05 (RPDO deadline): it would not notice a lost master; refused before enable"
+            ),
             StopReason::DcfRefused {
                 node,
                 index,
@@ -847,7 +857,7 @@ mod tests {
                 sub: 2,
                 expected: 3,
                 read: 4,
-                source: super::IdentitySource::Cli,
+                source: crate::master::IdentitySource::Cli,
             },
             StopReason::LimitChanged {
                 node: 1,

@@ -153,6 +153,8 @@ struct Bench {
     /// Objects whose download is refused with this abort code (0x06020000 as the drives
     /// did before they had the supervision objects).
     refuse: Option<(u16, u8, u32)>,
+    /// More refused downloads (index, sub, abort code).
+    refuse_also: Vec<(u16, u8, u32)>,
     /// A write of this object stores something else (a drive that clamps).
     clamp: Option<(u16, u8, u32)>,
     sw: [u16; 2],
@@ -212,6 +214,7 @@ impl Bench {
             now_us: 0,
             od,
             refuse: None,
+            refuse_also: Vec::new(),
             clamp: None,
             sw: [0x40; 2],
             pos: [0; 2],
@@ -307,8 +310,14 @@ impl Bench {
                 let n = 4 - usize::from((d[0] >> 2) & 3);
                 let mut v = [0u8; 4];
                 v[..n].copy_from_slice(&d[4..4 + n]);
-                match self.refuse {
-                    Some((i, s, code)) if i == index && s == sub => {
+                let refused = self
+                    .refuse
+                    .iter()
+                    .chain(self.refuse_also.iter())
+                    .find(|(i, s, _)| (*i, *s) == (index, sub))
+                    .copied();
+                match refused {
+                    Some((_, _, code)) => {
                         r[0] = 0x80;
                         r[4..8].copy_from_slice(&code.to_le_bytes());
                     }
@@ -452,29 +461,191 @@ fn master_heartbeat_goes_out_every_20_ms_from_the_first_cycle() {
     assert_eq!(hb[0].data(), &[0x05]);
 }
 
+/// A drive without one of the supervision objects (vendor files: no 0x1006 in the maxon
+/// EPOS4 file, no 0x6007 in the ZeroErr one) gets the documented fallback and a warning that
+/// says what it means; one that accepts none of the three master supervisions is refused.
 #[test]
-fn a_missing_supervision_object_refuses_the_enable_with_a_clear_message() {
+fn a_missing_supervision_object_is_a_warning_and_all_missing_refuse() {
+    for (index, sub, says) in [
+        (0x1016, 1, "does not supervise the master's heartbeat"),
+        (0x1006, 0, "does not supervise SYNC"),
+        (
+            0x6007,
+            0,
+            "reaction to a lost master (abort connection) is unknown",
+        ),
+        (0x6072, 0, "the drive's own limit applies"),
+    ] {
+        let mut b = Bench::new(MasterConfig::default());
+        b.refuse = Some((index, sub, 0x0602_0000));
+        b.run_until(Phase::Run, 300);
+        assert!(b.m.reached_run(), "{index:04X}: {:?}", b.m.stop_reason());
+        let w = b.m.warnings().join("\n");
+        let want = format!("node 1: optional object 0x{index:04X}:{sub:02X} not written");
+        assert!(w.contains(&want) && w.contains(says), "{w}");
+    }
     let mut b = Bench::new(MasterConfig::default());
-    b.refuse = Some((0x1016, 1, 0x0602_0000));
-    b.run_until(Phase::Stopped, 200);
+    b.refuse_also = vec![
+        (0x1016, 1, 0x0602_0000),
+        (0x1006, 0, 0x0602_0000),
+        (0x1400, 5, 0x0609_0011),
+    ];
+    b.run_until(Phase::Stopped, 300);
     let r = b.m.stop_reason().unwrap();
-    assert_eq!(
-        r,
-        StopReason::SdoFailed {
-            node: 1,
-            index: 0x1016,
-            sub: 1,
-            abort_code: 0x0602_0000
-        }
+    assert_eq!(r, StopReason::NoMasterSupervision { node: 1 });
+    assert!(
+        r.to_string().contains("would not notice a lost master"),
+        "{r}"
     );
-    let msg = r.to_string();
-    assert!(msg.contains("node 1"), "{msg}");
-    assert!(msg.contains("0x1016:01"), "{msg}");
-    assert!(msg.contains("0x06020000"), "{msg}");
-    assert!(msg.contains("object does not exist"), "{msg}");
     assert!(!b.m.reached_run());
     // Never enabled: no RPDO ever asked for operation.
     assert!(!b.sent.iter().any(|f| (0x201..=0x202).contains(&f.id())));
+}
+
+/// Optional PDO entries a drive does not have are left out (warned), the rest of the
+/// configuration follows the shorter mapping; an object the run needs is refused by name.
+#[test]
+fn optional_entries_are_left_out_and_needed_objects_refused_by_name() {
+    // No 0x6078: TPDO1 = statusword, position (6 bytes), read back so (the bench's TPDOs
+    // keep 8 bytes: only the bring-up is looked at).
+    let mut b = Bench::new(MasterConfig::default());
+    b.refuse = Some((0x1A00, 3, 0x0602_0000));
+    b.run_until(Phase::Enable, 300);
+    assert_eq!(b.m.stop_reason(), None);
+    assert_eq!(b.od.get(&(1, 0x1A00, 0)), Some(&2));
+    let w = b.m.warnings().join("\n");
+    assert!(
+        w.contains("0x6078 (current actual value) not mappable"),
+        "{w}"
+    );
+    // CSP with feed-forwards on a drive without 0x60B2 and 0x60B1 not mappable.
+    let csp = MasterConfig {
+        mode: ModeOfOperation::CyclicSyncPosition,
+        velocity_offset: true,
+        torque_offset: true,
+        ..MasterConfig::default()
+    };
+    let mut b = Bench::new(csp.clone());
+    b.od.insert((1, 0x6061, 0), 8);
+    b.od.insert((2, 0x6061, 0), 8);
+    b.refuse_also = vec![(0x1600, 3, 0x0602_0000), (0x1601, 1, 0x0604_0041)];
+    b.run_until(Phase::Run, 300);
+    assert!(b.m.reached_run(), "{:?}", b.m.stop_reason());
+    assert_eq!(b.od.get(&(1, 0x1600, 0)), Some(&2));
+    // RPDO2 left invalid with nothing mapped.
+    assert_eq!(b.od.get(&(1, 0x1601, 0)), Some(&0));
+    assert!(b
+        .od
+        .get(&(1, 0x1401, 1))
+        .is_some_and(|v| v & 0x8000_0000 != 0));
+    let w = b.m.warnings().join("\n");
+    assert!(w.contains("0x60B2 (torque offset) not mappable"), "{w}");
+    assert!(
+        w.contains("0x60B1 (velocity offset) not mappable (abort 0x06040041"),
+        "{w}"
+    );
+    // No 0x607A: refused naming it.
+    let mut b = Bench::new(csp);
+    b.refuse = Some((0x1600, 2, 0x0602_0000));
+    b.run_until(Phase::Stopped, 300);
+    let r = b.m.stop_reason().unwrap();
+    assert!(
+        matches!(
+            r,
+            StopReason::MissingObject {
+                node: 1,
+                index: 0x607A,
+                sub: 0,
+                mapping: 0x1600,
+                map_sub: 2,
+                ..
+            }
+        ),
+        "{r:?}"
+    );
+    assert!(
+        r.to_string()
+            .contains("0x607A:00 (target position, CSP) does not exist"),
+        "{r}"
+    );
+    assert!(!b.m.reached_run());
+}
+
+/// `--dcf`: the values are written in the plan's order before target-rt's own
+/// configuration and read back; a value the drive stores differently, or refuses, stops the
+/// bring-up naming object, value written and value read / abort code.
+#[test]
+fn a_dcf_is_written_read_back_and_refused_on_a_difference() {
+    let w = |index: u16, sub: u8, value: u32, len: u8| super::dcf::DcfWrite {
+        index,
+        sub,
+        value,
+        len,
+        verify: true,
+    };
+    let mut cfg = MasterConfig::default();
+    cfg.dcf = vec![super::dcf::NodeDcf {
+        node: 2,
+        writes: vec![w(0x6081, 0, 1000, 4), w(0x607C, 0, 0xFFFB, 2)],
+        identity: [None; 4],
+    }];
+    let mut b = Bench::new(cfg.clone());
+    b.run_until(Phase::Run, 300);
+    assert!(b.m.reached_run(), "{:?}", b.m.stop_reason());
+    assert_eq!(b.od.get(&(2, 0x6081, 0)), Some(&1000));
+    assert_eq!(b.od.get(&(2, 0x607C, 0)), Some(&0xFFFB));
+    // Not node 1's.
+    assert_eq!(b.od.get(&(1, 0x6081, 0)), None);
+    // Written before target-rt's heartbeat (0x1017), and read back.
+    let downloads: Vec<(u16, u8)> = b
+        .sent
+        .iter()
+        .filter(|f| f.id() == 0x602 && f.data()[0] & 0xE0 == 0x20)
+        .map(|f| (u16::from_le_bytes([f.data()[1], f.data()[2]]), f.data()[3]))
+        .collect();
+    let at = |o: (u16, u8)| downloads.iter().position(|d| *d == o).unwrap();
+    assert!(at((0x6081, 0)) < at((0x607C, 0)) && at((0x607C, 0)) < at((0x1017, 0)));
+    let uploads = b
+        .sent
+        .iter()
+        .filter(|f| f.id() == 0x602 && f.data()[0] == 0x40 && f.data()[1..3] == [0x81, 0x60])
+        .count();
+    assert_eq!(uploads, 1);
+
+    let mut b = Bench::new(cfg.clone());
+    b.clamp = Some((0x6081, 0, 500));
+    b.run_until(Phase::Stopped, 300);
+    let r = b.m.stop_reason().unwrap();
+    assert_eq!(
+        r,
+        StopReason::VerifyMismatch {
+            node: 2,
+            index: 0x6081,
+            sub: 0,
+            written: 1000,
+            read: 500
+        }
+    );
+    let mut b = Bench::new(cfg);
+    b.refuse = Some((0x607C, 0, 0x0609_0030));
+    b.run_until(Phase::Stopped, 300);
+    let r = b.m.stop_reason().unwrap();
+    assert_eq!(
+        r,
+        StopReason::DcfRefused {
+            node: 2,
+            index: 0x607C,
+            sub: 0,
+            value: 0xFFFB,
+            abort_code: 0x0609_0030
+        }
+    );
+    let msg = r.to_string();
+    assert!(
+        msg.contains("DCF value 0x607C:00 = 0xFFFB") && msg.contains("0x06090030"),
+        "{msg}"
+    );
+    assert!(!b.m.reached_run());
 }
 
 #[test]
@@ -576,9 +747,22 @@ fn an_enable_timeout_never_sends_enable_operation_in_its_cycle() {
     b.hold_switched_on = true;
     let (reason, cws) = stop_cycle_controlwords(&mut b, 5000);
     assert!(
-        matches!(reason, StopReason::EnableTimeout { .. }),
+        matches!(
+            reason,
+            StopReason::EnableTimeout {
+                statusword: Some(_),
+                ..
+            }
+        ),
         "{reason:?}"
     );
+    // The message names the state reached and the statusword.
+    let msg = reason.to_string();
+    assert!(
+        msg.contains("it stayed in SWITCHED ON (statusword 0x"),
+        "{msg}"
+    );
+    assert!(msg.contains("no EMCY"), "{msg}");
     assert_eq!(cws.len(), 2);
     assert!(!cws.iter().any(|&cw| enables_operation(cw)), "{cws:04X?}");
 }
@@ -1558,6 +1742,7 @@ fn an_unexpected_identity_is_refused_before_configuring() {
         cfg.drive_profile.identities[0] = Some(ExpectedIdentity {
             node: 2,
             subs: [Some(0xFB), Some(0x30), None, Some(serial)],
+            source: crate::master::IdentitySource::ProfileFile,
         });
         cfg
     };
@@ -1581,7 +1766,8 @@ fn an_unexpected_identity_is_refused_before_configuring() {
             node: 2,
             sub: 4,
             expected: 4321,
-            read: 1234
+            read: 1234,
+            source: crate::master::IdentitySource::ProfileFile,
         }
     );
     let msg = r.to_string();
