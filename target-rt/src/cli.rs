@@ -141,8 +141,9 @@ struct CanOpenArgs {
     sync_counter: u8,
     /// Drive mode written to 0x6060: cst (torque, what the controller commands), csp / csv
     /// (RPDO1 maps 0x607A / 0x60FF; the drives hold their position until a controller uses
-    /// `Master::set_command`).
-    #[arg(long, default_value = "cst", value_parser = ["cst", "csp", "csv"])]
+    /// `Master::set_command`); pv: profile velocity for a velocity controller on a drive
+    /// without CSV (0x60FF streamed each cycle, ramped by the drive's 0x6083 / 0x6084).
+    #[arg(long, default_value = "cst", value_parser = ["cst", "csp", "csv", "pv"])]
     drive_mode: String,
     /// CiA 302-style identity check: NODE=VENDOR[:PRODUCT[:REVISION[:SERIAL]]] (0x1018 sub
     /// 1..4, hex 0x.. or decimal; an empty field is not checked, e.g. 5=0xFB::0x10000), read
@@ -273,6 +274,7 @@ impl CanOpenArgs {
         c.mode = match self.drive_mode.as_str() {
             "csp" => rig_cia402::ModeOfOperation::CyclicSyncPosition,
             "csv" => rig_cia402::ModeOfOperation::CyclicSyncVelocity,
+            "pv" => rig_cia402::ModeOfOperation::ProfileVelocity,
             _ => rig_cia402::ModeOfOperation::CyclicSyncTorque,
         };
         if let Some(path) = &self.drive_profile {

@@ -640,6 +640,12 @@ pub fn apply_command_kind(
         return Ok(());
     }
     let want = kind.mode();
+    // `--drive-mode pv`: velocity commands streamed into 0x60FF of profile velocity, for
+    // drives without CSV (the drive ramps them with its 0x6083 / 0x6084).
+    if cfg.mode == M::ProfileVelocity && want == M::CyclicSyncVelocity {
+        (cfg.velocity_offset, cfg.torque_offset) = kind.offsets();
+        return Ok(());
+    }
     if cfg.mode != M::CyclicSyncTorque && cfg.mode != want {
         anyhow::bail!(
             "--drive-mode {:?} but the controller commands {} ({:?})",

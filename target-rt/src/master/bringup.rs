@@ -121,7 +121,9 @@ impl SdoStep {
 pub fn drive_rpdo1(p: &DriveProfile, mode: ModeOfOperation) -> PdoMap {
     let target = match mode {
         ModeOfOperation::CyclicSyncPosition => obj::TARGET_POSITION,
-        ModeOfOperation::CyclicSyncVelocity => obj::TARGET_VELOCITY,
+        ModeOfOperation::CyclicSyncVelocity | ModeOfOperation::ProfileVelocity => {
+            obj::TARGET_VELOCITY
+        }
         _ => return p.rpdo1,
     };
     if p.rpdo1 != DriveProfile::default().rpdo1 {
@@ -144,7 +146,9 @@ pub fn drive_rpdo_maps(cfg: &MasterConfig) -> (PdoMap, Option<PdoMap>) {
     let p = &cfg.drive_profile;
     let target = match cfg.mode {
         ModeOfOperation::CyclicSyncPosition => obj::TARGET_POSITION,
-        ModeOfOperation::CyclicSyncVelocity => obj::TARGET_VELOCITY,
+        ModeOfOperation::CyclicSyncVelocity | ModeOfOperation::ProfileVelocity => {
+            obj::TARGET_VELOCITY
+        }
         _ => return (p.rpdo1, None),
     };
     if p.rpdo1 != DriveProfile::default().rpdo1 {
@@ -490,9 +494,9 @@ impl Master {
                         obj::TARGET_POSITION,
                         "RPDO1 does not map 0x607A target position (CSP)",
                     ),
-                    ModeOfOperation::CyclicSyncVelocity => (
+                    ModeOfOperation::CyclicSyncVelocity | ModeOfOperation::ProfileVelocity => (
                         obj::TARGET_VELOCITY,
-                        "RPDO1 does not map 0x60FF target velocity (CSV)",
+                        "RPDO1 does not map 0x60FF target velocity (CSV / PV)",
                     ),
                     _ => (
                         obj::TARGET_TORQUE,
