@@ -673,7 +673,7 @@ impl std::fmt::Display for StopReason {
                         rig_cia402::PowerState::ReadyToSwitchOn
                         | rig_cia402::PowerState::SwitchedOn,
                     ) => {
-                        "the drive did not take switch on / enable operation: no power-stage supply, a commutation search or brake that needs a longer --enable-timeout-ms"
+                        "the drive did not take switch on / enable operation: no power-stage supply, a drive that drops commands sent too soon after a transition (a least time between transitions), or a commutation search or brake that needs a longer --enable-timeout-ms"
                     }
                     _ => "a drive that needs longer (commutation search, brake) needs a longer --enable-timeout-ms",
                 };
@@ -776,7 +776,7 @@ impl std::fmt::Display for StopReason {
             ),
             StopReason::NodeReset { node, phase } => write!(
                 f,
-                "node {node}: boot-up (0x{:03X}) in phase {phase:?}: the node reset under the master and lost its configuration, or a second node answers for id {node}",
+                "node {node}: boot-up (0x{:03X}) in phase {phase:?}: the node reset under the master and lost its configuration, a second node answers for id {node}, or the drive sends its boot-up late (after it already answered SDO at bring-up)",
                 cob::HEARTBEAT_BASE + u16::from(node)
             ),
             StopReason::NodeStateChanged { node, state } => write!(
