@@ -583,12 +583,14 @@ fn a_dcf_is_written_read_back_and_refused_on_a_difference() {
         len,
         verify: true,
     };
-    let mut cfg = MasterConfig::default();
-    cfg.dcf = vec![super::dcf::NodeDcf {
-        node: 2,
-        writes: vec![w(0x6081, 0, 1000, 4), w(0x607C, 0, 0xFFFB, 2)],
-        identity: [None; 4],
-    }];
+    let cfg = MasterConfig {
+        dcf: vec![super::dcf::NodeDcf {
+            node: 2,
+            writes: vec![w(0x6081, 0, 1000, 4), w(0x607C, 0, 0xFFFB, 2)],
+            identity: [None; 4],
+        }],
+        ..MasterConfig::default()
+    };
     let mut b = Bench::new(cfg.clone());
     b.run_until(Phase::Run, 300);
     assert!(b.m.reached_run(), "{:?}", b.m.stop_reason());
