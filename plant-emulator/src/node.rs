@@ -1768,4 +1768,492 @@ mod tests {
             "{ev:?}"
         );
     }
+
+    // Mutation testing of the node core (issue 33): behaviour no test above pinned.
+
+    /// Maps RPDO `num` (2..=4) to 0x6040 at COB-ID `cob` with an event timer of `timer_ms`
+    /// and type 255, by the CiA 301 sequence (invalid, configure, map, valid).
+    fn map_rpdo(n: &mut NodeCore, num: u16, cob: u32, timer_ms: u16) {
+        let (comm, map) = (0x1400 + num - 1, 0x1600 + num - 1);
+        w32(n, comm, 1, 0x8000_0000 | cob).unwrap();
+        write(n, comm, 2, 255, 1).unwrap();
+        write(n, comm, 5, u32::from(timer_ms), 2).unwrap();
+        write(n, map, 0, 0, 1).unwrap();
+        w32(n, map, 1, 0x6040_0010).unwrap();
+        write(n, map, 0, 1, 1).unwrap();
+        w32(n, comm, 1, cob).unwrap();
+    }
+
+    /// Each RPDO's deadline is its own condition: hearing one RPDO again does not reset the
+    /// error while another is still lost, and each loss is reported once.
+    #[test]
+    fn rpdo_deadline_losses_are_per_rpdo() {
+        let (mut n, mut out) = node();
+        write(&mut n, 0x1029, 1, 1, 1).unwrap(); // no NMT reaction: stay Operational
+        let (c2, c4) = (0x300 + u32::from(ID), 0x500 + u32::from(ID));
+        map_rpdo(&mut n, 2, c2, 10);
+        map_rpdo(&mut n, 4, c4, 10);
+        start(&mut n, &mut out);
+        let r2 = frame(c2 as u16, &[1, 0]);
+        let r4 = frame(c4 as u16, &[2, 0]);
+        assert_eq!(
+            n.on_frame(&r2, 0, &mut out, &mut accept),
+            NodeEvent::RpdoApplied(1)
+        );
+        assert_eq!(
+            n.on_frame(&r4, 0, &mut out, &mut accept),
+            NodeEvent::RpdoApplied(3)
+        );
+        out.clear();
+        let mut got = vec![];
+        for t in 1..=19 {
+            for _ in 0..4 {
+                match n.poll(t * MS, &mut out) {
+                    NodeEvent::None => break,
+                    ev => got.push((t, ev)),
+                }
+            }
+        }
+        let lost = |rpdo| NodeEvent::CommunicationLost {
+            loss: CommLoss::RpdoTimeout { rpdo },
+            nmt: None,
+        };
+        // Reported once each, at the first poll past 10 ms.
+        assert_eq!(got, vec![(11, lost(2)), (11, lost(4))]);
+        assert_eq!(
+            emcys(&out),
+            vec![
+                (0x8250, 0x11, [0x17, 2, 0, 0, 0]),
+                (0x8250, 0x11, [0x17, 4, 0, 0, 0])
+            ]
+        );
+        assert!(n.has_communication_error());
+        assert_eq!(n.stats.comm_losses, 2);
+        out.clear();
+        // RPDO2 heard again: RPDO4 is still lost, no error reset yet.
+        n.on_frame(&r2, 20 * MS, &mut out, &mut accept);
+        assert!(emcys(&out).is_empty());
+        assert!(n.has_communication_error());
+        assert_eq!(n.error_register(), 0x11);
+        n.on_frame(&r4, 20 * MS, &mut out, &mut accept);
+        assert_eq!(emcys(&out), vec![(0, 0, [0; 5])]);
+        assert!(!n.has_communication_error());
+    }
+
+    /// No deadline without a period: an RPDO without event timer, and SYNC with 0x1006 = 0
+    /// (and 0x2120 = 0), are not supervised however long they stay silent.
+    #[test]
+    fn no_supervision_without_a_period() {
+        let (mut n, mut out) = node();
+        assert_eq!(n.od.get_u16(0x1400, 5).unwrap(), 0);
+        assert_eq!(n.od.get_u32(0x1006, 0).unwrap(), 0);
+        start(&mut n, &mut out);
+        let rpdo = frame(0x200 + u16::from(ID), &[0x0F, 0x00]);
+        n.on_frame(&rpdo, 0, &mut out, &mut accept);
+        n.on_sync(0, &mut out);
+        assert_eq!(poll_until(&mut n, MS, 2000 * MS, &mut out), None);
+        assert!(emcys(&out).is_empty());
+        assert!(!n.has_communication_error());
+    }
+
+    /// An RPDO of the wrong length is counted, answered with EMCY 0x8210 (too short) or
+    /// 0x8220 (too long) and not written; the right length is applied.
+    #[test]
+    fn rpdo_length_errors() {
+        let (mut n, mut out) = node();
+        write(&mut n, 0x1400, 2, 255, 1).unwrap(); // event-driven: applied on receipt
+        start(&mut n, &mut out);
+        let id = 0x200 + u16::from(ID);
+        for data in [&[0x0F][..], &[0x0F, 0, 0][..]] {
+            let ev = n.on_frame(&frame(id, data), 0, &mut out, &mut accept);
+            assert_eq!(ev, NodeEvent::None);
+        }
+        assert_eq!(n.od.get_u16(0x6040, 0).unwrap(), 0);
+        assert_eq!(
+            emcys(&out),
+            vec![(0x8210, 0x11, [0; 5]), (0x8220, 0x11, [0; 5])]
+        );
+        assert_eq!((n.stats.rpdos, n.stats.rpdo_length_errors), (2, 2));
+        let ev = n.on_frame(&frame(id, &[0x0F, 0]), 0, &mut out, &mut accept);
+        assert_eq!(ev, NodeEvent::RpdoApplied(0));
+        assert_eq!(n.od.get_u16(0x6040, 0).unwrap(), 0x0F);
+        assert_eq!((n.stats.rpdos, n.stats.rpdo_length_errors), (3, 2));
+    }
+
+    /// A synchronous RPDO (type 1) is latched on receipt and written into the OD at the next
+    /// SYNC (apply_latched_rpdos), once.
+    #[test]
+    fn synchronous_rpdo_is_applied_at_sync() {
+        let (mut n, mut out) = node();
+        write(&mut n, 0x1400, 2, 1, 1).unwrap();
+        start(&mut n, &mut out);
+        assert!(!n.apply_latched_rpdos(), "nothing latched yet");
+        let ev = n.on_frame(
+            &frame(0x200 + u16::from(ID), &[0x06, 0]),
+            0,
+            &mut out,
+            &mut accept,
+        );
+        assert_eq!(ev, NodeEvent::None);
+        assert_eq!(n.od.get_u16(0x6040, 0).unwrap(), 0, "not before the SYNC");
+        assert!(n.apply_latched_rpdos());
+        assert_eq!(n.od.get_u16(0x6040, 0).unwrap(), 6);
+        assert!(!n.apply_latched_rpdos(), "applied once");
+    }
+
+    /// CiA 301: no EMCY in Stopped. The node keeps the newest four and sends them on leaving
+    /// Stopped; an error reset there drops the unannounced errors (and itself), and is kept
+    /// when there were none (the errors it resets were announced before).
+    #[test]
+    fn emcys_raised_in_stopped_are_sent_on_leaving_it() {
+        let (mut n, mut out) = node();
+        nmt(&mut n, 0x02, 0, &mut out);
+        for k in 1..=5u16 {
+            n.emcy(0x5000 + k, 0, &mut out);
+        }
+        assert!(emcys(&out).is_empty());
+        assert_eq!(n.od.get_u8(0x1003, 0).unwrap(), 5);
+        nmt(&mut n, 0x80, 0, &mut out);
+        let codes: Vec<u16> = emcys(&out).iter().map(|e| e.0).collect();
+        assert_eq!(codes, vec![0x5002, 0x5003, 0x5004, 0x5005]);
+        assert_eq!(n.stats.emcys, 4);
+        // Raised and reset in Stopped: nothing to announce.
+        out.clear();
+        nmt(&mut n, 0x02, 0, &mut out);
+        n.emcy(0x5010, 0, &mut out);
+        n.emcy(0, 0, &mut out);
+        nmt(&mut n, 0x80, 0, &mut out);
+        assert!(emcys(&out).is_empty(), "{:?}", emcys(&out));
+        // An error announced before, reset in Stopped: the reset goes out on leaving.
+        n.emcy(0x5020, 0, &mut out);
+        nmt(&mut n, 0x02, 0, &mut out);
+        out.clear();
+        n.emcy(0, 0, &mut out);
+        assert!(emcys(&out).is_empty());
+        nmt(&mut n, 0x01, 0, &mut out);
+        assert_eq!(emcys(&out), vec![(0, 0, [0; 5])]);
+        assert_eq!((n.error_register(), n.last_emcy()), (0, 0));
+    }
+
+    /// The same error register bit raised twice stays set (0x1001 is ORed, not toggled).
+    #[test]
+    fn same_register_bit_twice_stays_set() {
+        let (mut n, mut out) = node();
+        n.emcy(0x2310, register::CURRENT, &mut out);
+        n.emcy(0x2310, register::CURRENT, &mut out);
+        assert_eq!(n.error_register(), register::CURRENT | register::GENERIC);
+        assert_eq!(
+            emcys(&out),
+            vec![(0x2310, 0x03, [0; 5]), (0x2310, 0x03, [0; 5])]
+        );
+    }
+
+    /// 0x1003 entries carry the manufacturer byte in bits 24..31 (as CANopenNode).
+    #[test]
+    fn error_history_entry_carries_the_manufacturer_byte() {
+        let (mut n, mut out) = node();
+        n.emcy_with(0x2310, 0, [0xA5, 1, 2, 3, 4], &mut out);
+        assert_eq!(n.od.get_u32(0x1003, 1).unwrap(), 0xA500_2310);
+        w32(&mut n, 0x1006, 0, 1000).unwrap();
+        n.on_sync(0, &mut out);
+        assert!(matches!(
+            n.poll(2 * MS, &mut out),
+            NodeEvent::CommunicationLost {
+                loss: CommLoss::Sync,
+                ..
+            }
+        ));
+        assert_eq!(n.od.get_u32(0x1003, 1).unwrap(), 0x1800_8100);
+        assert_eq!(n.od.get_u32(0x1003, 2).unwrap(), 0xA500_2310);
+    }
+
+    /// A communication loss cleared while a device error remains: 0x1001 keeps the device
+    /// bit and the generic bit, the reset EMCY says so, and last_emcy stays.
+    #[test]
+    fn clearing_a_loss_keeps_a_device_error() {
+        let (mut n, mut out) = node();
+        w32(&mut n, 0x1006, 0, 1000).unwrap();
+        n.emcy(0x4310, register::TEMPERATURE, &mut out);
+        n.on_sync(0, &mut out);
+        assert!(matches!(
+            n.poll(2 * MS, &mut out),
+            NodeEvent::CommunicationLost { .. }
+        ));
+        let dev = register::TEMPERATURE | register::GENERIC;
+        assert_eq!(n.error_register(), dev | register::COMMUNICATION);
+        out.clear();
+        n.on_sync(3 * MS, &mut out);
+        assert_eq!(emcys(&out), vec![(0, dev, [0; 5])]);
+        assert_eq!(n.error_register(), dev);
+        assert_ne!(n.last_emcy(), 0);
+    }
+
+    /// The counters of NodeStats count each event once.
+    #[test]
+    fn stats_count_each_event_once() {
+        let (mut n, mut out) = node();
+        assert_eq!((n.stats.boots, n.stats.nmt_commands), (1, 0));
+        start(&mut n, &mut out);
+        assert_eq!(n.stats.nmt_commands, 1);
+        // A refused write is one abort; an accepted one none.
+        assert_eq!(write(&mut n, 0x1003, 0, 1, 1), Err(0x0609_0030));
+        w32(&mut n, 0x2000, 0, 7).unwrap();
+        assert_eq!((n.stats.sdo_requests, n.stats.sdo_aborts_sent), (2, 1));
+        // A segmented download left open times out: the abort is sent by poll and counted.
+        let i = 0x2000u16.to_le_bytes();
+        n.on_frame(
+            &frame(0x600 + u16::from(ID), &[0x21, i[0], i[1], 0, 4, 0, 0, 0]),
+            0,
+            &mut out,
+            &mut accept,
+        );
+        out.clear();
+        let t = 2_000 * MS; // past the 1 s SDO timeout
+        n.poll(t, &mut out);
+        let abort: Vec<_> = out
+            .iter()
+            .filter(|f| f.id() == 0x580 + u32::from(ID))
+            .map(|f| f.data().to_vec())
+            .collect();
+        assert_eq!(
+            abort,
+            vec![vec![0x80, i[0], i[1], 0, 0x00, 0x00, 0x04, 0x05]]
+        );
+        assert_eq!(n.stats.sdo_aborts_sent, 2);
+        // One loss, no dropped event.
+        w32(&mut n, 0x1006, 0, 1000).unwrap();
+        n.on_sync(t, &mut out);
+        write(&mut n, 0x1029, 1, 1, 1).unwrap();
+        assert!(matches!(
+            n.poll(t + 2 * MS, &mut out),
+            NodeEvent::CommunicationLost { .. }
+        ));
+        assert_eq!((n.stats.comm_losses, n.stats.events_dropped), (1, 0));
+        // Reset communication: a second boot and a second NMT command.
+        nmt(&mut n, 0x82, t, &mut out);
+        assert_eq!((n.stats.boots, n.stats.nmt_commands), (2, 2));
+    }
+
+    /// The event queue holds 16 events; losses beyond that are counted as dropped, and the
+    /// queue gives the rest in order.
+    #[test]
+    fn event_queue_holds_sixteen_and_counts_the_rest() {
+        let (mut n, mut out) = node();
+        write(&mut n, 0x1029, 1, 1, 1).unwrap();
+        for p in 1..=4u32 {
+            w32(&mut n, 0x1016, p as u8, p << 16 | 10).unwrap(); // nodes 1..=4, 10 ms
+        }
+        let mut popped = 0;
+        // Seven rounds: all four heard at t, all four lost at t + 11 ms; one poll a round.
+        for round in 0..7u64 {
+            let t = round * 100 * MS;
+            for p in 1..=4 {
+                heartbeat(&mut n, p, t, &mut out);
+            }
+            if n.poll(t + 11 * MS, &mut out) != NodeEvent::None {
+                popped += 1;
+            }
+        }
+        assert_eq!(popped, 7);
+        assert_eq!(n.stats.comm_losses, 28);
+        // 3 more a round stay latched until the queue is full (16): rounds 6 and 7 drop 3.
+        assert_eq!(n.stats.events_dropped, 6);
+        let mut drained = vec![];
+        for _ in 0..20 {
+            match n.supervise_at(700 * MS, &mut out) {
+                NodeEvent::None => break,
+                NodeEvent::CommunicationLost {
+                    loss: CommLoss::Heartbeat { producer },
+                    nmt: None,
+                } => drained.push(producer),
+                ev => panic!("{ev:?}"),
+            }
+        }
+        assert_eq!(drained.len(), 15);
+        // FIFO: the seven polls took round 1's four losses and round 2's first three, so the
+        // rest starts with round 2's producer 4; rounds 6 and 7 found one place each.
+        assert_eq!(drained[..3], [4, 1, 2]);
+        assert_eq!(drained[13..], [1, 1]);
+    }
+
+    /// A reset drops latched events and re-reads 0x1016 (restored to its default, 0): the
+    /// old producer is no longer supervised.
+    #[test]
+    fn reset_communication_drops_latched_events_and_old_consumers() {
+        let (mut n, mut out) = node();
+        write(&mut n, 0x1029, 1, 1, 1).unwrap();
+        w32(&mut n, 0x1016, 1, 0x0001_000A).unwrap();
+        w32(&mut n, 0x1016, 2, 0x0002_000A).unwrap();
+        heartbeat(&mut n, 1, 0, &mut out);
+        heartbeat(&mut n, 2, 0, &mut out);
+        assert!(matches!(
+            n.poll(11 * MS, &mut out),
+            NodeEvent::CommunicationLost { .. }
+        ));
+        // The second loss is latched; the reset forgets it.
+        nmt(&mut n, 0x82, 12 * MS, &mut out);
+        assert_eq!(n.poll(12 * MS, &mut out), NodeEvent::None);
+        out.clear();
+        heartbeat(&mut n, 1, 20 * MS, &mut out);
+        assert_eq!(poll_until(&mut n, 20 * MS, 200 * MS, &mut out), None);
+        assert!(emcys(&out).is_empty());
+    }
+
+    /// Leaving Stopped, supervision waits for each message again (heartbeat, SYNC, RPDO):
+    /// what was seen before Stopped does not time out at once.
+    #[test]
+    fn leaving_stopped_supervision_restarts_with_the_next_messages() {
+        let (mut n, mut out) = node();
+        write(&mut n, 0x1029, 1, 1, 1).unwrap();
+        w32(&mut n, 0x1016, 1, 0x0001_000A).unwrap();
+        w32(&mut n, 0x1006, 0, 1000).unwrap();
+        write(&mut n, 0x1400, 5, 10, 2).unwrap();
+        start(&mut n, &mut out);
+        heartbeat(&mut n, 1, 0, &mut out);
+        n.on_sync(0, &mut out);
+        n.on_frame(
+            &frame(0x200 + u16::from(ID), &[0, 0]),
+            0,
+            &mut out,
+            &mut accept,
+        );
+        nmt(&mut n, 0x02, 0, &mut out);
+        assert_eq!(poll_until(&mut n, 0, 50 * MS, &mut out), None);
+        nmt(&mut n, 0x01, 50 * MS, &mut out);
+        assert_eq!(poll_until(&mut n, 50 * MS, 100 * MS, &mut out), None);
+        // Heard again: supervised again.
+        heartbeat(&mut n, 1, 100 * MS, &mut out);
+        let (t, ev) = poll_until(&mut n, 100 * MS, 200 * MS, &mut out).expect("loss");
+        assert_eq!(t, 111 * MS);
+        assert_eq!(
+            ev,
+            NodeEvent::CommunicationLost {
+                loss: CommLoss::Heartbeat { producer: 1 },
+                nmt: None
+            }
+        );
+    }
+
+    /// Entering Operational restarts the TPDOs: a type-0 TPDO is sent at the first SYNC even
+    /// if unchanged, and a type-2 TPDO counts its SYNCs from the start again.
+    #[test]
+    fn entering_operational_restarts_the_tpdos() {
+        let (mut n, mut out) = node();
+        map_tpdo3(&mut n, 0, 0, 0);
+        write(&mut n, 0x1800, 2, 2, 1).unwrap();
+        let (t1, t3) = (0x180 + u32::from(ID), 0x380 + u32::from(ID));
+        start(&mut n, &mut out);
+        n.on_sync(0, &mut out);
+        assert_eq!((tpdos(&out, t1).len(), tpdos(&out, t3).len()), (0, 1));
+        nmt(&mut n, 0x80, MS, &mut out);
+        start(&mut n, &mut out);
+        out.clear();
+        n.on_sync(2 * MS, &mut out);
+        assert_eq!((tpdos(&out, t1).len(), tpdos(&out, t3).len()), (0, 1));
+        n.on_sync(3 * MS, &mut out);
+        assert_eq!((tpdos(&out, t1).len(), tpdos(&out, t3).len()), (1, 1));
+    }
+
+    /// Type 254 is event-driven like 255: sent from poll on change, not at SYNC.
+    #[test]
+    fn type_254_tpdo_is_event_driven() {
+        let (mut n, mut out) = node();
+        map_tpdo3(&mut n, 254, 0, 0);
+        let id = 0x380 + u32::from(ID);
+        start(&mut n, &mut out);
+        n.poll(0, &mut out);
+        assert_eq!(tpdos(&out, id), vec![vec![0x40, 0x00]]);
+        out.clear();
+        n.od.set_u16(0x6041, 0, 0x0237).unwrap();
+        n.on_sync(MS, &mut out);
+        assert!(tpdos(&out, id).is_empty());
+        n.poll(MS, &mut out);
+        assert_eq!(tpdos(&out, id), vec![vec![0x37, 0x02]]);
+    }
+
+    /// Only classic data frames with an 11-bit id are CANopen: remote, extended, FD and
+    /// error frames on the SDO, NMT or SYNC ids do nothing.
+    #[test]
+    fn frames_of_other_kinds_are_ignored() {
+        let (mut n, mut out) = node();
+        let sdo = 0x600 + u32::from(ID);
+        let upload = [0x40, 0x00, 0x10, 0, 0, 0, 0, 0];
+        let stop = [0x02, 0];
+        let odd = [
+            CanFrame::new_remote(sdo as u16, 8).unwrap(),
+            CanFrame::new_extended(sdo, &upload).unwrap(),
+            CanFrame::new_fd(sdo, false, &upload).unwrap(),
+            CanFrame::new_error(sdo, &upload).unwrap(),
+            CanFrame::new_remote(0, 2).unwrap(),
+            CanFrame::new_extended(0, &stop).unwrap(),
+            CanFrame::new_fd(0, false, &stop).unwrap(),
+            CanFrame::new_error(0, &stop).unwrap(),
+        ];
+        for f in &odd {
+            assert_eq!(n.on_frame(f, 0, &mut out, &mut accept), NodeEvent::None);
+        }
+        assert!(out.is_empty(), "{} frames answered", out.len());
+        assert_eq!((n.stats.sdo_requests, n.stats.nmt_commands), (0, 0));
+        assert_eq!(n.nmt_state(), NmtState::PreOperational);
+        for f in [
+            CanFrame::new_remote(0x080, 0).unwrap(),
+            CanFrame::new_extended(0x080, &[]).unwrap(),
+            CanFrame::new_fd(0x080, false, &[]).unwrap(),
+            CanFrame::new_error(0x080, &[]).unwrap(),
+        ] {
+            assert!(!n.is_sync(&f), "{f:?}");
+        }
+        assert!(n.is_sync(&frame(0x080, &[])));
+    }
+
+    /// 0x1017 written over SDO sets the producer's period at once.
+    #[test]
+    fn producer_heartbeat_period_follows_0x1017() {
+        let (mut n, mut out) = node();
+        write(&mut n, 0x1017, 0, 10, 2).unwrap();
+        let hb = 0x700 + u32::from(ID);
+        for t in 0..=100 {
+            n.poll(t * MS, &mut out);
+        }
+        let count = out.iter().filter(|f| f.id() == hb).count();
+        assert!((10..=11).contains(&count), "{count} heartbeats in 100 ms");
+    }
+
+    /// 0x1014 bit 31 switches the EMCY off (bookkeeping stays), clearing it switches it on.
+    #[test]
+    fn emcy_invalid_bit_of_0x1014() {
+        let (mut n, mut out) = node();
+        let cob = 0x80 + u32::from(ID);
+        // The test OD has no 0x1014 (the default COB-ID applies): add it.
+        n.od.insert(Entry::new(
+            0x1014,
+            0,
+            DataType::U32,
+            Access::Rw,
+            Value::U32(cob),
+        ))
+        .unwrap();
+        assert_eq!(n.emcy_cob_id(), Some(cob as u16));
+        w32(&mut n, 0x1014, 0, 0x8000_0000 | cob).unwrap();
+        assert_eq!(n.emcy_cob_id(), None);
+        n.emcy(0x5000, 0, &mut out);
+        assert!(emcys(&out).is_empty());
+        assert_eq!((n.error_register(), n.stats.emcys), (0x01, 0));
+        w32(&mut n, 0x1014, 0, cob).unwrap();
+        assert_eq!(n.emcy_cob_id(), Some(cob as u16));
+        n.emcy(0x5001, 0, &mut out);
+        assert_eq!(emcys(&out), vec![(0x5001, 0x01, [0; 5])]);
+    }
+
+    /// The hand-written Debug names the node and its state (for logs and test failures).
+    #[test]
+    fn debug_names_id_and_state() {
+        let (n, _) = node();
+        let s = format!("{n:?}");
+        assert!(s.starts_with("NodeCore"), "{s}");
+        assert!(
+            s.contains("PreOperational") && s.contains("last_emcy: 0"),
+            "{s}"
+        );
+    }
 }

@@ -17,7 +17,8 @@
 #   MUTANTS_BUDGET_S (in-diff only; 0 = unbounded), MUTANTS_IN_PLACE (in-diff: 1, mutate
 #   the work tree itself; empty = in a scratch copy), MUTANTS_JOBS (1), MUTANTS_ARGS (more
 #   cargo-mutants arguments, e.g. "-F REGEX" to re-test the mutants a run missed),
-#   MUTANTS_NICE (19; 10 = the share other builds on the machine take).
+#   MUTANTS_NICE (19; 10 = the share other builds on the machine take), MUTANTS_OWN_TESTS
+#   (1: each core's own crate tests only, no dependants' tests; a fast first pass).
 # The in-diff stage runs each core's own crate tests only (the two-process tests take minutes
 # a mutant); the full runs add the dependants' tests listed per core.
 set -euo pipefail
@@ -92,8 +93,9 @@ run_core() {
     for f in $files; do args+=(--file "$f"); done
     args+=(--test-package "$pkg")
     # The in-diff stage keeps to the crate's own tests: the two-process tests take minutes a
-    # mutant, more than its budget. The full runs include them.
-    if [[ -z ${in_diff:-} ]]; then
+    # mutant, more than its budget. The full runs include them unless MUTANTS_OWN_TESTS=1
+    # (a first pass with the own crate's tests; re-test its survivors with the dependants').
+    if [[ -z ${in_diff:-} && -z ${MUTANTS_OWN_TESTS:-} ]]; then
         for f in $extra; do args+=(--test-package "$f"); done
     fi
     # MUTANTS_ARGS: more cargo-mutants arguments, e.g. "-F REGEX" to re-test some mutants.
