@@ -2290,4 +2290,117 @@ mod tests {
         assert_eq!(j["nmt"], "pre_operational");
         assert_eq!(j["mode"], 10);
     }
+
+    // Mutation testing of the drive core (issue 33): what no test above pinned.
+
+    /// CiA 402 profile objects: 0x6502 says CSP, CSV and CST (bits 7, 8, 9), 0x60C2 is
+    /// 1 x 10^-3 s; TPDO2 is mapped but off at power-on; 0x2130 is "unknown" until the
+    /// emulator fills it in, and set_timing_info writes both subs.
+    #[test]
+    fn profile_and_timing_objects() {
+        let mut d = node();
+        let od = &d.core.od;
+        assert_eq!(od.get_u32(0x6502, 0), Ok(0x0000_0380));
+        assert_eq!(SUPPORTED_MODES, 0x0380);
+        assert_eq!(od.get_u8(0x60C2, 1), Ok(1));
+        assert_eq!(od.get_i8(0x60C2, 2), Ok(-3));
+        assert_eq!(od.get_u32(0x1800, 1).map(|v| v >> 31), Ok(0), "TPDO1 on");
+        assert_eq!(od.get_u32(0x1801, 1).map(|v| v >> 31), Ok(1), "TPDO2 off");
+        assert_eq!(od.get_u8(0x2130, 1), Ok(0xFF));
+        assert_eq!(od.get_u32(0x2130, 2), Ok(0));
+        d.set_timing_info(true, 2500);
+        assert_eq!(d.core.od.get_u8(0x2130, 1), Ok(1));
+        assert_eq!(d.core.od.get_u32(0x2130, 2), Ok(2500));
+        d.set_timing_info(false, 0);
+        assert_eq!(d.core.od.get_u8(0x2130, 1), Ok(0));
+    }
+
+    /// The CiA 301 codes of each communication loss.
+    #[test]
+    fn comm_loss_codes() {
+        assert_eq!(comm_loss_code(CommLoss::Heartbeat { producer: 1 }), 0x8130);
+        assert_eq!(comm_loss_code(CommLoss::Sync), 0x8100);
+        assert_eq!(comm_loss_code(CommLoss::RpdoTimeout { rpdo: 1 }), 0x8250);
+    }
+
+    /// The names DriveStatus reports (the report's and the HTTP API's strings).
+    #[test]
+    fn state_names() {
+        let nmt = [
+            (NmtState::Initialising, "initialising"),
+            (NmtState::PreOperational, "pre_operational"),
+            (NmtState::Operational, "operational"),
+            (NmtState::Stopped, "stopped"),
+        ];
+        for (s, name) in nmt {
+            assert_eq!(nmt_name(s), name);
+        }
+        let power = [
+            (PowerState::NotReadyToSwitchOn, "not_ready_to_switch_on"),
+            (PowerState::SwitchOnDisabled, "switch_on_disabled"),
+            (PowerState::ReadyToSwitchOn, "ready_to_switch_on"),
+            (PowerState::SwitchedOn, "switched_on"),
+            (PowerState::OperationEnabled, "operation_enabled"),
+            (PowerState::QuickStopActive, "quick_stop_active"),
+            (PowerState::FaultReactionActive, "fault_reaction_active"),
+            (PowerState::Fault, "fault"),
+        ];
+        for (s, name) in power {
+            assert_eq!(power_state_name(s), name);
+        }
+    }
+
+    /// Joint angle to motor counts: rad x gear x counts/rev / 2 pi, rounded, saturating,
+    /// 0 for a non-finite angle.
+    #[test]
+    fn joint_rad_to_counts_scales_and_saturates() {
+        let p = DriveParams::default(); // gear 60, 10 000 counts/rev
+        assert_eq!(joint_rad_to_counts(&p, 1.0), 95_493); // 600 000 / 2 pi = 95 492.97
+        assert_eq!(joint_rad_to_counts(&p, -0.5), -47_746);
+        assert_eq!(joint_rad_to_counts(&p, 0.0), 0);
+        assert_eq!(joint_rad_to_counts(&p, 1e9), i32::MAX);
+        assert_eq!(joint_rad_to_counts(&p, -1e9), i32::MIN);
+        assert_eq!(joint_rad_to_counts(&p, f64::NAN), 0);
+        let q = DriveParams {
+            gear_ratio: 10.0,
+            encoder_counts_per_rev: 4096,
+            ..p
+        };
+        assert_eq!(joint_rad_to_counts(&q, 2.0), 13_038); // 81 920 / 2 pi = 13 037.97
+    }
+
+    /// A commissioned drive knows its motor: kt, counts/rev and belt x reducer of each axis.
+    #[test]
+    fn drive_params_for_rig_take_each_axis() {
+        let mut rig = rig_physics::RigParams::default();
+        assert!(rig.axes.len() >= 2);
+        rig.axes[1].axis.kt_nm_per_a = 0.5;
+        rig.axes[1].encoder.counts_per_rev = 4096;
+        rig.axes[1].axis.belt_ratio = 3.0;
+        rig.axes[1].axis.reducer_ratio = 10.0;
+        let p = DriveParams::for_rig(&rig);
+        assert_eq!(p.len(), rig.axes.len());
+        assert_eq!(p[1].kt_nm_per_a, 0.5);
+        assert_eq!(p[1].encoder_counts_per_rev, 4096);
+        assert_eq!(p[1].gear_ratio, 30.0);
+        let a0 = &rig.axes[0];
+        assert_eq!(p[0].gear_ratio, a0.axis.belt_ratio * a0.axis.reducer_ratio);
+        assert_eq!(
+            p[0].position_limit_rad,
+            DriveParams::default().position_limit_rad
+        );
+    }
+
+    /// The axis index and parameters a drive was built with.
+    #[test]
+    fn axis_and_params_are_kept() {
+        let p = DriveParams {
+            gear_ratio: 30.0,
+            ..DriveParams::default()
+        };
+        let d = DriveNode::new(NodeId::new(3).unwrap(), 2, p).unwrap();
+        assert_eq!(d.axis(), 2);
+        assert_eq!(d.params().gear_ratio, 30.0);
+        assert_eq!(d.status().node, 3);
+    }
 }
