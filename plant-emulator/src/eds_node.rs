@@ -358,6 +358,11 @@ impl EdsNode {
         self.axis.as_ref()
     }
 
+    /// The CiA 402 axis, mutable (to move its emulated switches before a run).
+    pub fn axis_mut(&mut self) -> Option<&mut EdsAxis> {
+        self.axis.as_mut()
+    }
+
     /// One servo period of `dt` s of the CiA 402 axis (nothing for other files); a fault
     /// raised in it is sent as EMCY (error register bit 0, generic). RT-safe.
     pub fn tick(&mut self, dt: f64, out: &mut Outbox) {

@@ -5,15 +5,25 @@
 //! Methods (0x6098): 1 / 2 negative / positive limit switch then the first index pulse off
 //! it; 17 / 18 the same, home on the switch edge; 33 / 34 the next index pulse in the negative
 //! / positive direction; 35 and 37 the current position; 3..6 and 19..22 on the home switch
-//! (0x60FD bit 2; a level that changes at one position): 3 / 4 read it as a positive home
-//! switch (active above its edge) and home on the first index pulse below / above the edge,
-//! 5 / 6 as a negative one (active below) with the index above / below, 19..22 the same on
-//! the edge itself. The side the axis starts on (the switch's state) sets the first
+//! (0x60FD bit 2, active between two edges, either of which may be at infinity): 3 / 4 read
+//! it as a positive home switch (active above its lower edge) and home on the first index
+//! pulse below / above that edge, 5 / 6 as a negative one (active below its upper edge) with
+//! the index above / below, 19..22 the same on the edge itself. The side the axis starts on (the switch's state) sets the first
 //! direction; the final approach to the edge runs at 0x6099:2 in the method's direction. A
 //! search that reaches a limit switch (the method's polarity does not match the switch) ends
-//! in a homing error. Any other method (7..16, 23..32 with limit-switch reversals included)
-//! ends at once with a homing error (statusword bit 13). The search for a switch runs at 0x6099:1, the search for
-//! the edge and the index (and the return to the home found) at 0x6099:2, ramped with 0x609A.
+//! in a homing error. 7..14 and 23..30 (CiA 402-2's figures) read it as a cam: 7 / 8 home on
+//! the index below / above its lower edge, 9 / 10 below / above its upper edge, first moving
+//! positive and reversing at the positive limit switch; 11 / 12 above / below the upper
+//! edge, 13 / 14 above / below the lower edge, first moving negative and reversing at the
+//! negative limit switch; 23..30 the same on the edge itself. The edge counts when it is
+//! crossed in the direction the figure ends with (7, 9, 12, 14: negative); crossed the other
+//! way, the drive reverses; starting on the switch, it first moves towards that edge. A
+//! second limit switch, or an index search that reaches one, is a homing error. Any other
+//! method (15, 16, 31, 32, ...) ends at once with a homing error (statusword bit 13). The
+//! search for a switch runs at 0x6099:1, the search for the edge and the index (and the
+//! return to the home found) at 0x6099:2, ramped with 0x609A; methods 7..14 and 23..30 run
+//! at 0x6099:1 until they turn for the final approach to their edge, which counts only when
+//! the axis crosses it at 0x6099:2 (within 2 %; else the drive backs off and comes again).
 //! A rising edge of controlword bit 4 starts homing, a falling edge or halt (bit 8) interrupts
 //! it (the reference decelerates to rest). Statusword: bit 10 target reached (homed and at
 //! rest, or interrupted / not started and at rest), bit 12 homing attained, bit 13 homing
@@ -38,34 +48,31 @@ pub struct Switches {
     pub index_period: f64,
     /// Position of the index pulse nearest above 0.
     pub index_phase: f64,
-    /// The home switch changes state here (0x60FD bit 2).
-    pub home_edge: f64,
-    /// The home switch is active at and below `home_edge` (a "negative home switch"),
-    /// else at and above it (a "positive home switch").
-    pub home_active_below: bool,
+    /// The home switch (0x60FD bit 2) is active at and between `home_low` and `home_high`
+    /// (either may be infinite: a switch active on one side of one edge).
+    pub home_low: f64,
+    /// The upper edge of the home switch.
+    pub home_high: f64,
 }
 
 impl Switches {
     /// Limit switches at ±2 revolutions of the start position, an index a quarter turn in,
-    /// a positive home switch from 1.1 revolutions on: none of them where the axis starts.
+    /// a home switch (a cam) active from 1.1 to 1.2 revolutions: none of them where the axis
+    /// starts, and every home the methods define lies between the limit switches.
     pub fn for_counts_per_rev(cpr: f64) -> Self {
         Self {
             negative_limit: -2.0 * cpr,
             positive_limit: 2.0 * cpr,
             index_period: cpr,
             index_phase: 0.25 * cpr,
-            home_edge: 1.1 * cpr,
-            home_active_below: false,
+            home_low: 1.1 * cpr,
+            home_high: 1.2 * cpr,
         }
     }
 
     /// True if the home switch is active at `pos`. RT-safe.
     pub fn home(&self, pos: f64) -> bool {
-        if self.home_active_below {
-            pos <= self.home_edge
-        } else {
-            pos >= self.home_edge
-        }
+        pos >= self.home_low && pos <= self.home_high
     }
 
     /// True if the negative limit switch is active at `pos`. RT-safe.
@@ -123,10 +130,28 @@ enum Phase {
         want: bool,
         approach: f64,
         index: bool,
+        edge: f64,
     },
     /// Home-switch methods: at the slow speed in `dir` until the home switch leaves `from`
-    /// (the edge), then the edge or the next index pulse is home.
-    Approach { dir: f64, from: bool, index: bool },
+    /// (at `edge`), then the edge or the next index pulse is home.
+    Approach {
+        dir: f64,
+        from: bool,
+        index: bool,
+        edge: f64,
+    },
+    /// Methods 7..14, 23..30: in `dir` until the edge sought (`low` or the upper one) is
+    /// crossed in the direction `approach`; a crossing the other way reverses, a limit switch
+    /// in the initial direction `initial` reverses once. `slow` on the final approach.
+    Sweep {
+        dir: f64,
+        low: bool,
+        approach: f64,
+        initial: f64,
+        index: bool,
+        slow: bool,
+        reversed: bool,
+    },
     /// Back to the home found, then done.
     Return { home: f64 },
     /// Homing attained.
@@ -208,11 +233,18 @@ impl Homing {
                         _ => (-1.0, false),
                     };
                     let index = p.method <= 6;
+                    // A positive home switch's edge is its lower one, a negative one's the upper.
+                    let edge = if (p.method - 3) % 16 < 2 {
+                        sw.home_low
+                    } else {
+                        sw.home_high
+                    };
                     if sw.home(actual) == from {
                         Phase::Approach {
                             dir: approach,
                             from,
                             index,
+                            edge,
                         }
                     } else {
                         Phase::Seek {
@@ -220,7 +252,37 @@ impl Homing {
                             want: from,
                             approach,
                             index,
+                            edge,
                         }
+                    }
+                }
+                7..=14 | 23..=30 => {
+                    // CiA 402-2's figures: (initial direction, the lower edge?, direction of
+                    // the last crossing of that edge).
+                    let (initial, low, approach) = match (p.method - 7) % 16 {
+                        0 => (1.0, true, -1.0),
+                        1 => (1.0, true, 1.0),
+                        2 => (1.0, false, -1.0),
+                        3 => (1.0, false, 1.0),
+                        4 => (-1.0, false, 1.0),
+                        5 => (-1.0, false, -1.0),
+                        6 => (-1.0, true, 1.0),
+                        _ => (-1.0, true, -1.0),
+                    };
+                    let on = sw.home(actual);
+                    Phase::Sweep {
+                        // On the switch: towards the edge sought.
+                        dir: match (on, low) {
+                            (true, true) => -1.0,
+                            (true, false) => 1.0,
+                            _ => initial,
+                        },
+                        low,
+                        approach,
+                        initial,
+                        index: p.method <= 14,
+                        slow: false,
+                        reversed: false,
                     }
                 }
                 33 => Phase::Index { dir: -1.0 },
@@ -234,6 +296,11 @@ impl Homing {
         } else if active && (dropped || cw & CW_HALT != 0) {
             self.phase = Phase::Idle;
         }
+        // The reference runs at no more than the zero-search speed (0x6099:2) and the axis
+        // has followed it down (within 2 %).
+        let crawling = self.reference.vel.abs() <= p.slow.abs() * (1.0 + 1e-9)
+            && dt > 0.0
+            && (actual - prev).abs() / dt <= p.slow.abs() * 1.02;
         // Switch and index events from the actual position.
         match self.phase {
             Phase::Search { dir, index } => {
@@ -277,16 +344,61 @@ impl Homing {
                 want,
                 approach,
                 index,
+                edge,
                 ..
             } if sw.home(actual) == want => {
                 self.phase = Phase::Approach {
                     dir: approach,
                     from: want,
                     index,
+                    edge,
                 };
             }
-            Phase::Approach { dir, from, index } if sw.home(actual) != from => {
-                let edge = sw.home_edge;
+            Phase::Sweep {
+                low,
+                approach,
+                index,
+                ref mut dir,
+                ref mut slow,
+                ..
+            } => {
+                let (was, now) = (sw.home(prev), sw.home(actual));
+                let moved = (actual - prev).signum();
+                if was != now && actual != prev {
+                    // Moving up onto the switch or down off it: the lower edge.
+                    if ((moved > 0.0) == now) == low {
+                        if moved == approach && !crawling {
+                            // Crossed faster than the zero search: back off it at the search
+                            // speed (room to settle) and come again.
+                            *dir = -approach;
+                            *slow = false;
+                        } else if moved == approach {
+                            let edge = if low { sw.home_low } else { sw.home_high };
+                            if index {
+                                self.phase = Phase::Index { dir: approach };
+                                if let Some(h) = sw.index_between(edge, actual, approach) {
+                                    found = Some(h);
+                                    self.phase = Phase::Return { home: h };
+                                }
+                            } else {
+                                found = Some(edge);
+                                self.phase = Phase::Return { home: edge };
+                            }
+                        } else {
+                            // Passed it the other way: back over it in the method's direction,
+                            // the final approach.
+                            *dir = approach;
+                            *slow = true;
+                        }
+                    }
+                }
+            }
+            Phase::Approach {
+                dir,
+                from,
+                index,
+                edge,
+            } if sw.home(actual) != from => {
                 if index {
                     self.phase = Phase::Index { dir };
                     if let Some(h) = sw.index_between(edge, actual, dir) {
@@ -300,11 +412,33 @@ impl Homing {
             }
             _ => {}
         }
-        // A home-switch search that runs into a limit switch has missed its switch.
-        if let Phase::Seek { dir, .. } | Phase::Approach { dir, .. } = self.phase {
-            if (dir < 0.0 && sw.negative(actual)) || (dir > 0.0 && sw.positive(actual)) {
+        let at_limit =
+            |dir: f64| (dir < 0.0 && sw.negative(actual)) || (dir > 0.0 && sw.positive(actual));
+        match self.phase {
+            // A home-switch search that runs into a limit switch has missed its switch.
+            Phase::Seek { dir, .. } | Phase::Approach { dir, .. } if at_limit(dir) => {
                 self.phase = Phase::Error;
             }
+            // Methods 7..14, 23..30 reverse at the limit switch of their initial direction,
+            // once; the other one (or the same one again) means the switch was missed.
+            Phase::Sweep {
+                ref mut dir,
+                initial,
+                ref mut reversed,
+                ..
+            } if at_limit(*dir) => {
+                if *dir == initial && !*reversed {
+                    *dir = -*dir;
+                    *reversed = true;
+                } else {
+                    self.phase = Phase::Error;
+                }
+            }
+            // An index search that reaches a limit switch found no index before it.
+            Phase::Index { dir } if at_limit(dir) => {
+                self.phase = Phase::Error;
+            }
+            _ => {}
         }
         let acc = p.acceleration.max(0.0);
         let r = &mut self.reference;
@@ -312,7 +446,11 @@ impl Homing {
             Phase::Search { dir, .. } | Phase::Seek { dir, .. } => {
                 ramp_velocity(r, dir * p.fast.abs(), acc, acc, dt)
             }
-            Phase::Approach { dir, .. } => ramp_velocity(r, dir * p.slow.abs(), acc, acc, dt),
+            Phase::Approach { dir, .. }
+            | Phase::Sweep {
+                dir, slow: true, ..
+            } => ramp_velocity(r, dir * p.slow.abs(), acc, acc, dt),
+            Phase::Sweep { dir, .. } => ramp_velocity(r, dir * p.fast.abs(), acc, acc, dt),
             Phase::Leave { dir, .. } | Phase::Index { dir } => {
                 ramp_velocity(r, dir * p.slow.abs(), acc, acc, dt)
             }

@@ -186,7 +186,8 @@ fn quirky_node_does_not_allocate() {
     );
 }
 
-/// The axis's servo tick in homing (Faulhaber file, method 17 to the switch and back) and in
+/// The axis's servo tick in homing (Faulhaber file, method 17 to the switch and back, method
+/// 11 with its reversal at the limit switch) and in
 /// profile torque (ZeroErr file), enabled over SDO while armed, allocates nothing. Called from
 /// the one test above: the counter is global, a parallel test would count into it.
 fn homing_and_profile_torque_ticks_do_not_allocate() {
@@ -205,6 +206,17 @@ fn homing_and_profile_torque_ticks_do_not_allocate() {
             vec![
                 (0x2F, 0x6060, 0, 6),
                 (0x2F, 0x6098, 0, 17),
+                (0x23, 0x6099, 1, 4000),
+                (0x23, 0x6099, 2, 1000),
+                (0x23, 0x609A, 0, 20_000),
+            ],
+        ),
+        // Method 11: to the negative limit switch, reversal, over the home switch and back.
+        (
+            "faulhaber-mcbl300x-co-fw3150.67B.eds",
+            vec![
+                (0x2F, 0x6060, 0, 6),
+                (0x2F, 0x6098, 0, 11),
                 (0x23, 0x6099, 1, 4000),
                 (0x23, 0x6099, 2, 1000),
                 (0x23, 0x609A, 0, 20_000),
@@ -236,7 +248,7 @@ fn homing_and_profile_torque_ticks_do_not_allocate() {
             n.on_frame(f, 0, &mut out);
             n.tick(0.001, &mut out);
         }
-        for _ in 0..6000 {
+        for _ in 0..12_000 {
             out.clear();
             n.tick(0.001, &mut out);
         }

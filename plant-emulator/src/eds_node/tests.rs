@@ -511,9 +511,9 @@ fn faulhaber_homing_finds_the_switch_or_index_from_truth() {
             33 => index_below(0.0),
             34 => index_above(0.0),
             // The positive home switch: the index below / above its edge, or the edge.
-            3 => index_below(sw.home_edge),
-            4 => index_above(sw.home_edge),
-            19 | 20 => sw.home_edge,
+            3 => index_below(sw.home_low),
+            4 => index_above(sw.home_low),
+            19 | 20 => sw.home_low,
             _ => 0.0,
         };
         put(&mut n, 0x6060, 6);
@@ -561,7 +561,7 @@ fn faulhaber_homing_finds_the_switch_or_index_from_truth() {
                 assert_eq!(di_seen & 2, 2, "0x60FD bit 1 seen");
             }
             3 | 4 | 19 | 20 => {
-                assert!(hi >= sw.home_edge, "method {method}: reached {hi}");
+                assert!(hi >= sw.home_low, "method {method}: reached {hi}");
                 assert_eq!(di_seen & 4, 4, "0x60FD bit 2 (home switch) seen");
                 assert!(hi < sw.positive_limit, "not on to the limit: {hi}");
             }
@@ -585,7 +585,7 @@ fn faulhaber_homing_finds_the_switch_or_index_from_truth() {
             let hit = |x: &(f64, f64, f64)| match method {
                 1 | 17 => x.0 <= sw.negative_limit,
                 2 | 18 => x.0 >= sw.positive_limit,
-                3 | 4 | 19 | 20 => x.0 >= sw.home_edge,
+                3 | 4 | 19 | 20 => x.0 >= sw.home_low,
                 33 => x.0 <= want,
                 _ => x.0 >= want,
             };
@@ -597,6 +597,131 @@ fn faulhaber_homing_finds_the_switch_or_index_from_truth() {
             );
         }
         eprintln!("faulhaber homing {method}: home at {pos:.2} (switch/index {want}), search speed {cruise:.1} ({speed})");
+    }
+}
+
+/// Homing methods 7..14 and 23..30 on the Faulhaber file from the plant's truth, with the
+/// home switch a cam placed above, around and below the start (so each method starts on each
+/// side of it): the home found is the edge or index pulse CiA 402-2's figure names for the
+/// method (exact counts: 0x607C minus the published offset; the axis at rest within 5 counts
+/// of it), the axis reverses at the limit switch of the method's initial direction exactly
+/// when it starts on the side away from the cam (turning point past the switch, within the
+/// braking distance), the switch search runs at 0x6099:1 and accelerates at 0x609A (both
+/// within 2 %, measured on the first ramp and cruise), the last approach at 0x6099:2.
+#[test]
+fn faulhaber_cam_homing_reverses_at_the_limit_from_truth() {
+    const HOME_OFFSET: i64 = -321;
+    let (fast, slow, acc) = (6000.0, 1000.0, 10_000.0);
+    for method in (7i64..=14).chain(23..=30) {
+        // (cam in revolutions, the start's side: -1 below, 0 on, 1 above)
+        for (cam, side) in [((0.9, 1.2), -1), ((-0.4, 0.6), 0), ((-1.2, -0.9), 1)] {
+            let (mut n, _) = vendor("faulhaber", 3);
+            let base = *n.axis().expect("axis").switches();
+            let cpr = base.index_period;
+            let sw = crate::homing::Switches {
+                home_low: cam.0 * cpr,
+                home_high: cam.1 * cpr,
+                ..base
+            };
+            n.axis_mut().expect("axis").set_switches(sw);
+            let above = |p: f64| {
+                sw.index_phase + sw.index_period * ((p - sw.index_phase) / sw.index_period).ceil()
+            };
+            let below = |p: f64| {
+                sw.index_phase + sw.index_period * ((p - sw.index_phase) / sw.index_period).floor()
+            };
+            // CiA 402-2: the edge, the side of it the home lies on, the initial direction.
+            let m = (method - 7) % 16;
+            let edge = if matches!(m, 0 | 1 | 6 | 7) {
+                sw.home_low
+            } else {
+                sw.home_high
+            };
+            let home_above = matches!(m, 1 | 3 | 4 | 6);
+            let initial = if m < 4 { 1.0 } else { -1.0 };
+            let want = match (method <= 14, home_above) {
+                (false, _) => edge,
+                (true, true) => above(edge),
+                (true, false) => below(edge),
+            };
+            put(&mut n, 0x6060, 6);
+            put(&mut n, 0x6098, method);
+            put_sub(&mut n, 0x6099, 1, fast as i64);
+            put_sub(&mut n, 0x6099, 2, slow as i64);
+            put(&mut n, 0x609A, acc as i64);
+            put(&mut n, 0x607C, HOME_OFFSET);
+            enable(&mut n);
+            put(&mut n, 0x6040, 0x1F);
+            let t = run_until(&mut n, 30_000, |s| s & 0x3400 == 0x1400);
+            let at = format!("method {method}, cam {cam:?}");
+            let s = statusword(&mut n);
+            assert_eq!(s & 0x3400, 0x1400, "{at}: homed ({s:04X})");
+            let found = HOME_OFFSET as f64 - n.axis().expect("axis").position_offset();
+            assert_eq!(found, want, "{at}: home");
+            let (pos, _, _) = *t.last().expect("ran");
+            assert!((pos - want).abs() <= 5.0, "{at}: at {pos:.1}, home {want}");
+            let (lo, hi) = t
+                .iter()
+                .fold((f64::MAX, f64::MIN), |(l, h), x| (l.min(x.0), h.max(x.0)));
+            let away = (initial > 0.0 && side > 0) || (initial < 0.0 && side < 0);
+            let (turn, limit, other) = if initial > 0.0 {
+                (hi, sw.positive_limit, lo > sw.negative_limit)
+            } else {
+                (-lo, -sw.negative_limit, hi < sw.positive_limit)
+            };
+            assert!(other, "{at}: at the other limit switch ({lo:.0}, {hi:.0})");
+            // v²/2a at the search speed, plus the servo's lag.
+            let braking = fast * fast / (2.0 * acc) + 50.0;
+            if away {
+                assert!(
+                    turn >= limit && turn <= limit + braking,
+                    "{at}: reversed at {turn:.0} (switch at {limit}, braking {braking})"
+                );
+            } else {
+                assert!(turn < limit, "{at}: no limit needed, reached {turn:.0}");
+            }
+            if side != 0 {
+                // Off the cam the search starts at 0x6099:1: the acceleration from 50 % to 90 %
+                // of it (before 50 % the servo still settles from breaking away from static
+                // friction: ±15 % about 0x609A), then the mean speed over 100 ms from 100 ms
+                // after reaching 98 %.
+                let i50 = t
+                    .iter()
+                    .position(|x| x.1.abs() >= 0.5 * fast)
+                    .expect("50 %");
+                let i90 = t
+                    .iter()
+                    .position(|x| x.1.abs() >= 0.9 * fast)
+                    .expect("90 %");
+                let a = (t[i90].1 - t[i50].1).abs() / ((i90 - i50) as f64 * 0.001);
+                assert!((a - acc).abs() <= 0.02 * acc, "{at}: acceleration {a:.0}");
+                let i0 = t
+                    .iter()
+                    .position(|x| x.1.abs() >= 0.98 * fast)
+                    .expect("98 %")
+                    + 100;
+                let v = (t[i0 + 100].0 - t[i0].0).abs() / 0.1;
+                assert!((v - fast).abs() <= 0.02 * fast, "{at}: search speed {v:.1}");
+                assert!(t[i0].1 * initial > 0.0, "{at}: first moves in {initial}");
+            }
+            // The last crossing of the edge: in the method's direction at 0x6099:2.
+            let k = t
+                .windows(2)
+                .rposition(|w| (w[0].0 < edge) != (w[1].0 < edge))
+                .unwrap_or_else(|| panic!("{at}: edge never crossed"));
+            let v = t[k + 1].1;
+            let last = if matches!(m, 1 | 3 | 4 | 6) {
+                1.0
+            } else {
+                -1.0
+            };
+            assert!(v * last > 0.0, "{at}: last crossing at {v:.1}");
+            assert!(
+                (v.abs() - slow).abs() <= 0.02 * slow,
+                "{at}: zero search {v:.1}"
+            );
+            eprintln!("faulhaber homing {method} cam {cam:?}: home {found} (want {want}), at {pos:.1}, turned at {turn:.0}");
+        }
     }
 }
 

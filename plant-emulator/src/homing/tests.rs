@@ -85,7 +85,7 @@ fn each_method_homes_on_its_switch_or_index() {
 
 #[test]
 fn an_unknown_method_is_a_homing_error_and_halt_interrupts() {
-    let (bits, found, _) = home(7, 0.0, 100);
+    let (bits, found, _) = home(15, 0.0, 100);
     assert_eq!(found, None);
     assert_eq!(bits, SW_HOMING_ERROR | SW_TARGET_REACHED);
     // Not started: "interrupted or not started" (bit 10 only).
@@ -114,10 +114,14 @@ fn an_unknown_method_is_a_homing_error_and_halt_interrupts() {
 /// runs into a limit switch and ends in a homing error.
 #[test]
 fn home_switch_methods_home_on_the_edge_or_the_index_beside_it() {
-    let positive = sw();
+    let positive = Switches {
+        home_low: 1100.0,
+        home_high: f64::INFINITY,
+        ..sw()
+    };
     let negative = Switches {
-        home_edge: -1100.0,
-        home_active_below: true,
+        home_low: f64::NEG_INFINITY,
+        home_high: -1100.0,
         ..sw()
     };
     // (method, switch, start, home, direction of the final approach)
@@ -170,4 +174,121 @@ fn home_switch_methods_home_on_the_edge_or_the_index_beside_it() {
         assert_eq!(found, None, "method {method}");
         assert_eq!(bits, SW_HOMING_ERROR | SW_TARGET_REACHED, "method {method}");
     }
+}
+
+/// Methods 7..14 and 23..30 (CiA 402-2's figures) on a cam active from 200 to 1200, index
+/// pulses at 250 + k·1000, limit switches at ±2000, with an ideal follower, from below the
+/// cam, on it and above it: each homes on the edge or index the method names (exact counts),
+/// crosses that edge last in the method's direction at the slow speed, and reverses at the
+/// limit switch of its initial direction exactly when it starts on the side away from the
+/// cam (the turning point within the braking distance past the switch).
+#[test]
+fn cam_methods_reverse_at_the_limit_and_home_on_their_edge_or_index() {
+    let s = Switches {
+        home_low: 200.0,
+        home_high: 1200.0,
+        ..sw()
+    };
+    // (method, the edge, home, direction of the last crossing, initial direction)
+    let cases: [(i8, f64, f64, f64, f64); 16] = [
+        (7, 200.0, -750.0, -1.0, 1.0),
+        (8, 200.0, 250.0, 1.0, 1.0),
+        (9, 1200.0, 250.0, -1.0, 1.0),
+        (10, 1200.0, 1250.0, 1.0, 1.0),
+        (11, 1200.0, 1250.0, 1.0, -1.0),
+        (12, 1200.0, 250.0, -1.0, -1.0),
+        (13, 200.0, 250.0, 1.0, -1.0),
+        (14, 200.0, -750.0, -1.0, -1.0),
+        (23, 200.0, 200.0, -1.0, 1.0),
+        (24, 200.0, 200.0, 1.0, 1.0),
+        (25, 1200.0, 1200.0, -1.0, 1.0),
+        (26, 1200.0, 1200.0, 1.0, 1.0),
+        (27, 1200.0, 1200.0, 1.0, -1.0),
+        (28, 1200.0, 1200.0, -1.0, -1.0),
+        (29, 200.0, 200.0, 1.0, -1.0),
+        (30, 200.0, 200.0, -1.0, -1.0),
+    ];
+    // v² / 2a past the switch at the fast speed, plus a tick's travel.
+    let braking = 2000.0f64.powi(2) / (2.0 * 20_000.0) + 2.0;
+    for (method, edge, want, last, initial) in cases {
+        for start in [-1000.0, 700.0, 1600.0] {
+            let (bits, found, path) = home_with(method, start, 40_000, &s);
+            let at = format!("method {method} from {start}");
+            assert_eq!(found, Some(want), "{at}");
+            assert_eq!(
+                bits,
+                SW_HOMING_ATTAINED | SW_TARGET_REACHED,
+                "{at}: {bits:04X}"
+            );
+            assert_eq!(*path.last().expect("ran"), want, "{at}: ends at home");
+            // The last crossing of the method's edge (the return to an edge home ends on it):
+            // its direction and the slow speed.
+            let cross = path
+                .windows(2)
+                .filter(|w| (w[0] < edge) != (w[1] < edge) && w[1] != edge)
+                .map(|w| w[1] - w[0])
+                .last()
+                .unwrap_or_else(|| panic!("{at}: edge never crossed"));
+            assert!(cross * last > 0.0, "{at}: last crossing {cross}");
+            assert!(
+                (cross.abs() - 0.5).abs() < 1e-6,
+                "{at}: slow crossing {cross}"
+            );
+            // Away from the cam: below it for 11..14 / 27..30, above it for 7..10 / 23..26.
+            let away = if initial > 0.0 {
+                start > 1200.0
+            } else {
+                start < 200.0
+            };
+            let (lo, hi) = path
+                .iter()
+                .fold((f64::MAX, f64::MIN), |(l, h), p| (l.min(*p), h.max(*p)));
+            let (turn, limit, other) = if initial > 0.0 {
+                (hi, 2000.0, lo > -2000.0)
+            } else {
+                (-lo, 2000.0, hi < 2000.0)
+            };
+            assert!(other, "{at}: never at the other limit ({lo}, {hi})");
+            if away {
+                assert!(
+                    turn >= limit && turn <= limit + braking,
+                    "{at}: reversed at {turn} (limit {limit})"
+                );
+            } else {
+                assert!(turn < limit, "{at}: no limit needed, reached {turn}");
+            }
+        }
+    }
+}
+
+/// A cam method whose switch is not between the limits reverses once and then ends at the
+/// other limit switch with a homing error; so does an index search that reaches a limit.
+#[test]
+fn cam_methods_without_a_switch_end_in_a_homing_error() {
+    let none = Switches {
+        home_low: 5000.0,
+        home_high: 6000.0,
+        ..sw()
+    };
+    for method in [7i8, 10, 11, 14, 23, 30] {
+        let (bits, found, path) = home_with(method, 0.0, 40_000, &none);
+        assert_eq!(found, None, "method {method}");
+        assert_eq!(bits, SW_HOMING_ERROR | SW_TARGET_REACHED, "method {method}");
+        let (lo, hi) = path
+            .iter()
+            .fold((f64::MAX, f64::MIN), |(l, h), p| (l.min(*p), h.max(*p)));
+        assert!(
+            lo <= -2000.0 && hi >= 2000.0,
+            "method {method}: both limits"
+        );
+    }
+    // Method 10 on a cam whose index above it lies beyond the positive limit switch.
+    let late = Switches {
+        home_low: 1000.0,
+        home_high: 1300.0,
+        ..sw()
+    };
+    let (bits, found, _) = home_with(10, 0.0, 40_000, &late);
+    assert_eq!(found, None);
+    assert_eq!(bits, SW_HOMING_ERROR | SW_TARGET_REACHED);
 }
