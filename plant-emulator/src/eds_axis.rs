@@ -21,7 +21,8 @@ use rig_physics::{Axis, AxisParams, AxisState};
 
 use crate::homing::{Homing, HomingParams, Switches};
 use crate::profile_modes::{
-    Interpolated, Limits, ProfilePosition, ProfileVelocity, Reference, CW_HALT, SW_TARGET_REACHED,
+    Interpolated, Limits, ProfilePosition, ProfileVelocity, RampShape, Reference, CW_HALT,
+    SW_TARGET_REACHED,
 };
 use crate::quirks::{EarlyCommand, Quirks};
 
@@ -386,6 +387,12 @@ impl EdsAxis {
         let rated = g(0x6076, 0)
             .filter(|r| *r > 0.0)
             .map_or(DEFAULT_RATED_TORQUE_NM, |r| r / 1000.0);
+        // 0x6086: the ramp shape of PP and PV (a type not modelled is refused at the write).
+        let shape = g(0x6086, 0)
+            .and_then(|t| RampShape::from_profile_type(t as i64))
+            .unwrap_or_default();
+        self.pp.shape = shape;
+        self.pv.shape = shape;
         let mode = match od.get_value_any(0x6061, 0) {
             Ok(Value::I8(m)) => m,
             _ => 0,

@@ -405,6 +405,18 @@ impl EdsNode {
             if (index, sub) == (0x60C0, 0) && data.iter().any(|&b| b != 0) {
                 return Err(SdoAbort::VALUE_RANGE);
             }
+            // Motion profile type: 0 (linear) and 1 (sin²) are emulated; the file's own
+            // limits on 0x6086 were checked before (the claim).
+            if (index, sub) == (0x6086, 0) {
+                let t = match data {
+                    [lo, hi, ..] => i16::from_le_bytes([*lo, *hi]),
+                    [lo] => i16::from(*lo as i8),
+                    [] => 0,
+                };
+                if crate::profile_modes::RampShape::from_profile_type(i64::from(t)).is_none() {
+                    return Err(SdoAbort::VALUE_RANGE);
+                }
+            }
             written = Some((index, sub));
             Ok(())
         };

@@ -187,7 +187,7 @@ fn quirky_node_does_not_allocate() {
 }
 
 /// The axis's servo tick in homing (Faulhaber file, method 17 to the switch and back, method
-/// 11 with its reversal at the limit switch) and in
+/// 11 with its reversal at the limit switch), in sin² profile position (maxon file) and in
 /// profile torque (ZeroErr file), enabled over SDO while armed, allocates nothing. Called from
 /// the one test above: the counter is global, a parallel test would count into it.
 fn homing_and_profile_torque_ticks_do_not_allocate() {
@@ -220,6 +220,18 @@ fn homing_and_profile_torque_ticks_do_not_allocate() {
                 (0x23, 0x6099, 1, 4000),
                 (0x23, 0x6099, 2, 1000),
                 (0x23, 0x609A, 0, 20_000),
+            ],
+        ),
+        // Profile position with the sin² ramp (0x6086 = 1).
+        (
+            "maxon-epos4-module-50-5.eds",
+            vec![
+                (0x2F, 0x6060, 0, 1),
+                (0x2B, 0x6086, 0, 1),
+                (0x23, 0x6081, 0, 20_000),
+                (0x23, 0x6083, 0, 40_000),
+                (0x23, 0x6084, 0, 30_000),
+                (0x23, 0x607A, 0, 50_000),
             ],
         ),
         (
@@ -266,5 +278,9 @@ fn homing_and_profile_torque_ticks_do_not_allocate() {
             0x0400
         };
         assert_eq!(sw & want, want, "{file}: statusword {sw:04X}");
+        if file.starts_with("maxon") {
+            let p = n.axis().map_or(0.0, |a| a.truth().0);
+            assert!((p - 50_000.0).abs() < 20.0, "{file}: moved to {p}");
+        }
     }
 }

@@ -725,6 +725,85 @@ fn faulhaber_cam_homing_reverses_at_the_limit_from_truth() {
     }
 }
 
+/// The sin² ramp (0x6086 = 1) on the maxon file (0x6086 without limits: the types the plant
+/// models are claimed) from the plant's truth: profile position peaks at 0x6083 / 0x6084 and
+/// cruises at 0x6081 (within 2 %), the jerk stays within the sin² bound 2·a² / v once moving
+/// (5 % for the servo; a linear ramp of the same move exceeds it tenfold), the target is
+/// reached inside 0x6067; profile velocity peaks at 0x6083. ZeroErr's file limits 0x6086 to
+/// 0 and Faulhaber's has none: there 1 is refused; 2 and 3 (not modelled) are refused on
+/// maxon's.
+#[test]
+fn maxon_sin2_ramps_from_truth() {
+    let (v, a, d) = (20_000.0, 40_000.0, 30_000.0);
+    let pp = |shape: i64| {
+        let (mut n, _) = vendor("maxon", 3);
+        put(&mut n, 0x6060, 1);
+        put(&mut n, 0x6086, shape);
+        put(&mut n, 0x6081, v as i64);
+        put(&mut n, 0x6083, a as i64);
+        put(&mut n, 0x6084, d as i64);
+        put(&mut n, 0x6067, 20);
+        enable(&mut n);
+        put(&mut n, 0x607A, 50_000);
+        put(&mut n, 0x6040, 0x1F);
+        let mut t = run(&mut n, 5);
+        put(&mut n, 0x6040, 0x0F);
+        t.extend(run(&mut n, 4000));
+        let sw = statusword(&mut n);
+        (t, sw, n)
+    };
+    let jerk = |t: &[(f64, f64, f64)]| {
+        t.windows(2)
+            .filter(|w| w[0].1.abs() >= 0.05 * v && w[1].1.abs() >= 0.05 * v)
+            .fold(0.0f64, |m, w| m.max(((w[1].2 - w[0].2) / 0.001).abs()))
+    };
+    let (t, sw, mut n) = pp(1);
+    let acc = t.iter().map(|x| x.2).fold(0.0, f64::max);
+    let dec = -t.iter().map(|x| x.2).fold(0.0, f64::min);
+    let cruise = t.iter().map(|x| x.1).fold(0.0, f64::max);
+    let j = jerk(&t);
+    let bound = 2.0 * a * a / v;
+    eprintln!(
+        "maxon sin2 PP truth: acc {acc:.0} ({a}), dec {dec:.0} ({d}), cruise {cruise:.0} ({v}), jerk {j:.0} (bound {bound})"
+    );
+    assert!((acc - a).abs() <= 0.02 * a, "peak acceleration {acc}");
+    assert!((dec - d).abs() <= 0.02 * d, "peak deceleration {dec}");
+    assert!((cruise - v).abs() <= 0.02 * v, "cruise {cruise}");
+    assert!(j <= 1.05 * bound, "jerk {j} (bound {bound})");
+    assert_ne!(sw & (1 << 10), 0, "target reached: {sw:04X}");
+    let pos = t.last().expect("ran").0;
+    assert!((pos - 50_000.0).abs() <= 20.0, "at {pos}");
+    let (t, _, _) = pp(0);
+    let j_linear = jerk(&t);
+    assert!(j_linear > 10.0 * bound, "linear ramp jerk {j_linear}");
+    // Profile velocity, sin²: the peak acceleration.
+    put(&mut n, 0x6060, 3);
+    put(&mut n, 0x60FF, 20_000);
+    let t = run(&mut n, 1500);
+    let acc = t.iter().map(|x| x.2).fold(0.0, f64::max);
+    let vel = t.last().expect("ran").1;
+    eprintln!("maxon sin2 PV truth: acc {acc:.0} ({a}), velocity {vel:.0} (20000)");
+    assert!((acc - a).abs() <= 0.02 * a, "PV peak acceleration {acc}");
+    assert!((vel - 20_000.0).abs() <= 400.0, "PV velocity {vel}");
+    for shape in [2u8, 3] {
+        assert_eq!(
+            download(&mut n, 0x6086, 0, &[shape, 0]),
+            Err(SdoAbort::VALUE_RANGE),
+            "maxon: type {shape}"
+        );
+    }
+    let (mut z, _) = vendor("zeroerr", 3);
+    assert!(
+        download(&mut z, 0x6086, 0, &[1, 0]).is_err(),
+        "zeroerr: 0x6086 is 0..0"
+    );
+    let (mut f, _) = vendor("faulhaber", 3);
+    assert!(
+        download(&mut f, 0x6086, 0, &[1, 0]).is_err(),
+        "faulhaber: no 0x6086"
+    );
+}
+
 /// Profile torque on the ZeroErr file (claims TQ) from the plant's truth: the motor torque
 /// ramps to 0x6071 at 0x6087 (within 2 %), bit 10 once there; halt ramps it back to zero.
 #[test]

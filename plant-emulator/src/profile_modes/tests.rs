@@ -257,3 +257,157 @@ fn profile_velocity_ramps_window_and_speed_zero_from_truth() {
     assert!(sws[2999] & SW_BIT12 != 0, "speed zero at rest");
     eprintln!("PV truth: acc {a:.4} (3.0), velocity {v:.4} (1.5), dec {d:.4} (6.0)");
 }
+
+/// Peak |acceleration| of a truth series (θ, θ̇, θ̈), and peak |jerk| where |θ̇| >= `moving`:
+/// at standstill the joint's static friction holds the axis until the servo's torque breaks
+/// it away, and the catching up steps the acceleration whatever the profile.
+fn peaks(t: &[(f64, f64, f64)], moving: f64) -> (f64, f64) {
+    let a = t.iter().fold(0.0f64, |m, x| m.max(x.2.abs()));
+    let j = t
+        .windows(2)
+        .filter(|w| w[0].1.abs() >= moving && w[1].1.abs() >= moving)
+        .fold(0.0f64, |m, w| m.max(((w[1].2 - w[0].2) / DT).abs()));
+    (a, j)
+}
+
+/// Runs a PP move to `target` with `shape` around the servo; returns the truth (θ, θ̇, θ̈)
+/// per tick and the last statusword bits.
+fn pp_move(
+    shape: RampShape,
+    lim: &Limits,
+    target: f64,
+    ticks: usize,
+) -> (Vec<(f64, f64, f64)>, u16) {
+    let mut s = Servo::new();
+    let mut pp = ProfilePosition::at(0.0);
+    pp.shape = shape;
+    let mut t = Vec::new();
+    let mut bits = 0;
+    for k in 0..ticks {
+        let cw = if k < 3 { 0x1F } else { 0x0F };
+        let actual = t.last().map_or(0.0, |x: &(f64, f64, f64)| x.0);
+        bits = pp.tick(cw, target, lim, actual, 0.002, 0.01, DT);
+        t.push(s.step(&pp.reference));
+    }
+    (t, bits)
+}
+
+/// sin² profile position (0x6086 = 1) from the truth: the peak acceleration and deceleration
+/// are 0x6083 / 0x6084 (within 2 %), the cruise 0x6081, the jerk stays within the sin² bound
+/// 2·a² / v (a trapezoid of the same move exceeds it tenfold: the test can tell them apart),
+/// the move ends at the target with bit 10 (window 0.002 for 10 ms), without overshoot.
+#[test]
+fn sin2_profile_position_bounds_the_jerk_from_truth() {
+    let lim = Limits {
+        velocity: 1.0,
+        acceleration: 4.0,
+        deceleration: 3.0,
+    };
+    let (t, bits) = pp_move(RampShape::Sin2, &lim, 2.0, 4000);
+    let alphas: Vec<f64> = t.iter().map(|x| x.2).collect();
+    let (_, jerk) = peaks(&t, 0.05);
+    let acc = alphas.iter().cloned().fold(0.0, f64::max);
+    let dec = -alphas.iter().cloned().fold(0.0, f64::min);
+    let cruise = t.iter().map(|x| x.1).fold(0.0, f64::max);
+    let bound = 2.0 * 4.0f64.powi(2) / 1.0;
+    let reference_jerk = {
+        let mut pp = ProfilePosition::at(0.0);
+        pp.shape = RampShape::Sin2;
+        let mut last = 0.0;
+        let mut m = 0.0f64;
+        for k in 0..4000 {
+            pp.tick(
+                if k < 3 { 0x1F } else { 0x0F },
+                2.0,
+                &lim,
+                pp.reference.pos,
+                0.002,
+                0.01,
+                DT,
+            );
+            m = m.max(((pp.reference.acc - last) / DT).abs());
+            last = pp.reference.acc;
+        }
+        m
+    };
+    assert!(
+        reference_jerk <= 1.01 * bound,
+        "reference jerk {reference_jerk}"
+    );
+    eprintln!("sin2 PP truth: acc {acc:.4} (4), dec {dec:.4} (3), cruise {cruise:.4}, jerk {jerk:.2} (bound {bound}; reference {reference_jerk:.2})");
+    assert!((acc - 4.0).abs() <= 0.08, "peak acceleration {acc}");
+    assert!((dec - 3.0).abs() <= 0.06, "peak deceleration {dec}");
+    assert!((cruise - 1.0).abs() <= 0.02, "cruise {cruise}");
+    assert!(jerk <= 1.05 * bound, "jerk {jerk} (bound {bound})");
+    let end = t.last().expect("ran").0;
+    assert!((end - 2.0).abs() <= 0.002, "at {end}");
+    let max = t.iter().map(|x| x.0).fold(f64::MIN, f64::max);
+    assert!(max <= 2.0 + 0.002, "overshoot to {max}");
+    assert_ne!(bits & SW_TARGET_REACHED, 0, "target reached");
+    // The trapezoid of the same move: its acceleration steps, the jerk is far beyond.
+    let (t, _) = pp_move(RampShape::Linear, &lim, 2.0, 4000);
+    let (_, jerk) = peaks(&t, 0.05);
+    assert!(jerk > 10.0 * bound, "trapezoid jerk {jerk}");
+    // A short move (no cruise): still the peak acceleration, at rest on the target.
+    let (t, bits) = pp_move(RampShape::Sin2, &lim, 0.1, 3000);
+    let acc = t.iter().map(|x| x.2).fold(0.0, f64::max);
+    let peak_v = t.iter().map(|x| x.1).fold(0.0, f64::max);
+    assert!(peak_v < 1.0, "no cruise: {peak_v}");
+    assert!(
+        (acc - 4.0).abs() <= 0.08,
+        "short move: peak acceleration {acc}"
+    );
+    assert!((t.last().expect("ran").0 - 0.1).abs() <= 0.002);
+    assert_ne!(bits & SW_TARGET_REACHED, 0, "short move: target reached");
+}
+
+/// sin² profile velocity from the truth: up to 0x60FF with the peak acceleration 0x6083,
+/// down through zero to a reverse speed with the peak deceleration 0x6084 (both within 2 %),
+/// the jerk within the sin² bound (2·a² / Δv of each ramp, 5 % for the servo); bit 10 at the
+/// target velocity.
+#[test]
+fn sin2_profile_velocity_from_truth() {
+    let lim = Limits {
+        velocity: 0.0,
+        acceleration: 5.0,
+        deceleration: 2.5,
+    };
+    let mut s = Servo::new();
+    let mut pv = ProfileVelocity::at(0.0);
+    pv.shape = RampShape::Sin2;
+    let mut t = Vec::new();
+    let mut bits = 0;
+    let mut reference_jerk = 0.0f64;
+    for k in 0..3000 {
+        let target = if k < 1000 { 1.5 } else { -1.0 };
+        let vel = t.last().map_or(0.0, |x: &(f64, f64, f64)| x.1);
+        let last = pv.reference.acc;
+        bits = pv.tick(0x0F, target, &lim, vel, 0.01, 0.01, 0.001, DT);
+        reference_jerk = reference_jerk.max(((pv.reference.acc - last) / DT).abs());
+        t.push(s.step(&pv.reference));
+    }
+    // The reference: within the largest ramp's bound (2·a² / Δv, 0 -> -1 at 0x6083).
+    assert!(
+        reference_jerk <= 1.01 * 50.0,
+        "reference jerk {reference_jerk}"
+    );
+    let (acc, j_up) = peaks(&t[..1000], 0.05);
+    // The deceleration while moving forward (through zero the friction's sign flips).
+    let dec = -t[1000..]
+        .iter()
+        .filter(|x| x.1 >= 0.05)
+        .map(|x| x.2)
+        .fold(0.0, f64::min);
+    // Away from the zero crossing, where the friction's sign flips (10 % of the speed).
+    let (_, j_down) = peaks(&t[1000..], 0.1);
+    eprintln!("sin2 PV truth: acc {acc:.4} (5), dec {dec:.4} (2.5), jerk {j_up:.1} / {j_down:.1}");
+    assert!((acc - 5.0).abs() <= 0.1, "peak acceleration {acc}");
+    assert!((dec - 2.5).abs() <= 0.05, "peak deceleration {dec}");
+    assert!(j_up <= 1.05 * 2.0 * 25.0 / 1.5, "jerk up {j_up}");
+    // Through zero: two ramps, 1.5 -> 0 with 0x6084, 0 -> -1 with 0x6083 (the larger bound).
+    let bound = f64::max(2.0 * 2.5 * 2.5 / 1.5, 2.0 * 5.0 * 5.0 / 1.0);
+    assert!(j_down <= 1.05 * bound, "jerk down {j_down} (bound {bound})");
+    let v = t.last().expect("ran").1;
+    assert!((v + 1.0).abs() <= 0.01, "velocity {v}");
+    assert_ne!(bits & SW_TARGET_REACHED, 0, "target reached");
+}
