@@ -40,6 +40,9 @@ const CW_NEW_SET_POINT: u16 = 1 << 4;
 pub const DEFAULT_QUICK_STOP_DECEL: f64 = 100_000.0;
 /// Homing acceleration used when 0x609A and 0x6083 are missing or 0 (counts/s²).
 pub const DEFAULT_HOMING_ACCEL: f64 = 10_000.0;
+/// EMCY / 0x603F code of an STO fault when the quirk profile names none (CiA 301: device
+/// hardware, power section).
+pub const DEFAULT_STO_EMCY: u16 = 0x5400;
 /// Motor rated torque used when 0x6076 is missing or 0 (N·m).
 pub const DEFAULT_RATED_TORQUE_NM: f64 = 0.1;
 
@@ -83,6 +86,8 @@ pub struct EdsAxis {
     last_state: PowerState,
     /// The refused enable attempt has had its EMCY.
     refusal_reported: bool,
+    /// The STO input held low by the plant's online parameter `node.<id>.sto_low`.
+    sto_param_low: bool,
 }
 
 /// Why the drive stays in SWITCH ON DISABLED (a quirk gate is closed).
@@ -218,6 +223,7 @@ impl EdsAxis {
             since_transition_s: f64::INFINITY,
             last_state: PowerState::SwitchOnDisabled,
             refusal_reported: false,
+            sto_param_low: false,
         })
     }
 
@@ -258,12 +264,20 @@ impl EdsAxis {
         None
     }
 
-    /// True if the profile has an STO input and it reads low (a missing object reads low).
+    /// Holds the STO input low (the online parameter `node.<id>.sto_low`), or releases it.
+    /// RT-safe.
+    pub fn set_sto_low(&mut self, low: bool) {
+        self.sto_param_low = low;
+    }
+
+    /// True if the online parameter holds the STO input low, or the profile has an STO input
+    /// and it reads low (a missing object reads low).
     fn sto_low(&self, od: &ObjectDictionary) -> bool {
-        self.quirks.sto.is_some_and(|s| {
-            let v = get_f64(od, s.index, s.sub).map_or(0, |v| v as i64 as u64);
-            v & (1 << s.bit) == 0
-        })
+        self.sto_param_low
+            || self.quirks.sto.is_some_and(|s| {
+                let v = get_f64(od, s.index, s.sub).map_or(0, |v| v as i64 as u64);
+                v & (1 << s.bit) == 0
+            })
     }
 
     /// Applies a changed controlword through the quirk gates and the transition delay.
@@ -356,7 +370,8 @@ impl EdsAxis {
         let mut fault = self.apply_controlword(od, cw);
         // STO low with the power stage on: the drive faults (torque is off at once).
         let sto_low = self.sto_low(od);
-        if let Some(sto) = self.quirks.sto.filter(|_| sto_low) {
+        if sto_low {
+            let code = self.quirks.sto.map_or(DEFAULT_STO_EMCY, |s| s.emcy_code);
             if !matches!(
                 self.drive.state(),
                 PowerState::SwitchOnDisabled
@@ -364,9 +379,9 @@ impl EdsAxis {
                     | PowerState::FaultReactionActive
                     | PowerState::Fault
             ) {
-                self.drive.on_fault(sto.emcy_code);
-                let _ = od.set_value(0x603F, 0, Value::U16(sto.emcy_code));
-                fault = Some(sto.emcy_code);
+                self.drive.on_fault(code);
+                let _ = od.set_value(0x603F, 0, Value::U16(code));
+                fault = Some(code);
             }
         }
         let (plant_pos, vel, _) = self.truth();

@@ -358,6 +358,14 @@ impl EdsNode {
         self.axis.as_ref()
     }
 
+    /// Holds the drive's STO input low or releases it (the online parameter
+    /// `node.<id>.sto_low`; nothing for a file without a CiA 402 axis). RT-safe.
+    pub fn set_sto_low(&mut self, low: bool) {
+        if let Some(a) = self.axis.as_mut() {
+            a.set_sto_low(low);
+        }
+    }
+
     /// The CiA 402 axis, mutable (to move its emulated switches before a run).
     pub fn axis_mut(&mut self) -> Option<&mut EdsAxis> {
         self.axis.as_mut()

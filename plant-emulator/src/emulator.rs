@@ -295,12 +295,15 @@ impl Emulator {
     /// impairment; a change of a native-only entry is [`ApplyError::NotNative`].
     pub fn apply_params(&mut self, p: &mut PlantParams) -> Result<(), ApplyError> {
         self.faults.set_online(p.online_faults());
+        for n in self.eds_nodes.iter_mut() {
+            n.set_sto_low(p.ext.sto_low(n.core.id().get()));
+        }
         let axes = self.drives.len();
         let mut load_in_force = self.load_in_force;
         let rig = match &mut self.plant {
             PlantSlot::Native(rig) => rig,
             PlantSlot::Hosted(plant) => {
-                plant.set_model_params(p.fmu.as_slice())?;
+                plant.set_model_params(p.ext.fmu.as_slice())?;
                 let now = p.native_physics();
                 let first = *self.hosted_physics.get_or_insert(now);
                 // Bitwise: the same snapshot values, not a tolerance.

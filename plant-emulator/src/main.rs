@@ -202,7 +202,7 @@ fn mapping_into_params(
     let mapping = read_mapping(cli.fmu_mapping.as_deref())?;
     for (name, &v) in &mapping.parameters {
         if let Some(i) = variables.iter().position(|n| n == name) {
-            initial.fmu.set_raw(i, v);
+            initial.ext.fmu.set_raw(i, v);
         }
     }
     Ok(())
@@ -303,7 +303,19 @@ fn main() {
 fn real_main() -> Result<()> {
     let cli = Cli::parse();
     rig_rt::logging::init();
-    // Before anything reads the parameter schema.
+    // Before anything reads the parameter schema: the drives' `node.<id>.sto_low`, then the
+    // FMU's entries (its installation reads the schema).
+    let eds_nodes = cli
+        .nodes
+        .iter()
+        .map(|spec| parse_node_spec(spec).map(|n| (spec, n)))
+        .collect::<Result<Vec<_>>>()?;
+    let drive_ids: Vec<u8> = eds_nodes
+        .iter()
+        .filter(|(_, n)| n.axis().is_some())
+        .map(|(_, n)| n.core.id().get())
+        .collect();
+    plant_emulator::params::install_nodes(&drive_ids)?;
     let fmu_variables = install_fmu_params(&cli)?;
     if cli.print_od_md {
         print!("{}", plant_emulator::od_doc::od_tables_markdown()?);
@@ -374,7 +386,7 @@ fn real_main() -> Result<()> {
             cli.seed,
             &drive_params,
             !cli.no_sensor,
-            initial.fmu.as_slice(),
+            initial.ext.fmu.as_slice(),
         )?,
         None => {
             let rig = Rig::new(params.clone()).context("invalid rig parameters")?;
@@ -382,17 +394,16 @@ fn real_main() -> Result<()> {
                 .context("building the CANopen nodes")?
         }
     };
+    for (spec, node) in eds_nodes {
+        emu.add_eds_node(node)
+            .with_context(|| format!("--node {spec}"))?;
+    }
     if !cli.set.is_empty() {
         // Without the HTTP side nothing else applies them. A copy: a switch to a `mass`
         // load takes the start-up load out of the snapshot, which the HTTP side still needs.
         emu.apply_params(&mut initial.clone()).context("--set")?;
     }
     emu.seed_impairments(cli.seed);
-    for spec in &cli.nodes {
-        let node = parse_node_spec(spec)?;
-        emu.add_eds_node(node)
-            .with_context(|| format!("--node {spec}"))?;
-    }
     if let Some(path) = &cli.faults {
         let lockstep_period =
             (cli.cycle.mode == Mode::Lockstep).then_some(Micros(cli.cycle.period_us).as_secs_f64());

@@ -108,9 +108,115 @@ pub struct PlantParams {
     /// The start-up loads, kept so that switching back to `cli` moves one in without
     /// allocating on the cycle. Not a schema entry.
     pub cli_loads: [LoadConfig; LOAD_AXES],
-    /// A plant FMU's own parameters, `fmu.<name>` (`--plant-fmu`; see
-    /// [`crate::fmu_params`]); empty otherwise.
+    /// The entries completed at start: a plant FMU's own parameters and the EDS nodes' inputs.
+    pub ext: Extension,
+}
+
+/// The schema's entries known only at start (the `extend` clause): `fmu.<name>` of a plant
+/// FMU (`--plant-fmu`, see [`crate::fmu_params`]) and `node.<id>.sto_low` of each `--node`
+/// drive ([`install_nodes`]). `Copy`: a snapshot carries it without allocating.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Extension {
+    /// A plant FMU's own parameters; empty otherwise.
     pub fmu: crate::fmu_params::FmuValues,
+    /// Bit `id`: the STO input of EDS node `id` is held low (`node.<id>.sto_low`).
+    pub sto_low: u128,
+}
+
+impl Extension {
+    /// True if `node.<id>.sto_low` is set. RT-safe.
+    pub fn sto_low(&self, id: u8) -> bool {
+        id < 128 && self.sto_low & (1u128 << id) != 0
+    }
+}
+
+static NODE_SPECS: std::sync::OnceLock<&'static [rig_params::ParamSpec]> =
+    std::sync::OnceLock::new();
+
+/// `node.<id>.sto_low` -> id, for an installed node.
+fn sto_entry(name: &str) -> Option<u8> {
+    let id: u8 = name
+        .strip_prefix("node.")?
+        .strip_suffix(".sto_low")?
+        .parse()
+        .ok()?;
+    let installed = NODE_SPECS.get().copied().unwrap_or(&[]);
+    installed.iter().any(|s| s.name == name).then_some(id)
+}
+
+/// Installs `node.<id>.sto_low` for each of `ids` (the `--node` drives). Call it before
+/// anything reads [`PlantParams`]' schema (and before [`crate::fmu_params::install`]), once.
+/// Not RT-safe (leaks the specs).
+pub fn install_nodes(ids: &[u8]) -> Result<(), crate::fmu_params::InstallError> {
+    let specs: Vec<rig_params::ParamSpec> = ids
+        .iter()
+        .map(|id| rig_params::ParamSpec {
+            name: String::leak(format!("node.{id}.sto_low")),
+            ty: rig_params::ParamType::Bool,
+            unit: "",
+            min: None,
+            max: None,
+            default: rig_params::ParamValue::Bool(false),
+            description: String::leak(format!(
+                "STO input of EDS node {id} held low: enable refused (SWITCH ON DISABLED), an enabled drive loses its torque at once and faults with its profile's STO EMCY (else 0x5400)"
+            )),
+            writable_while_running: true,
+        })
+        .collect();
+    // Not by reading the schema (that would freeze the FMU's installation too).
+    if SCHEMA_DONE.load(std::sync::atomic::Ordering::SeqCst) {
+        return Err(crate::fmu_params::InstallError::TooLate);
+    }
+    NODE_SPECS
+        .set(Vec::leak(specs))
+        .map_err(|_| crate::fmu_params::InstallError::TooLate)
+}
+
+/// The schema has been completed (a later [`install_nodes`] is too late).
+static SCHEMA_DONE: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
+/// The `extend` completion: the FMU's entries, then the nodes'. Runs once.
+fn combine_schema(base: &'static [rig_params::ParamSpec]) -> &'static [rig_params::ParamSpec] {
+    SCHEMA_DONE.store(true, std::sync::atomic::Ordering::SeqCst);
+    let with_fmu = crate::fmu_params::combine_schema(base);
+    let nodes = *NODE_SPECS.get_or_init(|| &[]);
+    if nodes.is_empty() {
+        return with_fmu;
+    }
+    let mut v = with_fmu.to_vec();
+    v.extend(nodes.iter().cloned());
+    Vec::leak(v)
+}
+
+impl rig_params::ParamExtension for Extension {
+    fn get_ext(&self, name: &str) -> Option<rig_params::ParamValue> {
+        match sto_entry(name) {
+            Some(id) => Some(rig_params::ParamValue::Bool(self.sto_low(id))),
+            None => self.fmu.get_ext(name),
+        }
+    }
+
+    fn set_ext(
+        &mut self,
+        name: &str,
+        v: &rig_params::ParamValue,
+    ) -> Result<(), rig_params::ParamError> {
+        let Some(id) = sto_entry(name) else {
+            return self.fmu.set_ext(name, v);
+        };
+        let rig_params::ParamValue::Bool(low) = v else {
+            return Err(rig_params::ParamError::Rejected {
+                name: name.into(),
+                reason: "wrong value variant".into(),
+            });
+        };
+        if *low {
+            self.sto_low |= 1u128 << id;
+        } else {
+            self.sto_low &= !(1u128 << id);
+        }
+        Ok(())
+    }
 }
 
 // The schema, `get` and `set`: one entry per parameter, in display order (see
@@ -196,7 +302,7 @@ rig_params::param_set! {
         fault_drive_emcy_code: i64 [0.0, 65535.0] "" = 0, always,
             "Fault, one-shot: EMCY code of the drive fault; a change of the (node, code) pair to non-zero values faults the drive at the next SYNC";
     }
-    extend fmu with crate::fmu_params::combine_schema;
+    extend ext with combine_schema;
 }
 
 impl Default for PlantParams {
@@ -250,7 +356,7 @@ impl PlantParams {
             fault_drive_node: 0,
             fault_drive_emcy_code: 0,
             cli_loads,
-            fmu: crate::fmu_params::FmuValues::default(),
+            ext: Extension::default(),
         }
     }
 

@@ -113,7 +113,8 @@ fn plant_fmu_parameters_are_online_and_allocation_free() {
 
     // The plant itself: theta0 set before initialization; snapshots changed mid-way.
     let mapping = rig_fmu_host::FmuMapping::from_file(&mapping_path).unwrap();
-    let mut plant = rig_fmu_host::FmuPlant::load_with(&path, &mapping, p0.fmu.as_slice()).unwrap();
+    let mut plant =
+        rig_fmu_host::FmuPlant::load_with(&path, &mapping, p0.ext.fmu.as_slice()).unwrap();
     assert_eq!(plant.truth(0).unwrap().theta, 0.1);
     let p1 = batch(
         &p0,
@@ -130,7 +131,9 @@ fn plant_fmu_parameters_are_online_and_allocation_free() {
             let which = (k / 1000).min(2);
             let before = plant.truth(0).unwrap();
             let i = 2.0 * (k as f64 * 0.01).sin();
-            plant.set_model_params(snaps[which].fmu.as_slice()).unwrap();
+            plant
+                .set_model_params(snaps[which].ext.fmu.as_slice())
+                .unwrap();
             plant.advance(1e-3, &[i, -i]).unwrap();
             *row = (
                 before.theta,
@@ -158,13 +161,13 @@ fn plant_fmu_parameters_are_online_and_allocation_free() {
     }
     // A fixed parameter changed after initialization is refused (and allocation-free).
     let mut p3 = (*snaps[2]).clone();
-    p3.fmu.set_raw(5, 0.3);
-    let (n, r) = alloc_count::count(|| plant.set_param_values(p3.fmu.as_slice()).is_err());
+    p3.ext.fmu.set_raw(5, 0.3);
+    let (n, r) = alloc_count::count(|| plant.set_param_values(p3.ext.fmu.as_slice()).is_err());
     assert!(r, "a fixed parameter changed after initialization");
     assert_eq!(n.allocations, 0, "{n:?}");
 
     // Through the emulator: the snapshot's apply and the SYNC's physics, no allocation.
-    let plant = rig_fmu_host::FmuPlant::load_with(&path, &mapping, p0.fmu.as_slice()).unwrap();
+    let plant = rig_fmu_host::FmuPlant::load_with(&path, &mapping, p0.ext.fmu.as_slice()).unwrap();
     let mut emu = Emulator::new(Box::new(plant), &[], true).unwrap();
     let mut out = Outbox::default();
     emu.boot(0, &mut out);
