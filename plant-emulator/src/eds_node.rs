@@ -358,6 +358,19 @@ impl EdsNode {
         self.axis.as_ref()
     }
 
+    /// Holds the drive's STO input low or releases it (the online parameter
+    /// `node.<id>.sto_low`; nothing for a file without a CiA 402 axis). RT-safe.
+    pub fn set_sto_low(&mut self, low: bool) {
+        if let Some(a) = self.axis.as_mut() {
+            a.set_sto_low(low);
+        }
+    }
+
+    /// The CiA 402 axis, mutable (to move its emulated switches before a run).
+    pub fn axis_mut(&mut self) -> Option<&mut EdsAxis> {
+        self.axis.as_mut()
+    }
+
     /// One servo period of `dt` s of the CiA 402 axis (nothing for other files); a fault
     /// raised in it is sent as EMCY (error register bit 0, generic). RT-safe.
     pub fn tick(&mut self, dt: f64, out: &mut Outbox) {
@@ -399,6 +412,18 @@ impl EdsNode {
             // Interpolation sub-mode: only 0 (linear) is emulated.
             if (index, sub) == (0x60C0, 0) && data.iter().any(|&b| b != 0) {
                 return Err(SdoAbort::VALUE_RANGE);
+            }
+            // Motion profile type: 0 (linear) and 1 (sin²) are emulated; the file's own
+            // limits on 0x6086 were checked before (the claim).
+            if (index, sub) == (0x6086, 0) {
+                let t = match data {
+                    [lo, hi, ..] => i16::from_le_bytes([*lo, *hi]),
+                    [lo] => i16::from(*lo as i8),
+                    [] => 0,
+                };
+                if crate::profile_modes::RampShape::from_profile_type(i64::from(t)).is_none() {
+                    return Err(SdoAbort::VALUE_RANGE);
+                }
             }
             written = Some((index, sub));
             Ok(())
