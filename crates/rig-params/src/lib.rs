@@ -22,7 +22,7 @@ pub use channel::{
 };
 pub use check::{check_schema_consistency, SchemaError};
 pub use docs::{markdown_table, openapi_schema, param_value_schema};
-pub use macros::{ParamCodec, ParamEnum, ParamExtension};
+pub use macros::{IntField, ParamAccess, ParamCodec, ParamEnum, ParamExtension};
 pub use spec::{
     spec_of, validate, with_defaults, ParamError, ParamSet, ParamSpec, ParamType, ParamValue,
 };
@@ -30,7 +30,7 @@ pub use spec::{
 /// Support for the exported macros; not a public API.
 #[doc(hidden)]
 pub mod __macro_support {
-    pub use crate::macros::wrong_variant;
+    pub use crate::macros::{rejected, wrong_variant};
 }
 
 #[cfg(test)]

@@ -90,6 +90,64 @@ pub trait ParamExtension {
     fn set_ext(&mut self, name: &str, v: &ParamValue) -> Result<(), ParamError>;
 }
 
+/// An integer field behind an `i64` parameter of [`param_set!`](crate::param_set): the
+/// field keeps its own type (`u16` for a 16-bit object, ...), `set` refuses a value it cannot
+/// hold (the schema's range normally rules that out). `f64` holds a count kept as a float
+/// (read rounded).
+pub trait IntField: Sized {
+    /// The field's value as the parameter's.
+    fn to_i64(&self) -> i64;
+    /// The field value of `v`, or `None` if it does not fit.
+    fn from_i64(v: i64) -> Option<Self>;
+}
+
+macro_rules! int_field {
+    ($($t:ty),*) => {$(
+        impl IntField for $t {
+            fn to_i64(&self) -> i64 {
+                i64::from(*self)
+            }
+            fn from_i64(v: i64) -> Option<Self> {
+                <$t>::try_from(v).ok()
+            }
+        }
+    )*};
+}
+
+int_field!(i64, i32, i16, i8, u32, u16, u8);
+
+impl IntField for f64 {
+    fn to_i64(&self) -> i64 {
+        self.round() as i64
+    }
+    fn from_i64(v: i64) -> Option<Self> {
+        Some(v as f64)
+    }
+}
+
+/// A field that holds a parameter in another form (a unit conversion, one value spread over
+/// several places): `param_set!` entries with `via Access` read and write it through this.
+/// Both run off the cycle, like `get`/`set`, and must not allocate.
+pub trait ParamAccess {
+    /// The field's type.
+    type Field;
+    /// The parameter's value (the codec's: `f64`, `i64`, `bool` or the enum).
+    type Value;
+    /// The parameter's value now.
+    fn read(field: &Self::Field) -> Self::Value;
+    /// Stores `v`, or says why the field cannot take it (the write is then refused).
+    fn write(field: &mut Self::Field, v: Self::Value) -> Result<(), &'static str>;
+}
+
+/// The refusal of a generated `set` (allocates: error path only).
+#[doc(hidden)]
+pub fn rejected(name: &str, reason: &str) -> ParamError {
+    ParamError::Rejected {
+        name: name.to_owned(),
+        reason: reason.to_owned(),
+    }
+}
+
 /// The error of a generated `set` for a value of the wrong variant (allocates: error path only).
 #[doc(hidden)]
 pub fn wrong_variant(name: &str) -> ParamError {
@@ -147,15 +205,20 @@ macro_rules! param_enum {
 /// Implements [`ParamSet`](crate::ParamSet) for a params struct from one entry per parameter:
 /// the schema (in entry order), `get` and `set` all come from it.
 ///
-/// Entry: `field[index]? (as "name")?: kind [[min, max] "unit"] = default, writable, "description";`
+/// Entry: `path (as "name")?: kind (via Access)? [[min, max] "unit"] (= default)?, writable, "description";`
 ///
 /// (`?` marks the optional parts.)
-/// - `field` (optionally `field[i]` for an array element) is the struct field it reads and
-///   writes; the parameter's name is the field name unless given with `as "name"`;
+/// - `path` is the field it reads and writes: a field (`kp`), a field of a nested struct
+///   (`gains.kp`, any depth) or an array element (`limit[0]`); the parameter's name is the
+///   last field name unless given with `as "name"` (an array element needs one);
 /// - `kind` is `f64`, `i64`, `bool` or `enum(Marker)` (a [`param_enum!`] marker); it must fit
-///   the field's type (checked by the compiler);
+///   the field's type (checked by the compiler). An `i64` parameter may live in any integer
+///   field (or an `f64` count), see [`IntField`]: `set` refuses a value the field cannot hold;
+/// - `via Access` (optional): the field is read and written through `Access`, a
+///   [`ParamAccess`] (a unit conversion, or one value spread over several fields);
 /// - `[min, max] "unit"` (optional; inclusive bounds as `f64`, and the unit) for numeric kinds only;
-/// - `default` is a number, a bool or the enum member's name;
+/// - `default` is a number, a bool or the enum member's name. Without it the default is the
+///   field's value in the struct's `Default` (so the defaults are written once, in code);
 /// - `writable` is `always` or `stopped` (not while the cycle runs).
 ///
 /// ```
@@ -183,6 +246,39 @@ macro_rules! param_enum {
 /// assert_eq!(d.mode, Mode::Torque);
 /// let defaults = Demo { kp: 2.5, limit: [3, 4], ff: true, mode: Mode::Position };
 /// rig_params::check_schema_consistency(defaults).unwrap();
+/// ```
+///
+/// Nested structs, defaults from `Default`, an `u16` field behind an `i64` parameter:
+///
+/// ```
+/// #[derive(Debug, Clone, Copy, PartialEq)]
+/// pub struct Loop { kp: f64, max_permille: u16 }
+/// #[derive(Debug, Clone, PartialEq)]
+/// pub struct Config { position: Loop, velocity: Loop }
+/// impl Default for Config {
+///     fn default() -> Self {
+///         let l = Loop { kp: 12.0, max_permille: 1000 };
+///         Config { position: l, velocity: Loop { kp: 40.0, ..l } }
+///     }
+/// }
+///
+/// rig_params::param_set! {
+///     impl ParamSet for Config {
+///         position.kp as "kp_pos": f64 [0.0, 200.0] "1/s", always, "Position gain";
+///         velocity.kp as "kv": f64 [0.0, 500.0] "N·m·s/rad", always, "Velocity gain";
+///         velocity.max_permille: i64 [0.0, 65_535.0] "‰", stopped, "Torque limit";
+///     }
+/// }
+///
+/// use rig_params::{ParamSet, ParamValue};
+/// let s = Config::schema();
+/// assert_eq!(s[1].default, ParamValue::F64(40.0));
+/// assert_eq!(s[2].name, "max_permille");
+/// let mut c = Config::default();
+/// c.set("max_permille", &ParamValue::I64(2000)).unwrap();
+/// assert_eq!(c.velocity.max_permille, 2000);
+/// assert!(c.set("max_permille", &ParamValue::I64(70_000)).is_err()); // not a u16
+/// rig_params::check_schema_consistency(Config::default()).unwrap();
 /// ```
 ///
 /// # Extension parameters
@@ -213,35 +309,52 @@ macro_rules! __param_set_impl {
     (
         $params:ty; $($ext:ident, $combine:path)?;
             $(
-                $field:ident $([$index:literal])? $(as $name:literal)? :
-                $kind:ident $(($marker:path))?
+                $head:ident $(. $tail:ident)* $([$index:literal])? $(as $name:literal)? :
+                $kind:ident $(($marker:path))? $(via $access:path)?
                 $([$min:expr, $max:expr] $unit:literal)?
-                = $default:expr, $writable:ident, $description:expr;
+                $(= $default:expr)?, $writable:ident, $description:expr;
             )*
     ) => {
         impl $crate::ParamSet for $params {
             fn schema() -> &'static [$crate::ParamSpec] {
-                static SCHEMA: &[$crate::ParamSpec] = &[$(
-                    $crate::ParamSpec {
-                        name: $crate::__param_name!($field $([$index])? $(as $name)?),
-                        ty: <$crate::__param_codec!($kind $(($marker))?) as $crate::ParamCodec>::TY,
-                        unit: $crate::__param_or!($($unit)?; ""),
-                        min: $crate::__param_or!($(::std::option::Option::Some($min))?; ::std::option::Option::None),
-                        max: $crate::__param_or!($(::std::option::Option::Some($max))?; ::std::option::Option::None),
-                        default: $crate::__param_default!($kind $(($marker))? = $default),
-                        description: $description,
-                        writable_while_running: $crate::__param_writable!($writable),
-                    },
-                )*];
-                $crate::__param_schema_end!(SCHEMA $(, $combine)?)
+                // Built once: a default left out is read from the struct's `Default`.
+                static SCHEMA: ::std::sync::OnceLock<::std::vec::Vec<$crate::ParamSpec>> =
+                    ::std::sync::OnceLock::new();
+                let schema: &'static [$crate::ParamSpec] = SCHEMA.get_or_init(|| {
+                    #[allow(unused_mut, unused_variables)]
+                    let mut code_defaults: ::std::option::Option<$params> = ::std::option::Option::None;
+                    ::std::vec![$(
+                        $crate::ParamSpec {
+                            name: $crate::__param_name!([$head $($tail)*] [$($index)?] $($name)?),
+                            ty: <$crate::__param_codec!($kind $(($marker))?) as $crate::ParamCodec>::TY,
+                            unit: $crate::__param_or!($($unit)?; ""),
+                            min: $crate::__param_or!($(::std::option::Option::Some($min))?; ::std::option::Option::None),
+                            max: $crate::__param_or!($(::std::option::Option::Some($max))?; ::std::option::Option::None),
+                            default: $crate::__param_default!(
+                                $kind $(($marker))? = $($default)?;
+                                <$crate::__param_codec!($kind $(($marker))?) as $crate::ParamCodec>::to_value(
+                                    &$crate::__param_read!(
+                                        $kind; $($access)?;
+                                        code_defaults
+                                            .get_or_insert_with(<$params as ::std::default::Default>::default)
+                                            .$head $(.$tail)* $([$index])?
+                                    ),
+                                )
+                            ),
+                            description: $description,
+                            writable_while_running: $crate::__param_writable!($writable),
+                        },
+                    )*]
+                });
+                $crate::__param_schema_end!(schema $(, $combine)?)
             }
 
             fn get(&self, name: &str) -> ::std::option::Option<$crate::ParamValue> {
                 $(
-                    if name == $crate::__param_name!($field $([$index])? $(as $name)?) {
+                    if name == $crate::__param_name!([$head $($tail)*] [$($index)?] $($name)?) {
                         return ::std::option::Option::Some(
                             <$crate::__param_codec!($kind $(($marker))?) as $crate::ParamCodec>::to_value(
-                                &self.$field $([$index])?,
+                                &$crate::__param_read!($kind; $($access)?; self.$head $(.$tail)* $([$index])?),
                             ),
                         );
                     }
@@ -255,16 +368,53 @@ macro_rules! __param_set_impl {
                 v: &$crate::ParamValue,
             ) -> ::std::result::Result<(), $crate::ParamError> {
                 $(
-                    if name == $crate::__param_name!($field $([$index])? $(as $name)?) {
-                        self.$field $([$index])? =
+                    if name == $crate::__param_name!([$head $($tail)*] [$($index)?] $($name)?) {
+                        let value =
                             <$crate::__param_codec!($kind $(($marker))?) as $crate::ParamCodec>::from_value(v)
                                 .ok_or_else(|| $crate::__macro_support::wrong_variant(name))?;
+                        $crate::__param_write!(
+                            $kind; $($access)?; self.$head $(.$tail)* $([$index])?; value; name
+                        );
                         return ::std::result::Result::Ok(());
                     }
                 )*
                 $crate::__param_set_end!(self, name, v $(, $ext)?)
             }
         }
+    };
+}
+
+// The codec value of a field: through its `ParamAccess`, an `i64` through `IntField`, any
+// other kind as it is.
+#[doc(hidden)]
+#[macro_export]
+macro_rules! __param_read {
+    (i64; ; $field:expr) => {
+        $crate::IntField::to_i64(&$field)
+    };
+    ($kind:ident; ; $field:expr) => {
+        $field
+    };
+    ($kind:ident; $access:path; $field:expr) => {
+        <$access as $crate::ParamAccess>::read(&$field)
+    };
+}
+
+// Stores a codec value into a field (the inverse of `__param_read!`); returns from `set`
+// with the refusal of a value the field cannot hold.
+#[doc(hidden)]
+#[macro_export]
+macro_rules! __param_write {
+    (i64; ; $field:expr; $value:ident; $name:ident) => {
+        $field = $crate::IntField::from_i64($value)
+            .ok_or_else(|| $crate::__macro_support::rejected($name, "does not fit the field"))?
+    };
+    ($kind:ident; ; $field:expr; $value:ident; $name:ident) => {
+        $field = $value
+    };
+    ($kind:ident; $access:path; $field:expr; $value:ident; $name:ident) => {
+        <$access as $crate::ParamAccess>::write(&mut $field, $value)
+            .map_err(|reason| $crate::__macro_support::rejected($name, reason))?
     };
 }
 
@@ -308,20 +458,32 @@ macro_rules! __param_set_end {
 #[doc(hidden)]
 #[macro_export]
 macro_rules! __param_name {
-    ($field:ident $([$index:literal])? as $name:literal) => {
+    ([$($path:ident)+] [$($index:literal)?] $name:literal) => {
         $name
     };
-    ($field:ident) => {
-        ::std::stringify!($field)
+    ([$($path:ident)+] []) => {
+        $crate::__param_last!($($path)+)
     };
-    ($field:ident [$index:literal]) => {
+    ([$($path:ident)+] [$index:literal]) => {
         ::std::compile_error!(::std::concat!(
             "an array element needs a name: `",
-            ::std::stringify!($field),
+            $(::std::stringify!($path), ".",)+
             "[",
             ::std::stringify!($index),
             "] as \"...\"`"
         ))
+    };
+}
+
+// The last field name of a path: the parameter's default name.
+#[doc(hidden)]
+#[macro_export]
+macro_rules! __param_last {
+    ($last:ident) => {
+        ::std::stringify!($last)
+    };
+    ($first:ident $($rest:ident)+) => {
+        $crate::__param_last!($($rest)+)
     };
 }
 
@@ -349,19 +511,24 @@ macro_rules! __param_codec {
     };
 }
 
+// The schema default: the one written in the entry, else (`$from_code`) the field's value in
+// the struct's `Default`.
 #[doc(hidden)]
 #[macro_export]
 macro_rules! __param_default {
-    (f64 = $d:expr) => {
+    ($kind:ident $(($marker:path))? = ; $from_code:expr) => {
+        $from_code
+    };
+    (f64 = $d:expr; $from_code:expr) => {
         $crate::ParamValue::F64($d)
     };
-    (i64 = $d:expr) => {
+    (i64 = $d:expr; $from_code:expr) => {
         $crate::ParamValue::I64($d)
     };
-    (bool = $d:expr) => {
+    (bool = $d:expr; $from_code:expr) => {
         $crate::ParamValue::Bool($d)
     };
-    (enum ($marker:path) = $d:expr) => {
+    (enum ($marker:path) = $d:expr; $from_code:expr) => {
         $crate::ParamValue::Enum(::std::borrow::Cow::Borrowed($d))
     };
 }

@@ -462,6 +462,7 @@ async fn stalled_cycle_reports_pending_then_applies_later() {
 
 mod declared {
     //! A params struct declared with `param_set!` / `param_enum!`.
+    use super::obj;
     use crate::{ParamEnum, ParamError, ParamSet, ParamSpec, ParamType, ParamValue};
     use serde_json::json;
 
@@ -619,6 +620,165 @@ mod declared {
     fn a_name_declared_twice_is_found() {
         let e = crate::check_schema_consistency(Twice::default()).unwrap_err();
         assert_eq!(e, crate::SchemaError::DuplicateName { name: "a" });
+    }
+
+    /// Nested structs (the shape a cycle reads), integer fields of their own width, a value
+    /// kept in another unit (`via`), and defaults read from `Default`.
+    #[derive(Debug, Clone, Copy, PartialEq)]
+    struct Limits {
+        max_permille: u16,
+        counts: f64,
+    }
+
+    #[derive(Debug, Clone, Copy, PartialEq)]
+    struct Inner {
+        gain: f64,
+        limits: Limits,
+        mode: Mode,
+    }
+
+    #[derive(Debug, Clone, PartialEq)]
+    struct Nested {
+        period_s: f64,
+        inner: Inner,
+        flags: [bool; 2],
+        not_a_parameter: u8,
+    }
+
+    impl Default for Nested {
+        fn default() -> Self {
+            Nested {
+                period_s: 1e-3,
+                inner: Inner {
+                    gain: 0.75,
+                    limits: Limits {
+                        max_permille: 1_200,
+                        counts: 4096.0,
+                    },
+                    mode: Mode::Torque,
+                },
+                flags: [true, false],
+                not_a_parameter: 9,
+            }
+        }
+    }
+
+    /// The period in us, kept in seconds; only whole microseconds are representable.
+    struct PeriodUs;
+
+    impl crate::ParamAccess for PeriodUs {
+        type Field = f64;
+        type Value = i64;
+        fn read(s: &f64) -> i64 {
+            (s * 1e6).round() as i64
+        }
+        fn write(s: &mut f64, us: i64) -> Result<(), &'static str> {
+            if us % 10 != 0 {
+                return Err("not a multiple of 10 us");
+            }
+            *s = us as f64 / 1e6;
+            Ok(())
+        }
+    }
+
+    crate::param_set! {
+        impl ParamSet for Nested {
+            period_s as "period_us": i64 via PeriodUs [100.0, 1e5] "us", stopped, "Period";
+            inner.gain: f64 [0.0, 1.0] "1", always, "Gain";
+            inner.limits.max_permille: i64 [0.0, 65_535.0] "‰", stopped, "Limit";
+            inner.limits.counts as "counts": i64 [1.0, 1e9] "counts/rev", always, "Counts";
+            inner.mode as "inner_mode": enum(ModeNames), always, "Mode";
+            flags[1] as "second_flag": bool, always, "Second flag";
+            inner.gain as "gain_with_default": f64 = 0.75, always, "Gain again, default given";
+        }
+    }
+
+    #[test]
+    fn nested_paths_int_fields_access_and_code_defaults() {
+        let s = Nested::schema();
+        let names: Vec<_> = s.iter().map(|s| s.name).collect();
+        assert_eq!(
+            names,
+            [
+                "period_us",
+                "gain",
+                "max_permille",
+                "counts",
+                "inner_mode",
+                "second_flag",
+                "gain_with_default"
+            ]
+        );
+        let defaults: Vec<_> = s.iter().map(|s| s.default.clone()).collect();
+        assert_eq!(
+            defaults,
+            [
+                ParamValue::I64(1000),
+                ParamValue::F64(0.75),
+                ParamValue::I64(1_200),
+                ParamValue::I64(4096),
+                ParamValue::Enum("torque".into()),
+                ParamValue::Bool(false),
+                ParamValue::F64(0.75),
+            ]
+        );
+        assert_eq!(s[0].ty, ParamType::I64);
+        assert_eq!(s[4].ty, ParamType::Enum(&["position", "torque"]));
+        assert!(std::ptr::eq(Nested::schema(), s));
+        crate::check_schema_consistency(Nested::default()).unwrap();
+
+        let mut n = Nested::default();
+        n.set("period_us", &ParamValue::I64(250)).unwrap();
+        n.set("gain", &ParamValue::F64(0.5)).unwrap();
+        n.set("max_permille", &ParamValue::I64(65_535)).unwrap();
+        n.set("counts", &ParamValue::I64(131_072)).unwrap();
+        n.set("inner_mode", &ParamValue::Enum("position".into()))
+            .unwrap();
+        n.set("second_flag", &ParamValue::Bool(true)).unwrap();
+        assert_eq!(n.period_s, 250e-6);
+        assert_eq!(n.inner.gain, 0.5);
+        assert_eq!(n.inner.limits.max_permille, u16::MAX);
+        assert_eq!(n.inner.limits.counts, 131_072.0);
+        assert_eq!(n.inner.mode, Mode::Position);
+        assert_eq!(n.flags, [true, true]);
+        assert_eq!(n.not_a_parameter, 9);
+        assert_eq!(n.get("period_us"), Some(ParamValue::I64(250)));
+        assert_eq!(n.get("counts"), Some(ParamValue::I64(131_072)));
+        assert_eq!(n.get("not_a_parameter"), None);
+
+        // A value the field cannot hold, or its access refuses, changes nothing.
+        let before = n.clone();
+        let e = n.set("max_permille", &ParamValue::I64(65_536)).unwrap_err();
+        assert_eq!(e.kind(), "rejected");
+        assert!(e.to_string().contains("max_permille"), "{e}");
+        let e = n.set("period_us", &ParamValue::I64(255)).unwrap_err();
+        assert!(e.to_string().contains("multiple of 10"), "{e}");
+        assert!(n.set("gain", &ParamValue::Bool(true)).is_err());
+        assert_eq!(n, before);
+        // Validation keeps the schema's ranges (the field width is only the last guard).
+        let out = crate::apply_batch(&n, &obj(json!({"max_permille": 70_000})), false);
+        assert_eq!(out.unwrap_err().errors[0].kind(), "out_of_range");
+    }
+
+    #[test]
+    fn nested_get_and_set_do_not_allocate() {
+        let mut n = Nested::default();
+        let _ = Nested::schema(); // built once, off the measured section
+        let values = [
+            ("period_us", ParamValue::I64(500)),
+            ("max_permille", ParamValue::I64(10)),
+            ("counts", ParamValue::I64(10)),
+            (
+                "inner_mode",
+                ParamValue::Enum(std::borrow::Cow::Borrowed("position")),
+            ),
+        ];
+        let before = ALLOCATIONS.with(|n| n.get());
+        for (name, v) in &values {
+            n.set(name, v).unwrap();
+            assert_eq!(n.get(name).as_ref(), Some(v));
+        }
+        assert_eq!(ALLOCATIONS.with(|n| n.get()), before);
     }
 
     /// Extension parameters: a second table appended at the first `schema()`, `get`/`set`
