@@ -17,7 +17,6 @@ use crate::controller::{
     ControllerConfig, ControllerError, ControllerFault, CycleInput, ImpedanceGains, MAX_AXES,
 };
 use crate::master::{Master, Phase};
-use crate::params::TargetParams;
 use crate::reference::Reference;
 use crate::runner::CycleTelemetry;
 use rig_params::ParamsCycleEnd;
@@ -116,8 +115,10 @@ impl Default for NominalAxis {
     }
 }
 
-/// Everything the cycle application is configured with.
-#[derive(Debug, Clone, Serialize, Deserialize)]
+/// Everything the cycle application is configured with: the one configuration type of
+/// target-rt. Its online parameters (name, unit, range, description) are declared on its
+/// fields in [`crate::params`]; their defaults are [`AppParams::default`]'s.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct AppParams {
     /// The nominal axis model the observers and the controller use (same for every axis).
     pub nominal: NominalAxis,
@@ -469,14 +470,7 @@ impl Default for AppParams {
             observer_g: 100.0,
             discretization: Discretization::Tustin,
             friction,
-            references: vec![
-                Reference::Sine {
-                    amplitude: 0.25,
-                    period_s: 20.0,
-                    hold_after_s: f64::INFINITY,
-                };
-                2
-            ],
+            references: vec![crate::params::ReferenceView::DEFAULT.reference(None); 2],
             period_s: 1e-3,
             estimator: EstimatorChoice::Rtob,
             kalman: KalmanNoise::rig_default(),
@@ -494,6 +488,62 @@ impl Default for AppParams {
             adapt: AdaptSettings::default(),
             ext: crate::registry::ExtValues::default(),
         }
+    }
+}
+
+impl AppParams {
+    /// Copies the values of `from` (a snapshot of this run's parameters) into `self` in
+    /// place: no allocation, each axis's reference is copied into the list, which keeps its
+    /// length. The period is not changed (it is fixed for the run). RT-safe.
+    pub fn assign(&mut self, from: &AppParams) {
+        // Destructured whole: a new field must be given its place here.
+        let AppParams {
+            nominal,
+            gains,
+            observer_g,
+            discretization,
+            friction,
+            references,
+            period_s: _,
+            estimator,
+            kalman,
+            compensate_friction,
+            compensate_gravity,
+            feedback_loss_cycles,
+            safety,
+            controller,
+            impedance,
+            admittance,
+            controller_budget_us,
+            controller_max_overruns,
+            start,
+            dither,
+            adapt,
+            ext,
+        } = from;
+        self.nominal = *nominal;
+        self.gains = *gains;
+        self.observer_g = *observer_g;
+        self.discretization = *discretization;
+        self.friction = *friction;
+        for (r, new) in self.references.iter_mut().zip(references) {
+            *r = *new;
+        }
+        self.estimator = *estimator;
+        self.kalman = *kalman;
+        self.compensate_friction = *compensate_friction;
+        self.compensate_gravity = *compensate_gravity;
+        self.feedback_loss_cycles = *feedback_loss_cycles;
+        self.safety = *safety;
+        self.controller = *controller;
+        self.impedance = *impedance;
+        self.admittance = *admittance;
+        self.controller_budget_us = *controller_budget_us;
+        self.controller_max_overruns = *controller_max_overruns;
+        self.start = *start;
+        self.dither = *dither;
+        self.adapt = *adapt;
+        self.ext = *ext;
     }
 }
 
@@ -754,9 +804,9 @@ impl AxisSignals {
 /// The cycle side of the online parameters: the snapshot channel end and the snapshot in force.
 pub struct ParamsLink {
     /// Cycle end of the channel.
-    pub cycle_end: ParamsCycleEnd<TargetParams>,
+    pub cycle_end: ParamsCycleEnd<AppParams>,
     /// The snapshot in force.
-    pub current: Box<TargetParams>,
+    pub current: Box<AppParams>,
 }
 
 impl std::fmt::Debug for ParamsLink {
@@ -1178,17 +1228,14 @@ impl RigApp {
     /// observers cannot be built (the schema's ranges rule that out) they keep their old
     /// configuration and the error is returned. RT-safe: no allocation (the reference list
     /// keeps its length; observers are plain values built on the stack).
-    pub fn apply_params(
-        &mut self,
-        p: &TargetParams,
-    ) -> Result<(), rig_estimation::EstimationError> {
+    pub fn apply_params(&mut self, p: &AppParams) -> Result<(), rig_estimation::EstimationError> {
         let old = &self.params;
         let rebuild = p.observer_g != old.observer_g
             || p.discretization != old.discretization
-            || p.ktn != old.nominal.ktn
-            || p.jn != old.nominal.jn;
-        let rebuild_kalman = rebuild || p.kalman_noise() != old.kalman;
-        p.write_into(&mut self.params);
+            || p.nominal.ktn != old.nominal.ktn
+            || p.nominal.jn != old.nominal.jn;
+        let rebuild_kalman = rebuild || p.kalman != old.kalman;
+        self.params.assign(p);
         // Built on the stack (the Riccati iteration is allocation-free but not short: only on
         // a change of its inputs).
         let kalman = if rebuild_kalman {

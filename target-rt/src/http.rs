@@ -1,4 +1,4 @@
-//! target-rt's HTTP control plane: `rig_http`'s router over [`TargetParams`], the cycle's
+//! target-rt's HTTP control plane: `rig_http`'s router over [`AppParams`], the cycle's
 //! published [`CycleTelemetry`] and its signals, served by axum on a small tokio runtime whose
 //! threads are apart from the cycle thread. The cycle never waits on anything here: it swaps in
 //! parameter snapshots, pushes samples into a lock-free ring and stores atomics.
@@ -9,8 +9,8 @@ use std::sync::{Arc, Mutex};
 use rig_http::{CaptureHub, ControlPlane, SignalInfo, ViewPane};
 use serde_json::json;
 
+use crate::app::AppParams;
 use crate::master::{DriveLive, LossKind, Master, StopReason};
-use crate::params::TargetParams;
 use crate::runner::{CycleTelemetry, Mode};
 
 /// Drives the live status shows.
@@ -342,7 +342,7 @@ impl std::fmt::Debug for TargetHttp {
 /// Starts target-rt's HTTP side for `initial` parameters: everything [`TargetHttp`] holds.
 pub fn start(
     opts: &HttpOptions,
-    initial: TargetParams,
+    initial: AppParams,
     telemetry: Arc<CycleTelemetry>,
     axis_names: &[&str],
     mode: Mode,
@@ -363,7 +363,7 @@ pub fn start(
 /// [`crate::app::controller_http_signals`]).
 pub fn start_with(
     opts: &HttpOptions,
-    initial: TargetParams,
+    initial: AppParams,
     telemetry: Arc<CycleTelemetry>,
     axis_names: &[&str],
     controller_signals: Vec<SignalInfo>,

@@ -336,7 +336,7 @@ fn run_with_stop<S: runner::StopFlag + Send + Sync + 'static>(
     let served = match &http {
         Some(h) => Some(http::start_with(
             h,
-            params::TargetParams::from_app(&start_params),
+            start_params.clone(),
             telemetry.clone(),
             names,
             http_ctrl,

@@ -241,7 +241,7 @@ impl Registry {
         }
         // The schema is completed once, at its first read: if that was before now, the
         // registered names are missing from it.
-        let schema = crate::params::TargetParams::schema();
+        let schema = <crate::app::AppParams as rig_params::ParamSet>::schema();
         let Some(reg) = INSTALLED.get() else {
             return Err(RegistryError::SchemaFrozen);
         };
@@ -417,7 +417,7 @@ pub fn make_controller(index: u8) -> Option<Box<dyn Controller>> {
         .map(|c| (c.1)())
 }
 
-/// The schema completion of [`crate::params::TargetParams`] (its `extend` clause): the
+/// The schema completion of [`crate::app::AppParams`] (its `extend` clause): the
 /// registered controllers join the `controller` parameter's members, the registered
 /// parameters follow the built-in ones. Runs once.
 pub fn combine_schema(base: &'static [ParamSpec]) -> &'static [ParamSpec] {

@@ -11,7 +11,6 @@
 use serde::Deserialize;
 
 use crate::app::AppParams;
-use crate::params::TargetParams;
 
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -52,7 +51,7 @@ pub enum ScheduleError {
 /// The schedule: snapshots by cycle, in cycle order.
 #[derive(Debug, Default)]
 pub struct ParamSchedule {
-    entries: Vec<(u64, TargetParams)>,
+    entries: Vec<(u64, AppParams)>,
     next: usize,
 }
 
@@ -71,7 +70,7 @@ impl ParamSchedule {
         }
         // Stable: entries at the same cycle apply in file order.
         when.sort_by_key(|w| w.0);
-        let mut current = TargetParams::from_app(start);
+        let mut current = start.clone();
         let mut entries = Vec::with_capacity(when.len());
         for (cycle, i) in when {
             current = rig_params::apply_batch(&current, &f.entries[i].set, true).map_err(|e| {
@@ -102,7 +101,7 @@ impl ParamSchedule {
 
     /// At a cycle boundary: the snapshot in force from `cycle` on if one became due (the
     /// last of several due at once). RT-safe: no allocation.
-    pub fn due(&mut self, cycle: u64) -> Option<&TargetParams> {
+    pub fn due(&mut self, cycle: u64) -> Option<&AppParams> {
         let mut hit = None;
         while let Some((c, _)) = self.entries.get(self.next) {
             if *c > cycle {
@@ -130,10 +129,10 @@ mod tests {
         assert_eq!(s.len(), 2);
         assert!(s.due(999).is_none());
         let p = s.due(1000).unwrap();
-        assert_eq!(p.kp_pos, 10.0);
+        assert_eq!(p.gains.kp_pos, 10.0);
         assert!(s.due(1001).is_none());
         let p = s.due(5000).unwrap();
-        assert_eq!((p.kp_pos, p.kv), (10.0, 5.0));
+        assert_eq!((p.gains.kp_pos, p.gains.kv), (10.0, 5.0));
         assert!(s.due(6000).is_none());
     }
 

@@ -14,7 +14,6 @@ use rig_rt::alloc_count::{self, CountingAlloc};
 use target_rt::app::AppParams;
 use target_rt::controller::fmu::{fmu_param_vars, FmuController};
 use target_rt::controller::{AxisCommand, AxisInput, Controller, ControllerConfig, CycleInput};
-use target_rt::params::TargetParams;
 use target_rt::registry::Registry;
 
 #[global_allocator]
@@ -47,7 +46,7 @@ fn fmu_parameters_are_named_online_parameters() {
     assert!(skipped.is_empty(), "{skipped:?}");
     // One process-wide registry: installed before the schema is read.
     Registry::new().fmu_params(vars).install().unwrap();
-    let schema = TargetParams::schema();
+    let schema = AppParams::schema();
     let fmu: Vec<_> = schema
         .iter()
         .filter(|s| s.name.starts_with("fmu."))
@@ -99,14 +98,14 @@ fn fmu_parameters_are_named_online_parameters() {
         (ParamType::Bool, &ParamValue::Bool(true))
     );
     assert!(!fmu[5].writable_while_running, "tau_max is fixed");
-    rig_params::check_schema_consistency(TargetParams::default()).unwrap();
+    rig_params::check_schema_consistency(AppParams::default()).unwrap();
     let md = target_rt::params::markdown();
     assert!(
         md.contains("| `fmu.Kp` | f64 | N.m/rad | [0, 2000] | 200 | always |"),
         "{md}"
     );
     assert!(md.contains("| `fmu.tau_max` | f64 | N.m | [0, 150] | 100 | stopped only |"));
-    let api = rig_params::openapi_schema::<TargetParams>();
+    let api = rig_params::openapi_schema::<AppParams>();
     assert_eq!(api["properties"]["fmu.gain_pct"]["type"], "integer");
     assert_eq!(api["properties"]["fmu.Kd"]["x-unit"], "N.m.s/rad");
 
@@ -120,7 +119,7 @@ fn fmu_parameters_are_named_online_parameters() {
     let mut c = FmuController::load(&path, None, &params).unwrap();
     params.ext.set_raw(0, -1.0); // overwritten by the read-back below
     c.fill_params(&mut params).unwrap();
-    let tp = TargetParams::from_app(&params);
+    let tp = params.clone();
     assert_eq!(tp.get("fmu.Kp"), Some(ParamValue::F64(200.0)));
     assert_eq!(tp.get("fmu.Kd"), Some(ParamValue::F64(10.0)));
     assert_eq!(tp.get("fmu.tau_max"), Some(ParamValue::F64(30.0)));
@@ -141,7 +140,7 @@ fn fmu_parameters_are_named_online_parameters() {
     };
     c.configure(&cfg).unwrap();
     let mut changed = params.clone();
-    let mut tc = TargetParams::from_app(&params);
+    let mut tc = params.clone();
     for (n, v) in [
         ("fmu.Kp", ParamValue::F64(100.0)),
         ("fmu.gain_pct", ParamValue::I64(50)),
@@ -150,7 +149,7 @@ fn fmu_parameters_are_named_online_parameters() {
     ] {
         tc.set(n, &v).unwrap();
     }
-    tc.write_into(&mut changed);
+    changed.assign(&tc);
     let mut axes = [AxisInput::default(); 2];
     let mut out = [AxisCommand::default(); 2];
     let mut got = Vec::with_capacity(3000);

@@ -9,7 +9,6 @@ use target_rt::controller::{
     builtin, AxisCommand, AxisInput, Controller, ControllerChoice, ControllerConfig,
     ControllerError, ControllerFault, CycleInput,
 };
-use target_rt::params::TargetParams;
 use target_rt::registry::{ControllerSignal, Registry};
 
 #[global_allocator]
@@ -107,12 +106,12 @@ fn registered_controller_parameters_and_signals() {
         Err(target_rt::registry::RegistryError::AlreadyInstalled)
     );
     use rig_params::ParamSet;
-    let schema = TargetParams::schema();
+    let schema = AppParams::schema();
     let names: Vec<_> = schema.iter().map(|s| s.name).collect();
     assert!(names.ends_with(&["t_gain", "t_steps", "t_on"]), "{names:?}");
     let ctl = schema.iter().find(|s| s.name == "controller").unwrap();
     assert!(matches!(ctl.ty, rig_params::ParamType::Enum(m) if m.contains(&"t-gain")));
-    rig_params::check_schema_consistency(TargetParams::default()).unwrap();
+    rig_params::check_schema_consistency(AppParams::default()).unwrap();
     assert!(target_rt::params::markdown()
         .contains("| `t_gain` | f64 | N·m/rad | [0, 10] | 2 | always |"));
 

@@ -180,9 +180,9 @@ fn main() {
     );
 
     // PATCH bodies: every parameter at its default, and a few edits; with and without If-Match.
-    let p = target_rt::params::TargetParams::default();
+    let p = target_rt::app::AppParams::default();
     let mut all = serde_json::Map::new();
-    for spec in target_rt::params::TargetParams::schema() {
+    for spec in target_rt::app::AppParams::schema() {
         all.insert(spec.name.into(), p.get(spec.name).unwrap().to_json());
     }
     let bodies = [

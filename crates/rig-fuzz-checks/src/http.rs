@@ -8,7 +8,7 @@ use axum::http::{header, HeaderValue, Request, StatusCode};
 use rig_http::{AccessPolicy, AppState, CaptureHub, ControlPlane, SampleSink, SignalInfo};
 use rig_params::{ParamChannel, ParamSet};
 use serde_json::{json, Value};
-use target_rt::params::TargetParams;
+use target_rt::app::AppParams;
 use tower::ServiceExt;
 
 struct Control;
@@ -41,7 +41,7 @@ thread_local! {
 
 struct Server {
     app: axum::Router,
-    params: rig_params::ParamsHandle<TargetParams>,
+    params: rig_params::ParamsHandle<AppParams>,
     hub: CaptureHub,
     sink: SampleSink,
 }
@@ -66,7 +66,7 @@ fn with_server<R>(f: impl FnOnce(&mut Server) -> (R, bool)) -> R {
 }
 
 fn server() -> Server {
-    let ch = ParamChannel::new(TargetParams::default());
+    let ch = ParamChannel::new(AppParams::default());
     let (hub, sink) = CaptureHub::new(signals(), 256);
     let state = Arc::new(AppState::new(
         Control,
@@ -114,8 +114,8 @@ fn check_answer(what: &str, status: StatusCode, body: &[u8]) {
 }
 
 /// Every value of `p` is valid under its spec.
-fn params_valid(p: &TargetParams) {
-    for spec in TargetParams::schema() {
+fn params_valid(p: &AppParams) {
+    for spec in AppParams::schema() {
         let v = p.get(spec.name).expect("every schema name has a value");
         rig_params::validate(spec, &v.to_json())
             .unwrap_or_else(|e| panic!("{} = {v:?} is invalid after a PATCH: {e}", spec.name));

@@ -135,28 +135,27 @@ fn apply_params(
     batch: &serde_json::Map<String, serde_json::Value>,
     running: bool,
 ) -> std::result::Result<(), String> {
-    use crate::params::TargetParams;
-    let next =
-        rig_params::apply_batch(&TargetParams::from_app(app), batch, running).map_err(|e| {
-            let mut msg = e
-                .errors
+    use crate::app::AppParams;
+    let next = rig_params::apply_batch(app, batch, running).map_err(|e| {
+        let mut msg = e
+            .errors
+            .iter()
+            .map(ToString::to_string)
+            .collect::<Vec<_>>()
+            .join("; ");
+        if e.errors
+            .iter()
+            .any(|x| matches!(x, rig_params::ParamError::UnknownName { .. }))
+        {
+            let known: Vec<&str> = <AppParams as rig_params::ParamSet>::schema()
                 .iter()
-                .map(ToString::to_string)
-                .collect::<Vec<_>>()
-                .join("; ");
-            if e.errors
-                .iter()
-                .any(|x| matches!(x, rig_params::ParamError::UnknownName { .. }))
-            {
-                let known: Vec<&str> = <TargetParams as rig_params::ParamSet>::schema()
-                    .iter()
-                    .map(|s| s.name)
-                    .collect();
-                msg.push_str(&format!("; known: {}", known.join(", ")));
-            }
-            msg
-        })?;
-    next.write_into(app);
+                .map(|s| s.name)
+                .collect();
+            msg.push_str(&format!("; known: {}", known.join(", ")));
+        }
+        msg
+    })?;
+    *app = next;
     Ok(())
 }
 
