@@ -598,3 +598,40 @@ pub fn nmt_hb_emcy(data: &[u8]) {
         assert_eq!(n, 0, "NMT/heartbeat/EMCY decoding allocated");
     }
 }
+
+/// An EDS / DCF file (`rig_canopen::eds_read`, what `plant-emulator --node ID=FILE.eds` reads;
+/// any bytes: Latin-1, cp437, truncated, garbage): never a panic; an accepted file builds a
+/// dictionary (or says why not) for node 1 and 127 with one entry per sub-index, every entry's value
+/// fits its capacity and a fixed-size one has its type's size, and every readable entry
+/// answers an SDO read of its bytes.
+pub fn eds_read(data: &[u8]) {
+    use rig_canopen::eds_read::EdsFile;
+    let Ok(f) = EdsFile::parse(data) else {
+        return;
+    };
+    let subs: usize = f.objects.iter().map(|o| o.subs.len()).sum();
+    for node in [1u8, 127] {
+        let Ok(od) = f.object_dictionary(node) else {
+            return;
+        };
+        assert_eq!(od.len(), subs, "node {node}: one entry per sub-index");
+        let mut buf = vec![0u8; 1 << 16];
+        for e in od.entries() {
+            assert!(
+                e.value.len() <= e.capacity,
+                "{:04X}:{} overflows",
+                e.index,
+                e.sub
+            );
+            if let Some(size) = e.data_type.size() {
+                assert_eq!(e.value.len(), size, "{:04X}:{} size", e.index, e.sub);
+            }
+            if od.check_sdo_readable(e.index, e.sub).is_ok() {
+                let n = od
+                    .read_bytes(e.index, e.sub, &mut buf)
+                    .unwrap_or_else(|a| panic!("{:04X}:{} unreadable: {a}", e.index, e.sub));
+                assert_eq!(&buf[..n], e.value, "{:04X}:{}", e.index, e.sub);
+            }
+        }
+    }
+}

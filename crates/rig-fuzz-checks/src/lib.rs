@@ -29,6 +29,7 @@ pub const TARGETS: &[&str] = &[
     "fault_scenario",
     "emulator",
     "master",
+    "eds_read",
 ];
 
 /// Runs target `name` on `data`. Panics on a broken invariant or an unknown name.
@@ -47,6 +48,7 @@ pub fn run(name: &str, data: &[u8]) {
         "fault_scenario" => files::fault_scenario(data),
         "emulator" => emulator::frames(data),
         "master" => master::frames(data),
+        "eds_read" => canopen::eds_read(data),
         _ => panic!("unknown fuzz target {name:?}"),
     }
 }

@@ -361,3 +361,499 @@ fn never_panics_on_mutated_input() {
         let _ = EdsFile::parse(&b).map(|f| f.object_dictionary(1));
     }
 }
+
+// ---- Vendor-shaped variants of the five files: each loads into the same dictionary ----
+
+/// The dictionary as comparable rows: everything but the names (a variant with Latin-1 or
+/// cp437 bytes in its names reads them differently, by design) and the objects' kinds.
+fn rows(od: &ObjectDictionary) -> Vec<String> {
+    let mut v: Vec<String> = od
+        .entries()
+        .map(|e| {
+            format!(
+                "{:04X}sub{} {:?} {:?} pdo={} low={:?} high={:?} default={:02X?} cap={}",
+                e.index,
+                e.sub,
+                e.data_type,
+                e.access,
+                e.pdo_mappable,
+                e.low,
+                e.high,
+                e.default,
+                e.capacity
+            )
+        })
+        .collect();
+    v.extend(
+        od.objects()
+            .map(|o| format!("{:04X} {:?}", o.index, o.kind)),
+    );
+    v.sort();
+    v
+}
+
+/// A `key=value` line split at its first `=` (trimmed), or `None`.
+fn key_value(line: &str) -> Option<(&str, &str)> {
+    let (k, v) = line.split_once('=')?;
+    Some((k.trim(), v.trim()))
+}
+
+fn section_name(line: &str) -> Option<&str> {
+    let l = line.trim();
+    l.strip_prefix('[')?.strip_suffix(']')
+}
+
+/// The test's own reading of a CiA 306 integer (decimal, `0x` hex, leading-0 octal, `-`).
+fn int_of(v: &str) -> Option<i128> {
+    let v = v.split(';').next()?.trim();
+    let (neg, b) = match v.strip_prefix('-') {
+        Some(b) => (true, b),
+        None => (false, v),
+    };
+    let m = if let Some(h) = b.strip_prefix("0x").or_else(|| b.strip_prefix("0X")) {
+        i128::from_str_radix(h, 16).ok()?
+    } else if b.len() > 1 && b.starts_with('0') {
+        i128::from_str_radix(&b[1..], 8).ok()?
+    } else {
+        b.parse().ok()?
+    };
+    Some(if neg { -m } else { m })
+}
+
+/// (signed, bytes) of the integer CiA 301 types.
+fn int_type(dt: u16) -> Option<(bool, u32)> {
+    Some(match dt {
+        0x2 => (true, 1),
+        0x3 => (true, 2),
+        0x4 => (true, 4),
+        0x15 => (true, 8),
+        0x5 => (false, 1),
+        0x6 => (false, 2),
+        0x7 => (false, 4),
+        0x1B => (false, 8),
+        _ => return None,
+    })
+}
+
+/// Each section's `DataType` (by upper-cased section name).
+fn data_types(text: &str) -> std::collections::HashMap<String, u16> {
+    let mut m = std::collections::HashMap::new();
+    let mut cur = String::new();
+    for l in text.lines() {
+        if let Some(s) = section_name(l) {
+            cur = s.to_ascii_uppercase();
+        } else if let Some((k, v)) = key_value(l) {
+            if k.eq_ignore_ascii_case("DataType") {
+                if let Some(d) = int_of(v).and_then(|d| u16::try_from(d).ok()) {
+                    m.insert(cur.clone(), d);
+                }
+            }
+        }
+    }
+    m
+}
+
+/// Rewrites every `key=value` line (and section header) through `f(section, key, value)`.
+fn map_lines(
+    text: &str,
+    mut key: impl FnMut(&str, &str, &str) -> String,
+    mut header: impl FnMut(&str) -> String,
+) -> String {
+    let mut out = String::new();
+    let mut cur = String::new();
+    for l in text.lines() {
+        if let Some(s) = section_name(l) {
+            cur = s.to_owned();
+            out.push_str(&header(s));
+        } else if let Some((k, v)) = key_value(l).filter(|_| !l.trim_start().starts_with(';')) {
+            out.push_str(&key(&cur, k, v));
+        } else {
+            out.push_str(l);
+        }
+        out.push('\n');
+    }
+    out
+}
+
+fn lower_case(text: &str) -> String {
+    map_lines(
+        text,
+        |_, k, v| format!("{}={v}", k.to_ascii_lowercase()),
+        |s| format!("[{}]", s.to_ascii_lowercase()),
+    )
+}
+
+fn upper_case(text: &str) -> String {
+    map_lines(
+        text,
+        |_, k, v| format!("{}={v}", k.to_ascii_uppercase()),
+        |s| format!("[{}]", s.to_ascii_uppercase()),
+    )
+}
+
+fn spaced(text: &str) -> String {
+    map_lines(text, |_, k, v| format!("{k} = {v}"), |s| format!("[{s}]"))
+}
+
+/// `$NODEID+0x180` -> `0x180 + $nodeid` (terms reversed, spaced, lower case).
+fn nodeid_spelling(text: &str) -> String {
+    map_lines(
+        text,
+        |_, k, v| {
+            if !v.to_ascii_uppercase().contains("$NODEID") {
+                return format!("{k}={v}");
+            }
+            let terms: Vec<String> = v
+                .split('+')
+                .rev()
+                .map(|t| {
+                    let t = t.trim();
+                    if t.eq_ignore_ascii_case("$NODEID") {
+                        "$nodeid".to_owned()
+                    } else {
+                        t.to_owned()
+                    }
+                })
+                .collect();
+            format!("{k}={}", terms.join(" + "))
+        },
+        |s| format!("[{s}]"),
+    )
+}
+
+/// Appends `bytes` (not UTF-8) to every `ParameterName`.
+fn with_name_bytes(text: &str, bytes: &[u8]) -> Vec<u8> {
+    let mut out = Vec::new();
+    for l in text.lines() {
+        out.extend_from_slice(l.as_bytes());
+        if key_value(l).is_some_and(|(k, _)| k.eq_ignore_ascii_case("ParameterName")) {
+            out.push(b' ');
+            out.extend_from_slice(bytes);
+        }
+        out.push(b'\n');
+    }
+    out
+}
+
+fn crlf(text: &str) -> String {
+    text.lines().map(|l| format!("{l}\r\n")).collect()
+}
+
+/// A `[Comments]` section first (any other one removed).
+fn comments_first(text: &str) -> String {
+    let mut out =
+        String::from("[Comments]\nLines=2\nLine1=shipped by a vendor\nLine2=before FileInfo\n");
+    let mut skip = false;
+    for l in text.lines() {
+        if let Some(s) = section_name(l) {
+            skip = s.eq_ignore_ascii_case("Comments");
+        }
+        if !skip {
+            out.push_str(l);
+            out.push('\n');
+        }
+    }
+    out
+}
+
+/// Integer defaults and limits in the other radix: hex as decimal, decimal as hex, negative
+/// values of the signed types as their unsigned hex pattern (and such a pattern as decimal).
+fn other_radix(text: &str) -> String {
+    let types = data_types(text);
+    map_lines(
+        text,
+        |sec, k, v| {
+            let numeric = ["DefaultValue", "ParameterValue", "LowLimit", "HighLimit"]
+                .iter()
+                .any(|n| k.eq_ignore_ascii_case(n));
+            let ty = types
+                .get(&sec.to_ascii_uppercase())
+                .copied()
+                .and_then(int_type);
+            let (Some((signed, size)), true) = (ty, numeric) else {
+                return format!("{k}={v}");
+            };
+            let Some(x) = int_of(v).filter(|_| !v.contains('$')) else {
+                return format!("{k}={v}");
+            };
+            let bits = 8 * size;
+            let hex = v.trim().to_ascii_lowercase().starts_with("0x");
+            let text = if x < 0 {
+                format!("0x{:X}", (x + (1i128 << bits)) as u128)
+            } else if hex && signed && x >= 1i128 << (bits - 1) {
+                // An unsigned pattern of a negative value: as the negative decimal.
+                format!("{}", x - (1i128 << bits))
+            } else if hex {
+                format!("{x}")
+            } else {
+                format!("0x{x:X}")
+            };
+            format!("{k}={text}")
+        },
+        |s| format!("[{s}]"),
+    )
+}
+
+/// ARRAY objects whose sub 0 is an UNSIGNED8 `ro` count and whose entries agree in type,
+/// access, mapping and limits, rewritten as CompactSubObj with `[xxxxName]` and
+/// `[xxxxValue]` sections. Returns the text and how many objects it rewrote.
+fn compact(text: &str) -> (String, usize) {
+    let f = match EdsFile::parse(text.as_bytes()) {
+        Ok(f) => f,
+        Err(e) => panic!("{e}"),
+    };
+    let mut picked = Vec::new();
+    for o in &f.objects {
+        if o.kind != ObjectKind::Array || o.subs.len() < 2 {
+            continue;
+        }
+        let s0 = &o.subs[0];
+        let n = o.subs.len() - 1;
+        let count_ok = s0.sub == 0
+            && s0.data_type == 0x5
+            && s0.access == Access::Ro
+            && !s0.pdo_mappable
+            && s0.low.is_none()
+            && s0.high.is_none()
+            && s0.default.as_deref().and_then(int_of) == Some(n as i128);
+        let t = &o.subs[1];
+        let uniform = o.subs[1..].iter().enumerate().all(|(i, s)| {
+            usize::from(s.sub) == i + 1
+                && s.data_type == t.data_type
+                && s.access == t.access
+                && s.pdo_mappable == t.pdo_mappable
+                && s.low == t.low
+                && s.high == t.high
+        });
+        if count_ok && uniform {
+            picked.push(o.clone());
+        }
+    }
+    let hex = |i: u16| format!("{i:04X}");
+    let mut out = String::new();
+    let mut skip = false;
+    for l in text.lines() {
+        if let Some(s) = section_name(l) {
+            let up = s.to_ascii_uppercase();
+            let of = |o: &EdsObject| up.starts_with(&hex(o.index)) && up.len() > 4;
+            skip = picked.iter().any(|o| of(o) && up[4..].starts_with("SUB"));
+            if let Some(o) = picked.iter().find(|o| up == hex(o.index)) {
+                let t = &o.subs[1];
+                out.push_str(&format!(
+                    "[{}]\nParameterName={}\nObjectType=0x8\nDataType=0x{:04X}\nAccessType={}\nPDOMapping={}\nCompactSubObj={}\n",
+                    hex(o.index),
+                    o.name,
+                    t.data_type,
+                    match t.access {
+                        Access::Ro => "ro",
+                        Access::Wo => "wo",
+                        Access::Rw => "rw",
+                        Access::Const => "const",
+                    },
+                    u8::from(t.pdo_mappable),
+                    o.subs.len() - 1
+                ));
+                for (key, v) in [("LowLimit", &t.low), ("HighLimit", &t.high)] {
+                    if let Some(v) = v {
+                        out.push_str(&format!("{key}={v}\n"));
+                    }
+                }
+                out.push_str(&format!(
+                    "[{}Name]\nNrOfEntries={}\n",
+                    hex(o.index),
+                    o.subs.len() - 1
+                ));
+                for s in &o.subs[1..] {
+                    out.push_str(&format!("{}={}\n", s.sub, s.name));
+                }
+                let with: Vec<_> = o.subs[1..].iter().filter(|s| s.default.is_some()).collect();
+                out.push_str(&format!(
+                    "[{}Value]\nNrOfEntries={}\n",
+                    hex(o.index),
+                    with.len()
+                ));
+                for s in with {
+                    out.push_str(&format!(
+                        "{}={}\n",
+                        s.sub,
+                        s.default.as_deref().unwrap_or("")
+                    ));
+                }
+                skip = true;
+                continue;
+            }
+        }
+        if !skip {
+            out.push_str(l);
+            out.push('\n');
+        }
+    }
+    (out, picked.len())
+}
+
+/// Each of the five vendor files, rewritten the ways vendors' files differ (keys and
+/// sections in lower and upper case, spaces around `=`, `$NODEID` as `0x180 + $nodeid`,
+/// Latin-1 and cp437 bytes in the names, CRLF and LF, `[Comments]` before `[FileInfo]`,
+/// ARRAYs as CompactSubObj, integer defaults and limits in the other radix with signed ones as
+/// their unsigned hex pattern, and all of these at once), loads into the same dictionary as
+/// the file itself (names aside), for two node ids.
+#[test]
+fn vendor_file_variants_load_into_the_same_dictionary() {
+    let mut compacted = 0;
+    for (name, bytes) in vendor_files() {
+        let text = decode_text(&bytes);
+        let (compact_text, n) = compact(&text);
+        compacted += n;
+        let all = {
+            // Spaces last: the other rewrites re-emit `key=value`.
+            let t = spaced(&other_radix(&nodeid_spelling(&lower_case(
+                &comments_first(&compact_text),
+            ))));
+            with_name_bytes(&crlf(&t), b"\x82\x81\xE1 \xE9\xB5")
+        };
+        let variants: Vec<(&str, Vec<u8>)> = vec![
+            ("lower case", lower_case(&text).into_bytes()),
+            ("upper case", upper_case(&text).into_bytes()),
+            ("spaces around =", spaced(&text).into_bytes()),
+            ("$nodeid spelling", nodeid_spelling(&text).into_bytes()),
+            ("Latin-1 names", with_name_bytes(&text, b"\xE9\xB5\xB0")),
+            ("cp437 names", with_name_bytes(&text, b"\x82\x81\xE1\xF8")),
+            ("CRLF", crlf(&text).into_bytes()),
+            ("LF", text.replace("\r\n", "\n").into_bytes()),
+            ("[Comments] first", comments_first(&text).into_bytes()),
+            ("CompactSubObj", compact_text.clone().into_bytes()),
+            ("other radix", other_radix(&text).into_bytes()),
+            ("all at once", all),
+        ];
+        for (what, v) in &variants {
+            // Each rewrite changed the file (the one line ending it already has aside).
+            let same_ending = (*what == "LF" && !text.contains('\r'))
+                || (*what == "CRLF" && text.lines().count() == text.matches("\r\n").count());
+            assert!(
+                same_ending || v != &bytes,
+                "{name}, {what}: nothing rewritten"
+            );
+        }
+        for node in [1u8, 127] {
+            let want = rows(&od_of(&bytes, node));
+            for (what, v) in &variants {
+                let got = match EdsFile::parse(v).and_then(|f| f.object_dictionary(node)) {
+                    Ok(od) => rows(&od),
+                    Err(e) => panic!("{name}, {what}: {e}"),
+                };
+                if got != want {
+                    let diff: Vec<_> = want
+                        .iter()
+                        .filter(|r| !got.contains(r))
+                        .chain(got.iter().filter(|r| !want.contains(r)))
+                        .take(6)
+                        .collect();
+                    panic!("{name}, {what}, node {node}: differs: {diff:#?}");
+                }
+            }
+        }
+    }
+    assert!(
+        compacted > 0,
+        "no ARRAY to write as CompactSubObj in the five files"
+    );
+    eprintln!("vendor variants: {compacted} ARRAYs written as CompactSubObj");
+}
+
+/// Line-level mutations of the vendor files, the shapes a hand-edited or generated file takes
+/// (lines dropped, duplicated or moved, sections repeated, keys with extreme or malformed
+/// values: `CompactSubObj=255`, `SubNumber=0`, 40-digit and negative numbers, `$NODEID`
+/// arithmetic that overflows, an ObjectType of every code): parsing and building the
+/// dictionary for any node id never panic, and an accepted dictionary has one entry per
+/// sub-index.
+#[test]
+fn never_panics_on_line_level_mutations() {
+    let files = vendor_files();
+    let mut rng = Rng(0xED5);
+    let values = [
+        "CompactSubObj=255",
+        "CompactSubObj=0x1000",
+        "SubNumber=0",
+        "ObjectType=0x2",
+        "ObjectType=0x9",
+        "ObjectType=0x8",
+        "ObjectType=0x5",
+        "DataType=0x0009",
+        "DataType=0x000F",
+        "DataType=0x0016",
+        "DataType=0x0011",
+        "DefaultValue=0xFFFFFFFFFFFFFFFFFFFFFFFFFFFFFFFFFFFF",
+        "DefaultValue=-170141183460469231731687303715884105728",
+        "DefaultValue=$NODEID+0x7FFFFFFFFFFFFFFFFFFFFFFFFFFFFFFF",
+        "DefaultValue=$NODEID+$NODEID+",
+        "DefaultValue=",
+        "LowLimit=0x10",
+        "HighLimit=-1",
+        "AccessType=xx",
+        "PDOMapping=2",
+        "NrOfEntries=300",
+        "1=0x",
+        "[1003Value]",
+        "[1003Name]",
+        "[1600sub0]",
+        "[FFFFsubFF]",
+        "[2000ObjectLinks]",
+        "ObjectLinks=3",
+    ];
+    for round in 0..250 {
+        let (_, base) = &files[round % files.len()];
+        let mut lines: Vec<String> = decode_text(base).lines().map(str::to_owned).collect();
+        for _ in 0..(1 + rng.below(8)) {
+            let n = lines.len().max(1) as u64;
+            let p = rng.below(n) as usize;
+            match rng.below(5) {
+                0 if !lines.is_empty() => {
+                    lines.remove(p);
+                }
+                1 if !lines.is_empty() => {
+                    let l = lines[p].clone();
+                    let q = rng.below(n) as usize;
+                    lines.insert(q.min(lines.len()), l);
+                }
+                2 => {
+                    let v = values[rng.below(values.len() as u64) as usize];
+                    lines.insert(p.min(lines.len()), v.to_owned());
+                }
+                3 if !lines.is_empty() => {
+                    // A key's value replaced by one of the extreme ones.
+                    if let Some((k, _)) = lines[p].split_once('=') {
+                        let v = values[rng.below(values.len() as u64) as usize];
+                        let v = v.split_once('=').map_or(v, |x| x.1);
+                        lines[p] = format!("{k}={v}");
+                    }
+                }
+                _ => {
+                    // A section moved elsewhere with its keys.
+                    let starts: Vec<usize> = lines
+                        .iter()
+                        .enumerate()
+                        .filter(|(_, l)| l.starts_with('['))
+                        .map(|(i, _)| i)
+                        .collect();
+                    if starts.len() > 2 {
+                        let k = rng.below(starts.len() as u64 - 1) as usize;
+                        let sec: Vec<String> = lines.drain(starts[k]..starts[k + 1]).collect();
+                        let at = rng.below(lines.len() as u64) as usize;
+                        for (j, l) in sec.into_iter().enumerate() {
+                            lines.insert(at + j, l);
+                        }
+                    }
+                }
+            }
+        }
+        let text = lines.join("\n");
+        if let Ok(f) = EdsFile::parse(text.as_bytes()) {
+            let subs: usize = f.objects.iter().map(|o| o.subs.len()).sum();
+            for node in [0u8, 1, 127, 255] {
+                if let Ok(od) = f.object_dictionary(node) {
+                    assert_eq!(od.len(), subs, "round {round}, node {node}");
+                }
+            }
+        }
+    }
+}
