@@ -227,7 +227,7 @@ fn cam_methods_reverse_at_the_limit_and_home_on_their_edge_or_index() {
                 .windows(2)
                 .filter(|w| (w[0] < edge) != (w[1] < edge) && w[1] != edge)
                 .map(|w| w[1] - w[0])
-                .last()
+                .next_back()
                 .unwrap_or_else(|| panic!("{at}: edge never crossed"));
             assert!(cross * last > 0.0, "{at}: last crossing {cross}");
             assert!(
