@@ -1,19 +1,375 @@
-//! The online-editable parameters of target-rt: the schema of [`AppParams`], the one
-//! configuration type (the nested structs the cycle reads), which drives validation,
-//! `GET/PATCH /params`, `/openapi.json` and `--print-params-md`.
+//! target-rt's configuration: [`AppParams`], the one configuration type (its nested groups
+//! are what the cycle and the controllers read), its defaults ([`AppParams::default`] and
+//! the groups' `Default`, written once), and the schema of its online-editable fields,
+//! which drives validation, `GET/PATCH /params`, `/openapi.json` and `--print-params-md`.
 //!
 //! The cycle reads the plain struct; the HTTP side edits it through [`rig_params::ParamSet`].
 //! A validated snapshot is swapped in at a cycle boundary and applied by
-//! [`crate::app::RigApp::apply_params`] (RT-safe). The defaults are the values of
-//! [`AppParams::default`] (the schema entries name none).
+//! [`crate::app::RigApp::apply_params`] (RT-safe, [`AppParams::assign`]).
 
-use rig_estimation::Discretization;
+use rig_estimation::{Discretization, DitherParams, FrictionModel, KalmanNoise};
 use rig_params::ParamEnum;
+use serde::{Deserialize, Serialize};
 
-use crate::app::{AppParams, EstimatorChoice};
-use crate::controller::ControllerChoice;
+use crate::control::ControlGains;
+use crate::controller::{AdmittanceParams, ControllerChoice, ImpedanceGains};
 use crate::master::IntruderAction;
 use crate::reference::Reference;
+
+/// Which force estimate the `<axis>.f_est` signal shows.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum EstimatorChoice {
+    /// The RTOB with the compensations selected by `compensate_friction`/`compensate_gravity`.
+    #[default]
+    Rtob,
+    /// The bare DOB with gravity compensation.
+    Dob,
+    /// The generalized-momentum observer.
+    Momentum,
+    /// The Kalman force observer (friction and gravity models as inputs).
+    Kalman,
+}
+
+fn default_true() -> bool {
+    true
+}
+
+fn default_feedback_loss_cycles() -> u32 {
+    10
+}
+
+fn default_controller_budget_us() -> u32 {
+    500
+}
+
+fn default_controller_max_overruns() -> u32 {
+    5
+}
+
+/// Online adaptation of Kt and friction ([`rig_estimation::FrictionAdapter`]): the settings
+/// users change.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct AdaptSettings {
+    /// Adapt (off: the adapted model holds).
+    pub enabled: bool,
+    /// Forgetting factor λ.
+    pub forgetting: f64,
+    /// Excitation threshold, joint velocity (rad/s).
+    pub excitation_rad_s: f64,
+}
+
+impl Default for AdaptSettings {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            forgetting: 0.999,
+            excitation_rad_s: 0.02,
+        }
+    }
+}
+
+/// Nominal (datasheet) model of one axis as target-rt believes it; deliberately not the
+/// plant's truth: Kt +3 %, inertia -5 %, gravity +2 % (estimator brief, section 5).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct NominalAxis {
+    /// Gear ratio N = belt x reducer.
+    pub gear_ratio: f64,
+    /// Nominal torque constant Ktn (N·m/A).
+    pub ktn: f64,
+    /// Nominal motor-side inertia Jn (kg·m²), `J / N²`.
+    pub jn: f64,
+    /// Lever L = l0 + l1 (m).
+    pub lever_m: f64,
+    /// Nominal gravity amplitude G (N·m), `tau_g = -G sin(theta)`.
+    pub gravity: f64,
+}
+
+impl Default for NominalAxis {
+    fn default() -> Self {
+        let n = 60.0;
+        Self {
+            gear_ratio: n,
+            ktn: 0.32 * 1.03,
+            jn: 1.017 / (n * n) * 0.95,
+            lever_m: 0.55,
+            gravity: 10.59 * 1.02,
+        }
+    }
+}
+
+/// Everything the cycle application is configured with: the one configuration type of
+/// target-rt. Its online parameters (name, unit, range, description) are declared on its
+/// fields below (`param_set!`); their defaults are [`AppParams::default`]'s.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct AppParams {
+    /// The nominal axis model the observers and the controller use (same for every axis).
+    pub nominal: NominalAxis,
+    /// Gains and limits of the cascade position loop.
+    pub gains: ControlGains,
+    /// Observer cut-off g (rad/s), also the momentum observer gain K_O.
+    pub observer_g: f64,
+    /// How the observers' low-pass Q(s) = g/(s+g) is discretised.
+    pub discretization: Discretization,
+    /// The friction + gravity model of the RTOB (identified or loaded).
+    pub friction: FrictionModel,
+    /// Reference of each axis.
+    pub references: Vec<Reference>,
+    /// Period (s).
+    pub period_s: f64,
+    /// Which estimate `f_est` shows.
+    #[serde(default)]
+    pub estimator: EstimatorChoice,
+    /// Noise figures the Kalman observer's gain is derived from.
+    #[serde(default = "KalmanNoise::rig_default")]
+    pub kalman: KalmanNoise,
+    /// The RTOB's `f_est` subtracts the friction model.
+    #[serde(default = "default_true")]
+    pub compensate_friction: bool,
+    /// The RTOB's `f_est` subtracts the gravity model.
+    #[serde(default = "default_true")]
+    pub compensate_gravity: bool,
+    /// Consecutive cycles without a drive's TPDO that count as lost feedback (the master's
+    /// `feedback_loss_cycles`).
+    #[serde(default = "default_feedback_loss_cycles")]
+    pub feedback_loss_cycles: u32,
+    /// Supervision and limits the master writes to every drive during bring-up.
+    #[serde(default)]
+    pub safety: SafetyParams,
+    /// Which control law runs.
+    #[serde(default)]
+    pub controller: ControllerChoice,
+    /// Gains of the impedance controller.
+    #[serde(default)]
+    pub impedance: ImpedanceGains,
+    /// Virtual dynamics of the admittance controller.
+    #[serde(default)]
+    pub admittance: AdmittanceParams,
+    /// A controller step longer than this (us) counts as an overrun; 0 = not checked.
+    #[serde(default = "default_controller_budget_us")]
+    pub controller_budget_us: u32,
+    /// This many controller overruns in a row end the run with the controlled stop.
+    #[serde(default = "default_controller_max_overruns")]
+    pub controller_max_overruns: u32,
+    /// The bumpless start.
+    #[serde(default)]
+    pub start: StartParams,
+    /// Standstill dither: added to the torque command while an axis's reference holds still
+    /// (off at amplitude 0, the default); `f_static` averages `f_kalman` over its period.
+    #[serde(default)]
+    pub dither: DitherParams,
+    /// Online adaptation of Kt and friction (`f_adaptive`).
+    #[serde(default)]
+    pub adapt: AdaptSettings,
+    /// Values of the binary's registered parameters and the controller FMU's `fmu.*`
+    /// ([`crate::registry`]).
+    #[serde(skip)]
+    pub ext: crate::registry::ExtValues,
+}
+
+/// Fail-safe settings: what bring-up writes to the drives (and verifies), the cycle-stall
+/// policy, the torque rate limit and the report's feedback-loss threshold.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct SafetyParams {
+    /// 0x6072 max torque, per mille of rated torque.
+    pub max_torque_permille: u16,
+    /// 0x6073 max current, per mille of rated current.
+    pub max_current_permille: u16,
+    /// 0x6007 abort connection option code (0 none, 1 fault, 2 disable voltage, 3 quick stop).
+    pub abort_connection_option: i16,
+    /// 0x1016 sub1 consumer time of the master's heartbeat (ms).
+    pub consumer_time_ms: u16,
+    /// RPDO1 deadline 0x1400 sub5, in periods (rounded up to ms, at least 1 ms).
+    pub rpdo_deadline_periods: u32,
+    /// Value written to 0x1006 (us); 0 = the cycle period (CiA 301). The drives time out
+    /// SYNC after 1.5 x 0x1006: a host whose wake latency exceeds half a period trips them.
+    pub comm_cycle_period_us: u32,
+    /// SYNC timeout written to 0x2120 (plant-emulator's manufacturer object), in periods;
+    /// 0 = not written (the drive's default 1.5 x 0x1006).
+    pub sync_timeout_periods: u32,
+    /// Realtime: a wake more than this many periods late stops the run; 0 = off.
+    pub stall_budget_periods: u32,
+    /// Realtime: this many consecutive overruns stop the run; 0 = off.
+    pub max_consecutive_overruns: u32,
+    /// Motor torque rate limit (N·m per ms at the motor).
+    pub torque_rate_limit: f64,
+    /// Position commands (CSP): the joint speed the commanded position may move at (rad/s):
+    /// its step per cycle is this times the period.
+    pub position_rate_limit: f64,
+    /// Velocity commands (CSV): the joint acceleration the commanded velocity may change at
+    /// (rad/s²).
+    pub velocity_rate_limit: f64,
+    /// Missed feedback above this fraction of the expected TPDOs fails the run.
+    pub max_feedback_loss_rate: f64,
+    /// More than this fraction of a drive's feedback missing over the master's loss window
+    /// stops the run (`MasterConfig::feedback_loss_window_rate`); 0 or 1 = off.
+    pub feedback_loss_window_rate: f64,
+    /// Per class of foreign traffic on the bus: stop (default) or warn.
+    pub intruder_policy: crate::master::IntruderPolicy,
+    /// A drive found in FAULT at bring-up is reset and enabled (reported); off: refused.
+    pub reset_faults: bool,
+}
+
+impl Default for SafetyParams {
+    fn default() -> Self {
+        Self {
+            max_torque_permille: 19_200,
+            max_current_permille: 6_000,
+            abort_connection_option: 3,
+            consumer_time_ms: rig_profile::MASTER_CONSUMER_TIME_MS,
+            rpdo_deadline_periods: 12,
+            comm_cycle_period_us: 0,
+            sync_timeout_periods: 12,
+            stall_budget_periods: 10,
+            max_consecutive_overruns: 20,
+            torque_rate_limit: 0.5,
+            position_rate_limit: 1.0,
+            velocity_rate_limit: 20.0,
+            max_feedback_loss_rate: 0.01,
+            feedback_loss_window_rate: 0.5,
+            intruder_policy: crate::master::IntruderPolicy::default(),
+            reset_faults: false,
+        }
+    }
+}
+
+/// The bumpless start ([`crate::app`] module docs): how the run phase begins from the
+/// measured state. Online parameters `start_*` (docs/parameters.md).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct StartParams {
+    /// Peak reference velocity of the blend from the measured pose (rad/s).
+    pub velocity: f64,
+    /// Peak reference acceleration of the blend (rad/s²).
+    pub acceleration: f64,
+    /// Shortest blend (s).
+    pub min_s: f64,
+    /// The reference stays at the measured pose this long before the blend moves it (s):
+    /// the arm is first held where the brakes left it, with the whole controller.
+    pub dwell_s: f64,
+    /// Half-width of the torque envelope around the holding torque (N·m), for the first
+    /// `torque_hold_s` of the run phase.
+    pub torque_margin: f64,
+    /// How long the envelope keeps `torque_margin` (s).
+    pub torque_hold_s: f64,
+    /// Then the half-width grows by this (N·m/s); the envelope ends once it reaches
+    /// `torque_limit`.
+    pub torque_rate: f64,
+}
+
+impl Default for StartParams {
+    fn default() -> Self {
+        // The issue-24 criterion for the 0.5 s after the enable is 1.5 x hold + 2 N·m and
+        // 0.2 rad/s. The arm is held where it is for 0.5 s (integrators preset to the holding
+        // torque), then moved by the blend at most 0.18 rad/s, 0.6 rad/s²: moving it at all
+        // takes the static friction (about 2.5 N·m), so no motion belongs in that window.
+        // The envelope is only a net that opens at once (200 N·m/s from hold +- 1.5 N·m,
+        // the default 100 N·m in 0.5 s): a load already on the arm at the enable (a push, a
+        // weight) must meet the controller, not a clamp that lets it push the arm away.
+        Self {
+            velocity: 0.18,
+            acceleration: 0.6,
+            min_s: 0.5,
+            dwell_s: 0.5,
+            torque_margin: 1.5,
+            torque_hold_s: 0.0,
+            torque_rate: 200.0,
+        }
+    }
+}
+
+impl Default for AppParams {
+    fn default() -> Self {
+        let nominal = NominalAxis::default();
+        let mut friction = FrictionModel::zero();
+        friction.gravity_amplitude = nominal.gravity;
+        Self {
+            nominal,
+            gains: ControlGains {
+                gravity_ff: nominal.gravity,
+                ..ControlGains::default()
+            },
+            observer_g: 100.0,
+            discretization: Discretization::Tustin,
+            friction,
+            references: vec![crate::params::ReferenceView::DEFAULT.reference(None); 2],
+            period_s: 1e-3,
+            estimator: EstimatorChoice::Rtob,
+            kalman: KalmanNoise::rig_default(),
+            compensate_friction: true,
+            compensate_gravity: true,
+            feedback_loss_cycles: default_feedback_loss_cycles(),
+            safety: SafetyParams::default(),
+            controller: ControllerChoice::default(),
+            impedance: ImpedanceGains::default(),
+            admittance: AdmittanceParams::default(),
+            controller_budget_us: default_controller_budget_us(),
+            controller_max_overruns: default_controller_max_overruns(),
+            start: StartParams::default(),
+            dither: DitherParams::default(),
+            adapt: AdaptSettings::default(),
+            ext: crate::registry::ExtValues::default(),
+        }
+    }
+}
+
+impl AppParams {
+    /// Copies the values of `from` (a snapshot of this run's parameters) into `self` in
+    /// place: no allocation, each axis's reference is copied into the list, which keeps its
+    /// length. The period is not changed (it is fixed for the run). RT-safe.
+    pub fn assign(&mut self, from: &AppParams) {
+        // Destructured whole: a new field must be given its place here.
+        let AppParams {
+            nominal,
+            gains,
+            observer_g,
+            discretization,
+            friction,
+            references,
+            period_s: _,
+            estimator,
+            kalman,
+            compensate_friction,
+            compensate_gravity,
+            feedback_loss_cycles,
+            safety,
+            controller,
+            impedance,
+            admittance,
+            controller_budget_us,
+            controller_max_overruns,
+            start,
+            dither,
+            adapt,
+            ext,
+        } = from;
+        self.nominal = *nominal;
+        self.gains = *gains;
+        self.observer_g = *observer_g;
+        self.discretization = *discretization;
+        self.friction = *friction;
+        for (r, new) in self.references.iter_mut().zip(references) {
+            *r = *new;
+        }
+        self.estimator = *estimator;
+        self.kalman = *kalman;
+        self.compensate_friction = *compensate_friction;
+        self.compensate_gravity = *compensate_gravity;
+        self.feedback_loss_cycles = *feedback_loss_cycles;
+        self.safety = *safety;
+        self.controller = *controller;
+        self.impedance = *impedance;
+        self.admittance = *admittance;
+        self.controller_budget_us = *controller_budget_us;
+        self.controller_max_overruns = *controller_max_overruns;
+        self.start = *start;
+        self.dither = *dither;
+        self.adapt = *adapt;
+        self.ext = *ext;
+    }
+}
 
 /// Kind of the joint reference that the parameters can select.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -15,7 +15,7 @@ use super::{
     AxisCommand, Cascade, Controller, ControllerConfig, ControllerError, ControllerFault,
     CycleInput, MAX_AXES,
 };
-use crate::app::AppParams;
+use crate::params::AppParams;
 
 /// The virtual dynamics (joint side).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]

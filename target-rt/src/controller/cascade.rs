@@ -5,8 +5,8 @@ use super::{
     check_axes, AxisCommand, Controller, ControllerConfig, ControllerError, ControllerFault,
     CycleInput, MAX_AXES,
 };
-use crate::app::AppParams;
 use crate::control::{ControlGains, JointController};
+use crate::params::AppParams;
 
 /// Position P cascaded with velocity PI (`kp_pos`, `kv`, `ki`, `gravity_ff`, `torque_limit`).
 #[derive(Debug, Clone, Default)]

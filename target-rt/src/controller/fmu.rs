@@ -40,7 +40,7 @@ use super::{
     check_axes, AxisCommand, AxisInput, CommandKind, Controller, ControllerConfig, ControllerError,
     ControllerFault, CycleInput,
 };
-use crate::app::AppParams;
+use crate::params::AppParams;
 use crate::registry::FmuVar;
 use rig_fmu_host::ParamKind;
 use rig_params::ParamType;

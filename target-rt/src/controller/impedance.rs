@@ -10,7 +10,7 @@ use super::{
     check_axes, AxisCommand, Controller, ControllerConfig, ControllerError, ControllerFault,
     CycleInput,
 };
-use crate::app::AppParams;
+use crate::params::AppParams;
 
 /// Impedance gains (joint side).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]

@@ -65,7 +65,7 @@ pub use motion::{CspPassThrough, CsvPosition};
 
 use serde::{Deserialize, Serialize};
 
-use crate::app::AppParams;
+use crate::params::AppParams;
 
 /// At most this many axes (X, Y, Z).
 pub const MAX_AXES: usize = 3;

@@ -9,8 +9,8 @@ use super::{
     check_axes, AxisCommand, CommandKind, Controller, ControllerConfig, ControllerError,
     ControllerFault, CycleInput,
 };
-use crate::app::AppParams;
 use crate::control::holding_torque;
+use crate::params::AppParams;
 
 /// CSP pass-through: position = `theta_ref`, velocity feed-forward = `omega_ref`, torque
 /// feed-forward = the holding torque `-gravity_ff sin(theta)`. The start is bumpless because
