@@ -907,6 +907,46 @@ mod tests {
     }
 
     #[test]
+    fn assign_takes_every_parameter_of_a_snapshot() {
+        let mut app = AppParams::default();
+        // A value other than the default for every built-in parameter but the period (fixed)
+        // and the reference kind (a hold has no period; the references are tested above).
+        let edited = |s: &&rig_params::ParamSpec| !matches!(s.name, "period_us" | "ref_kind");
+        let mut batch = serde_json::Map::new();
+        for s in AppParams::schema().iter().filter(edited) {
+            let v = match (&s.ty, &s.default) {
+                (rig_params::ParamType::Bool, ParamValue::Bool(b)) => json!(!b),
+                (rig_params::ParamType::Enum(m), ParamValue::Enum(d)) => {
+                    json!(m
+                        .iter()
+                        .find(|x| **x != d.as_ref() && **x != "fmu")
+                        .unwrap())
+                }
+                (rig_params::ParamType::I64, ParamValue::I64(d)) => {
+                    let max = s.max.unwrap_or(1e9) as i64;
+                    json!(if *d < max { d + 1 } else { d - 1 })
+                }
+                (_, d) => {
+                    let x = d.as_f64().unwrap();
+                    let (lo, hi) = (s.min.unwrap_or(x - 1.0), s.max.unwrap_or(x + 1.0));
+                    json!(if x < hi {
+                        (x + hi) / 2.0
+                    } else {
+                        (x + lo) / 2.0
+                    })
+                }
+            };
+            batch.insert(s.name.to_owned(), v);
+        }
+        let snapshot = rig_params::apply_batch(&app, &batch, false).unwrap();
+        for s in AppParams::schema().iter().filter(edited) {
+            assert_ne!(snapshot.get(s.name), app.get(s.name), "{}", s.name);
+        }
+        app.assign(&snapshot);
+        assert_eq!(app, snapshot);
+    }
+
+    #[test]
     fn markdown_lists_every_parameter() {
         let md = markdown();
         for s in AppParams::schema() {
