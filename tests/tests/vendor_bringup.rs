@@ -88,6 +88,31 @@ fn run(
     cycles: &str,
     read_after: &[(u16, u8)],
 ) -> Outcome {
+    run_after(
+        Duration::ZERO,
+        name,
+        mode,
+        spec,
+        profile,
+        args,
+        cycles,
+        read_after,
+    )
+}
+
+/// [`run`] with target-rt started `delay` after the plant (its power-on boot-up is then
+/// over before target-rt listens).
+#[allow(clippy::too_many_arguments)]
+fn run_after(
+    delay: Duration,
+    name: &str,
+    mode: &str,
+    spec: &Path,
+    profile: Option<&Path>,
+    args: &[&str],
+    cycles: &str,
+    read_after: &[(u16, u8)],
+) -> Outcome {
     let dir = scratch(&format!("vendor-{name}"));
     let bus = private_bus();
     let mut node = format!("{NODE}={}", spec.display());
@@ -111,6 +136,7 @@ fn run(
             "30",
         ],
     );
+    std::thread::sleep(delay);
     let rep = dir.join("report.json");
     let cap = dir.join("capture.csv");
     let node_s = NODE.to_string();
@@ -347,6 +373,15 @@ fn each_vendor_file_is_brought_up_moved_and_stopped() {
                 "{name}: no {part:?} in the warnings:\n{w}"
             );
         }
+        if name == "maxon" {
+            // No 0x6078 in the file: TPDO1 without it.
+            assert_eq!(
+                o.report["drives"][0]["tpdo1"],
+                serde_json::json!(["6041:00:16", "6064:00:32"]),
+                "{}",
+                o.report
+            );
+        }
     }
 }
 
@@ -480,6 +515,7 @@ fn a_dcf_commissions_the_epos4_style_drive() {
         &[(0x3001, 1), (0x3001, 5)],
     );
     assert_moved_and_safe("epos4-dcf", &o);
+    assert_eq!(o.report["drives"][0]["dcf_values"], 2, "{}", o.report);
     assert_eq!(o.read_after[0].1, Some(3210));
     assert_eq!(o.read_after[1].1, Some(31500));
 
@@ -584,6 +620,21 @@ fn sto_low_is_named_and_a_high_input_runs() {
     assert_moved_and_safe("sto-high", &o);
 }
 
+/// Beside rig_tests::HOST_TOLERANT: duplicate TPDOs only warned (on a loaded host a realtime
+/// plant's late answer can meet the next SYNC's) and feedback lost only after 200 missing
+/// cycles in a row, the loss window off and a stall only after 500 periods (stalls of tens
+/// of ms with two CPU hogs on the shared host; the enable timeout is 2 s).
+const REALTIME_TOLERANT: [&str; 8] = [
+    "--set",
+    "feedback_loss_window_rate=0",
+    "--set",
+    "intruder_duplicate=warn",
+    "--set",
+    "feedback_loss_cycles=200",
+    "--set",
+    "stall_budget_periods=500",
+];
+
 /// The shipped `faulhaber-style.json` (boot-up message 800 ms after the node already serves
 /// SDO, 10 ms between power-state transitions with earlier commands dropped) and
 /// `epos4-style.json` (300 ms boot delay, 2 ms SDO answers) as shipped, in realtime (their
@@ -592,7 +643,8 @@ fn sto_low_is_named_and_a_high_input_runs() {
 /// once and holds it, so the Faulhaber-style drive drops it and stays put: the enable
 /// timeout names the state short of OPERATION ENABLED and the dropped-command cause. On the
 /// EPOS4-style drive it names the state, statusword and EMCY 0xFF01 of the missing motor
-/// data. Host-tolerant supervision (rig_tests::HOST_TOLERANT): a loaded host.
+/// data. Host-tolerant supervision ([`REALTIME_TOLERANT`]): the test is about the enable
+/// messages.
 #[test]
 fn shipped_timing_quirks_in_realtime() {
     let dir = scratch("vendor-rt");
@@ -610,7 +662,11 @@ fn shipped_timing_quirks_in_realtime() {
         scaling.to_str().unwrap(),
     ];
     args.extend(rig_tests::HOST_TOLERANT);
-    let o = run(
+    args.extend(REALTIME_TOLERANT);
+    // Its power-on boot-up (800 ms late) is sent before target-rt starts: the one boot-up
+    // after target-rt's NMT reset is then the late one it waits for.
+    let o = run_after(
+        Duration::from_millis(2000),
         "faulhaber-style",
         "realtime",
         &eds("faulhaber"),
@@ -649,6 +705,7 @@ fn shipped_timing_quirks_in_realtime() {
         scaling.to_str().unwrap(),
     ];
     args.extend(rig_tests::HOST_TOLERANT);
+    args.extend(REALTIME_TOLERANT);
     let o = run(
         "epos4-style",
         "realtime",

@@ -71,6 +71,14 @@ pub struct DriveStatus {
     pub plant_lockstep_period_us: Option<u32>,
     /// What bring-up found before writing anything (`null`: not read).
     pub found_at_bringup: Option<FoundAtBringup>,
+    /// Values of the node's DCF (`--dcf`) written and read back: all of them once its
+    /// configuration completed, else 0.
+    pub dcf_values: usize,
+    /// TPDO1 / RPDO1 mappings written, `INDEX:SUB:BITS` (optional entries the drive lacks
+    /// left out; empty with `write_pdos: false`).
+    pub tpdo1: Vec<String>,
+    /// See `tpdo1`.
+    pub rpdo1: Vec<String>,
 }
 
 /// What the live view shows of a drive ([`Master::drive_live`]).
@@ -166,6 +174,25 @@ impl Master {
                     error_history: n.error_history(),
                     fault_cleared: n.found_fault.is_some() && self.cfg.reset_faults,
                 }),
+                dcf_values: if n.configured && n.failure.is_none() {
+                    self.cfg
+                        .dcf
+                        .iter()
+                        .find(|d| d.node == n.node)
+                        .map_or(0, |d| d.writes.len())
+                } else {
+                    0
+                },
+                tpdo1: if self.cfg.drive_profile.write_pdos {
+                    map_text(&n.maps.tpdo1)
+                } else {
+                    Vec::new()
+                },
+                rpdo1: if self.cfg.drive_profile.write_pdos {
+                    map_text(&n.maps.rpdo1)
+                } else {
+                    Vec::new()
+                },
             })
             .collect()
     }
@@ -320,4 +347,12 @@ fn absent_consequence(index: u16, sub: u8) -> &'static str {
         }
         _ => "",
     }
+}
+
+/// A mapping as `INDEX:SUB:BITS` entries (the profile file's notation). Allocates.
+fn map_text(m: &super::pdo::PdoMap) -> Vec<String> {
+    m.entries()
+        .iter()
+        .map(|e| format!("{:04X}:{:02X}:{}", e.index, e.sub, e.bits))
+        .collect()
 }
