@@ -999,7 +999,11 @@ impl Master {
                     {
                         return;
                     }
-                    if is_absent(code) && is_mapping_index(index) && (1..=8).contains(&sub) {
+                    if is_absent(code)
+                        && is_mapping_index(index)
+                        && (1..=8).contains(&sub)
+                        && needed_object(entry.index)
+                    {
                         let n = &mut self.nodes[idx];
                         n.sdo_busy = false;
                         let node = n.node;
@@ -1032,6 +1036,22 @@ pub(super) fn is_mapping_index(index: u16) -> bool {
 /// Feedback entries of TPDO1 the run can do without (current and torque actual values).
 pub(super) fn optional_feedback(index: u16) -> bool {
     index == obj::CURRENT_ACTUAL || index == obj::TORQUE_ACTUAL
+}
+
+/// Objects the run needs when mapped (a drive without one is refused naming it; any other
+/// mapped object a profile file names fails as that mapping's SDO abort).
+pub(super) fn needed_object(index: u16) -> bool {
+    matches!(
+        index,
+        obj::CONTROLWORD
+            | obj::STATUSWORD
+            | obj::POSITION_ACTUAL
+            | obj::POSITION_INTERNAL
+            | obj::TARGET_POSITION
+            | obj::TARGET_VELOCITY
+            | obj::TARGET_TORQUE
+            | obj::MODES_OF_OPERATION
+    )
 }
 
 /// RPDO entries the run can do without (the controller's feed-forwards).
