@@ -17,26 +17,8 @@ use rig_params::{ParamError, ParamExtension, ParamSpec, ParamType, ParamValue};
 /// Most FMU parameters the plant's schema holds.
 pub const MAX_FMU_PARAMS: usize = 256;
 
-/// One FMU parameter as the schema needs it (built from rig-fmu-host's `FmuParam`).
-#[derive(Debug, Clone, PartialEq)]
-pub struct PlantFmuParam {
-    /// The FMU's variable name.
-    pub variable: String,
-    /// `F64`, `I64` or `Bool`.
-    pub ty: ParamType,
-    /// Settable while running.
-    pub tunable: bool,
-    /// Start value (a bool as 0 / 1).
-    pub start: f64,
-    /// Lower bound.
-    pub min: Option<f64>,
-    /// Upper bound.
-    pub max: Option<f64>,
-    /// Unit.
-    pub unit: String,
-    /// Description.
-    pub description: String,
-}
+/// One FMU parameter as the schema needs it (rig-fmu-host's, the controller FMU's too).
+pub use rig_fmu_host::FmuVar as PlantFmuParam;
 
 /// Why the FMU's parameters could not be installed.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -60,7 +42,11 @@ pub fn install(params: &[PlantFmuParam], names: &[String]) -> Result<(), Install
     if params.len() > MAX_FMU_PARAMS {
         return Err(InstallError::TooMany(params.len()));
     }
-    let specs: Vec<ParamSpec> = params.iter().zip(names).map(|(p, n)| spec(p, n)).collect();
+    let specs: Vec<ParamSpec> = params
+        .iter()
+        .zip(names)
+        .map(|(p, n)| rig_fmu_host::param_spec(p, n, rig_fmu_host::FmuRole::Plant))
+        .collect();
     SPECS
         .set(Vec::leak(specs))
         .map_err(|_| InstallError::TooLate)?;
@@ -91,51 +77,6 @@ pub fn combine_schema(base: &'static [ParamSpec]) -> &'static [ParamSpec] {
     let mut v = base.to_vec();
     v.extend(fmu.iter().cloned());
     Vec::leak(v)
-}
-
-fn spec(p: &PlantFmuParam, name: &str) -> ParamSpec {
-    let ty = p.ty;
-    let (mut min, mut max) = (p.min, p.max);
-    if ty == ParamType::I64 {
-        // What fmi*SetInt* can carry.
-        min = Some(min.map_or(f64::from(i32::MIN), |m| m.max(f64::from(i32::MIN))));
-        max = Some(max.map_or(f64::from(i32::MAX), |m| m.min(f64::from(i32::MAX))));
-    }
-    if ty == ParamType::Bool {
-        (min, max) = (None, None);
-    }
-    // A start outside the FMU's own bounds would make the schema refuse its default.
-    let start = p.start;
-    min = min.map(|m| m.min(start));
-    max = max.map(|m| m.max(start));
-    let default = match ty {
-        ParamType::I64 => ParamValue::I64(start as i64),
-        ParamType::Bool => ParamValue::Bool(start != 0.0),
-        _ => ParamValue::F64(start),
-    };
-    let kind = if p.tunable {
-        "tunable"
-    } else {
-        "fixed: set at start with --set"
-    };
-    let description = if p.description.is_empty() {
-        format!("Plant FMU parameter {:?} ({kind})", p.variable)
-    } else {
-        format!(
-            "{} (plant FMU parameter {:?}, {kind})",
-            p.description, p.variable
-        )
-    };
-    ParamSpec {
-        name: String::leak(name.to_owned()),
-        ty,
-        unit: String::leak(p.unit.clone()),
-        min,
-        max,
-        default,
-        description: String::leak(description),
-        writable_while_running: p.tunable,
-    }
 }
 
 /// The plant FMU's parameters, in [`specs`] order: numbers as `f64`, integers exactly,
@@ -207,24 +148,6 @@ impl ParamExtension for FmuValues {
 }
 
 /// The plant FMU's parameters from rig-fmu-host's reading of its modelDescription.xml.
-#[cfg(feature = "fmu")]
 pub fn from_fmu(params: &[rig_fmu_host::FmuParam]) -> Vec<PlantFmuParam> {
-    use rig_fmu_host::ParamKind;
-    params
-        .iter()
-        .map(|p| PlantFmuParam {
-            variable: p.name.clone(),
-            ty: match p.kind {
-                ParamKind::Float => ParamType::F64,
-                ParamKind::Int => ParamType::I64,
-                ParamKind::Bool => ParamType::Bool,
-            },
-            tunable: p.tunable,
-            start: p.start.unwrap_or(0.0),
-            min: p.min,
-            max: p.max,
-            unit: p.unit.clone(),
-            description: p.description.clone(),
-        })
-        .collect()
+    params.iter().map(PlantFmuParam::from).collect()
 }

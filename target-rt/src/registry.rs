@@ -46,52 +46,8 @@ pub struct Registry {
 }
 
 /// One parameter of the controller FMU (from its modelDescription.xml), online as
-/// `fmu.<name>` ([`fmu_param_name`]).
-#[derive(Debug, Clone, PartialEq)]
-pub struct FmuVar {
-    /// The FMU's variable name.
-    pub variable: String,
-    /// Its value reference.
-    pub vr: u32,
-    /// `F64` (Real / Float64), `I64` (Integer / Int32) or `Bool`.
-    pub ty: ParamType,
-    /// `variability="tunable"`: set between steps while running; else fixed (only at start).
-    pub tunable: bool,
-    /// Start value (a bool as 0 / 1).
-    pub start: f64,
-    /// Bounds from the model description.
-    pub min: Option<f64>,
-    /// Upper bound.
-    pub max: Option<f64>,
-    /// Unit.
-    pub unit: String,
-    /// Description.
-    pub description: String,
-}
-
-/// The online name of FMU variable `variable`: `fmu.` and the name with every character
-/// outside `[A-Za-z0-9_.]` replaced by `_`; a name already in `taken` gets `_2`, `_3`, ...
-/// (first come, in modelDescription order). Deterministic.
-pub fn fmu_param_name(variable: &str, taken: &[String]) -> String {
-    let mut base = String::from("fmu.");
-    base.extend(variable.chars().map(|c| {
-        if c.is_ascii_alphanumeric() || c == '_' || c == '.' {
-            c
-        } else {
-            '_'
-        }
-    }));
-    if base == "fmu." {
-        base.push('_');
-    }
-    let mut name = base.clone();
-    let mut n = 2;
-    while taken.contains(&name) {
-        name = format!("{base}_{n}");
-        n += 1;
-    }
-    name
-}
+/// `fmu.<name>` ([`rig_fmu_host::online_name`], the plant FMU's rule too).
+pub use rig_fmu_host::FmuVar;
 
 impl std::fmt::Debug for Registry {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
@@ -215,12 +171,7 @@ impl Registry {
             .collect();
         let mut params = self.params;
         let fmu_first = params.len();
-        let mut taken: Vec<String> = Vec::new();
-        for v in &self.fmu {
-            let name = fmu_param_name(&v.variable, &taken);
-            taken.push(name.clone());
-            params.push(fmu_spec(v, name));
-        }
+        params.extend(fmu_specs(&self.fmu));
         let installed = Installed {
             controllers: self.controllers,
             params,
@@ -318,15 +269,16 @@ pub fn fmu_vars() -> impl Iterator<Item = (usize, &'static FmuVar)> {
 }
 
 /// The schema entries `fmu.<name>` that `vars` become once installed (names as
-/// [`fmu_param_name`] gives them, in order), without installing anything: what a bench test
+/// [`rig_fmu_host::online_name`] gives them, in order), without installing anything: what a bench test
 /// runner validates a test's `fmu.*` settings against. Not RT-safe.
 pub fn fmu_specs(vars: &[FmuVar]) -> Vec<ParamSpec> {
     let mut taken: Vec<String> = Vec::new();
     vars.iter()
         .map(|v| {
-            let name = fmu_param_name(&v.variable, &taken);
-            taken.push(name.clone());
-            fmu_spec(v, name)
+            let name = rig_fmu_host::online_name(&v.variable, &taken);
+            let spec = rig_fmu_host::param_spec(v, &name, rig_fmu_host::FmuRole::Controller);
+            taken.push(name);
+            spec
         })
         .collect()
 }
@@ -339,51 +291,6 @@ static FMU_FIXED_LOCKED: AtomicBool = AtomicBool::new(false);
 /// now on. Not RT-safe.
 pub fn lock_fixed_fmu_params() {
     FMU_FIXED_LOCKED.store(true, Ordering::Release);
-}
-
-fn fmu_spec(v: &FmuVar, name: String) -> ParamSpec {
-    let ty = v.ty;
-    let (mut min, mut max) = (v.min, v.max);
-    if ty == ParamType::I64 {
-        // Integer / Int32: what fmi*SetInt* can carry.
-        min = Some(min.map_or(f64::from(i32::MIN), |m| m.max(f64::from(i32::MIN))));
-        max = Some(max.map_or(f64::from(i32::MAX), |m| m.min(f64::from(i32::MAX))));
-    }
-    if ty == ParamType::Bool {
-        (min, max) = (None, None);
-    }
-    // A start outside the FMU's own bounds would make the schema refuse its default.
-    let start = v.start;
-    min = min.map(|m| m.min(start));
-    max = max.map(|m| m.max(start));
-    let default = match ty {
-        ParamType::I64 => ParamValue::I64(start as i64),
-        ParamType::Bool => ParamValue::Bool(start != 0.0),
-        _ => ParamValue::F64(start),
-    };
-    let kind = if v.tunable {
-        "tunable"
-    } else {
-        "fixed: set at start with --set"
-    };
-    let description = if v.description.is_empty() {
-        format!("Controller FMU parameter {:?} ({kind})", v.variable)
-    } else {
-        format!(
-            "{} (controller FMU parameter {:?}, {kind})",
-            v.description, v.variable
-        )
-    };
-    ParamSpec {
-        name: String::leak(name),
-        ty,
-        unit: String::leak(v.unit.clone()),
-        min,
-        max,
-        default,
-        description: String::leak(description),
-        writable_while_running: v.tunable,
-    }
 }
 
 /// The registered controllers' names, in registration order.
@@ -564,40 +471,28 @@ mod tests {
     use super::*;
 
     #[test]
-    fn fmu_names_are_mapped_deterministically() {
-        let mut taken = Vec::new();
-        let mut next = |v: &str| {
-            let n = fmu_param_name(v, &taken);
-            taken.push(n.clone());
-            n
-        };
-        assert_eq!(next("Kp"), "fmu.Kp");
-        assert_eq!(next("pid.k"), "fmu.pid.k");
-        assert_eq!(next("gain[1]"), "fmu.gain_1_");
-        assert_eq!(next("my gain"), "fmu.my_gain");
-        assert_eq!(next("my-gain"), "fmu.my_gain_2");
-        assert_eq!(next("my?gain"), "fmu.my_gain_3");
-        assert_eq!(next("Kµ"), "fmu.K_");
-        assert_eq!(next(""), "fmu._");
-    }
-
-    #[test]
-    fn fmu_specs_keep_the_start_inside_the_range() {
-        let v = FmuVar {
-            variable: "n".into(),
-            vr: 3,
-            ty: ParamType::I64,
-            tunable: false,
-            start: 7.0,
-            min: Some(10.0),
+    fn fmu_specs_name_in_order_as_the_controller_fmu() {
+        let var = |variable: &str| FmuVar {
+            variable: variable.into(),
+            vr: 0,
+            ty: ParamType::F64,
+            tunable: true,
+            start: 0.5,
+            min: None,
             max: None,
-            unit: String::new(),
+            unit: "N.m".into(),
             description: String::new(),
         };
-        let s = fmu_spec(&v, "fmu.n".into());
-        assert_eq!((s.min, s.max), (Some(7.0), Some(f64::from(i32::MAX))));
-        assert_eq!(s.default, ParamValue::I64(7));
-        assert!(!s.writable_while_running);
-        assert!(s.description.contains("fixed"), "{}", s.description);
+        let specs = fmu_specs(&[var("my gain"), var("my-gain"), var("Kp")]);
+        let names: Vec<&str> = specs.iter().map(|s| s.name).collect();
+        assert_eq!(names, ["fmu.my_gain", "fmu.my_gain_2", "fmu.Kp"]);
+        assert!(specs
+            .iter()
+            .all(|s| s.writable_while_running && s.unit == "N.m"));
+        assert_eq!(
+            specs[2].description,
+            "Controller FMU parameter \"Kp\" (tunable)"
+        );
+        assert_eq!(specs[2].default, ParamValue::F64(0.5));
     }
 }

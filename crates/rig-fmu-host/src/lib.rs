@@ -11,22 +11,37 @@
 //! Importing uses the `fmi` crate (0.8). Run the tests that need built FMUs with
 //! `scripts/fmu/test.sh` (see `docs/fmu.md`).
 
+//! Without the default `host` feature the crate is only [`params`]' naming and schema rules
+//! ([`online_name`], [`param_spec`]): what target-rt and plant-emulator share also when
+//! built without FMU hosting.
+
+#[cfg(feature = "host")]
 mod backend;
+#[cfg(feature = "host")]
 mod instance;
 pub mod mapping;
 pub mod params;
+#[cfg(feature = "host")]
 mod runtime;
 
+#[cfg(feature = "host")]
 use rand::SeedableRng;
+#[cfg(feature = "host")]
 use rand_chacha::ChaCha8Rng;
-use rig_physics::{
-    AxisTruth, CurrentSensorParams, Encoder, ForceSensor, Measurements, PhysicsError, Plant,
-};
+use rig_physics::PhysicsError;
+#[cfg(feature = "host")]
+use rig_physics::{AxisTruth, CurrentSensorParams, Encoder, ForceSensor, Measurements, Plant};
 
+#[cfg(feature = "host")]
 pub use instance::FmuInstance;
 pub use mapping::{AxisMap, FmuMapping, VarMap};
-pub use params::{online_name, online_names, read_parameters, FmuParam, FmuParams, ParamKind};
+#[cfg(feature = "host")]
+pub use params::read_parameters;
+pub use params::{
+    online_name, online_names, param_spec, FmuParam, FmuParams, FmuRole, FmuVar, ParamKind,
+};
 
+#[cfg(feature = "host")]
 use backend::{Backend, VarType};
 
 /// Errors of loading, mapping and stepping an FMU.
@@ -80,6 +95,7 @@ pub enum FmuHostError {
     },
 }
 
+#[cfg(feature = "host")]
 /// A Boolean variable, or a Real / Float64 one standing for it (value = scale when true).
 #[derive(Debug, Clone, Copy)]
 enum BoolRef {
@@ -87,6 +103,7 @@ enum BoolRef {
     Real(u32, f64),
 }
 
+#[cfg(feature = "host")]
 /// Resolved value references of one axis.
 #[derive(Debug, Clone)]
 struct AxisRefs {
@@ -104,6 +121,7 @@ struct AxisRefs {
     motor_ratio: f64,
 }
 
+#[cfg(feature = "host")]
 #[derive(Debug, Clone)]
 struct Instruments {
     encoder: Encoder,
@@ -113,6 +131,7 @@ struct Instruments {
     rng_force: ChaCha8Rng,
 }
 
+#[cfg(feature = "host")]
 /// An FMU as the plant. See the crate docs.
 pub struct FmuPlant {
     backend: Backend,
@@ -144,12 +163,14 @@ pub struct FmuPlant {
     param_values: Vec<f64>,
 }
 
+#[cfg(feature = "host")]
 // SAFETY: the FMU instance and its loaded library are owned by this value and only touched
 // through `&mut self`/`&self` methods, so never from two threads at once; FMI allows an
 // instance to be used from another thread as long as calls are not concurrent. The raw
 // pointers inside (`fmi3Instance`, library handles) are what makes `fmi`'s types `!Send`.
 unsafe impl Send for FmuPlant {}
 
+#[cfg(feature = "host")]
 impl std::fmt::Debug for FmuPlant {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("FmuPlant")
@@ -160,6 +181,7 @@ impl std::fmt::Debug for FmuPlant {
     }
 }
 
+#[cfg(feature = "host")]
 impl FmuPlant {
     /// Imports the FMU at `fmu_path` (FMI 3.0 or 2.0, co-simulation), resolves the mapping's
     /// variables, instantiates it, sets the mapping's parameters and initializes it at
@@ -497,6 +519,7 @@ impl FmuPlant {
     }
 }
 
+#[cfg(feature = "host")]
 impl Plant for FmuPlant {
     /// RT-safe.
     fn axis_count(&self) -> usize {

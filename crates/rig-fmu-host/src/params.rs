@@ -7,7 +7,10 @@
 //! unit / min / max attributes of a Real.
 
 use std::collections::HashMap;
+#[cfg(feature = "host")]
 use std::path::Path;
+
+use rig_params::{ParamSpec, ParamType, ParamValue};
 
 use crate::FmuHostError;
 
@@ -275,8 +278,8 @@ pub fn parse_parameters(xml: &str) -> Result<FmuParams, FmuHostError> {
 
 /// The online name of FMU variable `variable`: `fmu.` and the name with every character
 /// outside `[A-Za-z0-9_.]` replaced by `_`; a name already in `taken` gets `_2`, `_3`, ...
-/// (first come, in modelDescription order). Deterministic; the same rule as target-rt's
-/// controller FMU parameters (`target_rt::registry::fmu_param_name`).
+/// (first come, in modelDescription order). Deterministic; both hosts (target-rt's
+/// controller FMU, plant-emulator's plant FMU) name by it.
 pub fn online_name(variable: &str, taken: &[String]) -> String {
     let mut base = String::from("fmu.");
     base.extend(variable.chars().map(|c| {
@@ -308,8 +311,125 @@ pub fn online_names(params: &[FmuParam]) -> Vec<String> {
     taken
 }
 
+/// One FMU parameter as a parameter schema needs it: [`FmuParam`] in rig-params' types
+/// (what [`param_spec`] turns into the online parameter).
+#[derive(Debug, Clone, PartialEq)]
+pub struct FmuVar {
+    /// The FMU's variable name.
+    pub variable: String,
+    /// Its value reference.
+    pub vr: u32,
+    /// `F64` (Real / Float64), `I64` (Integer / Int32) or `Bool`.
+    pub ty: ParamType,
+    /// `variability="tunable"`: set between steps while running; else fixed (only at start).
+    pub tunable: bool,
+    /// Start value (a bool as 0 / 1).
+    pub start: f64,
+    /// Lower bound from the model description.
+    pub min: Option<f64>,
+    /// Upper bound.
+    pub max: Option<f64>,
+    /// Unit.
+    pub unit: String,
+    /// Description.
+    pub description: String,
+}
+
+impl From<&FmuParam> for FmuVar {
+    fn from(p: &FmuParam) -> Self {
+        FmuVar {
+            variable: p.name.clone(),
+            vr: p.vr,
+            ty: match p.kind {
+                ParamKind::Float => ParamType::F64,
+                ParamKind::Int => ParamType::I64,
+                ParamKind::Bool => ParamType::Bool,
+            },
+            tunable: p.tunable,
+            start: p.start.unwrap_or(0.0),
+            min: p.min,
+            max: p.max,
+            unit: p.unit.clone(),
+            description: p.description.clone(),
+        }
+    }
+}
+
+/// Which FMU a parameter belongs to: the word its description names it by.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FmuRole {
+    /// plant-emulator's `--plant-fmu`.
+    Plant,
+    /// target-rt's `--controller-fmu`.
+    Controller,
+}
+
+impl FmuRole {
+    fn word(self) -> &'static str {
+        match self {
+            FmuRole::Plant => "plant",
+            FmuRole::Controller => "controller",
+        }
+    }
+}
+
+/// The schema entry of FMU parameter `var`, online as `name` ([`online_name`]): the FMU's
+/// unit, bounds (an integer's clamped to what fmi*SetInt* carries, widened to hold the
+/// start), start as default and description; writable while running if tunable. Not
+/// RT-safe (leaks the strings: once per parameter and process).
+pub fn param_spec(var: &FmuVar, name: &str, role: FmuRole) -> ParamSpec {
+    let ty = var.ty;
+    let (mut min, mut max) = (var.min, var.max);
+    if ty == ParamType::I64 {
+        min = Some(min.map_or(f64::from(i32::MIN), |m| m.max(f64::from(i32::MIN))));
+        max = Some(max.map_or(f64::from(i32::MAX), |m| m.min(f64::from(i32::MAX))));
+    }
+    if ty == ParamType::Bool {
+        (min, max) = (None, None);
+    }
+    // A start outside the FMU's own bounds would make the schema refuse its default.
+    let start = var.start;
+    min = min.map(|m| m.min(start));
+    max = max.map(|m| m.max(start));
+    let default = match ty {
+        ParamType::I64 => ParamValue::I64(start as i64),
+        ParamType::Bool => ParamValue::Bool(start != 0.0),
+        _ => ParamValue::F64(start),
+    };
+    let kind = if var.tunable {
+        "tunable"
+    } else {
+        "fixed: set at start with --set"
+    };
+    let role = role.word();
+    let description = if var.description.is_empty() {
+        let mut d = format!("{role} FMU parameter {:?} ({kind})", var.variable);
+        // Capitalized: the sentence starts with the role.
+        if let Some(first) = d.get_mut(0..1) {
+            first.make_ascii_uppercase();
+        }
+        d
+    } else {
+        format!(
+            "{} ({role} FMU parameter {:?}, {kind})",
+            var.description, var.variable
+        )
+    };
+    ParamSpec {
+        name: String::leak(name.to_owned()),
+        ty,
+        unit: String::leak(var.unit.clone()),
+        min,
+        max,
+        default,
+        description: String::leak(description),
+        writable_while_running: var.tunable,
+    }
+}
+
 /// The parameters of the FMU at `path` (its modelDescription.xml read from the archive;
 /// nothing is unpacked, loaded or instantiated). Not RT-safe.
+#[cfg(feature = "host")]
 pub fn read_parameters(path: &Path) -> Result<FmuParams, FmuHostError> {
     use std::io::Read as _;
     let io = |source: std::io::Error| FmuHostError::Io {
@@ -348,6 +468,48 @@ mod tests {
         assert_eq!(next("my?gain"), "fmu.my_gain_3");
         assert_eq!(next("Kµ"), "fmu.K_");
         assert_eq!(next(""), "fmu._");
+    }
+
+    #[test]
+    fn param_specs_keep_the_start_inside_the_range() {
+        let v = FmuVar {
+            variable: "n".into(),
+            vr: 3,
+            ty: ParamType::I64,
+            tunable: false,
+            start: 7.0,
+            min: Some(10.0),
+            max: None,
+            unit: String::new(),
+            description: String::new(),
+        };
+        let s = param_spec(&v, "fmu.n", FmuRole::Controller);
+        assert_eq!(s.name, "fmu.n");
+        assert_eq!((s.min, s.max), (Some(7.0), Some(f64::from(i32::MAX))));
+        assert_eq!(s.default, ParamValue::I64(7));
+        assert!(!s.writable_while_running);
+        assert_eq!(
+            s.description,
+            "Controller FMU parameter \"n\" (fixed: set at start with --set)"
+        );
+        let b = FmuVar {
+            variable: "on".into(),
+            ty: ParamType::Bool,
+            tunable: true,
+            start: 1.0,
+            min: Some(0.0),
+            max: Some(1.0),
+            description: "enable".into(),
+            ..v
+        };
+        let s = param_spec(&b, "fmu.on", FmuRole::Plant);
+        assert_eq!((s.min, s.max), (None, None));
+        assert_eq!(s.default, ParamValue::Bool(true));
+        assert!(s.writable_while_running);
+        assert_eq!(
+            s.description,
+            "enable (plant FMU parameter \"on\", tunable)"
+        );
     }
 
     #[test]
