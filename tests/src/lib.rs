@@ -1,5 +1,11 @@
 //! Helpers for the two-process integration tests: find the built binaries, pick a private UDP
-//! port per test, start the plant and the target, and read their CSV output.
+//! port per test, start the plant and the target, and read their CSV output. [`run::Rig`]
+//! builds both processes' command lines; [`restarts`] is the restart series on one plant;
+//! [`http`] the HTTP API as the tests use it.
+
+pub mod http;
+pub mod restarts;
+pub mod run;
 
 use std::io::Read;
 use std::path::{Path, PathBuf};

@@ -15,6 +15,7 @@ use std::path::PathBuf;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
+use rig_tests::http::wait_status;
 use rig_tests::{
     assert_safe_at_end, bin, free_addr, private_bus, report, scratch, start_plant, try_http,
     wait_exit, Csv, Proc,
@@ -240,24 +241,6 @@ fn failing_fmu_ends_in_the_controlled_stop() {
     );
     assert_controlled_stop(&r, "overrun");
     assert_eq!(r.report["controller"]["fault"]["count"], 5);
-}
-
-fn wait_status(addr: SocketAddr, secs: u64, pred: impl Fn(&Value) -> bool) -> Value {
-    let deadline = Instant::now() + Duration::from_secs(secs);
-    loop {
-        if let Some((200, body)) = try_http(addr, "GET", "/status", None) {
-            if let Ok(v) = serde_json::from_str::<Value>(&body) {
-                if pred(&v) {
-                    return v;
-                }
-            }
-        }
-        assert!(
-            Instant::now() < deadline,
-            "timed out waiting on {addr}/status"
-        );
-        std::thread::sleep(Duration::from_millis(20));
-    }
 }
 
 /// The impedance law of the FMU (fixed G and limit as in impedance_controller.py).

@@ -9,14 +9,12 @@
 //! Needs the built FMU: run through `scripts/fmu/test.sh` (sets TUNABLE_FMU, TARGET_BIN),
 //! hence ignored in a plain `cargo test`.
 
-use std::net::SocketAddr;
-use std::process::{Command, Stdio};
-use std::time::{Duration, Instant};
-
-use rig_tests::{
-    bin, free_addr, private_bus, scratch, start_plant, try_http, wait_exit, Csv, Proc,
+use rig_tests::http::{
+    assert_patches_refused, fmu_param_names, get_json, patch, stop_target, wait_status,
 };
-use serde_json::{json, Value};
+use rig_tests::run::Rig;
+use rig_tests::{free_addr, wait_exit, Csv};
+use serde_json::json;
 
 const NAMES: [&str; 8] = [
     "fmu.Kp",
@@ -28,38 +26,6 @@ const NAMES: [&str; 8] = [
     "fmu.gain_pct",
     "fmu.use_gravity_ff",
 ];
-
-fn wait_status(addr: SocketAddr, secs: u64, pred: impl Fn(&Value) -> bool) -> Value {
-    let deadline = Instant::now() + Duration::from_secs(secs);
-    loop {
-        if let Some((200, body)) = try_http(addr, "GET", "/status", None) {
-            if let Ok(v) = serde_json::from_str::<Value>(&body) {
-                if pred(&v) {
-                    return v;
-                }
-            }
-        }
-        assert!(
-            Instant::now() < deadline,
-            "timed out waiting on {addr}/status"
-        );
-        std::thread::sleep(Duration::from_millis(20));
-    }
-}
-
-fn get_json(addr: SocketAddr, path: &str) -> Value {
-    let (code, text) = try_http(addr, "GET", path, None).expect("GET");
-    assert_eq!(code, 200, "GET {path}: {text}");
-    serde_json::from_str(&text).expect("JSON")
-}
-
-fn patch(addr: SocketAddr, body: Value) -> (u16, Value) {
-    let (code, text) = try_http(addr, "PATCH", "/params", Some(&body)).expect("PATCH");
-    (
-        code,
-        serde_json::from_str(&text).unwrap_or(Value::String(text)),
-    )
-}
 
 /// Parameters of the law in force (tau_max fixed at start).
 #[derive(Clone, Copy, Debug)]
@@ -89,26 +55,22 @@ impl Law {
 #[ignore = "needs TunableController3.fmu (scripts/fmu/test.sh)"]
 fn fmu_parameters_by_name_patch_at_the_named_cycle() {
     let fmu = std::env::var("TUNABLE_FMU").expect("TUNABLE_FMU: path of TunableController3.fmu");
-    let dir = scratch("fmu-params");
-    let bus = private_bus();
+    let rig = Rig::lockstep("fmu-params");
     let http_addr = free_addr();
-    let cap = dir.join("capture.csv");
-    let mut plant = start_plant(
-        &bus,
-        &["--mode", "lockstep", "--idle-exit-s", "8", "--http", "off"],
-    );
-    let mut cmd = Command::new(bin("target-rt"));
-    cmd.env_remove("LD_PRELOAD");
-    cmd.args(["--bus", &bus, "--mode", "lockstep", "--rt-priority", "0"])
-        .args(["--cycles", "40000", "--http", &http_addr.to_string()])
-        .args(["--capture", cap.to_str().unwrap()])
+    let cap = rig.path("capture.csv");
+    let mut plant = rig.plant().args(["--idle-exit-s", "8"]).start();
+    let mut target = rig
+        .target()
+        .cycles(40000)
+        .http(http_addr)
+        .capture(&cap)
         .args(["--controller-fmu", &fmu])
-        .args(["--set", "controller_budget_us=50000"])
+        .set("controller_budget_us=50000")
         // The fixed parameter, before initialization.
-        .args(["--set", &format!("fmu.tau_max={TAU_MAX}")])
-        .stdout(Stdio::null())
-        .stderr(Stdio::inherit());
-    let mut target = Proc(cmd.spawn().expect("starting target-rt"));
+        .set(format!("fmu.tau_max={TAU_MAX}"))
+        .without_preload()
+        .inherit_output()
+        .start();
     wait_status(http_addr, 60, |s| {
         // Past the start's dwell and blend (1.9 s from 0 into the default sine): the law
         // takes the reference's velocity from the sine itself.
@@ -117,15 +79,7 @@ fn fmu_parameters_by_name_patch_at_the_named_cycle() {
 
     // GET /params and /openapi.json list the FMU's parameters by name, from the FMU.
     let p = get_json(http_addr, "/params");
-    let specs = p["params"].as_array().expect("params");
-    let fmu_specs: Vec<&Value> = specs
-        .iter()
-        .filter(|s| s["name"].as_str().is_some_and(|n| n.starts_with("fmu.")))
-        .collect();
-    let names: Vec<&str> = fmu_specs
-        .iter()
-        .filter_map(|s| s["name"].as_str())
-        .collect();
+    let names = fmu_param_names(&p);
     assert_eq!(names, NAMES, "{p}");
     let values = &p["values"];
     assert_eq!(values["fmu.Kp"], json!(200.0));
@@ -159,24 +113,20 @@ fn fmu_parameters_by_name_patch_at_the_named_cycle() {
         .is_some_and(|d| d.contains("Damper constant")));
 
     // Bad values: refused with the reason, nothing changes.
-    let v0 = get_json(http_addr, "/params")["version"].clone();
-    for (body, says) in [
-        (json!({"fmu.Kp": 5000.0}), "out of range"),
-        (json!({"fmu.gain_pct": 1.5}), "integer"),
-        (json!({"fmu.use_gravity_ff": 1}), "bool"),
-        (json!({"fmu.no_such": 1.0}), "unknown"),
-        (
-            json!({"fmu.tau_max": 50.0}),
-            "read-only while the cycle is running",
-        ),
-        (json!({"fmu.Kd": 5.0, "fmu.Kp": -1.0}), "out of range"),
-    ] {
-        let (code, r) = patch(http_addr, body.clone());
-        assert!((400..500).contains(&code), "{body}: {code} {r}");
-        assert!(r.to_string().contains(says), "{body}: {r}");
-    }
-    let after = get_json(http_addr, "/params");
-    assert_eq!(after["version"], v0, "a refused PATCH changed the version");
+    let after = assert_patches_refused(
+        http_addr,
+        &[
+            (json!({"fmu.Kp": 5000.0}), "out of range"),
+            (json!({"fmu.gain_pct": 1.5}), "integer"),
+            (json!({"fmu.use_gravity_ff": 1}), "bool"),
+            (json!({"fmu.no_such": 1.0}), "unknown"),
+            (
+                json!({"fmu.tau_max": 50.0}),
+                "read-only while the cycle is running",
+            ),
+            (json!({"fmu.Kd": 5.0, "fmu.Kp": -1.0}), "out of range"),
+        ],
+    );
     assert_eq!(after["values"]["fmu.Kd"], json!(20.0));
     assert_eq!(after["values"]["fmu.Kp"], json!(200.0));
 
@@ -227,12 +177,7 @@ fn fmu_parameters_by_name_patch_at_the_named_cycle() {
     assert_eq!(now["fmu.gain_pct"], json!(50));
     assert_eq!(now["fmu.use_gravity_ff"], json!(false));
 
-    let _ = rig_tests::send_signal(target.0.id(), "TERM");
-    let deadline = Instant::now() + Duration::from_secs(30);
-    while target.0.try_wait().unwrap().is_none() {
-        assert!(Instant::now() < deadline, "target-rt did not stop");
-        std::thread::sleep(Duration::from_millis(20));
-    }
+    stop_target(&mut target, 30);
     assert!(wait_exit(&mut plant, 10));
 
     let c = Csv::read(&cap);

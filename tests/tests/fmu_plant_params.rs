@@ -10,10 +10,11 @@
 //! TUNABLE_PLANT3_FMU), hence ignored in a plain `cargo test`.
 
 use std::net::SocketAddr;
-use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use rig_tests::{bin, free_addr, private_bus, scratch, try_http, wait_exit, Csv, Proc};
+use rig_tests::http::{assert_patches_refused, fmu_param_names, get_json, patch, stop_target};
+use rig_tests::run::Rig;
+use rig_tests::{free_addr, try_http, wait_exit, Csv};
 use serde_json::{json, Value};
 
 const NAMES: [&str; 8] = [
@@ -31,20 +32,6 @@ fn mapping() -> String {
     format!(
         "{}/../crates/rig-fmu-host/tests/fmus/tunable_plant.json",
         env!("CARGO_MANIFEST_DIR")
-    )
-}
-
-fn get_json(addr: SocketAddr, path: &str) -> Value {
-    let (code, text) = try_http(addr, "GET", path, None).expect("GET");
-    assert_eq!(code, 200, "GET {path}: {text}");
-    serde_json::from_str(&text).expect("JSON")
-}
-
-fn patch(addr: SocketAddr, body: Value) -> (u16, Value) {
-    let (code, text) = try_http(addr, "PATCH", "/params", Some(&body)).expect("PATCH");
-    (
-        code,
-        serde_json::from_str(&text).unwrap_or(Value::String(text)),
     )
 }
 
@@ -114,43 +101,31 @@ fn plant_fmu_parameters_by_name_patch_at_the_named_sync_fmi3() {
 }
 
 fn parameters_by_name(fmu: &str, tag: &str) {
-    let dir = scratch(&format!("fmu-plant-params-{tag}"));
-    let bus = private_bus();
+    let rig = Rig::lockstep(&format!("fmu-plant-params-{tag}"));
     let http = free_addr();
-    let truth = dir.join("truth.csv");
-    let mut pcmd = Command::new(bin("plant-emulator"));
-    pcmd.env_remove("LD_PRELOAD");
-    pcmd.args(["--bus", &bus, "--mode", "lockstep", "--seed", "3"])
-        .args(["--idle-exit-s", "8", "--http", &http.to_string()])
-        .args(["--truth", truth.to_str().unwrap()])
+    let truth = rig.path("truth.csv");
+    let mut plant = rig
+        .plant()
+        .args(["--seed", "3", "--idle-exit-s", "8"])
+        .http(http)
+        .truth(&truth)
         .args(["--plant-fmu", fmu, "--fmu-mapping", &mapping()])
         // The fixed parameter, before initialization.
-        .args(["--set", &format!("fmu.theta0={THETA0}")])
-        .stdout(Stdio::null())
-        .stderr(Stdio::inherit());
-    let mut plant = Proc(pcmd.spawn().expect("starting plant-emulator"));
-    let mut tcmd = Command::new(bin("target-rt"));
-    tcmd.args(["--bus", &bus, "--mode", "lockstep", "--rt-priority", "0"])
-        .args(["--cycles", "40000", "--http", "off"])
-        .stdout(Stdio::null())
-        .stderr(Stdio::inherit());
+        .set(format!("fmu.theta0={THETA0}"))
+        .without_preload()
+        .start();
+    let target = rig.target().cycles(40000).inherit_output();
     // Python inside the plant takes a while to start on a loaded machine.
     let deadline = Instant::now() + Duration::from_secs(60);
     while try_http(http, "GET", "/status", None).is_none() {
         assert!(Instant::now() < deadline, "plant HTTP never came up");
         std::thread::sleep(Duration::from_millis(50));
     }
-    let mut target = Proc(tcmd.spawn().expect("starting target-rt"));
+    let mut target = target.start();
 
     // GET /params and /openapi.json: the FMU's parameters by name, from the FMU.
     let p = get_json(http, "/params");
-    let names: Vec<&str> = p["params"]
-        .as_array()
-        .expect("params")
-        .iter()
-        .filter_map(|s| s["name"].as_str())
-        .filter(|n| n.starts_with("fmu."))
-        .collect();
+    let names = fmu_param_names(&p);
     assert_eq!(names, NAMES, "{p}");
     let v = &p["values"];
     assert_eq!(v["fmu.inertia"], json!(1.017));
@@ -182,27 +157,23 @@ fn parameters_by_name(fmu: &str, tag: &str) {
     // Past the start (drives enabled, brakes released, the sine under way).
     wait_syncs(http, 3000, 120);
     // Bad values: refused with the reason, nothing changes.
-    let v0 = get_json(http, "/params")["version"].clone();
-    for (body, says) in [
-        (json!({"fmu.gravity": 50.0}), "out of range"),
-        (json!({"fmu.friction_pct": 1.5}), "integer"),
-        (json!({"fmu.gravity_on": 1}), "bool"),
-        (json!({"fmu.no_such": 1.0}), "unknown"),
-        (
-            json!({"fmu.theta0": 0.1}),
-            "read-only while the cycle is running",
-        ),
-        (
-            json!({"fmu.damping": 5.0, "fmu.inertia": 0.0}),
-            "out of range",
-        ),
-    ] {
-        let (code, r) = patch(http, body.clone());
-        assert!((400..500).contains(&code), "{body}: {code} {r}");
-        assert!(r.to_string().contains(says), "{body}: {r}");
-    }
-    let after = get_json(http, "/params");
-    assert_eq!(after["version"], v0, "a refused PATCH changed the version");
+    let after = assert_patches_refused(
+        http,
+        &[
+            (json!({"fmu.gravity": 50.0}), "out of range"),
+            (json!({"fmu.friction_pct": 1.5}), "integer"),
+            (json!({"fmu.gravity_on": 1}), "bool"),
+            (json!({"fmu.no_such": 1.0}), "unknown"),
+            (
+                json!({"fmu.theta0": 0.1}),
+                "read-only while the cycle is running",
+            ),
+            (
+                json!({"fmu.damping": 5.0, "fmu.inertia": 0.0}),
+                "out of range",
+            ),
+        ],
+    );
     assert_eq!(after["values"]["fmu.damping"], json!(3.0));
 
     // Two PATCHes by name, each in force from the SYNC its reply names.
@@ -249,12 +220,7 @@ fn parameters_by_name(fmu: &str, tag: &str) {
     let status = get_json(http, "/status");
     assert_eq!(status["params_apply_errors"], json!(0), "{status}");
 
-    let _ = rig_tests::send_signal(target.0.id(), "TERM");
-    let deadline = Instant::now() + Duration::from_secs(30);
-    while target.0.try_wait().unwrap().is_none() {
-        assert!(Instant::now() < deadline, "target-rt did not stop");
-        std::thread::sleep(Duration::from_millis(20));
-    }
+    stop_target(&mut target, 30);
     assert!(wait_exit(&mut plant, 20), "plant did not exit");
 
     // The ground truth: each unbraked step (one FMU step per SYNC) is the law of its SYNC.

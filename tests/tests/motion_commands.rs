@@ -3,10 +3,9 @@
 //! default reference, and ten restarts from a braked arm over the range are bumpless with
 //! each (the criteria of safe_starts.rs).
 
-use rig_tests::{
-    finish, operation_enabled, private_bus, report, scratch, send_signal, spawn_target,
-    start_plant, wait_exit, Csv,
-};
+use rig_tests::restarts::judge;
+use rig_tests::run::Rig;
+use rig_tests::{report, scratch, wait_exit, Csv};
 
 /// Tracking bounds (rad), truth angle against the capture's reference, over the run phase of
 /// one period (20 s) of the default 0.25 rad / 20 s sine: measured 2.4 mrad max / 0.38 mrad rms (csp),
@@ -43,41 +42,23 @@ fn tracking(cap: &Csv, truth: &Csv, min_cycles: usize) -> [(f64, f64); 2] {
 /// One lockstep run of `cycles` on a fresh plant with the controller `ctrl` (its target-rt
 /// arguments), checked clean; returns the capture and the truth's SYNC rows.
 fn lockstep_run(name: &str, ctrl: &[&str], cycles: &str) -> (Csv, Csv) {
-    let dir = scratch(&format!("motion-track-{name}"));
-    let bus = private_bus();
-    let truth = dir.join("truth.csv");
-    let mut plant = start_plant(
-        &bus,
-        &[
-            "--mode",
-            "lockstep",
-            // Loading a Python FMU may take seconds on a loaded host: the plant waits.
-            "--idle-exit-s",
-            "15",
-            "--http",
-            "off",
-            "--truth",
-            truth.to_str().unwrap(),
-        ],
-    );
-    let rep = dir.join("report.json");
-    let cap = dir.join("capture.csv");
-    let mut args = vec![
-        "--mode",
-        "lockstep",
-        "--cycles",
-        cycles,
-        "--rt-priority",
-        "0",
-        "--http",
-        "off",
-        "--report",
-        rep.to_str().unwrap(),
-        "--capture",
-        cap.to_str().unwrap(),
-    ];
-    args.extend_from_slice(ctrl);
-    let (code, out, err) = finish(spawn_target(&bus, &args), 600);
+    let rig = Rig::lockstep(&format!("motion-track-{name}"));
+    let truth = rig.path("truth.csv");
+    let mut plant = rig
+        .plant()
+        // Loading a Python FMU may take seconds on a loaded host: the plant waits.
+        .args(["--idle-exit-s", "15"])
+        .truth(&truth)
+        .start();
+    let rep = rig.path("report.json");
+    let cap = rig.path("capture.csv");
+    let (code, out, err) = rig
+        .target()
+        .args(["--cycles", cycles])
+        .report(&rep)
+        .capture(&cap)
+        .args(ctrl.iter().copied())
+        .run(600);
     assert_eq!(code, 0, "{name}\n{out}\n{err}");
     // The plant's idle exit (15 s) comes after target-rt's.
     assert!(wait_exit(&mut plant, 30), "plant did not exit cleanly");
@@ -173,52 +154,6 @@ fn csp_and_csv_fmus_track_as_the_builtins_do() {
     }
 }
 
-/// One start as the truth shows it: the 0.5 s after both drives reached OPERATION ENABLED.
-#[derive(Debug, Clone, Copy)]
-struct Start {
-    theta0: [f64; 2],
-    hold: [f64; 2],
-    peak_torque: [f64; 2],
-    peak_omega: [f64; 2],
-}
-
-/// Every start in a truth file (a rising edge of "both drives OPERATION ENABLED").
-fn starts_in_truth(t: &Csv) -> Vec<Start> {
-    let time = t.col("t_s");
-    let cols = |s: &str| [t.col(&format!("x.{s}")), t.col(&format!("y.{s}"))];
-    let (sw, theta, omega, torque, grav) = (
-        cols("statusword"),
-        cols("theta"),
-        cols("omega"),
-        cols("motor_torque_nm"),
-        cols("tau_gravity"),
-    );
-    let oe = |r: usize| operation_enabled(sw[0][r]) && operation_enabled(sw[1][r]);
-    let mut out = Vec::new();
-    for r in 1..time.len() {
-        if !oe(r) || oe(r - 1) {
-            continue;
-        }
-        let mut s = Start {
-            theta0: [theta[0][r], theta[1][r]],
-            hold: [grav[0][r].abs(), grav[1][r].abs()],
-            peak_torque: [0.0; 2],
-            peak_omega: [0.0; 2],
-        };
-        for q in r..time.len() {
-            if time[q] > time[r] + 0.5 {
-                break;
-            }
-            for i in 0..2 {
-                s.peak_torque[i] = s.peak_torque[i].max(torque[i][q].abs());
-                s.peak_omega[i] = s.peak_omega[i].max(omega[i][q].abs());
-            }
-        }
-        out.push(s);
-    }
-    out
-}
-
 const TARGETS: [f64; 10] = [0.3, -0.3, 0.25, -0.1, 0.3, -0.3, 0.0, 0.3, -0.25, 0.15];
 
 /// Ten target-rt runs with controller `ctrl` on one plant, each holding its own angle, so
@@ -226,55 +161,11 @@ const TARGETS: [f64; 10] = [0.3, -0.3, 0.25, -0.1, 0.3, -0.3, 0.0, 0.3, -0.25, 0
 /// within 0.5 s of the enable <= 1.5 x hold + 2 N·m and |omega| <= 0.2 rad/s (as
 /// safe_starts.rs for the torque controllers), each start where the previous run ended.
 fn restarts(name: &str, ctrl: &[&str]) {
-    let dir = scratch(&format!("motion-restarts-{name}"));
-    let bus = private_bus();
-    let truth = dir.join("truth.csv");
-    let plant = start_plant(
-        &bus,
-        &[
-            "--mode",
-            "lockstep",
-            "--rt-priority",
-            "0",
-            "--http",
-            "off",
-            "--truth",
-            truth.to_str().unwrap(),
-        ],
-    );
-    for (n, &target) in TARGETS.iter().enumerate() {
-        let rep = dir.join(format!("report-{n}.json"));
-        let ref_amp = format!("ref_amplitude={target}");
-        let mut args = vec![
-            "--mode",
-            "lockstep",
-            "--rt-priority",
-            "0",
-            "--http",
-            "off",
-            "--set",
-            "ref_kind=hold",
-            "--set",
-            &ref_amp,
-            "--cycles",
-            "6000",
-            "--report",
-            rep.to_str().unwrap(),
-        ];
-        args.extend_from_slice(ctrl);
-        let (code, out, err) = finish(spawn_target(&bus, &args), 300);
-        assert_eq!(code, 0, "{name} run {n} (-> {target})\n{out}\n{err}");
-        let r = report(&rep);
-        for a in r["start"]["axes"].as_array().unwrap() {
-            let off = a["offset_rad"].as_f64().unwrap();
-            let theta0 = a["theta0_rad"].as_f64().unwrap();
-            assert!((off - (theta0 - target)).abs() < 1e-9, "{a}");
-        }
-    }
-    assert!(send_signal(plant.0.id(), "TERM"));
-    let _ = finish(plant, 20);
-    let t = Csv::read(&truth);
-    let starts = starts_in_truth(&t);
+    let rig = Rig::lockstep(&format!("motion-restarts-{name}"));
+    let mut args: Vec<String> = vec!["--cycles".into(), "6000".into()];
+    args.extend(ctrl.iter().map(|a| a.to_string()));
+    let runs: Vec<(Vec<String>, f64)> = TARGETS.iter().map(|&t| (args.clone(), t)).collect();
+    let starts = rig_tests::restarts::restarts(&rig, &runs, 300, |_, _, _| {});
     assert_eq!(starts.len(), TARGETS.len(), "{name}: one start per run");
     // Each start is where the previous run left the arm: at its target.
     for (n, s) in starts.iter().enumerate().skip(1) {
@@ -289,16 +180,7 @@ fn restarts(name: &str, ctrl: &[&str]) {
     let spread = starts.iter().map(|s| s.theta0[0]).fold(f64::MIN, f64::max)
         - starts.iter().map(|s| s.theta0[0]).fold(f64::MAX, f64::min);
     assert!(spread > 0.4, "start angles spread {spread}");
-    let mut bad = Vec::new();
-    for (n, s) in starts.iter().enumerate() {
-        println!("{name} start {n}: {s:?}");
-        for i in 0..2 {
-            if s.peak_torque[i] > 1.5 * s.hold[i] + 2.0 || s.peak_omega[i] > 0.2 {
-                bad.push(format!("start {n} axis {i}: {s:?}"));
-            }
-        }
-    }
-    assert!(bad.is_empty(), "{name}: {bad:#?}");
+    judge(&starts, name);
 }
 
 /// Lockstep: ten restarts from a braked arm with each of `csp` and `csv` are bumpless.
@@ -330,35 +212,21 @@ fn restarts_with_the_csp_and_csv_fmus_are_bumpless_in_lockstep() {
 /// Runs `ctrl` in lockstep on a fresh plant with `extra` target-rt arguments and plant
 /// arguments `plant_extra`; returns the truth's SYNC rows and the capture.
 fn run_with(name: &str, ctrl: &[&str], extra: &[&str], plant_extra: &[&str]) -> (Csv, Csv) {
-    let dir = scratch(&format!("motion-env-{name}"));
-    let bus = private_bus();
-    let truth = dir.join("truth.csv");
-    let mut pargs = vec![
-        "--mode",
-        "lockstep",
-        "--idle-exit-s",
-        "15",
-        "--http",
-        "off",
-        "--truth",
-        truth.to_str().unwrap(),
-    ];
-    pargs.extend_from_slice(plant_extra);
-    let mut plant = start_plant(&bus, &pargs);
-    let cap = dir.join("capture.csv");
-    let mut args = vec![
-        "--mode",
-        "lockstep",
-        "--rt-priority",
-        "0",
-        "--http",
-        "off",
-        "--capture",
-        cap.to_str().unwrap(),
-    ];
-    args.extend_from_slice(ctrl);
-    args.extend_from_slice(extra);
-    let (code, out, err) = finish(spawn_target(&bus, &args), 300);
+    let rig = Rig::lockstep(&format!("motion-env-{name}"));
+    let truth = rig.path("truth.csv");
+    let mut plant = rig
+        .plant()
+        .args(["--idle-exit-s", "15"])
+        .truth(&truth)
+        .args(plant_extra.iter().copied())
+        .start();
+    let cap = rig.path("capture.csv");
+    let (code, out, err) = rig
+        .target()
+        .capture(&cap)
+        .args(ctrl.iter().copied())
+        .args(extra.iter().copied())
+        .run(300);
     assert_eq!(code, 0, "{name}\n{out}\n{err}");
     assert!(wait_exit(&mut plant, 20), "plant did not exit cleanly");
     (Csv::read(&truth).sync_rows(), Csv::read(&cap))

@@ -5,137 +5,36 @@
 
 use std::time::{Duration, Instant};
 
+use rig_tests::restarts::{judge, Start};
+use rig_tests::run::{controller_args, Rig};
 use rig_tests::{
     finish, operation_enabled, private_bus, report, scratch, send_signal, spawn_target,
     start_plant, wait_exit, wait_running, Csv, Proc, HOST_TOLERANT,
 };
 
-/// One start as the truth shows it: the 0.5 s after both drives reached OPERATION ENABLED.
-#[derive(Debug, Clone, Copy)]
-struct Start {
-    theta0: [f64; 2],
-    hold: [f64; 2],
-    peak_torque: [f64; 2],
-    peak_omega: [f64; 2],
-}
-
-/// Every start in a truth file (a rising edge of "both drives OPERATION ENABLED").
-fn starts_in_truth(t: &Csv) -> Vec<Start> {
-    let time = t.col("t_s");
-    let cols = |s: &str| [t.col(&format!("x.{s}")), t.col(&format!("y.{s}"))];
-    let (sw, theta, omega, torque, grav) = (
-        cols("statusword"),
-        cols("theta"),
-        cols("omega"),
-        cols("motor_torque_nm"),
-        cols("tau_gravity"),
-    );
-    let oe = |r: usize| operation_enabled(sw[0][r]) && operation_enabled(sw[1][r]);
-    let mut out = Vec::new();
-    for r in 1..time.len() {
-        if !oe(r) || oe(r - 1) {
-            continue;
-        }
-        let mut s = Start {
-            theta0: [theta[0][r], theta[1][r]],
-            hold: [grav[0][r].abs(), grav[1][r].abs()],
-            peak_torque: [0.0; 2],
-            peak_omega: [0.0; 2],
-        };
-        for q in r..time.len() {
-            if time[q] > time[r] + 0.5 {
-                break;
-            }
-            for i in 0..2 {
-                s.peak_torque[i] = s.peak_torque[i].max(torque[i][q].abs());
-                s.peak_omega[i] = s.peak_omega[i].max(omega[i][q].abs());
-            }
-        }
-        out.push(s);
-    }
-    out
-}
-
-/// The criterion: peak torque <= 1.5 x hold + 2 N·m and |omega| <= 0.2 rad/s.
-fn judge(starts: &[Start], what: &str) {
-    let mut bad = Vec::new();
-    for (n, s) in starts.iter().enumerate() {
-        println!("{what} start {n}: {s:?}");
-        for i in 0..2 {
-            if s.peak_torque[i] > 1.5 * s.hold[i] + 2.0 || s.peak_omega[i] > 0.2 {
-                bad.push(format!("start {n} axis {i}: {s:?}"));
-            }
-        }
-    }
-    assert!(bad.is_empty(), "{what}: {bad:#?}");
-}
-
 /// Ten target-rt runs on one plant, each holding its own angle, so that each start begins
 /// where the previous run's brakes left the arm; returns the truth's starts. A controller
 /// named `fmu:PATH` is the controller FMU at PATH.
 fn restarts(mode: &str, runs: &[(&str, f64)], run_args: &[&str]) -> Vec<Start> {
-    let dir = scratch(&format!("restarts-{mode}"));
-    let bus = private_bus();
-    let truth = dir.join("truth.csv");
-    let plant = start_plant(
-        &bus,
-        &[
-            "--mode",
-            mode,
-            "--rt-priority",
-            "0",
-            "--http",
-            "off",
-            "--truth",
-            truth.to_str().unwrap(),
-        ],
-    );
-    for (n, &(controller, target)) in runs.iter().enumerate() {
-        let rep = dir.join(format!("report-{n}.json"));
-        let ref_amp = format!("ref_amplitude={target}");
-        let ctrl = match controller.strip_prefix("fmu:") {
-            Some(path) => ["--controller-fmu", path],
-            None => ["--controller", controller],
-        };
-        let mut args = vec![
-            "--mode",
-            mode,
-            "--rt-priority",
-            "0",
-            "--http",
-            "off",
-            ctrl[0],
-            ctrl[1],
-            "--set",
-            "ref_kind=hold",
-            "--set",
-            &ref_amp,
-            "--report",
-            rep.to_str().unwrap(),
-        ];
-        args.extend_from_slice(run_args);
-        let (code, out, err) = finish(spawn_target(&bus, &args), 120);
-        assert_eq!(
-            code, 0,
-            "{mode} run {n} ({controller} -> {target})\n{out}\n{err}"
-        );
-        let r = report(&rep);
-        // The report names the start: offset and blend per axis, and the ramp.
+    let rig = Rig::new(&format!("restarts-{mode}"), mode);
+    let runs: Vec<(Vec<String>, f64)> = runs
+        .iter()
+        .map(|&(controller, target)| {
+            let mut args = controller_args(controller).to_vec();
+            args.extend(run_args.iter().map(|a| a.to_string()));
+            (args, target)
+        })
+        .collect();
+    rig_tests::restarts::restarts(&rig, &runs, 120, |_, _, r| {
+        // The report names the start: offset (checked by `restarts`) and blend per axis,
+        // and the ramp.
         let st = &r["start"];
         assert!(st["ramp"]["velocity"].as_f64().is_some(), "{st}");
         for a in st["axes"].as_array().unwrap() {
-            let off = a["offset_rad"].as_f64().unwrap();
-            let theta0 = a["theta0_rad"].as_f64().unwrap();
-            assert!((off - (theta0 - target)).abs() < 1e-9, "{a}");
             assert!(a["blend_s"].as_f64().unwrap() >= 0.5, "{a}");
             assert_eq!(a["dwell_s"].as_f64(), Some(0.5), "{a}");
         }
-    }
-    // SIGTERM lets the plant flush its truth.
-    assert!(send_signal(plant.0.id(), "TERM"));
-    let _ = finish(plant, 20);
-    let t = Csv::read(&truth);
-    starts_in_truth(&t)
+    })
 }
 
 const TARGETS: [f64; 10] = [0.3, -0.3, 0.25, -0.1, 0.3, -0.3, 0.0, 0.3, -0.25, 0.15];
@@ -280,6 +179,8 @@ fn restarts_on_one_plant_are_bumpless_in_realtime() {
     // Under load 12-15 on two cores a run missed 62 % of its feedback: the loss policy is
     // tested elsewhere; here every run must go to its bound so that all ten starts happen.
     args.extend(["--set", "max_feedback_loss_rate=1"]);
+    // Likewise the loss window's rate (a later supervision: 0.5 of 512 cycles by default).
+    args.extend(["--set", "feedback_loss_window_rate=1"]);
     let starts = restarts("realtime", &runs, &args);
     assert_eq!(starts.len(), runs.len(), "one start per run");
     let th: Vec<f64> = starts.iter().map(|s| s.theta0[0]).collect();
