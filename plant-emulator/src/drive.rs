@@ -125,9 +125,9 @@ pub enum BrakeStage {
 pub struct DriveStatus {
     /// Node id.
     pub node: u8,
-    /// NMT state: "initialising", "pre_operational", "operational", "stopped".
+    /// NMT state ([`NmtState::name`]): "initialising", "pre_operational", "operational", "stopped".
     pub nmt: &'static str,
-    /// CiA 402 state, e.g. "operation_enabled".
+    /// CiA 402 state ([`PowerState::name`]), e.g. "operation_enabled".
     pub cia402: &'static str,
     /// 0x6041.
     pub statusword: u16,
@@ -141,30 +141,6 @@ pub struct DriveStatus {
     pub brake_engaged: bool,
     /// 0x6061.
     pub mode: i8,
-}
-
-/// The name of an NMT state as [`DriveStatus`] reports it. RT-safe.
-pub const fn nmt_name(s: NmtState) -> &'static str {
-    match s {
-        NmtState::Initialising => "initialising",
-        NmtState::PreOperational => "pre_operational",
-        NmtState::Operational => "operational",
-        NmtState::Stopped => "stopped",
-    }
-}
-
-/// The name of a CiA 402 state as [`DriveStatus`] reports it. RT-safe.
-pub const fn power_state_name(s: PowerState) -> &'static str {
-    match s {
-        PowerState::NotReadyToSwitchOn => "not_ready_to_switch_on",
-        PowerState::SwitchOnDisabled => "switch_on_disabled",
-        PowerState::ReadyToSwitchOn => "ready_to_switch_on",
-        PowerState::SwitchedOn => "switched_on",
-        PowerState::OperationEnabled => "operation_enabled",
-        PowerState::QuickStopActive => "quick_stop_active",
-        PowerState::FaultReactionActive => "fault_reaction_active",
-        PowerState::Fault => "fault",
-    }
 }
 
 /// An emulated CiA 402 servo drive node: CiA 301 core, power state machine, CSP/CSV/CST,
@@ -792,8 +768,8 @@ impl DriveNode {
     pub fn status(&self) -> DriveStatus {
         DriveStatus {
             node: self.core.id().get(),
-            nmt: nmt_name(self.core.nmt_state()),
-            cia402: power_state_name(self.drive.state()),
+            nmt: self.core.nmt_state().name(),
+            cia402: self.drive.state().name(),
             statusword: self.statusword(),
             error_register: self.core.error_register(),
             error_code: self.drive.fault_code(),

@@ -439,7 +439,7 @@ impl Emulator {
         out: &mut Outbox,
     ) -> Option<&SyncTruth> {
         self.stats.frames_in += 1;
-        if f.is_error() || f.is_extended() || f.is_remote() || f.is_fd() {
+        if !f.is_classic_data() {
             self.stats.ignored_frames += 1;
             return None;
         }

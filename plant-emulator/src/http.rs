@@ -114,19 +114,7 @@ pub struct PlantTelemetry {
     pub servo_ticks: AtomicU64,
 }
 
-const POWER_STATES: [rig_cia402::PowerState; 8] = {
-    use rig_cia402::PowerState as S;
-    [
-        S::NotReadyToSwitchOn,
-        S::SwitchOnDisabled,
-        S::ReadyToSwitchOn,
-        S::SwitchedOn,
-        S::OperationEnabled,
-        S::QuickStopActive,
-        S::FaultReactionActive,
-        S::Fault,
-    ]
-};
+const POWER_STATES: [rig_cia402::PowerState; 8] = rig_cia402::PowerState::ALL;
 
 /// One drive's status as two relaxed atomic words (the loop stores, HTTP loads; a reader may
 /// see the two words of different ticks, which /status tolerates).
@@ -167,13 +155,13 @@ impl DriveTelemetry {
         let ids = self.ids.load(Ordering::Relaxed);
         let state = POWER_STATES[((w >> 48) & 0x7) as usize];
         let nmt = rig_canopen::nmt::NmtState::from_heartbeat_byte((w >> 40) as u8)
-            .map(crate::drive::nmt_name)
+            .map(rig_canopen::nmt::NmtState::name)
             .unwrap_or("unknown");
         let emcy = (w >> 16) as u16;
         Some(json!({
             "node": ids as u8,
             "nmt": nmt,
-            "cia402": crate::drive::power_state_name(state),
+            "cia402": state.name(),
             "statusword": format!("0x{:04X}", w as u16),
             "error_register": format!("0x{:02X}", (w >> 32) as u8),
             "error_code": format!("0x{:04X}", (ids >> 8) as u16),

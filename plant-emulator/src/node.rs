@@ -304,11 +304,7 @@ impl NodeCore {
     /// not checked: decode it with [`rig_canopen::sync::decode_sync_with_cob`] and
     /// [`NodeCore::sync_cob_id`]). RT-safe.
     pub fn is_sync(&self, f: &CanFrame) -> bool {
-        !f.is_error()
-            && !f.is_extended()
-            && !f.is_remote()
-            && !f.is_fd()
-            && f.id() == u32::from(self.sync_cob_id())
+        f.is_classic_data() && f.id() == u32::from(self.sync_cob_id())
     }
 
     /// Re-reads all PDO communication and mapping objects (after an application change of the
@@ -677,7 +673,7 @@ impl NodeCore {
     where
         H: FnMut(u16, u8, &[u8]) -> Result<(), SdoAbort>,
     {
-        if f.is_error() || f.is_extended() || f.is_remote() || f.is_fd() || self.is_sync(f) {
+        if !f.is_classic_data() || self.is_sync(f) {
             return NodeEvent::None;
         }
         if let Some(slot) = self.rpdo_slot_of(f.id()) {

@@ -8,17 +8,17 @@
 
 use std::fmt;
 
-/// The CiA 402 states as the constants `state(sw)` returns (statusword bits 0-3, 5, 6).
-pub const STATES: [(&str, f64); 8] = [
-    ("not_ready_to_switch_on", 0.0),
-    ("switch_on_disabled", 1.0),
-    ("ready_to_switch_on", 2.0),
-    ("switched_on", 3.0),
-    ("operation_enabled", 4.0),
-    ("quick_stop_active", 5.0),
-    ("fault_reaction_active", 6.0),
-    ("fault", 7.0),
-];
+/// The CiA 402 states as the constants `state(sw)` returns (statusword bits 0-3, 5, 6): each
+/// [`rig_cia402::PowerState::name`] with its number, in [`rig_cia402::PowerState::ALL`] order.
+pub const STATES: [(&str, f64); 8] = {
+    let mut out = [("", 0.0); 8];
+    let mut i = 0;
+    while i < out.len() {
+        out[i] = (rig_cia402::PowerState::ALL[i].name(), i as f64);
+        i += 1;
+    }
+    out
+};
 
 /// The CiA 402 state of a statusword (the number of one of [`STATES`]); NaN for a
 /// statusword that is not a state.

@@ -140,6 +140,11 @@ impl CanFrame {
     pub fn is_fd(&self) -> bool {
         self.fd
     }
+    /// True for a classic data frame: an 11-bit identifier, not remote, error or FD (what
+    /// CANopen's services carry). RT-safe.
+    pub fn is_classic_data(&self) -> bool {
+        !self.extended && !self.remote && !self.error && !self.fd
+    }
     /// Payload length in bytes (for a remote frame: the requested dlc).
     pub fn len(&self) -> usize {
         usize::from(self.len)
@@ -193,4 +198,23 @@ pub struct ReceivedFrame {
     pub frame: CanFrame,
     /// Receive time (ns) on the bus's clock, as above.
     pub timestamp_ns: u64,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn classic_data_is_standard_id_data_and_nothing_else() {
+        let data = [1u8, 2, 3];
+        assert!(CanFrame::new(0x181, &data).unwrap().is_classic_data());
+        for other in [
+            CanFrame::new_extended(0x181, &data).unwrap(),
+            CanFrame::new_fd(0x181, false, &data).unwrap(),
+            CanFrame::new_remote(0x181, 3).unwrap(),
+            CanFrame::new_error(0x004, &[0; 8]).unwrap(),
+        ] {
+            assert!(!other.is_classic_data(), "{other:?}");
+        }
+    }
 }

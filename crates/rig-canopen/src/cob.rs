@@ -144,7 +144,7 @@ pub fn classify(id: u16) -> Option<CobFunction> {
 /// Classifies a frame: like [`classify`] but `None` for extended, remote, error or FD frames.
 /// RT-safe.
 pub fn classify_frame(frame: &rig_can::CanFrame) -> Option<CobFunction> {
-    if !crate::is_classic_data(frame) {
+    if !frame.is_classic_data() {
         return None;
     }
     u16::try_from(frame.id()).ok().and_then(classify)

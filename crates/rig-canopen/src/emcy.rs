@@ -1,7 +1,7 @@
 //! EMCY: the emergency object codec and common error codes.
 
 use crate::cob::{self, NodeId};
-use crate::{frame, is_classic_data, CanFrame, CanOpenError};
+use crate::{frame, CanFrame, CanOpenError};
 
 /// Error reset or no error.
 pub const NO_ERROR: u16 = 0x0000;
@@ -144,7 +144,7 @@ impl Emcy {
 
     /// Decodes an EMCY frame (0x081..=0x0FF, 8 bytes) into (node, EMCY). RT-safe.
     pub fn decode(f: &CanFrame) -> Result<(u8, Emcy), CanOpenError> {
-        if !is_classic_data(f) {
+        if !f.is_classic_data() {
             return Err(CanOpenError::UnexpectedFrameKind);
         }
         let id = f.id();

@@ -2,7 +2,7 @@
 
 use crate::cob::{self, NodeId};
 use crate::nmt::NmtState;
-use crate::{frame, is_classic_data, CanFrame, CanOpenError};
+use crate::{frame, CanFrame, CanOpenError};
 
 /// Encodes a heartbeat frame of `node` in `state`. RT-safe.
 pub fn encode_heartbeat(node: NodeId, state: NmtState) -> CanFrame {
@@ -11,7 +11,7 @@ pub fn encode_heartbeat(node: NodeId, state: NmtState) -> CanFrame {
 
 /// Decodes a heartbeat or boot-up frame (0x701..=0x77F, one byte) into (node, state). RT-safe.
 pub fn decode_heartbeat(f: &CanFrame) -> Result<(u8, NmtState), CanOpenError> {
-    if !is_classic_data(f) {
+    if !f.is_classic_data() {
         return Err(CanOpenError::UnexpectedFrameKind);
     }
     let id = f.id();

@@ -61,11 +61,6 @@ fn empty_frame() -> CanFrame {
     }
 }
 
-/// True for a classic (not extended, remote, error or FD) data frame. RT-safe.
-pub(crate) fn is_classic_data(f: &CanFrame) -> bool {
-    !f.is_extended() && !f.is_remote() && !f.is_error() && !f.is_fd()
-}
-
 #[cfg(test)]
 pub(crate) mod testutil {
     /// A small deterministic PRNG (xorshift64*) for fuzz-ish tests.

@@ -1,7 +1,7 @@
 //! NMT: module control commands, NMT states and the slave state machine.
 
 use crate::cob::{self, NodeId};
-use crate::{frame, is_classic_data, CanFrame, CanOpenError};
+use crate::{frame, CanFrame, CanOpenError};
 
 /// NMT state of a node, with the byte its heartbeat carries.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
@@ -17,6 +17,25 @@ pub enum NmtState {
 }
 
 impl NmtState {
+    /// All four states, in the order of CiA 301's diagram.
+    pub const ALL: [NmtState; 4] = [
+        NmtState::Initialising,
+        NmtState::PreOperational,
+        NmtState::Operational,
+        NmtState::Stopped,
+    ];
+
+    /// The state's name as reports and APIs spell it: `initialising`, `pre_operational`,
+    /// `operational`, `stopped`. RT-safe.
+    pub const fn name(self) -> &'static str {
+        match self {
+            NmtState::Initialising => "initialising",
+            NmtState::PreOperational => "pre_operational",
+            NmtState::Operational => "operational",
+            NmtState::Stopped => "stopped",
+        }
+    }
+
     /// The heartbeat byte of this state. RT-safe.
     pub const fn heartbeat_byte(self) -> u8 {
         match self {
@@ -94,7 +113,7 @@ pub fn encode_nmt(cmd: NmtCommand, node: u8) -> CanFrame {
 
 /// Decodes an NMT frame into (command, addressed node; 0 = all). RT-safe.
 pub fn decode_nmt(f: &CanFrame) -> Result<(NmtCommand, u8), CanOpenError> {
-    if !is_classic_data(f) {
+    if !f.is_classic_data() {
         return Err(CanOpenError::UnexpectedFrameKind);
     }
     if f.id() != u32::from(cob::NMT) {
@@ -216,6 +235,16 @@ impl NmtSlave {
 mod tests {
     use super::*;
     use crate::testutil::Rng;
+
+    #[test]
+    fn names_are_the_variants_in_snake_case() {
+        for s in NmtState::ALL {
+            // The variant's name in snake case: the name cannot drift from the variant.
+            let name = s.name();
+            assert_eq!(name.replace('_', ""), format!("{s:?}").to_lowercase());
+            assert!(name.split('_').all(|w| !w.is_empty()), "{name}");
+        }
+    }
 
     fn slave() -> NmtSlave {
         NmtSlave::new(NodeId::new(3).unwrap())

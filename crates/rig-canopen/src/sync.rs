@@ -1,6 +1,6 @@
 //! SYNC: codec and producer.
 
-use crate::{cob, frame, is_classic_data, CanFrame, CanOpenError};
+use crate::{cob, frame, CanFrame, CanOpenError};
 
 /// Largest SYNC counter value (and overflow value) CiA 301 allows.
 pub const MAX_COUNTER: u8 = 240;
@@ -21,7 +21,7 @@ pub fn decode_sync(f: &CanFrame) -> Result<Option<u8>, CanOpenError> {
 
 /// Like [`decode_sync`] for a SYNC COB-ID configured in 0x1005 (bits 0..10). RT-safe.
 pub fn decode_sync_with_cob(f: &CanFrame, cob_id: u32) -> Result<Option<u8>, CanOpenError> {
-    if !is_classic_data(f) {
+    if !f.is_classic_data() {
         return Err(CanOpenError::UnexpectedFrameKind);
     }
     if f.id() != cob_id & 0x7FF {

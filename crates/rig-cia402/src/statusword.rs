@@ -37,6 +37,21 @@ impl PowerState {
     /// All eight states, in the order of the CiA 402 diagram.
     pub const ALL: [PowerState; 8] = ALL_STATES;
 
+    /// The state's name as reports, APIs and bench conditions spell it (`switch_on_disabled`,
+    /// `operation_enabled`, ...: the variant in snake case). RT-safe.
+    pub const fn name(self) -> &'static str {
+        match self {
+            PowerState::NotReadyToSwitchOn => "not_ready_to_switch_on",
+            PowerState::SwitchOnDisabled => "switch_on_disabled",
+            PowerState::ReadyToSwitchOn => "ready_to_switch_on",
+            PowerState::SwitchedOn => "switched_on",
+            PowerState::OperationEnabled => "operation_enabled",
+            PowerState::QuickStopActive => "quick_stop_active",
+            PowerState::FaultReactionActive => "fault_reaction_active",
+            PowerState::Fault => "fault",
+        }
+    }
+
     /// The state bits (0-3, 5, 6) this crate emits for the state, under mask
     /// [`Statusword::STATE_MASK`] (0x006F). RT-safe.
     pub const fn statusword_bits(self) -> u16 {
@@ -124,6 +139,16 @@ impl Statusword {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn names_are_the_variants_in_snake_case() {
+        for s in ALL_STATES {
+            // The variant's name in snake case: the name cannot drift from the variant.
+            let name = s.name();
+            assert_eq!(name.replace('_', ""), format!("{s:?}").to_lowercase());
+            assert!(name.split('_').all(|w| !w.is_empty()), "{name}");
+        }
+    }
 
     #[test]
     fn bits_round_trip_for_every_state() {

@@ -129,7 +129,7 @@ impl Master {
             self.on_answer_end(f, now_us);
             return;
         }
-        if f.is_error() || f.is_extended() || f.is_remote() {
+        if !f.is_classic_data() {
             self.unexpected_frames += 1;
             return;
         }

@@ -4,7 +4,7 @@ use super::{
     abort_frame, ccs, mux, payload8, scs, sdo_frame, segment_frame, DEFAULT_CAPACITY, TOGGLE,
 };
 use crate::cob::{self, NodeId};
-use crate::{is_classic_data, CanFrame, CanOpenError, SdoAbort};
+use crate::{CanFrame, CanOpenError, SdoAbort};
 
 /// Data of a finished upload: a fixed buffer and its length.
 #[derive(Clone, Copy, PartialEq, Eq)]
@@ -234,7 +234,7 @@ impl SdoClient {
             return SdoClientEvent::None;
         };
         if self.phase == Phase::Idle
-            || !is_classic_data(f)
+            || !f.is_classic_data()
             || f.id() != u32::from(cob::sdo_tx(node))
         {
             return SdoClientEvent::None;

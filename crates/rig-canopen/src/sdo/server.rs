@@ -3,7 +3,7 @@
 use super::{abort_frame, ccs, mux, payload8, scs, sdo_frame, segment_frame, TOGGLE};
 use crate::cob::{self, NodeId};
 use crate::od::ObjectDictionary;
-use crate::{is_classic_data, CanFrame, SdoAbort};
+use crate::{CanFrame, SdoAbort};
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 enum State {
@@ -107,7 +107,7 @@ impl SdoServer {
     where
         H: FnMut(u16, u8, &[u8]) -> Result<(), SdoAbort> + ?Sized,
     {
-        if !is_classic_data(request) || request.id() != u32::from(cob::sdo_rx(self.node)) {
+        if !request.is_classic_data() || request.id() != u32::from(cob::sdo_rx(self.node)) {
             return None;
         }
         let Some(d) = payload8(request) else {
