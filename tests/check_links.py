@@ -59,7 +59,7 @@ def check(md: Path) -> list[str]:
                 continue
             file_part, _, anchor = target.partition("#")
             dest = md if not file_part else (md.parent / file_part).resolve()
-            where = f"{md.relative_to(ROOT)}:{lineno}"
+            where = f"{md.relative_to(ROOT) if md.is_relative_to(ROOT) else md}:{lineno}"
             if not dest.exists():
                 errors.append(f"{where}: {target}: no such file")
                 continue

@@ -11,7 +11,7 @@
 //!   0x0002, torque 0; the drive ramps per its 0x605A) until each is SWITCH ON DISABLED, or
 //!   QUICK STOP ACTIVE at rest (position within 2 counts for 5 cycles), or lost, bounded by
 //!   0.5 s; then disable voltage, then [`runner::LoopConfig::wind_down_cycles`] wind-down
-//!   cycles (40 by default). A second signal disables at once.
+//!   cycles ([`runner::DEFAULT_WIND_DOWN_CYCLES`] by default). A second signal disables at once.
 //!   The signal handler ([`signals`]) only counts in atomics.
 //! - **Exit codes** ([`report::exit`]): 0 bound reached, stopped cleanly; 1 abnormal (fault,
 //!   lost node, bring-up failure, run phase never reached, feedback loss above

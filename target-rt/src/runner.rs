@@ -65,6 +65,10 @@ impl LoopConfig {
     }
 }
 
+/// [`LoopConfig::wind_down_cycles`] by default: long enough for the drives' stop (see
+/// [`LoopConfig::default`]).
+pub const DEFAULT_WIND_DOWN_CYCLES: u32 = 40;
+
 impl Default for LoopConfig {
     fn default() -> Self {
         Self {
@@ -76,7 +80,7 @@ impl Default for LoopConfig {
             // Long enough for the drives' stop: the quick stop ramp, rest detection (5 ms) and
             // the brake engage delay (0x2110, 20 ms) at a 1 ms period, so the plant is safe
             // before target-rt exits (the in-process harness measures it).
-            wind_down_cycles: 40,
+            wind_down_cycles: DEFAULT_WIND_DOWN_CYCLES,
             stall_budget_periods: 3,
             max_consecutive_overruns: 20,
             hold_at: Vec::new(),
