@@ -2,9 +2,9 @@
 //! `KalmanObserver::set_kt_scale` run on the cycle thread: no allocation (counting allocator
 //! on this test's thread).
 
-use rig_estimation::{
-    AdaptParams, FrictionAdapter, FrictionModel, KalmanNoise, KalmanObserver, KalmanParams,
-};
+mod common;
+
+use rig_estimation::{AdaptParams, FrictionAdapter, FrictionModel};
 use rig_rt::alloc_count::{self, CountingAlloc};
 
 #[global_allocator]
@@ -23,18 +23,7 @@ fn adapter_step_does_not_allocate() {
     };
     let mut a =
         FrictionAdapter::new(AdaptParams::rig_default(0.33, 60.0, 0.97, 1e-3), model).unwrap();
-    let mut kf = KalmanObserver::new(
-        KalmanParams {
-            ktn: 0.33,
-            gear_ratio: 60.0,
-            j_joint: 0.97,
-            lever_m: 0.55,
-            period_s: 1e-3,
-            noise: KalmanNoise::rig_default(),
-        },
-        model,
-    )
-    .unwrap();
+    let mut kf = common::rig_observer(model);
     alloc_count::arm();
     let mut acc = 0.0;
     for k in 0..10_000 {

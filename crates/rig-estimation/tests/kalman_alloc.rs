@@ -1,7 +1,9 @@
 //! `KalmanObserver::step`/`reset`/`set_friction` run on the cycle thread: no allocation
 //! (counting allocator on this test's thread).
 
-use rig_estimation::{FrictionModel, KalmanNoise, KalmanObserver, KalmanParams};
+mod common;
+
+use rig_estimation::FrictionModel;
 use rig_rt::alloc_count::{self, CountingAlloc};
 
 #[global_allocator]
@@ -18,18 +20,7 @@ fn kalman_step_does_not_allocate() {
         k_cap: 200.0,
         gravity_amplitude: 7.0,
     };
-    let mut kf = KalmanObserver::new(
-        KalmanParams {
-            ktn: 0.33,
-            gear_ratio: 60.0,
-            j_joint: 0.97,
-            lever_m: 0.55,
-            period_s: 1e-3,
-            noise: KalmanNoise::rig_default(),
-        },
-        model,
-    )
-    .unwrap();
+    let mut kf = common::rig_observer(model);
     alloc_count::arm();
     let mut acc = 0.0;
     for k in 0..5000 {
