@@ -10,7 +10,6 @@
 //! Needs the built FMUs: run through `scripts/fmu/test.sh` (sets CONTROLLER_FMU,
 //! CONTROLLER_FMU3, RUST_CONTROLLER_FMU, TARGET_BIN), hence ignored in a plain `cargo test`.
 
-use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
