@@ -196,6 +196,22 @@ start=$(date +%s)
 # does not fork and $! is the group id).
 setsid "$VNG" "${vng_args[@]}" </dev/null >>"$T/console" 2>&1 &
 GUEST_PID=$!
+# setsid gives the guest a session of its own, and with autogroup scheduling
+# (/proc/sys/kernel/sched_autogroup_enabled = 1) each session's processes share one group that
+# competes with every other session's at the group's nice (0), whatever their own nice: the
+# caller's `nice -n -10` was lost, and beside two CPU hogs the emulated guest got a fraction
+# of a core. So the guest's group gets this script's nice (once setsid has made the session,
+# or this would renice the caller's group).
+if [[ -w /proc/$GUEST_PID/autogroup ]]; then
+    for ((i = 0; i < 100; i++)); do
+        if [[ $(ps -o sid= -p "$GUEST_PID" 2>/dev/null | tr -d ' ') == "$GUEST_PID" ]]; then
+            echo "$(nice)" >"/proc/$GUEST_PID/autogroup" 2>/dev/null ||
+                log "WARNING: could not set the guest's autogroup nice"
+            break
+        fi
+        sleep 0.01
+    done
+fi
 
 # GNU tail --pid reads what is left after the guest has gone, then exits.
 tail -s 0.2 -c +1 -f --pid="$GUEST_PID" "$T/stdout" &
