@@ -35,8 +35,8 @@ mark() { awk -v a="$T0" -v b="$(date +%s.%N)" -v n="$1" 'BEGIN { printf "%s\t%.1
 ip -details link show "$IF" >"$OUT/link.txt" 2>&1
 step link $?
 # Run the binaries from the guest's memory: started from the host's files they page in over
-# 9p, which took 20-65 s per start beside two CPU hogs (the old fixed 1 s wait before
-# target-rt, plus its 3 s boot timeout, then missed the plant's boot-ups).
+# 9p, which took 20-65 s per start beside two CPU hogs while the guest's nice was lost (see
+# run-in-guest.sh, autogroup); from memory the plant starts in 2-4 s there.
 LOCAL_BIN=$(mktemp -d /tmp/vcan-bin.XXXXXX)
 if cp "$PLANT" "$TARGET" "$LOCAL_BIN/"; then
     PLANT=$LOCAL_BIN/plant-emulator
@@ -160,8 +160,9 @@ pair lockstep lockstep 1000 --cycles "$LS_CYCLES"
 # The emulated CPU (no KVM) misses TPDOs whenever the host is busy (measured 1 % on an idle
 # host, 18 % with tests running beside it): this run proves the realtime path on SocketCAN,
 # not the host's timing, so target-rt's feedback-loss limit (non-zero exit above it) is 50 %.
-# Beside two CPU hogs the guest stalls for 100 ms and more (wake latency p99 124 ms at 10 ms):
-# the drives' heartbeat consumer (60 ms) fired and sent them to PRE-OPERATIONAL. So the
+# Beside two CPU hogs the guest stalled for 100 ms and more (wake latency p99 124 ms at 10 ms,
+# before the autogroup fix; p99 13-20 ms after it): the drives' heartbeat consumer (60 ms)
+# fired and sent them to PRE-OPERATIONAL. So the
 # supervision deadlines, drives' and target-rt's, are sized for stalls of up to about 1 s
 # (the order stays: target-rt's stall budget before the drives' SYNC / RPDO timeouts).
 pair realtime realtime "$RT_PERIOD_US" --duration "$RT_SECONDS" --set max_feedback_loss_rate=0.5 \
