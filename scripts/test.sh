@@ -14,6 +14,14 @@ export PIP_CACHE_DIR=$HIL_CACHE/pip
 BIN=$CARGO_TARGET_DIR/debug
 export PLANT_BIN=$BIN/plant-emulator TARGET_BIN=$BIN/target-rt RIGCAN_BIN=$BIN/rigcan
 
+# The suites' processes stand in for a controller and drives on hardware of their own: where
+# permitted they run at nice ${RIG_TEST_NICE:--10} (docs/safety.md "On a loaded machine"). With
+# autogroup scheduling a nice value only ranks threads inside their session's group and every
+# session's group gets an equal share, so this session's group gets the same nice.
+if [ "$(id -u)" = 0 ] && [ -w /proc/self/autogroup ]; then
+    echo "${RIG_TEST_NICE:--10}" > /proc/$$/autogroup 2>/dev/null || true
+fi
+
 # The vendor EDS files the tests read (never copied into the repository): beside the checkout
 # (../shared/data/eds), else this workplace's shared folder; RIG_EDS_DIR overrides.
 if [ -z "${RIG_EDS_DIR:-}" ]; then

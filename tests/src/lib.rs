@@ -23,18 +23,36 @@ pub const TEST_NICE: i32 = -10;
 /// programs at nice 0 such as two CPU hogs. The tests' assertions are the same either way.
 /// Linux niceness is per thread, so [`bin`] calls this on every lookup, in the thread that
 /// then spawns.
+///
+/// With autogroup scheduling (`/proc/sys/kernel/sched_autogroup_enabled`, on in most
+/// distributions) a nice value only ranks threads inside their session's group, and every
+/// session's group gets an equal share: hogs started from another terminal would take half
+/// the CPUs whatever the tests' nice. So the test session's own group is set to the same
+/// nice (`/proc/self/autogroup`, once; it covers every process of this session).
 pub fn raise_priority() {
     let nice = std::env::var("RIG_TEST_NICE")
         .ok()
         .and_then(|v| v.parse::<i32>().ok())
         .unwrap_or(TEST_NICE);
     if nice != 0 {
+        static AUTOGROUP: std::sync::Once = std::sync::Once::new();
+        AUTOGROUP.call_once(|| {
+            // Refused without privilege or without autogroup support: nothing changes.
+            let _ = std::fs::write("/proc/self/autogroup", nice.to_string());
+        });
         // SAFETY: setpriority(PRIO_PROCESS, 0, n) changes the calling thread's niceness only;
         // a refusal (no privilege) leaves it as it was.
         unsafe {
             libc::setpriority(libc::PRIO_PROCESS, 0, nice);
         }
     }
+}
+
+/// The nice value of this process's autogroup (`/proc/self/autogroup` reads
+/// `/autogroup-N nice K`), or `None` where the kernel has no autogroups.
+pub fn autogroup_nice() -> Option<i32> {
+    let text = std::fs::read_to_string("/proc/self/autogroup").ok()?;
+    text.split_whitespace().last()?.parse().ok()
 }
 
 /// Path of a workspace binary: `$<NAME>_BIN` if set, else next to the test executable's
@@ -368,4 +386,36 @@ pub fn try_http(
     let (head, body) = raw.split_once("\r\n\r\n")?;
     let status = head.split_whitespace().nth(1)?.parse().ok()?;
     Some((status, body.to_string()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// With privilege the session's autogroup takes the tests' nice (else hogs in another
+    /// session keep half the CPUs); without it nothing changes.
+    #[test]
+    fn raise_priority_lifts_the_session_group_where_permitted() {
+        let Some(before) = autogroup_nice() else {
+            // No autogroups in this kernel: niceness alone ranks the threads.
+            raise_priority();
+            assert_eq!(autogroup_nice(), None);
+            return;
+        };
+        let want = std::env::var("RIG_TEST_NICE")
+            .ok()
+            .and_then(|v| v.parse::<i32>().ok())
+            .unwrap_or(TEST_NICE);
+        raise_priority();
+        // SAFETY: geteuid has no preconditions.
+        let root = unsafe { libc::geteuid() } == 0;
+        let expected = if want == 0 {
+            before
+        } else if root {
+            want
+        } else {
+            before.max(want)
+        };
+        assert_eq!(autogroup_nice(), Some(expected));
+    }
 }
