@@ -406,9 +406,18 @@ mod tests {
             .ok()
             .and_then(|v| v.parse::<i32>().ok())
             .unwrap_or(TEST_NICE);
-        raise_priority();
         // SAFETY: geteuid has no preconditions.
         let root = unsafe { libc::geteuid() } == 0;
+        let before = if root && want != 0 {
+            // Start from a group at nice 0 (scripts/test.sh has already raised this session's
+            // group), so that the assertion below sees raise_priority's own write.
+            std::fs::write("/proc/self/autogroup", "0").expect("root sets its autogroup");
+            assert_eq!(autogroup_nice(), Some(0));
+            0
+        } else {
+            before
+        };
+        raise_priority();
         let expected = if want == 0 {
             before
         } else if root {
