@@ -2374,7 +2374,7 @@ mod tests {
             (NmtState::Stopped, "stopped"),
         ];
         for (s, name) in nmt {
-            assert_eq!(nmt_name(s), name);
+            assert_eq!(s.name(), name);
         }
         let power = [
             (PowerState::NotReadyToSwitchOn, "not_ready_to_switch_on"),
@@ -2387,7 +2387,7 @@ mod tests {
             (PowerState::Fault, "fault"),
         ];
         for (s, name) in power {
-            assert_eq!(power_state_name(s), name);
+            assert_eq!(s.name(), name);
         }
     }
 
