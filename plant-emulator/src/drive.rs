@@ -2403,4 +2403,87 @@ mod tests {
         assert_eq!(d.params().gear_ratio, 30.0);
         assert_eq!(d.status().node, 3);
     }
+
+    /// The velocity estimate differentiates the encoder over a 1 ms window: with 0.25 ms
+    /// ticks it is updated at the 4th tick of a window, to counts moved / window.
+    #[test]
+    fn velocity_estimate_differentiates_over_one_ms() {
+        let mut d = node();
+        let mut out = Outbox::default();
+        d.tick(&meas(0), 0.0, &mut out); // the window starts here
+        for _ in 0..4 {
+            d.tick(&meas(0), 2.5e-4, &mut out);
+        }
+        assert_eq!(d.velocity_counts_s(), 0.0);
+        // 25 counts a tick = 100 000 counts/s, seen once the window is full.
+        for k in 1..=3 {
+            d.tick(&meas(25 * k), 2.5e-4, &mut out);
+            assert_eq!(d.velocity_counts_s(), 0.0, "tick {k}: window not full");
+        }
+        d.tick(&meas(100), 2.5e-4, &mut out);
+        let v = d.velocity_counts_s();
+        assert!((v - 100_000.0).abs() < 1.0, "{v}");
+        // A zero or bad dt advances no window.
+        d.tick(&meas(150), 0.0, &mut out);
+        d.tick(&meas(150), f64::NAN, &mut out);
+        for k in 1..=3 {
+            d.tick(&meas(150 + 50 * k), 2.5e-4, &mut out);
+        }
+        assert!((d.velocity_counts_s() - 100_000.0).abs() < 1.0);
+        d.tick(&meas(350), 2.5e-4, &mut out);
+        let v = d.velocity_counts_s();
+        assert!((v - 250_000.0).abs() < 1.0, "{v}");
+    }
+
+    /// 0x607D min >= max switches the software limits off: a CSP target far out is not
+    /// clamped and bit 11 stays clear.
+    #[test]
+    fn software_limits_off_when_min_is_not_below_max() {
+        let (mut d, _m, mut out) = enabled(8, 0.0);
+        assert_eq!(sdo_write(&mut d, 0x607D, 1, &0i32.to_le_bytes()), 0);
+        assert_eq!(sdo_write(&mut d, 0x607D, 2, &0i32.to_le_bytes()), 0);
+        assert_eq!(sdo_write(&mut d, 0x607A, 0, &50_000i32.to_le_bytes()), 0);
+        d.tick(&meas(0), 1e-3, &mut out);
+        assert_eq!(d.core.od.get_i32(0x60F4, 0), Ok(50_000));
+        assert_eq!(sw(&d) & Statusword::INTERNAL_LIMIT_ACTIVE, 0);
+    }
+
+    /// 0x6007 = 3 (quick stop): a loss during a quick stop lets it go on (no disable
+    /// voltage); a loss of a drive switched on but not enabled disables its voltage.
+    #[test]
+    fn quick_stop_abort_option_keeps_a_running_quick_stop() {
+        let (mut d, _m, mut out) = enabled(10, 0.0);
+        assert_eq!(sdo_write(&mut d, 0x6007, 0, &3i16.to_le_bytes()), 0);
+        cw(&mut d, 0x0B); // quick stop
+        assert_eq!(d.power_state(), PowerState::QuickStopActive);
+        d.on_communication_lost(CommLoss::Sync, &mut out);
+        assert_eq!(d.power_state(), PowerState::QuickStopActive);
+
+        let mut d = node();
+        assert_eq!(sdo_write(&mut d, 0x6007, 0, &3i16.to_le_bytes()), 0);
+        cw(&mut d, 0x06);
+        cw(&mut d, 0x07);
+        assert_eq!(d.power_state(), PowerState::SwitchedOn);
+        d.on_communication_lost(CommLoss::Sync, &mut out);
+        assert_eq!(d.power_state(), PowerState::SwitchOnDisabled);
+    }
+
+    /// Statusword bit 7 (warning): set while 0x1001 holds an error and the drive is not
+    /// faulted, clear without errors and in Fault (the fault bit says it there).
+    #[test]
+    fn warning_bit_follows_the_error_register_outside_fault() {
+        let mut d = node();
+        let mut out = Outbox::default();
+        assert_eq!(sw(&d) & Statusword::WARNING, 0);
+        d.core.emcy(0x4210, emcy::register::TEMPERATURE, &mut out);
+        d.tick(&meas(0), 1e-3, &mut out);
+        assert_ne!(sw(&d) & Statusword::WARNING, 0);
+        d.fault(0x2310, &mut out);
+        for _ in 0..10 {
+            d.tick(&meas(0), 1e-3, &mut out);
+        }
+        assert_eq!(d.power_state(), PowerState::Fault);
+        assert_ne!(d.core.error_register(), 0);
+        assert_eq!(sw(&d) & Statusword::WARNING, 0);
+    }
 }
