@@ -33,10 +33,6 @@ pub const REST_VELOCITY_COUNTS_S: f64 = 1500.0;
 pub const REST_TIME_S: f64 = 0.005;
 /// Shortest time the velocity estimate differentiates the encoder over (s).
 pub const VELOCITY_WINDOW_S: f64 = 0.001;
-/// Time constant of the CST load-torque observer (s): long enough to average the velocity
-/// estimate's one-count steps (J·Δv/τ ≈ 9 mN·m at the motor, 9 % of the rated torque, per
-/// count per ms), short against how fast the arm's holding torque changes with its angle.
-pub const LOAD_OBSERVER_TAU_S: f64 = 0.02;
 /// After a position-limit fault and its reset, an axis re-enabled outside
 /// `position_limit_rad` may move this much further out before it faults again (rad).
 pub const POSITION_LIMIT_MARGIN_RAD: f64 = 0.02;
@@ -206,8 +202,6 @@ pub struct DriveNode {
     vel_integral_nm: f64,
     /// Velocity reference of the running stop ramp (counts/s), `None` when no stop runs.
     ramp_ref: Option<f64>,
-    /// Where the stop ramp reached zero (counts): the stop holds there until at rest.
-    stop_lock: Option<i32>,
     /// Position the drive holds in Releasing/Engaging/Hold (counts).
     hold_counts: i32,
     /// Time at rest during a stop (s).
@@ -219,12 +213,6 @@ pub struct DriveNode {
     engage_then_stop_done: bool,
     /// Torque demand after the torque slope (N·m), for 0x6087 in CST.
     torque_demand_nm: f64,
-    /// CST: the load torque observed (N·m, motor side): the torque commanded minus the
-    /// inertia's share (J·α), low-passed; what the velocity loop's integral starts from when a
-    /// stop switches to it.
-    load_torque_nm: f64,
-    /// CST: the velocity estimate the observer saw last (counts/s), `None` when it restarts.
-    load_obs_velocity: Option<f64>,
     /// Position-limit allowance after a re-enable outside the limit (rad).
     limit_allowance_rad: Option<f64>,
     internal_limit: bool,
@@ -711,7 +699,6 @@ impl DriveNode {
             vel_window_s: 0.0,
             vel_integral_nm: 0.0,
             ramp_ref: None,
-            stop_lock: None,
             hold_counts: 0,
             rest_s: 0.0,
             at_rest: false,
@@ -719,8 +706,6 @@ impl DriveNode {
             brake_timer_s: 0.0,
             engage_then_stop_done: false,
             torque_demand_nm: 0.0,
-            load_torque_nm: 0.0,
-            load_obs_velocity: None,
             limit_allowance_rad: None,
             internal_limit: false,
             following_error: false,
@@ -837,7 +822,6 @@ impl DriveNode {
         self.brake_timer_s = 0.0;
         self.engage_then_stop_done = false;
         self.torque_demand_nm = 0.0;
-        self.load_obs_velocity = None;
         self.comm_warning = false;
     }
 
@@ -1269,10 +1253,6 @@ impl DriveNode {
     /// The brake sequence and the torque (N·m, motor side) of this tick.
     fn power_stage(&mut self, counts: i32, dt: f64) -> f64 {
         let motion = self.drive.motion();
-        if motion != Motion::Follow {
-            // The observer runs while CST follows its command; it restarts after any stop.
-            self.load_obs_velocity = None;
-        }
         let coast = motion == Motion::Off && self.drive.state() == PowerState::FaultReactionActive;
         if coast {
             // 0x605E = 0: torque off and brake at once, then the reaction is done.
@@ -1407,27 +1387,15 @@ impl DriveNode {
     /// or starts the brake sequence that ends the stop.
     fn stop_torque(&mut self, r: StopRamp, counts: i32, dt: f64) -> f64 {
         let decel = self.ramp_decel(r);
-        if self.ramp_ref.is_none() {
-            self.stop_lock = None;
-        }
         let v0 = *self.ramp_ref.get_or_insert(self.velocity_counts_s);
         let step = decel * dt;
-        let (v_ref, a_ref) = if let Some(lock) = self.stop_lock {
-            // The ramp is done: hold where it reached zero (a drive's zero-speed position
-            // lock), so that what is left in the integral (the motion's friction, gone at
-            // standstill) cannot creep the arm on while the velocity loop unwinds it.
-            (
-                self.params.csp_kp * f64::from(lock.wrapping_sub(counts)),
-                0.0,
-            )
-        } else if v0.abs() <= step {
-            self.stop_lock = Some(counts);
+        let (v_ref, a_ref) = if v0.abs() <= step {
             (0.0, if dt > 0.0 { -v0 / dt } else { 0.0 })
         } else {
             (v0 - step * v0.signum(), -decel * v0.signum())
         };
-        self.ramp_ref = Some(if self.stop_lock.is_some() { 0.0 } else { v_ref });
-        if self.stop_lock.is_some() && self.velocity_counts_s.abs() < REST_VELOCITY_COUNTS_S {
+        self.ramp_ref = Some(v_ref);
+        if v_ref == 0.0 && self.velocity_counts_s.abs() < REST_VELOCITY_COUNTS_S {
             self.rest_s += dt;
         } else {
             self.rest_s = 0.0;
@@ -1460,13 +1428,8 @@ impl DriveNode {
         self.internal_limit = false;
         self.following_error = false;
         let _ = self.core.od.set_i32(0x60F4, 0, 0);
-        let mode = self.mode();
-        if mode != Some(ModeOfOperation::CyclicSyncTorque) {
-            self.load_obs_velocity = None;
-        }
-        match mode {
+        match self.mode() {
             Some(ModeOfOperation::CyclicSyncTorque) => {
-                self.observe_load(dt);
                 // 0x60B2 torque offset adds to the target torque (CiA 402 CST).
                 let raw = f64::from(self.core.od.get_i16(0x6071, 0).unwrap_or(0))
                     + f64::from(self.core.od.get_i16(0x60B2, 0).unwrap_or(0));
@@ -1486,11 +1449,8 @@ impl DriveNode {
                 } else {
                     target
                 };
-                // A stop switches to the velocity loop, whose ramp feeds the inertia's torque
-                // forward (J·a_ref): its integral starts from the load torque alone, as a
-                // drive's load observer gives it. The whole demand (the old preset) counted
-                // the accelerating part twice: the arm sped on after a stop request.
-                self.vel_integral_nm = self.load_torque_nm.clamp(-max_torque, max_torque);
+                // Keep the velocity integral aligned for a bumpless switch to a stop.
+                self.vel_integral_nm = self.torque_demand_nm;
                 self.torque_demand_nm
             }
             Some(ModeOfOperation::CyclicSyncVelocity) => {
@@ -1529,31 +1489,6 @@ impl DriveNode {
                 t
             }
             _ => 0.0,
-        }
-    }
-
-    /// CST load-torque observer, once per servo tick before the new demand: the torque
-    /// commanded over the last tick (the current after its limit, times Kt) minus J·α from the
-    /// velocity estimate, low-passed with [`LOAD_OBSERVER_TAU_S`]. Starts from 0 whenever CST
-    /// starts following: the torque just before (a hold fighting a motion, say) is no load
-    /// estimate; a stop within the first τ starts from a partly converged one.
-    /// RT-safe.
-    fn observe_load(&mut self, dt: f64) {
-        if dt <= 0.0 {
-            return;
-        }
-        let v = self.velocity_counts_s;
-        let applied = self.target_current_a * self.params.kt_nm_per_a;
-        match self.load_obs_velocity.replace(v) {
-            None => self.load_torque_nm = 0.0,
-            Some(v_prev) => {
-                let inertial = self.params.inertia_kgm2 * (v - v_prev) / self.counts_per_rad() / dt;
-                let k = dt / (LOAD_OBSERVER_TAU_S + dt);
-                let next = self.load_torque_nm + k * (applied - inertial - self.load_torque_nm);
-                if next.is_finite() {
-                    self.load_torque_nm = next;
-                }
-            }
         }
     }
 
