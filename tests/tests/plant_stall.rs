@@ -14,6 +14,9 @@ use rig_tests::{bin, operation_enabled, private_bus, scratch, send_signal, start
 /// than the 12-period default so that a loaded host's own scheduling does not trip the drives
 /// before the freeze, shorter than the 20 ms stall so that even that one must fire.
 const SUPERVISION_PERIODS: u32 = 15;
+/// The most the plant takes from its spawn to its clock's zero (s): the freeze estimate
+/// less this bounds where the freeze can be in plant time.
+const MAX_START_UP_S: f64 = 1.0;
 const TICK_S: f64 = 0.001;
 /// The SYNC timeout plus one servo tick (plant time; float slack only).
 const ENABLED_BOUND_S: f64 = SUPERVISION_PERIODS as f64 * TICK_S + TICK_S + 1e-6;
@@ -53,10 +56,16 @@ fn analyse(truth: &Csv, axes: &[&str], stall_s: f64, t_stop: f64) -> Result<Stal
             _ => {}
         }
     }
+    // The freeze is the first replayed stretch from the estimate on, less the plant's
+    // start-up (the estimate is wall time since the spawn; the plant's clock starts later):
+    // a later stretch is target-rt leaving after it (its feedback supervision is shorter
+    // than a 20 ms freeze), which the nearest stretch picked when the start-up was slow.
     let best = runs
         .into_iter()
-        .filter(|&(s, e)| s > 0 && t[e - 1] - t[s - 1] >= 0.5 * stall_s)
-        .min_by(|a, b| (t[a.0] - t_stop).abs().total_cmp(&(t[b.0] - t_stop).abs()))
+        .filter(|&(s, e)| {
+            s > 0 && t[e - 1] - t[s - 1] >= 0.5 * stall_s && t[s] >= t_stop - MAX_START_UP_S
+        })
+        .min_by(|a, b| t[a.0].total_cmp(&t[b.0]))
         .ok_or("no replayed stretch in the truth")?;
     let (start, end) = best;
     let last = start - 1;
