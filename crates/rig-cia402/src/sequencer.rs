@@ -28,6 +28,12 @@ pub enum SequencerGoal {
 /// and is ignored by one with codes 1-4 until its ramp ends (it then continues from Switch
 /// On Disabled): the ramp is never cut short. An undecodable statusword gets 0x0000.
 ///
+/// Some drives drop a controlword that comes too soon after a power-state transition (a
+/// least time between transitions). [`Self::set_min_step_us`] makes [`Self::next_at`] hold
+/// each enable step: after a state change it resends the previous controlword until the
+/// delay has passed on the injected time, then sends the next step. Disable and quick stop
+/// are never delayed. The caller bounds the whole enable (target-rt: its enable timeout).
+///
 /// All methods are RT-safe.
 #[derive(Debug, Clone, Default)]
 pub struct EnableSequencer {
@@ -38,6 +44,13 @@ pub struct EnableSequencer {
     resets: u32,
     /// Most fault reset edges per enable request (`None`: unbounded).
     max_resets: Option<u32>,
+    /// Least time between a state change and the next enable step (us; 0: none).
+    min_step_us: u64,
+    /// The state last seen by [`Self::next_at`] and since when (us).
+    seen_state: Option<Option<PowerState>>,
+    seen_since_us: u64,
+    /// The controlword [`Self::next_at`] returned last (resent while a step is held).
+    last_cw: u16,
 }
 
 impl EnableSequencer {
@@ -74,6 +87,17 @@ impl EnableSequencer {
         self.max_resets.is_some_and(|m| self.resets >= m)
     }
 
+    /// The least time (us) between a power-state change seen in the statusword and the next
+    /// enable step [`Self::next_at`] sends (0: none, the default). RT-safe.
+    pub fn set_min_step_us(&mut self, us: u64) {
+        self.min_step_us = us;
+    }
+
+    /// See [`Self::set_min_step_us`].
+    pub fn min_step_us(&self) -> u64 {
+        self.min_step_us
+    }
+
     /// Shorthand for `set_goal(SequencerGoal::Disable)`.
     pub fn request_disable(&mut self) {
         self.set_goal(SequencerGoal::Disable);
@@ -101,6 +125,25 @@ impl EnableSequencer {
                 Some(PowerState::QuickStopActive | PowerState::SwitchOnDisabled)
             ),
         }
+    }
+
+    /// [`Self::next`] with the time (us, monotonic, injected): with a least step time
+    /// ([`Self::set_min_step_us`]) and the goal [`SequencerGoal::Enable`], a state change
+    /// starts a hold during which the previous controlword is resent; the next step goes out
+    /// once the state has been stable for the least step time. RT-safe.
+    pub fn next_at(&mut self, statusword: u16, now_us: u64) -> u16 {
+        let state = PowerState::from_statusword(statusword);
+        if self.seen_state != Some(state) {
+            self.seen_state = Some(state);
+            self.seen_since_us = now_us;
+        }
+        let holding = self.min_step_us > 0
+            && self.goal == SequencerGoal::Enable
+            && now_us.saturating_sub(self.seen_since_us) < self.min_step_us;
+        if !holding {
+            self.next(statusword);
+        }
+        self.last_cw
     }
 
     /// The controlword to send next, given the latest statusword. RT-safe.
@@ -138,7 +181,8 @@ impl EnableSequencer {
                 }
             },
         };
-        cw.bits()
+        self.last_cw = cw.bits();
+        self.last_cw
     }
 }
 
@@ -334,5 +378,120 @@ mod tests {
         // A new enable request starts counting again.
         seq.request_enable();
         assert!(!seq.gave_up());
+    }
+
+    /// A drive that drops a changed controlword arriving less than `delay_us` after its
+    /// last transition (and, like a real one, remembers it: resending it does nothing).
+    struct DroppingDrive {
+        drive: Drive402,
+        delay_us: u64,
+        last_transition_us: u64,
+        last_cw: Option<u16>,
+    }
+
+    impl DroppingDrive {
+        fn new(start: PowerState, delay_us: u64) -> Self {
+            Self {
+                drive: drive_in(start, DriveConfig::default()),
+                delay_us,
+                last_transition_us: 0,
+                last_cw: None,
+            }
+        }
+
+        fn on_controlword(&mut self, cw: u16, now_us: u64) {
+            if self.last_cw == Some(cw) {
+                return;
+            }
+            self.last_cw = Some(cw);
+            if now_us.saturating_sub(self.last_transition_us) < self.delay_us {
+                return;
+            }
+            let before = self.drive.state();
+            self.drive.on_controlword(cw);
+            if self.drive.state() != before {
+                self.last_transition_us = now_us;
+            }
+        }
+    }
+
+    /// Runs `seq` against `d` at 1 ms cycles for at most `cycles`: the cycle at which
+    /// OPERATION ENABLED was reached (None: not within the bound) and the words sent.
+    fn enable_against(
+        d: &mut DroppingDrive,
+        seq: &mut EnableSequencer,
+        cycles: u64,
+    ) -> (Option<u64>, Vec<u16>) {
+        seq.request_enable();
+        let mut sent = Vec::new();
+        for k in 0..cycles {
+            if d.drive.state() == S::OperationEnabled {
+                return (Some(k), sent);
+            }
+            let now = k * 1000;
+            let cw = seq.next_at(d.drive.statusword(0), now);
+            sent.push(cw);
+            d.on_controlword(cw, now);
+        }
+        (None, sent)
+    }
+
+    /// Without a least step time the dropping drive stalls (the enable never ends); with
+    /// 10 ms it gets through in a bounded number of cycles, each step held 10 ms with the
+    /// previous word resent.
+    #[test]
+    fn min_step_time_gets_through_a_dropping_drive() {
+        let mut d = DroppingDrive::new(S::SwitchOnDisabled, 10_000);
+        // The drive's last transition is at t = 0: the first step is dropped too.
+        let (reached, _) = enable_against(&mut d, &mut EnableSequencer::new(), 500);
+        assert_eq!(reached, None, "a quick master must stall here");
+        assert_ne!(d.drive.state(), S::OperationEnabled);
+
+        let mut d = DroppingDrive::new(S::SwitchOnDisabled, 10_000);
+        let mut seq = EnableSequencer::new();
+        seq.set_min_step_us(10_000);
+        assert_eq!(seq.min_step_us(), 10_000);
+        let (reached, sent) = enable_against(&mut d, &mut seq, 500);
+        let n = reached.expect("reached OPERATION ENABLED");
+        // Three steps of 10 ms (plus one cycle each to see the state).
+        assert!((30..=34).contains(&n), "took {n} cycles");
+        let first = |w: u16| sent.iter().position(|&x| x == w).expect("sent");
+        assert!(sent[..10].iter().all(|&w| w == 0x0000), "{sent:?}");
+        assert_eq!(first(0x0006), 10);
+        assert!(first(0x0007) - first(0x0006) >= 10, "{sent:?}");
+        assert!(first(0x000F) - first(0x0007) >= 10, "{sent:?}");
+        // While held, the previous word is resent.
+        let k6 = first(0x0006);
+        assert!(sent[k6..first(0x0007)].iter().all(|&w| w == 0x0006));
+    }
+
+    /// The delay never holds back a disable or a quick stop.
+    #[test]
+    fn min_step_time_does_not_delay_stops() {
+        let mut seq = EnableSequencer::new();
+        seq.set_min_step_us(50_000);
+        seq.request_enable();
+        let oe = S::OperationEnabled.statusword_bits();
+        assert_eq!(seq.next_at(oe, 0), 0x0000, "held at first sight");
+        assert_eq!(seq.next_at(oe, 50_000), 0x000F);
+        seq.request_quick_stop();
+        assert_eq!(seq.next_at(oe, 50_001), 0x0002);
+        seq.request_disable();
+        assert_eq!(
+            seq.next_at(S::QuickStopActive.statusword_bits(), 50_002),
+            0x0000
+        );
+    }
+
+    /// Fault reset edges are spaced by the delay after the fault appears, then still
+    /// alternate (the drive is not transitioning while it stays in Fault).
+    #[test]
+    fn min_step_time_with_a_fault() {
+        let mut d = DroppingDrive::new(S::Fault, 5_000);
+        let mut seq = EnableSequencer::new();
+        seq.set_min_step_us(5_000);
+        let (reached, sent) = enable_against(&mut d, &mut seq, 200);
+        assert!(reached.is_some_and(|n| n <= 30), "{reached:?}: {sent:?}");
+        assert_eq!(seq.fault_resets(), 1);
     }
 }
