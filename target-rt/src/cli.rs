@@ -121,6 +121,11 @@ struct CanOpenArgs {
     /// How long the drives may take to reach OPERATION ENABLED after NMT start (ms).
     #[arg(long, default_value_t = 2000)]
     enable_timeout_ms: u64,
+    /// Least time between the enable steps of a drive: NODE=MS. After each power-state
+    /// change the enable sequence resends the previous controlword for MS before the next
+    /// step (drives that drop commands sent too soon after a transition). Repeatable.
+    #[arg(long, value_name = "NODE=MS")]
+    enable_step_ms: Vec<String>,
     /// Timeout of one SDO transfer during bring-up (ms).
     #[arg(long, default_value_t = 1000)]
     sdo_timeout_ms: u64,
@@ -193,6 +198,28 @@ fn parse_expect_identity(spec: &str) -> Result<target_rt::master::ExpectedIdenti
     })
 }
 
+/// Steps an enable may hold with `--enable-step-ms`: from FAULT, 0x0000 / 0x0080, then
+/// SWITCH ON DISABLED, READY TO SWITCH ON, SWITCHED ON.
+const ENABLE_HELD_STEPS: u64 = 4;
+
+/// `--enable-step-ms NODE=MS`: (node, us). The held steps must fit the enable timeout, so
+/// the whole enable stays bounded by it.
+fn parse_enable_step(spec: &str, enable_timeout_ms: u64) -> Result<(u8, u64)> {
+    let (node, ms) = spec
+        .split_once('=')
+        .with_context(|| format!("--enable-step-ms {spec}: NODE=MS"))?;
+    let node = parse_node_id(node).with_context(|| format!("--enable-step-ms {spec}"))?;
+    let ms: u64 = ms.trim().parse().map_err(|_| {
+        anyhow::anyhow!("--enable-step-ms {spec}: {ms:?} is not a whole number of ms")
+    })?;
+    if ms.saturating_mul(ENABLE_HELD_STEPS) >= enable_timeout_ms {
+        bail!(
+            "--enable-step-ms {spec}: {ENABLE_HELD_STEPS} held steps of {ms} ms do not fit the enable timeout of {enable_timeout_ms} ms (--enable-timeout-ms)"
+        );
+    }
+    Ok((node, ms * 1000))
+}
+
 /// A node id 1..=127, decimal or 0x...
 fn parse_node_id(s: &str) -> Result<u8> {
     let s = s.trim();
@@ -254,6 +281,13 @@ impl CanOpenArgs {
         }
         c.boot_timeout_us = self.boot_timeout_ms * 1000;
         c.enable_timeout_us = self.enable_timeout_ms * 1000;
+        for spec in &self.enable_step_ms {
+            let (node, us) = parse_enable_step(spec, self.enable_timeout_ms)?;
+            if c.enable_step_us.iter().any(|(n, _)| *n == node) {
+                bail!("--enable-step-ms {spec}: node {node} is given twice");
+            }
+            c.enable_step_us.push((node, us));
+        }
         c.sdo_timeout_us = self.sdo_timeout_ms * 1000;
         c.heartbeat_wall_clock = self.heartbeat_clock == "wall";
         let mut classes = 0u16;
@@ -903,6 +937,13 @@ fn real_main(cli: Cli) -> Result<i32> {
         }
     }
     let drives = canopen.drives(usize::from(cli.axes));
+    if let Some((node, _)) = canopen
+        .enable_step_us
+        .iter()
+        .find(|(n, _)| !drives.contains(n))
+    {
+        bail!("--enable-step-ms: node {node} is not one of the drives {drives:?}");
+    }
     let sensor = canopen.sensor_node;
     let opts = target_rt::RunOptions {
         url,

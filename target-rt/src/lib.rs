@@ -219,6 +219,8 @@ pub struct CanOpenSetup {
     pub boot_timeout_us: u64,
     /// How long the drives may take to reach OPERATION ENABLED after NMT start (us).
     pub enable_timeout_us: u64,
+    /// See [`MasterConfig::enable_step_us`] (`--enable-step-ms`).
+    pub enable_step_us: Vec<(u8, u64)>,
     /// Timeout of one SDO transfer during bring-up (us).
     pub sdo_timeout_us: u64,
     /// Heartbeats supervised on the wall clock (real drives in lockstep).
@@ -245,6 +247,7 @@ impl Default for CanOpenSetup {
             sensor_node: m.sensor,
             boot_timeout_us: m.boot_timeout_us,
             enable_timeout_us: m.enable_timeout_us,
+            enable_step_us: m.enable_step_us,
             sdo_timeout_us: m.sdo_timeout_us,
             heartbeat_wall_clock: m.heartbeat_wall_clock,
             drive_profile: m.drive_profile,
@@ -588,6 +591,7 @@ pub fn master_config(
         sensor: c.sensor_node,
         boot_timeout_us: c.boot_timeout_us,
         enable_timeout_us: c.enable_timeout_us,
+        enable_step_us: c.enable_step_us.clone(),
         sdo_timeout_us: c.sdo_timeout_us,
         heartbeat_wall_clock: c.heartbeat_wall_clock,
         drive_profile: c.drive_profile,

@@ -28,6 +28,10 @@ pub struct MasterConfig {
     pub boot_timeout_us: u64,
     /// How long to wait for operation enabled after NMT start (us).
     pub enable_timeout_us: u64,
+    /// Least time (us) a drive's enable sequence holds each step after a power-state change
+    /// (`--enable-step-ms NODE=MS`), for drives that drop commands sent too soon after a
+    /// transition: (node, us); a node not listed has none.
+    pub enable_step_us: Vec<(u8, u64)>,
     /// Fault reset edges the enable sequence sends a drive before it reports the fault as
     /// persistent ([`StopReason::FaultPersists`](super::StopReason::FaultPersists)) instead
     /// of resetting on.
@@ -179,6 +183,7 @@ impl Default for MasterConfig {
             feedback_loss_window_rate: 0.5,
             boot_timeout_us: 3_000_000,
             enable_timeout_us: 2_000_000,
+            enable_step_us: Vec::new(),
             max_fault_resets: 3,
             reset_faults: false,
             mode: ModeOfOperation::CyclicSyncTorque,

@@ -359,7 +359,7 @@ impl Master {
             if n.fresh {
                 n.sw_warning_prev = warning;
             }
-            n.command.controlword = n.sequencer.next(sw);
+            n.command.controlword = n.sequencer.next_at(sw, now_us);
             if PowerState::from_statusword(sw) != Some(PowerState::OperationEnabled) {
                 all_enabled = false;
             }

@@ -133,6 +133,8 @@ impl NodeLink {
             sequencer: {
                 let mut seq = EnableSequencer::new();
                 seq.set_max_fault_resets(Some(cfg.max_fault_resets));
+                let step = cfg.enable_step_us.iter().find(|(n, _)| *n == node);
+                seq.set_min_step_us(step.map_or(0, |(_, us)| *us));
                 seq
             },
             feedback: None,

@@ -673,7 +673,7 @@ impl std::fmt::Display for StopReason {
                         rig_cia402::PowerState::ReadyToSwitchOn
                         | rig_cia402::PowerState::SwitchedOn,
                     ) => {
-                        "the drive did not take switch on / enable operation: no power-stage supply, a drive that drops commands sent too soon after a transition (a least time between transitions), or a commutation search or brake that needs a longer --enable-timeout-ms"
+                        "the drive did not take switch on / enable operation: no power-stage supply, a drive that drops commands sent too soon after a transition (a least time between transitions: --enable-step-ms NODE=MS), or a commutation search or brake that needs a longer --enable-timeout-ms"
                     }
                     _ => "a drive that needs longer (commutation search, brake) needs a longer --enable-timeout-ms",
                 };

@@ -2071,3 +2071,37 @@ fn phase_codes_and_names_agree_with_the_report() {
     }
     assert_eq!(Phase::from_code(200), Phase::Stopped);
 }
+
+/// `enable_step_us` holds node 1's enable steps for 10 ms each on the cycle's time base
+/// (the previous controlword resent meanwhile); node 2, without one, steps at once.
+#[test]
+fn an_enable_step_time_holds_each_step_of_that_node_only() {
+    let cfg = MasterConfig {
+        enable_step_us: vec![(1, 10_000)],
+        ..MasterConfig::default()
+    };
+    let mut b = Bench::new(cfg);
+    b.run_until(Phase::Run, 400);
+    let words = |id: u32| -> Vec<u16> {
+        b.sent
+            .iter()
+            .filter(|f| f.id() == id)
+            .map(|f| u16::from_le_bytes([f.data()[0], f.data()[1]]))
+            .collect()
+    };
+    let first = |w: &[u16], cw: u16| w.iter().position(|&x| x == cw).expect("sent");
+    let held = words(0x201);
+    let quick = words(0x202);
+    for (from, to) in [(0x06, 0x07), (0x07, 0x0F)] {
+        let gap = first(&held, to) - first(&held, from);
+        assert!(
+            gap >= 10,
+            "node 1: {from:#04X} -> {to:#04X} after {gap} cycles: {held:04X?}"
+        );
+        let gap = first(&quick, to) - first(&quick, from);
+        assert!(gap <= 2, "node 2: {from:#04X} -> {to:#04X} after {gap} cycles");
+        // Held: between the two steps only the earlier one is sent.
+        let (i, j) = (first(&held, from), first(&held, to));
+        assert!(held[i..j].iter().all(|&x| x == from), "{held:04X?}");
+    }
+}
