@@ -14,7 +14,8 @@ use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use rig_can::{CanBus, CanFrame};
-use rig_tests::{private_bus, report, run_target, scratch, start_plant, Csv, Proc};
+use rig_tests::run::Rig;
+use rig_tests::{report, scratch, Csv, Proc};
 
 /// The vendor node's id (not one of the built-in nodes 1..3, 0x10).
 const NODE: u8 = 40;
@@ -85,7 +86,7 @@ fn run(
     spec: &Path,
     profile: Option<&Path>,
     args: &[&str],
-    cycles: &str,
+    cycles: u64,
     read_after: &[(u16, u8)],
 ) -> Outcome {
     run_after(
@@ -110,61 +111,34 @@ fn run_after(
     spec: &Path,
     profile: Option<&Path>,
     args: &[&str],
-    cycles: &str,
+    cycles: u64,
     read_after: &[(u16, u8)],
 ) -> Outcome {
-    let dir = scratch(&format!("vendor-{name}"));
-    let bus = private_bus();
+    let rig = Rig::new(&format!("vendor-{name}"), mode);
     let mut node = format!("{NODE}={}", spec.display());
     if let Some(p) = profile {
         node.push_str(&format!(",profile={}", p.display()));
     }
-    let plant = start_plant(
-        &bus,
-        &[
-            "--mode",
-            mode,
-            "--axes",
-            "1",
-            "--node",
-            &node,
-            "--http",
-            "off",
-            "--rt-priority",
-            "0",
-            "--idle-exit-s",
-            "30",
-        ],
-    );
+    let plant = rig
+        .plant()
+        .args(["--axes", "1", "--node", &node])
+        .args(["--rt-priority", "0", "--idle-exit-s", "30"])
+        .start();
     std::thread::sleep(delay);
-    let rep = dir.join("report.json");
-    let cap = dir.join("capture.csv");
-    let node_s = NODE.to_string();
-    let mut all = vec![
-        "--mode",
-        mode,
-        "--axes",
-        "1",
-        "--drive-nodes",
-        &node_s,
-        "--sensor-node",
-        "none",
-        "--cycles",
-        cycles,
-        "--http",
-        "off",
-        "--rt-priority",
-        "0",
-        "--report",
-        rep.to_str().unwrap(),
-        "--capture",
-        cap.to_str().unwrap(),
-    ];
-    all.extend_from_slice(args);
-    let (ok, _stdout, stderr) = run_target(&bus, &all);
+    let rep = rig.path("report.json");
+    let cap = rig.path("capture.csv");
+    let (code, _stdout, stderr) = rig
+        .target()
+        .args(["--axes", "1", "--drive-nodes", &NODE.to_string()])
+        .args(["--sensor-node", "none"])
+        .cycles(cycles)
+        .report(&rep)
+        .capture(&cap)
+        .args(args.iter().copied())
+        .run(TARGET_EXIT_S);
     let report = report(&rep);
     let capture = Csv::read(&cap);
-    let mut sdo = Sdo::open(&bus);
+    let mut sdo = Sdo::open(&rig.bus);
     let statusword = sdo.upload(0x6041, 0);
     let position = sdo.upload(0x6064, 0);
     let read_after = read_after
@@ -172,7 +146,7 @@ fn run_after(
         .map(|&(i, s)| ((i, s), sdo.upload(i, s)))
         .collect();
     Outcome {
-        ok,
+        ok: code == 0,
         stderr,
         report,
         capture,
@@ -180,6 +154,28 @@ fn run_after(
         position,
         read_after,
         _plant: plant,
+    }
+}
+
+/// Longest a target-rt run of these tests may take (a few thousand cycles; generous for a
+/// loaded host).
+const TARGET_EXIT_S: u64 = 300;
+
+/// A run that stopped in the enable phase by its timeout: target-rt failed, the report's
+/// stop reason is `enable_timeout`, and its message holds each of `parts`.
+fn assert_enable_timeout(name: &str, o: &Outcome, parts: &[&str]) {
+    assert!(!o.ok, "{name}: target-rt succeeded:\n{}", o.stderr);
+    assert_eq!(
+        o.report["stop_reason"]["kind"], "enable_timeout",
+        "{name}: {}",
+        o.report
+    );
+    for part in parts {
+        assert!(
+            o.stderr.contains(part),
+            "{name}: no {part:?} in:\n{}",
+            o.stderr
+        );
     }
 }
 
@@ -281,6 +277,26 @@ fn assert_moved_and_safe(name: &str, o: &Outcome) {
     assert!(disabled, "{name}: statusword 0x{sw:04X} after the run");
 }
 
+/// The enable timeout of a drive that dropped a step sent too soon: it stayed short of
+/// OPERATION ENABLED (READY TO SWITCH ON or SWITCHED ON) and the message names the cause.
+fn assert_dropped_commands(name: &str, o: &Outcome) {
+    assert_enable_timeout(
+        name,
+        o,
+        &[
+            "drops commands sent too soon after a transition",
+            "--enable-step-ms",
+        ],
+    );
+    assert!(
+        o.stderr
+            .contains("it stayed in READY TO SWITCH ON (statusword 0x")
+            || o.stderr.contains("it stayed in SWITCHED ON (statusword 0x"),
+        "{name}: {}",
+        o.stderr
+    );
+}
+
 fn write_profile(dir: &Path, name: &str, json: &str) -> PathBuf {
     let p = dir.join(name);
     std::fs::write(&p, json).expect("writing the profile file");
@@ -364,7 +380,7 @@ fn each_vendor_file_is_brought_up_moved_and_stopped() {
         a.push("--drive-profile".into());
         a.push(p.display().to_string());
         let a: Vec<&str> = a.iter().map(String::as_str).collect();
-        let o = run(name, "lockstep", &eds(name), None, &a, "3000", &[]);
+        let o = run(name, "lockstep", &eds(name), None, &a, 3000, &[]);
         assert_moved_and_safe(name, &o);
         let w = warnings(&o.report);
         for part in warned {
@@ -394,7 +410,7 @@ fn an_unclaimed_mode_is_refused() {
         &eds("faulhaber"),
         None,
         &["--controller", "csp"],
-        "500",
+        500,
         &[],
     );
     assert!(!o.ok);
@@ -423,7 +439,7 @@ fn an_identity_mismatch_is_refused_naming_both_values() {
             "--expect-identity",
             "40=0xFB:0x60500000",
         ],
-        "500",
+        500,
         &[(0x1017, 0)],
     );
     assert!(!o.ok);
@@ -473,23 +489,19 @@ fn a_dcf_commissions_the_epos4_style_drive() {
         &eds("maxon"),
         Some(&profile),
         &["--controller", "csp", "--drive-profile", scaling],
-        "3000",
+        3000,
         &[],
     );
-    assert!(!o.ok);
-    assert_eq!(
-        o.report["stop_reason"]["kind"], "enable_timeout",
-        "{}",
-        o.report
+    assert_enable_timeout(
+        "epos4-nodcf",
+        &o,
+        &[
+            "node 40: did not reach OPERATION ENABLED",
+            "it stayed in SWITCH ON DISABLED (statusword 0x0240)",
+            "last EMCY 0xFF01",
+            "parameters the drive requires after boot not written",
+        ],
     );
-    for part in [
-        "node 40: did not reach OPERATION ENABLED",
-        "it stayed in SWITCH ON DISABLED (statusword 0x0240)",
-        "last EMCY 0xFF01",
-        "parameters the drive requires after boot not written",
-    ] {
-        assert!(o.stderr.contains(part), "{part}: {}", o.stderr);
-    }
 
     let dcf = dir.join("epos4.dcf");
     std::fs::write(
@@ -511,7 +523,7 @@ fn a_dcf_commissions_the_epos4_style_drive() {
             "--dcf",
             &dcf_arg,
         ],
-        "3000",
+        3000,
         &[(0x3001, 1), (0x3001, 5)],
     );
     assert_moved_and_safe("epos4-dcf", &o);
@@ -538,7 +550,7 @@ fn a_dcf_commissions_the_epos4_style_drive() {
             "--dcf",
             &cdcf_arg,
         ],
-        "500",
+        500,
         &[],
     );
     assert!(!o.ok);
@@ -583,22 +595,18 @@ fn sto_low_is_named_and_a_high_input_runs() {
         &eds("faulhaber"),
         Some(&profile),
         &args,
-        "3000",
+        3000,
         &[],
     );
-    assert!(!o.ok);
-    assert_eq!(
-        o.report["stop_reason"]["kind"], "enable_timeout",
-        "{}",
-        o.report
+    assert_enable_timeout(
+        "sto-low",
+        &o,
+        &[
+            "it stayed in SWITCH ON DISABLED (statusword 0x02C0, bit 7 warning set)",
+            "last EMCY 0xFF10",
+            "STO / an enable input low",
+        ],
     );
-    for part in [
-        "it stayed in SWITCH ON DISABLED (statusword 0x02C0, bit 7 warning set)",
-        "last EMCY 0xFF10",
-        "STO / an enable input low",
-    ] {
-        assert!(o.stderr.contains(part), "{part}: {}", o.stderr);
-    }
     let dcf = dir.join("sto-high.dcf");
     std::fs::write(
         &dcf,
@@ -614,7 +622,7 @@ fn sto_low_is_named_and_a_high_input_runs() {
         &eds("faulhaber"),
         Some(&profile),
         &a,
-        "3000",
+        3000,
         &[],
     );
     assert_moved_and_safe("sto-high", &o);
@@ -672,24 +680,10 @@ fn shipped_timing_quirks_in_realtime() {
         &eds("faulhaber"),
         Some(&quirk("faulhaber-style.json")),
         &args,
-        "3000",
+        3000,
         &[],
     );
-    assert!(!o.ok);
-    assert_eq!(
-        o.report["stop_reason"]["kind"], "enable_timeout",
-        "{}",
-        o.report
-    );
-    assert!(
-        (o.stderr
-            .contains("it stayed in READY TO SWITCH ON (statusword 0x")
-            || o.stderr.contains("it stayed in SWITCHED ON (statusword 0x"))
-            && o.stderr
-                .contains("drops commands sent too soon after a transition"),
-        "{}",
-        o.stderr
-    );
+    assert_dropped_commands("faulhaber-style", &o);
     // Booted late but configured: the enable phase was reached.
     assert!(o.report["nmt_start_cycle"].is_u64(), "{}", o.report);
 
@@ -712,19 +706,77 @@ fn shipped_timing_quirks_in_realtime() {
         &eds("maxon"),
         Some(&quirk("epos4-style.json")),
         &args,
-        "4000",
+        4000,
         &[],
     );
-    assert!(!o.ok);
-    assert_eq!(
-        o.report["stop_reason"]["kind"], "enable_timeout",
-        "{}",
-        o.report
+    assert_enable_timeout(
+        "epos4-style",
+        &o,
+        &[
+            "it stayed in SWITCH ON DISABLED (statusword 0x0240)",
+            "last EMCY 0xFF01",
+        ],
     );
-    for part in [
-        "it stayed in SWITCH ON DISABLED (statusword 0x0240)",
-        "last EMCY 0xFF01",
-    ] {
-        assert!(o.stderr.contains(part), "{part}: {}", o.stderr);
-    }
+}
+
+/// The shipped `faulhaber-style.json` (10 ms between power-state transitions, earlier
+/// commands dropped; its bring-up timing quirks left out for lockstep) on the Faulhaber
+/// file: without a least step time target-rt's enable times out naming the dropped-command
+/// cause; with `--enable-step-ms 40=12` the enable holds each step and the drive is moved
+/// in profile velocity and stopped. A step time that does not fit the enable timeout is
+/// refused before anything runs.
+#[test]
+fn enable_step_time_gets_through_the_faulhaber_style_drive() {
+    let dir = scratch("vendor-step");
+    let profile = lockstep_quirk(&dir, "faulhaber-style.json");
+    let scaling = write_profile(
+        &dir,
+        "faulhaber.json",
+        r#"{"drive": {"rated_current_ma": 1000}}"#,
+    );
+    let args = [
+        "--controller",
+        "csv",
+        "--drive-mode",
+        "pv",
+        "--drive-profile",
+        scaling.to_str().unwrap(),
+    ];
+    let o = run(
+        "step-none",
+        "lockstep",
+        &eds("faulhaber"),
+        Some(&profile),
+        &args,
+        3000,
+        &[],
+    );
+    assert_dropped_commands("step-none", &o);
+
+    let mut a = args.to_vec();
+    a.extend(["--enable-step-ms", "40=12"]);
+    let o = run(
+        "step-12",
+        "lockstep",
+        &eds("faulhaber"),
+        Some(&profile),
+        &a,
+        3000,
+        &[],
+    );
+    assert_moved_and_safe("step-12", &o);
+
+    // Refused at the command line: no plant needed.
+    let rig = Rig::lockstep("vendor-step-too-long");
+    let (code, _out, stderr) = rig
+        .target()
+        .args(args)
+        .args(["--enable-step-ms", "40=600"])
+        .cycles(100)
+        .run(TARGET_EXIT_S);
+    assert_ne!(code, 0);
+    assert!(
+        stderr.contains("--enable-step-ms 40=600: 4 held steps of 600 ms do not fit the enable timeout of 2000 ms"),
+        "{stderr}"
+    );
 }
