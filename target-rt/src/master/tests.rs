@@ -2099,7 +2099,10 @@ fn an_enable_step_time_holds_each_step_of_that_node_only() {
             "node 1: {from:#04X} -> {to:#04X} after {gap} cycles: {held:04X?}"
         );
         let gap = first(&quick, to) - first(&quick, from);
-        assert!(gap <= 2, "node 2: {from:#04X} -> {to:#04X} after {gap} cycles");
+        assert!(
+            gap <= 2,
+            "node 2: {from:#04X} -> {to:#04X} after {gap} cycles"
+        );
         // Held: between the two steps only the earlier one is sent.
         let (i, j) = (first(&held, from), first(&held, to));
         assert!(held[i..j].iter().all(|&x| x == from), "{held:04X?}");
