@@ -19,25 +19,44 @@
 //! after its end (the update runs M samples late, so that the first samples of a force edge,
 //! below the gate, never enter). What tells c from a force is how the current follows the pose
 //! (gravity G, identified, anchors c: every torque in the model scales with Kt, so c is
-//! relative to the identification); ρ shows in windows across a velocity reversal.
+//! relative to the identification); ρ shows across a velocity reversal.
 //!
-//! Update: `P ← Λ P Λ` (forgetting, `Λ = diag(λ^−½)` on the parameters updated),
-//! `K = P Δφ / (r + Δφᵀ P Δφ)`, `p ← p + K (Δy − Δφᵀ p)`,
-//! `P ← (I − K Δφᵀ) P (I − K Δφᵀ)ᵀ + r K Kᵀ` (Joseph form, valid for a masked K). ρ updates
-//! only in windows across a velocity reversal (its row of K is zeroed otherwise): between two
-//! velocities of one sign the friction's change is the Stribeck curve's, which the identified
-//! line does not follow, and it would drag ρ. For the same reason a window is used only when
-//! the speeds at its ends match (within 0.005 rad/s): around a speed maximum (the gravity
-//! term changes most: c) or across a reversal (ρ). Excitation monitoring: only when the joint
-//! moves at `|v| ≥` the threshold at both ends of the window (at standstill and near reversals the friction is in
-//! presliding / Stribeck, where the model does not hold) and the window holds no detected force
-//! change (the newest window's residual jumping by more than the gate within M samples, or
-//! `|e| > 4 gate + 3 √(Δφᵀ P Δφ)`);
-//! otherwise p and P freeze (no forgetting: no wind-up). Anti-windup besides: no
-//! diagonal element of P may exceed its prior (rows and columns scaled, which keeps P
-//! positive); p is projected into physical bounds.
+//! Update of one parameter i at a time (the other's row of K zeroed): `P ← Λ P Λ`
+//! (forgetting, `Λ = diag(λ^−½)` on parameter i only), `K = P Δφ / (r + Δφᵀ P Δφ)`,
+//! `p ← p + K (Δy − Δφᵀ p)`, `P ← (I − K Δφᵀ) P (I − K Δφᵀ)ᵀ + r K Kᵀ` (Joseph form, valid for
+//! a masked K). Two kinds of window:
 //!
-//! RT-safe: fixed-size state (the window is a ring of [`MAX_WINDOW_SAMPLES`]), no allocation,
+//! - **c, fixed windows of D samples** with the speeds at their ends matched (within
+//!   0.005 rad/s) and of one sign, no velocity reversal inside: around a speed maximum the
+//!   gravity term changes most. Between two different speeds the friction's change is the
+//!   Stribeck curve's, which the identified line does not follow; matched speeds cancel it.
+//! - **ρ, reversal pairs.** On the plant's LuGre friction the joint sticks at a slow
+//!   reversal (0.4 s on the paper's sine) and breaks away, so no fixed window has matched
+//!   ends. A pair instead takes, per speed level `v_l` (five from the excitation threshold
+//!   to twice it), the last settled sliding row of the approach to a reversal at `|v| ≥ v_l`
+//!   and the first settled row after it, of the other sign, at the same `|v|` (within the
+//!   speed match), however long the stick between: gravity, inertia and the constant force
+//!   go out as in every window, and the friction's change is `τf(v_l) + τf(−v_l)` (both
+//!   Coulomb levels plus the Stribeck level at that speed, twice): the information on ρ.
+//!   Settled: sliding (|v| ≥ half the threshold) of one sign for 3/a, so that the filters
+//!   have forgotten the stick and the breakaway. Low levels keep the identified line's
+//!   miss of the Stribeck curve small (it scales ρ by the ratio of the true to the model's
+//!   friction jump at v_l). A pair is used M samples after its second row if the gate saw
+//!   no change since its first and its residual is within the gate's limit (a force change
+//!   while the joint stuck shows only there); its own forgetting λρ per pair (0.8: about
+//!   one reversal's pairs of memory) lets ρ follow a drift.
+//!
+//! Excitation monitoring: only when the joint moves at `|v| ≥` the threshold at both ends of
+//! a window (at standstill and near reversals the friction is in presliding / Stribeck,
+//! where the model does not hold); otherwise p and P freeze (no forgetting: no wind-up).
+//! Force-change gate, on the newest fixed window without a reversal inside (the stick and
+//! the breakaway would read as a change): the residual jumping by more than the gate within
+//! M samples, or `|e| > 4 gate + 3 √(Δφᵀ P Δφ)`. Anti-windup besides: no diagonal element of
+//! P may exceed its prior (rows and columns scaled, which keeps P positive); p is projected
+//! into physical bounds.
+//!
+//! RT-safe: fixed-size state (the window is a ring of [`MAX_WINDOW_SAMPLES`], the pairs
+//! [`PAIR_LEVELS`] slots), no allocation,
 //! non-finite input skipped.
 
 use nalgebra::{SMatrix, SVector};
@@ -89,6 +108,10 @@ pub struct AdaptParams {
     pub residual_var: f64,
     /// Prior standard deviations of `[c, ρ]` (also their covariance bound).
     pub prior_std: [f64; ADAPT_PARAMS],
+    /// Reversal pairs: the longest span from the approach row to the departure row, samples.
+    pub pair_max_samples: usize,
+    /// Reversal pairs: forgetting factor of ρ per pair used, in (0, 1].
+    pub pair_forgetting: f64,
 }
 
 impl AdaptParams {
@@ -113,6 +136,8 @@ impl AdaptParams {
             force_gate_nm: 1.0,
             residual_var: 0.04,
             prior_std: [0.05, 0.2],
+            pair_max_samples: (6.0 / period_s).round() as usize,
+            pair_forgetting: 0.8,
         }
     }
 
@@ -136,7 +161,11 @@ impl AdaptParams {
                 "adaptation parameters must be finite and > 0",
             ));
         }
-        if !(self.forgetting > 0.0 && self.forgetting <= 1.0) {
+        if !(self.forgetting > 0.0
+            && self.forgetting <= 1.0
+            && self.pair_forgetting > 0.0
+            && self.pair_forgetting <= 1.0)
+        {
             return Err(EstimationError::InvalidParameter(
                 "forgetting factor must be in (0, 1]",
             ));
@@ -183,6 +212,31 @@ struct Row {
     v: f64,
     /// The gate's residual of the window ending here (NaN: not evaluated).
     gate_e: f64,
+    /// Settled sliding: |v| at the threshold or above, one sign for 3/a at least (the
+    /// filters have forgotten a stick and a breakaway).
+    settled: bool,
+}
+
+/// Speed levels of the reversal pairs: from the excitation threshold to twice it.
+pub const PAIR_LEVELS: usize = 5;
+
+/// A row kept for a reversal pair: the last settled sliding sample at or above a level.
+#[derive(Debug, Clone, Copy)]
+struct Slot {
+    row: Row,
+    sample: u64,
+    /// Holds a row not yet paired.
+    open: bool,
+}
+
+/// A reversal pair waiting for its confirmation (M samples after its departure row).
+#[derive(Debug, Clone, Copy)]
+struct Pending {
+    r0: Row,
+    r1: Row,
+    /// Sample of the approach row, and of the departure row.
+    s0: u64,
+    s1: u64,
 }
 
 /// The online estimator of Kt and friction. RT-safe.
@@ -208,9 +262,22 @@ pub struct FrictionAdapter {
     updates: u64,
     force_changes: u64,
     last_residual: f64,
+    /// Continuous sliding (|v| ≥ half the threshold) of this sign since this sample.
+    slide_sign: i8,
+    slide_since: u64,
+    /// Per speed level, the last settled row of each direction (index 0: v < 0).
+    slots: [[Option<Slot>; 2]; PAIR_LEVELS],
+    pending: [Option<Pending>; PAIR_LEVELS],
+    pair_updates: u64,
+    /// The last sample at which the short window (M samples) saw a force change.
+    last_local_change: Option<u64>,
 }
 
 const C_BOUNDS: (f64, f64) = (0.5, 1.5);
+
+fn diff(a: &Row, b: &Row) -> (f64, Vec2) {
+    (a.y - b.y, Vec2::from_fn(|i, _| a.phi[i] - b.phi[i]))
+}
 const RHO_BOUNDS: (f64, f64) = (0.2, 3.0);
 
 impl FrictionAdapter {
@@ -228,6 +295,7 @@ impl FrictionAdapter {
                 phi: [0.0; ADAPT_PARAMS],
                 v: 0.0,
                 gate_e: f64::NAN,
+                settled: false,
             }; MAX_WINDOW_SAMPLES],
             head: 0,
             filled: 0,
@@ -241,6 +309,12 @@ impl FrictionAdapter {
             updates: 0,
             force_changes: 0,
             last_residual: 0.0,
+            slide_sign: 0,
+            slide_since: 0,
+            slots: [[None; 2]; PAIR_LEVELS],
+            pending: [None; PAIR_LEVELS],
+            pair_updates: 0,
+            last_local_change: None,
         };
         a.reset();
         Ok(a)
@@ -299,6 +373,7 @@ impl FrictionAdapter {
         }
         self.updates = 0;
         self.force_changes = 0;
+        self.pair_updates = 0;
         self.restart();
     }
 
@@ -311,11 +386,21 @@ impl FrictionAdapter {
         self.filled = 0;
         self.sample = 0;
         self.last_change = None;
+        self.slide_sign = 0;
+        self.slide_since = 0;
+        self.slots = [[None; 2]; PAIR_LEVELS];
+        self.pending = [None; PAIR_LEVELS];
+        self.last_local_change = None;
     }
 
     /// Samples that updated the parameters so far.
     pub fn updates(&self) -> u64 {
         self.updates
+    }
+
+    /// Reversal pairs that updated ρ so far (included in [`Self::updates`]).
+    pub fn pair_updates(&self) -> u64 {
+        self.pair_updates
     }
 
     /// Force changes the gate detected so far.
@@ -359,12 +444,26 @@ impl FrictionAdapter {
         }
         self.grav_f += h * (grav - self.grav_f);
         self.omega_f += h * (omega - self.omega_f);
+        self.sample += 1;
+        let excited = omega.abs() >= pr.excitation_rad_s && omega != 0.0;
+        let sign: i8 = if omega > 0.0 { 1 } else { -1 };
+        // Sliding (|v| ≥ half the threshold) of one sign since `slide_since`.
+        let low = pr.excitation_rad_s.max(1e-3);
+        if omega.abs() < 0.5 * low {
+            self.slide_sign = 0;
+        } else if sign != self.slide_sign {
+            self.slide_sign = sign;
+            self.slide_since = self.sample;
+        }
+        let settle = (3.0 / (pr.filter_rad_s * pr.period_s)).ceil() as u64;
+        let settled = excited && self.slide_sign != 0 && self.sample - self.slide_since >= settle;
         // F{θ̈} = a (ω − F ω), exact for this backward-Euler filter.
         let row = Row {
             y: pr.j_joint * pr.filter_rad_s * (omega - self.omega_f) + self.grav_f,
             phi: self.phi_f,
             v: omega,
             gate_e: f64::NAN,
+            settled,
         };
         let (d, m) = (pr.window_samples, pr.confirm_samples);
         let at = |back: usize, head: usize| (head + MAX_WINDOW_SAMPLES - back) % MAX_WINDOW_SAMPLES;
@@ -372,14 +471,12 @@ impl FrictionAdapter {
         let newest = self.head;
         self.head = (self.head + 1) % MAX_WINDOW_SAMPLES;
         self.filled = (self.filled + 1).min(MAX_WINDOW_SAMPLES);
-        self.sample += 1;
-        let diff = |a: &Row, b: &Row| (a.y - b.y, Vec2::from_fn(|i, _| a.phi[i] - b.phi[i]));
         // The gate, on the newest window (shorter while the ring fills: a change in the first
-        // D samples must be seen too).
-        // Only at an excited sample: elsewhere the model does not hold (presliding at a
-        // reversal would read as a force change), and every window used ends at one.
+        // D samples must be seen too). Only on a window whose ends are both settled sliding:
+        // elsewhere the model does not hold (presliding, the stick and the breakaway at a
+        // reversal would read as a force change), and every window used has such ends.
         let back = d.min(self.filled - 1);
-        if back > 0 && omega.abs() >= pr.excitation_rad_s {
+        if back > 0 && settled && self.ring[at(back, newest)].settled {
             let (dy, dphi) = diff(&row, &self.ring[at(back, newest)]);
             let e = dy - dphi.dot(&self.p);
             let explained = dphi.dot(&(self.cov * dphi)).max(0.0);
@@ -389,16 +486,25 @@ impl FrictionAdapter {
             // parameters' uncertainty explains (a change while the joint was not excited).
             let before = self.ring[at(m.max(1), newest)].gate_e;
             let jump = before.is_finite() && (e - before).abs() > pr.force_gate_nm;
-            let limit = 4.0 * pr.force_gate_nm + 3.0 * explained.sqrt();
-            if jump || e.is_nan() || e.abs() > limit {
-                if self.last_change.is_none_or(|c| c + 1 < self.sample) {
-                    self.force_changes += 1;
-                }
-                self.last_change = Some(self.sample);
+            if jump || e.is_nan() || e.abs() > self.limit(explained) {
+                self.mark_change();
             }
         }
-        // The update, on the window that ended M samples ago, if no change was seen from its
-        // start until now.
+        // The pairs' change detector, on the short window of M samples: a change shows
+        // within about M + 1/a of when it happened, never D later when it leaves a long
+        // window (which the gate above also flags), so a pair is not refused for a change
+        // before its first row.
+        let ms = m.max(1);
+        if settled && self.filled > ms && self.ring[at(ms, newest)].settled {
+            let (dy, dphi) = diff(&row, &self.ring[at(ms, newest)]);
+            let e = dy - dphi.dot(&self.p);
+            if !(e.abs() <= pr.force_gate_nm) {
+                self.last_local_change = Some(self.sample);
+            }
+        }
+        self.reversal_pairs(row, omega, sign, settled);
+        // The update of c, on the window that ended M samples ago, if no change was seen from
+        // its start until now.
         if self.filled <= d + m {
             return self.estimate();
         }
@@ -406,50 +512,140 @@ impl FrictionAdapter {
         let (r1, r0) = (self.ring[end], self.ring[at(d, end)]);
         let end_sample = self.sample - m as u64;
         let clean = self.last_change.is_none_or(|c| c + (d as u64) < end_sample);
-        let thr = pr.excitation_rad_s;
         let matched = (r1.v.abs() - r0.v.abs()).abs() <= pr.speed_match_rad_s;
-        if !(clean && matched && r1.v.abs() >= thr && r0.v.abs() >= thr) {
+        if !(clean && matched && r1.settled && r0.settled) {
             return self.estimate();
         }
-        // ρ only from windows across a reversal: between two velocities of one sign the
-        // friction's change is the Stribeck curve's, which the model's line does not follow.
+        // ρ only across a reversal: between two velocities of one sign the friction's change
+        // is the Stribeck curve's, which the model's line does not follow.
         let reversal = (r1.v > 0.0) != (r0.v > 0.0);
         let (dy, dphi) = diff(&r1, &r0);
-        let e = dy - dphi.dot(&self.p);
-        self.last_residual = e;
-        let mut cov = self.cov;
-        // Forgetting of the directions updated.
-        let f = Vec2::new(1.0, if reversal { 1.0 } else { 0.0 }).map(|u| {
-            if u > 0.0 {
-                pr.forgetting.sqrt().recip()
-            } else {
-                1.0
+        let f = pr.forgetting;
+        if self.update(dy, dphi, [true, reversal], [f, f]).is_some() {
+            self.updates += 1;
+        }
+        self.estimate()
+    }
+
+    fn limit(&self, explained: f64) -> f64 {
+        4.0 * self.params.force_gate_nm + 3.0 * explained.max(0.0).sqrt()
+    }
+
+    fn mark_change(&mut self) {
+        if self.last_change.is_none_or(|c| c + 1 < self.sample) {
+            self.force_changes += 1;
+        }
+        self.last_change = Some(self.sample);
+    }
+
+    /// The reversal pairs: per speed level, the last settled sliding row of the approach to a
+    /// reversal, differenced with the first settled row after it at the same |v| (the other
+    /// sign), however long the joint stuck in between. Gravity, inertia and the constant
+    /// force go out as in every window; the friction's change is its Coulomb jump plus the
+    /// Stribeck level at that speed, both ways: the information on ρ.
+    fn reversal_pairs(&mut self, row: Row, omega: f64, sign: i8, settled: bool) {
+        let pr = self.params;
+        let low = pr.excitation_rad_s.max(1e-3);
+        if settled {
+            let (si, oi) = if sign > 0 { (1, 0) } else { (0, 1) };
+            for l in 0..PAIR_LEVELS {
+                let level = low * (1.0 + l as f64 / (PAIR_LEVELS - 1) as f64);
+                if omega.abs() < level {
+                    continue;
+                }
+                if let Some(o) = self.slots[l][oi] {
+                    let fresh = self.sample - o.sample <= pr.pair_max_samples as u64;
+                    let matched = (omega.abs() - o.row.v.abs()).abs() <= pr.speed_match_rad_s;
+                    if o.open && fresh && matched && self.pending[l].is_none() {
+                        self.pending[l] = Some(Pending {
+                            r0: o.row,
+                            r1: row,
+                            s0: o.sample,
+                            s1: self.sample,
+                        });
+                        self.slots[l][oi] = Some(Slot { open: false, ..o });
+                    }
+                }
+                self.slots[l][si] = Some(Slot {
+                    row,
+                    sample: self.sample,
+                    open: true,
+                });
             }
-        });
+        }
+        // Confirmation: M samples after the departure row, if no force change was detected
+        // since the approach row, and the pair's residual is within the gate's limit (a
+        // change while the joint stuck shows only there).
+        for l in 0..PAIR_LEVELS {
+            let Some(pd) = self.pending[l] else {
+                continue;
+            };
+            if self.sample < pd.s1 + pr.confirm_samples as u64 {
+                continue;
+            }
+            self.pending[l] = None;
+            if !self.last_local_change.is_none_or(|c| c < pd.s0) {
+                continue;
+            }
+            let (dy, dphi) = diff(&pd.r1, &pd.r0);
+            let e = dy - dphi.dot(&self.p);
+            // Stricter than the gate's limit: a change while the joint stuck shows only here.
+            let explained = dphi.dot(&(self.cov * dphi)).max(0.0);
+            if !(e.abs() <= 2.0 * pr.force_gate_nm + 3.0 * explained.sqrt()) {
+                self.mark_change();
+                continue;
+            }
+            let lp = [pr.forgetting, pr.pair_forgetting];
+            if self.update(dy, dphi, [false, true], lp).is_some() {
+                self.updates += 1;
+                self.pair_updates += 1;
+            }
+        }
+    }
+
+    /// RLS update of the parameters in `mask` (the others' rows of K zeroed), with the
+    /// forgetting `lambda` on those directions; then the bounds. `None`: nothing changed.
+    fn update(
+        &mut self,
+        dy: f64,
+        dphi: Vec2,
+        mask: [bool; ADAPT_PARAMS],
+        lambda: [f64; ADAPT_PARAMS],
+    ) -> Option<()> {
+        let e = dy - dphi.dot(&self.p);
+        let mut cov = self.cov;
+        let mut f = Vec2::repeat(1.0);
         for i in 0..ADAPT_PARAMS {
-            for j in 0..ADAPT_PARAMS {
-                cov[(i, j)] *= f[i] * f[j];
+            if mask[i] {
+                f[i] = lambda[i].sqrt().recip();
+            }
+        }
+        for r in 0..ADAPT_PARAMS {
+            for c in 0..ADAPT_PARAMS {
+                cov[(r, c)] *= f[r] * f[c];
             }
         }
         let pphi = cov * dphi;
-        let s = pr.residual_var + dphi.dot(&pphi);
+        let s = self.params.residual_var + dphi.dot(&pphi);
         if !(e.is_finite() && s.is_finite() && s > 0.0) {
-            return self.estimate();
+            return None;
         }
-        let mut k = pphi / s;
-        if !reversal {
-            k[1] = 0.0;
+        self.last_residual = e;
+        let mut k = Vec2::zeros();
+        for i in 0..ADAPT_PARAMS {
+            if mask[i] {
+                k[i] = pphi[i] / s;
+            }
         }
         let p = self.p + k * e;
         // Joseph form: valid for the masked gain too.
         let a = Mat2::identity() - k * dphi.transpose();
-        let cov = a * cov * a.transpose() + k * k.transpose() * pr.residual_var;
+        let cov = a * cov * a.transpose() + k * k.transpose() * self.params.residual_var;
         self.cov = (cov + cov.transpose()) * 0.5;
         self.p = p;
         self.bound();
         self.active = true;
-        self.updates += 1;
-        self.estimate()
+        Some(())
     }
 
     // No diagonal above its prior: D P D with D = diag(min(1, √(prior/Pii))) stays positive;
@@ -457,9 +653,9 @@ impl FrictionAdapter {
     fn bound(&mut self) {
         let finite = self.p.iter().chain(self.cov.iter()).all(|v| v.is_finite());
         if !finite {
-            let (u, f) = (self.updates, self.force_changes);
+            let (u, f, pu) = (self.updates, self.force_changes, self.pair_updates);
             self.reset();
-            (self.updates, self.force_changes) = (u, f);
+            (self.updates, self.force_changes, self.pair_updates) = (u, f, pu);
             return;
         }
         let mut d = [1.0; ADAPT_PARAMS];
@@ -643,7 +839,11 @@ mod tests {
         let e = run(&mut a, &mut rig, 60.0, 0.0, 0.9, &truth, true);
         assert!((e.kt / KTN - 0.9).abs() < 0.01, "c = {}", e.kt / KTN);
         let r = e.friction_scale;
-        assert!((r - 1.2).abs() < 0.05, "rho {r}");
+        assert!(
+            (r - 1.2).abs() < 0.05,
+            "rho {r}, pair updates {}",
+            a.pair_updates()
+        );
         assert!((e.friction.fc_pos - truth.fc_pos).abs() < 0.12);
         // Every step of the external torque (11 in 60 s) was seen by the gate.
         assert!(
@@ -660,7 +860,12 @@ mod tests {
         let mut rig = Rig::new();
         let e = run(&mut a, &mut rig, 40.0, 0.0, 1.0, &base(), true);
         assert!((e.kt / KTN - 1.0).abs() < 0.01, "c = {}", e.kt / KTN);
-        assert!((e.friction_scale - 1.0).abs() < 0.05);
+        assert!(
+            (e.friction_scale - 1.0).abs() < 0.05,
+            "rho {}, pair updates {}",
+            e.friction_scale,
+            a.pair_updates()
+        );
     }
 
     #[test]
@@ -731,5 +936,131 @@ mod tests {
         p = AdaptParams::rig_default(KTN, N, J, T);
         p.window_samples = MAX_WINDOW_SAMPLES - p.confirm_samples;
         assert!(FrictionAdapter::new(p, base()).is_err());
+    }
+
+    /// The plant's LuGre friction (rig-physics, the emulator's own), scaled by `scale` in
+    /// Fc, Fs and B as the drift test's plant_set steps do.
+    fn lugre(scale: f64) -> rig_physics::FrictionParams {
+        let p = rig_physics::FrictionParams::default();
+        rig_physics::FrictionParams {
+            fc_pos_nm: p.fc_pos_nm * scale,
+            fc_neg_nm: p.fc_neg_nm * scale,
+            fs_pos_nm: p.fs_pos_nm * scale,
+            fs_neg_nm: p.fs_neg_nm * scale,
+            b_nm_s_per_rad: p.b_nm_s_per_rad * scale,
+            ..p
+        }
+    }
+
+    /// What `target-rt experiment friction-id` identifies on that friction
+    /// (examples/bench-tests/data/friction-model-x.json): a line per direction that misses the
+    /// Stribeck curve by up to 0.35 N·m.
+    fn identified() -> FrictionModel {
+        FrictionModel {
+            fc_pos: 2.388_701_938_572_048,
+            b_pos: 2.607_717_069_845_149,
+            fc_neg: 2.290_497_381_446_349,
+            b_neg: 2.440_638_919_176_642,
+            k: 200.0,
+            k_cap: 200.0,
+            gravity_amplitude: 10.897_670_195_375_943,
+        }
+    }
+
+    impl Rig {
+        /// One period with the plant's LuGre friction `fr` (10 substeps, as the emulator).
+        fn period_lugre(
+            &mut self,
+            reference: (f64, f64),
+            kt_scale: f64,
+            fr: &mut rig_physics::Friction,
+            tau_ext: f64,
+        ) -> (f64, f64, f64) {
+            let (r, rv) = reference;
+            let g = identified().gravity_amplitude;
+            let tau = 400.0 * (r - self.theta) + 40.0 * (rv - self.v_est) - g * self.theta.sin();
+            let current = tau / (N * KTN);
+            for _ in 0..10 {
+                let dt = T / 10.0;
+                let net = kt_scale * N * KTN * current
+                    - fr.step(dt, self.omega)
+                    - identified().gravity(self.theta)
+                    - tau_ext;
+                self.omega += net / J * dt;
+                self.theta += self.omega * dt;
+            }
+            let q = 2.0 * std::f64::consts::PI / (10_000.0 * N);
+            let meas = (self.theta / q).floor() * q;
+            let v_raw = (meas - self.last_q) / T;
+            self.last_q = meas;
+            self.v_est += 0.2 * (v_raw - self.v_est);
+            (current + 0.005 * self.noise(), meas, self.v_est)
+        }
+    }
+
+    /// The drift test's motion and loads on the plant's friction: the paper's 20 s sine of
+    /// 0.25 rad (0.079 rad/s at most, all of it in the Stribeck region), weight-like torque
+    /// steps every 10 s away from the reversals, no drift for 30 s, then Kt −10 % and the
+    /// friction +20 %. Returns (ρ at 30 s, the estimate at the end, the times the joint
+    /// stuck at a reversal, s).
+    fn lugre_run(a: &mut FrictionAdapter) -> (f64, AdaptEstimate, Vec<f64>) {
+        let mut rig = Rig::new();
+        let mut fr = rig_physics::Friction::new(lugre(1.0)).unwrap();
+        let w = std::f64::consts::TAU / 20.0;
+        let (mut rho30, mut est) = (f64::NAN, a.estimate());
+        let (mut stuck, mut stuck_since) = (Vec::new(), None);
+        for k in 0..120_000 {
+            let t = k as f64 * T;
+            if k == 30_000 {
+                rho30 = a.estimate().friction_scale;
+                fr.set_params(lugre(1.2)).unwrap();
+            }
+            let kt = if k < 30_000 { 1.0 } else { 0.9 };
+            let ext = [0.0, 8.0, 16.0, 4.0, 10.0, 12.0][(((t + 8.0) / 10.0) as usize) % 6];
+            let reference = (0.25 * (w * t).sin(), 0.25 * w * (w * t).cos());
+            let (i_a, th, v) = rig.period_lugre(reference, kt, &mut fr, ext);
+            est = a.step(i_a, th, v);
+            // The truth's stick: |θ̇| below 1 mrad/s.
+            match (rig.omega.abs() < 1e-3, stuck_since) {
+                (true, None) => stuck_since = Some(t),
+                (false, Some(t0)) => {
+                    if t - t0 > 0.05 {
+                        stuck.push(t - t0);
+                    }
+                    stuck_since = None;
+                }
+                _ => {}
+            }
+        }
+        (rho30, est, stuck)
+    }
+
+    #[test]
+    fn rho_follows_a_friction_drift_on_the_plants_lugre_friction() {
+        let mut a =
+            FrictionAdapter::new(AdaptParams::rig_default(KTN, N, J, T), identified()).unwrap();
+        let (rho30, e, stuck) = lugre_run(&mut a);
+        // The run is the hard case: the joint sticks at every reversal (11 in 120 s).
+        let sticks = stuck.iter().filter(|&&s| s > 0.2).count();
+        assert!(sticks >= 10, "stuck {stuck:?}");
+        eprintln!(
+            "rho at 30 s {rho30:.4}, at the end {:.4}; c {:.4}; pair updates {}, updates {}, \
+             force changes {}; stuck {stuck:.2?} s",
+            e.friction_scale,
+            e.kt / KTN,
+            a.pair_updates(),
+            a.updates(),
+            a.force_changes()
+        );
+        // Without drift ρ stays at the identified model (the line's Stribeck miss cancels
+        // within the low levels), with it ρ follows to 1.2.
+        assert!((rho30 - 1.0).abs() < 0.05, "rho before the drift {rho30}");
+        assert!(
+            (e.friction_scale - 1.2).abs() < 0.05 * 1.2,
+            "rho after the drift {}",
+            e.friction_scale
+        );
+        assert!((e.kt / KTN - 0.9).abs() < 0.01, "c = {}", e.kt / KTN);
+        assert!(a.pair_updates() >= 20, "pair updates {}", a.pair_updates());
     }
 }
