@@ -621,6 +621,7 @@ fn adapt_params(p: &AppParams) -> AdaptParams {
     AdaptParams {
         forgetting: p.adapt.forgetting,
         excitation_rad_s: p.adapt.excitation_rad_s,
+        reversal_pairs: p.adapt.reversal_pairs,
         ..AdaptParams::rig_default(
             p.nominal.ktn,
             p.nominal.gear_ratio,
@@ -924,6 +925,8 @@ impl RigApp {
                     self.params.adapt.forgetting,
                     self.params.adapt.excitation_rad_s,
                 )?;
+                a.adapter
+                    .set_reversal_pairs(self.params.adapt.reversal_pairs);
             }
             if let Some(k) = kalman.as_ref() {
                 a.kalman_adaptive = k.clone();

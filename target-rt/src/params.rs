@@ -58,6 +58,8 @@ pub struct AdaptSettings {
     pub forgetting: f64,
     /// Excitation threshold, joint velocity (rad/s).
     pub excitation_rad_s: f64,
+    /// The friction scale from reversal pairs (off by default: docs/estimation.md).
+    pub reversal_pairs: bool,
 }
 
 impl Default for AdaptSettings {
@@ -66,6 +68,7 @@ impl Default for AdaptSettings {
             enabled: true,
             forgetting: 0.999,
             excitation_rad_s: 0.02,
+            reversal_pairs: false,
         }
     }
 }
@@ -702,6 +705,8 @@ rig_params::param_set! {
             "Adaptation: forgetting factor lambda of the recursive least squares (memory about T / (1 - lambda) of excited samples)";
         adapt.excitation_rad_s as "adapt_excitation_rad_s": f64 [0.0, 1.0] "rad/s", always,
             "Adaptation: excitation threshold; Kt and friction update only while |joint velocity| is at least this at both ends of the 2 s window (frozen at standstill)";
+        adapt.reversal_pairs as "adapt_reversal_pairs": bool, always,
+            "Adaptation: the friction scale also from reversal pairs (settled sliding rows at matched |v| of opposite signs either side of a stick; docs/estimation.md); off by default";
         safety.intruder_policy.rpdo as "intruder_rpdo": enum(IntruderActionNames), stopped,
             "An RPDO (0x200/0x300/0x400/0x500 + n) to one of target-rt's drives that it did not send (another master): stop (controlled stop naming the COB-ID) or warn (count, report, keep running)";
         safety.intruder_policy.sync as "intruder_sync": enum(IntruderActionNames), stopped,

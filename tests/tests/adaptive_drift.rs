@@ -48,7 +48,12 @@ fn load(dir: &Path) -> Run {
         .collect();
     let cyc = ch.iter().position(|h| h == "cycle").expect("cycle");
     let ts = ch.iter().position(|h| h == "t_s").expect("t_s");
-    let want_c = ["x.f_adaptive", "x.f_kalman", "x.kt_adaptive"];
+    let want_c = [
+        "x.f_adaptive",
+        "x.f_kalman",
+        "x.kt_adaptive",
+        "x.fc_pos_adaptive",
+    ];
     let want_t = [
         "x.force_true_n",
         "x.weight_n",
@@ -163,6 +168,8 @@ fn adaptive_estimate_follows_a_kt_and_friction_drift() {
     assert!(out.status.success(), "bench suite failed:\n{log}");
     let base = load(&dir.join("drift").join("no_drift"));
     let drift = load(&dir.join("drift").join("drift"));
+    let base_pairs = load(&dir.join("drift").join("no_drift_pairs"));
+    let pairs = load(&dir.join("drift").join("drift_pairs"));
     // The truth drifted (and the reference run did not): N·Kt 19.2 -> 17.28 N·m/A.
     assert!((base.true_n_kt(60.0) - 19.2).abs() < 1e-6);
     assert!((drift.true_n_kt(60.0) - 17.28).abs() < 1e-6);
@@ -174,9 +181,24 @@ fn adaptive_estimate_follows_a_kt_and_friction_drift() {
     let kf1 = drift.plateau_rmse("x.f_kalman", t0, t1, 1.0);
     let kt0 = base.mean("x.kt_adaptive", 60.0, 72.0);
     let kt1 = drift.mean("x.kt_adaptive", 60.0, 72.0);
+    // The friction scale ρ: the adapted Fc+ over the identified one.
+    let model: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(repo_file("examples/bench-tests/data/friction-model-x.json"))
+            .expect("model file"),
+    )
+    .expect("model json");
+    let fc = model["fc_pos"].as_f64().expect("fc_pos");
+    let rho0 = base.mean("x.fc_pos_adaptive", 60.0, 72.0) / fc;
+    let rho1 = drift.mean("x.fc_pos_adaptive", 60.0, 72.0) / fc;
+    let rho_pre = drift.mean("x.fc_pos_adaptive", 20.0, 22.0) / fc;
     eprintln!(
-        "plateau RMSE after the drift: adaptive {ad1:.3} N (no drift {ad0:.3} N), fixed-model \
-         Kalman {kf1:.3} N (no drift {kf0:.3} N); adapted Kt {kt1:.4} (no drift {kt0:.4})"
+        "plateau RMSE after the drift: adaptive {ad1:.3} N (no drift {ad0:.3} N, ratio {:.3}), \
+         fixed-model Kalman {kf1:.3} N (no drift {kf0:.3} N, ratio {:.3}); adapted Kt {kt1:.4} \
+         (no drift {kt0:.4}, ratio {:.4}); friction scale 60-72 s {rho1:.4} (no drift \
+         {rho0:.4}; drift run before the drift {rho_pre:.4})",
+        ad1 / ad0,
+        kf1 / kf0,
+        kt1 / kt0
     );
     assert!(ad1 <= 2.0 * ad0, "adaptive {ad1} > 2 x {ad0}");
     assert!(
@@ -193,4 +215,34 @@ fn adaptive_estimate_follows_a_kt_and_friction_drift() {
         "adapted Kt ratio {} (truth 0.9)",
         kt1 / kt0
     );
+    // With the reversal pairs the friction scale follows the plant's +20 % (the adapted Fc+
+    // over the identified one, 60-72 s) and the adaptive estimate keeps within 2x of the
+    // no-drift run; Kt follows as without them.
+    let ad2 = pairs.plateau_rmse("x.f_adaptive", t0, t1, 1.0);
+    let ad0p = base_pairs.plateau_rmse("x.f_adaptive", t0, t1, 1.0);
+    let rho0p = base_pairs.mean("x.fc_pos_adaptive", 60.0, 72.0) / fc;
+    let kt2 = pairs.mean("x.kt_adaptive", 60.0, 72.0);
+    let rho2 = pairs.mean("x.fc_pos_adaptive", 60.0, 72.0) / fc;
+    let rho2_pre = pairs.mean("x.fc_pos_adaptive", 20.0, 22.0) / fc;
+    eprintln!(
+        "with reversal pairs: adaptive plateau RMSE {ad2:.3} N (no drift {ad0p:.3} N, ratio \
+         {:.3}), adapted Kt {kt2:.4} (ratio {:.4}), friction scale 60-72 s {rho2:.4} (20-22 s \
+         {rho2_pre:.4}; no drift {rho0p:.4})",
+        ad2 / ad0p,
+        kt2 / kt0
+    );
+    assert!(
+        (rho2 - 1.2).abs() <= 0.05 * 1.2,
+        "friction scale {rho2} (truth 1.2)"
+    );
+    assert!(
+        (rho2_pre - 1.0).abs() <= 0.05,
+        "friction scale before the drift {rho2_pre}"
+    );
+    assert!(
+        (rho0p - 1.0).abs() <= 0.05,
+        "friction scale without drift {rho0p}"
+    );
+    assert!(ad2 <= 2.0 * ad0p, "adaptive with pairs {ad2} > 2 x {ad0p}");
+    assert!((kt2 / kt0 - 0.9).abs() < 0.03, "Kt ratio {}", kt2 / kt0);
 }

@@ -108,6 +108,8 @@ pub struct AdaptParams {
     pub residual_var: f64,
     /// Prior standard deviations of `[c, ρ]` (also their covariance bound).
     pub prior_std: [f64; ADAPT_PARAMS],
+    /// Reversal pairs on (ρ from matched |v| of opposite signs across a stick).
+    pub reversal_pairs: bool,
     /// Reversal pairs: the longest span from the approach row to the departure row, samples.
     pub pair_max_samples: usize,
     /// Reversal pairs: forgetting factor of ρ per pair used, in (0, 1].
@@ -136,6 +138,7 @@ impl AdaptParams {
             force_gate_nm: 1.0,
             residual_var: 0.04,
             prior_std: [0.05, 0.2],
+            reversal_pairs: true,
             pair_max_samples: (6.0 / period_s).round() as usize,
             pair_forgetting: 0.8,
         }
@@ -341,6 +344,16 @@ impl FrictionAdapter {
         Ok(())
     }
 
+    /// Turns the reversal pairs on or off in place (what was learnt kept; off drops the rows
+    /// and pairs held). RT-safe.
+    pub fn set_reversal_pairs(&mut self, on: bool) {
+        if !on {
+            self.slots = [[None; 2]; PAIR_LEVELS];
+            self.pending = [None; PAIR_LEVELS];
+        }
+        self.params.reversal_pairs = on;
+    }
+
     /// Replaces the settings (validated; on error nothing changes) and starts from the
     /// identified model again. RT-safe (in place, no large value on the stack).
     pub fn set_params(&mut self, params: AdaptParams) -> Result<(), EstimationError> {
@@ -455,7 +468,8 @@ impl FrictionAdapter {
             self.slide_sign = sign;
             self.slide_since = self.sample;
         }
-        let settle = (3.0 / (pr.filter_rad_s * pr.period_s)).ceil() as u64;
+        // 5 time constants: the current built up during a stick is 0.7 % left in F{I}.
+        let settle = (5.0 / (pr.filter_rad_s * pr.period_s)).ceil() as u64;
         let settled = excited && self.slide_sign != 0 && self.sample - self.slide_since >= settle;
         // F{θ̈} = a (ω − F ω), exact for this backward-Euler filter.
         let row = Row {
@@ -516,12 +530,12 @@ impl FrictionAdapter {
         if !(clean && matched && r1.settled && r0.settled) {
             return self.estimate();
         }
-        // ρ only across a reversal: between two velocities of one sign the friction's change
-        // is the Stribeck curve's, which the model's line does not follow.
-        let reversal = (r1.v > 0.0) != (r0.v > 0.0);
+        // c only: ρ comes from the reversal pairs. A fixed window across a reversal whose
+        // ends happen to match holds the stick's transient at neither end only by chance,
+        // and on the plant it biased ρ by +8 % without drift.
         let (dy, dphi) = diff(&r1, &r0);
         let f = pr.forgetting;
-        if self.update(dy, dphi, [true, reversal], [f, f]).is_some() {
+        if self.update(dy, dphi, [true, false], [f, f]).is_some() {
             self.updates += 1;
         }
         self.estimate()
@@ -545,11 +559,14 @@ impl FrictionAdapter {
     /// Stribeck level at that speed, both ways: the information on ρ.
     fn reversal_pairs(&mut self, row: Row, omega: f64, sign: i8, settled: bool) {
         let pr = self.params;
+        if !pr.reversal_pairs {
+            return;
+        }
         let low = pr.excitation_rad_s.max(1e-3);
         if settled {
             let (si, oi) = if sign > 0 { (1, 0) } else { (0, 1) };
             for l in 0..PAIR_LEVELS {
-                let level = low * (1.0 + l as f64 / (PAIR_LEVELS - 1) as f64);
+                let level = low * (1.5 + l as f64 / (PAIR_LEVELS - 1) as f64);
                 if omega.abs() < level {
                     continue;
                 }

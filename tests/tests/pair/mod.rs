@@ -40,6 +40,7 @@ impl Pair {
         opts.mode = Mode::Lockstep;
         opts.params.friction = serde_json::from_str(IDENTIFIED).expect("the model file");
         opts.params.adapt.enabled = adapt;
+        opts.params.adapt.reversal_pairs = adapt;
         opts.params.references = vec![
             Reference::Sine {
                 amplitude: 0.25,
