@@ -512,7 +512,7 @@ impl FrictionAdapter {
         if settled && self.filled > ms && self.ring[at(ms, newest)].settled {
             let (dy, dphi) = diff(&row, &self.ring[at(ms, newest)]);
             let e = dy - dphi.dot(&self.p);
-            if !(e.abs() <= pr.force_gate_nm) {
+            if e.is_nan() || e.abs() > pr.force_gate_nm {
                 self.last_local_change = Some(self.sample);
             }
         }
@@ -601,14 +601,14 @@ impl FrictionAdapter {
                 continue;
             }
             self.pending[l] = None;
-            if !self.last_local_change.is_none_or(|c| c < pd.s0) {
+            if self.last_local_change.is_some_and(|c| c >= pd.s0) {
                 continue;
             }
             let (dy, dphi) = diff(&pd.r1, &pd.r0);
             let e = dy - dphi.dot(&self.p);
             // Stricter than the gate's limit: a change while the joint stuck shows only here.
             let explained = dphi.dot(&(self.cov * dphi)).max(0.0);
-            if !(e.abs() <= 2.0 * pr.force_gate_nm + 3.0 * explained.sqrt()) {
+            if e.is_nan() || e.abs() > 2.0 * pr.force_gate_nm + 3.0 * explained.sqrt() {
                 self.mark_change();
                 continue;
             }
