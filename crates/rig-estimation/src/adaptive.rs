@@ -27,23 +27,23 @@
 //! a masked K). Two kinds of window:
 //!
 //! - **c, fixed windows of D samples** with the speeds at their ends matched (within
-//!   0.005 rad/s) and of one sign, no velocity reversal inside: around a speed maximum the
-//!   gravity term changes most. Between two different speeds the friction's change is the
+//!   0.005 rad/s), both ends settled sliding: around a speed maximum the gravity term
+//!   changes most; they update c only. Between two different speeds the friction's change is the
 //!   Stribeck curve's, which the identified line does not follow; matched speeds cancel it.
 //! - **ρ, reversal pairs.** On the plant's LuGre friction the joint sticks at a slow
 //!   reversal (0.4 s on the paper's sine) and breaks away, so no fixed window has matched
-//!   ends. A pair instead takes, per speed level `v_l` (five from the excitation threshold
-//!   to twice it), the last settled sliding row of the approach to a reversal at `|v| ≥ v_l`
+//!   ends. A pair instead takes, per speed level `v_l` (five from 1.5 to 2.5 times the
+//!   excitation threshold), the last settled sliding row of the approach to a reversal at `|v| ≥ v_l`
 //!   and the first settled row after it, of the other sign, at the same `|v|` (within the
 //!   speed match), however long the stick between: gravity, inertia and the constant force
 //!   go out as in every window, and the friction's change is `τf(v_l) + τf(−v_l)` (both
 //!   Coulomb levels plus the Stribeck level at that speed, twice): the information on ρ.
-//!   Settled: sliding (|v| ≥ half the threshold) of one sign for 3/a, so that the filters
-//!   have forgotten the stick and the breakaway. Low levels keep the identified line's
+//!   Settled: sliding (|v| ≥ half the threshold) of one sign for 5/a, so that the filters
+//!   have forgotten the stick and the breakaway. The levels keep the identified line's
 //!   miss of the Stribeck curve small (it scales ρ by the ratio of the true to the model's
-//!   friction jump at v_l). A pair is used M samples after its second row if the gate saw
-//!   no change since its first and its residual is within the gate's limit (a force change
-//!   while the joint stuck shows only there); its own forgetting λρ per pair (0.8: about
+//!   friction jump at v_l). A pair is used M samples after its second row if a short-window
+//!   (M samples) detector saw no force change since its first and its residual is within
+//!   `2 gate + 3σ` (a force change while the joint stuck shows only there); its own forgetting λρ per pair (0.8: about
 //!   one reversal's pairs of memory) lets ρ follow a drift.
 //!
 //! Excitation monitoring: only when the joint moves at `|v| ≥` the threshold at both ends of
@@ -215,12 +215,12 @@ struct Row {
     v: f64,
     /// The gate's residual of the window ending here (NaN: not evaluated).
     gate_e: f64,
-    /// Settled sliding: |v| at the threshold or above, one sign for 3/a at least (the
+    /// Settled sliding: |v| at the threshold or above, one sign for 5/a at least (the
     /// filters have forgotten a stick and a breakaway).
     settled: bool,
 }
 
-/// Speed levels of the reversal pairs: from the excitation threshold to twice it.
+/// Speed levels of the reversal pairs: 1.5 to 2.5 times the excitation threshold.
 pub const PAIR_LEVELS: usize = 5;
 
 /// A row kept for a reversal pair: the last settled sliding sample at or above a level.
