@@ -104,6 +104,7 @@ pub mod reference;
 pub mod registry;
 pub mod report;
 
+pub mod cycle;
 pub mod runner;
 pub mod schedule;
 pub mod signals;

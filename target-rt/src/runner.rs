@@ -1,4 +1,6 @@
-//! The cycle loop: the only place where the master meets a bus and a clock.
+//! The cycle loop: where the master meets the real bus and the monotonic clock. The order of
+//! one cycle is [`crate::cycle`]'s (the driver every caller shares); this file holds the
+//! loop's bounds, statistics, telemetry and the lockstep hold.
 //!
 //! Realtime: wake at absolute deadlines `start + k*T`, send RPDOs then SYNC, collect feedback
 //! until `deadline + feedback_window`, run the application, count overruns.
@@ -15,11 +17,12 @@ use std::time::Duration;
 
 use rig_can::{BusStats, CanBus};
 
+use crate::cycle::{CycleDriver, CycleEnd, CycleIo, FeedbackWait, SocketBus};
 use crate::master::{Master, Phase, StopReason};
 use rig_rt::clock::Clock;
-use rig_rt::cycle::{CycleTiming, FrameSender, LoopState, LoopTelemetry};
+use rig_rt::cycle::{CycleTiming, LoopState, LoopTelemetry};
 use rig_rt::stats::LatencyHistogram;
-use rig_rt::time::{Micros, Nanos};
+use rig_rt::time::Nanos;
 
 pub use rig_rt::cycle::Mode;
 
@@ -120,7 +123,7 @@ pub trait CycleApp {
 }
 
 /// Statistics of a finished loop.
-#[derive(Debug)]
+#[derive(Debug, Clone)]
 pub struct LoopStats {
     /// SYNC cycles run (the capture's rows).
     pub cycles: u64,
@@ -164,7 +167,7 @@ pub struct LoopStats {
 
 impl LoopStats {
     /// Zeroed statistics (allocates the histograms: before the loop).
-    fn new() -> Self {
+    pub(crate) fn new() -> Self {
         Self {
             cycles: 0,
             run_cycles: 0,
@@ -257,7 +260,7 @@ impl CycleTelemetry {
     }
 
     // Once per cycle. RT-safe: relaxed stores only.
-    fn publish(&self, stats: &LoopStats, master: &Master, bus: &BusStats) {
+    pub(crate) fn publish(&self, stats: &LoopStats, master: &Master, bus: &BusStats) {
         self.phase.store(master.phase().code(), Ordering::Relaxed);
         self.cycles.store(stats.cycles, Ordering::Relaxed);
         self.run_cycles.store(stats.run_cycles, Ordering::Relaxed);
@@ -268,32 +271,6 @@ impl CycleTelemetry {
             .store(master.late_feedback(), Ordering::Relaxed);
         self.common.publish_bus(bus, stats.send_errors);
         self.live.publish(master);
-    }
-}
-
-// Realtime: a cycle `late` past its deadline beyond the budget stops the run as a stall of
-// this host (before any frame of the stall's aftermath is handed to the master, so that the
-// drives' reaction to it is not taken for the cause). RT-safe.
-fn check_stall(master: &mut Master, cfg: &LoopConfig, late: Nanos, budget: Nanos, now: Micros) {
-    if cfg.stall_budget_periods > 0
-        && late > budget
-        && matches!(master.phase(), Phase::Enable | Phase::Run)
-    {
-        master.stop(
-            StopReason::CycleStall {
-                late_us: late.to_micros().get(),
-                budget_us: budget.to_micros().get(),
-            },
-            now.get(),
-        );
-    }
-}
-
-// Every frame waiting in the socket, handed to the master (answers sent at once), without
-// blocking. RT-safe.
-fn drain<B: CanBus>(bus: &mut B, master: &mut Master, now: Micros, tx: &mut FrameSender) {
-    while let Ok(Some(rx)) = bus.try_recv() {
-        tx.send(bus, |out| master.on_frame(&rx.frame, now.get(), out));
     }
 }
 
@@ -310,7 +287,7 @@ const FLUSH_GUARD: Nanos = Nanos(10_000_000_000);
 /// the parked process (a SIGKILL) finds every row up to cycle `k - 1` on disk. Lockstep has
 /// no deadlines: waiting here is what a slow plant does to it anyway. Allocation-free
 /// (atomics and sleeps; `tests/hold_alloc.rs` counts it).
-pub fn hold<C: Clock, S: StopFlag + ?Sized, A: CycleApp>(
+pub fn hold<C: Clock + ?Sized, S: StopFlag + ?Sized, A: CycleApp + ?Sized>(
     clock: &C,
     stop: &S,
     telemetry: &CycleTelemetry,
@@ -335,7 +312,7 @@ pub fn hold<C: Clock, S: StopFlag + ?Sized, A: CycleApp>(
 /// publishes its counters and latencies to `telemetry` every cycle. Calls the application's
 /// [`CycleApp::start`] before the first cycle and [`CycleApp::stop`] after the last.
 /// Allocates only before the loop starts; the loop itself is RT-safe (relaxed atomic stores
-/// for the telemetry).
+/// for the telemetry). The order of one cycle is [`CycleDriver::cycle`]'s.
 pub fn run_loop<B: CanBus, C: Clock, A: CycleApp, S: StopFlag + ?Sized>(
     bus: &mut B,
     clock: &C,
@@ -347,243 +324,15 @@ pub fn run_loop<B: CanBus, C: Clock, A: CycleApp, S: StopFlag + ?Sized>(
 ) -> LoopStats {
     app.start(master);
     telemetry.common.state.set(LoopState::Running);
-    let mut stats = LoopStats::new();
-    let mut first_sync: Option<Nanos> = None;
-    let mut recent_wakes = [Nanos::ZERO; RECENT_WAKES];
-    let mut consecutive_overruns = 0u32;
-    let mut was_stopped = false;
-    let mut settled_cycles = 0u32;
-    // Hard bound on the stop sequence (the master bounds its quick stop wait itself).
-    let stop_cycle_cap = cfg.quick_stop_cycles_cap();
-    let period = cfg.timing.period;
-    let period_ns = period.max(Micros(1)).to_nanos();
-    let lockstep = cfg.timing.lockstep();
-    let mut tx = FrameSender::new();
-    let start = clock.now();
-    // Lockstep keeps bring-up on wall time, then counts cycles from its end.
-    let mut lockstep_base = Micros::ZERO;
-    let mut deadline = start;
-    let mut k: u64 = 0;
-    let mut holds = 0usize;
-    // Lockstep's adaptive feedback wait (see `LoopConfig::lockstep_feedback_timeout`).
-    let max_wait = Nanos::from_duration(cfg.lockstep_feedback_timeout);
-    let silence_budget = Nanos::from_duration(cfg.lockstep_silence_budget);
-    let mut silent = Nanos::ZERO;
-    // Realtime: how far past a deadline a cycle may be (anywhere in its pass: asleep, waiting
-    // for feedback or computing) before it counts as a stall of this host.
-    let stall_budget = period_ns * u64::from(cfg.stall_budget_periods);
-
-    loop {
-        let bringup = matches!(master.phase(), Phase::WaitBoot | Phase::Configure);
-        let lockstep_bringup = lockstep && bringup;
-        let wake;
-        // The master's time base: `k * T` (plus the bring-up in lockstep).
-        let now;
-        if lockstep {
-            wake = clock.now();
-            if lockstep_bringup {
-                now = (wake - start).to_micros();
-                lockstep_base = now;
-            } else {
-                now = lockstep_base + period * k;
-            }
-        } else {
-            clock.sleep_to(deadline);
-            wake = clock.now();
-            let late = wake.saturating_sub(deadline);
-            stats.wake_latency.record(late.get());
-            telemetry.wake_latency.record(late.get());
-            recent_wakes[(k as usize) % RECENT_WAKES] = late;
-            now = period * k;
-            check_stall(master, cfg, late, stall_budget, now);
-        }
-
-        master.set_wall_clock_us(wake.to_micros().get());
-        // Fresh feedback only: whatever is waiting now arrived before this cycle's SYNC, so a
-        // TPDO among it answers an earlier SYNC and counts as late (SDO answers, heartbeats
-        // and EMCY are handled as usual).
-        master.set_rx_late(true);
-        drain(bus, master, now, &mut tx);
-        master.set_rx_late(false);
-        master.set_sync_enabled(!lockstep_bringup);
-        tx.send(bus, |out| master.begin_cycle(now.get(), out));
-        let sync_sent = clock.now();
-        if !lockstep_bringup && first_sync.is_none() {
-            first_sync = Some(wake);
-        }
-        let mut complete: Option<Nanos> = None;
-
-        // Collect feedback.
-        let lockstep_cyclic = lockstep && !lockstep_bringup;
-        // Lockstep waits for the whole answer (deterministic whatever the host's load); only a
-        // plant that stays silent over consecutive cycles shortens the wait, so a lost plant
-        // ends the run within the silence budget.
-        let first_wait = if silent > Nanos::ZERO {
-            max_wait
-                .min(silence_budget.saturating_sub(silent))
-                .max(LOCKSTEP_SILENT_WAIT)
-        } else {
-            max_wait
-        };
-        let window_end = if lockstep_bringup {
-            wake + Nanos(1_000_000)
-        } else if lockstep {
-            sync_sent + first_wait
-        } else {
-            deadline + Nanos((period_ns.get() as f64 * cfg.feedback_window) as u64)
-        };
-        loop {
-            if !bringup && master.feedback_complete() {
-                complete = Some(clock.now());
-                break;
-            }
-            // Lockstep bring-up: on as soon as every answer is in (the window only bounds
-            // the wait for one that does not come); realtime keeps its paced windows.
-            if lockstep_bringup && master.bringup_settled() {
-                break;
-            }
-            // The plant's whole answer is in (its marker comes after every frame of it): what
-            // is missing was not sent. Deterministic: no wall time decides it.
-            if lockstep_cyclic && master.answer_ended() {
-                stats.answer_end_cycles += 1;
-                break;
-            }
-            let t = clock.now();
-            if t >= window_end {
-                break;
-            }
-            match bus.recv_timeout((window_end - t).to_duration()) {
-                Ok(Some(rx)) => {
-                    if !lockstep {
-                        // Stalled while waiting: the host's fault, whatever the frame says.
-                        let late = clock.now().saturating_sub(deadline);
-                        check_stall(master, cfg, late, stall_budget, now);
-                    }
-                    tx.send(bus, |out| master.on_frame(&rx.frame, now.get(), out));
-                }
-                Ok(None) => {}
-                Err(_) => {
-                    // A broken bus: stop waiting this cycle; lost feedback handling decides.
-                    break;
-                }
-            }
-        }
-        if lockstep_cyclic {
-            let t = clock.now();
-            if master.feedback_any() {
-                silent = Nanos::ZERO;
-            } else {
-                silent += t.saturating_sub(sync_sent);
-            }
-        } else if !lockstep {
-            let late = clock.now().saturating_sub(deadline);
-            check_stall(master, cfg, late, stall_budget, now);
-        }
-        // Whatever else is waiting (heartbeats, EMCY).
-        drain(bus, master, now, &mut tx);
-        if !bringup && master.phase() == Phase::Run {
-            stats.feedback_run_cycles += 1;
-        }
-        if let Some(c) = complete {
-            stats
-                .feedback_latency
-                .record(c.saturating_sub(sync_sent).get());
-            if master.phase() == Phase::Run {
-                stats.feedback_on_time_cycles += 1;
-            }
-        }
-        master.end_cycle(now.get());
-
-        if !lockstep_bringup {
-            let t_s = (period * k).as_secs_f64();
-            if lockstep {
-                app.cycle_timing(0, 0);
-            } else {
-                app.cycle_timing(deadline.get(), wake.saturating_sub(deadline).get());
-            }
-            app.step(k, t_s, master);
-            if master.phase() == Phase::Run {
-                stats.run_cycles += 1;
-            }
-            k += 1;
-            stats.cycles = k;
-        }
-        stats.send_errors = tx.send_errors();
-        let done = clock.now();
-        let exec = done.saturating_sub(wake);
-        if !lockstep {
-            // A stall anywhere in this pass counts like a late wake when judging the end.
-            let slot = &mut recent_wakes[(k.wrapping_sub(1) as usize) % RECENT_WAKES];
-            *slot = (*slot).max(done.saturating_sub(deadline));
-        }
-        stats.exec.record(exec.get());
-        telemetry.exec.record(exec.get());
-        telemetry.publish(&stats, master, &bus.stats());
-
-        if !lockstep {
-            deadline += period_ns;
-            if done > deadline {
-                stats.overruns += 1;
-                consecutive_overruns += 1;
-                if cfg.max_consecutive_overruns > 0
-                    && consecutive_overruns >= cfg.max_consecutive_overruns
-                    && matches!(master.phase(), Phase::Enable | Phase::Run)
-                {
-                    master.stop(
-                        StopReason::Overruns {
-                            count: consecutive_overruns,
-                        },
-                        now.get(),
-                    );
-                }
-                // Far behind: resynchronise instead of bursting to catch up.
-                if done > deadline + period_ns * 10 {
-                    let behind = (done - deadline).get() / period_ns.get();
-                    deadline += period_ns * behind;
-                }
-            } else {
-                consecutive_overruns = 0;
-            }
-        }
-
-        if lockstep && cfg.hold_at.get(holds) == Some(&k) {
-            holds += 1;
-            hold(clock, stop, telemetry, app, k, holds as u64);
-        }
-        // End conditions: a stop request or the bound starts the controlled stop; the loop
-        // goes on until the master's stop settled (quick stop done, disable voltage reached),
-        // then `wind_down_cycles` more, bounded by `stop_cycle_cap`.
-        if stop.stop_requested() {
-            master.stop(stop.reason(), now.get());
-        }
-        if stop.immediate() {
-            master.disable_now(stop.reason(), now.get());
-        }
-        if cfg.max_cycles.is_some_and(|m| k >= m) {
-            master.stop(StopReason::Requested, now.get());
-        }
-        if master.phase() == Phase::Stopped {
-            if !was_stopped {
-                was_stopped = true;
-                stats.wake_latency_before_stop =
-                    recent_wakes.iter().copied().max().unwrap_or(Nanos::ZERO);
-            }
-            stats.cycles_after_stop += 1;
-            if master.stop_settled() {
-                settled_cycles += 1;
-            }
-            if settled_cycles > cfg.wind_down_cycles || stats.cycles_after_stop > stop_cycle_cap {
-                break;
-            }
-        }
-    }
-    stats.bus = bus.stats();
-    stats.answer_end_markers = master.answer_end_markers();
-    let end = clock.now();
-    stats.wall_time_s = (end - start).as_secs_f64();
-    stats.sync_wall_time_s = first_sync.map_or(0.0, |t| end.saturating_sub(t).as_secs_f64());
-    app.stop(master);
-    telemetry.publish(&stats, master, &stats.bus);
-    telemetry.common.state.set(LoopState::Finished);
-    stats
+    let mut driver = CycleDriver::new(clock, FeedbackWait::UntilComplete);
+    let mut io = CycleIo {
+        bus: &mut SocketBus(bus),
+        clock,
+        master,
+        app,
+        stop,
+        telemetry,
+    };
+    while driver.cycle(&mut io, cfg, true) == CycleEnd::Continue {}
+    driver.finish(&mut io)
 }

@@ -21,7 +21,7 @@ fn fd_frames_are_unexpected_and_never_acted_on() {
         ] {
             let f = CanFrame::new_fd(base + u32::from(node), false, data).unwrap();
             out.clear();
-            m.on_frame(&f, 10 + sent, &mut out);
+            m.on_frame(&f, 10 + sent, target_rt::master::Arrival::InCycle, &mut out);
             assert!(out.is_empty(), "{f:?} was answered");
             sent += 1;
         }

@@ -1,14 +1,16 @@
 //! Per-cycle compute cost of both sides, without any bus or clock (`cargo bench -p rig-tests
 //! --bench cycle_cost`): target-rt's master plus its application (joint controller, the
 //! disturbance / reaction-torque estimator and the momentum observer, all on every axis) and
-//! plant-emulator's emulator (physics, drives, force sensor, instruments). The two are wired
-//! through their outboxes as in tests/tests/harness.rs, brought up to OPERATION ENABLED, then
+//! plant-emulator's emulator (physics, drives, force sensor, instruments). The master runs
+//! through target-rt's cycle driver (`target_rt::cycle`, the runner's order) against the
+//! emulator on an in-memory bus and a mock clock, brought up to OPERATION ENABLED, then
 //! timed cycle by cycle in the run phase while following the default reference. Prints p50,
 //! p99, p99.9 and max per side, so that a regression in either shows up as a number.
 //!
 //! Args (after `--`): CYCLES (default 20000).
 
 use std::collections::VecDeque;
+use std::sync::atomic::AtomicBool;
 use std::time::Instant;
 
 use plant_emulator::drive::DriveParams;
@@ -16,21 +18,70 @@ use plant_emulator::emulator::Emulator;
 use rig_can::{CanFrame, Outbox};
 use rig_physics::{Rig, RigParams};
 use target_rt::app::RigApp;
+use target_rt::cycle::{CycleBus, CycleDriver, CycleIo, FeedbackWait, MockClock, Nanos, Received};
 use target_rt::master::{Master, Phase};
-use target_rt::runner::{CycleApp, Mode};
+use target_rt::runner::{CycleTelemetry, LoopConfig, Mode};
 use target_rt::RunOptions;
 
-struct Pair {
-    master: Master,
-    app: RigApp,
+// The emulator on an in-memory bus: the plant takes what the master sent once per cycle (a
+// SYNC advances the physics one period), then its periodic work; the time it takes is
+// measured so that the master's share is the cycle's rest.
+struct PlantBus {
     emu: Emulator,
     to_plant: VecDeque<CanFrame>,
     to_master: VecDeque<CanFrame>,
     out: Outbox,
-    period_us: u64,
-    k: u64,
-    base_us: u64,
-    bringup_us: u64,
+    period_s: f64,
+    pumped: bool,
+    plant_ns: u64,
+}
+
+impl PlantBus {
+    fn plant(&mut self) {
+        let t0 = Instant::now();
+        while let Some(f) = self.to_plant.pop_front() {
+            self.out.clear();
+            let t = self.emu.time_s();
+            self.emu.on_frame(&f, t, Some(self.period_s), &mut self.out);
+            self.to_master.extend(self.out.iter().copied());
+        }
+        self.out.clear();
+        let t = self.emu.time_s();
+        self.emu.poll(t, &mut self.out);
+        self.to_master.extend(self.out.iter().copied());
+        self.plant_ns += t0.elapsed().as_nanos() as u64;
+    }
+}
+
+impl CycleBus for PlantBus {
+    fn poll(&mut self) -> Received {
+        self.to_master
+            .pop_front()
+            .map_or(Received::Nothing, Received::Frame)
+    }
+    fn recv_timeout(&mut self, _timeout: Nanos) -> Received {
+        if self.to_master.is_empty() && !self.pumped {
+            self.pumped = true;
+            self.plant();
+        }
+        self.to_master
+            .pop_front()
+            .map_or(Received::Ended, Received::Frame)
+    }
+    fn send(&mut self, out: &Outbox) -> u64 {
+        self.to_plant.extend(out.iter().copied());
+        0
+    }
+}
+
+struct Pair {
+    master: Master,
+    app: RigApp,
+    bus: PlantBus,
+    driver: CycleDriver,
+    clock: MockClock,
+    cfg: LoopConfig,
+    telemetry: CycleTelemetry,
 }
 
 impl Pair {
@@ -49,78 +100,53 @@ impl Pair {
         let mut out = Outbox::default();
         emu.boot(0, &mut out);
         let to_master = out.iter().copied().collect();
+        let mut cfg = target_rt::loop_config(&opts, &opts.params.safety);
+        // Timed cycle by cycle, not bounded by the run's cycle count.
+        cfg.max_cycles = None;
+        let clock = MockClock::new(0);
         Self {
             master,
             app,
-            emu,
-            to_plant: VecDeque::with_capacity(256),
-            to_master,
-            out: Outbox::default(),
-            period_us: opts.period_us,
-            k: 0,
-            base_us: 0,
-            bringup_us: 0,
+            bus: PlantBus {
+                emu,
+                to_plant: VecDeque::with_capacity(256),
+                to_master,
+                out: Outbox::default(),
+                period_s: opts.period_us as f64 * 1e-6,
+                pumped: false,
+                plant_ns: 0,
+            },
+            driver: CycleDriver::new(&clock, FeedbackWait::UntilQuiet),
+            clock,
+            cfg,
+            telemetry: CycleTelemetry::new(),
         }
     }
 
-    fn bringup(&self) -> bool {
-        matches!(self.master.phase(), Phase::WaitBoot | Phase::Configure)
-    }
-
-    // The master's part of one cycle, as target-rt's runner orders it: the drain before SYNC,
-    // begin_cycle, the feedback, end_cycle, the application step.
-    fn master_begin(&mut self) -> u64 {
-        let bringup = self.bringup();
-        let now_us = if bringup {
-            self.bringup_us += 1_000;
-            self.base_us = self.bringup_us;
-            self.bringup_us
-        } else {
-            self.base_us + self.k * self.period_us
-        };
-        self.master.set_rx_late(true);
-        self.feed_master(now_us);
-        self.master.set_rx_late(false);
-        self.out.clear();
-        self.master.set_sync_enabled(!bringup);
-        self.master.begin_cycle(now_us, &mut self.out);
-        self.to_plant.extend(self.out.iter().copied());
-        now_us
-    }
-
-    fn feed_master(&mut self, now_us: u64) {
-        while let Some(f) = self.to_master.pop_front() {
-            self.out.clear();
-            self.master.on_frame(&f, now_us, &mut self.out);
-            self.to_plant.extend(self.out.iter().copied());
+    // One cycle through target-rt's cycle driver (the runner's order); returns the
+    // nanoseconds the plant took in it.
+    fn cycle(&mut self) -> u64 {
+        let bringup = matches!(self.master.phase(), Phase::WaitBoot | Phase::Configure);
+        self.bus.pumped = false;
+        self.bus.plant_ns = 0;
+        let stop = AtomicBool::new(false);
+        self.driver.cycle(
+            &mut CycleIo {
+                bus: &mut self.bus,
+                clock: &self.clock,
+                master: &mut self.master,
+                app: &mut self.app,
+                stop: &stop,
+                telemetry: &self.telemetry,
+            },
+            &self.cfg,
+            true,
+        );
+        if bringup {
+            // The runner's 1 ms bring-up window.
+            self.clock.advance(1_000_000);
         }
-    }
-
-    fn master_end(&mut self, now_us: u64, bringup: bool) {
-        self.feed_master(now_us);
-        self.master.end_cycle(now_us);
-        if !bringup {
-            let t_s = self.k as f64 * self.period_us as f64 * 1e-6;
-            self.app.cycle_timing(0, 0);
-            self.app.step(self.k, t_s, &mut self.master);
-            self.k += 1;
-        }
-    }
-
-    // The plant's part: every frame the master sent (a SYNC advances the physics one
-    // period), then its periodic work.
-    fn plant(&mut self) {
-        let period_s = self.period_us as f64 * 1e-6;
-        while let Some(f) = self.to_plant.pop_front() {
-            self.out.clear();
-            let t = self.emu.time_s();
-            self.emu.on_frame(&f, t, Some(period_s), &mut self.out);
-            self.to_master.extend(self.out.iter().copied());
-        }
-        self.out.clear();
-        let t = self.emu.time_s();
-        self.emu.poll(t, &mut self.out);
-        self.to_master.extend(self.out.iter().copied());
+        self.bus.plant_ns
     }
 }
 
@@ -149,10 +175,7 @@ fn main() {
         if p.master.phase() == Phase::Run {
             break;
         }
-        let bringup = p.bringup();
-        let now = p.master_begin();
-        p.plant();
-        p.master_end(now, bringup);
+        p.cycle();
     }
     assert_eq!(
         p.master.phase(),
@@ -163,14 +186,10 @@ fn main() {
     let mut plant_ns = Vec::with_capacity(cycles);
     for _ in 0..cycles {
         let t0 = Instant::now();
-        let now = p.master_begin();
-        let t1 = Instant::now();
-        p.plant();
-        let t2 = Instant::now();
-        p.master_end(now, false);
-        let t3 = Instant::now();
-        master_ns.push(((t1 - t0) + (t3 - t2)).as_nanos() as u64);
-        plant_ns.push((t2 - t1).as_nanos() as u64);
+        let plant = p.cycle();
+        let total = t0.elapsed().as_nanos() as u64;
+        master_ns.push(total.saturating_sub(plant));
+        plant_ns.push(plant);
         assert_eq!(
             p.master.phase(),
             Phase::Run,

@@ -5,24 +5,25 @@
 //!
 //! # What one [`Pair::step`] is
 //!
-//! One cycle of target-rt's `runner::run_loop` in lockstep mode, in the same order:
+//! One cycle of target-rt's cycle driver (`target_rt::cycle::CycleDriver`, the order
+//! `runner::run_loop` runs) in lockstep mode, on a hand-driven [`MockClock`] and an
+//! in-memory bus (`Link`) with [`FeedbackWait::UntilQuiet`]:
 //!
-//! 1. time: bring-up (`WaitBoot`, `Configure`) runs on a bring-up clock advancing
+//! 1. time: bring-up (`WaitBoot`, `Configure`) runs on the clock, advanced
 //!    [`BRINGUP_STEP_US`] per step (the runner's 1 ms bring-up window) with SYNC off, so the
 //!    plant's clock stands still; from NMT start on `now_us = base + k * T`;
-//! 2. the drain before SYNC: frames already waiting for the master go in with
-//!    `set_rx_late(true)`;
+//! 2. the drain before SYNC: frames already waiting for the master go in as
+//!    `Arrival::Late`;
 //! 3. `begin_cycle` (RPDOs, SYNC, heartbeat, SDO / NMT requests) -> every frame to the
 //!    emulator in order (`on_frame(f, emu.time_s(), Some(T))`, a SYNC advances the plant by
 //!    exactly T), then `emu.poll(emu.time_s())`, then the emulator's frames back to the master,
 //!    the master's answers to the emulator, ... until the bus is quiet (a fast plant inside the
 //!    feedback window);
-//! 4. `end_cycle`, then (outside bring-up) `app.cycle_timing(0, 0)` and `app.step(k, t, ..)`
-//!    (the runner calls the app after `end_cycle`);
+//! 4. `end_cycle`, then (outside bring-up) `app.cycle_timing(0, 0)` and `app.step(k, t, ..)`;
 //! 5. the runner's end conditions: a pending stop request (`StopFlag`), an immediate disable,
 //!    the cycle bound, then the wind-down after the stop settled (`wind_down_cycles`, bounded
-//!    by `quick_stop_cycles_cap`); when the runner would leave its loop, [`Pair::finished`] is
-//!    set and later steps only tick the plant on its own clock (target-rt has exited).
+//!    by `quick_stop_cycles_cap`); when the driver says the loop is done, [`Pair::finished`]
+//!    is set and later steps only tick the plant on its own clock (target-rt has exited).
 //!
 //! Frames are filtered where they enter the bus ([`Pair::filter_to_plant`],
 //! [`Pair::filter_to_master`]: pass, drop, duplicate, replace (corrupt) or hold to the next
@@ -55,8 +56,11 @@ use plant_emulator::emulator::{Emulator, SyncTruth};
 use rig_can::{CanFrame, Outbox};
 use rig_physics::{Rig, RigParams};
 use target_rt::app::RigApp;
+use target_rt::cycle::{
+    CycleBus, CycleDriver, CycleEnd, CycleIo, FeedbackWait, MockClock, Nanos, Received,
+};
 use target_rt::master::{AxisFeedback, ConfigItem, Master, MasterConfig, Phase, StopReason};
-use target_rt::runner::{CycleApp, LoopConfig};
+use target_rt::runner::{CycleApp, CycleTelemetry, LoopConfig, StopFlag};
 use target_rt::RunOptions;
 
 // ---------------------------------------------------------------------------------------------
@@ -306,8 +310,12 @@ pub struct Pair {
     pub k: u64,
     /// Time of the last master cycle (us, the master's time base).
     pub now_us: u64,
-    bringup_us: u64,
-    base_us: u64,
+    /// The runner's cycle protocol, driven against the in-memory bus.
+    driver: CycleDriver,
+    /// The runner's clock: stands still within a cycle, advances [`BRINGUP_STEP_US`] per
+    /// bring-up step.
+    clock: MockClock,
+    telemetry: CycleTelemetry,
     /// Cycle period T (us).
     pub period_us: u64,
     q_plant: VecDeque<CanFrame>,
@@ -331,7 +339,6 @@ pub struct Pair {
     pub realtime_max_overruns: Option<u32>,
     pending_late_us: Option<u64>,
     overrun_next: u32,
-    consecutive_overruns: u32,
     master_alive: bool,
     plant_booted: bool,
     /// The first frames the plant sent to a dead master (bounded).
@@ -343,8 +350,6 @@ pub struct Pair {
     /// Master cycle (`Master::cycle` after the `end_cycle` that entered it) at which each
     /// phase was entered: configure, enable, run, stopped.
     pub entered: PhaseCycles,
-    cycles_after_stop: u64,
-    settled_cycles: u32,
     trace: Vec<Snapshot>,
 }
 
@@ -395,6 +400,29 @@ pub fn all_safe(t: &SyncTruth) -> bool {
     (0..t.axis_count).all(|i| axis_safe(t, i))
 }
 
+// The in-memory bus with the emulator on it, as the cycle driver sees it: borrowed from the
+// pair's fields for one cycle (or one plant-side call).
+macro_rules! link {
+    ($p:expr) => {
+        Link {
+            emu: &mut $p.emu,
+            q_plant: &mut $p.q_plant,
+            q_master: &mut $p.q_master,
+            held_plant: &mut $p.held_plant,
+            held_master: &mut $p.held_master,
+            filter_to_plant: &mut $p.filter_to_plant,
+            filter_to_master: &mut $p.filter_to_master,
+            bus: &mut $p.bus,
+            step: $p.steps,
+            period_s: $p.period_us as f64 * 1e-6,
+            phase: $p.master.phase(),
+            master_cycle: $p.master.cycle(),
+            round: 0,
+            tick_without_sync: false,
+        }
+    };
+}
+
 impl Pair {
     /// Two drives, the sensor, `RigParams::default()`, target-rt's default options in
     /// lockstep at 1 ms; a trace of `trace_capacity` snapshots allocated up front.
@@ -412,7 +440,11 @@ impl Pair {
         let loop_cfg = target_rt::loop_config(&opts, &opts.params.safety);
         let emu = build_emulator(rig);
         let period_us = opts.period_us;
+        let clock = MockClock::new(0);
         Self {
+            driver: CycleDriver::new(&clock, FeedbackWait::UntilQuiet),
+            clock,
+            telemetry: CycleTelemetry::new(),
             master,
             app,
             emu,
@@ -421,8 +453,6 @@ impl Pair {
             steps: 0,
             k: 0,
             now_us: 0,
-            bringup_us: 0,
-            base_us: 0,
             period_us,
             q_plant: VecDeque::with_capacity(BUS_CAPACITY),
             q_master: VecDeque::with_capacity(BUS_CAPACITY),
@@ -437,15 +467,12 @@ impl Pair {
             realtime_max_overruns: None,
             pending_late_us: None,
             overrun_next: 0,
-            consecutive_overruns: 0,
             master_alive: true,
             plant_booted: false,
             unheard_log: VecDeque::with_capacity(64),
             finished: false,
             stopped_at_step: None,
             entered: PhaseCycles::default(),
-            cycles_after_stop: 0,
-            settled_cycles: 0,
             trace: Vec::with_capacity(trace_capacity),
         }
     }
@@ -465,8 +492,8 @@ impl Pair {
         self.opts = opts;
         self.k = 0;
         self.now_us = 0;
-        self.bringup_us = 0;
-        self.base_us = 0;
+        // A new process: the driver's time starts again.
+        self.driver = CycleDriver::new(&self.clock, FeedbackWait::UntilQuiet);
         self.q_plant.clear();
         self.q_master.clear();
         self.held_plant.clear();
@@ -475,13 +502,10 @@ impl Pair {
         self.immediate = false;
         self.pending_late_us = None;
         self.overrun_next = 0;
-        self.consecutive_overruns = 0;
         self.master_alive = true;
         self.finished = false;
         self.stopped_at_step = None;
         self.entered = PhaseCycles::default();
-        self.cycles_after_stop = 0;
-        self.settled_cycles = 0;
     }
 
     /// The snapshots so far (one per step, up to the capacity given at construction).
@@ -534,86 +558,8 @@ impl Pair {
         self.overrun_next = n;
     }
 
-    // A frame enters the bus in `dir`: the filter decides its fate.
-    fn send(&mut self, dir: Dir, f: CanFrame) {
-        let ctx = FrameCtx {
-            step: self.steps,
-            master_cycle: self.master.cycle(),
-            phase: self.master.phase(),
-            dir,
-        };
-        let prev = alloc::set_side(alloc::Side::Harness);
-        let filter = match dir {
-            Dir::ToPlant => self.filter_to_plant.as_mut(),
-            Dir::ToMaster => self.filter_to_master.as_mut(),
-        };
-        let fate = filter.map_or(Fate::Pass, |g| g(&ctx, &f));
-        alloc::set_side(prev);
-        let (q, held) = match dir {
-            Dir::ToPlant => (&mut self.q_plant, &mut self.held_plant),
-            Dir::ToMaster => (&mut self.q_master, &mut self.held_master),
-        };
-        let c = &mut self.bus;
-        match fate {
-            Fate::Pass => push_bounded(q, f, &mut c.overflow),
-            Fate::Drop => c.dropped += 1,
-            Fate::Duplicate => {
-                c.duplicated += 1;
-                push_bounded(q, f, &mut c.overflow);
-                push_bounded(q, f, &mut c.overflow);
-            }
-            Fate::Replace(g) => {
-                c.replaced += 1;
-                push_bounded(q, g, &mut c.overflow);
-            }
-            Fate::Hold => {
-                c.held += 1;
-                push_bounded(held, f, &mut c.overflow);
-            }
-        }
-    }
-
     fn send_out(&mut self, dir: Dir, out: &Outbox) {
-        for f in out.iter() {
-            self.send(dir, *f);
-        }
-    }
-
-    // Everything waiting for the plant goes in, in order; its answers go on the bus.
-    fn pump_plant(&mut self) {
-        let mut out = Outbox::default();
-        let period_s = self.period_s();
-        while let Some(f) = self.q_plant.pop_front() {
-            self.bus.to_plant += 1;
-            out.clear();
-            let prev = alloc::set_side(alloc::Side::Plant);
-            let t = self.emu.time_s();
-            self.emu.on_frame(&f, t, Some(period_s), &mut out);
-            alloc::set_side(prev);
-            self.send_out(Dir::ToMaster, &out);
-        }
-    }
-
-    fn poll_plant(&mut self) {
-        let mut out = Outbox::default();
-        let prev = alloc::set_side(alloc::Side::Plant);
-        let t = self.emu.time_s();
-        self.emu.poll(t, &mut out);
-        alloc::set_side(prev);
-        self.send_out(Dir::ToMaster, &out);
-    }
-
-    // Everything waiting for the master goes in, in order; its answers go on the bus.
-    fn pump_master(&mut self, now_us: u64) {
-        let mut out = Outbox::default();
-        while let Some(f) = self.q_master.pop_front() {
-            self.bus.to_master += 1;
-            out.clear();
-            let prev = alloc::set_side(alloc::Side::Target);
-            self.master.on_frame(&f, now_us, &mut out);
-            alloc::set_side(prev);
-            self.send_out(Dir::ToPlant, &out);
-        }
+        link!(self).send_out(dir, out);
     }
 
     /// One tick of the plant's own clock (`servo_tick(T)` then `poll`), as a realtime plant
@@ -669,31 +615,18 @@ impl Pair {
             return;
         }
         let bringup = matches!(self.master.phase(), Phase::WaitBoot | Phase::Configure);
-        let now_us = if bringup {
-            let t = self.bringup_us;
-            self.base_us = t;
-            self.bringup_us += BRINGUP_STEP_US;
-            t
-        } else {
-            self.base_us + self.k * self.period_us
-        };
-        self.now_us = now_us;
-        let period_ns = self.period_us * 1_000;
-        let prev = alloc::set_side(alloc::Side::Target);
-        // Realtime mirror of the runner's wake check.
+        // Realtime mirrors: the runner's wake check and overrun count, judged by the driver.
         if let (Some(late_us), Some(budget)) =
             (self.pending_late_us.take(), self.realtime_stall_budget)
         {
-            let budget_us = u64::from(budget) * period_ns / 1_000;
-            if budget > 0
-                && late_us > budget_us
-                && matches!(self.master.phase(), Phase::Enable | Phase::Run)
-            {
-                self.master
-                    .stop(StopReason::CycleStall { late_us, budget_us }, now_us);
-            }
+            self.driver
+                .simulate_late_wake(Nanos(late_us * 1_000), budget);
         }
-        alloc::set_side(prev);
+        if self.overrun_next > 0 {
+            self.overrun_next -= 1;
+            self.driver
+                .simulate_overrun(self.realtime_max_overruns.unwrap_or(0));
+        }
         if !self.plant_booted {
             // Power-on: the plant's boot-ups (through the filter) wait for the first drain.
             self.plant_booted = true;
@@ -710,113 +643,47 @@ impl Pair {
         while let Some(f) = self.held_plant.pop_front() {
             push_bounded(&mut self.q_plant, f, &mut self.bus.overflow);
         }
-        // The drain before SYNC.
-        self.master.set_rx_late(true);
-        self.pump_master(now_us);
-        self.master.set_rx_late(false);
-        let mut out = Outbox::default();
+        let stop = Requested {
+            reason: self.stop_request,
+            immediate: self.immediate,
+        };
+        let mut link = link!(self);
+        link.tick_without_sync = !sync && !bringup;
         let prev = alloc::set_side(alloc::Side::Target);
-        self.master.set_sync_enabled(sync && !bringup);
-        self.master.begin_cycle(now_us, &mut out);
+        let end = self.driver.cycle(
+            &mut CycleIo {
+                bus: &mut link,
+                clock: &self.clock,
+                master: &mut self.master,
+                app: &mut Noting {
+                    app: &mut self.app,
+                    entered: &mut self.entered,
+                },
+                stop: &stop,
+                telemetry: &self.telemetry,
+            },
+            &self.loop_cfg,
+            sync,
+        );
         alloc::set_side(prev);
-        self.send_out(Dir::ToPlant, &out);
-        // The exchange until the bus is quiet.
-        let mut quiet = false;
-        for round in 0..MAX_ROUNDS {
-            self.pump_plant();
-            if round == 0 {
-                if !sync && !bringup {
-                    // No SYNC: the plant's own clock moves it.
-                    let mut o = Outbox::default();
-                    let p = alloc::set_side(alloc::Side::Plant);
-                    self.emu.servo_tick(self.period_s(), &mut o);
-                    alloc::set_side(p);
-                    self.send_out(Dir::ToMaster, &o);
-                }
-                self.poll_plant();
-            }
-            if self.q_master.is_empty() {
-                quiet = true;
-                break;
-            }
-            self.pump_master(now_us);
-            if self.q_plant.is_empty() {
-                quiet = true;
-                break;
-            }
+        if bringup {
+            // The runner's 1 ms bring-up window, on the hand-driven clock.
+            self.clock.advance(BRINGUP_STEP_US * 1_000);
         }
-        if !quiet {
-            self.bus.stuck += 1;
-        }
-        let prev = alloc::set_side(alloc::Side::Target);
-        self.master.end_cycle(now_us);
-        if !bringup {
-            let t_s = self.k as f64 * self.period_us as f64 * 1e-6;
-            self.app.cycle_timing(0, 0);
-            self.app.step(self.k, t_s, &mut self.master);
-            self.k += 1;
-        }
+        self.now_us = self.driver.now().get();
+        self.k = self.driver.k();
         self.note_phase();
-        // Realtime mirror of the runner's overrun count.
-        if self.overrun_next > 0 {
-            self.overrun_next -= 1;
-            self.consecutive_overruns += 1;
-            if let Some(max) = self.realtime_max_overruns {
-                if max > 0
-                    && self.consecutive_overruns >= max
-                    && matches!(self.master.phase(), Phase::Enable | Phase::Run)
-                {
-                    self.master.stop(
-                        StopReason::Overruns {
-                            count: self.consecutive_overruns,
-                        },
-                        now_us,
-                    );
-                }
-            }
-        } else {
-            self.consecutive_overruns = 0;
+        if self.master.phase() == Phase::Stopped && self.stopped_at_step.is_none() {
+            self.stopped_at_step = Some(self.steps);
         }
-        // The runner's end conditions.
-        if let Some(r) = self.stop_request {
-            self.master.stop(r, now_us);
-            if self.immediate {
-                self.master.disable_now(r, now_us);
-            }
+        if end == CycleEnd::Done {
+            self.finished = true;
         }
-        if self.loop_cfg.max_cycles.is_some_and(|m| self.k >= m) {
-            self.master.stop(StopReason::Requested, now_us);
-        }
-        if self.master.phase() == Phase::Stopped {
-            if self.stopped_at_step.is_none() {
-                self.stopped_at_step = Some(self.steps);
-            }
-            self.cycles_after_stop += 1;
-            if self.master.stop_settled() {
-                self.settled_cycles += 1;
-            }
-            if self.settled_cycles > self.loop_cfg.wind_down_cycles
-                || self.cycles_after_stop > self.loop_cfg.quick_stop_cycles_cap()
-            {
-                self.finished = true;
-            }
-        }
-        self.note_phase();
-        alloc::set_side(prev);
         self.record();
     }
 
     fn note_phase(&mut self) {
-        let c = self.master.cycle();
-        let e = &mut self.entered;
-        let slot = match self.master.phase() {
-            Phase::WaitBoot => return,
-            Phase::Configure => &mut e.configure,
-            Phase::Enable => &mut e.enable,
-            Phase::Run => &mut e.run,
-            Phase::Stopped => &mut e.stopped,
-        };
-        slot.get_or_insert(c);
+        note_phase(&self.master, &mut self.entered);
     }
 
     fn record(&mut self) {
@@ -881,6 +748,199 @@ impl Pair {
             }
         }
         None
+    }
+}
+
+// The master cycle at which each phase was first seen.
+fn note_phase(master: &Master, e: &mut PhaseCycles) {
+    let c = master.cycle();
+    let slot = match master.phase() {
+        Phase::WaitBoot => return,
+        Phase::Configure => &mut e.configure,
+        Phase::Enable => &mut e.enable,
+        Phase::Run => &mut e.run,
+        Phase::Stopped => &mut e.stopped,
+    };
+    slot.get_or_insert(c);
+}
+
+// The application, noting the phase right after its step (before the runner's end
+// conditions may stop the master in the same cycle).
+struct Noting<'a> {
+    app: &'a mut RigApp,
+    entered: &'a mut PhaseCycles,
+}
+
+impl CycleApp for Noting<'_> {
+    fn cycle_timing(&mut self, deadline_ns: u64, wake_latency_ns: u64) {
+        self.app.cycle_timing(deadline_ns, wake_latency_ns);
+    }
+    fn step(&mut self, cycle: u64, t_s: f64, master: &mut Master) {
+        self.app.step(cycle, t_s, master);
+        note_phase(master, self.entered);
+    }
+}
+
+// [`Pair::stop_request`] and [`Pair::immediate`] as the runner's stop flag.
+struct Requested {
+    reason: Option<StopReason>,
+    immediate: bool,
+}
+
+impl StopFlag for Requested {
+    fn stop_requested(&self) -> bool {
+        self.reason.is_some()
+    }
+    fn immediate(&self) -> bool {
+        self.immediate && self.reason.is_some()
+    }
+    fn reason(&self) -> StopReason {
+        self.reason.unwrap_or(StopReason::Requested)
+    }
+}
+
+struct Link<'a> {
+    emu: &'a mut Emulator,
+    q_plant: &'a mut VecDeque<CanFrame>,
+    q_master: &'a mut VecDeque<CanFrame>,
+    held_plant: &'a mut VecDeque<CanFrame>,
+    held_master: &'a mut VecDeque<CanFrame>,
+    filter_to_plant: &'a mut Option<Filter>,
+    filter_to_master: &'a mut Option<Filter>,
+    bus: &'a mut BusCounters,
+    step: u64,
+    period_s: f64,
+    phase: Phase,
+    master_cycle: u64,
+    /// Plant pumps of this cycle's exchange.
+    round: usize,
+    /// A cycle without SYNC outside bring-up: the plant's own clock moves it (first round).
+    tick_without_sync: bool,
+}
+
+impl Link<'_> {
+    // A frame enters the bus in `dir`: the filter decides its fate.
+    fn send(&mut self, dir: Dir, f: CanFrame) {
+        let ctx = FrameCtx {
+            step: self.step,
+            master_cycle: self.master_cycle,
+            phase: self.phase,
+            dir,
+        };
+        let prev = alloc::set_side(alloc::Side::Harness);
+        let filter = match dir {
+            Dir::ToPlant => self.filter_to_plant.as_mut(),
+            Dir::ToMaster => self.filter_to_master.as_mut(),
+        };
+        let fate = filter.map_or(Fate::Pass, |g| g(&ctx, &f));
+        alloc::set_side(prev);
+        let (q, held) = match dir {
+            Dir::ToPlant => (&mut *self.q_plant, &mut *self.held_plant),
+            Dir::ToMaster => (&mut *self.q_master, &mut *self.held_master),
+        };
+        let c = &mut *self.bus;
+        match fate {
+            Fate::Pass => push_bounded(q, f, &mut c.overflow),
+            Fate::Drop => c.dropped += 1,
+            Fate::Duplicate => {
+                c.duplicated += 1;
+                push_bounded(q, f, &mut c.overflow);
+                push_bounded(q, f, &mut c.overflow);
+            }
+            Fate::Replace(g) => {
+                c.replaced += 1;
+                push_bounded(q, g, &mut c.overflow);
+            }
+            Fate::Hold => {
+                c.held += 1;
+                push_bounded(held, f, &mut c.overflow);
+            }
+        }
+    }
+
+    fn send_out(&mut self, dir: Dir, out: &Outbox) {
+        for f in out.iter() {
+            self.send(dir, *f);
+        }
+    }
+
+    // Everything waiting for the plant goes in, in order; its answers go on the bus.
+    fn pump_plant(&mut self) {
+        let mut out = Outbox::default();
+        while let Some(f) = self.q_plant.pop_front() {
+            self.bus.to_plant += 1;
+            out.clear();
+            let prev = alloc::set_side(alloc::Side::Plant);
+            let t = self.emu.time_s();
+            self.emu.on_frame(&f, t, Some(self.period_s), &mut out);
+            alloc::set_side(prev);
+            self.send_out(Dir::ToMaster, &out);
+        }
+    }
+
+    fn poll_plant(&mut self) {
+        let mut out = Outbox::default();
+        let prev = alloc::set_side(alloc::Side::Plant);
+        let t = self.emu.time_s();
+        self.emu.poll(t, &mut out);
+        alloc::set_side(prev);
+        self.send_out(Dir::ToMaster, &out);
+    }
+
+    fn to_master(&mut self) -> Option<CanFrame> {
+        let f = self.q_master.pop_front()?;
+        self.bus.to_master += 1;
+        Some(f)
+    }
+}
+
+// The exchange of a fast plant inside the feedback window: the plant takes everything sent
+// to it, then the master everything sent back, ... until the bus is quiet (or stuck after
+// [`MAX_ROUNDS`]).
+impl CycleBus for Link<'_> {
+    fn poll(&mut self) -> Received {
+        self.to_master().map_or(Received::Nothing, Received::Frame)
+    }
+
+    fn recv_timeout(&mut self, _timeout: Nanos) -> Received {
+        if let Some(f) = self.to_master() {
+            return Received::Frame(f);
+        }
+        if self.round > 0 && self.q_plant.is_empty() {
+            return Received::Ended;
+        }
+        if self.round >= MAX_ROUNDS {
+            self.bus.stuck += 1;
+            return Received::Ended;
+        }
+        let prev = alloc::set_side(alloc::Side::Harness);
+        self.pump_plant();
+        if self.round == 0 {
+            if self.tick_without_sync {
+                // No SYNC: the plant's own clock moves it.
+                let mut o = Outbox::default();
+                let p = alloc::set_side(alloc::Side::Plant);
+                self.emu.servo_tick(self.period_s, &mut o);
+                alloc::set_side(p);
+                self.send_out(Dir::ToMaster, &o);
+            }
+            self.poll_plant();
+        }
+        alloc::set_side(prev);
+        self.round += 1;
+        self.to_master().map_or(Received::Ended, Received::Frame)
+    }
+
+    fn send(&mut self, out: &Outbox) -> u64 {
+        let prev = alloc::set_side(alloc::Side::Harness);
+        self.send_out(Dir::ToPlant, out);
+        alloc::set_side(prev);
+        0
+    }
+
+    fn observe(&mut self, master: &Master) {
+        self.phase = master.phase();
+        self.master_cycle = master.cycle();
     }
 }
 

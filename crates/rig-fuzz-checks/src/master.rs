@@ -8,9 +8,13 @@ use arbitrary::{Arbitrary, Unstructured};
 use plant_emulator::emulator::Emulator;
 use rig_can::{CanFrame, Outbox};
 use rig_profile::pdo::DriveRpdo1;
+use rig_rt::clock::{Clock, MockClock};
+use rig_rt::cycle::{CycleTiming, Mode};
+use rig_rt::time::{Micros, Nanos};
 use target_rt::app::{AppParams, RigApp};
-use target_rt::master::{Master, MasterConfig, Phase, StopReason, TimingConfig};
-use target_rt::runner::CycleApp;
+use target_rt::cycle::{CycleBus, CycleDriver, CycleIo, FeedbackWait, Received};
+use target_rt::master::{Arrival, Master, MasterConfig, Phase, StopReason, TimingConfig};
+use target_rt::runner::{CycleTelemetry, LoopConfig};
 
 use crate::classic;
 
@@ -47,6 +51,17 @@ struct Input {
 struct Bench {
     master: Master,
     app: RigApp,
+    /// target-rt's cycle protocol (the runner's order), on a hand-driven clock.
+    driver: CycleDriver,
+    clock: MockClock,
+    loop_cfg: LoopConfig,
+    telemetry: CycleTelemetry,
+    now_us: u64,
+    net: Net,
+}
+
+/// The bus with the emulator on it and the invariant checks of everything the master sends.
+struct Net {
     emu: Emulator,
     cfg: MasterConfig,
     out: Outbox,
@@ -57,8 +72,14 @@ struct Bench {
     is_late: bool,
     drop: u32,
     corrupt: Option<(u32, u8, u8)>,
-    now_us: u64,
-    k: u64,
+    /// This cycle: the plant answers (not a silent cycle).
+    plant: bool,
+    /// This cycle: the plant's periodic work done.
+    polled: bool,
+    /// Frames the master may still take this drain (a storm ends the cycle's delivery).
+    budget: u32,
+    /// The master's phase when last seen.
+    phase: Phase,
     /// Invariant state.
     configured: bool,
     stop: Option<StopReason>,
@@ -134,9 +155,16 @@ impl Bench {
         let app = RigApp::new(params, 2, None).expect("app");
         let (emu, plant_out) = BOOTED
             .with(|(emu, out)| (emu.try_clone().expect("the native rig clones"), out.clone()));
-        let mut b = Self {
-            master,
-            app,
+        let clock = MockClock::new(0);
+        let loop_cfg = LoopConfig {
+            timing: CycleTiming {
+                mode: Mode::Lockstep,
+                period: Micros(1000),
+            },
+            max_cycles: None,
+            ..LoopConfig::default()
+        };
+        let mut net = Net {
             emu,
             cfg,
             out: Outbox::default(),
@@ -146,8 +174,10 @@ impl Bench {
             is_late: false,
             drop: 0,
             corrupt: None,
-            now_us: 0,
-            k: 0,
+            plant: true,
+            polled: false,
+            budget: DELIVERY_BUDGET,
+            phase: Phase::WaitBoot,
             configured: false,
             stop: None,
             ends_since_stop: 0,
@@ -155,18 +185,42 @@ impl Bench {
             log: Vec::new(),
             scratch: Vec::new(),
         };
-        b.queue_plant(&plant_out);
-        b
+        net.queue_plant(&plant_out);
+        Self {
+            master,
+            app,
+            driver: CycleDriver::new(&clock, FeedbackWait::UntilQuiet),
+            clock,
+            loop_cfg,
+            telemetry: CycleTelemetry::new(),
+            now_us: 0,
+            net,
+        }
     }
 
     /// A copy of the whole bench: master, application, emulator, bus and invariant state.
     fn copy(&self) -> Self {
+        // A clock of its own: a clone of the mock would share its time.
+        let clock = MockClock::new(self.clock.now_ns());
         Self {
             master: self.master.clone(),
             app: self
                 .app
                 .try_clone()
                 .expect("the bench's application is not wired"),
+            driver: self.driver.clone(),
+            clock,
+            loop_cfg: self.loop_cfg.clone(),
+            telemetry: CycleTelemetry::new(),
+            now_us: self.now_us,
+            net: self.net.copy(),
+        }
+    }
+}
+
+impl Net {
+    fn copy(&self) -> Self {
+        Self {
             emu: self.emu.try_clone().expect("the native rig clones"),
             cfg: self.cfg.clone(),
             out: self.out.clone(),
@@ -176,8 +230,10 @@ impl Bench {
             is_late: self.is_late,
             drop: self.drop,
             corrupt: self.corrupt,
-            now_us: self.now_us,
-            k: self.k,
+            plant: self.plant,
+            polled: self.polled,
+            budget: self.budget,
+            phase: self.phase,
             configured: self.configured,
             stop: self.stop,
             ends_since_stop: self.ends_since_stop,
@@ -220,13 +276,11 @@ impl Bench {
     }
 
     /// Checks what the master sends; delivers it to the plant if `plant`.
-    fn master_sent(&mut self, plant: bool) {
+    fn master_sent(&mut self, out: &Outbox, plant: bool) {
         let mut frames = std::mem::take(&mut self.scratch);
         frames.clear();
-        frames.extend(self.out.iter().copied());
-        self.out.clear();
-        let phase = self.master.phase();
-        if matches!(phase, Phase::Enable | Phase::Run) {
+        frames.extend(out.iter().copied());
+        if matches!(self.phase, Phase::Enable | Phase::Run) {
             self.configured = true;
         }
         for f in &frames {
@@ -266,14 +320,13 @@ impl Bench {
             i32::from(cmd.target_torque).abs() <= limit,
             "torque command {} beyond the configured limit {limit} (phase {:?})",
             cmd.target_torque,
-            self.master.phase()
+            self.phase
         );
         if is_enable_operation(cmd.controlword) {
             assert!(
                 self.configured,
                 "enable operation 0x{:04X} before bring-up completed (phase {:?})",
-                cmd.controlword,
-                self.master.phase()
+                cmd.controlword, self.phase
             );
             // Master::stop sets the stop controlword at once, so no RPDO sent after the stop
             // enables (a finding of this target, fixed: docs/fuzzing.md, "Findings").
@@ -287,25 +340,22 @@ impl Bench {
         if self.stop.is_some() {
             assert_eq!(cmd.target_torque, 0, "torque after the stop");
         }
-        if self.master.phase() != Phase::Run {
+        if self.phase != Phase::Run {
             assert_eq!(cmd.target_torque, 0, "torque outside the run phase");
         }
     }
 
-    fn check_state(&mut self) {
-        let phase = self.master.phase();
+    fn check_state(&mut self, master: &Master) {
+        let phase = master.phase();
+        self.phase = phase;
         if let Some(s) = self.stop {
             assert_eq!(
                 phase,
                 Phase::Stopped,
                 "a stop was undone: {s:?} then {phase:?}"
             );
-            assert_eq!(
-                self.master.stop_reason(),
-                Some(s),
-                "the stop reason changed"
-            );
-        } else if let Some(s) = self.master.stop_reason() {
+            assert_eq!(master.stop_reason(), Some(s), "the stop reason changed");
+        } else if let Some(s) = master.stop_reason() {
             assert_eq!(phase, Phase::Stopped);
             self.stop = Some(s);
         }
@@ -314,92 +364,128 @@ impl Bench {
         }
     }
 
-    fn deliver(&mut self) {
-        let mut budget = 256;
-        while let Some(f) = self.to_master.pop_front() {
-            self.out.clear();
-            self.master.on_frame(&f, self.now_us, &mut self.out);
-            self.master_sent(true);
-            self.check_state();
-            budget -= 1;
-            if budget == 0 {
-                self.to_master.clear();
-            }
-        }
-    }
-
-    fn cycle(&mut self, plant: bool) {
-        let bringup = matches!(self.master.phase(), Phase::WaitBoot | Phase::Configure);
-        self.now_us += 1000;
-        // Late frames (from the previous cycle) arrive before this cycle's SYNC.
-        self.master.set_rx_late(true);
-        self.to_master.extend(self.late.drain(..));
-        if plant {
-            self.deliver();
-        } else {
+    // The next frame for the master, within this drain's budget (a storm of answers ends
+    // the cycle's delivery instead of running forever).
+    fn deliver(&mut self) -> Option<CanFrame> {
+        let f = self.to_master.pop_front()?;
+        self.budget = self.budget.saturating_sub(1);
+        if self.budget == 0 {
             self.to_master.clear();
         }
-        self.master.set_rx_late(false);
-        self.out.clear();
-        self.master.set_sync_enabled(!bringup);
-        self.master.begin_cycle(self.now_us, &mut self.out);
-        self.check_state();
-        self.master_sent(plant);
-        if plant {
+        Some(f)
+    }
+}
+
+/// Frames the master takes per drain at most.
+const DELIVERY_BUDGET: u32 = 256;
+
+// A fast plant inside the feedback window: everything the master sends goes to the emulator
+// at once, its periodic work runs when the window opens, its answers go back until the bus
+// is quiet. A silent cycle loses everything.
+impl CycleBus for Net {
+    fn poll(&mut self) -> Received {
+        if !self.plant {
+            self.to_master.clear();
+            return Received::Nothing;
+        }
+        self.deliver().map_or(Received::Nothing, Received::Frame)
+    }
+
+    fn recv_timeout(&mut self, _timeout: Nanos) -> Received {
+        if !self.plant {
+            self.to_master.clear();
+            return Received::Ended;
+        }
+        if !self.polled {
+            self.polled = true;
+            self.budget = DELIVERY_BUDGET;
             self.plant_out.clear();
             self.emu.poll(self.emu.time_s(), &mut self.plant_out);
             let po = std::mem::take(&mut self.plant_out);
             self.queue_plant(&po);
             self.plant_out = po;
-            self.deliver();
-        } else {
-            self.to_master.clear();
         }
-        self.master.end_cycle(self.now_us);
-        if self.stop.is_some() {
-            self.ends_since_stop += 1;
+        self.deliver().map_or(Received::Ended, Received::Frame)
+    }
+
+    fn send(&mut self, out: &Outbox) -> u64 {
+        let plant = self.plant;
+        self.master_sent(out, plant);
+        0
+    }
+
+    fn observe(&mut self, master: &Master) {
+        self.check_state(master);
+    }
+}
+
+impl Bench {
+    fn cycle(&mut self, plant: bool) {
+        let bringup = matches!(self.master.phase(), Phase::WaitBoot | Phase::Configure);
+        if bringup {
+            // The runner's lockstep bring-up runs on wall time: 1 ms per pass here.
+            self.clock.advance(1_000_000);
         }
-        self.check_state();
-        if !bringup {
-            self.app.cycle_timing(0, 0);
-            let t_s = self.k as f64 * 1e-3;
-            self.app.step(self.k, t_s, &mut self.master);
-            self.k += 1;
+        // Late frames (from the previous cycle) arrive before this cycle's SYNC.
+        let net = &mut self.net;
+        net.to_master.extend(net.late.drain(..));
+        net.plant = plant;
+        net.polled = false;
+        net.budget = DELIVERY_BUDGET;
+        let stop = std::sync::atomic::AtomicBool::new(false);
+        self.driver.cycle(
+            &mut CycleIo {
+                bus: &mut self.net,
+                clock: &self.clock,
+                master: &mut self.master,
+                app: &mut self.app,
+                stop: &stop,
+                telemetry: &self.telemetry,
+            },
+            &self.loop_cfg,
+            true,
+        );
+        self.now_us = self.driver.now().get();
+        if self.net.stop.is_some() {
+            self.net.ends_since_stop += 1;
         }
-        self.check_state();
+        self.net.check_state(&self.master);
+    }
+
+    // A frame handed to the master between cycles (after the last SYNC: not late).
+    fn to_master_now(&mut self, f: &CanFrame) {
+        let mut out = Outbox::default();
+        self.master
+            .on_frame(f, self.now_us, Arrival::InCycle, &mut out);
+        self.net.check_state(&self.master);
+        self.net.master_sent(&out, true);
     }
 
     fn op(&mut self, op: &Op) {
         match op {
             Op::Cycles(n) => (0..*n % 64 + 1).for_each(|_| self.cycle(true)),
             Op::Silent(n) => (0..*n % 32 + 1).for_each(|_| self.cycle(false)),
-            Op::ToMaster { id, data } => {
-                self.out.clear();
-                self.master
-                    .on_frame(&classic(*id, data), self.now_us, &mut self.out);
-                self.master_sent(true);
-            }
+            Op::ToMaster { id, data } => self.to_master_now(&classic(*id, data)),
             Op::ToBus { id, data } => {
                 let f = classic(*id, data);
-                self.plant_out.clear();
-                self.emu
-                    .on_frame(&f, self.emu.time_s(), Some(1e-3), &mut self.plant_out);
-                let po = std::mem::take(&mut self.plant_out);
-                self.queue_plant(&po);
-                self.plant_out = po;
-                self.out.clear();
-                self.master.on_frame(&f, self.now_us, &mut self.out);
-                self.master_sent(true);
+                let net = &mut self.net;
+                net.plant_out.clear();
+                net.emu
+                    .on_frame(&f, net.emu.time_s(), Some(1e-3), &mut net.plant_out);
+                let po = std::mem::take(&mut net.plant_out);
+                net.queue_plant(&po);
+                net.plant_out = po;
+                self.to_master_now(&f);
             }
-            Op::Drop(n) => self.drop = u32::from(*n % 16),
+            Op::Drop(n) => self.net.drop = u32::from(*n % 16),
             Op::Corrupt { nth, byte, mask } => {
-                self.corrupt = Some((u32::from(*nth % 32), *byte, (*mask).max(1)))
+                self.net.corrupt = Some((u32::from(*nth % 32), *byte, (*mask).max(1)))
             }
-            Op::Late(on) => self.is_late = *on,
+            Op::Late(on) => self.net.is_late = *on,
             Op::Stop => self.master.stop(StopReason::Requested, self.now_us),
             Op::DisableNow => self.master.disable_now(StopReason::Requested, self.now_us),
         }
-        self.check_state();
+        self.net.check_state(&self.master);
     }
 }
 
@@ -432,7 +518,7 @@ fn run_input(data: &[u8], snapshot: bool, record: bool) -> Option<Vec<CanFrame>>
         }
         b
     };
-    b.recording = record;
+    b.net.recording = record;
     let mut cycles = 0usize;
     for op in &input.ops {
         cycles += match op {
@@ -451,7 +537,7 @@ fn run_input(data: &[u8], snapshot: bool, record: bool) -> Option<Vec<CanFrame>>
         b.cycle(true);
     }
     assert_eq!(b.master.phase(), Phase::Stopped);
-    Some(b.log)
+    Some(b.net.log)
 }
 
 /// Every frame of a clean lockstep run of `cycles` cycles (bring-up, enable, run), master's
@@ -468,10 +554,10 @@ pub fn record_run(cycles: usize) -> Vec<CanFrame> {
 
 impl Bench {
     fn cycle_recorded(&mut self, seen: &mut Vec<CanFrame>) {
-        self.recording = true;
+        self.net.recording = true;
         self.cycle(true);
-        seen.append(&mut self.log);
-        self.recording = false;
+        seen.append(&mut self.net.log);
+        self.net.recording = false;
     }
 }
 
@@ -499,11 +585,12 @@ pub fn controlwords_after_stop(warm: usize) -> Vec<u16> {
         b.cycle(true);
     }
     b.master.stop(StopReason::Requested, b.now_us);
-    b.recording = true;
+    b.net.recording = true;
     for _ in 0..3 {
         b.cycle(true);
     }
-    b.log
+    b.net
+        .log
         .iter()
         .filter(|f| f.id() == 0x201)
         .filter_map(|f| DriveRpdo1::decode(f.data()))
@@ -522,11 +609,11 @@ pub fn enable_after_stop_in_enable_phase(max: usize) -> Option<usize> {
         if b.master.phase() != Phase::Enable {
             continue;
         }
-        let before = b.emu.drives()[0].power_state();
+        let before = b.net.emu.drives()[0].power_state();
         b.master.stop(StopReason::Requested, b.now_us);
         for _ in 0..3 {
             b.cycle(true);
-            let now = b.emu.drives()[0].power_state();
+            let now = b.net.emu.drives()[0].power_state();
             if now == rig_cia402::PowerState::OperationEnabled
                 && before != rig_cia402::PowerState::OperationEnabled
             {

@@ -54,6 +54,17 @@ use node::NodeLink;
 use stop::StopStage;
 use supervision::EMCY_LOG;
 
+/// When a frame handed to [`Master::on_frame`] arrived, relative to this cycle's SYNC.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Arrival {
+    /// Waiting before this cycle's SYNC was sent (the drain before SYNC): a feedback TPDO
+    /// among such frames answers an earlier SYNC and counts as late, not as feedback; an
+    /// end-of-answer marker ends no wait.
+    Late,
+    /// Received after this cycle's SYNC (the feedback window and the drain after it).
+    InCycle,
+}
+
 /// Where the master is in bringing the rig up.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
 #[serde(rename_all = "snake_case")]
@@ -124,17 +135,19 @@ impl Phase {
 ///
 /// # Calling protocol
 ///
-/// Every cycle, in this order (target-rt's `runner::run_loop` is the reference caller):
+/// Every cycle, in this order. [`crate::cycle::CycleDriver`] is this protocol written once:
+/// every caller (the runner, the test harness, the benches, the fuzz checks) drives the master
+/// through it rather than spelling the order out.
 ///
 /// 1. With [`MasterConfig::heartbeat_wall_clock`], [`Master::set_wall_clock_us`].
-/// 2. Frames that arrived since the last cycle: [`Master::on_frame`] for each, inside
-///    [`Master::set_rx_late`]`(true)` ... `(false)` (a TPDO among them answers an earlier
-///    SYNC: counted as late, not used as feedback).
+/// 2. Frames that arrived since the last cycle: [`Master::on_frame`] for each with
+///    [`Arrival::Late`] (a TPDO among them answers an earlier SYNC: counted as late, not
+///    used as feedback).
 /// 3. [`Master::begin_cycle`]: the RPDOs computed last cycle, SYNC (unless
 ///    [`Master::set_sync_enabled`]`(false)`, for a lockstep bring-up), the master's heartbeat,
 ///    then the NMT and SDO requests of bring-up. Send the outbox in order.
-/// 4. [`Master::on_frame`] for every frame received, sending what it queues, until
-///    [`Master::feedback_complete`] or the cycle's feedback deadline.
+/// 4. [`Master::on_frame`] with [`Arrival::InCycle`] for every frame received, sending what
+///    it queues, until [`Master::feedback_complete`] or the cycle's feedback deadline.
 /// 5. [`Master::end_cycle`]: missing feedback, heartbeat timeouts, the enable and stop
 ///    sequences, the next controlwords. It closes the cycle ([`Master::cycle`] counts them).
 /// 6. The application, in [`Phase::Run`]: [`Master::axis_feedback`] and
@@ -192,7 +205,6 @@ pub struct Master {
     stop_cycle: Option<u64>,
     reached_run: bool,
     late_feedback: u64,
-    rx_late: bool,
     /// The plant's end-of-answer marker for this cycle's SYNC arrived (lockstep).
     answer_end: bool,
     answer_end_markers: u64,
@@ -258,7 +270,6 @@ impl Master {
             stop_cycle: None,
             reached_run: false,
             late_feedback: 0,
-            rx_late: false,
             answer_end: false,
             answer_end_markers: 0,
             answer_marker_seen: false,
@@ -276,12 +287,6 @@ impl Master {
     /// so they answer an earlier one), in the run phase.
     pub fn late_feedback(&self) -> u64 {
         self.late_feedback
-    }
-    /// Frames handed to [`Master::on_frame`] while this is set arrived before this cycle's
-    /// SYNC: TPDOs among them are late (counted, not used as feedback). The runner sets it
-    /// while draining the socket right before sending SYNC. RT-safe.
-    pub fn set_rx_late(&mut self, late: bool) {
-        self.rx_late = late;
     }
     /// True once the plant's end-of-answer marker
     /// ([`rig_profile::LOCKSTEP_ANSWER_END_ID`]) for this cycle's SYNC arrived: the plant sent
@@ -306,7 +311,7 @@ impl Master {
     // draining, the previous one) is a stranger's or a second plant's: the `duplicate`
     // intruder policy applies and markers are distrusted from then on, since a forged one
     // may have ended a wait before the real answer. RT-safe.
-    pub(super) fn on_answer_end(&mut self, f: &rig_can::CanFrame, now_us: u64) {
+    pub(super) fn on_answer_end(&mut self, f: &rig_can::CanFrame, now_us: u64, arrival: Arrival) {
         self.answer_end_markers += 1;
         let counter = self.sync_counter;
         if counter == 0 || f.data() != [counter] {
@@ -323,7 +328,7 @@ impl Master {
             }
             return;
         }
-        if !self.rx_late && !self.answer_markers_distrusted {
+        if arrival == Arrival::InCycle && !self.answer_markers_distrusted {
             self.answer_end = true;
         }
     }

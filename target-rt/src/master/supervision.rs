@@ -9,7 +9,7 @@ use rig_profile::DriveTpdo1;
 
 use super::bringup::MAX_CONFIG_RESTARTS;
 use super::node::EMCY_HISTORY;
-use super::{emcy_is_fault, ConfigItem, IntruderAction, Master, Phase, StopReason};
+use super::{emcy_is_fault, Arrival, ConfigItem, IntruderAction, Master, Phase, StopReason};
 
 /// How often one kind of foreign frame was seen, and the first one.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
@@ -133,10 +133,10 @@ impl Master {
         self.monitor_next_us = now_us + self.cfg.limit_check_interval_us;
     }
 
-    /// Handles one received frame. RT-safe.
-    pub fn on_frame(&mut self, f: &CanFrame, now_us: u64, out: &mut Outbox) {
+    /// Handles one received frame that arrived as `arrival` says. RT-safe.
+    pub fn on_frame(&mut self, f: &CanFrame, now_us: u64, arrival: Arrival, out: &mut Outbox) {
         if f.is_extended() && f.id() == rig_profile::LOCKSTEP_ANSWER_END_ID && !f.is_remote() {
-            self.on_answer_end(f, now_us);
+            self.on_answer_end(f, now_us, arrival);
             return;
         }
         if !f.is_classic_data() {
@@ -178,7 +178,7 @@ impl Master {
                 }
             }
         }
-        if self.rx_late {
+        if arrival == Arrival::Late {
             if let CobFunction::Tpdo(1, node) = func {
                 if self.index_of(node).is_some() {
                     // Answers an earlier SYNC: not this cycle's feedback.

@@ -71,7 +71,7 @@ fn random_frames_are_counted_never_panic() {
             }
         };
         out.clear();
-        m.on_frame(&f, i, &mut out);
+        m.on_frame(&f, i, Arrival::InCycle, &mut out);
         assert!(out.is_empty(), "{f:?} was answered");
         if i % 1000 == 0 {
             m.end_cycle(i);
@@ -91,6 +91,7 @@ fn random_frames_are_counted_never_panic() {
         m.on_frame(
             &CanFrame::new(0x700 + u16::from(n), &[0]).unwrap(),
             50_010,
+            Arrival::InCycle,
             &mut out,
         );
     }
@@ -113,6 +114,7 @@ fn random_frames_are_counted_never_panic() {
         m.on_frame(
             &CanFrame::new(id, &data[..len]).unwrap(),
             60_000 + i,
+            Arrival::InCycle,
             &mut out,
         );
         if i % 1000 == 0 {
@@ -131,7 +133,12 @@ fn boot_timeout_names_the_missing_node() {
     m.begin_cycle(0, &mut out);
     // Boot-ups of drive 1 and the sensor, not of drive 2.
     for id in [0x701u16, 0x710] {
-        m.on_frame(&CanFrame::new(id, &[0]).unwrap(), 10, &mut out);
+        m.on_frame(
+            &CanFrame::new(id, &[0]).unwrap(),
+            10,
+            Arrival::InCycle,
+            &mut out,
+        );
     }
     m.end_cycle(10);
     out.clear();
@@ -375,13 +382,11 @@ impl Bench {
         }
         if self.tpdo_late {
             // Last cycle's answers arrive only now, before this cycle's SYNC.
-            self.m.set_rx_late(true);
             let late: Vec<CanFrame> = std::mem::take(&mut self.pending);
             for f in &late {
                 self.out.clear();
-                self.m.on_frame(f, now, &mut self.out);
+                self.m.on_frame(f, now, Arrival::Late, &mut self.out);
             }
-            self.m.set_rx_late(false);
         }
         self.out.clear();
         self.m.begin_cycle(now, &mut self.out);
@@ -401,7 +406,7 @@ impl Bench {
             frames.clear();
             for f in &rx {
                 self.out.clear();
-                self.m.on_frame(f, now, &mut self.out);
+                self.m.on_frame(f, now, Arrival::InCycle, &mut self.out);
                 frames.extend(self.out.iter().copied());
             }
         }
@@ -881,7 +886,7 @@ fn emcy_history_is_reported_by_name() {
     b.run_until(Phase::Run, 200);
     let emcy = CanFrame::new(0x081, &[0x50, 0x82, 0x10, 0, 0, 0, 0, 0]).unwrap();
     b.out.clear();
-    b.m.on_frame(&emcy, b.now_us, &mut b.out);
+    b.m.on_frame(&emcy, b.now_us, Arrival::InCycle, &mut b.out);
     assert_eq!(
         b.m.stop_reason(),
         Some(StopReason::DriveFault {
@@ -1358,7 +1363,12 @@ fn wall_clock_heartbeat_supervision_in_lockstep() {
 
 fn inject(b: &mut Bench, id: u16, data: &[u8]) {
     b.out.clear();
-    b.m.on_frame(&CanFrame::new(id, data).unwrap(), b.now_us, &mut b.out);
+    b.m.on_frame(
+        &CanFrame::new(id, data).unwrap(),
+        b.now_us,
+        Arrival::InCycle,
+        &mut b.out,
+    );
 }
 
 /// Every kind of foreign frame, injected while running, stops with a reason naming it.
@@ -1919,7 +1929,7 @@ fn pass_settling(b: &mut Bench) -> Vec<bool> {
         frames.clear();
         for f in std::mem::take(&mut b.pending) {
             b.out.clear();
-            b.m.on_frame(&f, now, &mut b.out);
+            b.m.on_frame(&f, now, Arrival::InCycle, &mut b.out);
             frames.extend(b.out.iter().copied());
             settled.push(b.m.bringup_settled());
         }
@@ -1965,9 +1975,7 @@ fn the_answer_end_marker_counts_only_for_the_sync_just_sent() {
     let earlier = m.sync_counter();
     assert_ne!(earlier, 0, "the rig's SYNC carries a counter");
     // Drained before the next cycle's SYNC: the earlier answer's marker.
-    m.set_rx_late(true);
-    m.on_frame(&marker(&[earlier]), 0, &mut out);
-    m.set_rx_late(false);
+    m.on_frame(&marker(&[earlier]), 0, Arrival::Late, &mut out);
     assert!(!m.answer_ended());
     m.begin_cycle(1000, &mut out);
     out.clear();
@@ -1976,13 +1984,13 @@ fn the_answer_end_marker_counts_only_for_the_sync_just_sent() {
     assert!(!m.answer_ended());
     // The earlier SYNC's counter, another, none, a remote frame with the marker's id: not
     // this answer's.
-    m.on_frame(&marker(&[earlier]), 0, &mut out);
-    m.on_frame(&marker(&[c.wrapping_add(1)]), 0, &mut out);
-    m.on_frame(&marker(&[]), 0, &mut out);
+    m.on_frame(&marker(&[earlier]), 0, Arrival::InCycle, &mut out);
+    m.on_frame(&marker(&[c.wrapping_add(1)]), 0, Arrival::InCycle, &mut out);
+    m.on_frame(&marker(&[]), 0, Arrival::InCycle, &mut out);
     let remote = CanFrame::new_remote_with(rig_profile::LOCKSTEP_ANSWER_END_ID, true, 1).unwrap();
-    m.on_frame(&remote, 0, &mut out);
+    m.on_frame(&remote, 0, Arrival::InCycle, &mut out);
     assert!(!m.answer_ended());
-    m.on_frame(&marker(&[c]), 0, &mut out);
+    m.on_frame(&marker(&[c]), 0, Arrival::InCycle, &mut out);
     assert!(m.answer_ended());
     assert_eq!(
         m.answer_end_markers(),
@@ -2005,8 +2013,8 @@ fn the_answer_end_marker_counts_only_for_the_sync_just_sent() {
     .unwrap();
     out.clear();
     m.begin_cycle(0, &mut out);
-    m.on_frame(&marker(&[]), 0, &mut out);
-    m.on_frame(&marker(&[0]), 0, &mut out);
+    m.on_frame(&marker(&[]), 0, Arrival::InCycle, &mut out);
+    m.on_frame(&marker(&[0]), 0, Arrival::InCycle, &mut out);
     assert!(!m.answer_ended());
 }
 
@@ -2025,11 +2033,9 @@ fn a_second_answer_end_marker_for_one_sync_is_a_duplicate() {
         // drain: both echo one counter.
         let mut out = Outbox::default();
         let c = b.m.sync_counter();
-        b.m.set_rx_late(true);
-        b.m.on_frame(&marker(c), 1, &mut out);
+        b.m.on_frame(&marker(c), 1, Arrival::Late, &mut out);
         assert_eq!(b.m.intruders().duplicate_answer_end.count, 0);
-        b.m.on_frame(&marker(c), 1, &mut out);
-        b.m.set_rx_late(false);
+        b.m.on_frame(&marker(c), 1, Arrival::Late, &mut out);
         let i = b.m.intruders().duplicate_answer_end;
         assert_eq!(i.count, 1, "{policy:?}");
         assert_eq!(i.first_cob_id, Some(rig_profile::LOCKSTEP_ANSWER_END_ID));
@@ -2047,7 +2053,7 @@ fn a_second_answer_end_marker_for_one_sync_is_a_duplicate() {
                 // The next SYNC's own, single marker ends no wait any more.
                 b.m.begin_cycle(b.now_us, &mut out);
                 let next = b.m.sync_counter();
-                b.m.on_frame(&marker(next), b.now_us, &mut out);
+                b.m.on_frame(&marker(next), b.now_us, Arrival::InCycle, &mut out);
                 assert!(!b.m.answer_ended());
                 assert_eq!(b.m.intruders().duplicate_answer_end.count, 1);
                 assert!(b
