@@ -649,6 +649,12 @@ impl Pair {
         };
         let mut link = link!(self);
         link.tick_without_sync = !sync && !bringup;
+        // The harness runs lockstep whatever target-rt's options say (their realtime rules are
+        // the mirrors above).
+        let mode = std::mem::replace(
+            &mut self.loop_cfg.timing.mode,
+            target_rt::runner::Mode::Lockstep,
+        );
         let prev = alloc::set_side(alloc::Side::Target);
         let end = self.driver.cycle(
             &mut CycleIo {
@@ -666,6 +672,7 @@ impl Pair {
             sync,
         );
         alloc::set_side(prev);
+        self.loop_cfg.timing.mode = mode;
         if bringup {
             // The runner's 1 ms bring-up window, on the hand-driven clock.
             self.clock.advance(BRINGUP_STEP_US * 1_000);
