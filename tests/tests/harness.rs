@@ -894,7 +894,7 @@ impl Link<'_> {
         self.send_out(Dir::ToMaster, &out);
     }
 
-    fn to_master(&mut self) -> Option<CanFrame> {
+    fn take_for_master(&mut self) -> Option<CanFrame> {
         let f = self.q_master.pop_front()?;
         self.bus.to_master += 1;
         Some(f)
@@ -906,11 +906,12 @@ impl Link<'_> {
 // [`MAX_ROUNDS`]).
 impl CycleBus for Link<'_> {
     fn poll(&mut self) -> Received {
-        self.to_master().map_or(Received::Nothing, Received::Frame)
+        self.take_for_master()
+            .map_or(Received::Nothing, Received::Frame)
     }
 
     fn recv_timeout(&mut self, _timeout: Nanos) -> Received {
-        if let Some(f) = self.to_master() {
+        if let Some(f) = self.take_for_master() {
             return Received::Frame(f);
         }
         if self.round > 0 && self.q_plant.is_empty() {
@@ -935,7 +936,8 @@ impl CycleBus for Link<'_> {
         }
         alloc::set_side(prev);
         self.round += 1;
-        self.to_master().map_or(Received::Ended, Received::Frame)
+        self.take_for_master()
+            .map_or(Received::Ended, Received::Frame)
     }
 
     fn send(&mut self, out: &Outbox) -> u64 {

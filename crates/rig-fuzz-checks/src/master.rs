@@ -453,7 +453,7 @@ impl Bench {
     }
 
     // A frame handed to the master between cycles (after the last SYNC: not late).
-    fn to_master_now(&mut self, f: &CanFrame) {
+    fn hand_to_master(&mut self, f: &CanFrame) {
         let mut out = Outbox::default();
         self.master
             .on_frame(f, self.now_us, Arrival::InCycle, &mut out);
@@ -465,7 +465,7 @@ impl Bench {
         match op {
             Op::Cycles(n) => (0..*n % 64 + 1).for_each(|_| self.cycle(true)),
             Op::Silent(n) => (0..*n % 32 + 1).for_each(|_| self.cycle(false)),
-            Op::ToMaster { id, data } => self.to_master_now(&classic(*id, data)),
+            Op::ToMaster { id, data } => self.hand_to_master(&classic(*id, data)),
             Op::ToBus { id, data } => {
                 let f = classic(*id, data);
                 let net = &mut self.net;
@@ -475,7 +475,7 @@ impl Bench {
                 let po = std::mem::take(&mut net.plant_out);
                 net.queue_plant(&po);
                 net.plant_out = po;
-                self.to_master_now(&f);
+                self.hand_to_master(&f);
             }
             Op::Drop(n) => self.net.drop = u32::from(*n % 16),
             Op::Corrupt { nth, byte, mask } => {
