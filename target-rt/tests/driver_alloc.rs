@@ -41,11 +41,7 @@ fn run(mode: Mode) {
     let mut port = hub.connect();
     let mut peer = hub.connect();
     let cfg = MasterConfig::default();
-    // The nodes' boot-ups wait for the first drain: the master goes on to configure them.
-    for n in cfg.drives.iter().copied().chain(cfg.sensor) {
-        peer.send(&CanFrame::new(0x700 + u16::from(n), &[0]).unwrap())
-            .unwrap();
-    }
+    let nodes: Vec<u8> = cfg.drives.iter().copied().chain(cfg.sensor).collect();
     let mut master = Master::new(cfg).unwrap();
     let loop_cfg = LoopConfig {
         timing: CycleTiming {
@@ -69,8 +65,14 @@ fn run(mode: Mode) {
         stop: &stop,
         telemetry: &telemetry,
     };
-    // One cycle unarmed (first-use initialisation), then 300 counted.
+    // One cycle unarmed (first-use initialisation; the master's NMT reset), then the nodes'
+    // boot-ups wait for the next drain (the master goes on to configure them), then 300
+    // cycles counted.
     driver.cycle(&mut io, &loop_cfg, true);
+    for &n in &nodes {
+        peer.send(&CanFrame::new(0x700 + u16::from(n), &[0]).unwrap())
+            .unwrap();
+    }
     let (counts, ends) = alloc_count::count(|| {
         let mut ends = 0;
         for _ in 0..300 {
