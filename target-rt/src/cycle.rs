@@ -10,8 +10,9 @@
 //!   monotonic clock;
 //! - rig-tests' lockstep `Pair` (tests/tests/harness.rs): an in-memory pair with the emulator
 //!   and a mock clock, [`FeedbackWait::UntilQuiet`];
-//! - the cycle-cost bench and the fuzz checks' master driver: in-memory pairs, mock clock;
-//! - the master's own unit tests: a scripted plant.
+//! - the cycle-cost bench and the fuzz checks' master bench: in-memory pairs, mock clock.
+//!
+//! (The master's own unit tests in `master/tests.rs` still step a scripted plant by hand.)
 //!
 //! # RT-safety
 //!
