@@ -13,7 +13,6 @@ mod pair;
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
-use std::time::Instant;
 
 use pair::Pair;
 use target_rt::master::Phase;
@@ -79,6 +78,20 @@ mod alloc_count {
         ARMED.with(|a| a.set(true));
     }
 
+    /// The plant's part of a cycle is not counted: `true` pauses, `false` resumes (only
+    /// while armed: the pair calls it on every cycle).
+    pub fn pause(entering: bool) {
+        thread_local! {
+            static PAUSED: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+        }
+        if entering {
+            let armed = ARMED.with(|a| a.replace(false));
+            PAUSED.with(|p| p.set(armed));
+        } else if PAUSED.with(|p| p.replace(false)) {
+            ARMED.with(|a| a.set(true));
+        }
+    }
+
     pub fn disarm() -> Counts {
         ARMED.with(|a| a.set(false));
         let [allocations, frees] = COUNT.with(|c| c.get());
@@ -89,27 +102,26 @@ mod alloc_count {
 #[test]
 fn the_application_step_with_the_adaptation_on_does_not_allocate() {
     let mut p = Pair::new(true);
+    p.bus.around_plant = alloc_count::pause;
     p.run_to_run_phase();
     // The start blend and the first approach to a reversal, uncounted.
     for _ in 0..500 {
         p.cycle();
     }
-    let base_fc = p.app.params().friction.fc_pos;
+    let base_fc = p.app.inner.params().friction.fc_pos;
     let (mut allocs, mut frees, mut active, mut cycles) = (0u64, 0u64, 0u64, 0u64);
     let mut fc_moved = false;
     for _ in 0..12_000 {
-        let now = p.master_begin();
-        p.plant();
-        // Only target-rt's part of the cycle (its master and the application step) is
-        // counted: the emulator and the in-process bus are the harness.
+        // Only target-rt's part of the cycle (its master, the driver and the application
+        // step) is counted: the emulator and the in-process bus are the harness.
         alloc_count::arm();
-        p.master_end(now);
+        p.cycle();
         let c = alloc_count::disarm();
         allocs += c.allocations;
         frees += c.frees;
         cycles += 1;
         assert_eq!(p.master.phase(), Phase::Run, "{:?}", p.master.stop_reason());
-        if let Some(s) = p.app.signals(0) {
+        if let Some(s) = p.app.inner.signals(0) {
             active += u64::from(s.adapt_active == 1.0);
             fc_moved |= s.fc_pos_adaptive != base_fc;
         }
@@ -150,12 +162,8 @@ fn adapter_cost_per_cycle() {
         let order: [usize; 2] = if k % 2 == 0 { [0, 1] } else { [1, 0] };
         for &i in &order {
             let p = if i == 0 { &mut on } else { &mut off };
-            let now = p.master_begin();
-            p.plant();
-            p.master_end_without_app(now);
-            let t0 = Instant::now();
-            p.app_step();
-            ns[i].push(t0.elapsed().as_nanos() as u64);
+            p.cycle();
+            ns[i].push(p.app.step_ns);
             assert_eq!(p.master.phase(), Phase::Run);
         }
     }

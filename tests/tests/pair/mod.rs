@@ -1,43 +1,132 @@
-//! target-rt's master and application wired to plant-emulator's emulator through their
-//! outboxes, on one thread, no bus, no clock (the pattern of tests/benches/cycle_cost.rs),
-//! for the adaptation's allocation test and its cost bench. Allocates only outside the
-//! master's and the application's calls (the queues are preallocated).
+//! target-rt's master and application through target-rt's cycle driver
+//! (`target_rt::cycle::CycleDriver`, the runner's order) against plant-emulator's emulator on
+//! an in-memory bus and a mock clock, on one thread: the in-process pair of the cycle-cost
+//! bench (`tests/benches/cycle_cost.rs`) and the adaptation's allocation test and cost bench
+//! (`adaptive_cycle_alloc.rs`). The queues are preallocated; the plant's part of a cycle can
+//! be left out of a per-thread allocation count through [`PlantBus::around_plant`].
+
+#![allow(dead_code)] // each test target uses a part of it
 
 use std::collections::VecDeque;
+use std::sync::atomic::AtomicBool;
+use std::time::Instant;
 
 use plant_emulator::drive::DriveParams;
 use plant_emulator::emulator::Emulator;
 use rig_can::{CanFrame, Outbox};
 use rig_physics::{Rig, RigParams};
 use target_rt::app::RigApp;
+use target_rt::cycle::{CycleBus, CycleDriver, CycleIo, FeedbackWait, MockClock, Nanos, Received};
 use target_rt::master::{Master, Phase};
 use target_rt::reference::Reference;
-use target_rt::runner::{CycleApp, Mode};
+use target_rt::runner::{CycleApp, CycleTelemetry, LoopConfig, Mode};
 use target_rt::RunOptions;
 
 /// What `target-rt experiment friction-id` identified on the default plant.
 const IDENTIFIED: &str = include_str!("../../../examples/bench-tests/data/friction-model-x.json");
 
-pub struct Pair {
-    pub master: Master,
-    pub app: RigApp,
+/// The emulator on an in-memory bus: the plant takes what the master sent once per cycle (a
+/// SYNC advances the physics one period), then its periodic work; the time it takes is
+/// measured so that the master's share is the cycle's rest.
+pub struct PlantBus {
     emu: Emulator,
     to_plant: VecDeque<CanFrame>,
     to_master: VecDeque<CanFrame>,
     out: Outbox,
-    period_us: u64,
-    k: u64,
-    base_us: u64,
-    bringup_us: u64,
+    period_s: f64,
+    pumped: bool,
+    /// Nanoseconds the plant took in the last cycle.
+    pub plant_ns: u64,
+    /// Called with `true` before and `false` after the plant's part of a cycle (e.g. to pause
+    /// a per-thread allocation count that should cover target-rt alone).
+    pub around_plant: fn(bool),
+}
+
+impl PlantBus {
+    fn plant(&mut self) {
+        (self.around_plant)(true);
+        let t0 = Instant::now();
+        while let Some(f) = self.to_plant.pop_front() {
+            self.out.clear();
+            let t = self.emu.time_s();
+            self.emu.on_frame(&f, t, Some(self.period_s), &mut self.out);
+            self.to_master.extend(self.out.iter().copied());
+        }
+        self.out.clear();
+        let t = self.emu.time_s();
+        self.emu.poll(t, &mut self.out);
+        self.to_master.extend(self.out.iter().copied());
+        self.plant_ns += t0.elapsed().as_nanos() as u64;
+        (self.around_plant)(false);
+    }
+}
+
+impl CycleBus for PlantBus {
+    fn poll(&mut self) -> Received {
+        self.to_master
+            .pop_front()
+            .map_or(Received::Nothing, Received::Frame)
+    }
+    fn recv_timeout(&mut self, _timeout: Nanos) -> Received {
+        if self.to_master.is_empty() && !self.pumped {
+            self.pumped = true;
+            self.plant();
+        }
+        self.to_master
+            .pop_front()
+            .map_or(Received::Ended, Received::Frame)
+    }
+    fn send(&mut self, out: &Outbox) -> u64 {
+        self.to_plant.extend(out.iter().copied());
+        0
+    }
+}
+
+/// target-rt's application with its step timed (the adapter's cost bench times it alone).
+pub struct TimedApp {
+    pub inner: RigApp,
+    /// Nanoseconds of the last [`CycleApp::step`].
+    pub step_ns: u64,
+}
+
+impl CycleApp for TimedApp {
+    fn start(&mut self, master: &mut Master) {
+        self.inner.start(master);
+    }
+    fn cycle_timing(&mut self, deadline_ns: u64, wake_latency_ns: u64) {
+        self.inner.cycle_timing(deadline_ns, wake_latency_ns);
+    }
+    fn step(&mut self, cycle: u64, t_s: f64, master: &mut Master) {
+        let t0 = Instant::now();
+        self.inner.step(cycle, t_s, master);
+        self.step_ns = t0.elapsed().as_nanos() as u64;
+    }
+    fn stop(&mut self, master: &mut Master) {
+        self.inner.stop(master);
+    }
+    fn request_flush(&mut self) {
+        self.inner.request_flush();
+    }
+    fn flushed(&self) -> bool {
+        self.inner.flushed()
+    }
+}
+
+pub struct Pair {
+    pub master: Master,
+    pub app: TimedApp,
+    pub bus: PlantBus,
+    driver: CycleDriver,
+    clock: MockClock,
+    cfg: LoopConfig,
+    telemetry: CycleTelemetry,
 }
 
 impl Pair {
     /// Lockstep, both axes on an 8 s sine of 0.25 rad (a reversal every 4 s), the identified
-    /// friction model, the adaptation on or off.
+    /// friction model, the adaptation (with its reversal pairs) on or off.
     pub fn new(adapt: bool) -> Self {
-        let url = "udp://239.74.163.2:43113".parse().expect("url");
-        let mut opts = RunOptions::new(url);
-        opts.mode = Mode::Lockstep;
+        let mut opts = Self::lockstep_options();
         opts.params.friction = serde_json::from_str(IDENTIFIED).expect("the model file");
         opts.params.adapt.enabled = adapt;
         opts.params.adapt.reversal_pairs = adapt;
@@ -49,8 +138,21 @@ impl Pair {
             };
             opts.axes
         ];
+        Self::with_options(&opts)
+    }
+
+    /// target-rt's defaults in lockstep (what the cycle-cost bench runs).
+    pub fn lockstep_options() -> RunOptions {
+        let url = "udp://239.74.163.2:43113".parse().expect("url");
+        let mut opts = RunOptions::new(url);
+        opts.mode = Mode::Lockstep;
+        opts
+    }
+
+    /// The pair for `opts` against the default plant.
+    pub fn with_options(opts: &RunOptions) -> Self {
         let cfg =
-            target_rt::master_config(&opts, opts.params.feedback_loss_cycles, &opts.params.safety);
+            target_rt::master_config(opts, opts.params.feedback_loss_cycles, &opts.params.safety);
         let master = Master::new(cfg).expect("master");
         let app = RigApp::new(opts.params.clone(), opts.axes, None).expect("app");
         let params = RigParams::default();
@@ -61,22 +163,31 @@ impl Pair {
         emu.boot(0, &mut out);
         let mut to_master = VecDeque::with_capacity(1024);
         to_master.extend(out.iter().copied());
+        let mut cfg = target_rt::loop_config(opts, &opts.params.safety);
+        // Stepped cycle by cycle, not bounded by the run's cycle count.
+        cfg.max_cycles = None;
+        let clock = MockClock::new(0);
         Self {
             master,
-            app,
-            emu,
-            to_plant: VecDeque::with_capacity(1024),
-            to_master,
-            out: Outbox::default(),
-            period_us: opts.period_us,
-            k: 0,
-            base_us: 0,
-            bringup_us: 0,
+            app: TimedApp {
+                inner: app,
+                step_ns: 0,
+            },
+            bus: PlantBus {
+                emu,
+                to_plant: VecDeque::with_capacity(1024),
+                to_master,
+                out: Outbox::default(),
+                period_s: opts.period_us as f64 * 1e-6,
+                pumped: false,
+                plant_ns: 0,
+                around_plant: |_| {},
+            },
+            driver: CycleDriver::new(&clock, FeedbackWait::UntilQuiet),
+            clock,
+            cfg,
+            telemetry: CycleTelemetry::new(),
         }
-    }
-
-    fn bringup(&self) -> bool {
-        matches!(self.master.phase(), Phase::WaitBoot | Phase::Configure)
     }
 
     /// Cycles until the run phase (bounded; panics if not reached).
@@ -90,79 +201,29 @@ impl Pair {
         panic!("the pair did not reach the run phase");
     }
 
-    /// One whole cycle: master, plant, master and application.
-    pub fn cycle(&mut self) {
-        let now = self.master_begin();
-        self.plant();
-        self.master_end(now);
-    }
-
-    /// The master's first part, as target-rt's runner orders it: the drain before SYNC,
-    /// begin_cycle. Returns its time.
-    pub fn master_begin(&mut self) -> u64 {
-        let bringup = self.bringup();
-        let now_us = if bringup {
-            self.bringup_us += 1_000;
-            self.base_us = self.bringup_us;
-            self.bringup_us
-        } else {
-            self.base_us + self.k * self.period_us
-        };
-        self.master.set_rx_late(true);
-        self.feed_master(now_us);
-        self.master.set_rx_late(false);
-        self.out.clear();
-        self.master.set_sync_enabled(!bringup);
-        self.master.begin_cycle(now_us, &mut self.out);
-        self.to_plant.extend(self.out.iter().copied());
-        now_us
-    }
-
-    fn feed_master(&mut self, now_us: u64) {
-        while let Some(f) = self.to_master.pop_front() {
-            self.out.clear();
-            self.master.on_frame(&f, now_us, &mut self.out);
-            self.to_plant.extend(self.out.iter().copied());
+    /// One cycle through target-rt's cycle driver (the runner's order); returns the
+    /// nanoseconds the plant took in it.
+    pub fn cycle(&mut self) -> u64 {
+        let bringup = matches!(self.master.phase(), Phase::WaitBoot | Phase::Configure);
+        self.bus.pumped = false;
+        self.bus.plant_ns = 0;
+        let stop = AtomicBool::new(false);
+        self.driver.cycle(
+            &mut CycleIo {
+                bus: &mut self.bus,
+                clock: &self.clock,
+                master: &mut self.master,
+                app: &mut self.app,
+                stop: &stop,
+                telemetry: &self.telemetry,
+            },
+            &self.cfg,
+            true,
+        );
+        if bringup {
+            // The runner's 1 ms bring-up window.
+            self.clock.advance(1_000_000);
         }
-    }
-
-    /// The master's second part (the feedback, end_cycle) and the application step.
-    pub fn master_end(&mut self, now_us: u64) {
-        let bringup = self.bringup();
-        self.feed_master(now_us);
-        self.master.end_cycle(now_us);
-        if !bringup {
-            self.app_step();
-        }
-    }
-
-    /// The application step alone (after `master_end_without_app`).
-    pub fn app_step(&mut self) {
-        let t_s = self.k as f64 * self.period_us as f64 * 1e-6;
-        self.app.cycle_timing(0, 0);
-        self.app.step(self.k, t_s, &mut self.master);
-        self.k += 1;
-    }
-
-    /// [`Self::master_end`] without the application step (the bench times that alone).
-    pub fn master_end_without_app(&mut self, now_us: u64) {
-        self.feed_master(now_us);
-        self.master.end_cycle(now_us);
-    }
-
-    /// The plant's part: every frame the master sent (a SYNC advances the physics one
-    /// period), then its periodic work.
-    pub fn plant(&mut self) {
-        let period_s = self.period_us as f64 * 1e-6;
-        while let Some(f) = self.to_plant.pop_front() {
-            self.out.clear();
-            let t = self.emu.time_s();
-            self.emu.on_frame(&f, t, Some(period_s), &mut self.out);
-            self.to_master.extend(self.out.iter().copied());
-        }
-        self.out.clear();
-        let t = self.emu.time_s();
-        self.emu.poll(t, &mut self.out);
-        self.to_master.extend(self.out.iter().copied());
+        self.bus.plant_ns
     }
 }
