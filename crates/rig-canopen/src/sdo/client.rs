@@ -156,13 +156,7 @@ impl SdoClient {
     pub fn upload(&mut self, node: NodeId, index: u16, sub: u8, now_us: u64) -> CanFrame {
         self.start(node, index, sub, now_us);
         self.phase = Phase::UploadInitiate;
-        sdo_frame(
-            cob::sdo_rx(node),
-            ccs::INITIATE_UPLOAD << 5,
-            index,
-            sub,
-            [0; 4],
-        )
+        super::upload_request(node, index, sub)
     }
 
     /// Starts a download (write) of `data` to (index, sub) of `node`: expedited up to 4
@@ -184,12 +178,8 @@ impl SdoClient {
         self.len = data.len();
         let id = cob::sdo_rx(node);
         if (1..=4).contains(&data.len()) {
-            let mut tail = [0u8; 4];
-            tail[..data.len()].copy_from_slice(data);
             self.phase = Phase::DownloadInitiate { expedited: true };
-            // e = 1, s = 1, n = unused bytes.
-            let cmd = ccs::INITIATE_DOWNLOAD << 5 | (((4 - data.len()) as u8) << 2) | 0x03;
-            return Ok(sdo_frame(id, cmd, index, sub, tail));
+            return super::expedited_download_request(node, index, sub, data);
         }
         self.phase = Phase::DownloadInitiate { expedited: false };
         let size = u32::try_from(data.len()).unwrap_or(u32::MAX);

@@ -35,6 +35,37 @@ pub(crate) mod scs {
     pub const ABORT: u8 = 4;
 }
 
+/// The expedited download (write) request of 1..=4 bytes `data` to (index, sub) of `node`'s
+/// SDO server (COB-ID 0x600 + node; e = 1, s = 1, n = the unused bytes). The one encoder of
+/// it: [`SdoClient::download`] and the tests' hand-built requests use it. RT-safe.
+pub fn expedited_download_request(
+    node: crate::NodeId,
+    index: u16,
+    sub: u8,
+    data: &[u8],
+) -> Result<CanFrame, crate::CanOpenError> {
+    if !(1..=4).contains(&data.len()) {
+        return Err(crate::CanOpenError::Capacity(
+            "expedited SDO data (1..=4 bytes)",
+        ));
+    }
+    let mut tail = [0u8; 4];
+    tail[..data.len()].copy_from_slice(data);
+    let cmd = ccs::INITIATE_DOWNLOAD << 5 | (((4 - data.len()) as u8) << 2) | 0x03;
+    Ok(sdo_frame(crate::cob::sdo_rx(node), cmd, index, sub, tail))
+}
+
+/// The initiate upload (read) request of (index, sub) to `node`'s SDO server. RT-safe.
+pub fn upload_request(node: crate::NodeId, index: u16, sub: u8) -> CanFrame {
+    sdo_frame(
+        crate::cob::sdo_rx(node),
+        ccs::INITIATE_UPLOAD << 5,
+        index,
+        sub,
+        [0; 4],
+    )
+}
+
 /// Toggle bit of segment frames.
 pub(crate) const TOGGLE: u8 = 0x10;
 

@@ -673,3 +673,40 @@ fn fuzz_server_and_client_no_panic() {
         let _ = crate::cob::classify_frame(&f);
     }
 }
+
+#[test]
+fn request_encoders_give_the_cia301_bytes() {
+    // Expedited download: 0x2F / 0x2B / 0x27 / 0x23 for 1..=4 bytes, index LE, sub, data.
+    for (data, cmd) in [
+        (&[0x11][..], 0x2F),
+        (&[0x11, 0x22][..], 0x2B),
+        (&[0x11, 0x22, 0x33][..], 0x27),
+        (&[0x11, 0x22, 0x33, 0x44][..], 0x23),
+    ] {
+        let f = expedited_download_request(node(), 0x6040, 2, data).unwrap();
+        assert_eq!(f.id(), 0x600 + u32::from(NODE));
+        let mut want = [cmd, 0x40, 0x60, 2, 0, 0, 0, 0];
+        want[4..4 + data.len()].copy_from_slice(data);
+        assert_eq!(f.data(), want);
+        // The client sends the same frame.
+        let mut c = SdoClient::new();
+        assert_eq!(c.download(node(), 0x6040, 2, data, 0).unwrap(), f);
+    }
+    assert!(expedited_download_request(node(), 0x6040, 0, &[]).is_err());
+    assert!(expedited_download_request(node(), 0x6040, 0, &[0; 5]).is_err());
+    let f = upload_request(node(), 0x1017, 0);
+    assert_eq!(f.id(), 0x600 + u32::from(NODE));
+    assert_eq!(f.data(), [0x40, 0x17, 0x10, 0, 0, 0, 0, 0]);
+    assert_eq!(SdoClient::new().upload(node(), 0x1017, 0, 0), f);
+    // And the server takes it.
+    let (mut s, mut od) = (srv(), od());
+    let r = s
+        .handle(
+            &mut od,
+            &upload_request(node(), 0x1017, 0),
+            0,
+            &mut accept_all,
+        )
+        .expect("a response");
+    assert_eq!(r.data()[0] & 0xE0, 0x40);
+}
