@@ -33,6 +33,16 @@ pub const REST_VELOCITY_COUNTS_S: f64 = 1500.0;
 pub const REST_TIME_S: f64 = 0.005;
 /// Shortest time the velocity estimate differentiates the encoder over (s).
 pub const VELOCITY_WINDOW_S: f64 = 0.001;
+/// Bandwidth of the drive's own velocity loop during a stop ramp (rad/s): its gains follow
+/// from the commissioned inertia (Kp = J·ω, Ki = J·ω²/4, position gain ω/5). Stiffer than
+/// the CSV loop target-rt's controller is tuned against (csv_kp / J ≈ 36 rad/s), which a stop
+/// never uses: a ramp must be followed whatever the load, and 1 ms ticks with a 1 ms velocity
+/// window leave ~60° of phase margin at 100 rad/s.
+pub const STOP_LOOP_BANDWIDTH_RAD_S: f64 = 100.0;
+/// Time constant of the acceleration estimate behind the load observer (s): long enough to
+/// average the velocity estimate's one-count steps (J·Δv/τ ≈ 9 mN·m at the motor per count
+/// per ms), short against how fast a load's acceleration changes.
+pub const LOAD_OBSERVER_TAU_S: f64 = 0.02;
 /// After a position-limit fault and its reset, an axis re-enabled outside
 /// `position_limit_rad` may move this much further out before it faults again (rad).
 pub const POSITION_LIMIT_MARGIN_RAD: f64 = 0.02;
@@ -202,6 +212,18 @@ pub struct DriveNode {
     vel_integral_nm: f64,
     /// Velocity reference of the running stop ramp (counts/s), `None` when no stop runs.
     ramp_ref: Option<f64>,
+    /// Where the stop ramp started (counts) and how far its reference has travelled since
+    /// (counts): the ramp is a position profile the stop loop tracks, held at its end.
+    ramp_start_counts: i32,
+    ramp_travel_counts: f64,
+    /// The direction the stop ramp decelerates from (+1 / -1; 0 from rest).
+    ramp_sign: f64,
+    /// The servo tick the ramp's feed-forward plans for (the last positive `dt`, s).
+    ramp_tick_s: f64,
+    /// Acceleration estimate while following (counts/s², low-passed with
+    /// [`LOAD_OBSERVER_TAU_S`]) and the velocity it last saw; `None` restarts it.
+    accel_counts_s2: f64,
+    accel_prev_velocity: Option<f64>,
     /// Position the drive holds in Releasing/Engaging/Hold (counts).
     hold_counts: i32,
     /// Time at rest during a stop (s).
@@ -699,6 +721,12 @@ impl DriveNode {
             vel_window_s: 0.0,
             vel_integral_nm: 0.0,
             ramp_ref: None,
+            ramp_start_counts: 0,
+            ramp_travel_counts: 0.0,
+            ramp_sign: 0.0,
+            ramp_tick_s: VELOCITY_WINDOW_S,
+            accel_counts_s2: 0.0,
+            accel_prev_velocity: None,
             hold_counts: 0,
             rest_s: 0.0,
             at_rest: false,
@@ -818,6 +846,7 @@ impl DriveNode {
         self.target_current_a = 0.0;
         self.vel_integral_nm = 0.0;
         self.ramp_ref = None;
+        self.accel_prev_velocity = None;
         self.brake = BrakeStage::Engaged;
         self.brake_timer_s = 0.0;
         self.engage_then_stop_done = false;
@@ -1216,6 +1245,7 @@ impl DriveNode {
         let counts = m.encoder_counts;
         self.check_position_limit(counts, out);
 
+        self.observe_acceleration(dt);
         let before = self.drive.state();
         let torque = self.power_stage(counts, dt);
         self.after_state_change(before);
@@ -1366,13 +1396,78 @@ impl DriveNode {
     /// The velocity controller (the CSV loop, also used internally): torque for a velocity
     /// reference and an acceleration feed-forward (counts/s, counts/s²), bounded by 0x6072.
     fn velocity_control(&mut self, v_ref: f64, a_ref: f64, dt: f64) -> f64 {
+        self.velocity_loop(self.params.csv_kp, self.params.csv_ki, v_ref, a_ref, dt)
+    }
+
+    /// The velocity loop with gains `kp` (N·m per rad/s) and `ki` (N·m per rad), motor side.
+    fn velocity_loop(&mut self, kp: f64, ki: f64, v_ref: f64, a_ref: f64, dt: f64) -> f64 {
         let max_torque = self.max_torque_nm();
         let c = self.counts_per_rad();
         let e = (v_ref - self.velocity_counts_s) / c;
-        self.vel_integral_nm =
-            (self.vel_integral_nm + self.params.csv_ki * e * dt).clamp(-max_torque, max_torque);
+        self.vel_integral_nm = (self.vel_integral_nm + ki * e * dt).clamp(-max_torque, max_torque);
         let ff = self.params.inertia_kgm2 * a_ref / c;
-        (self.params.csv_kp * e + self.vel_integral_nm + ff).clamp(-max_torque, max_torque)
+        (kp * e + self.vel_integral_nm + ff).clamp(-max_torque, max_torque)
+    }
+
+    /// The stop ramp's velocity loop: as [`Self::velocity_loop`], with the integral held
+    /// while the torque is at its limit in the error's direction (a ramp at the current limit
+    /// must not wind it up and reverse the axis at the end). RT-safe.
+    fn stop_loop(&mut self, kp: f64, ki: f64, v_ref: f64, a_ref: f64, dt: f64) -> f64 {
+        let max_torque = self.max_torque_nm();
+        let c = self.counts_per_rad();
+        let e = (v_ref - self.velocity_counts_s) / c;
+        let ff = self.params.inertia_kgm2 * a_ref / c;
+        let unclamped = kp * e + self.vel_integral_nm + ff;
+        let saturated =
+            (unclamped >= max_torque && e > 0.0) || (unclamped <= -max_torque && e < 0.0);
+        if !saturated {
+            self.vel_integral_nm =
+                (self.vel_integral_nm + ki * e * dt).clamp(-max_torque, max_torque);
+        }
+        (kp * e + self.vel_integral_nm + ff).clamp(-max_torque, max_torque)
+    }
+
+    /// The acceleration estimate behind the stop's load observer, once per servo tick while
+    /// the drive follows its command with the brake released. A stop freezes it (its first
+    /// tick reads it); anything else restarts it from 0. RT-safe.
+    fn observe_acceleration(&mut self, dt: f64) {
+        let motion = self.drive.motion();
+        if self.brake != BrakeStage::Released || matches!(motion, Motion::Off | Motion::Hold) {
+            self.accel_prev_velocity = None;
+            self.accel_counts_s2 = 0.0;
+            return;
+        }
+        if matches!(motion, Motion::Stop(_)) {
+            self.accel_prev_velocity = None;
+            return;
+        }
+        if dt <= 0.0 {
+            return;
+        }
+        let v = self.velocity_counts_s;
+        if let Some(v_prev) = self.accel_prev_velocity.replace(v) {
+            let k = dt / (LOAD_OBSERVER_TAU_S + dt);
+            let next = self.accel_counts_s2 + k * ((v - v_prev) / dt - self.accel_counts_s2);
+            if next.is_finite() {
+                self.accel_counts_s2 = next;
+            }
+        }
+    }
+
+    /// The load torque (N·m, motor side) as the drive observes it when a stop starts: the
+    /// torque it commanded last tick minus the inertia's share (J·α̂). What the stop loop's
+    /// integral starts from: the whole demand would count an accelerating torque twice (the
+    /// ramp feeds J·a_ref forward) and the arm would speed on after the request. RT-safe.
+    fn observed_load_nm(&self) -> f64 {
+        let applied = self.target_current_a * self.params.kt_nm_per_a;
+        let inertial = self.params.inertia_kgm2 * self.accel_counts_s2 / self.counts_per_rad();
+        let load = applied - inertial;
+        let max_torque = self.max_torque_nm();
+        if load.is_finite() {
+            load.clamp(-max_torque, max_torque)
+        } else {
+            0.0
+        }
     }
 
     /// Holds `hold_counts` (position loop over the velocity loop).
@@ -1384,23 +1479,56 @@ impl DriveNode {
     }
 
     /// Decelerates on ramp `r`; at rest, either holds (quick stop 5-8: `stop_done` at once)
-    /// or starts the brake sequence that ends the stop.
+    /// or starts the brake sequence that ends the stop. The ramp is a position profile from
+    /// where the request found the axis: the stop loop (stiff, [`STOP_LOOP_BANDWIDTH_RAD_S`])
+    /// tracks it with J·a_ref fed forward and holds its end point (zero-speed hold) until at
+    /// rest; its integral starts from the observed load ([`Self::observed_load_nm`]).
     fn stop_torque(&mut self, r: StopRamp, counts: i32, dt: f64) -> f64 {
         let decel = self.ramp_decel(r);
-        let v0 = *self.ramp_ref.get_or_insert(self.velocity_counts_s);
-        let step = decel * dt;
-        let (v_ref, a_ref) = if v0.abs() <= step {
-            (0.0, if dt > 0.0 { -v0 / dt } else { 0.0 })
+        if self.ramp_ref.is_none() {
+            self.ramp_start_counts = counts;
+            self.ramp_travel_counts = 0.0;
+            self.ramp_sign = self.velocity_counts_s.signum();
+            self.vel_integral_nm = self.observed_load_nm();
+        }
+        // The profile's velocity now (one tick later by `dt`), and the acceleration to feed
+        // forward over the coming tick: the ramp's, or the remainder to 0 in that tick.
+        let v_prev = *self.ramp_ref.get_or_insert(self.velocity_counts_s);
+        let v_now = v_prev.signum() * (v_prev.abs() - decel * dt).max(0.0);
+        let tick = self.ramp_tick_s;
+        let a_ref = if v_now.abs() > decel * tick {
+            -decel * v_now.signum()
         } else {
-            (v0 - step * v0.signum(), -decel * v0.signum())
+            -v_now / tick
         };
-        self.ramp_ref = Some(v_ref);
-        if v_ref == 0.0 && self.velocity_counts_s.abs() < REST_VELOCITY_COUNTS_S {
+        self.ramp_ref = Some(v_now);
+        self.ramp_travel_counts += 0.5 * (v_prev + v_now) * dt;
+        if dt > 0.0 {
+            self.ramp_tick_s = dt;
+        }
+        if v_now == 0.0 && self.velocity_counts_s.abs() < REST_VELOCITY_COUNTS_S {
             self.rest_s += dt;
         } else {
             self.rest_s = 0.0;
         }
-        let torque = self.velocity_control(v_ref, a_ref, dt);
+        // The velocity estimate is the mean over the last tick: compare it with the profile's.
+        let v_ref = if dt > 0.0 {
+            0.5 * (v_prev + v_now)
+        } else {
+            v_now
+        };
+        let j = self.params.inertia_kgm2;
+        let w = STOP_LOOP_BANDWIDTH_RAD_S;
+        // Position error against the profile (counts), wrap-safe from the ramp's start.
+        let pos_err =
+            self.ramp_travel_counts - f64::from(counts.wrapping_sub(self.ramp_start_counts));
+        let mut v_cmd = v_ref + w / 5.0 * pos_err;
+        // A stop never asks to move back: an axis ahead of the profile (a load the ramp's
+        // torque cannot hold, a current-limit ramp) is stopped where it is, not pulled back.
+        if v_cmd * self.ramp_sign < 0.0 {
+            v_cmd = 0.0;
+        }
+        let torque = self.stop_loop(j * w, j * w * w / 4.0, v_cmd, a_ref, dt);
         self.torque_demand_nm = torque;
         if self.rest_s >= REST_TIME_S {
             self.at_rest = true;
@@ -1524,19 +1652,10 @@ mod tests {
 
     /// Expedited SDO download; returns the abort code (0 = accepted).
     fn sdo_write(d: &mut DriveNode, index: u16, sub: u8, value: &[u8]) -> u32 {
-        let cmd = match value.len() {
-            1 => 0x2F,
-            2 => 0x2B,
-            3 => 0x27,
-            _ => 0x23,
-        };
-        let mut b = [0u8; 8];
-        b[0] = cmd;
-        b[1..3].copy_from_slice(&index.to_le_bytes());
-        b[3] = sub;
-        b[4..4 + value.len()].copy_from_slice(value);
+        let node = NodeId::new(NODE).unwrap();
+        let req = rig_canopen::sdo::expedited_download_request(node, index, sub, value).unwrap();
         let mut out = Outbox::default();
-        d.on_frame(&frame(0x600 + u16::from(NODE), &b), 0, &mut out);
+        d.on_frame(&req, 0, &mut out);
         let reply = out
             .iter()
             .find(|f| f.id() == 0x580 + u32::from(NODE))
@@ -2100,13 +2219,9 @@ mod tests {
 
     /// SDO upload of (index, sub); the 4 data bytes as u32 (None on abort).
     fn sdo_read(d: &mut DriveNode, index: u16, sub: u8) -> Option<u32> {
-        let i = index.to_le_bytes();
+        let req = rig_canopen::sdo::upload_request(NodeId::new(NODE).unwrap(), index, sub);
         let mut out = Outbox::default();
-        d.on_frame(
-            &frame(0x601, &[0x40, i[0], i[1], sub, 0, 0, 0, 0]),
-            0,
-            &mut out,
-        );
+        d.on_frame(&req, 0, &mut out);
         let r = out.iter().find(|f| f.id() == 0x581).copied()?;
         let r = r.data();
         (r[0] & 0xE0 == 0x40).then(|| u32::from_le_bytes([r[4], r[5], r[6], r[7]]))

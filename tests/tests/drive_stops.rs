@@ -1,17 +1,20 @@
 //! The emulated drive's stop ramps, judged from the plant's ground truth (issue 24): a quick
 //! stop (0x6085) or a disable operation (slow down ramp, 0x6084) asked while the arm
-//! accelerates hard under a CST torque must follow the ramp: no speeding up after the request,
-//! at rest within the ramp time plus a tolerance, no reversal, a stopping distance close to
-//! the ramp's. In process and lockstep (the plant's `Emulator` fed frames by hand, one SYNC
-//! per 1 ms period), so every figure is exact and the same on a loaded machine.
+//! accelerates hard (under a CST torque, a CSV velocity ramp, a CSP position profile) must
+//! follow the ramp: no speeding up after the request, at rest within the ramp time plus a
+//! tolerance, no reversal, a stopping distance close to the ramp's. In process and lockstep
+//! (the plant's `Emulator` fed frames by hand, one SYNC per 1 ms period), so every figure is
+//! exact and the same on a loaded machine.
 
 use plant_emulator::drive::{DriveParams, DEFAULT_PROFILE_DECEL, DEFAULT_QUICK_STOP_DECEL};
 use plant_emulator::emulator::Emulator;
 use rig_can::{CanFrame, Outbox};
+use rig_canopen::sdo::expedited_download_request;
+use rig_canopen::NodeId;
 use rig_physics::{Rig, RigParams};
 
 const PERIOD_S: f64 = 1e-3;
-const NODE: u16 = 1;
+const NODE: u8 = 1;
 
 struct Bench {
     emu: Emulator,
@@ -41,25 +44,20 @@ impl Bench {
     }
 
     fn frame(&mut self, id: u16, data: &[u8]) {
+        self.send(&CanFrame::new(id, data).expect("frame"));
+    }
+
+    fn send(&mut self, f: &CanFrame) {
         self.out.clear();
-        let f = CanFrame::new(id, data).expect("frame");
         let t = self.emu.time_s();
-        self.emu.on_frame(&f, t, Some(PERIOD_S), &mut self.out);
+        self.emu.on_frame(f, t, Some(PERIOD_S), &mut self.out);
     }
 
     /// Expedited SDO download to drive 1; panics on an abort (the test's own setup).
     fn sdo(&mut self, index: u16, sub: u8, value: &[u8]) {
-        let cmd = match value.len() {
-            1 => 0x2F,
-            2 => 0x2B,
-            _ => 0x23,
-        };
-        let mut b = [0u8; 8];
-        b[0] = cmd;
-        b[1..3].copy_from_slice(&index.to_le_bytes());
-        b[3] = sub;
-        b[4..4 + value.len()].copy_from_slice(value);
-        self.frame(0x600 + NODE, &b);
+        let node = NodeId::new(NODE).expect("node id");
+        let req = expedited_download_request(node, index, sub, value).expect("1..=4 bytes");
+        self.send(&req);
         let reply = self
             .out
             .iter()
@@ -90,6 +88,18 @@ impl Bench {
     }
 }
 
+/// What accelerates the arm before the stop.
+#[derive(Debug, Clone, Copy)]
+enum Push {
+    /// CST: this target torque (per mille of rated torque).
+    Torque(i16),
+    /// CSV: the target velocity ramps up at 400 counts/s per period (4e5 counts/s², 4.2
+    /// rad/s² at the joint) towards this many counts/s.
+    Velocity(i32),
+    /// CSP: the position target follows that same velocity ramp.
+    Position(i32),
+}
+
 /// How the stop is asked for.
 #[derive(Debug, Clone, Copy)]
 enum Stop {
@@ -110,12 +120,17 @@ struct Outcome {
     rest_after_s: Option<f64>,
 }
 
-/// Enables drive 1 in CST, lets the brake open, then pushes `torque_permille` (of rated
-/// torque) until the arm reaches `omega_at_stop` rad/s and asks for `stop`. Follows the truth
-/// for 1 s after the request.
-fn stop_while_accelerating(torque_permille: i16, omega_at_stop: f64, stop: Stop) -> Outcome {
+/// Enables drive 1 in the mode of `push`, lets the brake open, then pushes until the arm
+/// reaches `omega_at_stop` rad/s and asks for `stop`. Follows the truth for 1 s after the
+/// request.
+fn stop_while_accelerating(push: Push, omega_at_stop: f64, stop: Stop) -> Outcome {
     let mut b = Bench::new();
-    b.sdo(0x6060, 0, &[10]); // CST
+    let mode = match push {
+        Push::Torque(_) => 10,
+        Push::Velocity(_) => 9,
+        Push::Position(_) => 8,
+    };
+    b.sdo(0x6060, 0, &[mode]);
     b.sdo(0x6071, 0, &0i16.to_le_bytes());
     for cw in [0x06, 0x07, 0x0F] {
         b.controlword(cw);
@@ -126,11 +141,24 @@ fn stop_while_accelerating(torque_permille: i16, omega_at_stop: f64, stop: Stop)
         b.sync();
     }
     assert_eq!(b.statusword() & 0x6F, 0x27, "operation enabled");
-    b.sdo(0x6071, 0, &torque_permille.to_le_bytes());
+    let (mut velocity, mut position) = (0.0f64, 0.0f64);
     let mut last = b.sync();
     for _ in 0..2000 {
         if last.1.abs() >= omega_at_stop {
             break;
+        }
+        match push {
+            Push::Torque(t) => b.sdo(0x6071, 0, &t.to_le_bytes()),
+            Push::Velocity(v) | Push::Position(v) => {
+                let top = f64::from(v.unsigned_abs());
+                velocity = (velocity + f64::from(v.signum()) * 400.0).clamp(-top, top);
+                position += velocity * PERIOD_S;
+                if matches!(push, Push::Velocity(_)) {
+                    b.sdo(0x60FF, 0, &(velocity as i32).to_le_bytes());
+                } else {
+                    b.sdo(0x607A, 0, &(position as i32).to_le_bytes());
+                }
+            }
         }
         last = b.sync();
     }
@@ -203,10 +231,10 @@ fn check(name: &str, o: &Outcome) {
     let rest = o
         .rest_after_s
         .unwrap_or_else(|| panic!("{name}: not at rest 1 s after the request"));
-    // Ramp time plus 100 ms: the drive's rest window (5 ms) and brake engage delay (20 ms),
-    // and 75 ms for its soft velocity loop (csv_kp 0.01, csv_ki 0.1, J 2.8e-4: time constant
-    // 56 ms) to unwind the motion's friction left in its integral. The whole demand as the
-    // integral's preset (the accelerating torque included) took 248 ms for a 48 ms ramp.
+    // Ramp time plus 100 ms (the issue's bound): the drive's rest window (5 ms) and settling.
+    // Measured: the ramp time + 0..5.4 ms. The whole demand as the stop loop's integral
+    // preset (the accelerating torque included; before issue 24's fix) took 248 ms for a
+    // 48 ms ramp.
     assert!(
         rest <= o.ramp_s + 0.100,
         "{name}: at rest after {:.1} ms, the ramp takes {:.1} ms",
@@ -218,8 +246,8 @@ fn check(name: &str, o: &Outcome) {
         "{name}: reversed at {:.4} rad/s",
         o.min_omega
     );
-    // The ramp's distance plus 10 % and 3 mrad (the creep at about the drive's rest speed,
-    // 0.016 rad/s, while the loop settles). The old preset: 30.7 mrad for a 12.1 mrad ramp.
+    // The ramp's distance plus 10 % and 3 mrad (the velocity estimate's lag at the request
+    // and the settling). The old preset: 30.7 mrad for a 12.1 mrad ramp.
     assert!(
         o.distance <= 1.1 * o.ramp_rad + 0.003 && o.distance >= 0.0,
         "{name}: stopped after {:.2} mrad, the ramp needs {:.2} mrad",
@@ -229,19 +257,34 @@ fn check(name: &str, o: &Outcome) {
 }
 
 #[test]
-#[ignore = "known fault (issue 24): the CST velocity-loop integral preset overshoots a stop; the fix tried in 857d93a slowed plant_faults::drive_fault_2310 to 69 > 60 SYNCs and was reverted"]
 fn quick_stop_while_accelerating_follows_the_ramp() {
     for (torque, omega) in [(1500, 0.5), (-1500, 0.5), (3000, 0.8)] {
-        let o = stop_while_accelerating(torque, omega, Stop::Quick);
-        check(&format!("quick stop, {torque} permille"), &o);
+        let o = stop_while_accelerating(Push::Torque(torque), omega, Stop::Quick);
+        check(&format!("quick stop, CST {torque} permille"), &o);
     }
 }
 
 #[test]
-#[ignore = "known fault (issue 24): the CST velocity-loop integral preset overshoots a stop; the fix tried in 857d93a slowed plant_faults::drive_fault_2310 to 69 > 60 SYNCs and was reverted"]
 fn disable_operation_while_accelerating_follows_the_slow_down_ramp() {
     for (torque, omega) in [(1500, 0.5), (-1500, 0.5)] {
-        let o = stop_while_accelerating(torque, omega, Stop::DisableOperation);
-        check(&format!("disable operation, {torque} permille"), &o);
+        let o = stop_while_accelerating(Push::Torque(torque), omega, Stop::DisableOperation);
+        check(&format!("disable operation, CST {torque} permille"), &o);
+    }
+}
+
+/// The same stops in CSV and CSP: their velocity loop's integral also holds the accelerating
+/// torque (no feed-forward there), so the stop's integral starts from the observed load too.
+#[test]
+fn stops_in_csv_and_csp_follow_their_ramps() {
+    for push in [
+        Push::Velocity(60_000),
+        Push::Velocity(-60_000),
+        Push::Position(60_000),
+        Push::Position(-60_000),
+    ] {
+        for stop in [Stop::Quick, Stop::DisableOperation] {
+            let o = stop_while_accelerating(push, 0.5, stop);
+            check(&format!("{stop:?}, {push:?}"), &o);
+        }
     }
 }
