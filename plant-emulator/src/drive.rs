@@ -36,8 +36,8 @@ pub const VELOCITY_WINDOW_S: f64 = 0.001;
 /// Bandwidth of the drive's own velocity loop during a stop ramp (rad/s): its gains follow
 /// from the commissioned inertia (Kp = J·ω, Ki = J·ω²/4, position gain ω/5). Stiffer than
 /// the CSV loop target-rt's controller is tuned against (csv_kp / J ≈ 36 rad/s), which a stop
-/// never uses: a ramp must be followed whatever the load, and 1 ms ticks with a 1 ms velocity
-/// window leave ~60° of phase margin at 100 rad/s.
+/// never uses: a ramp must be followed whatever the load. At 1 ms ticks the delay of the
+/// velocity window and the tick (about 1.5 ms) costs about 9° of phase at 100 rad/s.
 pub const STOP_LOOP_BANDWIDTH_RAD_S: f64 = 100.0;
 /// Time constant of the acceleration estimate behind the load observer (s): long enough to
 /// average the velocity estimate's one-count steps (J·Δv/τ ≈ 9 mN·m at the motor per count
@@ -1488,7 +1488,12 @@ impl DriveNode {
         if self.ramp_ref.is_none() {
             self.ramp_start_counts = counts;
             self.ramp_travel_counts = 0.0;
-            self.ramp_sign = self.velocity_counts_s.signum();
+            // f64::signum(0.0) is 1: a stop from rest has no direction to keep.
+            self.ramp_sign = if self.velocity_counts_s == 0.0 {
+                0.0
+            } else {
+                self.velocity_counts_s.signum()
+            };
             self.vel_integral_nm = self.observed_load_nm();
         }
         // The profile's velocity now (one tick later by `dt`), and the acceleration to feed
