@@ -2,8 +2,8 @@
 //! an own rig-physics axis (no gravity, no end stops: a motor on its load) and a servo loop
 //! following the mode's reference: profile position and profile velocity
 //! ([`crate::profile_modes`]), homing against emulated limit switches and index pulses
-//! ([`crate::homing`]), CSP and CSV; profile torque (0x6071 ramped with 0x6087) drives the
-//! motor current directly; quick stop, halt and following error. Sans I/O, RT-safe
+//! ([`crate::homing`]), CSP and CSV; profile torque (0x6071 ramped with 0x6087) and CST
+//! (0x6071 + 0x60B2 each period) drive the motor current directly; quick stop, halt and following error. Sans I/O, RT-safe
 //! ([`EdsAxis::tick`] neither allocates nor blocks).
 //!
 //! Units: the motor's encoder has `0x608F:1` counts per revolution (4096 if the file has no
@@ -341,6 +341,12 @@ impl EdsAxis {
         }
     }
 
+    /// The axis' holding brake is engaged (the plant's truth; no brake is modelled on an EDS
+    /// axis yet, so false: disabled, it coasts).
+    pub fn brake_engaged(&self) -> bool {
+        self.axis.brake_engaged()
+    }
+
     /// The plant's truth: (position counts, velocity counts/s, acceleration counts/s²).
     pub fn truth(&self) -> (f64, f64, f64) {
         let t = self.axis.truth();
@@ -510,6 +516,15 @@ impl EdsAxis {
                     if self.torque == goal {
                         bits |= SW_TARGET_REACHED;
                     }
+                    Reference { pos, vel, acc: 0.0 }
+                }
+                10 => {
+                    // Cyclic synchronous torque: 0x6071 plus the torque offset 0x60B2 each
+                    // servo period, clamped to 0x6072, no slope (the master's cycle ramps).
+                    torque_mode = true;
+                    let max = g(0x6072, 0).filter(|m| *m > 0.0).unwrap_or(f64::INFINITY);
+                    self.torque = (g(0x6071, 0).unwrap_or(0.0) + g(0x60B2, 0).unwrap_or(0.0))
+                        .clamp(-max, max);
                     Reference { pos, vel, acc: 0.0 }
                 }
                 6 => {

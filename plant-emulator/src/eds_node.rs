@@ -169,6 +169,9 @@ pub struct EdsNode {
     boot_up_at: Option<u64>,
     /// Delayed SDO responses and when they are due.
     held: [Option<(u64, CanFrame)>; HELD_CAPACITY],
+    /// Added to the time the node is given, for its quirk timers only (boot delay, late
+    /// boot-up, SDO response delay): lockstep's bring-up clock ([`Self::set_quirk_offset_us`]).
+    quirk_offset_us: u64,
 }
 
 impl EdsNode {
@@ -242,6 +245,7 @@ impl EdsNode {
             silent_until: None,
             boot_up_at: None,
             held: [None; HELD_CAPACITY],
+            quirk_offset_us: 0,
         })
     }
 
@@ -287,10 +291,31 @@ impl EdsNode {
             a.on_boot();
         }
         if self.boot_delay_us > 0 {
-            self.silent_until = Some(now_us.saturating_add(self.boot_delay_us));
+            self.silent_until = Some(self.quirk_now(now_us).saturating_add(self.boot_delay_us));
             return;
         }
         self.core_boot(now_us, out);
+    }
+
+    /// Sets the offset of the quirk timers' clock over the time the node is given: lockstep
+    /// runs the plant clock only on SYNCs, so before the first SYNC the emulator adds the
+    /// monotonic time since start (frozen from the first SYNC on; docs/canopen.md, "Quirk
+    /// timers in lockstep"). Only ever grows; the CiA 301 core keeps the plant time. RT-safe.
+    pub fn set_quirk_offset_us(&mut self, offset_us: u64) {
+        self.quirk_offset_us = self.quirk_offset_us.max(offset_us);
+    }
+
+    /// The quirk timers' time at node time `now_us`.
+    fn quirk_now(&self, now_us: u64) -> u64 {
+        now_us.saturating_add(self.quirk_offset_us)
+    }
+
+    /// True while a quirk timer (boot delay, late boot-up, a held SDO answer) is pending: the
+    /// bus loop then wakes often enough to release it on time. RT-safe.
+    pub fn quirk_timer_pending(&self) -> bool {
+        self.silent_until.is_some()
+            || self.boot_up_at.is_some()
+            || self.held.iter().any(Option::is_some)
     }
 
     fn core_boot(&mut self, now_us: u64, out: &mut Outbox) {
@@ -307,7 +332,7 @@ impl EdsNode {
                 out.push(*f);
             }
         }
-        self.boot_up_at = Some(now_us.saturating_add(self.late_boot_up_us));
+        self.boot_up_at = Some(self.quirk_now(now_us).saturating_add(self.late_boot_up_us));
     }
 
     /// True while the node is silent after power-on (the profile's boot delay).
@@ -326,10 +351,11 @@ impl EdsNode {
 
     /// Sends what the quirk delays have made due by `now_us`. RT-safe.
     pub fn release(&mut self, now_us: u64, out: &mut Outbox) {
-        if self.silent_until.is_some_and(|t| now_us >= t) {
+        let q = self.quirk_now(now_us);
+        if self.silent_until.is_some_and(|t| q >= t) {
             self.core_boot(now_us, out);
         }
-        if self.boot_up_at.is_some_and(|t| now_us >= t) {
+        if self.boot_up_at.is_some_and(|t| q >= t) {
             self.boot_up_at = None;
             if let Ok(f) = CanFrame::new(0x700 + u16::from(self.core.id().get()), &[0]) {
                 out.push(f);
@@ -339,7 +365,7 @@ impl EdsNode {
         while let Some(slot) = self
             .held
             .iter_mut()
-            .filter(|s| s.is_some_and(|(due, _)| now_us >= due))
+            .filter(|s| s.is_some_and(|(due, _)| q >= due))
             .min_by_key(|s| s.map_or(u64::MAX, |(due, _)| due))
         {
             if let Some((_, f)) = slot.take() {
@@ -432,6 +458,7 @@ impl EdsNode {
         let ev = self.core.on_frame(f, now_us, &mut tmp, &mut hook);
         let sdo_tx = 0x580 + u32::from(self.core.id().get());
         let mut aborted = false;
+        let due = self.quirk_now(now_us).saturating_add(self.sdo_delay_us);
         for r in tmp.iter() {
             if r.id() != sdo_tx {
                 out.push(*r);
@@ -441,7 +468,7 @@ impl EdsNode {
             let free = self.held.iter_mut().find(|s| s.is_none());
             match free {
                 Some(slot) if self.sdo_delay_us > 0 => {
-                    *slot = Some((now_us.saturating_add(self.sdo_delay_us), *r));
+                    *slot = Some((due, *r));
                 }
                 _ => out.push(*r),
             }

@@ -56,6 +56,49 @@ pub struct EmulatorStats {
     pub servo_ticks: u64,
 }
 
+/// Most `--node` axes in the truth (the first ones with a CiA 402 axis, in `--node` order).
+pub const MAX_EDS_TRUTH: usize = 8;
+
+/// The truth of one `--node` drive's axis (its own physics axis, [`crate::eds_axis`]).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct EdsAxisTruth {
+    /// The node id.
+    pub node: u8,
+    /// True motor position, encoder counts of the plant (not shifted by homing).
+    pub position_counts: f64,
+    /// True motor velocity (counts/s).
+    pub velocity_counts_s: f64,
+    /// True motor acceleration over the last tick (counts/s²).
+    pub acceleration_counts_s2: f64,
+    /// Motor torque applied over the last tick (motor side, N·m).
+    pub torque_nm: f64,
+    /// The drive's statusword (0x6041 as published).
+    pub statusword: u16,
+    /// The power state machine's state ([`power_state_code`]).
+    pub state: u8,
+    /// The mode in force (0x6061).
+    pub mode: i8,
+    /// The axis' holding brake is engaged.
+    pub brake: bool,
+}
+
+/// The truth's code of a CiA 402 power state: 0 NOT READY TO SWITCH ON, 1 SWITCH ON
+/// DISABLED, 2 READY TO SWITCH ON, 3 SWITCHED ON, 4 OPERATION ENABLED, 5 QUICK STOP ACTIVE,
+/// 6 FAULT REACTION ACTIVE, 7 FAULT.
+pub fn power_state_code(s: rig_cia402::PowerState) -> u8 {
+    use rig_cia402::PowerState as P;
+    match s {
+        P::NotReadyToSwitchOn => 0,
+        P::SwitchOnDisabled => 1,
+        P::ReadyToSwitchOn => 2,
+        P::SwitchedOn => 3,
+        P::OperationEnabled => 4,
+        P::QuickStopActive => 5,
+        P::FaultReactionActive => 6,
+        P::Fault => 7,
+    }
+}
+
 /// Ground truth and measurements of one SYNC, for capture (never sent on the bus).
 #[derive(Debug, Clone, Copy, Default)]
 pub struct SyncTruth {
@@ -77,6 +120,10 @@ pub struct SyncTruth {
     pub axis_count: usize,
     /// Active faults at this row ([`crate::faults::bits`]); the truth's `faults` column.
     pub faults: u32,
+    /// The `--node` axes (the first `eds_count` are valid).
+    pub eds: [EdsAxisTruth; MAX_EDS_TRUTH],
+    /// `--node` axes in `eds`.
+    pub eds_count: usize,
 }
 
 /// The plant behind the emulator: the native rig (whose parameters can be edited online) or
@@ -132,6 +179,10 @@ pub struct Emulator {
     /// A hosted plant: the native-only entries of the first snapshot applied (a change of
     /// them later is [`ApplyError::NotNative`]).
     hosted_physics: Option<[f64; 20]>,
+    /// Lockstep timing ([`Self::set_timing`]).
+    lockstep: bool,
+    /// Lockstep: the first SYNC that moves time has come (the bring-up clock is frozen).
+    time_synced: bool,
 }
 
 // By hand: the plant is a trait object; its axis count and time say which one it is.
@@ -211,6 +262,8 @@ impl Emulator {
             load_in_force: [(LoadMode::Cli, 0.0); LOAD_AXES],
             brakes: [None; MAX_AXES],
             hosted_physics: None,
+            lockstep: false,
+            time_synced: false,
         };
         // Power-on: every drive starts disabled, its brake engaged before the first step.
         for axis in 0..emu.drives.len() {
@@ -238,6 +291,8 @@ impl Emulator {
             load_in_force: self.load_in_force,
             brakes: self.brakes,
             hosted_physics: self.hosted_physics,
+            lockstep: self.lockstep,
+            time_synced: self.time_synced,
         })
     }
 
@@ -453,7 +508,10 @@ impl Emulator {
                 Ok(counter) => {
                     let dt = match lockstep_period_s {
                         // Lockstep: only the bus SYNC (the first drive's COB-ID) moves time.
-                        Some(p) if self.is_time_sync(f) => p,
+                        Some(p) if self.is_time_sync(f) => {
+                            self.time_synced = true;
+                            p
+                        }
                         Some(_) => 0.0,
                         // Realtime: the plant's own ticks keep it close to `now_s`; the SYNC
                         // samples at its arrival (bounded after a stall; ticks replay the rest).
@@ -490,9 +548,74 @@ impl Emulator {
     /// Tells every drive the timing mode and lockstep period, which they report in 0x2130 so
     /// that a master can refuse a mismatch at bring-up. RT-safe.
     pub fn set_timing(&mut self, lockstep: bool, period_us: u32) {
+        self.lockstep = lockstep;
         for d in self.drives.iter_mut() {
             d.set_timing_info(lockstep, period_us);
         }
+    }
+
+    /// Lockstep's bring-up clock: until the first SYNC that moves time, the quirk timers of
+    /// the `--node` drives (boot delay, late boot-up, SDO response delay) run on
+    /// `since_start_us`, the monotonic time since the plant started (injected by the bus
+    /// loop); from that SYNC on their clock is frozen at its last value plus the plant's
+    /// SYNC-driven time. Realtime (whose plant time is the monotonic clock already) and
+    /// after the first SYNC: nothing. The plant's physics time and the truth are not
+    /// touched, so lockstep captures stay deterministic. RT-safe.
+    pub fn advance_bring_up_clock(&mut self, since_start_us: u64) {
+        if !self.lockstep || self.time_synced {
+            return;
+        }
+        for n in self.eds_nodes.iter_mut() {
+            n.set_quirk_offset_us(since_start_us);
+        }
+    }
+
+    /// Lockstep before the first SYNC with a quirk timer of a `--node` drive pending: the
+    /// bus loop wakes at 1 ms rather than 5 ms for it. RT-safe.
+    pub fn bring_up_timer_pending(&self) -> bool {
+        self.lockstep
+            && !self.time_synced
+            && self.eds_nodes.iter().any(EdsNode::quirk_timer_pending)
+    }
+
+    /// The node ids of the `--node` drives in the truth (those with a CiA 402 axis, at most
+    /// [`MAX_EDS_TRUTH`]). Not RT-safe.
+    pub fn eds_truth_nodes(&self) -> Vec<u8> {
+        self.eds_nodes
+            .iter()
+            .filter(|n| n.axis().is_some())
+            .take(MAX_EDS_TRUTH)
+            .map(|n| n.core.id().get())
+            .collect()
+    }
+
+    // The `--node` axes' truth into `self.last`. RT-safe.
+    fn fill_eds_truth(&mut self) {
+        let mut k = 0;
+        for n in self.eds_nodes.iter() {
+            if k >= MAX_EDS_TRUTH {
+                break;
+            }
+            let Some(a) = n.axis() else { continue };
+            let (position, velocity, acceleration) = a.truth();
+            let mode = match n.core.od.get_value_any(0x6061, 0) {
+                Ok(rig_canopen::od::Value::I8(m)) => m,
+                _ => 0,
+            };
+            self.last.eds[k] = EdsAxisTruth {
+                node: n.core.id().get(),
+                position_counts: position,
+                velocity_counts_s: velocity,
+                acceleration_counts_s2: acceleration,
+                torque_nm: a.motor_torque_nm(),
+                statusword: n.core.od.get_u16(0x6041, 0).unwrap_or(0),
+                state: power_state_code(a.cia402().state()),
+                mode,
+                brake: a.brake_engaged(),
+            };
+            k += 1;
+        }
+        self.last.eds_count = k;
     }
 
     /// True if `f` is a SYNC for any node (each node's 0x1005). RT-safe.
@@ -578,6 +701,7 @@ impl Emulator {
         self.emit(out);
         self.last.t_s = self.plant.get().time();
         self.last.faults = self.faults.mask();
+        self.fill_eds_truth();
         &self.last
     }
 
@@ -734,6 +858,7 @@ impl Emulator {
         self.last.sync_counter = counter;
         self.last.t_s = self.plant.get().time();
         self.last.faults = self.faults.mask();
+        self.fill_eds_truth();
     }
 }
 
@@ -1472,5 +1597,221 @@ mod fault_tests {
         let a = run();
         assert_eq!(a, run());
         assert_eq!(a[59].2, bits::STALL, "at 0.06 s = SYNC 60 in lockstep");
+    }
+}
+
+/// Lockstep's bring-up clock for the quirk timers of `--node` drives, with a mock clock.
+#[cfg(test)]
+mod bring_up_clock_tests {
+    use super::*;
+    use crate::runner::BringUpClock;
+    use rig_physics::{Rig, RigParams};
+    use std::cell::Cell;
+
+    /// A clock the test sets.
+    struct MockClock(Cell<u64>);
+
+    impl BringUpClock for MockClock {
+        fn since_start_us(&self) -> u64 {
+            self.0.get()
+        }
+    }
+
+    const NODE: u8 = 40;
+
+    fn maxon() -> std::path::PathBuf {
+        let dir = std::env::var_os("RIG_EDS_DIR").map_or_else(
+            || std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/eds"),
+            std::path::PathBuf::from,
+        );
+        std::fs::read_dir(&dir)
+            .unwrap_or_else(|e| panic!("{}: {e} (set RIG_EDS_DIR)", dir.display()))
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .find(|p| {
+                p.file_name()
+                    .is_some_and(|n| n.to_string_lossy().starts_with("maxon"))
+            })
+            .expect("the maxon EDS")
+    }
+
+    /// A lockstep emulator (one built-in drive) with the maxon file as node 40 and `quirks`,
+    /// booted at plant time 0.
+    fn lockstep(quirks: &str) -> Emulator {
+        let rig = Rig::new(RigParams::default()).expect("rig");
+        let mut e = Emulator::new(Box::new(rig), &[DriveParams::default(); 1], false).expect("emu");
+        let q = crate::quirks::Quirks::from_json(quirks, "q.json").expect("quirks");
+        let n = EdsNode::from_file(NodeId::new(NODE).expect("id"), &maxon())
+            .expect("maxon")
+            .with_quirks(q)
+            .expect("objects");
+        e.add_eds_node(n).expect("added");
+        e.set_timing(true, 1000);
+        e.boot(0, &mut Outbox::default());
+        e
+    }
+
+    fn ids(out: &Outbox) -> Vec<u32> {
+        out.iter().map(|f| f.id()).collect()
+    }
+
+    fn sdo_request() -> CanFrame {
+        CanFrame::new(0x600 + u16::from(NODE), &[0x40, 0x00, 0x10, 0, 0, 0, 0, 0]).expect("frame")
+    }
+
+    /// What the bus loop does between frames, with the clock at `wall_us`: the bring-up clock
+    /// advanced, then the poll at the plant's time (lockstep: the last SYNC's).
+    fn idle(e: &mut Emulator, clock: &MockClock, wall_us: u64, out: &mut Outbox) {
+        clock.0.set(wall_us);
+        e.advance_bring_up_clock(clock.since_start_us());
+        let t = e.time_s();
+        e.poll(t, out);
+    }
+
+    fn sync(e: &mut Emulator, out: &mut Outbox) -> SyncTruth {
+        let s = CanFrame::new(0x80, &[]).expect("sync");
+        *e.on_frame(&s, e.time_s(), Some(0.001), out)
+            .expect("a SYNC")
+    }
+
+    #[test]
+    fn boot_delay_and_late_boot_up_run_before_the_first_sync() {
+        let clock = MockClock(Cell::new(0));
+        let mut e = lockstep(r#"{"boot_delay_ms": 300}"#);
+        let mut out = Outbox::default();
+        for ms in 0..300 {
+            idle(&mut e, &clock, ms * 1000, &mut out);
+            e.on_frame(&sdo_request(), e.time_s(), Some(0.001), &mut out);
+        }
+        assert!(
+            !ids(&out).iter().any(|&id| id == 0x728 || id == 0x5A8),
+            "silent: {:?}",
+            ids(&out)
+        );
+        assert!(e.bring_up_timer_pending(), "the boot delay is pending");
+        assert_eq!(e.time_s(), 0.0, "the plant's time stands still");
+        idle(&mut e, &clock, 300_000, &mut out);
+        assert!(
+            ids(&out).contains(&0x728),
+            "boot-up at 300 ms: {:?}",
+            ids(&out)
+        );
+        assert!(!e.bring_up_timer_pending());
+
+        // Late boot-up: SDO served at once, the boot-up message 800 ms of bring-up clock later.
+        let mut e = lockstep(r#"{"late_boot_up_ms": 800}"#);
+        let mut out = Outbox::default();
+        idle(&mut e, &clock, 10_000, &mut out);
+        e.on_frame(&sdo_request(), e.time_s(), Some(0.001), &mut out);
+        assert_eq!(ids(&out), [0x5A8], "SDO served before the boot-up");
+        out.clear();
+        idle(&mut e, &clock, 799_000, &mut out);
+        assert!(!ids(&out).contains(&0x728));
+        idle(&mut e, &clock, 800_000, &mut out);
+        assert_eq!(ids(&out), [0x728]);
+    }
+
+    #[test]
+    fn sdo_delay_runs_on_the_monotonic_clock_then_on_syncs() {
+        let clock = MockClock(Cell::new(0));
+        let mut e = lockstep(r#"{"sdo_response_delay_ms": 2}"#);
+        let mut out = Outbox::default();
+        idle(&mut e, &clock, 50_000, &mut out);
+        out.clear();
+        e.on_frame(&sdo_request(), e.time_s(), Some(0.001), &mut out);
+        idle(&mut e, &clock, 51_999, &mut out);
+        assert!(out.is_empty(), "held: {:?}", ids(&out));
+        idle(&mut e, &clock, 52_000, &mut out);
+        assert_eq!(ids(&out), [0x5A8], "2 ms of bring-up clock later");
+        out.clear();
+        // From the first SYNC on, the wall clock no longer moves the quirk timers: an answer
+        // needs 2 ms of plant time (two SYNCs), whatever the wall clock does in between.
+        sync(&mut e, &mut out);
+        out.clear();
+        e.on_frame(&sdo_request(), e.time_s(), Some(0.001), &mut out);
+        idle(&mut e, &clock, 10_000_000, &mut out);
+        assert!(
+            !ids(&out).contains(&0x5A8),
+            "not on wall time: {:?}",
+            ids(&out)
+        );
+        sync(&mut e, &mut out);
+        idle(&mut e, &clock, 20_000_000, &mut out);
+        assert!(
+            !ids(&out).contains(&0x5A8),
+            "1 ms of plant time: {:?}",
+            ids(&out)
+        );
+        sync(&mut e, &mut out);
+        idle(&mut e, &clock, 20_000_001, &mut out);
+        assert!(
+            ids(&out).contains(&0x5A8),
+            "2 ms of plant time: {:?}",
+            ids(&out)
+        );
+    }
+
+    #[test]
+    fn the_sync_phase_does_not_depend_on_the_bring_up_time() {
+        // Two runs whose bring-ups took different wall times give the same truth rows and
+        // frames from the first SYNC on.
+        let run = |bring_up_ms: u64| {
+            let clock = MockClock(Cell::new(0));
+            let mut e = lockstep(r#"{"boot_delay_ms": 100, "sdo_response_delay_ms": 2}"#);
+            let mut out = Outbox::default();
+            for ms in 0..=bring_up_ms {
+                idle(&mut e, &clock, ms * 1000, &mut out);
+            }
+            let mut rows = Vec::new();
+            for k in 0..50u64 {
+                out.clear();
+                let tr = sync(&mut e, &mut out);
+                if k == 10 {
+                    e.on_frame(&sdo_request(), e.time_s(), Some(0.001), &mut out);
+                }
+                idle(&mut e, &clock, bring_up_ms * 1000 + 1000 * k + 7, &mut out);
+                let frames: Vec<(u32, Vec<u8>)> =
+                    out.iter().map(|f| (f.id(), f.data().to_vec())).collect();
+                rows.push((
+                    tr.t_s.to_bits(),
+                    tr.eds[0].position_counts.to_bits(),
+                    frames,
+                ));
+            }
+            rows
+        };
+        let a = run(150);
+        assert_eq!(a, run(900));
+        assert!(
+            a.iter()
+                .any(|(_, _, f)| f.iter().any(|(id, _)| *id == 0x5A8)),
+            "the SDO answer came in the SYNC phase"
+        );
+    }
+
+    #[test]
+    fn realtime_ignores_the_bring_up_clock() {
+        let clock = MockClock(Cell::new(0));
+        let mut e = lockstep(r#"{"boot_delay_ms": 300}"#);
+        e.set_timing(false, 1000);
+        let mut out = Outbox::default();
+        idle(&mut e, &clock, 5_000_000, &mut out);
+        assert!(
+            out.is_empty(),
+            "realtime: the node's time is the plant's: {:?}",
+            ids(&out)
+        );
+        assert!(!e.bring_up_timer_pending());
+    }
+
+    #[test]
+    fn the_truth_carries_the_node_axis() {
+        let mut e = lockstep("{}");
+        assert_eq!(e.eds_truth_nodes(), [NODE]);
+        let mut out = Outbox::default();
+        let tr = sync(&mut e, &mut out);
+        assert_eq!(tr.eds_count, 1);
+        assert_eq!(tr.eds[0].node, NODE);
+        assert_eq!(tr.eds[0].state, 1, "SWITCH ON DISABLED");
+        assert_eq!(tr.eds[0].statusword & 0x4F, 0x40);
     }
 }

@@ -10,7 +10,7 @@ use clap::Parser;
 use plant_emulator::drive::{drive_od, DriveParams};
 use plant_emulator::emulator::Emulator;
 use plant_emulator::load_spec::{parse_load, LOAD_SPEC_FORMS};
-use plant_emulator::runner::{run_loop, truth_header, LoopConfig, Mode};
+use plant_emulator::runner::{run_loop, truth_header_with_nodes, LoopConfig, Mode};
 use rig_can::CanBus as _;
 use rig_physics::{Rig, RigParams};
 use rig_rt::Micros;
@@ -419,7 +419,8 @@ fn real_main() -> Result<()> {
     }
     let bus = rig_can::url::open_bus(&url).with_context(|| format!("opening bus {url}"))?;
     let axis_names = ["x", "y", "z"];
-    let record = record_options(&cli, &truth_header(&axis_names[..axes]), &bus.describe());
+    let header = truth_header_with_nodes(&axis_names[..axes], &emu.eds_truth_nodes());
+    let record = record_options(&cli, &header, &bus.describe());
     let mut capture = rig_record::start_capture(cli.truth.as_deref(), &record, 1 << 16)
         .context("creating the truth / record files")?;
     let mut bus = capture.tap_bus(bus);

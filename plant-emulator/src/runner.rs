@@ -65,6 +65,29 @@ pub use rig_profile::TRUTH_AXIS_SIGNALS;
 /// bias, 64 sensor noise, 128 sensor spike, 256 encoder jump, 512 drive fault, 1024
 /// `tpdo_drop_probability`).
 pub fn truth_header(axis_names: &[&str]) -> Vec<String> {
+    truth_header_with_nodes(axis_names, &[])
+}
+
+/// Signals of each `--node` drive's axis in the truth, after `faults`, as
+/// `node<ID>.<signal>` (docs/canopen.md, "The truth of --node drives"): true position
+/// (encoder counts), velocity (counts/s), acceleration (counts/s²), motor torque (N·m), the
+/// statusword, the power state ([`crate::emulator::power_state_code`]), the mode in force
+/// (0x6061) and the holding brake (1 engaged).
+pub const EDS_TRUTH_SIGNALS: [&str; 8] = [
+    "position_counts",
+    "velocity_counts_s",
+    "acceleration_counts_s2",
+    "torque_nm",
+    "statusword",
+    "state",
+    "mode",
+    "brake",
+];
+
+/// [`truth_header`] with the columns of the `--node` drives `nodes`
+/// ([`Emulator::eds_truth_nodes`]) after `faults`; without nodes the header is
+/// [`truth_header`]'s, unchanged.
+pub fn truth_header_with_nodes(axis_names: &[&str], nodes: &[u8]) -> Vec<String> {
     let mut h = vec![
         "sync".to_string(),
         "sync_counter".to_string(),
@@ -77,13 +100,22 @@ pub fn truth_header(axis_names: &[&str]) -> Vec<String> {
         }
     }
     h.push("faults".to_string());
+    for n in nodes.iter().take(crate::emulator::MAX_EDS_TRUTH) {
+        for s in EDS_TRUTH_SIGNALS {
+            h.push(format!("node{n}.{s}"));
+        }
+    }
     h
 }
 
 /// Values per truth row at most (4 leading columns, 3 axes, `faults`).
 pub const TRUTH_ROW_MAX: usize = 4 + 3 * TRUTH_AXIS_SIGNALS.len() + 1;
 
-fn truth_row(t: &SyncTruth, sync_event: bool, row: &mut [f64; TRUTH_ROW_MAX]) -> usize {
+/// Values per truth row at most with the `--node` columns.
+const TRUTH_ROW_ALL: usize =
+    TRUTH_ROW_MAX + crate::emulator::MAX_EDS_TRUTH * EDS_TRUTH_SIGNALS.len();
+
+fn truth_row(t: &SyncTruth, sync_event: bool, row: &mut [f64; TRUTH_ROW_ALL]) -> usize {
     row[0] = t.sync_index as f64;
     row[1] = f64::from(t.sync_counter);
     row[2] = t.t_s;
@@ -123,7 +155,43 @@ fn truth_row(t: &SyncTruth, sync_event: bool, row: &mut [f64; TRUTH_ROW_MAX]) ->
         row[k] = f64::from(t.faults);
         k += 1;
     }
+    for e in &t.eds[..t.eds_count.min(t.eds.len())] {
+        let vals = [
+            e.position_counts,
+            e.velocity_counts_s,
+            e.acceleration_counts_s2,
+            e.torque_nm,
+            f64::from(e.statusword),
+            f64::from(e.state),
+            f64::from(e.mode),
+            if e.brake { 1.0 } else { 0.0 },
+        ];
+        for v in vals {
+            if k < row.len() {
+                row[k] = v;
+                k += 1;
+            }
+        }
+    }
     k
+}
+
+/// A monotonic clock, injected where the plant's logic needs the time since start (lockstep's
+/// bring-up clock, [`Emulator::advance_bring_up_clock`]): the bus loop's is
+/// [`MonotonicClock`], unit tests use a mock.
+pub trait BringUpClock {
+    /// Time since the plant started (µs), never decreasing.
+    fn since_start_us(&self) -> u64;
+}
+
+/// [`BringUpClock`] on [`Instant`] (the monotonic clock).
+#[derive(Debug, Clone, Copy)]
+pub struct MonotonicClock(pub Instant);
+
+impl BringUpClock for MonotonicClock {
+    fn since_start_us(&self) -> u64 {
+        u64::try_from(self.0.elapsed().as_micros()).unwrap_or(u64::MAX)
+    }
 }
 
 /// What the loop did.
@@ -177,8 +245,9 @@ pub fn run_loop<B: CanBus + ?Sized>(
     }
     let mut http_row = [0.0f64; crate::http::MAX_HTTP_VALUES];
     let start = Instant::now();
+    let clock = MonotonicClock(start);
     let mut tx = FrameSender::new();
-    let mut row = [0.0f64; TRUTH_ROW_MAX];
+    let mut row = [0.0f64; TRUTH_ROW_ALL];
     let mut last_rx = Instant::now();
     let mode = cfg.timing.mode;
     // The emulator's time is f64 seconds (its API); the loop converts at that boundary.
@@ -234,6 +303,8 @@ pub fn run_loop<B: CanBus + ?Sized>(
         let wait = if !capped && (mode == Mode::Realtime || free_run.is_some()) {
             let ahead = emu.time_s() + period - now_s(emu, &free_run, skipped_s);
             Duration::from_secs_f64(ahead.clamp(0.0, 0.005))
+        } else if emu.bring_up_timer_pending() {
+            Duration::from_millis(1)
         } else {
             Duration::from_millis(5)
         };
@@ -273,6 +344,9 @@ pub fn run_loop<B: CanBus + ?Sized>(
                 ticks += 1;
             }
         }
+        // Lockstep before the first SYNC: the bring-up clock (the monotonic clock since start)
+        // drives the `--node` quirk timers (a no-op otherwise).
+        emu.advance_bring_up_clock(clock.since_start_us());
         match rx {
             Ok(Some(rx)) => {
                 last_rx = Instant::now();
@@ -317,6 +391,7 @@ pub fn run_loop<B: CanBus + ?Sized>(
             }
         }
         let t = now_s(emu, &free_run, skipped_s);
+        emu.advance_bring_up_clock(clock.since_start_us());
         tx.send(bus, |out| {
             emu.poll(t, out);
             // Last in the answer: after the SYNC's frames and the poll's.

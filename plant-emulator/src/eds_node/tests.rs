@@ -845,6 +845,50 @@ fn zeroerr_profile_torque_slope_from_truth() {
     assert_eq!(statusword(&mut n) & 0x6F, 0x27, "still operation enabled");
 }
 
+/// Cyclic synchronous torque on the ZeroErr file, from the truth: the motor torque is
+/// 0x6071 (+ 0x60B2) ‰ of the rated torque at once and while held, clamped to 0x6072, and
+/// follows a new value in the next period.
+#[test]
+fn zeroerr_cyclic_synchronous_torque_from_truth() {
+    let (mut n, _) = vendor("zeroerr", 3);
+    put(&mut n, 0x6060, 10);
+    let rated = crate::eds_axis::DEFAULT_RATED_TORQUE_NM;
+    enable(&mut n);
+    put(&mut n, 0x6071, 150);
+    run(&mut n, 2);
+    let tq = n.axis().expect("axis").motor_torque_nm();
+    assert!(
+        (tq - 0.15 * rated).abs() <= 0.02 * 0.15 * rated,
+        "torque {tq}"
+    );
+    // Held over periods (not a pulse): the default axis' static friction may keep it still.
+    run(&mut n, 200);
+    let tq = n.axis().expect("axis").motor_torque_nm();
+    assert!(
+        (tq - 0.15 * rated).abs() <= 0.02 * 0.15 * rated,
+        "torque {tq}"
+    );
+    put(&mut n, 0x6071, -100);
+    run(&mut n, 1);
+    let tq = n.axis().expect("axis").motor_torque_nm();
+    assert!(
+        (tq + 0.1 * rated).abs() <= 0.02 * 0.1 * rated,
+        "torque {tq}"
+    );
+    try_put(&mut n, 0x6072, 50);
+    if n.core.od.fixed_size(0x6072, 0).is_some()
+        && upload(&mut n, 0x6072, 0).is_ok_and(|b| b[0] == 50)
+    {
+        run(&mut n, 1);
+        let tq = n.axis().expect("axis").motor_torque_nm();
+        assert!(
+            (tq + 0.05 * rated).abs() <= 0.02 * 0.05 * rated,
+            "clamped torque {tq}"
+        );
+    }
+    assert_eq!(statusword(&mut n) & 0x6F, 0x27, "still operation enabled");
+}
+
 // ---- Quirk profiles (crate::quirks) ----
 
 fn quirky(prefix: &str, id: u8, json: &str) -> EdsNode {
