@@ -529,6 +529,7 @@ fn run_with_stop<S: runner::StopFlag + Send + Sync + 'static>(
         overruns: stats.overruns,
         missed_feedback: master.missed_feedback(),
         exec_us: stats.exec.percentiles(),
+        compute_us: stats.compute.percentiles(),
         wake_latency_us: stats.wake_latency.percentiles(),
         drives: drive_status,
         tracking_error_rms: if count > 0 {

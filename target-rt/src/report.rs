@@ -133,6 +133,9 @@ pub struct RunReport {
     pub missed_feedback: u64,
     /// Execution time of each loop pass, wake to done (us percentiles).
     pub exec_us: Percentiles,
+    /// The pass's own work (us percentiles): `exec_us` less the time blocked waiting for
+    /// feedback, which `exec_us` holds up to the feedback window's end when a TPDO is missing.
+    pub compute_us: Percentiles,
     /// Realtime wake-up latency, actual wake minus deadline (us percentiles; empty in
     /// lockstep).
     pub wake_latency_us: Percentiles,

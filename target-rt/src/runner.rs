@@ -132,6 +132,11 @@ pub struct LoopStats {
     pub send_errors: u64,
     /// Execution time of each loop pass (wake to done).
     pub exec: LatencyHistogram,
+    /// The pass's own work: [`LoopStats::exec`] less the time blocked in the feedback wait's
+    /// `recv_timeout` (which `exec` holds up to the window's end when feedback is missing).
+    /// Begin, frame handling and sends, end, the application step and the capture / record
+    /// pushes; a received frame's kernel receive and record tap are in the wait.
+    pub compute: LatencyHistogram,
     /// Realtime wake-up latency (actual wake minus deadline).
     pub wake_latency: LatencyHistogram,
     /// The bus's counters at the end.
@@ -171,6 +176,7 @@ impl LoopStats {
             overruns: 0,
             send_errors: 0,
             exec: LatencyHistogram::new(),
+            compute: LatencyHistogram::new(),
             wake_latency: LatencyHistogram::new(),
             bus: BusStats::default(),
             wall_time_s: 0.0,
@@ -412,6 +418,8 @@ pub fn run_loop<B: CanBus, C: Clock, A: CycleApp, S: StopFlag + ?Sized>(
             first_sync = Some(wake);
         }
         let mut complete: Option<Nanos> = None;
+        // Time blocked in the feedback wait (not the cycle's own work: see `LoopStats::compute`).
+        let mut waited = Nanos::ZERO;
 
         // Collect feedback.
         let lockstep_cyclic = lockstep && !lockstep_bringup;
@@ -452,11 +460,14 @@ pub fn run_loop<B: CanBus, C: Clock, A: CycleApp, S: StopFlag + ?Sized>(
             if t >= window_end {
                 break;
             }
-            match bus.recv_timeout((window_end - t).to_duration()) {
+            let got = bus.recv_timeout((window_end - t).to_duration());
+            let back = clock.now();
+            waited += back.saturating_sub(t);
+            match got {
                 Ok(Some(rx)) => {
                     if !lockstep {
                         // Stalled while waiting: the host's fault, whatever the frame says.
-                        let late = clock.now().saturating_sub(deadline);
+                        let late = back.saturating_sub(deadline);
                         check_stall(master, cfg, late, stall_budget, now);
                     }
                     tx.send(bus, |out| master.on_frame(&rx.frame, now.get(), out));
@@ -517,6 +528,7 @@ pub fn run_loop<B: CanBus, C: Clock, A: CycleApp, S: StopFlag + ?Sized>(
             *slot = (*slot).max(done.saturating_sub(deadline));
         }
         stats.exec.record(exec.get());
+        stats.compute.record(exec.saturating_sub(waited).get());
         telemetry.exec.record(exec.get());
         telemetry.publish(&stats, master, &bus.stats());
 
@@ -586,4 +598,92 @@ pub fn run_loop<B: CanBus, C: Clock, A: CycleApp, S: StopFlag + ?Sized>(
     telemetry.publish(&stats, master, &stats.bus);
     telemetry.common.state.set(LoopState::Finished);
     stats
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::master::MasterConfig;
+    use rig_can::{BusError, CanFrame, ReceivedFrame};
+    use std::sync::atomic::AtomicBool;
+    use std::sync::Arc;
+
+    /// Time moves only when the loop sleeps, waits on the bus or the application works.
+    #[derive(Clone, Default)]
+    struct StepClock(Arc<AtomicU64>);
+
+    impl StepClock {
+        fn advance(&self, ns: u64) {
+            self.0.fetch_add(ns, Ordering::Relaxed);
+        }
+    }
+
+    impl Clock for StepClock {
+        fn now_ns(&self) -> u64 {
+            self.0.load(Ordering::Relaxed)
+        }
+        fn sleep_until(&self, deadline_ns: u64) {
+            self.0.fetch_max(deadline_ns, Ordering::Relaxed);
+        }
+    }
+
+    /// A bus nobody answers on: each wait lasts its whole timeout.
+    struct SilentBus(StepClock);
+
+    impl CanBus for SilentBus {
+        fn send(&mut self, _frame: &CanFrame) -> Result<(), BusError> {
+            Ok(())
+        }
+        fn try_recv(&mut self) -> Result<Option<ReceivedFrame>, BusError> {
+            Ok(None)
+        }
+        fn recv_timeout(&mut self, timeout: Duration) -> Result<Option<ReceivedFrame>, BusError> {
+            self.0.advance(timeout.as_nanos() as u64);
+            Ok(None)
+        }
+        fn stats(&self) -> BusStats {
+            BusStats::default()
+        }
+        fn describe(&self) -> String {
+            "silent".into()
+        }
+    }
+
+    /// An application step that takes 30 us.
+    struct Work(StepClock);
+
+    impl CycleApp for Work {
+        fn step(&mut self, _cycle: u64, _t_s: f64, _master: &mut Master) {
+            self.0.advance(30_000);
+        }
+    }
+
+    #[test]
+    fn compute_time_is_the_pass_without_the_feedback_wait() {
+        let clock = StepClock::default();
+        let mut bus = SilentBus(clock.clone());
+        let mut master = Master::new(MasterConfig::default()).unwrap();
+        let mut app = Work(clock.clone());
+        let cfg = LoopConfig {
+            max_cycles: Some(20),
+            ..LoopConfig::default()
+        };
+        let stats = run_loop(
+            &mut bus,
+            &clock,
+            &mut master,
+            &mut app,
+            &cfg,
+            &AtomicBool::new(false),
+            &CycleTelemetry::new(),
+        );
+        assert!(stats.cycles >= 20, "{}", stats.cycles);
+        // The passes of the bring-up wait to the window's end (0.8 of 1 ms), every pass works
+        // 30 us: exec holds both, compute only the work.
+        let (e, c) = (stats.exec.percentiles(), stats.compute.percentiles());
+        assert!((829.0..=831.0).contains(&e.p99), "exec {e:?}");
+        assert!((29.0..=31.0).contains(&c.p50), "compute {c:?}");
+        assert!((29.0..=31.0).contains(&c.max), "compute {c:?}");
+        assert_eq!(c.count, e.count);
+    }
 }
