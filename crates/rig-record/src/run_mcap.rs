@@ -1,6 +1,7 @@
-//! A finished run's MCAP, written from its CSV records after the run (`target-rt test`,
-//! experiments and sweeps: `capture.mcap` beside `capture.csv` / `truth.csv`). Nothing of it
-//! runs while the cycle does.
+//! A finished run's MCAP, written after the run from the records it already holds parsed
+//! ([`write_run_mcap_tables`]: the columns the run's analysis reads; `target-rt test`,
+//! experiments and sweeps: `capture.mcap` beside `capture.csv` / `truth.csv`), or from CSV
+//! text ([`write_run_mcap`]). Nothing of it runs while the cycle does.
 //!
 //! One file holds every source, so that Foxglove / PlotJuggler show the controller's estimate
 //! and the plant's truth on one time axis: per source `/<source>/signals` (`rig.Signals`, the
@@ -11,7 +12,8 @@
 //!
 //! Messages are in log-time order across all channels (one timeline for streaming readers).
 //! Deterministic: log time = `t_s` in ns from epoch 0 (no wall clock), and the content is a
-//! function of the CSV text, the events and the metadata: the same CSVs give the same bytes.
+//! function of the values, the events and the metadata: the same CSVs give the same bytes,
+//! whether given as text or as the columns parsed from it.
 
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
@@ -56,6 +58,14 @@ pub enum RunMcapError {
         /// What is wrong.
         what: String,
     },
+    /// Columns of different lengths, or a column count that is not the header's.
+    #[error("{source_name} table: {what}")]
+    Table {
+        /// The source (`target`, `plant`).
+        source_name: String,
+        /// What is wrong.
+        what: String,
+    },
     /// The MCAP writer (or the file under it) failed.
     #[error("writing the MCAP: {0}")]
     Mcap(#[from] McapError),
@@ -70,6 +80,22 @@ pub struct CsvSource<'a> {
     pub csv: &'a str,
     /// Units by signal name (see [`units_for`]).
     pub units: &'a [(&'a str, &'a str)],
+}
+
+/// One source's record as parsed columns (the run's own parse of its CSV: no second one).
+#[derive(Debug, Clone)]
+pub struct TableSource<'a> {
+    /// The topics' prefix: `target`, `plant`.
+    pub name: &'a str,
+    /// Column names as in the CSV header (`t_s` is the time column).
+    pub header: Vec<&'a str>,
+    /// One column per header name, all of the same length (row `i` = element `i` of each).
+    pub cols: Vec<&'a [f64]>,
+    /// Units by signal name (see [`units_for`]).
+    pub units: &'a [(&'a str, &'a str)],
+    /// The CSV's cut last line was left out (said in the metadata as
+    /// `<source>.cut_last_line`).
+    pub cut_last_line: bool,
 }
 
 /// An event of the run itself (a bench test's step, fault, run phase).
@@ -92,11 +118,23 @@ pub struct RunMcapSummary {
     pub events: u64,
 }
 
+/// A CSV parsed column-major (what [`TableSource`] borrows).
 struct Parsed {
     cut: bool,
     header: Vec<String>,
-    rows: Vec<Vec<f64>>,
-    t_index: Option<usize>,
+    cols: Vec<Vec<f64>>,
+}
+
+impl Parsed {
+    fn source<'a>(&'a self, src: &CsvSource<'a>) -> TableSource<'a> {
+        TableSource {
+            name: src.name,
+            header: self.header.iter().map(String::as_str).collect(),
+            cols: self.cols.iter().map(Vec::as_slice).collect(),
+            units: src.units,
+            cut_last_line: self.cut,
+        }
+    }
 }
 
 fn parse_csv(src: &CsvSource<'_>) -> Result<Parsed, RunMcapError> {
@@ -110,7 +148,7 @@ fn parse_csv(src: &CsvSource<'_>) -> Result<Parsed, RunMcapError> {
         Some(h) if !h.trim().is_empty() => h.split(',').map(|s| s.trim().to_string()).collect(),
         _ => return Err(err(1, "no header".into())),
     };
-    let mut rows = Vec::new();
+    let mut cols = vec![Vec::new(); header.len()];
     let body: Vec<&str> = lines.collect();
     // A last line without its newline may be cut (a killed writer): dropped if malformed.
     let open_end = !src.csv.ends_with('\n');
@@ -122,7 +160,9 @@ fn parse_csv(src: &CsvSource<'_>) -> Result<Parsed, RunMcapError> {
         let row: Result<Vec<f64>, _> = line.split(',').map(|c| c.trim().parse::<f64>()).collect();
         let what = match row {
             Ok(r) if r.len() == header.len() => {
-                rows.push(r);
+                for (c, v) in cols.iter_mut().zip(r) {
+                    c.push(v);
+                }
                 continue;
             }
             Ok(r) => format!("{} cells, the header has {}", r.len(), header.len()),
@@ -134,13 +174,7 @@ fn parse_csv(src: &CsvSource<'_>) -> Result<Parsed, RunMcapError> {
         }
         return Err(err(i + 2, what));
     }
-    let t_index = header.iter().position(|h| h == "t_s");
-    Ok(Parsed {
-        cut,
-        header,
-        rows,
-        t_index,
-    })
+    Ok(Parsed { cut, header, cols })
 }
 
 fn log_time(t_s: f64) -> u64 {
@@ -184,9 +218,8 @@ fn log_json(j: &mut String, t: u64, level: u8, message: &str, name: &str, kind: 
     );
 }
 
-/// Writes the MCAP of a finished run into `out`: every source's rows and derived events,
-/// `run_events` on `/run/events`, `metadata` as the `run` record. Every CSV is checked before
-/// the first byte is written.
+/// Writes the MCAP of a finished run into `out` from CSV texts: every CSV is checked before
+/// the first byte is written, then as [`write_run_mcap_tables`].
 pub fn write_run_mcap<W: Write + Seek>(
     out: W,
     sources: &[CsvSource<'_>],
@@ -197,9 +230,50 @@ pub fn write_run_mcap<W: Write + Seek>(
         .iter()
         .map(parse_csv)
         .collect::<Result<Vec<_>, _>>()?;
+    let tables: Vec<TableSource<'_>> = parsed
+        .iter()
+        .zip(sources)
+        .map(|(p, s)| p.source(s))
+        .collect();
+    write_run_mcap_tables(out, &tables, run_events, metadata)
+}
+
+/// Writes the MCAP of a finished run into `out` from the columns the run already parsed:
+/// every source's rows and derived events, `run_events` on `/run/events`, `metadata` as the
+/// `run` record. The tables are checked (a column per header name, equal lengths) before the
+/// first byte is written. The same values give the bytes [`write_run_mcap`] gives for their
+/// CSV.
+pub fn write_run_mcap_tables<W: Write + Seek>(
+    out: W,
+    sources: &[TableSource<'_>],
+    run_events: &[RunEvent],
+    metadata: BTreeMap<String, String>,
+) -> Result<RunMcapSummary, RunMcapError> {
+    for src in sources {
+        let err = |what: String| RunMcapError::Table {
+            source_name: src.name.to_string(),
+            what,
+        };
+        if src.cols.len() != src.header.len() {
+            return Err(err(format!(
+                "{} columns, the header has {}",
+                src.cols.len(),
+                src.header.len()
+            )));
+        }
+        if let Some(c) = src.cols.iter().position(|c| c.len() != src.cols[0].len()) {
+            return Err(err(format!(
+                "column {} has {} rows, column {} has {}",
+                src.header[c],
+                src.cols[c].len(),
+                src.header[0],
+                src.cols[0].len()
+            )));
+        }
+    }
     let mut metadata = metadata;
-    for (src, p) in sources.iter().zip(&parsed) {
-        if p.cut {
+    for src in sources {
+        if src.cut_last_line {
             metadata.insert(format!("{}.cut_last_line", src.name), "true".into());
         }
     }
@@ -218,22 +292,27 @@ pub fn write_run_mcap<W: Write + Seek>(
     // Channels first, then every message in log-time order across the sources (ties: source
     // order, the run's events last), so that a streaming reader sees one timeline.
     struct Out<'p> {
-        p: &'p Parsed,
-        name: &'p str,
+        src: &'p TableSource<'p>,
+        header: Vec<String>,
+        rows: usize,
+        t_index: Option<usize>,
         enc: SignalsJson,
         watch: Vec<crate::Watch>,
         c_sig: u16,
         c_ev: u16,
         seq: [u32; 2],
         next: usize,
+        // The rows `next - 1` and `next`, gathered from the columns.
+        last: Vec<f64>,
+        row: Vec<f64>,
     }
     let mut outs = Vec::with_capacity(sources.len());
-    for (src, p) in sources.iter().zip(&parsed) {
-        let units = units_for(&p.header, src.units);
-        let schema = signals_schema(&p.header, &units).to_string();
+    for src in sources {
+        let header: Vec<String> = src.header.iter().map(|h| h.to_string()).collect();
+        let units = units_for(&header, src.units);
+        let schema = signals_schema(&header, &units).to_string();
         let s_sig = w.add_schema("rig.Signals", "jsonschema", schema.as_bytes())?;
-        let meta: BTreeMap<String, String> = p
-            .header
+        let meta: BTreeMap<String, String> = header
             .iter()
             .zip(&units)
             .filter(|(_, u)| !u.is_empty())
@@ -247,14 +326,18 @@ pub fn write_run_mcap<W: Write + Seek>(
             &BTreeMap::new(),
         )?;
         outs.push(Out {
-            p,
-            name: src.name,
-            enc: SignalsJson::new(&p.header),
-            watch: watch_of(&p.header),
+            src,
+            rows: src.cols.first().map_or(0, |c| c.len()),
+            t_index: header.iter().position(|h| h == "t_s"),
+            enc: SignalsJson::new(&header),
+            watch: watch_of(&header),
+            header,
             c_sig,
             c_ev,
             seq: [0; 2],
             next: 0,
+            last: Vec::with_capacity(src.cols.len()),
+            row: Vec::with_capacity(src.cols.len()),
         });
     }
     let c_run = w.add_channel(s_log, "/run/events", "json", &BTreeMap::new())?;
@@ -264,8 +347,10 @@ pub fn write_run_mcap<W: Write + Seek>(
     let mut run_next = 0usize;
     let mut run_seq = 0u32;
     let row_time = |o: &Out<'_>| -> Option<(f64, u64)> {
-        let row = o.p.rows.get(o.next)?;
-        let t_s = o.p.t_index.and_then(|i| row.get(i).copied()).unwrap_or(0.0);
+        if o.next >= o.rows {
+            return None;
+        }
+        let t_s = o.t_index.map_or(0.0, |i| o.src.cols[i][o.next]);
         Some((t_s, log_time(t_s)))
     };
     let mut events: Vec<Event> = Vec::new();
@@ -285,17 +370,17 @@ pub fn write_run_mcap<W: Write + Seek>(
             (Some((_, _, t)), Some(rt)) if rt < t => {}
             (Some((k, t_s, t)), _) => {
                 let o = &mut outs[k];
-                let row = &o.p.rows[o.next];
-                o.enc.encode(&mut j, row);
+                std::mem::swap(&mut o.last, &mut o.row);
+                o.row.clear();
+                let n = o.next;
+                o.row.extend(o.src.cols.iter().map(|c| c[n]));
+                o.enc.encode(&mut j, &o.row);
                 write(&mut w, o.c_sig, &mut o.seq[0], t, &j)?;
                 events.clear();
-                let last: &[f64] = match o.next {
-                    0 => &[],
-                    n => &o.p.rows[n - 1],
-                };
-                row_events(&o.p.header, &o.watch, last, row, t_s, &mut events);
+                let last: &[f64] = if n == 0 { &[] } else { &o.last };
+                row_events(&o.header, &o.watch, last, &o.row, t_s, &mut events);
                 for ev in &events {
-                    log_json(&mut j, t, ev.level, &ev.message, o.name, ev.kind);
+                    log_json(&mut j, t, ev.level, &ev.message, o.src.name, ev.kind);
                     write(&mut w, o.c_ev, &mut o.seq[1], t, &j)?;
                     summary.events += 1;
                 }
@@ -314,7 +399,7 @@ pub fn write_run_mcap<W: Write + Seek>(
         write(&mut w, c_run, &mut run_seq, t, &j)?;
         summary.events += 1;
     }
-    summary.rows = outs.iter().map(|o| o.p.rows.len() as u64).collect();
+    summary.rows = outs.iter().map(|o| o.rows as u64).collect();
     w.write_metadata(&Metadata {
         name: "run".into(),
         metadata,
@@ -454,5 +539,70 @@ mod tests {
         let e = write(CAP, "t_s,a\n0,1,2\n", &[]).unwrap_err();
         assert!(e.to_string().contains("plant CSV line 2"), "{e}");
         assert!(write("", TRUTH, &[]).is_err());
+    }
+
+    #[test]
+    fn parsed_columns_give_the_bytes_of_their_csv() {
+        let ev = [RunEvent {
+            t_s: 0.001,
+            name: "start".into(),
+            detail: "run phase".into(),
+        }];
+        let from_csv = write(CAP, TRUTH, &ev).unwrap();
+        // The same values as columns, parsed elsewhere (as the run's analysis does).
+        let columns = |csv: &str| -> (Vec<String>, Vec<Vec<f64>>) {
+            let mut lines = csv.lines();
+            let header: Vec<String> = lines.next().unwrap().split(',').map(String::from).collect();
+            let mut cols = vec![Vec::new(); header.len()];
+            for l in lines {
+                for (c, v) in cols.iter_mut().zip(l.split(',')) {
+                    c.push(v.parse::<f64>().unwrap());
+                }
+            }
+            (header, cols)
+        };
+        let (ch, cc) = columns(CAP);
+        let (th, tc) = columns(TRUTH);
+        let src = sources(CAP, TRUTH);
+        let table = |h: &'static [String], c: &'static [Vec<f64>], i: usize| TableSource {
+            name: src[i].name,
+            header: h.iter().map(String::as_str).collect(),
+            cols: c.iter().map(Vec::as_slice).collect(),
+            units: src[i].units,
+            cut_last_line: false,
+        };
+        let (ch, cc, th, tc) = (ch.leak(), cc.leak(), th.leak(), tc.leak());
+        let tables = [table(ch, cc, 0), table(th, tc, 1)];
+        let meta = BTreeMap::from([("test".to_string(), "t1".to_string())]);
+        let mut c = Cursor::new(Vec::new());
+        let summary = write_run_mcap_tables(&mut c, &tables, &ev, meta.clone()).unwrap();
+        assert_eq!(summary.rows, [3, 2]);
+        assert!(c.into_inner() == from_csv, "the same bytes as from the CSV");
+        // A cut last line is said in the metadata as from a CSV.
+        let mut cut = tables.clone();
+        cut[1].cut_last_line = true;
+        let mut c = Cursor::new(Vec::new());
+        write_run_mcap_tables(&mut c, &cut, &ev, meta.clone()).unwrap();
+        let bytes = c.into_inner();
+        let m = mcap::read::LinearReader::new(&bytes)
+            .unwrap()
+            .filter_map(Result::ok)
+            .find_map(|r| match r {
+                mcap::records::Record::Metadata(m) => Some(m.metadata),
+                _ => None,
+            })
+            .unwrap();
+        assert_eq!(m["plant.cut_last_line"], "true");
+        // Tables that do not hold together are errors before anything is written.
+        let mut bad = tables.clone();
+        bad[0].cols.pop();
+        let mut c = Cursor::new(Vec::new());
+        let e = write_run_mcap_tables(&mut c, &bad, &ev, meta.clone()).unwrap_err();
+        assert!(e.to_string().contains("target table: 4 columns"), "{e}");
+        assert!(c.into_inner().is_empty());
+        let mut bad = tables.clone();
+        bad[1].cols[2] = &tc[2][..1];
+        let e = write_run_mcap_tables(Cursor::new(Vec::new()), &bad, &ev, meta).unwrap_err();
+        assert!(e.to_string().contains("plant table: column faults has 1 rows"), "{e}");
     }
 }

@@ -1220,7 +1220,35 @@ fn execute(
             detail: e.detail.clone(),
         })
         .collect();
-    if let Err(e) = super::record::write(dir, &cap_text, &truth_text, &run_events, meta) {
+    // From the columns `RunData` parsed (no second parse): the capture's are the first of
+    // `joined`, the truth's are `truth`'s without their `truth.` prefix.
+    let cap_width = cap_text
+        .lines()
+        .next()
+        .map_or(0, |h| h.split(',').count())
+        .min(data.joined.names.len());
+    let capture_cols = super::record::Columns {
+        header: data.joined.names[..cap_width]
+            .iter()
+            .map(String::as_str)
+            .collect(),
+        cols: data.joined.cols[..cap_width]
+            .iter()
+            .map(Vec::as_slice)
+            .collect(),
+        cut_last_line: super::record::cut_last_line(&cap_text, data.joined.rows()),
+    };
+    let truth_cols = super::record::Columns {
+        header: data
+            .truth
+            .names
+            .iter()
+            .map(|n| n.strip_prefix("truth.").unwrap_or(n))
+            .collect(),
+        cols: data.truth.cols.iter().map(Vec::as_slice).collect(),
+        cut_last_line: super::record::cut_last_line(&truth_text, data.truth.rows()),
+    };
+    if let Err(e) = super::record::write(dir, capture_cols, truth_cols, &run_events, meta) {
         eprintln!("target-rt test: {}: {e:#}", t.name);
     }
     let mut error = None;

@@ -152,36 +152,45 @@ pub(super) fn two_process_run(
         None => wait_truth_rows(&truth_path, report.cycles as usize)?,
     }
     speed_add(rig_s, started.elapsed().as_secs_f64(), sync_wall_s);
-    if opts.run_mcap {
-        write_mcap(dir, &capture_path, &truth_path, opts, plant_args, &report);
-    }
     let capture = Table::read(&capture_path)?;
     let truth = Table::read(&truth_path)?;
+    if opts.run_mcap {
+        write_mcap(dir, &capture, &truth, opts, plant_args, &report);
+    }
     Joined::new(capture, truth, opts.period_us as f64 * 1e-6)
 }
 
-/// The run's `capture.mcap` beside its CSVs (capture and truth as channels of one file). A
-/// failure leaves the CSVs, which the analysis reads, and is said on stderr.
+/// The run's `capture.mcap` beside its CSVs (capture and truth as channels of one file), from
+/// the tables the analysis reads (no second parse). A failure leaves the CSVs, which the
+/// analysis reads, and is said on stderr.
 fn write_mcap(
     dir: &Path,
-    capture: &Path,
-    truth: &Path,
+    capture: &Table,
+    truth: &Table,
     opts: &ExperimentOptions,
     plant_args: &[String],
     report: &crate::report::RunReport,
 ) {
-    let texts =
-        std::fs::read_to_string(capture).and_then(|c| Ok((c, std::fs::read_to_string(truth)?)));
-    let result = texts.map_err(anyhow::Error::from).and_then(|(c, t)| {
-        let mut meta = std::collections::BTreeMap::new();
-        meta.insert("process".to_string(), "target-rt experiment".to_string());
-        meta.insert("version".into(), env!("CARGO_PKG_VERSION").into());
-        meta.insert("mode".into(), "lockstep".into());
-        meta.insert("period_us".into(), opts.period_us.to_string());
-        meta.insert("cycles".into(), report.cycles.to_string());
-        meta.insert("plant_args".into(), plant_args.join(" "));
-        super::record::write(dir, &c, &t, &[], meta)
-    });
+    fn columns(t: &Table) -> Option<super::record::Columns<'_>> {
+        let cols = t.columns.iter().map(|c| t.data.get(c).map(Vec::as_slice));
+        Some(super::record::Columns {
+            header: t.columns.iter().map(String::as_str).collect(),
+            cols: cols.collect::<Option<Vec<_>>>()?,
+            // Table::read refuses a cut line: nothing left out.
+            cut_last_line: false,
+        })
+    }
+    let mut meta = std::collections::BTreeMap::new();
+    meta.insert("process".to_string(), "target-rt experiment".to_string());
+    meta.insert("version".into(), env!("CARGO_PKG_VERSION").into());
+    meta.insert("mode".into(), "lockstep".into());
+    meta.insert("period_us".into(), opts.period_us.to_string());
+    meta.insert("cycles".into(), report.cycles.to_string());
+    meta.insert("plant_args".into(), plant_args.join(" "));
+    let result = match (columns(capture), columns(truth)) {
+        (Some(c), Some(t)) => super::record::write(dir, c, t, &[], meta).map(|_| ()),
+        _ => Err(anyhow::anyhow!("a table without one of its columns")),
+    };
     if let Err(e) = result {
         eprintln!("target-rt: {}: {e:#}", dir.display());
     }
