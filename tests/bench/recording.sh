@@ -183,12 +183,21 @@ print()
 print(f"{'':<16} {'plain (median)':>14} {'record (median)':>15} {'ratio: median':>13} {'quartiles':>11} {'range':>11} {'95 % interval':>15}")
 verdict = {}
 for k in keys + ["exec p50", "plant sync p99", "cycle cpu"]:
-    ratios = [runs[("record", r)][k] / runs[("plain", r)][k] for r in pairs]
-    lo, hi = boot(lambda ps: statistics.median(runs[("record", r)][k] / runs[("plain", r)][k] for r in ps))
+    # Rounds where a figure is missing on either side (a sample that failed: nan) are left out.
+    ok = [r for r in pairs if runs[("record", r)][k] == runs[("record", r)][k]
+          and runs[("plain", r)][k] == runs[("plain", r)][k] and runs[("plain", r)][k] > 0]
+    if not ok:
+        print(f"{k:<16} no round with both sides")
+        continue
+    ratio = lambda r: runs[("record", r)][k] / runs[("plain", r)][k]
+    ratios = [ratio(r) for r in ok]
+    vals = sorted(statistics.median(ratio(rng.choice(ok)) for _ in ok) for _ in range(4000))
+    lo, hi = vals[100], vals[3899]
     verdict[k] = (statistics.median(ratios), lo, hi)
-    print(f"{k:<16} {statistics.median(runs[('plain', r)][k] for r in pairs):14.1f} "
-          f"{statistics.median(runs[('record', r)][k] for r in pairs):15.1f} {statistics.median(ratios):13.3f} "
-          f"{q(ratios, .25):5.2f}-{q(ratios, .75):4.2f} {min(ratios):5.2f}-{max(ratios):4.2f} {lo:7.3f}-{hi:6.3f}")
+    print(f"{k:<16} {statistics.median(runs[('plain', r)][k] for r in ok):14.1f} "
+          f"{statistics.median(runs[('record', r)][k] for r in ok):15.1f} {statistics.median(ratios):13.3f} "
+          f"{q(ratios, .25):5.2f}-{q(ratios, .75):4.2f} {min(ratios):5.2f}-{max(ratios):4.2f} {lo:7.3f}-{hi:6.3f}"
+          + (f"  ({len(ok)} rounds)" if len(ok) < len(pairs) else ""))
 tot = lambda side, ps: sum(runs[(side, r)]["missed"] for r in ps)
 mp, mr = tot("plain", pairs), tot("record", pairs)
 lo, hi = boot(lambda ps: tot("record", ps) / max(tot("plain", ps), 1))

@@ -603,6 +603,10 @@ mod tests {
         let mut bad = tables.clone();
         bad[1].cols[2] = &tc[2][..1];
         let e = write_run_mcap_tables(Cursor::new(Vec::new()), &bad, &ev, meta).unwrap_err();
-        assert!(e.to_string().contains("plant table: column faults has 1 rows"), "{e}");
+        assert!(
+            e.to_string()
+                .contains("plant table: column faults has 1 rows"),
+            "{e}"
+        );
     }
 }

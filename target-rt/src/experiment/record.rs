@@ -102,7 +102,10 @@ mod tests {
     #[test]
     fn a_run_mcap_is_written_whole_or_not_at_all() {
         let d = scratch("ok");
-        let cap = cols(&["cycle", "t_s", "x.theta"], &[&[0.0, 1.0], &[0.0, 0.001], &[0.5, 0.25]]);
+        let cap = cols(
+            &["cycle", "t_s", "x.theta"],
+            &[&[0.0, 1.0], &[0.0, 0.001], &[0.5, 0.25]],
+        );
         let truth = cols(&["t_s", "x.theta"], &[&[0.0], &[0.5]]);
         let p = write(&d, cap.clone(), truth.clone(), &[], BTreeMap::new()).unwrap();
         assert_eq!(p, d.join(RUN_MCAP));
@@ -115,7 +118,10 @@ mod tests {
         let d = scratch("bad");
         let bad = cols(&["cycle", "t_s"], &[&[0.0, 1.0], &[0.0]]);
         let e = write(&d, bad, truth.clone(), &[], BTreeMap::new()).unwrap_err();
-        assert!(format!("{e:#}").contains("target table: column t_s"), "{e:#}");
+        assert!(
+            format!("{e:#}").contains("target table: column t_s"),
+            "{e:#}"
+        );
         assert!(!d.join(RUN_MCAP).exists() && !d.join(format!("{RUN_MCAP}.part")).exists());
         // No record at all (a process that left no CSV).
         let e = write(&d, Columns::default(), truth, &[], BTreeMap::new()).unwrap_err();
@@ -125,7 +131,10 @@ mod tests {
     #[test]
     fn a_cut_last_line_is_told_from_lines_alone() {
         assert!(!cut_last_line("t_s,a\n0,1\n", 1));
-        assert!(!cut_last_line("t_s,a\n0,1\n0.001,2", 2), "unterminated but read");
+        assert!(
+            !cut_last_line("t_s,a\n0,1\n0.001,2", 2),
+            "unterminated but read"
+        );
         assert!(cut_last_line("t_s,a\n0,1\n0.0", 1));
         assert!(!cut_last_line("", 0));
     }
