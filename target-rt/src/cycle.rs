@@ -343,6 +343,8 @@ impl CycleDriver {
             self.first_sync = Some(wake);
         }
         let mut complete: Option<Nanos> = None;
+        // Time blocked in the feedback wait (not the cycle's own work: see `LoopStats::compute`).
+        let mut waited = Nanos::ZERO;
 
         // Collect feedback.
         let lockstep_cyclic = lockstep && !lockstep_bringup;
@@ -390,11 +392,14 @@ impl CycleDriver {
                 break;
             }
             bus.observe(master);
-            match bus.recv_timeout(window_end - t) {
+            let got = bus.recv_timeout(window_end - t);
+            let back = clock.now();
+            waited += back.saturating_sub(t);
+            match got {
                 Received::Frame(f) => {
                     if !lockstep {
                         // Stalled while waiting: the host's fault, whatever the frame says.
-                        let late = clock.now().saturating_sub(self.deadline);
+                        let late = back.saturating_sub(self.deadline);
                         check_stall(master, cfg.stall_budget_periods, late, stall_budget, now);
                     }
                     self.send(bus, master, |m, out| {
@@ -461,6 +466,7 @@ impl CycleDriver {
             *slot = (*slot).max(done.saturating_sub(self.deadline));
         }
         self.stats.exec.record(exec.get());
+        self.stats.compute.record(exec.saturating_sub(waited).get());
         telemetry.exec.record(exec.get());
         telemetry.publish(&self.stats, master, &bus.stats());
 
