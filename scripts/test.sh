@@ -153,6 +153,7 @@ prepare_done() {
 
 stage "cargo fmt --check" cargo fmt --all -- --check
 stage "links in README.md and docs/ (tests/check_links.py)" python3 tests/check_links.py
+stage "import graph: no library on a binary, no file cycle > 2 (tests/check_imports.py)" python3 tests/check_imports.py
 # One feature set (the default, FMU hosting included) for clippy, the binaries, the tests and
 # the docs, so each configuration of a crate is built once. libclang (background preparation)
 # is needed only by scripts/fmu/test.sh's check of the checked-in FMI bindings.

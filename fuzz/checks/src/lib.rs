@@ -13,6 +13,9 @@ pub mod emulator;
 pub mod files;
 pub mod http;
 pub mod master;
+mod support;
+
+pub use support::allocations;
 
 /// Every target, by the name of its `fuzz/fuzz_targets/<name>.rs` and corpus directory.
 pub const TARGETS: &[&str] = &[
@@ -51,18 +54,4 @@ pub fn run(name: &str, data: &[u8]) {
         "eds_read" => canopen::eds_read(data),
         _ => panic!("unknown fuzz target {name:?}"),
     }
-}
-
-/// Runs `f` with the counting allocator armed on this thread and returns how many
-/// allocations it made (0 unless the binary installed [`rig_rt::alloc_count::CountingAlloc`]
-/// as its global allocator, as the fuzz targets and the replay test do).
-pub fn allocations<R>(f: impl FnOnce() -> R) -> (u64, R) {
-    let (c, r) = rig_rt::alloc_count::count(f);
-    (c.allocations, r)
-}
-
-/// A classic data frame from fuzz bytes: 11-bit id, at most 8 bytes.
-pub(crate) fn classic(id: u16, data: &[u8]) -> rig_can::CanFrame {
-    let data = &data[..data.len().min(8)];
-    rig_can::CanFrame::new(id & 0x7FF, data).expect("an 11-bit id and <= 8 bytes are valid")
 }

@@ -6,7 +6,7 @@ use rig_can::udp::codec::{decode, encode, validate_outgoing, MAX_ENCODED_LEN};
 /// A datagram from the bus: decoding never panics and never allocates (it is on the cycle
 /// thread); a frame it accepts passes python-can's checks, encodes, and decodes back equal.
 pub fn msgpack(data: &[u8]) {
-    let (n, decoded) = crate::allocations(|| decode(data));
+    let (n, decoded) = crate::support::allocations(|| decode(data));
     assert_eq!(n, 0, "decode allocated {n} times");
     let Ok(frame) = decoded else { return };
     validate_outgoing(&frame).expect("a decoded frame passes python-can's checks");

@@ -12,7 +12,7 @@ use target_rt::app::{AppParams, RigApp};
 use target_rt::master::{Master, MasterConfig, Phase, StopReason, TimingConfig};
 use target_rt::runner::CycleApp;
 
-use crate::classic;
+use crate::support::classic;
 
 /// One step of the input sequence.
 #[derive(Arbitrary, Debug)]

@@ -11,7 +11,7 @@ use rig_canopen::pdo::{PdoKind, PdoMapping};
 use rig_canopen::sdo::SdoServer;
 use rig_canopen::{rules, NodeId};
 
-use crate::classic;
+use crate::support::classic;
 
 const NODE: u8 = 1;
 
@@ -374,7 +374,7 @@ pub fn sdo_server(data: &[u8]) {
             }
             SdoOp::Wait(ms) => {
                 now_us += u64::from(*ms) * 1000;
-                let (n, f) = crate::allocations(|| server.poll(now_us));
+                let (n, f) = crate::support::allocations(|| server.poll(now_us));
                 assert_eq!(n, 0, "poll allocated");
                 if let Some(f) = f {
                     check_response(&f);
@@ -386,7 +386,7 @@ pub fn sdo_server(data: &[u8]) {
             }
         }
         let f = CanFrame::new(0x600 + u16::from(NODE), &req[..len]).expect("frame");
-        let (n, resp) = crate::allocations(|| server.handle(&mut od, &f, now_us, &mut accept_all));
+        let (n, resp) = crate::support::allocations(|| server.handle(&mut od, &f, now_us, &mut accept_all));
         assert_eq!(n, 0, "SDO handle allocated {n} times on {op:?}");
         let Some(resp) = resp else {
             checker.check(&od);
@@ -512,7 +512,7 @@ pub fn pdo_mapping(data: &[u8]) {
         };
         let bytes = value.to_le_bytes();
         let bytes = &bytes[..size.min(4)];
-        let (n, _) = crate::allocations(|| {
+        let (n, _) = crate::support::allocations(|| {
             let _ = rules::check_sdo_write(&od, index, sub, bytes);
             od.write_bytes_from_sdo_checked(index, sub, bytes, &mut accept_all)
         });
@@ -549,7 +549,7 @@ pub fn nmt_hb_emcy(data: &[u8]) {
         let len = usize::from(sel >> 4).min(chunk.len() - 3).min(8);
         let f = classic(id, &chunk[3..3 + len]);
         now_us += u64::from(sel & 0x0F) * 7_000;
-        let (n, ()) = crate::allocations(|| {
+        let (n, ()) = crate::support::allocations(|| {
             if let Ok((cmd, target)) = decode_nmt(&f) {
                 assert_eq!(encode_nmt(cmd, target), f, "NMT round trip");
             }

@@ -9,7 +9,7 @@ use rig_cia402::PowerState;
 use rig_physics::{Rig, RigParams};
 
 use crate::canopen::OdChecker;
-use crate::classic;
+use crate::support::classic;
 
 /// The two-axis rig with its force sensor, as plant-emulator runs it.
 pub fn new_emulator() -> Emulator {
@@ -328,7 +328,7 @@ fn run_ops(
     for op in ops.iter().take(400) {
         let before = states(emu);
         out.clear();
-        let (n, reset) = crate::allocations(|| apply(emu, op, t, &mut out));
+        let (n, reset) = crate::support::allocations(|| apply(emu, op, t, &mut out));
         assert_eq!(n, 0, "{n} allocations on {op:?}");
         for f in out.iter() {
             validate_outgoing(f).unwrap_or_else(|e| panic!("sent an invalid frame {f:?}: {e}"));
