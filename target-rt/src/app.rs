@@ -20,7 +20,7 @@ pub use crate::params::{
     AdaptSettings, AppParams, EstimatorChoice, NominalAxis, SafetyParams, StartParams,
 };
 use crate::reference::Reference;
-use crate::runner::CycleTelemetry;
+use crate::telemetry::CycleTelemetry;
 use rig_params::ParamsCycleEnd;
 use std::sync::Arc;
 

@@ -107,6 +107,7 @@ pub mod report;
 pub mod runner;
 pub mod schedule;
 pub mod signals;
+pub mod telemetry;
 
 use std::path::PathBuf;
 use std::sync::atomic::AtomicBool;

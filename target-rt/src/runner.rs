@@ -10,18 +10,21 @@
 //! (counted, the loss policy applies) without a wall-clock guess. A plant that sends no marker
 //! (an older or foreign one, or one that stopped answering) gets the wait as before.
 
-use std::sync::atomic::{AtomicU64, AtomicU8, Ordering};
+use std::sync::atomic::Ordering;
 use std::time::Duration;
 
 use rig_can::{BusStats, CanBus};
 
 use crate::master::{Master, Phase, StopReason};
 use rig_rt::clock::Clock;
-use rig_rt::cycle::{CycleTiming, FrameSender, LoopState, LoopTelemetry};
+use rig_rt::cycle::{CycleTiming, FrameSender, LoopState};
 use rig_rt::stats::LatencyHistogram;
 use rig_rt::time::{Micros, Nanos};
 
 pub use rig_rt::cycle::Mode;
+// Their homes are leaves below this module (signals, telemetry); named here as before.
+pub use crate::signals::StopFlag;
+pub use crate::telemetry::CycleTelemetry;
 
 /// Bounds and timing of a run.
 #[derive(Debug, Clone)]
@@ -194,68 +197,10 @@ pub const RECENT_WAKES: usize = 32;
 /// only skipped some SYNCs (its stall fault) to be heard again.
 pub const LOCKSTEP_SILENT_WAIT: Nanos = Nanos(5_000_000);
 
-/// A stop request the loop polls once per cycle (for signals or an HTTP command).
-pub trait StopFlag {
-    /// True when the run should end (controlled: quick stop, then disable).
-    fn stop_requested(&self) -> bool;
-    /// True when the drives must be disabled at once (a second signal). RT-safe.
-    fn immediate(&self) -> bool {
-        false
-    }
-    /// The reason to record for the stop. RT-safe.
-    fn reason(&self) -> StopReason {
-        StopReason::Requested
-    }
-}
-
-impl StopFlag for std::sync::atomic::AtomicBool {
-    fn stop_requested(&self) -> bool {
-        self.load(std::sync::atomic::Ordering::Relaxed)
-    }
-}
-
 pub use rig_rt::stats::AtomicHistogram;
 
-/// Counters the cycle publishes for `/status` and `/metrics`: atomics written by the cycle
-/// (relaxed stores, RT-safe), read by the HTTP side.
-#[derive(Debug, Default)]
-pub struct CycleTelemetry {
-    /// What every loop publishes: state, bus counters, send errors, parameters in force
-    /// (`params_applied_at` is a cycle).
-    pub common: LoopTelemetry,
-    /// Master [`Phase`] as its [`Phase::code`].
-    pub phase: AtomicU8,
-    /// Cycles counted (as in the capture's `cycle` column + 1).
-    pub cycles: AtomicU64,
-    /// Cycles in the run phase.
-    pub run_cycles: AtomicU64,
-    /// Realtime deadline overruns.
-    pub overruns: AtomicU64,
-    /// Feedback TPDOs missed in the run phase.
-    pub missed_feedback: AtomicU64,
-    /// Feedback TPDOs that arrived before the next SYNC was sent, answering an earlier one.
-    pub late_feedback: AtomicU64,
-    /// Wake-up latency (realtime): actual wake minus deadline.
-    pub wake_latency: AtomicHistogram,
-    /// Execution time of one cycle (wake to done).
-    pub exec: AtomicHistogram,
-    /// Drive states and the stop reason for the live view.
-    pub live: crate::http::LiveStatus,
-    /// The cycle the loop is parked before (`LoopConfig::hold_at`), 0 when not parked.
-    pub held_at: AtomicU64,
-}
-
+// The cycle's publishing half of the telemetry (its type lives in crate::telemetry).
 impl CycleTelemetry {
-    /// Zeroed counters (allocates the histograms).
-    pub fn new() -> Self {
-        Self::default()
-    }
-
-    /// The published master phase name (`wait_boot`, ..., `stopped`).
-    pub fn phase_name(&self) -> &'static str {
-        Phase::from_code(self.phase.load(Ordering::Relaxed)).name()
-    }
-
     // Once per cycle. RT-safe: relaxed stores only.
     fn publish(&self, stats: &LoopStats, master: &Master, bus: &BusStats) {
         self.phase.store(master.phase().code(), Ordering::Relaxed);

@@ -6,7 +6,26 @@ use std::sync::atomic::{AtomicBool, AtomicI32, AtomicU32, AtomicU64, Ordering};
 use std::sync::Arc;
 
 use crate::master::StopReason;
-use crate::runner::StopFlag;
+
+/// A stop request the loop polls once per cycle (for signals or an HTTP command).
+pub trait StopFlag {
+    /// True when the run should end (controlled: quick stop, then disable).
+    fn stop_requested(&self) -> bool;
+    /// True when the drives must be disabled at once (a second signal). RT-safe.
+    fn immediate(&self) -> bool {
+        false
+    }
+    /// The reason to record for the stop. RT-safe.
+    fn reason(&self) -> StopReason {
+        StopReason::Requested
+    }
+}
+
+impl StopFlag for std::sync::atomic::AtomicBool {
+    fn stop_requested(&self) -> bool {
+        self.load(std::sync::atomic::Ordering::Relaxed)
+    }
+}
 
 static SIGNALS: AtomicU32 = AtomicU32::new(0);
 static LAST_SIGNAL: AtomicI32 = AtomicI32::new(0);

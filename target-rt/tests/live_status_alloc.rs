@@ -3,7 +3,7 @@
 //! its reason, counted by a global allocator while armed.
 
 use rig_rt::alloc_count::{self, CountingAlloc};
-use target_rt::http::LiveStatus;
+use target_rt::telemetry::LiveStatus;
 use target_rt::master::{Master, MasterConfig, StopReason};
 
 #[global_allocator]
