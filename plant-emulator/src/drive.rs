@@ -13,8 +13,8 @@ use rig_cia402::{
 use rig_physics::Measurements;
 use rig_profile::units;
 
-pub use crate::node::CommLoss;
-use crate::node::{NodeCore, NodeEvent};
+pub use rig_canopen::node::CommLoss;
+use rig_canopen::node::{NodeCore, NodeEvent};
 use rig_canopen::emcy;
 
 /// Supported drive modes bit field (0x6502): CSP (bit 7), CSV (bit 8), CST (bit 9).

@@ -1,7 +1,7 @@
 //! A node built from a vendor's EDS or DCF (`plant-emulator --node ID=FILE.eds`).
 //!
 //! The object dictionary is the file's, every object and sub-index
-//! ([`rig_canopen::eds_read`]), served by the CiA 301 core of [`crate::node`] (SDO, PDO
+//! ([`rig_canopen::eds_read`]), served by the CiA 301 core of [`rig_canopen::node`] (SDO, PDO
 //! mapping rules, NMT, heartbeat, EMCY, SYNC, supervision). What the node adds:
 //!
 //! - 0x6060 accepts only the modes 0x6502 claims (else SDO abort 0x06090030, value range);
@@ -19,7 +19,7 @@ use rig_canopen::od::Value;
 use rig_canopen::{CanOpenError, NodeId, SdoAbort};
 
 use crate::eds_axis::EdsAxis;
-use crate::node::{NodeCore, NodeEvent};
+use rig_canopen::node::{NodeCore, NodeEvent};
 use crate::quirks::{ms_to_us, Quirks, QuirksError};
 
 /// SDO responses a node with an SDO response delay holds at once (one server: one is the

@@ -14,7 +14,7 @@ use rig_physics::{RopeLoad, Schedule};
 use crate::drive::{DriveNode, DriveParams};
 use crate::eds_node::EdsNode;
 use crate::faults::{FaultEngine, FaultScenario};
-use crate::node::{CommLoss, NodeEvent};
+use rig_canopen::node::{CommLoss, NodeEvent};
 use crate::params::{LoadMode, PlantParams, LOAD_AXES};
 use crate::sensor::SensorNode;
 

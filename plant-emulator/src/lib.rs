@@ -1,6 +1,6 @@
 //! plant-emulator: the rig as CANopen nodes on a CAN bus.
 //!
-//! Sans-I/O pieces: [`node`] (CiA 301 core), [`drive`] (CiA 402 drive), [`sensor`] (force
+//! Sans-I/O pieces: [`node`] (CiA 301 core, from rig-canopen), [`drive`] (CiA 402 drive), [`sensor`] (force
 //! sensor node), [`emulator`] (physics + nodes, SYNC semantics), [`faults`] (fault injection). [`runner`] puts them on a bus.
 
 pub mod drive;
@@ -12,7 +12,9 @@ pub mod fmu_params;
 pub mod homing;
 pub mod http;
 pub mod load_spec;
-pub mod node;
+// The CiA 301 node core lives in rig-canopen (`rig_canopen::node`); this path stays for code
+// written against it.
+pub use rig_canopen::node;
 pub mod od_doc;
 pub mod params;
 pub mod profile_modes;

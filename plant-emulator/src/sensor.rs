@@ -6,7 +6,7 @@ use rig_canopen::od::{Access, DataType, Entry, ObjectDictionary, ObjectKind, Val
 use rig_canopen::pdo::{insert_pdo_objects, PdoDefault, PdoKind};
 use rig_canopen::{CanOpenError, NodeId};
 
-use crate::node::{NodeCore, NodeEvent};
+use rig_canopen::node::{NodeCore, NodeEvent};
 
 /// Builds the sensor's object dictionary.
 pub fn sensor_od(node: NodeId) -> Result<ObjectDictionary, CanOpenError> {

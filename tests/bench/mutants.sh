@@ -59,7 +59,7 @@ cores=(
     "emcy|rig-canopen|crates/rig-canopen/src/emcy.rs||"
     "sync|rig-canopen|crates/rig-canopen/src/sync.rs||"
     "plant-drive|plant-emulator|plant-emulator/src/drive.rs|rig-tests|two-process stop and supervision tests"
-    "plant-node|plant-emulator|plant-emulator/src/node.rs|rig-tests|two-process supervision tests"
+    "plant-node|rig-canopen|crates/rig-canopen/src/node.rs|plant-emulator rig-tests|the drives' unit tests and the two-process supervision tests"
     "master|target-rt|target-rt/src/master/supervision.rs target-rt/src/master/stop.rs target-rt/src/master/bringup.rs|rig-tests|two-process supervision timing and stop sequences"
 )
 

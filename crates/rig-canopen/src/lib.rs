@@ -14,6 +14,8 @@
 //! - [`objects`]: the standard communication objects (0x1000..0x1029).
 //! - [`rules`]: the CiA 301 write rules of the communication area (PDO configuration, 0x1003,
 //!   0x1005, 0x1016, 0x1029), enforced on every SDO download.
+//! - [`node`]: the CiA 301 node aggregate ([`node::NodeCore`]: the services above over one
+//!   dictionary, with supervision and EMCY bookkeeping), as every emulated node uses it.
 //! - [`eds`]: a CiA 306 EDS writer.
 //! - [`eds_read`]: a CiA 306 EDS / DCF reader building an [`od::ObjectDictionary`].
 //!
@@ -27,6 +29,7 @@ pub mod emcy;
 mod error;
 pub mod heartbeat;
 pub mod nmt;
+pub mod node;
 pub mod objects;
 pub mod od;
 pub mod pdo;

@@ -4,22 +4,22 @@
 //! Sans-I/O.
 //!
 //! Every public method is RT-safe (no allocation, no locks) unless its doc says otherwise; the
-//! SDO write rules of the communication area are those of [`rig_canopen::rules`], enforced by
+//! SDO write rules of the communication area are those of [`crate::rules`], enforced by
 //! the dictionary for every download (expedited or segmented) before the application's hook.
 
 use rig_can::{CanFrame, Outbox};
-use rig_canopen::emcy::{self, register, Emcy};
-use rig_canopen::heartbeat::{HeartbeatConsumer, HeartbeatProducer, CONSUMER_CAPACITY};
-use rig_canopen::nmt::{NmtAction, NmtCommand, NmtSlave, NmtState};
-use rig_canopen::objects::{
+use crate::emcy::{self, register, Emcy};
+use crate::heartbeat::{HeartbeatConsumer, HeartbeatProducer, CONSUMER_CAPACITY};
+use crate::nmt::{NmtAction, NmtCommand, NmtSlave, NmtState};
+use crate::objects::{
     COB_ID_EMCY, COB_ID_SYNC, COMMUNICATION_CYCLE_PERIOD, CONSUMER_HEARTBEAT, EMCY_INVALID,
     ERROR_BEHAVIOUR, ERROR_FIELD, ERROR_FIELD_DEPTH, ERROR_REGISTER, PRODUCER_HEARTBEAT,
     SYNC_TIMEOUT,
 };
-use rig_canopen::od::ObjectDictionary;
-use rig_canopen::pdo::{PdoComm, PdoKind, PdoMapping, RpdoLatch, RpdoPayload, TpdoTrigger};
-use rig_canopen::sdo::SdoServer;
-use rig_canopen::{classify, CanOpenError, CobFunction, NodeId, SdoAbort};
+use crate::od::ObjectDictionary;
+use crate::pdo::{PdoComm, PdoKind, PdoMapping, RpdoLatch, RpdoPayload, TpdoTrigger};
+use crate::sdo::SdoServer;
+use crate::{classify, CanOpenError, CobFunction, NodeId, SdoAbort};
 
 /// Counters of one node.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
@@ -301,7 +301,7 @@ impl NodeCore {
         (self.od.get_u32(COB_ID_SYNC, 0).unwrap_or(0x80) & 0x7FF) as u16
     }
     /// True when `f` is a classic data frame with the SYNC COB-ID of 0x1005 (its payload is
-    /// not checked: decode it with [`rig_canopen::sync::decode_sync_with_cob`] and
+    /// not checked: decode it with [`crate::sync::decode_sync_with_cob`] and
     /// [`NodeCore::sync_cob_id`]). RT-safe.
     pub fn is_sync(&self, f: &CanFrame) -> bool {
         f.is_classic_data() && f.id() == u32::from(self.sync_cob_id())
@@ -495,7 +495,7 @@ impl NodeCore {
         let v = self
             .od
             .get_u32(COB_ID_EMCY, 0)
-            .unwrap_or(u32::from(rig_canopen::cob::emcy(self.id)));
+            .unwrap_or(u32::from(crate::cob::emcy(self.id)));
         (v & EMCY_INVALID == 0).then_some((v & 0x7FF) as u16)
     }
 
@@ -1010,8 +1010,8 @@ impl NodeCore {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use rig_canopen::od::{Access, DataType, Entry, Value};
-    use rig_canopen::pdo::{insert_pdo_objects, PdoDefault};
+    use crate::od::{Access, DataType, Entry, Value};
+    use crate::pdo::{insert_pdo_objects, PdoDefault};
 
     const ID: u8 = 5;
     const MS: u64 = 1000;
@@ -1019,7 +1019,7 @@ mod tests {
     fn test_od() -> ObjectDictionary {
         let node = NodeId::new(ID).unwrap();
         let mut od = ObjectDictionary::new();
-        rig_canopen::objects::insert_communication_objects(&mut od, 0x192, 1, 2, 3, 4, "test", 100)
+        crate::objects::insert_communication_objects(&mut od, 0x192, 1, 2, 3, 4, "test", 100)
             .unwrap();
         let var = |i, dt, acc, v| Entry::new(i, 0, dt, acc, v).pdo_mappable(true);
         od.insert(var(0x6040, DataType::U16, Access::Rw, Value::U16(0)))
