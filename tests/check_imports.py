@@ -534,7 +534,7 @@ def main(argv: list[str]) -> int:
     for n in notes:
         print(f"note: {n}")
     for k in known:
-        print("known (tests/check_imports.allow): " + k)
+        print("known (tests/check_imports.allow): " + k.split("\n")[0])
     for e in errors:
         print(e)
     crates = sum(len(p.roots) for p in packages)
