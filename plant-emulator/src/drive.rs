@@ -13,9 +13,9 @@ use rig_cia402::{
 use rig_physics::Measurements;
 use rig_profile::units;
 
+use rig_canopen::emcy;
 pub use rig_canopen::node::CommLoss;
 use rig_canopen::node::{NodeCore, NodeEvent};
-use rig_canopen::emcy;
 
 /// Supported drive modes bit field (0x6502): CSP (bit 7), CSV (bit 8), CST (bit 9).
 pub const SUPPORTED_MODES: u32 = (1 << 7) | (1 << 8) | (1 << 9);

@@ -19,8 +19,8 @@ use rig_canopen::od::Value;
 use rig_canopen::{CanOpenError, NodeId, SdoAbort};
 
 use crate::eds_axis::EdsAxis;
-use rig_canopen::node::{NodeCore, NodeEvent};
 use crate::quirks::{ms_to_us, Quirks, QuirksError};
+use rig_canopen::node::{NodeCore, NodeEvent};
 
 /// SDO responses a node with an SDO response delay holds at once (one server: one is the
 /// most a well-behaved client has outstanding; beyond it they go out at once).

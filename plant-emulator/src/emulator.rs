@@ -14,9 +14,9 @@ use rig_physics::{RopeLoad, Schedule};
 use crate::drive::{DriveNode, DriveParams};
 use crate::eds_node::EdsNode;
 use crate::faults::{FaultEngine, FaultScenario};
-use rig_canopen::node::{CommLoss, NodeEvent};
 use crate::params::{LoadMode, PlantParams, LOAD_AXES};
 use crate::sensor::SensorNode;
+use rig_canopen::node::{CommLoss, NodeEvent};
 
 /// Most axes.
 pub const MAX_AXES: usize = 3;

@@ -3,8 +3,8 @@
 //! its reason, counted by a global allocator while armed.
 
 use rig_rt::alloc_count::{self, CountingAlloc};
-use target_rt::telemetry::LiveStatus;
 use target_rt::master::{Master, MasterConfig, StopReason};
+use target_rt::telemetry::LiveStatus;
 
 #[global_allocator]
 static GLOBAL: CountingAlloc = CountingAlloc;

@@ -7,7 +7,6 @@
 //! SDO write rules of the communication area are those of [`crate::rules`], enforced by
 //! the dictionary for every download (expedited or segmented) before the application's hook.
 
-use rig_can::{CanFrame, Outbox};
 use crate::emcy::{self, register, Emcy};
 use crate::heartbeat::{HeartbeatConsumer, HeartbeatProducer, CONSUMER_CAPACITY};
 use crate::nmt::{NmtAction, NmtCommand, NmtSlave, NmtState};
@@ -20,6 +19,7 @@ use crate::od::ObjectDictionary;
 use crate::pdo::{PdoComm, PdoKind, PdoMapping, RpdoLatch, RpdoPayload, TpdoTrigger};
 use crate::sdo::SdoServer;
 use crate::{classify, CanOpenError, CobFunction, NodeId, SdoAbort};
+use rig_can::{CanFrame, Outbox};
 
 /// Counters of one node.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]

@@ -4,8 +4,8 @@
 
 use rig_rt::alloc_count::{self, CountingAlloc};
 
-use rig_canopen::node::{NodeCore, NodeEvent};
 use rig_can::{CanFrame, Outbox};
+use rig_canopen::node::{NodeCore, NodeEvent};
 use rig_canopen::od::{Access, DataType, Entry, ObjectDictionary, Value};
 use rig_canopen::pdo::{insert_pdo_objects, PdoDefault, PdoKind};
 use rig_canopen::{NodeId, SdoAbort};

@@ -386,7 +386,8 @@ pub fn sdo_server(data: &[u8]) {
             }
         }
         let f = CanFrame::new(0x600 + u16::from(NODE), &req[..len]).expect("frame");
-        let (n, resp) = crate::support::allocations(|| server.handle(&mut od, &f, now_us, &mut accept_all));
+        let (n, resp) =
+            crate::support::allocations(|| server.handle(&mut od, &f, now_us, &mut accept_all));
         assert_eq!(n, 0, "SDO handle allocated {n} times on {op:?}");
         let Some(resp) = resp else {
             checker.check(&od);

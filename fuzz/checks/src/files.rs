@@ -119,7 +119,12 @@ pub fn fault_scenario(data: &[u8]) {
     for k in 0..50u8 {
         out.clear();
         let t = emu.time_s();
-        emu.on_frame(&crate::support::classic(0x080, &[k + 1]), t, Some(1e-3), &mut out);
+        emu.on_frame(
+            &crate::support::classic(0x080, &[k + 1]),
+            t,
+            Some(1e-3),
+            &mut out,
+        );
         emu.poll(emu.time_s(), &mut out);
     }
 }
