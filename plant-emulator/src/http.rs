@@ -281,27 +281,10 @@ impl ControlPlane for PlantControl {
                 "TPDOs dropped by the impairment.",
                 &t.tpdo_dropped,
             ),
-            (
-                "send_errors_total",
-                "Frames that could not be sent.",
-                &t.common.send_errors,
-            ),
-            (
-                "bus_tx_frames_total",
-                "CAN frames sent.",
-                &t.common.tx_frames,
-            ),
-            (
-                "bus_rx_frames_total",
-                "CAN frames received.",
-                &t.common.rx_frames,
-            ),
-            (
-                "bus_rx_rejected_total",
-                "CAN frames rejected.",
-                &t.common.rx_rejected,
-            ),
-        ] {
+        ]
+        .into_iter()
+        .chain(t.common.bus_counters())
+        {
             m.counter(name, help, v.load(Relaxed));
         }
         let e = t.sync_exec.percentiles();

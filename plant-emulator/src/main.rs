@@ -545,22 +545,9 @@ fn record_options(cli: &Cli, header: &[String], bus: &str) -> rig_record::Record
 
 fn print_record(r: &rig_record::RecordReport) {
     for f in &r.files {
-        eprintln!(
-            "plant-emulator: record {} ({} rows, {} frames, {} events{})",
-            f.path.display(),
-            f.rows,
-            f.frames,
-            f.events,
-            f.error
-                .as_deref()
-                .map(|e| format!("; stopped: {e}"))
-                .unwrap_or_default()
-        );
+        eprintln!("plant-emulator: record {f}");
     }
-    eprintln!(
-        "plant-emulator: record dropped {} rows, {} frames, {} unlogged sent frames",
-        r.dropped_rows, r.dropped_frames, r.unlogged_tx_frames
-    );
+    eprintln!("plant-emulator: record dropped {}", r.losses());
 }
 
 fn write_eds(dir: &std::path::Path) -> Result<()> {

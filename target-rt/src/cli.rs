@@ -1086,22 +1086,9 @@ fn print_summary(r: &RunReport, report_path: Option<&std::path::Path>) {
     }
     if let Some(rec) = &r.record {
         for f in &rec.files {
-            println!(
-                "  record: {} ({} rows, {} frames, {} events{})",
-                f.path.display(),
-                f.rows,
-                f.frames,
-                f.events,
-                f.error
-                    .as_deref()
-                    .map(|e| format!("; stopped: {e}"))
-                    .unwrap_or_default()
-            );
+            println!("  record: {f}");
         }
-        println!(
-            "  record dropped: {} rows, {} frames, {} unlogged sent frames",
-            rec.dropped_rows, rec.dropped_frames, rec.unlogged_tx_frames
-        );
+        println!("  record dropped: {}", rec.losses());
     }
     if let Some(p) = report_path {
         println!("  report: {}", p.display());

@@ -151,27 +151,10 @@ impl ControlPlane for TargetControl {
                 "Feedback TPDOs that arrived after their cycle (before the next SYNC).",
                 &t.late_feedback,
             ),
-            (
-                "send_errors_total",
-                "Frames that could not be sent.",
-                &t.common.send_errors,
-            ),
-            (
-                "bus_tx_frames_total",
-                "CAN frames sent.",
-                &t.common.tx_frames,
-            ),
-            (
-                "bus_rx_frames_total",
-                "CAN frames received.",
-                &t.common.rx_frames,
-            ),
-            (
-                "bus_rx_rejected_total",
-                "CAN frames rejected as undecodable or invalid.",
-                &t.common.rx_rejected,
-            ),
-        ] {
+        ]
+        .into_iter()
+        .chain(t.common.bus_counters())
+        {
             m.counter(name, help, v.load(Relaxed));
         }
         m.gauge(

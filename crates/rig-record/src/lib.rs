@@ -230,6 +230,34 @@ pub struct FileReport {
     pub error: Option<String>,
 }
 
+/// `PATH (N rows, N frames, N events[; stopped: ERROR])`, as both processes print it.
+impl std::fmt::Display for FileReport {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "{} ({} rows, {} frames, {} events",
+            self.path.display(),
+            self.rows,
+            self.frames,
+            self.events
+        )?;
+        if let Some(e) = &self.error {
+            write!(f, "; stopped: {e}")?;
+        }
+        f.write_str(")")
+    }
+}
+
+impl RecordReport {
+    /// `N rows, N frames, N unlogged sent frames`: what the recording lost.
+    pub fn losses(&self) -> String {
+        format!(
+            "{} rows, {} frames, {} unlogged sent frames",
+            self.dropped_rows, self.dropped_frames, self.unlogged_tx_frames
+        )
+    }
+}
+
 /// What a recording wrote and lost.
 #[derive(Debug, Clone, Default, serde::Serialize)]
 pub struct RecordReport {

@@ -220,6 +220,29 @@ impl LoopTelemetry {
         }
     }
 
+    /// The bus counters as both processes' `/metrics` export them: (Prometheus name, help,
+    /// counter), in this order.
+    pub fn bus_counters(&self) -> [(&'static str, &'static str, &AtomicU64); 4] {
+        [
+            (
+                "send_errors_total",
+                "Frames that could not be sent.",
+                &self.send_errors,
+            ),
+            ("bus_tx_frames_total", "CAN frames sent.", &self.tx_frames),
+            (
+                "bus_rx_frames_total",
+                "CAN frames received.",
+                &self.rx_frames,
+            ),
+            (
+                "bus_rx_rejected_total",
+                "CAN frames rejected as undecodable or invalid.",
+                &self.rx_rejected,
+            ),
+        ]
+    }
+
     /// Publishes the bus counters and the send errors. RT-safe.
     pub fn publish_bus(&self, bus: &BusStats, send_errors: u64) {
         self.tx_frames.store(bus.tx_frames, Ordering::Relaxed);
