@@ -14,9 +14,9 @@ use rig_physics::{RopeLoad, Schedule};
 use crate::drive::{DriveNode, DriveParams};
 use crate::eds_node::EdsNode;
 use crate::faults::{FaultEngine, FaultScenario};
-use crate::node::{CommLoss, NodeEvent};
 use crate::params::{LoadMode, PlantParams, LOAD_AXES};
 use crate::sensor::SensorNode;
+use rig_canopen::node::{CommLoss, NodeEvent};
 
 /// Most axes.
 pub const MAX_AXES: usize = 3;
@@ -1600,11 +1600,28 @@ mod fault_tests {
     }
 }
 
+/// A monotonic clock, injected where the plant's logic needs the time since start (lockstep's
+/// bring-up clock, [`Emulator::advance_bring_up_clock`]): the bus loop's is
+/// [`MonotonicClock`], unit tests use a mock.
+pub trait BringUpClock {
+    /// Time since the plant started (µs), never decreasing.
+    fn since_start_us(&self) -> u64;
+}
+
+/// [`BringUpClock`] on [`std::time::Instant`] (the monotonic clock).
+#[derive(Debug, Clone, Copy)]
+pub struct MonotonicClock(pub std::time::Instant);
+
+impl BringUpClock for MonotonicClock {
+    fn since_start_us(&self) -> u64 {
+        u64::try_from(self.0.elapsed().as_micros()).unwrap_or(u64::MAX)
+    }
+}
+
 /// Lockstep's bring-up clock for the quirk timers of `--node` drives, with a mock clock.
 #[cfg(test)]
 mod bring_up_clock_tests {
     use super::*;
-    use crate::runner::BringUpClock;
     use rig_physics::{Rig, RigParams};
     use std::cell::Cell;
 

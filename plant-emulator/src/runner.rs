@@ -23,7 +23,7 @@ use rig_can::{BusStats, CanBus};
 use rig_capture::CaptureSink;
 use rig_rt::cycle::{CycleTiming, FrameSender, LoopState};
 
-use crate::emulator::{Emulator, SyncTruth};
+use crate::emulator::{BringUpClock, Emulator, MonotonicClock, SyncTruth};
 use crate::http::PlantLink;
 
 pub use rig_rt::cycle::Mode;
@@ -174,24 +174,6 @@ fn truth_row(t: &SyncTruth, sync_event: bool, row: &mut [f64; TRUTH_ROW_ALL]) ->
         }
     }
     k
-}
-
-/// A monotonic clock, injected where the plant's logic needs the time since start (lockstep's
-/// bring-up clock, [`Emulator::advance_bring_up_clock`]): the bus loop's is
-/// [`MonotonicClock`], unit tests use a mock.
-pub trait BringUpClock {
-    /// Time since the plant started (µs), never decreasing.
-    fn since_start_us(&self) -> u64;
-}
-
-/// [`BringUpClock`] on [`Instant`] (the monotonic clock).
-#[derive(Debug, Clone, Copy)]
-pub struct MonotonicClock(pub Instant);
-
-impl BringUpClock for MonotonicClock {
-    fn since_start_us(&self) -> u64 {
-        u64::try_from(self.0.elapsed().as_micros()).unwrap_or(u64::MAX)
-    }
 }
 
 /// What the loop did.

@@ -108,6 +108,7 @@ pub mod cycle;
 pub mod runner;
 pub mod schedule;
 pub mod signals;
+pub mod telemetry;
 
 use std::path::PathBuf;
 use std::sync::atomic::AtomicBool;

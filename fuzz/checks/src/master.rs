@@ -16,7 +16,7 @@ use target_rt::cycle::{CycleBus, CycleDriver, CycleIo, FeedbackWait, Received};
 use target_rt::master::{Arrival, Master, MasterConfig, Phase, StopReason, TimingConfig};
 use target_rt::runner::{CycleTelemetry, LoopConfig};
 
-use crate::classic;
+use crate::support::classic;
 
 /// One step of the input sequence.
 #[derive(Arbitrary, Debug)]
