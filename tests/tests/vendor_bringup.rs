@@ -5,10 +5,12 @@
 //! target-rt's message for each shipped quirk profile.
 //!
 //! The EDS files are read from `RIG_EDS_DIR`, else `../shared/data/eds` beside the project
-//! (never copied into it). plant-emulator's truth CSV does not hold the axes of `--node`
-//! drives yet, so what the drive did is read back from the plant itself after target-rt
-//! exited: an independent SDO client on the test's private bus uploads 0x6041 / 0x6064 (and
-//! the DCF's objects) from the emulated node, which target-rt no longer talks to.
+//! (never copied into it). What the drive did is read back from the plant itself after
+//! target-rt exited: an independent SDO client on the test's private bus uploads 0x6041 /
+//! 0x6064 (and the DCF's objects) from the emulated node, which target-rt no longer talks to
+//! (the truth CSV's `node40.*` columns hold the same; tests/tests/vendor_quirks_lockstep.rs
+//! reads those). The shipped quirk profiles run unmodified: lockstep's bring-up clock runs
+//! their timed quirks (docs/canopen.md, "Quirk timers in lockstep").
 
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
@@ -47,22 +49,6 @@ fn quirk(name: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR"))
         .join("../plant-emulator/quirks")
         .join(name)
-}
-
-/// A shipped quirk profile without the quirks that run on the plant's clock during bring-up
-/// (boot delay, SDO answer delay, late boot-up): in lockstep that clock stands still until
-/// the first SYNC, so those quirks would hold bring-up forever (a plant limitation; the
-/// shipped file itself is run in realtime below).
-fn lockstep_quirk(dir: &Path, name: &str) -> PathBuf {
-    let text = std::fs::read_to_string(quirk(name)).expect("quirk profile");
-    let mut v: serde_json::Value = serde_json::from_str(&text).expect("quirk JSON");
-    let o = v.as_object_mut().expect("quirk object");
-    for k in ["boot_delay_ms", "sdo_response_delay_ms", "late_boot_up_ms"] {
-        o.remove(k);
-    }
-    let p = dir.join(format!("lockstep-{name}"));
-    std::fs::write(&p, v.to_string()).expect("writing the profile");
-    p
 }
 
 struct Outcome {
@@ -476,7 +462,7 @@ fn an_identity_mismatch_is_refused_naming_both_values() {
 #[test]
 fn a_dcf_commissions_the_epos4_style_drive() {
     let dir = scratch("vendor-dcf");
-    let profile = lockstep_quirk(&dir, "epos4-style.json");
+    let profile = quirk("epos4-style.json");
     let scaling = write_profile(
         &dir,
         "maxon.json",
@@ -720,7 +706,7 @@ fn shipped_timing_quirks_in_realtime() {
 }
 
 /// The shipped `faulhaber-style.json` (10 ms between power-state transitions, earlier
-/// commands dropped; its bring-up timing quirks left out for lockstep) on the Faulhaber
+/// commands dropped; its late boot-up too, which lockstep's bring-up clock runs) on the Faulhaber
 /// file: without a least step time target-rt's enable times out naming the dropped-command
 /// cause; with `--enable-step-ms 40=12` the enable holds each step and the drive is moved
 /// in profile velocity and stopped. A step time that does not fit the enable timeout is
@@ -728,7 +714,7 @@ fn shipped_timing_quirks_in_realtime() {
 #[test]
 fn enable_step_time_gets_through_the_faulhaber_style_drive() {
     let dir = scratch("vendor-step");
-    let profile = lockstep_quirk(&dir, "faulhaber-style.json");
+    let profile = quirk("faulhaber-style.json");
     let scaling = write_profile(
         &dir,
         "faulhaber.json",
