@@ -96,6 +96,32 @@ pub fn private_bus() -> String {
     format!("udp://239.74.163.2:{}", base + n)
 }
 
+/// The vendor EDS file whose name starts with `prefix`: from `RIG_EDS_DIR`, else
+/// `../shared/data/eds` beside the project (the files are never copied into it).
+pub fn vendor_eds(prefix: &str) -> PathBuf {
+    let dir = std::env::var_os("RIG_EDS_DIR").map_or_else(
+        || Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/eds"),
+        PathBuf::from,
+    );
+    std::fs::read_dir(&dir)
+        .unwrap_or_else(|e| panic!("{}: {e} (set RIG_EDS_DIR)", dir.display()))
+        .flatten()
+        .map(|e| e.path())
+        .find(|p| {
+            p.file_name()
+                .and_then(|n| n.to_str())
+                .is_some_and(|n| n.starts_with(prefix) && n.ends_with(".eds"))
+        })
+        .unwrap_or_else(|| panic!("no {prefix}*.eds in {}", dir.display()))
+}
+
+/// A quirk profile shipped with plant-emulator (`plant-emulator/quirks/NAME`).
+pub fn shipped_quirk(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../plant-emulator/quirks")
+        .join(name)
+}
+
 /// A fresh scratch directory under the system temp dir.
 pub fn scratch(name: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("rig-tests-{}-{name}", std::process::id()));

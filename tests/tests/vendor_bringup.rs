@@ -17,39 +17,10 @@ use std::time::{Duration, Instant};
 
 use rig_can::{CanBus, CanFrame};
 use rig_tests::run::Rig;
-use rig_tests::{report, scratch, Csv, Proc};
+use rig_tests::{report, scratch, shipped_quirk as quirk, vendor_eds as eds, Csv, Proc};
 
 /// The vendor node's id (not one of the built-in nodes 1..3, 0x10).
 const NODE: u8 = 40;
-
-fn eds_dir() -> PathBuf {
-    std::env::var_os("RIG_EDS_DIR").map_or_else(
-        || Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/eds"),
-        PathBuf::from,
-    )
-}
-
-/// The vendor file whose name starts with `prefix`.
-fn eds(prefix: &str) -> PathBuf {
-    let dir = eds_dir();
-    let entries = std::fs::read_dir(&dir)
-        .unwrap_or_else(|e| panic!("{}: {e} (set RIG_EDS_DIR)", dir.display()));
-    entries
-        .flatten()
-        .map(|e| e.path())
-        .find(|p| {
-            p.file_name()
-                .and_then(|n| n.to_str())
-                .is_some_and(|n| n.starts_with(prefix) && n.ends_with(".eds"))
-        })
-        .unwrap_or_else(|| panic!("no {prefix}*.eds in {}", dir.display()))
-}
-
-fn quirk(name: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../plant-emulator/quirks")
-        .join(name)
-}
 
 struct Outcome {
     ok: bool,

@@ -10,33 +10,13 @@
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
-use rig_tests::{private_bus, report, run_target, scratch, start_plant, wait_exit, Csv};
+use rig_tests::{
+    private_bus, report, run_target, scratch, shipped_quirk as shipped, start_plant,
+    vendor_eds as eds, wait_exit, Csv,
+};
 
 /// The vendor node's id (not one of the built-in nodes 1..3, 0x10).
 const NODE: u8 = 40;
-
-fn eds(prefix: &str) -> PathBuf {
-    let dir = std::env::var_os("RIG_EDS_DIR").map_or_else(
-        || Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/eds"),
-        PathBuf::from,
-    );
-    std::fs::read_dir(&dir)
-        .unwrap_or_else(|e| panic!("{}: {e} (set RIG_EDS_DIR)", dir.display()))
-        .flatten()
-        .map(|e| e.path())
-        .find(|p| {
-            p.file_name()
-                .and_then(|n| n.to_str())
-                .is_some_and(|n| n.starts_with(prefix) && n.ends_with(".eds"))
-        })
-        .unwrap_or_else(|| panic!("no {prefix}*.eds in {}", dir.display()))
-}
-
-fn shipped(name: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../plant-emulator/quirks")
-        .join(name)
-}
 
 struct Outcome {
     ok: bool,

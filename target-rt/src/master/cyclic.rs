@@ -161,7 +161,7 @@ impl Master {
         if self.sync_enabled {
             let sync = self.sync.next_frame();
             self.sync_counter = sync.data().first().copied().unwrap_or(0);
-            self.answer_marker_seen = false;
+            self.note_sync_for_markers(self.sync_counter);
             out.push(sync);
             self.credit_sync();
         }

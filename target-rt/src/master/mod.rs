@@ -126,6 +126,10 @@ impl Phase {
     }
 }
 
+/// SYNCs whose end-of-answer markers are tracked for duplicates (at most half the SYNC
+/// counter's period are searched, so one value names one SYNC).
+pub const MARKER_HISTORY: usize = 120;
+
 /// The CANopen master of the rig: one per process, driving every node of the bus.
 ///
 /// `Master` is a sans-I/O state machine: it owns no socket, no clock and no thread. The
@@ -208,8 +212,13 @@ pub struct Master {
     /// The plant's end-of-answer marker for this cycle's SYNC arrived (lockstep).
     answer_end: bool,
     answer_end_markers: u64,
-    /// A marker echoing this cycle's SYNC counter was taken (a second one is a duplicate).
-    answer_marker_seen: bool,
+    /// The counters of the last [`MARKER_HISTORY`] SYNCs sent (newest at
+    /// `marker_history_next - 1`) and whether a marker echoing each was taken: a second marker
+    /// for one SYNC is a duplicate, even when it comes after later SYNCs went out (a forger
+    /// faster than the plant ends every wait before the real answer, whose marker then echoes
+    /// an earlier SYNC).
+    marker_history: [(u8, bool); MARKER_HISTORY],
+    marker_history_next: usize,
     /// A duplicate marker was seen: markers no longer end a wait (`warn` policy).
     answer_markers_distrusted: bool,
     cycle: u64,
@@ -272,7 +281,8 @@ impl Master {
             late_feedback: 0,
             answer_end: false,
             answer_end_markers: 0,
-            answer_marker_seen: false,
+            marker_history: [(0, false); MARKER_HISTORY],
+            marker_history_next: 0,
             answer_markers_distrusted: false,
             cycle: 0,
             monitor_next_us: 0,
@@ -313,11 +323,24 @@ impl Master {
     // may have ended a wait before the real answer. RT-safe.
     pub(super) fn on_answer_end(&mut self, f: &rig_can::CanFrame, now_us: u64, arrival: Arrival) {
         self.answer_end_markers += 1;
-        let counter = self.sync_counter;
-        if counter == 0 || f.data() != [counter] {
+        let current = self.sync_counter;
+        let [counter] = *f.data() else {
+            return;
+        };
+        if counter == 0 {
             return;
         }
-        if std::mem::replace(&mut self.answer_marker_seen, true) {
+        // Newest first, and at most half a counter period back: the counter wraps, so an
+        // older SYNC with the same value is one period back.
+        let n = MARKER_HISTORY;
+        let depth = n.min((usize::from(self.cfg.sync_counter_overflow) / 2).max(1));
+        let Some(slot) = (1..=depth)
+            .map(|back| (self.marker_history_next + n - back) % n)
+            .find(|&i| self.marker_history[i].0 == counter)
+        else {
+            return;
+        };
+        if std::mem::replace(&mut self.marker_history[slot].1, true) {
             let cycle = self.cycle;
             self.intruders
                 .duplicate_answer_end
@@ -328,10 +351,17 @@ impl Master {
             }
             return;
         }
-        if arrival == Arrival::InCycle && !self.answer_markers_distrusted {
+        if counter == current && arrival == Arrival::InCycle && !self.answer_markers_distrusted {
             self.answer_end = true;
         }
     }
+
+    /// A SYNC with `counter` went out: its marker is awaited (RT-safe).
+    pub(super) fn note_sync_for_markers(&mut self, counter: u8) {
+        self.marker_history[self.marker_history_next] = (counter, false);
+        self.marker_history_next = (self.marker_history_next + 1) % MARKER_HISTORY;
+    }
+
     /// Master cycle in which NMT start was sent (the end of bring-up), once it was.
     pub fn nmt_start_cycle(&self) -> Option<u64> {
         self.nmt_start_cycle

@@ -1982,9 +1982,15 @@ fn the_answer_end_marker_counts_only_for_the_sync_just_sent() {
     let c = m.sync_counter();
     assert_ne!(c, earlier);
     assert!(!m.answer_ended());
-    // The earlier SYNC's counter, another, none, a remote frame with the marker's id: not
-    // this answer's.
-    m.on_frame(&marker(&[earlier]), 0, Arrival::InCycle, &mut out);
+    // The counter of a SYNC two back, another, none, a remote frame with the marker's id:
+    // not this answer's (a second marker for the SYNC just before would be a duplicate:
+    // `a_second_marker_for_the_sync_before_is_a_duplicate_too`).
+    m.on_frame(
+        &marker(&[earlier.wrapping_sub(1)]),
+        0,
+        Arrival::InCycle,
+        &mut out,
+    );
     m.on_frame(&marker(&[c.wrapping_add(1)]), 0, Arrival::InCycle, &mut out);
     m.on_frame(&marker(&[]), 0, Arrival::InCycle, &mut out);
     let remote = CanFrame::new_remote_with(rig_profile::LOCKSTEP_ANSWER_END_ID, true, 1).unwrap();
@@ -2065,6 +2071,40 @@ fn a_second_answer_end_marker_for_one_sync_is_a_duplicate() {
             }
         }
     }
+}
+
+/// A forger faster than the plant: its marker ends the wait for SYNC N, the next SYNC goes
+/// out, and then the plant's real marker for SYNC N arrives. Two markers for one SYNC are a
+/// duplicate whichever cycle the second lands in; one late real marker (no forger) is not.
+#[test]
+fn a_second_marker_for_the_sync_before_is_a_duplicate_too() {
+    let marker = |c: u8| CanFrame::new_extended(rig_profile::LOCKSTEP_ANSWER_END_ID, &[c]).unwrap();
+    let mut b = Bench::new(lockstep_config(1000));
+    b.run_until(Phase::Run, 400);
+    let mut out = Outbox::default();
+    // No forger: the plant's marker for SYNC N comes only after SYNC N + 1 went out.
+    let n = b.m.sync_counter();
+    b.m.begin_cycle(b.now_us, &mut out);
+    assert_ne!(b.m.sync_counter(), n);
+    b.m.on_frame(&marker(n), b.now_us, Arrival::InCycle, &mut out);
+    assert_eq!(b.m.intruders().duplicate_answer_end.count, 0);
+    assert!(
+        !b.m.answer_ended(),
+        "a marker for the SYNC before ends no wait"
+    );
+    assert_eq!(b.m.phase(), Phase::Run);
+    // The forger's marker for SYNC N + 1 ends its wait; the real one follows a SYNC later.
+    let n1 = b.m.sync_counter();
+    b.m.on_frame(&marker(n1), b.now_us, Arrival::InCycle, &mut out);
+    assert!(b.m.answer_ended());
+    b.m.begin_cycle(b.now_us, &mut out);
+    b.m.on_frame(&marker(n1), b.now_us, Arrival::InCycle, &mut out);
+    assert_eq!(b.m.intruders().duplicate_answer_end.count, 1);
+    assert_eq!(b.m.phase(), Phase::Stopped);
+    assert_eq!(
+        b.m.stop_reason(),
+        Some(StopReason::DuplicateAnswerEnd { counter: n1 })
+    );
 }
 
 /// One phase mapping: the code round-trips, the name is the report's serde name.
