@@ -22,6 +22,18 @@ use rig_tests::{report, scratch, shipped_quirk as quirk, vendor_eds as eds, Csv,
 /// The vendor node's id (not one of the built-in nodes 1..3, 0x10).
 const NODE: u8 = 40;
 
+/// A shipped quirk profile without its late boot-up.
+fn without_late_boot_up(dir: &Path, name: &str) -> PathBuf {
+    let text = std::fs::read_to_string(quirk(name)).expect("quirk profile");
+    let mut v: serde_json::Value = serde_json::from_str(&text).expect("quirk JSON");
+    v.as_object_mut()
+        .expect("quirk object")
+        .remove("late_boot_up_ms");
+    let p = dir.join(format!("no-late-boot-up-{name}"));
+    std::fs::write(&p, v.to_string()).expect("writing the profile");
+    p
+}
+
 struct Outcome {
     ok: bool,
     stderr: String,
@@ -677,7 +689,7 @@ fn shipped_timing_quirks_in_realtime() {
 }
 
 /// The shipped `faulhaber-style.json` (10 ms between power-state transitions, earlier
-/// commands dropped; its late boot-up too, which lockstep's bring-up clock runs) on the Faulhaber
+/// commands dropped; its late boot-up left out) on the Faulhaber
 /// file: without a least step time target-rt's enable times out naming the dropped-command
 /// cause; with `--enable-step-ms 40=12` the enable holds each step and the drive is moved
 /// in profile velocity and stopped. A step time that does not fit the enable timeout is
@@ -685,7 +697,11 @@ fn shipped_timing_quirks_in_realtime() {
 #[test]
 fn enable_step_time_gets_through_the_faulhaber_style_drive() {
     let dir = scratch("vendor-step");
-    let profile = quirk("faulhaber-style.json");
+    // Its late boot-up (800 ms on lockstep's wall-clock bring-up clock) is left out: whether
+    // it lands before or during target-rt's bring-up depends on the host's load, and this
+    // test is about the step time (the late boot-up has its own tests in
+    // vendor_quirks_lockstep.rs and, shipped as is, in realtime below).
+    let profile = without_late_boot_up(&dir, "faulhaber-style.json");
     let scaling = write_profile(
         &dir,
         "faulhaber.json",

@@ -343,8 +343,13 @@ impl Master {
         let (action, reason) = match func {
             CobFunction::Sync => {
                 self.intruders.foreign_sync.note(id, cycle);
-                // The drives answer any SYNC: its TPDOs are not duplicates.
+                // The drives answer any SYNC: its TPDOs are not duplicates, and the plant's
+                // end-of-answer marker for it (echoing its counter) is not a second marker for
+                // an own SYNC with that counter.
                 self.credit_sync();
+                if let [counter] = *f.data() {
+                    self.note_sync_for_markers(counter);
+                }
                 (p.sync, StopReason::ForeignSync { cob_id: id })
             }
             CobFunction::Nmt => {

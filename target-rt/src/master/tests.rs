@@ -2107,6 +2107,31 @@ fn a_second_marker_for_the_sync_before_is_a_duplicate_too() {
     );
 }
 
+/// The plant answers a stranger's SYNC too, with a marker echoing that SYNC's counter: when
+/// an own SYNC earlier had the same counter (and its marker), that answer is no duplicate.
+#[test]
+fn the_marker_answering_a_foreign_sync_is_no_duplicate() {
+    let marker = |c: u8| CanFrame::new_extended(rig_profile::LOCKSTEP_ANSWER_END_ID, &[c]).unwrap();
+    let mut cfg = lockstep_config(1000);
+    cfg.intruder_policy.sync = IntruderAction::Warn;
+    let mut b = Bench::new(cfg);
+    b.run_until(Phase::Run, 400);
+    let mut out = Outbox::default();
+    let c = b.m.sync_counter();
+    b.m.on_frame(&marker(c), b.now_us, Arrival::InCycle, &mut out);
+    b.m.begin_cycle(b.now_us, &mut out);
+    // A stranger's SYNC with the counter of the SYNC before, and the plant's answer to it.
+    let foreign = CanFrame::new(0x080, &[c]).unwrap();
+    b.m.on_frame(&foreign, b.now_us, Arrival::InCycle, &mut out);
+    assert_eq!(b.m.intruders().foreign_sync.count, 1);
+    b.m.on_frame(&marker(c), b.now_us, Arrival::InCycle, &mut out);
+    assert_eq!(b.m.intruders().duplicate_answer_end.count, 0);
+    assert_eq!(b.m.phase(), Phase::Run);
+    // A third marker for that counter is one too many.
+    b.m.on_frame(&marker(c), b.now_us, Arrival::InCycle, &mut out);
+    assert_eq!(b.m.intruders().duplicate_answer_end.count, 1);
+}
+
 /// One phase mapping: the code round-trips, the name is the report's serde name.
 #[test]
 fn phase_codes_and_names_agree_with_the_report() {
