@@ -137,8 +137,8 @@ impl EnableSequencer {
             self.seen_state = Some(state);
             self.seen_since_us = now_us;
         }
-        let holding = self.min_step_us > 0
-            && self.goal == SequencerGoal::Enable
+        // With no least step time (0) nothing is ever held: the elapsed time is never < 0.
+        let holding = self.goal == SequencerGoal::Enable
             && now_us.saturating_sub(self.seen_since_us) < self.min_step_us;
         if !holding {
             self.next(statusword);
